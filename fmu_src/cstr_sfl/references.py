@@ -1,0 +1,206 @@
+"""Exact references the tests and the master are checked against (numpy/scipy; never bundled).
+
+1. :func:`closed_form` - the analytic closed loop of the exact law (nominal model,
+   no integral action, no limits): ``e'' = k2*e' + k1*e`` with w1 and u algebraic.
+2. :func:`continuous` - the continuous-time closed loop with ``solve_ivp`` (rtol 1e-11),
+   any reference, any plant/controller mismatch, integral action and limits.
+3. :func:`sampled` - the zero-order-hold closed loop at communication step h: u and the
+   integral state are updated from w(t_k) and u is held over [t_k, t_k + h]; the plant
+   is integrated to 1e-12 inside each step.  A correct co-simulation reproduces it.
+"""
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .control_law import exact_control, linear_control, linear_gains, paper_control
+from .errors import ParameterError
+from .parameters import ControllerParameters, PlantParameters
+from .plant import plant_rhs
+from .trajectories import ConstantReference
+
+LAWS = ("exact", "linear", "paper")
+
+
+@dataclass
+class Trajectory:
+    """A closed-loop trajectory sampled at times ``t`` (numpy arrays)."""
+
+    t: np.ndarray
+    w1: np.ndarray
+    w2: np.ndarray
+    u: np.ndarray
+    z: np.ndarray = field(default=None)
+    info: dict = field(default_factory=dict)
+
+    def as_dict(self):
+        return {"time": self.t, "w1": self.w1, "w2": self.w2, "u": self.u}
+
+
+def control_function(controller, law="exact"):
+    """A scalar function ``u(t, w1, w2, z, ref)`` for the chosen law.
+
+    ``ref`` is the tuple ``(w2d, w2d', w2d'')``.  The controller uses its own
+    internal model ``controller.model``, which may differ from the real plant.
+    """
+    m = controller.model
+    Da1, Da2, a = m.Da1, m.Da2, m.a
+    k1, k2, k0, lo, hi = controller.k1, controller.k2, controller.k0, controller.u_min, controller.u_max
+    if law == "exact":
+        def u_of(w1, w2, z, ref):
+            return exact_control(w1, w2, ref[0], ref[1], ref[2], z, Da1, Da2, a, k1, k2, k0, lo, hi)
+    elif law == "linear":
+        def u_of(w1, w2, z, ref):
+            w1d, u_ss = m.setpoint(ref[0])
+            K = linear_gains(ref[0], Da1, Da2, a, k1, k2, k0)
+            return linear_control(w1, w2, ref[0], z, K, w1d, u_ss, lo, hi)
+    elif law == "paper":
+        def u_of(w1, w2, z, ref):
+            w1d, _ = m.setpoint(ref[0])
+            return paper_control(w1, w2, w1d, ref[0], ref[1], ref[2], Da1, Da2, k1, k2)
+    else:
+        raise ParameterError("law", law, "one of " + ", ".join(map(repr, LAWS)))
+    return u_of
+
+
+def _segments(t0, t1, reference):
+    edges = [t0] + [b for b in reference.breakpoints if t0 < b < t1] + [t1]
+    return list(zip(edges[:-1], edges[1:]))
+
+
+def _check_times(t_eval):
+    t = np.asarray(t_eval, dtype=float)
+    if t.ndim != 1 or t.size < 1 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+        raise ParameterError("t_eval", "array", "a 1-D, finite, strictly increasing array of times")
+    return t
+
+
+def closed_form(plant, controller, w0, t_eval, reference=None):
+    """Analytic closed loop of the exact law (reference 1).
+
+    Valid when the controller's model is the plant, ``k0 = 0`` and u is unbounded.
+    e2 solves ``e'' = k2*e' + k1*e`` (distinct, repeated or complex poles) from
+    ``e(0) = w2(0) - w2d(0)``, ``e'(0) = Da1*w1(0) - w2(0) - Da2*w2(0)**2 - w2d'(0)``;
+    then ``w2 = e + w2d``, ``w1 = (w2' + w2 + Da2*w2**2)/Da1`` and ``u = w1' - a*w1``.
+    A step reference restarts e at the step (w stays continuous).
+    """
+    if controller.model != plant or controller.k0 != 0.0 or np.isfinite(controller.u_min) \
+            or np.isfinite(controller.u_max):
+        raise ParameterError("controller", controller,
+                             "the nominal exact controller (model == plant, k0 = 0, no limits) "
+                             "for the closed form; use continuous() otherwise")
+    reference = reference or ConstantReference(0.0)
+    t = _check_times(t_eval)
+    Da1, Da2, a, k1, k2 = plant.Da1, plant.Da2, plant.a, controller.k1, controller.k2
+    disc = k2 * k2 + 4.0 * k1
+    w1, w2 = float(w0[0]), float(w0[1])
+    out = np.empty((t.size, 3))
+    for seg_start, seg_end in _segments(t[0], t[-1] + 1.0, reference):
+        r, r1, _ = reference(seg_start)
+        e0 = w2 - r
+        de0 = Da1 * w1 - w2 - Da2 * w2 * w2 - r1
+        mask = (t >= seg_start) & (t < seg_end)
+        tau = np.append(t[mask], seg_end) - seg_start
+        if disc == 0.0:
+            lam = k2 / 2.0
+            c1, c2 = e0, de0 - lam * e0
+            ex = np.exp(lam * tau)
+            poly = c1 + c2 * tau
+            e, de, dde = poly * ex, (c2 + lam * poly) * ex, (2 * lam * c2 + lam * lam * poly) * ex
+        else:
+            sq = np.sqrt(complex(disc))
+            l1, l2 = (k2 + sq) / 2.0, (k2 - sq) / 2.0
+            c1 = (de0 - l2 * e0) / (l1 - l2)
+            c2 = e0 - c1
+            x1, x2 = c1 * np.exp(l1 * tau), c2 * np.exp(l2 * tau)
+            e, de, dde = (x1 + x2).real, (l1 * x1 + l2 * x2).real, (l1 * l1 * x1 + l2 * l2 * x2).real
+        ref = np.array([reference(seg_start + s) for s in tau[:-1]] +
+                       [reference(np.nextafter(seg_end, -np.inf))]).reshape(-1, 3)
+        W2 = e + ref[:, 0]
+        dW2 = de + ref[:, 1]
+        ddW2 = dde + ref[:, 2]
+        W1 = (dW2 + W2 + Da2 * W2 ** 2) / Da1
+        dW1 = (ddW2 + dW2 + 2.0 * Da2 * W2 * dW2) / Da1
+        out[mask] = np.column_stack([W1, W2, dW1 - a * W1])[:-1]
+        w1, w2 = W1[-1], W2[-1]
+    return Trajectory(t, out[:, 0], out[:, 1], out[:, 2], np.zeros(t.size), {"reference": "closed form"})
+
+
+def continuous(plant, controller, w0, t_eval, reference=None, *, law="exact",
+               rtol=1e-11, atol=1e-13, z0=0.0):
+    """Continuous-time closed loop with ``solve_ivp`` (reference 2).
+
+    State ``(w1, w2, z)`` with ``z' = w2 - w2d``; the real plant uses ``plant`` and
+    the controller its own model ``controller.model``.
+    """
+    reference = reference or ConstantReference(0.0)
+    t = _check_times(t_eval)
+    u_of = control_function(controller, law)
+    Da1, Da2, a = plant.Da1, plant.Da2, plant.a
+
+    def rhs(time, y):
+        ref = reference(time)
+        u = u_of(y[0], y[1], y[2], ref)
+        d1, d2 = plant_rhs(y[0], y[1], u, Da1, Da2, a)
+        return [d1, d2, y[1] - ref[0]]
+
+    y = np.array([float(w0[0]), float(w0[1]), float(z0)])
+    states = np.empty((t.size, 3))
+    for seg_start, seg_end in _segments(t[0], t[-1], reference):
+        last = seg_end == t[-1]
+        mask = (t >= seg_start) & ((t <= seg_end) if last else (t < seg_end))
+        teval = np.append(t[mask], seg_end) if not last else t[mask]
+        if seg_end > seg_start:
+            sol = solve_ivp(rhs, (seg_start, seg_end), y, method="DOP853", t_eval=teval,
+                            rtol=rtol, atol=atol)
+            if not sol.success:
+                raise RuntimeError(f"solve_ivp failed on [{seg_start}, {seg_end}]: {sol.message}")
+            ys = sol.y.T
+        else:
+            ys = y[None, :]
+        states[mask] = ys[: mask.sum()]
+        y = ys[-1]
+    u = np.array([u_of(s[0], s[1], s[2], reference(tt)) for tt, s in zip(t, states)])
+    return Trajectory(t, states[:, 0], states[:, 1], u, states[:, 2],
+                      {"reference": "continuous", "law": law, "rtol": rtol})
+
+
+def sampled(plant, controller, w0, t0, stop_time, step_size, reference=None, *, law="exact",
+            rtol=1e-12, atol=1e-14, z0=0.0):
+    """Zero-order-hold closed loop at communication step h (reference 3).
+
+    At ``t_k = t0 + k*h``: ``u_k = law(w(t_k), z_k, w2d(t_k))``, held over
+    ``[t_k, t_k + h]``; ``z_{k+1} = z_k + h*(w2(t_k) - w2d(t_k))`` (the controller's
+    forward-Euler integral state); the plant is integrated to ``rtol`` inside each step.
+    The last step ends exactly at ``stop_time``.  u is reported at every t_k, including
+    the last, from the state there.
+    """
+    reference = reference or ConstantReference(0.0)
+    if not step_size > 0.0:
+        raise ParameterError("step_size", step_size, "a number > 0")
+    if not stop_time > t0:
+        raise ParameterError("stop_time", stop_time, f"> start time {t0}")
+    n = int(round((stop_time - t0) / step_size))
+    if n < 1 or abs(t0 + n * step_size - stop_time) > 1e-9 * max(1.0, abs(stop_time)):
+        n = int(np.ceil((stop_time - t0) / step_size - 1e-9))
+    t = np.array([t0 + k * step_size for k in range(n)] + [stop_time])
+    u_of = control_function(controller, law)
+    Da1, Da2, a = plant.Da1, plant.Da2, plant.a
+    W = np.empty((n + 1, 3))
+    U = np.empty(n + 1)
+    w1, w2, z = float(w0[0]), float(w0[1]), float(z0)
+    for k in range(n):
+        ref = reference(t[k])
+        u = u_of(w1, w2, z, ref)
+        W[k] = (w1, w2, z)
+        U[k] = u
+        sol = solve_ivp(lambda _t, y: plant_rhs(y[0], y[1], u, Da1, Da2, a), (t[k], t[k + 1]),
+                        [w1, w2], method="DOP853", rtol=rtol, atol=atol)
+        if not sol.success:
+            raise RuntimeError(f"solve_ivp failed on step {k}: {sol.message}")
+        z = z + (t[k + 1] - t[k]) * (w2 - ref[0])
+        w1, w2 = sol.y[0, -1], sol.y[1, -1]
+    W[n] = (w1, w2, z)
+    U[n] = u_of(w1, w2, z, reference(t[n]))
+    return Trajectory(t, W[:, 0], W[:, 1], U, W[:, 2],
+                      {"reference": "sampled", "law": law, "step_size": step_size})
