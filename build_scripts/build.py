@@ -1,0 +1,204 @@
+"""Build every FMU of the project, reproducibly, into ``artifacts/fmus/``.
+
+Each FMU is staged in a temporary folder as its slave script plus one package with an
+FMU-specific name (``cstr_reactor_lib`` ...) that holds a copy of ``fmu_src/cstr_sfl``
+(the model and the law, stdlib only) and the base class ``fmi_support.py``. pythonfmu
+builds it; the archive is then rewritten with sorted entries, fixed timestamps and
+permissions, ``documentation/index.html``, and a GUID derived from the content, so that
+building twice from the same sources gives byte-identical files.
+
+Usage: ``python -m build_scripts.build [--dest DIR] [NAME ...]``.
+"""
+import argparse
+import hashlib
+import html
+import io
+import os
+import shutil
+import sys
+import tempfile
+import uuid
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+CORE = ROOT / "fmu_src" / "cstr_sfl"
+CORE_EXCLUDE = {"references.py"}          # numpy/scipy: never bundled
+DEFAULT_DEST = ROOT / "artifacts" / "fmus"
+GUID_PLACEHOLDER = "{00000000-0000-0000-0000-000000000000}"
+ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+
+
+@dataclass(frozen=True)
+class FmuSpec:
+    name: str            # model identifier and file name
+    script: str          # slave script in build_scripts/ (module name unique across FMUs)
+    lib: str             # bundled package name, unique across FMUs
+    extra: tuple = ()    # further modules of build_scripts/ bundled into the lib
+    equations: str = ""  # HTML for documentation/index.html
+
+
+FMUS = {
+    "Reactor": FmuSpec("Reactor", "cstr_reactor_slave.py", "cstr_reactor_lib", (), """
+<p>Isothermal CSTR (paper eq. 1), normalized and dimensionless:</p>
+<pre>w1' = a*w1 + u
+w2' = Da1*w1 - w2 - Da2*w2^2
+a   = 1 - Da1        (model_form = 0, paper)
+a   = -(1 + Da1)     (model_form = 1, mass balance)</pre>
+<p>Each <code>fmi2DoStep(t, h)</code> integrates exactly over [t, t+h] with u held, by an
+adaptive Dormand-Prince 5(4) method (rtol from setupExperiment, else the parameter
+<code>rtol</code>; atol = rtol/100) that never steps past t+h. The outputs have no direct
+feedthrough from u. Open loop with constant u: w1(t) = e^{a t} w1_0 + u (e^{a t} - 1)/a.</p>
+<p>A non-finite u or parameter, Da1 &lt;= 0, Da2 &lt; 0 or a state above 1e12 gives
+fmi2Discard with a logged message naming the variable and the value; the state stays as
+before the call.</p>"""),
+    "Controller": FmuSpec("Controller", "cstr_controller_slave.py", "cstr_controller_lib",
+                          ("controller_base.py",), """
+<p>Exact state-feedback linearization (errata of the paper fixed). With r = w2d:</p>
+<pre>v1  = e2 = w2 - r
+v2  = Da1*w1 - w2 - Da2*w2^2 - r'
+f_v = a*[v1 + v2 + r + r' + Da2*(v1 + r)^2] - [1 + 2*Da2*(v1 + r)]*(v2 + r') - r''
+u   = sat((-f_v + k1*v1 + k2*v2 + k0*z)/Da1, u_min, u_max)
+z(t+h) = z(t) + h*e2(t)</pre>
+<p>gives v1' = v2, v2' = k1 v1 + k2 v2 + k0 z exactly; s^2 - k2 s - k1 (or
+s^3 - k2 s^2 - k1 s - k0) must be Hurwitz. u is a direct feedthrough of the inputs,
+computed whenever it is read.</p>"""),
+    "LinearController": FmuSpec("LinearController", "cstr_linear_controller_slave.py",
+                                "cstr_linear_controller_lib", ("controller_base.py",), """
+<p>Linear comparison design: Jacobian of the plant at (w1d, w2d, u_ss),
+A = [[a, 0], [Da1, b]], b = -1 - 2 Da2 w2d, B = [1, 0];</p>
+<pre>w1d = (w2d + Da2*w2d^2)/Da1,  u_ss = -a*w1d
+K1 = a + b - k2,  K2 = (-k1 - b*(k2 - b))/Da1,  K3 = -k0/Da1
+u  = sat(u_ss - K1*(w1 - w1d) - K2*(w2 - w2d) - K3*z, u_min, u_max)</pre>
+<p>places the poles of the linearization at the roots of s^2 - k2 s - k1
+(s^3 - k2 s^2 - k1 s - k0), those of the exact design.</p>"""),
+    "Reference": FmuSpec("Reference", "cstr_reference_slave.py", "cstr_reference_lib", (), """
+<p>Reference trajectory for w2 with its first two derivatives:</p>
+<pre>kind 0: w2d = w2d_start
+kind 1: w2d = w2d_start for t &lt; t_start, w2d_end after (derivatives 0)
+kind 2: w2d = w2d_start + (w2d_end - w2d_start)*p(s), s = (t - t_start)/duration in [0, 1],
+        p(s) = 10 s^3 - 15 s^4 + 6 s^5 (C2)</pre>"""),
+}
+
+
+def _stage(spec, staging):
+    """Copy the slave script and its uniquely named library package into ``staging``."""
+    shutil.copy2(HERE / spec.script, staging / spec.script)
+    lib = staging / spec.lib
+    (lib / "cstr_sfl").mkdir(parents=True)
+    (lib / "__init__.py").write_text(f'"""Bundled support package of {spec.name}.fmu."""\n')
+    for src in sorted(CORE.glob("*.py")):
+        if src.name not in CORE_EXCLUDE:
+            shutil.copy2(src, lib / "cstr_sfl" / src.name)
+    for name in ("fmi_support.py",) + spec.extra:
+        shutil.copy2(HERE / name, lib / name)
+    return staging / spec.script, lib
+
+
+def _variable_table(md_xml):
+    root = ET.fromstring(md_xml)
+    rows = []
+    for sv in root.find("ModelVariables"):
+        typed = sv[0]
+        rows.append("<tr>" + "".join(f"<td>{html.escape(str(x))}</td>" for x in (
+            sv.get("name"), typed.tag, sv.get("causality", "local"), sv.get("variability", "continuous"),
+            typed.get("start", ""), typed.get("unit", ""), sv.get("description", ""))) + "</tr>")
+    return root, "\n".join(rows)
+
+
+def _documentation(spec, md_xml):
+    root, rows = _variable_table(md_xml)
+    desc = html.escape(root.get("description", ""))
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{spec.name}</title></head>
+<body>
+<h1>{spec.name}</h1>
+<p>{desc}</p>
+<h2>Equations</h2>
+{spec.equations.strip()}
+<h2>Variables</h2>
+<p>All variables are normalized and dimensionless (unit "1").</p>
+<table border="1">
+<tr><th>name</th><th>type</th><th>causality</th><th>variability</th><th>start</th><th>unit</th><th>description</th></tr>
+{rows}
+</table>
+</body></html>
+""".encode("utf-8")
+
+
+def _rewrite(raw_fmu, spec, dest):
+    """Rewrite pythonfmu's archive reproducibly, with docs and a content GUID, atomically."""
+    with zipfile.ZipFile(raw_fmu) as z:
+        entries = {i.filename: z.read(i) for i in z.infolist() if not i.is_dir()}
+    md = entries["modelDescription.xml"]
+    if GUID_PLACEHOLDER.encode() not in md:
+        raise RuntimeError(f"{spec.name}: modelDescription.xml lacks the GUID placeholder")
+    entries["documentation/index.html"] = _documentation(spec, md)
+    digest = hashlib.sha256()
+    for name in sorted(entries):
+        digest.update(name.encode() + b"\0" + hashlib.sha256(entries[name]).digest())
+    guid = "{" + str(uuid.UUID(bytes=digest.digest()[:16], version=5)) + "}"
+    entries["modelDescription.xml"] = md.replace(GUID_PLACEHOLDER.encode(), guid.encode())
+    order = ["modelDescription.xml"] + sorted(n for n in entries if n != "modelDescription.xml")
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for name in order:
+            info = zipfile.ZipInfo(name, date_time=ZIP_DATE)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.create_system = 3
+            info.external_attr = (0o755 if name.startswith("binaries/") else 0o644) << 16
+            z.writestr(info, entries[name], compresslevel=9)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dest.with_name(f".{dest.name}.tmp{os.getpid()}")
+    tmp.write_bytes(buf.getvalue())
+    os.replace(tmp, dest)
+    return guid
+
+
+def build_fmu(name, dest_dir=DEFAULT_DEST):
+    """Build one FMU by name into ``dest_dir``; returns its path."""
+    from pythonfmu.builder import FmuBuilder
+    try:
+        spec = FMUS[name]
+    except KeyError:
+        raise ValueError(f"unknown FMU {name!r}: valid names are {', '.join(FMUS)}") from None
+    dest_dir = Path(dest_dir)
+    with tempfile.TemporaryDirectory(prefix=f"cstr_build_{name}_") as tmp:
+        staging = Path(tmp) / "src"
+        staging.mkdir()
+        script, lib = _stage(spec, staging)
+        saved_path = list(sys.path)
+        try:
+            raw = FmuBuilder.build_FMU(script, dest=Path(tmp) / "out", project_files=[lib],
+                                       canGetAndSetFMUstate=True, canSerializeFMUstate=True)
+        finally:
+            # pythonfmu imports the staged modules into this process: forget them, so an
+            # FMU loaded later in this process imports its own bundled copy.
+            sys.path[:] = saved_path
+            for mod_name, mod in list(sys.modules.items()):
+                if str(getattr(mod, "__file__", "") or "").startswith(str(staging)):
+                    del sys.modules[mod_name]
+        path = dest_dir / f"{name}.fmu"
+        _rewrite(raw, spec, path)
+    return path
+
+
+def build_all(dest_dir=DEFAULT_DEST, names=None):
+    """Build the named FMUs (all by default); returns ``{name: path}``."""
+    return {n: build_fmu(n, dest_dir) for n in (names or FMUS)}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--dest", default=str(DEFAULT_DEST), help="output folder")
+    parser.add_argument("names", nargs="*", help=f"FMUs to build (default all: {', '.join(FMUS)})")
+    args = parser.parse_args(argv)
+    for name, path in build_all(args.dest, args.names).items():
+        print(f"built {path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,109 @@
+"""Ports, parameters, state and checks shared by Controller.fmu and LinearController.fmu."""
+import math
+
+from .cstr_sfl.parameters import ControllerParameters, PlantParameters
+from .fmi_support import FmiModel, InputError, require_finite
+
+INPUTS = ("w1", "w2", "w2d", "w2d_der", "w2d_der2")
+PARAMETERS = ("Da1", "Da2", "model_form", "k1", "k2", "k0", "u_min", "u_max")
+
+
+class _Config:
+    """Validated controller configuration, plain floats."""
+
+    __slots__ = ("Da1", "Da2", "a", "k1", "k2", "k0", "u_min", "u_max")
+
+    def __init__(self, p):
+        m = p.model
+        self.Da1, self.Da2, self.a = m.Da1, m.Da2, m.a
+        self.k1, self.k2, self.k0, self.u_min, self.u_max = p.k1, p.k2, p.k0, p.u_min, p.u_max
+
+
+class ControllerBase(FmiModel):
+    author = "cstr-cosim"
+    version = "0.1.0"
+    license = "MIT"
+    output_dependencies = {"u": INPUTS, "e2": ("w2", "w2d"), "v2": ("w1", "w2", "w2d_der")}
+    initial_dependencies = {"u": INPUTS + PARAMETERS + ("z_0",), "e2": ("w2", "w2d"),
+                            "v2": ("w1", "w2", "w2d_der", "Da1", "Da2")}
+    extra_state = ("_initialized",)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._config = None
+        self._problem = ""
+        self.parameter("Da1", 1.0, "controller's model: Damkoehler number Da1 (> 0)")
+        self.parameter("Da2", 1.0, "controller's model: Damkoehler number Da2 (>= 0)")
+        self.parameter("model_form", 0, "controller's model: 0 = paper form a = 1 - Da1, "
+                       "1 = mass-balance form a = -(1 + Da1)", integer=True, min_=0, max_=1)
+        self.parameter("k1", -2.0, "gain on v1 = e2 (closed loop s^2 - k2*s - k1 must be Hurwitz)")
+        self.parameter("k2", -3.0, "gain on v2 = e2'")
+        self.parameter("k0", 0.0, "integral gain on z (0 = off; else s^3 - k2*s^2 - k1*s - k0 "
+                       "must be Hurwitz)")
+        self.parameter("u_min", -math.inf, "lower limit of u")
+        self.parameter("u_max", math.inf, "upper limit of u")
+        self.parameter("z_0", 0.0, "initial value of the integral state z")
+        self.input("w1", 0.0, "measured w1")
+        self.input("w2", 0.0, "measured w2")
+        self.input("w2d", 0.0, "reference for w2")
+        self.input("w2d_der", 0.0, "first time derivative of the reference")
+        self.input("w2d_der2", 0.0, "second time derivative of the reference")
+        self.output("u", "manipulated input, direct feedthrough of the current inputs", getter=self._u)
+        self.output("e2", "tracking error e2 = w2 - w2d", getter=lambda: self.w2 - self.w2d)
+        self.output("v2", "linearizing coordinate v2 = Da1*w1 - w2 - Da2*w2^2 - w2d' "
+                    "(controller's model)", getter=self._v2)
+        self.local("z", 0.0, "integral of e2 (forward Euler over each communication step)")
+        self._initialized = False
+
+    def parameters_changed(self, name):
+        self._config = None
+        if name == "z_0" and not self._initialized:
+            self.z = self.z_0
+
+    def config(self):
+        """The validated configuration; raises ValueError naming the bad parameter."""
+        if self._config is None:
+            model = PlantParameters(self.Da1, self.Da2, self.model_form)
+            self._config = _Config(ControllerParameters(model, self.k1, self.k2, self.k0,
+                                                        self.u_min, self.u_max))
+        return self._config
+
+    def compute_u(self, config):
+        raise NotImplementedError
+
+    def _u(self):
+        try:
+            return self.compute_u(self.config())
+        except ValueError as exc:
+            if str(exc) != self._problem:
+                self._problem = str(exc)
+                self.error(f"u is undefined: {exc}")
+            return math.nan
+
+    def _v2(self):
+        try:
+            c = self.config()
+        except ValueError:
+            return math.nan
+        return c.Da1 * self.w1 - self.w2 - c.Da2 * self.w2 * self.w2 - self.w2d_der
+
+    def exit_initialization_mode(self):
+        self._initialized = True
+        try:
+            require_finite("z_0", self.z_0)
+            self.config()
+        except ValueError as exc:
+            self._problem = str(exc)
+            self.error(str(exc))
+
+    def _step(self, t, h):
+        self.config()
+        for name in INPUTS:
+            require_finite(name, getattr(self, name))
+        z = self.z + h * (self.w2 - self.w2d)
+        if not math.isfinite(z):
+            raise InputError(f"integral state z = {z!r} is not finite")
+        self.z = z
+
+    def do_step(self, current_time, step_size):
+        return self.checked_step(self._step, current_time, step_size)

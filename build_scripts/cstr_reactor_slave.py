@@ -1,0 +1,87 @@
+"""Reactor.fmu: the isothermal CSTR (paper, eq. 1) as an FMI 2.0 co-simulation slave.
+
+The equations come from the bundled copy of ``fmu_src/cstr_sfl`` (plant.py); this class
+only declares variables and integrates over each communication step.
+"""
+from pythonfmu.default_experiment import DefaultExperiment
+
+from cstr_reactor_lib.cstr_sfl.parameters import PlantParameters
+from cstr_reactor_lib.cstr_sfl.plant import plant_rhs
+from cstr_reactor_lib.cstr_sfl.rk45 import integrate
+from cstr_reactor_lib.fmi_support import FmiModel, InputError, require_finite
+
+
+class Reactor(FmiModel):
+    author = "cstr-cosim"
+    description = ("Isothermal CSTR, w1' = a*w1 + u, w2' = Da1*w1 - w2 - Da2*w2^2, "
+                   "a = 1 - Da1 (paper form) or -(1 + Da1) (mass-balance form)")
+    version = "0.1.0"
+    license = "MIT"
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=0.001,
+                                           tolerance=1e-10)
+    output_dependencies = {"w1": (), "w2": ()}
+    initial_dependencies = {"w1": ("w1_0",), "w2": ("w2_0",)}
+    extra_state = ("_h_next", "_initialized")
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.parameter("Da1", 1.0, "Damkoehler number of the first reaction, k1*V/F (> 0)")
+        self.parameter("Da2", 1.0, "Damkoehler number of the second reaction, k2*V*C_P0/F (>= 0)")
+        self.parameter("model_form", 0, "0 = paper form a = 1 - Da1, 1 = mass-balance form "
+                       "a = -(1 + Da1)", integer=True, min_=0, max_=1)
+        self.parameter("w1_0", 0.1, "initial value of w1")
+        self.parameter("w2_0", 0.1, "initial value of w2")
+        self.parameter("rtol", 1e-10, "relative tolerance of the internal Dormand-Prince 5(4) "
+                       "integrator when setupExperiment gives none", min_=0.0)
+        self.input("u", 0.0, "manipulated input (normalized feed), held over each step")
+        self.w1 = self.w1_0
+        self.w2 = self.w2_0
+        self.output("w1", "normalized concentration of species P, C_P/C_P0")
+        self.output("w2", "normalized concentration of species Q, C_Q/C_P0")
+        self._h_next = 0.0
+        self._initialized = False
+        self._setup = None
+        self._problem = ""
+
+    def parameters_changed(self, name):
+        # before initialization ends, the outputs follow the initial-state parameters
+        if not self._initialized:
+            self.w1, self.w2 = self.w1_0, self.w2_0
+
+    def _configure(self):
+        plant = PlantParameters(self.Da1, self.Da2, self.model_form)
+        for name in ("w1_0", "w2_0"):
+            require_finite(name, getattr(self, name))
+        rtol = self._tolerance if self._tolerance is not None else self.rtol
+        if not (rtol > 0.0 and rtol < 1.0):
+            raise InputError(f"tolerance = {rtol!r} must be in (0, 1)")
+        return plant.Da1, plant.Da2, plant.a, rtol
+
+    def exit_initialization_mode(self):
+        self.w1, self.w2 = self.w1_0, self.w2_0
+        self._initialized = True
+        try:
+            self._setup = self._configure()
+            self._problem = ""
+        except ValueError as exc:
+            self._setup = None
+            self._problem = str(exc)
+            self.error(self._problem)
+
+    def _step(self, t, h):
+        if self._setup is None:
+            raise InputError(self._problem or "not initialized")
+        Da1, Da2, a, rtol = self._setup
+        u = require_finite("u", self.u)
+
+        def f(_t, y):
+            return plant_rhs(y[0], y[1], u, Da1, Da2, a)
+
+        y, h_next, _, _ = integrate(f, t, (self.w1, self.w2), t + h, rtol, rtol * 1e-2,
+                                    self._h_next or h)
+        # commit only after success: a failed step leaves the state as it was
+        self.w1, self.w2 = y
+        self._h_next = h_next
+
+    def do_step(self, current_time, step_size):
+        return self.checked_step(self._step, current_time, step_size)

@@ -1,0 +1,76 @@
+"""Reference.fmu: w2d(t), w2d'(t), w2d''(t) from fmu_src/cstr_sfl/trajectories.py."""
+from pythonfmu.default_experiment import DefaultExperiment
+
+from cstr_reference_lib.cstr_sfl.trajectories import make_reference
+from cstr_reference_lib.fmi_support import FmiModel, InputError
+
+KIND_PARAMETERS = {
+    0: lambda s: {"value": s.w2d_start},
+    1: lambda s: {"r0": s.w2d_start, "r1": s.w2d_end, "t_step": s.t_start},
+    2: lambda s: {"r0": s.w2d_start, "r1": s.w2d_end, "t0": s.t_start, "T": s.duration},
+}
+PARAMETERS = ("kind", "w2d_start", "w2d_end", "t_start", "duration")
+
+
+class Reference(FmiModel):
+    author = "cstr-cosim"
+    version = "0.1.0"
+    license = "MIT"
+    description = "Reference trajectory for w2: constant, step at t_start, or quintic C2 transition"
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=0.001)
+    output_dependencies = {"w2d": (), "w2d_der": (), "w2d_der2": ()}
+    initial_dependencies = dict.fromkeys(output_dependencies, PARAMETERS)
+    extra_state = ("time",)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.parameter("kind", 0, "0 = constant w2d_start, 1 = step from w2d_start to w2d_end at "
+                       "t_start, 2 = quintic transition over [t_start, t_start + duration]",
+                       integer=True, min_=0, max_=2)
+        self.parameter("w2d_start", 0.0, "initial (or constant) value of w2d")
+        self.parameter("w2d_end", 1.0, "final value of w2d (step and smooth)")
+        self.parameter("t_start", 1.0, "time of the step / start of the transition")
+        self.parameter("duration", 2.0, "duration of the smooth transition (> 0)", min_=0.0)
+        self.time = 0.0
+        self._ref = None
+        self._problem = ""
+        self.output("w2d", "reference for w2", getter=lambda: self._value(0))
+        self.output("w2d_der", "first time derivative of w2d", getter=lambda: self._value(1))
+        self.output("w2d_der2", "second time derivative of w2d", getter=lambda: self._value(2))
+
+    def parameters_changed(self, name):
+        self._ref = None
+
+    def reference(self):
+        if self._ref is None:
+            kind = self.kind
+            if kind not in KIND_PARAMETERS:
+                raise InputError(f"kind = {kind!r} must be 0 (constant), 1 (step) or 2 (smooth)")
+            self._ref = make_reference(kind, **KIND_PARAMETERS[kind](self))
+        return self._ref
+
+    def _value(self, i):
+        try:
+            return self.reference()(self.time)[i]
+        except ValueError as exc:
+            if str(exc) != self._problem:
+                self._problem = str(exc)
+                self.error(f"reference is undefined: {exc}")
+            return float("nan")
+
+    def setup_experiment(self, start_time, stop_time, tolerance):
+        super().setup_experiment(start_time, stop_time, tolerance)
+        self.time = start_time
+
+    def exit_initialization_mode(self):
+        try:
+            self.reference()
+        except ValueError as exc:
+            self.error(str(exc))
+
+    def _step(self, t, h):
+        self.reference()
+        self.time = t + h
+
+    def do_step(self, current_time, step_size):
+        return self.checked_step(self._step, current_time, step_size)

@@ -1,0 +1,396 @@
+"""Issue 3: the FMUs are complete, standard, self-contained, reproducible and robust."""
+import ast
+import hashlib
+import math
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import read_model_description, simulate_fmu
+from fmpy.fmi1 import FMICallException
+from fmpy.validation import validate_fmu
+from scipy.integrate import solve_ivp
+
+from build_scripts.build import FMUS, build_all
+from cstr_sfl import (ControllerParameters, PlantParameters, exact_control, linear_control,
+                      linear_gains, make_reference)
+from fmi_helpers import open_slave
+
+ROOT = Path(__file__).resolve().parents[1]
+NAMES = list(FMUS)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_fmpy_validator_finds_no_problem(fmus, name):
+    assert validate_fmu(str(fmus[name])) == []
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_fmu_manipulation_toolbox_checker_passes(fmus, name):
+    proc = subprocess.run([sys.executable, "-m", "fmu_manipulation_toolbox", "-input", str(fmus[name]),
+                           "-check"], capture_output=True, text=True, timeout=120)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out
+    assert "compliant with FMI-2.0" in out and "No semantic error" in out, out
+    assert "ERROR" not in out, out
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_model_description_is_complete(fmus, name):
+    md = read_model_description(str(fmus[name]))
+    assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
+    assert md.generationDateAndTime is None
+    assert {u.name for u in md.unitDefinitions} == {"1"}
+    assert md.defaultExperiment is not None and md.logCategories
+    for v in md.modelVariables:
+        assert v.description, v.name
+        if v.type == "Real":
+            assert v.unit == "1", v.name
+    outputs = [v for v in md.modelVariables if v.causality == "output"]
+    assert [u.variable for u in md.outputs] == outputs
+    assert {u.variable.name for u in md.initialUnknowns} == {v.name for v in outputs}
+    with zipfile.ZipFile(fmus[name]) as z:
+        doc = z.read("documentation/index.html").decode()
+    assert "Equations" in doc and "<pre>" in doc
+    for v in md.modelVariables:
+        assert f"<td>{v.name}</td>" in doc
+
+
+def test_default_experiments_match_paper_case_1(fmus):
+    for name in ("Reactor", "Controller"):
+        de = read_model_description(str(fmus[name])).defaultExperiment
+        assert (float(de.startTime), float(de.stopTime), float(de.stepSize)) == (0.0, 10.0, 0.001)
+    md = read_model_description(str(fmus["Controller"]))
+    start = {v.name: v.start for v in md.modelVariables}
+    assert (float(start["k1"]), float(start["k2"]), float(start["Da1"]), float(start["Da2"])) == \
+        (-2.0, -3.0, 1.0, 1.0)
+    md = read_model_description(str(fmus["Reactor"]))
+    start = {v.name: v.start for v in md.modelVariables}
+    assert (float(start["w1_0"]), float(start["w2_0"])) == (0.1, 0.1)
+
+
+def _declared(md):
+    return {u.variable.name: {d.name for d in u.dependencies} for u in md.outputs}
+
+
+PROBE_POINT = {"w1": 0.3, "w2": 0.7, "w2d": 0.3, "w2d_der": 0.2, "w2d_der2": -0.1, "u": 0.4}
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_output_dependencies_are_true(fmus, name):
+    """Perturbing an input changes exactly the outputs that declare a dependency on it."""
+    md = read_model_description(str(fmus[name]))
+    declared = _declared(md)
+    if name == "Reactor":
+        assert declared == {"w1": set(), "w2": set()}
+    if name in ("Controller", "LinearController"):
+        assert declared["u"] == {"w1", "w2", "w2d", "w2d_der", "w2d_der2"} if name == "Controller" \
+            else declared["u"] <= {"w1", "w2", "w2d", "w2d_der", "w2d_der2"}
+    inputs = [v.name for v in md.modelVariables if v.causality == "input"]
+    outputs = list(declared)
+    with open_slave(fmus[name]) as s:
+        s.init(**{n: PROBE_POINT[n] for n in inputs})
+        base = dict(zip(outputs, s.get(*outputs)))
+        for inp in inputs:
+            s.set(**{inp: PROBE_POINT[inp] + 0.1})
+            changed = {o for o, val in zip(outputs, s.get(*outputs)) if val != base[o]}
+            s.set(**{inp: PROBE_POINT[inp]})
+            wanted = {o for o in outputs if inp in declared[o]}
+            assert changed == wanted, (inp, changed, wanted)
+
+
+def test_linear_controller_declares_what_it_reads(fmus):
+    declared = _declared(read_model_description(str(fmus["LinearController"])))
+    assert declared["u"] == {"w1", "w2", "w2d"}
+
+
+def _run_steps(s, outputs, n, h, t0):
+    rows = []
+    for k in range(n):
+        s.fmu.doStep(t0 + k * h, h)
+        rows.append(s.get(*outputs))
+    return rows
+
+
+@pytest.mark.parametrize("name,setup,inputs,outputs", [
+    ("Reactor", {"Da1": 2.0, "Da2": 0.5}, {"u": 0.7}, ("w1", "w2")),
+    ("Controller", {"k0": -6.0, "k1": -11.0, "k2": -6.0}, {"w1": 0.3, "w2": 0.6, "w2d": 1.0},
+     ("u", "e2")),
+    ("LinearController", {"k0": -6.0, "k1": -11.0, "k2": -6.0}, {"w1": 0.3, "w2": 0.6, "w2d": 1.0},
+     ("u", "e2")),
+    ("Reference", {"kind": 2, "t_start": 0.1, "duration": 0.3}, {}, ("w2d", "w2d_der", "w2d_der2")),
+])
+def test_fmu_state_get_set_and_serialize_are_bit_identical(fmus, name, setup, inputs, outputs):
+    h = 0.01
+    with open_slave(fmus[name]) as s:
+        s.init(**setup, **inputs)
+        _run_steps(s, outputs, 5, h, 0.0)                 # the integral state is non-zero now
+        state = s.fmu.getFMUstate()
+        blob = s.fmu.serializeFMUstate(state)
+        first = _run_steps(s, outputs, 20, h, 5 * h)
+        s.fmu.setFMUstate(state)
+        again = _run_steps(s, outputs, 20, h, 5 * h)
+        assert again == first
+        restored = s.fmu.deSerializeFMUstate(blob)
+        s.fmu.setFMUstate(restored)
+        third = _run_steps(s, outputs, 20, h, 5 * h)
+        assert third == first
+        s.fmu.freeFMUstate(state)
+        s.fmu.freeFMUstate(restored)
+    if name in ("Controller", "LinearController"):
+        assert first[-1][0] != first[0][0]   # z moved u: the integral state was saved
+
+
+def _top_level_imports(source):
+    names = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            names |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0:
+            names.add(node.module.split(".")[0])
+    return names
+
+
+def test_fmus_are_self_contained_with_unique_module_names(fmus):
+    owned = {}
+    core = {p.name: p.read_bytes() for p in (ROOT / "fmu_src" / "cstr_sfl").glob("*.py")}
+    pythonfmu_copies = set()
+    for name, path in fmus.items():
+        with zipfile.ZipFile(path) as z:
+            files = {n[len("resources/"):]: z.read(n) for n in z.namelist()
+                     if n.startswith("resources/") and n.endswith(".py")}
+        top = {f.split("/")[0].removesuffix(".py") for f in files}
+        bundled = top | {"pythonfmu"}
+        for f, src in files.items():
+            foreign = _top_level_imports(src.decode()) - bundled - set(sys.stdlib_module_names)
+            assert not foreign, (name, f, foreign)
+            if "/cstr_sfl/" in f:
+                assert src == core[f.rsplit("/", 1)[1]], (name, f)   # the one fmu_src module
+        pythonfmu_copies.add(hashlib.sha256(b"".join(
+            files[f] for f in sorted(files) if f.startswith("pythonfmu/"))).hexdigest())
+        for mod in top - {"pythonfmu"}:
+            assert mod not in owned, f"{mod} bundled by both {owned[mod]} and {name}"
+            owned[mod] = name
+    assert len(pythonfmu_copies) == 1    # the only shared name is pythonfmu, identical everywhere
+
+
+def test_two_fmus_in_one_process_use_their_own_code(fmus):
+    with open_slave(fmus["Reactor"]) as r, open_slave(fmus["Controller"]) as c:
+        r.init()
+        c.init()
+        for k in range(10):
+            w = r.get("w1", "w2")
+            c.set(w1=w[0], w2=w[1])
+            u = c.get("u")[0]
+            assert u == exact_control(w[0], w[1], 0.0, 0.0, 0.0, c.get("z")[0], 1.0, 1.0, 0.0, -2.0, -3.0)
+            r.set(u=u)
+            r.fmu.doStep(k * 0.01, 0.01)
+            c.fmu.doStep(k * 0.01, 0.01)
+        for lib, d in (("cstr_reactor_lib", r.dir), ("cstr_controller_lib", c.dir)):
+            assert lib in sys.modules
+    assert "cstr_sfl" not in {m.split(".")[0] for m in sys.modules if m.startswith("cstr_") and
+                               "lib" in m}
+
+
+def test_instances_of_one_fmu_are_independent(fmus):
+    with open_slave(fmus["Reactor"], "a") as a, open_slave(fmus["Reactor"], "b") as b:
+        a.init(u=1.0)
+        b.init(u=-1.0, Da1=2.0)
+        for k in range(10):
+            a.fmu.doStep(k * 0.1, 0.1)
+            b.fmu.doStep(k * 0.1, 0.1)
+        wa, wb = a.get("w1")[0], b.get("w1")[0]
+    with open_slave(fmus["Reactor"], "alone") as c:
+        c.init(u=1.0)
+        for k in range(10):
+            c.fmu.doStep(k * 0.1, 0.1)
+        assert c.get("w1")[0] == wa
+    assert wa == pytest.approx(0.1 + 1.0)              # a = 0: w1 = w1_0 + u*t
+    assert wb == pytest.approx(math.exp(-1.0) * 0.1 - (math.exp(-1.0) - 1.0) * -1.0, rel=1e-9)
+
+
+def test_build_is_reproducible(fmus, tmp_path):
+    again = build_all(tmp_path)
+    for name in NAMES:
+        assert again[name].read_bytes() == fmus[name].read_bytes(), name
+
+
+def test_reactor_open_loop_in_simulate_fmu_matches_solve_ivp(fmus):
+    Da1, Da2, u = 2.0, 0.5, 0.5
+    inp = np.array([(0.0, u), (10.0, u)], dtype=[("time", float), ("u", float)])
+    res = simulate_fmu(str(fmus["Reactor"]), start_time=0.0, stop_time=5.0, step_size=0.05,
+                       output_interval=0.05, input=inp,
+                       start_values={"Da1": Da1, "Da2": Da2, "w1_0": 0.1, "w2_0": 0.2})
+    a = 1.0 - Da1
+    ref = solve_ivp(lambda t, y: [a * y[0] + u, Da1 * y[0] - y[1] - Da2 * y[1] ** 2], (0, 5.0),
+                    [0.1, 0.2], t_eval=res["time"], method="DOP853", rtol=1e-12, atol=1e-14)
+    assert np.max(np.abs(res["w1"] - ref.y[0])) < 1e-8
+    assert np.max(np.abs(res["w2"] - ref.y[1])) < 1e-8
+    w1_exact = np.exp(a * res["time"]) * 0.1 + u * (np.exp(a * res["time"]) - 1.0) / a
+    assert np.max(np.abs(res["w1"] - w1_exact)) < 1e-9
+
+
+def test_reactor_any_step_size_and_mass_balance_form(fmus):
+    for h in (1e-4, 0.37, 2.5):
+        res = simulate_fmu(str(fmus["Reactor"]), start_time=0.0, stop_time=5.0, step_size=h,
+                           output_interval=h, start_values={"model_form": 1, "Da1": 0.5},
+                           input=np.array([(0.0, 1.0), (10.0, 1.0)], dtype=[("time", float), ("u", float)]))
+        a = -(1.0 + 0.5)
+        t = res["time"]
+        np.testing.assert_allclose(res["w1"], np.exp(a * t) * 0.1 + (np.exp(a * t) - 1.0) / a,
+                                   rtol=0, atol=1e-9)
+
+
+def test_controllers_and_reference_alone_in_simulate_fmu(fmus):
+    t = np.linspace(0.0, 1.0, 11)
+    table = np.array([(tt, 0.2 + tt, 0.3 - tt, 0.9) for tt in t],
+                     dtype=[("time", float), ("w1", float), ("w2", float), ("w2d", float)])
+    params = {"Da1": 1.5, "Da2": 0.4, "k1": -7.0, "k2": -8.0}
+    res = simulate_fmu(str(fmus["Controller"]), start_time=0.0, stop_time=1.0, step_size=0.1,
+                       output_interval=0.1, input=table, start_values=params, output=["u"])
+    a = 1.0 - 1.5
+    want = [exact_control(0.2 + tt, 0.3 - tt, 0.9, 0, 0, 0, 1.5, 0.4, a, -7.0, -8.0) for tt in res["time"]]
+    # simulate_fmu records outputs right after doStep, before it sets the inputs of the new
+    # time: a direct feedthrough appears one step late there (our master has no such delay).
+    lagged = want[:1] + want[:-1]
+    np.testing.assert_allclose(res["u"], lagged, rtol=1e-12, atol=1e-12)
+
+    res = simulate_fmu(str(fmus["LinearController"]), start_time=0.0, stop_time=1.0, step_size=0.1,
+                       output_interval=0.1, input=table, start_values=params, output=["u"])
+    plant = PlantParameters(1.5, 0.4)
+    w1d, u_ss = plant.setpoint(0.9)
+    K = linear_gains(0.9, 1.5, 0.4, a, -7.0, -8.0)
+    want = [linear_control(0.2 + tt, 0.3 - tt, 0.9, 0.0, K, w1d, u_ss) for tt in res["time"]]
+    np.testing.assert_allclose(res["u"], want[:1] + want[:-1], rtol=1e-12, atol=1e-12)
+
+    ref = make_reference("smooth", r0=0.5, r1=2.0, t0=0.5, T=2.0)
+    res = simulate_fmu(str(fmus["Reference"]), start_time=0.0, stop_time=3.0, step_size=0.1,
+                       output_interval=0.1, start_values={"kind": 2, "w2d_start": 0.5, "w2d_end": 2.0,
+                                                          "t_start": 0.5, "duration": 2.0})
+    want = np.array([ref(tt) for tt in res["time"]])
+    np.testing.assert_allclose(np.column_stack([res["w2d"], res["w2d_der"], res["w2d_der2"]]), want,
+                               rtol=0, atol=1e-12)
+
+
+def _libpython():
+    path = Path(sysconfig.get_config_var("LIBDIR") or "") / (sysconfig.get_config_var("LDLIBRARY") or "")
+    if not path.suffix.startswith(".so") and ".so" not in path.name:
+        pytest.skip(f"this Python has no shared libpython ({path})")
+    return path
+
+
+def test_c_host_runs_the_reactor(fmus, tmp_path):
+    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    assert cc, "a C compiler is needed for the non-Python host test"
+    exe = tmp_path / "fmu_host"
+    subprocess.run([cc, "-O2", "-o", str(exe), str(ROOT / "tests" / "c_host" / "fmu_host.c"), "-ldl"],
+                   check=True)
+    unzip = tmp_path / "Reactor"
+    with zipfile.ZipFile(fmus["Reactor"]) as z:
+        z.extractall(unzip)
+    md = read_model_description(str(fmus["Reactor"]))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    env = dict(os.environ, LD_PRELOAD=str(_libpython()))
+    proc = subprocess.run([str(exe), str(unzip / "binaries" / "linux64" / "Reactor.so"), md.guid,
+                           (unzip / "resources").as_uri(), "100", "0.01", str(vr["u"]), "0.5",
+                           str(vr["w1"]), str(vr["w2"])], env=env, capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    c_rows = np.array([[float(x) for x in line.split()] for line in proc.stdout.splitlines()])
+    assert c_rows.shape == (100, 2)
+    with open_slave(fmus["Reactor"]) as s:
+        s.init(u=0.5)
+        py_rows = np.array(_run_steps(s, ("w1", "w2"), 100, 0.01, 0.0))
+    assert np.max(np.abs(c_rows - py_rows)) <= 1e-12
+
+
+def _expect_discard(s, t, h, *words):
+    before = s.get(*s.state_names)
+    n_log = len(s.log)
+    with pytest.raises(FMICallException) as info:
+        s.fmu.doStep(t, h)
+    assert info.value.status in (2, 3)                     # fmi2Discard or fmi2Error, never fatal
+    text = " ".join(m for _, _, m in s.log[n_log:])
+    for w in words:
+        assert w in text, (w, text)
+    assert s.get(*s.state_names) == before                # state as before the failed call
+
+
+@pytest.mark.parametrize("values,words", [
+    ({"u": math.nan}, ["u = nan"]),
+    ({"u": math.inf}, ["u = inf"]),
+    ({"u": 1e300}, ["blew up"]),
+])
+def test_reactor_bad_input_is_discarded_and_state_kept(fmus, values, words):
+    with open_slave(fmus["Reactor"]) as s:
+        s.state_names = ("w1", "w2")
+        s.init()
+        s.fmu.doStep(0.0, 0.1)
+        s.set(**values)
+        _expect_discard(s, 0.1, 0.1, *words)
+        s.set(u=0.0)
+        s.fmu.doStep(0.1, 0.1)                               # the instance is still usable
+
+
+def test_reactor_finite_time_blow_up_is_discarded(fmus):
+    with open_slave(fmus["Reactor"]) as s:       # w2' ~ -w2^2 from w2 = -5 escapes in ~0.2
+        s.state_names = ("w1", "w2")
+        s.init(w2_0=-5.0)
+        _expect_discard(s, 0.0, 1.0, "blew up")
+        s.fmu.doStep(0.0, 0.01)
+
+
+@pytest.mark.parametrize("values,words", [
+    ({"Da1": 0.0}, ["Da1 = 0.0", "> 0"]),
+    ({"Da1": -1.0}, ["Da1 = -1.0", "> 0"]),
+    ({"Da2": -0.5}, ["Da2 = -0.5", ">= 0"]),
+    ({"Da1": math.nan}, ["Da1 = nan", "finite"]),
+    ({"w1_0": math.inf}, ["w1_0 = inf"]),
+    ({"model_form": 7}, ["model_form = 7"]),
+])
+def test_reactor_bad_parameter_is_discarded(fmus, values, words):
+    with open_slave(fmus["Reactor"]) as s:
+        s.state_names = ("w1", "w2")
+        s.init(**values)
+        assert any(w in m for _, _, m in s.log for w in words[:1])   # logged at initialization
+        _expect_discard(s, 0.0, 0.1, *words)
+
+
+@pytest.mark.parametrize("values,words", [
+    ({"k1": 1.0}, ["k1", "Hurwitz", "poles"]),
+    ({"k0": -100.0, "k1": -1.0, "k2": -1.0}, ["k0", "Hurwitz", "poles"]),
+    ({"Da1": 0.0}, ["Da1 = 0.0"]),
+    ({"u_min": 1.0, "u_max": 0.0}, ["u_min = 1.0", "u_max"]),
+    ({"w1": math.nan}, ["w1 = nan"]),
+    ({"w2d_der2": math.inf}, ["w2d_der2 = inf"]),
+])
+@pytest.mark.parametrize("name", ["Controller", "LinearController"])
+def test_controller_bad_input_is_discarded(fmus, name, values, words):
+    with open_slave(fmus[name]) as s:
+        s.state_names = ("z",)
+        s.init(w2=0.5, **values)
+        _expect_discard(s, 0.0, 0.1, *words)
+
+
+def test_controller_limits_and_integral_state(fmus):
+    with open_slave(fmus["Controller"]) as s:
+        s.init(w1=0.1, w2=0.1, w2d=1.0, u_min=-0.5, u_max=0.5, k0=-6.0, k1=-11.0, k2=-6.0)
+        assert s.get("u") == [0.5]
+        s.fmu.doStep(0.0, 0.25)
+        assert s.get("z")[0] == 0.25 * (0.1 - 1.0)
+
+
+def test_reference_step_and_constant(fmus):
+    with open_slave(fmus["Reference"]) as s:
+        s.init(kind=1, w2d_start=0.2, w2d_end=1.0, t_start=0.5)
+        seen = [s.get("w2d")[0]]
+        for k in range(10):
+            s.fmu.doStep(k * 0.1, 0.1)
+            seen.append(s.get("w2d")[0])
+        assert seen == [0.2] * 5 + [1.0] * 6
