@@ -394,3 +394,16 @@ def test_reference_step_and_constant(fmus):
             s.fmu.doStep(k * 0.1, 0.1)
             seen.append(s.get("w2d")[0])
         assert seen == [0.2] * 5 + [1.0] * 6
+
+
+def test_reactor_tolerance_comes_from_setup_experiment(fmus):
+    finals = {}
+    for tol in (None, 1e-3):
+        with open_slave(fmus["Reactor"]) as s:
+            s.init(tolerance=tol, u=1.0, Da1=2.0, Da2=3.0)
+            s.fmu.doStep(0.0, 2.0)
+            finals[tol] = s.get("w2")[0]
+    ref = solve_ivp(lambda t, y: [-y[0] + 1.0, 2.0 * y[0] - y[1] - 3.0 * y[1] ** 2], (0, 2.0),
+                    [0.1, 0.1], method="DOP853", rtol=1e-13, atol=1e-15).y[1, -1]
+    assert abs(finals[None] - ref) < 1e-9            # the rtol parameter, 1e-10
+    assert 1e-9 < abs(finals[1e-3] - ref) < 1e-2     # setupExperiment's looser tolerance
