@@ -39,6 +39,7 @@ class FmuSpec:
     lib: str             # bundled package name, unique across FMUs
     extra: tuple = ()    # further modules of build_scripts/ bundled into the lib
     equations: str = ""  # HTML for documentation/index.html
+    source_dir: Path = HERE  # where the slave script lives
 
 
 FMUS = {
@@ -86,7 +87,7 @@ kind 2: w2d = w2d_start + (w2d_end - w2d_start)*p(s), s = (t - t_start)/duration
 
 def _stage(spec, staging):
     """Copy the slave script and its uniquely named library package into ``staging``."""
-    shutil.copy2(HERE / spec.script, staging / spec.script)
+    shutil.copy2(Path(spec.source_dir) / spec.script, staging / spec.script)
     lib = staging / spec.lib
     (lib / "cstr_sfl").mkdir(parents=True)
     (lib / "__init__.py").write_text(f'"""Bundled support package of {spec.name}.fmu."""\n')
@@ -159,12 +160,18 @@ def _rewrite(raw_fmu, spec, dest):
 
 
 def build_fmu(name, dest_dir=DEFAULT_DEST):
-    """Build one FMU by name into ``dest_dir``; returns its path."""
-    from pythonfmu.builder import FmuBuilder
+    """Build one of the project's FMUs by name into ``dest_dir``; returns its path."""
     try:
         spec = FMUS[name]
     except KeyError:
         raise ValueError(f"unknown FMU {name!r}: valid names are {', '.join(FMUS)}") from None
+    return build_spec(spec, dest_dir)
+
+
+def build_spec(spec, dest_dir):
+    """Build the FMU described by an :class:`FmuSpec` into ``dest_dir``; returns its path."""
+    from pythonfmu.builder import FmuBuilder
+    name = spec.name
     dest_dir = Path(dest_dir)
     with tempfile.TemporaryDirectory(prefix=f"cstr_build_{name}_") as tmp:
         staging = Path(tmp) / "src"

@@ -1,0 +1,57 @@
+"""Exception classes of the master."""
+
+_STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
+
+
+class SystemDescriptionError(ValueError):
+    """A bad system description or experiment setting, found before any FMU is instantiated.
+
+    Attributes
+    ----------
+    element : str
+        The element at fault, e.g. ``"connection controller.u -> reactor.x"``.
+    """
+
+    def __init__(self, element, problem, valid=""):
+        self.element = element
+        msg = f"{element}: {problem}"
+        if valid:
+            msg += f" ({valid})"
+        super().__init__(msg)
+
+
+class CosimError(RuntimeError):
+    """A failing FMI call during a co-simulation.
+
+    Attributes
+    ----------
+    component, function : str
+        The component (instance name) and the FMI function that failed.
+    status : int
+        The fmi2Status it returned (2 discard, 3 error, 4 fatal).
+    time : float
+        The communication point at which it failed.
+    log : list of str
+        The FMU's log messages up to the failure.
+    result : cosim.results.Result or None
+        The rows computed before the failure (status ``"incomplete"``).
+    """
+
+    def __init__(self, component, function, status, time, log=(), detail=""):
+        self.component = component
+        self.function = function
+        self.status = status
+        self.time = time
+        self.log = list(log)
+        self.result = None
+        label = _STATUS[status] if isinstance(status, int) and 0 <= status < len(_STATUS) else status
+        msg = f"{component}: {function} failed with status {status} ({label}) at t = {time!r}"
+        if detail:
+            msg += f": {detail}"
+        if self.log:
+            msg += "; FMU log: " + " | ".join(self.log[-5:])
+        super().__init__(msg)
+
+
+class AlgebraicLoopError(CosimError):
+    """A loop of direct feedthrough whose fixed-point iteration did not converge."""

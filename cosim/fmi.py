@@ -1,0 +1,155 @@
+"""One FMU instance for the master: fmpy's FMU2Slave plus fast raw calls and a log.
+
+The hot path uses the shared library's functions directly (own ctypes function objects
+with fixed argument types, preallocated arrays), the rest goes through fmpy.
+"""
+import collections
+import ctypes
+import shutil
+from ctypes import byref, c_char_p, c_double, c_int, c_size_t, c_uint, c_void_p
+
+from fmpy import extract
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, calloc, free)
+
+from .errors import CosimError
+
+try:                                    # formats the printf-style messages of the FMU
+    from fmpy.logging import addLoggerProxy
+except ImportError:                     # pragma: no cover - older fmpy
+    addLoggerProxy = None
+
+LOG_LINES = 200
+
+# fmpy's native logger proxy (which formats printf-style messages) keeps one global
+# target, so every instance registers the same dispatcher and is told apart by its
+# componentEnvironment.
+_LOGS = {}
+_NEXT_ID = [1]
+
+
+def _dispatch(env, instance_name, status, category, message):
+    log = _LOGS.get(env or 0)
+    if log is None:
+        return
+    text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
+    cat = category.decode("utf-8", "replace") if isinstance(category, bytes) else str(category)
+    log.append(f"[{cat}] {text}")
+
+
+_DISPATCH = fmi2CallbackLoggerTYPE(_dispatch)
+
+
+def _raw(dll, name, argtypes):
+    fn = dll[name]                      # a new function object, not fmpy's checked wrapper
+    fn.argtypes = argtypes
+    fn.restype = c_int
+    return fn
+
+
+class Instance:
+    """An instantiated co-simulation FMU (one component of the system)."""
+
+    def __init__(self, resolved_component, *, logging_on=True):
+        rc = resolved_component
+        self.name = rc.name
+        self.md = rc.model_description
+        self.log = collections.deque(maxlen=LOG_LINES)
+        self.initialized = False
+        self.fmu = None
+        self._env = None
+        self.unzip_dir = extract(str(rc.fmu))
+        try:
+            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
+                                 modelIdentifier=self.md.coSimulation.modelIdentifier,
+                                 instanceName=rc.name)
+            self._env = _NEXT_ID[0]
+            _NEXT_ID[0] += 1
+            _LOGS[self._env] = self.log
+            self._callbacks = fmi2CallbackFunctions()
+            self._callbacks.logger = _DISPATCH
+            self._callbacks.componentEnvironment = self._env
+            self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+            self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+            if addLoggerProxy is not None:
+                addLoggerProxy(byref(self._callbacks))
+            self.call("fmi2Instantiate", None, self.fmu.instantiate, callbacks=self._callbacks,
+                      loggingOn=logging_on)
+        except BaseException:
+            self.close()
+            raise
+        dll = self.fmu.dll
+        self.handle = c_void_p(self.fmu.component)
+        self.get_real = _raw(dll, "fmi2GetReal", [c_void_p, c_void_p, c_size_t, c_void_p])
+        self.set_real = _raw(dll, "fmi2SetReal", [c_void_p, c_void_p, c_size_t, c_void_p])
+        self.do_step = _raw(dll, "fmi2DoStep", [c_void_p, c_double, c_double, c_int])
+
+    def fail(self, function, status, time, detail=""):
+        """Raise the :class:`CosimError` of a failed call."""
+        raise CosimError(self.name, function, status, time, list(self.log), detail)
+
+    def call(self, function, time, fn, *args, **kwargs):
+        """Call an fmpy method, turning its exception into a :class:`CosimError`."""
+        try:
+            return fn(*args, **kwargs)
+        except CosimError:
+            raise
+        except Exception as exc:
+            status = getattr(exc, "status", 3)
+            self.fail(function, status, time, "" if hasattr(exc, "status") else str(exc))
+
+    # -- typed access used outside the hot loop ----------------------------------------
+    def set_value(self, var, value, time=None):
+        vr = [var.valueReference]
+        f = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
+             "Enumeration": self.fmu.setInteger, "Boolean": self.fmu.setBoolean,
+             "String": self.fmu.setString}[var.type]
+        if var.type == "String":
+            value = value.encode("utf-8") if isinstance(value, str) else value
+        self.call(f"fmi2Set{var.type if var.type != 'Enumeration' else 'Integer'}", time, f, vr, [value])
+
+    def get_value(self, var, time=None):
+        vr = [var.valueReference]
+        f = {"Real": self.fmu.getReal, "Integer": self.fmu.getInteger,
+             "Enumeration": self.fmu.getInteger, "Boolean": self.fmu.getBoolean}[var.type]
+        return self.call(f"fmi2Get{var.type}", time, f, vr)[0]
+
+    def get_state(self, time):
+        return self.call("fmi2GetFMUstate", time, self.fmu.getFMUstate)
+
+    def set_state(self, state, time):
+        self.call("fmi2SetFMUstate", time, self.fmu.setFMUstate, state)
+
+    def free_state(self, state, time):
+        self.call("fmi2FreeFMUstate", time, self.fmu.freeFMUstate, state)
+
+    def close(self):
+        """Terminate (if initialized), free the instance and remove the unzip folder."""
+        errors = []
+        if self.fmu is not None and getattr(self.fmu, "component", None) is not None:
+            if self.initialized:
+                try:
+                    self.fmu.terminate()
+                except Exception as exc:   # a fatal FMU cannot terminate; free it anyway
+                    errors.append(exc)
+            try:
+                self.fmu.freeInstance()
+            except Exception as exc:
+                errors.append(exc)
+            self.fmu.component = None
+        _LOGS.pop(getattr(self, "_env", None), None)
+        if self.unzip_dir is not None:
+            shutil.rmtree(self.unzip_dir, ignore_errors=True)
+            self.unzip_dir = None
+        return errors
+
+
+def real_array(values):
+    return (c_double * len(values))(*values)
+
+
+def vr_array(vrs):
+    return (c_uint * len(vrs))(*vrs)
+
+
+__all__ = ["Instance", "real_array", "vr_array", "c_char_p", "ctypes"]
