@@ -5,6 +5,8 @@ Entry point: :func:`simulate`.
 import contextlib
 import ctypes
 import math
+import signal
+import threading
 import time as _time
 from pathlib import Path
 
@@ -183,6 +185,34 @@ class _Recorder:
         return structured(d[:, 0], self.columns, d[:, 1:])
 
 
+class _DeferredInterrupt:
+    """While FMUs run Python in this process, Ctrl-C must not land inside their code (pythonfmu
+    would turn it into fmi2Fatal): SIGINT only sets a flag, and the loop raises
+    KeyboardInterrupt at the next communication point."""
+
+    def __init__(self):
+        self.flag = [False]
+        self._old = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handler)
+        return self.flag
+
+    def _handler(self, signum, frame):
+        self.flag[0] = True
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+        return False
+
+
+def check_interrupt(flag, t):
+    if flag[0]:
+        raise KeyboardInterrupt(f"interrupted at t = {t!r}")
+
+
 def _as_system(system):
     if isinstance(system, System):
         return system, False
@@ -293,6 +323,7 @@ def _run(resolved, settings, every, output_file, progress, loop_tolerance, max_l
     t = t0
     try:
         with contextlib.ExitStack() as stack:
+            interrupted = stack.enter_context(_DeferredInterrupt())
             for name, rc in resolved.components.items():
                 inst = Instance(rc)
                 instances[name] = inst
@@ -316,12 +347,13 @@ def _run(resolved, settings, every, output_file, progress, loop_tolerance, max_l
             if settings["variable_step"]:
                 recorder = _Recorder(exchange, resolved.record, instances, resolved, 1024)
                 t = _variable_loop(exchange, init_exchange, instances, recorder, settings, stats,
-                                   progress)
+                                   progress, interrupted)
             else:
                 grid = time_grid(t0, t1, h)
                 recorder = _Recorder(exchange, resolved.record, instances, resolved,
                                      (len(grid) - 1) // every + 2)
-                t = _fixed_loop(exchange, instances, recorder, grid, h, every, stats, progress)
+                t = _fixed_loop(exchange, instances, recorder, grid, h, every, stats, progress,
+                                interrupted)
     except CosimError as exc:
         stats["wall_time"] = _time.perf_counter() - wall
         partial = Result(recorder.values() if recorder else _empty(), "incomplete", str(exc),
@@ -343,7 +375,7 @@ def _empty():
     return structured(np.empty(0), [], np.empty((0, 0)))
 
 
-def _fixed_loop(exchange, instances, recorder, grid, h, every, stats, progress):
+def _fixed_loop(exchange, instances, recorder, grid, h, every, stats, progress, interrupted):
     steppers = [(inst.do_step, inst.handle, inst) for inst in instances.values()]
     n = len(grid) - 1
     tick = max(1, n // 100) if progress else 0
@@ -361,6 +393,8 @@ def _fixed_loop(exchange, instances, recorder, grid, h, every, stats, progress):
                 inst.fail("fmi2DoStep", status, t, f"step size {hk!r}")
         if tick and k % tick == 0:
             progress(t, grid[n])
+        if interrupted[0]:
+            check_interrupt(interrupted, t)
     t = grid[n]
     exchange(t)
     recorder(t)
@@ -371,7 +405,8 @@ def _fixed_loop(exchange, instances, recorder, grid, h, every, stats, progress):
     return t
 
 
-def _variable_loop(exchange, init_exchange, instances, recorder, settings, stats, progress):
+def _variable_loop(exchange, init_exchange, instances, recorder, settings, stats, progress,
+                   interrupted):
     """Step doubling: one step H against two steps H/2; the local error of the (first-order)
     co-simulation is estimated by their difference over all exchanged outputs and held
     below ``(atol + rtol*|y|) * H / (t1 - t0)`` (error per unit step), so that the errors
@@ -397,6 +432,7 @@ def _variable_loop(exchange, init_exchange, instances, recorder, settings, stats
     H = min(max(h, lo), hi)
     last_tick = t0
     while t < t1:
+        check_interrupt(interrupted, t)
         H = min(H, t1 - t)
         if t1 - (t + H) < lo:
             H = t1 - t

@@ -1,0 +1,237 @@
+"""Case files (TOML): a closed-loop experiment as data, validated with clear errors.
+
+Tables and keys::
+
+    description = "..."                   # one line for `cstr-cosim list`
+    compare_paper_law = false             # also integrate the paper's printed law
+    [experiment] stop_time, step_size, method ("gauss-seidel" | "jacobi"), output_interval
+    [plant]      Da1, Da2, model_form ("paper" | "mass_balance"), w0 = [w1, w2]
+    [controller] law ("exact" | "linear"), k1, k2, k0, u_min, u_max,
+                 Da1, Da2, model_form (its internal model; default: the plant's)
+    [reference]  kind ("constant" | "step" | "smooth"), w2d, w1d (constant),
+                 w2d_start, w2d_end, t_start, duration (step, smooth)
+    [fmus]       reactor, controller, reference: FMU files (default: the built ones)
+    [variants.NAME] controller = {...}, plant = {...}: a further run with overrides
+    [[claims]]   text, metric (dotted metrics key), min, max: a claim of the paper to check
+"""
+import copy
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from cstr_sfl import ControllerParameters, ModelForm, ParameterError, PlantParameters, make_reference
+
+CASE_DIR = Path(__file__).resolve().parent.parent / "cases"
+
+SCHEMA = {
+    "": {"description": str, "compare_paper_law": bool, "experiment": dict, "plant": dict,
+         "controller": dict, "reference": dict, "fmus": dict, "variants": dict, "claims": list},
+    "experiment": {"stop_time": float, "step_size": float, "method": str, "output_interval": float},
+    "plant": {"Da1": float, "Da2": float, "model_form": str, "w0": list},
+    "controller": {"law": str, "k1": float, "k2": float, "k0": float, "u_min": float,
+                   "u_max": float, "Da1": float, "Da2": float, "model_form": str},
+    "reference": {"kind": str, "w2d": float, "w1d": float, "w2d_start": float, "w2d_end": float,
+                  "t_start": float, "duration": float},
+    "fmus": {"reactor": str, "controller": str, "reference": str},
+    "variant": {"controller": dict, "plant": dict},
+    "claim": {"text": str, "metric": str, "min": float, "max": float},
+}
+REQUIRED = {"experiment": ("stop_time", "step_size"), "controller": ("k1", "k2")}
+LAWS = {"exact": "Controller", "linear": "LinearController"}
+METHODS = ("gauss-seidel", "jacobi")
+KINDS = {"constant": 0, "step": 1, "smooth": 2}
+
+
+class CaseError(ValueError):
+    """A bad case file: names the file, the key and what would be valid."""
+
+    def __init__(self, file, key, problem, valid=""):
+        self.file, self.key = str(file), key
+        msg = f"{file}: {key}: {problem}" + (f" (valid: {valid})" if valid else "")
+        super().__init__(msg)
+
+
+@dataclass
+class Case:
+    """A validated case."""
+
+    name: str
+    path: Path
+    description: str
+    experiment: dict
+    plant: dict
+    controller: dict
+    reference: dict
+    fmus: dict = field(default_factory=dict)
+    variants: dict = field(default_factory=dict)
+    compare_paper_law: bool = False
+    claims: list = field(default_factory=list)
+
+    # -- derived objects --------------------------------------------------------------
+    def plant_parameters(self, plant=None):
+        p = plant or self.plant
+        return PlantParameters(p["Da1"], p["Da2"], p["model_form"])
+
+    def controller_parameters(self, controller=None, plant=None):
+        c = controller or self.controller
+        p = plant or self.plant
+        model = PlantParameters(c.get("Da1", p["Da1"]), c.get("Da2", p["Da2"]),
+                                c.get("model_form", p["model_form"]))
+        return ControllerParameters(model, c["k1"], c["k2"], c.get("k0", 0.0),
+                                    c.get("u_min", -math.inf), c.get("u_max", math.inf))
+
+    def reference_trajectory(self):
+        r = self.reference
+        kind = r.get("kind", "constant")
+        if kind == "constant":
+            return make_reference("constant", value=r.get("w2d", 0.0))
+        if kind == "step":
+            return make_reference("step", r0=r.get("w2d_start", 0.0), r1=r.get("w2d_end", 1.0),
+                                  t_step=r.get("t_start", 1.0))
+        return make_reference("smooth", r0=r.get("w2d_start", 0.0), r1=r.get("w2d_end", 1.0),
+                              t0=r.get("t_start", 1.0), T=r.get("duration", 2.0))
+
+    def runs(self):
+        """``{run name: (plant dict, controller dict)}``: the case itself, then its variants."""
+        out = {"main": (self.plant, self.controller)}
+        for name, v in self.variants.items():
+            p = dict(self.plant, **v.get("plant", {}))
+            c = dict(self.controller, **v.get("controller", {}))
+            out[name] = (p, c)
+        return out
+
+    def fmu_parameters(self, plant, controller):
+        """``{"component.variable": value}`` for the closed-loop system."""
+        model = self.controller_parameters(controller, plant).model
+        params = {"reactor.Da1": plant["Da1"], "reactor.Da2": plant["Da2"],
+                  "reactor.model_form": int(ModelForm.parse(plant["model_form"])),
+                  "reactor.w1_0": plant["w0"][0], "reactor.w2_0": plant["w0"][1],
+                  "controller.Da1": model.Da1, "controller.Da2": model.Da2,
+                  "controller.model_form": int(model.model_form),
+                  "controller.k1": controller["k1"], "controller.k2": controller["k2"],
+                  "controller.k0": controller.get("k0", 0.0)}
+        for lim in ("u_min", "u_max"):
+            if lim in controller:
+                params[f"controller.{lim}"] = controller[lim]
+        r = self.reference
+        if self.uses_reference_fmu:
+            params["reference.kind"] = KINDS[r["kind"]]
+            for key in ("w2d_start", "w2d_end", "t_start", "duration"):
+                if key in r:
+                    params[f"reference.{key}"] = r[key]
+        else:
+            params["controller.w2d"] = r.get("w2d", 0.0)
+        return params
+
+    @property
+    def uses_reference_fmu(self):
+        return self.reference.get("kind", "constant") != "constant"
+
+
+def list_cases():
+    """``{name: path}`` of the shipped cases."""
+    return {p.stem: p for p in sorted(CASE_DIR.glob("*.toml"))}
+
+
+def _check_table(path, prefix, table, schema):
+    for key, value in table.items():
+        full = f"{prefix}{key}"
+        if key not in schema:
+            raise CaseError(path, full, "unknown key", ", ".join(sorted(schema)))
+        want = schema[key]
+        ok = (isinstance(value, (int, float)) and not isinstance(value, bool)) if want is float \
+            else isinstance(value, want)
+        if not ok:
+            raise CaseError(path, full, f"{value!r} is a {type(value).__name__}, expected a "
+                            f"{'number' if want is float else want.__name__}")
+        if want is float:
+            table[key] = float(value)
+
+
+def load_case(name_or_path):
+    """Load and validate a case by shipped name or file path; raises :class:`CaseError`."""
+    shipped = list_cases()
+    if str(name_or_path) in shipped:
+        path = shipped[str(name_or_path)]
+    else:
+        path = Path(name_or_path)
+        if not path.is_file():
+            raise CaseError(path, "case", "no such case or file", ", ".join(shipped) + " or a .toml path")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise CaseError(path, "file", f"is not valid TOML: {exc}") from None
+    _check_table(path, "", data, SCHEMA[""])
+    for table in ("experiment", "plant", "controller", "reference", "fmus"):
+        data.setdefault(table, {})
+        _check_table(path, f"{table}.", data[table], SCHEMA[table])
+    for table, keys in REQUIRED.items():
+        for key in keys:
+            if key not in data[table]:
+                raise CaseError(path, f"{table}.{key}", "is required")
+    variants = data.get("variants", {})
+    for vname, v in variants.items():
+        if not isinstance(v, dict):
+            raise CaseError(path, f"variants.{vname}", "must be a table")
+        _check_table(path, f"variants.{vname}.", v, SCHEMA["variant"])
+        for table in ("controller", "plant"):
+            if table in v:
+                _check_table(path, f"variants.{vname}.{table}.", v[table], SCHEMA[table])
+
+    claims = data.get("claims", [])
+    for i, claim in enumerate(claims):
+        if not isinstance(claim, dict):
+            raise CaseError(path, f"claims[{i}]", "must be a table", "text, metric, min, max")
+        _check_table(path, f"claims[{i}].", claim, SCHEMA["claim"])
+        for key in ("text", "metric"):
+            if key not in claim:
+                raise CaseError(path, f"claims[{i}].{key}", "is required")
+    plant = {"Da1": 1.0, "Da2": 1.0, "model_form": "paper", "w0": [0.1, 0.1], **data["plant"]}
+    w0 = plant["w0"]
+    if len(w0) != 2 or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and
+                               math.isfinite(x) for x in w0):
+        raise CaseError(path, "plant.w0", f"{w0!r} is not two finite numbers", "[w1_0, w2_0]")
+    plant["w0"] = [float(x) for x in w0]
+    controller = {"law": "exact", **data["controller"]}
+    if controller["law"] not in LAWS:
+        raise CaseError(path, "controller.law", f"{controller['law']!r}", ", ".join(LAWS))
+    experiment = {"method": "gauss-seidel", **data["experiment"]}
+    if experiment["method"] not in METHODS:
+        raise CaseError(path, "experiment.method", f"{experiment['method']!r}", ", ".join(METHODS))
+    for key in ("stop_time", "step_size", "output_interval"):
+        if key in experiment and not (math.isfinite(experiment[key]) and experiment[key] > 0):
+            raise CaseError(path, f"experiment.{key}", f"{experiment[key]!r} must be > 0")
+    reference = {"kind": "constant", **data["reference"]}
+    if reference["kind"] not in KINDS:
+        raise CaseError(path, "reference.kind", f"{reference['kind']!r}", ", ".join(KINDS))
+    fmus = {}
+    for key, rel in data["fmus"].items():
+        p = (path.parent / rel).resolve()
+        if not p.is_file():
+            raise CaseError(path, f"fmus.{key}", f"FMU file {str(p)!r} does not exist")
+        fmus[key] = p
+    case = Case(path.stem, path, data.get("description", ""), experiment, plant, controller,
+                reference, fmus, copy.deepcopy(variants), data.get("compare_paper_law", False), claims)
+    # validate every parameter through the model's own containers
+    for run, (p, c) in case.runs().items():
+        where = "" if run == "main" else f"variants.{run}."
+        try:
+            case.plant_parameters(p)
+        except ParameterError as exc:
+            raise CaseError(path, f"{where}plant.{exc.name}", f"{exc.value!r}", exc.valid) from None
+        try:
+            ctrl = case.controller_parameters(c, p)
+        except ParameterError as exc:
+            raise CaseError(path, f"{where}controller.{exc.name}", f"{exc.value!r}", exc.valid) from None
+        if c["law"] not in LAWS:
+            raise CaseError(path, f"{where}controller.law", f"{c['law']!r}", ", ".join(LAWS))
+    try:
+        ref = case.reference_trajectory()
+        if "w1d" in reference:
+            if case.uses_reference_fmu:
+                raise CaseError(path, "reference.w1d", "is only meaningful for a constant reference")
+            ctrl.model.setpoint(ref.value, reference["w1d"])
+    except ParameterError as exc:
+        raise CaseError(path, f"reference.{exc.name}", f"{exc.value!r}", exc.valid) from None
+    return case

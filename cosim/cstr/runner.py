@@ -1,0 +1,175 @@
+"""Run a case: build what is missing or stale, co-simulate, compare with the references,
+write ``artifacts/results/<case>.csv|json`` and ``artifacts/figures/<case>_*.png``."""
+import hashlib
+import json
+import platform
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+import cosim
+from cosim.results import atomic_write_text
+from cosim.system import Component, Connection, System
+from cstr_sfl import references as R
+
+from . import figures
+from .cases import LAWS
+from .metrics import max_abs_errors, trace_metrics
+
+ROOT = Path(__file__).resolve().parents[2]
+SOURCES = [ROOT / "fmu_src" / "cstr_sfl", ROOT / "build_scripts"]
+STAMP = ".build-stamp"
+COLUMNS = ("reactor.w1", "reactor.w2", "controller.u")
+
+
+def source_digest():
+    """SHA-256 of everything an FMU is built from (sources and the pythonfmu version)."""
+    h = hashlib.sha256(metadata.version("pythonfmu").encode())
+    for folder in SOURCES:
+        for p in sorted(folder.glob("*.py")):
+            if p.name != "references.py":
+                h.update(p.name.encode() + b"\0" + p.read_bytes())
+    return h.hexdigest()
+
+
+def ensure_built(artifacts, force=False, log=print):
+    """Build the FMUs and the closed-loop SSP unless they are there and up to date."""
+    from build_scripts.build import FMUS, build_all
+    from build_scripts.closed_loop import build_closed_loop_ssp
+    fmu_dir = Path(artifacts) / "fmus"
+    ssp = Path(artifacts) / "ssp" / "CSTRClosedLoop.ssp"
+    digest = source_digest()
+    stamp = fmu_dir / STAMP
+    fresh = (not force and stamp.is_file() and stamp.read_text().strip() == digest and ssp.is_file()
+             and all((fmu_dir / f"{n}.fmu").is_file() for n in FMUS))
+    if not fresh:
+        for name, path in build_all(fmu_dir).items():
+            log(f"built {path}")
+        log(f"built {build_closed_loop_ssp(fmu_dir, ssp)}")
+        atomic_write_text(stamp, digest + "\n")
+    return fmu_dir, ssp
+
+
+def versions():
+    out = {"python": platform.python_version()}
+    for dist in ("cstr-cosim", "fmpy", "pythonfmu", "numpy", "scipy", "matplotlib"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = None
+    return out
+
+
+def case_system(case, fmu_dir, law):
+    fmus = {"reactor": fmu_dir / "Reactor.fmu", "controller": fmu_dir / f"{LAWS[law]}.fmu",
+            "reference": fmu_dir / "Reference.fmu", **case.fmus}
+    comps = [Component("reactor", fmus["reactor"]), Component("controller", fmus["controller"])]
+    conns = [Connection("reactor.w1", "controller.w1"), Connection("reactor.w2", "controller.w2"),
+             Connection("controller.u", "reactor.u")]
+    if case.uses_reference_fmu:
+        comps.append(Component("reference", fmus["reference"]))
+        conns += [Connection(f"reference.{n}", f"controller.{n}") for n in ("w2d", "w2d_der", "w2d_der2")]
+    return System(comps, conns, name=f"CSTR_{case.name}", stop_time=case.experiment["stop_time"],
+                  step_size=case.experiment["step_size"])
+
+
+def _trace(res):
+    return {"time": res["time"], "w1": res["reactor.w1"], "w2": res["reactor.w2"],
+            "u": res["controller.u"]}
+
+
+def _ref_dict(tr):
+    return {"time": tr.t, "w1": tr.w1, "w2": tr.w2, "u": tr.u}
+
+
+def lookup(metrics, dotted):
+    value = metrics
+    for part in dotted.split("."):
+        value = value[part]
+    return value
+
+
+def evaluate_claim(claim, metrics):
+    """A claim of the paper ``{text, metric, min, max}`` beside the measured value."""
+    value = float(lookup(metrics, claim["metric"]))
+    lo, hi = claim.get("min", -np.inf), claim.get("max", np.inf)
+    return {"text": claim["text"], "metric": claim["metric"], "measured": value,
+            "expected": [None if lo == -np.inf else lo, None if hi == np.inf else hi],
+            "holds": bool(lo <= value <= hi)}
+
+
+def run_one(case, fmu_dir, plant, controller, output_file=None, progress=None):
+    """One co-simulation of a case (or of one of its variants) with its references."""
+    exp = case.experiment
+    system = case_system(case, fmu_dir, controller["law"])
+    res = cosim.simulate(system, parameters=case.fmu_parameters(plant, controller),
+                         method=exp["method"], output_interval=exp.get("output_interval"),
+                         output_file=output_file, progress=progress)
+    pp = case.plant_parameters(plant)
+    cp = case.controller_parameters(controller, plant)
+    ref = case.reference_trajectory()
+    law = controller["law"]
+    w0 = plant["w0"]
+    cont = R.continuous(pp, cp, w0, res["time"], ref, law=law)
+    samp = R.sampled(pp, cp, w0, exp["stop_time"] * 0.0, exp["stop_time"], exp["step_size"], ref, law=law)
+    trace = _trace(res)
+    w2d = np.array([ref(t)[0] for t in res["time"]])
+    metrics = trace_metrics(trace["time"], trace["w1"], trace["w2"], trace["u"], w2d)
+    metrics["max_abs_error_continuous"] = max_abs_errors(trace, _ref_dict(cont))
+    if exp.get("output_interval") is None:
+        metrics["max_abs_error_sampled"] = max_abs_errors(trace, _ref_dict(samp))
+    else:
+        idx = np.searchsorted(samp.t, res["time"])
+        metrics["max_abs_error_sampled"] = max_abs_errors(
+            trace, {"w1": samp.w1[idx], "w2": samp.w2[idx], "u": samp.u[idx]})
+    return res, trace, _ref_dict(cont), metrics
+
+
+def run_case(case, artifacts, *, progress=None, log=print):
+    """Run a case and its variants; write its CSV, JSON and figures. Returns the JSON dict."""
+    artifacts = Path(artifacts)
+    fmu_dir, _ = ensure_built(artifacts, log=log)
+    results_dir, fig_dir = artifacts / "results", artifacts / "figures"
+    runs, traces, refs, all_metrics = {}, {}, {}, {}
+    for name, (plant, controller) in case.runs().items():
+        out = results_dir / (f"{case.name}.csv" if name == "main" else f"{case.name}__{name}.csv")
+        res, trace, ref, metrics = run_one(case, fmu_dir, plant, controller, out,
+                                           progress if name == "main" else None)
+        runs[name], traces[name], refs[name], all_metrics[name] = res, trace, ref, metrics
+    extra = {}
+    paper = None
+    if case.compare_paper_law:
+        pp = case.plant_parameters()
+        cp = case.controller_parameters()
+        tr = R.continuous(pp, cp, case.plant["w0"], runs["main"]["time"], case.reference_trajectory(),
+                          law="paper")
+        extra["paper's printed law"] = _ref_dict(tr)
+        paper = trace_metrics(tr.t, tr.w1, tr.w2, tr.u,
+                              np.array([case.reference_trajectory()(t)[0] for t in tr.t]))
+    doc = {
+        "case": case.name,
+        "description": case.description,
+        "status": "complete",
+        "experiment": runs["main"].settings,
+        "parameters": case.fmu_parameters(case.plant, case.controller),
+        "law": case.controller["law"],
+        "metrics": all_metrics["main"],
+        "variants": {n: {"parameters": case.fmu_parameters(*case.runs()[n]), "metrics": m}
+                     for n, m in all_metrics.items() if n != "main"},
+        "paper_law_metrics": paper,
+        "claims": [],
+        "stats": {k: v for k, v in runs["main"].stats.items() if k != "wall_time"},
+        "versions": versions(),
+    }
+    labels = {n: ("exact law" if n == "main" else n.replace("_", " ")) for n in traces}
+    doc["claims"] = [evaluate_claim(c, all_metrics["main"]) for c in case.claims]
+    title = f"{case.name}: {case.description}"
+    if len(title) > 90:
+        title = title[:87] + "..."
+    figures.states_figure(fig_dir / f"{case.name}_states.png", title,
+                          {labels[n]: t for n, t in traces.items()}, refs["main"], extra)
+    figures.input_figure(fig_dir / f"{case.name}_input.png", title,
+                         {labels[n]: t for n, t in traces.items()}, refs["main"], extra)
+    atomic_write_text(results_dir / f"{case.name}.json", json.dumps(doc, indent=2, default=float) + "\n")
+    return doc
