@@ -82,6 +82,11 @@ u  = sat(u_ss - K1*(w1 - w1d) - K2*(w2 - w2d) - K3*z, u_min, u_max)</pre>
 kind 1: w2d = w2d_start for t &lt; t_start, w2d_end after (derivatives 0)
 kind 2: w2d = w2d_start + (w2d_end - w2d_start)*p(s), s = (t - t_start)/duration in [0, 1],
         p(s) = 10 s^3 - 15 s^4 + 6 s^5 (C2)</pre>"""),
+    "Sensor": FmuSpec("Sensor", "cstr_sensor_slave.py", "cstr_sensor_lib", (), """
+<p>Measurement with additive Gaussian noise, one sample pair per communication step:</p>
+<pre>w1_meas = w1 + n1,  w2_meas = w2 + n2,  n1, n2 ~ N(0, noise_std^2)</pre>
+<p>The samples come from Python's <code>random.Random(seed)</code>; its state is part of the
+FMU state, so a rerun or a restored state gives the same samples.</p>"""),
 }
 
 

@@ -74,8 +74,8 @@ class Reactor(FmiModel):
         Da1, Da2, a, rtol = self._setup
         u = require_finite("u", self.u)
 
-        def f(_t, y):
-            return plant_rhs(y[0], y[1], u, Da1, Da2, a)
+        def f(_t, w1, w2):
+            return plant_rhs(w1, w2, u, Da1, Da2, a)
 
         y, h_next, _, _ = integrate(f, t, (self.w1, self.w2), t + h, rtol, rtol * 1e-2,
                                     self._h_next or h)

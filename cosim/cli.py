@@ -13,7 +13,7 @@ def _progress(label):
     state = {"last": -1}
 
     def show(t, stop):
-        pct = int(100 * t / stop) if stop else 100
+        pct = min(100, int(100 * t / stop)) if stop else 100
         if pct != state["last"]:
             state["last"] = pct
             bar = "#" * (pct // 4)
@@ -32,9 +32,14 @@ def cmd_build(args):
 
 def cmd_list(args):
     from cosim.cstr.cases import list_cases, load_case
+    from cosim.cstr.studies import list_studies, load_study
+    print("cases:")
     for name in list_cases():
-        case = load_case(name)
-        print(f"{name:14} {case.description}")
+        print(f"  {name:16} {load_case(name).description}")
+    print("studies (cstr-cosim sweep STUDY):")
+    for name in list_studies():
+        study = load_study(name)
+        print(f"  {name:16} {len(study.runs):4d} runs  {study.description}")
     return 0
 
 
@@ -65,6 +70,30 @@ def cmd_run(args):
     return 0
 
 
+def cmd_sweep(args):
+    from cosim.cstr.report import write_report
+    from cosim.cstr.runner import ensure_built
+    from cosim.cstr.studies import load_study, run_dask, run_serial, write_outputs
+    study = load_study(args.study)
+    fmu_dir, _ = ensure_built(args.artifacts)
+    fmu_dir = fmu_dir.resolve()
+    bar = _progress(study.name)
+    progress = (lambda done, total: bar(done, total)) if bar else None
+    where = args.scheduler or (f"{args.workers} local worker processes" if args.workers
+                               else "one local worker process per core")
+    print(f"sweep {study.name}: {len(study.runs)} runs on {'serial' if args.workers == 0 else where}")
+    if args.workers == 0 and not args.scheduler:
+        rows = run_serial(study, fmu_dir, progress)
+    else:
+        rows = run_dask(study, fmu_dir, workers=args.workers, scheduler=args.scheduler,
+                        progress=progress)
+    out = args.artifacts / "studies" / study.name
+    doc = write_outputs(study, rows, out)
+    print(f"{doc['runs']} runs, {doc['failed']} failed; wrote {out}/results.csv")
+    print(f"wrote {write_report(args.artifacts)}")
+    return 0
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="cstr-cosim", description=__doc__.splitlines()[0])
     parser.add_argument("--artifacts", type=Path, default=Path("artifacts"),
@@ -75,6 +104,13 @@ def main(argv=None):
     p.add_argument("cases", nargs="*", metavar="CASE", help="a shipped case's name or a case file")
     p.set_defaults(func=cmd_run)
     sub.add_parser("list", help="the shipped cases").set_defaults(func=cmd_list)
+    p = sub.add_parser("sweep", help="run a study's co-simulations on dask.distributed")
+    p.add_argument("study", metavar="STUDY", help="a shipped study's name or a study file")
+    p.add_argument("--workers", type=int, default=None,
+                   help="local worker processes (default: one per core; 0: run serially here)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="an existing Dask scheduler, e.g. tcp://127.0.0.1:8786")
+    p.set_defaults(func=cmd_sweep)
     args = parser.parse_args(argv)
 
     from cosim.cstr.cases import CaseError

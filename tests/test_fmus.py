@@ -125,6 +125,7 @@ def _run_steps(s, outputs, n, h, t0):
     ("LinearController", {"k0": -6.0, "k1": -11.0, "k2": -6.0}, {"w1": 0.3, "w2": 0.6, "w2d": 1.0},
      ("u", "e2")),
     ("Reference", {"kind": 2, "t_start": 0.1, "duration": 0.3}, {}, ("w2d", "w2d_der", "w2d_der2")),
+    ("Sensor", {"noise_std": 0.1, "seed": 3}, {"w1": 0.3, "w2": 0.6}, ("w1_meas", "w2_meas")),
 ])
 def test_fmu_state_get_set_and_serialize_are_bit_identical(fmus, name, setup, inputs, outputs):
     h = 0.01
@@ -407,3 +408,17 @@ def test_reactor_tolerance_comes_from_setup_experiment(fmus):
                     [0.1, 0.1], method="DOP853", rtol=1e-13, atol=1e-15).y[1, -1]
     assert abs(finals[None] - ref) < 1e-9            # the rtol parameter, 1e-10
     assert 1e-9 < abs(finals[1e-3] - ref) < 1e-2     # setupExperiment's looser tolerance
+
+
+def test_sensor_noise_is_the_seeded_generator(fmus):
+    from cstr_sfl.noise import MeasurementNoise
+    gen = MeasurementNoise(0.05, 42)
+    with open_slave(fmus["Sensor"]) as s:
+        s.init(noise_std=0.05, seed=42, w1=1.0, w2=2.0)
+        for k in range(20):
+            n1, n2 = gen.sample()
+            assert s.get("w1_meas", "w2_meas") == [1.0 + n1, 2.0 + n2]
+            s.fmu.doStep(k * 0.1, 0.1)
+    with open_slave(fmus["Sensor"]) as s:
+        s.init(noise_std=0.0, w1=1.0, w2=2.0)
+        assert s.get("w1_meas", "w2_meas") == [1.0, 2.0]

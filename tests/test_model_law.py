@@ -205,3 +205,18 @@ def test_invalid_parameters_are_named():
     _raises(ParameterError, lambda: make_reference("ramp"), "reference kind", "ramp", "'smooth'")
     _raises(ParameterError, lambda: R.continuous(PlantParameters(), ControllerParameters(), W0, T,
                                                  law="pid"), "law", "pid", "'exact'")
+
+
+def test_rk45_integrates_to_tolerance_and_lands_on_the_end():
+    from cstr_sfl.rk45 import IntegrationError, integrate
+    # a' = -a + sin t, b' = -2 b: exact a = 1.5 e^-t + (sin t - cos t)/2, b = e^-2t
+    f = lambda t, a, b: (-a + math.sin(t), -2.0 * b)
+    exact = lambda t: (1.5 * math.exp(-t) + (math.sin(t) - math.cos(t)) / 2, math.exp(-2 * t))
+    y, h = (1.0, 1.0), None
+    for k in range(1000):                  # 1000 communication steps of 0.01
+        y, h, _, _ = integrate(f, k * 0.01, y, (k + 1) * 0.01, 1e-10, 1e-12, h)
+    assert max(abs(p - q) for p, q in zip(y, exact(10.0))) < 1e-12
+    y, _, acc, rej = integrate(f, 0.0, (1.0, 1.0), 10.0, 1e-10, 1e-12)   # one long step
+    assert max(abs(p - q) for p, q in zip(y, exact(10.0))) < 1e-9 and acc > 50
+    with pytest.raises(IntegrationError, match="blew up"):
+        integrate(lambda t, a, b: (a * a, 0.0), 0.0, (1.0, 0.0), 2.0)  # a = 1/(1 - t)

@@ -10,7 +10,8 @@ Tables and keys::
                  Da1, Da2, model_form (its internal model; default: the plant's)
     [reference]  kind ("constant" | "step" | "smooth"), w2d, w1d (constant),
                  w2d_start, w2d_end, t_start, duration (step, smooth)
-    [fmus]       reactor, controller, reference: FMU files (default: the built ones)
+    [sensor]     noise_std, seed: measurement noise (a Sensor FMU between plant and controller)
+    [fmus]       reactor, controller, reference, sensor: FMU files (default: the built ones)
     [variants.NAME] controller = {...}, plant = {...}: a further run with overrides
     [[claims]]   text, metric (dotted metrics key), min, max: a claim of the paper to check
 """
@@ -26,14 +27,15 @@ CASE_DIR = Path(__file__).resolve().parent.parent / "cases"
 
 SCHEMA = {
     "": {"description": str, "compare_paper_law": bool, "experiment": dict, "plant": dict,
-         "controller": dict, "reference": dict, "fmus": dict, "variants": dict, "claims": list},
+         "controller": dict, "reference": dict, "fmus": dict, "variants": dict, "claims": list, "sensor": dict},
     "experiment": {"stop_time": float, "step_size": float, "method": str, "output_interval": float},
     "plant": {"Da1": float, "Da2": float, "model_form": str, "w0": list},
     "controller": {"law": str, "k1": float, "k2": float, "k0": float, "u_min": float,
                    "u_max": float, "Da1": float, "Da2": float, "model_form": str},
     "reference": {"kind": str, "w2d": float, "w1d": float, "w2d_start": float, "w2d_end": float,
                   "t_start": float, "duration": float},
-    "fmus": {"reactor": str, "controller": str, "reference": str},
+    "fmus": {"reactor": str, "controller": str, "reference": str, "sensor": str},
+    "sensor": {"noise_std": float, "seed": int},
     "variant": {"controller": dict, "plant": dict},
     "claim": {"text": str, "metric": str, "min": float, "max": float},
 }
@@ -67,6 +69,7 @@ class Case:
     variants: dict = field(default_factory=dict)
     compare_paper_law: bool = False
     claims: list = field(default_factory=list)
+    sensor: dict = field(default_factory=dict)
 
     # -- derived objects --------------------------------------------------------------
     def plant_parameters(self, plant=None):
@@ -114,6 +117,8 @@ class Case:
         for lim in ("u_min", "u_max"):
             if lim in controller:
                 params[f"controller.{lim}"] = controller[lim]
+        for key, value in self.sensor.items():
+            params[f"sensor.{key}"] = value
         r = self.reference
         if self.uses_reference_fmu:
             params["reference.kind"] = KINDS[r["kind"]]
@@ -140,11 +145,15 @@ def _check_table(path, prefix, table, schema):
         if key not in schema:
             raise CaseError(path, full, "unknown key", ", ".join(sorted(schema)))
         want = schema[key]
-        ok = (isinstance(value, (int, float)) and not isinstance(value, bool)) if want is float \
-            else isinstance(value, want)
+        if want is float:
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        elif want is int:
+            ok = isinstance(value, int) and not isinstance(value, bool)
+        else:
+            ok = isinstance(value, want)
         if not ok:
-            raise CaseError(path, full, f"{value!r} is a {type(value).__name__}, expected a "
-                            f"{'number' if want is float else want.__name__}")
+            expected = {float: "number", int: "integer"}.get(want, want.__name__)
+            raise CaseError(path, full, f"{value!r} is a {type(value).__name__}, expected a {expected}")
         if want is float:
             table[key] = float(value)
 
@@ -163,7 +172,7 @@ def load_case(name_or_path):
     except tomllib.TOMLDecodeError as exc:
         raise CaseError(path, "file", f"is not valid TOML: {exc}") from None
     _check_table(path, "", data, SCHEMA[""])
-    for table in ("experiment", "plant", "controller", "reference", "fmus"):
+    for table in ("experiment", "plant", "controller", "reference", "fmus", "sensor"):
         data.setdefault(table, {})
         _check_table(path, f"{table}.", data[table], SCHEMA[table])
     for table, keys in REQUIRED.items():
@@ -212,7 +221,10 @@ def load_case(name_or_path):
             raise CaseError(path, f"fmus.{key}", f"FMU file {str(p)!r} does not exist")
         fmus[key] = p
     case = Case(path.stem, path, data.get("description", ""), experiment, plant, controller,
-                reference, fmus, copy.deepcopy(variants), data.get("compare_paper_law", False), claims)
+                reference, fmus, copy.deepcopy(variants), data.get("compare_paper_law", False), claims,
+                data["sensor"])
+    if case.sensor and case.sensor.get("noise_std", 0.0) < 0:
+        raise CaseError(path, "sensor.noise_std", f"{case.sensor['noise_std']!r}", "a number >= 0")
     # validate every parameter through the model's own containers
     for run, (p, c) in case.runs().items():
         where = "" if run == "main" else f"variants.{run}."

@@ -63,10 +63,15 @@ def versions():
 
 def case_system(case, fmu_dir, law):
     fmus = {"reactor": fmu_dir / "Reactor.fmu", "controller": fmu_dir / f"{LAWS[law]}.fmu",
-            "reference": fmu_dir / "Reference.fmu", **case.fmus}
+            "reference": fmu_dir / "Reference.fmu", "sensor": fmu_dir / "Sensor.fmu", **case.fmus}
     comps = [Component("reactor", fmus["reactor"]), Component("controller", fmus["controller"])]
-    conns = [Connection("reactor.w1", "controller.w1"), Connection("reactor.w2", "controller.w2"),
-             Connection("controller.u", "reactor.u")]
+    conns = [Connection("controller.u", "reactor.u")]
+    if case.sensor:
+        comps.append(Component("sensor", fmus["sensor"]))
+        conns += [Connection("reactor.w1", "sensor.w1"), Connection("reactor.w2", "sensor.w2"),
+                  Connection("sensor.w1_meas", "controller.w1"), Connection("sensor.w2_meas", "controller.w2")]
+    else:
+        conns += [Connection("reactor.w1", "controller.w1"), Connection("reactor.w2", "controller.w2")]
     if case.uses_reference_fmu:
         comps.append(Component("reference", fmus["reference"]))
         conns += [Connection(f"reference.{n}", f"controller.{n}") for n in ("w2d", "w2d_der", "w2d_der2")]

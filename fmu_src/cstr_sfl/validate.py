@@ -1,7 +1,7 @@
 """Scalar checks shared by the parameter containers and the FMU wrappers."""
 import math
 
-from .errors import ParameterError
+from .errors import ParameterError  # noqa: F401  (re-exported for noise.py)
 
 
 def finite(name, value):

@@ -1,0 +1,32 @@
+"""Seeded Gaussian measurement noise (stdlib ``random``), reproducible and restartable."""
+import random
+
+from . import validate
+
+
+class MeasurementNoise:
+    """Independent N(0, std^2) samples for w1 and w2, one pair per communication step.
+
+    The generator's state is plain data (``state()`` / ``restore()``), so an FMU can save it
+    in its FMU state and a rerun with the same seed gives the same samples.
+    """
+
+    def __init__(self, std=0.0, seed=0):
+        self.std = validate.nonnegative("noise_std", std)
+        if not isinstance(seed, int) or isinstance(seed, bool):
+            raise validate.ParameterError("seed", seed, "an integer")
+        self._rng = random.Random(seed)
+
+    def sample(self):
+        if self.std == 0.0:
+            return 0.0, 0.0
+        g = self._rng.gauss
+        return self.std * g(0.0, 1.0), self.std * g(0.0, 1.0)
+
+    def state(self):
+        version, internal, gauss_next = self._rng.getstate()
+        return [version, list(internal), gauss_next]
+
+    def restore(self, state):
+        version, internal, gauss_next = state
+        self._rng.setstate((version, tuple(internal), gauss_next))
