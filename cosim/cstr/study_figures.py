@@ -120,8 +120,23 @@ def draw(study, rows, fig, out_dir):
     return {"histogram": histogram, "lines": lines, "loglog": loglog}[fig["kind"]](study, rows, fig, out_dir)
 
 
-def _conclusions(s):
+def _failures(s, rows):
+    """Failed or unstable runs per group of a figure, with the smallest x where they start."""
     out = []
+    group, x = s.get("group"), s.get("x")
+    for g, rs in _groups(rows, group).items():
+        bad = [r for r in rs if r["status"] != "ok"]
+        if bad:
+            first = min((r.get(x) for r in bad if isinstance(r.get(x), (int, float))), default=None)
+            where = f", from {x} = {_fmt(first)} on" if first is not None and x not in (None, "") and \
+                all(r.get(x) is not None for r in bad) else ""
+            out.append(f"{group} = {_fmt(g)}: {len(bad)} of {len(rs)} runs failed{where} "
+                       f"(see the error column of the table).")
+    return out
+
+
+def _conclusions(s, rows=()):
+    out = _failures(s, rows) if s["kind"] != "loglog" else []
     if s["kind"] == "histogram":
         for g, v in s["groups"].items():
             out.append(f"{s['group']} = {g}: {s['x']} has mean {v['mean']:.4g} (std {v['std']:.3g}), "
@@ -157,7 +172,7 @@ def section(study, rows, summaries):
              f"{len(rows)} runs ({len(failed)} failed), table `studies/{study.name}/results.csv`.", ""]
     for s in summaries:
         lines += [f"![{study.name}](studies/{study.name}/{s['file']})", ""]
-        lines += [f"- {c}" for c in _conclusions(s)]
+        lines += [f"- {c}" for c in _conclusions(s, rows)]
         lines.append("")
     if failed:
         reasons = defaultdict(int)
