@@ -73,7 +73,7 @@ class ControllerBase(FmiModel):
 
     def _u(self):
         try:
-            return self.compute_u(self.config())
+            return self.compute_u(self._config or self.config())
         except ValueError as exc:
             if str(exc) != self._problem:
                 self._problem = str(exc)
@@ -97,10 +97,14 @@ class ControllerBase(FmiModel):
             self.error(str(exc))
 
     def _step(self, t, h):
-        self.config()
-        for name in INPUTS:
-            require_finite(name, getattr(self, name))
-        z = self.z + h * (self.w2 - self.w2d)
+        if self._config is None:
+            self.config()
+        w2, w2d = self.w2, self.w2d
+        total = self.w1 + w2 + w2d + self.w2d_der + self.w2d_der2
+        if total - total != 0.0:               # some input is NaN or infinite: name it
+            for name in INPUTS:
+                require_finite(name, getattr(self, name))
+        z = self.z + h * (w2 - w2d)
         if not math.isfinite(z):
             raise InputError(f"integral state z = {z!r} is not finite")
         self.z = z

@@ -3,11 +3,12 @@
 The equations come from the bundled copy of ``fmu_src/cstr_sfl`` (plant.py); this class
 only declares variables and integrates over each communication step.
 """
+import math
+
 from pythonfmu.default_experiment import DefaultExperiment
 
 from cstr_reactor_lib.cstr_sfl.parameters import PlantParameters
-from cstr_reactor_lib.cstr_sfl.plant import plant_rhs
-from cstr_reactor_lib.cstr_sfl.rk45 import integrate
+from cstr_reactor_lib.cstr_sfl.plant import reactor_integrator
 from cstr_reactor_lib.fmi_support import FmiModel, InputError, require_finite
 
 
@@ -40,6 +41,7 @@ class Reactor(FmiModel):
         self.output("w2", "normalized concentration of species Q, C_Q/C_P0")
         self._h_next = 0.0
         self._initialized = False
+        self._integrate = reactor_integrator()   # DP45 with the plant's EQUATIONS inlined
         self._setup = None
         self._problem = ""
 
@@ -72,16 +74,26 @@ class Reactor(FmiModel):
         if self._setup is None:
             raise InputError(self._problem or "not initialized")
         Da1, Da2, a, rtol = self._setup
-        u = require_finite("u", self.u)
-
-        def f(_t, w1, w2):
-            return plant_rhs(w1, w2, u, Da1, Da2, a)
-
-        y, h_next, _, _ = integrate(f, t, (self.w1, self.w2), t + h, rtol, rtol * 1e-2,
-                                    self._h_next or h)
+        u = self.u
+        if u - u != 0.0:                       # NaN or infinite
+            require_finite("u", u)
+        y, h_next, _, _ = self._integrate(t, self.w1, self.w2, t + h, rtol, rtol * 1e-2,
+                                          self._h_next or h, u, Da1, Da2, a)
         # commit only after success: a failed step leaves the state as it was
         self.w1, self.w2 = y
         self._h_next = h_next
 
     def do_step(self, current_time, step_size):
+        setup, u = self._setup, self.u
+        if setup is not None and 0.0 < step_size < math.inf and u - u == 0.0:
+            Da1, Da2, a, rtol = setup            # the common case, without the checks' calls
+            try:
+                y, self._h_next, _, _ = self._integrate(
+                    current_time, self.w1, self.w2, current_time + step_size, rtol, rtol * 1e-2,
+                    self._h_next or step_size, u, Da1, Da2, a)
+            except ArithmeticError:
+                pass                             # the checked path below logs it and discards
+            else:
+                self.w1, self.w2 = y
+                return True
         return self.checked_step(self._step, current_time, step_size)

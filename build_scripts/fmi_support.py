@@ -152,8 +152,9 @@ class FmiModel(Fmi2Slave):
 
     # -- fast scalar access (no per-call type checks) ------------------------------------
     def get_real(self, vrs):
+        # the getters return floats (or ints, which the C side converts alike)
         g = self._real_get
-        return [float(g[vr]()) for vr in vrs]
+        return [g[vr]() for vr in vrs]
 
     def set_real(self, vrs, values):
         s = self._real_set
@@ -173,7 +174,7 @@ class FmiModel(Fmi2Slave):
         """Run ``step(t, h)``; an :class:`InputError` or arithmetic failure is logged and
         becomes fmi2Discard, the model state staying as before the call."""
         try:
-            if not (math.isfinite(step_size) and step_size > 0.0):
+            if not 0.0 < step_size < math.inf:
                 raise InputError(f"communication step size = {step_size!r} must be finite and > 0")
             step(current_time, step_size)
             return True

@@ -94,6 +94,14 @@ def cmd_sweep(args):
     return 0
 
 
+def cmd_bench(args):
+    from cosim.cstr.bench import run_bench, table
+    doc = run_bench(args.artifacts, repeats=args.repeats)
+    print(table(doc))
+    print(f"wrote {args.artifacts / 'bench' / 'bench.json'}")
+    return 0
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="cstr-cosim", description=__doc__.splitlines()[0])
     parser.add_argument("--artifacts", type=Path, default=Path("artifacts"),
@@ -111,6 +119,9 @@ def main(argv=None):
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="an existing Dask scheduler, e.g. tcp://127.0.0.1:8786")
     p.set_defaults(func=cmd_sweep)
+    p = sub.add_parser("bench", help="benchmark the master against the FMI floor and simulate_ssp")
+    p.add_argument("--repeats", type=int, default=5, help="repetitions (medians are reported)")
+    p.set_defaults(func=cmd_bench)
     args = parser.parse_args(argv)
 
     from cosim.cstr.cases import CaseError

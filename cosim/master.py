@@ -14,7 +14,8 @@ import numpy as np
 
 from . import schedule
 from .errors import AlgebraicLoopError, CosimError, SystemDescriptionError
-from .fmi import Instance, real_array, vr_array
+from .exchange import Exchange, generate_fixed_loop
+from .fmi import Instance
 from .results import Result, structured, write_csv
 from .ssp import load_system
 from .system import System, check
@@ -38,151 +39,50 @@ def time_grid(start_time, stop_time, step_size):
     return grid
 
 
-class _Exchange:
-    """The compiled exchange: closures over raw FMI calls and preallocated buffers."""
-
-    def __init__(self, plan, instances, resolved, loop_tolerance, max_loop_iterations):
-        self.instances = instances
-        self.slots = {}                 # (component, output) -> (buffer, index)
-        self.ops = []
-        self.loop_tolerance = loop_tolerance
-        self.max_loop_iterations = max_loop_iterations
-        self.buffers = []               # [(component, [outputs], buffer)] in plan order
-        for op in plan:
-            if isinstance(op, schedule.Get):
-                self.ops.append(self._get_op(op, resolved))
-            elif isinstance(op, schedule.Set):
-                self.ops.append(self._set_op(op, resolved))
-            else:
-                self.ops.append(self._loop_op(op, resolved))
-
-    def _get_op(self, op, resolved):
-        inst = self.instances[op.component]
-        rc = resolved.components[op.component]
-        vrs = vr_array([rc.variables[o].valueReference for o in op.outputs])
-        buf = real_array([0.0] * len(op.outputs))
-        for i, o in enumerate(op.outputs):
-            self.slots[(op.component, o)] = (buf, i)
-        self.buffers.append((op.component, list(op.outputs), buf))
-        fn, handle, n = inst.get_real, inst.handle, len(op.outputs)
-
-        def get(t):
-            status = fn(handle, vrs, n, buf)
-            if status > 1:
-                inst.fail("fmi2GetReal", status, t, f"reading {', '.join(op.outputs)}")
-        return get
-
-    def _set_op(self, op, resolved):
-        inst = self.instances[op.component]
-        rc = resolved.components[op.component]
-        vrs = vr_array([rc.variables[i].valueReference for i, _ in op.inputs])
-        srcs = [self.slots[src] for _, src in op.inputs]
-        fn, handle, n = inst.set_real, inst.handle, len(op.inputs)
-        buf0, i0 = srcs[0]
-        if all(b is buf0 and i == i0 + k for k, (b, i) in enumerate(srcs)):
-            ptr = ctypes.byref(buf0, i0 * _DOUBLE)          # zero copy: a contiguous run
-
-            def set_(t):
-                status = fn(handle, vrs, n, ptr)
-                if status > 1:
-                    inst.fail("fmi2SetReal", status, t, f"setting {', '.join(i for i, _ in op.inputs)}")
-            return set_
-        stage = real_array([0.0] * n)
-
-        def set_copy(t):
-            for k, (b, i) in enumerate(srcs):
-                stage[k] = b[i]
-            status = fn(handle, vrs, n, stage)
-            if status > 1:
-                inst.fail("fmi2SetReal", status, t, f"setting {', '.join(i for i, _ in op.inputs)}")
-        return set_copy
-
-    def _loop_op(self, op, resolved):
-        """Fixed-point iteration over a loop of direct feedthrough."""
-        gets, sets = [], []
-        feeds = {}
-        for a, b in resolved.connections:
-            feeds.setdefault(b.component, []).append((b.name, (a.component, a.name)))
-        for comp, out in op.nodes:
-            g = schedule.Get(comp, [out])
-            gets.append(self._get_op(g, resolved))
-        loop_comps = []
-        for comp, _ in op.nodes:
-            if comp not in loop_comps:
-                loop_comps.append(comp)
-        for comp in loop_comps:
-            pending = [(i, src) for i, src in feeds.get(comp, ()) if src in self.slots]
-            if pending:
-                sets.append(self._set_op(schedule.Set(comp, pending), resolved))
-        slots = [self.slots[n] for n in op.nodes]
-        names = [f"{c}.{o}" for c, o in op.nodes]
-        tol, max_it = self.loop_tolerance, self.max_loop_iterations
-
-        def loop(t):
-            for g in gets:
-                g(t)
-            previous = [b[i] for b, i in slots]
-            for iteration in range(max_it):
-                for s in sets:
-                    s(t)
-                for g in gets:
-                    g(t)
-                current = [b[i] for b, i in slots]
-                change = max(abs(c - p) / (1.0 + abs(c)) for c, p in zip(current, previous))
-                if not math.isfinite(change):
-                    break
-                if change <= tol:
-                    return
-                previous = current
-            raise AlgebraicLoopError(
-                "+".join(loop_comps), "fixed-point iteration", 3, t, [],
-                f"algebraic loop {' -> '.join(names)} did not converge in {max_it} iterations "
-                f"(last relative change {change:.3g}, tolerance {tol:g}); values {current}")
-        return loop
-
-    def __call__(self, t):
-        for op in self.ops:
-            op(t)
-
-    def snapshot(self):
-        return [v for _, _, buf in self.buffers for v in buf]
-
-
-class _Recorder:
-    """Preallocated rows; a row is copied from the exchange buffers with memmove."""
+class _Rows:
+    """The recorded rows: ``time`` plus the exchange's row layout plus extra variables."""
 
     def __init__(self, exchange, extra, instances, resolved, capacity):
-        self.columns, self.sources = [], []
-        offset = 1
-        for comp, outs, buf in exchange.buffers:
-            self.columns += [f"{comp}.{o}" for o in outs]
-            self.sources.append((ctypes.addressof(buf), len(outs) * _DOUBLE, offset))
-            offset += len(outs)
+        self.exchange = exchange
+        self.width = exchange.width
+        self.columns = list(exchange.columns)
         self.extra = []
-        for rv in extra:
+        for j, rv in enumerate(extra):
             self.columns.append(rv.path)
-            self.extra.append((instances[rv.component], resolved.components[rv.component]
-                               .variables[rv.name], offset))
-            offset += 1
-        self.width = offset
-        self.data = np.empty((max(capacity, 1), self.width))
-        self.n = 0
+            self.extra.append((instances[rv.component],
+                               resolved.components[rv.component].variables[rv.name], self.width + j))
+        self.times = []
+        self.data = None
+        self._allocate(max(capacity, 1))
 
-    def __call__(self, t):
-        if self.n == len(self.data):
-            self.data = np.concatenate([self.data, np.empty_like(self.data)])
-        row = self.data[self.n]
-        row[0] = t
-        base = row.ctypes.data
-        for addr, nbytes, off in self.sources:
-            ctypes.memmove(base + off * _DOUBLE, addr, nbytes)
-        for inst, var, off in self.extra:
-            row[off] = float(inst.get_value(var, t))
-        self.n += 1
+    def _allocate(self, rows):
+        old = self.data
+        self.data = np.zeros((rows, max(len(self.columns), 1)))
+        if old is not None:
+            self.data[: len(old)] = old
+        self.base = self.data.ctypes.data
+        self.row_bytes = self.data.shape[1] * _DOUBLE
+        self.capacity = rows
+
+    def row_address(self, r):
+        if r >= self.capacity:
+            self._allocate(max(2 * self.capacity, r + 1))
+        return self.base + r * self.row_bytes
+
+    def record_extra(self, r, t):
+        for inst, var, col in self.extra:
+            self.data[r, col] = float(inst.get_value(var, t))
+
+    def add_from_scratch(self, t):
+        """Record the exchange's scratch row (variable-step mode)."""
+        r = len(self.times)
+        ctypes.memmove(self.row_address(r), self.exchange.scratch_addr, self.width * _DOUBLE)
+        self.record_extra(r, t)
+        self.times.append(t)
 
     def values(self):
-        d = self.data[: self.n]
-        return structured(d[:, 0], self.columns, d[:, 1:])
+        n = len(self.times)
+        return structured(np.array(self.times, dtype=float), self.columns, self.data[:n, : len(self.columns)])
 
 
 class _DeferredInterrupt:
@@ -330,9 +230,9 @@ def _run(resolved, settings, every, output_file, progress, loop_tolerance, max_l
                 stack.callback(inst.close)
             plan = (schedule.gauss_seidel_plan(resolved) if settings["method"] == "gauss-seidel"
                     else schedule.jacobi_plan(resolved))
-            init_exchange = _Exchange(schedule.gauss_seidel_plan(resolved), instances, resolved,
-                                      loop_tolerance, max_loop_iterations)
-            exchange = _Exchange(plan, instances, resolved, loop_tolerance, max_loop_iterations)
+            init_exchange = Exchange(schedule.gauss_seidel_plan(resolved), instances, resolved,
+                                     loop_tolerance, max_loop_iterations)
+            exchange = Exchange(plan, instances, resolved, loop_tolerance, max_loop_iterations)
             for name, inst in instances.items():
                 inst.call("fmi2SetupExperiment", t0, inst.fmu.setupExperiment,
                           startTime=t0, stopTime=t1)
@@ -345,13 +245,13 @@ def _run(resolved, settings, every, output_file, progress, loop_tolerance, max_l
             for inst in instances.values():
                 inst.call("fmi2ExitInitializationMode", t0, inst.fmu.exitInitializationMode)
             if settings["variable_step"]:
-                recorder = _Recorder(exchange, resolved.record, instances, resolved, 1024)
-                t = _variable_loop(exchange, init_exchange, instances, recorder, settings, stats,
-                                   progress, interrupted)
+                recorder = _Rows(exchange, resolved.record, instances, resolved, 1024)
+                t = _variable_loop(exchange, instances, recorder, settings, stats, progress,
+                                   interrupted)
             else:
                 grid = time_grid(t0, t1, h)
-                recorder = _Recorder(exchange, resolved.record, instances, resolved,
-                                     (len(grid) - 1) // every + 2)
+                recorder = _Rows(exchange, resolved.record, instances, resolved,
+                                 (len(grid) - 2) // every + 2)
                 t = _fixed_loop(exchange, instances, recorder, grid, h, every, stats, progress,
                                 interrupted)
     except CosimError as exc:
@@ -375,38 +275,30 @@ def _empty():
     return structured(np.empty(0), [], np.empty((0, 0)))
 
 
-def _fixed_loop(exchange, instances, recorder, grid, h, every, stats, progress, interrupted):
-    steppers = [(inst.do_step, inst.handle, inst) for inst in instances.values()]
+def _fixed_loop(exchange, instances, rows, grid, h, every, stats, progress, interrupted):
+    """Steps 0..n-1 with the generated loop, then the exchange and the row at the stop time."""
     n = len(grid) - 1
+    loop = generate_fixed_loop(exchange, instances)
     tick = max(1, n // 100) if progress else 0
-    ops = exchange.ops
-    for k in range(n):
-        t = grid[k]
-        for op in ops:
-            op(t)
-        if k % every == 0:
-            recorder(t)
-        hk = h if k < n - 1 else grid[n] - t
-        for fn, handle, inst in steppers:
-            status = fn(handle, t, hk, 1)
-            if status > 1:
-                inst.fail("fmi2DoStep", status, t, f"step size {hk!r}")
-        if tick and k % tick == 0:
-            progress(t, grid[n])
-        if interrupted[0]:
-            check_interrupt(interrupted, t)
+    started = _time.perf_counter()
+    try:
+        r = loop(grid, n, h, every, rows.times, rows.base, rows.row_bytes, interrupted, tick,
+                 progress, rows.record_extra if rows.extra else None)
+    finally:
+        stats["steps"] = len(rows.times)
     t = grid[n]
-    exchange(t)
-    recorder(t)
+    exchange(t, rows.row_address(r))
+    rows.record_extra(r, t)
+    rows.times.append(t)
+    stats["loop_time"] = _time.perf_counter() - started
     stats["steps"] = n
-    stats["do_step_calls"] = n * len(steppers)
+    stats["do_step_calls"] = n * len(instances)
     if progress:
         progress(t, t)
     return t
 
 
-def _variable_loop(exchange, init_exchange, instances, recorder, settings, stats, progress,
-                   interrupted):
+def _variable_loop(exchange, instances, recorder, settings, stats, progress, interrupted):
     """Step doubling: one step H against two steps H/2; the local error of the (first-order)
     co-simulation is estimated by their difference over all exchanged outputs and held
     below ``(atol + rtol*|y|) * H / (t1 - t0)`` (error per unit step), so that the errors
@@ -428,7 +320,7 @@ def _variable_loop(exchange, init_exchange, instances, recorder, settings, stats
 
     t = t0
     exchange(t)
-    recorder(t)
+    recorder.add_from_scratch(t)
     H = min(max(h, lo), hi)
     last_tick = t0
     while t < t1:
@@ -456,7 +348,7 @@ def _variable_loop(exchange, init_exchange, instances, recorder, settings, stats
             if err <= 1.0 or H <= lo:
                 t = t + H if t1 - (t + H) > 1e-12 * max(1.0, abs(t1)) else t1
                 stats["steps"] += 1
-                recorder(t)
+                recorder.add_from_scratch(t)
             else:
                 stats["rejected"] += 1
                 for inst, s in zip(insts, states):

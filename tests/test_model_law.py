@@ -18,9 +18,10 @@ T = np.linspace(0.0, 10.0, 2001)
 
 def _symbolic_v2_dot():
     w1, w2, u, Da1, Da2, a, r, r1, r2 = sp.symbols("w1 w2 u Da1 Da2 a r r1 r2", real=True)
-    v2 = Da1 * w1 - w2 - Da2 * w2 ** 2 - r1
-    w1dot = a * w1 + u
-    w2dot = Da1 * w1 - w2 - Da2 * w2 ** 2
+    from cstr_sfl.plant import EQUATIONS
+    names = {"w1": w1, "w2": w2, "u": u, "Da1": Da1, "Da2": Da2, "a": a}
+    w1dot, w2dot = (sp.sympify(e, locals=names) for e in EQUATIONS)   # the plant, once
+    v2 = w2dot - r1                                                   # v2 = w2' - r1
     # chain rule along the plant; r1 is the derivative of r and r2 that of r1
     v2dot = sp.diff(v2, w1) * w1dot + sp.diff(v2, w2) * w2dot + sp.diff(v2, r1) * r2
     return sp.lambdify((w1, w2, u, Da1, Da2, a, r, r1, r2), sp.expand(v2dot), "math")
@@ -208,15 +209,27 @@ def test_invalid_parameters_are_named():
 
 
 def test_rk45_integrates_to_tolerance_and_lands_on_the_end():
-    from cstr_sfl.rk45 import IntegrationError, integrate
-    # a' = -a + sin t, b' = -2 b: exact a = 1.5 e^-t + (sin t - cos t)/2, b = e^-2t
-    f = lambda t, a, b: (-a + math.sin(t), -2.0 * b)
-    exact = lambda t: (1.5 * math.exp(-t) + (math.sin(t) - math.cos(t)) / 2, math.exp(-2 * t))
+    from cstr_sfl.rk45 import IntegrationError, compile_integrator
+    # a' = -a + b, b' = -2 b: b = b0 e^-2t, a = (a0 + b0) e^-t - b0 e^-2t
+    integrate = compile_integrator(("-a + k * b", "-2.0 * b"), ("a", "b"), ("k",))
+    exact = lambda t: (2.0 * math.exp(-t) - math.exp(-2 * t), math.exp(-2 * t))
     y, h = (1.0, 1.0), None
-    for k in range(1000):                  # 1000 communication steps of 0.01
-        y, h, _, _ = integrate(f, k * 0.01, y, (k + 1) * 0.01, 1e-10, 1e-12, h)
+    for n in range(1000):                  # 1000 communication steps of 0.01
+        y, h, _, _ = integrate(n * 0.01, y[0], y[1], (n + 1) * 0.01, 1e-10, 1e-12, h, 1.0)
     assert max(abs(p - q) for p, q in zip(y, exact(10.0))) < 1e-12
-    y, _, acc, rej = integrate(f, 0.0, (1.0, 1.0), 10.0, 1e-10, 1e-12)   # one long step
-    assert max(abs(p - q) for p, q in zip(y, exact(10.0))) < 1e-9 and acc > 50
+    y, _, acc, rej = integrate(0.0, 1.0, 1.0, 10.0, 1e-10, 1e-12, None, 1.0)   # one long step
+    assert max(abs(p - q) for p, q in zip(y, exact(10.0))) < 1e-10 and acc > 20
+    blowup = compile_integrator(("a * a", "0.0 * b"), ("a", "b"), ("k",))   # a = 1/(1 - t)
     with pytest.raises(IntegrationError, match="blew up"):
-        integrate(lambda t, a, b: (a * a, 0.0), 0.0, (1.0, 0.0), 2.0)  # a = 1/(1 - t)
+        blowup(0.0, 1.0, 0.0, 2.0, 1e-10, 1e-12, None, 0.0)
+
+
+def test_reactor_integrator_is_compiled_from_the_plant_equations():
+    from cstr_sfl.plant import EQUATIONS, reactor_integrator
+    from scipy.integrate import solve_ivp
+    u, Da1, Da2, a = 0.7, 2.0, 0.5, -1.0
+    y, _, _, _ = reactor_integrator()(0.0, 0.1, 0.2, 3.0, 1e-11, 1e-13, None, u, Da1, Da2, a)
+    ref = solve_ivp(lambda t, w: plant_rhs(w[0], w[1], u, Da1, Da2, a), (0, 3.0), [0.1, 0.2],
+                    method="DOP853", rtol=1e-13, atol=1e-15).y[:, -1]
+    assert max(abs(y[0] - ref[0]), abs(y[1] - ref[1])) < 1e-9
+    assert EQUATIONS == ("a * w1 + u", "Da1 * w1 - w2 - Da2 * w2 * w2")

@@ -3,10 +3,29 @@
     w1' = a*w1 + u
     w2' = Da1*w1 - w2 - Da2*w2**2
 
-``a = 1 - Da1`` in the paper's printed form (the default) and ``a = -(1 + Da1)``
-in the first-principles mass-balance form (see :class:`ModelForm`).
+``a = 1 - Da1`` in the paper's printed form (the default) and ``a = -(1 + Da1)`` in the
+first-principles mass-balance form (see :class:`ModelForm`).
+
+The right-hand side is written once, as the expressions in :data:`EQUATIONS`; the vector
+field, :func:`plant_rhs` and the Reactor FMU's integrator (with the field inlined into its
+stages, see :func:`cstr_sfl.rk45.compile_integrator`) are all compiled from them.
 """
 from .parameters import ModelForm
+
+#: The plant's right-hand side (w1', w2') in the states w1, w2 and the parameters below.
+EQUATIONS = ("a * w1 + u", "Da1 * w1 - w2 - Da2 * w2 * w2")
+STATES = ("w1", "w2")
+PARAMETERS = ("u", "Da1", "Da2", "a")
+
+_field_src = (f"def plant_field({', '.join(PARAMETERS)}):\n"
+              f"    def f(t, {', '.join(STATES)}):\n"
+              f"        return {EQUATIONS[0]}, {EQUATIONS[1]}\n"
+              f"    return f\n")
+_ns = {}
+exec(compile(_field_src, "<cstr_sfl.plant.EQUATIONS>", "exec"), _ns)
+plant_field = _ns["plant_field"]
+plant_field.__doc__ = ("The plant's vector field for a held input u: "
+                       "``plant_field(u, Da1, Da2, a)(t, w1, w2) -> (w1', w2')``.")
 
 
 def a_coefficient(Da1, model_form=ModelForm.PAPER):
@@ -18,7 +37,7 @@ def a_coefficient(Da1, model_form=ModelForm.PAPER):
 
 def plant_rhs(w1, w2, u, Da1, Da2, a):
     """Right-hand side ``(w1', w2')`` of the plant, plain floats."""
-    return a * w1 + u, Da1 * w1 - w2 - Da2 * w2 * w2
+    return plant_field(u, Da1, Da2, a)(0.0, w1, w2)
 
 
 def steady_state(w2d, Da1, Da2, a):
@@ -31,3 +50,16 @@ def steady_state(w2d, Da1, Da2, a):
     """
     w1d = (w2d + Da2 * w2d * w2d) / Da1
     return w1d, -a * w1d
+
+
+_integrator = None
+
+
+def reactor_integrator():
+    """The Dormand-Prince 5(4) integrator of the plant with :data:`EQUATIONS` inlined:
+    ``integrate(t0, w1, w2, t1, rtol, atol, h_try, u, Da1, Da2, a)``."""
+    global _integrator
+    if _integrator is None:
+        from .rk45 import compile_integrator
+        _integrator = compile_integrator(EQUATIONS, STATES, PARAMETERS)
+    return _integrator

@@ -1,0 +1,196 @@
+"""``cstr-cosim bench``: our master against the FMI floor and fmpy's SSP runner, FMU load
+time, and sweep throughput on 1 and 2 Dask workers. Every figure is measured in the same
+run, medians of several repetitions; the targets are checked here, never in timed tests."""
+import json
+import statistics
+import time
+from ctypes import c_double, c_uint
+from pathlib import Path
+
+import cosim
+from cosim.fmi import Instance
+from cosim.results import atomic_write_text
+from cosim.system import check
+
+from .cases import load_case
+from .runner import case_system, ensure_built, versions
+
+TARGETS = {"master_over_floor": 1.15, "speedup_vs_simulate_ssp": 2.0, "sweep_efficiency_2_workers": 0.85}
+
+
+def _case2(fmu_dir):
+    case = load_case("case2")
+    system = case_system(case, fmu_dir, "exact")
+    return case, system, case.fmu_parameters(case.plant, case.controller)
+
+
+def master_step_cost(fmu_dir):
+    """Seconds per macro step of ``cosim.simulate`` on case 2 (10 s, h = 1 ms, Gauss-Seidel,
+    recording every step): the step loop only, and the whole call."""
+    _, system, params = _case2(fmu_dir)
+    res = cosim.simulate(system, parameters=params)
+    return res.stats["loop_time"] / res.stats["steps"], res.stats["wall_time"], res
+
+
+def floor_step_cost(fmu_dir):
+    """The FMI floor: the same FMUs initialized alike, then a hand-written loop making only the
+    calls a step cannot avoid (one fmi2GetReal and one fmi2SetReal per FMU, one fmi2DoStep per
+    FMU) through ctypes with preallocated arrays, no status checks, no recording."""
+    _, system, params = _case2(fmu_dir)
+    resolved = check(system, parameters=params)
+    insts = {n: Instance(rc) for n, rc in resolved.components.items()}
+    try:
+        r, c = insts["reactor"], insts["controller"]
+        for name, inst in insts.items():
+            inst.fmu.setupExperiment(startTime=0.0, stopTime=10.0)
+            for var, value in resolved.components[name].start_values:
+                inst.set_value(var, value)
+            inst.fmu.enterInitializationMode()
+            inst.initialized = True
+        rv, cv = resolved.components["reactor"].variables, resolved.components["controller"].variables
+        r_out = (c_uint * 2)(rv["w1"].valueReference, rv["w2"].valueReference)
+        c_in = (c_uint * 2)(cv["w1"].valueReference, cv["w2"].valueReference)
+        c_out = (c_uint * 1)(cv["u"].valueReference)
+        r_in = (c_uint * 1)(rv["u"].valueReference)
+        w, u = (c_double * 2)(), (c_double * 1)()
+        rg, rs, rd, rh = r.get_real, r.set_real, r.do_step, r.handle
+        cg, cs, cd, ch = c.get_real, c.set_real, c.do_step, c.handle
+        rg(rh, r_out, 2, w); cs(ch, c_in, 2, w); cg(ch, c_out, 1, u); rs(rh, r_in, 1, u)
+        for inst in insts.values():
+            inst.fmu.exitInitializationMode()
+        n, h = 10000, 1e-3
+        start = time.perf_counter()
+        for k in range(n):
+            t = k * h
+            rg(rh, r_out, 2, w)
+            cs(ch, c_in, 2, w)
+            cg(ch, c_out, 1, u)
+            rs(rh, r_in, 1, u)
+            rd(rh, t, h, 1)
+            cd(ch, t, h, 1)
+        elapsed = time.perf_counter() - start
+        rg(rh, r_out, 2, w)
+        return elapsed / n, (w[0], w[1])
+    finally:
+        for inst in insts.values():
+            inst.close()
+
+
+def simulate_ssp_time(ssp):
+    from fmpy.ssp.simulation import simulate_ssp
+    start = time.perf_counter()
+    simulate_ssp(str(ssp), stop_time=10.0, step_size=1e-3)
+    return time.perf_counter() - start
+
+
+def master_ssp_time(ssp):
+    start = time.perf_counter()
+    cosim.simulate(ssp, stop_time=10.0, step_size=1e-3)
+    return time.perf_counter() - start
+
+
+def load_time(fmu_dir):
+    """Seconds to extract, load and instantiate each FMU (fmpy + pythonfmu)."""
+    _, system, params = _case2(fmu_dir)
+    resolved = check(system, parameters=params)
+    out = {}
+    for name, rc in resolved.components.items():
+        start = time.perf_counter()
+        inst = Instance(rc)
+        out[name] = time.perf_counter() - start
+        inst.close()
+    return out
+
+
+def sweep_rates(fmu_dir, workers, runs=48, repeats=3):
+    """Runs per second of a fixed batch of co-simulations (the mismatch study's first runs)
+    on a warm LocalCluster of ``workers`` processes, for ``repeats`` batches."""
+    from dask.distributed import Client, LocalCluster
+    from .studies import load_study, run_task, tasks
+    batch = tasks(load_study("mismatch"), fmu_dir)[:runs]
+    rates = []
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                      dashboard_address=None, silence_logs=40) as cluster, Client(cluster) as client:
+        client.gather(client.map(run_task, batch[:2 * workers], pure=False))   # warm every worker
+        for _ in range(repeats):
+            start = time.perf_counter()
+            rows = client.gather(client.map(run_task, batch, pure=False))
+            rates.append(len(batch) / (time.perf_counter() - start))
+            if not all(r["status"] == "ok" for r in rows):
+                raise RuntimeError("a benchmark run failed: " + next(r["error"] for r in rows if r["status"] != "ok"))
+    return rates
+
+
+def run_bench(artifacts, *, repeats=5, log=print):
+    fmu_dir, ssp = ensure_built(artifacts, log=log)
+    fmu_dir = fmu_dir.resolve()
+    master, floor, whole = [], [], []
+    for i in range(repeats):                   # interleaved, so that drift hits both alike
+        m, w, res = master_step_cost(fmu_dir)
+        f, final = floor_step_cost(fmu_dir)
+        master.append(m)
+        whole.append(w)
+        floor.append(f)
+        if i == 0 and (final[0], final[1]) != (float(res["reactor.w1"][-1]), float(res["reactor.w2"][-1])):
+            raise RuntimeError(f"the floor loop and the master disagree: {final} vs "
+                               f"{(res['reactor.w1'][-1], res['reactor.w2'][-1])}")
+        log(f"  repetition {i + 1}/{repeats}: master {m * 1e6:.2f} us/step, floor {f * 1e6:.2f} us/step")
+    ssp_fmpy, ssp_ours = [], []
+    simulate_ssp_time(ssp)                     # warm-up of both (imports, first loads)
+    master_ssp_time(ssp)
+    for _ in range(max(3, repeats)):
+        ssp_fmpy.append(simulate_ssp_time(ssp))
+        ssp_ours.append(master_ssp_time(ssp))
+    loads = [load_time(fmu_dir) for _ in range(3)]
+    rates1 = sweep_rates(fmu_dir, 1)
+    rates2 = sweep_rates(fmu_dir, 2)
+    rate1, rate2 = statistics.median(rates1), statistics.median(rates2)
+    log(f"  sweep: {rate1:.2f} runs/s on 1 worker, {rate2:.2f} runs/s on 2 workers")
+    med = statistics.median
+    doc = {
+        "master_step_s": med(master),
+        "floor_step_s": med(floor),
+        "master_over_floor": med(master) / med(floor),
+        "master_simulate_s": med(whole),
+        "simulate_ssp_s": med(ssp_fmpy),
+        "master_on_ssp_s": med(ssp_ours),
+        "speedup_vs_simulate_ssp": med(ssp_fmpy) / med(ssp_ours),
+        "fmu_load_instantiate_s": {k: med(l[k] for l in loads) for k in loads[0]},
+        "sweep_runs_per_s_1_worker": rate1,
+        "sweep_runs_per_s_2_workers": rate2,
+        "sweep_efficiency_2_workers": rate2 / (2 * rate1),
+        "raw": {"master_step_s": master, "floor_step_s": floor, "master_simulate_s": whole,
+                "simulate_ssp_s": ssp_fmpy, "master_on_ssp_s": ssp_ours, "fmu_load_s": loads,
+                "sweep_runs_per_s_1_worker": rates1, "sweep_runs_per_s_2_workers": rates2},
+        "targets": TARGETS,
+        "setup": {"case": "case2", "stop_time": 10.0, "step_size": 1e-3, "method": "gauss-seidel",
+                  "repeats": repeats, "sweep_runs": 48},
+        "versions": versions(),
+    }
+    doc["meets_targets"] = {
+        "master_over_floor": doc["master_over_floor"] <= TARGETS["master_over_floor"],
+        "speedup_vs_simulate_ssp": doc["speedup_vs_simulate_ssp"] >= TARGETS["speedup_vs_simulate_ssp"],
+        "sweep_efficiency_2_workers": doc["sweep_efficiency_2_workers"] >= TARGETS["sweep_efficiency_2_workers"],
+    }
+    atomic_write_text(Path(artifacts) / "bench" / "bench.json", json.dumps(doc, indent=2) + "\n")
+    return doc
+
+
+def table(doc):
+    us = 1e6
+    rows = [
+        ("master, per macro step (case 2, GS, recording)", f"{doc['master_step_s'] * us:.2f} us"),
+        ("FMI floor, per macro step", f"{doc['floor_step_s'] * us:.2f} us"),
+        ("master / floor", f"{doc['master_over_floor']:.3f}  (target <= {TARGETS['master_over_floor']})"),
+        ("fmpy simulate_ssp, 10 s at 1 ms", f"{doc['simulate_ssp_s']:.3f} s"),
+        ("cosim.simulate on the same .ssp", f"{doc['master_on_ssp_s']:.3f} s"),
+        ("speedup vs simulate_ssp", f"{doc['speedup_vs_simulate_ssp']:.2f}x  (target >= {TARGETS['speedup_vs_simulate_ssp']})"),
+    ]
+    rows += [(f"load + instantiate {k}", f"{v * 1e3:.1f} ms") for k, v in doc["fmu_load_instantiate_s"].items()]
+    rows += [
+        ("sweep, 1 worker", f"{doc['sweep_runs_per_s_1_worker']:.2f} runs/s"),
+        ("sweep, 2 workers", f"{doc['sweep_runs_per_s_2_workers']:.2f} runs/s"),
+        ("scaling efficiency, 2 workers", f"{doc['sweep_efficiency_2_workers']:.3f}  (target >= {TARGETS['sweep_efficiency_2_workers']})"),
+    ]
+    width = max(len(r[0]) for r in rows)
+    return "\n".join(f"{a:<{width}}  {b}" for a, b in rows)
