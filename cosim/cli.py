@@ -96,7 +96,7 @@ def cmd_sweep(args):
 
 def cmd_bench(args):
     from cosim.cstr.bench import run_bench, table
-    doc = run_bench(args.artifacts, repeats=args.repeats)
+    doc = run_bench(args.artifacts, repeats=args.repeats, sweep_runs=args.sweep_runs)
     print(table(doc))
     print(f"wrote {args.artifacts / 'bench' / 'bench.json'}")
     return 0
@@ -121,6 +121,7 @@ def main(argv=None):
     p.set_defaults(func=cmd_sweep)
     p = sub.add_parser("bench", help="benchmark the master against the FMI floor and simulate_ssp")
     p.add_argument("--repeats", type=int, default=5, help="repetitions (medians are reported)")
+    p.add_argument("--sweep-runs", type=int, default=48, help="co-simulations per sweep batch")
     p.set_defaults(func=cmd_bench)
     args = parser.parse_args(argv)
 

@@ -121,7 +121,32 @@ def sweep_rates(fmu_dir, workers, runs=48, repeats=3):
     return rates
 
 
-def run_bench(artifacts, *, repeats=5, log=print):
+_CEILING_SCRIPT = """
+import sys, time
+from cosim.cstr.studies import load_study, run_task, tasks
+batch = tasks(load_study("mismatch"), sys.argv[1])[:int(sys.argv[2])]
+run_task(batch[0])
+start = time.perf_counter()
+for task in batch:
+    run_task(task)
+print(len(batch) / (time.perf_counter() - start))
+"""
+
+
+def process_ceiling(fmu_dir, runs=24):
+    """What this machine gives two independent processes running the same batch serially
+    (no Dask): runs/s of one process alone and of two at once. Their ratio bounds any
+    scheduler's scaling efficiency on this workload here."""
+    import subprocess
+    import sys
+    cmd = [sys.executable, "-c", _CEILING_SCRIPT, str(fmu_dir), str(runs)]
+    alone = float(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout)
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True) for _ in range(2)]
+    pair = [float(p.communicate()[0]) for p in procs]
+    return alone, sum(pair)
+
+
+def run_bench(artifacts, *, repeats=5, sweep_runs=48, log=print):
     fmu_dir, ssp = ensure_built(artifacts, log=log)
     fmu_dir = fmu_dir.resolve()
     master, floor, whole = [], [], []
@@ -142,9 +167,10 @@ def run_bench(artifacts, *, repeats=5, log=print):
         ssp_fmpy.append(simulate_ssp_time(ssp))
         ssp_ours.append(master_ssp_time(ssp))
     loads = [load_time(fmu_dir) for _ in range(3)]
-    rates1 = sweep_rates(fmu_dir, 1)
-    rates2 = sweep_rates(fmu_dir, 2)
+    rates1 = sweep_rates(fmu_dir, 1, sweep_runs, max(1, min(3, repeats)))
+    rates2 = sweep_rates(fmu_dir, 2, sweep_runs, max(1, min(3, repeats)))
     rate1, rate2 = statistics.median(rates1), statistics.median(rates2)
+    alone, pair = process_ceiling(fmu_dir, max(4, sweep_runs // 2))
     log(f"  sweep: {rate1:.2f} runs/s on 1 worker, {rate2:.2f} runs/s on 2 workers")
     med = statistics.median
     doc = {
@@ -159,12 +185,14 @@ def run_bench(artifacts, *, repeats=5, log=print):
         "sweep_runs_per_s_1_worker": rate1,
         "sweep_runs_per_s_2_workers": rate2,
         "sweep_efficiency_2_workers": rate2 / (2 * rate1),
+        "two_processes_without_dask_runs_per_s": {"one": alone, "two": pair,
+                                                  "efficiency": pair / (2 * alone)},
         "raw": {"master_step_s": master, "floor_step_s": floor, "master_simulate_s": whole,
                 "simulate_ssp_s": ssp_fmpy, "master_on_ssp_s": ssp_ours, "fmu_load_s": loads,
                 "sweep_runs_per_s_1_worker": rates1, "sweep_runs_per_s_2_workers": rates2},
         "targets": TARGETS,
         "setup": {"case": "case2", "stop_time": 10.0, "step_size": 1e-3, "method": "gauss-seidel",
-                  "repeats": repeats, "sweep_runs": 48},
+                  "repeats": repeats, "sweep_runs": sweep_runs},
         "versions": versions(),
     }
     doc["meets_targets"] = {
@@ -191,6 +219,8 @@ def table(doc):
         ("sweep, 1 worker", f"{doc['sweep_runs_per_s_1_worker']:.2f} runs/s"),
         ("sweep, 2 workers", f"{doc['sweep_runs_per_s_2_workers']:.2f} runs/s"),
         ("scaling efficiency, 2 workers", f"{doc['sweep_efficiency_2_workers']:.3f}  (target >= {TARGETS['sweep_efficiency_2_workers']})"),
+        ("same runs, 2 plain processes, no Dask",
+         f"{doc['two_processes_without_dask_runs_per_s']['efficiency']:.3f} efficiency (this machine's ceiling)"),
     ]
     width = max(len(r[0]) for r in rows)
     return "\n".join(f"{a:<{width}}  {b}" for a, b in rows)
