@@ -20,9 +20,6 @@ class _Config:
 
 
 class ControllerBase(FmiModel):
-    author = "cstr-cosim"
-    version = "0.1.0"
-    license = "MIT"
     output_dependencies = {"u": INPUTS, "e2": ("w2", "w2d"), "v2": ("w1", "w2", "w2d_der")}
     initial_dependencies = {"u": INPUTS + PARAMETERS + ("z_0",), "e2": ("w2", "w2d"),
                             "v2": ("w1", "w2", "w2d_der", "Da1", "Da2")}

@@ -13,11 +13,8 @@ from cstr_reactor_lib.fmi_support import FmiModel, InputError, require_finite
 
 
 class Reactor(FmiModel):
-    author = "cstr-cosim"
     description = ("Isothermal CSTR, w1' = a*w1 + u, w2' = Da1*w1 - w2 - Da2*w2^2, "
                    "a = 1 - Da1 (paper form) or -(1 + Da1) (mass-balance form)")
-    version = "0.1.0"
-    license = "MIT"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=0.001,
                                            tolerance=1e-10)
     output_dependencies = {"w1": (), "w2": ()}

@@ -13,9 +13,6 @@ PARAMETERS = ("kind", "w2d_start", "w2d_end", "t_start", "duration")
 
 
 class Reference(FmiModel):
-    author = "cstr-cosim"
-    version = "0.1.0"
-    license = "MIT"
     description = "Reference trajectory for w2: constant, step at t_start, or quintic C2 transition"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=0.001)
     output_dependencies = {"w2d": (), "w2d_der": (), "w2d_der2": ()}

@@ -7,9 +7,6 @@ from cstr_sensor_lib.fmi_support import FmiModel, require_finite
 
 
 class Sensor(FmiModel):
-    author = "cstr-cosim"
-    version = "0.1.0"
-    license = "MIT"
     description = "Measurement of w1, w2 with additive Gaussian noise N(0, noise_std^2), held over each step"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=0.001)
     output_dependencies = {"w1_meas": ("w1",), "w2_meas": ("w2",)}

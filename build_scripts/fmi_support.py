@@ -39,6 +39,9 @@ class FmiModel(Fmi2Slave):
     state beside the registered variables).
     """
 
+    author = "cstr-cosim"
+    version = "0.1.0"
+    license = "MIT"
     output_dependencies = {}
     initial_dependencies = {}
     extra_state = ()

@@ -158,19 +158,20 @@ def _check_table(path, prefix, table, schema):
             table[key] = float(value)
 
 
-def load_case(name_or_path):
-    """Load and validate a case by shipped name or file path; raises :class:`CaseError`."""
-    shipped = list_cases()
-    if str(name_or_path) in shipped:
-        path = shipped[str(name_or_path)]
-    else:
-        path = Path(name_or_path)
-        if not path.is_file():
-            raise CaseError(path, "case", "no such case or file", ", ".join(shipped) + " or a .toml path")
+def read_toml(name_or_path, shipped, what):
+    """``(path, data)`` of a shipped file by name or of a file path; raises :class:`CaseError`."""
+    path = shipped.get(str(name_or_path)) or Path(name_or_path)
+    if not path.is_file():
+        raise CaseError(path, what, f"no such {what} or file", ", ".join(shipped) + " or a .toml path")
     try:
-        data = tomllib.loads(path.read_text())
+        return path, tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise CaseError(path, "file", f"is not valid TOML: {exc}") from None
+
+
+def load_case(name_or_path):
+    """Load and validate a case by shipped name or file path; raises :class:`CaseError`."""
+    path, data = read_toml(name_or_path, list_cases(), "case")
     _check_table(path, "", data, SCHEMA[""])
     for table in ("experiment", "plant", "controller", "reference", "fmus", "sensor"):
         data.setdefault(table, {})

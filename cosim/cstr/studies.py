@@ -20,7 +20,6 @@ import io
 import itertools
 import json
 import math
-import tomllib
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,7 +28,7 @@ import numpy as np
 
 from cosim.results import atomic_write_text
 
-from .cases import CaseError, SCHEMA, load_case
+from .cases import CaseError, SCHEMA, load_case, read_toml
 
 STUDY_DIR = Path(__file__).resolve().parent.parent / "studies"
 TABLES = ("experiment", "plant", "controller", "reference", "sensor")
@@ -89,14 +88,7 @@ def _values(path, key, spec):
 
 def load_study(name_or_path):
     """Load, validate and expand a study; raises :class:`CaseError` (file, key, what is valid)."""
-    shipped = list_studies()
-    path = shipped.get(str(name_or_path)) or Path(name_or_path)
-    if not path.is_file():
-        raise CaseError(path, "study", "no such study or file", ", ".join(shipped) + " or a .toml path")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise CaseError(path, "file", f"is not valid TOML: {exc}") from None
+    path, data = read_toml(name_or_path, list_studies(), "study")
     for key in data:
         if key not in STUDY_KEYS:
             raise CaseError(path, key, "unknown key", ", ".join(sorted(STUDY_KEYS)))
