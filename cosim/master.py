@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from . import schedule
-from .errors import AlgebraicLoopError, CosimError, SystemDescriptionError
+from .errors import CosimError, SystemDescriptionError
 from .exchange import Exchange, generate_fixed_loop
 from .fmi import Instance
 from .results import Result, structured, write_csv

@@ -1,7 +1,6 @@
 """Issue 5: the CLI reproduces the case studies, writes complete files atomically, and
 rejects bad case files with one-line errors and exit status 2."""
 import json
-import os
 import signal
 import subprocess
 import sys

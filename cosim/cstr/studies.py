@@ -19,7 +19,6 @@ import csv
 import io
 import itertools
 import json
-import math
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path

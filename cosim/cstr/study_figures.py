@@ -1,6 +1,5 @@
 """Figures of a study and the report section with the conclusions its numbers support."""
 import math
-import os
 from collections import defaultdict
 from pathlib import Path
 

@@ -15,7 +15,6 @@ from scipy.integrate import solve_ivp
 
 from .control_law import exact_control, linear_control, linear_gains, paper_control
 from .errors import ParameterError
-from .parameters import ControllerParameters, PlantParameters
 from .plant import plant_rhs
 from .trajectories import ConstantReference
 
