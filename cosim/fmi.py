@@ -6,7 +6,7 @@ with fixed argument types, preallocated arrays), the rest goes through fmpy.
 import collections
 import ctypes
 import shutil
-from ctypes import byref, c_char_p, c_double, c_int, c_size_t, c_uint, c_void_p
+from ctypes import byref, c_double, c_int, c_size_t, c_uint, c_void_p
 
 import tempfile
 import zipfile
@@ -179,4 +179,4 @@ def vr_array(vrs):
     return (c_uint * len(vrs))(*vrs)
 
 
-__all__ = ["Instance", "real_array", "vr_array", "c_char_p", "ctypes"]
+__all__ = ["Instance", "extract_fmu", "real_array", "vr_array"]

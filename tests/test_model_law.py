@@ -233,3 +233,11 @@ def test_reactor_integrator_is_compiled_from_the_plant_equations():
                     method="DOP853", rtol=1e-13, atol=1e-15).y[:, -1]
     assert max(abs(y[0] - ref[0]), abs(y[1] - ref[1])) < 1e-9
     assert EQUATIONS == ("a * w1 + u", "Da1 * w1 - w2 - Da2 * w2 * w2")
+
+
+def test_parameter_containers_carry_units_and_descriptions():
+    from cstr_sfl.parameters import describe
+    for container in (PlantParameters(), ControllerParameters()):
+        for name, (value, unit, description) in describe(container).items():
+            assert description, name
+            assert unit in ("1", ""), name          # everything is normalized (or a choice/model)

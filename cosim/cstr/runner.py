@@ -20,7 +20,6 @@ from .metrics import max_abs_errors, trace_metrics
 ROOT = Path(__file__).resolve().parents[2]
 SOURCES = [ROOT / "fmu_src" / "cstr_sfl", ROOT / "build_scripts"]
 STAMP = ".build-stamp"
-COLUMNS = ("reactor.w1", "reactor.w2", "controller.u")
 
 
 def source_digest():

@@ -32,9 +32,6 @@ class Trajectory:
     z: np.ndarray = field(default=None)
     info: dict = field(default_factory=dict)
 
-    def as_dict(self):
-        return {"time": self.t, "w1": self.w1, "w2": self.w2, "u": self.u}
-
 
 def control_function(controller, law="exact"):
     """A scalar function ``u(t, w1, w2, z, ref)`` for the chosen law.
