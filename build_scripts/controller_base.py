@@ -1,6 +1,7 @@
 """Ports, parameters, state and checks shared by Controller.fmu and LinearController.fmu."""
 import math
 
+from .cstr_sfl.control_law import coordinates
 from .cstr_sfl.parameters import ControllerParameters, PlantParameters
 from .fmi_support import FmiModel, InputError, require_finite
 
@@ -82,7 +83,7 @@ class ControllerBase(FmiModel):
             c = self.config()
         except ValueError:
             return math.nan
-        return c.Da1 * self.w1 - self.w2 - c.Da2 * self.w2 * self.w2 - self.w2d_der
+        return coordinates(self.w1, self.w2, self.w2d, self.w2d_der, c.Da1, c.Da2)[1]
 
     def exit_initialization_mode(self):
         self._initialized = True

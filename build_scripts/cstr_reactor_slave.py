@@ -3,8 +3,6 @@
 The equations come from the bundled copy of ``fmu_src/cstr_sfl`` (plant.py); this class
 only declares variables and integrates over each communication step.
 """
-import math
-
 from pythonfmu.default_experiment import DefaultExperiment
 
 from cstr_reactor_lib.cstr_sfl.parameters import PlantParameters
@@ -81,16 +79,4 @@ class Reactor(FmiModel):
         self._h_next = h_next
 
     def do_step(self, current_time, step_size):
-        setup, u = self._setup, self.u
-        if setup is not None and 0.0 < step_size < math.inf and u - u == 0.0:
-            Da1, Da2, a, rtol = setup            # the common case, without the checks' calls
-            try:
-                y, self._h_next, _, _ = self._integrate(
-                    current_time, self.w1, self.w2, current_time + step_size, rtol, rtol * 1e-2,
-                    self._h_next or step_size, u, Da1, Da2, a)
-            except ArithmeticError:
-                pass                             # the checked path below logs it and discards
-            else:
-                self.w1, self.w2 = y
-                return True
         return self.checked_step(self._step, current_time, step_size)

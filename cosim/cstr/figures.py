@@ -22,6 +22,15 @@ def _save(fig, path):
     return path
 
 
+def _finish(fig, ax, path, ylabel, title):
+    ax.set_xlabel("t")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
 def states_figure(path, title, runs, reference, extra=None):
     """``runs``: ``{label: {"time", "w1", "w2"}}``; ``reference``: continuous-time dict
     drawn dashed; ``extra``: ``{label: dict}`` drawn dotted (e.g. the paper's law)."""
@@ -38,12 +47,7 @@ def states_figure(path, title, runs, reference, extra=None):
         for var in ("w1", "w2"):
             ax.plot(r["time"], r[var], ":", color=colors[var], lw=1.4,
                     label=f"{var} ({label})")
-    ax.set_xlabel("t")
-    ax.set_ylabel("w1, w2")
-    ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    return _save(fig, path)
+    return _finish(fig, ax, path, "w1, w2", title)
 
 
 def input_figure(path, title, runs, reference, extra=None):
@@ -54,9 +58,4 @@ def input_figure(path, title, runs, reference, extra=None):
     ax.plot(reference["time"], reference["u"], "--", color="k", lw=0.9, label="continuous reference")
     for label, r in (extra or {}).items():
         ax.plot(r["time"], r["u"], ":", color="tab:purple", lw=1.4, label=f"u ({label})")
-    ax.set_xlabel("t")
-    ax.set_ylabel("u")
-    ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    return _save(fig, path)
+    return _finish(fig, ax, path, "u", title)

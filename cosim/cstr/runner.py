@@ -116,7 +116,7 @@ def run_one(case, fmu_dir, plant, controller, output_file=None, progress=None):
     law = controller["law"]
     w0 = plant["w0"]
     cont = R.continuous(pp, cp, w0, res["time"], ref, law=law)
-    samp = R.sampled(pp, cp, w0, exp["stop_time"] * 0.0, exp["stop_time"], exp["step_size"], ref, law=law)
+    samp = R.sampled(pp, cp, w0, 0.0, exp["stop_time"], exp["step_size"], ref, law=law)
     trace = _trace(res)
     w2d = np.array([ref(t)[0] for t in res["time"]])
     metrics = trace_metrics(trace["time"], trace["w1"], trace["w2"], trace["u"], w2d)

@@ -42,15 +42,9 @@ def exact_control(w1, w2, r, r1, r2, z, Da1, Da2, a, k1, k2, k0=0.0,
     (w2d, w2d', w2d''), the integral state ``z``, the controller's model
     ``Da1, Da2, a`` and its gains and limits.
     """
-    v1 = w2 - r
-    v2 = Da1 * w1 - w2 - Da2 * w2 * w2 - r1
-    fv = a * (v1 + v2 + r + r1 + Da2 * w2 * w2) - (1.0 + 2.0 * Da2 * w2) * (v2 + r1) - r2
-    u = (-fv + k1 * v1 + k2 * v2 + k0 * z) / Da1
-    if u < u_min:
-        return u_min
-    if u > u_max:
-        return u_max
-    return u
+    v1, v2 = coordinates(w1, w2, r, r1, Da1, Da2)
+    fv = exact_fv(v1, v2, r, r1, r2, Da2, a)
+    return saturate((-fv + k1 * v1 + k2 * v2 + k0 * z) / Da1, u_min, u_max)
 
 
 def paper_control(w1, w2, w1d, r, r1, r2, Da1, Da2, k1, k2):
@@ -88,9 +82,4 @@ def linear_gains(w2d, Da1, Da2, a, k1, k2, k0=0.0):
 def linear_control(w1, w2, r, z, gains, w1d, u_ss, u_min=float("-inf"), u_max=float("inf")):
     """``u = u_ss - K1*(w1 - w1d) - K2*(w2 - r) - K3*z``, saturated."""
     K1, K2, K3 = gains
-    u = u_ss - K1 * (w1 - w1d) - K2 * (w2 - r) - K3 * z
-    if u < u_min:
-        return u_min
-    if u > u_max:
-        return u_max
-    return u
+    return saturate(u_ss - K1 * (w1 - w1d) - K2 * (w2 - r) - K3 * z, u_min, u_max)
