@@ -1,33 +1,34 @@
 """Build every FMU of the project, reproducibly, into ``artifacts/fmus/``.
 
 Each FMU is staged in a temporary folder as its slave script plus one package with an
-FMU-specific name (``cstr_reactor_lib`` ...) that holds a copy of ``fmu_src/cstr_sfl``
-(the model and the law, stdlib only) and the base class ``fmi_support.py``. pythonfmu
+FMU-specific name (``cstr_reactor_lib`` ...) that holds a copy of the package ``cstr_sfl``
+(the model and the law, stdlib only) and the base class ``fmi_support.py``. The sources are
+read as package resources (``importlib.resources``) of ``cstr_sfl`` and of this package, so the
+build works the same from a source checkout and from an installed wheel. pythonfmu
 builds it; the archive is then rewritten with sorted entries, fixed timestamps and
 permissions, ``documentation/index.html``, and a GUID derived from the content, so that
 building twice from the same sources gives byte-identical files.
 
-Usage: ``python -m build_scripts.build [--dest DIR] [NAME ...]``.
+Usage: ``python -m cstr_cosim.fmu_build.build [--dest DIR] [NAME ...]`` (default
+``./artifacts/fmus``) or ``cstr-cosim build``.
 """
 import argparse
 import hashlib
 import html
 import io
 import os
-import shutil
 import sys
 import tempfile
 import uuid
 import zipfile
 from dataclasses import dataclass
+from importlib import metadata, resources
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-HERE = Path(__file__).resolve().parent
-ROOT = HERE.parent
-CORE = ROOT / "fmu_src" / "cstr_sfl"
+CORE_PACKAGE = "cstr_sfl"                 # the model and the law, bundled into every FMU
 CORE_EXCLUDE = {"references.py"}          # numpy/scipy: never bundled
-DEFAULT_DEST = ROOT / "artifacts" / "fmus"
+DEFAULT_DEST = Path("artifacts") / "fmus"   # relative to the working folder
 GUID_PLACEHOLDER = "{00000000-0000-0000-0000-000000000000}"
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
@@ -39,7 +40,12 @@ class FmuSpec:
     lib: str             # bundled package name, unique across FMUs
     extra: tuple = ()    # further modules of build_scripts/ bundled into the lib
     equations: str = ""  # HTML for documentation/index.html
-    source_dir: Path = HERE  # where the slave script lives
+    source_dir: object = None  # a folder holding the script (default: this package's resources)
+
+    def source(self, name):
+        """The file ``name`` of this FMU's sources (a Path or importlib.resources Traversable)."""
+        base = resources.files(__package__) if self.source_dir is None else Path(self.source_dir)
+        return base / name
 
 
 FMUS = {
@@ -90,17 +96,39 @@ FMU state, so a rerun or a restored state gives the same samples.</p>"""),
 }
 
 
+def core_sources():
+    """``[(file name, bytes)]`` of the model package bundled into every FMU, sorted."""
+    files = [f for f in resources.files(CORE_PACKAGE).iterdir()
+             if f.name.endswith(".py") and f.name not in CORE_EXCLUDE and f.is_file()]
+    return [(f.name, f.read_bytes()) for f in sorted(files, key=lambda f: f.name)]
+
+
+def spec_sources(spec):
+    """``[(path in the staging folder, bytes)]`` of everything one FMU is built from."""
+    out = [(spec.script, spec.source(spec.script).read_bytes())]
+    out += [(f"{spec.lib}/cstr_sfl/{name}", data) for name, data in core_sources()]
+    here = resources.files(__package__)
+    out += [(f"{spec.lib}/{name}", (here / name).read_bytes()) for name in ("fmi_support.py",) + spec.extra]
+    return out
+
+
+def source_digest(specs=None):
+    """SHA-256 over every source file of the FMUs and the pythonfmu version: the same value
+    from a source checkout and from an installed wheel (it hashes content, not paths)."""
+    h = hashlib.sha256(metadata.version("pythonfmu").encode())
+    for spec in (specs or FMUS.values()):
+        for name, data in spec_sources(spec):
+            h.update(name.encode() + b"\0" + hashlib.sha256(data).digest())
+    return h.hexdigest()
+
+
 def _stage(spec, staging):
-    """Copy the slave script and its uniquely named library package into ``staging``."""
-    shutil.copy2(Path(spec.source_dir) / spec.script, staging / spec.script)
+    """Write the slave script and its uniquely named library package into ``staging``."""
     lib = staging / spec.lib
     (lib / "cstr_sfl").mkdir(parents=True)
     (lib / "__init__.py").write_text(f'"""Bundled support package of {spec.name}.fmu."""\n')
-    for src in sorted(CORE.glob("*.py")):
-        if src.name not in CORE_EXCLUDE:
-            shutil.copy2(src, lib / "cstr_sfl" / src.name)
-    for name in ("fmi_support.py",) + spec.extra:
-        shutil.copy2(HERE / name, lib / name)
+    for name, data in spec_sources(spec):
+        (staging / name).write_bytes(data)
     return staging / spec.script, lib
 
 

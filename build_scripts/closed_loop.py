@@ -6,7 +6,7 @@ from cosim.system import Component, Connection, System
 
 from .build import DEFAULT_DEST
 
-DEFAULT_SSP = DEFAULT_DEST.parent / "ssp" / "CSTRClosedLoop.ssp"
+DEFAULT_SSP = Path("artifacts") / "ssp" / "CSTRClosedLoop.ssp"   # relative to the working folder
 
 
 def closed_loop_system(fmu_dir=DEFAULT_DEST, *, controller="Controller", reference=False,

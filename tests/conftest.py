@@ -3,7 +3,7 @@ import pytest
 
 from pathlib import Path
 
-from build_scripts.build import FmuSpec, build_all, build_spec
+from cstr_cosim.fmu_build.build import FmuSpec, build_all, build_spec
 
 
 @pytest.fixture(scope="session")

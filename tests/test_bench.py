@@ -9,7 +9,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_bench_command_writes_every_figure(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "cosim", "--artifacts", str(tmp_path), "bench",
+    proc = subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(tmp_path), "bench",
                            "--repeats", "1", "--sweep-runs", "4"], capture_output=True, text=True,
                           timeout=900, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr

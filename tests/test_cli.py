@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from fmpy.util import read_csv
 
-from cosim.cstr.cases import CaseError, list_cases, load_case
-from cosim.cstr.metrics import overshoot, settling_time
+from cstr_cosim.cases import CaseError, list_cases, load_case
+from cstr_cosim.metrics import overshoot, settling_time
 from cstr_sfl import ConstantReference, ControllerParameters, PlantParameters
 from cstr_sfl import references as R
 
@@ -21,7 +21,7 @@ GOLDEN = ROOT / "artifacts" / "reference"
 
 
 def cli(*args, artifacts, timeout=600):
-    return subprocess.run([sys.executable, "-m", "cosim", "--artifacts", str(artifacts), *args],
+    return subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(artifacts), *args],
                           capture_output=True, text=True, timeout=timeout, cwd=ROOT)
 
 
@@ -106,7 +106,7 @@ def test_list_names_every_shipped_case(tmp_path):
     assert set(list_cases()) >= {"case1", "case2", "tracking", "general", "mass_balance", "mismatch"}
 
 
-GOOD = (ROOT / "cosim" / "cases" / "case1.toml").read_text()
+GOOD = list_cases()["case1"].read_text()
 
 
 @pytest.mark.parametrize("edit,words", [
@@ -167,7 +167,7 @@ def test_failing_fmu_exits_nonzero_and_keeps_finished_cases(tmp_path):
 
 def test_ctrl_c_exits_nonzero_and_keeps_finished_cases(tmp_path):
     artifacts = tmp_path / "artifacts"
-    proc = subprocess.Popen([sys.executable, "-m", "cosim", "--artifacts", str(artifacts), "run",
+    proc = subprocess.Popen([sys.executable, "-m", "cstr_cosim", "--artifacts", str(artifacts), "run",
                              "case1", "case2", "mismatch"], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 300

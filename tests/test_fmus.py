@@ -17,7 +17,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 from scipy.integrate import solve_ivp
 
-from build_scripts.build import FMUS, build_all
+from cstr_cosim.fmu_build.build import FMUS, build_all
 from cstr_sfl import (PlantParameters, exact_control, linear_control,
                       linear_gains, make_reference)
 from fmi_helpers import open_slave

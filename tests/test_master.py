@@ -13,7 +13,7 @@ import cosim
 from cosim import schedule
 from cosim.fmi import Instance
 from cosim.system import Component, Connection, System, check
-from build_scripts.closed_loop import build_closed_loop_ssp, closed_loop_system
+from cstr_cosim.fmu_build.closed_loop import build_closed_loop_ssp, closed_loop_system
 from cstr_sfl import ConstantReference, ControllerParameters, PlantParameters
 from cstr_sfl import references as R
 

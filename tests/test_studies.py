@@ -5,8 +5,8 @@ from pathlib import Path
 
 import pytest
 
-from cosim.cstr.cases import CaseError
-from cosim.cstr.studies import (list_studies, load_study, run_dask, run_serial, table_csv,
+from cstr_cosim.cases import CaseError
+from cstr_cosim.studies import (list_studies, load_study, run_dask, run_serial, table_csv,
                                 write_outputs)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -91,7 +91,7 @@ def test_cli_sweep_on_an_existing_scheduler(small_study, serial_rows, tmp_path):
                       scheduler_port=0, dashboard_address=None) as cluster:
         address = cluster.scheduler_address
         assert address.startswith("tcp://127.0.0.1:")
-        proc = subprocess.run([sys.executable, "-m", "cosim", "--artifacts", str(tmp_path), "sweep",
+        proc = subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(tmp_path), "sweep",
                                str(small_study.path), "--scheduler", address],
                               capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr

@@ -13,14 +13,14 @@ from cosim.results import atomic_write_text
 from cosim.system import check
 
 from .cases import load_case
-from .runner import case_system, ensure_built, versions
+from .runner import case_fmus, case_system, ensure_built, versions
 
 TARGETS = {"master_over_floor": 1.15, "speedup_vs_simulate_ssp": 2.0, "sweep_efficiency_2_workers": 0.85}
 
 
 def _case2(fmu_dir):
     case = load_case("case2")
-    system = case_system(case, fmu_dir, "exact")
+    system = case_system(case, case_fmus(case, fmu_dir, "exact"))
     return case, system, case.fmu_parameters(case.plant, case.controller)
 
 
@@ -104,17 +104,19 @@ def load_time(fmu_dir):
 
 def sweep_rates(fmu_dir, workers, runs=48, repeats=3):
     """Runs per second of a fixed batch of co-simulations (the mismatch study's first runs)
-    on a warm LocalCluster of ``workers`` processes, for ``repeats`` batches."""
-    from dask.distributed import Client, LocalCluster
-    from .studies import load_study, run_task, tasks
-    batch = tasks(load_study("mismatch"), fmu_dir)[:runs]
+    on a warm embedded cluster (the one `cstr-cosim sweep` uses) of ``workers`` processes,
+    for ``repeats`` batches."""
+    from .cluster import open_client
+    from .studies import load_study, prepare, run_task
+    tasks, files = prepare(load_study("mismatch"), fmu_dir)
+    batch = tasks[:runs]
     rates = []
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                      dashboard_address=None, silence_logs=40) as cluster, Client(cluster) as client:
-        client.gather(client.map(run_task, batch[:2 * workers], pure=False))   # warm every worker
+    with open_client(workers=workers) as client:
+        blobs = client.scatter({d: Path(p).read_bytes() for d, p in files.items()}, broadcast=True)
+        client.gather(client.map(run_task, batch[:2 * workers], blobs=blobs, pure=False))   # warm every worker
         for _ in range(repeats):
             start = time.perf_counter()
-            rows = client.gather(client.map(run_task, batch, pure=False))
+            rows = client.gather(client.map(run_task, batch, blobs=blobs, pure=False))
             rates.append(len(batch) / (time.perf_counter() - start))
             if not all(r["status"] == "ok" for r in rows):
                 raise RuntimeError("a benchmark run failed: " + next(r["error"] for r in rows if r["status"] != "ok"))
@@ -123,12 +125,13 @@ def sweep_rates(fmu_dir, workers, runs=48, repeats=3):
 
 _CEILING_SCRIPT = """
 import sys, time
-from cosim.cstr.studies import load_study, run_task, tasks
-batch = tasks(load_study("mismatch"), sys.argv[1])[:int(sys.argv[2])]
-run_task(batch[0])
+from cstr_cosim.studies import load_study, prepare, run_task
+tasks, files = prepare(load_study("mismatch"), sys.argv[1])
+batch = tasks[:int(sys.argv[2])]
+run_task(batch[0], files)
 start = time.perf_counter()
 for task in batch:
-    run_task(task)
+    run_task(task, files)
 print(len(batch) / (time.perf_counter() - start))
 """
 

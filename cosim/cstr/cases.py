@@ -19,11 +19,11 @@ import copy
 import math
 import tomllib
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 
 from cstr_sfl import ControllerParameters, ModelForm, ParameterError, PlantParameters, make_reference
 
-CASE_DIR = Path(__file__).resolve().parent.parent / "cases"
 
 SCHEMA = {
     "": {"description": str, "compare_paper_law": bool, "experiment": dict, "plant": dict,
@@ -134,9 +134,37 @@ class Case:
         return self.reference.get("kind", "constant") != "constant"
 
 
+def shipped(folder):
+    """``{name: path}`` of the TOML files shipped in this package's ``folder`` (resources)."""
+    base = resources.files(__package__) / folder
+    return {Path(f.name).stem: Path(str(f)) for f in sorted(base.iterdir(), key=lambda f: f.name)
+            if f.name.endswith(".toml")}
+
+
 def list_cases():
     """``{name: path}`` of the shipped cases."""
-    return {p.stem: p for p in sorted(CASE_DIR.glob("*.toml"))}
+    return shipped("cases")
+
+
+INT32 = (-2**31, 2**31 - 1)          # an FMI 2.0 Integer is 32 bits
+
+
+def check_value(path, key, value, want):
+    """``value`` of the case key ``key`` checked against its type ``want``; returns it (a
+    number as float). Raises :class:`CaseError` naming the file and the key."""
+    if want is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    elif want is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    else:
+        ok = isinstance(value, want)
+    if not ok:
+        expected = {float: "number", int: "integer"}.get(want, want.__name__)
+        raise CaseError(path, key, f"{value!r} is a {type(value).__name__}, expected a {expected}")
+    if want is int and not INT32[0] <= value <= INT32[1]:
+        raise CaseError(path, key, f"{value!r} does not fit an FMI Integer",
+                        f"an integer {INT32[0]} .. {INT32[1]}")
+    return float(value) if want is float else value
 
 
 def _check_table(path, prefix, table, schema):
@@ -144,18 +172,14 @@ def _check_table(path, prefix, table, schema):
         full = f"{prefix}{key}"
         if key not in schema:
             raise CaseError(path, full, "unknown key", ", ".join(sorted(schema)))
-        want = schema[key]
-        if want is float:
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-        elif want is int:
-            ok = isinstance(value, int) and not isinstance(value, bool)
-        else:
-            ok = isinstance(value, want)
-        if not ok:
-            expected = {float: "number", int: "integer"}.get(want, want.__name__)
-            raise CaseError(path, full, f"{value!r} is a {type(value).__name__}, expected a {expected}")
-        if want is float:
-            table[key] = float(value)
+        table[key] = check_value(path, full, value, schema[key])
+
+
+def check_sensor(case):
+    """The measurement noise of a case: a finite standard deviation >= 0."""
+    std = case.sensor.get("noise_std", 0.0)
+    if not (math.isfinite(std) and std >= 0):
+        raise CaseError(case.path, "sensor.noise_std", f"{std!r}", "a finite number >= 0")
 
 
 def read_toml(name_or_path, shipped, what):
@@ -224,8 +248,7 @@ def load_case(name_or_path):
     case = Case(path.stem, path, data.get("description", ""), experiment, plant, controller,
                 reference, fmus, copy.deepcopy(variants), data.get("compare_paper_law", False), claims,
                 data["sensor"])
-    if case.sensor and case.sensor.get("noise_std", 0.0) < 0:
-        raise CaseError(path, "sensor.noise_std", f"{case.sensor['noise_std']!r}", "a number >= 0")
+    check_sensor(case)
     # validate every parameter through the model's own containers
     for run, (p, c) in case.runs().items():
         where = "" if run == "main" else f"variants.{run}."

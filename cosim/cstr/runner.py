@@ -1,6 +1,5 @@
 """Run a case: build what is missing or stale, co-simulate, compare with the references,
 write ``artifacts/results/<case>.csv|json`` and ``artifacts/figures/<case>_*.png``."""
-import hashlib
 import json
 import platform
 from importlib import metadata
@@ -17,25 +16,14 @@ from . import figures
 from .cases import LAWS
 from .metrics import max_abs_errors, trace_metrics
 
-ROOT = Path(__file__).resolve().parents[2]
-SOURCES = [ROOT / "fmu_src" / "cstr_sfl", ROOT / "build_scripts"]
 STAMP = ".build-stamp"
 
 
-def source_digest():
-    """SHA-256 of everything an FMU is built from (sources and the pythonfmu version)."""
-    h = hashlib.sha256(metadata.version("pythonfmu").encode())
-    for folder in SOURCES:
-        for p in sorted(folder.glob("*.py")):
-            if p.name != "references.py":
-                h.update(p.name.encode() + b"\0" + p.read_bytes())
-    return h.hexdigest()
-
-
 def ensure_built(artifacts, force=False, log=print):
-    """Build the FMUs and the closed-loop SSP unless they are there and up to date."""
-    from build_scripts.build import FMUS, build_all
-    from build_scripts.closed_loop import build_closed_loop_ssp
+    """Build the FMUs and the closed-loop SSP unless they are there and up to date (the
+    stamp holds :func:`cstr_cosim.fmu_build.build.source_digest`, a hash of content)."""
+    from .fmu_build.build import FMUS, build_all, source_digest
+    from .fmu_build.closed_loop import build_closed_loop_ssp
     fmu_dir = Path(artifacts) / "fmus"
     ssp = Path(artifacts) / "ssp" / "CSTRClosedLoop.ssp"
     digest = source_digest()
@@ -60,9 +48,21 @@ def versions():
     return out
 
 
-def case_system(case, fmu_dir, law):
-    fmus = {"reactor": fmu_dir / "Reactor.fmu", "controller": fmu_dir / f"{LAWS[law]}.fmu",
-            "reference": fmu_dir / "Reference.fmu", "sensor": fmu_dir / "Sensor.fmu", **case.fmus}
+def case_fmus(case, fmu_dir, law=None):
+    """``{role: path}`` of the FMUs one run of ``case`` uses: the built ones in ``fmu_dir``
+    unless the case's ``[fmus]`` table names others."""
+    fmu_dir = Path(fmu_dir)
+    law = law or case.controller["law"]
+    files = {"reactor": fmu_dir / "Reactor.fmu", "controller": fmu_dir / f"{LAWS[law]}.fmu",
+             "reference": fmu_dir / "Reference.fmu", "sensor": fmu_dir / "Sensor.fmu", **case.fmus}
+    roles = ["reactor", "controller"] + (["sensor"] if case.sensor else []) + \
+        (["reference"] if case.uses_reference_fmu else [])
+    return {role: files[role] for role in roles}
+
+
+def case_system(case, fmus):
+    """The closed loop of ``case`` on the FMU files ``fmus`` (``{role: path}``, see
+    :func:`case_fmus`)."""
     comps = [Component("reactor", fmus["reactor"]), Component("controller", fmus["controller"])]
     conns = [Connection("controller.u", "reactor.u")]
     if case.sensor:
@@ -106,7 +106,7 @@ def evaluate_claim(claim, metrics):
 def run_one(case, fmu_dir, plant, controller, output_file=None, progress=None):
     """One co-simulation of a case (or of one of its variants) with its references."""
     exp = case.experiment
-    system = case_system(case, fmu_dir, controller["law"])
+    system = case_system(case, case_fmus(case, fmu_dir, controller["law"]))
     res = cosim.simulate(system, parameters=case.fmu_parameters(plant, controller),
                          method=exp["method"], output_interval=exp.get("output_interval"),
                          output_file=output_file, progress=progress)

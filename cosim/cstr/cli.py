@@ -1,10 +1,34 @@
 """``cstr-cosim``: build the FMUs, run the case studies, list them (and, later, sweeps and
-benchmarks). Also ``python -m cosim``."""
+benchmarks). Also ``python -m cstr_cosim``."""
 import argparse
 import sys
 from pathlib import Path
 
 EXIT_FAILURE, EXIT_USAGE, EXIT_INTERRUPT = 1, 2, 130
+
+
+class UsageError(ValueError):
+    """A command-line option that cannot work."""
+
+
+def _non_negative_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} is below 0 (valid: 0 for serial, N >= 1 workers)")
+    return value
+
+
+def _positive_seconds(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not (value > 0 and value < 3600):
+        raise argparse.ArgumentTypeError(f"{value} (valid: seconds > 0 and < 3600)")
+    return value
 
 
 def _progress(label):
@@ -25,14 +49,14 @@ def _progress(label):
 
 
 def cmd_build(args):
-    from cosim.cstr.runner import ensure_built
+    from cstr_cosim.runner import ensure_built
     ensure_built(args.artifacts, force=True)
     return 0
 
 
 def cmd_list(args):
-    from cosim.cstr.cases import list_cases, load_case
-    from cosim.cstr.studies import list_studies, load_study
+    from cstr_cosim.cases import list_cases, load_case
+    from cstr_cosim.studies import list_studies, load_study
     print("cases:")
     for name in list_cases():
         print(f"  {name:16} {load_case(name).description}")
@@ -56,9 +80,9 @@ def _summary(docs):
 
 
 def cmd_run(args):
-    from cosim.cstr.cases import list_cases, load_case
-    from cosim.cstr.report import write_report
-    from cosim.cstr.runner import run_case
+    from cstr_cosim.cases import list_cases, load_case
+    from cstr_cosim.report import write_report
+    from cstr_cosim.runner import run_case
     names = args.cases or list(list_cases())
     cases = [load_case(n) for n in names]           # every case file is checked first
     docs = []
@@ -71,10 +95,19 @@ def cmd_run(args):
 
 
 def cmd_sweep(args):
-    from cosim.cstr.report import write_report
-    from cosim.cstr.runner import ensure_built
-    from cosim.cstr.studies import load_study, run_dask, run_serial, write_outputs
-    study = load_study(args.study)
+    from cstr_cosim.cluster import check_address, user_security
+    from cstr_cosim.report import write_report
+    from cstr_cosim.runner import ensure_built
+    from cstr_cosim.studies import (STATUS_FAILED, STATUS_INFRA, PartialTable, load_study, run_dask,
+                                    run_serial, write_outputs)
+    study = load_study(args.study)                  # every setting is checked before any run
+    security = None
+    if args.scheduler:
+        check_address(args.scheduler)
+        security = user_security(args.tls_ca_file, args.tls_cert, args.tls_key)
+    elif any((args.tls_ca_file, args.tls_cert, args.tls_key)):
+        raise UsageError("--tls-ca-file/--tls-cert/--tls-key need --scheduler (the embedded "
+                         "cluster makes its own temporary credentials)")
     fmu_dir, _ = ensure_built(args.artifacts)
     fmu_dir = fmu_dir.resolve()
     bar = _progress(study.name)
@@ -82,20 +115,34 @@ def cmd_sweep(args):
     where = args.scheduler or (f"{args.workers} local worker processes" if args.workers
                                else "one local worker process per core")
     print(f"sweep {study.name}: {len(study.runs)} runs on {'serial' if args.workers == 0 else where}")
-    if args.workers == 0 and not args.scheduler:
-        rows = run_serial(study, fmu_dir, progress)
-    else:
-        rows = run_dask(study, fmu_dir, workers=args.workers, scheduler=args.scheduler,
-                        progress=progress)
     out = args.artifacts / "studies" / study.name
+    with PartialTable(study, out) as partial:
+        try:
+            if args.workers == 0 and not args.scheduler:
+                rows = run_serial(study, fmu_dir, progress, on_row=partial)
+            else:
+                rows = run_dask(study, fmu_dir, workers=args.workers, scheduler=args.scheduler,
+                                security=security, connect_timeout=args.connect_timeout,
+                                progress=progress, on_row=partial)
+        except BaseException:
+            if partial.rows:
+                print(f"cstr-cosim: {partial.rows} finished runs kept in {partial.path}", file=sys.stderr)
+            raise
     doc = write_outputs(study, rows, out)
-    print(f"{doc['runs']} runs, {doc['failed']} failed; wrote {out}/results.csv")
+    failed = sum(r["status"] == STATUS_FAILED for r in rows)
+    infra = [r for r in rows if r["status"] == STATUS_INFRA]
+    print(f"{doc['runs']} runs: {doc['runs'] - doc['failed']} ok, {failed} failed (the model's outcome), "
+          f"{len(infra)} lost to infrastructure; wrote {out}/results.csv")
     print(f"wrote {write_report(args.artifacts)}")
+    if infra:
+        print(f"cstr-cosim: failed: {len(infra)} of {len(rows)} runs failed for infrastructure reasons "
+              f"(first: run {infra[0]['run']}: {infra[0]['error']})", file=sys.stderr)
+        return EXIT_FAILURE
     return 0
 
 
 def cmd_bench(args):
-    from cosim.cstr.bench import run_bench, table
+    from cstr_cosim.bench import run_bench, table
     doc = run_bench(args.artifacts, repeats=args.repeats, sweep_runs=args.sweep_runs)
     print(table(doc))
     print(f"wrote {args.artifacts / 'bench' / 'bench.json'}")
@@ -114,10 +161,18 @@ def main(argv=None):
     sub.add_parser("list", help="the shipped cases").set_defaults(func=cmd_list)
     p = sub.add_parser("sweep", help="run a study's co-simulations on dask.distributed")
     p.add_argument("study", metavar="STUDY", help="a shipped study's name or a study file")
-    p.add_argument("--workers", type=int, default=None,
+    p.add_argument("--workers", type=_non_negative_int, default=None,
                    help="local worker processes (default: one per core; 0: run serially here)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="an existing Dask scheduler, e.g. tcp://127.0.0.1:8786")
+                   help="an existing Dask scheduler, e.g. tls://HOST:8786 (its workers need only "
+                        "the installed package: FMUs and cases travel with the work)")
+    p.add_argument("--connect-timeout", type=_positive_seconds, default=5.0, metavar="SECONDS",
+                   help="give up on an unreachable scheduler after this long (default 5)")
+    p.add_argument("--tls-ca-file", default=None, metavar="PEM",
+                   help="CA certificate of an existing TLS cluster (default: Dask's configuration)")
+    p.add_argument("--tls-cert", default=None, metavar="PEM", help="client certificate for --scheduler")
+    p.add_argument("--tls-key", default=None, metavar="PEM",
+                   help="client key for --scheduler (when not inside --tls-cert)")
     p.set_defaults(func=cmd_sweep)
     p = sub.add_parser("bench", help="benchmark the master against the FMI floor and simulate_ssp")
     p.add_argument("--repeats", type=int, default=5, help="repetitions (medians are reported)")
@@ -125,14 +180,18 @@ def main(argv=None):
     p.set_defaults(func=cmd_bench)
     args = parser.parse_args(argv)
 
-    from cosim.cstr.cases import CaseError
+    from cstr_cosim.cases import CaseError
+    from cstr_cosim.cluster import ClusterUnavailable, SchedulerAddressError
     from cosim.errors import CosimError, SystemDescriptionError
     from cstr_sfl import ParameterError
     try:
         return args.func(args)
-    except (CaseError, SystemDescriptionError, ParameterError) as exc:
+    except (CaseError, SystemDescriptionError, ParameterError, SchedulerAddressError, UsageError) as exc:
         print(f"cstr-cosim: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except ClusterUnavailable as exc:
+        print(f"cstr-cosim: failed: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
     except CosimError as exc:
         print(f"cstr-cosim: failed: {str(exc).splitlines()[0]}", file=sys.stderr)
         return EXIT_FAILURE
