@@ -93,7 +93,15 @@ def open_client(*, workers=None, scheduler=None, security=None,
     one per core) or on the existing cluster at ``scheduler``; closes what it opened."""
     from distributed import Client
     if scheduler:
-        check_address(scheduler)
+        scheme = check_address(scheduler)
+        if scheme == "tls":
+            from distributed.security import Security
+            sec = security if security is not None else Security()
+            if sec.get_connection_args("client").get("ssl_context") is None:
+                raise SchedulerAddressError(
+                    f"--scheduler {scheduler}: a TLS scheduler needs credentials (valid: "
+                    "--tls-ca-file and --tls-cert [--tls-key], or distributed.comm.tls.ca-file and "
+                    "distributed.comm.tls.client.cert in the Dask configuration)")
         try:
             client = Client(scheduler, security=security, timeout=connect_timeout)
         except (OSError, TimeoutError) as exc:
