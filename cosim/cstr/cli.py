@@ -100,6 +100,8 @@ def cmd_sweep(args):
     from cstr_cosim.runner import ensure_built
     from cstr_cosim.studies import (STATUS_FAILED, STATUS_INFRA, PartialTable, load_study, run_dask,
                                     run_serial, write_outputs)
+    import logging
+    logging.getLogger("distributed").setLevel(logging.CRITICAL)   # failures come back as rows
     study = load_study(args.study)                  # every setting is checked before any run
     security = None
     if args.scheduler:
