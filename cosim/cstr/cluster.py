@@ -14,6 +14,8 @@ configuration (``distributed.comm.tls.*`` in the Dask config files or ``DASK_*``
 """
 import contextlib
 import os
+import shutil
+import tempfile
 import types
 from pathlib import Path
 
@@ -128,18 +130,24 @@ def embedded_cluster(workers=None):
     from distributed.security import Security
     n = workers or os.cpu_count() or 1
     security = Security.temporary()
+    # the workers' folders (and the FMU cache in them) in a private folder of this sweep,
+    # not in a shared /tmp/dask-scratch-space another user could have made
+    scratch = tempfile.mkdtemp(prefix="cstr_cosim_dask_")
     try:
-        with scheduler_without_http():
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                   host="127.0.0.1", protocol="tls://", security=security,
-                                   dashboard_address=None, worker_dashboard_address=None,
-                                   preload=[PRELOAD], silence_logs=40)
-    except Exception as exc:   # no cluster: nothing ran yet
-        raise ClusterUnavailable(f"cannot start the local Dask cluster: {exc}") from None
-    cluster.security = security
-    try:
-        if _listening_http(cluster.scheduler):
-            raise ClusterUnavailable("the local Dask scheduler opened an HTTP port; refusing to run")
-        yield cluster
+        try:
+            with scheduler_without_http():
+                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                       host="127.0.0.1", protocol="tls://", security=security,
+                                       dashboard_address=None, worker_dashboard_address=None,
+                                       preload=[PRELOAD], silence_logs=40, local_directory=scratch)
+        except Exception as exc:   # no cluster: nothing ran yet
+            raise ClusterUnavailable(f"cannot start the local Dask cluster: {exc}") from None
+        cluster.security = security
+        try:
+            if _listening_http(cluster.scheduler):
+                raise ClusterUnavailable("the local Dask scheduler opened an HTTP port; refusing to run")
+            yield cluster
+        finally:
+            cluster.close()
     finally:
-        cluster.close()
+        shutil.rmtree(scratch, ignore_errors=True)
