@@ -2,7 +2,11 @@
 
 Every connected output has a fixed offset in a row of doubles. ``fmi2GetReal`` writes
 straight into the row and ``fmi2SetReal`` reads from it, so in the fixed-step loop the
-row *is* the recorded result: recording costs no copy. The loop itself is generated as
+row *is* the recorded result: recording costs no copy. Integer, Enumeration and Boolean
+values live in the same row as doubles (exact for 32-bit integers) and go through a typed
+buffer; String values live in ``Exchange.strings`` (their row slot holds 0). A connection
+with a transformation (a linear map after unit conversion, or a value table) or of another
+type than Real is its own op; plain Real connections keep the zero-copy path. The loop itself is generated as
 straight-line Python from the plan (like ``collections.namedtuple`` generates its class),
 so that it makes the FMI calls of the plan and little else.
 """
@@ -12,10 +16,11 @@ import math
 import numpy as np
 
 from . import schedule
-from .errors import AlgebraicLoopError
+from .errors import AlgebraicLoopError, CosimError
 from .fmi import real_array, vr_array
 
 DOUBLE = ctypes.sizeof(ctypes.c_double)
+INT_TYPES = ("Integer", "Enumeration", "Boolean")
 
 
 class Exchange:
@@ -38,12 +43,14 @@ class Exchange:
         self.max_loop_iterations = max_loop_iterations
         self.slots = {}                 # (component, output) -> index in the row
         self.columns = []
+        self.types = []                 # FMI type of each row slot
+        self.strings = {}               # slot -> str, for String outputs
         self.ops = []
         for op in plan:
             if isinstance(op, schedule.Get):
-                self.ops.append(self._get(op.component, op.outputs))
+                self.ops.extend(self._get(op.component, op.outputs))
             elif isinstance(op, schedule.Set):
-                self.ops.append(self._set(op.component, op.inputs))
+                self.ops.extend(self._set(op.component, op.inputs))
             else:
                 self.ops.append(("loop", self._loop(op)))
         self.width = len(self.slots)
@@ -55,42 +62,87 @@ class Exchange:
         if key not in self.slots:
             self.slots[key] = len(self.slots)
             self.columns.append(f"{comp}.{out}")
+            self.types.append(self.resolved.components[comp].variables[out].type)
         return self.slots[key]
 
     def _get(self, comp, outputs):
+        """The ops reading ``outputs`` of ``comp``: one per run of one type."""
+        rc = self.resolved.components[comp]
+        ops, run = [], []
+        for o in outputs:
+            if run and rc.variables[o].type != rc.variables[run[0]].type:
+                ops.append(self._get_run(comp, run))
+                run = []
+            run.append(o)
+        ops.append(self._get_run(comp, run))
+        return ops
+
+    def _get_run(self, comp, outputs):
         inst = self.instances[comp]
         rc = self.resolved.components[comp]
+        typ = rc.variables[outputs[0]].type
         idx = [self._slot(comp, o) for o in outputs]
         if idx != list(range(idx[0], idx[0] + len(idx))):
             raise RuntimeError(f"non-contiguous row slots for {comp}: {outputs}")  # by construction
         vrs = vr_array([rc.variables[o].valueReference for o in outputs])
-        return ("get", inst.get_real, inst.handle, vrs, len(outputs), idx[0] * DOUBLE, inst,
-                ", ".join(outputs))
+        names = ", ".join(outputs)
+        if typ == "Real":
+            return ("get", inst.get_real, inst.handle, vrs, len(outputs), idx[0] * DOUBLE, inst, names)
+        if typ == "String":
+            return ("sget", inst, [rc.variables[o] for o in outputs], idx, self.strings, names)
+        fn = inst.raw("fmi2GetBoolean" if typ == "Boolean" else "fmi2GetInteger")
+        buf = (ctypes.c_int * len(outputs))()
+        return ("tget", fn, inst.handle, vrs, len(outputs), buf, idx[0] * DOUBLE, inst, names,
+                "fmi2GetBoolean" if typ == "Boolean" else "fmi2GetInteger")
 
     def _set(self, comp, inputs):
+        """The ops setting ``inputs`` of ``comp``: plain Real inputs in one call (zero copy when
+        their sources are contiguous in the row), every other input in its own op."""
         inst = self.instances[comp]
         rc = self.resolved.components[comp]
-        vrs = vr_array([rc.variables[i].valueReference for i, _ in inputs])
-        idx = [self.slots[src] for _, src in inputs]
-        names = ", ".join(i for i, _ in inputs)
-        if idx == list(range(idx[0], idx[0] + len(idx))):      # zero copy: a contiguous run
-            return ("set", inst.set_real, inst.handle, vrs, len(inputs), idx[0] * DOUBLE, inst, names)
-        stage = real_array([0.0] * len(inputs))
-        return ("copyset", inst.set_real, inst.handle, vrs, len(inputs), stage,
-                [(k, i * DOUBLE) for k, i in enumerate(idx)], inst, names)
+        transforms = self.resolved.transforms
+        plain = [(i, s) for i, s in inputs
+                 if rc.variables[i].type == "Real" and (comp, i) not in transforms]
+        ops = []
+        if plain:
+            vrs = vr_array([rc.variables[i].valueReference for i, _ in plain])
+            idx = [self.slots[src] for _, src in plain]
+            names = ", ".join(i for i, _ in plain)
+            if idx == list(range(idx[0], idx[0] + len(idx))):      # zero copy: a contiguous run
+                ops.append(("set", inst.set_real, inst.handle, vrs, len(plain), idx[0] * DOUBLE, inst, names))
+            else:
+                stage = real_array([0.0] * len(plain))
+                ops.append(("copyset", inst.set_real, inst.handle, vrs, len(plain), stage,
+                            [(k, i * DOUBLE) for k, i in enumerate(idx)], inst, names))
+        for i, src in inputs:
+            if (i, src) in plain:
+                continue
+            var = rc.variables[i]
+            op = transforms.get((comp, i))
+            label = f"{src[0]}.{src[1]} -> {comp}.{i}"
+            slot = self.slots[src]
+            if var.type == "String":
+                ops.append(("sset", inst, var, slot, self.strings, label))
+                continue
+            fn = inst.set_real if var.type == "Real" else \
+                inst.raw("fmi2SetBoolean" if var.type == "Boolean" else "fmi2SetInteger")
+            buf = (ctypes.c_double if var.type == "Real" else ctypes.c_int)()
+            ops.append(("xset", fn, inst.handle, vr_array([var.valueReference]), buf, slot * DOUBLE,
+                        op, inst, label, var.type))
+        return ops
 
     def _loop(self, op):
         """Fixed-point iteration over a loop of direct feedthrough."""
         feeds = {}
         for a, b in self.resolved.connections:
             feeds.setdefault(b.component, []).append((b.name, (a.component, a.name)))
-        gets = [self._get(comp, [out]) for comp, out in op.nodes]
+        gets = [g for comp, out in op.nodes for g in self._get(comp, [out])]
         comps = list(dict.fromkeys(comp for comp, _ in op.nodes))
         sets = []
         for comp in comps:
             pending = [(i, src) for i, src in feeds.get(comp, ()) if src in self.slots]
             if pending:
-                sets.append(self._set(comp, pending))
+                sets.extend(self._set(comp, pending))
         offsets = [self.slots[n] for n in op.nodes]
         names = [f"{c}.{o}" for c, o in op.nodes]
         tol, max_it = self.loop_tolerance, self.max_loop_iterations
@@ -133,6 +185,9 @@ def run_op(op, row, t):
     kind = op[0]
     if kind == "loop":
         op[1](row, t)
+        return
+    if kind in ("tget", "xset", "sget", "sset"):
+        _typed_op(op, row, t)
         return
     if kind == "copyset":
         _, fn, handle, vrs, n, stage, sources, inst, names = op
@@ -190,3 +245,49 @@ def generate_fixed_loop(exchange, instances):
     ])
     exec(compile(src, "<cosim fixed-step loop>", "exec"), env)
     return env["loop"]
+
+
+def _typed_op(op, row, t):
+    """The ops of non-Real and transformed connections (outside the zero-copy path)."""
+    kind = op[0]
+    if kind == "tget":
+        _, fn, handle, vrs, n, buf, off, inst, names, function = op
+        status = fn(handle, vrs, n, buf)
+        if status > 1:
+            inst.fail(function, status, t, f"reading {names}")
+        view = (ctypes.c_double * n).from_address(row + off)
+        for k in range(n):
+            view[k] = float(buf[k])
+        return
+    if kind == "sget":
+        _, inst, variables, idx, strings, names = op
+        for var, slot in zip(variables, idx):
+            strings[slot] = inst.get_value(var, t)
+        return
+    if kind == "sset":
+        _, inst, var, slot, strings, label = op
+        inst.set_value(var, strings.get(slot, ""), t)
+        return
+    _, fn, handle, vrs, buf, off, transform, inst, label, typ = op
+    x = ctypes.c_double.from_address(row + off).value
+    if transform is not None:
+        if transform[0] == "linear":
+            x = transform[1] * x + transform[2]
+        else:
+            table = transform[1]
+            if x not in table:
+                raise CosimError(inst.name, "exchange", 3, t, list(inst.log),
+                                 f"connection {label}: value {_show(x, typ)} is not in its "
+                                 f"{typ} mapping (sources: {', '.join(_show(v, typ) for v in table)})")
+            x = table[x]
+    buf.value = x if typ == "Real" else int(x)
+    status = fn(handle, vrs, 1, ctypes.byref(buf))
+    if status > 1:
+        inst.fail("fmi2SetReal" if typ == "Real" else
+                  ("fmi2SetBoolean" if typ == "Boolean" else "fmi2SetInteger"), status, t, f"setting {label}")
+
+
+def _show(x, typ):
+    if typ == "Boolean":
+        return "true" if x else "false"
+    return repr(int(x)) if typ != "Real" else repr(x)

@@ -107,6 +107,7 @@ class Instance:
             raise
         dll = self.fmu.dll
         self.handle = c_void_p(self.fmu.component)
+        self._raw_fns = {}
         self.get_real = _raw(dll, "fmi2GetReal", [c_void_p, c_void_p, c_size_t, c_void_p])
         self.set_real = _raw(dll, "fmi2SetReal", [c_void_p, c_void_p, c_size_t, c_void_p])
         self.do_step = _raw(dll, "fmi2DoStep", [c_void_p, c_double, c_double, c_int])
@@ -131,15 +132,26 @@ class Instance:
         f = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
              "Enumeration": self.fmu.setInteger, "Boolean": self.fmu.setBoolean,
              "String": self.fmu.setString}[var.type]
-        if var.type == "String":
-            value = value.encode("utf-8") if isinstance(value, str) else value
+        if var.type == "String":            # fmpy's setString encodes to UTF-8 itself
+            value = value.decode("utf-8") if isinstance(value, bytes) else str(value)
         self.call(f"fmi2Set{var.type if var.type != 'Enumeration' else 'Integer'}", time, f, vr, [value])
 
     def get_value(self, var, time=None):
         vr = [var.valueReference]
         f = {"Real": self.fmu.getReal, "Integer": self.fmu.getInteger,
-             "Enumeration": self.fmu.getInteger, "Boolean": self.fmu.getBoolean}[var.type]
-        return self.call(f"fmi2Get{var.type}", time, f, vr)[0]
+             "Enumeration": self.fmu.getInteger, "Boolean": self.fmu.getBoolean,
+             "String": self.fmu.getString}[var.type]
+        value = self.call(f"fmi2Get{var.type if var.type != 'Enumeration' else 'Integer'}", time, f, vr)[0]
+        if var.type == "String":
+            return "" if value is None else value.decode("utf-8", "replace")
+        return value
+
+    def raw(self, name):
+        """A raw ctypes function of the FMU's library (called like the hot-path ones)."""
+        fn = self._raw_fns.get(name)
+        if fn is None:
+            fn = self._raw_fns[name] = _raw(self.fmu.dll, name, [c_void_p, c_void_p, c_size_t, c_void_p])
+        return fn
 
     def get_state(self, time):
         return self.call("fmi2GetFMUstate", time, self.fmu.getFMUstate)

@@ -46,11 +46,16 @@ class _Rows:
         self.exchange = exchange
         self.width = exchange.width
         self.columns = list(exchange.columns)
+        self.types = list(exchange.types)
         self.extra = []
         for j, rv in enumerate(extra):
             self.columns.append(rv.path)
+            self.types.append(rv.type)
             self.extra.append((instances[rv.component],
                                resolved.components[rv.component].variables[rv.name], self.width + j))
+        # String columns are kept as Python lists beside the numeric block
+        self.string_slots = [j for j, typ in enumerate(exchange.types) if typ == "String"]
+        self.strings = {j: [] for j, typ in enumerate(self.types) if typ == "String"}
         self.times = []
         self.data = None
         self._allocate(max(capacity, 1))
@@ -69,9 +74,25 @@ class _Rows:
             self._allocate(max(2 * self.capacity, r + 1))
         return self.base + r * self.row_bytes
 
+    @property
+    def needs_hook(self):
+        """Whether each recorded row needs :meth:`record_extra` (extra or String columns)."""
+        return bool(self.extra or self.string_slots)
+
     def record_extra(self, r, t):
         for inst, var, col in self.extra:
-            self.data[r, col] = float(inst.get_value(var, t))
+            value = inst.get_value(var, t)
+            if var.type == "String":
+                self._put_string(col, r, value)
+            else:
+                self.data[r, col] = float(value)
+        for j in self.string_slots:
+            self._put_string(j, r, self.exchange.strings.get(j, ""))
+
+    def _put_string(self, col, r, value):
+        column = self.strings[col]
+        column.extend([""] * (r + 1 - len(column)))
+        column[r] = value
 
     def add_from_scratch(self, t):
         """Record the exchange's scratch row (variable-step mode)."""
@@ -82,7 +103,9 @@ class _Rows:
 
     def values(self):
         n = len(self.times)
-        return structured(np.array(self.times, dtype=float), self.columns, self.data[:n, : len(self.columns)])
+        strings = {self.columns[j]: col[:n] + [""] * (n - len(col)) for j, col in self.strings.items()}
+        return structured(np.array(self.times, dtype=float), self.columns, self.data[:n, : len(self.columns)],
+                          self.types, strings)
 
 
 class _DeferredInterrupt:
@@ -283,7 +306,7 @@ def _fixed_loop(exchange, instances, rows, grid, h, every, stats, progress, inte
     started = _time.perf_counter()
     try:
         r = loop(grid, n, h, every, rows.times, rows.base, rows.row_bytes, interrupted, tick,
-                 progress, rows.record_extra if rows.extra else None)
+                 progress, rows.record_extra if rows.needs_hook else None)
     finally:
         stats["steps"] = len(rows.times)
     t = grid[n]

@@ -13,7 +13,8 @@ class Result:
     Attributes
     ----------
     values : numpy structured array
-        ``time`` and one float64 column per recorded ``component.variable``.
+        ``time`` and one column per recorded ``component.variable``, of the dtype of its FMI
+        type (Real float64, Integer and Enumeration int32, Boolean bool, String object).
     status : str
         ``"complete"`` or ``"incomplete"`` (a failure stopped the run; ``values`` holds the
         rows computed before it).
@@ -50,28 +51,54 @@ class Result:
         return write_csv(path, self.values)
 
 
-def structured(time, columns, data):
-    """Build the structured array from a 1-D time vector and a 2-D data block."""
-    dtype = np.dtype([("time", np.float64)] + [(c, np.float64) for c in columns])
+DTYPES = {"Real": np.float64, "Integer": np.int32, "Enumeration": np.int32, "Boolean": np.bool_,
+          "String": object}
+
+
+def structured(time, columns, data, types=None, strings=None):
+    """Build the structured array from a 1-D time vector and a 2-D data block: one column
+    per name, of the dtype of its FMI type (float64, int32, bool, or object for String,
+    whose values come from ``strings``)."""
+    types = list(types or ["Real"] * len(columns))
+    dtype = np.dtype([("time", np.float64)] + [(c, DTYPES[t]) for c, t in zip(columns, types)])
     out = np.empty(len(time), dtype=dtype)
     out["time"] = time
-    for j, c in enumerate(columns):
-        out[c] = data[:, j]
+    for j, (c, t) in enumerate(zip(columns, types)):
+        if t == "String":
+            out[c] = (strings or {}).get(c, [""] * len(time))
+        elif t == "Real":
+            out[c] = data[:, j]
+        else:
+            out[c] = data[:, j].astype(DTYPES[t])
     return out
 
 
-def write_csv(path, values):
-    """Write a structured array as CSV that ``fmpy.util.read_csv`` reads back exactly.
+def _literal(value):
+    """A CSV cell as fmpy's ``write_csv`` writes it (``str`` of the value; a float as its
+    shortest round-trip repr); a string with a comma, quote or line break is quoted."""
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, bool):
+        return "True" if value else "False"
+    if isinstance(value, str):
+        if any(ch in value for ch in ',"\n\r'):
+            return '"' + value.replace('"', '""') + '"'
+        return value
+    return str(value)
 
-    The header quotes the column names; every number is written with ``repr`` (the
-    shortest string that round-trips a float64). The file is written to a temporary name
-    and renamed, so an interruption never leaves a half-written file.
+
+def write_csv(path, values):
+    """Write a structured array as CSV the way ``fmpy.util.write_csv`` does: quoted column
+    names, then ``str`` of each value (a float as the shortest string that round-trips a
+    float64, so ``fmpy.util.read_csv`` reads Real columns back exactly; Booleans as
+    True/False). The file is written to a temporary name and renamed, so an interruption
+    never leaves a half-written file.
     """
     path = Path(path)
     names = values.dtype.names
     lines = [",".join(f'"{n}"' for n in names)]
     cols = [values[n].tolist() for n in names]
-    lines.extend(",".join(map(repr, row)) for row in zip(*cols))
+    lines.extend(",".join(map(_literal, row)) for row in zip(*cols))
     atomic_write_text(path, "\n".join(lines) + "\n")
     return path
 

@@ -6,6 +6,7 @@ every problem as a :class:`SystemDescriptionError` naming the element, before an
 instantiated.
 """
 import math
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,22 +17,85 @@ from .errors import SystemDescriptionError
 SETTABLE_CAUSALITIES = ("parameter", "input")
 
 
+INT32 = (-2**31, 2**31 - 1)                 # an FMI 2.0 Integer is a 32-bit int
+
+
+@dataclass(frozen=True)
+class Linear:
+    """``target = factor*source + offset`` (SSP ``ssc:LinearTransformation``; Real only). Unit
+    conversion, when the two ends have different units, is applied to the source first."""
+
+    factor: float = 1.0
+    offset: float = 0.0
+
+
+@dataclass(frozen=True)
+class Mapping:
+    """A value table (SSP ``ssc:BooleanMappingTransformation``, ``IntegerMappingTransformation``,
+    ``EnumerationMappingTransformation``): ``kind`` is "Boolean", "Integer" or "Enumeration"
+    and ``entries`` are ``(source, target)`` pairs (enumeration item *names* for
+    Enumeration). A source value that is not in the table is an error at run time."""
+
+    kind: str
+    entries: tuple = ()
+
+
+@dataclass(frozen=True)
+class Unit:
+    """A unit as SSP's ``ssc:Unit`` / FMI's ``BaseUnit``: SI base exponents (kg, m, s, A, K, mol,
+    cd, rad) and ``value_in_base = factor*value + offset``."""
+
+    name: str
+    exponents: tuple = (0,) * 8
+    factor: float = 1.0
+    offset: float = 0.0
+
+
+@dataclass(frozen=True)
+class Hop:
+    """One connection of a path through system connectors (nested systems): the unit declared
+    at the connector it reaches (None: not declared), its transformation and its
+    ``suppressUnitConversion``."""
+
+    unit: str = None
+    transformation: object = None
+    suppress_unit_conversion: bool = False
+
+
 @dataclass
 class Component:
-    """One FMU instance: its name, its ``.fmu`` file and its parameter values."""
+    """One FMU instance: its name, its ``.fmu`` file and its parameter values.
+
+    ``connectors`` (from an SSD) maps a connector name to ``(kind, type, unit)``;
+    ``parameter_units`` maps a parameter name to the unit its bound value is given in
+    (converted to the variable's unit when both are known)."""
 
     name: str
     fmu: Path
     parameters: dict = field(default_factory=dict)
-    connectors: dict = field(default_factory=dict)   # declared in an SSD: name -> (kind, type)
+    connectors: dict = field(default_factory=dict)
+    parameter_units: dict = field(default_factory=dict)
 
 
 @dataclass
 class Connection:
-    """``start`` (an output, ``"component.variable"``) feeds ``end`` (an input)."""
+    """``start`` (an output, ``"component.variable"``) feeds ``end`` (an input), optionally
+    through a :class:`Linear` or :class:`Mapping` transformation. Different units of the two
+    ends (from the FMUs or declared in the SSD) are converted unless
+    ``suppress_unit_conversion``. ``hops`` describes a path through system connectors
+    (flattened nested systems) and then replaces ``transformation``."""
 
     start: str
     end: str
+    transformation: object = None
+    suppress_unit_conversion: bool = False
+    start_unit: str = None
+    hops: tuple = None
+
+    def path(self):
+        if self.hops is not None:
+            return self.hops
+        return (Hop(None, self.transformation, self.suppress_unit_conversion),)
 
 
 @dataclass
@@ -45,6 +109,8 @@ class System:
     stop_time: float = None
     step_size: float = None
     source: Path = None
+    units: dict = field(default_factory=dict)        # name -> Unit (an SSD's ssd:Units)
+    warnings: list = field(default_factory=list)     # what a reader passed over, and why
     _cleanup: object = field(default=None, repr=False, compare=False)
 
     def component(self, name):
@@ -100,13 +166,131 @@ class ResolvedSystem:
     start_time: float
     stop_time: float
     step_size: float
+    transforms: dict = field(default_factory=dict)   # (comp, input) -> ("linear", a, b) | ("map", {})
+    warnings: list = field(default_factory=list)
 
 
-def split_path(path, what):
+def split_path(path, what, components=None):
+    """``(component, variable)`` of a ``"component.variable"`` name. Component names may hold
+    dots (``sub.comp`` of a flattened nested system): with ``components`` given, the longest
+    component name that prefixes ``path`` wins (variable names may hold dots too)."""
     if not isinstance(path, str) or "." not in path or path.startswith(".") or path.endswith("."):
         raise SystemDescriptionError(what, f"{path!r} is not a 'component.variable' name")
+    if components:
+        best = max((c for c in components if path.startswith(c + ".")), key=len, default=None)
+        if best is not None:
+            return best, path[len(best) + 1:]
     comp, var = path.split(".", 1)
     return comp, var
+
+
+def _unit_table(system, mds):
+    """Unit definitions by name: the SSD's ``ssd:Units`` first, then the FMUs' UnitDefinitions."""
+    table = dict(system.units or {})
+    for md in mds:
+        for u in getattr(md, "unitDefinitions", None) or ():
+            if u.name in table:
+                continue
+            b = u.baseUnit
+            if b is None:
+                table[u.name] = Unit(u.name)
+            else:
+                table[u.name] = Unit(u.name, tuple(int(getattr(b, k) or 0) for k in
+                                                   ("kg", "m", "s", "A", "K", "mol", "cd", "rad")),
+                                     float(b.factor if b.factor is not None else 1.0),
+                                     float(b.offset if b.offset is not None else 0.0))
+    return table
+
+
+def variable_unit(var):
+    """The unit of an FMU variable (its own, else its declared type's), or None."""
+    if getattr(var, "unit", None):
+        return var.unit
+    dt = getattr(var, "declaredType", None)
+    return getattr(dt, "unit", None) or None
+
+
+def unit_conversion(src, dst, table, what):
+    """``(a, b)`` with ``value_in_dst = a*value_in_src + b``; (1, 0) when either unit is unknown
+    or they are the same. Different units need both definitions and the same base unit."""
+    if not src or not dst or src == dst:
+        return 1.0, 0.0
+    missing = [u for u in (src, dst) if u not in table]
+    if missing:
+        raise SystemDescriptionError(what, f"cannot convert {src!r} to {dst!r}: unit {missing[0]!r} is "
+                                     "not defined", "define it in ssd:Units or the FMU's UnitDefinitions, "
+                                     "or set suppressUnitConversion")
+    a, b = table[src], table[dst]
+    if a.exponents != b.exponents:
+        names = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+        dims = [" ".join(f"{n}^{e}" for n, e in zip(names, u.exponents) if e) or "1" for u in (a, b)]
+        raise SystemDescriptionError(what, f"incompatible units {src!r} ({dims[0]}) and {dst!r} ({dims[1]})",
+                                     "units of the same base unit")
+    # base = f_a*x + o_a = f_b*y + o_b  ->  y = (f_a/f_b) x + (o_a - o_b)/f_b
+    return a.factor / b.factor, (a.offset - b.offset) / b.factor
+
+
+def _enum_items(var):
+    dt = getattr(var, "declaredType", None)
+    return {it.name: int(it.value) for it in (getattr(dt, "items", None) or ())}
+
+
+def resolve_transform(conn, a_var, b_var, a_unit, b_unit, table, what):
+    """The op of one connection: None (plain copy), ``("linear", factor, offset)`` for Real, or
+    ``("map", {source: target})`` for Boolean/Integer/Enumeration values."""
+    typ = a_var.type
+    hops = conn.path()
+    if typ == "Real":
+        fa, fb = 1.0, 0.0                          # y = fa*x + fb
+        unit = a_unit
+        for k, hop in enumerate(hops):
+            last = k == len(hops) - 1
+            target_unit = b_unit if last else hop.unit
+            if target_unit and unit and not hop.suppress_unit_conversion:
+                ca, cb = unit_conversion(unit, target_unit, table, what)
+                fa, fb = ca * fa, ca * fb + cb
+            if target_unit:
+                unit = target_unit
+            t = hop.transformation
+            if t is None:
+                continue
+            if not isinstance(t, Linear):
+                raise SystemDescriptionError(what, f"a {type(t).__name__} ({getattr(t, 'kind', '')}) "
+                                             "transformation on a Real connection",
+                                             "ssc:LinearTransformation for Real")
+            f, o = float(t.factor), float(t.offset)
+            if not (math.isfinite(f) and math.isfinite(o)):
+                raise SystemDescriptionError(what, f"linear transformation factor {f!r}, offset {o!r}",
+                                             "finite numbers")
+            fa, fb = f * fa, f * fb + o
+        return None if (fa, fb) == (1.0, 0.0) else ("linear", fa, fb)
+    ts = [h.transformation for h in hops if h.transformation is not None]
+    if not ts:
+        return None
+    if len(ts) > 1:
+        raise SystemDescriptionError(what, "more than one mapping along a path through system connectors",
+                                     "at most one mapping per connected pair")
+    t = ts[0]
+    if not isinstance(t, Mapping) or t.kind != typ:
+        raise SystemDescriptionError(what, f"a {type(t).__name__} {getattr(t, 'kind', '')} transformation "
+                                     f"on a {typ} connection", f"ssc:{typ}MappingTransformation")
+    if typ == "Enumeration":
+        src_items, dst_items = _enum_items(a_var), _enum_items(b_var)
+        table_ = {}
+        for s, d in t.entries:
+            if s not in src_items or d not in dst_items:
+                bad, items = (s, src_items) if s not in src_items else (d, dst_items)
+                raise SystemDescriptionError(what, f"enumeration mapping names item {bad!r}",
+                                             "items: " + ", ".join(items))
+            table_[src_items[s]] = dst_items[d]
+        return ("map", table_)
+    if typ == "Integer":
+        for s, d in t.entries:
+            for v in (s, d):
+                if not (isinstance(v, int) and INT32[0] <= v <= INT32[1]):
+                    raise SystemDescriptionError(what, f"integer mapping value {v!r}", "32-bit integers")
+        return ("map", {int(s): int(d) for s, d in t.entries})
+    return ("map", {float(bool(s)): float(bool(d)) for s, d in t.entries})
 
 
 def _dependencies(md):
@@ -136,13 +320,29 @@ def _number(name, value, what):
 def _convert(var, value, where):
     if var.type == "Real":
         try:
-            return float(value)
-        except (TypeError, ValueError):
+            x = float(value)
+        except (TypeError, ValueError, OverflowError):
             pass
+        else:
+            if math.isnan(x):
+                raise SystemDescriptionError(where, f"value {value!r} of the Real variable {var.name} "
+                                             "is not a number", "a number, or +-inf where the FMU allows it")
+            return x
     elif var.type in ("Integer", "Enumeration"):
+        if isinstance(value, str) and var.type == "Enumeration" and value in _enum_items(var):
+            return _enum_items(var)[value]
         try:
-            if float(value) == int(float(value)):
-                return int(float(value))
+            if not isinstance(value, bool) and float(value) == int(float(value)):
+                v = int(value) if isinstance(value, int) else int(float(value))
+                if not INT32[0] <= v <= INT32[1]:
+                    raise SystemDescriptionError(where, f"value {value!r} of the {var.type} variable "
+                                                 f"{var.name} does not fit 32 bits",
+                                                 f"{INT32[0]} .. {INT32[1]}")
+                items = _enum_items(var)
+                if var.type == "Enumeration" and items and v not in items.values():
+                    raise SystemDescriptionError(where, f"value {value!r} is no item of the enumeration "
+                                                 f"{var.name}", ", ".join(f"{k} = {x}" for k, x in items.items()))
+                return v
         except (TypeError, ValueError, OverflowError):
             pass
     elif var.type == "Boolean":
@@ -192,11 +392,14 @@ def check(system, *, parameters=None, start_time=None, stop_time=None, step_size
             raise SystemDescriptionError("experiment", f"step size {h!r} must be finite and > 0")
 
     comps = {}
+    notes = list(system.warnings or [])
+    used = _used_connectors(system)
     for c in system.components:
         where = f"component {c.name!r}"
-        if not isinstance(c.name, str) or not c.name or "." in c.name:
-            raise SystemDescriptionError(where, "a component name must be a non-empty string "
-                                         "without '.'")
+        if not isinstance(c.name, str) or not c.name or c.name.startswith(".") or \
+                c.name.endswith(".") or ".." in c.name:
+            raise SystemDescriptionError(where, "a component name must be a non-empty string, "
+                                         "dots only between parts (sub.comp)")
         if c.name in comps:
             raise SystemDescriptionError(where, "is defined twice")
         path = Path(c.fmu)
@@ -209,10 +412,16 @@ def check(system, *, parameters=None, start_time=None, stop_time=None, step_size
         if md.fmiVersion != "2.0" or md.coSimulation is None:
             raise SystemDescriptionError(where, f"{path.name} is not an FMI 2.0 co-simulation FMU")
         variables = {v.name: v for v in md.modelVariables}
-        for cname, (kind, typ) in (c.connectors or {}).items():
+        for cname, decl in (c.connectors or {}).items():
+            kind, typ = decl[0], decl[1]
             cwhere = f"connector {c.name}.{cname}"
             if cname not in variables:
-                raise SystemDescriptionError(cwhere, f"{path.name} has no variable {cname!r}")
+                if (c.name, cname) in used:
+                    raise SystemDescriptionError(cwhere, f"{path.name} has no variable {cname!r}")
+                note = f"{cwhere}: {path.name} has no variable {cname!r}; nothing connects or binds it, ignored"
+                notes.append(note)
+                warnings.warn(note, stacklevel=2)
+                continue
             if typ is not None and typ != variables[cname].type:
                 raise SystemDescriptionError(cwhere, f"type mismatch: declared {typ}, the FMU's "
                                              f"variable is {variables[cname].type}")
@@ -222,7 +431,7 @@ def check(system, *, parameters=None, start_time=None, stop_time=None, step_size
             _dependencies(md), [])
 
     def resolve(path, what):
-        comp, var = split_path(path, what)
+        comp, var = split_path(path, what, comps)
         if comp not in comps:
             raise SystemDescriptionError(what, f"unknown component {comp!r}",
                                          "components: " + ", ".join(comps))
@@ -234,6 +443,13 @@ def check(system, *, parameters=None, start_time=None, stop_time=None, step_size
         v = rc.variables[var]
         return ResolvedVariable(comp, var, v.valueReference, v.type, v.causality,
                                 v.variability or "continuous")
+
+    units = _unit_table(system, [rc.model_description for rc in comps.values()])
+    by_name = {c.name: c for c in system.components}
+
+    def connector_unit(comp, name):
+        decl = (by_name[comp].connectors or {}).get(name)
+        return decl[2] if decl is not None and len(decl) > 2 else None
 
     # parameter values: the system's, then the caller's
     values = [(f"{c.name}.{k}", v, f"parameter {c.name}.{k} of component {c.name!r}")
@@ -248,11 +464,18 @@ def check(system, *, parameters=None, start_time=None, stop_time=None, step_size
             raise SystemDescriptionError(what, f"{rv.path} (causality {var.causality}) cannot be set",
                                          "settable: parameters, inputs, variables with initial "
                                          "exact or approx")
+        unit = (system.component(rv.component).parameter_units or {}).get(rv.name) \
+            if path.startswith(rv.component + ".") and any(c.name == rv.component for c in system.components) else None
+        if unit and var.type == "Real":
+            a, b = unit_conversion(unit, connector_unit(rv.component, rv.name) or variable_unit(var),
+                                   units, what)
+            value = a * float(value) + b
         assigned[(rv.component, rv.name)] = (var, _convert(var, value, what))
     for (comp, _), (var, value) in assigned.items():
         comps[comp].start_values.append((var, value))
 
     connections = []
+    transforms = {}
     sources = {}
     for conn in system.connections:
         what = f"connection {conn.start} -> {conn.end}"
@@ -266,10 +489,14 @@ def check(system, *, parameters=None, start_time=None, stop_time=None, step_size
                                          "a connection goes from an output to an input")
         if a.type != b.type:
             raise SystemDescriptionError(what, f"type mismatch: {a.path} is {a.type}, "
-                                         f"{b.path} is {b.type}")
-        if a.type != "Real":
-            raise SystemDescriptionError(what, f"{a.type} connections are not supported",
-                                         "connect Real variables")
+                                         f"{b.path} is {b.type}", "connect variables of one type")
+        a_var = comps[a.component].variables[a.name]
+        b_var = comps[b.component].variables[b.name]
+        op = resolve_transform(conn, a_var, b_var,
+                               conn.start_unit or connector_unit(a.component, a.name) or variable_unit(a_var),
+                               connector_unit(b.component, b.name) or variable_unit(b_var), units, what)
+        if op is not None:
+            transforms[(b.component, b.name)] = op
         if b.path in sources:
             raise SystemDescriptionError(what, f"input {b.path} already has a source, "
                                          f"{sources[b.path]}", "one source per input")
@@ -280,8 +507,19 @@ def check(system, *, parameters=None, start_time=None, stop_time=None, step_size
     connected = {a.path for a, _ in connections}
     for path in record or ():
         rv = resolve(path, f"recorded variable {path!r}")
-        if rv.type not in ("Real", "Integer", "Boolean"):
-            raise SystemDescriptionError(f"recorded variable {path!r}", f"{rv.type} cannot be recorded")
         if rv.path not in connected and rv.path not in {e.path for e in extra}:
             extra.append(rv)
-    return ResolvedSystem(comps, connections, extra, t0, t1, h)
+    return ResolvedSystem(comps, connections, extra, t0, t1, h, transforms, notes)
+
+
+def _used_connectors(system):
+    """``{(component, connector)}`` that a connection or a parameter value names."""
+    names = {c.name for c in system.components}
+    used = set()
+    for conn in system.connections:
+        for path in (conn.start, conn.end):
+            if isinstance(path, str) and "." in path:
+                used.add(split_path(path, "connection", names))
+    for c in system.components:
+        used.update((c.name, k) for k in c.parameters)
+    return used
