@@ -10,6 +10,8 @@ import io
 import os
 import shutil
 import tempfile
+import urllib.parse
+import warnings
 import weakref
 import zipfile
 from pathlib import Path
@@ -17,12 +19,13 @@ from pathlib import Path
 from lxml import etree
 
 from .errors import SystemDescriptionError
-from .system import Component, Connection, System
+from .system import Component, Connection, Hop, Linear, Mapping, System, Unit
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
     "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+    "ssm": "http://ssp-standard.org/SSP1/SystemStructureParameterMapping",
 }
 EXPERIMENT_ANNOTATION = "org.cstr-cosim.experiment"
 EXPERIMENT_NS = "urn:cstr-cosim:experiment"
@@ -35,167 +38,557 @@ def _schema_dir():
     return Path(fmpy.ssp.__file__).parent / "schema"
 
 
-def _validate(root, schema, where):
-    xsd = etree.XMLSchema(file=str(_schema_dir() / schema))
+SCHEMAS = {"ssd": {"1.0": "SystemStructureDescription.xsd", "1.1": "SystemStructureDescription11.xsd"},
+           "ssv": {"1.0": "SystemStructureParameterValues.xsd"},
+           "ssm": {"1.0": "SystemStructureParameterMapping.xsd"}}
+# comments, processing instructions and entities never reach the reader; no network access
+_PARSER = dict(remove_comments=True, remove_pis=True, resolve_entities=False, no_network=True)
+MAX_EXTRACT_BYTES = 2 * 1024**3          # default budget for what one .ssp may extract
+OSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
+OSP_ANNOTATION = "com.opensimulationplatform"
+
+
+_XSD = {}
+
+
+def _validate(root, schema, where, version="1.0"):
+    if schema not in _XSD:
+        _XSD[schema] = etree.XMLSchema(file=str(_schema_dir() / schema))
+    xsd = _XSD[schema]
     if not xsd.validate(root):
-        errors = "; ".join(f"line {e.line}: {e.message}" for e in xsd.error_log)
-        raise SystemDescriptionError(where, f"does not validate against the SSP 1.0 schema: {errors}")
+        errors = "; ".join(f"line {e.line}: {e.message}" for e in list(xsd.error_log)[:5])
+        raise SystemDescriptionError(where, f"does not validate against the SSP {version} schema: {errors}")
 
 
 def _q(prefix, tag):
     return f"{{{NS[prefix]}}}{tag}"
 
 
-def _parse_parameter_set(node, where):
-    values = {}
-    for p in node.findall("ssv:Parameters/ssv:Parameter", NS):
-        name = p.get("name")
-        for typ in ("Real", "Integer", "Boolean", "String", "Enumeration"):
-            v = p.find(f"ssv:{typ}", NS)
-            if v is not None:
-                values[name] = _typed(typ, v.get("value"), f"{where}, parameter {name!r}")
-                break
+def _local(el):
+    return etree.QName(el).localname if isinstance(el.tag, str) else ""
+
+
+def _parse_xml(data, label, kind):
+    """Parse and schema-validate one SSP file (``kind``: ssd, ssv or ssm)."""
+    try:
+        root = etree.fromstring(data, etree.XMLParser(**_PARSER))
+    except etree.XMLSyntaxError as exc:
+        raise SystemDescriptionError(label, f"is not well-formed XML: {exc}") from None
+    version = root.get("version", "1.0")
+    schema = SCHEMAS[kind].get(version)
+    if schema is None:
+        raise SystemDescriptionError(label, f"SSP version {version!r} is not supported",
+                                     "versions " + ", ".join(SCHEMAS[kind]))
+    _validate(root, schema, label, version)
+    return root
+
+
+def _float_attr(el, name, where, default=None):
+    text = el.get(name)
+    if text is None:
+        return default
+    try:
+        return float(text)
+    except ValueError:
+        raise SystemDescriptionError(where, f"{name}={text!r} is not a number") from None
+
+
+class _Files:
+    """Where the files an SSD names come from: the folder of an ``.ssd`` (sources may not
+    leave it), or an ``.ssp`` archive (only the entries in use are read or extracted, within a
+    byte budget; absolute names, ``..``, links and other URI schemes are refused)."""
+
+    def __init__(self, path, max_bytes):
+        self.path = Path(path)
+        self.max_bytes = max_bytes
+        self.used = 0
+        self.tmp = None
+        self.zip = None
+        if self.path.suffix.lower() == ".ssp":
+            try:
+                self.zip = zipfile.ZipFile(self.path)
+            except (zipfile.BadZipFile, OSError) as exc:
+                raise SystemDescriptionError(self.path.name, f"is not a readable zip archive (.ssp): {exc}") from None
+            self.entries = {i.filename: i for i in self.zip.infolist()}
         else:
-            raise SystemDescriptionError(f"{where}, parameter {name!r}", "has no supported value type")
-    return values
+            self.base = self.path.parent.resolve()
+
+    def name(self, source, where):
+        """The normalized relative name of ``source`` (a relative URI)."""
+        parsed = urllib.parse.urlsplit(source or "")
+        if parsed.scheme or parsed.netloc or not parsed.path:
+            raise SystemDescriptionError(where, f"source {source!r} is not a relative path",
+                                         "a file inside the .ssp archive or beside the .ssd")
+        rel = urllib.parse.unquote(parsed.path).replace("\\", "/")
+        parts = [p for p in rel.split("/") if p not in ("", ".")]
+        if rel.startswith("/") or ".." in parts or not parts:
+            raise SystemDescriptionError(where, f"source {source!r} leaves the "
+                                         f"{'archive' if self.zip else 'folder of the .ssd'}",
+                                         "a relative path inside it")
+        return "/".join(parts)
+
+    def _entry(self, name, where):
+        info = self.entries.get(name)
+        if info is None:
+            raise SystemDescriptionError(where, f"{name!r} is not in {self.path.name}")
+        mode = (info.external_attr >> 16) & 0o170000
+        if mode == 0o120000:
+            raise SystemDescriptionError(where, f"{name!r} in {self.path.name} is a symbolic link",
+                                         "regular files only")
+        if info.is_dir():
+            raise SystemDescriptionError(where, f"{name!r} in {self.path.name} is a folder")
+        return info
+
+    def _charge(self, n, where):
+        self.used += n
+        if self.used > self.max_bytes:
+            raise SystemDescriptionError(where, f"{self.path.name}: the entries in use exceed the "
+                                         f"extraction budget of {self.max_bytes} bytes",
+                                         "raise max_extract_bytes if the archive is trusted")
+
+    def read(self, source, where):
+        """The bytes of a small file (an .ssd, .ssv or .ssm)."""
+        name = self.name(source, where)
+        if self.zip is not None:
+            info = self._entry(name, where)
+            self._charge(info.file_size, where)
+            with self.zip.open(info) as f:
+                data = f.read(self.max_bytes + 1)
+            return data
+        path = self._confined(name, where)
+        self._charge(path.stat().st_size, where)
+        return path.read_bytes()
+
+    def _confined(self, name, where):
+        path = (self.base / name).resolve()
+        if not path.is_relative_to(self.base):
+            raise SystemDescriptionError(where, f"source {name!r} leaves the folder of the .ssd "
+                                         f"(it resolves outside {str(self.base)!r})")
+        if not path.is_file():
+            raise SystemDescriptionError(where, f"file {name!r} does not exist beside the .ssd")
+        return path
+
+    def file(self, source, where):
+        """A local path of ``source`` (an FMU): the file itself beside an .ssd, or the archive
+        entry extracted (streamed, counted against the budget) into this reader's temp folder."""
+        name = self.name(source, where)
+        if self.zip is None:
+            return self._confined(name, where)
+        info = self._entry(name, where)
+        if self.tmp is None:
+            self.tmp = tempfile.mkdtemp(prefix="cosim_ssp_")
+        target = Path(self.tmp, *name.split("/"))
+        if target.is_file():
+            return target
+        target.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            with self.zip.open(info) as src, open(target, "wb") as dst:
+                while True:
+                    chunk = src.read(1 << 20)
+                    if not chunk:
+                        break
+                    self._charge(len(chunk), where)
+                    dst.write(chunk)
+        except (OSError, zipfile.BadZipFile, RuntimeError) as exc:
+            raise SystemDescriptionError(where, f"cannot extract {name!r} from {self.path.name}: {exc}") from None
+        return target
+
+    def close(self):
+        if self.zip is not None:
+            self.zip.close()
+
+    def discard(self):
+        self.close()
+        if self.tmp:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            self.tmp = None
 
 
-def _typed(typ, text, where):
+def _value_of(typed, where):
+    """``(type, value, unit)`` of an ``ssv:Real|Integer|Boolean|String|Enumeration`` element."""
+    typ = _local(typed)
+    text = typed.get("value")
     try:
         if typ == "Real":
-            return float(text)
-        if typ in ("Integer", "Enumeration"):
-            return int(text)
+            return typ, float(text), typed.get("unit")
+        if typ == "Integer":
+            return typ, int(text), None
         if typ == "Boolean":
-            return text in ("true", "1")
-        return text
+            if text not in ("true", "false", "1", "0"):
+                raise ValueError(text)
+            return typ, text in ("true", "1"), None
+        if typ == "Enumeration":
+            return typ, text, None              # an item name; check() maps it to its value
+        if typ == "String":
+            return typ, text if text is not None else "", None
     except (TypeError, ValueError):
         raise SystemDescriptionError(where, f"value {text!r} is not a valid {typ}") from None
+    raise SystemDescriptionError(where, f"{typ} parameter values are not supported",
+                                 "Real, Integer, Boolean, String, Enumeration")
 
 
-def _read_bindings(element, base, where):
-    values = {}
-    for b in element.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS):
-        prefix = b.get("prefix") or ""
-        sets = []
-        source = b.get("source")
-        if source is not None:
-            path = base / source
-            if not path.is_file():
-                raise SystemDescriptionError(f"{where}, parameter binding", f"file {source!r} does not exist")
-            root = etree.parse(str(path)).getroot()
-            _validate(root, "SystemStructureParameterValues.xsd", str(source))
-            sets.append((root, source))
-        for s in b.findall("ssd:ParameterValues/ssv:ParameterSet", NS):
-            sets.append((s, "inline ParameterSet"))
-        for node, label in sets:
-            for name, value in _parse_parameter_set(node, f"{where}, {label}").items():
-                values[prefix + name] = value
-    return values
+def _parameter_set(node, where):
+    """``[(name, (type, value, unit))]`` of an ``ssv:ParameterSet``."""
+    out = []
+    for p in node.iterfind("ssv:Parameters/ssv:Parameter", NS):
+        name = p.get("name")
+        typed = [c for c in p if _local(c) in SSP_TYPES + ("Binary",)]
+        if not typed:
+            raise SystemDescriptionError(f"{where}, parameter {name!r}", "has no value element")
+        out.append((name, _value_of(typed[0], f"{where}, parameter {name!r}")))
+    return out
 
 
-def load_system(path):
-    """Read an ``.ssp`` archive or an ``.ssd`` file into a :class:`System`.
+def _transformation(parent, where):
+    """The ``ssc:*Transformation`` child of ``parent`` as a Linear or Mapping, or None."""
+    for t in parent:
+        tag = _local(t)
+        if tag == "LinearTransformation":
+            return Linear(_float_attr(t, "factor", where, 1.0), _float_attr(t, "offset", where, 0.0))
+        if tag in ("BooleanMappingTransformation", "IntegerMappingTransformation",
+                   "EnumerationMappingTransformation"):
+            kind = tag[: -len("MappingTransformation")]
+            entries = []
+            for e in t.iterfind("ssc:MapEntry", NS):
+                s, d = e.get("source"), e.get("target")
+                if kind == "Integer":
+                    s, d = int(s), int(d)
+                elif kind == "Boolean":
+                    s, d = s in ("true", "1"), d in ("true", "1")
+                entries.append((s, d))
+            return Mapping(kind, tuple(entries))
+    return None
 
-    An ``.ssp`` is extracted into a temporary folder owned by the returned System
-    (removed by ``System.close()``, at the end of ``simulate`` when it was given a path,
-    or when the object is garbage-collected).
+
+def _connectors(element):
+    """``{name: (kind, type, unit)}`` of an element's ``ssd:Connectors``."""
+    out = {}
+    for k in element.iterfind("ssd:Connectors/ssd:Connector", NS):
+        typed = [c for c in k if _local(c) in SSP_TYPES + ("Binary",)]
+        typ = _local(typed[0]) if typed else None
+        unit = typed[0].get("unit") if typed and typ == "Real" else None
+        out[k.get("name")] = (k.get("kind"), typ, unit)
+    return out
+
+
+class _Reader:
+    """One SSD, flattened: nested systems become components named ``sub.comp``; connections
+    through system connectors become component-to-component connections (their hops carry
+    the connectors' units and transformations); parameter bindings of systems and
+    components, with their mappings, become parameter values of components."""
+
+    def __init__(self, files, label):
+        self.files = files
+        self.label = label
+        self.components = []
+        self.comp_by_name = {}
+        self.edges = {}            # node -> [(node, Hop)]
+        self.kinds = {}            # node -> connector kind; nodes of components are terminals
+        self.comp_nodes = set()
+        self.system_values = []    # (node or flat path, (type, value, unit), where) bound on systems
+        self.warnings = []
+
+    def where(self, path):
+        return f"{self.label}: {path}"
+
+    def system(self, el, prefix, path):
+        name = el.get("name")
+        path = f"{path}/{name}" if path else name
+        for k, decl in _connectors(el).items():
+            self.kinds[self._node(prefix, None, k)] = decl
+        elements = el.find("ssd:Elements", NS)
+        for child in (elements if elements is not None else ()):
+            tag = _local(child)
+            cname = child.get("name")
+            cpath = f"{path}/{cname}"
+            if tag == "Component":
+                self.component(child, prefix, cpath)
+            elif tag == "System":
+                self.system(child, f"{prefix}{cname}.", path)
+            elif tag == "SignalDictionaryReference":
+                raise SystemDescriptionError(self.where(cpath), "signal dictionaries are not supported",
+                                             "connect the components directly")
+            elif tag:
+                raise SystemDescriptionError(self.where(cpath), f"element ssd:{tag} is not supported",
+                                             "ssd:Component (FMU) and ssd:System")
+        for conn in el.iterfind("ssd:Connections/ssd:Connection", NS):
+            a = self._node(prefix, conn.get("startElement"), conn.get("startConnector"))
+            b = self._node(prefix, conn.get("endElement"), conn.get("endConnector"))
+            cwhere = self.where(f"{path}/connection {a} -> {b}")
+            hop = Hop(self.kinds.get(b, (None, None, None))[2], _transformation(conn, cwhere),
+                      conn.get("suppressUnitConversion") in ("true", "1"))
+            for node in (a, b):
+                if node not in self.kinds:
+                    raise SystemDescriptionError(cwhere, f"{node} is not a declared connector",
+                                                 "declare it in the element's ssd:Connectors")
+            self.edges.setdefault(a, []).append((b, hop))
+            for ann in conn.iterfind("ssd:Annotations/ssc:Annotation", NS):
+                self.warnings.append(f"{cwhere}: annotation {ann.get('type')!r} ignored")
+        for value in self._bindings(el, self.where(path)):
+            self.system_values.append((prefix, *value))
+
+    def _node(self, prefix, element, connector):
+        return f"{prefix}{element}.{connector}" if element else f"{prefix[:-1] or '<root>'}.{connector}" \
+            if prefix else f"<root>.{connector}"
+
+    def component(self, el, prefix, path):
+        where = self.where(path)
+        typ = el.get("type", "application/x-fmu-sharedlibrary")
+        if typ != "application/x-fmu-sharedlibrary":
+            raise SystemDescriptionError(where, f"component type {typ!r} is not supported",
+                                         "application/x-fmu-sharedlibrary (FMUs)")
+        impl = el.get("implementation", "any")
+        if impl not in ("any", "CoSimulation"):
+            raise SystemDescriptionError(where, f"implementation {impl!r} is not supported", "CoSimulation")
+        flat = prefix + el.get("name")
+        fmu = self.files.file(el.get("source"), where)
+        comp = Component(flat, fmu)
+        comp.connectors = _connectors(el)
+        for k, decl in comp.connectors.items():
+            node = f"{flat}.{k}"
+            self.kinds[node] = decl
+            self.comp_nodes.add(node)
+        for name, (vtyp, value, unit), vwhere in self._bindings(el, where):
+            comp.parameters[name] = value
+            comp.bound.add(name)
+            if unit:
+                comp.parameter_units[name] = unit
+        for ann in el.iterfind("ssd:Annotations/ssc:Annotation", NS):
+            self.warnings.append(f"{where}: annotation {ann.get('type')!r} ignored (e.g. a step size "
+                                 "hint: every component runs at the master's step)")
+        self.components.append(comp)
+        self.comp_by_name[flat] = comp
+
+    def _bindings(self, el, where):
+        """``[(name, (type, value, unit), where)]`` of an element's parameter bindings, in order,
+        with the binding's prefix and ParameterMapping applied (a mapped name replaces its
+        source name; a mapping's transformation applies to the value)."""
+        out = []
+        for b in el.iterfind("ssd:ParameterBindings/ssd:ParameterBinding", NS):
+            btype = b.get("type", "application/x-ssp-parameter-set")
+            if btype != "application/x-ssp-parameter-set":
+                raise SystemDescriptionError(f"{where}, parameter binding", f"type {btype!r} is not supported",
+                                             "application/x-ssp-parameter-set (.ssv)")
+            prefix = b.get("prefix") or ""
+            values = []
+            source = b.get("source")
+            if source is not None:
+                if source.startswith("#"):
+                    raise SystemDescriptionError(f"{where}, parameter binding", f"source {source!r} (a "
+                                                 "fragment reference) is not supported", "a .ssv file")
+                root = _parse_xml(self.files.read(source, f"{where}, parameter binding"),
+                                  f"{self.label}: {source}", "ssv")
+                values += _parameter_set(root, f"{self.label}: {source}")
+            for s in b.iterfind("ssd:ParameterValues/ssv:ParameterSet", NS):
+                values += _parameter_set(s, f"{where}, inline ParameterSet")
+            mapping = self._mapping(b, where)
+            for name, value in values:
+                name = prefix + name
+                if mapping is not None and name in mapping:     # unmapped names apply as they are
+                    target, t = mapping[name]
+                    name, value = target, _apply_parameter_transformation(value, t, f"{where}, mapping of {name!r}")
+                out.append((name, value, f"{where}, parameter {name!r}"))
+        return out
+
+    def _mapping(self, b, where):
+        m = b.find("ssd:ParameterMapping", NS)
+        if m is None:
+            return None
+        mtype = m.get("type", "application/x-ssp-parameter-mapping")
+        if mtype != "application/x-ssp-parameter-mapping":
+            raise SystemDescriptionError(f"{where}, parameter mapping", f"type {mtype!r} is not supported",
+                                         "application/x-ssp-parameter-mapping (.ssm)")
+        if m.get("source") is not None:
+            label = f"{self.label}: {m.get('source')}"
+            root = _parse_xml(self.files.read(m.get("source"), f"{where}, parameter mapping"), label, "ssm")
+        else:
+            root = m.find(_q("ssm", "ParameterMapping"))
+            label = f"{where}, inline ParameterMapping"
+            if root is None:
+                raise SystemDescriptionError(label, "is empty", "ssm:ParameterMapping with ssm:MappingEntry")
+        table = {}
+        for e in root.iterfind("ssm:MappingEntry", NS):
+            table[e.get("source")] = (e.get("target"), _transformation(e, f"{label}, entry {e.get('source')!r}"))
+        return table
+
+    def flatten(self):
+        """Component-to-component connections, following paths through system connectors."""
+        conns = []
+        starts = [n for n in self.edges if n in self.comp_nodes]
+        for a in starts:
+            stack = [(b, (hop,), {a}) for b, hop in self.edges[a]]
+            while stack:
+                node, hops, seen = stack.pop()
+                if node in self.comp_nodes:
+                    conns.append(Connection(a, node, hops=hops, start_unit=self.kinds[a][2]))
+                    continue
+                if node in seen:
+                    raise SystemDescriptionError(self.where(node), "connections through system "
+                                                 "connectors form a cycle")
+                onward = self.edges.get(node, [])
+                if not onward and self.kinds.get(node, (None,))[0] in ("output", "inout"):
+                    self.warnings.append(f"{self.where(node)}: system output fed by {a}, connected to "
+                                         "nothing further, not recorded")
+                for b, hop in onward:
+                    stack.append((b, hops + (hop,), seen | {node}))
+        conns.sort(key=lambda c: (c.start, c.end))
+        return conns
+
+    def apply_system_values(self):
+        """Values bound on systems: ``comp.var`` relative to the system (nested names too), or a
+        parameter connector of the system, propagated along its connections."""
+        for prefix, name, value, where in self.system_values:
+            flat = prefix + name
+            comp = max((c for c in self.comp_by_name if flat.startswith(c + ".")), key=len, default=None)
+            node = f"{prefix[:-1] or '<root>'}.{name}" if prefix else f"<root>.{name}"
+            if comp is not None:
+                self._set(comp, flat[len(comp) + 1:], value)
+            elif node in self.edges:
+                for target, hops in self._reach(node):
+                    comp, _, var = target.rpartition(".")
+                    self._set(comp, var, _apply_hops(value, hops, where))
+            else:                       # SSP: a name that matches nothing is ignored
+                self.warnings.append(f"{where}: {flat!r} names no component and no connected "
+                                     "connector of the system; ignored")
+
+    def _reach(self, node):
+        out, stack = [], [(b, (hop,)) for b, hop in self.edges.get(node, [])]
+        while stack:
+            n, hops = stack.pop()
+            if n in self.comp_nodes:
+                out.append((n, hops))
+            else:
+                stack.extend((b, hops + (hop,)) for b, hop in self.edges.get(n, []))
+        return out
+
+    def _set(self, comp, var, value):
+        vtyp, v, unit = value
+        c = self.comp_by_name[comp]
+        c.parameters[var] = v
+        c.bound.add(var)
+        if unit:
+            c.parameter_units[var] = unit
+        else:
+            c.parameter_units.pop(var, None)
+
+
+def _apply_parameter_transformation(value, t, where):
+    vtyp, v, unit = value
+    if t is None:
+        return value
+    if isinstance(t, Linear):
+        if vtyp != "Real":
+            raise SystemDescriptionError(where, f"a linear transformation of the {vtyp} value {v!r}",
+                                         "Real values")
+        return vtyp, t.factor * v + t.offset, unit
+    table = dict(t.entries)
+    if v not in table:
+        raise SystemDescriptionError(where, f"value {v!r} is not in the {t.kind} mapping",
+                                     "sources: " + ", ".join(map(str, table)))
+    return vtyp, table[v], unit
+
+
+def _apply_hops(value, hops, where):
+    for hop in hops:
+        value = _apply_parameter_transformation(value, hop.transformation, where)
+    return value
+
+
+def _units(root, label):
+    table = {}
+    for u in root.iterfind("ssd:Units/ssc:Unit", NS):
+        b = u.find("ssc:BaseUnit", NS)
+        where = f"{label}: unit {u.get('name')!r}"
+        exps = tuple(int(b.get(k, 0)) for k in ("kg", "m", "s", "A", "K", "mol", "cd", "rad"))
+        table[u.get("name")] = Unit(u.get("name"), exps, _float_attr(b, "factor", where, 1.0),
+                                    _float_attr(b, "offset", where, 0.0))
+    return table
+
+
+def _experiment(root, system, label):
+    """Start, stop and communication step: the DefaultExperiment, and the step annotations
+    other tools write there or on the root system (ours, libcosim's
+    ``com.opensimulationplatform`` FixedStepAlgorithm, OMSimulator's ``org.openmodelica``
+    FixedStepMaster)."""
+    de = root.find("ssd:DefaultExperiment", NS)
+    places = []
+    if de is not None:
+        where = f"{label}: DefaultExperiment"
+        system.start_time = _float_attr(de, "startTime", where, system.start_time)
+        system.stop_time = _float_attr(de, "stopTime", where, system.stop_time)
+        places.append((de, where))
+    node = root.find("ssd:System", NS)
+    places.append((node, f"{label}: {node.get('name')}"))
+    for el, where in places:
+        for ann in el.iterfind("ssd:Annotations/ssc:Annotation", NS):
+            _step_annotation(ann, system, where)
+
+
+def _step_annotation(ann, system, where):
+    typ = ann.get("type")
+    step = None
+    if typ == EXPERIMENT_ANNOTATION:
+        exp = ann.find(f"{{{EXPERIMENT_NS}}}Experiment")
+        step = exp.get("stepSize") if exp is not None else None
+    elif typ in (OSP_ANNOTATION, "org.openmodelica"):
+        for el in ann.iter():
+            tag = _local(el)
+            if tag in ("FixedStepAlgorithm", "FixedStepMaster"):
+                step = el.get("baseStepSize") or el.get("stepSize")
+            elif tag in ("VariableStepMaster", "VariableStepSolver", "EccoAlgorithm"):
+                system.warnings.append(f"{where}: {tag} ignored: this master runs fixed steps unless "
+                                       "simulate(variable_step=True) is asked for")
+    else:
+        system.warnings.append(f"{where}: annotation {typ!r} ignored")
+    if step is not None:
+        try:
+            system.step_size = float(step)
+        except ValueError:
+            raise SystemDescriptionError(f"{where}, annotation {typ!r}",
+                                         f"step size {step!r} is not a number") from None
+
+
+def load_system(path, *, max_extract_bytes=MAX_EXTRACT_BYTES):
+    """Read an ``.ssp`` archive or an ``.ssd`` file into one flat :class:`System`.
+
+    Nested systems are flattened (components named ``sub.comp``, connections through system
+    connectors followed, their units and transformations composed); parameter bindings of
+    components and systems, inline or in ``.ssv`` files, with ``.ssm`` or inline parameter
+    mappings, become component parameter values (outer systems' values override inner ones).
+    What the reader cannot apply is a :class:`SystemDescriptionError` naming the file, the
+    element and what is supported; what it passes over is listed in ``System.warnings``.
+
+    From an ``.ssp`` only the entries in use are extracted (at most ``max_extract_bytes``),
+    into a temporary folder owned by the returned System (removed by ``System.close()``, at
+    the end of ``simulate`` when it was given a path, or when the object is collected).
     """
     path = Path(path)
     if not path.is_file():
         raise SystemDescriptionError(f"system description {str(path)!r}", "does not exist")
-    cleanup = None
-    if path.suffix.lower() == ".ssp":
-        tmp = tempfile.mkdtemp(prefix="cosim_ssp_")
-        try:
-            with zipfile.ZipFile(path) as z:
-                z.extractall(tmp)
-        except zipfile.BadZipFile:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise SystemDescriptionError(f"{path.name}", "is not a zip archive (.ssp)") from None
-        ssd = Path(tmp) / "SystemStructure.ssd"
-        if not ssd.is_file():
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise SystemDescriptionError(path.name, "has no SystemStructure.ssd")
-        cleanup = tmp
-    elif path.suffix.lower() == ".ssd":
-        ssd = path
-    else:
+    if path.suffix.lower() not in (".ssp", ".ssd"):
         raise SystemDescriptionError(str(path), "is neither an .ssp archive nor an .ssd file")
+    files = _Files(path, max_extract_bytes)
     try:
-        system = _read_ssd(ssd, path.name)
+        data = files.read("SystemStructure.ssd", path.name) if files.zip is not None else path.read_bytes()
+        label = path.name
+        root = _parse_xml(data, label, "ssd")
+        reader = _Reader(files, label)
+        node = root.find("ssd:System", NS)
+        reader.system(node, "", "")
+        reader.apply_system_values()
+        system = System(reader.components, reader.flatten(), name=node.get("name"))
+        system.units = _units(root, label)
+        system.warnings = reader.warnings
+        _experiment(root, system, label)
+        for w in system.warnings:
+            warnings.warn(w, stacklevel=2)
     except BaseException:
-        if cleanup:
-            shutil.rmtree(cleanup, ignore_errors=True)
+        files.discard()
         raise
-    if cleanup:
-        finalizer = weakref.finalize(system, shutil.rmtree, cleanup, True)
-        system._cleanup = finalizer
+    files.close()
+    if files.tmp:
+        system._cleanup = weakref.finalize(system, shutil.rmtree, files.tmp, True)
     system.source = path
-    return system
-
-
-def _read_ssd(ssd, label):
-    base = ssd.parent
-    try:
-        root = etree.parse(str(ssd)).getroot()
-    except etree.XMLSyntaxError as exc:
-        raise SystemDescriptionError(label, f"SystemStructure.ssd is not well-formed XML: {exc}") from None
-    _validate(root, "SystemStructureDescription.xsd", label)
-    node = root.find("ssd:System", NS)
-    name = node.get("name")
-    if node.find("ssd:Elements/ssd:System", NS) is not None:
-        raise SystemDescriptionError(f"system {name!r}", "nested systems are not supported",
-                                     "flatten them into one system of components")
-    components = []
-    for c in node.findall("ssd:Elements/ssd:Component", NS):
-        cname = c.get("name")
-        where = f"component {cname!r}"
-        typ = c.get("type", "application/x-fmu-sharedlibrary")
-        if typ != "application/x-fmu-sharedlibrary":
-            raise SystemDescriptionError(where, f"type {typ!r} is not supported", "FMUs only")
-        params = _read_bindings(c, base, where)
-        comp = Component(cname, base / c.get("source"), params)
-        for k in c.findall("ssd:Connectors/ssd:Connector", NS):
-            types = [t.tag.split("}")[1] for t in k if t.tag.split("}")[1] in SSP_TYPES]
-            comp.connectors[k.get("name")] = (k.get("kind"), types[0] if types else None)
-        components.append(comp)
-    by_name = {c.name: c for c in components}
-    for path, value in _read_bindings(node, base, f"system {name!r}").items():
-        cname, _, var = path.partition(".")
-        if cname not in by_name or not var:
-            raise SystemDescriptionError(f"system {name!r}, parameter {path!r}",
-                                         "names no component's variable",
-                                         "system-level names are 'component.variable'")
-        by_name[cname].parameters[var] = value
-    connections = []
-    for k in node.findall("ssd:Connections/ssd:Connection", NS):
-        a, b = k.get("startElement"), k.get("endElement")
-        if a is None or b is None:
-            raise SystemDescriptionError(f"connection {k.get('startConnector')} -> {k.get('endConnector')}",
-                                         "connects a system connector, which is not supported",
-                                         "connect component connectors")
-        for el, conn in ((a, k.get("startConnector")), (b, k.get("endConnector"))):
-            if el not in by_name:
-                raise SystemDescriptionError(f"connection {a}.{k.get('startConnector')} -> "
-                                             f"{b}.{k.get('endConnector')}", f"unknown component {el!r}")
-            if conn not in by_name[el].connectors:
-                raise SystemDescriptionError(f"connection {a}.{k.get('startConnector')} -> "
-                                             f"{b}.{k.get('endConnector')}",
-                                             f"component {el!r} declares no connector {conn!r}")
-        connections.append(Connection(f"{a}.{k.get('startConnector')}", f"{b}.{k.get('endConnector')}"))
-    system = System(components, connections, name=name)
-    de = root.find("ssd:DefaultExperiment", NS)
-    if de is not None:
-        if de.get("startTime") is not None:
-            system.start_time = float(de.get("startTime"))
-        if de.get("stopTime") is not None:
-            system.stop_time = float(de.get("stopTime"))
-        for ann in de.findall("ssd:Annotations/ssc:Annotation", NS):
-            if ann.get("type") == EXPERIMENT_ANNOTATION:
-                exp = ann.find(f"{{{EXPERIMENT_NS}}}Experiment")
-                if exp is not None and exp.get("stepSize") is not None:
-                    system.step_size = float(exp.get("stepSize"))
     return system
 
 
@@ -274,7 +667,11 @@ def ssd_xml(system):
         ann = etree.SubElement(anns, _q("ssc", "Annotation"), type=EXPERIMENT_ANNOTATION)
         etree.SubElement(ann, f"{{{EXPERIMENT_NS}}}Experiment", nsmap={"cc": EXPERIMENT_NS},
                          stepSize=repr(float(system.step_size)))
-    _validate(root, "SystemStructureDescription.xsd", f"SSD of system {system.name!r}")
+        # libcosim (OSP) reads its fixed-step algorithm from this annotation
+        ann = etree.SubElement(anns, _q("ssc", "Annotation"), type=OSP_ANNOTATION)
+        alg = etree.SubElement(ann, f"{{{OSP_NS}}}Algorithm", nsmap={"osp": OSP_NS})
+        etree.SubElement(alg, f"{{{OSP_NS}}}FixedStepAlgorithm", baseStepSize=repr(float(system.step_size)))
+    _validate(root, "SystemStructureDescription.xsd", f"SSD of system {system.name!r}", "1.0")
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
 
 

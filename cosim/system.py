@@ -75,6 +75,8 @@ class Component:
     parameters: dict = field(default_factory=dict)
     connectors: dict = field(default_factory=dict)
     parameter_units: dict = field(default_factory=dict)
+    bound: set = field(default_factory=set)   # names bound by an SSD: ignored (with a warning)
+                                              # when the FMU has no such variable, as SSP says
 
 
 @dataclass
@@ -452,20 +454,25 @@ def check(system, *, parameters=None, start_time=None, stop_time=None, step_size
         return decl[2] if decl is not None and len(decl) > 2 else None
 
     # parameter values: the system's, then the caller's
-    values = [(f"{c.name}.{k}", v, f"parameter {c.name}.{k} of component {c.name!r}")
+    values = [(f"{c.name}.{k}", v, f"parameter {c.name}.{k} of component {c.name!r}", k in c.bound, c.name)
               for c in system.components for k, v in c.parameters.items()]
     for k, v in (parameters or {}).items():
-        values.append((k, v, f"parameter {k!r}"))
+        values.append((k, v, f"parameter {k!r}", False, None))
     assigned = {}
-    for path, value, what in values:
+    for path, value, what, soft, owner in values:
+        if soft and path[len(owner) + 1:] not in comps[owner].variables:
+            note = f"{what}: {comps[owner].fmu.name} has no variable {path[len(owner) + 1:]!r}; the SSD's " \
+                   "binding is ignored (SSP: names that match no variable are ignored)"
+            notes.append(note)
+            warnings.warn(note, stacklevel=2)
+            continue
         rv = resolve(path, what)
         var = comps[rv.component].variables[rv.name]
         if var.causality not in SETTABLE_CAUSALITIES and var.initial not in ("exact", "approx"):
             raise SystemDescriptionError(what, f"{rv.path} (causality {var.causality}) cannot be set",
                                          "settable: parameters, inputs, variables with initial "
                                          "exact or approx")
-        unit = (system.component(rv.component).parameter_units or {}).get(rv.name) \
-            if path.startswith(rv.component + ".") and any(c.name == rv.component for c in system.components) else None
+        unit = (by_name[rv.component].parameter_units or {}).get(rv.name) if owner == rv.component else None
         if unit and var.type == "Real":
             a, b = unit_conversion(unit, connector_unit(rv.component, rv.name) or variable_unit(var),
                                    units, what)

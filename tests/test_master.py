@@ -348,7 +348,7 @@ def test_ssd_folder_with_inline_and_ssv_parameter_bindings(fixture_fmus, tmp_pat
     (tmp_path / "bad.ssd").write_text(SSD.replace('endConnector="u"/>\n      <ssd:Connection '
                                                   'startElement="gain"', 'endConnector="w"/>\n      '
                                                   '<ssd:Connection startElement="gain"'))
-    with pytest.raises(cosim.SystemDescriptionError, match="declares no connector 'w'"):
+    with pytest.raises(cosim.SystemDescriptionError, match="gain.w is not a declared connector"):
         cosim.simulate(tmp_path / "bad.ssd", step_size=0.1)
     (tmp_path / "invalid.ssd").write_text(SSD.replace("<ssd:Elements>", "<ssd:Bogus/><ssd:Elements>"))
     with pytest.raises(cosim.SystemDescriptionError, match="SSP 1.0 schema"):
