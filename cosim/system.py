@@ -331,22 +331,23 @@ def _convert(var, value, where):
                                              "is not a number", "a number, or +-inf where the FMU allows it")
             return x
     elif var.type in ("Integer", "Enumeration"):
-        if isinstance(value, str) and var.type == "Enumeration" and value in _enum_items(var):
-            return _enum_items(var)[value]
+        items = _enum_items(var)
+        if isinstance(value, str) and var.type == "Enumeration" and value in items:
+            return items[value]
+        v = None
         try:
             if not isinstance(value, bool) and float(value) == int(float(value)):
                 v = int(value) if isinstance(value, int) else int(float(value))
-                if not INT32[0] <= v <= INT32[1]:
-                    raise SystemDescriptionError(where, f"value {value!r} of the {var.type} variable "
-                                                 f"{var.name} does not fit 32 bits",
-                                                 f"{INT32[0]} .. {INT32[1]}")
-                items = _enum_items(var)
-                if var.type == "Enumeration" and items and v not in items.values():
-                    raise SystemDescriptionError(where, f"value {value!r} is no item of the enumeration "
-                                                 f"{var.name}", ", ".join(f"{k} = {x}" for k, x in items.items()))
-                return v
         except (TypeError, ValueError, OverflowError):
             pass
+        if v is not None:
+            if not INT32[0] <= v <= INT32[1]:
+                raise SystemDescriptionError(where, f"value {value!r} of the {var.type} variable "
+                                             f"{var.name} does not fit 32 bits", f"{INT32[0]} .. {INT32[1]}")
+            if var.type == "Enumeration" and items and v not in items.values():
+                raise SystemDescriptionError(where, f"value {value!r} is no item of the enumeration "
+                                             f"{var.name}", ", ".join(f"{k} = {x}" for k, x in items.items()))
+            return v
     elif var.type == "Boolean":
         if isinstance(value, bool) or value in (0, 1):
             return bool(value)

@@ -17,10 +17,10 @@ FIXTURES = Path(__file__).resolve().parent / "fixtures"
 
 @pytest.fixture(scope="session")
 def fixture_fmus(tmp_path_factory):
-    """Tiny FMUs with exact discrete-time answers: Integrator, Gain, Faulty."""
+    """Tiny FMUs with exact discrete-time answers: Integrator, Gain, Faulty, Types."""
     dest = tmp_path_factory.mktemp("fixture_fmus")
     out = {}
-    for name in ("Integrator", "Gain", "Faulty"):
+    for name in ("Integrator", "Gain", "Faulty", "Types"):
         lower = name.lower()
         spec = FmuSpec(name, f"cosim_fixture_{lower}_slave.py", f"cosim_fixture_{lower}_lib",
                        source_dir=FIXTURES, equations=f"<p>test fixture {name}</p>")
