@@ -55,3 +55,20 @@ class CosimError(RuntimeError):
 
 class AlgebraicLoopError(CosimError):
     """A loop of direct feedthrough whose fixed-point iteration did not converge."""
+
+
+class Terminated(Exception):
+    """Raised inside the master when an FMU ends the simulation itself (fmi2DoStep returned
+    fmi2Discard and fmi2GetBooleanStatus(fmi2Terminated) is true); :func:`cosim.simulate`
+    turns it into a result with status ``"terminated"``."""
+
+    def __init__(self, component, time, last_successful_time, log=()):
+        self.component = component
+        self.time = time
+        self.last_successful_time = last_successful_time
+        self.log = list(log)
+        msg = (f"{component} terminated the simulation in the step from t = {time!r} "
+               f"(fmi2Discard with fmi2Terminated; last successful time {last_successful_time!r})")
+        if self.log:
+            msg += "; FMU log: " + " | ".join(self.log[-3:])
+        super().__init__(msg)

@@ -204,11 +204,14 @@ def run_op(op, row, t):
                   f"{'reading' if kind == 'get' else 'setting'} {names}")
 
 
-def generate_fixed_loop(exchange, instances):
+def generate_fixed_loop(exchange, instances, check_finite=True):
     """Straight-line Python for the fixed-step loop of this exchange and these instances.
 
     The function ``loop(grid, n, h, every, times, base, row_bytes, flag, tick, progress,
-    record_extra)`` runs steps 0..n-1; row r of the result starts at ``base + r*row_bytes``.
+    record_extra, block, nonfinite)`` runs steps 0..n-1; row r of the result starts at
+    ``base + r*row_bytes``; ``block`` is a ctypes double array over all rows. With
+    ``check_finite`` every step sums the exchanged values of its row (a few ctypes reads)
+    and calls ``nonfinite(r, t)`` when the sum is not finite.
     """
     env = {"run_op": run_op}
     body = []
@@ -220,15 +223,21 @@ def generate_fixed_loop(exchange, instances):
         else:
             env[f"op{i}"] = op
             body.append(f"        run_op(op{i}, row, t)")
+    numeric = [j for j, typ in enumerate(exchange.types) if typ != "String"]
+    if check_finite and numeric:
+        terms = " + ".join(f"block[o + {j}]" for j in numeric)
+        body += [f"        o = r * width", f"        x = {terms}",
+                 "        if x - x != 0.0: nonfinite(r, t)"]
     steps = []
     for j, inst in enumerate(instances.values()):
         env.update({f"d{j}": inst.do_step, f"s{j}": inst.handle, f"i{j}": inst})
         steps.append(f"        st = d{j}(s{j}, t, hk, 1)\n"
-                     f"        if st > 1: i{j}.fail('fmi2DoStep', st, t, 'step size %r' % hk)")
+                     f"        if st > 1: i{j}.step_failed(st, t, hk)")
     src = "\n".join([
-        "def loop(grid, n, h, every, times, base, row_bytes, flag, tick, progress, record_extra):",
+        "def loop(grid, n, h, every, times, base, row_bytes, flag, tick, progress, record_extra, block, nonfinite):",
         "    r = 0",
         "    last = n - 1",
+        "    width = row_bytes // 8",
         "    for k in range(n):",
         "        t = grid[k]",
         "        row = base + r * row_bytes",
@@ -245,6 +254,21 @@ def generate_fixed_loop(exchange, instances):
     ])
     exec(compile(src, "<cosim fixed-step loop>", "exec"), env)
     return env["loop"]
+
+
+def nonfinite_error(exchange, values, t):
+    """The CosimError for the first exchanged value in ``values`` (row order) that is not finite."""
+    for j, x in enumerate(values):
+        if exchange.types[j] != "String" and not math.isfinite(x):
+            comp, _, var = exchange.columns[j].partition(".")
+            for (c, o), slot in exchange.slots.items():
+                if slot == j:
+                    comp, var = c, o
+            inst = exchange.instances[comp]
+            return CosimError(comp, "exchange", 3, t, list(inst.log),
+                              f"{comp}.{var} = {x!r} is not finite (checked on every exchange; "
+                              "simulate(check_finite=False) turns the check off)")
+    return None
 
 
 def _typed_op(op, row, t):

@@ -15,7 +15,7 @@ import fmpy
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, calloc, free)
 
-from .errors import CosimError
+from .errors import CosimError, Terminated
 
 try:                                    # formats the printf-style messages of the FMU
     from fmpy.logging import addLoggerProxy
@@ -87,9 +87,14 @@ class Instance:
         self._env = None
         self.unzip_dir = extract_fmu(rc.fmu)
         try:
-            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
-                                 modelIdentifier=self.md.coSimulation.modelIdentifier,
-                                 instanceName=rc.name)
+            try:
+                self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
+                                     modelIdentifier=self.md.coSimulation.modelIdentifier,
+                                     instanceName=rc.name)
+            except Exception as exc:     # fmpy raises plain exceptions when the library fails
+                raise CosimError(rc.name, "load", 3, None, [],
+                                 f"cannot load the binary of {rc.fmu.name} for platform {fmpy.platform}: "
+                                 f"{str(exc).strip() or type(exc).__name__}") from None
             self._env = _NEXT_ID[0]
             _NEXT_ID[0] += 1
             _LOGS[self._env] = self.log
@@ -115,6 +120,28 @@ class Instance:
     def fail(self, function, status, time, detail=""):
         """Raise the :class:`CosimError` of a failed call."""
         raise CosimError(self.name, function, status, time, list(self.log), detail)
+
+    def step_failed(self, status, time, step):
+        """A doStep that did not return OK: fmi2Discard with fmi2Terminated raises
+        :class:`Terminated` (the FMU ended the simulation), anything else a CosimError."""
+        if status == 2:
+            flag = c_int(0)
+            try:
+                asked = self.raw_status("fmi2GetBooleanStatus")(self.handle, 3, byref(flag))   # fmi2Terminated
+            except AttributeError:
+                asked = 3
+            if asked == 0 and flag.value:
+                last = c_double(time)
+                if self.raw_status("fmi2GetRealStatus")(self.handle, 2, byref(last)) != 0:  # LastSuccessfulTime
+                    last = c_double(time)
+                raise Terminated(self.name, time, last.value, list(self.log))
+        self.fail("fmi2DoStep", status, time, f"step size {step!r}")
+
+    def raw_status(self, name):
+        fn = self._raw_fns.get(name)
+        if fn is None:
+            fn = self._raw_fns[name] = _raw(self.fmu.dll, name, [c_void_p, c_int, c_void_p])
+        return fn
 
     def call(self, function, time, fn, *args, **kwargs):
         """Call an fmpy method, turning its exception into a :class:`CosimError`."""

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from . import schedule
-from .errors import CosimError, SystemDescriptionError
-from .exchange import Exchange, generate_fixed_loop
+from .errors import CosimError, SystemDescriptionError, Terminated
+from .exchange import Exchange, generate_fixed_loop, nonfinite_error
 from .fmi import Instance
 from .results import Result, structured, write_csv
 from .ssp import load_system
@@ -22,6 +22,19 @@ from .system import System, check
 
 METHODS = ("gauss-seidel", "jacobi")
 _DOUBLE = ctypes.sizeof(ctypes.c_double)
+MAX_MEMORY = 4 * 1024**3            # default budget (bytes) for the recorded rows and the time grid
+GRID_BYTES_PER_STEP = 32            # a float in a Python list: the object and its pointer
+
+
+def grid_steps(start_time, stop_time, step_size):
+    """The number of communication steps of :func:`time_grid`, without building it."""
+    ratio = (stop_time - start_time) / step_size
+    if not math.isfinite(ratio):
+        return math.inf
+    n = round(ratio)
+    if n < 1 or abs(ratio - n) > 1e-9 * max(1.0, ratio):
+        n = math.ceil(ratio)
+    return n
 
 
 def time_grid(start_time, stop_time, step_size):
@@ -30,10 +43,7 @@ def time_grid(start_time, stop_time, step_size):
     When ``(stop - t0)/h`` is an integer up to 1e-9 relative, every step has size h (the
     last point is set to the stop time, not accumulated); otherwise the last step is shorter.
     """
-    ratio = (stop_time - start_time) / step_size
-    n = round(ratio)
-    if n < 1 or abs(ratio - n) > 1e-9 * max(1.0, ratio):
-        n = math.ceil(ratio)
+    n = grid_steps(start_time, stop_time, step_size)
     grid = [start_time + k * step_size for k in range(n)]
     grid.append(stop_time)
     return grid
@@ -148,7 +158,8 @@ def _as_system(system):
 def simulate(system, *, start_time=None, stop_time=None, step_size=None, parameters=None,
              method="gauss-seidel", output_interval=None, record=(), output_file=None,
              variable_step=False, rtol=1e-4, atol=1e-8, min_step=None, max_step=None,
-             loop_tolerance=1e-12, max_loop_iterations=100, progress=None):
+             loop_tolerance=1e-12, max_loop_iterations=100, progress=None, check_finite=True,
+             max_memory=MAX_MEMORY):
     """Co-simulate a system of FMI 2.0 co-simulation FMUs.
 
     Parameters
@@ -179,11 +190,19 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
         Fixed-point iteration of algebraic loops.
     progress : callable, optional
         ``progress(t, stop_time)``, called about every 1 % of the run.
+    check_finite : bool
+        A non-finite exchanged value (NaN, inf) stops the run with a CosimError naming the
+        variable and the time (default). False turns the check off.
+    max_memory : int
+        Bytes the recorded rows and the time grid may take; a larger run is refused before
+        the first step, with the numbers (default 4 GiB).
 
     Returns
     -------
     Result
-        ``values`` (structured array), ``status``, ``message``, ``stats``, ``settings``.
+        ``values`` (structured array), ``status`` ("complete", or "terminated" when an FMU
+        ended the simulation itself: fmi2Discard with fmi2Terminated; the rows up to its last
+        communication point are kept), ``message``, ``stats``, ``settings``.
 
     Raises
     ------
@@ -225,11 +244,22 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
                 if not rc.model_description.coSimulation.canGetAndSetFMUstate:
                     raise SystemDescriptionError(f"component {rc.name!r}", "cannot get and set its "
                                                  "FMU state, which variable-step mode needs")
+        if not variable_step:
+            n = grid_steps(t0, t1, h)
+            width = len({(a.component, a.name) for a, _ in resolved.connections}) + len(resolved.record)
+            rows = n // every + 2 if math.isfinite(n) else math.inf
+            need = rows * (width + 1) * 8 + n * GRID_BYTES_PER_STEP + rows * GRID_BYTES_PER_STEP
+            if not need <= max_memory:
+                raise SystemDescriptionError(
+                    "experiment", f"{n} steps of {h!r} from {t0!r} to {t1!r}, {rows} recorded rows of "
+                    f"{width} values need about {need / 2**20:.0f} MiB, over the budget of "
+                    f"{max_memory / 2**20:.0f} MiB", "a larger step_size or output_interval, or max_memory=")
         settings = {"start_time": t0, "stop_time": t1, "step_size": h, "method": method,
                     "output_interval": h * every if not variable_step else None,
                     "variable_step": bool(variable_step)}
         if variable_step:
             settings.update(rtol=rtol, atol=atol, min_step=lo, max_step=hi)
+        settings["check_finite"] = bool(check_finite)
         return _run(resolved, settings, every, output_file, progress, loop_tolerance,
                     max_loop_iterations)
     finally:
@@ -265,6 +295,10 @@ def _run(resolved, settings, every, output_file, progress, loop_tolerance, max_l
                 inst.call("fmi2EnterInitializationMode", t0, inst.fmu.enterInitializationMode)
                 inst.initialized = True
             init_exchange(t0)                         # u(t0) from w(t0), in dependency order
+            if settings["check_finite"]:
+                err = nonfinite_error(init_exchange, init_exchange.snapshot(), t0)
+                if err is not None:
+                    raise err
             for inst in instances.values():
                 inst.call("fmi2ExitInitializationMode", t0, inst.fmu.exitInitializationMode)
             if settings["variable_step"]:
@@ -276,7 +310,17 @@ def _run(resolved, settings, every, output_file, progress, loop_tolerance, max_l
                 recorder = _Rows(exchange, resolved.record, instances, resolved,
                                  (len(grid) - 2) // every + 2)
                 t = _fixed_loop(exchange, instances, recorder, grid, h, every, stats, progress,
-                                interrupted)
+                                interrupted, settings["check_finite"])
+    except Terminated as end:
+        stats["wall_time"] = _time.perf_counter() - wall
+        stats["terminated_by"] = end.component
+        stats["last_successful_time"] = end.last_successful_time
+        values = recorder.values() if recorder else _empty()
+        t_end = float(values["time"][-1]) if len(values) else t0
+        result = Result(values, "terminated", f"{end}; rows up to t = {t_end!r} kept", stats, settings)
+        if output_file is not None:
+            write_csv(output_file, result.values)
+        return result
     except CosimError as exc:
         stats["wall_time"] = _time.perf_counter() - wall
         partial = Result(recorder.values() if recorder else _empty(), "incomplete", str(exc),
@@ -298,19 +342,32 @@ def _empty():
     return structured(np.empty(0), [], np.empty((0, 0)))
 
 
-def _fixed_loop(exchange, instances, rows, grid, h, every, stats, progress, interrupted):
+def _fixed_loop(exchange, instances, rows, grid, h, every, stats, progress, interrupted,
+                check_finite=True):
     """Steps 0..n-1 with the generated loop, then the exchange and the row at the stop time."""
     n = len(grid) - 1
-    loop = generate_fixed_loop(exchange, instances)
+    loop = generate_fixed_loop(exchange, instances, check_finite)
     tick = max(1, n // 100) if progress else 0
+    width = rows.row_bytes // _DOUBLE
+    block = (ctypes.c_double * (rows.capacity * width)).from_address(rows.base)
+
+    def nonfinite(r, t):
+        values = block[r * width: r * width + exchange.width]
+        err = nonfinite_error(exchange, values, t)
+        if err is not None:
+            del rows.times[r:]                   # the row of the bad exchange is not kept
+            raise err
+
     started = _time.perf_counter()
     try:
         r = loop(grid, n, h, every, rows.times, rows.base, rows.row_bytes, interrupted, tick,
-                 progress, rows.record_extra if rows.needs_hook else None)
+                 progress, rows.record_extra if rows.needs_hook else None, block, nonfinite)
     finally:
         stats["steps"] = len(rows.times)
     t = grid[n]
     exchange(t, rows.row_address(r))
+    if check_finite:
+        nonfinite(r, t)
     rows.record_extra(r, t)
     rows.times.append(t)
     stats["loop_time"] = _time.perf_counter() - started

@@ -26,3 +26,27 @@ def fixture_fmus(tmp_path_factory):
                        source_dir=FIXTURES, equations=f"<p>test fixture {name}</p>")
         out[name] = build_spec(spec, dest)
     return out
+
+
+C_STAIR = FIXTURES / "c_stair"
+
+
+@pytest.fixture(scope="session")
+def stair_fmu(tmp_path_factory):
+    """A plain-C FMU (no Python inside) that ends the simulation itself at t_end (fmi2Discard
+    with fmi2Terminated), built with the system C compiler."""
+    import shutil
+    import subprocess
+    import zipfile
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no C compiler")
+    root = tmp_path_factory.mktemp("stair")
+    so = root / "Stair.so"
+    subprocess.run([cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-o", str(so),
+                    str(C_STAIR / "stair.c")], check=True)
+    fmu = root / "Stair.fmu"
+    with zipfile.ZipFile(fmu, "w") as z:
+        z.write(C_STAIR / "modelDescription.xml", "modelDescription.xml")
+        z.write(so, "binaries/linux64/Stair.so")
+    return fmu

@@ -173,7 +173,9 @@ def test_variable_step_meets_tolerance_with_fewer_steps(fmus, capsys):
     assert var.stats["steps"] + var.stats["rejected"] < fixed_steps
 
 
-def test_failing_fmu_raises_cosim_error_with_partial_result(fixture_fmus, tmp_path, monkeypatch):
+def test_fmu_that_discards_and_terminates_ends_the_run_cleanly(fixture_fmus, tmp_path, monkeypatch):
+    """pythonfmu reports fmi2Terminated after every fmi2Discard: the run ends "terminated" at
+    the last communication point, naming the component and carrying its log."""
     tmp_root = tmp_path / "tmp"
     tmp_root.mkdir()
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_root))
@@ -184,22 +186,57 @@ def test_failing_fmu_raises_cosim_error_with_partial_result(fixture_fmus, tmp_pa
                      Component("gain", fixture_fmus["Gain"], {"k": 2.0})],
                     [Connection("faulty.y", "gain.u")], stop_time=1.0, step_size=0.1)
     out = tmp_path / "run.csv"
-    with pytest.raises(cosim.CosimError) as info:
-        cosim.simulate(system, output_file=out, record=["gain.y"])
-    e = info.value
-    assert isinstance(e, RuntimeError)
-    assert (e.component, e.function, e.status) == ("faulty", "fmi2DoStep", 2)
-    assert e.time == pytest.approx(0.5)
-    assert any("fixture failure" in line for line in e.log)
-    assert "faulty" in str(e) and "fmi2DoStep" in str(e) and "fixture failure" in str(e)
-    assert e.result.status == "incomplete"
-    np.testing.assert_allclose(e.result["time"], np.arange(6) * 0.1, atol=1e-15)
-    np.testing.assert_allclose(e.result["gain.y"], 2.0 * e.result["faulty.y"])
-    assert not out.exists()
-    partial = read_csv(tmp_path / "run.incomplete.csv")
-    np.testing.assert_array_equal(partial["faulty.y"], e.result["faulty.y"])
+    res = cosim.simulate(system, output_file=out, record=["gain.y"])
+    assert res.status == "terminated" and not res.success
+    assert "faulty terminated the simulation" in res.message and "fixture failure" in res.message
+    assert res.stats["terminated_by"] == "faulty"
+    np.testing.assert_allclose(res["time"], np.arange(6) * 0.1, atol=1e-15)
+    np.testing.assert_allclose(res["gain.y"], 2.0 * res["faulty.y"])
+    np.testing.assert_array_equal(read_csv(out)["faulty.y"], res["faulty.y"])
     assert sorted(closed) == ["faulty", "gain"]
     assert list(tmp_root.iterdir()) == []          # every unzip folder removed
+
+
+def test_c_fmu_terminating_at_its_end_time(stair_fmu):
+    res = cosim.simulate(System([Component("stair", stair_fmu, {"t_end": 0.5})], stop_time=2.0,
+                                step_size=0.1), record=["stair.counter", "stair.y"])
+    assert res.status == "terminated" and "stair" in res.message
+    assert res.stats["last_successful_time"] == pytest.approx(0.5)
+    assert res["time"][-1] == pytest.approx(0.5)
+    assert list(res["stair.counter"]) == list(range(6))
+    assert res.values.dtype["stair.counter"] == np.int32
+
+
+def test_discard_without_termination_is_a_cosim_error_with_partial_result(stair_fmu, tmp_path):
+    out = tmp_path / "run.csv"
+    system = System([Component("stair", stair_fmu, {"t_end": 5.0, "discard_after": 0.3})],
+                    stop_time=1.0, step_size=0.1)
+    with pytest.raises(cosim.CosimError) as info:
+        cosim.simulate(system, output_file=out, record=["stair.y"])
+    e = info.value
+    assert isinstance(e, RuntimeError)
+    assert (e.component, e.function, e.status) == ("stair", "fmi2DoStep", 2)
+    assert e.time == pytest.approx(0.3)
+    assert e.result.status == "incomplete" and e.result["time"][-1] == pytest.approx(0.3)
+    assert not out.exists() and (tmp_path / "run.incomplete.csv").exists()
+
+
+def test_non_finite_exchanged_value_is_a_cosim_error(fixture_fmus):
+    system = System([Component("integrator", fixture_fmus["Integrator"], {"x0": 1.0}),
+                     Component("gain", fixture_fmus["Gain"], {"k": 1e308})],
+                    [Connection("integrator.x", "gain.u"), Connection("gain.y", "integrator.u")],
+                    stop_time=1.0, step_size=0.1)
+    with pytest.raises(cosim.CosimError, match=r"gain.y = inf is not finite") as info:
+        cosim.simulate(system, method="jacobi")
+    assert 0.0 < info.value.time <= 0.2 and info.value.result.status == "incomplete"
+    res = cosim.simulate(system, method="jacobi", check_finite=False)   # the check can be turned off
+    assert res.status in ("complete", "terminated")
+
+
+def test_a_run_too_large_for_memory_is_refused_with_the_numbers(fixture_fmus):
+    system = System([Component("gain", fixture_fmus["Gain"])], stop_time=1e12, step_size=1e-6)
+    with pytest.raises(cosim.SystemDescriptionError, match=r"1000000000000000000 steps .* MiB, over the budget"):
+        cosim.simulate(system, record=["gain.y"])
 
 
 BAD = {

@@ -48,6 +48,21 @@ def versions():
     return out
 
 
+def require_complete(res, output_file=None):
+    """A case run must reach its stop time: an FMU that ended the simulation itself (status
+    "terminated": our FMUs do so when a step fails, e.g. the state blew up) fails the run,
+    its rows kept in ``<stem>.incomplete.csv``."""
+    if res.status == "complete":
+        return
+    if output_file is not None and Path(output_file).exists():
+        p = Path(output_file)
+        Path(output_file).replace(p.with_name(p.stem + ".incomplete" + (p.suffix or ".csv")))
+    comp = res.stats.get("terminated_by", "?")
+    exc = cosim.CosimError(comp, "fmi2DoStep", 2, res.stats.get("last_successful_time"), [], res.message)
+    exc.result = res
+    raise exc
+
+
 def case_fmus(case, fmu_dir, law=None):
     """``{role: path}`` of the FMUs one run of ``case`` uses: the built ones in ``fmu_dir``
     unless the case's ``[fmus]`` table names others."""
@@ -110,6 +125,7 @@ def run_one(case, fmu_dir, plant, controller, output_file=None, progress=None):
     res = cosim.simulate(system, parameters=case.fmu_parameters(plant, controller),
                          method=exp["method"], output_interval=exp.get("output_interval"),
                          output_file=output_file, progress=progress)
+    require_complete(res, output_file)
     pp = case.plant_parameters(plant)
     cp = case.controller_parameters(controller, plant)
     ref = case.reference_trajectory()

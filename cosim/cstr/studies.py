@@ -39,7 +39,7 @@ from cosim.results import atomic_write_text
 from cstr_sfl import ParameterError
 
 from .cases import CaseError, SCHEMA, check_sensor, check_value, load_case, read_toml, shipped
-from .runner import case_fmus, case_system
+from .runner import case_fmus, case_system, require_complete
 
 TABLES = ("experiment", "plant", "controller", "reference", "sensor")
 STUDY_KEYS = {"description", "base", "seed", "continuous_reference", "overrides", "axes", "random",
@@ -373,6 +373,7 @@ def run_task(task, blobs):
         exp = case.experiment
         res = cosim.simulate(case_system(case, fmus), parameters=case.fmu_parameters(case.plant, case.controller),
                              method=exp["method"])
+        require_complete(res)
         ref = case.reference_trajectory()
         t = res["time"]
         w2d = np.array([ref(x)[0] for x in t])
