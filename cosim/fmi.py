@@ -5,7 +5,10 @@ with fixed argument types, preallocated arrays), the rest goes through fmpy.
 """
 import collections
 import ctypes
+import os
 import shutil
+import sys
+from pathlib import Path
 from ctypes import byref, c_double, c_int, c_size_t, c_uint, c_void_p
 
 import tempfile
@@ -63,6 +66,46 @@ def extract_fmu(path):
     return folder
 
 
+class Extractions:
+    """One extraction (hence one loaded shared library) per FMU file, shared by all the
+    instances of that file in one run; released when its last instance is closed: the
+    folder is removed and the ``sys.path`` entries an FMU written in Python (pythonfmu) added
+    for it are taken out again."""
+
+    def __init__(self):
+        self._dirs = {}                   # resolved path -> [folder, users]
+
+    def acquire(self, path):
+        key = str(Path(path).resolve())
+        entry = self._dirs.get(key)
+        if entry is None:
+            entry = self._dirs[key] = [extract_fmu(path), 0]
+        entry[1] += 1
+        return entry[0]
+
+    def release(self, path):
+        key = str(Path(path).resolve())
+        entry = self._dirs.get(key)
+        if entry is None:
+            return
+        entry[1] -= 1
+        if entry[1] <= 0:
+            del self._dirs[key]
+            remove_folder(entry[0])
+
+    def close(self):
+        for folder, _ in self._dirs.values():
+            remove_folder(folder)
+        self._dirs.clear()
+
+
+def remove_folder(folder):
+    """Remove an extraction folder and every ``sys.path`` entry inside it."""
+    prefix = os.path.join(os.path.realpath(folder), "")
+    sys.path[:] = [p for p in sys.path if not os.path.join(os.path.realpath(p), "").startswith(prefix)]
+    shutil.rmtree(folder, ignore_errors=True)
+
+
 def _raw(dll, name, argtypes):
     """A new function object for the hot path (not fmpy's checked wrapper), called the
     ``ctypes.PyDLL`` way: the GIL stays held during the call. An FMU written in Python
@@ -77,7 +120,7 @@ def _raw(dll, name, argtypes):
 class Instance:
     """An instantiated co-simulation FMU (one component of the system)."""
 
-    def __init__(self, resolved_component, *, logging_on=True):
+    def __init__(self, resolved_component, *, logging_on=True, extractions=None):
         rc = resolved_component
         self.name = rc.name
         self.md = rc.model_description
@@ -85,7 +128,9 @@ class Instance:
         self.initialized = False
         self.fmu = None
         self._env = None
-        self.unzip_dir = extract_fmu(rc.fmu)
+        self._fmu_path = rc.fmu
+        self._extractions = extractions
+        self.unzip_dir = extractions.acquire(rc.fmu) if extractions is not None else extract_fmu(rc.fmu)
         try:
             try:
                 self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
@@ -205,7 +250,10 @@ class Instance:
             self.fmu.component = None
         _LOGS.pop(getattr(self, "_env", None), None)
         if self.unzip_dir is not None:
-            shutil.rmtree(self.unzip_dir, ignore_errors=True)
+            if self._extractions is not None:
+                self._extractions.release(self._fmu_path)
+            else:
+                remove_folder(self.unzip_dir)
             self.unzip_dir = None
         return errors
 
@@ -218,4 +266,4 @@ def vr_array(vrs):
     return (c_uint * len(vrs))(*vrs)
 
 
-__all__ = ["Instance", "extract_fmu", "real_array", "vr_array"]
+__all__ = ["Extractions", "Instance", "extract_fmu", "real_array", "vr_array"]

@@ -15,7 +15,7 @@ import numpy as np
 from . import schedule
 from .errors import CosimError, SystemDescriptionError, Terminated
 from .exchange import Exchange, generate_fixed_loop, nonfinite_error
-from .fmi import Instance
+from .fmi import Extractions, Instance
 from .results import Result, structured, write_csv
 from .ssp import load_system
 from .system import System, check
@@ -277,8 +277,10 @@ def _run(resolved, settings, every, output_file, progress, loop_tolerance, max_l
     try:
         with contextlib.ExitStack() as stack:
             interrupted = stack.enter_context(_DeferredInterrupt())
+            extractions = Extractions()
+            stack.callback(extractions.close)          # runs after every instance is closed
             for name, rc in resolved.components.items():
-                inst = Instance(rc)
+                inst = Instance(rc, extractions=extractions)
                 instances[name] = inst
                 stack.callback(inst.close)
             plan = (schedule.gauss_seidel_plan(resolved) if settings["method"] == "gauss-seidel"
@@ -380,26 +382,47 @@ def _fixed_loop(exchange, instances, rows, grid, h, every, stats, progress, inte
 
 def _variable_loop(exchange, instances, recorder, settings, stats, progress, interrupted):
     """Step doubling: one step H against two steps H/2; the local error of the (first-order)
-    co-simulation is estimated by their difference over all exchanged outputs and held
-    below ``(atol + rtol*|y|) * H / (t1 - t0)`` (error per unit step), so that the errors
-    of all steps add up to about the tolerance. A rejected step is rolled back with
-    fmi2SetFMUstate."""
+    co-simulation is estimated by their difference over every exchanged output and every
+    recorded variable (numeric), and held below ``(atol + rtol*|y|) * H / (t1 - t0)``
+    (error per unit step), so that the errors of all steps add up to about the tolerance.
+    A rejected step, or one an FMU discards (fmi2Discard without fmi2Terminated), is rolled
+    back with fmi2SetFMUstate and retried with a smaller step."""
     t0, t1, h = settings["start_time"], settings["stop_time"], settings["step_size"]
     rtol, atol, lo, hi = settings["rtol"], settings["atol"], settings["min_step"], settings["max_step"]
+    check_finite = settings.get("check_finite", True)
     insts = list(instances.values())
     calls = 0
     span = t1 - t0
+    watched = [(inst, var) for inst, var, _ in recorder.extra if var.type != "String"]
+
+    class _Discarded(Exception):
+        pass
 
     def advance(t, dt):
         nonlocal calls
         for inst in insts:
             status = inst.do_step(inst.handle, t, dt, 0)
+            calls += 1
             if status > 1:
-                inst.fail("fmi2DoStep", status, t, f"step size {dt!r}")
-        calls += len(insts)
+                if status == 2 and dt > lo:
+                    try:
+                        inst.step_failed(status, t, dt)      # Terminated propagates
+                    except CosimError:
+                        raise _Discarded() from None
+                inst.step_failed(status, t, dt)
+
+    def observe(t):
+        values = exchange.snapshot()
+        if check_finite:
+            err = nonfinite_error(exchange, values, t)
+            if err is not None:
+                raise err
+        return [v for v, typ in zip(values, exchange.types) if typ != "String"] + \
+            [float(inst.get_value(var, t)) for inst, var in watched]
 
     t = t0
     exchange(t)
+    observe(t)
     recorder.add_from_scratch(t)
     H = min(max(h, lo), hi)
     last_tick = t0
@@ -410,22 +433,27 @@ def _variable_loop(exchange, instances, recorder, settings, stats, progress, int
             H = t1 - t
         states = [inst.get_state(t) for inst in insts]
         try:
-            advance(t, H)
-            exchange(t + H)
-            big = exchange.snapshot()
-            for inst, s in zip(insts, states):
-                inst.set_state(s, t)
-            exchange(t)
-            advance(t, H / 2)
-            exchange(t + H / 2)
-            advance(t + H / 2, H / 2)
-            exchange(t + H)
-            small = exchange.snapshot()
-            err = 0.0
-            share = H / span
-            for a, b in zip(small, big):
-                err = max(err, abs(a - b) / ((atol + rtol * max(abs(a), abs(b))) * share))
-            if err <= 1.0 or H <= lo:
+            try:
+                advance(t, H)
+                exchange(t + H)
+                big = observe(t + H)
+                for inst, s in zip(insts, states):
+                    inst.set_state(s, t)
+                exchange(t)
+                advance(t, H / 2)
+                exchange(t + H / 2)
+                advance(t + H / 2, H / 2)
+                exchange(t + H)
+                small = observe(t + H)
+            except _Discarded:
+                stats["discarded"] = stats.get("discarded", 0) + 1
+                err = math.inf
+            else:
+                err = 0.0
+                share = H / span
+                for a, b in zip(small, big):
+                    err = max(err, abs(a - b) / ((atol + rtol * max(abs(a), abs(b))) * share))
+            if err <= 1.0 or (H <= lo and math.isfinite(err)):
                 t = t + H if t1 - (t + H) > 1e-12 * max(1.0, abs(t1)) else t1
                 stats["steps"] += 1
                 recorder.add_from_scratch(t)
@@ -438,7 +466,7 @@ def _variable_loop(exchange, instances, recorder, settings, stats, progress, int
             for inst, s in zip(insts, states):
                 with contextlib.suppress(Exception):
                     inst.free_state(s, t)
-        factor = 2.0 if err == 0.0 else min(2.0, max(0.2, 0.9 / err))   # est ~ H^2, bound ~ H
+        factor = 2.0 if err == 0.0 else (0.25 if not math.isfinite(err) else min(2.0, max(0.2, 0.9 / err)))
         H = min(max(H * factor, lo), hi)
         if progress and t - last_tick >= (t1 - t0) / 100:
             progress(t, t1)

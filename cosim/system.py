@@ -433,6 +433,16 @@ def check(system, *, parameters=None, start_time=None, stop_time=None, step_size
             [v.name for v in md.modelVariables if v.causality == "input"],
             _dependencies(md), [])
 
+    per_file = {}
+    for rc in comps.values():
+        per_file.setdefault(str(rc.fmu.resolve()), []).append(rc.name)
+    for names in per_file.values():
+        rc = comps[names[0]]
+        if len(names) > 1 and rc.model_description.coSimulation.canBeInstantiatedOnlyOncePerProcess:
+            raise SystemDescriptionError(f"components {', '.join(map(repr, names))}",
+                                         f"{rc.fmu.name} can be instantiated only once per process",
+                                         "one instance of this FMU")
+
     def resolve(path, what):
         comp, var = split_path(path, what, comps)
         if comp not in comps:

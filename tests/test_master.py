@@ -399,3 +399,56 @@ def test_requested_variables_are_recorded(fmus):
     assert res.columns == ["time", "reactor.w1", "reactor.w2", "controller.u", "controller.e2",
                            "controller.z", "reactor.Da1"]
     np.testing.assert_allclose(res["controller.e2"], res["reactor.w2"], rtol=1e-15)
+
+
+def test_variable_step_error_covers_recorded_outputs(fixture_fmus):
+    """src.x = t drives dst (x' = src.x, held): only dst.x, which nothing connects, shows the
+    co-simulation error. Recorded, it now controls the step."""
+    system = System([Component("src", fixture_fmus["Integrator"], {"x0": 0.0, "u": 1.0}),
+                     Component("dst", fixture_fmus["Integrator"], {"x0": 0.0})],
+                    [Connection("src.x", "dst.u")], stop_time=2.0, step_size=0.01)
+    plain = cosim.simulate(system, variable_step=True, rtol=1e-3, atol=1e-6)
+    watched = cosim.simulate(system, variable_step=True, rtol=1e-3, atol=1e-6, record=["dst.x"])
+    assert watched.stats["steps"] > 4 * plain.stats["steps"]
+    t = watched["time"]
+    assert np.max(np.abs(watched["dst.x"] - t**2 / 2)) < 5e-3           # exact: t^2/2
+
+
+def test_variable_step_shrinks_on_discard_then_fails(stair_fmu):
+    system = System([Component("stair", stair_fmu, {"t_end": 5.0, "discard_after": 0.35})],
+                    stop_time=1.0, step_size=0.1)
+    with pytest.raises(cosim.CosimError) as info:
+        cosim.simulate(system, variable_step=True, min_step=1e-3, record=["stair.y"])
+    assert info.value.function == "fmi2DoStep" and 0.34 <= info.value.time <= 0.35 + 1e-9
+
+
+def test_instances_of_one_fmu_share_one_extraction(fixture_fmus, monkeypatch):
+    import cosim.fmi as fmi
+    calls = []
+    real = fmi.extract_fmu
+    monkeypatch.setattr(fmi, "extract_fmu", lambda path: (calls.append(path), real(path))[1])
+    comps = [Component(f"g{i}", fixture_fmus["Gain"], {"k": float(i)}) for i in range(8)]
+    res = cosim.simulate(System(comps, stop_time=0.1, step_size=0.1), record=[f"g{i}.y" for i in range(8)],
+                         parameters={f"g{i}.u": 1.0 for i in range(8)})
+    assert len(calls) == 1
+    assert [res[f"g{i}.y"][0] for i in range(8)] == [float(i) for i in range(8)]
+
+
+def test_a_thousand_runs_leave_no_trace(fixture_fmus):
+    import gc
+    import os
+    import resource
+    import sys
+    system = System([Component("g", fixture_fmus["Gain"], {"k": 2.0})], stop_time=0.1, step_size=0.1)
+    tmp = tempfile.gettempdir()
+    before_tmp = set(os.listdir(tmp))
+    path0 = list(sys.path)
+    rss = []
+    for i in range(1000):
+        cosim.simulate(system, record=["g.y"])
+        if i in (99, 999):
+            gc.collect()
+            rss.append(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)   # KiB, peak
+    assert sys.path == path0
+    assert {p for p in set(os.listdir(tmp)) - before_tmp if p.startswith("cosim_")} == set()
+    assert rss[1] - rss[0] < 20 * 1024, rss                 # < 20 MiB over 900 more runs
