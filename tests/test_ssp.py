@@ -367,3 +367,199 @@ def test_archive_extracts_only_what_it_uses_and_refuses_escapes(fixture_fmus, tm
     with pytest.raises(SystemDescriptionError, match="extraction budget"):
         cosim.load_system(big, max_extract_bytes=1000)
     assert _temp_folders() == before                      # nothing left behind
+
+
+# -- SSDs the way other tools write them -------------------------------------------------
+
+DYMOLA = """<?xml version="1.0" encoding="UTF-8"?>
+<!-- exported by Dymola -->
+<ssd:SystemStructureDescription xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"
+  xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"
+  xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+  version="1.0" name="Loop" generationTool="Dymola Version 2024x" generationDateAndTime="2024-01-01T00:00:00Z">
+  <ssd:System name="Loop" description="from Dymola">
+    <ssd:Elements>
+      <ssd:Component name="integrator" type="application/x-fmu-sharedlibrary" source="resources/Integrator.fmu"
+                     implementation="CoSimulation">
+        <ssd:Connectors>
+          <ssd:Connector name="u" kind="input"><ssc:Real unit="m"/><ssd:ConnectorGeometry x="0" y="0.5"/></ssd:Connector>
+          <ssd:Connector name="x" kind="output"><ssc:Real unit="km"/><ssd:ConnectorGeometry x="1" y="0.5"/></ssd:Connector>
+          <ssd:Connector name="der(x)" kind="output"><ssc:Real/></ssd:Connector>
+          <ssd:Connector name="x0" kind="parameter"><ssc:Real/></ssd:Connector>
+        </ssd:Connectors>
+        <ssd:ElementGeometry x1="-10" y1="-10" x2="10" y2="10"/>
+        <ssd:ParameterBindings><ssd:ParameterBinding source="resources/integrator.ssv"/></ssd:ParameterBindings>
+      </ssd:Component>
+      <ssd:Component name="gain" type="application/x-fmu-sharedlibrary" source="resources/Gain.fmu" implementation="CoSimulation">
+        <ssd:Connectors>
+          <ssd:Connector name="u" kind="input"><ssc:Real unit="m"/></ssd:Connector>
+          <ssd:Connector name="y" kind="output"><ssc:Real unit="m"/></ssd:Connector>
+        </ssd:Connectors>
+        <ssd:ElementGeometry x1="20" y1="-10" x2="40" y2="10"/>
+      </ssd:Component>
+    </ssd:Elements>
+    <ssd:Connections>
+      <ssd:Connection startElement="integrator" startConnector="x" endElement="gain" endConnector="u">
+        <ssd:ConnectionGeometry pointsX="10 20" pointsY="0 0"/>
+      </ssd:Connection>
+    </ssd:Connections>
+  </ssd:System>
+  <ssd:Units>
+    <ssc:Unit name="m"><ssc:BaseUnit m="1"/></ssc:Unit>
+    <ssc:Unit name="km"><ssc:BaseUnit m="1" factor="1000"/></ssc:Unit>
+  </ssd:Units>
+  <ssd:DefaultExperiment startTime="0" stopTime="1"/>
+</ssd:SystemStructureDescription>
+"""
+
+SSV = """<?xml version="1.0" encoding="UTF-8"?>
+<ssv:ParameterSet xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues" version="1.0" name="p">
+  <ssv:Parameters><ssv:Parameter name="x0"><ssv:Real value="2"/></ssv:Parameter></ssv:Parameters>
+</ssv:ParameterSet>
+"""
+
+
+def _archive(path, fixture_fmus, ssd_text, extra=None):
+    entries = {"SystemStructure.ssd": ssd_text,
+               "resources/Integrator.fmu": fixture_fmus["Integrator"].read_bytes(),
+               "resources/Gain.fmu": fixture_fmus["Gain"].read_bytes(), **(extra or {})}
+    return _ssp(path, entries)
+
+
+def test_dymola_style_ssp(fixture_fmus, tmp_path):
+    path = _archive(tmp_path / "dymola.ssp", fixture_fmus, DYMOLA, {"resources/integrator.ssv": SSV})
+    with pytest.warns(UserWarning, match=r"der\(x\)"):           # a connector naming no FMU variable
+        res = cosim.simulate(path, step_size=0.5, record=["gain.y"])
+    assert res["gain.y"][0] == 2000.0                             # 2 km into an input in m
+
+
+OMSIMULATOR = """<?xml version="1.0" encoding="UTF-8"?>
+<ssd:SystemStructureDescription xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"
+  xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"
+  xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+  xmlns:ssm="http://ssp-standard.org/SSP1/SystemStructureParameterMapping"
+  xmlns:ssb="http://ssp-standard.org/SSP1/SystemStructureSignalDictionary"
+  xmlns:oms="https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
+  name="model" version="1.0">
+  <ssd:System name="root">
+    <ssd:Elements>
+      <ssd:System name="wc">
+        <ssd:Connectors>
+          <ssd:Connector name="y" kind="output"><ssc:Real/></ssd:Connector>
+        </ssd:Connectors>
+        <ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>
+          <ssv:ParameterSet version="1.0" name="parameters"><ssv:Parameters>
+            <ssv:Parameter name="integrator.x0"><ssv:Real value="1.5"/></ssv:Parameter>
+            <ssv:Parameter name="gain.k"><ssv:Real value="4"/></ssv:Parameter>
+          </ssv:Parameters></ssv:ParameterSet></ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>
+        <ssd:Elements>
+          <ssd:Component name="integrator" type="application/x-fmu-sharedlibrary" source="resources/0001_integrator.fmu">
+            <ssd:Connectors>
+              <ssd:Connector name="u" kind="input"><ssc:Real/><ssd:ConnectorGeometry x="0" y="0.5"/></ssd:Connector>
+              <ssd:Connector name="x" kind="output"><ssc:Real/><ssd:ConnectorGeometry x="1" y="0.5"/></ssd:Connector>
+            </ssd:Connectors>
+          </ssd:Component>
+          <ssd:Component name="gain" type="application/x-fmu-sharedlibrary" source="resources/0002_gain.fmu">
+            <ssd:Connectors>
+              <ssd:Connector name="u" kind="input"><ssc:Real/></ssd:Connector>
+              <ssd:Connector name="y" kind="output"><ssc:Real/></ssd:Connector>
+            </ssd:Connectors>
+          </ssd:Component>
+        </ssd:Elements>
+        <ssd:Connections>
+          <ssd:Connection startElement="integrator" startConnector="x" endElement="gain" endConnector="u"/>
+          <ssd:Connection startElement="gain" startConnector="y" endConnector="y"/>
+        </ssd:Connections>
+        <ssd:Annotations><ssc:Annotation type="org.openmodelica"><oms:Annotations>
+          <oms:SimulationInformation><oms:FixedStepMaster description="oms-ma" stepSize="0.25"/></oms:SimulationInformation>
+        </oms:Annotations></ssc:Annotation></ssd:Annotations>
+      </ssd:System>
+      <ssd:Component name="sink" type="application/x-fmu-sharedlibrary" source="resources/0002_gain.fmu">
+        <ssd:Connectors>
+          <ssd:Connector name="u" kind="input"><ssc:Real/></ssd:Connector>
+          <ssd:Connector name="y" kind="output"><ssc:Real/></ssd:Connector>
+        </ssd:Connectors>
+      </ssd:Component>
+    </ssd:Elements>
+    <ssd:Connections>
+      <ssd:Connection startElement="wc" startConnector="y" endElement="sink" endConnector="u">
+        <ssc:LinearTransformation factor="0.5"/>
+      </ssd:Connection>
+    </ssd:Connections>
+    <ssd:Annotations><ssc:Annotation type="org.openmodelica"><oms:Annotations>
+      <oms:SimulationInformation><oms:FixedStepMaster description="oms-ma" stepSize="0.25"/></oms:SimulationInformation>
+    </oms:Annotations></ssc:Annotation></ssd:Annotations>
+  </ssd:System>
+  <ssd:DefaultExperiment startTime="0" stopTime="1">
+    <ssd:Annotations><ssc:Annotation type="org.openmodelica"><oms:Annotations>
+      <oms:SimulationInformation resultFile="model_res.mat" loggingInterval="0" bufferSize="10" signalFilter="resources/signalFilter.xml"/>
+    </oms:Annotations></ssc:Annotation></ssd:Annotations>
+  </ssd:DefaultExperiment>
+</ssd:SystemStructureDescription>
+"""
+
+
+def test_omsimulator_style_ssp_with_a_nested_system(fixture_fmus, tmp_path):
+    path = _ssp(tmp_path / "oms.ssp", {"SystemStructure.ssd": OMSIMULATOR,
+                                      "resources/0001_integrator.fmu": fixture_fmus["Integrator"].read_bytes(),
+                                      "resources/0002_gain.fmu": fixture_fmus["Gain"].read_bytes()})
+    system = cosim.load_system(path)
+    assert system.step_size == 0.25
+    assert [c.name for c in system.components] == ["wc.integrator", "wc.gain", "sink"]
+    res = cosim.simulate(system, record=["sink.y"])
+    assert res["wc.gain.y"][0] == 4 * 1.5                              # the nested system's bindings
+    assert res["sink.y"][0] == 0.5 * 4 * 1.5                           # through the system connector
+
+
+LIBCOSIM = """<?xml version="1.0" encoding="utf-8" ?>
+<ssd:SystemStructureDescription name="osp-demo" version="1.0"
+    xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"
+    xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"
+    xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+    xmlns:osp="http://opensimulationplatform.com/SSP/OSPAnnotations">
+    <ssd:System name="osp-demo" description="libcosim test system">
+        <ssd:Elements>
+            <ssd:Component name="integrator" source="resources/Integrator.fmu">
+                <ssd:Connectors>
+                    <ssd:Connector name="x" kind="output"><ssc:Real/></ssd:Connector>
+                    <ssd:Connector name="u" kind="input"><ssc:Real/></ssd:Connector>
+                </ssd:Connectors>
+                <ssd:ParameterBindings>
+                    <ssd:ParameterBinding source="resources/params.ssv"/>
+                </ssd:ParameterBindings>
+                <ssd:Annotations>
+                    <ssc:Annotation type="com.opensimulationplatform"><osp:StepSizeHint value="0.1"/></ssc:Annotation>
+                </ssd:Annotations>
+            </ssd:Component>
+            <ssd:Component name="gain" source="resources/Gain.fmu">
+                <ssd:Connectors>
+                    <ssd:Connector name="u" kind="input"><ssc:Real/></ssd:Connector>
+                    <ssd:Connector name="y" kind="output"><ssc:Real/></ssd:Connector>
+                </ssd:Connectors>
+            </ssd:Component>
+        </ssd:Elements>
+        <ssd:Connections>
+            <ssd:Connection startElement="integrator" startConnector="x" endElement="gain" endConnector="u">
+                <ssc:LinearTransformation offset="50" factor="1.3"/>
+            </ssd:Connection>
+        </ssd:Connections>
+    </ssd:System>
+    <ssd:DefaultExperiment startTime="0.0" stopTime="1.0">
+        <ssd:Annotations>
+            <ssc:Annotation type="com.opensimulationplatform">
+                <osp:Algorithm><osp:FixedStepAlgorithm baseStepSize="0.2"/></osp:Algorithm>
+            </ssc:Annotation>
+        </ssd:Annotations>
+    </ssd:DefaultExperiment>
+</ssd:SystemStructureDescription>
+"""
+
+
+def test_libcosim_style_ssp(fixture_fmus, tmp_path):
+    path = _archive(tmp_path / "osp.ssp", fixture_fmus, LIBCOSIM, {"resources/params.ssv": SSV})
+    with pytest.warns(UserWarning, match="StepSizeHint|annotation"):
+        system = cosim.load_system(path)
+    assert system.step_size == 0.2
+    res = cosim.simulate(system, record=["gain.y"])
+    assert res.settings["step_size"] == 0.2 and len(res) == 6
+    assert res["gain.y"][0] == 1.3 * 2.0 + 50

@@ -15,7 +15,20 @@ from cosim.system import check
 from .cases import load_case
 from .runner import case_fmus, case_system, ensure_built, versions
 
-TARGETS = {"master_over_floor": 1.15, "speedup_vs_simulate_ssp": 2.0, "sweep_efficiency_2_workers": 0.85}
+TARGETS = {"master_over_floor": 1.15, "speedup_vs_simulate_ssp": 2.0, "sweep_efficiency_2_workers": 0.85,
+           "instances_128_over_8": 1.2}
+
+
+def instances_step_cost(fmu_dir, n, steps=1000):
+    """Seconds per component and macro step for ``n`` instances of Reactor.fmu in a chain
+    (reactor_i.w1 -> reactor_i+1.u), and the setup time (load + instantiate + initialize)."""
+    from cosim.system import Component, Connection, System
+    comps = [Component(f"r{i}", Path(fmu_dir) / "Reactor.fmu") for i in range(n)]
+    conns = [Connection(f"r{i}.w1", f"r{i + 1}.u") for i in range(n - 1)]
+    res = cosim.simulate(System(comps, conns, stop_time=steps * 1e-3, step_size=1e-3),
+                         parameters={"r0.u": 0.5})
+    setup = res.stats["wall_time"] - res.stats["loop_time"]
+    return res.stats["loop_time"] / res.stats["steps"] / n, setup
 
 
 def _case2(fmu_dir):
@@ -170,6 +183,10 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, log=print):
         ssp_fmpy.append(simulate_ssp_time(ssp))
         ssp_ours.append(master_ssp_time(ssp))
     loads = [load_time(fmu_dir) for _ in range(3)]
+    inst8, inst128 = [], []
+    for _ in range(max(3, repeats)):
+        inst8.append(instances_step_cost(fmu_dir, 8))
+        inst128.append(instances_step_cost(fmu_dir, 128))
     rates1 = sweep_rates(fmu_dir, 1, sweep_runs, max(1, min(3, repeats)))
     rates2 = sweep_rates(fmu_dir, 2, sweep_runs, max(1, min(3, repeats)))
     rate1, rate2 = statistics.median(rates1), statistics.median(rates2)
@@ -188,6 +205,11 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, log=print):
         "sweep_runs_per_s_1_worker": rate1,
         "sweep_runs_per_s_2_workers": rate2,
         "sweep_efficiency_2_workers": rate2 / (2 * rate1),
+        "step_per_component_8_instances_s": med(c for c, _ in inst8),
+        "step_per_component_128_instances_s": med(c for c, _ in inst128),
+        "instances_128_over_8": med(c for c, _ in inst128) / med(c for c, _ in inst8),
+        "setup_8_instances_s": med(s for _, s in inst8),
+        "setup_128_instances_s": med(s for _, s in inst128),
         "two_processes_without_dask_runs_per_s": {"one": alone, "two": pair,
                                                   "efficiency": pair / (2 * alone)},
         "raw": {"master_step_s": master, "floor_step_s": floor, "master_simulate_s": whole,
@@ -202,6 +224,7 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, log=print):
         "master_over_floor": doc["master_over_floor"] <= TARGETS["master_over_floor"],
         "speedup_vs_simulate_ssp": doc["speedup_vs_simulate_ssp"] >= TARGETS["speedup_vs_simulate_ssp"],
         "sweep_efficiency_2_workers": doc["sweep_efficiency_2_workers"] >= TARGETS["sweep_efficiency_2_workers"],
+        "instances_128_over_8": doc["instances_128_over_8"] <= TARGETS["instances_128_over_8"],
     }
     atomic_write_text(Path(artifacts) / "bench" / "bench.json", json.dumps(doc, indent=2) + "\n")
     return doc
@@ -218,6 +241,12 @@ def table(doc):
         ("speedup vs simulate_ssp", f"{doc['speedup_vs_simulate_ssp']:.2f}x  (target >= {TARGETS['speedup_vs_simulate_ssp']})"),
     ]
     rows += [(f"load + instantiate {k}", f"{v * 1e3:.1f} ms") for k, v in doc["fmu_load_instantiate_s"].items()]
+    rows += [
+        ("step per component, 8 Reactor instances", f"{doc['step_per_component_8_instances_s'] * us:.2f} us"),
+        ("step per component, 128 Reactor instances", f"{doc['step_per_component_128_instances_s'] * us:.2f} us"),
+        ("128 / 8 instances", f"{doc['instances_128_over_8']:.3f}  (target <= {TARGETS['instances_128_over_8']})"),
+        ("setup, 8 / 128 instances", f"{doc['setup_8_instances_s'] * 1e3:.0f} / {doc['setup_128_instances_s'] * 1e3:.0f} ms"),
+    ]
     rows += [
         ("sweep, 1 worker", f"{doc['sweep_runs_per_s_1_worker']:.2f} runs/s"),
         ("sweep, 2 workers", f"{doc['sweep_runs_per_s_2_workers']:.2f} runs/s"),
