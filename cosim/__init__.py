@@ -5,12 +5,12 @@
 ...                      parameters={"controller.k1": -2.0})          # doctest: +SKIP
 >>> res.values["reactor.w2"][-1]                                      # doctest: +SKIP
 """
-from .errors import AlgebraicLoopError, CosimError, SystemDescriptionError
+from .errors import AlgebraicLoopError, CosimError, SystemDescriptionError, Terminated
 from .master import simulate, time_grid
 from .results import Result, write_csv
 from .ssp import load_system, save_ssp
-from .system import Component, Connection, System, check
+from .system import Component, Connection, Linear, Mapping, System, Unit, check
 
 __all__ = ["simulate", "time_grid", "Result", "write_csv", "load_system", "save_ssp", "System",
-           "Component", "Connection", "check", "CosimError", "AlgebraicLoopError",
-           "SystemDescriptionError"]
+           "Component", "Connection", "Linear", "Mapping", "Unit", "check", "CosimError",
+           "AlgebraicLoopError", "SystemDescriptionError", "Terminated"]

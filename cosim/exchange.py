@@ -226,7 +226,7 @@ def generate_fixed_loop(exchange, instances, check_finite=True):
     numeric = [j for j, typ in enumerate(exchange.types) if typ != "String"]
     if check_finite and numeric:
         terms = " + ".join(f"block[o + {j}]" for j in numeric)
-        body += [f"        o = r * width", f"        x = {terms}",
+        body += ["        o = r * width", f"        x = {terms}",
                  "        if x - x != 0.0: nonfinite(r, t)"]
     steps = []
     for j, inst in enumerate(instances.values()):

@@ -46,22 +46,36 @@ def _dispatch(env, instance_name, status, category, message):
 _DISPATCH = fmi2CallbackLoggerTYPE(_dispatch)
 
 
-def extract_fmu(path):
+MAX_FMU_BYTES = 2 * 1024**3     # what one FMU may unpack to
+
+
+def extract_fmu(path, max_bytes=MAX_FMU_BYTES):
     """Extract what running the FMU here needs (modelDescription.xml, resources/, the binary of
     this platform) into a new temporary folder; documentation, sources and other platforms'
-    binaries stay in the archive. Returns the folder."""
+    binaries stay in the archive. Links are not extracted; more than ``max_bytes`` is refused.
+    Returns the folder; a failure is a :class:`CosimError` naming the FMU (function "extract"),
+    and leaves no folder behind."""
     keep_binaries = f"binaries/{fmpy.platform}/"
     folder = tempfile.mkdtemp(prefix="cosim_fmu_")
     try:
+        total = 0
         with zipfile.ZipFile(path) as z:
             for info in z.infolist():
                 name = info.filename
                 if name.startswith(("documentation/", "sources/")) or (
                         name.startswith("binaries/") and not name.startswith(keep_binaries)):
                     continue
+                if (info.external_attr >> 16) & 0o170000 == 0o120000:
+                    raise ValueError(f"entry {name!r} is a symbolic link")
+                total += info.file_size
+                if total > max_bytes:
+                    raise ValueError(f"unpacks to more than {max_bytes} bytes")
                 z.extract(info, folder)
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(folder, ignore_errors=True)
+        if isinstance(exc, (OSError, ValueError, zipfile.BadZipFile, RuntimeError)):
+            raise CosimError(Path(path).stem, "extract", 3, None, [],
+                             f"cannot extract {Path(path).name}: {exc}") from None
         raise
     return folder
 

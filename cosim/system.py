@@ -361,6 +361,20 @@ def _convert(var, value, where):
 
 def check(system, *, parameters=None, start_time=None, stop_time=None, step_size=None,
           record=(), need_step=True):
+    """Resolve and validate a system; raises :class:`SystemDescriptionError` (naming the
+    system description file too, when the system was read from one). See :func:`_check`."""
+    try:
+        return _check(system, parameters=parameters, start_time=start_time, stop_time=stop_time,
+                      step_size=step_size, record=record, need_step=need_step)
+    except SystemDescriptionError as exc:
+        source = getattr(system, "source", None)
+        if source is None or str(exc).startswith(Path(source).name + ":"):
+            raise
+        raise SystemDescriptionError(f"{Path(source).name}: {exc.element}", str(exc)[len(exc.element) + 2:]) from None
+
+
+def _check(system, *, parameters=None, start_time=None, stop_time=None, step_size=None,
+           record=(), need_step=True):
     """Resolve and validate a system; raises :class:`SystemDescriptionError`.
 
     Parameters
@@ -416,7 +430,7 @@ def check(system, *, parameters=None, start_time=None, stop_time=None, step_size
             raise SystemDescriptionError(where, f"{path.name} is not an FMI 2.0 co-simulation FMU")
         variables = {v.name: v for v in md.modelVariables}
         for cname, decl in (c.connectors or {}).items():
-            kind, typ = decl[0], decl[1]
+            typ = decl[1]
             cwhere = f"connector {c.name}.{cname}"
             if cname not in variables:
                 if (c.name, cname) in used:

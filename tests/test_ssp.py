@@ -13,7 +13,7 @@ import pytest
 
 import cosim
 from cosim import Component, Connection, System, SystemDescriptionError
-from cosim.system import Linear, Mapping
+from cosim.system import Mapping
 
 HEAD = """<?xml version="1.0" encoding="UTF-8"?>
 <ssd:SystemStructureDescription xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"
