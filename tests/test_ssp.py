@@ -563,3 +563,26 @@ def test_libcosim_style_ssp(fixture_fmus, tmp_path):
     res = cosim.simulate(system, record=["gain.y"])
     assert res.settings["step_size"] == 0.2 and len(res) == 6
     assert res["gain.y"][0] == 1.3 * 2.0 + 50
+
+
+def test_parameter_values_with_units_are_converted(folder):
+    bind = """<ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>
+      <ssv:ParameterSet version="1.0" name="p"><ssv:Parameters>
+        <ssv:Parameter name="x0"><ssv:Real value="2" unit="km"/></ssv:Parameter>
+      </ssv:Parameters></ssv:ParameterSet></ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>"""
+    extra = '<ssd:Connector name="x0" kind="parameter"><ssc:Real unit="m"/></ssd:Connector>'
+    text = ssd(integrator(bind=bind, extra=extra) + gain(), conn("integrator.x", "gain.u"), units=UNITS)
+    assert run(folder, text)["integrator.x"][0] == 2000.0
+
+
+def test_an_fmu_whose_binary_cannot_load_is_a_cosim_error(fixture_fmus, tmp_path):
+    import fmpy
+    broken = tmp_path / "Broken.fmu"
+    with zipfile.ZipFile(fixture_fmus["Gain"]) as src, zipfile.ZipFile(broken, "w") as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            dst.writestr(info, b"not a shared library" if info.filename.startswith(f"binaries/{fmpy.platform}/") else data)
+    with pytest.raises(cosim.CosimError) as info:
+        cosim.simulate(System([Component("b", broken)], stop_time=0.1, step_size=0.1))
+    e = info.value
+    assert e.function == "load" and fmpy.platform in str(e) and "Broken.fmu" in str(e)
