@@ -146,11 +146,13 @@ class Instance:
         self._extractions = extractions
         self.unzip_dir = extractions.acquire(rc.fmu) if extractions is not None else extract_fmu(rc.fmu)
         try:
+            cwd = os.getcwd()
             try:
                 self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
                                      modelIdentifier=self.md.coSimulation.modelIdentifier,
                                      instanceName=rc.name)
             except Exception as exc:     # fmpy raises plain exceptions when the library fails
+                os.chdir(cwd)            # fmpy leaves the working folder in the binary's folder then
                 raise CosimError(rc.name, "load", 3, None, [],
                                  f"cannot load the binary of {rc.fmu.name} for platform {fmpy.platform}: "
                                  f"{str(exc).strip() or type(exc).__name__}") from None

@@ -586,3 +586,4 @@ def test_an_fmu_whose_binary_cannot_load_is_a_cosim_error(fixture_fmus, tmp_path
         cosim.simulate(System([Component("b", broken)], stop_time=0.1, step_size=0.1))
     e = info.value
     assert e.function == "load" and fmpy.platform in str(e) and "Broken.fmu" in str(e)
+    assert Path(os.getcwd()).is_dir()            # fmpy's chdir into the removed folder is undone

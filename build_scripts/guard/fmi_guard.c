@@ -1,0 +1,744 @@
+/* fmi_guard: the FMI 2.0 co-simulation rules, enforced in front of pythonfmu's binary.
+ *
+ * Every FMU of this project ships this library as binaries/linux64/<id>.so and pythonfmu's
+ * own binary beside it as <id>.pythonfmu.so. Each FMI call is checked here first, against
+ * the standard's table of which function is allowed in which state, and against the
+ * variables' causality, variability and type (read at fmi2Instantiate from
+ * resources/fmi_guard.txt, written at build time from the final modelDescription.xml).
+ * A call that breaks a rule returns fmi2Error with a logged message naming the function,
+ * the state or the value reference, and changes nothing. Then the call goes to pythonfmu:
+ *
+ *  - pythonfmu 0.7.0 turns every Python exception into fmi2Fatal and has no way to return
+ *    fmi2Error, so the models log configuration errors (category logStatusError) and return
+ *    normally; a call during which an error was logged returns fmi2Error here;
+ *  - a Real output read as NaN is fmi2Error (never NaN with fmi2OK);
+ *  - FMU states are wrapped: a pointer that is not a live state of this library, a state of
+ *    another FMU (GUID), and serialized bytes that are truncated, foreign or corrupt
+ *    (magic, GUID, length, CRC-32) are fmi2Error before pythonfmu sees them;
+ *  - after fmi2Fatal no call reaches pythonfmu again (its instance holds dangling Python
+ *    pointers then): every later call is fmi2Error, fmi2FreeInstance frees only this side;
+ *  - fmi2GetBooleanStatus(fmi2Terminated) is answered here: these models never end a
+ *    simulation themselves (pythonfmu reports fmi2Terminated after every fmi2Discard);
+ *  - finalizePythonInterpreter() is exported and forwarded: a host calls it after the last
+ *    fmi2FreeInstance and before unloading the library (pythonfmu 0.7.0 writes into freed
+ *    memory at process exit otherwise).
+ */
+#define _GNU_SOURCE
+#include <dlfcn.h>
+#include <math.h>
+#include <stdarg.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+typedef void *fmi2Component;
+typedef void *fmi2ComponentEnvironment;
+typedef void *fmi2FMUstate;
+typedef unsigned int fmi2ValueReference;
+typedef double fmi2Real;
+typedef int fmi2Integer;
+typedef int fmi2Boolean;
+typedef char fmi2Char;
+typedef const fmi2Char *fmi2String;
+typedef char fmi2Byte;
+typedef enum { fmi2OK, fmi2Warning, fmi2Discard, fmi2Error, fmi2Fatal, fmi2Pending } fmi2Status;
+typedef enum { fmi2ModelExchange, fmi2CoSimulation } fmi2Type;
+typedef enum { fmi2DoStepStatus, fmi2PendingStatus, fmi2LastSuccessfulTime, fmi2Terminated } fmi2StatusKind;
+typedef void (*fmi2CallbackLogger)(fmi2ComponentEnvironment, fmi2String, fmi2Status, fmi2String, fmi2String, ...);
+typedef struct {
+    fmi2CallbackLogger logger;
+    void *(*allocateMemory)(size_t, size_t);
+    void (*freeMemory)(void *);
+    void (*stepFinished)(fmi2ComponentEnvironment, fmi2Status);
+    fmi2ComponentEnvironment componentEnvironment;
+} fmi2CallbackFunctions;
+
+#define EXPORT __attribute__((visibility("default")))
+
+/* -- states (FMI 2.0 co-simulation) and the functions allowed in each ------------------ */
+enum {
+    S_INSTANTIATED = 1, S_INIT = 2, S_STEP = 4, S_FAILED = 8, S_TERMINATED = 16, S_ERROR = 32, S_FATAL = 64
+};
+#define M_ALL (S_INSTANTIATED | S_INIT | S_STEP | S_FAILED | S_TERMINATED | S_ERROR)
+#define M_GET (S_INIT | S_STEP | S_FAILED | S_TERMINATED | S_ERROR)
+#define M_SET_REAL (S_INSTANTIATED | S_INIT | S_STEP)
+#define M_SET_OTHER (S_INSTANTIATED | S_INIT | S_STEP)
+#define M_STATUS (S_STEP | S_FAILED | S_TERMINATED)
+
+static const char *state_name(int s) {
+    switch (s) {
+    case S_INSTANTIATED: return "instantiated";
+    case S_INIT: return "initialization mode";
+    case S_STEP: return "step mode (stepComplete)";
+    case S_FAILED: return "stepFailed (after fmi2Discard)";
+    case S_TERMINATED: return "terminated";
+    case S_ERROR: return "error";
+    case S_FATAL: return "fatal";
+    }
+    return "unknown";
+}
+
+/* -- the inner library (pythonfmu) -------------------------------------------------------- */
+typedef struct {
+    fmi2Component (*Instantiate)(fmi2String, fmi2Type, fmi2String, fmi2String, const fmi2CallbackFunctions *, fmi2Boolean, fmi2Boolean);
+    void (*FreeInstance)(fmi2Component);
+    fmi2Status (*SetDebugLogging)(fmi2Component, fmi2Boolean, size_t, const fmi2String[]);
+    fmi2Status (*SetupExperiment)(fmi2Component, fmi2Boolean, fmi2Real, fmi2Real, fmi2Boolean, fmi2Real);
+    fmi2Status (*EnterInitializationMode)(fmi2Component);
+    fmi2Status (*ExitInitializationMode)(fmi2Component);
+    fmi2Status (*Terminate)(fmi2Component);
+    fmi2Status (*Reset)(fmi2Component);
+    fmi2Status (*GetReal)(fmi2Component, const fmi2ValueReference[], size_t, fmi2Real[]);
+    fmi2Status (*GetInteger)(fmi2Component, const fmi2ValueReference[], size_t, fmi2Integer[]);
+    fmi2Status (*GetBoolean)(fmi2Component, const fmi2ValueReference[], size_t, fmi2Boolean[]);
+    fmi2Status (*GetString)(fmi2Component, const fmi2ValueReference[], size_t, fmi2String[]);
+    fmi2Status (*SetReal)(fmi2Component, const fmi2ValueReference[], size_t, const fmi2Real[]);
+    fmi2Status (*SetInteger)(fmi2Component, const fmi2ValueReference[], size_t, const fmi2Integer[]);
+    fmi2Status (*SetBoolean)(fmi2Component, const fmi2ValueReference[], size_t, const fmi2Boolean[]);
+    fmi2Status (*SetString)(fmi2Component, const fmi2ValueReference[], size_t, const fmi2String[]);
+    fmi2Status (*GetFMUstate)(fmi2Component, fmi2FMUstate *);
+    fmi2Status (*SetFMUstate)(fmi2Component, fmi2FMUstate);
+    fmi2Status (*FreeFMUstate)(fmi2Component, fmi2FMUstate *);
+    fmi2Status (*SerializedFMUstateSize)(fmi2Component, fmi2FMUstate, size_t *);
+    fmi2Status (*SerializeFMUstate)(fmi2Component, fmi2FMUstate, fmi2Byte[], size_t);
+    fmi2Status (*DeSerializeFMUstate)(fmi2Component, const fmi2Byte[], size_t, fmi2FMUstate *);
+    fmi2Status (*DoStep)(fmi2Component, fmi2Real, fmi2Real, fmi2Boolean);
+    void (*finalizePythonInterpreter)(void);
+} Inner;
+
+static void *inner_handle = NULL;
+static Inner F;
+static char inner_problem[1024] = "";
+
+static int load_inner(void) {
+    if (inner_handle) return 1;
+    Dl_info info;
+    if (!dladdr((void *)&load_inner, &info) || !info.dli_fname) {
+        snprintf(inner_problem, sizeof inner_problem, "cannot find the guard's own file (dladdr)");
+        return 0;
+    }
+    char path[4096];
+    size_t n = strlen(info.dli_fname);
+    if (n < 4 || n + 16 > sizeof path || strcmp(info.dli_fname + n - 3, ".so") != 0) {
+        snprintf(inner_problem, sizeof inner_problem, "unexpected library name %s", info.dli_fname);
+        return 0;
+    }
+    memcpy(path, info.dli_fname, n - 3);
+    strcpy(path + n - 3, ".pythonfmu.so");
+    void *h = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    if (!h) {
+        snprintf(inner_problem, sizeof inner_problem, "cannot load %s: %s", path, dlerror());
+        return 0;
+    }
+#define SYM(field, name) do { *(void **)(&F.field) = dlsym(h, name); if (!F.field) { \
+        snprintf(inner_problem, sizeof inner_problem, "%s lacks %s", path, name); dlclose(h); return 0; } } while (0)
+    SYM(Instantiate, "fmi2Instantiate"); SYM(FreeInstance, "fmi2FreeInstance");
+    SYM(SetDebugLogging, "fmi2SetDebugLogging"); SYM(SetupExperiment, "fmi2SetupExperiment");
+    SYM(EnterInitializationMode, "fmi2EnterInitializationMode");
+    SYM(ExitInitializationMode, "fmi2ExitInitializationMode");
+    SYM(Terminate, "fmi2Terminate"); SYM(Reset, "fmi2Reset");
+    SYM(GetReal, "fmi2GetReal"); SYM(GetInteger, "fmi2GetInteger"); SYM(GetBoolean, "fmi2GetBoolean");
+    SYM(GetString, "fmi2GetString"); SYM(SetReal, "fmi2SetReal"); SYM(SetInteger, "fmi2SetInteger");
+    SYM(SetBoolean, "fmi2SetBoolean"); SYM(SetString, "fmi2SetString");
+    SYM(GetFMUstate, "fmi2GetFMUstate"); SYM(SetFMUstate, "fmi2SetFMUstate");
+    SYM(FreeFMUstate, "fmi2FreeFMUstate"); SYM(SerializedFMUstateSize, "fmi2SerializedFMUstateSize");
+    SYM(SerializeFMUstate, "fmi2SerializeFMUstate"); SYM(DeSerializeFMUstate, "fmi2DeSerializeFMUstate");
+    SYM(DoStep, "fmi2DoStep");
+    *(void **)(&F.finalizePythonInterpreter) = dlsym(h, "finalizePythonInterpreter");
+    inner_handle = h;
+    return 1;
+}
+
+/* -- the variables (resources/fmi_guard.txt) ---------------------------------------------- */
+typedef struct {
+    unsigned vr;
+    char type;          /* R I B S E */
+    char causality;     /* p parameter, c calculatedParameter, i input, o output, l local, n independent */
+    char variability;   /* k constant, f fixed, t tunable, d discrete, c continuous */
+    char initial;       /* e exact, a approx, c calculated, - none */
+    int has_min, has_max;
+    double min, max;
+    char name[128];
+} Var;
+
+typedef struct Guard {
+    fmi2Component inner;
+    int state;
+    int worst;                          /* worst status logged by the model during this call */
+    int live;
+    fmi2CallbackFunctions host, mine;
+    char name[256];
+    char guid[64];
+    char reason[512];                   /* why the instance is in error or fatal */
+    double last_time;
+    Var *vars;
+    size_t nvars;
+} Guard;
+
+static const Var *find_var(const Guard *g, unsigned vr) {
+    for (size_t i = 0; i < g->nvars; i++)
+        if (g->vars[i].vr == vr) return &g->vars[i];
+    return NULL;
+}
+
+static void glog(Guard *g, fmi2Status status, const char *fmt, ...) {
+    char msg[1024];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(msg, sizeof msg, fmt, ap);
+    va_end(ap);
+    if (status >= fmi2Error) snprintf(g->reason, sizeof g->reason, "%s", msg);
+    if (g->host.logger)
+        g->host.logger(g->host.componentEnvironment, g->name, status,
+                       status >= fmi2Error ? "logStatusError" : "logAll", "%s", msg);
+}
+
+static void guard_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
+                         fmi2String category, fmi2String message, ...) {
+    Guard *g = (Guard *)env;
+    if (!g) return;
+    if ((int)status > g->worst) g->worst = status;
+    if (status >= fmi2Error && message) snprintf(g->reason, sizeof g->reason, "%s", message);
+    if (g->host.logger)
+        g->host.logger(g->host.componentEnvironment, name ? name : g->name, status, category,
+                       "%s", message ? message : "");
+}
+
+static int read_rules(Guard *g, fmi2String resources) {
+    const char *p = resources;
+    if (!p) return 0;
+    if (strncmp(p, "file://", 7) == 0) {
+        p += 7;
+        if (strncmp(p, "localhost/", 10) == 0) p += 9;
+    } else if (strncmp(p, "file:", 5) == 0) {
+        p += 5;
+    }
+    char path[4096];
+    /* undo %XX escapes of the URI */
+    size_t k = 0;
+    for (; *p && k + 1 < sizeof path - 32; p++) {
+        if (*p == '%' && p[1] && p[2]) {
+            char hex[3] = {p[1], p[2], 0};
+            path[k++] = (char)strtol(hex, NULL, 16);
+            p += 2;
+        } else {
+            path[k++] = *p;
+        }
+    }
+    path[k] = 0;
+    if (k && path[k - 1] != '/') strcat(path, "/");
+    strcat(path, "fmi_guard.txt");
+    FILE *f = fopen(path, "r");
+    if (!f) return 0;
+    char line[512];
+    size_t cap = 0;
+    while (fgets(line, sizeof line, f)) {
+        if (strncmp(line, "guid ", 5) == 0) {
+            sscanf(line + 5, "%63s", g->guid);
+        } else if (line[0] == 'v' && line[1] == ' ') {
+            if (g->nvars == cap) {
+                cap = cap ? 2 * cap : 32;
+                Var *nv = realloc(g->vars, cap * sizeof(Var));
+                if (!nv) { fclose(f); return 0; }
+                g->vars = nv;
+            }
+            Var *v = &g->vars[g->nvars];
+            memset(v, 0, sizeof *v);
+            char lo[64], hi[64];
+            if (sscanf(line + 2, "%u %c %c %c %c %63s %63s %127s", &v->vr, &v->type, &v->causality,
+                       &v->variability, &v->initial, lo, hi, v->name) != 8) continue;
+            if (strcmp(lo, "-") != 0) { v->has_min = 1; v->min = strtod(lo, NULL); }
+            if (strcmp(hi, "-") != 0) { v->has_max = 1; v->max = strtod(hi, NULL); }
+            g->nvars++;
+        }
+    }
+    fclose(f);
+    return g->guid[0] != 0;
+}
+
+/* -- common checks ------------------------------------------------------------------------ */
+static int allowed(Guard *g, int mask, const char *fn) {
+    if (g->state == S_FATAL) {
+        glog(g, fmi2Error, "%s: not allowed after fmi2Fatal (%s); only fmi2FreeInstance", fn, g->reason);
+        return 0;
+    }
+    if (!(g->state & mask)) {
+        glog(g, fmi2Error, "%s is not allowed in state %s%s%s", fn, state_name(g->state),
+             g->state == S_ERROR && g->reason[0] ? "; the error was: " : "", g->state == S_ERROR ? g->reason : "");
+        return 0;
+    }
+    return 1;
+}
+
+/* the status of a call that reached the model: an error it logged makes OK an error;
+ * an error or a fatal status moves the instance to that state */
+static fmi2Status settle(Guard *g, fmi2Status s) {
+    if (s == fmi2OK && g->worst >= fmi2Error) s = fmi2Error;
+    if (s == fmi2Fatal) g->state = S_FATAL;
+    else if (s == fmi2Error) g->state = S_ERROR;
+    return s;
+}
+
+#define GUARD(c) Guard *g = (Guard *)(c); if (!g || g->live != 0x5eed) return fmi2Error; g->worst = fmi2OK
+
+static int check_vars(Guard *g, const char *fn, const fmi2ValueReference vr[], size_t n, char type, int setting) {
+    if (n && !vr) { glog(g, fmi2Error, "%s: NULL value reference array", fn); return 0; }
+    for (size_t i = 0; i < n; i++) {
+        const Var *v = find_var(g, vr[i]);
+        if (!v) {
+            glog(g, fmi2Error, "%s: value reference %u is unknown", fn, vr[i]);
+            return 0;
+        }
+        char want = v->type == 'E' ? 'I' : v->type;
+        if (want != type) {
+            glog(g, fmi2Error, "%s: value reference %u (%s) is of type %s", fn, vr[i], v->name,
+                 v->type == 'R' ? "Real" : v->type == 'I' ? "Integer" : v->type == 'E' ? "Enumeration"
+                 : v->type == 'B' ? "Boolean" : "String");
+            return 0;
+        }
+        if (!setting) continue;
+        int ok;
+        const char *rule;
+        if (v->causality == 'o' || v->causality == 'c' || v->causality == 'n') {
+            ok = 0; rule = "an output or calculated value: never set";
+        } else if (v->variability == 'k') {
+            ok = 0; rule = "a constant";
+        } else if (g->state == S_STEP) {
+            ok = v->causality == 'i' || (v->causality == 'p' && v->variability == 't');
+            rule = v->causality == 'p' ? "a fixed parameter: settable only before fmi2ExitInitializationMode"
+                                       : "not settable in step mode";
+        } else {
+            ok = v->causality == 'i' || v->initial == 'e' || v->initial == 'a';
+            rule = "not settable (no start value)";
+        }
+        if (!ok) {
+            glog(g, fmi2Error, "%s: value reference %u (%s) is %s (state %s)", fn, vr[i], v->name, rule,
+                 state_name(g->state));
+            return 0;
+        }
+    }
+    return 1;
+}
+
+static int check_range(Guard *g, const char *fn, const fmi2ValueReference vr[], size_t n, const double *rv,
+                       const int *iv) {
+    for (size_t i = 0; i < n; i++) {
+        const Var *v = find_var(g, vr[i]);
+        double x = rv ? rv[i] : (double)iv[i];
+        if ((v->has_min && x < v->min) || (v->has_max && x > v->max)) {
+            glog(g, fmi2Error, "%s: %s = %.17g is outside [%.17g, %.17g] (value reference %u)", fn, v->name, x,
+                 v->has_min ? v->min : -INFINITY, v->has_max ? v->max : INFINITY, vr[i]);
+            return 0;
+        }
+    }
+    return 1;
+}
+
+/* -- wrapped FMU states ------------------------------------------------------------------- */
+#define STATE_MAGIC 0x53545354u         /* "STST" */
+typedef struct GState {
+    uint32_t magic;
+    char guid[64];
+    int saved_state;
+    fmi2FMUstate inner;
+    struct GState *next;
+} GState;
+static GState *live_states = NULL;
+
+static GState *find_state(void *p) {
+    for (GState *s = live_states; s; s = s->next)
+        if ((void *)s == p) return s;
+    return NULL;
+}
+
+static void unlink_state(GState *s) {
+    for (GState **pp = &live_states; *pp; pp = &(*pp)->next)
+        if (*pp == s) { *pp = s->next; return; }
+}
+
+static uint32_t crc32(const unsigned char *p, size_t n) {
+    uint32_t c = 0xffffffffu;
+    for (size_t i = 0; i < n; i++) {
+        c ^= p[i];
+        for (int k = 0; k < 8; k++) c = (c >> 1) ^ (0xedb88320u & (0u - (c & 1u)));
+    }
+    return ~c;
+}
+
+#define SER_MAGIC "CSTRFMU1"
+#define SER_HEADER (8 + 64 + 8 + 4)
+
+/* -- the FMI functions -------------------------------------------------------------------- */
+EXPORT const char *fmi2GetTypesPlatform(void) { return "default"; }
+EXPORT const char *fmi2GetVersion(void) { return "2.0"; }
+
+EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, fmi2String resources,
+                                     const fmi2CallbackFunctions *functions, fmi2Boolean visible,
+                                     fmi2Boolean loggingOn) {
+    Guard *g = calloc(1, sizeof(Guard));
+    if (!g) return NULL;
+    g->live = 0x5eed;
+    if (functions) g->host = *functions;
+    snprintf(g->name, sizeof g->name, "%s", name ? name : "instance");
+    if (type != fmi2CoSimulation) {
+        glog(g, fmi2Error, "fmi2Instantiate: only co-simulation (fmi2CoSimulation) is supported");
+        goto fail;
+    }
+    if (!read_rules(g, resources)) {
+        glog(g, fmi2Error, "fmi2Instantiate: cannot read fmi_guard.txt in the resources location %s",
+             resources ? resources : "(null)");
+        goto fail;
+    }
+    if (!guid || strcmp(guid, g->guid) != 0) {
+        glog(g, fmi2Error, "fmi2Instantiate: GUID %s does not match this FMU's %s", guid ? guid : "(null)", g->guid);
+        goto fail;
+    }
+    if (!load_inner()) {
+        glog(g, fmi2Error, "fmi2Instantiate: %s", inner_problem);
+        goto fail;
+    }
+    g->mine = g->host;
+    g->mine.logger = guard_logger;
+    g->mine.componentEnvironment = g;
+    g->inner = F.Instantiate(name, type, guid, resources, &g->mine, visible, loggingOn);
+    if (!g->inner) goto fail;
+    g->state = S_INSTANTIATED;
+    return g;
+fail:
+    free(g->vars);
+    g->live = 0;
+    free(g);
+    return NULL;
+}
+
+EXPORT void fmi2FreeInstance(fmi2Component c) {
+    Guard *g = (Guard *)c;
+    if (!g || g->live != 0x5eed) return;
+    if (g->state != S_FATAL && g->inner) F.FreeInstance(g->inner);     /* after fatal: leak, never touch */
+    g->live = 0;
+    free(g->vars);
+    free(g);
+}
+
+EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cats[]) {
+    GUARD(c);
+    if (!allowed(g, M_ALL, "fmi2SetDebugLogging")) return fmi2Error;
+    return settle(g, F.SetDebugLogging(g->inner, on, n, cats));
+}
+
+EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolDef, fmi2Real tol, fmi2Real t0,
+                                      fmi2Boolean stopDef, fmi2Real t1) {
+    GUARD(c);
+    if (!allowed(g, S_INSTANTIATED, "fmi2SetupExperiment")) return fmi2Error;
+    if (!isfinite(t0) || (stopDef && !(t1 >= t0)) || (tolDef && !(tol > 0 && tol < 1))) {
+        glog(g, fmi2Error, "fmi2SetupExperiment: start %g, stop %g%s, tolerance %g%s: need a finite start, "
+             "stop >= start, 0 < tolerance < 1", t0, t1, stopDef ? "" : " (undefined)", tol, tolDef ? "" : " (undefined)");
+        return fmi2Error;
+    }
+    g->last_time = t0;
+    return settle(g, F.SetupExperiment(g->inner, tolDef, tol, t0, stopDef, t1));
+}
+
+EXPORT fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
+    GUARD(c);
+    if (!allowed(g, S_INSTANTIATED, "fmi2EnterInitializationMode")) return fmi2Error;
+    fmi2Status s = settle(g, F.EnterInitializationMode(g->inner));
+    if (s <= fmi2Warning) g->state = S_INIT;
+    return s;
+}
+
+EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
+    GUARD(c);
+    if (!allowed(g, S_INIT, "fmi2ExitInitializationMode")) return fmi2Error;
+    fmi2Status s = settle(g, F.ExitInitializationMode(g->inner));
+    if (s <= fmi2Warning) g->state = S_STEP;
+    return s;
+}
+
+EXPORT fmi2Status fmi2Terminate(fmi2Component c) {
+    GUARD(c);
+    if (!allowed(g, S_STEP | S_FAILED, "fmi2Terminate")) return fmi2Error;
+    fmi2Status s = settle(g, F.Terminate(g->inner));
+    if (s <= fmi2Warning) g->state = S_TERMINATED;
+    return s;
+}
+
+EXPORT fmi2Status fmi2Reset(fmi2Component c) {
+    GUARD(c);
+    if (!allowed(g, M_ALL, "fmi2Reset")) return fmi2Error;
+    fmi2Status s = settle(g, F.Reset(g->inner));
+    if (s <= fmi2Warning) { g->state = S_INSTANTIATED; g->reason[0] = 0; }
+    return s;
+}
+
+EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]) {
+    GUARD(c);
+    if (!allowed(g, M_GET, "fmi2GetReal") || !check_vars(g, "fmi2GetReal", vr, n, 'R', 0)) return fmi2Error;
+    fmi2Status s = F.GetReal(g->inner, vr, n, v);
+    if (s == fmi2OK)
+        for (size_t i = 0; i < n; i++)
+            if (isnan(v[i])) {
+                glog(g, fmi2Error, "fmi2GetReal: %s is NaN%s%s", find_var(g, vr[i])->name,
+                     g->reason[0] ? "; the model's last error: " : "", g->reason);
+                return fmi2Error;
+            }
+    return s == fmi2OK && g->worst >= fmi2Error ? fmi2Error : (s == fmi2Fatal ? settle(g, s) : s);
+}
+
+#define GETTER(NAME, T, CODE) \
+EXPORT fmi2Status fmi2Get##NAME(fmi2Component c, const fmi2ValueReference vr[], size_t n, T v[]) { \
+    GUARD(c); \
+    if (!allowed(g, M_GET, "fmi2Get" #NAME) || !check_vars(g, "fmi2Get" #NAME, vr, n, CODE, 0)) return fmi2Error; \
+    fmi2Status s = F.Get##NAME(g->inner, vr, n, v); \
+    return s == fmi2OK && g->worst >= fmi2Error ? fmi2Error : (s == fmi2Fatal ? settle(g, s) : s); \
+}
+GETTER(Integer, fmi2Integer, 'I')
+GETTER(Boolean, fmi2Boolean, 'B')
+GETTER(String, fmi2String, 'S')
+
+EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]) {
+    GUARD(c);
+    if (!allowed(g, M_SET_REAL, "fmi2SetReal") || !check_vars(g, "fmi2SetReal", vr, n, 'R', 1)
+        || !check_range(g, "fmi2SetReal", vr, n, v, NULL)) return fmi2Error;
+    return settle(g, F.SetReal(g->inner, vr, n, v));
+}
+
+EXPORT fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]) {
+    GUARD(c);
+    if (!allowed(g, M_SET_OTHER, "fmi2SetInteger") || !check_vars(g, "fmi2SetInteger", vr, n, 'I', 1)
+        || !check_range(g, "fmi2SetInteger", vr, n, NULL, v)) return fmi2Error;
+    return settle(g, F.SetInteger(g->inner, vr, n, v));
+}
+
+EXPORT fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]) {
+    GUARD(c);
+    if (!allowed(g, M_SET_OTHER, "fmi2SetBoolean") || !check_vars(g, "fmi2SetBoolean", vr, n, 'B', 1)) return fmi2Error;
+    return settle(g, F.SetBoolean(g->inner, vr, n, v));
+}
+
+EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]) {
+    GUARD(c);
+    if (!allowed(g, M_SET_OTHER, "fmi2SetString") || !check_vars(g, "fmi2SetString", vr, n, 'S', 1)) return fmi2Error;
+    for (size_t i = 0; i < n; i++)
+        if (!v || !v[i]) { glog(g, fmi2Error, "fmi2SetString: NULL string for value reference %u", vr[i]); return fmi2Error; }
+    return settle(g, F.SetString(g->inner, vr, n, v));
+}
+
+EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *state) {
+    GUARD(c);
+    if (!allowed(g, M_ALL, "fmi2GetFMUstate")) return fmi2Error;
+    if (!state) { glog(g, fmi2Error, "fmi2GetFMUstate: NULL state pointer"); return fmi2Error; }
+    GState *existing = find_state(*state);
+    fmi2FMUstate inner = NULL;
+    fmi2Status s = F.GetFMUstate(g->inner, &inner);
+    s = settle(g, s);
+    if (s > fmi2Warning) return s;
+    if (existing && strcmp(existing->guid, g->guid) == 0) {       /* overwrite the given state */
+        fmi2FMUstate old = existing->inner;
+        F.FreeFMUstate(g->inner, &old);
+        existing->inner = inner;
+        existing->saved_state = g->state;
+        return s;
+    }
+    GState *w = calloc(1, sizeof(GState));
+    if (!w) { F.FreeFMUstate(g->inner, &inner); glog(g, fmi2Error, "fmi2GetFMUstate: out of memory"); return fmi2Error; }
+    w->magic = STATE_MAGIC;
+    snprintf(w->guid, sizeof w->guid, "%s", g->guid);
+    w->saved_state = g->state;
+    w->inner = inner;
+    w->next = live_states;
+    live_states = w;
+    *state = w;
+    return s;
+}
+
+static GState *checked_state(Guard *g, const char *fn, fmi2FMUstate state) {
+    GState *w = find_state(state);
+    if (!w) {
+        glog(g, fmi2Error, "%s: %p is not a live FMU state of this FMU (foreign, freed or made up)", fn, state);
+        return NULL;
+    }
+    if (strcmp(w->guid, g->guid) != 0) {
+        glog(g, fmi2Error, "%s: the state belongs to another FMU (GUID %s, this FMU %s)", fn, w->guid, g->guid);
+        return NULL;
+    }
+    return w;
+}
+
+EXPORT fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate state) {
+    GUARD(c);
+    if (!allowed(g, M_ALL, "fmi2SetFMUstate")) return fmi2Error;
+    GState *w = checked_state(g, "fmi2SetFMUstate", state);
+    if (!w) return fmi2Error;
+    int before = g->state;
+    fmi2Status s = F.SetFMUstate(g->inner, w->inner);
+    if (s == fmi2OK && g->worst >= fmi2Error) return fmi2Error;      /* the model refused it, unchanged */
+    s = settle(g, s);
+    if (s <= fmi2Warning) g->state = w->saved_state == S_FAILED ? S_STEP : w->saved_state;
+    else if (s == fmi2Error) g->state = before;
+    return s;
+}
+
+EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *state) {
+    GUARD(c);
+    if (!allowed(g, M_ALL, "fmi2FreeFMUstate")) return fmi2Error;
+    if (!state) { glog(g, fmi2Error, "fmi2FreeFMUstate: NULL state pointer"); return fmi2Error; }
+    if (!*state) return fmi2OK;
+    GState *w = checked_state(g, "fmi2FreeFMUstate", *state);
+    if (!w) return fmi2Error;
+    fmi2FMUstate inner = w->inner;
+    fmi2Status s = settle(g, F.FreeFMUstate(g->inner, &inner));
+    unlink_state(w);
+    w->magic = 0;
+    free(w);
+    *state = NULL;
+    return s;
+}
+
+EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate state, size_t *size) {
+    GUARD(c);
+    if (!allowed(g, M_ALL, "fmi2SerializedFMUstateSize")) return fmi2Error;
+    GState *w = checked_state(g, "fmi2SerializedFMUstateSize", state);
+    if (!w || !size) return fmi2Error;
+    size_t n = 0;
+    fmi2Status s = settle(g, F.SerializedFMUstateSize(g->inner, w->inner, &n));
+    if (s <= fmi2Warning) *size = n + SER_HEADER;
+    return s;
+}
+
+EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate state, fmi2Byte bytes[], size_t size) {
+    GUARD(c);
+    if (!allowed(g, M_ALL, "fmi2SerializeFMUstate")) return fmi2Error;
+    GState *w = checked_state(g, "fmi2SerializeFMUstate", state);
+    if (!w) return fmi2Error;
+    size_t n = 0;
+    if (F.SerializedFMUstateSize(g->inner, w->inner, &n) != fmi2OK || !bytes || size != n + SER_HEADER) {
+        glog(g, fmi2Error, "fmi2SerializeFMUstate: buffer of %zu bytes, the state needs %zu", size, n + SER_HEADER);
+        return fmi2Error;
+    }
+    fmi2Status s = settle(g, F.SerializeFMUstate(g->inner, w->inner, bytes + SER_HEADER, n));
+    if (s > fmi2Warning) return s;
+    memcpy(bytes, SER_MAGIC, 8);
+    memset(bytes + 8, 0, 64);
+    memcpy(bytes + 8, g->guid, strlen(g->guid));
+    uint64_t len = n;
+    memcpy(bytes + 72, &len, 8);
+    uint32_t crc = crc32((const unsigned char *)bytes + SER_HEADER, n);
+    memcpy(bytes + 80, &crc, 4);
+    return s;
+}
+
+EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size_t size, fmi2FMUstate *state) {
+    GUARD(c);
+    if (!allowed(g, M_ALL, "fmi2DeSerializeFMUstate")) return fmi2Error;
+    if (!state || (!bytes && size)) { glog(g, fmi2Error, "fmi2DeSerializeFMUstate: NULL pointer"); return fmi2Error; }
+    if (size < SER_HEADER || memcmp(bytes, SER_MAGIC, 8) != 0) {
+        glog(g, fmi2Error, "fmi2DeSerializeFMUstate: %zu bytes are not a serialized state of this project's FMUs", size);
+        return fmi2Error;
+    }
+    char guid[65] = {0};
+    memcpy(guid, bytes + 8, 64);
+    if (strcmp(guid, g->guid) != 0) {
+        glog(g, fmi2Error, "fmi2DeSerializeFMUstate: the state belongs to another FMU (GUID %s, this FMU %s)", guid, g->guid);
+        return fmi2Error;
+    }
+    uint64_t len;
+    uint32_t crc;
+    memcpy(&len, bytes + 72, 8);
+    memcpy(&crc, bytes + 80, 4);
+    if (len != size - SER_HEADER) {
+        glog(g, fmi2Error, "fmi2DeSerializeFMUstate: truncated or padded (%zu bytes for a state of %llu)", size,
+             (unsigned long long)(len + SER_HEADER));
+        return fmi2Error;
+    }
+    if (crc32((const unsigned char *)bytes + SER_HEADER, (size_t)len) != crc) {
+        glog(g, fmi2Error, "fmi2DeSerializeFMUstate: the state is corrupt (CRC-32 mismatch)");
+        return fmi2Error;
+    }
+    fmi2FMUstate inner = NULL;
+    fmi2Status s = settle(g, F.DeSerializeFMUstate(g->inner, bytes + SER_HEADER, (size_t)len, &inner));
+    if (s > fmi2Warning) return s;
+    GState *w = calloc(1, sizeof(GState));
+    if (!w) return fmi2Error;
+    w->magic = STATE_MAGIC;
+    snprintf(w->guid, sizeof w->guid, "%s", g->guid);
+    w->saved_state = S_STEP;
+    w->inner = inner;
+    w->next = live_states;
+    live_states = w;
+    *state = w;
+    return s;
+}
+
+EXPORT fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[], size_t nu,
+                                               const fmi2ValueReference z[], size_t nz, const fmi2Real dv[], fmi2Real dz[]) {
+    GUARD(c);
+    glog(g, fmi2Error, "fmi2GetDirectionalDerivative is not supported (providesDirectionalDerivative=false)");
+    return fmi2Error;
+}
+EXPORT fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                              const fmi2Integer order[], const fmi2Real v[]) {
+    GUARD(c);
+    glog(g, fmi2Error, "fmi2SetRealInputDerivatives is not supported (canInterpolateInputs=false)");
+    return fmi2Error;
+}
+EXPORT fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                               const fmi2Integer order[], fmi2Real v[]) {
+    GUARD(c);
+    glog(g, fmi2Error, "fmi2GetRealOutputDerivatives is not supported (maxOutputDerivativeOrder=0)");
+    return fmi2Error;
+}
+
+EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior) {
+    GUARD(c);
+    if (!allowed(g, S_STEP, "fmi2DoStep")) return fmi2Error;
+    fmi2Status s = F.DoStep(g->inner, t, h, noSetPrior);
+    if (s == fmi2OK && g->worst >= fmi2Error) s = fmi2Discard;
+    if (s <= fmi2Warning) { g->last_time = t + h; return s; }
+    if (s == fmi2Discard) { g->last_time = t; g->state = S_FAILED; return s; }
+    return settle(g, s);
+}
+
+EXPORT fmi2Status fmi2CancelStep(fmi2Component c) {
+    GUARD(c);
+    glog(g, fmi2Error, "fmi2CancelStep is not allowed in state %s (fmi2DoStep never returns fmi2Pending)",
+         state_name(g->state));
+    return fmi2Error;
+}
+
+EXPORT fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind k, fmi2Status *v) {
+    GUARD(c);
+    if (!allowed(g, M_STATUS, "fmi2GetStatus")) return fmi2Error;
+    glog(g, fmi2Warning, "fmi2GetStatus: no asynchronous steps (fmi2DoStep never returns fmi2Pending)");
+    return fmi2Discard;
+}
+EXPORT fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind k, fmi2Real *v) {
+    GUARD(c);
+    if (!allowed(g, M_STATUS, "fmi2GetRealStatus")) return fmi2Error;
+    if (k != fmi2LastSuccessfulTime || !v) return fmi2Discard;
+    *v = g->last_time;
+    return fmi2OK;
+}
+EXPORT fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind k, fmi2Integer *v) {
+    GUARD(c);
+    if (!allowed(g, M_STATUS, "fmi2GetIntegerStatus")) return fmi2Error;
+    return fmi2Discard;
+}
+EXPORT fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind k, fmi2Boolean *v) {
+    GUARD(c);
+    if (!allowed(g, M_STATUS, "fmi2GetBooleanStatus")) return fmi2Error;
+    if (k != fmi2Terminated || !v) return fmi2Discard;
+    *v = 0;                       /* these models never end the simulation themselves */
+    return fmi2OK;
+}
+EXPORT fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind k, fmi2String *v) {
+    GUARD(c);
+    if (!allowed(g, M_STATUS, "fmi2GetStringStatus")) return fmi2Error;
+    return fmi2Discard;
+}
+
+/* Call after the last fmi2FreeInstance and before unloading this library. */
+EXPORT void finalizePythonInterpreter(void) {
+    if (inner_handle && F.finalizePythonInterpreter) F.finalizePythonInterpreter();
+}
