@@ -31,6 +31,10 @@ CORE_EXCLUDE = {"references.py"}          # numpy/scipy: never bundled
 DEFAULT_DEST = Path("artifacts") / "fmus"   # relative to the working folder
 GUID_PLACEHOLDER = "{00000000-0000-0000-0000-000000000000}"
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+# The FMI rules in front of pythonfmu's binary (guard/fmi_guard.c, built once with
+# guard/build_guard.sh and shipped, so that building FMUs needs no compiler).
+GUARD_BINARY = "guard/fmi_guard_linux64.so"
+GUARD_RULES = "resources/fmi_guard.txt"
 
 
 @dataclass(frozen=True)
@@ -112,12 +116,43 @@ def spec_sources(spec):
     return out
 
 
+def guard_binary():
+    """The bytes of the prebuilt guard library (linux64)."""
+    return (resources.files(__package__) / GUARD_BINARY).read_bytes()
+
+
+_CAUSALITY = {"parameter": "p", "calculatedParameter": "c", "input": "i", "output": "o", "local": "l",
+              "independent": "n"}
+_VARIABILITY = {"constant": "k", "fixed": "f", "tunable": "t", "discrete": "d", "continuous": "c"}
+_TYPES = {"Real": "R", "Integer": "I", "Boolean": "B", "String": "S", "Enumeration": "E"}
+
+
+def guard_rules(md_xml):
+    """``resources/fmi_guard.txt``: the GUID and, per variable, value reference, type,
+    causality, variability, initial, min, max and name, read by the guard at instantiation."""
+    root = ET.fromstring(md_xml)
+    lines = [f"guid {root.get('guid')}"]
+    for sv in root.find("ModelVariables"):
+        typed = sv[0]
+        causality = sv.get("causality", "local")
+        variability = sv.get("variability", "continuous" if typed.tag == "Real" else "discrete")
+        initial = sv.get("initial")
+        if initial is None:                        # FMI 2.0 defaults
+            initial = "exact" if causality in ("parameter", "local") and "start" in typed.attrib else \
+                ("calculated" if causality in ("output", "calculatedParameter", "local") else "-")
+        lo, hi = typed.get("min", "-"), typed.get("max", "-")
+        lines.append(f"v {sv.get('valueReference')} {_TYPES[typed.tag]} {_CAUSALITY[causality]} "
+                     f"{_VARIABILITY[variability]} {initial[0] if initial != '-' else '-'} {lo} {hi} "
+                     f"{''.join(ch if ch.isalnum() or ch in '._[]' else '_' for ch in sv.get('name'))}")
+    return ("\n".join(lines) + "\n").encode()
+
+
 def source_digest(specs=None):
     """SHA-256 over every source file of the FMUs and the pythonfmu version: the same value
     from a source checkout and from an installed wheel (it hashes content, not paths)."""
     h = hashlib.sha256(metadata.version("pythonfmu").encode())
     for spec in (specs or FMUS.values()):
-        for name, data in spec_sources(spec):
+        for name, data in spec_sources(spec) + [(GUARD_BINARY, guard_binary())]:
             h.update(name.encode() + b"\0" + hashlib.sha256(data).digest())
     return h.hexdigest()
 
@@ -171,11 +206,18 @@ def _rewrite(raw_fmu, spec, dest):
     if GUID_PLACEHOLDER.encode() not in md:
         raise RuntimeError(f"{spec.name}: modelDescription.xml lacks the GUID placeholder")
     entries["documentation/index.html"] = _documentation(spec, md)
+    linux = f"binaries/linux64/{spec.name}.so"
+    if linux not in entries:
+        raise RuntimeError(f"{spec.name}: pythonfmu wrote no {linux}")
+    entries[f"binaries/linux64/{spec.name}.pythonfmu.so"] = entries.pop(linux)
+    entries[linux] = guard_binary()
+    entries[GUARD_RULES] = guard_rules(md)
     digest = hashlib.sha256()
     for name in sorted(entries):
         digest.update(name.encode() + b"\0" + hashlib.sha256(entries[name]).digest())
     guid = "{" + str(uuid.UUID(bytes=digest.digest()[:16], version=5)) + "}"
     entries["modelDescription.xml"] = md.replace(GUID_PLACEHOLDER.encode(), guid.encode())
+    entries[GUARD_RULES] = entries[GUARD_RULES].replace(GUID_PLACEHOLDER.encode(), guid.encode())
     order = ["modelDescription.xml"] + sorted(n for n in entries if n != "modelDescription.xml")
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as z:

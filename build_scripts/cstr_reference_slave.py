@@ -10,6 +10,9 @@ KIND_PARAMETERS = {
     2: lambda s: {"r0": s.w2d_start, "r1": s.w2d_end, "t0": s.t_start, "T": s.duration},
 }
 PARAMETERS = ("kind", "w2d_start", "w2d_end", "t_start", "duration")
+# the trajectory's argument names -> this FMU's parameter names
+FMU_NAMES = {"value": "w2d_start", "r0": "w2d_start", "r1": "w2d_end", "t_step": "t_start",
+             "t0": "t_start", "T": "duration"}
 
 
 class Reference(FmiModel):
@@ -43,7 +46,13 @@ class Reference(FmiModel):
             kind = self.kind
             if kind not in KIND_PARAMETERS:
                 raise InputError(f"kind = {kind!r} must be 0 (constant), 1 (step) or 2 (smooth)")
-            self._ref = make_reference(kind, **KIND_PARAMETERS[kind](self))
+            try:
+                self._ref = make_reference(kind, **KIND_PARAMETERS[kind](self))
+            except ValueError as exc:             # name the FMU's parameter, not the law's
+                name = getattr(exc, "name", None)
+                if name in FMU_NAMES:
+                    raise InputError(f"{FMU_NAMES[name]} = {exc.value!r}: must be {exc.valid}") from None
+                raise
         return self._ref
 
     def _value(self, i):

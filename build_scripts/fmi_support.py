@@ -5,8 +5,18 @@ attributes, output dependencies, InitialUnknowns, a content-derived GUID, no bui
 declares variables with one call each, saves hidden state in FMU states, turns bad
 input into a logged fmi2Discard instead of the fatal path, and gives fast scalar
 accessors for get_real/set_real.
+
+pythonfmu 0.7.0 turns every Python exception into fmi2Fatal. So no entry point lets one
+escape: each is wrapped (see ``SAFE``) to log the error (category logStatusError) and return
+a harmless value. The guard library in front of pythonfmu's binary (guard/fmi_guard.c) turns
+a call during which an error was logged into fmi2Error, and enforces the FMI state machine,
+causality, variability and types. FMU states carry the FMU's GUID and a format version and
+are checked completely before anything is set.
 """
+import functools
+import json
 import math
+import os
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Fmi2Slave
@@ -28,6 +38,31 @@ def _xml_double(x):
     if x == -math.inf:
         return "-INF"
     return f"{x:.17g}"
+
+
+STATE_FORMAT = 1
+_SAFE_DEFAULT = {"do_step": False}
+# the entry points pythonfmu's binary calls; none may raise
+SAFE = ("setup_experiment", "enter_initialization_mode", "exit_initialization_mode", "terminate",
+        "reset", "do_step", "get_real", "set_real", "get_integer", "set_integer", "get_boolean",
+        "set_boolean", "get_string", "set_string", "_get_fmu_state", "_set_fmu_state")
+
+
+def _safe(name, method):
+    @functools.wraps(method)
+    def wrapper(self, *args):
+        try:
+            return method(self, *args)
+        except Exception as exc:          # never into the host: log, and return a harmless value
+            self.error(f"{name}: {type(exc).__name__}: {exc}")
+            if name.startswith("get_") and args:
+                fill = {"get_real": math.nan, "get_integer": 0, "get_boolean": False, "get_string": ""}[name]
+                return [fill] * len(args[0])
+            if name == "_get_fmu_state":
+                return {"__invalid__": str(exc)}
+            return _SAFE_DEFAULT.get(name)
+    wrapper.__fmi_safe__ = True
+    return wrapper
 
 
 class FmiModel(Fmi2Slave):
@@ -53,9 +88,17 @@ class FmiModel(Fmi2Slave):
         "logAll": "Log all messages.",
     }
 
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        for name in SAFE:                 # own and inherited entry points alike
+            method = getattr(cls, name, None)
+            if method is not None and not getattr(method, "__fmi_safe__", False):
+                setattr(cls, name, _safe(name, method))
+
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.guid = GUID_PLACEHOLDER
+        self._fmu_guid = _guid_of(self.resources)
         self._real_get = {}
         self._real_set = {}
         self._meta = {}
@@ -181,7 +224,7 @@ class FmiModel(Fmi2Slave):
                 raise InputError(f"communication step size = {step_size!r} must be finite and > 0")
             step(current_time, step_size)
             return True
-        except (InputError, ArithmeticError, ValueError) as exc:
+        except Exception as exc:          # InputError, arithmetic, anything: a logged discard
             self.error(f"doStep(t = {current_time!r}, h = {step_size!r}) discarded: {exc}")
             return False
 
@@ -190,7 +233,87 @@ class FmiModel(Fmi2Slave):
         state = super()._get_fmu_state()
         for name in self.extra_state:
             state[name] = getattr(self, name)
+        state["__guid__"] = self._fmu_guid
+        state["__format__"] = STATE_FORMAT
         return state
+
+    def _set_fmu_state(self, state):
+        """Restore a state only when it is complete and of this FMU: the GUID and format
+        version, exactly the expected names, and values of the types they have now;
+        otherwise log why and change nothing."""
+        problem = self._state_problem(state)
+        if problem:
+            self.error(f"setFMUstate refused: {problem}; the instance is unchanged")
+            return
+        reals = {v.name for v in self.vars.values() if isinstance(v, Real)}
+        super()._set_fmu_state({k: (float(v) if k in reals else v) for k, v in state.items()
+                                if k not in ("__guid__", "__format__")})
+
+    def _state_problem(self, state):
+        if not isinstance(state, dict):
+            return f"a {type(state).__name__}, not an FMU state"
+        if "__invalid__" in state:
+            return f"unreadable ({state['__invalid__']})"
+        if state.get("__guid__") != self._fmu_guid:
+            return f"it belongs to the FMU with GUID {state.get('__guid__')!r}, this is {self._fmu_guid!r}"
+        if state.get("__format__") != STATE_FORMAT:
+            return f"format {state.get('__format__')!r}, expected {STATE_FORMAT}"
+        want = self._get_fmu_state_names()
+        have = set(state) - {"__guid__", "__format__"}
+        if have != want:
+            missing, extra = sorted(want - have), sorted(have - want)
+            return f"names missing {missing} or unexpected {extra}"
+        kinds = {v.name: type(v).__name__ for v in self.vars.values()}
+        for name, value in state.items():
+            if name in ("__guid__", "__format__"):
+                continue
+            kind = kinds.get(name)
+            if kind is None:                          # hidden state: like its current value
+                ok, expected = _same_kind(getattr(self, name), value), type(getattr(self, name)).__name__
+            else:
+                expected = {"Real": "number", "Integer": "int", "Boolean": "bool", "String": "str"}[kind]
+                ok = {"Real": lambda x: isinstance(x, (int, float)) and not isinstance(x, bool),
+                      "Integer": lambda x: isinstance(x, int) and not isinstance(x, bool),
+                      "Boolean": lambda x: isinstance(x, bool),
+                      "String": lambda x: isinstance(x, str)}[kind](value)
+            if not ok:
+                return f"{name} = {value!r} is a {type(value).__name__}, expected a {expected}"
+        return ""
+
+    def _get_fmu_state_names(self):
+        return {v.name for v in self.vars.values()} | set(self.extra_state)
+
+    @staticmethod
+    def _fmu_state_from_bytes(state):
+        try:
+            out = json.loads(state.decode("utf-8"))
+        except Exception as exc:          # bytes the guard let through but that are no state
+            return {"__invalid__": f"{type(exc).__name__}: {exc}"}
+        return out if isinstance(out, dict) else {"__invalid__": "not a JSON object"}
+
+
+def _guid_of(resources):
+    """The FMU's GUID, from the guard's rules file in the resources folder ("" if absent)."""
+    try:
+        with open(os.path.join(resources or "", "fmi_guard.txt")) as f:
+            for line in f:
+                if line.startswith("guid "):
+                    return line.split(None, 1)[1].strip()
+    except OSError:
+        pass
+    return ""
+
+
+def _same_kind(now, value):
+    if now is None:                       # not set yet (e.g. a generator state before init)
+        return value is None or isinstance(value, (list, tuple, dict, int, float, str))
+    if isinstance(now, bool) or isinstance(value, bool):
+        return isinstance(now, bool) and isinstance(value, bool)
+    if isinstance(now, (int, float)) and isinstance(value, (int, float)):
+        return isinstance(now, float) or isinstance(value, int)
+    if isinstance(now, (list, tuple)) and isinstance(value, (list, tuple)):
+        return len(now) == len(value) and all(_same_kind(a, b) for a, b in zip(now, value))
+    return type(now) is type(value)
 
 
 def require_finite(name, value):

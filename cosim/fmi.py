@@ -44,6 +44,7 @@ def _dispatch(env, instance_name, status, category, message):
 
 
 _DISPATCH = fmi2CallbackLoggerTYPE(_dispatch)
+_LIBRARY_USERS = collections.Counter()       # loaded shared library path -> live instances
 
 
 MAX_FMU_BYTES = 2 * 1024**3     # what one FMU may unpack to
@@ -172,6 +173,9 @@ class Instance:
             self.close()
             raise
         dll = self.fmu.dll
+        self._library = dll._name
+        _LIBRARY_USERS[self._library] += 1
+        self.fatal = False
         self.handle = c_void_p(self.fmu.component)
         self._raw_fns = {}
         self.get_real = _raw(dll, "fmi2GetReal", [c_void_p, c_void_p, c_size_t, c_void_p])
@@ -179,7 +183,10 @@ class Instance:
         self.do_step = _raw(dll, "fmi2DoStep", [c_void_p, c_double, c_double, c_int])
 
     def fail(self, function, status, time, detail=""):
-        """Raise the :class:`CosimError` of a failed call."""
+        """Raise the :class:`CosimError` of a failed call. After fmi2Fatal no further FMI call
+        is made on this instance (pythonfmu's binary keeps dangling pointers then)."""
+        if status == 4:
+            self.fatal = True
         raise CosimError(self.name, function, status, time, list(self.log), detail)
 
     def step_failed(self, status, time, step):
@@ -251,19 +258,40 @@ class Instance:
         self.call("fmi2FreeFMUstate", time, self.fmu.freeFMUstate, state)
 
     def close(self):
-        """Terminate (if initialized), free the instance and remove the unzip folder."""
+        """Terminate (if initialized), free the instance, unload its library and remove the
+        unzip folder. After the last instance of a library is freed and before it is
+        unloaded, its ``finalizePythonInterpreter()`` is called when it exports one (FMUs made
+        with pythonfmu 0.7.0 otherwise write into freed memory at process exit). After
+        fmi2Fatal the instance is left alone: no terminate, no free, no unload."""
         errors = []
         if self.fmu is not None and getattr(self.fmu, "component", None) is not None:
-            if self.initialized:
+            if getattr(self, "fatal", False):
+                self.fmu.component = None
+                _LIBRARY_USERS[self._library] -= 1
+            else:
+                if self.initialized:
+                    try:
+                        self.fmu.terminate()
+                    except Exception as exc:   # an instance in the error state cannot terminate
+                        errors.append(exc)
                 try:
-                    self.fmu.terminate()
-                except Exception as exc:   # a fatal FMU cannot terminate; free it anyway
+                    self.fmu.fmi2FreeInstance(self.fmu.component)
+                except Exception as exc:
                     errors.append(exc)
-            try:
-                self.fmu.freeInstance()
-            except Exception as exc:
-                errors.append(exc)
-            self.fmu.component = None
+                self.fmu.component = None
+                _LIBRARY_USERS[self._library] -= 1
+                if _LIBRARY_USERS[self._library] <= 0:
+                    del _LIBRARY_USERS[self._library]
+                    finalize = getattr(self.fmu.dll, "finalizePythonInterpreter", None) \
+                        if hasattr(self.fmu.dll, "finalizePythonInterpreter") else None
+                    if finalize is not None:
+                        finalize.restype = None
+                        finalize.argtypes = []
+                        finalize()
+                try:
+                    self.fmu.freeLibrary()
+                except Exception as exc:
+                    errors.append(exc)
         _LOGS.pop(getattr(self, "_env", None), None)
         if self.unzip_dir is not None:
             if self._extractions is not None:

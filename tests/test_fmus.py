@@ -312,15 +312,19 @@ def test_c_host_runs_the_reactor(fmus, tmp_path):
 
 
 def _expect_discard(s, t, h, *words):
+    """doStep is fmi2Discard with the words logged, the values as before; the FMU is then in
+    stepFailed, where (FMI 2.0) the master restores a state: returns it."""
     before = s.get(*s.state_names)
+    state = s.fmu.getFMUstate()
     n_log = len(s.log)
     with pytest.raises(FMICallException) as info:
         s.fmu.doStep(t, h)
-    assert info.value.status in (2, 3)                     # fmi2Discard or fmi2Error, never fatal
+    assert info.value.status == 2                          # fmi2Discard, never fatal
     text = " ".join(m for _, _, m in s.log[n_log:])
     for w in words:
         assert w in text, (w, text)
     assert s.get(*s.state_names) == before                # state as before the failed call
+    return state
 
 
 @pytest.mark.parametrize("values,words", [
@@ -334,17 +338,35 @@ def test_reactor_bad_input_is_discarded_and_state_kept(fmus, values, words):
         s.init()
         s.fmu.doStep(0.0, 0.1)
         s.set(**values)
-        _expect_discard(s, 0.1, 0.1, *words)
+        state = _expect_discard(s, 0.1, 0.1, *words)
+        with pytest.raises(FMICallException):             # stepFailed: no inputs, no steps
+            s.set(u=0.0)
+        s.fmu.setFMUstate(state)                          # back to step mode
         s.set(u=0.0)
-        s.fmu.doStep(0.1, 0.1)                               # the instance is still usable
+        s.fmu.doStep(0.1, 0.1)                            # the instance is usable again
+        s.fmu.freeFMUstate(state)
 
 
 def test_reactor_finite_time_blow_up_is_discarded(fmus):
     with open_slave(fmus["Reactor"]) as s:       # w2' ~ -w2^2 from w2 = -5 escapes in ~0.2
         s.state_names = ("w1", "w2")
         s.init(w2_0=-5.0)
-        _expect_discard(s, 0.0, 1.0, "blew up")
+        state = _expect_discard(s, 0.0, 1.0, "blew up")
+        s.fmu.setFMUstate(state)
         s.fmu.doStep(0.0, 0.01)
+
+
+def _expect_init_error(s, values, *words):
+    with pytest.raises(FMICallException) as info:
+        s.init(**values)
+    assert info.value.status == 3                          # fmi2Error, from fmi2ExitInitializationMode
+    text = " ".join(m for _, _, m in s.log)
+    for w in words:
+        assert w in text, (w, text)
+    n_log = len(s.log)
+    with pytest.raises(FMICallException) as info:          # the instance is in the error state
+        s.fmu.doStep(0.0, 0.1)
+    assert info.value.status == 3 and "fmi2DoStep is not allowed in state error" in s.log[n_log][2]
 
 
 @pytest.mark.parametrize("values,words", [
@@ -353,14 +375,18 @@ def test_reactor_finite_time_blow_up_is_discarded(fmus):
     ({"Da2": -0.5}, ["Da2 = -0.5", ">= 0"]),
     ({"Da1": math.nan}, ["Da1 = nan", "finite"]),
     ({"w1_0": math.inf}, ["w1_0 = inf"]),
-    ({"model_form": 7}, ["model_form = 7"]),
 ])
-def test_reactor_bad_parameter_is_discarded(fmus, values, words):
+def test_reactor_bad_parameter_is_an_error_at_initialization(fmus, values, words):
     with open_slave(fmus["Reactor"]) as s:
-        s.state_names = ("w1", "w2")
-        s.init(**values)
-        assert any(w in m for _, _, m in s.log for w in words[:1])   # logged at initialization
-        _expect_discard(s, 0.0, 0.1, *words)
+        _expect_init_error(s, values, *words)
+
+
+def test_reactor_integer_outside_its_range_is_refused_when_set(fmus):
+    with open_slave(fmus["Reactor"]) as s:
+        with pytest.raises(FMICallException) as info:
+            s.init(model_form=7)
+        assert info.value.status == 3
+        assert any("model_form = 7 is outside [0, 1]" in m for _, _, m in s.log)
 
 
 @pytest.mark.parametrize("values,words", [
@@ -368,6 +394,14 @@ def test_reactor_bad_parameter_is_discarded(fmus, values, words):
     ({"k0": -100.0, "k1": -1.0, "k2": -1.0}, ["k0", "Hurwitz", "poles"]),
     ({"Da1": 0.0}, ["Da1 = 0.0"]),
     ({"u_min": 1.0, "u_max": 0.0}, ["u_min = 1.0", "u_max"]),
+])
+@pytest.mark.parametrize("name", ["Controller", "LinearController"])
+def test_controller_bad_configuration_is_an_error_at_initialization(fmus, name, values, words):
+    with open_slave(fmus[name]) as s:
+        _expect_init_error(s, dict(w2=0.5, **values), *words)
+
+
+@pytest.mark.parametrize("values,words", [
     ({"w1": math.nan}, ["w1 = nan"]),
     ({"w2d_der2": math.inf}, ["w2d_der2 = inf"]),
 ])
@@ -375,7 +409,8 @@ def test_reactor_bad_parameter_is_discarded(fmus, values, words):
 def test_controller_bad_input_is_discarded(fmus, name, values, words):
     with open_slave(fmus[name]) as s:
         s.state_names = ("z",)
-        s.init(w2=0.5, **values)
+        s.init(w2=0.5)
+        s.set(**values)
         _expect_discard(s, 0.0, 0.1, *words)
 
 

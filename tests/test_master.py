@@ -173,9 +173,9 @@ def test_variable_step_meets_tolerance_with_fewer_steps(fmus, capsys):
     assert var.stats["steps"] + var.stats["rejected"] < fixed_steps
 
 
-def test_fmu_that_discards_and_terminates_ends_the_run_cleanly(fixture_fmus, tmp_path, monkeypatch):
-    """pythonfmu reports fmi2Terminated after every fmi2Discard: the run ends "terminated" at
-    the last communication point, naming the component and carrying its log."""
+def test_failing_fmu_raises_cosim_error_with_partial_result(fixture_fmus, tmp_path, monkeypatch):
+    """The project's FMUs (pythonfmu behind the guard) never report fmi2Terminated: their
+    fmi2Discard is a CosimError with the rows computed before it."""
     tmp_root = tmp_path / "tmp"
     tmp_root.mkdir()
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_root))
@@ -186,13 +186,19 @@ def test_fmu_that_discards_and_terminates_ends_the_run_cleanly(fixture_fmus, tmp
                      Component("gain", fixture_fmus["Gain"], {"k": 2.0})],
                     [Connection("faulty.y", "gain.u")], stop_time=1.0, step_size=0.1)
     out = tmp_path / "run.csv"
-    res = cosim.simulate(system, output_file=out, record=["gain.y"])
-    assert res.status == "terminated" and not res.success
-    assert "faulty terminated the simulation" in res.message and "fixture failure" in res.message
-    assert res.stats["terminated_by"] == "faulty"
-    np.testing.assert_allclose(res["time"], np.arange(6) * 0.1, atol=1e-15)
-    np.testing.assert_allclose(res["gain.y"], 2.0 * res["faulty.y"])
-    np.testing.assert_array_equal(read_csv(out)["faulty.y"], res["faulty.y"])
+    with pytest.raises(cosim.CosimError) as info:
+        cosim.simulate(system, output_file=out, record=["gain.y"])
+    e = info.value
+    assert isinstance(e, RuntimeError)
+    assert (e.component, e.function, e.status) == ("faulty", "fmi2DoStep", 2)
+    assert e.time == pytest.approx(0.5)
+    assert any("fixture failure" in line for line in e.log)
+    assert e.result.status == "incomplete"
+    np.testing.assert_allclose(e.result["time"], np.arange(6) * 0.1, atol=1e-15)
+    np.testing.assert_allclose(e.result["gain.y"], 2.0 * e.result["faulty.y"])
+    assert not out.exists()
+    partial = read_csv(tmp_path / "run.incomplete.csv")
+    np.testing.assert_array_equal(partial["faulty.y"], e.result["faulty.y"])
     assert sorted(closed) == ["faulty", "gain"]
     assert list(tmp_root.iterdir()) == []          # every unzip folder removed
 
@@ -434,13 +440,15 @@ def test_instances_of_one_fmu_share_one_extraction(fixture_fmus, monkeypatch):
     assert [res[f"g{i}.y"][0] for i in range(8)] == [float(i) for i in range(8)]
 
 
-def test_a_thousand_runs_leave_no_trace(fixture_fmus):
+def test_a_thousand_runs_leave_no_trace(fixture_fmus, tmp_path, monkeypatch):
     import gc
     import os
     import resource
     import sys
     system = System([Component("g", fixture_fmus["Gain"], {"k": 2.0})], stop_time=0.1, step_size=0.1)
-    tmp = tempfile.gettempdir()
+    tmp = tmp_path / "tmp"                     # a private temp folder: no neighbour's files
+    tmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))
     before_tmp = set(os.listdir(tmp))
     path0 = list(sys.path)
     rss = []

@@ -342,7 +342,10 @@ def _temp_folders():
     return {p for p in os.listdir(tempfile.gettempdir()) if p.startswith(("cosim_ssp_", "cosim_fmu_"))}
 
 
-def test_archive_extracts_only_what_it_uses_and_refuses_escapes(fixture_fmus, tmp_path):
+def test_archive_extracts_only_what_it_uses_and_refuses_escapes(fixture_fmus, tmp_path, monkeypatch):
+    private = tmp_path / "tmp"                 # a private temp folder: no neighbour's files
+    private.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(private))
     fmu = fixture_fmus["Integrator"].read_bytes()
     text = ssd(integrator(bind=X0, source="resources/Integrator.fmu"))
     before = _temp_folders()

@@ -182,6 +182,20 @@ static const Var *find_var(const Guard *g, unsigned vr) {
     return NULL;
 }
 
+/* The message goes out as the format string with every '%' doubled and no arguments: a host
+ * that formats it (as the standard says) and one that prints it as it is both show the text. */
+static void forward(Guard *g, fmi2String name, fmi2Status status, fmi2String category, const char *msg) {
+    if (!g->host.logger) return;
+    char out[2048];
+    size_t k = 0;
+    for (const char *p = msg ? msg : ""; *p && k + 2 < sizeof out; p++) {
+        out[k++] = *p;
+        if (*p == '%') out[k++] = '%';
+    }
+    out[k] = 0;
+    g->host.logger(g->host.componentEnvironment, name, status, category, out);
+}
+
 static void glog(Guard *g, fmi2Status status, const char *fmt, ...) {
     char msg[1024];
     va_list ap;
@@ -189,9 +203,7 @@ static void glog(Guard *g, fmi2Status status, const char *fmt, ...) {
     vsnprintf(msg, sizeof msg, fmt, ap);
     va_end(ap);
     if (status >= fmi2Error) snprintf(g->reason, sizeof g->reason, "%s", msg);
-    if (g->host.logger)
-        g->host.logger(g->host.componentEnvironment, g->name, status,
-                       status >= fmi2Error ? "logStatusError" : "logAll", "%s", msg);
+    forward(g, g->name, status, status >= fmi2Error ? "logStatusError" : "logAll", msg);
 }
 
 static void guard_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
@@ -200,9 +212,7 @@ static void guard_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Stat
     if (!g) return;
     if ((int)status > g->worst) g->worst = status;
     if (status >= fmi2Error && message) snprintf(g->reason, sizeof g->reason, "%s", message);
-    if (g->host.logger)
-        g->host.logger(g->host.componentEnvironment, name ? name : g->name, status, category,
-                       "%s", message ? message : "");
+    forward(g, name ? name : g->name, status, category, message);
 }
 
 static int read_rules(Guard *g, fmi2String resources) {
@@ -736,6 +746,14 @@ EXPORT fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind k, f
     GUARD(c);
     if (!allowed(g, M_STATUS, "fmi2GetStringStatus")) return fmi2Error;
     return fmi2Discard;
+}
+
+/* When this library is unloaded, pythonfmu's goes too (it is loaded once per copy of this). */
+__attribute__((destructor)) static void unload_inner(void) {
+    if (inner_handle) {
+        dlclose(inner_handle);
+        inner_handle = NULL;
+    }
 }
 
 /* Call after the last fmi2FreeInstance and before unloading this library. */

@@ -120,12 +120,13 @@ def sweep_rates(fmu_dir, workers, runs=48, repeats=3):
     on a warm embedded cluster (the one `cstr-cosim sweep` uses) of ``workers`` processes,
     for ``repeats`` batches."""
     from .cluster import open_client
-    from .studies import load_study, prepare, run_task
+    from .studies import _blob, load_study, prepare, run_task
     tasks, files = prepare(load_study("mismatch"), fmu_dir)
     batch = tasks[:runs]
     rates = []
     with open_client(workers=workers) as client:
-        blobs = client.scatter({d: Path(p).read_bytes() for d, p in files.items()}, broadcast=True)
+        blobs = {d: client.submit(_blob, Path(p).read_bytes(), key=f"cstr-fmu-{d}", pure=False)
+                 for d, p in files.items()}
         client.gather(client.map(run_task, batch[:2 * workers], blobs=blobs, pure=False))   # warm every worker
         for _ in range(repeats):
             start = time.perf_counter()

@@ -264,7 +264,7 @@ def make_case(base, overrides, run):
 
 # -- tasks: everything a worker needs travels with the work ------------------------------
 # A task carries its case (built and validated here, on the client) and names its FMUs by
-# content (SHA-256); the FMU bytes are sent once per worker (Dask's scatter, broadcast) and
+# content (SHA-256); the FMU bytes are one task each (keyed by the digest), fetched once per worker and
 # cached in the worker's own local directory. No task reads a path of the client.
 
 MODEL_FAILURES = (CosimError, ParameterError, CaseError)     # the run's own outcome
@@ -430,6 +430,10 @@ def run_serial(study, fmu_dir, progress=None, on_row=None):
     return rows
 
 
+def _blob(data):
+    return data
+
+
 def run_dask(study, fmu_dir, *, workers=None, scheduler=None, security=None,
              connect_timeout=None, progress=None, on_row=None, on_submitted=None):
     """Run every task on dask.distributed: the embedded secure LocalCluster (``workers``
@@ -446,7 +450,9 @@ def run_dask(study, fmu_dir, *, workers=None, scheduler=None, security=None,
     timeout = DEFAULT_CONNECT_TIMEOUT if connect_timeout is None else connect_timeout
     with open_client(workers=workers, scheduler=scheduler, security=security,
                      connect_timeout=timeout) as client:
-        remote = client.scatter(blobs, broadcast=True, hash=False)
+        # each FMU's bytes as a task of its own (content-addressed key): a worker fetches the
+        # result once; unlike scattered data it is recomputed if the worker holding it dies
+        remote = {d: client.submit(_blob, data, key=f"cstr-fmu-{d}", pure=False) for d, data in blobs.items()}
         keys = [f"cstr-{study.name}-run-{t.index}-{uuid.uuid4().hex[:8]}" for t in tasks]
         futures = client.map(run_task, tasks, blobs=remote, key=keys, pure=False)
         by_key = dict(zip(keys, tasks))

@@ -101,6 +101,11 @@ int main(int argc, char **argv) {
     }
     terminate(c);
     free_instance(c);
+    /* pythonfmu 0.7.0: finalize its interpreter state after the last fmi2FreeInstance and
+     * before unloading, else its static destructors write into freed memory at exit */
+    void (*finalize)(void) = (void (*)(void))dlsym(lib, "finalizePythonInterpreter");
+    if (finalize && !getenv("FMU_HOST_NO_FINALIZE")) finalize();
+    dlclose(lib);
     free(vrs);
     free(values);
     return 0;

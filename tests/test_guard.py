@@ -1,0 +1,361 @@
+"""Issue 12: the FMUs keep the FMI 2.0 rules to the letter (the guard in front of pythonfmu's
+binary): every co-simulation function in every state, variability and causality, types,
+configuration errors, FMU states (fuzzed), no Python exception into the host, and a clean
+exit path."""
+import json
+import math
+import os
+import shutil
+import struct
+import subprocess
+import sys
+import sysconfig
+import zipfile
+import zlib
+from ctypes import byref, c_double, c_int, c_uint, c_void_p
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+import cosim
+from cosim import Component, Connection, System
+from guard_harness import Fmu
+
+ROOT = Path(__file__).resolve().parents[1]
+GUARD_DIR = ROOT / "build_scripts" / "guard"
+
+# per FMU: an output read, a value set, a configuration that fmi2ExitInitializationMode refuses
+PROBES = {
+    "Reactor": ("w1", "u", {"Da1": 0.0}, "Da1 = 0.0"),
+    "Controller": ("e2", "w1", {"k1": 1.0}, "Hurwitz"),
+    "LinearController": ("e2", "w1", {"k1": 1.0}, "Hurwitz"),
+    "Reference": ("w2d_der", "w2d_start", {"kind": 2, "duration": 0.0}, "duration"),
+    "Sensor": ("w1_meas", "w1", {"noise_std": math.nan}, "noise_std"),
+}
+STATES = ("instantiated", "initialization mode", "step mode (stepComplete)", "terminated", "error")
+
+
+@pytest.fixture(scope="module")
+def raw(fmus):
+    opened = {name: Fmu(fmus[name]) for name in PROBES}
+    yield opened
+    for f in opened.values():
+        f.close()
+
+
+def drive(fmu, state, bad):
+    i = fmu.instance()
+    if state == "instantiated":
+        return i
+    assert i.setup() == 0 and i.f.fmi2EnterInitializationMode(i.c) == 0
+    if state == "initialization mode":
+        return i
+    if state == "error":
+        assert i.set(**bad) == 0, fmu.log[-3:]
+        assert i.f.fmi2ExitInitializationMode(i.c) == 3
+        return i
+    assert i.f.fmi2ExitInitializationMode(i.c) == 0, fmu.log[-3:]
+    if state == "terminated":
+        assert i.f.fmi2Terminate(i.c) == 0
+    return i
+
+
+def probes(fmu, out, inp):
+    """(function name, call, states where the standard allows it)."""
+    real = c_double()
+    flag = c_int()
+    return [
+        ("fmi2SetDebugLogging", lambda i: i.f.fmi2SetDebugLogging(i.c, 1, 0, None), set(STATES)),
+        ("fmi2SetupExperiment", lambda i: i.setup(), {"instantiated"}),
+        ("fmi2EnterInitializationMode", lambda i: i.f.fmi2EnterInitializationMode(i.c), {"instantiated"}),
+        ("fmi2ExitInitializationMode", lambda i: i.f.fmi2ExitInitializationMode(i.c), {"initialization mode"}),
+        ("fmi2DoStep", lambda i: i.f.fmi2DoStep(i.c, 0.0, 0.01, 1), {"step mode (stepComplete)"}),
+        ("fmi2Terminate", lambda i: i.f.fmi2Terminate(i.c), {"step mode (stepComplete)"}),
+        ("fmi2GetReal", lambda i: i.get_real(out)[0], {"initialization mode", "step mode (stepComplete)",
+                                                      "terminated", "error"}),
+        ("fmi2SetReal", lambda i: i.set_real(**{inp: 0.25}), {"instantiated", "initialization mode",
+                                                               "step mode (stepComplete)"}),
+        ("fmi2GetFMUstate", lambda i: i.get_state()[0], set(STATES)),
+        ("fmi2GetRealStatus", lambda i: i.f.fmi2GetRealStatus(i.c, 2, byref(real)),
+         {"step mode (stepComplete)", "terminated"}),
+        ("fmi2GetBooleanStatus", lambda i: i.f.fmi2GetBooleanStatus(i.c, 3, byref(flag)),
+         {"step mode (stepComplete)", "terminated"}),
+        ("fmi2CancelStep", lambda i: i.f.fmi2CancelStep(i.c), set()),
+    ]
+
+
+@pytest.mark.parametrize("name", list(PROBES))
+def test_every_function_in_every_state(raw, name):
+    fmu = raw[name]
+    out, inp, bad, _ = PROBES[name]
+    fixed_param = fmu.vars[inp][2] == "parameter"
+    for state in STATES:
+        for fn, call, allowed in probes(fmu, out, inp):
+            i = drive(fmu, state, bad)
+            n = len(fmu.log)
+            status = call(i)
+            text = " | ".join(m for _, m in fmu.log[n:])
+            refused_by_state = f"{fn} is not allowed in state {state}" in text or \
+                (fn == "fmi2CancelStep" and "fmi2CancelStep is not allowed" in text)
+            if fn == "fmi2SetReal" and fixed_param and state == "step mode (stepComplete)":
+                assert status == 3 and "a fixed parameter" in text, (name, state, fn, text)
+            elif state in allowed:
+                assert not refused_by_state, (name, state, fn, text)
+                assert status in (0, 2) or (state == "error" and status == 3), (name, state, fn, status, text)
+            else:
+                assert status == 3 and refused_by_state, (name, state, fn, status, text)
+                m = len(fmu.log)                   # nothing changed: still the same state
+                assert i.f.fmi2CancelStep(i.c) == 3 and state in fmu.log[m][1], (name, state, fn)
+            i.free()
+
+
+def test_variability_causality_and_types_are_enforced(raw):
+    fmu = raw["Reactor"]
+    i = drive(fmu, "step mode (stepComplete)", {})
+    before = i.get_real("Da1")[1]
+    n = len(fmu.log)
+    assert i.set_real(Da1=5.0) == 3 and "Da1) is a fixed parameter" in fmu.log[n][1]
+    assert i.get_real("Da1")[1] == before                                # unchanged
+    n = len(fmu.log)
+    assert i.set_real(w1=1.0) == 3 and "is an output" in fmu.log[n][1]
+    vrs = (c_uint * 1)(999999)
+    vals = (c_double * 1)()
+    n = len(fmu.log)
+    assert i.f.fmi2GetReal(i.c, vrs, 1, vals) == 3 and "value reference 999999 is unknown" in fmu.log[n][1]
+    ints = (c_int * 1)()
+    vrs[0] = i.vr("w1")
+    n = len(fmu.log)
+    assert i.f.fmi2GetInteger(i.c, vrs, 1, ints) == 3 and "is of type Real" in fmu.log[n][1]
+    assert i.set_real(u=0.5) == 0                                        # an input: any time
+    i.free()
+    i = drive(fmu, "instantiated", {})
+    n = len(fmu.log)
+    assert i.set_integer(model_form=7) == 3 and "model_form = 7 is outside [0, 1]" in fmu.log[n][1]
+    i.free()
+
+
+def test_seed_is_range_checked_where_declared(raw):
+    fmu = raw["Sensor"]
+    i = drive(fmu, "instantiated", {})
+    n = len(fmu.log)
+    assert i.set_integer(seed=-1) == 3 and "seed = -1 is outside [0, 2147483647]" in fmu.log[n][1]
+    i.free()
+
+
+@pytest.mark.parametrize("name", list(PROBES))
+def test_configuration_errors_are_fmi2error_from_exit_initialization(raw, name):
+    fmu = raw[name]
+    out, inp, bad, words = PROBES[name]
+    i = drive(fmu, "error", bad)
+    text = " | ".join(m for s, m in fmu.log[-4:] if s >= 3)
+    assert words in text, text
+    i.free()
+
+
+def test_unstable_gains_name_k1_and_never_read_as_nan(raw):
+    fmu = raw["Controller"]
+    i = drive(fmu, "error", {"k1": 2.0})
+    status, value = i.get_real("u")
+    assert status == 3                                 # never NaN with fmi2OK
+    assert any("k1" in m and "Hurwitz" in m for _, m in fmu.log[-3:])
+    i.free()
+
+
+def test_the_master_names_the_component_function_and_reason(fmus):
+    system = System([Component("reactor", fmus["Reactor"]), Component("controller", fmus["Controller"])],
+                    [Connection("reactor.w1", "controller.w1"), Connection("reactor.w2", "controller.w2"),
+                     Connection("controller.u", "reactor.u")], stop_time=1.0, step_size=0.1)
+    with pytest.raises(cosim.CosimError) as info:
+        cosim.simulate(system, parameters={"controller.k1": 2.0})
+    e = info.value
+    assert e.component == "controller" and e.function.startswith("fmi2") and e.status == 3
+    assert "k1" in str(e) and "Hurwitz" in str(e)
+
+
+# -- FMU states ----------------------------------------------------------------------------
+
+def test_foreign_made_up_and_crafted_states_are_refused(raw):
+    reactor, controller = raw["Reactor"], raw["Controller"]
+    r = drive(reactor, "step mode (stepComplete)", {})
+    c = drive(controller, "step mode (stepComplete)", {})
+    before = r.get_real("w1", "w2")[1]
+    _, cstate = c.get_state()
+    n = len(reactor.log)
+    assert r.f.fmi2SetFMUstate(r.c, cstate) == 3 and "not a live FMU state of this FMU" in reactor.log[n][1]
+    assert r.f.fmi2SetFMUstate(r.c, c_void_p(0xdeadbeef)) == 3
+    assert r.get_real("w1", "w2")[1] == before
+    # serialized bytes of the other FMU, garbage, truncated
+    cbytes = c.serialize(cstate)
+    for data, words in ((cbytes, "belongs to another FMU"), (b"garbage" * 20, "are not a serialized state"),
+                        (r.serialize(r.get_state()[1])[:-3], "truncated")):
+        n = len(reactor.log)
+        status, _ = r.deserialize(data)
+        assert status == 3 and words in reactor.log[n][1], reactor.log[n:]
+    # a crafted state with a valid envelope: the model checks it completely
+    _, rstate = r.get_state()
+    good = r.serialize(rstate)
+    payload = json.loads(good[84:])
+    payload["w1"] = "a string"
+    crafted = _envelope(good, json.dumps(payload).encode())
+    status, s = r.deserialize(crafted)
+    assert status == 0
+    n = len(reactor.log)
+    assert r.f.fmi2SetFMUstate(r.c, s) == 3 and "setFMUstate refused" in " ".join(m for _, m in reactor.log[n:])
+    assert r.get_real("w1", "w2")[1] == before
+    assert r.f.fmi2DoStep(r.c, 0.0, 0.01, 1) == 0          # no Python exception was left set
+    r.free()
+    c.free()
+
+
+def _envelope(good, payload):
+    header = bytearray(good[:84])
+    header[72:80] = struct.pack("<Q", len(payload))
+    header[80:84] = struct.pack("<I", zlib.crc32(payload) & 0xffffffff)
+    return bytes(header) + payload
+
+
+@pytest.fixture(scope="module")
+def reactor_state(raw):
+    fmu = raw["Reactor"]
+    i = drive(fmu, "step mode (stepComplete)", {})
+    assert i.f.fmi2DoStep(i.c, 0.0, 0.05, 1) == 0
+    _, s = i.get_state()
+    data = i.serialize(s)
+    yield fmu, i, data
+    i.free()
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(cut=st.integers(0, 400), flips=st.lists(st.tuples(st.integers(0, 10**6), st.integers(1, 255)), max_size=4))
+def test_fuzzed_serialized_states_are_refused_or_exact(reactor_state, cut, flips):
+    fmu, i, data = reactor_state
+    mutated = bytearray(data[:len(data) - cut] if cut < len(data) else b"")
+    for pos, x in flips:
+        if mutated:
+            mutated[pos % len(mutated)] ^= x
+    before = i.get_real("w1", "w2")[1]
+    status, s = i.deserialize(bytes(mutated))
+    if bytes(mutated) == data:
+        assert status == 0
+    else:
+        assert status == 3
+    assert i.get_real("w1", "w2")[1] == before
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(changes=st.dictionaries(st.sampled_from(["w1", "w2", "Da1", "__guid__", "__format__", "_h_next", "bogus",
+                                                "_initialized"]),
+                               st.one_of(st.none(), st.booleans(), st.integers(-5, 5), st.floats(allow_nan=False),
+                                         st.text(max_size=5), st.lists(st.integers(), max_size=2)),
+                               min_size=1, max_size=3))
+def test_fuzzed_crafted_states_are_checked_completely(reactor_state, changes):
+    fmu, i, data = reactor_state
+    payload = json.loads(data[84:])
+    crafted = dict(payload, **changes)
+    status, s = i.deserialize(_envelope(data, json.dumps(crafted).encode()))
+    assert status == 0
+    before = i.get_real("w1", "w2")[1]
+    status = i.f.fmi2SetFMUstate(i.c, s)
+    valid = "bogus" not in changes and all(
+        (v == payload[k] and type(v) is type(payload[k])) if k in ("__guid__", "__format__") else _same(payload[k], v)
+        for k, v in changes.items())
+    if not valid:
+        assert status == 3 and i.get_real("w1", "w2")[1] == before, (changes, fmu.log[-2:])
+    else:
+        assert status == 0, (changes, fmu.log[-2:])
+    i.f.fmi2FreeFMUstate(i.c, byref(s))
+    _, original = i.deserialize(data)                  # put the original back
+    assert i.f.fmi2SetFMUstate(i.c, original) == 0
+    i.f.fmi2FreeFMUstate(i.c, byref(original))
+
+
+def _same(old, new):
+    """Whether the FMU must accept ``new`` where its state holds ``old`` (same kind of value;
+    the GUID and format exactly)."""
+    if isinstance(old, bool) or isinstance(new, bool):
+        return isinstance(old, bool) and isinstance(new, bool)
+    if isinstance(old, float):
+        return isinstance(new, (int, float))
+    if isinstance(old, int):
+        return isinstance(new, int)
+    return old == new if isinstance(old, str) else type(old) is type(new)
+
+
+# -- host safety ---------------------------------------------------------------------------
+
+def _libpython():
+    path = Path(sysconfig.get_config_var("LIBDIR") or "") / (sysconfig.get_config_var("LDLIBRARY") or "")
+    if ".so" not in path.name:
+        pytest.skip(f"this Python has no shared libpython ({path})")
+    return path
+
+
+@pytest.fixture(scope="module")
+def c_hosts(tmp_path_factory):
+    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    assert cc, "a C compiler is needed for the non-Python host tests"
+    d = tmp_path_factory.mktemp("hosts")
+    for src in ("fmu_host.c", "fmu_rules_host.c"):
+        subprocess.run([cc, "-O2", "-o", str(d / src[:-2]), str(ROOT / "tests" / "c_host" / src), "-ldl"], check=True)
+    return d
+
+
+def _unzip(fmu, where):
+    with zipfile.ZipFile(fmu) as z:
+        z.extractall(where)
+    return where
+
+
+def test_rules_in_a_c_host(fmus, c_hosts, tmp_path):
+    unzip = _unzip(fmus["Reactor"], tmp_path / "Reactor")
+    raw_fmu = Fmu(fmus["Reactor"])
+    vr = {k: v[0] for k, v in raw_fmu.vars.items()}
+    raw_fmu.close()
+    env = dict(os.environ, LD_PRELOAD=str(_libpython()), PYTHONHOME=sys.base_prefix)
+    proc = subprocess.run([str(c_hosts / "fmu_rules_host"), str(unzip / "binaries" / "linux64" / "Reactor.so"),
+                           raw_guid(unzip), (unzip / "resources").as_uri(), str(vr["Da1"]), str(vr["w1"]),
+                           str(vr["u"])], env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    got = dict(line.split(" = ") for line in proc.stdout.splitlines())
+    assert got == {"doStep before init": "3", "getReal unknown vr": "3", "setReal Da1 after init": "3",
+                   "setReal output": "3", "setReal u": "0", "doStep": "0", "deserialize garbage": "3",
+                   "doStep after terminate": "3", "getReal after terminate": "0"}, proc.stdout
+
+
+def raw_guid(unzip):
+    import xml.etree.ElementTree as ET
+    return ET.parse(unzip / "modelDescription.xml").getroot().get("guid")
+
+
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")
+def test_exit_path_is_clean_with_finalize_and_not_without(fmus, c_hosts, tmp_path):
+    """pythonfmu 0.7.0's library reads and writes its freed pyState at process exit unless the
+    host calls finalizePythonInterpreter() after fmi2FreeInstance (valgrind shows it)."""
+    unzip = _unzip(fmus["Reactor"], tmp_path / "Reactor")
+    raw_fmu = Fmu(fmus["Reactor"])
+    vr = {k: v[0] for k, v in raw_fmu.vars.items()}
+    raw_fmu.close()
+    found = {}
+    for mode in ("finalize", "no-finalize"):
+        env = dict(os.environ, LD_PRELOAD=str(_libpython()), PYTHONMALLOC="malloc", PYTHONHOME=sys.base_prefix)
+        if mode == "no-finalize":
+            env["FMU_HOST_NO_FINALIZE"] = "1"
+        proc = subprocess.run(["valgrind", "-q", str(c_hosts / "fmu_host"),
+                               str(unzip / "binaries" / "linux64" / "Reactor.so"), raw_guid(unzip),
+                               (unzip / "resources").as_uri(), "3", "0.01", str(vr["u"]), "0.5",
+                               str(vr["w1"]), str(vr["w2"])], env=env, capture_output=True, text=True, timeout=600)
+        assert len(proc.stdout.splitlines()) == 3, proc.stderr[-2000:]
+        found[mode] = [b for b in proc.stderr.split("\n\n") if "Invalid read" in b or "Invalid write" in b]
+    assert found["finalize"] == [], found["finalize"][:1]
+    assert any("finalizePythonInterpreter" in b for b in found["no-finalize"])   # the check can fail
+
+
+def test_guard_binary_is_built_from_its_source(tmp_path):
+    cc = shutil.which("cc")
+    recorded = (GUARD_DIR / "compiler.txt").read_text().strip()
+    if cc is None or subprocess.run([cc, "--version"], capture_output=True, text=True).stdout.splitlines()[0] != recorded:
+        pytest.skip("a different compiler than the one that built the shipped guard")
+    out = tmp_path / "guard.so"
+    subprocess.run(["sh", str(GUARD_DIR / "build_guard.sh"), str(out)], check=True)
+    assert out.read_bytes() == (GUARD_DIR / "fmi_guard_linux64.so").read_bytes()
