@@ -254,9 +254,9 @@ class FmiModel(Fmi2Slave):
             return f"a {type(state).__name__}, not an FMU state"
         if "__invalid__" in state:
             return f"unreadable ({state['__invalid__']})"
-        if state.get("__guid__") != self._fmu_guid:
+        if type(state.get("__guid__")) is not str or state.get("__guid__") != self._fmu_guid:
             return f"it belongs to the FMU with GUID {state.get('__guid__')!r}, this is {self._fmu_guid!r}"
-        if state.get("__format__") != STATE_FORMAT:
+        if type(state.get("__format__")) is not int or state.get("__format__") != STATE_FORMAT:
             return f"format {state.get('__format__')!r}, expected {STATE_FORMAT}"
         want = self._get_fmu_state_names()
         have = set(state) - {"__guid__", "__format__"}
@@ -310,7 +310,7 @@ def _same_kind(now, value):
     if isinstance(now, bool) or isinstance(value, bool):
         return isinstance(now, bool) and isinstance(value, bool)
     if isinstance(now, (int, float)) and isinstance(value, (int, float)):
-        return isinstance(now, float) or isinstance(value, int)
+        return True
     if isinstance(now, (list, tuple)) and isinstance(value, (list, tuple)):
         return len(now) == len(value) and all(_same_kind(a, b) for a, b in zip(now, value))
     return type(now) is type(value)

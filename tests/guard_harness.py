@@ -65,6 +65,10 @@ class Fmu:
         f.fmi2SetDebugLogging.argtypes = [c_void_p, c_int, c_size_t, c_void_p]
         for t, ct in (("", c_int), ("Real", c_double), ("Integer", c_int), ("Boolean", c_int), ("String", c_char_p)):
             getattr(f, f"fmi2Get{t}Status").argtypes = [c_void_p, c_int, POINTER(ct)]
+        f.fmi2SetRealInputDerivatives.argtypes = [c_void_p, c_void_p, c_size_t, c_void_p, c_void_p]
+        f.fmi2GetRealOutputDerivatives.argtypes = [c_void_p, c_void_p, c_size_t, c_void_p, c_void_p]
+        f.fmi2GetDirectionalDerivative.argtypes = [c_void_p, c_void_p, c_size_t, c_void_p, c_size_t,
+                                                   c_void_p, c_void_p]
 
     def instance(self, name="i"):
         c = self.lib.fmi2Instantiate(name.encode(), 1, self.guid.encode(),

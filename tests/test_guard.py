@@ -82,7 +82,35 @@ def probes(fmu, out, inp):
         ("fmi2GetBooleanStatus", lambda i: i.f.fmi2GetBooleanStatus(i.c, 3, byref(flag)),
          {"step mode (stepComplete)", "terminated"}),
         ("fmi2CancelStep", lambda i: i.f.fmi2CancelStep(i.c), set()),
+        ("fmi2GetInteger", lambda i: i.f.fmi2GetInteger(i.c, None, 0, None), GETS),
+        ("fmi2GetBoolean", lambda i: i.f.fmi2GetBoolean(i.c, None, 0, None), GETS),
+        ("fmi2GetString", lambda i: i.f.fmi2GetString(i.c, None, 0, None), GETS),
+        ("fmi2SetInteger", lambda i: i.f.fmi2SetInteger(i.c, None, 0, None), SETS),
+        ("fmi2SetBoolean", lambda i: i.f.fmi2SetBoolean(i.c, None, 0, None), SETS),
+        ("fmi2SetString", lambda i: i.f.fmi2SetString(i.c, None, 0, None), SETS),
+        ("fmi2GetStatus", lambda i: i.f.fmi2GetStatus(i.c, 0, byref(flag)), STATUS),
+        ("fmi2GetIntegerStatus", lambda i: i.f.fmi2GetIntegerStatus(i.c, 0, byref(flag)), STATUS),
+        ("fmi2SetRealInputDerivatives", lambda i: i.f.fmi2SetRealInputDerivatives(i.c, None, 0, None, None), set()),
+        ("fmi2GetRealOutputDerivatives", lambda i: i.f.fmi2GetRealOutputDerivatives(i.c, None, 0, None, None), set()),
+        ("fmi2GetDirectionalDerivative",
+         lambda i: i.f.fmi2GetDirectionalDerivative(i.c, None, 0, None, 0, None, None), set()),
+        ("fmi2SerializedFMUstateSize", _serialized_size, set(STATES)),
+        ("fmi2Reset", lambda i: i.f.fmi2Reset(i.c), set(STATES)),
     ]
+
+
+GETS = {"initialization mode", "step mode (stepComplete)", "terminated", "error"}
+SETS = {"instantiated", "initialization mode", "step mode (stepComplete)"}
+STATUS = {"step mode (stepComplete)", "terminated"}
+
+
+def _serialized_size(i):
+    status, s = i.get_state()
+    if status != 0:
+        return status
+    from ctypes import c_size_t
+    n = c_size_t()
+    return i.f.fmi2SerializedFMUstateSize(i.c, s, byref(n))
 
 
 @pytest.mark.parametrize("name", list(PROBES))
@@ -97,7 +125,8 @@ def test_every_function_in_every_state(raw, name):
             status = call(i)
             text = " | ".join(m for _, m in fmu.log[n:])
             refused_by_state = f"{fn} is not allowed in state {state}" in text or \
-                (fn == "fmi2CancelStep" and "fmi2CancelStep is not allowed" in text)
+                (fn == "fmi2CancelStep" and "fmi2CancelStep is not allowed" in text) or \
+                (not allowed and f"{fn} is not supported" in text)
             if fn == "fmi2SetReal" and fixed_param and state == "step mode (stepComplete)":
                 assert status == 3 and "a fixed parameter" in text, (name, state, fn, text)
             elif state in allowed:

@@ -647,9 +647,10 @@ EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[
         glog(g, fmi2Error, "fmi2DeSerializeFMUstate: %zu bytes are not a serialized state of this project's FMUs", size);
         return fmi2Error;
     }
-    char guid[65] = {0};
+    char guid[65] = {0}, want[64] = {0};
     memcpy(guid, bytes + 8, 64);
-    if (strcmp(guid, g->guid) != 0) {
+    memcpy(want, g->guid, strlen(g->guid));
+    if (memcmp(bytes + 8, want, 64) != 0) {             /* the GUID, and zero padding after it */
         glog(g, fmi2Error, "fmi2DeSerializeFMUstate: the state belongs to another FMU (GUID %s, this FMU %s)", guid, g->guid);
         return fmi2Error;
     }
