@@ -207,9 +207,10 @@ def run_op(op, row, t):
 def generate_fixed_loop(exchange, instances, check_finite=True):
     """Straight-line Python for the fixed-step loop of this exchange and these instances.
 
-    The function ``loop(grid, n, h, every, times, base, row_bytes, flag, tick, progress,
-    record_extra, block, nonfinite)`` runs steps 0..n-1; row r of the result starts at
-    ``base + r*row_bytes``; ``block`` is a ctypes double array over all rows. With
+    The function ``loop(t0, t1, n, h, every, base, row_bytes, flag, tick, progress,
+    record_extra, block, nonfinite, count)`` runs steps 0..n-1 at ``t = t0 + k*h`` (never
+    accumulated, no list of times); row r of the result starts at ``base + r*row_bytes``
+    with its time, its values follow; ``block`` is a ctypes double array over all rows. With
     ``check_finite`` every step sums the exchanged values of its row (a few ctypes reads)
     and calls ``nonfinite(r, t)`` when the sum is not finite.
     """
@@ -225,7 +226,7 @@ def generate_fixed_loop(exchange, instances, check_finite=True):
             body.append(f"        run_op(op{i}, row, t)")
     numeric = [j for j, typ in enumerate(exchange.types) if typ != "String"]
     if check_finite and numeric:
-        terms = " + ".join(f"block[o + {j}]" for j in numeric)
+        terms = " + ".join(f"block[o + {j + 1}]" for j in numeric)
         body += ["        o = r * width", f"        x = {terms}",
                  "        if x - x != 0.0: nonfinite(r, t)"]
     steps = []
@@ -234,22 +235,24 @@ def generate_fixed_loop(exchange, instances, check_finite=True):
         steps.append(f"        st = d{j}(s{j}, t, hk, 1)\n"
                      f"        if st > 1: i{j}.step_failed(st, t, hk)")
     src = "\n".join([
-        "def loop(grid, n, h, every, times, base, row_bytes, flag, tick, progress, record_extra, block, nonfinite):",
+        "def loop(t0, t1, n, h, every, base, row_bytes, flag, tick, progress, record_extra, block, nonfinite, count):",
         "    r = 0",
         "    last = n - 1",
         "    width = row_bytes // 8",
+        "    data = base + 8",
         "    for k in range(n):",
-        "        t = grid[k]",
-        "        row = base + r * row_bytes",
+        "        t = t0 + k * h",
+        "        row = data + r * row_bytes",
         *body,
         "        if k % every == 0:",
         "            if record_extra is not None: record_extra(r, t)",
-        "            times.append(t)",
+        "            block[r * width] = t",
         "            r += 1",
-        "        hk = h if k < last else grid[n] - t",
+        "            count[0] = r",
+        "        hk = h if k < last else t1 - t",
         *steps,
         "        if flag[0]: raise KeyboardInterrupt('interrupted at t = %r' % t)",
-        "        if tick and k % tick == 0: progress(t, grid[n])",
+        "        if tick and k % tick == 0: progress(t, t1)",
         "    return r",
     ])
     exec(compile(src, "<cosim fixed-step loop>", "exec"), env)

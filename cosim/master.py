@@ -23,8 +23,7 @@ from .system import System, check
 
 METHODS = ("gauss-seidel", "jacobi")
 _DOUBLE = ctypes.sizeof(ctypes.c_double)
-MAX_MEMORY = 4 * 1024**3            # default budget (bytes) for the recorded rows and the time grid
-GRID_BYTES_PER_STEP = 32            # a float in a Python list: the object and its pointer
+MAX_MEMORY = 4 * 1024**3            # default budget (bytes) for the recorded rows
 
 
 def grid_steps(start_time, stop_time, step_size):
@@ -180,7 +179,7 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
             n = grid_steps(t0, t1, h)
             width = len({(a.component, a.name) for a, _ in resolved.connections}) + len(resolved.record)
             rows = n // every + 2 if math.isfinite(n) else math.inf
-            need = rows * (width + 1) * 8 + n * GRID_BYTES_PER_STEP + rows * GRID_BYTES_PER_STEP
+            need = rows * (width + 1) * 8          # the recorded block; no per-step objects
             if not need <= max_memory:
                 raise SystemDescriptionError(
                     "experiment", f"{n} steps of {h!r} from {t0!r} to {t1!r}, {rows} recorded rows of "
@@ -240,10 +239,9 @@ def _run(resolved, settings, every, output_file, progress, loop_tolerance, max_l
                 t = _variable_loop(exchange, instances, recorder, settings, stats, progress,
                                    interrupted)
             else:
-                grid = time_grid(t0, t1, h)
-                recorder = Recorder(exchange, resolved.record, instances, resolved,
-                                 (len(grid) - 2) // every + 2)
-                t = _fixed_loop(exchange, instances, recorder, grid, h, every, stats, progress,
+                n = grid_steps(t0, t1, h)
+                recorder = Recorder(exchange, resolved.record, instances, resolved, (n - 1) // every + 2)
+                t = _fixed_loop(exchange, instances, recorder, t0, t1, n, h, every, stats, progress,
                                 interrupted, settings["check_finite"])
     except Terminated as end:
         stats["wall_time"] = _time.perf_counter() - wall
@@ -276,40 +274,37 @@ def _empty():
     return structured(np.empty(0), [], np.empty((0, 0)))
 
 
-def _fixed_loop(exchange, instances, rows, grid, h, every, stats, progress, interrupted,
+def _fixed_loop(exchange, instances, rows, t0, t1, n, h, every, stats, progress, interrupted,
                 check_finite=True):
     """Steps 0..n-1 with the generated loop, then the exchange and the row at the stop time."""
-    n = len(grid) - 1
     loop = generate_fixed_loop(exchange, instances, check_finite)
     tick = max(1, n // 100) if progress else 0
     width = rows.row_bytes // _DOUBLE
     block = (ctypes.c_double * (rows.capacity * width)).from_address(rows.base)
 
     def nonfinite(r, t):
-        values = block[r * width: r * width + exchange.width]
+        values = block[r * width + 1: r * width + 1 + exchange.width]
         err = nonfinite_error(exchange, values, t)
         if err is not None:
-            del rows.times[r:]                   # the row of the bad exchange is not kept
+            rows.truncate(r)                     # the row of the bad exchange is not kept
             raise err
 
     started = _time.perf_counter()
     try:
-        r = loop(grid, n, h, every, rows.times, rows.base, rows.row_bytes, interrupted, tick,
-                 progress, rows.record_extra if rows.needs_hook else None, block, nonfinite)
+        r = loop(t0, t1, n, h, every, rows.base, rows.row_bytes, interrupted, tick, progress,
+                 rows.record_extra if rows.needs_hook else None, block, nonfinite, rows.count)
     finally:
-        stats["steps"] = len(rows.times)
-    t = grid[n]
-    exchange(t, rows.row_address(r))
+        stats["steps"] = rows.count[0]
+    exchange(t1, rows.row_address(r))
     if check_finite:
-        nonfinite(r, t)
-    rows.record_extra(r, t)
-    rows.times.append(t)
+        nonfinite(r, t1)
+    rows.add_row(t1, r)
     stats["loop_time"] = _time.perf_counter() - started
     stats["steps"] = n
     stats["do_step_calls"] = n * len(instances)
     if progress:
-        progress(t, t)
-    return t
+        progress(t1, t1)
+    return t1
 
 
 def _variable_loop(exchange, instances, recorder, settings, stats, progress, interrupted):

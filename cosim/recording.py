@@ -15,7 +15,10 @@ _DOUBLE = ctypes.sizeof(ctypes.c_double)
 
 
 class Recorder:
-    """The recorded rows: ``time`` plus the exchange's row layout plus extra variables."""
+    """The recorded rows in one block of doubles: column 0 is ``time``, then the exchange's row
+    layout, then the extra variables. The exchange writes straight into a row
+    (:meth:`row_address`); for all-Real results :meth:`values` is a structured *view* of the
+    block (no copy), so a run holds its recorded numbers once."""
 
     def __init__(self, exchange, extra, instances, resolved, capacity):
         self.exchange = exchange
@@ -31,23 +34,28 @@ class Recorder:
         # String columns are kept as Python lists beside the numeric block
         self.string_slots = [j for j, typ in enumerate(exchange.types) if typ == "String"]
         self.strings = {j: [] for j, typ in enumerate(self.types) if typ == "String"}
-        self.times = []
-        self.data = None
+        self.count = [0]                  # rows recorded (a list: the generated loop updates it)
+        self.block = None
         self._allocate(max(capacity, 1))
 
+    @property
+    def times(self):
+        return self.block[: self.count[0], 0]
+
     def _allocate(self, rows):
-        old = self.data
-        self.data = np.zeros((rows, max(len(self.columns), 1)))
+        old = self.block
+        self.block = np.zeros((rows, 1 + len(self.columns)))
         if old is not None:
-            self.data[: len(old)] = old
-        self.base = self.data.ctypes.data
-        self.row_bytes = self.data.shape[1] * _DOUBLE
+            self.block[: len(old)] = old
+        self.base = self.block.ctypes.data
+        self.row_bytes = self.block.shape[1] * _DOUBLE
         self.capacity = rows
 
     def row_address(self, r):
+        """The address of row r's first value (after its time)."""
         if r >= self.capacity:
             self._allocate(max(2 * self.capacity, r + 1))
-        return self.base + r * self.row_bytes
+        return self.base + r * self.row_bytes + _DOUBLE
 
     @property
     def needs_hook(self):
@@ -60,7 +68,7 @@ class Recorder:
             if var.type == "String":
                 self._put_string(col, r, value)
             else:
-                self.data[r, col] = float(value)
+                self.block[r, 1 + col] = float(value)
         for j in self.string_slots:
             self._put_string(j, r, self.exchange.strings.get(j, ""))
 
@@ -69,17 +77,28 @@ class Recorder:
         column.extend([""] * (r + 1 - len(column)))
         column[r] = value
 
+    def add_row(self, t, r=None):
+        """Close row r (default: the next) at time t: its time, its extra variables."""
+        r = self.count[0] if r is None else r
+        self.row_address(r)
+        self.record_extra(r, t)
+        self.block[r, 0] = t
+        self.count[0] = r + 1
+
     def add_from_scratch(self, t):
         """Record the exchange's scratch row (variable-step mode)."""
-        r = len(self.times)
+        r = self.count[0]
         ctypes.memmove(self.row_address(r), self.exchange.scratch_addr, self.width * _DOUBLE)
-        self.record_extra(r, t)
-        self.times.append(t)
+        self.add_row(t, r)
+
+    def truncate(self, r):
+        """Forget rows r and later (a failed exchange)."""
+        self.count[0] = min(self.count[0], r)
 
     def values(self):
-        n = len(self.times)
+        n = self.count[0]
+        if all(t == "Real" for t in self.types):
+            dtype = np.dtype([("time", np.float64)] + [(c, np.float64) for c in self.columns])
+            return self.block[:n].view(dtype).reshape(n)
         strings = {self.columns[j]: col[:n] + [""] * (n - len(col)) for j, col in self.strings.items()}
-        return structured(np.array(self.times, dtype=float), self.columns, self.data[:n, : len(self.columns)],
-                          self.types, strings)
-
-
+        return structured(self.block[:n, 0].copy(), self.columns, self.block[:n, 1:], self.types, strings)

@@ -87,19 +87,32 @@ def _literal(value):
     return str(value)
 
 
+CSV_CHUNK_ROWS = 2000               # rows formatted at a time: memory does not grow with the run
+
+
 def write_csv(path, values):
     """Write a structured array as CSV the way ``fmpy.util.write_csv`` does: quoted column
     names, then ``str`` of each value (a float as the shortest string that round-trips a
     float64, so ``fmpy.util.read_csv`` reads Real columns back exactly; Booleans as
-    True/False). The file is written to a temporary name and renamed, so an interruption
-    never leaves a half-written file.
+    True/False). Streamed in chunks to a temporary file in the same folder and renamed at
+    the end, so an interruption never leaves a half-written file and a long run needs no
+    second copy of its rows as text.
     """
     path = Path(path)
     names = values.dtype.names
-    lines = [",".join(f'"{n}"' for n in names)]
-    cols = [values[n].tolist() for n in names]
-    lines.extend(",".join(map(_literal, row)) for row in zip(*cols))
-    atomic_write_text(path, "\n".join(lines) + "\n")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "w", newline="") as f:
+            f.write(",".join(f'"{n}"' for n in names) + "\n")
+            for start in range(0, len(values), CSV_CHUNK_ROWS):
+                chunk = values[start:start + CSV_CHUNK_ROWS]
+                cols = [chunk[n].tolist() for n in names]
+                f.write("".join(",".join(map(_literal, row)) + "\n" for row in zip(*cols)))
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
     return path
 
 

@@ -10,9 +10,7 @@ import numpy as np
 import cosim
 from cosim.results import atomic_write_text
 from cosim.system import Component, Connection, System
-from cstr_sfl import references as R
 
-from . import figures
 from .cases import LAWS
 from .metrics import max_abs_errors, trace_metrics
 
@@ -120,6 +118,7 @@ def evaluate_claim(claim, metrics):
 
 def run_one(case, fmu_dir, plant, controller, output_file=None, progress=None):
     """One co-simulation of a case (or of one of its variants) with its references."""
+    from cstr_sfl import references as R            # scipy: only where references are computed
     exp = case.experiment
     system = case_system(case, case_fmus(case, fmu_dir, controller["law"]))
     res = cosim.simulate(system, parameters=case.fmu_parameters(plant, controller),
@@ -148,6 +147,8 @@ def run_one(case, fmu_dir, plant, controller, output_file=None, progress=None):
 
 def run_case(case, artifacts, *, progress=None, log=print):
     """Run a case and its variants; write its CSV, JSON and figures. Returns the JSON dict."""
+    from cstr_sfl import references as R
+    from . import figures                            # matplotlib: only when figures are drawn
     artifacts = Path(artifacts)
     fmu_dir, _ = ensure_built(artifacts, log=log)
     results_dir, fig_dir = artifacts / "results", artifacts / "figures"

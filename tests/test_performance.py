@@ -1,0 +1,49 @@
+"""Issue 13: lean imports, memory bounded by what is recorded (figures of speed are in the
+bench, never here)."""
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from fmpy.util import read_csv
+
+import cosim
+from cosim import Component, Connection, System
+
+LEAN = """
+import sys
+import cosim, cstr_cosim.studies as S
+heavy = [m for m in ("matplotlib", "scipy.integrate") if m in sys.modules]
+study = S.load_study("mismatch")
+tasks, files = S.prepare(study, sys.argv[1])
+row = S.run_task(tasks[0], files)
+heavy += [m + " (after a task)" for m in ("matplotlib", "scipy.integrate") if m in sys.modules]
+print(row["status"], heavy)
+"""
+
+
+def test_import_and_a_sweep_task_load_neither_matplotlib_nor_scipy_integrate(fmus):
+    proc = subprocess.run([sys.executable, "-c", LEAN, str(fmus["Reactor"].parent)], capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "ok []", proc.stdout
+
+
+def test_streamed_csv_equals_the_result_and_fmpy_reads_it(fixture_fmus, tmp_path):
+    system = System([Component("integrator", fixture_fmus["Integrator"], {"x0": 1.0}),
+                     Component("gain", fixture_fmus["Gain"], {"k": -0.5})],
+                    [Connection("integrator.x", "gain.u"), Connection("gain.y", "integrator.u")],
+                    stop_time=10.0, step_size=1e-3)
+    out = tmp_path / "r.csv"
+    res = cosim.simulate(system, output_file=out, output_interval=0.01)
+    back = read_csv(out)
+    assert len(back) == len(res) == 1001
+    for name in res.columns:
+        np.testing.assert_array_equal(back[name], res[name])
+    assert [p.name for p in tmp_path.iterdir()] == ["r.csv"]           # no temporary left
+
+
+def test_time_grid_is_t0_plus_k_h_without_a_list(fixture_fmus):
+    system = System([Component("gain", fixture_fmus["Gain"])], stop_time=1.0, step_size=0.1)
+    res = cosim.simulate(system, record=["gain.y"])
+    assert list(res["time"]) == [0.1 * k for k in range(10)] + [1.0]
