@@ -157,6 +157,13 @@ def source_digest(specs=None):
     return h.hexdigest()
 
 
+# built only by `cstr-cosim bench` (its algebraic-loop ring), not by `cstr-cosim build`
+BENCH_FMUS = {
+    "Mix": FmuSpec("Mix", "cstr_mix_slave.py", "cstr_mix_lib", (), """
+<p>y = a*u1 + b*u2, a direct feedthrough of both inputs (benchmark of algebraic loops).</p>"""),
+}
+
+
 def _stage(spec, staging):
     """Write the slave script and its uniquely named library package into ``staging``."""
     lib = staging / spec.lib

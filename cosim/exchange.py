@@ -44,6 +44,7 @@ class Exchange:
         self.slots = {}                 # (component, output) -> index in the row
         self.columns = []
         self.types = []                 # FMI type of each row slot
+        self.loop_stats = {"loop_solves": 0, "loop_sweeps": 0, "loop_sweeps_max": 0}
         self.strings = {}               # slot -> str, for String outputs
         self.ops = []
         for op in plan:
@@ -132,42 +133,48 @@ class Exchange:
         return ops
 
     def _loop(self, op):
-        """Fixed-point iteration over a loop of direct feedthrough."""
+        """A loop of direct feedthrough, solved by Gauss-Seidel fixed-point sweeps: each
+        component's inputs are set from the freshest values, then its outputs read, in the
+        loop's order. Warm start: the first reading uses the inputs the FMUs still hold from
+        the previous communication point. Sweeps are counted in ``loop_stats``."""
         feeds = {}
         for a, b in self.resolved.connections:
             feeds.setdefault(b.component, []).append((b.name, (a.component, a.name)))
-        gets = [g for comp, out in op.nodes for g in self._get(comp, [out])]
         comps = list(dict.fromkeys(comp for comp, _ in op.nodes))
-        sets = []
+        gets_of = {c: [g for comp, out in op.nodes if comp == c for g in self._get(comp, [out])] for c in comps}
+        gets = [g for c in comps for g in gets_of[c]]
+        sweep = []
         for comp in comps:
             pending = [(i, src) for i, src in feeds.get(comp, ()) if src in self.slots]
-            if pending:
-                sets.extend(self._set(comp, pending))
+            sweep += (self._set(comp, pending) if pending else []) + gets_of[comp]
         offsets = [self.slots[n] for n in op.nodes]
         names = [f"{c}.{o}" for c, o in op.nodes]
         tol, max_it = self.loop_tolerance, self.max_loop_iterations
+        stats = self.loop_stats
 
         def loop(row, t):
             view = (ctypes.c_double * (max(offsets) + 1)).from_address(row)
-            for g in gets:
+            for g in gets:                            # warm start
                 run_op(g, row, t)
             previous = [view[i] for i in offsets]
             current, change = previous, math.inf
-            for _ in range(max_it):
-                for s in sets:
-                    run_op(s, row, t)
-                for g in gets:
-                    run_op(g, row, t)
+            for it in range(1, max_it + 1):
+                for o in sweep:
+                    run_op(o, row, t)
                 current = [view[i] for i in offsets]
                 change = max(abs(c - p) / (1.0 + abs(c)) for c, p in zip(current, previous))
                 if not math.isfinite(change):
                     break
                 if change <= tol:
+                    stats["loop_solves"] += 1
+                    stats["loop_sweeps"] += it
+                    if it > stats["loop_sweeps_max"]:
+                        stats["loop_sweeps_max"] = it
                     return
                 previous = current
             raise AlgebraicLoopError(
                 "+".join(comps), "fixed-point iteration", 3, t, [],
-                f"algebraic loop {' -> '.join(names)} did not converge in {max_it} iterations "
+                f"algebraic loop {' -> '.join(names)} did not converge in {max_it} Gauss-Seidel sweeps "
                 f"(last relative change {change:.3g}, tolerance {tol:g}); values {current}")
         return loop
 

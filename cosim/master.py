@@ -202,6 +202,7 @@ def _run(resolved, settings, every, output_file, progress, loop_tolerance, max_l
     t0, t1, h = settings["start_time"], settings["stop_time"], settings["step_size"]
     instances = {}
     recorder = None
+    exchange_of_run = None
     stats = {"steps": 0, "rejected": 0, "do_step_calls": 0}
     wall = _time.perf_counter()
     t = t0
@@ -219,6 +220,7 @@ def _run(resolved, settings, every, output_file, progress, loop_tolerance, max_l
             init_exchange = Exchange(schedule.gauss_seidel_plan(resolved), instances, resolved,
                                      loop_tolerance, max_loop_iterations)
             exchange = Exchange(plan, instances, resolved, loop_tolerance, max_loop_iterations)
+            exchange_of_run = exchange
             for name, inst in instances.items():
                 inst.call("fmi2SetupExperiment", t0, inst.fmu.setupExperiment,
                           startTime=t0, stopTime=t1)
@@ -263,11 +265,23 @@ def _run(resolved, settings, every, output_file, progress, loop_tolerance, max_l
             write_csv(p.with_name(p.stem + ".incomplete" + (p.suffix or ".csv")), partial.values)
         raise
     stats["wall_time"] = _time.perf_counter() - wall
+    _loop_stats(stats, exchange_of_run)
     result = Result(recorder.values(), "complete",
                     f"simulated {t0!r} to {t!r} in {stats['steps']} steps", stats, settings)
     if output_file is not None:
         write_csv(output_file, result.values)
     return result
+
+
+def _loop_stats(stats, exchange):
+    """Sweeps of the algebraic loops' Gauss-Seidel iterations: in all, per solve, the most."""
+    if exchange is None or not exchange.loop_stats["loop_solves"]:
+        return
+    s = exchange.loop_stats
+    stats["loop_solves"] = s["loop_solves"]
+    stats["loop_sweeps"] = s["loop_sweeps"]
+    stats["loop_sweeps_per_solve"] = s["loop_sweeps"] / s["loop_solves"]
+    stats["loop_sweeps_max"] = s["loop_sweeps_max"]
 
 
 def _empty():

@@ -10,12 +10,25 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_bench_command_writes_every_figure(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(tmp_path), "bench",
-                           "--repeats", "1", "--sweep-runs", "4"], capture_output=True, text=True,
+                           "--repeats", "1", "--sweep-runs", "4", "--memory-steps", "20000"],
+                          capture_output=True, text=True,
                           timeout=900, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr
     doc = json.loads((tmp_path / "bench" / "bench.json").read_text())
-    for key in ("master_over_floor", "speedup_vs_simulate_ssp", "sweep_efficiency_2_workers"):
+    for key in ("master_over_floor", "speedup_vs_simulate_ssp", "sweep_efficiency_2_workers",
+                "instances_128_over_8", "run_all_over_cosim"):
         assert isinstance(doc[key], float) and doc[key] > 0, key
+    assert isinstance(doc["memory_over_budget"], float) and doc["memory_over_budget"] < 1.0
+    assert set(doc["memory"]) == {"memory", "output_file", "output_interval"}
     assert doc["master_step_s"] > 0 and doc["floor_step_s"] > 0
     assert set(doc["fmu_load_instantiate_s"]) == {"reactor", "controller"}
     assert "master / floor" in proc.stdout and "speedup vs simulate_ssp" in proc.stdout
+
+
+def test_missed_targets_are_named():
+    from cstr_cosim.bench import TARGETS, missed
+    good = {k: (v * 0.5 if k != "speedup_vs_simulate_ssp" and k != "sweep_efficiency_2_workers" else v * 2)
+            for k, v in TARGETS.items()}
+    assert missed(good) == []
+    bad = dict(good, master_over_floor=2.0, speedup_vs_simulate_ssp=1.0)
+    assert [line.split(":")[0] for line in missed(bad)] == ["master_over_floor", "speedup_vs_simulate_ssp"]

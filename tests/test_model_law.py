@@ -241,3 +241,20 @@ def test_parameter_containers_carry_units_and_descriptions():
         for name, (value, unit, description) in describe(container).items():
             assert description, name
             assert unit in ("1", ""), name          # everything is normalized (or a choice/model)
+
+
+@pytest.mark.parametrize("case_name,law", [("case2", "exact"), ("tracking", "exact"), ("general", "exact"),
+                                           ("mass_balance", "exact")])
+def test_fast_sampled_reference_equals_the_solve_ivp_one(case_name, law):
+    """Issue 13: the sampled-data reference by Taylor series equals the solve_ivp one (rtol 1e-12
+    per step) to 1e-10 over 2 s at h = 1 ms, and shares nothing with the FMU's integrator."""
+    import inspect
+    from cstr_cosim.cases import load_case
+    from cstr_sfl import references as R
+    case = load_case(case_name)
+    pp, cp = case.plant_parameters(), case.controller_parameters()
+    args = (pp, cp, case.plant["w0"], 0.0, 2.0, 1e-3, case.reference_trajectory())
+    new, old = R.sampled(*args, law=law), R.sampled_solve_ivp(*args, law=law)
+    for name in ("w1", "w2", "u", "z"):
+        assert np.max(np.abs(getattr(new, name) - getattr(old, name))) <= 1e-10, name
+    assert "rk45" not in inspect.getsource(R.taylor_step) and "reactor_integrator" not in inspect.getsource(R)

@@ -16,7 +16,101 @@ from .cases import load_case
 from .runner import case_fmus, case_system, ensure_built, versions
 
 TARGETS = {"master_over_floor": 1.15, "speedup_vs_simulate_ssp": 2.0, "sweep_efficiency_2_workers": 0.85,
-           "instances_128_over_8": 1.2}
+           "instances_128_over_8": 1.2, "run_all_over_cosim": 2.0, "memory_over_budget": 1.0,
+           "ring_8_sweeps_per_step": 5.0}
+# the direction of each target: a measured value must be <= (max) or >= (min) it
+TARGET_KIND = {"master_over_floor": "max", "speedup_vs_simulate_ssp": "min", "sweep_efficiency_2_workers": "min",
+               "instances_128_over_8": "max", "run_all_over_cosim": "max", "memory_over_budget": "max",
+               "ring_8_sweeps_per_step": "max"}
+
+
+def ring_sweeps(fmu_dir, mix_fmu, steps=1000):
+    """Gauss-Seidel sweeps per step of a ring of 8 Mix FMUs (y = 0.5*u1 + u2, so the loop gain
+    is 0.5^8), driven through m0.u2 by the Reference FMU's smooth transition, which changes
+    the ring's input at every step (h = 1 ms)."""
+    from cosim.system import Component, Connection, System
+    comps = [Component(f"m{i}", mix_fmu) for i in range(8)]
+    comps.append(Component("reference", Path(fmu_dir) / "Reference.fmu",
+                           {"kind": 2, "w2d_start": 0.0, "w2d_end": 1.0, "t_start": 0.0, "duration": steps * 1e-3}))
+    conns = [Connection(f"m{i}.y", f"m{(i + 1) % 8}.u1") for i in range(8)]
+    conns.append(Connection("reference.w2d", "m0.u2"))
+    res = cosim.simulate(System(comps, conns, stop_time=steps * 1e-3, step_size=1e-3))
+    return res.stats["loop_sweeps_per_solve"], res.stats["loop_sweeps_max"]
+
+_COSIM_ONLY = """
+import sys, time
+from pathlib import Path
+import cosim
+from cstr_cosim.cases import list_cases, load_case
+from cstr_cosim.runner import case_fmus, case_system
+steps = 0
+for name in list_cases():
+    case = load_case(name)
+    for plant, controller in case.runs().values():
+        exp = case.experiment
+        res = cosim.simulate(case_system(case, case_fmus(case, Path(sys.argv[1]), controller["law"])),
+                             parameters=case.fmu_parameters(plant, controller), method=exp["method"],
+                             output_interval=exp.get("output_interval"))
+        steps += res.stats["steps"]
+print(steps)
+"""
+
+
+def run_all_over_cosim(artifacts):
+    """Wall seconds of ``cstr-cosim run`` (every shipped case, FMUs built, a new process) and
+    of a new process co-simulating the same runs and nothing else, and the steps."""
+    import shutil
+    import subprocess
+    import sys
+    import tempfile
+    with tempfile.TemporaryDirectory(prefix="cstr_bench_run_") as tmp:
+        shutil.copytree(Path(artifacts) / "fmus", Path(tmp) / "fmus")
+        shutil.copytree(Path(artifacts) / "ssp", Path(tmp) / "ssp")
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", tmp, "run"], check=True,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        run_all = time.perf_counter() - start
+        start = time.perf_counter()
+        out = subprocess.run([sys.executable, "-c", _COSIM_ONLY, str(Path(tmp) / "fmus")], check=True,
+                             capture_output=True, text=True).stdout
+        cosim_only = time.perf_counter() - start
+    return run_all, cosim_only, int(out.split()[-1])
+
+
+_MEMORY = """
+import resource, sys
+import cosim
+from cstr_cosim.fmu_build.closed_loop import closed_loop_system
+n, out = int(sys.argv[2]), (None if sys.argv[3] == "-" else sys.argv[3])
+every = None if sys.argv[4] == "-" else float(sys.argv[4])
+res = cosim.simulate(closed_loop_system(sys.argv[1], stop_time=n * 1e-3, step_size=1e-3),
+                     output_file=out, output_interval=every)
+print(len(res), len(res.columns), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+"""
+
+
+def memory_peaks(fmu_dir, steps=10**6):
+    """Peak RSS above a 1000-step run for ``steps`` steps, without and with ``output_file``, and
+    with an output interval of 100 steps, beside the budget 1.5 x rows x columns x 8 + 5 MiB."""
+    import subprocess
+    import sys
+    import tempfile
+
+    def peak(n, out="-", every="-"):
+        got = subprocess.run([sys.executable, "-c", _MEMORY, str(fmu_dir), str(n), out, every],
+                             check=True, capture_output=True, text=True).stdout.split()
+        return int(got[0]), int(got[1]), int(got[2])
+
+    with tempfile.TemporaryDirectory(prefix="cstr_bench_mem_") as tmp:
+        base = peak(1000)[2]
+        out = {}
+        for label, args in (("memory", ()), ("output_file", (f"{tmp}/r.csv",)),
+                            ("output_interval", ("-", "0.1"))):
+            rows, cols, rss = peak(steps, *args)
+            budget = 1.5 * rows * cols * 8 + 5 * 2**20
+            out[label] = {"rows": rows, "columns": cols, "above_1000_steps_bytes": rss - base,
+                          "budget_bytes": budget, "ratio": (rss - base) / budget}
+    return out
 
 
 def instances_step_cost(fmu_dir, n, steps=1000):
@@ -163,7 +257,7 @@ def process_ceiling(fmu_dir, runs=24):
     return alone, sum(pair)
 
 
-def run_bench(artifacts, *, repeats=5, sweep_runs=48, log=print):
+def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=print):
     fmu_dir, ssp = ensure_built(artifacts, log=log)
     fmu_dir = fmu_dir.resolve()
     master, floor, whole = [], [], []
@@ -188,6 +282,11 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, log=print):
     for _ in range(max(3, repeats)):
         inst8.append(instances_step_cost(fmu_dir, 8))
         inst128.append(instances_step_cost(fmu_dir, 128))
+    run_all = [run_all_over_cosim(artifacts) for _ in range(max(1, min(3, repeats)))]
+    memory = memory_peaks(fmu_dir, memory_steps)
+    from .fmu_build.build import BENCH_FMUS, build_spec
+    mix = build_spec(BENCH_FMUS["Mix"], Path(artifacts) / "bench" / "fmus")
+    ring = ring_sweeps(fmu_dir, mix)
     rates1 = sweep_rates(fmu_dir, 1, sweep_runs, max(1, min(3, repeats)))
     rates2 = sweep_rates(fmu_dir, 2, sweep_runs, max(1, min(3, repeats)))
     rate1, rate2 = statistics.median(rates1), statistics.median(rates2)
@@ -206,6 +305,14 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, log=print):
         "sweep_runs_per_s_1_worker": rate1,
         "sweep_runs_per_s_2_workers": rate2,
         "sweep_efficiency_2_workers": rate2 / (2 * rate1),
+        "run_all_s": med(r for r, _, _ in run_all),
+        "cosim_only_s": med(c for _, c, _ in run_all),
+        "run_all_over_cosim": med(r / c for r, c, _ in run_all),
+        "run_all_steps": run_all[0][2],
+        "memory": memory,
+        "memory_over_budget": max(m["ratio"] for m in memory.values()),
+        "ring_8_sweeps_per_step": ring[0],
+        "ring_8_sweeps_max": ring[1],
         "step_per_component_8_instances_s": med(c for c, _ in inst8),
         "step_per_component_128_instances_s": med(c for c, _ in inst128),
         "instances_128_over_8": med(c for c, _ in inst128) / med(c for c, _ in inst8),
@@ -218,7 +325,7 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, log=print):
                 "sweep_runs_per_s_1_worker": rates1, "sweep_runs_per_s_2_workers": rates2},
         "targets": TARGETS,
         "setup": {"case": "case2", "stop_time": 10.0, "step_size": 1e-3, "method": "gauss-seidel",
-                  "repeats": repeats, "sweep_runs": sweep_runs},
+                  "repeats": repeats, "sweep_runs": sweep_runs, "memory_steps": memory_steps},
         "versions": versions(),
     }
     doc["meets_targets"] = {
@@ -226,6 +333,9 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, log=print):
         "speedup_vs_simulate_ssp": doc["speedup_vs_simulate_ssp"] >= TARGETS["speedup_vs_simulate_ssp"],
         "sweep_efficiency_2_workers": doc["sweep_efficiency_2_workers"] >= TARGETS["sweep_efficiency_2_workers"],
         "instances_128_over_8": doc["instances_128_over_8"] <= TARGETS["instances_128_over_8"],
+        "run_all_over_cosim": doc["run_all_over_cosim"] <= TARGETS["run_all_over_cosim"],
+        "memory_over_budget": doc["memory_over_budget"] <= TARGETS["memory_over_budget"],
+        "ring_8_sweeps_per_step": doc["ring_8_sweeps_per_step"] <= TARGETS["ring_8_sweeps_per_step"],
     }
     atomic_write_text(Path(artifacts) / "bench" / "bench.json", json.dumps(doc, indent=2) + "\n")
     return doc
@@ -243,6 +353,16 @@ def table(doc):
     ]
     rows += [(f"load + instantiate {k}", f"{v * 1e3:.1f} ms") for k, v in doc["fmu_load_instantiate_s"].items()]
     rows += [
+        ("ring of 8 feedthrough FMUs, sweeps per step", f"{doc['ring_8_sweeps_per_step']:.2f} (most {doc['ring_8_sweeps_max']}; "
+         f"target <= {TARGETS['ring_8_sweeps_per_step']})"),
+        ("cstr-cosim run (all cases, new process)", f"{doc['run_all_s']:.2f} s"),
+        (f"the same {doc['run_all_steps']} steps co-simulated alone", f"{doc['cosim_only_s']:.2f} s"),
+        ("run / co-simulation", f"{doc['run_all_over_cosim']:.2f}  (target <= {TARGETS['run_all_over_cosim']})"),
+    ]
+    rows += [(f"peak memory above 1000 steps, {m['rows'] - 1} steps, {k.replace('_', ' ')}",
+              f"{m['above_1000_steps_bytes'] / 2**20:.1f} MiB (budget {m['budget_bytes'] / 2**20:.1f} MiB)")
+             for k, m in doc["memory"].items()]
+    rows += [
         ("step per component, 8 Reactor instances", f"{doc['step_per_component_8_instances_s'] * us:.2f} us"),
         ("step per component, 128 Reactor instances", f"{doc['step_per_component_128_instances_s'] * us:.2f} us"),
         ("128 / 8 instances", f"{doc['instances_128_over_8']:.3f}  (target <= {TARGETS['instances_128_over_8']})"),
@@ -257,3 +377,16 @@ def table(doc):
     ]
     width = max(len(r[0]) for r in rows)
     return "\n".join(f"{a:<{width}}  {b}" for a, b in rows)
+
+
+def missed(doc):
+    """The targets a bench document misses, as lines ``name: value vs target``."""
+    out = []
+    for name, target in TARGETS.items():
+        value = doc.get(name)
+        if value is None:
+            continue
+        ok = value <= target if TARGET_KIND[name] == "max" else value >= target
+        if not ok:
+            out.append(f"{name}: {value:.3f} ({'<=' if TARGET_KIND[name] == 'max' else '>='} {target} wanted)")
+    return out

@@ -144,10 +144,18 @@ def cmd_sweep(args):
 
 
 def cmd_bench(args):
-    from cstr_cosim.bench import run_bench, table
-    doc = run_bench(args.artifacts, repeats=args.repeats, sweep_runs=args.sweep_runs)
+    from cstr_cosim.bench import missed, run_bench, table
+    if args.repeats < 1 or args.sweep_runs < 1:
+        raise UsageError("--repeats and --sweep-runs must be >= 1")
+    doc = run_bench(args.artifacts, repeats=args.repeats, sweep_runs=args.sweep_runs,
+                    memory_steps=args.memory_steps)
     print(table(doc))
     print(f"wrote {args.artifacts / 'bench' / 'bench.json'}")
+    if args.check:
+        misses = missed(doc)
+        for line in misses:
+            print(f"cstr-cosim: target missed: {line}", file=sys.stderr)
+        return EXIT_FAILURE if misses else 0
     return 0
 
 
@@ -179,6 +187,8 @@ def main(argv=None):
     p = sub.add_parser("bench", help="benchmark the master against the FMI floor and simulate_ssp")
     p.add_argument("--repeats", type=int, default=5, help="repetitions (medians are reported)")
     p.add_argument("--sweep-runs", type=int, default=48, help="co-simulations per sweep batch")
+    p.add_argument("--memory-steps", type=int, default=10**6, help="steps of the memory measurement")
+    p.add_argument("--check", action="store_true", help="exit 1 when a target is missed, naming it")
     p.set_defaults(func=cmd_bench)
     args = parser.parse_args(argv)
 

@@ -8,6 +8,7 @@
    integral state are updated from w(t_k) and u is held over [t_k, t_k + h]; the plant
    is integrated to 1e-12 inside each step.  A correct co-simulation reproduces it.
 """
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -161,13 +162,44 @@ def continuous(plant, controller, w0, t_eval, reference=None, *, law="exact",
                       {"reference": "continuous", "law": law, "rtol": rtol})
 
 
+TAYLOR_ORDER = 12           # terms of the series over one substep
+TAYLOR_REACH = 0.05         # substep * (a bound of the system's rates): truncation ~ 0.05**13
+
+
+def taylor_step(w1, w2, u, Da1, Da2, a, H):
+    """The plant over [0, H] with u held, by its Taylor series (exact recurrences, no
+    integrator shared with the FMU): w1' = a w1 + u, w2' = Da1 w1 - w2 - Da2 w2^2, in
+    substeps short enough that the series converges to machine precision."""
+    rate = 1.0 + abs(a) + Da1 + 2.0 * Da2 * (abs(w2) + abs(w1) + abs(u) + 1.0)
+    m = max(1, int(math.ceil(H * rate / TAYLOR_REACH)))
+    hs = H / m
+    for _ in range(m):
+        b = [w1]
+        c = [w2]
+        for k in range(TAYLOR_ORDER):
+            conv = 0.0
+            for j in range(k + 1):
+                conv += c[j] * c[k - j]
+            b.append((a * b[k] + (u if k == 0 else 0.0)) / (k + 1))
+            c.append((Da1 * b[k] - c[k] - Da2 * conv) / (k + 1))
+        x1 = x2 = 0.0
+        for k in range(TAYLOR_ORDER, -1, -1):      # Horner
+            x1 = x1 * hs + b[k]
+            x2 = x2 * hs + c[k]
+        w1, w2 = x1, x2
+        if not (math.isfinite(w1) and math.isfinite(w2)):
+            raise RuntimeError(f"the sampled-data reference blew up (w = {w1!r}, {w2!r})")
+    return w1, w2
+
+
 def sampled(plant, controller, w0, t0, stop_time, step_size, reference=None, *, law="exact",
-            rtol=1e-12, atol=1e-14, z0=0.0):
+            z0=0.0):
     """Zero-order-hold closed loop at communication step h (reference 3).
 
     At ``t_k = t0 + k*h``: ``u_k = law(w(t_k), z_k, w2d(t_k))``, held over
     ``[t_k, t_k + h]``; ``z_{k+1} = z_k + h*(w2(t_k) - w2d(t_k))`` (the controller's
-    forward-Euler integral state); the plant is integrated to ``rtol`` inside each step.
+    forward-Euler integral state); the plant over each step by its Taylor series
+    (:func:`taylor_step`, to machine precision; independent of the FMU's integrator).
     The last step ends exactly at ``stop_time``.  u is reported at every t_k, including
     the last, from the state there.
     """
@@ -176,6 +208,31 @@ def sampled(plant, controller, w0, t0, stop_time, step_size, reference=None, *, 
         raise ParameterError("step_size", step_size, "a number > 0")
     if not stop_time > t0:
         raise ParameterError("stop_time", stop_time, f"> start time {t0}")
+    n = int(round((stop_time - t0) / step_size))
+    if n < 1 or abs(t0 + n * step_size - stop_time) > 1e-9 * max(1.0, abs(stop_time)):
+        n = int(np.ceil((stop_time - t0) / step_size - 1e-9))
+    t = [t0 + k * step_size for k in range(n)] + [stop_time]
+    u_of = control_function(controller, law)
+    Da1, Da2, a = plant.Da1, plant.Da2, plant.a
+    W1, W2, Z, U = [0.0] * (n + 1), [0.0] * (n + 1), [0.0] * (n + 1), [0.0] * (n + 1)
+    w1, w2, z = float(w0[0]), float(w0[1]), float(z0)
+    for k in range(n):
+        ref = reference(t[k])
+        u = u_of(w1, w2, z, ref)
+        W1[k], W2[k], Z[k], U[k] = w1, w2, z, u
+        z = z + (t[k + 1] - t[k]) * (w2 - ref[0])
+        w1, w2 = taylor_step(w1, w2, u, Da1, Da2, a, t[k + 1] - t[k])
+    W1[n], W2[n], Z[n] = w1, w2, z
+    U[n] = u_of(w1, w2, z, reference(t[n]))
+    return Trajectory(np.array(t), np.array(W1), np.array(W2), np.array(U), np.array(Z),
+                      {"reference": "sampled", "law": law, "step_size": step_size})
+
+
+def sampled_solve_ivp(plant, controller, w0, t0, stop_time, step_size, reference=None, *,
+                      law="exact", rtol=1e-12, atol=1e-14, z0=0.0):
+    """The same reference with solve_ivp (DOP853, rtol 1e-12) on every step: about 100 us a
+    step, kept to check :func:`sampled` against."""
+    reference = reference or ConstantReference(0.0)
     n = int(round((stop_time - t0) / step_size))
     if n < 1 or abs(t0 + n * step_size - stop_time) > 1e-9 * max(1.0, abs(stop_time)):
         n = int(np.ceil((stop_time - t0) / step_size - 1e-9))
