@@ -85,7 +85,17 @@ n, out = int(sys.argv[2]), (None if sys.argv[3] == "-" else sys.argv[3])
 every = None if sys.argv[4] == "-" else float(sys.argv[4])
 res = cosim.simulate(closed_loop_system(sys.argv[1], stop_time=n * 1e-3, step_size=1e-3),
                      output_file=out, output_interval=every)
-print(len(res), len(res.columns), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+def peak_rss():
+    # VmHWM belongs to this program's memory map (ru_maxrss would carry the parent's over exec)
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+print(len(res), len(res.columns), peak_rss())
 """
 
 
@@ -111,6 +121,44 @@ def memory_peaks(fmu_dir, steps=10**6):
             out[label] = {"rows": rows, "columns": cols, "above_1000_steps_bytes": rss - base,
                           "budget_bytes": budget, "ratio": (rss - base) / budget}
     return out
+
+
+def instances_floor_cost(fmu_dir, n, steps=1000):
+    """The FMI floor of :func:`instances_step_cost`: the same chain stepped by a hand-written
+    loop (one get, one set per link, one doStep per FMU, no checks, no recording): how much
+    of the growth with the number of instances is the FMUs' own."""
+    from cosim.fmi import Extractions
+    from cosim.system import Component, Connection, System
+    comps = [Component(f"r{i}", Path(fmu_dir) / "Reactor.fmu") for i in range(n)]
+    resolved = check(System(comps, [Connection(f"r{i}.w1", f"r{i + 1}.u") for i in range(n - 1)],
+                            stop_time=steps * 1e-3, step_size=1e-3))
+    extractions = Extractions()
+    insts = [Instance(resolved.components[f"r{i}"], extractions=extractions) for i in range(n)]
+    try:
+        for inst in insts:
+            inst.fmu.setupExperiment(startTime=0.0)
+            inst.fmu.enterInitializationMode()
+            inst.initialized = True
+        for inst in insts:
+            inst.fmu.exitInitializationMode()
+        v = resolved.components["r0"].variables
+        w1, u, buf = (c_uint * 1)(v["w1"].valueReference), (c_uint * 1)(v["u"].valueReference), (c_double * 1)()
+        links = [(insts[i].get_real, insts[i].handle, insts[i + 1].set_real, insts[i + 1].handle)
+                 for i in range(n - 1)]
+        steppers = [(inst.do_step, inst.handle) for inst in insts]
+        start = time.perf_counter()
+        for k in range(steps):
+            t = k * 1e-3
+            for g, gh, s, sh in links:
+                g(gh, w1, 1, buf)
+                s(sh, u, 1, buf)
+            for step, h in steppers:
+                step(h, t, 1e-3, 1)
+        return (time.perf_counter() - start) / steps / n
+    finally:
+        for inst in insts:
+            inst.close()
+        extractions.close()
 
 
 def instances_step_cost(fmu_dir, n, steps=1000):
@@ -278,10 +326,12 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=pr
         ssp_fmpy.append(simulate_ssp_time(ssp))
         ssp_ours.append(master_ssp_time(ssp))
     loads = [load_time(fmu_dir) for _ in range(3)]
-    inst8, inst128 = [], []
-    for _ in range(max(3, repeats)):
+    inst8, inst128, floor8, floor128 = [], [], [], []
+    for _ in range(max(3, repeats)):                 # interleaved: drift hits all alike
         inst8.append(instances_step_cost(fmu_dir, 8))
         inst128.append(instances_step_cost(fmu_dir, 128))
+        floor8.append(instances_floor_cost(fmu_dir, 8))
+        floor128.append(instances_floor_cost(fmu_dir, 128))
     run_all = [run_all_over_cosim(artifacts) for _ in range(max(1, min(3, repeats)))]
     memory = memory_peaks(fmu_dir, memory_steps)
     from .fmu_build.build import BENCH_FMUS, build_spec
@@ -316,6 +366,7 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=pr
         "step_per_component_8_instances_s": med(c for c, _ in inst8),
         "step_per_component_128_instances_s": med(c for c, _ in inst128),
         "instances_128_over_8": med(c for c, _ in inst128) / med(c for c, _ in inst8),
+        "floor_128_over_8": med(floor128) / med(floor8),
         "setup_8_instances_s": med(s for _, s in inst8),
         "setup_128_instances_s": med(s for _, s in inst128),
         "two_processes_without_dask_runs_per_s": {"one": alone, "two": pair,
@@ -366,6 +417,7 @@ def table(doc):
         ("step per component, 8 Reactor instances", f"{doc['step_per_component_8_instances_s'] * us:.2f} us"),
         ("step per component, 128 Reactor instances", f"{doc['step_per_component_128_instances_s'] * us:.2f} us"),
         ("128 / 8 instances", f"{doc['instances_128_over_8']:.3f}  (target <= {TARGETS['instances_128_over_8']})"),
+        ("the same on the FMI floor (the FMUs' own growth)", f"{doc['floor_128_over_8']:.3f}"),
         ("setup, 8 / 128 instances", f"{doc['setup_8_instances_s'] * 1e3:.0f} / {doc['setup_128_instances_s'] * 1e3:.0f} ms"),
     ]
     rows += [

@@ -162,8 +162,8 @@ def continuous(plant, controller, w0, t_eval, reference=None, *, law="exact",
                       {"reference": "continuous", "law": law, "rtol": rtol})
 
 
-TAYLOR_ORDER = 12           # terms of the series over one substep
-TAYLOR_REACH = 0.05         # substep * (a bound of the system's rates): truncation ~ 0.05**13
+TAYLOR_ORDER = 8            # terms of the series over one substep
+TAYLOR_REACH = 0.02         # substep * (a bound of the system's rates): truncation ~ 0.02**9
 
 
 def taylor_step(w1, w2, u, Da1, Da2, a, H):
