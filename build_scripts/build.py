@@ -252,7 +252,7 @@ def build_fmu(name, dest_dir=DEFAULT_DEST):
 
 def build_spec(spec, dest_dir):
     """Build the FMU described by an :class:`FmuSpec` into ``dest_dir``; returns its path."""
-    from pythonfmu.builder import FmuBuilder
+    FmuBuilder = _installed_pythonfmu_builder()
     name = spec.name
     dest_dir = Path(dest_dir)
     with tempfile.TemporaryDirectory(prefix=f"cstr_build_{name}_") as tmp:
@@ -273,6 +273,26 @@ def build_spec(spec, dest_dir):
         path = dest_dir / f"{name}.fmu"
         _rewrite(raw, spec, path)
     return path
+
+
+def _installed_pythonfmu_builder():
+    """pythonfmu's FmuBuilder from the installed distribution. An FMU made with pythonfmu that
+    ran in this process imports its own bundled copy of pythonfmu (without the binaries the
+    builder needs) from its resources folder, which pythonfmu puts first on sys.path."""
+    installed = Path(metadata.distribution("pythonfmu").locate_file("pythonfmu")).resolve()
+    loaded = sys.modules.get("pythonfmu")
+    if loaded is not None and Path(loaded.__file__).resolve().parent != installed:
+        for name in [n for n in sys.modules if n == "pythonfmu" or n.startswith("pythonfmu.")]:
+            del sys.modules[name]
+        saved = list(sys.path)
+        sys.path.insert(0, str(installed.parent))
+        try:
+            from pythonfmu.builder import FmuBuilder
+        finally:
+            sys.path[:] = saved
+        return FmuBuilder
+    from pythonfmu.builder import FmuBuilder
+    return FmuBuilder
 
 
 def build_all(dest_dir=DEFAULT_DEST, names=None):

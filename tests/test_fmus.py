@@ -457,3 +457,16 @@ def test_sensor_noise_is_the_seeded_generator(fmus):
     with open_slave(fmus["Sensor"]) as s:
         s.init(noise_std=0.0, w1=1.0, w2=2.0)
         assert s.get("w1_meas", "w2_meas") == [1.0, 2.0]
+
+
+def test_building_after_an_fmu_ran_in_this_process_uses_the_installed_pythonfmu(fmus, tmp_path):
+    """A pythonfmu FMU that ran here imported its bundled pythonfmu (no binaries) first on
+    sys.path; a later build must still find the installed one (it did not: an FMU without
+    binaries)."""
+    import cosim
+    from cosim import Component, System
+    cosim.simulate(System([Component("r", fmus["Reactor"])], stop_time=0.01, step_size=0.01))
+    path = build_all(tmp_path, ["Reference"])["Reference"]
+    names = zipfile.ZipFile(path).namelist()
+    assert "binaries/linux64/Reference.so" in names and "binaries/linux64/Reference.pythonfmu.so" in names
+    assert path.read_bytes() == fmus["Reference"].read_bytes()          # and the same bytes
