@@ -367,6 +367,7 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=pr
         "step_per_component_128_instances_s": med(c for c, _ in inst128),
         "instances_128_over_8": med(c for c, _ in inst128) / med(c for c, _ in inst8),
         "floor_128_over_8": med(floor128) / med(floor8),
+        "instances_master_over_floor_128": med(c for c, _ in inst128) / med(floor128),
         "setup_8_instances_s": med(s for _, s in inst8),
         "setup_128_instances_s": med(s for _, s in inst128),
         "two_processes_without_dask_runs_per_s": {"one": alone, "two": pair,
@@ -418,6 +419,7 @@ def table(doc):
         ("step per component, 128 Reactor instances", f"{doc['step_per_component_128_instances_s'] * us:.2f} us"),
         ("128 / 8 instances", f"{doc['instances_128_over_8']:.3f}  (target <= {TARGETS['instances_128_over_8']})"),
         ("the same on the FMI floor (the FMUs' own growth)", f"{doc['floor_128_over_8']:.3f}"),
+        ("master / floor at 128 instances", f"{doc['instances_master_over_floor_128']:.3f}"),
         ("setup, 8 / 128 instances", f"{doc['setup_8_instances_s'] * 1e3:.0f} / {doc['setup_128_instances_s'] * 1e3:.0f} ms"),
     ]
     rows += [
