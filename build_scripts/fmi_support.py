@@ -198,14 +198,25 @@ class FmiModel(Fmi2Slave):
 
     # -- fast scalar access (no per-call type checks) ------------------------------------
     def get_real(self, vrs):
-        # the getters return floats (or ints, which the C side converts alike)
+        # the getters return floats (or ints, which the C side converts alike); safe inline
+        # (a try block costs nothing when nothing is raised), so not wrapped by _safe
         g = self._real_get
-        return [g[vr]() for vr in vrs]
+        try:
+            return [g[vr]() for vr in vrs]
+        except Exception as exc:
+            self.error(f"get_real: {type(exc).__name__}: {exc}")
+            return [math.nan] * len(vrs)
 
     def set_real(self, vrs, values):
         s = self._real_set
-        for vr, value in zip(vrs, values):
-            s[vr](value)
+        try:
+            for vr, value in zip(vrs, values):
+                s[vr](value)
+        except Exception as exc:
+            self.error(f"set_real: {type(exc).__name__}: {exc}")
+
+    get_real.__fmi_safe__ = True
+    set_real.__fmi_safe__ = True
 
     # -- experiment ----------------------------------------------------------------------
     def setup_experiment(self, start_time, stop_time, tolerance):

@@ -83,15 +83,32 @@ def cmd_run(args):
     from cstr_cosim.cases import list_cases, load_case
     from cstr_cosim.report import write_report
     from cstr_cosim.runner import run_case
+    from cstr_cosim.runner import submit_references
     names = args.cases or list(list_cases())
     cases = [load_case(n) for n in names]           # every case file is checked first
     docs = []
-    for case in cases:
-        print(f"running {case.name}: {case.description}")
-        docs.append(run_case(case, args.artifacts, progress=_progress(case.name)))
+    # the references need only the cases: a second process computes them all while this one
+    # co-simulates (forked before any FMU is loaded here)
+    with _reference_pool() as pool:
+        futures = [submit_references(pool, case) for case in cases]
+        drawn = []
+        for case, refs in zip(cases, futures):
+            print(f"running {case.name}: {case.description}")
+            docs.append(run_case(case, args.artifacts, progress=_progress(case.name), references=refs,
+                                 pool=pool, background=drawn))
+        for future in drawn:                        # every figure is written before the report
+            future.result()
     _summary(docs)
     print(f"wrote {write_report(args.artifacts)}")
     return 0
+
+
+def _reference_pool():
+    """One worker process for the references (fork where the platform has it)."""
+    import concurrent.futures
+    import multiprocessing
+    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+    return concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context(method))
 
 
 def cmd_sweep(args):

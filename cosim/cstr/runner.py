@@ -116,22 +116,52 @@ def evaluate_claim(claim, metrics):
             "holds": bool(lo <= value <= hi)}
 
 
-def run_one(case, fmu_dir, plant, controller, output_file=None, progress=None):
-    """One co-simulation of a case (or of one of its variants) with its references."""
+def output_times(case):
+    """The times the co-simulation of ``case`` records: ``k*h`` for every ``every``-th step
+    (as the master computes them), then the stop time."""
+    from cosim.master import grid_steps
+    exp = case.experiment
+    h, stop = exp["step_size"], exp["stop_time"]
+    n = grid_steps(0.0, stop, h)
+    every = round(exp["output_interval"] / h) if exp.get("output_interval") else 1
+    return np.array([0.0 + k * h for k in range(0, n, every)] + [stop])
+
+
+def case_references(case, run_name, law=None):
+    """The continuous reference on the output times and the sampled-data reference of one run
+    of ``case`` (``law`` overrides the run's, e.g. "paper"). Needs only the case: it can run in
+    another process while the co-simulation runs here."""
     from cstr_sfl import references as R            # scipy: only where references are computed
+    plant, controller = case.runs()[run_name]
+    exp = case.experiment
+    pp, cp = case.plant_parameters(plant), case.controller_parameters(controller, plant)
+    ref = case.reference_trajectory()
+    law = law or controller["law"]
+    times = output_times(case)
+    cont = R.continuous(pp, cp, plant["w0"], times, ref, law=law)
+    samp = None if law == "paper" else \
+        R.sampled(pp, cp, plant["w0"], 0.0, exp["stop_time"], exp["step_size"], ref, law=law)
+    return times, cont, samp
+
+
+def run_one(case, fmu_dir, plant, controller, output_file=None, progress=None, *, run_name=None,
+            references=None):
+    """One co-simulation of a case (or of one of its variants) with its references
+    (``references``: a future of :func:`case_references`, computed elsewhere meanwhile)."""
     exp = case.experiment
     system = case_system(case, case_fmus(case, fmu_dir, controller["law"]))
     res = cosim.simulate(system, parameters=case.fmu_parameters(plant, controller),
                          method=exp["method"], output_interval=exp.get("output_interval"),
                          output_file=output_file, progress=progress)
     require_complete(res, output_file)
-    pp = case.plant_parameters(plant)
-    cp = case.controller_parameters(controller, plant)
     ref = case.reference_trajectory()
-    law = controller["law"]
-    w0 = plant["w0"]
-    cont = R.continuous(pp, cp, w0, res["time"], ref, law=law)
-    samp = R.sampled(pp, cp, w0, 0.0, exp["stop_time"], exp["step_size"], ref, law=law)
+    if run_name is None:
+        run_name = next(n for n, (p, c) in case.runs().items() if p == plant and c == controller)
+    times, cont, samp = references.result() if references is not None else case_references(case, run_name)
+    if not np.array_equal(times, res["time"]):       # never expected: the grids are the same
+        times, cont, samp = case_references(case, run_name)
+        if not np.array_equal(times, res["time"]):
+            raise RuntimeError(f"{case.name}: the recorded times differ from the case's output times")
     trace = _trace(res)
     w2d = np.array([ref(t)[0] for t in res["time"]])
     metrics = trace_metrics(trace["time"], trace["w1"], trace["w2"], trace["u"], w2d)
@@ -145,10 +175,21 @@ def run_one(case, fmu_dir, plant, controller, output_file=None, progress=None):
     return res, trace, _ref_dict(cont), metrics
 
 
-def run_case(case, artifacts, *, progress=None, log=print):
-    """Run a case and its variants; write its CSV, JSON and figures. Returns the JSON dict."""
-    from cstr_sfl import references as R
-    from . import figures                            # matplotlib: only when figures are drawn
+def submit_references(pool, case):
+    """Futures of every reference of ``case`` (its runs, and the paper's law when it is
+    compared) on ``pool`` (a concurrent.futures executor)."""
+    out = {name: pool.submit(case_references, case, name) for name in case.runs()}
+    if case.compare_paper_law:
+        out["paper"] = pool.submit(case_references, case, "main", "paper")
+    return out
+
+
+def run_case(case, artifacts, *, progress=None, log=print, references=None, pool=None, background=None):
+    """Run a case and its variants; write its CSV, JSON and figures. Returns the JSON dict.
+    ``references``: futures from :func:`submit_references` (else computed here); with
+    ``pool`` the figures are drawn there and their futures appended to ``background``."""
+    references = references or {}
+    background = background if background is not None else []
     artifacts = Path(artifacts)
     fmu_dir, _ = ensure_built(artifacts, log=log)
     results_dir, fig_dir = artifacts / "results", artifacts / "figures"
@@ -156,15 +197,16 @@ def run_case(case, artifacts, *, progress=None, log=print):
     for name, (plant, controller) in case.runs().items():
         out = results_dir / (f"{case.name}.csv" if name == "main" else f"{case.name}__{name}.csv")
         res, trace, ref, metrics = run_one(case, fmu_dir, plant, controller, out,
-                                           progress if name == "main" else None)
+                                           progress if name == "main" else None, run_name=name,
+                                           references=references.get(name))
         runs[name], traces[name], refs[name], all_metrics[name] = res, trace, ref, metrics
     extra = {}
     paper = None
     if case.compare_paper_law:
-        pp = case.plant_parameters()
-        cp = case.controller_parameters()
-        tr = R.continuous(pp, cp, case.plant["w0"], runs["main"]["time"], case.reference_trajectory(),
-                          law="paper")
+        future = references.get("paper")
+        times, tr, _ = future.result() if future is not None else case_references(case, "main", "paper")
+        if not np.array_equal(times, runs["main"]["time"]):
+            raise RuntimeError(f"{case.name}: the recorded times differ from the case's output times")
         extra["paper's printed law"] = _ref_dict(tr)
         paper = trace_metrics(tr.t, tr.w1, tr.w2, tr.u,
                               np.array([case.reference_trajectory()(t)[0] for t in tr.t]))
@@ -188,9 +230,22 @@ def run_case(case, artifacts, *, progress=None, log=print):
     title = f"{case.name}: {case.description}"
     if len(title) > 90:
         title = title[:87] + "..."
-    figures.states_figure(fig_dir / f"{case.name}_states.png", title,
-                          {labels[n]: t for n, t in traces.items()}, refs["main"], extra)
-    figures.input_figure(fig_dir / f"{case.name}_input.png", title,
-                         {labels[n]: t for n, t in traces.items()}, refs["main"], extra)
+    args = (fig_dir, case.name, title, {labels[n]: _plain_trace(t) for n, t in traces.items()},
+            _plain_trace(refs["main"]), {k: _plain_trace(v) for k, v in extra.items()})
+    if pool is not None:                         # drawn in the other process, meanwhile
+        background.append(pool.submit(draw_case_figures, *args))
+    else:
+        draw_case_figures(*args)
     atomic_write_text(results_dir / f"{case.name}.json", json.dumps(doc, indent=2, default=float) + "\n")
     return doc
+
+
+def _plain_trace(trace):
+    return {k: np.asarray(v, dtype=float) for k, v in trace.items()}
+
+
+def draw_case_figures(fig_dir, name, title, runs, reference, extra):
+    """The two figures of a case (states, input), each written atomically."""
+    from . import figures                            # matplotlib: only when figures are drawn
+    figures.states_figure(Path(fig_dir) / f"{name}_states.png", title, runs, reference, extra)
+    figures.input_figure(Path(fig_dir) / f"{name}_input.png", title, runs, reference, extra)
