@@ -89,7 +89,8 @@ def cmd_run(args):
     docs = []
     # the references need only the cases: a second process computes them all while this one
     # co-simulates (forked before any FMU is loaded here)
-    with _reference_pool() as pool:
+    pool = _reference_pool()
+    try:
         futures = [submit_references(pool, case) for case in cases]
         drawn = []
         for case, refs in zip(cases, futures):
@@ -98,6 +99,10 @@ def cmd_run(args):
                                  pool=pool, background=drawn))
         for future in drawn:                        # every figure is written before the report
             future.result()
+    except BaseException:                           # Ctrl-C or a failure: drop what is pending
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
     _summary(docs)
     print(f"wrote {write_report(args.artifacts)}")
     return 0
