@@ -97,8 +97,13 @@ def cmd_run(args):
             print(f"running {case.name}: {case.description}")
             docs.append(run_case(case, args.artifacts, progress=_progress(case.name), references=refs,
                                  pool=pool, background=drawn))
-        for future in drawn:                        # every figure is written before the report
-            future.result()
+        from cstr_cosim.runner import draw_case_figures
+        for future, figure_args in reversed(drawn):  # idle here now: draw what has not started
+            if future.cancel():
+                draw_case_figures(*figure_args)
+        for future, _ in drawn:                      # every figure is written before the report
+            if not future.cancelled():
+                future.result()
     except BaseException:                           # Ctrl-C or a failure: drop what is pending
         pool.shutdown(wait=False, cancel_futures=True)
         raise

@@ -157,7 +157,7 @@ def run_one(case, fmu_dir, plant, controller, output_file=None, progress=None, *
     ref = case.reference_trajectory()
     if run_name is None:
         run_name = next(n for n, (p, c) in case.runs().items() if p == plant and c == controller)
-    times, cont, samp = references.result() if references is not None else case_references(case, run_name)
+    times, cont, samp = _take(references, lambda: case_references(case, run_name))
     if not np.array_equal(times, res["time"]):       # never expected: the grids are the same
         times, cont, samp = case_references(case, run_name)
         if not np.array_equal(times, res["time"]):
@@ -175,6 +175,14 @@ def run_one(case, fmu_dir, plant, controller, output_file=None, progress=None, *
     return res, trace, _ref_dict(cont), metrics
 
 
+def _take(future, compute):
+    """The result of ``future``; computed here instead when the other process has not started
+    it yet (so that neither process waits while the other works)."""
+    if future is None or future.cancel():
+        return compute()
+    return future.result()
+
+
 def submit_references(pool, case):
     """Futures of every reference of ``case`` (its runs, and the paper's law when it is
     compared) on ``pool`` (a concurrent.futures executor)."""
@@ -187,7 +195,7 @@ def submit_references(pool, case):
 def run_case(case, artifacts, *, progress=None, log=print, references=None, pool=None, background=None):
     """Run a case and its variants; write its CSV, JSON and figures. Returns the JSON dict.
     ``references``: futures from :func:`submit_references` (else computed here); with
-    ``pool`` the figures are drawn there and their futures appended to ``background``."""
+    ``pool`` the figures are drawn there and ``(future, arguments)`` appended to ``background``."""
     references = references or {}
     background = background if background is not None else []
     artifacts = Path(artifacts)
@@ -203,8 +211,7 @@ def run_case(case, artifacts, *, progress=None, log=print, references=None, pool
     extra = {}
     paper = None
     if case.compare_paper_law:
-        future = references.get("paper")
-        times, tr, _ = future.result() if future is not None else case_references(case, "main", "paper")
+        times, tr, _ = _take(references.get("paper"), lambda: case_references(case, "main", "paper"))
         if not np.array_equal(times, runs["main"]["time"]):
             raise RuntimeError(f"{case.name}: the recorded times differ from the case's output times")
         extra["paper's printed law"] = _ref_dict(tr)
@@ -233,7 +240,7 @@ def run_case(case, artifacts, *, progress=None, log=print, references=None, pool
     args = (fig_dir, case.name, title, {labels[n]: _plain_trace(t) for n, t in traces.items()},
             _plain_trace(refs["main"]), {k: _plain_trace(v) for k, v in extra.items()})
     if pool is not None:                         # drawn in the other process, meanwhile
-        background.append(pool.submit(draw_case_figures, *args))
+        background.append((pool.submit(draw_case_figures, *args), args))
     else:
         draw_case_figures(*args)
     atomic_write_text(results_dir / f"{case.name}.json", json.dumps(doc, indent=2, default=float) + "\n")
