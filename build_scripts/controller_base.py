@@ -106,6 +106,3 @@ class ControllerBase(FmiModel):
         if not math.isfinite(z):
             raise InputError(f"integral state z = {z!r} is not finite")
         self.z = z
-
-    def do_step(self, current_time, step_size):
-        return self.checked_step(self._step, current_time, step_size)

@@ -77,6 +77,3 @@ class Reactor(FmiModel):
         # commit only after success: a failed step leaves the state as it was
         self.w1, self.w2 = y
         self._h_next = h_next
-
-    def do_step(self, current_time, step_size):
-        return self.checked_step(self._step, current_time, step_size)

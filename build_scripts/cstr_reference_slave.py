@@ -77,6 +77,3 @@ class Reference(FmiModel):
     def _step(self, t, h):
         self.reference()
         self.time = t + h
-
-    def do_step(self, current_time, step_size):
-        return self.checked_step(self._step, current_time, step_size)

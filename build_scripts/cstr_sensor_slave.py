@@ -54,6 +54,3 @@ class Sensor(FmiModel):
         noise = self._generator()
         self._n1, self._n2 = noise.sample()
         self._rng_state = noise.state()
-
-    def do_step(self, current_time, step_size):
-        return self.checked_step(self._step, current_time, step_size)

@@ -227,6 +227,13 @@ class FmiModel(Fmi2Slave):
         """Log an error message (category logStatusError)."""
         self.log(f"{self.instance_name}: {message}", Fmi2Status.error)
 
+    def do_step(self, current_time, step_size):
+        """fmi2DoStep: the subclass's ``_step(t, h)`` through :meth:`checked_step` (safe as it
+        is, so not wrapped again: the per-step path has one Python frame less)."""
+        return self.checked_step(self._step, current_time, step_size)
+
+    do_step.__fmi_safe__ = True
+
     def checked_step(self, step, current_time, step_size):
         """Run ``step(t, h)``; an :class:`InputError` or arithmetic failure is logged and
         becomes fmi2Discard, the model state staying as before the call."""

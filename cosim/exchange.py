@@ -268,12 +268,10 @@ def generate_fixed_loop(exchange, instances, check_finite=True):
 
 def nonfinite_error(exchange, values, t):
     """The CosimError for the first exchanged value in ``values`` (row order) that is not finite."""
+    owners = {slot: key for key, slot in exchange.slots.items()}
     for j, x in enumerate(values):
         if exchange.types[j] != "String" and not math.isfinite(x):
-            comp, _, var = exchange.columns[j].partition(".")
-            for (c, o), slot in exchange.slots.items():
-                if slot == j:
-                    comp, var = c, o
+            comp, var = owners[j]
             inst = exchange.instances[comp]
             return CosimError(comp, "exchange", 3, t, list(inst.log),
                               f"{comp}.{var} = {x!r} is not finite (checked on every exchange; "

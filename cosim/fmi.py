@@ -282,8 +282,7 @@ class Instance:
                 _LIBRARY_USERS[self._library] -= 1
                 if _LIBRARY_USERS[self._library] <= 0:
                     del _LIBRARY_USERS[self._library]
-                    finalize = getattr(self.fmu.dll, "finalizePythonInterpreter", None) \
-                        if hasattr(self.fmu.dll, "finalizePythonInterpreter") else None
+                    finalize = getattr(self.fmu.dll, "finalizePythonInterpreter", None)
                     if finalize is not None:
                         finalize.restype = None
                         finalize.argtypes = []

@@ -38,10 +38,6 @@ class Recorder:
         self.block = None
         self._allocate(max(capacity, 1))
 
-    @property
-    def times(self):
-        return self.block[: self.count[0], 0]
-
     def _allocate(self, rows):
         old = self.block
         self.block = np.zeros((rows, 1 + len(self.columns)))

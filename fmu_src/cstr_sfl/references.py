@@ -166,6 +166,14 @@ TAYLOR_ORDER = 8            # terms of the series over one substep
 TAYLOR_REACH = 0.02         # substep * (a bound of the system's rates): truncation ~ 0.02**9
 
 
+def _steps(t0, stop_time, step_size):
+    """Communication steps from t0 to stop_time: h each, the last one shorter if need be."""
+    n = int(round((stop_time - t0) / step_size))
+    if n < 1 or abs(t0 + n * step_size - stop_time) > 1e-9 * max(1.0, abs(stop_time)):
+        n = int(np.ceil((stop_time - t0) / step_size - 1e-9))
+    return n
+
+
 def taylor_step(w1, w2, u, Da1, Da2, a, H):
     """The plant over [0, H] with u held, by its Taylor series (exact recurrences, no
     integrator shared with the FMU): w1' = a w1 + u, w2' = Da1 w1 - w2 - Da2 w2^2, in
@@ -208,9 +216,7 @@ def sampled(plant, controller, w0, t0, stop_time, step_size, reference=None, *, 
         raise ParameterError("step_size", step_size, "a number > 0")
     if not stop_time > t0:
         raise ParameterError("stop_time", stop_time, f"> start time {t0}")
-    n = int(round((stop_time - t0) / step_size))
-    if n < 1 or abs(t0 + n * step_size - stop_time) > 1e-9 * max(1.0, abs(stop_time)):
-        n = int(np.ceil((stop_time - t0) / step_size - 1e-9))
+    n = _steps(t0, stop_time, step_size)
     t = [t0 + k * step_size for k in range(n)] + [stop_time]
     u_of = control_function(controller, law)
     Da1, Da2, a = plant.Da1, plant.Da2, plant.a
@@ -233,9 +239,7 @@ def sampled_solve_ivp(plant, controller, w0, t0, stop_time, step_size, reference
     """The same reference with solve_ivp (DOP853, rtol 1e-12) on every step: about 100 us a
     step, kept to check :func:`sampled` against."""
     reference = reference or ConstantReference(0.0)
-    n = int(round((stop_time - t0) / step_size))
-    if n < 1 or abs(t0 + n * step_size - stop_time) > 1e-9 * max(1.0, abs(stop_time)):
-        n = int(np.ceil((stop_time - t0) / step_size - 1e-9))
+    n = _steps(t0, stop_time, step_size)
     t = np.array([t0 + k * step_size for k in range(n)] + [stop_time])
     u_of = control_function(controller, law)
     Da1, Da2, a = plant.Da1, plant.Da2, plant.a
