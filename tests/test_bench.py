@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -32,3 +34,12 @@ def test_missed_targets_are_named():
     assert missed(good) == []
     bad = dict(good, master_over_floor=2.0, speedup_vs_simulate_ssp=1.0)
     assert [line.split(":")[0] for line in missed(bad)] == ["master_over_floor", "speedup_vs_simulate_ssp"]
+
+
+@pytest.mark.parametrize("args,words", [(["--repeats", "0"], "--repeats"), (["--sweep-runs", "0"], "--sweep-runs"),
+                                        (["--memory-steps", "10"], "--memory-steps")])
+def test_bench_options_out_of_range_are_one_line_errors(tmp_path, args, words):
+    proc = subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(tmp_path), "bench", *args],
+                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 2 and words in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert not (tmp_path / "bench").exists()                   # refused before any work

@@ -174,6 +174,8 @@ def cmd_bench(args):
     from cstr_cosim.bench import missed, run_bench, table
     if args.repeats < 1 or args.sweep_runs < 1:
         raise UsageError("--repeats and --sweep-runs must be >= 1")
+    if args.memory_steps < 1000:
+        raise UsageError(f"--memory-steps {args.memory_steps}: must be >= 1000 (the baseline run's steps)")
     doc = run_bench(args.artifacts, repeats=args.repeats, sweep_runs=args.sweep_runs,
                     memory_steps=args.memory_steps)
     print(table(doc))
