@@ -235,16 +235,26 @@ def run_case(case, artifacts, *, progress=None, log=print, references=None, pool
     labels = {n: ("exact law" if n == "main" else n.replace("_", " ")) for n in traces}
     doc["claims"] = [evaluate_claim(c, all_metrics["main"]) for c in case.claims]
     title = f"{case.name}: {case.description}"
-    if len(title) > 90:
-        title = title[:87] + "..."
     args = (fig_dir, case.name, title, {labels[n]: _plain_trace(t) for n, t in traces.items()},
-            _plain_trace(refs["main"]), {k: _plain_trace(v) for k, v in extra.items()})
+            dict(_plain_trace(refs["main"]), **setpoints(case, refs["main"]["time"])),
+            {k: _plain_trace(v) for k, v in extra.items()})
     if pool is not None:                         # drawn in the other process, meanwhile
         background.append((pool.submit(draw_case_figures, *args), args))
     else:
         draw_case_figures(*args)
     atomic_write_text(results_dir / f"{case.name}.json", json.dumps(doc, indent=2, default=float) + "\n")
     return doc
+
+
+def setpoints(case, times):
+    """``{"w1d", "w2d"}``: the setpoint of w2 at ``times`` and the plant's steady state of w1
+    that belongs to it (``w1 = (w2d + Da2*w2d**2)/Da1`` for the real plant)."""
+    from cstr_sfl.plant import steady_state
+    ref = case.reference_trajectory()
+    pp = case.plant_parameters()
+    w2d = np.array([ref(t)[0] for t in times])
+    w1d = np.array([steady_state(r, pp.Da1, pp.Da2, pp.a)[0] for r in w2d])
+    return {"w1d": w1d, "w2d": w2d}
 
 
 def _plain_trace(trace):
