@@ -171,17 +171,21 @@ def test_ctrl_c_exits_nonzero_and_keeps_finished_cases(tmp_path):
                              "case1", "case2", "mismatch"], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 300
-    while not (artifacts / "results" / "case1.json").exists():
+    while not list(artifacts.glob(".mismatch.staging.*")):     # inside the last case now
         assert proc.poll() is None and time.time() < deadline
-        time.sleep(0.05)
-    time.sleep(0.5)                                     # inside case2 now
+        time.sleep(0.01)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     assert "interrupted" in err and len(err.strip().splitlines()) == 1
-    assert len(read_csv(artifacts / "results" / "case1.csv")) == 10001
-    json.loads((artifacts / "results" / "case1.json").read_text())
     assert not (artifacts / "results" / "mismatch.json").exists()
-    assert [p for p in artifacts.rglob("*") if ".tmp" in p.name] == []
-    for png in (artifacts / "figures").glob("*.png"):
-        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not list((artifacts / "figures").glob("mismatch_*")) if (artifacts / "figures").exists() else True
+    for case in ("case1", "case2"):                   # each finished case: its whole set or nothing
+        files = [artifacts / "results" / f"{case}.csv", artifacts / "results" / f"{case}.json",
+                 artifacts / "figures" / f"{case}_states.png", artifacts / "figures" / f"{case}_input.png"]
+        assert len({f.exists() for f in files}) == 1, case
+        if files[0].exists():
+            assert len(read_csv(files[0])) == 10001
+            json.loads(files[1].read_text())
+            assert files[2].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert [p for p in artifacts.rglob("*") if ".tmp" in p.name or "staging" in p.name] == []

@@ -3,6 +3,7 @@
 Tables and keys::
 
     description = "..."                   # one line for `cstr-cosim list`
+    label = "..."                         # the main run in figure legends (default: "exact law")
     compare_paper_law = false             # also integrate the paper's printed law
     [experiment] stop_time, step_size, method ("gauss-seidel" | "jacobi"), output_interval
     [plant]      Da1, Da2, model_form ("paper" | "mass_balance"), w0 = [w1, w2]
@@ -12,11 +13,12 @@ Tables and keys::
                  w2d_start, w2d_end, t_start, duration (step, smooth)
     [sensor]     noise_std, seed: measurement noise (a Sensor FMU between plant and controller)
     [fmus]       reactor, controller, reference, sensor: FMU files (default: the built ones)
-    [variants.NAME] controller = {...}, plant = {...}: a further run with overrides
+    [variants.NAME] controller = {...}, plant = {...}, label: a further run with overrides
     [[claims]]   text, metric (dotted metrics key), min, max: a claim of the paper to check
 """
 import copy
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -26,7 +28,7 @@ from cstr_sfl import ControllerParameters, ModelForm, ParameterError, PlantParam
 
 
 SCHEMA = {
-    "": {"description": str, "compare_paper_law": bool, "experiment": dict, "plant": dict,
+    "": {"description": str, "label": str, "compare_paper_law": bool, "experiment": dict, "plant": dict,
          "controller": dict, "reference": dict, "fmus": dict, "variants": dict, "claims": list, "sensor": dict},
     "experiment": {"stop_time": float, "step_size": float, "method": str, "output_interval": float},
     "plant": {"Da1": float, "Da2": float, "model_form": str, "w0": list},
@@ -36,7 +38,7 @@ SCHEMA = {
                   "t_start": float, "duration": float},
     "fmus": {"reactor": str, "controller": str, "reference": str, "sensor": str},
     "sensor": {"noise_std": float, "seed": int},
-    "variant": {"controller": dict, "plant": dict},
+    "variant": {"controller": dict, "plant": dict, "label": str},
     "claim": {"text": str, "metric": str, "min": float, "max": float},
 }
 REQUIRED = {"experiment": ("stop_time", "step_size"), "controller": ("k1", "k2")}
@@ -70,6 +72,19 @@ class Case:
     compare_paper_law: bool = False
     claims: list = field(default_factory=list)
     sensor: dict = field(default_factory=dict)
+    label: str = ""
+
+    @property
+    def shipped(self):
+        """Whether this is one of the cases shipped with the package."""
+        p = list_cases().get(self.name)
+        return p is not None and Path(p).resolve() == Path(self.path).resolve()
+
+    def run_label(self, run):
+        """The legend label of a run ("main" or a variant's name)."""
+        if run == "main":
+            return self.label or f"{self.controller['law']} law"
+        return self.variants[run].get("label") or run.replace("_", " ")
 
     # -- derived objects --------------------------------------------------------------
     def plant_parameters(self, plant=None):
@@ -182,13 +197,102 @@ def check_sensor(case):
         raise CaseError(case.path, "sensor.noise_std", f"{std!r}", "a finite number >= 0")
 
 
+# the reference trajectories' own parameter names -> the case file's keys
+REFERENCE_KEYS = {"value": "w2d", "r0": "w2d_start", "r1": "w2d_end", "t_step": "t_start",
+                  "t0": "t_start", "T": "duration"}
+VARIANT_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
+
+
+def check_experiment(path, experiment):
+    """Stop time, step and output interval: finite, > 0, the interval a whole multiple of
+    the step (as the master requires)."""
+    for key in ("stop_time", "step_size", "output_interval"):
+        v = experiment.get(key)
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise CaseError(path, f"experiment.{key}", f"{v!r}", "a finite number > 0")
+    h, every = experiment["step_size"], experiment.get("output_interval")
+    if every is not None:
+        k = round(every / h)
+        if k < 1 or abs(k * h - every) > 1e-9 * every:
+            raise CaseError(path, "experiment.output_interval",
+                            f"{every!r} is not a whole multiple of experiment.step_size = {h!r}",
+                            f"k * {h!r} for an integer k >= 1, e.g. {max(k, 1) * h!r}")
+
+
+def check_claims(path, claims):
+    """Each claim names a metric the case computes and a range with min <= max."""
+    from .metrics import CASE_METRICS
+    for i, claim in enumerate(claims):
+        if claim["metric"] not in CASE_METRICS:
+            raise CaseError(path, f"claims[{i}].metric", f"{claim['metric']!r} is not a metric",
+                            ", ".join(CASE_METRICS))
+        if claim.get("min", -math.inf) > claim.get("max", math.inf):
+            raise CaseError(path, f"claims[{i}]", f"min {claim['min']!r} > max {claim['max']!r}")
+
+
+def validate_case(case):
+    """Every setting of ``case`` (and of its variants) checked through the model's own
+    containers; raises :class:`CaseError` naming the case file and its key."""
+    path = case.path
+    for where, value, valid in (("controller.law", case.controller.get("law"), LAWS),
+                                ("experiment.method", case.experiment.get("method"), METHODS),
+                                ("reference.kind", case.reference.get("kind", "constant"), KINDS)):
+        if value not in valid:
+            raise CaseError(path, where, f"{value!r}", ", ".join(valid))
+    check_experiment(path, case.experiment)
+    check_sensor(case)
+    check_claims(path, case.claims)
+    for name in case.variants:
+        if name == "main" or not VARIANT_NAME.match(name):
+            raise CaseError(path, f"variants.{name}", "is not a usable variant name",
+                            "letters, digits, '_' and '-', not 'main' (it names a CSV file)")
+    ctrl = None
+    for run, (p, c) in case.runs().items():
+        where = "" if run == "main" else f"variants.{run}."
+        w0 = p.get("w0")
+        if not (isinstance(w0, list) and len(w0) == 2 and all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in w0)):
+            raise CaseError(path, f"{where}plant.w0", f"{w0!r} is not two finite numbers", "[w1_0, w2_0]")
+        try:
+            case.plant_parameters(p)
+        except ParameterError as exc:
+            raise CaseError(path, f"{where}plant.{exc.name}", f"{exc.value!r}", exc.valid) from None
+        if c.get("law") not in LAWS:
+            raise CaseError(path, f"{where}controller.law", f"{c.get('law')!r}", ", ".join(LAWS))
+        try:
+            params = case.controller_parameters(c, p)
+        except ParameterError as exc:
+            raise CaseError(path, f"{where}controller.{exc.name}", f"{exc.value!r}", exc.valid) from None
+        ctrl = params if run == "main" else ctrl
+    reference = case.reference
+    try:
+        ref = case.reference_trajectory()
+    except ParameterError as exc:
+        key = REFERENCE_KEYS.get(exc.name, exc.name)
+        raise CaseError(path, f"reference.{key}", f"{exc.value!r}",
+                        exc.valid.replace(f"{exc.name} ", f"{key} ")) from None
+    if "w1d" in reference:
+        if case.uses_reference_fmu:
+            raise CaseError(path, "reference.w1d", "is only meaningful for a constant reference")
+        try:
+            ctrl.model.setpoint(ref.value, reference["w1d"])
+        except ParameterError as exc:
+            raise CaseError(path, f"reference.{exc.name}", f"{exc.value!r}", exc.valid) from None
+    return case
+
+
 def read_toml(name_or_path, shipped, what):
     """``(path, data)`` of a shipped file by name or of a file path; raises :class:`CaseError`."""
     path = shipped.get(str(name_or_path)) or Path(name_or_path)
     if not path.is_file():
         raise CaseError(path, what, f"no such {what} or file", ", ".join(shipped) + " or a .toml path")
     try:
-        return path, tomllib.loads(path.read_text())
+        return path, tomllib.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise CaseError(path, "file", f"is not UTF-8 text (byte {exc.start}: {exc.reason})",
+                        "a TOML file in UTF-8") from None
+    except OSError as exc:
+        raise CaseError(path, "file", f"cannot be read: {exc.strerror or exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise CaseError(path, "file", f"is not valid TOML: {exc}") from None
 
@@ -228,17 +332,8 @@ def load_case(name_or_path):
         raise CaseError(path, "plant.w0", f"{w0!r} is not two finite numbers", "[w1_0, w2_0]")
     plant["w0"] = [float(x) for x in w0]
     controller = {"law": "exact", **data["controller"]}
-    if controller["law"] not in LAWS:
-        raise CaseError(path, "controller.law", f"{controller['law']!r}", ", ".join(LAWS))
     experiment = {"method": "gauss-seidel", **data["experiment"]}
-    if experiment["method"] not in METHODS:
-        raise CaseError(path, "experiment.method", f"{experiment['method']!r}", ", ".join(METHODS))
-    for key in ("stop_time", "step_size", "output_interval"):
-        if key in experiment and not (math.isfinite(experiment[key]) and experiment[key] > 0):
-            raise CaseError(path, f"experiment.{key}", f"{experiment[key]!r} must be > 0")
     reference = {"kind": "constant", **data["reference"]}
-    if reference["kind"] not in KINDS:
-        raise CaseError(path, "reference.kind", f"{reference['kind']!r}", ", ".join(KINDS))
     fmus = {}
     for key, rel in data["fmus"].items():
         p = (path.parent / rel).resolve()
@@ -247,27 +342,5 @@ def load_case(name_or_path):
         fmus[key] = p
     case = Case(path.stem, path, data.get("description", ""), experiment, plant, controller,
                 reference, fmus, copy.deepcopy(variants), data.get("compare_paper_law", False), claims,
-                data["sensor"])
-    check_sensor(case)
-    # validate every parameter through the model's own containers
-    for run, (p, c) in case.runs().items():
-        where = "" if run == "main" else f"variants.{run}."
-        try:
-            case.plant_parameters(p)
-        except ParameterError as exc:
-            raise CaseError(path, f"{where}plant.{exc.name}", f"{exc.value!r}", exc.valid) from None
-        try:
-            ctrl = case.controller_parameters(c, p)
-        except ParameterError as exc:
-            raise CaseError(path, f"{where}controller.{exc.name}", f"{exc.value!r}", exc.valid) from None
-        if c["law"] not in LAWS:
-            raise CaseError(path, f"{where}controller.law", f"{c['law']!r}", ", ".join(LAWS))
-    try:
-        ref = case.reference_trajectory()
-        if "w1d" in reference:
-            if case.uses_reference_fmu:
-                raise CaseError(path, "reference.w1d", "is only meaningful for a constant reference")
-            ctrl.model.setpoint(ref.value, reference["w1d"])
-    except ParameterError as exc:
-        raise CaseError(path, f"reference.{exc.name}", f"{exc.value!r}", exc.valid) from None
-    return case
+                data["sensor"], data.get("label", ""))
+    return validate_case(case)

@@ -2,6 +2,10 @@
 import numpy as np
 
 BAND = 0.02   # settling band: 2 %
+# every dotted key of a case's metrics (what a case file's [[claims]] may name)
+CASE_METRICS = tuple(f"{m}.{v}" for m in ("settling_time", "overshoot", "final", "max_abs_error_continuous",
+                                            "max_abs_error_sampled") for v in ("w1", "w2", "u")) + \
+    ("iae", "ise", "itae", "peak_abs_u")
 
 
 def settling_time(t, x, *, reference_scale=None):

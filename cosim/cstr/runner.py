@@ -193,17 +193,97 @@ def submit_references(pool, case):
 
 
 def run_case(case, artifacts, *, progress=None, log=print, references=None, pool=None, background=None):
-    """Run a case and its variants; write its CSV, JSON and figures. Returns the JSON dict.
-    ``references``: futures from :func:`submit_references` (else computed here); with
-    ``pool`` the figures are drawn there and ``(future, arguments)`` appended to ``background``."""
+    """Run a case and its variants; write its CSVs, JSON and figures as one set (see
+    :mod:`cstr_cosim.outputs`). Returns the JSON dict. ``references``: futures from
+    :func:`submit_references` (else computed here); with ``pool`` the figures are drawn there,
+    the set is moved into place when they are done and their future is appended to
+    ``background``."""
+    from .outputs import CaseOutputs
     references = references or {}
-    background = background if background is not None else []
     artifacts = Path(artifacts)
     fmu_dir, _ = ensure_built(artifacts, log=log)
-    results_dir, fig_dir = artifacts / "results", artifacts / "figures"
+    outputs = CaseOutputs(artifacts, case.name)
+    try:
+        doc, args = _run_case(case, fmu_dir, outputs, progress, references)
+    except BaseException:
+        outputs.fail()
+        raise
+    outputs.done("data")
+    if pool is None:
+        _draw_and_commit(outputs, args)
+        return doc
+    future = pool.submit(draw_case_figures, *args)
+    future.add_done_callback(lambda f: _figures_done(outputs, f))
+    background.append((future, outputs, args))
+    return doc
+
+
+def _figures_done(outputs, future):
+    if future.cancelled() or future.exception() is not None:
+        return                          # drawn again here, or the failure is raised by its owner
+    outputs.done("figures")
+
+
+def _draw_and_commit(outputs, args):
+    try:
+        draw_case_figures(*args)
+    except BaseException:
+        outputs.discard()
+        raise
+    outputs.done("figures")
+
+
+def run_cases(cases, artifacts, *, progress=None, log=print):
+    """Run ``cases`` in order (see :func:`run_case`); returns their JSON dicts. The references
+    are computed and the figures drawn in one other process meanwhile (forked before any FMU is
+    loaded here). A failure or Ctrl-C leaves the sets of the cases finished so far in place
+    and drops what is pending. ``progress(name)`` gives a case's progress callback."""
+    pool = _reference_pool()
+    drawn, docs = [], []
+    try:
+        futures = [submit_references(pool, case) for case in cases]
+        for case, refs in zip(cases, futures):
+            log(f"running {case.name}: {case.description}")
+            docs.append(run_case(case, artifacts, progress=progress(case.name) if progress else None,
+                                 references=refs, pool=pool, background=drawn, log=log))
+    except Exception:                     # a case failed: the finished ones are still written
+        _finish_figures(drawn)
+        pool.shutdown(cancel_futures=True)
+        raise
+    except BaseException:                 # Ctrl-C: nothing more is started; what runs finishes
+        pool.shutdown(wait=True, cancel_futures=True)
+        for future, outputs, _ in drawn:
+            if future.cancelled() or future.exception() is not None:
+                outputs.discard()
+        raise
+    _finish_figures(drawn)
+    pool.shutdown()
+    return docs
+
+
+def _finish_figures(drawn):
+    """Draw here what the other process has not started, wait for the rest: every set is in
+    place when this returns."""
+    for future, outputs, args in reversed(drawn):
+        if future.cancel():
+            _draw_and_commit(outputs, args)
+    for future, outputs, _ in drawn:
+        if not future.cancelled():
+            future.result()
+
+
+def _reference_pool():
+    """One worker process for the references and figures (fork where the platform has it)."""
+    import concurrent.futures
+    import multiprocessing
+    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+    return concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context(method))
+
+
+def _run_case(case, fmu_dir, outputs, progress, references):
     runs, traces, refs, all_metrics = {}, {}, {}, {}
     for name, (plant, controller) in case.runs().items():
-        out = results_dir / (f"{case.name}.csv" if name == "main" else f"{case.name}__{name}.csv")
+        out = outputs.path("results", f"{case.name}.csv" if name == "main" else f"{case.name}__{name}.csv")
         res, trace, ref, metrics = run_one(case, fmu_dir, plant, controller, out,
                                            progress if name == "main" else None, run_name=name,
                                            references=references.get(name))
@@ -220,6 +300,7 @@ def run_case(case, artifacts, *, progress=None, log=print, references=None, pool
     doc = {
         "case": case.name,
         "description": case.description,
+        "source": "shipped" if case.shipped else str(case.path),
         "status": "complete",
         "experiment": runs["main"].settings,
         "parameters": case.fmu_parameters(case.plant, case.controller),
@@ -228,22 +309,18 @@ def run_case(case, artifacts, *, progress=None, log=print, references=None, pool
         "variants": {n: {"parameters": case.fmu_parameters(*case.runs()[n]), "metrics": m}
                      for n, m in all_metrics.items() if n != "main"},
         "paper_law_metrics": paper,
-        "claims": [],
+        "claims": [evaluate_claim(c, all_metrics["main"]) for c in case.claims],
         "stats": {k: v for k, v in runs["main"].stats.items() if k != "wall_time"},
         "versions": versions(),
     }
-    labels = {n: ("exact law" if n == "main" else n.replace("_", " ")) for n in traces}
-    doc["claims"] = [evaluate_claim(c, all_metrics["main"]) for c in case.claims]
+    labels = {n: (case.run_label(n)) for n in traces}
     title = f"{case.name}: {case.description}"
-    args = (fig_dir, case.name, title, {labels[n]: _plain_trace(t) for n, t in traces.items()},
+    args = (outputs.path("figures", "x").parent, case.name, title,
+            {labels[n]: _plain_trace(t) for n, t in traces.items()},
             dict(_plain_trace(refs["main"]), **setpoints(case, refs["main"]["time"])),
             {k: _plain_trace(v) for k, v in extra.items()})
-    if pool is not None:                         # drawn in the other process, meanwhile
-        background.append((pool.submit(draw_case_figures, *args), args))
-    else:
-        draw_case_figures(*args)
-    atomic_write_text(results_dir / f"{case.name}.json", json.dumps(doc, indent=2, default=float) + "\n")
-    return doc
+    atomic_write_text(outputs.path("results", f"{case.name}.json"), json.dumps(doc, indent=2, default=float) + "\n")
+    return doc, args
 
 
 def setpoints(case, times):

@@ -9,6 +9,8 @@ Study file::
     continuous_reference = false         # also compute max_abs_error_continuous (costs a solve_ivp)
     [overrides] "table.key" = value      # on every run (false removes the key)
     [axes]      "table.key" = [v, ...] | {linspace = [a, b, n]} | {logspace = [a, b, n]}
+    [linked]    "table.key" = [v, ...]: lists of equal length taken together, element by
+                element, as one axis (outermost), e.g. u_min and u_max, or k0, k1, k2
     [random]    n = 200, "table.key" = {uniform = [lo, hi], relative = true}
     [[figures]] kind = "histogram" | "lines" | "loglog", x, y, group, title, file, fit_below
 
@@ -38,12 +40,12 @@ from cosim.errors import CosimError
 from cosim.results import atomic_write_text
 from cstr_sfl import ParameterError
 
-from .cases import CaseError, SCHEMA, check_sensor, check_value, load_case, read_toml, shipped
+from .cases import CaseError, SCHEMA, check_value, load_case, read_toml, shipped, validate_case
 from .runner import case_fmus, case_system, require_complete
 
 TABLES = ("experiment", "plant", "controller", "reference", "sensor")
-STUDY_KEYS = {"description", "base", "seed", "continuous_reference", "overrides", "axes", "random",
-              "figures"}
+STUDY_KEYS = {"description", "base", "seed", "continuous_reference", "overrides", "axes", "linked",
+              "random", "figures"}
 FIGURE_KINDS = ("histogram", "lines", "loglog")
 FIGURE_KEYS = {"kind", "x", "y", "group", "title", "file", "fit_below"}
 FIGURE_REQUIRED = {"histogram": ("x", "file"), "lines": ("x", "y", "file"), "loglog": ("x", "y", "file")}
@@ -83,26 +85,26 @@ def _key(path, key, where):
     return table, name
 
 
-def _values(path, key, spec):
+def _values(path, key, spec, table="axes"):
     if isinstance(spec, list):
         if not spec:
-            raise CaseError(path, f"axes.{key}", "is an empty list")
+            raise CaseError(path, f"{table}.{key}", "is an empty list")
         return spec
     if isinstance(spec, dict) and len(spec) == 1:
         (kind, args), = spec.items()
         if kind in ("linspace", "logspace") and isinstance(args, list) and len(args) == 3:
             a, b, n = args
             if not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= MAX_RUNS:
-                raise CaseError(path, f"axes.{key}.{kind}", f"count {n!r}", f"an integer 1..{MAX_RUNS}")
+                raise CaseError(path, f"{table}.{key}.{kind}", f"count {n!r}", f"an integer 1..{MAX_RUNS}")
             if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
                        for v in (a, b)):
-                raise CaseError(path, f"axes.{key}.{kind}", f"bounds {[a, b]!r}", "two finite numbers")
+                raise CaseError(path, f"{table}.{key}.{kind}", f"bounds {[a, b]!r}", "two finite numbers")
             if kind == "linspace":
                 return [float(x) for x in np.linspace(a, b, n)]
             if not (a > 0 and b > 0):
-                raise CaseError(path, f"axes.{key}.logspace", "bounds must be > 0")
+                raise CaseError(path, f"{table}.{key}.logspace", "bounds must be > 0")
             return [float(x) for x in np.geomspace(a, b, n)]
-    raise CaseError(path, f"axes.{key}", f"{spec!r}", "a list, {linspace = [a, b, n]} or {logspace = [a, b, n]}")
+    raise CaseError(path, f"{table}.{key}", f"{spec!r}", "a list, {linspace = [a, b, n]} or {logspace = [a, b, n]}")
 
 
 def load_study(name_or_path):
@@ -121,10 +123,23 @@ def load_study(name_or_path):
     overrides = data.get("overrides", {})
     for key in overrides:
         _key(path, key, "overrides")
+    for table in ("overrides", "axes", "linked", "random"):
+        if not isinstance(data.get(table, {}), dict):
+            raise CaseError(path, table, "must be a table")
     axes = {}
     for key, spec in data.get("axes", {}).items():
         _key(path, key, "axes")
         axes[key] = _values(path, key, spec)
+    linked = {}
+    for key, spec in data.get("linked", {}).items():
+        _key(path, key, "linked")
+        if key in axes:
+            raise CaseError(path, f"linked.{key}", "is also in [axes]", "each key in one of them")
+        linked[key] = _values(path, key, spec, "linked")
+    lengths = {len(v) for v in linked.values()}
+    if len(lengths) > 1:
+        raise CaseError(path, "linked", "the lists have different lengths "
+                        f"({', '.join(f'{k}: {len(v)}' for k, v in linked.items())})", "lists of one length")
     random_spec = dict(data.get("random", {}))
     n = random_spec.pop("n", 0)
     if not isinstance(n, int) or isinstance(n, bool) or not 0 <= n <= MAX_RUNS:
@@ -136,10 +151,7 @@ def load_study(name_or_path):
         if key in data and not isinstance(data[key], want):
             raise CaseError(path, key, f"{data[key]!r} is a {type(data[key]).__name__}",
                             f"a {want.__name__}")
-    for table in ("overrides", "axes", "random"):
-        if not isinstance(data.get(table, {}), dict):
-            raise CaseError(path, table, "must be a table")
-    total = max(n, 1) * math.prod(len(v) for v in axes.values())
+    total = max(n, 1) * math.prod(len(v) for v in axes.values()) * (lengths.pop() if lengths else 1)
     if total > MAX_RUNS:
         raise CaseError(path, "axes", f"the study expands to {total} runs", f"at most {MAX_RUNS}")
     rng = np.random.default_rng(seed)
@@ -159,14 +171,17 @@ def load_study(name_or_path):
         for s, x in zip(samples, draws):
             s[key] = ("relative", float(x)) if spec.get("relative", False) else float(x)
     names = list(axes)
+    together = [dict(zip(linked, values)) for values in zip(*linked.values())] if linked else [{}]
     runs = []
     for sample in samples:
-        for combo in itertools.product(*(axes[k] for k in names)) if names else [()]:
-            run = dict(sample)
-            run.update(zip(names, combo))
-            runs.append(run)
+        for group in together:
+            for combo in itertools.product(*(axes[k] for k in names)) if names else [()]:
+                run = dict(sample)
+                run.update(group)
+                run.update(zip(names, combo))
+                runs.append(run)
     study = Study(path.stem, path, data.get("description", ""), Path(base_path), runs,
-                  names + sorted(random_spec), data.get("figures", []),
+                  list(linked) + names + sorted(random_spec), data.get("figures", []),
                   data.get("continuous_reference", False), overrides)
     _check_figures(study)
     # every run must make a valid case: build them all before anything runs
@@ -240,26 +255,7 @@ def make_case(base, overrides, run):
             target.pop(name, None)
         else:
             target[name] = check_value(base_path, key, value, SCHEMA[table][name])
-    from .cases import KINDS, LAWS, METHODS
-    for where, value, valid in (("controller.law", case.controller.get("law"), LAWS),
-                                ("experiment.method", case.experiment.get("method"), METHODS),
-                                ("reference.kind", case.reference.get("kind", "constant"), KINDS)):
-        if value not in valid:
-            raise CaseError(base_path, where, f"{value!r}", ", ".join(valid))
-    for key in ("stop_time", "step_size", "output_interval"):
-        v = case.experiment.get(key)
-        if v is not None and not (math.isfinite(v) and v > 0):
-            raise CaseError(base_path, f"experiment.{key}", f"{v!r}", "a finite number > 0")
-    check_sensor(case)
-    try:
-        case.plant_parameters()
-        ctrl = case.controller_parameters()
-        ref = case.reference_trajectory()
-        if "w1d" in case.reference:
-            ctrl.model.setpoint(ref.value, case.reference["w1d"])
-    except ParameterError as exc:
-        raise CaseError(base_path, exc.name, f"{exc.value!r}", exc.valid) from None
-    return case
+    return validate_case(case)
 
 
 # -- tasks: everything a worker needs travels with the work ------------------------------

@@ -1,0 +1,101 @@
+"""A case's outputs as one set: its CSVs, JSON and figures are written into a private
+staging folder and moved into ``artifacts/results`` and ``artifacts/figures`` together, only
+once all of them are complete. A failed run leaves the previous set untouched and its rows in
+``results/<file>.incomplete.csv``; a complete set removes the case's stale incomplete files."""
+import os
+import shutil
+import tempfile
+import threading
+from pathlib import Path
+
+FOLDERS = ("results", "figures")
+INCOMPLETE = ".incomplete.csv"
+
+
+class CaseOutputs:
+    """The staged outputs of the case ``name`` under ``artifacts``.
+
+    ``path(folder, file)`` gives where to write a file (``folder``: "results" or "figures");
+    ``done(part)`` marks a part ("data", "figures") finished and moves the whole set into
+    place once every part in ``parts`` is done. ``fail()`` keeps the rows of failed runs and
+    drops the rest. Thread-safe (figures may finish in another thread).
+    """
+
+    def __init__(self, artifacts, name, parts=("data", "figures")):
+        self.artifacts, self.name = Path(artifacts), name
+        self.artifacts.mkdir(parents=True, exist_ok=True)
+        self._todo = set(parts)
+        self._lock = threading.Lock()
+        self.committed = False
+        _remove_abandoned(self.artifacts, name)
+        self.stage = Path(tempfile.mkdtemp(prefix=f".{name}.staging.{os.getpid()}.", dir=self.artifacts))
+
+    def path(self, folder, file):
+        if folder not in FOLDERS:
+            raise ValueError(f"folder {folder!r} (valid: {', '.join(FOLDERS)})")
+        p = self.stage / folder / file
+        p.parent.mkdir(parents=True, exist_ok=True)
+        return p
+
+    def done(self, part):
+        with self._lock:
+            self._todo.discard(part)
+            if not self._todo and not self.committed and self.stage.is_dir():
+                self._commit()
+
+    def _staged(self):
+        return [(folder, p) for folder in FOLDERS if (self.stage / folder).is_dir()
+                for p in sorted((self.stage / folder).iterdir())]
+
+    def _commit(self):
+        staged = self._staged()
+        results = self.artifacts / "results"
+        names = {p.name for folder, p in staged if folder == "results"}
+        # stale files of this case: incomplete rows and variants the case no longer has
+        stale = [p for p in results.glob(f"{self.name}*.csv") if p.name not in names and
+                 (p.name == f"{self.name}{INCOMPLETE}" or p.name.startswith(f"{self.name}__"))] \
+            if results.is_dir() else []
+        # the JSON last: it is what the report reads
+        for folder, p in sorted(staged, key=lambda fp: fp[1].suffix == ".json"):
+            target = self.artifacts / folder / p.name
+            target.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(p, target)
+        for p in stale:
+            p.unlink(missing_ok=True)
+        self.committed = True
+        shutil.rmtree(self.stage, ignore_errors=True)
+
+    def fail(self):
+        """Keep the rows of the runs that failed (``<file>.incomplete.csv``) and drop the rest of
+        the set; the previous complete set stays as it was."""
+        with self._lock:
+            if self.committed or not self.stage.is_dir():
+                return
+            results = self.stage / "results"
+            for p in sorted(results.glob("*.csv")) if results.is_dir() else []:
+                if p.name.endswith(INCOMPLETE):
+                    (self.artifacts / "results").mkdir(parents=True, exist_ok=True)
+                    os.replace(p, self.artifacts / "results" / p.name)
+            self.discard()
+
+    def discard(self):
+        shutil.rmtree(self.stage, ignore_errors=True)
+
+
+def _remove_abandoned(artifacts, name):
+    """Staging folders of ``name`` left by a process that no longer runs (killed, or
+    interrupted at the moment its folder was made)."""
+    for p in artifacts.glob(f".{name}.staging.*.*"):
+        pid = p.name[len(f".{name}.staging."):].split(".")[0]
+        if pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(p, ignore_errors=True)
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:                     # another user's process: alive
+        return True
+    return True
