@@ -305,9 +305,10 @@ def _run_case(case, fmu_dir, outputs, progress, references):
         "experiment": runs["main"].settings,
         "parameters": case.fmu_parameters(case.plant, case.controller),
         "law": case.controller["law"],
+        "label": case.run_label("main"),
         "metrics": all_metrics["main"],
-        "variants": {n: {"parameters": case.fmu_parameters(*case.runs()[n]), "metrics": m}
-                     for n, m in all_metrics.items() if n != "main"},
+        "variants": {n: {"label": case.run_label(n), "parameters": case.fmu_parameters(*case.runs()[n]),
+                         "metrics": m} for n, m in all_metrics.items() if n != "main"},
         "paper_law_metrics": paper,
         "claims": [evaluate_claim(c, all_metrics["main"]) for c in case.claims],
         "stats": {k: v for k, v in runs["main"].stats.items() if k != "wall_time"},
