@@ -300,7 +300,7 @@ def _run_case(case, fmu_dir, outputs, progress, references):
     doc = {
         "case": case.name,
         "description": case.description,
-        "source": "shipped" if case.shipped else str(case.path),
+        "source": "shipped" if case.shipped else str(Path(case.path).resolve()),
         "status": "complete",
         "experiment": runs["main"].settings,
         "parameters": case.fmu_parameters(case.plant, case.controller),
