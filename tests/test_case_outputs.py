@@ -74,7 +74,7 @@ def test_a_variant_the_case_no_longer_has_is_removed_with_the_new_set(tmp_path):
     assert cli("run", str(case), artifacts=artifacts).returncode == 0
     assert not (artifacts / "results" / "two__fast.csv").exists()
     doc = json.loads((artifacts / "results" / "two.json").read_text())
-    assert doc["variants"] == {} and doc["source"] == str(case)
+    assert doc["variants"] == {} and doc["source"] == str(case.resolve())
 
 
 BASE = """[experiment]
