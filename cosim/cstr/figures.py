@@ -1,11 +1,23 @@
-"""The figures of a case: states (paper Figs. 1, 3) and input (Figs. 2, 4), written atomically."""
+"""The figures of a case: states (paper Figs. 1, 3) and input (Figs. 2, 4), written atomically.
+
+Each figure has the co-simulation with the continuous-time reference (dashed) and the
+setpoints on top, and under it an error panel: |co-simulation - continuous reference| of
+the first (main) run on a log scale. The title is wrapped to the figure width.
+"""
 import os
+import textwrap
 from pathlib import Path
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+DPI = 110
+TIME_LABEL = "time t (dimensionless)"
+COLORS = {"w1": "tab:blue", "w2": "tab:orange", "u": "tab:green"}
+VARIANT_COLORS = ("tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
 
 
 def _save(fig, path):
@@ -13,7 +25,7 @@ def _save(fig, path):
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.png")
     try:
-        fig.savefig(tmp, dpi=110, metadata={"Software": None})
+        fig.savefig(tmp, dpi=DPI, metadata={"Software": None})
         os.replace(tmp, path)
     finally:
         plt.close(fig)
@@ -22,40 +34,151 @@ def _save(fig, path):
     return path
 
 
-def _finish(fig, ax, path, ylabel, title):
-    ax.set_xlabel("t")
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    return _save(fig, path)
+def text_width(fig, text, fontsize, **kw):
+    """Width in pixels of ``text`` (one line) as the figure's renderer draws it."""
+    t = fig.text(0, 0, text, fontsize=fontsize, **kw)
+    try:
+        return t.get_window_extent(renderer=fig.canvas.get_renderer()).width
+    finally:
+        t.remove()
+
+
+def wrap_title(fig, title, fontsize=10, margin=0.04, **kw):
+    """``title`` wrapped (textwrap, on word boundaries) so that every line fits in the
+    figure's width less ``margin`` on each side, measured with the renderer. A single word
+    longer than the width is broken."""
+    title = " ".join(str(title).split())
+    limit = fig.get_figwidth() * fig.dpi * (1 - 2 * margin)
+    width = max(10, int(limit / (0.5 * fontsize * fig.dpi / 72)))   # a first guess in characters
+    while True:
+        lines = textwrap.wrap(title, width=width, break_long_words=True) or [""]
+        if width <= 10 or all(text_width(fig, line, fontsize, **kw) <= limit for line in lines):
+            return "\n".join(lines)
+        width -= 2
+
+
+def set_title(fig, title, fontsize=10):
+    fig.suptitle(wrap_title(fig, title, fontsize), fontsize=fontsize)
+
+
+def _arr(a):
+    return np.asarray(a, dtype=float) if a is not None else None
+
+
+def _on(times, ref_t, ref_v):
+    """The reference ``ref_v`` on ``times`` (interpolated if the grids differ)."""
+    ref_t, ref_v = _arr(ref_t), _arr(ref_v)
+    if times.shape == ref_t.shape and np.array_equal(times, ref_t):
+        return ref_v
+    ok = np.isfinite(ref_t) & np.isfinite(ref_v)
+    if ok.sum() < 2:
+        return np.full(times.shape, np.nan)
+    return np.interp(times, ref_t[ok], ref_v[ok], left=np.nan, right=np.nan)
+
+
+def abs_error(run, reference, var):
+    """``|run[var] - reference[var]|`` on the run's times with exact zeros and non-finite
+    values masked (NaN), so that a log axis can draw it."""
+    t = _arr(run["time"])
+    with np.errstate(invalid="ignore", over="ignore"):
+        e = np.abs(_arr(run[var]) - _on(t, reference["time"], reference[var]))
+    return t, np.where(np.isfinite(e) & (e > 0), e, np.nan)
+
+
+def _error_panel(ax, run, label, reference, variables):
+    """|error| of ``run`` against ``reference`` for ``variables`` on a log y axis; guarded
+    against all-zero or non-finite errors (nothing to draw: a note instead of a crash)."""
+    ax.set_yscale("log")
+    drawn = False
+    notes = []
+    for var in variables:
+        if var not in run or reference is None or var not in reference or "time" not in reference:
+            continue
+        t, e = abs_error(run, reference, var)
+        raw = _arr(run[var])
+        if not np.all(np.isfinite(raw)):
+            notes.append(f"{var}: non-finite values not drawn")
+        if np.any(np.isfinite(e)):
+            ax.plot(t, e, color=COLORS[var], lw=1.1, label=f"|{var} - {var} continuous|")
+            drawn = True
+        else:
+            notes.append(f"{var}: no nonzero finite error")
+    if not drawn:
+        ax.set_ylim(1e-16, 1.0)
+    if notes:
+        ax.text(0.01, 0.04, "; ".join(notes), transform=ax.transAxes, fontsize=7, va="bottom")
+    ax.set_ylabel("|error| (dimensionless)")
+    ax.set_xlabel(TIME_LABEL)
+    ax.grid(True, which="major", alpha=0.3)
+    if drawn:
+        _legend(ax)
+    ax.set_title(textwrap.fill(f"co-simulation ({label}) minus continuous-time reference", 95), fontsize=8.5)
+
+
+def _legend(ax, **kw):
+    """The legend right of the axes (it never covers a curve), long entries wrapped."""
+    handles, texts = ax.get_legend_handles_labels()
+    texts = [textwrap.fill(t, 34, subsequent_indent="  ") for t in texts]
+    return ax.legend(handles, texts, fontsize=7.5, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                     borderaxespad=0.0, frameon=False, **kw)
+
+
+def _figure(height, ratios):
+    fig, axes = plt.subplots(2, 1, figsize=(9.0, height), sharex=True, dpi=DPI,
+                             gridspec_kw={"height_ratios": ratios}, layout="constrained")
+    return fig, axes
+
+
+def _run_style(i):
+    return {"alpha": 1.0 if i == 0 else 0.7, "lw": 1.6 if i == 0 else 1.1,
+            "ls": "-" if i == 0 else (0, (5, 1.5))}
 
 
 def states_figure(path, title, runs, reference, extra=None):
-    """``runs``: ``{label: {"time", "w1", "w2"}}``; ``reference``: continuous-time dict
-    drawn dashed; ``extra``: ``{label: dict}`` drawn dotted (e.g. the paper's law)."""
-    fig, ax = plt.subplots(figsize=(7.5, 4.2))
-    colors = {"w1": "tab:blue", "w2": "tab:orange"}
+    """``runs``: ``{label: {"time", "w1", "w2"}}`` (the first is the main run); ``reference``:
+    continuous-time dict drawn dashed, with the setpoints ``"w1d"``, ``"w2d"`` if present;
+    ``extra``: ``{label: dict}`` drawn dotted (e.g. the paper's law)."""
+    fig, (ax, err) = _figure(6.6, (2.2, 1.0))
+    set_title(fig, title)
     for i, (label, r) in enumerate(runs.items()):
         for var in ("w1", "w2"):
-            ax.plot(r["time"], r[var], color=colors[var], alpha=1.0 if i == 0 else 0.55,
-                    lw=1.6 if i == 0 else 1.2, label=f"{var} ({label})" if len(runs) > 1 else var)
-    for var in ("w1", "w2"):
-        ax.plot(reference["time"], reference[var], "--", color="k", lw=0.9,
-                label="continuous reference" if var == "w1" else None)
+            ax.plot(r["time"], r[var], color=COLORS[var], **_run_style(i),
+                    label=f"{var} ({label})" if len(runs) > 1 else var)
+    if reference is not None:
+        for var in ("w1", "w2"):
+            ax.plot(reference["time"], reference[var], "--", color="k", lw=0.9,
+                    label="continuous-time reference" if var == "w1" else None)
+        for j, var in enumerate(("w1d", "w2d")):
+            if var in reference:
+                ax.plot(reference["time"], reference[var], color=COLORS[var[:2]], lw=0.7, ls="-.",
+                        alpha=0.9, label=f"setpoint {var}")
     for label, r in (extra or {}).items():
         for var in ("w1", "w2"):
-            ax.plot(r["time"], r[var], ":", color=colors[var], lw=1.4,
-                    label=f"{var} ({label})")
-    return _finish(fig, ax, path, "w1, w2", title)
+            ax.plot(r["time"], r[var], ":", color=COLORS[var], lw=1.4, label=f"{var} ({label})")
+    ax.set_ylabel("states w1, w2 (dimensionless)")
+    ax.grid(True, alpha=0.3)
+    _legend(ax)
+    if runs:
+        label, main = next(iter(runs.items()))
+        _error_panel(err, main, label, reference, ("w1", "w2"))
+    return _save(fig, path)
 
 
 def input_figure(path, title, runs, reference, extra=None):
-    fig, ax = plt.subplots(figsize=(7.5, 3.6))
+    fig, (ax, err) = _figure(5.6, (2.0, 1.0))
+    set_title(fig, title)
     for i, (label, r) in enumerate(runs.items()):
-        ax.plot(r["time"], r["u"], color="tab:green" if i == 0 else "tab:red",
-                lw=1.6 if i == 0 else 1.2, label=f"u ({label})" if len(runs) > 1 else "u")
-    ax.plot(reference["time"], reference["u"], "--", color="k", lw=0.9, label="continuous reference")
+        ax.plot(r["time"], r["u"], color="tab:green" if i == 0 else VARIANT_COLORS[(i - 1) % 6],
+                **_run_style(i), label=f"u ({label})" if len(runs) > 1 else "u")
+    if reference is not None:
+        ax.plot(reference["time"], reference["u"], "--", color="k", lw=0.9,
+                label="continuous-time reference")
     for label, r in (extra or {}).items():
         ax.plot(r["time"], r["u"], ":", color="tab:purple", lw=1.4, label=f"u ({label})")
-    return _finish(fig, ax, path, "u", title)
+    ax.set_ylabel("input u (dimensionless)")
+    ax.grid(True, alpha=0.3)
+    _legend(ax)
+    if runs:
+        label, main = next(iter(runs.items()))
+        _error_panel(err, main, label, reference, ("u",))
+    return _save(fig, path)

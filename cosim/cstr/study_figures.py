@@ -1,22 +1,52 @@
-"""Figures of a study and the report section with the conclusions its numbers support."""
+"""Figures of a study and the report section with the conclusions its numbers support.
+
+Every figure marks the failed runs (an "x" at the axis edge, legend entry "failed runs"),
+labels axes and legends readably (:mod:`.labels`; the raw column names stay in the report
+text), chooses log / symlog axes from the data, and draws a histogram's groups in panels
+of their own so that a narrow group does not dwarf a wide one.
+"""
 import math
+import re
+import textwrap
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+from matplotlib.ticker import MaxNLocator, NullLocator
+from matplotlib.transforms import blended_transform_factory
 
-from .figures import plt, _save
+from . import labels as L
+from .figures import plt, _save, set_title
+
+FAILED_LABEL = "failed runs"
+_FAILED_STYLE = {"marker": "x", "ls": "none", "ms": 8, "mew": 1.8, "clip_on": False, "zorder": 5}
 
 
 def _ok(rows):
-    return [r for r in rows if r["status"] == "ok"]
+    return [r for r in rows if r.get("status") == "ok"]
+
+
+def _sort_key(v):
+    if v is None:
+        return (0, 0.0, "")
+    if isinstance(v, (bool, np.bool_)):
+        return (1, float(v), "")
+    if L.is_number(v):
+        f = float(v)
+        return (2, -math.inf if math.isnan(f) else f, "")
+    return (3, 0.0, str(v))
 
 
 def _groups(rows, key):
     out = defaultdict(list)
     for r in rows:
-        out[r.get(key)].append(r)
-    return dict(sorted(out.items(), key=lambda kv: (str(type(kv[0])), kv[0] if kv[0] is not None else 0)))
+        v = r.get(key) if key is not None else None
+        try:
+            hash(v)
+        except TypeError:
+            v = str(v)
+        out[v].append(r)
+    return dict(sorted(out.items(), key=lambda kv: _sort_key(kv[0])))
 
 
 def _fmt(x):
@@ -24,93 +54,339 @@ def _fmt(x):
         return "-"
     if isinstance(x, float):
         if math.isinf(x):
-            return "inf"
+            return "inf" if x > 0 else "-inf"
         return f"{x:.4g}"
     return str(x)
 
 
+def _num(v):
+    """``v`` as a float (NaN if it is not a number)."""
+    if isinstance(v, (bool, np.bool_)):
+        return float(v)
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _title(f, study, fig):
+    set_title(f, fig.get("title") or f"{study.name}: {study.description}")
+
+
+def _legend(ax, handles=None, title=None):
+    kw = {"handles": handles} if handles is not None else {}
+    return ax.legend(fontsize=7.5, title=title, title_fontsize=7.5, loc="upper left",
+                     bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, frameon=False, **kw)
+
+
+# --- axis scales -------------------------------------------------------------------------------
+
+def scale_for(values, spaced=False):
+    """``("linear" | "log" | "symlog", linthresh)`` for finite ``values``: log when the
+    positive values span more than two decades (or, for the x values of a sweep, more than
+    one decade spaced more evenly in log than in linear), symlog when zero or negative
+    values come with them (linear below the smallest nonzero magnitude)."""
+    v = np.asarray([x for x in values if np.isfinite(x)], dtype=float)
+    nz = np.abs(v[v != 0])
+    if nz.size < 2:
+        return "linear", None
+    lo, hi = nz.min(), nz.max()
+    decades = math.log10(hi / lo) if lo > 0 else 0.0
+    wide = decades > 2
+    if not wide and spaced and decades > 1:
+        u = np.unique(nz)
+        if u.size >= 3:
+            lin, lg = np.diff(u), np.diff(np.log10(u))
+            wide = lg.std() / lg.mean() < lin.std() / lin.mean()
+    if not wide:
+        return "linear", None
+    if np.all(v > 0):
+        return "log", None
+    return "symlog", float(lo)
+
+
+def _apply_scale(ax, axis, scale):
+    kind, thresh = scale
+    setter = ax.set_xscale if axis == "x" else ax.set_yscale
+    if kind == "symlog":
+        setter("symlog", linthresh=10.0 ** math.floor(math.log10(thresh)), linscale=0.6)
+    elif kind == "log":
+        setter("log")
+
+
+class XAxis:
+    """Positions for x values: numbers as they are (infinite ones one step beyond the finite
+    ones, ticked "∞" or e.g. "none (unlimited)"), anything else as categories."""
+
+    def __init__(self, key, values):
+        self.key = key
+        vals = sorted({v for v in values if v is not None}, key=_sort_key)
+        nums = [v for v in vals if L.is_number(v)]
+        self.categorical = len(nums) < len(vals)
+        self.ticks = None
+        if self.categorical:
+            self.pos = {v: float(i) for i, v in enumerate(vals)}
+            self.scale = ("linear", None)
+            self.ticks = (list(self.pos.values()), [L.value(key, v) for v in vals])
+            return
+        finite = [float(v) for v in nums if np.isfinite(float(v))]
+        self.scale = scale_for(finite, spaced=True)
+        self.pos = {v: float(v) for v in nums if np.isfinite(float(v))}
+        infs = [v for v in nums if not np.isfinite(float(v))]
+        if infs:
+            uniq = sorted(set(finite))
+            if not uniq:
+                lo, hi, beyond = 0.0, 1.0, 1.0
+            elif self.scale[0] == "log":
+                lo, hi = uniq[0], uniq[-1]
+                beyond = hi * (hi / lo) ** (1 / max(1, len(uniq) - 1)) if hi > lo else hi * 2
+            else:
+                lo, hi = uniq[0], uniq[-1]
+                step = (hi - lo) / max(1, len(uniq) - 1) if hi > lo else max(abs(hi), 1.0)
+                beyond = hi + step
+            for v in infs:
+                f = float(v)
+                if math.isnan(f):
+                    continue
+                self.pos[v] = beyond if f > 0 else (lo - (beyond - hi) if self.scale[0] != "log"
+                                                    else lo / 2)
+        if infs or (self.scale[0] != "linear" and len(self.pos) <= 10):    # tick every value
+            ticks = sorted(self.pos.items(), key=lambda kv: kv[1])
+            self.ticks = ([p for _, p in ticks], [L.value(key, v) for v, _ in ticks])
+
+    def __call__(self, v):
+        return self.pos.get(v, math.nan)
+
+    def apply(self, ax, label=True):
+        _apply_scale(ax, "x", self.scale)
+        if self.ticks is not None:
+            ax.set_xticks(self.ticks[0], self.ticks[1], fontsize=8,
+                          rotation=20 if self.categorical and len(self.ticks[0]) > 3 else 0)
+            ax.xaxis.set_minor_locator(NullLocator())
+        if label:
+            ax.set_xlabel(L.axis_label(self.key))
+
+
+def _mark_failed(ax, xs, color, label):
+    """The failed runs at ``xs`` (data x) as "x" markers on the top edge of ``ax``."""
+    if not len(xs):
+        return None
+    tr = blended_transform_factory(ax.transData, ax.transAxes)
+    line, = ax.plot(xs, [1.0] * len(xs), transform=tr, color=color, label=label, **_FAILED_STYLE)
+    line.set_gid("failed-runs")
+    return line
+
+
+def _bottom_legend(f, ax, title=None):
+    """One legend for the figure, under its axes (it never covers data)."""
+    handles, texts = ax.get_legend_handles_labels()
+    longest = max((len(t) for t in texts), default=0)
+    ncol = 1 if longest > 45 else min(4 if longest <= 30 else 2, max(1, len(texts)))
+    return f.legend(handles, texts, loc="outside lower center", ncol=ncol, fontsize=8, title=title,
+                    title_fontsize=8, frameon=False)
+
+
+def _failed_label(group, glabel):
+    return FAILED_LABEL if group is None else f"{FAILED_LABEL}, {glabel}"
+
+
+def _failed_note(ax, n, label=FAILED_LABEL):
+    """A failed-runs marker for a figure whose failed runs have no x to be drawn at: one "x"
+    at the top right corner, with the count in the legend."""
+    line, = ax.plot([0.985], [1.0], transform=ax.transAxes, color="k",
+                    label=f"{label}: {n} (no value)", **_FAILED_STYLE)
+    line.set_gid("failed-runs")
+    return line
+
+
+# --- histogram -------------------------------------------------------------------------------
+
+def _finite(vals):
+    v = np.array([_num(x) for x in vals], dtype=float)
+    return v[np.isfinite(v)], int((~np.isfinite(v)).sum())
+
+
 def histogram(study, rows, fig, out_dir):
+    """One panel per group, each with its own bins; panels share the x range only when the
+    groups' ranges are alike (within a factor of 10 and overlapping)."""
     x, group = fig["x"], fig.get("group")
-    ok = _ok(rows)
-    f, ax = plt.subplots(figsize=(7.5, 4.2))
-    summary = {"kind": "histogram", "x": x, "group": group, "file": fig["file"], "groups": {}}
-    allx = np.array([r[x] for r in ok])
-    bins = np.linspace(allx.min(), allx.max(), 41) if len(allx) and allx.max() > allx.min() else 20
-    for g, rs in _groups(ok, group).items():
-        v = np.array([r[x] for r in rs])
-        ax.hist(v, bins=bins, alpha=0.6, label=f"{group} = {_fmt(g)}")
-        summary["groups"][_fmt(g)] = {"n": len(v), "mean": float(v.mean()), "std": float(v.std()),
-                                      "min": float(v.min()), "max": float(v.max()),
-                                      "max_abs": float(np.abs(v).max())}
-    ax.set_xlabel(x)
-    ax.set_ylabel("runs")
-    ax.set_title(fig.get("title", study.name), fontsize=10)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    summary = {"kind": "histogram", "x": x, "group": group, "file": fig["file"], "groups": {},
+               "x_label": L.axis_label(x), "group_label": L.legend_title(group)}
+    groups = _groups(rows, group)
+    data = {}
+    for g, rs in groups.items():
+        vals, nonfinite = _finite([r.get(x) for r in _ok(rs)])
+        data[g] = (vals, nonfinite, len([r for r in rs if r.get("status") != "ok"]))
+    spans = [(v.min(), v.max()) for v, _, _ in data.values() if v.size]
+    widths = [hi - lo for lo, hi in spans]
+    share = bool(spans) and (max(widths) <= 10 * min(widths) if min(widths) > 0 else max(widths) == 0) and \
+        max(lo for lo, _ in spans) <= min(hi for _, hi in spans)
+    n = max(1, len(groups))
+    f, axes = plt.subplots(n, 1, figsize=(9.0, 1.0 + 2.1 * n), squeeze=False, layout="constrained",
+                           sharex=share)
+    _title(f, study, fig)
+    summary["shared_x"] = share
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, (ax, (g, (v, nonfinite, failed))) in enumerate(zip(axes[:, 0], data.items())):
+        color = colors[i % len(colors)]
+        glabel = L.group(group, g)
+        if v.size:
+            lo, hi = (min(a for a, _ in spans), max(b for _, b in spans)) if share else (v.min(), v.max())
+            if hi > lo:
+                bins = np.linspace(lo, hi, 41)
+            else:
+                half = max(abs(lo) * 1e-3, 1e-12)
+                bins = np.linspace(lo - half, lo + half, 3)
+            ax.hist(v, bins=bins, color=color, alpha=0.75, label=glabel)
+            stats = f"{v.size} runs{f' ({failed} failed)' if failed else ''}, mean {v.mean():.3g}, std {v.std():.3g}"
+        else:
+            ax.plot([], [], color=color, label=glabel)
+            stats = "no value"
+            ax.text(0.5, 0.5, "no finite values", transform=ax.transAxes, ha="center", fontsize=8)
+        own = "" if share or n == 1 else " (x range of its own)"
+        ax.set_title(f"{glabel}: {stats}{own}", fontsize=8.5, loc="left")
+        ax.yaxis.set_major_locator(MaxNLocator(nbins=6, integer=True))
+        if nonfinite:
+            ax.plot([], [], ls="none", marker="", label=f"non-finite values: {nonfinite}")
+        if failed:
+            _failed_note(ax, failed)
+        ax.set_ylabel("runs")
+        ax.grid(True, alpha=0.3)
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4), useMathText=True)
+        _legend(ax, title=L.legend_title(group) if i == 0 else None)
+        if not share or i == n - 1:
+            ax.set_xlabel(L.axis_label(x), fontsize=9)
+        g_sum = {"n": int(v.size), "label": glabel, "failed": failed, "non_finite": nonfinite}
+        if v.size:
+            g_sum.update(mean=float(v.mean()), std=float(v.std()), min=float(v.min()),
+                         max=float(v.max()), max_abs=float(np.abs(v).max()))
+        else:
+            g_sum.update(mean=math.nan, std=math.nan, min=math.nan, max=math.nan, max_abs=math.nan)
+        summary["groups"][_fmt(g)] = g_sum
     _save(f, Path(out_dir) / fig["file"])
     return summary
 
+
+# --- lines -----------------------------------------------------------------------------------
 
 def lines(study, rows, fig, out_dir):
+    """Mean of each y over the runs at each x, one line per group; the x of failed runs
+    marked "x" on the top edge of every panel."""
     x, ys, group = fig["x"], fig.get("y", []), fig.get("group")
-    ys = [ys] if isinstance(ys, str) else ys
-    ok = _ok(rows)
-    f, axes = plt.subplots(len(ys), 1, figsize=(7.5, 2.6 * len(ys)), sharex=True, squeeze=False)
-    summary = {"kind": "lines", "x": x, "y": ys, "group": group, "file": fig["file"], "groups": {}}
-    for g, rs in _groups(ok, group).items():
+    ys = [ys] if isinstance(ys, str) else list(ys)
+    f, axes = plt.subplots(len(ys), 1, figsize=(9.0, 1.2 + 2.3 * len(ys)), sharex=True,
+                           squeeze=False, layout="constrained")
+    _title(f, study, fig)
+    xa = XAxis(x, [r.get(x) for r in rows])
+    summary = {"kind": "lines", "x": x, "y": ys, "group": group, "file": fig["file"], "groups": {},
+               "x_label": L.axis_label(x), "y_labels": [L.axis_label(y) for y in ys],
+               "group_label": L.legend_title(group), "x_scale": xa.scale[0]}
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    allv = defaultdict(list)
+    any_failed = False
+    for gi, (g, rs) in enumerate(_groups(rows, group).items()):
+        color = colors[gi % len(colors)]
+        glabel = L.group(group, g)
         by_x = defaultdict(list)
-        for r in rs:
-            by_x[r[x]].append(r)
-        xs = sorted(by_x)
-        gsum = {}
+        for r in _ok(rs):
+            by_x[r.get(x)].append(r)
+        xs = sorted((v for v in by_x if np.isfinite(xa(v))), key=xa)
+        failed_x = sorted({r.get(x) for r in rs if r.get("status") != "ok"}, key=_sort_key)
+        fpos = [xa(v) for v in failed_x if np.isfinite(xa(v))]
+        any_failed |= bool(failed_x)
+        gsum = {"label": glabel, "failed": len([r for r in rs if r.get("status") != "ok"]),
+                "failed_x": [_fmt(v) for v in failed_x]}
         for ax, y in zip(axes[:, 0], ys):
-            means = [float(np.mean([r[y] for r in by_x[v]])) for v in xs]
-            ax.plot(xs, means, "o-", ms=3, label=f"{group} = {_fmt(g)}")
-            ax.set_ylabel(y, fontsize=8)
-            ax.grid(True, alpha=0.3)
-            gsum[y] = {"min": min(means), "max": max(means), "spread": max(means) - min(means),
-                       "at_min_x": means[0], "at_max_x": means[-1]}
+            means = []
+            for v in xs:
+                vals, _ = _finite([r.get(y) for r in by_x[v]])
+                means.append(float(vals.mean()) if vals.size else math.nan)
+            allv[y] += [m for m in means if np.isfinite(m)]
+            ax.plot([xa(v) for v in xs], means, "o-", ms=3.5, color=color, label=glabel)
+            _mark_failed(ax, fpos, color, _failed_label(group, glabel))
+            fin = [m for m in means if np.isfinite(m)]
+            if fin:
+                gsum[y] = {"min": min(fin), "max": max(fin), "spread": max(fin) - min(fin),
+                           "at_min_x": means[0], "at_max_x": means[-1]}
+            else:
+                gsum[y] = {"min": math.nan, "max": math.nan, "spread": math.nan,
+                           "at_min_x": math.nan, "at_max_x": math.nan}
         summary["groups"][_fmt(g)] = gsum
-    axes[0, 0].set_title(fig.get("title", study.name), fontsize=10)
-    axes[0, 0].legend(fontsize=7)
-    axes[-1, 0].set_xlabel(x)
+    for ax, y in zip(axes[:, 0], ys):
+        _apply_scale(ax, "y", scale_for(allv[y]))
+        ax.set_ylabel(textwrap.fill(L.axis_label(y), 30), fontsize=8.5)
+        ax.grid(True, alpha=0.3)
+        xa.apply(ax, label=ax is axes[-1, 0])
+    if any_failed:
+        axes[0, 0].text(0.0, 1.02, "x on the top edge: failed runs at that x", fontsize=7,
+                        transform=axes[0, 0].transAxes, va="bottom")
+    _bottom_legend(f, axes[0, 0], title=L.legend_title(group))
     _save(f, Path(out_dir) / fig["file"])
     return summary
+
+
+# --- loglog ----------------------------------------------------------------------------------
+
+def _stable(r):
+    return r.get("status") == "ok" and bool(r.get("stable"))
 
 
 def loglog(study, rows, fig, out_dir):
     x, y, group = fig["x"], fig["y"], fig.get("group")
     fit_below = fig.get("fit_below", math.inf)
-    f, ax = plt.subplots(figsize=(7.5, 4.5))
-    summary = {"kind": "loglog", "x": x, "y": y, "group": group, "file": fig["file"], "groups": {}}
+    f, ax = plt.subplots(figsize=(9.0, 5.2), layout="constrained")
+    _title(f, study, fig)
+    summary = {"kind": "loglog", "x": x, "y": y, "group": group, "file": fig["file"], "groups": {},
+               "x_label": L.axis_label(x), "y_label": L.axis_label(y),
+               "group_label": L.legend_title(group)}
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    drawn = False
     for g, rs in _groups(rows, group).items():
-        rs = sorted(rs, key=lambda r: r[x])
-        good = [r for r in rs if r["status"] == "ok" and r.get("stable")]
-        bad = [r for r in rs if not (r["status"] == "ok" and r.get("stable"))]
-        line, = ax.loglog([r[x] for r in good], [r[y] for r in good], "o-", ms=4,
-                          label=f"{group} = {_fmt(g)}")
-        if bad:
-            ax.loglog([r[x] for r in bad], [max(r.get(y) or 1.0, 1e-12) if r["status"] == "ok" else 1.0
-                                            for r in bad], "x", color=line.get_color(), ms=8,
-                      label=f"unstable / failed ({_fmt(g)})")
+        glabel = L.group(group, g)
+        rs = sorted(rs, key=lambda r: _sort_key(r.get(x)))
+        good = [r for r in rs if _stable(r) and _num(r.get(x)) > 0 and _num(r.get(y)) > 0
+                and np.isfinite(_num(r.get(y)))]
+        unstable = [r for r in rs if r.get("status") == "ok" and not r.get("stable")
+                    and _num(r.get(x)) > 0 and 0 < _num(r.get(y)) < math.inf]
+        failed = [r for r in rs if r.get("status") != "ok"]
+        line, = ax.plot([_num(r[x]) for r in good], [_num(r[y]) for r in good], "o-", ms=4,
+                        label=glabel)
+        drawn |= bool(good)
+        if unstable:
+            ax.plot([_num(r[x]) for r in unstable], [_num(r[y]) for r in unstable], "s", mfc="none",
+                    color=line.get_color(), ms=7, label=f"unstable runs, {glabel}")
+            drawn = True
+        fx = [_num(r.get(x)) for r in failed if _num(r.get(x)) > 0 and np.isfinite(_num(r.get(x)))]
+        _mark_failed(ax, fx, line.get_color(), _failed_label(group, glabel))
         fit = defaultdict(list)
         for r in good:
-            if r[x] <= fit_below:
-                fit[r[x]].append(r[y])
+            if _num(r[x]) <= fit_below:
+                fit[_num(r[x])].append(_num(r[y]))
         order = None
         if len(fit) >= 2:                     # a slope needs two distinct x
             xs = sorted(fit)
             order = float(np.polyfit(np.log(xs), np.log([np.mean(fit[v]) for v in xs]), 1)[0])
-        first_bad = next((r[x] for r in rs if not (r["status"] == "ok" and r.get("stable"))), None)
-        last_good = max((r[x] for r in good if first_bad is None or r[x] < first_bad), default=None)
+        first_bad = next((r.get(x) for r in rs if not _stable(r)), None)
+        last_good = max((r[x] for r in rs if _stable(r) and L.is_number(r.get(x)) and
+                         (first_bad is None or _num(r[x]) < _num(first_bad))), default=None)
         summary["groups"][_fmt(g)] = {"order": order, "fit_below": fit_below,
                                       "largest_stable": last_good, "first_unstable": first_bad,
-                                      "errors": {str(r[x]): r.get(y) for r in good}}
-    ax.set_xlabel(x)
-    ax.set_ylabel(y)
-    ax.set_title(fig.get("title", study.name), fontsize=10)
+                                      "errors": {str(r[x]): r.get(y) for r in good},
+                                      "label": glabel, "failed": len(failed),
+                                      "unstable": len(unstable),
+                                      "failed_x": [_fmt(r.get(x)) for r in failed]}
+    if not drawn:
+        ax.set_ylim(1e-16, 1.0)
+    if fit_below is not None and math.isfinite(_num(fit_below)):
+        ax.axvline(_num(fit_below), color="0.5", lw=0.8, ls=":", label=f"order fitted below {_fmt(fit_below)}")
+    if any(v["failed"] for v in summary["groups"].values()):
+        ax.text(0.0, 1.01, "x on the top edge: failed runs at that x", fontsize=7,
+                transform=ax.transAxes, va="bottom")
+    ax.set_xlabel(L.axis_label(x))
+    ax.set_ylabel(L.axis_label(y))
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
+    _bottom_legend(f, ax, title=L.legend_title(group))
     _save(f, Path(out_dir) / fig["file"])
     return summary
 
@@ -119,54 +395,112 @@ def draw(study, rows, fig, out_dir):
     return {"histogram": histogram, "lines": lines, "loglog": loglog}[fig["kind"]](study, rows, fig, out_dir)
 
 
+# --- report section --------------------------------------------------------------------------
+
+_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
+
+
+def failure_key(message):
+    """The cause of a failure: its message with the numbers (times, step sizes, values)
+    replaced by ``#``, so that runs failing alike at different times group together."""
+    return _NUMBER.sub("#", str(message or "")).strip()
+
+
+def failure_causes(rows):
+    """``[(count, first full message, statuses)]`` of the failed rows, grouped by
+    :func:`failure_key`, in the order the causes first occur."""
+    out = {}
+    for r in rows:
+        if r.get("status") == "ok":
+            continue
+        msg = str(r.get("error") or "(no error message)")
+        k = failure_key(msg)
+        if k not in out:
+            out[k] = [0, msg, []]
+        out[k][0] += 1
+        if r.get("status") not in out[k][2]:
+            out[k][2].append(r.get("status"))
+    return [tuple(v) for v in out.values()]
+
+
+def ratio_sentence(what, a_label, a, b_label, b):
+    """``"<what> is R times larger with <A> than with <B>"`` with the order chosen so that
+    R >= 1 (or says that one or both are zero)."""
+    if not (np.isfinite(a) and np.isfinite(b)):
+        return None
+    if a == b:
+        return f"{what} is the same with {a_label} and with {b_label} ({a:.3g})."
+    if min(a, b) <= 0:
+        zero, other = (a_label, b_label) if a <= 0 else (b_label, a_label)
+        return f"{what} is 0 with {zero} and {max(a, b):.3g} with {other}."
+    (hi_l, hi), (lo_l, lo) = sorted([(a_label, a), (b_label, b)], key=lambda kv: -kv[1])
+    return (f"{what} is {hi / lo:.3g} times larger with {hi_l} than with {lo_l} "
+            f"({hi:.3g} against {lo:.3g}).")
+
+
 def _failures(s, rows):
-    """Failed or unstable runs per group of a figure, with the smallest x where they start."""
+    """Failed runs per group of a figure, with the smallest x where they start."""
     out = []
     group, x = s.get("group"), s.get("x")
     for g, rs in _groups(rows, group).items():
-        bad = [r for r in rs if r["status"] != "ok"]
+        bad = [r for r in rs if r.get("status") != "ok"]
         if bad:
-            first = min((r.get(x) for r in bad if isinstance(r.get(x), (int, float))), default=None)
-            where = f", from {x} = {_fmt(first)} on" if first is not None and x not in (None, "") and \
-                all(r.get(x) is not None for r in bad) else ""
-            out.append(f"{group} = {_fmt(g)}: {len(bad)} of {len(rs)} runs failed{where} "
-                       f"(see the error column of the table).")
+            nums = [_num(r.get(x)) for r in bad if L.is_number(r.get(x))]
+            where = ""
+            if nums and x not in (None, "") and all(r.get(x) is not None for r in bad):
+                where = f", from {L.name(x)} `{x}` = {_fmt(min(nums))} on"
+            out.append(f"{L.group(group, g)}: {len(bad)} of {len(rs)} runs failed{where} "
+                       f"(causes below; the error column of the table has each message).")
     return out
+
+
+def _n(v, fmt=".4g"):
+    return "-" if v is None or not np.isfinite(v) else format(v, fmt)
 
 
 def _conclusions(s, rows=()):
     out = _failures(s, rows) if s["kind"] != "loglog" else []
+    group = s.get("group")
     if s["kind"] == "histogram":
+        x = s["x"]
         for g, v in s["groups"].items():
-            out.append(f"{s['group']} = {g}: {s['x']} has mean {v['mean']:.4g} (std {v['std']:.3g}), "
-                       f"range [{v['min']:.4g}, {v['max']:.4g}], largest |{s['x']}| {v['max_abs']:.3g} "
+            out.append(f"{v.get('label', g)}: {L.ref(x)} has mean {_n(v['mean'])} (std {_n(v['std'], '.3g')}), "
+                       f"range [{_n(v['min'])}, {_n(v['max'])}], largest |{x}| {_n(v['max_abs'], '.3g')} "
                        f"over {v['n']} runs.")
         if len(s["groups"]) == 2:
             (g1, a), (g2, b) = s["groups"].items()
-            ratio = a["max_abs"] / b["max_abs"] if b["max_abs"] > 0 else math.inf
-            out.append(f"The largest |{s['x']}| is {_fmt(ratio)} times larger with {s['group']} = {g1} "
-                       f"than with {s['group']} = {g2}.")
+            sentence = ratio_sentence(f"The largest |{x}|", a.get("label", g1), a["max_abs"],
+                                      b.get("label", g2), b["max_abs"])
+            if sentence:
+                out.append(sentence)
     elif s["kind"] == "lines":
+        x = s["x"]
         for y in s["y"]:
-            spreads = {g: v[y]["spread"] for g, v in s["groups"].items()}
-            parts = ", ".join(f"{s['group']} = {g}: {v[y]['min']:.4g} .. {v[y]['max']:.4g} "
-                              f"(at {s['x']} min/max: {v[y]['at_min_x']:.4g} / {v[y]['at_max_x']:.4g})"
+            spreads = {g: v[y]["spread"] for g, v in s["groups"].items() if np.isfinite(v[y]["spread"])}
+            parts = ", ".join(f"{v.get('label', g)}: {_n(v[y]['min'])} .. {_n(v[y]['max'])} "
+                              f"(at the smallest / largest {L.quantity(x).symbol or x}: "
+                              f"{_n(v[y]['at_min_x'])} / {_n(v[y]['at_max_x'])})"
                               for g, v in s["groups"].items())
-            most = max(spreads, key=spreads.get)
-            out.append(f"{y} across {s['x']}: {parts}; it depends most on {s['x']} for "
-                       f"{s['group']} = {most} (spread {spreads[most]:.3g}).")
+            text = f"{L.ref(y)} across {L.ref(x)}: {parts}"
+            if spreads:
+                most = max(spreads, key=spreads.get)
+                text += (f"; it depends most on {L.quantity(x).symbol or x} for "
+                         f"{s['groups'][most].get('label', most)} (spread {spreads[most]:.3g})")
+            out.append(text + ".")
     else:
+        x = s["x"]
+        sym = L.quantity(x).symbol or x
         for g, v in s["groups"].items():
             order = "-" if v["order"] is None else f"{v['order']:.3f}"
-            out.append(f"{s['group']} = {g}: fitted order {order} for {s['x']} <= {_fmt(v['fit_below'])}; "
-                       f"stable up to {s['x']} = {_fmt(v['largest_stable'])}, "
-                       + (f"unstable or failed from {_fmt(v['first_unstable'])}." if v["first_unstable"]
-                          is not None else "stable over the whole range."))
+            out.append(f"{v.get('label', g)}: fitted order {order} of {L.ref(s['y'])} in {L.ref(x)} "
+                       f"for {sym} <= {_fmt(v['fit_below'])}; stable up to {sym} = {_fmt(v['largest_stable'])}, "
+                       + (f"unstable or failed from {sym} = {_fmt(v['first_unstable'])} on."
+                          if v["first_unstable"] is not None else "stable over the whole range."))
     return out
 
 
 def section(study, rows, summaries):
-    failed = [r for r in rows if r["status"] != "ok"]
+    failed = [r for r in rows if r.get("status") != "ok"]
     lines = [f"### Study `{study.name}`", "", study.description, "",
              f"{len(rows)} runs ({len(failed)} failed), table `studies/{study.name}/results.csv`.", ""]
     for s in summaries:
@@ -174,10 +508,10 @@ def section(study, rows, summaries):
         lines += [f"- {c}" for c in _conclusions(s, rows)]
         lines.append("")
     if failed:
-        reasons = defaultdict(int)
-        for r in failed:
-            reasons[r["error"][:120]] += 1
-        lines += ["Failed runs (first line of the error):", ""]
-        lines += [f"- {n} x {msg}" for msg, n in reasons.items()]
+        lines += ["Failed runs by cause (count x the first run's error message; runs of one cause "
+                  "differ only in the numbers in it):", ""]
+        for n, msg, statuses in failure_causes(failed):
+            kind = "" if statuses == ["failed"] else f" [{', '.join(str(s) for s in statuses)}]"
+            lines.append(f"- {n} x {msg}{kind}")
         lines.append("")
     return "\n".join(lines) + "\n"
