@@ -314,7 +314,7 @@ def lines(study, rows, fig, out_dir):
         summary["groups"][_fmt(g)] = gsum
     for ax, y in zip(axes[:, 0], ys):
         _apply_scale(ax, "y", scale_for(allv[y]))
-        ax.set_ylabel(textwrap.fill(L.axis_label(y), 30), fontsize=8.5)
+        ax.set_ylabel(textwrap.fill(L.axis_label(y), 34), fontsize=8.5)
         ax.grid(True, alpha=0.3)
         xa.apply(ax, label=ax is axes[-1, 0])
     if any_failed:
