@@ -1,5 +1,5 @@
 """Issue 14: the studies do what they say. Limits |u| <= u_max are symmetric; the mismatch
-comparison without integral action keeps the integral design's two slow poles; [linked]
+comparison without integral action keeps the integral design's two complex poles; [linked]
 axes move together and are checked like every other study key."""
 import math
 from pathlib import Path
@@ -30,18 +30,19 @@ def test_saturation_study_limits_are_symmetric_and_hold_under_noise(fmus):
         assert row["peak_abs_u"] <= 1.0 + 1e-12       # |u| <= u_max, both ways
 
 
-def test_mismatch_without_integral_keeps_the_two_slow_poles_of_the_integral_design():
+def test_mismatch_without_integral_keeps_the_two_poles_of_the_integral_design():
     case = load_case("mismatch")
     with_integral = _poles(case.runs()["main"][1])
     without = _poles(case.runs()["no_integral"][1])
-    assert with_integral == pytest.approx([-3, -2, -1]) and without == pytest.approx([-2, -1])
+    pair = [complex(-3, -math.sqrt(2)), complex(-3, math.sqrt(2))]
+    assert with_integral == pytest.approx(pair + [-1]) and without == pytest.approx(pair)
     study = load_study("mismatch")
     groups = {}
     for c in study.cases:
         groups.setdefault(c.controller["k0"], set()).add(tuple(_poles(c.controller)))
-    assert {k: len(v) for k, v in groups.items()} == {0.0: 1, -6.0: 1}
-    (p0,), (p6,) = groups[0.0], groups[-6.0]
-    assert list(p0) == pytest.approx([-2, -1]) and list(p6) == pytest.approx([-3, -2, -1])
+    assert {k: len(v) for k, v in groups.items()} == {0.0: 1, -11.0: 1}
+    (p0,), (p11,) = groups[0.0], groups[-11.0]
+    assert list(p0) == pytest.approx(pair) and list(p11) == pytest.approx(pair + [-1])
 
 
 LINKED = """description = "linked"
