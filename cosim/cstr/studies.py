@@ -535,6 +535,20 @@ class PartialTable:
         self.close()
 
 
+def _strict(value):
+    """``value`` for strict JSON: non-finite numbers (no value, or an infinite limit) as
+    null, numpy scalars as Python numbers."""
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(v) for v in value]
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
 def write_outputs(study, rows, out_dir):
     """Table, figures, summary and the report section, each written atomically."""
     from . import study_figures
@@ -547,6 +561,7 @@ def write_outputs(study, rows, out_dir):
     failed = [r for r in rows if r["status"] != "ok"]
     doc = {"study": study.name, "description": study.description, "runs": len(rows),
            "failed": len(failed), "figures": summaries}
-    atomic_write_text(out_dir / "summary.json", json.dumps(doc, indent=2, default=str) + "\n")
+    atomic_write_text(out_dir / "summary.json", json.dumps(_strict(doc), indent=2, default=str,
+                                                           allow_nan=False) + "\n")
     atomic_write_text(out_dir / "section.md", study_figures.section(study, rows, summaries))
     return doc
