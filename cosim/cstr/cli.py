@@ -1,10 +1,14 @@
-"""``cstr-cosim``: build the FMUs, run the case studies, list them (and, later, sweeps and
-benchmarks). Also ``python -m cstr_cosim``."""
-import argparse
+"""``cstr-cosim`` (also ``python -m cstr_cosim``): build the CSTR's FMUs and closed-loop SSP,
+run the case studies, list the shipped cases and studies, sweep a study on Dask, benchmark
+the master. The options users read (version, quiet/verbose, progress, one-line errors,
+output that survives ``| head``) follow the same rules as ``python -m cosim`` and use its
+helpers (:mod:`cosim.cli`); this module imports nothing heavy before :func:`main` runs, so
+that a Ctrl-C at any moment ends in one line and exit status 130."""
+import os
 import sys
-from pathlib import Path
 
 EXIT_FAILURE, EXIT_USAGE, EXIT_INTERRUPT = 1, 2, 130
+NAME = "cstr-cosim"
 
 
 class UsageError(ValueError):
@@ -12,6 +16,7 @@ class UsageError(ValueError):
 
 
 def _non_negative_int(text):
+    import argparse
     try:
         value = int(text)
     except ValueError:
@@ -22,6 +27,7 @@ def _non_negative_int(text):
 
 
 def _positive_seconds(text):
+    import argparse
     try:
         value = float(text)
     except ValueError:
@@ -31,33 +37,49 @@ def _positive_seconds(text):
     return value
 
 
-def _progress(label):
-    if not sys.stderr.isatty():
+def _progress(args, label, unit="time"):
+    """None with --quiet; else a bar on a terminal, or a line every 10 % (from the start with
+    --verbose, else once the run has taken 2 s: short runs print none)."""
+    if args.quiet:
         return None
-    state = {"last": -1}
+    from cosim.cli import PROGRESS_AFTER, Progress
+    return Progress(label, unit, bar_after=0.0, lines_after=0.0 if args.verbose else PROGRESS_AFTER)
 
-    def show(t, stop):
-        pct = min(100, int(100 * t / stop)) if stop else 100
-        if pct != state["last"]:
-            state["last"] = pct
-            bar = "#" * (pct // 4)
-            sys.stderr.write(f"\r{label:>14} [{bar:<25}] {pct:3d}%")
-            if pct >= 100:
-                sys.stderr.write("\n")
-            sys.stderr.flush()
-    return show
+
+def _log(args):
+    """Where the chatter goes (``built ...``, bench repetitions): stdout, nowhere with --quiet."""
+    return (lambda *a, **k: None) if args.quiet else print
+
+
+def _check_artifacts(path):
+    """--artifacts must be a folder, or creatable, and writable: checked before any work."""
+    import errno
+    from pathlib import Path
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"--artifacts {path}: is a file, not a folder")
+    existing = path
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if existing.exists() and not existing.is_dir():
+        raise UsageError(f"--artifacts {path}: {existing} is a file, not a folder")
+    if existing.exists() and not os.access(existing, os.W_OK | os.X_OK):
+        raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(existing))
 
 
 def cmd_build(args):
     from cstr_cosim.runner import ensure_built
-    ensure_built(args.artifacts, force=True)
+    built = []
+    fmu_dir, ssp = ensure_built(args.artifacts, force=True, log=built.append if args.quiet else print)
+    if args.quiet:
+        print(f"built {len(built) - 1} FMUs in {fmu_dir} and {ssp}")
     return 0
 
 
 def cmd_list(args):
     from cstr_cosim.cases import list_cases, load_case
     from cstr_cosim.studies import list_studies, load_study
-    print("cases:")
+    print("cases (cstr-cosim run CASE):")
     for name in list_cases():
         print(f"  {name:16} {load_case(name).description}")
     print("studies (cstr-cosim sweep STUDY):")
@@ -82,43 +104,13 @@ def _summary(docs):
 def cmd_run(args):
     from cstr_cosim.cases import list_cases, load_case
     from cstr_cosim.report import write_report
-    from cstr_cosim.runner import run_case
-    from cstr_cosim.runner import submit_references
+    from cstr_cosim.runner import run_cases
     names = args.cases or list(list_cases())
     cases = [load_case(n) for n in names]           # every case file is checked first
-    docs = []
-    # the references need only the cases: a second process computes them all while this one
-    # co-simulates (forked before any FMU is loaded here)
-    pool = _reference_pool()
-    try:
-        futures = [submit_references(pool, case) for case in cases]
-        drawn = []
-        for case, refs in zip(cases, futures):
-            print(f"running {case.name}: {case.description}")
-            docs.append(run_case(case, args.artifacts, progress=_progress(case.name), references=refs,
-                                 pool=pool, background=drawn))
-        from cstr_cosim.runner import draw_case_figures
-        for future, figure_args in reversed(drawn):  # idle here now: draw what has not started
-            if future.cancel():
-                draw_case_figures(*figure_args)
-        for future, _ in drawn:                      # every figure is written before the report
-            if not future.cancelled():
-                future.result()
-    except BaseException:                           # Ctrl-C or a failure: drop what is pending
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    pool.shutdown()
+    docs = run_cases(cases, args.artifacts, progress=lambda name: _progress(args, name), log=_log(args))
     _summary(docs)
     print(f"wrote {write_report(args.artifacts)}")
     return 0
-
-
-def _reference_pool():
-    """One worker process for the references (fork where the platform has it)."""
-    import concurrent.futures
-    import multiprocessing
-    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
-    return concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context(method))
 
 
 def cmd_sweep(args):
@@ -128,7 +120,8 @@ def cmd_sweep(args):
     from cstr_cosim.studies import (STATUS_FAILED, STATUS_INFRA, PartialTable, load_study, run_dask,
                                     run_serial, write_outputs)
     import logging
-    logging.getLogger("distributed").setLevel(logging.CRITICAL)   # failures come back as rows
+    # failures come back as rows; --verbose: distributed's warnings too
+    logging.getLogger("distributed").setLevel(logging.WARNING if args.verbose else logging.CRITICAL)
     study = load_study(args.study)                  # every setting is checked before any run
     security = None
     if args.scheduler:
@@ -137,25 +130,30 @@ def cmd_sweep(args):
     elif any((args.tls_ca_file, args.tls_cert, args.tls_key)):
         raise UsageError("--tls-ca-file/--tls-cert/--tls-key need --scheduler (the embedded "
                          "cluster makes its own temporary credentials)")
-    fmu_dir, _ = ensure_built(args.artifacts)
+    fmu_dir, _ = ensure_built(args.artifacts, log=_log(args))
     fmu_dir = fmu_dir.resolve()
-    bar = _progress(study.name)
-    progress = (lambda done, total: bar(done, total)) if bar else None
+    progress = _progress(args, study.name, "runs")
     where = args.scheduler or (f"{args.workers} local worker processes" if args.workers
                                else "one local worker process per core")
-    print(f"sweep {study.name}: {len(study.runs)} runs on {'serial' if args.workers == 0 else where}")
+    if not args.quiet:
+        print(f"sweep {study.name}: {len(study.runs)} runs on {'serial' if args.workers == 0 else where}")
     out = args.artifacts / "studies" / study.name
     with PartialTable(study, out) as partial:
         try:
             if args.workers == 0 and not args.scheduler:
                 rows = run_serial(study, fmu_dir, progress, on_row=partial)
             else:
-                rows = run_dask(study, fmu_dir, workers=args.workers, scheduler=args.scheduler,
-                                security=security, connect_timeout=args.connect_timeout,
-                                progress=progress, on_row=partial)
+                # the embedded cluster's processes ignore Ctrl-C (this process closes them)
+                restore = _children_ignore_interrupts() if not args.scheduler else (lambda: None)
+                try:
+                    rows = run_dask(study, fmu_dir, workers=args.workers, scheduler=args.scheduler,
+                                    security=security, connect_timeout=args.connect_timeout,
+                                    progress=progress, on_row=partial, on_submitted=restore)
+                finally:
+                    restore()
         except BaseException:
             if partial.rows:
-                print(f"cstr-cosim: {partial.rows} finished runs kept in {partial.path}", file=sys.stderr)
+                print(f"{NAME}: {partial.rows} finished runs kept in {partial.path}", file=sys.stderr)
             raise
     doc = write_outputs(study, rows, out)
     failed = sum(r["status"] == STATUS_FAILED for r in rows)
@@ -164,10 +162,30 @@ def cmd_sweep(args):
           f"{len(infra)} lost to infrastructure; wrote {out}/results.csv")
     print(f"wrote {write_report(args.artifacts)}")
     if infra:
-        print(f"cstr-cosim: failed: {len(infra)} of {len(rows)} runs failed for infrastructure reasons "
+        print(f"{NAME}: failed: {len(infra)} of {len(rows)} runs failed for infrastructure reasons "
               f"(first: run {infra[0]['run']}: {infra[0]['error']})", file=sys.stderr)
         return EXIT_FAILURE
     return 0
+
+
+def _children_ignore_interrupts():
+    """Ignore SIGINT until the returned function is called: the processes started meanwhile
+    (the embedded cluster's nannies and workers) inherit the ignoring, so that a Ctrl-C on the
+    terminal, sent to the whole process group, stops this process alone, which closes the
+    cluster, instead of every worker printing its traceback. A Ctrl-C while the cluster
+    starts (a second or two) is lost."""
+    import signal
+    try:
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except (ValueError, OSError):                     # not the main thread
+        return lambda: None
+    done = []
+
+    def restore():
+        if not done:
+            done.append(True)
+            signal.signal(signal.SIGINT, previous)
+    return restore
 
 
 def cmd_bench(args):
@@ -177,29 +195,97 @@ def cmd_bench(args):
     if args.memory_steps < 1000:
         raise UsageError(f"--memory-steps {args.memory_steps}: must be >= 1000 (the baseline run's steps)")
     doc = run_bench(args.artifacts, repeats=args.repeats, sweep_runs=args.sweep_runs,
-                    memory_steps=args.memory_steps)
+                    memory_steps=args.memory_steps, log=_log(args))
     print(table(doc))
     print(f"wrote {args.artifacts / 'bench' / 'bench.json'}")
     if args.check:
         misses = missed(doc)
         for line in misses:
-            print(f"cstr-cosim: target missed: {line}", file=sys.stderr)
+            print(f"{NAME}: target missed: {line}", file=sys.stderr)
         return EXIT_FAILURE if misses else 0
     return 0
 
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(prog="cstr-cosim", description=__doc__.splitlines()[0])
-    parser.add_argument("--artifacts", type=Path, default=Path("artifacts"),
-                        help="output folder (default: ./artifacts)")
-    sub = parser.add_subparsers(dest="command", required=True)
-    sub.add_parser("build", help="build every FMU and the closed-loop SSP").set_defaults(func=cmd_build)
-    p = sub.add_parser("run", help="run cases (all when none is named)")
-    p.add_argument("cases", nargs="*", metavar="CASE", help="a shipped case's name or a case file")
-    p.set_defaults(func=cmd_run)
-    sub.add_parser("list", help="the shipped cases").set_defaults(func=cmd_list)
-    p = sub.add_parser("sweep", help="run a study's co-simulations on dask.distributed")
-    p.add_argument("study", metavar="STUDY", help="a shipped study's name or a study file")
+DESCRIPTION = """\
+The isothermal CSTR under exact feedback linearization, as FMI 2.0 co-simulation FMUs
+(reactor, controller, linear controller, reference, sensor) on the cosim master: build the
+FMUs and the closed-loop SSP, run the case studies (traces, metrics, figures, a report),
+list the shipped cases and studies, sweep a study on dask.distributed, benchmark."""
+
+EPILOG = """\
+The global options --artifacts, --quiet, --verbose may come before or after the command
+(cstr-cosim run case1 --artifacts DIR = cstr-cosim --artifacts DIR run case1).
+
+outputs, under --artifacts (default ./artifacts), each file written atomically:
+  build   fmus/*.fmu, ssp/CSTRClosedLoop.ssp (run, sweep and bench build them when missing
+          or stale)
+  run     results/<case>.csv and .json, figures/<case>_states.png and _input.png,
+          report.md; on stdout a summary table
+  sweep   studies/<study>/ (results.csv, summary.json, section.md, figures), report.md
+  bench   bench/bench.json; on stdout the table
+Results go to stdout; progress, warnings and errors to stderr. Progress is a bar on a
+terminal, else a line every 10 % of a run (or sweep) that has taken more than 2 s (from the
+start with --verbose); none with --quiet. Output to a closed pipe (e.g. | head) is
+dropped; the command still completes its work.
+
+exit status:
+  0    done
+  1    failed: a failing FMU, runs lost to the infrastructure, an unreachable scheduler,
+       a file that cannot be written (full disk, no permission), a missed bench target
+       (--check); the complete files of what finished are kept
+  2    usage error: a bad option, or a bad case or study file (one line naming the file
+       and the key)
+  130  interrupted (Ctrl-C); the complete files of what finished are kept"""
+
+
+def build_parser():
+    import argparse
+    from pathlib import Path
+    from cosim.cli import add_global_options, package_version, parser_class
+    version = package_version("cstr-cosim")
+    Parser = parser_class(NAME)
+
+    def global_options(parser, sub):
+        add_global_options(parser, sub=sub, prog=NAME, version=version)
+        parser.add_argument("--artifacts", type=Path, metavar="DIR",
+                            default=argparse.SUPPRESS if sub else Path("artifacts"),
+                            help="output folder (default: ./artifacts)")
+    common = Parser(add_help=False)
+    global_options(common, True)
+    parser = Parser(prog=NAME, description=DESCRIPTION, epilog=EPILOG,
+                    formatter_class=argparse.RawDescriptionHelpFormatter)
+    global_options(parser, False)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def command(name, func, help, description, writes=True):
+        p = sub.add_parser(name, help=help, description=description, parents=[common])
+        p.set_defaults(func=func, writes=writes)
+        return p
+    command("build", cmd_build, "build every FMU and the closed-loop SSP (always, even when up to date)",
+            "Build the FMUs (Reactor, Controller, LinearController, Reference, Sensor) into "
+            "ARTIFACTS/fmus/ and the closed-loop SSP into ARTIFACTS/ssp/CSTRClosedLoop.ssp, "
+            "even when they are up to date (run, sweep and bench build only what is missing "
+            "or stale).")
+    p = command("run", cmd_run, "run cases (all shipped ones when none is named): traces, "
+                "metrics, figures, report",
+                "Run each CASE (default: every shipped case): co-simulate it and its variants, "
+                "compare with the continuous-time and sampled-data references, write "
+                "ARTIFACTS/results/<case>.csv and .json and ARTIFACTS/figures/<case>_*.png, "
+                "then rewrite ARTIFACTS/report.md and print a summary table. Every case file "
+                "is checked before anything runs.")
+    p.add_argument("cases", nargs="*", metavar="CASE",
+                   help="a shipped case's name (see 'cstr-cosim list') or a case file (.toml)")
+    command("list", cmd_list, "the shipped cases and studies, with their descriptions",
+            "List the shipped cases (for 'cstr-cosim run') and studies (for 'cstr-cosim "
+            "sweep', with their number of runs).", writes=False)
+    p = command("sweep", cmd_sweep, "run a study's co-simulations on dask.distributed (or serially)",
+                "Run every co-simulation of STUDY on an embedded secure Dask cluster (default), "
+                "on an existing scheduler (--scheduler) or serially here (--workers 0); write "
+                "ARTIFACTS/studies/<study>/ and rewrite ARTIFACTS/report.md. A run whose model "
+                "fails is a row of the table; runs lost to the infrastructure make the exit "
+                "status 1.")
+    p.add_argument("study", metavar="STUDY",
+                   help="a shipped study's name (see 'cstr-cosim list') or a study file (.toml)")
     p.add_argument("--workers", type=_non_negative_int, default=None,
                    help="local worker processes (default: one per core; 0: run serially here)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
@@ -212,33 +298,211 @@ def main(argv=None):
     p.add_argument("--tls-cert", default=None, metavar="PEM", help="client certificate for --scheduler")
     p.add_argument("--tls-key", default=None, metavar="PEM",
                    help="client key for --scheduler (when not inside --tls-cert)")
-    p.set_defaults(func=cmd_sweep)
-    p = sub.add_parser("bench", help="benchmark the master against the FMI floor and simulate_ssp")
-    p.add_argument("--repeats", type=int, default=5, help="repetitions (medians are reported)")
-    p.add_argument("--sweep-runs", type=int, default=48, help="co-simulations per sweep batch")
-    p.add_argument("--memory-steps", type=int, default=10**6, help="steps of the memory measurement")
+    p = command("bench", cmd_bench, "benchmark the master against the FMI floor and simulate_ssp",
+                "Measure the master's cost per step against the bare FMI calls (the floor) and "
+                "fmpy's simulate_ssp, FMU load time, a ring of feedthrough FMUs, 'cstr-cosim "
+                "run', memory and sweep throughput; print the table and write "
+                "ARTIFACTS/bench/bench.json.")
+    p.add_argument("--repeats", type=int, default=5, help="repetitions, >= 1 (medians are reported; default 5)")
+    p.add_argument("--sweep-runs", type=int, default=48, help="co-simulations per sweep batch, >= 1 (default 48)")
+    p.add_argument("--memory-steps", type=int, default=10**6,
+                   help="steps of the memory measurement, >= 1000 (default 1000000)")
     p.add_argument("--check", action="store_true", help="exit 1 when a target is missed, naming it")
-    p.set_defaults(func=cmd_bench)
-    args = parser.parse_args(argv)
+    return parser
 
+
+_INTERRUPTED = {"run": "interrupted; files of the cases already done are complete",
+                "sweep": "interrupted"}
+# what each command imports, imported while Ctrl-C is deferred (see _defer_interrupts)
+_IMPORTS = {"build": ["cstr_cosim.runner", "cstr_cosim.fmu_build.build", "cstr_cosim.fmu_build.closed_loop"],
+            "run": ["cstr_cosim.runner", "cstr_cosim.report"],
+            "list": ["cstr_cosim.studies"],
+            "sweep": ["cstr_cosim.studies", "cstr_cosim.report", "distributed"],
+            "bench": ["cstr_cosim.bench"]}
+_state = {"command": None, "said": False}
+
+
+def _decode_error_file(exc):
+    """The file whose text did not decode: the Path of the innermost ``read_text`` frame."""
+    from pathlib import PurePath
+    found, tb = None, exc.__traceback__
+    while tb is not None:
+        me = tb.tb_frame.f_locals.get("self")
+        if tb.tb_frame.f_code.co_name in ("read_text", "open") and isinstance(me, PurePath):
+            found = me
+        tb = tb.tb_next
+    return found
+
+
+def _without_staging(path):
+    """A path inside a case's staging folder (``.CASE.staging.PID.XXXX/``, see
+    cstr_cosim.outputs) as the path it is moved to."""
+    import re
+    from pathlib import Path
+    return Path(*[p for p in Path(path).parts if not re.fullmatch(r"\.[^/]+\.staging\.[^/]+", p)])
+
+
+def _prepare(argv):
+    """Parse the arguments and import what the command needs (Ctrl-C is deferred meanwhile)."""
+    import importlib
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.quiet and args.verbose:
+        parser.error("--quiet and --verbose exclude each other")
+    _state["command"] = args.command
+    for name in _IMPORTS.get(args.command, ()):
+        if name != "distributed" or args.workers != 0 or args.scheduler:
+            importlib.import_module(name)
+    return args
+
+
+def _run(args):
+    from cosim.cli import os_error_line, say
+    from cosim.errors import CosimError, SystemDescriptionError
     from cstr_cosim.cases import CaseError
     from cstr_cosim.cluster import ClusterUnavailable, SchedulerAddressError
-    from cosim.errors import CosimError, SystemDescriptionError
     from cstr_sfl import ParameterError
     try:
+        if args.writes:
+            _check_artifacts(args.artifacts)
         return args.func(args)
     except (CaseError, SystemDescriptionError, ParameterError, SchedulerAddressError, UsageError) as exc:
-        print(f"cstr-cosim: error: {exc}", file=sys.stderr)
+        say(f"{NAME}: error: {exc}")
+        return EXIT_USAGE
+    except UnicodeDecodeError as exc:               # a file that is not UTF-8 text
+        path = _decode_error_file(exc)
+        say(f"{NAME}: error: {path if path is not None else 'an input file'}: is not UTF-8 text "
+            f"({exc.reason} at byte {exc.start})")
         return EXIT_USAGE
     except ClusterUnavailable as exc:
-        print(f"cstr-cosim: failed: {exc}", file=sys.stderr)
+        say(f"{NAME}: failed: {exc}")
         return EXIT_FAILURE
     except CosimError as exc:
-        print(f"cstr-cosim: failed: {str(exc).splitlines()[0]}", file=sys.stderr)
+        say(f"{NAME}: failed: {exc if args.verbose else str(exc).splitlines()[0]}")
         return EXIT_FAILURE
+    except OSError as exc:                          # cannot write: permission, full disk, ...
+        if args.verbose:
+            import traceback
+            traceback.print_exc()
+        say(f"{NAME}: failed: {os_error_line(exc, [args.artifacts], display=_without_staging)}")
+        return EXIT_FAILURE
+    except Exception as exc:                        # a bug: one line, the traceback with --verbose
+        if args.verbose:
+            import traceback
+            traceback.print_exc()
+        say(f"{NAME}: failed: unexpected {type(exc).__name__}: {exc}"
+            + ("" if args.verbose else " (--verbose shows the traceback)"))
+        return EXIT_FAILURE
+
+
+def main(argv=None):
+    """The command line; returns the exit status. ``argv=None``: the process's own arguments,
+    and being the program, a Ctrl-C during the interpreter's shutdown ends it at once.
+
+    Everything runs inside the Ctrl-C handling: while the arguments are parsed and the modules
+    imported a Ctrl-C is only noted (an import cut by KeyboardInterrupt can leave a C extension
+    half-initialised, whose errors would no longer look like Ctrl-C) and acted on right after;
+    a second Ctrl-C then ends the process at once."""
+    command = argv is None
+    resume = _defer_interrupts()
+    try:
+        try:
+            from cosim.cli import safe_streams
+            with safe_streams():
+                try:
+                    try:
+                        args = _prepare(argv)
+                    finally:
+                        if resume():
+                            raise KeyboardInterrupt
+                    return _run(args)
+                except SystemExit as exc:           # --help, --version, usage errors
+                    return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else EXIT_USAGE)
+                except KeyboardInterrupt:
+                    return _interrupted(command, _INTERRUPTED.get(_state["command"], "interrupted"))
+        except KeyboardInterrupt:
+            return _interrupted(command)
     except KeyboardInterrupt:
-        print("\ncstr-cosim: interrupted; files of the cases already done are complete", file=sys.stderr)
-        return EXIT_INTERRUPT
+        return _interrupted(command)
+    finally:
+        resume()
+        if command:
+            _exit_on_interrupt()
+
+
+def _say_interrupted(text="interrupted"):
+    if not _state["said"]:
+        _state["said"] = True
+        try:
+            from cosim.cli import say               # after an unfinished progress bar
+        except BaseException:
+            say = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
+        try:
+            say(f"{NAME}: {text}")
+        except (OSError, ValueError):
+            pass
+
+
+def _interrupted(command, text="interrupted"):
+    if command:
+        _exit_on_interrupt()                        # a second Ctrl-C: at once, silently
+    _say_interrupted(text)
+    return EXIT_INTERRUPT
+
+
+def _sigint_handler(handler):
+    """Install ``handler`` for SIGINT unless Ctrl-C is ignored (a background job) or this is
+    not the main thread; returns the previous handler, or None when nothing was installed."""
+    import signal
+    try:
+        if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+            return None
+        return signal.signal(signal.SIGINT, handler)
+    except (ValueError, OSError, TypeError):
+        return None
+
+
+def _hard_exit(signum=None, frame=None):
+    """End the process now with status 130 (one line, unless said): no interpreter shutdown,
+    whose joins and atexit handlers would print tracebacks when interrupted."""
+    if not _state["said"]:
+        _state["said"] = True
+        try:
+            os.write(2, f"\n{NAME}: interrupted\n".encode())
+        except OSError:
+            pass
+    os._exit(EXIT_INTERRUPT)
+
+
+def _exit_on_interrupt():
+    """From now on a Ctrl-C ends the process at once (:func:`_hard_exit`)."""
+    _sigint_handler(_hard_exit)
+
+
+def _defer_interrupts():
+    """Note a Ctrl-C instead of raising it (a second one ends the process) until the returned
+    ``resume()`` is called: it restores the previous handler and tells whether Ctrl-C was
+    pressed meanwhile (later calls: False)."""
+    import signal
+    noted = []
+
+    def note(signum, frame):
+        if noted:
+            _hard_exit()
+        noted.append(signum)
+    previous = [_sigint_handler(note)]
+
+    def resume():
+        handler, previous[0] = previous[0], None
+        if handler is not None:
+            try:
+                signal.signal(signal.SIGINT, handler)
+            except (ValueError, OSError, TypeError):
+                pass
+        pressed = bool(noted)
+        noted.clear()
+        return pressed
+    return resume
 
 
 if __name__ == "__main__":
