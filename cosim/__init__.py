@@ -5,12 +5,29 @@
 ...                      parameters={"controller.k1": -2.0})          # doctest: +SKIP
 >>> res.values["reactor.w2"][-1]                                      # doctest: +SKIP
 """
+import importlib
+
 from .errors import AlgebraicLoopError, CosimError, SystemDescriptionError, Terminated
-from .master import simulate, time_grid
-from .results import Result, write_csv
-from .ssp import load_system, save_ssp
-from .system import Component, Connection, Linear, Mapping, System, Unit, check
+
+# the rest is imported on first use (PEP 562): `import cosim` stays light, so that a command
+# line built on it starts (and handles Ctrl-C) before numpy and fmpy are loaded
+_LAZY = {"simulate": "master", "time_grid": "master", "Result": "results", "write_csv": "results",
+         "load_system": "ssp", "save_ssp": "ssp", "System": "system", "Component": "system",
+         "Connection": "system", "Linear": "system", "Mapping": "system", "Unit": "system",
+         "check": "system"}
 
 __all__ = ["simulate", "time_grid", "Result", "write_csv", "load_system", "save_ssp", "System",
            "Component", "Connection", "Linear", "Mapping", "Unit", "check", "CosimError",
            "AlgebraicLoopError", "SystemDescriptionError", "Terminated"]
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'cosim' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))

@@ -411,6 +411,9 @@ def test_ctrl_c_early_is_one_line_exit_130(work, module, args):
         p.send_signal(signal.SIGINT)
         out, err = p.communicate(timeout=120)
         assert "Traceback" not in err, (delay, err)
-        assert p.returncode in (130, 0), (delay, p.returncode, err)
+        # -SIGINT: the signal came during the interpreter's last step, after Python had
+        # restored the default action (the shell shows 130 too); nothing may be printed then
+        assert p.returncode in (130, 0) or (p.returncode == -signal.SIGINT and not err.strip()), \
+            (delay, p.returncode, err)
         if p.returncode == 130:
             assert len(err.strip().splitlines()) == 1 and "interrupted" in err, (delay, err)

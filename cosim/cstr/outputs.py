@@ -27,6 +27,7 @@ class CaseOutputs:
         self._todo = set(parts)
         self._lock = threading.Lock()
         self.committed = False
+        self.error = None                # a failure to move the set, from another thread
         _remove_abandoned(self.artifacts, name)
         self.stage = Path(tempfile.mkdtemp(prefix=f".{name}.staging.{os.getpid()}.", dir=self.artifacts))
 
@@ -55,11 +56,11 @@ class CaseOutputs:
         stale = [p for p in results.glob(f"{self.name}*.csv") if p.name not in names and
                  (p.name == f"{self.name}{INCOMPLETE}" or p.name.startswith(f"{self.name}__"))] \
             if results.is_dir() else []
+        for folder in {folder for folder, _ in staged}:    # what can fail, before anything moves
+            (self.artifacts / folder).mkdir(parents=True, exist_ok=True)
         # the JSON last: it is what the report reads
         for folder, p in sorted(staged, key=lambda fp: fp[1].suffix == ".json"):
-            target = self.artifacts / folder / p.name
-            target.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(p, target)
+            os.replace(p, self.artifacts / folder / p.name)
         for p in stale:
             p.unlink(missing_ok=True)
         self.committed = True

@@ -219,9 +219,14 @@ def run_case(case, artifacts, *, progress=None, log=print, references=None, pool
 
 
 def _figures_done(outputs, future):
+    """The set moves into place as soon as its figures are drawn (in the executor's thread);
+    a failure to move it is kept and raised by :func:`_finish_figures`."""
     if future.cancelled() or future.exception() is not None:
         return                          # drawn again here, or the failure is raised by its owner
-    outputs.done("figures")
+    try:
+        outputs.done("figures")
+    except BaseException as exc:        # noqa: B036 - raised again in the calling thread
+        outputs.error = exc
 
 
 def _draw_and_commit(outputs, args):
@@ -242,6 +247,7 @@ def run_cases(cases, artifacts, *, progress=None, log=print):
     drawn, docs = [], []
     try:
         futures = [submit_references(pool, case) for case in cases]
+        ensure_built(artifacts, log=log)
         for case, refs in zip(cases, futures):
             log(f"running {case.name}: {case.description}")
             docs.append(run_case(case, artifacts, progress=progress(case.name) if progress else None,
@@ -270,6 +276,9 @@ def _finish_figures(drawn):
     for future, outputs, _ in drawn:
         if not future.cancelled():
             future.result()
+            if outputs.error is not None:
+                raise outputs.error
+            outputs.done("figures")     # (already in place unless its callback has not run yet)
 
 
 def _reference_pool():
