@@ -118,3 +118,34 @@ def test_every_freshly_written_csv_is_numbers(rebuilt):
     errors = np.array([float(r["max_abs_error_continuous.w2"] or "nan") for r in table])
     assert np.isfinite(errors).sum() >= 20
     assert all(math.isfinite(float(r["experiment.step_size"])) for r in table)
+
+
+README = (ROOT / "README.md").read_text()
+
+
+def _summary(study):
+    import json
+    return json.loads((COMMITTED / "studies" / study / "summary.json").read_text())["figures"][0]["groups"]
+
+
+def test_the_readme_numbers_are_the_measured_ones(rebuilt):
+    import json
+    case1 = json.loads((rebuilt / "results" / "case1.json").read_text())["metrics"]
+    assert f"case 1's w2 settles at t = {case1['settling_time']['w2']:.4g}" in README
+    assert f"w1 at {case1['settling_time']['w1']:.4g}" in README
+    mismatch = _summary("mismatch")
+    by_k0 = {k: v["max_abs"] for k, v in mismatch.items()}            # groups by k0's value
+    assert f"largest offset of w2 {by_k0['0']:.3g} without integral action" in README
+    assert f"{by_k0['-11']:.3g} with it (k0 = -11" in README
+    steps = _summary("step_size")
+    assert f"fitted {steps['gauss-seidel']['order']:.3f} Gauss-Seidel, {steps['jacobi']['order']:.3f} Jacobi" in README
+    firsts = {g.get("first_unstable") for g in steps.values()}
+    assert "Jacobi loses stability from h = 0.3125" in README and 0.3125 in firsts
+    sat = _summary("saturation_noise")
+    iae = {k: v["iae"] for k, v in sat.items()}
+    limited, free = iae["1"], iae["inf"]                             # groups by u_max
+    assert f"raise IAE by {round(100 * (limited['at_min_x'] / free['at_min_x'] - 1))} %" in README
+    assert max(v["max"] / v["min"] - 1 for v in iae.values()) < 0.03 and "changes IAE by < 3 %" in README
+    setpoint = _summary("setpoint")
+    exact = setpoint["exact"]["settling_time.w2"]
+    assert f"settling at t = {exact['min']:.3g}-{exact['max']:.3g} for every w2d" in README

@@ -168,6 +168,20 @@ def cmd_sweep(args):
     return 0
 
 
+def cmd_all(args):
+    """Every generated artifact: each shipped study (serially with --workers 0), then every
+    shipped case (report.md last includes them all)."""
+    import argparse
+    from cstr_cosim.studies import list_studies
+    status = 0
+    for name in list_studies():
+        sweep = argparse.Namespace(**vars(args), study=name, scheduler=None, connect_timeout=5.0,
+                                   tls_ca_file=None, tls_cert=None, tls_key=None)
+        status = max(status, cmd_sweep(sweep))
+    run = argparse.Namespace(**vars(args), cases=[])
+    return max(status, cmd_run(run))
+
+
 def _children_ignore_interrupts():
     """Ignore SIGINT until the returned function is called: the processes started meanwhile
     (the embedded cluster's nannies and workers) inherit the ignoring, so that a Ctrl-C on the
@@ -222,6 +236,7 @@ outputs, under --artifacts (default ./artifacts), each file written atomically:
   run     results/<case>.csv and .json, figures/<case>_states.png and _input.png,
           report.md; on stdout a summary table
   sweep   studies/<study>/ (results.csv, summary.json, section.md, figures), report.md
+  all     everything sweep (each shipped study) and run (every shipped case) write
   bench   bench/bench.json; on stdout the table
 Results go to stdout; progress, warnings and errors to stderr. Progress is a bar on a
 terminal, else a line every 10 % of a run (or sweep) that has taken more than 2 s (from the
@@ -298,6 +313,13 @@ def build_parser():
     p.add_argument("--tls-cert", default=None, metavar="PEM", help="client certificate for --scheduler")
     p.add_argument("--tls-key", default=None, metavar="PEM",
                    help="client key for --scheduler (when not inside --tls-cert)")
+    p = command("all", cmd_all, "regenerate everything: every shipped study, then every case",
+                "Regenerate every generated artifact under ARTIFACTS: sweep each shipped study "
+                "(as 'cstr-cosim sweep STUDY'), then run every shipped case (as 'cstr-cosim "
+                "run'); report.md then holds them all. This is what the committed artifacts/ "
+                "come from.")
+    p.add_argument("--workers", type=_non_negative_int, default=None,
+                   help="local worker processes for the studies (default: one per core; 0: serially here)")
     p = command("bench", cmd_bench, "benchmark the master against the FMI floor and simulate_ssp",
                 "Measure the master's cost per step against the bare FMI calls (the floor) and "
                 "fmpy's simulate_ssp, FMU load time, a ring of feedthrough FMUs, 'cstr-cosim "
@@ -312,12 +334,13 @@ def build_parser():
 
 
 _INTERRUPTED = {"run": "interrupted; files of the cases already done are complete",
-                "sweep": "interrupted"}
+                "sweep": "interrupted", "all": "interrupted; files of what is done are complete"}
 # what each command imports, imported while Ctrl-C is deferred (see _defer_interrupts)
 _IMPORTS = {"build": ["cstr_cosim.runner", "cstr_cosim.fmu_build.build", "cstr_cosim.fmu_build.closed_loop"],
             "run": ["cstr_cosim.runner", "cstr_cosim.report"],
             "list": ["cstr_cosim.studies"],
             "sweep": ["cstr_cosim.studies", "cstr_cosim.report", "distributed"],
+            "all": ["cstr_cosim.runner", "cstr_cosim.report", "cstr_cosim.studies", "distributed"],
             "bench": ["cstr_cosim.bench"]}
 _state = {"command": None, "said": False}
 
