@@ -260,6 +260,11 @@ def build_spec(spec, dest_dir):
         staging.mkdir()
         script, lib = _stage(spec, staging)
         saved_path = list(sys.path)
+        # an FMU of the same name that ran in this process left its own copies of these
+        # modules (tied to its bundled pythonfmu): import the staged ones afresh
+        staged = {p.stem for p in staging.glob("*.py")} | {Path(lib).name}
+        for mod_name in [m for m in sys.modules if m in staged or m.split(".")[0] in staged]:
+            del sys.modules[mod_name]
         try:
             raw = FmuBuilder.build_FMU(script, dest=Path(tmp) / "out", project_files=[lib],
                                        canGetAndSetFMUstate=True, canSerializeFMUstate=True)

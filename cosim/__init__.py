@@ -21,13 +21,20 @@ __all__ = ["simulate", "time_grid", "Result", "write_csv", "load_system", "save_
            "AlgebraicLoopError", "SystemDescriptionError", "Terminated"]
 
 
+_MODULES = ("cli", "errors", "exchange", "fmi", "master", "recording", "results", "schedule", "ssp",
+            "system")
+
+
 def __getattr__(name):
     if name in _LAZY:
         value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'cosim' has no attribute {name!r}")
+    elif name in _MODULES:                   # cosim.master etc. after a plain `import cosim`
+        value = importlib.import_module(f".{name}", __name__)
+    else:
+        raise AttributeError(f"module 'cosim' has no attribute {name!r}")
+    globals()[name] = value
+    return value
 
 
 def __dir__():
-    return sorted(set(globals()) | set(_LAZY))
+    return sorted(set(globals()) | set(_LAZY) | set(_MODULES))

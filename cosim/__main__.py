@@ -1,6 +1,4 @@
 """``python -m cosim``: the generic master's command line (see cosim.cli)."""
-import sys
+from .startup import run
 
-from .cli import main
-
-sys.exit(main())
+run("cosim.cli")

@@ -1,6 +1,4 @@
 """``python -m cstr_cosim``: the same as the ``cstr-cosim`` command."""
-import sys
+from cosim.startup import run
 
-from .cli import main
-
-sys.exit(main())
+run("cstr_cosim.cli")

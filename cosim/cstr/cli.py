@@ -335,14 +335,14 @@ def build_parser():
 
 _INTERRUPTED = {"run": "interrupted; files of the cases already done are complete",
                 "sweep": "interrupted", "all": "interrupted; files of what is done are complete"}
-# what each command imports, imported while Ctrl-C is deferred (see _defer_interrupts)
+# what each command imports, imported while Ctrl-C is deferred (see cosim.cli.defer_interrupts)
 _IMPORTS = {"build": ["cstr_cosim.runner", "cstr_cosim.fmu_build.build", "cstr_cosim.fmu_build.closed_loop"],
             "run": ["cstr_cosim.runner", "cstr_cosim.report"],
             "list": ["cstr_cosim.studies"],
             "sweep": ["cstr_cosim.studies", "cstr_cosim.report", "distributed"],
             "all": ["cstr_cosim.runner", "cstr_cosim.report", "cstr_cosim.studies", "distributed"],
             "bench": ["cstr_cosim.bench"]}
-_state = {"command": None, "said": False}
+_state = {"command": None}
 
 
 def _decode_error_file(exc):
@@ -425,12 +425,13 @@ def main(argv=None):
     Everything runs inside the Ctrl-C handling: while the arguments are parsed and the modules
     imported a Ctrl-C is only noted (an import cut by KeyboardInterrupt can leave a C extension
     half-initialised, whose errors would no longer look like Ctrl-C) and acted on right after;
-    a second Ctrl-C then ends the process at once."""
+    a second Ctrl-C then ends the process at once (see :mod:`cosim.cli`)."""
+    from cosim.cli import defer_interrupts, exit_silently_on_interrupt, interrupted, safe_streams
     command = argv is None
-    resume = _defer_interrupts()
+    line = f"{NAME}: interrupted"
+    resume = defer_interrupts(line)
     try:
         try:
-            from cosim.cli import safe_streams
             with safe_streams():
                 try:
                     try:
@@ -442,90 +443,14 @@ def main(argv=None):
                 except SystemExit as exc:           # --help, --version, usage errors
                     return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else EXIT_USAGE)
                 except KeyboardInterrupt:
-                    return _interrupted(command, _INTERRUPTED.get(_state["command"], "interrupted"))
+                    text = _INTERRUPTED.get(_state["command"], "interrupted")
+                    return interrupted(f"{NAME}: {text}", command)
         except KeyboardInterrupt:
-            return _interrupted(command)
-    except KeyboardInterrupt:
-        return _interrupted(command)
+            return interrupted(line, command)
     finally:
         resume()
         if command:
-            _exit_on_interrupt()
-
-
-def _say_interrupted(text="interrupted"):
-    if not _state["said"]:
-        _state["said"] = True
-        try:
-            from cosim.cli import say               # after an unfinished progress bar
-        except BaseException:
-            say = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
-        try:
-            say(f"{NAME}: {text}")
-        except (OSError, ValueError):
-            pass
-
-
-def _interrupted(command, text="interrupted"):
-    if command:
-        _exit_on_interrupt()                        # a second Ctrl-C: at once, silently
-    _say_interrupted(text)
-    return EXIT_INTERRUPT
-
-
-def _sigint_handler(handler):
-    """Install ``handler`` for SIGINT unless Ctrl-C is ignored (a background job) or this is
-    not the main thread; returns the previous handler, or None when nothing was installed."""
-    import signal
-    try:
-        if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
-            return None
-        return signal.signal(signal.SIGINT, handler)
-    except (ValueError, OSError, TypeError):
-        return None
-
-
-def _hard_exit(signum=None, frame=None):
-    """End the process now with status 130 (one line, unless said): no interpreter shutdown,
-    whose joins and atexit handlers would print tracebacks when interrupted."""
-    if not _state["said"]:
-        _state["said"] = True
-        try:
-            os.write(2, f"\n{NAME}: interrupted\n".encode())
-        except OSError:
-            pass
-    os._exit(EXIT_INTERRUPT)
-
-
-def _exit_on_interrupt():
-    """From now on a Ctrl-C ends the process at once (:func:`_hard_exit`)."""
-    _sigint_handler(_hard_exit)
-
-
-def _defer_interrupts():
-    """Note a Ctrl-C instead of raising it (a second one ends the process) until the returned
-    ``resume()`` is called: it restores the previous handler and tells whether Ctrl-C was
-    pressed meanwhile (later calls: False)."""
-    import signal
-    noted = []
-
-    def note(signum, frame):
-        if noted:
-            _hard_exit()
-        noted.append(signum)
-    previous = [_sigint_handler(note)]
-
-    def resume():
-        handler, previous[0] = previous[0], None
-        if handler is not None:
-            try:
-                signal.signal(signal.SIGINT, handler)
-            except (ValueError, OSError, TypeError):
-                pass
-        pressed = bool(noted)
-        noted.clear()
-        return pressed
-    return resume
+            exit_silently_on_interrupt(line)
 
 
 if __name__ == "__main__":

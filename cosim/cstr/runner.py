@@ -282,11 +282,24 @@ def _finish_figures(drawn):
 
 
 def _reference_pool():
-    """One worker process for the references and figures (fork where the platform has it)."""
+    """One worker process for the references and figures (fork where the platform has it),
+    started here with Ctrl-C held back: a Ctrl-C in the middle of the fork would land in the
+    interpreter's at-fork hooks (printed, then ignored); held, it is raised right after. The
+    worker keeps ignoring it (its parent stops it)."""
     import concurrent.futures
     import multiprocessing
+    import signal
     method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
-    return concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context(method))
+    pool = concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context(method))
+    block = getattr(signal, "pthread_sigmask", None)
+    if block is not None:
+        block(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        pool.submit(int)                  # starts the worker now
+    finally:
+        if block is not None:
+            block(signal.SIG_UNBLOCK, {signal.SIGINT})
+    return pool
 
 
 def _run_case(case, fmu_dir, outputs, progress, references):
