@@ -511,27 +511,33 @@ def _run(args):
 
 
 def main(argv=None):
-    """The command line; returns the exit status. ``argv=None``: the process's own arguments,
-    and being the program, a Ctrl-C during the interpreter's shutdown ends it at once. While
-    the arguments are parsed and the modules imported a Ctrl-C is noted and acted on right
-    after (see :func:`defer_interrupts`): any Ctrl-C is one line and exit status 130."""
+    """The command line; returns the exit status (see :func:`command_main`)."""
+    return command_main(argv, NAME, _prepare, _run)
+
+
+def command_main(argv, name, prepare, run, interrupted_text=lambda: "interrupted"):
+    """Run a command line: ``args = prepare(argv)``, then ``run(args)``; returns the exit
+    status. ``argv=None``: the process's own arguments, and being the program, a Ctrl-C during
+    the interpreter's shutdown ends it at once. While the arguments are parsed and the modules
+    imported a Ctrl-C is noted and acted on right after (see :func:`defer_interrupts`): any
+    Ctrl-C is one line (``name: interrupted_text()``) and exit status 130."""
     command = argv is None
-    line = f"{NAME}: interrupted"
+    line = f"{name}: interrupted"
     resume = defer_interrupts(line)
     try:
         try:
             with safe_streams():
                 try:
                     try:
-                        args = _prepare(argv)
+                        args = prepare(argv)
                     finally:
                         if resume():
                             raise KeyboardInterrupt
-                    return _run(args)
+                    return run(args)
                 except SystemExit as exc:           # --help, --version, usage errors
                     return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else EXIT_USAGE)
                 except KeyboardInterrupt:
-                    return interrupted(line, command)
+                    return interrupted(f"{name}: {interrupted_text()}", command)
         except KeyboardInterrupt:
             return interrupted(line, command)
     finally:

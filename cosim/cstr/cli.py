@@ -419,38 +419,15 @@ def _run(args):
 
 
 def main(argv=None):
-    """The command line; returns the exit status. ``argv=None``: the process's own arguments,
-    and being the program, a Ctrl-C during the interpreter's shutdown ends it at once.
+    """The command line; returns the exit status. ``argv=None``: the process's own arguments.
 
-    Everything runs inside the Ctrl-C handling: while the arguments are parsed and the modules
-    imported a Ctrl-C is only noted (an import cut by KeyboardInterrupt can leave a C extension
-    half-initialised, whose errors would no longer look like Ctrl-C) and acted on right after;
-    a second Ctrl-C then ends the process at once (see :mod:`cosim.cli`)."""
-    from cosim.cli import defer_interrupts, exit_silently_on_interrupt, interrupted, safe_streams
-    command = argv is None
-    line = f"{NAME}: interrupted"
-    resume = defer_interrupts(line)
-    try:
-        try:
-            with safe_streams():
-                try:
-                    try:
-                        args = _prepare(argv)
-                    finally:
-                        if resume():
-                            raise KeyboardInterrupt
-                    return _run(args)
-                except SystemExit as exc:           # --help, --version, usage errors
-                    return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else EXIT_USAGE)
-                except KeyboardInterrupt:
-                    text = _INTERRUPTED.get(_state["command"], "interrupted")
-                    return interrupted(f"{NAME}: {text}", command)
-        except KeyboardInterrupt:
-            return interrupted(line, command)
-    finally:
-        resume()
-        if command:
-            exit_silently_on_interrupt(line)
+    Everything runs inside the Ctrl-C handling of :func:`cosim.cli.command_main`: while the
+    arguments are parsed and the modules imported a Ctrl-C is only noted (an import cut by
+    KeyboardInterrupt can leave a C extension half-initialised, whose errors would no longer
+    look like Ctrl-C) and acted on right after; a second Ctrl-C then ends the process at once."""
+    from cosim.cli import command_main
+    return command_main(argv, NAME, _prepare, _run,
+                        lambda: _INTERRUPTED.get(_state["command"], "interrupted"))
 
 
 if __name__ == "__main__":
