@@ -126,3 +126,29 @@ def test_a_case_file_that_is_not_utf8_is_one_line_naming_the_file(tmp_path):
     assert str(bad) in str(info.value) and "UTF-8" in str(info.value)
     proc = cli("run", str(bad), artifacts=tmp_path / "artifacts")
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "UTF-8" in proc.stderr
+
+
+TINY_STUDY = """description = "tiny study"
+base = "{base}"
+[overrides]
+"experiment.stop_time" = 0.5
+[axes]
+"controller.k1" = [-2.0, -3.0]
+"""
+
+
+def test_all_regenerates_every_study_then_every_case(tmp_path, monkeypatch):
+    from cstr_cosim import cases, cli, studies
+    case = tmp_path / "tiny.toml"
+    case.write_text(BASE)
+    study = tmp_path / "tinystudy.toml"
+    study.write_text(TINY_STUDY.format(base=case))
+    monkeypatch.setattr(studies, "list_studies", lambda: {"tinystudy": study})
+    monkeypatch.setattr(cases, "list_cases", lambda: {"tiny": case})
+    artifacts = tmp_path / "artifacts"
+    assert cli.main(["all", "--workers", "0", "--artifacts", str(artifacts), "-q"]) == 0
+    assert (artifacts / "studies" / "tinystudy" / "results.csv").read_text().count("\n") == 3
+    assert (artifacts / "results" / "tiny.json").is_file()
+    report = (artifacts / "report.md").read_text()
+    assert "### tiny" in report and "### Study `tinystudy`" in report
+    assert report.index("## Cases") < report.index("## Studies")

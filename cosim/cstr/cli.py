@@ -374,7 +374,7 @@ def _prepare(argv):
         parser.error("--quiet and --verbose exclude each other")
     _state["command"] = args.command
     for name in _IMPORTS.get(args.command, ()):
-        if name != "distributed" or args.workers != 0 or args.scheduler:
+        if name != "distributed" or args.workers != 0 or getattr(args, "scheduler", None):
             importlib.import_module(name)
     return args
 
