@@ -52,8 +52,10 @@ def test_a_failed_rerun_leaves_the_previous_set_and_a_success_removes_incomplete
     proc = cli("run", str(case), artifacts=artifacts)
     assert proc.returncode == 1 and "blew up" in proc.stderr, proc.stderr
     after = _set(artifacts, "two")
-    incomplete = after.pop("results/two__fast.incomplete.csv")
+    incomplete = after.pop("results/two__fast.incomplete.csv")   # the failing run's rows
     assert incomplete.startswith(b'"time"') or incomplete.startswith(b"time")
+    # the main run of the failed set finished: its rows are kept too, apart from the old set
+    assert after.pop("results/two.incomplete.csv") == before["results/two.csv"]
     assert after == before                            # the old set, byte for byte, nothing mixed in
     assert [p.name for p in artifacts.iterdir() if "staging" in p.name] == []
 

@@ -1,7 +1,8 @@
 """A case's outputs as one set: its CSVs, JSON and figures are written into a private
 staging folder and moved into ``artifacts/results`` and ``artifacts/figures`` together, only
-once all of them are complete. A failed run leaves the previous set untouched and its rows in
-``results/<file>.incomplete.csv``; a complete set removes the case's stale incomplete files."""
+once all of them are complete. A failed run leaves the previous set untouched and the rows of
+the new set's runs in ``results/<file>.incomplete.csv``; a complete set removes the case's
+stale incomplete files."""
 import os
 import shutil
 import tempfile
@@ -67,16 +68,17 @@ class CaseOutputs:
         shutil.rmtree(self.stage, ignore_errors=True)
 
     def fail(self):
-        """Keep the rows of the runs that failed (``<file>.incomplete.csv``) and drop the rest of
-        the set; the previous complete set stays as it was."""
+        """Keep every row computed, as ``<file>.incomplete.csv`` (the runs of the set that
+        finished and the one that failed; the set they belong to is incomplete), and drop the
+        rest; the previous complete set stays as it was."""
         with self._lock:
             if self.committed or not self.stage.is_dir():
                 return
             results = self.stage / "results"
             for p in sorted(results.glob("*.csv")) if results.is_dir() else []:
-                if p.name.endswith(INCOMPLETE):
-                    (self.artifacts / "results").mkdir(parents=True, exist_ok=True)
-                    os.replace(p, self.artifacts / "results" / p.name)
+                name = p.name if p.name.endswith(INCOMPLETE) else p.name[:-len(".csv")] + INCOMPLETE
+                (self.artifacts / "results").mkdir(parents=True, exist_ok=True)
+                os.replace(p, self.artifacts / "results" / name)
             self.discard()
 
     def discard(self):
