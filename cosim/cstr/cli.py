@@ -224,7 +224,8 @@ DESCRIPTION = """\
 The isothermal CSTR under exact feedback linearization, as FMI 2.0 co-simulation FMUs
 (reactor, controller, linear controller, reference, sensor) on the cosim master: build the
 FMUs and the closed-loop SSP, run the case studies (traces, metrics, figures, a report),
-list the shipped cases and studies, sweep a study on dask.distributed, benchmark."""
+list the shipped cases and studies, sweep a study on dask.distributed, regenerate every
+artifact (all), benchmark."""
 
 EPILOG = """\
 The global options --artifacts, --quiet, --verbose may come before or after the command
