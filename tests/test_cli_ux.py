@@ -393,6 +393,15 @@ def _startup(module):
     return max(best) * 1.3
 
 
+# where the interpreter's own start-up ends and our code begins: a KeyboardInterrupt whose
+# traceback has no frame in these files came before any of our code ran
+OUR_CODE = ("/startup.py", "/cli.py", "/runner.py", "/outputs.py")   # checkout or site-packages
+
+
+def _interpreter_window(err):
+    return "Traceback" in err and "KeyboardInterrupt" in err and not any(f in err for f in OUR_CODE)
+
+
 @pytest.mark.parametrize("module,args", [
     ("cstr_cosim", ["run", "tiny.toml"]),
     ("cstr_cosim", ["list"]),
@@ -406,10 +415,15 @@ def test_ctrl_c_early_is_one_line_exit_130(work, module, args):
         argv[3:3] = ["--artifacts", str(artifacts)]
     base = _startup(f"{module}.cli")
     for delay in (0.0, 0.02, 0.05, 0.08, 0.11, 0.15, 0.25):
-        p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp, env=ENV)
-        time.sleep(base + delay)
-        p.send_signal(signal.SIGINT)
-        out, err = p.communicate(timeout=120)
+        for attempt in range(20):
+            p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp,
+                                 env=ENV)
+            time.sleep(base + delay)
+            p.send_signal(signal.SIGINT)
+            out, err = p.communicate(timeout=120)
+            if not _interpreter_window(err):
+                break
+            base += 0.02          # a slow start (a loaded machine): Python was still starting up
         assert "Traceback" not in err, (delay, err)
         # -SIGINT: the signal came during the interpreter's last step, after Python had
         # restored the default action (the shell shows 130 too); nothing may be printed then
