@@ -206,6 +206,7 @@ def defer_interrupts(line):
     imports: an import cut by KeyboardInterrupt can leave a C extension half-initialised,
     whose later errors no longer look like Ctrl-C."""
     import signal
+    from . import startup
     noted = []
 
     def note(signum, frame):
@@ -213,6 +214,13 @@ def defer_interrupts(line):
             exit_silently_on_interrupt(line)()
         noted.append(signum)
     previous = [_sigint_handler(note)]
+    if startup.EARLY is not None and previous[0] is startup.EARLY[0]:
+        # started by `python -m` (cosim.startup): take over its Ctrl-C, and restore the
+        # interpreter's own handler in the end, not the early one
+        handler, pressed = startup.EARLY
+        startup.EARLY = None
+        previous[0] = signal.default_int_handler
+        noted.extend(pressed)
 
     def resume():
         handler, previous[0] = previous[0], None

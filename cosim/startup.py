@@ -1,20 +1,20 @@
-"""Start a command line with Ctrl-C covered from its first import: ``run("pkg.cli")`` notes
-a Ctrl-C while ``pkg.cli`` is imported and says it in one line (exit status 130); from the
-module's ``main()`` on, its own handling takes over. For ``python -m`` entry points."""
+"""Start a command line with Ctrl-C covered from its first import, for ``python -m`` entry
+points. Their ``__main__`` installs a handler that only notes a Ctrl-C (with the interpreter's
+own ``_signal``: nothing is imported before it), then calls ``run("pkg.cli", handler,
+pressed)``: the handler stays until the module's ``main()`` takes over in
+:func:`cosim.cli.defer_interrupts` (which adopts what it noted), so a Ctrl-C at any moment
+ends in one line and exit status 130."""
 import importlib
-import signal
 import sys
 
+EARLY = None           # (handler, list of noted signals) until defer_interrupts takes over
 
-def run(module):
-    pressed = []
-    early = signal.getsignal(signal.SIGINT) is signal.default_int_handler
-    if early:
-        signal.signal(signal.SIGINT, lambda signum, frame: pressed.append(signum))
+
+def run(module, handler, pressed):
+    """Import ``module`` and exit with its ``main()``. ``handler``: the early SIGINT handler
+    (None when Ctrl-C is ignored and none was installed), ``pressed``: the list it appends to."""
+    global EARLY
+    if handler is not None:
+        EARLY = (handler, pressed)
     cli = importlib.import_module(module)
-    if early:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-    if pressed:
-        print(f"{cli.NAME}: interrupted", file=sys.stderr)
-        sys.exit(130)
     sys.exit(cli.main())
