@@ -510,12 +510,18 @@ def _run(args):
         say(f"{NAME}: failed: {os_error_line(exc, [out] if out else [])}")
         return EXIT_FAILURE
     except Exception as exc:                        # a bug: one line, the traceback with --verbose
-        if args.verbose:
-            import traceback
-            traceback.print_exc()
-        say(f"{NAME}: failed: unexpected {type(exc).__name__}: {exc}"
-            + ("" if args.verbose else " (--verbose shows the traceback)"))
-        return EXIT_FAILURE
+        return unexpected(NAME, exc, args.verbose)
+
+
+def unexpected(name, exc, verbose):
+    """An exception nobody expected (a bug) as one line, the traceback with ``verbose``;
+    returns the exit status 1."""
+    if verbose:
+        import traceback
+        traceback.print_exception(exc)
+    say(f"{name}: failed: unexpected {type(exc).__name__}: {exc}"
+        + ("" if verbose else " (--verbose shows the traceback)"))
+    return EXIT_FAILURE
 
 
 def main(argv=None):

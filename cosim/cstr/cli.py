@@ -381,7 +381,7 @@ def _prepare(argv):
 
 
 def _run(args):
-    from cosim.cli import os_error_line, say
+    from cosim.cli import os_error_line, say, unexpected
     from cosim.errors import CosimError, SystemDescriptionError
     from cstr_cosim.cases import CaseError
     from cstr_cosim.cluster import ClusterUnavailable, SchedulerAddressError
@@ -411,12 +411,7 @@ def _run(args):
         say(f"{NAME}: failed: {os_error_line(exc, [args.artifacts], display=_without_staging)}")
         return EXIT_FAILURE
     except Exception as exc:                        # a bug: one line, the traceback with --verbose
-        if args.verbose:
-            import traceback
-            traceback.print_exc()
-        say(f"{NAME}: failed: unexpected {type(exc).__name__}: {exc}"
-            + ("" if args.verbose else " (--verbose shows the traceback)"))
-        return EXIT_FAILURE
+        return unexpected(NAME, exc, args.verbose)
 
 
 def main(argv=None):
