@@ -97,6 +97,8 @@ k2 = -3.0
     ('[[claims]]\ntext = "x"\nmetric = "iae"\nmin = 2.0\nmax = 1.0\n', "claims[0]", "min"),
     ('[variants."a b"]\ncontroller = { k0 = -1.0 }\n', "variants.a b", "variant name"),
     ('[variants.v]\nplant = { w0 = [1.0] }\n', "variants.v.plant.w0", "two finite numbers"),
+    ('[variants.v]\nlabel = 3\n', "variants.v.label", "expected a str"),
+    ('[variants.main]\nlabel = "x"\n', "variants.main", "variant name"),
 ])
 def test_case_files_are_checked_completely_when_loaded(tmp_path, extra, key, words):
     path = tmp_path / "bad.toml"
@@ -154,3 +156,11 @@ def test_all_regenerates_every_study_then_every_case(tmp_path, monkeypatch):
     report = (artifacts / "report.md").read_text()
     assert "### tiny" in report and "### Study `tinystudy`" in report
     assert report.index("## Cases") < report.index("## Studies")
+
+
+def test_a_top_level_label_must_be_text(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text("label = 1.5\n" + BASE)
+    with pytest.raises(CaseError) as info:
+        load_case(path)
+    assert info.value.key == "label" and "expected a str" in str(info.value)
