@@ -127,11 +127,25 @@ _VARIABILITY = {"constant": "k", "fixed": "f", "tunable": "t", "discrete": "d", 
 _TYPES = {"Real": "R", "Integer": "I", "Boolean": "B", "String": "S", "Enumeration": "E"}
 
 
+def built_with_libpython():
+    """The shared libpython of the Python running the build ("" if it has none): the guard's
+    second choice when a host has no libpython loaded (after $CSTR_FMU_LIBPYTHON)."""
+    import sysconfig
+    libdir, soname = sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("INSTSONAME")
+    if not (sysconfig.get_config_var("Py_ENABLE_SHARED") and libdir and soname and ".so" in soname):
+        return ""
+    path = Path(libdir) / soname
+    return str(path) if path.is_file() and "\n" not in str(path) else ""
+
+
 def guard_rules(md_xml):
     """``resources/fmi_guard.txt``: the GUID and, per variable, value reference, type,
     causality, variability, initial, min, max and name, read by the guard at instantiation."""
     root = ET.fromstring(md_xml)
     lines = [f"guid {root.get('guid')}"]
+    lib = built_with_libpython()
+    if lib:
+        lines.append(f"libpython {lib}")
     for sv in root.find("ModelVariables"):
         typed = sv[0]
         causality = sv.get("causality", "local")
@@ -150,7 +164,7 @@ def guard_rules(md_xml):
 def source_digest(specs=None):
     """SHA-256 over every source file of the FMUs and the pythonfmu version: the same value
     from a source checkout and from an installed wheel (it hashes content, not paths)."""
-    h = hashlib.sha256(metadata.version("pythonfmu").encode())
+    h = hashlib.sha256(metadata.version("pythonfmu").encode() + b"\0" + built_with_libpython().encode())
     for spec in (specs or FMUS.values()):
         for name, data in spec_sources(spec) + [(GUARD_BINARY, guard_binary())]:
             h.update(name.encode() + b"\0" + hashlib.sha256(data).digest())

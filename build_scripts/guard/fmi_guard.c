@@ -19,12 +19,19 @@
  *    pointers then): every later call is fmi2Error, fmi2FreeInstance frees only this side;
  *  - fmi2GetBooleanStatus(fmi2Terminated) is answered here: these models never end a
  *    simulation themselves (pythonfmu reports fmi2Terminated after every fmi2Discard);
- *  - finalizePythonInterpreter() is exported and forwarded: a host calls it after the last
- *    fmi2FreeInstance and before unloading the library (pythonfmu 0.7.0 writes into freed
- *    memory at process exit otherwise).
+ *  - the Python runtime (section below): in a host without libpython (a C/C++ program) the
+ *    guard loads one itself, RTLD_GLOBAL, and gives the interpreter that library's home; each
+ *    host thread gets one Python thread state, kept (pythonfmu would make and free one per
+ *    call); the last fmi2FreeInstance takes this FMU's resources folder off sys.path and its
+ *    modules out of sys.modules; pythonfmu's interpreter state is finalized before pythonfmu's
+ *    own exit-time destructors run (at exit or when this library is unloaded), so no host needs
+ *    to call finalizePythonInterpreter() (still exported and forwarded, for hosts that do).
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
+#include <pthread.h>
+#include <sys/stat.h>
+#include <wchar.h>
 #include <math.h>
 #include <stdarg.h>
 #include <stdint.h>
@@ -150,6 +157,234 @@ static int load_inner(void) {
     return 1;
 }
 
+/* -- the Python runtime ------------------------------------------------------------------- */
+/* pythonfmu's binary is not linked against libpython: it takes Python's symbols from the
+ * process. A Python host has them; a C/C++ host has none unless it preloads a libpython, and
+ * then fmi2Instantiate failed ("undefined symbol: _Py_NoneStruct"). So before pythonfmu is
+ * loaded, the guard makes sure a libpython is in the global scope, loading one itself
+ * (RTLD_GLOBAL) where the process has none, in this order:
+ *   1. the file named by $CSTR_FMU_LIBPYTHON;
+ *   2. the libpython the FMU was built with (`libpython PATH` in fmi_guard.txt);
+ *   3. the sonames of the CPython versions the FMUs run on (3.9-3.13; the built one first).
+ * An interpreter that is not initialized yet gets the home of the library found (the prefix
+ * holding lib/pythonX.Y/os.py) unless $PYTHONHOME is set, so it never takes the standard
+ * library of another Python found first on PATH. */
+#define LIBPYTHON_ENV "CSTR_FMU_LIBPYTHON"
+
+typedef struct {
+    int (*IsInitialized)(void);
+    void *(*ThisThreadState)(void);          /* PyGILState_GetThisThreadState */
+    int (*Ensure)(void);                     /* PyGILState_Ensure (returns an enum) */
+    void (*Release)(int);
+    void *(*SaveThread)(void);
+    void (*RestoreThread)(void *);
+    const char *(*GetVersion)(void);
+    void (*SetPythonHome)(const wchar_t *);
+    wchar_t *(*DecodeLocale)(const char *, size_t *);
+    int (*RunSimpleString)(const char *);
+} PyApi;
+
+static PyApi PY;
+static int py_ready = 0;
+static unsigned py_generation = 1;           /* bumped when the interpreter is finalized */
+static char py_problem[2048] = "";
+static char py_warning[2048] = "";          /* said once, by the first instance */
+static char py_loaded_name[1024] = "";
+static char py_home[4096] = "";
+static wchar_t py_home_w[4096];
+
+static int py_bind(void *scope) {
+#define PYSYM(field, name) (*(void **)(&PY.field) = dlsym(scope, name))
+    if (!PYSYM(IsInitialized, "Py_IsInitialized")) return 0;
+    PYSYM(ThisThreadState, "PyGILState_GetThisThreadState"); PYSYM(Ensure, "PyGILState_Ensure");
+    PYSYM(Release, "PyGILState_Release"); PYSYM(SaveThread, "PyEval_SaveThread");
+    PYSYM(RestoreThread, "PyEval_RestoreThread"); PYSYM(GetVersion, "Py_GetVersion");
+    PYSYM(SetPythonHome, "Py_SetPythonHome"); PYSYM(DecodeLocale, "Py_DecodeLocale");
+    PYSYM(RunSimpleString, "PyRun_SimpleString");
+    return PY.ThisThreadState && PY.Ensure && PY.Release && PY.SaveThread && PY.RestoreThread && PY.GetVersion
+        && PY.RunSimpleString;
+}
+
+/* "3.11" of "3.11.7 (main, ...)" */
+static void py_version(char *out, size_t n) {
+    const char *v = PY.GetVersion ? PY.GetVersion() : "";
+    size_t k = 0;
+    int dots = 0;
+    for (; v[k] && k + 1 < n; k++) {
+        if (v[k] == '.' && ++dots == 2) break;
+        if (v[k] != '.' && (v[k] < '0' || v[k] > '9')) break;
+        out[k] = v[k];
+    }
+    out[k] = 0;
+}
+
+static int is_dir(const char *p) { struct stat st; return stat(p, &st) == 0 && S_ISDIR(st.st_mode); }
+static int is_file(const char *p) { struct stat st; return stat(p, &st) == 0 && S_ISREG(st.st_mode); }
+
+/* The home (prefix) of the libpython that holds Py_IsInitialized: the nearest folder above the
+ * library with lib/pythonX.Y/os.py and lib/pythonX.Y/lib-dynload. "" if there is none. */
+static void py_find_home(void) {
+    Dl_info info;
+    char ver[16], dir[4096], probe[4200];
+    py_home[0] = 0;
+    if (!dladdr(*(void **)&PY.IsInitialized, &info) || !info.dli_fname) return;
+    py_version(ver, sizeof ver);
+    if (!ver[0] || strlen(info.dli_fname) >= sizeof dir) return;
+    strcpy(dir, info.dli_fname);
+    for (int up = 0; up < 4; up++) {
+        char *slash = strrchr(dir, '/');
+        if (!slash) return;
+        *slash = 0;                                   /* dir is now one level higher */
+        const char *prefix = dir[0] ? dir : "/";
+        snprintf(probe, sizeof probe, "%s/lib/python%s/os.py", dir, ver);
+        if (!is_file(probe)) continue;
+        snprintf(probe, sizeof probe, "%s/lib/python%s/lib-dynload", dir, ver);
+        if (!is_dir(probe)) continue;
+        snprintf(py_home, sizeof py_home, "%s", prefix);
+        return;
+    }
+}
+
+static int py_try(const char *what, char *tried, size_t n) {
+    void *h = dlopen(what, RTLD_NOW | RTLD_GLOBAL);
+    size_t k = strlen(tried);
+    if (!h) {
+        const char *e = dlerror();
+        snprintf(tried + k, n - k, "%s%s (%s)", k ? "; " : "", what, e ? e : "not found");
+        return 0;
+    }
+    if (!py_bind(h)) {                                /* a library, but not a libpython we can use */
+        snprintf(tried + k, n - k, "%s%s (no Py_IsInitialized/PyGILState API)", k ? "; " : "", what);
+        return 0;
+    }
+    snprintf(py_loaded_name, sizeof py_loaded_name, "%s", what);
+    return 1;                                         /* never unloaded: libpython cannot be */
+}
+
+/* Make sure a libpython is in the global scope; on failure py_problem says what was tried. */
+static int py_load(const char *built_with) {
+    if (py_ready) return 1;
+    if (!py_bind(RTLD_DEFAULT)) {
+        char tried[1536] = "";
+        const char *env = getenv(LIBPYTHON_ENV);
+        int ok = 0;
+        if (env && env[0]) ok = py_try(env, tried, sizeof tried);
+        else snprintf(tried, sizeof tried, "$%s (not set)", LIBPYTHON_ENV);
+        int env_failed = env && env[0] && !ok;
+        if (!ok && built_with && built_with[0]) ok = py_try(built_with, tried, sizeof tried);
+        static const char *sonames[] = {"libpython3.13.so.1.0", "libpython3.12.so.1.0", "libpython3.11.so.1.0",
+                                        "libpython3.10.so.1.0", "libpython3.9.so.1.0"};
+        const char *base = built_with ? strrchr(built_with, '/') : NULL;
+        base = base ? base + 1 : built_with;
+        if (!ok && base && base[0]) ok = py_try(base, tried, sizeof tried);   /* its soname, on the search path */
+        for (size_t i = 0; !ok && i < sizeof sonames / sizeof *sonames; i++)
+            if (!base || strcmp(base, sonames[i]) != 0) ok = py_try(sonames[i], tried, sizeof tried);
+        if (ok && env_failed)
+            snprintf(py_warning, sizeof py_warning, "$%s = %s could not be loaded; took %s instead (tried: %s)",
+                     LIBPYTHON_ENV, env, py_loaded_name, tried);
+        if (!ok) {
+            snprintf(py_problem, sizeof py_problem,
+                     "this process has no libpython and none could be loaded; tried: %s. Set %s to the path "
+                     "of a shared libpython of CPython 3.9-3.13 (e.g. `python3 -c \"import sysconfig; "
+                     "print(sysconfig.get_config_var('LIBDIR'))\"`/libpython3.X.so.1.0)", tried, LIBPYTHON_ENV);
+            return 0;
+        }
+    }
+    if (!PY.IsInitialized()) {
+        py_find_home();
+        const char *user = getenv("PYTHONHOME");
+        if (py_home[0] && !(user && user[0]) && PY.SetPythonHome) {
+            if (mbstowcs(py_home_w, py_home, sizeof py_home_w / sizeof *py_home_w - 1) != (size_t)-1)
+                PY.SetPythonHome(py_home_w);           /* kept alive: static */
+        }
+    }
+    py_ready = 1;
+    return 1;
+}
+
+/* One Python thread state per host thread, kept: a thread with none makes pythonfmu create and
+ * destroy one in every FMI call (PyGILState_Ensure/Release). Taken once, then the GIL released;
+ * pythonfmu's later PyGILState_Ensure calls find it and only take the GIL. Given back when the
+ * thread ends (if the interpreter it belongs to still runs). */
+typedef struct { unsigned generation; int gil; void *tstate; } Adopted;
+static __thread unsigned adopted_generation = 0;
+static pthread_key_t adopted_key;
+static pthread_once_t adopted_once = PTHREAD_ONCE_INIT;
+static int adopted_key_ok = 0;
+
+static void adopted_release(void *p) {
+    Adopted *a = p;
+    if (a && py_ready && a->generation == py_generation && PY.IsInitialized()) {
+        PY.RestoreThread(a->tstate);
+        PY.Release(a->gil);
+    }
+    free(a);
+}
+static void adopted_init(void) { adopted_key_ok = pthread_key_create(&adopted_key, adopted_release) == 0; }
+
+static void adopt_thread_slow(void) {
+    if (!py_ready || !PY.IsInitialized()) return;
+    if (PY.ThisThreadState()) { adopted_generation = py_generation; return; }   /* the host's own */
+    pthread_once(&adopted_once, adopted_init);
+    Adopted *a = malloc(sizeof *a);
+    if (!a) return;
+    a->generation = py_generation;
+    a->gil = PY.Ensure();
+    a->tstate = PY.SaveThread();
+    if (adopted_key_ok) {
+        Adopted *old = pthread_getspecific(adopted_key);
+        free(old);                                    /* of a finalized interpreter: nothing to give back */
+        pthread_setspecific(adopted_key, a);
+    }
+    adopted_generation = py_generation;
+}
+static inline void adopt_thread(void) {
+    if (adopted_generation != py_generation) adopt_thread_slow();
+}
+
+/* After the last instance of this FMU is freed: its resources folder off sys.path (pythonfmu
+ * put it first) and every module imported from it out of sys.modules and the importer cache.
+ * The folder goes to Python as hex digits, so no path can break out of the string. */
+static void py_forget_resources(const char *dir) {
+    if (!py_ready || !PY.IsInitialized() || !dir[0]) return;
+    char code[4096 + 8192 + 1024];
+    char hex[8193];
+    size_t n = strlen(dir);
+    if (2 * n >= sizeof hex) return;
+    for (size_t i = 0; i < n; i++) snprintf(hex + 2 * i, 3, "%02x", (unsigned char)dir[i]);
+    snprintf(code, sizeof code,
+             "exec(%s, {'__builtins__': __builtins__, '_h': '%s'})\n",
+             "'import os, sys\\n"
+             "r = os.path.realpath(os.fsdecode(bytes.fromhex(_h)))\\n"
+             "def under(p, tree):\\n"
+             "    try:\\n"
+             "        p = os.path.realpath(os.fspath(p))\\n"
+             "    except (TypeError, ValueError, OSError):\\n"
+             "        return False\\n"
+             "    return p == r or (tree and p.startswith(r + os.sep))\\n"
+             "sys.path[:] = [p for p in sys.path if not under(p, False)]\\n"
+             "for k in [k for k in sys.path_importer_cache if under(k, True)]:\\n"
+             "    del sys.path_importer_cache[k]\\n"
+             "for k, m in list(sys.modules.items()):\\n"
+             "    f = getattr(m, \"__file__\", None)\\n"
+             "    if isinstance(f, str) and under(f, True):\\n"
+             "        del sys.modules[k]\\n'",
+             hex);
+    int gil = PY.Ensure();
+    PY.RunSimpleString(code);
+    PY.Release(gil);
+}
+
+/* Before pythonfmu's own exit-time destructors: pythonfmu 0.7.0 keeps its interpreter state in
+ * a static shared_ptr, destroyed by an exit handler, and its ELF destructor (run later by
+ * _dl_fini) assigns to it again: a read of freed memory. Registered (atexit, which for a shared
+ * library runs at exit or when this library is unloaded, whichever comes first) after
+ * pythonfmu's library is loaded, so it runs before pythonfmu's handlers. */
+static void finalize_inner_state(void);
+static int exit_hook_registered = 0;
+static int inner_state_live = 0;            /* pythonfmu holds an interpreter state */
+static int live_instances = 0;
+
 /* -- the variables (resources/fmi_guard.txt) ---------------------------------------------- */
 typedef struct {
     unsigned vr;
@@ -171,6 +406,8 @@ typedef struct Guard {
     char name[256];
     char guid[64];
     char reason[512];                   /* why the instance is in error or fatal */
+    char resdir[4096];                  /* the resources folder, a decoded path */
+    char libpython[1024];               /* the libpython the FMU was built with ("" if unknown) */
     double last_time;
     Var *vars;
     size_t nvars;
@@ -237,8 +474,9 @@ static int read_rules(Guard *g, fmi2String resources) {
         }
     }
     path[k] = 0;
-    if (k && path[k - 1] != '/') strcat(path, "/");
-    strcat(path, "fmi_guard.txt");
+    while (k > 1 && path[k - 1] == '/') path[--k] = 0;
+    snprintf(g->resdir, sizeof g->resdir, "%s", path);
+    strcat(path, "/fmi_guard.txt");
     FILE *f = fopen(path, "r");
     if (!f) return 0;
     char line[512];
@@ -246,6 +484,9 @@ static int read_rules(Guard *g, fmi2String resources) {
     while (fgets(line, sizeof line, f)) {
         if (strncmp(line, "guid ", 5) == 0) {
             sscanf(line + 5, "%63s", g->guid);
+        } else if (strncmp(line, "libpython ", 10) == 0) {
+            snprintf(g->libpython, sizeof g->libpython, "%s", line + 10);
+            g->libpython[strcspn(g->libpython, "\r\n")] = 0;
         } else if (line[0] == 'v' && line[1] == ' ') {
             if (g->nvars == cap) {
                 cap = cap ? 2 * cap : 32;
@@ -290,7 +531,7 @@ static fmi2Status settle(Guard *g, fmi2Status s) {
     return s;
 }
 
-#define GUARD(c) Guard *g = (Guard *)(c); if (!g || g->live != 0x5eed) return fmi2Error; g->worst = fmi2OK
+#define GUARD(c) Guard *g = (Guard *)(c); if (!g || g->live != 0x5eed) return fmi2Error; g->worst = fmi2OK; adopt_thread()
 
 static int check_vars(Guard *g, const char *fn, const fmi2ValueReference vr[], size_t n, char type, int setting) {
     if (n && !vr) { glog(g, fmi2Error, "%s: NULL value reference array", fn); return 0; }
@@ -404,15 +645,37 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
         glog(g, fmi2Error, "fmi2Instantiate: GUID %s does not match this FMU's %s", guid ? guid : "(null)", g->guid);
         goto fail;
     }
+    if (!py_load(g->libpython)) {
+        glog(g, fmi2Error, "fmi2Instantiate: %s", py_problem);
+        goto fail;
+    }
+    if (py_warning[0]) {
+        glog(g, fmi2Warning, "fmi2Instantiate: %s", py_warning);
+        py_warning[0] = 0;
+    }
     if (!load_inner()) {
         glog(g, fmi2Error, "fmi2Instantiate: %s", inner_problem);
         goto fail;
     }
+    if (!exit_hook_registered && atexit(finalize_inner_state) == 0) exit_hook_registered = 1;
+    adopt_thread();
+    /* pythonfmu reads only "file://" and "%20" of the URI: give it the decoded folder so */
+    char uri[4096 * 3 + 16];
+    size_t k = 0;
+    memcpy(uri, "file://", 7);
+    k = 7;
+    for (const char *q = g->resdir; *q && k + 4 < sizeof uri; q++) {
+        if (*q == ' ') { memcpy(uri + k, "%20", 3); k += 3; } else uri[k++] = *q;
+    }
+    uri[k] = 0;
     g->mine = g->host;
     g->mine.logger = guard_logger;
     g->mine.componentEnvironment = g;
-    g->inner = F.Instantiate(name, type, guid, resources, &g->mine, visible, loggingOn);
+    g->inner = F.Instantiate(name, type, guid, uri, &g->mine, visible, loggingOn);
     if (!g->inner) goto fail;
+    inner_state_live = 1;
+    live_instances++;
+    adopt_thread();                         /* the first instance may have started the interpreter */
     g->state = S_INSTANTIATED;
     return g;
 fail:
@@ -425,7 +688,9 @@ fail:
 EXPORT void fmi2FreeInstance(fmi2Component c) {
     Guard *g = (Guard *)c;
     if (!g || g->live != 0x5eed) return;
+    adopt_thread();
     if (g->state != S_FATAL && g->inner) F.FreeInstance(g->inner);     /* after fatal: leak, never touch */
+    if (g->inner && --live_instances == 0) py_forget_resources(g->resdir);
     g->live = 0;
     free(g->vars);
     free(g);
@@ -749,15 +1014,26 @@ EXPORT fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind k, f
     return fmi2Discard;
 }
 
-/* When this library is unloaded, pythonfmu's goes too (it is loaded once per copy of this). */
+static void finalize_inner_state(void) {
+    if (!inner_handle || !inner_state_live || !F.finalizePythonInterpreter) return;
+    inner_state_live = 0;
+    F.finalizePythonInterpreter();          /* ends the interpreter if pythonfmu started it */
+    if (py_ready && !PY.IsInitialized()) py_generation++;   /* every adopted thread state is gone */
+}
+
+/* When this library is unloaded, pythonfmu's goes too (it is loaded once per copy of this),
+ * after its interpreter state is finalized (this destructor runs before the exit handler). */
 __attribute__((destructor)) static void unload_inner(void) {
     if (inner_handle) {
+        finalize_inner_state();
         dlclose(inner_handle);
         inner_handle = NULL;
     }
+    if (adopted_key_ok) { pthread_key_delete(adopted_key); adopted_key_ok = 0; }
 }
 
-/* Call after the last fmi2FreeInstance and before unloading this library. */
+/* Not needed any more (the guard does it at exit or unload), kept for hosts that call it
+ * after the last fmi2FreeInstance and before unloading the library. */
 EXPORT void finalizePythonInterpreter(void) {
-    if (inner_handle && F.finalizePythonInterpreter) F.finalizePythonInterpreter();
+    finalize_inner_state();
 }
