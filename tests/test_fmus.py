@@ -2,11 +2,8 @@
 import ast
 import hashlib
 import math
-import os
-import shutil
 import subprocess
 import sys
-import sysconfig
 import zipfile
 from pathlib import Path
 
@@ -277,38 +274,6 @@ def test_controllers_and_reference_alone_in_simulate_fmu(fmus):
     want = np.array([ref(tt) for tt in res["time"]])
     np.testing.assert_allclose(np.column_stack([res["w2d"], res["w2d_der"], res["w2d_der2"]]), want,
                                rtol=0, atol=1e-12)
-
-
-def _libpython():
-    path = Path(sysconfig.get_config_var("LIBDIR") or "") / (sysconfig.get_config_var("LDLIBRARY") or "")
-    if not path.suffix.startswith(".so") and ".so" not in path.name:
-        pytest.skip(f"this Python has no shared libpython ({path})")
-    return path
-
-
-def test_c_host_runs_the_reactor(fmus, tmp_path):
-    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
-    assert cc, "a C compiler is needed for the non-Python host test"
-    exe = tmp_path / "fmu_host"
-    subprocess.run([cc, "-O2", "-o", str(exe), str(ROOT / "tests" / "c_host" / "fmu_host.c"), "-ldl"],
-                   check=True)
-    unzip = tmp_path / "Reactor"
-    with zipfile.ZipFile(fmus["Reactor"]) as z:
-        z.extractall(unzip)
-    md = read_model_description(str(fmus["Reactor"]))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    env = dict(os.environ, LD_PRELOAD=str(_libpython()))
-    proc = subprocess.run([str(exe), str(unzip / "binaries" / "linux64" / "Reactor.so"), md.guid,
-                           (unzip / "resources").as_uri(), "100", "0.01", str(vr["u"]), "0.5",
-                           str(vr["w1"]), str(vr["w2"])], env=env, capture_output=True, text=True,
-                          timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    c_rows = np.array([[float(x) for x in line.split()] for line in proc.stdout.splitlines()])
-    assert c_rows.shape == (100, 2)
-    with open_slave(fmus["Reactor"]) as s:
-        s.init(u=0.5)
-        py_rows = np.array(_run_steps(s, ("w1", "w2"), 100, 0.01, 0.0))
-    assert np.max(np.abs(c_rows - py_rows)) <= 1e-12
 
 
 def _expect_discard(s, t, h, *words):

@@ -8,8 +8,6 @@ import os
 import shutil
 import struct
 import subprocess
-import sys
-import sysconfig
 import zipfile
 import zlib
 from ctypes import byref, c_double, c_int, c_uint, c_void_p
@@ -313,20 +311,13 @@ def _same(old, new):
 
 # -- host safety ---------------------------------------------------------------------------
 
-def _libpython():
-    path = Path(sysconfig.get_config_var("LIBDIR") or "") / (sysconfig.get_config_var("LDLIBRARY") or "")
-    if ".so" not in path.name:
-        pytest.skip(f"this Python has no shared libpython ({path})")
-    return path
-
-
 @pytest.fixture(scope="module")
 def c_hosts(tmp_path_factory):
     cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
     assert cc, "a C compiler is needed for the non-Python host tests"
     d = tmp_path_factory.mktemp("hosts")
     for src in ("fmu_host.c", "fmu_rules_host.c"):
-        subprocess.run([cc, "-O2", "-o", str(d / src[:-2]), str(ROOT / "tests" / "c_host" / src), "-ldl"], check=True)
+        subprocess.run([cc, "-O2", "-o", str(d / src[:-2]), str(ROOT / "tests" / "c_host" / src), "-ldl", "-lpthread"], check=True)
     return d
 
 
@@ -341,7 +332,7 @@ def test_rules_in_a_c_host(fmus, c_hosts, tmp_path):
     raw_fmu = Fmu(fmus["Reactor"])
     vr = {k: v[0] for k, v in raw_fmu.vars.items()}
     raw_fmu.close()
-    env = dict(os.environ, LD_PRELOAD=str(_libpython()), PYTHONHOME=sys.base_prefix)
+    env = {}                                  # as env -i: the FMU finds its libpython itself
     proc = subprocess.run([str(c_hosts / "fmu_rules_host"), str(unzip / "binaries" / "linux64" / "Reactor.so"),
                            raw_guid(unzip), (unzip / "resources").as_uri(), str(vr["Da1"]), str(vr["w1"]),
                            str(vr["u"])], env=env, capture_output=True, text=True, timeout=120)
@@ -357,27 +348,7 @@ def raw_guid(unzip):
     return ET.parse(unzip / "modelDescription.xml").getroot().get("guid")
 
 
-@pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")
-def test_exit_path_is_clean_with_finalize_and_not_without(fmus, c_hosts, tmp_path):
-    """pythonfmu 0.7.0's library reads and writes its freed pyState at process exit unless the
-    host calls finalizePythonInterpreter() after fmi2FreeInstance (valgrind shows it)."""
-    unzip = _unzip(fmus["Reactor"], tmp_path / "Reactor")
-    raw_fmu = Fmu(fmus["Reactor"])
-    vr = {k: v[0] for k, v in raw_fmu.vars.items()}
-    raw_fmu.close()
-    found = {}
-    for mode in ("finalize", "no-finalize"):
-        env = dict(os.environ, LD_PRELOAD=str(_libpython()), PYTHONMALLOC="malloc", PYTHONHOME=sys.base_prefix)
-        if mode == "no-finalize":
-            env["FMU_HOST_NO_FINALIZE"] = "1"
-        proc = subprocess.run(["valgrind", "-q", str(c_hosts / "fmu_host"),
-                               str(unzip / "binaries" / "linux64" / "Reactor.so"), raw_guid(unzip),
-                               (unzip / "resources").as_uri(), "3", "0.01", str(vr["u"]), "0.5",
-                               str(vr["w1"]), str(vr["w2"])], env=env, capture_output=True, text=True, timeout=600)
-        assert len(proc.stdout.splitlines()) == 3, proc.stderr[-2000:]
-        found[mode] = [b for b in proc.stderr.split("\n\n") if "Invalid read" in b or "Invalid write" in b]
-    assert found["finalize"] == [], found["finalize"][:1]
-    assert any("finalizePythonInterpreter" in b for b in found["no-finalize"])   # the check can fail
+# The exit path (valgrind) and hosts without libpython: tests/test_hosts.py.
 
 
 def test_guard_binary_is_built_from_its_source(tmp_path):

@@ -182,6 +182,8 @@ typedef struct {
     void (*SetPythonHome)(const wchar_t *);
     wchar_t *(*DecodeLocale)(const char *, size_t *);
     int (*RunSimpleString)(const char *);
+    void (*ClearState)(void *);              /* PyThreadState_Clear */
+    void (*DeleteCurrent)(void);             /* PyThreadState_DeleteCurrent */
 } PyApi;
 
 static PyApi PY;
@@ -201,6 +203,7 @@ static int py_bind(void *scope) {
     PYSYM(RestoreThread, "PyEval_RestoreThread"); PYSYM(GetVersion, "Py_GetVersion");
     PYSYM(SetPythonHome, "Py_SetPythonHome"); PYSYM(DecodeLocale, "Py_DecodeLocale");
     PYSYM(RunSimpleString, "PyRun_SimpleString");
+    PYSYM(ClearState, "PyThreadState_Clear"); PYSYM(DeleteCurrent, "PyThreadState_DeleteCurrent");
     return PY.ThisThreadState && PY.Ensure && PY.Release && PY.SaveThread && PY.RestoreThread && PY.GetVersion
         && PY.RunSimpleString;
 }
@@ -306,7 +309,7 @@ static int py_load(const char *built_with) {
  * destroy one in every FMI call (PyGILState_Ensure/Release). Taken once, then the GIL released;
  * pythonfmu's later PyGILState_Ensure calls find it and only take the GIL. Given back when the
  * thread ends (if the interpreter it belongs to still runs). */
-typedef struct { unsigned generation; int gil; void *tstate; } Adopted;
+typedef struct { unsigned generation; void *tstate; } Adopted;
 static __thread unsigned adopted_generation = 0;
 static pthread_key_t adopted_key;
 static pthread_once_t adopted_once = PTHREAD_ONCE_INIT;
@@ -314,9 +317,12 @@ static int adopted_key_ok = 0;
 
 static void adopted_release(void *p) {
     Adopted *a = p;
-    if (a && py_ready && a->generation == py_generation && PY.IsInitialized()) {
+    /* Python's own thread-local pointer may already be gone (key destructors run in no
+     * order): delete the state directly, not through PyGILState_Release */
+    if (a && py_ready && a->generation == py_generation && PY.IsInitialized() && PY.ClearState && PY.DeleteCurrent) {
         PY.RestoreThread(a->tstate);
-        PY.Release(a->gil);
+        PY.ClearState(a->tstate);
+        PY.DeleteCurrent();                           /* and releases the GIL */
     }
     free(a);
 }
@@ -329,7 +335,7 @@ static void adopt_thread_slow(void) {
     Adopted *a = malloc(sizeof *a);
     if (!a) return;
     a->generation = py_generation;
-    a->gil = PY.Ensure();
+    PY.Ensure();                                      /* makes this thread's state, takes the GIL */
     a->tstate = PY.SaveThread();
     if (adopted_key_ok) {
         Adopted *old = pthread_getspecific(adopted_key);

@@ -4,10 +4,16 @@
  *
  * usage: fmu_host LIB.so GUID RESOURCE_URI STEPS STEP_SIZE INPUT_VR INPUT_VALUE VR...
  * (INPUT_VR < 0: no input is set)
- * A Python-based FMU (pythonfmu) needs libpython preloaded:
- *   LD_PRELOAD=/path/to/libpython3.X.so ./fmu_host ...
+ * It knows nothing of Python: our FMUs' library loads a libpython itself.
+ * FMU_HOST_THREADS=N: the steps are made in N threads one after the other (a host whose
+ * thread pool changes threads), each started and joined in turn.
+ * FMU_HOST_TSTATE_ID=1: prints "python thread state id N" to stderr at the end (the id of
+ * the thread state this thread gets: ids count every Python thread state ever made).
+ * FMU_HOST_NO_FINALIZE=1: never calls finalizePythonInterpreter().
  */
 #include <dlfcn.h>
+#include <pthread.h>
+#include <stdint.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -53,6 +59,31 @@ static void *sym(void *lib, const char *name) {
     return p;
 }
 
+typedef struct {
+    fmi2Component c;
+    DoStep do_step;
+    RealIO get_real;
+    fmi2ValueReference *vrs;
+    double *values;
+    int n;
+    double h;
+    int begin, end, failed;
+} Work;
+
+static int run_steps(Work *w) {
+    for (int k = w->begin; k < w->end; k++) {
+        fmi2Status s = w->do_step(w->c, k * w->h, w->h, 1);     /* t_k = k*h, never accumulated */
+        if (s > fmi2Warning) { fprintf(stderr, "fmi2DoStep failed with status %d\n", (int)s); return w->failed = 1; }
+        s = w->get_real(w->c, w->vrs, (size_t)w->n, w->values);
+        if (s > fmi2Warning) { fprintf(stderr, "fmi2GetReal failed with status %d\n", (int)s); return w->failed = 1; }
+        for (int i = 0; i < w->n; i++) printf(i ? " %.17g" : "%.17g", w->values[i]);
+        putchar('\n');
+    }
+    return 0;
+}
+
+static void *step_thread(void *p) { run_steps((Work *)p); return NULL; }
+
 #define CHECK(call, what) do { fmi2Status s_ = (call); if (s_ > fmi2Warning) { \
     fprintf(stderr, "%s failed with status %d\n", what, (int)s_); return 4; } } while (0)
 
@@ -93,11 +124,30 @@ int main(int argc, char **argv) {
         CHECK(set_real(c, &vr, 1, &input_value), "fmi2SetReal");
     }
     CHECK(exit_init(c), "fmi2ExitInitializationMode");
-    for (int k = 0; k < steps; k++) {
-        CHECK(do_step(c, k * h, h, 1), "fmi2DoStep");   /* t_k = k*h, never accumulated */
-        CHECK(get_real(c, vrs, (size_t)n, values), "fmi2GetReal");
-        for (int i = 0; i < n; i++) printf(i ? " %.17g" : "%.17g", values[i]);
-        putchar('\n');
+    int threads = getenv("FMU_HOST_THREADS") ? atoi(getenv("FMU_HOST_THREADS")) : 0;
+    Work w = {c, do_step, get_real, vrs, values, n, h, 0, 0, 0};
+    if (threads <= 0) {
+        w.end = steps;
+        if (run_steps(&w)) return 4;
+    } else {
+        for (int t = 0; t < threads; t++) {
+            pthread_t th;
+            w.begin = w.end;
+            w.end = (int)((long)steps * (t + 1) / threads);
+            if (pthread_create(&th, NULL, step_thread, &w) != 0) { fprintf(stderr, "pthread_create\n"); return 5; }
+            pthread_join(th, NULL);
+            if (w.failed) return 4;
+        }
+    }
+    if (getenv("FMU_HOST_TSTATE_ID")) {
+        int (*ensure)(void) = (int (*)(void))dlsym(RTLD_DEFAULT, "PyGILState_Ensure");
+        void (*release)(int) = (void (*)(int))dlsym(RTLD_DEFAULT, "PyGILState_Release");
+        void *(*current)(void) = (void *(*)(void))dlsym(RTLD_DEFAULT, "PyThreadState_Get");
+        uint64_t (*ident)(void *) = (uint64_t (*)(void *))dlsym(RTLD_DEFAULT, "PyThreadState_GetID");
+        if (!ensure || !release || !current || !ident) { fprintf(stderr, "no Python in the process\n"); return 6; }
+        int g = ensure();
+        fprintf(stderr, "python thread state id %llu\n", (unsigned long long)ident(current()));
+        release(g);
     }
     terminate(c);
     free_instance(c);
