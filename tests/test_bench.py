@@ -25,6 +25,9 @@ def test_bench_command_writes_every_figure(tmp_path):
     assert doc["master_step_s"] > 0 and doc["floor_step_s"] > 0
     assert set(doc["fmu_load_instantiate_s"]) == {"reactor", "controller"}
     assert "master / floor" in proc.stdout and "speedup vs simulate_ssp" in proc.stdout
+    # the C host (env -i) and the in-process loop reached the same state (the bench checks it)
+    assert doc["c_host_step_s"] > 0 and doc["in_process_step_s"] > 0 and doc["c_host_over_in_process"] > 0
+    assert "C host / in-process" in proc.stdout
 
 
 def test_missed_targets_are_named():

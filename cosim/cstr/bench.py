@@ -17,11 +17,11 @@ from .runner import case_fmus, case_system, ensure_built, versions
 
 TARGETS = {"master_over_floor": 1.15, "speedup_vs_simulate_ssp": 2.0, "sweep_efficiency_2_workers": 0.85,
            "instances_128_over_8": 1.2, "run_all_over_cosim": 2.0, "memory_over_budget": 1.0,
-           "ring_8_sweeps_per_step": 5.0}
+           "ring_8_sweeps_per_step": 5.0, "c_host_over_in_process": 1.3}
 # the direction of each target: a measured value must be <= (max) or >= (min) it
 TARGET_KIND = {"master_over_floor": "max", "speedup_vs_simulate_ssp": "min", "sweep_efficiency_2_workers": "min",
                "instances_128_over_8": "max", "run_all_over_cosim": "max", "memory_over_budget": "max",
-               "ring_8_sweeps_per_step": "max"}
+               "ring_8_sweeps_per_step": "max", "c_host_over_in_process": "max"}
 
 
 def ring_sweeps(fmu_dir, mix_fmu, steps=1000):
@@ -231,6 +231,90 @@ def floor_step_cost(fmu_dir):
             inst.close()
 
 
+C_HOST_STEPS = 10000
+
+
+def compile_step_host(dest):
+    """The C host of ``native/step_host.c`` (package data), compiled with the system C compiler
+    into ``dest``; None when there is no compiler."""
+    import shutil
+    import subprocess
+    from importlib import resources
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        return None
+    dest = Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    src = dest / "step_host.c"
+    src.write_bytes((resources.files(__package__) / "native" / "step_host.c").read_bytes())
+    exe = dest / "step_host"
+    subprocess.run([cc, "-O2", "-o", str(exe), str(src), "-ldl"], check=True, capture_output=True)
+    return exe
+
+
+def _reactor_unzipped(fmu_dir, where):
+    import zipfile
+    from fmpy import read_model_description
+    fmu = Path(fmu_dir) / "Reactor.fmu"
+    with zipfile.ZipFile(fmu) as z:
+        z.extractall(where)
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    return md, vr
+
+
+def c_host_step_cost(exe, fmu_dir, workdir):
+    """Seconds per step of the Reactor alone (fmi2SetReal u, fmi2DoStep, fmi2GetReal w1, w2) in
+    a C program run with an empty environment (``env -i``: no preload, no PYTHONHOME), and the
+    last outputs."""
+    import subprocess
+    where = Path(workdir) / "Reactor"
+    md, vr = _reactor_unzipped(fmu_dir, where)
+    lib = where / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
+    out = subprocess.run([str(exe), str(lib), md.guid, (where / "resources").as_uri(), str(C_HOST_STEPS), "0.001",
+                          str(vr["u"]), "0.5", str(vr["w1"]), str(vr["w2"])], env={}, capture_output=True,
+                         text=True, timeout=600)
+    if out.returncode != 0:
+        raise RuntimeError(f"the C host failed (exit {out.returncode}): {out.stderr.strip()[-500:]}")
+    cost, w1, w2 = out.stdout.split()
+    return float(cost), (float(w1), float(w2))
+
+
+def in_process_step_cost(fmu_dir):
+    """The same loop in this process through ctypes (fmpy's FMU2Slave functions)."""
+    import shutil
+    import tempfile
+    from fmpy.fmi2 import FMU2Slave
+    where = tempfile.mkdtemp(prefix="cstr-bench-")
+    try:
+        md, vr = _reactor_unzipped(fmu_dir, where)
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=where, modelIdentifier=md.coSimulation.modelIdentifier,
+                        instanceName="bench")
+        fmu.instantiate()
+        try:
+            fmu.setupExperiment(startTime=0.0)
+            fmu.enterInitializationMode()
+            fmu.setReal([vr["u"]], [0.5])
+            fmu.exitInitializationMode()
+            u_ref, w_ref = (c_uint * 1)(vr["u"]), (c_uint * 2)(vr["w1"], vr["w2"])
+            u, w = (c_double * 1)(0.5), (c_double * 2)()
+            lib = fmu.dll                           # the raw ctypes functions, no status wrapper
+            sr, st, gr, c = lib.fmi2SetReal, lib.fmi2DoStep, lib.fmi2GetReal, fmu.component
+            n, h = C_HOST_STEPS, 1e-3
+            start = time.perf_counter()
+            for k in range(n):
+                sr(c, u_ref, 1, u)
+                st(c, k * h, h, 1)
+                gr(c, w_ref, 2, w)
+            elapsed = time.perf_counter() - start
+            return elapsed / n, (w[0], w[1])
+        finally:
+            fmu.terminate()
+            fmu.freeInstance()
+    finally:
+        shutil.rmtree(where, ignore_errors=True)
+
+
 def simulate_ssp_time(ssp):
     from fmpy.ssp.simulation import simulate_ssp
     start = time.perf_counter()
@@ -319,6 +403,20 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=pr
             raise RuntimeError(f"the floor loop and the master disagree: {final} vs "
                                f"{(res['reactor.w1'][-1], res['reactor.w2'][-1])}")
         log(f"  repetition {i + 1}/{repeats}: master {m * 1e6:.2f} us/step, floor {f * 1e6:.2f} us/step")
+    import tempfile
+    c_host, in_proc = [], []
+    with tempfile.TemporaryDirectory(prefix="cstr-bench-c-") as tmp:
+        exe = compile_step_host(tmp)
+        if exe is None:
+            log("  C host: no C compiler, not measured")
+        for i in range(max(3, repeats) if exe else 0):   # interleaved
+            ch, ch_final = c_host_step_cost(exe, fmu_dir, Path(tmp) / f"run{i}")
+            ip, ip_final = in_process_step_cost(fmu_dir)
+            if ch_final != ip_final:
+                raise RuntimeError(f"the C host and the in-process loop disagree: {ch_final} vs {ip_final}")
+            c_host.append(ch)
+            in_proc.append(ip)
+            log(f"  repetition {i + 1}: C host {ch * 1e6:.2f} us/step, in-process {ip * 1e6:.2f} us/step")
     ssp_fmpy, ssp_ours = [], []
     simulate_ssp_time(ssp)                     # warm-up of both (imports, first loads)
     master_ssp_time(ssp)
@@ -372,7 +470,10 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=pr
         "setup_128_instances_s": med(s for _, s in inst128),
         "two_processes_without_dask_runs_per_s": {"one": alone, "two": pair,
                                                   "efficiency": pair / (2 * alone)},
-        "raw": {"master_step_s": master, "floor_step_s": floor, "master_simulate_s": whole,
+        "c_host_step_s": med(c_host) if c_host else None,
+        "in_process_step_s": med(in_proc) if in_proc else None,
+        "c_host_over_in_process": med(c_host) / med(in_proc) if c_host else None,
+        "raw": {"c_host_step_s": c_host, "in_process_step_s": in_proc, "master_step_s": master, "floor_step_s": floor, "master_simulate_s": whole,
                 "simulate_ssp_s": ssp_fmpy, "master_on_ssp_s": ssp_ours, "fmu_load_s": loads,
                 "sweep_runs_per_s_1_worker": rates1, "sweep_runs_per_s_2_workers": rates2},
         "targets": TARGETS,
@@ -388,6 +489,8 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=pr
         "run_all_over_cosim": doc["run_all_over_cosim"] <= TARGETS["run_all_over_cosim"],
         "memory_over_budget": doc["memory_over_budget"] <= TARGETS["memory_over_budget"],
         "ring_8_sweeps_per_step": doc["ring_8_sweeps_per_step"] <= TARGETS["ring_8_sweeps_per_step"],
+        "c_host_over_in_process": (doc["c_host_over_in_process"] is not None
+                                   and doc["c_host_over_in_process"] <= TARGETS["c_host_over_in_process"]),
     }
     atomic_write_text(Path(artifacts) / "bench" / "bench.json", json.dumps(doc, indent=2) + "\n")
     return doc
@@ -403,6 +506,14 @@ def table(doc):
         ("cosim.simulate on the same .ssp", f"{doc['master_on_ssp_s']:.3f} s"),
         ("speedup vs simulate_ssp", f"{doc['speedup_vs_simulate_ssp']:.2f}x  (target >= {TARGETS['speedup_vs_simulate_ssp']})"),
     ]
+    if doc.get("c_host_over_in_process") is not None:
+        rows += [
+            ("Reactor step in a C host (env -i, no preload)", f"{doc['c_host_step_s'] * us:.2f} us"),
+            ("the same loop in-process (ctypes)", f"{doc['in_process_step_s'] * us:.2f} us"),
+            ("C host / in-process", f"{doc['c_host_over_in_process']:.3f}  (target <= {TARGETS['c_host_over_in_process']})"),
+        ]
+    else:
+        rows += [("Reactor step in a C host", "not measured (no C compiler)")]
     rows += [(f"load + instantiate {k}", f"{v * 1e3:.1f} ms") for k, v in doc["fmu_load_instantiate_s"].items()]
     rows += [
         ("ring of 8 feedthrough FMUs, sweeps per step", f"{doc['ring_8_sweeps_per_step']:.2f} (most {doc['ring_8_sweeps_max']}; "
@@ -439,6 +550,7 @@ def missed(doc):
     for name, target in TARGETS.items():
         value = doc.get(name)
         if value is None:
+            out.append(f"{name}: not measured")
             continue
         ok = value <= target if TARGET_KIND[name] == "max" else value >= target
         if not ok:
