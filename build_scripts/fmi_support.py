@@ -6,12 +6,16 @@ declares variables with one call each, saves hidden state in FMU states, turns b
 input into a logged fmi2Discard instead of the fatal path, and gives fast scalar
 accessors for get_real/set_real.
 
-pythonfmu 0.7.0 turns every Python exception into fmi2Fatal. So no entry point lets one
-escape: each is wrapped (see ``SAFE``) to log the error (category logStatusError) and return
-a harmless value. The guard library in front of pythonfmu's binary (guard/fmi_guard.c) turns
-a call during which an error was logged into fmi2Error, and enforces the FMI state machine,
-causality, variability and types. FMU states carry the FMU's GUID and a format version and
-are checked completely before anything is set.
+pythonfmu 0.7.0 turns every Python exception into fmi2Fatal and cannot return fmi2Error.
+Where our guard library is in front of pythonfmu's binary (guard/fmi_guard.c, linux64 only),
+no entry point lets an exception escape: each is wrapped (see ``SAFE``) to log the error
+(category logStatusError) and return a harmless value, and the guard turns a call during
+which an error was logged into fmi2Error, and enforces the FMI state machine, causality,
+variability and types. Where no guard is in front (win64; a host loading pythonfmu's binary
+itself), :meth:`FmiModel.error` logs and then raises ``Refused`` and ``fmi_unguarded.Rules``
+checks what the guard would, so the host sees fmi2Fatal, never fmi2OK (fmi_unguarded.py).
+A step that fails stays fmi2Discard on both. FMU states carry the FMU's GUID and a format
+version and are checked completely before anything is set.
 """
 import functools
 import json
@@ -22,6 +26,8 @@ from xml.etree.ElementTree import Element, SubElement
 from pythonfmu import Fmi2Slave
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Integer, Real
+
+from .fmi_unguarded import PHASE_KEY, Refused, Rules, guard_in_front
 
 #: Replaced at build time by a UUID derived from the FMU's content.
 GUID_PLACEHOLDER = "{00000000-0000-0000-0000-000000000000}"
@@ -53,7 +59,9 @@ def _safe(name, method):
     def wrapper(self, *args):
         try:
             return method(self, *args)
-        except Exception as exc:          # never into the host: log, and return a harmless value
+        except Refused:                   # no guard in front: already logged, into the host
+            raise
+        except Exception as exc:          # log, and return a harmless value (or raise: no guard)
             self.error(f"{name}: {type(exc).__name__}: {exc}")
             if name.startswith("get_") and args:
                 fill = {"get_real": math.nan, "get_integer": 0, "get_boolean": False, "get_string": ""}[name]
@@ -80,6 +88,7 @@ class FmiModel(Fmi2Slave):
     output_dependencies = {}
     initial_dependencies = {}
     extra_state = ()
+    _unguarded_guid = None                # set by an instance without the guard (see error())
     log_categories = {
         "logStatusWarning": "Log messages with fmi2Warning status.",
         "logStatusDiscard": "Log messages with fmi2Discard status.",
@@ -103,6 +112,12 @@ class FmiModel(Fmi2Slave):
         self._real_set = {}
         self._meta = {}
         self._tolerance = None
+        self._last_error = ""
+        # pythonfmu's binary passes its logger; pythonfmu's builder (no host) passes none
+        self._guarded = kwargs.get("logger") is None or guard_in_front(self.resources)
+        if not self._guarded:             # the guard's rules, checked here (fmi_unguarded.py)
+            type(self)._unguarded_guid = self._fmu_guid
+            Rules(self).install()
 
     # -- declaring variables ------------------------------------------------------------
     def _add(self, var, min_=None, max_=None):
@@ -203,6 +218,8 @@ class FmiModel(Fmi2Slave):
         g = self._real_get
         try:
             return [g[vr]() for vr in vrs]
+        except Refused:
+            raise
         except Exception as exc:
             self.error(f"get_real: {type(exc).__name__}: {exc}")
             return [math.nan] * len(vrs)
@@ -212,6 +229,8 @@ class FmiModel(Fmi2Slave):
         try:
             for vr, value in zip(vrs, values):
                 s[vr](value)
+        except Refused:
+            raise
         except Exception as exc:
             self.error(f"set_real: {type(exc).__name__}: {exc}")
 
@@ -224,7 +243,15 @@ class FmiModel(Fmi2Slave):
 
     # -- errors --------------------------------------------------------------------------
     def error(self, message):
-        """Log an error message (category logStatusError)."""
+        """Refuse: log the message (category logStatusError), which the guard turns into
+        fmi2Error; where no guard is in front, then raise :class:`Refused` (fmi2Fatal)."""
+        self.log_error(message)
+        if not self._guarded:
+            raise Refused(f"{self.instance_name}: {message}")
+
+    def log_error(self, message):
+        """Log an error message (category logStatusError) and go on (a discarded step)."""
+        self._last_error = message
         self.log(f"{self.instance_name}: {message}", Fmi2Status.error)
 
     def do_step(self, current_time, step_size):
@@ -242,8 +269,10 @@ class FmiModel(Fmi2Slave):
                 raise InputError(f"communication step size = {step_size!r} must be finite and > 0")
             step(current_time, step_size)
             return True
+        except Refused:
+            raise
         except Exception as exc:          # InputError, arithmetic, anything: a logged discard
-            self.error(f"doStep(t = {current_time!r}, h = {step_size!r}) discarded: {exc}")
+            self.log_error(f"doStep(t = {current_time!r}, h = {step_size!r}) discarded: {exc}")
             return False
 
     # -- FMU state -----------------------------------------------------------------------
@@ -301,13 +330,20 @@ class FmiModel(Fmi2Slave):
     def _get_fmu_state_names(self):
         return {v.name for v in self.vars.values()} | set(self.extra_state)
 
-    @staticmethod
-    def _fmu_state_from_bytes(state):
+    @classmethod
+    def _fmu_state_from_bytes(cls, state):
         try:
             out = json.loads(state.decode("utf-8"))
+            problem = "" if isinstance(out, dict) else "not a JSON object"
         except Exception as exc:          # bytes the guard let through but that are no state
-            return {"__invalid__": f"{type(exc).__name__}: {exc}"}
-        return out if isinstance(out, dict) else {"__invalid__": "not a JSON object"}
+            out, problem = None, f"{type(exc).__name__}: {exc}"
+        guid = cls._unguarded_guid
+        if guid is not None:              # no guard checked the bytes: refuse them here
+            if not problem and (out.get("__guid__") != guid or PHASE_KEY not in out):
+                problem = f"a state of the FMU with GUID {out.get('__guid__')!r}, this is {guid!r}"
+            if problem:
+                raise Refused(f"fmi2DeSerializeFMUstate: the bytes are not a state of this FMU ({problem})")
+        return {"__invalid__": problem} if problem else out
 
 
 def _guid_of(resources):

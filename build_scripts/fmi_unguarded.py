@@ -1,0 +1,158 @@
+"""The FMI rules where no C guard is in front of pythonfmu's binary (bundled into every FMU).
+
+On linux64 the guard (guard/fmi_guard.c) turns an error the model logged into fmi2Error and
+enforces the state machine, causality, variability, types and ranges. It is built for linux64
+only; elsewhere (win64), and on Linux when a host loads pythonfmu's binary itself, nothing
+stands between the host and pythonfmu 0.7.0, which can return fmi2OK, fmi2Discard (do_step
+returning False) or, for any Python exception, fmi2Fatal, but never fmi2Error. There the
+Python layer checks the same rules itself and raises :class:`Refused` for every refusal, so
+the host sees fmi2Fatal (the message logged as logStatusError first), never fmi2OK.
+"""
+import math
+import os
+import sys
+
+from pythonfmu.variables import Boolean, Integer, Real, String
+
+
+class Refused(RuntimeError):
+    """A refused call without the guard in front: pythonfmu turns it into fmi2Fatal."""
+
+
+def guard_in_front(resources):
+    """Whether this FMU's own guard is the library the host loaded: on Linux both
+    ``binaries/linux64/<id>.so`` and the ``<id>.pythonfmu.so`` beside it (which only the guard
+    loads) are mapped into this process. Nowhere else is there a guard. When it cannot be
+    told (no /proc), the answer is False: refusals are then loud (fmi2Fatal), never silent."""
+    if not sys.platform.startswith("linux") or not resources:
+        return False
+    folder = os.path.realpath(os.path.join(resources, os.pardir, "binaries", "linux64")) + os.sep
+    try:
+        with open("/proc/self/maps", encoding="utf-8", errors="replace") as f:
+            mapped = {p[5].rstrip("\n") for p in (line.split(None, 5) for line in f)
+                      if len(p) == 6 and p[5].startswith(folder)}
+    except OSError:
+        return False
+    suffix = ".pythonfmu.so"
+    return any(p.endswith(suffix) and p[:-len(suffix)] + ".so" in mapped for p in mapped)
+
+
+INSTANTIATED, INIT, STEP = "instantiated", "initialization mode", "step mode (stepComplete)"
+FAILED, TERMINATED = "stepFailed (after fmi2Discard)", "terminated"
+GET = frozenset({INIT, STEP, FAILED, TERMINATED})
+SET = frozenset({INSTANTIATED, INIT, STEP})
+ANY = frozenset({INSTANTIATED, INIT, STEP, FAILED, TERMINATED})
+# python entry point -> (FMI function, states where the standard allows it)
+CALLS = {
+    "setup_experiment": ("fmi2SetupExperiment", {INSTANTIATED}),
+    "enter_initialization_mode": ("fmi2EnterInitializationMode", {INSTANTIATED}),
+    "exit_initialization_mode": ("fmi2ExitInitializationMode", {INIT}),
+    "terminate": ("fmi2Terminate", {STEP, FAILED}),
+    "do_step": ("fmi2DoStep", {STEP}),
+    "_get_fmu_state": ("fmi2GetFMUstate", ANY),
+    "_set_fmu_state": ("fmi2SetFMUstate", ANY),
+}
+TYPES = {"real": Real, "integer": Integer, "boolean": Boolean, "string": String}
+for _t in TYPES:
+    CALLS[f"get_{_t}"] = (f"fmi2Get{_t.capitalize()}", GET)
+    CALLS[f"set_{_t}"] = (f"fmi2Set{_t.capitalize()}", SET)
+NEXT = {"enter_initialization_mode": INIT, "exit_initialization_mode": STEP, "terminate": TERMINATED}
+PHASE_KEY = "__phase__"   # the state an FMU state was taken in (restored with it, as the guard does)
+
+
+class Rules:
+    """The guard's checks for one instance, applied around its entry points."""
+
+    def __init__(self, model):
+        self.model = model
+        self.state = INSTANTIATED
+
+    def install(self):
+        """Wrap the instance's entry points (instance attributes: the guarded path is untouched)."""
+        m = self.model
+        for name in CALLS:
+            setattr(m, name, self._wrap(name, getattr(m, name)))
+
+    def refuse(self, message):
+        self.model.error(message)          # logs, and raises Refused (no guard)
+        raise Refused(message)             # (error() raises already; never return normally)
+
+    def _wrap(self, name, method):
+        fn, allowed = CALLS[name]
+
+        def wrapper(*args):
+            if self.state not in allowed:
+                self.refuse(f"{fn} is not allowed in state {self.state}")
+            if name.startswith(("get_", "set_")):
+                self._check_vars(fn, name, args)
+            elif name == "setup_experiment":
+                self._check_experiment(fn, *args)
+            elif name == "_set_fmu_state":
+                return self._set_state(method, args[0])
+            result = method(*args)
+            if name == "do_step":
+                self.state = STEP if result else FAILED
+            elif name == "get_real":
+                self._check_nan(fn, args[0], result)
+            elif name == "_get_fmu_state" and isinstance(result, dict):
+                result[PHASE_KEY] = self.state
+            self.state = NEXT.get(name, self.state)
+            return result
+        return wrapper
+
+    def _check_experiment(self, fn, start, stop, tolerance):
+        if not (isinstance(start, float) and math.isfinite(start)) or (stop is not None and not stop >= start) \
+                or (tolerance is not None and not 0.0 < tolerance < 1.0):
+            self.refuse(f"{fn}: start {start!r}, stop {stop!r}, tolerance {tolerance!r}: need a finite start, "
+                        "stop >= start, 0 < tolerance < 1")
+
+    def _check_vars(self, fn, name, args):
+        m = self.model
+        setting = name.startswith("set_")
+        want = TYPES[name.split("_", 1)[1]]
+        for i, vr in enumerate(args[0]):
+            var = m.vars.get(vr)
+            if var is None:
+                self.refuse(f"{fn}: value reference {vr} is unknown")
+            if type(var) is not want:
+                self.refuse(f"{fn}: value reference {vr} ({var.name}) is of type {type(var).__name__}")
+            if setting:
+                self._check_set(fn, vr, var, args[1][i])
+
+    def _check_set(self, fn, vr, var, value):
+        causality = var.causality.name
+        variability = var.variability.name if var.variability is not None else "continuous"
+        initial = var.initial.name if var.initial is not None else ""
+        if causality in ("output", "calculatedParameter", "independent"):
+            rule = "an output or calculated value: never set"
+        elif variability == "constant":
+            rule = "a constant"
+        elif self.state == STEP:
+            ok = causality == "input" or (causality == "parameter" and variability == "tunable")
+            rule = "" if ok else ("a fixed parameter: settable only before fmi2ExitInitializationMode"
+                                  if causality == "parameter" else "not settable in step mode")
+        else:
+            ok = causality == "input" or initial in ("exact", "approx")
+            rule = "" if ok else "not settable (no start value)"
+        if rule:
+            self.refuse(f"{fn}: value reference {vr} ({var.name}) is {rule} (state {self.state})")
+        lo, hi = self.model._meta.get(var.name, (None, None))
+        if isinstance(value, (int, float)) and ((lo is not None and value < lo) or (hi is not None and value > hi)):
+            lo = -math.inf if lo is None else lo
+            hi = math.inf if hi is None else hi
+            self.refuse(f"{fn}: {var.name} = {value!r} is outside [{lo}, {hi}] (value reference {vr})")
+
+    def _check_nan(self, fn, vrs, values):
+        for vr, value in zip(vrs, values):
+            if value != value:
+                last = self.model._last_error
+                self.refuse(f"{fn}: {self.model.vars[vr].name} is NaN"
+                            + (f"; the model's last error: {last}" if last else ""))
+
+    def _set_state(self, method, state):
+        phase = state.get(PHASE_KEY) if isinstance(state, dict) else None
+        if phase not in ANY:
+            self.refuse(f"fmi2SetFMUstate: not an FMU state of this FMU taken without the guard "
+                        f"(state {phase!r}); the instance is unchanged")
+        method({k: v for k, v in state.items() if k != PHASE_KEY})
+        self.state = phase
