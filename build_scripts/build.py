@@ -112,7 +112,8 @@ def spec_sources(spec):
     out = [(spec.script, spec.source(spec.script).read_bytes())]
     out += [(f"{spec.lib}/cstr_sfl/{name}", data) for name, data in core_sources()]
     here = resources.files(__package__)
-    out += [(f"{spec.lib}/{name}", (here / name).read_bytes()) for name in ("fmi_support.py", "fmi_unguarded.py") + spec.extra]
+    out += [(f"{spec.lib}/{name}", (here / name).read_bytes())
+            for name in ("fmi_support.py", "fmi_unguarded.py") + spec.extra]
     return out
 
 
