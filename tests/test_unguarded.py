@@ -21,6 +21,8 @@ PROBES = {
                                      "fmi2ExitInitializationMode", ERROR),
     "set_an_output": ("(w1) is an output or calculated value: never set", ERROR),
     "integer_out_of_range": ("seed = -1 is outside [0, 2147483647]", ERROR),
+    "real_out_of_range": ("duration = -1", ERROR),
+    "bad_experiment": ("need a finite start, stop >= start, 0 < tolerance < 1", ERROR),
     "step_before_initialization": ("fmi2DoStep is not allowed in state instantiated", ERROR),
     "another_fmus_state": ("", ERROR),
     "another_fmus_serialized_state": ("", ERROR),

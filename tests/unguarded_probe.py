@@ -76,6 +76,15 @@ def probe_integer_out_of_range(a, b):
     fmu.setInteger([fmu.vr["seed"]], [-1])
 
 
+def probe_real_out_of_range(a, b):
+    fmu = a("Reference")
+    fmu.setReal([fmu.vr["duration"]], [-1.0])
+
+
+def probe_bad_experiment(a, b):
+    a("Reactor").setupExperiment(tolerance=2.0, startTime=0.0)
+
+
 def probe_step_before_initialization(a, b):
     a("Reactor").doStep(0.0, 0.01)
 
