@@ -29,7 +29,7 @@ def guard_in_front(resources):
     folder = os.path.realpath(os.path.join(resources, os.pardir, "binaries", "linux64")) + os.sep
     try:
         with open("/proc/self/maps", encoding="utf-8", errors="replace") as f:
-            mapped = {p[5].rstrip("\n") for p in (line.split(None, 5) for line in f)
+            mapped = {p[5].rstrip("\n") for p in (line.split(None, 5) for line in f if folder in line)
                       if len(p) == 6 and p[5].startswith(folder)}
     except OSError:
         return False
