@@ -6,6 +6,7 @@ step, which SSP 1.0 has no attribute for, travels in an annotation of type
 ``org.cstr-cosim.experiment``. Written SSDs validate against the SSP 1.0 schema that
 fmpy ships, type every connector and run in ``fmpy.ssp.simulation.simulate_ssp`` too.
 """
+import decimal
 import io
 import os
 import shutil
@@ -46,6 +47,13 @@ _PARSER = dict(remove_comments=True, remove_pis=True, resolve_entities=False, no
 MAX_EXTRACT_BYTES = 2 * 1024**3          # default budget for what one .ssp may extract
 OSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
 OSP_ANNOTATION = "com.opensimulationplatform"
+OMS_NS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
+OMS_ANNOTATION = "org.openmodelica"
+OMS_SOLVER = "cosim_fixed_step"           # the name of the solver written SSPs give OMSimulator
+OMS_TOLERANCE = "0.0001"                  # OMSimulator's own default relativeTolerance
+# every namespace a written SSD uses, declared once on its root element (libcosim's parser
+# reads an xmlns attribute on an inner element as a child and fails on it)
+WRITE_NSMAP = {**NS, "cc": EXPERIMENT_NS, "osp": OSP_NS, "oms": OMS_NS}
 
 
 _XSD = {}
@@ -354,8 +362,9 @@ class _Reader:
             if unit:
                 comp.parameter_units[name] = unit
         for ann in el.iterfind("ssd:Annotations/ssc:Annotation", NS):
-            self.warnings.append(f"{where}: annotation {ann.get('type')!r} ignored (e.g. a step size "
-                                 "hint: every component runs at the master's step)")
+            if not _names_a_solver(ann):
+                self.warnings.append(f"{where}: annotation {ann.get('type')!r} ignored (e.g. a step size "
+                                     "hint: every component runs at the master's step)")
         self.components.append(comp)
         self.comp_by_name[flat] = comp
 
@@ -524,19 +533,34 @@ def _experiment(root, system, label):
             _step_annotation(ann, system, where)
 
 
+def _names_a_solver(ann):
+    """True for a component's ``org.openmodelica`` annotation that only names the solver the
+    component runs with (OMSimulator 3's ``<oms:SimulationInformation name=.../>``): every
+    component here runs at the master's step, so there is nothing to apply or to warn about."""
+    if ann.get("type") != OMS_ANNOTATION:
+        return False
+    infos = [el for el in ann.iter() if _local(el) not in ("Annotation", "Annotations")]
+    return bool(infos) and all(_local(el) == "SimulationInformation" and set(el.attrib) == {"name"}
+                               for el in infos)
+
+
 def _step_annotation(ann, system, where):
     typ = ann.get("type")
     step = None
     if typ == EXPERIMENT_ANNOTATION:
         exp = ann.find(f"{{{EXPERIMENT_NS}}}Experiment")
         step = exp.get("stepSize") if exp is not None else None
-    elif typ in (OSP_ANNOTATION, "org.openmodelica"):
+    elif typ in (OSP_ANNOTATION, OMS_ANNOTATION):
         for el in ann.iter():
             tag = _local(el)
+            method = el.get("method") if tag == "SimulationInformation" else None
             if tag in ("FixedStepAlgorithm", "FixedStepMaster"):
                 step = el.get("baseStepSize") or el.get("stepSize")
-            elif tag in ("VariableStepMaster", "VariableStepSolver", "EccoAlgorithm"):
-                system.warnings.append(f"{where}: {tag} ignored: this master runs fixed steps unless "
+            elif method == "oms_ma":                      # OMSimulator 3's named fixed-step solver
+                step = el.get("fixedStepSize", step)
+            elif tag in ("VariableStepMaster", "VariableStepSolver", "EccoAlgorithm") or \
+                    method in ("oms_mav", "oms_mav2"):
+                system.warnings.append(f"{where}: {method or tag} ignored: this master runs fixed steps unless "
                                        "simulate(variable_step=True) is asked for")
     else:
         system.warnings.append(f"{where}: annotation {typ!r} ignored")
@@ -603,10 +627,34 @@ def _value_node(parent, value):
         etree.SubElement(parent, _q("ssv", "String"), value=str(value))
 
 
+def _decimal(x):
+    """``x`` in plain positional notation (``xs:decimal``, as OMSimulator's schema types it),
+    exactly the float: ``float(_decimal(x)) == x``."""
+    return format(decimal.Decimal(repr(float(x))), "f")
+
+
+def _oms_annotation(parent):
+    """An ``org.openmodelica`` annotation in ``parent``; returns its ``oms:Annotations``."""
+    anns = etree.SubElement(parent, _q("ssd", "Annotations"))
+    ann = etree.SubElement(anns, _q("ssc", "Annotation"), type=OMS_ANNOTATION)
+    return etree.SubElement(ann, f"{{{OMS_NS}}}Annotations")
+
+
+def _oms_solver(node, step_size):
+    """OMSimulator's fixed-step master on the root system, in both forms OMSimulator writes
+    there: OMSimulator 3 (Python) reads the attributes of ``oms:SimulationInformation`` (a
+    named solver, which the components name), OMSimulator 2 (C++) its ``oms:FixedStepMaster``."""
+    info = etree.SubElement(_oms_annotation(node), f"{{{OMS_NS}}}SimulationInformation",
+                            name=OMS_SOLVER, method="oms_ma", fixedStepSize=_decimal(step_size),
+                            relativeTolerance=OMS_TOLERANCE)
+    etree.SubElement(info, f"{{{OMS_NS}}}FixedStepMaster", description="oms-ma",
+                     stepSize=_decimal(step_size), relativeTolerance=OMS_TOLERANCE)
+
+
 def ssd_xml(system):
     """The SystemStructure.ssd of a system whose FMUs are stored as ``resources/<file>``."""
     from fmpy import read_model_description
-    root = etree.Element(_q("ssd", "SystemStructureDescription"), nsmap=NS, version="1.0",
+    root = etree.Element(_q("ssd", "SystemStructureDescription"), nsmap=WRITE_NSMAP, version="1.0",
                          name=system.name)
     node = etree.SubElement(root, _q("ssd", "System"), name=system.name)
     elements = etree.SubElement(node, _q("ssd", "Elements"))
@@ -651,6 +699,8 @@ def ssd_xml(system):
                 elif variables[n].type in ("Integer", "Enumeration"):
                     value = int(value)
                 _value_node(p, value)
+        if system.step_size is not None:      # OMSimulator 3 runs a component by the solver it names
+            etree.SubElement(_oms_annotation(el), f"{{{OMS_NS}}}SimulationInformation", name=OMS_SOLVER)
     if system.connections:
         cons = etree.SubElement(node, _q("ssd", "Connections"))
         for conn in system.connections:
@@ -658,6 +708,8 @@ def ssd_xml(system):
             b, _, i = conn.end.partition(".")
             etree.SubElement(cons, _q("ssd", "Connection"), startElement=a, startConnector=o,
                              endElement=b, endConnector=i)
+    if system.step_size is not None:
+        _oms_solver(node, system.step_size)
     attrs = {"startTime": repr(float(system.start_time))}
     if system.stop_time is not None:
         attrs["stopTime"] = repr(float(system.stop_time))
@@ -665,11 +717,10 @@ def ssd_xml(system):
     if system.step_size is not None:
         anns = etree.SubElement(de, _q("ssd", "Annotations"))
         ann = etree.SubElement(anns, _q("ssc", "Annotation"), type=EXPERIMENT_ANNOTATION)
-        etree.SubElement(ann, f"{{{EXPERIMENT_NS}}}Experiment", nsmap={"cc": EXPERIMENT_NS},
-                         stepSize=repr(float(system.step_size)))
+        etree.SubElement(ann, f"{{{EXPERIMENT_NS}}}Experiment", stepSize=repr(float(system.step_size)))
         # libcosim (OSP) reads its fixed-step algorithm from this annotation
         ann = etree.SubElement(anns, _q("ssc", "Annotation"), type=OSP_ANNOTATION)
-        alg = etree.SubElement(ann, f"{{{OSP_NS}}}Algorithm", nsmap={"osp": OSP_NS})
+        alg = etree.SubElement(ann, f"{{{OSP_NS}}}Algorithm")
         etree.SubElement(alg, f"{{{OSP_NS}}}FixedStepAlgorithm", baseStepSize=repr(float(system.step_size)))
     _validate(root, "SystemStructureDescription.xsd", f"SSD of system {system.name!r}", "1.0")
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
