@@ -1,5 +1,6 @@
 """Ports, parameters, state and checks shared by Controller.fmu and LinearController.fmu."""
 import math
+import sys
 
 from .cstr_sfl.control_law import coordinates
 from .cstr_sfl.parameters import ControllerParameters, PlantParameters
@@ -7,6 +8,10 @@ from .fmi_support import FmiModel, InputError, require_finite
 
 INPUTS = ("w1", "w2", "w2d", "w2d_der", "w2d_der2")
 PARAMETERS = ("Da1", "Da2", "model_form", "k1", "k2", "k0", "u_min", "u_max")
+# "no limit" as the FMUs' default u_min = -NO_LIMIT, u_max = NO_LIMIT: finite, so that no host
+# complains about reading it (OMSimulator logs an error for every +-inf it reads), and no
+# finite u is ever clamped by it; +-inf set by a user still means no limit too
+NO_LIMIT = sys.float_info.max
 
 
 class _Config:
@@ -38,8 +43,10 @@ class ControllerBase(FmiModel):
         self.parameter("k2", -3.0, "gain on v2 = e2'")
         self.parameter("k0", 0.0, "integral gain on z (0 = off; else s^3 - k2*s^2 - k1*s - k0 "
                        "must be Hurwitz)")
-        self.parameter("u_min", -math.inf, "lower limit of u")
-        self.parameter("u_max", math.inf, "upper limit of u")
+        self.parameter("u_min", -NO_LIMIT, "lower limit of u (default: the most negative "
+                       "double, no limit; -inf also means none)")
+        self.parameter("u_max", NO_LIMIT, "upper limit of u (default: the largest double, "
+                       "no limit; inf also means none)")
         self.parameter("z_0", 0.0, "initial value of the integral state z")
         self.input("w1", 0.0, "measured w1")
         self.input("w2", 0.0, "measured w2")

@@ -28,7 +28,8 @@ class Reactor(FmiModel):
         self.parameter("w1_0", 0.1, "initial value of w1")
         self.parameter("w2_0", 0.1, "initial value of w2")
         self.parameter("rtol", 1e-10, "relative tolerance of the internal Dormand-Prince 5(4) "
-                       "integrator when setupExperiment gives none", min_=0.0)
+                       "integrator; a tighter tolerance from setupExperiment wins, a looser one "
+                       "is ignored", min_=0.0)
         self.input("u", 0.0, "manipulated input (normalized feed), held over each step")
         self.w1 = self.w1_0
         self.w2 = self.w2_0
@@ -49,9 +50,16 @@ class Reactor(FmiModel):
         plant = PlantParameters(self.Da1, self.Da2, self.model_form)
         for name in ("w1_0", "w2_0"):
             require_finite(name, getattr(self, name))
-        rtol = self._tolerance if self._tolerance is not None else self.rtol
+        rtol = self.rtol
         if not (rtol > 0.0 and rtol < 1.0):
-            raise InputError(f"tolerance = {rtol!r} must be in (0, 1)")
+            raise InputError(f"rtol = {rtol!r} must be in (0, 1)")
+        host = self._tolerance
+        if host is not None:
+            # the tighter of the two: a host's default (OMSimulator passes 1e-4) never loosens
+            # the accuracy our rtol asks for, a host asking for more accuracy gets it
+            if not host > 0.0:
+                raise InputError(f"fmi2SetupExperiment tolerance = {host!r} must be > 0")
+            rtol = min(rtol, host)
         return plant.Da1, plant.Da2, plant.a, rtol
 
     def exit_initialization_mode(self):

@@ -432,17 +432,66 @@ def test_reference_step_and_constant(fmus):
         assert seen == [0.2] * 5 + [1.0] * 6
 
 
-def test_reactor_tolerance_comes_from_setup_experiment(fmus):
-    finals = {}
-    for tol in (None, 1e-3):
-        with open_slave(fmus["Reactor"]) as s:
-            s.init(tolerance=tol, u=1.0, Da1=2.0, Da2=3.0)
-            s.fmu.doStep(0.0, 2.0)
-            finals[tol] = s.get("w2")[0]
-    ref = solve_ivp(lambda t, y: [-y[0] + 1.0, 2.0 * y[0] - y[1] - 3.0 * y[1] ** 2], (0, 2.0),
-                    [0.1, 0.1], method="DOP853", rtol=1e-13, atol=1e-15).y[1, -1]
-    assert abs(finals[None] - ref) < 1e-9            # the rtol parameter, 1e-10
-    assert 1e-9 < abs(finals[1e-3] - ref) < 1e-2     # setupExperiment's looser tolerance
+def _reactor_trace(fmus, tolerance, h=0.1, steps=20, **values):
+    with open_slave(fmus["Reactor"]) as s:
+        s.init(tolerance=tolerance, **dict(dict(u=1.0, Da1=2.0, Da2=3.0), **values))
+        rows = []
+        for k in range(steps):
+            s.fmu.doStep(k * h, h)
+            rows.append(s.get("w1", "w2"))
+        return np.array(rows)
+
+
+def _exact_reactor_w2(t_end):
+    return solve_ivp(lambda t, y: [-y[0] + 1.0, 2.0 * y[0] - y[1] - 3.0 * y[1] ** 2], (0, t_end),
+                     [0.1, 0.1], method="DOP853", rtol=1e-13, atol=1e-15).y[1, -1]
+
+
+def test_reactor_host_tolerance_never_loosens_rtol(fmus):
+    """OMSimulator passes its own 1e-4 to fmi2SetupExperiment: the trace at h = 0.1 is the one
+    of no tolerance at all (the rtol parameter, 1e-10, is the tighter and wins)."""
+    free = _reactor_trace(fmus, None)
+    assert np.array_equal(_reactor_trace(fmus, 1e-4), free)
+    assert np.array_equal(_reactor_trace(fmus, 0.5), free)
+    assert abs(free[-1, 1] - _exact_reactor_w2(2.0)) < 1e-9
+    # what 1e-4 would have given had it been applied: visibly different at this step
+    assert np.max(np.abs(_reactor_trace(fmus, None, rtol=1e-4) - free)) > 1e-7
+
+
+def test_reactor_tighter_host_tolerance_is_applied(fmus):
+    loose = _reactor_trace(fmus, None, rtol=1e-4)
+    tight = _reactor_trace(fmus, 1e-10, rtol=1e-4)
+    assert np.array_equal(tight, _reactor_trace(fmus, None, rtol=1e-10))
+    exact = _exact_reactor_w2(2.0)
+    assert abs(tight[-1, 1] - exact) < 1e-9 < abs(loose[-1, 1] - exact)
+
+
+@pytest.mark.parametrize("tolerance", [0.0, -1e-6, math.nan])
+def test_reactor_bad_host_tolerance_is_an_error_at_initialization(fmus, tolerance):
+    with open_slave(fmus["Reactor"]) as s:
+        with pytest.raises(FMICallException):      # the guard's check, else the Reactor's own
+            s.init(tolerance=tolerance)
+        text = " ".join(m for _, _, m in s.log)
+        assert "fmi2SetupExperiment" in text and "tolerance" in text, text
+
+
+def test_controller_default_limits_are_finite_and_limit_nothing(fmus):
+    """No host reads +-inf from the Controller (OMSimulator logs an error for each); the
+    defaults are the extreme doubles, which clamp no finite u; +-inf still means no limit."""
+    import sys
+    for name in ("Controller", "LinearController"):
+        md = read_model_description(str(fmus[name]))
+        start = {v.name: v.start for v in md.modelVariables}
+        assert (float(start["u_min"]), float(start["u_max"])) == (-sys.float_info.max, sys.float_info.max)
+        values = dict(w1=0.1, w2=-40.0, w2d=1.0, k1=-1e6, k2=-1e6)      # u ~ 4e7
+        with open_slave(fmus[name]) as s:
+            s.init(**values)
+            u_default = s.get("u", "u_min", "u_max")
+        with open_slave(fmus[name]) as s:
+            s.init(u_min=-math.inf, u_max=math.inf, **values)
+            assert s.get("u") == u_default[:1]
+        assert abs(u_default[0]) > 1e6 and math.isfinite(u_default[0])
+        assert u_default[1:] == [-sys.float_info.max, sys.float_info.max]
 
 
 def test_sensor_noise_is_the_seeded_generator(fmus):
