@@ -603,8 +603,12 @@ def _value_node(parent, value):
         etree.SubElement(parent, _q("ssv", "String"), value=str(value))
 
 
-def ssd_xml(system):
-    """The SystemStructure.ssd of a system whose FMUs are stored as ``resources/<file>``."""
+def ssd_xml(system, parameter_set=None):
+    """The SystemStructure.ssd of a system whose FMUs are stored as ``resources/<file>``.
+
+    Each component's parameter values are one inline ``ssv:ParameterSet``, named after the
+    component, or ``parameter_set`` for all of them (tools that apply one set by name, such
+    as ecos's ``--parameterSet``, then apply every component's values)."""
     from fmpy import read_model_description
     root = etree.Element(_q("ssd", "SystemStructureDescription"), nsmap=NS, version="1.0",
                          name=system.name)
@@ -642,7 +646,8 @@ def ssd_xml(system):
             pbs = etree.SubElement(el, _q("ssd", "ParameterBindings"))
             pb = etree.SubElement(pbs, _q("ssd", "ParameterBinding"))
             pv = etree.SubElement(pb, _q("ssd", "ParameterValues"))
-            ps = etree.SubElement(pv, _q("ssv", "ParameterSet"), version="1.0", name=f"{c.name}")
+            ps = etree.SubElement(pv, _q("ssv", "ParameterSet"), version="1.0",
+                                  name=parameter_set or c.name)
             params = etree.SubElement(ps, _q("ssv", "Parameters"))
             for n, value in c.parameters.items():
                 p = etree.SubElement(params, _q("ssv", "Parameter"), name=n)
@@ -675,10 +680,11 @@ def ssd_xml(system):
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
 
 
-def save_ssp(system, path):
-    """Write ``system`` as a self-contained, reproducible ``.ssp`` archive (atomically)."""
+def save_ssp(system, path, parameter_set=None):
+    """Write ``system`` as a self-contained, reproducible ``.ssp`` archive (atomically);
+    ``parameter_set``: the name of every component's parameter set (see :func:`ssd_xml`)."""
     path = Path(path)
-    ssd = ssd_xml(system)
+    ssd = ssd_xml(system, parameter_set)
     entries = {"SystemStructure.ssd": ssd}
     for c in system.components:
         entries[f"resources/{Path(c.fmu).name}"] = Path(c.fmu).read_bytes()
