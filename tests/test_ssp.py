@@ -2,6 +2,7 @@
 value derived by hand; SSDs written the way Dymola, OpenModelica/OMSimulator and libcosim
 write them; archive safety."""
 import os
+import re
 import shutil
 import stat
 import tempfile
@@ -287,6 +288,18 @@ def test_written_ssp_carries_the_libcosim_step(fixture_fmus, tmp_path):
         xml = z.read("SystemStructure.ssd").decode()
     assert 'type="com.opensimulationplatform"' in xml and 'baseStepSize="0.05"' in xml
     assert cosim.load_system(path).step_size == 0.05
+
+
+def test_written_parameter_sets_are_named_per_component_or_all_alike(fixture_fmus, tmp_path):
+    """ecos applies one parameter set by name (--parameterSet): parameter_set= names them all."""
+    system = System([Component("a", fixture_fmus["Gain"], {"k": 2.0}), Component("b", fixture_fmus["Gain"], {"k": 3.0})],
+                    stop_time=1.0, step_size=0.5)
+    for kwargs, names in (({}, ["a", "b"]), ({"parameter_set": "case"}, ["case", "case"])):
+        path = cosim.save_ssp(system, tmp_path / "p.ssp", **kwargs)
+        with zipfile.ZipFile(path) as z:
+            xml = z.read("SystemStructure.ssd").decode()
+        assert re.findall(r'<ssv:ParameterSet version="1.0" name="(\w+)"', xml) == names
+        assert [c.parameters for c in cosim.load_system(path).components] == [{"k": 2.0}, {"k": 3.0}]
 
 
 def test_bad_ssv_and_step_are_one_line_errors_naming_the_file(folder):
