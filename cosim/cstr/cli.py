@@ -220,12 +220,38 @@ def cmd_bench(args):
     return 0
 
 
+def cmd_crosscheck(args):
+    from cstr_cosim.crosscheck import EXPORTER, FAILED, CrosscheckError, CrosscheckFailure, run
+    try:
+        outcomes, (fmus, results, problems) = run(args.dir, args.artifacts, args.reference_fmus,
+                                                  log=_log(args))
+    except CrosscheckError as exc:
+        raise UsageError(str(exc)) from None
+    except CrosscheckFailure as exc:
+        print(f"{NAME}: failed: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    for exporter, model, outcome, reason in outcomes:
+        print(f"{exporter:15} {model:14} {outcome:9} {reason}")
+    print(f"fmpy validate_vendor_repo: {fmus} FMUs, {results} results, {len(problems)} problems; "
+          f"wrote {args.dir}")
+    status = 0
+    for problem in problems:
+        print(f"{NAME}: failed: {problem}", file=sys.stderr)
+        status = EXIT_FAILURE
+    ours = [m for e, m, o, _ in outcomes if e == EXPORTER and o == FAILED]
+    if ours:
+        print(f"{NAME}: failed: our own FMUs fail the round trip through cosim: {', '.join(ours)}",
+              file=sys.stderr)
+        status = EXIT_FAILURE
+    return status
+
+
 DESCRIPTION = """\
 The isothermal CSTR under exact feedback linearization, as FMI 2.0 co-simulation FMUs
 (reactor, controller, linear controller, reference, sensor) on the cosim master: build the
 FMUs and the closed-loop SSP, run the case studies (traces, metrics, figures, a report),
 list the shipped cases and studies, sweep a study on dask.distributed, regenerate every
-artifact (all), benchmark."""
+artifact (all), benchmark, write an FMI Cross-Check tree (crosscheck)."""
 
 EPILOG = """\
 The global options --artifacts, --quiet, --verbose may come before or after the command
@@ -239,6 +265,8 @@ outputs, under --artifacts (default ./artifacts), each file written atomically:
   sweep   studies/<study>/ (results.csv, summary.json, section.md, figures), report.md
   all     everything sweep (each shipped study) and run (every shipped case) write
   bench   bench/bench.json; on stdout the table
+  crosscheck DIR (not under --artifacts): fmus/2.0/cs/linux64/cstr-cosim/<version>/ and
+          results/2.0/cs/linux64/cosim/<version>/ in the fmi-cross-check layout
 Results go to stdout; progress, warnings and errors to stderr. Progress is a bar on a
 terminal, else a line every 10 % of a run (or sweep) that has taken more than 2 s (from the
 start with --verbose); none with --quiet. Output to a closed pipe (e.g. | head) is
@@ -331,6 +359,22 @@ def build_parser():
     p.add_argument("--memory-steps", type=int, default=10**6,
                    help="steps of the memory measurement, >= 1000 (default 1000000)")
     p.add_argument("--check", action="store_true", help="exit 1 when a target is missed, naming it")
+    p = command("crosscheck", cmd_crosscheck, "the FMI Cross-Check: export our FMUs, import the "
+                "Reference FMUs and ours with cosim",
+                "Write DIR in the fmi-cross-check layout: our Reactor, Controller and Reference "
+                "FMUs with _in.csv, _ref.csv, _ref.opt and README.md under "
+                "fmus/2.0/cs/linux64/cstr-cosim/<version>/; then import every model of those "
+                "exporters with the cosim master and write passed, failed or rejected (fmpy's "
+                "validate_result decides), <Model>_out.csv and README.md under "
+                "results/2.0/cs/linux64/cosim/<version>/<exporter>/<version>/<Model>/; finally "
+                "check the tree with fmpy's validate_vendor_repo. Exit status 1 when the "
+                "validator finds a problem or one of our own FMUs fails its round trip; a "
+                "failed or rejected import is a result, not an error.")
+    p.add_argument("dir", type=Path, metavar="DIR",
+                   help="a new or empty folder, or one an earlier crosscheck wrote")
+    p.add_argument("--reference-fmus", type=Path, default=None, metavar="SRC",
+                   help="a folder of Reference FMUs (<Model>.fmu with <Model>_out.csv, as they "
+                        "ship) to import too, placed as exporter Reference-FMUs")
     return parser
 
 
@@ -342,7 +386,8 @@ _IMPORTS = {"build": ["cstr_cosim.runner", "cstr_cosim.fmu_build.build", "cstr_c
             "list": ["cstr_cosim.studies"],
             "sweep": ["cstr_cosim.studies", "cstr_cosim.report", "distributed"],
             "all": ["cstr_cosim.runner", "cstr_cosim.report", "cstr_cosim.studies", "distributed"],
-            "bench": ["cstr_cosim.bench"]}
+            "bench": ["cstr_cosim.bench"],
+            "crosscheck": ["cstr_cosim.crosscheck", "cstr_cosim.runner"]}
 _state = {"command": None}
 
 
