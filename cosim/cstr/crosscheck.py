@@ -286,10 +286,16 @@ def reference_sources(src):
     if not src.is_dir():
         raise CrosscheckError(f"--reference-fmus {src}: is {'a file' if src.exists() else 'missing'}, "
                               f"not a folder ({valid})")
+    from fmpy import read_model_description
     found = []
     for fmu in sorted(src.glob("*.fmu")):
         oracle = fmu.with_name(f"{fmu.stem}_out.csv")
         if oracle.is_file():
+            try:                            # everything checked before anything is written
+                oracle_as_reference(oracle, read_model_description(str(fmu)))
+            except Exception as exc:
+                raise CrosscheckError(f"--reference-fmus {src}: {oracle.name} or {fmu.name} is not "
+                                      f"usable ({exc}; {valid}, numbers in the CSV)") from None
             inputs = fmu.with_name(f"{fmu.stem}_in.csv")
             found.append((fmu.stem, fmu, oracle, inputs if inputs.is_file() else None))
     if not found:
@@ -316,9 +322,14 @@ def oracle_as_reference(oracle, md):
 
     def cell(j, text):
         if types.get(header[j]) == "Boolean":
-            return {"true": "1", "false": "0"}.get(text.strip().lower(), text.strip())
-        float(text)                         # a number, or the oracle is not usable
+            text = {"true": "1", "false": "0"}.get(text.strip().lower(), text)
+        try:
+            float(text)
+        except ValueError:
+            raise ValueError(f"{header[j]} = {text!r} is not a number") from None
         return text.strip()
+    if not header or header[0] != "time" or not body:
+        raise ValueError("the first line must name the columns, time first, and rows follow")
     lines = [",".join(f'"{header[j]}"' for j in keep)]
     lines += [",".join(cell(j, r[j]) for j in keep) for r in body]
     times = [float(r[0]) for r in body]
@@ -410,13 +421,13 @@ def import_model(model_dir, folder, version):
     reference = read_xc_csv(ref_csv)
     names = list(reference.dtype.names[1:])
     md = read_model_description(str(fmu))
-    inputs = [v.name for v in md.modelVariables if v.causality == "input"]
     values, measured = None, ""
     if (model_dir / f"{model}_in.csv").is_file():
+        given = read_xc_csv(model_dir / f"{model}_in.csv").dtype.names[1:]
         outcome, reason = REJECTED, (
-            f"{model}_in.csv prescribes the inputs {', '.join(inputs)}; cosim runs a single FMU "
-            "without an input table (its inputs would stay at their start values), so it cannot "
-            "apply them")
+            f"{model}_in.csv prescribes input values ({', '.join(given)}); cosim runs a single "
+            "FMU without an input table (its inputs would stay at their start values), so it "
+            "cannot apply them")
     elif md.coSimulation is None:
         outcome, reason = REJECTED, "not a co-simulation FMU"
     else:
