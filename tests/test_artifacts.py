@@ -6,6 +6,8 @@ table, summary and section, and report.md. Every CSV the project writes (the com
 ones and the fresh ones) must parse: each column is numbers throughout, or one of the
 known text columns."""
 import csv
+import io
+import json
 import math
 import shutil
 import subprocess
@@ -48,11 +50,60 @@ def test_committed_case_traces_are_what_head_computes(rebuilt, case):
         (COMMITTED / "reference" / f"{case}.csv").read_bytes()
 
 
+# The continuous-time reference goes through scipy's solve_ivp (numpy kernels whose last digits
+# depend on the CPU: issue 21), so the numbers derived from it agree to this relative tolerance
+# on another x86-64 machine; everything else must be byte-identical.
+CPU_DEPENDENT_REL = 1e-9
+CONT_COLUMNS = ("max_abs_error_continuous.w1", "max_abs_error_continuous.w2",
+                "max_abs_error_continuous.u")
+
+
+def _close(a, b):
+    return a == b or abs(a - b) <= CPU_DEPENDENT_REL * max(abs(a), abs(b))
+
+
+def _same_json(a, b, where="summary.json"):
+    """Equal structures; floats to CPU_DEPENDENT_REL (the fits and errors come from the
+    continuous reference), everything else exactly. Returns the first difference or None."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        if list(a) != list(b):
+            return f"{where}: keys {list(a)} != {list(b)}"
+        return next((d for k in a for d in [_same_json(a[k], b[k], f"{where}.{k}")] if d), None)
+    if isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            return f"{where}: {len(a)} items != {len(b)}"
+        return next((d for i, (x, y) in enumerate(zip(a, b)) for d in [_same_json(x, y, f"{where}[{i}]")] if d), None)
+    if isinstance(a, float) and isinstance(b, float):
+        return None if _close(a, b) else f"{where}: {a!r} != {b!r}"
+    return None if (type(a), a) == (type(b), b) else f"{where}: {a!r} != {b!r}"
+
+
 @pytest.mark.parametrize("name", ["results.csv", "summary.json", "section.md"])
 def test_committed_cheap_study_is_what_head_computes(rebuilt, name):
     got = (rebuilt / "studies" / CHEAP_STUDY / name).read_text()
     want = (COMMITTED / "studies" / CHEAP_STUDY / name).read_text()
+    if name == "summary.json":
+        diff = _same_json(json.loads(want), json.loads(got))
+        assert diff is None, f"studies/{CHEAP_STUDY}/{name} differs from a rerun: {diff}"
+        return
+    if name == "results.csv":
+        w, g = list(csv.DictReader(io.StringIO(want))), list(csv.DictReader(io.StringIO(got)))
+        assert len(w) == len(g) and (w and list(w[0]) == list(g[0])), "rows or columns differ"
+        for i, (rw, rg) in enumerate(zip(w, g)):
+            for col in rw:
+                if col in CONT_COLUMNS and rw[col] and rg[col]:
+                    ok = _close(float(rw[col]), float(rg[col]))
+                else:
+                    ok = rw[col] == rg[col]
+                assert ok, f"studies/{CHEAP_STUDY}/results.csv row {i} {col}: {rw[col]} != {rg[col]}"
+        return
     assert got == want, f"studies/{CHEAP_STUDY}/{name} differs from a rerun: regenerate it"
+
+
+def test_tolerant_comparison_still_catches_real_changes():
+    assert _same_json({"e": {"0.1": 0.0296525}}, {"e": {"0.1": 0.0296525 * (1 + 1e-12)}}) is None
+    assert _same_json({"e": {"0.1": 0.0296525}}, {"e": {"0.1": 0.0296526}}) is not None
+    assert _same_json({"runs": 28}, {"runs": 27}) is not None
 
 
 def test_committed_report_is_what_head_computes(rebuilt):
