@@ -58,17 +58,20 @@ class AlgebraicLoopError(CosimError):
 
 
 class Terminated(Exception):
-    """Raised inside the master when an FMU ends the simulation itself (fmi2DoStep returned
-    fmi2Discard and fmi2GetBooleanStatus(fmi2Terminated) is true); :func:`cosim.simulate`
-    turns it into a result with status ``"terminated"``."""
+    """Raised inside the master when an FMU ends the simulation itself (FMI 2.0: fmi2DoStep
+    returned fmi2Discard and fmi2GetBooleanStatus(fmi2Terminated) is true; FMI 3.0: fmi3DoStep
+    set terminateSimulation); :func:`cosim.simulate` turns it into a result with status
+    ``"terminated"``. ``step_size`` is the size of the step that ended it (from ``time``)."""
 
-    def __init__(self, component, time, last_successful_time, log=()):
+    def __init__(self, component, time, last_successful_time, log=(), step_size=None,
+                 how="fmi2Discard with fmi2Terminated"):
         self.component = component
         self.time = time
         self.last_successful_time = last_successful_time
+        self.step_size = step_size
         self.log = list(log)
         msg = (f"{component} terminated the simulation in the step from t = {time!r} "
-               f"(fmi2Discard with fmi2Terminated; last successful time {last_successful_time!r})")
+               f"({how}; last successful time {last_successful_time!r})")
         if self.log:
             msg += "; FMU log: " + " | ".join(self.log[-3:])
         super().__init__(msg)

@@ -18,9 +18,12 @@ import numpy as np
 from . import schedule
 from .errors import AlgebraicLoopError, CosimError
 from .fmi import real_array, vr_array
+from .fmitypes import BIT_TYPES, is_finite_type
 
 DOUBLE = ctypes.sizeof(ctypes.c_double)
 INT_TYPES = ("Integer", "Enumeration", "Boolean")
+ZERO_COPY = ("Real", "Float64")         # row types read and written straight into the row
+_BIT_CTYPES = {"Int64": ctypes.c_int64, "UInt64": ctypes.c_uint64}
 
 
 class Exchange:
@@ -63,7 +66,7 @@ class Exchange:
         if key not in self.slots:
             self.slots[key] = len(self.slots)
             self.columns.append(f"{comp}.{out}")
-            self.types.append(self.resolved.components[comp].variables[out].type)
+            self.types.append(self.resolved.components[comp].row_type(out))
         return self.slots[key]
 
     def _get(self, comp, outputs):
@@ -71,7 +74,7 @@ class Exchange:
         rc = self.resolved.components[comp]
         ops, run = [], []
         for o in outputs:
-            if run and rc.variables[o].type != rc.variables[run[0]].type:
+            if run and rc.row_type(o) != rc.row_type(run[0]):
                 ops.append(self._get_run(comp, run))
                 run = []
             run.append(o)
@@ -81,20 +84,20 @@ class Exchange:
     def _get_run(self, comp, outputs):
         inst = self.instances[comp]
         rc = self.resolved.components[comp]
-        typ = rc.variables[outputs[0]].type
+        typ = rc.row_type(outputs[0])
         idx = [self._slot(comp, o) for o in outputs]
         if idx != list(range(idx[0], idx[0] + len(idx))):
             raise RuntimeError(f"non-contiguous row slots for {comp}: {outputs}")  # by construction
         vrs = vr_array([rc.variables[o].valueReference for o in outputs])
         names = ", ".join(outputs)
-        if typ == "Real":
+        if typ in ZERO_COPY:
             return ("get", inst.get_real, inst.handle, vrs, len(outputs), idx[0] * DOUBLE, inst, names)
         if typ == "String":
             return ("sget", inst, [rc.variables[o] for o in outputs], idx, self.strings, names)
-        fn = inst.raw("fmi2GetBoolean" if typ == "Boolean" else "fmi2GetInteger")
-        buf = (ctypes.c_int * len(outputs))()
+        fn, ctype, function = inst.typed_raw(typ, "get")
+        buf = (ctype * len(outputs))()
         return ("tget", fn, inst.handle, vrs, len(outputs), buf, idx[0] * DOUBLE, inst, names,
-                "fmi2GetBoolean" if typ == "Boolean" else "fmi2GetInteger")
+                function, typ in BIT_TYPES)
 
     def _set(self, comp, inputs):
         """The ops setting ``inputs`` of ``comp``: plain Real inputs in one call (zero copy when
@@ -103,7 +106,7 @@ class Exchange:
         rc = self.resolved.components[comp]
         transforms = self.resolved.transforms
         plain = [(i, s) for i, s in inputs
-                 if rc.variables[i].type == "Real" and (comp, i) not in transforms]
+                 if rc.row_type(i) in ZERO_COPY and (comp, i) not in transforms]
         ops = []
         if plain:
             vrs = vr_array([rc.variables[i].valueReference for i, _ in plain])
@@ -122,14 +125,16 @@ class Exchange:
             op = transforms.get((comp, i))
             label = f"{src[0]}.{src[1]} -> {comp}.{i}"
             slot = self.slots[src]
-            if var.type == "String":
+            typ = rc.row_type(i)
+            if typ == "String":
                 ops.append(("sset", inst, var, slot, self.strings, label))
                 continue
-            fn = inst.set_real if var.type == "Real" else \
-                inst.raw("fmi2SetBoolean" if var.type == "Boolean" else "fmi2SetInteger")
-            buf = (ctypes.c_double if var.type == "Real" else ctypes.c_int)()
-            ops.append(("xset", fn, inst.handle, vr_array([var.valueReference]), buf, slot * DOUBLE,
-                        op, inst, label, var.type))
+            if typ == "Real":
+                fn, ctype, function = inst.set_real, ctypes.c_double, "fmi2SetReal"
+            else:
+                fn, ctype, function = inst.typed_raw(typ, "set")
+            ops.append(("xset", fn, inst.handle, vr_array([var.valueReference]), ctype(), slot * DOUBLE,
+                        op, inst, label, typ, function))
         return ops
 
     def _loop(self, op):
@@ -184,6 +189,19 @@ class Exchange:
         for op in self.ops:
             run_op(op, row, t)
 
+    def final(self, t, row, skip):
+        """The exchange at the time an FMU ended the simulation (the last row): every op but
+        those setting inputs of the instance ``skip``. False, and nothing done, when the plan
+        has an algebraic loop."""
+        if any(op[0] == "loop" for op in self.ops):
+            return False
+        for op in self.ops:
+            target = op[1] if op[0] == "sset" else op[6] if op[0] == "set" else \
+                op[7] if op[0] in ("copyset", "xset") else None
+            if target is not skip:
+                run_op(op, row, t)
+        return True
+
     def snapshot(self):
         return self.scratch[: self.width].tolist()
 
@@ -200,15 +218,18 @@ def run_op(op, row, t):
         _, fn, handle, vrs, n, stage, sources, inst, names = op
         for k, off in sources:
             ctypes.memmove(ctypes.addressof(stage) + k * DOUBLE, row + off, DOUBLE)
-        status = fn(handle, vrs, n, stage)
+        status = fn(handle, vrs, n, stage, n) if inst.fmi3 else fn(handle, vrs, n, stage)
         if status > 1:
-            inst.fail("fmi2SetReal", status, t, f"setting {names}")
+            inst.fail("fmi3SetFloat64" if inst.fmi3 else "fmi2SetReal", status, t, f"setting {names}")
         return
     _, fn, handle, vrs, n, off, inst, names = op
-    status = fn(handle, vrs, n, row + off)
+    status = fn(handle, vrs, n, row + off, n) if inst.fmi3 else fn(handle, vrs, n, row + off)
     if status > 1:
-        inst.fail("fmi2GetReal" if kind == "get" else "fmi2SetReal", status, t,
-                  f"{'reading' if kind == 'get' else 'setting'} {names}")
+        if inst.fmi3:
+            function = "fmi3GetFloat64" if kind == "get" else "fmi3SetFloat64"
+        else:
+            function = "fmi2GetReal" if kind == "get" else "fmi2SetReal"
+        inst.fail(function, status, t, f"{'reading' if kind == 'get' else 'setting'} {names}")
 
 
 def generate_fixed_loop(exchange, instances, check_finite=True):
@@ -227,11 +248,12 @@ def generate_fixed_loop(exchange, instances, check_finite=True):
         if op[0] in ("get", "set"):
             _, fn, handle, vrs, n, off, inst, names = op
             env.update({f"f{i}": fn, f"c{i}": handle, f"v{i}": vrs, f"op{i}": op})
-            body.append(f"        if f{i}(c{i}, v{i}, {n}, row + {off}) > 1: run_op(op{i}, row, t)")
+            nvalues = f", {n}" if inst.fmi3 else ""        # fmi3Get/SetFloat64 take nValues too
+            body.append(f"        if f{i}(c{i}, v{i}, {n}, row + {off}{nvalues}) > 1: run_op(op{i}, row, t)")
         else:
             env[f"op{i}"] = op
             body.append(f"        run_op(op{i}, row, t)")
-    numeric = [j for j, typ in enumerate(exchange.types) if typ != "String"]
+    numeric = [j for j, typ in enumerate(exchange.types) if is_finite_type(typ)]   # integers: always finite
     if check_finite and numeric:
         terms = " + ".join(f"block[o + {j + 1}]" for j in numeric)
         body += ["        o = r * width", f"        x = {terms}",
@@ -270,7 +292,7 @@ def nonfinite_error(exchange, values, t):
     """The CosimError for the first exchanged value in ``values`` (row order) that is not finite."""
     owners = {slot: key for key, slot in exchange.slots.items()}
     for j, x in enumerate(values):
-        if exchange.types[j] != "String" and not math.isfinite(x):
+        if is_finite_type(exchange.types[j]) and not math.isfinite(x):
             comp, var = owners[j]
             inst = exchange.instances[comp]
             return CosimError(comp, "exchange", 3, t, list(inst.log),
@@ -283,10 +305,13 @@ def _typed_op(op, row, t):
     """The ops of non-Real and transformed connections (outside the zero-copy path)."""
     kind = op[0]
     if kind == "tget":
-        _, fn, handle, vrs, n, buf, off, inst, names, function = op
+        _, fn, handle, vrs, n, buf, off, inst, names, function, bits = op
         status = fn(handle, vrs, n, buf)
         if status > 1:
             inst.fail(function, status, t, f"reading {names}")
+        if bits:                                  # Int64/UInt64: their own 8 bytes, exact
+            ctypes.memmove(row + off, buf, 8 * n)
+            return
         view = (ctypes.c_double * n).from_address(row + off)
         for k in range(n):
             view[k] = float(buf[k])
@@ -300,7 +325,13 @@ def _typed_op(op, row, t):
         _, inst, var, slot, strings, label = op
         inst.set_value(var, strings.get(slot, ""), t)
         return
-    _, fn, handle, vrs, buf, off, transform, inst, label, typ = op
+    _, fn, handle, vrs, buf, off, transform, inst, label, typ, function = op
+    if typ in BIT_TYPES:                          # no transformation on these (system.check)
+        buf.value = _BIT_CTYPES[typ].from_address(row + off).value
+        status = fn(handle, vrs, 1, ctypes.byref(buf))
+        if status > 1:
+            inst.fail(function, status, t, f"setting {label}")
+        return
     x = ctypes.c_double.from_address(row + off).value
     if transform is not None:
         if transform[0] == "linear":
@@ -312,14 +343,13 @@ def _typed_op(op, row, t):
                                  f"connection {label}: value {_show(x, typ)} is not in its "
                                  f"{typ} mapping (sources: {', '.join(_show(v, typ) for v in table)})")
             x = table[x]
-    buf.value = x if typ == "Real" else int(x)
+    buf.value = x if typ in ("Real", "Float64", "Float32") else (bool(x) if typ == "Boolean" else int(x))
     status = fn(handle, vrs, 1, ctypes.byref(buf))
     if status > 1:
-        inst.fail("fmi2SetReal" if typ == "Real" else
-                  ("fmi2SetBoolean" if typ == "Boolean" else "fmi2SetInteger"), status, t, f"setting {label}")
+        inst.fail(function, status, t, f"setting {label}")
 
 
 def _show(x, typ):
     if typ == "Boolean":
         return "true" if x else "false"
-    return repr(int(x)) if typ != "Real" else repr(x)
+    return repr(x) if typ in ("Real", "Float64", "Float32") else repr(int(x))

@@ -56,7 +56,7 @@ def extract_fmu(path, max_bytes=MAX_FMU_BYTES):
     binaries stay in the archive. Links are not extracted; more than ``max_bytes`` is refused.
     Returns the folder; a failure is a :class:`CosimError` naming the FMU (function "extract"),
     and leaves no folder behind."""
-    keep_binaries = f"binaries/{fmpy.platform}/"
+    keep_binaries = (f"binaries/{fmpy.platform}/", f"binaries/{fmpy.platform_tuple}/")  # FMI 2.0, 3.0
     folder = tempfile.mkdtemp(prefix="cosim_fmu_")
     try:
         total = 0
@@ -133,7 +133,20 @@ def _raw(dll, name, argtypes):
 
 
 class Instance:
-    """An instantiated co-simulation FMU (one component of the system)."""
+    """An instantiated FMI 2.0 co-simulation FMU (one component of the system).
+
+    ``Instance(rc)`` of an FMI 3.0 component gives a :class:`cosim.fmi3.Instance3`, which has
+    the same methods: what differs between the versions stays behind them (the master calls
+    :meth:`setup_experiment`, :meth:`enter_initialization_mode`, :meth:`do_step` ...)."""
+
+    fmi3 = False                        # the raw get/set functions take no nValues argument
+    version = "2.0"
+
+    def __new__(cls, resolved_component, **kwargs):
+        if cls is Instance and str(resolved_component.model_description.fmiVersion).startswith("3."):
+            from .fmi3 import Instance3
+            cls = Instance3
+        return super().__new__(cls)
 
     def __init__(self, resolved_component, *, logging_on=True, extractions=None):
         rc = resolved_component
@@ -182,6 +195,24 @@ class Instance:
         self.set_real = _raw(dll, "fmi2SetReal", [c_void_p, c_void_p, c_size_t, c_void_p])
         self.do_step = _raw(dll, "fmi2DoStep", [c_void_p, c_double, c_double, c_int])
 
+    # -- the life cycle, as the master drives it -------------------------------------------
+    def setup_experiment(self, t0, t1, tolerance=None):
+        self.call("fmi2SetupExperiment", t0, self.fmu.setupExperiment, tolerance=tolerance,
+                  startTime=t0, stopTime=t1)
+
+    def enter_initialization_mode(self, t0):
+        self.call("fmi2EnterInitializationMode", t0, self.fmu.enterInitializationMode)
+        self.initialized = True
+
+    def exit_initialization_mode(self, t0):
+        self.call("fmi2ExitInitializationMode", t0, self.fmu.exitInitializationMode)
+
+    def typed_raw(self, typ, direction):
+        """``(fn, ctype, function name)`` for reading ("get") or writing ("set") values of the
+        non-Real row type ``typ``; ``fn(handle, vrs, n, buffer)`` returns the status."""
+        name = f"fmi2{direction.capitalize()}{'Boolean' if typ == 'Boolean' else 'Integer'}"
+        return self.raw(name), c_int, name
+
     def fail(self, function, status, time, detail=""):
         """Raise the :class:`CosimError` of a failed call. After fmi2Fatal no further FMI call
         is made on this instance (pythonfmu's binary keeps dangling pointers then)."""
@@ -202,7 +233,7 @@ class Instance:
                 last = c_double(time)
                 if self.raw_status("fmi2GetRealStatus")(self.handle, 2, byref(last)) != 0:  # LastSuccessfulTime
                     last = c_double(time)
-                raise Terminated(self.name, time, last.value, list(self.log))
+                raise Terminated(self.name, time, last.value, list(self.log), step_size=step)
         self.fail("fmi2DoStep", status, time, f"step size {step!r}")
 
     def raw_status(self, name):
@@ -248,6 +279,9 @@ class Instance:
             fn = self._raw_fns[name] = _raw(self.fmu.dll, name, [c_void_p, c_void_p, c_size_t, c_void_p])
         return fn
 
+    def _free_instance(self):
+        self.fmu.fmi2FreeInstance(self.fmu.component)
+
     def get_state(self, time):
         return self.call("fmi2GetFMUstate", time, self.fmu.getFMUstate)
 
@@ -275,7 +309,7 @@ class Instance:
                     except Exception as exc:   # an instance in the error state cannot terminate
                         errors.append(exc)
                 try:
-                    self.fmu.fmi2FreeInstance(self.fmu.component)
+                    self._free_instance()
                 except Exception as exc:
                     errors.append(exc)
                 self.fmu.component = None

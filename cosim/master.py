@@ -16,6 +16,7 @@ from . import schedule
 from .errors import CosimError, SystemDescriptionError, Terminated
 from .exchange import Exchange, generate_fixed_loop, nonfinite_error
 from .fmi import Extractions, Instance
+from .fmitypes import BIT_TYPES
 from .recording import Recorder
 from .results import Result, structured, write_csv
 from .ssp import load_system
@@ -222,20 +223,18 @@ def _run(resolved, settings, every, output_file, progress, loop_tolerance, max_l
             exchange = Exchange(plan, instances, resolved, loop_tolerance, max_loop_iterations)
             exchange_of_run = exchange
             for name, inst in instances.items():
-                inst.call("fmi2SetupExperiment", t0, inst.fmu.setupExperiment,
-                          startTime=t0, stopTime=t1)
+                inst.setup_experiment(t0, t1)        # FMI 3.0: kept for enter_initialization_mode
                 for var, value in resolved.components[name].start_values:
                     inst.set_value(var, value, t0)
             for inst in instances.values():
-                inst.call("fmi2EnterInitializationMode", t0, inst.fmu.enterInitializationMode)
-                inst.initialized = True
+                inst.enter_initialization_mode(t0)
             init_exchange(t0)                         # u(t0) from w(t0), in dependency order
             if settings["check_finite"]:
                 err = nonfinite_error(init_exchange, init_exchange.snapshot(), t0)
                 if err is not None:
                     raise err
             for inst in instances.values():
-                inst.call("fmi2ExitInitializationMode", t0, inst.fmu.exitInitializationMode)
+                inst.exit_initialization_mode(t0)
             if settings["variable_step"]:
                 recorder = Recorder(exchange, resolved.record, instances, resolved, 1024)
                 t = _variable_loop(exchange, instances, recorder, settings, stats, progress,
@@ -307,6 +306,9 @@ def _fixed_loop(exchange, instances, rows, t0, t1, n, h, every, stats, progress,
     try:
         r = loop(t0, t1, n, h, every, rows.base, rows.row_bytes, interrupted, tick, progress,
                  rows.record_extra if rows.needs_hook else None, block, nonfinite, rows.count)
+    except Terminated as end:
+        _last_row(end, exchange, instances, rows, check_finite)     # issue 19 item 6
+        raise
     finally:
         stats["steps"] = rows.count[0]
     exchange(t1, rows.row_address(r))
@@ -319,6 +321,37 @@ def _fixed_loop(exchange, instances, rows, t0, t1, n, h, every, stats, progress,
     if progress:
         progress(t1, t1)
     return t1
+
+
+def _last_row(end, exchange, instances, rows, check_finite):
+    """Issue 19 item 6: when an FMU ends the simulation in the step from ``end.time`` and its
+    last successful time is the end of that step, record the row at that time, as fmpy and the
+    Reference FMUs' own results do (Stair: counter 10 at t = 9). The components after it in
+    the step order have not made that step yet: they make it first (one failing or ending
+    too: no row). The exchange of that row sets no input of the terminating FMU (after a
+    terminating doStep FMI allows getting values only); with an algebraic loop no row is
+    recorded. A failure while reading the row drops it (the run stays "terminated")."""
+    if end.step_size is None:
+        return
+    t_end = end.time + end.step_size
+    if abs(end.last_successful_time - t_end) > 1e-9 * max(1.0, abs(t_end)):
+        return                                  # it stopped inside the step: no common time
+    names = list(instances)
+    for name in names[names.index(end.component) + 1:]:
+        inst = instances[name]
+        if inst.do_step(inst.handle, end.time, end.step_size, 1) > 1:
+            return
+    r = rows.count[0]
+    try:
+        if not exchange.final(end.last_successful_time, rows.row_address(r), instances[end.component]):
+            return
+        if check_finite:
+            values = rows.block[r, 1:1 + exchange.width].tolist()
+            if nonfinite_error(exchange, values, end.last_successful_time) is not None:
+                return
+        rows.add_row(end.last_successful_time, r)
+    except CosimError:
+        rows.truncate(r)
 
 
 def _variable_loop(exchange, instances, recorder, settings, stats, progress, interrupted):
@@ -358,7 +391,7 @@ def _variable_loop(exchange, instances, recorder, settings, stats, progress, int
             err = nonfinite_error(exchange, values, t)
             if err is not None:
                 raise err
-        return [v for v, typ in zip(values, exchange.types) if typ != "String"] + \
+        return [v for v, typ in zip(values, exchange.types) if typ != "String" and typ not in BIT_TYPES] + \
             [float(inst.get_value(var, t)) for inst, var in watched]
 
     t = t0

@@ -9,6 +9,7 @@ import ctypes
 
 import numpy as np
 
+from .fmitypes import to_slot
 from .results import structured
 
 _DOUBLE = ctypes.sizeof(ctypes.c_double)
@@ -27,10 +28,10 @@ class Recorder:
         self.types = list(exchange.types)
         self.extra = []
         for j, rv in enumerate(extra):
+            rc = resolved.components[rv.component]
             self.columns.append(rv.path)
-            self.types.append(rv.type)
-            self.extra.append((instances[rv.component],
-                               resolved.components[rv.component].variables[rv.name], self.width + j))
+            self.types.append(rc.row_type(rv.name))
+            self.extra.append((instances[rv.component], rc.variables[rv.name], self.width + j))
         # String columns are kept as Python lists beside the numeric block
         self.string_slots = [j for j, typ in enumerate(exchange.types) if typ == "String"]
         self.strings = {j: [] for j, typ in enumerate(self.types) if typ == "String"}
@@ -64,7 +65,7 @@ class Recorder:
             if var.type == "String":
                 self._put_string(col, r, value)
             else:
-                self.block[r, 1 + col] = float(value)
+                self.block[r, 1 + col] = to_slot(self.types[col], value)
         for j in self.string_slots:
             self._put_string(j, r, self.exchange.strings.get(j, ""))
 
@@ -93,7 +94,7 @@ class Recorder:
 
     def values(self):
         n = self.count[0]
-        if all(t == "Real" for t in self.types):
+        if all(t in ("Real", "Float64") for t in self.types):
             dtype = np.dtype([("time", np.float64)] + [(c, np.float64) for c in self.columns])
             return self.block[:n].view(dtype).reshape(n)
         strings = {self.columns[j]: col[:n] + [""] * (n - len(col)) for j, col in self.strings.items()}

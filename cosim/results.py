@@ -14,10 +14,11 @@ class Result:
     ----------
     values : numpy structured array
         ``time`` and one column per recorded ``component.variable``, of the dtype of its FMI
-        type (Real float64, Integer and Enumeration int32, Boolean bool, String object).
+        type (Real float64, Integer and Enumeration int32, Boolean bool, String object; FMI 3.0:
+        Float64 float64, Float32 float32, Int8..UInt64 int8..uint64, Enumeration int64).
     status : str
-        ``"complete"`` or ``"incomplete"`` (a failure stopped the run; ``values`` holds the
-        rows computed before it).
+        ``"complete"``, ``"terminated"`` (an FMU ended the simulation itself) or
+        ``"incomplete"`` (a failure stopped the run; ``values`` holds the rows computed before it).
     message : str
         Why the run is incomplete, or a summary.
     stats : dict
@@ -51,8 +52,7 @@ class Result:
         return write_csv(path, self.values)
 
 
-DTYPES = {"Real": np.float64, "Integer": np.int32, "Enumeration": np.int32, "Boolean": np.bool_,
-          "String": object}
+from .fmitypes import DTYPES, column  # noqa: E402  (FMI 2.0 and 3.0 row types -> numpy dtypes)
 
 
 def structured(time, columns, data, types=None, strings=None):
@@ -69,7 +69,7 @@ def structured(time, columns, data, types=None, strings=None):
         elif t == "Real":
             out[c] = data[:, j]
         else:
-            out[c] = data[:, j].astype(DTYPES[t])
+            out[c] = column(t, data[:, j])
     return out
 
 

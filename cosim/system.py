@@ -12,6 +12,7 @@ from pathlib import Path
 
 from fmpy import read_model_description
 
+from . import fmitypes
 from .errors import SystemDescriptionError
 
 SETTABLE_CAUSALITIES = ("parameter", "input")
@@ -158,6 +159,16 @@ class ResolvedComponent:
     inputs: list                          # names of inputs
     outputs: dict                         # output name -> set of input names it depends on
     start_values: list                    # [(ModelVariable, value)] in order of application
+    row_types: dict = field(default_factory=dict)   # name -> row type (cosim.fmitypes)
+
+    @property
+    def fmi_version(self):
+        return str(self.model_description.fmiVersion)
+
+    def row_type(self, name):
+        """The type a variable's values have in the exchange and the result (its FMI type;
+        "Int64" for an FMI 3.0 Enumeration)."""
+        return self.row_types.get(name) or fmitypes.row_type(self.model_description, self.variables[name])
 
 
 @dataclass
@@ -237,12 +248,12 @@ def _enum_items(var):
     return {it.name: int(it.value) for it in (getattr(dt, "items", None) or ())}
 
 
-def resolve_transform(conn, a_var, b_var, a_unit, b_unit, table, what):
+def resolve_transform(conn, a_var, b_var, a_unit, b_unit, table, what, a_md=None, b_md=None):
     """The op of one connection: None (plain copy), ``("linear", factor, offset)`` for Real, or
     ``("map", {source: target})`` for Boolean/Integer/Enumeration values."""
     typ = a_var.type
     hops = conn.path()
-    if typ == "Real":
+    if typ in fmitypes.FLOAT_TYPES:
         fa, fb = 1.0, 0.0                          # y = fa*x + fb
         unit = a_unit
         for k, hop in enumerate(hops):
@@ -258,8 +269,8 @@ def resolve_transform(conn, a_var, b_var, a_unit, b_unit, table, what):
                 continue
             if not isinstance(t, Linear):
                 raise SystemDescriptionError(what, f"a {type(t).__name__} ({getattr(t, 'kind', '')}) "
-                                             "transformation on a Real connection",
-                                             "ssc:LinearTransformation for Real")
+                                             f"transformation on a {typ} connection",
+                                             f"ssc:LinearTransformation for {typ}")
             f, o = float(t.factor), float(t.offset)
             if not (math.isfinite(f) and math.isfinite(o)):
                 raise SystemDescriptionError(what, f"linear transformation factor {f!r}, offset {o!r}",
@@ -273,9 +284,16 @@ def resolve_transform(conn, a_var, b_var, a_unit, b_unit, table, what):
         raise SystemDescriptionError(what, "more than one mapping along a path through system connectors",
                                      "at most one mapping per connected pair")
     t = ts[0]
-    if not isinstance(t, Mapping) or t.kind != typ:
+    if fmitypes.is_fmi3(a_md) or fmitypes.is_fmi3(b_md):
+        if typ in fmitypes.BIT_TYPES or typ == "Enumeration":
+            raise SystemDescriptionError(what, f"a {type(t).__name__} transformation on an FMI 3.0 {typ} "
+                                         "connection is not supported", "a plain connection")
+        kind = "Integer" if typ in fmitypes.RANGES else typ      # Int8..UInt32: an integer mapping
+    else:
+        kind = typ
+    if not isinstance(t, Mapping) or t.kind != kind:
         raise SystemDescriptionError(what, f"a {type(t).__name__} {getattr(t, 'kind', '')} transformation "
-                                     f"on a {typ} connection", f"ssc:{typ}MappingTransformation")
+                                     f"on a {typ} connection", f"ssc:{kind}MappingTransformation")
     if typ == "Enumeration":
         src_items, dst_items = _enum_items(a_var), _enum_items(b_var)
         table_ = {}
@@ -286,11 +304,12 @@ def resolve_transform(conn, a_var, b_var, a_unit, b_unit, table, what):
                                              "items: " + ", ".join(items))
             table_[src_items[s]] = dst_items[d]
         return ("map", table_)
-    if typ == "Integer":
+    if kind == "Integer":
+        lo, hi = fmitypes.RANGES.get(typ, INT32)
         for s, d in t.entries:
             for v in (s, d):
-                if not (isinstance(v, int) and INT32[0] <= v <= INT32[1]):
-                    raise SystemDescriptionError(what, f"integer mapping value {v!r}", "32-bit integers")
+                if not (isinstance(v, int) and lo <= v <= hi):
+                    raise SystemDescriptionError(what, f"integer mapping value {v!r}", f"{typ}: {lo} .. {hi}")
         return ("map", {int(s): int(d) for s, d in t.entries})
     return ("map", {float(bool(s)): float(bool(d)) for s, d in t.entries})
 
@@ -319,31 +338,44 @@ def _number(name, value, what):
     return x
 
 
-def _convert(var, value, where):
-    if var.type == "Real":
+def _convert(var, value, where, md=None):
+    """The value ``value`` given for ``var`` as the master sets it, or a SystemDescriptionError
+    naming the variable and what would be valid (the range of its integer type)."""
+    fmi3 = md is not None and fmitypes.is_fmi3(md)
+    if var.type in fmitypes.FLOAT_TYPES:
         try:
             x = float(value)
         except (TypeError, ValueError, OverflowError):
             pass
         else:
             if math.isnan(x):
-                raise SystemDescriptionError(where, f"value {value!r} of the Real variable {var.name} "
+                raise SystemDescriptionError(where, f"value {value!r} of the {var.type} variable {var.name} "
                                              "is not a number", "a number, or +-inf where the FMU allows it")
+            if var.type == "Float32" and not fmitypes.check_float32(x):
+                raise SystemDescriptionError(where, f"value {value!r} of the Float32 variable {var.name} "
+                                             "does not fit 32 bits",
+                                             f"|value| <= {fmitypes.FLOAT32_MAX!r}, or +-inf")
             return x
-    elif var.type in ("Integer", "Enumeration"):
+    elif var.type in fmitypes.RANGES:
         items = _enum_items(var)
+        lo, hi = fmitypes.RANGES["Int64" if fmi3 and var.type == "Enumeration" else var.type]
         if isinstance(value, str) and var.type == "Enumeration" and value in items:
             return items[value]
         v = None
         try:
-            if not isinstance(value, bool) and float(value) == int(float(value)):
-                v = int(value) if isinstance(value, int) else int(float(value))
+            if isinstance(value, int) and not isinstance(value, bool):
+                v = value                    # exact, also beyond 2**53 (Int64, UInt64)
+            elif isinstance(value, str) and value.strip().lstrip("+-").isdigit():
+                v = int(value)
+            elif not isinstance(value, bool) and float(value) == int(float(value)):
+                v = int(float(value))
         except (TypeError, ValueError, OverflowError):
             pass
         if v is not None:
-            if not INT32[0] <= v <= INT32[1]:
+            if not lo <= v <= hi:
+                bits = "32 bits" if not fmi3 else ("Int64" if var.type == "Enumeration" else var.type)
                 raise SystemDescriptionError(where, f"value {value!r} of the {var.type} variable "
-                                             f"{var.name} does not fit 32 bits", f"{INT32[0]} .. {INT32[1]}")
+                                             f"{var.name} does not fit {bits}", f"{lo} .. {hi}")
             if var.type == "Enumeration" and items and v not in items.values():
                 raise SystemDescriptionError(where, f"value {value!r} is no item of the enumeration "
                                              f"{var.name}", ", ".join(f"{k} = {x}" for k, x in items.items()))
@@ -426,8 +458,7 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
             md = read_model_description(str(path))
         except Exception as exc:  # fmpy raises plain exceptions for broken archives
             raise SystemDescriptionError(where, f"{str(path)!r} is not a readable FMU: {exc}") from None
-        if md.fmiVersion != "2.0" or md.coSimulation is None:
-            raise SystemDescriptionError(where, f"{path.name} is not an FMI 2.0 co-simulation FMU")
+        _check_interface(md, path, where)
         variables = {v.name: v for v in md.modelVariables}
         for cname, decl in (c.connectors or {}).items():
             typ = decl[1]
@@ -445,7 +476,7 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
         comps[c.name] = ResolvedComponent(
             c.name, path, md, variables,
             [v.name for v in md.modelVariables if v.causality == "input"],
-            _dependencies(md), [])
+            _dependencies(md), [], {n: fmitypes.row_type(md, v) for n, v in variables.items()})
 
     per_file = {}
     for rc in comps.values():
@@ -468,6 +499,7 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
             raise SystemDescriptionError(what, f"{comp} has no variable {var!r}",
                                          "variables: " + ", ".join(names[:40]))
         v = rc.variables[var]
+        _check_usable(rc, v, what)
         return ResolvedVariable(comp, var, v.valueReference, v.type, v.causality,
                                 v.variability or "continuous")
 
@@ -493,16 +525,20 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
             continue
         rv = resolve(path, what)
         var = comps[rv.component].variables[rv.name]
+        if var.causality == "structuralParameter":
+            raise SystemDescriptionError(what, f"{rv.path} is a structural parameter, which FMI 3.0 sets in "
+                                         "configuration mode; the master does not use configuration mode",
+                                         "parameters, inputs, variables with initial exact or approx")
         if var.causality not in SETTABLE_CAUSALITIES and var.initial not in ("exact", "approx"):
             raise SystemDescriptionError(what, f"{rv.path} (causality {var.causality}) cannot be set",
                                          "settable: parameters, inputs, variables with initial "
                                          "exact or approx")
         unit = (by_name[rv.component].parameter_units or {}).get(rv.name) if owner == rv.component else None
-        if unit and var.type == "Real":
+        if unit and var.type in fmitypes.FLOAT_TYPES:
             a, b = unit_conversion(unit, connector_unit(rv.component, rv.name) or variable_unit(var),
                                    units, what)
             value = a * float(value) + b
-        assigned[(rv.component, rv.name)] = (var, _convert(var, value, what))
+        assigned[(rv.component, rv.name)] = (var, _convert(var, value, what, comps[rv.component].model_description))
     for (comp, _), (var, value) in assigned.items():
         comps[comp].start_values.append((var, value))
 
@@ -519,14 +555,21 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
         if b.causality != "input":
             raise SystemDescriptionError(what, f"end {b.path} is an {b.causality}, not an input",
                                          "a connection goes from an output to an input")
-        if a.type != b.type:
-            raise SystemDescriptionError(what, f"type mismatch: {a.path} is {a.type}, "
-                                         f"{b.path} is {b.type}", "connect variables of one type")
         a_var = comps[a.component].variables[a.name]
         b_var = comps[b.component].variables[b.name]
+        a_md, b_md = comps[a.component].model_description, comps[b.component].model_description
+        if fmitypes.connect_key(a_md, a_var) != fmitypes.connect_key(b_md, b_var):
+            same = fmitypes.is_fmi3(a_md) == fmitypes.is_fmi3(b_md)
+            raise SystemDescriptionError(
+                what, f"type mismatch: {a.path} is {a.type if same else fmitypes.type_label(a_md, a_var)}, "
+                f"{b.path} is {b.type if same else fmitypes.type_label(b_md, b_var)}",
+                "connect variables of one type" if same else
+                "connect variables of one type; across FMI 2.0 and 3.0: Real <-> Float64, "
+                "Integer <-> Int32, Boolean <-> Boolean, String <-> String")
         op = resolve_transform(conn, a_var, b_var,
                                conn.start_unit or connector_unit(a.component, a.name) or variable_unit(a_var),
-                               connector_unit(b.component, b.name) or variable_unit(b_var), units, what)
+                               connector_unit(b.component, b.name) or variable_unit(b_var), units, what,
+                               a_md, b_md)
         if op is not None:
             transforms[(b.component, b.name)] = op
         if b.path in sources:
@@ -542,6 +585,41 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
         if rv.path not in connected and rv.path not in {e.path for e in extra}:
             extra.append(rv)
     return ResolvedSystem(comps, connections, extra, t0, t1, h, transforms, notes)
+
+
+def _check_interface(md, path, where):
+    """Refuse what the master cannot run: anything but an FMI 2.0 or 3.0 co-simulation FMU,
+    and FMI 3.0 FMUs that need clocks (event mode, scheduled execution)."""
+    version = str(md.fmiVersion)
+    if version not in ("2.0",) and not version.startswith("3."):
+        raise SystemDescriptionError(where, f"{path.name} is an FMI {version} FMU",
+                                     "FMI 2.0 or 3.0 co-simulation FMUs")
+    if md.coSimulation is None:
+        others = [k for k, a in (("Model Exchange", "modelExchange"),
+                                 ("Scheduled Execution", "scheduledExecution")) if getattr(md, a, None)]
+        raise SystemDescriptionError(where, f"{path.name} has no co-simulation interface (FMI {version}"
+                                     f"{', ' + ' and '.join(others) + ' only' if others else ''})",
+                                     f"FMI 2.0 or 3.0 co-simulation FMUs")
+    if fmitypes.is_fmi3(md):
+        clocked = [v.name for v in md.modelVariables if v.type == "Clock" or getattr(v, "clocks", None)]
+        if clocked:
+            raise SystemDescriptionError(where, f"{path.name} has clocks ({', '.join(clocked[:5])}"
+                                         f"{' ...' if len(clocked) > 5 else ''}), which need event mode; "
+                                         "the master does not support clocks or event mode",
+                                         "FMI 3.0 co-simulation FMUs without clocks")
+
+
+def _check_usable(rc, var, what):
+    """Refuse, by name, a variable the master cannot set, exchange or record: FMI 3.0 Binary
+    and Clock variables, and arrays (variables with Dimension elements)."""
+    if var.type in fmitypes.UNSUPPORTED3:
+        raise SystemDescriptionError(what, f"{rc.name}.{var.name} is a {var.type} variable: "
+                                     f"{fmitypes.UNSUPPORTED3[var.type]}",
+                                     "Float32/64, Int8..UInt64, Boolean, String, Enumeration variables")
+    if getattr(var, "dimensions", None):
+        raise SystemDescriptionError(what, f"{rc.name}.{var.name} is an array ({len(var.dimensions)} "
+                                     "Dimension element(s)); the master exchanges and records scalar "
+                                     "variables only", "scalar variables")
 
 
 def _used_connectors(system):
