@@ -1,4 +1,4 @@
-"""A generic FMI 2.0 co-simulation master on fmpy.
+"""A generic FMI 2.0 and FMI 3.0 co-simulation master on fmpy.
 
 >>> import cosim
 >>> res = cosim.simulate("artifacts/ssp/CSTRClosedLoop.ssp", stop_time=10.0, step_size=1e-3,

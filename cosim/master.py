@@ -92,7 +92,7 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
              variable_step=False, rtol=1e-4, atol=1e-8, min_step=None, max_step=None,
              loop_tolerance=1e-12, max_loop_iterations=100, progress=None, check_finite=True,
              max_memory=MAX_MEMORY):
-    """Co-simulate a system of FMI 2.0 co-simulation FMUs.
+    """Co-simulate a system of FMI 2.0 and FMI 3.0 co-simulation FMUs.
 
     Parameters
     ----------

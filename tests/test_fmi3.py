@@ -317,3 +317,27 @@ def test_fixtures_are_the_shared_copies():
         if f.suffix in (".fmu", ".csv", ".txt"):
             assert f.read_bytes() == (shared / f.name).read_bytes(), f.name
     assert shutil.which  # keep the import used
+
+
+def test_fmi3_log_and_failing_step_name_the_call():
+    """The FMU's log messages reach inst.log (FMI 3.0 logger callback) and a failing
+    fmi3DoStep is a CosimError naming the function, its status and the log."""
+    from cosim.errors import CosimError
+    from cosim.fmi import Instance
+    from cosim.fmi3 import Instance3
+    rc = check(System([Component("d", REF3 / "Dahlquist.fmu")]), stop_time=1, step_size=0.1).components["d"]
+    inst = Instance(rc)
+    try:
+        assert isinstance(inst, Instance3)
+        inst.setup_experiment(0.0, 1.0)
+        inst.enter_initialization_mode(0.0)
+        inst.exit_initialization_mode(0.0)
+        status = inst.do_step(inst.handle, 5.0, 0.1, 1)          # the FMU is at t = 0
+        assert status == 3
+        assert "Expected currentCommunicationPoint = 0 but was 5" in " ".join(inst.log)
+        with pytest.raises(CosimError, match=r"d: fmi3DoStep failed with status 3 \(error\) at t = 5\.0.*"
+                                             r"Expected currentCommunicationPoint"):
+            inst.step_failed(status, 5.0, 0.1)
+    finally:
+        inst.close()
+    assert inst.unzip_dir is None
