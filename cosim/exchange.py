@@ -260,6 +260,13 @@ def generate_fixed_loop(exchange, instances, check_finite=True):
                  "        if x - x != 0.0: nonfinite(r, t)"]
     steps = []
     for j, inst in enumerate(instances.values()):
+        if inst.fmi3:           # fmi3DoStep inline: its out-arguments, terminateSimulation read back
+            env.update({f"d{j}": inst.raw_do_step, f"s{j}": inst.handle, f"i{j}": inst,
+                        f"x{j}": inst.terminate_flag})
+            args = ", ".join(map(str, inst.raw_do_step_args))
+            steps.append(f"        st = d{j}(s{j}, t, hk, 1, {args})\n"
+                         f"        if st > 1 or x{j}.value: i{j}.step_failed(max(st, 2), t, hk)")
+            continue
         env.update({f"d{j}": inst.do_step, f"s{j}": inst.handle, f"i{j}": inst})
         steps.append(f"        st = d{j}(s{j}, t, hk, 1)\n"
                      f"        if st > 1: i{j}.step_failed(st, t, hk)")

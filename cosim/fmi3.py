@@ -21,7 +21,7 @@ an intermediate-update callback; :func:`cosim.system.check` refuses FMUs that wo
 those (clocks).
 """
 import ctypes
-from ctypes import POINTER, c_bool, c_double, c_float, c_int, c_size_t, c_void_p
+from ctypes import c_bool, c_double, c_float, c_int, c_size_t, c_void_p
 
 import fmpy
 from fmpy.fmi3 import FMU3Slave
@@ -93,14 +93,19 @@ class Instance3(_fmi.Instance):
         values = [c_void_p, c_void_p, c_size_t, c_void_p, c_size_t]
         self.get_real = _raw3(dll, "fmi3GetFloat64", values)
         self.set_real = _raw3(dll, "fmi3SetFloat64", values)
-        step = _raw3(dll, "fmi3DoStep", [c_void_p, c_double, c_double, c_bool, POINTER(c_bool),
-                                         POINTER(c_bool), POINTER(c_bool), POINTER(c_double)])
+        # the four out-arguments are passed as addresses (c_void_p): about 1.3 us a call less
+        # than ctypes pointer objects (measured)
+        step = _raw3(dll, "fmi3DoStep", [c_void_p, c_double, c_double, c_bool, c_void_p, c_void_p,
+                                         c_void_p, c_void_p])
         self._event = c_bool(False)
         self._terminate = c_bool(False)
         self._early = c_bool(False)
         self._last = c_double(0.0)
-        pe, pt, pr, pl = (ctypes.pointer(x) for x in (self._event, self._terminate, self._early, self._last))
+        pe, pt, pr, pl = (ctypes.addressof(x) for x in (self._event, self._terminate, self._early, self._last))
         flag = self._terminate
+        self.raw_do_step = step                  # for the generated loop: step(handle, t, h, 1, *args)
+        self.raw_do_step_args = (pe, pt, pr, pl)
+        self.terminate_flag = flag
 
         def do_step(handle, t, h, no_set_prior):
             """fmi3DoStep with the FMI 2.0 signature; terminateSimulation -> status 2."""
