@@ -61,6 +61,15 @@ def connect_key(md, var):
     return _CONNECT_KEY2.get(var.type, "Enumeration2" if var.type == "Enumeration" else var.type)
 
 
+def declared_type_matches(declared, md, var):
+    """Whether a connector type declared in an SSD (SSP 1.0: Real, Integer, Boolean, String,
+    Enumeration) fits an FMU variable: the same type, or the FMI 3.0 type an SSP 1.0 type
+    connects to (Real: Float64, Integer: Int32)."""
+    if declared == var.type:
+        return True
+    return is_fmi3(md) and declared in _CONNECT_KEY2 and _CONNECT_KEY2[declared] == var.type
+
+
 def type_label(md, var):
     return f"{var.type} (FMI {'3.0' if is_fmi3(md) else '2.0'})"
 

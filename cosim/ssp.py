@@ -616,6 +616,20 @@ def load_system(path, *, max_extract_bytes=MAX_EXTRACT_BYTES):
     return system
 
 
+def _ssp_type(md, var, component):
+    """The SSP 1.0 connector type of an FMU variable: its FMI 2.0 type; for FMI 3.0 the types
+    that are SSP 1.0 types (Float64 as Real, Int32 as Integer, Boolean, String); any other
+    FMI 3.0 type has no SSP 1.0 connector and is refused by name."""
+    if not str(md.fmiVersion).startswith("3."):
+        return var.type
+    typ = {"Float64": "Real", "Int32": "Integer", "Boolean": "Boolean", "String": "String"}.get(var.type)
+    if typ is None:
+        raise SystemDescriptionError(f"connector {component}.{var.name}", f"the FMI 3.0 type {var.type} "
+                                     "has no SSP 1.0 connector type",
+                                     "FMI 3.0 Float64, Int32, Boolean or String variables in a saved SSP")
+    return typ
+
+
 def _value_node(parent, value):
     if isinstance(value, bool):
         etree.SubElement(parent, _q("ssv", "Boolean"), value="true" if value else "false")
@@ -684,7 +698,7 @@ def ssd_xml(system, parameter_set=None):
                                                  f"no variable {n!r}")
                 if kind == "parameter" and variables[n].causality == "input":
                     continue          # an input start value: no parameter connector for it
-                connectors.append((n, kind, variables[n].type))
+                connectors.append((n, kind, _ssp_type(md, variables[n], c.name)))
         if connectors:
             cs = etree.SubElement(el, _q("ssd", "Connectors"))
             for n, kind, typ in connectors:
@@ -699,9 +713,10 @@ def ssd_xml(system, parameter_set=None):
             params = etree.SubElement(ps, _q("ssv", "Parameters"))
             for n, value in c.parameters.items():
                 p = etree.SubElement(params, _q("ssv", "Parameter"), name=n)
-                if variables[n].type == "Real":
+                typ = _ssp_type(md, variables[n], c.name)
+                if typ == "Real":
                     value = float(value)
-                elif variables[n].type in ("Integer", "Enumeration"):
+                elif typ in ("Integer", "Enumeration"):
                     value = int(value)
                 _value_node(p, value)
         if system.step_size is not None:      # OMSimulator 3 runs a component by the solver it names

@@ -470,7 +470,7 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
                 notes.append(note)
                 warnings.warn(note, stacklevel=2)
                 continue
-            if typ is not None and typ != variables[cname].type:
+            if typ is not None and not fmitypes.declared_type_matches(typ, md, variables[cname]):
                 raise SystemDescriptionError(cwhere, f"type mismatch: declared {typ}, the FMU's "
                                              f"variable is {variables[cname].type}")
         comps[c.name] = ResolvedComponent(

@@ -341,3 +341,24 @@ def test_fmi3_log_and_failing_step_name_the_call():
     finally:
         inst.close()
     assert inst.unzip_dir is None
+
+
+def test_mixed_system_through_an_ssp_archive(tmp_path):
+    """save_ssp writes FMI 3.0 Float64/Int32 connectors as SSP 1.0 Real/Integer, the reader
+    accepts them for those FMI 3.0 types, and the archive runs as the System does; a type
+    without an SSP 1.0 connector (Int8) is refused by name."""
+    from cosim import load_system, save_ssp
+    system = System([Component("d", REF3 / "Dahlquist.fmu", {"k": 2.0}), Component("f", FEED2, {"Int32_input": 5})],
+                    [Connection("d.x", "f.Float64_continuous_input")], stop_time=1.0, step_size=0.1)
+    direct = cosim.simulate(system, record=["f.Float64_continuous_output", "f.Int32_output"])
+    path = save_ssp(system, tmp_path / "mixed.ssp") or tmp_path / "mixed.ssp"
+    ssd = zipfile.ZipFile(path).read("SystemStructure.ssd").decode()
+    assert "Float64" not in ssd.replace("Float64_continuous", "")
+    with load_system(path) as loaded:
+        again = cosim.simulate(loaded, record=["f.Float64_continuous_output", "f.Int32_output"])
+    assert again.values.tolist() == direct.values.tolist()
+    assert direct["d.x"][-1] == pytest.approx(0.8**10) and direct["f.Int32_output"].tolist() == [5] * 11
+    bad = System([Component("a", FEED3), Component("b", FEED3)], [Connection("a.Int8_output", "b.Int8_input")])
+    with pytest.raises(SystemDescriptionError, match=r"connector a\.Int8_output: the FMI 3\.0 type Int8 has no "
+                                                     r"SSP 1\.0 connector type"):
+        save_ssp(bad, tmp_path / "bad.ssp")
