@@ -362,3 +362,17 @@ def test_mixed_system_through_an_ssp_archive(tmp_path):
     with pytest.raises(SystemDescriptionError, match=r"connector a\.Int8_output: the FMI 3\.0 type Int8 has no "
                                                      r"SSP 1\.0 connector type"):
         save_ssp(bad, tmp_path / "bad.ssp")
+
+
+def test_fmi3_enumeration_by_item_name_and_float32_rounding():
+    """An FMI 3.0 Enumeration start value by item name; a value that is no item is refused by
+    name with the items; a Float32 start value is the float32 nearest to it."""
+    res = cosim.simulate(System([Component("a", FEED3, {"Enumeration_input": "Option 2",
+                                                        "Float32_continuous_input": 0.1})]),
+                         stop_time=0.1, step_size=0.1, record=["a.Enumeration_output", "a.Float32_continuous_output"])
+    assert res["a.Enumeration_output"].tolist() == [2, 2]
+    assert res["a.Float32_continuous_output"].dtype == np.float32
+    assert res["a.Float32_continuous_output"][0] == np.float32(0.1) != 0.1
+    with pytest.raises(SystemDescriptionError, match=r"value 3 is no item of the enumeration Enumeration_input "
+                                                     r"\(Option 1 = 1, Option 2 = 2\)"):
+        check(System([Component("a", FEED3, {"Enumeration_input": 3})]), stop_time=1, step_size=0.1)
