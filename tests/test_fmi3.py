@@ -372,7 +372,7 @@ def test_fmi3_enumeration_by_item_name_and_float32_rounding():
                          stop_time=0.1, step_size=0.1, record=["a.Enumeration_output", "a.Float32_continuous_output"])
     assert res["a.Enumeration_output"].tolist() == [2, 2]
     assert res["a.Float32_continuous_output"].dtype == np.float32
-    assert res["a.Float32_continuous_output"][0] == np.float32(0.1) != 0.1
+    assert float(res["a.Float32_continuous_output"][0]) == float(np.float32(0.1)) != 0.1
     with pytest.raises(SystemDescriptionError, match=r"value 3 is no item of the enumeration Enumeration_input "
                                                      r"\(Option 1 = 1, Option 2 = 2\)"):
         check(System([Component("a", FEED3, {"Enumeration_input": 3})]), stop_time=1, step_size=0.1)
