@@ -21,7 +21,7 @@ EXPECTED = {("cstr-cosim", "Reactor"): "rejected", ("cstr-cosim", "Controller"):
             ("cstr-cosim", "Reference"): "passed",
             ("Reference-FMUs", "BouncingBall"): "passed", ("Reference-FMUs", "Dahlquist"): "passed",
             ("Reference-FMUs", "Feedthrough"): "passed", ("Reference-FMUs", "Resource"): "passed",
-            ("Reference-FMUs", "Stair"): "failed"}
+            ("Reference-FMUs", "Stair"): "passed"}    # its row at t = 9 (issue 19 item 6)
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +74,8 @@ def test_validator_reports_a_broken_tree(tree, tmp_path):
     opt = ours(root, "Controller") / "Controller_ref.opt"
     opt.write_text("".join(l for l in opt.read_text().splitlines(True) if not l.startswith("RelTol")))
     stair = xc.result_dir(root, VERSION, "Reference-FMUs", xc.REFERENCE_FMUS_VERSION) / "Stair"
-    (stair / "failed").rename(stair / "passed")
+    out = stair / "Stair_out.csv"                  # drop its row at t = 9: it ends at 8.8
+    out.write_text("".join(out.read_text().splitlines(True)[:-1]))
     _, _, problems = validate_repo(str(root))
     text = "\n".join(problems)
     assert len(problems) == 3, text
@@ -212,12 +213,12 @@ def test_import_decisions(tree):
     assert "Reactor_in.csv prescribes input values (u); cosim runs a single FMU without an input " \
            "table" in rejected.read_text()
     stair = xc.result_dir(root, VERSION, "Reference-FMUs", xc.REFERENCE_FMUS_VERSION) / "Stair"
-    assert "The result ends at 8.8 s before the stop time (9 s)" in (stair / "README.md").read_text()
+    assert "rows up to t = 9.0 kept" in (stair / "README.md").read_text()     # it ends the run itself
     passed = xc.result_dir(root, VERSION, "Reference-FMUs", xc.REFERENCE_FMUS_VERSION) / "Dahlquist"
     out, ref = _read(passed / "Dahlquist_out.csv"), _read(
         xc.fmu_dir(root, "Reference-FMUs", xc.REFERENCE_FMUS_VERSION) / "Dahlquist" / "Dahlquist_ref.csv")
     assert np.array_equal(out["time"], ref["time"]) and np.max(np.abs(out["x"] - ref["x"])) == 0.0
-    for line in ("Stair          failed", "Reactor        rejected", "Dahlquist      passed"):
+    for line in ("Stair          passed", "Reactor        rejected", "Dahlquist      passed"):
         assert line in proc.stdout
 
 
