@@ -153,23 +153,32 @@ class Exchange:
             pending = [(i, src) for i, src in feeds.get(comp, ()) if src in self.slots]
             sweep += (self._set(comp, pending) if pending else []) + gets_of[comp]
         offsets = [self.slots[n] for n in op.nodes]
+        bits = [self.types[i] in BIT_TYPES for i in offsets]     # compared as integers, exactly
         names = [f"{c}.{o}" for c, o in op.nodes]
         tol, max_it = self.loop_tolerance, self.max_loop_iterations
         stats = self.loop_stats
 
         def loop(row, t):
             view = (ctypes.c_double * (max(offsets) + 1)).from_address(row)
+            ints = (ctypes.c_int64 * (max(offsets) + 1)).from_address(row)
+
+            def read():                               # Int64/UInt64 slots: their bits, as ints
+                return [ints[i] if b else view[i] for i, b in zip(offsets, bits)]
+
             for g in gets:                            # warm start
                 run_op(g, row, t)
-            previous = [view[i] for i in offsets]
+            previous = read()
             current, change = previous, math.inf
             for it in range(1, max_it + 1):
                 for o in sweep:
                     run_op(o, row, t)
-                current = [view[i] for i in offsets]
-                change = max(abs(c - p) / (1.0 + abs(c)) for c, p in zip(current, previous))
+                current = read()
+                change = max((abs(c - p) / (1.0 + abs(c)) for c, p, b in zip(current, previous, bits)
+                              if not b), default=0.0)
                 if not math.isfinite(change):
                     break
+                if any(b and c != p for c, p, b in zip(current, previous, bits)):
+                    change = math.inf                 # an integer has converged when unchanged
                 if change <= tol:
                     stats["loop_solves"] += 1
                     stats["loop_sweeps"] += it

@@ -376,3 +376,18 @@ def test_fmi3_enumeration_by_item_name_and_float32_rounding():
     with pytest.raises(SystemDescriptionError, match=r"value 3 is no item of the enumeration Enumeration_input "
                                                      r"\(Option 1 = 1, Option 2 = 2\)"):
         check(System([Component("a", FEED3, {"Enumeration_input": 3})]), stop_time=1, step_size=0.1)
+
+
+def test_int64_algebraic_loop_compares_values_not_bit_patterns():
+    """A ring of direct feedthrough over Int64 (-1 is a NaN as a double's bits) and Float64:
+    the fixed-point iteration converges at once and keeps the values (y = u around the ring:
+    every value is a fixed point, so both start from the same one)."""
+    start = {"Int64_input": -1, "Float64_continuous_input": 0.5}
+    system = System([Component("a", FEED3, start), Component("b", FEED3, start)],
+                    [Connection("a.Int64_output", "b.Int64_input"), Connection("b.Int64_output", "a.Int64_input"),
+                     Connection("a.Float64_continuous_output", "b.Float64_continuous_input"),
+                     Connection("b.Float64_continuous_output", "a.Float64_continuous_input")])
+    res = cosim.simulate(system, stop_time=0.2, step_size=0.1)
+    assert res.status == "complete" and res.stats["loop_solves"] >= 3
+    assert res["a.Int64_output"].tolist() == [-1] * 3 and res["b.Int64_output"].tolist() == [-1] * 3
+    assert res["b.Float64_continuous_output"].tolist() == [0.5] * 3
