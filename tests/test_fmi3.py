@@ -391,3 +391,31 @@ def test_int64_algebraic_loop_compares_values_not_bit_patterns():
     assert res.status == "complete" and res.stats["loop_solves"] >= 3
     assert res["a.Int64_output"].tolist() == [-1] * 3 and res["b.Int64_output"].tolist() == [-1] * 3
     assert res["b.Float64_continuous_output"].tolist() == [0.5] * 3
+
+
+def test_transformations_on_fmi3_connections():
+    """A linear transformation on Float64 and Float32 connections, an integer mapping on an
+    Int8 connection, a boolean mapping; a mapping on Int64 is refused by name."""
+    from cosim import Linear, Mapping
+    system = System([Component("a", FEED3, {"Float64_continuous_input": 1.5, "Float32_continuous_input": 0.5,
+                                            "Int8_input": 5, "Boolean_input": True}),
+                     Component("b", FEED3)],
+                    [Connection("a.Float64_continuous_output", "b.Float64_continuous_input", Linear(2.0, 1.0)),
+                     Connection("a.Float32_continuous_output", "b.Float32_continuous_input", Linear(-4.0, 0.0)),
+                     Connection("a.Int8_output", "b.Int8_input", Mapping("Integer", ((5, -7),))),
+                     Connection("a.Boolean_output", "b.Boolean_input", Mapping("Boolean", ((True, False),)))])
+    res = cosim.simulate(system, stop_time=0.1, step_size=0.1,
+                         record=["b.Float64_continuous_output", "b.Float32_continuous_output", "b.Int8_output",
+                                 "b.Boolean_output"])
+    assert res["b.Float64_continuous_output"].tolist() == [4.0, 4.0]
+    assert res["b.Float32_continuous_output"].tolist() == [-2.0, -2.0]
+    assert res["b.Int8_output"].tolist() == [-7, -7] and res["b.Boolean_output"].tolist() == [False, False]
+    bad = System([Component("a", FEED3), Component("b", FEED3)],
+                 [Connection("a.Int64_output", "b.Int64_input", Mapping("Integer", ((1, 2),)))])
+    with pytest.raises(SystemDescriptionError, match=r"connection a\.Int64_output -> b\.Int64_input: a Mapping "
+                                                     r"transformation on an FMI 3\.0 Int64 connection"):
+        check(bad, stop_time=1, step_size=0.1)
+    wide = System([Component("a", FEED3), Component("b", FEED3)],
+                  [Connection("a.Int8_output", "b.Int8_input", Mapping("Integer", ((1, 200),)))])
+    with pytest.raises(SystemDescriptionError, match=r"integer mapping value 200 \(Int8: -128 \.\. 127\)"):
+        check(wide, stop_time=1, step_size=0.1)
