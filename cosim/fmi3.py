@@ -182,6 +182,14 @@ class Instance3(_fmi.Instance):
             return "" if buf[0] is None else buf[0].decode("utf-8", "replace")
         return self.call(f"fmi3Get{typ}", time, getattr(self.fmu, f"get{typ}"), [var.valueReference])[0]
 
+    def get_values(self, var, n, time=None):
+        """The ``n`` values of an array variable (row-major)."""
+        typ = self._fmpy_type(var)
+        values = self.call(f"fmi3Get{typ}", time, getattr(self.fmu, f"get{typ}"), [var.valueReference], nValues=n)
+        if typ == "String":
+            return ["" if v is None else v for v in values]
+        return values
+
     def get_state(self, time):
         return self.call("fmi3GetFMUState", time, self.fmu.getFMUState)
 

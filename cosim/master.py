@@ -178,7 +178,8 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
                                                  "FMU state, which variable-step mode needs")
         if not variable_step:
             n = grid_steps(t0, t1, h)
-            width = len({(a.component, a.name) for a, _ in resolved.connections}) + len(resolved.record)
+            width = len({(a.component, a.name) for a, _ in resolved.connections}) + \
+                sum(len(rv.columns) for rv in resolved.record)          # an FMI 3.0 array: its elements
             rows = n // every + 2 if math.isfinite(n) else math.inf
             need = rows * (width + 1) * 8          # the recorded block; no per-step objects
             if not need <= max_memory:

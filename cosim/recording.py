@@ -26,12 +26,18 @@ class Recorder:
         self.width = exchange.width
         self.columns = list(exchange.columns)
         self.types = list(exchange.types)
-        self.extra = []
-        for j, rv in enumerate(extra):
+        self.extra = []                   # (instance, variable, column) of scalars
+        self.arrays = []                  # (instance, variable, first column, elements) of FMI 3.0 arrays
+        for rv in extra:
             rc = resolved.components[rv.component]
-            self.columns.append(rv.path)
-            self.types.append(rc.row_type(rv.name))
-            self.extra.append((instances[rv.component], rc.variables[rv.name], self.width + j))
+            col = len(self.columns)
+            names = rv.columns if getattr(rv, "shape", ()) else [rv.path]
+            self.columns.extend(names)
+            self.types.extend([rc.row_type(rv.name)] * len(names))
+            if len(names) == 1 and not getattr(rv, "shape", ()):
+                self.extra.append((instances[rv.component], rc.variables[rv.name], col))
+            else:
+                self.arrays.append((instances[rv.component], rc.variables[rv.name], col, len(names)))
         # String columns are kept as Python lists beside the numeric block
         self.string_slots = [j for j, typ in enumerate(exchange.types) if typ == "String"]
         self.strings = {j: [] for j, typ in enumerate(self.types) if typ == "String"}
@@ -57,7 +63,7 @@ class Recorder:
     @property
     def needs_hook(self):
         """Whether each recorded row needs :meth:`record_extra` (extra or String columns)."""
-        return bool(self.extra or self.string_slots)
+        return bool(self.extra or self.arrays or self.string_slots)
 
     def record_extra(self, r, t):
         for inst, var, col in self.extra:
@@ -66,6 +72,12 @@ class Recorder:
                 self._put_string(col, r, value)
             else:
                 self.block[r, 1 + col] = to_slot(self.types[col], value)
+        for inst, var, col, n in self.arrays:
+            for k, value in enumerate(inst.get_values(var, n, t)):
+                if var.type == "String":
+                    self._put_string(col + k, r, value)
+                else:
+                    self.block[r, 1 + col + k] = to_slot(self.types[col + k], value)
         for j in self.string_slots:
             self._put_string(j, r, self.exchange.strings.get(j, ""))
 

@@ -144,10 +144,21 @@ class ResolvedVariable:
     type: str
     causality: str
     variability: str
+    shape: tuple = ()                     # an FMI 3.0 array (recorded only): its dimensions
 
     @property
     def path(self):
         return f"{self.component}.{self.name}"
+
+    @property
+    def columns(self):
+        """The result columns: the path; for an array one per element, row-major, 1-based:
+        ``comp.y[1]``, ``comp.y[2]`` ...; ``comp.A[1,1]``, ``comp.A[1,2]`` ..."""
+        if not self.shape:
+            return [self.path]
+        import itertools
+        return [f"{self.path}[{','.join(str(i + 1) for i in idx)}]"
+                for idx in itertools.product(*(range(n) for n in self.shape))]
 
 
 @dataclass
@@ -488,7 +499,7 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
                                          f"{rc.fmu.name} can be instantiated only once per process",
                                          "one instance of this FMU")
 
-    def resolve(path, what):
+    def resolve(path, what, arrays=False):
         comp, var = split_path(path, what, comps)
         if comp not in comps:
             raise SystemDescriptionError(what, f"unknown component {comp!r}",
@@ -499,9 +510,10 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
             raise SystemDescriptionError(what, f"{comp} has no variable {var!r}",
                                          "variables: " + ", ".join(names[:40]))
         v = rc.variables[var]
-        _check_usable(rc, v, what)
+        _check_usable(rc, v, what, arrays)
         return ResolvedVariable(comp, var, v.valueReference, v.type, v.causality,
-                                v.variability or "continuous")
+                                v.variability or "continuous",
+                                _array_shape(rc, v, what) if arrays and getattr(v, "dimensions", None) else ())
 
     units = _unit_table(system, [rc.model_description for rc in comps.values()])
     by_name = {c.name: c for c in system.components}
@@ -581,7 +593,7 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
     extra = []
     connected = {a.path for a, _ in connections}
     for path in record or ():
-        rv = resolve(path, f"recorded variable {path!r}")
+        rv = resolve(path, f"recorded variable {path!r}", arrays=True)
         if rv.path not in connected and rv.path not in {e.path for e in extra}:
             extra.append(rv)
     return ResolvedSystem(comps, connections, extra, t0, t1, h, transforms, notes)
@@ -609,17 +621,35 @@ def _check_interface(md, path, where):
                                          "FMI 3.0 co-simulation FMUs without clocks")
 
 
-def _check_usable(rc, var, what):
+def _array_shape(rc, var, what):
+    """The dimensions of an FMI 3.0 array: each Dimension's start, or the start value of the
+    structural parameter it names (the master never changes structural parameters)."""
+    shape = []
+    for d in var.dimensions:
+        size = d.start
+        if size is None and d.variable is not None:
+            size = d.variable.start
+        try:
+            n = int(str(size).strip())
+        except (TypeError, ValueError):
+            raise SystemDescriptionError(what, f"the size of the array {rc.name}.{var.name} is not known "
+                                         f"(Dimension {d.valueReference!r} has no start value)") from None
+        shape.append(n)
+    return tuple(shape)
+
+
+def _check_usable(rc, var, what, arrays=False):
     """Refuse, by name, a variable the master cannot set, exchange or record: FMI 3.0 Binary
-    and Clock variables, and arrays (variables with Dimension elements)."""
+    and Clock variables, and arrays (variables with Dimension elements) unless ``arrays``
+    (recorded variables: one column per element)."""
     if var.type in fmitypes.UNSUPPORTED3:
         raise SystemDescriptionError(what, f"{rc.name}.{var.name} is a {var.type} variable: "
                                      f"{fmitypes.UNSUPPORTED3[var.type]}",
                                      "Float32/64, Int8..UInt64, Boolean, String, Enumeration variables")
-    if getattr(var, "dimensions", None):
+    if getattr(var, "dimensions", None) and not arrays:
         raise SystemDescriptionError(what, f"{rc.name}.{var.name} is an array ({len(var.dimensions)} "
-                                     "Dimension element(s)); the master exchanges and records scalar "
-                                     "variables only", "scalar variables")
+                                     "Dimension element(s)); the master connects and sets scalar "
+                                     "variables only (arrays can be recorded)", "scalar variables")
 
 
 def _used_connectors(system):

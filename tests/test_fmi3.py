@@ -27,7 +27,7 @@ FEED2 = REF2 / "Feedthrough.fmu"
 
 # (model, stop time, step size): the models' default experiments (Feedthrough has no step)
 CASES = [("BouncingBall", 3.0, 0.01), ("Dahlquist", 10.0, 0.1), ("VanDerPol", 20.0, 0.01),
-         ("Stair", 10.0, 0.2), ("Feedthrough", 2.0, 0.1)]
+         ("Stair", 10.0, 0.2), ("Feedthrough", 2.0, 0.1), ("StateSpace", 10.0, 1.0)]
 SCALAR_TYPES = ["Float32_continuous", "Float32_discrete", "Float64_continuous", "Float64_discrete",
                 "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Int64", "UInt64", "Boolean",
                 "String", "Enumeration"]
@@ -42,6 +42,15 @@ def _read_oracle(path):
     with open(path, newline="") as f:
         rows = list(csv.reader(f))
     return rows[0], rows[1:]
+
+
+def _column(res, name):
+    """Our column ``m.name``, or for an array (StateSpace's y) its element columns side by side."""
+    if f"m.{name}" in res.columns:
+        return res[f"m.{name}"]
+    parts = [c for c in res.columns if c.startswith(f"m.{name}[")]
+    assert parts, name
+    return np.stack([res[c] for c in parts], axis=1)
 
 
 def _alone(fmu, stop, h, **kwargs):
@@ -61,8 +70,9 @@ def test_reference_fmu_alone_equals_fmpy(model, stop, h):
     assert len(res) == len(ref)
     assert np.max(np.abs(res["time"] - ref["time"])) <= 1e-12
     for o in numeric:
-        assert res[f"m.{o}"].dtype == ref[o].dtype, o
-        diff = np.max(np.abs(res[f"m.{o}"].astype(float) - ref[o].astype(float)))
+        ours = _column(res, o)
+        assert ours.dtype == ref[o].dtype and ours.shape == ref[o].shape, o
+        diff = np.max(np.abs(ours.astype(float) - ref[o].astype(float)))
         assert diff <= 1e-12, (o, diff)
 
 
@@ -80,9 +90,12 @@ def test_reference_fmu_alone_equals_its_csv(model, stop, h):
         if name not in outs:
             assert name == "Binary_output"
             continue
-        col = res[f"m.{name}"]
+        col = _column(res, name)
         cells = [r[j] for r in rows]
-        if col.dtype == object:
+        if col.ndim == 2:                              # an array: its elements, space-separated
+            want = np.array([[float(x) for x in c.split()] for c in cells])
+            assert np.max(np.abs(col - want)) <= 1e-12, name
+        elif col.dtype == object:
             assert list(col) == cells, name
         elif col.dtype == np.bool_:
             assert list(col) == [c == "true" for c in cells], name
@@ -187,12 +200,17 @@ def test_binary_is_refused_by_name():
         check(System([Component("a", FEED3)]), stop_time=1, step_size=0.1, record=["a.Binary_output"])
 
 
-def test_arrays_are_refused_by_name():
-    """StateSpace's u, y, A ... have Dimension elements: refused wherever they are used; the
-    component itself (its scalars) is fine."""
+def test_arrays_are_recorded_as_columns_and_refused_elsewhere():
+    """StateSpace's u, y, A ... have Dimension elements (sized by structural parameters):
+    recorded as one column per element, row-major (A[1,1], A[1,2] ...); connecting or setting
+    them is refused by name, so is setting the structural parameters."""
     ss = REF3 / "StateSpace.fmu"
-    with pytest.raises(SystemDescriptionError, match=r"recorded variable 'm\.y'.*m\.y is an array"):
-        check(System([Component("m", ss)]), stop_time=1, step_size=0.1, record=["m.y"])
+    res = cosim.simulate(System([Component("m", ss)]), stop_time=2.0, step_size=1.0, record=["m.A", "m.u", "m.y"])
+    assert res.columns == ["time"] + [f"m.A[{i},{j}]" for i in (1, 2, 3) for j in (1, 2, 3)] + \
+        ["m.u[1]", "m.u[2]", "m.u[3]", "m.y[1]", "m.y[2]", "m.y[3]"]
+    assert [res[f"m.A[{i},{j}]"][0] for i in (1, 2, 3) for j in (1, 2, 3)] == [1, 0, 0, 0, 1, 0, 0, 0, 1]
+    assert [res[f"m.u[{k}]"][-1] for k in (1, 2, 3)] == [1.0, 2.0, 3.0]
+    assert [res[f"m.y[{k}]"][0] for k in (1, 2, 3)] == [1.0, 2.0, 3.0]        # y = C x + D u, x0 = 0
     with pytest.raises(SystemDescriptionError, match=r"m\.u is an array.*scalar variables"):
         check(System([Component("m", ss, {"u": [1.0, 2.0, 3.0]})]), stop_time=1, step_size=0.1)
     with pytest.raises(SystemDescriptionError, match=r"m\.y is an array"):
@@ -202,6 +220,9 @@ def test_arrays_are_refused_by_name():
         check(System([Component("m", ss, {"n": 2})]), stop_time=1, step_size=0.1)
     res = cosim.simulate(System([Component("m", ss)]), stop_time=1.0, step_size=0.5)
     assert res.status == "complete" and res.columns == ["time"] and len(res) == 3
+    res = cosim.simulate(System([Component("m", ss)]), stop_time=1.0, step_size=0.5, variable_step=True,
+                         record=["m.y"])
+    assert res.status == "complete" and res["time"][-1] == 1.0 and "m.y[3]" in res.columns
 
 
 def test_gauss_seidel_uses_fmi3_dependencies():
