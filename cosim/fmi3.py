@@ -12,7 +12,7 @@ What differs from FMI 2.0, and how it is kept behind the same methods:
   :meth:`Instance3.step_failed`, which raises :class:`cosim.errors.Terminated` with the
   lastSuccessfulTime the FMU returned;
 * the raw get/set functions take an extra ``nValues`` (``fmi3 = True`` tells the generated
-  loop to pass it; arrays are refused, so nValues = nValueReferences);
+  loop to pass it; arrays are not exchanged, so there nValues = nValueReferences);
 * the log callback gets the formatted message (no printf arguments) and no component
   environment we could choose: each instance gets its own callback that appends to its log.
 
