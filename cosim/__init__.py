@@ -21,7 +21,7 @@ __all__ = ["simulate", "time_grid", "Result", "write_csv", "load_system", "save_
            "AlgebraicLoopError", "SystemDescriptionError", "Terminated"]
 
 
-_MODULES = ("cli", "errors", "exchange", "fmi", "master", "recording", "results", "schedule", "ssp",
+_MODULES = ("cli", "errors", "exchange", "fmi", "fmi3", "fmitypes", "master", "recording", "results", "schedule", "ssp",
             "system")
 
 
