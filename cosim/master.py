@@ -147,6 +147,11 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
                                      "one of " + ", ".join(map(repr, METHODS)))
     system, owned = _as_system(system)
     try:
+        if not system.components and system.system_connectors is not None:   # an SSD without FMUs
+            from . import no_fmu
+            return no_fmu.simulate(system, start_time=start_time, stop_time=stop_time, step_size=step_size,
+                                   parameters=parameters, output_interval=output_interval, record=record,
+                                   output_file=output_file, variable_step=variable_step, progress=progress)
         resolved = check(system, parameters=parameters, start_time=start_time,
                          stop_time=stop_time, step_size=step_size, record=record,
                          need_step=not variable_step)

@@ -20,6 +20,7 @@ from pathlib import Path
 from lxml import etree
 
 from .errors import SystemDescriptionError
+from .no_fmu import SystemConnectors
 from .system import Component, Connection, Hop, Linear, Mapping, System, Unit
 
 NS = {
@@ -34,14 +35,28 @@ SSP_TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration")
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 
-def _schema_dir():
+def _schema_dir(version="1.0"):
+    """The folder of the XSDs of an SSP version: fmpy's copy of the SSP 1.0 schemas (with the
+    non-normative 1.1 one), or the SSP 2.0 schemas bundled with this package (modelica/ssp-standard
+    tag v2.0, BSD 2-Clause: see its LICENSE.txt and README.md)."""
+    if version == "2.0":
+        return Path(__file__).parent / "schema" / "ssp-2.0"
     import fmpy.ssp
     return Path(fmpy.ssp.__file__).parent / "schema"
 
 
-SCHEMAS = {"ssd": {"1.0": "SystemStructureDescription.xsd", "1.1": "SystemStructureDescription11.xsd"},
-           "ssv": {"1.0": "SystemStructureParameterValues.xsd"},
-           "ssm": {"1.0": "SystemStructureParameterMapping.xsd"}}
+SCHEMAS = {"ssd": {"1.0": "SystemStructureDescription.xsd", "1.1": "SystemStructureDescription11.xsd",
+                   "2.0": "SystemStructureDescription.xsd"},
+           "ssv": {"1.0": "SystemStructureParameterValues.xsd", "2.0": "SystemStructureParameterValues.xsd"},
+           "ssm": {"1.0": "SystemStructureParameterMapping.xsd", "2.0": "SystemStructureParameterMapping.xsd"}}
+# SSP 2.0 types (ssc:GTypeChoice) and how they map onto FMI 2.0's; the type names travel as
+# written (Component.connectors, parameter values), for FMI 3.0 FMUs to match them later
+FLOAT_TYPES = ("Real", "Float64", "Float32")
+INT_RANGES = {"Integer": (-2**31, 2**31 - 1), "Int8": (-2**7, 2**7 - 1), "UInt8": (0, 2**8 - 1),
+              "Int16": (-2**15, 2**15 - 1), "UInt16": (0, 2**16 - 1), "Int32": (-2**31, 2**31 - 1),
+              "UInt32": (0, 2**32 - 1), "Int64": (-2**63, 2**63 - 1), "UInt64": (0, 2**64 - 1)}
+VALUE_TYPES = FLOAT_TYPES + tuple(INT_RANGES) + ("Boolean", "String", "Enumeration", "Binary")
+CONNECTOR_KINDS = ("input", "output", "parameter", "calculatedParameter", "constant", "local", "inout")
 # comments, processing instructions and entities never reach the reader; no network access
 _PARSER = dict(remove_comments=True, remove_pis=True, resolve_entities=False, no_network=True)
 MAX_EXTRACT_BYTES = 2 * 1024**3          # default budget for what one .ssp may extract
@@ -60,9 +75,10 @@ _XSD = {}
 
 
 def _validate(root, schema, where, version="1.0"):
-    if schema not in _XSD:
-        _XSD[schema] = etree.XMLSchema(file=str(_schema_dir() / schema))
-    xsd = _XSD[schema]
+    path = _schema_dir(version) / schema
+    if path not in _XSD:
+        _XSD[path] = etree.XMLSchema(file=str(path))
+    xsd = _XSD[path]
     if not xsd.validate(root):
         errors = "; ".join(f"line {e.line}: {e.message}" for e in list(xsd.error_log)[:5])
         raise SystemDescriptionError(where, f"does not validate against the SSP {version} schema: {errors}")
@@ -91,6 +107,18 @@ def _parse_xml(data, label, kind):
     return root
 
 
+def _passed_over(root, label):
+    """Warnings for SSP 2.0's ssc:MetaData and ssc:Signature in a file: meta-data and digital
+    signatures change nothing of a run; they are listed, not read, and signatures not verified."""
+    out = []
+    for tag in ("MetaData", "Signature"):
+        n = sum(1 for _ in root.iter(_q("ssc", tag)))
+        if n:
+            out.append(f"{label}: {n} ssc:{tag} element(s) passed over (not read"
+                       + (", not verified)" if tag == "Signature" else ")"))
+    return out
+
+
 def _float_attr(el, name, where, default=None):
     text = el.get(name)
     if text is None:
@@ -102,9 +130,12 @@ def _float_attr(el, name, where, default=None):
 
 
 class _Files:
-    """Where the files an SSD names come from: the folder of an ``.ssd`` (sources may not
-    leave it), or an ``.ssp`` archive (only the entries in use are read or extracted, within a
-    byte budget; absolute names, ``..``, links and other URI schemes are refused)."""
+    """Where the files an SSD names come from: an ``.ssp`` archive (only the entries in use are
+    read or extracted, within a byte budget; absolute names, ``..``, links and other URI schemes
+    are refused: an archive may not reach outside itself), or the disk around an ``.ssd`` file:
+    a relative path resolves against the .ssd's folder (``..`` included, as libcosim's demo
+    names ``../../fmi2/CraneController.fmu``), an absolute path or a ``file:`` URI (of this
+    host) is taken as it is; other URI schemes are refused."""
 
     def __init__(self, path, max_bytes):
         self.path = Path(path)
@@ -122,18 +153,36 @@ class _Files:
             self.base = self.path.parent.resolve()
 
     def name(self, source, where):
-        """The normalized relative name of ``source`` (a relative URI)."""
+        """The normalized name of ``source`` (a relative URI) inside the archive."""
         parsed = urllib.parse.urlsplit(source or "")
         if parsed.scheme or parsed.netloc or not parsed.path:
             raise SystemDescriptionError(where, f"source {source!r} is not a relative path",
-                                         "a file inside the .ssp archive or beside the .ssd")
+                                         "a file inside the .ssp archive")
         rel = urllib.parse.unquote(parsed.path).replace("\\", "/")
         parts = [p for p in rel.split("/") if p not in ("", ".")]
         if rel.startswith("/") or ".." in parts or not parts:
-            raise SystemDescriptionError(where, f"source {source!r} leaves the "
-                                         f"{'archive' if self.zip else 'folder of the .ssd'}",
+            raise SystemDescriptionError(where, f"source {source!r} leaves the archive",
                                          "a relative path inside it")
         return "/".join(parts)
+
+    def _on_disk(self, source, where):
+        """The file ``source`` names, beside (or above) the .ssd, or where an absolute path or a
+        ``file:`` URI puts it; it must exist."""
+        parsed = urllib.parse.urlsplit(source or "")
+        valid = "a path relative to the folder of the .ssd, an absolute path or a file: URI"
+        if parsed.scheme == "file":
+            if parsed.netloc not in ("", "localhost"):
+                raise SystemDescriptionError(where, f"source {source!r} names the host {parsed.netloc!r}", valid)
+        elif parsed.scheme or parsed.netloc:
+            raise SystemDescriptionError(where, f"source {source!r} is not a file (URI scheme "
+                                         f"{parsed.scheme or '//'!r})", valid)
+        rel = urllib.parse.unquote(parsed.path)
+        if not rel:
+            raise SystemDescriptionError(where, f"source {source!r} names no file", valid)
+        path = (self.base / rel).resolve()          # an absolute rel replaces the base
+        if not path.is_file():
+            raise SystemDescriptionError(where, f"file {source!r} does not exist ({str(path)!r})")
+        return path
 
     def _entry(self, name, where):
         info = self.entries.get(name)
@@ -156,32 +205,23 @@ class _Files:
 
     def read(self, source, where):
         """The bytes of a small file (an .ssd, .ssv or .ssm)."""
-        name = self.name(source, where)
         if self.zip is not None:
+            name = self.name(source, where)
             info = self._entry(name, where)
             self._charge(info.file_size, where)
             with self.zip.open(info) as f:
                 data = f.read(self.max_bytes + 1)
             return data
-        path = self._confined(name, where)
+        path = self._on_disk(source, where)
         self._charge(path.stat().st_size, where)
         return path.read_bytes()
-
-    def _confined(self, name, where):
-        path = (self.base / name).resolve()
-        if not path.is_relative_to(self.base):
-            raise SystemDescriptionError(where, f"source {name!r} leaves the folder of the .ssd "
-                                         f"(it resolves outside {str(self.base)!r})")
-        if not path.is_file():
-            raise SystemDescriptionError(where, f"file {name!r} does not exist beside the .ssd")
-        return path
 
     def file(self, source, where):
         """A local path of ``source`` (an FMU): the file itself beside an .ssd, or the archive
         entry extracted (streamed, counted against the budget) into this reader's temp folder."""
-        name = self.name(source, where)
         if self.zip is None:
-            return self._confined(name, where)
+            return self._on_disk(source, where)
+        name = self.name(source, where)
         info = self._entry(name, where)
         if self.tmp is None:
             self.tmp = tempfile.mkdtemp(prefix="cosim_ssp_")
@@ -213,26 +253,37 @@ class _Files:
 
 
 def _value_of(typed, where):
-    """``(type, value, unit)`` of an ``ssv:Real|Integer|Boolean|String|Enumeration`` element."""
+    """``(type, value, unit)`` of an ``ssv:<type>`` value element (any SSP 2.0 type; the type
+    name as written, e.g. "Float64"); array values (several items, ssv:Value children) are
+    refused."""
     typ = _local(typed)
     text = typed.get("value")
+    items = text.split() if text is not None and typ not in ("String", "Enumeration", "Binary") else None
+    if typed.find("ssv:Value", NS) is not None or (items is not None and len(items) != 1):
+        n = len(typed.findall("ssv:Value", NS)) or len(items or ())
+        raise SystemDescriptionError(where, f"an array value ({n} items of ssv:{typ}) is not supported",
+                                     "one value per parameter: arrays (SSP 2.0) cannot be applied")
     try:
-        if typ == "Real":
-            return typ, float(text), typed.get("unit")
-        if typ == "Integer":
-            return typ, int(text), None
-        if typ == "Boolean":
-            if text not in ("true", "false", "1", "0"):
+        if typ in FLOAT_TYPES:
+            return typ, float(items[0]), typed.get("unit")
+        if typ in INT_RANGES:
+            v = int(items[0])
+            lo, hi = INT_RANGES[typ]
+            if not lo <= v <= hi:
                 raise ValueError(text)
-            return typ, text in ("true", "1"), None
+            return typ, v, None
+        if typ == "Boolean":
+            if items[0] not in ("true", "false", "1", "0"):
+                raise ValueError(text)
+            return typ, items[0] in ("true", "1"), None
         if typ == "Enumeration":
             return typ, text, None              # an item name; check() maps it to its value
         if typ == "String":
             return typ, text if text is not None else "", None
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, IndexError):
         raise SystemDescriptionError(where, f"value {text!r} is not a valid {typ}") from None
     raise SystemDescriptionError(where, f"{typ} parameter values are not supported",
-                                 "Real, Integer, Boolean, String, Enumeration")
+                                 ", ".join(t for t in VALUE_TYPES if t != "Binary"))
 
 
 def _parameter_set(node, where):
@@ -240,10 +291,14 @@ def _parameter_set(node, where):
     out = []
     for p in node.iterfind("ssv:Parameters/ssv:Parameter", NS):
         name = p.get("name")
-        typed = [c for c in p if _local(c) in SSP_TYPES + ("Binary",)]
+        pwhere = f"{where}, parameter {name!r}"
+        typed = [c for c in p if _local(c) in VALUE_TYPES]
         if not typed:
-            raise SystemDescriptionError(f"{where}, parameter {name!r}", "has no value element")
-        out.append((name, _value_of(typed[0], f"{where}, parameter {name!r}")))
+            raise SystemDescriptionError(pwhere, "has no value element")
+        if p.find("ssc:Dimension", NS) is not None:
+            raise SystemDescriptionError(pwhere, "an array parameter (ssc:Dimension) is not supported",
+                                         "scalar parameters: arrays (SSP 2.0) cannot be applied")
+        out.append((name, _value_of(typed[0], pwhere)))
     return out
 
 
@@ -268,14 +323,32 @@ def _transformation(parent, where):
     return None
 
 
-def _connectors(element):
-    """``{name: (kind, type, unit)}`` of an element's ``ssd:Connectors``."""
+def _connectors(element, where):
+    """``{name: (kind, type, unit)}`` of an element's ``ssd:Connectors``; the type is the name
+    of its ssc type element as written ("Real", "Float64", "Int8" ...), None when untyped. SSP
+    2.0's clocks, clocked connectors, arrays and the kinds structuralParameter and unspecified
+    are refused by name."""
     out = {}
     for k in element.iterfind("ssd:Connectors/ssd:Connector", NS):
-        typed = [c for c in k if _local(c) in SSP_TYPES + ("Binary",)]
+        name = k.get("name")
+        kwhere = f"{where}, connector {name!r}"
+        kind = k.get("kind")
+        if kind not in CONNECTOR_KINDS:
+            raise SystemDescriptionError(kwhere, f"connector kind {kind!r} is not supported",
+                                         "kinds " + ", ".join(CONNECTOR_KINDS))
+        children = {_local(c): c for c in k}
+        if "Clock" in children:
+            what = ("a clock connector (ssc:Clock)" if children["Clock"].tag == _q("ssc", "Clock") else
+                    f"a clocked connector (ssd:Clock {children['Clock'].get('name')!r})")
+            raise SystemDescriptionError(kwhere, f"{what} is not supported",
+                                         "connectors without clocks: this master has no clocks")
+        if "Dimension" in children:
+            raise SystemDescriptionError(kwhere, "an array connector (ssc:Dimension) is not supported",
+                                         "scalar connectors")
+        typed = [c for c in k if _local(c) in VALUE_TYPES]
         typ = _local(typed[0]) if typed else None
-        unit = typed[0].get("unit") if typed and typ == "Real" else None
-        out[k.get("name")] = (k.get("kind"), typ, unit)
+        unit = typed[0].get("unit") if typed and typ in FLOAT_TYPES else None
+        out[name] = (kind, typ, unit)
     return out
 
 
@@ -294,6 +367,7 @@ class _Reader:
         self.kinds = {}            # node -> connector kind; nodes of components are terminals
         self.comp_nodes = set()
         self.system_values = []    # (node or flat path, (type, value, unit), where) bound on systems
+        self.connector_values = {}  # system connector node -> ((type, value, unit), where)
         self.warnings = []
 
     def where(self, path):
@@ -302,7 +376,7 @@ class _Reader:
     def system(self, el, prefix, path):
         name = el.get("name")
         path = f"{path}/{name}" if path else name
-        for k, decl in _connectors(el).items():
+        for k, decl in _connectors(el, self.where(path)).items():
             self.kinds[self._node(prefix, None, k)] = decl
         elements = el.find("ssd:Elements", NS)
         for child in (elements if elements is not None else ()):
@@ -323,6 +397,10 @@ class _Reader:
             a = self._node(prefix, conn.get("startElement"), conn.get("startConnector"))
             b = self._node(prefix, conn.get("endElement"), conn.get("endConnector"))
             cwhere = self.where(f"{path}/connection {a} -> {b}")
+            for att in ("startIndices", "endIndices"):
+                if conn.get(att) is not None:
+                    raise SystemDescriptionError(cwhere, f"{att}={conn.get(att)!r} (a connection of array "
+                                                 "elements) is not supported", "connections of scalar connectors")
             hop = Hop(self.kinds.get(b, (None, None, None))[2], _transformation(conn, cwhere),
                       conn.get("suppressUnitConversion") in ("true", "1"))
             for node in (a, b):
@@ -349,9 +427,13 @@ class _Reader:
         if impl not in ("any", "CoSimulation"):
             raise SystemDescriptionError(where, f"implementation {impl!r} is not supported", "CoSimulation")
         flat = prefix + el.get("name")
+        if el.get("source") is None:
+            raise SystemDescriptionError(where, "has no source: a component without an implementation "
+                                         "(an SSP 2.0 architecture placeholder) cannot run",
+                                         "source naming its FMU")
         fmu = self.files.file(el.get("source"), where)
         comp = Component(flat, fmu)
-        comp.connectors = _connectors(el)
+        comp.connectors = _connectors(el, where)
         for k, decl in comp.connectors.items():
             node = f"{flat}.{k}"
             self.kinds[node] = decl
@@ -378,6 +460,10 @@ class _Reader:
             if btype != "application/x-ssp-parameter-set":
                 raise SystemDescriptionError(f"{where}, parameter binding", f"type {btype!r} is not supported",
                                              "application/x-ssp-parameter-set (.ssv)")
+            if b.get("sourceBase", "SSD") != "SSD":
+                raise SystemDescriptionError(f"{where}, parameter binding", f"sourceBase={b.get('sourceBase')!r} "
+                                             "(a source inside the component) is not supported",
+                                             "sourceBase 'SSD': a file of the .ssp or beside the .ssd")
             prefix = b.get("prefix") or ""
             values = []
             source = b.get("source")
@@ -387,6 +473,7 @@ class _Reader:
                                                  "fragment reference) is not supported", "a .ssv file")
                 root = _parse_xml(self.files.read(source, f"{where}, parameter binding"),
                                   f"{self.label}: {source}", "ssv")
+                self.warnings += _passed_over(root, f"{self.label}: {source}")
                 values += _parameter_set(root, f"{self.label}: {source}")
             for s in b.iterfind("ssd:ParameterValues/ssv:ParameterSet", NS):
                 values += _parameter_set(s, f"{where}, inline ParameterSet")
@@ -407,9 +494,14 @@ class _Reader:
         if mtype != "application/x-ssp-parameter-mapping":
             raise SystemDescriptionError(f"{where}, parameter mapping", f"type {mtype!r} is not supported",
                                          "application/x-ssp-parameter-mapping (.ssm)")
+        if m.get("sourceBase", "SSD") != "SSD":
+            raise SystemDescriptionError(f"{where}, parameter mapping", f"sourceBase={m.get('sourceBase')!r} "
+                                         "(a source inside the component) is not supported",
+                                         "sourceBase 'SSD': a file of the .ssp or beside the .ssd")
         if m.get("source") is not None:
             label = f"{self.label}: {m.get('source')}"
             root = _parse_xml(self.files.read(m.get("source"), f"{where}, parameter mapping"), label, "ssm")
+            self.warnings += _passed_over(root, label)
         else:
             root = m.find(_q("ssm", "ParameterMapping"))
             label = f"{where}, inline ParameterMapping"
@@ -452,11 +544,14 @@ class _Reader:
             node = f"{prefix[:-1] or '<root>'}.{name}" if prefix else f"<root>.{name}"
             if comp is not None:
                 self._set(comp, flat[len(comp) + 1:], value)
-            elif node in self.edges:
+                continue
+            if node in self.kinds:      # a connector of the system: its value (an SSD without FMUs)
+                self.connector_values[node] = (value, where)
+            if node in self.edges:
                 for target, hops in self._reach(node):
                     comp, _, var = target.rpartition(".")
                     self._set(comp, var, _apply_hops(value, hops, where))
-            else:                       # SSP: a name that matches nothing is ignored
+            elif self.components or node not in self.kinds:   # SSP: a name that matches nothing is ignored
                 self.warnings.append(f"{where}: {flat!r} names no component and no connected "
                                      "connector of the system; ignored")
 
@@ -486,7 +581,7 @@ def _apply_parameter_transformation(value, t, where):
     if t is None:
         return value
     if isinstance(t, Linear):
-        if vtyp != "Real":
+        if vtyp not in FLOAT_TYPES:
             raise SystemDescriptionError(where, f"a linear transformation of the {vtyp} value {v!r}",
                                          "Real values")
         return vtyp, t.factor * v + t.offset, unit
@@ -597,11 +692,15 @@ def load_system(path, *, max_extract_bytes=MAX_EXTRACT_BYTES):
         label = path.name
         root = _parse_xml(data, label, "ssd")
         reader = _Reader(files, label)
+        reader.warnings += _passed_over(root, label)
         node = root.find("ssd:System", NS)
         reader.system(node, "", "")
         reader.apply_system_values()
         system = System(reader.components, reader.flatten(), name=node.get("name"))
         system.units = _units(root, label)
+        if not reader.components:       # run as the system's connector values (cosim.no_fmu)
+            system.system_connectors = SystemConnectors(reader.kinds, reader.edges, reader.connector_values,
+                                                        system.units, label)
         system.warnings = reader.warnings
         _experiment(root, system, label)
         for w in system.warnings:

@@ -18,6 +18,9 @@ SETTABLE_CAUSALITIES = ("parameter", "input")
 
 
 INT32 = (-2**31, 2**31 - 1)                 # an FMI 2.0 Integer is a 32-bit int
+# an SSD connector's type (SSP 1.0, or SSP 2.0's names) -> the FMI 2.0 type it declares
+SSP_FMI2_TYPES = {"Real": "Real", "Float64": "Real", "Integer": "Integer", "Int32": "Integer",
+                  "Boolean": "Boolean", "String": "String", "Enumeration": "Enumeration"}
 
 
 @dataclass(frozen=True)
@@ -113,6 +116,7 @@ class System:
     source: Path = None
     units: dict = field(default_factory=dict)        # name -> Unit (an SSD's ssd:Units)
     warnings: list = field(default_factory=list)     # what a reader passed over, and why
+    system_connectors: object = None   # cosim.no_fmu.SystemConnectors of an SSD without components
     _cleanup: object = field(default=None, repr=False, compare=False)
 
     def component(self, name):
@@ -439,9 +443,11 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
                 notes.append(note)
                 warnings.warn(note, stacklevel=2)
                 continue
-            if typ is not None and typ != variables[cname].type:
+            if typ is not None and SSP_FMI2_TYPES.get(typ) != variables[cname].type:
+                fits = [k for k, v in SSP_FMI2_TYPES.items() if v == variables[cname].type]
                 raise SystemDescriptionError(cwhere, f"type mismatch: declared {typ}, the FMU's "
-                                             f"variable is {variables[cname].type}")
+                                             f"variable is {variables[cname].type}",
+                                             "FMI 2.0 " + variables[cname].type + ": ssc:" + " or ssc:".join(fits))
         comps[c.name] = ResolvedComponent(
             c.name, path, md, variables,
             [v.name for v in md.modelVariables if v.causality == "input"],

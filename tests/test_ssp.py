@@ -336,12 +336,13 @@ def _ssp(path, entries, links=()):
 
 
 @pytest.mark.parametrize("source,words", [
-    ("../Integrator.fmu", "leaves the folder of the .ssd"),
-    ("/etc/passwd", "leaves the folder of the .ssd"),
-    ("file:///etc/passwd", "is not a relative path"),
-    ("http://example.com/x.fmu", "is not a relative path"),
+    ("http://example.com/x.fmu", "is not a file (URI scheme 'http')"),
+    ("file://elsewhere/x.fmu", "names the host 'elsewhere'"),
+    ("../Missing.fmu", "file '../Missing.fmu' does not exist"),
 ])
-def test_ssd_sources_are_confined_to_its_folder(folder, source, words):
+def test_ssd_sources_that_name_no_local_file_are_refused(folder, source, words):
+    """Issue 19 item 7: an .ssd on disk may name files above it (tests/test_ssp2.py); other
+    URI schemes, other hosts and missing files are one-line errors naming the source."""
     inner = folder / "inner"
     inner.mkdir()
     text = ssd(integrator(bind=X0, source=source))

@@ -1,0 +1,230 @@
+"""An SSD with no component (system connectors, parameter bindings, connections only), as
+OMSimulator runs them: the result is time plus the values of the top system's connectors,
+constant over the experiment's grid.
+
+A connector's value is the value bound to it (a parameter binding of its system, or
+``simulate(parameters={"name": value})`` for a connector of the top system), else the value
+of the one connector connected to it, through the connection's unit conversion and
+transformation. What cannot be given a value is a :class:`SystemDescriptionError` naming the
+connector.
+"""
+import math
+import time as _time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import SystemDescriptionError
+from .results import Result, structured, write_csv
+from .system import Linear, Mapping, unit_conversion
+
+ROOT = "<root>"
+# SSD connector types -> the result column's type (results.DTYPES)
+_RESULT_TYPES = {"Real": "Real", "Float64": "Real", "Float32": "Real", "Integer": "Integer",
+                 "Int8": "Integer", "UInt8": "Integer", "Int16": "Integer", "UInt16": "Integer",
+                 "Int32": "Integer", "Boolean": "Boolean", "String": "String"}
+INT32 = (-2**31, 2**31 - 1)
+
+
+@dataclass
+class SystemConnectors:
+    """The connectors of an SSD that has no component: ``kinds`` maps a node (``<root>.k``,
+    ``sub.k`` for a nested system) to ``(kind, type, unit)``, ``edges`` a node to
+    ``[(node, Hop)]`` (its connections), ``values`` a node to ``((type, value, unit), where)``
+    (its bound value), ``units`` the SSD's unit table; ``label`` names the file."""
+
+    kinds: dict
+    edges: dict = field(default_factory=dict)
+    values: dict = field(default_factory=dict)
+    units: dict = field(default_factory=dict)
+    label: str = ""
+
+
+def _convert(value, typ, where):
+    """``value`` (a bound or propagated value) as the column type ``typ``."""
+    try:
+        if typ == "Real" and not isinstance(value, (bool, str)):
+            x = float(value)
+            if math.isnan(x):
+                raise ValueError
+            return x
+        if typ == "Integer" and not isinstance(value, (bool, str)) and float(value) == int(value):
+            v = int(value)
+            if INT32[0] <= v <= INT32[1]:
+                return v
+        if typ == "Boolean" and isinstance(value, bool):
+            return value
+        if typ == "String" and isinstance(value, str):
+            return value
+    except (TypeError, ValueError, OverflowError):
+        pass
+    raise SystemDescriptionError(where, f"value {value!r} does not fit the type {typ}")
+
+
+def _column_type(node, decl, value, where):
+    declared = decl[1] if decl else None
+    typ = declared or (value[0] if value else None)
+    if typ is None:
+        raise SystemDescriptionError(where, "has no type and no value to take one from",
+                                     "a typed connector (ssc:Real, ssc:Integer ...)")
+    if typ not in _RESULT_TYPES:
+        raise SystemDescriptionError(where, f"a {typ} connector of a system without components is not "
+                                     "supported (the result holds Real, 32-bit Integer, Boolean and String)",
+                                     ", ".join(_RESULT_TYPES))
+    return _RESULT_TYPES[typ]
+
+
+def _apply(value, hop, src_unit, typ, units, where):
+    """One connection's unit conversion and transformation, applied to ``value``."""
+    t = hop.transformation
+    if typ == "Real":
+        if src_unit and hop.unit and not hop.suppress_unit_conversion:
+            a, b = unit_conversion(src_unit, hop.unit, units, where)
+            value = a * value + b
+        if t is None:
+            return value
+        if not isinstance(t, Linear):
+            raise SystemDescriptionError(where, f"a {t.kind} mapping on a Real connection",
+                                         "ssc:LinearTransformation for Real")
+        return t.factor * value + t.offset
+    if t is None:
+        return value
+    if not isinstance(t, Mapping) or t.kind != typ:
+        raise SystemDescriptionError(where, f"a {type(t).__name__} transformation on a {typ} connection",
+                                     f"ssc:{typ}MappingTransformation")
+    table = dict(t.entries)
+    if value not in table:
+        raise SystemDescriptionError(where, f"value {value!r} is not in the {typ} mapping",
+                                     "sources: " + ", ".join(map(str, table)))
+    return table[value]
+
+
+def values(connectors, overrides=None):
+    """``[(name, type, value)]`` of the top system's connectors, in declaration order."""
+    kinds, edges, label = connectors.kinds, connectors.edges, connectors.label
+    bound = dict(connectors.values)
+    roots = [n for n in kinds if n.startswith(ROOT + ".")]
+    for name, value in (overrides or {}).items():
+        node = f"{ROOT}.{name}"
+        if node not in kinds:
+            raise SystemDescriptionError(f"parameter {name!r}", "names no connector of the top system",
+                                         "connectors: " + ", ".join(n[len(ROOT) + 1:] for n in roots))
+        bound[node] = ((None, value, None), f"parameter {name!r}")
+    feeders = {}
+    for a, outs in edges.items():
+        for b, hop in outs:
+            feeders.setdefault(b, []).append((a, hop))
+    cache = {}
+
+    def where_of(node):
+        return f"{label}: connector {node[len(ROOT) + 1:] if node.startswith(ROOT + '.') else node}"
+
+    def value_of(node, seen):
+        if node in cache:
+            return cache[node]
+        where = where_of(node)
+        decl = kinds.get(node)
+        if node in bound:
+            (vtyp, v, unit), vwhere = bound[node]
+            typ = _column_type(node, decl, (vtyp, v, unit) if vtyp else None, where)
+            if typ == "Real" and unit and decl and decl[2]:
+                a, b = unit_conversion(unit, decl[2], connectors.units, vwhere)
+                v = a * _convert(v, typ, vwhere) + b
+            out = (typ, _convert(v, typ, vwhere))
+        else:
+            src = feeders.get(node, [])
+            if not src:
+                cache[node] = None
+                return None
+            if len(src) > 1:
+                raise SystemDescriptionError(where, "is fed by more than one connection",
+                                             "one source per connector")
+            if node in seen:
+                raise SystemDescriptionError(where, "connections through system connectors form a cycle")
+            a, hop = src[0]
+            got = value_of(a, seen | {node})
+            if got is None:
+                raise SystemDescriptionError(where, f"is fed by {where_of(a).split(': ', 1)[1]}, which has "
+                                             "no value (no parameter binding and no connection feeds it)")
+            typ = _column_type(node, decl, got, where)
+            src_unit = (kinds.get(a) or (None, None, None))[2]
+            out = (typ, _convert(_apply(got[1], hop, src_unit, typ, connectors.units, where), typ, where))
+        cache[node] = out
+        return out
+
+    rows = []
+    for node in roots:
+        name = node[len(ROOT) + 1:]
+        got = value_of(node, frozenset())
+        if got is None:
+            raise SystemDescriptionError(where_of(node), "has no value: no parameter binding and no "
+                                         "connection feeds it", "bind a value to it in a ParameterSet of "
+                                         "the system, give parameters={name: value}, or connect it")
+        if name == "time":
+            raise SystemDescriptionError(where_of(node), "is named like the result's time column")
+        rows.append((name, *got))
+    return rows
+
+
+def simulate(system, *, start_time=None, stop_time=None, step_size=None, parameters=None,
+             output_interval=None, record=(), output_file=None, variable_step=False, progress=None,
+             **ignored):
+    """The result of a system without components (see the module's docstring): one row per
+    communication point of the experiment (every ``output_interval``), each holding the same
+    connector values. The other settings of :func:`cosim.simulate` concern FMUs and are not used."""
+    from .master import grid_steps, time_grid
+    where = f"system {system.name!r}"
+    if system.source is not None:
+        where = f"{Path(system.source).name}: {where}"
+    connectors = getattr(system, "system_connectors", None)
+    if connectors is None or not any(n.startswith(ROOT + ".") for n in connectors.kinds):
+        raise SystemDescriptionError(where, "has no components and no connectors of its own: nothing to simulate",
+                                     "components (FMUs), or system connectors with values")
+    if variable_step:
+        raise SystemDescriptionError("variable_step", "a system without components has nothing to step "
+                                     "and no error to control", "variable_step=False")
+    t0 = float(system.start_time if start_time is None else start_time)
+    t1 = system.stop_time if stop_time is None else stop_time
+    if t1 is None:
+        raise SystemDescriptionError("experiment", "no stop time: give stop_time= or a "
+                                     "DefaultExperiment stopTime in the system description")
+    t1 = float(t1)
+    if not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
+        raise SystemDescriptionError("experiment", f"stop time {t1!r} must be finite and after the start time {t0!r}")
+    h = system.step_size if step_size is None else step_size
+    if h is None:
+        raise SystemDescriptionError("experiment", "no step size: give step_size=")
+    h = float(h)
+    if not (math.isfinite(h) and h > 0.0):
+        raise SystemDescriptionError("experiment", f"step size {h!r} must be finite and > 0")
+    every = 1
+    if output_interval is not None:
+        every = round(output_interval / h)
+        if every < 1 or abs(every * h - output_interval) > 1e-9 * output_interval:
+            raise SystemDescriptionError("output_interval", f"{output_interval!r} is not a multiple of "
+                                         f"the step size {h!r}")
+    wall = _time.perf_counter()
+    rows = values(connectors, parameters)
+    names = [n for n, _, _ in rows]
+    for r in record or ():
+        if r not in names:
+            raise SystemDescriptionError(f"recorded variable {r!r}", "is no connector of the top system",
+                                         "connectors: " + ", ".join(names))
+    n = grid_steps(t0, t1, h)
+    grid = time_grid(t0, t1, h)
+    time = np.array([t for k, t in enumerate(grid) if k % every == 0 or k == n])
+    data = np.array([[v if t != "String" else 0.0 for _, t, v in rows]] * len(time), dtype=float) \
+        if rows else np.empty((len(time), 0))
+    strings = {name: [v] * len(time) for name, t, v in rows if t == "String"}
+    out = structured(time, names, data, [t for _, t, _ in rows], strings)
+    stats = {"steps": n, "rejected": 0, "do_step_calls": 0, "wall_time": _time.perf_counter() - wall}
+    settings = {"start_time": t0, "stop_time": t1, "step_size": h, "method": None,
+                "output_interval": h * every, "variable_step": False}
+    if progress:
+        progress(t1, t1)
+    result = Result(out, "complete", f"no components: {len(names)} connector values of system "
+                    f"{system.name!r} from {t0!r} to {t1!r} in {n} steps", stats, settings)
+    if output_file is not None:
+        write_csv(output_file, result.values)
+    return result
