@@ -1,9 +1,10 @@
 """An SSD with no component (system connectors, parameter bindings, connections only), as
 OMSimulator runs them: the result is time plus the values of the top system's connectors,
-constant over the experiment's grid.
+constant over the experiment's grid, in columns named ``system.connector`` (as OMSimulator names
+them: the top system plays the part of a component).
 
 A connector's value is the value bound to it (a parameter binding of its system, or
-``simulate(parameters={"name": value})`` for a connector of the top system), else the value
+``simulate(parameters={"system.connector": value})`` for a connector of the top system), else the value
 of the one connector connected to it, through the connection's unit conversion and
 transformation. What cannot be given a value is a :class:`SystemDescriptionError` naming the
 connector.
@@ -69,9 +70,10 @@ def _column_type(node, decl, value, where):
         raise SystemDescriptionError(where, "has no type and no value to take one from",
                                      "a typed connector (ssc:Real, ssc:Integer ...)")
     if typ not in _RESULT_TYPES:
-        raise SystemDescriptionError(where, f"a {typ} connector of a system without components is not "
-                                     "supported (the result holds Real, 32-bit Integer, Boolean and String)",
-                                     ", ".join(_RESULT_TYPES))
+        article = "an" if typ[0] in "AEI" else "a"
+        raise SystemDescriptionError(where, f"{article} {typ} connector of a system without components is not "
+                                     "supported: the result holds Real, 32-bit Integer, Boolean and String values",
+                                     "types " + ", ".join(_RESULT_TYPES))
     return _RESULT_TYPES[typ]
 
 
@@ -100,16 +102,18 @@ def _apply(value, hop, src_unit, typ, units, where):
     return table[value]
 
 
-def values(connectors, overrides=None):
-    """``[(name, type, value)]`` of the top system's connectors, in declaration order."""
+def values(connectors, system_name, overrides=None):
+    """``[(column, type, value)]`` of the top system's connectors, in declaration order; the
+    column is ``system_name.connector``, and so are the keys of ``overrides``."""
     kinds, edges, label = connectors.kinds, connectors.edges, connectors.label
     bound = dict(connectors.values)
     roots = [n for n in kinds if n.startswith(ROOT + ".")]
     for name, value in (overrides or {}).items():
-        node = f"{ROOT}.{name}"
+        node = f"{ROOT}.{name[len(system_name) + 1:]}" if str(name).startswith(system_name + ".") else None
         if node not in kinds:
             raise SystemDescriptionError(f"parameter {name!r}", "names no connector of the top system",
-                                         "connectors: " + ", ".join(n[len(ROOT) + 1:] for n in roots))
+                                         "connectors: " + ", ".join(f"{system_name}.{n[len(ROOT) + 1:]}"
+                                                                    for n in roots))
         bound[node] = ((None, value, None), f"parameter {name!r}")
     feeders = {}
     for a, outs in edges.items():
@@ -161,9 +165,7 @@ def values(connectors, overrides=None):
             raise SystemDescriptionError(where_of(node), "has no value: no parameter binding and no "
                                          "connection feeds it", "bind a value to it in a ParameterSet of "
                                          "the system, give parameters={name: value}, or connect it")
-        if name == "time":
-            raise SystemDescriptionError(where_of(node), "is named like the result's time column")
-        rows.append((name, *got))
+        rows.append((f"{system_name}.{name}", *got))
     return rows
 
 
@@ -205,7 +207,7 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
             raise SystemDescriptionError("output_interval", f"{output_interval!r} is not a multiple of "
                                          f"the step size {h!r}")
     wall = _time.perf_counter()
-    rows = values(connectors, parameters)
+    rows = values(connectors, system.name, parameters)
     names = [n for n, _, _ in rows]
     for r in record or ():
         if r not in names:

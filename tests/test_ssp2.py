@@ -246,16 +246,19 @@ def test_an_archive_still_may_not_reach_outside_itself(fixture_fmus, tmp_path):
 def test_an_ssd_without_fmus_as_omsimulator_3_writes_it_runs(tmp_path):
     """fixtures/omsimulator3/nofmu.ssd: system connectors k (2.5), n (3) and y fed by k."""
     res = cosim.simulate(OMS3 / "nofmu.ssd", output_file=tmp_path / "out.csv")
-    assert res.status == "complete" and res.columns == ["time", "k", "n", "y"]
+    assert res.status == "complete" and res.columns == ["time", "default.k", "default.n", "default.y"]
     assert list(res["time"]) == [0.0, 0.25, 0.5, 0.75, 1.0]           # its oms_ma step 0.25
-    assert list(res["k"]) == [2.5] * 5 and list(res["n"]) == [3] * 5 and list(res["y"]) == [2.5] * 5
-    assert res.values.dtype["n"] == np.int32
-    assert (tmp_path / "out.csv").read_text().splitlines()[:2] == ['"time","k","n","y"', "0.0,2.5,3,2.5"]
-    res = cosim.simulate(OMS3 / "nofmu.ssd", parameters={"k": 4.0}, output_interval=0.5)
-    assert list(res["time"]) == [0.0, 0.5, 1.0] and list(res["y"]) == [4.0] * 3     # k's new value reaches y
-    with pytest.raises(SystemDescriptionError, match=r"parameter 'q': names no connector of the top system "
-                                                     r"\(connectors: k, n, y\)"):
-        cosim.simulate(OMS3 / "nofmu.ssd", parameters={"q": 1.0})
+    assert list(res["default.k"]) == [2.5] * 5 and list(res["default.n"]) == [3] * 5
+    assert list(res["default.y"]) == [2.5] * 5                          # OMSimulator 3 gives 0.0 here
+    assert res.values.dtype["default.n"] == np.int32
+    assert (tmp_path / "out.csv").read_text().splitlines()[:2] == ['"time","default.k","default.n","default.y"',
+                                                                   "0.0,2.5,3,2.5"]
+    res = cosim.simulate(OMS3 / "nofmu.ssd", parameters={"default.k": 4.0}, output_interval=0.5)
+    assert list(res["time"]) == [0.0, 0.5, 1.0] and list(res["default.y"]) == [4.0] * 3   # k's value reaches y
+    for bad in ("k", "default.q"):
+        with pytest.raises(SystemDescriptionError, match=rf"parameter '{bad}': names no connector of the top system "
+                                                         r"\(connectors: default.k, default.n, default.y\)"):
+            cosim.simulate(OMS3 / "nofmu.ssd", parameters={bad: 1.0})
 
 
 NOFMU_SUB = """<ssd:System name="sub">
@@ -293,9 +296,9 @@ def test_an_ssd_without_fmus_carries_values_through_nested_systems(tmp_path):
     (tmp_path / "n.ssd").write_text(nofmu(top, binds, conns))
     res = cosim.simulate(tmp_path / "n.ssd", step_size=1.0)
     # L = 1500 m = 1.5 km; out = L (km); length: 1.5 km -> 1500 m, then 2*1500 + 1
-    assert res.columns == ["time", "length", "flag", "label", "notflag"]
-    assert list(res["length"]) == [3001.0] * 3 and list(res["notflag"]) == [False] * 3
-    assert list(res["flag"]) == [True] * 3 and list(res["label"]) == ["a,b"] * 3
+    assert res.columns == ["time", "sys.length", "sys.flag", "sys.label", "sys.notflag"]
+    assert list(res["sys.length"]) == [3001.0] * 3 and list(res["sys.notflag"]) == [False] * 3
+    assert list(res["sys.flag"]) == [True] * 3 and list(res["sys.label"]) == ["a,b"] * 3
     # what has no value, or no type this result can hold, is refused by name
     (tmp_path / "u.ssd").write_text(nofmu(top + '<ssd:Connector name="free" kind="output"><ssc:Real/></ssd:Connector>',
                                           binds, conns))
