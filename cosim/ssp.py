@@ -750,14 +750,22 @@ def _oms_solver(node, step_size):
                      stepSize=_decimal(step_size), relativeTolerance=OMS_TOLERANCE)
 
 
-def ssd_xml(system, parameter_set=None):
+WRITE_VERSIONS = ("1.0", "2.0")
+
+
+def ssd_xml(system, parameter_set=None, version="1.0"):
     """The SystemStructure.ssd of a system whose FMUs are stored as ``resources/<file>``.
 
     Each component's parameter values are one inline ``ssv:ParameterSet``, named after the
     component, or ``parameter_set`` for all of them (tools that apply one set by name, such
-    as ecos's ``--parameterSet``, then apply every component's values)."""
+    as ecos's ``--parameterSet``, then apply every component's values). ``version``: "1.0"
+    (default: what every tool reads) or "2.0" (the same content, FMI 2.0's type names, valid
+    SSP 2.0 as OMSimulator 3 writes it)."""
     from fmpy import read_model_description
-    root = etree.Element(_q("ssd", "SystemStructureDescription"), nsmap=WRITE_NSMAP, version="1.0",
+    if version not in WRITE_VERSIONS:
+        raise SystemDescriptionError("version", f"SSP version {version!r} cannot be written",
+                                     "versions " + ", ".join(WRITE_VERSIONS))
+    root = etree.Element(_q("ssd", "SystemStructureDescription"), nsmap=WRITE_NSMAP, version=version,
                          name=system.name)
     node = etree.SubElement(root, _q("ssd", "System"), name=system.name)
     elements = etree.SubElement(node, _q("ssd", "Elements"))
@@ -793,7 +801,7 @@ def ssd_xml(system, parameter_set=None):
             pbs = etree.SubElement(el, _q("ssd", "ParameterBindings"))
             pb = etree.SubElement(pbs, _q("ssd", "ParameterBinding"))
             pv = etree.SubElement(pb, _q("ssd", "ParameterValues"))
-            ps = etree.SubElement(pv, _q("ssv", "ParameterSet"), version="1.0",
+            ps = etree.SubElement(pv, _q("ssv", "ParameterSet"), version=version,
                                   name=parameter_set or c.name)
             params = etree.SubElement(ps, _q("ssv", "Parameters"))
             for n, value in c.parameters.items():
@@ -826,15 +834,16 @@ def ssd_xml(system, parameter_set=None):
         ann = etree.SubElement(anns, _q("ssc", "Annotation"), type=OSP_ANNOTATION)
         alg = etree.SubElement(ann, f"{{{OSP_NS}}}Algorithm")
         etree.SubElement(alg, f"{{{OSP_NS}}}FixedStepAlgorithm", baseStepSize=repr(float(system.step_size)))
-    _validate(root, "SystemStructureDescription.xsd", f"SSD of system {system.name!r}", "1.0")
+    _validate(root, SCHEMAS["ssd"][version], f"SSD of system {system.name!r}", version)
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
 
 
-def save_ssp(system, path, parameter_set=None):
+def save_ssp(system, path, parameter_set=None, version="1.0"):
     """Write ``system`` as a self-contained, reproducible ``.ssp`` archive (atomically);
-    ``parameter_set``: the name of every component's parameter set (see :func:`ssd_xml`)."""
+    ``parameter_set``: the name of every component's parameter set, ``version``: SSP "1.0"
+    (default) or "2.0" (see :func:`ssd_xml`)."""
     path = Path(path)
-    ssd = ssd_xml(system, parameter_set)
+    ssd = ssd_xml(system, parameter_set, version)
     entries = {"SystemStructure.ssd": ssd}
     for c in system.components:
         entries[f"resources/{Path(c.fmu).name}"] = Path(c.fmu).read_bytes()

@@ -394,7 +394,9 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
     if not isinstance(system, System):
         raise SystemDescriptionError("system", f"{type(system).__name__} is not a cosim.System")
     if not system.components:
-        raise SystemDescriptionError(f"system {system.name!r}", "has no components")
+        raise SystemDescriptionError(f"system {system.name!r}", "has no components" + (
+            ": cosim.simulate runs it as the values of its connectors (cosim.no_fmu), there are no FMUs "
+            "to check" if system.system_connectors is not None else ""))
     t0 = _number("start_time", system.start_time if start_time is None else start_time, "experiment")
     t1 = system.stop_time if stop_time is None else stop_time
     if t1 is None:

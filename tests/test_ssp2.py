@@ -326,6 +326,21 @@ def test_an_ssd_with_nothing_at_all_is_refused(tmp_path):
         cosim.simulate(tmp_path / "empty.ssd", step_size=0.1)
 
 
-def test_save_ssp_still_writes_ssp_1_0(fixture_fmus):
-    system = System([Component("integrator", fixture_fmus["Integrator"], {"x0": 1.0})], stop_time=1.0, step_size=0.5)
-    assert b'version="1.0"' in cosim.ssp.ssd_xml(system).split(b"\n")[1]
+def test_save_ssp_writes_ssp_1_0_and_on_request_2_0(fixture_fmus, tmp_path):
+    system = System([Component("integrator", fixture_fmus["Integrator"], {"x0": 1.5}),
+                     Component("gain", fixture_fmus["Gain"], {"k": 2.0})],
+                    [cosim.Connection("integrator.x", "gain.u")], stop_time=1.0, step_size=0.25)
+    assert b'version="1.0" name="System"' in cosim.ssp.ssd_xml(system)                  # the default
+    one = cosim.save_ssp(system, tmp_path / "one.ssp")
+    two = cosim.save_ssp(system, tmp_path / "two.ssp", version="2.0")
+    text = zipfile.ZipFile(two).read("SystemStructure.ssd")
+    assert b'version="2.0" name="System"' in text and b'<ssv:ParameterSet version="2.0"' in text
+    same(cosim.simulate(one, record=["gain.y"]), cosim.simulate(two, record=["gain.y"]))
+    with pytest.raises(SystemDescriptionError, match=r"version: SSP version '1.1' cannot be written \(versions 1.0, 2.0\)"):
+        cosim.save_ssp(system, tmp_path / "x.ssp", version="1.1")
+
+
+def test_checking_an_ssd_without_fmus_says_what_runs_it(tmp_path):
+    with pytest.raises(SystemDescriptionError, match=r"nofmu.ssd: system 'default': has no components: "
+                                                     r"cosim.simulate runs it as the values of its connectors"):
+        cosim.system.check(cosim.load_system(OMS3 / "nofmu.ssd"))
