@@ -1,0 +1,39 @@
+"""Issue 19 item 2 with OMSimulator 3 itself (its host venv, tests/host_venvs.py; skipped
+where it is absent): it runs our SSP 2.0 as our Gauss-Seidel master does, and what it writes
+today is still the committed fixtures/omsimulator3/*.ssd (but for its time stamp)."""
+import re
+import zipfile
+from pathlib import Path
+
+import pytest
+
+import cosim
+from cosim.ssp import save_ssp
+from test_hosts_ssp_tools import AGREEMENT, HOSTS, NAMES, case2_ssp, complaints, compare, read_rows, run_host
+
+OMS3 = Path(__file__).resolve().parent / "fixtures" / "omsimulator3"
+REF = Path(__file__).resolve().parent / "fixtures" / "reference-fmi2"
+
+
+def test_omsimulator_runs_our_ssp_2_0_as_our_gauss_seidel_master_does(fmus, tmp_path):
+    one = case2_ssp(fmus, tmp_path / "case2.ssp", 0.1)
+    system = cosim.load_system(one)
+    two = save_ssp(system, tmp_path / "case2_v2.ssp", version="2.0")
+    system.close()
+    assert b'version="2.0"' in zipfile.ZipFile(two).read("SystemStructure.ssd")
+    out, log = run_host("omsimulator", [HOSTS / "run_omsimulator.py", two, 10.0, tmp_path / "oms.csv", *NAMES],
+                        tmp_path)
+    assert "fixed step: 0.1" in out and complaints(log) == []
+    gauss_seidel = compare(read_rows((tmp_path / "oms.csv").read_text()), two, "gauss-seidel")
+    assert max(gauss_seidel.values()) < AGREEMENT, gauss_seidel
+
+
+def _without_stamp(text):
+    return re.sub(r' generationDateAndTime="[^"]*"', "", text)
+
+
+def test_omsimulator_still_writes_the_committed_fixtures(tmp_path):
+    run_host("omsimulator", [OMS3 / "make_fixtures.py", REF, tmp_path], tmp_path)
+    for name in ("fmus", "nofmu"):
+        fresh = zipfile.ZipFile(tmp_path / f"{name}.ssp").read("SystemStructure.ssd").decode()
+        assert _without_stamp(fresh) == _without_stamp((OMS3 / f"{name}.ssd").read_text()), name
