@@ -151,7 +151,8 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
             from . import no_fmu
             return no_fmu.simulate(system, start_time=start_time, stop_time=stop_time, step_size=step_size,
                                    parameters=parameters, output_interval=output_interval, record=record,
-                                   output_file=output_file, variable_step=variable_step, progress=progress)
+                                   output_file=output_file, variable_step=variable_step, progress=progress,
+                                   max_memory=max_memory)
         resolved = check(system, parameters=parameters, start_time=start_time,
                          stop_time=stop_time, step_size=step_size, record=record,
                          need_step=not variable_step)

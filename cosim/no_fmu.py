@@ -13,19 +13,20 @@ import math
 import time as _time
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
 from .errors import SystemDescriptionError
 from .results import Result, structured, write_csv
 from .system import Linear, Mapping, unit_conversion
+from .system import _convert as _convert_start, _number
 
 ROOT = "<root>"
 # SSD connector types -> the result column's type (results.DTYPES)
 _RESULT_TYPES = {"Real": "Real", "Float64": "Real", "Float32": "Real", "Integer": "Integer",
                  "Int8": "Integer", "UInt8": "Integer", "Int16": "Integer", "UInt16": "Integer",
                  "Int32": "Integer", "Boolean": "Boolean", "String": "String"}
-INT32 = (-2**31, 2**31 - 1)
 
 
 @dataclass
@@ -42,25 +43,11 @@ class SystemConnectors:
     label: str = ""
 
 
-def _convert(value, typ, where):
-    """``value`` (a bound or propagated value) as the column type ``typ``."""
-    try:
-        if typ == "Real" and not isinstance(value, (bool, str)):
-            x = float(value)
-            if math.isnan(x):
-                raise ValueError
-            return x
-        if typ == "Integer" and not isinstance(value, (bool, str)) and float(value) == int(value):
-            v = int(value)
-            if INT32[0] <= v <= INT32[1]:
-                return v
-        if typ == "Boolean" and isinstance(value, bool):
-            return value
-        if typ == "String" and isinstance(value, str):
-            return value
-    except (TypeError, ValueError, OverflowError):
-        pass
-    raise SystemDescriptionError(where, f"value {value!r} does not fit the type {typ}")
+def _convert(value, typ, where, name):
+    """``value`` (a bound or propagated value) as the column type ``typ``, by the rules start
+    values of FMU variables follow (cosim.system: NaN and 32-bit overflow refused ...)."""
+    return _convert_start(SimpleNamespace(type=typ, name=name, declaredType=None),
+                          value, where)
 
 
 def _column_type(node, decl, value, where):
@@ -121,8 +108,11 @@ def values(connectors, system_name, overrides=None):
             feeders.setdefault(b, []).append((a, hop))
     cache = {}
 
+    def short(node):
+        return node[len(ROOT) + 1:] if node.startswith(ROOT + ".") else node
+
     def where_of(node):
-        return f"{label}: connector {node[len(ROOT) + 1:] if node.startswith(ROOT + '.') else node}"
+        return f"{label}: connector {short(node)}"
 
     def value_of(node, seen):
         if node in cache:
@@ -134,8 +124,8 @@ def values(connectors, system_name, overrides=None):
             typ = _column_type(node, decl, (vtyp, v, unit) if vtyp else None, where)
             if typ == "Real" and unit and decl and decl[2]:
                 a, b = unit_conversion(unit, decl[2], connectors.units, vwhere)
-                v = a * _convert(v, typ, vwhere) + b
-            out = (typ, _convert(v, typ, vwhere))
+                v = a * _convert(v, typ, vwhere, short(node)) + b
+            out = (typ, _convert(v, typ, vwhere, short(node)))
         else:
             src = feeders.get(node, [])
             if not src:
@@ -153,7 +143,8 @@ def values(connectors, system_name, overrides=None):
                                              "no value (no parameter binding and no connection feeds it)")
             typ = _column_type(node, decl, got, where)
             src_unit = (kinds.get(a) or (None, None, None))[2]
-            out = (typ, _convert(_apply(got[1], hop, src_unit, typ, connectors.units, where), typ, where))
+            out = (typ, _convert(_apply(got[1], hop, src_unit, typ, connectors.units, where), typ, where,
+                                       short(node)))
         cache[node] = out
         return out
 
@@ -171,10 +162,11 @@ def values(connectors, system_name, overrides=None):
 
 def simulate(system, *, start_time=None, stop_time=None, step_size=None, parameters=None,
              output_interval=None, record=(), output_file=None, variable_step=False, progress=None,
-             **ignored):
+             max_memory=4 * 1024**3):
     """The result of a system without components (see the module's docstring): one row per
     communication point of the experiment (every ``output_interval``), each holding the same
-    connector values. The other settings of :func:`cosim.simulate` concern FMUs and are not used."""
+    connector values. :func:`cosim.simulate`'s other settings (method, tolerances, loop and
+    finiteness checks) concern FMUs: there is nothing here they apply to."""
     from .master import grid_steps, time_grid
     where = f"system {system.name!r}"
     if system.source is not None:
@@ -186,22 +178,24 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
     if variable_step:
         raise SystemDescriptionError("variable_step", "a system without components has nothing to step "
                                      "and no error to control", "variable_step=False")
-    t0 = float(system.start_time if start_time is None else start_time)
+    t0 = _number("start_time", system.start_time if start_time is None else start_time, "experiment")
     t1 = system.stop_time if stop_time is None else stop_time
     if t1 is None:
         raise SystemDescriptionError("experiment", "no stop time: give stop_time= or a "
                                      "DefaultExperiment stopTime in the system description")
-    t1 = float(t1)
+    t1 = _number("stop_time", t1, "experiment")
     if not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
         raise SystemDescriptionError("experiment", f"stop time {t1!r} must be finite and after the start time {t0!r}")
     h = system.step_size if step_size is None else step_size
     if h is None:
         raise SystemDescriptionError("experiment", "no step size: give step_size=")
-    h = float(h)
+    h = _number("step_size", h, "experiment")
     if not (math.isfinite(h) and h > 0.0):
         raise SystemDescriptionError("experiment", f"step size {h!r} must be finite and > 0")
     every = 1
     if output_interval is not None:
+        if not (isinstance(output_interval, (int, float)) and output_interval > 0):
+            raise SystemDescriptionError("output_interval", f"{output_interval!r} must be > 0")
         every = round(output_interval / h)
         if every < 1 or abs(every * h - output_interval) > 1e-9 * output_interval:
             raise SystemDescriptionError("output_interval", f"{output_interval!r} is not a multiple of "
@@ -214,6 +208,13 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
             raise SystemDescriptionError(f"recorded variable {r!r}", "is no connector of the top system",
                                          "connectors: " + ", ".join(names))
     n = grid_steps(t0, t1, h)
+    kept = n // every + 2 if math.isfinite(n) else math.inf
+    need = kept * (len(names) + 1) * 8
+    if not need <= max_memory:
+        raise SystemDescriptionError("experiment", f"{n} steps of {h!r} from {t0!r} to {t1!r}, {kept} rows of "
+                                     f"{len(names)} values need about {need / 2**20:.0f} MiB, over the budget "
+                                     f"of {max_memory / 2**20:.0f} MiB", "a larger step_size or output_interval, "
+                                     "or max_memory=")
     grid = time_grid(t0, t1, h)
     time = np.array([t for k, t in enumerate(grid) if k % every == 0 or k == n])
     data = np.array([[v if t != "String" else 0.0 for _, t, v in rows]] * len(time), dtype=float) \

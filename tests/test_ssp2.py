@@ -255,6 +255,10 @@ def test_an_ssd_without_fmus_as_omsimulator_3_writes_it_runs(tmp_path):
                                                                    "0.0,2.5,3,2.5"]
     res = cosim.simulate(OMS3 / "nofmu.ssd", parameters={"default.k": 4.0}, output_interval=0.5)
     assert list(res["time"]) == [0.0, 0.5, 1.0] and list(res["default.y"]) == [4.0] * 3   # k's value reaches y
+    with pytest.raises(SystemDescriptionError, match=r"value 2.5 does not fit the Integer variable n"):
+        cosim.simulate(OMS3 / "nofmu.ssd", parameters={"default.n": 2.5})
+    with pytest.raises(SystemDescriptionError, match=r"experiment: 1000000000 steps .* over the budget of 1 MiB"):
+        cosim.simulate(OMS3 / "nofmu.ssd", step_size=1e-9, max_memory=2**20)
     for bad in ("k", "default.q"):
         with pytest.raises(SystemDescriptionError, match=rf"parameter '{bad}': names no connector of the top system "
                                                          r"\(connectors: default.k, default.n, default.y\)"):
