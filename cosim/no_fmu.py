@@ -119,6 +119,10 @@ def values(connectors, system_name, overrides=None):
             return cache[node]
         where = where_of(node)
         decl = kinds.get(node)
+        if node in bound and node in feeders:
+            raise SystemDescriptionError(where, f"has a bound value and is fed by {short(feeders[node][0][0])}: one "
+                                         "of the two would be ignored", "bind the connector that feeds it, or "
+                                         "remove the connection")
         if node in bound:
             (vtyp, v, unit), vwhere = bound[node]
             typ = _column_type(node, decl, (vtyp, v, unit) if vtyp else None, where)

@@ -316,6 +316,9 @@ def test_an_ssd_without_fmus_carries_values_through_nested_systems(tmp_path):
     with pytest.raises(SystemDescriptionError, match=r"e.ssd: connector big: a UInt64 connector of a system without "
                                                      r"components is not supported"):
         cosim.simulate(tmp_path / "e.ssd", step_size=1.0)
+    with pytest.raises(SystemDescriptionError, match=r"n.ssd: connector notflag: has a bound value and is fed by "
+                                                     r"flag: one of the two would be ignored"):
+        cosim.simulate(tmp_path / "n.ssd", step_size=1.0, parameters={"sys.notflag": True})
     with pytest.raises(SystemDescriptionError, match=r"variable_step: a system without components has nothing to step"):
         cosim.simulate(tmp_path / "n.ssd", variable_step=True)
     with pytest.raises(SystemDescriptionError, match="no step size"):
