@@ -1,10 +1,15 @@
-"""SSP 1.0 system descriptions: read an ``.ssp`` archive or an ``.ssd`` file, write ``.ssp``.
+"""SSP 1.0 and 2.0 system descriptions: read an ``.ssp`` archive or an ``.ssd`` file, write ``.ssp``.
 
 Read: components, typed connectors, connections, parameter bindings (inline
 ``ssv:ParameterSet`` and ``.ssv`` files) and the DefaultExperiment; the communication
-step, which SSP 1.0 has no attribute for, travels in an annotation of type
-``org.cstr-cosim.experiment``. Written SSDs validate against the SSP 1.0 schema that
-fmpy ships, type every connector and run in ``fmpy.ssp.simulation.simulate_ssp`` too.
+step, which SSP has no attribute for, travels in an annotation of type
+``org.cstr-cosim.experiment``. SSP 2.0 files (same namespaces, ``version="2.0"``) validate
+against the SSP 2.0 XSDs bundled in ``schema/ssp-2.0``; their types that map onto FMI 2.0
+apply, their type names are kept as written, and what SSP 2.0 adds that cannot be applied
+(clocks, arrays, structural parameters, components without source) is refused by name. An
+SSD without components is run by :mod:`cosim.no_fmu`. Written SSDs are SSP 1.0 unless
+``version="2.0"`` is asked for; they validate against the schema of their version, type
+every connector and run in ``fmpy.ssp.simulation.simulate_ssp`` too.
 """
 import decimal
 import io
@@ -31,7 +36,6 @@ NS = {
 }
 EXPERIMENT_ANNOTATION = "org.cstr-cosim.experiment"
 EXPERIMENT_NS = "urn:cstr-cosim:experiment"
-SSP_TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration")
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 
@@ -176,7 +180,7 @@ class _Files:
         elif parsed.scheme or parsed.netloc:
             raise SystemDescriptionError(where, f"source {source!r} is not a file (URI scheme "
                                          f"{parsed.scheme or '//'!r})", valid)
-        rel = urllib.parse.unquote(parsed.path)
+        rel = urllib.parse.unquote(parsed.path).replace("\\", "/")
         if not rel:
             raise SystemDescriptionError(where, f"source {source!r} names no file", valid)
         path = (self.base / rel).resolve()          # an absolute rel replaces the base
