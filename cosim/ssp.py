@@ -769,6 +769,9 @@ def ssd_xml(system, parameter_set=None, version="1.0"):
     if version not in WRITE_VERSIONS:
         raise SystemDescriptionError("version", f"SSP version {version!r} cannot be written",
                                      "versions " + ", ".join(WRITE_VERSIONS))
+    if system.system_connectors is not None:
+        raise SystemDescriptionError(f"system {system.name!r}", "has system connectors of an SSD without "
+                                     "components, which the writer does not write", "components (FMUs)")
     root = etree.Element(_q("ssd", "SystemStructureDescription"), nsmap=WRITE_NSMAP, version=version,
                          name=system.name)
     node = etree.SubElement(root, _q("ssd", "System"), name=system.name)

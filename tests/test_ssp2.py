@@ -347,7 +347,11 @@ def test_save_ssp_writes_ssp_1_0_and_on_request_2_0(fixture_fmus, tmp_path):
         cosim.save_ssp(system, tmp_path / "x.ssp", version="1.1")
 
 
-def test_checking_an_ssd_without_fmus_says_what_runs_it(tmp_path):
+def test_checking_or_writing_an_ssd_without_fmus_says_why_not(tmp_path):
+    with pytest.raises(SystemDescriptionError, match=r"system 'default': has system connectors of an SSD without "
+                                                     r"components, which the writer does not write"):
+        cosim.save_ssp(cosim.load_system(OMS3 / "nofmu.ssd"), tmp_path / "x.ssp")
+    assert not (tmp_path / "x.ssp").exists()
     with pytest.raises(SystemDescriptionError, match=r"nofmu.ssd: system 'default': has no components: "
                                                      r"cosim.simulate runs it as the values of its connectors"):
         cosim.system.check(cosim.load_system(OMS3 / "nofmu.ssd"))
