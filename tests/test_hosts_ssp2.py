@@ -24,8 +24,11 @@ def test_omsimulator_runs_our_ssp_2_0_as_our_gauss_seidel_master_does(fmus, tmp_
     out, log = run_host("omsimulator", [HOSTS / "run_omsimulator.py", two, 10.0, tmp_path / "oms.csv", *NAMES],
                         tmp_path)
     assert "fixed step: 0.1" in out and complaints(log) == []
-    gauss_seidel = compare(read_rows((tmp_path / "oms.csv").read_text()), two, "gauss-seidel")
-    assert max(gauss_seidel.values()) < AGREEMENT, gauss_seidel
+    rows = read_rows((tmp_path / "oms.csv").read_text())
+    gauss_seidel = compare(rows, two, "gauss-seidel")
+    assert max(gauss_seidel.values()) < AGREEMENT, gauss_seidel      # measured 3.6e-15 (controller.u)
+    jacobi = compare(rows, two, "jacobi")
+    assert max(jacobi.values()) > 1e-4, jacobi                        # it is Gauss-Seidel, not Jacobi
 
 
 def _without_stamp(text):
