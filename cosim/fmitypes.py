@@ -61,13 +61,23 @@ def connect_key(md, var):
     return _CONNECT_KEY2.get(var.type, "Enumeration2" if var.type == "Enumeration" else var.type)
 
 
+# SSP connector types (SSP 1.0 names and SSP 2.0's) that an FMI 2.0 variable of each type takes
+SSP_FMI2_TYPES = {"Real": "Real", "Float64": "Real", "Integer": "Integer", "Int32": "Integer",
+                  "Boolean": "Boolean", "String": "String", "Enumeration": "Enumeration"}
+
+
+def declared_types(md, var):
+    """The SSP connector types (``ssc:`` names) that fit an FMU variable: for FMI 2.0 the SSP 1.0
+    name and its SSP 2.0 equivalent (Real: Float64, Integer: Int32); for FMI 3.0 its own type
+    name and the SSP 1.0 name that connects to it (Float64: Real, Int32: Integer)."""
+    if is_fmi3(md):
+        return [var.type] + [k for k, v in _CONNECT_KEY2.items() if v == var.type]
+    return [k for k, v in SSP_FMI2_TYPES.items() if v == var.type]
+
+
 def declared_type_matches(declared, md, var):
-    """Whether a connector type declared in an SSD (SSP 1.0: Real, Integer, Boolean, String,
-    Enumeration) fits an FMU variable: the same type, or the FMI 3.0 type an SSP 1.0 type
-    connects to (Real: Float64, Integer: Int32)."""
-    if declared == var.type:
-        return True
-    return is_fmi3(md) and declared in _CONNECT_KEY2 and _CONNECT_KEY2[declared] == var.type
+    """Whether a connector type declared in an SSD fits an FMU variable (see declared_types)."""
+    return declared in declared_types(md, var)
 
 
 def type_label(md, var):

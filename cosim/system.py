@@ -19,6 +19,7 @@ SETTABLE_CAUSALITIES = ("parameter", "input")
 
 
 INT32 = (-2**31, 2**31 - 1)                 # an FMI 2.0 Integer is a 32-bit int
+# an SSD connector's type (SSP 1.0, or SSP 2.0's names) -> the FMI 2.0 type it declares
 
 
 @dataclass(frozen=True)
@@ -114,6 +115,7 @@ class System:
     source: Path = None
     units: dict = field(default_factory=dict)        # name -> Unit (an SSD's ssd:Units)
     warnings: list = field(default_factory=list)     # what a reader passed over, and why
+    system_connectors: object = None   # cosim.no_fmu.SystemConnectors of an SSD without components
     _cleanup: object = field(default=None, repr=False, compare=False)
 
     def component(self, name):
@@ -433,7 +435,9 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
     if not isinstance(system, System):
         raise SystemDescriptionError("system", f"{type(system).__name__} is not a cosim.System")
     if not system.components:
-        raise SystemDescriptionError(f"system {system.name!r}", "has no components")
+        raise SystemDescriptionError(f"system {system.name!r}", "has no components" + (
+            ": cosim.simulate runs it as the values of its connectors (cosim.no_fmu), there are no FMUs "
+            "to check" if system.system_connectors is not None else ""))
     t0 = _number("start_time", system.start_time if start_time is None else start_time, "experiment")
     t1 = system.stop_time if stop_time is None else stop_time
     if t1 is None:
@@ -482,8 +486,11 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
                 warnings.warn(note, stacklevel=2)
                 continue
             if typ is not None and not fmitypes.declared_type_matches(typ, md, variables[cname]):
+                fits = fmitypes.declared_types(md, variables[cname])
                 raise SystemDescriptionError(cwhere, f"type mismatch: declared {typ}, the FMU's "
-                                             f"variable is {variables[cname].type}")
+                                             f"variable is {variables[cname].type}",
+                                             f"FMI {'3.0' if fmitypes.is_fmi3(md) else '2.0'} {variables[cname].type}: ssc:"
+                                             + " or ssc:".join(fits))
         comps[c.name] = ResolvedComponent(
             c.name, path, md, variables,
             [v.name for v in md.modelVariables if v.causality == "input"],
