@@ -456,7 +456,9 @@ def test_a_thousand_runs_leave_no_trace(fixture_fmus, tmp_path, monkeypatch):
         cosim.simulate(system, record=["g.y"])
         if i in (99, 999):
             gc.collect()
-            rss.append(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)   # KiB, peak
+            with open("/proc/self/statm") as f:      # resident now (not the peak, which an
+                pages = int(f.read().split()[1])     # earlier test in the same process may set)
+            rss.append(pages * resource.getpagesize() // 1024)                 # KiB
     assert sys.path == path0
     assert {p for p in set(os.listdir(tmp)) - before_tmp if p.startswith("cosim_")} == set()
     assert rss[1] - rss[0] < 20 * 1024, rss                 # < 20 MiB over 900 more runs

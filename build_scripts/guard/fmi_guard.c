@@ -348,37 +348,61 @@ static inline void adopt_thread(void) {
     if (adopted_generation != py_generation) adopt_thread_slow();
 }
 
-/* After the last instance of this FMU is freed: its resources folder off sys.path (pythonfmu
- * put it first) and every module imported from it out of sys.modules and the importer cache.
- * The folder goes to Python as hex digits, so no path can break out of the string. */
-static void py_forget_resources(const char *dir) {
-    if (!py_ready || !PY.IsInitialized() || !dir[0]) return;
+/* Python code run with two hex-encoded strings bound: _h (a folder) and _g (the GUID). */
+static void py_run_with(const char *body, const char *dir, const char *guid) {
+    if (!py_ready || !PY.IsInitialized()) return;
     char code[4096 + 8192 + 1024];
-    char hex[8193];
-    size_t n = strlen(dir);
-    if (2 * n >= sizeof hex) return;
+    char hex[8193], ghex[129];
+    size_t n = strlen(dir), m = strlen(guid);
+    if (2 * n >= sizeof hex || 2 * m >= sizeof ghex) return;
     for (size_t i = 0; i < n; i++) snprintf(hex + 2 * i, 3, "%02x", (unsigned char)dir[i]);
+    for (size_t i = 0; i < m; i++) snprintf(ghex + 2 * i, 3, "%02x", (unsigned char)guid[i]);
+    hex[2 * n] = 0;
+    ghex[2 * m] = 0;
     snprintf(code, sizeof code,
-             "exec(%s, {'__builtins__': __builtins__, '_h': '%s'})\n",
-             "'import os, sys\\n"
-             "r = os.path.realpath(os.fsdecode(bytes.fromhex(_h)))\\n"
-             "def under(p, tree):\\n"
-             "    try:\\n"
-             "        p = os.path.realpath(os.fspath(p))\\n"
-             "    except (TypeError, ValueError, OSError):\\n"
-             "        return False\\n"
-             "    return p == r or (tree and p.startswith(r + os.sep))\\n"
-             "sys.path[:] = [p for p in sys.path if not under(p, False)]\\n"
-             "for k in [k for k in sys.path_importer_cache if under(k, True)]:\\n"
-             "    del sys.path_importer_cache[k]\\n"
-             "for k, m in list(sys.modules.items()):\\n"
-             "    f = getattr(m, \"__file__\", None)\\n"
-             "    if isinstance(f, str) and under(f, True):\\n"
-             "        del sys.modules[k]\\n'",
-             hex);
+             "exec(%s, {'__builtins__': __builtins__, '_h': '%s', '_g': '%s'})\n", body, hex, ghex);
     int gil = PY.Ensure();
     PY.RunSimpleString(code);
     PY.Release(gil);
+}
+
+/* The modules of this model (by GUID) imported by an earlier load in this process, kept out of
+ * sys.modules between loads. pythonfmu 0.7.0 keeps a reference to the slave class of every
+ * instance it makes and never releases it, so a model whose modules are imported afresh by every
+ * load keeps one module tree alive per load (~125 KB measured, per load and free in a Python
+ * host). Before an instantiation those modules go back into sys.modules (where no live FMU holds
+ * the name), so pythonfmu finds them imported, as it did when nothing was ever cleaned up. */
+#define GUARD_CACHE "sys.__dict__.setdefault(\"_cstr_fmu_guard_modules\", {}).setdefault(bytes.fromhex(_g).decode(), {})"
+
+static void py_lend_modules(const char *dir, const char *guid) {
+    py_run_with("'import sys\\n"
+                "for k, m in " GUARD_CACHE ".items():\\n"
+                "    sys.modules.setdefault(k, m)\\n'", dir, guid);
+}
+
+/* After the last instance of this FMU is freed: its resources folder off sys.path (pythonfmu
+ * put it first) and every module imported from it (or lent to it) out of sys.modules and the
+ * importer cache; the modules are kept for the next load of the same model.
+ * The strings go to Python as hex digits, so no path can break out of the string. */
+static void py_forget_resources(const char *dir, const char *guid) {
+    if (!dir[0]) return;
+    py_run_with("'import os, sys\\n"
+                "r = os.path.realpath(os.fsdecode(bytes.fromhex(_h)))\\n"
+                "def under(p, tree):\\n"
+                "    try:\\n"
+                "        p = os.path.realpath(os.fspath(p))\\n"
+                "    except (TypeError, ValueError, OSError):\\n"
+                "        return False\\n"
+                "    return p == r or (tree and p.startswith(r + os.sep))\\n"
+                "sys.path[:] = [p for p in sys.path if not under(p, False)]\\n"
+                "for k in [k for k in sys.path_importer_cache if under(k, True)]:\\n"
+                "    del sys.path_importer_cache[k]\\n"
+                "kept = " GUARD_CACHE "\\n"
+                "for k, m in list(sys.modules.items()):\\n"
+                "    f = getattr(m, \"__file__\", None)\\n"
+                "    if kept.get(k) is m or (isinstance(f, str) and under(f, True)):\\n"
+                "        del sys.modules[k]\\n"
+                "        kept.setdefault(k, m)\\n'", dir, guid);
 }
 
 /* Before pythonfmu's own exit-time destructors: pythonfmu 0.7.0 keeps its interpreter state in
@@ -677,6 +701,7 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
     g->mine = g->host;
     g->mine.logger = guard_logger;
     g->mine.componentEnvironment = g;
+    if (live_instances == 0) py_lend_modules(g->resdir, g->guid);
     g->inner = F.Instantiate(name, type, guid, uri, &g->mine, visible, loggingOn);
     if (!g->inner) goto fail;
     inner_state_live = 1;
@@ -696,7 +721,7 @@ EXPORT void fmi2FreeInstance(fmi2Component c) {
     if (!g || g->live != 0x5eed) return;
     adopt_thread();
     if (g->state != S_FATAL && g->inner) F.FreeInstance(g->inner);     /* after fatal: leak, never touch */
-    if (g->inner && --live_instances == 0) py_forget_resources(g->resdir);
+    if (g->inner && --live_instances == 0) py_forget_resources(g->resdir, g->guid);
     g->live = 0;
     free(g->vars);
     free(g);
