@@ -83,7 +83,7 @@ def _as_system(system):
     if isinstance(system, (str, Path)):
         return load_system(system), True
     raise SystemDescriptionError("system", f"{system!r} is neither a cosim.System nor the path "
-                                 "of an .ssp/.ssd file")
+                                 "of an .ssp/.ssd file or an .fmu")
 
 
 def simulate(system, *, start_time=None, stop_time=None, step_size=None, parameters=None,
@@ -96,7 +96,9 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
     Parameters
     ----------
     system : System or str or Path
-        A :class:`cosim.System`, or the path of an ``.ssp`` archive or ``.ssd`` file.
+        A :class:`cosim.System`, or the path of an ``.ssp`` archive or ``.ssd`` file, or of
+        one ``.fmu`` (:mod:`cosim.single_fmu`: plain variable names ``"h"`` in parameters,
+        record and the result, the FMU's DefaultExperiment, its outputs recorded).
     start_time, stop_time, step_size : float, optional
         Override the system's default experiment (step_size is the communication step,
         or the first step in variable-step mode).
@@ -111,8 +113,8 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
     record : sequence of str
         Extra variables to record beside the connected outputs.
     output_file : str or Path, optional
-        Write the result as CSV there (atomically). After a failure the rows computed
-        before it go to ``<stem>.incomplete.csv`` instead.
+        Write the result as CSV there (atomically). After a failure or Ctrl-C the rows
+        computed before it go to ``<stem>.incomplete.csv`` instead.
     variable_step : bool
         Step-doubling error control with rollback through fmi2Get/SetFMUstate.
     rtol, atol, min_step, max_step : float
@@ -141,6 +143,8 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
         A bad system or setting, before any FMU is instantiated.
     CosimError
         A failing FMI call; ``exc.result`` holds the rows computed before it.
+    KeyboardInterrupt
+        Ctrl-C, acted on at the next communication point; ``exc.result`` as for CosimError.
     """
     if method not in METHODS:
         raise SystemDescriptionError("method", f"{method!r} is not a method",
@@ -223,7 +227,7 @@ def _run(resolved, settings, every, output_file, progress, loop_tolerance, max_l
             exchange_of_run = exchange
             for name, inst in instances.items():
                 inst.call("fmi2SetupExperiment", t0, inst.fmu.setupExperiment,
-                          startTime=t0, stopTime=t1)
+                          tolerance=resolved.tolerance, startTime=t0, stopTime=t1)
                 for var, value in resolved.components[name].start_values:
                     inst.set_value(var, value, t0)
             for inst in instances.values():
@@ -255,7 +259,7 @@ def _run(resolved, settings, every, output_file, progress, loop_tolerance, max_l
         if output_file is not None:
             write_csv(output_file, result.values)
         return result
-    except CosimError as exc:
+    except (CosimError, KeyboardInterrupt) as exc:    # Ctrl-C too: the rows so far are kept
         stats["wall_time"] = _time.perf_counter() - wall
         partial = Result(recorder.values() if recorder else _empty(), "incomplete", str(exc),
                          stats, settings)

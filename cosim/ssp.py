@@ -585,12 +585,19 @@ def load_system(path, *, max_extract_bytes=MAX_EXTRACT_BYTES):
     From an ``.ssp`` only the entries in use are extracted (at most ``max_extract_bytes``),
     into a temporary folder owned by the returned System (removed by ``System.close()``, at
     the end of ``simulate`` when it was given a path, or when the object is collected).
+
+    An ``.fmu`` is one FMU alone (:func:`cosim.single_fmu.load_fmu`: plain variable names, the
+    FMU's DefaultExperiment, its outputs recorded).
     """
     path = Path(path)
+    if path.suffix.lower() == ".fmu":     # one FMU alone: cosim.single_fmu
+        from .single_fmu import load_fmu
+        return load_fmu(path)
     if not path.is_file():
         raise SystemDescriptionError(f"system description {str(path)!r}", "does not exist")
     if path.suffix.lower() not in (".ssp", ".ssd"):
-        raise SystemDescriptionError(str(path), "is neither an .ssp archive nor an .ssd file")
+        raise SystemDescriptionError(str(path), "is neither an .ssp archive nor an .ssd file "
+                                     "(nor an .fmu)")
     files = _Files(path, max_extract_bytes)
     try:
         data = files.read("SystemStructure.ssd", path.name) if files.zip is not None else path.read_bytes()

@@ -114,6 +114,9 @@ class System:
     units: dict = field(default_factory=dict)        # name -> Unit (an SSD's ssd:Units)
     warnings: list = field(default_factory=list)     # what a reader passed over, and why
     _cleanup: object = field(default=None, repr=False, compare=False)
+    tolerance: float = None                          # fmi2SetupExperiment's tolerance, if any
+    single: object = None     # a single FMU (cosim.single_fmu.SingleFMU): plain variable names,
+                              # its default outputs recorded, fmpy's experiment defaults
 
     def component(self, name):
         for c in self.components:
@@ -143,10 +146,11 @@ class ResolvedVariable:
     type: str
     causality: str
     variability: str
+    plain: bool = False                   # a single FMU's variable: named without its component
 
     @property
     def path(self):
-        return f"{self.component}.{self.name}"
+        return self.name if self.plain else f"{self.component}.{self.name}"
 
 
 @dataclass
@@ -170,6 +174,7 @@ class ResolvedSystem:
     step_size: float
     transforms: dict = field(default_factory=dict)   # (comp, input) -> ("linear", a, b) | ("map", {})
     warnings: list = field(default_factory=list)
+    tolerance: float = None
 
 
 def split_path(path, what, components=None):
@@ -391,8 +396,14 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
         raise SystemDescriptionError("system", f"{type(system).__name__} is not a cosim.System")
     if not system.components:
         raise SystemDescriptionError(f"system {system.name!r}", "has no components")
+    single = system.single                # a single FMU (cosim.single_fmu): its own defaults
+    if single is not None and (len(system.components) != 1 or system.connections):
+        raise SystemDescriptionError(f"system {system.name!r}", "a single FMU (System.single) has "
+                                     "one component and no connections", "System.single = None")
     t0 = _number("start_time", system.start_time if start_time is None else start_time, "experiment")
     t1 = system.stop_time if stop_time is None else stop_time
+    if t1 is None and single is not None:
+        t1 = single.stop_time(t0)
     if t1 is None:
         raise SystemDescriptionError("experiment", "no stop time: give stop_time= or a "
                                      "DefaultExperiment stopTime in the system description")
@@ -401,6 +412,8 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
         raise SystemDescriptionError("experiment", f"stop time {t1!r} must be finite and after "
                                      f"the start time {t0!r}")
     h = system.step_size if step_size is None else step_size
+    if h is None and single is not None:
+        h = single.step_size(t0, t1)
     if h is None and need_step:
         raise SystemDescriptionError("experiment", "no step size: give step_size=")
     if h is not None:
@@ -458,6 +471,8 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
                                          "one instance of this FMU")
 
     def resolve(path, what):
+        if single is not None:
+            return resolve_plain(path, what)
         comp, var = split_path(path, what, comps)
         if comp not in comps:
             raise SystemDescriptionError(what, f"unknown component {comp!r}",
@@ -471,6 +486,20 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
         return ResolvedVariable(comp, var, v.valueReference, v.type, v.causality,
                                 v.variability or "continuous")
 
+    def resolve_plain(name, what):
+        rc = comps[system.components[0].name]
+        var = rc.variables.get(name) if isinstance(name, str) else None
+        if var is None:
+            prefix = rc.name + "."
+            if isinstance(name, str) and name.startswith(prefix) and name[len(prefix):] in rc.variables:
+                raise SystemDescriptionError(what, f"a single FMU's variables are named without "
+                                             f"the {prefix} prefix", repr(name[len(prefix):]))
+            names = sorted(rc.variables)
+            raise SystemDescriptionError(what, f"{rc.fmu.name} has no variable {name!r}",
+                                         "variables: " + ", ".join(names[:40]))
+        return ResolvedVariable(rc.name, var.name, var.valueReference, var.type, var.causality,
+                                var.variability or "continuous", plain=True)
+
     units = _unit_table(system, [rc.model_description for rc in comps.values()])
     by_name = {c.name: c for c in system.components}
 
@@ -479,7 +508,8 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
         return decl[2] if decl is not None and len(decl) > 2 else None
 
     # parameter values: the system's, then the caller's
-    values = [(f"{c.name}.{k}", v, f"parameter {c.name}.{k} of component {c.name!r}", k in c.bound, c.name)
+    values = [(k if single is not None else f"{c.name}.{k}", v,
+               f"parameter {c.name}.{k} of component {c.name!r}", k in c.bound, c.name)
               for c in system.components for k, v in c.parameters.items()]
     for k, v in (parameters or {}).items():
         values.append((k, v, f"parameter {k!r}", False, None))
@@ -537,11 +567,14 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
 
     extra = []
     connected = {a.path for a, _ in connections}
+    if single is not None:                # fmpy's default outputs, then the caller's
+        record = list(single.outputs) + list(record or ())
     for path in record or ():
         rv = resolve(path, f"recorded variable {path!r}")
         if rv.path not in connected and rv.path not in {e.path for e in extra}:
             extra.append(rv)
-    return ResolvedSystem(comps, connections, extra, t0, t1, h, transforms, notes)
+    return ResolvedSystem(comps, connections, extra, t0, t1, h, transforms, notes,
+                          tolerance=system.tolerance)
 
 
 def _used_connectors(system):
