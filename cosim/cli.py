@@ -1,16 +1,20 @@
 """``python -m cosim``: the generic master's command line, in fmpy's style.
 
     python -m cosim simulate SYSTEM [--stop-time T] [--step-size H] [--method M]
-                             [--start-values comp.var=VALUE ...] [--record comp.var ...]
+                             [--start-values NAME=VALUE ...] [--record NAME ...]
                              [--output-file F.csv] [--output-interval DT] [--variable-step]
-    python -m cosim info SYSTEM        # components, connections, schedule, loops, warnings
+    python -m cosim info SYSTEM        # components, parameters, connections, schedule, loops,
+                                       # warnings; one FMU: default experiment, variables
     python -m cosim validate SYSTEM    # read and check everything, instantiate nothing
     python -m cosim --version
 
-SYSTEM is an ``.ssp`` archive, an ``.ssd`` file, or one ``.fmu`` (run alone). The global
-options ``--quiet``/``--verbose`` may come before or after the command. Exit status: 0 done
-(also when an FMU ended the run itself: status "terminated"), 1 a failing FMU or a file that
-cannot be written, 2 a bad system description or option, 130 interrupted.
+SYSTEM is an ``.ssp`` archive, an ``.ssd`` file, or one ``.fmu`` (run alone as fmpy runs it:
+:mod:`cosim.single_fmu`; NAME is then the FMU's own name, ``h``, else ``comp.var``). The
+global options ``--quiet``/``--verbose`` may come before or after the command. Exit status:
+0 done (also when an FMU ended the run itself: status "terminated"), 1 a failing FMU or a
+file that fails while written, 2 a bad system description, option or output file (refused
+before the run), 130 interrupted (with --output-file the rows so far in
+``NAME.incomplete.csv``). Messages of the Python API name the options (:func:`cli_words`).
 
 The helpers below (version, one-line argparse errors, output that survives a closed pipe,
 progress on a terminal and in logs) are shared with ``cstr-cosim`` (``cstr_cosim.cli``).
@@ -329,8 +333,9 @@ def _start_values(items):
     out = {}
     for item in items or ():
         name, sep, value = item.partition("=")
-        if not sep or "." not in name:
-            raise SystemExit(_usage(f"--start-values {item!r}: expected comp.var=VALUE"))
+        if not sep or not name.strip():
+            raise SystemExit(_usage(f"--start-values {item}: expected NAME=VALUE (comp.var=VALUE "
+                                    "in a system, var=VALUE for one FMU)"))
         out[name.strip()] = _value(value.strip())
     return out
 
@@ -340,14 +345,75 @@ def _usage(message):
     return EXIT_USAGE
 
 
+# The Python API's keywords, as the command line's options (messages of SystemDescriptionError)
+OPTION_OF = {"start_time": "--start-time", "stop_time": "--stop-time", "step_size": "--step-size",
+             "output_interval": "--output-interval", "variable_step": "--variable-step",
+             "method=": "--method", "parameters=": "--start-values", "record=": "--record"}
+# what a check says about a value it was given, and the option that gave it
+_GIVEN = (("start time", "start_time"), ("stop time", "stop_time"), ("step size", "step_size"))
+
+
+def cli_words(message, args=None):
+    """A message of the Python API in the command line's words: ``step_size=`` and
+    ``step_size`` are ``--step-size``, ``parameter 'x'`` (a start value given by the caller)
+    is ``--start-values x``, ``recorded variable 'x'`` is ``--record x``; "step size 0.0" is
+    "--step-size 0.0" when that option gave it. ``max_memory=`` has no option."""
+    import re
+    text = re.sub(r"\bparameter '([^']+)'", r"--start-values \1", message)
+    text = re.sub(r"\brecorded variable '([^']+)'", r"--record \1", text)
+    text = text.replace(", or max_memory=", "").replace("max_memory=", "max_memory (Python API)")
+    text = re.sub(r"(?<![-\w])(" + "|".join(k.rstrip("=") for k in OPTION_OF) + r")\b(=?)",
+                  lambda m: OPTION_OF.get(m.group(1) + m.group(2)) or OPTION_OF.get(m.group(1))
+                  or m.group(0), text)
+    for words, key in _GIVEN:
+        if args is not None and getattr(args, key, None) is not None:
+            text = re.sub(rf"\b{words} (?=[-+\d.]|inf|nan)", OPTION_OF[key] + " ", text)
+    return text
+
+
+def collapsed(lines):
+    """Lines in their first order, each once; one seen n > 1 times ends with ``(n times)``."""
+    counts = {}
+    for line in lines:
+        counts[line] = counts.get(line, 0) + 1
+    return [line if n == 1 else f"{line} ({n} times)" for line, n in counts.items()]
+
+
+def _refuse(what, problem, valid=""):
+    from .errors import SystemDescriptionError
+    raise SystemDescriptionError(what, problem, valid)
+
+
 def _load(path):
     from pathlib import Path
     from .ssp import load_system
-    from .system import Component, System
+    _check_system_path(path)
+    return load_system(Path(path))
+
+
+def check_output_file(path, option="--output-file"):
+    """Refuse, before any run, an output file that cannot be written: a folder, a missing or
+    unwritable folder to write it in, an existing file that is not a regular file (the CSV is
+    written to a temporary file there and renamed over it; so is ``NAME.incomplete.csv``)."""
+    import tempfile
+    from pathlib import Path
     p = Path(path)
-    if p.suffix.lower() == ".fmu":
-        return System([Component(p.stem, p)], name=p.stem)
-    return load_system(p)
+    what = f"{option} {path}"
+    if p.is_dir():
+        _refuse(what, "is a folder", "the path of a CSV file")
+    if p.exists() and not p.is_file():
+        _refuse(what, "exists and is not a regular file", "the path of a CSV file")
+    parent = p.parent
+    if not parent.exists():
+        _refuse(what, f"the folder {parent} does not exist")
+    if not parent.is_dir():
+        _refuse(what, f"{parent} is not a folder")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=f".{p.name}.probe", dir=parent)
+    except OSError as exc:
+        _refuse(what, f"cannot write in the folder {parent}: {exc.strerror or exc}")
+    os.close(fd)
+    os.unlink(probe)
 
 
 def _progress(args):
@@ -357,15 +423,50 @@ def _progress(args):
                     lines_after=0.0 if args.verbose else PROGRESS_AFTER)
 
 
+_INTERRUPTED = {"text": None}       # what the interrupted line says beyond "interrupted"
+
+
+def _incomplete_name(path):
+    from pathlib import Path
+    p = Path(path)
+    return p.with_name(p.stem + ".incomplete" + (p.suffix or ".csv"))
+
+
+def _check_system_path(path):
+    from pathlib import Path
+    p = Path(path)
+    if p.is_dir():
+        extracted = (p / "modelDescription.xml").is_file()
+        _refuse(f"SYSTEM {path}", "is a folder, not a file" + (" (an extracted FMU)" if extracted else ""),
+                "an .ssp archive, an .ssd file or an .fmu")
+    if not p.exists():
+        _refuse(f"SYSTEM {path}", "does not exist", "an .ssp archive, an .ssd file or an .fmu")
+    if p.suffix.lower() not in (".ssp", ".ssd", ".fmu"):
+        _refuse(f"SYSTEM {path}", "is neither an .ssp, an .ssd nor an .fmu file")
+
+
 def cmd_simulate(args):
     from .master import simulate
+    _check_system_path(args.system)
+    if args.output_file:
+        check_output_file(args.output_file)
+    parameters = _start_values(args.start_values)
     system = _load(args.system)
     try:
         res = simulate(system, start_time=args.start_time, stop_time=args.stop_time,
                        step_size=args.step_size, method=args.method,
-                       parameters=_start_values(args.start_values), record=args.record or (),
+                       parameters=parameters, record=args.record or (),
                        output_interval=args.output_interval, output_file=args.output_file,
                        variable_step=args.variable_step, progress=_progress(args))
+    except KeyboardInterrupt as exc:
+        text = str(exc) or "interrupted"             # "interrupted at t = ..." from the loop
+        partial = getattr(exc, "result", None)
+        if args.output_file and partial is not None:
+            rows = partial.values
+            kept = f"the rows up to t = {float(rows['time'][-1])!r}" if len(rows) else "no rows"
+            text += f"; {kept} in {_incomplete_name(args.output_file)}"
+        _INTERRUPTED["text"] = text
+        raise
     finally:
         system.close()
     print(f"{res.status}: {res.message}")
@@ -374,31 +475,120 @@ def cmd_simulate(args):
     return EXIT_OK
 
 
+def _num(x):
+    """A number as the CSV writes it (shortest round trip), or "not set"."""
+    if x is None:
+        return "not set"
+    return repr(float(x)) if isinstance(x, float) else str(x)
+
+
+def _table(rows, indent="  "):
+    widths = [max(len(r[j]) for r in rows) for j in range(len(rows[0]))]
+    return [indent + "  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
+
+
+def _variable_rows(variables):
+    rows = [("name", "type", "causality", "variability", "start", "unit", "description")]
+    rows += [(v.name, v.type, v.causality, v.variability, v.start if v.start is not None else "-",
+              v.unit or "-", v.description or "") for v in variables]
+    return _table(rows)
+
+
+def _fmu_kind(md):
+    kinds = [k for k, attr in (("co-simulation", "coSimulation"), ("model exchange", "modelExchange"),
+                               ("scheduled execution", "scheduledExecution"))
+             if getattr(md, attr, None) is not None]
+    return ", ".join(kinds) or "no interface"
+
+
+def _info_single(system, resolved):
+    from .single_fmu import SingleFMU
+    single: SingleFMU = system.single
+    rc = resolved.components[single.component]
+    md = rc.model_description
+    e = single.experiment
+    print(f"FMU {single.fmu.name} (FMI {md.fmiVersion} {_fmu_kind(md)}, "
+          f"{md.generationTool or 'unknown tool'})")
+    if md.description:
+        print(f"  {md.description}")
+
+    def origin(declared, default):
+        return "" if declared is not None else f" ({default})"
+    print(f"default experiment: start {_num(resolved.start_time)}{origin(e.start_time, 'not declared: 0')}, "
+          f"stop {_num(resolved.stop_time)}{origin(e.stop_time, 'not declared: start + 1')}, "
+          f"step {_num(resolved.step_size)} ({single.step_origin()}), "
+          f"tolerance {_num(e.tolerance) if e.tolerance is not None else 'not declared'}")
+    print("recorded by default: " + (", ".join(single.outputs) or "nothing"))
+    print(f"variables ({len(single.variables)}):")
+    for line in _variable_rows(single.variables):
+        print(line)
+
+
+def _parameter_lines(resolved):
+    """``comp.var = value`` of every parameter: the value the system sets, else the FMU's start."""
+    rows = [("parameter", "value", "from", "unit")]
+    for name, rc in resolved.components.items():
+        assigned = {var.name: value for var, value in rc.start_values}
+        for v in rc.model_description.modelVariables:
+            if v.causality != "parameter":
+                continue
+            from .system import variable_unit
+            if v.name in assigned:
+                value, origin = assigned[v.name], "system"
+            else:
+                value, origin = v.start, "FMU start"
+            text = "-" if value is None else (repr(value) if isinstance(value, float) else str(value))
+            rows.append((f"{name}.{v.name}", text, origin, variable_unit(v) or "-"))
+    return _table(rows) if len(rows) > 1 else ["  none"]
+
+
+def _transform_text(op):
+    if op[0] == "linear":
+        return f"  [y = {_num(op[1])}*x + {_num(op[2])}]"
+    return "  [mapping " + ", ".join(f"{_num(a)} -> {_num(b)}" for a, b in op[1].items()) + "]"
+
+
+def _schedule_text(op):
+    """A step of the schedule in words: ``get a.x, a.y``, ``set b.u <- a.x``, ``loop ...``."""
+    from . import schedule
+    if isinstance(op, schedule.Get):
+        return "get " + ", ".join(f"{op.component}.{o}" for o in op.outputs)
+    if isinstance(op, schedule.Set):
+        return "set " + ", ".join(f"{op.component}.{i} <- {c}.{o}" for i, (c, o) in op.inputs)
+    if isinstance(op, schedule.Loop):
+        return "iterate the loop " + " -> ".join(f"{c}.{o}" for c, o in op.nodes)
+    return str(op)
+
+
 def cmd_info(args):
     from . import schedule
     from .system import check
     system = _load(args.system)
     try:
         resolved = check(system, need_step=False)
-        print(f"system {system.name}" + (f" ({system.source})" if system.source else ""))
-        print(f"experiment: start {resolved.start_time!r}, stop {resolved.stop_time!r}, "
-              f"step {resolved.step_size!r}")
-        print("components:")
-        for name, rc in resolved.components.items():
-            md = rc.model_description
-            print(f"  {name:24} {rc.fmu.name} (FMI {md.fmiVersion}, {md.generationTool or 'unknown tool'})")
-        print("connections:")
-        for a, b in resolved.connections:
-            op = resolved.transforms.get((b.component, b.name))
-            extra = "" if op is None else (f"  [y = {op[1]!r}*x + {op[2]!r}]" if op[0] == "linear"
-                                           else f"  [mapping {op[1]}]")
-            print(f"  {a.path} -> {b.path} ({a.type}){extra}")
-        print("schedule (Gauss-Seidel):")
-        for op in schedule.gauss_seidel_plan(resolved):
-            print(f"  {op}")
-        loops = schedule.algebraic_loops(resolved)
-        print("algebraic loops: " + ("; ".join(" -> ".join(l) for l in loops) if loops else "none"))
-        for w in resolved.warnings:
+        if system.single is not None:
+            _info_single(system, resolved)
+        else:
+            print(f"system {system.name}" + (f" ({system.source})" if system.source else ""))
+            print(f"experiment: start {_num(resolved.start_time)}, stop {_num(resolved.stop_time)}, "
+                  f"step {_num(resolved.step_size)}")
+            print("components:")
+            for name, rc in resolved.components.items():
+                md = rc.model_description
+                print(f"  {name:24} {rc.fmu.name} (FMI {md.fmiVersion}, {md.generationTool or 'unknown tool'})")
+            print("parameters:")
+            for line in _parameter_lines(resolved):
+                print(line)
+            print("connections:")
+            for a, b in resolved.connections:
+                op = resolved.transforms.get((b.component, b.name))
+                print(f"  {a.path} -> {b.path} ({a.type})" + ("" if op is None else _transform_text(op)))
+            print("schedule (Gauss-Seidel):")
+            for op in schedule.gauss_seidel_plan(resolved):
+                print(f"  {_schedule_text(op)}")
+            loops = schedule.algebraic_loops(resolved)
+            print("algebraic loops: " + ("; ".join(" -> ".join(l) for l in loops) if loops else "none"))
+        for w in collapsed(resolved.warnings):
             print(f"warning: {w}")
     finally:
         system.close()
@@ -412,32 +602,45 @@ def cmd_validate(args):
         resolved = check(system, need_step=False)
     finally:
         system.close()
-    for w in resolved.warnings:
+    for w in collapsed(resolved.warnings):
         print(f"warning: {w}")
-    print(f"valid: {len(resolved.components)} components, {len(resolved.connections)} connections"
-          + (f", {len(resolved.warnings)} warnings" if resolved.warnings else ""))
+    notes = f", {len(resolved.warnings)} warnings" if resolved.warnings else ""
+    if system.single is not None:
+        md = resolved.components[system.single.component].model_description
+        print(f"valid: {system.single.fmu.name} (FMI {md.fmiVersion} {_fmu_kind(md)}), "
+              f"{len(system.single.variables)} variables, from {_num(resolved.start_time)} to "
+              f"{_num(resolved.stop_time)} in steps of {_num(resolved.step_size)}{notes}")
+    else:
+        print(f"valid: {len(resolved.components)} components, {len(resolved.connections)} connections"
+              + notes)
     return EXIT_OK
 
 
 DESCRIPTION = """\
 Co-simulate FMI 2.0 co-simulation FMUs: a system of them described by an SSP archive or an
 SSD file (components, connections with their linear transformations, parameters), or a
-single FMU. The master steps with a fixed communication step (Gauss-Seidel or Jacobi) or
-with step-doubling error control, and writes the connected outputs as fmpy's CSV."""
+single FMU, run as fmpy's simulate_fmu runs it. The master steps with a fixed communication
+step (Gauss-Seidel or Jacobi) or with step-doubling error control, and writes the connected
+outputs (a single FMU: its outputs) as fmpy's CSV."""
 
 EPILOG = """\
 SYSTEM: an .ssp archive, an .ssd file, or one .fmu (run alone).
+Names: comp.var in a system; a single FMU's own names (h, not BouncingBall.h), its
+DefaultExperiment (without stopTime: start + 1; without stepSize: fmpy's choice) and its
+outputs recorded, as fmpy does.
 The global options --quiet, --verbose may come before or after the command.
 
 output: results and listings on stdout (simulate: its status line; with --output-file the
-CSV goes to that file); progress, warnings and errors on stderr. Progress: for runs longer
-than 2 s a bar on a terminal, else a line every 10 %; none with --quiet. Output to a closed
-pipe (e.g. | head) is dropped; the command still completes.
+CSV goes to that file; after a failure or Ctrl-C the rows so far go to NAME.incomplete.csv);
+progress, warnings (with --verbose; a repeated one once, with its count) and errors on
+stderr. Progress: for runs longer than 2 s a bar on a terminal, else a line every 10 %;
+none with --quiet. Output to a closed pipe (e.g. | head) is dropped; the command still
+completes.
 
 exit status:
   0    done (also when an FMU ended the run itself: status "terminated")
-  1    a failing FMU, or a file that cannot be written
-  2    a bad system description or option (one line)
+  1    a failing FMU, or a file that fails while it is written
+  2    a bad system description, option or output file (one line; before any run)
   130  interrupted (Ctrl-C)"""
 
 
@@ -457,21 +660,25 @@ def build_parser():
     p = command("simulate", "co-simulate a system and print its status (CSV with --output-file)",
                 "Co-simulate SYSTEM from its start to its stop time and print the final status "
                 "('complete', or 'terminated' when an FMU ended the run); with --output-file "
-                "write the connected outputs (and --record) as CSV.")
+                "write the connected outputs (a single FMU: its outputs) and --record as CSV.")
     p.add_argument("system", help=".ssp, .ssd or .fmu")
     p.add_argument("--start-time", type=float, default=None, help="default: the system's")
     p.add_argument("--stop-time", type=float, default=None, help="default: the system's")
     p.add_argument("--step-size", type=float, default=None, help="communication step (default: the system's)")
     p.add_argument("--method", default="gauss-seidel", choices=("gauss-seidel", "jacobi"))
-    p.add_argument("--start-values", nargs="+", metavar="comp.var=VALUE", help="start values")
-    p.add_argument("--record", nargs="+", metavar="comp.var", help="variables to record beside the connected outputs")
+    p.add_argument("--start-values", nargs="+", metavar="NAME=VALUE",
+                   help="start values: comp.var=VALUE in a system, var=VALUE for one FMU")
+    p.add_argument("--record", nargs="+", metavar="NAME",
+                   help="variables to record beside the connected outputs (one FMU: its outputs)")
     p.add_argument("--output-file", default=None, metavar="F.csv", help="write the results here (CSV)")
     p.add_argument("--output-interval", type=float, default=None, help="rows every DT (default: every step)")
     p.add_argument("--variable-step", action="store_true", help="step-doubling error control")
     p.set_defaults(func=cmd_simulate)
-    p = command("info", "components, connections, schedule, algebraic loops, warnings",
-                "Read and check SYSTEM and print its components, connections (with their "
-                "transformations), the Gauss-Seidel schedule, algebraic loops and warnings.")
+    p = command("info", "components, parameters, connections, schedule, loops, warnings",
+                "Read and check SYSTEM and print its components, parameters, connections (with "
+                "their transformations), the Gauss-Seidel schedule, algebraic loops and warnings; "
+                "for one FMU its default experiment and variables (name, type, causality, "
+                "variability, start, unit, description).")
     p.add_argument("system", help=".ssp, .ssd or .fmu")
     p.set_defaults(func=cmd_info)
     p = command("validate", "read and check a system without running it",
@@ -487,23 +694,27 @@ def _prepare(argv):
     args = parser.parse_args(argv)
     if args.quiet and args.verbose:
         parser.error("--quiet and --verbose exclude each other")
-    from . import master, schedule, ssp, system   # noqa: F401  (imported while Ctrl-C is deferred)
+    from . import master, schedule, single_fmu, ssp, system   # noqa: F401  (imported while Ctrl-C is deferred)
     return args
 
 
 def _run(args):
     import warnings
     from .errors import CosimError, SystemDescriptionError
+    caught = []
     try:
-        with warnings.catch_warnings():
-            if not args.verbose:
-                warnings.simplefilter("ignore")      # listed by info/validate instead
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
             return args.func(args)
     except SystemDescriptionError as exc:
-        say(f"{NAME}: error: {exc}")
+        say(f"{NAME}: error: {cli_words(str(exc), args)}")
         return EXIT_USAGE
     except CosimError as exc:
-        say(f"{NAME}: failed: {exc if args.verbose else str(exc).splitlines()[0]}")
+        text = exc if args.verbose else str(exc).splitlines()[0]
+        out = getattr(args, "output_file", None)
+        if out and exc.result is not None:
+            text = f"{text}; the rows before it are in {_incomplete_name(out)}"
+        say(f"{NAME}: failed: {text}")
         return EXIT_FAILURE
     except OSError as exc:
         out = getattr(args, "output_file", None)
@@ -511,6 +722,11 @@ def _run(args):
         return EXIT_FAILURE
     except Exception as exc:                        # a bug: one line, the traceback with --verbose
         return unexpected(NAME, exc, args.verbose)
+    finally:
+        # simulate: with --verbose the warnings, each once (info/validate list them on stdout)
+        if args.verbose and args.func is cmd_simulate:
+            for line in collapsed(str(w.message) for w in caught):
+                say(f"{NAME}: warning: {line}")
 
 
 def unexpected(name, exc, verbose):
@@ -526,7 +742,9 @@ def unexpected(name, exc, verbose):
 
 def main(argv=None):
     """The command line; returns the exit status (see :func:`command_main`)."""
-    return command_main(argv, NAME, _prepare, _run)
+    _INTERRUPTED["text"] = None
+    return command_main(argv, NAME, _prepare, _run,
+                        interrupted_text=lambda: _INTERRUPTED["text"] or "interrupted")
 
 
 def command_main(argv, name, prepare, run, interrupted_text=lambda: "interrupted"):
