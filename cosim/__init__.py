@@ -21,8 +21,8 @@ __all__ = ["simulate", "time_grid", "Result", "write_csv", "load_system", "save_
            "AlgebraicLoopError", "SystemDescriptionError", "Terminated"]
 
 
-_MODULES = ("cli", "errors", "exchange", "fmi", "master", "recording", "results", "schedule", "ssp",
-            "system")
+_MODULES = ("cli", "errors", "exchange", "fmi", "master", "recording", "results", "schedule",
+            "single_fmu", "ssp", "system")
 
 
 def __getattr__(name):

@@ -364,9 +364,10 @@ def test_cosim_write_failure_is_one_line(built, tmp_path):
     (tmp_path / "afile").write_text("")
     out = tmp_path / "afile" / "r.csv"
     proc = cosim("simulate", ssp, "--stop-time", "0.1", "--output-file", out)
-    assert proc.returncode == 1, proc.stderr
+    assert proc.returncode == 2, proc.stderr           # issue 19 item 10: refused before the run
     line = one_line(proc.stderr)
-    assert line.startswith("cosim: failed: cannot write ") and str(tmp_path / "afile") in line, line
+    assert line == f"cosim: error: --output-file {out}: {tmp_path / 'afile'} is not a folder", line
+    assert proc.stdout == ""
 
 
 def test_cosim_global_options_anywhere(built, tmp_path):
