@@ -21,7 +21,7 @@ EXPECTED = {("cstr-cosim", "Reactor"): "rejected", ("cstr-cosim", "Controller"):
             ("cstr-cosim", "Reference"): "passed",
             ("Reference-FMUs", "BouncingBall"): "passed", ("Reference-FMUs", "Dahlquist"): "passed",
             ("Reference-FMUs", "Feedthrough"): "passed", ("Reference-FMUs", "Resource"): "passed",
-            ("Reference-FMUs", "Stair"): "failed"}
+            ("Reference-FMUs", "Stair"): "failed", ("Reference-FMUs", "VanDerPol"): "passed"}
 
 
 @pytest.fixture(scope="module")
@@ -52,9 +52,9 @@ def test_command_exits_0_and_fmpy_validator_finds_no_problem(tree):
     root, proc = tree
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr == ""
-    assert "fmpy validate_vendor_repo: 8 FMUs, 8 results, 0 problems" in proc.stdout
+    assert "fmpy validate_vendor_repo: 9 FMUs, 9 results, 0 problems" in proc.stdout
     fmus, results, problems = validate_repo(str(root))
-    assert (fmus, results, problems) == (8, 8, [])
+    assert (fmus, results, problems) == (9, 9, [])
     for name in OURS:
         files = sorted(p.name for p in ours(root, name).iterdir())
         want = [f"{name}.fmu", f"{name}_ref.csv", f"{name}_ref.opt", "README.md"]

@@ -242,7 +242,7 @@ def reference_result(name, fmu, inputs):
     if not res.success:
         raise CrosscheckFailure(f"{name}: the reference run did not complete: {res.message}")
     how = (f"our master, `python -m cosim simulate {name}.fmu --start-time {START!r} --stop-time "
-           f"{STOP!r} --step-size {STEP!r} --record {' '.join(f'{name}.{o}' for o in outputs)}`")
+           f"{STOP!r} --step-size {STEP!r} --record {' '.join(outputs)}`")
     return _rename(res.values, name), how
 
 
@@ -445,13 +445,13 @@ def import_model(model_dir, folder, version):
     (folder / outcome).write_bytes(b"")
     command = (f"python -m cosim simulate {model}.fmu --start-time {opt['StartTime']!r} --stop-time "
                f"{opt['StopTime']!r} --step-size {opt['StepSize']!r} --record "
-               + " ".join(f"{model}.{n}" for n in names) + f" --output-file {model}_out.csv")
+               + " ".join(names) + f" --output-file {model}_out.csv")
     import fmpy
     _write(folder / "README.md", f"""# {model}: {outcome}
 
 Imported by cosim, the co-simulation master of cstr-cosim {version} (on fmpy {fmpy.__version__}),
-with `cstr-cosim crosscheck`; the same run from the shell (the CSV's columns are then named
-`{model}.<variable>`; `{model}_out.csv` names them as the reference does):
+with `cstr-cosim crosscheck`; the same run from the shell (one FMU: its outputs are recorded
+too, every column named as the reference names it):
 
     {command}
 
