@@ -186,8 +186,16 @@ def read_fmu(path):
     try:
         return read_model_description(str(path))
     except Exception as exc:  # fmpy raises plain exceptions for broken archives
-        raise SystemDescriptionError(path.name, f"is not a readable FMU: {type(exc).__name__}: {exc}"
-                                     if not str(exc) else f"is not a readable FMU: {exc}") from None
+        raise SystemDescriptionError(path.name, f"is not a readable FMU: {_one_line(exc)}") from None
+
+
+def _one_line(exc):
+    """fmpy's message as one line: its schema errors (one per line, "- ERROR ...") joined by "; "."""
+    lines = [line.strip().removeprefix("- ") for line in str(exc).splitlines() if line.strip()]
+    if not lines:
+        return type(exc).__name__
+    head, rest = lines[0], lines[1:]
+    return head + (" " if head.endswith(":") else "; ") + "; ".join(rest) if rest else head
 
 
 def load_fmu(path):

@@ -60,8 +60,7 @@ def test_a_reference_fmu_alone_is_fmpys_run(model):
     res = cosim.simulate(fmu)
     assert res.status == "complete", res.message
     theirs = simulate_fmu(str(fmu), output_interval=res.settings["step_size"])
-    assert [c for c in res.columns if c in theirs.dtype.names] == list(theirs.dtype.names) or \
-        set(theirs.dtype.names) <= set(res.columns)
+    assert set(theirs.dtype.names) <= set(res.columns)
     assert set(res.columns) - set(theirs.dtype.names) <= {"String_output"}
     assert max_difference(res, theirs) <= TOL
 
@@ -213,3 +212,10 @@ def test_cli_validate_a_single_fmu_and_a_broken_one(tmp_path):
     proc = cosim_cli("validate", broken)
     assert proc.returncode == 2
     assert proc.stderr.strip() == "cosim: error: broken.fmu: is not a readable FMU: File is not a zip file"
+    invalid = with_model_description(REF / "Dahlquist.fmu", tmp_path / "invalid.fmu",
+                                     lambda t: t.replace('causality="parameter"', 'causality="banana"'))
+    proc = cosim_cli("validate", invalid)                 # fmpy's schema errors, in one line
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    assert proc.stderr.startswith("cosim: error: invalid.fmu: is not a readable FMU: Failed to validate "
+                                  "modelDescription.xml: ERROR (line "), proc.stderr
+    assert "The value 'banana' is not an element of the set" in proc.stderr
