@@ -662,16 +662,21 @@ def build_parser():
                 "('complete', or 'terminated' when an FMU ended the run); with --output-file "
                 "write the connected outputs (a single FMU: its outputs) and --record as CSV.")
     p.add_argument("system", help=".ssp, .ssd or .fmu")
-    p.add_argument("--start-time", type=float, default=None, help="default: the system's")
-    p.add_argument("--stop-time", type=float, default=None, help="default: the system's")
-    p.add_argument("--step-size", type=float, default=None, help="communication step (default: the system's)")
+    p.add_argument("--start-time", type=float, default=None, metavar="T0",
+                   help="default: the system's (one FMU: its DefaultExperiment, else 0)")
+    p.add_argument("--stop-time", type=float, default=None, metavar="T",
+                   help="default: the system's (one FMU: its DefaultExperiment, else start + 1)")
+    p.add_argument("--step-size", type=float, default=None, metavar="H",
+                   help="communication step (default: the system's; one FMU: its DefaultExperiment, "
+                        "else fmpy's choice)")
     p.add_argument("--method", default="gauss-seidel", choices=("gauss-seidel", "jacobi"))
     p.add_argument("--start-values", nargs="+", metavar="NAME=VALUE",
                    help="start values: comp.var=VALUE in a system, var=VALUE for one FMU")
     p.add_argument("--record", nargs="+", metavar="NAME",
                    help="variables to record beside the connected outputs (one FMU: its outputs)")
     p.add_argument("--output-file", default=None, metavar="F.csv", help="write the results here (CSV)")
-    p.add_argument("--output-interval", type=float, default=None, help="rows every DT (default: every step)")
+    p.add_argument("--output-interval", type=float, default=None, metavar="DT",
+                   help="rows every DT (default: every step)")
     p.add_argument("--variable-step", action="store_true", help="step-doubling error control")
     p.set_defaults(func=cmd_simulate)
     p = command("info", "components, parameters, connections, schedule, loops, warnings",
