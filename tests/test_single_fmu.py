@@ -219,3 +219,18 @@ def test_cli_validate_a_single_fmu_and_a_broken_one(tmp_path):
     assert proc.stderr.startswith("cosim: error: invalid.fmu: is not a readable FMU: Failed to validate "
                                   "modelDescription.xml: ERROR (line "), proc.stderr
     assert "The value 'banana' is not an element of the set" in proc.stderr
+
+
+def test_the_default_experiments_tolerance_reaches_the_fmu(fmus):
+    """Reactor declares tolerance 1e-10 and integrates at the tighter of its parameter rtol and
+    fmi2SetupExperiment's tolerance: alone (the tolerance given) with rtol 1e-3 it is the
+    rtol 1e-10 run of a system (no tolerance given), not the rtol 1e-3 one."""
+    fmu = fmus["Reactor"]
+    assert cosim.load_system(fmu).tolerance == 1e-10
+    alone = cosim.simulate(fmu, parameters={"rtol": 1e-3, "u": 0.5}, stop_time=2.0, step_size=1.0)
+
+    def in_a_system(rtol):
+        with System([Component("r", fmu)], stop_time=2.0, step_size=1.0) as system:
+            return cosim.simulate(system, parameters={"r.rtol": rtol, "r.u": 0.5}, record=["r.w2"])["r.w2"]
+    assert np.array_equal(alone["w2"], in_a_system(1e-10))
+    assert not np.array_equal(alone["w2"], in_a_system(1e-3))
