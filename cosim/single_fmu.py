@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from .fmitypes import UNSUPPORTED3
 from .errors import SystemDescriptionError
 from .system import Component, System
 
@@ -135,8 +136,10 @@ def default_outputs(model_description):
     (the variables whose derivatives the model structure lists); without those, the first 5
     variables. (fmpy's third choice, variables of variability "local", never matches: "local"
     is a causality.) ``time`` is left out, as fmpy's Recorder does; unlike fmpy (FMI 2.0) String
-    outputs are recorded too."""
-    variables = [v for v in model_description.modelVariables if v.name != "time"]
+    outputs are recorded too; FMI 3.0 Binary and Clock variables, which the master does not
+    exchange, are left out (:func:`load_fmu` lists them as warnings)."""
+    variables = [v for v in model_description.modelVariables
+                 if v.name != "time" and v.type not in UNSUPPORTED3]
     outputs = [v.name for v in variables if v.causality == "output"]
     if outputs:
         return tuple(outputs)
@@ -212,4 +215,7 @@ def load_fmu(path):
     system = System([Component(name, path)], name=name, start_time=single.start_time(),
                     stop_time=experiment.stop_time, step_size=experiment.step_size,
                     source=path, tolerance=experiment.tolerance, single=single)
+    for v in md.modelVariables:
+        if v.causality == "output" and v.type in UNSUPPORTED3:
+            system.warnings.append(f"{label}: output {v.name} is not recorded: {UNSUPPORTED3[v.type]}")
     return system

@@ -58,7 +58,7 @@ def test_a_reference_fmu_alone_is_fmpys_run(model):
     outputs out)."""
     fmu = REF / f"{model}.fmu"
     res = cosim.simulate(fmu)
-    assert res.status == "complete", res.message
+    assert res.status == ("terminated" if model == "Stair" else "complete"), res.message
     theirs = simulate_fmu(str(fmu), output_interval=res.settings["step_size"])
     assert set(theirs.dtype.names) <= set(res.columns)
     assert set(res.columns) - set(theirs.dtype.names) <= {"String_output"}
@@ -234,3 +234,28 @@ def test_the_default_experiments_tolerance_reaches_the_fmu(fmus):
             return cosim.simulate(system, parameters={"r.rtol": rtol, "r.u": 0.5}, record=["r.w2"])["r.w2"]
     assert np.array_equal(alone["w2"], in_a_system(1e-10))
     assert not np.array_equal(alone["w2"], in_a_system(1e-3))
+
+
+REF3 = Path(__file__).resolve().parent / "fixtures" / "reference-fmi3"
+
+
+@pytest.mark.parametrize("model", ["BouncingBall", "Dahlquist", "Feedthrough", "Stair", "StateSpace",
+                                   "VanDerPol"])
+def test_an_fmi3_reference_fmu_alone_is_fmpys_run(model):
+    """The same for the FMI 3.0 Reference FMUs: cosim.simulate("X.fmu") with no settings equals
+    fmpy's simulate_fmu on the same grid (fmpy leaves String outputs out, we record them; and
+    Binary outputs, which the master does not exchange, are named in the system's warnings)."""
+    fmu = REF3 / f"{model}.fmu"
+    res = cosim.simulate(fmu)
+    assert res.status == ("terminated" if model == "Stair" else "complete"), res.message
+    theirs = simulate_fmu(str(fmu), output_interval=res.settings["step_size"])
+    ours_columns = {c.split("[")[0] for c in res.columns}
+    assert set(theirs.dtype.names) <= ours_columns | {"time"}
+    for name in theirs.dtype.names:
+        want = np.asarray(theirs[name], dtype=float).reshape(len(theirs), -1)
+        cols = [c for c in res.columns if c == name or c.startswith(name + "[")]
+        got = np.column_stack([np.asarray(res[c], dtype=float) for c in cols])
+        assert got.shape == want.shape, name
+        assert float(np.max(np.abs(got - want))) <= TOL, name
+    if model == "Feedthrough":
+        assert any("Binary_output is not recorded" in w for w in load_fmu(fmu).warnings)
