@@ -355,3 +355,51 @@ def test_checking_or_writing_an_ssd_without_fmus_says_why_not(tmp_path):
     with pytest.raises(SystemDescriptionError, match=r"nofmu.ssd: system 'default': has no components: "
                                                      r"cosim.simulate runs it as the values of its connectors"):
         cosim.system.check(cosim.load_system(OMS3 / "nofmu.ssd"))
+
+
+REF3 = FIXTURES / "reference-fmi3"
+
+
+def test_an_ssp2_file_carries_fmi3_types_between_fmi3_and_fmi2_fmus(tmp_path):
+    """SSP 2.0 and FMI 3.0 together: the FMI 3.0 Feedthrough's Int8, UInt64, Float32 and
+    Float64 outputs into a second FMI 3.0 Feedthrough through ssc:Int8/UInt64/Float32/Float64
+    connectors, and its Float64 output into the FMI 2.0 Feedthrough's Real input (ssc:Float64).
+    Feedthrough's outputs equal its inputs; the parameter values are SSP 2.0 typed values."""
+    shutil.copy(REF3 / "Feedthrough.fmu", tmp_path / "Feedthrough3.fmu")
+    shutil.copy(REF / "Feedthrough.fmu", tmp_path / "Feedthrough2.fmu")
+    pairs = [("Int8", "Int8_output", "Int8_input"), ("UInt64", "UInt64_output", "UInt64_input"),
+             ("Float32", "Float32_continuous_output", "Float32_continuous_input"),
+             ("Float64", "Float64_continuous_output", "Float64_continuous_input")]
+    conns3 = "".join(f'<ssd:Connector name="{o}" kind="output"><ssc:{t}/></ssd:Connector>'
+                     f'<ssd:Connector name="{i}" kind="input"><ssc:{t}/></ssd:Connector>' for t, o, i in pairs)
+    bind = """<ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>
+      <ssv:ParameterSet version="2.0" name="p"><ssv:Parameters>
+        <ssv:Parameter name="Int8_input"><ssv:Int8 value="-100"/></ssv:Parameter>
+        <ssv:Parameter name="UInt64_input"><ssv:UInt64 value="18446744073709551615"/></ssv:Parameter>
+        <ssv:Parameter name="Float32_continuous_input"><ssv:Float32 value="0.1"/></ssv:Parameter>
+        <ssv:Parameter name="Float64_continuous_input"><ssv:Float64 value="0.1"/></ssv:Parameter>
+      </ssv:Parameters></ssv:ParameterSet></ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>"""
+    elements = (f'<ssd:Component name="a" source="Feedthrough3.fmu"><ssd:Connectors>{conns3}</ssd:Connectors>{bind}</ssd:Component>'
+                f'<ssd:Component name="b" source="Feedthrough3.fmu"><ssd:Connectors>{conns3}</ssd:Connectors></ssd:Component>'
+                '<ssd:Component name="c" source="Feedthrough2.fmu"><ssd:Connectors>'
+                '<ssd:Connector name="Float64_continuous_input" kind="input"><ssc:Float64/></ssd:Connector>'
+                '</ssd:Connectors></ssd:Component>')
+    connections = "".join(conn(f"a.{o}", f"b.{i}") for _, o, i in pairs) + \
+        conn("a.Float64_continuous_output", "c.Float64_continuous_input")
+    text = ssd(elements, connections).replace('version="1.0" name="sys"', 'version="2.0" name="sys"')
+    (tmp_path / "mixed.ssd").write_text(text)
+    res = cosim.simulate(tmp_path / "mixed.ssd", step_size=0.5,
+                         record=["b.Int8_output", "b.UInt64_output", "b.Float32_continuous_output",
+                                 "c.Float64_continuous_output"])
+    assert res.status == "complete", res.message
+    assert list(res["b.Int8_output"]) == [-100] * 3 and res.values.dtype["b.Int8_output"] == np.int8
+    assert list(res["b.UInt64_output"]) == [2**64 - 1] * 3
+    assert res.values.dtype["b.Float32_continuous_output"] == np.float32
+    assert list(res["b.Float32_continuous_output"]) == [np.float32(0.1)] * 3
+    assert list(res["c.Float64_continuous_output"]) == [0.1] * 3
+    # an SSP 2.0 type that does not fit the FMI 3.0 variable is a mismatch by name
+    with pytest.raises(SystemDescriptionError, match=r"declared Int16.*Int8"):
+        bad = text.replace('<ssd:Connector name="Int8_input" kind="input"><ssc:Int8/>',
+                           '<ssd:Connector name="Int8_input" kind="input"><ssc:Int16/>', 1)
+        (tmp_path / "bad.ssd").write_text(bad)
+        cosim.simulate(tmp_path / "bad.ssd", step_size=0.5)
