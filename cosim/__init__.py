@@ -11,18 +11,18 @@ from .errors import AlgebraicLoopError, CosimError, SystemDescriptionError, Term
 
 # the rest is imported on first use (PEP 562): `import cosim` stays light, so that a command
 # line built on it starts (and handles Ctrl-C) before numpy and fmpy are loaded
-_LAZY = {"simulate": "master", "time_grid": "master", "Result": "results", "write_csv": "results",
+_LAZY = {"simulate": "master", "Simulation": "simulation", "SimulationState": "simulation", "time_grid": "master", "Result": "results", "write_csv": "results",
          "load_system": "ssp", "save_ssp": "ssp", "System": "system", "Component": "system",
          "Connection": "system", "Linear": "system", "Mapping": "system", "Unit": "system",
          "check": "system"}
 
-__all__ = ["simulate", "time_grid", "Result", "write_csv", "load_system", "save_ssp", "System",
+__all__ = ["simulate", "Simulation", "SimulationState", "time_grid", "Result", "write_csv", "load_system", "save_ssp", "System",
            "Component", "Connection", "Linear", "Mapping", "Unit", "check", "CosimError",
            "AlgebraicLoopError", "SystemDescriptionError", "Terminated"]
 
 
-_MODULES = ("cli", "errors", "exchange", "fmi", "master", "recording", "results", "schedule", "ssp",
-            "system")
+_MODULES = ("cli", "errors", "exchange", "fmi", "inputs", "master", "recording", "results", "schedule",
+            "simulation", "ssp", "system")
 
 
 def __getattr__(name):

@@ -214,12 +214,17 @@ def run_op(op, row, t):
 def generate_fixed_loop(exchange, instances, check_finite=True):
     """Straight-line Python for the fixed-step loop of this exchange and these instances.
 
-    The function ``loop(t0, t1, n, h, every, base, row_bytes, flag, tick, progress,
-    record_extra, block, nonfinite, count)`` runs steps 0..n-1 at ``t = t0 + k*h`` (never
-    accumulated, no list of times); row r of the result starts at ``base + r*row_bytes``
-    with its time, its values follow; ``block`` is a ctypes double array over all rows. With
-    ``check_finite`` every step sums the exchanged values of its row (a few ctypes reads)
-    and calls ``nonfinite(r, t)`` when the sum is not finite.
+    The function ``loop(t0, t1, k0, m, n, h, every, base, row_bytes, flag, tick, progress,
+    record_extra, block, nonfinite, count, done)`` runs steps k0..m-1 of the n steps of the grid
+    ``t_k = t0 + k*h`` (never accumulated, no list of times; ``t_n`` is t1 exactly and the last
+    step ends there): the fmi2DoStep from ``t_k``, then the exchange at ``t_{k+1}`` into the
+    next row; the row is kept (its time written, ``count[0]`` advanced) when ``k+1`` is a
+    multiple of ``every`` or ``k+1 == n``, else the next exchange overwrites it. Row r of the
+    result starts at ``base + r*row_bytes`` with its time, its values follow; ``block`` is a
+    ctypes double array over all rows. ``done[0]`` is the number of steps whose fmi2DoStep
+    returned (set when the loop ends, also on an exception). With ``check_finite`` every step
+    sums the exchanged values of its row (a few ctypes reads) and calls ``nonfinite(r, t)``
+    when the sum is not finite. Returns the number of rows kept.
     """
     env = {"run_op": run_op}
     body = []
@@ -227,39 +232,45 @@ def generate_fixed_loop(exchange, instances, check_finite=True):
         if op[0] in ("get", "set"):
             _, fn, handle, vrs, n, off, inst, names = op
             env.update({f"f{i}": fn, f"c{i}": handle, f"v{i}": vrs, f"op{i}": op})
-            body.append(f"        if f{i}(c{i}, v{i}, {n}, row + {off}) > 1: run_op(op{i}, row, t)")
+            body.append(f"            if f{i}(c{i}, v{i}, {n}, row + {off}) > 1: run_op(op{i}, row, t)")
         else:
             env[f"op{i}"] = op
-            body.append(f"        run_op(op{i}, row, t)")
+            body.append(f"            run_op(op{i}, row, t)")
     numeric = [j for j, typ in enumerate(exchange.types) if typ != "String"]
     if check_finite and numeric:
         terms = " + ".join(f"block[o + {j + 1}]" for j in numeric)
-        body += ["        o = r * width", f"        x = {terms}",
-                 "        if x - x != 0.0: nonfinite(r, t)"]
+        body += ["            o = r * width", f"            x = {terms}",
+                 "            if x - x != 0.0: nonfinite(r, t)"]
     steps = []
     for j, inst in enumerate(instances.values()):
         env.update({f"d{j}": inst.do_step, f"s{j}": inst.handle, f"i{j}": inst})
-        steps.append(f"        st = d{j}(s{j}, t, hk, 1)\n"
-                     f"        if st > 1: i{j}.step_failed(st, t, hk)")
+        steps.append(f"            st = d{j}(s{j}, t, hk, 1)\n"
+                     f"            if st > 1: i{j}.step_failed(st, t, hk)")
     src = "\n".join([
-        "def loop(t0, t1, n, h, every, base, row_bytes, flag, tick, progress, record_extra, block, nonfinite, count):",
-        "    r = 0",
+        "def loop(t0, t1, k0, m, n, h, every, base, row_bytes, flag, tick, progress, record_extra, block, nonfinite, count, done):",
+        "    r = count[0]",
         "    last = n - 1",
         "    width = row_bytes // 8",
         "    data = base + 8",
-        "    for k in range(n):",
-        "        t = t0 + k * h",
-        "        row = data + r * row_bytes",
-        *body,
-        "        if k % every == 0:",
-        "            if record_extra is not None: record_extra(r, t)",
-        "            block[r * width] = t",
-        "            r += 1",
-        "            count[0] = r",
-        "        hk = h if k < last else t1 - t",
+        "    j = k0",
+        "    try:",
+        "        for k in range(k0, m):",
+        "            t = t0 + k * h",
+        "            hk = h if k < last else t1 - t",
         *steps,
-        "        if flag[0]: raise KeyboardInterrupt('interrupted at t = %r' % t)",
-        "        if tick and k % tick == 0: progress(t, t1)",
+        "            j = k + 1",
+        "            t = t0 + j * h if j < n else t1",
+        "            row = data + r * row_bytes",
+        *body,
+        "            if j % every == 0 or j == n:",
+        "                if record_extra is not None: record_extra(r, t)",
+        "                block[r * width] = t",
+        "                r += 1",
+        "                count[0] = r",
+        "            if flag[0]: raise KeyboardInterrupt('interrupted at t = %r' % t)",
+        "            if tick and j % tick == 0: progress(t, t1)",
+        "    finally:",
+        "        done[0] = j",
         "    return r",
     ])
     exec(compile(src, "<cosim fixed-step loop>", "exec"), env)

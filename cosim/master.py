@@ -1,25 +1,19 @@
-"""The co-simulation master: initialization, the step loop, variable steps, results.
-
-Entry point: :func:`simulate`.
+"""The co-simulation master: :func:`simulate`, built on :class:`cosim.Simulation`
+(cosim/simulation.py: initialization, the step loop, variable steps, states), and the helpers
+they share (the time grid, deferred Ctrl-C).
 """
-import contextlib
 import ctypes
 import math
 import signal
 import threading
-import time as _time
 from pathlib import Path
 
 import numpy as np
 
-from . import schedule
 from .errors import CosimError, SystemDescriptionError, Terminated
-from .exchange import Exchange, generate_fixed_loop, nonfinite_error
-from .fmi import Extractions, Instance
-from .recording import Recorder
-from .results import Result, structured, write_csv
+from .results import structured, write_csv
 from .ssp import load_system
-from .system import System, check
+from .system import System
 
 METHODS = ("gauss-seidel", "jacobi")
 _DOUBLE = ctypes.sizeof(ctypes.c_double)
@@ -88,9 +82,9 @@ def _as_system(system):
 
 def simulate(system, *, start_time=None, stop_time=None, step_size=None, parameters=None,
              method="gauss-seidel", output_interval=None, record=(), output_file=None,
-             variable_step=False, rtol=1e-4, atol=1e-8, min_step=None, max_step=None,
+             variable_step=False, rtol=None, atol=None, min_step=None, max_step=None,
              loop_tolerance=1e-12, max_loop_iterations=100, progress=None, check_finite=True,
-             max_memory=MAX_MEMORY):
+             max_memory=MAX_MEMORY, input=None):
     """Co-simulate a system of FMI 2.0 co-simulation FMUs.
 
     Parameters
@@ -116,7 +110,13 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
     variable_step : bool
         Step-doubling error control with rollback through fmi2Get/SetFMUstate.
     rtol, atol, min_step, max_step : float
-        Tolerances and step limits of the variable-step mode.
+        Tolerances and step limits of the variable-step mode (defaults:
+        ``cosim.simulation.VARIABLE_RTOL``, ``VARIABLE_ATOL``; min_step 1e-9 of the run, max_step
+        the run).
+    input : numpy structured array, optional
+        Input signals as fmpy's ``input=``: the first field is the time, the others name
+        unconnected ``component.variable`` inputs (or tunable parameters); see
+        :mod:`cosim.inputs` for the interpolation (fmpy's).
     loop_tolerance, max_loop_iterations
         Fixed-point iteration of algebraic loops.
     progress : callable, optional
@@ -142,132 +142,41 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
     CosimError
         A failing FMI call; ``exc.result`` holds the rows computed before it.
     """
-    if method not in METHODS:
-        raise SystemDescriptionError("method", f"{method!r} is not a method",
-                                     "one of " + ", ".join(map(repr, METHODS)))
-    system, owned = _as_system(system)
-    try:
-        resolved = check(system, parameters=parameters, start_time=start_time,
-                         stop_time=stop_time, step_size=step_size, record=record,
-                         need_step=not variable_step)
-        t0, t1 = resolved.start_time, resolved.stop_time
-        h = resolved.step_size if resolved.step_size is not None else (t1 - t0) / 100.0
-        every = 1
-        if output_interval is not None:
-            if variable_step:
-                raise SystemDescriptionError("output_interval", "is not used in variable-step "
-                                             "mode (every accepted step is recorded)")
-            if not (isinstance(output_interval, (int, float)) and output_interval > 0):
-                raise SystemDescriptionError("output_interval", f"{output_interval!r} must be > 0")
-            every = round(output_interval / h)
-            if every < 1 or abs(every * h - output_interval) > 1e-9 * output_interval:
-                raise SystemDescriptionError("output_interval", f"{output_interval!r} is not a "
-                                             f"multiple of the step size {h!r}")
-        if variable_step:
-            lo = min_step if min_step is not None else (t1 - t0) * 1e-9
-            hi = max_step if max_step is not None else (t1 - t0)
-            for name, v in (("rtol", rtol), ("atol", atol), ("min_step", lo), ("max_step", hi)):
-                if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                    raise SystemDescriptionError(name, f"{v!r} must be a finite number > 0")
-            if lo > hi:
-                raise SystemDescriptionError("min_step", f"{lo!r} is larger than max_step {hi!r}")
-            for rc in resolved.components.values():
-                if not rc.model_description.coSimulation.canGetAndSetFMUstate:
-                    raise SystemDescriptionError(f"component {rc.name!r}", "cannot get and set its "
-                                                 "FMU state, which variable-step mode needs")
-        if not variable_step:
-            n = grid_steps(t0, t1, h)
-            width = len({(a.component, a.name) for a, _ in resolved.connections}) + len(resolved.record)
-            rows = n // every + 2 if math.isfinite(n) else math.inf
-            need = rows * (width + 1) * 8          # the recorded block; no per-step objects
-            if not need <= max_memory:
-                raise SystemDescriptionError(
-                    "experiment", f"{n} steps of {h!r} from {t0!r} to {t1!r}, {rows} recorded rows of "
-                    f"{width} values need about {need / 2**20:.0f} MiB, over the budget of "
-                    f"{max_memory / 2**20:.0f} MiB", "a larger step_size or output_interval, or max_memory=")
-        settings = {"start_time": t0, "stop_time": t1, "step_size": h, "method": method,
-                    "output_interval": h * every if not variable_step else None,
-                    "variable_step": bool(variable_step)}
-        if variable_step:
-            settings.update(rtol=rtol, atol=atol, min_step=lo, max_step=hi)
-        settings["check_finite"] = bool(check_finite)
-        return _run(resolved, settings, every, output_file, progress, loop_tolerance,
-                    max_loop_iterations)
-    finally:
-        if owned:
-            system.close()
+    from .simulation import Simulation
+    sim = Simulation(system, start_time=start_time, stop_time=stop_time, step_size=step_size,
+                     parameters=parameters, method=method, output_interval=output_interval,
+                     record=record, variable_step=variable_step, rtol=rtol, atol=atol,
+                     min_step=min_step, max_step=max_step, loop_tolerance=loop_tolerance,
+                     max_loop_iterations=max_loop_iterations, check_finite=check_finite,
+                     max_memory=max_memory, input=input)
+    with sim:
+        return _run(sim, output_file, progress)
 
 
-def _run(resolved, settings, every, output_file, progress, loop_tolerance, max_loop_iterations):
-    t0, t1, h = settings["start_time"], settings["stop_time"], settings["step_size"]
-    instances = {}
-    recorder = None
-    exchange_of_run = None
-    stats = {"steps": 0, "rejected": 0, "do_step_calls": 0}
-    wall = _time.perf_counter()
-    t = t0
+def _run(sim, output_file, progress):
+    """Drive a :class:`cosim.Simulation` from its start to its stop time: the result, with
+    status "terminated" when an FMU ended the run, the CSV file (``.incomplete.csv`` after a
+    failure)."""
     try:
-        with contextlib.ExitStack() as stack:
-            interrupted = stack.enter_context(_DeferredInterrupt())
-            extractions = Extractions()
-            stack.callback(extractions.close)          # runs after every instance is closed
-            for name, rc in resolved.components.items():
-                inst = Instance(rc, extractions=extractions)
-                instances[name] = inst
-                stack.callback(inst.close)
-            plan = (schedule.gauss_seidel_plan(resolved) if settings["method"] == "gauss-seidel"
-                    else schedule.jacobi_plan(resolved))
-            init_exchange = Exchange(schedule.gauss_seidel_plan(resolved), instances, resolved,
-                                     loop_tolerance, max_loop_iterations)
-            exchange = Exchange(plan, instances, resolved, loop_tolerance, max_loop_iterations)
-            exchange_of_run = exchange
-            for name, inst in instances.items():
-                inst.call("fmi2SetupExperiment", t0, inst.fmu.setupExperiment,
-                          startTime=t0, stopTime=t1)
-                for var, value in resolved.components[name].start_values:
-                    inst.set_value(var, value, t0)
-            for inst in instances.values():
-                inst.call("fmi2EnterInitializationMode", t0, inst.fmu.enterInitializationMode)
-                inst.initialized = True
-            init_exchange(t0)                         # u(t0) from w(t0), in dependency order
-            if settings["check_finite"]:
-                err = nonfinite_error(init_exchange, init_exchange.snapshot(), t0)
-                if err is not None:
-                    raise err
-            for inst in instances.values():
-                inst.call("fmi2ExitInitializationMode", t0, inst.fmu.exitInitializationMode)
-            if settings["variable_step"]:
-                recorder = Recorder(exchange, resolved.record, instances, resolved, 1024)
-                t = _variable_loop(exchange, instances, recorder, settings, stats, progress,
-                                   interrupted)
-            else:
-                n = grid_steps(t0, t1, h)
-                recorder = Recorder(exchange, resolved.record, instances, resolved, (n - 1) // every + 2)
-                t = _fixed_loop(exchange, instances, recorder, t0, t1, n, h, every, stats, progress,
-                                interrupted, settings["check_finite"])
+        sim.initialize()
+        sim.advance_to(sim.stop_time, progress)
     except Terminated as end:
-        stats["wall_time"] = _time.perf_counter() - wall
-        stats["terminated_by"] = end.component
-        stats["last_successful_time"] = end.last_successful_time
-        values = recorder.values() if recorder else _empty()
-        t_end = float(values["time"][-1]) if len(values) else t0
-        result = Result(values, "terminated", f"{end}; rows up to t = {t_end!r} kept", stats, settings)
+        sim.stats["terminated_by"] = end.component
+        sim.stats["last_successful_time"] = end.last_successful_time
+        result = sim.result()
+        t_end = float(result.values["time"][-1]) if len(result.values) else sim.start_time
+        result.status, result.message = "terminated", f"{end}; rows up to t = {t_end!r} kept"
         if output_file is not None:
             write_csv(output_file, result.values)
         return result
     except CosimError as exc:
-        stats["wall_time"] = _time.perf_counter() - wall
-        partial = Result(recorder.values() if recorder else _empty(), "incomplete", str(exc),
-                         stats, settings)
+        partial = sim.result(status="incomplete", message=str(exc))
         exc.result = partial
         if output_file is not None:
             p = Path(output_file)
             write_csv(p.with_name(p.stem + ".incomplete" + (p.suffix or ".csv")), partial.values)
         raise
-    stats["wall_time"] = _time.perf_counter() - wall
-    _loop_stats(stats, exchange_of_run)
-    result = Result(recorder.values(), "complete",
-                    f"simulated {t0!r} to {t!r} in {stats['steps']} steps", stats, settings)
+    result = sim.result()
     if output_file is not None:
         write_csv(output_file, result.values)
     return result
@@ -286,131 +195,3 @@ def _loop_stats(stats, exchange):
 
 def _empty():
     return structured(np.empty(0), [], np.empty((0, 0)))
-
-
-def _fixed_loop(exchange, instances, rows, t0, t1, n, h, every, stats, progress, interrupted,
-                check_finite=True):
-    """Steps 0..n-1 with the generated loop, then the exchange and the row at the stop time."""
-    loop = generate_fixed_loop(exchange, instances, check_finite)
-    tick = max(1, n // 100) if progress else 0
-    width = rows.row_bytes // _DOUBLE
-    block = (ctypes.c_double * (rows.capacity * width)).from_address(rows.base)
-
-    def nonfinite(r, t):
-        values = block[r * width + 1: r * width + 1 + exchange.width]
-        err = nonfinite_error(exchange, values, t)
-        if err is not None:
-            rows.truncate(r)                     # the row of the bad exchange is not kept
-            raise err
-
-    started = _time.perf_counter()
-    try:
-        r = loop(t0, t1, n, h, every, rows.base, rows.row_bytes, interrupted, tick, progress,
-                 rows.record_extra if rows.needs_hook else None, block, nonfinite, rows.count)
-    finally:
-        stats["steps"] = rows.count[0]
-    exchange(t1, rows.row_address(r))
-    if check_finite:
-        nonfinite(r, t1)
-    rows.add_row(t1, r)
-    stats["loop_time"] = _time.perf_counter() - started
-    stats["steps"] = n
-    stats["do_step_calls"] = n * len(instances)
-    if progress:
-        progress(t1, t1)
-    return t1
-
-
-def _variable_loop(exchange, instances, recorder, settings, stats, progress, interrupted):
-    """Step doubling: one step H against two steps H/2; the local error of the (first-order)
-    co-simulation is estimated by their difference over every exchanged output and every
-    recorded variable (numeric), and held below ``(atol + rtol*|y|) * H / (t1 - t0)``
-    (error per unit step), so that the errors of all steps add up to about the tolerance.
-    A rejected step, or one an FMU discards (fmi2Discard without fmi2Terminated), is rolled
-    back with fmi2SetFMUstate and retried with a smaller step."""
-    t0, t1, h = settings["start_time"], settings["stop_time"], settings["step_size"]
-    rtol, atol, lo, hi = settings["rtol"], settings["atol"], settings["min_step"], settings["max_step"]
-    check_finite = settings.get("check_finite", True)
-    insts = list(instances.values())
-    calls = 0
-    span = t1 - t0
-    watched = [(inst, var) for inst, var, _ in recorder.extra if var.type != "String"]
-
-    class _Discarded(Exception):
-        pass
-
-    def advance(t, dt):
-        nonlocal calls
-        for inst in insts:
-            status = inst.do_step(inst.handle, t, dt, 0)
-            calls += 1
-            if status > 1:
-                if status == 2 and dt > lo:
-                    try:
-                        inst.step_failed(status, t, dt)      # Terminated propagates
-                    except CosimError:
-                        raise _Discarded() from None
-                inst.step_failed(status, t, dt)
-
-    def observe(t):
-        values = exchange.snapshot()
-        if check_finite:
-            err = nonfinite_error(exchange, values, t)
-            if err is not None:
-                raise err
-        return [v for v, typ in zip(values, exchange.types) if typ != "String"] + \
-            [float(inst.get_value(var, t)) for inst, var in watched]
-
-    t = t0
-    exchange(t)
-    observe(t)
-    recorder.add_from_scratch(t)
-    H = min(max(h, lo), hi)
-    last_tick = t0
-    while t < t1:
-        check_interrupt(interrupted, t)
-        H = min(H, t1 - t)
-        if t1 - (t + H) < lo:
-            H = t1 - t
-        states = [inst.get_state(t) for inst in insts]
-        try:
-            try:
-                advance(t, H)
-                exchange(t + H)
-                big = observe(t + H)
-                for inst, s in zip(insts, states):
-                    inst.set_state(s, t)
-                exchange(t)
-                advance(t, H / 2)
-                exchange(t + H / 2)
-                advance(t + H / 2, H / 2)
-                exchange(t + H)
-                small = observe(t + H)
-            except _Discarded:
-                stats["discarded"] = stats.get("discarded", 0) + 1
-                err = math.inf
-            else:
-                err = 0.0
-                share = H / span
-                for a, b in zip(small, big):
-                    err = max(err, abs(a - b) / ((atol + rtol * max(abs(a), abs(b))) * share))
-            if err <= 1.0 or (H <= lo and math.isfinite(err)):
-                t = t + H if t1 - (t + H) > 1e-12 * max(1.0, abs(t1)) else t1
-                stats["steps"] += 1
-                recorder.add_from_scratch(t)
-            else:
-                stats["rejected"] += 1
-                for inst, s in zip(insts, states):
-                    inst.set_state(s, t)
-                exchange(t)
-        finally:
-            for inst, s in zip(insts, states):
-                with contextlib.suppress(Exception):
-                    inst.free_state(s, t)
-        factor = 2.0 if err == 0.0 else (0.25 if not math.isfinite(err) else min(2.0, max(0.2, 0.9 / err)))
-        H = min(max(H * factor, lo), hi)
-        if progress and t - last_tick >= (t1 - t0) / 100:
-            progress(t, t1)
-            last_tick = t
-    stats["do_step_calls"] = calls
-    return t

@@ -1,0 +1,158 @@
+"""Input signals: a table of times and values for unconnected inputs, as fmpy's ``input=``.
+
+The semantics are those of fmpy's ``Input`` class (fmpy/simulation.py) for co-simulation,
+and its interpolation is fmpy's own (``Input.interpolate``), evaluated at every
+communication point ``t`` before the exchange at ``t`` (``after_event=True`` as fmpy's
+co-simulation loop; during initialization ``after_event=False`` as fmpy):
+
+* continuous Real inputs (variability not discrete/tunable) are interpolated linearly;
+  a time given twice is a step, the later value from that time on;
+* Integer, Enumeration, Boolean and discrete Real inputs (and tunable parameters) hold the
+  value of the last row at or before ``t``;
+* before the first row the first value, after the last the last.
+
+The value applied at ``t`` is the one the FMU sees in the step from ``t``. fmpy records
+outputs at the end of a step before it applies the next input, so a Feedthrough FMU's output
+at ``t_{k+1}`` in fmpy is the input at ``t_k``; here the row at ``t`` holds the values in
+effect from ``t`` on (the input at ``t``).
+
+Column names are resolved by the functions in :data:`RESOLVERS`, in order, each
+``resolver(resolved_system, name) -> (component, variable) or None``; the first is
+``component.variable``. A resolver for plain names of a single FMU can be appended.
+"""
+import ctypes
+import math
+
+import numpy as np
+
+from .errors import SystemDescriptionError
+from .system import split_path
+
+
+def component_variable(resolved, name):
+    """``component.variable`` (the longest component name prefix wins)."""
+    if "." not in name:
+        return None
+    try:
+        comp, var = split_path(name, f"input column {name!r}", resolved.components)
+    except SystemDescriptionError:
+        return None
+    rc = resolved.components.get(comp)
+    if rc is None or var not in rc.variables:
+        return None
+    return comp, var
+
+
+RESOLVERS = [component_variable]
+
+
+def resolve_column(resolved, name):
+    for resolver in RESOLVERS:
+        found = resolver(resolved, name)
+        if found is not None:
+            return found
+    return None
+
+
+_CTYPES = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Enumeration": ctypes.c_int,
+           "Boolean": ctypes.c_int}
+_SETTERS = {"Real": "fmi2SetReal", "Integer": "fmi2SetInteger", "Enumeration": "fmi2SetInteger",
+            "Boolean": "fmi2SetBoolean"}
+
+
+class InputTable:
+    """A checked input table (every problem a :class:`SystemDescriptionError` naming the
+    column and the row, before any FMU is instantiated), bound to the instances by
+    :meth:`bind`; :meth:`apply` sets the values at time t (an exchange op)."""
+
+    def __init__(self, resolved, signals):
+        names = getattr(getattr(signals, "dtype", None), "names", None)
+        if not isinstance(signals, np.ndarray) or not names or len(names) < 2 or signals.ndim != 1:
+            raise SystemDescriptionError("input", "is not a structured array with a time field "
+                                         "and one field per input",
+                                         "e.g. np.array([(0.0, 1.0)], dtype=[('time', float), "
+                                         "('comp.u', float)])")
+        if len(signals) == 0:
+            raise SystemDescriptionError("input", "has no rows")
+        tname = names[0]
+        try:
+            t = np.asarray(signals[tname], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise SystemDescriptionError(f"input column {tname!r}", "is not numeric") from None
+        for i, x in enumerate(t):
+            if not math.isfinite(x):
+                raise SystemDescriptionError(f"input column {tname!r}", f"row {i}: time {x!r} is not finite")
+            if i and x < t[i - 1]:
+                raise SystemDescriptionError(f"input column {tname!r}", f"row {i}: time {x!r} is before "
+                                             f"the time {t[i - 1]!r} of row {i - 1}",
+                                             "times must not decrease")
+        connected = {(b.component, b.name) for _, b in resolved.connections}
+        self.t = t
+        self.targets = {}
+        groups = {}                      # (component, type, continuous) -> [(var, column)]
+        for name in names[1:]:
+            found = resolve_column(resolved, name)
+            what = f"input column {name!r}"
+            if found is None:
+                raise SystemDescriptionError(what, "names no variable of the system",
+                                             "an unconnected input as 'component.variable'")
+            comp, vname = found
+            var = resolved.components[comp].variables[vname]
+            if var.causality != "input" and var.variability != "tunable":
+                raise SystemDescriptionError(what, f"{comp}.{vname} is a {var.variability} "
+                                             f"{var.causality}, not an input",
+                                             "an unconnected input or a tunable parameter")
+            if (comp, vname) in connected:
+                raise SystemDescriptionError(what, f"input {comp}.{vname} is connected (the exchange "
+                                             "sets it)", "only unconnected inputs")
+            if (comp, vname) in self.targets:
+                raise SystemDescriptionError(what, f"{comp}.{vname} has another column, "
+                                             f"{self.targets[(comp, vname)]!r}")
+            if var.type not in _CTYPES:
+                raise SystemDescriptionError(what, f"{comp}.{vname} is a {var.type}, which fmpy's "
+                                             "input tables do not set", "Real, Integer, Enumeration, Boolean")
+            col = signals[name]
+            if col.ndim != 1 or col.dtype.kind not in "biuf":
+                raise SystemDescriptionError(what, f"is not a numeric column ({col.dtype})")
+            for i, x in enumerate(col.tolist()):
+                if not math.isfinite(x):
+                    raise SystemDescriptionError(what, f"row {i}: {x!r} is not finite")
+            self.targets[(comp, vname)] = name
+            continuous = var.type == "Real" and var.variability not in ("discrete", "tunable")
+            groups.setdefault((comp, var.type, continuous), []).append((var, name))
+        self.groups = []
+        for (comp, typ, continuous), members in groups.items():
+            # as fmpy: the table in the setter's C type (float64, or int for Integer/Boolean)
+            table = np.asarray(np.stack([signals[n] for _, n in members]),
+                               dtype=np.float64 if typ == "Real" else np.intc)
+            vrs = (ctypes.c_uint * len(members))(*[v.valueReference for v, _ in members])
+            self.groups.append([comp, typ, continuous, table, vrs,
+                                (_CTYPES[typ] * len(members))(), ", ".join(n for _, n in members)])
+        self._set = []
+        self.initializing = True
+
+    def bind(self, instances):
+        """The raw setters of the instances (after they are instantiated)."""
+        self._set = [(instances[comp].raw(_SETTERS[typ]), instances[comp], continuous, table, vrs, buf, label,
+                      _SETTERS[typ]) for comp, typ, continuous, table, vrs, buf, label in self.groups]
+
+    def values_at(self, time, table, continuous, after_event=True):
+        """The values of one group at ``time``, by fmpy's ``Input.interpolate``."""
+        from fmpy.simulation import Input
+        if self.t.size < 2:
+            return table[:, 0]
+        return Input.interpolate(time=time, t=self.t, table=table, discrete=not continuous,
+                                 after_event=after_event)[0]
+
+    def apply(self, row, t):
+        """Set every input of the table at time t (an exchange op: ``op(row, t)``)."""
+        after = not self.initializing
+        self.initializing = False
+        for fn, inst, continuous, table, vrs, buf, label, function in self._set:
+            buf[:] = self.values_at(t, table, continuous, after).tolist()
+            status = fn(inst.handle, vrs, len(vrs), buf)
+            if status > 1:
+                inst.fail(function, status, t, f"setting the input {label}")
+
+
+__all__ = ["InputTable", "RESOLVERS", "component_variable", "resolve_column"]

@@ -1,0 +1,627 @@
+"""The stepping API: :class:`Simulation`, one co-simulation driven step by step.
+
+:func:`cosim.simulate` is built on it (``initialize()``, ``advance_to(stop_time)``, ``result()``),
+so a run stepped by hand makes the same FMI calls in the same order and gives the same
+numbers bit for bit. In fixed-step mode every step, one or many, runs the generated loop of
+:func:`cosim.exchange.generate_fixed_loop`.
+
+State at a communication point t (after ``initialize()`` and after every step): every FMU is
+at t, the exchange at t has been made (the inputs of the next step are set) and the row at t
+is recorded when t is an output point (every ``output_interval``, and the stop time).
+"""
+import contextlib
+import ctypes
+import math
+import time as _time
+from dataclasses import dataclass
+
+from . import schedule
+from .errors import CosimError, SystemDescriptionError, Terminated
+from .exchange import Exchange, generate_fixed_loop, nonfinite_error
+from .fmi import Extractions, Instance
+from .master import (MAX_MEMORY, METHODS, _DeferredInterrupt, _as_system, _empty, _loop_stats,
+                     check_interrupt, grid_steps)
+from .recording import Recorder
+from .results import Result
+from .system import check, split_path
+
+_DOUBLE = ctypes.sizeof(ctypes.c_double)
+
+# variable-step defaults
+VARIABLE_RTOL = 1e-4
+VARIABLE_ATOL = 1e-8
+
+
+@dataclass(frozen=True)
+class SimulationState:
+    """What :meth:`Simulation.save_state` returns: the FMU state of every component (from
+    fmi2GetFMUstate, freed when the simulation is closed) and the master's own state at that
+    communication point. Pass it to :meth:`Simulation.restore_state` of the same simulation,
+    as often as wanted."""
+    time: float
+    step_index: int                # fixed-step mode: steps done (the point is t0 + k*h)
+    rows: int                      # rows recorded up to and including this point
+    fmu_states: tuple              # ((component, fmi2FMUstate), ...)
+    row: tuple                     # the exchange's row at this point
+    strings: tuple                 # String slots of the exchange
+    next_step: float               # variable-step mode: the step the controller proposes next
+    steps: int                     # accepted steps so far
+    owner: int                     # id() of the simulation it belongs to
+
+
+class Simulation:
+    """One co-simulation of a system of FMI 2.0 co-simulation FMUs, stepped by hand.
+
+    >>> with cosim.Simulation("CSTRClosedLoop.ssp", step_size=1e-3, stop_time=10.0) as sim:  # doctest: +SKIP
+    ...     sim.initialize()
+    ...     sim.advance_to(5.0)
+    ...     sim.set("controller.k1", -2.0)       # a tunable parameter, from t = 5 on
+    ...     saved = sim.save_state()
+    ...     while sim.time < sim.stop_time:
+    ...         sim.step()
+    ...     res = sim.result()
+
+    The keywords are those of :func:`cosim.simulate` (minus ``output_file`` and ``progress``,
+    which :meth:`advance_to` takes); every setting is checked here, before any FMU is
+    instantiated (:class:`SystemDescriptionError`). ``close()`` (or leaving the ``with``
+    block, also on an error) terminates and frees every instance.
+    """
+
+    def __init__(self, system, *, start_time=None, stop_time=None, step_size=None, parameters=None,
+                 method="gauss-seidel", output_interval=None, record=(), variable_step=False,
+                 rtol=None, atol=None, min_step=None, max_step=None, loop_tolerance=1e-12,
+                 max_loop_iterations=100, check_finite=True, max_memory=MAX_MEMORY, input=None):
+        if method not in METHODS:
+            raise SystemDescriptionError("method", f"{method!r} is not a method",
+                                         "one of " + ", ".join(map(repr, METHODS)))
+        self.system, self._owned = _as_system(system)
+        self._state = "created"
+        self.instances = {}
+        self._stack = None
+        try:
+            self._configure(start_time, stop_time, step_size, parameters, method, output_interval,
+                            record, variable_step, rtol, atol, min_step, max_step, check_finite,
+                            max_memory, input)
+        except BaseException:
+            self._release_system()
+            raise
+        self.loop_tolerance = loop_tolerance
+        self.max_loop_iterations = max_loop_iterations
+        self.stats = {"steps": 0, "rejected": 0, "do_step_calls": 0}
+        self.time = self.start_time
+        self._k = 0                     # fixed-step mode: steps done
+        self._saved = []                # FMU states to free at close
+        self._dirty = False             # set() since the last exchange (Gauss-Seidel re-exchanges)
+        self._wall = None
+        self.exchange = None
+        self.recorder = None
+
+    # -- settings ------------------------------------------------------------------------
+    def _configure(self, start_time, stop_time, step_size, parameters, method, output_interval,
+                   record, variable_step, rtol, atol, min_step, max_step, check_finite, max_memory,
+                   input):
+        from . import inputs as _inputs
+        resolved = check(self.system, parameters=parameters, start_time=start_time,
+                         stop_time=stop_time, step_size=step_size, record=record,
+                         need_step=not variable_step)
+        t0, t1 = resolved.start_time, resolved.stop_time
+        h = resolved.step_size if resolved.step_size is not None else (t1 - t0) / 100.0
+        every, interval = 1, None
+        if output_interval is not None:
+            if not (isinstance(output_interval, (int, float)) and math.isfinite(output_interval)
+                    and output_interval > 0):
+                raise SystemDescriptionError("output_interval", f"{output_interval!r} must be > 0")
+            interval = float(output_interval)
+            if not variable_step:
+                every = round(output_interval / h)
+                if every < 1 or abs(every * h - output_interval) > 1e-9 * output_interval:
+                    raise SystemDescriptionError("output_interval", f"{output_interval!r} is not a "
+                                                 f"multiple of the step size {h!r}")
+        rtol = VARIABLE_RTOL if rtol is None else rtol
+        atol = VARIABLE_ATOL if atol is None else atol
+        if variable_step:
+            lo = min_step if min_step is not None else (t1 - t0) * 1e-9
+            hi = max_step if max_step is not None else (t1 - t0)
+            for name, v in (("rtol", rtol), ("atol", atol), ("min_step", lo), ("max_step", hi)):
+                if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                    raise SystemDescriptionError(name, f"{v!r} must be a finite number > 0")
+            if lo > hi:
+                raise SystemDescriptionError("min_step", f"{lo!r} is larger than max_step {hi!r}")
+            for rc in resolved.components.values():
+                if not rc.model_description.coSimulation.canGetAndSetFMUstate:
+                    raise SystemDescriptionError(f"component {rc.name!r}", "cannot get and set its "
+                                                 "FMU state, which variable-step mode needs")
+        width = len({(a.component, a.name) for a, _ in resolved.connections}) + len(resolved.record)
+        if not variable_step:
+            n = grid_steps(t0, t1, h)
+            rows = n // every + 2 if math.isfinite(n) else math.inf
+            need = rows * (width + 1) * 8          # the recorded block; no per-step objects
+            if not need <= max_memory:
+                raise SystemDescriptionError(
+                    "experiment", f"{n} steps of {h!r} from {t0!r} to {t1!r}, {rows} recorded rows of "
+                    f"{width} values need about {need / 2**20:.0f} MiB, over the budget of "
+                    f"{max_memory / 2**20:.0f} MiB", "a larger step_size or output_interval, or max_memory=")
+        self.input = _inputs.InputTable(resolved, input) if input is not None else None
+        settings = {"start_time": t0, "stop_time": t1, "step_size": h, "method": method,
+                    "output_interval": h * every if not variable_step else interval,
+                    "variable_step": bool(variable_step)}
+        if variable_step:
+            settings.update(rtol=rtol, atol=atol, min_step=lo, max_step=hi)
+        settings["check_finite"] = bool(check_finite)
+        self.resolved, self.settings, self.every = resolved, settings, every
+        self.start_time, self.stop_time, self.step_size = t0, t1, h
+        self.method, self.variable_step = method, bool(variable_step)
+        self.n = None if variable_step else grid_steps(t0, t1, h)
+        self._max_memory = max_memory
+
+    # -- life cycle ----------------------------------------------------------------------
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    def initialize(self):
+        """Instantiate every FMU, set the start values, initialize (the exchange at the start
+        time in dependency order), and record the row at the start time."""
+        if self._state != "created":
+            raise SystemDescriptionError("initialize", f"the simulation is {self._state}, "
+                                         "initialize() comes once, first")
+        self._state = "initializing"
+        self._wall = _time.perf_counter()
+        t0, t1 = self.start_time, self.stop_time
+        resolved = self.resolved
+        stack = self._stack = contextlib.ExitStack()
+        try:
+            with _DeferredInterrupt() as interrupted:
+                extractions = Extractions()
+                stack.callback(extractions.close)          # runs after every instance is closed
+                for name, rc in resolved.components.items():
+                    inst = Instance(rc, extractions=extractions)
+                    self.instances[name] = inst
+                    stack.callback(inst.close)
+                stack.callback(self._free_saved)            # before the instances are closed
+                plan = (schedule.gauss_seidel_plan(resolved) if self.method == "gauss-seidel"
+                        else schedule.jacobi_plan(resolved))
+                init_exchange = Exchange(schedule.gauss_seidel_plan(resolved), self.instances, resolved,
+                                         self.loop_tolerance, self.max_loop_iterations)
+                self.exchange = Exchange(plan, self.instances, resolved, self.loop_tolerance,
+                                         self.max_loop_iterations)
+                if self.input is not None:
+                    self.input.bind(self.instances)
+                    init_exchange.ops.insert(0, ("loop", self.input.apply))
+                    self.exchange.ops.insert(0, ("loop", self.input.apply))
+                for name, inst in self.instances.items():
+                    inst.call("fmi2SetupExperiment", t0, inst.fmu.setupExperiment,
+                              startTime=t0, stopTime=t1)
+                    for var, value in resolved.components[name].start_values:
+                        inst.set_value(var, value, t0)
+                for inst in self.instances.values():
+                    inst.call("fmi2EnterInitializationMode", t0, inst.fmu.enterInitializationMode)
+                    inst.initialized = True
+                init_exchange(t0)                         # u(t0) from w(t0), in dependency order
+                if self.settings["check_finite"]:
+                    err = nonfinite_error(init_exchange, init_exchange.snapshot(), t0)
+                    if err is not None:
+                        raise err
+                for inst in self.instances.values():
+                    inst.call("fmi2ExitInitializationMode", t0, inst.fmu.exitInitializationMode)
+                if self.variable_step:
+                    self.recorder = Recorder(self.exchange, resolved.record, self.instances, resolved, 1024)
+                    self._H = min(max(self.step_size, self.settings["min_step"]), self.settings["max_step"])
+                    self.exchange(t0)
+                    self._observe(t0)
+                    self.recorder.add_from_scratch(t0)
+                else:
+                    self.recorder = Recorder(self.exchange, resolved.record, self.instances, resolved,
+                                             (self.n - 1) // self.every + 2)
+                    self._loop = generate_fixed_loop(self.exchange, self.instances,
+                                                     self.settings["check_finite"])
+                    rows = self.recorder
+                    self._block = (ctypes.c_double * (rows.capacity * (rows.row_bytes // _DOUBLE))
+                                   ).from_address(rows.base)
+                    self.exchange(t0, rows.row_address(0))
+                    if self.settings["check_finite"]:
+                        self._nonfinite(0, t0)
+                    rows.add_row(t0, 0)
+                check_interrupt(interrupted, t0)
+        except BaseException:
+            self._state = "failed"
+            raise
+        self._state = "running"
+        self.time = t0
+
+    def close(self):
+        """Terminate and free every FMU instance (once; also after an error) and the system
+        when it was loaded from a path here."""
+        if self._state == "closed":
+            return
+        if self.stats is not None and self._wall is not None and "wall_time" not in self.stats:
+            self.stats["wall_time"] = _time.perf_counter() - self._wall
+        try:
+            if self._stack is not None:
+                self._stack.close()
+        finally:
+            self._state = "closed"
+            self._release_system()
+
+    def _release_system(self):
+        if self._owned:
+            self._owned = False
+            self.system.close()
+
+    def _free_saved(self):
+        for state in self._saved:
+            for name, s in state.fmu_states:
+                inst = self.instances.get(name)
+                if inst is not None and not inst.fatal:
+                    with contextlib.suppress(Exception):
+                        inst.free_state(s, state.time)
+        self._saved.clear()
+
+    def _running(self, what):
+        if self._state != "running":
+            hint = {"created": "call initialize() first", "closed": "it is closed",
+                    "failed": "a failure stopped it; result() holds the rows before it"}.get(self._state, "")
+            raise SystemDescriptionError(what, f"the simulation is {self._state}", hint)
+
+    # -- stepping ------------------------------------------------------------------------
+    def step(self):
+        """One communication step (fixed: ``h``, the last one ends at the stop time; variable:
+        one accepted step of the error control). Returns the new time."""
+        self._running("step")
+        if self.time >= self.stop_time:
+            raise SystemDescriptionError("step", f"the simulation is at its stop time {self.stop_time!r}")
+        if self.variable_step:
+            return self._advance_variable(None, None, one=True)
+        return self._advance_fixed(self._k + 1, None)
+
+    def advance_to(self, t, progress=None):
+        """Step up to time t: in fixed-step mode a point of the grid ``t0 + n*h`` (or the stop
+        time), all steps in one run of the generated loop; in variable-step mode any time up
+        to the stop time (the last step is shortened to land on it). ``progress(t, stop)`` is
+        called about every 1 % of the run. Returns the new time."""
+        self._running("advance_to")
+        if not (isinstance(t, (int, float)) and self.time <= t <= self.stop_time):
+            raise SystemDescriptionError("advance_to", f"{t!r} is not a time from the current "
+                                         f"{self.time!r} to the stop time {self.stop_time!r}")
+        if self.variable_step:
+            return self._advance_variable(float(t), progress)
+        return self._advance_fixed(self._grid_index(t), progress)
+
+    def _grid_index(self, t):
+        t0, h, n = self.start_time, self.step_size, self.n
+        if t == self.stop_time:
+            return n
+        m = round((t - t0) / h)
+        if not (0 <= m < n) or abs(t0 + m * h - t) > 1e-9 * max(abs(t), h):
+            lo = t0 + math.floor((t - t0) / h) * h
+            raise SystemDescriptionError("advance_to", f"{t!r} is not on the grid t0 + n*h "
+                                         f"(t0 = {t0!r}, h = {h!r})", f"e.g. {lo!r} or {lo + h!r}")
+        return m
+
+    def _advance_fixed(self, m, progress):
+        k0 = self._k
+        if m <= k0:
+            return self.time
+        self._flush()
+        rows, n, t0, t1, h = self.recorder, self.n, self.start_time, self.stop_time, self.step_size
+        tick = max(1, n // 100) if progress else 0
+        done = [k0]
+        started = _time.perf_counter()
+        try:
+            with _DeferredInterrupt() as interrupted:
+                self._loop(t0, t1, k0, m, n, h, self.every, rows.base, rows.row_bytes, interrupted,
+                           tick, progress, rows.record_extra if rows.needs_hook else None,
+                           self._block, self._nonfinite, rows.count, done)
+        except BaseException as exc:
+            self._k = done[0]
+            self.time = t0 + self._k * h if self._k < n else t1
+            self._count_fixed(k0, started)
+            self._failed(exc)
+            raise
+        self._k = m
+        self.time = t0 + m * h if m < n else t1
+        self._count_fixed(k0, started)
+        if progress and m == n:
+            progress(t1, t1)
+        return self.time
+
+    def _failed(self, exc):
+        if isinstance(exc, Terminated):
+            self._state = "terminated"
+        elif not isinstance(exc, KeyboardInterrupt):
+            self._state = "failed"
+
+    def _count_fixed(self, k0, started):
+        self.stats["loop_time"] = self.stats.get("loop_time", 0.0) + _time.perf_counter() - started
+        self.stats["steps"] = self._k
+        self.stats["do_step_calls"] = self._k * len(self.instances)
+
+    def _nonfinite(self, r, t):
+        rows, width = self.recorder, self.recorder.row_bytes // _DOUBLE
+        values = self._block[r * width + 1: r * width + 1 + self.exchange.width]
+        err = nonfinite_error(self.exchange, values, t)
+        if err is not None:
+            rows.truncate(r)                     # the row of the bad exchange is not kept
+            raise err
+
+    def _row_now(self):
+        """Address of the row that holds the exchange at the current time, and whether it is kept."""
+        rows = self.recorder
+        if self.variable_step:
+            return None, self._kept_now
+        kept = self._k % self.every == 0 or self._k == self.n
+        r = rows.count[0] - 1 if kept else rows.count[0]
+        return r, kept
+
+    def _flush(self):
+        """After set() with Gauss-Seidel: the exchange at the current time again (a value set
+        at t propagates through direct feedthrough at t), the row at t re-recorded."""
+        if not self._dirty:
+            return
+        self._dirty = False
+        if self.method != "gauss-seidel":
+            return
+        t = self.time
+        rows = self.recorder
+        if self.variable_step:
+            self.exchange(t)
+            self._observe(t)
+            if self._kept_now:
+                r = rows.count[0] - 1
+                ctypes.memmove(rows.row_address(r), self.exchange.scratch_addr,
+                               self.exchange.width * _DOUBLE)
+                rows.record_extra(r, t)
+            return
+        r, kept = self._row_now()
+        self.exchange(t, rows.row_address(r))
+        if self.settings["check_finite"]:
+            self._nonfinite(r, t)
+        if kept:
+            rows.record_extra(r, t)
+
+    # -- variable step -------------------------------------------------------------------
+    def _observe(self, t):
+        values = self.exchange.snapshot()
+        if self.settings["check_finite"]:
+            err = nonfinite_error(self.exchange, values, t)
+            if err is not None:
+                raise err
+        return [v for v, typ in zip(values, self.exchange.types) if typ != "String"] + \
+            [float(inst.get_value(var, t)) for inst, var in self._watched()]
+
+    def _watched(self):
+        return [(inst, var) for inst, var, _ in self.recorder.extra if var.type != "String"]
+
+    _kept_now = True
+
+    def _advance_variable(self, target, progress, one=False):
+        """Accepted steps of the step-doubling control up to ``target`` (one with ``one``)."""
+        self._flush()
+        t1 = self.stop_time
+        target = t1 if target is None else target
+        last_tick = self.time
+        try:
+            with _DeferredInterrupt() as interrupted:
+                while self.time < target:
+                    check_interrupt(interrupted, self.time)
+                    self._variable_step(target)
+                    if progress and self.time - last_tick >= (t1 - self.start_time) / 100:
+                        progress(self.time, t1)
+                        last_tick = self.time
+                    if one:
+                        break
+        except BaseException as exc:
+            self._failed(exc)
+            raise
+        if progress and self.time == t1:
+            progress(t1, t1)
+        return self.time
+
+    def _next_output(self, t):
+        """The next output point after t (variable-step mode with output_interval), or None."""
+        dt = self.settings["output_interval"]
+        if dt is None:
+            return None
+        t0 = self.start_time
+        i = math.floor((t - t0) / dt + 1e-9) + 1
+        p = t0 + i * dt
+        return p if p < self.stop_time else None
+
+    def _variable_step(self, target):
+        """Step doubling: one step H against two steps H/2; the local error of the
+        (first-order) co-simulation is estimated by their difference over every exchanged
+        output and every recorded variable (numeric), and held below
+        ``(atol + rtol*|y|) * H / (t1 - t0)`` (error per unit step), so that the errors of
+        all steps add up to about the tolerance. A rejected step, or one an FMU discards (fmi2Discard
+        without fmi2Terminated), is rolled back with fmi2SetFMUstate and retried with a smaller
+        step. Steps land on ``target``, on the stop time and on the output points."""
+        s = self.settings
+        rtol, atol, lo, hi = s["rtol"], s["atol"], s["min_step"], s["max_step"]
+        insts = list(self.instances.values())
+        exchange, stats = self.exchange, self.stats
+        span = self.stop_time - self.start_time
+        t = self.time
+        out = self._next_output(t)
+        end = min(target, out) if out is not None else target
+
+        def advance(t, dt):
+            for inst in insts:
+                status = inst.do_step(inst.handle, t, dt, 0)
+                stats["do_step_calls"] += 1
+                if status > 1:
+                    if status == 2 and dt > lo:
+                        try:
+                            inst.step_failed(status, t, dt)      # Terminated propagates
+                        except CosimError:
+                            raise _Discarded() from None
+                    inst.step_failed(status, t, dt)
+
+        while True:
+            H = min(self._H, end - t)
+            if end - (t + H) < lo:
+                H = end - t
+            landing = H == end - t
+            states = [inst.get_state(t) for inst in insts]
+            try:
+                try:
+                    advance(t, H)
+                    exchange(t + H)
+                    big = self._observe(t + H)
+                    for inst, st in zip(insts, states):
+                        inst.set_state(st, t)
+                    exchange(t)
+                    advance(t, H / 2)
+                    exchange(t + H / 2)
+                    advance(t + H / 2, H / 2)
+                    exchange(t + H)
+                    small = self._observe(t + H)
+                except _Discarded:
+                    stats["discarded"] = stats.get("discarded", 0) + 1
+                    err = math.inf
+                else:
+                    err = 0.0
+                    share = H / span
+                    for a, b in zip(small, big):
+                        err = max(err, abs(a - b) / ((atol + rtol * max(abs(a), abs(b))) * share))
+                accepted = err <= 1.0 or (H <= lo and math.isfinite(err))
+                if not accepted:
+                    stats["rejected"] += 1
+                    for inst, st in zip(insts, states):
+                        inst.set_state(st, t)
+                    exchange(t)
+            finally:
+                for inst, st in zip(insts, states):
+                    with contextlib.suppress(Exception):
+                        inst.free_state(st, t)
+            factor = 2.0 if err == 0.0 else (0.25 if not math.isfinite(err)
+                                             else min(2.0, max(0.2, 0.9 / err)))
+            proposal = min(max(H * factor, lo), hi)
+            if accepted:
+                t_new = end if landing else t + H
+                self.time = t_new
+                stats["steps"] += 1
+                # a step shortened to land on a point does not shrink the next one
+                self._H = max(proposal, self._H) if landing and err <= 1.0 else proposal
+                self._kept_now = out is None or t_new == out or t_new == self.stop_time
+                if s["output_interval"] is None or self._kept_now:
+                    self.recorder.add_from_scratch(t_new)
+                return
+            self._H = proposal
+
+    # -- access --------------------------------------------------------------------------
+    def _variable(self, path, what):
+        comp, name = split_path(path, what, self.resolved.components)
+        rc = self.resolved.components.get(comp)
+        if rc is None or name not in rc.variables:
+            raise SystemDescriptionError(what, f"{path!r} is not a variable of the system")
+        return comp, name, rc.variables[name]
+
+    def get(self, path):
+        """The current value of ``"component.variable"`` (any variable, read from its FMU)."""
+        self._running("get")
+        self._flush()
+        comp, _, var = self._variable(path, "get")
+        return self.instances[comp].get_value(var, self.time)
+
+    def set(self, path, value):
+        """Set an unconnected input or a tunable parameter; it holds from the current time on
+        (with Gauss-Seidel the exchange at the current time is made again before the next
+        step, so the value propagates through direct feedthrough at once). Connected inputs,
+        inputs driven by the input table and other variables are refused by name."""
+        self._running("set")
+        comp, name, var = self._variable(path, f"set {path!r}")
+        connected = {(b.component, b.name) for _, b in self.resolved.connections}
+        if var.causality == "input":
+            if (comp, name) in connected:
+                raise SystemDescriptionError(f"set {path!r}", "is a connected input (the exchange sets it)")
+            if self.input is not None and (comp, name) in self.input.targets:
+                raise SystemDescriptionError(f"set {path!r}", "is driven by the input table")
+        elif not (var.causality == "parameter" and var.variability == "tunable"):
+            raise SystemDescriptionError(f"set {path!r}", f"is a {var.variability} {var.causality}, "
+                                         "neither an input nor a tunable parameter")
+        self.instances[comp].set_value(var, value, self.time)
+        self._dirty = True
+
+    # -- states --------------------------------------------------------------------------
+    def save_state(self):
+        """The state at the current communication point: every component's FMU state
+        (fmi2GetFMUstate) and the master's. Refused by name when an FMU cannot."""
+        self._running("save_state")
+        for name, rc in self.resolved.components.items():
+            if not rc.model_description.coSimulation.canGetAndSetFMUstate:
+                raise SystemDescriptionError(f"component {name!r}", "cannot get and set its FMU "
+                                             "state (canGetAndSetFMUstate is false)")
+        self._flush()
+        rows = self.recorder
+        if self.variable_step:
+            row = tuple(self.exchange.scratch[: self.exchange.width].tolist())
+        else:
+            r, _ = self._row_now()
+            w = rows.row_bytes // _DOUBLE
+            row = tuple(self._block[r * w + 1: r * w + 1 + self.exchange.width])
+        states = []
+        try:
+            for name, inst in self.instances.items():
+                states.append((name, inst.get_state(self.time)))
+        except BaseException:
+            for name, s in states:
+                with contextlib.suppress(Exception):
+                    self.instances[name].free_state(s, self.time)
+            raise
+        state = SimulationState(self.time, self._k, rows.count[0], tuple(states), row,
+                                tuple(self.exchange.strings.items()), getattr(self, "_H", 0.0),
+                                self.stats["steps"], id(self))
+        self._saved.append(state)
+        return state
+
+    def restore_state(self, state):
+        """Go back to a state of :meth:`save_state`: every FMU state (fmi2SetFMUstate), the
+        time, the recorded rows up to that point (later rows are dropped)."""
+        if not isinstance(state, SimulationState) or state.owner != id(self):
+            raise SystemDescriptionError("restore_state", "takes a state saved by this simulation")
+        self._running("restore_state")
+        for name, s in state.fmu_states:
+            self.instances[name].set_state(s, state.time)
+        rows = self.recorder
+        rows.truncate(state.rows)
+        self.time, self._k, self._H = state.time, state.step_index, state.next_step
+        self.stats["steps"] = state.steps
+        self.exchange.strings.clear()
+        self.exchange.strings.update(state.strings)
+        self._dirty = False
+        if self.variable_step:
+            self.exchange.scratch[: self.exchange.width] = state.row
+            self._kept_now = True
+        else:
+            r, _ = self._row_now()
+            w = rows.row_bytes // _DOUBLE
+            self._block[r * w + 1: r * w + 1 + self.exchange.width] = state.row
+
+    # -- results -------------------------------------------------------------------------
+    def result(self, status=None, message=None):
+        """A :class:`cosim.Result` with the rows recorded so far."""
+        if self._state == "running":
+            self._flush()
+        values = self.recorder.values() if self.recorder is not None else _empty()
+        if self._saved or (self._state == "running" and self.time < self.stop_time):
+            values = values.copy()          # later steps or a restore_state rewrite the rows
+        stats = dict(self.stats)
+        if self._wall is not None:
+            stats["wall_time"] = _time.perf_counter() - self._wall
+        _loop_stats(stats, self.exchange)
+        if status is None:
+            status = ("complete" if self.time >= self.stop_time and self._state == "running" else
+                      {"failed": "incomplete", "terminated": "terminated"}.get(self._state, "running"))
+        if message is None:
+            message = f"simulated {self.start_time!r} to {self.time!r} in {self.stats['steps']} steps"
+        return Result(values, status, message, stats, dict(self.settings))
+
+
+class _Discarded(Exception):
+    pass
+
+
+__all__ = ["Simulation", "SimulationState"]
