@@ -357,6 +357,13 @@ def _progress(args):
                     lines_after=0.0 if args.verbose else PROGRESS_AFTER)
 
 
+def _input_table(path):
+    if path is None:
+        return None
+    from .inputs import read_input_file
+    return read_input_file(path)
+
+
 def cmd_simulate(args):
     from .master import simulate
     system = _load(args.system)
@@ -365,7 +372,9 @@ def cmd_simulate(args):
                        step_size=args.step_size, method=args.method,
                        parameters=_start_values(args.start_values), record=args.record or (),
                        output_interval=args.output_interval, output_file=args.output_file,
-                       variable_step=args.variable_step, progress=_progress(args))
+                       variable_step=args.variable_step, progress=_progress(args),
+                       input=_input_table(args.input_file), rtol=args.rtol, atol=args.atol,
+                       min_step=args.min_step, max_step=args.max_step)
     finally:
         system.close()
     print(f"{res.status}: {res.message}")
@@ -468,6 +477,12 @@ def build_parser():
     p.add_argument("--output-file", default=None, metavar="F.csv", help="write the results here (CSV)")
     p.add_argument("--output-interval", type=float, default=None, help="rows every DT (default: every step)")
     p.add_argument("--variable-step", action="store_true", help="step-doubling error control")
+    p.add_argument("--rtol", type=float, default=None, help="variable step: relative tolerance per step")
+    p.add_argument("--atol", type=float, default=None, help="variable step: absolute tolerance per step")
+    p.add_argument("--min-step", type=float, default=None, help="variable step: smallest step")
+    p.add_argument("--max-step", type=float, default=None, help="variable step: largest step")
+    p.add_argument("--input-file", default=None, metavar="F.csv",
+                   help="input signals (fmpy's CSV: a header with time and comp.var names)")
     p.set_defaults(func=cmd_simulate)
     p = command("info", "components, connections, schedule, algebraic loops, warnings",
                 "Read and check SYSTEM and print its components, connections (with their "

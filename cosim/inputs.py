@@ -155,4 +155,34 @@ class InputTable:
                 inst.fail(function, status, t, f"setting the input {label}")
 
 
-__all__ = ["InputTable", "RESOLVERS", "component_variable", "resolve_column"]
+def read_input_file(path):
+    """The table of an input CSV file in fmpy's format (a header with the names, the first
+    column the time; read by ``fmpy.util.read_csv``). A file that cannot be read is a
+    :class:`SystemDescriptionError` naming it (and the row and column of a bad cell)."""
+    from fmpy.util import read_csv
+    what = f"input file {str(path)!r}"
+    try:
+        with open(path) as f:
+            lines = f.read().splitlines()
+    except OSError as exc:
+        raise SystemDescriptionError(what, f"cannot be read: {exc.strerror or exc}") from None
+    if len(lines) < 2:
+        raise SystemDescriptionError(what, "has no rows", "a header line with the names, then one row per time")
+    names = [n.strip().strip('"') for n in lines[0].split(",")]
+    for i, line in enumerate(lines[1:]):
+        cells = line.split(",")
+        if len(cells) != len(names):
+            raise SystemDescriptionError(what, f"row {i}: {len(cells)} values for {len(names)} columns")
+        for name, cell in zip(names, cells):
+            try:
+                float(cell)
+            except ValueError:
+                raise SystemDescriptionError(f"input column {name!r}", f"row {i}: {cell.strip()!r} is "
+                                             f"not a number (in {path})") from None
+    try:
+        return read_csv(path)
+    except (ValueError, IndexError, TypeError) as exc:
+        raise SystemDescriptionError(what, f"cannot be read: {exc}") from None
+
+
+__all__ = ["InputTable", "read_input_file", "RESOLVERS", "component_variable", "resolve_column"]
