@@ -27,9 +27,12 @@ from .system import check, split_path
 
 _DOUBLE = ctypes.sizeof(ctypes.c_double)
 
-# variable-step defaults
-VARIABLE_RTOL = 1e-4
-VARIABLE_ATOL = 1e-8
+# variable-step defaults (issue 19 item 9), the error held per unit step; with these (no rtol,
+# no atol given) min_step defaults to the fixed step, so that a default variable-step run never
+# takes more steps than the fixed-step default. On paper case 2 (10 s): 695 steps, error 5.8e-4 against the closed form,
+# where the fixed h = 1e-3 takes 10,000 steps for 1.16e-3 (README, `cstr-cosim bench`).
+VARIABLE_RTOL = 0.03
+VARIABLE_ATOL = 0.03
 
 
 @dataclass(frozen=True)
@@ -117,11 +120,19 @@ class Simulation:
                 if every < 1 or abs(every * h - output_interval) > 1e-9 * output_interval:
                     raise SystemDescriptionError("output_interval", f"{output_interval!r} is not a "
                                                  f"multiple of the step size {h!r}")
+        default_tolerances = rtol is None and atol is None
         rtol = VARIABLE_RTOL if rtol is None else rtol
         atol = VARIABLE_ATOL if atol is None else atol
         if variable_step:
-            lo = min_step if min_step is not None else (t1 - t0) * 1e-9
             hi = max_step if max_step is not None else (t1 - t0)
+            lo = min_step
+            if lo is None:
+                # with the default tolerances, the fixed step when there is one (never more
+                # steps than it); with tolerances asked for, 1e-9 of the run
+                lo = (resolved.step_size if default_tolerances and resolved.step_size is not None
+                      else (t1 - t0) * 1e-9)
+                if isinstance(hi, (int, float)) and 0 < hi < lo:
+                    lo = hi
             for name, v in (("rtol", rtol), ("atol", atol), ("min_step", lo), ("max_step", hi)):
                 if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                     raise SystemDescriptionError(name, f"{v!r} must be a finite number > 0")
@@ -452,7 +463,7 @@ class Simulation:
                 status = inst.do_step(inst.handle, t, dt, 0)
                 stats["do_step_calls"] += 1
                 if status > 1:
-                    if status == 2 and dt > lo:
+                    if status == 2 and not at_floor:
                         try:
                             inst.step_failed(status, t, dt)      # Terminated propagates
                         except CosimError:
@@ -461,9 +472,10 @@ class Simulation:
 
         while True:
             H = min(self._H, end - t)
-            if end - (t + H) < lo:
+            if end - (t + H) < 0.5 * lo:         # no sliver before the point: stretch to it
                 H = end - t
             landing = H == end - t
+            at_floor = H <= lo or self._H <= lo      # no smaller step to retry with
             states = [inst.get_state(t) for inst in insts]
             try:
                 try:
@@ -486,7 +498,9 @@ class Simulation:
                     share = H / span
                     for a, b in zip(small, big):
                         err = max(err, abs(a - b) / ((atol + rtol * max(abs(a), abs(b))) * share))
-                accepted = err <= 1.0 or (H <= lo and math.isfinite(err))
+                # at the smallest step (or a step stretched from it to land on a point) any
+                # finite error is accepted
+                accepted = err <= 1.0 or (at_floor and math.isfinite(err))
                 if not accepted:
                     stats["rejected"] += 1
                     for inst, st in zip(insts, states):
@@ -505,8 +519,9 @@ class Simulation:
                 stats["steps"] += 1
                 # a step shortened to land on a point does not shrink the next one
                 self._H = max(proposal, self._H) if landing and err <= 1.0 else proposal
-                self._kept_now = out is None or t_new == out or t_new == self.stop_time
-                if s["output_interval"] is None or self._kept_now:
+                self._kept_now = (s["output_interval"] is None or t_new == out
+                                  or t_new == self.stop_time)
+                if self._kept_now:
                     self.recorder.add_from_scratch(t_new)
                 return
             self._H = proposal
