@@ -28,6 +28,11 @@ def test_bench_command_writes_every_figure(tmp_path):
     # the C host (env -i) and the in-process loop reached the same state (the bench checks it)
     assert doc["c_host_step_s"] > 0 and doc["in_process_step_s"] > 0 and doc["c_host_over_in_process"] > 0
     assert "C host / in-process" in proc.stdout
+    # variable-step economy: steps, not time (the target itself is the bench's)
+    v = doc["variable_step"]
+    assert v["variable_steps"] > 0 and v["fixed_steps_for_equal_error"] > 0
+    assert doc["variable_over_fixed_steps"] == v["variable_steps"] / v["fixed_steps_for_equal_error"]
+    assert "variable / fixed steps" in proc.stdout
 
 
 def test_missed_targets_are_named():

@@ -17,11 +17,13 @@ from .runner import case_fmus, case_system, ensure_built, versions
 
 TARGETS = {"master_over_floor": 1.15, "speedup_vs_simulate_ssp": 2.0, "sweep_efficiency_2_workers": 0.85,
            "instances_128_over_8": 1.2, "run_all_over_cosim": 2.0, "memory_over_budget": 1.0,
-           "ring_8_sweeps_per_step": 5.0, "c_host_over_in_process": 1.3}
+           "ring_8_sweeps_per_step": 5.0, "c_host_over_in_process": 1.3,
+           "variable_over_fixed_steps": 0.25}
 # the direction of each target: a measured value must be <= (max) or >= (min) it
 TARGET_KIND = {"master_over_floor": "max", "speedup_vs_simulate_ssp": "min", "sweep_efficiency_2_workers": "min",
                "instances_128_over_8": "max", "run_all_over_cosim": "max", "memory_over_budget": "max",
-               "ring_8_sweeps_per_step": "max", "c_host_over_in_process": "max"}
+               "ring_8_sweeps_per_step": "max", "c_host_over_in_process": "max",
+               "variable_over_fixed_steps": "max"}
 
 
 def ring_sweeps(fmu_dir, mix_fmu, steps=1000):
@@ -177,6 +179,50 @@ def _case2(fmu_dir):
     case = load_case("case2")
     system = case_system(case, case_fmus(case, fmu_dir, "exact"))
     return case, system, case.fmu_parameters(case.plant, case.controller)
+
+
+def variable_step_economy(fmu_dir, fixed_steps=(10000, 20000, 40000, 80000)):
+    """Case 2 (10 s) with the variable-step defaults against fixed steps: the variable run's
+    steps and its largest error against the closed form (w1, w2), the fixed runs' errors, and
+    the fixed steps for the same error, interpolated in log-log between the two fixed runs that
+    bracket it (the error is first order in h). Returns a dict; ``ratio`` is variable steps
+    over the fixed steps for equal error."""
+    import math
+    import numpy as np
+    from cstr_sfl import references as R
+    case, system, params = _case2(fmu_dir)
+    exp = case.experiment
+    t1 = exp["stop_time"]
+
+    def error(res):
+        cf = R.closed_form(case.plant_parameters(), case.controller_parameters(), tuple(case.plant["w0"]),
+                           res["time"], case.reference_trajectory())
+        return float(max(np.max(np.abs(res["reactor.w1"] - cf.w1)), np.max(np.abs(res["reactor.w2"] - cf.w2))))
+
+    var = cosim.simulate(system, parameters=params, stop_time=t1, variable_step=True)
+    e_var = error(var)
+    fixed = []
+    for n in fixed_steps:
+        res = cosim.simulate(system, parameters=params, stop_time=t1, step_size=t1 / n)
+        fixed.append((n, error(res)))
+        if fixed[-1][1] <= e_var:
+            break
+    equal = None
+    for (n0, e0), (n1, e1) in zip(fixed, fixed[1:]):
+        if e1 <= e_var <= e0:
+            slope = (math.log(e1) - math.log(e0)) / (math.log(n1) - math.log(n0))
+            equal = n0 * math.exp((math.log(e_var) - math.log(e0)) / slope)
+    if equal is None and fixed[0][1] <= e_var:
+        equal = fixed[0][0] * fixed[0][1] / e_var          # first order below the coarsest run
+    if equal is None:
+        equal = fixed[-1][0] * fixed[-1][1] / e_var        # first order beyond the finest run
+    return {"variable_steps": var.stats["steps"], "variable_rejected": var.stats["rejected"],
+            "variable_error": e_var, "variable_settings": {k: var.settings[k] for k in
+                                                           ("rtol", "atol", "min_step", "max_step")},
+            "fixed": [{"steps": n, "error": e} for n, e in fixed], "fixed_steps_for_equal_error": equal,
+            "ratio": var.stats["steps"] / equal,
+            # each accepted step is one step H and two of H/2 (step doubling): per component
+            "do_step_calls_ratio": var.stats["do_step_calls"] / len(system.components) / equal}
 
 
 def master_step_cost(fmu_dir):
@@ -439,6 +485,9 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=pr
     rates2 = sweep_rates(fmu_dir, 2, sweep_runs, max(1, min(3, repeats)))
     rate1, rate2 = statistics.median(rates1), statistics.median(rates2)
     alone, pair = process_ceiling(fmu_dir, max(4, sweep_runs // 2))
+    economy = variable_step_economy(fmu_dir)
+    log(f"  variable step: {economy['variable_steps']} steps, error {economy['variable_error']:.3g}; "
+        f"fixed steps for that error {economy['fixed_steps_for_equal_error']:.0f}")
     log(f"  sweep: {rate1:.2f} runs/s on 1 worker, {rate2:.2f} runs/s on 2 workers")
     med = statistics.median
     doc = {
@@ -470,6 +519,8 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=pr
         "setup_128_instances_s": med(s for _, s in inst128),
         "two_processes_without_dask_runs_per_s": {"one": alone, "two": pair,
                                                   "efficiency": pair / (2 * alone)},
+        "variable_step": economy,
+        "variable_over_fixed_steps": economy["ratio"],
         "c_host_step_s": med(c_host) if c_host else None,
         "in_process_step_s": med(in_proc) if in_proc else None,
         "c_host_over_in_process": med(c_host) / med(in_proc) if c_host else None,
@@ -489,6 +540,7 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=pr
         "run_all_over_cosim": doc["run_all_over_cosim"] <= TARGETS["run_all_over_cosim"],
         "memory_over_budget": doc["memory_over_budget"] <= TARGETS["memory_over_budget"],
         "ring_8_sweeps_per_step": doc["ring_8_sweeps_per_step"] <= TARGETS["ring_8_sweeps_per_step"],
+        "variable_over_fixed_steps": doc["variable_over_fixed_steps"] <= TARGETS["variable_over_fixed_steps"],
         "c_host_over_in_process": (doc["c_host_over_in_process"] is not None
                                    and doc["c_host_over_in_process"] <= TARGETS["c_host_over_in_process"]),
     }
@@ -522,6 +574,15 @@ def table(doc):
         (f"the same {doc['run_all_steps']} steps co-simulated alone", f"{doc['cosim_only_s']:.2f} s"),
         ("run / co-simulation", f"{doc['run_all_over_cosim']:.2f}  (target <= {TARGETS['run_all_over_cosim']})"),
     ]
+    if doc.get("variable_step"):
+        v = doc["variable_step"]
+        rows += [
+            ("variable step, defaults (case 2, 10 s)", f"{v['variable_steps']} steps, error {v['variable_error']:.3g}"),
+            ("fixed steps for the same error", f"{v['fixed_steps_for_equal_error']:.0f} "
+             f"(fmi2DoStep calls variable / fixed {v['do_step_calls_ratio']:.3f})"),
+            ("variable / fixed steps", f"{doc['variable_over_fixed_steps']:.3f}  (target <= "
+             f"{TARGETS['variable_over_fixed_steps']})"),
+        ]
     rows += [(f"peak memory above 1000 steps, {m['rows'] - 1} steps, {k.replace('_', ' ')}",
               f"{m['above_1000_steps_bytes'] / 2**20:.1f} MiB (budget {m['budget_bytes'] / 2**20:.1f} MiB)")
              for k, m in doc["memory"].items()]
