@@ -49,6 +49,7 @@ class SimulationState:
     strings: tuple                 # String slots of the exchange
     next_step: float               # variable-step mode: the step the controller proposes next
     steps: int                     # accepted steps so far
+    kept: bool                     # whether the row at this point is recorded
     owner: int                     # id() of the simulation it belongs to
 
 
@@ -549,11 +550,11 @@ class Simulation:
         self._running("set")
         comp, name, var = self._variable(path, f"set {path!r}")
         connected = {(b.component, b.name) for _, b in self.resolved.connections}
+        if self.input is not None and (comp, name) in self.input.targets:
+            raise SystemDescriptionError(f"set {path!r}", "is driven by the input table")
         if var.causality == "input":
             if (comp, name) in connected:
                 raise SystemDescriptionError(f"set {path!r}", "is a connected input (the exchange sets it)")
-            if self.input is not None and (comp, name) in self.input.targets:
-                raise SystemDescriptionError(f"set {path!r}", "is driven by the input table")
         elif not (var.causality == "parameter" and var.variability == "tunable"):
             raise SystemDescriptionError(f"set {path!r}", f"is a {var.variability} {var.causality}, "
                                          "neither an input nor a tunable parameter")
@@ -588,7 +589,7 @@ class Simulation:
             raise
         state = SimulationState(self.time, self._k, rows.count[0], tuple(states), row,
                                 tuple(self.exchange.strings.items()), getattr(self, "_H", 0.0),
-                                self.stats["steps"], id(self))
+                                self.stats["steps"], self._row_now()[1], id(self))
         self._saved.append(state)
         return state
 
@@ -609,7 +610,7 @@ class Simulation:
         self._dirty = False
         if self.variable_step:
             self.exchange.scratch[: self.exchange.width] = state.row
-            self._kept_now = True
+            self._kept_now = state.kept
         else:
             r, _ = self._row_now()
             w = rows.row_bytes // _DOUBLE

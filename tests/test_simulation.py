@@ -192,3 +192,18 @@ def test_a_failing_step_leaves_the_rows_before_it(fixture_fmus):
         assert res.status == "incomplete" and res["time"][-1] < 0.4
         with pytest.raises(cosim.SystemDescriptionError, match="failed"):
             sim.step()
+
+
+def test_a_restored_state_continues_bit_for_bit_in_variable_step_mode(fixture_fmus):
+    kw = dict(variable_step=True, rtol=1e-3, atol=1e-6, output_interval=0.5)
+    with cosim.Simulation(driven(fixture_fmus), record=["integrator.x"], **kw) as sim:
+        sim.initialize()
+        sim.advance_to(1.3)
+        saved = sim.save_state()
+        sim.advance_to(5.0)
+        first = sim.result()
+        sim.restore_state(saved)
+        assert sim.time == 1.3 and sim.result()["time"][-1] == 1.0     # 1.3 is no output point
+        sim.advance_to(5.0)
+        same(sim.result().values, first.values)
+    np.testing.assert_array_equal(first["time"], 0.5 * np.arange(11))
