@@ -477,9 +477,10 @@ def build_parser():
     p.add_argument("--output-file", default=None, metavar="F.csv", help="write the results here (CSV)")
     p.add_argument("--output-interval", type=float, default=None, help="rows every DT (default: every step)")
     p.add_argument("--variable-step", action="store_true", help="step-doubling error control")
-    p.add_argument("--rtol", type=float, default=None, help="variable step: relative tolerance per step")
-    p.add_argument("--atol", type=float, default=None, help="variable step: absolute tolerance per step")
-    p.add_argument("--min-step", type=float, default=None, help="variable step: smallest step")
+    p.add_argument("--rtol", type=float, default=None, help="variable step: relative tolerance (default 0.03)")
+    p.add_argument("--atol", type=float, default=None, help="variable step: absolute tolerance (default 0.03)")
+    p.add_argument("--min-step", type=float, default=None,
+                   help="variable step: smallest step (default: the step size without --rtol/--atol)")
     p.add_argument("--max-step", type=float, default=None, help="variable step: largest step")
     p.add_argument("--input-file", default=None, metavar="F.csv",
                    help="input signals (fmpy's CSV: a header with time and comp.var names)")

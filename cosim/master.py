@@ -101,7 +101,8 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
         communication point (no delay on direct feedthrough); Jacobi reads all outputs
         before setting any input (a feedthrough path lags one step).
     output_interval : float, optional
-        Record every ``output_interval`` (a multiple of the step); default every step.
+        Record every ``output_interval`` (a multiple of the step); default every step. In
+        variable-step mode the steps land on the output points and the rows are those points.
     record : sequence of str
         Extra variables to record beside the connected outputs.
     output_file : str or Path, optional
@@ -110,9 +111,10 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
     variable_step : bool
         Step-doubling error control with rollback through fmi2Get/SetFMUstate.
     rtol, atol, min_step, max_step : float
-        Tolerances and step limits of the variable-step mode (defaults:
-        ``cosim.simulation.VARIABLE_RTOL``, ``VARIABLE_ATOL``; min_step 1e-9 of the run, max_step
-        the run).
+        Tolerances and step limits of the variable-step mode. Defaults: rtol = atol = 0.03
+        (``cosim.simulation.VARIABLE_RTOL``, ``VARIABLE_ATOL``), the error held per unit step;
+        min_step the system's step size when neither tolerance is given (then a run never takes
+        more steps than the fixed-step default), else 1e-9 of the run; max_step the run.
     input : numpy structured array, optional
         Input signals as fmpy's ``input=``: the first field is the time, the others name
         unconnected ``component.variable`` inputs (or tunable parameters); see
