@@ -120,6 +120,14 @@ class InputTable:
             self.targets[(comp, vname)] = name
             continuous = var.type == "Real" and var.variability not in ("discrete", "tunable")
             groups.setdefault((comp, var.type, continuous), []).append((var, name))
+        # the times of events, as fmpy's Input.findEvents: a time given twice, and the rows
+        # where a discrete input changes (variable-step mode lands its steps on them)
+        events = set(t[:-1][np.diff(t) == 0].tolist()) if len(t) > 1 else set()
+        for (comp, typ, continuous), members in groups.items():
+            if not continuous and len(t) > 1:
+                for _, n in members:
+                    events.update(t[np.flatnonzero(np.diff(np.asarray(signals[n], dtype=float))) + 1].tolist())
+        self.events = sorted(events)
         self.groups = []
         for (comp, typ, continuous), members in groups.items():
             # as fmpy: the table in the setter's C type (float64, or int for Integer/Boolean)
@@ -130,6 +138,13 @@ class InputTable:
                                 (_CTYPES[typ] * len(members))(), ", ".join(n for _, n in members)])
         self._set = []
         self.initializing = True
+
+    def next_event(self, t):
+        """The first event time after t (not within 1e-9 relative of it), or None."""
+        for e in self.events:
+            if e > t and not math.isclose(e, t):
+                return e
+        return None
 
     def bind(self, instances):
         """The raw setters of the instances (after they are instantiated)."""

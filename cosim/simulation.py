@@ -449,7 +449,8 @@ class Simulation:
         ``(atol + rtol*|y|) * H / (t1 - t0)`` (error per unit step), so that the errors of
         all steps add up to about the tolerance. A rejected step, or one an FMU discards (fmi2Discard
         without fmi2Terminated), is rolled back with fmi2SetFMUstate and retried with a smaller
-        step. Steps land on ``target``, on the stop time and on the output points."""
+        step. Steps land on ``target``, on the stop time, on the output points and on the
+        events of the input table (a time given twice, a change of a discrete input)."""
         s = self.settings
         rtol, atol, lo, hi = s["rtol"], s["atol"], s["min_step"], s["max_step"]
         insts = list(self.instances.values())
@@ -458,6 +459,9 @@ class Simulation:
         t = self.time
         out = self._next_output(t)
         end = min(target, out) if out is not None else target
+        event = self.input.next_event(t) if self.input is not None else None
+        if event is not None and event < end:
+            end = event                          # land on the input table's event
 
         def advance(t, dt):
             for inst in insts:

@@ -132,3 +132,14 @@ def test_cli_bad_input_file_is_one_line_exit_2(tmp_path, text, words):
     assert len(proc.stderr.strip().splitlines()) == 1 and re.search(words, proc.stderr), proc.stderr
     proc = _cli(*run, "missing.csv", cwd=tmp_path)
     assert proc.returncode == 2 and "missing.csv" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_variable_steps_land_on_the_events_of_the_table():
+    table = np.array([(0.0, 0.0, 0), (0.37, 1.0, 0), (0.37, 5.0, 0), (0.61, 5.0, 3), (1.0, 5.0, 3)],
+                     dtype=[("time", float), ("feed.Float64_continuous_input", float), ("feed.Int32_input", np.int32)])
+    res = cosim.simulate(System([Component("feed", FEEDTHROUGH)], stop_time=1.0, step_size=0.1), input=table,
+                         variable_step=True, record=["feed.Float64_continuous_output", "feed.Int32_output"])
+    t = res["time"].tolist()
+    assert 0.37 in t and 0.61 in t
+    assert res["feed.Float64_continuous_output"][t.index(0.37)] == 5.0     # the later value from 0.37 on
+    assert res["feed.Int32_output"][t.index(0.61)] == 3
