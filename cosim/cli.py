@@ -348,6 +348,7 @@ def _usage(message):
 # The Python API's keywords, as the command line's options (messages of SystemDescriptionError)
 OPTION_OF = {"start_time": "--start-time", "stop_time": "--stop-time", "step_size": "--step-size",
              "output_interval": "--output-interval", "variable_step": "--variable-step",
+             "rtol": "--rtol", "atol": "--atol", "min_step": "--min-step", "max_step": "--max-step",
              "method=": "--method", "parameters=": "--start-values", "record=": "--record"}
 # what a check says about a value it was given, and the option that gave it
 _GIVEN = (("start time", "start_time"), ("stop time", "stop_time"), ("step size", "step_size"))
@@ -445,6 +446,13 @@ def _check_system_path(path):
         _refuse(f"SYSTEM {path}", "is neither an .ssp, an .ssd nor an .fmu file")
 
 
+def _input_table(path):
+    if path is None:
+        return None
+    from .inputs import read_input_file
+    return read_input_file(path)
+
+
 def cmd_simulate(args):
     from .master import simulate
     _check_system_path(args.system)
@@ -457,7 +465,9 @@ def cmd_simulate(args):
                        step_size=args.step_size, method=args.method,
                        parameters=parameters, record=args.record or (),
                        output_interval=args.output_interval, output_file=args.output_file,
-                       variable_step=args.variable_step, progress=_progress(args))
+                       variable_step=args.variable_step, progress=_progress(args),
+                       input=_input_table(args.input_file), rtol=args.rtol, atol=args.atol,
+                       min_step=args.min_step, max_step=args.max_step)
     except KeyboardInterrupt as exc:
         text = str(exc) or "interrupted"             # "interrupted at t = ..." from the loop
         partial = getattr(exc, "result", None)
@@ -678,6 +688,13 @@ def build_parser():
     p.add_argument("--output-interval", type=float, default=None, metavar="DT",
                    help="rows every DT (default: every step)")
     p.add_argument("--variable-step", action="store_true", help="step-doubling error control")
+    p.add_argument("--rtol", type=float, default=None, help="variable step: relative tolerance (default 0.03)")
+    p.add_argument("--atol", type=float, default=None, help="variable step: absolute tolerance (default 0.03)")
+    p.add_argument("--min-step", type=float, default=None,
+                   help="variable step: smallest step (default: the step size without --rtol/--atol)")
+    p.add_argument("--max-step", type=float, default=None, help="variable step: largest step")
+    p.add_argument("--input-file", default=None, metavar="F.csv",
+                   help="input signals (fmpy's CSV: a header with time and comp.var names)")
     p.set_defaults(func=cmd_simulate)
     p = command("info", "components, parameters, connections, schedule, loops, warnings",
                 "Read and check SYSTEM and print its components, parameters, connections (with "

@@ -199,6 +199,7 @@ class ResolvedSystem:
     transforms: dict = field(default_factory=dict)   # (comp, input) -> ("linear", a, b) | ("map", {})
     warnings: list = field(default_factory=list)
     tolerance: float = None
+    single: bool = False                  # a single FMU: its variables go by plain names
 
 
 def split_path(path, what, components=None):
@@ -639,7 +640,7 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
         if rv.path not in connected and rv.path not in {e.path for e in extra}:
             extra.append(rv)
     return ResolvedSystem(comps, connections, extra, t0, t1, h, transforms, notes,
-                          tolerance=system.tolerance)
+                          tolerance=system.tolerance, single=single is not None)
 
 
 def _check_interface(md, path, where):

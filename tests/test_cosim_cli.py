@@ -87,7 +87,7 @@ def open_ended_ssp(fixture_fmus, tmp_path_factory):
     (["LOOP", "--step-size", "0"], "--step-size 0.0 must be finite and > 0"),
     (["LOOP", "--stop-time", "-1"], "--stop-time -1.0 must be finite and after the start time 0.0"),
     (["LOOP", "--output-interval", "0.25"], "--output-interval: 0.25 is not a multiple of the step size 0.1"),
-    (["LOOP", "--variable-step", "--output-interval", "0.2"], "--output-interval: is not used in variable-step mode"),
+    (["LOOP", "--variable-step", "--rtol", "-1"], "--rtol: -1.0 must be a finite number > 0"),
     (["LOOP", "--record", "gain.nope"], "--record gain.nope: gain has no variable 'nope'"),
     (["LOOP", "--start-values", "gain.nope=1"], "--start-values gain.nope: gain has no variable 'nope'"),
     (["LOOP", "--stop-time", "1e9", "--step-size", "1e-6"], "(a larger --step-size or --output-interval)"),
