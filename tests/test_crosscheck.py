@@ -17,7 +17,7 @@ FIXTURES = Path(__file__).resolve().parent / "fixtures" / "reference-fmi2"
 pytestmark = pytest.mark.filterwarnings("ignore:Please import:DeprecationWarning")  # fmpy's scipy import
 VERSION = __import__("cosim.cli", fromlist=["package_version"]).package_version("cstr-cosim")
 OURS = ("Reactor", "Controller", "Reference")
-EXPECTED = {("cstr-cosim", "Reactor"): "rejected", ("cstr-cosim", "Controller"): "rejected",
+EXPECTED = {("cstr-cosim", "Reactor"): "passed", ("cstr-cosim", "Controller"): "passed",   # their _in.csv applied
             ("cstr-cosim", "Reference"): "passed",
             ("Reference-FMUs", "BouncingBall"): "passed", ("Reference-FMUs", "Dahlquist"): "passed",
             ("Reference-FMUs", "Feedthrough"): "passed", ("Reference-FMUs", "Resource"): "passed",
@@ -66,7 +66,8 @@ def test_command_exits_0_and_fmpy_validator_finds_no_problem(tree):
 
 def test_validator_reports_a_broken_tree(tree, tmp_path):
     """The validator check above can fail: a reference column that is not a variable of the
-    FMU, an .opt without RelTol, a 'passed' result whose run misses the stop time."""
+    FMU, an .opt without RelTol, a 'passed' result whose run misses the stop time (the passed
+    results of the Reactor and the Controller are checked against those broken files too)."""
     from fmpy.cross_check.validate_vendor_repo import validate_repo
     root = tmp_path / "broken"
     shutil.copytree(tree[0], root)
@@ -79,9 +80,10 @@ def test_validator_reports_a_broken_tree(tree, tmp_path):
     out.write_text("".join(out.read_text().splitlines(True)[:-1]))
     _, _, problems = validate_repo(str(root))
     text = "\n".join(problems)
-    assert len(problems) == 3, text
+    assert len(problems) == 5, text
     assert "Variable 'w3' does not exist in the FMU" in text
-    assert "Missing element 'RelTol'" in text
+    assert 'Reactor_out.csv. Variable "w3" is missing' in text
+    assert text.count("Missing element 'RelTol'") == 2
     assert "The result ends at 8.8 s before the stop time (9 s)" in text
 
 
@@ -210,16 +212,15 @@ def test_import_decisions(tree):
             assert f"Outcome: **{files[0]}**" in readme
             assert f"python -m cosim simulate {result.name}.fmu" in readme
     assert found == EXPECTED
-    rejected = xc.result_dir(root, VERSION, "cstr-cosim", VERSION) / "Reactor" / "README.md"
-    assert "Reactor_in.csv prescribes input values (u); cosim runs a single FMU without an input " \
-           "table" in rejected.read_text()
+    reactor = xc.result_dir(root, VERSION, "cstr-cosim", VERSION) / "Reactor" / "README.md"
+    assert "--input-file Reactor_in.csv" in reactor.read_text()
     stair = xc.result_dir(root, VERSION, "Reference-FMUs", xc.REFERENCE_FMUS_VERSION) / "Stair"
     assert "rows up to t = 9.0 kept" in (stair / "README.md").read_text()     # it ends the run itself
     passed = xc.result_dir(root, VERSION, "Reference-FMUs", xc.REFERENCE_FMUS_VERSION) / "Dahlquist"
     out, ref = _read(passed / "Dahlquist_out.csv"), _read(
         xc.fmu_dir(root, "Reference-FMUs", xc.REFERENCE_FMUS_VERSION) / "Dahlquist" / "Dahlquist_ref.csv")
     assert np.array_equal(out["time"], ref["time"]) and np.max(np.abs(out["x"] - ref["x"])) == 0.0
-    for line in ("Stair          passed", "Reactor        rejected", "Dahlquist      passed"):
+    for line in ("Stair          passed", "Reactor        passed", "Dahlquist      passed"):
         assert line in proc.stdout
 
 
@@ -243,11 +244,12 @@ def _source(tmp_path, edit=None, inputs=False):
     (lambda t, x: f"{t!r},{x + 0.5!r}", False, "failed",
      'More than 10% of the samples outside epsilon band for variable "x"'),
     (lambda t, x: f"{t!r},{x * 1.02!r}", False, "passed", "finds no problem"),   # inside the band
-    (None, True, "rejected", "Dahlquist_in.csv prescribes input values (k); cosim runs"),
+    (None, True, "rejected", "Dahlquist.k is a fixed parameter, not an input"),
 ], ids=["oracle", "offset-oracle", "2%-oracle", "with-inputs"])
 def test_importer_decides_against_the_oracle(tmp_path, artifacts, edit, inputs, want, why):
     """A wrong oracle fails, one within fmpy's epsilon band passes (the rule is fmpy's, not
-    ours), prescribed inputs are rejected; the validator agrees with every tree."""
+    ours), a table that sets a fixed parameter is rejected by name; the validator agrees with
+    every tree."""
     src = _source(tmp_path, edit, inputs)
     outcomes, (_, _, problems) = xc.run(tmp_path / "tree", artifacts, src, log=lambda *a: None)
     got = {m: (o, r) for e, m, o, r in outcomes if e == "Reference-FMUs"}

@@ -13,8 +13,8 @@ Reference FMUs placed under ``DIR/fmus/.../Reference-FMUs/<version>/`` with thei
 ``README.md`` (the reason, the measured deviation, the command) under
 ``DIR/results/2.0/cs/linux64/cosim/<version>/<exporter>/<version>/<Model>/``. The decision
 is fmpy's ``fmpy.cross_check.validate_result`` on the files as written, the rule the
-validator applies to a ``passed`` result. ``cosim`` has no input table for a single FMU, so
-a model with ``_in.csv`` is ``rejected``.
+validator applies to a ``passed`` result. A model's ``_in.csv`` drives its inputs
+(``cosim.simulate(..., input=)``, fmpy's input semantics).
 
 Every model folder is written in a staging folder inside DIR and moved into place when it
 is complete: a failure keeps the folders already done.
@@ -220,7 +220,7 @@ def _rename(values, prefix):
 
 def reference_result(name, fmu, inputs):
     """``(values, how)``: the model's outputs over our experiment. With inputs fmpy's
-    simulate_fmu (cosim has no input table for a single FMU), else our master."""
+    simulate_fmu (a tool other than the importer makes the oracle), else our master."""
     from fmpy import read_model_description, simulate_fmu
     import fmpy
     outputs = _outputs(read_model_description(str(fmu)))
@@ -375,17 +375,23 @@ Reference FMUs' own fmusim over the default experiment.
 
 # ---------------------------------------------------------------------------- importer
 
-def simulate_model(model, fmu, opt, names):
-    """Our master on one FMU: ``(values with the reference's names or None, status, message)``
-    with status PASSED (ran; to be validated), FAILED or REJECTED."""
+def simulate_model(model, fmu, opt, names, inputs=None):
+    """Our master on one FMU (with the ``_in.csv`` table ``inputs`` as its input signals):
+    ``(values with the reference's names or None, status, message)`` with status PASSED (ran;
+    to be validated), FAILED or REJECTED."""
     import cosim
     from cosim import Component, CosimError, System, SystemDescriptionError
     if opt["StepSize"] == 0:
         return None, REJECTED, "StepSize 0 (a variable-step solver) in the .opt"
+    table = None
+    if inputs is not None:
+        table = inputs.copy()
+        table.dtype.names = [table.dtype.names[0]] + [f"{model}.{n}" for n in inputs.dtype.names[1:]]
     try:
         with System([Component(model, fmu)], name=model) as system:
             res = cosim.simulate(system, start_time=opt["StartTime"], stop_time=opt["StopTime"],
-                                 step_size=opt["StepSize"], record=[f"{model}.{n}" for n in names])
+                                 step_size=opt["StepSize"], record=[f"{model}.{n}" for n in names],
+                                 input=table)
     except SystemDescriptionError as exc:
         return None, REJECTED, f"cosim refuses the model: {exc}"
     except CosimError as exc:
@@ -422,16 +428,13 @@ def import_model(model_dir, folder, version):
     names = list(reference.dtype.names[1:])
     md = read_model_description(str(fmu))
     values, measured = None, ""
+    inputs = None
     if (model_dir / f"{model}_in.csv").is_file():
-        given = read_xc_csv(model_dir / f"{model}_in.csv").dtype.names[1:]
-        outcome, reason = REJECTED, (
-            f"{model}_in.csv prescribes input values ({', '.join(given)}); cosim runs a single "
-            "FMU without an input table (its inputs would stay at their start values), so it "
-            "cannot apply them")
-    elif md.coSimulation is None:
+        inputs = read_xc_csv(model_dir / f"{model}_in.csv")
+    if md.coSimulation is None:
         outcome, reason = REJECTED, "not a co-simulation FMU"
     else:
-        values, outcome, reason = simulate_model(model, fmu, opt, names)
+        values, outcome, reason = simulate_model(model, fmu, opt, names, inputs)
     out_csv = folder / f"{model}_out.csv"
     if values is not None:
         _write(out_csv, csv_text(values))
@@ -445,7 +448,8 @@ def import_model(model_dir, folder, version):
     (folder / outcome).write_bytes(b"")
     command = (f"python -m cosim simulate {model}.fmu --start-time {opt['StartTime']!r} --stop-time "
                f"{opt['StopTime']!r} --step-size {opt['StepSize']!r} --record "
-               + " ".join(names) + f" --output-file {model}_out.csv")
+               + " ".join(names) + (f" --input-file {model}_in.csv" if inputs is not None else "")
+               + f" --output-file {model}_out.csv")
     import fmpy
     _write(folder / "README.md", f"""# {model}: {outcome}
 
