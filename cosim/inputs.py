@@ -26,6 +26,7 @@ import math
 import numpy as np
 
 from .errors import SystemDescriptionError
+from .fmitypes import FLOAT_TYPES, RANGES, is_fmi3, row_type
 from .system import split_path
 
 
@@ -66,6 +67,16 @@ _CTYPES = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Enumeration": ctyp
            "Boolean": ctypes.c_int}
 _SETTERS = {"Real": "fmi2SetReal", "Integer": "fmi2SetInteger", "Enumeration": "fmi2SetInteger",
             "Boolean": "fmi2SetBoolean"}
+# FMI 3.0: the numeric types and Boolean (an Enumeration is set as Int64)
+_TYPES3 = ("Float64", "Float32", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Int64",
+           "UInt64", "Boolean", "Enumeration")
+
+
+def _settable(md, var):
+    """The row type an input table sets ``var`` as, or None."""
+    if is_fmi3(md):
+        return row_type(md, var) if var.type in _TYPES3 else None
+    return var.type if var.type in _CTYPES else None
 
 
 class InputTable:
@@ -117,35 +128,44 @@ class InputTable:
             if (comp, vname) in self.targets:
                 raise SystemDescriptionError(what, f"{comp}.{vname} has another column, "
                                              f"{self.targets[(comp, vname)]!r}")
-            if var.type not in _CTYPES:
+            md = resolved.components[comp].model_description
+            typ = _settable(md, var)
+            if typ is None:
                 raise SystemDescriptionError(what, f"{comp}.{vname} is a {var.type}, which input tables "
-                                             "do not set (FMI 3.0 inputs are not driven by tables yet)",
-                                             "FMI 2.0 Real, Integer, Enumeration, Boolean inputs")
+                                             "do not set", "numeric and Boolean inputs")
             col = signals[name]
             if col.ndim != 1 or col.dtype.kind not in "biuf":
                 raise SystemDescriptionError(what, f"is not a numeric column ({col.dtype})")
             for i, x in enumerate(col.tolist()):
                 if not math.isfinite(x):
                     raise SystemDescriptionError(what, f"row {i}: {x!r} is not finite")
+                if typ in RANGES and not (x == int(x) and RANGES[typ][0] <= x <= RANGES[typ][1]):
+                    raise SystemDescriptionError(what, f"row {i}: {x!r} is not a value of {comp}.{vname} "
+                                                 f"({var.type})", f"whole numbers from {RANGES[typ][0]} "
+                                                 f"to {RANGES[typ][1]}")
             self.targets[(comp, vname)] = name
-            continuous = var.type == "Real" and var.variability not in ("discrete", "tunable")
-            groups.setdefault((comp, var.type, continuous), []).append((var, name))
+            continuous = typ in FLOAT_TYPES and var.variability not in ("discrete", "tunable")
+            groups.setdefault((comp, typ, continuous, is_fmi3(md)), []).append((var, name))
         # the times of events, as fmpy's Input.findEvents: a time given twice, and the rows
         # where a discrete input changes (variable-step mode lands its steps on them)
         events = set(t[:-1][np.diff(t) == 0].tolist()) if len(t) > 1 else set()
-        for (comp, typ, continuous), members in groups.items():
+        for (comp, typ, continuous, _), members in groups.items():
             if not continuous and len(t) > 1:
                 for _, n in members:
                     events.update(t[np.flatnonzero(np.diff(np.asarray(signals[n], dtype=float))) + 1].tolist())
         self.events = sorted(events)
         self.groups = []
-        for (comp, typ, continuous), members in groups.items():
-            # as fmpy: the table in the setter's C type (float64, or int for Integer/Boolean)
+        for (comp, typ, continuous, fmi3), members in groups.items():
+            # as fmpy: the table in the setter's C type (float64, or int for Integer/Boolean;
+            # FMI 3.0 integers as Python ints of any width)
             table = np.asarray(np.stack([signals[n] for _, n in members]),
-                               dtype=np.float64 if typ == "Real" else np.intc)
+                               dtype=np.float64 if typ in FLOAT_TYPES else
+                               (object if fmi3 else np.intc))
+            if fmi3 and typ not in FLOAT_TYPES:
+                table = np.vectorize(int, otypes=[object])(table)
             vrs = (ctypes.c_uint * len(members))(*[v.valueReference for v, _ in members])
-            self.groups.append([comp, typ, continuous, table, vrs,
-                                (_CTYPES[typ] * len(members))(), ", ".join(n for _, n in members)])
+            self.groups.append([comp, typ, continuous, fmi3, table, vrs, len(members),
+                                ", ".join(n for _, n in members)])
         self._set = []
         self.initializing = True
 
@@ -158,8 +178,14 @@ class InputTable:
 
     def bind(self, instances):
         """The raw setters of the instances (after they are instantiated)."""
-        self._set = [(instances[comp].raw(_SETTERS[typ]), instances[comp], continuous, table, vrs, buf, label,
-                      _SETTERS[typ]) for comp, typ, continuous, table, vrs, buf, label in self.groups]
+        self._set = []
+        for comp, typ, continuous, fmi3, table, vrs, n, label in self.groups:
+            inst = instances[comp]
+            if fmi3:
+                fn, ctype, function = inst.typed_raw(typ, "set")
+            else:
+                fn, ctype, function = inst.raw(_SETTERS[typ]), _CTYPES[typ], _SETTERS[typ]
+            self._set.append((fn, inst, continuous, table, vrs, (ctype * n)(), label, function))
 
     def values_at(self, time, table, continuous, after_event=True):
         """The values of one group at ``time``, by fmpy's ``Input.interpolate``."""

@@ -148,3 +148,41 @@ def test_variable_steps_land_on_the_events_of_the_table():
     assert 0.37 in t and 0.61 in t
     assert res["feed.Float64_continuous_output"][t.index(0.37)] == 5.0     # the later value from 0.37 on
     assert res["feed.Int32_output"][t.index(0.61)] == 3
+
+
+FEEDTHROUGH3 = Path(__file__).resolve().parent / "fixtures" / "reference-fmi3" / "Feedthrough.fmu"
+NAMES3 = ["Float64_continuous_input", "Float32_continuous_input", "Int64_input", "UInt64_input",
+          "Int8_input", "Boolean_input"]
+TABLE3 = [(0.1, 0.0, 0.5, -2**63, 2**64 - 1, -128, False), (0.5, 1.0, 1.5, 2**53 + 1, 7, 127, True),
+          (0.5, -2.0, 2.5, 3, 0, 0, False), (1.2, 3.0, 4.0, 2**63 - 1, 2**63, -1, True)]
+
+
+def signals3(prefix=""):
+    return np.array(TABLE3, dtype=[("time", float)] + [(prefix + n, t) for n, t in zip(
+        NAMES3, (float, np.float32, np.int64, np.uint64, np.int8, np.bool_))])
+
+
+def test_fmi3_inputs_from_a_table_equal_fmpy_and_keep_64_bit_integers():
+    """An FMI 3.0 FMU's Float64, Float32, Int64, UInt64, Int8 and Boolean inputs driven by a table
+    (a single FMU: plain names) equal fmpy's simulate_fmu on the same FMU (one row apart, as
+    above), and the 64-bit extremes reach the FMU exactly."""
+    outputs = [n.replace("_input", "_output") for n in NAMES3]
+    want = fmpy.simulate_fmu(str(FEEDTHROUGH3), stop_time=1.5, output_interval=0.05, input=signals3(),
+                             output=outputs)
+    res = cosim.simulate(FEEDTHROUGH3, stop_time=1.5, step_size=0.05, input=signals3())
+    assert res.status == "complete", res.message
+    for o in outputs:
+        ours, theirs = res[o], want[o]
+        assert ours[0] == theirs[0], o
+        assert np.array_equal(ours[:-1].astype(float), theirs[1:].astype(float)), o
+    t = res["time"]
+    assert res["Int64_output"][0] == -2**63 and res["UInt64_output"][0] == 2**64 - 1
+    assert res["Int64_output"][np.isclose(t, 0.4)][0] == -2**63          # held, not interpolated
+    assert res["Int64_output"][-1] == 2**63 - 1 and res["UInt64_output"][-1] == 2**63
+    assert res["Float32_continuous_output"][np.isclose(t, 0.3)][0] == np.float32(1.0)
+
+
+def test_a_table_value_outside_an_fmi3_integer_type_is_refused_by_row():
+    table = np.array([(0.0, 200)], dtype=[("time", float), ("Int8_input", np.int64)])
+    with pytest.raises(cosim.SystemDescriptionError, match=r"'Int8_input'.*row 0: 200 is not a value"):
+        cosim.simulate(FEEDTHROUGH3, stop_time=1.0, step_size=0.5, input=table)
