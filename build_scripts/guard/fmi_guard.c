@@ -348,7 +348,9 @@ static inline void adopt_thread(void) {
     if (adopted_generation != py_generation) adopt_thread_slow();
 }
 
-/* Python code run with two hex-encoded strings bound: _h (a folder) and _g (the GUID). */
+/* Python code run with two hex-encoded strings bound: _h (a folder) and _g (the GUID). The
+ * host's other threads may import meanwhile (os.path.realpath lets them run): the code iterates
+ * over copies of sys.modules and sys.path_importer_cache. */
 static void py_run_with(const char *body, const char *dir, const char *guid) {
     if (!py_ready || !PY.IsInitialized()) return;
     char code[4096 + 8192 + 1024];
@@ -376,7 +378,7 @@ static void py_run_with(const char *body, const char *dir, const char *guid) {
 
 static void py_lend_modules(const char *dir, const char *guid) {
     py_run_with("'import sys\\n"
-                "for k, m in " GUARD_CACHE ".items():\\n"
+                "for k, m in list(" GUARD_CACHE ".items()):\\n"
                 "    sys.modules.setdefault(k, m)\\n'", dir, guid);
 }
 
@@ -395,13 +397,13 @@ static void py_forget_resources(const char *dir, const char *guid) {
                 "        return False\\n"
                 "    return p == r or (tree and p.startswith(r + os.sep))\\n"
                 "sys.path[:] = [p for p in sys.path if not under(p, False)]\\n"
-                "for k in [k for k in sys.path_importer_cache if under(k, True)]:\\n"
-                "    del sys.path_importer_cache[k]\\n"
+                "for k in [k for k in list(sys.path_importer_cache) if under(k, True)]:\\n"
+                "    sys.path_importer_cache.pop(k, None)\\n"
                 "kept = " GUARD_CACHE "\\n"
                 "for k, m in list(sys.modules.items()):\\n"
                 "    f = getattr(m, \"__file__\", None)\\n"
                 "    if kept.get(k) is m or (isinstance(f, str) and under(f, True)):\\n"
-                "        del sys.modules[k]\\n"
+                "        sys.modules.pop(k, None)\\n"
                 "        kept.setdefault(k, m)\\n'", dir, guid);
 }
 
