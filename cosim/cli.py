@@ -393,28 +393,10 @@ def _load(path):
 
 
 def check_output_file(path, option="--output-file"):
-    """Refuse, before any run, an output file that cannot be written: a folder, a missing or
-    unwritable folder to write it in, an existing file that is not a regular file (the CSV is
-    written to a temporary file there and renamed over it; so is ``NAME.incomplete.csv``)."""
-    import tempfile
-    from pathlib import Path
-    p = Path(path)
-    what = f"{option} {path}"
-    if p.is_dir():
-        _refuse(what, "is a folder", "the path of a CSV file")
-    if p.exists() and not p.is_file():
-        _refuse(what, "exists and is not a regular file", "the path of a CSV file")
-    parent = p.parent
-    if not parent.exists():
-        _refuse(what, f"the folder {parent} does not exist")
-    if not parent.is_dir():
-        _refuse(what, f"{parent} is not a folder")
-    try:
-        fd, probe = tempfile.mkstemp(prefix=f".{p.name}.probe", dir=parent)
-    except OSError as exc:
-        _refuse(what, f"cannot write in the folder {parent}: {exc.strerror or exc}")
-    os.close(fd)
-    os.unlink(probe)
+    """Refuse, before any run, an output file that cannot be written (the rule of the Python
+    API too: :func:`cosim.arguments.check_output_path`)."""
+    from .arguments import check_output_path
+    check_output_path(path, f"{option} {path}")
 
 
 def _progress(args):

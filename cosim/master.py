@@ -74,7 +74,7 @@ def check_interrupt(flag, t):
 def _as_system(system):
     if isinstance(system, System):
         return system, False
-    if isinstance(system, (str, Path)):
+    if isinstance(system, (str, Path)) and str(system):
         return load_system(system), True
     raise SystemDescriptionError("system", f"{system!r} is neither a cosim.System nor the path "
                                  "of an .ssp/.ssd file")
@@ -146,10 +146,13 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
     KeyboardInterrupt
         Ctrl-C, acted on at the next communication point; ``exc.result`` as for CosimError.
     """
+    from .arguments import check_run
     from .simulation import Simulation
-    if method not in METHODS:
-        raise SystemDescriptionError("method", f"{method!r} is not a method",
-                                     "one of " + ", ".join(map(repr, METHODS)))
+    check_run(start_time=start_time, stop_time=stop_time, step_size=step_size, parameters=parameters,
+              method=method, output_interval=output_interval, record=record, output_file=output_file,
+              variable_step=variable_step, rtol=rtol, atol=atol, min_step=min_step, max_step=max_step,
+              loop_tolerance=loop_tolerance, max_loop_iterations=max_loop_iterations,
+              progress=progress, check_finite=check_finite, max_memory=max_memory, input=input)
     system, owned = _as_system(system)
     try:
         if not system.components and system.system_connectors is not None:   # an SSD without FMUs

@@ -76,9 +76,13 @@ class Simulation:
                  method="gauss-seidel", output_interval=None, record=(), variable_step=False,
                  rtol=None, atol=None, min_step=None, max_step=None, loop_tolerance=1e-12,
                  max_loop_iterations=100, check_finite=True, max_memory=MAX_MEMORY, input=None):
-        if method not in METHODS:
-            raise SystemDescriptionError("method", f"{method!r} is not a method",
-                                         "one of " + ", ".join(map(repr, METHODS)))
+        from .arguments import check_run
+        check_run(start_time=start_time, stop_time=stop_time, step_size=step_size,
+                  parameters=parameters, method=method, output_interval=output_interval,
+                  record=record, variable_step=variable_step, rtol=rtol, atol=atol,
+                  min_step=min_step, max_step=max_step, loop_tolerance=loop_tolerance,
+                  max_loop_iterations=max_loop_iterations, check_finite=check_finite,
+                  max_memory=max_memory, input=input)
         self.system, self._owned = _as_system(system)
         self._state = "created"
         self.instances = {}

@@ -83,7 +83,12 @@ def _validate(root, schema, where, version="1.0"):
     if path not in _XSD:
         _XSD[path] = etree.XMLSchema(file=str(path))
     xsd = _XSD[path]
-    if not xsd.validate(root):
+    try:
+        valid = xsd.validate(root)
+    except etree.XMLSchemaValidateError as exc:       # libxml2 on what the schema cannot see
+        raise SystemDescriptionError(where, f"cannot be validated against the SSP {version} "
+                                     f"schema ({exc})") from None
+    if not valid:
         errors = "; ".join(f"line {e.line}: {e.message}" for e in list(xsd.error_log)[:5])
         raise SystemDescriptionError(where, f"does not validate against the SSP {version} schema: {errors}")
 
@@ -102,6 +107,10 @@ def _parse_xml(data, label, kind):
         root = etree.fromstring(data, etree.XMLParser(**_PARSER))
     except etree.XMLSyntaxError as exc:
         raise SystemDescriptionError(label, f"is not well-formed XML: {exc}") from None
+    for ent in root.iter(etree.Entity):      # not resolved (no DTD entities are read)
+        raise SystemDescriptionError(label, f"line {ent.sourceline}: the entity reference {ent.text} "
+                                     "is not supported", "plain text, or a character reference "
+                                     "such as &#233;")
     version = root.get("version", "1.0")
     schema = SCHEMAS[kind].get(version)
     if schema is None:
@@ -688,7 +697,9 @@ def load_system(path, *, max_extract_bytes=MAX_EXTRACT_BYTES):
     An ``.fmu`` is one FMU alone (:func:`cosim.single_fmu.load_fmu`: plain variable names, the
     FMU's DefaultExperiment, its outputs recorded).
     """
-    path = Path(path)
+    from .arguments import check_path, integer
+    path = Path(check_path("load_system path", path))
+    integer("max_extract_bytes", max_extract_bytes, minimum=1)
     if path.suffix.lower() == ".fmu":     # one FMU alone: cosim.single_fmu
         from .single_fmu import load_fmu
         return load_fmu(path)
@@ -871,7 +882,14 @@ def save_ssp(system, path, parameter_set=None, version="1.0"):
     """Write ``system`` as a self-contained, reproducible ``.ssp`` archive (atomically);
     ``parameter_set``: the name of every component's parameter set, ``version``: SSP "1.0"
     (default) or "2.0" (see :func:`ssd_xml`)."""
-    path = Path(path)
+    from .arguments import check_path
+    from .system import System
+    if not isinstance(system, System):
+        raise SystemDescriptionError("save_ssp system", f"a {type(system).__name__} is not a cosim.System")
+    path = Path(check_path("save_ssp path", path))
+    if parameter_set is not None and not isinstance(parameter_set, str):
+        raise SystemDescriptionError("save_ssp parameter_set", f"a {type(parameter_set).__name__}",
+                                     "a name (str), or None")
     ssd = ssd_xml(system, parameter_set, version)
     entries = {"SystemStructure.ssd": ssd}
     for c in system.components:

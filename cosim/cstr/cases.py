@@ -284,6 +284,8 @@ def validate_case(case):
 def read_toml(name_or_path, shipped, what):
     """``(path, data)`` of a shipped file by name or of a file path; raises :class:`CaseError`."""
     path = shipped.get(str(name_or_path)) or Path(name_or_path)
+    if path.is_dir():
+        raise CaseError(path, what, f"is a folder, not a {what} file", ", ".join(shipped) + " or a .toml path")
     if not path.is_file():
         raise CaseError(path, what, f"no such {what} or file", ", ".join(shipped) + " or a .toml path")
     try:

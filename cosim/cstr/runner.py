@@ -73,6 +73,63 @@ def case_fmus(case, fmu_dir, law=None):
     return {role: files[role] for role in roles}
 
 
+def _case_key(run, param):
+    """The case-file key a closed-loop parameter (``component.variable``) comes from."""
+    role, var = param.split(".", 1)
+    if role == "reactor":
+        key = "plant.w0" if var in ("w1_0", "w2_0") else f"plant.{var}"
+    elif role == "controller":
+        key = "reference.w2d" if var == "w2d" else f"controller.{var}"
+    else:
+        key = f"{role}.{var}"
+    return key if run == "main" or role in ("sensor", "reference") else f"variants.{run}.{key}"
+
+
+def _bound(text):
+    try:
+        return float(text) if text is not None else None
+    except ValueError:
+        return None
+
+
+def check_case_fmus(case, fmu_dir):
+    """Before any run of ``case``: every FMU it uses is a readable FMU with the variables the
+    closed loop sets (else a CaseError naming the component, the file and, when the case gave
+    it, the ``fmus.<role>`` key), and every value is within the min .. max its model
+    description declares (the FMU's own range, so that the case check and the FMU cannot
+    disagree; a CaseError naming the case key)."""
+    from fmpy import read_model_description
+    from .cases import CaseError
+    variables = {}
+    for run, (plant, controller) in case.runs().items():
+        files = case_fmus(case, fmu_dir, controller["law"])
+
+        def where(role):
+            return (f"fmus.{role}" if role in case.fmus else "FMU") + f" (component {role!r}, {files[role]})"
+
+        for role, f in files.items():
+            if f in variables:
+                continue
+            try:
+                md = read_model_description(str(f))
+            except Exception as exc:            # fmpy raises plain exceptions for broken archives
+                raise CaseError(case.path, where(role), "is not a readable FMU: " +
+                                " ".join(str(exc).split())[:200]) from None
+            variables[f] = {v.name: v for v in md.modelVariables}
+        for param, value in case.fmu_parameters(plant, controller).items():
+            role, name = param.split(".", 1)
+            var = variables[files[role]].get(name)
+            if var is None:
+                raise CaseError(case.path, where(role), f"has no variable {name!r}",
+                                f"an FMU of the {role} (the built one: leave fmus.{role} out)")
+            lo, hi = _bound(var.min), _bound(var.max)
+            if (lo is not None and value < lo) or (hi is not None and value > hi):
+                lo_t = var.min if lo is not None else "-inf"
+                hi_t = var.max if hi is not None else "inf"
+                raise CaseError(case.path, _case_key(run, param), f"{value!r} is outside the range of "
+                                f"{param} in {Path(files[role]).name}", f"{lo_t} .. {hi_t}")
+
+
 def case_system(case, fmus):
     """The closed loop of ``case`` on the FMU files ``fmus`` (``{role: path}``, see
     :func:`case_fmus`)."""
@@ -303,6 +360,7 @@ def _reference_pool():
 
 
 def _run_case(case, fmu_dir, outputs, progress, references):
+    check_case_fmus(case, fmu_dir)
     runs, traces, refs, all_metrics = {}, {}, {}, {}
     for name, (plant, controller) in case.runs().items():
         out = outputs.path("results", f"{case.name}.csv" if name == "main" else f"{case.name}__{name}.csv")

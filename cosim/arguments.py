@@ -1,0 +1,158 @@
+"""The checks of the public API's arguments, in one place: :func:`cosim.simulate` and
+:class:`cosim.Simulation` (:func:`check_run`), :func:`cosim.load_system` and
+:func:`cosim.save_ssp` (:func:`check_path`), the CSV output file of the Python API and of the
+command line (:func:`check_output_path`).
+
+A wrong argument is a :class:`SystemDescriptionError` naming the argument, what was given
+and what would be valid, on one line, raised before any FMU is instantiated (and before the
+first step: an output file that cannot be written is refused up front, not after the run).
+"""
+import math
+import numbers
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+
+from .errors import SystemDescriptionError
+
+_NO = object()
+
+
+def show(value, limit=60):
+    """``repr(value)`` on one line, at most ``limit`` characters, with its type when that
+    is not plain from the repr."""
+    text = " ".join(repr(value).split())
+    if len(text) > limit:
+        text = text[:limit - 3] + "..."
+    if not isinstance(value, (str, bool, int, float, type(None))):
+        text += f" (a {type(value).__name__})"
+    return text
+
+
+def _refuse(name, value, valid, problem=None):
+    raise SystemDescriptionError(name, problem or f"{show(value)} is not valid", valid)
+
+
+def is_real(value):
+    """A real number (int, float, numpy scalar), not a bool."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and \
+        not (hasattr(value, "dtype") and getattr(value, "dtype").kind == "b")
+
+
+def real(name, value, *, positive=False, optional=True):
+    """``value`` as a finite float (> 0 with ``positive``), or None when optional."""
+    if value is None and optional:
+        return None
+    valid = ("a finite number > 0" if positive else "a finite number") + (", or None" if optional else "")
+    if not is_real(value):
+        _refuse(name, value, valid)
+    x = float(value)
+    if not math.isfinite(x) or (positive and not x > 0):
+        _refuse(name, value, valid)
+    return x
+
+
+def integer(name, value, *, minimum):
+    """``value`` as an int >= ``minimum`` (a bool or a float is refused)."""
+    valid = f"an integer >= {minimum}"
+    if not isinstance(value, numbers.Integral) or isinstance(value, bool):
+        _refuse(name, value, valid)
+    if int(value) < minimum:
+        _refuse(name, value, valid)
+    return int(value)
+
+
+def boolean(name, value):
+    if isinstance(value, bool) or (hasattr(value, "dtype") and getattr(value, "dtype").kind == "b"
+                                   and getattr(value, "shape", None) == ()):
+        return bool(value)
+    _refuse(name, value, "True or False")
+
+
+def check_path(name, value, *, optional=False):
+    """A str or os.PathLike (a file name); None when optional."""
+    if value is None and optional:
+        return None
+    if not isinstance(value, (str, os.PathLike)) or (isinstance(value, str) and not value):
+        _refuse(name, value, "the path of a file (str or pathlib.Path)" + (", or None" if optional else ""))
+    return value
+
+
+def check_output_path(path, what=None):
+    """Refuse, before any run, an output file that cannot be written: a folder, an existing
+    entry that is not a regular file, a missing folder to write it in, a parent that is not a
+    folder, a folder one cannot write in (the CSV is written to a temporary file there and
+    renamed over it; so is ``NAME.incomplete.csv``). ``what`` names it in the error (default
+    ``output_file <path>``)."""
+    what = what or f"output_file {path}"
+    p = Path(path)
+    if p.is_dir():
+        raise SystemDescriptionError(what, "is a folder", "the path of a CSV file")
+    if p.exists() and not p.is_file():
+        raise SystemDescriptionError(what, "exists and is not a regular file", "the path of a CSV file")
+    parent = p.parent
+    if not parent.exists():
+        raise SystemDescriptionError(what, f"the folder {parent} does not exist")
+    if not parent.is_dir():
+        raise SystemDescriptionError(what, f"{parent} is not a folder")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=f".{p.name}.probe", dir=parent)
+    except OSError as exc:
+        raise SystemDescriptionError(what, f"cannot write in the folder {parent}: "
+                                     f"{exc.strerror or exc}") from None
+    os.close(fd)
+    os.unlink(probe)
+
+
+def _parameters(value):
+    if value is None:
+        return
+    valid = 'a mapping {"component.variable": value}, e.g. {"controller.k1": -2.0}'
+    if not isinstance(value, Mapping):
+        _refuse("parameters", value, valid)
+    for k, v in value.items():
+        if not isinstance(k, str) or not k:
+            _refuse("parameters", k, valid, f"the key {show(k)} is not a variable name")
+        if not (is_real(v) or isinstance(v, (bool, str))):
+            _refuse(f"parameters[{k!r}]", v, "a number, a bool or a string")
+
+
+def _record(value):
+    valid = 'a list of "component.variable" names'
+    if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple, set, frozenset)):
+        _refuse("record", value, valid)
+    for v in value:
+        if not isinstance(v, str) or not v:
+            _refuse("record", v, valid, f"the entry {show(v)} is not a variable name")
+
+
+def check_run(*, start_time=None, stop_time=None, step_size=None, parameters=None,
+              method="gauss-seidel", output_interval=None, record=(), output_file=_NO,
+              variable_step=False, rtol=None, atol=None, min_step=None, max_step=None,
+              loop_tolerance=1e-12, max_loop_iterations=100, progress=None, check_finite=True,
+              max_memory=1, input=None):
+    """Check the keywords of :func:`cosim.simulate` / :class:`cosim.Simulation` (types and
+    ranges; the system-dependent checks follow in :func:`cosim.system.check`)."""
+    from .master import METHODS
+    real("start_time", start_time)
+    real("stop_time", stop_time)
+    real("step_size", step_size, positive=True)
+    _parameters(parameters)
+    if not isinstance(method, str) or method not in METHODS:
+        _refuse("method", method, "one of " + ", ".join(map(repr, METHODS)),
+                f"{show(method)} is not a method")
+    real("output_interval", output_interval, positive=True)
+    _record(record)
+    if output_file is not _NO and check_path("output_file", output_file, optional=True) is not None:
+        check_output_path(output_file)
+    boolean("variable_step", variable_step)
+    for name, v in (("rtol", rtol), ("atol", atol), ("min_step", min_step), ("max_step", max_step)):
+        real(name, v, positive=True)
+    real("loop_tolerance", loop_tolerance, positive=True, optional=False)
+    integer("max_loop_iterations", max_loop_iterations, minimum=1)
+    if progress is not None and not callable(progress):
+        _refuse("progress", progress, "a callable progress(t, stop_time), or None")
+    boolean("check_finite", check_finite)
+    integer("max_memory", max_memory, minimum=1)
+    # input: checked by cosim.inputs.InputTable (a numpy structured array)

@@ -1,0 +1,262 @@
+"""Bad input to the public API, the SSP reader and the CSTR case files: one line naming the
+argument (or file, or key) at fault and what would be valid, before any FMU is instantiated;
+never an AttributeError, a run lost to an unwritable output file, or a NaN tolerance."""
+import math
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import cosim
+from cosim import Component, Connection, System, SystemDescriptionError
+from test_ssp import folder, integrator, ssd  # noqa: F401 (fixture)
+
+CASE = """[experiment]
+stop_time = 0.1
+step_size = 0.01
+
+[controller]
+k1 = -2.0
+k2 = -3.0
+"""
+
+
+def tiny(fx):
+    return System([Component("integrator", fx["Integrator"], {"x0": 1.0}),
+                   Component("gain", fx["Gain"], {"k": 2.0})],
+                  [Connection("integrator.x", "gain.u")], stop_time=0.1, step_size=0.01)
+
+
+def one_line(exc):
+    text = str(exc.value)
+    assert "\n" not in text and text
+    return text
+
+
+# -- item 3: the type of every argument ---------------------------------------------------
+def test_parameters_given_as_a_list_are_refused_naming_the_argument(fixture_fmus):
+    for api in (cosim.simulate, cosim.Simulation):
+        with pytest.raises(SystemDescriptionError) as exc:
+            api(tiny(fixture_fmus), parameters=[("integrator.x0", 2.0)])
+        text = one_line(exc)
+        assert text.startswith("parameters: ") and "a mapping" in text and "list" in text
+
+
+@pytest.mark.parametrize("kw,words", [
+    ({"record": "gain.y"}, ["record", "a list of"]),
+    ({"record": [3]}, ["record", "not a variable name"]),
+    ({"method": 3}, ["method", "gauss-seidel"]),
+    ({"parameters": {"integrator.x0": [1.0]}}, ["parameters['integrator.x0']", "a number"]),
+    ({"parameters": {1: 2.0}}, ["parameters", "not a variable name"]),
+    ({"variable_step": "yes"}, ["variable_step", "True or False"]),
+    ({"check_finite": None}, ["check_finite", "True or False"]),
+    ({"progress": 5}, ["progress", "callable"]),
+    ({"output_file": 5}, ["output_file", "str or pathlib.Path"]),
+])
+def test_wrong_types_are_refused_naming_the_argument(fixture_fmus, kw, words):
+    with pytest.raises(SystemDescriptionError) as exc:
+        cosim.simulate(tiny(fixture_fmus), **kw)
+    text = one_line(exc)
+    for w in words:
+        assert w in text
+
+
+def test_load_system_and_save_ssp_check_their_arguments(fixture_fmus, tmp_path):
+    with pytest.raises(SystemDescriptionError, match="load_system path: 3 is not valid"):
+        cosim.load_system(3)
+    with pytest.raises(SystemDescriptionError, match="save_ssp system: a str is not a cosim.System"):
+        cosim.save_ssp("system.ssd", tmp_path / "x.ssp")
+    with pytest.raises(SystemDescriptionError, match="save_ssp path"):
+        cosim.save_ssp(tiny(fixture_fmus), None)
+    with pytest.raises(SystemDescriptionError, match="system: ''"):
+        cosim.simulate("")
+
+
+# -- item 6: numeric options range-checked up front ------------------------------------------
+@pytest.mark.parametrize("name,value,valid", [
+    ("loop_tolerance", math.nan, "a finite number > 0"),
+    ("loop_tolerance", 0.0, "a finite number > 0"),
+    ("loop_tolerance", None, "a finite number > 0"),
+    ("max_loop_iterations", -1, "an integer >= 1"),
+    ("max_loop_iterations", 0, "an integer >= 1"),
+    ("max_loop_iterations", 2.5, "an integer >= 1"),
+    ("max_loop_iterations", True, "an integer >= 1"),
+    ("max_memory", 0, "an integer >= 1"),
+    ("max_memory", 1e9, "an integer >= 1"),
+    ("start_time", math.nan, "a finite number"),
+    ("start_time", "0", "a finite number"),
+    ("stop_time", math.inf, "a finite number"),
+    ("step_size", -0.01, "a finite number > 0"),
+    ("step_size", math.nan, "a finite number > 0"),
+    ("output_interval", math.nan, "a finite number > 0"),
+    ("rtol", math.nan, "a finite number > 0"),
+    ("atol", -1.0, "a finite number > 0"),
+    ("min_step", math.inf, "a finite number > 0"),
+    ("max_step", 0.0, "a finite number > 0"),
+])
+def test_numeric_options_are_range_checked_before_the_run(fixture_fmus, name, value, valid):
+    for api in (cosim.simulate, cosim.Simulation):
+        with pytest.raises(SystemDescriptionError) as exc:
+            api(tiny(fixture_fmus), **{name: value})
+        text = one_line(exc)
+        assert text.startswith(f"{name}: ") and valid in text
+
+
+# -- item 4: output paths checked before the first step ---------------------------------------
+@pytest.mark.parametrize("where,words", [
+    (lambda tmp: tmp, "is a folder"),
+    (lambda tmp: tmp / "missing" / "out.csv", "does not exist"),
+    (lambda tmp: tmp / "file.txt" / "out.csv", "is not a folder"),
+])
+def test_an_unwritable_output_file_is_refused_before_the_first_step(fixture_fmus, tmp_path, where, words):
+    (tmp_path / "file.txt").write_text("x")
+    calls = []
+    out = where(tmp_path)
+    with pytest.raises(SystemDescriptionError) as exc:
+        cosim.simulate(tiny(fixture_fmus), output_file=out, progress=lambda t, t1: calls.append(t))
+    text = one_line(exc)
+    assert text.startswith(f"output_file {out}: ") and words in text
+    assert calls == []                        # no step was made
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file.txt"]
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes in any folder")
+def test_an_output_folder_without_write_permission_is_refused_up_front(fixture_fmus, tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        with pytest.raises(SystemDescriptionError, match="cannot write in the folder"):
+            cosim.simulate(tiny(fixture_fmus), output_file=ro / "out.csv")
+    finally:
+        ro.chmod(0o700)
+
+
+def test_the_command_line_and_the_api_share_one_output_rule(tmp_path):
+    from cosim.cli import check_output_file
+    with pytest.raises(SystemDescriptionError, match=f"--output-file {tmp_path}: is a folder"):
+        check_output_file(tmp_path)
+
+
+# -- item 5: entity references in an .ssd or .ssv ----------------------------------------------
+DOCTYPE = '<?xml version="1.0" encoding="UTF-8"?>\n<!DOCTYPE x [<!ENTITY ent "entity text">]>\n'
+
+
+def test_an_entity_reference_in_an_ssd_is_a_description_error_naming_the_file(folder):
+    text = ssd(integrator(), "").replace('<?xml version="1.0" encoding="UTF-8"?>\n', DOCTYPE)
+    text = text.replace("</ssd:System>", '</ssd:System><ssd:Annotations><ssc:Annotation type="x">'
+                        '<x>&ent;</x></ssc:Annotation></ssd:Annotations>', 1)
+    (folder / "e.ssd").write_text(text)
+    with pytest.raises(SystemDescriptionError) as exc:
+        cosim.load_system(folder / "e.ssd")
+    text = one_line(exc)
+    assert text.startswith("e.ssd: ") and "&ent;" in text and "not supported" in text
+
+
+def test_an_entity_reference_in_an_ssv_is_a_description_error_naming_the_file(folder):
+    (folder / "p.ssv").write_text(
+        DOCTYPE + '<ssv:ParameterSet xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues" '
+        'xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon" version="1.0" name="p">'
+        '<ssv:Parameters><ssv:Parameter name="x0"><ssv:Real value="2"/></ssv:Parameter></ssv:Parameters>'
+        '<ssc:Annotations><ssc:Annotation type="x"><x>&ent;</x></ssc:Annotation></ssc:Annotations>'
+        '</ssv:ParameterSet>')
+    bind = '<ssd:ParameterBindings><ssd:ParameterBinding source="p.ssv"/></ssd:ParameterBindings>'
+    (folder / "s.ssd").write_text(ssd(integrator(bind=bind), ""))
+    with pytest.raises(SystemDescriptionError) as exc:
+        cosim.load_system(folder / "s.ssd")
+    text = one_line(exc)
+    assert "s.ssd" in text and "p.ssv" in text and "&ent;" in text
+
+
+def test_an_entity_reference_gives_exit_status_2_on_the_command_line(folder):
+    import subprocess
+    import sys
+    text = ssd(integrator(), "").replace('<?xml version="1.0" encoding="UTF-8"?>\n', DOCTYPE)
+    text = text.replace("</ssd:System>", '</ssd:System><ssd:Annotations><ssc:Annotation type="x">'
+                        '<x>&ent;</x></ssc:Annotation></ssd:Annotations>', 1)
+    (folder / "e.ssd").write_text(text)
+    proc = subprocess.run([sys.executable, "-m", "cosim", "simulate", str(folder / "e.ssd")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert "e.ssd" in proc.stderr and "unexpected" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+# -- items 7 and 8: CSTR case files ------------------------------------------------------------
+def test_a_folder_given_as_the_case_file_is_called_a_folder(tmp_path):
+    from cstr_cosim.cases import CaseError, load_case
+    with pytest.raises(CaseError) as exc:
+        load_case(tmp_path)
+    assert "is a folder" in one_line(exc) and "no such" not in str(exc.value)
+
+
+def _case(tmp_path, extra):
+    from cstr_cosim.cases import load_case
+    (tmp_path / "c.toml").write_text(CASE + extra)
+    return load_case(tmp_path / "c.toml")
+
+
+def test_the_sensor_seed_range_is_the_fmus_own(fmus, tmp_path):
+    from cstr_cosim.cases import CaseError
+    from cstr_cosim.runner import check_case_fmus
+    fmu_dir = Path(fmus["Reactor"]).parent
+    case = _case(tmp_path, "\n[sensor]\nnoise_std = 0.01\nseed = -1\n")   # passes the case check
+    with pytest.raises(CaseError) as exc:
+        check_case_fmus(case, fmu_dir)
+    text = one_line(exc)
+    assert "c.toml: sensor.seed: -1 is outside the range of sensor.seed in Sensor.fmu" in text
+    assert "0 .. 2147483647" in text
+    check_case_fmus(_case(tmp_path, "\n[sensor]\nnoise_std = 0.01\nseed = 0\n"), fmu_dir)
+
+
+def test_a_wrong_fmu_is_named_by_component_file_and_case_key(fmus, fixture_fmus, tmp_path):
+    from cstr_cosim.cases import CaseError
+    from cstr_cosim.runner import check_case_fmus
+    shutil.copy(fixture_fmus["Gain"], tmp_path / "Gain.fmu")
+    (tmp_path / "Broken.fmu").write_bytes(b"not a zip")
+    for name in ("Gain.fmu", "Broken.fmu"):
+        case = _case(tmp_path, f'\n[fmus]\nreactor = "{name}"\n')
+        with pytest.raises(CaseError) as exc:
+            check_case_fmus(case, Path(fmus["Reactor"]).parent)
+        text = one_line(exc)
+        assert "fmus.reactor" in text and "component 'reactor'" in text and name in text
+
+
+# -- property: random wrong values for a handful of keywords -----------------------------------
+NOT_A_NUMBER = st.one_of(st.text(max_size=5), st.booleans(), st.lists(st.floats(), max_size=2),
+                         st.sampled_from([math.nan, math.inf, -math.inf]), st.complex_numbers())
+BAD = {
+    "parameters": st.one_of(st.lists(st.tuples(st.text(max_size=5), st.floats()), max_size=2),
+                            st.integers(), st.text(max_size=5),
+                            st.dictionaries(st.integers(), st.floats(), min_size=1, max_size=2),
+                            st.dictionaries(st.just("integrator.x0"),
+                                            st.one_of(st.none(), st.lists(st.floats(), max_size=2),
+                                                      st.complex_numbers()), min_size=1)),
+    "step_size": st.one_of(NOT_A_NUMBER, st.floats(max_value=0.0)),
+    "stop_time": st.one_of(NOT_A_NUMBER, st.floats(max_value=0.0)),
+    "loop_tolerance": st.one_of(NOT_A_NUMBER, st.none(), st.floats(max_value=0.0)),
+    "max_loop_iterations": st.one_of(NOT_A_NUMBER, st.integers(max_value=0), st.floats()),
+    "method": st.one_of(st.text(max_size=8).filter(lambda s: s not in cosim.master.METHODS),
+                        st.integers(), st.none()),
+    "output_interval": st.one_of(NOT_A_NUMBER, st.floats(max_value=0.0), st.sampled_from([0.015, 0.003])),
+    "record": st.one_of(st.text(max_size=5), st.integers(), st.lists(st.integers(), min_size=1, max_size=2),
+                        st.lists(st.text(min_size=1, max_size=5).filter(lambda s: "." not in s),
+                                 min_size=1, max_size=2)),
+}
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_random_wrong_arguments_give_a_typed_one_line_error(fixture_fmus, data):
+    name = data.draw(st.sampled_from(sorted(BAD)))
+    value = data.draw(BAD[name])
+    try:
+        cosim.simulate(tiny(fixture_fmus), **{name: value})
+    except (SystemDescriptionError, TypeError) as exc:
+        text = str(exc)
+        assert text and "\n" not in text, text
+    else:
+        pytest.fail(f"{name}={value!r} was accepted")
