@@ -31,7 +31,9 @@ def show(value, limit=60):
 
 
 def _refuse(name, value, valid, problem=None):
-    raise SystemDescriptionError(name, problem or f"{show(value)} is not valid", valid)
+    if problem is None:
+        raise SystemDescriptionError(name, f"{show(value)} must be {valid}")
+    raise SystemDescriptionError(name, problem, valid)
 
 
 def is_real(value):
@@ -40,15 +42,16 @@ def is_real(value):
         not (hasattr(value, "dtype") and getattr(value, "dtype").kind == "b")
 
 
-def real(name, value, *, positive=False, optional=True):
-    """``value`` as a finite float (> 0 with ``positive``), or None when optional."""
+def real(name, value, *, positive=False, optional=True, finite=True):
+    """``value`` as a finite float (> 0 with ``positive``), or None when optional; with
+    ``finite=False`` only its type is checked (the range is the system check's)."""
     if value is None and optional:
         return None
-    valid = ("a finite number > 0" if positive else "a finite number") + (", or None" if optional else "")
+    valid = "a finite number > 0" if positive else "a finite number"
     if not is_real(value):
-        _refuse(name, value, valid)
+        _refuse(name, value, valid if finite else "a number")
     x = float(value)
-    if not math.isfinite(x) or (positive and not x > 0):
+    if finite and (not math.isfinite(x) or (positive and not x > 0)):
         _refuse(name, value, valid)
     return x
 
@@ -75,7 +78,7 @@ def check_path(name, value, *, optional=False):
     if value is None and optional:
         return None
     if not isinstance(value, (str, os.PathLike)) or (isinstance(value, str) and not value):
-        _refuse(name, value, "the path of a file (str or pathlib.Path)" + (", or None" if optional else ""))
+        _refuse(name, value, "the path of a file (str or pathlib.Path)")
     return value
 
 
@@ -135,9 +138,10 @@ def check_run(*, start_time=None, stop_time=None, step_size=None, parameters=Non
     """Check the keywords of :func:`cosim.simulate` / :class:`cosim.Simulation` (types and
     ranges; the system-dependent checks follow in :func:`cosim.system.check`)."""
     from .master import METHODS
-    real("start_time", start_time)
-    real("stop_time", stop_time)
-    real("step_size", step_size, positive=True)
+    # the experiment: numbers here, their ranges (finite, stop after start, step > 0) checked
+    # by cosim.system.check with the system's own defaults ("experiment: step size ...")
+    for name, v in (("start_time", start_time), ("stop_time", stop_time), ("step_size", step_size)):
+        real(name, v, finite=False)
     _parameters(parameters)
     if not isinstance(method, str) or method not in METHODS:
         _refuse("method", method, "one of " + ", ".join(map(repr, METHODS)),

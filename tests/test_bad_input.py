@@ -65,7 +65,7 @@ def test_wrong_types_are_refused_naming_the_argument(fixture_fmus, kw, words):
 
 
 def test_load_system_and_save_ssp_check_their_arguments(fixture_fmus, tmp_path):
-    with pytest.raises(SystemDescriptionError, match="load_system path: 3 is not valid"):
+    with pytest.raises(SystemDescriptionError, match="load_system path: 3 must be the path of a file"):
         cosim.load_system(3)
     with pytest.raises(SystemDescriptionError, match="save_ssp system: a str is not a cosim.System"):
         cosim.save_ssp("system.ssd", tmp_path / "x.ssp")
@@ -76,6 +76,19 @@ def test_load_system_and_save_ssp_check_their_arguments(fixture_fmus, tmp_path):
 
 
 # -- item 6: numeric options range-checked up front ------------------------------------------
+@pytest.mark.parametrize("kw,words", [
+    ({"start_time": math.nan}, "start_time = nan is not a number"),
+    ({"stop_time": math.inf}, "stop time inf must be finite"),
+    ({"step_size": -0.01}, "step size -0.01 must be finite and > 0"),
+    ({"step_size": math.nan}, "step_size = nan is not a number"),
+])
+def test_the_experiment_is_range_checked_before_the_run(fixture_fmus, kw, words):
+    with pytest.raises(SystemDescriptionError) as exc:
+        cosim.simulate(tiny(fixture_fmus), **kw)
+    text = one_line(exc)
+    assert text.startswith("experiment: ") and words in text
+
+
 @pytest.mark.parametrize("name,value,valid", [
     ("loop_tolerance", math.nan, "a finite number > 0"),
     ("loop_tolerance", 0.0, "a finite number > 0"),
@@ -86,11 +99,9 @@ def test_load_system_and_save_ssp_check_their_arguments(fixture_fmus, tmp_path):
     ("max_loop_iterations", True, "an integer >= 1"),
     ("max_memory", 0, "an integer >= 1"),
     ("max_memory", 1e9, "an integer >= 1"),
-    ("start_time", math.nan, "a finite number"),
-    ("start_time", "0", "a finite number"),
-    ("stop_time", math.inf, "a finite number"),
-    ("step_size", -0.01, "a finite number > 0"),
-    ("step_size", math.nan, "a finite number > 0"),
+    ("start_time", "0", "must be a number"),
+    ("stop_time", [1.0], "must be a number"),
+    ("step_size", True, "must be a number"),
     ("output_interval", math.nan, "a finite number > 0"),
     ("rtol", math.nan, "a finite number > 0"),
     ("atol", -1.0, "a finite number > 0"),
