@@ -1,7 +1,9 @@
 """The checks of the public API's arguments, in one place: :func:`cosim.simulate` and
 :class:`cosim.Simulation` (:func:`check_run`), :func:`cosim.load_system` and
 :func:`cosim.save_ssp` (:func:`check_path`), the CSV output file of the Python API and of the
-command line (:func:`check_output_path`).
+command line (:func:`check_output_path`), the constructors of :class:`cosim.System`,
+:class:`cosim.Component` and :class:`cosim.Connection` (:func:`check_fields`: the types of
+their fields; names and values are :func:`cosim.system.check`'s).
 
 A wrong argument is a :class:`SystemDescriptionError` naming the argument, what was given
 and what would be valid, on one line, raised before any FMU is instantiated (and before the
@@ -160,3 +162,30 @@ def check_run(*, start_time=None, stop_time=None, step_size=None, parameters=Non
     boolean("check_finite", check_finite)
     integer("max_memory", max_memory, minimum=1)
     # input: checked by cosim.inputs.InputTable (a numpy structured array)
+
+
+def check_fields(obj):
+    """The field types of a new System, Component or Connection (their ``__post_init__``)."""
+    from .system import Component, Connection, System
+    kind = type(obj).__name__
+    if isinstance(obj, Component):
+        check_path(f"Component {obj.name!r} fmu", obj.fmu)
+        for field in ("parameters", "connectors", "parameter_units"):
+            value = getattr(obj, field)
+            if not isinstance(value, Mapping):
+                _refuse(f"Component {obj.name!r} {field}", value, "a mapping {name: value}"
+                        + (', e.g. {"k1": -2.0}' if field == "parameters" else ""))
+    elif isinstance(obj, Connection):
+        for field in ("start", "end"):
+            value = getattr(obj, field)
+            if not isinstance(value, str):
+                _refuse(f"Connection {field}", value, 'a "component.variable" name')
+    elif isinstance(obj, System):
+        for field, cls in (("components", Component), ("connections", Connection)):
+            value = getattr(obj, field)
+            if not isinstance(value, (list, tuple)):
+                _refuse(f"{kind} {field}", value, f"a list of cosim.{cls.__name__}")
+            for item in value:
+                if not isinstance(item, cls):
+                    _refuse(f"{kind} {field}", item, f"a list of cosim.{cls.__name__}",
+                            f"the entry {show(item)} is not a cosim.{cls.__name__}")

@@ -80,6 +80,10 @@ class Component:
     bound: set = field(default_factory=set)   # names bound by an SSD: ignored (with a warning)
                                               # when the FMU has no such variable, as SSP says
 
+    def __post_init__(self):
+        from .arguments import check_fields
+        check_fields(self)
+
 
 @dataclass
 class Connection:
@@ -95,6 +99,10 @@ class Connection:
     suppress_unit_conversion: bool = False
     start_unit: str = None
     hops: tuple = None
+
+    def __post_init__(self):
+        from .arguments import check_fields
+        check_fields(self)
 
     def path(self):
         if self.hops is not None:
@@ -120,6 +128,10 @@ class System:
     tolerance: float = None                          # fmi2SetupExperiment's tolerance, if any
     single: object = None     # a single FMU (cosim.single_fmu.SingleFMU): plain variable names,
                               # its default outputs recorded, fmpy's experiment defaults
+
+    def __post_init__(self):
+        from .arguments import check_fields
+        check_fields(self)
 
     def component(self, name):
         for c in self.components:

@@ -75,6 +75,19 @@ def test_load_system_and_save_ssp_check_their_arguments(fixture_fmus, tmp_path):
         cosim.simulate("")
 
 
+@pytest.mark.parametrize("make,words", [
+    (lambda fx: Component("g", fx["Gain"], [("k", 2.0)]), "Component 'g' parameters: [('k', 2.0)] (a list) must be a mapping"),
+    (lambda fx: Component("g", None), "Component 'g' fmu: None must be the path of a file"),
+    (lambda fx: Connection("a.y", 3), 'Connection end: 3 must be a "component.variable" name'),
+    (lambda fx: System(Component("g", fx["Gain"])), "System components:"),
+    (lambda fx: System([Component("g", fx["Gain"])], ["a.y -> b.u"]), "is not a cosim.Connection"),
+])
+def test_the_constructors_check_the_types_of_their_fields(fixture_fmus, make, words):
+    with pytest.raises(SystemDescriptionError) as exc:
+        make(fixture_fmus)
+    assert words in one_line(exc)
+
+
 # -- item 6: numeric options range-checked up front ------------------------------------------
 @pytest.mark.parametrize("kw,words", [
     ({"start_time": math.nan}, "start_time = nan is not a number"),
