@@ -284,3 +284,14 @@ def test_random_wrong_arguments_give_a_typed_one_line_error(fixture_fmus, data):
         assert text and "\n" not in text, text
     else:
         pytest.fail(f"{name}={value!r} was accepted")
+
+
+def test_cstr_cosim_run_on_a_folder_exits_2_saying_it_is_a_folder(tmp_path):
+    import subprocess
+    import sys
+    (tmp_path / "cases").mkdir()
+    proc = subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(tmp_path / "art"), "run",
+                           str(tmp_path / "cases")], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert "is a folder, not a case file" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "art").exists()          # refused before anything is built
