@@ -297,66 +297,55 @@ def _draw_and_commit(outputs, args):
 
 def run_cases(cases, artifacts, *, progress=None, log=print):
     """Run ``cases`` in order (see :func:`run_case`); returns their JSON dicts. The references
-    are computed and the figures drawn in one other process meanwhile (forked before any FMU is
-    loaded here). A failure or Ctrl-C leaves the sets of the cases finished so far in place
-    and drops what is pending. ``progress(name)`` gives a case's progress callback."""
-    pool = _reference_pool()
-    drawn, docs = [], []
+    are computed and the figures drawn in one helper process meanwhile (forked before any FMU
+    is loaded here; it dies with this process). A failure stops the helper at once (nothing
+    of the failed case is waited for) and leaves the sets of the cases finished so far in
+    place, their figures drawn here where the helper had not drawn them. Ctrl-C stops the
+    helper at once and keeps the rows of every case whose set is not complete as
+    ``.incomplete.csv``. ``progress(name)`` gives a case's progress callback."""
+    from . import helper_pool
+    pool = helper_pool.start()
+    drawn, docs, futures = [], [], []
     try:
-        futures = [submit_references(pool, case) for case in cases]
+        futures += [submit_references(pool, case) for case in cases]
         ensure_built(artifacts, log=log)
         for case, refs in zip(cases, futures):
             log(f"running {case.name}: {case.description}")
             docs.append(run_case(case, artifacts, progress=progress(case.name) if progress else None,
                                  references=refs, pool=pool, background=drawn, log=log))
     except Exception:                     # a case failed: the finished ones are still written
-        _finish_figures(drawn)
-        pool.shutdown(cancel_futures=True)
+        helper_pool.stop(pool)
+        _finish_figures(drawn, here=True)
         raise
-    except BaseException:                 # Ctrl-C: nothing more is started; what runs finishes
-        pool.shutdown(wait=True, cancel_futures=True)
-        for future, outputs, _ in drawn:
-            if future.cancelled() or future.exception() is not None:
-                outputs.discard()
+    except BaseException:                 # Ctrl-C: stop now, keep the rows
+        helper_pool.stop(pool)
+        for _, outputs, _ in drawn:
+            outputs.fail()                # (nothing when its set is already in place)
         raise
     _finish_figures(drawn)
     pool.shutdown()
     return docs
 
 
-def _finish_figures(drawn):
-    """Draw here what the other process has not started, wait for the rest: every set is in
-    place when this returns."""
+def _finish_figures(drawn, here=False):
+    """Every set of ``drawn`` in place when this returns: the figures the helper has not
+    started are drawn here, the rest waited for (``here``: the helper is stopped; what it
+    did not finish is drawn here)."""
+    import concurrent.futures
     for future, outputs, args in reversed(drawn):
         if future.cancel():
             _draw_and_commit(outputs, args)
-    for future, outputs, _ in drawn:
-        if not future.cancelled():
-            future.result()
-            if outputs.error is not None:
-                raise outputs.error
-            outputs.done("figures")     # (already in place unless its callback has not run yet)
-
-
-def _reference_pool():
-    """One worker process for the references and figures (fork where the platform has it),
-    started here with Ctrl-C held back: a Ctrl-C in the middle of the fork would land in the
-    interpreter's at-fork hooks (printed, then ignored); held, it is raised right after. The
-    worker keeps ignoring it (its parent stops it)."""
-    import concurrent.futures
-    import multiprocessing
-    import signal
-    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
-    pool = concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context(method))
-    block = getattr(signal, "pthread_sigmask", None)
-    if block is not None:
-        block(signal.SIG_BLOCK, {signal.SIGINT})
-    try:
-        pool.submit(int)                  # starts the worker now
-    finally:
-        if block is not None:
-            block(signal.SIG_UNBLOCK, {signal.SIGINT})
-    return pool
+    concurrent.futures.wait([f for f, _, _ in drawn], timeout=30.0 if here else None)
+    for future, outputs, args in drawn:
+        if future.cancelled():
+            continue
+        if here and (not future.done() or future.exception() is not None):
+            _draw_and_commit(outputs, args)
+            continue
+        future.result()
+        if outputs.error is not None:
+            raise outputs.error
+        outputs.done("figures")         # (already in place unless its callback has not run yet)
 
 
 def _run_case(case, fmu_dir, outputs, progress, references):

@@ -1,4 +1,5 @@
-"""Exception classes: small subclasses of ValueError that name the culprit."""
+"""Exception classes: small subclasses of ValueError that name the culprit, and the one
+error of a reference computation whose state escapes."""
 
 
 class ParameterError(ValueError):
@@ -30,3 +31,8 @@ class GainError(ParameterError):
 
 class SetpointError(ParameterError):
     """A setpoint pair (w1d, w2d) that is not a steady state of the plant."""
+
+
+class EscapeError(ArithmeticError):
+    """A reference computation ended because its state escaped (blew up, or needed more
+    work than the FMU's integrator would spend); the message names the time and the state."""

@@ -1,8 +1,10 @@
-"""Exact references the tests and the master are checked against (numpy/scipy; never bundled).
+"""Exact references the tests and the master are checked against (plain floats, numpy for the
+arrays; scipy only in the ``*_solve_ivp`` checks; never bundled).
 
 1. :func:`closed_form` - the analytic closed loop of the exact law (nominal model,
    no integral action, no limits): ``e'' = k2*e' + k1*e`` with w1 and u algebraic.
-2. :func:`continuous` - the continuous-time closed loop with ``solve_ivp`` (rtol 1e-11),
+2. :func:`continuous` - the continuous-time closed loop (Dormand-Prince 5(4) in plain floats,
+   rtol 1e-12; :func:`continuous_solve_ivp` is the same with scipy's DOP853 to check it),
    any reference, any plant/controller mismatch, integral action and limits.
 3. :func:`sampled` - the zero-order-hold closed loop at communication step h: u and the
    integral state are updated from w(t_k) and u is held over [t_k, t_k + h]; the plant
@@ -12,10 +14,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from .control_law import exact_control, linear_control, linear_gains, paper_control
-from .errors import ParameterError
+from .errors import EscapeError, ParameterError
 from .plant import plant_rhs
 from .trajectories import ConstantReference
 
@@ -43,17 +44,26 @@ def control_function(controller, law="exact"):
     m = controller.model
     Da1, Da2, a = m.Da1, m.Da2, m.a
     k1, k2, k0, lo, hi = controller.k1, controller.k2, controller.k0, controller.u_min, controller.u_max
+    design = {}                 # w2d -> (w1d, u_ss[, gains]): the setpoint changes far less often
+
+    def at(w2d):
+        if w2d not in design:
+            if len(design) > 64:
+                design.clear()
+            design[w2d] = m.setpoint(w2d) + \
+                ((linear_gains(w2d, Da1, Da2, a, k1, k2, k0),) if law == "linear" else ())
+        return design[w2d]
+
     if law == "exact":
         def u_of(w1, w2, z, ref):
             return exact_control(w1, w2, ref[0], ref[1], ref[2], z, Da1, Da2, a, k1, k2, k0, lo, hi)
     elif law == "linear":
         def u_of(w1, w2, z, ref):
-            w1d, u_ss = m.setpoint(ref[0])
-            K = linear_gains(ref[0], Da1, Da2, a, k1, k2, k0)
+            w1d, u_ss, K = at(ref[0])
             return linear_control(w1, w2, ref[0], z, K, w1d, u_ss, lo, hi)
     elif law == "paper":
         def u_of(w1, w2, z, ref):
-            w1d, _ = m.setpoint(ref[0])
+            w1d = at(ref[0])[0]
             return paper_control(w1, w2, w1d, ref[0], ref[1], ref[2], Da1, Da2, k1, k2)
     else:
         raise ParameterError("law", law, "one of " + ", ".join(map(repr, LAWS)))
@@ -124,46 +134,81 @@ def closed_form(plant, controller, w0, t_eval, reference=None):
 
 
 def continuous(plant, controller, w0, t_eval, reference=None, *, law="exact",
-               rtol=1e-11, atol=1e-13, z0=0.0):
-    """Continuous-time closed loop with ``solve_ivp`` (reference 2).
+               rtol=1e-12, atol=1e-14, z0=0.0):
+    """Continuous-time closed loop (reference 2), in plain floats (the same digits on every
+    CPU): Dormand-Prince 5(4) (:func:`cstr_sfl.rk45.integrate_through`) landing on every
+    time of ``t_eval``, restarted at the reference's breakpoints (inside a piece the
+    reference is taken from that piece, also at its end).
 
     State ``(w1, w2, z)`` with ``z' = w2 - w2d``; the real plant uses ``plant`` and
-    the controller its own model ``controller.model``.
+    the controller its own model ``controller.model``. A state that escapes (``|w| > 1e12``,
+    or more than 100000 steps between two output times, the FMU's own bounds) ends it with
+    an :class:`~cstr_sfl.errors.EscapeError` naming the time and the state.
     """
+    from .rk45 import IntegrationError, integrate_through
     reference = reference or ConstantReference(0.0)
     t = _check_times(t_eval)
     u_of = control_function(controller, law)
     Da1, Da2, a = plant.Da1, plant.Da2, plant.a
+    y = (float(w0[0]), float(w0[1]), float(z0))
+    states = []
+    times = [float(v) for v in t]
+    for seg_start, seg_end in _segments(times[0], times[-1], reference):
+        last = seg_end == times[-1]
+        inside = math.nextafter(seg_end, -math.inf)
 
-    def rhs(time, y):
-        ref = reference(time)
-        u = u_of(y[0], y[1], y[2], ref)
-        d1, d2 = plant_rhs(y[0], y[1], u, Da1, Da2, a)
-        return [d1, d2, y[1] - ref[0]]
+        def rhs(time, s, inside=inside, last=last):
+            ref = reference(time if last or time < inside else inside)
+            d1, d2 = plant_rhs(s[0], s[1], u_of(s[0], s[1], s[2], ref), Da1, Da2, a)
+            return d1, d2, s[1] - ref[0]
 
-    y = np.array([float(w0[0]), float(w0[1]), float(z0)])
-    states = np.empty((t.size, 3))
-    for seg_start, seg_end in _segments(t[0], t[-1], reference):
-        last = seg_end == t[-1]
-        mask = (t >= seg_start) & ((t <= seg_end) if last else (t < seg_end))
-        teval = np.append(t[mask], seg_end) if not last else t[mask]
-        if seg_end > seg_start:
-            sol = solve_ivp(rhs, (seg_start, seg_end), y, method="DOP853", t_eval=teval,
-                            rtol=rtol, atol=atol)
-            if not sol.success:
-                raise RuntimeError(f"solve_ivp failed on [{seg_start}, {seg_end}]: {sol.message}")
-            ys = sol.y.T
-        else:
-            ys = y[None, :]
-        states[mask] = ys[: mask.sum()]
+        targets = [v for v in times if seg_start <= v and (v <= seg_end if last else v < seg_end)]
+        try:
+            ys = integrate_through(rhs, seg_start, y, targets + ([] if last else [seg_end]), rtol, atol)
+        except IntegrationError as exc:
+            raise EscapeError(f"the continuous reference ({law} law) ended: {exc}") from None
+        states += ys[:len(targets)]
         y = ys[-1]
-    u = np.array([u_of(s[0], s[1], s[2], reference(tt)) for tt, s in zip(t, states)])
+    states = np.array(states)
+    u = np.array([u_of(s[0], s[1], s[2], reference(tt)) for tt, s in zip(times, states)])
     return Trajectory(t, states[:, 0], states[:, 1], u, states[:, 2],
                       {"reference": "continuous", "law": law, "rtol": rtol})
 
 
+def continuous_solve_ivp(plant, controller, w0, t_eval, reference=None, *, law="exact",
+                         rtol=1e-13, atol=1e-15, z0=0.0):
+    """The same reference with scipy's ``solve_ivp`` (DOP853): to check :func:`continuous`
+    against (its last digits depend on the CPU)."""
+    from scipy.integrate import solve_ivp
+    reference = reference or ConstantReference(0.0)
+    t = _check_times(t_eval)
+    u_of = control_function(controller, law)
+    Da1, Da2, a = plant.Da1, plant.Da2, plant.a
+    y = np.array([float(w0[0]), float(w0[1]), float(z0)])
+    states = np.empty((t.size, 3))
+    for seg_start, seg_end in _segments(t[0], t[-1], reference):
+        last = seg_end == t[-1]
+        inside = np.nextafter(seg_end, -np.inf)
+
+        def rhs(time, s, inside=inside, last=last):
+            ref = reference(time if last or time < inside else inside)
+            d1, d2 = plant_rhs(s[0], s[1], u_of(s[0], s[1], s[2], ref), Da1, Da2, a)
+            return [d1, d2, s[1] - ref[0]]
+
+        mask = (t >= seg_start) & ((t <= seg_end) if last else (t < seg_end))
+        teval = np.append(t[mask], seg_end) if not last else t[mask]
+        sol = solve_ivp(rhs, (seg_start, seg_end), y, method="DOP853", t_eval=teval, rtol=rtol, atol=atol)
+        if not sol.success:
+            raise EscapeError(f"solve_ivp failed on [{seg_start}, {seg_end}]: {sol.message}")
+        states[mask] = sol.y.T[: mask.sum()]
+        y = sol.y.T[-1]
+    u = np.array([u_of(s[0], s[1], s[2], reference(tt)) for tt, s in zip(t, states)])
+    return Trajectory(t, states[:, 0], states[:, 1], u, states[:, 2],
+                      {"reference": "continuous (solve_ivp)", "law": law, "rtol": rtol})
+
+
 TAYLOR_ORDER = 8            # terms of the series over one substep
-TAYLOR_REACH = 0.02         # substep * (a bound of the system's rates): truncation ~ 0.02**9
+TAYLOR_REACH = 0.02         # substep * (the series' rate): truncation ~ 0.02**9 of the state
 
 
 def _steps(t0, stop_time, step_size):
@@ -177,27 +222,43 @@ def _steps(t0, stop_time, step_size):
 def taylor_step(w1, w2, u, Da1, Da2, a, H):
     """The plant over [0, H] with u held, by its Taylor series (exact recurrences, no
     integrator shared with the FMU): w1' = a w1 + u, w2' = Da1 w1 - w2 - Da2 w2^2, in
-    substeps short enough that the series converges to machine precision."""
-    rate = 1.0 + abs(a) + Da1 + 2.0 * Da2 * (abs(w2) + abs(w1) + abs(u) + 1.0)
-    m = max(1, int(math.ceil(H * rate / TAYLOR_REACH)))
-    hs = H / m
-    for _ in range(m):
+    substeps short enough that the series converges to machine precision: the series' rate
+    r is read from its last two coefficients (root test, against the state's size) and a
+    substep is TAYLOR_REACH / r. A state that escapes (|w| > 1e12, or more than 100000
+    substeps in one step: the FMU integrator's own bounds) raises
+    :class:`~cstr_sfl.errors.EscapeError`."""
+    from .bounds import MAX_STEPS, Y_MAX
+    K = TAYLOR_ORDER
+    done = 0.0
+    for _ in range(MAX_STEPS):
         b = [w1]
         c = [w2]
-        for k in range(TAYLOR_ORDER):
+        for k in range(K):
             conv = 0.0
             for j in range(k + 1):
                 conv += c[j] * c[k - j]
             b.append((a * b[k] + (u if k == 0 else 0.0)) / (k + 1))
             c.append((Da1 * b[k] - c[k] - Da2 * conv) / (k + 1))
+        scale = 1.0 + abs(w1) + abs(w2)
+        rate = 1e-300
+        for k in (K - 1, K):
+            rate = max(rate, (abs(b[k]) / scale) ** (1.0 / k), (abs(c[k]) / scale) ** (1.0 / k))
+        hs = TAYLOR_REACH / rate
+        last = hs >= H - done
+        if last:
+            hs = H - done
         x1 = x2 = 0.0
-        for k in range(TAYLOR_ORDER, -1, -1):      # Horner
+        for k in range(K, -1, -1):      # Horner
             x1 = x1 * hs + b[k]
             x2 = x2 * hs + c[k]
         w1, w2 = x1, x2
-        if not (math.isfinite(w1) and math.isfinite(w2)):
-            raise RuntimeError(f"the sampled-data reference blew up (w = {w1!r}, {w2!r})")
-    return w1, w2
+        if not (abs(w1) <= Y_MAX and abs(w2) <= Y_MAX):
+            raise EscapeError(f"the state blew up: w = ({w1!r}, {w2!r}) (|w| > {Y_MAX:g})")
+        if last:
+            return w1, w2
+        done += hs
+    raise EscapeError(f"the state escapes: one step from w = ({w1!r}, {w2!r}) with u = {u!r} "
+                      f"would take more than {MAX_STEPS} substeps")
 
 
 def sampled(plant, controller, w0, t0, stop_time, step_size, reference=None, *, law="exact",
@@ -227,7 +288,11 @@ def sampled(plant, controller, w0, t0, stop_time, step_size, reference=None, *, 
         u = u_of(w1, w2, z, ref)
         W1[k], W2[k], Z[k], U[k] = w1, w2, z, u
         z = z + (t[k + 1] - t[k]) * (w2 - ref[0])
-        w1, w2 = taylor_step(w1, w2, u, Da1, Da2, a, t[k + 1] - t[k])
+        try:
+            w1, w2 = taylor_step(w1, w2, u, Da1, Da2, a, t[k + 1] - t[k])
+        except EscapeError as exc:
+            raise EscapeError(f"the sampled-data reference ({law} law) ended in the step from "
+                              f"t = {t[k]!r}: {exc}") from None
     W1[n], W2[n], Z[n] = w1, w2, z
     U[n] = u_of(w1, w2, z, reference(t[n]))
     return Trajectory(np.array(t), np.array(W1), np.array(W2), np.array(U), np.array(Z),
@@ -251,6 +316,7 @@ def sampled_solve_ivp(plant, controller, w0, t0, stop_time, step_size, reference
         u = u_of(w1, w2, z, ref)
         W[k] = (w1, w2, z)
         U[k] = u
+        from scipy.integrate import solve_ivp
         sol = solve_ivp(lambda _t, y: plant_rhs(y[0], y[1], u, Da1, Da2, a), (t[k], t[k + 1]),
                         [w1, w2], method="DOP853", rtol=rtol, atol=atol)
         if not sol.success:

@@ -9,6 +9,8 @@ and lands on it.
 import math
 import re
 
+from .bounds import MAX_STEPS, Y_MAX
+
 # Dormand & Prince (1980) coefficients, 5th-order solution, FSAL.
 TABLEAU = {
     "A21": 1 / 5,
@@ -23,6 +25,8 @@ TABLEAU = {
 }
 
 
+
+
 class IntegrationError(ArithmeticError):
     """The integration could not meet its tolerance (blow-up, non-finite state)."""
 
@@ -30,7 +34,7 @@ class IntegrationError(ArithmeticError):
 # "@F(_x, _y)" and "@G(_x, _y)" stand for the two right-hand sides evaluated at states (_x, _y);
 # the template's own names start with "_" so that no parameter name can shadow them.
 _TEMPLATE = '''
-def integrate(t0, _a, _b, t1, rtol, atol, h_try, PARAMS, max_steps=100000, y_max=1e12):
+def integrate(t0, _a, _b, t1, rtol, atol, h_try, PARAMS, max_steps=MAX_STEPS, y_max=Y_MAX):
     t = t0
     h = t1 - t0 if (h_try is None or not h_try > 0.0) else min(h_try, t1 - t0)
     ka1 = @F(_a, _b); kb1 = @G(_a, _b)
@@ -122,6 +126,101 @@ def compile_integrator(expressions, states, parameters):
     src = re.sub(r"@([FG])\((\w+), (\w+)\)", render, _TEMPLATE).replace("PARAMS", ", ".join(parameters))
     # the coefficients as literals (constants, not global lookups: a third of the cost)
     src = re.sub(r"\b([ABE]\d\d?)\b", lambda m: repr(TABLEAU[m.group(1)]), src)
-    ns = {"math": math, "IntegrationError": IntegrationError}
+    ns = {"math": math, "IntegrationError": IntegrationError, "MAX_STEPS": MAX_STEPS, "Y_MAX": Y_MAX}
     exec(compile(src, "<cstr_sfl.rk45 compiled integrator>", "exec"), ns)
     return ns["integrate"]
+
+
+
+
+_THROUGH = """
+def integrate_through(f, t0, y0, times, rtol, atol, *, max_steps=MAX_STEPS, y_max=Y_MAX):
+    t = float(t0)
+    {Y}, = y0
+    {K1}, = f(t, ({Y},))
+    h = None
+    out = []
+    for t1 in times:
+        steps = 0
+        while t < t1:
+            if steps >= max_steps:
+                raise IntegrationError(f"more than {{max_steps}} steps before t = {{t1!r}} (at t = {{t!r}}, "
+                                       f"state {{({Y},)!r}}): the state escapes")
+            steps += 1
+            remaining = t1 - t
+            if h is None:
+                h = remaining
+            last = h >= remaining * (1.0 - 1e-12)
+            hh = remaining if last else h
+            {K2}, = f(t + {c2!r} * hh, ({y2},))
+            {K3}, = f(t + {c3!r} * hh, ({y3},))
+            {K4}, = f(t + {c4!r} * hh, ({y4},))
+            {K5}, = f(t + {c5!r} * hh, ({y5},))
+            {K6}, = f(t + hh, ({y6},))
+            {N}, = {yn},
+            t_new = t1 if last else t + hh
+            {K7}, = f(t_new, ({N},))
+            err = math.sqrt(({err}) / {n}.0)
+            if not math.isfinite(err):
+                h = hh * 0.2
+                if h < 1e-14 * max(1.0, abs(t)):
+                    raise IntegrationError(f"state blew up: non-finite rates at t = {{t!r}}, "
+                                           f"state {{({Y},)!r}}")
+                continue
+            if err <= 1.0:
+                if not ({bounded}):
+                    raise IntegrationError(f"state blew up at t = {{t_new!r}}: {{({N},)!r}} (|y| > {{y_max:g}})")
+                factor = 5.0 if err == 0.0 else min(5.0, max(0.2, 0.9 * err ** -0.2))
+                t = t_new
+                {Y}, = {N},
+                {K1}, = {K7},
+                h = (max(h, hh) if last else hh) * factor
+            else:
+                h = hh * max(0.2, 0.9 * err ** -0.2)
+                if h < 1e-14 * max(1.0, abs(t)):
+                    raise IntegrationError(f"step size underflow (state blew up?) at t = {{t!r}}, "
+                                           f"state {{({Y},)!r}}")
+        out.append(({Y},))
+    return out
+"""
+_THROUGH_STAGES = {2: ("A21",), 3: ("A31", "A32"), 4: ("A41", "A42", "A43"),
+                   5: ("A51", "A52", "A53", "A54"), 6: ("A61", "A62", "A63", "A64", "A65")}
+_THROUGH_CACHE = {}
+
+
+def _through(n):
+    """:func:`integrate_through` for ``n`` states, unrolled (one name per component, the
+    coefficients as literals); returns ``(function, source)``."""
+    if n not in _THROUGH_CACHE:
+        names = lambda stem: ", ".join(f"{stem}{i}" for i in range(n))   # noqa: E731
+
+        def combo(i, coefs):
+            return " + ".join(f"{TABLEAU[c]!r} * K{c[-1]}_{i}" for c in coefs)
+
+        fields = {f"K{j}": ", ".join(f"K{j}_{i}" for i in range(n)) for j in range(1, 8)}
+        fields.update(Y=names("Y"), N=names("N"), n=n, c2=1 / 5, c3=3 / 10, c4=4 / 5, c5=8 / 9)
+        for stage, coefs in _THROUGH_STAGES.items():
+            fields[f"y{stage}"] = ", ".join(f"Y{i} + hh * ({combo(i, coefs)})" for i in range(n))
+        fields["yn"] = ", ".join(f"Y{i} + hh * ({combo(i, ('B1', 'B3', 'B4', 'B5', 'B6'))})"
+                                 for i in range(n))
+        fields["err"] = " + ".join(
+            f"(hh * ({combo(i, ('E1', 'E3', 'E4', 'E5', 'E6', 'E7'))}) / (atol + rtol * max(abs(Y{i}), abs(N{i})))) ** 2"
+            for i in range(n))
+        fields["bounded"] = " and ".join(f"abs(N{i}) <= y_max" for i in range(n))
+        src = _THROUGH.format(**fields)
+        ns = {"math": math, "IntegrationError": IntegrationError, "MAX_STEPS": MAX_STEPS, "Y_MAX": Y_MAX}
+        exec(compile(src, f"<cstr_sfl.rk45 integrate_through, {n} states>", "exec"), ns)
+        _THROUGH_CACHE[n] = ns["integrate_through"], src
+    return _THROUGH_CACHE[n]
+
+
+def integrate_through(f, t0, y0, times, rtol, atol, *, max_steps=MAX_STEPS, y_max=Y_MAX):
+    """The same Dormand-Prince 5(4) pair for ``y' = f(t, y)`` (any number of states, plain
+    floats: the same digits on every CPU), from ``(t0, y0)`` through the increasing ``times``
+    (each >= t0), landing exactly on each. ``f(t, y)`` takes and returns a tuple. Returns
+    the list of states (tuples) at ``times``. Raises :class:`IntegrationError` naming the
+    time and the state when a state escapes (``|y| > y_max``, non-finite rates, or more than
+    ``max_steps`` steps between two times). Generated per number of states (unrolled).
+    """
+    y0 = tuple(float(v) for v in y0)
+    return _through(len(y0))[0](f, t0, y0, times, rtol, atol, max_steps=max_steps, y_max=y_max)
