@@ -2,7 +2,7 @@
 communication step (fmu_src/cstr_sfl/noise.py); a direct feedthrough of w."""
 from pythonfmu.default_experiment import DefaultExperiment
 
-from cstr_sensor_lib.cstr_sfl.noise import MeasurementNoise
+from cstr_sensor_lib.cstr_sfl.noise import SEED_RANGE, MeasurementNoise
 from cstr_sensor_lib.fmi_support import FmiModel, require_finite
 
 
@@ -16,8 +16,8 @@ class Sensor(FmiModel):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.parameter("noise_std", 0.0, "standard deviation of the noise (>= 0)", min_=0.0)
-        self.parameter("seed", 0, "seed of the noise generator (0 .. 2^31 - 1)", integer=True,
-                       min_=0, max_=2**31 - 1)
+        self.parameter("seed", 0, f"seed of the noise generator ({SEED_RANGE[0]} .. {SEED_RANGE[1]})",
+                       integer=True, min_=SEED_RANGE[0], max_=SEED_RANGE[1])
         self.input("w1", 0.0, "true w1")
         self.input("w2", 0.0, "true w2")
         self.output("w1_meas", "measured w1", getter=lambda: self.w1 + self._n1)

@@ -224,16 +224,27 @@ def _case(tmp_path, extra):
 
 
 def test_the_sensor_seed_range_is_the_fmus_own(fmus, tmp_path):
+    """The case file's check and the Sensor FMU take the seed's range from one constant; the
+    check before the run reads it from the FMU's model description (any sensor FMU)."""
     from cstr_cosim.cases import CaseError
     from cstr_cosim.runner import check_case_fmus
+    from fmpy import read_model_description
+    md = read_model_description(str(Path(fmus["Sensor"])))
+    seed = next(v for v in md.modelVariables if v.name == "seed")
+    assert (int(seed.min), int(seed.max)) == (0, 2**31 - 1)
+    with pytest.raises(CaseError) as exc:              # refused when the case file is read
+        _case(tmp_path, "\n[sensor]\nnoise_std = 0.01\nseed = -1\n")
+    text = one_line(exc)
+    assert "c.toml: sensor.seed: -1 is outside the Sensor FMU's range" in text and "0 .. 2147483647" in text
     fmu_dir = Path(fmus["Reactor"]).parent
-    case = _case(tmp_path, "\n[sensor]\nnoise_std = 0.01\nseed = -1\n")   # passes the case check
+    case = _case(tmp_path, "\n[sensor]\nnoise_std = 0.01\nseed = 0\n")
+    check_case_fmus(case, fmu_dir)
+    case.sensor["seed"] = -1                           # as if the case check were another's
     with pytest.raises(CaseError) as exc:
         check_case_fmus(case, fmu_dir)
     text = one_line(exc)
     assert "c.toml: sensor.seed: -1 is outside the range of sensor.seed in Sensor.fmu" in text
     assert "0 .. 2147483647" in text
-    check_case_fmus(_case(tmp_path, "\n[sensor]\nnoise_std = 0.01\nseed = 0\n"), fmu_dir)
 
 
 def test_a_wrong_fmu_is_named_by_component_file_and_case_key(fmus, fixture_fmus, tmp_path):
@@ -274,16 +285,18 @@ BAD = {
 
 @settings(max_examples=60, deadline=None)
 @given(data=st.data())
-def test_random_wrong_arguments_give_a_typed_one_line_error(fixture_fmus, data):
+def test_random_wrong_arguments_give_a_typed_one_line_error(fixture_fmus, tmp_path_factory, data):
     name = data.draw(st.sampled_from(sorted(BAD)))
     value = data.draw(BAD[name])
+    out = tmp_path_factory.mktemp("property") / "out.csv"
     try:
-        cosim.simulate(tiny(fixture_fmus), **{name: value})
+        cosim.simulate(tiny(fixture_fmus), output_file=out, **{name: value})
     except (SystemDescriptionError, TypeError) as exc:
         text = str(exc)
         assert text and "\n" not in text, text
     else:
         pytest.fail(f"{name}={value!r} was accepted")
+    assert list(out.parent.iterdir()) == [], "refused, yet a file was written"
 
 
 def test_cstr_cosim_run_on_a_folder_exits_2_saying_it_is_a_folder(tmp_path):
@@ -295,3 +308,70 @@ def test_cstr_cosim_run_on_a_folder_exits_2_saying_it_is_a_folder(tmp_path):
     assert proc.returncode == 2, proc.stderr
     assert "is a folder, not a case file" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "art").exists()          # refused before anything is built
+
+
+# -- property: the command line, as a process: one line, exit 2, nothing left behind -------------
+def _toml(value):
+    if isinstance(value, str) and value.startswith("@"):
+        return value[1:]                                    # a TOML literal (nan, inf, arrays, tables)
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    return repr(value)
+
+
+WRONG_NUMBER = st.one_of(st.text(alphabet="abc xyz", max_size=4), st.booleans(),
+                         st.sampled_from(["@[1.0, 2.0]", "@{ a = 1 }", "@nan", "@[]"]))
+WRONG_CASE_VALUES = {
+    "experiment.stop_time": st.one_of(WRONG_NUMBER, st.floats(max_value=0.0, allow_nan=False), st.just("@inf")),
+    "experiment.step_size": st.one_of(WRONG_NUMBER, st.floats(max_value=0.0, allow_nan=False), st.just("@-inf")),
+    "experiment.method": st.one_of(st.sampled_from(["gauss", "Jacobi", ""]), st.integers(), st.floats()),
+    "plant.Da1": st.one_of(WRONG_NUMBER, st.floats(max_value=0.0, allow_nan=False)),
+    "plant.w0": st.one_of(WRONG_NUMBER.filter(lambda v: v != "@[1.0, 2.0]"), st.sampled_from(["@[1.0]", "@[nan, 0.0]"])),
+    "controller.law": st.one_of(st.sampled_from(["Exact", "pid", ""]), st.integers()),
+    "controller.k1": st.one_of(WRONG_NUMBER, st.sampled_from(["@inf", "@-inf"])),
+    "controller.u_max": st.one_of(st.text(alphabet="abc", min_size=1, max_size=3), st.just("@nan"), st.just("@[1.0]")),
+    "reference.kind": st.one_of(st.sampled_from(["ramp", "Step"]), st.integers(min_value=3)),
+    "reference.w2d": st.one_of(WRONG_NUMBER, st.sampled_from(["@inf", "@-inf"])),
+    "sensor.seed": st.one_of(st.floats(allow_nan=False, allow_infinity=False).filter(lambda v: v != int(v)),
+                             st.text(alphabet="12a", min_size=1, max_size=3), st.booleans(),
+                             st.integers(max_value=-1), st.integers(min_value=2 ** 63, max_value=2 ** 64)),
+}
+WRONG_OPTIONS = st.one_of(
+    st.tuples(st.just("--workers"), st.sampled_from(["-1", "x", "1.5", "nan", ""])),
+    st.tuples(st.just("--connect-timeout"), st.sampled_from(["-1", "nan", "inf", "x", "0"])),
+)
+
+
+def _no_traceback_one_line(proc, what):
+    assert proc.returncode == 2, (what, proc.returncode, proc.stderr)
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, (what, proc.stderr)
+
+
+@settings(max_examples=25, deadline=None)
+@given(data=st.data())
+def test_random_wrong_case_values_and_options_on_the_command_line(tmp_path_factory, data):
+    import subprocess
+    import sys
+    from test_run_lifecycle import wait_gone
+    tmp = tmp_path_factory.mktemp("cli_property")
+    art = tmp / "art"
+    if data.draw(st.booleans(), label="a case file (else a sweep option)"):
+        key = data.draw(st.sampled_from(sorted(WRONG_CASE_VALUES)), label="key")
+        value = data.draw(WRONG_CASE_VALUES[key], label="value")
+        table, name = key.split(".")
+        base = {"experiment": {"stop_time": 0.1, "step_size": 0.01}, "controller": {"k1": -2.0, "k2": -3.0},
+                "sensor": {"noise_std": 0.01}}
+        base.setdefault(table, {})[name] = value
+        (tmp / "c.toml").write_text("".join(f"[{t}]\n" + "".join(f"{k} = {_toml(v)}\n" for k, v in kv.items())
+                                            for t, kv in base.items()))
+        argv, what = ["run", str(tmp / "c.toml")], f"{key} = {_toml(value)}"
+    else:
+        option, value = data.draw(WRONG_OPTIONS, label="option")
+        argv, what = ["sweep", f"{option}={value}", "step_size"], f"{option}={value}"
+    proc = subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(art), *argv],
+                          capture_output=True, text=True, timeout=120, cwd=tmp)
+    _no_traceback_one_line(proc, what)
+    assert not art.exists(), (what, "refused, yet something was written")
+    assert wait_gone(str(art), 10.0) == [], what

@@ -191,10 +191,16 @@ def _check_table(path, prefix, table, schema):
 
 
 def check_sensor(case):
-    """The measurement noise of a case: a finite standard deviation >= 0."""
+    """The measurement noise of a case: a finite standard deviation >= 0, a seed in the
+    range the Sensor FMU declares (:data:`cstr_sfl.noise.SEED_RANGE`, the same constant)."""
+    from cstr_sfl.noise import SEED_RANGE
     std = case.sensor.get("noise_std", 0.0)
     if not (math.isfinite(std) and std >= 0):
         raise CaseError(case.path, "sensor.noise_std", f"{std!r}", "a finite number >= 0")
+    seed = case.sensor.get("seed", 0)
+    if not SEED_RANGE[0] <= seed <= SEED_RANGE[1]:
+        raise CaseError(case.path, "sensor.seed", f"{seed!r} is outside the Sensor FMU's range",
+                        f"an integer {SEED_RANGE[0]} .. {SEED_RANGE[1]}")
 
 
 # the reference trajectories' own parameter names -> the case file's keys

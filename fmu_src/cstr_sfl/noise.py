@@ -3,6 +3,8 @@ import random
 
 from . import validate
 
+SEED_RANGE = (0, 2**31 - 1)         # the Sensor FMU's seed (an FMI Integer, >= 0), and the case files'
+
 
 class MeasurementNoise:
     """Independent N(0, std^2) samples for w1 and w2, one pair per communication step.
@@ -13,8 +15,8 @@ class MeasurementNoise:
 
     def __init__(self, std=0.0, seed=0):
         self.std = validate.nonnegative("noise_std", std)
-        if not isinstance(seed, int) or isinstance(seed, bool):
-            raise validate.ParameterError("seed", seed, "an integer")
+        if not isinstance(seed, int) or isinstance(seed, bool) or not SEED_RANGE[0] <= seed <= SEED_RANGE[1]:
+            raise validate.ParameterError("seed", seed, f"an integer {SEED_RANGE[0]} .. {SEED_RANGE[1]}")
         self._rng = random.Random(seed)
 
     def sample(self):
