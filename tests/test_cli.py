@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_output import without_progress
 from fmpy.util import read_csv
 
 from cstr_cosim.cases import CaseError, list_cases, load_case
@@ -177,7 +178,7 @@ def test_ctrl_c_exits_nonzero_and_keeps_finished_cases(tmp_path):
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
-    assert "interrupted" in err and len(err.strip().splitlines()) == 1
+    assert "interrupted" in err and len(without_progress(err)) == 1, err
     assert not (artifacts / "results" / "mismatch.json").exists()
     assert not list((artifacts / "figures").glob("mismatch_*")) if (artifacts / "figures").exists() else True
     for case in ("case1", "case2"):                   # each finished case: its whole set or nothing

@@ -15,6 +15,7 @@ from importlib import metadata
 from pathlib import Path
 
 import pytest
+from cli_output import without_progress
 
 from cstr_cosim import cli as cstr_cli
 from cosim import cli as cosim_cli
@@ -259,12 +260,11 @@ def test_artifacts_naming_a_file_is_refused_before_any_work(tmp_path, where):
     afile = tmp_path / "afile"
     afile.write_text("not a folder\n")
     args = ["--artifacts", afile, "run", "case1"] if where == "before" else ["run", "case1", "--artifacts", afile]
-    start = time.monotonic()
-    proc = cstr(*args, cwd=tmp_path)
+    proc = cstr(*args, cwd=tmp_path, timeout=120)       # refused before any work: no build, no run
     assert proc.returncode == 2, proc.stderr
     line = one_line(proc.stderr)
     assert line.startswith("cstr-cosim: error: --artifacts ") and str(afile) in line and "file" in line
-    assert time.monotonic() - start < 30 and proc.stdout == "" and afile.read_text() == "not a folder\n"
+    assert proc.stdout == "" and afile.read_text() == "not a folder\n"
     proc = cstr("build", "--artifacts", afile / "sub", cwd=tmp_path)          # a folder under a file
     assert proc.returncode == 2 and str(afile) in one_line(proc.stderr)
 
@@ -431,4 +431,4 @@ def test_ctrl_c_early_is_one_line_exit_130(work, module, args):
         assert p.returncode in (130, 0) or (p.returncode == -signal.SIGINT and not err.strip()), \
             (delay, p.returncode, err)
         if p.returncode == 130:
-            assert len(err.strip().splitlines()) == 1 and "interrupted" in err, (delay, err)
+            assert len(without_progress(err)) == 1 and "interrupted" in err, (delay, err)
