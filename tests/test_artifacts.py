@@ -50,63 +50,62 @@ def test_committed_case_traces_are_what_head_computes(rebuilt, case):
         (COMMITTED / "reference" / f"{case}.csv").read_bytes()
 
 
-# The continuous-time reference goes through scipy's solve_ivp (numpy kernels whose last digits
-# depend on the CPU: issue 21), so the numbers derived from it agree to this relative tolerance
-# on another x86-64 machine; everything else must be byte-identical.
-CPU_DEPENDENT_REL = 1e-9
-CONT_COLUMNS = ("max_abs_error_continuous.w1", "max_abs_error_continuous.w2",
-                "max_abs_error_continuous.u")
+# Every number is computed in plain floats (the FMUs, both references, the metrics, the study
+# statistics): the committed artifacts are byte-identical on any x86-64 Linux machine with the
+# versions of .ci/constraints.txt (matplotlib, pillow for the figures; numpy, fmpy, pythonfmu).
+CONSTRAINTS = ROOT / ".ci" / "constraints.txt"
+ARTIFACT_PACKAGES = ("numpy", "scipy", "matplotlib", "pillow", "fmpy", "pythonfmu")
 
 
-def _close(a, b):
-    return a == b or abs(a - b) <= CPU_DEPENDENT_REL * max(abs(a), abs(b))
+def pinned_versions_differ():
+    """``[(package, pinned, installed)]`` for the packages the artifacts depend on whose
+    installed version is not the one in .ci/constraints.txt."""
+    from importlib import metadata
+    pins = {}
+    for line in CONSTRAINTS.read_text().splitlines():
+        name, sep, version = line.split("#")[0].strip().partition("==")
+        if sep:
+            pins[name.lower()] = version
+    out = []
+    for name in ARTIFACT_PACKAGES:
+        try:
+            installed = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            installed = None
+        if pins.get(name) != installed:
+            out.append((name, pins.get(name), installed))
+    return out
 
 
-def _same_json(a, b, where="summary.json"):
-    """Equal structures; floats to CPU_DEPENDENT_REL (the fits and errors come from the
-    continuous reference), everything else exactly. Returns the first difference or None."""
-    if isinstance(a, dict) and isinstance(b, dict):
-        if list(a) != list(b):
-            return f"{where}: keys {list(a)} != {list(b)}"
-        return next((d for k in a for d in [_same_json(a[k], b[k], f"{where}.{k}")] if d), None)
-    if isinstance(a, list) and isinstance(b, list):
-        if len(a) != len(b):
-            return f"{where}: {len(a)} items != {len(b)}"
-        return next((d for i, (x, y) in enumerate(zip(a, b)) for d in [_same_json(x, y, f"{where}[{i}]")] if d), None)
-    if isinstance(a, float) and isinstance(b, float):
-        return None if _close(a, b) else f"{where}: {a!r} != {b!r}"
-    return None if (type(a), a) == (type(b), b) else f"{where}: {a!r} != {b!r}"
+@pytest.fixture
+def pinned():
+    differ = pinned_versions_differ()
+    if differ:
+        pytest.skip("not the versions the artifacts were made with (install with -c .ci/constraints.txt): "
+                    + ", ".join(f"{n} {i} (pinned {p})" for n, p, i in differ))
+
+
+def test_the_constraints_pin_every_package_the_artifacts_depend_on():
+    text = CONSTRAINTS.read_text().lower()
+    for name in ARTIFACT_PACKAGES:
+        assert f"\n{name}==" in text, name
 
 
 @pytest.mark.parametrize("name", ["results.csv", "summary.json", "section.md"])
-def test_committed_cheap_study_is_what_head_computes(rebuilt, name):
-    got = (rebuilt / "studies" / CHEAP_STUDY / name).read_text()
-    want = (COMMITTED / "studies" / CHEAP_STUDY / name).read_text()
-    if name == "summary.json":
-        diff = _same_json(json.loads(want), json.loads(got))
-        assert diff is None, f"studies/{CHEAP_STUDY}/{name} differs from a rerun: {diff}"
-        return
-    if name == "results.csv":
-        w, g = list(csv.DictReader(io.StringIO(want))), list(csv.DictReader(io.StringIO(got)))
-        assert len(w) == len(g) and (w and list(w[0]) == list(g[0])), "rows or columns differ"
-        for i, (rw, rg) in enumerate(zip(w, g)):
-            for col in rw:
-                if col in CONT_COLUMNS and rw[col] and rg[col]:
-                    ok = _close(float(rw[col]), float(rg[col]))
-                else:
-                    ok = rw[col] == rg[col]
-                assert ok, f"studies/{CHEAP_STUDY}/results.csv row {i} {col}: {rw[col]} != {rg[col]}"
-        return
-    assert got == want, f"studies/{CHEAP_STUDY}/{name} differs from a rerun: regenerate it"
+def test_committed_cheap_study_is_what_head_computes(rebuilt, pinned, name):
+    got = (rebuilt / "studies" / CHEAP_STUDY / name).read_bytes()
+    want = (COMMITTED / "studies" / CHEAP_STUDY / name).read_bytes()
+    assert got == want, f"studies/{CHEAP_STUDY}/{name} differs from a rerun: regenerate it (cstr-cosim all)"
 
 
-def test_tolerant_comparison_still_catches_real_changes():
-    assert _same_json({"e": {"0.1": 0.0296525}}, {"e": {"0.1": 0.0296525 * (1 + 1e-12)}}) is None
-    assert _same_json({"e": {"0.1": 0.0296525}}, {"e": {"0.1": 0.0296526}}) is not None
-    assert _same_json({"runs": 28}, {"runs": 27}) is not None
+def test_committed_figures_are_what_head_draws(rebuilt, pinned):
+    fresh = sorted((rebuilt / "figures").glob("*.png"))
+    assert len(fresh) >= 12
+    differ = [p.name for p in fresh if p.read_bytes() != (COMMITTED / "figures" / p.name).read_bytes()]
+    assert differ == [], f"figures drawn differently from the committed ones: {differ}"
 
 
-def test_committed_report_is_what_head_computes(rebuilt):
+def test_committed_report_is_what_head_computes(rebuilt, pinned):
     got = (rebuilt / "report.md").read_text().splitlines()
     want = (COMMITTED / "report.md").read_text().splitlines()
     diff = [(i, w, g) for i, (w, g) in enumerate(zip(want, got)) if w != g]

@@ -142,7 +142,7 @@ def test_lines_mark_failed_runs_and_use_readable_labels(captured, tmp_path):
         assert len(marks) == 1 and marks[0].get_marker() == "x"
         assert sorted(marks[0].get_xdata()) == failed_x
         assert marks[0].get_label().startswith("failed runs")
-    assert fig.axes[0].get_ylabel().replace("\n", " ") == "settling time of w2 (dimensionless)"
+    assert fig.axes[0].get_ylabel().replace("\n", " ") == "settling time of w2 from the step (dimensionless)"
     assert fig.axes[-1].get_xlabel() == "setpoint w2d (dimensionless)"
     texts = [t.get_text() for t in fig.legends[0].get_texts()]
     assert "exact law (feedback linearization)" in texts and any(t.startswith("failed runs") for t in texts)
@@ -247,7 +247,7 @@ def test_ratio_is_worded_with_a_factor_of_at_least_one(a, b):
 
 
 def test_labels_of_known_and_unknown_keys():
-    assert L.axis_label("settling_time.w2") == "settling time of w2 (dimensionless)"
+    assert L.axis_label("settling_time.w2") == "settling time of w2 from the step (dimensionless)"
     assert L.axis_label("experiment.step_size") == "communication step h (dimensionless)"
     assert L.name("sensor.noise_std") == "noise std of w1, w2 measurements"
     assert L.value("controller.u_max", math.inf) == "none (unlimited)"

@@ -110,6 +110,21 @@ class Case:
         return make_reference("smooth", r0=r.get("w2d_start", 0.0), r1=r.get("w2d_end", 1.0),
                               t0=r.get("t_start", 1.0), T=r.get("duration", 2.0))
 
+    def step_time(self):
+        """When the setpoint starts its last change (where the metrics' window starts): the
+        start time for a constant setpoint, the step's time, the smooth transition's start;
+        the start time when that lies beyond the stop time."""
+        ref = self.reference_trajectory()
+        t = {"step": getattr(ref, "t_step", 0.0), "smooth": getattr(ref, "t0", 0.0)}.get(ref.kind, 0.0)
+        return t if 0.0 <= t <= self.experiment["stop_time"] else 0.0
+
+    def targets(self, plant=None):
+        """Where w1, w2 and u of the real plant ``plant`` (default: the case's) settle at the
+        final setpoint: ``{"w1": w1d, "w2": w2d, "u": u_ss}`` (the plant's steady state)."""
+        w2d = self.reference_trajectory()(self.experiment["stop_time"])[0]
+        w1d, u_ss = self.plant_parameters(plant).setpoint(w2d)
+        return {"w1": w1d, "w2": w2d, "u": u_ss}
+
     def runs(self):
         """``{run name: (plant dict, controller dict)}``: the case itself, then its variants."""
         out = {"main": (self.plant, self.controller)}

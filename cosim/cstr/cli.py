@@ -96,7 +96,9 @@ def _summary(docs):
     print("-" * len(head))
     for d in docs:
         m = d["metrics"]
-        print(f"{d['case']:14} {d['law']:7} {m['settling_time']['w2']:9.3f} {m['overshoot']['w2']:14.3f} "
+        settle = m["settling_time"]["w2"]
+        settle = "not settled" if settle is None else f"{settle:.3f}"
+        print(f"{d['case']:14} {d['law']:7} {settle:>9} {m['overshoot']['w2']:14.3f} "
               f"{m['final']['w2']:10.6f} {m['final']['u']:10.6f} {m['peak_abs_u']:9.4f} "
               f"{m['max_abs_error_continuous']['w2']:11.2e} {m['max_abs_error_sampled']['w2']:10.2e}")
 

@@ -62,16 +62,17 @@ QUANTITIES = {
                                   values={"gauss-seidel": "Gauss-Seidel (sequential)",
                                           "jacobi": "Jacobi (parallel)"}),
     # metrics (columns of studies.METRIC_COLUMNS, CONT_COLUMNS)
-    "iae": Quantity("IAE of w2, ∫|w2 - w2d| dt"),
-    "ise": Quantity("ISE of w2, ∫(w2 - w2d)² dt"),
-    "itae": Quantity("ITAE of w2, ∫t·|w2 - w2d| dt"),
+    "iae": Quantity("IAE of w2 from the step, ∫|w2 - w2d| dt"),
+    "ise": Quantity("ISE of w2 from the step, ∫(w2 - w2d)² dt"),
+    "itae": Quantity("ITAE of w2 from the step, ∫(t - t_step)·|w2 - w2d| dt"),
     "peak_abs_u": Quantity("peak |u|"),
     "offset_w2": Quantity("steady-state offset of w2, w2 - w2d at the end"),
     "growth": Quantity("error growth of w2, late / early max |w2 - w2d|", unit="ratio"),
     "stable": Quantity("stable", unit=""),
 }
 for _v in _VARS:
-    QUANTITIES[f"settling_time.{_v}"] = Quantity(f"settling time of {_v}")
+    QUANTITIES[f"settling_time.{_v}"] = Quantity(f"settling time of {_v} from the step")
+    QUANTITIES[f"offset.{_v}"] = Quantity(f"steady-state offset of {_v} from its setpoint at the end")
     QUANTITIES[f"overshoot.{_v}"] = Quantity(f"overshoot of {_v}", unit="% of the step")
     QUANTITIES[f"final.{_v}"] = Quantity(f"final {_v}")
     QUANTITIES[f"max_abs_error_continuous.{_v}"] = Quantity(

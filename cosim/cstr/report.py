@@ -64,16 +64,16 @@ def _is_shipped(doc):
 
 def _case_table(docs):
     lines = ["| case | law | settling w1 | settling w2 | settling u | overshoot w1 % | overshoot w2 % "
-             "| IAE | ISE | ITAE | peak abs u | final w2 | final u | max err vs continuous (w2) "
+             "| IAE | ISE | ITAE | peak abs u | final w2 | offset w2 | final u | max err vs continuous (w2) "
              "| max err vs sampled (w2) |",
-             "| --- " * 15 + "|"]
+             "| --- " * 16 + "|"]
     for d in docs:
         m = d["metrics"]
         lines.append(
             f"| {d['case']} | {d['law']} | {_f(m['settling_time']['w1'])} | {_f(m['settling_time']['w2'])} "
             f"| {_f(m['settling_time']['u'])} | {_f(m['overshoot']['w1'])} | {_f(m['overshoot']['w2'])} "
             f"| {_f(m['iae'])} | {_f(m['ise'])} | {_f(m['itae'])} | {_f(m['peak_abs_u'])} "
-            f"| {_f(m['final']['w2'], 6)} | {_f(m['final']['u'], 4)} "
+            f"| {_f(m['final']['w2'], 6)} | {_f(m['offset']['w2'], 3)} | {_f(m['final']['u'], 4)} "
             f"| {_f(m['max_abs_error_continuous']['w2'], 3)} | {_f(m['max_abs_error_sampled']['w2'], 3)} |")
     return lines
 
@@ -97,8 +97,12 @@ def write_report(artifacts):
              "dimensionless one: time t, the states w1, w2 and the input u have no units.", "",
              ERRATA, "", "## Cases", ""]
     lines += _case_table(shipped) if shipped else ["No shipped case has been run (`cstr-cosim run`)."]
-    lines += ["", "Settling: 2 % band of the step (for u: of its peak deviation); overshoot in % of "
-              "the step; IAE/ISE/ITAE of e2 = w2 - w2d. The error against the continuous-time loop "
+    lines += ["", "Settling: counted from the setpoint's step (t = 0 for a constant setpoint, the "
+              "step's or the transition's start), until the variable stays within 2 % of the step's "
+              "height around its setpoint (w2d, the plant's steady w1 and u for it; for u 2 % of its "
+              "peak deviation); '-': not settled by the end. Overshoot: beyond the setpoint, in % of "
+              "the step. Offset: the last value minus the setpoint. IAE/ISE/ITAE of e2 = w2 - w2d "
+              "from the step on. The error against the continuous-time loop "
               "is that of sampling at the communication step h (first order in h); against the "
               "sampled-data (ZOH) reference it is the co-simulation's own error.", ""]
     for d in shipped:

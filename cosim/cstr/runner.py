@@ -165,12 +165,14 @@ def lookup(metrics, dotted):
 
 
 def evaluate_claim(claim, metrics):
-    """A claim of the paper ``{text, metric, min, max}`` beside the measured value."""
-    value = float(lookup(metrics, claim["metric"]))
+    """A claim of the paper ``{text, metric, min, max}`` beside the measured value (a claim
+    on a settling time that was never reached does not hold)."""
+    value = lookup(metrics, claim["metric"])          # None: a settling time never reached
+    value = None if value is None else float(value)
     lo, hi = claim.get("min", -np.inf), claim.get("max", np.inf)
     return {"text": claim["text"], "metric": claim["metric"], "measured": value,
             "expected": [None if lo == -np.inf else lo, None if hi == np.inf else hi],
-            "holds": bool(lo <= value <= hi)}
+            "holds": value is not None and bool(lo <= value <= hi)}
 
 
 def output_times(case):
@@ -221,7 +223,8 @@ def run_one(case, fmu_dir, plant, controller, output_file=None, progress=None, *
             raise RuntimeError(f"{case.name}: the recorded times differ from the case's output times")
     trace = _trace(res)
     w2d = np.array([ref(t)[0] for t in res["time"]])
-    metrics = trace_metrics(trace["time"], trace["w1"], trace["w2"], trace["u"], w2d)
+    metrics = trace_metrics(trace["time"], trace["w1"], trace["w2"], trace["u"], w2d,
+                            start=case.step_time(), targets=case.targets(plant))
     metrics["max_abs_error_continuous"] = max_abs_errors(trace, _ref_dict(cont))
     if exp.get("output_interval") is None:
         metrics["max_abs_error_sampled"] = max_abs_errors(trace, _ref_dict(samp))
@@ -365,7 +368,8 @@ def _run_case(case, fmu_dir, outputs, progress, references):
             raise RuntimeError(f"{case.name}: the recorded times differ from the case's output times")
         extra["paper's printed law"] = _ref_dict(tr)
         paper = trace_metrics(tr.t, tr.w1, tr.w2, tr.u,
-                              np.array([case.reference_trajectory()(t)[0] for t in tr.t]))
+                              np.array([case.reference_trajectory()(t)[0] for t in tr.t]),
+                              start=case.step_time(), targets=case.targets())
     doc = {
         "case": case.name,
         "description": case.description,

@@ -85,6 +85,29 @@ def _key(path, key, where):
     return table, name
 
 
+def linspace(a, b, n):
+    """``n`` equally spaced values from ``a`` to ``b``, each the float nearest to the exact
+    decimal grid point (computed in decimals from the bounds as written): ``0.1 .. 0.3`` in 3
+    is ``0.1, 0.2, 0.3``, never ``0.30000000000000004``; the values users read and filter on."""
+    import decimal
+    if n == 1:
+        return [float(a)]
+    with decimal.localcontext(decimal.Context(prec=40)):
+        lo, hi = decimal.Decimal(repr(float(a))), decimal.Decimal(repr(float(b)))
+        return [float(lo + (hi - lo) * k / (n - 1)) for k in range(n)]
+
+
+def logspace(a, b, n):
+    """``n`` geometrically spaced values from ``a`` to ``b`` (both > 0), rounded to 12
+    significant digits (``1e-4 .. 1e-1`` in 4 is ``0.0001, 0.001, 0.01, 0.1``); plain floats."""
+    if n == 1:
+        return [float(a)]
+    ratio = math.log(float(b) / float(a))
+    out = [float(f"{float(a) * math.exp(ratio * k / (n - 1)):.12g}") for k in range(n)]
+    out[0], out[-1] = float(a), float(b)
+    return out
+
+
 def _values(path, key, spec, table="axes"):
     if isinstance(spec, list):
         if not spec:
@@ -100,10 +123,10 @@ def _values(path, key, spec, table="axes"):
                        for v in (a, b)):
                 raise CaseError(path, f"{table}.{key}.{kind}", f"bounds {[a, b]!r}", "two finite numbers")
             if kind == "linspace":
-                return [float(x) for x in np.linspace(a, b, n)]
+                return linspace(a, b, n)
             if not (a > 0 and b > 0):
                 raise CaseError(path, f"{table}.{key}.logspace", "bounds must be > 0")
-            return [float(x) for x in np.geomspace(a, b, n)]
+            return logspace(a, b, n)
     raise CaseError(path, f"{table}.{key}", f"{spec!r}", "a list, {linspace = [a, b, n]} or {logspace = [a, b, n]}")
 
 
@@ -373,13 +396,14 @@ def run_task(task, blobs):
         ref = case.reference_trajectory()
         t = res["time"]
         w2d = np.array([ref(x)[0] for x in t])
-        m = trace_metrics(t, res["reactor.w1"], res["reactor.w2"], res["controller.u"], w2d)
+        m = trace_metrics(t, res["reactor.w1"], res["reactor.w2"], res["controller.u"], w2d,
+                          start=case.step_time(), targets=case.targets())
         e2 = np.abs(res["reactor.w2"] - w2d)
         k = max(1, len(t) // 5)
         growth = float(e2[-k:].max() / max(e2[:k].max(), 1e-300))
         flat = {f"{a}.{b}": v for a in ("settling_time", "overshoot", "final") for b, v in m[a].items()}
         flat.update(iae=m["iae"], ise=m["ise"], itae=m["itae"], peak_abs_u=m["peak_abs_u"],
-                    offset_w2=m["final"]["w2"] - w2d[-1], growth=growth,
+                    offset_w2=m["offset"]["w2"], growth=growth,
                     stable=bool(np.all(np.isfinite(e2)) and growth < 1.0))
         if task.continuous:
             from cstr_sfl import references as R

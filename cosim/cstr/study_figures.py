@@ -7,6 +7,7 @@ of their own so that a narrow group does not dwarf a wide one.
 """
 import math
 import re
+import statistics
 import textwrap
 from collections import defaultdict
 from pathlib import Path
@@ -96,8 +97,10 @@ def scale_for(values, spaced=False):
     if not wide and spaced and decades > 1:
         u = np.unique(nz)
         if u.size >= 3:
-            lin, lg = np.diff(u), np.diff(np.log10(u))
-            wide = lg.std() / lg.mean() < lin.std() / lin.mean()
+            u = [float(x) for x in u]
+            lin = [b - a for a, b in zip(u, u[1:])]
+            lg = [math.log10(b) - math.log10(a) for a, b in zip(u, u[1:])]
+            wide = _spread(lg) < _spread(lin)
     if not wide:
         return "linear", None
     if np.all(v > 0):
@@ -238,7 +241,7 @@ def histogram(study, rows, fig, out_dir):
                 half = max(abs(lo) * 1e-3, 1e-12)
                 bins = np.linspace(lo - half, lo + half, 3)
             ax.hist(v, bins=bins, color=color, alpha=0.75, label=glabel)
-            stats = f"{v.size} runs{f' ({failed} failed)' if failed else ''}, mean {v.mean():.3g}, std {v.std():.3g}"
+            stats = f"{v.size} runs{f' ({failed} failed)' if failed else ''}, mean {_mean(v):.3g}, std {_std(v):.3g}"
         else:
             ax.plot([], [], color=color, label=glabel)
             stats = "no value"
@@ -258,7 +261,7 @@ def histogram(study, rows, fig, out_dir):
             ax.set_xlabel(L.axis_label(x), fontsize=9)
         g_sum = {"n": int(v.size), "label": glabel, "failed": failed, "non_finite": nonfinite}
         if v.size:
-            g_sum.update(mean=float(v.mean()), std=float(v.std()), min=float(v.min()),
+            g_sum.update(mean=_mean(v), std=_std(v), min=float(v.min()),
                          max=float(v.max()), max_abs=float(np.abs(v).max()))
         else:
             g_sum.update(mean=math.nan, std=math.nan, min=math.nan, max=math.nan, max_abs=math.nan)
@@ -300,7 +303,7 @@ def lines(study, rows, fig, out_dir):
             means = []
             for v in xs:
                 vals, _ = _finite([r.get(y) for r in by_x[v]])
-                means.append(float(vals.mean()) if vals.size else math.nan)
+                means.append(_mean(vals) if vals.size else math.nan)
             allv[y] += [m for m in means if np.isfinite(m)]
             ax.plot([xa(v) for v in xs], means, "o-", ms=3.5, color=color, label=glabel)
             _mark_failed(ax, fpos, color, _failed_label(group, glabel))
@@ -329,6 +332,27 @@ def lines(study, rows, fig, out_dir):
 
 def _stable(r):
     return r.get("status") == "ok" and bool(r.get("stable"))
+
+
+# statistics in plain floats (correctly rounded sums): the same digits on every CPU, where
+# numpy's reductions depend on the SIMD kernels the CPU gets
+def _mean(values):
+    return statistics.fmean(float(v) for v in values)
+
+
+def _std(values):
+    return statistics.pstdev([float(v) for v in values])
+
+
+def _spread(values):
+    """Relative spread std / mean."""
+    return _std(values) / _mean(values)
+
+
+def _slope(x, y):
+    """The least-squares slope of y over x."""
+    mx, my = _mean(x), _mean(y)
+    return math.fsum((a - mx) * (b - my) for a, b in zip(x, y)) / math.fsum((a - mx) ** 2 for a in x)
 
 
 def loglog(study, rows, fig, out_dir):
@@ -366,7 +390,7 @@ def loglog(study, rows, fig, out_dir):
         order = None
         if len(fit) >= 2:                     # a slope needs two distinct x
             xs = sorted(fit)
-            order = float(np.polyfit(np.log(xs), np.log([np.mean(fit[v]) for v in xs]), 1)[0])
+            order = _slope([math.log(v) for v in xs], [math.log(_mean(fit[v])) for v in xs])
         first_bad = next((r.get(x) for r in rs if not _stable(r)), None)
         last_good = max((r[x] for r in rs if _stable(r) and L.is_number(r.get(x)) and
                          (first_bad is None or _num(r[x]) < _num(first_bad))), default=None)
