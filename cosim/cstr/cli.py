@@ -135,14 +135,23 @@ def cmd_sweep(args):
     fmu_dir, _ = ensure_built(args.artifacts, log=_log(args))
     fmu_dir = fmu_dir.resolve()
     progress = _progress(args, study.name, "runs")
+    serial = args.workers == 0 and not args.scheduler
+    if args.workers is None and not args.scheduler:
+        from cstr_cosim.studies import cluster_pays_off
+        pays, why = cluster_pays_off(study, os.cpu_count() or 1)
+        if not pays:
+            serial = True
+            if not args.quiet:
+                print(f"sweep {study.name}: {len(study.runs)} runs serially here: {why} "
+                      f"(--workers N for the cluster anyway)")
     where = args.scheduler or (f"{args.workers} local worker processes" if args.workers
                                else "one local worker process per core")
-    if not args.quiet:
-        print(f"sweep {study.name}: {len(study.runs)} runs on {'serial' if args.workers == 0 else where}")
+    if not args.quiet and not (serial and args.workers is None):
+        print(f"sweep {study.name}: {len(study.runs)} runs on {'serial' if serial else where}")
     out = args.artifacts / "studies" / study.name
     with PartialTable(study, out) as partial:
         try:
-            if args.workers == 0 and not args.scheduler:
+            if serial:
                 rows = run_serial(study, fmu_dir, progress, on_row=partial)
             else:
                 # the embedded cluster's processes ignore Ctrl-C (this process closes them)
@@ -185,22 +194,23 @@ def cmd_all(args):
 
 
 def _children_ignore_interrupts():
-    """Ignore SIGINT until the returned function is called: the processes started meanwhile
-    (the embedded cluster's nannies and workers) inherit the ignoring, so that a Ctrl-C on the
-    terminal, sent to the whole process group, stops this process alone, which closes the
-    cluster, instead of every worker printing its traceback. A Ctrl-C while the cluster
-    starts (a second or two) is lost."""
+    """Hold SIGINT back (blocked, not ignored) until the returned function is called: the
+    processes and threads started meanwhile (the embedded cluster's workers, its event loop)
+    inherit the blocked mask and never see a Ctrl-C, which stops this process alone (it
+    closes the cluster) instead of every worker printing its traceback. A Ctrl-C meanwhile
+    is not lost: it is pending, and raised here the moment the work is submitted (or the
+    cluster fails to start)."""
     import signal
-    try:
-        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    except (ValueError, OSError):                     # not the main thread
+    block = getattr(signal, "pthread_sigmask", None)
+    if block is None:                                 # pragma: no cover - POSIX here
         return lambda: None
+    block(signal.SIG_BLOCK, {signal.SIGINT})
     done = []
 
     def restore():
         if not done:
             done.append(True)
-            signal.signal(signal.SIGINT, previous)
+            block(signal.SIG_UNBLOCK, {signal.SIGINT})
     return restore
 
 

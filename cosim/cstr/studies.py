@@ -437,6 +437,26 @@ def lost_row(task, exc):
     return _failed(row, STATUS_INFRA, f"{name}: {text}" if name not in text else text)
 
 
+# What a sweep costs here, measured on this project's 2-core CI machine (cstr-cosim sweep,
+# serial against --workers 2): one closed-loop step of one run, and the embedded cluster's
+# start-up, TLS credentials and shipping the FMUs to every worker.
+STEP_SECONDS = 75e-6
+CLUSTER_SECONDS = 6.0
+
+
+def cluster_pays_off(study, cores):
+    """``(pays, why)``: whether the embedded cluster on ``cores`` worker processes would
+    finish ``study`` sooner than a serial run here, estimated from its runs x steps."""
+    steps = sum(max(1, round(c.experiment["stop_time"] / c.experiment["step_size"])) for c in study.cases)
+    serial = steps * STEP_SECONDS
+    workers = max(1, min(cores, len(study.cases)))
+    parallel = CLUSTER_SECONDS + serial / workers
+    why = (f"about {serial:.2g} s of work ({len(study.cases)} runs, {steps} steps) against "
+           f"{parallel:.2g} s on {workers} worker process{'es' if workers > 1 else ''} with the "
+           f"cluster's start")
+    return parallel < serial, why
+
+
 def run_serial(study, fmu_dir, progress=None, on_row=None):
     """Every run in this process, in order; ``on_row(row)`` is called as each finishes."""
     tasks, files = prepare(study, fmu_dir)
