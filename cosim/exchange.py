@@ -311,7 +311,7 @@ def generate_fixed_loop(exchange, instances, check_finite=True):
         "        done[0] = j",
         "    return r",
     ])
-    exec(compile(src, "<cosim fixed-step loop>", "exec"), env)
+    exec(_compile_source(src, "cosim fixed-step loop"), env)
     return env["loop"]
 
 
@@ -380,3 +380,13 @@ def _show(x, typ):
     if typ == "Boolean":
         return "true" if x else "false"
     return repr(x) if typ in ("Real", "Float64", "Float32") else repr(int(x))
+
+
+def _compile_source(src, what):
+    """``src`` compiled under a file name ``<what #hash>`` registered in linecache, so that
+    tracebacks and pdb show the generated loop's lines (the same loop, the same name)."""
+    import hashlib
+    import linecache
+    name = f"<{what} #{hashlib.sha256(src.encode()).hexdigest()[:12]}>"
+    linecache.cache[name] = (len(src), None, src.splitlines(True), name)
+    return compile(src, name, "exec")

@@ -15,6 +15,7 @@ from .cases import LAWS
 from .metrics import max_abs_errors, trace_metrics
 
 STAMP = ".build-stamp"
+HELPERS = 1       # helper processes for references and figures (2 measured slower on 2 cores: 12 s against 10.6)
 
 
 def ensure_built(artifacts, force=False, log=print):
@@ -307,7 +308,7 @@ def run_cases(cases, artifacts, *, progress=None, log=print):
     helper at once and keeps the rows of every case whose set is not complete as
     ``.incomplete.csv``. ``progress(name)`` gives a case's progress callback."""
     from . import helper_pool
-    pool = helper_pool.start()
+    pool = helper_pool.start(HELPERS)
     drawn, docs, futures = [], [], []
     try:
         futures += [submit_references(pool, case) for case in cases]

@@ -5,8 +5,12 @@ only the standard library, so that the FMUs can bundle it unchanged.  The
 reference solutions in :mod:`cstr_sfl.references` use numpy and scipy and are
 never bundled into an FMU.
 """
+
+if __name__.startswith("fmu_src."):     # one module, one name (FMUs bundle copies as <lib>.cstr_sfl)
+    raise ImportError(f"{__name__} is the package cstr_sfl (fmu_src/cstr_sfl/): import cstr_sfl")
 from .errors import GainError, ParameterError, SetpointError
-from .parameters import ControllerParameters, ModelForm, PlantParameters
+from .parameters import ControllerParameters, PlantParameters
+from .plant import ModelForm
 from .plant import a_coefficient, plant_rhs, steady_state
 from .control_law import (
     exact_control,

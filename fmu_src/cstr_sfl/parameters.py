@@ -4,39 +4,10 @@ All variables of the model are normalized and dimensionless: their unit is "1".
 """
 import math
 from dataclasses import dataclass, field, fields
-from enum import IntEnum
 
 from .errors import ParameterError, SetpointError
+from .plant import ModelForm, a_coefficient, steady_state
 from . import validate
-
-
-class ModelForm(IntEnum):
-    """Which linear coefficient ``a`` the first state equation uses.
-
-    PAPER (0)
-        ``a = 1 - Da1`` as printed in the paper (eq. 1); the paper's case studies
-        and its claim that u returns to zero depend on it.
-    MASS_BALANCE (1)
-        ``a = -(1 + Da1)``, what a first-principles mass balance of species P gives
-        (outflow and consumption both remove P); the printed sign is very likely a typo.
-    """
-
-    PAPER = 0
-    MASS_BALANCE = 1
-
-    @classmethod
-    def parse(cls, value, name="model_form"):
-        """Accept a ModelForm, its integer code or its name (``"paper"``, ``"mass_balance"``)."""
-        if isinstance(value, str):
-            try:
-                return cls[value.strip().upper()]
-            except KeyError:
-                pass
-        elif isinstance(value, (int, float)) and not isinstance(value, bool):
-            if float(value) in (0.0, 1.0):
-                return cls(int(value))
-        valid = "one of " + ", ".join(f"{m.value} ({m.name.lower()!r})" for m in cls)
-        raise ParameterError(name, value, valid)
 
 
 def _meta(unit, description):
@@ -68,7 +39,6 @@ class PlantParameters:
     @property
     def a(self):
         """The coefficient ``a`` of w1 in ``w1' = a*w1 + u``."""
-        from .plant import a_coefficient
         return a_coefficient(self.Da1, self.model_form)
 
     def setpoint(self, w2d, w1d=None, *, rtol=1e-9):
@@ -83,7 +53,6 @@ class PlantParameters:
             value ``(w2d + Da2*w2d**2)/Da1`` (relative tolerance ``rtol``), else
             :class:`SetpointError` names the consistent value.
         """
-        from .plant import steady_state
         w2d = validate.finite("w2d", w2d)
         w1_ss, u_ss = steady_state(w2d, self.Da1, self.Da2, self.a)
         if w1d is not None:

@@ -10,7 +10,39 @@ The right-hand side is written once, as the expressions in :data:`EQUATIONS`; th
 field, :func:`plant_rhs` and the Reactor FMU's integrator (with the field inlined into its
 stages, see :func:`cstr_sfl.rk45.compile_integrator`) are all compiled from them.
 """
-from .parameters import ModelForm
+from enum import IntEnum
+
+from .errors import ParameterError
+from .generated import compile_source
+
+class ModelForm(IntEnum):
+    """Which linear coefficient ``a`` the first state equation uses.
+
+    PAPER (0)
+        ``a = 1 - Da1`` as printed in the paper (eq. 1); the paper's case studies
+        and its claim that u returns to zero depend on it.
+    MASS_BALANCE (1)
+        ``a = -(1 + Da1)``, what a first-principles mass balance of species P gives
+        (outflow and consumption both remove P); the printed sign is very likely a typo.
+    """
+
+    PAPER = 0
+    MASS_BALANCE = 1
+
+    @classmethod
+    def parse(cls, value, name="model_form"):
+        """Accept a ModelForm, its integer code or its name (``"paper"``, ``"mass_balance"``)."""
+        if isinstance(value, str):
+            try:
+                return cls[value.strip().upper()]
+            except KeyError:
+                pass
+        elif isinstance(value, (int, float)) and not isinstance(value, bool):
+            if float(value) in (0.0, 1.0):
+                return cls(int(value))
+        valid = "one of " + ", ".join(f"{m.value} ({m.name.lower()!r})" for m in cls)
+        raise ParameterError(name, value, valid)
+
 
 #: The plant's right-hand side (w1', w2') in the states w1, w2 and the parameters below.
 EQUATIONS = ("a * w1 + u", "Da1 * w1 - w2 - Da2 * w2 * w2")
@@ -22,7 +54,7 @@ _field_src = (f"def plant_field({', '.join(PARAMETERS)}):\n"
               f"        return {EQUATIONS[0]}, {EQUATIONS[1]}\n"
               f"    return f\n")
 _ns = {}
-exec(compile(_field_src, "<cstr_sfl.plant.EQUATIONS>", "exec"), _ns)
+exec(compile_source(_field_src, "cstr_sfl.plant.EQUATIONS"), _ns)
 plant_field = _ns["plant_field"]
 plant_field.__doc__ = ("The plant's vector field for a held input u: "
                        "``plant_field(u, Da1, Da2, a)(t, w1, w2) -> (w1', w2')``.")

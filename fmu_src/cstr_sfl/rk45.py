@@ -10,6 +10,7 @@ import math
 import re
 
 from .bounds import MAX_STEPS, Y_MAX
+from .generated import compile_source
 
 # Dormand & Prince (1980) coefficients, 5th-order solution, FSAL.
 TABLEAU = {
@@ -127,7 +128,7 @@ def compile_integrator(expressions, states, parameters):
     # the coefficients as literals (constants, not global lookups: a third of the cost)
     src = re.sub(r"\b([ABE]\d\d?)\b", lambda m: repr(TABLEAU[m.group(1)]), src)
     ns = {"math": math, "IntegrationError": IntegrationError, "MAX_STEPS": MAX_STEPS, "Y_MAX": Y_MAX}
-    exec(compile(src, "<cstr_sfl.rk45 compiled integrator>", "exec"), ns)
+    exec(compile_source(src, "cstr_sfl.rk45 compiled integrator"), ns)
     return ns["integrate"]
 
 
@@ -209,7 +210,7 @@ def _through(n):
         fields["bounded"] = " and ".join(f"abs(N{i}) <= y_max" for i in range(n))
         src = _THROUGH.format(**fields)
         ns = {"math": math, "IntegrationError": IntegrationError, "MAX_STEPS": MAX_STEPS, "Y_MAX": Y_MAX}
-        exec(compile(src, f"<cstr_sfl.rk45 integrate_through, {n} states>", "exec"), ns)
+        exec(compile_source(src, f"cstr_sfl.rk45 integrate_through, {n} states"), ns)
         _THROUGH_CACHE[n] = ns["integrate_through"], src
     return _THROUGH_CACHE[n]
 
