@@ -15,8 +15,6 @@ Usage: ``python -m cstr_cosim.fmu_build.build [--dest DIR] [NAME ...]`` (default
 import argparse
 import hashlib
 import html
-import io
-import os
 import sys
 import tempfile
 import uuid
@@ -26,11 +24,12 @@ from importlib import metadata, resources
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+from cosim import files
+
 CORE_PACKAGE = "cstr_sfl"                 # the model and the law, bundled into every FMU
 CORE_EXCLUDE = {"references.py"}          # numpy/scipy: never bundled
 DEFAULT_DEST = Path("artifacts") / "fmus"   # relative to the working folder
 GUID_PLACEHOLDER = "{00000000-0000-0000-0000-000000000000}"
-ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 # The FMI rules in front of pythonfmu's binary (guard/fmi_guard.c, built once with
 # guard/build_guard.sh and shipped, so that building FMUs needs no compiler).
 GUARD_BINARY = "guard/fmi_guard_linux64.so"
@@ -241,18 +240,9 @@ def _rewrite(raw_fmu, spec, dest):
     entries["modelDescription.xml"] = md.replace(GUID_PLACEHOLDER.encode(), guid.encode())
     entries[GUARD_RULES] = entries[GUARD_RULES].replace(GUID_PLACEHOLDER.encode(), guid.encode())
     order = ["modelDescription.xml"] + sorted(n for n in entries if n != "modelDescription.xml")
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w") as z:
-        for name in order:
-            info = zipfile.ZipInfo(name, date_time=ZIP_DATE)
-            info.compress_type = zipfile.ZIP_DEFLATED
-            info.create_system = 3
-            info.external_attr = (0o755 if name.startswith("binaries/") else 0o644) << 16
-            z.writestr(info, entries[name], compresslevel=9)
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dest.with_name(f".{dest.name}.tmp{os.getpid()}")
-    tmp.write_bytes(buf.getvalue())
-    os.replace(tmp, dest)
+    files.atomic_write_bytes(dest, files.zip_bytes(
+        entries, order, compresslevel=9, create_system=3,
+        mode=lambda name: 0o755 if name.startswith("binaries/") else 0o644))
     return guid
 
 

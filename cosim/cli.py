@@ -661,7 +661,8 @@ def build_parser():
     p.add_argument("--step-size", type=float, default=None, metavar="H",
                    help="communication step (default: the system's; one FMU: its DefaultExperiment, "
                         "else fmpy's choice)")
-    p.add_argument("--method", default="gauss-seidel", choices=("gauss-seidel", "jacobi"))
+    from .schedule import METHODS
+    p.add_argument("--method", default="gauss-seidel", choices=METHODS)
     p.add_argument("--start-values", nargs="+", metavar="NAME=VALUE",
                    help="start values: comp.var=VALUE in a system, var=VALUE for one FMU")
     p.add_argument("--record", nargs="+", metavar="NAME",

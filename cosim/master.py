@@ -13,9 +13,9 @@ import numpy as np
 from .errors import CosimError, SystemDescriptionError, Terminated
 from .results import structured, write_csv
 from .ssp import load_system
+from .schedule import METHODS  # noqa: F401 (part of this module's interface)
 from .system import System
 
-METHODS = ("gauss-seidel", "jacobi")
 _DOUBLE = ctypes.sizeof(ctypes.c_double)
 MAX_MEMORY = 4 * 1024**3            # default budget (bytes) for the recorded rows
 

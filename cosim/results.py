@@ -1,9 +1,10 @@
 """Results: a structured array (``time`` + ``component.variable`` columns) and the one CSV writer."""
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from .files import replacing
 
 
 @dataclass
@@ -100,34 +101,12 @@ def write_csv(path, values):
     """
     path = Path(path)
     names = values.dtype.names
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "w", newline="") as f:
-            f.write(",".join(f'"{n}"' for n in names) + "\n")
-            for start in range(0, len(values), CSV_CHUNK_ROWS):
-                chunk = values[start:start + CSV_CHUNK_ROWS]
-                cols = [chunk[n].tolist() for n in names]
-                f.write("".join(",".join(map(_literal, row)) + "\n" for row in zip(*cols)))
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with replacing(path) as tmp, open(tmp, "w", newline="") as f:
+        f.write(",".join(f'"{n}"' for n in names) + "\n")
+        for start in range(0, len(values), CSV_CHUNK_ROWS):
+            chunk = values[start:start + CSV_CHUNK_ROWS]
+            cols = [chunk[n].tolist() for n in names]
+            f.write("".join(",".join(map(_literal, row)) + "\n" for row in zip(*cols)))
     return path
 
 
-def atomic_write_text(path, text):
-    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename."""
-    atomic_write_bytes(path, text.encode("utf-8"))
-
-
-def atomic_write_bytes(path, data):
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        tmp.write_bytes(data)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()

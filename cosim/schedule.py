@@ -10,6 +10,8 @@ feedthrough path lags by one step, as in many masters.
 """
 from dataclasses import dataclass
 
+METHODS = ("gauss-seidel", "jacobi")      # the coupling schemes: sequential, parallel
+
 
 @dataclass
 class Get:

@@ -12,8 +12,6 @@ SSD without components is run by :mod:`cosim.no_fmu`. Written SSDs are SSP 1.0 u
 every connector and run in ``fmpy.ssp.simulation.simulate_ssp`` too.
 """
 import decimal
-import io
-import os
 import shutil
 import tempfile
 import urllib.parse
@@ -25,6 +23,8 @@ from pathlib import Path
 from lxml import etree
 
 from .errors import SystemDescriptionError
+from . import files
+from .fmitypes import FLOAT_TYPES, RANGES
 from .no_fmu import SystemConnectors
 from .system import Component, Connection, Hop, Linear, Mapping, System, Unit
 
@@ -36,7 +36,6 @@ NS = {
 }
 EXPERIMENT_ANNOTATION = "org.cstr-cosim.experiment"
 EXPERIMENT_NS = "urn:cstr-cosim:experiment"
-ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 
 def _schema_dir(version="1.0"):
@@ -55,10 +54,7 @@ SCHEMAS = {"ssd": {"1.0": "SystemStructureDescription.xsd", "1.1": "SystemStruct
            "ssm": {"1.0": "SystemStructureParameterMapping.xsd", "2.0": "SystemStructureParameterMapping.xsd"}}
 # SSP 2.0 types (ssc:GTypeChoice) and how they map onto FMI 2.0's; the type names travel as
 # written (Component.connectors, parameter values), for FMI 3.0 FMUs to match them later
-FLOAT_TYPES = ("Real", "Float64", "Float32")
-INT_RANGES = {"Integer": (-2**31, 2**31 - 1), "Int8": (-2**7, 2**7 - 1), "UInt8": (0, 2**8 - 1),
-              "Int16": (-2**15, 2**15 - 1), "UInt16": (0, 2**16 - 1), "Int32": (-2**31, 2**31 - 1),
-              "UInt32": (0, 2**32 - 1), "Int64": (-2**63, 2**63 - 1), "UInt64": (0, 2**64 - 1)}
+INT_RANGES = {name: r for name, r in RANGES.items() if name != "Enumeration"}    # (an enumeration is its own kind)
 VALUE_TYPES = FLOAT_TYPES + tuple(INT_RANGES) + ("Boolean", "String", "Enumeration", "Binary")
 CONNECTOR_KINDS = ("input", "output", "parameter", "calculatedParameter", "constant", "local", "inout")
 # comments, processing instructions and entities never reach the reader; no network access
@@ -894,15 +890,5 @@ def save_ssp(system, path, parameter_set=None, version="1.0"):
     entries = {"SystemStructure.ssd": ssd}
     for c in system.components:
         entries[f"resources/{Path(c.fmu).name}"] = Path(c.fmu).read_bytes()
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w") as z:
-        for name in ["SystemStructure.ssd"] + sorted(n for n in entries if n != "SystemStructure.ssd"):
-            info = zipfile.ZipInfo(name, date_time=ZIP_DATE)
-            info.compress_type = zipfile.ZIP_DEFLATED
-            info.external_attr = 0o644 << 16
-            z.writestr(info, entries[name])
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_bytes(buf.getvalue())
-    os.replace(tmp, path)
-    return path
+    order = ["SystemStructure.ssd"] + sorted(n for n in entries if n != "SystemStructure.ssd")
+    return files.atomic_write_bytes(path, files.zip_bytes(entries, order))

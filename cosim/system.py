@@ -18,7 +18,7 @@ from .errors import SystemDescriptionError
 SETTABLE_CAUSALITIES = ("parameter", "input")
 
 
-INT32 = (-2**31, 2**31 - 1)                 # an FMI 2.0 Integer is a 32-bit int
+INT32 = fmitypes.RANGES["Integer"]          # an FMI 2.0 Integer is a 32-bit int
 # an SSD connector's type (SSP 1.0, or SSP 2.0's names) -> the FMI 2.0 type it declares
 
 

@@ -6,8 +6,6 @@ table, summary and section, and report.md. Every CSV the project writes (the com
 ones and the fresh ones) must parse: each column is numbers throughout, or one of the
 known text columns."""
 import csv
-import io
-import json
 import math
 import shutil
 import subprocess

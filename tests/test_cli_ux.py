@@ -298,13 +298,13 @@ def test_a_file_that_cannot_be_written_is_one_line_exit_1(work):
 @pytest.mark.parametrize("named", [True, False])
 def test_full_disk_is_one_line_exit_1(work, monkeypatch, capsys, named):
     tmp, artifacts = work
-    import cosim.results
+    import cosim.files
 
     def full(path, data):
         if named:
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-    monkeypatch.setattr(cosim.results, "atomic_write_bytes", full)
+    monkeypatch.setattr(cosim.files, "atomic_write_bytes", full)
     rc = cstr_cli.main(["--artifacts", str(artifacts), "-q", "run", str(tmp / "tiny.toml")])
     out, err = capsys.readouterr()
     assert rc == 1, err

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import cosim
 from cosim.fmi import Instance
-from cosim.results import atomic_write_text
+from cosim.files import atomic_write_text
 from cosim.system import check
 
 from .cases import load_case

@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
+from cosim.fmitypes import RANGES
+from cosim.schedule import METHODS
 from cstr_sfl import ControllerParameters, ModelForm, ParameterError, PlantParameters, make_reference
 
 
@@ -43,7 +45,6 @@ SCHEMA = {
 }
 REQUIRED = {"experiment": ("stop_time", "step_size"), "controller": ("k1", "k2")}
 LAWS = {"exact": "Controller", "linear": "LinearController"}
-METHODS = ("gauss-seidel", "jacobi")
 KINDS = {"constant": 0, "step": 1, "smooth": 2}
 
 
@@ -176,7 +177,7 @@ def list_cases():
     return shipped("cases")
 
 
-INT32 = (-2**31, 2**31 - 1)          # an FMI 2.0 Integer is 32 bits
+INT32 = RANGES["Integer"]            # an FMI 2.0 Integer is 32 bits
 
 
 def check_value(path, key, value, want):

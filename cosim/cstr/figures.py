@@ -4,7 +4,6 @@ Each figure has the co-simulation with the continuous-time reference (dashed) an
 setpoints on top, and under it an error panel: |co-simulation - continuous reference| of
 the first (main) run on a log scale. The title is wrapped to the figure width.
 """
-import os
 import textwrap
 from pathlib import Path
 
@@ -21,16 +20,13 @@ VARIANT_COLORS = ("tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive",
 
 
 def _save(fig, path):
+    from cosim.files import replacing
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.png")
     try:
-        fig.savefig(tmp, dpi=DPI, metadata={"Software": None})
-        os.replace(tmp, path)
+        with replacing(path) as tmp:
+            fig.savefig(tmp, format="png", dpi=DPI, metadata={"Software": None})
     finally:
         plt.close(fig)
-        if tmp.exists():
-            tmp.unlink()
     return path
 
 

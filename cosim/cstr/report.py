@@ -3,7 +3,7 @@ measured, then one section per study (when studies have been run)."""
 import json
 from pathlib import Path
 
-from cosim.results import atomic_write_text
+from cosim.files import atomic_write_text
 
 ERRATA = (
     "**Errata.** The paper's printed control law is wrong in three ways that its two case "

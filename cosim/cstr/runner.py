@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 import cosim
-from cosim.results import atomic_write_text
+from cosim.files import atomic_write_text
 from cosim.system import Component, Connection, System
 
 from .cases import LAWS

@@ -37,7 +37,8 @@ from pathlib import Path
 import numpy as np
 
 from cosim.errors import CosimError
-from cosim.results import atomic_write_text
+from cosim import files as cosim_files
+from cosim.files import atomic_write_text
 from cstr_sfl import ParameterError
 
 from .cases import CaseError, SCHEMA, check_value, load_case, read_toml, shipped, validate_case
@@ -356,10 +357,7 @@ def fmu_path(ref, source):
         raise ValueError(f"the bytes received for {ref.name} do not match its digest {ref.digest[:12]}")
     path = root / ref.digest / ref.name
     if not path.is_file():
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{ref.name}.{os.getpid()}.tmp")
-        tmp.write_bytes(source)
-        os.replace(tmp, path)
+        cosim_files.atomic_write_bytes(path, source)
     _CACHE[key] = path
     return path
 
