@@ -9,19 +9,33 @@ from .build import DEFAULT_DEST
 DEFAULT_SSP = Path("artifacts") / "ssp" / "CSTRClosedLoop.ssp"   # relative to the working folder
 
 
+def wiring(fmus, name, stop_time, step_size):
+    """The closed loop as data - the one place it is wired: ``fmus`` is ``{role: FMU file}``
+    with the roles ``reactor`` and ``controller`` and, where the loop has them, ``sensor``
+    (measurements between plant and controller) and ``reference`` (w2d and its derivatives
+    for the controller)."""
+    comps = [Component(role, fmus[role]) for role in ("reactor", "controller", "sensor", "reference")
+             if role in fmus]
+    if "sensor" in fmus:
+        conns = [Connection("reactor.w1", "sensor.w1"), Connection("reactor.w2", "sensor.w2"),
+                 Connection("sensor.w1_meas", "controller.w1"), Connection("sensor.w2_meas", "controller.w2")]
+    else:
+        conns = [Connection("reactor.w1", "controller.w1"), Connection("reactor.w2", "controller.w2")]
+    conns.append(Connection("controller.u", "reactor.u"))
+    if "reference" in fmus:
+        conns += [Connection(f"reference.{n}", f"controller.{n}") for n in ("w2d", "w2d_der", "w2d_der2")]
+    return System(comps, conns, name=name, start_time=0.0, stop_time=stop_time, step_size=step_size)
+
+
 def closed_loop_system(fmu_dir=DEFAULT_DEST, *, controller="Controller", reference=False,
                        name="CSTRClosedLoop", stop_time=10.0, step_size=1e-3):
     """Reactor and controller (``Controller`` or ``LinearController``) in a loop, optionally
     fed by the Reference FMU; defaults are paper case 1."""
     fmu_dir = Path(fmu_dir)
-    comps = [Component("reactor", fmu_dir / "Reactor.fmu"),
-             Component("controller", fmu_dir / f"{controller}.fmu")]
-    conns = [Connection("reactor.w1", "controller.w1"), Connection("reactor.w2", "controller.w2"),
-             Connection("controller.u", "reactor.u")]
+    fmus = {"reactor": fmu_dir / "Reactor.fmu", "controller": fmu_dir / f"{controller}.fmu"}
     if reference:
-        comps.append(Component("reference", fmu_dir / "Reference.fmu"))
-        conns += [Connection(f"reference.{n}", f"controller.{n}") for n in ("w2d", "w2d_der", "w2d_der2")]
-    return System(comps, conns, name=name, start_time=0.0, stop_time=stop_time, step_size=step_size)
+        fmus["reference"] = fmu_dir / "Reference.fmu"
+    return wiring(fmus, name, stop_time, step_size)
 
 
 def build_closed_loop_ssp(fmu_dir=DEFAULT_DEST, dest=DEFAULT_SSP, **kwargs):

@@ -9,7 +9,6 @@ import numpy as np
 
 import cosim
 from cosim.files import atomic_write_text
-from cosim.system import Component, Connection, System
 
 from .cases import LAWS
 from .metrics import max_abs_errors, trace_metrics
@@ -134,19 +133,11 @@ def check_case_fmus(case, fmu_dir):
 def case_system(case, fmus):
     """The closed loop of ``case`` on the FMU files ``fmus`` (``{role: path}``, see
     :func:`case_fmus`)."""
-    comps = [Component("reactor", fmus["reactor"]), Component("controller", fmus["controller"])]
-    conns = [Connection("controller.u", "reactor.u")]
-    if case.sensor:
-        comps.append(Component("sensor", fmus["sensor"]))
-        conns += [Connection("reactor.w1", "sensor.w1"), Connection("reactor.w2", "sensor.w2"),
-                  Connection("sensor.w1_meas", "controller.w1"), Connection("sensor.w2_meas", "controller.w2")]
-    else:
-        conns += [Connection("reactor.w1", "controller.w1"), Connection("reactor.w2", "controller.w2")]
-    if case.uses_reference_fmu:
-        comps.append(Component("reference", fmus["reference"]))
-        conns += [Connection(f"reference.{n}", f"controller.{n}") for n in ("w2d", "w2d_der", "w2d_der2")]
-    return System(comps, conns, name=f"CSTR_{case.name}", stop_time=case.experiment["stop_time"],
-                  step_size=case.experiment["step_size"])
+    from .fmu_build.closed_loop import wiring
+    roles = ["reactor", "controller"] + (["sensor"] if case.sensor else []) + \
+        (["reference"] if case.uses_reference_fmu else [])
+    return wiring({role: fmus[role] for role in roles}, f"CSTR_{case.name}",
+                  case.experiment["stop_time"], case.experiment["step_size"])
 
 
 def _trace(res):
