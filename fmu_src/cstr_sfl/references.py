@@ -133,6 +133,20 @@ def closed_form(plant, controller, w0, t_eval, reference=None):
     return Trajectory(t, out[:, 0], out[:, 1], out[:, 2], np.zeros(t.size), {"reference": "closed form"})
 
 
+def _closed_loop(plant, u_of, reference, seg_end, last):
+    """The closed loop's right-hand side ``f(t, (w1, w2, z)) -> (w1', w2', z')`` on a piece
+    of the reference ending at ``seg_end``: inside the piece the reference is the piece's,
+    also at its end (unless it is the last piece)."""
+    Da1, Da2, a = plant.Da1, plant.Da2, plant.a
+    inside = math.nextafter(seg_end, -math.inf)
+
+    def rhs(time, s):
+        ref = reference(time if last or time < inside else inside)
+        d1, d2 = plant_rhs(s[0], s[1], u_of(s[0], s[1], s[2], ref), Da1, Da2, a)
+        return d1, d2, s[1] - ref[0]
+    return rhs
+
+
 def continuous(plant, controller, w0, t_eval, reference=None, *, law="exact",
                rtol=1e-12, atol=1e-14, z0=0.0):
     """Continuous-time closed loop (reference 2), in plain floats (the same digits on every
@@ -149,18 +163,12 @@ def continuous(plant, controller, w0, t_eval, reference=None, *, law="exact",
     reference = reference or ConstantReference(0.0)
     t = _check_times(t_eval)
     u_of = control_function(controller, law)
-    Da1, Da2, a = plant.Da1, plant.Da2, plant.a
     y = (float(w0[0]), float(w0[1]), float(z0))
     states = []
     times = [float(v) for v in t]
     for seg_start, seg_end in _segments(times[0], times[-1], reference):
         last = seg_end == times[-1]
-        inside = math.nextafter(seg_end, -math.inf)
-
-        def rhs(time, s, inside=inside, last=last):
-            ref = reference(time if last or time < inside else inside)
-            d1, d2 = plant_rhs(s[0], s[1], u_of(s[0], s[1], s[2], ref), Da1, Da2, a)
-            return d1, d2, s[1] - ref[0]
+        rhs = _closed_loop(plant, u_of, reference, seg_end, last)
 
         targets = [v for v in times if seg_start <= v and (v <= seg_end if last else v < seg_end)]
         try:
@@ -183,17 +191,11 @@ def continuous_solve_ivp(plant, controller, w0, t_eval, reference=None, *, law="
     reference = reference or ConstantReference(0.0)
     t = _check_times(t_eval)
     u_of = control_function(controller, law)
-    Da1, Da2, a = plant.Da1, plant.Da2, plant.a
     y = np.array([float(w0[0]), float(w0[1]), float(z0)])
     states = np.empty((t.size, 3))
     for seg_start, seg_end in _segments(t[0], t[-1], reference):
         last = seg_end == t[-1]
-        inside = np.nextafter(seg_end, -np.inf)
-
-        def rhs(time, s, inside=inside, last=last):
-            ref = reference(time if last or time < inside else inside)
-            d1, d2 = plant_rhs(s[0], s[1], u_of(s[0], s[1], s[2], ref), Da1, Da2, a)
-            return [d1, d2, s[1] - ref[0]]
+        rhs = _closed_loop(plant, u_of, reference, seg_end, last)
 
         mask = (t >= seg_start) & ((t <= seg_end) if last else (t < seg_end))
         teval = np.append(t[mask], seg_end) if not last else t[mask]
