@@ -26,7 +26,7 @@ from .errors import SystemDescriptionError
 from . import files
 from .fmitypes import FLOAT_TYPES, RANGES
 from .no_fmu import SystemConnectors
-from .system import Component, Connection, Hop, Linear, Mapping, System, Unit
+from .system import SI_BASE, Component, Connection, Hop, Linear, Mapping, System, Unit
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -612,7 +612,7 @@ def _units(root, label):
     for u in root.iterfind("ssd:Units/ssc:Unit", NS):
         b = u.find("ssc:BaseUnit", NS)
         where = f"{label}: unit {u.get('name')!r}"
-        exps = tuple(int(b.get(k, 0)) for k in ("kg", "m", "s", "A", "K", "mol", "cd", "rad"))
+        exps = tuple(int(b.get(k, 0)) for k in SI_BASE)
         table[u.get("name")] = Unit(u.get("name"), exps, _float_attr(b, "factor", where, 1.0),
                                     _float_attr(b, "offset", where, 0.0))
     return table

@@ -42,6 +42,9 @@ class Mapping:
     entries: tuple = ()
 
 
+SI_BASE = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")     # the exponents of a Unit, in order
+
+
 @dataclass(frozen=True)
 class Unit:
     """A unit as SSP's ``ssc:Unit`` / FMI's ``BaseUnit``: SI base exponents (kg, m, s, A, K, mol,
@@ -239,8 +242,7 @@ def _unit_table(system, mds):
             if b is None:
                 table[u.name] = Unit(u.name)
             else:
-                table[u.name] = Unit(u.name, tuple(int(getattr(b, k) or 0) for k in
-                                                   ("kg", "m", "s", "A", "K", "mol", "cd", "rad")),
+                table[u.name] = Unit(u.name, tuple(int(getattr(b, k) or 0) for k in SI_BASE),
                                      float(b.factor if b.factor is not None else 1.0),
                                      float(b.offset if b.offset is not None else 0.0))
     return table
@@ -266,8 +268,7 @@ def unit_conversion(src, dst, table, what):
                                      "or set suppressUnitConversion")
     a, b = table[src], table[dst]
     if a.exponents != b.exponents:
-        names = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
-        dims = [" ".join(f"{n}^{e}" for n, e in zip(names, u.exponents) if e) or "1" for u in (a, b)]
+        dims = [" ".join(f"{n}^{e}" for n, e in zip(SI_BASE, u.exponents) if e) or "1" for u in (a, b)]
         raise SystemDescriptionError(what, f"incompatible units {src!r} ({dims[0]}) and {dst!r} ({dims[1]})",
                                      "units of the same base unit")
     # base = f_a*x + o_a = f_b*y + o_b  ->  y = (f_a/f_b) x + (o_a - o_b)/f_b
