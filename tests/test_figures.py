@@ -131,6 +131,23 @@ SETPOINT_FIG = {"kind": "lines", "x": "reference.w2d", "y": ["settling_time.w2",
                 "group": "controller.law", "file": "setpoint.png", "title": "setpoint"}
 
 
+def test_lines_mark_runs_that_never_settled(captured, tmp_path):
+    """Issue 21: a run that ran but never settled (settling time None) is a "^" on the top edge
+    of its panel, not silently left out of the mean."""
+    rows = _setpoint_rows()
+    for r in rows:
+        if r["controller.law"] == "exact" and r["reference.w2d"] > 4.0:
+            r["settling_time.w2"] = None
+    s = SF.draw(_study(), rows, SETPOINT_FIG, tmp_path)
+    fig = captured[0]
+    marks = [line for line in fig.axes[0].lines if line.get_marker() == "^"]
+    assert len(marks) == 1 and marks[0].get_label().startswith("not settled by the end")
+    assert sorted(marks[0].get_xdata()) == [r["reference.w2d"] for r in rows
+                                            if r["controller.law"] == "exact" and r["reference.w2d"] > 4.0]
+    assert not [line for line in fig.axes[1].lines if line.get_marker() == "^"]     # overshoot has values
+    assert s["groups"]["exact"]["settling_time.w2"]["no_value_x"] == ["4.25", "4.5", "4.75", "5"]
+
+
 def test_lines_mark_failed_runs_and_use_readable_labels(captured, tmp_path):
     rows = _setpoint_rows()
     s = SF.draw(_study(), rows, SETPOINT_FIG, tmp_path)

@@ -286,7 +286,7 @@ def lines(study, rows, fig, out_dir):
                "group_label": L.legend_title(group), "x_scale": xa.scale[0]}
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     allv = defaultdict(list)
-    any_failed = False
+    any_failed = any_unset = False
     for gi, (g, rs) in enumerate(_groups(rows, group).items()):
         color = colors[gi % len(colors)]
         glabel = L.group(group, g)
@@ -307,6 +307,14 @@ def lines(study, rows, fig, out_dir):
             allv[y] += [m for m in means if np.isfinite(m)]
             ax.plot([xa(v) for v in xs], means, "o-", ms=3.5, color=color, label=glabel)
             _mark_failed(ax, fpos, color, _failed_label(group, glabel))
+            # runs that ran but have no value of y (a settling time never reached by the end)
+            unset = sorted({v for v in xs for r in by_x[v] if r.get(y) is None}, key=xa)
+            if unset:
+                tr = blended_transform_factory(ax.transData, ax.transAxes)
+                what = "not settled by the end" if y.startswith("settling_time.") else f"no {y}"
+                ax.plot([xa(v) for v in unset], [1.0] * len(unset), transform=tr, color=color, ls="none",
+                        marker="^", ms=6, clip_on=False, label=f"{what}, {glabel}" if group else what)
+                any_unset = True
             fin = [m for m in means if np.isfinite(m)]
             if fin:
                 gsum[y] = {"min": min(fin), "max": max(fin), "spread": max(fin) - min(fin),
@@ -314,15 +322,18 @@ def lines(study, rows, fig, out_dir):
             else:
                 gsum[y] = {"min": math.nan, "max": math.nan, "spread": math.nan,
                            "at_min_x": math.nan, "at_max_x": math.nan}
+            if unset:
+                gsum[y]["no_value_x"] = [_fmt(v) for v in unset]
         summary["groups"][_fmt(g)] = gsum
     for ax, y in zip(axes[:, 0], ys):
         _apply_scale(ax, "y", scale_for(allv[y]))
         ax.set_ylabel(textwrap.fill(L.axis_label(y), 34), fontsize=8.5)
         ax.grid(True, alpha=0.3)
         xa.apply(ax, label=ax is axes[-1, 0])
-    if any_failed:
-        axes[0, 0].text(0.0, 1.02, "x on the top edge: failed runs at that x", fontsize=7,
-                        transform=axes[0, 0].transAxes, va="bottom")
+    if any_failed or any_unset:
+        note = "; ".join(n for n, on in (("x on the top edge: failed runs at that x", any_failed),
+                                         ("^: runs without a value at that x", any_unset)) if on)
+        axes[0, 0].text(0.0, 1.02, note, fontsize=7, transform=axes[0, 0].transAxes, va="bottom")
     _bottom_legend(f, axes[0, 0], title=L.legend_title(group))
     _save(f, Path(out_dir) / fig["file"])
     return summary
