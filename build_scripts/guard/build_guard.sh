@@ -6,4 +6,4 @@
 set -eu
 here=$(cd "$(dirname "$0")" && pwd)
 ${CC:-cc} -std=c11 -O2 -Wall -Wno-unused-parameter -Wno-format-truncation -shared -fPIC \
-    -fvisibility=hidden -ffile-prefix-map="$here"=. -o "${1:-$here/fmi_guard_linux64.so}" "$here/fmi_guard.c" -ldl
+    -fvisibility=hidden -ffile-prefix-map="$here"=. -I"$here/fmi2" -o "${1:-$here/fmi_guard_linux64.so}" "$here/fmi_guard.c" -ldl
