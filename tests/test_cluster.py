@@ -16,7 +16,10 @@ import pytest
 from cstr_cosim.cluster import open_client, user_security
 from cstr_cosim.fmu_build.build import FmuSpec, build_spec
 from cstr_cosim.runner import ensure_built
-from cstr_cosim.studies import PARTIAL, STATUS_INFRA, load_study, run_dask, run_serial, table_csv
+from cstr_cosim.studies import load_study
+from cstr_cosim.study_executors import run_dask, run_serial
+from cstr_cosim.study_outputs import PARTIAL, table_csv
+from cstr_cosim.study_tasks import STATUS_INFRA
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures"
 DASK = Path(sys.executable).with_name("dask")
@@ -265,7 +268,7 @@ def test_a_worker_that_keeps_dying_is_a_failed_row_and_exit_1(artifacts, tmp_pat
 
 def test_rows_are_kept_as_they_finish(artifacts, tmp_path):
     """An interrupted sweep keeps its finished rows in the partial table."""
-    from cstr_cosim.studies import PartialTable
+    from cstr_cosim.study_outputs import PartialTable
     client_dir = _client_folder(tmp_path)
     study = load_study(client_dir / "small.toml")
     out = tmp_path / "out"

@@ -12,11 +12,11 @@ from cosim import Component, Connection, System
 
 LEAN = """
 import sys
-import cosim, cstr_cosim.studies as S
+import cosim, cstr_cosim.studies as S, cstr_cosim.study_tasks as T
 heavy = [m for m in ("matplotlib", "scipy.integrate") if m in sys.modules]
 study = S.load_study("mismatch")
-tasks, files = S.prepare(study, sys.argv[1])
-row = S.run_task(tasks[0], files)
+tasks, files = T.prepare(study, sys.argv[1])
+row = T.run_task(tasks[0], files)
 heavy += [m + " (after a task)" for m in ("matplotlib", "scipy.integrate") if m in sys.modules]
 print(row["status"], heavy)
 """

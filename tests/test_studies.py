@@ -6,8 +6,9 @@ from pathlib import Path
 import pytest
 
 from cstr_cosim.cases import CaseError
-from cstr_cosim.studies import (list_studies, load_study, run_dask, run_serial, table_csv,
-                                write_outputs)
+from cstr_cosim.studies import list_studies, load_study
+from cstr_cosim.study_executors import run_dask, run_serial
+from cstr_cosim.study_outputs import table_csv, write_outputs
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from cstr_cosim.cases import CaseError, load_case
-from cstr_cosim.studies import load_study, prepare, run_task
+from cstr_cosim.studies import load_study
+from cstr_cosim.study_tasks import prepare, run_task
 from cstr_sfl.stability import closed_loop_poles
 
 

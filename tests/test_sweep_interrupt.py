@@ -81,7 +81,8 @@ def test_ctrl_c_stops_a_sweep_on_the_cluster_at_any_moment(built, moment):
 
 
 def test_small_studies_run_serially_saying_so_and_large_ones_on_the_cluster(built):
-    from cstr_cosim.studies import cluster_pays_off, load_study
+    from cstr_cosim.studies import load_study
+    from cstr_cosim.study_executors import cluster_pays_off
     assert cluster_pays_off(load_study("mismatch"), 2)[0]                 # 400 runs x 3000 steps
     for name in ("step_size", "setpoint", "saturation_noise"):
         assert not cluster_pays_off(load_study(name), 2)[0], name

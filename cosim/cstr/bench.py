@@ -392,7 +392,9 @@ def sweep_rates(fmu_dir, workers, runs=48, repeats=3):
     on a warm embedded cluster (the one `cstr-cosim sweep` uses) of ``workers`` processes,
     for ``repeats`` batches."""
     from .cluster import open_client
-    from .studies import _blob, load_study, prepare, run_task
+    from .studies import load_study
+    from .study_executors import _blob
+    from .study_tasks import prepare, run_task
     tasks, files = prepare(load_study("mismatch"), fmu_dir)
     batch = tasks[:runs]
     rates = []
@@ -411,7 +413,8 @@ def sweep_rates(fmu_dir, workers, runs=48, repeats=3):
 
 _CEILING_SCRIPT = """
 import sys, time
-from cstr_cosim.studies import load_study, prepare, run_task
+from cstr_cosim.studies import load_study
+from cstr_cosim.study_tasks import prepare, run_task
 tasks, files = prepare(load_study("mismatch"), sys.argv[1])
 batch = tasks[:int(sys.argv[2])]
 run_task(batch[0], files)

@@ -119,8 +119,10 @@ def cmd_sweep(args):
     from cstr_cosim.cluster import check_address, user_security
     from cstr_cosim.report import write_report
     from cstr_cosim.runner import ensure_built
-    from cstr_cosim.studies import (STATUS_FAILED, STATUS_INFRA, PartialTable, load_study, run_dask,
-                                    run_serial, write_outputs)
+    from cstr_cosim.studies import load_study
+    from cstr_cosim.study_executors import run_dask, run_serial
+    from cstr_cosim.study_outputs import PartialTable, write_outputs
+    from cstr_cosim.study_tasks import STATUS_FAILED, STATUS_INFRA
     import logging
     # failures come back as rows; --verbose: distributed's warnings too
     logging.getLogger("distributed").setLevel(logging.WARNING if args.verbose else logging.CRITICAL)
@@ -137,7 +139,7 @@ def cmd_sweep(args):
     progress = _progress(args, study.name, "runs")
     serial = args.workers == 0 and not args.scheduler
     if args.workers is None and not args.scheduler:
-        from cstr_cosim.studies import cluster_pays_off
+        from cstr_cosim.study_executors import cluster_pays_off
         pays, why = cluster_pays_off(study, os.cpu_count() or 1)
         if not pays:
             serial = True
@@ -396,8 +398,10 @@ _INTERRUPTED = {"run": "interrupted; files of the cases already done are complet
 _IMPORTS = {"build": ["cstr_cosim.runner", "cstr_cosim.fmu_build.build", "cstr_cosim.fmu_build.closed_loop"],
             "run": ["cstr_cosim.runner", "cstr_cosim.report"],
             "list": ["cstr_cosim.studies"],
-            "sweep": ["cstr_cosim.studies", "cstr_cosim.report", "distributed"],
-            "all": ["cstr_cosim.runner", "cstr_cosim.report", "cstr_cosim.studies", "distributed"],
+            "sweep": ["cstr_cosim.studies", "cstr_cosim.study_executors", "cstr_cosim.study_outputs",
+                      "cstr_cosim.report", "distributed"],
+            "all": ["cstr_cosim.runner", "cstr_cosim.report", "cstr_cosim.studies", "cstr_cosim.study_executors",
+                    "cstr_cosim.study_outputs", "distributed"],
             "bench": ["cstr_cosim.bench"],
             "crosscheck": ["cstr_cosim.crosscheck", "cstr_cosim.runner"]}
 _state = {"command": None}

@@ -1,0 +1,172 @@
+"""The tasks of a study: one co-simulation each with its case, FMUs named by content and
+cached locally on a worker (:func:`fmu_path`), run by :func:`run_task` into a row of the table
+(a failed run is a row, never an exception)."""
+import atexit
+import hashlib
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cosim.errors import CosimError
+from cosim import files as cosim_files
+from cstr_sfl import ParameterError
+
+from .cases import CaseError
+from .runner import case_fmus, case_system, require_complete
+from .studies import plain_value
+
+
+# A task carries its case (built and validated here, on the client) and names its FMUs by
+# content (SHA-256); the FMU bytes are one task each (keyed by the digest), fetched once per worker and
+# cached in the worker's own local directory. No task reads a path of the client.
+
+MODEL_FAILURES = (CosimError, ParameterError, CaseError)     # the run's own outcome
+STATUS_OK, STATUS_FAILED, STATUS_INFRA = "ok", "failed", "infrastructure"
+
+
+@dataclass(frozen=True)
+class FmuFile:
+    """An FMU by content: its file name and the SHA-256 of its bytes."""
+    name: str
+    digest: str
+
+
+@dataclass
+class Task:
+    """One co-simulation of a study, self-contained."""
+    index: int
+    values: dict              # the run's values {dotted key: value}
+    case: object              # the Case with the study's overrides and the values applied
+    fmus: dict                # {role: FmuFile}
+    continuous: bool = False
+
+
+def prepare(study, fmu_dir):
+    """``(tasks, files)``: one :class:`Task` per run and ``{digest: path}`` of the client's
+    FMU files they use (each read and hashed once). A missing FMU is a :class:`CaseError`."""
+    digests, files, out = {}, {}, []
+    for i, (run, case) in enumerate(zip(study.runs, study.cases)):
+        refs = {}
+        for role, path in case_fmus(case, fmu_dir).items():
+            path = Path(path).resolve()
+            if path not in digests:
+                if not path.is_file():
+                    raise CaseError(study.path, f"fmus.{role}", f"FMU file {str(path)!r} does not exist",
+                                    "build the FMUs with `cstr-cosim build` or name an existing file")
+                digests[path] = hashlib.sha256(path.read_bytes()).hexdigest()
+                files[digests[path]] = path
+            refs[role] = FmuFile(path.name, digests[path])
+        out.append(Task(i, dict(run), case, refs, study.continuous_reference))
+    return out, files
+
+
+_CACHE = {}
+
+
+def _cache_root():
+    """The worker's own local directory (Dask), else a private folder of this process."""
+    try:
+        from distributed import get_worker
+        return Path(get_worker().local_directory) / "cstr-cosim-fmus"
+    except (ImportError, ValueError):
+        if "private" not in _CACHE:
+            folder = tempfile.mkdtemp(prefix="cstr_cosim_fmus_")
+            atexit.register(shutil.rmtree, folder, ignore_errors=True)
+            _CACHE["private"] = Path(folder)
+        return _CACHE["private"]
+
+
+def fmu_path(ref, source):
+    """A local path of the FMU ``ref``: ``source`` is the client's path (serial runs) or the
+    FMU's bytes (on a worker), written once into the cache under its digest and checked."""
+    if isinstance(source, (str, os.PathLike)):
+        return Path(source)
+    root = _cache_root()
+    key = (str(root), ref.digest)
+    path = _CACHE.get(key)
+    if path is not None and path.is_file():
+        return path
+    if hashlib.sha256(source).hexdigest() != ref.digest:
+        raise ValueError(f"the bytes received for {ref.name} do not match its digest {ref.digest[:12]}")
+    path = root / ref.digest / ref.name
+    if not path.is_file():
+        cosim_files.atomic_write_bytes(path, source)
+    _CACHE[key] = path
+    return path
+
+
+def _failed(row, status, reason):
+    row["status"], row["error"], row["stable"] = status, reason, False
+    return row
+
+
+def _reason(exc):
+    return (str(exc).splitlines() or [""])[0] or type(exc).__name__
+
+
+def run_task(task, blobs):
+    """One co-simulation of a study (runs in a worker process). Never raises: a failure is a
+    row with its error, ``status`` "failed" when the run itself failed (an FMU refused a value,
+    the plant blew up) and "infrastructure" when something around it did."""
+    row = {"run": task.index}
+    case = task.case
+    for k, v in task.values.items():                      # the value actually used
+        table, name = k.split(".", 1)
+        row[k] = getattr(case, table).get(name, plain_value(v))
+    try:
+        fmus = {role: fmu_path(ref, blobs[ref.digest]) for role, ref in task.fmus.items()}
+    except Exception as exc:
+        return _failed(row, STATUS_INFRA, f"FMU not available on this worker: {_reason(exc)}")
+    try:
+        import cosim
+        from .metrics import trace_metrics
+        exp = case.experiment
+        res = cosim.simulate(case_system(case, fmus), parameters=case.fmu_parameters(case.plant, case.controller),
+                             method=exp["method"])
+        require_complete(res)
+        ref = case.reference_trajectory()
+        t = res["time"]
+        w2d = np.array([ref(x)[0] for x in t])
+        m = trace_metrics(t, res["reactor.w1"], res["reactor.w2"], res["controller.u"], w2d,
+                          start=case.step_time(), targets=case.targets())
+        e2 = np.abs(res["reactor.w2"] - w2d)
+        k = max(1, len(t) // 5)
+        growth = float(e2[-k:].max() / max(e2[:k].max(), 1e-300))
+        flat = {f"{a}.{b}": v for a in ("settling_time", "overshoot", "final") for b, v in m[a].items()}
+        flat.update(iae=m["iae"], ise=m["ise"], itae=m["itae"], peak_abs_u=m["peak_abs_u"],
+                    offset_w2=m["offset"]["w2"], growth=growth,
+                    stable=bool(np.all(np.isfinite(e2)) and growth < 1.0))
+        if task.continuous:
+            from cstr_sfl import references as R
+            cont = R.continuous(case.plant_parameters(), case.controller_parameters(),
+                                case.plant["w0"], t, ref, law=case.controller["law"])
+            flat.update({"max_abs_error_continuous.w1": float(np.max(np.abs(res["reactor.w1"] - cont.w1))),
+                         "max_abs_error_continuous.w2": float(np.max(np.abs(res["reactor.w2"] - cont.w2))),
+                         "max_abs_error_continuous.u": float(np.max(np.abs(res["controller.u"] - cont.u)))})
+        row.update({key: (float(v) if isinstance(v, np.floating) else v) for key, v in flat.items()})
+        row["status"], row["error"] = STATUS_OK, ""
+    except MODEL_FAILURES as exc:
+        infra = isinstance(exc, CosimError) and (exc.function in INFRA_FUNCTIONS or exc.status == 4)
+        _failed(row, STATUS_INFRA if infra else STATUS_FAILED, _reason(exc))
+    except Exception as exc:  # anything else is not the model's doing
+        _failed(row, STATUS_INFRA, f"{type(exc).__name__}: {_reason(exc)}")
+    return row
+
+
+# an FMU that cannot be loaded or instantiated, or that crashed (fmi2Fatal), is infrastructure
+INFRA_FUNCTIONS = ("load", "fmi2Instantiate", "extract")
+
+
+def lost_row(task, exc):
+    """The row of a task whose result never came back (its worker died, the scheduler went)."""
+    row = {"run": task.index}
+    row.update({k: plain_value(v) for k, v in task.values.items()})
+    name = type(exc).__name__
+    text = _reason(exc)
+    if name == "KilledWorker":
+        text = "its worker process died on every attempt (KilledWorker)"
+    return _failed(row, STATUS_INFRA, f"{name}: {text}" if name not in text else text)
