@@ -43,8 +43,10 @@ def start(workers=1):
     if block is not None:
         block(signal.SIG_BLOCK, {signal.SIGINT})
     try:
-        for future in [pool.submit(int) for _ in range(workers)]:    # starts the helpers now
-            future.result()
+        # forks the helpers now (a fork context starts them all inside submit); not waited
+        # for: waiting here with Ctrl-C held let a Ctrl-C end the process by the signal after
+        # it had said "interrupted" (exit -2 instead of 130, measured in 4 of 20 tries)
+        pool.submit(int)
     finally:
         if block is not None:
             block(signal.SIG_UNBLOCK, {signal.SIGINT})
