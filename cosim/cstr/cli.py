@@ -202,18 +202,8 @@ def _children_ignore_interrupts():
     closes the cluster) instead of every worker printing its traceback. A Ctrl-C meanwhile
     is not lost: it is pending, and raised here the moment the work is submitted (or the
     cluster fails to start)."""
-    import signal
-    block = getattr(signal, "pthread_sigmask", None)
-    if block is None:                                 # pragma: no cover - POSIX here
-        return lambda: None
-    block(signal.SIG_BLOCK, {signal.SIGINT})
-    done = []
-
-    def restore():
-        if not done:
-            done.append(True)
-            block(signal.SIG_UNBLOCK, {signal.SIGINT})
-    return restore
+    from cstr_cosim.helper_pool import hold_interrupts
+    return hold_interrupts()
 
 
 def cmd_bench(args):

@@ -30,6 +30,23 @@ def _die_with_parent(parent):
         os._exit(1)
 
 
+def hold_interrupts():
+    """Block SIGINT in this thread until the returned ``release()`` is called (later calls do
+    nothing). Threads and processes started meanwhile inherit the blocked mask and never see a
+    Ctrl-C; one pressed meanwhile stays pending and is raised here at ``release()``."""
+    block = getattr(signal, "pthread_sigmask", None)
+    if block is None:                               # pragma: no cover - POSIX here
+        return lambda: None
+    block(signal.SIG_BLOCK, {signal.SIGINT})
+    done = []
+
+    def release():
+        if not done:
+            done.append(True)
+            block(signal.SIG_UNBLOCK, {signal.SIGINT})
+    return release
+
+
 def start(workers=1):
     """A process pool of ``workers`` helpers (fork where the platform has it), started now,
     with Ctrl-C held back meanwhile: a Ctrl-C in the middle of the fork would land in the
@@ -39,17 +56,14 @@ def start(workers=1):
     pool = concurrent.futures.ProcessPoolExecutor(
         max_workers=workers, mp_context=multiprocessing.get_context(method),
         initializer=_die_with_parent, initargs=(os.getpid(),))
-    block = getattr(signal, "pthread_sigmask", None)
-    if block is not None:
-        block(signal.SIG_BLOCK, {signal.SIGINT})
+    release = hold_interrupts()
     try:
         # forks the helpers now (a fork context starts them all inside submit); not waited
         # for: waiting here with Ctrl-C held let a Ctrl-C end the process by the signal after
         # it had said "interrupted" (exit -2 instead of 130, measured in 4 of 20 tries)
         pool.submit(int)
     finally:
-        if block is not None:
-            block(signal.SIG_UNBLOCK, {signal.SIGINT})
+        release()
     return pool
 
 
