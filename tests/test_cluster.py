@@ -5,6 +5,7 @@ import json
 import os
 import shutil
 import socket
+import logging
 import subprocess
 import sys
 import time
@@ -237,6 +238,11 @@ def test_embedded_cluster_is_tls_only_and_serves_no_http():
             assert proc.returncode == 3, (mode, proc.stdout, proc.stderr)
         clients = client.run_on_scheduler(lambda dask_scheduler: list(dask_scheduler.clients))
         assert [c for c in clients if c != "fire-and-forget"] == [client.id]
+        # a worker logs CRITICAL lines only, also while it closes (its heartbeat to the closed
+        # scheduler logged an ERROR with a traceback after Ctrl-C of a sweep in one CI run):
+        # the logger's own level, which distributed's silence_logs does not keep past close
+        levels = client.run(lambda: logging.getLogger("distributed.worker").getEffectiveLevel())
+        assert set(levels.values()) == {logging.CRITICAL}, levels
 
 
 CRASH_CASE = CASE + '[fmus]\nreactor = "Crash.fmu"\n'

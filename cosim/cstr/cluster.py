@@ -6,13 +6,15 @@ worker processes on 127.0.0.1 that speaks only TLS with temporary, in-memory cre
 another local user cannot submit work. It serves no HTTP at all: distributed starts an HTTP
 server (metrics, health, info routes) in the scheduler and in every worker even with
 ``dashboard_address=None``; here the scheduler is built with that server switched off, and
-every worker imports :mod:`cstr_cosim.dask_no_http` as a preload, which does the same there.
+every worker imports :mod:`cstr_cosim.dask_worker_setup` as a preload, which does the same there
+(and keeps the worker's log to CRITICAL lines, see there).
 
 An existing cluster (``scheduler="tls://host:port"``) is reached with the security the user
 gives (``--tls-ca-file/--tls-cert/--tls-key``) or, without them, with Dask's own
 configuration (``distributed.comm.tls.*`` in the Dask config files or ``DASK_*`` variables).
 """
 import contextlib
+import logging
 import os
 import shutil
 import tempfile
@@ -20,7 +22,9 @@ import types
 from pathlib import Path
 
 DEFAULT_CONNECT_TIMEOUT = 5.0        # seconds; an unreachable scheduler is reported within it
-PRELOAD = "cstr_cosim.dask_no_http"
+PRELOAD = "cstr_cosim.dask_worker_setup"
+# what the embedded cluster's own processes may log: CRITICAL lines only (why: dask_worker_setup)
+SILENCE_LOGS = logging.CRITICAL
 
 
 class SchedulerAddressError(ValueError):
@@ -139,7 +143,8 @@ def embedded_cluster(workers=None):
                 cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                        host="127.0.0.1", protocol="tls://", security=security,
                                        dashboard_address=None, worker_dashboard_address=None,
-                                       preload=[PRELOAD], silence_logs=40, local_directory=scratch)
+                                       preload=[PRELOAD], silence_logs=SILENCE_LOGS,
+                                       local_directory=scratch)
         except Exception as exc:   # no cluster: nothing ran yet
             raise ClusterUnavailable(f"cannot start the local Dask cluster: {exc}") from None
         cluster.security = security
