@@ -137,6 +137,11 @@ def embedded_cluster(workers=None):
     # the workers' folders (and the FMU cache in them) in a private folder of this sweep,
     # not in a shared /tmp/dask-scratch-space another user could have made
     scratch = tempfile.mkdtemp(prefix="cstr_cosim_dask_")
+    # the scheduler and the nannies live in this process: their log as the workers' (CRITICAL
+    # lines only) until the cluster is closed, its shutdown included
+    log = logging.getLogger("distributed")
+    level = log.level
+    log.setLevel(SILENCE_LOGS)
     try:
         try:
             with scheduler_without_http():
@@ -155,4 +160,5 @@ def embedded_cluster(workers=None):
         finally:
             cluster.close()
     finally:
+        log.setLevel(level)
         shutil.rmtree(scratch, ignore_errors=True)
