@@ -8,6 +8,7 @@ import os
 import shutil
 import struct
 import subprocess
+import sys
 import zipfile
 import zlib
 from ctypes import byref, c_double, c_int, c_uint, c_void_p
@@ -341,6 +342,41 @@ def test_rules_in_a_c_host(fmus, c_hosts, tmp_path):
     assert got == {"doStep before init": "3", "getReal unknown vr": "3", "setReal Da1 after init": "3",
                    "setReal output": "3", "setReal u": "0", "doStep": "0", "deserialize garbage": "3",
                    "doStep after terminate": "3", "getReal after terminate": "0"}, proc.stdout
+
+
+_INTERRUPTED_HOST = """
+import sys, fmpy
+from fmpy.fmi2 import FMU2Slave
+md = fmpy.read_model_description(sys.argv[1])
+fmu = FMU2Slave(guid=md.guid, unzipDirectory=fmpy.extract(sys.argv[1]),
+                modelIdentifier=md.coSimulation.modelIdentifier, instanceName="r")
+fmu.instantiate(); fmu.setupExperiment(startTime=0.0)
+fmu.enterInitializationMode(); fmu.exitInitializationMode(); fmu.doStep(0.0, 0.01); fmu.terminate()
+armed = [True]
+def ctrl_c_in_the_cleanup(event, args):       # the guard's cleanup code is the one exec left
+    if event == "exec" and armed[0]:
+        armed[0] = False
+        raise KeyboardInterrupt
+sys.addaudithook(ctrl_c_in_the_cleanup)
+try:
+    fmu.freeInstance()
+    for _ in range(10 ** 6):
+        pass
+except KeyboardInterrupt:
+    print("interrupted", armed[0])
+    sys.exit(130)
+print("not interrupted", armed[0])
+"""
+
+
+def test_a_ctrl_c_in_the_guards_cleanup_reaches_the_host(fmus):
+    """The guard runs Python code when the last instance is freed; a Ctrl-C that lands in it
+    was printed as a traceback and lost (cstr-cosim run then ended with exit 0, about 1 in 10
+    Ctrl-Cs at that moment). It reaches the host's main thread as KeyboardInterrupt."""
+    proc = subprocess.run([sys.executable, "-c", _INTERRUPTED_HOST, str(fmus["Reactor"])],
+                          capture_output=True, text=True, timeout=120)
+    assert (proc.returncode, proc.stdout.strip()) == (130, "interrupted False"), (proc.stdout, proc.stderr)
+    assert "Traceback" not in proc.stderr, proc.stderr
 
 
 def raw_guid(unzip):

@@ -165,7 +165,14 @@ typedef struct {
     const char *(*GetVersion)(void);
     void (*SetPythonHome)(const wchar_t *);
     wchar_t *(*DecodeLocale)(const char *, size_t *);
-    int (*RunSimpleString)(const char *);
+    void *(*DictNew)(void);                  /* PyDict_New */
+    void *(*RunString)(const char *, int, void *, void *);   /* PyRun_String */
+    void (*DecRef)(void *);                  /* Py_DecRef */
+    int (*ExceptionMatches)(void *);         /* PyErr_ExceptionMatches */
+    void **KeyboardInterrupt;                /* &PyExc_KeyboardInterrupt */
+    void (*ErrPrint)(void);                  /* PyErr_Print */
+    void (*ErrClear)(void);                  /* PyErr_Clear */
+    void (*SetInterrupt)(void);              /* PyErr_SetInterrupt */
     void (*ClearState)(void *);              /* PyThreadState_Clear */
     void (*DeleteCurrent)(void);             /* PyThreadState_DeleteCurrent */
 } PyApi;
@@ -186,10 +193,13 @@ static int py_bind(void *scope) {
     PYSYM(Release, "PyGILState_Release"); PYSYM(SaveThread, "PyEval_SaveThread");
     PYSYM(RestoreThread, "PyEval_RestoreThread"); PYSYM(GetVersion, "Py_GetVersion");
     PYSYM(SetPythonHome, "Py_SetPythonHome"); PYSYM(DecodeLocale, "Py_DecodeLocale");
-    PYSYM(RunSimpleString, "PyRun_SimpleString");
+    PYSYM(DictNew, "PyDict_New"); PYSYM(RunString, "PyRun_String"); PYSYM(DecRef, "Py_DecRef");
+    PYSYM(ExceptionMatches, "PyErr_ExceptionMatches"); PYSYM(KeyboardInterrupt, "PyExc_KeyboardInterrupt");
+    PYSYM(ErrPrint, "PyErr_Print"); PYSYM(ErrClear, "PyErr_Clear"); PYSYM(SetInterrupt, "PyErr_SetInterrupt");
     PYSYM(ClearState, "PyThreadState_Clear"); PYSYM(DeleteCurrent, "PyThreadState_DeleteCurrent");
     return PY.ThisThreadState && PY.Ensure && PY.Release && PY.SaveThread && PY.RestoreThread && PY.GetVersion
-        && PY.RunSimpleString;
+        && PY.DictNew && PY.RunString && PY.DecRef && PY.ExceptionMatches && PY.KeyboardInterrupt
+        && PY.ErrPrint && PY.ErrClear && PY.SetInterrupt;
 }
 
 /* "3.11" of "3.11.7 (main, ...)" */
@@ -345,10 +355,22 @@ static void py_run_with(const char *body, const char *dir, const char *guid) {
     for (size_t i = 0; i < m; i++) snprintf(ghex + 2 * i, 3, "%02x", (unsigned char)guid[i]);
     hex[2 * n] = 0;
     ghex[2 * m] = 0;
-    snprintf(code, sizeof code,
-             "exec(%s, {'__builtins__': __builtins__, '_h': '%s', '_g': '%s'})\n", body, hex, ghex);
+    snprintf(code, sizeof code, "exec(%s, {'_h': '%s', '_g': '%s'})\n", body, hex, ghex);
     int gil = PY.Ensure();
-    PY.RunSimpleString(code);
+    void *globals = PY.DictNew();
+    void *result = globals ? PY.RunString(code, 257 /* Py_file_input */, globals, globals) : NULL;
+    if (result) {
+        PY.DecRef(result);
+    } else if (PY.ExceptionMatches(*PY.KeyboardInterrupt)) {
+        /* a Ctrl-C that landed here is the host's, not the cleanup's: handed back to the
+         * host's main thread as a new interrupt (printed and cleared, the host ended with
+         * exit 0 and a KeyboardInterrupt traceback) */
+        PY.ErrClear();
+        PY.SetInterrupt();
+    } else {
+        PY.ErrPrint();                                /* a bug of this code: said, not kept */
+    }
+    if (globals) PY.DecRef(globals);
     PY.Release(gil);
 }
 
