@@ -27,7 +27,7 @@ from xml.etree import ElementTree as ET
 from cosim import files
 
 CORE_PACKAGE = "cstr_sfl"                 # the model and the law, bundled into every FMU
-CORE_EXCLUDE = {"references.py"}          # numpy/scipy: never bundled
+CORE_EXCLUDE = {"references.py", "dop853.py"}    # the references' own: never bundled
 DEFAULT_DEST = Path("artifacts") / "fmus"   # relative to the working folder
 GUID_PLACEHOLDER = "{00000000-0000-0000-0000-000000000000}"
 # The FMI rules in front of pythonfmu's binary (guard/fmi_guard.c, built once with

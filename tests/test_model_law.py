@@ -258,3 +258,43 @@ def test_fast_sampled_reference_equals_the_solve_ivp_one(case_name, law):
     for name in ("w1", "w2", "u", "z"):
         assert np.max(np.abs(getattr(new, name) - getattr(old, name))) <= 1e-10, name
     assert "rk45" not in inspect.getsource(R.taylor_step) and "reactor_integrator" not in inspect.getsource(R)
+
+
+def test_dense_output_lands_on_the_last_time_and_follows_the_closed_form_between_steps():
+    """DOP853's steps are ~100 times longer than the output interval here: every other value
+    comes from its dense output (cos/sin to 2e-12 at rtol 1e-12), the last is landed on."""
+    import math
+    from cstr_sfl.dop853 import integrate_dense
+    times = [k * 1e-3 for k in range(10001)]
+    calls = []
+
+    def f(t, y):
+        calls.append(t)
+        return (y[1], -y[0])
+    out = integrate_dense(f, 0.0, (1.0, 0.0), times, 1e-12, 1e-14)
+    assert len(out) == len(times) and out[0] == (1.0, 0.0)
+    assert max(abs(o[0] - math.cos(t)) + abs(o[1] + math.sin(t)) for o, t in zip(out, times)) < 5e-12
+    assert len(calls) < len(times) / 5                   # not a step per output time
+    assert calls[-1] == times[-1] or times[-1] in calls   # the last time is stepped onto
+    assert integrate_dense(lambda t, y: (y[0],), 0.0, (1.0,), [0.0, 0.0], 1e-12, 1e-14) == [(1.0,), (1.0,)]
+
+
+def _shipped_runs():
+    from cstr_cosim.cases import list_cases, load_case
+    return [(n, r) for n in list_cases() for r in load_case(n).runs()]
+
+
+@pytest.mark.parametrize("case_name,run", _shipped_runs())
+def test_continuous_reference_equals_scipys_dop853_on_every_shipped_run(case_name, run):
+    """The plain-float continuous reference (DOP853, dense output, rtol 1e-13) against
+    scipy's solve_ivp DOP853 at rtol 1e-13 on the case's own output times: measured <= 1.0e-11
+    in w1/w2 and <= 3.9e-11 in u."""
+    from cstr_cosim.cases import load_case
+    from cstr_cosim.runner import output_times
+    case = load_case(case_name)
+    plant, controller = case.runs()[run]
+    args = (case.plant_parameters(plant), case.controller_parameters(controller, plant), plant["w0"],
+            output_times(case), case.reference_trajectory())
+    ours, scipys = R.continuous(*args, law=controller["law"]), R.continuous_solve_ivp(*args, law=controller["law"])
+    for name, tol in (("w1", 5e-11), ("w2", 5e-11), ("u", 2e-10)):
+        assert np.max(np.abs(getattr(ours, name) - getattr(scipys, name))) <= tol, name

@@ -32,13 +32,20 @@ def test_generated_code_shows_its_lines_in_tracebacks():
     """The generated loop and integrators are registered in linecache (tracebacks, pdb)."""
     import linecache
     import traceback
-    from cstr_sfl.rk45 import integrate_through
+    from cstr_sfl.dop853 import integrate_dense
+    calls = []
+
+    def f(t, y):
+        calls.append(t)
+        if len(calls) > 3:            # past the initial step (2 calls) and the first stage: the second
+            raise ZeroDivisionError
+        return (1.0,)
     try:
-        integrate_through(lambda t, y: (1.0 / 0.0,), 0.0, (1.0,), [1.0], 1e-10, 1e-12)
+        integrate_dense(f, 0.0, (1.0,), [1.0], 1e-10, 1e-12)
     except ZeroDivisionError as exc:
         frames = traceback.extract_tb(exc.__traceback__)
-    generated = [f for f in frames if f.filename.startswith("<cstr_sfl.rk45 integrate_through")]
-    assert generated and generated[0].line.startswith("K1_0, = f(t, (Y0,))"), frames
+    generated = [f for f in frames if f.filename.startswith("<cstr_sfl.dop853 integrate_dense")]
+    assert generated and generated[0].line.startswith("K1_0, = f(t + "), frames
     assert linecache.getline(generated[0].filename, generated[0].lineno).strip() == generated[0].line
 
 

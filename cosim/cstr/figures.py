@@ -108,7 +108,10 @@ def _error_panel(ax, run, label, reference, variables):
     ax.grid(True, which="major", alpha=0.3)
     if drawn:
         _legend(ax)
-    ax.set_title(textwrap.fill(f"co-simulation ({label}) minus continuous-time reference", 95), fontsize=8.5)
+    # y given: matplotlib then does not measure the axis under it to place the title (a third
+    # of the time of drawing the figure); nothing of this panel is drawn above its top
+    ax.set_title(textwrap.fill(f"co-simulation ({label}) minus continuous-time reference", 95), fontsize=8.5,
+                 y=1.0, pad=4.0)
 
 
 def _legend(ax, **kw):
@@ -121,8 +124,45 @@ def _legend(ax, **kw):
 
 def _figure(height, ratios):
     fig, axes = plt.subplots(2, 1, figsize=(9.0, height), sharex=True, dpi=DPI,
-                             gridspec_kw={"height_ratios": ratios}, layout="constrained")
+                             gridspec_kw={"height_ratios": ratios})
     return fig, axes
+
+
+# margins of the case figures in pixels: at the bottom for the x tick labels and label, and
+# around what is measured (y tick labels and label, title, legends, the error panel's title)
+BOTTOM_PX, PAD_PX = 50, 8
+
+
+def _tick_labels_width(fig, ax):
+    """Width in pixels of the widest y tick label ``ax`` will draw (from its locator and
+    formatter, without making the ticks)."""
+    axis = ax.yaxis
+    lo, hi = sorted(axis.get_view_interval())
+    locs = [x for x in axis.get_majorticklocs() if lo <= x <= hi]
+    labels = axis.get_major_formatter().format_ticks(locs)
+    size = matplotlib.rcParams["ytick.labelsize"]
+    return max((text_width(fig, t, size) for t in labels if t), default=0.0)
+
+
+def _place(fig, axes):
+    """The margins of a case figure from the sizes of what sits in them - the y tick labels
+    and label on the left, the wrapped title on top, the legends on the right, the lower
+    panel's title between the panels - measured with the renderer once. (matplotlib's
+    constrained layout measures every tick label of the figure in two passes: half the time
+    of drawing a case's figures.)"""
+    renderer = fig.canvas.get_renderer()
+    w, h = fig.bbox.width, fig.bbox.height
+    ylabel = max(ax.yaxis.label.get_window_extent(renderer).width for ax in axes)
+    ticks = max(_tick_labels_width(fig, ax) for ax in axes)
+    left = ylabel + ticks + matplotlib.rcParams["ytick.major.size"] * fig.dpi / 72 + 3 * PAD_PX
+    legends = [leg.get_window_extent(renderer).width for ax in axes if (leg := ax.get_legend())]
+    right = max(legends, default=0.0) + 3 * PAD_PX
+    title = fig._suptitle.get_window_extent(renderer).height if fig._suptitle else 0.0
+    gap = axes[1].title.get_window_extent(renderer).height + 2 * PAD_PX
+    top, bottom = h - title - 2 * PAD_PX, BOTTOM_PX
+    span = top - bottom
+    fig.subplots_adjust(left=left / w, right=1 - right / w, top=top / h, bottom=bottom / h,
+                        hspace=2 * gap / max(span - gap, 1.0))
 
 
 def _run_style(i):
@@ -157,6 +197,7 @@ def states_figure(path, title, runs, reference, extra=None):
     if runs:
         label, main = next(iter(runs.items()))
         _error_panel(err, main, label, reference, ("w1", "w2"))
+    _place(fig, (ax, err))
     return _save(fig, path)
 
 
@@ -177,4 +218,5 @@ def input_figure(path, title, runs, reference, extra=None):
     if runs:
         label, main = next(iter(runs.items()))
         _error_panel(err, main, label, reference, ("u",))
+    _place(fig, (ax, err))
     return _save(fig, path)

@@ -79,3 +79,91 @@ def stop(pool, timeout=5.0):
             pass
     for p in processes:
         p.join(timeout)
+
+
+class Job:
+    """One call shared with the helper: ``future`` is set once it is handed to the helper;
+    ``on_done(job)`` runs (in the feeding thread) when the helper has done it."""
+
+    def __init__(self, fn, args, on_done=None):
+        self.fn, self.args, self.on_done = fn, args, on_done
+        self.future = None
+
+
+# the interpreter's switch interval while work is shared: this process's main thread computes
+# without pause, and every system call of the threads that talk to the helper (the result's
+# pipe, moving a finished set into place) waited a whole interval (5 ms by default) to get the
+# interpreter back - 0.2 to 0.45 s per job measured, while the helper waited for its next job
+SWITCH_INTERVAL = 0.0002
+
+
+class SharedWork:
+    """Jobs that this process and one helper share. The helper is handed one job at a time,
+    the one added last first, and the next only when it has finished the last; every job not
+    handed to it yet is done here by :meth:`take`. (Handed all at once, a process pool marks
+    the queued jobs as running: none of them could be done here any more, and this process
+    waited for references the helper had not started.)"""
+
+    def __init__(self, pool):
+        self._pool = pool
+        self._cond = threading.Condition()
+        self._pending = []
+        self._closed = False
+        self._interval = sys.getswitchinterval()
+        sys.setswitchinterval(SWITCH_INTERVAL)
+        self._thread = threading.Thread(target=self._feed, name="feed the helper", daemon=True)
+        self._thread.start()
+
+    def add(self, fn, *args, on_done=None):
+        job = Job(fn, args, on_done)
+        with self._cond:
+            self._pending.append(job)
+            self._cond.notify()
+        return job
+
+    def take(self, job):
+        """The result of ``job``: computed here if the helper has not been handed it, else the
+        helper's (its exception raised here)."""
+        with self._cond:
+            here = job.future is None
+            if here:
+                self._pending.remove(job)
+        return job.fn(*job.args) if here else job.future.result()
+
+    def handed(self, job):
+        return job.future is not None
+
+    def close(self):
+        """Hand nothing more to the helper (what is pending stays for :meth:`take`)."""
+        with self._cond:
+            if self._interval is not None:
+                sys.setswitchinterval(self._interval)
+                self._interval = None
+            self._closed = True
+            self._cond.notify_all()
+
+    def _feed(self):
+        done = None                              # a finished job whose on_done has not run
+        while True:
+            with self._cond:
+                while not self._pending and not self._closed:
+                    self._cond.wait()
+                job = None if self._closed else self._pending.pop()
+                if job is not None:
+                    try:
+                        job.future = self._pool.submit(job.fn, *job.args)
+                    except RuntimeError:         # the pool is shut down: the rest is done here
+                        self._pending.append(job)
+                        self._closed = True
+                        job = None
+            if done is not None:                 # after the helper has its next job
+                done.on_done(done)
+                done = None
+            if job is None:
+                return
+            concurrent.futures.wait([job.future])
+            if job.on_done is not None and not job.future.cancelled() and job.future.exception() is None:
+                done = job
+                if not self._pending:            # nothing to hand first
+                    done.on_done(done)
+                    done = None

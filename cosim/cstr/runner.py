@@ -208,7 +208,7 @@ def run_one(case, fmu_dir, plant, controller, output_file=None, progress=None, *
     ref = case.reference_trajectory()
     if run_name is None:
         run_name = next(n for n, (p, c) in case.runs().items() if p == plant and c == controller)
-    times, cont, samp = _take(references, lambda: case_references(case, run_name))
+    times, cont, samp = _take(references, case_references, case, run_name)
     if not np.array_equal(times, res["time"]):       # never expected: the grids are the same
         times, cont, samp = case_references(case, run_name)
         if not np.array_equal(times, res["time"]):
@@ -227,29 +227,30 @@ def run_one(case, fmu_dir, plant, controller, output_file=None, progress=None, *
     return res, trace, _ref_dict(cont), metrics
 
 
-def _take(future, compute):
-    """The result of ``future``; computed here instead when the other process has not started
-    it yet (so that neither process waits while the other works)."""
-    if future is None or future.cancel():
-        return compute()
-    return future.result()
+def _take(shared, fn, *args):
+    """``fn(*args)``: ``shared`` is ``(work, job)`` of the same call shared with the helper
+    (the helper's result, or computed here when it has not been handed it), or None."""
+    if shared is None:
+        return fn(*args)
+    work, job = shared
+    return work.take(job)
 
 
-def submit_references(pool, case):
-    """Futures of every reference of ``case`` (its runs, and the paper's law when it is
-    compared) on ``pool`` (a concurrent.futures executor)."""
-    out = {name: pool.submit(case_references, case, name) for name in case.runs()}
+def share_references(work, case):
+    """Every reference of ``case`` (its runs, and the paper's law when it is compared) as
+    jobs shared with the helper (:class:`helper_pool.SharedWork`): ``{run: (work, job)}``."""
+    out = {name: (work, work.add(case_references, case, name)) for name in case.runs()}
     if case.compare_paper_law:
-        out["paper"] = pool.submit(case_references, case, "main", "paper")
+        out["paper"] = (work, work.add(case_references, case, "main", "paper"))
     return out
 
 
-def run_case(case, artifacts, *, progress=None, log=print, references=None, pool=None, background=None):
+def run_case(case, artifacts, *, progress=None, log=print, references=None, work=None, background=None):
     """Run a case and its variants; write its CSVs, JSON and figures as one set (see
-    :mod:`cstr_cosim.outputs`). Returns the JSON dict. ``references``: futures from
-    :func:`submit_references` (else computed here); with ``pool`` the figures are drawn there,
-    the set is moved into place when they are done and their future is appended to
-    ``background``."""
+    :mod:`cstr_cosim.outputs`). Returns the JSON dict. ``references``: from
+    :func:`share_references` (else computed here); with ``work`` the figures are a job shared
+    with the helper, the set is moved into place when they are drawn, and ``(job, outputs,
+    args)`` is appended to ``background``."""
     from .outputs import CaseOutputs
     references = references or {}
     artifacts = Path(artifacts)
@@ -261,20 +262,17 @@ def run_case(case, artifacts, *, progress=None, log=print, references=None, pool
         outputs.fail()
         raise
     outputs.done("data")
-    if pool is None:
+    if work is None:
         _draw_and_commit(outputs, args)
         return doc
-    future = pool.submit(draw_case_figures, *args)
-    future.add_done_callback(lambda f: _figures_done(outputs, f))
-    background.append((future, outputs, args))
+    job = work.add(draw_case_figures, *args, on_done=lambda _: _figures_done(outputs))
+    background.append((job, outputs, args))
     return doc
 
 
-def _figures_done(outputs, future):
-    """The set moves into place as soon as its figures are drawn (in the executor's thread);
-    a failure to move it is kept and raised by :func:`_finish_figures`."""
-    if future.cancelled() or future.exception() is not None:
-        return                          # drawn again here, or the failure is raised by its owner
+def _figures_done(outputs):
+    """The set moves into place as soon as the helper has drawn its figures (in the thread
+    that feeds the helper); a failure to move it is kept and raised by :func:`_finish_figures`."""
     try:
         outputs.done("figures")
     except BaseException as exc:        # noqa: B036 - raised again in the calling thread
@@ -293,51 +291,60 @@ def _draw_and_commit(outputs, args):
 def run_cases(cases, artifacts, *, progress=None, log=print):
     """Run ``cases`` in order (see :func:`run_case`); returns their JSON dicts. The references
     are computed and the figures drawn in one helper process meanwhile (forked before any FMU
-    is loaded here; it dies with this process). A failure stops the helper at once (nothing
+    is loaded here; it dies with this process), shared: the helper takes them from the last
+    case backwards, this process does what the helper has not been handed when it needs it. A failure stops the helper at once (nothing
     of the failed case is waited for) and leaves the sets of the cases finished so far in
     place, their figures drawn here where the helper had not drawn them. Ctrl-C stops the
     helper at once and keeps the rows of every case whose set is not complete as
     ``.incomplete.csv``. ``progress(name)`` gives a case's progress callback."""
     from . import helper_pool
+    # matplotlib and the references' modules imported once, before the fork: the helper and
+    # this process (which draws what the helper has not been handed) both have them
+    from cstr_sfl import references  # noqa: F401
+    from . import figures  # noqa: F401
     pool = helper_pool.start(HELPERS)
-    drawn, docs, futures = [], [], []
+    work = helper_pool.SharedWork(pool)
+    drawn, docs = [], []
     try:
-        futures += [submit_references(pool, case) for case in cases]
+        references = [share_references(work, case) for case in cases]
         ensure_built(artifacts, log=log)
-        for case, refs in zip(cases, futures):
+        for case, refs in zip(cases, references):
             log(f"running {case.name}: {case.description}")
             docs.append(run_case(case, artifacts, progress=progress(case.name) if progress else None,
-                                 references=refs, pool=pool, background=drawn, log=log))
+                                 references=refs, work=work, background=drawn, log=log))
     except Exception:                     # a case failed: the finished ones are still written
+        work.close()
         helper_pool.stop(pool)
-        _finish_figures(drawn, here=True)
+        _finish_figures(work, drawn, here=True)
         raise
     except BaseException:                 # Ctrl-C: stop now, keep the rows
+        work.close()
         helper_pool.stop(pool)
         for _, outputs, _ in drawn:
             outputs.fail()                # (nothing when its set is already in place)
         raise
-    _finish_figures(drawn)
+    _finish_figures(work, drawn)
+    work.close()
     pool.shutdown()
     return docs
 
 
-def _finish_figures(drawn, here=False):
-    """Every set of ``drawn`` in place when this returns: the figures the helper has not
-    started are drawn here, the rest waited for (``here``: the helper is stopped; what it
-    did not finish is drawn here)."""
-    import concurrent.futures
-    for future, outputs, args in reversed(drawn):
-        if future.cancel():
-            _draw_and_commit(outputs, args)
-    concurrent.futures.wait([f for f, _, _ in drawn], timeout=30.0 if here else None)
-    for future, outputs, args in drawn:
-        if future.cancelled():
-            continue
-        if here and (not future.done() or future.exception() is not None):
-            _draw_and_commit(outputs, args)
-            continue
-        future.result()
+def _finish_figures(work, drawn, here=False):
+    """Every set of ``drawn`` in place when this returns: the figures the helper has not been
+    handed are drawn here, the rest waited for (``here``: the helper is stopped; what it did
+    not finish is drawn here)."""
+    for job, outputs, args in drawn:
+        if here:
+            if not work.handed(job) or not job.future.done() or job.future.cancelled() \
+                    or job.future.exception() is not None:
+                _draw_and_commit(outputs, args)
+                continue
+        else:
+            try:
+                work.take(job)
+            except BaseException:
+                outputs.discard()
+                raise
         if outputs.error is not None:
             raise outputs.error
         outputs.done("figures")         # (already in place unless its callback has not run yet)
@@ -355,7 +362,7 @@ def _run_case(case, fmu_dir, outputs, progress, references):
     extra = {}
     paper = None
     if case.compare_paper_law:
-        times, tr, _ = _take(references.get("paper"), lambda: case_references(case, "main", "paper"))
+        times, tr, _ = _take(references.get("paper"), case_references, case, "main", "paper")
         if not np.array_equal(times, runs["main"]["time"]):
             raise RuntimeError(f"{case.name}: the recorded times differ from the case's output times")
         extra["paper's printed law"] = _ref_dict(tr)

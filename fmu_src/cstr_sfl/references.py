@@ -3,8 +3,8 @@ arrays; scipy only in the ``*_solve_ivp`` checks; never bundled).
 
 1. :func:`closed_form` - the analytic closed loop of the exact law (nominal model,
    no integral action, no limits): ``e'' = k2*e' + k1*e`` with w1 and u algebraic.
-2. :func:`continuous` - the continuous-time closed loop (Dormand-Prince 5(4) in plain floats,
-   rtol 1e-12; :func:`continuous_solve_ivp` is the same with scipy's DOP853 to check it),
+2. :func:`continuous` - the continuous-time closed loop (DOP853 with its dense output in plain
+   floats, rtol 1e-13; :func:`continuous_solve_ivp` is the same with scipy's DOP853 to check it),
    any reference, any plant/controller mismatch, integral action and limits.
 3. :func:`sampled` - the zero-order-hold closed loop at communication step h: u and the
    integral state are updated from w(t_k) and u is held over [t_k, t_k + h]; the plant
@@ -148,18 +148,19 @@ def _closed_loop(plant, u_of, reference, seg_end, last):
 
 
 def continuous(plant, controller, w0, t_eval, reference=None, *, law="exact",
-               rtol=1e-12, atol=1e-14, z0=0.0):
+               rtol=1e-13, atol=1e-15, z0=0.0):
     """Continuous-time closed loop (reference 2), in plain floats (the same digits on every
-    CPU): Dormand-Prince 5(4) (:func:`cstr_sfl.rk45.integrate_through`) landing on every
-    time of ``t_eval``, restarted at the reference's breakpoints (inside a piece the
-    reference is taken from that piece, also at its end).
+    CPU): DOP853 (:func:`cstr_sfl.dop853.integrate_dense`) on ``t_eval`` from its dense
+    output, restarted at the reference's breakpoints (inside a piece the reference is taken
+    from that piece, also at its end).
 
     State ``(w1, w2, z)`` with ``z' = w2 - w2d``; the real plant uses ``plant`` and
     the controller its own model ``controller.model``. A state that escapes (``|w| > 1e12``,
     or more than 100000 steps between two output times, the FMU's own bounds) ends it with
     an :class:`~cstr_sfl.errors.EscapeError` naming the time and the state.
     """
-    from .rk45 import IntegrationError, integrate_through
+    from .dop853 import integrate_dense
+    from .rk45 import IntegrationError
     reference = reference or ConstantReference(0.0)
     t = _check_times(t_eval)
     u_of = control_function(controller, law)
@@ -172,7 +173,7 @@ def continuous(plant, controller, w0, t_eval, reference=None, *, law="exact",
 
         targets = [v for v in times if seg_start <= v and (v <= seg_end if last else v < seg_end)]
         try:
-            ys = integrate_through(rhs, seg_start, y, targets + ([] if last else [seg_end]), rtol, atol)
+            ys = integrate_dense(rhs, seg_start, y, targets + ([] if last else [seg_end]), rtol, atol)
         except IntegrationError as exc:
             raise EscapeError(f"the continuous reference ({law} law) ended: {exc}") from None
         states += ys[:len(targets)]
