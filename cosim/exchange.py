@@ -12,6 +12,7 @@ so that it makes the FMI calls of the plan and little else.
 """
 import ctypes
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -26,6 +27,209 @@ ZERO_COPY = ("Real", "Float64")         # row types read and written straight in
 _BIT_CTYPES = {"Int64": ctypes.c_int64, "UInt64": ctypes.c_uint64}
 
 
+# -- the ops of a plan: one small record per kind, each running itself ---------------------
+# ``sets`` is the instance whose inputs an op sets (None for reads): the final exchange of a
+# simulation an FMU ended skips that FMU's inputs.
+
+@dataclass(frozen=True, slots=True)
+class RealGet:
+    """Reals (FMI 3.0: Float64) read straight into the row at ``offset`` (bytes)."""
+    fn: object
+    handle: object
+    vrs: object
+    n: int
+    offset: int
+    instance: object
+    names: str
+    sets = None
+
+    def run(self, row, t):
+        inst = self.instance
+        status = self.fn(self.handle, self.vrs, self.n, row + self.offset, self.n) if inst.fmi3 else \
+            self.fn(self.handle, self.vrs, self.n, row + self.offset)
+        if status > 1:
+            inst.fail("fmi3GetFloat64" if inst.fmi3 else "fmi2GetReal", status, t, f"reading {self.names}")
+
+
+@dataclass(frozen=True, slots=True)
+class RealSet:
+    """Real inputs set straight from a contiguous run of the row at ``offset`` (bytes)."""
+    fn: object
+    handle: object
+    vrs: object
+    n: int
+    offset: int
+    instance: object
+    names: str
+
+    @property
+    def sets(self):
+        return self.instance
+
+    def run(self, row, t):
+        inst = self.instance
+        status = self.fn(self.handle, self.vrs, self.n, row + self.offset, self.n) if inst.fmi3 else \
+            self.fn(self.handle, self.vrs, self.n, row + self.offset)
+        if status > 1:
+            inst.fail("fmi3SetFloat64" if inst.fmi3 else "fmi2SetReal", status, t, f"setting {self.names}")
+
+
+@dataclass(frozen=True, slots=True)
+class CopySet:
+    """Real inputs whose sources are not contiguous in the row: copied into ``stage`` first
+    (``sources``: ``(index in stage, byte offset in the row)``)."""
+    fn: object
+    handle: object
+    vrs: object
+    n: int
+    stage: object
+    sources: tuple
+    instance: object
+    names: str
+
+    @property
+    def sets(self):
+        return self.instance
+
+    def run(self, row, t):
+        stage = ctypes.addressof(self.stage)
+        for k, off in self.sources:
+            ctypes.memmove(stage + k * DOUBLE, row + off, DOUBLE)
+        inst, n = self.instance, self.n
+        status = self.fn(self.handle, self.vrs, n, self.stage, n) if inst.fmi3 else \
+            self.fn(self.handle, self.vrs, n, self.stage)
+        if status > 1:
+            inst.fail("fmi3SetFloat64" if inst.fmi3 else "fmi2SetReal", status, t, f"setting {self.names}")
+
+
+@dataclass(frozen=True, slots=True)
+class TypedGet:
+    """Outputs of another type than Real read through the typed buffer ``buf`` into the row
+    (as doubles, or as their own 8 bytes for Int64/UInt64: ``bits``)."""
+    fn: object
+    handle: object
+    vrs: object
+    n: int
+    buf: object
+    offset: int
+    instance: object
+    names: str
+    function: str
+    bits: bool
+    sets = None
+
+    def run(self, row, t):
+        n = self.n
+        status = self.fn(self.handle, self.vrs, n, self.buf)
+        if status > 1:
+            self.instance.fail(self.function, status, t, f"reading {self.names}")
+        if self.bits:                             # Int64/UInt64: their own 8 bytes, exact
+            ctypes.memmove(row + self.offset, self.buf, 8 * n)
+            return
+        view = (ctypes.c_double * n).from_address(row + self.offset)
+        buf = self.buf
+        for k in range(n):
+            view[k] = float(buf[k])
+
+
+@dataclass(frozen=True, slots=True)
+class TypedSet:
+    """One input of another type than Real, or with a transformation (``("linear", factor,
+    offset)`` or ``("map", {source: value})``), set from the row slot at ``offset``."""
+    fn: object
+    handle: object
+    vrs: object
+    buf: object
+    offset: int
+    transform: object
+    instance: object
+    label: str
+    typ: str
+    function: str
+
+    @property
+    def sets(self):
+        return self.instance
+
+    def run(self, row, t):
+        inst, typ, buf = self.instance, self.typ, self.buf
+        if typ in BIT_TYPES:                      # no transformation on these (system.check)
+            buf.value = _BIT_CTYPES[typ].from_address(row + self.offset).value
+        else:
+            x = ctypes.c_double.from_address(row + self.offset).value
+            transform = self.transform
+            if transform is not None:
+                if transform[0] == "linear":
+                    x = transform[1] * x + transform[2]
+                else:
+                    table = transform[1]
+                    if x not in table:
+                        raise CosimError(inst.name, "exchange", 3, t, list(inst.log),
+                                         f"connection {self.label}: value {_show(x, typ)} is not in its "
+                                         f"{typ} mapping (sources: {', '.join(_show(v, typ) for v in table)})")
+                    x = table[x]
+            buf.value = x if typ in ("Real", "Float64", "Float32") else (bool(x) if typ == "Boolean" else int(x))
+        status = self.fn(self.handle, self.vrs, 1, ctypes.byref(buf))
+        if status > 1:
+            inst.fail(self.function, status, t, f"setting {self.label}")
+
+
+@dataclass(frozen=True, slots=True)
+class StringGet:
+    """String outputs, kept in ``strings`` by row slot (the row holds 0 there)."""
+    instance: object
+    variables: tuple
+    slots: tuple
+    strings: dict
+    names: str
+    sets = None
+
+    def run(self, row, t):
+        for var, slot in zip(self.variables, self.slots):
+            self.strings[slot] = self.instance.get_value(var, t)
+
+
+@dataclass(frozen=True, slots=True)
+class StringSet:
+    """One String input, from ``strings`` at the source's row slot."""
+    instance: object
+    variable: object
+    slot: int
+    strings: dict
+    label: str
+
+    @property
+    def sets(self):
+        return self.instance
+
+    def run(self, row, t):
+        self.instance.set_value(self.variable, self.strings.get(self.slot, ""), t)
+
+
+@dataclass(frozen=True, slots=True)
+class LoopSolve:
+    """An algebraic loop, solved by ``solve(row, t)`` (Gauss-Seidel sweeps)."""
+    solve: object
+    sets = None
+
+    def run(self, row, t):
+        self.solve(row, t)
+
+
+@dataclass(frozen=True, slots=True)
+class InputValues:
+    """The values of an input table set on their components by ``apply(row, t)`` (any
+    instance: the final exchange is not made with one)."""
+    apply: object
+    sets = None
+
+    def run(self, row, t):
+        self.apply(row, t)
+
+
+FAST = (RealGet, RealSet)          # the ops the generated loop calls inline
+
+
 class Exchange:
     """A plan compiled to raw FMI calls on a row of doubles.
 
@@ -33,10 +237,10 @@ class Exchange:
     ----------
     columns : list of str
         ``component.output`` of each row slot, in row order.
-    ops : list of tuple
-        ``("get"|"set", fn, handle, vrs, n, byte offset, instance, names)``,
-        ``("copyset", fn, handle, vrs, n, stage, [(k, byte offset)], instance, names)`` or
-        ``("loop", callable(row, t))``.
+    ops : list
+        One record per call of the plan (:class:`RealGet`, :class:`RealSet`, :class:`CopySet`,
+        :class:`TypedGet`, :class:`TypedSet`, :class:`StringGet`, :class:`StringSet`,
+        :class:`LoopSolve`, :class:`InputValues`), each with ``run(row, t)``.
     """
 
     def __init__(self, plan, instances, resolved, loop_tolerance=1e-12, max_loop_iterations=100):
@@ -55,8 +259,10 @@ class Exchange:
                 self.ops.extend(self._get(op.component, op.outputs))
             elif isinstance(op, schedule.Set):
                 self.ops.extend(self._set(op.component, op.inputs))
+            elif isinstance(op, schedule.Loop):
+                self.ops.append(LoopSolve(self._loop(op)))
             else:
-                self.ops.append(("loop", self._loop(op)))
+                raise TypeError(f"unknown plan step {op!r}")             # by construction
         self.width = len(self.slots)
         self.scratch = np.zeros(max(self.width, 1))
         self.scratch_addr = self.scratch.ctypes.data
@@ -91,13 +297,13 @@ class Exchange:
         vrs = vr_array([rc.variables[o].valueReference for o in outputs])
         names = ", ".join(outputs)
         if typ in ZERO_COPY:
-            return ("get", inst.get_real, inst.handle, vrs, len(outputs), idx[0] * DOUBLE, inst, names)
+            return RealGet(inst.get_real, inst.handle, vrs, len(outputs), idx[0] * DOUBLE, inst, names)
         if typ == "String":
-            return ("sget", inst, [rc.variables[o] for o in outputs], idx, self.strings, names)
+            return StringGet(inst, tuple(rc.variables[o] for o in outputs), tuple(idx), self.strings, names)
         fn, ctype, function = inst.typed_raw(typ, "get")
         buf = (ctype * len(outputs))()
-        return ("tget", fn, inst.handle, vrs, len(outputs), buf, idx[0] * DOUBLE, inst, names,
-                function, typ in BIT_TYPES)
+        return TypedGet(fn, inst.handle, vrs, len(outputs), buf, idx[0] * DOUBLE, inst, names,
+                        function, typ in BIT_TYPES)
 
     def _set(self, comp, inputs):
         """The ops setting ``inputs`` of ``comp``: plain Real inputs in one call (zero copy when
@@ -113,11 +319,11 @@ class Exchange:
             idx = [self.slots[src] for _, src in plain]
             names = ", ".join(i for i, _ in plain)
             if idx == list(range(idx[0], idx[0] + len(idx))):      # zero copy: a contiguous run
-                ops.append(("set", inst.set_real, inst.handle, vrs, len(plain), idx[0] * DOUBLE, inst, names))
+                ops.append(RealSet(inst.set_real, inst.handle, vrs, len(plain), idx[0] * DOUBLE, inst, names))
             else:
                 stage = real_array([0.0] * len(plain))
-                ops.append(("copyset", inst.set_real, inst.handle, vrs, len(plain), stage,
-                            [(k, i * DOUBLE) for k, i in enumerate(idx)], inst, names))
+                ops.append(CopySet(inst.set_real, inst.handle, vrs, len(plain), stage,
+                                   tuple((k, i * DOUBLE) for k, i in enumerate(idx)), inst, names))
         for i, src in inputs:
             if (i, src) in plain:
                 continue
@@ -127,14 +333,14 @@ class Exchange:
             slot = self.slots[src]
             typ = rc.row_type(i)
             if typ == "String":
-                ops.append(("sset", inst, var, slot, self.strings, label))
+                ops.append(StringSet(inst, var, slot, self.strings, label))
                 continue
             if typ == "Real":
                 fn, ctype, function = inst.set_real, ctypes.c_double, "fmi2SetReal"
             else:
                 fn, ctype, function = inst.typed_raw(typ, "set")
-            ops.append(("xset", fn, inst.handle, vr_array([var.valueReference]), ctype(), slot * DOUBLE,
-                        op, inst, label, typ, function))
+            ops.append(TypedSet(fn, inst.handle, vr_array([var.valueReference]), ctype(), slot * DOUBLE,
+                                op, inst, label, typ, function))
         return ops
 
     def _loop(self, op):
@@ -166,12 +372,12 @@ class Exchange:
                 return [ints[i] if b else view[i] for i, b in zip(offsets, bits)]
 
             for g in gets:                            # warm start
-                run_op(g, row, t)
+                g.run(row, t)
             previous = read()
             current, change = previous, math.inf
             for it in range(1, max_it + 1):
                 for o in sweep:
-                    run_op(o, row, t)
+                    o.run(row, t)
                 current = read()
                 change = max((abs(c - p) / (1.0 + abs(c)) for c, p, b in zip(current, previous, bits)
                               if not b), default=0.0)
@@ -196,49 +402,25 @@ class Exchange:
         """Run the exchange at time t on ``row`` (an address; default the scratch row)."""
         row = self.scratch_addr if row is None else row
         for op in self.ops:
-            run_op(op, row, t)
+            op.run(row, t)
+
+    def add_inputs(self, apply):
+        """The input table's ``apply(row, t)`` first in every exchange."""
+        self.ops.insert(0, InputValues(apply))
 
     def final(self, t, row, skip):
         """The exchange at the time an FMU ended the simulation (the last row): every op but
         those setting inputs of the instance ``skip``. False, and nothing done, when the plan
-        has an algebraic loop."""
-        if any(op[0] == "loop" for op in self.ops):
+        has an algebraic loop or an input table (they set inputs of every instance)."""
+        if any(isinstance(op, (LoopSolve, InputValues)) for op in self.ops):
             return False
         for op in self.ops:
-            target = op[1] if op[0] == "sset" else op[6] if op[0] == "set" else \
-                op[7] if op[0] in ("copyset", "xset") else None
-            if target is not skip:
-                run_op(op, row, t)
+            if op.sets is not skip:
+                op.run(row, t)
         return True
 
     def snapshot(self):
         return self.scratch[: self.width].tolist()
-
-
-def run_op(op, row, t):
-    kind = op[0]
-    if kind == "loop":
-        op[1](row, t)
-        return
-    if kind in ("tget", "xset", "sget", "sset"):
-        _typed_op(op, row, t)
-        return
-    if kind == "copyset":
-        _, fn, handle, vrs, n, stage, sources, inst, names = op
-        for k, off in sources:
-            ctypes.memmove(ctypes.addressof(stage) + k * DOUBLE, row + off, DOUBLE)
-        status = fn(handle, vrs, n, stage, n) if inst.fmi3 else fn(handle, vrs, n, stage)
-        if status > 1:
-            inst.fail("fmi3SetFloat64" if inst.fmi3 else "fmi2SetReal", status, t, f"setting {names}")
-        return
-    _, fn, handle, vrs, n, off, inst, names = op
-    status = fn(handle, vrs, n, row + off, n) if inst.fmi3 else fn(handle, vrs, n, row + off)
-    if status > 1:
-        if inst.fmi3:
-            function = "fmi3GetFloat64" if kind == "get" else "fmi3SetFloat64"
-        else:
-            function = "fmi2GetReal" if kind == "get" else "fmi2SetReal"
-        inst.fail(function, status, t, f"{'reading' if kind == 'get' else 'setting'} {names}")
 
 
 def generate_fixed_loop(exchange, instances, check_finite=True):
@@ -256,17 +438,16 @@ def generate_fixed_loop(exchange, instances, check_finite=True):
     sums the exchanged values of its row (a few ctypes reads) and calls ``nonfinite(r, t)``
     when the sum is not finite. Returns the number of rows kept.
     """
-    env = {"run_op": run_op}
+    env = {}
     body = []
     for i, op in enumerate(exchange.ops):
-        if op[0] in ("get", "set"):
-            _, fn, handle, vrs, n, off, inst, names = op
-            env.update({f"f{i}": fn, f"c{i}": handle, f"v{i}": vrs, f"op{i}": op})
-            nvalues = f", {n}" if inst.fmi3 else ""        # fmi3Get/SetFloat64 take nValues too
-            body.append(f"            if f{i}(c{i}, v{i}, {n}, row + {off}{nvalues}) > 1: run_op(op{i}, row, t)")
+        env[f"op{i}"] = op.run
+        if isinstance(op, FAST):                           # the call inline, op.run on failure
+            env.update({f"f{i}": op.fn, f"c{i}": op.handle, f"v{i}": op.vrs})
+            nvalues = f", {op.n}" if op.instance.fmi3 else ""     # fmi3Get/SetFloat64 take nValues too
+            body.append(f"            if f{i}(c{i}, v{i}, {op.n}, row + {op.offset}{nvalues}) > 1: op{i}(row, t)")
         else:
-            env[f"op{i}"] = op
-            body.append(f"            run_op(op{i}, row, t)")
+            body.append(f"            op{i}(row, t)")
     numeric = [j for j, typ in enumerate(exchange.types) if is_finite_type(typ)]   # integers: always finite
     if check_finite and numeric:
         terms = " + ".join(f"block[o + {j + 1}]" for j in numeric)
@@ -326,54 +507,6 @@ def nonfinite_error(exchange, values, t):
                               f"{comp}.{var} = {x!r} is not finite (checked on every exchange; "
                               "simulate(check_finite=False) turns the check off)")
     return None
-
-
-def _typed_op(op, row, t):
-    """The ops of non-Real and transformed connections (outside the zero-copy path)."""
-    kind = op[0]
-    if kind == "tget":
-        _, fn, handle, vrs, n, buf, off, inst, names, function, bits = op
-        status = fn(handle, vrs, n, buf)
-        if status > 1:
-            inst.fail(function, status, t, f"reading {names}")
-        if bits:                                  # Int64/UInt64: their own 8 bytes, exact
-            ctypes.memmove(row + off, buf, 8 * n)
-            return
-        view = (ctypes.c_double * n).from_address(row + off)
-        for k in range(n):
-            view[k] = float(buf[k])
-        return
-    if kind == "sget":
-        _, inst, variables, idx, strings, names = op
-        for var, slot in zip(variables, idx):
-            strings[slot] = inst.get_value(var, t)
-        return
-    if kind == "sset":
-        _, inst, var, slot, strings, label = op
-        inst.set_value(var, strings.get(slot, ""), t)
-        return
-    _, fn, handle, vrs, buf, off, transform, inst, label, typ, function = op
-    if typ in BIT_TYPES:                          # no transformation on these (system.check)
-        buf.value = _BIT_CTYPES[typ].from_address(row + off).value
-        status = fn(handle, vrs, 1, ctypes.byref(buf))
-        if status > 1:
-            inst.fail(function, status, t, f"setting {label}")
-        return
-    x = ctypes.c_double.from_address(row + off).value
-    if transform is not None:
-        if transform[0] == "linear":
-            x = transform[1] * x + transform[2]
-        else:
-            table = transform[1]
-            if x not in table:
-                raise CosimError(inst.name, "exchange", 3, t, list(inst.log),
-                                 f"connection {label}: value {_show(x, typ)} is not in its "
-                                 f"{typ} mapping (sources: {', '.join(_show(v, typ) for v in table)})")
-            x = table[x]
-    buf.value = x if typ in ("Real", "Float64", "Float32") else (bool(x) if typ == "Boolean" else int(x))
-    status = fn(handle, vrs, 1, ctypes.byref(buf))
-    if status > 1:
-        inst.fail(function, status, t, f"setting {label}")
 
 
 def _show(x, typ):

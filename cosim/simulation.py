@@ -208,8 +208,8 @@ class Simulation:
                                          self.max_loop_iterations)
                 if self.input is not None:
                     self.input.bind(self.instances)
-                    init_exchange.ops.insert(0, ("loop", self.input.apply))
-                    self.exchange.ops.insert(0, ("loop", self.input.apply))
+                    init_exchange.add_inputs(self.input.apply)
+                    self.exchange.add_inputs(self.input.apply)
                 for name, inst in self.instances.items():
                     inst.setup_experiment(t0, t1, resolved.tolerance)   # FMI 3.0: kept for the next call
                     for var, value in resolved.components[name].start_values:
