@@ -42,17 +42,13 @@ def ring_sweeps(fmu_dir, mix_fmu, steps=1000):
 _COSIM_ONLY = """
 import sys, time
 from pathlib import Path
-import cosim
 from cstr_cosim.cases import list_cases, load_case
-from cstr_cosim.runner import case_fmus, case_system
+from cstr_cosim.runner import case_fmus, simulate_run
 steps = 0
 for name in list_cases():
     case = load_case(name)
     for plant, controller in case.runs().values():
-        exp = case.experiment
-        res = cosim.simulate(case_system(case, case_fmus(case, Path(sys.argv[1]), controller["law"])),
-                             parameters=case.fmu_parameters(plant, controller), method=exp["method"],
-                             output_interval=exp.get("output_interval"))
+        res = simulate_run(case, case_fmus(case, Path(sys.argv[1]), controller["law"]), plant, controller)
         steps += res.stats["steps"]
 print(steps)
 """

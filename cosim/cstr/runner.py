@@ -195,17 +195,38 @@ def case_references(case, run_name, law=None):
     return times, cont, samp
 
 
-def run_one(case, fmu_dir, plant, controller, output_file=None, progress=None, *, run_name=None,
-            references=None):
-    """One co-simulation of a case (or of one of its variants) with its references
-    (``references``: a future of :func:`case_references`, computed elsewhere meanwhile)."""
+def simulate_run(case, fmus, plant=None, controller=None, *, output_file=None, progress=None):
+    """The co-simulation of one run of ``case`` (``plant``/``controller``: one of its variants;
+    default the case's own) on ``fmus`` (role -> path) with the case's experiment, complete or
+    raised: what ``cstr-cosim run``, the studies and the benchmark co-simulate."""
+    plant = case.plant if plant is None else plant
+    controller = case.controller if controller is None else controller
     exp = case.experiment
-    system = case_system(case, case_fmus(case, fmu_dir, controller["law"]))
-    res = cosim.simulate(system, parameters=case.fmu_parameters(plant, controller),
+    res = cosim.simulate(case_system(case, fmus), parameters=case.fmu_parameters(plant, controller),
                          method=exp["method"], output_interval=exp.get("output_interval"),
                          output_file=output_file, progress=progress)
     require_complete(res, output_file)
+    return res
+
+
+def run_metrics(case, res, plant=None):
+    """``(metrics, w2d)``: :func:`~cstr_cosim.metrics.trace_metrics` of the result ``res`` of a
+    run of ``case`` (its ``plant``, default the case's own) from the setpoint's last change,
+    against its setpoint, and the setpoint on the result's times."""
     ref = case.reference_trajectory()
+    t = res["time"]
+    w2d = np.array([ref(x)[0] for x in t])
+    return trace_metrics(t, res["reactor.w1"], res["reactor.w2"], res["controller.u"], w2d,
+                         start=case.step_time(), targets=case.targets(plant)), w2d
+
+
+def run_one(case, fmu_dir, plant, controller, output_file=None, progress=None, *, run_name=None,
+            references=None):
+    """One co-simulation of a case (or of one of its variants) with its references
+    (``references``: a job of :func:`case_references` shared with the helper)."""
+    res = simulate_run(case, case_fmus(case, fmu_dir, controller["law"]), plant, controller,
+                       output_file=output_file, progress=progress)
+    exp = case.experiment
     if run_name is None:
         run_name = next(n for n, (p, c) in case.runs().items() if p == plant and c == controller)
     times, cont, samp = _take(references, case_references, case, run_name)
@@ -214,9 +235,7 @@ def run_one(case, fmu_dir, plant, controller, output_file=None, progress=None, *
         if not np.array_equal(times, res["time"]):
             raise RuntimeError(f"{case.name}: the recorded times differ from the case's output times")
     trace = _trace(res)
-    w2d = np.array([ref(t)[0] for t in res["time"]])
-    metrics = trace_metrics(trace["time"], trace["w1"], trace["w2"], trace["u"], w2d,
-                            start=case.step_time(), targets=case.targets(plant))
+    metrics, _ = run_metrics(case, res, plant)
     metrics["max_abs_error_continuous"] = max_abs_errors(trace, _ref_dict(cont))
     if exp.get("output_interval") is None:
         metrics["max_abs_error_sampled"] = max_abs_errors(trace, _ref_dict(samp))

@@ -16,7 +16,7 @@ from cosim import files as cosim_files
 from cstr_sfl import ParameterError
 
 from .cases import CaseError
-from .runner import case_fmus, case_system, require_complete
+from .runner import case_fmus, run_metrics, simulate_run
 from .studies import plain_value
 
 
@@ -122,17 +122,10 @@ def run_task(task, blobs):
     except Exception as exc:
         return _failed(row, STATUS_INFRA, f"FMU not available on this worker: {_reason(exc)}")
     try:
-        import cosim
-        from .metrics import trace_metrics
-        exp = case.experiment
-        res = cosim.simulate(case_system(case, fmus), parameters=case.fmu_parameters(case.plant, case.controller),
-                             method=exp["method"])
-        require_complete(res)
-        ref = case.reference_trajectory()
+        res = simulate_run(case, fmus)
+        m, w2d = run_metrics(case, res)
         t = res["time"]
-        w2d = np.array([ref(x)[0] for x in t])
-        m = trace_metrics(t, res["reactor.w1"], res["reactor.w2"], res["controller.u"], w2d,
-                          start=case.step_time(), targets=case.targets())
+        ref = case.reference_trajectory()
         e2 = np.abs(res["reactor.w2"] - w2d)
         k = max(1, len(t) // 5)
         growth = float(e2[-k:].max() / max(e2[:k].max(), 1e-300))
