@@ -21,7 +21,7 @@ __all__ = ["simulate", "Simulation", "SimulationState", "time_grid", "Result", "
            "AlgebraicLoopError", "SystemDescriptionError", "Terminated"]
 
 
-_MODULES = ("arguments", "cli", "errors", "exchange", "fmi", "fmi3", "fmitypes", "inputs", "master", "recording",
+_MODULES = ("arguments", "cli", "console", "errors", "exchange", "fmi", "fmi3", "fmitypes", "inputs", "master", "recording",
             "results", "schedule", "simulation", "single_fmu", "ssp", "system")
 
 

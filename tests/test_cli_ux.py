@@ -18,7 +18,7 @@ import pytest
 from cli_output import without_progress
 
 from cstr_cosim import cli as cstr_cli
-from cosim import cli as cosim_cli
+from cosim import console
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = dict(os.environ, PYTHONUNBUFFERED="1")       # every print is a write: pipes break mid-output
@@ -88,7 +88,7 @@ def test_version_in_process_and_fallback(capsys, monkeypatch):
     def missing(name):
         raise metadata.PackageNotFoundError(name)
     monkeypatch.setattr(metadata, "version", missing)
-    assert re.fullmatch(r"\d+\.\d+\.\d+\S* \(source tree, not installed\)", cosim_cli.package_version())
+    assert re.fullmatch(r"\d+\.\d+\.\d+\S* \(source tree, not installed\)", console.package_version("cosim"))
 
 
 def test_help_is_complete():
@@ -177,17 +177,17 @@ class Stream:
 def test_progress_lines_every_10_percent_never_more_often(monkeypatch):
     stream = Stream(tty=False)
     monkeypatch.setattr(sys, "stderr", stream)
-    show = cosim_cli.Progress("setpoint", "runs", lines_after=0.0)
+    show = console.Progress("setpoint", "runs", lines_after=0.0)
     for done in range(1, 401):
         show(done, 400)
     assert stream.text.splitlines() == [f"setpoint: {40 * k}/400 runs ({10 * k} %)" for k in range(1, 11)]
     stream.text = ""
-    show = cosim_cli.Progress("case1", "time", lines_after=0.0)
+    show = console.Progress("case1", "time", lines_after=0.0)
     for i in range(1, 10001):
         show(i * 1e-3, 10.0)
     assert stream.text.splitlines() == [f"case1: t = {k}/10 ({10 * k} %)" for k in range(1, 11)]
     stream.text = ""
-    show = cosim_cli.Progress("few", "runs", lines_after=0.0)
+    show = console.Progress("few", "runs", lines_after=0.0)
     for done in range(1, 4):
         show(done, 3)
     assert stream.text.splitlines() == ["few: 1/3 runs (33 %)", "few: 2/3 runs (66 %)", "few: 3/3 runs (100 %)"]
@@ -198,14 +198,14 @@ def test_progress_lines_wait_for_a_slow_run_and_the_bar_is_for_terminals(monkeyp
     monkeypatch.setattr(sys, "stderr", stream)
     clock = [100.0]
     monkeypatch.setattr(time, "monotonic", lambda: clock[0])
-    show = cosim_cli.Progress("slow", "runs")              # lines once 2 s have gone by
+    show = console.Progress("slow", "runs")              # lines once 2 s have gone by
     for done in range(1, 11):
         show(done, 10)
         clock[0] += 0.5
     assert stream.text.splitlines() == [f"slow: {k}/10 runs ({10 * k} %)" for k in range(5, 11)]  # 2 s after the 1st
     tty = Stream(tty=True)
     monkeypatch.setattr(sys, "stderr", tty)
-    show = cosim_cli.Progress("case1")
+    show = console.Progress("case1")
     for i in range(0, 101):
         show(i / 10, 10)
     assert tty.text.count("\r") == 101 and tty.text.endswith("] 100%\n") and "\n" not in tty.text[:-1]
@@ -396,7 +396,7 @@ def _startup(module):
 
 # where the interpreter's own start-up ends and our code begins: a KeyboardInterrupt whose
 # traceback has no frame in these files came before any of our code ran
-OUR_CODE = ("/startup.py", "/cli.py", "/runner.py", "/outputs.py")   # checkout or site-packages
+OUR_CODE = ("/console.py", "/cli.py", "/runner.py", "/outputs.py")   # checkout or site-packages
 
 
 def _interpreter_window(err):

@@ -15,7 +15,7 @@ from cstr_cosim.cli import main
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures" / "reference-fmi2"
 pytestmark = pytest.mark.filterwarnings("ignore:Please import:DeprecationWarning")  # fmpy's scipy import
-VERSION = __import__("cosim.cli", fromlist=["package_version"]).package_version("cstr-cosim")
+VERSION = __import__("cosim.console", fromlist=["package_version"]).package_version("cstr_cosim")
 OURS = ("Reactor", "Controller", "Reference")
 EXPECTED = {("cstr-cosim", "Reactor"): "passed", ("cstr-cosim", "Controller"): "passed",   # their _in.csv applied
             ("cstr-cosim", "Reference"): "passed",

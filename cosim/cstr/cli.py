@@ -2,12 +2,13 @@
 run the case studies, list the shipped cases and studies, sweep a study on Dask, benchmark
 the master. The options users read (version, quiet/verbose, progress, one-line errors,
 output that survives ``| head``) follow the same rules as ``python -m cosim`` and use its
-helpers (:mod:`cosim.cli`); this module imports nothing heavy before :func:`main` runs, so
+console (:mod:`cosim.console`); this module imports nothing heavy before :func:`main` runs, so
 that a Ctrl-C at any moment ends in one line and exit status 130."""
 import os
 import sys
 
-EXIT_FAILURE, EXIT_USAGE, EXIT_INTERRUPT = 1, 2, 130
+from cosim.console import EXIT_FAILURE, EXIT_USAGE, hold_interrupts      # (the standard library only)
+
 NAME = "cstr-cosim"
 
 
@@ -42,7 +43,7 @@ def _progress(args, label, unit="time"):
     --verbose, else once the run has taken 2 s: short runs print none)."""
     if args.quiet:
         return None
-    from cosim.cli import PROGRESS_AFTER, Progress
+    from cosim.console import PROGRESS_AFTER, Progress
     return Progress(label, unit, bar_after=0.0, lines_after=0.0 if args.verbose else PROGRESS_AFTER)
 
 
@@ -157,7 +158,10 @@ def cmd_sweep(args):
                 rows = run_serial(study, fmu_dir, progress, on_row=partial)
             else:
                 # the embedded cluster's processes ignore Ctrl-C (this process closes them)
-                restore = _children_ignore_interrupts() if not args.scheduler else (lambda: None)
+                # held back, not ignored: the cluster's workers and its event loop inherit the blocked
+                # mask and never see a Ctrl-C, which stops this process alone (it closes the
+                # cluster); one pressed meanwhile is raised the moment the work is submitted
+                restore = hold_interrupts() if not args.scheduler else (lambda: None)
                 try:
                     rows = run_dask(study, fmu_dir, workers=args.workers, scheduler=args.scheduler,
                                     security=security, connect_timeout=args.connect_timeout,
@@ -193,17 +197,6 @@ def cmd_all(args):
         status = max(status, cmd_sweep(sweep))
     run = argparse.Namespace(**vars(args), cases=[])
     return max(status, cmd_run(run))
-
-
-def _children_ignore_interrupts():
-    """Hold SIGINT back (blocked, not ignored) until the returned function is called: the
-    processes and threads started meanwhile (the embedded cluster's workers, its event loop)
-    inherit the blocked mask and never see a Ctrl-C, which stops this process alone (it
-    closes the cluster) instead of every worker printing its traceback. A Ctrl-C meanwhile
-    is not lost: it is pending, and raised here the moment the work is submitted (or the
-    cluster fails to start)."""
-    from cstr_cosim.helper_pool import hold_interrupts
-    return hold_interrupts()
 
 
 def cmd_bench(args):
@@ -289,8 +282,8 @@ exit status:
 def build_parser():
     import argparse
     from pathlib import Path
-    from cosim.cli import add_global_options, package_version, parser_class
-    version = package_version("cstr-cosim")
+    from cosim.console import add_global_options, package_version, parser_class
+    version = package_version("cstr_cosim")
     Parser = parser_class(NAME)
 
     def global_options(parser, sub):
@@ -384,7 +377,7 @@ def build_parser():
 
 _INTERRUPTED = {"run": "interrupted; files of the cases already done are complete",
                 "sweep": "interrupted", "all": "interrupted; files of what is done are complete"}
-# what each command imports, imported while Ctrl-C is deferred (see cosim.cli.defer_interrupts)
+# what each command imports, imported while Ctrl-C is deferred (see cosim.console.defer_interrupts)
 _IMPORTS = {"build": ["cstr_cosim.runner", "cstr_cosim.fmu_build.build", "cstr_cosim.fmu_build.closed_loop"],
             "run": ["cstr_cosim.runner", "cstr_cosim.report"],
             "list": ["cstr_cosim.studies"],
@@ -432,7 +425,7 @@ def _prepare(argv):
 
 
 def _run(args):
-    from cosim.cli import os_error_line, say, unexpected
+    from cosim.console import os_error_line, say, unexpected
     from cosim.errors import CosimError, SystemDescriptionError
     from cstr_cosim.cases import CaseError
     from cstr_cosim.cluster import ClusterUnavailable, SchedulerAddressError
@@ -468,11 +461,11 @@ def _run(args):
 def main(argv=None):
     """The command line; returns the exit status. ``argv=None``: the process's own arguments.
 
-    Everything runs inside the Ctrl-C handling of :func:`cosim.cli.command_main`: while the
+    Everything runs inside the Ctrl-C handling of :func:`cosim.console.command_main`: while the
     arguments are parsed and the modules imported a Ctrl-C is only noted (an import cut by
     KeyboardInterrupt can leave a C extension half-initialised, whose errors would no longer
     look like Ctrl-C) and acted on right after; a second Ctrl-C then ends the process at once."""
-    from cosim.cli import command_main
+    from cosim.console import command_main
     return command_main(argv, NAME, _prepare, _run,
                         lambda: _INTERRUPTED.get(_state["command"], "interrupted"))
 

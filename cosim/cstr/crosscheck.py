@@ -473,9 +473,9 @@ covering StartTime to StopTime, at most 10 % of the samples outside the epsilon 
 def run(root, artifacts, reference_fmus=None, log=print):
     """Write the cross-check tree into ``root``; returns ``[(exporter, model, outcome,
     reason)]`` of the imports and the problems fmpy's validator reports on the tree."""
-    from cosim.cli import package_version
+    from cosim.console import package_version
     from .runner import ensure_built
-    version = package_version("cstr-cosim")
+    version = package_version("cstr_cosim")
     sources = reference_sources(reference_fmus) if reference_fmus is not None else []
     root = check_dir(root)                  # both checked before anything is written
     built, _ = ensure_built(artifacts, log=log)

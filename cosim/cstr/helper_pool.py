@@ -10,6 +10,8 @@ import sys
 import threading
 import time
 
+from cosim.console import hold_interrupts
+
 PR_SET_PDEATHSIG = 1        # <linux/prctl.h>
 
 
@@ -30,23 +32,6 @@ def _die_with_parent(parent):
         os._exit(1)
 
 
-def hold_interrupts():
-    """Block SIGINT in this thread until the returned ``release()`` is called (later calls do
-    nothing). Threads and processes started meanwhile inherit the blocked mask and never see a
-    Ctrl-C; one pressed meanwhile stays pending and is raised here at ``release()``."""
-    block = getattr(signal, "pthread_sigmask", None)
-    if block is None:                               # pragma: no cover - POSIX here
-        return lambda: None
-    block(signal.SIG_BLOCK, {signal.SIGINT})
-    done = []
-
-    def release():
-        if not done:
-            done.append(True)
-            block(signal.SIG_UNBLOCK, {signal.SIGINT})
-    return release
-
-
 def start(workers=1):
     """A process pool of ``workers`` helpers (fork where the platform has it), started now,
     with Ctrl-C held back meanwhile: a Ctrl-C in the middle of the fork would land in the
@@ -56,7 +41,7 @@ def start(workers=1):
     pool = concurrent.futures.ProcessPoolExecutor(
         max_workers=workers, mp_context=multiprocessing.get_context(method),
         initializer=_die_with_parent, initargs=(os.getpid(),))
-    release = hold_interrupts()
+    release = hold_interrupts()   # (cosim.console)
     try:
         # forks the helpers now (a fork context starts them all inside submit); not waited
         # for: waiting here with Ctrl-C held let a Ctrl-C end the process by the signal after

@@ -1,0 +1,383 @@
+"""The console of a command line built on cosim: exit statuses, one-line usage errors, the
+version, output that survives a closed pipe, progress on a terminal and in logs, one-line
+errors, and Ctrl-C - noted from the first line of a ``python -m`` entry point (:func:`start`),
+deferred while arguments are parsed and modules imported, then one line and exit status 130
+(:func:`command_main`). Used by ``python -m cosim`` (:mod:`cosim.cli`) and by applications
+on cosim; it imports nothing beyond the standard library, and little of it before use.
+
+A ``__main__`` module is ``from cosim.console import start`` and ``start("pkg.cli")``:
+:func:`start` installs a SIGINT handler that only notes a Ctrl-C before it imports the
+command's module, and :func:`defer_interrupts` adopts what it noted when the command's
+``main()`` takes over. Importing this module changes no signal handler.
+"""
+import contextlib
+import os
+import signal
+import sys
+
+EARLY = None           # (handler, noted signals) of start's handler until defer_interrupts takes over
+
+
+def start(module):
+    """A ``python -m`` entry point: note Ctrl-C from now on (unless it is ignored: a
+    background job), import ``module`` and exit with its ``main()``."""
+    global EARLY
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        pressed = []
+
+        def note(signum, frame):
+            pressed.append(signum)
+        signal.signal(signal.SIGINT, note)
+        EARLY = (note, pressed)
+    import importlib
+    cli = importlib.import_module(module)
+    sys.exit(cli.main())
+
+
+EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_INTERRUPT = 0, 1, 2, 130
+
+
+def package_version(package):
+    """The installed version of the distribution that installs the import name ``package``; in
+    a source tree that is not installed, the version in the tree's pyproject.toml, marked so."""
+    from importlib import metadata
+    for distribution in metadata.packages_distributions().get(package, ()):
+        try:
+            return metadata.version(distribution)
+        except metadata.PackageNotFoundError:
+            pass
+    try:
+        import importlib.util
+        import tomllib
+        from pathlib import Path
+        spec = importlib.util.find_spec(package)
+        for folder in Path(spec.origin).resolve().parents:
+            if (folder / "pyproject.toml").is_file():
+                project = tomllib.loads((folder / "pyproject.toml").read_text("utf-8"))["project"]
+                return f"{project['version']} (source tree, not installed)"
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, ImportError):
+        pass
+    return "unknown (not installed)"
+
+
+def parser_class(name):
+    """An ArgumentParser (and its subparsers) whose usage errors are one line on stderr,
+    ``NAME: error: MESSAGE (see PROG --help)``, exit status 2."""
+    import argparse
+
+    class OneLineErrors(argparse.ArgumentParser):
+        def error(self, message):
+            self.exit(EXIT_USAGE, f"{name}: error: {message} (see '{self.prog} --help')\n")
+    return OneLineErrors
+
+
+def add_global_options(parser, *, sub, prog, version):
+    """``--quiet``, ``--verbose`` and ``--version`` on the top-level parser (``sub=False``:
+    the defaults) and on every subcommand (``sub=True``: defaults suppressed, so a value given
+    after the command overrides the top-level one only when it is given)."""
+    import argparse
+    off = argparse.SUPPRESS if sub else False
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("-q", "--quiet", action="store_true", default=off,
+                       help="no progress and no chatter: only errors and the results")
+    group.add_argument("-v", "--verbose", action="store_true", default=off,
+                       help="more detail: progress from the start, warnings, full tracebacks "
+                            "of unexpected errors")
+    parser.add_argument("--version", action="version", version=f"{prog} {version}",
+                        help="print the version and exit")
+    return group
+
+
+class _BarLine:
+    """The stream holding an unfinished progress bar (a line without its newline), if any."""
+    stream = None
+
+    @classmethod
+    def end(cls):
+        if cls.stream is not None:
+            stream, cls.stream = cls.stream, None
+            try:
+                stream.write("\n")
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+
+
+class PipeSafe:
+    """A text stream whose reader may go away (``| head``): on a broken pipe the rest of the
+    output is dropped (the descriptor is pointed at os.devnull, as the Python documentation
+    on SIGPIPE advises) and the program carries on; no BrokenPipeError reaches anyone."""
+
+    def __init__(self, stream):
+        self._stream = stream
+        self.dropped = False
+
+    def write(self, text):
+        if self.dropped:
+            return len(text)
+        try:
+            return self._stream.write(text)
+        except BrokenPipeError:
+            self._drop()
+            return len(text)
+
+    def flush(self):
+        if self.dropped:
+            return
+        try:
+            self._stream.flush()
+        except BrokenPipeError:
+            self._drop()
+
+    def _drop(self):
+        self.dropped = True
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            try:
+                os.dup2(devnull, self._stream.fileno())
+            finally:
+                os.close(devnull)
+        except (OSError, ValueError, AttributeError):   # not a file descriptor (e.g. captured)
+            pass
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+@contextlib.contextmanager
+def safe_streams():
+    """sys.stdout and sys.stderr as :class:`PipeSafe` streams, flushed and restored at the end."""
+    saved = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = (s if s is None or isinstance(s, PipeSafe) else PipeSafe(s) for s in saved)
+    try:
+        yield
+    finally:
+        _BarLine.end()
+        for s in (sys.stdout, sys.stderr):
+            if s is not None:
+                try:
+                    s.flush()
+                except (OSError, ValueError):
+                    pass
+        sys.stdout, sys.stderr = saved
+
+
+def say(line):
+    """One line on stderr (after an unfinished progress bar); never raises."""
+    _BarLine.end()
+    try:
+        print(line, file=sys.stderr, flush=True)
+    except (OSError, ValueError, AttributeError):
+        pass
+
+
+_said = {"interrupted": False}
+
+
+def interrupted(line, command):
+    """After Ctrl-C: say ``line`` (once); for a command (not main([...]) in-process) a further
+    Ctrl-C, also during the interpreter's shutdown, ends the process at once."""
+    if command:
+        exit_silently_on_interrupt(line)
+    if not _said["interrupted"]:
+        _said["interrupted"] = True
+        say(line)
+    return EXIT_INTERRUPT
+
+
+def _sigint_handler(handler):
+    """Install ``handler`` for SIGINT unless Ctrl-C is ignored (a background job) or this is
+    not the main thread; returns the previous handler, or None when nothing was installed."""
+    import signal
+    try:
+        if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+            return None
+        return signal.signal(signal.SIGINT, handler)
+    except (ValueError, OSError, TypeError):
+        return None
+
+
+def exit_silently_on_interrupt(line=None):
+    """Ctrl-C from now on: write ``line`` (unless said already) and end the process with
+    status 130, without the interpreter's shutdown (whose joins and atexit handlers would
+    print tracebacks when interrupted)."""
+    def now(signum=None, frame=None):
+        if line and not _said["interrupted"]:
+            _said["interrupted"] = True
+            try:
+                os.write(2, f"\n{line}\n".encode())
+            except OSError:
+                pass
+        os._exit(EXIT_INTERRUPT)
+    _sigint_handler(now)
+    return now
+
+
+def defer_interrupts(line):
+    """Note a Ctrl-C instead of raising it (a second one ends the process, saying ``line``)
+    until the returned ``resume()`` is called: it restores the previous handler and tells
+    whether Ctrl-C was pressed meanwhile (later calls: False). For argument parsing and
+    imports: an import cut by KeyboardInterrupt can leave a C extension half-initialised,
+    whose later errors no longer look like Ctrl-C."""
+    import signal
+    global EARLY
+    noted = []
+
+    def note(signum, frame):
+        if noted:
+            exit_silently_on_interrupt(line)()
+        noted.append(signum)
+    previous = [_sigint_handler(note)]
+    if EARLY is not None and previous[0] is EARLY[0]:
+        # started by `python -m` (start): take over its Ctrl-C, and restore the interpreter's
+        # own handler in the end, not the early one
+        handler, pressed = EARLY
+        EARLY = None
+        previous[0] = signal.default_int_handler
+        noted.extend(pressed)
+
+    def resume():
+        handler, previous[0] = previous[0], None
+        if handler is not None:
+            try:
+                signal.signal(signal.SIGINT, handler)
+            except (ValueError, OSError, TypeError):
+                pass
+        pressed = bool(noted)
+        noted.clear()
+        return pressed
+    return resume
+
+
+def hold_interrupts():
+    """Block SIGINT in this thread until the returned ``release()`` is called (later calls do
+    nothing). Threads and processes started meanwhile inherit the blocked mask and never see a
+    Ctrl-C; one pressed meanwhile stays pending and is raised here at ``release()``."""
+    block = getattr(signal, "pthread_sigmask", None)
+    if block is None:                               # pragma: no cover - POSIX here
+        return lambda: None
+    block(signal.SIG_BLOCK, {signal.SIGINT})
+    done = []
+
+    def release():
+        if not done:
+            done.append(True)
+            block(signal.SIG_UNBLOCK, {signal.SIGINT})
+    return release
+
+
+def os_error_line(exc, written=(), display=None):
+    """An OSError as one line: ``cannot write PATH: REASON`` when PATH is one of the ``written``
+    paths (the outputs), inside or a parent folder of one, else ``PATH: REASON``. A temporary
+    file of an atomic write (``.NAME.tmpPID``) is named by the file it was to become; an error
+    without a file name (a full disk on write) names the first output. ``display(path)``: the path as shown
+    (e.g. without an application's staging folder)."""
+    import re
+    from pathlib import Path
+    reason = exc.strerror or str(exc)
+    name = exc.filename if exc.filename is not None else exc.filename2
+    if name is None:
+        return f"cannot write {written[0]}: {reason}" if written else reason
+    path = Path(os.fsdecode(name))
+    m = re.fullmatch(r"\.(.+)\.tmp\d+", path.name)
+    if m:
+        path = path.with_name(m.group(1))
+    if display is not None:
+        path = Path(display(path))
+    try:
+        full = path.resolve()
+        outs = [Path(w).resolve() for w in written]
+        inside = any(full.is_relative_to(w) or w.is_relative_to(full) for w in outs)   # or a parent
+    except (OSError, RuntimeError):
+        inside = False
+    return f"cannot write {path}: {reason}" if inside or m else f"{path}: {reason}"
+
+
+PROGRESS_AFTER = 2.0        # seconds: no progress lines (not on a terminal) for shorter runs
+
+
+class Progress:
+    """Progress on stderr. On a terminal a bar, redrawn when the percentage changes; else
+    (a log, a pipe) a plain line at every 10 % - never more often - once the work has gone
+    on for ``lines_after`` seconds, e.g. ``case1: t = 1/10 (10 %)`` (``unit="time"``, for
+    ``show(t, stop)``) or ``setpoint: 40/400 runs (10 %)`` (``unit="runs"``, for
+    ``progress(done, total)``)."""
+
+    def __init__(self, label, unit="time", *, bar_after=0.0, lines_after=PROGRESS_AFTER):
+        self.label, self.unit = label, unit
+        self.bar_after, self.lines_after = bar_after, lines_after
+        self.start = None
+        self.last_pct = -1
+        self.last_decile = 0
+
+    def __call__(self, done, total):
+        import time
+        now = time.monotonic()
+        if self.start is None:
+            self.start = now
+        frac = min(1.0, max(0.0, done / total)) if total else 1.0
+        pct = int(100 * frac + 1e-9)
+        stream = sys.stderr
+        try:
+            tty = stream.isatty()
+        except (AttributeError, ValueError):
+            tty = False
+        if tty:
+            if pct != self.last_pct and now - self.start >= self.bar_after:
+                self.last_pct = pct
+                stream.write(f"\r{self.label:>14} [{'#' * (pct // 4):<25}] {pct:3d}%")
+                _BarLine.stream = stream
+                if pct >= 100:
+                    _BarLine.end()
+                stream.flush()
+            return
+        decile = pct // 10
+        if decile > self.last_decile:
+            self.last_decile = decile
+            if now - self.start >= self.lines_after:
+                what = (f"{done}/{total} runs" if self.unit == "runs"
+                        else f"t = {done:.6g}/{total:.6g}")
+                stream.write(f"{self.label}: {what} ({pct} %)\n")
+                stream.flush()
+
+
+def unexpected(name, exc, verbose):
+    """An exception nobody expected (a bug) as one line, the traceback with ``verbose``;
+    returns the exit status 1."""
+    if verbose:
+        import traceback
+        traceback.print_exception(exc)
+    say(f"{name}: failed: unexpected {type(exc).__name__}: {exc}"
+        + ("" if verbose else " (--verbose shows the traceback)"))
+    return EXIT_FAILURE
+
+
+def command_main(argv, name, prepare, run, interrupted_text=lambda: "interrupted"):
+    """Run a command line: ``args = prepare(argv)``, then ``run(args)``; returns the exit
+    status. ``argv=None``: the process's own arguments, and being the program, a Ctrl-C during
+    the interpreter's shutdown ends it at once. While the arguments are parsed and the modules
+    imported a Ctrl-C is noted and acted on right after (see :func:`defer_interrupts`): any
+    Ctrl-C is one line (``name: interrupted_text()``) and exit status 130."""
+    command = argv is None
+    line = f"{name}: interrupted"
+    resume = defer_interrupts(line)
+    try:
+        try:
+            with safe_streams():
+                try:
+                    try:
+                        args = prepare(argv)
+                    finally:
+                        if resume():
+                            raise KeyboardInterrupt
+                    return run(args)
+                except SystemExit as exc:           # --help, --version, usage errors
+                    return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else EXIT_USAGE)
+                except KeyboardInterrupt:
+                    return interrupted(f"{name}: {interrupted_text()}", command)
+        except KeyboardInterrupt:
+            return interrupted(line, command)
+    finally:
+        resume()
+        if command:
+            exit_silently_on_interrupt(line)
