@@ -121,9 +121,6 @@ def guard_binary():
     return (resources.files(__package__) / GUARD_BINARY).read_bytes()
 
 
-_CAUSALITY = {"parameter": "p", "calculatedParameter": "c", "input": "i", "output": "o", "local": "l",
-              "independent": "n"}
-_VARIABILITY = {"constant": "k", "fixed": "f", "tunable": "t", "discrete": "d", "continuous": "c"}
 _TYPES = {"Real": "R", "Integer": "I", "Boolean": "B", "String": "S", "Enumeration": "E"}
 
 
@@ -139,24 +136,26 @@ def built_with_libpython():
 
 
 def guard_rules(md_xml):
-    """``resources/fmi_guard.txt``: the GUID and, per variable, value reference, type,
-    causality, variability, initial, min, max and name, read by the guard at instantiation."""
+    """``resources/fmi_guard.txt``, read by the guard at instantiation: the GUID, the texts of
+    the rules on setting a variable (``r N TEXT``, :data:`fmi_unguarded.SET_RULES`) and per
+    variable its value reference, type, the numbers of the rules that refuse setting it before
+    and in step mode (0: settable; from :func:`fmi_unguarded.set_rule`, the rule the Python
+    layer applies where no guard is in front), min, max and name."""
+    from .fmi_unguarded import SET_RULES, default_initial, set_rule
     root = ET.fromstring(md_xml)
     lines = [f"guid {root.get('guid')}"]
     lib = built_with_libpython()
     if lib:
         lines.append(f"libpython {lib}")
+    lines += [f"r {n} {text}" for n, text in enumerate(SET_RULES) if n]
     for sv in root.find("ModelVariables"):
         typed = sv[0]
         causality = sv.get("causality", "local")
         variability = sv.get("variability", "continuous" if typed.tag == "Real" else "discrete")
-        initial = sv.get("initial")
-        if initial is None:                        # FMI 2.0 defaults
-            initial = "exact" if causality in ("parameter", "local") and "start" in typed.attrib else \
-                ("calculated" if causality in ("output", "calculatedParameter", "local") else "-")
+        initial = sv.get("initial") or default_initial(causality, "start" in typed.attrib)
+        before, step = (set_rule(causality, variability, initial, s) for s in (False, True))
         lo, hi = typed.get("min", "-"), typed.get("max", "-")
-        lines.append(f"v {sv.get('valueReference')} {_TYPES[typed.tag]} {_CAUSALITY[causality]} "
-                     f"{_VARIABILITY[variability]} {initial[0] if initial != '-' else '-'} {lo} {hi} "
+        lines.append(f"v {sv.get('valueReference')} {_TYPES[typed.tag]} {before} {step} {lo} {hi} "
                      f"{''.join(ch if ch.isalnum() or ch in '._[]' else '_' for ch in sv.get('name'))}")
     return ("\n".join(lines) + "\n").encode()
 

@@ -37,6 +37,39 @@ def guard_in_front(resources):
     return any(p.endswith(suffix) and p[:-len(suffix)] + ".so" in mapped for p in mapped)
 
 
+# -- which variable may be set when: the one statement of the rule -------------------------
+# Used here (no guard in front) and by the build, which writes each variable's rule numbers
+# into resources/fmi_guard.txt with these texts for the C guard: the two can never disagree.
+SET_RULES = ("",                                        # 0: settable
+             "an output or calculated value: never set",
+             "a constant",
+             "a fixed parameter: settable only before fmi2ExitInitializationMode",
+             "not settable in step mode",
+             "not settable (no start value)")
+
+
+def default_initial(causality, has_start):
+    """FMI 2.0's ``initial`` of a variable that declares none."""
+    if causality in ("parameter", "local") and has_start:
+        return "exact"
+    return "calculated" if causality in ("output", "calculatedParameter", "local") else ""
+
+
+def set_rule(causality, variability, initial, step_mode):
+    """The number in :data:`SET_RULES` of the rule that refuses setting a variable of this
+    causality, variability and initial before step mode (instantiated, initialization mode)
+    or in step mode; 0 when it may be set."""
+    if causality in ("output", "calculatedParameter", "independent"):
+        return 1
+    if variability == "constant":
+        return 2
+    if step_mode:
+        if causality == "input" or (causality == "parameter" and variability == "tunable"):
+            return 0
+        return 3 if causality == "parameter" else 4
+    return 0 if causality == "input" or initial in ("exact", "approx") else 5
+
+
 INSTANTIATED, INIT, STEP = "instantiated", "initialization mode", "step mode (stepComplete)"
 FAILED, TERMINATED = "stepFailed (after fmi2Discard)", "terminated"
 GET = frozenset({INIT, STEP, FAILED, TERMINATED})
@@ -122,18 +155,9 @@ class Rules:
     def _check_set(self, fn, vr, var, value):
         causality = var.causality.name
         variability = var.variability.name if var.variability is not None else "continuous"
-        initial = var.initial.name if var.initial is not None else ""
-        if causality in ("output", "calculatedParameter", "independent"):
-            rule = "an output or calculated value: never set"
-        elif variability == "constant":
-            rule = "a constant"
-        elif self.state == STEP:
-            ok = causality == "input" or (causality == "parameter" and variability == "tunable")
-            rule = "" if ok else ("a fixed parameter: settable only before fmi2ExitInitializationMode"
-                                  if causality == "parameter" else "not settable in step mode")
-        else:
-            ok = causality == "input" or initial in ("exact", "approx")
-            rule = "" if ok else "not settable (no start value)"
+        initial = var.initial.name if var.initial is not None else \
+            default_initial(causality, getattr(var, "start", None) is not None)
+        rule = SET_RULES[set_rule(causality, variability, initial, self.state == STEP)]
         if rule:
             self.refuse(f"{fn}: value reference {vr} ({var.name}) is {rule} (state {self.state})")
         lo, hi = self.model._meta.get(var.name, (None, None))

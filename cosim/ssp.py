@@ -97,6 +97,18 @@ def _local(el):
     return etree.QName(el).localname if isinstance(el.tag, str) else ""
 
 
+
+def _supported_source(el, what, media_type, suffix):
+    """Refuse, naming ``what``, an element whose ``type`` is not ``media_type`` (the only kind
+    read: ``suffix`` files) or whose ``sourceBase`` is not SSD."""
+    kind = el.get("type", media_type)
+    if kind != media_type:
+        raise SystemDescriptionError(what, f"type {kind!r} is not supported", f"{media_type} ({suffix})")
+    if el.get("sourceBase", "SSD") != "SSD":
+        raise SystemDescriptionError(what, f"sourceBase={el.get('sourceBase')!r} (a source inside the component) "
+                                     "is not supported", "sourceBase 'SSD': a file of the .ssp or beside the .ssd")
+
+
 def _parse_xml(data, label, kind):
     """Parse and schema-validate one SSP file (``kind``: ssd, ssv or ssm)."""
     try:
@@ -465,14 +477,7 @@ class _Reader:
         source name; a mapping's transformation applies to the value)."""
         out = []
         for b in el.iterfind("ssd:ParameterBindings/ssd:ParameterBinding", NS):
-            btype = b.get("type", "application/x-ssp-parameter-set")
-            if btype != "application/x-ssp-parameter-set":
-                raise SystemDescriptionError(f"{where}, parameter binding", f"type {btype!r} is not supported",
-                                             "application/x-ssp-parameter-set (.ssv)")
-            if b.get("sourceBase", "SSD") != "SSD":
-                raise SystemDescriptionError(f"{where}, parameter binding", f"sourceBase={b.get('sourceBase')!r} "
-                                             "(a source inside the component) is not supported",
-                                             "sourceBase 'SSD': a file of the .ssp or beside the .ssd")
+            _supported_source(b, f"{where}, parameter binding", "application/x-ssp-parameter-set", ".ssv")
             prefix = b.get("prefix") or ""
             values = []
             source = b.get("source")
@@ -499,14 +504,7 @@ class _Reader:
         m = b.find("ssd:ParameterMapping", NS)
         if m is None:
             return None
-        mtype = m.get("type", "application/x-ssp-parameter-mapping")
-        if mtype != "application/x-ssp-parameter-mapping":
-            raise SystemDescriptionError(f"{where}, parameter mapping", f"type {mtype!r} is not supported",
-                                         "application/x-ssp-parameter-mapping (.ssm)")
-        if m.get("sourceBase", "SSD") != "SSD":
-            raise SystemDescriptionError(f"{where}, parameter mapping", f"sourceBase={m.get('sourceBase')!r} "
-                                         "(a source inside the component) is not supported",
-                                         "sourceBase 'SSD': a file of the .ssp or beside the .ssd")
+        _supported_source(m, f"{where}, parameter mapping", "application/x-ssp-parameter-mapping", ".ssm")
         if m.get("source") is not None:
             label = f"{self.label}: {m.get('source')}"
             root = _parse_xml(self.files.read(m.get("source"), f"{where}, parameter mapping"), label, "ssm")

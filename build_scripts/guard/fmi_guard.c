@@ -3,8 +3,9 @@
  * Every FMU of this project ships this library as binaries/linux64/<id>.so and pythonfmu's
  * own binary beside it as <id>.pythonfmu.so. Each FMI call is checked here first, against
  * the standard's table of which function is allowed in which state, and against the
- * variables' causality, variability and type (read at fmi2Instantiate from
- * resources/fmi_guard.txt, written at build time from the final modelDescription.xml).
+ * variables' types, ranges and when each may be set (read at fmi2Instantiate from
+ * resources/fmi_guard.txt, written at build time from the final modelDescription.xml by
+ * the same rule the Python layer applies without a guard: fmi_unguarded.set_rule).
  * A call that breaks a rule returns fmi2Error with a logged message naming the function,
  * the state or the value reference, and changes nothing. Then the call goes to pythonfmu:
  *
@@ -427,9 +428,7 @@ static int live_instances = 0;
 typedef struct {
     unsigned vr;
     char type;          /* R I B S E */
-    char causality;     /* p parameter, c calculatedParameter, i input, o output, l local, n independent */
-    char variability;   /* k constant, f fixed, t tunable, d discrete, c continuous */
-    char initial;       /* e exact, a approx, c calculated, - none */
+    unsigned rule_before, rule_step;   /* the rule refusing a set before / in step mode (0: none) */
     int has_min, has_max;
     double min, max;
     char name[128];
@@ -449,6 +448,7 @@ typedef struct Guard {
     double last_time;
     Var *vars;
     size_t nvars;
+    char rules[8][128];                 /* the rules' texts (r N TEXT), written by the build */
 } Guard;
 
 static const Var *find_var(const Guard *g, unsigned vr) {
@@ -525,6 +525,13 @@ static int read_rules(Guard *g, fmi2String resources) {
         } else if (strncmp(line, "libpython ", 10) == 0) {
             snprintf(g->libpython, sizeof g->libpython, "%s", line + 10);
             g->libpython[strcspn(g->libpython, "\r\n")] = 0;
+        } else if (line[0] == 'r' && line[1] == ' ') {
+            unsigned n = 0;
+            int at = 0;
+            if (sscanf(line + 2, "%u %n", &n, &at) == 1 && n > 0 && n < sizeof g->rules / sizeof *g->rules) {
+                snprintf(g->rules[n], sizeof g->rules[n], "%s", line + 2 + at);
+                g->rules[n][strcspn(g->rules[n], "\r\n")] = 0;
+            }
         } else if (line[0] == 'v' && line[1] == ' ') {
             if (g->nvars == cap) {
                 cap = cap ? 2 * cap : 32;
@@ -535,8 +542,8 @@ static int read_rules(Guard *g, fmi2String resources) {
             Var *v = &g->vars[g->nvars];
             memset(v, 0, sizeof *v);
             char lo[64], hi[64];
-            if (sscanf(line + 2, "%u %c %c %c %c %63s %63s %127s", &v->vr, &v->type, &v->causality,
-                       &v->variability, &v->initial, lo, hi, v->name) != 8) continue;
+            if (sscanf(line + 2, "%u %c %u %u %63s %63s %127s", &v->vr, &v->type, &v->rule_before,
+                       &v->rule_step, lo, hi, v->name) != 7) continue;
             if (strcmp(lo, "-") != 0) { v->has_min = 1; v->min = strtod(lo, NULL); }
             if (strcmp(hi, "-") != 0) { v->has_max = 1; v->max = strtod(hi, NULL); }
             g->nvars++;
@@ -587,21 +594,11 @@ static int check_vars(Guard *g, const char *fn, const fmi2ValueReference vr[], s
             return 0;
         }
         if (!setting) continue;
-        int ok;
-        const char *rule;
-        if (v->causality == 'o' || v->causality == 'c' || v->causality == 'n') {
-            ok = 0; rule = "an output or calculated value: never set";
-        } else if (v->variability == 'k') {
-            ok = 0; rule = "a constant";
-        } else if (g->state == S_STEP) {
-            ok = v->causality == 'i' || (v->causality == 'p' && v->variability == 't');
-            rule = v->causality == 'p' ? "a fixed parameter: settable only before fmi2ExitInitializationMode"
-                                       : "not settable in step mode";
-        } else {
-            ok = v->causality == 'i' || v->initial == 'e' || v->initial == 'a';
-            rule = "not settable (no start value)";
-        }
-        if (!ok) {
+        /* the rule is the build's (fmi_unguarded.set_rule), one number per variable and mode */
+        unsigned r = g->state == S_STEP ? v->rule_step : v->rule_before;
+        if (r) {
+            const char *rule = r < sizeof g->rules / sizeof *g->rules && g->rules[r][0] ? g->rules[r]
+                                                                                       : "not settable";
             glog(g, fmi2Error, "%s: value reference %u (%s) is %s (state %s)", fn, vr[i], v->name, rule,
                  state_name(g->state));
             return 0;
