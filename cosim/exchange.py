@@ -31,79 +31,70 @@ _BIT_CTYPES = {"Int64": ctypes.c_int64, "UInt64": ctypes.c_uint64}
 # ``sets`` is the instance whose inputs an op sets (None for reads): the final exchange of a
 # simulation an FMU ended skips that FMU's inputs.
 
-@dataclass(frozen=True, slots=True)
-class RealGet:
-    """Reals (FMI 3.0: Float64) read straight into the row at ``offset`` (bytes)."""
-    fn: object
-    handle: object
-    vrs: object
-    n: int
-    offset: int
-    instance: object
-    names: str
+class _Reader:
+    """An op that sets no input (the final exchange runs it for every instance)."""
+    __slots__ = ()
     sets = None
 
-    def run(self, row, t):
-        inst = self.instance
-        status = self.fn(self.handle, self.vrs, self.n, row + self.offset, self.n) if inst.fmi3 else \
-            self.fn(self.handle, self.vrs, self.n, row + self.offset)
-        if status > 1:
-            inst.fail("fmi3GetFloat64" if inst.fmi3 else "fmi2GetReal", status, t, f"reading {self.names}")
 
-
-@dataclass(frozen=True, slots=True)
-class RealSet:
-    """Real inputs set straight from a contiguous run of the row at ``offset`` (bytes)."""
-    fn: object
-    handle: object
-    vrs: object
-    n: int
-    offset: int
-    instance: object
-    names: str
+class _Setter:
+    """An op that sets inputs of its ``instance``."""
+    __slots__ = ()
 
     @property
     def sets(self):
         return self.instance
 
+
+@dataclass(frozen=True, slots=True)
+class RealCall:
+    """Reals (FMI 3.0: Float64) read straight into the row at ``offset`` (bytes), or inputs set
+    straight from a contiguous run of it (``setting``)."""
+    fn: object
+    handle: object
+    vrs: object
+    n: int
+    offset: int
+    instance: object
+    names: str
+    setting: bool
+
+    @property
+    def sets(self):
+        return self.instance if self.setting else None
+
     def run(self, row, t):
-        inst = self.instance
-        status = self.fn(self.handle, self.vrs, self.n, row + self.offset, self.n) if inst.fmi3 else \
-            self.fn(self.handle, self.vrs, self.n, row + self.offset)
+        inst, n = self.instance, self.n
+        status = self.fn(self.handle, self.vrs, n, row + self.offset, n) if inst.fmi3 else \
+            self.fn(self.handle, self.vrs, n, row + self.offset)
         if status > 1:
-            inst.fail("fmi3SetFloat64" if inst.fmi3 else "fmi2SetReal", status, t, f"setting {self.names}")
+            verb = "Set" if self.setting else "Get"
+            inst.fail(f"fmi3{verb}Float64" if inst.fmi3 else f"fmi2{verb}Real", status, t,
+                      f"{'setting' if self.setting else 'reading'} {self.names}")
 
 
 @dataclass(frozen=True, slots=True)
 class CopySet:
     """Real inputs whose sources are not contiguous in the row: copied into ``stage`` first
-    (``sources``: ``(index in stage, byte offset in the row)``)."""
-    fn: object
-    handle: object
-    vrs: object
-    n: int
+    (``sources``: ``(index in stage, byte offset in the row)``), then set by ``call`` (a
+    :class:`RealCall` on the stage)."""
     stage: object
     sources: tuple
-    instance: object
-    names: str
+    call: RealCall
 
     @property
     def sets(self):
-        return self.instance
+        return self.call.instance
 
     def run(self, row, t):
         stage = ctypes.addressof(self.stage)
         for k, off in self.sources:
             ctypes.memmove(stage + k * DOUBLE, row + off, DOUBLE)
-        inst, n = self.instance, self.n
-        status = self.fn(self.handle, self.vrs, n, self.stage, n) if inst.fmi3 else \
-            self.fn(self.handle, self.vrs, n, self.stage)
-        if status > 1:
-            inst.fail("fmi3SetFloat64" if inst.fmi3 else "fmi2SetReal", status, t, f"setting {self.names}")
+        self.call.run(stage, t)
 
 
 @dataclass(frozen=True, slots=True)
-class TypedGet:
+class TypedGet(_Reader):
     """Outputs of another type than Real read through the typed buffer ``buf`` into the row
     (as doubles, or as their own 8 bytes for Int64/UInt64: ``bits``)."""
     fn: object
@@ -116,7 +107,6 @@ class TypedGet:
     names: str
     function: str
     bits: bool
-    sets = None
 
     def run(self, row, t):
         n = self.n
@@ -133,7 +123,7 @@ class TypedGet:
 
 
 @dataclass(frozen=True, slots=True)
-class TypedSet:
+class TypedSet(_Setter):
     """One input of another type than Real, or with a transformation (``("linear", factor,
     offset)`` or ``("map", {source: value})``), set from the row slot at ``offset``."""
     fn: object
@@ -146,10 +136,6 @@ class TypedSet:
     label: str
     typ: str
     function: str
-
-    @property
-    def sets(self):
-        return self.instance
 
     def run(self, row, t):
         inst, typ, buf = self.instance, self.typ, self.buf
@@ -175,14 +161,13 @@ class TypedSet:
 
 
 @dataclass(frozen=True, slots=True)
-class StringGet:
+class StringGet(_Reader):
     """String outputs, kept in ``strings`` by row slot (the row holds 0 there)."""
     instance: object
     variables: tuple
     slots: tuple
     strings: dict
     names: str
-    sets = None
 
     def run(self, row, t):
         for var, slot in zip(self.variables, self.slots):
@@ -190,7 +175,7 @@ class StringGet:
 
 
 @dataclass(frozen=True, slots=True)
-class StringSet:
+class StringSet(_Setter):
     """One String input, from ``strings`` at the source's row slot."""
     instance: object
     variable: object
@@ -198,36 +183,30 @@ class StringSet:
     strings: dict
     label: str
 
-    @property
-    def sets(self):
-        return self.instance
-
     def run(self, row, t):
         self.instance.set_value(self.variable, self.strings.get(self.slot, ""), t)
 
 
 @dataclass(frozen=True, slots=True)
-class LoopSolve:
+class LoopSolve(_Reader):
     """An algebraic loop, solved by ``solve(row, t)`` (Gauss-Seidel sweeps)."""
     solve: object
-    sets = None
 
     def run(self, row, t):
         self.solve(row, t)
 
 
 @dataclass(frozen=True, slots=True)
-class InputValues:
+class InputValues(_Reader):
     """The values of an input table set on their components by ``apply(row, t)`` (any
     instance: the final exchange is not made with one)."""
     apply: object
-    sets = None
 
     def run(self, row, t):
         self.apply(row, t)
 
 
-FAST = (RealGet, RealSet)          # the ops the generated loop calls inline
+FAST = (RealCall,)                 # the ops the generated loop calls inline
 
 
 class Exchange:
@@ -238,7 +217,7 @@ class Exchange:
     columns : list of str
         ``component.output`` of each row slot, in row order.
     ops : list
-        One record per call of the plan (:class:`RealGet`, :class:`RealSet`, :class:`CopySet`,
+        One record per call of the plan (:class:`RealCall`, :class:`CopySet`,
         :class:`TypedGet`, :class:`TypedSet`, :class:`StringGet`, :class:`StringSet`,
         :class:`LoopSolve`, :class:`InputValues`), each with ``run(row, t)``.
     """
@@ -297,7 +276,7 @@ class Exchange:
         vrs = vr_array([rc.variables[o].valueReference for o in outputs])
         names = ", ".join(outputs)
         if typ in ZERO_COPY:
-            return RealGet(inst.get_real, inst.handle, vrs, len(outputs), idx[0] * DOUBLE, inst, names)
+            return RealCall(inst.get_real, inst.handle, vrs, len(outputs), idx[0] * DOUBLE, inst, names, False)
         if typ == "String":
             return StringGet(inst, tuple(rc.variables[o] for o in outputs), tuple(idx), self.strings, names)
         fn, ctype, function = inst.typed_raw(typ, "get")
@@ -319,11 +298,11 @@ class Exchange:
             idx = [self.slots[src] for _, src in plain]
             names = ", ".join(i for i, _ in plain)
             if idx == list(range(idx[0], idx[0] + len(idx))):      # zero copy: a contiguous run
-                ops.append(RealSet(inst.set_real, inst.handle, vrs, len(plain), idx[0] * DOUBLE, inst, names))
+                ops.append(RealCall(inst.set_real, inst.handle, vrs, len(plain), idx[0] * DOUBLE, inst, names, True))
             else:
                 stage = real_array([0.0] * len(plain))
-                ops.append(CopySet(inst.set_real, inst.handle, vrs, len(plain), stage,
-                                   tuple((k, i * DOUBLE) for k, i in enumerate(idx)), inst, names))
+                ops.append(CopySet(stage, tuple((k, i * DOUBLE) for k, i in enumerate(idx)),
+                                   RealCall(inst.set_real, inst.handle, vrs, len(plain), 0, inst, names, True)))
         for i, src in inputs:
             if (i, src) in plain:
                 continue

@@ -462,3 +462,35 @@ def test_a_thousand_runs_leave_no_trace(fixture_fmus, tmp_path, monkeypatch):
     assert sys.path == path0
     assert {p for p in set(os.listdir(tmp)) - before_tmp if p.startswith("cosim_")} == set()
     assert rss[1] - rss[0] < 20 * 1024, rss                 # < 20 MiB over 900 more runs
+
+
+def test_real_inputs_from_scattered_sources_go_through_a_staged_set():
+    """c's two Real inputs come from a and b, and a's second output (to d) lies between them
+    in the row: the exchange stages them (a CopySet op) and each input gets its own source's
+    value, at t0 and after every step."""
+    from pathlib import Path
+    from cosim import exchange
+    feed = Path(__file__).resolve().parent / "fixtures" / "reference-fmi2" / "Feedthrough.fmu"
+    system = System([Component(n, feed) for n in "abcd"],
+                    [Connection("a.Float64_continuous_output", "c.Float64_continuous_input"),
+                     Connection("a.Float64_discrete_output", "d.Float64_continuous_input"),
+                     Connection("b.Float64_continuous_output", "c.Float64_discrete_input")])
+    runs = []
+    original = exchange.CopySet.run
+
+    def counted(self, row, t):
+        runs.append(t)
+        return original(self, row, t)
+    exchange.CopySet.run = counted
+    try:
+        res = cosim.simulate(system, stop_time=0.3, step_size=0.1,
+                             parameters={"a.Float64_continuous_input": 1.5, "a.Float64_discrete_input": 2.5,
+                                         "b.Float64_continuous_input": 3.5},
+                             record=["c.Float64_continuous_output", "c.Float64_discrete_output",
+                                     "d.Float64_continuous_output"])
+    finally:
+        exchange.CopySet.run = original
+    assert runs                                           # the staged path ran
+    assert list(res["c.Float64_continuous_output"]) == [1.5] * 4
+    assert list(res["c.Float64_discrete_output"]) == [3.5] * 4
+    assert list(res["d.Float64_continuous_output"]) == [2.5] * 4
