@@ -5,10 +5,11 @@ deferred while arguments are parsed and modules imported, then one line and exit
 (:func:`command_main`). Used by ``python -m cosim`` (:mod:`cosim.cli`) and by applications
 on cosim; it imports nothing beyond the standard library, and little of it before use.
 
-A ``__main__`` module is ``from cosim.console import start`` and ``start("pkg.cli")``:
-:func:`start` installs a SIGINT handler that only notes a Ctrl-C before it imports the
-command's module, and :func:`defer_interrupts` adopts what it noted when the command's
-``main()`` takes over. Importing this module changes no signal handler.
+A ``python -m`` entry point (``__main__``) installs, before any import, a SIGINT handler that
+only notes a Ctrl-C (with the interpreter's own ``_signal``; it cannot live in a module it
+would have to import first), then calls :func:`start`; :func:`defer_interrupts` adopts what
+it noted when the command's ``main()`` takes over. Importing this module changes no signal
+handler.
 """
 import contextlib
 import os
@@ -18,17 +19,13 @@ import sys
 EARLY = None           # (handler, noted signals) of start's handler until defer_interrupts takes over
 
 
-def start(module):
-    """A ``python -m`` entry point: note Ctrl-C from now on (unless it is ignored: a
-    background job), import ``module`` and exit with its ``main()``."""
+def start(module, handler, pressed):
+    """A ``python -m`` entry point: import ``module`` and exit with its ``main()``.
+    ``handler``: the early SIGINT handler its ``__main__`` installed (None when Ctrl-C is
+    ignored and none was), ``pressed``: the list it appends to."""
     global EARLY
-    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
-        pressed = []
-
-        def note(signum, frame):
-            pressed.append(signum)
-        signal.signal(signal.SIGINT, note)
-        EARLY = (note, pressed)
+    if handler is not None:
+        EARLY = (handler, pressed)
     import importlib
     cli = importlib.import_module(module)
     sys.exit(cli.main())
