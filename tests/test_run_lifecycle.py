@@ -191,3 +191,30 @@ def test_kill_9_of_run_leaves_no_helper_process(built, moment):
     for pid in left:                    # never left running after the test, whatever it says
         os.kill(pid, signal.SIGKILL)
     assert left == [], f"{len(left)} process(es) outlived kill -9 at {moment!r} (the helper was {helper})"
+
+
+def _where(tag):
+    return tag, os.getpid()
+
+
+def test_shared_work_is_done_here_unless_the_helper_was_handed_it():
+    """The helper is handed one job at a time, the one added last first; take() computes here
+    what it has not been handed, wait() leaves it to the helper, and when the helper is gone
+    wait() computes here too."""
+    from cstr_cosim import helper_pool
+    pool = helper_pool.start(1)
+    work = helper_pool.SharedWork(pool)
+    try:
+        jobs = [work.add(_where, n) for n in range(6)]
+        last = work.wait(jobs[-1])                       # handed first: the helper's
+        assert last == (5, last[1]) and last[1] != os.getpid()
+        first = work.take(jobs[0])                       # the helper takes from the end: still here
+        assert first == (0, os.getpid())
+        results = [work.take(j) for j in jobs[1:-1]]
+        assert [r[0] for r in results] == [1, 2, 3, 4]
+        assert work.pending() == 0
+    finally:
+        work.close()
+        helper_pool.stop(pool)
+    gone = work.add(_where, "after")                     # closed: nothing is handed any more
+    assert work.wait(gone) == ("after", os.getpid())

@@ -115,6 +115,26 @@ class SharedWork:
                 self._pending.remove(job)
         return job.fn(*job.args) if here else job.future.result()
 
+    def wait(self, job):
+        """The result of ``job`` from the helper, waiting for it to be handed (it is next when
+        nothing was added after it); computed here only when the helper can take nothing more
+        (closed, or its pool broken)."""
+        import concurrent.futures.process
+        with self._cond:
+            while job.future is None and not self._closed:
+                self._cond.wait()
+        if job.future is None:
+            return self.take(job)
+        try:
+            return job.future.result()
+        except concurrent.futures.process.BrokenProcessPool:
+            return job.fn(*job.args)
+
+    def pending(self):
+        """How many jobs the helper has not been handed."""
+        with self._cond:
+            return len(self._pending)
+
     def handed(self, job):
         return job.future is not None
 
@@ -141,6 +161,7 @@ class SharedWork:
                         self._pending.append(job)
                         self._closed = True
                         job = None
+                    self._cond.notify_all()      # (wait: handed, or no helper any more)
             if done is not None:                 # after the helper has its next job
                 done.on_done(done)
                 done = None

@@ -317,10 +317,9 @@ def run_cases(cases, artifacts, *, progress=None, log=print):
     helper at once and keeps the rows of every case whose set is not complete as
     ``.incomplete.csv``. ``progress(name)`` gives a case's progress callback."""
     from . import helper_pool
-    # matplotlib and the references' modules imported once, before the fork: the helper and
-    # this process (which draws what the helper has not been handed) both have them
+    # the references' module imported once, before the fork (cheap: numpy is there already);
+    # not matplotlib (0.7 s before anything could start): the helper draws the figures
     from cstr_sfl import references  # noqa: F401
-    from . import figures  # noqa: F401
     pool = helper_pool.start(HELPERS)
     work = helper_pool.SharedWork(pool)
     drawn, docs = [], []
@@ -360,7 +359,9 @@ def _finish_figures(work, drawn, here=False):
                 continue
         else:
             try:
-                work.take(job)
+                # the figures of several cases are drawn here too; the last one is left to the
+                # helper (matplotlib is imported there, not here: 0.7 s)
+                work.take(job) if work.pending() > 1 else work.wait(job)
             except BaseException:
                 outputs.discard()
                 raise
