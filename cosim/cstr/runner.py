@@ -311,8 +311,8 @@ def run_cases(cases, artifacts, *, progress=None, log=print):
     """Run ``cases`` in order (see :func:`run_case`); returns their JSON dicts. The references
     are computed and the figures drawn in one helper process meanwhile (forked before any FMU
     is loaded here; it dies with this process), shared: the helper takes them from the last
-    case backwards, this process does what the helper has not been handed when it needs it. A failure stops the helper at once (nothing
-    of the failed case is waited for) and leaves the sets of the cases finished so far in
+    case backwards, this process does what the helper has not been handed when it needs it.
+    A failure stops the helper at once (nothing of the failed case is waited for) and leaves the sets of the cases finished so far in
     place, their figures drawn here where the helper had not drawn them. Ctrl-C stops the
     helper at once and keeps the rows of every case whose set is not complete as
     ``.incomplete.csv``. ``progress(name)`` gives a case's progress callback."""
@@ -330,6 +330,7 @@ def run_cases(cases, artifacts, *, progress=None, log=print):
             log(f"running {case.name}: {case.description}")
             docs.append(run_case(case, artifacts, progress=progress(case.name) if progress else None,
                                  references=refs, work=work, background=drawn, log=log))
+        _finish_figures(work, drawn)      # (a Ctrl-C while the helper draws the last: as below)
     except Exception:                     # a case failed: the finished ones are still written
         work.close()
         helper_pool.stop(pool)
@@ -341,7 +342,6 @@ def run_cases(cases, artifacts, *, progress=None, log=print):
         for _, outputs, _ in drawn:
             outputs.fail()                # (nothing when its set is already in place)
         raise
-    _finish_figures(work, drawn)
     work.close()
     pool.shutdown()
     return docs
