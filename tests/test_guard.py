@@ -163,6 +163,30 @@ def test_variability_causality_and_types_are_enforced(raw):
     i.free()
 
 
+def test_a_rule_table_the_guard_cannot_read_refuses_the_set(fmus):
+    """The rules come from the build's table (fmi_guard.txt): a rule number it has no text for,
+    beyond its table, or a malformed rule line never lets a set through - the set is refused
+    as "not settable" - and what the table allows stays allowed."""
+    import re
+    fmu = Fmu(fmus["Reactor"])
+    try:
+        table = fmu.dir / "resources" / "fmi_guard.txt"
+        text = re.sub(r"(?m)^r 5 .*\n", "", table.read_text())             # no text for rule 5
+        text = re.sub(r"(?m)^v (\d+) R 0 (\d+) (.*) Da1$", r"v \1 R 9 \2 \3 Da1", text)      # beyond
+        text = re.sub(r"(?m)^v (\d+) R 0 (\d+) (.*) w1_0$", r"v \1 R 5 \2 \3 w1_0", text)   # no text
+        assert re.search(r"(?m)^v \d+ R 9 .* Da1$", text) and re.search(r"(?m)^v \d+ R 5 .* w1_0$", text)
+        table.write_text(text + "r 99 beyond the table\nr x malformed\n")
+        i = fmu.instance()
+        for name in ("Da1", "w1_0"):
+            n = len(fmu.log)
+            assert i.set_real(**{name: 2.0}) == 3, name
+            assert f"({name}) is not settable (state instantiated)" in fmu.log[n][1], fmu.log[n:]
+        assert i.set_real(Da2=0.5) == 0 and i.set_real(u=0.1) == 0
+        i.free()
+    finally:
+        fmu.close()
+
+
 def test_seed_is_range_checked_where_declared(raw):
     fmu = raw["Sensor"]
     i = drive(fmu, "instantiated", {})
