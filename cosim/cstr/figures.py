@@ -54,7 +54,7 @@ def wrap_title(fig, title, fontsize=10, margin=0.04, **kw):
 
 
 def set_title(fig, title, fontsize=10):
-    fig.suptitle(wrap_title(fig, title, fontsize), fontsize=fontsize)
+    return fig.suptitle(wrap_title(fig, title, fontsize), fontsize=fontsize)
 
 
 def _arr(a):
@@ -144,7 +144,7 @@ def _tick_labels_width(fig, ax):
     return max((text_width(fig, t, size) for t in labels if t), default=0.0)
 
 
-def _place(fig, axes):
+def _place(fig, axes, title):
     """The margins of a case figure from the sizes of what sits in them - the y tick labels
     and label on the left, the wrapped title on top, the legends on the right, the lower
     panel's title between the panels - measured with the renderer once. (matplotlib's
@@ -157,7 +157,7 @@ def _place(fig, axes):
     left = ylabel + ticks + matplotlib.rcParams["ytick.major.size"] * fig.dpi / 72 + 3 * PAD_PX
     legends = [leg.get_window_extent(renderer).width for ax in axes if (leg := ax.get_legend())]
     right = max(legends, default=0.0) + 3 * PAD_PX
-    title = fig._suptitle.get_window_extent(renderer).height if fig._suptitle else 0.0
+    title = title.get_window_extent(renderer).height
     gap = axes[1].title.get_window_extent(renderer).height + 2 * PAD_PX
     top, bottom = h - title - 2 * PAD_PX, BOTTOM_PX
     span = top - bottom
@@ -175,7 +175,7 @@ def states_figure(path, title, runs, reference, extra=None):
     continuous-time dict drawn dashed, with the setpoints ``"w1d"``, ``"w2d"`` if present;
     ``extra``: ``{label: dict}`` drawn dotted (e.g. the paper's law)."""
     fig, (ax, err) = _figure(6.6, (2.2, 1.0))
-    set_title(fig, title)
+    heading = set_title(fig, title)
     for i, (label, r) in enumerate(runs.items()):
         for var in ("w1", "w2"):
             ax.plot(r["time"], r[var], color=COLORS[var], **_run_style(i),
@@ -197,13 +197,13 @@ def states_figure(path, title, runs, reference, extra=None):
     if runs:
         label, main = next(iter(runs.items()))
         _error_panel(err, main, label, reference, ("w1", "w2"))
-    _place(fig, (ax, err))
+    _place(fig, (ax, err), heading)
     return _save(fig, path)
 
 
 def input_figure(path, title, runs, reference, extra=None):
     fig, (ax, err) = _figure(5.6, (2.0, 1.0))
-    set_title(fig, title)
+    heading = set_title(fig, title)
     for i, (label, r) in enumerate(runs.items()):
         ax.plot(r["time"], r["u"], color="tab:green" if i == 0 else VARIANT_COLORS[(i - 1) % 6],
                 **_run_style(i), label=f"u ({label})" if len(runs) > 1 else "u")
@@ -218,5 +218,5 @@ def input_figure(path, title, runs, reference, extra=None):
     if runs:
         label, main = next(iter(runs.items()))
         _error_panel(err, main, label, reference, ("u",))
-    _place(fig, (ax, err))
+    _place(fig, (ax, err), heading)
     return _save(fig, path)

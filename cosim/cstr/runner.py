@@ -140,12 +140,14 @@ def case_system(case, fmus):
                   case.experiment["stop_time"], case.experiment["step_size"])
 
 
-def _trace(res):
+def run_trace(res):
+    """A run's result as ``{time, w1, w2, u}``."""
     return {"time": res["time"], "w1": res["reactor.w1"], "w2": res["reactor.w2"],
             "u": res["controller.u"]}
 
 
-def _ref_dict(tr):
+def reference_dict(tr):
+    """A reference trajectory as ``{time, w1, w2, u}``."""
     return {"time": tr.t, "w1": tr.w1, "w2": tr.w2, "u": tr.u}
 
 
@@ -234,16 +236,16 @@ def run_one(case, fmu_dir, plant, controller, output_file=None, progress=None, *
         times, cont, samp = case_references(case, run_name)
         if not np.array_equal(times, res["time"]):
             raise RuntimeError(f"{case.name}: the recorded times differ from the case's output times")
-    trace = _trace(res)
+    trace = run_trace(res)
     metrics, _ = run_metrics(case, res, plant)
-    metrics["max_abs_error_continuous"] = max_abs_errors(trace, _ref_dict(cont))
+    metrics["max_abs_error_continuous"] = max_abs_errors(trace, reference_dict(cont))
     if exp.get("output_interval") is None:
-        metrics["max_abs_error_sampled"] = max_abs_errors(trace, _ref_dict(samp))
+        metrics["max_abs_error_sampled"] = max_abs_errors(trace, reference_dict(samp))
     else:
         idx = np.searchsorted(samp.t, res["time"])
         metrics["max_abs_error_sampled"] = max_abs_errors(
             trace, {"w1": samp.w1[idx], "w2": samp.w2[idx], "u": samp.u[idx]})
-    return res, trace, _ref_dict(cont), metrics
+    return res, trace, reference_dict(cont), metrics
 
 
 def _take(shared, fn, *args):
@@ -319,14 +321,14 @@ def run_cases(cases, artifacts, *, progress=None, log=print):
     from . import helper_pool
     # the references' module imported once, before the fork (cheap: numpy is there already);
     # not matplotlib (0.7 s before anything could start): the helper draws the figures
-    from cstr_sfl import references  # noqa: F401
+    import cstr_sfl.references  # noqa: F401
     pool = helper_pool.start(HELPERS)
     work = helper_pool.SharedWork(pool)
     drawn, docs = [], []
     try:
-        references = [share_references(work, case) for case in cases]
+        shared = [share_references(work, case) for case in cases]
         ensure_built(artifacts, log=log)
-        for case, refs in zip(cases, references):
+        for case, refs in zip(cases, shared):
             log(f"running {case.name}: {case.description}")
             docs.append(run_case(case, artifacts, progress=progress(case.name) if progress else None,
                                  references=refs, work=work, background=drawn, log=log))
@@ -385,7 +387,7 @@ def _run_case(case, fmu_dir, outputs, progress, references):
         times, tr, _ = _take(references.get("paper"), case_references, case, "main", "paper")
         if not np.array_equal(times, runs["main"]["time"]):
             raise RuntimeError(f"{case.name}: the recorded times differ from the case's output times")
-        extra["paper's printed law"] = _ref_dict(tr)
+        extra["paper's printed law"] = reference_dict(tr)
         paper = trace_metrics(tr.t, tr.w1, tr.w2, tr.u,
                               np.array([case.reference_trajectory()(t)[0] for t in tr.t]),
                               start=case.step_time(), targets=case.targets())

@@ -16,7 +16,8 @@ from cosim import files as cosim_files
 from cstr_sfl import ParameterError
 
 from .cases import CaseError
-from .runner import case_fmus, run_metrics, simulate_run
+from .metrics import max_abs_errors
+from .runner import case_fmus, reference_dict, run_metrics, run_trace, simulate_run
 from .studies import plain_value
 
 
@@ -137,9 +138,8 @@ def run_task(task, blobs):
             from cstr_sfl import references as R
             cont = R.continuous(case.plant_parameters(), case.controller_parameters(),
                                 case.plant["w0"], t, ref, law=case.controller["law"])
-            flat.update({"max_abs_error_continuous.w1": float(np.max(np.abs(res["reactor.w1"] - cont.w1))),
-                         "max_abs_error_continuous.w2": float(np.max(np.abs(res["reactor.w2"] - cont.w2))),
-                         "max_abs_error_continuous.u": float(np.max(np.abs(res["controller.u"] - cont.u)))})
+            errors = max_abs_errors(run_trace(res), reference_dict(cont))
+            flat.update({f"max_abs_error_continuous.{k}": v for k, v in errors.items()})
         row.update({key: (float(v) if isinstance(v, np.floating) else v) for key, v in flat.items()})
         row["status"], row["error"] = STATUS_OK, ""
     except MODEL_FAILURES as exc:
