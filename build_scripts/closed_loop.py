@@ -38,6 +38,7 @@ def closed_loop_system(fmu_dir=DEFAULT_DEST, *, controller="Controller", referen
     return wiring(fmus, name, stop_time, step_size)
 
 
-def build_closed_loop_ssp(fmu_dir=DEFAULT_DEST, dest=DEFAULT_SSP, **kwargs):
-    """Write the closed loop as a self-contained ``.ssp``; returns its path."""
-    return save_ssp(closed_loop_system(fmu_dir, **kwargs), dest)
+def build_closed_loop_ssp(fmu_dir=DEFAULT_DEST, dest=DEFAULT_SSP, version="1.0", **kwargs):
+    """Write the closed loop as a self-contained ``.ssp`` (SSP ``version``, "1.0" or "2.0");
+    returns its path."""
+    return save_ssp(closed_loop_system(fmu_dir, **kwargs), dest, version=version)

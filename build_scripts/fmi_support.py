@@ -1,31 +1,29 @@
-"""Base class bundled into every FMU of this project (under an FMU-specific package name).
+"""The model base bundled into every FMU of this project (under an FMU-specific package name),
+the same for FMI 2.0 and FMI 3.0: a model class (reactor_model.py, ...) derives from
+:class:`FmiModel` and declares its variables with one call each; the FMU's slave class adds
+the version's base (fmi2_model.Fmi2Model with pythonfmu 0.7.0, fmi3_model.Fmi3Model with
+pythonfmu3 0.3.4), which maps the declarations onto that version's variable classes, completes
+modelDescription.xml and names the entry points.
 
-It completes what pythonfmu 0.7.0 leaves out of modelDescription.xml (units, initial
-attributes, output dependencies, InitialUnknowns, a content-derived GUID, no build date),
-declares variables with one call each, saves hidden state in FMU states, turns bad
-input into a logged fmi2Discard instead of the fatal path, and gives fast scalar
-accessors for get_real/set_real.
+It saves hidden state in FMU states, turns bad input into a logged error (the guard's fmiXError)
+or a logged discarded step instead of the fatal path, and gives fast scalar accessors for the
+Real/Float64 variables.
 
-pythonfmu 0.7.0 turns every Python exception into fmi2Fatal and cannot return fmi2Error.
-Where our guard library is in front of pythonfmu's binary (guard/fmi_guard.c, linux64 only),
-no entry point lets an exception escape: each is wrapped (see ``SAFE``) to log the error
-(category logStatusError) and return a harmless value, and the guard turns a call during
-which an error was logged into fmi2Error, and enforces the FMI state machine, causality,
-variability and types. Where no guard is in front (win64; a host loading pythonfmu's binary
-itself), :meth:`FmiModel.error` logs and then raises ``Refused`` and ``fmi_unguarded.Rules``
-checks what the guard would, so the host sees fmi2Fatal, never fmi2OK (fmi_unguarded.py).
-A step that fails stays fmi2Discard on both. FMU states carry the FMU's GUID and a format
-version and are checked completely before anything is set.
+Both pythonfmu 0.7.0 and pythonfmu3 0.3.4 turn every Python exception into Fatal and cannot
+return Error. Where our guard library is in front of their binary (guard/fmi_guard.c and
+guard/fmi3_guard.c, linux only), no entry point lets an exception escape: each is wrapped (see
+``SAFE``) to log the error (category logStatusError) and return a harmless value, and the guard
+turns a call during which an error was logged into Error, and enforces the state machine,
+causality, variability and types. Where no guard is in front (Windows; a host loading
+pythonfmu's binary itself), :meth:`FmiModel.error` logs and then raises ``Refused`` and
+``fmi_unguarded.Rules`` checks what the guard would, so the host sees Fatal, never OK
+(fmi_unguarded.py). A step that fails stays Discard on both. FMU states carry the FMU's GUID
+(instantiation token) and a format version and are checked completely before anything is set.
 """
 import functools
 import json
 import math
 import os
-from xml.etree.ElementTree import Element, SubElement
-
-from pythonfmu import Fmi2Slave
-from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
-from pythonfmu.variables import Integer, Real
 
 from .fmi_unguarded import PHASE_KEY, Refused, Rules, guard_in_front
 
@@ -35,10 +33,10 @@ UNIT = "1"  # every variable of the model is normalized and dimensionless
 
 
 class InputError(ValueError):
-    """A bad parameter or input value; becomes a logged fmi2Discard."""
+    """A bad parameter or input value; becomes a logged Discard of the step (or Error)."""
 
 
-def _xml_double(x):
+def xml_double(x):
     if x == math.inf:
         return "INF"
     if x == -math.inf:
@@ -48,13 +46,12 @@ def _xml_double(x):
 
 STATE_FORMAT = 1
 _SAFE_DEFAULT = {"do_step": False}
-# the entry points pythonfmu's binary calls; none may raise
-SAFE = ("setup_experiment", "enter_initialization_mode", "exit_initialization_mode", "terminate",
-        "reset", "do_step", "get_real", "set_real", "get_integer", "set_integer", "get_boolean",
-        "set_boolean", "get_string", "set_string", "_get_fmu_state", "_set_fmu_state")
+# the entry points both binaries call; the version's get_/set_ ones come from its base (GETS)
+COMMON_ENTRY_POINTS = ("setup_experiment", "enter_initialization_mode", "exit_initialization_mode",
+                       "terminate", "reset", "do_step", "_get_fmu_state", "_set_fmu_state")
 
 
-def _safe(name, method):
+def _safe(name, method, fill):
     @functools.wraps(method)
     def wrapper(self, *args):
         try:
@@ -63,9 +60,8 @@ def _safe(name, method):
             raise
         except Exception as exc:          # log, and return a harmless value (or raise: no guard)
             self.error(f"{name}: {type(exc).__name__}: {exc}")
-            if name.startswith("get_") and args:
-                fill = {"get_real": math.nan, "get_integer": 0, "get_boolean": False, "get_string": ""}[name]
-                return [fill] * len(args[0])
+            if name in fill and args:
+                return [fill[name]] * len(args[0])
             if name == "_get_fmu_state":
                 return {"__invalid__": str(exc)}
             return _SAFE_DEFAULT.get(name)
@@ -73,8 +69,15 @@ def _safe(name, method):
     return wrapper
 
 
-class FmiModel(Fmi2Slave):
+class FmiModel:
     """A model class registers its variables and does little else.
+
+    The FMU's slave class is ``class X(XModel, Fmi2Model)`` or ``class X(XModel, Fmi3Model,
+    Fmi3Slave)``; the version base provides ``REAL``/``INTEGER`` (its variable classes),
+    ``CAUSALITY``/``VARIABILITY``/``INITIAL`` (its enums), ``ERROR`` (its error status),
+    ``GETS`` (entry point name -> the value a failed get fills in), ``KINDS`` (variable class
+    name -> "Real", "Integer", "Boolean", "String") and ``CALLS`` (entry point -> FMI function
+    name and the states it is allowed in, for fmi_unguarded.Rules).
 
     Subclasses set ``output_dependencies`` (output name -> input names it depends on at
     communication points), ``initial_dependencies`` (output name -> names it depends on
@@ -85,27 +88,37 @@ class FmiModel(Fmi2Slave):
     author = "cstr-cosim"
     version = "0.1.0"
     license = "MIT"
+    description = None
+    experiment = None                     # the default experiment: start_time, stop_time, ...
     output_dependencies = {}
     initial_dependencies = {}
     extra_state = ()
     _unguarded_guid = None                # set by an instance without the guard (see error())
     log_categories = {
-        "logStatusWarning": "Log messages with fmi2Warning status.",
-        "logStatusDiscard": "Log messages with fmi2Discard status.",
-        "logStatusError": "Log messages with fmi2Error status (bad parameters, inputs, states).",
-        "logStatusFatal": "Log messages with fmi2Fatal status.",
+        "logStatusWarning": "Log messages with Warning status.",
+        "logStatusDiscard": "Log messages with Discard status.",
+        "logStatusError": "Log messages with Error status (bad parameters, inputs, states).",
+        "logStatusFatal": "Log messages with Fatal status.",
         "logAll": "Log all messages.",
     }
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
-        for name in SAFE:                 # own and inherited entry points alike
-            method = getattr(cls, name, None)
+        gets = getattr(cls, "GETS", None)
+        if gets is None:                  # a model class without its version base yet
+            return
+        for name in COMMON_ENTRY_POINTS + tuple(gets) + tuple(n.replace("get_", "set_", 1) for n in gets):
+            method = getattr(cls, name, None)    # own and inherited entry points alike
             if method is not None and not getattr(method, "__fmi_safe__", False):
-                setattr(cls, name, _safe(name, method))
+                setattr(cls, name, _safe(name, method, gets))
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        # pythonfmu3's base sets these per instance (None): the model class's, on both
+        for name in ("description", "author", "license", "version"):
+            setattr(self, name, getattr(type(self), name))
+        experiment = type(self).experiment
+        self.default_experiment = self.DEFAULT_EXPERIMENT(**experiment) if experiment else None
         self.guid = GUID_PLACEHOLDER
         self._fmu_guid = _guid_of(self.resources)
         self._real_get = {}
@@ -114,7 +127,7 @@ class FmiModel(Fmi2Slave):
         self._tolerance = None
         self._last_error = ""
         # pythonfmu's binary passes its logger; pythonfmu's builder (no host) passes none
-        self._guarded = kwargs.get("logger") is None or guard_in_front(self.resources)
+        self._guarded = kwargs.get("logger") is None or guard_in_front(self.resources, self.BINARIES)
         if not self._guarded:             # the guard's rules, checked here (fmi_unguarded.py)
             type(self)._unguarded_guid = self._fmu_guid
             Rules(self).install()
@@ -123,7 +136,7 @@ class FmiModel(Fmi2Slave):
     def _add(self, var, min_=None, max_=None):
         self.register_variable(var)
         self._meta[var.name] = (min_, max_)
-        if isinstance(var, Real):
+        if isinstance(var, self.REAL):
             self._real_get[var.value_reference] = var.getter
             if var.setter is not None:
                 self._real_set[var.value_reference] = var.setter
@@ -138,10 +151,10 @@ class FmiModel(Fmi2Slave):
             setattr(self, _name, value)
             self.parameters_changed(_name)
 
-        cls = Integer if integer else Real
-        return self._add(cls(name, causality=Fmi2Causality.parameter,
-                             variability=Fmi2Variability.tunable if tunable else Fmi2Variability.fixed,
-                             initial=Fmi2Initial.exact, description=description, setter=setter),
+        cls = self.INTEGER if integer else self.REAL
+        return self._add(cls(name, causality=self.CAUSALITY.parameter,
+                             variability=self.VARIABILITY.tunable if tunable else self.VARIABILITY.fixed,
+                             initial=self.INITIAL.exact, description=description, setter=setter),
                          min_, max_)
 
     def parameters_changed(self, name):
@@ -150,81 +163,39 @@ class FmiModel(Fmi2Slave):
     def input(self, name, start, description):
         """A continuous Real input backed by ``self.<name>``."""
         setattr(self, name, start)
-        return self._add(Real(name, causality=Fmi2Causality.input, description=description))
+        return self._add(self.REAL(name, causality=self.CAUSALITY.input, description=description,
+                                   **self.INPUT_EXTRA))
 
     def output(self, name, description, getter=None):
         """A continuous Real output, initial calculated; ``getter`` computes it when read."""
         if getter is None and not hasattr(self, name):
             setattr(self, name, 0.0)
-        return self._add(Real(name, causality=Fmi2Causality.output, initial=Fmi2Initial.calculated,
-                              description=description, getter=getter))
+        return self._add(self.REAL(name, causality=self.CAUSALITY.output, initial=self.INITIAL.calculated,
+                                   description=description, getter=getter, **self.OUTPUT_EXTRA))
 
     def local(self, name, start, description):
         """A local continuous Real (part of the FMU state), initial exact."""
         setattr(self, name, start)
-        return self._add(Real(name, causality=Fmi2Causality.local, initial=Fmi2Initial.exact,
-                              description=description))
+        return self._add(self.REAL(name, causality=self.CAUSALITY.local, initial=self.INITIAL.exact,
+                                   description=description, **self.LOCAL_EXTRA))
 
     def vr(self, name):
         """The value reference of a variable."""
         return next(v.value_reference for v in self.vars.values() if v.name == name)
 
-    # -- modelDescription.xml -----------------------------------------------------------
-    def to_xml(self, model_options=None):
-        root = super().to_xml(model_options or {})
-        root.attrib.pop("generationDateAndTime", None)
-        root.set("guid", GUID_PLACEHOLDER)
-        cosim = root.find("CoSimulation")
-        units = Element("UnitDefinitions")
-        SubElement(units, "Unit", name=UNIT)
-        root.insert(list(root).index(cosim) + 1, units)
-
-        index = {}
-        for pos, node in enumerate(root.find("ModelVariables"), start=1):
-            name = node.get("name")
-            index[name] = pos
-            typed = node[0]
-            if typed.tag == "Real":
-                typed.set("unit", UNIT)
-                if "start" in typed.attrib:
-                    typed.set("start", _xml_double(float(self._real_get[int(node.get("valueReference"))]())))
-            lo, hi = self._meta.get(name, (None, None))
-            if lo is not None:
-                typed.set("min", _xml_double(lo) if typed.tag == "Real" else str(lo))
-            if hi is not None:
-                typed.set("max", _xml_double(hi) if typed.tag == "Real" else str(hi))
-
-        structure = root.find("ModelStructure")
-        for child in list(structure):
-            structure.remove(child)
-        outputs = [v for v in self.vars.values() if v.causality == Fmi2Causality.output]
-        if outputs:
-            node = SubElement(structure, "Outputs")
-            for v in outputs:
-                deps = " ".join(str(index[d]) for d in sorted(self.output_dependencies.get(v.name, ()),
-                                                             key=index.get))
-                SubElement(node, "Unknown", index=str(index[v.name]), dependencies=deps)
-            node = SubElement(structure, "InitialUnknowns")
-            for v in outputs:
-                deps = " ".join(str(index[d]) for d in sorted(self.initial_dependencies.get(v.name, ()),
-                                                             key=index.get))
-                SubElement(node, "Unknown", index=str(index[v.name]), dependencies=deps)
-        return root
-
-    # -- fast scalar access (no per-call type checks) ------------------------------------
-    def get_real(self, vrs):
-        # the getters return floats (or ints, which the C side converts alike); safe inline
-        # (a try block costs nothing when nothing is raised), so not wrapped by _safe
+    def real_getters(self, vrs):
+        """The values of Real/Float64 variables by value reference, through their getters; safe
+        inline (a try block costs nothing when nothing is raised), so not wrapped by _safe."""
         g = self._real_get
         try:
             return [g[vr]() for vr in vrs]
         except Refused:
             raise
         except Exception as exc:
-            self.error(f"get_real: {type(exc).__name__}: {exc}")
+            self.error(f"get: {type(exc).__name__}: {exc}")
             return [math.nan] * len(vrs)
 
-    def set_real(self, vrs, values):
+    def real_setters(self, vrs, values):
         s = self._real_set
         try:
             for vr, value in zip(vrs, values):
@@ -232,10 +203,15 @@ class FmiModel(Fmi2Slave):
         except Refused:
             raise
         except Exception as exc:
-            self.error(f"set_real: {type(exc).__name__}: {exc}")
+            self.error(f"set: {type(exc).__name__}: {exc}")
 
-    get_real.__fmi_safe__ = True
-    set_real.__fmi_safe__ = True
+    real_getters.__fmi_safe__ = True
+    real_setters.__fmi_safe__ = True
+
+    def dependency_list(self, table, name, index):
+        """The value references or indices (``index[name]``) of what ``name`` depends on in
+        ``table`` (output_dependencies or initial_dependencies), space-separated, in order."""
+        return " ".join(str(index[d]) for d in sorted(table.get(name, ()), key=index.get))
 
     # -- experiment ----------------------------------------------------------------------
     def setup_experiment(self, start_time, stop_time, tolerance):
@@ -244,7 +220,7 @@ class FmiModel(Fmi2Slave):
     # -- errors --------------------------------------------------------------------------
     def error(self, message):
         """Refuse: log the message (category logStatusError), which the guard turns into
-        fmi2Error; where no guard is in front, then raise :class:`Refused` (fmi2Fatal)."""
+        Error; where no guard is in front, then raise :class:`Refused` (Fatal)."""
         self.log_error(message)
         if not self._guarded:
             raise Refused(f"{self.instance_name}: {message}")
@@ -252,10 +228,10 @@ class FmiModel(Fmi2Slave):
     def log_error(self, message):
         """Log an error message (category logStatusError) and go on (a discarded step)."""
         self._last_error = message
-        self.log(f"{self.instance_name}: {message}", Fmi2Status.error)
+        self.log(f"{self.instance_name}: {message}", self.ERROR)
 
     def do_step(self, current_time, step_size):
-        """fmi2DoStep: the subclass's ``_step(t, h)`` through :meth:`checked_step` (safe as it
+        """fmiXDoStep: the subclass's ``_step(t, h)`` through :meth:`checked_step` (safe as it
         is, so not wrapped again: the per-step path has one Python frame less)."""
         return self.checked_step(self._step, current_time, step_size)
 
@@ -263,7 +239,7 @@ class FmiModel(Fmi2Slave):
 
     def checked_step(self, step, current_time, step_size):
         """Run ``step(t, h)``; an :class:`InputError` or arithmetic failure is logged and
-        becomes fmi2Discard, the model state staying as before the call."""
+        becomes Discard, the model state staying as before the call."""
         try:
             if not 0.0 < step_size < math.inf:
                 raise InputError(f"communication step size = {step_size!r} must be finite and > 0")
@@ -292,7 +268,7 @@ class FmiModel(Fmi2Slave):
         if problem:
             self.error(f"setFMUstate refused: {problem}; the instance is unchanged")
             return
-        reals = {v.name for v in self.vars.values() if isinstance(v, Real)}
+        reals = {v.name for v in self.vars.values() if isinstance(v, self.REAL)}
         super()._set_fmu_state({k: (float(v) if k in reals else v) for k, v in state.items()
                                 if k not in ("__guid__", "__format__")})
 
@@ -310,7 +286,7 @@ class FmiModel(Fmi2Slave):
         if have != want:
             missing, extra = sorted(want - have), sorted(have - want)
             return f"names missing {missing} or unexpected {extra}"
-        kinds = {v.name: type(v).__name__ for v in self.vars.values()}
+        kinds = {v.name: self.KINDS[type(v).__name__] for v in self.vars.values()}
         for name, value in state.items():
             if name in ("__guid__", "__format__"):
                 continue
@@ -342,7 +318,7 @@ class FmiModel(Fmi2Slave):
             if not problem and (out.get("__guid__") != guid or PHASE_KEY not in out):
                 problem = f"a state of the FMU with GUID {out.get('__guid__')!r}, this is {guid!r}"
             if problem:
-                raise Refused(f"fmi2DeSerializeFMUstate: the bytes are not a state of this FMU ({problem})")
+                raise Refused(f"{cls.DESERIALIZE}: the bytes are not a state of this FMU ({problem})")
         return {"__invalid__": problem} if problem else out
 
 

@@ -1,32 +1,32 @@
 """The FMI rules where no C guard is in front of pythonfmu's binary (bundled into every FMU).
 
-On linux64 the guard (guard/fmi_guard.c) turns an error the model logged into fmi2Error and
-enforces the state machine, causality, variability, types and ranges. It is built for linux64
-only; elsewhere (win64), and on Linux when a host loads pythonfmu's binary itself, nothing
-stands between the host and pythonfmu 0.7.0, which can return fmi2OK, fmi2Discard (do_step
-returning False) or, for any Python exception, fmi2Fatal, but never fmi2Error. There the
-Python layer checks the same rules itself and raises :class:`Refused` for every refusal, so
-the host sees fmi2Fatal (the message logged as logStatusError first), never fmi2OK.
+On Linux the guard (guard/fmi_guard.c for FMI 2.0, guard/fmi3_guard.c for FMI 3.0) turns an
+error the model logged into Error and enforces the state machine, causality, variability, types
+and ranges. It is built for Linux only; elsewhere (Windows), and on Linux when a host loads
+pythonfmu's binary itself, nothing stands between the host and pythonfmu 0.7.0 / pythonfmu3
+0.3.4, which can return OK, Discard (do_step returning False) or, for any Python exception,
+Fatal, but never Error. There the Python layer checks the same rules itself and raises
+:class:`Refused` for every refusal, so the host sees Fatal (the message logged as
+logStatusError first), never OK. The version's entry points come from :func:`entry_points`.
 """
 import math
 import os
 import sys
 
-from pythonfmu.variables import Boolean, Integer, Real, String
-
 
 class Refused(RuntimeError):
-    """A refused call without the guard in front: pythonfmu turns it into fmi2Fatal."""
+    """A refused call without the guard in front: pythonfmu turns it into Fatal."""
 
 
-def guard_in_front(resources):
+def guard_in_front(resources, binaries="linux64"):
     """Whether this FMU's own guard is the library the host loaded: on Linux both
-    ``binaries/linux64/<id>.so`` and the ``<id>.pythonfmu.so`` beside it (which only the guard
-    loads) are mapped into this process. Nowhere else is there a guard. When it cannot be
-    told (no /proc), the answer is False: refusals are then loud (fmi2Fatal), never silent."""
+    ``binaries/<binaries>/<id>.so`` (linux64 for FMI 2.0, x86_64-linux for FMI 3.0) and the
+    ``<id>.pythonfmu.so`` beside it (which only the guard loads) are mapped into this process.
+    Nowhere else is there a guard. When it cannot be told (no /proc), the answer is False:
+    refusals are then loud (Fatal), never silent."""
     if not sys.platform.startswith("linux") or not resources:
         return False
-    folder = os.path.realpath(os.path.join(resources, os.pardir, "binaries", "linux64")) + os.sep
+    folder = os.path.realpath(os.path.join(resources, os.pardir, "binaries", binaries)) + os.sep
     try:
         with open("/proc/self/maps", encoding="utf-8", errors="replace") as f:
             mapped = {p[5].rstrip("\n") for p in (line.split(None, 5) for line in f if folder in line)
@@ -43,7 +43,7 @@ def guard_in_front(resources):
 SET_RULES = ("",                                        # 0: settable
              "an output or calculated value: never set",
              "a constant",
-             "a fixed parameter: settable only before fmi2ExitInitializationMode",
+             "a fixed parameter: settable only before the exit from initialization mode",
              "not settable in step mode",
              "not settable (no start value)")
 
@@ -71,24 +71,34 @@ def set_rule(causality, variability, initial, step_mode):
 
 
 INSTANTIATED, INIT, STEP = "instantiated", "initialization mode", "step mode (stepComplete)"
-FAILED, TERMINATED = "stepFailed (after fmi2Discard)", "terminated"
+FAILED, TERMINATED = "stepFailed (after Discard)", "terminated"
 GET = frozenset({INIT, STEP, FAILED, TERMINATED})
 SET = frozenset({INSTANTIATED, INIT, STEP})
 ANY = frozenset({INSTANTIATED, INIT, STEP, FAILED, TERMINATED})
-# python entry point -> (FMI function, states where the standard allows it)
-CALLS = {
-    "setup_experiment": ("fmi2SetupExperiment", {INSTANTIATED}),
-    "enter_initialization_mode": ("fmi2EnterInitializationMode", {INSTANTIATED}),
-    "exit_initialization_mode": ("fmi2ExitInitializationMode", {INIT}),
-    "terminate": ("fmi2Terminate", {STEP, FAILED}),
-    "do_step": ("fmi2DoStep", {STEP}),
-    "_get_fmu_state": ("fmi2GetFMUstate", ANY),
-    "_set_fmu_state": ("fmi2SetFMUstate", ANY),
-}
-TYPES = {"real": Real, "integer": Integer, "boolean": Boolean, "string": String}
-for _t in TYPES:
-    CALLS[f"get_{_t}"] = (f"fmi2Get{_t.capitalize()}", GET)
-    CALLS[f"set_{_t}"] = (f"fmi2Set{_t.capitalize()}", SET)
+
+
+def entry_points(prefix, types, state_word):
+    """Python entry point -> (FMI function, states where the standard allows it), for the
+    version whose functions start with ``prefix`` (fmi2, fmi3), whose get_/set_ entry points
+    are named by the keys of ``types`` and whose state functions say ``state_word`` (FMUstate
+    in FMI 2.0, FMUState in FMI 3.0). FMI 2.0's fmi2SetupExperiment is its own entry point;
+    FMI 3.0 passes the experiment to fmi3EnterInitializationMode."""
+    calls = {
+        "enter_initialization_mode": (f"{prefix}EnterInitializationMode", {INSTANTIATED}),
+        "exit_initialization_mode": (f"{prefix}ExitInitializationMode", {INIT}),
+        "terminate": (f"{prefix}Terminate", {STEP, FAILED}),
+        "do_step": (f"{prefix}DoStep", {STEP}),
+        "_get_fmu_state": (f"{prefix}Get{state_word}", ANY),
+        "_set_fmu_state": (f"{prefix}Set{state_word}", ANY),
+    }
+    if prefix == "fmi2":
+        calls["setup_experiment"] = ("fmi2SetupExperiment", {INSTANTIATED})
+    for t, fmi_name in types.items():
+        calls[f"get_{t}"] = (f"{prefix}Get{fmi_name}", GET)
+        calls[f"set_{t}"] = (f"{prefix}Set{fmi_name}", SET)
+    return calls
+
+
 NEXT = {"enter_initialization_mode": INIT, "exit_initialization_mode": STEP, "terminate": TERMINATED}
 PHASE_KEY = "__phase__"   # the state an FMU state was taken in (restored with it, as the guard does)
 
@@ -103,7 +113,7 @@ class Rules:
     def install(self):
         """Wrap the instance's entry points (instance attributes: the guarded path is untouched)."""
         m = self.model
-        for name in CALLS:
+        for name in m.CALLS:
             setattr(m, name, self._wrap(name, getattr(m, name)))
 
     def refuse(self, message):
@@ -111,7 +121,7 @@ class Rules:
         raise Refused(message)             # (error() raises already; never return normally)
 
     def _wrap(self, name, method):
-        fn, allowed = CALLS[name]
+        fn, allowed = self.model.CALLS[name]
 
         def wrapper(*args):
             if self.state not in allowed:
@@ -121,11 +131,11 @@ class Rules:
             elif name == "setup_experiment":
                 self._check_experiment(fn, *args)
             elif name == "_set_fmu_state":
-                return self._set_state(method, args[0])
+                return self._set_state(fn, method, args[0])
             result = method(*args)
             if name == "do_step":
                 self.state = STEP if result else FAILED
-            elif name == "get_real":
+            elif name == self.model.REAL_GET:
                 self._check_nan(fn, args[0], result)
             elif name == "_get_fmu_state" and isinstance(result, dict):
                 result[PHASE_KEY] = self.state
@@ -142,7 +152,7 @@ class Rules:
     def _check_vars(self, fn, name, args):
         m = self.model
         setting = name.startswith("set_")
-        want = TYPES[name.split("_", 1)[1]]
+        want = self.model.TYPES[name.split("_", 1)[1]]
         for i, vr in enumerate(args[0]):
             var = m.vars.get(vr)
             if var is None:
@@ -173,10 +183,10 @@ class Rules:
                 self.refuse(f"{fn}: {self.model.vars[vr].name} is NaN"
                             + (f"; the model's last error: {last}" if last else ""))
 
-    def _set_state(self, method, state):
+    def _set_state(self, fn, method, state):
         phase = state.get(PHASE_KEY) if isinstance(state, dict) else None
         if phase not in ANY:
-            self.refuse(f"fmi2SetFMUstate: not an FMU state of this FMU taken without the guard "
+            self.refuse(f"{fn}: not an FMU state of this FMU taken without the guard "
                         f"(state {phase!r}); the instance is unchanged")
         method({k: v for k, v in state.items() if k != PHASE_KEY})
         self.state = phase

@@ -18,7 +18,7 @@ ERROR, FATAL, DISCARD = 3, 4, 2
 PROBES = {
     "bad_gain": ("must be gains with s^2 - k2*s - k1 Hurwitz", ERROR),
     "fixed_parameter_in_step_mode": ("(Da1) is a fixed parameter: settable only before "
-                                     "fmi2ExitInitializationMode", ERROR),
+                                     "the exit from initialization mode", ERROR),
     "set_an_output": ("(w1) is an output or calculated value: never set", ERROR),
     "integer_out_of_range": ("seed = -1 is outside [0, 2147483647]", ERROR),
     "real_out_of_range": ("duration = -1", ERROR),

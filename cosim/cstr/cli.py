@@ -71,9 +71,11 @@ def _check_artifacts(path):
 def cmd_build(args):
     from cstr_cosim.runner import ensure_built
     built = []
-    fmu_dir, ssp = ensure_built(args.artifacts, force=True, log=built.append if args.quiet else print)
+    log = built.append if args.quiet else print
+    ensure_built(args.artifacts, force=True, log=log, fmi=None)
     if args.quiet:
-        print(f"built {len(built) - 1} FMUs in {fmu_dir} and {ssp}")
+        print(f"built {sum(1 for b in built if b.endswith('.fmu'))} FMUs (FMI 2.0 and 3.0) and "
+              f"{sum(1 for b in built if b.endswith('.ssp'))} SSPs under {args.artifacts}")
     return 0
 
 
@@ -110,7 +112,8 @@ def cmd_run(args):
     from cstr_cosim.runner import run_cases
     names = args.cases or list(list_cases())
     cases = [load_case(n) for n in names]           # every case file is checked first
-    docs = run_cases(cases, args.artifacts, progress=lambda name: _progress(args, name), log=_log(args))
+    docs = run_cases(cases, args.artifacts, progress=lambda name: _progress(args, name), log=_log(args),
+                     fmi=args.fmi)
     _summary(docs)
     print(f"wrote {write_report(args.artifacts)}")
     return 0
@@ -255,8 +258,9 @@ The global options --artifacts, --quiet, --verbose may come before or after the 
 (cstr-cosim run case1 --artifacts DIR = cstr-cosim --artifacts DIR run case1).
 
 outputs, under --artifacts (default ./artifacts), each file written atomically:
-  build   fmus/*.fmu, ssp/CSTRClosedLoop.ssp (run, sweep and bench build them when missing
-          or stale)
+  build   fmus/*.fmu (FMI 2.0), fmus3/*.fmu (FMI 3.0), ssp/CSTRClosedLoop.ssp (SSP 1.0) and
+          ssp/CSTRClosedLoopFMI3.ssp (SSP 2.0) (run, sweep and bench build what they use when
+          missing or stale)
   run     results/<case>.csv and .json, figures/<case>_states.png and _input.png,
           report.md; on stdout a summary table
   sweep   studies/<study>/ (results.csv, summary.json, section.md, figures), report.md
@@ -302,11 +306,12 @@ def build_parser():
         p = sub.add_parser(name, help=help, description=description, parents=[common])
         p.set_defaults(func=func, writes=writes)
         return p
-    command("build", cmd_build, "build every FMU and the closed-loop SSP (always, even when up to date)",
-            "Build the FMUs (Reactor, Controller, LinearController, Reference, Sensor) into "
-            "ARTIFACTS/fmus/ and the closed-loop SSP into ARTIFACTS/ssp/CSTRClosedLoop.ssp, "
-            "even when they are up to date (run, sweep and bench build only what is missing "
-            "or stale).")
+    command("build", cmd_build, "build every FMU (FMI 2.0 and 3.0) and the closed-loop SSPs (always)",
+            "Build the FMUs (Reactor, Controller, LinearController, Reference, Sensor) as FMI 2.0 "
+            "into ARTIFACTS/fmus/ and as FMI 3.0 into ARTIFACTS/fmus3/, and the closed loop as "
+            "ARTIFACTS/ssp/CSTRClosedLoop.ssp (SSP 1.0, FMI 2.0) and "
+            "ARTIFACTS/ssp/CSTRClosedLoopFMI3.ssp (SSP 2.0, FMI 3.0), even when they are up to "
+            "date (run, sweep and bench build only what is missing or stale).")
     p = command("run", cmd_run, "run cases (all shipped ones when none is named): traces, "
                 "metrics, figures, report",
                 "Run each CASE (default: every shipped case): co-simulate it and its variants, "
@@ -316,6 +321,9 @@ def build_parser():
                 "is checked before anything runs.")
     p.add_argument("cases", nargs="*", metavar="CASE",
                    help="a shipped case's name (see 'cstr-cosim list') or a case file (.toml)")
+    p.add_argument("--fmi", type=int, choices=(2, 3), default=2,
+                   help="the FMU set to co-simulate: 2 (FMI 2.0, ARTIFACTS/fmus/, default) or 3 "
+                        "(FMI 3.0, ARTIFACTS/fmus3/); the traces are the same")
     command("list", cmd_list, "the shipped cases and studies, with their descriptions",
             "List the shipped cases (for 'cstr-cosim run') and studies (for 'cstr-cosim "
             "sweep', with their number of runs).", writes=False)

@@ -17,23 +17,35 @@ STAMP = ".build-stamp"
 HELPERS = 1       # helper processes for references and figures (2 measured slower on 2 cores: 12 s against 10.6)
 
 
-def ensure_built(artifacts, force=False, log=print):
-    """Build the FMUs and the closed-loop SSP unless they are there and up to date (the
-    stamp holds :func:`cstr_cosim.fmu_build.build.source_digest`, a hash of content)."""
-    from .fmu_build.build import FMUS, build_all, source_digest
+# FMI version -> (FMU folder, closed-loop SSP) under the artifacts folder; the SSP of the FMI 3.0
+# set is an SSP 2.0 file (SSP 2.0 carries FMI 3.0 FMUs), the FMI 2.0 one SSP 1.0
+FMU_SETS = {2: ("fmus", "CSTRClosedLoop.ssp", "1.0"), 3: ("fmus3", "CSTRClosedLoopFMI3.ssp", "2.0")}
+
+
+def ensure_built(artifacts, force=False, log=print, fmi=2):
+    """Build the FMUs of FMI version ``fmi`` (2 or 3; ``None``: both) and their closed-loop SSP
+    unless they are there and up to date (each set's stamp holds
+    :func:`cstr_cosim.fmu_build.build.source_digest` of its specs, a hash of content); returns
+    the FMU folder and SSP of version ``fmi`` (of 2.0 for ``None``)."""
+    from .fmu_build.build import FMUS, FMUS3, build_all, source_digest
     from .fmu_build.closed_loop import build_closed_loop_ssp
-    fmu_dir = Path(artifacts) / "fmus"
-    ssp = Path(artifacts) / "ssp" / "CSTRClosedLoop.ssp"
-    digest = source_digest()
-    stamp = fmu_dir / STAMP
-    fresh = (not force and stamp.is_file() and stamp.read_text().strip() == digest and ssp.is_file()
-             and all((fmu_dir / f"{n}.fmu").is_file() for n in FMUS))
-    if not fresh:
-        for name, path in build_all(fmu_dir).items():
-            log(f"built {path}")
-        log(f"built {build_closed_loop_ssp(fmu_dir, ssp)}")
-        atomic_write_text(stamp, digest + "\n")
-    return fmu_dir, ssp
+    out = {}
+    for version in ((2, 3) if fmi is None else (fmi,)):
+        folder, ssp_name, ssp_version = FMU_SETS[version]
+        specs = FMUS3 if version == 3 else FMUS
+        fmu_dir = Path(artifacts) / folder
+        ssp = Path(artifacts) / "ssp" / ssp_name
+        digest = source_digest(list(specs.values()))
+        stamp = fmu_dir / STAMP
+        fresh = (not force and stamp.is_file() and stamp.read_text().strip() == digest and ssp.is_file()
+                 and all((fmu_dir / f"{n}.fmu").is_file() for n in specs))
+        if not fresh:
+            for name, path in build_all(fmu_dir, fmi=version).items():
+                log(f"built {path}")
+            log(f"built {build_closed_loop_ssp(fmu_dir, ssp, version=ssp_version)}")
+            atomic_write_text(stamp, digest + "\n")
+        out[version] = (fmu_dir, ssp)
+    return out[fmi or 2]
 
 
 def versions():
@@ -266,16 +278,18 @@ def share_references(work, case):
     return out
 
 
-def run_case(case, artifacts, *, progress=None, log=print, references=None, work=None, background=None):
+def run_case(case, artifacts, *, progress=None, log=print, references=None, work=None, background=None,
+             fmi=2):
     """Run a case and its variants; write its CSVs, JSON and figures as one set (see
     :mod:`cstr_cosim.outputs`). Returns the JSON dict. ``references``: from
     :func:`share_references` (else computed here); with ``work`` the figures are a job shared
     with the helper, the set is moved into place when they are drawn, and ``(job, outputs,
-    args)`` is appended to ``background``."""
+    args)`` is appended to ``background``. ``fmi``: the FMU set (2: FMI 2.0, 3: FMI 3.0), the
+    same traces."""
     from .outputs import CaseOutputs
     references = references or {}
     artifacts = Path(artifacts)
-    fmu_dir, _ = ensure_built(artifacts, log=log)
+    fmu_dir, _ = ensure_built(artifacts, log=log, fmi=fmi)
     outputs = CaseOutputs(artifacts, case.name)
     try:
         doc, args = _run_case(case, fmu_dir, outputs, progress, references)
@@ -309,7 +323,7 @@ def _draw_and_commit(outputs, args):
     outputs.done("figures")
 
 
-def run_cases(cases, artifacts, *, progress=None, log=print):
+def run_cases(cases, artifacts, *, progress=None, log=print, fmi=2):
     """Run ``cases`` in order (see :func:`run_case`); returns their JSON dicts. The references
     are computed and the figures drawn in one helper process meanwhile (forked before any FMU
     is loaded here; it dies with this process), shared: the helper takes them from the last
@@ -317,7 +331,8 @@ def run_cases(cases, artifacts, *, progress=None, log=print):
     A failure stops the helper at once (nothing of the failed case is waited for) and leaves the sets of the cases finished so far in
     place, their figures drawn here where the helper had not drawn them. Ctrl-C stops the
     helper at once and keeps the rows of every case whose set is not complete as
-    ``.incomplete.csv``. ``progress(name)`` gives a case's progress callback."""
+    ``.incomplete.csv``. ``progress(name)`` gives a case's progress callback; ``fmi`` the FMU
+    set (2 or 3)."""
     from . import helper_pool
     # the references' module imported once, before the fork (cheap: numpy is there already);
     # not matplotlib (0.7 s before anything could start): the helper draws the figures
@@ -327,11 +342,11 @@ def run_cases(cases, artifacts, *, progress=None, log=print):
     drawn, docs = [], []
     try:
         shared = [share_references(work, case) for case in cases]
-        ensure_built(artifacts, log=log)
+        ensure_built(artifacts, log=log, fmi=fmi)
         for case, refs in zip(cases, shared):
             log(f"running {case.name}: {case.description}")
             docs.append(run_case(case, artifacts, progress=progress(case.name) if progress else None,
-                                 references=refs, work=work, background=drawn, log=log))
+                                 references=refs, work=work, background=drawn, log=log, fmi=fmi))
         _finish_figures(work, drawn)      # (a Ctrl-C while the helper draws the last: as below)
     except Exception:                     # a case failed: the finished ones are still written
         work.close()

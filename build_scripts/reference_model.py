@@ -1,8 +1,6 @@
 """Reference.fmu: w2d(t), w2d'(t), w2d''(t) from fmu_src/cstr_sfl/trajectories.py."""
-from pythonfmu.default_experiment import DefaultExperiment
-
-from cstr_reference_lib.cstr_sfl.trajectories import make_reference
-from cstr_reference_lib.fmi_support import FmiModel, InputError
+from .cstr_sfl.trajectories import make_reference
+from .fmi_support import FmiModel, InputError
 
 KIND_PARAMETERS = {
     0: lambda s: {"value": s.w2d_start},
@@ -17,7 +15,7 @@ FMU_NAMES = {"value": "w2d_start", "r0": "w2d_start", "r1": "w2d_end", "t_step":
 
 class Reference(FmiModel):
     description = "Reference trajectory for w2: constant, step at t_start, or quintic C2 transition"
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=0.001)
+    experiment = dict(start_time=0.0, stop_time=10.0, step_size=0.001)
     output_dependencies = {"w2d": (), "w2d_der": (), "w2d_der2": ()}
     initial_dependencies = dict.fromkeys(output_dependencies, PARAMETERS)
     extra_state = ("time",)

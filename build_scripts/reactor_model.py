@@ -1,20 +1,17 @@
-"""Reactor.fmu: the isothermal CSTR (paper, eq. 1) as an FMI 2.0 co-simulation slave.
+"""Reactor.fmu: the isothermal CSTR (paper, eq. 1) as a co-simulation model (FMI 2.0 and 3.0).
 
 The equations come from the bundled copy of ``fmu_src/cstr_sfl`` (plant.py); this class
 only declares variables and integrates over each communication step.
 """
-from pythonfmu.default_experiment import DefaultExperiment
-
-from cstr_reactor_lib.cstr_sfl.parameters import PlantParameters
-from cstr_reactor_lib.cstr_sfl.plant import reactor_integrator
-from cstr_reactor_lib.fmi_support import FmiModel, InputError, require_finite
+from .cstr_sfl.parameters import PlantParameters
+from .cstr_sfl.plant import reactor_integrator
+from .fmi_support import FmiModel, InputError, require_finite
 
 
 class Reactor(FmiModel):
     description = ("Isothermal CSTR, w1' = a*w1 + u, w2' = Da1*w1 - w2 - Da2*w2^2, "
                    "a = 1 - Da1 (paper form) or -(1 + Da1) (mass-balance form)")
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=0.001,
-                                           tolerance=1e-10)
+    experiment = dict(start_time=0.0, stop_time=10.0, step_size=0.001, tolerance=1e-10)
     output_dependencies = {"w1": (), "w2": ()}
     initial_dependencies = {"w1": ("w1_0",), "w2": ("w2_0",)}
     extra_state = ("_h_next", "_initialized")
@@ -28,7 +25,7 @@ class Reactor(FmiModel):
         self.parameter("w1_0", 0.1, "initial value of w1")
         self.parameter("w2_0", 0.1, "initial value of w2")
         self.parameter("rtol", 1e-10, "relative tolerance of the internal Dormand-Prince 5(4) "
-                       "integrator; a tighter tolerance from setupExperiment wins, a looser one "
+                       "integrator; a tighter tolerance from the host (fmi2SetupExperiment, fmi3EnterInitializationMode) wins, a looser one "
                        "is ignored", min_=0.0)
         self.input("u", 0.0, "manipulated input (normalized feed), held over each step")
         self.w1 = self.w1_0
@@ -58,7 +55,7 @@ class Reactor(FmiModel):
             # the tighter of the two: a host's default (OMSimulator passes 1e-4) never loosens
             # the accuracy our rtol asks for, a host asking for more accuracy gets it
             if not host > 0.0:
-                raise InputError(f"fmi2SetupExperiment tolerance = {host!r} must be > 0")
+                raise InputError(f"the experiment's tolerance = {host!r} must be > 0")
             rtol = min(rtol, host)
         return plant.Da1, plant.Da2, plant.a, rtol
 

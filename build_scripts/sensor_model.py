@@ -1,14 +1,12 @@
 """Sensor.fmu: measurements w_meas = w + n with seeded Gaussian noise n, drawn once per
 communication step (fmu_src/cstr_sfl/noise.py); a direct feedthrough of w."""
-from pythonfmu.default_experiment import DefaultExperiment
-
-from cstr_sensor_lib.cstr_sfl.noise import SEED_RANGE, MeasurementNoise
-from cstr_sensor_lib.fmi_support import FmiModel, require_finite
+from .cstr_sfl.noise import SEED_RANGE, MeasurementNoise
+from .fmi_support import FmiModel, require_finite
 
 
 class Sensor(FmiModel):
     description = "Measurement of w1, w2 with additive Gaussian noise N(0, noise_std^2), held over each step"
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=0.001)
+    experiment = dict(start_time=0.0, stop_time=10.0, step_size=0.001)
     output_dependencies = {"w1_meas": ("w1",), "w2_meas": ("w2",)}
     initial_dependencies = {"w1_meas": ("w1", "noise_std", "seed"), "w2_meas": ("w2", "noise_std", "seed")}
     extra_state = ("_n1", "_n2", "_rng_state")

@@ -1,9 +1,16 @@
-"""Ports, parameters, state and checks shared by Controller.fmu and LinearController.fmu."""
+"""Controller.fmu and LinearController.fmu: their shared ports, parameters, state and checks
+(ControllerBase), the exact feedback-linearization law (Controller) and the linear comparison
+design (LinearController), from fmu_src/cstr_sfl/control_law.py.
+
+``u`` is a direct feedthrough computed from the current inputs whenever it is read, so
+it is right during initialization; the integral state z advances in do_step.
+"""
 import math
 import sys
 
-from .cstr_sfl.control_law import coordinates
+from .cstr_sfl.control_law import coordinates, exact_control, linear_control, linear_gains
 from .cstr_sfl.parameters import ControllerParameters, PlantParameters
+from .cstr_sfl.plant import steady_state
 from .fmi_support import FmiModel, InputError, require_finite
 
 INPUTS = ("w1", "w2", "w2d", "w2d_der", "w2d_der2")
@@ -113,3 +120,30 @@ class ControllerBase(FmiModel):
         if not math.isfinite(z):
             raise InputError(f"integral state z = {z!r} is not finite")
         self.z = z
+
+
+class Controller(ControllerBase):
+    description = ("Exact state-feedback linearization of the CSTR: "
+                   "u = (-f_v + k1*v1 + k2*v2 + k0*z)/Da1, z' = w2 - w2d (errata of the paper fixed)")
+    experiment = dict(start_time=0.0, stop_time=10.0, step_size=0.001, tolerance=1e-10)
+
+    def compute_u(self, c):
+        return exact_control(self.w1, self.w2, self.w2d, self.w2d_der, self.w2d_der2, self.z,
+                             c.Da1, c.Da2, c.a, c.k1, c.k2, c.k0, c.u_min, c.u_max)
+
+
+class LinearController(ControllerBase):
+    description = ("Linear state feedback u = u_ss - K1*(w1 - w1d) - K2*(w2 - w2d) - K3*z designed on "
+                   "the Jacobian linearization of the CSTR at w2d, poles of s^2 - k2*s - k1 "
+                   "(s^3 - k2*s^2 - k1*s - k0 with integral action)")
+    experiment = dict(start_time=0.0, stop_time=10.0, step_size=0.001, tolerance=1e-10)
+
+    output_dependencies = dict(ControllerBase.output_dependencies, u=("w1", "w2", "w2d"))
+    initial_dependencies = dict(ControllerBase.initial_dependencies,
+                                u=("w1", "w2", "w2d") + PARAMETERS + ("z_0",))
+
+    def compute_u(self, c):
+        r = self.w2d
+        w1d, u_ss = steady_state(r, c.Da1, c.Da2, c.a)
+        gains = linear_gains(r, c.Da1, c.Da2, c.a, c.k1, c.k2, c.k0)
+        return linear_control(self.w1, self.w2, r, self.z, gains, w1d, u_ss, c.u_min, c.u_max)
