@@ -50,9 +50,8 @@ class Fmi3Model(FmiModel, Fmi3Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.time = 0.0
-        self.register_variable(Float64("time", causality=Fmi3Causality.independent,
-                                       variability=Fmi3Variability.continuous,
-                                       description="simulation time"))
+        self._add(Float64("time", causality=Fmi3Causality.independent, variability=Fmi3Variability.continuous,
+                          description="simulation time"))
 
     def to_xml(self, model_options=None):
         root = super().to_xml(model_options or {})

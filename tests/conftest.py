@@ -8,8 +8,15 @@ from cstr_cosim.fmu_build.build import FmuSpec, build_all, build_spec
 
 @pytest.fixture(scope="session")
 def fmus(tmp_path_factory):
-    """``{name: path}`` of freshly built FMUs (Reactor, Controller, LinearController, Reference)."""
+    """``{name: path}`` of freshly built FMI 2.0 FMUs (Reactor, Controller, LinearController,
+    Reference, Sensor)."""
     return build_all(tmp_path_factory.mktemp("fmus"))
+
+
+@pytest.fixture(scope="session")
+def fmus3(tmp_path_factory):
+    """``{name: path}`` of the same FMUs built as FMI 3.0 (pythonfmu3)."""
+    return build_all(tmp_path_factory.mktemp("fmus3"), fmi=3)
 
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures"

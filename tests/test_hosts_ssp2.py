@@ -31,6 +31,27 @@ def test_omsimulator_runs_our_ssp_2_0_as_our_gauss_seidel_master_does(fmus, tmp_
     assert max(jacobi.values()) > 1e-4, jacobi                        # it is Gauss-Seidel, not Jacobi
 
 
+def test_omsimulator_runs_our_fmi3_fmus_from_an_ssp_2_0_as_our_master_does(fmus3, tmp_path):
+    """Issue 22: the FMI 3.0 set in SSP 2.0 (paper case 2, h = 0.1). OMSimulator 3.0.0-158
+    reads an FMI 3.0 ModelStructure the FMI 2.0 way (it looks for an ``InitialUnknowns`` element
+    and takes dependencies as 1-based indices: Values.cpp and ComponentFMU3CS.cpp at 6287cf42),
+    so there every initial unknown of an FMI 3.0 FMU depends on every input: a false algebraic
+    loop between reactor and controller ("Alg. loop (size 3/7)"), which its default solver,
+    KINSOL, gives up on for want of directional derivatives (measured: initialization fails).
+    With its fixed-point loop solver the loop is one evaluation (w1, w2 do not depend on u), and
+    the trace is our Gauss-Seidel run's (measured 3.6e-15, controller.u)."""
+    one = case2_ssp(fmus3, tmp_path / "case2_fmi3.ssp", 0.1)
+    system = cosim.load_system(one)
+    two = save_ssp(system, tmp_path / "case2_fmi3_v2.ssp", version="2.0")
+    system.close()
+    out, log = run_host("omsimulator", [HOSTS / "run_omsimulator.py", "--algLoopSolver=fixedpoint", two, 10.0,
+                                        tmp_path / "oms.csv", *NAMES], tmp_path)
+    assert "fixed step: 0.1" in out and "Loading FMI version 3" in log and complaints(log) == []
+    rows = read_rows((tmp_path / "oms.csv").read_text())
+    gauss_seidel = compare(rows, two, "gauss-seidel")
+    assert max(gauss_seidel.values()) < AGREEMENT, gauss_seidel
+
+
 def _without_stamp(text):
     return re.sub(r' generationDateAndTime="[^"]*"', "", text)
 

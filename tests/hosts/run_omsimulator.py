@@ -1,6 +1,6 @@
 """Run an .ssp in OMSimulator (its Python API, OMSimulator 3) and write its trace as CSV.
 
-    python run_omsimulator.py SYSTEM.ssp STOP_TIME OUT.csv COMPONENT.VARIABLE ...
+    python run_omsimulator.py [--OPTION=VALUE ...] SYSTEM.ssp STOP_TIME OUT.csv COMPONENT.VARIABLE ...
 
 Runs in the OMSimulator host venv (tests/host_venvs.py), not in ours: it imports nothing of
 this project. Start time, solver and step are the ones OMSimulator reads from the SSP (its
@@ -9,13 +9,15 @@ file: OMSimulator's own CSV of every variable goes to OUT's folder as ``<OUT ste
 (12 digits; writing it reads every variable, as a user's run does). OUT holds one row per
 communication point, from the values after initialization, read with getValue, in repr.
 OMSimulator's own log goes to stdout and stderr; the fixed step OMSimulator's API set from
-the SSP is printed as ``fixed step: ...`` (from its recorded API calls).
+the SSP is printed as ``fixed step: ...`` (from its recorded API calls). Leading ``--OPTION=VALUE``
+arguments are OMSimulator's own command-line options (``oms_setCommandLineOption``), set first.
 """
 import re
 import sys
 from pathlib import Path
 
 from OMSimulator import SSP, CRef
+from OMSimulator.capi import Capi, Status
 
 
 def main(ssp, stop_time, out, names):
@@ -42,4 +44,9 @@ def main(ssp, stop_time, out, names):
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4:])
+    args = sys.argv[1:]
+    while args and args[0].startswith("--"):
+        if Capi.setCommandLineOption(args[0]) != Status.ok:
+            sys.exit(f"OMSimulator refused the option {args[0]}")
+        print(f"option: {args.pop(0)}", flush=True)
+    main(args[0], args[1], args[2], args[3:])
