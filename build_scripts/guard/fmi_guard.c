@@ -20,8 +20,8 @@
  *    pointers then): every later call is fmi2Error, fmi2FreeInstance frees only this side;
  *  - fmi2GetBooleanStatus(fmi2Terminated) is answered here: these models never end a
  *    simulation themselves (pythonfmu reports fmi2Terminated after every fmi2Discard);
- *  - the Python runtime (section below): in a host without libpython (a C/C++ program) the
- *    guard loads one itself, RTLD_GLOBAL, and gives the interpreter that library's home; each
+ *  - the Python runtime (guard_core.h, shared with the FMI 3.0 guard): in a host without
+ *    libpython (a C/C++ program) the guard loads one itself, RTLD_GLOBAL, and gives the interpreter that library's home; each
  *    host thread gets one Python thread state, kept (pythonfmu would make and free one per
  *    call); the last fmi2FreeInstance takes this FMU's resources folder off sys.path and its
  *    modules out of sys.modules; pythonfmu's interpreter state is finalized before pythonfmu's
@@ -29,24 +29,15 @@
  *    to call finalizePythonInterpreter() (still exported and forwarded, for hosts that do).
  */
 #define _GNU_SOURCE
-#include <dlfcn.h>
-#include <pthread.h>
-#include <sys/stat.h>
-#include <wchar.h>
-#include <math.h>
-#include <stdarg.h>
-#include <stdint.h>
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
+/* what this guard shares with the FMI 3.0 one (fmi3_guard.c): the Python runtime, the rules
+ * table, the state registry and the serialization header */
+#include "guard_core.h"
 
 /* The FMI 2.0.1 types and function prototypes from the standard's own headers (fmi2/, 2-clause
  * BSD, Modelica Association; the copies fmpy ships): the functions defined below must match
  * their prototypes there, and the inner library's functions are reached through the
  * standard's function types. */
 #include "fmi2Functions.h"
-
-#define EXPORT __attribute__((visibility("default")))
 
 /* -- states (FMI 2.0 co-simulation) and the functions allowed in each ------------------ */
 enum {
@@ -70,6 +61,7 @@ static const char *state_name(int s) {
     }
     return "unknown";
 }
+
 
 /* -- the inner library (pythonfmu) -------------------------------------------------------- */
 typedef struct {
@@ -96,33 +88,16 @@ typedef struct {
     fmi2SerializeFMUstateTYPE *SerializeFMUstate;
     fmi2DeSerializeFMUstateTYPE *DeSerializeFMUstate;
     fmi2DoStepTYPE *DoStep;
-    void (*finalizePythonInterpreter)(void);
 } Inner;
 
-static void *inner_handle = NULL;
+
 static Inner F;
-static char inner_problem[1024] = "";
 
 static int load_inner(void) {
     if (inner_handle) return 1;
-    Dl_info info;
-    if (!dladdr((void *)&load_inner, &info) || !info.dli_fname) {
-        snprintf(inner_problem, sizeof inner_problem, "cannot find the guard's own file (dladdr)");
-        return 0;
-    }
     char path[4096];
-    size_t n = strlen(info.dli_fname);
-    if (n < 4 || n + 16 > sizeof path || strcmp(info.dli_fname + n - 3, ".so") != 0) {
-        snprintf(inner_problem, sizeof inner_problem, "unexpected library name %s", info.dli_fname);
-        return 0;
-    }
-    memcpy(path, info.dli_fname, n - 3);
-    strcpy(path + n - 3, ".pythonfmu.so");
-    void *h = dlopen(path, RTLD_NOW | RTLD_LOCAL);
-    if (!h) {
-        snprintf(inner_problem, sizeof inner_problem, "cannot load %s: %s", path, dlerror());
-        return 0;
-    }
+    void *h = open_inner(path, sizeof path);
+    if (!h) return 0;
 #define SYM(field, name) do { *(void **)(&F.field) = dlsym(h, name); if (!F.field) { \
         snprintf(inner_problem, sizeof inner_problem, "%s lacks %s", path, name); dlclose(h); return 0; } } while (0)
     SYM(Instantiate, "fmi2Instantiate"); SYM(FreeInstance, "fmi2FreeInstance");
@@ -137,303 +112,13 @@ static int load_inner(void) {
     SYM(FreeFMUstate, "fmi2FreeFMUstate"); SYM(SerializedFMUstateSize, "fmi2SerializedFMUstateSize");
     SYM(SerializeFMUstate, "fmi2SerializeFMUstate"); SYM(DeSerializeFMUstate, "fmi2DeSerializeFMUstate");
     SYM(DoStep, "fmi2DoStep");
-    *(void **)(&F.finalizePythonInterpreter) = dlsym(h, "finalizePythonInterpreter");
+#undef SYM
+    *(void **)(&inner_finalize) = dlsym(h, "finalizePythonInterpreter");
     inner_handle = h;
     return 1;
 }
 
-/* -- the Python runtime ------------------------------------------------------------------- */
-/* pythonfmu's binary is not linked against libpython: it takes Python's symbols from the
- * process. A Python host has them; a C/C++ host has none unless it preloads a libpython, and
- * then fmi2Instantiate failed ("undefined symbol: _Py_NoneStruct"). So before pythonfmu is
- * loaded, the guard makes sure a libpython is in the global scope, loading one itself
- * (RTLD_GLOBAL) where the process has none, in this order:
- *   1. the file named by $CSTR_FMU_LIBPYTHON;
- *   2. the libpython the FMU was built with (`libpython PATH` in fmi_guard.txt);
- *   3. the sonames of the CPython versions the FMUs run on (3.9-3.13; the built one first).
- * An interpreter that is not initialized yet gets the home of the library found (the prefix
- * holding lib/pythonX.Y/os.py) unless $PYTHONHOME is set, so it never takes the standard
- * library of another Python found first on PATH. */
-#define LIBPYTHON_ENV "CSTR_FMU_LIBPYTHON"
-
-typedef struct {
-    int (*IsInitialized)(void);
-    void *(*ThisThreadState)(void);          /* PyGILState_GetThisThreadState */
-    int (*Ensure)(void);                     /* PyGILState_Ensure (returns an enum) */
-    void (*Release)(int);
-    void *(*SaveThread)(void);
-    void (*RestoreThread)(void *);
-    const char *(*GetVersion)(void);
-    void (*SetPythonHome)(const wchar_t *);
-    wchar_t *(*DecodeLocale)(const char *, size_t *);
-    void *(*DictNew)(void);                  /* PyDict_New */
-    void *(*RunString)(const char *, int, void *, void *);   /* PyRun_String */
-    void (*DecRef)(void *);                  /* Py_DecRef */
-    int (*ExceptionMatches)(void *);         /* PyErr_ExceptionMatches */
-    void **KeyboardInterrupt;                /* &PyExc_KeyboardInterrupt */
-    void (*ErrPrint)(void);                  /* PyErr_Print */
-    void (*ErrClear)(void);                  /* PyErr_Clear */
-    void (*SetInterrupt)(void);              /* PyErr_SetInterrupt */
-    void (*ClearState)(void *);              /* PyThreadState_Clear */
-    void (*DeleteCurrent)(void);             /* PyThreadState_DeleteCurrent */
-} PyApi;
-
-static PyApi PY;
-static int py_ready = 0;
-static unsigned py_generation = 1;           /* bumped when the interpreter is finalized */
-static char py_problem[2048] = "";
-static char py_warning[2048] = "";          /* said once, by the first instance */
-static char py_loaded_name[1024] = "";
-static char py_home[4096] = "";
-static wchar_t py_home_w[4096];
-
-static int py_bind(void *scope) {
-#define PYSYM(field, name) (*(void **)(&PY.field) = dlsym(scope, name))
-    if (!PYSYM(IsInitialized, "Py_IsInitialized")) return 0;
-    PYSYM(ThisThreadState, "PyGILState_GetThisThreadState"); PYSYM(Ensure, "PyGILState_Ensure");
-    PYSYM(Release, "PyGILState_Release"); PYSYM(SaveThread, "PyEval_SaveThread");
-    PYSYM(RestoreThread, "PyEval_RestoreThread"); PYSYM(GetVersion, "Py_GetVersion");
-    PYSYM(SetPythonHome, "Py_SetPythonHome"); PYSYM(DecodeLocale, "Py_DecodeLocale");
-    PYSYM(DictNew, "PyDict_New"); PYSYM(RunString, "PyRun_String"); PYSYM(DecRef, "Py_DecRef");
-    PYSYM(ExceptionMatches, "PyErr_ExceptionMatches"); PYSYM(KeyboardInterrupt, "PyExc_KeyboardInterrupt");
-    PYSYM(ErrPrint, "PyErr_Print"); PYSYM(ErrClear, "PyErr_Clear"); PYSYM(SetInterrupt, "PyErr_SetInterrupt");
-    PYSYM(ClearState, "PyThreadState_Clear"); PYSYM(DeleteCurrent, "PyThreadState_DeleteCurrent");
-    return PY.ThisThreadState && PY.Ensure && PY.Release && PY.SaveThread && PY.RestoreThread && PY.GetVersion
-        && PY.DictNew && PY.RunString && PY.DecRef && PY.ExceptionMatches && PY.KeyboardInterrupt
-        && PY.ErrPrint && PY.ErrClear && PY.SetInterrupt;
-}
-
-/* "3.11" of "3.11.7 (main, ...)" */
-static void py_version(char *out, size_t n) {
-    const char *v = PY.GetVersion ? PY.GetVersion() : "";
-    size_t k = 0;
-    int dots = 0;
-    for (; v[k] && k + 1 < n; k++) {
-        if (v[k] == '.' && ++dots == 2) break;
-        if (v[k] != '.' && (v[k] < '0' || v[k] > '9')) break;
-        out[k] = v[k];
-    }
-    out[k] = 0;
-}
-
-static int is_dir(const char *p) { struct stat st; return stat(p, &st) == 0 && S_ISDIR(st.st_mode); }
-static int is_file(const char *p) { struct stat st; return stat(p, &st) == 0 && S_ISREG(st.st_mode); }
-
-/* The home (prefix) of the libpython that holds Py_IsInitialized: the nearest folder above the
- * library with lib/pythonX.Y/os.py and lib/pythonX.Y/lib-dynload. "" if there is none. */
-static void py_find_home(void) {
-    Dl_info info;
-    char ver[16], dir[4096], probe[4200];
-    py_home[0] = 0;
-    if (!dladdr(*(void **)&PY.IsInitialized, &info) || !info.dli_fname) return;
-    py_version(ver, sizeof ver);
-    if (!ver[0] || strlen(info.dli_fname) >= sizeof dir) return;
-    strcpy(dir, info.dli_fname);
-    for (int up = 0; up < 4; up++) {
-        char *slash = strrchr(dir, '/');
-        if (!slash) return;
-        *slash = 0;                                   /* dir is now one level higher */
-        const char *prefix = dir[0] ? dir : "/";
-        snprintf(probe, sizeof probe, "%s/lib/python%s/os.py", dir, ver);
-        if (!is_file(probe)) continue;
-        snprintf(probe, sizeof probe, "%s/lib/python%s/lib-dynload", dir, ver);
-        if (!is_dir(probe)) continue;
-        snprintf(py_home, sizeof py_home, "%s", prefix);
-        return;
-    }
-}
-
-static int py_try(const char *what, char *tried, size_t n) {
-    void *h = dlopen(what, RTLD_NOW | RTLD_GLOBAL);
-    size_t k = strlen(tried);
-    if (!h) {
-        const char *e = dlerror();
-        snprintf(tried + k, n - k, "%s%s (%s)", k ? "; " : "", what, e ? e : "not found");
-        return 0;
-    }
-    if (!py_bind(h)) {                                /* a library, but not a libpython we can use */
-        snprintf(tried + k, n - k, "%s%s (no Py_IsInitialized/PyGILState API)", k ? "; " : "", what);
-        return 0;
-    }
-    snprintf(py_loaded_name, sizeof py_loaded_name, "%s", what);
-    return 1;                                         /* never unloaded: libpython cannot be */
-}
-
-/* Make sure a libpython is in the global scope; on failure py_problem says what was tried. */
-static int py_load(const char *built_with) {
-    if (py_ready) return 1;
-    if (!py_bind(RTLD_DEFAULT)) {
-        char tried[1536] = "";
-        const char *env = getenv(LIBPYTHON_ENV);
-        int ok = 0;
-        if (env && env[0]) ok = py_try(env, tried, sizeof tried);
-        else snprintf(tried, sizeof tried, "$%s (not set)", LIBPYTHON_ENV);
-        int env_failed = env && env[0] && !ok;
-        if (!ok && built_with && built_with[0]) ok = py_try(built_with, tried, sizeof tried);
-        static const char *sonames[] = {"libpython3.13.so.1.0", "libpython3.12.so.1.0", "libpython3.11.so.1.0",
-                                        "libpython3.10.so.1.0", "libpython3.9.so.1.0"};
-        const char *base = built_with ? strrchr(built_with, '/') : NULL;
-        base = base ? base + 1 : built_with;
-        if (!ok && base && base[0]) ok = py_try(base, tried, sizeof tried);   /* its soname, on the search path */
-        for (size_t i = 0; !ok && i < sizeof sonames / sizeof *sonames; i++)
-            if (!base || strcmp(base, sonames[i]) != 0) ok = py_try(sonames[i], tried, sizeof tried);
-        if (ok && env_failed)
-            snprintf(py_warning, sizeof py_warning, "$%s = %s could not be loaded; took %s instead (tried: %s)",
-                     LIBPYTHON_ENV, env, py_loaded_name, tried);
-        if (!ok) {
-            snprintf(py_problem, sizeof py_problem,
-                     "this process has no libpython and none could be loaded; tried: %s. Set %s to the path "
-                     "of a shared libpython of CPython 3.9-3.13 (e.g. `python3 -c \"import sysconfig; "
-                     "print(sysconfig.get_config_var('LIBDIR'))\"`/libpython3.X.so.1.0)", tried, LIBPYTHON_ENV);
-            return 0;
-        }
-    }
-    if (!PY.IsInitialized()) {
-        py_find_home();
-        const char *user = getenv("PYTHONHOME");
-        if (py_home[0] && !(user && user[0]) && PY.SetPythonHome) {
-            if (mbstowcs(py_home_w, py_home, sizeof py_home_w / sizeof *py_home_w - 1) != (size_t)-1)
-                PY.SetPythonHome(py_home_w);           /* kept alive: static */
-        }
-    }
-    py_ready = 1;
-    return 1;
-}
-
-/* One Python thread state per host thread, kept: a thread with none makes pythonfmu create and
- * destroy one in every FMI call (PyGILState_Ensure/Release). Taken once, then the GIL released;
- * pythonfmu's later PyGILState_Ensure calls find it and only take the GIL. Given back when the
- * thread ends (if the interpreter it belongs to still runs). */
-typedef struct { unsigned generation; void *tstate; } Adopted;
-static __thread unsigned adopted_generation = 0;
-static pthread_key_t adopted_key;
-static pthread_once_t adopted_once = PTHREAD_ONCE_INIT;
-static int adopted_key_ok = 0;
-
-static void adopted_release(void *p) {
-    Adopted *a = p;
-    /* Python's own thread-local pointer may already be gone (key destructors run in no
-     * order): delete the state directly, not through PyGILState_Release */
-    if (a && py_ready && a->generation == py_generation && PY.IsInitialized() && PY.ClearState && PY.DeleteCurrent) {
-        PY.RestoreThread(a->tstate);
-        PY.ClearState(a->tstate);
-        PY.DeleteCurrent();                           /* and releases the GIL */
-    }
-    free(a);
-}
-static void adopted_init(void) { adopted_key_ok = pthread_key_create(&adopted_key, adopted_release) == 0; }
-
-static void adopt_thread_slow(void) {
-    if (!py_ready || !PY.IsInitialized()) return;
-    if (PY.ThisThreadState()) { adopted_generation = py_generation; return; }   /* the host's own */
-    pthread_once(&adopted_once, adopted_init);
-    Adopted *a = malloc(sizeof *a);
-    if (!a) return;
-    a->generation = py_generation;
-    PY.Ensure();                                      /* makes this thread's state, takes the GIL */
-    a->tstate = PY.SaveThread();
-    if (adopted_key_ok) {
-        Adopted *old = pthread_getspecific(adopted_key);
-        free(old);                                    /* of a finalized interpreter: nothing to give back */
-        pthread_setspecific(adopted_key, a);
-    }
-    adopted_generation = py_generation;
-}
-static inline void adopt_thread(void) {
-    if (adopted_generation != py_generation) adopt_thread_slow();
-}
-
-/* Python code run with two hex-encoded strings bound: _h (a folder) and _g (the GUID). The
- * host's other threads may import meanwhile (os.path.realpath lets them run): the code iterates
- * over copies of sys.modules and sys.path_importer_cache. */
-static void py_run_with(const char *body, const char *dir, const char *guid) {
-    if (!py_ready || !PY.IsInitialized()) return;
-    char code[4096 + 8192 + 1024];
-    char hex[8193], ghex[129];
-    size_t n = strlen(dir), m = strlen(guid);
-    if (2 * n >= sizeof hex || 2 * m >= sizeof ghex) return;
-    for (size_t i = 0; i < n; i++) snprintf(hex + 2 * i, 3, "%02x", (unsigned char)dir[i]);
-    for (size_t i = 0; i < m; i++) snprintf(ghex + 2 * i, 3, "%02x", (unsigned char)guid[i]);
-    hex[2 * n] = 0;
-    ghex[2 * m] = 0;
-    snprintf(code, sizeof code, "exec(%s, {'_h': '%s', '_g': '%s'})\n", body, hex, ghex);
-    int gil = PY.Ensure();
-    void *globals = PY.DictNew();
-    void *result = globals ? PY.RunString(code, 257 /* Py_file_input */, globals, globals) : NULL;
-    if (result) {
-        PY.DecRef(result);
-    } else if (PY.ExceptionMatches(*PY.KeyboardInterrupt)) {
-        /* a Ctrl-C that landed here is the host's, not the cleanup's: handed back to the
-         * host's main thread as a new interrupt (printed and cleared, the host ended with
-         * exit 0 and a KeyboardInterrupt traceback) */
-        PY.ErrClear();
-        PY.SetInterrupt();
-    } else {
-        PY.ErrPrint();                                /* a bug of this code: said, not kept */
-    }
-    if (globals) PY.DecRef(globals);
-    PY.Release(gil);
-}
-
-/* The modules of this model (by GUID) imported by an earlier load in this process, kept out of
- * sys.modules between loads. pythonfmu 0.7.0 keeps a reference to the slave class of every
- * instance it makes and never releases it, so a model whose modules are imported afresh by every
- * load keeps one module tree alive per load (~125 KB measured, per load and free in a Python
- * host). Before an instantiation those modules go back into sys.modules (where no live FMU holds
- * the name), so pythonfmu finds them imported, as it did when nothing was ever cleaned up. */
-#define GUARD_CACHE "sys.__dict__.setdefault(\"_cstr_fmu_guard_modules\", {}).setdefault(bytes.fromhex(_g).decode(), {})"
-
-static void py_lend_modules(const char *dir, const char *guid) {
-    py_run_with("'import sys\\n"
-                "for k, m in list(" GUARD_CACHE ".items()):\\n"
-                "    sys.modules.setdefault(k, m)\\n'", dir, guid);
-}
-
-/* After the last instance of this FMU is freed: its resources folder off sys.path (pythonfmu
- * put it first) and every module imported from it (or lent to it) out of sys.modules and the
- * importer cache; the modules are kept for the next load of the same model.
- * The strings go to Python as hex digits, so no path can break out of the string. */
-static void py_forget_resources(const char *dir, const char *guid) {
-    if (!dir[0]) return;
-    py_run_with("'import os, sys\\n"
-                "r = os.path.realpath(os.fsdecode(bytes.fromhex(_h)))\\n"
-                "def under(p, tree):\\n"
-                "    try:\\n"
-                "        p = os.path.realpath(os.fspath(p))\\n"
-                "    except (TypeError, ValueError, OSError):\\n"
-                "        return False\\n"
-                "    return p == r or (tree and p.startswith(r + os.sep))\\n"
-                "sys.path[:] = [p for p in sys.path if not under(p, False)]\\n"
-                "for k in [k for k in list(sys.path_importer_cache) if under(k, True)]:\\n"
-                "    sys.path_importer_cache.pop(k, None)\\n"
-                "kept = " GUARD_CACHE "\\n"
-                "for k, m in list(sys.modules.items()):\\n"
-                "    f = getattr(m, \"__file__\", None)\\n"
-                "    if kept.get(k) is m or (isinstance(f, str) and under(f, True)):\\n"
-                "        sys.modules.pop(k, None)\\n"
-                "        kept.setdefault(k, m)\\n'", dir, guid);
-}
-
-/* Before pythonfmu's own exit-time destructors: pythonfmu 0.7.0 keeps its interpreter state in
- * a static shared_ptr, destroyed by an exit handler, and its ELF destructor (run later by
- * _dl_fini) assigns to it again: a read of freed memory. Registered (atexit, which for a shared
- * library runs at exit or when this library is unloaded, whichever comes first) after
- * pythonfmu's library is loaded, so it runs before pythonfmu's handlers. */
-static void finalize_inner_state(void);
-static int exit_hook_registered = 0;
-static int inner_state_live = 0;            /* pythonfmu holds an interpreter state */
-static int live_instances = 0;
-
-/* -- the variables (resources/fmi_guard.txt) ---------------------------------------------- */
-typedef struct {
-    unsigned vr;
-    char type;          /* R I B S E */
-    unsigned rule_before, rule_step;   /* the rule refusing a set before / in step mode (0: none) */
-    int has_min, has_max;
-    double min, max;
-    char name[128];
-} Var;
-
+/* -- an instance ------------------------------------------------------------------------------ */
 typedef struct Guard {
     fmi2Component inner;
     int state;
@@ -441,21 +126,11 @@ typedef struct Guard {
     int live;
     fmi2CallbackFunctions host, mine;
     char name[256];
-    char guid[64];
     char reason[512];                   /* why the instance is in error or fatal */
-    char resdir[4096];                  /* the resources folder, a decoded path */
-    char libpython[1024];               /* the libpython the FMU was built with ("" if unknown) */
     double last_time;
-    Var *vars;
-    size_t nvars;
-    char rules[8][128];                 /* the rules' texts (r N TEXT), written by the build */
+    RuleTable t;                        /* GUID, resources folder, variables, rules */
 } Guard;
 
-static const Var *find_var(const Guard *g, unsigned vr) {
-    for (size_t i = 0; i < g->nvars; i++)
-        if (g->vars[i].vr == vr) return &g->vars[i];
-    return NULL;
-}
 
 /* The message goes out as the format string with every '%' doubled and no arguments: a host
  * that formats it (as the standard says) and one that prints it as it is both show the text. */
@@ -490,68 +165,6 @@ static void guard_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Stat
     forward(g, name ? name : g->name, status, category, message);
 }
 
-static int read_rules(Guard *g, fmi2String resources) {
-    const char *p = resources;
-    if (!p) return 0;
-    if (strncmp(p, "file://", 7) == 0) {
-        p += 7;
-        if (strncmp(p, "localhost/", 10) == 0) p += 9;
-    } else if (strncmp(p, "file:", 5) == 0) {
-        p += 5;
-    }
-    char path[4096];
-    /* undo %XX escapes of the URI */
-    size_t k = 0;
-    for (; *p && k + 1 < sizeof path - 32; p++) {
-        if (*p == '%' && p[1] && p[2]) {
-            char hex[3] = {p[1], p[2], 0};
-            path[k++] = (char)strtol(hex, NULL, 16);
-            p += 2;
-        } else {
-            path[k++] = *p;
-        }
-    }
-    path[k] = 0;
-    while (k > 1 && path[k - 1] == '/') path[--k] = 0;
-    snprintf(g->resdir, sizeof g->resdir, "%s", path);
-    strcat(path, "/fmi_guard.txt");
-    FILE *f = fopen(path, "r");
-    if (!f) return 0;
-    char line[512];
-    size_t cap = 0;
-    while (fgets(line, sizeof line, f)) {
-        if (strncmp(line, "guid ", 5) == 0) {
-            sscanf(line + 5, "%63s", g->guid);
-        } else if (strncmp(line, "libpython ", 10) == 0) {
-            snprintf(g->libpython, sizeof g->libpython, "%s", line + 10);
-            g->libpython[strcspn(g->libpython, "\r\n")] = 0;
-        } else if (line[0] == 'r' && line[1] == ' ') {
-            unsigned n = 0;
-            int at = 0;
-            if (sscanf(line + 2, "%u %n", &n, &at) == 1 && n > 0 && n < sizeof g->rules / sizeof *g->rules) {
-                snprintf(g->rules[n], sizeof g->rules[n], "%s", line + 2 + at);
-                g->rules[n][strcspn(g->rules[n], "\r\n")] = 0;
-            }
-        } else if (line[0] == 'v' && line[1] == ' ') {
-            if (g->nvars == cap) {
-                cap = cap ? 2 * cap : 32;
-                Var *nv = realloc(g->vars, cap * sizeof(Var));
-                if (!nv) { fclose(f); return 0; }
-                g->vars = nv;
-            }
-            Var *v = &g->vars[g->nvars];
-            memset(v, 0, sizeof *v);
-            char lo[64], hi[64];
-            if (sscanf(line + 2, "%u %c %u %u %63s %63s %127s", &v->vr, &v->type, &v->rule_before,
-                       &v->rule_step, lo, hi, v->name) != 7) continue;
-            if (strcmp(lo, "-") != 0) { v->has_min = 1; v->min = strtod(lo, NULL); }
-            if (strcmp(hi, "-") != 0) { v->has_max = 1; v->max = strtod(hi, NULL); }
-            g->nvars++;
-        }
-    }
-    fclose(f);
-    return g->guid[0] != 0;
-}
 
 /* -- common checks ------------------------------------------------------------------------ */
 static int allowed(Guard *g, int mask, const char *fn) {
@@ -578,82 +191,30 @@ static fmi2Status settle(Guard *g, fmi2Status s) {
 
 #define GUARD(c) Guard *g = (Guard *)(c); if (!g || g->live != 0x5eed) return fmi2Error; g->worst = fmi2OK; adopt_thread()
 
+static const char *type_name(char type) {
+    return type == 'R' ? "Real" : type == 'I' ? "Integer" : type == 'E' ? "Enumeration"
+         : type == 'B' ? "Boolean" : "String";
+}
+
 static int check_vars(Guard *g, const char *fn, const fmi2ValueReference vr[], size_t n, char type, int setting) {
-    if (n && !vr) { glog(g, fmi2Error, "%s: NULL value reference array", fn); return 0; }
-    for (size_t i = 0; i < n; i++) {
-        const Var *v = find_var(g, vr[i]);
-        if (!v) {
-            glog(g, fmi2Error, "%s: value reference %u is unknown", fn, vr[i]);
-            return 0;
-        }
-        char want = v->type == 'E' ? 'I' : v->type;
-        if (want != type) {
-            glog(g, fmi2Error, "%s: value reference %u (%s) is of type %s", fn, vr[i], v->name,
-                 v->type == 'R' ? "Real" : v->type == 'I' ? "Integer" : v->type == 'E' ? "Enumeration"
-                 : v->type == 'B' ? "Boolean" : "String");
-            return 0;
-        }
-        if (!setting) continue;
-        /* the rule is the build's (fmi_unguarded.set_rule), one number per variable and mode */
-        unsigned r = g->state == S_STEP ? v->rule_step : v->rule_before;
-        if (r) {
-            const char *rule = r < sizeof g->rules / sizeof *g->rules && g->rules[r][0] ? g->rules[r]
-                                                                                       : "not settable";
-            glog(g, fmi2Error, "%s: value reference %u (%s) is %s (state %s)", fn, vr[i], v->name, rule,
-                 state_name(g->state));
-            return 0;
-        }
-    }
-    return 1;
+    char msg[1024];
+    if (check_vars_msg(&g->t, msg, sizeof msg, fn, vr, n, type, 'I', type_name, setting, g->state == S_STEP,
+                       state_name(g->state))) return 1;
+    glog(g, fmi2Error, "%s", msg);
+    return 0;
 }
 
 static int check_range(Guard *g, const char *fn, const fmi2ValueReference vr[], size_t n, const double *rv,
                        const int *iv) {
-    for (size_t i = 0; i < n; i++) {
-        const Var *v = find_var(g, vr[i]);
-        double x = rv ? rv[i] : (double)iv[i];
-        if ((v->has_min && x < v->min) || (v->has_max && x > v->max)) {
-            glog(g, fmi2Error, "%s: %s = %.17g is outside [%.17g, %.17g] (value reference %u)", fn, v->name, x,
-                 v->has_min ? v->min : -INFINITY, v->has_max ? v->max : INFINITY, vr[i]);
-            return 0;
-        }
-    }
-    return 1;
+    char msg[1024];
+    if (check_range_msg(&g->t, msg, sizeof msg, fn, vr, n, rv ? (const void *)rv : (const void *)iv,
+                        rv ? 'd' : 'i')) return 1;
+    glog(g, fmi2Error, "%s", msg);
+    return 0;
 }
 
-/* -- wrapped FMU states ------------------------------------------------------------------- */
-#define STATE_MAGIC 0x53545354u         /* "STST" */
-typedef struct GState {
-    uint32_t magic;
-    char guid[64];
-    int saved_state;
-    fmi2FMUstate inner;
-    struct GState *next;
-} GState;
-static GState *live_states = NULL;
-
-static GState *find_state(void *p) {
-    for (GState *s = live_states; s; s = s->next)
-        if ((void *)s == p) return s;
-    return NULL;
-}
-
-static void unlink_state(GState *s) {
-    for (GState **pp = &live_states; *pp; pp = &(*pp)->next)
-        if (*pp == s) { *pp = s->next; return; }
-}
-
-static uint32_t crc32(const unsigned char *p, size_t n) {
-    uint32_t c = 0xffffffffu;
-    for (size_t i = 0; i < n; i++) {
-        c ^= p[i];
-        for (int k = 0; k < 8; k++) c = (c >> 1) ^ (0xedb88320u & (0u - (c & 1u)));
-    }
-    return ~c;
-}
-
+/* -- FMU states: the serialized header's magic (the FMI 3.0 guard has its own) ------------------ */
 #define SER_MAGIC "CSTRFMU1"
-#define SER_HEADER (8 + 64 + 8 + 4)
 
 /* -- the FMI functions -------------------------------------------------------------------- */
 EXPORT const char *fmi2GetTypesPlatform(void) { return "default"; }
@@ -671,51 +232,33 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
         glog(g, fmi2Error, "fmi2Instantiate: only co-simulation (fmi2CoSimulation) is supported");
         goto fail;
     }
-    if (!read_rules(g, resources)) {
+    if (!read_rules(&g->t, resources, 1)) {
         glog(g, fmi2Error, "fmi2Instantiate: cannot read fmi_guard.txt in the resources location %s",
              resources ? resources : "(null)");
         goto fail;
     }
-    if (!guid || strcmp(guid, g->guid) != 0) {
-        glog(g, fmi2Error, "fmi2Instantiate: GUID %s does not match this FMU's %s", guid ? guid : "(null)", g->guid);
+    if (!guid || strcmp(guid, g->t.guid) != 0) {
+        glog(g, fmi2Error, "fmi2Instantiate: GUID %s does not match this FMU's %s", guid ? guid : "(null)", g->t.guid);
         goto fail;
     }
-    if (!py_load(g->libpython)) {
-        glog(g, fmi2Error, "fmi2Instantiate: %s", py_problem);
+    char err[2048], warn[2048];
+    if (!runtime_before_instantiate(&g->t, load_inner, err, sizeof err, warn, sizeof warn)) {
+        glog(g, fmi2Error, "fmi2Instantiate: %s", err);
         goto fail;
     }
-    if (py_warning[0]) {
-        glog(g, fmi2Warning, "fmi2Instantiate: %s", py_warning);
-        py_warning[0] = 0;
-    }
-    if (!load_inner()) {
-        glog(g, fmi2Error, "fmi2Instantiate: %s", inner_problem);
-        goto fail;
-    }
-    if (!exit_hook_registered && atexit(finalize_inner_state) == 0) exit_hook_registered = 1;
-    adopt_thread();
-    /* pythonfmu reads only "file://" and "%20" of the URI: give it the decoded folder so */
+    if (warn[0]) glog(g, fmi2Warning, "fmi2Instantiate: %s", warn);
     char uri[4096 * 3 + 16];
-    size_t k = 0;
-    memcpy(uri, "file://", 7);
-    k = 7;
-    for (const char *q = g->resdir; *q && k + 4 < sizeof uri; q++) {
-        if (*q == ' ') { memcpy(uri + k, "%20", 3); k += 3; } else uri[k++] = *q;
-    }
-    uri[k] = 0;
+    inner_uri(g->t.resdir, uri, sizeof uri);
     g->mine = g->host;
     g->mine.logger = guard_logger;
     g->mine.componentEnvironment = g;
-    if (live_instances == 0) py_lend_modules(g->resdir, g->guid);
     g->inner = F.Instantiate(name, type, guid, uri, &g->mine, visible, loggingOn);
     if (!g->inner) goto fail;
-    inner_state_live = 1;
-    live_instances++;
-    adopt_thread();                         /* the first instance may have started the interpreter */
+    runtime_instantiated();
     g->state = S_INSTANTIATED;
     return g;
 fail:
-    free(g->vars);
+    free_rules(&g->t);
     g->live = 0;
     free(g);
     return NULL;
@@ -726,9 +269,9 @@ EXPORT void fmi2FreeInstance(fmi2Component c) {
     if (!g || g->live != 0x5eed) return;
     adopt_thread();
     if (g->state != S_FATAL && g->inner) F.FreeInstance(g->inner);     /* after fatal: leak, never touch */
-    if (g->inner && --live_instances == 0) py_forget_resources(g->resdir, g->guid);
+    if (g->inner) runtime_freed(&g->t);
     g->live = 0;
-    free(g->vars);
+    free_rules(&g->t);
     free(g);
 }
 
@@ -790,7 +333,7 @@ EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], si
     if (s == fmi2OK)
         for (size_t i = 0; i < n; i++)
             if (isnan(v[i])) {
-                glog(g, fmi2Error, "fmi2GetReal: %s is NaN%s%s", find_var(g, vr[i])->name,
+                glog(g, fmi2Error, "fmi2GetReal: %s is NaN%s%s", find_var(&g->t, vr[i])->name,
                      g->reason[0] ? "; the model's last error: " : "", g->reason);
                 return fmi2Error;
             }
@@ -845,35 +388,23 @@ EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *state) {
     fmi2Status s = F.GetFMUstate(g->inner, &inner);
     s = settle(g, s);
     if (s > fmi2Warning) return s;
-    if (existing && strcmp(existing->guid, g->guid) == 0) {       /* overwrite the given state */
+    if (existing && strcmp(existing->guid, g->t.guid) == 0) {       /* overwrite the given state */
         fmi2FMUstate old = existing->inner;
         F.FreeFMUstate(g->inner, &old);
         existing->inner = inner;
         existing->saved_state = g->state;
         return s;
     }
-    GState *w = calloc(1, sizeof(GState));
+    GState *w = new_state(g->t.guid, g->state, inner);
     if (!w) { F.FreeFMUstate(g->inner, &inner); glog(g, fmi2Error, "fmi2GetFMUstate: out of memory"); return fmi2Error; }
-    w->magic = STATE_MAGIC;
-    snprintf(w->guid, sizeof w->guid, "%s", g->guid);
-    w->saved_state = g->state;
-    w->inner = inner;
-    w->next = live_states;
-    live_states = w;
     *state = w;
     return s;
 }
 
 static GState *checked_state(Guard *g, const char *fn, fmi2FMUstate state) {
-    GState *w = find_state(state);
-    if (!w) {
-        glog(g, fmi2Error, "%s: %p is not a live FMU state of this FMU (foreign, freed or made up)", fn, state);
-        return NULL;
-    }
-    if (strcmp(w->guid, g->guid) != 0) {
-        glog(g, fmi2Error, "%s: the state belongs to another FMU (GUID %s, this FMU %s)", fn, w->guid, g->guid);
-        return NULL;
-    }
+    char msg[1024];
+    GState *w = checked_state_msg(msg, sizeof msg, fn, state, g->t.guid);
+    if (!w) glog(g, fmi2Error, "%s", msg);
     return w;
 }
 
@@ -900,9 +431,7 @@ EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *state) {
     if (!w) return fmi2Error;
     fmi2FMUstate inner = w->inner;
     fmi2Status s = settle(g, F.FreeFMUstate(g->inner, &inner));
-    unlink_state(w);
-    w->magic = 0;
-    free(w);
+    delete_state(w);
     *state = NULL;
     return s;
 }
@@ -930,13 +459,7 @@ EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate state, fmi
     }
     fmi2Status s = settle(g, F.SerializeFMUstate(g->inner, w->inner, bytes + SER_HEADER, n));
     if (s > fmi2Warning) return s;
-    memcpy(bytes, SER_MAGIC, 8);
-    memset(bytes + 8, 0, 64);
-    memcpy(bytes + 8, g->guid, strlen(g->guid));
-    uint64_t len = n;
-    memcpy(bytes + 72, &len, 8);
-    uint32_t crc = crc32((const unsigned char *)bytes + SER_HEADER, n);
-    memcpy(bytes + 80, &crc, 4);
+    ser_write_header((unsigned char *)bytes, SER_MAGIC, g->t.guid, n);
     return s;
 }
 
@@ -944,41 +467,18 @@ EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[
     GUARD(c);
     if (!allowed(g, M_ALL, "fmi2DeSerializeFMUstate")) return fmi2Error;
     if (!state || (!bytes && size)) { glog(g, fmi2Error, "fmi2DeSerializeFMUstate: NULL pointer"); return fmi2Error; }
-    if (size < SER_HEADER || memcmp(bytes, SER_MAGIC, 8) != 0) {
-        glog(g, fmi2Error, "fmi2DeSerializeFMUstate: %zu bytes are not a serialized state of this project's FMUs", size);
-        return fmi2Error;
-    }
-    char guid[65] = {0}, want[64] = {0};
-    memcpy(guid, bytes + 8, 64);
-    memcpy(want, g->guid, strlen(g->guid));
-    if (memcmp(bytes + 8, want, 64) != 0) {             /* the GUID, and zero padding after it */
-        glog(g, fmi2Error, "fmi2DeSerializeFMUstate: the state belongs to another FMU (GUID %s, this FMU %s)", guid, g->guid);
-        return fmi2Error;
-    }
-    uint64_t len;
-    uint32_t crc;
-    memcpy(&len, bytes + 72, 8);
-    memcpy(&crc, bytes + 80, 4);
-    if (len != size - SER_HEADER) {
-        glog(g, fmi2Error, "fmi2DeSerializeFMUstate: truncated or padded (%zu bytes for a state of %llu)", size,
-             (unsigned long long)(len + SER_HEADER));
-        return fmi2Error;
-    }
-    if (crc32((const unsigned char *)bytes + SER_HEADER, (size_t)len) != crc) {
-        glog(g, fmi2Error, "fmi2DeSerializeFMUstate: the state is corrupt (CRC-32 mismatch)");
+    char msg[1024];
+    size_t len;
+    if (!ser_check_msg(msg, sizeof msg, "fmi2DeSerializeFMUstate", (const unsigned char *)bytes, size, SER_MAGIC,
+                       g->t.guid, &len)) {
+        glog(g, fmi2Error, "%s", msg);
         return fmi2Error;
     }
     fmi2FMUstate inner = NULL;
-    fmi2Status s = settle(g, F.DeSerializeFMUstate(g->inner, bytes + SER_HEADER, (size_t)len, &inner));
+    fmi2Status s = settle(g, F.DeSerializeFMUstate(g->inner, bytes + SER_HEADER, len, &inner));
     if (s > fmi2Warning) return s;
-    GState *w = calloc(1, sizeof(GState));
+    GState *w = new_state(g->t.guid, S_STEP, inner);
     if (!w) return fmi2Error;
-    w->magic = STATE_MAGIC;
-    snprintf(w->guid, sizeof w->guid, "%s", g->guid);
-    w->saved_state = S_STEP;
-    w->inner = inner;
-    w->next = live_states;
-    live_states = w;
     *state = w;
     return s;
 }
@@ -1050,26 +550,3 @@ EXPORT fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind k, f
     return fmi2Discard;
 }
 
-static void finalize_inner_state(void) {
-    if (!inner_handle || !inner_state_live || !F.finalizePythonInterpreter) return;
-    inner_state_live = 0;
-    F.finalizePythonInterpreter();          /* ends the interpreter if pythonfmu started it */
-    if (py_ready && !PY.IsInitialized()) py_generation++;   /* every adopted thread state is gone */
-}
-
-/* When this library is unloaded, pythonfmu's goes too (it is loaded once per copy of this),
- * after its interpreter state is finalized (this destructor runs before the exit handler). */
-__attribute__((destructor)) static void unload_inner(void) {
-    if (inner_handle) {
-        finalize_inner_state();
-        dlclose(inner_handle);
-        inner_handle = NULL;
-    }
-    if (adopted_key_ok) { pthread_key_delete(adopted_key); adopted_key_ok = 0; }
-}
-
-/* Not needed any more (the guard does it at exit or unload), kept for hosts that call it
- * after the last fmi2FreeInstance and before unloading the library. */
-EXPORT void finalizePythonInterpreter(void) {
-    finalize_inner_state();
-}

@@ -1,0 +1,673 @@
+/* guard_core.h: what the FMI 2.0 guard (fmi_guard.c) and the FMI 3.0 guard (fmi3_guard.c) share,
+ * written once: nothing here depends on the FMI version.
+ *
+ *  - the inner library: pythonfmu's (or pythonfmu3's) binary beside this one, <id>.pythonfmu.so;
+ *  - the Python runtime: a libpython loaded where the host has none, one Python thread state per
+ *    host thread, the clean-up of sys.path/sys.modules after the last instance is freed, and the
+ *    finalization of the inner library's interpreter state before its exit-time destructors;
+ *  - the rules table (resources/fmi_guard.txt, written by build_scripts/build.py: guard_rules):
+ *    the variables, their types, ranges and the rules on setting them;
+ *  - wrapped FMU states (a registry of live pointers) and the header of serialized states
+ *    (magic, GUID, length, CRC-32).
+ * Each guard includes this once (every definition is static, so each library has its own copy)
+ * and keeps to itself what differs between the versions: the state machines, the function
+ * signatures, the status codes and how a message goes to the host.
+ * The includer defines _GNU_SOURCE before including this (dladdr, RTLD_DEFAULT).
+ */
+#ifndef GUARD_CORE_H
+#define GUARD_CORE_H
+
+#include <dlfcn.h>
+#include <pthread.h>
+#include <sys/stat.h>
+#include <wchar.h>
+#include <math.h>
+#include <stdarg.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define EXPORT __attribute__((visibility("default")))
+
+/* -- the inner library -------------------------------------------------------------------- */
+/* Each guard binds its own symbols in its load_inner (they differ per version); this finds and
+ * opens the file: the guard's own name with ".so" replaced by ".pythonfmu.so". */
+static void *inner_handle = NULL;
+static char inner_problem[1024] = "";
+static void (*inner_finalize)(void) = NULL;   /* the inner finalizePythonInterpreter, if any */
+
+static void *open_inner(char *path, size_t size) {
+    Dl_info info;
+    if (!dladdr((void *)&open_inner, &info) || !info.dli_fname) {
+        snprintf(inner_problem, sizeof inner_problem, "cannot find the guard's own file (dladdr)");
+        return NULL;
+    }
+    size_t n = strlen(info.dli_fname);
+    if (n < 4 || n + 16 > size || strcmp(info.dli_fname + n - 3, ".so") != 0) {
+        snprintf(inner_problem, sizeof inner_problem, "unexpected library name %s", info.dli_fname);
+        return NULL;
+    }
+    memcpy(path, info.dli_fname, n - 3);
+    strcpy(path + n - 3, ".pythonfmu.so");
+    void *h = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    if (!h) snprintf(inner_problem, sizeof inner_problem, "cannot load %s: %s", path, dlerror());
+    return h;
+}
+
+/* -- the Python runtime ------------------------------------------------------------------- */
+/* pythonfmu's binary (and pythonfmu3's) is not linked against libpython: it takes Python's
+ * symbols from the process. A Python host has them; a C/C++ host has none unless it preloads a
+ * libpython, and then fmi2Instantiate failed ("undefined symbol: _Py_NoneStruct"). So before
+ * the inner library is loaded, the guard makes sure a libpython is in the global scope, loading one itself
+ * (RTLD_GLOBAL) where the process has none, in this order:
+ *   1. the file named by $CSTR_FMU_LIBPYTHON;
+ *   2. the libpython the FMU was built with (`libpython PATH` in fmi_guard.txt);
+ *   3. the sonames of the CPython versions the FMUs run on (3.9-3.13; the built one first).
+ * An interpreter that is not initialized yet gets the home of the library found (the prefix
+ * holding lib/pythonX.Y/os.py) unless $PYTHONHOME is set, so it never takes the standard
+ * library of another Python found first on PATH. */
+#define LIBPYTHON_ENV "CSTR_FMU_LIBPYTHON"
+
+typedef struct {
+    int (*IsInitialized)(void);
+    void *(*ThisThreadState)(void);          /* PyGILState_GetThisThreadState */
+    int (*Ensure)(void);                     /* PyGILState_Ensure (returns an enum) */
+    void (*Release)(int);
+    void *(*SaveThread)(void);
+    void (*RestoreThread)(void *);
+    const char *(*GetVersion)(void);
+    void (*SetPythonHome)(const wchar_t *);
+    wchar_t *(*DecodeLocale)(const char *, size_t *);
+    void *(*DictNew)(void);                  /* PyDict_New */
+    void *(*RunString)(const char *, int, void *, void *);   /* PyRun_String */
+    void (*DecRef)(void *);                  /* Py_DecRef */
+    int (*ExceptionMatches)(void *);         /* PyErr_ExceptionMatches */
+    void **KeyboardInterrupt;                /* &PyExc_KeyboardInterrupt */
+    void (*ErrPrint)(void);                  /* PyErr_Print */
+    void (*ErrClear)(void);                  /* PyErr_Clear */
+    void (*SetInterrupt)(void);              /* PyErr_SetInterrupt */
+    void (*ClearState)(void *);              /* PyThreadState_Clear */
+    void (*DeleteCurrent)(void);             /* PyThreadState_DeleteCurrent */
+} PyApi;
+
+static PyApi PY;
+static int py_ready = 0;
+static unsigned py_generation = 1;           /* bumped when the interpreter is finalized */
+static char py_problem[2048] = "";
+static char py_warning[2048] = "";          /* said once, by the first instance */
+static char py_loaded_name[1024] = "";
+static char py_home[4096] = "";
+static wchar_t py_home_w[4096];
+
+static int py_bind(void *scope) {
+#define PYSYM(field, name) (*(void **)(&PY.field) = dlsym(scope, name))
+    if (!PYSYM(IsInitialized, "Py_IsInitialized")) return 0;
+    PYSYM(ThisThreadState, "PyGILState_GetThisThreadState"); PYSYM(Ensure, "PyGILState_Ensure");
+    PYSYM(Release, "PyGILState_Release"); PYSYM(SaveThread, "PyEval_SaveThread");
+    PYSYM(RestoreThread, "PyEval_RestoreThread"); PYSYM(GetVersion, "Py_GetVersion");
+    PYSYM(SetPythonHome, "Py_SetPythonHome"); PYSYM(DecodeLocale, "Py_DecodeLocale");
+    PYSYM(DictNew, "PyDict_New"); PYSYM(RunString, "PyRun_String"); PYSYM(DecRef, "Py_DecRef");
+    PYSYM(ExceptionMatches, "PyErr_ExceptionMatches"); PYSYM(KeyboardInterrupt, "PyExc_KeyboardInterrupt");
+    PYSYM(ErrPrint, "PyErr_Print"); PYSYM(ErrClear, "PyErr_Clear"); PYSYM(SetInterrupt, "PyErr_SetInterrupt");
+    PYSYM(ClearState, "PyThreadState_Clear"); PYSYM(DeleteCurrent, "PyThreadState_DeleteCurrent");
+    return PY.ThisThreadState && PY.Ensure && PY.Release && PY.SaveThread && PY.RestoreThread && PY.GetVersion
+        && PY.DictNew && PY.RunString && PY.DecRef && PY.ExceptionMatches && PY.KeyboardInterrupt
+        && PY.ErrPrint && PY.ErrClear && PY.SetInterrupt;
+}
+
+/* "3.11" of "3.11.7 (main, ...)" */
+static void py_version(char *out, size_t n) {
+    const char *v = PY.GetVersion ? PY.GetVersion() : "";
+    size_t k = 0;
+    int dots = 0;
+    for (; v[k] && k + 1 < n; k++) {
+        if (v[k] == '.' && ++dots == 2) break;
+        if (v[k] != '.' && (v[k] < '0' || v[k] > '9')) break;
+        out[k] = v[k];
+    }
+    out[k] = 0;
+}
+
+static int is_dir(const char *p) { struct stat st; return stat(p, &st) == 0 && S_ISDIR(st.st_mode); }
+static int is_file(const char *p) { struct stat st; return stat(p, &st) == 0 && S_ISREG(st.st_mode); }
+
+/* The home (prefix) of the libpython that holds Py_IsInitialized: the nearest folder above the
+ * library with lib/pythonX.Y/os.py and lib/pythonX.Y/lib-dynload. "" if there is none. */
+static void py_find_home(void) {
+    Dl_info info;
+    char ver[16], dir[4096], probe[4200];
+    py_home[0] = 0;
+    if (!dladdr(*(void **)&PY.IsInitialized, &info) || !info.dli_fname) return;
+    py_version(ver, sizeof ver);
+    if (!ver[0] || strlen(info.dli_fname) >= sizeof dir) return;
+    strcpy(dir, info.dli_fname);
+    for (int up = 0; up < 4; up++) {
+        char *slash = strrchr(dir, '/');
+        if (!slash) return;
+        *slash = 0;                                   /* dir is now one level higher */
+        const char *prefix = dir[0] ? dir : "/";
+        snprintf(probe, sizeof probe, "%s/lib/python%s/os.py", dir, ver);
+        if (!is_file(probe)) continue;
+        snprintf(probe, sizeof probe, "%s/lib/python%s/lib-dynload", dir, ver);
+        if (!is_dir(probe)) continue;
+        snprintf(py_home, sizeof py_home, "%s", prefix);
+        return;
+    }
+}
+
+static int py_try(const char *what, char *tried, size_t n) {
+    void *h = dlopen(what, RTLD_NOW | RTLD_GLOBAL);
+    size_t k = strlen(tried);
+    if (!h) {
+        const char *e = dlerror();
+        snprintf(tried + k, n - k, "%s%s (%s)", k ? "; " : "", what, e ? e : "not found");
+        return 0;
+    }
+    if (!py_bind(h)) {                                /* a library, but not a libpython we can use */
+        snprintf(tried + k, n - k, "%s%s (no Py_IsInitialized/PyGILState API)", k ? "; " : "", what);
+        return 0;
+    }
+    snprintf(py_loaded_name, sizeof py_loaded_name, "%s", what);
+    return 1;                                         /* never unloaded: libpython cannot be */
+}
+
+/* Make sure a libpython is in the global scope; on failure py_problem says what was tried. */
+static int py_load(const char *built_with) {
+    if (py_ready) return 1;
+    if (!py_bind(RTLD_DEFAULT)) {
+        char tried[1536] = "";
+        const char *env = getenv(LIBPYTHON_ENV);
+        int ok = 0;
+        if (env && env[0]) ok = py_try(env, tried, sizeof tried);
+        else snprintf(tried, sizeof tried, "$%s (not set)", LIBPYTHON_ENV);
+        int env_failed = env && env[0] && !ok;
+        if (!ok && built_with && built_with[0]) ok = py_try(built_with, tried, sizeof tried);
+        static const char *sonames[] = {"libpython3.13.so.1.0", "libpython3.12.so.1.0", "libpython3.11.so.1.0",
+                                        "libpython3.10.so.1.0", "libpython3.9.so.1.0"};
+        const char *base = built_with ? strrchr(built_with, '/') : NULL;
+        base = base ? base + 1 : built_with;
+        if (!ok && base && base[0]) ok = py_try(base, tried, sizeof tried);   /* its soname, on the search path */
+        for (size_t i = 0; !ok && i < sizeof sonames / sizeof *sonames; i++)
+            if (!base || strcmp(base, sonames[i]) != 0) ok = py_try(sonames[i], tried, sizeof tried);
+        if (ok && env_failed)
+            snprintf(py_warning, sizeof py_warning, "$%s = %s could not be loaded; took %s instead (tried: %s)",
+                     LIBPYTHON_ENV, env, py_loaded_name, tried);
+        if (!ok) {
+            snprintf(py_problem, sizeof py_problem,
+                     "this process has no libpython and none could be loaded; tried: %s. Set %s to the path "
+                     "of a shared libpython of CPython 3.9-3.13 (e.g. `python3 -c \"import sysconfig; "
+                     "print(sysconfig.get_config_var('LIBDIR'))\"`/libpython3.X.so.1.0)", tried, LIBPYTHON_ENV);
+            return 0;
+        }
+    }
+    if (!PY.IsInitialized()) {
+        py_find_home();
+        const char *user = getenv("PYTHONHOME");
+        if (py_home[0] && !(user && user[0]) && PY.SetPythonHome) {
+            if (mbstowcs(py_home_w, py_home, sizeof py_home_w / sizeof *py_home_w - 1) != (size_t)-1)
+                PY.SetPythonHome(py_home_w);           /* kept alive: static */
+        }
+    }
+    py_ready = 1;
+    return 1;
+}
+
+/* One Python thread state per host thread, kept: a thread with none makes pythonfmu create and
+ * destroy one in every FMI call (PyGILState_Ensure/Release). Taken once, then the GIL released;
+ * pythonfmu's later PyGILState_Ensure calls find it and only take the GIL. Given back when the
+ * thread ends (if the interpreter it belongs to still runs). */
+typedef struct { unsigned generation; void *tstate; } Adopted;
+static __thread unsigned adopted_generation = 0;
+static pthread_key_t adopted_key;
+static pthread_once_t adopted_once = PTHREAD_ONCE_INIT;
+static int adopted_key_ok = 0;
+
+static void adopted_release(void *p) {
+    Adopted *a = p;
+    /* Python's own thread-local pointer may already be gone (key destructors run in no
+     * order): delete the state directly, not through PyGILState_Release */
+    if (a && py_ready && a->generation == py_generation && PY.IsInitialized() && PY.ClearState && PY.DeleteCurrent) {
+        PY.RestoreThread(a->tstate);
+        PY.ClearState(a->tstate);
+        PY.DeleteCurrent();                           /* and releases the GIL */
+    }
+    free(a);
+}
+static void adopted_init(void) { adopted_key_ok = pthread_key_create(&adopted_key, adopted_release) == 0; }
+
+static void adopt_thread_slow(void) {
+    if (!py_ready || !PY.IsInitialized()) return;
+    if (PY.ThisThreadState()) { adopted_generation = py_generation; return; }   /* the host's own */
+    pthread_once(&adopted_once, adopted_init);
+    Adopted *a = malloc(sizeof *a);
+    if (!a) return;
+    a->generation = py_generation;
+    PY.Ensure();                                      /* makes this thread's state, takes the GIL */
+    a->tstate = PY.SaveThread();
+    if (adopted_key_ok) {
+        Adopted *old = pthread_getspecific(adopted_key);
+        free(old);                                    /* of a finalized interpreter: nothing to give back */
+        pthread_setspecific(adopted_key, a);
+    }
+    adopted_generation = py_generation;
+}
+static inline void adopt_thread(void) {
+    if (adopted_generation != py_generation) adopt_thread_slow();
+}
+
+/* Python code run with two hex-encoded strings bound: _h (a folder) and _g (the GUID). The
+ * host's other threads may import meanwhile (os.path.realpath lets them run): the code iterates
+ * over copies of sys.modules and sys.path_importer_cache. */
+static void py_run_with(const char *body, const char *dir, const char *guid) {
+    if (!py_ready || !PY.IsInitialized()) return;
+    char code[4096 + 8192 + 1024];
+    char hex[8193], ghex[129];
+    size_t n = strlen(dir), m = strlen(guid);
+    if (2 * n >= sizeof hex || 2 * m >= sizeof ghex) return;
+    for (size_t i = 0; i < n; i++) snprintf(hex + 2 * i, 3, "%02x", (unsigned char)dir[i]);
+    for (size_t i = 0; i < m; i++) snprintf(ghex + 2 * i, 3, "%02x", (unsigned char)guid[i]);
+    hex[2 * n] = 0;
+    ghex[2 * m] = 0;
+    snprintf(code, sizeof code, "exec(%s, {'_h': '%s', '_g': '%s'})\n", body, hex, ghex);
+    int gil = PY.Ensure();
+    void *globals = PY.DictNew();
+    void *result = globals ? PY.RunString(code, 257 /* Py_file_input */, globals, globals) : NULL;
+    if (result) {
+        PY.DecRef(result);
+    } else if (PY.ExceptionMatches(*PY.KeyboardInterrupt)) {
+        /* a Ctrl-C that landed here is the host's, not the cleanup's: handed back to the
+         * host's main thread as a new interrupt (printed and cleared, the host ended with
+         * exit 0 and a KeyboardInterrupt traceback) */
+        PY.ErrClear();
+        PY.SetInterrupt();
+    } else {
+        PY.ErrPrint();                                /* a bug of this code: said, not kept */
+    }
+    if (globals) PY.DecRef(globals);
+    PY.Release(gil);
+}
+
+/* The modules of this model (by GUID) imported by an earlier load in this process, kept out of
+ * sys.modules between loads. pythonfmu 0.7.0 keeps a reference to the slave class of every
+ * instance it makes and never releases it, so a model whose modules are imported afresh by every
+ * load keeps one module tree alive per load (~125 KB measured, per load and free in a Python
+ * host). Before an instantiation those modules go back into sys.modules (where no live FMU holds
+ * the name), so pythonfmu finds them imported, as it did when nothing was ever cleaned up. */
+#define GUARD_CACHE "sys.__dict__.setdefault(\"_cstr_fmu_guard_modules\", {}).setdefault(bytes.fromhex(_g).decode(), {})"
+
+static void py_lend_modules(const char *dir, const char *guid) {
+    py_run_with("'import sys\\n"
+                "for k, m in list(" GUARD_CACHE ".items()):\\n"
+                "    sys.modules.setdefault(k, m)\\n'", dir, guid);
+}
+
+/* After the last instance of this FMU is freed: its resources folder off sys.path (pythonfmu
+ * put it first) and every module imported from it (or lent to it) out of sys.modules and the
+ * importer cache; the modules are kept for the next load of the same model.
+ * The strings go to Python as hex digits, so no path can break out of the string. */
+static void py_forget_resources(const char *dir, const char *guid) {
+    if (!dir[0]) return;
+    py_run_with("'import os, sys\\n"
+                "r = os.path.realpath(os.fsdecode(bytes.fromhex(_h)))\\n"
+                "def under(p, tree):\\n"
+                "    try:\\n"
+                "        p = os.path.realpath(os.fspath(p))\\n"
+                "    except (TypeError, ValueError, OSError):\\n"
+                "        return False\\n"
+                "    return p == r or (tree and p.startswith(r + os.sep))\\n"
+                "sys.path[:] = [p for p in sys.path if not under(p, False)]\\n"
+                "for k in [k for k in list(sys.path_importer_cache) if under(k, True)]:\\n"
+                "    sys.path_importer_cache.pop(k, None)\\n"
+                "kept = " GUARD_CACHE "\\n"
+                "for k, m in list(sys.modules.items()):\\n"
+                "    f = getattr(m, \"__file__\", None)\\n"
+                "    if kept.get(k) is m or (isinstance(f, str) and under(f, True)):\\n"
+                "        sys.modules.pop(k, None)\\n"
+                "        kept.setdefault(k, m)\\n'", dir, guid);
+}
+
+/* Before the inner library's own exit-time destructors: pythonfmu 0.7.0 and pythonfmu3 0.3.4
+ * both keep their interpreter state in a static shared_ptr, destroyed by an exit handler, and an
+ * ELF destructor (run later by _dl_fini) assigns to it again: a read of freed memory (pythonfmu3's
+ * PyState, when it is the last owner, also ends the interpreter in its own thread then, in the
+ * middle of the exit). Registered (atexit, which for a shared library runs at exit or when this
+ * library is unloaded, whichever comes first) after the inner library is loaded, so it runs
+ * before its handlers; it drops the state through the inner finalizePythonInterpreter only if
+ * an instantiation made one (inner_state_live), and then the static is empty when they run. */
+static void finalize_inner_state(void);
+static int exit_hook_registered = 0;
+static int inner_state_live = 0;            /* the inner library holds an interpreter state */
+static int live_instances = 0;
+
+/* -- the variables (resources/fmi_guard.txt) ---------------------------------------------- */
+typedef struct {
+    unsigned vr;
+    char type;          /* FMI 2.0: R I B S E; FMI 3.0: F I L U B S E (the build's letter) */
+    unsigned rule_before, rule_step;   /* the rule refusing a set before / in step mode (0: none) */
+    int has_min, has_max;
+    double min, max;
+    char name[128];
+} Var;
+
+typedef struct {
+    char guid[64];                      /* the GUID (FMI 2.0) or instantiationToken (FMI 3.0) */
+    char resdir[4096];                  /* the resources folder, a decoded path */
+    char libpython[1024];               /* the libpython the FMU was built with ("" if unknown) */
+    Var *vars;
+    size_t nvars;
+    char rules[8][128];                 /* the rules' texts (r N TEXT), written by the build */
+} RuleTable;
+
+static const Var *find_var(const RuleTable *t, unsigned vr) {
+    for (size_t i = 0; i < t->nvars; i++)
+        if (t->vars[i].vr == vr) return &t->vars[i];
+    return NULL;
+}
+
+static void free_rules(RuleTable *t) {
+    free(t->vars);
+    t->vars = NULL;
+    t->nvars = 0;
+}
+
+/* resources: FMI 2.0's fmuResourceLocation, a URI (uri = 1), or FMI 3.0's resourcePath, a native
+ * path with a trailing separator (uri = 0; one given as a file: URI anyway is read as one) */
+static int read_rules(RuleTable *t, const char *resources, int uri) {
+    const char *p = resources;
+    if (!p) return 0;
+    if (strncmp(p, "file:", 5) == 0) uri = 1;
+    if (strncmp(p, "file://", 7) == 0) {
+        p += 7;
+        if (strncmp(p, "localhost/", 10) == 0) p += 9;
+    } else if (strncmp(p, "file:", 5) == 0) {
+        p += 5;
+    }
+    char path[4096];
+    /* undo %XX escapes of a URI */
+    size_t k = 0;
+    for (; *p && k + 1 < sizeof path - 32; p++) {
+        if (uri && *p == '%' && p[1] && p[2]) {
+            char hex[3] = {p[1], p[2], 0};
+            path[k++] = (char)strtol(hex, NULL, 16);
+            p += 2;
+        } else {
+            path[k++] = *p;
+        }
+    }
+    path[k] = 0;
+    while (k > 1 && path[k - 1] == '/') path[--k] = 0;
+    snprintf(t->resdir, sizeof t->resdir, "%s", path);
+    strcat(path, "/fmi_guard.txt");
+    FILE *f = fopen(path, "r");
+    if (!f) return 0;
+    char line[512];
+    size_t cap = 0;
+    while (fgets(line, sizeof line, f)) {
+        if (strncmp(line, "guid ", 5) == 0) {
+            sscanf(line + 5, "%63s", t->guid);
+        } else if (strncmp(line, "libpython ", 10) == 0) {
+            snprintf(t->libpython, sizeof t->libpython, "%s", line + 10);
+            t->libpython[strcspn(t->libpython, "\r\n")] = 0;
+        } else if (line[0] == 'r' && line[1] == ' ') {
+            unsigned n = 0;
+            int at = 0;
+            if (sscanf(line + 2, "%u %n", &n, &at) == 1 && n > 0 && n < sizeof t->rules / sizeof *t->rules) {
+                snprintf(t->rules[n], sizeof t->rules[n], "%s", line + 2 + at);
+                t->rules[n][strcspn(t->rules[n], "\r\n")] = 0;
+            }
+        } else if (line[0] == 'v' && line[1] == ' ') {
+            if (t->nvars == cap) {
+                cap = cap ? 2 * cap : 32;
+                Var *nv = realloc(t->vars, cap * sizeof(Var));
+                if (!nv) { fclose(f); return 0; }
+                t->vars = nv;
+            }
+            Var *v = &t->vars[t->nvars];
+            memset(v, 0, sizeof *v);
+            char lo[64], hi[64];
+            if (sscanf(line + 2, "%u %c %u %u %63s %63s %127s", &v->vr, &v->type, &v->rule_before,
+                       &v->rule_step, lo, hi, v->name) != 7) continue;
+            if (strcmp(lo, "-") != 0) { v->has_min = 1; v->min = strtod(lo, NULL); }
+            if (strcmp(hi, "-") != 0) { v->has_max = 1; v->max = strtod(hi, NULL); }
+            t->nvars++;
+        }
+    }
+    fclose(f);
+    return t->guid[0] != 0;
+}
+
+/* -- the checks of a get or set against the table ------------------------------------------ */
+/* Each writes why it refuses into msg (the guard logs it as an error) and returns 0; 1 if fine.
+ * `type` is the letter the function handles; enum_as is the letter of the functions an
+ * Enumeration goes through (FMI 2.0: I, Integer; FMI 3.0: L, Int64); type_name names a letter. */
+typedef const char *TypeNameFn(char type);
+
+static int check_vars_msg(const RuleTable *t, char *msg, size_t mn, const char *fn, const unsigned vr[], size_t n,
+                          char type, char enum_as, TypeNameFn *type_name, int setting, int step_mode,
+                          const char *state) {
+    if (n && !vr) { snprintf(msg, mn, "%s: NULL value reference array", fn); return 0; }
+    for (size_t i = 0; i < n; i++) {
+        const Var *v = find_var(t, vr[i]);
+        if (!v) {
+            snprintf(msg, mn, "%s: value reference %u is unknown", fn, vr[i]);
+            return 0;
+        }
+        char want = v->type == 'E' ? enum_as : v->type;
+        if (want != type) {
+            snprintf(msg, mn, "%s: value reference %u (%s) is of type %s", fn, vr[i], v->name, type_name(v->type));
+            return 0;
+        }
+        if (!setting) continue;
+        /* the rule is the build's (fmi_unguarded.set_rule), one number per variable and mode */
+        unsigned r = step_mode ? v->rule_step : v->rule_before;
+        if (r) {
+            const char *rule = r < sizeof t->rules / sizeof *t->rules && t->rules[r][0] ? t->rules[r]
+                                                                                       : "not settable";
+            snprintf(msg, mn, "%s: value reference %u (%s) is %s (state %s)", fn, vr[i], v->name, rule, state);
+            return 0;
+        }
+    }
+    return 1;
+}
+
+/* kind: 'd' double, 'i' int32_t, 'l' int64_t, 'u' uint64_t values (compared as doubles, as the
+ * bounds are read; exact for the ranges our models declare) */
+static int check_range_msg(const RuleTable *t, char *msg, size_t mn, const char *fn, const unsigned vr[], size_t n,
+                           const void *values, char kind) {
+    for (size_t i = 0; i < n; i++) {
+        const Var *v = find_var(t, vr[i]);
+        double x = kind == 'd' ? ((const double *)values)[i] : kind == 'i' ? (double)((const int32_t *)values)[i]
+                 : kind == 'l' ? (double)((const int64_t *)values)[i] : (double)((const uint64_t *)values)[i];
+        if ((v->has_min && x < v->min) || (v->has_max && x > v->max)) {
+            snprintf(msg, mn, "%s: %s = %.17g is outside [%.17g, %.17g] (value reference %u)", fn, v->name, x,
+                     v->has_min ? v->min : -INFINITY, v->has_max ? v->max : INFINITY, vr[i]);
+            return 0;
+        }
+    }
+    return 1;
+}
+
+/* -- wrapped FMU states ------------------------------------------------------------------- */
+/* A host gets a pointer to one of these, never the inner library's state: a pointer that is not
+ * in this registry (foreign, freed, made up) or a state of another FMU (GUID) is refused before
+ * the inner library could dereference it. */
+#define STATE_MAGIC 0x53545354u         /* "STST" */
+typedef struct GState {
+    uint32_t magic;
+    char guid[64];
+    int saved_state;                    /* the guard's state machine state when it was taken */
+    void *inner;
+    struct GState *next;
+} GState;
+static GState *live_states = NULL;
+
+static GState *find_state(void *p) {
+    for (GState *s = live_states; s; s = s->next)
+        if ((void *)s == p) return s;
+    return NULL;
+}
+
+static void unlink_state(GState *s) {
+    for (GState **pp = &live_states; *pp; pp = &(*pp)->next)
+        if (*pp == s) { *pp = s->next; return; }
+}
+
+static GState *new_state(const char *guid, int saved_state, void *inner) {
+    GState *w = calloc(1, sizeof(GState));
+    if (!w) return NULL;
+    w->magic = STATE_MAGIC;
+    snprintf(w->guid, sizeof w->guid, "%s", guid);
+    w->saved_state = saved_state;
+    w->inner = inner;
+    w->next = live_states;
+    live_states = w;
+    return w;
+}
+
+static void delete_state(GState *w) {
+    unlink_state(w);
+    w->magic = 0;
+    free(w);
+}
+
+static GState *checked_state_msg(char *msg, size_t mn, const char *fn, void *state, const char *guid) {
+    GState *w = find_state(state);
+    if (!w) {
+        snprintf(msg, mn, "%s: %p is not a live FMU state of this FMU (foreign, freed or made up)", fn, state);
+        return NULL;
+    }
+    if (strcmp(w->guid, guid) != 0) {
+        snprintf(msg, mn, "%s: the state belongs to another FMU (GUID %s, this FMU %s)", fn, w->guid, guid);
+        return NULL;
+    }
+    return w;
+}
+
+static uint32_t crc32(const unsigned char *p, size_t n) {
+    uint32_t c = 0xffffffffu;
+    for (size_t i = 0; i < n; i++) {
+        c ^= p[i];
+        for (int k = 0; k < 8; k++) c = (c >> 1) ^ (0xedb88320u & (0u - (c & 1u)));
+    }
+    return ~c;
+}
+
+/* A serialized state: an 8-byte magic (one per FMI version), the GUID zero-padded to 64 bytes,
+ * the length of the inner library's bytes (8), their CRC-32 (4), then those bytes. */
+#define SER_HEADER (8 + 64 + 8 + 4)
+
+static void ser_write_header(unsigned char *bytes, const char *magic, const char *guid, size_t n) {
+    memcpy(bytes, magic, 8);
+    memset(bytes + 8, 0, 64);
+    memcpy(bytes + 8, guid, strlen(guid));
+    uint64_t len = n;
+    memcpy(bytes + 72, &len, 8);
+    uint32_t crc = crc32(bytes + SER_HEADER, n);
+    memcpy(bytes + 80, &crc, 4);
+}
+
+/* 1 and the inner length in *len if the header is this FMU's and the bytes are intact */
+static int ser_check_msg(char *msg, size_t mn, const char *fn, const unsigned char *bytes, size_t size,
+                         const char *magic, const char *guid, size_t *len_out) {
+    if (size < SER_HEADER || memcmp(bytes, magic, 8) != 0) {
+        snprintf(msg, mn, "%s: %zu bytes are not a serialized state of this project's FMUs", fn, size);
+        return 0;
+    }
+    char found[65] = {0}, want[64] = {0};
+    memcpy(found, bytes + 8, 64);
+    memcpy(want, guid, strlen(guid));
+    if (memcmp(bytes + 8, want, 64) != 0) {             /* the GUID, and zero padding after it */
+        snprintf(msg, mn, "%s: the state belongs to another FMU (GUID %s, this FMU %s)", fn, found, guid);
+        return 0;
+    }
+    uint64_t len;
+    uint32_t crc;
+    memcpy(&len, bytes + 72, 8);
+    memcpy(&crc, bytes + 80, 4);
+    if (len != size - SER_HEADER) {
+        snprintf(msg, mn, "%s: truncated or padded (%zu bytes for a state of %llu)", fn, size,
+                 (unsigned long long)(len + SER_HEADER));
+        return 0;
+    }
+    if (crc32(bytes + SER_HEADER, (size_t)len) != crc) {
+        snprintf(msg, mn, "%s: the state is corrupt (CRC-32 mismatch)", fn);
+        return 0;
+    }
+    *len_out = (size_t)len;
+    return 1;
+}
+
+/* -- an instantiation's share of the runtime ------------------------------------------------ */
+/* pythonfmu and pythonfmu3 read only "file://" and "%20" of the resources URI: they get the
+ * decoded folder so */
+static void inner_uri(const char *dir, char *uri, size_t size) {
+    size_t k = 7;
+    memcpy(uri, "file://", 7);
+    for (const char *q = dir; *q && k + 4 < size; q++) {
+        if (*q == ' ') { memcpy(uri + k, "%20", 3); k += 3; } else uri[k++] = *q;
+    }
+    uri[k] = 0;
+}
+
+/* Before the inner instantiation: a libpython in the process, the inner library loaded (by the
+ * version's load_inner), the exit hook registered, this thread adopted and this model's modules
+ * lent back. 0 and the reason in err on failure; a warning to say once goes to warn. */
+static int runtime_before_instantiate(const RuleTable *t, int (*load)(void), char *err, size_t en,
+                                      char *warn, size_t wn) {
+    warn[0] = 0;
+    if (!py_load(t->libpython)) {
+        snprintf(err, en, "%s", py_problem);
+        return 0;
+    }
+    if (py_warning[0]) {
+        snprintf(warn, wn, "%s", py_warning);
+        py_warning[0] = 0;
+    }
+    if (!load()) {
+        snprintf(err, en, "%s", inner_problem);
+        return 0;
+    }
+    if (!exit_hook_registered && atexit(finalize_inner_state) == 0) exit_hook_registered = 1;
+    adopt_thread();
+    if (live_instances == 0) py_lend_modules(t->resdir, t->guid);
+    return 1;
+}
+
+static void runtime_instantiated(void) {
+    inner_state_live = 1;
+    live_instances++;
+    adopt_thread();                         /* the first instance may have started the interpreter */
+}
+
+/* after the inner instance is freed (or, after a fatal error, left alone) */
+static void runtime_freed(const RuleTable *t) {
+    if (--live_instances == 0) py_forget_resources(t->resdir, t->guid);
+}
+
+/* -- the end of the process or of this library ---------------------------------------------- */
+static void finalize_inner_state(void) {
+    if (!inner_handle || !inner_state_live || !inner_finalize) return;
+    inner_state_live = 0;
+    inner_finalize();                       /* ends the interpreter if the inner library started it */
+    if (py_ready && !PY.IsInitialized()) py_generation++;   /* every adopted thread state is gone */
+}
+
+/* When this library is unloaded, the inner one goes too (it is loaded once per copy of this),
+ * after its interpreter state is finalized (this destructor runs before the exit handler). */
+__attribute__((destructor)) static void unload_inner(void) {
+    if (inner_handle) {
+        finalize_inner_state();
+        dlclose(inner_handle);
+        inner_handle = NULL;
+    }
+    if (adopted_key_ok) { pthread_key_delete(adopted_key); adopted_key_ok = 0; }
+}
+
+/* Not needed any more (the guard does it at exit or unload), kept for hosts that call it
+ * after the last instance is freed and before unloading the library. */
+EXPORT void finalizePythonInterpreter(void) {
+    finalize_inner_state();
+}
+
+#endif /* GUARD_CORE_H */
