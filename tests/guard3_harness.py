@@ -74,6 +74,23 @@ class Fmu:
         f.fmi3GetNumberOfEventIndicators.argtypes = [c_void_p, POINTER(c_size_t)]
         f.fmi3SetTime.argtypes = [c_void_p, c_double]
         f.fmi3ActivateModelPartition.argtypes = [c_void_p, c_uint, c_double]
+        f.fmi3GetVariableDependencies.argtypes = [c_void_p, c_uint] + [c_void_p] * 4 + [c_size_t]
+        f.fmi3GetIntervalDecimal.argtypes = [c_void_p, c_void_p, c_size_t, c_void_p, c_void_p]
+        f.fmi3GetIntervalFraction.argtypes = [c_void_p, c_void_p, c_size_t, c_void_p, c_void_p, c_void_p]
+        f.fmi3GetShiftDecimal.argtypes = [c_void_p, c_void_p, c_size_t, c_void_p]
+        f.fmi3GetShiftFraction.argtypes = [c_void_p, c_void_p, c_size_t, c_void_p, c_void_p]
+        f.fmi3SetIntervalDecimal.argtypes = [c_void_p, c_void_p, c_size_t, c_void_p]
+        f.fmi3SetIntervalFraction.argtypes = [c_void_p, c_void_p, c_size_t, c_void_p, c_void_p]
+        f.fmi3SetShiftDecimal.argtypes = [c_void_p, c_void_p, c_size_t, c_void_p]
+        f.fmi3SetShiftFraction.argtypes = [c_void_p, c_void_p, c_size_t, c_void_p, c_void_p]
+        f.fmi3CompletedIntegratorStep.argtypes = [c_void_p, c_bool, c_void_p, c_void_p]
+        for name in ("fmi3SetContinuousStates", "fmi3GetContinuousStateDerivatives", "fmi3GetEventIndicators",
+                     "fmi3GetContinuousStates", "fmi3GetNominalsOfContinuousStates"):
+            getattr(f, name).argtypes = [c_void_p, c_void_p, c_size_t]
+        f.fmi3GetDirectionalDerivative.argtypes = [c_void_p, c_void_p, c_size_t, c_void_p, c_size_t, c_void_p,
+                                                   c_size_t, c_void_p, c_size_t]
+        f.fmi3GetAdjointDerivative.argtypes = f.fmi3GetDirectionalDerivative.argtypes
+        f.fmi3GetOutputDerivatives.argtypes = [c_void_p, c_void_p, c_size_t, c_void_p, c_void_p, c_size_t]
 
     def resource_path(self):
         """FMI 3.0's resourcePath: a native path with a trailing separator (not a URI)."""

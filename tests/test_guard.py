@@ -416,6 +416,7 @@ def test_guard_binary_is_built_from_its_source(tmp_path):
     recorded = (GUARD_DIR / "compiler.txt").read_text().strip()
     if cc is None or subprocess.run([cc, "--version"], capture_output=True, text=True).stdout.splitlines()[0] != recorded:
         pytest.skip("a different compiler than the one that built the shipped guard")
-    out = tmp_path / "guard.so"
-    subprocess.run(["sh", str(GUARD_DIR / "build_guard.sh"), str(out)], check=True)
+    out, out3 = tmp_path / "guard.so", tmp_path / "guard3.so"
+    subprocess.run(["sh", str(GUARD_DIR / "build_guard.sh"), str(out), str(out3)], check=True)
     assert out.read_bytes() == (GUARD_DIR / "fmi_guard_linux64.so").read_bytes()
+    assert out3.read_bytes() == (GUARD_DIR / "fmi3_guard_linux64.so").read_bytes()

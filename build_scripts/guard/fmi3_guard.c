@@ -225,14 +225,21 @@ static void clear_categories(Guard *g) {
 }
 
 /* -- common checks ------------------------------------------------------------------------ */
+/* A refusal after fmi3Error or fmi3Fatal names the error that led there, and keeps it as the
+ * reason (later refusals do not nest their own messages into it). */
 static int allowed(Guard *g, int mask, const char *fn) {
+    char kept[sizeof g->reason];
     if (g->state == S_FATAL) {
-        glog(g, fmi3Error, "%s: not allowed after fmi3Fatal (%s); only fmi3FreeInstance", fn, g->reason);
+        memcpy(kept, g->reason, sizeof kept);
+        glog(g, fmi3Error, "%s: not allowed after fmi3Fatal (%s); only fmi3FreeInstance", fn, kept);
+        memcpy(g->reason, kept, sizeof kept);
         return 0;
     }
     if (!(g->state & mask)) {
+        memcpy(kept, g->reason, sizeof kept);
         glog(g, fmi3Error, "%s is not allowed in state %s%s%s", fn, state_name(g->state),
-             g->state == S_ERROR && g->reason[0] ? "; the error was: " : "", g->state == S_ERROR ? g->reason : "");
+             g->state == S_ERROR && kept[0] ? "; the error was: " : "", g->state == S_ERROR ? kept : "");
+        if (g->state == S_ERROR) memcpy(g->reason, kept, sizeof kept);
         return 0;
     }
     return 1;
