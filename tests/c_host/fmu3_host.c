@@ -8,6 +8,8 @@
  * It knows nothing of Python: our FMUs' library loads a libpython itself.
  * FMU3_HOST_FINALIZE=1: calls finalizePythonInterpreter() after fmi3FreeInstance and dlcloses
  * the library (by default it does neither: the guard must leave a clean exit by itself).
+ * FMU3_HOST_ANY_OUT=1: takes fmi3DoStep's out-arguments as they come (pythonfmu3's bare binary
+ * leaves eventHandlingNeeded and earlyReturn as they were); by default anything but false fails.
  */
 #include <dlfcn.h>
 #include <stdbool.h>
@@ -89,11 +91,12 @@ int main(int argc, char **argv) {
     }
     CHECK(enter(c, false, 0.0, 0.0, true, steps * h), "fmi3EnterInitializationMode");
     CHECK(exit_init(c), "fmi3ExitInitializationMode");
+    int any_out = getenv("FMU3_HOST_ANY_OUT") != NULL;
     for (int k = 0; k < steps; k++) {
         fmi3Boolean event = true, stop = true, early = true;
         fmi3Float64 reached = -1;
         CHECK(do_step(c, k * h, h, true, &event, &stop, &early, &reached), "fmi3DoStep");  /* t_k = k*h */
-        if (event || stop || early) { fprintf(stderr, "fmi3DoStep: unexpected out-arguments\n"); return 5; }
+        if (!any_out && (event || stop || early)) { fprintf(stderr, "fmi3DoStep: unexpected out-arguments\n"); return 5; }
         CHECK(get(c, vrs, (size_t)n, values, (size_t)n), "fmi3GetFloat64");
         for (int i = 0; i < n; i++) printf(i ? " %.17g" : "%.17g", values[i]);
         printf(" %.17g\n", reached);
