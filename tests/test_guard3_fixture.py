@@ -108,6 +108,7 @@ def test_version_and_what_cannot_be_instantiated(fmu):
     assert fmu.instantiate(event_mode=True) is None and "eventModeUsed = true" in fmu.log[-1][1]
     assert fmu.instantiate(token="nope") is None and "instantiationToken nope" in fmu.log[-1][1]
     assert fmu.instantiate(resources="/nowhere/") is None and "fmi_guard.txt" in fmu.log[-1][1]
+    assert fmu.instantiate(name=" ") is None and "instanceName must be a non-empty string" in fmu.log[-1][1]
     assert not f.fmi3InstantiateModelExchange(b"m", fmu.token.encode(), fmu.resource_path().encode(), False,
                                               True, None, fmu._logger)
     assert "fmi3InstantiateModelExchange" in fmu.log[-1][1]

@@ -369,6 +369,13 @@ EXPORT fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3Str
     g->host_log = logMessage;
     g->log_all = loggingOn ? 1 : 0;
     snprintf(g->name, sizeof g->name, "%s", instanceName ? instanceName : "instance");
+    /* "must be a non empty string (... at least one character that is not a white space)",
+     * 2.3.1; pythonfmu3 would make a std::string of a NULL */
+    size_t blank = instanceName ? strspn(instanceName, " \t\r\n\v\f") : 0;
+    if (!instanceName || !instanceName[blank]) {
+        glog(g, fmi3Error, "fmi3InstantiateCoSimulation: the instanceName must be a non-empty string");
+        goto fail;
+    }
     if (eventModeUsed) {
         glog(g, fmi3Error, "fmi3InstantiateCoSimulation: eventModeUsed = true, but this FMU has no Event Mode "
              "(hasEventMode = false)");
@@ -391,11 +398,12 @@ EXPORT fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3Str
         goto fail;
     }
     char err[2048], warn[2048];
-    if (!runtime_before_instantiate(&g->t, load_inner, err, sizeof err, warn, sizeof warn)) {
+    int ready = runtime_before_instantiate(&g->t, load_inner, err, sizeof err, warn, sizeof warn);
+    if (warn[0]) glog(g, fmi3Warning, "fmi3InstantiateCoSimulation: %s", warn);       /* said even if what follows fails */
+    if (!ready) {
         glog(g, fmi3Error, "fmi3InstantiateCoSimulation: %s", err);
         goto fail;
     }
-    if (warn[0]) glog(g, fmi3Warning, "fmi3InstantiateCoSimulation: %s", warn);
     char uri[4096 * 3 + 16];
     inner_uri(g->t.resdir, uri, sizeof uri);
     /* pythonfmu3 makes its interpreter state (PyState) before the model, so even an instantiation

@@ -242,11 +242,12 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
         goto fail;
     }
     char err[2048], warn[2048];
-    if (!runtime_before_instantiate(&g->t, load_inner, err, sizeof err, warn, sizeof warn)) {
+    int ready = runtime_before_instantiate(&g->t, load_inner, err, sizeof err, warn, sizeof warn);
+    if (warn[0]) glog(g, fmi2Warning, "fmi2Instantiate: %s", warn);       /* said even if what follows fails */
+    if (!ready) {
         glog(g, fmi2Error, "fmi2Instantiate: %s", err);
         goto fail;
     }
-    if (warn[0]) glog(g, fmi2Warning, "fmi2Instantiate: %s", warn);
     char uri[4096 * 3 + 16];
     inner_uri(g->t.resdir, uri, sizeof uri);
     g->mine = g->host;
