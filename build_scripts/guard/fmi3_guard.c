@@ -37,31 +37,35 @@
  *    pythonfmu3's interpreter state (PyState, whose own thread ends the interpreter it started)
  *    dropped before pythonfmu3's exit-time destructors run.
  *
- * The state machine (FMI 3.0.2, section 4.2.1 "State Machine for Co-Simulation", with the common
- * states of section 2.3 "State Machine and Semantics"), for an FMU without Event Mode
- * (eventModeUsed must be false), structural parameters, clocks or intermediate update:
- *   Instantiated        -- fmi3EnterInitializationMode --> Initialization Mode
- *   Initialization Mode -- fmi3ExitInitializationMode  --> Step Mode (eventModeUsed = false)
+ * The state machine (FMI 3.0.2, section 4.2 "State Machine for Co-Simulation" with 4.2.1 "State:
+ * Step Mode", and the common states of section 2.3 "State Machine and Semantics"), for an FMU
+ * without Event Mode (eventModeUsed must be false), structural parameters, clocks or intermediate
+ * update:
+ *   Instantiated        -- fmi3EnterInitializationMode --> Initialization Mode (2.3.2)
+ *   Initialization Mode -- fmi3ExitInitializationMode  --> Step Mode (2.3.3: eventModeUsed = false)
  *   Step Mode           -- fmi3DoStep (OK, Warning, and Discard: "the FMU is in the same state
- *                          as before the call", 2.2.3) --> Step Mode
- *   Step Mode           -- fmi3Terminate (Initialized super state, 2.3.6) --> Terminated
- *   any but fatal       -- fmi3Reset --> Instantiated
- *   any (FMU State Settable, 2.3.1) -- a function returning fmi3Error --> Terminated (here
- *                          "Terminated (after fmi3Error)", to tell why); fmi3Fatal --> nothing
- *                          but fmi3FreeInstance.
+ *                          as before the call", 2.2.4) --> Step Mode
+ *   Step Mode           -- fmi3Terminate (super state Initialized, 2.3.4) --> Terminated
+ *   any but fatal       -- fmi3Reset --> Instantiated (2.3.1)
+ *   any (super state FMU State Settable, 2.3.1) -- a function returning fmi3Error --> Terminated
+ *                          (here "Terminated (after fmi3Error)", to tell why); fmi3Fatal -->
+ *                          nothing but fmi3FreeInstance (2.2.4).
  *   Allowed besides: fmi3SetDebugLogging, fmi3Reset, fmi3GetFMUState/SetFMUState/FreeFMUState/
  *   SerializedFMUStateSize/SerializeFMUState/DeserializeFMUState in every state (2.3.1);
  *   fmi3Get{VariableType} in Instantiated (start values, 2.3.2), Initialization Mode, Step Mode
- *   and Terminated (2.3.9); fmi3Set{VariableType} in Instantiated, Initialization Mode and Step
+ *   and Terminated (2.3.8); fmi3Set{VariableType} in Instantiated, Initialization Mode and Step
  *   Mode, for the variables the rules table allows in each (the build's set_rule: before step
  *   mode / in step mode).
  *   Never allowed here: fmi3EnterConfigurationMode ("must not be called if the FMU contains no
- *   structural parameter", 2.3.10), fmi3ExitConfigurationMode (only in Configuration Mode),
- *   fmi3EnterEventMode (eventModeUsed = false), fmi3EnterStepMode, fmi3UpdateDiscreteStates,
- *   fmi3EvaluateDiscreteStates (Event Mode only), the Model Exchange functions ("can only be
- *   called in Model Exchange") and the clock functions.
+ *   structural parameter", 2.3.6), fmi3ExitConfigurationMode (only in Configuration and
+ *   Reconfiguration Mode), fmi3EnterEventMode (eventModeUsed = false), fmi3EnterStepMode,
+ *   fmi3UpdateDiscreteStates, fmi3EvaluateDiscreteStates (Event Mode, 2.3.5), the Model Exchange
+ *   functions ("can only be called in Model Exchange") and the clock functions.
+ *   A call the guard refuses changes no state (as in the FMI 2.0 guard; the standard would allow
+ *   Terminated, this is more lenient, not stricter).
  *   Not enforced: "fmi3Get{VariableType} is not allowed after fmi3Set{VariableType} without
- *   fmi3DoStep in between" (4.2.1, Step Mode): our masters and fmpy do not depend on it either way.
+ *   fmi3DoStep in between" (4.2.1), nor that the first fmi3DoStep starts at startTime or that no
+ *   step goes past stopTime (2.3.2): the model gets start and stop time through the channel below.
  */
 #define _GNU_SOURCE
 /* what this guard shares with the FMI 2.0 one (fmi_guard.c): the Python runtime, the rules
