@@ -14,7 +14,7 @@ from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variabil
 from pythonfmu.variables import Boolean, Integer, Real, String
 
 from .fmi_support import GUID_PLACEHOLDER, UNIT, FmiModel, xml_double
-from .fmi_unguarded import entry_points
+from .fmi_unguarded import FAILED, entry_points
 
 _TYPES = {"real": Real, "integer": Integer, "boolean": Boolean, "string": String}
 
@@ -28,6 +28,7 @@ class Fmi2Model(FmiModel, Fmi2Slave):
     GETS = {"get_real": math.nan, "get_integer": 0, "get_boolean": False, "get_string": ""}
     KINDS = {"Real": "Real", "Integer": "Integer", "Boolean": "Boolean", "String": "String"}
     TYPES = _TYPES
+    DISCARDED = FAILED                    # the state after a discarded step (fmi_unguarded.Rules)
     REAL_GET = "get_real"
     CALLS = entry_points("fmi2", {t: t.capitalize() for t in _TYPES}, "FMUstate")
     BINARIES = "linux64"

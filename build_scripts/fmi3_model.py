@@ -19,7 +19,7 @@ from pythonfmu3.enums import Fmi3Causality, Fmi3Initial, Fmi3Status, Fmi3Variabi
 from pythonfmu3.variables import Boolean, Float64, Int32, Int64, String, UInt64
 
 from .fmi_support import GUID_PLACEHOLDER, UNIT, FmiModel, xml_double
-from .fmi_unguarded import entry_points
+from .fmi_unguarded import STEP, entry_points
 
 # The guard (guard/fmi3_guard.c) sets (start time, stop time or NaN, tolerance or NaN) through
 # fmi3SetFloat64 on this value reference before fmi3EnterInitializationMode: no variable has it
@@ -41,6 +41,7 @@ class Fmi3Model(FmiModel, Fmi3Slave):
     KINDS = {"Float64": "Real", "Int32": "Integer", "Int64": "Integer", "UInt64": "Integer",
              "Boolean": "Boolean", "String": "String"}
     TYPES = _TYPES
+    DISCARDED = STEP                    # the state after a discarded step (fmi_unguarded.Rules)
     REAL_GET = "get_float64"
     CALLS = entry_points("fmi3", {t: cls.__name__ for t, cls in _TYPES.items()}, "FMUState")
     BINARIES = "x86_64-linux"

@@ -82,19 +82,22 @@ def entry_points(prefix, types, state_word):
     version whose functions start with ``prefix`` (fmi2, fmi3), whose get_/set_ entry points
     are named by the keys of ``types`` and whose state functions say ``state_word`` (FMUstate
     in FMI 2.0, FMUState in FMI 3.0). FMI 2.0's fmi2SetupExperiment is its own entry point;
-    FMI 3.0 passes the experiment to fmi3EnterInitializationMode."""
+    FMI 3.0 passes the experiment to fmi3EnterInitializationMode, reads start values in
+    Instantiated, and stays in Step Mode after a discarded step (FMI 3.0.2, 2.2.3 and 2.3.2; as
+    guard/fmi3_guard.c), so it has no stepFailed state."""
+    fmi3 = prefix == "fmi3"
     calls = {
         "enter_initialization_mode": (f"{prefix}EnterInitializationMode", {INSTANTIATED}),
         "exit_initialization_mode": (f"{prefix}ExitInitializationMode", {INIT}),
-        "terminate": (f"{prefix}Terminate", {STEP, FAILED}),
+        "terminate": (f"{prefix}Terminate", {STEP} if fmi3 else {STEP, FAILED}),
         "do_step": (f"{prefix}DoStep", {STEP}),
         "_get_fmu_state": (f"{prefix}Get{state_word}", ANY),
         "_set_fmu_state": (f"{prefix}Set{state_word}", ANY),
     }
-    if prefix == "fmi2":
+    if not fmi3:
         calls["setup_experiment"] = ("fmi2SetupExperiment", {INSTANTIATED})
     for t, fmi_name in types.items():
-        calls[f"get_{t}"] = (f"{prefix}Get{fmi_name}", GET)
+        calls[f"get_{t}"] = (f"{prefix}Get{fmi_name}", GET | {INSTANTIATED} if fmi3 else GET)
         calls[f"set_{t}"] = (f"{prefix}Set{fmi_name}", SET)
     return calls
 
@@ -134,7 +137,7 @@ class Rules:
                 return self._set_state(fn, method, args[0])
             result = method(*args)
             if name == "do_step":
-                self.state = STEP if result else FAILED
+                self.state = STEP if result else self.model.DISCARDED
             elif name == self.model.REAL_GET:
                 self._check_nan(fn, args[0], result)
             elif name == "_get_fmu_state" and isinstance(result, dict):

@@ -198,7 +198,7 @@ def cmd_all(args):
         sweep = argparse.Namespace(**vars(args), study=name, scheduler=None, connect_timeout=5.0,
                                    tls_ca_file=None, tls_cert=None, tls_key=None)
         status = max(status, cmd_sweep(sweep))
-    run = argparse.Namespace(**vars(args), cases=[])
+    run = argparse.Namespace(**vars(args), cases=[], fmi=2)
     return max(status, cmd_run(run))
 
 
