@@ -27,29 +27,19 @@ ROOT = Path(__file__).resolve().parents[1]
 GUARD3 = ROOT / "build_scripts" / "guard" / "fmi3_guard_linux64.so"
 MODEL = ROOT / "tests" / "fixtures" / "guard3_fixture_slave.py"
 HOST_SRC = ROOT / "tests" / "c_host" / "fmu3_host.c"
-LETTERS = {"Float64": "F", "Int32": "I", "Int64": "L", "UInt64": "U", "Boolean": "B", "String": "S",
-           "Enumeration": "E"}
-RANGES = {"order": ("0", "5")}          # pythonfmu3 0.3.4 writes no min/max: the table has them
+RANGES = {"order": ("0", "5")}          # pythonfmu3 0.3.4 writes no min/max; our build does (fmi3_model)
 
 
 def guard_table(md_xml):
-    """fmi_guard.txt for an FMI 3.0 modelDescription, as build.py's guard_rules writes it for
-    FMI 2.0 (the instantiationToken as guid, FMI 3.0 type letters)."""
-    from cstr_cosim.fmu_build.build import built_with_libpython
-    from cstr_cosim.fmu_build.fmi_unguarded import SET_RULES, default_initial, set_rule
+    """fmi_guard.txt as the build writes it for FMI 3.0 (build.guard_rules), after adding the
+    ranges our build writes into modelDescription.xml."""
+    from cstr_cosim.fmu_build.build import guard_rules
     root = ET.fromstring(md_xml)
-    lines = [f"guid {root.get('instantiationToken')}"]
-    if built_with_libpython():
-        lines.append(f"libpython {built_with_libpython()}")
-    lines += [f"r {n} {text}" for n, text in enumerate(SET_RULES) if n]
     for sv in root.find("ModelVariables"):
-        causality = sv.get("causality", "local")
-        variability = sv.get("variability", "continuous" if sv.tag == "Float64" else "discrete")
-        initial = sv.get("initial") or default_initial(causality, "start" in sv.attrib)
-        before, step = (set_rule(causality, variability, initial, s) for s in (False, True))
-        lo, hi = RANGES.get(sv.get("name"), (sv.get("min", "-"), sv.get("max", "-")))
-        lines.append(f"v {sv.get('valueReference')} {LETTERS[sv.tag]} {before} {step} {lo} {hi} {sv.get('name')}")
-    return "\n".join(lines) + "\n"
+        if sv.get("name") in RANGES:
+            sv.set("min", RANGES[sv.get("name")][0])
+            sv.set("max", RANGES[sv.get("name")][1])
+    return guard_rules(ET.tostring(root), fmi=3)
 
 
 def guarded(raw, out, token=None):

@@ -2,7 +2,10 @@
 <id>.pythonfmu.so itself), every refusal is fmi2Fatal with the message logged, never fmi2OK;
 the guarded linux64 FMU still gives fmi2Error. Tested on linux with pythonfmu's own binary:
 copies of the FMUs whose binaries/linux64/<id>.so is pythonfmu's binary, without the guard,
-opened through fmpy's FMU2Slave, each probe in a process of its own (tests/unguarded_probe.py)."""
+opened through fmpy's FMU2Slave, each probe in a process of its own (tests/unguarded_probe.py).
+Issue 22: the same for the FMI 3.0 set (pythonfmu3's binary as binaries/x86_64-linux/<id>.so;
+fmi3Fatal without the guard, fmi3Error with it), but for the experiment: pythonfmu3 drops the
+arguments of fmi3EnterInitializationMode, so without the guard nothing can check them."""
 import json
 import subprocess
 import sys
@@ -39,10 +42,24 @@ UNGUARDED_TEXT = {
 }
 
 
-def unguarded_copy(fmu, dest):
-    """``fmu`` with pythonfmu's binary as binaries/linux64/<id>.so and no guard."""
+BINARIES = {2: "linux64", 3: "x86_64-linux"}
+# the FMI 3.0 names of the functions PROBES and UNGUARDED_TEXT name
+FMI3_NAMES = {"fmi2DoStep": "fmi3DoStep", "fmi2GetReal": "fmi3GetFloat64",
+              "fmi2DeSerializeFMUstate": "fmi3DeserializeFMUState"}
+NOT_WITHOUT_GUARD = {3: {"bad_experiment"}}      # pythonfmu3 never hands the experiment to Python
+
+
+def text_for(fmi, text):
+    for two, three in (FMI3_NAMES.items() if fmi == 3 else ()):
+        text = text.replace(two, three)
+    return text.lower()
+
+
+def unguarded_copy(fmu, dest, fmi=2):
+    """``fmu`` with pythonfmu's binary as binaries/<platform>/<id>.so and no guard."""
     ident = fmu.stem
-    guard, inner = f"binaries/linux64/{ident}.so", f"binaries/linux64/{ident}.pythonfmu.so"
+    folder = BINARIES[fmi]
+    guard, inner = f"binaries/{folder}/{ident}.so", f"binaries/{folder}/{ident}.pythonfmu.so"
     out = dest / fmu.name
     with zipfile.ZipFile(fmu) as zi, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as zo:
         names = zi.namelist()
@@ -53,12 +70,14 @@ def unguarded_copy(fmu, dest):
     return out
 
 
-@pytest.fixture(scope="module")
-def variants(fmus, tmp_path_factory):
-    unguarded = tmp_path_factory.mktemp("unguarded")
+@pytest.fixture(scope="module", params=[2, 3], ids=["fmi2", "fmi3"])
+def variants(request, tmp_path_factory):
+    fmi = request.param
+    fmus = request.getfixturevalue("fmus3" if fmi == 3 else "fmus")
+    unguarded = tmp_path_factory.mktemp(f"unguarded{fmi}")
     for path in fmus.values():
-        unguarded_copy(Path(path), unguarded)
-    return {"guarded": Path(fmus["Reactor"]).parent, "unguarded": unguarded}
+        unguarded_copy(Path(path), unguarded, fmi)
+    return {"guarded": Path(fmus["Reactor"]).parent, "unguarded": unguarded, "fmi": fmi}
 
 
 def run_probe(probe, folder, library=None):
@@ -76,8 +95,12 @@ def logged(out, status):
 
 @pytest.mark.parametrize("probe", PROBES)
 def test_unguarded_refusal_is_fatal_with_the_message_logged(variants, probe):
+    fmi = variants["fmi"]
     out = run_probe(probe, variants["unguarded"])
-    text = UNGUARDED_TEXT.get(probe, PROBES[probe][0])
+    if probe in NOT_WITHOUT_GUARD.get(fmi, ()):
+        assert out["status"] == 0, out                      # not applied, and nothing can tell
+        return
+    text = text_for(fmi, UNGUARDED_TEXT.get(probe, PROBES[probe][0]))
     assert out["status"] == FATAL, out
     fatal = logged(out, FATAL)
     assert any("Fatal py exception" in m for m in fatal), out["log"]
@@ -85,21 +108,22 @@ def test_unguarded_refusal_is_fatal_with_the_message_logged(variants, probe):
     # loses the exception when a message was logged: "unknown error"); bytes refused by
     # fmi2DeSerializeFMUstate (no instance to log with) are named in the fatal line itself
     where = fatal if probe.endswith(("serialized_state", "truncated_state")) else logged(out, ERROR)
-    assert any(text in m for m in where), out["log"]
+    assert any(text in m.lower() for m in where), out["log"]
 
 
 @pytest.mark.parametrize("probe", PROBES)
 def test_guarded_refusal_is_still_fmi2error(variants, probe):
     out = run_probe(probe, variants["guarded"])
     text, status = PROBES[probe]
+    text = text_for(variants["fmi"], text)
     assert out["status"] == status, out
-    assert any(text in m for m in logged(out, ERROR)), out["log"]
+    assert any(text in m.lower() for m in logged(out, ERROR)), out["log"]
     assert not logged(out, FATAL), out["log"]
 
 
 def test_pythonfmus_binary_loaded_directly_from_the_shipped_fmu_is_unguarded(variants):
     """A linux64 host that loads <id>.pythonfmu.so itself has no guard in front either."""
-    out = run_probe("bad_gain", variants["guarded"], "binaries/linux64/{id}.pythonfmu.so")
+    out = run_probe("bad_gain", variants["guarded"], f"binaries/{BINARIES[variants['fmi']]}/{{id}}.pythonfmu.so")
     assert out["status"] == FATAL, out
 
 

@@ -1,6 +1,7 @@
 """One probe of tests/test_unguarded.py, run in a process of its own: opens FMUs with fmpy's
-FMU2Slave (``--library`` loads that file instead of binaries/linux64/<id>.so), runs the named
-probe and prints JSON ``{"status": ..., "log": [[status, category, message], ...]}``.
+FMU2Slave, or FMU3Slave for FMI 3.0 FMUs behind the FMI 2.0 names the probes use (:class:`As2`)
+(``--library`` loads that file instead of binaries/<platform>/<id>.so), runs the named probe and
+prints JSON ``{"status": ..., "log": [[status, category, message], ...]}``.
 
 A process of its own because after fmi2Fatal pythonfmu 0.7.0's instance holds dangling Python
 pointers: no call, not even fmi2FreeInstance, may reach it again, so the process ends with
@@ -16,14 +17,53 @@ from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, free)
+from fmpy.fmi3 import FMU3Slave
 
 LOG = []
 _keep = []
 
 
+class As2:
+    """An fmpy FMU3Slave under the FMI 2.0 names the probes call: setupExperiment's tolerance
+    and start time go to fmi3EnterInitializationMode, Real is Float64, Integer Int32."""
+
+    def __init__(self, fmu):
+        self.fmu, self.experiment = fmu, {}
+
+    def setupExperiment(self, tolerance=None, startTime=0.0):
+        self.experiment = {"tolerance": tolerance, "startTime": startTime}
+
+    def enterInitializationMode(self):
+        self.fmu.enterInitializationMode(**self.experiment)
+
+    def __getattr__(self, name):
+        fmu = self.fmu
+        return {"exitInitializationMode": fmu.exitInitializationMode, "setReal": fmu.setFloat64,
+                "getReal": fmu.getFloat64, "setInteger": fmu.setInt32,
+                "doStep": lambda t, h: fmu.doStep(t, h), "getFMUstate": fmu.getFMUState,
+                "setFMUstate": fmu.setFMUState, "serializeFMUstate": fmu.serializeFMUState,
+                "deSerializeFMUstate": fmu.deserializeFMUState}[name]
+
+
 def open_fmu(path, library=None, name="instance"):
     md = read_model_description(path)
     folder = extract(path)
+    if md.fmiVersion.startswith("3"):
+        # fmpy's FMU3Slave ignores libraryPath and loads binaries/<platform>/<modelIdentifier>.so:
+        # another library of that folder is reached through its name
+        ident = md.coSimulation.modelIdentifier
+        if library:
+            assert os.path.dirname(library) == "binaries/x86_64-linux" and library.endswith(".so"), library
+            ident = os.path.basename(library)[:-3]
+        fmu = FMU3Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=ident, instanceName=name)
+
+        def logger3(env, status, category, message):
+            LOG.append([status, (category or b"").decode(), (message or b"").decode()])
+
+        fmu.instantiate(loggingOn=True, logMessage=logger3)
+        wrapped = As2(fmu)
+        wrapped.vr = {v.name: v.valueReference for v in md.modelVariables}
+        return wrapped
     fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
                     instanceName=name, libraryPath=library and os.path.join(folder, library))
 
@@ -82,7 +122,9 @@ def probe_real_out_of_range(a, b):
 
 
 def probe_bad_experiment(a, b):
-    a("Reactor").setupExperiment(tolerance=2.0, startTime=0.0)
+    fmu = a("Reactor")
+    fmu.setupExperiment(tolerance=2.0, startTime=0.0)
+    fmu.enterInitializationMode()              # where FMI 3.0 passes the experiment
 
 
 def probe_step_before_initialization(a, b):
@@ -151,7 +193,8 @@ def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("probe")
     parser.add_argument("fmus", help="folder of the FMUs")
-    parser.add_argument("--library", help="the library inside the FMU to load, e.g. binaries/linux64/{id}.pythonfmu.so")
+    parser.add_argument("--library", help="the library inside the FMU to load, e.g. "
+                        "binaries/linux64/{id}.pythonfmu.so")
     args = parser.parse_args()
 
     def opener(instance):
