@@ -4,6 +4,7 @@ loop in our master, a case study through the CLI, every FMU alone in fmpy).
 
 Oracles: the FMI 2.0 FMUs built from the same sources (the traces must be identical, not close)
 and fmpy's FMI 3.0 validation."""
+import json
 import subprocess
 import sys
 import zipfile
@@ -140,5 +141,7 @@ def test_cli_run_fmi3_writes_the_same_trace(tmp_path):
                                "--artifacts", str(out)], capture_output=True, text=True, cwd=tmp_path)
         assert done.returncode == 0, done.stderr
         traces.append((out / "results" / "case1.csv").read_bytes())
+        doc = json.loads((out / "results" / "case1.json").read_text())
+        assert doc["fmi_version"] == f"{fmi}.0"                   # the run says which set it ran on
     assert (tmp_path / "fmi3" / "fmus3" / "Reactor.fmu").is_file()
     assert traces[0] == traces[1]

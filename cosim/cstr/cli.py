@@ -69,13 +69,16 @@ def _check_artifacts(path):
 
 
 def cmd_build(args):
-    from cstr_cosim.runner import ensure_built
+    from pathlib import Path
+    from cstr_cosim.runner import FMU_SETS, ensure_built
     built = []
     log = built.append if args.quiet else print
     ensure_built(args.artifacts, force=True, log=log, fmi=None)
     if args.quiet:
-        print(f"built {sum(1 for b in built if b.endswith('.fmu'))} FMUs (FMI 2.0 and 3.0) and "
-              f"{sum(1 for b in built if b.endswith('.ssp'))} SSPs under {args.artifacts}")
+        sets = [(v, len([b for b in built if b.endswith(".fmu") and f"/{folder}/" in b]), folder)
+                for v, (folder, _, _) in FMU_SETS.items()]
+        print(f"built {' and '.join(f'{n} FMI {v}.0 FMUs in {Path(args.artifacts) / f}' for v, n, f in sets)}, "
+              f"and {sum(1 for b in built if b.endswith('.ssp'))} closed-loop SSPs in {Path(args.artifacts) / 'ssp'}")
     return 0
 
 
@@ -308,7 +311,7 @@ def build_parser():
         return p
     command("build", cmd_build, "build every FMU (FMI 2.0 and 3.0) and the closed-loop SSPs (always)",
             "Build the FMUs (Reactor, Controller, LinearController, Reference, Sensor) as FMI 2.0 "
-            "into ARTIFACTS/fmus/ and as FMI 3.0 into ARTIFACTS/fmus3/, and the closed loop as "
+            "into ARTIFACTS/fmus/ and as FMI 3.0 into ARTIFACTS/fmus3/, and the closed-loop SSPs "
             "ARTIFACTS/ssp/CSTRClosedLoop.ssp (SSP 1.0, FMI 2.0) and "
             "ARTIFACTS/ssp/CSTRClosedLoopFMI3.ssp (SSP 2.0, FMI 3.0), even when they are up to "
             "date (run, sweep and bench build only what is missing or stale).")

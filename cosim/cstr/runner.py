@@ -50,7 +50,7 @@ def ensure_built(artifacts, force=False, log=print, fmi=2):
 
 def versions():
     out = {"python": platform.python_version()}
-    for dist in ("cstr-cosim", "fmpy", "pythonfmu", "numpy", "scipy", "matplotlib"):
+    for dist in ("cstr-cosim", "fmpy", "pythonfmu", "pythonfmu3", "numpy", "scipy", "matplotlib"):
         try:
             out[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:
@@ -387,6 +387,12 @@ def _finish_figures(work, drawn, here=False):
         outputs.done("figures")         # (already in place unless its callback has not run yet)
 
 
+def _fmi_version(fmu_dir):
+    """The fmiVersion of the FMU set a case ran on (``cstr-cosim run --fmi``), as its Reactor says."""
+    from fmpy import read_model_description
+    return read_model_description(str(Path(fmu_dir) / "Reactor.fmu"), validate=False).fmiVersion
+
+
 def _run_case(case, fmu_dir, outputs, progress, references):
     check_case_fmus(case, fmu_dir)
     runs, traces, refs, all_metrics = {}, {}, {}, {}
@@ -412,6 +418,7 @@ def _run_case(case, fmu_dir, outputs, progress, references):
         "source": "shipped" if case.shipped else str(Path(case.path).resolve()),
         "status": "complete",
         "experiment": runs["main"].settings,
+        "fmi_version": _fmi_version(fmu_dir),
         "parameters": case.fmu_parameters(case.plant, case.controller),
         "law": case.controller["law"],
         "label": case.run_label("main"),
