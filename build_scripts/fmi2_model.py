@@ -6,14 +6,14 @@ modelDescription.xml (units, initial attributes, min/max, output dependencies, I
 the GUID placeholder the build replaces by a content-derived one, no build date).
 """
 import math
-from xml.etree.ElementTree import Element, SubElement
+from xml.etree.ElementTree import SubElement
 
 from pythonfmu import Fmi2Slave
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Boolean, Integer, Real, String
 
-from .fmi_support import GUID_PLACEHOLDER, UNIT, FmiModel, xml_double
+from .fmi_support import FmiModel
 from .fmi_unguarded import FAILED, entry_points
 
 _TYPES = {"real": Real, "integer": Integer, "boolean": Boolean, "string": String}
@@ -37,31 +37,8 @@ class Fmi2Model(FmiModel, Fmi2Slave):
 
     def to_xml(self, model_options=None):
         root = super().to_xml(model_options or {})
-        root.attrib.pop("generationDateAndTime", None)
-        root.set("guid", GUID_PLACEHOLDER)
-        cosim = root.find("CoSimulation")
-        units = Element("UnitDefinitions")
-        SubElement(units, "Unit", name=UNIT)
-        root.insert(list(root).index(cosim) + 1, units)
-
-        index = {}
-        for pos, node in enumerate(root.find("ModelVariables"), start=1):
-            name = node.get("name")
-            index[name] = pos
-            typed = node[0]
-            if typed.tag == "Real":
-                typed.set("unit", UNIT)
-                if "start" in typed.attrib:
-                    typed.set("start", xml_double(float(self._real_get[int(node.get("valueReference"))]())))
-            lo, hi = self._meta.get(name, (None, None))
-            if lo is not None:
-                typed.set("min", xml_double(lo) if typed.tag == "Real" else str(lo))
-            if hi is not None:
-                typed.set("max", xml_double(hi) if typed.tag == "Real" else str(hi))
-
-        structure = root.find("ModelStructure")
-        for child in list(structure):
-            structure.remove(child)
+        nodes, structure = self.complete_xml(root, "guid", "Real", lambda node: node[0])
+        index = {node.get("name"): pos for pos, node in enumerate(nodes, start=1)}
         outputs = [v for v in self.vars.values() if v.causality == Fmi2Causality.output]
         if outputs:
             node = SubElement(structure, "Outputs")

@@ -11,14 +11,14 @@ unknowns' dependencies, the instantiation-token placeholder the build replaces b
 content-derived one, no build date).
 """
 import math
-from xml.etree.ElementTree import Element, SubElement
+from xml.etree.ElementTree import SubElement
 
 from pythonfmu3 import Fmi3Slave
 from pythonfmu3.default_experiment import DefaultExperiment
 from pythonfmu3.enums import Fmi3Causality, Fmi3Initial, Fmi3Status, Fmi3Variability
 from pythonfmu3.variables import Boolean, Float64, Int32, Int64, String, UInt64
 
-from .fmi_support import GUID_PLACEHOLDER, UNIT, FmiModel, xml_double
+from .fmi_support import FmiModel
 from .fmi_unguarded import STEP, entry_points
 
 # The guard (guard/fmi3_guard.c) sets (start time, stop time or NaN, tolerance or NaN) through
@@ -27,7 +27,6 @@ from .fmi_unguarded import STEP, entry_points
 EXPERIMENT_VR = 2147483647
 _TYPES = {"float64": Float64, "int32": Int32, "int64": Int64, "uint64": UInt64, "boolean": Boolean,
           "string": String}
-_NUMBER_TAGS = ("Float64", "Int32", "Int64", "UInt64")
 
 
 class Fmi3Model(FmiModel, Fmi3Slave):
@@ -56,31 +55,8 @@ class Fmi3Model(FmiModel, Fmi3Slave):
 
     def to_xml(self, model_options=None):
         root = super().to_xml(model_options or {})
-        root.attrib.pop("generationDateAndTime", None)
-        root.set("instantiationToken", GUID_PLACEHOLDER)
-        cosim = root.find("CoSimulation")
-        units = Element("UnitDefinitions")
-        SubElement(units, "Unit", name=UNIT)
-        root.insert(list(root).index(cosim) + 1, units)
-
-        vrs = {}
-        for node in root.find("ModelVariables"):
-            name = node.get("name")
-            vr = int(node.get("valueReference"))
-            vrs[name] = vr
-            if node.tag == "Float64":
-                node.set("unit", UNIT)
-                if "start" in node.attrib:
-                    node.set("start", xml_double(float(self._real_get[vr]())))
-            lo, hi = self._meta.get(name, (None, None))
-            if lo is not None:
-                node.set("min", xml_double(lo) if node.tag == "Float64" else str(lo))
-            if hi is not None:
-                node.set("max", xml_double(hi) if node.tag == "Float64" else str(hi))
-
-        structure = root.find("ModelStructure")
-        for child in list(structure):
-            structure.remove(child)
+        nodes, structure = self.complete_xml(root, "instantiationToken", "Float64", lambda node: node)
+        vrs = {node.get("name"): int(node.get("valueReference")) for node in nodes}
         outputs = [v for v in self.vars.values() if v.causality == Fmi3Causality.output]
         for v in outputs:
             SubElement(structure, "Output", valueReference=str(vrs[v.name]),

@@ -24,6 +24,7 @@ import functools
 import json
 import math
 import os
+from xml.etree.ElementTree import Element, SubElement
 
 from .fmi_unguarded import PHASE_KEY, Refused, Rules, guard_in_front
 
@@ -207,6 +208,34 @@ class FmiModel:
 
     real_getters.__fmi_safe__ = True
     real_setters.__fmi_safe__ = True
+
+    # -- modelDescription.xml ------------------------------------------------------------
+    def complete_xml(self, root, token, real_tag, typed_of):
+        """What pythonfmu and pythonfmu3 both leave out of modelDescription.xml: no build date,
+        the GUID placeholder (root attribute ``token``) the build replaces by a content-derived
+        one, the unit, exact start values (``real_tag`` variables), the declared ranges; the
+        ModelStructure emptied for the version to write. ``typed_of(node)`` is the element with
+        the type's attributes. Returns the variable nodes in order and the ModelStructure."""
+        root.attrib.pop("generationDateAndTime", None)
+        root.set(token, GUID_PLACEHOLDER)
+        units = Element("UnitDefinitions")
+        SubElement(units, "Unit", name=UNIT)
+        root.insert(list(root).index(root.find("CoSimulation")) + 1, units)
+        nodes = list(root.find("ModelVariables"))
+        for node in nodes:
+            typed = typed_of(node)
+            real = typed.tag == real_tag
+            if real:
+                typed.set("unit", UNIT)
+                if "start" in typed.attrib:
+                    typed.set("start", xml_double(float(self._real_get[int(node.get("valueReference"))]())))
+            for key, bound in zip(("min", "max"), self._meta.get(node.get("name"), (None, None))):
+                if bound is not None:
+                    typed.set(key, xml_double(bound) if real else str(bound))
+        structure = root.find("ModelStructure")
+        for child in list(structure):
+            structure.remove(child)
+        return nodes, structure
 
     def dependency_list(self, table, name, index):
         """The value references or indices (``index[name]``) of what ``name`` depends on in

@@ -1,7 +1,8 @@
 """Issue 12: the FMUs keep the FMI 2.0 rules to the letter (the guard in front of pythonfmu's
 binary): every co-simulation function in every state, variability and causality, types,
 configuration errors, FMU states (fuzzed), no Python exception into the host, and a clean
-exit path."""
+exit path. The FMU-state tests run on the FMI 3.0 set too (issue 22; its other strictness
+tests: tests/test_guard_fmi3.py)."""
 import json
 import math
 import os
@@ -19,6 +20,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 import cosim
 from cosim import Component, Connection, System
+from guard_api import VERSIONS
 from guard_harness import Fmu
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -225,18 +227,29 @@ def test_the_master_names_the_component_function_and_reason(fmus):
     assert "k1" in str(e) and "Hurwitz" in str(e)
 
 
-# -- FMU states ----------------------------------------------------------------------------
+# -- FMU states (both versions: the FMI 3.0 set as the FMI 2.0 one, tests/guard_api.py) ---------
 
-def test_foreign_made_up_and_crafted_states_are_refused(raw):
+@pytest.fixture(scope="module", params=[2, 3], ids=["fmi2", "fmi3"])
+def versioned(request):
+    """(the version's raw-host interface, {name: opened FMU}) of Reactor and Controller."""
+    api = VERSIONS[request.param]
+    fmus = request.getfixturevalue(api.fixture)
+    opened = {name: api.Fmu(fmus[name]) for name in ("Reactor", "Controller")}
+    yield api, opened
+    for f in opened.values():
+        f.close()
+
+
+def test_foreign_made_up_and_crafted_states_are_refused(versioned):
+    api, raw = versioned
     reactor, controller = raw["Reactor"], raw["Controller"]
-    r = drive(reactor, "step mode (stepComplete)", {})
-    c = drive(controller, "step mode (stepComplete)", {})
-    before = r.get_real("w1", "w2")[1]
+    r, c = api.stepping(reactor), api.stepping(controller)
+    before = api.reals(r, "w1", "w2")
     _, cstate = c.get_state()
     n = len(reactor.log)
-    assert r.f.fmi2SetFMUstate(r.c, cstate) == 3 and "not a live FMU state of this FMU" in reactor.log[n][1]
-    assert r.f.fmi2SetFMUstate(r.c, c_void_p(0xdeadbeef)) == 3
-    assert r.get_real("w1", "w2")[1] == before
+    assert api.set_state(r, cstate) == 3 and "not a live FMU state of this FMU" in reactor.log[n][1]
+    assert api.set_state(r, c_void_p(0xdeadbeef)) == 3
+    assert api.reals(r, "w1", "w2") == before
     # serialized bytes of the other FMU, garbage, truncated
     cbytes = c.serialize(cstate)
     for data, words in ((cbytes, "belongs to another FMU"), (b"garbage" * 20, "are not a serialized state"),
@@ -253,9 +266,9 @@ def test_foreign_made_up_and_crafted_states_are_refused(raw):
     status, s = r.deserialize(crafted)
     assert status == 0
     n = len(reactor.log)
-    assert r.f.fmi2SetFMUstate(r.c, s) == 3 and "setFMUstate refused" in " ".join(m for _, m in reactor.log[n:])
-    assert r.get_real("w1", "w2")[1] == before
-    assert r.f.fmi2DoStep(r.c, 0.0, 0.01, 1) == 0          # no Python exception was left set
+    assert api.set_state(r, s) == 3 and "setFMUstate refused" in " ".join(m for _, m in reactor.log[n:])
+    assert api.reals(r, "w1", "w2") == before
+    assert api.step(r, 0.0, 0.01) == 0                  # no Python exception was left set
     r.free()
     c.free()
 
@@ -268,58 +281,60 @@ def _envelope(good, payload):
 
 
 @pytest.fixture(scope="module")
-def reactor_state(raw):
+def reactor_state(versioned):
+    api, raw = versioned
     fmu = raw["Reactor"]
-    i = drive(fmu, "step mode (stepComplete)", {})
-    assert i.f.fmi2DoStep(i.c, 0.0, 0.05, 1) == 0
+    i = api.stepping(fmu)
+    assert api.step(i, 0.0, 0.05) == 0
     _, s = i.get_state()
     data = i.serialize(s)
-    yield fmu, i, data
+    yield api, fmu, i, data
     i.free()
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(cut=st.integers(0, 400), flips=st.lists(st.tuples(st.integers(0, 10**6), st.integers(1, 255)), max_size=4))
 def test_fuzzed_serialized_states_are_refused_or_exact(reactor_state, cut, flips):
-    fmu, i, data = reactor_state
+    api, fmu, i, data = reactor_state
     mutated = bytearray(data[:len(data) - cut] if cut < len(data) else b"")
     for pos, x in flips:
         if mutated:
             mutated[pos % len(mutated)] ^= x
-    before = i.get_real("w1", "w2")[1]
+    before = api.reals(i, "w1", "w2")
     status, s = i.deserialize(bytes(mutated))
     if bytes(mutated) == data:
         assert status == 0
     else:
         assert status == 3
-    assert i.get_real("w1", "w2")[1] == before
+    assert api.reals(i, "w1", "w2") == before
 
 
 @settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(changes=st.dictionaries(st.sampled_from(["w1", "w2", "Da1", "__guid__", "__format__", "_h_next", "bogus",
-                                                "_initialized"]),
+@given(changes=st.dictionaries(st.sampled_from(["w1", "w2", "Da1", "time", "__guid__", "__format__", "_h_next",
+                                                "bogus", "_initialized"]),
                                st.one_of(st.none(), st.booleans(), st.integers(-5, 5), st.floats(allow_nan=False),
                                          st.text(max_size=5), st.lists(st.integers(), max_size=2)),
                                min_size=1, max_size=3))
 def test_fuzzed_crafted_states_are_checked_completely(reactor_state, changes):
-    fmu, i, data = reactor_state
+    api, fmu, i, data = reactor_state
     payload = json.loads(data[84:])
     crafted = dict(payload, **changes)
     status, s = i.deserialize(_envelope(data, json.dumps(crafted).encode()))
     assert status == 0
-    before = i.get_real("w1", "w2")[1]
-    status = i.f.fmi2SetFMUstate(i.c, s)
-    valid = "bogus" not in changes and all(
+    before = api.reals(i, "w1", "w2")
+    status = api.set_state(i, s)
+    known = set(payload)                    # "time" is a variable of the FMI 3.0 Reactor only
+    valid = not (set(changes) - known) and all(
         (v == payload[k] and type(v) is type(payload[k])) if k in ("__guid__", "__format__") else _same(payload[k], v)
         for k, v in changes.items())
     if not valid:
-        assert status == 3 and i.get_real("w1", "w2")[1] == before, (changes, fmu.log[-2:])
+        assert status == 3 and api.reals(i, "w1", "w2") == before, (changes, fmu.log[-2:])
     else:
         assert status == 0, (changes, fmu.log[-2:])
-    i.f.fmi2FreeFMUstate(i.c, byref(s))
+    api.free_state(i, s)
     _, original = i.deserialize(data)                  # put the original back
-    assert i.f.fmi2SetFMUstate(i.c, original) == 0
-    i.f.fmi2FreeFMUstate(i.c, byref(original))
+    assert api.set_state(i, original) == 0
+    api.free_state(i, original)
 
 
 def _same(old, new):

@@ -1,36 +1,33 @@
 """Issue 22: the project's FMI 3.0 FMUs (the guard, build_scripts/guard/fmi3_guard.c, in front
 of pythonfmu3) through the same strictness tests as the FMI 2.0 set (tests/test_guard.py):
 every co-simulation function in every state, variability, causality, types and ranges,
-configuration errors from fmi3ExitInitializationMode, no NaN with OK, the master's error, FMU
-states (foreign, made up, crafted, fuzzed), the host's tolerance, and a C host without
-libpython under env -i and valgrind.
+configuration errors from fmi3ExitInitializationMode, no NaN with OK, the master's error, the
+host's tolerance, and a C host without libpython under env -i and valgrind; the FMU-state tests
+(foreign, made up, crafted, fuzzed) are tests/test_guard.py's, run on both sets.
 
 Oracles: the FMI 3.0.2 co-simulation state machine (4.2.1 with the common states of 2.3, the
 table in fmi3_guard.c), the FMI 2.0 set's answers to the same questions, valgrind."""
-import json
 import math
 import os
 import shutil
 import subprocess
 import zipfile
-from ctypes import byref, c_bool, c_double, c_int32, c_size_t, c_uint, c_void_p
+from ctypes import byref, c_double, c_int32, c_size_t, c_uint
 from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
 
 import cosim
 from cosim import Component, Connection, System
 from guard3_harness import DISCARD, ERROR, OK, Fmu
-from test_guard import PROBES, _envelope, _same
+from test_guard import PROBES
 
 ROOT = Path(__file__).resolve().parents[1]
 STATES = ("instantiated", "initialization mode", "step mode", "terminated", "error")
 # the guard's names of those states (its messages)
 NAMED = {"instantiated": "Instantiated", "initialization mode": "Initialization Mode", "step mode": "Step Mode",
          "terminated": "Terminated", "error": "Terminated (after fmi3Error)"}
-HEADER = 84                              # the serialized state's header (guard_core.h)
 
 
 @pytest.fixture(scope="module")
@@ -251,37 +248,7 @@ def test_the_master_names_the_component_function_and_reason(fmus3):
     assert "k1" in str(e) and "Hurwitz" in str(e)
 
 
-# -- FMU states ----------------------------------------------------------------------------
-
-def test_foreign_made_up_and_crafted_states_are_refused(raw):
-    reactor, controller = raw["Reactor"], raw["Controller"]
-    r = drive(reactor, "step mode", {})
-    c = drive(controller, "step mode", {})
-    before = r.get_float64("w1", "w2")[1]
-    _, cstate = c.get_state()
-    n = len(reactor.log)
-    assert r.f.fmi3SetFMUState(r.c, cstate) == ERROR and "not a live FMU state of this FMU" in reactor.log[n][1]
-    assert r.f.fmi3SetFMUState(r.c, c_void_p(0xdeadbeef)) == ERROR
-    assert r.get_float64("w1", "w2")[1] == before
-    cbytes = c.serialize(cstate)
-    for data, words in ((cbytes, "belongs to another FMU"), (b"garbage" * 20, "are not a serialized state"),
-                        (r.serialize(r.get_state()[1])[:-3], "truncated")):
-        n = len(reactor.log)
-        status, _ = r.deserialize(data)
-        assert status == ERROR and words in reactor.log[n][1], reactor.log[n:]
-    _, rstate = r.get_state()
-    good = r.serialize(rstate)
-    payload = json.loads(good[HEADER:])
-    payload["w1"] = "a string"
-    status, s = r.deserialize(_envelope(good, json.dumps(payload).encode()))
-    assert status == OK
-    n = len(reactor.log)
-    assert r.f.fmi3SetFMUState(r.c, s) == ERROR and "setFMUstate refused" in " ".join(m for _, m in reactor.log[n:])
-    assert r.get_float64("w1", "w2")[1] == before
-    assert r.do_step(0.0, 0.01)[0] == OK                 # no Python exception was left set
-    r.free()
-    c.free()
-
+# -- FMU states (the rest: tests/test_guard.py, for both versions) ---------------------------
 
 def test_the_fmi2_and_fmi3_states_of_a_model_are_not_interchangeable(raw, fmus):
     from fmi_helpers import open_slave
@@ -293,57 +260,6 @@ def test_the_fmi2_and_fmi3_states_of_a_model_are_not_interchangeable(raw, fmus):
     status, _ = r.deserialize(two)
     assert status == ERROR and "not a serialized state" in raw["Reactor"].log[n][1]
     r.free()
-
-
-@pytest.fixture(scope="module")
-def reactor_state(raw):
-    fmu = raw["Reactor"]
-    i = drive(fmu, "step mode", {})
-    assert i.do_step(0.0, 0.05)[0] == OK
-    _, s = i.get_state()
-    data = i.serialize(s)
-    yield fmu, i, data
-    i.free()
-
-
-@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(cut=st.integers(0, 400), flips=st.lists(st.tuples(st.integers(0, 10**6), st.integers(1, 255)), max_size=4))
-def test_fuzzed_serialized_states_are_refused_or_exact(reactor_state, cut, flips):
-    fmu, i, data = reactor_state
-    mutated = bytearray(data[:len(data) - cut] if cut < len(data) else b"")
-    for pos, x in flips:
-        if mutated:
-            mutated[pos % len(mutated)] ^= x
-    before = i.get_float64("w1", "w2")[1]
-    status, s = i.deserialize(bytes(mutated))
-    assert status == (OK if bytes(mutated) == data else ERROR)
-    assert i.get_float64("w1", "w2")[1] == before
-
-
-@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(changes=st.dictionaries(st.sampled_from(["w1", "w2", "Da1", "time", "__guid__", "__format__", "_h_next",
-                                                "bogus", "_initialized"]),
-                               st.one_of(st.none(), st.booleans(), st.integers(-5, 5), st.floats(allow_nan=False),
-                                         st.text(max_size=5), st.lists(st.integers(), max_size=2)),
-                               min_size=1, max_size=3))
-def test_fuzzed_crafted_states_are_checked_completely(reactor_state, changes):
-    fmu, i, data = reactor_state
-    payload = json.loads(data[HEADER:])
-    status, s = i.deserialize(_envelope(data, json.dumps(dict(payload, **changes)).encode()))
-    assert status == OK
-    before = i.get_float64("w1", "w2")[1]
-    status = i.f.fmi3SetFMUState(i.c, s)
-    valid = "bogus" not in changes and all(
-        (v == payload[k] and type(v) is type(payload[k])) if k in ("__guid__", "__format__") else _same(payload[k], v)
-        for k, v in changes.items())
-    if not valid:
-        assert status == ERROR and i.get_float64("w1", "w2")[1] == before, (changes, fmu.log[-2:])
-    else:
-        assert status == OK, (changes, fmu.log[-2:])
-    i.f.fmi3FreeFMUState(i.c, byref(s))
-    _, original = i.deserialize(data)                  # put the original back
-    assert i.f.fmi3SetFMUState(i.c, original) == OK
-    i.f.fmi3FreeFMUState(i.c, byref(original))
 
 
 # -- a C host ------------------------------------------------------------------------------

@@ -1,0 +1,67 @@
+"""One interface over the raw hosts of the two guards (guard_harness: FMI 2.0, guard3_harness:
+FMI 3.0), for the tests that both FMU sets go through alike (the FMU-state tests of
+tests/test_guard.py)."""
+from ctypes import byref
+
+import guard3_harness
+import guard_harness
+
+
+class Fmi2:
+    number = 2
+    fixture = "fmus"
+    Fmu = guard_harness.Fmu
+
+    @staticmethod
+    def stepping(fmu):
+        i = fmu.instance()
+        assert i.setup() == 0 and i.f.fmi2EnterInitializationMode(i.c) == 0, fmu.log[-3:]
+        assert i.f.fmi2ExitInitializationMode(i.c) == 0, fmu.log[-3:]
+        return i
+
+    @staticmethod
+    def reals(i, *names):
+        return i.get_real(*names)[1]
+
+    @staticmethod
+    def set_state(i, s):
+        return i.f.fmi2SetFMUstate(i.c, s)
+
+    @staticmethod
+    def free_state(i, s):
+        return i.f.fmi2FreeFMUstate(i.c, byref(s))
+
+    @staticmethod
+    def step(i, t, h):
+        return i.f.fmi2DoStep(i.c, t, h, 1)
+
+
+class Fmi3:
+    number = 3
+    fixture = "fmus3"
+    Fmu = guard3_harness.Fmu
+
+    @staticmethod
+    def stepping(fmu):
+        i = fmu.instance()
+        assert i.enter_init() == 0 and i.exit_init() == 0, fmu.log[-3:]
+        return i
+
+    @staticmethod
+    def reals(i, *names):
+        return i.get_float64(*names)[1]
+
+    @staticmethod
+    def set_state(i, s):
+        return i.f.fmi3SetFMUState(i.c, s)
+
+    @staticmethod
+    def free_state(i, s):
+        return i.f.fmi3FreeFMUState(i.c, byref(s))
+
+    @staticmethod
+    def step(i, t, h):
+        return i.do_step(t, h)[0]
+
+
+VERSIONS = {2: Fmi2, 3: Fmi3}
