@@ -24,7 +24,6 @@ class Fmi2Model(FmiModel, Fmi2Slave):
 
     REAL, INTEGER = Real, Integer
     CAUSALITY, VARIABILITY, INITIAL, ERROR = Fmi2Causality, Fmi2Variability, Fmi2Initial, Fmi2Status.error
-    INPUT_EXTRA = OUTPUT_EXTRA = LOCAL_EXTRA = {}
     GETS = {"get_real": math.nan, "get_integer": 0, "get_boolean": False, "get_string": ""}
     KINDS = {"Real": "Real", "Integer": "Integer", "Boolean": "Boolean", "String": "String"}
     TYPES = _TYPES

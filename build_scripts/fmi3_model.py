@@ -34,7 +34,6 @@ class Fmi3Model(FmiModel, Fmi3Slave):
 
     REAL, INTEGER = Float64, Int32
     CAUSALITY, VARIABILITY, INITIAL, ERROR = Fmi3Causality, Fmi3Variability, Fmi3Initial, Fmi3Status.error
-    INPUT_EXTRA = OUTPUT_EXTRA = LOCAL_EXTRA = {}
     GETS = {"get_float64": math.nan, "get_int32": 0, "get_int64": 0, "get_uint64": 0, "get_boolean": False,
             "get_string": ""}
     KINDS = {"Float64": "Real", "Int32": "Integer", "Int64": "Integer", "UInt64": "Integer",

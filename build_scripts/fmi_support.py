@@ -11,8 +11,8 @@ Real/Float64 variables.
 
 Both pythonfmu 0.7.0 and pythonfmu3 0.3.4 turn every Python exception into Fatal and cannot
 return Error. Where our guard library is in front of their binary (guard/fmi_guard.c and
-guard/fmi3_guard.c, linux only), no entry point lets an exception escape: each is wrapped (see
-``SAFE``) to log the error (category logStatusError) and return a harmless value, and the guard
+guard/fmi3_guard.c, linux only), no entry point lets an exception escape: each is wrapped (``COMMON_ENTRY_POINTS`` and the
+version's get/set ones) to log the error (category logStatusError) and return a harmless value, and the guard
 turns a call during which an error was logged into Error, and enforces the state machine,
 causality, variability and types. Where no guard is in front (Windows; a host loading
 pythonfmu's binary itself), :meth:`FmiModel.error` logs and then raises ``Refused`` and
@@ -77,8 +77,10 @@ class FmiModel:
     Fmi3Slave)``; the version base provides ``REAL``/``INTEGER`` (its variable classes),
     ``CAUSALITY``/``VARIABILITY``/``INITIAL`` (its enums), ``ERROR`` (its error status),
     ``GETS`` (entry point name -> the value a failed get fills in), ``KINDS`` (variable class
-    name -> "Real", "Integer", "Boolean", "String") and ``CALLS`` (entry point -> FMI function
-    name and the states it is allowed in, for fmi_unguarded.Rules).
+    name -> "Real", "Integer", "Boolean", "String"), ``TYPES``, ``CALLS`` (entry point -> FMI
+    function name and the states it is allowed in), ``REAL_GET`` and ``DISCARDED`` (for
+    fmi_unguarded.Rules), ``BINARIES`` (its Linux binaries folder), ``DEFAULT_EXPERIMENT`` and
+    ``DESERIALIZE`` (the name of its state deserialization function, for messages).
 
     Subclasses set ``output_dependencies`` (output name -> input names it depends on at
     communication points), ``initial_dependencies`` (output name -> names it depends on
@@ -164,21 +166,20 @@ class FmiModel:
     def input(self, name, start, description):
         """A continuous Real input backed by ``self.<name>``."""
         setattr(self, name, start)
-        return self._add(self.REAL(name, causality=self.CAUSALITY.input, description=description,
-                                   **self.INPUT_EXTRA))
+        return self._add(self.REAL(name, causality=self.CAUSALITY.input, description=description))
 
     def output(self, name, description, getter=None):
         """A continuous Real output, initial calculated; ``getter`` computes it when read."""
         if getter is None and not hasattr(self, name):
             setattr(self, name, 0.0)
         return self._add(self.REAL(name, causality=self.CAUSALITY.output, initial=self.INITIAL.calculated,
-                                   description=description, getter=getter, **self.OUTPUT_EXTRA))
+                                   description=description, getter=getter))
 
     def local(self, name, start, description):
         """A local continuous Real (part of the FMU state), initial exact."""
         setattr(self, name, start)
         return self._add(self.REAL(name, causality=self.CAUSALITY.local, initial=self.INITIAL.exact,
-                                   description=description, **self.LOCAL_EXTRA))
+                                   description=description))
 
     def vr(self, name):
         """The value reference of a variable."""
