@@ -351,6 +351,7 @@ def test_unexpected_error_is_one_line_and_verbose_shows_the_traceback(monkeypatc
     (["bench", "--memory-steps", "10"], "--memory-steps"),
     (["sweep", "setpoint", "--workers", "-1"], "below 0"),
     (["run", "nosuchcase"], "nosuchcase"),
+    (["run", "case1", "--fmi", "4"], "--fmi: invalid choice: 4 (choose from 2, 3)"),
     (["frobnicate"], "invalid choice"),
 ])
 def test_usage_errors_are_one_line_exit_2(tmp_path, capsys, args, words):
