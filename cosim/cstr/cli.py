@@ -75,10 +75,11 @@ def cmd_build(args):
     log = built.append if args.quiet else print
     ensure_built(args.artifacts, force=True, log=log, fmi=None)
     if args.quiet:
-        sets = [(v, len([b for b in built if b.endswith(".fmu") and f"/{folder}/" in b]), folder)
+        paths = [Path(line.split(" ", 1)[1]) for line in built]         # "built PATH"
+        sets = [(v, sum(1 for p in paths if p.suffix == ".fmu" and p.parent.name == folder), folder)
                 for v, (folder, _, _) in FMU_SETS.items()]
         print(f"built {' and '.join(f'{n} FMI {v}.0 FMUs in {Path(args.artifacts) / f}' for v, n, f in sets)}, "
-              f"and {sum(1 for b in built if b.endswith('.ssp'))} closed-loop SSPs in {Path(args.artifacts) / 'ssp'}")
+              f"and {sum(1 for p in paths if p.suffix == '.ssp')} closed-loop SSPs in {Path(args.artifacts) / 'ssp'}")
     return 0
 
 
