@@ -19,7 +19,8 @@ before the run), 130 interrupted (with --output-file the rows so far in
 The console (exit statuses, Ctrl-C, progress, one-line errors) is :mod:`cosim.console`.
 """
 from .console import (EXIT_FAILURE, EXIT_OK, EXIT_USAGE, PROGRESS_AFTER, Progress, add_global_options,
-                      command_main, os_error_line, package_version, parser_class, say, unexpected)
+                      command_main, last_words, os_error_line, package_version, parser_class, say,
+                      unexpected)
 
 NAME = "cosim"
 
@@ -120,9 +121,15 @@ _INTERRUPTED = {"text": None}       # what the interrupted line says beyond "int
 
 
 def _incomplete_name(path):
-    from pathlib import Path
-    p = Path(path)
-    return p.with_name(p.stem + ".incomplete" + (p.suffix or ".csv"))
+    from .master import incomplete_path
+    return incomplete_path(path)
+
+
+def _kept(output_file):
+    """The last words of a run ended at once (:func:`cosim.console.last_words`): where its rows are."""
+    if output_file and _incomplete_name(output_file).is_file():
+        return f"the rows so far in {_incomplete_name(output_file)}"
+    return None
 
 
 def _check_system_path(path):
@@ -153,13 +160,8 @@ def cmd_simulate(args):
     parameters = _start_values(args.start_values)
     system = _load(args.system)
     try:
-        res = simulate(system, start_time=args.start_time, stop_time=args.stop_time,
-                       step_size=args.step_size, method=args.method,
-                       parameters=parameters, record=args.record or (),
-                       output_interval=args.output_interval, output_file=args.output_file,
-                       variable_step=args.variable_step, progress=_progress(args),
-                       input=_input_table(args.input_file), rtol=args.rtol, atol=args.atol,
-                       min_step=args.min_step, max_step=args.max_step)
+        with last_words(lambda: _kept(args.output_file)):
+            res = _simulate(simulate, system, parameters, args)
     except KeyboardInterrupt as exc:
         text = str(exc) or "interrupted"             # "interrupted at t = ..." from the loop
         partial = getattr(exc, "result", None)
@@ -175,6 +177,16 @@ def cmd_simulate(args):
     if args.output_file:
         print(f"wrote {args.output_file}")
     return EXIT_OK
+
+
+def _simulate(simulate, system, parameters, args):
+    return simulate(system, start_time=args.start_time, stop_time=args.stop_time,
+                    step_size=args.step_size, method=args.method,
+                    parameters=parameters, record=args.record or (),
+                    output_interval=args.output_interval, output_file=args.output_file,
+                    variable_step=args.variable_step, progress=_progress(args),
+                    input=_input_table(args.input_file), rtol=args.rtol, atol=args.atol,
+                    min_step=args.min_step, max_step=args.max_step)
 
 
 def _num(x):

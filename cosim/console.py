@@ -5,8 +5,8 @@ deferred while arguments are parsed and modules imported, then one line and exit
 (:func:`command_main`). Used by ``python -m cosim`` (:mod:`cosim.cli`) and by applications
 on cosim; it imports nothing beyond the standard library, and little of it before use.
 
-A ``python -m`` entry point (``__main__``) installs, before any import, a SIGINT handler that
-only notes a Ctrl-C (with the interpreter's own ``_signal``; it cannot live in a module it
+A ``python -m`` entry point (``__main__``) installs, before any import, a handler of SIGINT,
+SIGTERM and SIGHUP that only notes the signal (with the interpreter's own ``_signal``; it cannot live in a module it
 would have to import first), then calls :func:`start`; :func:`defer_interrupts` adopts what
 it noted when the command's ``main()`` takes over. Importing this module changes no signal
 handler.
@@ -15,17 +15,18 @@ import contextlib
 import os
 import signal
 import sys
+import threading
 
-EARLY = None           # (handler, noted signals) of start's handler until defer_interrupts takes over
+EARLY = None           # ((handler,), noted signals) of start's handler until defer_interrupts takes over
 
 
 def start(module, handler, pressed):
     """A ``python -m`` entry point: import ``module`` and exit with its ``main()``.
-    ``handler``: the early SIGINT handler its ``__main__`` installed (None when Ctrl-C is
-    ignored and none was), ``pressed``: the list it appends to."""
+    ``handler``: the early handler its ``__main__`` installed for SIGINT, SIGTERM and SIGHUP
+    (those not ignored; None when none was), ``pressed``: the list it appends to."""
     global EARLY
     if handler is not None:
-        EARLY = (handler, pressed)
+        EARLY = ((handler,), pressed)
     import importlib
     cli = importlib.import_module(module)
     sys.exit(cli.main())
@@ -170,97 +171,275 @@ def say(line):
 
 _said = {"interrupted": False}
 
+# SIGTERM and SIGHUP end a command as Ctrl-C does (the rows so far kept, temporary folders
+# removed), with the exit status 128 + the signal's number
+TERMINATING = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
+_received = []                 # the terminating signals the command received, first first
+_abort = {"line": None, "lock": threading.Lock(), "last_words": [], "always": [], "acted": False}
+
+
+def signal_name(signum):
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        return f"signal {signum}"
+
+
+def note_signal(signum, acted=False):
+    """Record a terminating signal (its exit status is the command's, see :func:`exit_status`);
+    ``acted``: a KeyboardInterrupt was raised for it (a further signal ends the command at once)."""
+    _received.append(signum)
+    if acted:
+        _abort["acted"] = True
+
+
+def exit_status():
+    """128 + the first terminating signal received (130 for Ctrl-C, 143 SIGTERM, 129 SIGHUP)."""
+    return 128 + _received[0] if _received else EXIT_INTERRUPT
+
+
+def _by_signal(line):
+    """``line`` ("NAME: interrupted ...") naming the signal when it was not Ctrl-C."""
+    if _received and _received[0] != signal.SIGINT:
+        return line.replace("interrupted", f"interrupted by {signal_name(_received[0])}", 1)
+    return line
+
 
 def interrupted(line, command):
-    """After Ctrl-C: say ``line`` (once); for a command (not main([...]) in-process) a further
-    Ctrl-C, also during the interpreter's shutdown, ends the process at once."""
+    """After Ctrl-C (or SIGTERM, SIGHUP): say ``line`` (once); for a command (not main([...])
+    in-process) a further signal, also during the interpreter's shutdown, ends the process at
+    once. Returns the exit status."""
     if command:
         exit_silently_on_interrupt(line)
     if not _said["interrupted"]:
         _said["interrupted"] = True
-        say(line)
-    return EXIT_INTERRUPT
+        say(_by_signal(line))
+    return exit_status()
 
 
-def _sigint_handler(handler):
-    """Install ``handler`` for SIGINT unless Ctrl-C is ignored (a background job) or this is
-    not the main thread; returns the previous handler, or None when nothing was installed."""
-    import signal
+def _set_handler(signum, handler):
+    """Install ``handler`` for ``signum`` unless the signal is ignored (a background job,
+    nohup) or this is not the main thread; returns the previous handler, or None when
+    nothing was installed."""
     try:
-        if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        if signal.getsignal(signum) is signal.SIG_IGN:
             return None
-        return signal.signal(signal.SIGINT, handler)
+        return signal.signal(signum, handler)
     except (ValueError, OSError, TypeError):
         return None
 
 
+def _sigint_handler(handler):
+    return _set_handler(signal.SIGINT, handler)
+
+
+@contextlib.contextmanager
+def last_words(fn):
+    """While the block runs, a command ended at once (a second signal, :func:`abort`) first
+    calls ``fn()`` (from any thread; it must be quick and safe against the running code, e.g.
+    write the rows so far under a lock); the text it returns, if any, goes into the last line.
+    Nested blocks: the innermost first."""
+    _abort["last_words"].append(fn)
+    try:
+        yield fn
+    finally:
+        with contextlib.suppress(ValueError):
+            _abort["last_words"].remove(fn)
+
+
+def always_at_abort(fn):
+    """``fn()`` runs at every :func:`abort`, after the last words (e.g. removing temporary folders)."""
+    _abort["always"].append(fn)
+
+
+def abort(line=None):
+    """End the process now (a second signal): the last words, then :func:`always_at_abort`,
+    the line, and ``os._exit`` with :func:`exit_status` - no interpreter shutdown, whose joins
+    would wait for what is stuck (an FMU's call). Safe from any thread; the first caller wins."""
+    if not _abort["lock"].acquire(blocking=True):        # pragma: no cover
+        return
+    texts = []
+    for fn in reversed(list(_abort["last_words"])) + list(_abort["always"]):
+        try:
+            text = fn()
+        except BaseException:                            # noqa: B036 - exiting anyway
+            text = None
+        if text:
+            texts.append(text)
+    line = line or _abort["line"]
+    if line and not _said["interrupted"]:
+        line += "; stopped at once"
+        _said["interrupted"] = True
+        try:
+            os.write(2, ("\n" + _by_signal("; ".join([line] + texts)) + "\n").encode())
+        except OSError:
+            pass
+    elif texts:
+        with contextlib.suppress(OSError):
+            os.write(2, ("; ".join(texts) + "\n").encode())
+    os._exit(exit_status())
+
+
+def _raise_interrupt(signum, frame):
+    """A command's handler of SIGINT, SIGTERM and SIGHUP: the first raises KeyboardInterrupt
+    (the command stops as for Ctrl-C), a further one ends the process at once (:func:`abort`)."""
+    if _abort["acted"]:
+        abort()
+    note_signal(signum, acted=True)
+    raise KeyboardInterrupt
+
+
 def exit_silently_on_interrupt(line=None):
-    """Ctrl-C from now on: write ``line`` (unless said already) and end the process with
-    status 130, without the interpreter's shutdown (whose joins and atexit handlers would
-    print tracebacks when interrupted)."""
+    """A terminating signal from now on: write ``line`` (unless said already) and end the
+    process with its status (:func:`abort`: the last words, temporary folders removed),
+    without the interpreter's shutdown (whose joins and atexit handlers would print
+    tracebacks when interrupted)."""
+    if line:
+        _abort["line"] = line
+
     def now(signum=None, frame=None):
-        if line and not _said["interrupted"]:
-            _said["interrupted"] = True
-            try:
-                os.write(2, f"\n{line}\n".encode())
-            except OSError:
-                pass
-        os._exit(EXIT_INTERRUPT)
-    _sigint_handler(now)
+        if signum is not None and not _received:
+            note_signal(signum)
+        abort(line)
+    for signum in TERMINATING:
+        _set_handler(signum, now)
     return now
 
 
-def defer_interrupts(line):
-    """Note a Ctrl-C instead of raising it (a second one ends the process, saying ``line``)
-    until the returned ``resume()`` is called: it restores the previous handler and tells
-    whether Ctrl-C was pressed meanwhile (later calls: False). For argument parsing and
+def defer_interrupts(line, command=False):
+    """Note a terminating signal (Ctrl-C, SIGTERM, SIGHUP) instead of raising it (a second
+    one ends the process, saying ``line``) until the returned ``resume()`` is called: it puts
+    back the previous handlers (``command``: :func:`_raise_interrupt`, a command's own) and
+    tells whether a signal came meanwhile (later calls: False). For argument parsing and
     imports: an import cut by KeyboardInterrupt can leave a C extension half-initialised,
     whose later errors no longer look like Ctrl-C."""
-    import signal
     global EARLY
     noted = []
 
     def note(signum, frame):
         if noted:
-            exit_silently_on_interrupt(line)()
+            exit_silently_on_interrupt(line)(signum)
         noted.append(signum)
-    previous = [_sigint_handler(note)]
-    if EARLY is not None and previous[0] is EARLY[0]:
-        # started by `python -m` (start): take over its Ctrl-C, and restore the interpreter's
-        # own handler in the end, not the early one
-        handler, pressed = EARLY
+        note_signal(signum)
+    previous = {signum: _set_handler(signum, note) for signum in TERMINATING}
+    if EARLY is not None and any(h in EARLY[0] for h in previous.values()):
+        # started by `python -m` (start): take over its signals, and restore the interpreter's
+        # own handlers in the end, not the early ones
+        handlers, pressed = EARLY
         EARLY = None
-        previous[0] = signal.default_int_handler
-        noted.extend(pressed)
+        for signum, handler in previous.items():
+            if handler in handlers:
+                previous[signum] = signal.default_int_handler if signum == signal.SIGINT else signal.SIG_DFL
+        for signum in pressed:
+            note(signum, None)
 
     def resume():
-        handler, previous[0] = previous[0], None
-        if handler is not None:
-            try:
-                signal.signal(signal.SIGINT, handler)
-            except (ValueError, OSError, TypeError):
-                pass
+        for signum, handler in list(previous.items()):
+            if handler is not None:
+                with contextlib.suppress(ValueError, OSError, TypeError):
+                    signal.signal(signum, _raise_interrupt if command else handler)
+        previous.clear()
         pressed = bool(noted)
+        if pressed:
+            _abort["acted"] = True                  # (the caller raises KeyboardInterrupt)
         noted.clear()
         return pressed
     return resume
 
 
 def hold_interrupts():
-    """Block SIGINT in this thread until the returned ``release()`` is called (later calls do
-    nothing). Threads and processes started meanwhile inherit the blocked mask and never see a
-    Ctrl-C; one pressed meanwhile stays pending and is raised here at ``release()``."""
+    """Block the terminating signals (SIGINT, SIGTERM, SIGHUP) in this thread until the
+    returned ``release()`` is called (later calls do nothing). Threads and processes started
+    meanwhile inherit the blocked mask and never see them; one sent meanwhile stays pending
+    and is raised here at ``release()``."""
     block = getattr(signal, "pthread_sigmask", None)
     if block is None:                               # pragma: no cover - POSIX here
         return lambda: None
-    block(signal.SIG_BLOCK, {signal.SIGINT})
+    block(signal.SIG_BLOCK, set(TERMINATING))
     done = []
 
     def release():
         if not done:
             done.append(True)
-            block(signal.SIG_UNBLOCK, {signal.SIGINT})
+            block(signal.SIG_UNBLOCK, set(TERMINATING))
     return release
+
+
+# --- a signal while an FMU's call runs (the main thread may be in C code for minutes) --------
+
+NOTICE_AFTER = 1.0     # seconds a signal may wait for an FMU's call before the command says so
+_deferring = {"depth": 0, "seen": 0, "timer": None, "name": None, "said": False,
+              "lock": threading.Lock()}
+
+
+@contextlib.contextmanager
+def deferring():
+    """The block runs FMU code in which a signal is only noted (cosim's master acts on it at
+    the next communication point). For a command (:func:`watch_signals`), a signal not acted
+    on within :data:`NOTICE_AFTER` seconds makes it say once that it waits for the FMU's
+    call, and a second signal meanwhile ends it at once (:func:`abort`, the rows so far kept)."""
+    d = _deferring
+    with d["lock"]:
+        d["depth"] += 1
+        d["seen"] = 0
+    try:
+        yield
+    finally:
+        with d["lock"]:
+            d["depth"] -= 1
+            d["seen"] = 0
+            if d["timer"] is not None:
+                d["timer"].cancel()
+                d["timer"] = None
+
+
+def _notice():
+    d = _deferring
+    with d["lock"]:
+        if d["said"] or not d["depth"] or not d["seen"]:
+            return
+        d["said"] = True
+    say(f"{d['name']}: waiting for an FMU's call to return (Ctrl-C again stops at once, "
+        "keeping the rows so far)")
+
+
+def _seen_while_deferring(signum):
+    d = _deferring
+    with d["lock"]:
+        if not d["depth"]:
+            return                          # the main thread acts on it itself
+        d["seen"] += 1
+        note_signal(signum)
+        if d["seen"] == 1:
+            d["timer"] = threading.Timer(NOTICE_AFTER, _notice)
+            d["timer"].daemon = True
+            d["timer"].start()
+            return
+    abort()
+
+
+def watch_signals(name):
+    """For a command: a thread that sees every terminating signal at once, through the
+    interpreter's wakeup fd, also while the main thread is inside an FMU's call (where no
+    Python signal handler can run until the call returns); see :func:`deferring`."""
+    _deferring["name"] = name
+    try:
+        r, w = os.pipe()
+        os.set_blocking(w, False)
+        signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+    except (ValueError, OSError):                   # not the main thread
+        return
+
+    def watch():
+        while True:
+            try:
+                data = os.read(r, 64)
+            except OSError:
+                return
+            for signum in data:
+                if signum in TERMINATING:
+                    _seen_while_deferring(signum)
+    threading.Thread(target=watch, name="watch signals", daemon=True).start()
 
 
 def os_error_line(exc, written=(), display=None):
@@ -354,10 +533,17 @@ def command_main(argv, name, prepare, run, interrupted_text=lambda: "interrupted
     status. ``argv=None``: the process's own arguments, and being the program, a Ctrl-C during
     the interpreter's shutdown ends it at once. While the arguments are parsed and the modules
     imported a Ctrl-C is noted and acted on right after (see :func:`defer_interrupts`): any
-    Ctrl-C is one line (``name: interrupted_text()``) and exit status 130."""
+    Ctrl-C is one line (``name: interrupted_text()``) and exit status 130; SIGTERM and SIGHUP
+    are Ctrl-C too (``interrupted by SIGTERM``), with exit status 128 + the signal (143, 129);
+    a second signal ends the process at once (:func:`abort`)."""
     command = argv is None
     line = f"{name}: interrupted"
-    resume = defer_interrupts(line)
+    _received.clear()
+    _abort["acted"] = _said["interrupted"] = False
+    resume = defer_interrupts(line, command)
+    if command:
+        _abort["line"] = line
+        watch_signals(name)
     try:
         try:
             with safe_streams():

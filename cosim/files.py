@@ -4,12 +4,23 @@ Every write goes to a temporary file beside its target (one naming pattern,
 ``.<name>.tmp<pid>``) and is renamed into place; a failure removes the temporary file and
 names the target, never the temporary file. ZIP archives (FMUs, SSPs) get fixed dates, the
 given order and fixed modes: the same content gives the same bytes.
+
+Temporary folders (extracted FMUs and SSPs) are made by :func:`temporary_folder` and
+removed by :func:`remove_temporary_folder`; whatever is left when the process ends - also
+when a command is ended at once by a second signal (:func:`cosim.console.abort`) - is
+removed then.
 """
+import atexit
 import contextlib
 import io
 import os
+import shutil
+import tempfile
+import threading
 import zipfile
 from pathlib import Path
+
+from . import console
 
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)        # the earliest date a ZIP entry can hold
 
@@ -67,3 +78,35 @@ def zip_bytes(entries, order, *, mode=lambda name: 0o644, compresslevel=None, cr
             info.external_attr = mode(name) << 16
             z.writestr(info, entries[name], compresslevel=compresslevel)
     return buf.getvalue()
+
+
+_TEMPORARY = set()                      # the temporary folders of this process, not yet removed
+_TEMPORARY_LOCK = threading.Lock()
+
+
+def temporary_folder(prefix):
+    """A new temporary folder (in TMPDIR), removed at the latest when the process ends."""
+    folder = tempfile.mkdtemp(prefix=prefix)
+    with _TEMPORARY_LOCK:
+        _TEMPORARY.add(folder)
+    return folder
+
+
+def remove_temporary_folder(folder):
+    """Remove a folder of :func:`temporary_folder` (and forget it)."""
+    with _TEMPORARY_LOCK:
+        _TEMPORARY.discard(str(folder))
+    shutil.rmtree(folder, ignore_errors=True)
+
+
+def remove_temporary_folders():
+    """Remove every temporary folder still there (at exit, and at a command's abort)."""
+    with _TEMPORARY_LOCK:
+        folders = list(_TEMPORARY)
+        _TEMPORARY.clear()
+    for folder in folders:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+atexit.register(remove_temporary_folders)
+console.always_at_abort(remove_temporary_folders)

@@ -6,12 +6,10 @@ with fixed argument types, preallocated arrays), the rest goes through fmpy.
 import collections
 import ctypes
 import os
-import shutil
 import sys
 from pathlib import Path
 from ctypes import byref, c_double, c_int, c_size_t, c_uint, c_void_p
 
-import tempfile
 import zipfile
 
 import fmpy
@@ -19,6 +17,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, calloc, free)
 
 from .errors import CosimError, Terminated
+from .files import remove_temporary_folder, temporary_folder
 
 try:                                    # formats the printf-style messages of the FMU
     from fmpy.logging import addLoggerProxy
@@ -57,7 +56,7 @@ def extract_fmu(path, max_bytes=MAX_FMU_BYTES):
     Returns the folder; a failure is a :class:`CosimError` naming the FMU (function "extract"),
     and leaves no folder behind."""
     keep_binaries = (f"binaries/{fmpy.platform}/", f"binaries/{fmpy.platform_tuple}/")  # FMI 2.0, 3.0
-    folder = tempfile.mkdtemp(prefix="cosim_fmu_")
+    folder = temporary_folder("cosim_fmu_")
     try:
         total = 0
         with zipfile.ZipFile(path) as z:
@@ -73,7 +72,7 @@ def extract_fmu(path, max_bytes=MAX_FMU_BYTES):
                     raise ValueError(f"unpacks to more than {max_bytes} bytes")
                 z.extract(info, folder)
     except BaseException as exc:
-        shutil.rmtree(folder, ignore_errors=True)
+        remove_temporary_folder(folder)
         if isinstance(exc, (OSError, ValueError, zipfile.BadZipFile, RuntimeError)):
             raise CosimError(Path(path).stem, "extract", 3, None, [],
                              f"cannot extract {Path(path).name}: {exc}") from None
@@ -118,7 +117,7 @@ def remove_folder(folder):
     """Remove an extraction folder and every ``sys.path`` entry inside it."""
     prefix = os.path.join(os.path.realpath(folder), "")
     sys.path[:] = [p for p in sys.path if not os.path.join(os.path.realpath(p), "").startswith(prefix)]
-    shutil.rmtree(folder, ignore_errors=True)
+    remove_temporary_folder(folder)
 
 
 def _raw(dll, name, argtypes):

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import console
 from .errors import CosimError, SystemDescriptionError, Terminated
 from .results import structured, write_csv
 from .ssp import load_system
@@ -46,23 +47,45 @@ def time_grid(start_time, stop_time, step_size):
 class _DeferredInterrupt:
     """While FMUs run Python in this process, Ctrl-C must not land inside their code (pythonfmu
     would turn it into fmi2Fatal): SIGINT only sets a flag, and the loop raises
-    KeyboardInterrupt at the next communication point."""
+    KeyboardInterrupt at the next communication point. SIGTERM and SIGHUP likewise when the
+    program handles them (a command line: :mod:`cosim.console`; left alone when they would end
+    the process). A signal noted after the loop's last check is delivered on leaving the block
+    (to the handler that was in place), never lost. Inside a command a signal that waits long
+    for an FMU's call is said, and a second one ends the command at once
+    (:func:`cosim.console.deferring`)."""
 
     def __init__(self):
         self.flag = [False]
-        self._old = None
+        self._old = {}
+        self._deferring = None
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, self._handler)
+            for signum in console.TERMINATING:
+                current = signal.getsignal(signum)
+                if signum == signal.SIGINT or callable(current):
+                    self._old[signum] = signal.signal(signum, self._handler)
+            self._deferring = console.deferring()
+            self._deferring.__enter__()
         return self.flag
 
     def _handler(self, signum, frame):
-        self.flag[0] = True
+        if not self.flag[0]:
+            console.note_signal(signum)
+        self.flag[0] = signum
 
-    def __exit__(self, *exc):
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
+    def __exit__(self, exc_type, exc, tb):
+        for signum, old in self._old.items():
+            signal.signal(signum, old)
+        if self._deferring is not None:
+            self._deferring.__exit__(None, None, None)
+        signum = self.flag[0]
+        if signum and exc_type is not None and issubclass(exc_type, KeyboardInterrupt):
+            console.note_signal(signum, acted=True)
+        elif signum and exc_type is None:
+            old = self._old.get(signum)
+            if callable(old):
+                old(signum, None)                   # (e.g. raises KeyboardInterrupt)
         return False
 
 
@@ -176,29 +199,58 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
             system.close()
 
 
+def incomplete_path(output_file):
+    """Where the rows of a run that did not reach its stop time go: ``<stem>.incomplete.csv``."""
+    p = Path(output_file)
+    return p.with_name(p.stem + ".incomplete" + (p.suffix or ".csv"))
+
+
+class _IncompleteRows:
+    """The rows so far as ``<stem>.incomplete.csv``, written once: by the run's own failure
+    path, or as a command's last words when a second signal ends it during an FMU's call
+    (another thread; the rows below the recorder's count are complete)."""
+
+    def __init__(self, sim, output_file):
+        self.sim, self.output_file = sim, output_file
+        self._lock = threading.RLock()      # (a second signal may end the command inside write)
+        self._done = False
+
+    def write(self, values):
+        with self._lock:
+            if self._done or self.output_file is None:
+                return
+            write_csv(incomplete_path(self.output_file), values)
+            self._done = True
+
+    def last_words(self):
+        recorder = self.sim.recorder
+        if recorder is not None:
+            self.write(recorder.values())
+
+
 def _run(sim, output_file, progress):
     """Drive a :class:`cosim.Simulation` from its start to its stop time: the result, with
     status "terminated" when an FMU ended the run, the CSV file (``.incomplete.csv`` after a
     failure)."""
-    try:
-        sim.initialize()
-        sim.advance_to(sim.stop_time, progress)
-    except Terminated as end:
-        sim.stats["terminated_by"] = end.component
-        sim.stats["last_successful_time"] = end.last_successful_time
-        result = sim.result()
-        t_end = float(result.values["time"][-1]) if len(result.values) else sim.start_time
-        result.status, result.message = "terminated", f"{end}; rows up to t = {t_end!r} kept"
-        if output_file is not None:
-            write_csv(output_file, result.values)
-        return result
-    except (CosimError, KeyboardInterrupt) as exc:    # Ctrl-C too: the rows so far are kept
-        partial = sim.result(status="incomplete", message=str(exc))
-        exc.result = partial
-        if output_file is not None:
-            p = Path(output_file)
-            write_csv(p.with_name(p.stem + ".incomplete" + (p.suffix or ".csv")), partial.values)
-        raise
+    rows = _IncompleteRows(sim, output_file)
+    with console.last_words(rows.last_words):
+        try:
+            sim.initialize()
+            sim.advance_to(sim.stop_time, progress)
+        except Terminated as end:
+            sim.stats["terminated_by"] = end.component
+            sim.stats["last_successful_time"] = end.last_successful_time
+            result = sim.result()
+            t_end = float(result.values["time"][-1]) if len(result.values) else sim.start_time
+            result.status, result.message = "terminated", f"{end}; rows up to t = {t_end!r} kept"
+            if output_file is not None:
+                write_csv(output_file, result.values)
+            return result
+        except (CosimError, KeyboardInterrupt) as exc:    # Ctrl-C too: the rows so far are kept
+            partial = sim.result(status="incomplete", message=str(exc))
+            exc.result = partial
+            rows.write(partial.values)
+            raise
     result = sim.result()
     if output_file is not None:
         write_csv(output_file, result.values)

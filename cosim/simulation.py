@@ -257,7 +257,8 @@ class Simulation:
             self.stats["wall_time"] = _time.perf_counter() - self._wall
         try:
             if self._stack is not None:
-                self._stack.close()
+                with _DeferredInterrupt():        # fmi2Terminate/FreeInstance run FMU code too
+                    self._stack.close()
         finally:
             self._state = "closed"
             self._release_system()

@@ -12,8 +12,6 @@ SSD without components is run by :mod:`cosim.no_fmu`. Written SSDs are SSP 1.0 u
 every connector and run in ``fmpy.ssp.simulation.simulate_ssp`` too.
 """
 import decimal
-import shutil
-import tempfile
 import urllib.parse
 import warnings
 import weakref
@@ -24,6 +22,7 @@ from lxml import etree
 
 from .errors import SystemDescriptionError
 from . import files
+from .files import remove_temporary_folder, temporary_folder
 from .fmitypes import FLOAT_TYPES, RANGES
 from .no_fmu import SystemConnectors
 from .system import SI_BASE, Component, Connection, Hop, Linear, Mapping, System, Unit
@@ -245,7 +244,7 @@ class _Files:
         name = self.name(source, where)
         info = self._entry(name, where)
         if self.tmp is None:
-            self.tmp = tempfile.mkdtemp(prefix="cosim_ssp_")
+            self.tmp = temporary_folder("cosim_ssp_")
         target = Path(self.tmp, *name.split("/"))
         if target.is_file():
             return target
@@ -269,7 +268,7 @@ class _Files:
     def discard(self):
         self.close()
         if self.tmp:
-            shutil.rmtree(self.tmp, ignore_errors=True)
+            remove_temporary_folder(self.tmp)
             self.tmp = None
 
 
@@ -726,7 +725,7 @@ def load_system(path, *, max_extract_bytes=MAX_EXTRACT_BYTES):
         raise
     files.close()
     if files.tmp:
-        system._cleanup = weakref.finalize(system, shutil.rmtree, files.tmp, True)
+        system._cleanup = weakref.finalize(system, remove_temporary_folder, files.tmp)
     system.source = path
     return system
 

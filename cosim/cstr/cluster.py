@@ -16,10 +16,10 @@ configuration (``distributed.comm.tls.*`` in the Dask config files or ``DASK_*``
 import contextlib
 import logging
 import os
-import shutil
-import tempfile
 import types
 from pathlib import Path
+
+from cosim.files import remove_temporary_folder, temporary_folder
 
 DEFAULT_CONNECT_TIMEOUT = 5.0        # seconds; an unreachable scheduler is reported within it
 PRELOAD = "cstr_cosim.dask_worker_setup"
@@ -136,7 +136,7 @@ def embedded_cluster(workers=None):
     security = Security.temporary()
     # the workers' folders (and the FMU cache in them) in a private folder of this sweep,
     # not in a shared /tmp/dask-scratch-space another user could have made
-    scratch = tempfile.mkdtemp(prefix="cstr_cosim_dask_")
+    scratch = temporary_folder("cstr_cosim_dask_")
     # the scheduler and the nannies live in this process: their log as the workers' (CRITICAL
     # lines only) until the cluster is closed, its shutdown included
     log = logging.getLogger("distributed")
@@ -161,4 +161,4 @@ def embedded_cluster(workers=None):
             cluster.close()
     finally:
         log.setLevel(level)
-        shutil.rmtree(scratch, ignore_errors=True)
+        remove_temporary_folder(scratch)

@@ -47,8 +47,11 @@ def start(workers=1):
         # for: waiting here with Ctrl-C held let a Ctrl-C end the process by the signal after
         # it had said "interrupted" (exit -2 instead of 130, measured in 4 of 20 tries)
         pool.submit(int)
-    finally:
+        release()                 # a signal held meanwhile is raised here: the pool is stopped
+    except BaseException:
         release()
+        stop(pool)
+        raise
     return pool
 
 
@@ -56,6 +59,7 @@ def stop(pool, timeout=5.0):
     """Stop ``pool`` now: nothing pending starts, what runs is killed (a reference crawling
     along an escaping state would otherwise be waited for), the helpers are reaped."""
     processes = list((getattr(pool, "_processes", None) or {}).values())
+    results = getattr(pool, "_result_queue", None)      # (shutdown forgets it)
     pool.shutdown(wait=False, cancel_futures=True)
     for p in processes:
         try:
@@ -64,6 +68,21 @@ def stop(pool, timeout=5.0):
             pass
     for p in processes:
         p.join(timeout)
+    _end_result_pipe(results)
+
+
+def _end_result_pipe(queue):
+    """After the helpers are killed: close this process's end of their result pipe, so that
+    the pool's manager thread, when a helper was killed in the middle of sending a result,
+    reads the end of the pipe (the pool is broken) instead of waiting for the rest for ever -
+    and with it the interpreter's exit, which joins that thread (a hang measured after Ctrl-C
+    at ~0.7 s of `cstr-cosim run`, 1 in 20 tries)."""
+    writer = getattr(queue, "_writer", None)
+    if writer is not None:
+        try:
+            writer.close()
+        except OSError:
+            pass
 
 
 class Job:

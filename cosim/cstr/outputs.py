@@ -3,6 +3,8 @@ staging folder and moved into ``artifacts/results`` and ``artifacts/figures`` to
 once all of them are complete. A failed run leaves the previous set untouched and the rows of
 the new set's runs in ``results/<file>.incomplete.csv``; a complete set removes the case's
 stale incomplete files."""
+import contextlib
+import errno
 import os
 import shutil
 import tempfile
@@ -50,46 +52,76 @@ class CaseOutputs:
                 for p in sorted((self.stage / folder).iterdir())]
 
     def _commit(self):
-        staged = self._staged()
-        results = self.artifacts / "results"
-        names = {p.name for folder, p in staged if folder == "results"}
-        # stale files of this case: incomplete rows and variants the case no longer has
-        stale = [p for p in results.glob(f"{self.name}*.csv") if p.name not in names and
-                 (p.name == f"{self.name}{INCOMPLETE}" or p.name.startswith(f"{self.name}__"))] \
-            if results.is_dir() else []
-        for folder in {folder for folder, _ in staged}:    # what can fail, before anything moves
-            (self.artifacts / folder).mkdir(parents=True, exist_ok=True)
-        # the JSON last: it is what the report reads
-        for folder, p in sorted(staged, key=lambda fp: fp[1].suffix == ".json"):
-            os.replace(p, self.artifacts / folder / p.name)
-        for p in stale:
-            p.unlink(missing_ok=True)
-        self.committed = True
-        shutil.rmtree(self.stage, ignore_errors=True)
+        """Move the staged set into place; on any failure nothing of it is moved (what can fail
+        is checked first), the staging folder goes, and the error is raised."""
+        try:
+            staged = self._staged()
+            results = self.artifacts / "results"
+            names = {p.name for folder, p in staged if folder == "results"}
+            # stale files of this case: incomplete rows and variants the case no longer has
+            stale = [p for p in _files(results) if p.name not in names and
+                     (p.name == f"{self.name}{INCOMPLETE}" or
+                      (p.name.startswith(f"{self.name}__") and p.name.endswith(".csv")))]
+            for folder in {folder for folder, _ in staged}:    # what can fail, before anything moves
+                (self.artifacts / folder).mkdir(parents=True, exist_ok=True)
+            for folder, p in staged:
+                _check_target(self.artifacts / folder / p.name)
+            # the JSON last: it is what the report reads
+            for folder, p in sorted(staged, key=lambda fp: fp[1].suffix == ".json"):
+                os.replace(p, self.artifacts / folder / p.name)
+            for p in stale:
+                p.unlink(missing_ok=True)
+            self.committed = True
+        finally:
+            shutil.rmtree(self.stage, ignore_errors=True)
 
     def fail(self):
         """Keep every row computed, as ``<file>.incomplete.csv`` (the runs of the set that
         finished and the one that failed; the set they belong to is incomplete), and drop the
-        rest; the previous complete set stays as it was."""
+        rest; the previous complete set stays as it was. The staging folder goes whatever
+        fails (a row file that cannot be moved is dropped with it)."""
         with self._lock:
             if self.committed or not self.stage.is_dir():
                 return
-            results = self.stage / "results"
-            for p in sorted(results.glob("*.csv")) if results.is_dir() else []:
-                name = p.name if p.name.endswith(INCOMPLETE) else p.name[:-len(".csv")] + INCOMPLETE
-                (self.artifacts / "results").mkdir(parents=True, exist_ok=True)
-                os.replace(p, self.artifacts / "results" / name)
-            self.discard()
+            try:
+                for p in _files(self.stage / "results"):
+                    if p.suffix != ".csv":
+                        continue
+                    name = p.name if p.name.endswith(INCOMPLETE) else p.name[:-len(".csv")] + INCOMPLETE
+                    with contextlib.suppress(OSError):
+                        (self.artifacts / "results").mkdir(parents=True, exist_ok=True)
+                        _check_target(self.artifacts / "results" / name)
+                        os.replace(p, self.artifacts / "results" / name)
+            finally:
+                self.discard()
 
     def discard(self):
         shutil.rmtree(self.stage, ignore_errors=True)
 
 
+def _files(folder):
+    """The entries of ``folder`` in name order (none when it is not a folder); names are
+    compared as text, never used as patterns (a case may be named ``*``)."""
+    try:
+        return sorted(folder.iterdir())
+    except (FileNotFoundError, NotADirectoryError):
+        return []
+
+
+def _check_target(path):
+    """A staged file can replace ``path``: nothing there, or a file (not a folder)."""
+    if path.is_dir():
+        raise IsADirectoryError(errno.EISDIR, "is a folder, not a file", str(path))
+
+
 def _remove_abandoned(artifacts, name):
     """Staging folders of ``name`` left by a process that no longer runs (killed, or
     interrupted at the moment its folder was made)."""
-    for p in artifacts.glob(f".{name}.staging.*.*"):
-        pid = p.name[len(f".{name}.staging."):].split(".")[0]
+    prefix = f".{name}.staging."
+    for p in _files(artifacts):
+        if not p.name.startswith(prefix):
+            continue
+        pid = p.name[len(prefix):].split(".")[0]
         if pid.isdigit() and not _alive(int(pid)):
             shutil.rmtree(p, ignore_errors=True)
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 import cosim
+from cosim.console import last_words
 from cosim.files import atomic_write_text
 
 from .cases import LAWS
@@ -292,11 +293,12 @@ def run_case(case, artifacts, *, progress=None, log=print, references=None, work
     fmu_dir, _ = ensure_built(artifacts, log=log, fmi=fmi)
     outputs = CaseOutputs(artifacts, case.name)
     try:
-        doc, args = _run_case(case, fmu_dir, outputs, progress, references)
+        with last_words(outputs.fail):           # a command ended at once keeps the rows too
+            doc, args = _run_case(case, fmu_dir, outputs, progress, references)
+        outputs.done("data")
     except BaseException:
         outputs.fail()
         raise
-    outputs.done("data")
     if work is None:
         _draw_and_commit(outputs, args)
         return doc
@@ -337,31 +339,45 @@ def run_cases(cases, artifacts, *, progress=None, log=print, fmi=2):
     # the references' module imported once, before the fork (cheap: numpy is there already);
     # not matplotlib (0.7 s before anything could start): the helper draws the figures
     import cstr_sfl.references  # noqa: F401
-    pool = helper_pool.start(HELPERS)
-    work = helper_pool.SharedWork(pool)
-    drawn, docs = [], []
+    pool = helper_pool.start(HELPERS)         # (stops its helper itself when interrupted)
+    work, drawn, docs = None, [], []
     try:
+        work = helper_pool.SharedWork(pool)
+        return _run_all(cases, artifacts, work, pool, drawn, docs, progress, log, fmi)
+    except Exception:                     # a case failed: the finished ones are still written
+        _stop_helper(work, pool)
+        _finish_figures(work, drawn, here=True)
+        raise
+    except BaseException:                 # Ctrl-C, SIGTERM, SIGHUP: stop now, keep the rows
+        _stop_helper(work, pool)
+        _fail_all(drawn)
+        raise
+
+
+def _fail_all(drawn):
+    for _, outputs, _ in drawn:
+        outputs.fail()                    # (nothing when its set is already in place)
+
+
+def _run_all(cases, artifacts, work, pool, drawn, docs, progress, log, fmi):
+    with last_words(lambda: _fail_all(drawn)):     # ended at once: the rows kept, no staging left
         shared = [share_references(work, case) for case in cases]
         ensure_built(artifacts, log=log, fmi=fmi)
         for case, refs in zip(cases, shared):
             log(f"running {case.name}: {case.description}")
             docs.append(run_case(case, artifacts, progress=progress(case.name) if progress else None,
                                  references=refs, work=work, background=drawn, log=log, fmi=fmi))
-        _finish_figures(work, drawn)      # (a Ctrl-C while the helper draws the last: as below)
-    except Exception:                     # a case failed: the finished ones are still written
-        work.close()
-        helper_pool.stop(pool)
-        _finish_figures(work, drawn, here=True)
-        raise
-    except BaseException:                 # Ctrl-C: stop now, keep the rows
-        work.close()
-        helper_pool.stop(pool)
-        for _, outputs, _ in drawn:
-            outputs.fail()                # (nothing when its set is already in place)
-        raise
+        _finish_figures(work, drawn)      # (a Ctrl-C while the helper draws the last: as above)
     work.close()
     pool.shutdown()
     return docs
+
+
+def _stop_helper(work, pool):
+    from . import helper_pool
+    if work is not None:
+        work.close()
+    helper_pool.stop(pool)
 
 
 def _finish_figures(work, drawn, here=False):

@@ -1,11 +1,8 @@
 """The tasks of a study: one co-simulation each with its case, FMUs named by content and
 cached locally on a worker (:func:`fmu_path`), run by :func:`run_task` into a row of the table
 (a failed run is a row, never an exception)."""
-import atexit
 import hashlib
 import os
-import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -75,9 +72,7 @@ def _cache_root():
         return Path(get_worker().local_directory) / "cstr-cosim-fmus"
     except (ImportError, ValueError):
         if "private" not in _CACHE:
-            folder = tempfile.mkdtemp(prefix="cstr_cosim_fmus_")
-            atexit.register(shutil.rmtree, folder, ignore_errors=True)
-            _CACHE["private"] = Path(folder)
+            _CACHE["private"] = Path(cosim_files.temporary_folder("cstr_cosim_fmus_"))   # removed at exit
         return _CACHE["private"]
 
 
