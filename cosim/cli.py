@@ -319,7 +319,7 @@ def cmd_validate(args):
 
 
 DESCRIPTION = """\
-Co-simulate FMI 2.0 co-simulation FMUs: a system of them described by an SSP archive or an
+Co-simulate FMI 2.0 and FMI 3.0 co-simulation FMUs: a system of them described by an SSP archive or an
 SSD file (components, connections with their linear transformations, parameters), or a
 single FMU, run as fmpy's simulate_fmu runs it. The master steps with a fixed communication
 step (Gauss-Seidel or Jacobi) or with step-doubling error control, and writes the connected

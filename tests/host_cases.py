@@ -29,15 +29,16 @@ def case2_parameters():
     return case.fmu_parameters(case.plant, case.controller)
 
 
-def case2_ssp(fmu_dir, dest):
-    """Our closed loop on the FMUs in `fmu_dir` with case 2 bound in its SSD; returns `dest`."""
+def case2_ssp(fmu_dir, dest, version="1.0"):
+    """Our closed loop on the FMUs in `fmu_dir` with case 2 bound in its SSD, as SSP `version`;
+    returns `dest`."""
     system = closed_loop_system(fmu_dir)
     params = case2_parameters()
     for comp in system.components:
         comp.parameters = {k.split(".", 1)[1]: v for k, v in params.items()
                            if k.startswith(comp.name + ".")}
     assert all(c.parameters for c in system.components)
-    return save_ssp(system, dest, parameter_set=PARAMETER_SET)
+    return save_ssp(system, dest, parameter_set=PARAMETER_SET, version=version)
 
 
 def our_trace(ssp, method, record=COLUMNS):

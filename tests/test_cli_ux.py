@@ -108,6 +108,9 @@ def test_help_is_complete():
         assert proc.returncode == 0 and words in proc.stdout and "--artifacts" in proc.stdout, command
     proc = cosim("--help")
     assert proc.returncode == 0 and "exit status" in proc.stdout and "--quiet" in proc.stdout
+    # both say what is true: every FMU set is FMI 2.0 and FMI 3.0 (not "FMI 2.0" alone)
+    for text in (out, proc.stdout, (Path(__file__).parents[1] / "pyproject.toml").read_text()):
+        assert "FMI 2.0 and FMI 3.0" in " ".join(text.split())
 
 
 # --- global options anywhere, --quiet, --verbose ----------------------------------------------

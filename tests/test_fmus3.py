@@ -143,5 +143,8 @@ def test_cli_run_fmi3_writes_the_same_trace(tmp_path):
         traces.append((out / "results" / "case1.csv").read_bytes())
         doc = json.loads((out / "results" / "case1.json").read_text())
         assert doc["fmi_version"] == f"{fmi}.0"                   # the run says which set it ran on
+        folder = "fmus" if fmi == "2" else "fmus3"                  # and so does the report
+        assert f"co-simulations of the FMUs in `artifacts/{folder}/` (FMI {fmi}.0) with" in \
+            (out / "report.md").read_text()
     assert (tmp_path / "fmi3" / "fmus3" / "Reactor.fmu").is_file()
     assert traces[0] == traces[1]

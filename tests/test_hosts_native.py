@@ -21,6 +21,7 @@ import subprocess
 import numpy as np
 import pytest
 
+import cosim
 from host_cases import case2_ssp, host_env, our_trace
 from host_venvs import host_venv
 
@@ -105,3 +106,34 @@ def test_ecos_is_not_gauss_seidel(ecos_run):
     assert e is not None
     gs = our_trace(ecos_run["ssp"], "gauss-seidel")
     assert np.abs(e["reactor.w1"] - gs["reactor.w1"]).max() > 1e-3
+
+
+def ecos_simulate(ssp, work, stop_time):
+    """ecos on `ssp` (case 2's parameter set) from `work`: its exit status and log."""
+    ecos, libdir = ecos_program()
+    (work / "tmp").mkdir(exist_ok=True)
+    done = subprocess.run([str(ecos), "simulate", "--path", str(ssp), "--stopTime", str(stop_time),
+                           "--stepSize", "0.001", "--parameterSet", "case2"],
+                          cwd=work, env=host_env(LD_LIBRARY_PATH=libdir, TMPDIR=work / "tmp"),
+                          capture_output=True, text=True, timeout=600)
+    return done.returncode, done.stdout + done.stderr
+
+
+def test_ecos_runs_our_fmi3_fmus_from_ssp_1_0_only(fmus3, tmp_path):
+    """What the README says of ecos and FMI 3.0: it runs our FMI 3.0 FMUs from an SSP 1.0 file
+    (as our Jacobi master does, to the digits it writes) and refuses an SSP 2.0 file by its
+    version."""
+    for version in ("1.0", "2.0"):
+        (tmp_path / version).mkdir()
+    one = case2_ssp(fmus3["Reactor"].parent, tmp_path / "1.0" / "case2.ssp", version="1.0")
+    rc, log = ecos_simulate(one, tmp_path / "1.0", 1.0)
+    assert rc == 0, log[-3000:]
+    e = read_ecos_csv(tmp_path / "1.0" / "case2.csv")
+    ours = cosim.simulate(one, method="jacobi", stop_time=1.0, record=["reactor.w1", "reactor.w2"])
+    n = len(e["time"])                     # ecos adds up its time: it may end a row early
+    assert n >= 1000 and np.abs(e["time"] - ours["time"][:n]).max() <= 1e-9
+    for name in ("reactor.w1", "reactor.w2"):
+        assert np.abs(e[name] - ours[name][:n]).max() <= HALF_DIGIT, name
+    two = case2_ssp(fmus3["Reactor"].parent, tmp_path / "2.0" / "case2.ssp", version="2.0")
+    rc, log = ecos_simulate(two, tmp_path / "2.0", 1.0)
+    assert rc != 0 and "Unsupported SSP version: '2.0'" in log, log[-3000:]

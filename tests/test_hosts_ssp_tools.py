@@ -193,3 +193,17 @@ def test_readme_host_snippet_runs_as_printed(fmus, tmp_path, host, heading, meth
     printed = float(re.findall(r"[-+0-9.e]+", out.strip().splitlines()[-1])[0])
     ours = cosim.simulate(ssp, method=method, record=["reactor.w2"])
     assert abs(printed - ours["reactor.w2"][-1]) < AGREEMENT
+
+
+def test_libcosim_refuses_our_fmi3_fmus_with_a_misleading_message(fmus3, tmp_path):
+    """What the README says of libcosim and FMI 3.0: libcosimpy 0.0.6 cannot run FMI 3.0 FMUs
+    and says only "Unable to create execution from path" (the path is right)."""
+    ssp = case2_ssp(fmus3, tmp_path / "case2_fmi3.ssp", 0.001)
+    try:
+        python = host_python("libcosim")
+    except HostUnavailable as exc:
+        pytest.skip(f"libcosim is not available here: {exc}")
+    done = subprocess.run([str(python), str(HOSTS / "run_libcosim.py"), str(ssp), "1.0", *NAMES],
+                          cwd=tmp_path, env=host_env(), capture_output=True, text=True, timeout=600)
+    assert ssp.is_file() and done.returncode != 0
+    assert "Unable to create execution from path" in done.stderr, done.stderr[-3000:]

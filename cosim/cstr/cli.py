@@ -251,9 +251,10 @@ def cmd_crosscheck(args):
 
 
 DESCRIPTION = """\
-The isothermal CSTR under exact feedback linearization, as FMI 2.0 co-simulation FMUs
-(reactor, controller, linear controller, reference, sensor) on the cosim master: build the
-FMUs and the closed-loop SSP, run the case studies (traces, metrics, figures, a report),
+The isothermal CSTR under exact feedback linearization, as FMI 2.0 and FMI 3.0
+co-simulation FMUs (reactor, controller, linear controller, reference, sensor) on the cosim
+master: build the FMUs and the closed-loop SSPs, run the case studies (traces, metrics,
+figures, a report),
 list the shipped cases and studies, sweep a study on dask.distributed, regenerate every
 artifact (all), benchmark, write an FMI Cross-Check tree (crosscheck)."""
 
