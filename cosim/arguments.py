@@ -189,3 +189,6 @@ def check_fields(obj):
                 if not isinstance(item, cls):
                     _refuse(f"{kind} {field}", item, f"a list of cosim.{cls.__name__}",
                             f"the entry {show(item)} is not a cosim.{cls.__name__}")
+        from .files import ArchiveLimits
+        if obj.archive_limits is not None and not isinstance(obj.archive_limits, ArchiveLimits):
+            _refuse(f"{kind} archive_limits", obj.archive_limits, "None or a cosim.files.ArchiveLimits")

@@ -59,7 +59,9 @@ def _usage(message):
 OPTION_OF = {"start_time": "--start-time", "stop_time": "--stop-time", "step_size": "--step-size",
              "output_interval": "--output-interval", "variable_step": "--variable-step",
              "rtol": "--rtol", "atol": "--atol", "min_step": "--min-step", "max_step": "--max-step",
-             "method=": "--method", "parameters=": "--start-values", "record=": "--record"}
+             "method=": "--method", "parameters=": "--start-values", "record=": "--record",
+             "max_entry_bytes": "--max-entry-bytes", "max_extract_bytes": "--max-extract-bytes",
+             "max_entries": "--max-entries"}
 # what a check says about a value it was given, and the option that gave it
 _GIVEN = (("start time", "start_time"), ("stop time", "stop_time"), ("step size", "step_size"))
 
@@ -95,11 +97,38 @@ def _refuse(what, problem, valid=""):
     raise SystemDescriptionError(what, problem, valid)
 
 
-def _load(path):
+def _load(args):
     from pathlib import Path
     from .ssp import load_system
-    _check_system_path(path)
-    return load_system(Path(path))
+    _check_system_path(args.system)
+    return load_system(Path(args.system), max_entry_bytes=args.max_entry_bytes,
+                       max_extract_bytes=args.max_extract_bytes, max_entries=args.max_entries)
+
+
+_SIZE_UNITS = {"": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
+
+
+def _size(text):
+    """A byte count from the command line: an integer >= 1, with an optional K, M, G or T
+    (KiB, MiB, GiB, TiB): ``256M``."""
+    import argparse
+    import re
+    m = re.fullmatch(r"\s*(\d+)\s*([KMGT]?)(?:i?B)?\s*", text, re.IGNORECASE)
+    if not m or int(m.group(1)) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a size: an integer >= 1 with an optional "
+                                         "K, M, G or T (e.g. 512M)")
+    return int(m.group(1)) * _SIZE_UNITS[m.group(2).upper()]
+
+
+def _positive_int(text):
+    import argparse
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer >= 1")
+    return n
 
 
 def check_output_file(path, option="--output-file"):
@@ -151,7 +180,7 @@ def cmd_simulate(args):
     if args.output_file:
         check_output_file(args.output_file)
     parameters = _start_values(args.start_values)
-    system = _load(args.system)
+    system = _load(args)
     try:
         res = simulate(system, start_time=args.start_time, stop_time=args.stop_time,
                        step_size=args.step_size, method=args.method,
@@ -265,7 +294,7 @@ def _schedule_text(op):
 def cmd_info(args):
     from . import schedule
     from .system import check
-    system = _load(args.system)
+    system = _load(args)
     try:
         resolved = check(system, need_step=False)
         if system.single is not None:
@@ -299,7 +328,7 @@ def cmd_info(args):
 
 def cmd_validate(args):
     from .system import check
-    system = _load(args.system)
+    system = _load(args)
     try:
         resolved = check(system, need_step=False)
     finally:
@@ -357,8 +386,21 @@ def build_parser():
     add_global_options(parser, sub=False, prog="python -m cosim", version=version)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
+    from .files import MAX_ENTRIES, MAX_ENTRY_BYTES, MAX_EXTRACT_BYTES
+    archives = Parser(add_help=False)
+    group = archives.add_argument_group(
+        "archives", "every .ssp and .fmu (an FMU inside an .ssp too) is read within these limits, "
+        "counted while inflating; an archive over one is refused (exit 2), naming it, the entry "
+        "and the option")
+    group.add_argument("--max-entry-bytes", type=_size, default=MAX_ENTRY_BYTES, metavar="SIZE",
+                       help="what one entry may inflate to (default 256M; K, M, G: KiB, MiB, GiB)")
+    group.add_argument("--max-extract-bytes", type=_size, default=MAX_EXTRACT_BYTES, metavar="SIZE",
+                       help="what the entries read from one archive may inflate to, in all (default 1G)")
+    group.add_argument("--max-entries", type=_positive_int, default=MAX_ENTRIES, metavar="N",
+                       help=f"entries one archive may hold (default {MAX_ENTRIES})")
+
     def command(name, help, description):
-        return sub.add_parser(name, help=help, description=description, parents=[common])
+        return sub.add_parser(name, help=help, description=description, parents=[common, archives])
     p = command("simulate", "co-simulate a system and print its status (CSV with --output-file)",
                 "Co-simulate SYSTEM from its start to its stop time and print the final status "
                 "('complete', or 'terminated' when an FMU ended the run); with --output-file "

@@ -75,3 +75,27 @@ class Terminated(Exception):
         if self.log:
             msg += "; FMU log: " + " | ".join(self.log[-3:])
         super().__init__(msg)
+
+
+class ArchiveError(SystemDescriptionError):
+    """An archive (an ``.fmu``, an ``.ssp``, an FMU inside an ``.ssp``) refused before or while it
+    is read: over a limit of :class:`cosim.files.ArchiveLimits` (``limit`` is the keyword that
+    raises it, ``value`` the limit it reached), a name that is both a file and a folder, a
+    damaged entry.
+
+    Attributes
+    ----------
+    archive : str
+        The archive's file name.
+    entry : str or None
+        The entry at fault (None: the archive as a whole).
+    limit : str or None
+        ``"max_entry_bytes"``, ``"max_extract_bytes"`` or ``"max_entries"``.
+    value : int or None
+        That limit's value.
+    """
+
+    def __init__(self, archive, entry, problem, valid="", limit=None, value=None):
+        self.archive, self.entry, self.limit, self.value = archive, entry, limit, value
+        super().__init__(archive if entry is None else f"{archive}: entry {entry!r}", problem, valid)
+        self.element = archive

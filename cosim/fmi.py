@@ -12,13 +12,13 @@ from pathlib import Path
 from ctypes import byref, c_double, c_int, c_size_t, c_uint, c_void_p
 
 import tempfile
-import zipfile
 
 import fmpy
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, calloc, free)
 
 from .errors import CosimError, Terminated
+from .files import Archive, entry_path
 
 try:                                    # formats the printf-style messages of the FMU
     from fmpy.logging import addLoggerProxy
@@ -47,34 +47,33 @@ _DISPATCH = fmi2CallbackLoggerTYPE(_dispatch)
 _LIBRARY_USERS = collections.Counter()       # loaded shared library path -> live instances
 
 
-MAX_FMU_BYTES = 2 * 1024**3     # what one FMU may unpack to
-
-
-def extract_fmu(path, max_bytes=MAX_FMU_BYTES):
+def extract_fmu(path, limits=None):
     """Extract what running the FMU here needs (modelDescription.xml, resources/, the binary of
     this platform) into a new temporary folder; documentation, sources and other platforms'
-    binaries stay in the archive. Links are not extracted; more than ``max_bytes`` is refused.
-    Returns the folder; a failure is a :class:`CosimError` naming the FMU (function "extract"),
-    and leaves no folder behind."""
+    binaries stay in the archive. Links are not extracted; the archive is read within
+    ``limits`` (a :class:`cosim.files.ArchiveLimits`, default its defaults). Returns the folder;
+    an archive over a limit or malformed is a :class:`cosim.errors.ArchiveError`, any other
+    failure a :class:`CosimError` naming the FMU (function "extract"); neither leaves a folder
+    behind."""
     keep_binaries = (f"binaries/{fmpy.platform}/", f"binaries/{fmpy.platform_tuple}/")  # FMI 2.0, 3.0
     folder = tempfile.mkdtemp(prefix="cosim_fmu_")
     try:
-        total = 0
-        with zipfile.ZipFile(path) as z:
-            for info in z.infolist():
-                name = info.filename
+        with Archive(path, limits) as archive:
+            wanted = []
+            for info in archive.infos:
+                name = entry_path(info.filename)
                 if name.startswith(("documentation/", "sources/")) or (
                         name.startswith("binaries/") and not name.startswith(keep_binaries)):
                     continue
                 if (info.external_attr >> 16) & 0o170000 == 0o120000:
-                    raise ValueError(f"entry {name!r} is a symbolic link")
-                total += info.file_size
-                if total > max_bytes:
-                    raise ValueError(f"unpacks to more than {max_bytes} bytes")
-                z.extract(info, folder)
+                    raise archive.error(info.filename, "is a symbolic link", None)
+                wanted.append(info)
+            archive.declared(wanted)
+            for info in wanted:
+                archive.extract(info, folder)
     except BaseException as exc:
         shutil.rmtree(folder, ignore_errors=True)
-        if isinstance(exc, (OSError, ValueError, zipfile.BadZipFile, RuntimeError)):
+        if isinstance(exc, (OSError, RuntimeError)):
             raise CosimError(Path(path).stem, "extract", 3, None, [],
                              f"cannot extract {Path(path).name}: {exc}") from None
         raise
@@ -87,14 +86,15 @@ class Extractions:
     folder is removed and the ``sys.path`` entries an FMU written in Python (pythonfmu) added
     for it are taken out again."""
 
-    def __init__(self):
+    def __init__(self, limits=None):
         self._dirs = {}                   # resolved path -> [folder, users]
+        self.limits = limits              # cosim.files.ArchiveLimits of every extraction
 
     def acquire(self, path):
         key = str(Path(path).resolve())
         entry = self._dirs.get(key)
         if entry is None:
-            entry = self._dirs[key] = [extract_fmu(path), 0]
+            entry = self._dirs[key] = [extract_fmu(path, self.limits), 0]
         entry[1] += 1
         return entry[0]
 

@@ -193,7 +193,7 @@ class Simulation:
         stack = self._stack = contextlib.ExitStack()
         try:
             with _DeferredInterrupt() as interrupted:
-                extractions = Extractions()
+                extractions = Extractions(self.system.archive_limits)
                 stack.callback(extractions.close)          # runs after every instance is closed
                 for name, rc in resolved.components.items():
                     inst = Instance(rc, extractions=extractions)

@@ -174,11 +174,11 @@ def _component_name(path):
     return name
 
 
-def read_fmu(path):
+def read_fmu(path, limits=None):
     """The model description of an ``.fmu`` file, or a :class:`SystemDescriptionError` naming
-    the file and saying what is wrong with it (missing, a folder, not a readable FMU: fmpy's
-    own words)."""
-    from fmpy import read_model_description
+    the file and saying what is wrong with it (missing, a folder, over the archive ``limits``,
+    not a readable FMU: fmpy's own words)."""
+    from .files import model_description
     path = Path(path)
     if path.is_dir():
         extracted = (path / "modelDescription.xml").is_file()
@@ -187,7 +187,9 @@ def read_fmu(path):
     if not path.is_file():
         raise SystemDescriptionError(f"FMU {str(path)!r}", "does not exist")
     try:
-        return read_model_description(str(path))
+        return model_description(path, limits)
+    except SystemDescriptionError:
+        raise
     except Exception as exc:  # fmpy raises plain exceptions for broken archives
         raise SystemDescriptionError(path.name, f"is not a readable FMU: {_one_line(exc)}") from None
 
@@ -201,10 +203,11 @@ def _one_line(exc):
     return head + (" " if head.endswith(":") else "; ") + "; ".join(rest) if rest else head
 
 
-def load_fmu(path):
-    """A one-component :class:`System` for the FMU at ``path`` (see the module's text)."""
+def load_fmu(path, limits=None):
+    """A one-component :class:`System` for the FMU at ``path`` (see the module's text), read
+    within the archive ``limits`` (a :class:`cosim.files.ArchiveLimits`; None: the defaults)."""
     path = Path(path)
-    md = read_fmu(path)
+    md = read_fmu(path, limits)
     label = path.name
     experiment = default_experiment(md, label)
     cs = getattr(md, "coSimulation", None)
@@ -214,7 +217,7 @@ def load_fmu(path):
                        fixed if fixed is not None and fixed > 0 else None, _variables(md))
     system = System([Component(name, path)], name=name, start_time=single.start_time(),
                     stop_time=experiment.stop_time, step_size=experiment.step_size,
-                    source=path, tolerance=experiment.tolerance, single=single)
+                    source=path, tolerance=experiment.tolerance, single=single, archive_limits=limits)
     for v in md.modelVariables:
         if v.causality == "output" and v.type in UNSUPPORTED3:
             system.warnings.append(f"{label}: output {v.name} is not recorded: {UNSUPPORTED3[v.type]}")

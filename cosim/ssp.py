@@ -17,7 +17,6 @@ import tempfile
 import urllib.parse
 import warnings
 import weakref
-import zipfile
 from pathlib import Path
 
 from lxml import etree
@@ -59,7 +58,6 @@ VALUE_TYPES = FLOAT_TYPES + tuple(INT_RANGES) + ("Boolean", "String", "Enumerati
 CONNECTOR_KINDS = ("input", "output", "parameter", "calculatedParameter", "constant", "local", "inout")
 # comments, processing instructions and entities never reach the reader; no network access
 _PARSER = dict(remove_comments=True, remove_pis=True, resolve_entities=False, no_network=True)
-MAX_EXTRACT_BYTES = 2 * 1024**3          # default budget for what one .ssp may extract
 OSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
 OSP_ANNOTATION = "com.opensimulationplatform"
 OMS_NS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
@@ -152,24 +150,19 @@ def _float_attr(el, name, where, default=None):
 
 class _Files:
     """Where the files an SSD names come from: an ``.ssp`` archive (only the entries in use are
-    read or extracted, within a byte budget; absolute names, ``..``, links and other URI schemes
-    are refused: an archive may not reach outside itself), or the disk around an ``.ssd`` file:
+    read or extracted, within ``limits``: :class:`cosim.files.Archive`; absolute names, ``..``,
+    links and other URI schemes are refused: an archive may not reach outside itself), or the disk around an ``.ssd`` file:
     a relative path resolves against the .ssd's folder (``..`` included, as libcosim's demo
     names ``../../fmi2/CraneController.fmu``), an absolute path or a ``file:`` URI (of this
     host) is taken as it is; other URI schemes are refused."""
 
-    def __init__(self, path, max_bytes):
+    def __init__(self, path, limits):
         self.path = Path(path)
-        self.max_bytes = max_bytes
-        self.used = 0
         self.tmp = None
         self.zip = None
         if self.path.suffix.lower() == ".ssp":
-            try:
-                self.zip = zipfile.ZipFile(self.path)
-            except (zipfile.BadZipFile, OSError) as exc:
-                raise SystemDescriptionError(self.path.name, f"is not a readable zip archive (.ssp): {exc}") from None
-            self.entries = {i.filename: i for i in self.zip.infolist()}
+            self.zip = files.Archive(self.path, limits)
+            self.entries = {i.filename: i for i in self.zip.infos}
         else:
             self.base = self.path.parent.resolve()
 
@@ -217,25 +210,11 @@ class _Files:
             raise SystemDescriptionError(where, f"{name!r} in {self.path.name} is a folder")
         return info
 
-    def _charge(self, n, where):
-        self.used += n
-        if self.used > self.max_bytes:
-            raise SystemDescriptionError(where, f"{self.path.name}: the entries in use exceed the "
-                                         f"extraction budget of {self.max_bytes} bytes",
-                                         "raise max_extract_bytes if the archive is trusted")
-
     def read(self, source, where):
         """The bytes of a small file (an .ssd, .ssv or .ssm)."""
         if self.zip is not None:
-            name = self.name(source, where)
-            info = self._entry(name, where)
-            self._charge(info.file_size, where)
-            with self.zip.open(info) as f:
-                data = f.read(self.max_bytes + 1)
-            return data
-        path = self._on_disk(source, where)
-        self._charge(path.stat().st_size, where)
-        return path.read_bytes()
+            return self.zip.read(self._entry(self.name(source, where), where))
+        return self._on_disk(source, where).read_bytes()
 
     def file(self, source, where):
         """A local path of ``source`` (an FMU): the file itself beside an .ssd, or the archive
@@ -249,18 +228,10 @@ class _Files:
         target = Path(self.tmp, *name.split("/"))
         if target.is_file():
             return target
-        target.parent.mkdir(parents=True, exist_ok=True)
         try:
-            with self.zip.open(info) as src, open(target, "wb") as dst:
-                while True:
-                    chunk = src.read(1 << 20)
-                    if not chunk:
-                        break
-                    self._charge(len(chunk), where)
-                    dst.write(chunk)
-        except (OSError, zipfile.BadZipFile, RuntimeError) as exc:
+            return self.zip.extract(info, self.tmp)
+        except OSError as exc:
             raise SystemDescriptionError(where, f"cannot extract {name!r} from {self.path.name}: {exc}") from None
-        return target
 
     def close(self):
         if self.zip is not None:
@@ -674,7 +645,8 @@ def _step_annotation(ann, system, where):
                                          f"step size {step!r} is not a number") from None
 
 
-def load_system(path, *, max_extract_bytes=MAX_EXTRACT_BYTES):
+def load_system(path, *, max_extract_bytes=files.MAX_EXTRACT_BYTES, max_entry_bytes=files.MAX_ENTRY_BYTES,
+                max_entries=files.MAX_ENTRIES):
     """Read an ``.ssp`` archive or an ``.ssd`` file into one flat :class:`System`.
 
     Nested systems are flattened (components named ``sub.comp``, connections through system
@@ -684,35 +656,40 @@ def load_system(path, *, max_extract_bytes=MAX_EXTRACT_BYTES):
     What the reader cannot apply is a :class:`SystemDescriptionError` naming the file, the
     element and what is supported; what it passes over is listed in ``System.warnings``.
 
-    From an ``.ssp`` only the entries in use are extracted (at most ``max_extract_bytes``),
-    into a temporary folder owned by the returned System (removed by ``System.close()``, at
-    the end of ``simulate`` when it was given a path, or when the object is collected).
+    From an ``.ssp`` only the entries in use are extracted, into a temporary folder owned by the
+    returned System (removed by ``System.close()``, at the end of ``simulate`` when it was given
+    a path, or when the object is collected). Every archive (the ``.ssp``, each ``.fmu``, an FMU
+    inside the ``.ssp``) is read within limits, counted while inflating: ``max_entry_bytes`` per
+    entry (default 256 MiB), ``max_extract_bytes`` for all the entries read from one archive
+    (1 GiB), ``max_entries`` entries (65535); they hold for the returned System's checks and
+    extractions too (``System.archive_limits``). An archive over a limit is a
+    :class:`cosim.errors.ArchiveError` naming it, the entry and the keyword that raises the limit.
 
     An ``.fmu`` is one FMU alone (:func:`cosim.single_fmu.load_fmu`: plain variable names, the
     FMU's DefaultExperiment, its outputs recorded).
     """
-    from .arguments import check_path, integer
+    from .arguments import check_path
     path = Path(check_path("load_system path", path))
-    integer("max_extract_bytes", max_extract_bytes, minimum=1)
+    limits = files.ArchiveLimits(max_entry_bytes, max_extract_bytes, max_entries)
     if path.suffix.lower() == ".fmu":     # one FMU alone: cosim.single_fmu
         from .single_fmu import load_fmu
-        return load_fmu(path)
+        return load_fmu(path, limits)
     if not path.is_file():
         raise SystemDescriptionError(f"system description {str(path)!r}", "does not exist")
     if path.suffix.lower() not in (".ssp", ".ssd"):
         raise SystemDescriptionError(str(path), "is neither an .ssp archive nor an .ssd file "
                                      "(nor an .fmu)")
-    files = _Files(path, max_extract_bytes)
+    source = _Files(path, limits)
     try:
-        data = files.read("SystemStructure.ssd", path.name) if files.zip is not None else path.read_bytes()
+        data = source.read("SystemStructure.ssd", path.name) if source.zip is not None else path.read_bytes()
         label = path.name
         root = _parse_xml(data, label, "ssd")
-        reader = _Reader(files, label)
+        reader = _Reader(source, label)
         reader.warnings += _passed_over(root, label)
         node = root.find("ssd:System", NS)
         reader.system(node, "", "")
         reader.apply_system_values()
-        system = System(reader.components, reader.flatten(), name=node.get("name"))
+        system = System(reader.components, reader.flatten(), name=node.get("name"), archive_limits=limits)
         system.units = _units(root, label)
         if not reader.components:       # run as the system's connector values (cosim.no_fmu)
             system.system_connectors = SystemConnectors(reader.kinds, reader.edges, reader.connector_values,
@@ -722,11 +699,11 @@ def load_system(path, *, max_extract_bytes=MAX_EXTRACT_BYTES):
         for w in system.warnings:
             warnings.warn(w, stacklevel=2)
     except BaseException:
-        files.discard()
+        source.discard()
         raise
-    files.close()
-    if files.tmp:
-        system._cleanup = weakref.finalize(system, shutil.rmtree, files.tmp, True)
+    source.close()
+    if source.tmp:
+        system._cleanup = weakref.finalize(system, shutil.rmtree, source.tmp, True)
     system.source = path
     return system
 

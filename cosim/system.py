@@ -10,9 +10,7 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fmpy import read_model_description
-
-from . import fmitypes
+from . import files, fmitypes
 from .errors import SystemDescriptionError
 
 SETTABLE_CAUSALITIES = ("parameter", "input")
@@ -131,6 +129,7 @@ class System:
     tolerance: float = None                          # fmi2SetupExperiment's tolerance, if any
     single: object = None     # a single FMU (cosim.single_fmu.SingleFMU): plain variable names,
                               # its default outputs recorded, fmpy's experiment defaults
+    archive_limits: object = None     # cosim.files.ArchiveLimits its FMUs are read within (None: the defaults)
 
     def __post_init__(self):
         from .arguments import check_fields
@@ -497,7 +496,9 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
         if not path.is_file():
             raise SystemDescriptionError(where, f"FMU file {str(path)!r} does not exist")
         try:
-            md = read_model_description(str(path))
+            md = files.model_description(path, system.archive_limits)
+        except SystemDescriptionError:
+            raise
         except Exception as exc:  # fmpy raises plain exceptions for broken archives
             raise SystemDescriptionError(where, f"{str(path)!r} is not a readable FMU: {exc}") from None
         _check_interface(md, path, where)

@@ -432,7 +432,7 @@ def test_instances_of_one_fmu_share_one_extraction(fixture_fmus, monkeypatch):
     import cosim.fmi as fmi
     calls = []
     real = fmi.extract_fmu
-    monkeypatch.setattr(fmi, "extract_fmu", lambda path: (calls.append(path), real(path))[1])
+    monkeypatch.setattr(fmi, "extract_fmu", lambda path, *a: (calls.append(path), real(path, *a))[1])
     comps = [Component(f"g{i}", fixture_fmus["Gain"], {"k": float(i)}) for i in range(8)]
     res = cosim.simulate(System(comps, stop_time=0.1, step_size=0.1), record=[f"g{i}.y" for i in range(8)],
                          parameters={f"g{i}.u": 1.0 for i in range(8)})

@@ -381,7 +381,7 @@ def test_archive_extracts_only_what_it_uses_and_refuses_escapes(fixture_fmus, tm
     link = _ssp(tmp_path / "link.ssp", {"SystemStructure.ssd": text}, links=[("resources/Integrator.fmu", "/etc/passwd")])
     with pytest.raises(SystemDescriptionError, match="is a symbolic link"):
         cosim.load_system(link)
-    with pytest.raises(SystemDescriptionError, match="extraction budget"):
+    with pytest.raises(SystemDescriptionError, match="max_extract_bytes= raises it"):
         cosim.load_system(big, max_extract_bytes=1000)
     assert _temp_folders() == before                      # nothing left behind
 
