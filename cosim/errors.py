@@ -99,3 +99,37 @@ class ArchiveError(SystemDescriptionError):
         self.archive, self.entry, self.limit, self.value = archive, entry, limit, value
         super().__init__(archive if entry is None else f"{archive}: entry {entry!r}", problem, valid)
         self.element = archive
+
+
+class InvalidValueError(SystemDescriptionError):
+    """A value refused for a variable (a start value, ``Simulation.set``) or for an argument of
+    the stepping API (``advance_to``'s time), before any FMU sees it.
+
+    Attributes
+    ----------
+    variable : str
+        The variable or argument, e.g. ``"controller.w2d"`` or ``"t"``.
+    value : object
+        The value as it was given.
+    """
+
+    def __init__(self, element, variable, value, problem, valid=""):
+        self.variable, self.value = variable, value
+        super().__init__(element, problem, valid)
+
+
+class ThreadError(SystemDescriptionError):
+    """A :class:`cosim.Simulation` used from a thread other than the one that initialized it
+    (one thread per Simulation: its FMU instances and rows are not shared between threads).
+
+    Attributes
+    ----------
+    owner, caller : str
+        The names of the thread that owns the simulation and of the one that called.
+    """
+
+    def __init__(self, what, owner, caller):
+        self.owner, self.caller = owner, caller
+        super().__init__(what, f"called from thread {caller!r}, but the simulation belongs to thread "
+                         f"{owner!r}, which initialized it",
+                         "one thread per Simulation: make and step a Simulation in each thread")

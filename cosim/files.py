@@ -235,6 +235,8 @@ def model_description(path, limits=None):
     (see :class:`Archive`; fmpy's reading of modelDescription.xml stops at the size its
     header declares, which is checked against ``max_entry_bytes`` first)."""
     from fmpy import read_model_description
+    if not zipfile.is_zipfile(path):
+        return read_model_description(str(path))        # fmpy's own words for what it is not
     with Archive(path, limits) as archive:
         info = next((i for i in archive.infos if i.filename == "modelDescription.xml"), None)
         if info is not None:

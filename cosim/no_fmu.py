@@ -20,7 +20,7 @@ import numpy as np
 from .errors import SystemDescriptionError
 from .results import Result, structured, write_csv
 from .system import Linear, Mapping, unit_conversion
-from .system import _convert as _convert_start, _number
+from .system import _number, convert_value as _convert_start
 
 ROOT = "<root>"
 # SSD connector types -> the result column's type (results.DTYPES)

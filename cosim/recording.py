@@ -43,6 +43,7 @@ class Recorder:
         self.strings = {j: [] for j, typ in enumerate(self.types) if typ == "String"}
         self.count = [0]                  # rows recorded (a list: the generated loop updates it)
         self.block = None
+        self._marks = []                  # RowMarks whose rows are still those of the block
         self._allocate(max(capacity, 1))
 
     def _allocate(self, rows):
@@ -104,6 +105,35 @@ class Recorder:
         """Forget rows r and later (a failed exchange)."""
         self.count[0] = min(self.count[0], r)
 
+    # -- marks: the rows of a saved state, kept through later restores ---------------------
+    def mark(self):
+        """The rows recorded so far, as a :class:`RowMark` for :meth:`restore`."""
+        m = RowMark(self.count[0])
+        self._marks.append(m)
+        return m
+
+    def restore(self, mark):
+        """Make the rows of ``mark`` the recorded rows, exactly as they were when it was made,
+        also after a restore of an earlier mark and other rows recorded since. The rows of
+        every other mark that this (or the rows recorded next) would overwrite are copied
+        out of the block first, so that each mark keeps its own timeline."""
+        keep = mark.rows is None                    # its rows are the block's first mark.n
+        for m in self._marks:
+            if m is not mark and m.rows is None and (not keep or m.n > mark.n):
+                m.rows = self.block[:m.n].copy()
+                m.strings = {j: list(col[:m.n]) for j, col in self.strings.items()}
+        if not keep:
+            if mark.n:
+                self.row_address(mark.n - 1)        # room for them
+            self.block[:mark.n] = mark.rows
+            for j, col in mark.strings.items():
+                self.strings[j] = list(col)
+            mark.rows = mark.strings = None
+        self.count[0] = mark.n
+
+    def forget_marks(self):
+        self._marks.clear()
+
     def values(self):
         n = self.count[0]
         if all(t in ("Real", "Float64") for t in self.types):
@@ -111,3 +141,13 @@ class Recorder:
             return self.block[:n].view(dtype).reshape(n)
         strings = {self.columns[j]: col[:n] + [""] * (n - len(col)) for j, col in self.strings.items()}
         return structured(self.block[:n, 0].copy(), self.columns, self.block[:n, 1:], self.types, strings)
+
+
+class RowMark:
+    """The first ``n`` rows of a timeline (:meth:`Recorder.mark`): in the recorder's block while
+    no restore has overwritten them, else in ``rows`` and ``strings``, copied out just before."""
+
+    def __init__(self, n):
+        self.n = n
+        self.rows = None
+        self.strings = None

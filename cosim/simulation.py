@@ -12,11 +12,13 @@ is recorded when t is an output point (every ``output_interval``, and the stop t
 import contextlib
 import ctypes
 import math
+import numbers
+import threading
 import time as _time
 from dataclasses import dataclass
 
 from . import schedule
-from .errors import CosimError, SystemDescriptionError, Terminated
+from .errors import CosimError, InvalidValueError, SystemDescriptionError, Terminated, ThreadError
 from .exchange import Exchange, generate_fixed_loop, nonfinite_error
 from .fmi import Extractions, Instance
 from .fmitypes import BIT_TYPES
@@ -24,7 +26,7 @@ from .master import (MAX_MEMORY, METHODS, _DeferredInterrupt, _as_system, _empty
                      check_interrupt, grid_steps)
 from .recording import Recorder
 from .results import Result
-from .system import check, split_path
+from .system import check, convert_value, split_path
 
 _DOUBLE = ctypes.sizeof(ctypes.c_double)
 
@@ -44,7 +46,7 @@ class SimulationState:
     as often as wanted."""
     time: float
     step_index: int                # fixed-step mode: steps done (the point is t0 + k*h)
-    rows: int                      # rows recorded up to and including this point
+    rows: object                   # the rows recorded up to and including this point (a RowMark)
     fmu_states: tuple              # ((component, fmi2FMUstate), ...)
     row: tuple                     # the exchange's row at this point
     strings: tuple                 # String slots of the exchange
@@ -70,6 +72,12 @@ class Simulation:
     which :meth:`advance_to` takes); every setting is checked here, before any FMU is
     instantiated (:class:`SystemDescriptionError`). ``close()`` (or leaving the ``with``
     block, also on an error) terminates and frees every instance.
+
+    A value for :meth:`set` and a time for :meth:`advance_to` are checked before any FMU sees
+    them (:class:`cosim.errors.InvalidValueError`, naming the variable, the value and what is
+    valid). One thread per Simulation: after :meth:`initialize` every method called from
+    another thread is refused (:class:`cosim.errors.ThreadError`), nothing is serialized; only
+    ``close()`` is allowed from another thread once the initializing one has ended.
     """
 
     def __init__(self, system, *, start_time=None, stop_time=None, step_size=None, parameters=None,
@@ -104,6 +112,7 @@ class Simulation:
         self._wall = None
         self.exchange = None
         self.recorder = None
+        self._owner = None              # the thread that initialized it (see the class's text)
 
     # -- settings ------------------------------------------------------------------------
     def _configure(self, start_time, stop_time, step_size, parameters, method, output_interval,
@@ -183,9 +192,11 @@ class Simulation:
     def initialize(self):
         """Instantiate every FMU, set the start values, initialize (the exchange at the start
         time in dependency order), and record the row at the start time."""
+        self._check_thread("initialize")
         if self._state != "created":
             raise SystemDescriptionError("initialize", f"the simulation is {self._state}, "
                                          "initialize() comes once, first")
+        self._owner = threading.current_thread()
         self._state = "initializing"
         self._wall = _time.perf_counter()
         t0, t1 = self.start_time, self.stop_time
@@ -253,6 +264,8 @@ class Simulation:
         when it was loaded from a path here."""
         if self._state == "closed":
             return
+        if self._owner is None or self._owner.is_alive():
+            self._check_thread("close")
         if self.stats is not None and self._wall is not None and "wall_time" not in self.stats:
             self.stats["wall_time"] = _time.perf_counter() - self._wall
         try:
@@ -268,6 +281,8 @@ class Simulation:
             self.system.close()
 
     def _free_saved(self):
+        if self.recorder is not None:
+            self.recorder.forget_marks()
         for state in self._saved:
             for name, s in state.fmu_states:
                 inst = self.instances.get(name)
@@ -276,7 +291,13 @@ class Simulation:
                         inst.free_state(s, state.time)
         self._saved.clear()
 
+    def _check_thread(self, what):
+        me = threading.current_thread()
+        if self._owner is not None and me is not self._owner:
+            raise ThreadError(what, self._owner.name, me.name)
+
     def _running(self, what):
+        self._check_thread(what)
         if self._state != "running":
             hint = {"created": "call initialize() first", "closed": "it is closed",
                     "failed": "a failure stopped it; result() holds the rows before it"}.get(self._state, "")
@@ -299,9 +320,12 @@ class Simulation:
         to the stop time (the last step is shortened to land on it). ``progress(t, stop)`` is
         called about every 1 % of the run. Returns the new time."""
         self._running("advance_to")
-        if not (isinstance(t, (int, float)) and self.time <= t <= self.stop_time):
-            raise SystemDescriptionError("advance_to", f"{t!r} is not a time from the current "
-                                         f"{self.time!r} to the stop time {self.stop_time!r}")
+        if isinstance(t, bool) or not isinstance(t, numbers.Real) or not (
+                math.isfinite(t) and self.time <= t <= self.stop_time):
+            raise InvalidValueError("advance_to", "t", t, f"t = {t!r} is not a time from the current "
+                                    f"{self.time!r} to the stop time {self.stop_time!r}",
+                                    "a finite number, not a bool, not before the current time")
+        t = float(t)
         if self.variable_step:
             return self._advance_variable(float(t), progress)
         return self._advance_fixed(self._grid_index(t), progress)
@@ -569,6 +593,7 @@ class Simulation:
         elif not (var.causality == "parameter" and var.variability == "tunable"):
             raise SystemDescriptionError(f"set {path!r}", f"is a {var.variability} {var.causality}, "
                                          "neither an input nor a tunable parameter")
+        value = convert_value(var, value, f"set {path!r}", self.resolved.components[comp].model_description, path)
         self.instances[comp].set_value(var, value, self.time)
         self._dirty = True
 
@@ -598,7 +623,7 @@ class Simulation:
                 with contextlib.suppress(Exception):
                     self.instances[name].free_state(s, self.time)
             raise
-        state = SimulationState(self.time, self._k, rows.count[0], tuple(states), row,
+        state = SimulationState(self.time, self._k, rows.mark(), tuple(states), row,
                                 tuple(self.exchange.strings.items()), getattr(self, "_H", 0.0),
                                 self.stats["steps"], self._row_now()[1], id(self))
         self._saved.append(state)
@@ -606,14 +631,16 @@ class Simulation:
 
     def restore_state(self, state):
         """Go back to a state of :meth:`save_state`: every FMU state (fmi2SetFMUstate), the
-        time, the recorded rows up to that point (later rows are dropped)."""
+        time, the recorded rows of that point's timeline (later rows are dropped; a state saved
+        later than one restored before gets its own rows back): the rows after a restore are
+        those of an uninterrupted run through that state."""
         if not isinstance(state, SimulationState) or state.owner != id(self):
             raise SystemDescriptionError("restore_state", "takes a state saved by this simulation")
         self._running("restore_state")
         for name, s in state.fmu_states:
             self.instances[name].set_state(s, state.time)
         rows = self.recorder
-        rows.truncate(state.rows)
+        rows.restore(state.rows)
         self.time, self._k, self._H = state.time, state.step_index, state.next_step
         self.stats["steps"] = state.steps
         self.exchange.strings.clear()

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import files, fmitypes
-from .errors import SystemDescriptionError
+from .errors import InvalidValueError, SystemDescriptionError
 
 SETTABLE_CAUSALITIES = ("parameter", "input")
 
@@ -369,9 +369,14 @@ def _number(name, value, what):
     return x
 
 
-def _convert(var, value, where, md=None):
-    """The value ``value`` given for ``var`` as the master sets it, or a SystemDescriptionError
-    naming the variable and what would be valid (the range of its integer type)."""
+def convert_value(var, value, where, md=None, name=None):
+    """The value ``value`` given for ``var`` (``name``: its ``component.variable``) as the master
+    sets it, or an :class:`InvalidValueError` naming the variable, the value and what would be
+    valid (a number, the range of its integer type, an enumeration's items)."""
+    name = name or var.name
+
+    def refuse(problem, valid=""):
+        return InvalidValueError(where, name, value, problem, valid)
     fmi3 = md is not None and fmitypes.is_fmi3(md)
     if var.type in fmitypes.FLOAT_TYPES:
         try:
@@ -380,13 +385,13 @@ def _convert(var, value, where, md=None):
             pass
         else:
             if math.isnan(x):
-                raise SystemDescriptionError(where, f"value {value!r} of the {var.type} variable {var.name} "
-                                             "is not a number", "a number, or +-inf where the FMU allows it")
+                raise refuse(f"value {value!r} of the {var.type} variable {var.name} is not a number",
+                             "a number, or +-inf where the FMU allows it")
             if var.type == "Float32" and not fmitypes.check_float32(x):
-                raise SystemDescriptionError(where, f"value {value!r} of the Float32 variable {var.name} "
-                                             "does not fit 32 bits",
-                                             f"|value| <= {fmitypes.FLOAT32_MAX!r}, or +-inf")
+                raise refuse(f"value {value!r} of the Float32 variable {var.name} does not fit 32 bits",
+                             f"|value| <= {fmitypes.FLOAT32_MAX!r}, or +-inf")
             return x
+        valid = "a number"
     elif var.type in fmitypes.RANGES:
         items = _enum_items(var)
         lo, hi = fmitypes.RANGES["Int64" if fmi3 and var.type == "Enumeration" else var.type]
@@ -405,22 +410,25 @@ def _convert(var, value, where, md=None):
         if v is not None:
             if not lo <= v <= hi:
                 bits = "32 bits" if not fmi3 else ("Int64" if var.type == "Enumeration" else var.type)
-                raise SystemDescriptionError(where, f"value {value!r} of the {var.type} variable "
-                                             f"{var.name} does not fit {bits}", f"{lo} .. {hi}")
+                raise refuse(f"value {value!r} of the {var.type} variable {var.name} does not fit {bits}",
+                             f"{lo} .. {hi}")
             if var.type == "Enumeration" and items and v not in items.values():
-                raise SystemDescriptionError(where, f"value {value!r} is no item of the enumeration "
-                                             f"{var.name}", ", ".join(f"{k} = {x}" for k, x in items.items()))
+                raise refuse(f"value {value!r} is no item of the enumeration {var.name}",
+                             ", ".join(f"{k} = {x}" for k, x in items.items()))
             return v
+        valid = (", ".join(f"{k} = {x}" for k, x in items.items()) if var.type == "Enumeration" and items
+                 else f"an integer {lo} .. {hi}")
     elif var.type == "Boolean":
         if isinstance(value, bool) or value in (0, 1):
             return bool(value)
         if isinstance(value, str) and value.lower() in ("true", "false", "0", "1"):
             return value.lower() in ("true", "1")
+        valid = "True or False"
     elif var.type == "String":
         return str(value)
-    raise SystemDescriptionError(where, f"value {value!r} does not fit the {var.type} variable "
-                                 f"{var.name}")
-
+    else:
+        valid = ""
+    raise refuse(f"value {value!r} does not fit the {var.type} variable {var.name}", valid)
 
 def check(system, *, parameters=None, start_time=None, stop_time=None, step_size=None,
           record=(), need_step=True):
@@ -605,7 +613,8 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
             a, b = unit_conversion(unit, connector_unit(rv.component, rv.name) or variable_unit(var),
                                    units, what)
             value = a * float(value) + b
-        assigned[(rv.component, rv.name)] = (var, _convert(var, value, what, comps[rv.component].model_description))
+        assigned[(rv.component, rv.name)] = (
+            var, convert_value(var, value, what, comps[rv.component].model_description, rv.path))
     for (comp, _), (var, value) in assigned.items():
         comps[comp].start_values.append((var, value))
 
