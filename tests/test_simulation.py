@@ -207,3 +207,149 @@ def test_a_restored_state_continues_bit_for_bit_in_variable_step_mode(fixture_fm
         sim.advance_to(5.0)
         same(sim.result().values, first.values)
     np.testing.assert_array_equal(first["time"], 0.5 * np.arange(11))
+
+
+# -- issue 27 item 9: the stepping API refuses nonsense, by name, before any FMU sees it ------
+
+def test_set_refuses_a_value_that_does_not_fit_naming_the_variable_and_the_value(fmus):
+    from cosim.errors import InvalidValueError
+    with case2(fmus, step_size=0.01) as sim:
+        sim.initialize()
+        for value, words in (("abc", "'abc' does not fit the Real variable w2d.*a number"),
+                             (float("nan"), "nan of the Real variable w2d is not a number"),
+                             (None, "None does not fit the Real variable w2d")):
+            with pytest.raises(InvalidValueError, match=words) as info:
+                sim.set("controller.w2d", value)
+            err = info.value
+            assert err.variable == "controller.w2d" and (err.value is value)
+            assert "set 'controller.w2d'" in str(err) and "\n" not in str(err)
+            assert "status" not in str(err)            # not an FMU call failing
+        sim.advance_to(1.0)                            # nothing reached an FMU: the run goes on
+        assert sim.result().status == "complete"
+
+
+def test_set_checks_integer_and_boolean_values_of_the_types_fixture(fixture_fmus):
+    from cosim.errors import InvalidValueError
+    system = System([Component("types", fixture_fmus["Types"])], stop_time=1.0, step_size=0.5)
+    with cosim.Simulation(system) as sim:
+        sim.initialize()
+        md = sim.resolved.components["types"].model_description
+        settable = {v.type: v.name for v in md.modelVariables
+                    if v.causality == "input" and v.type in ("Integer", "Boolean")}
+        for typ, bad in (("Integer", 2.5), ("Integer", 2**40), ("Boolean", "maybe")):
+            if typ in settable:
+                with pytest.raises(InvalidValueError, match=f"{typ} variable {settable[typ]}"):
+                    sim.set(f"types.{settable[typ]}", bad)
+
+
+@pytest.mark.parametrize("t, words", [(True, "True"), (False, "False"), ("0.5", "'0.5'"),
+                                      (float("nan"), "nan"), (float("inf"), "inf"),
+                                      (0.1, "0.1 is not a time from the current 0.2"),
+                                      (1.5, "1.5 is not a time.*stop time 1.0"), (None, "None")])
+def test_advance_to_refuses_bools_non_numbers_nonfinite_and_times_out_of_reach(fixture_fmus, t, words):
+    from cosim.errors import InvalidValueError
+    with cosim.Simulation(driven(fixture_fmus), stop_time=1.0) as sim:
+        sim.initialize()
+        sim.advance_to(0.2)
+        with pytest.raises(InvalidValueError, match=words) as info:
+            sim.advance_to(t)
+        assert info.value.variable == "t" and info.value.value is t
+        assert sim.time == 0.2 and len(sim.result()) == 3          # nothing stepped
+    with cosim.Simulation(driven(fixture_fmus), stop_time=1.0) as sim:
+        sim.initialize()
+        assert sim.advance_to(np.float64(0.5)) == 0.5 and sim.advance_to(1) == 1.0
+
+
+@pytest.mark.parametrize("kw", [{"step_size": 0.01}, {"step_size": 0.01, "output_interval": 0.02}])
+def test_restoring_an_earlier_then_a_later_state_keeps_each_timeline(fmus, kw):
+    want = cosim.simulate(closed_loop_system(fmus["Reactor"].parent), stop_time=1.0,
+                          parameters=CASE2, **kw)
+    with case2(fmus, **kw) as sim:
+        sim.initialize()
+        sim.advance_to(0.5)
+        s1 = sim.save_state()
+        sim.advance_to(0.7)
+        s2 = sim.save_state()
+        sim.advance_to(1.0)
+        sim.restore_state(s1)
+        sim.restore_state(s2)
+        sim.advance_to(1.0)
+        same(sim.result().values, want.values)
+        sim.restore_state(s1)                 # s1 again, stepped past s2's time, then s2 again
+        sim.advance_to(0.8)
+        sim.restore_state(s2)
+        rows = sim.result()["time"]
+        assert sim.time == s2.time == rows[-1] and np.array_equal(rows, want["time"][:len(rows)])
+        sim.advance_to(1.0)
+        same(sim.result().values, want.values)
+    assert len(want) == (101 if "output_interval" not in kw else 51)
+
+
+def test_restoring_states_keeps_each_timeline_in_variable_step_mode(fixture_fmus):
+    kw = dict(variable_step=True, rtol=1e-3, atol=1e-6)
+    want = cosim.simulate(loop_system(fixture_fmus), **kw)
+    with cosim.Simulation(loop_system(fixture_fmus), **kw) as sim:
+        sim.initialize()
+        sim.advance_to(1.5)
+        s1 = sim.save_state()
+        sim.advance_to(3.0)
+        s2 = sim.save_state()
+        sim.advance_to(5.0)
+        sim.restore_state(s1)
+        sim.restore_state(s2)
+        sim.advance_to(5.0)
+        got = sim.result()
+    same(got.values, _run_through(fixture_fmus, kw, (1.5, 3.0, 5.0)))
+
+
+def _run_through(fx, kw, points):
+    """The rows of an uninterrupted run that lands on the same points (advance_to ends steps there)."""
+    with cosim.Simulation(loop_system(fx), **kw) as sim:
+        sim.initialize()
+        for t in points:
+            sim.advance_to(t)
+        return sim.result().values
+
+
+def test_a_simulation_refuses_use_from_a_second_thread(fixture_fmus):
+    import threading
+    from cosim.errors import ThreadError
+    with cosim.Simulation(driven(fixture_fmus)) as sim:
+        sim.initialize()
+        sim.step()
+        caught = {}
+
+        def other():
+            for name, call in (("step", sim.step), ("advance_to", lambda: sim.advance_to(5.0)),
+                               ("set", lambda: sim.set("gain.u", 2.0)), ("get", lambda: sim.get("gain.y")),
+                               ("save_state", sim.save_state), ("result", sim.result),
+                               ("close", sim.close)):
+                try:
+                    call()
+                except ThreadError as exc:
+                    caught[name] = exc
+        worker = threading.Thread(target=other, name="intruder")
+        worker.start()
+        worker.join()
+        assert sorted(caught) == sorted(["step", "advance_to", "set", "get", "save_state", "result", "close"])
+        text = str(caught["step"])
+        assert "'intruder'" in text and "'MainThread'" in text and "one thread per Simulation" in text
+        assert caught["step"].owner == "MainThread" and caught["step"].caller == "intruder"
+        assert sim.time == 0.1 and sim.stats["steps"] == 1     # nothing stepped from the other thread
+        sim.advance_to(5.0)
+        assert sim.result().status == "complete" and len(sim.result()) == 51
+
+
+def test_a_simulation_whose_thread_ended_can_be_closed_from_another(fixture_fmus):
+    import threading
+    made = {}
+
+    def owner():
+        made["sim"] = cosim.Simulation(driven(fixture_fmus))
+        made["sim"].initialize()
+        made["sim"].advance_to(1.0)
+    worker = threading.Thread(target=owner)
+    worker.start()
+    worker.join()
+    made["sim"].close()
+    assert made["sim"]._state == "closed"
