@@ -61,7 +61,7 @@ OPTION_OF = {"start_time": "--start-time", "stop_time": "--stop-time", "step_siz
              "rtol": "--rtol", "atol": "--atol", "min_step": "--min-step", "max_step": "--max-step",
              "method=": "--method", "parameters=": "--start-values", "record=": "--record",
              "max_entry_bytes": "--max-entry-bytes", "max_extract_bytes": "--max-extract-bytes",
-             "max_entries": "--max-entries"}
+             "max_entries": "--max-entries", "output_file=": "--output-file"}
 # what a check says about a value it was given, and the option that gave it
 _GIVEN = (("start time", "start_time"), ("stop time", "stop_time"), ("step size", "step_size"))
 

@@ -213,10 +213,13 @@ def read_input_file(path):
     from fmpy.util import read_csv
     what = f"input file {str(path)!r}"
     try:
-        with open(path) as f:
+        with open(path, encoding="utf-8") as f:
             lines = f.read().splitlines()
     except OSError as exc:
         raise SystemDescriptionError(what, f"cannot be read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise SystemDescriptionError(what, f"is not UTF-8 text (byte {exc.start}: {exc.reason})",
+                                     "a CSV file in UTF-8") from None
     if len(lines) < 2:
         raise SystemDescriptionError(what, "has no rows", "a header line with the names, then one row per time")
     names = [n.strip().strip('"') for n in lines[0].split(",")]

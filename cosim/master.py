@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import CosimError, SystemDescriptionError, Terminated
-from .results import structured, write_csv
+from .results import check_csv_names, structured, write_csv
 from .ssp import load_system
 from .schedule import METHODS  # noqa: F401 (part of this module's interface)
 from .system import System
@@ -182,6 +182,8 @@ def _run(sim, output_file, progress):
     failure)."""
     try:
         sim.initialize()
+        if output_file is not None:
+            check_csv_names(sim.recorder.columns)     # before the first step
         sim.advance_to(sim.stop_time, progress)
     except Terminated as end:
         sim.stats["terminated_by"] = end.component

@@ -4,6 +4,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import SystemDescriptionError
 from .files import replacing
 
 
@@ -89,6 +90,26 @@ def _literal(value):
 
 
 CSV_CHUNK_ROWS = 2000               # rows formatted at a time: memory does not grow with the run
+# what a column name may not hold: fmpy.util.read_csv splits the header at every comma and
+# strips quotes only at the ends of a name, so it cannot read such a name back
+CSV_NAME_FORBIDDEN = {",": "a comma", '"': "a double quote", "\n": "a line break", "\r": "a line break"}
+
+
+def check_csv_names(names):
+    """Refuse, naming it, a column that fmpy.util.read_csv could not read back by its name."""
+    for name in names:
+        bad = sorted({word for ch, word in CSV_NAME_FORBIDDEN.items() if ch in name})
+        if bad:
+            raise SystemDescriptionError(f"column {name!r}", f"holds {' and '.join(bad)}, which a result "
+                                         "CSV cannot name (fmpy.util.read_csv would misread the header)",
+                                         "component and variable names without commas, double quotes "
+                                         "and line breaks, or no output_file=")
+
+
+def csv_header(names):
+    """The header line of a result CSV: every name quoted as RFC 4180 quotes (a double quote
+    doubled)."""
+    return ",".join('"' + n.replace('"', '""') + '"' for n in names) + "\n"
 
 
 def write_csv(path, values):
@@ -97,12 +118,14 @@ def write_csv(path, values):
     float64, so ``fmpy.util.read_csv`` reads Real columns back exactly; Booleans as
     True/False). Streamed in chunks to a temporary file in the same folder and renamed at
     the end, so an interruption never leaves a half-written file and a long run needs no
-    second copy of its rows as text.
+    second copy of its rows as text. A column name fmpy could not read back is refused
+    first (:func:`check_csv_names`; :func:`cosim.simulate` checks before the first step).
     """
     path = Path(path)
     names = values.dtype.names
+    check_csv_names(names)
     with replacing(path) as tmp, open(tmp, "w", newline="") as f:
-        f.write(",".join(f'"{n}"' for n in names) + "\n")
+        f.write(csv_header(names))
         for start in range(0, len(values), CSV_CHUNK_ROWS):
             chunk = values[start:start + CSV_CHUNK_ROWS]
             cols = [chunk[n].tolist() for n in names]
