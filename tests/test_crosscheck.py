@@ -3,6 +3,7 @@ references are right (fmpy re-simulates them; exact answers for the Reactor and 
 Controller), the importer's passed/failed/rejected decisions are right, bad DIRs are one
 line and exit status 2."""
 import shutil
+import zipfile
 import subprocess
 import sys
 from pathlib import Path
@@ -312,10 +313,23 @@ def _bad(tmp_path, kind):
         src = _source(tmp_path, lambda t, x: f"{t!r},high")
         return [str(tmp_path / "new"), "--reference-fmus", str(src)], \
             "Dahlquist_out.csv or Dahlquist.fmu is not usable (x = 'high' is not a number"
+    if kind == "reference-inputs-not-utf8":          # issue 27 item 8
+        src = _source(tmp_path, inputs=True)
+        (src / "Dahlquist_in.csv").write_bytes(b'"time","k\xff"\n0,1\n10,1\n')
+        return [str(tmp_path / "new"), "--reference-fmus", str(src)], \
+            "Dahlquist_in.csv is not usable ('utf-8' codec can't decode byte 0xff"
+    if kind == "reference-clash":                    # issue 27 item 8: a name both file and folder
+        src = _source(tmp_path)
+        with zipfile.ZipFile(src / "Dahlquist.fmu", "a") as z:
+            z.writestr("resources/a", b"1")
+            z.writestr("resources/a/b", b"2")
+        return [str(tmp_path / "new"), "--reference-fmus", str(src)], \
+            "Dahlquist.fmu: entry 'resources/a': is both a file and a folder"
 
 
 @pytest.mark.parametrize("kind", ["file", "under-file", "foreign", "unwritable", "reference-file",
-                                  "reference-empty", "reference-bad-oracle"])
+                                  "reference-empty", "reference-bad-oracle", "reference-inputs-not-utf8",
+                                  "reference-clash"])
 def test_bad_dir_is_one_line_and_exit_2(tmp_path, artifacts, capsys, kind):
     argv, message = _bad(tmp_path, kind)
     status = main(["crosscheck", *argv, "--artifacts", str(artifacts), "-q"])

@@ -286,17 +286,24 @@ def reference_sources(src):
     if not src.is_dir():
         raise CrosscheckError(f"--reference-fmus {src}: is {'a file' if src.exists() else 'missing'}, "
                               f"not a folder ({valid})")
-    from fmpy import read_model_description
+    from cosim.files import model_description
     found = []
     for fmu in sorted(src.glob("*.fmu")):
         oracle = fmu.with_name(f"{fmu.stem}_out.csv")
         if oracle.is_file():
             try:                            # everything checked before anything is written
-                oracle_as_reference(oracle, read_model_description(str(fmu)))
+                oracle_as_reference(oracle, model_description(fmu))    # within cosim's archive limits
             except Exception as exc:
                 raise CrosscheckError(f"--reference-fmus {src}: {oracle.name} or {fmu.name} is not "
                                       f"usable ({exc}; {valid}, numbers in the CSV)") from None
             inputs = fmu.with_name(f"{fmu.stem}_in.csv")
+            if inputs.is_file():
+                try:
+                    inputs.read_text(encoding="utf-8")
+                    read_xc_csv(inputs)
+                except (UnicodeDecodeError, ValueError, IndexError) as exc:
+                    raise CrosscheckError(f"--reference-fmus {src}: {inputs.name} is not usable ({exc}; "
+                                          "valid: a UTF-8 CSV of numbers, time first, the inputs by name)") from None
             found.append((fmu.stem, fmu, oracle, inputs if inputs.is_file() else None))
     if not found:
         raise CrosscheckError(f"--reference-fmus {src}: holds no <Model>.fmu with its "
