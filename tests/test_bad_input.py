@@ -4,6 +4,7 @@ never an AttributeError, a run lost to an unwritable output file, or a NaN toler
 import math
 import os
 import shutil
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -252,12 +253,17 @@ def test_a_wrong_fmu_is_named_by_component_file_and_case_key(fmus, fixture_fmus,
     from cstr_cosim.runner import check_case_fmus
     shutil.copy(fixture_fmus["Gain"], tmp_path / "Gain.fmu")
     (tmp_path / "Broken.fmu").write_bytes(b"not a zip")
-    for name in ("Gain.fmu", "Broken.fmu"):
+    shutil.copy(fmus["Reactor"], tmp_path / "Clash.fmu")          # issue 27 item 8: read within the archive rules
+    with zipfile.ZipFile(tmp_path / "Clash.fmu", "a") as z:
+        z.writestr("resources/a", b"1")
+        z.writestr("resources/a/b", b"2")
+    for name in ("Gain.fmu", "Broken.fmu", "Clash.fmu"):
         case = _case(tmp_path, f'\n[fmus]\nreactor = "{name}"\n')
         with pytest.raises(CaseError) as exc:
             check_case_fmus(case, Path(fmus["Reactor"]).parent)
         text = one_line(exc)
         assert "fmus.reactor" in text and "component 'reactor'" in text and name in text
+    assert "'resources/a': is both a file and a folder" in text
 
 
 # -- property: random wrong values for a handful of keywords -----------------------------------
@@ -375,3 +381,110 @@ def test_random_wrong_case_values_and_options_on_the_command_line(tmp_path_facto
     _no_traceback_one_line(proc, what)
     assert not art.exists(), (what, "refused, yet something was written")
     assert wait_gone(str(art), 10.0) == [], what
+
+
+# -- issue 27 item 8: a file that is not UTF-8, a column a CSV cannot name: exit 2, one line ----
+REF2 = Path(__file__).resolve().parent / "fixtures" / "reference-fmi2"
+
+
+def _cosim(*args, cwd):
+    import subprocess
+    import sys
+    proc = subprocess.run([sys.executable, "-m", "cosim", *map(str, args)], capture_output=True,
+                          text=True, timeout=300, cwd=cwd)
+    return proc.returncode, proc.stderr.strip()
+
+
+def _one_line_2(code, err, *words):
+    assert code == 2, err
+    assert len(err.splitlines()) == 1 and "unexpected" not in err and "Traceback" not in err, err
+    for w in words:
+        assert w in err, (w, err)
+
+
+def test_an_input_file_that_is_not_utf8_is_named(tmp_path):
+    bad = tmp_path / "in.csv"
+    bad.write_bytes(b'"time","Float64_continuous_input\xff"\n0,1\n1,2\n')
+    with pytest.raises(SystemDescriptionError, match=r"input file .*in\.csv.*is not UTF-8 text \(byte 32"):
+        cosim.simulate(REF2 / "Feedthrough.fmu", input=cosim.inputs.read_input_file(bad))
+    code, err = _cosim("simulate", REF2 / "Feedthrough.fmu", "--input-file", bad, cwd=tmp_path)
+    _one_line_2(code, err, "in.csv", "is not UTF-8 text")
+
+
+def test_system_files_that_are_not_utf8_are_named(folder, tmp_path):
+    text = ssd(integrator(bind='<ssd:ParameterBindings><ssd:ParameterBinding source="p.ssv"/></ssd:ParameterBindings>'))
+    (folder / "p.ssv").write_bytes(b'<?xml version="1.0" encoding="UTF-8"?>\n<ssv:ParameterSet '
+                                   b'xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues" '
+                                   b'version="1.0" name="\xff"><ssv:Parameters/></ssv:ParameterSet>')
+    (folder / "s.ssd").write_text(text)
+    code, err = _cosim("validate", folder / "s.ssd", cwd=folder)
+    _one_line_2(code, err, "p.ssv", "Invalid bytes in character encoding")
+    (folder / "b.ssd").write_bytes(text.replace('name="sys"', 'name="\xff"', 1).encode("latin-1"))
+    code, err = _cosim("validate", folder / "b.ssd", cwd=folder)
+    _one_line_2(code, err, "b.ssd", "Invalid bytes in character encoding")
+    md_bad = tmp_path / "Md.fmu"
+    with zipfile.ZipFile(REF2 / "Feedthrough.fmu") as src, zipfile.ZipFile(md_bad, "w") as z:
+        for i in src.infolist():
+            data = src.read(i)
+            if i.filename == "modelDescription.xml":
+                data = data.replace(b'description="', b'description="\xff', 1)
+            z.writestr(i.filename, data)
+    code, err = _cosim("validate", md_bad, cwd=tmp_path)
+    _one_line_2(code, err, "Md.fmu", "is not a readable FMU", "Invalid bytes in character encoding")
+
+
+@pytest.mark.parametrize("kind", ["case", "study"])
+def test_case_and_study_files_that_are_not_utf8_are_named(tmp_path, kind):
+    import subprocess
+    import sys
+    bad = tmp_path / f"{kind}.toml"
+    bad.write_bytes(b"[experiment]\nstop_time = 0.1 # \xff\n")
+    command = ["run", str(bad)] if kind == "case" else ["sweep", str(bad), "--workers", "0"]
+    proc = subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(tmp_path / "a"), *command],
+                          capture_output=True, text=True, timeout=300)
+    _one_line_2(proc.returncode, proc.stderr.strip(), f"{kind}.toml", "is not UTF-8 text")
+
+
+@pytest.mark.parametrize("name, words", [("a,b", "a comma"), ('a"b', "a double quote"), ("a\nb", "a line break")])
+def test_a_column_a_result_csv_cannot_name_is_refused_before_the_first_step(tmp_path, name, words):
+    feed = REF2 / "Feedthrough.fmu"
+    system = System([Component(name, feed)], stop_time=1.0, step_size=0.5)
+    out = tmp_path / "r.csv"
+    with pytest.raises(SystemDescriptionError, match=f"column .*Float64_continuous_output.*holds {words}") as exc:
+        cosim.simulate(system, record=[f"{name}.Float64_continuous_output"], output_file=out)
+    assert "\n" not in str(exc.value) and not out.exists() and not list(tmp_path.iterdir())
+    res = cosim.simulate(system, record=[f"{name}.Float64_continuous_output"])    # no CSV: any name
+    assert res.status == "complete"
+    with pytest.raises(SystemDescriptionError, match="holds"):                      # the one writer refuses too
+        res.to_csv(out)
+    assert not out.exists()
+
+
+def test_the_result_csv_header_reads_back_in_fmpy_with_its_names(tmp_path):
+    from fmpy.util import read_csv
+    name = "f (x=1; 'y')"                   # quotes, spaces, brackets: what a CSV can name
+    system = System([Component(name, REF2 / "Feedthrough.fmu")], stop_time=1.0, step_size=0.5)
+    out = tmp_path / "r.csv"
+    res = cosim.simulate(system, record=[f"{name}.Float64_continuous_output"], output_file=out)
+    back = read_csv(out)
+    assert list(back.dtype.names) == res.columns == ["time", f"{name}.Float64_continuous_output"]
+    from cosim.results import csv_header
+    assert csv_header(['a"b', "c"]) == '"a""b","c"\n'             # RFC 4180 quoting
+
+
+def test_an_ssp_component_a_csv_cannot_name_is_exit_2_on_the_command_line(tmp_path):
+    ssp = tmp_path / "c.ssp"
+    with zipfile.ZipFile(ssp, "w") as z:
+        z.writestr("SystemStructure.ssd", (
+            '<?xml version="1.0" encoding="UTF-8"?>\n<ssd:SystemStructureDescription '
+            'xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription" '
+            'xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon" version="1.0" name="s">'
+            '<ssd:System name="s"><ssd:Elements><ssd:Component name="a,b" source="resources/F.fmu">'
+            '<ssd:Connectors><ssd:Connector name="Float64_continuous_output" kind="output"><ssc:Real/>'
+            '</ssd:Connector></ssd:Connectors></ssd:Component></ssd:Elements></ssd:System>'
+            '<ssd:DefaultExperiment startTime="0" stopTime="1"/></ssd:SystemStructureDescription>'))
+        z.write(REF2 / "Feedthrough.fmu", "resources/F.fmu")
+    code, err = _cosim("simulate", ssp, "--step-size", "0.5", "--record", "a,b.Float64_continuous_output",
+                       "--output-file", tmp_path / "r.csv", cwd=tmp_path)
+    _one_line_2(code, err, "column 'a,b.Float64_continuous_output'", "a comma", "--output-file")
+    assert not (tmp_path / "r.csv").exists()

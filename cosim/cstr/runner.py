@@ -110,7 +110,7 @@ def check_case_fmus(case, fmu_dir):
     it, the ``fmus.<role>`` key), and every value is within the min .. max its model
     description declares (the FMU's own range, so that the case check and the FMU cannot
     disagree; a CaseError naming the case key)."""
-    from fmpy import read_model_description
+    from cosim.files import model_description
     from .cases import CaseError
     variables = {}
     for run, (plant, controller) in case.runs().items():
@@ -123,7 +123,7 @@ def check_case_fmus(case, fmu_dir):
             if f in variables:
                 continue
             try:
-                md = read_model_description(str(f))
+                md = model_description(f)       # within cosim's archive limits
             except Exception as exc:            # fmpy raises plain exceptions for broken archives
                 raise CaseError(case.path, where(role), "is not a readable FMU: " +
                                 " ".join(str(exc).split())[:200]) from None
