@@ -230,15 +230,27 @@ class Archive:
         self.close()
 
 
+def fmu_entries(archive):
+    """The entries of an FMU's archive that running it here needs: all but documentation/,
+    sources/ and other platforms' binaries."""
+    import fmpy
+    keep_binaries = (f"binaries/{fmpy.platform}/", f"binaries/{fmpy.platform_tuple}/")  # FMI 2.0, 3.0
+    out = []
+    for info in archive.infos:
+        name = entry_path(info.filename)
+        if not (name.startswith(("documentation/", "sources/")) or (
+                name.startswith("binaries/") and not name.startswith(keep_binaries))):
+            out.append(info)
+    return out
+
+
 def model_description(path, limits=None):
     """fmpy's model description of the FMU at ``path``, once its archive is within ``limits``
-    (see :class:`Archive`; fmpy's reading of modelDescription.xml stops at the size its
-    header declares, which is checked against ``max_entry_bytes`` first)."""
+    as far as its headers tell (see :class:`Archive`: the entries :func:`fmu_entries` names,
+    as declared; fmpy's reading of modelDescription.xml stops at the size its header declares)."""
     from fmpy import read_model_description
     if not zipfile.is_zipfile(path):
         return read_model_description(str(path))        # fmpy's own words for what it is not
     with Archive(path, limits) as archive:
-        info = next((i for i in archive.infos if i.filename == "modelDescription.xml"), None)
-        if info is not None:
-            archive.declared([info])
+        archive.declared(fmu_entries(archive))
     return read_model_description(str(path))

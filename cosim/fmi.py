@@ -18,7 +18,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, calloc, free)
 
 from .errors import CosimError, Terminated
-from .files import Archive, entry_path
+from .files import Archive, fmu_entries
 
 try:                                    # formats the printf-style messages of the FMU
     from fmpy.logging import addLoggerProxy
@@ -55,19 +55,13 @@ def extract_fmu(path, limits=None):
     an archive over a limit or malformed is a :class:`cosim.errors.ArchiveError`, any other
     failure a :class:`CosimError` naming the FMU (function "extract"); neither leaves a folder
     behind."""
-    keep_binaries = (f"binaries/{fmpy.platform}/", f"binaries/{fmpy.platform_tuple}/")  # FMI 2.0, 3.0
     folder = tempfile.mkdtemp(prefix="cosim_fmu_")
     try:
         with Archive(path, limits) as archive:
-            wanted = []
-            for info in archive.infos:
-                name = entry_path(info.filename)
-                if name.startswith(("documentation/", "sources/")) or (
-                        name.startswith("binaries/") and not name.startswith(keep_binaries)):
-                    continue
+            wanted = fmu_entries(archive)
+            for info in wanted:
                 if (info.external_attr >> 16) & 0o170000 == 0o120000:
                     raise archive.error(info.filename, "is a symbolic link", None)
-                wanted.append(info)
             archive.declared(wanted)
             for info in wanted:
                 archive.extract(info, folder)
