@@ -160,6 +160,8 @@ class Archive:
             folders.update("/".join(parts[:k]) for k in range(1, len(parts)))
             if info.is_dir():
                 folders.add(name)
+            elif not name:
+                raise self.error(info.filename, "names no file inside the archive", None)
             elif name in files:
                 raise self.error(info.filename, "is in the archive twice", None)
             else:

@@ -324,7 +324,7 @@ class Simulation:
                 math.isfinite(t) and self.time <= t <= self.stop_time):
             raise InvalidValueError("advance_to", "t", t, f"t = {t!r} is not a time from the current "
                                     f"{self.time!r} to the stop time {self.stop_time!r}",
-                                    "a finite number, not a bool, not before the current time")
+                                    "a finite number, not a bool")
         t = float(t)
         if self.variable_step:
             return self._advance_variable(float(t), progress)
@@ -593,7 +593,8 @@ class Simulation:
         elif not (var.causality == "parameter" and var.variability == "tunable"):
             raise SystemDescriptionError(f"set {path!r}", f"is a {var.variability} {var.causality}, "
                                          "neither an input nor a tunable parameter")
-        value = convert_value(var, value, f"set {path!r}", self.resolved.components[comp].model_description, path)
+        value = convert_value(var, value, f"set {path!r}", self.resolved.components[comp].model_description,
+                              path)                  # before any FMU sees it
         self.instances[comp].set_value(var, value, self.time)
         self._dirty = True
 
@@ -657,6 +658,7 @@ class Simulation:
     # -- results -------------------------------------------------------------------------
     def result(self, status=None, message=None):
         """A :class:`cosim.Result` with the rows recorded so far."""
+        self._check_thread("result")
         if self._state == "running":
             self._flush()
         values = self.recorder.values() if self.recorder is not None else _empty()

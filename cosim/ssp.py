@@ -151,10 +151,10 @@ def _float_attr(el, name, where, default=None):
 class _Files:
     """Where the files an SSD names come from: an ``.ssp`` archive (only the entries in use are
     read or extracted, within ``limits``: :class:`cosim.files.Archive`; absolute names, ``..``,
-    links and other URI schemes are refused: an archive may not reach outside itself), or the disk around an ``.ssd`` file:
-    a relative path resolves against the .ssd's folder (``..`` included, as libcosim's demo
-    names ``../../fmi2/CraneController.fmu``), an absolute path or a ``file:`` URI (of this
-    host) is taken as it is; other URI schemes are refused."""
+    links and other URI schemes are refused: an archive may not reach outside itself), or the
+    disk around an ``.ssd`` file: a relative path resolves against the .ssd's folder (``..``
+    included, as libcosim's demo names ``../../fmi2/CraneController.fmu``), an absolute path or
+    a ``file:`` URI (of this host) is taken as it is; other URI schemes are refused."""
 
     def __init__(self, path, limits):
         self.path = Path(path)

@@ -199,6 +199,9 @@ def test_an_fmu_entry_that_is_both_a_file_and_a_folder_is_refused_by_name(tmp_pa
     _refused(code, err, "Clash.fmu", "'resources/a'", "both a file and a folder", "'resources/a/b'")
     with pytest.raises(ArchiveError, match="both a file and a folder"):
         cosim.load_system(fmu)
+    dots = _zip(tmp_path / "Dots.fmu", _fmu_entries(REF / "Feedthrough.fmu", [("..", b"1")]))
+    code, err = cosim_cli("simulate", dots, cwd=tmp_path)
+    _refused(code, err, "Dots.fmu", "'..'", "names no file")
     assert list(private_tmp.iterdir()) == []
 
 
