@@ -118,13 +118,14 @@ class Archive:
     entries, a name that is both a file and a folder (``a`` and ``a/b``) and a file name given
     twice are refused; :meth:`read` and :meth:`extract` refuse an entry whose header declares
     more than ``max_entry_bytes``, and count the bytes actually inflated, in chunks, against
-    ``max_entry_bytes`` and (with every entry read before) ``max_extract_bytes``. Every refusal
-    is a :class:`cosim.errors.ArchiveError` naming the archive, the entry and the keyword that
-    raises the limit."""
+    ``max_entry_bytes`` and (with every entry read before) ``max_extract_bytes``; an entry whose
+    data does not match its header (``zipfile`` stops at the declared size and checks the
+    CRC-32) is refused while it is read. Every refusal is a :class:`cosim.errors.ArchiveError`
+    naming the archive, the entry and the keyword that raises the limit."""
 
-    def __init__(self, path, limits=None, label=None):
+    def __init__(self, path, limits=None):
         self.path = Path(path)
-        self.label = label or self.path.name
+        self.label = self.path.name
         self.limits = limits if limits is not None else ArchiveLimits()
         self.used = 0
         try:
