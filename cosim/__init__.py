@@ -7,7 +7,8 @@
 """
 import importlib
 
-from .errors import AlgebraicLoopError, CosimError, SystemDescriptionError, Terminated
+from .errors import (AlgebraicLoopError, CosimError, MinStepError, MinStepWarning, SystemDescriptionError,
+                     Terminated)
 
 # the rest is imported on first use (PEP 562): `import cosim` stays light, so that a command
 # line built on it starts (and handles Ctrl-C) before numpy and fmpy are loaded
@@ -18,7 +19,7 @@ _LAZY = {"simulate": "master", "Simulation": "simulation", "SimulationState": "s
 
 __all__ = ["simulate", "Simulation", "SimulationState", "time_grid", "Result", "write_csv", "load_system", "save_ssp", "System",
            "Component", "Connection", "Linear", "Mapping", "Unit", "check", "CosimError",
-           "AlgebraicLoopError", "SystemDescriptionError", "Terminated"]
+           "AlgebraicLoopError", "MinStepError", "MinStepWarning", "SystemDescriptionError", "Terminated"]
 
 
 _MODULES = ("arguments", "cli", "console", "errors", "exchange", "fmi", "fmi3", "fmitypes", "inputs", "master", "recording",

@@ -132,11 +132,14 @@ def _record(value):
             _refuse("record", v, valid, f"the entry {show(v)} is not a variable name")
 
 
+AT_MIN_STEP = ("warn", "stop")     # variable step pinned at min_step: say so once and go on, or stop
+
+
 def check_run(*, start_time=None, stop_time=None, step_size=None, parameters=None,
               method="gauss-seidel", output_interval=None, record=(), output_file=_NO,
               variable_step=False, rtol=None, atol=None, min_step=None, max_step=None,
               loop_tolerance=1e-12, max_loop_iterations=100, progress=None, check_finite=True,
-              max_memory=1, input=None):
+              max_memory=1, input=None, at_min_step="warn"):
     """Check the keywords of :func:`cosim.simulate` / :class:`cosim.Simulation` (types and
     ranges; the system-dependent checks follow in :func:`cosim.system.check`)."""
     from .master import METHODS
@@ -155,6 +158,9 @@ def check_run(*, start_time=None, stop_time=None, step_size=None, parameters=Non
     boolean("variable_step", variable_step)
     for name, v in (("rtol", rtol), ("atol", atol), ("min_step", min_step), ("max_step", max_step)):
         real(name, v, positive=True)
+    if not isinstance(at_min_step, str) or at_min_step not in AT_MIN_STEP:
+        _refuse("at_min_step", at_min_step, "one of " + ", ".join(map(repr, AT_MIN_STEP)),
+                f"{show(at_min_step)} is not a choice")
     real("loop_tolerance", loop_tolerance, positive=True, optional=False)
     integer("max_loop_iterations", max_loop_iterations, minimum=1)
     if progress is not None and not callable(progress):

@@ -159,7 +159,7 @@ def cmd_simulate(args):
                        output_interval=args.output_interval, output_file=args.output_file,
                        variable_step=args.variable_step, progress=_progress(args),
                        input=_input_table(args.input_file), rtol=args.rtol, atol=args.atol,
-                       min_step=args.min_step, max_step=args.max_step)
+                       min_step=args.min_step, max_step=args.max_step, at_min_step=args.at_min_step)
     except KeyboardInterrupt as exc:
         text = str(exc) or "interrupted"             # "interrupted at t = ..." from the loop
         partial = getattr(exc, "result", None)
@@ -386,6 +386,10 @@ def build_parser():
     p.add_argument("--min-step", type=float, default=None,
                    help="variable step: smallest step (default: the step size without --rtol/--atol)")
     p.add_argument("--max-step", type=float, default=None, help="variable step: largest step")
+    p.add_argument("--at-min-step", choices=("warn", "stop"), default="warn",
+                   help="variable step: when the step is pinned at the smallest step with the error over "
+                        "the tolerance (100 steps in a row), say so once and go on (warn, default) "
+                        "or stop with exit status 1 (stop)")
     p.add_argument("--input-file", default=None, metavar="F.csv",
                    help="input signals (fmpy's CSV: a header with time and comp.var names)")
     p.set_defaults(func=cmd_simulate)
@@ -420,6 +424,7 @@ def _run(args):
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
+            warnings.showwarning = _now_or_later(caught, args)
             return args.func(args)
     except SystemDescriptionError as exc:
         say(f"{NAME}: error: {cli_words(str(exc), args)}")
@@ -442,6 +447,21 @@ def _run(args):
         if args.verbose and args.func is cmd_simulate:
             for line in collapsed(str(w.message) for w in caught):
                 say(f"{NAME}: warning: {line}")
+
+
+def _now_or_later(caught, args):
+    """A ``warnings.showwarning``: a pinned variable step (MinStepWarning) is said when it
+    happens (not with --quiet), every other warning kept for the end (--verbose)."""
+    from .errors import MinStepWarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, MinStepWarning):
+            if not args.quiet:
+                say(f"{NAME}: warning: {message}")
+            return
+        caught.append(warnings.WarningMessage(message, category, filename, lineno, file, line))
+    import warnings
+    return show
 
 
 def main(argv=None):

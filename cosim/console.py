@@ -291,27 +291,33 @@ def os_error_line(exc, written=(), display=None):
 
 
 PROGRESS_AFTER = 2.0        # seconds: no progress lines (not on a terminal) for shorter runs
+REDRAW_AFTER = 0.5          # seconds: a terminal's bar is redrawn at least this often while called
 
 
 class Progress:
-    """Progress on stderr. On a terminal a bar, redrawn when the percentage changes; else
-    (a log, a pipe) a plain line at every 10 % - never more often - once the work has gone
-    on for ``lines_after`` seconds, e.g. ``case1: t = 1/10 (10 %)`` (``unit="time"``, for
-    ``show(t, stop)``) or ``setpoint: 40/400 runs (10 %)`` (``unit="runs"``, for
-    ``progress(done, total)``)."""
+    """Progress on stderr. On a terminal a bar, redrawn when the percentage changes and, while
+    it is called, at least every ``REDRAW_AFTER`` seconds (a run that crawls still moves):
+    ``case1 [######   ] 24%  t = 2.4/10  3,120 steps/s`` (the time with ``unit="time"``; the
+    rate when the caller passes ``steps``, the steps done so far); else (a log, a pipe) a plain
+    line at every 10 % - never more often - once the work has gone on for ``lines_after``
+    seconds, e.g. ``case1: t = 1/10 (10 %)`` (``unit="time"``, for ``show(t, stop)``) or
+    ``setpoint: 40/400 runs (10 %)`` (``unit="runs"``, for ``progress(done, total)``)."""
 
     def __init__(self, label, unit="time", *, bar_after=0.0, lines_after=PROGRESS_AFTER):
         self.label, self.unit = label, unit
         self.bar_after, self.lines_after = bar_after, lines_after
         self.start = None
+        self.first_steps = None
         self.last_pct = -1
+        self.last_draw = None
+        self.width = 0
         self.last_decile = 0
 
-    def __call__(self, done, total):
+    def __call__(self, done, total, steps=None):
         import time
         now = time.monotonic()
         if self.start is None:
-            self.start = now
+            self.start, self.first_steps = now, steps
         frac = min(1.0, max(0.0, done / total)) if total else 1.0
         pct = int(100 * frac + 1e-9)
         stream = sys.stderr
@@ -320,9 +326,12 @@ class Progress:
         except (AttributeError, ValueError):
             tty = False
         if tty:
-            if pct != self.last_pct and now - self.start >= self.bar_after:
-                self.last_pct = pct
-                stream.write(f"\r{self.label:>14} [{'#' * (pct // 4):<25}] {pct:3d}%")
+            due = self.last_draw is None or now - self.last_draw >= REDRAW_AFTER
+            if (pct != self.last_pct or due) and now - self.start >= self.bar_after:
+                self.last_pct, self.last_draw = pct, now
+                text = self._bar(pct, done, total, steps, now)
+                self.width = max(self.width, len(text))
+                stream.write("\r" + text.ljust(self.width))
                 _BarLine.stream = stream
                 if pct >= 100:
                     _BarLine.end()
@@ -336,6 +345,15 @@ class Progress:
                         else f"t = {done:.6g}/{total:.6g}")
                 stream.write(f"{self.label}: {what} ({pct} %)\n")
                 stream.flush()
+
+    def _bar(self, pct, done, total, steps, now):
+        text = f"{self.label:>14} [{'#' * (pct // 4):<25}] {pct:3d}%"
+        if self.unit == "time":
+            text += f"  t = {done:.6g}/{total:.6g}"
+        if steps is not None and self.first_steps is not None and now > self.start:
+            rate = (steps - self.first_steps) / (now - self.start)
+            text += f"  {rate:,.0f} steps/s" if rate >= 100 else f"  {rate:.3g} steps/s"
+        return text
 
 
 def unexpected(name, exc, verbose):

@@ -75,3 +75,23 @@ class Terminated(Exception):
         if self.log:
             msg += "; FMU log: " + " | ".join(self.log[-3:])
         super().__init__(msg)
+
+
+class MinStepWarning(UserWarning):
+    """Variable-step mode: the step has been pinned at min_step with the error over the
+    tolerance for :data:`cosim.simulation.PINNED_STEPS` steps in a row (said once per run,
+    with ``at_min_step="warn"``, the default; the run goes on)."""
+
+
+class MinStepError(CosimError):
+    """Variable-step mode with ``at_min_step="stop"``: the step has been pinned at min_step
+    with the error over the tolerance for :data:`cosim.simulation.PINNED_STEPS` steps in a
+    row. ``component`` and ``variable`` name the value whose error dominates; ``time`` is the
+    communication point reached; ``result`` holds the rows up to it."""
+
+    def __init__(self, component, variable, time, text):
+        RuntimeError.__init__(self, text)
+        self.component, self.variable = component, variable
+        self.function, self.status, self.time = "variable step", 3, time
+        self.log = []
+        self.result = None

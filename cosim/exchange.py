@@ -466,7 +466,7 @@ def generate_fixed_loop(exchange, instances, check_finite=True):
         "                r += 1",
         "                count[0] = r",
         "            if flag[0]: raise KeyboardInterrupt('interrupted at t = %r' % t)",
-        "            if tick and j % tick == 0: progress(t, t1)",
+        "            if tick and j % tick == 0: progress(t, t1, j)",
         "    finally:",
         "        done[0] = j",
         "    return r",

@@ -84,7 +84,7 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
              method="gauss-seidel", output_interval=None, record=(), output_file=None,
              variable_step=False, rtol=None, atol=None, min_step=None, max_step=None,
              loop_tolerance=1e-12, max_loop_iterations=100, progress=None, check_finite=True,
-             max_memory=MAX_MEMORY, input=None):
+             max_memory=MAX_MEMORY, input=None, at_min_step="warn"):
     """Co-simulate a system of FMI 2.0 and FMI 3.0 co-simulation FMUs.
 
     Parameters
@@ -115,6 +115,14 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
         (``cosim.simulation.VARIABLE_RTOL``, ``VARIABLE_ATOL``), the error held per unit step;
         min_step the system's step size when neither tolerance is given (then a run never takes
         more steps than the fixed-step default), else 1e-9 of the run; max_step the run.
+    at_min_step : {"warn", "stop"}
+        Variable-step mode, when the step is pinned at min_step with the error over the
+        tolerance for ``cosim.simulation.PINNED_STEPS`` (100) steps in a row: "warn" (default)
+        says so once (a :class:`cosim.MinStepWarning` naming the time, the variable whose
+        error dominates and that error against the tolerance) and goes on, accepting steps
+        over the tolerance as before; "stop" raises :class:`cosim.MinStepError` (a
+        CosimError, the rows so far in ``exc.result``) with the same words. Single steps at
+        min_step (a discontinuity crossed) are neither.
     input : numpy structured array, optional
         Input signals as fmpy's ``input=``: the first field is the time, the others name
         unconnected ``component.variable`` inputs (or tunable parameters); see
@@ -122,7 +130,10 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
     loop_tolerance, max_loop_iterations
         Fixed-point iteration of algebraic loops.
     progress : callable, optional
-        ``progress(t, stop_time)``, called about every 1 % of the run.
+        ``progress(t, stop_time)``, called about every 1 % of the run (variable-step mode:
+        also every ``cosim.simulation.PROGRESS_STEPS`` accepted steps, so that a run that
+        crawls still reports); a callable with a parameter ``steps`` (as
+        :class:`cosim.console.Progress`) gets ``steps=`` the steps done so far too.
     check_finite : bool
         A non-finite exchanged value (NaN, inf) stops the run with a CosimError naming the
         variable and the time (default). False turns the check off.
@@ -152,7 +163,8 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
               method=method, output_interval=output_interval, record=record, output_file=output_file,
               variable_step=variable_step, rtol=rtol, atol=atol, min_step=min_step, max_step=max_step,
               loop_tolerance=loop_tolerance, max_loop_iterations=max_loop_iterations,
-              progress=progress, check_finite=check_finite, max_memory=max_memory, input=input)
+              progress=progress, check_finite=check_finite, max_memory=max_memory, input=input,
+              at_min_step=at_min_step)
     system, owned = _as_system(system)
     try:
         if not system.components and system.system_connectors is not None:   # an SSD without FMUs
@@ -168,7 +180,7 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
                          record=record, variable_step=variable_step, rtol=rtol, atol=atol,
                          min_step=min_step, max_step=max_step, loop_tolerance=loop_tolerance,
                          max_loop_iterations=max_loop_iterations, check_finite=check_finite,
-                         max_memory=max_memory, input=input)
+                         max_memory=max_memory, input=input, at_min_step=at_min_step)
         with sim:
             return _run(sim, output_file, progress)
     finally:

@@ -11,12 +11,14 @@ is recorded when t is an output point (every ``output_interval``, and the stop t
 """
 import contextlib
 import ctypes
+import inspect
 import math
 import time as _time
+import warnings
 from dataclasses import dataclass
 
 from . import schedule
-from .errors import CosimError, SystemDescriptionError, Terminated
+from .errors import CosimError, MinStepError, MinStepWarning, SystemDescriptionError, Terminated
 from .exchange import Exchange, generate_fixed_loop, nonfinite_error
 from .fmi import Extractions, Instance
 from .fmitypes import BIT_TYPES
@@ -34,6 +36,12 @@ _DOUBLE = ctypes.sizeof(ctypes.c_double)
 # where the fixed h = 1e-3 takes 10,000 steps for 1.16e-3 (README, `cstr-cosim bench`).
 VARIABLE_RTOL = 0.03
 VARIABLE_ATOL = 0.03
+# variable step: this many steps in a row at min_step with the error over the tolerance are
+# "pinned" (said once, or stopped with at_min_step="stop"); fewer are a discontinuity crossed
+PINNED_STEPS = 100
+# variable step: progress is reported at least every this many accepted steps (besides every
+# 1 % of the run), so that a run that crawls at a tiny step still shows where it is
+PROGRESS_STEPS = 200
 
 
 @dataclass(frozen=True)
@@ -75,14 +83,15 @@ class Simulation:
     def __init__(self, system, *, start_time=None, stop_time=None, step_size=None, parameters=None,
                  method="gauss-seidel", output_interval=None, record=(), variable_step=False,
                  rtol=None, atol=None, min_step=None, max_step=None, loop_tolerance=1e-12,
-                 max_loop_iterations=100, check_finite=True, max_memory=MAX_MEMORY, input=None):
+                 max_loop_iterations=100, check_finite=True, max_memory=MAX_MEMORY, input=None,
+                 at_min_step="warn"):
         from .arguments import check_run
         check_run(start_time=start_time, stop_time=stop_time, step_size=step_size,
                   parameters=parameters, method=method, output_interval=output_interval,
                   record=record, variable_step=variable_step, rtol=rtol, atol=atol,
                   min_step=min_step, max_step=max_step, loop_tolerance=loop_tolerance,
                   max_loop_iterations=max_loop_iterations, check_finite=check_finite,
-                  max_memory=max_memory, input=input)
+                  max_memory=max_memory, input=input, at_min_step=at_min_step)
         self.system, self._owned = _as_system(system)
         self._state = "created"
         self.instances = {}
@@ -90,7 +99,7 @@ class Simulation:
         try:
             self._configure(start_time, stop_time, step_size, parameters, method, output_interval,
                             record, variable_step, rtol, atol, min_step, max_step, check_finite,
-                            max_memory, input)
+                            max_memory, input, at_min_step)
         except BaseException:
             self._release_system()
             raise
@@ -101,6 +110,8 @@ class Simulation:
         self._k = 0                     # fixed-step mode: steps done
         self._saved = []                # FMU states to free at close
         self._dirty = False             # set() since the last exchange (Gauss-Seidel re-exchanges)
+        self._pinned = None             # variable step: (steps in a row at min_step over the tolerance, worst)
+        self._pin_said = False
         self._wall = None
         self.exchange = None
         self.recorder = None
@@ -108,7 +119,7 @@ class Simulation:
     # -- settings ------------------------------------------------------------------------
     def _configure(self, start_time, stop_time, step_size, parameters, method, output_interval,
                    record, variable_step, rtol, atol, min_step, max_step, check_finite, max_memory,
-                   input):
+                   input, at_min_step):
         from . import inputs as _inputs
         resolved = check(self.system, parameters=parameters, start_time=start_time,
                          stop_time=stop_time, step_size=step_size, record=record,
@@ -164,7 +175,7 @@ class Simulation:
                     "output_interval": h * every if not variable_step else interval,
                     "variable_step": bool(variable_step)}
         if variable_step:
-            settings.update(rtol=rtol, atol=atol, min_step=lo, max_step=hi)
+            settings.update(rtol=rtol, atol=atol, min_step=lo, max_step=hi, at_min_step=at_min_step)
         settings["check_finite"] = bool(check_finite)
         self.resolved, self.settings, self.every = resolved, settings, every
         self.start_time, self.stop_time, self.step_size = t0, t1, h
@@ -297,11 +308,12 @@ class Simulation:
         """Step up to time t: in fixed-step mode a point of the grid ``t0 + n*h`` (or the stop
         time), all steps in one run of the generated loop; in variable-step mode any time up
         to the stop time (the last step is shortened to land on it). ``progress(t, stop)`` is
-        called about every 1 % of the run. Returns the new time."""
+        called about every 1 % of the run (see :func:`cosim.simulate`). Returns the new time."""
         self._running("advance_to")
         if not (isinstance(t, (int, float)) and self.time <= t <= self.stop_time):
             raise SystemDescriptionError("advance_to", f"{t!r} is not a time from the current "
                                          f"{self.time!r} to the stop time {self.stop_time!r}")
+        progress = _with_steps(progress)
         if self.variable_step:
             return self._advance_variable(float(t), progress)
         return self._advance_fixed(self._grid_index(t), progress)
@@ -344,7 +356,7 @@ class Simulation:
         self.time = t0 + m * h if m < n else t1
         self._count_fixed(k0, started)
         if progress and m == n:
-            progress(t1, t1)
+            progress(t1, t1, m)
         return self.time
 
     def _failed(self, exc):
@@ -421,22 +433,24 @@ class Simulation:
         self._flush()
         t1 = self.stop_time
         target = t1 if target is None else target
-        last_tick = self.time
+        last_tick, last_steps = self.time, self.stats["steps"]
         try:
             with _DeferredInterrupt() as interrupted:
                 while self.time < target:
                     check_interrupt(interrupted, self.time)
                     self._variable_step(target)
-                    if progress and self.time - last_tick >= (t1 - self.start_time) / 100:
-                        progress(self.time, t1)
-                        last_tick = self.time
+                    steps = self.stats["steps"]
+                    if progress and (self.time - last_tick >= (t1 - self.start_time) / 100
+                                     or steps - last_steps >= PROGRESS_STEPS):
+                        progress(self.time, t1, steps)
+                        last_tick, last_steps = self.time, steps
                     if one:
                         break
         except BaseException as exc:
             self._failed(exc)
             raise
         if progress and self.time == t1:
-            progress(t1, t1)
+            progress(t1, t1, self.stats["steps"])
         return self.time
 
     def _next_output(self, t):
@@ -504,12 +518,9 @@ class Simulation:
                     small = self._observe(t + H)
                 except _Discarded:
                     stats["discarded"] = stats.get("discarded", 0) + 1
-                    err = math.inf
+                    err, worst = math.inf, 0
                 else:
-                    err = 0.0
-                    share = H / span
-                    for a, b in zip(small, big):
-                        err = max(err, abs(a - b) / ((atol + rtol * max(abs(a), abs(b))) * share))
+                    err, worst = _step_error(small, big, atol, rtol, H / span)
                 # at the smallest step (or a step stretched from it to land on a point) any
                 # finite error is accepted
                 accepted = err <= 1.0 or (at_floor and math.isfinite(err))
@@ -535,8 +546,45 @@ class Simulation:
                                   or t_new == self.stop_time)
                 if self._kept_now:
                     self.recorder.add_from_scratch(t_new)
+                self._count_pinned(at_floor and err > 1.0, err, worst, small, big, H, t_new)
                 return
             self._H = proposal
+
+    def _count_pinned(self, over, err, worst, small, big, H, t):
+        """Steps in a row at min_step with the error over the tolerance: at
+        :data:`PINNED_STEPS` the run says so once (``at_min_step="warn"``) or stops
+        (``"stop"``: :class:`MinStepError`). ``stats["over_tolerance_at_min_step"]`` counts
+        all such steps of the run."""
+        if not over:
+            self._pinned = None
+            return
+        self.stats["over_tolerance_at_min_step"] = self.stats.get("over_tolerance_at_min_step", 0) + 1
+        count, first, top = self._pinned or (0, t, None)
+        if top is None or err > top[0]:
+            top = (err, worst, abs(small[worst] - big[worst]), H)
+        count += 1
+        self._pinned = (count, first, top)
+        stop = self.settings["at_min_step"] == "stop"
+        if count < PINNED_STEPS or (self._pin_said and not stop):
+            return
+        name = self._observed_names()[top[1]]
+        text = (f"variable step pinned at min_step = {self.settings['min_step']!r}: {count} steps in a "
+                f"row from t = {first!r} to {t!r} over the tolerance; the error of {name} dominates, "
+                f"{top[0]:.3g} times its tolerance (one step against two half steps differ by "
+                f"{top[2]:.3g}, allowed {top[2] / top[0]:.3g} for a step of {top[3]!r})")
+        if stop:
+            comp, _, var = name.partition(".")
+            raise MinStepError(comp, var, t, text + "; stopped (at_min_step='stop'; or loosen rtol/atol, "
+                               "or lower min_step)")
+        self._pin_said = True
+        warnings.warn(MinStepWarning(text + "; going on, accepting steps over the tolerance "
+                                     "(at_min_step='stop' stops instead)"), stacklevel=2)
+
+    def _observed_names(self):
+        """The names of the values of :meth:`_observe`, in its order."""
+        ex, rows = self.exchange, self.recorder
+        return [c for c, typ in zip(ex.columns, ex.types) if typ != "String" and typ not in BIT_TYPES] + \
+            [rows.columns[col] for inst, var, col in rows.extra if var.type != "String"]
 
     # -- access --------------------------------------------------------------------------
     def _variable(self, path, what):
@@ -682,6 +730,32 @@ def _last_row(end, exchange, instances, rows, check_finite):
 
 class _Discarded(Exception):
     pass
+
+
+def _step_error(small, big, atol, rtol, share):
+    """Step doubling's error of one step: the largest ``|a - b| / ((atol + rtol*|y|)*share)``
+    over the observed values (``share``: the step's part of the run), and the index of that
+    value."""
+    err, worst = 0.0, 0
+    for j, (a, b) in enumerate(zip(small, big)):
+        e = abs(a - b) / ((atol + rtol * max(abs(a), abs(b))) * share)
+        if e > err:
+            err, worst = e, j
+    return err, worst
+
+
+def _with_steps(progress):
+    """``progress`` as ``f(t, stop, steps)``: a callable that takes ``steps`` gets it as a
+    keyword, any other ``progress(t, stop)``."""
+    if progress is None:
+        return None
+    try:
+        takes = "steps" in inspect.signature(progress).parameters
+    except (TypeError, ValueError):             # a builtin without a signature
+        takes = False
+    if takes:
+        return lambda t, stop, steps: progress(t, stop, steps=steps)
+    return lambda t, stop, steps: progress(t, stop)
 
 
 __all__ = ["Simulation", "SimulationState"]
