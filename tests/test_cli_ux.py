@@ -209,7 +209,8 @@ def test_progress_lines_wait_for_a_slow_run_and_the_bar_is_for_terminals(monkeyp
     show = console.Progress("case1")
     for i in range(0, 101):
         show(i / 10, 10)
-    assert tty.text.count("\r") == 101 and tty.text.endswith("] 100%\n") and "\n" not in tty.text[:-1]
+    assert tty.text.count("\r") == 101 and tty.text.endswith("\n") and "\n" not in tty.text[:-1]
+    assert tty.text.rstrip().endswith("] 100%  t = 10/10")
 
 
 def test_sweep_progress_lines_and_quiet(work):

@@ -4,6 +4,7 @@ run, medians of several repetitions; the targets are checked here, never in time
 import json
 import statistics
 import time
+import warnings
 from ctypes import c_double, c_uint
 from pathlib import Path
 
@@ -195,7 +196,11 @@ def variable_step_economy(fmu_dir, fixed_steps=(10000, 20000, 40000, 80000)):
                            res["time"], case.reference_trajectory())
         return float(max(np.max(np.abs(res["reactor.w1"] - cf.w1)), np.max(np.abs(res["reactor.w2"] - cf.w2))))
 
-    var = cosim.simulate(system, parameters=params, stop_time=t1, variable_step=True)
+    with warnings.catch_warnings():
+        # the defaults' min_step is the fixed step, which case 2 reaches over the tolerance
+        # (said by a MinStepWarning); the bench reports the error itself, against the closed form
+        warnings.simplefilter("ignore", cosim.MinStepWarning)
+        var = cosim.simulate(system, parameters=params, stop_time=t1, variable_step=True)
     e_var = error(var)
     fixed = []
     for n in fixed_steps:
