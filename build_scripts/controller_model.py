@@ -6,19 +6,20 @@ design (LinearController), from fmu_src/cstr_sfl/control_law.py.
 it is right during initialization; the integral state z advances in do_step.
 """
 import math
-import sys
 
 from .cstr_sfl.control_law import coordinates, exact_control, linear_control, linear_gains
 from .cstr_sfl.parameters import ControllerParameters, PlantParameters
 from .cstr_sfl.plant import steady_state
+from .cstr_sfl.validate import limit
 from .fmi_support import FmiModel, InputError, require_finite
 
 INPUTS = ("w1", "w2", "w2d", "w2d_der", "w2d_der2")
-PARAMETERS = ("Da1", "Da2", "model_form", "k1", "k2", "k0", "u_min", "u_max")
-# "no limit" as the FMUs' default u_min = -NO_LIMIT, u_max = NO_LIMIT: finite, so that no host
-# complains about reading it (OMSimulator logs an error for every +-inf it reads), and no
-# finite u is ever clamped by it; +-inf set by a user still means no limit too
-NO_LIMIT = sys.float_info.max
+PARAMETERS = ("Da1", "Da2", "model_form", "k1", "k2", "k0", "limit_u", "u_min", "u_max")
+# "no limit" is limit_u = 0 (the default), not a bound: the bounds' defaults are ordinary
+# finite numbers, so that no host reads +-inf (OMSimulator logs an error for each) and none
+# writes the 309 digits of the largest double with %f on every row; with limit_u = 1 u is
+# clamped to [u_min, u_max] (+-inf: no limit on that side)
+U_MIN, U_MAX = -1000.0, 1000.0
 
 
 class _Config:
@@ -50,10 +51,10 @@ class ControllerBase(FmiModel):
         self.parameter("k2", -3.0, "gain on v2 = e2'")
         self.parameter("k0", 0.0, "integral gain on z (0 = off; else s^3 - k2*s^2 - k1*s - k0 "
                        "must be Hurwitz)")
-        self.parameter("u_min", -NO_LIMIT, "lower limit of u (default: the most negative "
-                       "double, no limit; -inf also means none)")
-        self.parameter("u_max", NO_LIMIT, "upper limit of u (default: the largest double, "
-                       "no limit; inf also means none)")
+        self.parameter("limit_u", 0, "1 = clamp u to [u_min, u_max], 0 = no limit (default; then "
+                       "u_min and u_max must keep their defaults)", integer=True, min_=0, max_=1)
+        self.parameter("u_min", U_MIN, "lower limit of u, with limit_u = 1 (-inf: none)")
+        self.parameter("u_max", U_MAX, "upper limit of u, with limit_u = 1 (inf: none)")
         self.parameter("z_0", 0.0, "initial value of the integral state z")
         self.input("w1", 0.0, "measured w1")
         self.input("w2", 0.0, "measured w2")
@@ -77,8 +78,23 @@ class ControllerBase(FmiModel):
         if self._config is None:
             model = PlantParameters(self.Da1, self.Da2, self.model_form)
             self._config = _Config(ControllerParameters(model, self.k1, self.k2, self.k0,
-                                                        self.u_min, self.u_max))
+                                                        *self._limits()))
         return self._config
+
+    def _limits(self):
+        """``(u_min, u_max)`` as the law applies them: the bounds with limit_u = 1, none with
+        limit_u = 0, where a bound set to anything but its default or its infinite side would
+        not be applied, so it is refused by name."""
+        if self.limit_u not in (0, 1) or isinstance(self.limit_u, bool):
+            raise InputError(f"limit_u = {self.limit_u!r} must be 0 (no limit) or 1 (clamp u to [u_min, u_max])")
+        if self.limit_u == 1:
+            return self.u_min, self.u_max
+        for name, default, none in (("u_min", U_MIN, -math.inf), ("u_max", U_MAX, math.inf)):
+            value = limit(name, getattr(self, name))
+            if value != default and value != none:
+                raise InputError(f"{name} = {value!r} is not applied: limit_u = 0 (no limit); set "
+                                 f"limit_u = 1 to clamp u to [u_min, u_max]")
+        return -math.inf, math.inf
 
     def compute_u(self, config):
         raise NotImplementedError

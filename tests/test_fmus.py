@@ -358,7 +358,9 @@ def test_reactor_integer_outside_its_range_is_refused_when_set(fmus):
     ({"k1": 1.0}, ["k1", "Hurwitz", "poles"]),
     ({"k0": -100.0, "k1": -1.0, "k2": -1.0}, ["k0", "Hurwitz", "poles"]),
     ({"Da1": 0.0}, ["Da1 = 0.0"]),
-    ({"u_min": 1.0, "u_max": 0.0}, ["u_min = 1.0", "u_max"]),
+    ({"limit_u": 1, "u_min": 1.0, "u_max": 0.0}, ["u_min = 1.0", "u_max"]),
+    ({"u_min": -1.0}, ["u_min = -1.0", "not applied", "limit_u = 0", "limit_u = 1"]),   # issue 27 item 14
+    ({"u_max": 2.0}, ["u_max = 2.0", "not applied", "limit_u = 0"]),
 ])
 @pytest.mark.parametrize("name", ["Controller", "LinearController"])
 def test_controller_bad_configuration_is_an_error_at_initialization(fmus, name, values, words):
@@ -381,7 +383,7 @@ def test_controller_bad_input_is_discarded(fmus, name, values, words):
 
 def test_controller_limits_and_integral_state(fmus):
     with open_slave(fmus["Controller"]) as s:
-        s.init(w1=0.1, w2=0.1, w2d=1.0, u_min=-0.5, u_max=0.5, k0=-6.0, k1=-11.0, k2=-6.0)
+        s.init(w1=0.1, w2=0.1, w2d=1.0, limit_u=1, u_min=-0.5, u_max=0.5, k0=-6.0, k1=-11.0, k2=-6.0)
         assert s.get("u") == [0.5]
         s.fmu.doStep(0.0, 0.25)
         assert s.get("z")[0] == 0.25 * (0.1 - 1.0)
@@ -440,23 +442,36 @@ def test_reactor_bad_host_tolerance_is_an_error_at_initialization(fmus, toleranc
         assert "fmi2SetupExperiment" in text and "tolerance" in text, text
 
 
-def test_controller_default_limits_are_finite_and_limit_nothing(fmus):
-    """No host reads +-inf from the Controller (OMSimulator logs an error for each); the
-    defaults are the extreme doubles, which clamp no finite u; +-inf still means no limit."""
-    import sys
+def test_controller_limits_are_off_by_default_with_short_finite_bounds(fmus):
+    """Issue 27 item 14: "no limit" is limit_u = 0, not the largest double as a bound, so that
+    no host writes a 309-digit number (%f) for it on every row, and none reads +-inf
+    (OMSimulator logs an error for each). limit_u = 1 clamps to [u_min, u_max]; +-inf there
+    still means no limit on that side."""
     for name in ("Controller", "LinearController"):
         md = read_model_description(str(fmus[name]))
         start = {v.name: v.start for v in md.modelVariables}
-        assert (float(start["u_min"]), float(start["u_max"])) == (-sys.float_info.max, sys.float_info.max)
+        assert (start["limit_u"], float(start["u_min"]), float(start["u_max"])) == ("0", -1000.0, 1000.0)
         values = dict(w1=0.1, w2=-40.0, w2d=1.0, k1=-1e6, k2=-1e6)      # u ~ 4e7
         with open_slave(fmus[name]) as s:
             s.init(**values)
-            u_default = s.get("u", "u_min", "u_max")
+            u_default = s.get("u")[0]
         with open_slave(fmus[name]) as s:
-            s.init(u_min=-math.inf, u_max=math.inf, **values)
-            assert s.get("u") == u_default[:1]
-        assert abs(u_default[0]) > 1e6 and math.isfinite(u_default[0])
-        assert u_default[1:] == [-sys.float_info.max, sys.float_info.max]
+            s.init(limit_u=1, u_min=-math.inf, u_max=math.inf, **values)
+            assert s.get("u") == [u_default]
+        with open_slave(fmus[name]) as s:
+            s.init(limit_u=1, **values)                               # the default bounds
+            assert s.get("u") == [math.copysign(1000.0, u_default)]
+        assert abs(u_default) > 1e6 and math.isfinite(u_default)
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_no_start_value_of_any_fmu_is_a_huge_number(fmus, fmus3, fmi):
+    """Every start value a host may write with %f stays short (the old u_max = DBL_MAX was 309
+    digits before the point)."""
+    for path in (fmus if fmi == 2 else fmus3).values():
+        for v in read_model_description(str(path)).modelVariables:
+            if v.start is not None and v.type in ("Real", "Float64", "Float32"):
+                assert len(f"{float(v.start):f}") < 24, (path.name, v.name, v.start)
 
 
 def test_sensor_noise_is_the_seeded_generator(fmus):

@@ -60,7 +60,7 @@ def ecos_run(fmus, tmp_path_factory):
                           capture_output=True, text=True, timeout=600)
     out = work / "case2.csv"
     return {"rc": done.returncode, "log": done.stdout + done.stderr, "ssp": ssp,
-            "csv": read_ecos_csv(out) if out.is_file() else None}
+            "csv": read_ecos_csv(out) if out.is_file() else None, "path": out}
 
 
 def test_ecos_runs_clean(ecos_run):
@@ -84,6 +84,21 @@ def test_ecos_trace_is_not_zeros(ecos_run):
     assert e["reactor.w1"][-1] == pytest.approx(2.0, abs=1e-3)
     assert e["reactor.w2"][-1] == pytest.approx(1.0, abs=1e-3)
     assert np.abs(e["controller.u"]).max() > 1.0
+
+
+def test_ecos_writes_no_309_digit_number_for_every_variable(ecos_run):
+    """Issue 27 item 14: ecos writes every variable with %f on every row; the Controller's
+    "no limit" was u_max = DBL_MAX, 309 digits per row (8.9 MB for case 2). Now limit_u = 0
+    says it and the bounds are ordinary numbers."""
+    path = ecos_run["path"]
+    assert path.is_file(), ecos_run["log"][-3000:]
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f, skipinitialspace=True))
+    header, body = rows[0], rows[1:]
+    assert any("u_max" in n for n in header) and any("limit_u" in n for n in header), header
+    longest = max(len(x) for r in body for x in r)
+    assert longest <= 20, longest
+    assert path.stat().st_size < 3_000_000, path.stat().st_size
 
 
 def test_ecos_equals_our_jacobi_trace(ecos_run):

@@ -7,7 +7,8 @@ Tables and keys::
     compare_paper_law = false             # also integrate the paper's printed law
     [experiment] stop_time, step_size, method ("gauss-seidel" | "jacobi"), output_interval
     [plant]      Da1, Da2, model_form ("paper" | "mass_balance"), w0 = [w1, w2]
-    [controller] law ("exact" | "linear"), k1, k2, k0, u_min, u_max,
+    [controller] law ("exact" | "linear"), k1, k2, k0, u_min, u_max (either one switches the
+                 Controller FMU's limits on, limit_u = 1; a side left out has no limit),
                  Da1, Da2, model_form (its internal model; default: the plant's)
     [reference]  kind ("constant" | "step" | "smooth"), w2d, w1d (constant),
                  w2d_start, w2d_end, t_start, duration (step, smooth)
@@ -145,9 +146,11 @@ class Case:
                   "controller.model_form": int(model.model_form),
                   "controller.k1": controller["k1"], "controller.k2": controller["k2"],
                   "controller.k0": controller.get("k0", 0.0)}
-        for lim in ("u_min", "u_max"):
-            if lim in controller:
-                params[f"controller.{lim}"] = controller[lim]
+        if "u_min" in controller or "u_max" in controller:
+            # a case's limit switches the Controller's limits on; the side it leaves out has none
+            params["controller.limit_u"] = 1
+            params["controller.u_min"] = controller.get("u_min", -math.inf)
+            params["controller.u_max"] = controller.get("u_max", math.inf)
         for key, value in self.sensor.items():
             params[f"sensor.{key}"] = value
         r = self.reference
