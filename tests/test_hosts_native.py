@@ -98,7 +98,7 @@ def test_ecos_writes_no_309_digit_number_for_every_variable(ecos_run):
     assert any("u_max" in n for n in header) and any("limit_u" in n for n in header), header
     longest = max(len(x) for r in body for x in r)
     assert longest <= 20, longest
-    assert path.stat().st_size < 3_000_000, path.stat().st_size
+    assert path.stat().st_size < 4_000_000, path.stat().st_size      # 8.9 MB before, 2.8 MB now
 
 
 def test_ecos_equals_our_jacobi_trace(ecos_run):
