@@ -297,8 +297,9 @@ REDRAW_AFTER = 0.5          # seconds: a terminal's bar is redrawn at least this
 class Progress:
     """Progress on stderr. On a terminal a bar, redrawn when the percentage changes and, while
     it is called, at least every ``REDRAW_AFTER`` seconds (a run that crawls still moves):
-    ``case1 [######   ] 24%  t = 2.4/10  3,120 steps/s`` (the time with ``unit="time"``; the
-    rate when the caller passes ``steps``, the steps done so far); else (a log, a pipe) a plain
+    ``case1 [######   ] 24%  t = 2.4/10  3,120 steps/s  ~12 s left`` (the time and the time
+    left at the pace so far with ``unit="time"``; the rate when the caller passes ``steps``,
+    the steps done so far); else (a log, a pipe) a plain
     line at every 10 % - never more often - once the work has gone on for ``lines_after``
     seconds, e.g. ``case1: t = 1/10 (10 %)`` (``unit="time"``, for ``show(t, stop)``) or
     ``setpoint: 40/400 runs (10 %)`` (``unit="runs"``, for ``progress(done, total)``)."""
@@ -308,6 +309,7 @@ class Progress:
         self.bar_after, self.lines_after = bar_after, lines_after
         self.start = None
         self.first_steps = None
+        self.first_done = None
         self.last_pct = -1
         self.last_draw = None
         self.width = 0
@@ -317,7 +319,7 @@ class Progress:
         import time
         now = time.monotonic()
         if self.start is None:
-            self.start, self.first_steps = now, steps
+            self.start, self.first_steps, self.first_done = now, steps, done
         frac = min(1.0, max(0.0, done / total)) if total else 1.0
         pct = int(100 * frac + 1e-9)
         stream = sys.stderr
@@ -350,10 +352,24 @@ class Progress:
         text = f"{self.label:>14} [{'#' * (pct // 4):<25}] {pct:3d}%"
         if self.unit == "time":
             text += f"  t = {done:.6g}/{total:.6g}"
-        if steps is not None and self.first_steps is not None and now > self.start:
-            rate = (steps - self.first_steps) / (now - self.start)
+        elapsed = now - self.start
+        if steps is not None and self.first_steps is not None and elapsed > 0:
+            rate = (steps - self.first_steps) / elapsed
             text += f"  {rate:,.0f} steps/s" if rate >= 100 else f"  {rate:.3g} steps/s"
+        if self.unit == "time" and pct < 100 and elapsed > 0 and done > self.first_done:
+            text += f"  ~{_duration((total - done) * elapsed / (done - self.first_done))} left"
         return text
+
+
+def _duration(seconds):
+    """A rough duration: ``40 s``, ``12 min``, ``8.5 h``, ``3.2 days``."""
+    if seconds < 100:
+        return f"{seconds:.0f} s"
+    if seconds < 6000:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 360000:
+        return f"{seconds / 3600:.2g} h"
+    return f"{seconds / 86400:.2g} days"
 
 
 def unexpected(name, exc, verbose):

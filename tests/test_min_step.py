@@ -133,7 +133,8 @@ def test_on_a_terminal_the_bar_shows_t_and_steps_per_second_and_the_warning_once
     code, out = _on_a_terminal(["-v", "simulate", str(noisy_ssp), *_options()], tmp_path)
     assert code == 0, out
     bars = [b.strip() for b in re.split(r"[\r\n]+", out) if "cosim [" in b]
-    assert bars and all(re.fullmatch(r"cosim \[#*\s*\] +\d+%  t = \S+/0\.05(  [\d,.]+ steps/s)?", b) for b in bars), bars
+    assert bars and all(re.fullmatch(r"cosim \[#*\s*\] +\d+%  t = \S+/0\.05(  [\d,.]+ steps/s)?(  ~\S+ \S+ left)?", b)
+                        for b in bars), bars
     assert re.fullmatch(r"cosim \[#{25}\] 100%  t = 0\.05/0\.05  [\d,.]+ steps/s", bars[-1]), bars[-1]
     assert out.count("cosim: warning: variable step pinned") == 1, out
     code, out = _on_a_terminal(["-q", "simulate", str(noisy_ssp), *_options()], tmp_path)
@@ -165,4 +166,5 @@ def test_the_bar_moves_while_the_percentage_stands_still(monkeypatch):
         clock[0] += 0.125
     draws = tty.text.split("\r")[1:]
     assert len(draws) == 6, draws                 # the first call, then every 0.5 s
-    assert draws[-1].strip() == "crawl [                         ]   0%  t = 0.0002/10  1,000 steps/s"
+    # 2e-4 of 10 in 2.5 s: 1.25e5 s (35 h) to go at that pace
+    assert draws[-1].strip() == "crawl [                         ]   0%  t = 0.0002/10  1,000 steps/s  ~35 h left"
