@@ -334,14 +334,16 @@ The global options --quiet, --verbose may come before or after the command.
 
 output: results and listings on stdout (simulate: its status line; with --output-file the
 CSV goes to that file; after a failure or Ctrl-C the rows so far go to NAME.incomplete.csv);
-progress, warnings (with --verbose; a repeated one once, with its count) and errors on
-stderr. Progress: for runs longer than 2 s a bar on a terminal, else a line every 10 %;
+progress, warnings (with --verbose; a repeated one once, with its count; a variable step
+pinned at --min-step always, when it happens) and errors on stderr. Progress: for runs
+longer than 2 s a bar on a terminal (time, steps/s, time left), else a line every 10 %;
 none with --quiet. Output to a closed pipe (e.g. | head) is dropped; the command still
 completes.
 
 exit status:
   0    done (also when an FMU ended the run itself: status "terminated")
-  1    a failing FMU, or a file that fails while it is written
+  1    a failing FMU, a file that fails while it is written, or (--at-min-step stop) a
+       variable step pinned at --min-step
   2    a bad system description, option or output file (one line; before any run)
   130  interrupted (Ctrl-C)"""
 
