@@ -52,3 +52,16 @@ def test_limit_u_outside_0_1_is_refused_by_name(fmus, name):
         with pytest.raises(FMICallException):
             s.set(limit_u=2)
         assert any("limit_u = 2" in m and "[0, 1]" in m for _, _, m in s.log), s.log
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_a_bound_set_while_the_limits_are_off_is_refused_by_name_on_both_fmi_versions(fmus, fmus3, fmi):
+    fmu_dir = (fmus if fmi == 2 else fmus3)["Reactor"].parent
+    with pytest.raises(cosim.CosimError, match=r"u_min = -1\.0 is not applied: limit_u = 0 .*set limit_u = 1"):
+        cosim.simulate(closed_loop_system(fmu_dir), stop_time=0.1, parameters={"controller.u_min": -1.0})
+    res = cosim.simulate(closed_loop_system(fmu_dir), stop_time=0.1, step_size=0.01,
+                         parameters={"controller.limit_u": 1, "controller.u_min": -0.1})
+    assert res["controller.u"].min() == -0.1            # paper case 1: u from -0.182
+    off = cosim.simulate(closed_loop_system(fmu_dir), stop_time=0.1, step_size=0.01,
+                         parameters={"controller.u_min": -math.inf, "controller.u_max": math.inf})
+    assert off["controller.u"].min() == -0.182          # +-inf with the limits off: none, accepted
