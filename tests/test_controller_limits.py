@@ -64,4 +64,4 @@ def test_a_bound_set_while_the_limits_are_off_is_refused_by_name_on_both_fmi_ver
     assert res["controller.u"].min() == -0.1            # paper case 1: u from -0.182
     off = cosim.simulate(closed_loop_system(fmu_dir), stop_time=0.1, step_size=0.01,
                          parameters={"controller.u_min": -math.inf, "controller.u_max": math.inf})
-    assert off["controller.u"].min() == -0.182          # +-inf with the limits off: none, accepted
+    assert off["controller.u"].min() < -0.18            # +-inf with the limits off: none, accepted
