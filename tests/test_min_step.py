@@ -20,6 +20,8 @@ from cosim import console
 from cosim.ssp import save_ssp
 from cstr_cosim.fmu_build.closed_loop import wiring
 
+from cli_output import without_progress
+
 TIGHT = dict(stop_time=0.05, variable_step=True, rtol=1e-3, atol=1e-3, min_step=1e-4)
 PINNED = r"variable step pinned at min_step = 0.0001: 100 steps in a row from t = \S+ to \S+ over the tolerance; " \
          r"the error of (controller\.u|sensor\.w[12]_meas|reactor\.w[12]) dominates, \S+ times its tolerance"
@@ -94,7 +96,7 @@ def noisy_ssp(fmus, tmp_path):
 def test_cli_says_the_pinned_step_once_without_verbose_and_stops_with_at_min_step_stop(noisy_ssp, tmp_path):
     proc = _cli("simulate", str(noisy_ssp), *_options(), "--output-file", "out.csv", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
-    lines = proc.stderr.strip().splitlines()
+    lines = without_progress(proc.stderr)          # progress lines come only on a slow machine
     assert len(lines) == 1 and re.match("cosim: warning: " + PINNED, lines[0]), proc.stderr
     assert len(read_csv(tmp_path / "out.csv")) == 501
     proc = _cli("-q", "simulate", str(noisy_ssp), *_options(), cwd=tmp_path)
@@ -102,7 +104,7 @@ def test_cli_says_the_pinned_step_once_without_verbose_and_stops_with_at_min_ste
     proc = _cli("simulate", str(noisy_ssp), *_options(), "--at-min-step", "stop", "--output-file", "stop.csv",
                 cwd=tmp_path)
     assert proc.returncode == 1, proc.stderr
-    lines = proc.stderr.strip().splitlines()
+    lines = without_progress(proc.stderr)          # progress lines come only on a slow machine
     assert len(lines) == 1 and re.match("cosim: failed: " + PINNED, lines[0]) and "stopped" in lines[0], proc.stderr
     assert len(read_csv(tmp_path / "stop.incomplete.csv")) == 101 and not (tmp_path / "stop.csv").exists()
     proc = _cli("simulate", str(noisy_ssp), *_options(), "--at-min-step", "never", cwd=tmp_path)
