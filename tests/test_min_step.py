@@ -39,8 +39,9 @@ def noisy_loop(fmus, std):
 def test_a_step_pinned_at_min_step_is_said_once_with_the_variable_and_the_run_goes_on(fmus):
     with pytest.warns(cosim.MinStepWarning) as said:
         res = cosim.simulate(noisy_loop(fmus, 1e-3), **TIGHT)
-    assert len(said) == 1, [str(w.message) for w in said]
-    text = str(said[0].message)
+    pinned = [w for w in said if issubclass(w.category, cosim.MinStepWarning)]
+    assert len(pinned) == 1, [str(w.message) for w in pinned]
+    text = str(pinned[0].message)
     assert re.match(PINNED, text) and "going on" in text and "at_min_step='stop'" in text, text
     assert res.status == "complete" and res["time"][-1] == 0.05
     assert res.stats["steps"] == 500 and res.stats["over_tolerance_at_min_step"] >= 400
