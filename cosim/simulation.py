@@ -471,7 +471,9 @@ class Simulation:
         all steps add up to about the tolerance. A rejected step, or one an FMU discards (fmi2Discard
         without fmi2Terminated), is rolled back with fmi2SetFMUstate and retried with a smaller
         step. Steps land on ``target``, on the stop time, on the output points and on the
-        events of the input table (a time given twice, a change of a discrete input)."""
+        events of the input table (a time given twice, a change of a discrete input). At
+        min_step any finite error is accepted; :data:`PINNED_STEPS` such steps in a row over
+        the tolerance are said once or stop the run (:meth:`_count_pinned`)."""
         s = self.settings
         rtol, atol, lo, hi = s["rtol"], s["atol"], s["min_step"], s["max_step"]
         insts = list(self.instances.values())
