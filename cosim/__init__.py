@@ -7,8 +7,8 @@
 """
 import importlib
 
-from .errors import (AlgebraicLoopError, ArchiveError, CosimError, InvalidValueError, SystemDescriptionError,
-                     Terminated, ThreadError)
+from .errors import (AlgebraicLoopError, ArchiveError, CosimError, InvalidValueError, MinStepError,
+                     MinStepWarning, SystemDescriptionError, Terminated, ThreadError)
 
 # the rest is imported on first use (PEP 562): `import cosim` stays light, so that a command
 # line built on it starts (and handles Ctrl-C) before numpy and fmpy are loaded
@@ -20,7 +20,7 @@ _LAZY = {"simulate": "master", "Simulation": "simulation", "SimulationState": "s
 __all__ = ["simulate", "Simulation", "SimulationState", "time_grid", "Result", "write_csv", "load_system", "save_ssp", "System",
            "Component", "Connection", "Linear", "Mapping", "Unit", "check", "CosimError",
            "AlgebraicLoopError", "SystemDescriptionError", "Terminated", "ArchiveError", "InvalidValueError",
-           "ThreadError"]
+           "ThreadError", "MinStepError", "MinStepWarning"]
 
 
 _MODULES = ("arguments", "cli", "console", "errors", "exchange", "files", "fmi", "fmi3", "fmitypes", "inputs", "master", "recording",

@@ -133,3 +133,23 @@ class ThreadError(SystemDescriptionError):
         super().__init__(what, f"called from thread {caller!r}, but the simulation belongs to thread "
                          f"{owner!r}, which initialized it",
                          "one thread per Simulation: make and step a Simulation in each thread")
+
+
+class MinStepWarning(UserWarning):
+    """Variable-step mode: the step has been pinned at min_step with the error over the
+    tolerance for :data:`cosim.simulation.PINNED_STEPS` steps in a row (said once per run,
+    with ``at_min_step="warn"``, the default; the run goes on)."""
+
+
+class MinStepError(CosimError):
+    """Variable-step mode with ``at_min_step="stop"``: the step has been pinned at min_step
+    with the error over the tolerance for :data:`cosim.simulation.PINNED_STEPS` steps in a
+    row. ``component`` and ``variable`` name the value whose error dominates; ``time`` is the
+    communication point reached; ``result`` holds the rows up to it."""
+
+    def __init__(self, component, variable, time, text):
+        RuntimeError.__init__(self, text)
+        self.component, self.variable = component, variable
+        self.function, self.status, self.time = "variable step", 3, time
+        self.log = []
+        self.result = None
