@@ -11,7 +11,7 @@ import sys
 from .cstr_sfl.control_law import coordinates, exact_control, linear_control, linear_gains
 from .cstr_sfl.parameters import ControllerParameters, PlantParameters
 from .cstr_sfl.plant import steady_state
-from .fmi_support import FmiModel, InputError, require_finite
+from .fmi_support import FmiModel, InputError, flag, require_finite
 
 INPUTS = ("w1", "w2", "w2d", "w2d_der", "w2d_der2")
 PARAMETERS = ("Da1", "Da2", "model_form", "k1", "k2", "k0", "u_min", "u_max")
@@ -36,7 +36,7 @@ class ControllerBase(FmiModel):
     output_dependencies = {"u": INPUTS, "e2": ("w2", "w2d"), "v2": ("w1", "w2", "w2d_der")}
     initial_dependencies = {"u": INPUTS + PARAMETERS + ("z_0",), "e2": ("w2", "w2d"),
                             "v2": ("w1", "w2", "w2d_der", "Da1", "Da2")}
-    extra_state = ("_initialized",)
+    extra_state = {"_initialized": flag}        # z, the integral state, is a variable
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -75,10 +75,21 @@ class ControllerBase(FmiModel):
     def config(self):
         """The validated configuration; raises ValueError naming the bad parameter."""
         if self._config is None:
-            model = PlantParameters(self.Da1, self.Da2, self.model_form)
-            self._config = _Config(ControllerParameters(model, self.k1, self.k2, self.k0,
-                                                        self.u_min, self.u_max))
+            self._config = self._configure(self)
         return self._config
+
+    @staticmethod
+    def _configure(p):
+        """The validated configuration of ``p`` (the instance, or a state's view of it): the
+        ranges, the Hurwitz rule, the limits."""
+        model = PlantParameters(p.Da1, p.Da2, p.model_form)
+        return _Config(ControllerParameters(model, p.k1, p.k2, p.k0, p.u_min, p.u_max))
+
+    @classmethod
+    def _initial_checks(cls, p):
+        """What exit_initialization_mode checks, of ``p`` (the instance or a state's view)."""
+        require_finite("z_0", p.z_0)
+        return cls._configure(p)
 
     def compute_u(self, config):
         raise NotImplementedError
@@ -102,11 +113,19 @@ class ControllerBase(FmiModel):
     def exit_initialization_mode(self):
         self._initialized = True
         try:
-            require_finite("z_0", self.z_0)
-            self.config()
+            self._config = self._initial_checks(self)
         except ValueError as exc:
             self._problem = str(exc)
             self.error(str(exc))
+
+    def check_state(self, view):
+        super().check_state(view)
+        if view._initialized:
+            self._initial_checks(view)
+
+    def state_restored(self):
+        self._config = None
+        self._problem = ""
 
     def _step(self, t, h):
         if self._config is None:

@@ -18,7 +18,8 @@ causality, variability and types. Where no guard is in front (Windows; a host lo
 pythonfmu's binary itself), :meth:`FmiModel.error` logs and then raises ``Refused`` and
 ``fmi_unguarded.Rules`` checks what the guard would, so the host sees Fatal, never OK
 (fmi_unguarded.py). A step that fails stays Discard on both. FMU states carry the FMU's GUID
-(instantiation token) and a format version and are checked completely before anything is set.
+(instantiation token) and a format version; they hold the whole state (nothing derived) and every
+value in them passes the checks of fmiXSet* and initialization before anything is set.
 """
 import functools
 import json
@@ -26,7 +27,7 @@ import math
 import os
 from xml.etree.ElementTree import Element, SubElement
 
-from .fmi_unguarded import PHASE_KEY, Refused, Rules, guard_in_front
+from .fmi_unguarded import PHASE_KEY, Refused, Rules, guard_in_front, outside_range, tolerance_ok
 
 #: Replaced at build time by a UUID derived from the FMU's content.
 GUID_PLACEHOLDER = "{00000000-0000-0000-0000-000000000000}"
@@ -84,8 +85,10 @@ class FmiModel:
 
     Subclasses set ``output_dependencies`` (output name -> input names it depends on at
     communication points), ``initial_dependencies`` (output name -> names it depends on
-    during initialization) and ``extra_state`` (attribute names that belong to the FMU
-    state beside the registered variables).
+    during initialization) and ``extra_state`` (attribute name -> the rule of its values, for
+    the hidden state that belongs to the FMU state beside the registered variables:
+    :func:`flag`, :func:`finite_number`, ...), and override :meth:`check_state` and
+    :meth:`state_restored` when they derive data from the state.
     """
 
     author = "cstr-cosim"
@@ -95,7 +98,7 @@ class FmiModel:
     experiment = None                     # the default experiment: start_time, stop_time, ...
     output_dependencies = {}
     initial_dependencies = {}
-    extra_state = ()
+    extra_state = {}
     _unguarded_guid = None                # set by an instance without the guard (see error())
     log_categories = {
         "logStatusWarning": "Log messages with Warning status.",
@@ -282,8 +285,14 @@ class FmiModel:
             return False
 
     # -- FMU state -----------------------------------------------------------------------
+    # A state holds every value the next step depends on and nothing derived: the variables
+    # that hold a value (computed outputs are computed again), the hidden state named in
+    # ``extra_state``, the GUID and the format. Whatever a model derives from them (its
+    # integrator's setup, a validated configuration, a noise generator) it derives again in
+    # :meth:`state_restored`, so a state restores the whole instance, into any instance of the
+    # FMU in any state (after initialization or right after instantiation alike).
     def _get_fmu_state(self):
-        state = super()._get_fmu_state()
+        state = {v.name: v.getter() for v in self.vars.values() if v.setter is not None}
         for name in self.extra_state:
             state[name] = getattr(self, name)
         state["__guid__"] = self._fmu_guid
@@ -291,18 +300,53 @@ class FmiModel:
         return state
 
     def _set_fmu_state(self, state):
-        """Restore a state only when it is complete and of this FMU: the GUID and format
-        version, exactly the expected names, and values of the types they have now;
-        otherwise log why and change nothing."""
+        """Restore a state only when it is complete, of this FMU and every value in it passes
+        the checks the same value meets on every other path (:meth:`check_state`); otherwise
+        log why and change nothing."""
         problem = self._state_problem(state)
+        values = {} if problem else self._state_values(state)
+        if not problem:
+            problem = self._values_problem(values)
         if problem:
             self.error(f"setFMUstate refused: {problem}; the instance is unchanged")
             return
+        for name, value in values.items():
+            setattr(self, name, value)
+        self.state_restored()
+
+    def _state_values(self, state):
+        """The state's values by attribute name, Reals as floats (the meta keys left out)."""
         reals = {v.name for v in self.vars.values() if isinstance(v, self.REAL)}
-        super()._set_fmu_state({k: (float(v) if k in reals else v) for k, v in state.items()
-                                if k not in ("__guid__", "__format__")})
+        return {k: (float(v) if k in reals else v) for k, v in state.items() if k not in ("__guid__", "__format__")}
+
+    def _values_problem(self, values):
+        try:
+            self.check_state(StateView(self, values))
+        except ValueError as exc:
+            return str(exc)
+        return ""
+
+    def check_state(self, view):
+        """Raise ValueError naming the first value of a state (``view``: the instance as it
+        would be with the state's values) that is refused; subclasses add their
+        initialization checks for a state of an initialized instance. Here: every variable
+        within its declared range (as fmiXSet*), and what only the model computes (outputs
+        and locals that hold a value, the time) finite, as a step leaves them."""
+        for v in self.vars.values():
+            if v.setter is None:
+                continue
+            problem = outside_range(v.name, getattr(view, v.name), self._meta.get(v.name, (None, None)))
+            if problem:
+                raise InputError(problem)
+            if v.causality.name in ("output", "local", "independent") and isinstance(v, self.REAL):
+                require_finite(v.name, getattr(view, v.name))
+
+    def state_restored(self):
+        """Called after a state is set: subclasses derive again what they derive from it."""
 
     def _state_problem(self, state):
+        """The structure of a state: "" or why it is none of this FMU's (GUID, format, names,
+        the types of the values)."""
         if not isinstance(state, dict):
             return f"a {type(state).__name__}, not an FMU state"
         if "__invalid__" in state:
@@ -321,20 +365,19 @@ class FmiModel:
             if name in ("__guid__", "__format__"):
                 continue
             kind = kinds.get(name)
-            if kind is None:                          # hidden state: like its current value
-                ok, expected = _same_kind(getattr(self, name), value), type(getattr(self, name)).__name__
-            else:
-                expected = {"Real": "number", "Integer": "int", "Boolean": "bool", "String": "str"}[kind]
-                ok = {"Real": lambda x: isinstance(x, (int, float)) and not isinstance(x, bool),
-                      "Integer": lambda x: isinstance(x, int) and not isinstance(x, bool),
-                      "Boolean": lambda x: isinstance(x, bool),
-                      "String": lambda x: isinstance(x, str)}[kind](value)
-            if not ok:
+            if kind is None:                          # hidden state: its model's rule
+                try:
+                    self.extra_state[name](name, value)
+                except ValueError as exc:
+                    return str(exc)
+                continue
+            if not _IS_KIND[kind](value):
+                expected = {"Real": "finite-size number", "Integer": "int", "Boolean": "bool", "String": "str"}[kind]
                 return f"{name} = {value!r} is a {type(value).__name__}, expected a {expected}"
         return ""
 
     def _get_fmu_state_names(self):
-        return {v.name for v in self.vars.values()} | set(self.extra_state)
+        return {v.name for v in self.vars.values() if v.setter is not None} | set(self.extra_state)
 
     @classmethod
     def _fmu_state_from_bytes(cls, state):
@@ -364,16 +407,64 @@ def _guid_of(resources):
     return ""
 
 
-def _same_kind(now, value):
-    if now is None:                       # not set yet (e.g. a generator state before init)
-        return value is None or isinstance(value, (list, tuple, dict, int, float, str))
-    if isinstance(now, bool) or isinstance(value, bool):
-        return isinstance(now, bool) and isinstance(value, bool)
-    if isinstance(now, (int, float)) and isinstance(value, (int, float)):
-        return True
-    if isinstance(now, (list, tuple)) and isinstance(value, (list, tuple)):
-        return len(now) == len(value) and all(_same_kind(a, b) for a, b in zip(now, value))
-    return type(now) is type(value)
+def _is_real(x):
+    """A number a Real/Float64 can hold: int or float, no bool, not too large for a float."""
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return False
+    try:
+        float(x)
+    except OverflowError:
+        return False
+    return True
+
+
+_IS_KIND = {"Real": _is_real,
+            "Integer": lambda x: isinstance(x, int) and not isinstance(x, bool),
+            "Boolean": lambda x: isinstance(x, bool),
+            "String": lambda x: isinstance(x, str)}
+
+
+class StateView:
+    """An instance as it would be with a state's values: an attribute is the state's value
+    where the state has one, else the instance's. The checks of initialization read a view
+    as they read the instance, so a state is checked by the same code before it is set."""
+
+    def __init__(self, model, values):
+        object.__setattr__(self, "_model", model)
+        object.__setattr__(self, "_values", values)
+
+    def __getattr__(self, name):
+        values = object.__getattribute__(self, "_values")
+        if name in values:
+            return values[name]
+        return getattr(object.__getattribute__(self, "_model"), name)
+
+    def __setattr__(self, name, value):
+        raise AttributeError(f"a state view is read-only ({name})")
+
+
+# -- the rules of hidden state values (a model's ``extra_state``: name -> one of these) ------
+def flag(name, value):
+    if not isinstance(value, bool):
+        raise InputError(f"{name} = {value!r} must be true or false")
+
+
+def finite_number(name, value):
+    if not _is_real(value):
+        raise InputError(f"{name} = {value!r} must be a finite number")
+    require_finite(name, value)
+
+
+def nonnegative_number(name, value):
+    finite_number(name, value)
+    if not value >= 0:
+        raise InputError(f"{name} = {value!r} must be a finite number >= 0")
+
+
+def tolerance(name, value):
+    if not tolerance_ok(value):
+        raise InputError(f"{name} = {value!r} must be undefined (null) or a number in (0, 1), as the "
+                         "experiment's tolerance")
 
 
 def require_finite(name, value):

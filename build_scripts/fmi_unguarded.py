@@ -70,6 +70,25 @@ def set_rule(causality, variability, initial, step_mode):
     return 0 if causality == "input" or initial in ("exact", "approx") else 5
 
 
+def outside_range(name, value, bounds):
+    """"NAME = VALUE is outside [MIN, MAX]" when a number is outside the declared ``(min, max)``
+    of a variable (None: unbounded), else "": the range rule of fmiXSet* (the guards apply the
+    same bounds, written into fmi_guard.txt by the build) and of restored FMU states."""
+    lo, hi = bounds
+    if isinstance(value, (int, float)) and ((lo is not None and value < lo) or (hi is not None and value > hi)):
+        lo = -math.inf if lo is None else lo
+        hi = math.inf if hi is None else hi
+        return f"{name} = {value!r} is outside [{lo}, {hi}]"
+    return ""
+
+
+def tolerance_ok(tolerance):
+    """The experiment's tolerance rule (fmi2SetupExperiment, fmi3EnterInitializationMode, as the
+    guards check it): undefined (None) or a number in (0, 1)."""
+    return tolerance is None or (isinstance(tolerance, (int, float)) and not isinstance(tolerance, bool)
+                                 and 0.0 < tolerance < 1.0)
+
+
 INSTANTIATED, INIT, STEP = "instantiated", "initialization mode", "step mode (stepComplete)"
 FAILED, TERMINATED = "stepFailed (after Discard)", "terminated"
 GET = frozenset({INIT, STEP, FAILED, TERMINATED})
@@ -148,7 +167,7 @@ class Rules:
 
     def _check_experiment(self, fn, start, stop, tolerance):
         if not (isinstance(start, float) and math.isfinite(start)) or (stop is not None and not stop >= start) \
-                or (tolerance is not None and not 0.0 < tolerance < 1.0):
+                or not tolerance_ok(tolerance):
             self.refuse(f"{fn}: start {start!r}, stop {stop!r}, tolerance {tolerance!r}: need a finite start, "
                         "stop >= start, 0 < tolerance < 1")
 
@@ -173,11 +192,9 @@ class Rules:
         rule = SET_RULES[set_rule(causality, variability, initial, self.state == STEP)]
         if rule:
             self.refuse(f"{fn}: value reference {vr} ({var.name}) is {rule} (state {self.state})")
-        lo, hi = self.model._meta.get(var.name, (None, None))
-        if isinstance(value, (int, float)) and ((lo is not None and value < lo) or (hi is not None and value > hi)):
-            lo = -math.inf if lo is None else lo
-            hi = math.inf if hi is None else hi
-            self.refuse(f"{fn}: {var.name} = {value!r} is outside [{lo}, {hi}] (value reference {vr})")
+        problem = outside_range(var.name, value, self.model._meta.get(var.name, (None, None)))
+        if problem:
+            self.refuse(f"{fn}: {problem} (value reference {vr})")
 
     def _check_nan(self, fn, vrs, values):
         for vr, value in zip(vrs, values):

@@ -5,7 +5,7 @@ only declares variables and integrates over each communication step.
 """
 from .cstr_sfl.parameters import PlantParameters
 from .cstr_sfl.plant import reactor_integrator
-from .fmi_support import FmiModel, InputError, require_finite
+from .fmi_support import FmiModel, InputError, flag, nonnegative_number, require_finite, tolerance
 
 
 class Reactor(FmiModel):
@@ -14,7 +14,9 @@ class Reactor(FmiModel):
     experiment = dict(start_time=0.0, stop_time=10.0, step_size=0.001, tolerance=1e-10)
     output_dependencies = {"w1": (), "w2": ()}
     initial_dependencies = {"w1": ("w1_0",), "w2": ("w2_0",)}
-    extra_state = ("_h_next", "_initialized")
+    # the integrator's next trial step (0: none yet), initialization done, the experiment's
+    # tolerance (the setup of the integration is derived from these and the variables)
+    extra_state = {"_h_next": nonnegative_number, "_initialized": flag, "_tolerance": tolerance}
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -43,14 +45,18 @@ class Reactor(FmiModel):
         if not self._initialized:
             self.w1, self.w2 = self.w1_0, self.w2_0
 
-    def _configure(self):
-        plant = PlantParameters(self.Da1, self.Da2, self.model_form)
+    @staticmethod
+    def _configure(p):
+        """The integration's setup (Da1, Da2, a, rtol) from the parameters and the experiment's
+        tolerance of ``p`` (the instance, or a state's view of it); ValueError names what is
+        refused."""
+        plant = PlantParameters(p.Da1, p.Da2, p.model_form)
         for name in ("w1_0", "w2_0"):
-            require_finite(name, getattr(self, name))
-        rtol = self.rtol
+            require_finite(name, getattr(p, name))
+        rtol = p.rtol
         if not (rtol > 0.0 and rtol < 1.0):
             raise InputError(f"rtol = {rtol!r} must be in (0, 1)")
-        host = self._tolerance
+        host = p._tolerance
         if host is not None:
             # the tighter of the two: a host's default (OMSimulator passes 1e-4) never loosens
             # the accuracy our rtol asks for, a host asking for more accuracy gets it
@@ -63,12 +69,21 @@ class Reactor(FmiModel):
         self.w1, self.w2 = self.w1_0, self.w2_0
         self._initialized = True
         try:
-            self._setup = self._configure()
+            self._setup = self._configure(self)
             self._problem = ""
         except ValueError as exc:
             self._setup = None
             self._problem = str(exc)
             self.error(self._problem)
+
+    def check_state(self, view):
+        super().check_state(view)
+        if view._initialized:                  # as exit_initialization_mode checks them
+            self._configure(view)
+
+    def state_restored(self):
+        self._setup = self._configure(self) if self._initialized else None
+        self._problem = ""
 
     def _step(self, t, h):
         if self._setup is None:

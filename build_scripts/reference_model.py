@@ -1,6 +1,6 @@
 """Reference.fmu: w2d(t), w2d'(t), w2d''(t) from fmu_src/cstr_sfl/trajectories.py."""
 from .cstr_sfl.trajectories import make_reference
-from .fmi_support import FmiModel, InputError
+from .fmi_support import FmiModel, InputError, finite_number
 
 KIND_PARAMETERS = {
     0: lambda s: {"value": s.w2d_start},
@@ -18,7 +18,7 @@ class Reference(FmiModel):
     experiment = dict(start_time=0.0, stop_time=10.0, step_size=0.001)
     output_dependencies = {"w2d": (), "w2d_der": (), "w2d_der2": ()}
     initial_dependencies = dict.fromkeys(output_dependencies, PARAMETERS)
-    extra_state = ("time",)
+    extra_state = {"time": finite_number}     # the time the outputs are of (a variable in FMI 3.0)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -41,17 +41,33 @@ class Reference(FmiModel):
 
     def reference(self):
         if self._ref is None:
-            kind = self.kind
-            if kind not in KIND_PARAMETERS:
-                raise InputError(f"kind = {kind!r} must be 0 (constant), 1 (step) or 2 (smooth)")
-            try:
-                self._ref = make_reference(kind, **KIND_PARAMETERS[kind](self))
-            except ValueError as exc:             # name the FMU's parameter, not the law's
-                name = getattr(exc, "name", None)
-                if name in FMU_NAMES:
-                    raise InputError(f"{FMU_NAMES[name]} = {exc.value!r}: must be {exc.valid}") from None
-                raise
+            self._ref = self._make(self)
         return self._ref
+
+    @staticmethod
+    def _make(p):
+        """The trajectory of the parameters of ``p`` (the instance, or a state's view of it);
+        InputError names the FMU's parameter at fault."""
+        kind = p.kind
+        if kind not in KIND_PARAMETERS:
+            raise InputError(f"kind = {kind!r} must be 0 (constant), 1 (step) or 2 (smooth)")
+        try:
+            return make_reference(kind, **KIND_PARAMETERS[kind](p))
+        except ValueError as exc:             # name the FMU's parameter, not the law's
+            name = getattr(exc, "name", None)
+            if name in FMU_NAMES:
+                raise InputError(f"{FMU_NAMES[name]} = {exc.value!r}: must be {exc.valid}") from None
+            raise
+
+    def check_state(self, view):
+        """Its trajectory is built as exit_initialization_mode builds it (a Reference has no
+        other state than its parameters and the time)."""
+        super().check_state(view)
+        self._make(view)
+
+    def state_restored(self):
+        self._ref = None
+        self._problem = ""
 
     def _value(self, i):
         try:

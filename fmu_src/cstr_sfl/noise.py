@@ -1,4 +1,5 @@
 """Seeded Gaussian measurement noise (stdlib ``random``), reproducible and restartable."""
+import math
 import random
 
 from . import validate
@@ -30,5 +31,24 @@ class MeasurementNoise:
         return [version, list(internal), gauss_next]
 
     def restore(self, state):
-        version, internal, gauss_next = state
-        self._rng.setstate((version, tuple(internal), gauss_next))
+        """Continue from ``state`` (of :meth:`state`); ParameterError when it is no state of
+        this generator (the generator is then unchanged)."""
+        valid = "a generator state [3, [625 integers], null or a finite number]"
+        try:
+            version, internal, gauss_next = state
+            ok = (version == 3 and type(version) is int and isinstance(internal, (list, tuple))
+                  and all(type(x) is int for x in internal)
+                  and (gauss_next is None or (type(gauss_next) is float and math.isfinite(gauss_next))))
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise validate.ParameterError("rng_state", _short(state), valid)
+        try:
+            self._rng.setstate((version, tuple(internal), gauss_next))
+        except (ValueError, OverflowError, TypeError) as exc:
+            raise validate.ParameterError("rng_state", _short(state), valid, str(exc)) from None
+
+
+def _short(value):
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."

@@ -1,0 +1,196 @@
+"""Issue 27, items 1 and 2, on both FMU sets (FMI 2.0 and 3.0, through the guards' raw hosts of
+tests/guard_api.py):
+
+1. an FMU state is the whole state: saved in A (non-default parameters, a host tolerance, some
+   steps), set into B (a default instance after initialization, or one right after
+   instantiation: FMI 3.0.2 2.2.6.4 "restart from a stored state"), B continues bit for bit as
+   A does, in memory (get/set) and serialized (serialize/deserialize), for every FMU;
+2. a crafted state (edited bytes, the CRC-32 recomputed) with a value refused on every other
+   path is refused: fmiXError, the reason in the host's log, and the instance continues bit for
+   bit as an untouched twin."""
+import json
+import math
+import struct
+import zlib
+
+import pytest
+
+from guard_api import VERSIONS
+
+H = 0.01
+BEFORE, AFTER = 5, 8            # steps of A before the state is taken, and after
+
+# per FMU: non-default parameters (set before initialization), inputs, the outputs compared
+CASES = {
+    "Reactor": ({"Da1": 2.0, "Da2": 0.5, "model_form": 1, "w1_0": 0.3, "w2_0": 0.2, "rtol": 1e-8},
+                {"u": 0.7}, ("w1", "w2")),
+    "Controller": ({"Da1": 2.0, "Da2": 0.5, "model_form": 1, "k1": -4.0, "k2": -5.0, "k0": -1.0,
+                    "z_0": 0.3, "u_min": -5.0, "u_max": 5.0},
+                   {"w1": 0.4, "w2": 0.3, "w2d": 1.0, "w2d_der": 0.1, "w2d_der2": -0.2}, ("u", "e2", "v2", "z")),
+    "LinearController": ({"Da1": 2.0, "Da2": 0.5, "k1": -4.0, "k2": -5.0, "k0": -1.0, "z_0": 0.3},
+                         {"w1": 0.4, "w2": 0.3, "w2d": 1.0}, ("u", "e2", "z")),
+    "Reference": ({"kind": 2, "w2d_start": 0.5, "w2d_end": 1.5, "t_start": 0.02, "duration": 0.05},
+                  {}, ("w2d", "w2d_der", "w2d_der2")),
+    "Sensor": ({"noise_std": 0.1, "seed": 42}, {"w1": 0.4, "w2": 0.3}, ("w1_meas", "w2_meas")),
+}
+TOLERANCE = 1e-12               # the host's (tighter than the Reactor's rtol = 1e-8 above: it wins)
+
+
+@pytest.fixture(scope="module", params=[2, 3], ids=["fmi2", "fmi3"])
+def opened(request):
+    api = VERSIONS[request.param]
+    fmus = request.getfixturevalue(api.fixture)
+    fmu = {name: api.Fmu(fmus[name]) for name in CASES}
+    yield api, fmu
+    for f in fmu.values():
+        f.close()
+
+
+def initialized(api, fmu, parameters=None, tolerance=None):
+    """An instance after initialization, with ``parameters`` set before it (and the host's
+    tolerance given)."""
+    i = fmu.instance()
+    if api.number == 2:
+        assert i.f.fmi2SetupExperiment(i.c, tolerance is not None, tolerance or 0.0, 0.0, 0, 0.0) == 0, fmu.log[-3:]
+        assert i.set(**(parameters or {})) == 0, fmu.log[-3:]
+        assert i.f.fmi2EnterInitializationMode(i.c) == 0, fmu.log[-3:]
+    else:
+        assert i.set(**(parameters or {})) == 0, fmu.log[-3:]
+        assert i.enter_init(tolerance=tolerance) == 0, fmu.log[-3:]
+    assert (i.f.fmi2ExitInitializationMode(i.c) if api.number == 2 else i.exit_init()) == 0, fmu.log[-3:]
+    return i
+
+
+def run(api, fmu, i, outputs, start, steps):
+    """The outputs after each of ``steps`` steps from step number ``start`` (their bits)."""
+    rows = []
+    for k in range(start, start + steps):
+        assert api.step(i, k * H, H) == 0, fmu.log[-3:]
+        rows.append([struct.pack("<d", x) for x in api.reals(i, *outputs)])
+    return rows
+
+
+@pytest.fixture(scope="module")
+def saved(opened):
+    """Per FMU: A's state (in memory and serialized) after BEFORE steps, and A's outputs at
+    that point and over the AFTER steps that follow."""
+    api, fmu = opened
+    out = {}
+    for name, (parameters, inputs, outputs) in CASES.items():
+        a = initialized(api, fmu[name], parameters, TOLERANCE)
+        assert a.set(**inputs) == 0
+        run(api, fmu[name], a, outputs, 0, BEFORE)
+        _, state = a.get_state()
+        data = a.serialize(state)
+        now = [struct.pack("<d", x) for x in api.reals(a, *outputs)]
+        out[name] = (state, data, now, run(api, fmu[name], a, outputs, BEFORE, AFTER))
+    return out
+
+
+def into(api, fmu, where):
+    """B, the instance the state goes into: default, after initialization and a step, or
+    right after instantiation."""
+    if where == "instantiated":
+        return fmu.instance("b")
+    b = initialized(api, fmu)
+    assert api.step(b, 0.0, H) == 0
+    return b
+
+
+@pytest.mark.parametrize("path", ["in memory", "serialized"])
+@pytest.mark.parametrize("where", ["initialized", "instantiated"])
+@pytest.mark.parametrize("name", CASES)
+def test_a_restored_state_continues_bit_for_bit(opened, saved, name, where, path):
+    api, fmu = opened
+    state, data, now, expected = saved[name]
+    outputs = CASES[name][2]
+    b = into(api, fmu[name], where)
+    if path == "serialized":
+        status, state = b.deserialize(data)
+        assert status == 0, fmu[name].log[-3:]
+    assert api.set_state(b, state) == 0, fmu[name].log[-3:]
+    assert [struct.pack("<d", x) for x in api.reals(b, *outputs)] == now
+    assert run(api, fmu[name], b, outputs, BEFORE, AFTER) == expected, fmu[name].log[-3:]
+    if path == "serialized":
+        api.free_state(b, state)
+    b.free()
+
+
+# -- crafted states ------------------------------------------------------------------------------
+# per FMU: (a value refused on every other path, the words the log says)
+CRAFTED = {
+    "Reactor": [({"Da1": -1.0}, "Da1"), ({"Da1": math.inf}, "Da1"), ({"Da1": math.nan}, "Da1"),
+                ({"model_form": 7}, "model_form = 7 is outside [0, 1]"), ({"rtol": 5.0}, "rtol = 5.0"),
+                ({"Da2": -0.5}, "Da2"), ({"w1_0": math.inf}, "w1_0"), ({"w1": math.nan}, "w1"),
+                ({"w2": math.inf}, "w2"), ({"_h_next": -1.0}, "_h_next"), ({"_tolerance": 2.0}, "_tolerance"),
+                ({"Da1": "2"}, "Da1 = '2' is a str"), ({"model_form": 0.5}, "model_form = 0.5 is a float"),
+                ({"model_form": True}, "model_form = True is a bool"), ({"_initialized": 1}, "_initialized"),
+                ({"Da1": 10 ** 400}, "Da1"), ({"_h_next": None}, "_h_next")],
+    "Controller": [({"k1": 1.0}, "Hurwitz"), ({"k0": -30.0}, "Hurwitz"), ({"k2": math.inf}, "k2"),
+                   ({"Da1": 0.0}, "Da1"), ({"u_min": math.nan}, "u_min"), ({"u_min": 6.0}, "u_min"),
+                   ({"z": math.inf}, "z = inf"), ({"z_0": math.nan}, "z_0"), ({"model_form": 2}, "model_form = 2"),
+                   ({"k1": [1]}, "k1 = [1] is a list")],
+    "LinearController": [({"k2": 0.5}, "Hurwitz"), ({"Da2": -1.0}, "Da2")],
+    "Reference": [({"kind": 3}, "kind = 3 is outside [0, 2]"), ({"duration": 0.0}, "duration"),
+                  ({"duration": -1.0}, "duration = -1.0 is outside"), ({"w2d_end": math.inf}, "w2d_end"),
+                  ({"time": math.nan}, "time")],
+    "Sensor": [({"noise_std": -1.0}, "noise_std"), ({"noise_std": math.inf}, "noise_std"),
+               ({"seed": -1}, "seed = -1 is outside"), ({"_rng_state": 5}, "_rng_state"),
+               ({"_rng_state": [3, [1] * 10, None]}, "rng_state"), ({"_rng_state": [3, [1] * 625, "x"]}, "rng_state")],
+}
+
+
+def envelope(good, payload):
+    """``payload`` in the header of the serialized state ``good``, its length and CRC-32
+    recomputed (guard_core.h: magic 8, GUID 64, length 8, CRC-32 4)."""
+    header = bytearray(good[:84])
+    header[72:80] = struct.pack("<Q", len(payload))
+    header[80:84] = struct.pack("<I", zlib.crc32(payload) & 0xffffffff)
+    return bytes(header) + payload
+
+
+def crafted_cases():
+    return [pytest.param(name, changes, words, id=f"{name}-{json.dumps(changes)[:40]}")
+            for name, cases in CRAFTED.items() for changes, words in cases]
+
+
+@pytest.mark.parametrize("name, changes, words", crafted_cases())
+def test_a_crafted_state_is_refused_and_changes_nothing(opened, saved, name, changes, words):
+    api, fmu = opened
+    f = fmu[name]
+    state, data, _, expected = saved[name]
+    outputs = CASES[name][2]
+    payload = json.loads(data[84:])
+    for key in changes:
+        assert key in payload or (key == "time" and api.number == 3), (key, sorted(payload))
+    crafted = envelope(data, json.dumps(dict(payload, **changes)).encode())
+    x, twin = (into(api, f, "initialized") for _ in range(2))
+    for i in (x, twin):
+        assert api.set_state(i, state) == 0, f.log[-3:]
+    status, bad = x.deserialize(crafted)
+    assert status == 0, f.log[-3:]                     # intact bytes: the model judges the values
+    n = len(f.log)
+    assert api.set_state(x, bad) == 3
+    refusal = [m for s, m in f.log[n:] if s == 3]
+    assert refusal and "setFMUstate refused" in refusal[0] and words in refusal[0], f.log[n:]
+    assert run(api, f, x, outputs, BEFORE, AFTER) == run(api, f, twin, outputs, BEFORE, AFTER) == expected
+    api.free_state(x, bad)
+    x.free()
+    twin.free()
+
+
+def test_a_refused_state_leaves_a_fresh_instance_as_it_was(opened, saved):
+    """Refused right after instantiation, the instance is still instantiated: it initializes
+    and runs as any other."""
+    api, fmu = opened
+    f = fmu["Reactor"]
+    _, data, _, _ = saved["Reactor"]
+    payload = dict(json.loads(data[84:]), Da1=-1.0)
+    x = f.instance("x")
+    status, bad = x.deserialize(envelope(data, json.dumps(payload).encode()))
+    assert status == 0
+    assert api.set_state(x, bad) == 3
+    assert api.step(x, 0.0, H) == 3                   # not initialized: the guard says so
+    assert any("is not allowed in state instantiated" in m.lower() for _, m in f.log[-2:]), f.log[-3:]
+    api.free_state(x, bad)
+    x.free()
