@@ -324,8 +324,10 @@ def test_fuzzed_crafted_states_are_checked_completely(reactor_state, changes):
     before = api.reals(i, "w1", "w2")
     status = api.set_state(i, s)
     known = set(payload)                    # "time" is a variable of the FMI 3.0 Reactor only
+    initialized = changes.get("_initialized", True)
     valid = not (set(changes) - known) and all(
-        (v == payload[k] and type(v) is type(payload[k])) if k in ("__guid__", "__format__") else _same(payload[k], v)
+        (v == payload[k] and type(v) is type(payload[k])) if k in ("__guid__", "__format__")
+        else _same(payload[k], v) and _allowed(k, v, initialized)
         for k, v in changes.items())
     if not valid:
         assert status == 3 and api.reals(i, "w1", "w2") == before, (changes, fmu.log[-2:])
@@ -335,6 +337,19 @@ def test_fuzzed_crafted_states_are_checked_completely(reactor_state, changes):
     _, original = i.deserialize(data)                  # put the original back
     assert api.set_state(i, original) == 0
     api.free_state(i, original)
+
+
+def _allowed(name, value, initialized):
+    """Whether the Reactor takes ``value`` for ``name`` in a state (of the right kind): what
+    only the model computes is finite (a step never leaves it else), the step hint >= 0, and
+    Da1 > 0 (exit_initialization_mode's rule) in a state of an initialized instance."""
+    if name in ("w1", "w2", "time", "_h_next") and not math.isfinite(value):
+        return False
+    if name == "_h_next":
+        return value >= 0
+    if name == "Da1" and initialized:
+        return math.isfinite(value) and value > 0
+    return True
 
 
 def _same(old, new):
