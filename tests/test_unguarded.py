@@ -31,6 +31,7 @@ PROBES = {
     "another_fmus_serialized_state": ("", ERROR),
     "truncated_state": ("", ERROR),
     "incomplete_state": ("names missing ['w2']", ERROR),
+    "crafted_state": ("setFMUstate refused: invalid Da1 = -1.0: must be a finite number > 0", ERROR),
     "nan_read": ("fmi2GetReal: u is NaN", ERROR),
 }
 # what the message says without the guard where the guard's own wording differs
@@ -133,3 +134,12 @@ def test_unguarded_good_run_is_exactly_the_guarded_one(variants):
     assert unguarded["result"] == guarded["result"]
     assert unguarded["result"]["discard"] == DISCARD       # a blow-up stays fmi2Discard
     assert not logged(unguarded, FATAL)
+
+
+def test_a_state_restarts_a_fresh_instance_with_and_without_the_guard(variants):
+    """Issue 27, item 1: a serialized state set right after instantiation continues exactly as
+    the instance it was taken from, on both paths."""
+    for v in ("guarded", "unguarded"):
+        out = run_probe("restart_from_a_state", variants[v])
+        assert out["status"] == 0, out
+        assert out["result"]["restored"] == out["result"]["continued"], out

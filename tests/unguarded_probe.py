@@ -147,19 +147,49 @@ def probe_truncated_state(a, b):
     reactor.deSerializeFMUstate(data[:len(data) // 2])
 
 
-def probe_incomplete_state(a, b):
-    """A state that is well formed but lacks w2 (in the guard's envelope, when there is one:
-    84 bytes of header with the payload's length and CRC-32 at 72 and 80, as in test_guard)."""
-    reactor = init(a("Reactor"))
-    data = serialized(reactor)
+def crafted(data, edit):
+    """The serialized state ``data`` with its JSON edited by ``edit(state)``, in the guard's
+    envelope when there is one (84 bytes of header with the payload's length and CRC-32 at 72
+    and 80, as in test_guard), the length and CRC-32 recomputed."""
     header, payload = (b"", data) if data[:1] == b"{" else (bytearray(data[:84]), data[84:])
     state = json.loads(payload)
-    state.pop("w2")
+    edit(state)
     payload = json.dumps(state).encode()
     if header:
         header[72:80] = struct.pack("<Q", len(payload))
         header[80:84] = struct.pack("<I", zlib.crc32(payload) & 0xffffffff)
-    reactor.setFMUstate(reactor.deSerializeFMUstate(bytes(header) + payload))
+    return bytes(header) + payload
+
+
+def probe_incomplete_state(a, b):
+    """A state that is well formed but lacks w2."""
+    reactor = init(a("Reactor"))
+    reactor.setFMUstate(reactor.deSerializeFMUstate(crafted(serialized(reactor), lambda s: s.pop("w2"))))
+
+
+def probe_crafted_state(a, b):
+    """A well-formed state with a value every other path refuses (issue 27, item 2)."""
+    reactor = init(a("Reactor"))
+    reactor.setFMUstate(reactor.deSerializeFMUstate(crafted(serialized(reactor), lambda s: s.update(Da1=-1.0))))
+
+
+def probe_restart_from_a_state(a, b):
+    """A's state (Da1 = 2, Da2 = 0.5, after 5 steps) set into B right after instantiation:
+    B continues as A (issue 27, item 1)."""
+    fmu = init(a("Reactor"), Da1=2.0, Da2=0.5)
+    for n in range(5):
+        fmu.setReal([fmu.vr["u"]], [0.5])
+        fmu.doStep(n * 0.05, 0.05)
+    data = serialized(fmu)
+    rows = {}
+    for name, inst in (("continued", fmu), ("restored", b("Reactor"))):
+        if inst is not fmu:
+            inst.setFMUstate(inst.deSerializeFMUstate(data))
+        rows[name] = []
+        for n in range(5, 10):
+            inst.doStep(n * 0.05, 0.05)
+            rows[name].append(inst.getReal([inst.vr["w1"], inst.vr["w2"]]))
+    return rows
 
 
 def probe_nan_read(a, b):
