@@ -11,11 +11,11 @@ tests/guard_api.py):
 import json
 import math
 import struct
-import zlib
 
 import pytest
 
 from guard_api import VERSIONS
+from state_envelope import envelope, payload as payload_of
 
 H = 0.01
 BEFORE, AFTER = 5, 8            # steps of A before the state is taken, and after
@@ -140,15 +140,6 @@ CRAFTED = {
 }
 
 
-def envelope(good, payload):
-    """``payload`` in the header of the serialized state ``good``, its length and CRC-32
-    recomputed (guard_core.h: magic 8, GUID 64, length 8, CRC-32 4)."""
-    header = bytearray(good[:84])
-    header[72:80] = struct.pack("<Q", len(payload))
-    header[80:84] = struct.pack("<I", zlib.crc32(payload) & 0xffffffff)
-    return bytes(header) + payload
-
-
 def crafted_cases():
     return [pytest.param(name, changes, words, id=f"{name}-{json.dumps(changes)[:40]}")
             for name, cases in CRAFTED.items() for changes, words in cases]
@@ -160,7 +151,7 @@ def test_a_crafted_state_is_refused_and_changes_nothing(opened, saved, name, cha
     f = fmu[name]
     state, data, _, expected = saved[name]
     outputs = CASES[name][2]
-    payload = json.loads(data[84:])
+    payload = json.loads(payload_of(data))
     for key in changes:
         assert key in payload or (key == "time" and api.number == 3), (key, sorted(payload))
     crafted = envelope(data, json.dumps(dict(payload, **changes)).encode())
@@ -185,7 +176,7 @@ def test_a_refused_state_leaves_a_fresh_instance_as_it_was(opened, saved):
     api, fmu = opened
     f = fmu["Reactor"]
     _, data, _, _ = saved["Reactor"]
-    payload = dict(json.loads(data[84:]), Da1=-1.0)
+    payload = dict(json.loads(payload_of(data)), Da1=-1.0)
     x = f.instance("x")
     status, bad = x.deserialize(envelope(data, json.dumps(payload).encode()))
     assert status == 0
@@ -194,3 +185,59 @@ def test_a_refused_state_leaves_a_fresh_instance_as_it_was(opened, saved):
     assert any("is not allowed in state instantiated" in m.lower() for _, m in f.log[-2:]), f.log[-3:]
     api.free_state(x, bad)
     x.free()
+
+
+# -- the state machine state goes with a serialized state as with one in memory -----------------
+
+def finish_initialization(api, fmu, i):
+    """Initialization of an instance in Instantiated (the experiment's tolerance of FMI 2.0
+    came with the state; FMI 3.0 passes it again)."""
+    if api.number == 2:
+        assert i.f.fmi2EnterInitializationMode(i.c) == 0, fmu.log[-3:]
+        return i.f.fmi2ExitInitializationMode(i.c)
+    assert i.enter_init(tolerance=TOLERANCE) == 0, fmu.log[-3:]
+    return i.exit_init()
+
+
+@pytest.mark.parametrize("path", ["in memory", "serialized"])
+@pytest.mark.parametrize("name", CASES)
+def test_a_state_taken_before_initialization_restores_instantiated(opened, name, path):
+    """A state taken in Instantiated (parameters set, not initialized) and set into an instance
+    in Step Mode puts it back into Instantiated: it initializes with the state's parameters
+    and runs as one initialized with them. The serialized state used to come back in Step Mode
+    (the first fmiXDoStep then discarded: "not initialized")."""
+    api, fmu = opened
+    f = fmu[name]
+    parameters, inputs, outputs = CASES[name]
+    a = f.instance("a")
+    if api.number == 2:
+        assert a.f.fmi2SetupExperiment(a.c, 1, TOLERANCE, 0.0, 0, 0.0) == 0
+    assert a.set(**parameters) == 0, f.log[-3:]
+    _, state = a.get_state()
+    data = a.serialize(state)
+    reference = initialized(api, f, parameters, TOLERANCE)
+    b = into(api, f, "initialized")
+    if path == "serialized":
+        status, state = b.deserialize(data)
+        assert status == 0, f.log[-3:]
+    assert api.set_state(b, state) == 0, f.log[-3:]
+    assert finish_initialization(api, f, b) == 0, f.log[-3:]
+    for i in (reference, b):
+        assert i.set(**inputs) == 0
+    assert run(api, f, b, outputs, 0, AFTER) == run(api, f, reference, outputs, 0, AFTER)
+    for i in (a, reference, b):
+        i.free()
+
+
+@pytest.mark.parametrize("saved", [0, 3, 64, -1])
+def test_a_serialized_state_with_a_crafted_state_machine_state_is_refused(opened, saved):
+    api, fmu = opened
+    f = fmu["Reactor"]
+    i = initialized(api, f)
+    data = i.serialize(i.get_state()[1])
+    n = len(f.log)
+    status, _ = i.deserialize(envelope(data, payload_of(data), saved_state=saved))
+    assert status == 3 and f"state machine state {saved} is none in which a state can be taken" in f.log[n][1], \
+        f.log[n:]
+    assert api.step(i, 0.0, H) == 0
+    i.free()

@@ -7,11 +7,9 @@ import json
 import math
 import os
 import shutil
-import struct
 import subprocess
 import sys
 import zipfile
-import zlib
 from ctypes import byref, c_double, c_int, c_uint, c_void_p
 from pathlib import Path
 
@@ -22,6 +20,7 @@ import cosim
 from cosim import Component, Connection, System
 from guard_api import VERSIONS
 from guard_harness import Fmu
+from state_envelope import envelope, payload as payload_of
 
 ROOT = Path(__file__).resolve().parents[1]
 GUARD_DIR = ROOT / "build_scripts" / "guard"
@@ -260,9 +259,9 @@ def test_foreign_made_up_and_crafted_states_are_refused(versioned):
     # a crafted state with a valid envelope: the model checks it completely
     _, rstate = r.get_state()
     good = r.serialize(rstate)
-    payload = json.loads(good[84:])
+    payload = json.loads(payload_of(good))
     payload["w1"] = "a string"
-    crafted = _envelope(good, json.dumps(payload).encode())
+    crafted = envelope(good, json.dumps(payload).encode())
     status, s = r.deserialize(crafted)
     assert status == 0
     n = len(reactor.log)
@@ -271,13 +270,6 @@ def test_foreign_made_up_and_crafted_states_are_refused(versioned):
     assert api.step(r, 0.0, 0.01) == 0                  # no Python exception was left set
     r.free()
     c.free()
-
-
-def _envelope(good, payload):
-    header = bytearray(good[:84])
-    header[72:80] = struct.pack("<Q", len(payload))
-    header[80:84] = struct.pack("<I", zlib.crc32(payload) & 0xffffffff)
-    return bytes(header) + payload
 
 
 @pytest.fixture(scope="module")
@@ -317,9 +309,9 @@ def test_fuzzed_serialized_states_are_refused_or_exact(reactor_state, cut, flips
                                min_size=1, max_size=3))
 def test_fuzzed_crafted_states_are_checked_completely(reactor_state, changes):
     api, fmu, i, data = reactor_state
-    payload = json.loads(data[84:])
+    payload = json.loads(payload_of(data))
     crafted = dict(payload, **changes)
-    status, s = i.deserialize(_envelope(data, json.dumps(crafted).encode()))
+    status, s = i.deserialize(envelope(data, json.dumps(crafted).encode()))
     assert status == 0
     before = api.reals(i, "w1", "w2")
     status = api.set_state(i, s)

@@ -9,15 +9,14 @@ os._exit once the answer is printed."""
 import argparse
 import json
 import os
-import struct
 import sys
-import zlib
 
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, free)
 from fmpy.fmi3 import FMU3Slave
+from state_envelope import envelope, payload
 
 LOG = []
 _keep = []
@@ -149,16 +148,12 @@ def probe_truncated_state(a, b):
 
 def crafted(data, edit):
     """The serialized state ``data`` with its JSON edited by ``edit(state)``, in the guard's
-    envelope when there is one (84 bytes of header with the payload's length and CRC-32 at 72
-    and 80, as in test_guard), the length and CRC-32 recomputed."""
-    header, payload = (b"", data) if data[:1] == b"{" else (bytearray(data[:84]), data[84:])
-    state = json.loads(payload)
+    envelope when there is one (tests/state_envelope.py), the length and CRC-32 recomputed."""
+    guarded = data[:1] != b"{"
+    state = json.loads(payload(data) if guarded else data)
     edit(state)
-    payload = json.dumps(state).encode()
-    if header:
-        header[72:80] = struct.pack("<Q", len(payload))
-        header[80:84] = struct.pack("<I", zlib.crc32(payload) & 0xffffffff)
-    return bytes(header) + payload
+    text = json.dumps(state).encode()
+    return envelope(data, text) if guarded else text
 
 
 def probe_incomplete_state(a, b):

@@ -854,7 +854,7 @@ EXPORT fmi3Status fmi3SerializeFMUState(fmi3Instance c, fmi3FMUState state, fmi3
     }
     fmi3Status s = settle(g, F.SerializeFMUState(g->inner, w->inner, bytes + SER_HEADER, n));
     if (s > fmi3Warning) return s;
-    ser_write_header(bytes, SER_MAGIC, g->t.guid, n);
+    ser_write_header(bytes, SER_MAGIC, g->t.guid, n, w->saved_state);
     return s;
 }
 
@@ -864,14 +864,16 @@ EXPORT fmi3Status fmi3DeserializeFMUState(fmi3Instance c, const fmi3Byte bytes[]
     if (!state || (!bytes && size)) { glog(g, fmi3Error, "fmi3DeserializeFMUState: NULL pointer"); return fmi3Error; }
     char msg[1024];
     size_t len;
-    if (!ser_check_msg(msg, sizeof msg, "fmi3DeserializeFMUState", bytes, size, SER_MAGIC, g->t.guid, &len)) {
+    int saved;
+    if (!ser_check_msg(msg, sizeof msg, "fmi3DeserializeFMUState", bytes, size, SER_MAGIC, g->t.guid, M_ALL, &len,
+                       &saved)) {
         glog(g, fmi3Error, "%s", msg);
         return fmi3Error;
     }
     fmi3FMUState inner = NULL;
     fmi3Status s = settle(g, F.DeserializeFMUState(g->inner, bytes + SER_HEADER, len, &inner));
     if (s > fmi3Warning) return s;
-    GState *w = new_state(g->t.guid, S_STEP, inner);
+    GState *w = new_state(g->t.guid, saved, inner);
     if (!w) return fmi3Error;
     *state = w;
     return s;

@@ -460,7 +460,7 @@ EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate state, fmi
     }
     fmi2Status s = settle(g, F.SerializeFMUstate(g->inner, w->inner, bytes + SER_HEADER, n));
     if (s > fmi2Warning) return s;
-    ser_write_header((unsigned char *)bytes, SER_MAGIC, g->t.guid, n);
+    ser_write_header((unsigned char *)bytes, SER_MAGIC, g->t.guid, n, w->saved_state);
     return s;
 }
 
@@ -470,15 +470,16 @@ EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[
     if (!state || (!bytes && size)) { glog(g, fmi2Error, "fmi2DeSerializeFMUstate: NULL pointer"); return fmi2Error; }
     char msg[1024];
     size_t len;
+    int saved;
     if (!ser_check_msg(msg, sizeof msg, "fmi2DeSerializeFMUstate", (const unsigned char *)bytes, size, SER_MAGIC,
-                       g->t.guid, &len)) {
+                       g->t.guid, M_ALL, &len, &saved)) {
         glog(g, fmi2Error, "%s", msg);
         return fmi2Error;
     }
     fmi2FMUstate inner = NULL;
     fmi2Status s = settle(g, F.DeSerializeFMUstate(g->inner, bytes + SER_HEADER, len, &inner));
     if (s > fmi2Warning) return s;
-    GState *w = new_state(g->t.guid, S_STEP, inner);
+    GState *w = new_state(g->t.guid, saved, inner);
     if (!w) return fmi2Error;
     *state = w;
     return s;

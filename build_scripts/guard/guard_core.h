@@ -554,22 +554,27 @@ static uint32_t crc32(const unsigned char *p, size_t n) {
 }
 
 /* A serialized state: an 8-byte magic (one per FMI version), the GUID zero-padded to 64 bytes,
- * the length of the inner library's bytes (8), their CRC-32 (4), then those bytes. */
-#define SER_HEADER (8 + 64 + 8 + 4)
+ * the length of the inner library's bytes (8), the CRC-32 (4) of all that follows it: the
+ * guard's state machine state when the state was taken (4, as a state in memory keeps it), then
+ * the inner library's bytes. */
+#define SER_HEADER (8 + 64 + 8 + 4 + 4)
 
-static void ser_write_header(unsigned char *bytes, const char *magic, const char *guid, size_t n) {
+static void ser_write_header(unsigned char *bytes, const char *magic, const char *guid, size_t n, int saved_state) {
     memcpy(bytes, magic, 8);
     memset(bytes + 8, 0, 64);
     memcpy(bytes + 8, guid, strlen(guid));
     uint64_t len = n;
     memcpy(bytes + 72, &len, 8);
-    uint32_t crc = crc32(bytes + SER_HEADER, n);
+    int32_t saved = saved_state;
+    memcpy(bytes + 84, &saved, 4);
+    uint32_t crc = crc32(bytes + 84, n + 4);
     memcpy(bytes + 80, &crc, 4);
 }
 
-/* 1 and the inner length in *len if the header is this FMU's and the bytes are intact */
+/* 1, the inner length in *len_out and the saved state in *saved_out if the header is this FMU's,
+ * the bytes are intact and the saved state is one state of `settable` (a mask of single bits) */
 static int ser_check_msg(char *msg, size_t mn, const char *fn, const unsigned char *bytes, size_t size,
-                         const char *magic, const char *guid, size_t *len_out) {
+                         const char *magic, const char *guid, int settable, size_t *len_out, int *saved_out) {
     if (size < SER_HEADER || memcmp(bytes, magic, 8) != 0) {
         snprintf(msg, mn, "%s: %zu bytes are not a serialized state of this project's FMUs", fn, size);
         return 0;
@@ -583,18 +588,25 @@ static int ser_check_msg(char *msg, size_t mn, const char *fn, const unsigned ch
     }
     uint64_t len;
     uint32_t crc;
+    int32_t saved;
     memcpy(&len, bytes + 72, 8);
     memcpy(&crc, bytes + 80, 4);
+    memcpy(&saved, bytes + 84, 4);
     if (len != size - SER_HEADER) {
         snprintf(msg, mn, "%s: truncated or padded (%zu bytes for a state of %llu)", fn, size,
                  (unsigned long long)(len + SER_HEADER));
         return 0;
     }
-    if (crc32(bytes + SER_HEADER, (size_t)len) != crc) {
+    if (crc32(bytes + 84, (size_t)len + 4) != crc) {
         snprintf(msg, mn, "%s: the state is corrupt (CRC-32 mismatch)", fn);
         return 0;
     }
+    if (saved <= 0 || (saved & (saved - 1)) || !(saved & settable)) {
+        snprintf(msg, mn, "%s: the saved state machine state %d is none in which a state can be taken", fn, (int)saved);
+        return 0;
+    }
     *len_out = (size_t)len;
+    *saved_out = saved;
     return 1;
 }
 
