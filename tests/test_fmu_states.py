@@ -70,21 +70,24 @@ def run(api, fmu, i, outputs, start, steps):
     return rows
 
 
+def take(api, fmu, case):
+    """A's state (in memory and serialized) after BEFORE steps, and A's outputs at that point
+    and over the AFTER steps that follow."""
+    parameters, inputs, outputs = case
+    a = initialized(api, fmu, parameters, TOLERANCE)
+    assert a.set(**inputs) == 0
+    run(api, fmu, a, outputs, 0, BEFORE)
+    _, state = a.get_state()
+    data = a.serialize(state)
+    now = [struct.pack("<d", x) for x in api.reals(a, *outputs)]
+    return state, data, now, run(api, fmu, a, outputs, BEFORE, AFTER)
+
+
 @pytest.fixture(scope="module")
 def saved(opened):
-    """Per FMU: A's state (in memory and serialized) after BEFORE steps, and A's outputs at
-    that point and over the AFTER steps that follow."""
+    """Per FMU: :func:`take`."""
     api, fmu = opened
-    out = {}
-    for name, (parameters, inputs, outputs) in CASES.items():
-        a = initialized(api, fmu[name], parameters, TOLERANCE)
-        assert a.set(**inputs) == 0
-        run(api, fmu[name], a, outputs, 0, BEFORE)
-        _, state = a.get_state()
-        data = a.serialize(state)
-        now = [struct.pack("<d", x) for x in api.reals(a, *outputs)]
-        out[name] = (state, data, now, run(api, fmu[name], a, outputs, BEFORE, AFTER))
-    return out
+    return {name: take(api, fmu[name], case) for name, case in CASES.items()}
 
 
 def into(api, fmu, where):
@@ -97,23 +100,42 @@ def into(api, fmu, where):
     return b
 
 
+def restore_and_continue(api, fmu, taken, outputs, where, path):
+    state, data, now, expected = taken
+    b = into(api, fmu, where)
+    if path == "serialized":
+        status, state = b.deserialize(data)
+        assert status == 0, fmu.log[-3:]
+    assert api.set_state(b, state) == 0, fmu.log[-3:]
+    assert [struct.pack("<d", x) for x in api.reals(b, *outputs)] == now
+    assert run(api, fmu, b, outputs, BEFORE, AFTER) == expected, fmu.log[-3:]
+    if path == "serialized":
+        api.free_state(b, state)
+    b.free()
+
+
 @pytest.mark.parametrize("path", ["in memory", "serialized"])
 @pytest.mark.parametrize("where", ["initialized", "instantiated"])
 @pytest.mark.parametrize("name", CASES)
 def test_a_restored_state_continues_bit_for_bit(opened, saved, name, where, path):
     api, fmu = opened
-    state, data, now, expected = saved[name]
-    outputs = CASES[name][2]
-    b = into(api, fmu[name], where)
-    if path == "serialized":
-        status, state = b.deserialize(data)
-        assert status == 0, fmu[name].log[-3:]
-    assert api.set_state(b, state) == 0, fmu[name].log[-3:]
-    assert [struct.pack("<d", x) for x in api.reals(b, *outputs)] == now
-    assert run(api, fmu[name], b, outputs, BEFORE, AFTER) == expected, fmu[name].log[-3:]
-    if path == "serialized":
-        api.free_state(b, state)
-    b.free()
+    restore_and_continue(api, fmu[name], saved[name], CASES[name][2], where, path)
+
+
+@pytest.fixture(scope="module")
+def mix(tmp_path_factory):
+    """The bench's Mix.fmu (FMI 2.0 only), opened in the raw FMI 2.0 host."""
+    from cstr_cosim.fmu_build.build import BENCH_FMUS, build_spec
+    fmu = VERSIONS[2].Fmu(build_spec(BENCH_FMUS["Mix"], tmp_path_factory.mktemp("mix")))
+    yield fmu
+    fmu.close()
+
+
+@pytest.mark.parametrize("path", ["in memory", "serialized"])
+@pytest.mark.parametrize("where", ["initialized", "instantiated"])
+def test_a_restored_mix_state_continues_bit_for_bit(mix, where, path):
+    api, case = VERSIONS[2], ({"a": 2.0, "b": -1.5}, {"u1": 0.3, "u2": 0.5}, ("y",))
+    restore_and_continue(api, mix, take(api, mix, case), case[2], where, path)
 
 
 # -- crafted states ------------------------------------------------------------------------------
