@@ -8,7 +8,7 @@
  *  - the rules table (resources/fmi_guard.txt, written by build_scripts/build.py: guard_rules):
  *    the variables, their types, ranges and the rules on setting them;
  *  - wrapped FMU states (a registry of live pointers) and the header of serialized states
- *    (magic, GUID, length, CRC-32).
+ *    (magic, GUID, length, CRC-32, the state machine state it was taken in).
  * Each guard includes this once (every definition is static, so each library has its own copy)
  * and keeps to itself what differs between the versions: the state machines, the function
  * signatures, the status codes and how a message goes to the host.
