@@ -85,6 +85,9 @@ class ControllerBase(FmiModel):
         model = PlantParameters(p.Da1, p.Da2, p.model_form)
         return _Config(ControllerParameters(model, p.k1, p.k2, p.k0, p.u_min, p.u_max))
 
+    # what the configuration and the checks of initialization read
+    CONFIG_FROM = PARAMETERS + ("z_0",)
+
     @classmethod
     def _initial_checks(cls, p):
         """What exit_initialization_mode checks, of ``p`` (the instance or a state's view)."""
@@ -113,18 +116,18 @@ class ControllerBase(FmiModel):
     def exit_initialization_mode(self):
         self._initialized = True
         try:
-            self._config = self._initial_checks(self)
+            self._config = self.checked(self, self._initial_checks, self.CONFIG_FROM)
         except ValueError as exc:
             self._problem = str(exc)
             self.error(str(exc))
 
     def check_state(self, view):
+        """The configuration, as exit_initialization_mode checks it (None before)."""
         super().check_state(view)
-        if view._initialized:
-            self._initial_checks(view)
+        return self.checked(view, self._initial_checks, self.CONFIG_FROM) if view._initialized else None
 
-    def state_restored(self):
-        self._config = None
+    def state_restored(self, config):
+        self._config = config                 # None: made (and checked) when first needed
         self._problem = ""
 
     def _step(self, t, h):

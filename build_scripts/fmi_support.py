@@ -131,6 +131,7 @@ class FmiModel:
         self._real_set = {}
         self._meta = {}
         self._tolerance = None
+        self._checked = {}                # check -> (the values it was passed with, its result)
         self._last_error = ""
         # pythonfmu's binary passes its logger; pythonfmu's builder (no host) passes none
         self._guarded = kwargs.get("logger") is None or guard_in_front(self.resources, self.BINARIES)
@@ -305,33 +306,31 @@ class FmiModel:
         log why and change nothing."""
         problem = self._state_problem(state)
         values = {} if problem else self._state_values(state)
+        derived = None
         if not problem:
-            problem = self._values_problem(values)
+            try:
+                derived = self.check_state(StateView(self, values))
+            except ValueError as exc:
+                problem = str(exc)
         if problem:
             self.error(f"setFMUstate refused: {problem}; the instance is unchanged")
             return
         for name, value in values.items():
             setattr(self, name, value)
-        self.state_restored()
+        self.state_restored(derived)
 
     def _state_values(self, state):
         """The state's values by attribute name, Reals as floats (the meta keys left out)."""
         reals = {v.name for v in self.vars.values() if isinstance(v, self.REAL)}
         return {k: (float(v) if k in reals else v) for k, v in state.items() if k not in ("__guid__", "__format__")}
 
-    def _values_problem(self, values):
-        try:
-            self.check_state(StateView(self, values))
-        except ValueError as exc:
-            return str(exc)
-        return ""
-
     def check_state(self, view):
         """Raise ValueError naming the first value of a state (``view``: the instance as it
         would be with the state's values) that is refused; subclasses add their
-        initialization checks for a state of an initialized instance. Here: every variable
-        within its declared range (as fmiXSet*), and what only the model computes (outputs
-        and locals that hold a value, the time) finite, as a step leaves them."""
+        initialization checks for a state of an initialized instance and return what they
+        derive from it (handed to :meth:`state_restored`). Here: every variable within its
+        declared range (as fmiXSet*), and what only the model computes (outputs and locals
+        that hold a value, the time) finite, as a step leaves them."""
         for v in self.vars.values():
             if v.setter is None:
                 continue
@@ -341,8 +340,21 @@ class FmiModel:
             if v.causality.name in ("output", "local", "independent") and isinstance(v, self.REAL):
                 require_finite(v.name, getattr(view, v.name))
 
-    def state_restored(self):
-        """Called after a state is set: subclasses derive again what they derive from it."""
+    def state_restored(self, derived):
+        """Called after a state is set, with what :meth:`check_state` derived from it."""
+
+    def checked(self, p, check, names):
+        """``check(p)`` (``p``: the instance or a state's view), whose result depends only on
+        the attributes ``names``; the last result kept while they stay the same, bit for bit,
+        so that a master restoring states again and again (a rollback per step) is not
+        slowed by the same checks. Only a check that passed is kept."""
+        key = tuple(repr(getattr(p, n)) for n in names)
+        memo = self._checked.get(check)
+        if memo is not None and memo[0] == key:
+            return memo[1]
+        out = check(p)
+        self._checked[check] = (key, out)
+        return out
 
     def _state_problem(self, state):
         """The structure of a state: "" or why it is none of this FMU's (GUID, format, names,

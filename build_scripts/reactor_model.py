@@ -45,6 +45,9 @@ class Reactor(FmiModel):
         if not self._initialized:
             self.w1, self.w2 = self.w1_0, self.w2_0
 
+    # what the integration's setup is derived from (the attributes _configure reads)
+    SETUP_FROM = ("Da1", "Da2", "model_form", "w1_0", "w2_0", "rtol", "_tolerance")
+
     @staticmethod
     def _configure(p):
         """The integration's setup (Da1, Da2, a, rtol) from the parameters and the experiment's
@@ -69,7 +72,7 @@ class Reactor(FmiModel):
         self.w1, self.w2 = self.w1_0, self.w2_0
         self._initialized = True
         try:
-            self._setup = self._configure(self)
+            self._setup = self.checked(self, self._configure, self.SETUP_FROM)
             self._problem = ""
         except ValueError as exc:
             self._setup = None
@@ -77,12 +80,12 @@ class Reactor(FmiModel):
             self.error(self._problem)
 
     def check_state(self, view):
+        """The setup, as exit_initialization_mode makes it (None before initialization)."""
         super().check_state(view)
-        if view._initialized:                  # as exit_initialization_mode checks them
-            self._configure(view)
+        return self.checked(view, self._configure, self.SETUP_FROM) if view._initialized else None
 
-    def state_restored(self):
-        self._setup = self._configure(self) if self._initialized else None
+    def state_restored(self, setup):
+        self._setup = setup
         self._problem = ""
 
     def _step(self, t, h):

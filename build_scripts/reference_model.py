@@ -60,13 +60,13 @@ class Reference(FmiModel):
             raise
 
     def check_state(self, view):
-        """Its trajectory is built as exit_initialization_mode builds it (a Reference has no
+        """Its trajectory, built as exit_initialization_mode builds it (a Reference has no
         other state than its parameters and the time)."""
         super().check_state(view)
-        self._make(view)
+        return self._make(view)
 
-    def state_restored(self):
-        self._ref = None
+    def state_restored(self, ref):
+        self._ref = ref
         self._problem = ""
 
     def _value(self, i):

@@ -62,11 +62,12 @@ class Sensor(FmiModel):
             self.error(str(exc))
 
     def check_state(self, view):
+        """The generator past the current sample, and that sample."""
         super().check_state(view)
-        self._noise_at(view)
+        return self._noise_at(view)
 
-    def state_restored(self):
-        self._noise, (self._n1, self._n2) = self._noise_at(self)
+    def state_restored(self, noise_and_sample):
+        self._noise, (self._n1, self._n2) = noise_and_sample
 
     def _step(self, t, h):
         require_finite("w1", self.w1)
