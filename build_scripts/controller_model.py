@@ -11,7 +11,7 @@ from .cstr_sfl.control_law import coordinates, exact_control, linear_control, li
 from .cstr_sfl.parameters import ControllerParameters, PlantParameters
 from .cstr_sfl.plant import steady_state
 from .cstr_sfl.validate import limit
-from .fmi_support import FmiModel, InputError, require_finite
+from .fmi_support import FmiModel, InputError, flag, require_finite
 
 INPUTS = ("w1", "w2", "w2d", "w2d_der", "w2d_der2")
 PARAMETERS = ("Da1", "Da2", "model_form", "k1", "k2", "k0", "limit_u", "u_min", "u_max")
@@ -37,7 +37,7 @@ class ControllerBase(FmiModel):
     output_dependencies = {"u": INPUTS, "e2": ("w2", "w2d"), "v2": ("w1", "w2", "w2d_der")}
     initial_dependencies = {"u": INPUTS + PARAMETERS + ("z_0",), "e2": ("w2", "w2d"),
                             "v2": ("w1", "w2", "w2d_der", "Da1", "Da2")}
-    extra_state = ("_initialized",)
+    extra_state = {"_initialized": flag}        # z, the integral state, is a variable
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -76,25 +76,40 @@ class ControllerBase(FmiModel):
     def config(self):
         """The validated configuration; raises ValueError naming the bad parameter."""
         if self._config is None:
-            model = PlantParameters(self.Da1, self.Da2, self.model_form)
-            self._config = _Config(ControllerParameters(model, self.k1, self.k2, self.k0,
-                                                        *self._limits()))
+            self._config = self._configure(self)
         return self._config
 
-    def _limits(self):
+    @classmethod
+    def _configure(cls, p):
+        """The validated configuration of ``p`` (the instance, or a state's view of it): the
+        ranges, the Hurwitz rule, the limits."""
+        model = PlantParameters(p.Da1, p.Da2, p.model_form)
+        return _Config(ControllerParameters(model, p.k1, p.k2, p.k0, *cls._limits(p)))
+
+    @staticmethod
+    def _limits(p):
         """``(u_min, u_max)`` as the law applies them: the bounds with limit_u = 1, none with
         limit_u = 0, where a bound set to anything but its default or its infinite side would
         not be applied, so it is refused by name."""
-        if self.limit_u not in (0, 1) or isinstance(self.limit_u, bool):
-            raise InputError(f"limit_u = {self.limit_u!r} must be 0 (no limit) or 1 (clamp u to [u_min, u_max])")
-        if self.limit_u == 1:
-            return self.u_min, self.u_max
+        if p.limit_u not in (0, 1) or isinstance(p.limit_u, bool):
+            raise InputError(f"limit_u = {p.limit_u!r} must be 0 (no limit) or 1 (clamp u to [u_min, u_max])")
+        if p.limit_u == 1:
+            return p.u_min, p.u_max
         for name, default, none in (("u_min", U_MIN, -math.inf), ("u_max", U_MAX, math.inf)):
-            value = limit(name, getattr(self, name))
+            value = limit(name, getattr(p, name))
             if value != default and value != none:
                 raise InputError(f"{name} = {value!r} is not applied: limit_u = 0 (no limit); set "
                                  f"limit_u = 1 to clamp u to [u_min, u_max]")
         return -math.inf, math.inf
+
+    # what the configuration and the checks of initialization read
+    CONFIG_FROM = PARAMETERS + ("z_0",)
+
+    @classmethod
+    def _initial_checks(cls, p):
+        """What exit_initialization_mode checks, of ``p`` (the instance or a state's view)."""
+        require_finite("z_0", p.z_0)
+        return cls._configure(p)
 
     def compute_u(self, config):
         raise NotImplementedError
@@ -118,11 +133,19 @@ class ControllerBase(FmiModel):
     def exit_initialization_mode(self):
         self._initialized = True
         try:
-            require_finite("z_0", self.z_0)
-            self.config()
+            self._config = self.checked(self, self._initial_checks, self.CONFIG_FROM)
         except ValueError as exc:
             self._problem = str(exc)
             self.error(str(exc))
+
+    def check_state(self, view):
+        """The configuration, as exit_initialization_mode checks it (None before)."""
+        super().check_state(view)
+        return self.checked(view, self._initial_checks, self.CONFIG_FROM) if view._initialized else None
+
+    def state_restored(self, config):
+        self._config = config                 # None: made (and checked) when first needed
+        self._problem = ""
 
     def _step(self, t, h):
         if self._config is None:
