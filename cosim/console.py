@@ -470,27 +470,35 @@ def os_error_line(exc, written=(), display=None):
 
 
 PROGRESS_AFTER = 2.0        # seconds: no progress lines (not on a terminal) for shorter runs
+REDRAW_AFTER = 0.5          # seconds: a terminal's bar is redrawn at least this often while called
 
 
 class Progress:
-    """Progress on stderr. On a terminal a bar, redrawn when the percentage changes; else
-    (a log, a pipe) a plain line at every 10 % - never more often - once the work has gone
-    on for ``lines_after`` seconds, e.g. ``case1: t = 1/10 (10 %)`` (``unit="time"``, for
-    ``show(t, stop)``) or ``setpoint: 40/400 runs (10 %)`` (``unit="runs"``, for
-    ``progress(done, total)``)."""
+    """Progress on stderr. On a terminal a bar, redrawn when the percentage changes and, while
+    it is called, at least every ``REDRAW_AFTER`` seconds (a run that crawls still moves):
+    ``case1 [######   ] 24%  t = 2.4/10  3,120 steps/s  ~12 s left`` (the time and the time
+    left at the pace so far with ``unit="time"``; the rate when the caller passes ``steps``,
+    the steps done so far); else (a log, a pipe) a plain
+    line at every 10 % - never more often - once the work has gone on for ``lines_after``
+    seconds, e.g. ``case1: t = 1/10 (10 %)`` (``unit="time"``, for ``show(t, stop)``) or
+    ``setpoint: 40/400 runs (10 %)`` (``unit="runs"``, for ``progress(done, total)``)."""
 
     def __init__(self, label, unit="time", *, bar_after=0.0, lines_after=PROGRESS_AFTER):
         self.label, self.unit = label, unit
         self.bar_after, self.lines_after = bar_after, lines_after
         self.start = None
+        self.first_steps = None
+        self.first_done = None
         self.last_pct = -1
+        self.last_draw = None
+        self.width = 0
         self.last_decile = 0
 
-    def __call__(self, done, total):
+    def __call__(self, done, total, steps=None):
         import time
         now = time.monotonic()
         if self.start is None:
-            self.start = now
+            self.start, self.first_steps, self.first_done = now, steps, done
         frac = min(1.0, max(0.0, done / total)) if total else 1.0
         pct = int(100 * frac + 1e-9)
         stream = sys.stderr
@@ -499,9 +507,12 @@ class Progress:
         except (AttributeError, ValueError):
             tty = False
         if tty:
-            if pct != self.last_pct and now - self.start >= self.bar_after:
-                self.last_pct = pct
-                stream.write(f"\r{self.label:>14} [{'#' * (pct // 4):<25}] {pct:3d}%")
+            due = self.last_draw is None or now - self.last_draw >= REDRAW_AFTER
+            if (pct != self.last_pct or due) and now - self.start >= self.bar_after:
+                self.last_pct, self.last_draw = pct, now
+                text = self._bar(pct, done, total, steps, now)
+                self.width = max(self.width, len(text))
+                stream.write("\r" + text.ljust(self.width))
                 _BarLine.stream = stream
                 if pct >= 100:
                     _BarLine.end()
@@ -515,6 +526,29 @@ class Progress:
                         else f"t = {done:.6g}/{total:.6g}")
                 stream.write(f"{self.label}: {what} ({pct} %)\n")
                 stream.flush()
+
+    def _bar(self, pct, done, total, steps, now):
+        text = f"{self.label:>14} [{'#' * (pct // 4):<25}] {pct:3d}%"
+        if self.unit == "time":
+            text += f"  t = {done:.6g}/{total:.6g}"
+        elapsed = now - self.start
+        if steps is not None and self.first_steps is not None and elapsed > 0:
+            rate = (steps - self.first_steps) / elapsed
+            text += f"  {rate:,.0f} steps/s" if rate >= 100 else f"  {rate:.3g} steps/s"
+        if self.unit == "time" and pct < 100 and elapsed > 0 and done > self.first_done:
+            text += f"  ~{_duration((total - done) * elapsed / (done - self.first_done))} left"
+        return text
+
+
+def _duration(seconds):
+    """A rough duration: ``40 s``, ``12 min``, ``8.5 h``, ``3.2 days``."""
+    if seconds < 100:
+        return f"{seconds:.0f} s"
+    if seconds < 6000:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 360000:
+        return f"{seconds / 3600:.2g} h"
+    return f"{seconds / 86400:.2g} days"
 
 
 def unexpected(name, exc, verbose):

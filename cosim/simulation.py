@@ -11,12 +11,16 @@ is recorded when t is an output point (every ``output_interval``, and the stop t
 """
 import contextlib
 import ctypes
+import inspect
 import math
+import numbers
+import threading
 import time as _time
+import warnings
 from dataclasses import dataclass
 
 from . import schedule
-from .errors import CosimError, SystemDescriptionError, Terminated
+from .errors import CosimError, InvalidValueError, MinStepError, MinStepWarning, SystemDescriptionError, Terminated, ThreadError
 from .exchange import Exchange, generate_fixed_loop, nonfinite_error
 from .fmi import Extractions, Instance
 from .fmitypes import BIT_TYPES
@@ -24,7 +28,7 @@ from .master import (MAX_MEMORY, METHODS, _DeferredInterrupt, _as_system, _empty
                      check_interrupt, grid_steps)
 from .recording import Recorder
 from .results import Result
-from .system import check, split_path
+from .system import check, convert_value, split_path
 
 _DOUBLE = ctypes.sizeof(ctypes.c_double)
 
@@ -34,6 +38,12 @@ _DOUBLE = ctypes.sizeof(ctypes.c_double)
 # where the fixed h = 1e-3 takes 10,000 steps for 1.16e-3 (README, `cstr-cosim bench`).
 VARIABLE_RTOL = 0.03
 VARIABLE_ATOL = 0.03
+# variable step: this many steps in a row at min_step with the error over the tolerance are
+# "pinned" (said once, or stopped with at_min_step="stop"); fewer are a discontinuity crossed
+PINNED_STEPS = 100
+# variable step: progress is reported at least every this many accepted steps (besides every
+# 1 % of the run), so that a run that crawls at a tiny step still shows where it is
+PROGRESS_STEPS = 200
 
 
 @dataclass(frozen=True)
@@ -44,7 +54,7 @@ class SimulationState:
     as often as wanted."""
     time: float
     step_index: int                # fixed-step mode: steps done (the point is t0 + k*h)
-    rows: int                      # rows recorded up to and including this point
+    rows: object                   # the rows recorded up to and including this point (a RowMark)
     fmu_states: tuple              # ((component, fmi2FMUstate), ...)
     row: tuple                     # the exchange's row at this point
     strings: tuple                 # String slots of the exchange
@@ -70,19 +80,26 @@ class Simulation:
     which :meth:`advance_to` takes); every setting is checked here, before any FMU is
     instantiated (:class:`SystemDescriptionError`). ``close()`` (or leaving the ``with``
     block, also on an error) terminates and frees every instance.
+
+    A value for :meth:`set` and a time for :meth:`advance_to` are checked before any FMU sees
+    them (:class:`cosim.errors.InvalidValueError`, naming the variable, the value and what is
+    valid). One thread per Simulation: after :meth:`initialize` every method called from
+    another thread is refused (:class:`cosim.errors.ThreadError`), nothing is serialized; only
+    ``close()`` is allowed from another thread once the initializing one has ended.
     """
 
     def __init__(self, system, *, start_time=None, stop_time=None, step_size=None, parameters=None,
                  method="gauss-seidel", output_interval=None, record=(), variable_step=False,
                  rtol=None, atol=None, min_step=None, max_step=None, loop_tolerance=1e-12,
-                 max_loop_iterations=100, check_finite=True, max_memory=MAX_MEMORY, input=None):
+                 max_loop_iterations=100, check_finite=True, max_memory=MAX_MEMORY, input=None,
+                 at_min_step="warn"):
         from .arguments import check_run
         check_run(start_time=start_time, stop_time=stop_time, step_size=step_size,
                   parameters=parameters, method=method, output_interval=output_interval,
                   record=record, variable_step=variable_step, rtol=rtol, atol=atol,
                   min_step=min_step, max_step=max_step, loop_tolerance=loop_tolerance,
                   max_loop_iterations=max_loop_iterations, check_finite=check_finite,
-                  max_memory=max_memory, input=input)
+                  max_memory=max_memory, input=input, at_min_step=at_min_step)
         self.system, self._owned = _as_system(system)
         self._state = "created"
         self.instances = {}
@@ -90,7 +107,7 @@ class Simulation:
         try:
             self._configure(start_time, stop_time, step_size, parameters, method, output_interval,
                             record, variable_step, rtol, atol, min_step, max_step, check_finite,
-                            max_memory, input)
+                            max_memory, input, at_min_step)
         except BaseException:
             self._release_system()
             raise
@@ -101,14 +118,17 @@ class Simulation:
         self._k = 0                     # fixed-step mode: steps done
         self._saved = []                # FMU states to free at close
         self._dirty = False             # set() since the last exchange (Gauss-Seidel re-exchanges)
+        self._pinned = None             # variable step: (steps in a row at min_step over the tolerance, worst)
+        self._pin_said = False
         self._wall = None
         self.exchange = None
         self.recorder = None
+        self._owner = None              # the thread that initialized it (see the class's text)
 
     # -- settings ------------------------------------------------------------------------
     def _configure(self, start_time, stop_time, step_size, parameters, method, output_interval,
                    record, variable_step, rtol, atol, min_step, max_step, check_finite, max_memory,
-                   input):
+                   input, at_min_step):
         from . import inputs as _inputs
         resolved = check(self.system, parameters=parameters, start_time=start_time,
                          stop_time=stop_time, step_size=step_size, record=record,
@@ -164,7 +184,7 @@ class Simulation:
                     "output_interval": h * every if not variable_step else interval,
                     "variable_step": bool(variable_step)}
         if variable_step:
-            settings.update(rtol=rtol, atol=atol, min_step=lo, max_step=hi)
+            settings.update(rtol=rtol, atol=atol, min_step=lo, max_step=hi, at_min_step=at_min_step)
         settings["check_finite"] = bool(check_finite)
         self.resolved, self.settings, self.every = resolved, settings, every
         self.start_time, self.stop_time, self.step_size = t0, t1, h
@@ -183,9 +203,11 @@ class Simulation:
     def initialize(self):
         """Instantiate every FMU, set the start values, initialize (the exchange at the start
         time in dependency order), and record the row at the start time."""
+        self._check_thread("initialize")
         if self._state != "created":
             raise SystemDescriptionError("initialize", f"the simulation is {self._state}, "
                                          "initialize() comes once, first")
+        self._owner = threading.current_thread()
         self._state = "initializing"
         self._wall = _time.perf_counter()
         t0, t1 = self.start_time, self.stop_time
@@ -193,7 +215,7 @@ class Simulation:
         stack = self._stack = contextlib.ExitStack()
         try:
             with _DeferredInterrupt() as interrupted:
-                extractions = Extractions()
+                extractions = Extractions(self.system.archive_limits)
                 stack.callback(extractions.close)          # runs after every instance is closed
                 for name, rc in resolved.components.items():
                     inst = Instance(rc, extractions=extractions)
@@ -253,6 +275,8 @@ class Simulation:
         when it was loaded from a path here."""
         if self._state == "closed":
             return
+        if self._owner is None or self._owner.is_alive():
+            self._check_thread("close")
         if self.stats is not None and self._wall is not None and "wall_time" not in self.stats:
             self.stats["wall_time"] = _time.perf_counter() - self._wall
         try:
@@ -269,6 +293,8 @@ class Simulation:
             self.system.close()
 
     def _free_saved(self):
+        if self.recorder is not None:
+            self.recorder.forget_marks()
         for state in self._saved:
             for name, s in state.fmu_states:
                 inst = self.instances.get(name)
@@ -277,7 +303,13 @@ class Simulation:
                         inst.free_state(s, state.time)
         self._saved.clear()
 
+    def _check_thread(self, what):
+        me = threading.current_thread()
+        if self._owner is not None and me is not self._owner:
+            raise ThreadError(what, self._owner.name, me.name)
+
     def _running(self, what):
+        self._check_thread(what)
         if self._state != "running":
             hint = {"created": "call initialize() first", "closed": "it is closed",
                     "failed": "a failure stopped it; result() holds the rows before it"}.get(self._state, "")
@@ -298,11 +330,15 @@ class Simulation:
         """Step up to time t: in fixed-step mode a point of the grid ``t0 + n*h`` (or the stop
         time), all steps in one run of the generated loop; in variable-step mode any time up
         to the stop time (the last step is shortened to land on it). ``progress(t, stop)`` is
-        called about every 1 % of the run. Returns the new time."""
+        called about every 1 % of the run (see :func:`cosim.simulate`). Returns the new time."""
         self._running("advance_to")
-        if not (isinstance(t, (int, float)) and self.time <= t <= self.stop_time):
-            raise SystemDescriptionError("advance_to", f"{t!r} is not a time from the current "
-                                         f"{self.time!r} to the stop time {self.stop_time!r}")
+        if isinstance(t, bool) or not isinstance(t, numbers.Real) or not (
+                math.isfinite(t) and self.time <= t <= self.stop_time):
+            raise InvalidValueError("advance_to", "t", t, f"t = {t!r} is not a time from the current "
+                                    f"{self.time!r} to the stop time {self.stop_time!r}",
+                                    "a finite number, not a bool")
+        t = float(t)
+        progress = _with_steps(progress)
         if self.variable_step:
             return self._advance_variable(float(t), progress)
         return self._advance_fixed(self._grid_index(t), progress)
@@ -345,7 +381,7 @@ class Simulation:
         self.time = t0 + m * h if m < n else t1
         self._count_fixed(k0, started)
         if progress and m == n:
-            progress(t1, t1)
+            progress(t1, t1, m)
         return self.time
 
     def _failed(self, exc):
@@ -422,22 +458,24 @@ class Simulation:
         self._flush()
         t1 = self.stop_time
         target = t1 if target is None else target
-        last_tick = self.time
+        last_tick, last_steps = self.time, self.stats["steps"]
         try:
             with _DeferredInterrupt() as interrupted:
                 while self.time < target:
                     check_interrupt(interrupted, self.time)
                     self._variable_step(target)
-                    if progress and self.time - last_tick >= (t1 - self.start_time) / 100:
-                        progress(self.time, t1)
-                        last_tick = self.time
+                    steps = self.stats["steps"]
+                    if progress and (self.time - last_tick >= (t1 - self.start_time) / 100
+                                     or steps - last_steps >= PROGRESS_STEPS):
+                        progress(self.time, t1, steps)
+                        last_tick, last_steps = self.time, steps
                     if one:
                         break
         except BaseException as exc:
             self._failed(exc)
             raise
         if progress and self.time == t1:
-            progress(t1, t1)
+            progress(t1, t1, self.stats["steps"])
         return self.time
 
     def _next_output(self, t):
@@ -458,7 +496,9 @@ class Simulation:
         all steps add up to about the tolerance. A rejected step, or one an FMU discards (fmi2Discard
         without fmi2Terminated), is rolled back with fmi2SetFMUstate and retried with a smaller
         step. Steps land on ``target``, on the stop time, on the output points and on the
-        events of the input table (a time given twice, a change of a discrete input)."""
+        events of the input table (a time given twice, a change of a discrete input). At
+        min_step any finite error is accepted; :data:`PINNED_STEPS` such steps in a row over
+        the tolerance are said once or stop the run (:meth:`_count_pinned`)."""
         s = self.settings
         rtol, atol, lo, hi = s["rtol"], s["atol"], s["min_step"], s["max_step"]
         insts = list(self.instances.values())
@@ -505,12 +545,9 @@ class Simulation:
                     small = self._observe(t + H)
                 except _Discarded:
                     stats["discarded"] = stats.get("discarded", 0) + 1
-                    err = math.inf
+                    err, worst = math.inf, 0
                 else:
-                    err = 0.0
-                    share = H / span
-                    for a, b in zip(small, big):
-                        err = max(err, abs(a - b) / ((atol + rtol * max(abs(a), abs(b))) * share))
+                    err, worst = _step_error(small, big, atol, rtol, H / span)
                 # at the smallest step (or a step stretched from it to land on a point) any
                 # finite error is accepted
                 accepted = err <= 1.0 or (at_floor and math.isfinite(err))
@@ -536,8 +573,45 @@ class Simulation:
                                   or t_new == self.stop_time)
                 if self._kept_now:
                     self.recorder.add_from_scratch(t_new)
+                self._count_pinned(at_floor and err > 1.0, err, worst, small, big, H, t_new)
                 return
             self._H = proposal
+
+    def _count_pinned(self, over, err, worst, small, big, H, t):
+        """Steps in a row at min_step with the error over the tolerance: at
+        :data:`PINNED_STEPS` the run says so once (``at_min_step="warn"``) or stops
+        (``"stop"``: :class:`MinStepError`). ``stats["over_tolerance_at_min_step"]`` counts
+        all such steps of the run."""
+        if not over:
+            self._pinned = None
+            return
+        self.stats["over_tolerance_at_min_step"] = self.stats.get("over_tolerance_at_min_step", 0) + 1
+        count, first, top = self._pinned or (0, t, None)
+        if top is None or err > top[0]:
+            top = (err, worst, abs(small[worst] - big[worst]), H)
+        count += 1
+        self._pinned = (count, first, top)
+        stop = self.settings["at_min_step"] == "stop"
+        if count < PINNED_STEPS or (self._pin_said and not stop):
+            return
+        name = self._observed_names()[top[1]]
+        text = (f"variable step pinned at min_step = {self.settings['min_step']!r}: {count} steps in a "
+                f"row from t = {first!r} to {t!r} over the tolerance; the error of {name} dominates, "
+                f"{top[0]:.3g} times its tolerance (one step against two half steps differ by "
+                f"{top[2]:.3g}, allowed {top[2] / top[0]:.3g} for a step of {top[3]!r})")
+        if stop:
+            comp, _, var = name.partition(".")
+            raise MinStepError(comp, var, t, text + "; stopped (at_min_step='stop'; or loosen rtol/atol, "
+                               "or lower min_step)")
+        self._pin_said = True
+        warnings.warn(MinStepWarning(text + "; going on, accepting steps over the tolerance "
+                                     "(at_min_step='stop' stops instead)"), stacklevel=2)
+
+    def _observed_names(self):
+        """The names of the values of :meth:`_observe`, in its order."""
+        ex, rows = self.exchange, self.recorder
+        return [c for c, typ in zip(ex.columns, ex.types) if typ != "String" and typ not in BIT_TYPES] + \
+            [rows.columns[col] for inst, var, col in rows.extra if var.type != "String"]
 
     # -- access --------------------------------------------------------------------------
     def _variable(self, path, what):
@@ -570,6 +644,8 @@ class Simulation:
         elif not (var.causality == "parameter" and var.variability == "tunable"):
             raise SystemDescriptionError(f"set {path!r}", f"is a {var.variability} {var.causality}, "
                                          "neither an input nor a tunable parameter")
+        value = convert_value(var, value, f"set {path!r}", self.resolved.components[comp].model_description,
+                              path)                  # before any FMU sees it
         self.instances[comp].set_value(var, value, self.time)
         self._dirty = True
 
@@ -599,7 +675,7 @@ class Simulation:
                 with contextlib.suppress(Exception):
                     self.instances[name].free_state(s, self.time)
             raise
-        state = SimulationState(self.time, self._k, rows.count[0], tuple(states), row,
+        state = SimulationState(self.time, self._k, rows.mark(), tuple(states), row,
                                 tuple(self.exchange.strings.items()), getattr(self, "_H", 0.0),
                                 self.stats["steps"], self._row_now()[1], id(self))
         self._saved.append(state)
@@ -607,14 +683,16 @@ class Simulation:
 
     def restore_state(self, state):
         """Go back to a state of :meth:`save_state`: every FMU state (fmi2SetFMUstate), the
-        time, the recorded rows up to that point (later rows are dropped)."""
+        time, the recorded rows of that point's timeline (later rows are dropped; a state saved
+        later than one restored before gets its own rows back): the rows after a restore are
+        those of an uninterrupted run through that state."""
         if not isinstance(state, SimulationState) or state.owner != id(self):
             raise SystemDescriptionError("restore_state", "takes a state saved by this simulation")
         self._running("restore_state")
         for name, s in state.fmu_states:
             self.instances[name].set_state(s, state.time)
         rows = self.recorder
-        rows.truncate(state.rows)
+        rows.restore(state.rows)
         self.time, self._k, self._H = state.time, state.step_index, state.next_step
         self.stats["steps"] = state.steps
         self.exchange.strings.clear()
@@ -631,6 +709,7 @@ class Simulation:
     # -- results -------------------------------------------------------------------------
     def result(self, status=None, message=None):
         """A :class:`cosim.Result` with the rows recorded so far."""
+        self._check_thread("result")
         if self._state == "running":
             self._flush()
         values = self.recorder.values() if self.recorder is not None else _empty()
@@ -683,6 +762,32 @@ def _last_row(end, exchange, instances, rows, check_finite):
 
 class _Discarded(Exception):
     pass
+
+
+def _step_error(small, big, atol, rtol, share):
+    """Step doubling's error of one step: the largest ``|a - b| / ((atol + rtol*|y|)*share)``
+    over the observed values (``share``: the step's part of the run), and the index of that
+    value."""
+    err, worst = 0.0, 0
+    for j, (a, b) in enumerate(zip(small, big)):
+        e = abs(a - b) / ((atol + rtol * max(abs(a), abs(b))) * share)
+        if e > err:
+            err, worst = e, j
+    return err, worst
+
+
+def _with_steps(progress):
+    """``progress`` as ``f(t, stop, steps)``: a callable that takes ``steps`` gets it as a
+    keyword, any other ``progress(t, stop)``."""
+    if progress is None:
+        return None
+    try:
+        takes = "steps" in inspect.signature(progress).parameters
+    except (TypeError, ValueError):             # a builtin without a signature
+        takes = False
+    if takes:
+        return lambda t, stop, steps: progress(t, stop, steps=steps)
+    return lambda t, stop, steps: progress(t, stop)
 
 
 __all__ = ["Simulation", "SimulationState"]

@@ -21,6 +21,7 @@ import subprocess
 import numpy as np
 import pytest
 
+import cosim
 from host_cases import case2_ssp, host_env, our_trace
 from host_venvs import host_venv
 
@@ -60,7 +61,7 @@ def ecos_run(fmus, tmp_path_factory):
                           capture_output=True, text=True, timeout=600)
     out = work / "case2.csv"
     return {"rc": done.returncode, "log": done.stdout + done.stderr, "ssp": ssp,
-            "csv": read_ecos_csv(out) if out.is_file() else None}
+            "csv": read_ecos_csv(out) if out.is_file() else None, "path": out}
 
 
 def test_ecos_runs_clean(ecos_run):
@@ -86,6 +87,21 @@ def test_ecos_trace_is_not_zeros(ecos_run):
     assert np.abs(e["controller.u"]).max() > 1.0
 
 
+def test_ecos_writes_no_309_digit_number_for_every_variable(ecos_run):
+    """Issue 27 item 14: ecos writes every variable with %f on every row; the Controller's
+    "no limit" was u_max = DBL_MAX, 309 digits per row (8.9 MB for case 2). Now limit_u = 0
+    says it and the bounds are ordinary numbers."""
+    path = ecos_run["path"]
+    assert path.is_file(), ecos_run["log"][-3000:]
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f, skipinitialspace=True))
+    header, body = rows[0], rows[1:]
+    assert any("u_max" in n for n in header) and any("limit_u" in n for n in header), header
+    longest = max(len(x) for r in body for x in r)
+    assert longest <= 20, longest
+    assert path.stat().st_size < 4_000_000, path.stat().st_size      # 8.9 MB before, 2.8 MB now
+
+
 def test_ecos_equals_our_jacobi_trace(ecos_run):
     """Equal to our method="jacobi" run of the same SSP to the digits ecos writes."""
     e = ecos_run["csv"]
@@ -105,3 +121,34 @@ def test_ecos_is_not_gauss_seidel(ecos_run):
     assert e is not None
     gs = our_trace(ecos_run["ssp"], "gauss-seidel")
     assert np.abs(e["reactor.w1"] - gs["reactor.w1"]).max() > 1e-3
+
+
+def ecos_simulate(ssp, work, stop_time):
+    """ecos on `ssp` (case 2's parameter set) from `work`: its exit status and log."""
+    ecos, libdir = ecos_program()
+    (work / "tmp").mkdir(exist_ok=True)
+    done = subprocess.run([str(ecos), "simulate", "--path", str(ssp), "--stopTime", str(stop_time),
+                           "--stepSize", "0.001", "--parameterSet", "case2"],
+                          cwd=work, env=host_env(LD_LIBRARY_PATH=libdir, TMPDIR=work / "tmp"),
+                          capture_output=True, text=True, timeout=600)
+    return done.returncode, done.stdout + done.stderr
+
+
+def test_ecos_runs_our_fmi3_fmus_from_ssp_1_0_only(fmus3, tmp_path):
+    """What the README says of ecos and FMI 3.0: it runs our FMI 3.0 FMUs from an SSP 1.0 file
+    (as our Jacobi master does, to the digits it writes) and refuses an SSP 2.0 file by its
+    version."""
+    for version in ("1.0", "2.0"):
+        (tmp_path / version).mkdir()
+    one = case2_ssp(fmus3["Reactor"].parent, tmp_path / "1.0" / "case2.ssp", version="1.0")
+    rc, log = ecos_simulate(one, tmp_path / "1.0", 1.0)
+    assert rc == 0, log[-3000:]
+    e = read_ecos_csv(tmp_path / "1.0" / "case2.csv")
+    ours = cosim.simulate(one, method="jacobi", stop_time=1.0, record=["reactor.w1", "reactor.w2"])
+    n = len(e["time"])                     # ecos adds up its time: it may end a row early
+    assert n >= 1000 and np.abs(e["time"] - ours["time"][:n]).max() <= 1e-9
+    for name in ("reactor.w1", "reactor.w2"):
+        assert np.abs(e[name] - ours[name][:n]).max() <= HALF_DIGIT, name
+    two = case2_ssp(fmus3["Reactor"].parent, tmp_path / "2.0" / "case2.ssp", version="2.0")
+    rc, log = ecos_simulate(two, tmp_path / "2.0", 1.0)
+    assert rc != 0 and "Unsupported SSP version: '2.0'" in log, log[-3000:]
