@@ -258,26 +258,28 @@ def abort(line=None):
     would wait for what is stuck (an FMU's call). Safe from any thread; the first caller wins."""
     if not _abort["lock"].acquire(blocking=True):        # pragma: no cover
         return
-    texts = []
-    for fn in reversed(list(_abort["last_words"])) + list(_abort["always"]):
-        try:
-            text = fn()
-        except BaseException:                            # noqa: B036 - exiting anyway
-            text = None
-        if text:
-            texts.append(text)
-    line = line or _abort["line"]
-    if line and not _said["interrupted"]:
-        line += "; stopped at once"
-        _said["interrupted"] = True
-        try:
-            os.write(2, ("\n" + _by_signal("; ".join([line] + texts)) + "\n").encode())
-        except OSError:
-            pass
-    elif texts:
-        with contextlib.suppress(OSError):
-            os.write(2, ("; ".join(texts) + "\n").encode())
-    os._exit(exit_status())
+    try:
+        texts = []
+        for fn in list(reversed(_abort["last_words"])) + list(_abort["always"]):
+            try:
+                text = fn()
+            except BaseException:                            # noqa: B036 - exiting anyway
+                text = None
+            if text:
+                texts.append(text)
+        line = line or _abort["line"]
+        if line and not _said["interrupted"]:
+            line += "; stopped at once"
+            _said["interrupted"] = True
+            try:
+                os.write(2, ("\n" + _by_signal("; ".join([line] + texts)) + "\n").encode())
+            except OSError:
+                pass
+        elif texts:
+            with contextlib.suppress(OSError):
+                os.write(2, ("; ".join(texts) + "\n").encode())
+    finally:
+        os._exit(exit_status())                          # whatever went wrong above
 
 
 def _raise_interrupt(signum, frame):

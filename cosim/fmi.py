@@ -113,15 +113,23 @@ def remove_folder(folder):
     remove_temporary_folder(folder)
 
 
-def _raw(dll, name, argtypes):
+def raw_call(dll, name, argtypes, hold_gil=True):
     """A new function object for the hot path (not fmpy's checked wrapper), called the
     ``ctypes.PyDLL`` way: the GIL stays held during the call. An FMU written in Python
     (pythonfmu) takes the GIL again at once inside every call, so releasing it first only
-    costs time (about 0.3 us a call, measured); the master is single-threaded."""
-    fn = ctypes.PyDLL(dll._name, handle=dll._handle)[name]
+    costs time (about 0.3 us a call, measured); the master is single-threaded. ``hold_gil``
+    False (the doStep of an FMU not written in Python, see :func:`in_python`): the GIL is
+    released (``ctypes.CDLL``) during a call that may take minutes, so that a command can see a
+    Ctrl-C meanwhile (:func:`cosim.console.deferring`)."""
+    fn = (ctypes.PyDLL if hold_gil else ctypes.CDLL)(dll._name, handle=dll._handle)[name]
     fn.argtypes = argtypes
     fn.restype = c_int
     return fn
+
+
+def in_python(md):
+    """Whether the FMU of model description ``md`` runs Python (pythonfmu, pythonfmu3)."""
+    return (md.generationTool or "").lower().startswith("pythonfmu")
 
 
 class Instance:
@@ -183,9 +191,10 @@ class Instance:
         self.fatal = False
         self.handle = c_void_p(self.fmu.component)
         self._raw_fns = {}
-        self.get_real = _raw(dll, "fmi2GetReal", [c_void_p, c_void_p, c_size_t, c_void_p])
-        self.set_real = _raw(dll, "fmi2SetReal", [c_void_p, c_void_p, c_size_t, c_void_p])
-        self.do_step = _raw(dll, "fmi2DoStep", [c_void_p, c_double, c_double, c_int])
+        self.get_real = raw_call(dll, "fmi2GetReal", [c_void_p, c_void_p, c_size_t, c_void_p])
+        self.set_real = raw_call(dll, "fmi2SetReal", [c_void_p, c_void_p, c_size_t, c_void_p])
+        self.do_step = raw_call(dll, "fmi2DoStep", [c_void_p, c_double, c_double, c_int],
+                            hold_gil=in_python(self.md))
 
     # -- the life cycle, as the master drives it -------------------------------------------
     def setup_experiment(self, t0, t1, tolerance=None):
@@ -231,7 +240,7 @@ class Instance:
     def raw_status(self, name):
         fn = self._raw_fns.get(name)
         if fn is None:
-            fn = self._raw_fns[name] = _raw(self.fmu.dll, name, [c_void_p, c_int, c_void_p])
+            fn = self._raw_fns[name] = raw_call(self.fmu.dll, name, [c_void_p, c_int, c_void_p])
         return fn
 
     def call(self, function, time, fn, *args, **kwargs):
@@ -268,7 +277,7 @@ class Instance:
         """A raw ctypes function of the FMU's library (called like the hot-path ones)."""
         fn = self._raw_fns.get(name)
         if fn is None:
-            fn = self._raw_fns[name] = _raw(self.fmu.dll, name, [c_void_p, c_void_p, c_size_t, c_void_p])
+            fn = self._raw_fns[name] = raw_call(self.fmu.dll, name, [c_void_p, c_void_p, c_size_t, c_void_p])
         return fn
 
     def _free_instance(self):

@@ -36,11 +36,8 @@ CTYPES = {"Float64": c_double, "Float32": c_float, "Int8": ctypes.c_int8, "UInt8
 _STATUS_NAMES = ["OK", "Warning", "Discard", "Error", "Fatal"]
 
 
-def _raw3(dll, name, argtypes):
-    fn = ctypes.PyDLL(dll._name, handle=dll._handle)[name]
-    fn.argtypes = argtypes
-    fn.restype = c_int
-    return fn
+def _raw3(dll, name, argtypes, hold_gil=True):
+    return _fmi.raw_call(dll, name, argtypes, hold_gil)      # (one rule: cosim.fmi)
 
 
 class Instance3(_fmi.Instance):
@@ -96,7 +93,7 @@ class Instance3(_fmi.Instance):
         # the four out-arguments are passed as addresses (c_void_p): about 1.3 us a call less
         # than ctypes pointer objects (measured)
         step = _raw3(dll, "fmi3DoStep", [c_void_p, c_double, c_double, c_bool, c_void_p, c_void_p,
-                                         c_void_p, c_void_p])
+                                         c_void_p, c_void_p], hold_gil=_fmi.in_python(self.md))
         self._event = c_bool(False)
         self._terminate = c_bool(False)
         self._early = c_bool(False)
