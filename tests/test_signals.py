@@ -240,3 +240,86 @@ def test_cstr_cosim_run_interrupted_at_the_earliest_points_exits_130(built, tmp_
     errors = [line for line in without_progress(proc.stderr) if line.startswith("cstr-cosim:")]
     assert len(errors) == 1 and errors[0].startswith("cstr-cosim: interrupted"), proc.stderr
     assert staging(artifacts) == [] and list(tmp.iterdir()) == []
+
+
+# --- issue 27, item 7: names are never patterns; a failure leaves no staging folder -------------
+
+SHORT_CASE = """description = "short"
+[experiment]
+stop_time = 0.5
+step_size = 0.01
+[controller]
+k1 = -2.0
+k2 = -3.0
+"""
+
+
+def run_files(artifacts, tmp_path, *names):
+    folder = tmp_path / "cases"
+    folder.mkdir(exist_ok=True)
+    for name in names:
+        (folder / f"{name}.toml").write_text(SHORT_CASE)
+    return subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(artifacts), "run",
+                           *[str(folder / f"{n}.toml") for n in names]],
+                          capture_output=True, text=True, cwd=tmp_path, timeout=HANG)
+
+
+def outputs_of(artifacts, name):
+    """The names of a case's files, compared as text (never a pattern)."""
+    return sorted(p.name for d in ("results", "figures") if (artifacts / d).is_dir()
+                  for p in (artifacts / d).iterdir() if p.name.startswith(name + ".") or p.name.startswith(name + "_"))
+
+
+@pytest.mark.parametrize("name", ["**", "x[1]", "a?b"])
+def test_a_case_file_named_like_a_pattern_runs_and_its_outputs_land(built, tmp_path, name):
+    """Before the fix a case file ``**.toml`` ran whole, then failed with "Invalid pattern:
+    '**'" and left its outputs in a hidden staging folder."""
+    artifacts = tmp_path / "artifacts"
+    shutil.copytree(built, artifacts)
+    proc = run_files(artifacts, tmp_path, name)
+    assert proc.returncode == 0, proc.stderr
+    assert "pattern" not in proc.stderr.lower()
+    assert outputs_of(artifacts, name) == sorted([f"{name}.csv", f"{name}.json", f"{name}_input.png",
+                                                  f"{name}_states.png"])
+    assert len(read_csv(artifacts / "results" / f"{name}.csv")) == 51
+    assert staging(artifacts) == []
+
+
+def test_a_csv_that_cannot_be_written_is_one_line_and_the_case_before_stays_whole(built, tmp_path):
+    """A folder where late's CSV goes: one line naming it, exit 1, no staging folder, late's
+    rows kept as late.incomplete.csv; done (run before it in the same command) has its whole
+    set; case1's set from before is as it was. Before the fix late's rows were lost."""
+    artifacts = tmp_path / "artifacts"
+    shutil.copytree(built, artifacts)
+    before = {p: p.read_bytes() for p in sorted((artifacts / "results").glob("case1*"))}
+    (artifacts / "results" / "late.csv").mkdir()
+    proc = run_files(artifacts, tmp_path, "done", "late")
+    assert proc.returncode == 1, proc.stderr
+    errors = [line for line in without_progress(proc.stderr) if line.startswith("cstr-cosim:")]
+    assert errors == [f"cstr-cosim: failed: cannot write {artifacts / 'results' / 'late.csv'}: "
+                      "is a folder, not a file"], proc.stderr
+    assert outputs_of(artifacts, "done") == ["done.csv", "done.json", "done_input.png", "done_states.png"]
+    assert outputs_of(artifacts, "late") == ["late.csv", "late.incomplete.csv"]     # its rows kept
+    assert (artifacts / "results" / "late.csv").is_dir()
+    assert len(read_csv(artifacts / "results" / "late.incomplete.csv")) == 51
+    assert {p: p.read_bytes() for p in sorted((artifacts / "results").glob("case1*"))} == before
+    assert staging(artifacts) == []
+
+
+def test_a_file_where_results_goes_is_one_line_and_leaves_no_staging(built, tmp_path):
+    """A file named results: one line naming it, exit 1, nothing made, no staging folder, the
+    figures from before as they were. Before the fix the run said nothing, exited 0 and its
+    whole set was gone (the failure to move it, met in the helper's callback, was lost)."""
+    artifacts = tmp_path / "artifacts"
+    shutil.copytree(built, artifacts)
+    shutil.rmtree(artifacts / "results")
+    (artifacts / "results").write_text("not a folder")
+    before = {p: p.read_bytes() for p in sorted((artifacts / "figures").iterdir())}
+    proc = run_files(artifacts, tmp_path, "done")
+    assert proc.returncode == 1, proc.stderr
+    errors = [line for line in without_progress(proc.stderr) if line.startswith("cstr-cosim:")]
+    assert errors == [f"cstr-cosim: failed: cannot write {artifacts / 'results'}: is a file, not a folder"], \
+        proc.stderr
+    assert {p: p.read_bytes() for p in sorted((artifacts / "figures").iterdir())} == before
+    assert (artifacts / "results").read_text() == "not a folder"
+    assert staging(artifacts) == []

@@ -20,7 +20,8 @@ class CaseOutputs:
 
     ``path(folder, file)`` gives where to write a file (``folder``: "results" or "figures");
     ``done(part)`` marks a part ("data", "figures") finished and moves the whole set into
-    place once every part in ``parts`` is done. ``fail()`` keeps the rows of failed runs and
+    place once every part in ``parts`` is done; when that fails nothing of the set is moved
+    but its rows (as ``fail()`` keeps them), the staging folder goes, the error is raised. ``fail()`` keeps the rows of failed runs and
     drops the rest. Thread-safe (figures may finish in another thread).
     """
 
@@ -42,10 +43,18 @@ class CaseOutputs:
         return p
 
     def done(self, part):
+        """Raises the failure to move the set into place - also to every later caller, in any
+        thread (the helper's callback may have met it first)."""
         with self._lock:
+            if self.error is not None:
+                raise self.error
             self._todo.discard(part)
             if not self._todo and not self.committed and self.stage.is_dir():
-                self._commit()
+                try:
+                    self._commit()
+                except BaseException as exc:    # noqa: B036 - kept for the other callers
+                    self.error = exc
+                    raise
 
     def _staged(self):
         return [(folder, p) for folder in FOLDERS if (self.stage / folder).is_dir()
@@ -62,8 +71,11 @@ class CaseOutputs:
             stale = [p for p in _files(results) if p.name not in names and
                      (p.name == f"{self.name}{INCOMPLETE}" or
                       (p.name.startswith(f"{self.name}__") and p.name.endswith(".csv")))]
-            for folder in {folder for folder, _ in staged}:    # what can fail, before anything moves
-                (self.artifacts / folder).mkdir(parents=True, exist_ok=True)
+            folders = [self.artifacts / f for f in sorted({folder for folder, _ in staged})]
+            for folder in folders:              # what can fail, before anything is made or moved
+                _folder(folder, make=False)
+            for folder in folders:
+                _folder(folder)
             for folder, p in staged:
                 _check_target(self.artifacts / folder / p.name)
             # the JSON last: it is what the report reads
@@ -72,6 +84,9 @@ class CaseOutputs:
             for p in stale:
                 p.unlink(missing_ok=True)
             self.committed = True
+        except BaseException:
+            self._keep_rows()                   # (those not moved yet)
+            raise
         finally:
             shutil.rmtree(self.stage, ignore_errors=True)
 
@@ -84,16 +99,19 @@ class CaseOutputs:
             if self.committed or not self.stage.is_dir():
                 return
             try:
-                for p in _files(self.stage / "results"):
-                    if p.suffix != ".csv":
-                        continue
-                    name = p.name if p.name.endswith(INCOMPLETE) else p.name[:-len(".csv")] + INCOMPLETE
-                    with contextlib.suppress(OSError):
-                        (self.artifacts / "results").mkdir(parents=True, exist_ok=True)
-                        _check_target(self.artifacts / "results" / name)
-                        os.replace(p, self.artifacts / "results" / name)
+                self._keep_rows()
             finally:
                 self.discard()
+
+    def _keep_rows(self):
+        for p in _files(self.stage / "results"):
+            if p.suffix != ".csv":
+                continue
+            name = p.name if p.name.endswith(INCOMPLETE) else p.name[:-len(".csv")] + INCOMPLETE
+            with contextlib.suppress(OSError):
+                _folder(self.artifacts / "results")
+                _check_target(self.artifacts / "results" / name)
+                os.replace(p, self.artifacts / "results" / name)
 
     def discard(self):
         shutil.rmtree(self.stage, ignore_errors=True)
@@ -106,6 +124,14 @@ def _files(folder):
         return sorted(folder.iterdir())
     except (FileNotFoundError, NotADirectoryError):
         return []
+
+
+def _folder(path, make=True):
+    """``path`` a folder (``make``: made if need be); a file there is refused by its name."""
+    if path.exists() and not path.is_dir():
+        raise NotADirectoryError(errno.ENOTDIR, "is a file, not a folder", str(path))
+    if make:
+        path.mkdir(parents=True, exist_ok=True)
 
 
 def _check_target(path):
