@@ -1,6 +1,7 @@
 """Issue 5: the CLI reproduces the case studies, writes complete files atomically, and
 rejects bad case files with one-line errors and exit status 2."""
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -154,7 +155,8 @@ def test_failing_fmu_exits_nonzero_and_keeps_finished_cases(tmp_path):
     artifacts = tmp_path / "artifacts"
     proc = cli("run", "case1", str(case), artifacts=artifacts)
     assert proc.returncode == 1
-    assert len(proc.stderr.strip().splitlines()) == 1 and "blew up" in proc.stderr
+    errors = without_progress(proc.stderr)         # (progress lines come on a slow machine)
+    assert len(errors) == 1 and "blew up" in errors[0], proc.stderr
     assert "reactor" in proc.stderr and "fmi2DoStep" in proc.stderr
     done = read_csv(artifacts / "results" / "case1.csv")
     assert len(done) == 10001
@@ -167,16 +169,18 @@ def test_failing_fmu_exits_nonzero_and_keeps_finished_cases(tmp_path):
 
 
 def test_ctrl_c_exits_nonzero_and_keeps_finished_cases(tmp_path):
+    """Ctrl-C inside the last case: the process sends itself SIGINT right after it made the
+    last case's staging folder (tests/fixtures/signal_at), wherever the helper is with the
+    figures of the cases before - never a signal after a watched folder appeared, which a
+    loaded machine could miss (the run over) or reach late."""
     artifacts = tmp_path / "artifacts"
+    env = dict(os.environ, COSIM_TEST_SIGNAL_AT="mkdir:.mismatch.staging.",
+               PYTHONPATH=os.pathsep.join([str(ROOT / "tests" / "fixtures" / "signal_at")]
+                                          + [p for p in [os.environ.get("PYTHONPATH")] if p]))
     proc = subprocess.Popen([sys.executable, "-m", "cstr_cosim", "--artifacts", str(artifacts), "run",
                              "case1", "case2", "mismatch"], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 300
-    while not list(artifacts.glob(".mismatch.staging.*")):     # inside the last case now
-        assert proc.poll() is None and time.time() < deadline
-        time.sleep(0.01)
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=120)
+                            stderr=subprocess.PIPE, text=True, env=env)
+    out, err = proc.communicate(timeout=600)
     assert proc.returncode == 130, err
     assert "interrupted" in err and len(without_progress(err)) == 1, err
     assert not (artifacts / "results" / "mismatch.json").exists()

@@ -7,7 +7,7 @@ import contextlib
 import errno
 import os
 import shutil
-import tempfile
+import secrets
 import threading
 from pathlib import Path
 
@@ -33,7 +33,7 @@ class CaseOutputs:
         self.committed = False
         self.error = None                # a failure to move the set, from another thread
         _remove_abandoned(self.artifacts, name)
-        self.stage = Path(tempfile.mkdtemp(prefix=f".{name}.staging.{os.getpid()}.", dir=self.artifacts))
+        self.stage = _make_stage(self.artifacts, name)
 
     def path(self, folder, file):
         if folder not in FOLDERS:
@@ -115,6 +115,22 @@ class CaseOutputs:
 
     def discard(self):
         shutil.rmtree(self.stage, ignore_errors=True)
+
+
+def _make_stage(artifacts, name):
+    """A new staging folder ``.<name>.staging.<pid>.<random>`` in ``artifacts``. Its name is
+    known before it is made, so that a signal raised right after it is made (KeyboardInterrupt
+    at the next bytecode, which ``tempfile.mkdtemp`` would lose the name in) removes it."""
+    while True:
+        stage = artifacts / f".{name}.staging.{os.getpid()}.{secrets.token_hex(4)}"
+        try:
+            os.mkdir(stage, 0o700)
+            return stage
+        except FileExistsError:
+            continue
+        except BaseException:
+            shutil.rmtree(stage, ignore_errors=True)
+            raise
 
 
 def _files(folder):

@@ -291,13 +291,15 @@ def run_case(case, artifacts, *, progress=None, log=print, references=None, work
     references = references or {}
     artifacts = Path(artifacts)
     fmu_dir, _ = ensure_built(artifacts, log=log, fmi=fmi)
-    outputs = CaseOutputs(artifacts, case.name)
+    outputs = None
     try:
+        outputs = CaseOutputs(artifacts, case.name)     # (inside: a signal right after it goes too)
         with last_words(outputs.fail):           # a command ended at once keeps the rows too
             doc, args = _run_case(case, fmu_dir, outputs, progress, references)
         outputs.done("data")
     except BaseException:
-        outputs.fail()
+        if outputs is not None:
+            outputs.fail()
         raise
     if work is None:
         _draw_and_commit(outputs, args)
