@@ -129,7 +129,7 @@ def cmd_sweep(args):
     from cstr_cosim.runner import ensure_built
     from cstr_cosim.studies import load_study
     from cstr_cosim.study_executors import run_dask, run_serial
-    from cstr_cosim.study_outputs import PartialTable, write_outputs
+    from cstr_cosim.study_outputs import PARTIAL, PartialTable, resumable_rows, settings_key, write_outputs
     from cstr_cosim.study_tasks import STATUS_FAILED, STATUS_INFRA
     import logging
     # failures come back as rows; --verbose: distributed's warnings too
@@ -159,10 +159,19 @@ def cmd_sweep(args):
     if not args.quiet and not (serial and args.workers is None):
         print(f"sweep {study.name}: {len(study.runs)} runs on {'serial' if serial else where}")
     out = args.artifacts / "studies" / study.name
-    with PartialTable(study, out) as partial:
+    key = settings_key(study, fmu_dir)
+    kept, note = ([], None) if args.no_resume else resumable_rows(study, out, key)
+    if args.no_resume and (out / PARTIAL).is_file():
+        note = f"{out / PARTIAL} not resumed (--no-resume): replaced"
+    if note and not args.quiet:
+        print(f"sweep {study.name}: {note}")
+    done = frozenset(r["run"] for r in kept)
+    with PartialTable(study, out, key, kept) as partial:
         try:
-            if serial:
-                rows = run_serial(study, fmu_dir, progress, on_row=partial)
+            if len(done) == len(study.runs):
+                rows = []
+            elif serial:
+                rows = run_serial(study, fmu_dir, progress, on_row=partial, skip=done)
             else:
                 # the embedded cluster's processes ignore Ctrl-C (this process closes them)
                 # held back, not ignored: the cluster's workers and its event loop inherit the blocked
@@ -172,13 +181,14 @@ def cmd_sweep(args):
                 try:
                     rows = run_dask(study, fmu_dir, workers=args.workers, scheduler=args.scheduler,
                                     security=security, connect_timeout=args.connect_timeout,
-                                    progress=progress, on_row=partial, on_submitted=restore)
+                                    progress=progress, on_row=partial, on_submitted=restore, skip=done)
                 finally:
                     restore()
         except BaseException:
             if partial.rows:
                 print(f"{NAME}: {partial.rows} finished runs kept in {partial.path}", file=sys.stderr)
             raise
+    rows = sorted(kept + rows, key=lambda r: r["run"])
     doc = write_outputs(study, rows, out)
     failed = sum(r["status"] == STATUS_FAILED for r in rows)
     infra = [r for r in rows if r["status"] == STATUS_INFRA]
@@ -352,6 +362,10 @@ def build_parser():
     p.add_argument("--tls-cert", default=None, metavar="PEM", help="client certificate for --scheduler")
     p.add_argument("--tls-key", default=None, metavar="PEM",
                    help="client key for --scheduler (when not inside --tls-cert)")
+    p.add_argument("--no-resume", action="store_true",
+                   help="run every run, ignoring the rows of an interrupted sweep of the same "
+                        "settings in ARTIFACTS/studies/<study>/results.partial.csv (by default a "
+                        "rerun keeps them and runs the rest; other settings: the file is replaced)")
     p = command("all", cmd_all, "regenerate everything: every shipped study, then every case",
                 "Regenerate every generated artifact under ARTIFACTS: sweep each shipped study "
                 "(as 'cstr-cosim sweep STUDY'), then run every shipped case (as 'cstr-cosim "

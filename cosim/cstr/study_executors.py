@@ -25,9 +25,11 @@ def cluster_pays_off(study, cores):
     return parallel < serial, why
 
 
-def run_serial(study, fmu_dir, progress=None, on_row=None):
-    """Every run in this process, in order; ``on_row(row)`` is called as each finishes."""
+def run_serial(study, fmu_dir, progress=None, on_row=None, skip=frozenset()):
+    """Every run in this process (but those whose index is in ``skip``), in order;
+    ``on_row(row)`` is called as each finishes."""
     tasks, files = prepare(study, fmu_dir)
+    tasks = [t for t in tasks if t.index not in skip]
     rows = []
     for i, task in enumerate(tasks):
         rows.append(run_task(task, files))
@@ -43,17 +45,19 @@ def _blob(data):
 
 
 def run_dask(study, fmu_dir, *, workers=None, scheduler=None, security=None,
-             connect_timeout=None, progress=None, on_row=None, on_submitted=None):
+             connect_timeout=None, progress=None, on_row=None, on_submitted=None, skip=frozenset()):
     """Run every task on dask.distributed: the embedded secure LocalCluster (``workers``
     processes) or the existing cluster at ``scheduler``. The FMU bytes are read here and sent
     once to every worker; ``on_submitted()`` is called once the work is submitted (nothing of
     the client's files is read after it). A task whose worker keeps dying, or that the cluster
-    loses, becomes an "infrastructure" row. Rows come back in run order."""
+    loses, becomes an "infrastructure" row. Rows come back in run order; the runs whose index
+    is in ``skip`` are not run."""
     import asyncio
     import concurrent.futures
     from distributed import as_completed
     from .cluster import DEFAULT_CONNECT_TIMEOUT, open_client
     tasks, files = prepare(study, fmu_dir)
+    tasks = [t for t in tasks if t.index not in skip]
     blobs = {digest: Path(path).read_bytes() for digest, path in files.items()}
     timeout = DEFAULT_CONNECT_TIMEOUT if connect_timeout is None else connect_timeout
     with open_client(workers=workers, scheduler=scheduler, security=security,
