@@ -44,10 +44,15 @@ def built(tmp_path_factory):
 
 
 @pytest.mark.parametrize("moment", ["sweep setpoint:", "setpoint: 4/40 runs"])
-def test_ctrl_c_stops_a_sweep_on_the_cluster_at_any_moment(built, moment):
+def test_ctrl_c_stops_a_sweep_on_the_cluster_at_any_moment(built, moment, tmp_path):
+    """(--no-resume: each moment from the start, whatever an earlier one left; TMPDIR of its
+    own: the cluster's and the workers' temporary folders are gone with the sweep.)"""
+    tmp = tmp_path / "TMPDIR"
+    tmp.mkdir()
     p = subprocess.Popen([sys.executable, "-m", "cstr_cosim", "--artifacts", str(built), "-v", "sweep",
-                          "setpoint", "--workers", "2"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                         text=True, cwd=built.parent, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+                          "setpoint", "--workers", "2", "--no-resume"], stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True, cwd=built.parent,
+                         env=dict(os.environ, PYTHONUNBUFFERED="1", TMPDIR=str(tmp)))
     seen, family = [], set()
     try:
         for line in p.stdout:
@@ -78,6 +83,7 @@ def test_ctrl_c_stops_a_sweep_on_the_cluster_at_any_moment(built, moment):
     while any(alive(pid) for pid in family) and time.monotonic() < end:
         time.sleep(0.1)
     assert [pid for pid in family if alive(pid)] == [], "processes of the sweep outlived it"
+    assert [p.name for p in tmp.iterdir() if p.name.startswith("cstr_cosim_")] == []
 
 
 def test_small_studies_run_serially_saying_so_and_large_ones_on_the_cluster(built):
