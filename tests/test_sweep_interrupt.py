@@ -83,7 +83,7 @@ def test_ctrl_c_stops_a_sweep_on_the_cluster_at_any_moment(built, moment, tmp_pa
     while any(alive(pid) for pid in family) and time.monotonic() < end:
         time.sleep(0.1)
     assert [pid for pid in family if alive(pid)] == [], "processes of the sweep outlived it"
-    assert [p.name for p in tmp.iterdir() if p.name.startswith("cstr_cosim_")] == []
+    assert list(tmp.iterdir()) == []                  # (dask's scratch space was left here)
 
 
 def test_small_studies_run_serially_saying_so_and_large_ones_on_the_cluster(built):

@@ -142,6 +142,9 @@ def embedded_cluster(workers=None):
     log = logging.getLogger("distributed")
     level = log.level
     log.setLevel(SILENCE_LOGS)
+    # dask's own scratch space (dask-scratch-space) in that folder too, not left in TMPDIR
+    import dask
+    config = dask.config.set({"temporary-directory": scratch})
     try:
         try:
             with scheduler_without_http():
@@ -160,5 +163,6 @@ def embedded_cluster(workers=None):
         finally:
             cluster.close()
     finally:
+        config.__exit__(None, None, None)
         log.setLevel(level)
         remove_temporary_folder(scratch)
