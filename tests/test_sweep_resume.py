@@ -70,6 +70,7 @@ def interrupted_sweep(artifacts, study):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 130, "".join(seen) + out
+    assert "(a rerun with the same settings resumes from them)" in out, out
     folder = artifacts / "studies" / "resume"
     partial = rows_of(folder / "results.partial.csv")
     assert (folder / "results.partial.key").is_file() and not (folder / "results.csv").exists()

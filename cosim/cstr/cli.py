@@ -186,7 +186,8 @@ def cmd_sweep(args):
                     restore()
         except BaseException:
             if partial.rows:
-                print(f"{NAME}: {partial.rows} finished runs kept in {partial.path}", file=sys.stderr)
+                print(f"{NAME}: {partial.rows} finished runs kept in {partial.path} (a rerun with the same "
+                      "settings resumes from them)", file=sys.stderr)
             raise
     rows = sorted(kept + rows, key=lambda r: r["run"])
     doc = write_outputs(study, rows, out)
