@@ -21,9 +21,9 @@ class CaseOutputs:
     ``path(folder, file)`` gives where to write a file (``folder``: "results" or "figures");
     ``done(part)`` marks a part ("data", "figures") finished and moves the whole set into
     place once every part in ``parts`` is done; when that fails nothing of the set is moved
-    but its rows (as ``fail()`` keeps them), the staging folder goes, the error is raised. ``fail()`` keeps the rows of failed runs and
-    drops the rest. Thread-safe (figures may finish in another thread).
-    """
+    but its rows (as ``fail()`` keeps them), the staging folder goes, the error is raised.
+    ``fail()`` keeps the rows of failed runs and drops the rest. Thread-safe (figures may
+    finish in another thread)."""
 
     def __init__(self, artifacts, name, parts=("data", "figures")):
         self.artifacts, self.name = Path(artifacts), name

@@ -1,5 +1,6 @@
-"""What a study writes: its table (``results.csv``, and ``results.partial.csv`` while it
-runs), ``summary.json``, its figures and report section."""
+"""What a study writes: its table (``results.csv``, and ``results.partial.csv`` with
+``results.partial.key`` while it runs, or after it was stopped: a rerun of the same settings
+resumes from them), ``summary.json``, its figures and report section."""
 import csv
 import io
 import json
