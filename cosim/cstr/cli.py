@@ -211,7 +211,7 @@ def cmd_all(args):
     status = 0
     for name in list_studies():
         sweep = argparse.Namespace(**vars(args), study=name, scheduler=None, connect_timeout=5.0,
-                                   tls_ca_file=None, tls_cert=None, tls_key=None)
+                                   tls_ca_file=None, tls_cert=None, tls_key=None, no_resume=False)
         status = max(status, cmd_sweep(sweep))
     run = argparse.Namespace(**vars(args), cases=[], fmi=2)
     return max(status, cmd_run(run))
