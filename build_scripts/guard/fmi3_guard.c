@@ -179,6 +179,7 @@ typedef struct Guard {
     size_t ncats;
     char name[256];
     char reason[512];                   /* why the instance is in error or fatal */
+    unsigned generation;                /* of the Python interpreter it was made in */
     RuleTable t;                        /* instantiationToken, resources folder, variables, rules */
 } Guard;
 
@@ -197,7 +198,7 @@ static int category_on(const Guard *g, const char *category) {
 }
 
 static void forward(Guard *g, fmi3Status status, const char *category, const char *msg) {
-    if (!g->host_log) return;
+    if (!logger_usable((const void *)g->host_log)) return;   /* none, or Python's and Python gone */
     if (status < fmi3Error && !category_on(g, category)) return;
     g->host_log(g->env, status, category, msg);
 }
@@ -277,7 +278,19 @@ static fmi3Status got(Guard *g, fmi3Status s) {
     return s == fmi3OK && g->worst >= fmi3Error ? fmi3Error : (s == fmi3Fatal ? settle(g, s) : s);
 }
 
-#define GUARD(c) Guard *g = (Guard *)(c); if (!g || g->live != LIVE) return fmi3Error; g->worst = fmi3OK; adopt_thread()
+/* A call after the host ended Python (python_gone): answered here, never forwarded. fmi3Terminate
+ * is a warning (there is nothing left to terminate), every other call an error. */
+static fmi3Status orphaned(Guard *g, const char *fn, const char *why) {
+    fmi3Status s = strcmp(fn, "fmi3Terminate") == 0 ? fmi3Warning : fmi3Error;
+    glog(g, s, "%s: not forwarded to the model: %s", fn, why);
+    return s;
+}
+
+/* every FMI function's start: a live instance of this library, the interpreter still there, this
+ * thread's Python thread state, this build's modules in sys.modules */
+#define GUARD(c) Guard *g = (Guard *)(c); if (!g || g->live != LIVE) return fmi3Error; g->worst = fmi3OK; \
+    const char *gone_ = python_gone(g->generation); if (gone_) return orphaned(g, __func__, gone_); \
+    adopt_thread(); claim_modules(g->t.resdir, g->t.guid, g->t.slave)
 
 static const char *type_name(char type) {
     switch (type) {
@@ -333,7 +346,7 @@ EXPORT const char *fmi3GetVersion(void) { return fmi3Version; }
 
 /* before an instance exists: said through the callback the host gave, if any */
 static void say(fmi3InstanceEnvironment env, fmi3LogMessageCallback log, const char *msg) {
-    if (log) log(env, fmi3Error, "logStatusError", msg);
+    if (logger_usable((const void *)log)) log(env, fmi3Error, "logStatusError", msg);
 }
 
 EXPORT fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String instantiationToken,
@@ -391,9 +404,9 @@ EXPORT fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3Str
         goto fail;
     }
     /* earlyReturnAllowed: harmless, these FMUs never return early (earlyReturn is always false) */
-    if (!read_rules(&g->t, resourcePath, 0)) {
-        glog(g, fmi3Error, "fmi3InstantiateCoSimulation: cannot read fmi_guard.txt in the resources folder %s",
-             resourcePath ? resourcePath : "(null)");
+    char why[8192];
+    if (!read_rules(&g->t, resourcePath, 0, why, sizeof why)) {
+        glog(g, fmi3Error, "fmi3InstantiateCoSimulation: %s", why);
         goto fail;
     }
     if (!instantiationToken || strcmp(instantiationToken, g->t.guid) != 0) {
@@ -415,8 +428,13 @@ EXPORT fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3Str
     inner_state_live = 1;
     g->inner = F.InstantiateCoSimulation(instanceName, instantiationToken, uri, visible, loggingOn, fmi3False,
                                          fmi3False, NULL, 0, g, guard_logger, NULL);
-    if (!g->inner) goto fail;
-    runtime_instantiated();
+    if (!g->inner) {
+        glog(g, fmi3Error, "fmi3InstantiateCoSimulation: pythonfmu3 could not instantiate the model%s%s",
+             g->reason[0] ? ": " : " (it said nothing)", g->reason);
+        goto fail;
+    }
+    runtime_instantiated(&g->t);
+    g->generation = py_generation;
     g->state = S_INSTANTIATED;
     return g;
 fail:
@@ -429,8 +447,15 @@ fail:
 EXPORT void fmi3FreeInstance(fmi3Instance c) {
     Guard *g = (Guard *)c;
     if (!g || g->live != LIVE) return;
-    adopt_thread();
-    if (g->state != S_FATAL && g->inner) F.FreeInstance(g->inner);     /* after fatal: leak, never touch */
+    const char *gone = python_gone(g->generation);
+    if (gone) {
+        glog(g, fmi3Warning, "fmi3FreeInstance: %s; the model's Python objects are left to the end of the process",
+             gone);
+    } else {
+        adopt_thread();
+        claim_modules(g->t.resdir, g->t.guid, g->t.slave);
+        if (g->state != S_FATAL && g->inner) F.FreeInstance(g->inner);     /* after fatal: leak, never touch */
+    }
     if (g->inner) runtime_freed(&g->t);
     g->live = 0;
     clear_categories(g);

@@ -128,6 +128,7 @@ typedef struct Guard {
     char name[256];
     char reason[512];                   /* why the instance is in error or fatal */
     double last_time;
+    unsigned generation;                /* of the Python interpreter it was made in */
     RuleTable t;                        /* GUID, resources folder, variables, rules */
 } Guard;
 
@@ -135,7 +136,7 @@ typedef struct Guard {
 /* The message goes out as the format string with every '%' doubled and no arguments: a host
  * that formats it (as the standard says) and one that prints it as it is both show the text. */
 static void forward(Guard *g, fmi2String name, fmi2Status status, fmi2String category, const char *msg) {
-    if (!g->host.logger) return;
+    if (!logger_usable((const void *)g->host.logger)) return;   /* none, or Python's and Python gone */
     char out[2048];
     size_t k = 0;
     for (const char *p = msg ? msg : ""; *p && k + 2 < sizeof out; p++) {
@@ -189,7 +190,19 @@ static fmi2Status settle(Guard *g, fmi2Status s) {
     return s;
 }
 
-#define GUARD(c) Guard *g = (Guard *)(c); if (!g || g->live != 0x5eed) return fmi2Error; g->worst = fmi2OK; adopt_thread()
+/* A call after the host ended Python (python_gone): answered here, never forwarded. fmi2Terminate
+ * is a warning (there is nothing left to terminate), every other call an error. */
+static fmi2Status orphaned(Guard *g, const char *fn, const char *why) {
+    fmi2Status s = strcmp(fn, "fmi2Terminate") == 0 ? fmi2Warning : fmi2Error;
+    glog(g, s, "%s: not forwarded to the model: %s", fn, why);
+    return s;
+}
+
+/* every FMI function's start: a live instance of this library, the interpreter still there, this
+ * thread's Python thread state, this build's modules in sys.modules */
+#define GUARD(c) Guard *g = (Guard *)(c); if (!g || g->live != 0x5eed) return fmi2Error; g->worst = fmi2OK; \
+    const char *gone_ = python_gone(g->generation); if (gone_) return orphaned(g, __func__, gone_); \
+    adopt_thread(); claim_modules(g->t.resdir, g->t.guid, g->t.slave)
 
 static const char *type_name(char type) {
     return type == 'R' ? "Real" : type == 'I' ? "Integer" : type == 'E' ? "Enumeration"
@@ -224,7 +237,12 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
                                      const fmi2CallbackFunctions *functions, fmi2Boolean visible,
                                      fmi2Boolean loggingOn) {
     Guard *g = calloc(1, sizeof(Guard));
-    if (!g) return NULL;
+    if (!g) {
+        if (functions && logger_usable((const void *)functions->logger))
+            functions->logger(functions->componentEnvironment, name ? name : "instance", fmi2Error, "logStatusError",
+                              "fmi2Instantiate: out of memory");
+        return NULL;
+    }
     g->live = 0x5eed;
     if (functions) g->host = *functions;
     snprintf(g->name, sizeof g->name, "%s", name ? name : "instance");
@@ -232,9 +250,9 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
         glog(g, fmi2Error, "fmi2Instantiate: only co-simulation (fmi2CoSimulation) is supported");
         goto fail;
     }
-    if (!read_rules(&g->t, resources, 1)) {
-        glog(g, fmi2Error, "fmi2Instantiate: cannot read fmi_guard.txt in the resources location %s",
-             resources ? resources : "(null)");
+    char why[8192];
+    if (!read_rules(&g->t, resources, 1, why, sizeof why)) {
+        glog(g, fmi2Error, "fmi2Instantiate: %s", why);
         goto fail;
     }
     if (!guid || strcmp(guid, g->t.guid) != 0) {
@@ -254,8 +272,13 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
     g->mine.logger = guard_logger;
     g->mine.componentEnvironment = g;
     g->inner = F.Instantiate(name, type, guid, uri, &g->mine, visible, loggingOn);
-    if (!g->inner) goto fail;
-    runtime_instantiated();
+    if (!g->inner) {
+        glog(g, fmi2Error, "fmi2Instantiate: pythonfmu could not instantiate the model%s%s",
+             g->reason[0] ? ": " : " (it said nothing)", g->reason);
+        goto fail;
+    }
+    runtime_instantiated(&g->t);
+    g->generation = py_generation;
     g->state = S_INSTANTIATED;
     return g;
 fail:
@@ -268,8 +291,15 @@ fail:
 EXPORT void fmi2FreeInstance(fmi2Component c) {
     Guard *g = (Guard *)c;
     if (!g || g->live != 0x5eed) return;
-    adopt_thread();
-    if (g->state != S_FATAL && g->inner) F.FreeInstance(g->inner);     /* after fatal: leak, never touch */
+    const char *gone = python_gone(g->generation);
+    if (gone) {
+        glog(g, fmi2Warning, "fmi2FreeInstance: %s; the model's Python objects are left to the end of the process",
+             gone);
+    } else {
+        adopt_thread();
+        claim_modules(g->t.resdir, g->t.guid, g->t.slave);
+        if (g->state != S_FATAL && g->inner) F.FreeInstance(g->inner);     /* after fatal: leak, never touch */
+    }
     if (g->inner) runtime_freed(&g->t);
     g->live = 0;
     free_rules(&g->t);

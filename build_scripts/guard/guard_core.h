@@ -18,6 +18,7 @@
 #define GUARD_CORE_H
 
 #include <dlfcn.h>
+#include <errno.h>
 #include <pthread.h>
 #include <sys/stat.h>
 #include <wchar.h>
@@ -64,10 +65,15 @@ static void *open_inner(char *path, size_t size) {
  *   1. the file named by $CSTR_FMU_LIBPYTHON;
  *   2. the libpython the FMU was built with (`libpython PATH` in fmi_guard.txt);
  *   3. the sonames of the CPython versions the FMUs run on (3.9-3.13; the built one first).
+ * A library that loads but is not a CPython of those versions (no Py_IsInitialized/PyGILState
+ * API, or another version) is unloaded and said, and the next is tried; a process whose own
+ * libpython is of another version is refused, saying so.
  * An interpreter that is not initialized yet gets the home of the library found (the prefix
  * holding lib/pythonX.Y/os.py) unless $PYTHONHOME is set, so it never takes the standard
  * library of another Python found first on PATH. */
 #define LIBPYTHON_ENV "CSTR_FMU_LIBPYTHON"
+#define PY_MINOR_MIN 9                       /* the CPython 3.x versions the FMUs run on */
+#define PY_MINOR_MAX 13
 
 typedef struct {
     int (*IsInitialized)(void);
@@ -89,6 +95,9 @@ typedef struct {
     void (*SetInterrupt)(void);              /* PyErr_SetInterrupt */
     void (*ClearState)(void *);              /* PyThreadState_Clear */
     void (*DeleteCurrent)(void);             /* PyThreadState_DeleteCurrent */
+    int (*IsFinalizing)(void);               /* Py_IsFinalizing (3.13) or _Py_IsFinalizing; optional */
+    void *(*GetModuleDict)(void);            /* PyImport_GetModuleDict; optional */
+    void *(*DictGetItemString)(void *, const char *);   /* PyDict_GetItemString; optional */
 } PyApi;
 
 static PyApi PY;
@@ -111,6 +120,8 @@ static int py_bind(void *scope) {
     PYSYM(ExceptionMatches, "PyErr_ExceptionMatches"); PYSYM(KeyboardInterrupt, "PyExc_KeyboardInterrupt");
     PYSYM(ErrPrint, "PyErr_Print"); PYSYM(ErrClear, "PyErr_Clear"); PYSYM(SetInterrupt, "PyErr_SetInterrupt");
     PYSYM(ClearState, "PyThreadState_Clear"); PYSYM(DeleteCurrent, "PyThreadState_DeleteCurrent");
+    if (!PYSYM(IsFinalizing, "Py_IsFinalizing")) PYSYM(IsFinalizing, "_Py_IsFinalizing");
+    PYSYM(GetModuleDict, "PyImport_GetModuleDict"); PYSYM(DictGetItemString, "PyDict_GetItemString");
     return PY.ThisThreadState && PY.Ensure && PY.Release && PY.SaveThread && PY.RestoreThread && PY.GetVersion
         && PY.DictNew && PY.RunString && PY.DecRef && PY.ExceptionMatches && PY.KeyboardInterrupt
         && PY.ErrPrint && PY.ErrClear && PY.SetInterrupt;
@@ -127,6 +138,46 @@ static void py_version(char *out, size_t n) {
         out[k] = v[k];
     }
     out[k] = 0;
+}
+
+/* 1 if the bound library is a CPython the FMUs run on; else 0 and what it is in out */
+static int py_version_ok(char *out, size_t n) {
+    char ver[16];
+    py_version(ver, sizeof ver);
+    int minor = -1;
+    if (strncmp(ver, "3.", 2) == 0 && ver[2]) minor = atoi(ver + 2);
+    if (minor >= PY_MINOR_MIN && minor <= PY_MINOR_MAX) return 1;
+    snprintf(out, n, "CPython %s; the FMUs run on CPython 3.%d-3.%d", ver[0] ? ver : "of an unknown version",
+             PY_MINOR_MIN, PY_MINOR_MAX);
+    return 0;
+}
+
+/* The interpreter is running and not being finalized: only then may anything call into it.
+ * A host that ends Python before it frees our instances (OMSimulator's Python API and CLI
+ * destroy their models at process exit, after Py_Finalize) gets answers from the guard alone. */
+static int py_alive(void) {
+    return py_ready && PY.IsInitialized() && !(PY.IsFinalizing && PY.IsFinalizing());
+}
+
+/* A host's callback that can still be called when Python is gone: code of a loaded object that
+ * is not Python's (no Py_IsInitialized in it: not libpython, not a python executable) and not a
+ * ctypes/libffi trampoline (a Python function behind it; a closure in anonymous memory has no
+ * object at all). */
+static int callable_without_python(const void *fn) {
+    Dl_info info;
+    if (!fn || !dladdr(fn, &info) || !info.dli_fname || !info.dli_fname[0]) return 0;
+    if (strstr(info.dli_fname, "libffi") || strstr(info.dli_fname, "_ctypes")) return 0;
+    void *h = dlopen(info.dli_fname, RTLD_NOW | RTLD_NOLOAD);
+    int python = h && dlsym(h, "Py_IsInitialized") != NULL;
+    if (h) dlclose(h);
+    return !python;
+}
+
+/* the host's logger may be called now (Python running or not started yet, or not Python's code) */
+static int logger_usable(const void *fn) {
+    if (!fn) return 0;
+    if (!py_ready || py_alive()) return 1;
+    return callable_without_python(fn);
 }
 
 static int is_dir(const char *p) { struct stat st; return stat(p, &st) == 0 && S_ISDIR(st.st_mode); }
@@ -164,8 +215,11 @@ static int py_try(const char *what, char *tried, size_t n) {
         snprintf(tried + k, n - k, "%s%s (%s)", k ? "; " : "", what, e ? e : "not found");
         return 0;
     }
-    if (!py_bind(h)) {                                /* a library, but not a libpython we can use */
-        snprintf(tried + k, n - k, "%s%s (no Py_IsInitialized/PyGILState API)", k ? "; " : "", what);
+    char why[160] = "no Py_IsInitialized/PyGILState API";
+    if (!py_bind(h) || !py_version_ok(why, sizeof why)) {   /* a library, but not a libpython we can use */
+        snprintf(tried + k, n - k, "%s%s (%s)", k ? "; " : "", what, why);
+        memset(&PY, 0, sizeof PY);
+        dlclose(h);                                   /* its symbols out of the global scope again */
         return 0;
     }
     snprintf(py_loaded_name, sizeof py_loaded_name, "%s", what);
@@ -175,7 +229,13 @@ static int py_try(const char *what, char *tried, size_t n) {
 /* Make sure a libpython is in the global scope; on failure py_problem says what was tried. */
 static int py_load(const char *built_with) {
     if (py_ready) return 1;
-    if (!py_bind(RTLD_DEFAULT)) {
+    if (py_bind(RTLD_DEFAULT)) {
+        char why[160];
+        if (!py_version_ok(why, sizeof why)) {
+            snprintf(py_problem, sizeof py_problem, "this process runs %s", why);
+            return 0;
+        }
+    } else {
         char tried[1536] = "";
         const char *env = getenv(LIBPYTHON_ENV);
         int ok = 0;
@@ -183,21 +243,23 @@ static int py_load(const char *built_with) {
         else snprintf(tried, sizeof tried, "$%s (not set)", LIBPYTHON_ENV);
         int env_failed = env && env[0] && !ok;
         if (!ok && built_with && built_with[0]) ok = py_try(built_with, tried, sizeof tried);
-        static const char *sonames[] = {"libpython3.13.so.1.0", "libpython3.12.so.1.0", "libpython3.11.so.1.0",
-                                        "libpython3.10.so.1.0", "libpython3.9.so.1.0"};
         const char *base = built_with ? strrchr(built_with, '/') : NULL;
         base = base ? base + 1 : built_with;
         if (!ok && base && base[0]) ok = py_try(base, tried, sizeof tried);   /* its soname, on the search path */
-        for (size_t i = 0; !ok && i < sizeof sonames / sizeof *sonames; i++)
-            if (!base || strcmp(base, sonames[i]) != 0) ok = py_try(sonames[i], tried, sizeof tried);
+        for (int minor = PY_MINOR_MAX; !ok && minor >= PY_MINOR_MIN; minor--) {
+            char soname[32];
+            snprintf(soname, sizeof soname, "libpython3.%d.so.1.0", minor);
+            if (!base || strcmp(base, soname) != 0) ok = py_try(soname, tried, sizeof tried);
+        }
         if (ok && env_failed)
             snprintf(py_warning, sizeof py_warning, "$%s = %s could not be loaded; took %s instead (tried: %s)",
                      LIBPYTHON_ENV, env, py_loaded_name, tried);
         if (!ok) {
             snprintf(py_problem, sizeof py_problem,
                      "this process has no libpython and none could be loaded; tried: %s. Set %s to the path "
-                     "of a shared libpython of CPython 3.9-3.13 (e.g. `python3 -c \"import sysconfig; "
-                     "print(sysconfig.get_config_var('LIBDIR'))\"`/libpython3.X.so.1.0)", tried, LIBPYTHON_ENV);
+                     "of a shared libpython of CPython 3.%d-3.%d (e.g. `python3 -c \"import sysconfig; "
+                     "print(sysconfig.get_config_var('LIBDIR'))\"`/libpython3.X.so.1.0)", tried, LIBPYTHON_ENV,
+                     PY_MINOR_MIN, PY_MINOR_MAX);
             return 0;
         }
     }
@@ -227,7 +289,7 @@ static void adopted_release(void *p) {
     Adopted *a = p;
     /* Python's own thread-local pointer may already be gone (key destructors run in no
      * order): delete the state directly, not through PyGILState_Release */
-    if (a && py_ready && a->generation == py_generation && PY.IsInitialized() && PY.ClearState && PY.DeleteCurrent) {
+    if (a && a->generation == py_generation && py_alive() && PY.ClearState && PY.DeleteCurrent) {
         PY.RestoreThread(a->tstate);
         PY.ClearState(a->tstate);
         PY.DeleteCurrent();                           /* and releases the GIL */
@@ -237,7 +299,7 @@ static void adopted_release(void *p) {
 static void adopted_init(void) { adopted_key_ok = pthread_key_create(&adopted_key, adopted_release) == 0; }
 
 static void adopt_thread_slow(void) {
-    if (!py_ready || !PY.IsInitialized()) return;
+    if (!py_alive()) return;
     if (PY.ThisThreadState()) { adopted_generation = py_generation; return; }   /* the host's own */
     pthread_once(&adopted_once, adopted_init);
     Adopted *a = malloc(sizeof *a);
@@ -260,7 +322,7 @@ static inline void adopt_thread(void) {
  * host's other threads may import meanwhile (os.path.realpath lets them run): the code iterates
  * over copies of sys.modules and sys.path_importer_cache. */
 static void py_run_with(const char *body, const char *dir, const char *guid) {
-    if (!py_ready || !PY.IsInitialized()) return;
+    if (!py_alive()) return;
     char code[4096 + 8192 + 1024];
     char hex[8193], ghex[129];
     size_t n = strlen(dir), m = strlen(guid);
@@ -288,18 +350,78 @@ static void py_run_with(const char *body, const char *dir, const char *guid) {
     PY.Release(gil);
 }
 
-/* The modules of this model (by GUID) imported by an earlier load in this process, kept out of
- * sys.modules between loads. pythonfmu 0.7.0 keeps a reference to the slave class of every
- * instance it makes and never releases it, so a model whose modules are imported afresh by every
- * load keeps one module tree alive per load (~125 KB measured, per load and free in a Python
- * host). Before an instantiation those modules go back into sys.modules (where no live FMU holds
- * the name), so pythonfmu finds them imported, as it did when nothing was ever cleaned up. */
-#define GUARD_CACHE "sys.__dict__.setdefault(\"_cstr_fmu_guard_modules\", {}).setdefault(bytes.fromhex(_g).decode(), {})"
+/* The modules of each model, by GUID (FMI 2.0) or instantiationToken (FMI 3.0), kept in
+ * sys._cstr_fmu_guard_modules = {guid: {name: module}} (one registry for every guard in the
+ * process: each FMU's copy of this library has its own statics, Python has one sys.modules).
+ *  - Two builds of one model (the same module names, different GUIDs) live in one process: each
+ *    runs its own code. Before an instantiation, and before any call when another build's
+ *    modules hold this one's names (its slave module in sys.modules is not its own), the guard
+ *    claims the names: the other builds' modules of the same top-level names go out of
+ *    sys.modules (they stay in their build's registry) and this build's go in, so
+ *    pythonfmu's import (by name, through sys.modules) and a model's own imports at run time
+ *    (e.g. `from .stability import ...` in a function) find this build's. Without it the
+ *    second build imported nothing and ran the first's code. Claims are not atomic against a
+ *    host thread running another build's Python code meanwhile (two builds of one model
+ *    stepped in parallel threads, and a model that imports at run time).
+ *  - One build loaded again: pythonfmu 0.7.0 keeps a reference to the slave class of every
+ *    instance it makes and never releases it, so a model whose modules are imported afresh by
+ *    every load keeps one module tree alive per load (~125 KB measured, per load and free in a
+ *    Python host). Before an instantiation the kept modules go back into sys.modules (where
+ *    the host holds no module of the name), so pythonfmu finds them imported.
+ * After an instantiation (_k) every module imported from the resources folder (as pythonfmu
+ * put it on sys.path: the module's file starts with it) is recorded as this build's. */
+#define GUARD_REGISTRY "sys.__dict__.setdefault(\"_cstr_fmu_guard_modules\", {})"
+#define GUARD_CACHE GUARD_REGISTRY ".setdefault(bytes.fromhex(_g).decode(), {})"
+#define GUARD_CLAIM \
+    "import os, sys\\n" \
+    "me = bytes.fromhex(_g).decode()\\n" \
+    "builds = " GUARD_REGISTRY "\\n" \
+    "mine = builds.setdefault(me, {})\\n" \
+    "r = os.fsdecode(bytes.fromhex(_h))\\n" \
+    "if _k:\\n" \
+    "    for k, m in list(sys.modules.items()):\\n" \
+    "        f = getattr(m, \"__file__\", None)\\n" \
+    "        if isinstance(f, str) and f.startswith(r + os.sep):\\n" \
+    "            mine[k] = m\\n" \
+    "try:\\n" \
+    "    tops = {n[:-3] if n.endswith(\".py\") else n for n in os.listdir(r)}\\n" \
+    "except OSError:\\n" \
+    "    tops = set()\\n" \
+    "tops |= {k.split(\".\")[0] for k in mine}\\n" \
+    "for g, kept in list(builds.items()):\\n" \
+    "    if g != me:\\n" \
+    "        for k, m in list(kept.items()):\\n" \
+    "            if k.split(\".\")[0] in tops and sys.modules.get(k) is m:\\n" \
+    "                del sys.modules[k]\\n" \
+    "for k, m in list(mine.items()):\\n" \
+    "    sys.modules.setdefault(k, m)\\n"
 
-static void py_lend_modules(const char *dir, const char *guid) {
-    py_run_with("'import sys\\n"
-                "for k, m in list(" GUARD_CACHE ".items()):\\n"
-                "    sys.modules.setdefault(k, m)\\n'", dir, guid);
+/* The slave module in sys.modules after this build's last claim (compared, never dereferenced:
+ * kept alive by the registry), and the interpreter it belongs to. */
+static void *claimed_slave = NULL;
+static unsigned claimed_generation = 0;
+
+static void *py_slave_module(const char *slave) {
+    if (!slave[0] || !PY.GetModuleDict || !PY.DictGetItemString || !py_alive()) return NULL;
+    int gil = PY.Ensure();
+    void *m = PY.DictGetItemString(PY.GetModuleDict(), slave);
+    PY.Release(gil);
+    return m;
+}
+
+/* keep: after an instantiation, record what it imported from the resources folder */
+static void py_claim_modules(const char *dir, const char *guid, const char *slave, int keep) {
+    if (!dir[0]) return;
+    py_run_with(keep ? "'_k = 1\\n" GUARD_CLAIM "'" : "'_k = 0\\n" GUARD_CLAIM "'", dir, guid);
+    claimed_slave = py_slave_module(slave);
+    claimed_generation = py_generation;
+}
+
+/* before a call that reaches the model: claim the names if another build holds them now */
+static void claim_modules(const char *dir, const char *guid, const char *slave) {
+    if (!claimed_slave || !py_alive()) return;
+    if (claimed_generation == py_generation && py_slave_module(slave) == claimed_slave) return;
+    py_claim_modules(dir, guid, slave, 0);
 }
 
 /* After the last instance of this FMU is freed: its resources folder off sys.path (pythonfmu
@@ -354,6 +476,7 @@ typedef struct {
     char guid[64];                      /* the GUID (FMI 2.0) or instantiationToken (FMI 3.0) */
     char resdir[4096];                  /* the resources folder, a decoded path */
     char libpython[1024];               /* the libpython the FMU was built with ("" if unknown) */
+    char slave[128];                    /* the slave module (resources/slavemodule.txt; "" if none) */
     Var *vars;
     size_t nvars;
     char rules[8][128];                 /* the rules' texts (r N TEXT), written by the build */
@@ -371,11 +494,17 @@ static void free_rules(RuleTable *t) {
     t->nvars = 0;
 }
 
+static int hex_digit(char c) {
+    return c >= '0' && c <= '9' ? c - '0' : c >= 'a' && c <= 'f' ? c - 'a' + 10 : c >= 'A' && c <= 'F' ? c - 'A' + 10 : -1;
+}
+
 /* resources: FMI 2.0's fmuResourceLocation, a URI (uri = 1), or FMI 3.0's resourcePath, a native
- * path with a trailing separator (uri = 0; one given as a file: URI anyway is read as one) */
-static int read_rules(RuleTable *t, const char *resources, int uri) {
+ * path with a trailing separator (uri = 0; one given as a file: URI anyway is read as one).
+ * The folder, decoded, into out; 0 and why (naming the fault) if it is none: a '%' not followed
+ * by two hex digits, a %00 (a NUL would cut the path short), a path longer than out. */
+static int resources_folder(const char *resources, int uri, char *out, size_t n, char *why, size_t wn) {
     const char *p = resources;
-    if (!p) return 0;
+    if (!p) { snprintf(why, wn, "no resources location (NULL)"); return 0; }
     if (strncmp(p, "file:", 5) == 0) uri = 1;
     if (strncmp(p, "file://", 7) == 0) {
         p += 7;
@@ -383,24 +512,54 @@ static int read_rules(RuleTable *t, const char *resources, int uri) {
     } else if (strncmp(p, "file:", 5) == 0) {
         p += 5;
     }
-    char path[4096];
-    /* undo %XX escapes of a URI */
     size_t k = 0;
-    for (; *p && k + 1 < sizeof path - 32; p++) {
-        if (uri && *p == '%' && p[1] && p[2]) {
-            char hex[3] = {p[1], p[2], 0};
-            path[k++] = (char)strtol(hex, NULL, 16);
-            p += 2;
-        } else {
-            path[k++] = *p;
+    for (const char *q = p; *q; q++) {
+        char c = *q;
+        if (uri && c == '%') {                        /* undo a %XX escape of a URI */
+            int hi = hex_digit(q[1]), lo = hi < 0 ? -1 : hex_digit(q[2]);
+            if (lo < 0) {
+                snprintf(why, wn, "the resources URI %s has a malformed escape at \"%.3s\" (a '%%' must be followed "
+                         "by two hex digits)", resources, q);
+                return 0;
+            }
+            if (hi == 0 && lo == 0) {
+                snprintf(why, wn, "the resources URI %s has %%00 (a NUL byte cannot be part of a path)", resources);
+                return 0;
+            }
+            c = (char)(hi * 16 + lo);
+            q += 2;
         }
+        if (k + 1 >= n) { snprintf(why, wn, "the resources location is longer than %zu bytes", n - 1); return 0; }
+        out[k++] = c;
     }
-    path[k] = 0;
-    while (k > 1 && path[k - 1] == '/') path[--k] = 0;
-    snprintf(t->resdir, sizeof t->resdir, "%s", path);
-    strcat(path, "/fmi_guard.txt");
+    out[k] = 0;
+    while (k > 1 && out[k - 1] == '/') out[--k] = 0;
+    return 1;
+}
+
+/* the first line of the folder's file `name` (without its line end) into out, "" if none */
+static void first_line(const char *dir, const char *name, char *out, size_t n) {
+    char path[4096 + 64];
+    snprintf(path, sizeof path, "%s/%s", dir, name);
+    out[0] = 0;
     FILE *f = fopen(path, "r");
-    if (!f) return 0;
+    if (!f) return;
+    if (!fgets(out, (int)n, f)) out[0] = 0;
+    out[strcspn(out, "\r\n")] = 0;
+    fclose(f);
+}
+
+/* The table of the FMU whose resources are given (see resources_folder); 0 and why on failure. */
+static int read_rules(RuleTable *t, const char *resources, int uri, char *why, size_t wn) {
+    if (!resources_folder(resources, uri, t->resdir, sizeof t->resdir - 32, why, wn)) return 0;
+    char path[sizeof t->resdir];
+    snprintf(path, sizeof path, "%s/fmi_guard.txt", t->resdir);
+    FILE *f = fopen(path, "r");
+    if (!f) {
+        snprintf(why, wn, "cannot read %s (%s) in the resources location %s", path, strerror(errno), resources);
+        return 0;
+    }
+    first_line(t->resdir, "slavemodule.txt", t->slave, sizeof t->slave);
     char line[512];
     size_t cap = 0;
     while (fgets(line, sizeof line, f)) {
@@ -420,7 +579,7 @@ static int read_rules(RuleTable *t, const char *resources, int uri) {
             if (t->nvars == cap) {
                 cap = cap ? 2 * cap : 32;
                 Var *nv = realloc(t->vars, cap * sizeof(Var));
-                if (!nv) { fclose(f); return 0; }
+                if (!nv) { fclose(f); snprintf(why, wn, "out of memory reading %s", path); return 0; }
                 t->vars = nv;
             }
             Var *v = &t->vars[t->nvars];
@@ -434,6 +593,7 @@ static int read_rules(RuleTable *t, const char *resources, int uri) {
         }
     }
     fclose(f);
+    if (!t->guid[0]) snprintf(why, wn, "%s has no guid line", path);
     return t->guid[0] != 0;
 }
 
@@ -616,6 +776,11 @@ static void inner_uri(const char *dir, char *uri, size_t size) {
 static int runtime_before_instantiate(const RuleTable *t, int (*load)(void), char *err, size_t en,
                                       char *warn, size_t wn) {
     warn[0] = 0;
+    if (py_ready && !py_alive() && (inner_state_live || PY.IsInitialized())) {
+        snprintf(err, en, "this process's Python interpreter is finalized or being finalized: no model can be "
+                 "instantiated any more");
+        return 0;
+    }
     if (!py_load(t->libpython)) {
         snprintf(err, en, "%s", py_problem);
         return 0;
@@ -630,14 +795,27 @@ static int runtime_before_instantiate(const RuleTable *t, int (*load)(void), cha
     }
     if (!exit_hook_registered && atexit(finalize_inner_state) == 0) exit_hook_registered = 1;
     adopt_thread();
-    if (live_instances == 0) py_lend_modules(t->resdir, t->guid);
+    py_claim_modules(t->resdir, t->guid, t->slave, 0);
     return 1;
 }
 
-static void runtime_instantiated(void) {
+static void runtime_instantiated(const RuleTable *t) {
     inner_state_live = 1;
     live_instances++;
     adopt_thread();                         /* the first instance may have started the interpreter */
+    py_claim_modules(t->resdir, t->guid, t->slave, 1);
+}
+
+/* Why an instance made in interpreter generation `gen` can no longer reach its model (NULL if it
+ * can): pythonfmu would call into a finalized interpreter (SIGSEGV, measured in OMSimulator,
+ * whose models are destroyed at process exit, after Py_Finalize). */
+static const char *python_gone(unsigned gen) {
+    if (gen != py_generation)
+        return "the Python interpreter it ran in was finalized (at the end of the process)";
+    if (!py_alive())
+        return "this process's Python interpreter is finalized or being finalized (the host ended Python "
+               "before it freed this instance)";
+    return NULL;
 }
 
 /* after the inner instance is freed (or, after a fatal error, left alone) */
