@@ -810,11 +810,10 @@ static void runtime_instantiated(const RuleTable *t) {
  * can): pythonfmu would call into a finalized interpreter (SIGSEGV, measured in OMSimulator,
  * whose models are destroyed at process exit, after Py_Finalize). */
 static const char *python_gone(unsigned gen) {
-    if (gen != py_generation)
-        return "the Python interpreter it ran in was finalized (at the end of the process)";
     if (!py_alive())
         return "this process's Python interpreter is finalized or being finalized (the host ended Python "
                "before it freed this instance)";
+    if (gen != py_generation) return "the Python interpreter it ran in was finalized since";
     return NULL;
 }
 

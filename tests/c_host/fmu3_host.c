@@ -10,12 +10,16 @@
  * the library (by default it does neither: the guard must leave a clean exit by itself).
  * FMU3_HOST_ANY_OUT=1: takes fmi3DoStep's out-arguments as they come (pythonfmu3's bare binary
  * leaves eventHandlingNeeded and earlyReturn as they were); by default anything but false fails.
+ * FMU_HOST_EMBED_PYTHON=LIBPYTHON: embeds Python and ends it before fmi3Terminate and
+ * fmi3FreeInstance (embed_python.h); prints the status of fmi3Terminate to stderr.
  */
 #include <dlfcn.h>
 #include <stdbool.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
+
+#include "embed_python.h"
 
 /* the few FMI 3.0 types this needs (fmi3PlatformTypes.h, fmi3FunctionTypes.h) */
 typedef void *fmi3Instance;
@@ -73,6 +77,7 @@ int main(int argc, char **argv) {
     SetFloat64 set = (SetFloat64)sym(lib, "fmi3SetFloat64");
     FreeInstance free_instance = (FreeInstance)sym(lib, "fmi3FreeInstance");
 
+    int embedded = embed_python_start();
     fmi3Instance c = instantiate("host", argv[2], argv[3], false, false, false, false, NULL, 0, NULL, logger, NULL);
     if (!c) { fprintf(stderr, "fmi3InstantiateCoSimulation failed\n"); return 4; }
 
@@ -101,7 +106,10 @@ int main(int argc, char **argv) {
         for (int i = 0; i < n; i++) printf(i ? " %.17g" : "%.17g", values[i]);
         printf(" %.17g\n", reached);
     }
-    CHECK(terminate(c), "fmi3Terminate");
+    embed_python_end();
+    fmi3Status terminated = terminate(c);
+    if (embedded) fprintf(stderr, "fmi3Terminate: %d\n", (int)terminated);
+    else CHECK(terminated, "fmi3Terminate");
     free_instance(c);
     if (getenv("FMU3_HOST_FINALIZE")) {
         void (*finalize)(void) = (void (*)(void))dlsym(lib, "finalizePythonInterpreter");

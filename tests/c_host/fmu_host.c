@@ -10,6 +10,8 @@
  * FMU_HOST_TSTATE_ID=1: prints "python thread state id N" to stderr at the end (the id of
  * the thread state this thread gets: ids count every Python thread state ever made).
  * FMU_HOST_NO_FINALIZE=1: never calls finalizePythonInterpreter().
+ * FMU_HOST_EMBED_PYTHON=LIBPYTHON: embeds Python and ends it before fmi2Terminate and
+ * fmi2FreeInstance (embed_python.h); prints both statuses to stderr.
  */
 #include <dlfcn.h>
 #include <pthread.h>
@@ -17,6 +19,8 @@
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
+
+#include "embed_python.h"
 
 typedef void *fmi2Component;
 typedef void *fmi2ComponentEnvironment;
@@ -104,6 +108,7 @@ int main(int argc, char **argv) {
     RealIO set_real = (RealIO)sym(lib, "fmi2SetReal");
     FreeInstance free_instance = (FreeInstance)sym(lib, "fmi2FreeInstance");
 
+    int embedded = embed_python_start();
     fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
     fmi2Component c = instantiate("host", fmi2CoSimulation, argv[2], argv[3], &cb, 0, 0);
     if (!c) { fprintf(stderr, "fmi2Instantiate failed\n"); return 4; }
@@ -149,8 +154,10 @@ int main(int argc, char **argv) {
         fprintf(stderr, "python thread state id %llu\n", (unsigned long long)ident(current()));
         release(g);
     }
-    terminate(c);
+    embed_python_end();
+    fmi2Status terminated = terminate(c);
     free_instance(c);
+    if (embedded) fprintf(stderr, "fmi2Terminate: %d\n", (int)terminated);
     /* pythonfmu 0.7.0: finalize its interpreter state after the last fmi2FreeInstance and
      * before unloading, else its static destructors write into freed memory at exit */
     void (*finalize)(void) = (void (*)(void))dlsym(lib, "finalizePythonInterpreter");
