@@ -6,19 +6,20 @@ design (LinearController), from fmu_src/cstr_sfl/control_law.py.
 it is right during initialization; the integral state z advances in do_step.
 """
 import math
-import sys
 
 from .cstr_sfl.control_law import coordinates, exact_control, linear_control, linear_gains
 from .cstr_sfl.parameters import ControllerParameters, PlantParameters
 from .cstr_sfl.plant import steady_state
-from .fmi_support import FmiModel, InputError, require_finite
+from .cstr_sfl.validate import limit
+from .fmi_support import FmiModel, InputError, flag, require_finite
 
 INPUTS = ("w1", "w2", "w2d", "w2d_der", "w2d_der2")
-PARAMETERS = ("Da1", "Da2", "model_form", "k1", "k2", "k0", "u_min", "u_max")
-# "no limit" as the FMUs' default u_min = -NO_LIMIT, u_max = NO_LIMIT: finite, so that no host
-# complains about reading it (OMSimulator logs an error for every +-inf it reads), and no
-# finite u is ever clamped by it; +-inf set by a user still means no limit too
-NO_LIMIT = sys.float_info.max
+PARAMETERS = ("Da1", "Da2", "model_form", "k1", "k2", "k0", "limit_u", "u_min", "u_max")
+# "no limit" is limit_u = 0 (the default), not a bound: the bounds' defaults are ordinary
+# finite numbers, so that no host reads +-inf (OMSimulator logs an error for each) and none
+# writes the 309 digits of the largest double with %f on every row; with limit_u = 1 u is
+# clamped to [u_min, u_max] (+-inf: no limit on that side)
+U_MIN, U_MAX = -1000.0, 1000.0
 
 
 class _Config:
@@ -36,7 +37,7 @@ class ControllerBase(FmiModel):
     output_dependencies = {"u": INPUTS, "e2": ("w2", "w2d"), "v2": ("w1", "w2", "w2d_der")}
     initial_dependencies = {"u": INPUTS + PARAMETERS + ("z_0",), "e2": ("w2", "w2d"),
                             "v2": ("w1", "w2", "w2d_der", "Da1", "Da2")}
-    extra_state = ("_initialized",)
+    extra_state = {"_initialized": flag}        # z, the integral state, is a variable
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -50,10 +51,10 @@ class ControllerBase(FmiModel):
         self.parameter("k2", -3.0, "gain on v2 = e2'")
         self.parameter("k0", 0.0, "integral gain on z (0 = off; else s^3 - k2*s^2 - k1*s - k0 "
                        "must be Hurwitz)")
-        self.parameter("u_min", -NO_LIMIT, "lower limit of u (default: the most negative "
-                       "double, no limit; -inf also means none)")
-        self.parameter("u_max", NO_LIMIT, "upper limit of u (default: the largest double, "
-                       "no limit; inf also means none)")
+        self.parameter("limit_u", 0, "1 = clamp u to [u_min, u_max], 0 = no limit (default; then "
+                       "u_min and u_max must keep their defaults)", integer=True, min_=0, max_=1)
+        self.parameter("u_min", U_MIN, "lower limit of u, with limit_u = 1 (-inf: none)")
+        self.parameter("u_max", U_MAX, "upper limit of u, with limit_u = 1 (inf: none)")
         self.parameter("z_0", 0.0, "initial value of the integral state z")
         self.input("w1", 0.0, "measured w1")
         self.input("w2", 0.0, "measured w2")
@@ -75,10 +76,40 @@ class ControllerBase(FmiModel):
     def config(self):
         """The validated configuration; raises ValueError naming the bad parameter."""
         if self._config is None:
-            model = PlantParameters(self.Da1, self.Da2, self.model_form)
-            self._config = _Config(ControllerParameters(model, self.k1, self.k2, self.k0,
-                                                        self.u_min, self.u_max))
+            self._config = self._configure(self)
         return self._config
+
+    @classmethod
+    def _configure(cls, p):
+        """The validated configuration of ``p`` (the instance, or a state's view of it): the
+        ranges, the Hurwitz rule, the limits."""
+        model = PlantParameters(p.Da1, p.Da2, p.model_form)
+        return _Config(ControllerParameters(model, p.k1, p.k2, p.k0, *cls._limits(p)))
+
+    @staticmethod
+    def _limits(p):
+        """``(u_min, u_max)`` as the law applies them: the bounds with limit_u = 1, none with
+        limit_u = 0, where a bound set to anything but its default or its infinite side would
+        not be applied, so it is refused by name."""
+        if p.limit_u not in (0, 1) or isinstance(p.limit_u, bool):
+            raise InputError(f"limit_u = {p.limit_u!r} must be 0 (no limit) or 1 (clamp u to [u_min, u_max])")
+        if p.limit_u == 1:
+            return p.u_min, p.u_max
+        for name, default, none in (("u_min", U_MIN, -math.inf), ("u_max", U_MAX, math.inf)):
+            value = limit(name, getattr(p, name))
+            if value != default and value != none:
+                raise InputError(f"{name} = {value!r} is not applied: limit_u = 0 (no limit); set "
+                                 f"limit_u = 1 to clamp u to [u_min, u_max]")
+        return -math.inf, math.inf
+
+    # what the configuration and the checks of initialization read
+    CONFIG_FROM = PARAMETERS + ("z_0",)
+
+    @classmethod
+    def _initial_checks(cls, p):
+        """What exit_initialization_mode checks, of ``p`` (the instance or a state's view)."""
+        require_finite("z_0", p.z_0)
+        return cls._configure(p)
 
     def compute_u(self, config):
         raise NotImplementedError
@@ -102,11 +133,19 @@ class ControllerBase(FmiModel):
     def exit_initialization_mode(self):
         self._initialized = True
         try:
-            require_finite("z_0", self.z_0)
-            self.config()
+            self._config = self.checked(self, self._initial_checks, self.CONFIG_FROM)
         except ValueError as exc:
             self._problem = str(exc)
             self.error(str(exc))
+
+    def check_state(self, view):
+        """The configuration, as exit_initialization_mode checks it (None before)."""
+        super().check_state(view)
+        return self.checked(view, self._initial_checks, self.CONFIG_FROM) if view._initialized else None
+
+    def state_restored(self, config):
+        self._config = config                 # None: made (and checked) when first needed
+        self._problem = ""
 
     def _step(self, t, h):
         if self._config is None:

@@ -59,7 +59,9 @@ def _usage(message):
 OPTION_OF = {"start_time": "--start-time", "stop_time": "--stop-time", "step_size": "--step-size",
              "output_interval": "--output-interval", "variable_step": "--variable-step",
              "rtol": "--rtol", "atol": "--atol", "min_step": "--min-step", "max_step": "--max-step",
-             "method=": "--method", "parameters=": "--start-values", "record=": "--record"}
+             "method=": "--method", "parameters=": "--start-values", "record=": "--record",
+             "max_entry_bytes": "--max-entry-bytes", "max_extract_bytes": "--max-extract-bytes",
+             "max_entries": "--max-entries", "output_file=": "--output-file"}
 # what a check says about a value it was given, and the option that gave it
 _GIVEN = (("start time", "start_time"), ("stop time", "stop_time"), ("step size", "step_size"))
 
@@ -95,11 +97,38 @@ def _refuse(what, problem, valid=""):
     raise SystemDescriptionError(what, problem, valid)
 
 
-def _load(path):
+def _load(args):
     from pathlib import Path
     from .ssp import load_system
-    _check_system_path(path)
-    return load_system(Path(path))
+    _check_system_path(args.system)
+    return load_system(Path(args.system), max_entry_bytes=args.max_entry_bytes,
+                       max_extract_bytes=args.max_extract_bytes, max_entries=args.max_entries)
+
+
+_SIZE_UNITS = {"": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
+
+
+def _size(text):
+    """A byte count from the command line: an integer >= 1, with an optional K, M, G or T
+    (KiB, MiB, GiB, TiB): ``256M``."""
+    import argparse
+    import re
+    m = re.fullmatch(r"\s*(\d+)\s*([KMGT]?)(?:i?B)?\s*", text, re.IGNORECASE)
+    if not m or int(m.group(1)) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a size: an integer >= 1 with an optional "
+                                         "K, M, G or T (e.g. 512M)")
+    return int(m.group(1)) * _SIZE_UNITS[m.group(2).upper()]
+
+
+def _positive_int(text):
+    import argparse
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer >= 1")
+    return n
 
 
 def check_output_file(path, option="--output-file"):
@@ -151,7 +180,7 @@ def cmd_simulate(args):
     if args.output_file:
         check_output_file(args.output_file)
     parameters = _start_values(args.start_values)
-    system = _load(args.system)
+    system = _load(args)
     try:
         res = simulate(system, start_time=args.start_time, stop_time=args.stop_time,
                        step_size=args.step_size, method=args.method,
@@ -159,7 +188,7 @@ def cmd_simulate(args):
                        output_interval=args.output_interval, output_file=args.output_file,
                        variable_step=args.variable_step, progress=_progress(args),
                        input=_input_table(args.input_file), rtol=args.rtol, atol=args.atol,
-                       min_step=args.min_step, max_step=args.max_step)
+                       min_step=args.min_step, max_step=args.max_step, at_min_step=args.at_min_step)
     except KeyboardInterrupt as exc:
         text = str(exc) or "interrupted"             # "interrupted at t = ..." from the loop
         partial = getattr(exc, "result", None)
@@ -265,7 +294,7 @@ def _schedule_text(op):
 def cmd_info(args):
     from . import schedule
     from .system import check
-    system = _load(args.system)
+    system = _load(args)
     try:
         resolved = check(system, need_step=False)
         if system.single is not None:
@@ -299,7 +328,7 @@ def cmd_info(args):
 
 def cmd_validate(args):
     from .system import check
-    system = _load(args.system)
+    system = _load(args)
     try:
         resolved = check(system, need_step=False)
     finally:
@@ -319,7 +348,7 @@ def cmd_validate(args):
 
 
 DESCRIPTION = """\
-Co-simulate FMI 2.0 co-simulation FMUs: a system of them described by an SSP archive or an
+Co-simulate FMI 2.0 and FMI 3.0 co-simulation FMUs: a system of them described by an SSP archive or an
 SSD file (components, connections with their linear transformations, parameters), or a
 single FMU, run as fmpy's simulate_fmu runs it. The master steps with a fixed communication
 step (Gauss-Seidel or Jacobi) or with step-doubling error control, and writes the connected
@@ -334,14 +363,16 @@ The global options --quiet, --verbose may come before or after the command.
 
 output: results and listings on stdout (simulate: its status line; with --output-file the
 CSV goes to that file; after a failure or Ctrl-C the rows so far go to NAME.incomplete.csv);
-progress, warnings (with --verbose; a repeated one once, with its count) and errors on
-stderr. Progress: for runs longer than 2 s a bar on a terminal, else a line every 10 %;
+progress, warnings (with --verbose; a repeated one once, with its count; a variable step
+pinned at --min-step always, when it happens) and errors on stderr. Progress: for runs
+longer than 2 s a bar on a terminal (time, steps/s, time left), else a line every 10 %;
 none with --quiet. Output to a closed pipe (e.g. | head) is dropped; the command still
 completes.
 
 exit status:
   0    done (also when an FMU ended the run itself: status "terminated")
-  1    a failing FMU, or a file that fails while it is written
+  1    a failing FMU, a file that fails while it is written, or (--at-min-step stop) a
+       variable step pinned at --min-step
   2    a bad system description, option or output file (one line; before any run)
   130  interrupted (Ctrl-C)"""
 
@@ -357,8 +388,21 @@ def build_parser():
     add_global_options(parser, sub=False, prog="python -m cosim", version=version)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
+    from .files import MAX_ENTRIES, MAX_ENTRY_BYTES, MAX_EXTRACT_BYTES
+    archives = Parser(add_help=False)
+    group = archives.add_argument_group(
+        "archives", "every .ssp and .fmu (an FMU inside an .ssp too) is read within these limits, "
+        "counted while inflating; an archive over one is refused (exit 2), naming it, the entry "
+        "and the option")
+    group.add_argument("--max-entry-bytes", type=_size, default=MAX_ENTRY_BYTES, metavar="SIZE",
+                       help="what one entry may inflate to (default 256M; K, M, G: KiB, MiB, GiB)")
+    group.add_argument("--max-extract-bytes", type=_size, default=MAX_EXTRACT_BYTES, metavar="SIZE",
+                       help="what the entries read from one archive may inflate to, in all (default 1G)")
+    group.add_argument("--max-entries", type=_positive_int, default=MAX_ENTRIES, metavar="N",
+                       help=f"entries one archive may hold (default {MAX_ENTRIES})")
+
     def command(name, help, description):
-        return sub.add_parser(name, help=help, description=description, parents=[common])
+        return sub.add_parser(name, help=help, description=description, parents=[common, archives])
     p = command("simulate", "co-simulate a system and print its status (CSV with --output-file)",
                 "Co-simulate SYSTEM from its start to its stop time and print the final status "
                 "('complete', or 'terminated' when an FMU ended the run); with --output-file "
@@ -386,6 +430,10 @@ def build_parser():
     p.add_argument("--min-step", type=float, default=None,
                    help="variable step: smallest step (default: the step size without --rtol/--atol)")
     p.add_argument("--max-step", type=float, default=None, help="variable step: largest step")
+    p.add_argument("--at-min-step", choices=("warn", "stop"), default="warn",
+                   help="variable step: when the step is pinned at the smallest step with the error over "
+                        "the tolerance (100 steps in a row), say so once and go on (warn, default) "
+                        "or stop with exit status 1 (stop)")
     p.add_argument("--input-file", default=None, metavar="F.csv",
                    help="input signals (fmpy's CSV: a header with time and comp.var names)")
     p.set_defaults(func=cmd_simulate)
@@ -420,6 +468,7 @@ def _run(args):
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
+            warnings.showwarning = _now_or_later(caught, args)
             return args.func(args)
     except SystemDescriptionError as exc:
         say(f"{NAME}: error: {cli_words(str(exc), args)}")
@@ -442,6 +491,21 @@ def _run(args):
         if args.verbose and args.func is cmd_simulate:
             for line in collapsed(str(w.message) for w in caught):
                 say(f"{NAME}: warning: {line}")
+
+
+def _now_or_later(caught, args):
+    """A ``warnings.showwarning``: a pinned variable step (MinStepWarning) is said when it
+    happens (not with --quiet), every other warning kept for the end (--verbose)."""
+    from .errors import MinStepWarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, MinStepWarning):
+            if not args.quiet:
+                say(f"{NAME}: warning: {message}")
+            return
+        caught.append(warnings.WarningMessage(message, category, filename, lineno, file, line))
+    import warnings
+    return show
 
 
 def main(argv=None):

@@ -75,3 +75,81 @@ class Terminated(Exception):
         if self.log:
             msg += "; FMU log: " + " | ".join(self.log[-3:])
         super().__init__(msg)
+
+
+class ArchiveError(SystemDescriptionError):
+    """An archive (an ``.fmu``, an ``.ssp``, an FMU inside an ``.ssp``) refused before or while it
+    is read: over a limit of :class:`cosim.files.ArchiveLimits` (``limit`` is the keyword that
+    raises it, ``value`` the limit it reached), a name that is both a file and a folder, a
+    damaged entry.
+
+    Attributes
+    ----------
+    archive : str
+        The archive's file name.
+    entry : str or None
+        The entry at fault (None: the archive as a whole).
+    limit : str or None
+        ``"max_entry_bytes"``, ``"max_extract_bytes"`` or ``"max_entries"``.
+    value : int or None
+        That limit's value.
+    """
+
+    def __init__(self, archive, entry, problem, valid="", limit=None, value=None):
+        self.archive, self.entry, self.limit, self.value = archive, entry, limit, value
+        super().__init__(archive if entry is None else f"{archive}: entry {entry!r}", problem, valid)
+        self.element = archive
+
+
+class InvalidValueError(SystemDescriptionError):
+    """A value refused for a variable (a start value, ``Simulation.set``) or for an argument of
+    the stepping API (``advance_to``'s time), before any FMU sees it.
+
+    Attributes
+    ----------
+    variable : str
+        The variable or argument, e.g. ``"controller.w2d"`` or ``"t"``.
+    value : object
+        The value as it was given.
+    """
+
+    def __init__(self, element, variable, value, problem, valid=""):
+        self.variable, self.value = variable, value
+        super().__init__(element, problem, valid)
+
+
+class ThreadError(SystemDescriptionError):
+    """A :class:`cosim.Simulation` used from a thread other than the one that initialized it
+    (one thread per Simulation: its FMU instances and rows are not shared between threads).
+
+    Attributes
+    ----------
+    owner, caller : str
+        The names of the thread that owns the simulation and of the one that called.
+    """
+
+    def __init__(self, what, owner, caller):
+        self.owner, self.caller = owner, caller
+        super().__init__(what, f"called from thread {caller!r}, but the simulation belongs to thread "
+                         f"{owner!r}, which initialized it",
+                         "one thread per Simulation: make and step a Simulation in each thread")
+
+
+class MinStepWarning(UserWarning):
+    """Variable-step mode: the step has been pinned at min_step with the error over the
+    tolerance for :data:`cosim.simulation.PINNED_STEPS` steps in a row (said once per run,
+    with ``at_min_step="warn"``, the default; the run goes on)."""
+
+
+class MinStepError(CosimError):
+    """Variable-step mode with ``at_min_step="stop"``: the step has been pinned at min_step
+    with the error over the tolerance for :data:`cosim.simulation.PINNED_STEPS` steps in a
+    row. ``component`` and ``variable`` name the value whose error dominates; ``time`` is the
+    communication point reached; ``result`` holds the rows up to it."""
+
+    def __init__(self, component, variable, time, text):
+        RuntimeError.__init__(self, text)
+        self.component, self.variable = component, variable
+        self.function, self.status, self.time = "variable step", 3, time
+        self.log = []
+        self.result = None

@@ -108,6 +108,9 @@ def test_help_is_complete():
         assert proc.returncode == 0 and words in proc.stdout and "--artifacts" in proc.stdout, command
     proc = cosim("--help")
     assert proc.returncode == 0 and "exit status" in proc.stdout and "--quiet" in proc.stdout
+    # both say what is true: every FMU set is FMI 2.0 and FMI 3.0 (not "FMI 2.0" alone)
+    for text in (out, proc.stdout, (Path(__file__).parents[1] / "pyproject.toml").read_text()):
+        assert "FMI 2.0 and FMI 3.0" in " ".join(text.split())
 
 
 # --- global options anywhere, --quiet, --verbose ----------------------------------------------
@@ -209,7 +212,8 @@ def test_progress_lines_wait_for_a_slow_run_and_the_bar_is_for_terminals(monkeyp
     show = console.Progress("case1")
     for i in range(0, 101):
         show(i / 10, 10)
-    assert tty.text.count("\r") == 101 and tty.text.endswith("] 100%\n") and "\n" not in tty.text[:-1]
+    assert tty.text.count("\r") == 101 and tty.text.endswith("\n") and "\n" not in tty.text[:-1]
+    assert tty.text.rstrip().endswith("] 100%  t = 10/10")
 
 
 def test_sweep_progress_lines_and_quiet(work):
