@@ -426,9 +426,11 @@ EXPORT fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3Str
     /* pythonfmu3 makes its interpreter state (PyState) before the model, so even an instantiation
      * that fails leaves one to drop before its exit-time destructors */
     inner_state_live = 1;
+    int held = py_holds_gil();
     g->inner = F.InstantiateCoSimulation(instanceName, instantiationToken, uri, visible, loggingOn, fmi3False,
                                          fmi3False, NULL, 0, g, guard_logger, NULL);
     if (!g->inner) {
+        py_release_kept_gil(held);
         glog(g, fmi3Error, "fmi3InstantiateCoSimulation: pythonfmu3 could not instantiate the model%s%s",
              g->reason[0] ? ": " : " (it said nothing)", g->reason);
         goto fail;

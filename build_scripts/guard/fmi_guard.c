@@ -271,8 +271,10 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
     g->mine = g->host;
     g->mine.logger = guard_logger;
     g->mine.componentEnvironment = g;
+    int held = py_holds_gil();
     g->inner = F.Instantiate(name, type, guid, uri, &g->mine, visible, loggingOn);
     if (!g->inner) {
+        py_release_kept_gil(held);
         glog(g, fmi2Error, "fmi2Instantiate: pythonfmu could not instantiate the model%s%s",
              g->reason[0] ? ": " : " (it said nothing)", g->reason);
         goto fail;

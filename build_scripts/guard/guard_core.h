@@ -96,6 +96,7 @@ typedef struct {
     void (*ClearState)(void *);              /* PyThreadState_Clear */
     void (*DeleteCurrent)(void);             /* PyThreadState_DeleteCurrent */
     int (*IsFinalizing)(void);               /* Py_IsFinalizing (3.13) or _Py_IsFinalizing; optional */
+    int (*GILCheck)(void);                   /* PyGILState_Check; optional */
     void *(*GetModuleDict)(void);            /* PyImport_GetModuleDict; optional */
     void *(*DictGetItemString)(void *, const char *);   /* PyDict_GetItemString; optional */
 } PyApi;
@@ -121,6 +122,7 @@ static int py_bind(void *scope) {
     PYSYM(ErrPrint, "PyErr_Print"); PYSYM(ErrClear, "PyErr_Clear"); PYSYM(SetInterrupt, "PyErr_SetInterrupt");
     PYSYM(ClearState, "PyThreadState_Clear"); PYSYM(DeleteCurrent, "PyThreadState_DeleteCurrent");
     if (!PYSYM(IsFinalizing, "Py_IsFinalizing")) PYSYM(IsFinalizing, "_Py_IsFinalizing");
+    PYSYM(GILCheck, "PyGILState_Check");
     PYSYM(GetModuleDict, "PyImport_GetModuleDict"); PYSYM(DictGetItemString, "PyDict_GetItemString");
     return PY.ThisThreadState && PY.Ensure && PY.Release && PY.SaveThread && PY.RestoreThread && PY.GetVersion
         && PY.DictNew && PY.RunString && PY.DecRef && PY.ExceptionMatches && PY.KeyboardInterrupt
@@ -140,15 +142,19 @@ static void py_version(char *out, size_t n) {
     out[k] = 0;
 }
 
-/* 1 if the bound library is a CPython the FMUs run on; else 0 and what it is in out */
-static int py_version_ok(char *out, size_t n) {
+/* 1 if the bound library is a CPython the FMUs run on; else 0 and what it is in out (with the
+ * file that holds it if `named`) */
+static int py_version_ok(char *out, size_t n, int named) {
     char ver[16];
     py_version(ver, sizeof ver);
     int minor = -1;
     if (strncmp(ver, "3.", 2) == 0 && ver[2]) minor = atoi(ver + 2);
     if (minor >= PY_MINOR_MIN && minor <= PY_MINOR_MAX) return 1;
-    snprintf(out, n, "CPython %s; the FMUs run on CPython 3.%d-3.%d", ver[0] ? ver : "of an unknown version",
-             PY_MINOR_MIN, PY_MINOR_MAX);
+    Dl_info info;
+    const char *file = named && dladdr(*(void **)&PY.IsInitialized, &info) && info.dli_fname && info.dli_fname[0]
+        ? info.dli_fname : NULL;
+    snprintf(out, n, "CPython %s%s%s%s; the FMUs run on CPython 3.%d-3.%d", ver[0] ? ver : "of an unknown version",
+             file ? " (" : "", file ? file : "", file ? ")" : "", PY_MINOR_MIN, PY_MINOR_MAX);
     return 0;
 }
 
@@ -216,7 +222,7 @@ static int py_try(const char *what, char *tried, size_t n) {
         return 0;
     }
     char why[160] = "no Py_IsInitialized/PyGILState API";
-    if (!py_bind(h) || !py_version_ok(why, sizeof why)) {   /* a library, but not a libpython we can use */
+    if (!py_bind(h) || !py_version_ok(why, sizeof why, 0)) {   /* a library, but not a libpython we can use */
         snprintf(tried + k, n - k, "%s%s (%s)", k ? "; " : "", what, why);
         memset(&PY, 0, sizeof PY);
         dlclose(h);                                   /* its symbols out of the global scope again */
@@ -230,8 +236,8 @@ static int py_try(const char *what, char *tried, size_t n) {
 static int py_load(const char *built_with) {
     if (py_ready) return 1;
     if (py_bind(RTLD_DEFAULT)) {
-        char why[160];
-        if (!py_version_ok(why, sizeof why)) {
+        char why[1280];
+        if (!py_version_ok(why, sizeof why, 1)) {   /* the process's own: named by its file */
             snprintf(py_problem, sizeof py_problem, "this process runs %s", why);
             return 0;
         }
@@ -552,6 +558,11 @@ static void first_line(const char *dir, const char *name, char *out, size_t n) {
 /* The table of the FMU whose resources are given (see resources_folder); 0 and why on failure. */
 static int read_rules(RuleTable *t, const char *resources, int uri, char *why, size_t wn) {
     if (!resources_folder(resources, uri, t->resdir, sizeof t->resdir - 32, why, wn)) return 0;
+    if (strstr(t->resdir, "%20")) {     /* pythonfmu/pythonfmu3 turn every "%20" of their URI into a space */
+        snprintf(why, wn, "the resources folder %s has \"%%20\" in its name, which pythonfmu reads as a space (it "
+                 "would not find the model there): unzip the FMU into a folder without it", t->resdir);
+        return 0;
+    }
     char path[sizeof t->resdir];
     snprintf(path, sizeof path, "%s/fmi_guard.txt", t->resdir);
     FILE *f = fopen(path, "r");
@@ -827,6 +838,16 @@ static const char *python_gone(unsigned gen) {
                "before it freed this instance)";
     if (gen != py_generation) return "the Python interpreter it ran in was finalized since";
     return NULL;
+}
+
+/* pythonfmu and pythonfmu3 throw out of a failed instantiation (a model class they cannot find,
+ * a module that does not import) from within PyGILState_Ensure ... PyGILState_Release, so the
+ * calling thread keeps the GIL: at exit pythonfmu's own interpreter thread then waits for it
+ * forever (a C host hung after its NULL, measured with fmu3_host). Called with what
+ * py_holds_gil() said before the inner instantiation, after one that failed: gives it back. */
+static int py_holds_gil(void) { return py_alive() && PY.GILCheck && PY.GILCheck(); }
+static void py_release_kept_gil(int held_before) {
+    if (!held_before && py_holds_gil()) PY.Release(1);      /* PyGILState_UNLOCKED: what Ensure gave */
 }
 
 /* after the inner instance is freed (or, after a fatal error, left alone) */
