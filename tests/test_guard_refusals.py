@@ -7,8 +7,11 @@ fmi3InstantiateCoSimulation says why through the logger the host gave, on both F
 - a resources URI with a malformed escape (`%zz`, `%0`) or `%00` (a NUL that would cut the
   path short): refused, naming the URI; a valid escape (`%20`, `%72`) is decoded and works.
 
-Measured on the guard before this fix: the fake libpython was taken and fmi2Instantiate
-returned NULL with nothing in the host's log; `%zz` and `%00` were accepted.
+Measured on main's guard (8eb3247) before this fix, both versions: the fake libpython was taken
+(even beside the FMU's own) and the NULL said only "cannot load Reactor.pythonfmu.so: undefined
+symbol: _Py_NoneStruct", naming neither the libpython nor its version; `%zz`, `%0`, `%5` and `%00`
+ending the URI were accepted (the instance was made and stepped); a failed model instantiation gave a NULL with nothing from the
+guard (FMI 2.0: nothing at all), and with no model class found the FMI 3.0 host never ended.
 
 The hosts are our C hosts (tests/c_host/fmu_host.c, fmu3_host.c) under `env -i`: their logger
 prints every message to stderr as "[name status category] message" (FMI 2.0) or
@@ -145,9 +148,7 @@ def test_a_process_running_another_cpython_is_refused_naming_its_libpython(react
 def test_a_resources_uri_with_a_malformed_escape_or_a_nul_is_refused(reactor, bad, said):
     """In FMI 2.0's fmuResourceLocation and in an FMI 3.0 resourcePath given as a file: URI."""
     version, fmu = reactor[:2]
-    uri = f"{fmu.resources}/{bad}"
-    if bad == "%00":
-        uri = fmu.resources.replace("/resources", "/res%00ources")    # would cut the path before "ources"
+    uri = f"{fmu.resources}/{bad}"        # "%00": decoded, a NUL would cut the path back to the folder
     message = refused(version, *run(reactor, resources=uri))
     assert message.startswith(f"{instantiate(version)}: the resources URI {uri} has {said}"), message
 
@@ -191,17 +192,32 @@ def test_a_resources_folder_named_with_a_literal_percent_20_is_refused(reactor, 
                       f"into a folder without it", message
 
 
-def test_a_host_gets_its_null_and_exits_when_the_model_cannot_be_made(reactor):
-    """The model's constructor raises: pythonfmu's instantiation fails, the host gets its NULL
-    with the reason and ends (measured before this fix, FMI 3.0: the process never ended,
-    pythonfmu3 keeping the GIL of its failed instantiation from its own interpreter thread, which
-    needs it at exit to end Python)."""
+def unfound(text):
+    """The slave class's bases over two lines: pythonfmu's scan of the file for the class
+    extending Fmi2Slave/Fmi3Slave (a regular expression on one line) finds none."""
+    new = re.sub(r"(?m)^(class \w+\(.*), (Fmi[23]Slave\):)$", r"\1,\n        \2", text)
+    assert new != text, text
+    return new
+
+
+def raising(text):
+    """The slave class (the last thing in the file) with a constructor that raises."""
+    assert text.rstrip().splitlines()[-1].startswith("    "), text
+    return text.rstrip() + "\n\n    def __init__(self, **kwargs):\n        raise RuntimeError('broken on purpose')\n"
+
+
+@pytest.mark.parametrize("broken", [unfound, raising])
+def test_a_host_gets_its_null_and_exits_when_the_model_cannot_be_made(reactor, broken):
+    """pythonfmu's instantiation fails (no model class found; its constructor raises): the host
+    gets its NULL with the reason and ends. Measured before this fix: FMI 3.0 with no class found,
+    a process that never ended (pythonfmu3 kept the GIL of its failed instantiation, which its own
+    interpreter thread needs at exit to end Python); FMI 2.0, a NULL with nothing logged."""
     version, fmu = reactor[:2]
+    if broken is unfound and version == 2:
+        pytest.skip("pythonfmu (FMI 2.0) does not scan the file for its class: the FMI 2.0 slave class's "
+                    "line names no Fmi2Slave")
     resources = fmu.dir / "resources"
     module = resources / ((resources / "slavemodule.txt").read_text().splitlines()[0] + ".py")
-    text = module.read_text()
-    assert text.rstrip().splitlines()[-1].startswith("    "), text        # the slave class ends the file
-    module.write_text(text.rstrip() + "\n\n    def __init__(self, **kwargs):\n"
-                      "        raise RuntimeError('broken on purpose')\n")
+    module.write_text(broken(module.read_text()))
     message = refused(version, *run(reactor, timeout=120))
     assert "could not instantiate the model" in message, message
