@@ -840,10 +840,10 @@ static const char *python_gone(unsigned gen) {
     return NULL;
 }
 
-/* pythonfmu and pythonfmu3 throw out of a failed instantiation (a model class they cannot find,
- * a module that does not import) from within PyGILState_Ensure ... PyGILState_Release, so the
- * calling thread keeps the GIL: at exit pythonfmu's own interpreter thread then waits for it
- * forever (a C host hung after its NULL, measured with fmu3_host). Called with what
+/* pythonfmu3 throws out of a failed instantiation (e.g. a model class it cannot find) from
+ * within PyGILState_Ensure ... PyGILState_Release, so the calling thread keeps the GIL: at exit
+ * its own interpreter thread then waits for it forever (a C host hung after its NULL, measured
+ * with fmu3_host). Done for pythonfmu too (the same pattern cannot hurt). Called with what
  * py_holds_gil() said before the inner instantiation, after one that failed: gives it back. */
 static int py_holds_gil(void) { return py_alive() && PY.GILCheck && PY.GILCheck(); }
 static void py_release_kept_gil(int held_before) {
