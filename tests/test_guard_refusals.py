@@ -5,13 +5,17 @@ fmi3InstantiateCoSimulation says why through the logger the host gave, on both F
   Py_GetVersion = "3.7.17 ..."), named by $CSTR_FMU_LIBPYTHON, found where the guard looks
   next, or already in the process (LD_PRELOAD): refused, naming the library and its version;
 - a resources URI with a malformed escape (`%zz`, `%0`) or `%00` (a NUL that would cut the
-  path short): refused, naming the URI; a valid escape (`%20`, `%72`) is decoded and works.
+  path short), or a folder named with a literal `%20` (pythonfmu reads it as a space): refused,
+  naming it; a valid escape (`%20`, `%72`) is decoded and works;
+- a model whose instantiation fails in pythonfmu: NULL with the reason, and the host can exit.
 
 Measured on main's guard (8eb3247) before this fix, both versions: the fake libpython was taken
 (even beside the FMU's own) and the NULL said only "cannot load Reactor.pythonfmu.so: undefined
-symbol: _Py_NoneStruct", naming neither the libpython nor its version; `%zz`, `%0`, `%5` and `%00`
-ending the URI were accepted (the instance was made and stepped); a failed model instantiation gave a NULL with nothing from the
-guard (FMI 2.0: nothing at all), and with no model class found the FMI 3.0 host never ended.
+symbol: _Py_NoneStruct", naming neither the libpython nor its version; `%zz`, `%0`, `%5` and
+`%00` ending the URI were accepted (the instance was made and stepped); a literal `%20` folder
+gave SIGSEGV (FMI 2.0) or a host that never ended (FMI 3.0); a failed model instantiation gave
+a NULL with nothing from the guard (FMI 2.0: nothing at all), and with no model class found the
+FMI 3.0 host never ended.
 
 The hosts are our C hosts (tests/c_host/fmu_host.c, fmu3_host.c) under `env -i`: their logger
 prints every message to stderr as "[name status category] message" (FMI 2.0) or
