@@ -1,5 +1,7 @@
-/* guard_core.h: what the FMI 2.0 guard (fmi_guard.c) and the FMI 3.0 guard (fmi3_guard.c) share,
- * written once: nothing here depends on the FMI version.
+/* guard_core.c: the guard's core, written once for the FMI 2.0 guard (fmi_guard.c) and the FMI 3.0
+ * guard (fmi3_guard.c), each compiled together with this file (build_guard.sh); its interface is
+ * guard_core.h. Nothing here depends on the FMI version: what does is in the Version a guard
+ * describes itself with (guard_core.h).
  *
  *  - the inner library: pythonfmu's (or pythonfmu3's) binary beside this one, <id>.pythonfmu.so;
  *  - the Python runtime: a libpython loaded where the host has none, one Python thread state per
@@ -7,15 +9,15 @@
  *    finalization of the inner library's interpreter state before its exit-time destructors;
  *  - the rules table (resources/fmi_guard.txt, written by build_scripts/build.py: guard_rules):
  *    the variables, their types, ranges and the rules on setting them;
- *  - wrapped FMU states (a registry of live pointers) and the header of serialized states
- *    (magic, GUID, length, CRC-32, the state machine state it was taken in).
- * Each guard includes this once (every definition is static, so each library has its own copy)
- * and keeps to itself what differs between the versions: the state machines, the function
- * signatures, the status codes and how a message goes to the host.
- * The includer defines _GNU_SOURCE before including this (dladdr, RTLD_DEFAULT).
+ *  - the instance: its life (instantiation, free), the state machine's common checks, the guard's
+ *    messages and the model's;
+ *  - FMU states: wrapped (a registry of live pointers), and serialized with a header (magic,
+ *    GUID, length, CRC-32, the state machine state it was taken in).
+ * Everything not declared in guard_core.h is static; with -fvisibility=hidden only the FMI
+ * functions (and finalizePythonInterpreter) leave the library.
  */
-#ifndef GUARD_CORE_H
-#define GUARD_CORE_H
+#define _GNU_SOURCE
+#include "guard_core.h"
 
 #include <dlfcn.h>
 #include <errno.h>
@@ -29,11 +31,9 @@
 #include <stdlib.h>
 #include <string.h>
 
-#define EXPORT __attribute__((visibility("default")))
-
 /* -- the inner library -------------------------------------------------------------------- */
-/* Each guard binds its own symbols in its load_inner (they differ per version); this finds and
- * opens the file: the guard's own name with ".so" replaced by ".pythonfmu.so". */
+/* The file is the guard's own name with ".so" replaced by ".pythonfmu.so"; its functions are the
+ * version's (Version.syms), all required. */
 static void *inner_handle = NULL;
 static char inner_problem[1024] = "";
 static void (*inner_finalize)(void) = NULL;   /* the inner finalizePythonInterpreter, if any */
@@ -54,6 +54,23 @@ static void *open_inner(char *path, size_t size) {
     void *h = dlopen(path, RTLD_NOW | RTLD_LOCAL);
     if (!h) snprintf(inner_problem, sizeof inner_problem, "cannot load %s: %s", path, dlerror());
     return h;
+}
+
+static int load_inner(const Version *v) {
+    if (inner_handle) return 1;
+    char path[4096];
+    void *h = open_inner(path, sizeof path);
+    if (!h) return 0;
+    for (size_t i = 0; i < v->nsyms; i++) {
+        if (!(*v->syms[i].slot = dlsym(h, v->syms[i].name))) {
+            snprintf(inner_problem, sizeof inner_problem, "%s lacks %s", path, v->syms[i].name);
+            dlclose(h);
+            return 0;
+        }
+    }
+    *(void **)(&inner_finalize) = dlsym(h, "finalizePythonInterpreter");
+    inner_handle = h;
+    return 1;
 }
 
 /* -- the Python runtime ------------------------------------------------------------------- */
@@ -180,7 +197,7 @@ static int callable_without_python(const void *fn) {
 }
 
 /* the host's logger may be called now (Python running or not started yet, or not Python's code) */
-static int logger_usable(const void *fn) {
+int logger_usable(const void *fn) {
     if (!fn) return 0;
     if (!py_ready || py_alive()) return 1;
     return callable_without_python(fn);
@@ -468,27 +485,8 @@ static int exit_hook_registered = 0;
 static int inner_state_live = 0;            /* the inner library holds an interpreter state */
 static int live_instances = 0;
 
-/* -- the variables (resources/fmi_guard.txt) ---------------------------------------------- */
-typedef struct {
-    unsigned vr;
-    char type;          /* FMI 2.0: R I B S E; FMI 3.0: F I L U B S E (the build's letter) */
-    unsigned rule_before, rule_step;   /* the rule refusing a set before / in step mode (0: none) */
-    int has_min, has_max;
-    double min, max;
-    char name[128];
-} Var;
-
-typedef struct {
-    char guid[64];                      /* the GUID (FMI 2.0) or instantiationToken (FMI 3.0) */
-    char resdir[4096];                  /* the resources folder, a decoded path */
-    char libpython[1024];               /* the libpython the FMU was built with ("" if unknown) */
-    char slave[128];                    /* the slave module (resources/slavemodule.txt; "" if none) */
-    Var *vars;
-    size_t nvars;
-    char rules[8][128];                 /* the rules' texts (r N TEXT), written by the build */
-} RuleTable;
-
-static const Var *find_var(const RuleTable *t, unsigned vr) {
+/* -- the variables (resources/fmi_guard.txt, the types in guard_core.h) ---------------------- */
+const Var *find_var(const RuleTable *t, unsigned vr) {
     for (size_t i = 0; i < t->nvars; i++)
         if (t->vars[i].vr == vr) return &t->vars[i];
     return NULL;
@@ -609,50 +607,46 @@ static int read_rules(RuleTable *t, const char *resources, int uri, char *why, s
 }
 
 /* -- the checks of a get or set against the table ------------------------------------------ */
-/* Each writes why it refuses into msg (the guard logs it as an error) and returns 0; 1 if fine.
- * `type` is the letter the function handles; enum_as is the letter of the functions an
- * Enumeration goes through (FMI 2.0: I, Integer; FMI 3.0: L, Int64); type_name names a letter. */
-typedef const char *TypeNameFn(char type);
-
-static int check_vars_msg(const RuleTable *t, char *msg, size_t mn, const char *fn, const unsigned vr[], size_t n,
-                          char type, char enum_as, TypeNameFn *type_name, int setting, int step_mode,
-                          const char *state) {
-    if (n && !vr) { snprintf(msg, mn, "%s: NULL value reference array", fn); return 0; }
+/* Each logs why it refuses (an error) and returns 0; 1 if fine. `type` is the letter the
+ * function handles; an Enumeration goes through the functions of the version's enum_as (FMI 2.0:
+ * I, Integer; FMI 3.0: L, Int64). */
+int check_vars(Guard *g, const char *fn, const unsigned vr[], size_t n, char type, int setting) {
+    const RuleTable *t = &g->t;
+    if (n && !vr) { glog(g, Error, "%s: NULL value reference array", fn); return 0; }
     for (size_t i = 0; i < n; i++) {
         const Var *v = find_var(t, vr[i]);
         if (!v) {
-            snprintf(msg, mn, "%s: value reference %u is unknown", fn, vr[i]);
+            glog(g, Error, "%s: value reference %u is unknown", fn, vr[i]);
             return 0;
         }
-        char want = v->type == 'E' ? enum_as : v->type;
+        char want = v->type == 'E' ? g->v->enum_as : v->type;
         if (want != type) {
-            snprintf(msg, mn, "%s: value reference %u (%s) is of type %s", fn, vr[i], v->name, type_name(v->type));
+            glog(g, Error, "%s: value reference %u (%s) is of type %s", fn, vr[i], v->name, g->v->type_name(v->type));
             return 0;
         }
         if (!setting) continue;
         /* the rule is the build's (fmi_unguarded.set_rule), one number per variable and mode */
-        unsigned r = step_mode ? v->rule_step : v->rule_before;
+        unsigned r = g->state == S_STEP ? v->rule_step : v->rule_before;
         if (r) {
             const char *rule = r < sizeof t->rules / sizeof *t->rules && t->rules[r][0] ? t->rules[r]
                                                                                        : "not settable";
-            snprintf(msg, mn, "%s: value reference %u (%s) is %s (state %s)", fn, vr[i], v->name, rule, state);
+            glog(g, Error, "%s: value reference %u (%s) is %s (state %s)", fn, vr[i], v->name, rule,
+                 state_name(g, g->state));
             return 0;
         }
     }
     return 1;
 }
 
-/* kind: 'd' double, 'i' int32_t, 'l' int64_t, 'u' uint64_t values (compared as doubles, as the
- * bounds are read; exact for the ranges our models declare) */
-static int check_range_msg(const RuleTable *t, char *msg, size_t mn, const char *fn, const unsigned vr[], size_t n,
-                           const void *values, char kind) {
+/* the values compared as doubles, as the bounds are read (exact for the ranges our models declare) */
+int check_range(Guard *g, const char *fn, const unsigned vr[], size_t n, const void *values, char kind) {
     for (size_t i = 0; i < n; i++) {
-        const Var *v = find_var(t, vr[i]);
+        const Var *v = find_var(&g->t, vr[i]);
         double x = kind == 'd' ? ((const double *)values)[i] : kind == 'i' ? (double)((const int32_t *)values)[i]
                  : kind == 'l' ? (double)((const int64_t *)values)[i] : (double)((const uint64_t *)values)[i];
         if ((v->has_min && x < v->min) || (v->has_max && x > v->max)) {
-            snprintf(msg, mn, "%s: %s = %.17g is outside [%.17g, %.17g] (value reference %u)", fn, v->name, x,
-                     v->has_min ? v->min : -INFINITY, v->has_max ? v->max : INFINITY, vr[i]);
+            glog(g, Error, "%s: %s = %.17g is outside [%.17g, %.17g] (value reference %u)", fn, v->name, x,
+                 v->has_min ? v->min : -INFINITY, v->has_max ? v->max : INFINITY, vr[i]);
             return 0;
         }
     }
@@ -663,7 +657,6 @@ static int check_range_msg(const RuleTable *t, char *msg, size_t mn, const char 
 /* A host gets a pointer to one of these, never the inner library's state: a pointer that is not
  * in this registry (foreign, freed, made up) or a state of another FMU (GUID) is refused before
  * the inner library could dereference it. */
-#define STATE_MAGIC 0x53545354u         /* "STST" */
 typedef struct GState {
     uint32_t magic;
     char guid[64];
@@ -687,7 +680,7 @@ static void unlink_state(GState *s) {
 static GState *new_state(const char *guid, int saved_state, void *inner) {
     GState *w = calloc(1, sizeof(GState));
     if (!w) return NULL;
-    w->magic = STATE_MAGIC;
+    w->magic = GUARD_MAGIC;
     snprintf(w->guid, sizeof w->guid, "%s", guid);
     w->saved_state = saved_state;
     w->inner = inner;
@@ -702,14 +695,15 @@ static void delete_state(GState *w) {
     free(w);
 }
 
-static GState *checked_state_msg(char *msg, size_t mn, const char *fn, void *state, const char *guid) {
+/* the live state of this FMU the pointer is, else NULL (said) */
+static GState *checked_state(Guard *g, const char *fn, void *state) {
     GState *w = find_state(state);
     if (!w) {
-        snprintf(msg, mn, "%s: %p is not a live FMU state of this FMU (foreign, freed or made up)", fn, state);
+        glog(g, Error, "%s: %p is not a live FMU state of this FMU (foreign, freed or made up)", fn, state);
         return NULL;
     }
-    if (strcmp(w->guid, guid) != 0) {
-        snprintf(msg, mn, "%s: the state belongs to another FMU (GUID %s, this FMU %s)", fn, w->guid, guid);
+    if (strcmp(w->guid, g->t.guid) != 0) {
+        glog(g, Error, "%s: the state belongs to another FMU (GUID %s, this FMU %s)", fn, w->guid, g->t.guid);
         return NULL;
     }
     return w;
@@ -724,7 +718,7 @@ static uint32_t crc32(const unsigned char *p, size_t n) {
     return ~c;
 }
 
-/* A serialized state: an 8-byte magic (one per FMI version), the GUID zero-padded to 64 bytes,
+/* A serialized state: an 8-byte magic (the version's ser_magic), the GUID zero-padded to 64 bytes,
  * the length of the inner library's bytes (8), the CRC-32 (4) of all that follows it: the
  * guard's state machine state when the state was taken (4, as a state in memory keeps it), then
  * the inner library's bytes. */
@@ -743,18 +737,20 @@ static void ser_write_header(unsigned char *bytes, const char *magic, const char
 }
 
 /* 1, the inner length in *len_out and the saved state in *saved_out if the header is this FMU's,
- * the bytes are intact and the saved state is one state of `settable` (a mask of single bits) */
-static int ser_check_msg(char *msg, size_t mn, const char *fn, const unsigned char *bytes, size_t size,
-                         const char *magic, const char *guid, int settable, size_t *len_out, int *saved_out) {
+ * the bytes are intact and the saved state is one in which states are settable; else 0 (said) */
+static int ser_check(Guard *g, const char *fn, const unsigned char *bytes, size_t size, size_t *len_out,
+                     int *saved_out) {
+    const char *magic = g->v->ser_magic, *guid = g->t.guid;
+    int settable = g->v->settable;
     if (size < SER_HEADER || memcmp(bytes, magic, 8) != 0) {
-        snprintf(msg, mn, "%s: %zu bytes are not a serialized state of this project's FMUs", fn, size);
+        glog(g, Error, "%s: %zu bytes are not a serialized state of this project's FMUs", fn, size);
         return 0;
     }
     char found[65] = {0}, want[64] = {0};
     memcpy(found, bytes + 8, 64);
     memcpy(want, guid, strlen(guid));
     if (memcmp(bytes + 8, want, 64) != 0) {             /* the GUID, and zero padding after it */
-        snprintf(msg, mn, "%s: the state belongs to another FMU (GUID %s, this FMU %s)", fn, found, guid);
+        glog(g, Error, "%s: the state belongs to another FMU (GUID %s, this FMU %s)", fn, found, guid);
         return 0;
     }
     uint64_t len;
@@ -764,16 +760,16 @@ static int ser_check_msg(char *msg, size_t mn, const char *fn, const unsigned ch
     memcpy(&crc, bytes + 80, 4);
     memcpy(&saved, bytes + 84, 4);
     if (len != size - SER_HEADER) {
-        snprintf(msg, mn, "%s: truncated or padded (%zu bytes for a state of %llu)", fn, size,
-                 (unsigned long long)(len + SER_HEADER));
+        glog(g, Error, "%s: truncated or padded (%zu bytes for a state of %llu)", fn, size,
+             (unsigned long long)(len + SER_HEADER));
         return 0;
     }
     if (crc32(bytes + 84, (size_t)len + 4) != crc) {
-        snprintf(msg, mn, "%s: the state is corrupt (CRC-32 mismatch)", fn);
+        glog(g, Error, "%s: the state is corrupt (CRC-32 mismatch)", fn);
         return 0;
     }
     if (saved <= 0 || (saved & (saved - 1)) || !(saved & settable)) {
-        snprintf(msg, mn, "%s: the saved state machine state %d is none in which a state can be taken", fn, (int)saved);
+        glog(g, Error, "%s: the saved state machine state %d is none in which a state can be taken", fn, (int)saved);
         return 0;
     }
     *len_out = (size_t)len;
@@ -793,10 +789,10 @@ static void inner_uri(const char *dir, char *uri, size_t size) {
     uri[k] = 0;
 }
 
-/* Before the inner instantiation: a libpython in the process, the inner library loaded (by the
- * version's load_inner), the exit hook registered, this thread adopted and this model's modules
+/* Before the inner instantiation: a libpython in the process, the inner library loaded (the
+ * version's functions), the exit hook registered, this thread adopted and this model's modules
  * lent back. 0 and the reason in err on failure; a warning to say once goes to warn. */
-static int runtime_before_instantiate(const RuleTable *t, int (*load)(void), char *err, size_t en,
+static int runtime_before_instantiate(const RuleTable *t, const Version *v, char *err, size_t en,
                                       char *warn, size_t wn) {
     warn[0] = 0;
     if (py_ready && !py_alive() && (inner_state_live || PY.IsInitialized())) {
@@ -812,7 +808,7 @@ static int runtime_before_instantiate(const RuleTable *t, int (*load)(void), cha
         snprintf(warn, wn, "%s", py_warning);
         py_warning[0] = 0;
     }
-    if (!load()) {
+    if (!load_inner(v)) {
         snprintf(err, en, "%s", inner_problem);
         return 0;
     }
@@ -880,4 +876,251 @@ EXPORT void finalizePythonInterpreter(void) {
     finalize_inner_state();
 }
 
-#endif /* GUARD_CORE_H */
+
+/* ================================ the instance ============================================ */
+
+/* -- messages ------------------------------------------------------------------------------- */
+/* The guard's own: kept as the reason if an error, then to the host as the version says. */
+void glog(Guard *g, Status status, const char *fmt, ...) {
+    char msg[1024];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(msg, sizeof msg, fmt, ap);
+    va_end(ap);
+    if (status >= Error) snprintf(g->reason, sizeof g->reason, "%s", msg);
+    g->v->say(g, status, msg);
+}
+
+/* The model's (the inner library's callback, before the version forwards it): the worst status
+ * of the call, and an error's message as the reason. */
+void guard_heard(Guard *g, Status status, const char *message) {
+    if ((int)status > g->worst) g->worst = status;
+    if (status >= Error && message) snprintf(g->reason, sizeof g->reason, "%s", message);
+}
+
+/* -- the state machine ------------------------------------------------------------------------ */
+const char *state_name(const Guard *g, int state) {
+    for (int i = 0; i < N_STATES; i++)
+        if (state == 1 << i && g->v->state_names[i]) return g->v->state_names[i];
+    return "unknown";
+}
+
+/* A refusal after an error or a fatal status names the error that led there, and keeps it as the
+ * reason (later refusals do not nest their own messages into it). */
+int allowed(Guard *g, int mask, const char *fn) {
+    char kept[sizeof g->reason];
+    const char *p = g->v->prefix;
+    if (g->state == S_FATAL) {
+        memcpy(kept, g->reason, sizeof kept);
+        glog(g, Error, "%s: not allowed after %sFatal (%s); only %sFreeInstance", fn, p, kept, p);
+        memcpy(g->reason, kept, sizeof kept);
+        return 0;
+    }
+    if (!(g->state & mask)) {
+        memcpy(kept, g->reason, sizeof kept);
+        glog(g, Error, "%s is not allowed in state %s%s%s", fn, state_name(g, g->state),
+             g->state == S_ERROR && kept[0] ? "; the error was: " : "", g->state == S_ERROR ? kept : "");
+        if (g->state == S_ERROR) memcpy(g->reason, kept, sizeof kept);
+        return 0;
+    }
+    return 1;
+}
+
+/* the status of a call that reached the model: an error it logged makes OK an error; an error
+ * moves the instance to the error state, a fatal status to fatal */
+Status settle(Guard *g, Status s) {
+    if (s == OK && g->worst >= Error) s = Error;
+    if (s == Fatal) g->state = S_FATAL;
+    else if (s == Error) g->state = S_ERROR;
+    return s;
+}
+
+/* a get: an error logged during it is an error, but leaves the state as it was */
+Status got(Guard *g, Status s) {
+    return s == OK && g->worst >= Error ? Error : (s == Fatal ? settle(g, s) : s);
+}
+
+/* A call after the host ended Python (python_gone): answered here, never forwarded. Terminate is a
+ * warning (there is nothing left to terminate), every other call an error. */
+static Status orphaned(Guard *g, const char *fn, const char *why) {
+    char terminate[32];
+    snprintf(terminate, sizeof terminate, "%sTerminate", g->v->prefix);
+    Status s = strcmp(fn, terminate) == 0 ? Warning : Error;
+    glog(g, s, "%s: not forwarded to the model: %s", fn, why);
+    return s;
+}
+
+Guard *guard_enter(void *c, const char *fn, Status *status) {
+    Guard *g = c;
+    *status = Error;
+    if (!g || g->live != GUARD_MAGIC) return NULL;
+    g->worst = OK;
+    const char *gone = python_gone(g->generation);
+    if (gone) {
+        *status = orphaned(g, fn, gone);
+        return NULL;
+    }
+    adopt_thread();
+    claim_modules(g->t.resdir, g->t.guid, g->t.slave);
+    return g;
+}
+
+/* -- the instance's life ------------------------------------------------------------------------ */
+Guard *guard_new(size_t size, const Version *v, const char *name) {
+    Guard *g = calloc(1, size);
+    if (!g) return NULL;
+    g->live = GUARD_MAGIC;
+    g->v = v;
+    snprintf(g->name, sizeof g->name, "%s", name ? name : "instance");
+    return g;
+}
+
+void guard_discard(Guard *g) {
+    free_rules(&g->t);
+    g->live = 0;
+    if (g->v->free_own) g->v->free_own(g);
+    free(g);
+}
+
+Guard *guard_instantiate(Guard *g, const char *fn, const char *resources, const char *token, int state_first,
+                         void *(*make)(Guard *g, const char *uri, void *ctx), void *ctx) {
+    const Version *v = g->v;
+    char why[8192];
+    if (!read_rules(&g->t, resources, v->uri, why, sizeof why)) {
+        glog(g, Error, "%s: %s", fn, why);
+        goto fail;
+    }
+    if (!token || strcmp(token, g->t.guid) != 0) {
+        glog(g, Error, "%s: %s %s does not match this FMU's %s", fn, v->token_word, token ? token : "(null)",
+             g->t.guid);
+        goto fail;
+    }
+    char err[2048], warn[2048];
+    int ready = runtime_before_instantiate(&g->t, v, err, sizeof err, warn, sizeof warn);
+    if (warn[0]) glog(g, Warning, "%s: %s", fn, warn);       /* said even if what follows fails */
+    if (!ready) {
+        glog(g, Error, "%s: %s", fn, err);
+        goto fail;
+    }
+    char uri[4096 * 3 + 16];
+    inner_uri(g->t.resdir, uri, sizeof uri);
+    if (state_first) inner_state_live = 1;
+    int held = py_holds_gil();
+    g->inner = make(g, uri, ctx);
+    if (!g->inner) {
+        py_release_kept_gil(held);
+        glog(g, Error, "%s: %s could not instantiate the model%s%s", fn, v->inner_name,
+             g->reason[0] ? ": " : " (it said nothing)", g->reason);
+        goto fail;
+    }
+    runtime_instantiated(&g->t);
+    g->generation = py_generation;
+    g->state = S_INSTANTIATED;
+    return g;
+fail:
+    guard_discard(g);
+    return NULL;
+}
+
+void guard_free(Guard *g, const char *fn) {
+    if (!g || g->live != GUARD_MAGIC) return;
+    const char *gone = python_gone(g->generation);
+    if (gone) {
+        glog(g, Warning, "%s: %s; the model's Python objects are left to the end of the process", fn, gone);
+    } else {
+        adopt_thread();
+        claim_modules(g->t.resdir, g->t.guid, g->t.slave);
+        if (g->state != S_FATAL && g->inner) g->v->free_instance(g->inner);   /* after fatal: leak, never touch */
+    }
+    if (g->inner) runtime_freed(&g->t);
+    guard_discard(g);
+}
+
+/* -- FMU states --------------------------------------------------------------------------------- */
+Status guard_get_state(Guard *g, const char *fn, void **state) {
+    const Version *v = g->v;
+    if (!allowed(g, v->settable, fn)) return Error;
+    if (!state) { glog(g, Error, "%s: NULL state pointer", fn); return Error; }
+    GState *existing = find_state(*state);
+    void *inner = NULL;
+    Status s = settle(g, v->get_state(g->inner, &inner));
+    if (s > Warning) return s;
+    if (existing && strcmp(existing->guid, g->t.guid) == 0) {       /* overwrite the given state */
+        void *old = existing->inner;
+        v->free_state(g->inner, &old);
+        existing->inner = inner;
+        existing->saved_state = g->state;
+        return s;
+    }
+    GState *w = new_state(g->t.guid, g->state, inner);
+    if (!w) { v->free_state(g->inner, &inner); glog(g, Error, "%s: out of memory", fn); return Error; }
+    *state = w;
+    return s;
+}
+
+Status guard_set_state(Guard *g, const char *fn, void *state) {
+    if (!allowed(g, g->v->settable, fn)) return Error;
+    GState *w = checked_state(g, fn, state);
+    if (!w) return Error;
+    int before = g->state;
+    Status s = g->v->set_state(g->inner, w->inner);
+    if (s == OK && g->worst >= Error) return Error;      /* the model refused it, unchanged */
+    s = settle(g, s);
+    if (s <= Warning) g->state = w->saved_state == S_FAILED ? S_STEP : w->saved_state;
+    else if (s == Error) g->state = before;
+    return s;
+}
+
+Status guard_free_state(Guard *g, const char *fn, void **state) {
+    if (!allowed(g, g->v->settable, fn)) return Error;
+    if (!state) { glog(g, Error, "%s: NULL state pointer", fn); return Error; }
+    if (!*state) return OK;
+    GState *w = checked_state(g, fn, *state);
+    if (!w) return Error;
+    void *inner = w->inner;
+    Status s = settle(g, g->v->free_state(g->inner, &inner));
+    delete_state(w);
+    *state = NULL;
+    return s;
+}
+
+Status guard_state_size(Guard *g, const char *fn, void *state, size_t *size) {
+    if (!allowed(g, g->v->settable, fn)) return Error;
+    GState *w = checked_state(g, fn, state);
+    if (!w) return Error;
+    if (!size) { glog(g, Error, "%s: NULL size pointer", fn); return Error; }
+    size_t n = 0;
+    Status s = settle(g, g->v->state_size(g->inner, w->inner, &n));
+    if (s <= Warning) *size = n + SER_HEADER;
+    return s;
+}
+
+Status guard_serialize(Guard *g, const char *fn, void *state, unsigned char *bytes, size_t size) {
+    if (!allowed(g, g->v->settable, fn)) return Error;
+    GState *w = checked_state(g, fn, state);
+    if (!w) return Error;
+    size_t n = 0;
+    if (g->v->state_size(g->inner, w->inner, &n) != OK || !bytes || size != n + SER_HEADER) {
+        glog(g, Error, "%s: buffer of %zu bytes, the state needs %zu", fn, size, n + SER_HEADER);
+        return Error;
+    }
+    Status s = settle(g, g->v->serialize(g->inner, w->inner, bytes + SER_HEADER, n));
+    if (s > Warning) return s;
+    ser_write_header(bytes, g->v->ser_magic, g->t.guid, n, w->saved_state);
+    return s;
+}
+
+Status guard_deserialize(Guard *g, const char *fn, const unsigned char *bytes, size_t size, void **state) {
+    if (!allowed(g, g->v->settable, fn)) return Error;
+    if (!state || (!bytes && size)) { glog(g, Error, "%s: NULL pointer", fn); return Error; }
+    size_t len;
+    int saved;
+    if (!ser_check(g, fn, bytes, size, &len, &saved)) return Error;
+    void *inner = NULL;
+    Status s = settle(g, g->v->deserialize(g->inner, bytes + SER_HEADER, len, &inner));
+    if (s > Warning) return s;
+    GState *w = new_state(g->t.guid, saved, inner);
+    if (!w) return Error;
+    *state = w;
+    return s;
+}
