@@ -1,5 +1,5 @@
 /* Not a libpython: a shared library with the names of the C API the guard binds first
- * (guard_core.h: py_bind) and the version string of another CPython (FAKE_VERSION, default
+ * (guard_core.c: py_bind) and the version string of another CPython (FAKE_VERSION, default
  * 3.7.17), for the tests of a $CSTR_FMU_LIBPYTHON or a process libpython the FMUs cannot run on.
  * Nothing here is ever meant to run but Py_GetVersion and Py_IsInitialized. */
 #include <stddef.h>
