@@ -394,34 +394,27 @@ EXPORT fmi3Status fmi3EnterInitializationMode(fmi3Instance c, fmi3Boolean tolera
     const fmi3Float64 experiment[3] = {startTime, stopTimeDefined ? stopTime : NAN, toleranceDefined ? tolerance : NAN};
     fmi3Status s = settle(g, F.SetFloat64(g->inner, vr, 1, experiment, 3));
     if (s > fmi3Warning) return s;
-    fmi3Status s2 = settle(g, F.EnterInitializationMode(g->inner, toleranceDefined, tolerance, startTime,
-                                                         stopTimeDefined, stopTime));
-    if (s2 <= fmi3Warning) g->state = S_INIT;
+    fmi3Status s2 = moved(g, F.EnterInitializationMode(g->inner, toleranceDefined, tolerance, startTime,
+                                                        stopTimeDefined, stopTime), S_INIT);
     return s2 > s ? s2 : s;
 }
 
 EXPORT fmi3Status fmi3ExitInitializationMode(fmi3Instance c) {
     GUARD(c, fmi3Status);
     if (!allowed(g, S_INIT, "fmi3ExitInitializationMode")) return fmi3Error;
-    fmi3Status s = settle(g, F.ExitInitializationMode(g->inner));
-    if (s <= fmi3Warning) g->state = S_STEP;
-    return s;
+    return moved(g, F.ExitInitializationMode(g->inner), S_STEP);
 }
 
 EXPORT fmi3Status fmi3Terminate(fmi3Instance c) {
     GUARD(c, fmi3Status);
     if (!allowed(g, S_STEP, "fmi3Terminate")) return fmi3Error;
-    fmi3Status s = settle(g, F.Terminate(g->inner));
-    if (s <= fmi3Warning) g->state = S_TERMINATED;
-    return s;
+    return moved(g, F.Terminate(g->inner), S_TERMINATED);
 }
 
 EXPORT fmi3Status fmi3Reset(fmi3Instance c) {
     GUARD(c, fmi3Status);
     if (!allowed(g, M_ALL, "fmi3Reset")) return fmi3Error;
-    fmi3Status s = settle(g, F.Reset(g->inner));
-    if (s <= fmi3Warning) { g->state = S_INSTANTIATED; g->reason[0] = 0; }
-    return s;
+    return moved(g, F.Reset(g->inner), S_INSTANTIATED);
 }
 
 /* -- the modes these FMUs never enter ---------------------------------------------------------- */

@@ -211,13 +211,6 @@ EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolDef, fmi2R
     return settle(g, F.SetupExperiment(g->inner, tolDef, tol, t0, stopDef, t1));
 }
 
-/* a call of the state machine: on success (OK or Warning) the instance is in state `to` */
-static fmi2Status moved(Guard *g, Status s, int to) {
-    s = settle(g, s);
-    if (s <= Warning) g->state = to;
-    return s;
-}
-
 EXPORT fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
     GUARD(c, fmi2Status);
     if (!allowed(g, S_INSTANTIATED, __func__)) return fmi2Error;
@@ -239,9 +232,7 @@ EXPORT fmi2Status fmi2Terminate(fmi2Component c) {
 EXPORT fmi2Status fmi2Reset(fmi2Component c) {
     GUARD(c, fmi2Status);
     if (!allowed(g, M_ALL, __func__)) return fmi2Error;
-    fmi2Status s = moved(g, F.Reset(g->inner), S_INSTANTIATED);
-    if (s <= fmi2Warning) g->reason[0] = 0;
-    return s;
+    return moved(g, F.Reset(g->inner), S_INSTANTIATED);
 }
 
 EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]) {

@@ -935,6 +935,17 @@ Status settle(Guard *g, Status s) {
     return s;
 }
 
+/* a call of the state machine that reached the model: on success (OK or Warning) the instance is
+ * in state `to`; back in Instantiated (a reset) it has no error to name */
+Status moved(Guard *g, Status s, int to) {
+    s = settle(g, s);
+    if (s <= Warning) {
+        g->state = to;
+        if (to == S_INSTANTIATED) g->reason[0] = 0;
+    }
+    return s;
+}
+
 /* a get: an error logged during it is an error, but leaves the state as it was */
 Status got(Guard *g, Status s) {
     return s == OK && g->worst >= Error ? Error : (s == Fatal ? settle(g, s) : s);

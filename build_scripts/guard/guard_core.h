@@ -131,6 +131,7 @@ void guard_heard(Guard *g, Status status, const char *message);   /* the model l
 const char *state_name(const Guard *g, int state);
 int allowed(Guard *g, int mask, const char *fn);
 Status settle(Guard *g, Status s);      /* a call that reached the model */
+Status moved(Guard *g, Status s, int to);   /* a call that reached the model, in state `to` if it succeeded */
 Status got(Guard *g, Status s);         /* a get that reached the model */
 
 /* -- the variables: known, of the function's type, settable now (setting), in range ------------ */
