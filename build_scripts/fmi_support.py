@@ -92,7 +92,7 @@ class FmiModel:
     """
 
     author = "cstr-cosim"
-    version = "0.1.0"
+    version = "0.2.0"
     license = "MIT"
     description = None
     experiment = None                     # the default experiment: start_time, stop_time, ...
