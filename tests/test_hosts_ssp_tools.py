@@ -167,15 +167,14 @@ def test_our_reader_takes_the_step_from_each_annotation_alone(fmus, tmp_path, ke
     assert system.step_size == 0.025 and system.warnings == []
 
 
-README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+HOSTS_PAGE = (Path(__file__).resolve().parents[1] / "docs" / "hosts.md").read_text()
 
 
-def readme_host_snippet(heading):
-    """The code of the README's subsection ``heading`` of "In other tools" (its first
-    indented block, from its first import on: the install line before it is shell)."""
-    part = README[README.index("## In other tools"):README.index("## The co-simulation master")]
-    part = part[part.index(f"### {heading}"):]
-    part = part[:part.find("\n### ", 4)] if "\n### " in part[4:] else part
+def hosts_page_snippet(heading):
+    """The code of the manual's section ``heading`` of docs/hosts.md, "In other tools" (its
+    first indented block, from its first import on: the install line before it is shell)."""
+    part = HOSTS_PAGE[HOSTS_PAGE.index(f"\n## {heading}\n"):]
+    part = part[:part.find("\n## ", 4)] if "\n## " in part[4:] else part
     lines = [line[4:] for line in part.splitlines() if line.startswith("    ") or not line.strip()]
     text = "\n".join(lines)
     return text[re.search(r"^(from|import) \w", text, re.M).start():].strip() + "\n"
@@ -185,10 +184,10 @@ def readme_host_snippet(heading):
     ("libcosim", "libcosim (libcosimpy)", "jacobi"),
     ("omsimulator", "OMSimulator (Python API, OMSimulator 3)", "gauss-seidel"),
 ])
-def test_readme_host_snippet_runs_as_printed(fmus, tmp_path, host, heading, method):
+def test_hosts_page_snippet_runs_as_printed(fmus, tmp_path, host, heading, method):
     """The snippet prints w2 at t = 10: our master's, by the host's exchange scheme."""
     ssp = case2_ssp(fmus, tmp_path / "case2.ssp", 1e-3)
-    code = readme_host_snippet(heading)
+    code = hosts_page_snippet(heading)
     out, _ = run_host(host, ["-c", code], tmp_path)
     printed = float(re.findall(r"[-+0-9.e]+", out.strip().splitlines()[-1])[0])
     ours = cosim.simulate(ssp, method=method, record=["reactor.w2"])
@@ -196,7 +195,7 @@ def test_readme_host_snippet_runs_as_printed(fmus, tmp_path, host, heading, meth
 
 
 def test_libcosim_refuses_our_fmi3_fmus_with_a_misleading_message(fmus3, tmp_path):
-    """What the README says of libcosim and FMI 3.0: libcosimpy 0.0.6 cannot run FMI 3.0 FMUs
+    """What docs/hosts.md says of libcosim and FMI 3.0: libcosimpy 0.0.6 cannot run FMI 3.0 FMUs
     and says only "Unable to create execution from path" (the path is right)."""
     ssp = case2_ssp(fmus3, tmp_path / "case2_fmi3.ssp", 0.001)
     try:
