@@ -189,7 +189,11 @@ def test_hosts_page_snippet_runs_as_printed(fmus, tmp_path, host, heading, metho
     ssp = case2_ssp(fmus, tmp_path / "case2.ssp", 1e-3)
     code = hosts_page_snippet(heading)
     out, _ = run_host(host, ["-c", code], tmp_path)
-    printed = float(re.findall(r"[-+0-9.e]+", out.strip().splitlines()[-1])[0])
+    # the printed line: a number, or a list of one (the host's logger may write after it, e.g.
+    # the guard's warnings when the host frees its instances after Py_Finalize)
+    values = [line for line in out.splitlines() if re.fullmatch(r"\[?\s*[-+0-9.e]+\s*\]?", line.strip())]
+    assert values, out[-3000:]
+    printed = float(values[-1].strip("[] "))
     ours = cosim.simulate(ssp, method=method, record=["reactor.w2"])
     assert abs(printed - ours["reactor.w2"][-1]) < AGREEMENT
 
