@@ -277,3 +277,16 @@ def test_the_name_check_sees_a_name_that_is_not_there():
     resolve("cosim.errors.ArchiveError")
     with pytest.raises(AttributeError):
         resolve("cosim.nothing_here")
+
+
+def test_the_readme_is_an_entry():
+    """At most 300 lines, with the two commands (what .ci/run runs) and a way to every page of
+    the manual and to the top-level guides."""
+    readme = TEXT["README.md"]
+    assert len(readme.splitlines()) <= 300
+    assert "\n## The two commands\n" in readme
+    for page in PAGES:
+        if page != "README.md":
+            assert f"]({page})" in readme, f"the README does not link {page}"
+    nav = (ROOT / "mkdocs.yml").read_text()
+    assert sorted(re.findall(r": (\w+\.md)$", nav, re.M)) == sorted(p[5:] for p in PAGES if p.startswith("docs/"))
