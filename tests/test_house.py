@@ -25,14 +25,19 @@ def modules(package):
 
 def imports(name, path, known):
     """``[(target module, imported names, line)]`` of every import in the module, resolved to the
-    package's own modules (imports of other packages are left out)."""
+    package's own modules (imports of other packages are left out), and of every attribute read
+    on such a module (``fmi._name`` takes ``_name`` as ``from .fmi import _name`` would)."""
     package = name if path.stem == "__init__" else name.rpartition(".")[0]
     found = []
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+    aliases = {}                                       # a local name bound to one of the modules
+    tree = ast.parse(path.read_text(), str(path))
+    for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             for alias in node.names:
                 if alias.name in known:
                     found.append((alias.name, [], node.lineno))
+                    if alias.asname:
+                        aliases[alias.asname] = alias.name
         elif isinstance(node, ast.ImportFrom):
             if node.level:
                 base = package.split(".")
@@ -44,8 +49,12 @@ def imports(name, path, known):
                 sub = f"{base}.{alias.name}"
                 if sub in known:                       # from . import x: the module x
                     found.append((sub, [], node.lineno))
+                    aliases[alias.asname or alias.name] = sub
                 elif base in known:
                     found.append((base, [alias.name], node.lineno))
+    for node in ast.walk(tree):                        # x._name on such a module
+        if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases:
+            found.append((aliases[node.value.id], [node.attr], node.lineno))
     return found
 
 
@@ -54,33 +63,57 @@ def graph(package):
     return known, {name: imports(name, path, known) for name, path in known.items()}
 
 
-def cycle(edges):
-    """One import circle as ``[a, b, ..., a]``, or None."""
-    state = {}
-    stack = []
+def circles(edges):
+    """The import circles: every strongly connected group of more than one module (Tarjan),
+    each as one circle through it ``[a, b, ..., a]``."""
+    index, low, stack, on, groups = {}, {}, [], set(), []
 
-    def visit(node):
-        state[node] = "open"
+    def targets(node):
+        return sorted({t for t, _, _ in edges.get(node, ()) if t != node})
+
+    def connect(node):
+        index[node] = low[node] = len(index)
         stack.append(node)
-        for target in sorted({t for t, _, _ in edges.get(node, ())}):
-            if target == node:
-                continue
-            if state.get(target) == "open":
-                return stack[stack.index(target):] + [target]
-            if target not in state:
-                found = visit(target)
-                if found:
-                    return found
-        stack.pop()
-        state[node] = "done"
-        return None
+        on.add(node)
+        for target in targets(node):
+            if target not in index:
+                connect(target)
+                low[node] = min(low[node], low[target])
+            elif target in on:
+                low[node] = min(low[node], index[target])
+        if low[node] == index[node]:
+            group = []
+            while True:
+                member = stack.pop()
+                on.discard(member)
+                group.append(member)
+                if member == node:
+                    break
+            if len(group) > 1:
+                groups.append(sorted(group))
 
     for node in sorted(edges):
-        if node not in state:
-            found = visit(node)
-            if found:
-                return found
-    return None
+        if node not in index:
+            connect(node)
+    return [(group, path_through(group, targets)) for group in groups]
+
+
+def path_through(group, targets):
+    """A circle from the group's first module back to it, inside the group (breadth first)."""
+    start, inside = group[0], set(group)
+    previous = {start: None}
+    queue = [start]
+    for node in queue:
+        for target in targets(node):
+            if target == start:
+                path = [node]
+                while previous[path[-1]] is not None:
+                    path.append(previous[path[-1]])
+                return path[::-1] + [start]
+            if target in inside and target not in previous:
+                previous[target] = node
+                queue.append(target)
+    raise AssertionError(group)
 
 
 def private(name):
@@ -90,8 +123,9 @@ def private(name):
 @pytest.mark.parametrize("package", sorted(PACKAGES))
 def test_no_import_circle(package):
     _, edges = graph(package)
-    found = cycle(edges)
-    assert found is None, f"import circle in {package}: " + " -> ".join(found)
+    found = circles(edges)
+    assert not found, f"import circles in {package}:\n" + "\n".join(
+        f"{len(group)} modules ({', '.join(group)}), e.g. " + " -> ".join(circle) for group, circle in found)
 
 
 @pytest.mark.parametrize("package", sorted(PACKAGES))
@@ -107,5 +141,6 @@ def test_the_graph_sees_deferred_imports():
     known, edges = graph("cosim")
     assert "cosim.master" in known and "cosim.system" in known
     assert any(target == "cosim.errors" for target, _, _ in edges["cosim.system"])
-    assert cycle({"a": [("b", [], 1)], "b": [("c", [], 2)], "c": [("a", [], 3)]}) == ["a", "b", "c", "a"]
-    assert cycle({"a": [("b", [], 1)], "b": []}) is None
+    assert circles({"a": [("b", [], 1)], "b": [("c", [], 2)], "c": [("a", [], 3)], "d": [("a", [], 4)]}) \
+        == [(["a", "b", "c"], ["a", "b", "c", "a"])]
+    assert circles({"a": [("b", [], 1)], "b": [], "c": [("c", [], 2)]}) == []
