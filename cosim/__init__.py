@@ -12,7 +12,7 @@ from .errors import (AlgebraicLoopError, ArchiveError, CosimError, InvalidValueE
 
 # the rest is imported on first use (PEP 562): `import cosim` stays light, so that a command
 # line built on it starts (and handles Ctrl-C) before numpy and fmpy are loaded
-_LAZY = {"simulate": "master", "Simulation": "simulation", "SimulationState": "simulation", "time_grid": "master", "Result": "results", "write_csv": "results",
+_LAZY = {"simulate": "master", "Simulation": "simulation", "SimulationState": "simulation", "time_grid": "schedule", "Result": "results", "write_csv": "results",
          "load_system": "ssp", "save_ssp": "ssp", "System": "system", "Component": "system",
          "Connection": "system", "Linear": "system", "Mapping": "system", "Unit": "system",
          "check": "system"}
@@ -23,7 +23,7 @@ __all__ = ["simulate", "Simulation", "SimulationState", "time_grid", "Result", "
            "ThreadError", "MinStepError", "MinStepWarning"]
 
 
-_MODULES = ("arguments", "cli", "console", "errors", "exchange", "files", "fmi", "fmi3", "fmitypes", "inputs", "master", "recording",
+_MODULES = ("arguments", "cli", "console", "errors", "exchange", "files", "fmi", "fmi3", "fmitypes", "inputs", "interrupts", "master", "recording",
             "results", "schedule", "simulation", "single_fmu", "ssp", "system")
 
 

@@ -1,9 +1,10 @@
 """The checks of the public API's arguments, in one place: :func:`cosim.simulate` and
 :class:`cosim.Simulation` (:func:`check_run`), :func:`cosim.load_system` and
 :func:`cosim.save_ssp` (:func:`check_path`), the CSV output file of the Python API and of the
-command line (:func:`check_output_path`), the constructors of :class:`cosim.System`,
-:class:`cosim.Component` and :class:`cosim.Connection` (:func:`check_fields`: the types of
-their fields; names and values are :func:`cosim.system.check`'s).
+command line (:func:`check_output_path`), and the checks of single values they and the
+constructors of :class:`cosim.System`, :class:`cosim.Component` and :class:`cosim.Connection`
+(:func:`cosim.system.check_fields`) are made of. It imports nothing of the master but its
+errors and the coupling methods: every other module may use it.
 
 A wrong argument is a :class:`SystemDescriptionError` naming the argument, what was given
 and what would be valid, on one line, raised before any FMU is instantiated (and before the
@@ -17,6 +18,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from .errors import SystemDescriptionError
+from .schedule import METHODS
 
 _NO = object()
 
@@ -32,7 +34,9 @@ def show(value, limit=60):
     return text
 
 
-def _refuse(name, value, valid, problem=None):
+def refuse(name, value, valid, problem=None):
+    """Raise the :class:`SystemDescriptionError` of a bad argument: ``name``: what was given
+    ``must be valid``, or ``name: problem (valid)``."""
     if problem is None:
         raise SystemDescriptionError(name, f"{show(value)} must be {valid}")
     raise SystemDescriptionError(name, problem, valid)
@@ -51,10 +55,10 @@ def real(name, value, *, positive=False, optional=True, finite=True):
         return None
     valid = "a finite number > 0" if positive else "a finite number"
     if not is_real(value):
-        _refuse(name, value, valid if finite else "a number")
+        refuse(name, value, valid if finite else "a number")
     x = float(value)
     if finite and (not math.isfinite(x) or (positive and not x > 0)):
-        _refuse(name, value, valid)
+        refuse(name, value, valid)
     return x
 
 
@@ -62,9 +66,9 @@ def integer(name, value, *, minimum):
     """``value`` as an int >= ``minimum`` (a bool or a float is refused)."""
     valid = f"an integer >= {minimum}"
     if not isinstance(value, numbers.Integral) or isinstance(value, bool):
-        _refuse(name, value, valid)
+        refuse(name, value, valid)
     if int(value) < minimum:
-        _refuse(name, value, valid)
+        refuse(name, value, valid)
     return int(value)
 
 
@@ -72,7 +76,7 @@ def boolean(name, value):
     if isinstance(value, bool) or (hasattr(value, "dtype") and getattr(value, "dtype").kind == "b"
                                    and getattr(value, "shape", None) == ()):
         return bool(value)
-    _refuse(name, value, "True or False")
+    refuse(name, value, "True or False")
 
 
 def check_path(name, value, *, optional=False):
@@ -80,7 +84,7 @@ def check_path(name, value, *, optional=False):
     if value is None and optional:
         return None
     if not isinstance(value, (str, os.PathLike)) or (isinstance(value, str) and not value):
-        _refuse(name, value, "the path of a file (str or pathlib.Path)")
+        refuse(name, value, "the path of a file (str or pathlib.Path)")
     return value
 
 
@@ -115,21 +119,21 @@ def _parameters(value):
         return
     valid = 'a mapping {"component.variable": value}, e.g. {"controller.k1": -2.0}'
     if not isinstance(value, Mapping):
-        _refuse("parameters", value, valid)
+        refuse("parameters", value, valid)
     for k, v in value.items():
         if not isinstance(k, str) or not k:
-            _refuse("parameters", k, valid, f"the key {show(k)} is not a variable name")
+            refuse("parameters", k, valid, f"the key {show(k)} is not a variable name")
         if not (is_real(v) or isinstance(v, (bool, str))):
-            _refuse(f"parameters[{k!r}]", v, "a number, a bool or a string")
+            refuse(f"parameters[{k!r}]", v, "a number, a bool or a string")
 
 
 def _record(value):
     valid = 'a list of "component.variable" names'
     if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple, set, frozenset)):
-        _refuse("record", value, valid)
+        refuse("record", value, valid)
     for v in value:
         if not isinstance(v, str) or not v:
-            _refuse("record", v, valid, f"the entry {show(v)} is not a variable name")
+            refuse("record", v, valid, f"the entry {show(v)} is not a variable name")
 
 
 AT_MIN_STEP = ("warn", "stop")     # variable step pinned at min_step: say so once and go on, or stop
@@ -142,14 +146,13 @@ def check_run(*, start_time=None, stop_time=None, step_size=None, parameters=Non
               max_memory=1, input=None, at_min_step="warn"):
     """Check the keywords of :func:`cosim.simulate` / :class:`cosim.Simulation` (types and
     ranges; the system-dependent checks follow in :func:`cosim.system.check`)."""
-    from .master import METHODS
     # the experiment: numbers here, their ranges (finite, stop after start, step > 0) checked
     # by cosim.system.check with the system's own defaults ("experiment: step size ...")
     for name, v in (("start_time", start_time), ("stop_time", stop_time), ("step_size", step_size)):
         real(name, v, finite=False)
     _parameters(parameters)
     if not isinstance(method, str) or method not in METHODS:
-        _refuse("method", method, "one of " + ", ".join(map(repr, METHODS)),
+        refuse("method", method, "one of " + ", ".join(map(repr, METHODS)),
                 f"{show(method)} is not a method")
     real("output_interval", output_interval, positive=True)
     _record(record)
@@ -159,42 +162,12 @@ def check_run(*, start_time=None, stop_time=None, step_size=None, parameters=Non
     for name, v in (("rtol", rtol), ("atol", atol), ("min_step", min_step), ("max_step", max_step)):
         real(name, v, positive=True)
     if not isinstance(at_min_step, str) or at_min_step not in AT_MIN_STEP:
-        _refuse("at_min_step", at_min_step, "one of " + ", ".join(map(repr, AT_MIN_STEP)),
+        refuse("at_min_step", at_min_step, "one of " + ", ".join(map(repr, AT_MIN_STEP)),
                 f"{show(at_min_step)} is not a choice")
     real("loop_tolerance", loop_tolerance, positive=True, optional=False)
     integer("max_loop_iterations", max_loop_iterations, minimum=1)
     if progress is not None and not callable(progress):
-        _refuse("progress", progress, "a callable progress(t, stop_time), or None")
+        refuse("progress", progress, "a callable progress(t, stop_time), or None")
     boolean("check_finite", check_finite)
     integer("max_memory", max_memory, minimum=1)
     # input: checked by cosim.inputs.InputTable (a numpy structured array)
-
-
-def check_fields(obj):
-    """The field types of a new System, Component or Connection (their ``__post_init__``)."""
-    from .system import Component, Connection, System
-    kind = type(obj).__name__
-    if isinstance(obj, Component):
-        check_path(f"Component {obj.name!r} fmu", obj.fmu)
-        for field in ("parameters", "connectors", "parameter_units"):
-            value = getattr(obj, field)
-            if not isinstance(value, Mapping):
-                _refuse(f"Component {obj.name!r} {field}", value, "a mapping {name: value}"
-                        + (', e.g. {"k1": -2.0}' if field == "parameters" else ""))
-    elif isinstance(obj, Connection):
-        for field in ("start", "end"):
-            value = getattr(obj, field)
-            if not isinstance(value, str):
-                _refuse(f"Connection {field}", value, 'a "component.variable" name')
-    elif isinstance(obj, System):
-        for field, cls in (("components", Component), ("connections", Connection)):
-            value = getattr(obj, field)
-            if not isinstance(value, (list, tuple)):
-                _refuse(f"{kind} {field}", value, f"a list of cosim.{cls.__name__}")
-            for item in value:
-                if not isinstance(item, cls):
-                    _refuse(f"{kind} {field}", item, f"a list of cosim.{cls.__name__}",
-                            f"the entry {show(item)} is not a cosim.{cls.__name__}")
-        from .files import ArchiveLimits
-        if obj.archive_limits is not None and not isinstance(obj.archive_limits, ArchiveLimits):
-            _refuse(f"{kind} archive_limits", obj.archive_limits, "None or a cosim.files.ArchiveLimits")

@@ -502,3 +502,14 @@ def _compile_source(src, what):
     name = f"<{what} #{hashlib.sha256(src.encode()).hexdigest()[:12]}>"
     linecache.cache[name] = (len(src), None, src.splitlines(True), name)
     return compile(src, name, "exec")
+
+
+def add_loop_stats(stats, exchange):
+    """Sweeps of the algebraic loops' Gauss-Seidel iterations: in all, per solve, the most."""
+    if exchange is None or not exchange.loop_stats["loop_solves"]:
+        return
+    s = exchange.loop_stats
+    stats["loop_solves"] = s["loop_solves"]
+    stats["loop_sweeps"] = s["loop_sweeps"]
+    stats["loop_sweeps_per_solve"] = s["loop_sweeps"] / s["loop_solves"]
+    stats["loop_sweeps_max"] = s["loop_sweeps_max"]

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import console
+from .arguments import integer
 from .errors import ArchiveError
 
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)        # the earliest date a ZIP entry can hold
@@ -136,7 +137,6 @@ class ArchiveLimits:
     max_entries: int = MAX_ENTRIES
 
     def __post_init__(self):
-        from .arguments import integer
         for name in _LIMIT_WORDS:
             integer(name, getattr(self, name), minimum=1)
 

@@ -1,106 +1,19 @@
 """The co-simulation master: :func:`simulate`, built on :class:`cosim.Simulation`
 (cosim/simulation.py: initialization, the step loop, variable steps, states), and the helpers
-they share (the time grid, deferred Ctrl-C).
+the result's CSV files (``.incomplete.csv`` after a failure). What it shares with the other runs
+lives below it: the time grid in :mod:`cosim.schedule`, deferred Ctrl-C in :mod:`cosim.interrupts`.
 """
-import ctypes
-import math
-import signal
 import threading
 from pathlib import Path
 
-import numpy as np
-
-from . import console
+from . import console, no_fmu
+from .arguments import check_run
 from .errors import CosimError, SystemDescriptionError, Terminated
-from .results import check_csv_names, structured, write_csv
-from .ssp import load_system
-from .schedule import METHODS  # noqa: F401 (part of this module's interface)
-from .system import System
-
-_DOUBLE = ctypes.sizeof(ctypes.c_double)
-MAX_MEMORY = 4 * 1024**3            # default budget (bytes) for the recorded rows
-
-
-def grid_steps(start_time, stop_time, step_size):
-    """The number of communication steps of :func:`time_grid`, without building it."""
-    ratio = (stop_time - start_time) / step_size
-    if not math.isfinite(ratio):
-        return math.inf
-    n = round(ratio)
-    if n < 1 or abs(ratio - n) > 1e-9 * max(1.0, ratio):
-        n = math.ceil(ratio)
-    return n
-
-
-def time_grid(start_time, stop_time, step_size):
-    """The communication points ``t_n = t0 + n*h``; the last one is exactly the stop time.
-
-    When ``(stop - t0)/h`` is an integer up to 1e-9 relative, every step has size h (the
-    last point is set to the stop time, not accumulated); otherwise the last step is shorter.
-    """
-    n = grid_steps(start_time, stop_time, step_size)
-    grid = [start_time + k * step_size for k in range(n)]
-    grid.append(stop_time)
-    return grid
-
-
-class _DeferredInterrupt:
-    """While FMUs run Python in this process, Ctrl-C must not land inside their code (pythonfmu
-    would turn it into fmi2Fatal): SIGINT only sets a flag, and the loop raises
-    KeyboardInterrupt at the next communication point. SIGTERM and SIGHUP likewise when the
-    program handles them (a command line: :mod:`cosim.console`; left alone when they would end
-    the process). A signal noted after the loop's last check is delivered on leaving the block
-    (to the handler that was in place), never lost. Inside a command a signal that waits long
-    for an FMU's call is said, and a second one ends the command at once
-    (:func:`cosim.console.deferring`)."""
-
-    def __init__(self):
-        self.flag = [False]
-        self._old = {}
-        self._deferring = None
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            for signum in console.TERMINATING:
-                current = signal.getsignal(signum)
-                if signum == signal.SIGINT or callable(current):
-                    self._old[signum] = signal.signal(signum, self._handler)
-            self._deferring = console.deferring()
-            self._deferring.__enter__()
-        return self.flag
-
-    def _handler(self, signum, frame):
-        if not self.flag[0]:
-            console.note_signal(signum)
-        self.flag[0] = signum
-
-    def __exit__(self, exc_type, exc, tb):
-        for signum, old in self._old.items():
-            signal.signal(signum, old)
-        if self._deferring is not None:
-            self._deferring.__exit__(None, None, None)
-        signum = self.flag[0]
-        if signum and exc_type is not None and issubclass(exc_type, KeyboardInterrupt):
-            console.note_signal(signum, acted=True)
-        elif signum and exc_type is None:
-            old = self._old.get(signum)
-            if callable(old):
-                old(signum, None)                   # (e.g. raises KeyboardInterrupt)
-        return False
-
-
-def check_interrupt(flag, t):
-    if flag[0]:
-        raise KeyboardInterrupt(f"interrupted at t = {t!r}")
-
-
-def _as_system(system):
-    if isinstance(system, System):
-        return system, False
-    if isinstance(system, (str, Path)) and str(system):
-        return load_system(system), True
-    raise SystemDescriptionError("system", f"{system!r} is neither a cosim.System nor the path "
-                                 "of an .ssp/.ssd file")
+from .recording import MAX_MEMORY
+from .results import check_csv_names, write_csv
+from .schedule import METHODS, grid_steps, time_grid  # noqa: F401 (part of this module's interface)
+from .simulation import Simulation
+from .ssp import as_system
 
 
 def simulate(system, *, start_time=None, stop_time=None, step_size=None, parameters=None,
@@ -180,18 +93,15 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
     KeyboardInterrupt
         Ctrl-C, acted on at the next communication point; ``exc.result`` as for CosimError.
     """
-    from .arguments import check_run
-    from .simulation import Simulation
     check_run(start_time=start_time, stop_time=stop_time, step_size=step_size, parameters=parameters,
               method=method, output_interval=output_interval, record=record, output_file=output_file,
               variable_step=variable_step, rtol=rtol, atol=atol, min_step=min_step, max_step=max_step,
               loop_tolerance=loop_tolerance, max_loop_iterations=max_loop_iterations,
               progress=progress, check_finite=check_finite, max_memory=max_memory, input=input,
               at_min_step=at_min_step)
-    system, owned = _as_system(system)
+    system, owned = as_system(system)
     try:
         if not system.components and system.system_connectors is not None:   # an SSD without FMUs
-            from . import no_fmu
             if input is not None:
                 raise SystemDescriptionError("input", "an SSD without FMUs has no inputs to drive")
             return no_fmu.simulate(system, start_time=start_time, stop_time=stop_time, step_size=step_size,
@@ -269,18 +179,3 @@ def _run(sim, output_file, progress):
     if output_file is not None:
         write_csv(output_file, result.values)
     return result
-
-
-def _loop_stats(stats, exchange):
-    """Sweeps of the algebraic loops' Gauss-Seidel iterations: in all, per solve, the most."""
-    if exchange is None or not exchange.loop_stats["loop_solves"]:
-        return
-    s = exchange.loop_stats
-    stats["loop_solves"] = s["loop_solves"]
-    stats["loop_sweeps"] = s["loop_sweeps"]
-    stats["loop_sweeps_per_solve"] = s["loop_sweeps"] / s["loop_solves"]
-    stats["loop_sweeps_max"] = s["loop_sweeps_max"]
-
-
-def _empty():
-    return structured(np.empty(0), [], np.empty((0, 0)))

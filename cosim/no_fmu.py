@@ -19,8 +19,8 @@ import numpy as np
 
 from .errors import SystemDescriptionError
 from .results import Result, structured, write_csv
-from .system import Linear, Mapping, unit_conversion
-from .system import _number, convert_value as _convert_start
+from .schedule import grid_steps, time_grid
+from .system import Linear, Mapping, convert_value, number, unit_conversion
 
 ROOT = "<root>"
 # SSD connector types -> the result column's type (results.DTYPES)
@@ -46,7 +46,7 @@ class SystemConnectors:
 def _convert(value, typ, where, name):
     """``value`` (a bound or propagated value) as the column type ``typ``, by the rules start
     values of FMU variables follow (cosim.system: NaN and 32-bit overflow refused ...)."""
-    return _convert_start(SimpleNamespace(type=typ, name=name, declaredType=None),
+    return convert_value(SimpleNamespace(type=typ, name=name, declaredType=None),
                           value, where)
 
 
@@ -171,7 +171,6 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
     communication point of the experiment (every ``output_interval``), each holding the same
     connector values. :func:`cosim.simulate`'s other settings (method, tolerances, loop and
     finiteness checks) concern FMUs: there is nothing here they apply to."""
-    from .master import grid_steps, time_grid
     where = f"system {system.name!r}"
     if system.source is not None:
         where = f"{Path(system.source).name}: {where}"
@@ -182,18 +181,18 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
     if variable_step:
         raise SystemDescriptionError("variable_step", "a system without components has nothing to step "
                                      "and no error to control", "variable_step=False")
-    t0 = _number("start_time", system.start_time if start_time is None else start_time, "experiment")
+    t0 = number("start_time", system.start_time if start_time is None else start_time, "experiment")
     t1 = system.stop_time if stop_time is None else stop_time
     if t1 is None:
         raise SystemDescriptionError("experiment", "no stop time: give stop_time= or a "
                                      "DefaultExperiment stopTime in the system description")
-    t1 = _number("stop_time", t1, "experiment")
+    t1 = number("stop_time", t1, "experiment")
     if not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
         raise SystemDescriptionError("experiment", f"stop time {t1!r} must be finite and after the start time {t0!r}")
     h = system.step_size if step_size is None else step_size
     if h is None:
         raise SystemDescriptionError("experiment", "no step size: give step_size=")
-    h = _number("step_size", h, "experiment")
+    h = number("step_size", h, "experiment")
     if not (math.isfinite(h) and h > 0.0):
         raise SystemDescriptionError("experiment", f"step size {h!r} must be finite and > 0")
     every = 1

@@ -133,3 +133,6 @@ def write_csv(path, values):
     return path
 
 
+def empty_values():
+    """The values of a run that recorded no row: a structured array with no field and no row."""
+    return structured(np.empty(0), [], np.empty((0, 0)))

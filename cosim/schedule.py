@@ -8,6 +8,7 @@ connected component of more than one node (or a self-loop) is an algebraic loop,
 fixed-point iteration. Jacobi reads every output first and sets every input after, so a
 feedthrough path lags by one step, as in many masters.
 """
+import math
 from dataclasses import dataclass
 
 METHODS = ("gauss-seidel", "jacobi")      # the coupling schemes: sequential, parallel
@@ -160,3 +161,26 @@ def algebraic_loops(resolved):
     nodes, edges = dependency_graph(resolved)
     return [[f"{c}.{o}" for c, o in scc] for scc in strongly_connected(nodes, edges)
             if is_loop(scc, edges)]
+
+
+def grid_steps(start_time, stop_time, step_size):
+    """The number of communication steps of :func:`time_grid`, without building it."""
+    ratio = (stop_time - start_time) / step_size
+    if not math.isfinite(ratio):
+        return math.inf
+    n = round(ratio)
+    if n < 1 or abs(ratio - n) > 1e-9 * max(1.0, ratio):
+        n = math.ceil(ratio)
+    return n
+
+
+def time_grid(start_time, stop_time, step_size):
+    """The communication points ``t_n = t0 + n*h``; the last one is exactly the stop time.
+
+    When ``(stop - t0)/h`` is an integer up to 1e-9 relative, every step has size h (the
+    last point is set to the stop time, not accumulated); otherwise the last step is shorter.
+    """
+    n = grid_steps(start_time, stop_time, step_size)
+    grid = [start_time + k * step_size for k in range(n)]
+    grid.append(stop_time)
+    return grid

@@ -21,13 +21,16 @@ from dataclasses import dataclass
 
 from . import schedule
 from .errors import CosimError, InvalidValueError, MinStepError, MinStepWarning, SystemDescriptionError, Terminated, ThreadError
-from .exchange import Exchange, generate_fixed_loop, nonfinite_error
+from .arguments import check_run
+from .exchange import Exchange, add_loop_stats, generate_fixed_loop, nonfinite_error
 from .fmi import Extractions, Instance
 from .fmitypes import BIT_TYPES
-from .master import (MAX_MEMORY, METHODS, _DeferredInterrupt, _as_system, _empty, _loop_stats,
-                     check_interrupt, grid_steps)
-from .recording import Recorder
-from .results import Result
+from .inputs import InputTable
+from .interrupts import DeferredInterrupt, check_interrupt
+from .recording import MAX_MEMORY, Recorder
+from .results import Result, empty_values
+from .schedule import grid_steps
+from .ssp import as_system
 from .system import check, convert_value, split_path
 
 _DOUBLE = ctypes.sizeof(ctypes.c_double)
@@ -93,14 +96,13 @@ class Simulation:
                  rtol=None, atol=None, min_step=None, max_step=None, loop_tolerance=1e-12,
                  max_loop_iterations=100, check_finite=True, max_memory=MAX_MEMORY, input=None,
                  at_min_step="warn"):
-        from .arguments import check_run
         check_run(start_time=start_time, stop_time=stop_time, step_size=step_size,
                   parameters=parameters, method=method, output_interval=output_interval,
                   record=record, variable_step=variable_step, rtol=rtol, atol=atol,
                   min_step=min_step, max_step=max_step, loop_tolerance=loop_tolerance,
                   max_loop_iterations=max_loop_iterations, check_finite=check_finite,
                   max_memory=max_memory, input=input, at_min_step=at_min_step)
-        self.system, self._owned = _as_system(system)
+        self.system, self._owned = as_system(system)
         self._state = "created"
         self.instances = {}
         self._stack = None
@@ -129,7 +131,6 @@ class Simulation:
     def _configure(self, start_time, stop_time, step_size, parameters, method, output_interval,
                    record, variable_step, rtol, atol, min_step, max_step, check_finite, max_memory,
                    input, at_min_step):
-        from . import inputs as _inputs
         resolved = check(self.system, parameters=parameters, start_time=start_time,
                          stop_time=stop_time, step_size=step_size, record=record,
                          need_step=not variable_step)
@@ -179,7 +180,7 @@ class Simulation:
                     "experiment", f"{n} steps of {h!r} from {t0!r} to {t1!r}, {rows} recorded rows of "
                     f"{width} values need about {need / 2**20:.0f} MiB, over the budget of "
                     f"{max_memory / 2**20:.0f} MiB", "a larger step_size or output_interval, or max_memory=")
-        self.input = _inputs.InputTable(resolved, input) if input is not None else None
+        self.input = InputTable(resolved, input) if input is not None else None
         settings = {"start_time": t0, "stop_time": t1, "step_size": h, "method": method,
                     "output_interval": h * every if not variable_step else interval,
                     "variable_step": bool(variable_step)}
@@ -214,7 +215,7 @@ class Simulation:
         resolved = self.resolved
         stack = self._stack = contextlib.ExitStack()
         try:
-            with _DeferredInterrupt() as interrupted:
+            with DeferredInterrupt() as interrupted:
                 extractions = Extractions(self.system.archive_limits)
                 stack.callback(extractions.close)          # runs after every instance is closed
                 for name, rc in resolved.components.items():
@@ -281,7 +282,7 @@ class Simulation:
             self.stats["wall_time"] = _time.perf_counter() - self._wall
         try:
             if self._stack is not None:
-                with _DeferredInterrupt():        # fmi2Terminate/FreeInstance run FMU code too
+                with DeferredInterrupt():        # fmi2Terminate/FreeInstance run FMU code too
                     self._stack.close()
         finally:
             self._state = "closed"
@@ -364,7 +365,7 @@ class Simulation:
         done = [k0]
         started = _time.perf_counter()
         try:
-            with _DeferredInterrupt() as interrupted:
+            with DeferredInterrupt() as interrupted:
                 self._loop(t0, t1, k0, m, n, h, self.every, rows.base, rows.row_bytes, interrupted,
                            tick, progress, rows.record_extra if rows.needs_hook else None,
                            self._block, self._nonfinite, rows.count, done)
@@ -460,7 +461,7 @@ class Simulation:
         target = t1 if target is None else target
         last_tick, last_steps = self.time, self.stats["steps"]
         try:
-            with _DeferredInterrupt() as interrupted:
+            with DeferredInterrupt() as interrupted:
                 while self.time < target:
                     check_interrupt(interrupted, self.time)
                     self._variable_step(target)
@@ -712,13 +713,13 @@ class Simulation:
         self._check_thread("result")
         if self._state == "running":
             self._flush()
-        values = self.recorder.values() if self.recorder is not None else _empty()
+        values = self.recorder.values() if self.recorder is not None else empty_values()
         if self._saved or (self._state == "running" and self.time < self.stop_time):
             values = values.copy()          # later steps or a restore_state rewrite the rows
         stats = dict(self.stats)
         if self._wall is not None:
             stats["wall_time"] = _time.perf_counter() - self._wall
-        _loop_stats(stats, self.exchange)
+        add_loop_stats(stats, self.exchange)
         if status is None:
             status = ("complete" if self.time >= self.stop_time and self._state == "running" else
                       {"failed": "incomplete", "terminated": "terminated"}.get(self._state, "running"))

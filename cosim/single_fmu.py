@@ -22,7 +22,8 @@ from pathlib import Path
 
 from .fmitypes import UNSUPPORTED3
 from .errors import SystemDescriptionError
-from .system import Component, System
+from .files import model_description
+from .system import Component, System, variable_unit
 
 MAX_AUTO_STEPS = 1000          # fmpy doubles a fixedInternalStepSize until at most this many steps
 MAX_DEFAULT_VARIABLES = 5      # fmpy's fallback when an FMU has no outputs
@@ -161,7 +162,6 @@ def _text(value):
 
 
 def _variables(model_description):
-    from .system import variable_unit
     return tuple(Variable(v.name, v.type, v.causality or "local", v.variability or "continuous",
                           _text(v.start), _text(variable_unit(v)), _text(v.description))
                  for v in model_description.modelVariables)
@@ -178,7 +178,6 @@ def read_fmu(path, limits=None):
     """The model description of an ``.fmu`` file, or a :class:`SystemDescriptionError` naming
     the file and saying what is wrong with it (missing, a folder, over the archive ``limits``,
     not a readable FMU: fmpy's own words)."""
-    from .files import model_description
     path = Path(path)
     if path.is_dir():
         extracted = (path / "modelDescription.xml").is_file()

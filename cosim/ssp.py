@@ -19,11 +19,13 @@ from pathlib import Path
 
 from lxml import etree
 
-from .errors import SystemDescriptionError
 from . import files
+from .arguments import check_path
+from .errors import SystemDescriptionError
 from .files import remove_temporary_folder, temporary_folder
 from .fmitypes import FLOAT_TYPES, RANGES
 from .no_fmu import SystemConnectors
+from .single_fmu import load_fmu
 from .system import SI_BASE, Component, Connection, Hop, Linear, Mapping, System, Unit
 
 NS = {
@@ -667,11 +669,9 @@ def load_system(path, *, max_extract_bytes=files.MAX_EXTRACT_BYTES, max_entry_by
     An ``.fmu`` is one FMU alone (:func:`cosim.single_fmu.load_fmu`: plain variable names, the
     FMU's DefaultExperiment, its outputs recorded).
     """
-    from .arguments import check_path
     path = Path(check_path("load_system path", path))
     limits = files.ArchiveLimits(max_entry_bytes, max_extract_bytes, max_entries)
     if path.suffix.lower() == ".fmu":     # one FMU alone: cosim.single_fmu
-        from .single_fmu import load_fmu
         return load_fmu(path, limits)
     if not path.is_file():
         raise SystemDescriptionError(f"system description {str(path)!r}", "does not exist")
@@ -852,8 +852,6 @@ def save_ssp(system, path, parameter_set=None, version="1.0"):
     """Write ``system`` as a self-contained, reproducible ``.ssp`` archive (atomically);
     ``parameter_set``: the name of every component's parameter set, ``version``: SSP "1.0"
     (default) or "2.0" (see :func:`ssd_xml`)."""
-    from .arguments import check_path
-    from .system import System
     if not isinstance(system, System):
         raise SystemDescriptionError("save_ssp system", f"a {type(system).__name__} is not a cosim.System")
     path = Path(check_path("save_ssp path", path))
@@ -866,3 +864,14 @@ def save_ssp(system, path, parameter_set=None, version="1.0"):
         entries[f"resources/{Path(c.fmu).name}"] = Path(c.fmu).read_bytes()
     order = ["SystemStructure.ssd"] + sorted(n for n in entries if n != "SystemStructure.ssd")
     return files.atomic_write_bytes(path, files.zip_bytes(entries, order))
+
+
+def as_system(system):
+    """``(system, owned)``: a :class:`cosim.System` as it is, or the one loaded from the path of an
+    ``.ssp``/``.ssd`` file (``owned``: the caller closes it)."""
+    if isinstance(system, System):
+        return system, False
+    if isinstance(system, (str, Path)) and str(system):
+        return load_system(system), True
+    raise SystemDescriptionError("system", f"{system!r} is neither a cosim.System nor the path "
+                                 "of an .ssp/.ssd file")

@@ -7,10 +7,12 @@ instantiated.
 """
 import math
 import warnings
+from collections import abc
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import files, fmitypes
+from .arguments import check_path, refuse, show
 from .errors import InvalidValueError, SystemDescriptionError
 
 SETTABLE_CAUSALITIES = ("parameter", "input")
@@ -82,7 +84,6 @@ class Component:
                                               # when the FMU has no such variable, as SSP says
 
     def __post_init__(self):
-        from .arguments import check_fields
         check_fields(self)
 
 
@@ -102,7 +103,6 @@ class Connection:
     hops: tuple = None
 
     def __post_init__(self):
-        from .arguments import check_fields
         check_fields(self)
 
     def path(self):
@@ -132,7 +132,6 @@ class System:
     archive_limits: object = None     # cosim.files.ArchiveLimits its FMUs are read within (None: the defaults)
 
     def __post_init__(self):
-        from .arguments import check_fields
         check_fields(self)
 
     def component(self, name):
@@ -359,7 +358,9 @@ def _dependencies(md):
     return deps
 
 
-def _number(name, value, what):
+def number(name, value, what):
+    """``value`` (the setting ``name`` of ``what``) as a float, or the SystemDescriptionError
+    saying it is not a number."""
     try:
         x = float(value)
     except (TypeError, ValueError):
@@ -468,14 +469,14 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
     if single is not None and (len(system.components) != 1 or system.connections):
         raise SystemDescriptionError(f"system {system.name!r}", "a single FMU (System.single) has "
                                      "one component and no connections", "System.single = None")
-    t0 = _number("start_time", system.start_time if start_time is None else start_time, "experiment")
+    t0 = number("start_time", system.start_time if start_time is None else start_time, "experiment")
     t1 = system.stop_time if stop_time is None else stop_time
     if t1 is None and single is not None:
         t1 = single.stop_time(t0)
     if t1 is None:
         raise SystemDescriptionError("experiment", "no stop time: give stop_time= or a "
                                      "DefaultExperiment stopTime in the system description")
-    t1 = _number("stop_time", t1, "experiment")
+    t1 = number("stop_time", t1, "experiment")
     if not math.isfinite(t0) or not math.isfinite(t1) or not t1 > t0:
         raise SystemDescriptionError("experiment", f"stop time {t1!r} must be finite and after "
                                      f"the start time {t0!r}")
@@ -485,7 +486,7 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
     if h is None and need_step:
         raise SystemDescriptionError("experiment", "no step size: give step_size=")
     if h is not None:
-        h = _number("step_size", h, "experiment")
+        h = number("step_size", h, "experiment")
         if not (math.isfinite(h) and h > 0.0):
             raise SystemDescriptionError("experiment", f"step size {h!r} must be finite and > 0")
 
@@ -730,3 +731,31 @@ def _used_connectors(system):
     for c in system.components:
         used.update((c.name, k) for k in c.parameters)
     return used
+
+
+def check_fields(obj):
+    """The field types of a new System, Component or Connection (their ``__post_init__``)."""
+    kind = type(obj).__name__
+    if isinstance(obj, Component):
+        check_path(f"Component {obj.name!r} fmu", obj.fmu)
+        for field in ("parameters", "connectors", "parameter_units"):
+            value = getattr(obj, field)
+            if not isinstance(value, abc.Mapping):
+                refuse(f"Component {obj.name!r} {field}", value, "a mapping {name: value}"
+                       + (', e.g. {"k1": -2.0}' if field == "parameters" else ""))
+    elif isinstance(obj, Connection):
+        for field in ("start", "end"):
+            value = getattr(obj, field)
+            if not isinstance(value, str):
+                refuse(f"Connection {field}", value, 'a "component.variable" name')
+    elif isinstance(obj, System):
+        for field, cls in (("components", Component), ("connections", Connection)):
+            value = getattr(obj, field)
+            if not isinstance(value, (list, tuple)):
+                refuse(f"{kind} {field}", value, f"a list of cosim.{cls.__name__}")
+            for item in value:
+                if not isinstance(item, cls):
+                    refuse(f"{kind} {field}", item, f"a list of cosim.{cls.__name__}",
+                           f"the entry {show(item)} is not a cosim.{cls.__name__}")
+        if obj.archive_limits is not None and not isinstance(obj.archive_limits, files.ArchiveLimits):
+            refuse(f"{kind} archive_limits", obj.archive_limits, "None or a cosim.files.ArchiveLimits")

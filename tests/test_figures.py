@@ -25,8 +25,8 @@ def captured(monkeypatch):
         figs.append(fig)
         return path
 
-    monkeypatch.setattr(figures, "_save", save)
-    monkeypatch.setattr(SF, "_save", save)
+    monkeypatch.setattr(figures, "save_png", save)
+    monkeypatch.setattr(SF, "save_png", save)
     yield figs
     for f in figs:
         figures.plt.close(f)
@@ -95,8 +95,8 @@ def test_error_panel_survives_zero_nan_and_inf(tmp_path, monkeypatch):
     bad["w2"][20] = np.inf
     bad["u"] = np.full_like(run["u"], np.nan)
     saved = []
-    save = figures._save
-    monkeypatch.setattr(figures, "_save", lambda fig, path: saved.append(
+    save = figures.save_png
+    monkeypatch.setattr(figures, "save_png", lambda fig, path: saved.append(
         (fig.axes[1].get_yscale(), fig.axes[1].get_ylim())) or save(fig, path))
     figures.states_figure(tmp_path / "s0.png", "t", {"exact law": same}, ref)   # written for real
     figures.states_figure(tmp_path / "s1.png", "t", {"exact law": bad}, ref)

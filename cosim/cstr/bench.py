@@ -394,13 +394,13 @@ def sweep_rates(fmu_dir, workers, runs=48, repeats=3):
     for ``repeats`` batches."""
     from .cluster import open_client
     from .studies import load_study
-    from .study_executors import _blob
+    from .study_executors import blob
     from .study_tasks import prepare, run_task
     tasks, files = prepare(load_study("mismatch"), fmu_dir)
     batch = tasks[:runs]
     rates = []
     with open_client(workers=workers) as client:
-        blobs = {d: client.submit(_blob, Path(p).read_bytes(), key=f"cstr-fmu-{d}", pure=False)
+        blobs = {d: client.submit(blob, Path(p).read_bytes(), key=f"cstr-fmu-{d}", pure=False)
                  for d, p in files.items()}
         client.gather(client.map(run_task, batch[:2 * workers], blobs=blobs, pure=False))   # warm every worker
         for _ in range(repeats):

@@ -19,7 +19,9 @@ COLORS = {"w1": "tab:blue", "w2": "tab:orange", "u": "tab:green"}
 VARIANT_COLORS = ("tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
 
 
-def _save(fig, path):
+def save_png(fig, path):
+    """Write ``fig`` as a PNG at ``path`` (atomically, without the matplotlib version in it) and
+    close it; returns the path."""
     from cosim.files import replacing
     path = Path(path)
     try:
@@ -198,7 +200,7 @@ def states_figure(path, title, runs, reference, extra=None):
         label, main = next(iter(runs.items()))
         _error_panel(err, main, label, reference, ("w1", "w2"))
     _place(fig, (ax, err), heading)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def input_figure(path, title, runs, reference, extra=None):
@@ -219,4 +221,4 @@ def input_figure(path, title, runs, reference, extra=None):
         label, main = next(iter(runs.items()))
         _error_panel(err, main, label, reference, ("u",))
     _place(fig, (ax, err), heading)
-    return _save(fig, path)
+    return save_png(fig, path)

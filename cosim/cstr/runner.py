@@ -185,7 +185,7 @@ def evaluate_claim(claim, metrics):
 def output_times(case):
     """The times the co-simulation of ``case`` records: ``k*h`` for every ``every``-th step
     (as the master computes them), then the stop time."""
-    from cosim.master import grid_steps
+    from cosim.schedule import grid_steps
     exp = case.experiment
     h, stop = exp["step_size"], exp["stop_time"]
     n = grid_steps(0.0, stop, h)

@@ -40,7 +40,8 @@ def run_serial(study, fmu_dir, progress=None, on_row=None, skip=frozenset()):
     return rows
 
 
-def _blob(data):
+def blob(data):
+    """``data`` itself: submitted once per FMU, it holds the FMU's bytes on the cluster."""
     return data
 
 
@@ -64,7 +65,7 @@ def run_dask(study, fmu_dir, *, workers=None, scheduler=None, security=None,
                      connect_timeout=timeout) as client:
         # each FMU's bytes as a task of its own (content-addressed key): a worker fetches the
         # result once; unlike scattered data it is recomputed if the worker holding it dies
-        remote = {d: client.submit(_blob, data, key=f"cstr-fmu-{d}", pure=False) for d, data in blobs.items()}
+        remote = {d: client.submit(blob, data, key=f"cstr-fmu-{d}", pure=False) for d, data in blobs.items()}
         keys = [f"cstr-{study.name}-run-{t.index}-{uuid.uuid4().hex[:8]}" for t in tasks]
         futures = client.map(run_task, tasks, blobs=remote, key=keys, pure=False)
         by_key = dict(zip(keys, tasks))

@@ -17,7 +17,7 @@ from matplotlib.ticker import MaxNLocator, NullLocator
 from matplotlib.transforms import blended_transform_factory
 
 from . import labels as L
-from .figures import plt, _save, set_title
+from .figures import plt, save_png, set_title
 
 FAILED_LABEL = "failed runs"
 _FAILED_STYLE = {"marker": "x", "ls": "none", "ms": 8, "mew": 1.8, "clip_on": False, "zorder": 5}
@@ -266,7 +266,7 @@ def histogram(study, rows, fig, out_dir):
         else:
             g_sum.update(mean=math.nan, std=math.nan, min=math.nan, max=math.nan, max_abs=math.nan)
         summary["groups"][_fmt(g)] = g_sum
-    _save(f, Path(out_dir) / fig["file"])
+    save_png(f, Path(out_dir) / fig["file"])
     return summary
 
 
@@ -335,7 +335,7 @@ def lines(study, rows, fig, out_dir):
                                          ("^: runs without a value at that x", any_unset)) if on)
         axes[0, 0].text(0.0, 1.02, note, fontsize=7, transform=axes[0, 0].transAxes, va="bottom")
     _bottom_legend(f, axes[0, 0], title=L.legend_title(group))
-    _save(f, Path(out_dir) / fig["file"])
+    save_png(f, Path(out_dir) / fig["file"])
     return summary
 
 
@@ -422,7 +422,7 @@ def loglog(study, rows, fig, out_dir):
     ax.set_ylabel(L.axis_label(y))
     ax.grid(True, which="both", alpha=0.3)
     _bottom_legend(f, ax, title=L.legend_title(group))
-    _save(f, Path(out_dir) / fig["file"])
+    save_png(f, Path(out_dir) / fig["file"])
     return summary
 
 
