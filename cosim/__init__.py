@@ -8,7 +8,7 @@
 import importlib
 
 from .errors import (AlgebraicLoopError, ArchiveError, CosimError, InvalidValueError, MinStepError,
-                     MinStepWarning, SystemDescriptionError, Terminated, ThreadError)
+                     MinStepWarning, Status, SystemDescriptionError, Terminated, ThreadError)
 
 # the rest is imported on first use (PEP 562): `import cosim` stays light, so that a command
 # line built on it starts (and handles Ctrl-C) before numpy and fmpy are loaded
@@ -20,10 +20,10 @@ _LAZY = {"simulate": "master", "Simulation": "simulation", "SimulationState": "s
 __all__ = ["simulate", "Simulation", "SimulationState", "time_grid", "Result", "write_csv", "load_system", "save_ssp", "System",
            "Component", "Connection", "Linear", "Mapping", "Unit", "check", "CosimError",
            "AlgebraicLoopError", "SystemDescriptionError", "Terminated", "ArchiveError", "InvalidValueError",
-           "ThreadError", "MinStepError", "MinStepWarning"]
+           "ThreadError", "MinStepError", "MinStepWarning", "Status"]
 
 
-_MODULES = ("arguments", "cli", "console", "errors", "exchange", "files", "fmi", "fmi3", "fmitypes", "inputs", "interrupts", "master", "recording",
+_MODULES = ("arguments", "cli", "console", "errors", "exchange", "files", "fmi", "fmi2", "fmi3", "fmitypes", "inputs", "instances", "interrupts", "master", "recording",
             "results", "schedule", "simulation", "single_fmu", "ssp", "system")
 
 

@@ -1,6 +1,16 @@
-"""Exception classes of the master."""
+"""Exception classes of the master, and the status an FMI call returns."""
+from enum import IntEnum
 
-_STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
+
+class Status(IntEnum):
+    """What an FMI call returns: fmi2Status and fmi3Status have the same five values (FMI 2.0's
+    fmi2Pending, 5, is not used by co-simulation without asynchronous steps). A status above
+    WARNING is a failure."""
+    OK = 0
+    WARNING = 1
+    DISCARD = 2
+    ERROR = 3
+    FATAL = 4
 
 
 class SystemDescriptionError(ValueError):
@@ -27,8 +37,10 @@ class CosimError(RuntimeError):
     ----------
     component, function : str
         The component (instance name) and the FMI function that failed.
-    status : int
-        The fmi2Status it returned (2 discard, 3 error, 4 fatal).
+    status : Status or int
+        The status it returned (:class:`Status`: DISCARD, ERROR, FATAL), or ERROR for a failure
+        of the master's own (a value not finite, a loop that does not converge, an FMU that
+        cannot be extracted or loaded).
     time : float
         The communication point at which it failed.
     log : list of str
@@ -40,11 +52,16 @@ class CosimError(RuntimeError):
     def __init__(self, component, function, status, time, log=(), detail=""):
         self.component = component
         self.function = function
+        if isinstance(status, int) and not isinstance(status, Status):
+            try:
+                status = Status(status)
+            except ValueError:              # not an FMI status (e.g. fmi2Pending): kept as given
+                pass
         self.status = status
         self.time = time
         self.log = list(log)
         self.result = None
-        label = _STATUS[status] if isinstance(status, int) and 0 <= status < len(_STATUS) else status
+        label = status.name.lower() if isinstance(status, Status) else ("pending" if status == 5 else status)
         msg = f"{component}: {function} failed with status {status} ({label}) at t = {time!r}"
         if detail:
             msg += f": {detail}"
@@ -150,6 +167,6 @@ class MinStepError(CosimError):
     def __init__(self, component, variable, time, text):
         RuntimeError.__init__(self, text)
         self.component, self.variable = component, variable
-        self.function, self.status, self.time = "variable step", 3, time
+        self.function, self.status, self.time = "variable step", Status.ERROR, time
         self.log = []
         self.result = None

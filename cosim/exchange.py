@@ -17,11 +17,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import schedule
-from .errors import AlgebraicLoopError, CosimError
+from .errors import AlgebraicLoopError, CosimError, Status
 from .fmi import real_array, vr_array
 from .fmitypes import BIT_TYPES, is_finite_type
 
 DOUBLE = ctypes.sizeof(ctypes.c_double)
+FAILED = int(Status.WARNING)            # a status above it is a failure (a literal in the generated loop)
 INT_TYPES = ("Integer", "Enumeration", "Boolean")
 ZERO_COPY = ("Real", "Float64")         # row types read and written straight into the row
 _BIT_CTYPES = {"Int64": ctypes.c_int64, "UInt64": ctypes.c_uint64}
@@ -65,11 +66,9 @@ class RealCall:
 
     def run(self, row, t):
         inst, n = self.instance, self.n
-        status = self.fn(self.handle, self.vrs, n, row + self.offset, n) if inst.fmi3 else \
-            self.fn(self.handle, self.vrs, n, row + self.offset)
-        if status > 1:
-            verb = "Set" if self.setting else "Get"
-            inst.fail(f"fmi3{verb}Float64" if inst.fmi3 else f"fmi2{verb}Real", status, t,
+        status = self.fn(self.handle, self.vrs, n, row + self.offset, *inst.value_args(n))
+        if status > Status.WARNING:
+            inst.fail(inst.SET_REAL if self.setting else inst.GET_REAL, status, t,
                       f"{'setting' if self.setting else 'reading'} {self.names}")
 
 
@@ -111,7 +110,7 @@ class TypedGet(_Reader):
     def run(self, row, t):
         n = self.n
         status = self.fn(self.handle, self.vrs, n, self.buf)
-        if status > 1:
+        if status > Status.WARNING:
             self.instance.fail(self.function, status, t, f"reading {self.names}")
         if self.bits:                             # Int64/UInt64: their own 8 bytes, exact
             ctypes.memmove(row + self.offset, self.buf, 8 * n)
@@ -150,13 +149,13 @@ class TypedSet(_Setter):
                 else:
                     table = transform[1]
                     if x not in table:
-                        raise CosimError(inst.name, "exchange", 3, t, list(inst.log),
+                        raise CosimError(inst.name, "exchange", Status.ERROR, t, list(inst.log),
                                          f"connection {self.label}: value {_show(x, typ)} is not in its "
                                          f"{typ} mapping (sources: {', '.join(_show(v, typ) for v in table)})")
                     x = table[x]
             buf.value = x if typ in ("Real", "Float64", "Float32") else (bool(x) if typ == "Boolean" else int(x))
         status = self.fn(self.handle, self.vrs, 1, ctypes.byref(buf))
-        if status > 1:
+        if status > Status.WARNING:
             inst.fail(self.function, status, t, f"setting {self.label}")
 
 
@@ -315,7 +314,7 @@ class Exchange:
                 ops.append(StringSet(inst, var, slot, self.strings, label))
                 continue
             if typ == "Real":
-                fn, ctype, function = inst.set_real, ctypes.c_double, "fmi2SetReal"
+                fn, ctype, function = inst.set_real, ctypes.c_double, inst.SET_REAL
             else:
                 fn, ctype, function = inst.typed_raw(typ, "set")
             ops.append(TypedSet(fn, inst.handle, vr_array([var.valueReference]), ctype(), slot * DOUBLE,
@@ -372,7 +371,7 @@ class Exchange:
                     return
                 previous = current
             raise AlgebraicLoopError(
-                "+".join(comps), "fixed-point iteration", 3, t, [],
+                "+".join(comps), "fixed-point iteration", Status.ERROR, t, [],
                 f"algebraic loop {' -> '.join(names)} did not converge in {max_it} Gauss-Seidel sweeps "
                 f"(last relative change {change:.3g}, tolerance {tol:g}); values {current}")
         return loop
@@ -423,8 +422,8 @@ def generate_fixed_loop(exchange, instances, check_finite=True):
         env[f"op{i}"] = op.run
         if isinstance(op, FAST):                           # the call inline, op.run on failure
             env.update({f"f{i}": op.fn, f"c{i}": op.handle, f"v{i}": op.vrs})
-            nvalues = f", {op.n}" if op.instance.fmi3 else ""     # fmi3Get/SetFloat64 take nValues too
-            body.append(f"            if f{i}(c{i}, v{i}, {op.n}, row + {op.offset}{nvalues}) > 1: op{i}(row, t)")
+            tail = "".join(f", {a}" for a in op.instance.value_args(op.n))   # FMI 3.0: nValues
+            body.append(f"            if f{i}(c{i}, v{i}, {op.n}, row + {op.offset}{tail}) > {FAILED}: op{i}(row, t)")
         else:
             body.append(f"            op{i}(row, t)")
     numeric = [j for j, typ in enumerate(exchange.types) if is_finite_type(typ)]   # integers: always finite
@@ -434,16 +433,15 @@ def generate_fixed_loop(exchange, instances, check_finite=True):
                  "            if x - x != 0.0: nonfinite(r, t)"]
     steps = []
     for j, inst in enumerate(instances.values()):
-        if inst.fmi3:           # fmi3DoStep inline: its out-arguments, terminateSimulation read back
-            env.update({f"d{j}": inst.raw_do_step, f"s{j}": inst.handle, f"i{j}": inst,
-                        f"x{j}": inst.terminate_flag})
-            args = ", ".join(map(str, inst.raw_do_step_args))
-            steps.append(f"            st = d{j}(s{j}, t, hk, 1, {args})\n"
-                         f"            if st > 1 or x{j}.value: i{j}.step_failed(max(st, 2), t, hk)")
-            continue
-        env.update({f"d{j}": inst.do_step, f"s{j}": inst.handle, f"i{j}": inst})
-        steps.append(f"            st = d{j}(s{j}, t, hk, 1)\n"
-                     f"            if st > 1: i{j}.step_failed(st, t, hk)")
+        # the raw doStep inline with its out-arguments (FMI 3.0), the end the FMU asked for read back
+        env.update({f"d{j}": inst.raw_do_step, f"s{j}": inst.handle, f"i{j}": inst})
+        args = "".join(f", {a}" for a in inst.raw_do_step_args)
+        asked = ""
+        if inst.terminate_flag is not None:
+            env[f"x{j}"] = inst.terminate_flag
+            asked = f" or x{j}.value"
+        steps.append(f"            st = d{j}(s{j}, t, hk, 1{args})\n"
+                     f"            if st > {FAILED}{asked}: i{j}.step_failed(st, t, hk)")
     src = "\n".join([
         "def loop(t0, t1, k0, m, n, h, every, base, row_bytes, flag, tick, progress, record_extra, block, nonfinite, count, done):",
         "    r = count[0]",
@@ -482,7 +480,7 @@ def nonfinite_error(exchange, values, t):
         if is_finite_type(exchange.types[j]) and not math.isfinite(x):
             comp, var = owners[j]
             inst = exchange.instances[comp]
-            return CosimError(comp, "exchange", 3, t, list(inst.log),
+            return CosimError(comp, "exchange", Status.ERROR, t, list(inst.log),
                               f"{comp}.{var} = {x!r} is not finite (checked on every exchange; "
                               "simulate(check_finite=False) turns the check off)")
     return None

@@ -1,4 +1,8 @@
-"""One FMU instance for the master: fmpy's FMU2Slave plus fast raw calls and a log.
+"""What an FMU instance is for the master, whatever its FMI version: the extraction of the
+archive, the log, the calls through fmpy turned into :class:`CosimError`, the closing (terminate,
+free, unload, remove), in :class:`Instance`. The FMI 2.0 and 3.0 instances are built on it
+(:class:`cosim.fmi2.Instance2`, :class:`cosim.fmi3.Instance3`) and made by
+:func:`cosim.instances.instantiate_fmu`.
 
 The hot path uses the shared library's functions directly (own ctypes function objects
 with fixed argument types, preallocated arrays), the rest goes through fmpy.
@@ -8,41 +12,35 @@ import ctypes
 import os
 import sys
 from pathlib import Path
-from ctypes import byref, c_double, c_int, c_size_t, c_uint, c_void_p
-
+from ctypes import c_double, c_int, c_uint, c_void_p
 
 import fmpy
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, calloc, free)
 
-from .errors import CosimError, Terminated
+from .errors import CosimError, Status
 from .files import Archive, fmu_entries, remove_temporary_folder, temporary_folder
-
-try:                                    # formats the printf-style messages of the FMU
-    from fmpy.logging import addLoggerProxy
-except ImportError:                     # pragma: no cover - older fmpy
-    addLoggerProxy = None
 
 LOG_LINES = 200
 
-# fmpy's native logger proxy (which formats printf-style messages) keeps one global
-# target, so every instance registers the same dispatcher and is told apart by its
-# componentEnvironment.
+# a log callback that cannot carry a closure (FMI 2.0 through fmpy's native logger proxy, which
+# formats printf-style messages and keeps one global target) finds the instance's log by the
+# environment number the instance registered (:meth:`Instance.log_environment`)
 _LOGS = {}
 _NEXT_ID = [1]
+_LIBRARY_USERS = collections.Counter()       # loaded shared library path -> live instances
 
 
-def _dispatch(env, instance_name, status, category, message):
-    log = _LOGS.get(env or 0)
-    if log is None:
-        return
+def log_line(category, message):
+    """One line of an instance's log: ``[category] message`` (bytes decoded as UTF-8)."""
     text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
     cat = category.decode("utf-8", "replace") if isinstance(category, bytes) else str(category)
-    log.append(f"[{cat}] {text}")
+    return f"[{cat}] {text}"
 
 
-_DISPATCH = fmi2CallbackLoggerTYPE(_dispatch)
-_LIBRARY_USERS = collections.Counter()       # loaded shared library path -> live instances
+def dispatch_log(env, instance_name, status, category, message):
+    """A log callback for every instance: the message goes to the log registered as ``env``."""
+    log = _LOGS.get(env or 0)
+    if log is not None:
+        log.append(log_line(category, message))
 
 
 def extract_fmu(path, limits=None):
@@ -66,7 +64,7 @@ def extract_fmu(path, limits=None):
     except BaseException as exc:
         remove_temporary_folder(folder)
         if isinstance(exc, (OSError, RuntimeError)):
-            raise CosimError(Path(path).stem, "extract", 3, None, [],
+            raise CosimError(Path(path).stem, "extract", Status.ERROR, None, [],
                              f"cannot extract {Path(path).name}: {exc}") from None
         raise
     return folder
@@ -133,115 +131,90 @@ def in_python(md):
 
 
 class Instance:
-    """An instantiated FMI 2.0 co-simulation FMU (one component of the system).
+    """An instantiated co-simulation FMU (one component of the system), of any FMI version.
 
-    ``Instance(rc)`` of an FMI 3.0 component gives a :class:`cosim.fmi3.Instance3`, which has
-    the same methods: what differs between the versions stays behind them (the master calls
-    :meth:`setup_experiment`, :meth:`enter_initialization_mode`, :meth:`do_step` ...)."""
+    A version's class (:class:`cosim.fmi2.Instance2`, :class:`cosim.fmi3.Instance3`) names its
+    fmpy slave class (``slave_class``), instantiates it (``_instantiate``) and binds the raw
+    functions of the hot path after ``super().__init__``; what differs between the versions
+    stays behind the same methods (the master calls :meth:`setup_experiment`,
+    :meth:`enter_initialization_mode`, :meth:`do_step` ...) and these attributes, which the
+    generated step loop of :mod:`cosim.exchange` inlines:
 
-    fmi3 = False                        # the raw get/set functions take no nValues argument
-    version = "2.0"
+    ``get_real``, ``set_real``
+        raw ``fn(handle, vrs, n, values, *value_args(n))`` of the Real (FMI 3.0: Float64)
+        values, named ``GET_REAL``, ``SET_REAL``;
+    ``raw_do_step``, ``raw_do_step_args``, ``terminate_flag``
+        ``raw_do_step(handle, t, h, noSetFMUStatePriorToCurrentPoint, *raw_do_step_args)``
+        returns the status; ``terminate_flag`` (a ctypes bool, or None when the status says it
+        all) is true when the FMU asked to end the simulation: then, as on any status above
+        WARNING, :meth:`step_failed` says what happened;
+    ``do_step``
+        ``do_step(handle, t, h, noSetFMUStatePriorToCurrentPoint) -> status``, a requested end
+        reported as DISCARD.
+    """
 
-    def __new__(cls, resolved_component, **kwargs):
-        if cls is Instance and str(resolved_component.model_description.fmiVersion).startswith("3."):
-            from .fmi3 import Instance3
-            cls = Instance3
-        return super().__new__(cls)
+    version = None
+    slave_class = None                  # fmpy's FMU2Slave or FMU3Slave
+    GET_REAL = SET_REAL = None          # the names of the raw Real functions, for errors
 
     def __init__(self, resolved_component, *, logging_on=True, extractions=None):
+        if self.slave_class is None:
+            raise TypeError("cosim.fmi.Instance is the base of the FMI versions' instances: "
+                            "make one with cosim.instances.instantiate_fmu")
         rc = resolved_component
         self.name = rc.name
         self.md = rc.model_description
         self.log = collections.deque(maxlen=LOG_LINES)
         self.initialized = False
+        self.fatal = False
         self.fmu = None
         self._env = None
+        self._library = None
         self._fmu_path = rc.fmu
         self._extractions = extractions
         self.unzip_dir = extractions.acquire(rc.fmu) if extractions is not None else extract_fmu(rc.fmu)
         try:
             cwd = os.getcwd()
             try:
-                self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
-                                     modelIdentifier=self.md.coSimulation.modelIdentifier,
-                                     instanceName=rc.name)
+                self.fmu = self.slave_class(guid=self.md.guid, unzipDirectory=self.unzip_dir,
+                                            modelIdentifier=self.md.coSimulation.modelIdentifier,
+                                            instanceName=rc.name)
             except Exception as exc:     # fmpy raises plain exceptions when the library fails
                 os.chdir(cwd)            # fmpy leaves the working folder in the binary's folder then
-                raise CosimError(rc.name, "load", 3, None, [],
+                raise CosimError(rc.name, "load", Status.ERROR, None, [],
                                  f"cannot load the binary of {rc.fmu.name} for platform {fmpy.platform}: "
                                  f"{str(exc).strip() or type(exc).__name__}") from None
-            self._env = _NEXT_ID[0]
-            _NEXT_ID[0] += 1
-            _LOGS[self._env] = self.log
-            self._callbacks = fmi2CallbackFunctions()
-            self._callbacks.logger = _DISPATCH
-            self._callbacks.componentEnvironment = self._env
-            self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-            self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-            if addLoggerProxy is not None:
-                addLoggerProxy(byref(self._callbacks))
-            self.call("fmi2Instantiate", None, self.fmu.instantiate, callbacks=self._callbacks,
-                      loggingOn=logging_on)
+            self._instantiate(logging_on)
         except BaseException:
             self.close()
             raise
-        dll = self.fmu.dll
-        self._library = dll._name
+        self._library = self.fmu.dll._name
         _LIBRARY_USERS[self._library] += 1
-        self.fatal = False
         self.handle = c_void_p(self.fmu.component)
         self._raw_fns = {}
-        self.get_real = raw_call(dll, "fmi2GetReal", [c_void_p, c_void_p, c_size_t, c_void_p])
-        self.set_real = raw_call(dll, "fmi2SetReal", [c_void_p, c_void_p, c_size_t, c_void_p])
-        self.do_step = raw_call(dll, "fmi2DoStep", [c_void_p, c_double, c_double, c_int],
-                            hold_gil=in_python(self.md))
 
-    # -- the life cycle, as the master drives it -------------------------------------------
-    def setup_experiment(self, t0, t1, tolerance=None):
-        self.call("fmi2SetupExperiment", t0, self.fmu.setupExperiment, tolerance=tolerance,
-                  startTime=t0, stopTime=t1)
+    def _instantiate(self, logging_on):
+        """fmi2Instantiate / fmi3InstantiateCoSimulation through ``self.fmu`` (a version's)."""
+        raise NotImplementedError
 
-    def enter_initialization_mode(self, t0):
-        self.call("fmi2EnterInitializationMode", t0, self.fmu.enterInitializationMode)
-        self.initialized = True
+    def log_environment(self):
+        """A new number under which a log callback without closure (:func:`dispatch_log`)
+        finds this instance's log; forgotten when the instance is closed."""
+        self._env = _NEXT_ID[0]
+        _NEXT_ID[0] += 1
+        _LOGS[self._env] = self.log
+        return self._env
 
-    def exit_initialization_mode(self, t0):
-        self.call("fmi2ExitInitializationMode", t0, self.fmu.exitInitializationMode)
-
-    def typed_raw(self, typ, direction):
-        """``(fn, ctype, function name)`` for reading ("get") or writing ("set") values of the
-        non-Real row type ``typ``; ``fn(handle, vrs, n, buffer)`` returns the status."""
-        name = f"fmi2{direction.capitalize()}{'Boolean' if typ == 'Boolean' else 'Integer'}"
-        return self.raw(name), c_int, name
+    def value_args(self, n):
+        """The arguments the raw get/set functions take after the values (FMI 3.0: nValues)."""
+        return ()
 
     def fail(self, function, status, time, detail=""):
-        """Raise the :class:`CosimError` of a failed call. After fmi2Fatal no further FMI call
+        """Raise the :class:`CosimError` of a failed call. After FATAL no further FMI call
         is made on this instance (pythonfmu's binary keeps dangling pointers then)."""
-        if status == 4:
+        if status == Status.FATAL:
             self.fatal = True
         raise CosimError(self.name, function, status, time, list(self.log), detail)
-
-    def step_failed(self, status, time, step):
-        """A doStep that did not return OK: fmi2Discard with fmi2Terminated raises
-        :class:`Terminated` (the FMU ended the simulation), anything else a CosimError."""
-        if status == 2:
-            flag = c_int(0)
-            try:
-                asked = self.raw_status("fmi2GetBooleanStatus")(self.handle, 3, byref(flag))   # fmi2Terminated
-            except AttributeError:
-                asked = 3
-            if asked == 0 and flag.value:
-                last = c_double(time)
-                if self.raw_status("fmi2GetRealStatus")(self.handle, 2, byref(last)) != 0:  # LastSuccessfulTime
-                    last = c_double(time)
-                raise Terminated(self.name, time, last.value, list(self.log), step_size=step)
-        self.fail("fmi2DoStep", status, time, f"step size {step!r}")
-
-    def raw_status(self, name):
-        fn = self._raw_fns.get(name)
-        if fn is None:
-            fn = self._raw_fns[name] = raw_call(self.fmu.dll, name, [c_void_p, c_int, c_void_p])
-        return fn
 
     def call(self, function, time, fn, *args, **kwargs):
         """Call an fmpy method, turning its exception into a :class:`CosimError`."""
@@ -250,59 +223,28 @@ class Instance:
         except CosimError:
             raise
         except Exception as exc:
-            status = getattr(exc, "status", 3)
+            status = getattr(exc, "status", Status.ERROR)
             self.fail(function, status, time, "" if hasattr(exc, "status") else str(exc))
 
-    # -- typed access used outside the hot loop ----------------------------------------
-    def set_value(self, var, value, time=None):
-        vr = [var.valueReference]
-        f = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
-             "Enumeration": self.fmu.setInteger, "Boolean": self.fmu.setBoolean,
-             "String": self.fmu.setString}[var.type]
-        if var.type == "String":            # fmpy's setString encodes to UTF-8 itself
-            value = value.decode("utf-8") if isinstance(value, bytes) else str(value)
-        self.call(f"fmi2Set{var.type if var.type != 'Enumeration' else 'Integer'}", time, f, vr, [value])
-
-    def get_value(self, var, time=None):
-        vr = [var.valueReference]
-        f = {"Real": self.fmu.getReal, "Integer": self.fmu.getInteger,
-             "Enumeration": self.fmu.getInteger, "Boolean": self.fmu.getBoolean,
-             "String": self.fmu.getString}[var.type]
-        value = self.call(f"fmi2Get{var.type if var.type != 'Enumeration' else 'Integer'}", time, f, vr)[0]
-        if var.type == "String":
-            return "" if value is None else value.decode("utf-8", "replace")
-        return value
-
-    def raw(self, name):
-        """A raw ctypes function of the FMU's library (called like the hot-path ones)."""
-        fn = self._raw_fns.get(name)
-        if fn is None:
-            fn = self._raw_fns[name] = raw_call(self.fmu.dll, name, [c_void_p, c_void_p, c_size_t, c_void_p])
-        return fn
+    def raw_function(self, name, argtypes, hold_gil=True):
+        """A raw ctypes function of this instance's library (see :func:`raw_call`)."""
+        return raw_call(self.fmu.dll, name, argtypes, hold_gil)
 
     def _free_instance(self):
-        self.fmu.fmi2FreeInstance(self.fmu.component)
-
-    def get_state(self, time):
-        return self.call("fmi2GetFMUstate", time, self.fmu.getFMUstate)
-
-    def set_state(self, state, time):
-        self.call("fmi2SetFMUstate", time, self.fmu.setFMUstate, state)
-
-    def free_state(self, state, time):
-        self.call("fmi2FreeFMUstate", time, self.fmu.freeFMUstate, state)
+        raise NotImplementedError
 
     def close(self):
         """Terminate (if initialized), free the instance, unload its library and remove the
         unzip folder. After the last instance of a library is freed and before it is
         unloaded, its ``finalizePythonInterpreter()`` is called when it exports one (FMUs made
         with pythonfmu 0.7.0 otherwise write into freed memory at process exit). After
-        fmi2Fatal the instance is left alone: no terminate, no free, no unload."""
+        a FATAL status the instance is left alone: no terminate, no free, no unload."""
         errors = []
         if self.fmu is not None and getattr(self.fmu, "component", None) is not None:
-            if getattr(self, "fatal", False):
+            if self.fatal:
                 self.fmu.component = None
-                _LIBRARY_USERS[self._library] -= 1
+                if self._library is not None:
+                    _LIBRARY_USERS[self._library] -= 1
             else:
                 if self.initialized:
                     try:
@@ -314,19 +256,20 @@ class Instance:
                 except Exception as exc:
                     errors.append(exc)
                 self.fmu.component = None
-                _LIBRARY_USERS[self._library] -= 1
-                if _LIBRARY_USERS[self._library] <= 0:
-                    del _LIBRARY_USERS[self._library]
-                    finalize = getattr(self.fmu.dll, "finalizePythonInterpreter", None)
-                    if finalize is not None:
-                        finalize.restype = None
-                        finalize.argtypes = []
-                        finalize()
+                if self._library is not None:
+                    _LIBRARY_USERS[self._library] -= 1
+                    if _LIBRARY_USERS[self._library] <= 0:
+                        del _LIBRARY_USERS[self._library]
+                        finalize = getattr(self.fmu.dll, "finalizePythonInterpreter", None)
+                        if finalize is not None:
+                            finalize.restype = None
+                            finalize.argtypes = []
+                            finalize()
                 try:
                     self.fmu.freeLibrary()
                 except Exception as exc:
                     errors.append(exc)
-        _LOGS.pop(getattr(self, "_env", None), None)
+        _LOGS.pop(self._env, None)
         if self.unzip_dir is not None:
             if self._extractions is not None:
                 self._extractions.release(self._fmu_path)
@@ -344,4 +287,4 @@ def vr_array(vrs):
     return (c_uint * len(vrs))(*vrs)
 
 
-__all__ = ["Extractions", "Instance", "extract_fmu", "real_array", "vr_array"]
+__all__ = ["Extractions", "Instance", "dispatch_log", "extract_fmu", "log_line", "raw_call", "real_array", "vr_array"]

@@ -1,5 +1,5 @@
-"""One FMI 3.0 co-simulation FMU instance for the master: fmpy's FMU3Slave behind the methods
-of :class:`cosim.fmi.Instance`.
+"""One FMI 3.0 co-simulation FMU instance for the master: fmpy's FMU3Slave on
+:class:`cosim.fmi.Instance`, behind the same methods as :class:`cosim.fmi2.Instance2`.
 
 What differs from FMI 2.0, and how it is kept behind the same methods:
 
@@ -8,11 +8,12 @@ What differs from FMI 2.0, and how it is kept behind the same methods:
 * fmi3DoStep returns terminateSimulation and lastSuccessfulTime through pointers:
   :attr:`Instance3.do_step` is a small function with the FMI 2.0 signature
   ``do_step(handle, t, h, noSetFMUStatePriorToCurrentPoint) -> status`` that reports a
-  requested termination as status 2 (discard), so that the step loops call
+  requested termination as DISCARD, so that the step loops call
   :meth:`Instance3.step_failed`, which raises :class:`cosim.errors.Terminated` with the
-  lastSuccessfulTime the FMU returned;
-* the raw get/set functions take an extra ``nValues`` (``fmi3 = True`` tells the generated
-  loop to pass it; arrays are not exchanged, so there nValues = nValueReferences);
+  lastSuccessfulTime the FMU returned; the generated step loop calls fmi3DoStep itself
+  (``raw_do_step`` with ``raw_do_step_args``) and reads ``terminate_flag``;
+* the raw get/set functions take an extra ``nValues`` (:meth:`Instance3.value_args`, which the
+  generated loop passes; arrays are not exchanged, so there nValues = nValueReferences);
 * the log callback gets the formatted message (no printf arguments) and no component
   environment we could choose: each instance gets its own callback that appends to its log.
 
@@ -23,77 +24,35 @@ those (clocks).
 import ctypes
 from ctypes import c_bool, c_double, c_float, c_int, c_size_t, c_void_p
 
-import fmpy
 from fmpy.fmi3 import FMU3Slave
 
-from . import fmi as _fmi
-from .errors import CosimError, Terminated
+from .errors import Status, Terminated
+from .fmi import Instance, in_python, log_line
 
 CTYPES = {"Float64": c_double, "Float32": c_float, "Int8": ctypes.c_int8, "UInt8": ctypes.c_uint8,
           "Int16": ctypes.c_int16, "UInt16": ctypes.c_uint16, "Int32": ctypes.c_int32,
           "UInt32": ctypes.c_uint32, "Int64": ctypes.c_int64, "UInt64": ctypes.c_uint64,
           "Boolean": c_bool}
-_STATUS_NAMES = ["OK", "Warning", "Discard", "Error", "Fatal"]
+VALUES = [c_void_p, c_void_p, c_size_t, c_void_p, c_size_t]    # fmi3Get/Set<Type>(c, vrs, n, values, nValues)
 
 
-def _raw3(dll, name, argtypes, hold_gil=True):
-    return _fmi.raw_call(dll, name, argtypes, hold_gil)      # (one rule: cosim.fmi)
+class Instance3(Instance):
+    """An instantiated FMI 3.0 co-simulation FMU (see the module's docstring and
+    :class:`cosim.fmi.Instance`)."""
 
-
-class Instance3(_fmi.Instance):
-    """An instantiated FMI 3.0 co-simulation FMU (see the module's docstring)."""
-
-    fmi3 = True
     version = "3.0"
+    slave_class = FMU3Slave
+    GET_REAL, SET_REAL = "fmi3GetFloat64", "fmi3SetFloat64"
 
     def __init__(self, resolved_component, *, logging_on=True, extractions=None):
-        rc = resolved_component
-        self.name = rc.name
-        self.md = rc.model_description
-        self.log = _fmi.collections.deque(maxlen=_fmi.LOG_LINES)
-        self.initialized = False
-        self.fatal = False
-        self.fmu = None
-        self._env = None
-        self._fmu_path = rc.fmu
-        self._extractions = extractions
         self._experiment = (None, None, None)
-        self.unzip_dir = extractions.acquire(rc.fmu) if extractions is not None else _fmi.extract_fmu(rc.fmu)
-        log = self.log
-
-        def log_message(env, status, category, message):
-            cat = category.decode("utf-8", "replace") if isinstance(category, bytes) else str(category)
-            text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
-            log.append(f"[{cat}] {text}")
-
-        try:
-            cwd = _fmi.os.getcwd()
-            try:
-                self.fmu = FMU3Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
-                                     modelIdentifier=self.md.coSimulation.modelIdentifier,
-                                     instanceName=rc.name)
-            except Exception as exc:     # fmpy raises plain exceptions when the library fails
-                _fmi.os.chdir(cwd)
-                raise CosimError(rc.name, "load", 3, None, [],
-                                 f"cannot load the binary of {rc.fmu.name} for platform {fmpy.platform}: "
-                                 f"{str(exc).strip() or type(exc).__name__}") from None
-            self.call("fmi3InstantiateCoSimulation", None, self.fmu.instantiate, loggingOn=logging_on,
-                      eventModeUsed=False, earlyReturnAllowed=False, logMessage=log_message)
-        except BaseException:
-            self.close()
-            raise
-        dll = self.fmu.dll
-        self._library = dll._name
-        _fmi._LIBRARY_USERS[self._library] += 1
-        self.handle = c_void_p(self.fmu.component)
-        self._raw_fns = {}
-        values = [c_void_p, c_void_p, c_size_t, c_void_p, c_size_t]
-        self.get_real = _raw3(dll, "fmi3GetFloat64", values)
-        self.set_real = _raw3(dll, "fmi3SetFloat64", values)
+        super().__init__(resolved_component, logging_on=logging_on, extractions=extractions)
+        self.get_real = self.raw_function("fmi3GetFloat64", VALUES)
+        self.set_real = self.raw_function("fmi3SetFloat64", VALUES)
         # the four out-arguments are passed as addresses (c_void_p): about 1.3 us a call less
         # than ctypes pointer objects (measured)
-        step = _raw3(dll, "fmi3DoStep", [c_void_p, c_double, c_double, c_bool, c_void_p, c_void_p,
-                                         c_void_p, c_void_p], hold_gil=_fmi.in_python(self.md))
+        step = self.raw_function("fmi3DoStep", [c_void_p, c_double, c_double, c_bool, c_void_p, c_void_p,
+                                                c_void_p, c_void_p], hold_gil=in_python(self.md))
         self._event = c_bool(False)
         self._terminate = c_bool(False)
         self._early = c_bool(False)
@@ -105,13 +64,26 @@ class Instance3(_fmi.Instance):
         self.terminate_flag = flag
 
         def do_step(handle, t, h, no_set_prior):
-            """fmi3DoStep with the FMI 2.0 signature; terminateSimulation -> status 2."""
+            """fmi3DoStep with the FMI 2.0 signature; terminateSimulation -> DISCARD."""
             status = step(handle, t, h, no_set_prior, pe, pt, pr, pl)
-            if flag.value and status < 2:
-                return 2
+            if flag.value and status < Status.DISCARD:
+                return Status.DISCARD
             return status
 
         self.do_step = do_step
+
+    def _instantiate(self, logging_on):
+        log = self.log
+
+        def log_message(env, status, category, message):
+            log.append(log_line(category, message))
+
+        self.call("fmi3InstantiateCoSimulation", None, self.fmu.instantiate, loggingOn=logging_on,
+                  eventModeUsed=False, earlyReturnAllowed=False, logMessage=log_message)
+
+    def value_args(self, n):
+        """fmi3Get/SetFloat64 take nValues after the values (= n: arrays are not exchanged)."""
+        return (n,)
 
     # -- the life cycle --------------------------------------------------------------------
     def setup_experiment(self, t0, t1, tolerance=None):
@@ -130,7 +102,7 @@ class Instance3(_fmi.Instance):
     def step_failed(self, status, time, step):
         """terminateSimulation (with any status below error) raises :class:`Terminated` with
         the lastSuccessfulTime fmi3DoStep returned; anything else a CosimError."""
-        if self._terminate.value and status <= 2:
+        if self._terminate.value and status <= Status.DISCARD:
             self._terminate.value = False
             raise Terminated(self.name, time, self._last.value, list(self.log), step_size=step,
                              how="fmi3DoStep set terminateSimulation")
@@ -142,7 +114,7 @@ class Instance3(_fmi.Instance):
         ``fn(handle, vrs, n, values)`` (nValues = n)."""
         fn = self._raw_fns.get(name)
         if fn is None:
-            f = _raw3(self.fmu.dll, name, [c_void_p, c_void_p, c_size_t, c_void_p, c_size_t])
+            f = self.raw_function(name, VALUES)
 
             def fn(handle, vrs, n, values, _f=f):
                 return _f(handle, vrs, n, values, n)
@@ -174,7 +146,7 @@ class Instance3(_fmi.Instance):
             buf = (ctypes.c_char_p * 1)()
             vr = (ctypes.c_uint * 1)(var.valueReference)
             status = self.raw("fmi3GetString")(self.handle, vr, 1, buf)
-            if status > 1:
+            if status > Status.WARNING:
                 self.fail("fmi3GetString", status, time)
             return "" if buf[0] is None else buf[0].decode("utf-8", "replace")
         return self.call(f"fmi3Get{typ}", time, getattr(self.fmu, f"get{typ}"), [var.valueReference])[0]

@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from .errors import SystemDescriptionError
+from .errors import Status, SystemDescriptionError
 from .fmitypes import FLOAT_TYPES, RANGES, is_fmi3, row_type
 from .system import split_path
 
@@ -65,8 +65,6 @@ def resolve_column(resolved, name):
 
 _CTYPES = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Enumeration": ctypes.c_int,
            "Boolean": ctypes.c_int}
-_SETTERS = {"Real": "fmi2SetReal", "Integer": "fmi2SetInteger", "Enumeration": "fmi2SetInteger",
-            "Boolean": "fmi2SetBoolean"}
 # FMI 3.0: the numeric types and Boolean (an Enumeration is set as Int64)
 _TYPES3 = ("Float64", "Float32", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Int64",
            "UInt64", "Boolean", "Enumeration")
@@ -181,10 +179,7 @@ class InputTable:
         self._set = []
         for comp, typ, continuous, fmi3, table, vrs, n, label in self.groups:
             inst = instances[comp]
-            if fmi3:
-                fn, ctype, function = inst.typed_raw(typ, "set")
-            else:
-                fn, ctype, function = inst.raw(_SETTERS[typ]), _CTYPES[typ], _SETTERS[typ]
+            fn, ctype, function = inst.typed_raw(typ, "set")
             self._set.append((fn, inst, continuous, table, vrs, (ctype * n)(), label, function))
 
     def values_at(self, time, table, continuous, after_event=True):
@@ -202,7 +197,7 @@ class InputTable:
         for fn, inst, continuous, table, vrs, buf, label, function in self._set:
             buf[:] = self.values_at(t, table, continuous, after).tolist()
             status = fn(inst.handle, vrs, len(vrs), buf)
-            if status > 1:
+            if status > Status.WARNING:
                 inst.fail(function, status, t, f"setting the input {label}")
 
 

@@ -20,12 +20,14 @@ import warnings
 from dataclasses import dataclass
 
 from . import schedule
-from .errors import CosimError, InvalidValueError, MinStepError, MinStepWarning, SystemDescriptionError, Terminated, ThreadError
+from .errors import (CosimError, InvalidValueError, MinStepError, MinStepWarning, Status, SystemDescriptionError,
+                     Terminated, ThreadError)
 from .arguments import check_run
 from .exchange import Exchange, add_loop_stats, generate_fixed_loop, nonfinite_error
-from .fmi import Extractions, Instance
+from .fmi import Extractions
 from .fmitypes import BIT_TYPES
 from .inputs import InputTable
+from .instances import instantiate_fmu
 from .interrupts import DeferredInterrupt, check_interrupt
 from .recording import MAX_MEMORY, Recorder
 from .results import Result, empty_values
@@ -219,7 +221,7 @@ class Simulation:
                 extractions = Extractions(self.system.archive_limits)
                 stack.callback(extractions.close)          # runs after every instance is closed
                 for name, rc in resolved.components.items():
-                    inst = Instance(rc, extractions=extractions)
+                    inst = instantiate_fmu(rc, extractions=extractions)
                     self.instances[name] = inst
                     stack.callback(inst.close)
                 stack.callback(self._free_saved)            # before the instances are closed
@@ -516,8 +518,8 @@ class Simulation:
             for inst in insts:
                 status = inst.do_step(inst.handle, t, dt, 0)
                 stats["do_step_calls"] += 1
-                if status > 1:
-                    if status == 2 and not at_floor:
+                if status > Status.WARNING:
+                    if status == Status.DISCARD and not at_floor:
                         try:
                             inst.step_failed(status, t, dt)      # Terminated propagates
                         except CosimError:
@@ -744,7 +746,7 @@ def _last_row(end, exchange, instances, rows, check_finite):
     names = list(instances)
     for name in names[names.index(end.component) + 1:]:
         inst = instances[name]
-        if inst.do_step(inst.handle, end.time, end.step_size, 1) > 1:
+        if inst.do_step(inst.handle, end.time, end.step_size, 1) > Status.WARNING:
             return False
     r = rows.count[0]
     try:

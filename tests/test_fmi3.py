@@ -344,10 +344,10 @@ def test_fmi3_log_and_failing_step_name_the_call():
     """The FMU's log messages reach inst.log (FMI 3.0 logger callback) and a failing
     fmi3DoStep is a CosimError naming the function, its status and the log."""
     from cosim.errors import CosimError
-    from cosim.fmi import Instance
     from cosim.fmi3 import Instance3
+    from cosim.instances import instantiate_fmu
     rc = check(System([Component("d", REF3 / "Dahlquist.fmu")]), stop_time=1, step_size=0.1).components["d"]
-    inst = Instance(rc)
+    inst = instantiate_fmu(rc)
     try:
         assert isinstance(inst, Instance3)
         inst.setup_experiment(0.0, 1.0)

@@ -9,7 +9,7 @@ from ctypes import c_double, c_uint
 from pathlib import Path
 
 import cosim
-from cosim.fmi import Instance
+from cosim.instances import instantiate_fmu
 from cosim.files import atomic_write_text
 from cosim.system import check
 
@@ -132,7 +132,7 @@ def instances_floor_cost(fmu_dir, n, steps=1000):
     resolved = check(System(comps, [Connection(f"r{i}.w1", f"r{i + 1}.u") for i in range(n - 1)],
                             stop_time=steps * 1e-3, step_size=1e-3))
     extractions = Extractions()
-    insts = [Instance(resolved.components[f"r{i}"], extractions=extractions) for i in range(n)]
+    insts = [instantiate_fmu(resolved.components[f"r{i}"], extractions=extractions) for i in range(n)]
     try:
         for inst in insts:
             inst.fmu.setupExperiment(startTime=0.0)
@@ -240,7 +240,7 @@ def floor_step_cost(fmu_dir):
     FMU) through ctypes with preallocated arrays, no status checks, no recording."""
     _, system, params = _case2(fmu_dir)
     resolved = check(system, parameters=params)
-    insts = {n: Instance(rc) for n, rc in resolved.components.items()}
+    insts = {n: instantiate_fmu(rc) for n, rc in resolved.components.items()}
     try:
         r, c = insts["reactor"], insts["controller"]
         for name, inst in insts.items():
@@ -382,7 +382,7 @@ def load_time(fmu_dir):
     out = {}
     for name, rc in resolved.components.items():
         start = time.perf_counter()
-        inst = Instance(rc)
+        inst = instantiate_fmu(rc)
         out[name] = time.perf_counter() - start
         inst.close()
     return out

@@ -9,6 +9,7 @@ import numpy as np
 
 import cosim
 from cosim.console import last_words
+from cosim.errors import Status
 from cosim.files import atomic_write_text
 
 from .cases import LAWS
@@ -69,7 +70,7 @@ def require_complete(res, output_file=None):
         p = Path(output_file)
         Path(output_file).replace(p.with_name(p.stem + ".incomplete" + (p.suffix or ".csv")))
     comp = res.stats.get("terminated_by", "?")
-    exc = cosim.CosimError(comp, "fmi2DoStep", 2, res.stats.get("last_successful_time"), [], res.message)
+    exc = cosim.CosimError(comp, "fmi2DoStep", Status.DISCARD, res.stats.get("last_successful_time"), [], res.message)
     exc.result = res
     raise exc
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.errors import CosimError
+from cosim.errors import CosimError, Status
 from cosim import files as cosim_files
 from cstr_sfl import ParameterError
 
@@ -138,7 +138,7 @@ def run_task(task, blobs):
         row.update({key: (float(v) if isinstance(v, np.floating) else v) for key, v in flat.items()})
         row["status"], row["error"] = STATUS_OK, ""
     except MODEL_FAILURES as exc:
-        infra = isinstance(exc, CosimError) and (exc.function in INFRA_FUNCTIONS or exc.status == 4)
+        infra = isinstance(exc, CosimError) and (exc.function in INFRA_FUNCTIONS or exc.status == Status.FATAL)
         _failed(row, STATUS_INFRA if infra else STATUS_FAILED, _reason(exc))
     except Exception as exc:  # anything else is not the model's doing
         _failed(row, STATUS_INFRA, f"{type(exc).__name__}: {_reason(exc)}")

@@ -1,0 +1,22 @@
+"""Making an FMU instance of the right FMI version: :func:`instantiate_fmu` (as fmpy's
+``instantiate_fmu``), the one place that chooses between :class:`cosim.fmi2.Instance2` and
+:class:`cosim.fmi3.Instance3`; the rest of the master only sees :class:`cosim.fmi.Instance`."""
+from .fmi2 import Instance2
+from .fmi3 import Instance3
+from .fmitypes import is_fmi3
+
+
+def instance_class(model_description):
+    """The instance class of an FMU of this model description (FMI 2.0 or 3.0)."""
+    return Instance3 if is_fmi3(model_description) else Instance2
+
+
+def instantiate_fmu(resolved_component, *, logging_on=True, extractions=None):
+    """A new instance of the resolved component (:func:`cosim.system.check`): extracted (once
+    per FMU file with ``extractions``, a :class:`cosim.fmi.Extractions`), loaded and
+    instantiated; ``close()`` it."""
+    cls = instance_class(resolved_component.model_description)
+    return cls(resolved_component, logging_on=logging_on, extractions=extractions)
+
+
+__all__ = ["instance_class", "instantiate_fmu"]
