@@ -340,25 +340,33 @@ def test_fixtures_are_the_shared_copies():
     assert shutil.which  # keep the import used
 
 
-def test_fmi3_log_and_failing_step_name_the_call():
-    """The FMU's log messages reach inst.log (FMI 3.0 logger callback) and a failing
-    fmi3DoStep is a CosimError naming the function, its status and the log."""
-    from cosim.errors import CosimError
-    from cosim.fmi3 import Instance3
+@pytest.mark.parametrize("version,classname", [("3", "cosim.fmi3.Instance3"), ("2", "cosim.fmi2.Instance2")])
+def test_an_instance_logs_and_a_failing_step_names_the_call(version, classname):
+    """Both FMI versions behind one seam (instantiate_fmu picks the class): the FMU's log
+    messages reach inst.log (each version's logger callback), a failing doStep returns
+    Status.ERROR and step_failed raises the CosimError naming the function, its status and
+    the log; close removes the extraction. The base class alone makes no instance."""
+    from cosim.errors import CosimError, Status
+    from cosim.fmi import Instance
     from cosim.instances import instantiate_fmu
-    rc = check(System([Component("d", REF3 / "Dahlquist.fmu")]), stop_time=1, step_size=0.1).components["d"]
+    ref = REF3 if version == "3" else REF2
+    rc = check(System([Component("d", ref / "Dahlquist.fmu")]), stop_time=1, step_size=0.1).components["d"]
+    with pytest.raises(TypeError, match="instantiate_fmu"):
+        Instance(rc)
     inst = instantiate_fmu(rc)
     try:
-        assert isinstance(inst, Instance3)
+        assert f"{type(inst).__module__}.{type(inst).__name__}" == classname and isinstance(inst, Instance)
+        assert inst.version == f"{version}.0" and inst.value_args(2) == ((2,) if version == "3" else ())
         inst.setup_experiment(0.0, 1.0)
         inst.enter_initialization_mode(0.0)
         inst.exit_initialization_mode(0.0)
         status = inst.do_step(inst.handle, 5.0, 0.1, 1)          # the FMU is at t = 0
-        assert status == 3
+        assert status == Status.ERROR
         assert "Expected currentCommunicationPoint = 0 but was 5" in " ".join(inst.log)
-        with pytest.raises(CosimError, match=r"d: fmi3DoStep failed with status 3 \(error\) at t = 5\.0.*"
-                                             r"Expected currentCommunicationPoint"):
+        with pytest.raises(CosimError, match=rf"d: fmi{version}DoStep failed with status 3 \(error\) at t = 5\.0.*"
+                                             r"Expected currentCommunicationPoint") as info:
             inst.step_failed(status, 5.0, 0.1)
+        assert info.value.status is Status.ERROR
     finally:
         inst.close()
     assert inst.unzip_dir is None

@@ -65,7 +65,7 @@ def graph(package):
 
 def circles(edges):
     """The import circles: every strongly connected group of more than one module (Tarjan),
-    each as one circle through it ``[a, b, ..., a]``."""
+    with the shortest circle ``[a, b, ..., a]`` through each of its modules (one of each)."""
     index, low, stack, on, groups = {}, {}, [], set(), []
 
     def targets(node):
@@ -95,12 +95,19 @@ def circles(edges):
     for node in sorted(edges):
         if node not in index:
             connect(node)
-    return [(group, path_through(group, targets)) for group in groups]
+    found = []
+    for group in groups:
+        shortest = {}
+        for start in group:
+            path = path_through(group, targets, start)
+            shortest.setdefault(frozenset(zip(path, path[1:])), path)
+        found.append((group, sorted(shortest.values(), key=lambda c: (len(c), c))))
+    return found
 
 
-def path_through(group, targets):
-    """A circle from the group's first module back to it, inside the group (breadth first)."""
-    start, inside = group[0], set(group)
+def path_through(group, targets, start):
+    """The shortest circle from ``start`` back to it inside the group (breadth first)."""
+    inside = set(group)
     previous = {start: None}
     queue = [start]
     for node in queue:
@@ -125,7 +132,8 @@ def test_no_import_circle(package):
     _, edges = graph(package)
     found = circles(edges)
     assert not found, f"import circles in {package}:\n" + "\n".join(
-        f"{len(group)} modules ({', '.join(group)}), e.g. " + " -> ".join(circle) for group, circle in found)
+        f"{len(group)} modules ({', '.join(group)}): " + "; ".join(" -> ".join(c) for c in shortest)
+        for group, shortest in found)
 
 
 @pytest.mark.parametrize("package", sorted(PACKAGES))
@@ -136,11 +144,20 @@ def test_no_private_name_imported_across_modules(package):
     assert not taken, "private names imported across modules:\n" + "\n".join(taken)
 
 
+def test_no_module_asks_an_instance_for_its_version():
+    """Issue 28, item 3: the FMI version stays behind the instance's methods and attributes
+    (cosim.fmi.Instance); no module reads a version flag ``inst.fmi3`` (the exchange's step loop
+    used to)."""
+    found = [f"{name}:{node.lineno}" for package in PACKAGES for name, path in modules(package).items()
+             for node in ast.walk(ast.parse(path.read_text())) if isinstance(node, ast.Attribute) and node.attr == "fmi3"]
+    assert not found, "reads of .fmi3: " + ", ".join(found)
+
+
 def test_the_graph_sees_deferred_imports():
     """The checker itself: an import inside a function is an edge, a relative import resolves."""
     known, edges = graph("cosim")
     assert "cosim.master" in known and "cosim.system" in known
     assert any(target == "cosim.errors" for target, _, _ in edges["cosim.system"])
     assert circles({"a": [("b", [], 1)], "b": [("c", [], 2)], "c": [("a", [], 3)], "d": [("a", [], 4)]}) \
-        == [(["a", "b", "c"], ["a", "b", "c", "a"])]
+        == [(["a", "b", "c"], [["a", "b", "c", "a"]])]
     assert circles({"a": [("b", [], 1)], "b": [], "c": [("c", [], 2)]}) == []
