@@ -22,7 +22,7 @@ an intermediate-update callback; :func:`cosim.system.check` refuses FMUs that wo
 those (clocks).
 """
 import ctypes
-from ctypes import c_bool, c_double, c_float, c_int, c_size_t, c_void_p
+from ctypes import c_bool, c_double, c_float, c_size_t, c_void_p
 
 from fmpy.fmi3 import FMU3Slave
 

@@ -738,24 +738,24 @@ def check_fields(obj):
     kind = type(obj).__name__
     if isinstance(obj, Component):
         check_path(f"Component {obj.name!r} fmu", obj.fmu)
-        for field in ("parameters", "connectors", "parameter_units"):
-            value = getattr(obj, field)
+        for attr in ("parameters", "connectors", "parameter_units"):
+            value = getattr(obj, attr)
             if not isinstance(value, abc.Mapping):
-                refuse(f"Component {obj.name!r} {field}", value, "a mapping {name: value}"
-                       + (', e.g. {"k1": -2.0}' if field == "parameters" else ""))
+                refuse(f"Component {obj.name!r} {attr}", value, "a mapping {name: value}"
+                       + (', e.g. {"k1": -2.0}' if attr == "parameters" else ""))
     elif isinstance(obj, Connection):
-        for field in ("start", "end"):
-            value = getattr(obj, field)
+        for attr in ("start", "end"):
+            value = getattr(obj, attr)
             if not isinstance(value, str):
-                refuse(f"Connection {field}", value, 'a "component.variable" name')
+                refuse(f"Connection {attr}", value, 'a "component.variable" name')
     elif isinstance(obj, System):
-        for field, cls in (("components", Component), ("connections", Connection)):
-            value = getattr(obj, field)
+        for attr, cls in (("components", Component), ("connections", Connection)):
+            value = getattr(obj, attr)
             if not isinstance(value, (list, tuple)):
-                refuse(f"{kind} {field}", value, f"a list of cosim.{cls.__name__}")
+                refuse(f"{kind} {attr}", value, f"a list of cosim.{cls.__name__}")
             for item in value:
                 if not isinstance(item, cls):
-                    refuse(f"{kind} {field}", item, f"a list of cosim.{cls.__name__}",
+                    refuse(f"{kind} {attr}", item, f"a list of cosim.{cls.__name__}",
                            f"the entry {show(item)} is not a cosim.{cls.__name__}")
         if obj.archive_limits is not None and not isinstance(obj.archive_limits, files.ArchiveLimits):
             refuse(f"{kind} archive_limits", obj.archive_limits, "None or a cosim.files.ArchiveLimits")
