@@ -9,6 +9,7 @@ import numpy as np
 
 import cosim
 from cosim.console import last_words
+from cosim.errors import Status
 from cosim.files import atomic_write_text
 
 from .cases import LAWS
@@ -69,7 +70,7 @@ def require_complete(res, output_file=None):
         p = Path(output_file)
         Path(output_file).replace(p.with_name(p.stem + ".incomplete" + (p.suffix or ".csv")))
     comp = res.stats.get("terminated_by", "?")
-    exc = cosim.CosimError(comp, "fmi2DoStep", 2, res.stats.get("last_successful_time"), [], res.message)
+    exc = cosim.CosimError(comp, "fmi2DoStep", Status.DISCARD, res.stats.get("last_successful_time"), [], res.message)
     exc.result = res
     raise exc
 
@@ -185,7 +186,7 @@ def evaluate_claim(claim, metrics):
 def output_times(case):
     """The times the co-simulation of ``case`` records: ``k*h`` for every ``every``-th step
     (as the master computes them), then the stop time."""
-    from cosim.master import grid_steps
+    from cosim.schedule import grid_steps
     exp = case.experiment
     h, stop = exp["step_size"], exp["stop_time"]
     n = grid_steps(0.0, stop, h)
