@@ -377,8 +377,8 @@ output: results and listings on stdout (simulate: its status line; with --output
 CSV goes to that file; after a failure or Ctrl-C the rows so far go to NAME.incomplete.csv);
 progress, warnings (with --verbose; a repeated one once, with its count; a variable step
 pinned at --min-step always, when it happens) and errors on stderr. Progress: for runs
-longer than 2 s a bar on a terminal (time, steps/s, time left), else a line every 10 %;
-none with --quiet. Output to a closed pipe (e.g. | head) is dropped; the command still
+longer than 2 s a bar on a terminal (time, steps/s, time left), else a line every 10 %
+(and every minute, with the pace, while a run crawls); none with --quiet. Output to a closed pipe (e.g. | head) is dropped; the command still
 completes.
 
 exit status:

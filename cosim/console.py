@@ -473,6 +473,7 @@ def os_error_line(exc, written=(), display=None):
 
 PROGRESS_AFTER = 2.0        # seconds: no progress lines (not on a terminal) for shorter runs
 REDRAW_AFTER = 0.5          # seconds: a terminal's bar is redrawn at least this often while called
+LINE_EVERY = 60.0           # seconds: not on a terminal, a run that crawls still gets a line this often
 
 
 class Progress:
@@ -481,9 +482,11 @@ class Progress:
     ``case1 [######   ] 24%  t = 2.4/10  3,120 steps/s  ~12 s left`` (the time and the time
     left at the pace so far with ``unit="time"``; the rate when the caller passes ``steps``,
     the steps done so far); else (a log, a pipe) a plain
-    line at every 10 % - never more often - once the work has gone on for ``lines_after``
-    seconds, e.g. ``case1: t = 1/10 (10 %)`` (``unit="time"``, for ``show(t, stop)``) or
-    ``setpoint: 40/400 runs (10 %)`` (``unit="runs"``, for ``progress(done, total)``)."""
+    line at every 10 % once the work has gone on for ``lines_after`` seconds, e.g.
+    ``case1: t = 1/10 (10 %)`` (``unit="time"``, for ``show(t, stop)``) or
+    ``setpoint: 40/400 runs (10 %)`` (``unit="runs"``, for ``progress(done, total)``), and
+    between them, for work that crawls, a line at least every ``LINE_EVERY`` seconds while
+    called, with the rate and the time left: ``case1: t = 0.0083/10 (0 %)  1,839 steps/s  ~13 h left``."""
 
     def __init__(self, label, unit="time", *, bar_after=0.0, lines_after=PROGRESS_AFTER):
         self.label, self.unit = label, unit
@@ -495,6 +498,7 @@ class Progress:
         self.last_draw = None
         self.width = 0
         self.last_decile = 0
+        self.last_line = None
 
     def __call__(self, done, total, steps=None):
         import time
@@ -521,18 +525,26 @@ class Progress:
                 stream.flush()
             return
         decile = pct // 10
-        if decile > self.last_decile:
-            self.last_decile = decile
-            if now - self.start >= self.lines_after:
-                what = (f"{done}/{total} runs" if self.unit == "runs"
-                        else f"t = {done:.6g}/{total:.6g}")
-                stream.write(f"{self.label}: {what} ({pct} %)\n")
-                stream.flush()
+        crawling = now - (self.start if self.last_line is None else self.last_line) >= LINE_EVERY
+        if (decile > self.last_decile or crawling) and now - self.start >= self.lines_after:
+            what = (f"{done}/{total} runs" if self.unit == "runs"
+                    else f"t = {done:.6g}/{total:.6g}")
+            pace = self._pace(pct, done, total, steps, now) if decile <= self.last_decile else ""
+            stream.write(f"{self.label}: {what} ({pct} %){pace}\n")
+            stream.flush()
+            self.last_line = now
+        self.last_decile = max(self.last_decile, decile)
 
     def _bar(self, pct, done, total, steps, now):
         text = f"{self.label:>14} [{'#' * (pct // 4):<25}] {pct:3d}%"
         if self.unit == "time":
             text += f"  t = {done:.6g}/{total:.6g}"
+        return text + self._pace(pct, done, total, steps, now)
+
+    def _pace(self, pct, done, total, steps, now):
+        """``  1,839 steps/s  ~13 h left``: the rate (when the caller passes ``steps``) and
+        the time left at the pace so far (``unit="time"``)."""
+        text = ""
         elapsed = now - self.start
         if steps is not None and self.first_steps is not None and elapsed > 0:
             rate = (steps - self.first_steps) / elapsed

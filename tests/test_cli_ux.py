@@ -197,6 +197,28 @@ def test_progress_lines_every_10_percent_never_more_often(monkeypatch):
     assert stream.text.splitlines() == ["few: 1/3 runs (33 %)", "few: 2/3 runs (66 %)", "few: 3/3 runs (100 %)"]
 
 
+def test_progress_lines_come_every_minute_for_a_run_that_crawls(monkeypatch):
+    """Issue 27 item 11: not on a terminal (a log, CI) a run that moves slower than 10 % a
+    minute still gets a line every LINE_EVERY seconds, with its pace and the time left."""
+    stream = Stream(tty=False)
+    monkeypatch.setattr(sys, "stderr", stream)
+    clock = [100.0]
+    monkeypatch.setattr(time, "monotonic", lambda: clock[0])
+    show = console.Progress("crawl")
+    for i in range(0, 600):                     # 1e-4 time units a second: 0.06 a minute of 10
+        show(i * 1e-4, 10.0, steps=1000 * i)
+        clock[0] += 1.0
+    lines = stream.text.splitlines()
+    assert len(lines) == 9, lines               # at 60, 120, ... 540 s after the first call
+    assert lines[0] == "crawl: t = 0.006/10 (0 %)  1,000 steps/s  ~28 h left", lines[0]
+    stream.text = ""
+    show = console.Progress("fast", "runs", lines_after=0.0)
+    for done in range(1, 11):                   # 10 % a second: only the decile lines
+        show(done, 10)
+        clock[0] += 1.0
+    assert stream.text.splitlines() == [f"fast: {k}/10 runs ({10 * k} %)" for k in range(1, 11)]
+
+
 def test_progress_lines_wait_for_a_slow_run_and_the_bar_is_for_terminals(monkeypatch):
     stream = Stream(tty=False)
     monkeypatch.setattr(sys, "stderr", stream)

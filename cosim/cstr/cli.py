@@ -286,7 +286,7 @@ outputs, under --artifacts (default ./artifacts), each file written atomically:
           results/2.0/cs/linux64/cosim/<version>/ in the fmi-cross-check layout
 Results go to stdout; progress, warnings and errors to stderr. Progress is a bar on a
 terminal, else a line every 10 % of a run (or sweep) that has taken more than 2 s (from the
-start with --verbose); none with --quiet. Output to a closed pipe (e.g. | head) is
+start with --verbose), and every minute while it crawls; none with --quiet. Output to a closed pipe (e.g. | head) is
 dropped; the command still completes its work.
 
 exit status:
