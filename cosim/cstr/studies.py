@@ -122,8 +122,36 @@ def _values(path, key, spec, table="axes"):
 
 
 def load_study(name_or_path):
-    """Load, validate and expand a study; raises :class:`CaseError` (file, key, what is valid)."""
+    """Load, validate and expand a study; raises :class:`CaseError` (file, key, what is valid).
+    Stages: read the file, check its keys and tables, the values of the varied keys, expand
+    the runs, check the figures, build every run's case."""
     path, data = read_toml(name_or_path, list_studies(), "study")
+    base_path = _check_study_keys(path, data)
+    axes, linked = _check_axes(path, data)
+    random_spec, n, seed = _check_random_settings(path, data)
+    _check_scalars(path, data)
+    _check_size(path, n, axes, linked)
+    samples = _samples(path, random_spec, n, seed)
+    study = Study(path.stem, path, data.get("description", ""), Path(base_path),
+                  _expand(samples, axes, linked), list(linked) + list(axes) + sorted(random_spec),
+                  data.get("figures", []), data.get("continuous_reference", False),
+                  data.get("overrides", {}))
+    _check_figures(study)
+    _build_cases(study)
+    return study
+
+
+def _is_number(v):
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _is_count(n, lo, hi):
+    return isinstance(n, int) and not isinstance(n, bool) and lo <= n <= hi
+
+
+def _check_study_keys(path, data):
+    """The study's keys known, ``base`` a shipped case or a file (returns its path), the
+    overrides' keys case parameters, the tables tables."""
     for key in data:
         if key not in STUDY_KEYS:
             raise CaseError(path, key, "unknown key", ", ".join(sorted(STUDY_KEYS)))
@@ -134,12 +162,17 @@ def load_study(name_or_path):
     base_path = list_cases().get(base) or (path.parent / base)
     if not Path(base_path).is_file():
         raise CaseError(path, "base", f"{base!r} is neither a shipped case nor a file")
-    overrides = data.get("overrides", {})
-    for key in overrides:
+    for key in data.get("overrides", {}):
         _key(path, key, "overrides")
     for table in ("overrides", "axes", "linked", "random"):
         if not isinstance(data.get(table, {}), dict):
             raise CaseError(path, table, "must be a table")
+    return base_path
+
+
+def _check_axes(path, data):
+    """``(axes, linked)``: ``{key: values}`` of ``[axes]`` and of ``[linked]`` (lists of one
+    length, no key in both)."""
     axes = {}
     for key, spec in data.get("axes", {}).items():
         _key(path, key, "axes")
@@ -150,40 +183,68 @@ def load_study(name_or_path):
         if key in axes:
             raise CaseError(path, f"linked.{key}", "is also in [axes]", "each key in one of them")
         linked[key] = _values(path, key, spec, "linked")
-    lengths = {len(v) for v in linked.values()}
-    if len(lengths) > 1:
+    if len({len(v) for v in linked.values()}) > 1:
         raise CaseError(path, "linked", "the lists have different lengths "
                         f"({', '.join(f'{k}: {len(v)}' for k, v in linked.items())})", "lists of one length")
+    return axes, linked
+
+
+def _check_random_settings(path, data):
+    """``(random specs by key, n, seed)``: the sample count and the seed checked."""
     random_spec = dict(data.get("random", {}))
     n = random_spec.pop("n", 0)
-    if not isinstance(n, int) or isinstance(n, bool) or not 0 <= n <= MAX_RUNS:
+    if not _is_count(n, 0, MAX_RUNS):
         raise CaseError(path, "random.n", f"{n!r}", f"an integer 0..{MAX_RUNS}")
     seed = data.get("seed", 0)
-    if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**63:
+    if not _is_count(seed, 0, 2**63 - 1):
         raise CaseError(path, "seed", f"{seed!r}", "an integer 0 .. 2**63 - 1")
+    return random_spec, n, seed
+
+
+def _check_scalars(path, data):
     for key, want in (("description", str), ("base", str), ("continuous_reference", bool)):
         if key in data and not isinstance(data[key], want):
             raise CaseError(path, key, f"{data[key]!r} is a {type(data[key]).__name__}",
                             f"a {want.__name__}")
-    total = max(n, 1) * math.prod(len(v) for v in axes.values()) * (lengths.pop() if lengths else 1)
+
+
+def _check_size(path, n, axes, linked):
+    together = len(next(iter(linked.values()))) if linked else 1
+    total = max(n, 1) * math.prod(len(v) for v in axes.values()) * together
     if total > MAX_RUNS:
         raise CaseError(path, "axes", f"the study expands to {total} runs", f"at most {MAX_RUNS}")
+
+
+def _check_uniform(path, key, spec):
+    """``(lo, hi, relative)`` of one ``[random]`` key's ``{uniform = [lo, hi], relative = ...}``."""
+    form = "{uniform = [lo, hi], relative = true|false}"
+    if not (isinstance(spec, dict) and isinstance(spec.get("uniform"), list) and len(spec["uniform"]) == 2):
+        raise CaseError(path, f"random.{key}", f"{spec!r}", form)
+    lo, hi = spec["uniform"]
+    if not all(_is_number(v) and math.isfinite(v) for v in (lo, hi)) or lo > hi:
+        raise CaseError(path, f"random.{key}.uniform", f"{[lo, hi]!r}", "[lo, hi], finite, lo <= hi")
+    if set(spec) - {"uniform", "relative"} or not isinstance(spec.get("relative", False), bool):
+        raise CaseError(path, f"random.{key}", f"{spec!r}", form)
+    return lo, hi, spec.get("relative", False)
+
+
+def _samples(path, random_spec, n, seed):
+    """``max(n, 1)`` dicts of the random keys' draws (in sorted key order from one generator:
+    a ``("relative", factor)`` or a value)."""
     rng = np.random.default_rng(seed)
     samples = [{} for _ in range(max(n, 1))]
     for key in sorted(random_spec):
-        spec = random_spec[key]
         _key(path, key, "random")
-        if not (isinstance(spec, dict) and isinstance(spec.get("uniform"), list) and len(spec["uniform"]) == 2):
-            raise CaseError(path, f"random.{key}", f"{spec!r}", "{uniform = [lo, hi], relative = true|false}")
-        lo, hi = spec["uniform"]
-        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                   for v in (lo, hi)) or lo > hi:
-            raise CaseError(path, f"random.{key}.uniform", f"{[lo, hi]!r}", "[lo, hi], finite, lo <= hi")
-        if set(spec) - {"uniform", "relative"} or not isinstance(spec.get("relative", False), bool):
-            raise CaseError(path, f"random.{key}", f"{spec!r}", "{uniform = [lo, hi], relative = true|false}")
+        lo, hi, relative = _check_uniform(path, key, random_spec[key])
         draws = rng.uniform(lo, hi, size=n)
         for s, x in zip(samples, draws):
-            s[key] = ("relative", float(x)) if spec.get("relative", False) else float(x)
+            s[key] = ("relative", float(x)) if relative else float(x)
+    return samples
+
+
+def _expand(samples, axes, linked):
+    """The runs in order: for each sample, each element of the linked lists, the product of
+    the axes (the last axis fastest)."""
     names = list(axes)
     together = [dict(zip(linked, values)) for values in zip(*linked.values())] if linked else [{}]
     runs = []
@@ -194,18 +255,17 @@ def load_study(name_or_path):
                 run.update(group)
                 run.update(zip(names, combo))
                 runs.append(run)
-    study = Study(path.stem, path, data.get("description", ""), Path(base_path), runs,
-                  list(linked) + names + sorted(random_spec), data.get("figures", []),
-                  data.get("continuous_reference", False), overrides)
-    _check_figures(study)
-    # every run must make a valid case: build them all before anything runs
+    return runs
+
+
+def _build_cases(study):
+    """Every run must make a valid case: build them all before anything runs."""
     base_case = load_case(study.base)
     for i, run in enumerate(study.runs):
         try:
-            study.cases.append(make_case(base_case, overrides, run))
+            study.cases.append(make_case(base_case, study.overrides, run))
         except CaseError as exc:
-            raise CaseError(path, f"run {i} ({_label(run)})", str(exc)) from None
-    return study
+            raise CaseError(study.path, f"run {i} ({_label(run)})", str(exc)) from None
 
 
 def _check_figures(study):
@@ -215,33 +275,50 @@ def _check_figures(study):
     cols = columns(study)
     for i, fig in enumerate(figures):
         where = f"figures[{i}]"
-        if not isinstance(fig, dict):
-            raise CaseError(study.path, where, "must be a table", ", ".join(sorted(FIGURE_KEYS)))
-        for key in fig:
-            if key not in FIGURE_KEYS:
-                raise CaseError(study.path, f"{where}.{key}", "unknown key", ", ".join(sorted(FIGURE_KEYS)))
-        kind = fig.get("kind")
-        if kind not in FIGURE_KINDS:
-            raise CaseError(study.path, f"{where}.kind", f"{kind!r}", ", ".join(FIGURE_KINDS))
-        for key in FIGURE_REQUIRED[kind]:
-            if key not in fig:
-                raise CaseError(study.path, f"{where}.{key}", "is required")
-        for key in ("x", "y", "group"):
-            if key not in fig:
-                continue
-            names = fig[key] if (key == "y" and kind == "lines" and isinstance(fig[key], list)) else [fig[key]]
-            for name in names:
-                if not isinstance(name, str) or name not in cols:
-                    raise CaseError(study.path, f"{where}.{key}", f"{name!r} is not a column of the table",
-                                    ", ".join(cols))
-        if not (isinstance(fig["file"], str) and FIGURE_FILE.match(fig["file"])):
-            raise CaseError(study.path, f"{where}.file", f"{fig['file']!r}",
-                            "a plain file name ending in .png, no folders")
-        if "title" in fig and not isinstance(fig["title"], str):
-            raise CaseError(study.path, f"{where}.title", f"{fig['title']!r}", "a string")
-        fb = fig.get("fit_below", 1.0)
-        if not (isinstance(fb, (int, float)) and not isinstance(fb, bool) and fb > 0):
-            raise CaseError(study.path, f"{where}.fit_below", f"{fb!r}", "a number > 0")
+        kind = _check_figure_keys(study.path, where, fig)
+        _check_figure_columns(study.path, where, fig, kind, cols)
+        _check_figure_values(study.path, where, fig)
+
+
+def _check_figure_keys(path, where, fig):
+    """A figure is a table of known keys, a known kind and its kind's required keys; returns
+    the kind."""
+    if not isinstance(fig, dict):
+        raise CaseError(path, where, "must be a table", ", ".join(sorted(FIGURE_KEYS)))
+    for key in fig:
+        if key not in FIGURE_KEYS:
+            raise CaseError(path, f"{where}.{key}", "unknown key", ", ".join(sorted(FIGURE_KEYS)))
+    kind = fig.get("kind")
+    if kind not in FIGURE_KINDS:
+        raise CaseError(path, f"{where}.kind", f"{kind!r}", ", ".join(FIGURE_KINDS))
+    for key in FIGURE_REQUIRED[kind]:
+        if key not in fig:
+            raise CaseError(path, f"{where}.{key}", "is required")
+    return kind
+
+
+def _check_figure_columns(path, where, fig, kind, cols):
+    """``x``, ``y`` (a list of them for lines) and ``group`` name columns of the table."""
+    for key in ("x", "y", "group"):
+        if key not in fig:
+            continue
+        names = fig[key] if (key == "y" and kind == "lines" and isinstance(fig[key], list)) else [fig[key]]
+        for name in names:
+            if not isinstance(name, str) or name not in cols:
+                raise CaseError(path, f"{where}.{key}", f"{name!r} is not a column of the table",
+                                ", ".join(cols))
+
+
+def _check_figure_values(path, where, fig):
+    """The file a plain .png name, the title a string, ``fit_below`` a number > 0."""
+    if not (isinstance(fig["file"], str) and FIGURE_FILE.match(fig["file"])):
+        raise CaseError(path, f"{where}.file", f"{fig['file']!r}",
+                        "a plain file name ending in .png, no folders")
+    if "title" in fig and not isinstance(fig["title"], str):
+        raise CaseError(path, f"{where}.title", f"{fig['title']!r}", "a string")
+    fb = fig.get("fit_below", 1.0)
+    if not (_is_number(fb) and fb > 0):
+        raise CaseError(path, f"{where}.fit_below", f"{fb!r}", "a number > 0")
 
 
 def _label(run):
