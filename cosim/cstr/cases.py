@@ -16,6 +16,9 @@ Tables and keys::
     [fmus]       reactor, controller, reference, sensor: FMU files (default: the built ones)
     [variants.NAME] controller = {...}, plant = {...}, label: a further run with overrides
     [[claims]]   text, metric (dotted metrics key), min, max: a claim of the paper to check
+
+A section's defaults are written once, in :data:`FILLED` (put into a loaded case) and
+:data:`IMPLIED` (what a left-out key means).
 """
 import copy
 import math
@@ -45,6 +48,22 @@ SCHEMA = {
     "claim": {"text": str, "metric": str, "min": float, "max": float},
 }
 REQUIRED = {"experiment": ("stop_time", "step_size"), "controller": ("k1", "k2")}
+SECTIONS = ("experiment", "plant", "controller", "reference", "fmus", "sensor")
+# A section's defaults, written once. FILLED: put into the case when it is loaded (a loaded
+# case always holds them). IMPLIED: what a key left out means; the key stays out (a left-out
+# limit is no limit, a left-out reference or sensor key is the FMU's own start value, these).
+FILLED = {"experiment": {"method": "gauss-seidel"},
+          "plant": {"Da1": 1.0, "Da2": 1.0, "model_form": "paper", "w0": [0.1, 0.1]},
+          "controller": {"law": "exact"},
+          "reference": {"kind": "constant"}}
+IMPLIED = {"controller": {"k0": 0.0, "u_min": -math.inf, "u_max": math.inf},
+           "reference": {"w2d": 0.0, "w2d_start": 0.0, "w2d_end": 1.0, "t_start": 1.0, "duration": 2.0},
+           "sensor": {"noise_std": 0.0, "seed": 0}}
+
+
+def default(section, key):
+    """The value a left-out ``section.key`` stands for (:data:`FILLED` or :data:`IMPLIED`)."""
+    return {**FILLED.get(section, {}), **IMPLIED.get(section, {})}[key]
 LAWS = {"exact": "Controller", "linear": "LinearController"}
 KINDS = {"constant": 0, "step": 1, "smooth": 2}
 
@@ -98,19 +117,18 @@ class Case:
         p = plant or self.plant
         model = PlantParameters(c.get("Da1", p["Da1"]), c.get("Da2", p["Da2"]),
                                 c.get("model_form", p["model_form"]))
-        return ControllerParameters(model, c["k1"], c["k2"], c.get("k0", 0.0),
-                                    c.get("u_min", -math.inf), c.get("u_max", math.inf))
+        return ControllerParameters(model, c["k1"], c["k2"], *(c.get(k, default("controller", k))
+                                                                for k in ("k0", "u_min", "u_max")))
 
     def reference_trajectory(self):
-        r = self.reference
-        kind = r.get("kind", "constant")
+        r = {**FILLED["reference"], **IMPLIED["reference"], **self.reference}
+        kind = r["kind"]
         if kind == "constant":
-            return make_reference("constant", value=r.get("w2d", 0.0))
+            return make_reference("constant", value=r["w2d"])
         if kind == "step":
-            return make_reference("step", r0=r.get("w2d_start", 0.0), r1=r.get("w2d_end", 1.0),
-                                  t_step=r.get("t_start", 1.0))
-        return make_reference("smooth", r0=r.get("w2d_start", 0.0), r1=r.get("w2d_end", 1.0),
-                              t0=r.get("t_start", 1.0), T=r.get("duration", 2.0))
+            return make_reference("step", r0=r["w2d_start"], r1=r["w2d_end"], t_step=r["t_start"])
+        return make_reference("smooth", r0=r["w2d_start"], r1=r["w2d_end"], t0=r["t_start"],
+                              T=r["duration"])
 
     def step_time(self):
         """When the setpoint starts its last change (where the metrics' window starts): the
@@ -145,12 +163,12 @@ class Case:
                   "controller.Da1": model.Da1, "controller.Da2": model.Da2,
                   "controller.model_form": int(model.model_form),
                   "controller.k1": controller["k1"], "controller.k2": controller["k2"],
-                  "controller.k0": controller.get("k0", 0.0)}
+                  "controller.k0": controller.get("k0", default("controller", "k0"))}
         if "u_min" in controller or "u_max" in controller:
             # a case's limit switches the Controller's limits on; the side it leaves out has none
             params["controller.limit_u"] = 1
-            params["controller.u_min"] = controller.get("u_min", -math.inf)
-            params["controller.u_max"] = controller.get("u_max", math.inf)
+            for key in ("u_min", "u_max"):
+                params[f"controller.{key}"] = controller.get(key, default("controller", key))
         for key, value in self.sensor.items():
             params[f"sensor.{key}"] = value
         r = self.reference
@@ -160,12 +178,12 @@ class Case:
                 if key in r:
                     params[f"reference.{key}"] = r[key]
         else:
-            params["controller.w2d"] = r.get("w2d", 0.0)
+            params["controller.w2d"] = r.get("w2d", default("reference", "w2d"))
         return params
 
     @property
     def uses_reference_fmu(self):
-        return self.reference.get("kind", "constant") != "constant"
+        return self.reference.get("kind", default("reference", "kind")) != "constant"
 
 
 def shipped(folder):
@@ -213,10 +231,10 @@ def check_sensor(case):
     """The measurement noise of a case: a finite standard deviation >= 0, a seed in the
     range the Sensor FMU declares (:data:`cstr_sfl.noise.SEED_RANGE`, the same constant)."""
     from cstr_sfl.noise import SEED_RANGE
-    std = case.sensor.get("noise_std", 0.0)
+    std = case.sensor.get("noise_std", default("sensor", "noise_std"))
     if not (math.isfinite(std) and std >= 0):
         raise CaseError(case.path, "sensor.noise_std", f"{std!r}", "a finite number >= 0")
-    seed = case.sensor.get("seed", 0)
+    seed = case.sensor.get("seed", default("sensor", "seed"))
     if not SEED_RANGE[0] <= seed <= SEED_RANGE[1]:
         raise CaseError(case.path, "sensor.seed", f"{seed!r} is outside the Sensor FMU's range",
                         f"an integer {SEED_RANGE[0]} .. {SEED_RANGE[1]}")
@@ -261,7 +279,8 @@ def validate_case(case):
     path = case.path
     for where, value, valid in (("controller.law", case.controller.get("law"), LAWS),
                                 ("experiment.method", case.experiment.get("method"), METHODS),
-                                ("reference.kind", case.reference.get("kind", "constant"), KINDS)):
+                                ("reference.kind", case.reference.get("kind", default("reference", "kind")),
+                                 KINDS)):
         if value not in valid:
             raise CaseError(path, where, f"{value!r}", ", ".join(valid))
     check_experiment(path, case.experiment)
@@ -273,23 +292,39 @@ def validate_case(case):
                             "letters, digits, '_' and '-', not 'main' (it names a CSV file)")
     ctrl = None
     for run, (p, c) in case.runs().items():
-        where = "" if run == "main" else f"variants.{run}."
-        w0 = p.get("w0")
-        if not (isinstance(w0, list) and len(w0) == 2 and all(
-                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in w0)):
-            raise CaseError(path, f"{where}plant.w0", f"{w0!r} is not two finite numbers", "[w1_0, w2_0]")
-        try:
-            case.plant_parameters(p)
-        except ParameterError as exc:
-            raise CaseError(path, f"{where}plant.{exc.name}", f"{exc.value!r}", exc.valid) from None
-        if c.get("law") not in LAWS:
-            raise CaseError(path, f"{where}controller.law", f"{c.get('law')!r}", ", ".join(LAWS))
-        try:
-            params = case.controller_parameters(c, p)
-        except ParameterError as exc:
-            raise CaseError(path, f"{where}controller.{exc.name}", f"{exc.value!r}", exc.valid) from None
+        params = _check_run(case, "" if run == "main" else f"variants.{run}.", p, c)
         ctrl = params if run == "main" else ctrl
-    reference = case.reference
+    _check_reference(case, ctrl)
+    return case
+
+
+def _finite_pair(w0):
+    return isinstance(w0, list) and len(w0) == 2 and all(
+        isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in w0)
+
+
+def _check_run(case, where, p, c):
+    """One run's plant ``p`` and controller ``c`` (``where``: the keys' prefix) through the
+    model's containers; returns its :class:`ControllerParameters`."""
+    path = case.path
+    if not _finite_pair(p.get("w0")):
+        raise CaseError(path, f"{where}plant.w0", f"{p.get('w0')!r} is not two finite numbers", "[w1_0, w2_0]")
+    try:
+        case.plant_parameters(p)
+    except ParameterError as exc:
+        raise CaseError(path, f"{where}plant.{exc.name}", f"{exc.value!r}", exc.valid) from None
+    if c.get("law") not in LAWS:
+        raise CaseError(path, f"{where}controller.law", f"{c.get('law')!r}", ", ".join(LAWS))
+    try:
+        return case.controller_parameters(c, p)
+    except ParameterError as exc:
+        raise CaseError(path, f"{where}controller.{exc.name}", f"{exc.value!r}", exc.valid) from None
+
+
+def _check_reference(case, ctrl):
+    """The reference trajectory, and a constant one's ``w1d`` against the main run's
+    controller model ``ctrl``."""
+    path, reference = case.path, case.reference
     try:
         ref = case.reference_trajectory()
     except ParameterError as exc:
@@ -303,7 +338,6 @@ def validate_case(case):
             ctrl.model.setpoint(ref.value, reference["w1d"])
         except ParameterError as exc:
             raise CaseError(path, f"reference.{exc.name}", f"{exc.value!r}", exc.valid) from None
-    return case
 
 
 def read_toml(name_or_path, shipped, what):
@@ -325,17 +359,35 @@ def read_toml(name_or_path, shipped, what):
 
 
 def load_case(name_or_path):
-    """Load and validate a case by shipped name or file path; raises :class:`CaseError`."""
+    """Load and validate a case by shipped name or file path; raises :class:`CaseError`.
+    Stages: read the file, check its tables' keys and types, fill in the defaults
+    (:data:`FILLED`), resolve the FMU files, validate (:func:`validate_case`)."""
     path, data = read_toml(name_or_path, list_cases(), "case")
+    _check_tables(path, data)
+    _check_variant_tables(path, data.get("variants", {}))
+    _check_claim_tables(path, data.get("claims", []))
+    sections = _with_defaults(path, data)
+    case = Case(path.stem, path, data.get("description", ""), sections["experiment"], sections["plant"],
+                sections["controller"], sections["reference"], _fmu_files(path, data["fmus"]),
+                copy.deepcopy(data.get("variants", {})), data.get("compare_paper_law", False),
+                data.get("claims", []), data["sensor"], data.get("label", ""))
+    return validate_case(case)
+
+
+def _check_tables(path, data):
+    """The top level's and every section's keys and types, the required keys present; every
+    section is in ``data`` afterwards (empty when left out)."""
     _check_table(path, "", data, SCHEMA[""])
-    for table in ("experiment", "plant", "controller", "reference", "fmus", "sensor"):
+    for table in SECTIONS:
         data.setdefault(table, {})
         _check_table(path, f"{table}.", data[table], SCHEMA[table])
     for table, keys in REQUIRED.items():
         for key in keys:
             if key not in data[table]:
                 raise CaseError(path, f"{table}.{key}", "is required")
-    variants = data.get("variants", {})
+
+
+def _check_variant_tables(path, variants):
     for vname, v in variants.items():
         if not isinstance(v, dict):
             raise CaseError(path, f"variants.{vname}", "must be a table")
@@ -344,7 +396,8 @@ def load_case(name_or_path):
             if table in v:
                 _check_table(path, f"variants.{vname}.{table}.", v[table], SCHEMA[table])
 
-    claims = data.get("claims", [])
+
+def _check_claim_tables(path, claims):
     for i, claim in enumerate(claims):
         if not isinstance(claim, dict):
             raise CaseError(path, f"claims[{i}]", "must be a table", "text, metric, min, max")
@@ -352,22 +405,25 @@ def load_case(name_or_path):
         for key in ("text", "metric"):
             if key not in claim:
                 raise CaseError(path, f"claims[{i}].{key}", "is required")
-    plant = {"Da1": 1.0, "Da2": 1.0, "model_form": "paper", "w0": [0.1, 0.1], **data["plant"]}
-    w0 = plant["w0"]
-    if len(w0) != 2 or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and
-                               math.isfinite(x) for x in w0):
+
+
+def _with_defaults(path, data):
+    """``{section: its table with the defaults of FILLED under it}`` for the sections with
+    defaults; the plant's ``w0`` two finite numbers, as floats."""
+    out = {table: {**copy.deepcopy(FILLED[table]), **data[table]} for table in FILLED}
+    w0 = out["plant"]["w0"]
+    if not _finite_pair(w0):
         raise CaseError(path, "plant.w0", f"{w0!r} is not two finite numbers", "[w1_0, w2_0]")
-    plant["w0"] = [float(x) for x in w0]
-    controller = {"law": "exact", **data["controller"]}
-    experiment = {"method": "gauss-seidel", **data["experiment"]}
-    reference = {"kind": "constant", **data["reference"]}
-    fmus = {}
-    for key, rel in data["fmus"].items():
+    out["plant"]["w0"] = [float(x) for x in w0]
+    return out
+
+
+def _fmu_files(path, fmus):
+    """``{component: resolved path}`` of the case's ``[fmus]`` (relative to the case file)."""
+    out = {}
+    for key, rel in fmus.items():
         p = (path.parent / rel).resolve()
         if not p.is_file():
             raise CaseError(path, f"fmus.{key}", f"FMU file {str(p)!r} does not exist")
-        fmus[key] = p
-    case = Case(path.stem, path, data.get("description", ""), experiment, plant, controller,
-                reference, fmus, copy.deepcopy(variants), data.get("compare_paper_law", False), claims,
-                data["sensor"], data.get("label", ""))
-    return validate_case(case)
+        out[key] = p
+    return out
