@@ -80,6 +80,16 @@ def test_failed_run_is_a_row_with_its_error(serial_rows):
     assert all(abs(r["offset_w2"]) < 1e-3 for r in with_int)
 
 
+
+def test_row_status_is_an_enum_whose_text_is_the_tables(small_study, serial_rows):
+    """Issue 28 item 4: a row's status is a :class:`RowStatus`, and the table holds its plain
+    value ("ok", "failed"), as before it was an enum (a ``(str, Enum)`` would write "RowStatus.OK")."""
+    from cstr_cosim.row_status import RowStatus
+    assert {type(r["status"]) for r in serial_rows} == {RowStatus}
+    lines = table_csv(small_study, serial_rows).splitlines()
+    at = lines[0].split(",").index("status")
+    assert sorted({line.split(",")[at] for line in lines[1:]}) == ["failed", "ok"]
+
 def test_local_cluster_of_two_workers_gives_the_serial_table(small_study, fmu_dir, serial_rows):
     rows = run_dask(small_study, fmu_dir, workers=2)
     assert table_csv(small_study, rows) == table_csv(small_study, serial_rows)

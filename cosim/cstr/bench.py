@@ -14,6 +14,7 @@ from cosim.files import atomic_write_text
 from cosim.system import check
 
 from .cases import load_case
+from .row_status import RowStatus
 from .runner import case_fmus, case_system, ensure_built, versions
 
 TARGETS = {"master_over_floor": 1.15, "speedup_vs_simulate_ssp": 2.0, "sweep_efficiency_2_workers": 0.85,
@@ -407,8 +408,8 @@ def sweep_rates(fmu_dir, workers, runs=48, repeats=3):
             start = time.perf_counter()
             rows = client.gather(client.map(run_task, batch, blobs=blobs, pure=False))
             rates.append(len(batch) / (time.perf_counter() - start))
-            if not all(r["status"] == "ok" for r in rows):
-                raise RuntimeError("a benchmark run failed: " + next(r["error"] for r in rows if r["status"] != "ok"))
+            if not all(r["status"] == RowStatus.OK for r in rows):
+                raise RuntimeError("a benchmark run failed: " + next(r["error"] for r in rows if r["status"] != RowStatus.OK))
     return rates
 
 

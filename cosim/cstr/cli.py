@@ -130,7 +130,7 @@ def cmd_sweep(args):
     from cstr_cosim.studies import load_study
     from cstr_cosim.study_executors import run_dask, run_serial
     from cstr_cosim.study_outputs import PARTIAL, PartialTable, resumable_rows, settings_key, write_outputs
-    from cstr_cosim.study_tasks import STATUS_FAILED, STATUS_INFRA
+    from cstr_cosim.row_status import RowStatus
     import logging
     # failures come back as rows; --verbose: distributed's warnings too
     logging.getLogger("distributed").setLevel(logging.WARNING if args.verbose else logging.CRITICAL)
@@ -191,8 +191,8 @@ def cmd_sweep(args):
             raise
     rows = sorted(kept + rows, key=lambda r: r["run"])
     doc = write_outputs(study, rows, out)
-    failed = sum(r["status"] == STATUS_FAILED for r in rows)
-    infra = [r for r in rows if r["status"] == STATUS_INFRA]
+    failed = sum(r["status"] == RowStatus.FAILED for r in rows)
+    infra = [r for r in rows if r["status"] == RowStatus.INFRA]
     print(f"{doc['runs']} runs: {doc['runs'] - doc['failed']} ok, {failed} failed (the model's outcome), "
           f"{len(infra)} lost to infrastructure; wrote {out}/results.csv")
     print(f"wrote {write_report(args.artifacts)}")

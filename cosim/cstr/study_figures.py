@@ -18,13 +18,14 @@ from matplotlib.transforms import blended_transform_factory
 
 from . import labels as L
 from .figures import plt, _save, set_title
+from .row_status import RowStatus
 
 FAILED_LABEL = "failed runs"
 _FAILED_STYLE = {"marker": "x", "ls": "none", "ms": 8, "mew": 1.8, "clip_on": False, "zorder": 5}
 
 
 def _ok(rows):
-    return [r for r in rows if r.get("status") == "ok"]
+    return [r for r in rows if r.get("status") == RowStatus.OK]
 
 
 def _sort_key(v):
@@ -219,7 +220,7 @@ def histogram(study, rows, fig, out_dir):
     data = {}
     for g, rs in groups.items():
         vals, nonfinite = _finite([r.get(x) for r in _ok(rs)])
-        data[g] = (vals, nonfinite, len([r for r in rs if r.get("status") != "ok"]))
+        data[g] = (vals, nonfinite, len([r for r in rs if r.get("status") != RowStatus.OK]))
     spans = [(v.min(), v.max()) for v, _, _ in data.values() if v.size]
     widths = [hi - lo for lo, hi in spans]
     share = bool(spans) and (max(widths) <= 10 * min(widths) if min(widths) > 0 else max(widths) == 0) and \
@@ -294,10 +295,10 @@ def lines(study, rows, fig, out_dir):
         for r in _ok(rs):
             by_x[r.get(x)].append(r)
         xs = sorted((v for v in by_x if np.isfinite(xa(v))), key=xa)
-        failed_x = sorted({r.get(x) for r in rs if r.get("status") != "ok"}, key=_sort_key)
+        failed_x = sorted({r.get(x) for r in rs if r.get("status") != RowStatus.OK}, key=_sort_key)
         fpos = [xa(v) for v in failed_x if np.isfinite(xa(v))]
         any_failed |= bool(failed_x)
-        gsum = {"label": glabel, "failed": len([r for r in rs if r.get("status") != "ok"]),
+        gsum = {"label": glabel, "failed": len([r for r in rs if r.get("status") != RowStatus.OK]),
                 "failed_x": [_fmt(v) for v in failed_x]}
         for ax, y in zip(axes[:, 0], ys):
             means = []
@@ -342,7 +343,7 @@ def lines(study, rows, fig, out_dir):
 # --- loglog ----------------------------------------------------------------------------------
 
 def _stable(r):
-    return r.get("status") == "ok" and bool(r.get("stable"))
+    return r.get("status") == RowStatus.OK and bool(r.get("stable"))
 
 
 # statistics in plain floats (correctly rounded sums): the same digits on every CPU, where
@@ -382,9 +383,9 @@ def loglog(study, rows, fig, out_dir):
         rs = sorted(rs, key=lambda r: _sort_key(r.get(x)))
         good = [r for r in rs if _stable(r) and _num(r.get(x)) > 0 and _num(r.get(y)) > 0
                 and np.isfinite(_num(r.get(y)))]
-        unstable = [r for r in rs if r.get("status") == "ok" and not r.get("stable")
+        unstable = [r for r in rs if r.get("status") == RowStatus.OK and not r.get("stable")
                     and _num(r.get(x)) > 0 and 0 < _num(r.get(y)) < math.inf]
-        failed = [r for r in rs if r.get("status") != "ok"]
+        failed = [r for r in rs if r.get("status") != RowStatus.OK]
         line, = ax.plot([_num(r[x]) for r in good], [_num(r[y]) for r in good], "o-", ms=4,
                         label=glabel)
         drawn |= bool(good)
@@ -446,7 +447,7 @@ def failure_causes(rows):
     :func:`failure_key`, in the order the causes first occur."""
     out = {}
     for r in rows:
-        if r.get("status") == "ok":
+        if r.get("status") == RowStatus.OK:
             continue
         msg = str(r.get("error") or "(no error message)")
         k = failure_key(msg)
@@ -478,7 +479,7 @@ def _failures(s, rows):
     out = []
     group, x = s.get("group"), s.get("x")
     for g, rs in _groups(rows, group).items():
-        bad = [r for r in rs if r.get("status") != "ok"]
+        bad = [r for r in rs if r.get("status") != RowStatus.OK]
         if bad:
             nums = [_num(r.get(x)) for r in bad if L.is_number(r.get(x))]
             where = ""
@@ -535,7 +536,7 @@ def _conclusions(s, rows=()):
 
 
 def section(study, rows, summaries):
-    failed = [r for r in rows if r.get("status") != "ok"]
+    failed = [r for r in rows if r.get("status") != RowStatus.OK]
     lines = [f"### Study `{study.name}`", "", study.description, "",
              f"{len(rows)} runs ({len(failed)} failed), table `studies/{study.name}/results.csv`.", ""]
     for s in summaries:
@@ -546,7 +547,7 @@ def section(study, rows, summaries):
         lines += ["Failed runs by cause (count x the first run's error message; runs of one cause "
                   "differ only in the numbers in it):", ""]
         for n, msg, statuses in failure_causes(failed):
-            kind = "" if statuses == ["failed"] else f" [{', '.join(str(s) for s in statuses)}]"
+            kind = "" if statuses == [RowStatus.FAILED] else f" [{', '.join(str(s) for s in statuses)}]"
             lines.append(f"- {n} x {msg}{kind}")
         lines.append("")
     return "\n".join(lines) + "\n"

@@ -13,6 +13,7 @@ from cosim.files import atomic_write_text
 
 
 from .studies import columns
+from .row_status import RowStatus
 
 
 def _cell(v):
@@ -74,7 +75,6 @@ def resumable_rows(study, out_dir, key):
     :func:`settings_key`), to be kept instead of run again - runs lost to the infrastructure
     are run again; ``note``: one line saying what was done with the file (None: no file)."""
     from .studies import plain_value
-    from .study_tasks import STATUS_INFRA
     path = Path(out_dir) / PARTIAL
     if not path.is_file():
         return [], None
@@ -101,7 +101,7 @@ def resumable_rows(study, out_dir, key):
             row[k] = getattr(case, table).get(name, plain_value(v))
         if any(str(_cell(row[k])) != cells[cols.index(k)] for k in study.runs[index]):
             return [], f"{path} does not match the study's runs: not resumed, replaced"
-        if row["status"] != STATUS_INFRA:
+        if row["status"] != RowStatus.INFRA:
             rows[index] = row
     kept = [rows[i] for i in sorted(rows)]
     return kept, (f"resuming from {path}: {len(kept)} of {len(study.runs)} runs already done"
@@ -168,7 +168,7 @@ def write_outputs(study, rows, out_dir):
     summaries = []
     for fig in study.figures:
         summaries.append(study_figures.draw(study, rows, fig, out_dir))
-    failed = [r for r in rows if r["status"] != "ok"]
+    failed = [r for r in rows if r["status"] != RowStatus.OK]
     doc = {"study": study.name, "description": study.description, "runs": len(rows),
            "failed": len(failed), "figures": summaries}
     atomic_write_text(out_dir / "summary.json", json.dumps(_strict(doc), indent=2, default=str,

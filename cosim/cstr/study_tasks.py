@@ -14,6 +14,7 @@ from cstr_sfl import ParameterError
 
 from .cases import CaseError
 from .metrics import max_abs_errors
+from .row_status import RowStatus
 from .runner import case_fmus, reference_dict, run_metrics, run_trace, simulate_run
 from .studies import plain_value
 
@@ -23,7 +24,7 @@ from .studies import plain_value
 # cached in the worker's own local directory. No task reads a path of the client.
 
 MODEL_FAILURES = (CosimError, ParameterError, CaseError)     # the run's own outcome
-STATUS_OK, STATUS_FAILED, STATUS_INFRA = "ok", "failed", "infrastructure"
+STATUS_OK, STATUS_FAILED, STATUS_INFRA = RowStatus.OK, RowStatus.FAILED, RowStatus.INFRA   # their old names
 
 
 @dataclass(frozen=True)
@@ -116,7 +117,7 @@ def run_task(task, blobs):
     try:
         fmus = {role: fmu_path(ref, blobs[ref.digest]) for role, ref in task.fmus.items()}
     except Exception as exc:
-        return _failed(row, STATUS_INFRA, f"FMU not available on this worker: {_reason(exc)}")
+        return _failed(row, RowStatus.INFRA, f"FMU not available on this worker: {_reason(exc)}")
     try:
         res = simulate_run(case, fmus)
         m, w2d = run_metrics(case, res)
@@ -136,12 +137,12 @@ def run_task(task, blobs):
             errors = max_abs_errors(run_trace(res), reference_dict(cont))
             flat.update({f"max_abs_error_continuous.{k}": v for k, v in errors.items()})
         row.update({key: (float(v) if isinstance(v, np.floating) else v) for key, v in flat.items()})
-        row["status"], row["error"] = STATUS_OK, ""
+        row["status"], row["error"] = RowStatus.OK, ""
     except MODEL_FAILURES as exc:
         infra = isinstance(exc, CosimError) and (exc.function in INFRA_FUNCTIONS or exc.status == 4)
-        _failed(row, STATUS_INFRA if infra else STATUS_FAILED, _reason(exc))
+        _failed(row, RowStatus.INFRA if infra else RowStatus.FAILED, _reason(exc))
     except Exception as exc:  # anything else is not the model's doing
-        _failed(row, STATUS_INFRA, f"{type(exc).__name__}: {_reason(exc)}")
+        _failed(row, RowStatus.INFRA, f"{type(exc).__name__}: {_reason(exc)}")
     return row
 
 
@@ -157,4 +158,4 @@ def lost_row(task, exc):
     text = _reason(exc)
     if name == "KilledWorker":
         text = "its worker process died on every attempt (KilledWorker)"
-    return _failed(row, STATUS_INFRA, f"{name}: {text}" if name not in text else text)
+    return _failed(row, RowStatus.INFRA, f"{name}: {text}" if name not in text else text)
