@@ -82,10 +82,12 @@ def test_failed_run_is_a_row_with_its_error(serial_rows):
 
 
 def test_row_status_is_an_enum_whose_text_is_the_tables(small_study, serial_rows):
-    """Issue 28 item 4: a row's status is a :class:`RowStatus`, and the table holds its plain
-    value ("ok", "failed"), as before it was an enum (a ``(str, Enum)`` would write "RowStatus.OK")."""
+    """Issue 28 item 4: a row's status is a :class:`RowStatus`, and the table and the text made
+    from it (``str``, as the report's failure list does) hold its plain value ("ok", "failed"),
+    as before it was an enum (``str()`` of a ``(str, Enum)`` member is "RowStatus.OK")."""
     from cstr_cosim.row_status import RowStatus
     assert {type(r["status"]) for r in serial_rows} == {RowStatus}
+    assert {str(r["status"]) for r in serial_rows} == {"failed", "ok"}
     lines = table_csv(small_study, serial_rows).splitlines()
     at = lines[0].split(",").index("status")
     assert sorted({line.split(",")[at] for line in lines[1:]}) == ["failed", "ok"]
