@@ -124,27 +124,38 @@ def cmd_run(args):
 
 
 def cmd_sweep(args):
-    from cstr_cosim.cluster import check_address, user_security
-    from cstr_cosim.report import write_report
     from cstr_cosim.runner import ensure_built
     from cstr_cosim.studies import load_study
-    from cstr_cosim.study_executors import run_dask, run_serial
-    from cstr_cosim.study_outputs import PARTIAL, PartialTable, resumable_rows, settings_key, write_outputs
-    from cstr_cosim.row_status import RowStatus
     import logging
     # failures come back as rows; --verbose: distributed's warnings too
     logging.getLogger("distributed").setLevel(logging.WARNING if args.verbose else logging.CRITICAL)
     study = load_study(args.study)                  # every setting is checked before any run
-    security = None
-    if args.scheduler:
-        check_address(args.scheduler)
-        security = user_security(args.tls_ca_file, args.tls_cert, args.tls_key)
-    elif any((args.tls_ca_file, args.tls_cert, args.tls_key)):
-        raise UsageError("--tls-ca-file/--tls-cert/--tls-key need --scheduler (the embedded "
-                         "cluster makes its own temporary credentials)")
+    security = _sweep_security(args)
     fmu_dir, _ = ensure_built(args.artifacts, log=_log(args))
     fmu_dir = fmu_dir.resolve()
     progress = _progress(args, study.name, "runs")
+    serial = _sweep_serially(args, study)
+    out = args.artifacts / "studies" / study.name
+    rows = _sweep_rows(args, study, fmu_dir, out, (serial, security, progress))
+    return _sweep_outputs(args, study, rows, out)
+
+
+def _sweep_security(args):
+    """The TLS settings for ``--scheduler`` (its address checked first); None without one,
+    where the TLS options are a usage error."""
+    from cstr_cosim.cluster import check_address, user_security
+    if args.scheduler:
+        check_address(args.scheduler)
+        return user_security(args.tls_ca_file, args.tls_cert, args.tls_key)
+    if any((args.tls_ca_file, args.tls_cert, args.tls_key)):
+        raise UsageError("--tls-ca-file/--tls-cert/--tls-key need --scheduler (the embedded "
+                         "cluster makes its own temporary credentials)")
+    return None
+
+
+def _sweep_serially(args, study):
+    """Whether the sweep runs serially here (``--workers 0``, or left to choose and the
+    embedded cluster would not pay off); says where it runs."""
     serial = args.workers == 0 and not args.scheduler
     if args.workers is None and not args.scheduler:
         from cstr_cosim.study_executors import cluster_pays_off
@@ -158,14 +169,31 @@ def cmd_sweep(args):
                                else "one local worker process per core")
     if not args.quiet and not (serial and args.workers is None):
         print(f"sweep {study.name}: {len(study.runs)} runs on {'serial' if serial else where}")
-    out = args.artifacts / "studies" / study.name
-    key = settings_key(study, fmu_dir)
+    return serial
+
+
+def _sweep_kept(args, study, out, key):
+    """The rows of an earlier interrupted sweep to keep (none with ``--no-resume``); says
+    what was done with its partial table."""
+    from cstr_cosim.study_outputs import PARTIAL, resumable_rows
     kept, note = ([], None) if args.no_resume else resumable_rows(study, out, key)
     if args.no_resume and (out / PARTIAL).is_file():
         note = f"{out / PARTIAL} not resumed (--no-resume): replaced"
     if note and not args.quiet:
         print(f"sweep {study.name}: {note}")
+    return kept
+
+
+def _sweep_rows(args, study, fmu_dir, out, how):
+    """Every run's row in run order: the kept ones and the rest run serially or on Dask, each
+    written to the partial table as it comes (kept there when the sweep is interrupted).
+    ``how``: (serially?, the TLS settings, the progress display)."""
+    from cstr_cosim.study_executors import run_dask, run_serial
+    from cstr_cosim.study_outputs import PartialTable, settings_key
+    key = settings_key(study, fmu_dir)
+    kept = _sweep_kept(args, study, out, key)
     done = frozenset(r["run"] for r in kept)
+    serial, security, progress = how
     with PartialTable(study, out, key, kept) as partial:
         try:
             if len(done) == len(study.runs):
@@ -189,7 +217,15 @@ def cmd_sweep(args):
                 print(f"{NAME}: {partial.rows} finished runs kept in {partial.path} (a rerun with the same "
                       "settings resumes from them)", file=sys.stderr)
             raise
-    rows = sorted(kept + rows, key=lambda r: r["run"])
+    return sorted(kept + rows, key=lambda r: r["run"])
+
+
+def _sweep_outputs(args, study, rows, out):
+    """The study's outputs and the report written, the outcome said; the exit status (failure
+    when runs were lost to the infrastructure)."""
+    from cstr_cosim.report import write_report
+    from cstr_cosim.row_status import RowStatus
+    from cstr_cosim.study_outputs import write_outputs
     doc = write_outputs(study, rows, out)
     failed = sum(r["status"] == RowStatus.FAILED for r in rows)
     infra = [r for r in rows if r["status"] == RowStatus.INFRA]
