@@ -327,12 +327,30 @@ def test_non_utf8_case_file(tmp_path, monkeypatch, capsys):
     line = one_line(proc.stderr)
     assert line.startswith("cstr-cosim: error: ") and str(bad) in line and "UTF-8" in line
     assert not (tmp_path / "a").exists()
-    # the fallback of main, for a reader that lets UnicodeDecodeError through
+    # the application's other readers name the file themselves (issue 28 item 4: no walk of
+    # the traceback's locals); a reader that lets a bare UnicodeDecodeError through is one line too
     import cstr_cosim.cases
-    monkeypatch.setattr(cstr_cosim.cases, "load_case", lambda name: Path(name).read_text())
+    from cstr_cosim.text_files import read_text
+    monkeypatch.setattr(cstr_cosim.cases, "load_case", lambda name: read_text(name))
     assert cstr_cli.main(["--artifacts", str(tmp_path / "a"), "run", str(bad)]) == 2
     line = one_line(capsys.readouterr().err)
-    assert line.startswith(f"cstr-cosim: error: {bad}: is not UTF-8 text"), line
+    assert line.startswith(f"cstr-cosim: error: {bad}: is not UTF-8 text (invalid start byte at byte 0)"), line
+    monkeypatch.setattr(cstr_cosim.cases, "load_case", lambda name: Path(name).read_bytes().decode())
+    assert cstr_cli.main(["--artifacts", str(tmp_path / "a"), "run", str(bad)]) == 2
+    line = one_line(capsys.readouterr().err)
+    assert line == "cstr-cosim: error: an input file: is not UTF-8 text (invalid start byte at byte 0)", line
+
+
+def test_a_partial_table_that_is_not_utf8_is_named(tmp_path):
+    """A sweep's partial table is read by the application's own reader, which names it."""
+    from cstr_cosim.text_files import NotUtf8Error, read_text
+    bad = tmp_path / "results.partial.csv"
+    bad.write_bytes(b"run,status\n" + b"0,ok\n" * 4000 + b"1,ok\xff\n")     # beyond a read's first chunk
+    with pytest.raises(NotUtf8Error, match=rf"^{re.escape(str(bad))}: is not UTF-8 text \(invalid start byte at byte 20015\)$"):
+        read_text(bad, newline="")
+    bad.write_bytes(b'run,error\n0,"a\r\nb"\n')             # read as the csv module needs it: untranslated
+    assert read_text(bad, newline="") == 'run,error\n0,"a\r\nb"\n'
+    assert read_text(bad) == 'run,error\n0,"a\nb"\n' == bad.read_text()
 
 
 def test_unexpected_error_is_one_line_and_verbose_shows_the_traceback(monkeypatch, capsys):

@@ -454,18 +454,6 @@ _IMPORTS = {"build": ["cstr_cosim.runner", "cstr_cosim.fmu_build.build", "cstr_c
 _state = {"command": None}
 
 
-def _decode_error_file(exc):
-    """The file whose text did not decode: the Path of the innermost ``read_text`` frame."""
-    from pathlib import PurePath
-    found, tb = None, exc.__traceback__
-    while tb is not None:
-        me = tb.tb_frame.f_locals.get("self")
-        if tb.tb_frame.f_code.co_name in ("read_text", "open") and isinstance(me, PurePath):
-            found = me
-        tb = tb.tb_next
-    return found
-
-
 def _without_staging(path):
     """A path inside a case's staging folder (``.CASE.staging.PID.XXXX/``, see
     cstr_cosim.outputs) as the path it is moved to."""
@@ -493,18 +481,18 @@ def _run(args):
     from cosim.errors import CosimError, SystemDescriptionError
     from cstr_cosim.cases import CaseError
     from cstr_cosim.cluster import ClusterUnavailable, SchedulerAddressError
+    from cstr_cosim.text_files import NotUtf8Error
     from cstr_sfl import ParameterError
     try:
         if args.writes:
             _check_artifacts(args.artifacts)
         return args.func(args)
-    except (CaseError, SystemDescriptionError, ParameterError, SchedulerAddressError, UsageError) as exc:
+    except (CaseError, SystemDescriptionError, ParameterError, SchedulerAddressError, UsageError,
+            NotUtf8Error) as exc:
         say(f"{NAME}: error: {exc}")
         return EXIT_USAGE
-    except UnicodeDecodeError as exc:               # a file that is not UTF-8 text
-        path = _decode_error_file(exc)
-        say(f"{NAME}: error: {path if path is not None else 'an input file'}: is not UTF-8 text "
-            f"({exc.reason} at byte {exc.start})")
+    except UnicodeDecodeError as exc:               # a reader that did not name its file
+        say(f"{NAME}: error: an input file: is not UTF-8 text ({exc.reason} at byte {exc.start})")
         return EXIT_USAGE
     except ClusterUnavailable as exc:
         say(f"{NAME}: failed: {exc}")

@@ -6,6 +6,7 @@ from pathlib import Path
 from cosim.files import atomic_write_text
 
 from .runner import FMU_SETS
+from .text_files import read_text
 
 ERRATA = (
     "**Errata.** The paper's printed control law is wrong in three ways that its two case "
@@ -94,7 +95,7 @@ def write_report(artifacts):
     artifacts = Path(artifacts)
     docs = []
     for p in sorted((artifacts / "results").glob("*.json")):
-        doc = json.loads(p.read_text())
+        doc = json.loads(read_text(p))
         if "metrics" in doc and "case" in doc:
             docs.append(doc)
     shipped = [d for d in docs if _is_shipped(d)]
@@ -129,7 +130,7 @@ def write_report(artifacts):
     if sections:
         lines += ["## Studies", ""]
         for s in sections:
-            lines += [s.read_text().rstrip(), ""]
+            lines += [read_text(s).rstrip(), ""]
     path = artifacts / "report.md"
     atomic_write_text(path, "\n".join(lines) + "\n")
     return path

@@ -13,6 +13,7 @@ from cosim.files import atomic_write_text
 
 from .cases import LAWS
 from .metrics import max_abs_errors, trace_metrics
+from .text_files import read_text
 
 STAMP = ".build-stamp"
 HELPERS = 1       # helper processes for references and figures (2 measured slower on 2 cores: 12 s against 10.6)
@@ -38,7 +39,7 @@ def ensure_built(artifacts, force=False, log=print, fmi=2):
         ssp = Path(artifacts) / "ssp" / ssp_name
         digest = source_digest(list(specs.values()))
         stamp = fmu_dir / STAMP
-        fresh = (not force and stamp.is_file() and stamp.read_text().strip() == digest and ssp.is_file()
+        fresh = (not force and stamp.is_file() and read_text(stamp).strip() == digest and ssp.is_file()
                  and all((fmu_dir / f"{n}.fmu").is_file() for n in specs))
         if not fresh:
             for name, path in build_all(fmu_dir, fmi=version).items():

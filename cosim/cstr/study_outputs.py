@@ -14,6 +14,7 @@ from cosim.files import atomic_write_text
 
 from .studies import columns
 from .row_status import RowStatus
+from .text_files import read_text
 
 
 def _cell(v):
@@ -79,12 +80,11 @@ def resumable_rows(study, out_dir, key):
     if not path.is_file():
         return [], None
     key_path = Path(out_dir) / PARTIAL_KEY
-    stored = key_path.read_text().strip() if key_path.is_file() else None
+    stored = read_text(key_path).strip() if key_path.is_file() else None
     if stored != key:
         return [], f"{path} is from other settings (the study, its cases or the FMUs changed): not resumed, replaced"
     cols = columns(study)
-    with open(path, newline="") as f:
-        lines = list(csv.reader(f))
+    lines = list(csv.reader(io.StringIO(read_text(path, newline=""), newline="")))
     if not lines or lines[0] != cols:
         return [], f"{path} has other columns: not resumed, replaced"
     rows = {}
