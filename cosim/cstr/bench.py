@@ -41,20 +41,6 @@ def ring_sweeps(fmu_dir, mix_fmu, steps=1000):
     res = cosim.simulate(System(comps, conns, stop_time=steps * 1e-3, step_size=1e-3))
     return res.stats["loop_sweeps_per_solve"], res.stats["loop_sweeps_max"]
 
-_COSIM_ONLY = """
-import sys, time
-from pathlib import Path
-from cstr_cosim.cases import list_cases, load_case
-from cstr_cosim.runner import case_fmus, simulate_run
-steps = 0
-for name in list_cases():
-    case = load_case(name)
-    for plant, controller in case.runs().values():
-        res = simulate_run(case, case_fmus(case, Path(sys.argv[1]), controller["law"]), plant, controller)
-        steps += res.stats["steps"]
-print(steps)
-"""
-
 
 def run_all_over_cosim(artifacts):
     """Wall seconds of ``cstr-cosim run`` (every shipped case, FMUs built, a new process) and
@@ -71,32 +57,10 @@ def run_all_over_cosim(artifacts):
                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         run_all = time.perf_counter() - start
         start = time.perf_counter()
-        out = subprocess.run([sys.executable, "-c", _COSIM_ONLY, str(Path(tmp) / "fmus")], check=True,
+        out = subprocess.run([sys.executable, "-m", "cstr_cosim.bench_cosim_only", str(Path(tmp) / "fmus")], check=True,
                              capture_output=True, text=True).stdout
         cosim_only = time.perf_counter() - start
     return run_all, cosim_only, int(out.split()[-1])
-
-
-_MEMORY = """
-import resource, sys
-import cosim
-from cstr_cosim.fmu_build.closed_loop import closed_loop_system
-n, out = int(sys.argv[2]), (None if sys.argv[3] == "-" else sys.argv[3])
-every = None if sys.argv[4] == "-" else float(sys.argv[4])
-res = cosim.simulate(closed_loop_system(sys.argv[1], stop_time=n * 1e-3, step_size=1e-3),
-                     output_file=out, output_interval=every)
-def peak_rss():
-    # VmHWM belongs to this program's memory map (ru_maxrss would carry the parent's over exec)
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-print(len(res), len(res.columns), peak_rss())
-"""
 
 
 def memory_peaks(fmu_dir, steps=10**6):
@@ -107,7 +71,7 @@ def memory_peaks(fmu_dir, steps=10**6):
     import tempfile
 
     def peak(n, out="-", every="-"):
-        got = subprocess.run([sys.executable, "-c", _MEMORY, str(fmu_dir), str(n), out, every],
+        got = subprocess.run([sys.executable, "-m", "cstr_cosim.bench_memory", str(fmu_dir), str(n), out, every],
                              check=True, capture_output=True, text=True).stdout.split()
         return int(got[0]), int(got[1]), int(got[2])
 
@@ -413,27 +377,13 @@ def sweep_rates(fmu_dir, workers, runs=48, repeats=3):
     return rates
 
 
-_CEILING_SCRIPT = """
-import sys, time
-from cstr_cosim.studies import load_study
-from cstr_cosim.study_tasks import prepare, run_task
-tasks, files = prepare(load_study("mismatch"), sys.argv[1])
-batch = tasks[:int(sys.argv[2])]
-run_task(batch[0], files)
-start = time.perf_counter()
-for task in batch:
-    run_task(task, files)
-print(len(batch) / (time.perf_counter() - start))
-"""
-
-
 def process_ceiling(fmu_dir, runs=24):
     """What this machine gives two independent processes running the same batch serially
     (no Dask): runs/s of one process alone and of two at once. Their ratio bounds any
     scheduler's scaling efficiency on this workload here."""
     import subprocess
     import sys
-    cmd = [sys.executable, "-c", _CEILING_SCRIPT, str(fmu_dir), str(runs)]
+    cmd = [sys.executable, "-m", "cstr_cosim.bench_ceiling", str(fmu_dir), str(runs)]
     alone = float(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout)
     procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True) for _ in range(2)]
     pair = [float(p.communicate()[0]) for p in procs]
