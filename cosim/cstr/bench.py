@@ -13,9 +13,11 @@ from cosim.fmi import Instance
 from cosim.files import atomic_write_text
 from cosim.system import check
 
+from .case_run import case_system
 from .cases import load_case
+from .fmu_sets import case_fmus, ensure_built
 from .row_status import RowStatus
-from .runner import case_fmus, case_system, ensure_built, versions
+from .runner import versions
 
 TARGETS = {"master_over_floor": 1.15, "speedup_vs_simulate_ssp": 2.0, "sweep_efficiency_2_workers": 0.85,
            "instances_128_over_8": 1.2, "run_all_over_cosim": 2.0, "memory_over_budget": 1.0,

@@ -7,7 +7,8 @@ from pathlib import Path
 
 def main(argv):
     from cstr_cosim.cases import list_cases, load_case
-    from cstr_cosim.runner import case_fmus, simulate_run
+    from cstr_cosim.case_run import simulate_run
+    from cstr_cosim.fmu_sets import case_fmus
     steps = 0
     for name in list_cases():
         case = load_case(name)

@@ -481,7 +481,7 @@ def run(root, artifacts, reference_fmus=None, log=print):
     """Write the cross-check tree into ``root``; returns ``[(exporter, model, outcome,
     reason)]`` of the imports and the problems fmpy's validator reports on the tree."""
     from cosim.console import package_version
-    from .runner import ensure_built
+    from .fmu_sets import ensure_built
     version = package_version("cstr_cosim")
     sources = reference_sources(reference_fmus) if reference_fmus is not None else []
     root = check_dir(root)                  # both checked before anything is written

@@ -5,7 +5,7 @@ from pathlib import Path
 
 from cosim.files import atomic_write_text
 
-from .runner import FMU_SETS
+from .fmu_sets import FMU_SETS
 from .text_files import read_text
 
 ERRATA = (

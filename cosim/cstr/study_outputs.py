@@ -52,7 +52,7 @@ def settings_key(study, fmu_dir):
     """A digest of everything a study's rows depend on: its runs and their validated cases
     (every setting), its table's columns and the bytes of the FMUs the runs use."""
     import hashlib
-    from .runner import case_fmus
+    from .fmu_sets import case_fmus
     h = hashlib.sha256(repr((columns(study), study.runs, [repr(c) for c in study.cases])).encode())
     for path in sorted({str(Path(p).resolve()) for c in study.cases for p in case_fmus(c, fmu_dir).values()}):
         h.update(Path(path).read_bytes() if Path(path).is_file() else b"missing")

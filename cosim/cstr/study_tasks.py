@@ -12,10 +12,11 @@ from cosim.errors import CosimError
 from cosim import files as cosim_files
 from cstr_sfl import ParameterError
 
+from .case_run import reference_dict, run_metrics, run_trace, simulate_run
 from .cases import CaseError
+from .fmu_sets import case_fmus
 from .metrics import max_abs_errors
 from .row_status import RowStatus
-from .runner import case_fmus, reference_dict, run_metrics, run_trace, simulate_run
 from .studies import plain_value
 
 
