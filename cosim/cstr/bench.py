@@ -393,10 +393,29 @@ def process_ceiling(fmu_dir, runs=24):
 
 
 def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=print):
+    """Every measurement of the bench in a fixed order, the document of their figures (with
+    each target met or not) written to ``artifacts/bench/bench.json`` and returned."""
     fmu_dir, ssp = ensure_built(artifacts, log=log)
     fmu_dir = fmu_dir.resolve()
+    m = _master_and_floor(fmu_dir, repeats, log)
+    m.update(_c_host_and_in_process(fmu_dir, repeats, log))
+    m.update(_ssp_and_loads(fmu_dir, ssp, repeats))
+    m.update(_instances(fmu_dir, repeats))
+    m["run_all"] = [run_all_over_cosim(artifacts) for _ in range(max(1, min(3, repeats)))]
+    m["memory"] = memory_peaks(fmu_dir, memory_steps)
+    m.update(_loops_and_sweeps(artifacts, fmu_dir, sweep_runs, repeats, log))
+    doc = _bench_doc(m)
+    doc.update(_bench_setup(repeats, sweep_runs, memory_steps))
+    doc["meets_targets"] = _meets_targets(doc)
+    atomic_write_text(Path(artifacts) / "bench" / "bench.json", json.dumps(doc, indent=2) + "\n")
+    return doc
+
+
+def _master_and_floor(fmu_dir, repeats, log):
+    """The master's and the floor's step costs, interleaved so that drift hits both alike;
+    their final states must agree."""
     master, floor, whole = [], [], []
-    for i in range(repeats):                   # interleaved, so that drift hits both alike
+    for i in range(repeats):
         m, w, res = master_step_cost(fmu_dir)
         f, final = floor_step_cost(fmu_dir)
         master.append(m)
@@ -406,6 +425,12 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=pr
             raise RuntimeError(f"the floor loop and the master disagree: {final} vs "
                                f"{(res['reactor.w1'][-1], res['reactor.w2'][-1])}")
         log(f"  repetition {i + 1}/{repeats}: master {m * 1e6:.2f} us/step, floor {f * 1e6:.2f} us/step")
+    return {"master": master, "floor": floor, "whole": whole}
+
+
+def _c_host_and_in_process(fmu_dir, repeats, log):
+    """The Reactor's step cost in the C host and in this process, interleaved (none without a
+    C compiler); their final states must agree."""
     import tempfile
     c_host, in_proc = [], []
     with tempfile.TemporaryDirectory(prefix="cstr-bench-c-") as tmp:
@@ -420,42 +445,64 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=pr
             c_host.append(ch)
             in_proc.append(ip)
             log(f"  repetition {i + 1}: C host {ch * 1e6:.2f} us/step, in-process {ip * 1e6:.2f} us/step")
+    return {"c_host": c_host, "in_proc": in_proc}
+
+
+def _ssp_and_loads(fmu_dir, ssp, repeats):
+    """fmpy's SSP runner against ours on the closed-loop SSP (after a warm-up of both), and
+    the FMUs' load times."""
     ssp_fmpy, ssp_ours = [], []
     simulate_ssp_time(ssp)                     # warm-up of both (imports, first loads)
     master_ssp_time(ssp)
     for _ in range(max(3, repeats)):
         ssp_fmpy.append(simulate_ssp_time(ssp))
         ssp_ours.append(master_ssp_time(ssp))
-    loads = [load_time(fmu_dir) for _ in range(3)]
-    inst8, inst128, floor8, floor128 = [], [], [], []
+    return {"ssp_fmpy": ssp_fmpy, "ssp_ours": ssp_ours, "loads": [load_time(fmu_dir) for _ in range(3)]}
+
+
+def _instances(fmu_dir, repeats):
+    """Chains of 8 and 128 Reactors, on the master and on the floor, interleaved."""
+    out = {"inst8": [], "inst128": [], "floor8": [], "floor128": []}
     for _ in range(max(3, repeats)):                 # interleaved: drift hits all alike
-        inst8.append(instances_step_cost(fmu_dir, 8))
-        inst128.append(instances_step_cost(fmu_dir, 128))
-        floor8.append(instances_floor_cost(fmu_dir, 8))
-        floor128.append(instances_floor_cost(fmu_dir, 128))
-    run_all = [run_all_over_cosim(artifacts) for _ in range(max(1, min(3, repeats)))]
-    memory = memory_peaks(fmu_dir, memory_steps)
+        out["inst8"].append(instances_step_cost(fmu_dir, 8))
+        out["inst128"].append(instances_step_cost(fmu_dir, 128))
+        out["floor8"].append(instances_floor_cost(fmu_dir, 8))
+        out["floor128"].append(instances_floor_cost(fmu_dir, 128))
+    return out
+
+
+def _loops_and_sweeps(artifacts, fmu_dir, sweep_runs, repeats, log):
+    """The ring's loop sweeps, the study's runs per second on 1 and 2 workers, two processes
+    without Dask, the variable-step economy."""
     from .fmu_build.build import BENCH_FMUS, build_spec
     mix = build_spec(BENCH_FMUS["Mix"], Path(artifacts) / "bench" / "fmus")
-    ring = ring_sweeps(fmu_dir, mix)
-    rates1 = sweep_rates(fmu_dir, 1, sweep_runs, max(1, min(3, repeats)))
-    rates2 = sweep_rates(fmu_dir, 2, sweep_runs, max(1, min(3, repeats)))
-    rate1, rate2 = statistics.median(rates1), statistics.median(rates2)
-    alone, pair = process_ceiling(fmu_dir, max(4, sweep_runs // 2))
-    economy = variable_step_economy(fmu_dir)
+    out = {"ring": ring_sweeps(fmu_dir, mix)}
+    out["rates1"] = sweep_rates(fmu_dir, 1, sweep_runs, max(1, min(3, repeats)))
+    out["rates2"] = sweep_rates(fmu_dir, 2, sweep_runs, max(1, min(3, repeats)))
+    out["ceiling"] = process_ceiling(fmu_dir, max(4, sweep_runs // 2))
+    economy = out["economy"] = variable_step_economy(fmu_dir)
     log(f"  variable step: {economy['variable_steps']} steps, error {economy['variable_error']:.3g}; "
         f"fixed steps for that error {economy['fixed_steps_for_equal_error']:.0f}")
-    log(f"  sweep: {rate1:.2f} runs/s on 1 worker, {rate2:.2f} runs/s on 2 workers")
+    log(f"  sweep: {statistics.median(out['rates1']):.2f} runs/s on 1 worker, "
+        f"{statistics.median(out['rates2']):.2f} runs/s on 2 workers")
+    return out
+
+
+def _bench_doc(m):
+    """The figures of the measurements ``m``: medians and their ratios, then the raw values."""
     med = statistics.median
-    doc = {
-        "master_step_s": med(master),
-        "floor_step_s": med(floor),
-        "master_over_floor": med(master) / med(floor),
-        "master_simulate_s": med(whole),
-        "simulate_ssp_s": med(ssp_fmpy),
-        "master_on_ssp_s": med(ssp_ours),
-        "speedup_vs_simulate_ssp": med(ssp_fmpy) / med(ssp_ours),
-        "fmu_load_instantiate_s": {k: med(l[k] for l in loads) for k in loads[0]},
+    rate1, rate2 = med(m["rates1"]), med(m["rates2"])
+    (alone, pair), economy, run_all = m["ceiling"], m["economy"], m["run_all"]
+    inst8, inst128, c_host, in_proc = m["inst8"], m["inst128"], m["c_host"], m["in_proc"]
+    return {
+        "master_step_s": med(m["master"]),
+        "floor_step_s": med(m["floor"]),
+        "master_over_floor": med(m["master"]) / med(m["floor"]),
+        "master_simulate_s": med(m["whole"]),
+        "simulate_ssp_s": med(m["ssp_fmpy"]),
+        "master_on_ssp_s": med(m["ssp_ours"]),
+        "speedup_vs_simulate_ssp": med(m["ssp_fmpy"]) / med(m["ssp_ours"]),
+        "fmu_load_instantiate_s": {k: med(l[k] for l in m["loads"]) for k in m["loads"][0]},
         "sweep_runs_per_s_1_worker": rate1,
         "sweep_runs_per_s_2_workers": rate2,
         "sweep_efficiency_2_workers": rate2 / (2 * rate1),
@@ -463,15 +510,15 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=pr
         "cosim_only_s": med(c for _, c, _ in run_all),
         "run_all_over_cosim": med(r / c for r, c, _ in run_all),
         "run_all_steps": run_all[0][2],
-        "memory": memory,
-        "memory_over_budget": max(m["ratio"] for m in memory.values()),
-        "ring_8_sweeps_per_step": ring[0],
-        "ring_8_sweeps_max": ring[1],
+        "memory": m["memory"],
+        "memory_over_budget": max(v["ratio"] for v in m["memory"].values()),
+        "ring_8_sweeps_per_step": m["ring"][0],
+        "ring_8_sweeps_max": m["ring"][1],
         "step_per_component_8_instances_s": med(c for c, _ in inst8),
         "step_per_component_128_instances_s": med(c for c, _ in inst128),
         "instances_128_over_8": med(c for c, _ in inst128) / med(c for c, _ in inst8),
-        "floor_128_over_8": med(floor128) / med(floor8),
-        "instances_master_over_floor_128": med(c for c, _ in inst128) / med(floor128),
+        "floor_128_over_8": med(m["floor128"]) / med(m["floor8"]),
+        "instances_master_over_floor_128": med(c for c, _ in inst128) / med(m["floor128"]),
         "setup_8_instances_s": med(s for _, s in inst8),
         "setup_128_instances_s": med(s for _, s in inst128),
         "two_processes_without_dask_runs_per_s": {"one": alone, "two": pair,
@@ -481,28 +528,33 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=pr
         "c_host_step_s": med(c_host) if c_host else None,
         "in_process_step_s": med(in_proc) if in_proc else None,
         "c_host_over_in_process": med(c_host) / med(in_proc) if c_host else None,
-        "raw": {"c_host_step_s": c_host, "in_process_step_s": in_proc, "master_step_s": master, "floor_step_s": floor, "master_simulate_s": whole,
-                "simulate_ssp_s": ssp_fmpy, "master_on_ssp_s": ssp_ours, "fmu_load_s": loads,
-                "sweep_runs_per_s_1_worker": rates1, "sweep_runs_per_s_2_workers": rates2},
-        "targets": TARGETS,
-        "setup": {"case": "case2", "stop_time": 10.0, "step_size": 1e-3, "method": "gauss-seidel",
-                  "repeats": repeats, "sweep_runs": sweep_runs, "memory_steps": memory_steps},
-        "versions": versions(),
+        "raw": {"c_host_step_s": c_host, "in_process_step_s": in_proc, "master_step_s": m["master"],
+                "floor_step_s": m["floor"], "master_simulate_s": m["whole"],
+                "simulate_ssp_s": m["ssp_fmpy"], "master_on_ssp_s": m["ssp_ours"], "fmu_load_s": m["loads"],
+                "sweep_runs_per_s_1_worker": m["rates1"], "sweep_runs_per_s_2_workers": m["rates2"]},
     }
-    doc["meets_targets"] = {
-        "master_over_floor": doc["master_over_floor"] <= TARGETS["master_over_floor"],
-        "speedup_vs_simulate_ssp": doc["speedup_vs_simulate_ssp"] >= TARGETS["speedup_vs_simulate_ssp"],
-        "sweep_efficiency_2_workers": doc["sweep_efficiency_2_workers"] >= TARGETS["sweep_efficiency_2_workers"],
-        "instances_128_over_8": doc["instances_128_over_8"] <= TARGETS["instances_128_over_8"],
-        "run_all_over_cosim": doc["run_all_over_cosim"] <= TARGETS["run_all_over_cosim"],
-        "memory_over_budget": doc["memory_over_budget"] <= TARGETS["memory_over_budget"],
-        "ring_8_sweeps_per_step": doc["ring_8_sweeps_per_step"] <= TARGETS["ring_8_sweeps_per_step"],
-        "variable_over_fixed_steps": doc["variable_over_fixed_steps"] <= TARGETS["variable_over_fixed_steps"],
-        "c_host_over_in_process": (doc["c_host_over_in_process"] is not None
-                                   and doc["c_host_over_in_process"] <= TARGETS["c_host_over_in_process"]),
-    }
-    atomic_write_text(Path(artifacts) / "bench" / "bench.json", json.dumps(doc, indent=2) + "\n")
-    return doc
+
+
+def _bench_setup(repeats, sweep_runs, memory_steps):
+    return {"targets": TARGETS,
+            "setup": {"case": "case2", "stop_time": 10.0, "step_size": 1e-3, "method": "gauss-seidel",
+                      "repeats": repeats, "sweep_runs": sweep_runs, "memory_steps": memory_steps},
+            "versions": versions()}
+
+
+# the order of bench.json's "meets_targets"
+MEETS_ORDER = ("master_over_floor", "speedup_vs_simulate_ssp", "sweep_efficiency_2_workers",
+               "instances_128_over_8", "run_all_over_cosim", "memory_over_budget",
+               "ring_8_sweeps_per_step", "variable_over_fixed_steps", "c_host_over_in_process")
+
+
+def _meets_targets(doc):
+    """``{target: met}``: each figure <= (max) or >= (min) its target; not met when it was not
+    measured (the C host without a C compiler)."""
+    def met(name):
+        value, target = doc[name], TARGETS[name]
+        return value is not None and (value <= target if TARGET_KIND[name] == "max" else value >= target)
+    return {name: met(name) for name in MEETS_ORDER}
 
 
 def table(doc):
