@@ -358,6 +358,14 @@ def build_parser():
         p = sub.add_parser(name, help=help, description=description, parents=[common])
         p.set_defaults(func=func, writes=writes)
         return p
+    _run_commands(command)
+    _sweep_commands(command)
+    _tool_commands(command)
+    return parser
+
+
+def _run_commands(command):
+    """build, run, list (``command``: adds a subcommand, returns its parser)."""
     command("build", cmd_build, "build every FMU (FMI 2.0 and 3.0) and the closed-loop SSPs (always)",
             "Build the FMUs (Reactor, Controller, LinearController, Reference, Sensor) as FMI 2.0 "
             "into ARTIFACTS/fmus/ and as FMI 3.0 into ARTIFACTS/fmus3/, and the closed-loop SSPs "
@@ -379,6 +387,10 @@ def build_parser():
     command("list", cmd_list, "the shipped cases and studies, with their descriptions",
             "List the shipped cases (for 'cstr-cosim run') and studies (for 'cstr-cosim "
             "sweep', with their number of runs).", writes=False)
+
+
+def _sweep_commands(command):
+    """sweep, all."""
     p = command("sweep", cmd_sweep, "run a study's co-simulations on dask.distributed (or serially)",
                 "Run every co-simulation of STUDY on an embedded secure Dask cluster (default), "
                 "on an existing scheduler (--scheduler) or serially here (--workers 0); write "
@@ -410,6 +422,11 @@ def build_parser():
                 "come from.")
     p.add_argument("--workers", type=_non_negative_int, default=None,
                    help="local worker processes for the studies (default: one per core; 0: serially here)")
+
+
+def _tool_commands(command):
+    """bench, crosscheck."""
+    from pathlib import Path
     p = command("bench", cmd_bench, "benchmark the master against the FMI floor and simulate_ssp",
                 "Measure the master's cost per step against the bare FMI calls (the floor) and "
                 "fmpy's simulate_ssp, FMU load time, a ring of feedthrough FMUs, 'cstr-cosim "
@@ -436,7 +453,6 @@ def build_parser():
     p.add_argument("--reference-fmus", type=Path, default=None, metavar="SRC",
                    help="a folder of Reference FMUs (<Model>.fmu with <Model>_out.csv, as they "
                         "ship) to import too, placed as exporter Reference-FMUs")
-    return parser
 
 
 _INTERRUPTED = {"run": "interrupted; files of the cases already done are complete",
