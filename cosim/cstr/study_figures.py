@@ -222,9 +222,7 @@ def histogram(study, rows, fig, out_dir):
         vals, nonfinite = _finite([r.get(x) for r in _ok(rs)])
         data[g] = (vals, nonfinite, len([r for r in rs if r.get("status") != RowStatus.OK]))
     spans = [(v.min(), v.max()) for v, _, _ in data.values() if v.size]
-    widths = [hi - lo for lo, hi in spans]
-    share = bool(spans) and (max(widths) <= 10 * min(widths) if min(widths) > 0 else max(widths) == 0) and \
-        max(lo for lo, _ in spans) <= min(hi for _, hi in spans)
+    share = _alike(spans)
     n = max(1, len(groups))
     f, axes = plt.subplots(n, 1, figsize=(9.0, 1.0 + 2.1 * n), squeeze=False, layout="constrained",
                            sharex=share)
@@ -232,43 +230,56 @@ def histogram(study, rows, fig, out_dir):
     summary["shared_x"] = share
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, (ax, (g, (v, nonfinite, failed))) in enumerate(zip(axes[:, 0], data.items())):
-        color = colors[i % len(colors)]
-        glabel = L.group(group, g)
-        if v.size:
-            lo, hi = (min(a for a, _ in spans), max(b for _, b in spans)) if share else (v.min(), v.max())
-            if hi > lo:
-                bins = np.linspace(lo, hi, 41)
-            else:
-                half = max(abs(lo) * 1e-3, 1e-12)
-                bins = np.linspace(lo - half, lo + half, 3)
-            ax.hist(v, bins=bins, color=color, alpha=0.75, label=glabel)
-            stats = f"{v.size} runs{f' ({failed} failed)' if failed else ''}, mean {_mean(v):.3g}, std {_std(v):.3g}"
-        else:
-            ax.plot([], [], color=color, label=glabel)
-            stats = "no value"
-            ax.text(0.5, 0.5, "no finite values", transform=ax.transAxes, ha="center", fontsize=8)
-        own = "" if share or n == 1 else " (x range of its own)"
-        ax.set_title(f"{glabel}: {stats}{own}", fontsize=8.5, loc="left")
-        ax.yaxis.set_major_locator(MaxNLocator(nbins=6, integer=True))
-        if nonfinite:
-            ax.plot([], [], ls="none", marker="", label=f"non-finite values: {nonfinite}")
-        if failed:
-            _failed_note(ax, failed)
-        ax.set_ylabel("runs")
-        ax.grid(True, alpha=0.3)
-        ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4), useMathText=True)
-        _legend(ax, title=L.legend_title(group) if i == 0 else None)
-        if not share or i == n - 1:
-            ax.set_xlabel(L.axis_label(x), fontsize=9)
-        g_sum = {"n": int(v.size), "label": glabel, "failed": failed, "non_finite": nonfinite}
-        if v.size:
-            g_sum.update(mean=_mean(v), std=_std(v), min=float(v.min()),
-                         max=float(v.max()), max_abs=float(np.abs(v).max()))
-        else:
-            g_sum.update(mean=math.nan, std=math.nan, min=math.nan, max=math.nan, max_abs=math.nan)
-        summary["groups"][_fmt(g)] = g_sum
+        panel = (i, n, colors[i % len(colors)], L.group(group, g), share, spans)
+        summary["groups"][_fmt(g)] = _histogram_panel(ax, panel, v, nonfinite, failed, x, group)
     _save(f, Path(out_dir) / fig["file"])
     return summary
+
+
+def _alike(spans):
+    """Whether groups' ranges ``spans`` are alike (widths within a factor of 10, overlapping)."""
+    widths = [hi - lo for lo, hi in spans]
+    return bool(spans) and (max(widths) <= 10 * min(widths) if min(widths) > 0 else max(widths) == 0) and \
+        max(lo for lo, _ in spans) <= min(hi for _, hi in spans)
+
+
+def _histogram_panel(ax, panel, v, nonfinite, failed, x, group):
+    """One group's panel (``panel``: its index, the panels' number, its colour and label,
+    whether the x range is shared, the groups' ranges); returns its summary."""
+    i, n, color, glabel, share, spans = panel
+    if v.size:
+        lo, hi = (min(a for a, _ in spans), max(b for _, b in spans)) if share else (v.min(), v.max())
+        if hi > lo:
+            bins = np.linspace(lo, hi, 41)
+        else:
+            half = max(abs(lo) * 1e-3, 1e-12)
+            bins = np.linspace(lo - half, lo + half, 3)
+        ax.hist(v, bins=bins, color=color, alpha=0.75, label=glabel)
+        stats = f"{v.size} runs{f' ({failed} failed)' if failed else ''}, mean {_mean(v):.3g}, std {_std(v):.3g}"
+    else:
+        ax.plot([], [], color=color, label=glabel)
+        stats = "no value"
+        ax.text(0.5, 0.5, "no finite values", transform=ax.transAxes, ha="center", fontsize=8)
+    own = "" if share or n == 1 else " (x range of its own)"
+    ax.set_title(f"{glabel}: {stats}{own}", fontsize=8.5, loc="left")
+    ax.yaxis.set_major_locator(MaxNLocator(nbins=6, integer=True))
+    if nonfinite:
+        ax.plot([], [], ls="none", marker="", label=f"non-finite values: {nonfinite}")
+    if failed:
+        _failed_note(ax, failed)
+    ax.set_ylabel("runs")
+    ax.grid(True, alpha=0.3)
+    ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4), useMathText=True)
+    _legend(ax, title=L.legend_title(group) if i == 0 else None)
+    if not share or i == n - 1:
+        ax.set_xlabel(L.axis_label(x), fontsize=9)
+    g_sum = {"n": int(v.size), "label": glabel, "failed": failed, "non_finite": nonfinite}
+    if v.size:
+        g_sum.update(mean=_mean(v), std=_std(v), min=float(v.min()),
+                     max=float(v.max()), max_abs=float(np.abs(v).max()))
+    else:
+        g_sum.update(mean=math.nan, std=math.nan, min=math.nan, max=math.nan, max_abs=math.nan)
+    return g_sum
 
 
 # --- lines -----------------------------------------------------------------------------------
@@ -301,30 +312,8 @@ def lines(study, rows, fig, out_dir):
         gsum = {"label": glabel, "failed": len([r for r in rs if r.get("status") != RowStatus.OK]),
                 "failed_x": [_fmt(v) for v in failed_x]}
         for ax, y in zip(axes[:, 0], ys):
-            means = []
-            for v in xs:
-                vals, _ = _finite([r.get(y) for r in by_x[v]])
-                means.append(_mean(vals) if vals.size else math.nan)
-            allv[y] += [m for m in means if np.isfinite(m)]
-            ax.plot([xa(v) for v in xs], means, "o-", ms=3.5, color=color, label=glabel)
-            _mark_failed(ax, fpos, color, _failed_label(group, glabel))
-            # runs that ran but have no value of y (a settling time never reached by the end)
-            unset = sorted({v for v in xs for r in by_x[v] if r.get(y) is None}, key=xa)
-            if unset:
-                tr = blended_transform_factory(ax.transData, ax.transAxes)
-                what = "not settled by the end" if y.startswith("settling_time.") else f"no {y}"
-                ax.plot([xa(v) for v in unset], [1.0] * len(unset), transform=tr, color=color, ls="none",
-                        marker="^", ms=6, clip_on=False, label=f"{what}, {glabel}" if group else what)
-                any_unset = True
-            fin = [m for m in means if np.isfinite(m)]
-            if fin:
-                gsum[y] = {"min": min(fin), "max": max(fin), "spread": max(fin) - min(fin),
-                           "at_min_x": means[0], "at_max_x": means[-1]}
-            else:
-                gsum[y] = {"min": math.nan, "max": math.nan, "spread": math.nan,
-                           "at_min_x": math.nan, "at_max_x": math.nan}
-            if unset:
-                gsum[y]["no_value_x"] = [_fmt(v) for v in unset]
+            gsum[y] = _lines_panel(ax, y, (xa, xs, by_x), (color, glabel, group), fpos, allv)
+            any_unset |= "no_value_x" in gsum[y]
         summary["groups"][_fmt(g)] = gsum
     for ax, y in zip(axes[:, 0], ys):
         _apply_scale(ax, "y", scale_for(allv[y]))
@@ -338,6 +327,38 @@ def lines(study, rows, fig, out_dir):
     _bottom_legend(f, axes[0, 0], title=L.legend_title(group))
     _save(f, Path(out_dir) / fig["file"])
     return summary
+
+
+def _lines_panel(ax, y, points, style, fpos, allv):
+    """One group's line of ``y`` in its panel ``ax`` (``points``: the x axis, the x values,
+    the ok rows by x; ``style``: colour, label, group key), the failed runs' x ``fpos`` marked;
+    the finite means are added to ``allv[y]``. Returns the line's summary."""
+    xa, xs, by_x = points
+    color, glabel, group = style
+    means = []
+    for v in xs:
+        vals, _ = _finite([r.get(y) for r in by_x[v]])
+        means.append(_mean(vals) if vals.size else math.nan)
+    allv[y] += [m for m in means if np.isfinite(m)]
+    ax.plot([xa(v) for v in xs], means, "o-", ms=3.5, color=color, label=glabel)
+    _mark_failed(ax, fpos, color, _failed_label(group, glabel))
+    # runs that ran but have no value of y (a settling time never reached by the end)
+    unset = sorted({v for v in xs for r in by_x[v] if r.get(y) is None}, key=xa)
+    if unset:
+        tr = blended_transform_factory(ax.transData, ax.transAxes)
+        what = "not settled by the end" if y.startswith("settling_time.") else f"no {y}"
+        ax.plot([xa(v) for v in unset], [1.0] * len(unset), transform=tr, color=color, ls="none",
+                marker="^", ms=6, clip_on=False, label=f"{what}, {glabel}" if group else what)
+    fin = [m for m in means if np.isfinite(m)]
+    if fin:
+        out = {"min": min(fin), "max": max(fin), "spread": max(fin) - min(fin),
+               "at_min_x": means[0], "at_max_x": means[-1]}
+    else:
+        out = {"min": math.nan, "max": math.nan, "spread": math.nan,
+               "at_min_x": math.nan, "at_max_x": math.nan}
+    if unset:
+        out["no_value_x"] = [_fmt(v) for v in unset]
+    return out
 
 
 # --- loglog ----------------------------------------------------------------------------------
@@ -379,39 +400,8 @@ def loglog(study, rows, fig, out_dir):
     ax.set_yscale("log")
     drawn = False
     for g, rs in _groups(rows, group).items():
-        glabel = L.group(group, g)
-        rs = sorted(rs, key=lambda r: _sort_key(r.get(x)))
-        good = [r for r in rs if _stable(r) and _num(r.get(x)) > 0 and _num(r.get(y)) > 0
-                and np.isfinite(_num(r.get(y)))]
-        unstable = [r for r in rs if r.get("status") == RowStatus.OK and not r.get("stable")
-                    and _num(r.get(x)) > 0 and 0 < _num(r.get(y)) < math.inf]
-        failed = [r for r in rs if r.get("status") != RowStatus.OK]
-        line, = ax.plot([_num(r[x]) for r in good], [_num(r[y]) for r in good], "o-", ms=4,
-                        label=glabel)
-        drawn |= bool(good)
-        if unstable:
-            ax.plot([_num(r[x]) for r in unstable], [_num(r[y]) for r in unstable], "s", mfc="none",
-                    color=line.get_color(), ms=7, label=f"unstable runs, {glabel}")
-            drawn = True
-        fx = [_num(r.get(x)) for r in failed if _num(r.get(x)) > 0 and np.isfinite(_num(r.get(x)))]
-        _mark_failed(ax, fx, line.get_color(), _failed_label(group, glabel))
-        fit = defaultdict(list)
-        for r in good:
-            if _num(r[x]) <= fit_below:
-                fit[_num(r[x])].append(_num(r[y]))
-        order = None
-        if len(fit) >= 2:                     # a slope needs two distinct x
-            xs = sorted(fit)
-            order = _slope([math.log(v) for v in xs], [math.log(_mean(fit[v])) for v in xs])
-        first_bad = next((r.get(x) for r in rs if not _stable(r)), None)
-        last_good = max((r[x] for r in rs if _stable(r) and L.is_number(r.get(x)) and
-                         (first_bad is None or _num(r[x]) < _num(first_bad))), default=None)
-        summary["groups"][_fmt(g)] = {"order": order, "fit_below": fit_below,
-                                      "largest_stable": last_good, "first_unstable": first_bad,
-                                      "errors": {str(r[x]): r.get(y) for r in good},
-                                      "label": glabel, "failed": len(failed),
-                                      "unstable": len(unstable),
-                                      "failed_x": [_fmt(r.get(x)) for r in failed]}
+        summary["groups"][_fmt(g)], drew = _loglog_group(ax, rs, (x, y, group), L.group(group, g), fit_below)
+        drawn |= drew
     if not drawn:
         ax.set_ylim(1e-16, 1.0)
     if fit_below is not None and math.isfinite(_num(fit_below)):
@@ -425,6 +415,46 @@ def loglog(study, rows, fig, out_dir):
     _bottom_legend(f, ax, title=L.legend_title(group))
     _save(f, Path(out_dir) / fig["file"])
     return summary
+
+
+def _loglog_group(ax, rs, keys, glabel, fit_below):
+    """One group's runs ``rs`` on the loglog axes ``ax`` (``keys``: x, y, group): the stable
+    ones as a line, the unstable ones as squares, the failed ones' x marked; the order fitted
+    below ``fit_below``. Returns ``(its summary, whether anything was drawn)``."""
+    x, y, group = keys
+    drawn = False
+    rs = sorted(rs, key=lambda r: _sort_key(r.get(x)))
+    good = [r for r in rs if _stable(r) and _num(r.get(x)) > 0 and _num(r.get(y)) > 0
+            and np.isfinite(_num(r.get(y)))]
+    unstable = [r for r in rs if r.get("status") == RowStatus.OK and not r.get("stable")
+                and _num(r.get(x)) > 0 and 0 < _num(r.get(y)) < math.inf]
+    failed = [r for r in rs if r.get("status") != RowStatus.OK]
+    line, = ax.plot([_num(r[x]) for r in good], [_num(r[y]) for r in good], "o-", ms=4,
+                    label=glabel)
+    drawn |= bool(good)
+    if unstable:
+        ax.plot([_num(r[x]) for r in unstable], [_num(r[y]) for r in unstable], "s", mfc="none",
+                color=line.get_color(), ms=7, label=f"unstable runs, {glabel}")
+        drawn = True
+    fx = [_num(r.get(x)) for r in failed if _num(r.get(x)) > 0 and np.isfinite(_num(r.get(x)))]
+    _mark_failed(ax, fx, line.get_color(), _failed_label(group, glabel))
+    fit = defaultdict(list)
+    for r in good:
+        if _num(r[x]) <= fit_below:
+            fit[_num(r[x])].append(_num(r[y]))
+    order = None
+    if len(fit) >= 2:                     # a slope needs two distinct x
+        xs = sorted(fit)
+        order = _slope([math.log(v) for v in xs], [math.log(_mean(fit[v])) for v in xs])
+    first_bad = next((r.get(x) for r in rs if not _stable(r)), None)
+    last_good = max((r[x] for r in rs if _stable(r) and L.is_number(r.get(x)) and
+                     (first_bad is None or _num(r[x]) < _num(first_bad))), default=None)
+    return {"order": order, "fit_below": fit_below,
+            "largest_stable": last_good, "first_unstable": first_bad,
+            "errors": {str(r[x]): r.get(y) for r in good},
+            "label": glabel, "failed": len(failed),
+            "unstable": len(unstable),
+            "failed_x": [_fmt(r.get(x)) for r in failed]}, drawn
 
 
 def draw(study, rows, fig, out_dir):
