@@ -164,3 +164,31 @@ def test_a_top_level_label_must_be_text(tmp_path):
     with pytest.raises(CaseError) as info:
         load_case(path)
     assert info.value.key == "label" and "expected a str" in str(info.value)
+
+
+def test_a_sections_defaults_are_written_once_and_agree_with_the_fmus(tmp_path, fmus):
+    """Issue 28 item 4: a case's defaults are one table per section. A loaded case holds the
+    filled ones; a left-out key of IMPLIED is not passed to the FMUs, so the FMU's own start
+    value must be what the references and the metrics (Case.reference_trajectory) assume."""
+    from cosim.files import model_description
+    from cstr_cosim.cases import FILLED, IMPLIED
+    path = tmp_path / "bare.toml"
+    path.write_text("[experiment]\nstop_time = 1.0\nstep_size = 0.01\n[controller]\nk1 = -2.0\nk2 = -3.0\n")
+    case = load_case(path)
+    for section, defaults in FILLED.items():
+        assert {k: getattr(case, section)[k] for k in defaults} == defaults, section
+    starts = {}
+    for role, name in (("reference", "Reference"), ("sensor", "Sensor"), ("controller", "Controller")):
+        starts[role] = {v.name: v.start for v in model_description(fmus[name]).modelVariables}
+    fmu_side = {("reference", k) for k in ("w2d_start", "w2d_end", "t_start", "duration")} | \
+        {("sensor", "noise_std"), ("sensor", "seed"), ("controller", "k0")}
+    for section, key in sorted(fmu_side):
+        assert float(starts[section][key]) == IMPLIED[section][key], (section, key)
+    step = load_case(_with(path, tmp_path, '[reference]\nkind = "step"\n')).reference_trajectory()
+    assert (step.r0, step.r1, step.t_step) == tuple(IMPLIED["reference"][k] for k in ("w2d_start", "w2d_end", "t_start"))
+
+
+def _with(path, tmp_path, extra):
+    out = tmp_path / f"with_{len(list(tmp_path.iterdir()))}.toml"
+    out.write_text(path.read_text() + extra)
+    return out
