@@ -135,6 +135,7 @@ def test_shipped_studies_load():
     (lambda s: "bogus = 1\n" + s, "bogus"),
     (lambda s: s.replace('"controller.k0" = [0.0, -6.0]', '"controller.kk" = [0.0]'), "axes.controller.kk"),
     (lambda s: s.replace('base = "case2"', 'base = "nope"'), "base"),
+    (lambda s: s.replace('base = "case2"', 'base = 1'), "base: 1 is a int"),   # not a TypeError
     (lambda s: s.replace('"controller.k0" = [0.0, -6.0]', '"controller.k0" = [5.0]'), "run 0"),
     (lambda s: s.replace('kind = "loglog"', 'kind = "pie"'), "figures[1].kind"),
 ])

@@ -158,6 +158,8 @@ def _check_study_keys(path, data):
     if "base" not in data:
         raise CaseError(path, "base", "is required", "a shipped case name or a case file")
     base = data["base"]
+    if not isinstance(base, str):
+        raise CaseError(path, "base", f"{base!r} is a {type(base).__name__}", "a str")
     from .cases import list_cases
     base_path = list_cases().get(base) or (path.parent / base)
     if not Path(base_path).is_file():
