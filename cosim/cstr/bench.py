@@ -558,6 +558,14 @@ def _meets_targets(doc):
 
 
 def table(doc):
+    """The bench document as a two-column text table."""
+    rows = _step_rows(doc) + _run_rows(doc) + _scale_rows(doc)
+    width = max(len(r[0]) for r in rows)
+    return "\n".join(f"{a:<{width}}  {b}" for a, b in rows)
+
+
+def _step_rows(doc):
+    """The master, the floor, fmpy's runner and the C host."""
     us = 1e6
     rows = [
         ("master, per macro step (case 2, GS, recording)", f"{doc['master_step_s'] * us:.2f} us"),
@@ -575,7 +583,12 @@ def table(doc):
         ]
     else:
         rows += [("Reactor step in a C host", "not measured (no C compiler)")]
-    rows += [(f"load + instantiate {k}", f"{v * 1e3:.1f} ms") for k, v in doc["fmu_load_instantiate_s"].items()]
+    return rows
+
+
+def _run_rows(doc):
+    """Loading, the ring, a whole run, the variable step, memory."""
+    rows = [(f"load + instantiate {k}", f"{v * 1e3:.1f} ms") for k, v in doc["fmu_load_instantiate_s"].items()]
     rows += [
         ("ring of 8 feedthrough FMUs, sweeps per step", f"{doc['ring_8_sweeps_per_step']:.2f} (most {doc['ring_8_sweeps_max']}; "
          f"target <= {TARGETS['ring_8_sweeps_per_step']})"),
@@ -595,7 +608,13 @@ def table(doc):
     rows += [(f"peak memory above 1000 steps, {m['rows'] - 1} steps, {k.replace('_', ' ')}",
               f"{m['above_1000_steps_bytes'] / 2**20:.1f} MiB (budget {m['budget_bytes'] / 2**20:.1f} MiB)")
              for k, m in doc["memory"].items()]
-    rows += [
+    return rows
+
+
+def _scale_rows(doc):
+    """Many instances, the sweep on 1 and 2 workers."""
+    us = 1e6
+    rows = [
         ("step per component, 8 Reactor instances", f"{doc['step_per_component_8_instances_s'] * us:.2f} us"),
         ("step per component, 128 Reactor instances", f"{doc['step_per_component_128_instances_s'] * us:.2f} us"),
         ("128 / 8 instances", f"{doc['instances_128_over_8']:.3f}  (target <= {TARGETS['instances_128_over_8']})"),
@@ -610,8 +629,7 @@ def table(doc):
         ("same runs, 2 plain processes, no Dask",
          f"{doc['two_processes_without_dask_runs_per_s']['efficiency']:.3f} efficiency (this machine's ceiling)"),
     ]
-    width = max(len(r[0]) for r in rows)
-    return "\n".join(f"{a:<{width}}  {b}" for a, b in rows)
+    return rows
 
 
 def missed(doc):
