@@ -453,12 +453,21 @@ def import_model(model_dir, folder, version):
         else:
             reason = f"fmpy.cross_check.validate_result finds no problem ({reason})"
     (folder / outcome).write_bytes(b"")
+    _write(folder / "README.md", _import_readme(model, opt, names, inputs is not None, (outcome, reason, measured),
+                                                version))
+    return outcome, reason
+
+
+def _import_readme(model, opt, names, has_inputs, result, version):
+    """The README.md of one imported model: the same run from the shell, the outcome
+    (``result``: outcome, reason, largest deviation) and who decided it."""
+    outcome, reason, measured = result
     command = (f"python -m cosim simulate {model}.fmu --start-time {opt['StartTime']!r} --stop-time "
                f"{opt['StopTime']!r} --step-size {opt['StepSize']!r} --record "
-               + " ".join(names) + (f" --input-file {model}_in.csv" if inputs is not None else "")
+               + " ".join(names) + (f" --input-file {model}_in.csv" if has_inputs else "")
                + f" --output-file {model}_out.csv")
     import fmpy
-    _write(folder / "README.md", f"""# {model}: {outcome}
+    return f"""# {model}: {outcome}
 
 Imported by cosim, the co-simulation master of cstr-cosim {version} (on fmpy {fmpy.__version__}),
 with `cstr-cosim crosscheck`; the same run from the shell (one FMU: its outputs are recorded
@@ -471,8 +480,7 @@ Outcome: **{outcome}**: {reason}.
 The decision is fmpy's `fmpy.cross_check.validate_result` on `{model}_out.csv` against the
 exporter's `{model}_ref.csv` and `{model}_ref.opt` (every reference variable present, the run
 covering StartTime to StopTime, at most 10 % of the samples outside the epsilon band).
-""")
-    return outcome, reason
+"""
 
 
 # ---------------------------------------------------------------------------- the command
