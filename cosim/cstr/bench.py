@@ -13,8 +13,11 @@ from cosim.instances import instantiate_fmu
 from cosim.files import atomic_write_text
 from cosim.system import check
 
+from .case_run import case_system
 from .cases import load_case
-from .runner import case_fmus, case_system, ensure_built, versions
+from .fmu_sets import case_fmus, ensure_built
+from .row_status import RowStatus
+from .runner import versions
 
 TARGETS = {"master_over_floor": 1.15, "speedup_vs_simulate_ssp": 2.0, "sweep_efficiency_2_workers": 0.85,
            "instances_128_over_8": 1.2, "run_all_over_cosim": 2.0, "memory_over_budget": 1.0,
@@ -40,20 +43,6 @@ def ring_sweeps(fmu_dir, mix_fmu, steps=1000):
     res = cosim.simulate(System(comps, conns, stop_time=steps * 1e-3, step_size=1e-3))
     return res.stats["loop_sweeps_per_solve"], res.stats["loop_sweeps_max"]
 
-_COSIM_ONLY = """
-import sys, time
-from pathlib import Path
-from cstr_cosim.cases import list_cases, load_case
-from cstr_cosim.runner import case_fmus, simulate_run
-steps = 0
-for name in list_cases():
-    case = load_case(name)
-    for plant, controller in case.runs().values():
-        res = simulate_run(case, case_fmus(case, Path(sys.argv[1]), controller["law"]), plant, controller)
-        steps += res.stats["steps"]
-print(steps)
-"""
-
 
 def run_all_over_cosim(artifacts):
     """Wall seconds of ``cstr-cosim run`` (every shipped case, FMUs built, a new process) and
@@ -70,32 +59,10 @@ def run_all_over_cosim(artifacts):
                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         run_all = time.perf_counter() - start
         start = time.perf_counter()
-        out = subprocess.run([sys.executable, "-c", _COSIM_ONLY, str(Path(tmp) / "fmus")], check=True,
+        out = subprocess.run([sys.executable, "-m", "cstr_cosim.bench_cosim_only", str(Path(tmp) / "fmus")], check=True,
                              capture_output=True, text=True).stdout
         cosim_only = time.perf_counter() - start
     return run_all, cosim_only, int(out.split()[-1])
-
-
-_MEMORY = """
-import resource, sys
-import cosim
-from cstr_cosim.fmu_build.closed_loop import closed_loop_system
-n, out = int(sys.argv[2]), (None if sys.argv[3] == "-" else sys.argv[3])
-every = None if sys.argv[4] == "-" else float(sys.argv[4])
-res = cosim.simulate(closed_loop_system(sys.argv[1], stop_time=n * 1e-3, step_size=1e-3),
-                     output_file=out, output_interval=every)
-def peak_rss():
-    # VmHWM belongs to this program's memory map (ru_maxrss would carry the parent's over exec)
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-print(len(res), len(res.columns), peak_rss())
-"""
 
 
 def memory_peaks(fmu_dir, steps=10**6):
@@ -106,7 +73,7 @@ def memory_peaks(fmu_dir, steps=10**6):
     import tempfile
 
     def peak(n, out="-", every="-"):
-        got = subprocess.run([sys.executable, "-c", _MEMORY, str(fmu_dir), str(n), out, every],
+        got = subprocess.run([sys.executable, "-m", "cstr_cosim.bench_memory", str(fmu_dir), str(n), out, every],
                              check=True, capture_output=True, text=True).stdout.split()
         return int(got[0]), int(got[1]), int(got[2])
 
@@ -407,23 +374,9 @@ def sweep_rates(fmu_dir, workers, runs=48, repeats=3):
             start = time.perf_counter()
             rows = client.gather(client.map(run_task, batch, blobs=blobs, pure=False))
             rates.append(len(batch) / (time.perf_counter() - start))
-            if not all(r["status"] == "ok" for r in rows):
-                raise RuntimeError("a benchmark run failed: " + next(r["error"] for r in rows if r["status"] != "ok"))
+            if not all(r["status"] == RowStatus.OK for r in rows):
+                raise RuntimeError("a benchmark run failed: " + next(r["error"] for r in rows if r["status"] != RowStatus.OK))
     return rates
-
-
-_CEILING_SCRIPT = """
-import sys, time
-from cstr_cosim.studies import load_study
-from cstr_cosim.study_tasks import prepare, run_task
-tasks, files = prepare(load_study("mismatch"), sys.argv[1])
-batch = tasks[:int(sys.argv[2])]
-run_task(batch[0], files)
-start = time.perf_counter()
-for task in batch:
-    run_task(task, files)
-print(len(batch) / (time.perf_counter() - start))
-"""
 
 
 def process_ceiling(fmu_dir, runs=24):
@@ -432,7 +385,7 @@ def process_ceiling(fmu_dir, runs=24):
     scheduler's scaling efficiency on this workload here."""
     import subprocess
     import sys
-    cmd = [sys.executable, "-c", _CEILING_SCRIPT, str(fmu_dir), str(runs)]
+    cmd = [sys.executable, "-m", "cstr_cosim.bench_ceiling", str(fmu_dir), str(runs)]
     alone = float(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout)
     procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True) for _ in range(2)]
     pair = [float(p.communicate()[0]) for p in procs]
@@ -440,10 +393,29 @@ def process_ceiling(fmu_dir, runs=24):
 
 
 def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=print):
+    """Every measurement of the bench in a fixed order, the document of their figures (with
+    each target met or not) written to ``artifacts/bench/bench.json`` and returned."""
     fmu_dir, ssp = ensure_built(artifacts, log=log)
     fmu_dir = fmu_dir.resolve()
+    m = _master_and_floor(fmu_dir, repeats, log)
+    m.update(_c_host_and_in_process(fmu_dir, repeats, log))
+    m.update(_ssp_and_loads(fmu_dir, ssp, repeats))
+    m.update(_instances(fmu_dir, repeats))
+    m["run_all"] = [run_all_over_cosim(artifacts) for _ in range(max(1, min(3, repeats)))]
+    m["memory"] = memory_peaks(fmu_dir, memory_steps)
+    m.update(_loops_and_sweeps(artifacts, fmu_dir, sweep_runs, repeats, log))
+    doc = _bench_doc(m)
+    doc.update(_bench_setup(repeats, sweep_runs, memory_steps))
+    doc["meets_targets"] = _meets_targets(doc)
+    atomic_write_text(Path(artifacts) / "bench" / "bench.json", json.dumps(doc, indent=2) + "\n")
+    return doc
+
+
+def _master_and_floor(fmu_dir, repeats, log):
+    """The master's and the floor's step costs, interleaved so that drift hits both alike;
+    their final states must agree."""
     master, floor, whole = [], [], []
-    for i in range(repeats):                   # interleaved, so that drift hits both alike
+    for i in range(repeats):
         m, w, res = master_step_cost(fmu_dir)
         f, final = floor_step_cost(fmu_dir)
         master.append(m)
@@ -453,6 +425,12 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=pr
             raise RuntimeError(f"the floor loop and the master disagree: {final} vs "
                                f"{(res['reactor.w1'][-1], res['reactor.w2'][-1])}")
         log(f"  repetition {i + 1}/{repeats}: master {m * 1e6:.2f} us/step, floor {f * 1e6:.2f} us/step")
+    return {"master": master, "floor": floor, "whole": whole}
+
+
+def _c_host_and_in_process(fmu_dir, repeats, log):
+    """The Reactor's step cost in the C host and in this process, interleaved (none without a
+    C compiler); their final states must agree."""
     import tempfile
     c_host, in_proc = [], []
     with tempfile.TemporaryDirectory(prefix="cstr-bench-c-") as tmp:
@@ -467,42 +445,64 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=pr
             c_host.append(ch)
             in_proc.append(ip)
             log(f"  repetition {i + 1}: C host {ch * 1e6:.2f} us/step, in-process {ip * 1e6:.2f} us/step")
+    return {"c_host": c_host, "in_proc": in_proc}
+
+
+def _ssp_and_loads(fmu_dir, ssp, repeats):
+    """fmpy's SSP runner against ours on the closed-loop SSP (after a warm-up of both), and
+    the FMUs' load times."""
     ssp_fmpy, ssp_ours = [], []
     simulate_ssp_time(ssp)                     # warm-up of both (imports, first loads)
     master_ssp_time(ssp)
     for _ in range(max(3, repeats)):
         ssp_fmpy.append(simulate_ssp_time(ssp))
         ssp_ours.append(master_ssp_time(ssp))
-    loads = [load_time(fmu_dir) for _ in range(3)]
-    inst8, inst128, floor8, floor128 = [], [], [], []
+    return {"ssp_fmpy": ssp_fmpy, "ssp_ours": ssp_ours, "loads": [load_time(fmu_dir) for _ in range(3)]}
+
+
+def _instances(fmu_dir, repeats):
+    """Chains of 8 and 128 Reactors, on the master and on the floor, interleaved."""
+    out = {"inst8": [], "inst128": [], "floor8": [], "floor128": []}
     for _ in range(max(3, repeats)):                 # interleaved: drift hits all alike
-        inst8.append(instances_step_cost(fmu_dir, 8))
-        inst128.append(instances_step_cost(fmu_dir, 128))
-        floor8.append(instances_floor_cost(fmu_dir, 8))
-        floor128.append(instances_floor_cost(fmu_dir, 128))
-    run_all = [run_all_over_cosim(artifacts) for _ in range(max(1, min(3, repeats)))]
-    memory = memory_peaks(fmu_dir, memory_steps)
+        out["inst8"].append(instances_step_cost(fmu_dir, 8))
+        out["inst128"].append(instances_step_cost(fmu_dir, 128))
+        out["floor8"].append(instances_floor_cost(fmu_dir, 8))
+        out["floor128"].append(instances_floor_cost(fmu_dir, 128))
+    return out
+
+
+def _loops_and_sweeps(artifacts, fmu_dir, sweep_runs, repeats, log):
+    """The ring's loop sweeps, the study's runs per second on 1 and 2 workers, two processes
+    without Dask, the variable-step economy."""
     from .fmu_build.build import BENCH_FMUS, build_spec
     mix = build_spec(BENCH_FMUS["Mix"], Path(artifacts) / "bench" / "fmus")
-    ring = ring_sweeps(fmu_dir, mix)
-    rates1 = sweep_rates(fmu_dir, 1, sweep_runs, max(1, min(3, repeats)))
-    rates2 = sweep_rates(fmu_dir, 2, sweep_runs, max(1, min(3, repeats)))
-    rate1, rate2 = statistics.median(rates1), statistics.median(rates2)
-    alone, pair = process_ceiling(fmu_dir, max(4, sweep_runs // 2))
-    economy = variable_step_economy(fmu_dir)
+    out = {"ring": ring_sweeps(fmu_dir, mix)}
+    out["rates1"] = sweep_rates(fmu_dir, 1, sweep_runs, max(1, min(3, repeats)))
+    out["rates2"] = sweep_rates(fmu_dir, 2, sweep_runs, max(1, min(3, repeats)))
+    out["ceiling"] = process_ceiling(fmu_dir, max(4, sweep_runs // 2))
+    economy = out["economy"] = variable_step_economy(fmu_dir)
     log(f"  variable step: {economy['variable_steps']} steps, error {economy['variable_error']:.3g}; "
         f"fixed steps for that error {economy['fixed_steps_for_equal_error']:.0f}")
-    log(f"  sweep: {rate1:.2f} runs/s on 1 worker, {rate2:.2f} runs/s on 2 workers")
+    log(f"  sweep: {statistics.median(out['rates1']):.2f} runs/s on 1 worker, "
+        f"{statistics.median(out['rates2']):.2f} runs/s on 2 workers")
+    return out
+
+
+def _bench_doc(m):
+    """The figures of the measurements ``m``: medians and their ratios, then the raw values."""
     med = statistics.median
-    doc = {
-        "master_step_s": med(master),
-        "floor_step_s": med(floor),
-        "master_over_floor": med(master) / med(floor),
-        "master_simulate_s": med(whole),
-        "simulate_ssp_s": med(ssp_fmpy),
-        "master_on_ssp_s": med(ssp_ours),
-        "speedup_vs_simulate_ssp": med(ssp_fmpy) / med(ssp_ours),
-        "fmu_load_instantiate_s": {k: med(l[k] for l in loads) for k in loads[0]},
+    rate1, rate2 = med(m["rates1"]), med(m["rates2"])
+    (alone, pair), economy, run_all = m["ceiling"], m["economy"], m["run_all"]
+    inst8, inst128, c_host, in_proc = m["inst8"], m["inst128"], m["c_host"], m["in_proc"]
+    return {
+        "master_step_s": med(m["master"]),
+        "floor_step_s": med(m["floor"]),
+        "master_over_floor": med(m["master"]) / med(m["floor"]),
+        "master_simulate_s": med(m["whole"]),
+        "simulate_ssp_s": med(m["ssp_fmpy"]),
+        "master_on_ssp_s": med(m["ssp_ours"]),
+        "speedup_vs_simulate_ssp": med(m["ssp_fmpy"]) / med(m["ssp_ours"]),
+        "fmu_load_instantiate_s": {k: med(l[k] for l in m["loads"]) for k in m["loads"][0]},
         "sweep_runs_per_s_1_worker": rate1,
         "sweep_runs_per_s_2_workers": rate2,
         "sweep_efficiency_2_workers": rate2 / (2 * rate1),
@@ -510,15 +510,15 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=pr
         "cosim_only_s": med(c for _, c, _ in run_all),
         "run_all_over_cosim": med(r / c for r, c, _ in run_all),
         "run_all_steps": run_all[0][2],
-        "memory": memory,
-        "memory_over_budget": max(m["ratio"] for m in memory.values()),
-        "ring_8_sweeps_per_step": ring[0],
-        "ring_8_sweeps_max": ring[1],
+        "memory": m["memory"],
+        "memory_over_budget": max(v["ratio"] for v in m["memory"].values()),
+        "ring_8_sweeps_per_step": m["ring"][0],
+        "ring_8_sweeps_max": m["ring"][1],
         "step_per_component_8_instances_s": med(c for c, _ in inst8),
         "step_per_component_128_instances_s": med(c for c, _ in inst128),
         "instances_128_over_8": med(c for c, _ in inst128) / med(c for c, _ in inst8),
-        "floor_128_over_8": med(floor128) / med(floor8),
-        "instances_master_over_floor_128": med(c for c, _ in inst128) / med(floor128),
+        "floor_128_over_8": med(m["floor128"]) / med(m["floor8"]),
+        "instances_master_over_floor_128": med(c for c, _ in inst128) / med(m["floor128"]),
         "setup_8_instances_s": med(s for _, s in inst8),
         "setup_128_instances_s": med(s for _, s in inst128),
         "two_processes_without_dask_runs_per_s": {"one": alone, "two": pair,
@@ -528,31 +528,44 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=pr
         "c_host_step_s": med(c_host) if c_host else None,
         "in_process_step_s": med(in_proc) if in_proc else None,
         "c_host_over_in_process": med(c_host) / med(in_proc) if c_host else None,
-        "raw": {"c_host_step_s": c_host, "in_process_step_s": in_proc, "master_step_s": master, "floor_step_s": floor, "master_simulate_s": whole,
-                "simulate_ssp_s": ssp_fmpy, "master_on_ssp_s": ssp_ours, "fmu_load_s": loads,
-                "sweep_runs_per_s_1_worker": rates1, "sweep_runs_per_s_2_workers": rates2},
-        "targets": TARGETS,
-        "setup": {"case": "case2", "stop_time": 10.0, "step_size": 1e-3, "method": "gauss-seidel",
-                  "repeats": repeats, "sweep_runs": sweep_runs, "memory_steps": memory_steps},
-        "versions": versions(),
+        "raw": {"c_host_step_s": c_host, "in_process_step_s": in_proc, "master_step_s": m["master"],
+                "floor_step_s": m["floor"], "master_simulate_s": m["whole"],
+                "simulate_ssp_s": m["ssp_fmpy"], "master_on_ssp_s": m["ssp_ours"], "fmu_load_s": m["loads"],
+                "sweep_runs_per_s_1_worker": m["rates1"], "sweep_runs_per_s_2_workers": m["rates2"]},
     }
-    doc["meets_targets"] = {
-        "master_over_floor": doc["master_over_floor"] <= TARGETS["master_over_floor"],
-        "speedup_vs_simulate_ssp": doc["speedup_vs_simulate_ssp"] >= TARGETS["speedup_vs_simulate_ssp"],
-        "sweep_efficiency_2_workers": doc["sweep_efficiency_2_workers"] >= TARGETS["sweep_efficiency_2_workers"],
-        "instances_128_over_8": doc["instances_128_over_8"] <= TARGETS["instances_128_over_8"],
-        "run_all_over_cosim": doc["run_all_over_cosim"] <= TARGETS["run_all_over_cosim"],
-        "memory_over_budget": doc["memory_over_budget"] <= TARGETS["memory_over_budget"],
-        "ring_8_sweeps_per_step": doc["ring_8_sweeps_per_step"] <= TARGETS["ring_8_sweeps_per_step"],
-        "variable_over_fixed_steps": doc["variable_over_fixed_steps"] <= TARGETS["variable_over_fixed_steps"],
-        "c_host_over_in_process": (doc["c_host_over_in_process"] is not None
-                                   and doc["c_host_over_in_process"] <= TARGETS["c_host_over_in_process"]),
-    }
-    atomic_write_text(Path(artifacts) / "bench" / "bench.json", json.dumps(doc, indent=2) + "\n")
-    return doc
+
+
+def _bench_setup(repeats, sweep_runs, memory_steps):
+    return {"targets": TARGETS,
+            "setup": {"case": "case2", "stop_time": 10.0, "step_size": 1e-3, "method": "gauss-seidel",
+                      "repeats": repeats, "sweep_runs": sweep_runs, "memory_steps": memory_steps},
+            "versions": versions()}
+
+
+# the order of bench.json's "meets_targets"
+MEETS_ORDER = ("master_over_floor", "speedup_vs_simulate_ssp", "sweep_efficiency_2_workers",
+               "instances_128_over_8", "run_all_over_cosim", "memory_over_budget",
+               "ring_8_sweeps_per_step", "variable_over_fixed_steps", "c_host_over_in_process")
+
+
+def _meets_targets(doc):
+    """``{target: met}``: each figure <= (max) or >= (min) its target; not met when it was not
+    measured (the C host without a C compiler)."""
+    def met(name):
+        value, target = doc[name], TARGETS[name]
+        return value is not None and (value <= target if TARGET_KIND[name] == "max" else value >= target)
+    return {name: met(name) for name in MEETS_ORDER}
 
 
 def table(doc):
+    """The bench document as a two-column text table."""
+    rows = _step_rows(doc) + _run_rows(doc) + _scale_rows(doc)
+    width = max(len(r[0]) for r in rows)
+    return "\n".join(f"{a:<{width}}  {b}" for a, b in rows)
+
+
+def _step_rows(doc):
+    """The master, the floor, fmpy's runner and the C host."""
     us = 1e6
     rows = [
         ("master, per macro step (case 2, GS, recording)", f"{doc['master_step_s'] * us:.2f} us"),
@@ -570,7 +583,12 @@ def table(doc):
         ]
     else:
         rows += [("Reactor step in a C host", "not measured (no C compiler)")]
-    rows += [(f"load + instantiate {k}", f"{v * 1e3:.1f} ms") for k, v in doc["fmu_load_instantiate_s"].items()]
+    return rows
+
+
+def _run_rows(doc):
+    """Loading, the ring, a whole run, the variable step, memory."""
+    rows = [(f"load + instantiate {k}", f"{v * 1e3:.1f} ms") for k, v in doc["fmu_load_instantiate_s"].items()]
     rows += [
         ("ring of 8 feedthrough FMUs, sweeps per step", f"{doc['ring_8_sweeps_per_step']:.2f} (most {doc['ring_8_sweeps_max']}; "
          f"target <= {TARGETS['ring_8_sweeps_per_step']})"),
@@ -590,7 +608,13 @@ def table(doc):
     rows += [(f"peak memory above 1000 steps, {m['rows'] - 1} steps, {k.replace('_', ' ')}",
               f"{m['above_1000_steps_bytes'] / 2**20:.1f} MiB (budget {m['budget_bytes'] / 2**20:.1f} MiB)")
              for k, m in doc["memory"].items()]
-    rows += [
+    return rows
+
+
+def _scale_rows(doc):
+    """Many instances, the sweep on 1 and 2 workers."""
+    us = 1e6
+    rows = [
         ("step per component, 8 Reactor instances", f"{doc['step_per_component_8_instances_s'] * us:.2f} us"),
         ("step per component, 128 Reactor instances", f"{doc['step_per_component_128_instances_s'] * us:.2f} us"),
         ("128 / 8 instances", f"{doc['instances_128_over_8']:.3f}  (target <= {TARGETS['instances_128_over_8']})"),
@@ -605,8 +629,7 @@ def table(doc):
         ("same runs, 2 plain processes, no Dask",
          f"{doc['two_processes_without_dask_runs_per_s']['efficiency']:.3f} efficiency (this machine's ceiling)"),
     ]
-    width = max(len(r[0]) for r in rows)
-    return "\n".join(f"{a:<{width}}  {b}" for a, b in rows)
+    return rows
 
 
 def missed(doc):

@@ -124,27 +124,38 @@ def cmd_run(args):
 
 
 def cmd_sweep(args):
-    from cstr_cosim.cluster import check_address, user_security
-    from cstr_cosim.report import write_report
     from cstr_cosim.runner import ensure_built
     from cstr_cosim.studies import load_study
-    from cstr_cosim.study_executors import run_dask, run_serial
-    from cstr_cosim.study_outputs import PARTIAL, PartialTable, resumable_rows, settings_key, write_outputs
-    from cstr_cosim.study_tasks import STATUS_FAILED, STATUS_INFRA
     import logging
     # failures come back as rows; --verbose: distributed's warnings too
     logging.getLogger("distributed").setLevel(logging.WARNING if args.verbose else logging.CRITICAL)
     study = load_study(args.study)                  # every setting is checked before any run
-    security = None
-    if args.scheduler:
-        check_address(args.scheduler)
-        security = user_security(args.tls_ca_file, args.tls_cert, args.tls_key)
-    elif any((args.tls_ca_file, args.tls_cert, args.tls_key)):
-        raise UsageError("--tls-ca-file/--tls-cert/--tls-key need --scheduler (the embedded "
-                         "cluster makes its own temporary credentials)")
+    security = _sweep_security(args)
     fmu_dir, _ = ensure_built(args.artifacts, log=_log(args))
     fmu_dir = fmu_dir.resolve()
     progress = _progress(args, study.name, "runs")
+    serial = _sweep_serially(args, study)
+    out = args.artifacts / "studies" / study.name
+    rows = _sweep_rows(args, study, fmu_dir, out, (serial, security, progress))
+    return _sweep_outputs(args, study, rows, out)
+
+
+def _sweep_security(args):
+    """The TLS settings for ``--scheduler`` (its address checked first); None without one,
+    where the TLS options are a usage error."""
+    from cstr_cosim.cluster import check_address, user_security
+    if args.scheduler:
+        check_address(args.scheduler)
+        return user_security(args.tls_ca_file, args.tls_cert, args.tls_key)
+    if any((args.tls_ca_file, args.tls_cert, args.tls_key)):
+        raise UsageError("--tls-ca-file/--tls-cert/--tls-key need --scheduler (the embedded "
+                         "cluster makes its own temporary credentials)")
+    return None
+
+
+def _sweep_serially(args, study):
+    """Whether the sweep runs serially here (``--workers 0``, or left to choose and the
+    embedded cluster would not pay off); says where it runs."""
     serial = args.workers == 0 and not args.scheduler
     if args.workers is None and not args.scheduler:
         from cstr_cosim.study_executors import cluster_pays_off
@@ -158,14 +169,31 @@ def cmd_sweep(args):
                                else "one local worker process per core")
     if not args.quiet and not (serial and args.workers is None):
         print(f"sweep {study.name}: {len(study.runs)} runs on {'serial' if serial else where}")
-    out = args.artifacts / "studies" / study.name
-    key = settings_key(study, fmu_dir)
+    return serial
+
+
+def _sweep_kept(args, study, out, key):
+    """The rows of an earlier interrupted sweep to keep (none with ``--no-resume``); says
+    what was done with its partial table."""
+    from cstr_cosim.study_outputs import PARTIAL, resumable_rows
     kept, note = ([], None) if args.no_resume else resumable_rows(study, out, key)
     if args.no_resume and (out / PARTIAL).is_file():
         note = f"{out / PARTIAL} not resumed (--no-resume): replaced"
     if note and not args.quiet:
         print(f"sweep {study.name}: {note}")
+    return kept
+
+
+def _sweep_rows(args, study, fmu_dir, out, how):
+    """Every run's row in run order: the kept ones and the rest run serially or on Dask, each
+    written to the partial table as it comes (kept there when the sweep is interrupted).
+    ``how``: (serially?, the TLS settings, the progress display)."""
+    from cstr_cosim.study_executors import run_dask, run_serial
+    from cstr_cosim.study_outputs import PartialTable, settings_key
+    key = settings_key(study, fmu_dir)
+    kept = _sweep_kept(args, study, out, key)
     done = frozenset(r["run"] for r in kept)
+    serial, security, progress = how
     with PartialTable(study, out, key, kept) as partial:
         try:
             if len(done) == len(study.runs):
@@ -189,10 +217,18 @@ def cmd_sweep(args):
                 print(f"{NAME}: {partial.rows} finished runs kept in {partial.path} (a rerun with the same "
                       "settings resumes from them)", file=sys.stderr)
             raise
-    rows = sorted(kept + rows, key=lambda r: r["run"])
+    return sorted(kept + rows, key=lambda r: r["run"])
+
+
+def _sweep_outputs(args, study, rows, out):
+    """The study's outputs and the report written, the outcome said; the exit status (failure
+    when runs were lost to the infrastructure)."""
+    from cstr_cosim.report import write_report
+    from cstr_cosim.row_status import RowStatus
+    from cstr_cosim.study_outputs import write_outputs
     doc = write_outputs(study, rows, out)
-    failed = sum(r["status"] == STATUS_FAILED for r in rows)
-    infra = [r for r in rows if r["status"] == STATUS_INFRA]
+    failed = sum(r["status"] == RowStatus.FAILED for r in rows)
+    infra = [r for r in rows if r["status"] == RowStatus.INFRA]
     print(f"{doc['runs']} runs: {doc['runs'] - doc['failed']} ok, {failed} failed (the model's outcome), "
           f"{len(infra)} lost to infrastructure; wrote {out}/results.csv")
     print(f"wrote {write_report(args.artifacts)}")
@@ -322,6 +358,14 @@ def build_parser():
         p = sub.add_parser(name, help=help, description=description, parents=[common])
         p.set_defaults(func=func, writes=writes)
         return p
+    _run_commands(command)
+    _sweep_commands(command)
+    _tool_commands(command)
+    return parser
+
+
+def _run_commands(command):
+    """build, run, list (``command``: adds a subcommand, returns its parser)."""
     command("build", cmd_build, "build every FMU (FMI 2.0 and 3.0) and the closed-loop SSPs (always)",
             "Build the FMUs (Reactor, Controller, LinearController, Reference, Sensor) as FMI 2.0 "
             "into ARTIFACTS/fmus/ and as FMI 3.0 into ARTIFACTS/fmus3/, and the closed-loop SSPs "
@@ -343,6 +387,10 @@ def build_parser():
     command("list", cmd_list, "the shipped cases and studies, with their descriptions",
             "List the shipped cases (for 'cstr-cosim run') and studies (for 'cstr-cosim "
             "sweep', with their number of runs).", writes=False)
+
+
+def _sweep_commands(command):
+    """sweep, all."""
     p = command("sweep", cmd_sweep, "run a study's co-simulations on dask.distributed (or serially)",
                 "Run every co-simulation of STUDY on an embedded secure Dask cluster (default), "
                 "on an existing scheduler (--scheduler) or serially here (--workers 0); write "
@@ -374,6 +422,11 @@ def build_parser():
                 "come from.")
     p.add_argument("--workers", type=_non_negative_int, default=None,
                    help="local worker processes for the studies (default: one per core; 0: serially here)")
+
+
+def _tool_commands(command):
+    """bench, crosscheck."""
+    from pathlib import Path
     p = command("bench", cmd_bench, "benchmark the master against the FMI floor and simulate_ssp",
                 "Measure the master's cost per step against the bare FMI calls (the floor) and "
                 "fmpy's simulate_ssp, FMU load time, a ring of feedthrough FMUs, 'cstr-cosim "
@@ -400,7 +453,6 @@ def build_parser():
     p.add_argument("--reference-fmus", type=Path, default=None, metavar="SRC",
                    help="a folder of Reference FMUs (<Model>.fmu with <Model>_out.csv, as they "
                         "ship) to import too, placed as exporter Reference-FMUs")
-    return parser
 
 
 _INTERRUPTED = {"run": "interrupted; files of the cases already done are complete",
@@ -416,18 +468,6 @@ _IMPORTS = {"build": ["cstr_cosim.runner", "cstr_cosim.fmu_build.build", "cstr_c
             "bench": ["cstr_cosim.bench"],
             "crosscheck": ["cstr_cosim.crosscheck", "cstr_cosim.runner"]}
 _state = {"command": None}
-
-
-def _decode_error_file(exc):
-    """The file whose text did not decode: the Path of the innermost ``read_text`` frame."""
-    from pathlib import PurePath
-    found, tb = None, exc.__traceback__
-    while tb is not None:
-        me = tb.tb_frame.f_locals.get("self")
-        if tb.tb_frame.f_code.co_name in ("read_text", "open") and isinstance(me, PurePath):
-            found = me
-        tb = tb.tb_next
-    return found
 
 
 def _without_staging(path):
@@ -457,18 +497,18 @@ def _run(args):
     from cosim.errors import CosimError, SystemDescriptionError
     from cstr_cosim.cases import CaseError
     from cstr_cosim.cluster import ClusterUnavailable, SchedulerAddressError
+    from cstr_cosim.text_files import NotUtf8Error
     from cstr_sfl import ParameterError
     try:
         if args.writes:
             _check_artifacts(args.artifacts)
         return args.func(args)
-    except (CaseError, SystemDescriptionError, ParameterError, SchedulerAddressError, UsageError) as exc:
+    except (CaseError, SystemDescriptionError, ParameterError, SchedulerAddressError, UsageError,
+            NotUtf8Error) as exc:
         say(f"{NAME}: error: {exc}")
         return EXIT_USAGE
-    except UnicodeDecodeError as exc:               # a file that is not UTF-8 text
-        path = _decode_error_file(exc)
-        say(f"{NAME}: error: {path if path is not None else 'an input file'}: is not UTF-8 text "
-            f"({exc.reason} at byte {exc.start})")
+    except UnicodeDecodeError as exc:               # a reader that did not name its file
+        say(f"{NAME}: error: an input file: is not UTF-8 text ({exc.reason} at byte {exc.start})")
         return EXIT_USAGE
     except ClusterUnavailable as exc:
         say(f"{NAME}: failed: {exc}")

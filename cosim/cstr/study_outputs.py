@@ -13,6 +13,8 @@ from cosim.files import atomic_write_text
 
 
 from .studies import columns
+from .row_status import RowStatus
+from .text_files import read_text
 
 
 def _cell(v):
@@ -50,7 +52,7 @@ def settings_key(study, fmu_dir):
     """A digest of everything a study's rows depend on: its runs and their validated cases
     (every setting), its table's columns and the bytes of the FMUs the runs use."""
     import hashlib
-    from .runner import case_fmus
+    from .fmu_sets import case_fmus
     h = hashlib.sha256(repr((columns(study), study.runs, [repr(c) for c in study.cases])).encode())
     for path in sorted({str(Path(p).resolve()) for c in study.cases for p in case_fmus(c, fmu_dir).values()}):
         h.update(Path(path).read_bytes() if Path(path).is_file() else b"missing")
@@ -74,17 +76,15 @@ def resumable_rows(study, out_dir, key):
     :func:`settings_key`), to be kept instead of run again - runs lost to the infrastructure
     are run again; ``note``: one line saying what was done with the file (None: no file)."""
     from .studies import plain_value
-    from .study_tasks import STATUS_INFRA
     path = Path(out_dir) / PARTIAL
     if not path.is_file():
         return [], None
     key_path = Path(out_dir) / PARTIAL_KEY
-    stored = key_path.read_text().strip() if key_path.is_file() else None
+    stored = read_text(key_path).strip() if key_path.is_file() else None
     if stored != key:
         return [], f"{path} is from other settings (the study, its cases or the FMUs changed): not resumed, replaced"
     cols = columns(study)
-    with open(path, newline="") as f:
-        lines = list(csv.reader(f))
+    lines = list(csv.reader(io.StringIO(read_text(path, newline=""), newline="")))
     if not lines or lines[0] != cols:
         return [], f"{path} has other columns: not resumed, replaced"
     rows = {}
@@ -101,7 +101,7 @@ def resumable_rows(study, out_dir, key):
             row[k] = getattr(case, table).get(name, plain_value(v))
         if any(str(_cell(row[k])) != cells[cols.index(k)] for k in study.runs[index]):
             return [], f"{path} does not match the study's runs: not resumed, replaced"
-        if row["status"] != STATUS_INFRA:
+        if row["status"] != RowStatus.INFRA:
             rows[index] = row
     kept = [rows[i] for i in sorted(rows)]
     return kept, (f"resuming from {path}: {len(kept)} of {len(study.runs)} runs already done"
@@ -168,7 +168,7 @@ def write_outputs(study, rows, out_dir):
     summaries = []
     for fig in study.figures:
         summaries.append(study_figures.draw(study, rows, fig, out_dir))
-    failed = [r for r in rows if r["status"] != "ok"]
+    failed = [r for r in rows if r["status"] != RowStatus.OK]
     doc = {"study": study.name, "description": study.description, "runs": len(rows),
            "failed": len(failed), "figures": summaries}
     atomic_write_text(out_dir / "summary.json", json.dumps(_strict(doc), indent=2, default=str,
