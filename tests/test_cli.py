@@ -2,10 +2,8 @@
 rejects bad case files with one-line errors and exit status 2."""
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np

@@ -13,7 +13,6 @@ reactor only at the next exchange, so its `controller::u` at t_n is the u our Ja
 exchanges at t_(n+1); its `reactor::u` (what the reactor gets) equals ours at every t_n.
 """
 import csv
-import os
 import re
 import stat
 import subprocess

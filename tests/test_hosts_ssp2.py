@@ -5,7 +5,6 @@ import re
 import zipfile
 from pathlib import Path
 
-import pytest
 
 import cosim
 from cosim.ssp import save_ssp

@@ -287,7 +287,6 @@ def test_restoring_an_earlier_then_a_later_state_keeps_each_timeline(fmus, kw):
 
 def test_restoring_states_keeps_each_timeline_in_variable_step_mode(fixture_fmus):
     kw = dict(variable_step=True, rtol=1e-3, atol=1e-6)
-    want = cosim.simulate(loop_system(fixture_fmus), **kw)
     with cosim.Simulation(loop_system(fixture_fmus), **kw) as sim:
         sim.initialize()
         sim.advance_to(1.5)

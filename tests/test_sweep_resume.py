@@ -5,7 +5,6 @@ runs only the rest, saying so in one line; other settings (or --no-resume): the 
 resumed but replaced, and said. The interrupt is sent after a progress line, and the test
 reads how many rows the file holds then: nothing depends on how far the sweep got."""
 import csv
-import os
 import shutil
 import signal
 import subprocess

@@ -526,7 +526,6 @@ def _n(v, fmt=".4g"):
 
 def _conclusions(s, rows=()):
     out = _failures(s, rows) if s["kind"] != "loglog" else []
-    group = s.get("group")
     if s["kind"] == "histogram":
         x = s["x"]
         for g, v in s["groups"].items():

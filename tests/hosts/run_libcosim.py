@@ -10,7 +10,6 @@ libcosim's own log (level WARNING and above) goes to stderr.
 """
 import sys
 
-from libcosimpy.CosimEnums import CosimVariableType
 from libcosimpy.CosimExecution import CosimExecution
 from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
 from libcosimpy.CosimObserver import CosimObserver
