@@ -458,17 +458,41 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
         Override the system's default experiment.
     record : sequence of str
         Extra ``"component.variable"`` names to record.
+
+    The stages, in order: the system itself, the experiment, the components (their FMUs and
+    connectors), parameter values, connections (with their transforms), recorded variables.
     """
+    _check_shape(system)
+    single = system.single                # a single FMU (cosim.single_fmu): its own defaults
+    t0, t1 = _experiment_times(system, single, start_time, stop_time)
+    h = _experiment_step(system, single, step_size, need_step, t0, t1)
+    notes = list(system.warnings or [])
+    comps = _resolve_components(system, notes)
+    resolver = _Resolver(system, comps)
+    _assign_parameters(system, parameters, resolver, notes)
+    connections, transforms = _resolve_connections(system, resolver)
+    extra = _recorded(record, single, connections, resolver)
+    return ResolvedSystem(comps, connections, extra, t0, t1, h, transforms, notes,
+                          tolerance=system.tolerance, single=single is not None)
+
+
+def _check_shape(system):
+    """Refuse what is not a System, a system without components, and a single FMU
+    (System.single) that has more than one component or any connection."""
     if not isinstance(system, System):
         raise SystemDescriptionError("system", f"{type(system).__name__} is not a cosim.System")
     if not system.components:
         raise SystemDescriptionError(f"system {system.name!r}", "has no components" + (
             ": cosim.simulate runs it as the values of its connectors (cosim.no_fmu), there are no FMUs "
             "to check" if system.system_connectors is not None else ""))
-    single = system.single                # a single FMU (cosim.single_fmu): its own defaults
-    if single is not None and (len(system.components) != 1 or system.connections):
+    if system.single is not None and (len(system.components) != 1 or system.connections):
         raise SystemDescriptionError(f"system {system.name!r}", "a single FMU (System.single) has "
                                      "one component and no connections", "System.single = None")
+
+
+def _experiment_times(system, single, start_time, stop_time):
+    """``(t0, t1)``: the caller's start and stop time, else the system's, else (stop time of a
+    single FMU) its DefaultExperiment's."""
     t0 = number("start_time", system.start_time if start_time is None else start_time, "experiment")
     t1 = system.stop_time if stop_time is None else stop_time
     if t1 is None and single is not None:
@@ -480,6 +504,12 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
     if not math.isfinite(t0) or not math.isfinite(t1) or not t1 > t0:
         raise SystemDescriptionError("experiment", f"stop time {t1!r} must be finite and after "
                                      f"the start time {t0!r}")
+    return t0, t1
+
+
+def _experiment_step(system, single, step_size, need_step, t0, t1):
+    """The step size: the caller's, else the system's, else a single FMU's; None only when
+    not ``need_step``."""
     h = system.step_size if step_size is None else step_size
     if h is None and single is not None:
         h = single.step_size(t0, t1)
@@ -489,50 +519,71 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
         h = number("step_size", h, "experiment")
         if not (math.isfinite(h) and h > 0.0):
             raise SystemDescriptionError("experiment", f"step size {h!r} must be finite and > 0")
+    return h
 
+
+def _resolve_components(system, notes):
+    """``{name: ResolvedComponent}`` in system order; refuses FMUs used twice that can be
+    instantiated only once per process."""
     comps = {}
-    notes = list(system.warnings or [])
     used = _used_connectors(system)
     for c in system.components:
-        where = f"component {c.name!r}"
-        if not isinstance(c.name, str) or not c.name or c.name.startswith(".") or \
-                c.name.endswith(".") or ".." in c.name:
-            raise SystemDescriptionError(where, "a component name must be a non-empty string, "
-                                         "dots only between parts (sub.comp)")
-        if c.name in comps:
-            raise SystemDescriptionError(where, "is defined twice")
-        path = Path(c.fmu)
-        if not path.is_file():
-            raise SystemDescriptionError(where, f"FMU file {str(path)!r} does not exist")
-        try:
-            md = files.model_description(path, system.archive_limits)
-        except SystemDescriptionError:
-            raise
-        except Exception as exc:  # fmpy raises plain exceptions for broken archives
-            raise SystemDescriptionError(where, f"{str(path)!r} is not a readable FMU: {exc}") from None
-        _check_interface(md, path, where)
-        variables = {v.name: v for v in md.modelVariables}
-        for cname, decl in (c.connectors or {}).items():
-            typ = decl[1]
-            cwhere = f"connector {c.name}.{cname}"
-            if cname not in variables:
-                if (c.name, cname) in used:
-                    raise SystemDescriptionError(cwhere, f"{path.name} has no variable {cname!r}")
-                note = f"{cwhere}: {path.name} has no variable {cname!r}; nothing connects or binds it, ignored"
-                notes.append(note)
-                warnings.warn(note, stacklevel=2)
-                continue
-            if typ is not None and not fmitypes.declared_type_matches(typ, md, variables[cname]):
-                fits = fmitypes.declared_types(md, variables[cname])
-                raise SystemDescriptionError(cwhere, f"type mismatch: declared {typ}, the FMU's "
-                                             f"variable is {variables[cname].type}",
-                                             f"FMI {'3.0' if fmitypes.is_fmi3(md) else '2.0'} {variables[cname].type}: ssc:"
-                                             + " or ssc:".join(fits))
-        comps[c.name] = ResolvedComponent(
-            c.name, path, md, variables,
-            [v.name for v in md.modelVariables if v.causality == "input"],
-            _dependencies(md), [], {n: fmitypes.row_type(md, v) for n, v in variables.items()})
+        comps[c.name] = _resolve_component(system, c, comps, used, notes)
+    _check_once_per_process(comps)
+    return comps
 
+
+def _resolve_component(system, c, comps, used, notes):
+    """One component: its name, its FMU (readable, runnable) and its declared connectors."""
+    where = f"component {c.name!r}"
+    if not isinstance(c.name, str) or not c.name or c.name.startswith(".") or \
+            c.name.endswith(".") or ".." in c.name:
+        raise SystemDescriptionError(where, "a component name must be a non-empty string, "
+                                     "dots only between parts (sub.comp)")
+    if c.name in comps:
+        raise SystemDescriptionError(where, "is defined twice")
+    path = Path(c.fmu)
+    if not path.is_file():
+        raise SystemDescriptionError(where, f"FMU file {str(path)!r} does not exist")
+    try:
+        md = files.model_description(path, system.archive_limits)
+    except SystemDescriptionError:
+        raise
+    except Exception as exc:  # fmpy raises plain exceptions for broken archives
+        raise SystemDescriptionError(where, f"{str(path)!r} is not a readable FMU: {exc}") from None
+    _check_interface(md, path, where)
+    variables = {v.name: v for v in md.modelVariables}
+    _check_connectors(c, path, md, variables, used, notes)
+    return ResolvedComponent(
+        c.name, path, md, variables,
+        [v.name for v in md.modelVariables if v.causality == "input"],
+        _dependencies(md), [], {n: fmitypes.row_type(md, v) for n, v in variables.items()})
+
+
+def _check_connectors(c, path, md, variables, used, notes):
+    """A component's declared connectors: each names a variable of the FMU (else, when nothing
+    connects or binds it, a warning) of the declared type."""
+    for cname, decl in (c.connectors or {}).items():
+        typ = decl[1]
+        cwhere = f"connector {c.name}.{cname}"
+        if cname not in variables:
+            if (c.name, cname) in used:
+                raise SystemDescriptionError(cwhere, f"{path.name} has no variable {cname!r}")
+            note = f"{cwhere}: {path.name} has no variable {cname!r}; nothing connects or binds it, ignored"
+            notes.append(note)
+            # stacklevel 5: this, _resolve_component, _resolve_components, _check -> check, as before
+            warnings.warn(note, stacklevel=5)
+            continue
+        if typ is not None and not fmitypes.declared_type_matches(typ, md, variables[cname]):
+            fits = fmitypes.declared_types(md, variables[cname])
+            raise SystemDescriptionError(cwhere, f"type mismatch: declared {typ}, the FMU's "
+                                         f"variable is {variables[cname].type}",
+                                         f"FMI {'3.0' if fmitypes.is_fmi3(md) else '2.0'} {variables[cname].type}: ssc:"
+                                         + " or ssc:".join(fits))
+
+
+def _check_once_per_process(comps):
+    """Refuse two components of one FMU file whose FMU can be instantiated only once per process."""
     per_file = {}
     for rc in comps.values():
         per_file.setdefault(str(rc.fmu.resolve()), []).append(rc.name)
@@ -543,9 +594,22 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
                                          f"{rc.fmu.name} can be instantiated only once per process",
                                          "one instance of this FMU")
 
-    def resolve(path, what, arrays=False):
-        if single is not None:
-            return resolve_plain(path, what, arrays)
+
+class _Resolver:
+    """Names -> :class:`ResolvedVariable` against the resolved components, and the units of
+    connectors."""
+
+    def __init__(self, system, comps):
+        self.system = system
+        self.comps = comps
+        self.single = system.single
+        self.units = _unit_table(system, [rc.model_description for rc in comps.values()])
+        self.by_name = {c.name: c for c in system.components}
+
+    def resolve(self, path, what, arrays=False):
+        comps = self.comps
+        if self.single is not None:
+            return self.resolve_plain(path, what, arrays)
         comp, var = split_path(path, what, comps)
         if comp not in comps:
             raise SystemDescriptionError(what, f"unknown component {comp!r}",
@@ -561,8 +625,8 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
                                 v.variability or "continuous",
                                 _array_shape(rc, v, what) if arrays and getattr(v, "dimensions", None) else ())
 
-    def resolve_plain(name, what, arrays=False):
-        rc = comps[system.components[0].name]
+    def resolve_plain(self, name, what, arrays=False):
+        rc = self.comps[self.system.components[0].name]
         var = rc.variables.get(name) if isinstance(name, str) else None
         if var is None:
             prefix = rc.name + "."
@@ -578,14 +642,15 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
                                 _array_shape(rc, var, what) if arrays and getattr(var, "dimensions", None) else (),
                                 plain=True)
 
-    units = _unit_table(system, [rc.model_description for rc in comps.values()])
-    by_name = {c.name: c for c in system.components}
-
-    def connector_unit(comp, name):
-        decl = (by_name[comp].connectors or {}).get(name)
+    def connector_unit(self, comp, name):
+        decl = (self.by_name[comp].connectors or {}).get(name)
         return decl[2] if decl is not None and len(decl) > 2 else None
 
-    # parameter values: the system's, then the caller's
+
+def _assign_parameters(system, parameters, resolver, notes):
+    """Parameter values, the system's then the caller's, appended to the components' start
+    values (converted to the variable's unit and type; a later value of one variable wins)."""
+    single, comps = resolver.single, resolver.comps
     values = [(k if single is not None else f"{c.name}.{k}", v,
                f"parameter {c.name}.{k} of component {c.name!r}", k in c.bound, c.name)
               for c in system.components for k, v in c.parameters.items()]
@@ -597,56 +662,53 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
             note = f"{what}: {comps[owner].fmu.name} has no variable {path[len(owner) + 1:]!r}; the SSD's " \
                    "binding is ignored (SSP: names that match no variable are ignored)"
             notes.append(note)
-            warnings.warn(note, stacklevel=2)
+            warnings.warn(note, stacklevel=3)   # this, _check -> check, as before
             continue
-        rv = resolve(path, what)
-        var = comps[rv.component].variables[rv.name]
-        if var.causality == "structuralParameter":
-            raise SystemDescriptionError(what, f"{rv.path} is a structural parameter, which FMI 3.0 sets in "
-                                         "configuration mode; the master does not use configuration mode",
-                                         "parameters, inputs, variables with initial exact or approx")
-        if var.causality not in SETTABLE_CAUSALITIES and var.initial not in ("exact", "approx"):
-            raise SystemDescriptionError(what, f"{rv.path} (causality {var.causality}) cannot be set",
-                                         "settable: parameters, inputs, variables with initial "
-                                         "exact or approx")
-        unit = (by_name[rv.component].parameter_units or {}).get(rv.name) if owner == rv.component else None
-        if unit and var.type in fmitypes.FLOAT_TYPES:
-            a, b = unit_conversion(unit, connector_unit(rv.component, rv.name) or variable_unit(var),
-                                   units, what)
-            value = a * float(value) + b
-        assigned[(rv.component, rv.name)] = (
-            var, convert_value(var, value, what, comps[rv.component].model_description, rv.path))
+        rv = resolver.resolve(path, what)
+        assigned[(rv.component, rv.name)] = _parameter_value(rv, value, what, owner, resolver)
     for (comp, _), (var, value) in assigned.items():
         comps[comp].start_values.append((var, value))
 
+
+def _parameter_value(rv, value, what, owner, resolver):
+    """``(ModelVariable, value)`` of one parameter value: the variable must be settable; a
+    component's own value in a unit of its own is converted to the variable's unit."""
+    comps = resolver.comps
+    var = comps[rv.component].variables[rv.name]
+    if var.causality == "structuralParameter":
+        raise SystemDescriptionError(what, f"{rv.path} is a structural parameter, which FMI 3.0 sets in "
+                                     "configuration mode; the master does not use configuration mode",
+                                     "parameters, inputs, variables with initial exact or approx")
+    if var.causality not in SETTABLE_CAUSALITIES and var.initial not in ("exact", "approx"):
+        raise SystemDescriptionError(what, f"{rv.path} (causality {var.causality}) cannot be set",
+                                     "settable: parameters, inputs, variables with initial "
+                                     "exact or approx")
+    unit = (resolver.by_name[rv.component].parameter_units or {}).get(rv.name) if owner == rv.component else None
+    if unit and var.type in fmitypes.FLOAT_TYPES:
+        a, b = unit_conversion(unit, resolver.connector_unit(rv.component, rv.name) or variable_unit(var),
+                               resolver.units, what)
+        value = a * float(value) + b
+    return var, convert_value(var, value, what, comps[rv.component].model_description, rv.path)
+
+
+def _resolve_connections(system, resolver):
+    """``(connections, transforms)``: each connection from an output to an input of one type,
+    one source per input; the transform (units, SSP transformation) of each end that has one."""
+    comps = resolver.comps
     connections = []
     transforms = {}
     sources = {}
     for conn in system.connections:
         what = f"connection {conn.start} -> {conn.end}"
-        a = resolve(conn.start, what)
-        b = resolve(conn.end, what)
-        if a.causality != "output":
-            raise SystemDescriptionError(what, f"start {a.path} is an {a.causality}, not an output",
-                                         "a connection goes from an output to an input")
-        if b.causality != "input":
-            raise SystemDescriptionError(what, f"end {b.path} is an {b.causality}, not an input",
-                                         "a connection goes from an output to an input")
-        a_var = comps[a.component].variables[a.name]
-        b_var = comps[b.component].variables[b.name]
+        a = resolver.resolve(conn.start, what)
+        b = resolver.resolve(conn.end, what)
+        a_var, b_var = _check_connection_ends(a, b, what, comps)
         a_md, b_md = comps[a.component].model_description, comps[b.component].model_description
-        if fmitypes.connect_key(a_md, a_var) != fmitypes.connect_key(b_md, b_var):
-            same = fmitypes.is_fmi3(a_md) == fmitypes.is_fmi3(b_md)
-            raise SystemDescriptionError(
-                what, f"type mismatch: {a.path} is {a.type if same else fmitypes.type_label(a_md, a_var)}, "
-                f"{b.path} is {b.type if same else fmitypes.type_label(b_md, b_var)}",
-                "connect variables of one type" if same else
-                "connect variables of one type; across FMI 2.0 and 3.0: Real <-> Float64, "
-                "Integer <-> Int32, Boolean <-> Boolean, String <-> String")
         op = resolve_transform(conn, a_var, b_var,
-                               conn.start_unit or connector_unit(a.component, a.name) or variable_unit(a_var),
-                               connector_unit(b.component, b.name) or variable_unit(b_var), units, what,
-                               a_md, b_md)
+                               conn.start_unit or resolver.connector_unit(a.component, a.name)
+                               or variable_unit(a_var),
+                               resolver.connector_unit(b.component, b.name) or variable_unit(b_var),
+                               resolver.units, what, a_md, b_md)
         if op is not None:
             transforms[(b.component, b.name)] = op
         if b.path in sources:
@@ -654,17 +716,44 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
                                          f"{sources[b.path]}", "one source per input")
         sources[b.path] = a.path
         connections.append((a, b))
+    return connections, transforms
 
+
+def _check_connection_ends(a, b, what, comps):
+    """``(start ModelVariable, end ModelVariable)`` of a connection from the output ``a`` to the
+    input ``b`` of one type (across FMI 2.0 and 3.0: the types that correspond)."""
+    if a.causality != "output":
+        raise SystemDescriptionError(what, f"start {a.path} is an {a.causality}, not an output",
+                                     "a connection goes from an output to an input")
+    if b.causality != "input":
+        raise SystemDescriptionError(what, f"end {b.path} is an {b.causality}, not an input",
+                                     "a connection goes from an output to an input")
+    a_var = comps[a.component].variables[a.name]
+    b_var = comps[b.component].variables[b.name]
+    a_md, b_md = comps[a.component].model_description, comps[b.component].model_description
+    if fmitypes.connect_key(a_md, a_var) != fmitypes.connect_key(b_md, b_var):
+        same = fmitypes.is_fmi3(a_md) == fmitypes.is_fmi3(b_md)
+        raise SystemDescriptionError(
+            what, f"type mismatch: {a.path} is {a.type if same else fmitypes.type_label(a_md, a_var)}, "
+            f"{b.path} is {b.type if same else fmitypes.type_label(b_md, b_var)}",
+            "connect variables of one type" if same else
+            "connect variables of one type; across FMI 2.0 and 3.0: Real <-> Float64, "
+            "Integer <-> Int32, Boolean <-> Boolean, String <-> String")
+    return a_var, b_var
+
+
+def _recorded(record, single, connections, resolver):
+    """The recorded variables beside the connected outputs: a single FMU's default outputs
+    (fmpy's), then the caller's, each once."""
     extra = []
     connected = {a.path for a, _ in connections}
     if single is not None:                # fmpy's default outputs, then the caller's
         record = list(single.outputs) + list(record or ())
     for path in record or ():
-        rv = resolve(path, f"recorded variable {path!r}", arrays=True)
+        rv = resolver.resolve(path, f"recorded variable {path!r}", arrays=True)
         if rv.path not in connected and rv.path not in {e.path for e in extra}:
             extra.append(rv)
-    return ResolvedSystem(comps, connections, extra, t0, t1, h, transforms, notes,
-                          tolerance=system.tolerance, single=single is not None)
+    return extra
 
 
 def _check_interface(md, path, where):
