@@ -77,95 +77,124 @@ def _settable(md, var):
     return var.type if var.type in _CTYPES else None
 
 
+def _field_names(signals):
+    """The field names of an input table: a 1-d structured array, a time field and at least
+    one input, and at least one row."""
+    names = getattr(getattr(signals, "dtype", None), "names", None)
+    if not isinstance(signals, np.ndarray) or not names or len(names) < 2 or signals.ndim != 1:
+        raise SystemDescriptionError("input", "is not a structured array with a time field "
+                                     "and one field per input",
+                                     "e.g. np.array([(0.0, 1.0)], dtype=[('time', float), "
+                                     "('comp.u', float)])")
+    if len(signals) == 0:
+        raise SystemDescriptionError("input", "has no rows")
+    return names
+
+
+def _check_times(signals, tname):
+    """The time column as float64: finite, not decreasing."""
+    try:
+        t = np.asarray(signals[tname], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise SystemDescriptionError(f"input column {tname!r}", "is not numeric") from None
+    for i, x in enumerate(t):
+        if not math.isfinite(x):
+            raise SystemDescriptionError(f"input column {tname!r}", f"row {i}: time {x!r} is not finite")
+        if i and x < t[i - 1]:
+            raise SystemDescriptionError(f"input column {tname!r}", f"row {i}: time {x!r} is before "
+                                         f"the time {t[i - 1]!r} of row {i - 1}",
+                                         "times must not decrease")
+    return t
+
+
+def _check_column(col, what, typ, path, var):
+    """A column's values: numeric, finite, and for integer types whole numbers in range."""
+    if col.ndim != 1 or col.dtype.kind not in "biuf":
+        raise SystemDescriptionError(what, f"is not a numeric column ({col.dtype})")
+    for i, x in enumerate(col.tolist()):
+        if not math.isfinite(x):
+            raise SystemDescriptionError(what, f"row {i}: {x!r} is not finite")
+        if typ in RANGES and not (x == int(x) and RANGES[typ][0] <= x <= RANGES[typ][1]):
+            raise SystemDescriptionError(what, f"row {i}: {x!r} is not a value of {path} "
+                                         f"({var.type})", f"whole numbers from {RANGES[typ][0]} "
+                                         f"to {RANGES[typ][1]}")
+
+
+def _events(t, groups, signals):
+    """The times of events, as fmpy's Input.findEvents: a time given twice, and the rows
+    where a discrete input changes (variable-step mode lands its steps on them); sorted."""
+    events = set(t[:-1][np.diff(t) == 0].tolist()) if len(t) > 1 else set()
+    for (comp, typ, continuous, _), members in groups.items():
+        if not continuous and len(t) > 1:
+            for _, n in members:
+                events.update(t[np.flatnonzero(np.diff(np.asarray(signals[n], dtype=float))) + 1].tolist())
+    return sorted(events)
+
+
+def _group(key, members, signals):
+    """One group of :attr:`InputTable.groups`: ``[comp, typ, continuous, fmi3, table, vrs, n,
+    label]``. As fmpy: the table in the setter's C type (float64, or int for Integer/Boolean;
+    FMI 3.0 integers as Python ints of any width)."""
+    comp, typ, continuous, fmi3 = key
+    table = np.asarray(np.stack([signals[n] for _, n in members]),
+                       dtype=np.float64 if typ in FLOAT_TYPES else
+                       (object if fmi3 else np.intc))
+    if fmi3 and typ not in FLOAT_TYPES:
+        table = np.vectorize(int, otypes=[object])(table)
+    vrs = (ctypes.c_uint * len(members))(*[v.valueReference for v, _ in members])
+    return [comp, typ, continuous, fmi3, table, vrs, len(members), ", ".join(n for _, n in members)]
+
+
 class InputTable:
     """A checked input table (every problem a :class:`SystemDescriptionError` naming the
     column and the row, before any FMU is instantiated), bound to the instances by
     :meth:`bind`; :meth:`apply` sets the values at time t (an exchange op)."""
 
     def __init__(self, resolved, signals):
-        names = getattr(getattr(signals, "dtype", None), "names", None)
-        if not isinstance(signals, np.ndarray) or not names or len(names) < 2 or signals.ndim != 1:
-            raise SystemDescriptionError("input", "is not a structured array with a time field "
-                                         "and one field per input",
-                                         "e.g. np.array([(0.0, 1.0)], dtype=[('time', float), "
-                                         "('comp.u', float)])")
-        if len(signals) == 0:
-            raise SystemDescriptionError("input", "has no rows")
-        tname = names[0]
-        try:
-            t = np.asarray(signals[tname], dtype=np.float64)
-        except (TypeError, ValueError):
-            raise SystemDescriptionError(f"input column {tname!r}", "is not numeric") from None
-        for i, x in enumerate(t):
-            if not math.isfinite(x):
-                raise SystemDescriptionError(f"input column {tname!r}", f"row {i}: time {x!r} is not finite")
-            if i and x < t[i - 1]:
-                raise SystemDescriptionError(f"input column {tname!r}", f"row {i}: time {x!r} is before "
-                                             f"the time {t[i - 1]!r} of row {i - 1}",
-                                             "times must not decrease")
+        names = _field_names(signals)
+        t = _check_times(signals, names[0])
         connected = {(b.component, b.name) for _, b in resolved.connections}
         self.t = t
         self.targets = {}
         groups = {}                      # (component, type, continuous) -> [(var, column)]
         for name in names[1:]:
-            found = resolve_column(resolved, name)
-            what = f"input column {name!r}"
-            if found is None:
-                raise SystemDescriptionError(what, "names no variable of the system",
-                                             "a single FMU's input by name, or an unconnected input of "
-                                             "a system as 'component.variable'")
-            comp, vname = found
-            var = resolved.components[comp].variables[vname]
-            if var.causality != "input" and var.variability != "tunable":
-                raise SystemDescriptionError(what, f"{comp}.{vname} is a {var.variability} "
-                                             f"{var.causality}, not an input",
-                                             "an unconnected input or a tunable parameter")
-            if (comp, vname) in connected:
-                raise SystemDescriptionError(what, f"input {comp}.{vname} is connected (the exchange "
-                                             "sets it)", "only unconnected inputs")
-            if (comp, vname) in self.targets:
-                raise SystemDescriptionError(what, f"{comp}.{vname} has another column, "
-                                             f"{self.targets[(comp, vname)]!r}")
-            md = resolved.components[comp].model_description
-            typ = _settable(md, var)
-            if typ is None:
-                raise SystemDescriptionError(what, f"{comp}.{vname} is a {var.type}, which input tables "
-                                             "do not set", "numeric and Boolean inputs")
-            col = signals[name]
-            if col.ndim != 1 or col.dtype.kind not in "biuf":
-                raise SystemDescriptionError(what, f"is not a numeric column ({col.dtype})")
-            for i, x in enumerate(col.tolist()):
-                if not math.isfinite(x):
-                    raise SystemDescriptionError(what, f"row {i}: {x!r} is not finite")
-                if typ in RANGES and not (x == int(x) and RANGES[typ][0] <= x <= RANGES[typ][1]):
-                    raise SystemDescriptionError(what, f"row {i}: {x!r} is not a value of {comp}.{vname} "
-                                                 f"({var.type})", f"whole numbers from {RANGES[typ][0]} "
-                                                 f"to {RANGES[typ][1]}")
+            comp, vname, var, md, typ = self._target(resolved, name, connected)
+            _check_column(signals[name], f"input column {name!r}", typ, f"{comp}.{vname}", var)
             self.targets[(comp, vname)] = name
             continuous = typ in FLOAT_TYPES and var.variability not in ("discrete", "tunable")
             groups.setdefault((comp, typ, continuous, is_fmi3(md)), []).append((var, name))
-        # the times of events, as fmpy's Input.findEvents: a time given twice, and the rows
-        # where a discrete input changes (variable-step mode lands its steps on them)
-        events = set(t[:-1][np.diff(t) == 0].tolist()) if len(t) > 1 else set()
-        for (comp, typ, continuous, _), members in groups.items():
-            if not continuous and len(t) > 1:
-                for _, n in members:
-                    events.update(t[np.flatnonzero(np.diff(np.asarray(signals[n], dtype=float))) + 1].tolist())
-        self.events = sorted(events)
-        self.groups = []
-        for (comp, typ, continuous, fmi3), members in groups.items():
-            # as fmpy: the table in the setter's C type (float64, or int for Integer/Boolean;
-            # FMI 3.0 integers as Python ints of any width)
-            table = np.asarray(np.stack([signals[n] for _, n in members]),
-                               dtype=np.float64 if typ in FLOAT_TYPES else
-                               (object if fmi3 else np.intc))
-            if fmi3 and typ not in FLOAT_TYPES:
-                table = np.vectorize(int, otypes=[object])(table)
-            vrs = (ctypes.c_uint * len(members))(*[v.valueReference for v, _ in members])
-            self.groups.append([comp, typ, continuous, fmi3, table, vrs, len(members),
-                                ", ".join(n for _, n in members)])
+        self.events = _events(t, groups, signals)
+        self.groups = [_group(key, members, signals) for key, members in groups.items()]
         self._set = []
         self.initializing = True
+
+    def _target(self, resolved, name, connected):
+        """``(component, variable name, ModelVariable, model description, row type)`` of the
+        variable a column sets: an unconnected input or a tunable parameter, one column each."""
+        found = resolve_column(resolved, name)
+        what = f"input column {name!r}"
+        if found is None:
+            raise SystemDescriptionError(what, "names no variable of the system",
+                                         "a single FMU's input by name, or an unconnected input of "
+                                         "a system as 'component.variable'")
+        comp, vname = found
+        var = resolved.components[comp].variables[vname]
+        if var.causality != "input" and var.variability != "tunable":
+            raise SystemDescriptionError(what, f"{comp}.{vname} is a {var.variability} "
+                                         f"{var.causality}, not an input",
+                                         "an unconnected input or a tunable parameter")
+        if (comp, vname) in connected:
+            raise SystemDescriptionError(what, f"input {comp}.{vname} is connected (the exchange "
+                                         "sets it)", "only unconnected inputs")
+        if (comp, vname) in self.targets:
+            raise SystemDescriptionError(what, f"{comp}.{vname} has another column, "
+                                         f"{self.targets[(comp, vname)]!r}")
+        md = resolved.components[comp].model_description
+        typ = _settable(md, var)
+        if typ is None:
+            raise SystemDescriptionError(what, f"{comp}.{vname} is a {var.type}, which input tables "
+                                         "do not set", "numeric and Boolean inputs")
+        return comp, vname, var, md, typ
 
     def next_event(self, t):
         """The first event time after t (not within 1e-9 relative of it), or None."""
