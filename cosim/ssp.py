@@ -767,7 +767,6 @@ def ssd_xml(system, parameter_set=None, version="1.0"):
     as ecos's ``--parameterSet``, then apply every component's values). ``version``: "1.0"
     (default: what every tool reads) or "2.0" (the same content, FMI 2.0's type names, valid
     SSP 2.0 as OMSimulator 3 writes it)."""
-    from fmpy import read_model_description
     if version not in WRITE_VERSIONS:
         raise SystemDescriptionError("version", f"SSP version {version!r} cannot be written",
                                      "versions " + ", ".join(WRITE_VERSIONS))
@@ -786,43 +785,7 @@ def ssd_xml(system, parameter_set=None, version="1.0"):
         outs.setdefault(a, []).append(o)
         ins.setdefault(b, []).append(i)
     for c in system.components:
-        md = read_model_description(str(c.fmu))
-        variables = {v.name: v for v in md.modelVariables}
-        el = etree.SubElement(elements, _q("ssd", "Component"), name=c.name,
-                              type="application/x-fmu-sharedlibrary",
-                              source=f"resources/{Path(c.fmu).name}")
-        connectors = []
-        for kind, names in (("input", ins.get(c.name, [])), ("output", outs.get(c.name, [])),
-                            ("parameter", list(c.parameters))):
-            for n in dict.fromkeys(names):
-                if n not in variables:
-                    raise SystemDescriptionError(f"component {c.name!r}", f"{Path(c.fmu).name} has "
-                                                 f"no variable {n!r}")
-                if kind == "parameter" and variables[n].causality == "input":
-                    continue          # an input start value: no parameter connector for it
-                connectors.append((n, kind, _ssp_type(md, variables[n], c.name)))
-        if connectors:
-            cs = etree.SubElement(el, _q("ssd", "Connectors"))
-            for n, kind, typ in connectors:
-                k = etree.SubElement(cs, _q("ssd", "Connector"), name=n, kind=kind)
-                etree.SubElement(k, _q("ssc", typ if typ != "Enumeration" else "Integer"))
-        if c.parameters:
-            pbs = etree.SubElement(el, _q("ssd", "ParameterBindings"))
-            pb = etree.SubElement(pbs, _q("ssd", "ParameterBinding"))
-            pv = etree.SubElement(pb, _q("ssd", "ParameterValues"))
-            ps = etree.SubElement(pv, _q("ssv", "ParameterSet"), version=version,
-                                  name=parameter_set or c.name)
-            params = etree.SubElement(ps, _q("ssv", "Parameters"))
-            for n, value in c.parameters.items():
-                p = etree.SubElement(params, _q("ssv", "Parameter"), name=n)
-                typ = _ssp_type(md, variables[n], c.name)
-                if typ == "Real":
-                    value = float(value)
-                elif typ in ("Integer", "Enumeration"):
-                    value = int(value)
-                _value_node(p, value)
-        if system.step_size is not None:      # OMSimulator 3 runs a component by the solver it names
-            etree.SubElement(_oms_annotation(el), f"{{{OMS_NS}}}SimulationInformation", name=OMS_SOLVER)
+        _ssd_component(elements, system, c, ins, outs, parameter_set, version)
     if system.connections:
         cons = etree.SubElement(node, _q("ssd", "Connections"))
         for conn in system.connections:
@@ -832,6 +795,63 @@ def ssd_xml(system, parameter_set=None, version="1.0"):
                              endElement=b, endConnector=i)
     if system.step_size is not None:
         _oms_solver(node, system.step_size)
+    _ssd_experiment(root, system)
+    _validate(root, SCHEMAS["ssd"][version], f"SSD of system {system.name!r}", version)
+    return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
+
+
+def _ssd_component(elements, system, c, ins, outs, parameter_set, version):
+    """The ``ssd:Component`` of one component: its connectors (connected inputs and outputs,
+    parameters), its parameter values, and the OMSimulator solver it names."""
+    from fmpy import read_model_description
+    md = read_model_description(str(c.fmu))
+    variables = {v.name: v for v in md.modelVariables}
+    el = etree.SubElement(elements, _q("ssd", "Component"), name=c.name,
+                          type="application/x-fmu-sharedlibrary",
+                          source=f"resources/{Path(c.fmu).name}")
+    connectors = []
+    for kind, names in (("input", ins.get(c.name, [])), ("output", outs.get(c.name, [])),
+                        ("parameter", list(c.parameters))):
+        for n in dict.fromkeys(names):
+            if n not in variables:
+                raise SystemDescriptionError(f"component {c.name!r}", f"{Path(c.fmu).name} has "
+                                             f"no variable {n!r}")
+            if kind == "parameter" and variables[n].causality == "input":
+                continue          # an input start value: no parameter connector for it
+            connectors.append((n, kind, _ssp_type(md, variables[n], c.name)))
+    if connectors:
+        cs = etree.SubElement(el, _q("ssd", "Connectors"))
+        for n, kind, typ in connectors:
+            k = etree.SubElement(cs, _q("ssd", "Connector"), name=n, kind=kind)
+            etree.SubElement(k, _q("ssc", typ if typ != "Enumeration" else "Integer"))
+    if c.parameters:
+        _ssd_parameters(el, c, md, variables, parameter_set, version)
+    if system.step_size is not None:      # OMSimulator 3 runs a component by the solver it names
+        etree.SubElement(_oms_annotation(el), f"{{{OMS_NS}}}SimulationInformation", name=OMS_SOLVER)
+
+
+def _ssd_parameters(el, c, md, variables, parameter_set, version):
+    """A component's parameter values as one inline ``ssv:ParameterSet`` (named ``parameter_set``,
+    else after the component), each value of its variable's type."""
+    pbs = etree.SubElement(el, _q("ssd", "ParameterBindings"))
+    pb = etree.SubElement(pbs, _q("ssd", "ParameterBinding"))
+    pv = etree.SubElement(pb, _q("ssd", "ParameterValues"))
+    ps = etree.SubElement(pv, _q("ssv", "ParameterSet"), version=version,
+                          name=parameter_set or c.name)
+    params = etree.SubElement(ps, _q("ssv", "Parameters"))
+    for n, value in c.parameters.items():
+        p = etree.SubElement(params, _q("ssv", "Parameter"), name=n)
+        typ = _ssp_type(md, variables[n], c.name)
+        if typ == "Real":
+            value = float(value)
+        elif typ in ("Integer", "Enumeration"):
+            value = int(value)
+        _value_node(p, value)
+
+
+def _ssd_experiment(root, system):
+    """The ``ssd:DefaultExperiment``: start and stop time, and the step size in the annotations
+    that tools read it from (the experiment annotation, libcosim's OSP algorithm)."""
     attrs = {"startTime": repr(float(system.start_time))}
     if system.stop_time is not None:
         attrs["stopTime"] = repr(float(system.stop_time))
@@ -844,8 +864,6 @@ def ssd_xml(system, parameter_set=None, version="1.0"):
         ann = etree.SubElement(anns, _q("ssc", "Annotation"), type=OSP_ANNOTATION)
         alg = etree.SubElement(ann, f"{{{OSP_NS}}}Algorithm")
         etree.SubElement(alg, f"{{{OSP_NS}}}FixedStepAlgorithm", baseStepSize=repr(float(system.step_size)))
-    _validate(root, SCHEMAS["ssd"][version], f"SSD of system {system.name!r}", version)
-    return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
 
 
 def save_ssp(system, path, parameter_set=None, version="1.0"):
