@@ -284,29 +284,7 @@ def resolve_transform(conn, a_var, b_var, a_unit, b_unit, table, what, a_md=None
     typ = a_var.type
     hops = conn.path()
     if typ in fmitypes.FLOAT_TYPES:
-        fa, fb = 1.0, 0.0                          # y = fa*x + fb
-        unit = a_unit
-        for k, hop in enumerate(hops):
-            last = k == len(hops) - 1
-            target_unit = b_unit if last else hop.unit
-            if target_unit and unit and not hop.suppress_unit_conversion:
-                ca, cb = unit_conversion(unit, target_unit, table, what)
-                fa, fb = ca * fa, ca * fb + cb
-            if target_unit:
-                unit = target_unit
-            t = hop.transformation
-            if t is None:
-                continue
-            if not isinstance(t, Linear):
-                raise SystemDescriptionError(what, f"a {type(t).__name__} ({getattr(t, 'kind', '')}) "
-                                             f"transformation on a {typ} connection",
-                                             f"ssc:LinearTransformation for {typ}")
-            f, o = float(t.factor), float(t.offset)
-            if not (math.isfinite(f) and math.isfinite(o)):
-                raise SystemDescriptionError(what, f"linear transformation factor {f!r}, offset {o!r}",
-                                             "finite numbers")
-            fa, fb = f * fa, f * fb + o
-        return None if (fa, fb) == (1.0, 0.0) else ("linear", fa, fb)
+        return _linear_transform(hops, typ, a_unit, b_unit, table, what)
     ts = [h.transformation for h in hops if h.transformation is not None]
     if not ts:
         return None
@@ -314,6 +292,50 @@ def resolve_transform(conn, a_var, b_var, a_unit, b_unit, table, what, a_md=None
         raise SystemDescriptionError(what, "more than one mapping along a path through system connectors",
                                      "at most one mapping per connected pair")
     t = ts[0]
+    kind = _mapping_kind(t, typ, what, a_md, b_md)
+    if typ == "Enumeration":
+        return ("map", _enumeration_map(t, a_var, b_var, what))
+    if kind == "Integer":
+        lo, hi = fmitypes.RANGES.get(typ, INT32)
+        for s, d in t.entries:
+            for v in (s, d):
+                if not (isinstance(v, int) and lo <= v <= hi):
+                    raise SystemDescriptionError(what, f"integer mapping value {v!r}", f"{typ}: {lo} .. {hi}")
+        return ("map", {int(s): int(d) for s, d in t.entries})
+    return ("map", {float(bool(s)): float(bool(d)) for s, d in t.entries})
+
+
+def _linear_transform(hops, typ, a_unit, b_unit, table, what):
+    """A float connection's op: the unit conversions and linear transformations along its hops
+    composed into one ``("linear", factor, offset)``, or None for the identity."""
+    fa, fb = 1.0, 0.0                          # y = fa*x + fb
+    unit = a_unit
+    for k, hop in enumerate(hops):
+        last = k == len(hops) - 1
+        target_unit = b_unit if last else hop.unit
+        if target_unit and unit and not hop.suppress_unit_conversion:
+            ca, cb = unit_conversion(unit, target_unit, table, what)
+            fa, fb = ca * fa, ca * fb + cb
+        if target_unit:
+            unit = target_unit
+        t = hop.transformation
+        if t is None:
+            continue
+        if not isinstance(t, Linear):
+            raise SystemDescriptionError(what, f"a {type(t).__name__} ({getattr(t, 'kind', '')}) "
+                                         f"transformation on a {typ} connection",
+                                         f"ssc:LinearTransformation for {typ}")
+        f, o = float(t.factor), float(t.offset)
+        if not (math.isfinite(f) and math.isfinite(o)):
+            raise SystemDescriptionError(what, f"linear transformation factor {f!r}, offset {o!r}",
+                                         "finite numbers")
+        fa, fb = f * fa, f * fb + o
+    return None if (fa, fb) == (1.0, 0.0) else ("linear", fa, fb)
+
+
+def _mapping_kind(t, typ, what, a_md, b_md):
+    """The kind of mapping a ``typ`` connection takes (FMI 3.0 Int8..UInt32: "Integer"); refuses
+    another transformation, and mappings on FMI 3.0 Boolean/Enumeration connections."""
     if fmitypes.is_fmi3(a_md) or fmitypes.is_fmi3(b_md):
         if typ in fmitypes.BIT_TYPES or typ == "Enumeration":
             raise SystemDescriptionError(what, f"a {type(t).__name__} transformation on an FMI 3.0 {typ} "
@@ -324,24 +346,20 @@ def resolve_transform(conn, a_var, b_var, a_unit, b_unit, table, what, a_md=None
     if not isinstance(t, Mapping) or t.kind != kind:
         raise SystemDescriptionError(what, f"a {type(t).__name__} {getattr(t, 'kind', '')} transformation "
                                      f"on a {typ} connection", f"ssc:{kind}MappingTransformation")
-    if typ == "Enumeration":
-        src_items, dst_items = _enum_items(a_var), _enum_items(b_var)
-        table_ = {}
-        for s, d in t.entries:
-            if s not in src_items or d not in dst_items:
-                bad, items = (s, src_items) if s not in src_items else (d, dst_items)
-                raise SystemDescriptionError(what, f"enumeration mapping names item {bad!r}",
-                                             "items: " + ", ".join(items))
-            table_[src_items[s]] = dst_items[d]
-        return ("map", table_)
-    if kind == "Integer":
-        lo, hi = fmitypes.RANGES.get(typ, INT32)
-        for s, d in t.entries:
-            for v in (s, d):
-                if not (isinstance(v, int) and lo <= v <= hi):
-                    raise SystemDescriptionError(what, f"integer mapping value {v!r}", f"{typ}: {lo} .. {hi}")
-        return ("map", {int(s): int(d) for s, d in t.entries})
-    return ("map", {float(bool(s)): float(bool(d)) for s, d in t.entries})
+    return kind
+
+
+def _enumeration_map(t, a_var, b_var, what):
+    """``{source value: target value}`` of an enumeration mapping by item names."""
+    src_items, dst_items = _enum_items(a_var), _enum_items(b_var)
+    table_ = {}
+    for s, d in t.entries:
+        if s not in src_items or d not in dst_items:
+            bad, items = (s, src_items) if s not in src_items else (d, dst_items)
+            raise SystemDescriptionError(what, f"enumeration mapping names item {bad!r}",
+                                         "items: " + ", ".join(items))
+        table_[src_items[s]] = dst_items[d]
+    return table_
 
 
 def _dependencies(md):
@@ -379,57 +397,76 @@ def convert_value(var, value, where, md=None, name=None):
     def refuse(problem, valid=""):
         return InvalidValueError(where, name, value, problem, valid)
     fmi3 = md is not None and fmitypes.is_fmi3(md)
+    # each converter: (the value, None), or (None, what would be valid)
     if var.type in fmitypes.FLOAT_TYPES:
-        try:
-            x = float(value)
-        except (TypeError, ValueError, OverflowError):
-            pass
-        else:
-            if math.isnan(x):
-                raise refuse(f"value {value!r} of the {var.type} variable {var.name} is not a number",
-                             "a number, or +-inf where the FMU allows it")
-            if var.type == "Float32" and not fmitypes.check_float32(x):
-                raise refuse(f"value {value!r} of the Float32 variable {var.name} does not fit 32 bits",
-                             f"|value| <= {fmitypes.FLOAT32_MAX!r}, or +-inf")
-            return x
-        valid = "a number"
+        x, valid = _to_float(var, value, refuse)
     elif var.type in fmitypes.RANGES:
-        items = _enum_items(var)
-        lo, hi = fmitypes.RANGES["Int64" if fmi3 and var.type == "Enumeration" else var.type]
-        if isinstance(value, str) and var.type == "Enumeration" and value in items:
-            return items[value]
-        v = None
-        try:
-            if isinstance(value, int) and not isinstance(value, bool):
-                v = value                    # exact, also beyond 2**53 (Int64, UInt64)
-            elif isinstance(value, str) and value.strip().lstrip("+-").isdigit():
-                v = int(value)
-            elif not isinstance(value, bool) and float(value) == int(float(value)):
-                v = int(float(value))
-        except (TypeError, ValueError, OverflowError):
-            pass
-        if v is not None:
-            if not lo <= v <= hi:
-                bits = "32 bits" if not fmi3 else ("Int64" if var.type == "Enumeration" else var.type)
-                raise refuse(f"value {value!r} of the {var.type} variable {var.name} does not fit {bits}",
-                             f"{lo} .. {hi}")
-            if var.type == "Enumeration" and items and v not in items.values():
-                raise refuse(f"value {value!r} is no item of the enumeration {var.name}",
-                             ", ".join(f"{k} = {x}" for k, x in items.items()))
-            return v
-        valid = (", ".join(f"{k} = {x}" for k, x in items.items()) if var.type == "Enumeration" and items
-                 else f"an integer {lo} .. {hi}")
+        x, valid = _to_integer(var, value, refuse, fmi3)
     elif var.type == "Boolean":
-        if isinstance(value, bool) or value in (0, 1):
-            return bool(value)
-        if isinstance(value, str) and value.lower() in ("true", "false", "0", "1"):
-            return value.lower() in ("true", "1")
-        valid = "True or False"
+        x, valid = _to_boolean(value)
     elif var.type == "String":
         return str(value)
     else:
-        valid = ""
+        x, valid = None, ""
+    if valid is None:
+        return x
     raise refuse(f"value {value!r} does not fit the {var.type} variable {var.name}", valid)
+
+
+def _to_float(var, value, refuse):
+    try:
+        x = float(value)
+    except (TypeError, ValueError, OverflowError):
+        return None, "a number"
+    if math.isnan(x):
+        raise refuse(f"value {value!r} of the {var.type} variable {var.name} is not a number",
+                     "a number, or +-inf where the FMU allows it")
+    if var.type == "Float32" and not fmitypes.check_float32(x):
+        raise refuse(f"value {value!r} of the Float32 variable {var.name} does not fit 32 bits",
+                     f"|value| <= {fmitypes.FLOAT32_MAX!r}, or +-inf")
+    return x, None
+
+
+def _to_integer(var, value, refuse, fmi3):
+    """An integer or enumeration value (an enumeration also by item name), in its type's range."""
+    items = _enum_items(var)
+    lo, hi = fmitypes.RANGES["Int64" if fmi3 and var.type == "Enumeration" else var.type]
+    if isinstance(value, str) and var.type == "Enumeration" and value in items:
+        return items[value], None
+    v = _whole_number(value)
+    if v is not None:
+        if not lo <= v <= hi:
+            bits = "32 bits" if not fmi3 else ("Int64" if var.type == "Enumeration" else var.type)
+            raise refuse(f"value {value!r} of the {var.type} variable {var.name} does not fit {bits}",
+                         f"{lo} .. {hi}")
+        if var.type == "Enumeration" and items and v not in items.values():
+            raise refuse(f"value {value!r} is no item of the enumeration {var.name}",
+                         ", ".join(f"{k} = {x}" for k, x in items.items()))
+        return v, None
+    return None, (", ".join(f"{k} = {x}" for k, x in items.items()) if var.type == "Enumeration" and items
+                  else f"an integer {lo} .. {hi}")
+
+
+def _whole_number(value):
+    """``value`` as an int when it is a whole number (not a bool), else None."""
+    try:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value                    # exact, also beyond 2**53 (Int64, UInt64)
+        if isinstance(value, str) and value.strip().lstrip("+-").isdigit():
+            return int(value)
+        if not isinstance(value, bool) and float(value) == int(float(value)):
+            return int(float(value))
+    except (TypeError, ValueError, OverflowError):
+        pass
+    return None
+
+
+def _to_boolean(value):
+    if isinstance(value, bool) or value in (0, 1):
+        return bool(value), None
+    if isinstance(value, str) and value.lower() in ("true", "false", "0", "1"):
+        return value.lower() in ("true", "1"), None
+    return None, "True or False"
 
 def check(system, *, parameters=None, start_time=None, stop_time=None, step_size=None,
           record=(), need_step=True):
