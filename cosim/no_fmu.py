@@ -92,7 +92,7 @@ def _apply(value, hop, src_unit, typ, units, where):
 def values(connectors, system_name, overrides=None):
     """``[(column, type, value)]`` of the top system's connectors, in declaration order; the
     column is ``system_name.connector``, and so are the keys of ``overrides``."""
-    kinds, edges, label = connectors.kinds, connectors.edges, connectors.label
+    kinds, edges = connectors.kinds, connectors.edges
     bound = dict(connectors.values)
     roots = [n for n in kinds if n.startswith(ROOT + ".")]
     for name, value in (overrides or {}).items():
@@ -106,62 +106,82 @@ def values(connectors, system_name, overrides=None):
     for a, outs in edges.items():
         for b, hop in outs:
             feeders.setdefault(b, []).append((a, hop))
-    cache = {}
-
-    def short(node):
-        return node[len(ROOT) + 1:] if node.startswith(ROOT + ".") else node
-
-    def where_of(node):
-        return f"{label}: connector {short(node)}"
-
-    def value_of(node, seen):
-        if node in cache:
-            return cache[node]
-        where = where_of(node)
-        decl = kinds.get(node)
-        if node in bound and node in feeders:
-            raise SystemDescriptionError(where, f"has a bound value and is fed by {short(feeders[node][0][0])}: one "
-                                         "of the two would be ignored", "bind the connector that feeds it, or "
-                                         "remove the connection")
-        if node in bound:
-            (vtyp, v, unit), vwhere = bound[node]
-            typ = _column_type(node, decl, (vtyp, v, unit) if vtyp else None, where)
-            if typ == "Real" and unit and decl and decl[2]:
-                a, b = unit_conversion(unit, decl[2], connectors.units, vwhere)
-                v = a * _convert(v, typ, vwhere, short(node)) + b
-            out = (typ, _convert(v, typ, vwhere, short(node)))
-        else:
-            src = feeders.get(node, [])
-            if not src:
-                cache[node] = None
-                return None
-            if len(src) > 1:
-                raise SystemDescriptionError(where, "is fed by more than one connection",
-                                             "one source per connector")
-            if node in seen:
-                raise SystemDescriptionError(where, "connections through system connectors form a cycle")
-            a, hop = src[0]
-            got = value_of(a, seen | {node})
-            if got is None:
-                raise SystemDescriptionError(where, f"is fed by {where_of(a).split(': ', 1)[1]}, which has "
-                                             "no value (no parameter binding and no connection feeds it)")
-            typ = _column_type(node, decl, got, where)
-            src_unit = (kinds.get(a) or (None, None, None))[2]
-            out = (typ, _convert(_apply(got[1], hop, src_unit, typ, connectors.units, where), typ, where,
-                                       short(node)))
-        cache[node] = out
-        return out
-
+    evaluator = _Values(connectors, bound, feeders)
     rows = []
     for node in roots:
         name = node[len(ROOT) + 1:]
-        got = value_of(node, frozenset())
+        got = evaluator.value_of(node, frozenset())
         if got is None:
-            raise SystemDescriptionError(where_of(node), "has no value: no parameter binding and no "
+            raise SystemDescriptionError(evaluator.where_of(node), "has no value: no parameter binding and no "
                                          "connection feeds it", "bind a value to it in a ParameterSet of "
                                          "the system, give parameters={name: value}, or connect it")
         rows.append((f"{system_name}.{name}", *got))
     return rows
+
+
+class _Values:
+    """The ``(type, value)`` of each connector (None: it has none): its bound value, or the
+    value of the one connector that feeds it, transformed along the connection; memoized."""
+
+    def __init__(self, connectors, bound, feeders):
+        self.connectors = connectors
+        self.kinds, self.label = connectors.kinds, connectors.label
+        self.bound, self.feeders = bound, feeders
+        self.cache = {}
+
+    @staticmethod
+    def short(node):
+        return node[len(ROOT) + 1:] if node.startswith(ROOT + ".") else node
+
+    def where_of(self, node):
+        return f"{self.label}: connector {self.short(node)}"
+
+    def value_of(self, node, seen):
+        if node in self.cache:
+            return self.cache[node]
+        where = self.where_of(node)
+        if node in self.bound and node in self.feeders:
+            raise SystemDescriptionError(where, f"has a bound value and is fed by "
+                                         f"{self.short(self.feeders[node][0][0])}: one "
+                                         "of the two would be ignored", "bind the connector that feeds it, or "
+                                         "remove the connection")
+        if node in self.bound:
+            out = self._bound_value(node, where)
+        else:
+            src = self.feeders.get(node, [])
+            if not src:
+                self.cache[node] = None
+                return None
+            out = self._fed_value(node, src, seen, where)
+        self.cache[node] = out
+        return out
+
+    def _bound_value(self, node, where):
+        """A bound connector: its value in its type (Real: converted to the connector's unit)."""
+        decl = self.kinds.get(node)
+        (vtyp, v, unit), vwhere = self.bound[node]
+        typ = _column_type(node, decl, (vtyp, v, unit) if vtyp else None, where)
+        if typ == "Real" and unit and decl and decl[2]:
+            a, b = unit_conversion(unit, decl[2], self.connectors.units, vwhere)
+            v = a * _convert(v, typ, vwhere, self.short(node)) + b
+        return (typ, _convert(v, typ, vwhere, self.short(node)))
+
+    def _fed_value(self, node, src, seen, where):
+        """A connector fed by a connection: its one source's value, transformed."""
+        if len(src) > 1:
+            raise SystemDescriptionError(where, "is fed by more than one connection",
+                                         "one source per connector")
+        if node in seen:
+            raise SystemDescriptionError(where, "connections through system connectors form a cycle")
+        a, hop = src[0]
+        got = self.value_of(a, seen | {node})
+        if got is None:
+            raise SystemDescriptionError(where, f"is fed by {self.where_of(a).split(': ', 1)[1]}, which has "
+                                         "no value (no parameter binding and no connection feeds it)")
+        typ = _column_type(node, self.kinds.get(node), got, where)
+        src_unit = (self.kinds.get(a) or (None, None, None))[2]
+        return (typ, _convert(_apply(got[1], hop, src_unit, typ, self.connectors.units, where), typ, where,
+                              self.short(node)))
 
 
 def simulate(system, *, start_time=None, stop_time=None, step_size=None, parameters=None,
@@ -181,28 +201,8 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
     if variable_step:
         raise SystemDescriptionError("variable_step", "a system without components has nothing to step "
                                      "and no error to control", "variable_step=False")
-    t0 = number("start_time", system.start_time if start_time is None else start_time, "experiment")
-    t1 = system.stop_time if stop_time is None else stop_time
-    if t1 is None:
-        raise SystemDescriptionError("experiment", "no stop time: give stop_time= or a "
-                                     "DefaultExperiment stopTime in the system description")
-    t1 = number("stop_time", t1, "experiment")
-    if not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
-        raise SystemDescriptionError("experiment", f"stop time {t1!r} must be finite and after the start time {t0!r}")
-    h = system.step_size if step_size is None else step_size
-    if h is None:
-        raise SystemDescriptionError("experiment", "no step size: give step_size=")
-    h = number("step_size", h, "experiment")
-    if not (math.isfinite(h) and h > 0.0):
-        raise SystemDescriptionError("experiment", f"step size {h!r} must be finite and > 0")
-    every = 1
-    if output_interval is not None:
-        if not (isinstance(output_interval, (int, float)) and output_interval > 0):
-            raise SystemDescriptionError("output_interval", f"{output_interval!r} must be > 0")
-        every = round(output_interval / h)
-        if every < 1 or abs(every * h - output_interval) > 1e-9 * output_interval:
-            raise SystemDescriptionError("output_interval", f"{output_interval!r} is not a multiple of "
-                                         f"the step size {h!r}")
+    t0, t1, h = _experiment(system, start_time, stop_time, step_size)
+    every = _output_every(output_interval, h)
     wall = _time.perf_counter()
     rows = values(connectors, system.name, parameters)
     names = [n for n, _, _ in rows]
@@ -211,13 +211,7 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
             raise SystemDescriptionError(f"recorded variable {r!r}", "is no connector of the top system",
                                          "connectors: " + ", ".join(names))
     n = grid_steps(t0, t1, h)
-    kept = n // every + 2 if math.isfinite(n) else math.inf
-    need = kept * (len(names) + 1) * 8
-    if not need <= max_memory:
-        raise SystemDescriptionError("experiment", f"{n} steps of {h!r} from {t0!r} to {t1!r}, {kept} rows of "
-                                     f"{len(names)} values need about {need / 2**20:.0f} MiB, over the budget "
-                                     f"of {max_memory / 2**20:.0f} MiB", "a larger step_size or output_interval, "
-                                     "or max_memory=")
+    _check_budget(n, every, len(names), h, t0, t1, max_memory)
     grid = time_grid(t0, t1, h)
     time = np.array([t for k, t in enumerate(grid) if k % every == 0 or k == n])
     data = np.array([[v if t != "String" else 0.0 for _, t, v in rows]] * len(time), dtype=float) \
@@ -234,3 +228,46 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
     if output_file is not None:
         write_csv(output_file, result.values)
     return result
+
+
+def _experiment(system, start_time, stop_time, step_size):
+    """``(t0, t1, h)``: the caller's settings, else the system's; all needed, finite, in order."""
+    t0 = number("start_time", system.start_time if start_time is None else start_time, "experiment")
+    t1 = system.stop_time if stop_time is None else stop_time
+    if t1 is None:
+        raise SystemDescriptionError("experiment", "no stop time: give stop_time= or a "
+                                     "DefaultExperiment stopTime in the system description")
+    t1 = number("stop_time", t1, "experiment")
+    if not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
+        raise SystemDescriptionError("experiment", f"stop time {t1!r} must be finite and after the start time {t0!r}")
+    h = system.step_size if step_size is None else step_size
+    if h is None:
+        raise SystemDescriptionError("experiment", "no step size: give step_size=")
+    h = number("step_size", h, "experiment")
+    if not (math.isfinite(h) and h > 0.0):
+        raise SystemDescriptionError("experiment", f"step size {h!r} must be finite and > 0")
+    return t0, t1, h
+
+
+def _output_every(output_interval, h):
+    """Every how many steps a row is kept: ``output_interval``, a multiple of ``h`` (default 1)."""
+    every = 1
+    if output_interval is not None:
+        if not (isinstance(output_interval, (int, float)) and output_interval > 0):
+            raise SystemDescriptionError("output_interval", f"{output_interval!r} must be > 0")
+        every = round(output_interval / h)
+        if every < 1 or abs(every * h - output_interval) > 1e-9 * output_interval:
+            raise SystemDescriptionError("output_interval", f"{output_interval!r} is not a multiple of "
+                                         f"the step size {h!r}")
+    return every
+
+
+def _check_budget(n, every, columns, h, t0, t1, max_memory):
+    """Refuse a result of ``n`` steps (a row every ``every``) of ``columns`` values over ``max_memory``."""
+    kept = n // every + 2 if math.isfinite(n) else math.inf
+    need = kept * (columns + 1) * 8
+    if not need <= max_memory:
+        raise SystemDescriptionError("experiment", f"{n} steps of {h!r} from {t0!r} to {t1!r}, {kept} rows of "
+                                     f"{columns} values need about {need / 2**20:.0f} MiB, over the budget "
+                                     f"of {max_memory / 2**20:.0f} MiB", "a larger step_size or output_interval, "
+                                     "or max_memory=")
