@@ -138,50 +138,16 @@ class Simulation:
                          need_step=not variable_step)
         t0, t1 = resolved.start_time, resolved.stop_time
         h = resolved.step_size if resolved.step_size is not None else (t1 - t0) / 100.0
-        every, interval = 1, None
-        if output_interval is not None:
-            if not (isinstance(output_interval, (int, float)) and math.isfinite(output_interval)
-                    and output_interval > 0):
-                raise SystemDescriptionError("output_interval", f"{output_interval!r} must be > 0")
-            interval = float(output_interval)
-            if not variable_step:
-                every = round(output_interval / h)
-                if every < 1 or abs(every * h - output_interval) > 1e-9 * output_interval:
-                    raise SystemDescriptionError("output_interval", f"{output_interval!r} is not a "
-                                                 f"multiple of the step size {h!r}")
+        every, interval = _output_every(output_interval, h, variable_step)
         default_tolerances = rtol is None and atol is None
         rtol = VARIABLE_RTOL if rtol is None else rtol
         atol = VARIABLE_ATOL if atol is None else atol
         if variable_step:
-            hi = max_step if max_step is not None else (t1 - t0)
-            lo = min_step
-            if lo is None:
-                # with the default tolerances, the fixed step when there is one (never more
-                # steps than it); with tolerances asked for, 1e-9 of the run
-                lo = (resolved.step_size if default_tolerances and resolved.step_size is not None
-                      else (t1 - t0) * 1e-9)
-                if isinstance(hi, (int, float)) and 0 < hi < lo:
-                    lo = hi
-            for name, v in (("rtol", rtol), ("atol", atol), ("min_step", lo), ("max_step", hi)):
-                if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                    raise SystemDescriptionError(name, f"{v!r} must be a finite number > 0")
-            if lo > hi:
-                raise SystemDescriptionError("min_step", f"{lo!r} is larger than max_step {hi!r}")
-            for rc in resolved.components.values():
-                if not rc.model_description.coSimulation.canGetAndSetFMUstate:
-                    raise SystemDescriptionError(f"component {rc.name!r}", "cannot get and set its "
-                                                 "FMU state, which variable-step mode needs")
+            lo, hi = _step_bounds(resolved, rtol, atol, min_step, max_step, default_tolerances)
         width = len({(a.component, a.name) for a, _ in resolved.connections}) + \
             sum(len(rv.columns) for rv in resolved.record)          # an FMI 3.0 array: its elements
         if not variable_step:
-            n = grid_steps(t0, t1, h)
-            rows = n // every + 2 if math.isfinite(n) else math.inf
-            need = rows * (width + 1) * 8          # the recorded block; no per-step objects
-            if not need <= max_memory:
-                raise SystemDescriptionError(
-                    "experiment", f"{n} steps of {h!r} from {t0!r} to {t1!r}, {rows} recorded rows of "
-                    f"{width} values need about {need / 2**20:.0f} MiB, over the budget of "
-                    f"{max_memory / 2**20:.0f} MiB", "a larger step_size or output_interval, or max_memory=")
+            _check_budget(t0, t1, h, every, width, max_memory)
         self.input = InputTable(resolved, input) if input is not None else None
         settings = {"start_time": t0, "stop_time": t1, "step_size": h, "method": method,
                     "output_interval": h * every if not variable_step else interval,
@@ -503,66 +469,18 @@ class Simulation:
         min_step any finite error is accepted; :data:`PINNED_STEPS` such steps in a row over
         the tolerance are said once or stop the run (:meth:`_count_pinned`)."""
         s = self.settings
-        rtol, atol, lo, hi = s["rtol"], s["atol"], s["min_step"], s["max_step"]
+        lo, hi = s["min_step"], s["max_step"]
         insts = list(self.instances.values())
-        exchange, stats = self.exchange, self.stats
-        span = self.stop_time - self.start_time
+        stats = self.stats
         t = self.time
-        out = self._next_output(t)
-        end = min(target, out) if out is not None else target
-        event = self.input.next_event(t) if self.input is not None else None
-        if event is not None and event < end:
-            end = event                          # land on the input table's event
-
-        def advance(t, dt):
-            for inst in insts:
-                status = inst.do_step(inst.handle, t, dt, 0)
-                stats["do_step_calls"] += 1
-                if status > Status.WARNING:
-                    if status == Status.DISCARD and not at_floor:
-                        try:
-                            inst.step_failed(status, t, dt)      # Terminated propagates
-                        except CosimError:
-                            raise _Discarded() from None
-                    inst.step_failed(status, t, dt)
-
+        out, end = self._step_end(t, target)
         while True:
             H = min(self._H, end - t)
             if end - (t + H) < 0.5 * lo:         # no sliver before the point: stretch to it
                 H = end - t
             landing = H == end - t
             at_floor = H <= lo or self._H <= lo      # no smaller step to retry with
-            states = [inst.get_state(t) for inst in insts]
-            try:
-                try:
-                    advance(t, H)
-                    exchange(t + H)
-                    big = self._observe(t + H)
-                    for inst, st in zip(insts, states):
-                        inst.set_state(st, t)
-                    exchange(t)
-                    advance(t, H / 2)
-                    exchange(t + H / 2)
-                    advance(t + H / 2, H / 2)
-                    exchange(t + H)
-                    small = self._observe(t + H)
-                except _Discarded:
-                    stats["discarded"] = stats.get("discarded", 0) + 1
-                    err, worst = math.inf, 0
-                else:
-                    err, worst = _step_error(small, big, atol, rtol, H / span)
-                # at the smallest step (or a step stretched from it to land on a point) any
-                # finite error is accepted
-                accepted = err <= 1.0 or (at_floor and math.isfinite(err))
-                if not accepted:
-                    stats["rejected"] += 1
-                    for inst, st in zip(insts, states):
-                        inst.set_state(st, t)
-                    exchange(t)
-            finally:
-                for inst, st in zip(insts, states):
-                    with contextlib.suppress(Exception):
-                        inst.free_state(st, t)
+            accepted, err, worst, small, big = self._double_step(insts, t, H, at_floor)
             factor = 2.0 if err == 0.0 else (0.25 if not math.isfinite(err)
                                              else min(2.0, max(0.2, 0.9 / err)))
             proposal = min(max(H * factor, lo), hi)
@@ -579,6 +497,68 @@ class Simulation:
                 self._count_pinned(at_floor and err > 1.0, err, worst, small, big, H, t_new)
                 return
             self._H = proposal
+
+    def _step_end(self, t, target):
+        """``(out, end)``: the next output point after t (or None), and where the step from t
+        must land: ``target``, that output point, or the input table's next event."""
+        out = self._next_output(t)
+        end = min(target, out) if out is not None else target
+        event = self.input.next_event(t) if self.input is not None else None
+        if event is not None and event < end:
+            end = event                          # land on the input table's event
+        return out, end
+
+    def _double_step(self, insts, t, H, at_floor):
+        """One step H and two steps H/2 from t: ``(accepted, err, worst, small, big)``; a
+        rejected step is rolled back to t (the FMU states taken at t are freed either way)."""
+        s, exchange, stats = self.settings, self.exchange, self.stats
+        small = big = None
+        states = [inst.get_state(t) for inst in insts]
+        try:
+            try:
+                self._advance(insts, t, H, at_floor)
+                exchange(t + H)
+                big = self._observe(t + H)
+                for inst, st in zip(insts, states):
+                    inst.set_state(st, t)
+                exchange(t)
+                self._advance(insts, t, H / 2, at_floor)
+                exchange(t + H / 2)
+                self._advance(insts, t + H / 2, H / 2, at_floor)
+                exchange(t + H)
+                small = self._observe(t + H)
+            except _Discarded:
+                stats["discarded"] = stats.get("discarded", 0) + 1
+                err, worst = math.inf, 0
+            else:
+                err, worst = _step_error(small, big, s["atol"], s["rtol"], H / (self.stop_time - self.start_time))
+            # at the smallest step (or a step stretched from it to land on a point) any
+            # finite error is accepted
+            accepted = err <= 1.0 or (at_floor and math.isfinite(err))
+            if not accepted:
+                stats["rejected"] += 1
+                for inst, st in zip(insts, states):
+                    inst.set_state(st, t)
+                exchange(t)
+        finally:
+            for inst, st in zip(insts, states):
+                with contextlib.suppress(Exception):
+                    inst.free_state(st, t)
+        return accepted, err, worst, small, big
+
+    def _advance(self, insts, t, dt, at_floor):
+        """fmi2DoStep on every FMU; a discarded step (not at the floor) is :class:`_Discarded`."""
+        stats = self.stats
+        for inst in insts:
+            status = inst.do_step(inst.handle, t, dt, 0)
+            stats["do_step_calls"] += 1
+            if status > Status.WARNING:
+                if status == Status.DISCARD and not at_floor:
+                    try:
+                        inst.step_failed(status, t, dt)      # Terminated propagates
+                    except CosimError:
+                        raise _Discarded() from None
+                inst.step_failed(status, t, dt)
 
     def _count_pinned(self, over, err, worst, small, big, H, t):
         """Steps in a row at min_step with the error over the tolerance: at
@@ -791,6 +771,61 @@ def _with_steps(progress):
     if takes:
         return lambda t, stop, steps: progress(t, stop, steps=steps)
     return lambda t, stop, steps: progress(t, stop)
+
+
+def _output_every(output_interval, h, variable_step):
+    """``(every, interval)``: a fixed-step run records every ``every`` steps (``output_interval``
+    a multiple of ``h``); ``interval`` the output interval asked for (None: every step)."""
+    every, interval = 1, None
+    if output_interval is not None:
+        if not (isinstance(output_interval, (int, float)) and math.isfinite(output_interval)
+                and output_interval > 0):
+            raise SystemDescriptionError("output_interval", f"{output_interval!r} must be > 0")
+        interval = float(output_interval)
+        if not variable_step:
+            every = round(output_interval / h)
+            if every < 1 or abs(every * h - output_interval) > 1e-9 * output_interval:
+                raise SystemDescriptionError("output_interval", f"{output_interval!r} is not a "
+                                             f"multiple of the step size {h!r}")
+    return every, interval
+
+
+def _step_bounds(resolved, rtol, atol, min_step, max_step, default_tolerances):
+    """``(min_step, max_step)`` of a variable-step run, checked with the tolerances; every FMU
+    must get and set its state."""
+    t0, t1 = resolved.start_time, resolved.stop_time
+    hi = max_step if max_step is not None else (t1 - t0)
+    lo = min_step
+    if lo is None:
+        # with the default tolerances, the fixed step when there is one (never more
+        # steps than it); with tolerances asked for, 1e-9 of the run
+        lo = (resolved.step_size if default_tolerances and resolved.step_size is not None
+              else (t1 - t0) * 1e-9)
+        if isinstance(hi, (int, float)) and 0 < hi < lo:
+            lo = hi
+    for name, v in (("rtol", rtol), ("atol", atol), ("min_step", lo), ("max_step", hi)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise SystemDescriptionError(name, f"{v!r} must be a finite number > 0")
+    if lo > hi:
+        raise SystemDescriptionError("min_step", f"{lo!r} is larger than max_step {hi!r}")
+    for rc in resolved.components.values():
+        if not rc.model_description.coSimulation.canGetAndSetFMUstate:
+            raise SystemDescriptionError(f"component {rc.name!r}", "cannot get and set its "
+                                         "FMU state, which variable-step mode needs")
+    return lo, hi
+
+
+def _check_budget(t0, t1, h, every, width, max_memory):
+    """Refuse a fixed-step run whose recorded block (a row every ``every`` steps of ``width``
+    values) would be over ``max_memory``."""
+    n = grid_steps(t0, t1, h)
+    rows = n // every + 2 if math.isfinite(n) else math.inf
+    need = rows * (width + 1) * 8          # the recorded block; no per-step objects
+    if not need <= max_memory:
+        raise SystemDescriptionError(
+            "experiment", f"{n} steps of {h!r} from {t0!r} to {t1!r}, {rows} recorded rows of "
+            f"{width} values need about {need / 2**20:.0f} MiB, over the budget of "
+            f"{max_memory / 2**20:.0f} MiB", "a larger step_size or output_interval, or max_memory=")
 
 
 __all__ = ["Simulation", "SimulationState"]
