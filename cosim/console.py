@@ -282,13 +282,41 @@ def abort(line=None):
         os._exit(exit_status())                          # whatever went wrong above
 
 
+_lost = {"again": False, "hook": None}
+
+
 def _raise_interrupt(signum, frame):
     """A command's handler of SIGINT, SIGTERM and SIGHUP: the first raises KeyboardInterrupt
-    (the command stops as for Ctrl-C), a further one ends the process at once (:func:`abort`)."""
+    (the command stops as for Ctrl-C), a further one ends the process at once (:func:`abort`).
+    A KeyboardInterrupt the interpreter swallowed (see :func:`_unraisable`) is raised again."""
+    if _lost["again"]:
+        _lost["again"] = False
+        raise KeyboardInterrupt
     if _abort["acted"]:
         abort()
     note_signal(signum, acted=True)
+    if _lost["hook"] is None:
+        _lost["hook"] = sys.unraisablehook
+        sys.unraisablehook = _unraisable
     raise KeyboardInterrupt
+
+
+def _unraisable(unraisable):
+    """A signal handler runs wherever the main thread is, also inside a weakref callback or a
+    ``__del__`` (e.g. importlib's module-lock callback), where the interpreter prints an
+    exception ("Exception ignored in ...") and carries on as if nothing had come. Our
+    KeyboardInterrupt lost there is delivered again once the callback is over: a new thread
+    trips the signal (``_thread.interrupt_main``; tripped from the main thread it would be
+    handled at once, inside this hook, and lost again); anything else goes to the previous hook."""
+    if isinstance(unraisable.exc_value, KeyboardInterrupt) and _received and _abort["acted"]:
+        import _thread
+        _lost["again"] = True
+        try:
+            _thread.start_new_thread(_thread.interrupt_main, (_received[-1],))
+        except RuntimeError:                        # pragma: no cover - no new threads (shutdown)
+            pass
+        return
+    (_lost["hook"] or sys.__unraisablehook__)(unraisable)
 
 
 def exit_silently_on_interrupt(line=None):

@@ -323,3 +323,50 @@ def test_a_file_where_results_goes_is_one_line_and_leaves_no_staging(built, tmp_
     assert {p: p.read_bytes() for p in sorted((artifacts / "figures").iterdir())} == before
     assert (artifacts / "results").read_text() == "not a folder"
     assert staging(artifacts) == []
+
+
+SWALLOWED = r'''
+import gc, os, signal, sys, weakref
+from cosim import console
+console.defer_interrupts("x: interrupted", command=True)()     # installs the command's handler
+
+class Bomb:                       # a signal handled inside a finalizer ({where})
+    def __del__(self):
+        os.kill(os.getpid(), signal.{sig})
+        for _ in range(1000):
+            pass
+
+class Target:
+    pass
+
+def callback(ref):
+    os.kill(os.getpid(), signal.{sig})
+    for _ in range(1000):
+        pass
+
+try:
+    if "{where}" == "__del__":
+        Bomb()
+    else:
+        t = Target()
+        r = weakref.ref(t, callback)
+        del t
+    for _ in range(10 ** 7):
+        pass
+    print("not interrupted")
+except KeyboardInterrupt:
+    print("interrupted")
+'''
+
+
+@pytest.mark.parametrize("where", ["__del__", "weakref callback"])
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_a_signal_handled_inside_a_finalizer_is_not_lost(where, sig):
+    """A command's first signal raises KeyboardInterrupt wherever the main thread is; inside a
+    ``__del__`` or a weakref callback (importlib's module locks have one: the CI run of
+    2026-12-23 caught a Ctrl-C there) the interpreter only prints it ("Exception ignored in")
+    and carries on. It is raised again right after, with nothing printed."""
+    v = subprocess.run([sys.executable, "-c", SWALLOWED.format(where=where, sig=sig)],
+                       capture_output=True, text=True, timeout=HANG, cwd=ROOT)
+    assert v.stdout.strip() == "interrupted", (v.stdout, v.stderr)
+    assert v.stderr == "", v.stderr
