@@ -1,5 +1,5 @@
 """A raw FMI 3.0 co-simulation host over ctypes for the tests of the FMI 3.0 guard
-(build_scripts/guard/fmi3_guard.c): every function with explicit arguments, the log captured,
+(build_scripts/cstr_cosim/fmu_build/guard/fmi3_guard.c): every function with explicit arguments, the log captured,
 nothing of fmpy's checking in between. The FMI 3.0 counterpart of guard_harness.py."""
 import ctypes
 import math

@@ -1,4 +1,4 @@
-"""The header the guards put in front of a serialized FMU state (build_scripts/guard/guard_core.c):
+"""The header the guards put in front of a serialized FMU state (build_scripts/cstr_cosim/fmu_build/guard/guard_core.c):
 an 8-byte magic, the GUID zero-padded to 64 bytes, the length of the model's bytes (8), the
 CRC-32 (4) of all that follows it, the guard's state machine state when the state was taken
 (4), then the model's bytes (JSON). For the tests that craft states as anyone can."""

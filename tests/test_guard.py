@@ -23,7 +23,7 @@ from guard_harness import Fmu
 from state_envelope import envelope, payload as payload_of
 
 ROOT = Path(__file__).resolve().parents[1]
-GUARD_DIR = ROOT / "build_scripts" / "guard"
+GUARD_DIR = ROOT / "build_scripts" / "cstr_cosim" / "fmu_build" / "guard"
 
 # per FMU: an output read, a value set, a configuration that fmi2ExitInitializationMode refuses
 PROBES = {

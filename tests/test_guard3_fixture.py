@@ -1,4 +1,4 @@
-"""The FMI 3.0 guard (build_scripts/guard/fmi3_guard.c, the committed fmi3_guard_linux64.so) in
+"""The FMI 3.0 guard (build_scripts/cstr_cosim/fmu_build/guard/fmi3_guard.c, the committed fmi3_guard_linux64.so) in
 front of pythonfmu3 0.3.4, on a fixture model (tests/fixtures/guard3_fixture_slave.py) built
 here with pythonfmu3 and laid out as the project's FMI 3.0 FMUs are: the guard as
 binaries/x86_64-linux/<id>.so, pythonfmu3's binary as <id>.pythonfmu.so, resources/fmi_guard.txt
@@ -24,7 +24,7 @@ from guard3_harness import DISCARD, ERROR, FATAL, OK, Fmu
 pythonfmu3 = pytest.importorskip("pythonfmu3")
 
 ROOT = Path(__file__).resolve().parents[1]
-GUARD3 = ROOT / "build_scripts" / "guard" / "fmi3_guard_linux64.so"
+GUARD3 = ROOT / "build_scripts" / "cstr_cosim" / "fmu_build" / "guard" / "fmi3_guard_linux64.so"
 MODEL = ROOT / "tests" / "fixtures" / "guard3_fixture_slave.py"
 HOST_SRC = ROOT / "tests" / "c_host" / "fmu3_host.c"
 RANGES = {"order": ("0", "5")}          # pythonfmu3 0.3.4 writes no min/max; our build does (fmi3_model)

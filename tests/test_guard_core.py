@@ -1,4 +1,4 @@
-"""Issue 28, item 3 (C): the two guards are one core (build_scripts/guard/guard_core.c) behind thin
+"""Issue 28, item 3 (C): the two guards are one core (build_scripts/cstr_cosim/fmu_build/guard/guard_core.c) behind thin
 FMI 2.0 and FMI 3.0 entry points (fmi_guard.c, fmi3_guard.c), so what the core does is the same
 on both FMU sets. Where the two copies of it had drifted apart before, each now the core's:
 
@@ -19,7 +19,7 @@ from guard_api import VERSIONS
 from state_envelope import envelope, payload as payload_of
 
 H = 0.01
-TERMINATED, STEP, STEP_FAILED = 16, 4, 8     # the core's states (build_scripts/guard/guard_core.h)
+TERMINATED, STEP, STEP_FAILED = 16, 4, 8     # the core's states (build_scripts/cstr_cosim/fmu_build/guard/guard_core.h)
 
 
 @pytest.fixture(scope="module", params=[2, 3], ids=["fmi2", "fmi3"])

@@ -1,4 +1,4 @@
-"""Issue 22: the project's FMI 3.0 FMUs (the guard, build_scripts/guard/fmi3_guard.c, in front
+"""Issue 22: the project's FMI 3.0 FMUs (the guard, build_scripts/cstr_cosim/fmu_build/guard/fmi3_guard.c, in front
 of pythonfmu3) through the same strictness tests as the FMI 2.0 set (tests/test_guard.py):
 every co-simulation function in every state, variability, causality, types and ranges,
 configuration errors from fmi3ExitInitializationMode, no NaN with OK, the master's error, the

@@ -1,6 +1,6 @@
 """Issue 18 (1, 2): our SSP and FMUs in libcosim (libcosimpy) and OMSimulator (its Python API).
 
-Each host runs paper case 2 (cosim/cstr/cases/case2.toml: k1 = -7, k2 = -8, w2d = 1, stop
+Each host runs paper case 2 (build_scripts/cstr_cosim/case_files/case2.toml: k1 = -7, k2 = -8, w2d = 1, stop
 time 10) from an SSP written by ``save_ssp`` through ``cstr_cosim.fmu_build.closed_loop``, in a
 subprocess with that host's own venv python (tests/host_venvs.py; the scripts in tests/hosts/
 import nothing of ours). Its trace is compared with our master's run of the same SSP by the

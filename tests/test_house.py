@@ -1,5 +1,5 @@
 """Issue 28, item 2: no import circle in the master ``cosim`` nor in the application
-``cstr_cosim`` (the folder cosim/cstr), and no private name taken across modules.
+``cstr_cosim`` (the folder build_scripts/cstr_cosim), and no private name taken across modules.
 
 Every module is parsed with :mod:`ast` (nothing is imported); the graph holds the imports at
 module level and inside functions alike: an import deferred into a function to dodge a circle
@@ -10,12 +10,14 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = {"cosim": ROOT / "cosim", "cstr_cosim": ROOT / "cosim" / "cstr"}
+PACKAGES = {"cosim": ROOT / "cosim", "cstr_cosim": ROOT / "build_scripts" / "cstr_cosim",
+            "cstr_cosim.fmu_build": ROOT / "build_scripts" / "cstr_cosim" / "fmu_build"}
 
 
 def modules(package):
     """``{dotted name: path}`` of the package's own modules (not its subpackages' folders of data)."""
     folder = PACKAGES[package]
+    assert (folder / "__init__.py").is_file(), f"{folder} is not the package {package}"
     out = {}
     for path in sorted(folder.glob("*.py")):
         name = package if path.stem == "__init__" else f"{package}.{path.stem}"

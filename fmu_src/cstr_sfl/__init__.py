@@ -6,8 +6,6 @@ reference solutions in :mod:`cstr_sfl.references` use numpy and scipy and are
 never bundled into an FMU.
 """
 
-if __name__.startswith("fmu_src."):     # one module, one name (FMUs bundle copies as <lib>.cstr_sfl)
-    raise ImportError(f"{__name__} is the package cstr_sfl (fmu_src/cstr_sfl/): import cstr_sfl")
 from .errors import GainError, ParameterError, SetpointError
 from .parameters import ControllerParameters, PlantParameters
 from .plant import ModelForm

@@ -7,10 +7,10 @@ it is right during initialization; the integral state z advances in do_step.
 """
 import math
 
-from .cstr_sfl.control_law import coordinates, exact_control, linear_control, linear_gains
-from .cstr_sfl.parameters import ControllerParameters, PlantParameters
-from .cstr_sfl.plant import steady_state
-from .cstr_sfl.validate import limit
+from cstr_sfl.control_law import coordinates, exact_control, linear_control, linear_gains
+from cstr_sfl.parameters import ControllerParameters, PlantParameters
+from cstr_sfl.plant import steady_state
+from cstr_sfl.validate import limit
 from .fmi_support import FmiModel, InputError, flag, require_finite
 
 INPUTS = ("w1", "w2", "w2d", "w2d_der", "w2d_der2")

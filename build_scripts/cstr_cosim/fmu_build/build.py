@@ -22,6 +22,7 @@ import argparse
 import hashlib
 import html
 import importlib
+import re
 import sys
 import tempfile
 import uuid
@@ -182,8 +183,15 @@ def spec_sources(spec):
     here = resources.files(__package__)
     modules = ("fmi_support.py", "fmi_unguarded.py", FMI[spec.fmi].base_module)
     modules += ((spec.model,) if spec.model else ()) + spec.extra
-    out += [(f"{spec.lib}/{name}", (here / name).read_bytes()) for name in modules]
+    out += [(f"{spec.lib}/{name}", bundled((here / name).read_bytes())) for name in modules]
     return out
+
+
+def bundled(source):
+    """A model script as bundled into an FMU: its imports of ``cstr_sfl`` made relative, to the
+    copy inside the FMU's own uniquely named package (two FMUs, or two builds of one, in one
+    process never share a module); in this package the script imports the installed ``cstr_sfl``."""
+    return re.sub(rb"^from cstr_sfl([. ])", rb"from .cstr_sfl\1", source, flags=re.MULTILINE)
 
 
 def guard_binary(fmi=2):

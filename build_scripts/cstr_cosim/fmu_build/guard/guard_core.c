@@ -7,7 +7,7 @@
  *  - the Python runtime: a libpython loaded where the host has none, one Python thread state per
  *    host thread, the clean-up of sys.path/sys.modules after the last instance is freed, and the
  *    finalization of the inner library's interpreter state before its exit-time destructors;
- *  - the rules table (resources/fmi_guard.txt, written by build_scripts/build.py: guard_rules):
+ *  - the rules table (resources/fmi_guard.txt, written by build_scripts/cstr_cosim/fmu_build/build.py: guard_rules):
  *    the variables, their types, ranges and the rules on setting them;
  *  - the instance: its life (instantiation, free), the state machine's common checks, the guard's
  *    messages and the model's;

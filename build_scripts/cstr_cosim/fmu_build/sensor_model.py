@@ -1,6 +1,6 @@
 """Sensor.fmu: measurements w_meas = w + n with seeded Gaussian noise n, drawn once per
 communication step (fmu_src/cstr_sfl/noise.py); a direct feedthrough of w."""
-from .cstr_sfl.noise import SEED_RANGE, MeasurementNoise
+from cstr_sfl.noise import SEED_RANGE, MeasurementNoise
 from .fmi_support import FmiModel, InputError, require_finite
 
 

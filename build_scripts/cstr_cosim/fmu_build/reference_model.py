@@ -1,5 +1,5 @@
 """Reference.fmu: w2d(t), w2d'(t), w2d''(t) from fmu_src/cstr_sfl/trajectories.py."""
-from .cstr_sfl.trajectories import make_reference
+from cstr_sfl.trajectories import make_reference
 from .fmi_support import FmiModel, InputError, finite_number
 
 KIND_PARAMETERS = {

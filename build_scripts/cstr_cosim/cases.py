@@ -195,7 +195,7 @@ def shipped(folder):
 
 def list_cases():
     """``{name: path}`` of the shipped cases."""
-    return shipped("cases")
+    return shipped("case_files")
 
 
 INT32 = RANGES["Integer"]            # an FMI 2.0 Integer is 32 bits

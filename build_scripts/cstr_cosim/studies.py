@@ -65,7 +65,7 @@ class Study:
 
 def list_studies():
     """``{name: path}`` of the shipped studies."""
-    return shipped("studies")
+    return shipped("study_files")
 
 
 def _key(path, key, where):

@@ -3,8 +3,8 @@
 The equations come from the bundled copy of ``fmu_src/cstr_sfl`` (plant.py); this class
 only declares variables and integrates over each communication step.
 """
-from .cstr_sfl.parameters import PlantParameters
-from .cstr_sfl.plant import reactor_integrator
+from cstr_sfl.parameters import PlantParameters
+from cstr_sfl.plant import reactor_integrator
 from .fmi_support import FmiModel, InputError, flag, nonnegative_number, require_finite, tolerance
 
 

@@ -1,0 +1,1 @@
+"""The CSTR application on top of the generic master: case files, runs, metrics, figures, report."""

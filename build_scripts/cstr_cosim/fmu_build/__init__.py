@@ -1,0 +1,1 @@
+"""Build scripts for the project's FMUs (pythonfmu)."""
