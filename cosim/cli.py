@@ -286,9 +286,10 @@ def _parameter_lines(resolved):
 
 
 def _transform_text(op):
-    if op[0] == "linear":
-        return f"  [y = {_num(op[1])}*x + {_num(op[2])}]"
-    return "  [mapping " + ", ".join(f"{_num(a)} -> {_num(b)}" for a, b in op[1].items()) + "]"
+    from .system import ResolvedLinear
+    if isinstance(op, ResolvedLinear):
+        return f"  [y = {_num(op.factor)}*x + {_num(op.offset)}]"
+    return "  [mapping " + ", ".join(f"{_num(a)} -> {_num(b)}" for a, b in op.table.items()) + "]"
 
 
 def _schedule_text(op):

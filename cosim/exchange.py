@@ -20,6 +20,7 @@ from . import schedule
 from .errors import AlgebraicLoopError, CosimError, Status
 from .fmi import real_array, vr_array
 from .fmitypes import BIT_TYPES, is_finite_type
+from .system import ResolvedLinear
 
 DOUBLE = ctypes.sizeof(ctypes.c_double)
 FAILED = int(Status.WARNING)            # a status above it is a failure (a literal in the generated loop)
@@ -123,8 +124,9 @@ class TypedGet(_Reader):
 
 @dataclass(frozen=True, slots=True)
 class TypedSet(_Setter):
-    """One input of another type than Real, or with a transformation (``("linear", factor,
-    offset)`` or ``("map", {source: value})``), set from the row slot at ``offset``."""
+    """One input of another type than Real, or with a transformation (a
+    :class:`~cosim.system.ResolvedLinear` or :class:`~cosim.system.ResolvedMapping`), set from
+    the row slot at ``offset``."""
     fn: object
     handle: object
     vrs: object
@@ -144,10 +146,10 @@ class TypedSet(_Setter):
             x = ctypes.c_double.from_address(row + self.offset).value
             transform = self.transform
             if transform is not None:
-                if transform[0] == "linear":
-                    x = transform[1] * x + transform[2]
+                if transform.__class__ is ResolvedLinear:
+                    x = transform.factor * x + transform.offset
                 else:
-                    table = transform[1]
+                    table = transform.table
                     if x not in table:
                         raise CosimError(inst.name, "exchange", Status.ERROR, t, list(inst.log),
                                          f"connection {self.label}: value {_show(x, typ)} is not in its "

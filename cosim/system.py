@@ -42,6 +42,23 @@ class Mapping:
     entries: tuple = ()
 
 
+@dataclass(frozen=True, slots=True)
+class ResolvedLinear:
+    """A resolved Real connection's op: ``value_in = factor*value_out + offset``, the unit
+    conversions and linear transformations along the connection's path composed into one."""
+
+    factor: float
+    offset: float
+
+
+@dataclass(frozen=True, slots=True)
+class ResolvedMapping:
+    """A resolved Boolean/Integer/Enumeration connection's op: ``table`` maps each source value
+    (as the row holds it: a float for Boolean, an int otherwise) to the value the input gets."""
+
+    table: dict
+
+
 SI_BASE = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")     # the exponents of a Unit, in order
 
 
@@ -209,7 +226,7 @@ class ResolvedSystem:
     start_time: float
     stop_time: float
     step_size: float
-    transforms: dict = field(default_factory=dict)   # (comp, input) -> ("linear", a, b) | ("map", {})
+    transforms: dict = field(default_factory=dict)   # (comp, input) -> ResolvedLinear | ResolvedMapping
     warnings: list = field(default_factory=list)
     tolerance: float = None
     single: bool = False                  # a single FMU: its variables go by plain names
@@ -279,8 +296,8 @@ def _enum_items(var):
 
 
 def resolve_transform(conn, a_var, b_var, a_unit, b_unit, table, what, a_md=None, b_md=None):
-    """The op of one connection: None (plain copy), ``("linear", factor, offset)`` for Real, or
-    ``("map", {source: target})`` for Boolean/Integer/Enumeration values."""
+    """The op of one connection: None (plain copy), a :class:`ResolvedLinear` for Real, or a
+    :class:`ResolvedMapping` for Boolean/Integer/Enumeration values."""
     typ = a_var.type
     hops = conn.path()
     if typ in fmitypes.FLOAT_TYPES:
@@ -294,20 +311,20 @@ def resolve_transform(conn, a_var, b_var, a_unit, b_unit, table, what, a_md=None
     t = ts[0]
     kind = _mapping_kind(t, typ, what, a_md, b_md)
     if typ == "Enumeration":
-        return ("map", _enumeration_map(t, a_var, b_var, what))
+        return ResolvedMapping(_enumeration_map(t, a_var, b_var, what))
     if kind == "Integer":
         lo, hi = fmitypes.RANGES.get(typ, INT32)
         for s, d in t.entries:
             for v in (s, d):
                 if not (isinstance(v, int) and lo <= v <= hi):
                     raise SystemDescriptionError(what, f"integer mapping value {v!r}", f"{typ}: {lo} .. {hi}")
-        return ("map", {int(s): int(d) for s, d in t.entries})
-    return ("map", {float(bool(s)): float(bool(d)) for s, d in t.entries})
+        return ResolvedMapping({int(s): int(d) for s, d in t.entries})
+    return ResolvedMapping({float(bool(s)): float(bool(d)) for s, d in t.entries})
 
 
 def _linear_transform(hops, typ, a_unit, b_unit, table, what):
     """A float connection's op: the unit conversions and linear transformations along its hops
-    composed into one ``("linear", factor, offset)``, or None for the identity."""
+    composed into one :class:`ResolvedLinear`, or None for the identity."""
     fa, fb = 1.0, 0.0                          # y = fa*x + fb
     unit = a_unit
     for k, hop in enumerate(hops):
@@ -330,7 +347,7 @@ def _linear_transform(hops, typ, a_unit, b_unit, table, what):
             raise SystemDescriptionError(what, f"linear transformation factor {f!r}, offset {o!r}",
                                          "finite numbers")
         fa, fb = f * fa, f * fb + o
-    return None if (fa, fb) == (1.0, 0.0) else ("linear", fa, fb)
+    return None if (fa, fb) == (1.0, 0.0) else ResolvedLinear(fa, fb)
 
 
 def _mapping_kind(t, typ, what, a_md, b_md):

@@ -247,3 +247,37 @@ except KeyboardInterrupt as exc:
     words = proc.stdout.split()
     assert words[:4] == ["interrupted", "at", "t", "="] and words[5] == "incomplete"
     assert len(read_csv(tmp_path / "r.incomplete.csv")) == int(words[6]) and not (tmp_path / "r.csv").exists()
+
+
+def test_info_shows_the_resolved_transforms(fixture_fmus, tmp_path):
+    """``cosim info`` prints a connection's ResolvedLinear and ResolvedMapping (issue 28, item 4)."""
+    import shutil
+    for name in ("Integrator", "Gain", "Types"):
+        shutil.copy(fixture_fmus[name], tmp_path / f"{name}.fmu")
+
+    def conn(a, b, inner):
+        (ea, ca), (eb, cb) = a.split("."), b.split(".")
+        return (f'<ssd:Connection startElement="{ea}" startConnector="{ca}" endElement="{eb}" '
+                f'endConnector="{cb}">{inner}</ssd:Connection>')
+
+    def comp(name, fmu, *connectors):
+        return (f'<ssd:Component name="{name}" source="{fmu}.fmu"><ssd:Connectors>'
+                + "".join(f'<ssd:Connector name="{n}" kind="{k}"><ssc:{t}/></ssd:Connector>' for n, k, t in connectors)
+                + '</ssd:Connectors></ssd:Component>')
+    (tmp_path / "s.ssd").write_text(
+        '<?xml version="1.0" encoding="UTF-8"?>\n<ssd:SystemStructureDescription '
+        'xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription" '
+        'xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon" version="1.0" name="s">'
+        '<ssd:System name="s"><ssd:Elements>'
+        + comp("i", "Integrator", ("x", "output", "Real")) + comp("g", "Gain", ("u", "input", "Real"))
+        + comp("a", "Types", ("i_out", "output", "Integer")) + comp("b", "Types", ("i_in", "input", "Integer")) +
+        '</ssd:Elements><ssd:Connections>'
+        + conn("i.x", "g.u", '<ssc:LinearTransformation factor="2" offset="1"/>')
+        + conn("a.i_out", "b.i_in", '<ssc:IntegerMappingTransformation><ssc:MapEntry source="5" target="40"/>'
+               '<ssc:MapEntry source="6" target="7"/></ssc:IntegerMappingTransformation>')
+        + '</ssd:Connections></ssd:System><ssd:DefaultExperiment startTime="0" stopTime="1"/>'
+        '</ssd:SystemStructureDescription>\n')
+    proc = cosim_cli("info", tmp_path / "s.ssd")
+    assert proc.returncode == 0, proc.stderr
+    assert "  i.x -> g.u (Real)  [y = 2.0*x + 1.0]\n" in proc.stdout, proc.stdout
+    assert "  a.i_out -> b.i_in (Integer)  [mapping 5 -> 40, 6 -> 7]\n" in proc.stdout, proc.stdout

@@ -229,6 +229,33 @@ def test_every_fmi_type_with_mappings_through_an_ssd(folder):
     assert (cells["a.i_out"], cells["a.b_out"], cells["a.s_out"], cells["a.e_out"]) == ("5", "False", "hi!", "0")
 
 
+def test_resolved_transforms_are_typed_records_and_give_the_rows_by_hand(fixture_fmus):
+    """Issue 28, item 4: a resolved connection's op is a ResolvedLinear(factor, offset) or a
+    ResolvedMapping(table), not a tuple read by position; the exchange applies them exactly."""
+    from cosim.system import Linear, ResolvedLinear, ResolvedMapping, check
+    f = fixture_fmus
+    system = System([Component("i", f["Integrator"], {"x0": 3.0}), Component("g", f["Gain"], {"k": 1.5, "c": 0.25}),
+                     Component("a", f["Types"], {"offset": 4}), Component("b", f["Types"])],
+                    [Connection("g.y", "i.u", Linear(0.1, -0.3)), Connection("i.x", "g.u", Linear(2.0, 1.0)),
+                     Connection("a.i_out", "b.i_in", Mapping("Integer", ((5, 40), (6, 7)))),
+                     Connection("a.b_out", "b.b_in", Mapping("Boolean", ((False, True), (True, False))))],
+                    stop_time=0.2, step_size=0.1)
+    ops = check(system).transforms
+    assert ops == {("i", "u"): ResolvedLinear(0.1, -0.3), ("g", "u"): ResolvedLinear(2.0, 1.0),
+                   ("b", "i_in"): ResolvedMapping({5: 40, 6: 7}), ("b", "b_in"): ResolvedMapping({0.0: 1.0, 1.0: 0.0})}
+    assert all(type(op) in (ResolvedLinear, ResolvedMapping) for op in ops.values())
+    with pytest.raises(AttributeError):
+        ops[("i", "u")].factor = 2.0                                    # frozen
+    res = cosim.simulate(system, record=["g.u", "i.u", "b.i_in", "b.i_out", "b.b_in", "b.b_out"])
+    row0, row1 = res.values[0], res.values[1]
+    # g.u = 2*3 + 1 = 7; g.y = 1.5*7 + 0.25 = 10.75; i.u = 0.1*10.75 - 0.3; x1 = x0 + h*u
+    assert (row0["g.u"], row0["g.y"], row0["i.u"]) == (7.0, 10.75, 0.1 * 10.75 - 0.3)
+    assert row1["i.x"] == 3.0 + 0.1 * (0.1 * 10.75 - 0.3)
+    # a.i_out = 0 + 1 + 4 = 5 -> 40, b.i_out = 40 + 1; a.b_out = not false = true -> false, b.b_out = true
+    assert (row0["a.i_out"], row0["b.i_in"], row0["b.i_out"]) == (5, 40, 41)
+    assert (row0["a.b_out"], row0["b.b_in"], row0["b.b_out"]) == (True, False, True)
+
+
 def test_a_value_missing_from_a_mapping_is_a_cosim_error(fixture_fmus):
     f = fixture_fmus["Types"]
     system = System([Component("a", f), Component("b", f)],
