@@ -673,28 +673,10 @@ def load_system(path, *, max_extract_bytes=files.MAX_EXTRACT_BYTES, max_entry_by
     limits = files.ArchiveLimits(max_entry_bytes, max_extract_bytes, max_entries)
     if path.suffix.lower() == ".fmu":     # one FMU alone: cosim.single_fmu
         return load_fmu(path, limits)
-    if not path.is_file():
-        raise SystemDescriptionError(f"system description {str(path)!r}", "does not exist")
-    if path.suffix.lower() not in (".ssp", ".ssd"):
-        raise SystemDescriptionError(str(path), "is neither an .ssp archive nor an .ssd file "
-                                     "(nor an .fmu)")
+    _check_description_file(path)
     source = _Files(path, limits)
     try:
-        data = source.read("SystemStructure.ssd", path.name) if source.zip is not None else path.read_bytes()
-        label = path.name
-        root = _parse_xml(data, label, "ssd")
-        reader = _Reader(source, label)
-        reader.warnings += _passed_over(root, label)
-        node = root.find("ssd:System", NS)
-        reader.system(node, "", "")
-        reader.apply_system_values()
-        system = System(reader.components, reader.flatten(), name=node.get("name"), archive_limits=limits)
-        system.units = _units(root, label)
-        if not reader.components:       # run as the system's connector values (cosim.no_fmu)
-            system.system_connectors = SystemConnectors(reader.kinds, reader.edges, reader.connector_values,
-                                                        system.units, label)
-        system.warnings = reader.warnings
-        _experiment(root, system, label)
+        system = _read_description(source, path, limits)
         for w in system.warnings:
             warnings.warn(w, stacklevel=2)
     except BaseException:
@@ -704,6 +686,38 @@ def load_system(path, *, max_extract_bytes=files.MAX_EXTRACT_BYTES, max_entry_by
     if source.tmp:
         system._cleanup = weakref.finalize(system, remove_temporary_folder, source.tmp)
     system.source = path
+    return system
+
+
+def _check_description_file(path):
+    """Refuses a ``path`` that is no file, or neither an ``.ssp`` nor an ``.ssd``."""
+    if not path.is_file():
+        raise SystemDescriptionError(f"system description {str(path)!r}", "does not exist")
+    if path.suffix.lower() not in (".ssp", ".ssd"):
+        raise SystemDescriptionError(str(path), "is neither an .ssp archive nor an .ssd file "
+                                     "(nor an .fmu)")
+
+
+def _read_description(source, path, limits):
+    """The flat :class:`System` of the SystemStructure.ssd of ``source`` (the archive's entry, or
+    the ``.ssd`` file itself): its components and flattened connections, units, the connector
+    values of a system without components, its experiment and the warnings of what was passed
+    over (not yet issued)."""
+    data = source.read("SystemStructure.ssd", path.name) if source.zip is not None else path.read_bytes()
+    label = path.name
+    root = _parse_xml(data, label, "ssd")
+    reader = _Reader(source, label)
+    reader.warnings += _passed_over(root, label)
+    node = root.find("ssd:System", NS)
+    reader.system(node, "", "")
+    reader.apply_system_values()
+    system = System(reader.components, reader.flatten(), name=node.get("name"), archive_limits=limits)
+    system.units = _units(root, label)
+    if not reader.components:       # run as the system's connector values (cosim.no_fmu)
+        system.system_connectors = SystemConnectors(reader.kinds, reader.edges, reader.connector_values,
+                                                    system.units, label)
+    system.warnings = reader.warnings
+    _experiment(root, system, label)
     return system
 
 
