@@ -3,12 +3,14 @@ axes with units, error panels on log scales, failed runs marked, readable histog
 report sections (small synthetic traces and rows; no co-simulation)."""
 import math
 import re
+import subprocess
+import sys
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from cstr_cosim import figures, labels as L, study_figures as SF
+from cstr_cosim import figures, labels as L, report_text as RT, study_figures as SF
 
 LONG_TITLE = ("mismatch: Beyond the paper: plant Da1, Da2 20 % above the controller's model; integral "
               "action (k0 = -6, k = (-11, -6): poles -1, -2, -3) against none with the same two poles "
@@ -218,7 +220,7 @@ def test_histogram_of_groups_with_very_different_spread_has_a_panel_each(capture
     assert all("(dimensionless)" in ax.get_xlabel() for ax in axes)
     for g in s["groups"].values():
         assert {"n", "mean", "std", "min", "max", "max_abs"} <= set(g) and g["n"] == 200
-    section = SF.section(_study(), rows, [s])
+    section = RT.section(_study(), rows, [s])
     ratio = re.search(r"The largest \|offset_w2\| is (\S+) times larger with (.+?) than with (.+?) \(\d", section)
     assert ratio and float(ratio.group(1)) >= 1
     assert ratio.group(2) == "k0 = 0 (no integral action)" and ratio.group(3) == "k0 = -6 (integral action)"
@@ -240,27 +242,27 @@ def test_section_groups_failures_by_cause_with_the_full_message():
     rows = _setpoint_rows()
     s = {"kind": "lines", "x": "reference.w2d", "y": ["peak_abs_u"], "group": "controller.law",
          "file": "f.png", "groups": {}}
-    text = SF.section(_study(), rows, [])
+    text = RT.section(_study(), rows, [])
     first = next(r["error"] for r in rows if r["status"] != "ok")
     assert len(first) > 120
     causes = [line for line in text.splitlines() if re.match(r"- \d+ x ", line)]
     assert causes == [f"- 11 x {first}"]
     assert "Failed runs" in text
-    assert SF.failure_key("at t = 12.855: step 0.005") == SF.failure_key("at t = 4.06: step 0.01")
-    assert SF.failure_key("FMU not available") != SF.failure_key("state blew up")
-    assert "linear law (Jacobian, pole placement): 11 of 20 runs failed" in "\n".join(SF._failures(s, rows))
+    assert RT.failure_key("at t = 12.855: step 0.005") == RT.failure_key("at t = 4.06: step 0.01")
+    assert RT.failure_key("FMU not available") != RT.failure_key("state blew up")
+    assert "linear law (Jacobian, pole placement): 11 of 20 runs failed" in "\n".join(RT._failures(s, rows))
 
 
 @pytest.mark.parametrize("a,b", [(3.3e-11, 0.128), (0.128, 3.3e-11), (2.0, 2.0), (0.0, 1.0), (1.0, 0.0)])
 def test_ratio_is_worded_with_a_factor_of_at_least_one(a, b):
-    text = SF.ratio_sentence("The largest |x|", "A", a, "B", b)
+    text = RT.ratio_sentence("The largest |x|", "A", a, "B", b)
     m = re.search(r"is (\S+) times larger with (\w) than with (\w)", text)
     if m:
         assert float(m.group(1)) >= 1
         assert (m.group(2), m.group(3)) == (("B", "A") if b > a else ("A", "B"))
     else:
         assert "the same" in text or "is 0 with" in text
-    assert SF.ratio_sentence("x", "A", math.nan, "B", 1.0) is None
+    assert RT.ratio_sentence("x", "A", math.nan, "B", 1.0) is None
 
 
 def test_labels_of_known_and_unknown_keys():
@@ -293,7 +295,7 @@ def test_unknown_columns_and_bad_values_do_not_crash(tmp_path):
             {"kind": "histogram", "x": "missing_column", "file": "h2.png"},
             {"kind": "loglog", "x": "plant.my_knob", "y": "my_metric", "group": "my_group", "file": "g.png"}]
     sums = [SF.draw(study, rows, f, tmp_path) for f in figs]
-    text = SF.section(study, rows, sums)
+    text = RT.section(study, rows, sums)
     assert sums[0]["x_label"] == "plant my knob" and "my metric" in sums[0]["y_labels"][0]
     assert "- 2 x x [failed, infrastructure]" in text
     assert all((tmp_path / f["file"]).stat().st_size > 0 for f in figs)
@@ -324,6 +326,17 @@ def test_output_is_deterministic(tmp_path):
     out = []
     for d in ("a", "b"):
         s = SF.draw(_study(), rows, SETPOINT_FIG, tmp_path / d)
-        out.append([(tmp_path / d / "setpoint.png").read_bytes(), SF.section(_study(), rows, [s])])
+        out.append([(tmp_path / d / "setpoint.png").read_bytes(), RT.section(_study(), rows, [s])])
     assert out[0] == out[1]
     assert not [p for p in tmp_path.rglob("*") if ".tmp" in p.name]
+
+
+def test_the_report_prose_needs_no_figures():
+    """Issue 28, item 4: study_figures only draws; the report's prose about a study
+    (report_text) writes its section without matplotlib, and study_figures has none of it."""
+    code = ("import sys, cstr_cosim.report_text as RT; "
+            "assert 'matplotlib' not in sys.modules, sorted(m for m in sys.modules if 'matplotlib' in m)[:3]; "
+            "import cstr_cosim.study_figures as SF; "
+            "assert not [n for n in ('section', 'failure_key', 'failure_causes', 'ratio_sentence') if hasattr(SF, n)]")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr

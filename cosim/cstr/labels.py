@@ -7,6 +7,7 @@ fallback built from the key itself (never an error). The raw key stays findable 
 """
 import math
 import re
+from collections import defaultdict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -179,3 +180,50 @@ def group(key, v):
 
 def legend_title(key):
     return None if key is None else name(key)
+
+
+def sort_key(v):
+    """The order of a column's values: None, booleans, numbers (NaN first), then texts."""
+    if v is None:
+        return (0, 0.0, "")
+    if isinstance(v, (bool, np.bool_)):
+        return (1, float(v), "")
+    if is_number(v):
+        f = float(v)
+        return (2, -math.inf if math.isnan(f) else f, "")
+    return (3, 0.0, str(v))
+
+
+def grouped(rows, key):
+    """``{value: rows}`` of the rows by their value of the column ``key`` (all in one group for
+    None; an unhashable value by its text), in the order of :func:`sort_key`."""
+    out = defaultdict(list)
+    for r in rows:
+        v = r.get(key) if key is not None else None
+        try:
+            hash(v)
+        except TypeError:
+            v = str(v)
+        out[v].append(r)
+    return dict(sorted(out.items(), key=lambda kv: sort_key(kv[0])))
+
+
+def fmt(x):
+    """A value of a study row as the report and the figures' notes write it (4 digits)."""
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        if math.isinf(x):
+            return "inf" if x > 0 else "-inf"
+        return f"{x:.4g}"
+    return str(x)
+
+
+def as_float(v):
+    """``v`` as a float (NaN if it is not a number)."""
+    if isinstance(v, (bool, np.bool_)):
+        return float(v)
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan

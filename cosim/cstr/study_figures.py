@@ -1,4 +1,5 @@
-"""Figures of a study and the report section with the conclusions its numbers support.
+"""Figures of a study, and the numbers each one summarizes (the report's prose about them is
+:mod:`.report_text`).
 
 Every figure marks the failed runs (an "x" at the axis edge, legend entry "failed runs"),
 labels axes and legends readably (:mod:`.labels`; the raw column names stay in the report
@@ -6,7 +7,6 @@ text), chooses log / symlog axes from the data, and draws a histogram's groups i
 of their own so that a narrow group does not dwarf a wide one.
 """
 import math
-import re
 import statistics
 import textwrap
 from collections import defaultdict
@@ -26,49 +26,6 @@ _FAILED_STYLE = {"marker": "x", "ls": "none", "ms": 8, "mew": 1.8, "clip_on": Fa
 
 def _ok(rows):
     return [r for r in rows if r.get("status") == RowStatus.OK]
-
-
-def _sort_key(v):
-    if v is None:
-        return (0, 0.0, "")
-    if isinstance(v, (bool, np.bool_)):
-        return (1, float(v), "")
-    if L.is_number(v):
-        f = float(v)
-        return (2, -math.inf if math.isnan(f) else f, "")
-    return (3, 0.0, str(v))
-
-
-def _groups(rows, key):
-    out = defaultdict(list)
-    for r in rows:
-        v = r.get(key) if key is not None else None
-        try:
-            hash(v)
-        except TypeError:
-            v = str(v)
-        out[v].append(r)
-    return dict(sorted(out.items(), key=lambda kv: _sort_key(kv[0])))
-
-
-def _fmt(x):
-    if x is None:
-        return "-"
-    if isinstance(x, float):
-        if math.isinf(x):
-            return "inf" if x > 0 else "-inf"
-        return f"{x:.4g}"
-    return str(x)
-
-
-def _num(v):
-    """``v`` as a float (NaN if it is not a number)."""
-    if isinstance(v, (bool, np.bool_)):
-        return float(v)
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return math.nan
 
 
 def _title(f, study, fig):
@@ -124,7 +81,7 @@ class XAxis:
 
     def __init__(self, key, values):
         self.key = key
-        vals = sorted({v for v in values if v is not None}, key=_sort_key)
+        vals = sorted({v for v in values if v is not None}, key=L.sort_key)
         nums = [v for v in vals if L.is_number(v)]
         self.categorical = len(nums) < len(vals)
         self.ticks = None
@@ -206,7 +163,7 @@ def _failed_note(ax, n, label=FAILED_LABEL):
 # --- histogram -------------------------------------------------------------------------------
 
 def _finite(vals):
-    v = np.array([_num(x) for x in vals], dtype=float)
+    v = np.array([L.as_float(x) for x in vals], dtype=float)
     return v[np.isfinite(v)], int((~np.isfinite(v)).sum())
 
 
@@ -216,7 +173,7 @@ def histogram(study, rows, fig, out_dir):
     x, group = fig["x"], fig.get("group")
     summary = {"kind": "histogram", "x": x, "group": group, "file": fig["file"], "groups": {},
                "x_label": L.axis_label(x), "group_label": L.legend_title(group)}
-    groups = _groups(rows, group)
+    groups = L.grouped(rows, group)
     data = {}
     for g, rs in groups.items():
         vals, nonfinite = _finite([r.get(x) for r in _ok(rs)])
@@ -231,7 +188,7 @@ def histogram(study, rows, fig, out_dir):
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, (ax, (g, (v, nonfinite, failed))) in enumerate(zip(axes[:, 0], data.items())):
         panel = (i, n, colors[i % len(colors)], L.group(group, g), share, spans)
-        summary["groups"][_fmt(g)] = _histogram_panel(ax, panel, v, nonfinite, failed, x, group)
+        summary["groups"][L.fmt(g)] = _histogram_panel(ax, panel, v, nonfinite, failed, x, group)
     save_png(f, Path(out_dir) / fig["file"])
     return summary
 
@@ -299,22 +256,22 @@ def lines(study, rows, fig, out_dir):
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     allv = defaultdict(list)
     any_failed = any_unset = False
-    for gi, (g, rs) in enumerate(_groups(rows, group).items()):
+    for gi, (g, rs) in enumerate(L.grouped(rows, group).items()):
         color = colors[gi % len(colors)]
         glabel = L.group(group, g)
         by_x = defaultdict(list)
         for r in _ok(rs):
             by_x[r.get(x)].append(r)
         xs = sorted((v for v in by_x if np.isfinite(xa(v))), key=xa)
-        failed_x = sorted({r.get(x) for r in rs if r.get("status") != RowStatus.OK}, key=_sort_key)
+        failed_x = sorted({r.get(x) for r in rs if r.get("status") != RowStatus.OK}, key=L.sort_key)
         fpos = [xa(v) for v in failed_x if np.isfinite(xa(v))]
         any_failed |= bool(failed_x)
         gsum = {"label": glabel, "failed": len([r for r in rs if r.get("status") != RowStatus.OK]),
-                "failed_x": [_fmt(v) for v in failed_x]}
+                "failed_x": [L.fmt(v) for v in failed_x]}
         for ax, y in zip(axes[:, 0], ys):
             gsum[y] = _lines_panel(ax, y, (xa, xs, by_x), (color, glabel, group), fpos, allv)
             any_unset |= "no_value_x" in gsum[y]
-        summary["groups"][_fmt(g)] = gsum
+        summary["groups"][L.fmt(g)] = gsum
     for ax, y in zip(axes[:, 0], ys):
         _apply_scale(ax, "y", scale_for(allv[y]))
         ax.set_ylabel(textwrap.fill(L.axis_label(y), 34), fontsize=8.5)
@@ -357,7 +314,7 @@ def _lines_panel(ax, y, points, style, fpos, allv):
         out = {"min": math.nan, "max": math.nan, "spread": math.nan,
                "at_min_x": math.nan, "at_max_x": math.nan}
     if unset:
-        out["no_value_x"] = [_fmt(v) for v in unset]
+        out["no_value_x"] = [L.fmt(v) for v in unset]
     return out
 
 
@@ -399,13 +356,13 @@ def loglog(study, rows, fig, out_dir):
     ax.set_xscale("log")
     ax.set_yscale("log")
     drawn = False
-    for g, rs in _groups(rows, group).items():
-        summary["groups"][_fmt(g)], drew = _loglog_group(ax, rs, (x, y, group), L.group(group, g), fit_below)
+    for g, rs in L.grouped(rows, group).items():
+        summary["groups"][L.fmt(g)], drew = _loglog_group(ax, rs, (x, y, group), L.group(group, g), fit_below)
         drawn |= drew
     if not drawn:
         ax.set_ylim(1e-16, 1.0)
-    if fit_below is not None and math.isfinite(_num(fit_below)):
-        ax.axvline(_num(fit_below), color="0.5", lw=0.8, ls=":", label=f"order fitted below {_fmt(fit_below)}")
+    if fit_below is not None and math.isfinite(L.as_float(fit_below)):
+        ax.axvline(L.as_float(fit_below), color="0.5", lw=0.8, ls=":", label=f"order fitted below {L.fmt(fit_below)}")
     if any(v["failed"] for v in summary["groups"].values()):
         ax.text(0.0, 1.01, "x on the top edge: failed runs at that x", fontsize=7,
                 transform=ax.transAxes, va="bottom")
@@ -423,160 +380,39 @@ def _loglog_group(ax, rs, keys, glabel, fit_below):
     below ``fit_below``. Returns ``(its summary, whether anything was drawn)``."""
     x, y, group = keys
     drawn = False
-    rs = sorted(rs, key=lambda r: _sort_key(r.get(x)))
-    good = [r for r in rs if _stable(r) and _num(r.get(x)) > 0 and _num(r.get(y)) > 0
-            and np.isfinite(_num(r.get(y)))]
+    rs = sorted(rs, key=lambda r: L.sort_key(r.get(x)))
+    good = [r for r in rs if _stable(r) and L.as_float(r.get(x)) > 0 and L.as_float(r.get(y)) > 0
+            and np.isfinite(L.as_float(r.get(y)))]
     unstable = [r for r in rs if r.get("status") == RowStatus.OK and not r.get("stable")
-                and _num(r.get(x)) > 0 and 0 < _num(r.get(y)) < math.inf]
+                and L.as_float(r.get(x)) > 0 and 0 < L.as_float(r.get(y)) < math.inf]
     failed = [r for r in rs if r.get("status") != RowStatus.OK]
-    line, = ax.plot([_num(r[x]) for r in good], [_num(r[y]) for r in good], "o-", ms=4,
+    line, = ax.plot([L.as_float(r[x]) for r in good], [L.as_float(r[y]) for r in good], "o-", ms=4,
                     label=glabel)
     drawn |= bool(good)
     if unstable:
-        ax.plot([_num(r[x]) for r in unstable], [_num(r[y]) for r in unstable], "s", mfc="none",
+        ax.plot([L.as_float(r[x]) for r in unstable], [L.as_float(r[y]) for r in unstable], "s", mfc="none",
                 color=line.get_color(), ms=7, label=f"unstable runs, {glabel}")
         drawn = True
-    fx = [_num(r.get(x)) for r in failed if _num(r.get(x)) > 0 and np.isfinite(_num(r.get(x)))]
+    fx = [L.as_float(r.get(x)) for r in failed if L.as_float(r.get(x)) > 0 and np.isfinite(L.as_float(r.get(x)))]
     _mark_failed(ax, fx, line.get_color(), _failed_label(group, glabel))
     fit = defaultdict(list)
     for r in good:
-        if _num(r[x]) <= fit_below:
-            fit[_num(r[x])].append(_num(r[y]))
+        if L.as_float(r[x]) <= fit_below:
+            fit[L.as_float(r[x])].append(L.as_float(r[y]))
     order = None
     if len(fit) >= 2:                     # a slope needs two distinct x
         xs = sorted(fit)
         order = _slope([math.log(v) for v in xs], [math.log(_mean(fit[v])) for v in xs])
     first_bad = next((r.get(x) for r in rs if not _stable(r)), None)
     last_good = max((r[x] for r in rs if _stable(r) and L.is_number(r.get(x)) and
-                     (first_bad is None or _num(r[x]) < _num(first_bad))), default=None)
+                     (first_bad is None or L.as_float(r[x]) < L.as_float(first_bad))), default=None)
     return {"order": order, "fit_below": fit_below,
             "largest_stable": last_good, "first_unstable": first_bad,
             "errors": {str(r[x]): r.get(y) for r in good},
             "label": glabel, "failed": len(failed),
             "unstable": len(unstable),
-            "failed_x": [_fmt(r.get(x)) for r in failed]}, drawn
+            "failed_x": [L.fmt(r.get(x)) for r in failed]}, drawn
 
 
 def draw(study, rows, fig, out_dir):
     return {"histogram": histogram, "lines": lines, "loglog": loglog}[fig["kind"]](study, rows, fig, out_dir)
-
-
-# --- report section --------------------------------------------------------------------------
-
-_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
-
-
-def failure_key(message):
-    """The cause of a failure: its message with the numbers (times, step sizes, values)
-    replaced by ``#``, so that runs failing alike at different times group together."""
-    return _NUMBER.sub("#", str(message or "")).strip()
-
-
-def failure_causes(rows):
-    """``[(count, first full message, statuses)]`` of the failed rows, grouped by
-    :func:`failure_key`, in the order the causes first occur."""
-    out = {}
-    for r in rows:
-        if r.get("status") == RowStatus.OK:
-            continue
-        msg = str(r.get("error") or "(no error message)")
-        k = failure_key(msg)
-        if k not in out:
-            out[k] = [0, msg, []]
-        out[k][0] += 1
-        if r.get("status") not in out[k][2]:
-            out[k][2].append(r.get("status"))
-    return [tuple(v) for v in out.values()]
-
-
-def ratio_sentence(what, a_label, a, b_label, b):
-    """``"<what> is R times larger with <A> than with <B>"`` with the order chosen so that
-    R >= 1 (or says that one or both are zero)."""
-    if not (np.isfinite(a) and np.isfinite(b)):
-        return None
-    if a == b:
-        return f"{what} is the same with {a_label} and with {b_label} ({a:.3g})."
-    if min(a, b) <= 0:
-        zero, other = (a_label, b_label) if a <= 0 else (b_label, a_label)
-        return f"{what} is 0 with {zero} and {max(a, b):.3g} with {other}."
-    (hi_l, hi), (lo_l, lo) = sorted([(a_label, a), (b_label, b)], key=lambda kv: -kv[1])
-    return (f"{what} is {hi / lo:.3g} times larger with {hi_l} than with {lo_l} "
-            f"({hi:.3g} against {lo:.3g}).")
-
-
-def _failures(s, rows):
-    """Failed runs per group of a figure, with the smallest x where they start."""
-    out = []
-    group, x = s.get("group"), s.get("x")
-    for g, rs in _groups(rows, group).items():
-        bad = [r for r in rs if r.get("status") != RowStatus.OK]
-        if bad:
-            nums = [_num(r.get(x)) for r in bad if L.is_number(r.get(x))]
-            where = ""
-            if nums and x not in (None, "") and all(r.get(x) is not None for r in bad):
-                where = f", from {L.name(x)} `{x}` = {_fmt(min(nums))} on"
-            out.append(f"{L.group(group, g)}: {len(bad)} of {len(rs)} runs failed{where} "
-                       f"(causes below; the error column of the table has each message).")
-    return out
-
-
-def _n(v, fmt=".4g"):
-    return "-" if v is None or not np.isfinite(v) else format(v, fmt)
-
-
-def _conclusions(s, rows=()):
-    out = _failures(s, rows) if s["kind"] != "loglog" else []
-    if s["kind"] == "histogram":
-        x = s["x"]
-        for g, v in s["groups"].items():
-            out.append(f"{v.get('label', g)}: {L.ref(x)} has mean {_n(v['mean'])} (std {_n(v['std'], '.3g')}), "
-                       f"range [{_n(v['min'])}, {_n(v['max'])}], largest |{x}| {_n(v['max_abs'], '.3g')} "
-                       f"over {v['n']} runs.")
-        if len(s["groups"]) == 2:
-            (g1, a), (g2, b) = s["groups"].items()
-            sentence = ratio_sentence(f"The largest |{x}|", a.get("label", g1), a["max_abs"],
-                                      b.get("label", g2), b["max_abs"])
-            if sentence:
-                out.append(sentence)
-    elif s["kind"] == "lines":
-        x = s["x"]
-        for y in s["y"]:
-            spreads = {g: v[y]["spread"] for g, v in s["groups"].items() if np.isfinite(v[y]["spread"])}
-            parts = ", ".join(f"{v.get('label', g)}: {_n(v[y]['min'])} .. {_n(v[y]['max'])} "
-                              f"(at the smallest / largest {L.quantity(x).symbol or x}: "
-                              f"{_n(v[y]['at_min_x'])} / {_n(v[y]['at_max_x'])})"
-                              for g, v in s["groups"].items())
-            text = f"{L.ref(y)} across {L.ref(x)}: {parts}"
-            if spreads:
-                most = max(spreads, key=spreads.get)
-                text += (f"; it depends most on {L.quantity(x).symbol or x} for "
-                         f"{s['groups'][most].get('label', most)} (spread {spreads[most]:.3g})")
-            out.append(text + ".")
-    else:
-        x = s["x"]
-        sym = L.quantity(x).symbol or x
-        for g, v in s["groups"].items():
-            order = "-" if v["order"] is None else f"{v['order']:.3f}"
-            out.append(f"{v.get('label', g)}: fitted order {order} of {L.ref(s['y'])} in {L.ref(x)} "
-                       f"for {sym} <= {_fmt(v['fit_below'])}; stable up to {sym} = {_fmt(v['largest_stable'])}, "
-                       + (f"unstable or failed from {sym} = {_fmt(v['first_unstable'])} on."
-                          if v["first_unstable"] is not None else "stable over the whole range."))
-    return out
-
-
-def section(study, rows, summaries):
-    failed = [r for r in rows if r.get("status") != RowStatus.OK]
-    lines = [f"### Study `{study.name}`", "", study.description, "",
-             f"{len(rows)} runs ({len(failed)} failed), table `studies/{study.name}/results.csv`.", ""]
-    for s in summaries:
-        lines += [f"![{study.name}](studies/{study.name}/{s['file']})", ""]
-        lines += [f"- {c}" for c in _conclusions(s, rows)]
-        lines.append("")
-    if failed:
-        lines += ["Failed runs by cause (count x the first run's error message; runs of one cause "
-                  "differ only in the numbers in it):", ""]
-        for n, msg, statuses in failure_causes(failed):
-            kind = "" if statuses == [RowStatus.FAILED] else f" [{', '.join(str(s) for s in statuses)}]"
-            lines.append(f"- {n} x {msg}{kind}")
-        lines.append("")
-    return "\n".join(lines) + "\n"

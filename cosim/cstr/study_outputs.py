@@ -160,7 +160,7 @@ def _strict(value):
 
 def write_outputs(study, rows, out_dir):
     """Table, figures, summary and the report section, each written atomically."""
-    from . import study_figures
+    from . import report_text, study_figures
     out_dir = Path(out_dir)
     atomic_write_text(out_dir / "results.csv", table_csv(study, rows))
     (out_dir / PARTIAL).unlink(missing_ok=True)
@@ -173,5 +173,5 @@ def write_outputs(study, rows, out_dir):
            "failed": len(failed), "figures": summaries}
     atomic_write_text(out_dir / "summary.json", json.dumps(_strict(doc), indent=2, default=str,
                                                            allow_nan=False) + "\n")
-    atomic_write_text(out_dir / "section.md", study_figures.section(study, rows, summaries))
+    atomic_write_text(out_dir / "section.md", report_text.section(study, rows, summaries))
     return doc
