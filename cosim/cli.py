@@ -394,25 +394,12 @@ def build_parser():
     import argparse
     version = package_version("cosim")
     Parser = parser_class(NAME)
-    common = Parser(add_help=False)
-    add_global_options(common, sub=True, prog="python -m cosim", version=version)
+    common = _common_options(Parser, version)
     parser = Parser(prog="python -m cosim", description=DESCRIPTION, epilog=EPILOG,
                     formatter_class=argparse.RawDescriptionHelpFormatter)
     add_global_options(parser, sub=False, prog="python -m cosim", version=version)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
-    from .files import MAX_ENTRIES, MAX_ENTRY_BYTES, MAX_EXTRACT_BYTES
-    archives = Parser(add_help=False)
-    group = archives.add_argument_group(
-        "archives", "every .ssp and .fmu (an FMU inside an .ssp too) is read within these limits, "
-        "counted while inflating; an archive over one is refused (exit 2), naming it, the entry "
-        "and the option")
-    group.add_argument("--max-entry-bytes", type=_size, default=MAX_ENTRY_BYTES, metavar="SIZE",
-                       help="what one entry may inflate to (default 256M; K, M, G: KiB, MiB, GiB)")
-    group.add_argument("--max-extract-bytes", type=_size, default=MAX_EXTRACT_BYTES, metavar="SIZE",
-                       help="what the entries read from one archive may inflate to, in all (default 1G)")
-    group.add_argument("--max-entries", type=_positive_int, default=MAX_ENTRIES, metavar="N",
-                       help=f"entries one archive may hold (default {MAX_ENTRIES})")
+    archives = _archive_options(Parser)
 
     def command(name, help, description):
         return sub.add_parser(name, help=help, description=description, parents=[common, archives])
@@ -450,6 +437,39 @@ def build_parser():
     p.add_argument("--input-file", default=None, metavar="F.csv",
                    help="input signals (fmpy's CSV: a header with time and comp.var names)")
     p.set_defaults(func=cmd_simulate)
+    _add_check_commands(command)
+    return parser
+
+
+def _common_options(Parser, version):
+    """The parent parser of the global options (--quiet, --verbose, --version) as every command
+    takes them after its name (defaults suppressed: cosim.console.add_global_options)."""
+    common = Parser(add_help=False)
+    add_global_options(common, sub=True, prog="python -m cosim", version=version)
+    return common
+
+
+def _archive_options(Parser):
+    """The parent parser of every command's archive limits (--max-entry-bytes,
+    --max-extract-bytes, --max-entries)."""
+    from .files import MAX_ENTRIES, MAX_ENTRY_BYTES, MAX_EXTRACT_BYTES
+    archives = Parser(add_help=False)
+    group = archives.add_argument_group(
+        "archives", "every .ssp and .fmu (an FMU inside an .ssp too) is read within these limits, "
+        "counted while inflating; an archive over one is refused (exit 2), naming it, the entry "
+        "and the option")
+    group.add_argument("--max-entry-bytes", type=_size, default=MAX_ENTRY_BYTES, metavar="SIZE",
+                       help="what one entry may inflate to (default 256M; K, M, G: KiB, MiB, GiB)")
+    group.add_argument("--max-extract-bytes", type=_size, default=MAX_EXTRACT_BYTES, metavar="SIZE",
+                       help="what the entries read from one archive may inflate to, in all (default 1G)")
+    group.add_argument("--max-entries", type=_positive_int, default=MAX_ENTRIES, metavar="N",
+                       help=f"entries one archive may hold (default {MAX_ENTRIES})")
+    return archives
+
+
+def _add_check_commands(command):
+    """The commands that read a system without running it: info and validate (``command(name,
+    help, description)`` adds one)."""
     p = command("info", "components, parameters, connections, schedule, loops, warnings",
                 "Read and check SYSTEM and print its components, parameters, connections (with "
                 "their transformations), the Gauss-Seidel schedule, algebraic loops and warnings; "
@@ -462,7 +482,6 @@ def build_parser():
                 "and a one-line verdict.")
     p.add_argument("system", help=".ssp, .ssd or .fmu")
     p.set_defaults(func=cmd_validate)
-    return parser
 
 
 def _prepare(argv):

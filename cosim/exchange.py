@@ -328,16 +328,7 @@ class Exchange:
         component's inputs are set from the freshest values, then its outputs read, in the
         loop's order. Warm start: the first reading uses the inputs the FMUs still hold from
         the previous communication point. Sweeps are counted in ``loop_stats``."""
-        feeds = {}
-        for a, b in self.resolved.connections:
-            feeds.setdefault(b.component, []).append((b.name, (a.component, a.name)))
-        comps = list(dict.fromkeys(comp for comp, _ in op.nodes))
-        gets_of = {c: [g for comp, out in op.nodes if comp == c for g in self._get(comp, [out])] for c in comps}
-        gets = [g for c in comps for g in gets_of[c]]
-        sweep = []
-        for comp in comps:
-            pending = [(i, src) for i, src in feeds.get(comp, ()) if src in self.slots]
-            sweep += (self._set(comp, pending) if pending else []) + gets_of[comp]
+        comps, gets, sweep = self._loop_ops(op)
         offsets = [self.slots[n] for n in op.nodes]
         bits = [self.types[i] in BIT_TYPES for i in offsets]     # compared as integers, exactly
         names = [f"{c}.{o}" for c, o in op.nodes]
@@ -377,6 +368,22 @@ class Exchange:
                 f"algebraic loop {' -> '.join(names)} did not converge in {max_it} Gauss-Seidel sweeps "
                 f"(last relative change {change:.3g}, tolerance {tol:g}); values {current}")
         return loop
+
+    def _loop_ops(self, op):
+        """``(components, gets, sweep)`` of the loop ``op``: its components in the loop's order,
+        the ops reading its outputs (the warm start), and one Gauss-Seidel sweep: each
+        component's inputs set from the values in the row, then its outputs read."""
+        feeds = {}
+        for a, b in self.resolved.connections:
+            feeds.setdefault(b.component, []).append((b.name, (a.component, a.name)))
+        comps = list(dict.fromkeys(comp for comp, _ in op.nodes))
+        gets_of = {c: [g for comp, out in op.nodes if comp == c for g in self._get(comp, [out])] for c in comps}
+        gets = [g for c in comps for g in gets_of[c]]
+        sweep = []
+        for comp in comps:
+            pending = [(i, src) for i, src in feeds.get(comp, ()) if src in self.slots]
+            sweep += (self._set(comp, pending) if pending else []) + gets_of[comp]
+        return comps, gets, sweep
 
     def __call__(self, t, row=None):
         """Run the exchange at time t on ``row`` (an address; default the scratch row)."""
@@ -419,31 +426,8 @@ def generate_fixed_loop(exchange, instances, check_finite=True):
     when the sum is not finite. Returns the number of rows kept.
     """
     env = {}
-    body = []
-    for i, op in enumerate(exchange.ops):
-        env[f"op{i}"] = op.run
-        if isinstance(op, FAST):                           # the call inline, op.run on failure
-            env.update({f"f{i}": op.fn, f"c{i}": op.handle, f"v{i}": op.vrs})
-            tail = "".join(f", {a}" for a in op.instance.value_args(op.n))   # FMI 3.0: nValues
-            body.append(f"            if f{i}(c{i}, v{i}, {op.n}, row + {op.offset}{tail}) > {FAILED}: op{i}(row, t)")
-        else:
-            body.append(f"            op{i}(row, t)")
-    numeric = [j for j, typ in enumerate(exchange.types) if is_finite_type(typ)]   # integers: always finite
-    if check_finite and numeric:
-        terms = " + ".join(f"block[o + {j + 1}]" for j in numeric)
-        body += ["            o = r * width", f"            x = {terms}",
-                 "            if x - x != 0.0: nonfinite(r, t)"]
-    steps = []
-    for j, inst in enumerate(instances.values()):
-        # the raw doStep inline with its out-arguments (FMI 3.0), the end the FMU asked for read back
-        env.update({f"d{j}": inst.raw_do_step, f"s{j}": inst.handle, f"i{j}": inst})
-        args = "".join(f", {a}" for a in inst.raw_do_step_args)
-        asked = ""
-        if inst.terminate_flag is not None:
-            env[f"x{j}"] = inst.terminate_flag
-            asked = f" or x{j}.value"
-        steps.append(f"            st = d{j}(s{j}, t, hk, 1{args})\n"
-                     f"            if st > {FAILED}{asked}: i{j}.step_failed(st, t, hk)")
+    body = _exchange_lines(exchange, env, check_finite)
+    steps = _step_lines(instances, env)
     src = "\n".join([
         "def loop(t0, t1, k0, m, n, h, every, base, row_bytes, flag, tick, progress, record_extra, block, nonfinite, count, done):",
         "    r = count[0]",
@@ -473,6 +457,42 @@ def generate_fixed_loop(exchange, instances, check_finite=True):
     ])
     exec(_compile_source(src, "cosim fixed-step loop"), env)
     return env["loop"]
+
+
+def _exchange_lines(exchange, env, check_finite):
+    """The fixed-step loop's lines of the exchange (its ops' calls, the RealCalls inline) and,
+    with ``check_finite``, of the sum of the row's numeric values; their names go into ``env``."""
+    body = []
+    for i, op in enumerate(exchange.ops):
+        env[f"op{i}"] = op.run
+        if isinstance(op, FAST):                           # the call inline, op.run on failure
+            env.update({f"f{i}": op.fn, f"c{i}": op.handle, f"v{i}": op.vrs})
+            tail = "".join(f", {a}" for a in op.instance.value_args(op.n))   # FMI 3.0: nValues
+            body.append(f"            if f{i}(c{i}, v{i}, {op.n}, row + {op.offset}{tail}) > {FAILED}: op{i}(row, t)")
+        else:
+            body.append(f"            op{i}(row, t)")
+    numeric = [j for j, typ in enumerate(exchange.types) if is_finite_type(typ)]   # integers: always finite
+    if check_finite and numeric:
+        terms = " + ".join(f"block[o + {j + 1}]" for j in numeric)
+        body += ["            o = r * width", f"            x = {terms}",
+                 "            if x - x != 0.0: nonfinite(r, t)"]
+    return body
+
+
+def _step_lines(instances, env):
+    """The fixed-step loop's lines of every instance's doStep (the raw call inline with its
+    out-arguments, FMI 3.0; the end the FMU asked for read back); their names go into ``env``."""
+    steps = []
+    for j, inst in enumerate(instances.values()):
+        env.update({f"d{j}": inst.raw_do_step, f"s{j}": inst.handle, f"i{j}": inst})
+        args = "".join(f", {a}" for a in inst.raw_do_step_args)
+        asked = ""
+        if inst.terminate_flag is not None:
+            env[f"x{j}"] = inst.terminate_flag
+            asked = f" or x{j}.value"
+        steps.append(f"            st = d{j}(s{j}, t, hk, 1{args})\n"
+                     f"            if st > {FAILED}{asked}: i{j}.step_failed(st, t, hk)")
+    return steps
 
 
 def nonfinite_error(exchange, values, t):
