@@ -1,5 +1,6 @@
 """Issue 28, item 2: no import circle in the master ``cosim`` nor in the application
-``cstr_cosim`` (the folder cosim/cstr), and no private name taken across modules.
+``cstr_cosim`` (the folder cosim/cstr), and no private name taken across modules; item 4:
+functions that do one job (at most 50 lines, cyclomatic complexity at most 15).
 
 Every module is parsed with :mod:`ast` (nothing is imported); the graph holds the imports at
 module level and inside functions alike: an import deferred into a function to dodge a circle
@@ -161,3 +162,107 @@ def test_the_graph_sees_deferred_imports():
     assert circles({"a": [("b", [], 1)], "b": [("c", [], 2)], "c": [("a", [], 3)], "d": [("a", [], 4)]}) \
         == [(["a", "b", "c"], [["a", "b", "c", "a"]])]
     assert circles({"a": [("b", [], 1)], "b": [], "c": [("c", [], 2)]}) == []
+
+
+MAX_LINES = 50           # a function's lines, from its ``def`` to its last line (docstring included)
+MAX_COMPLEXITY = 15      # McCabe, counted as ruff's C901 counts it (pyproject: max-complexity)
+# over MAX_LINES for now: being reworked with the run settings (cosim.settings), on their own branch
+LONG_FOR_NOW = {"cosim.master.simulate", "cosim.simulation.Simulation.initialize"}
+
+
+def functions(package):
+    """``[(qualified name, ast node)]`` of every function and method of the package's modules,
+    nested ones too (``outer.inner``)."""
+    out = []
+
+    def visit(node, prefix):
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                out.append((f"{prefix}.{child.name}", child))
+                visit(child, f"{prefix}.{child.name}")
+            elif isinstance(child, ast.ClassDef):
+                visit(child, f"{prefix}.{child.name}")
+            else:
+                visit(child, prefix)
+    for name, path in modules(package).items():
+        visit(ast.parse(path.read_text(), str(path)), name)
+    return out
+
+
+def complexity(function):
+    """McCabe's cyclomatic complexity of a function as ruff (C901) counts it: 1, plus 1 per
+    ``if``/``elif``, ``for``, ``while``, ``except``, ``match`` case, ``try``'s ``else`` and
+    nested ``def`` (whose body counts in); ``and``/``or`` and comprehensions count nothing."""
+    def count(stmts):
+        n = 0
+        for s in stmts:
+            if isinstance(s, (ast.If, ast.For, ast.AsyncFor, ast.While)):
+                n += 1 + count(s.body) + count(s.orelse)
+            elif isinstance(s, (ast.With, ast.AsyncWith, ast.ClassDef)):
+                n += count(s.body)
+            elif isinstance(s, (ast.Try, ast.TryStar)):
+                n += count(s.body) + (1 if s.orelse else 0) + count(s.orelse) + count(s.finalbody)
+                n += sum(1 + count(h.body) for h in s.handlers)
+            elif isinstance(s, ast.Match):
+                n += sum(1 + count(c.body) for c in s.cases)
+            elif isinstance(s, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                n += 1 + count(s.body)
+        return n
+    return 1 + count(function.body)
+
+
+def length(function):
+    return function.end_lineno - function.lineno + 1
+
+
+@pytest.mark.parametrize("package", sorted(PACKAGES))
+def test_functions_do_one_job(package):
+    """No function over MAX_LINES lines (but those of LONG_FOR_NOW) nor over MAX_COMPLEXITY."""
+    found = functions(package)
+    long = {name: length(f) for name, f in found if length(f) > MAX_LINES}
+    assert not long.keys() - LONG_FOR_NOW, f"functions over {MAX_LINES} lines: " + ", ".join(
+        f"{n} ({k})" for n, k in sorted(long.items()) if n not in LONG_FOR_NOW)
+    mine = {n for n in LONG_FOR_NOW if n.startswith(package + ".")}
+    assert mine <= long.keys(), f"take them off LONG_FOR_NOW, no longer over {MAX_LINES} lines: " \
+        + ", ".join(sorted(mine - long.keys()))
+    tangled = {name: complexity(f) for name, f in found if complexity(f) > MAX_COMPLEXITY}
+    assert not tangled, f"functions over complexity {MAX_COMPLEXITY}: " + ", ".join(
+        f"{n} ({k})" for n, k in sorted(tangled.items()))
+
+
+CHECKER_SAMPLE = '''
+def f(x):
+    """Doc."""
+    if x and x > 1:                     # 1 (and: 0)
+        return 1
+    elif x:                             # 1
+        pass
+    for i in [j for j in x if j]:       # 1 (the comprehension: 0)
+        while i:                        # 1
+            i -= 1
+    try:
+        pass
+    except ValueError:                  # 1
+        pass
+    except TypeError:                   # 1
+        pass
+    else:                               # 1
+        pass
+
+    def g():                            # 1
+        if x:                           # 1
+            pass
+    with open(x):
+        if x:                           # 1
+            pass
+    return g
+'''
+
+
+def test_the_checker_counts_lines_and_complexity():
+    """The checker itself, on code whose counts are known, and on the real tree."""
+    f = ast.parse(CHECKER_SAMPLE).body[0]
+    assert (length(f), complexity(f)) == (25, 11)
+    names = dict(functions("cosim"))
+    assert "cosim.exchange.Exchange._loop.loop" in names and "cosim.ssp.load_system" in names
+    assert length(names["cosim.master.simulate"]) > MAX_LINES
