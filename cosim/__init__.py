@@ -15,16 +15,16 @@ from .errors import (AlgebraicLoopError, ArchiveError, CosimError, InvalidValueE
 _LAZY = {"simulate": "master", "Simulation": "simulation", "SimulationState": "simulation", "time_grid": "schedule", "Result": "results", "write_csv": "results",
          "load_system": "ssp", "save_ssp": "ssp", "System": "system", "Component": "system",
          "Connection": "system", "Linear": "system", "Mapping": "system", "Unit": "system",
-         "check": "system"}
+         "check": "system", "RunSettings": "settings", "FixedStep": "settings", "VariableStep": "settings"}
 
 __all__ = ["simulate", "Simulation", "SimulationState", "time_grid", "Result", "write_csv", "load_system", "save_ssp", "System",
            "Component", "Connection", "Linear", "Mapping", "Unit", "check", "CosimError",
            "AlgebraicLoopError", "SystemDescriptionError", "Terminated", "ArchiveError", "InvalidValueError",
-           "ThreadError", "MinStepError", "MinStepWarning", "Status"]
+           "ThreadError", "MinStepError", "MinStepWarning", "Status", "RunSettings", "FixedStep", "VariableStep"]
 
 
 _MODULES = ("arguments", "cli", "console", "errors", "exchange", "files", "fmi", "fmi2", "fmi3", "fmitypes", "inputs", "instances", "interrupts", "master", "recording",
-            "results", "schedule", "simulation", "single_fmu", "ssp", "system")
+            "results", "schedule", "settings", "simulation", "single_fmu", "ssp", "system")
 
 
 def __getattr__(name):

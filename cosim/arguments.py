@@ -1,10 +1,11 @@
-"""The checks of the public API's arguments, in one place: :func:`cosim.simulate` and
-:class:`cosim.Simulation` (:func:`check_run`), :func:`cosim.load_system` and
+"""The checks of the public API's arguments, in one place: the fields of the settings records
+of :mod:`cosim.settings` (:func:`cosim.settings.check_run`, :func:`cosim.simulate` and
+:class:`cosim.Simulation`), :func:`cosim.load_system` and
 :func:`cosim.save_ssp` (:func:`check_path`), the CSV output file of the Python API and of the
 command line (:func:`check_output_path`), and the checks of single values they and the
 constructors of :class:`cosim.System`, :class:`cosim.Component` and :class:`cosim.Connection`
 (:func:`cosim.system.check_fields`) are made of. It imports nothing of the master but its
-errors and the coupling methods: every other module may use it.
+errors: every other module may use it.
 
 A wrong argument is a :class:`SystemDescriptionError` naming the argument, what was given
 and what would be valid, on one line, raised before any FMU is instantiated (and before the
@@ -18,9 +19,6 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from .errors import SystemDescriptionError
-from .schedule import METHODS
-
-_NO = object()
 
 
 def show(value, limit=60):
@@ -114,7 +112,7 @@ def check_output_path(path, what=None):
     os.unlink(probe)
 
 
-def _parameters(value):
+def check_parameters(value):
     if value is None:
         return
     valid = 'a mapping {"component.variable": value}, e.g. {"controller.k1": -2.0}'
@@ -127,47 +125,10 @@ def _parameters(value):
             refuse(f"parameters[{k!r}]", v, "a number, a bool or a string")
 
 
-def _record(value):
+def check_record(value):
     valid = 'a list of "component.variable" names'
     if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple, set, frozenset)):
         refuse("record", value, valid)
     for v in value:
         if not isinstance(v, str) or not v:
             refuse("record", v, valid, f"the entry {show(v)} is not a variable name")
-
-
-AT_MIN_STEP = ("warn", "stop")     # variable step pinned at min_step: say so once and go on, or stop
-
-
-def check_run(*, start_time=None, stop_time=None, step_size=None, parameters=None,
-              method="gauss-seidel", output_interval=None, record=(), output_file=_NO,
-              variable_step=False, rtol=None, atol=None, min_step=None, max_step=None,
-              loop_tolerance=1e-12, max_loop_iterations=100, progress=None, check_finite=True,
-              max_memory=1, input=None, at_min_step="warn"):
-    """Check the keywords of :func:`cosim.simulate` / :class:`cosim.Simulation` (types and
-    ranges; the system-dependent checks follow in :func:`cosim.system.check`)."""
-    # the experiment: numbers here, their ranges (finite, stop after start, step > 0) checked
-    # by cosim.system.check with the system's own defaults ("experiment: step size ...")
-    for name, v in (("start_time", start_time), ("stop_time", stop_time), ("step_size", step_size)):
-        real(name, v, finite=False)
-    _parameters(parameters)
-    if not isinstance(method, str) or method not in METHODS:
-        refuse("method", method, "one of " + ", ".join(map(repr, METHODS)),
-                f"{show(method)} is not a method")
-    real("output_interval", output_interval, positive=True)
-    _record(record)
-    if output_file is not _NO and check_path("output_file", output_file, optional=True) is not None:
-        check_output_path(output_file)
-    boolean("variable_step", variable_step)
-    for name, v in (("rtol", rtol), ("atol", atol), ("min_step", min_step), ("max_step", max_step)):
-        real(name, v, positive=True)
-    if not isinstance(at_min_step, str) or at_min_step not in AT_MIN_STEP:
-        refuse("at_min_step", at_min_step, "one of " + ", ".join(map(repr, AT_MIN_STEP)),
-                f"{show(at_min_step)} is not a choice")
-    real("loop_tolerance", loop_tolerance, positive=True, optional=False)
-    integer("max_loop_iterations", max_loop_iterations, minimum=1)
-    if progress is not None and not callable(progress):
-        refuse("progress", progress, "a callable progress(t, stop_time), or None")
-    boolean("check_finite", check_finite)
-    integer("max_memory", max_memory, minimum=1)
-    # input: checked by cosim.inputs.InputTable (a numpy structured array)

@@ -209,13 +209,21 @@ def cmd_simulate(args):
 
 
 def _simulate(simulate, system, parameters, args):
-    return simulate(system, start_time=args.start_time, stop_time=args.stop_time,
-                    step_size=args.step_size, method=args.method,
-                    parameters=parameters, record=args.record or (),
-                    output_interval=args.output_interval, output_file=args.output_file,
-                    variable_step=args.variable_step, progress=_progress(args),
-                    input=_input_table(args.input_file), rtol=args.rtol, atol=args.atol,
-                    min_step=args.min_step, max_step=args.max_step, at_min_step=args.at_min_step)
+    from .settings import RunSettings
+    run = RunSettings(start_time=args.start_time, stop_time=args.stop_time, step_size=args.step_size,
+                      parameters=parameters, output_interval=args.output_interval,
+                      record=args.record or (), input=_input_table(args.input_file))
+    return simulate(system, run=run, algorithm=_algorithm(args), output_file=args.output_file,
+                    progress=_progress(args))
+
+
+def _algorithm(args):
+    """The options' algorithm: a FixedStep, or with --variable-step a VariableStep (its options
+    without --variable-step are checked and ignored, as simulate() does)."""
+    from .settings import FixedStep, VariableStep
+    variable = VariableStep(method=args.method, rtol=args.rtol, atol=args.atol, min_step=args.min_step,
+                            max_step=args.max_step, at_min_step=args.at_min_step)
+    return variable if args.variable_step else FixedStep(method=args.method)
 
 
 def _num(x):
@@ -437,8 +445,8 @@ def build_parser():
     p.add_argument("--output-interval", type=float, default=None, metavar="DT",
                    help="rows every DT (default: every step)")
     p.add_argument("--variable-step", action="store_true", help="step-doubling error control")
-    p.add_argument("--rtol", type=float, default=None, help="variable step: relative tolerance (default 0.03)")
-    p.add_argument("--atol", type=float, default=None, help="variable step: absolute tolerance (default 0.03)")
+    p.add_argument("--rtol", type=float, default=None, help="variable step: relative tolerance (default 0.03, cosim.settings.VARIABLE_RTOL)")
+    p.add_argument("--atol", type=float, default=None, help="variable step: absolute tolerance (default 0.03, cosim.settings.VARIABLE_ATOL)")
     p.add_argument("--min-step", type=float, default=None,
                    help="variable step: smallest step (default: the step size without --rtol/--atol)")
     p.add_argument("--max-step", type=float, default=None, help="variable step: largest step")

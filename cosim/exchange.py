@@ -221,7 +221,7 @@ class Exchange:
         :class:`LoopSolve`, :class:`InputValues`), each with ``run(row, t)``.
     """
 
-    def __init__(self, plan, instances, resolved, loop_tolerance=1e-12, max_loop_iterations=100):
+    def __init__(self, plan, instances, resolved, loop_tolerance, max_loop_iterations):
         self.instances = instances
         self.resolved = resolved
         self.loop_tolerance = loop_tolerance

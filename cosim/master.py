@@ -7,26 +7,30 @@ import threading
 from pathlib import Path
 
 from . import console, no_fmu
-from .arguments import check_run
 from .errors import CosimError, SystemDescriptionError, Terminated
-from .recording import MAX_MEMORY
 from .results import check_csv_names, write_csv
+from .settings import check_run
 from .schedule import METHODS, grid_steps, time_grid  # noqa: F401 (part of this module's interface)
 from .simulation import Simulation
 from .ssp import as_system
 
 
-def simulate(system, *, start_time=None, stop_time=None, step_size=None, parameters=None,
-             method="gauss-seidel", output_interval=None, record=(), output_file=None,
-             variable_step=False, rtol=None, atol=None, min_step=None, max_step=None,
-             loop_tolerance=1e-12, max_loop_iterations=100, progress=None, check_finite=True,
-             max_memory=MAX_MEMORY, input=None, at_min_step="warn"):
+def simulate(system, *, run=None, algorithm=None, output_file=None, progress=None, **keywords):
     """Co-simulate a system of FMI 2.0 and FMI 3.0 co-simulation FMUs.
+
+    The settings are two records of :mod:`cosim.settings`, ``run=`` (:class:`cosim.RunSettings`)
+    and ``algorithm=`` (:class:`cosim.FixedStep` or :class:`cosim.VariableStep`), or their fields
+    as keywords (a thin form of them: ``simulate(s, stop_time=2.0)`` is
+    ``simulate(s, run=cosim.RunSettings(stop_time=2.0))``, ``variable_step=True`` picks
+    VariableStep); the defaults are the records'. Checked once, before any FMU is instantiated.
 
     Parameters
     ----------
     system : System or str or Path
         A :class:`cosim.System`, or the path of an ``.ssp`` archive or ``.ssd`` file.
+    run, algorithm : RunSettings, FixedStep or VariableStep, optional
+        The settings as records (default: ``RunSettings()``, ``FixedStep()``); the keywords
+        below are their fields.
     start_time, stop_time, step_size : float, optional
         Override the system's default experiment (step_size is the communication step,
         or the first step in variable-step mode).
@@ -48,7 +52,8 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
         Step-doubling error control with rollback through fmi2Get/SetFMUstate.
     rtol, atol, min_step, max_step : float
         Tolerances and step limits of the variable-step mode. Defaults: rtol = atol = 0.03
-        (``cosim.simulation.VARIABLE_RTOL``, ``VARIABLE_ATOL``), the error held per unit step;
+        (``cosim.settings.VARIABLE_RTOL``, ``VARIABLE_ATOL``; tuned on the CSTR paper's case 2,
+        see docs/master.md), the error held per unit step;
         min_step the system's step size when neither tolerance is given (then a run never takes
         more steps than the fixed-step default), else 1e-9 of the run; max_step the run.
     at_min_step : {"warn", "stop"}
@@ -93,27 +98,15 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
     KeyboardInterrupt
         Ctrl-C, acted on at the next communication point; ``exc.result`` as for CosimError.
     """
-    check_run(start_time=start_time, stop_time=stop_time, step_size=step_size, parameters=parameters,
-              method=method, output_interval=output_interval, record=record, output_file=output_file,
-              variable_step=variable_step, rtol=rtol, atol=atol, min_step=min_step, max_step=max_step,
-              loop_tolerance=loop_tolerance, max_loop_iterations=max_loop_iterations,
-              progress=progress, check_finite=check_finite, max_memory=max_memory, input=input,
-              at_min_step=at_min_step)
+    run, algorithm = check_run(run=run, algorithm=algorithm, output_file=output_file, progress=progress,
+                               **keywords)
     system, owned = as_system(system)
     try:
         if not system.components and system.system_connectors is not None:   # an SSD without FMUs
-            if input is not None:
+            if run.input is not None:
                 raise SystemDescriptionError("input", "an SSD without FMUs has no inputs to drive")
-            return no_fmu.simulate(system, start_time=start_time, stop_time=stop_time, step_size=step_size,
-                                   parameters=parameters, output_interval=output_interval, record=record,
-                                   output_file=output_file, variable_step=variable_step, progress=progress,
-                                   max_memory=max_memory)
-        sim = Simulation(system, start_time=start_time, stop_time=stop_time, step_size=step_size,
-                         parameters=parameters, method=method, output_interval=output_interval,
-                         record=record, variable_step=variable_step, rtol=rtol, atol=atol,
-                         min_step=min_step, max_step=max_step, loop_tolerance=loop_tolerance,
-                         max_loop_iterations=max_loop_iterations, check_finite=check_finite,
-                         max_memory=max_memory, input=input, at_min_step=at_min_step)
+            return no_fmu.simulate(system, run, algorithm, output_file=output_file, progress=progress)
+        sim = Simulation(system, run=run, algorithm=algorithm)
         with sim:
             return _run(sim, output_file, progress)
     finally:

@@ -184,13 +184,13 @@ class _Values:
                               self.short(node)))
 
 
-def simulate(system, *, start_time=None, stop_time=None, step_size=None, parameters=None,
-             output_interval=None, record=(), output_file=None, variable_step=False, progress=None,
-             max_memory=4 * 1024**3):
-    """The result of a system without components (see the module's docstring): one row per
-    communication point of the experiment (every ``output_interval``), each holding the same
-    connector values. :func:`cosim.simulate`'s other settings (method, tolerances, loop and
-    finiteness checks) concern FMUs: there is nothing here they apply to."""
+def simulate(system, run, algorithm, *, output_file=None, progress=None):
+    """The result of a system without components (see the module's docstring) with the settings
+    ``run`` (:class:`cosim.RunSettings`) and ``algorithm`` (:class:`cosim.FixedStep`, a
+    VariableStep is refused): one row per communication point of the experiment (every
+    ``output_interval``), each holding the same connector values. The algorithm's settings
+    (method, tolerances, loops) and the finiteness check concern FMUs: there is nothing here
+    they apply to."""
     where = f"system {system.name!r}"
     if system.source is not None:
         where = f"{Path(system.source).name}: {where}"
@@ -198,20 +198,20 @@ def simulate(system, *, start_time=None, stop_time=None, step_size=None, paramet
     if connectors is None or not any(n.startswith(ROOT + ".") for n in connectors.kinds):
         raise SystemDescriptionError(where, "has no components and no connectors of its own: nothing to simulate",
                                      "components (FMUs), or system connectors with values")
-    if variable_step:
+    if algorithm.variable_step:
         raise SystemDescriptionError("variable_step", "a system without components has nothing to step "
                                      "and no error to control", "variable_step=False")
-    t0, t1, h = _experiment(system, start_time, stop_time, step_size)
-    every = _output_every(output_interval, h)
+    t0, t1, h = _experiment(system, run.start_time, run.stop_time, run.step_size)
+    every = _output_every(run.output_interval, h)
     wall = _time.perf_counter()
-    rows = values(connectors, system.name, parameters)
+    rows = values(connectors, system.name, run.parameters)
     names = [n for n, _, _ in rows]
-    for r in record or ():
+    for r in run.record:
         if r not in names:
             raise SystemDescriptionError(f"recorded variable {r!r}", "is no connector of the top system",
                                          "connectors: " + ", ".join(names))
     n = grid_steps(t0, t1, h)
-    _check_budget(n, every, len(names), h, t0, t1, max_memory)
+    _check_budget(n, every, len(names), h, t0, t1, run.max_memory)
     grid = time_grid(t0, t1, h)
     time = np.array([t for k, t in enumerate(grid) if k % every == 0 or k == n])
     data = np.array([[v if t != "String" else 0.0 for _, t, v in rows]] * len(time), dtype=float) \

@@ -12,8 +12,6 @@ import numpy as np
 from .fmitypes import to_slot
 from .results import structured
 
-MAX_MEMORY = 4 * 1024**3            # default budget (bytes) for the recorded rows
-
 _DOUBLE = ctypes.sizeof(ctypes.c_double)
 
 

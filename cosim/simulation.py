@@ -22,27 +22,22 @@ from dataclasses import dataclass
 from . import schedule
 from .errors import (CosimError, InvalidValueError, MinStepError, MinStepWarning, Status, SystemDescriptionError,
                      Terminated, ThreadError)
-from .arguments import check_run
 from .exchange import Exchange, add_loop_stats, generate_fixed_loop, nonfinite_error
 from .fmi import Extractions
 from .fmitypes import BIT_TYPES
 from .inputs import InputTable
 from .instances import instantiate_fmu
 from .interrupts import DeferredInterrupt, check_interrupt
-from .recording import MAX_MEMORY, Recorder
+from .recording import Recorder
 from .results import Result, empty_values
 from .schedule import grid_steps
+from .settings import VARIABLE_ATOL, VARIABLE_RTOL, VariableStep  # noqa: F401 (the defaults, here before)
+from .settings import settings as settings_of
 from .ssp import as_system
 from .system import check, convert_value, split_path
 
 _DOUBLE = ctypes.sizeof(ctypes.c_double)
 
-# variable-step defaults (issue 19 item 9), the error held per unit step; with these (no rtol,
-# no atol given) min_step defaults to the fixed step, so that a default variable-step run never
-# takes more steps than the fixed-step default. On paper case 2 (10 s): 695 steps, error 5.8e-4 against the closed form,
-# where the fixed h = 1e-3 takes 10,000 steps for 1.16e-3 (README, `cstr-cosim bench`).
-VARIABLE_RTOL = 0.03
-VARIABLE_ATOL = 0.03
 # variable step: this many steps in a row at min_step with the error over the tolerance are
 # "pinned" (said once, or stopped with at_min_step="stop"); fewer are a discontinuity crossed
 PINNED_STEPS = 100
@@ -81,9 +76,12 @@ class Simulation:
     ...         sim.step()
     ...     res = sim.result()
 
-    The keywords are those of :func:`cosim.simulate` (minus ``output_file`` and ``progress``,
-    which :meth:`advance_to` takes); every setting is checked here, before any FMU is
-    instantiated (:class:`SystemDescriptionError`). ``close()`` (or leaving the ``with``
+    The settings are those of :func:`cosim.simulate` (minus ``output_file`` and ``progress``,
+    which :meth:`advance_to` takes): the records ``run=`` (:class:`cosim.RunSettings`) and
+    ``algorithm=`` (:class:`cosim.FixedStep`, :class:`cosim.VariableStep`), or their fields as
+    keywords; they are checked when made, the system-dependent checks here, before any FMU is
+    instantiated (:class:`SystemDescriptionError`). ``run``, ``algorithm`` hold them (the
+    algorithm as run: a VariableStep with its tolerances and bounds filled in). ``close()`` (or leaving the ``with``
     block, also on an error) terminates and frees every instance.
 
     A value for :meth:`set` and a time for :meth:`advance_to` are checked before any FMU sees
@@ -93,30 +91,17 @@ class Simulation:
     ``close()`` is allowed from another thread once the initializing one has ended.
     """
 
-    def __init__(self, system, *, start_time=None, stop_time=None, step_size=None, parameters=None,
-                 method="gauss-seidel", output_interval=None, record=(), variable_step=False,
-                 rtol=None, atol=None, min_step=None, max_step=None, loop_tolerance=1e-12,
-                 max_loop_iterations=100, check_finite=True, max_memory=MAX_MEMORY, input=None,
-                 at_min_step="warn"):
-        check_run(start_time=start_time, stop_time=stop_time, step_size=step_size,
-                  parameters=parameters, method=method, output_interval=output_interval,
-                  record=record, variable_step=variable_step, rtol=rtol, atol=atol,
-                  min_step=min_step, max_step=max_step, loop_tolerance=loop_tolerance,
-                  max_loop_iterations=max_loop_iterations, check_finite=check_finite,
-                  max_memory=max_memory, input=input, at_min_step=at_min_step)
+    def __init__(self, system, *, run=None, algorithm=None, **keywords):
+        run, algorithm = settings_of(run, algorithm, **keywords)
         self.system, self._owned = as_system(system)
         self._state = "created"
         self.instances = {}
         self._stack = None
         try:
-            self._configure(start_time, stop_time, step_size, parameters, method, output_interval,
-                            record, variable_step, rtol, atol, min_step, max_step, check_finite,
-                            max_memory, input, at_min_step)
+            self._configure(run, algorithm)
         except BaseException:
             self._release_system()
             raise
-        self.loop_tolerance = loop_tolerance
-        self.max_loop_iterations = max_loop_iterations
         self.stats = {"steps": 0, "rejected": 0, "do_step_calls": 0}
         self.time = self.start_time
         self._k = 0                     # fixed-step mode: steps done
@@ -130,36 +115,50 @@ class Simulation:
         self._owner = None              # the thread that initialized it (see the class's text)
 
     # -- settings ------------------------------------------------------------------------
-    def _configure(self, start_time, stop_time, step_size, parameters, method, output_interval,
-                   record, variable_step, rtol, atol, min_step, max_step, check_finite, max_memory,
-                   input, at_min_step):
-        resolved = check(self.system, parameters=parameters, start_time=start_time,
-                         stop_time=stop_time, step_size=step_size, record=record,
+    def _configure(self, run, algorithm):
+        """The settings resolved against the system: the experiment (the system's default
+        where the run gives none), the output points, the variable-step bounds, the budget."""
+        variable_step = algorithm.variable_step
+        resolved = check(self.system, parameters=run.parameters, start_time=run.start_time,
+                         stop_time=run.stop_time, step_size=run.step_size, record=run.record,
                          need_step=not variable_step)
         t0, t1 = resolved.start_time, resolved.stop_time
         h = resolved.step_size if resolved.step_size is not None else (t1 - t0) / 100.0
-        every, interval = _output_every(output_interval, h, variable_step)
-        default_tolerances = rtol is None and atol is None
-        rtol = VARIABLE_RTOL if rtol is None else rtol
-        atol = VARIABLE_ATOL if atol is None else atol
+        every, interval = _output_every(run.output_interval, h, variable_step)
         if variable_step:
-            lo, hi = _step_bounds(resolved, rtol, atol, min_step, max_step, default_tolerances)
-        width = len({(a.component, a.name) for a, _ in resolved.connections}) + \
-            sum(len(rv.columns) for rv in resolved.record)          # an FMI 3.0 array: its elements
-        if not variable_step:
-            _check_budget(t0, t1, h, every, width, max_memory)
-        self.input = InputTable(resolved, input) if input is not None else None
-        settings = {"start_time": t0, "stop_time": t1, "step_size": h, "method": method,
-                    "output_interval": h * every if not variable_step else interval,
-                    "variable_step": bool(variable_step)}
-        if variable_step:
-            settings.update(rtol=rtol, atol=atol, min_step=lo, max_step=hi, at_min_step=at_min_step)
-        settings["check_finite"] = bool(check_finite)
-        self.resolved, self.settings, self.every = resolved, settings, every
+            rtol, atol = algorithm.tolerances()
+            lo, hi = _step_bounds(resolved, rtol, atol, algorithm.min_step, algorithm.max_step,
+                                  algorithm.default_tolerances)
+            # the algorithm as run: tolerances and bounds filled in
+            algorithm = VariableStep(algorithm.method, algorithm.loop_tolerance, algorithm.max_loop_iterations,
+                                     rtol, atol, lo, hi, algorithm.at_min_step)
+        else:
+            width = len({(a.component, a.name) for a, _ in resolved.connections}) + \
+                sum(len(rv.columns) for rv in resolved.record)          # an FMI 3.0 array: its elements
+            _check_budget(t0, t1, h, every, width, run.max_memory)
+            interval = h * every
+        self.input = InputTable(resolved, run.input) if run.input is not None else None
+        self.run, self.algorithm = run, algorithm
+        self.resolved, self.every, self.output_interval = resolved, every, interval
         self.start_time, self.stop_time, self.step_size = t0, t1, h
-        self.method, self.variable_step = method, bool(variable_step)
+        self.method, self.variable_step = algorithm.method, variable_step
+        self.check_finite = run.check_finite
+        self.loop_tolerance, self.max_loop_iterations = algorithm.loop_tolerance, algorithm.max_loop_iterations
         self.n = None if variable_step else grid_steps(t0, t1, h)
-        self._max_memory = max_memory
+        self._max_memory = run.max_memory
+
+    @property
+    def settings(self):
+        """The settings as run, as the result's ``settings`` dict (a new one each time)."""
+        out = {"start_time": self.start_time, "stop_time": self.stop_time, "step_size": self.step_size,
+               "method": self.method, "output_interval": self.output_interval,
+               "variable_step": self.variable_step}
+        if self.variable_step:
+            a = self.algorithm
+            out.update(rtol=a.rtol, atol=a.atol, min_step=a.min_step, max_step=a.max_step,
+                       at_min_step=a.at_min_step)
+        out["check_finite"] = self.check_finite
+        return out
 
     # -- life cycle ----------------------------------------------------------------------
     def __enter__(self):
@@ -179,65 +178,90 @@ class Simulation:
         self._owner = threading.current_thread()
         self._state = "initializing"
         self._wall = _time.perf_counter()
-        t0, t1 = self.start_time, self.stop_time
-        resolved = self.resolved
-        stack = self._stack = contextlib.ExitStack()
+        t0 = self.start_time
+        self._stack = contextlib.ExitStack()
         try:
             with DeferredInterrupt() as interrupted:
-                extractions = Extractions(self.system.archive_limits)
-                stack.callback(extractions.close)          # runs after every instance is closed
-                for name, rc in resolved.components.items():
-                    inst = instantiate_fmu(rc, extractions=extractions)
-                    self.instances[name] = inst
-                    stack.callback(inst.close)
-                stack.callback(self._free_saved)            # before the instances are closed
-                plan = (schedule.gauss_seidel_plan(resolved) if self.method == "gauss-seidel"
-                        else schedule.jacobi_plan(resolved))
-                init_exchange = Exchange(schedule.gauss_seidel_plan(resolved), self.instances, resolved,
-                                         self.loop_tolerance, self.max_loop_iterations)
-                self.exchange = Exchange(plan, self.instances, resolved, self.loop_tolerance,
-                                         self.max_loop_iterations)
-                if self.input is not None:
-                    self.input.bind(self.instances)
-                    init_exchange.add_inputs(self.input.apply)
-                    self.exchange.add_inputs(self.input.apply)
-                for name, inst in self.instances.items():
-                    inst.setup_experiment(t0, t1, resolved.tolerance)   # FMI 3.0: kept for the next call
-                    for var, value in resolved.components[name].start_values:
-                        inst.set_value(var, value, t0)
-                for inst in self.instances.values():
-                    inst.enter_initialization_mode(t0)
-                init_exchange(t0)                         # u(t0) from w(t0), in dependency order
-                if self.settings["check_finite"]:
-                    err = nonfinite_error(init_exchange, init_exchange.snapshot(), t0)
-                    if err is not None:
-                        raise err
-                for inst in self.instances.values():
-                    inst.exit_initialization_mode(t0)
+                self._instantiate()
+                init_exchange = self._exchanges()
+                self._enter_initialization(init_exchange)
                 if self.variable_step:
-                    self.recorder = Recorder(self.exchange, resolved.record, self.instances, resolved, 1024)
-                    self._H = min(max(self.step_size, self.settings["min_step"]), self.settings["max_step"])
-                    self.exchange(t0)
-                    self._observe(t0)
-                    self.recorder.add_from_scratch(t0)
+                    self._first_row_variable()
                 else:
-                    self.recorder = Recorder(self.exchange, resolved.record, self.instances, resolved,
-                                             (self.n - 1) // self.every + 2)
-                    self._loop = generate_fixed_loop(self.exchange, self.instances,
-                                                     self.settings["check_finite"])
-                    rows = self.recorder
-                    self._block = (ctypes.c_double * (rows.capacity * (rows.row_bytes // _DOUBLE))
-                                   ).from_address(rows.base)
-                    self.exchange(t0, rows.row_address(0))
-                    if self.settings["check_finite"]:
-                        self._nonfinite(0, t0)
-                    rows.add_row(t0, 0)
+                    self._first_row_fixed()
                 check_interrupt(interrupted, t0)
         except BaseException:
             self._state = "failed"
             raise
         self._state = "running"
         self.time = t0
+
+    def _instantiate(self):
+        """initialize, 1: every FMU instantiated, closed (then its extraction) by the stack."""
+        stack = self._stack
+        extractions = Extractions(self.system.archive_limits)
+        stack.callback(extractions.close)          # runs after every instance is closed
+        for name, rc in self.resolved.components.items():
+            inst = instantiate_fmu(rc, extractions=extractions)
+            self.instances[name] = inst
+            stack.callback(inst.close)
+        stack.callback(self._free_saved)            # before the instances are closed
+
+    def _exchanges(self):
+        """initialize, 2: the run's exchange (its method) and the initialization's exchange
+        (Gauss-Seidel), both fed by the input table; returns the latter."""
+        resolved = self.resolved
+        plan = (schedule.gauss_seidel_plan(resolved) if self.method == "gauss-seidel"
+                else schedule.jacobi_plan(resolved))
+        init_exchange = Exchange(schedule.gauss_seidel_plan(resolved), self.instances, resolved,
+                                 self.loop_tolerance, self.max_loop_iterations)
+        self.exchange = Exchange(plan, self.instances, resolved, self.loop_tolerance,
+                                 self.max_loop_iterations)
+        if self.input is not None:
+            self.input.bind(self.instances)
+            init_exchange.add_inputs(self.input.apply)
+            self.exchange.add_inputs(self.input.apply)
+        return init_exchange
+
+    def _enter_initialization(self, init_exchange):
+        """initialize, 3: the experiment and start values set, initialization mode entered, the
+        exchange at the start time in dependency order, initialization mode left."""
+        t0, t1, resolved = self.start_time, self.stop_time, self.resolved
+        for name, inst in self.instances.items():
+            inst.setup_experiment(t0, t1, resolved.tolerance)   # FMI 3.0: kept for the next call
+            for var, value in resolved.components[name].start_values:
+                inst.set_value(var, value, t0)
+        for inst in self.instances.values():
+            inst.enter_initialization_mode(t0)
+        init_exchange(t0)                         # u(t0) from w(t0), in dependency order
+        if self.check_finite:
+            err = nonfinite_error(init_exchange, init_exchange.snapshot(), t0)
+            if err is not None:
+                raise err
+        for inst in self.instances.values():
+            inst.exit_initialization_mode(t0)
+
+    def _first_row_variable(self):
+        """initialize, 4 (variable step): the recorder, the first step, the row at t0."""
+        t0, resolved = self.start_time, self.resolved
+        self.recorder = Recorder(self.exchange, resolved.record, self.instances, resolved, 1024)
+        self._H = min(max(self.step_size, self.algorithm.min_step), self.algorithm.max_step)
+        self.exchange(t0)
+        self._observe(t0)
+        self.recorder.add_from_scratch(t0)
+
+    def _first_row_fixed(self):
+        """initialize, 4 (fixed step): the recorded block, the generated loop, the row at t0."""
+        t0, resolved = self.start_time, self.resolved
+        self.recorder = rows = Recorder(self.exchange, resolved.record, self.instances, resolved,
+                                        (self.n - 1) // self.every + 2)
+        self._loop = generate_fixed_loop(self.exchange, self.instances, self.check_finite)
+        self._block = (ctypes.c_double * (rows.capacity * (rows.row_bytes // _DOUBLE))
+                       ).from_address(rows.base)
+        self.exchange(t0, rows.row_address(0))
+        if self.check_finite:
+            self._nonfinite(0, t0)
+        rows.add_row(t0, 0)
 
     def close(self):
         """Terminate and free every FMU instance (once; also after an error) and the system
@@ -343,7 +367,7 @@ class Simulation:
             self._count_fixed(k0, started)
             self._failed(exc)
             if isinstance(exc, Terminated) and _last_row(exc, self.exchange, self.instances, rows,
-                                                         self.settings["check_finite"]):
+                                                         self.check_finite):
                 self.time = exc.last_successful_time
             raise
         self._k = m
@@ -402,7 +426,7 @@ class Simulation:
             return
         r, kept = self._row_now()
         self.exchange(t, rows.row_address(r))
-        if self.settings["check_finite"]:
+        if self.check_finite:
             self._nonfinite(r, t)
         if kept:
             rows.record_extra(r, t)
@@ -410,7 +434,7 @@ class Simulation:
     # -- variable step -------------------------------------------------------------------
     def _observe(self, t):
         values = self.exchange.snapshot()
-        if self.settings["check_finite"]:
+        if self.check_finite:
             err = nonfinite_error(self.exchange, values, t)
             if err is not None:
                 raise err
@@ -449,7 +473,7 @@ class Simulation:
 
     def _next_output(self, t):
         """The next output point after t (variable-step mode with output_interval), or None."""
-        dt = self.settings["output_interval"]
+        dt = self.output_interval
         if dt is None:
             return None
         t0 = self.start_time
@@ -468,8 +492,7 @@ class Simulation:
         events of the input table (a time given twice, a change of a discrete input). At
         min_step any finite error is accepted; :data:`PINNED_STEPS` such steps in a row over
         the tolerance are said once or stop the run (:meth:`_count_pinned`)."""
-        s = self.settings
-        lo, hi = s["min_step"], s["max_step"]
+        lo, hi = self.algorithm.min_step, self.algorithm.max_step
         insts = list(self.instances.values())
         stats = self.stats
         t = self.time
@@ -490,7 +513,7 @@ class Simulation:
                 stats["steps"] += 1
                 # a step shortened to land on a point does not shrink the next one
                 self._H = max(proposal, self._H) if landing and err <= 1.0 else proposal
-                self._kept_now = (s["output_interval"] is None or t_new == out
+                self._kept_now = (self.output_interval is None or t_new == out
                                   or t_new == self.stop_time)
                 if self._kept_now:
                     self.recorder.add_from_scratch(t_new)
@@ -511,7 +534,7 @@ class Simulation:
     def _double_step(self, insts, t, H, at_floor):
         """One step H and two steps H/2 from t: ``(accepted, err, worst, small, big)``; a
         rejected step is rolled back to t (the FMU states taken at t are freed either way)."""
-        s, exchange, stats = self.settings, self.exchange, self.stats
+        a, exchange, stats = self.algorithm, self.exchange, self.stats
         small = big = None
         states = [inst.get_state(t) for inst in insts]
         try:
@@ -531,7 +554,7 @@ class Simulation:
                 stats["discarded"] = stats.get("discarded", 0) + 1
                 err, worst = math.inf, 0
             else:
-                err, worst = _step_error(small, big, s["atol"], s["rtol"], H / (self.stop_time - self.start_time))
+                err, worst = _step_error(small, big, a.atol, a.rtol, H / (self.stop_time - self.start_time))
             # at the smallest step (or a step stretched from it to land on a point) any
             # finite error is accepted
             accepted = err <= 1.0 or (at_floor and math.isfinite(err))
@@ -574,11 +597,11 @@ class Simulation:
             top = (err, worst, abs(small[worst] - big[worst]), H)
         count += 1
         self._pinned = (count, first, top)
-        stop = self.settings["at_min_step"] == "stop"
+        stop = self.algorithm.at_min_step == "stop"
         if count < PINNED_STEPS or (self._pin_said and not stop):
             return
         name = self._observed_names()[top[1]]
-        text = (f"variable step pinned at min_step = {self.settings['min_step']!r}: {count} steps in a "
+        text = (f"variable step pinned at min_step = {self.algorithm.min_step!r}: {count} steps in a "
                 f"row from t = {first!r} to {t!r} over the tolerance; the error of {name} dominates, "
                 f"{top[0]:.3g} times its tolerance (one step against two half steps differ by "
                 f"{top[2]:.3g}, allowed {top[2] / top[0]:.3g} for a step of {top[3]!r})")
@@ -707,7 +730,7 @@ class Simulation:
                       {"failed": "incomplete", "terminated": "terminated"}.get(self._state, "running"))
         if message is None:
             message = f"simulated {self.start_time!r} to {self.time!r} in {self.stats['steps']} steps"
-        return Result(values, status, message, stats, dict(self.settings))
+        return Result(values, status, message, stats, self.settings)
 
 
 def _last_row(end, exchange, instances, rows, check_finite):

@@ -145,8 +145,19 @@ def _case2(fmu_dir):
     return case, system, case.fmu_parameters(case.plant, case.controller)
 
 
+# the variable-step tolerances tuned on case 2 (rtol = atol; the error held per unit step), the
+# generic defaults of cosim.settings were taken from: passed explicitly, with the case's step as
+# min_step (what the defaults take), so that the bench does not depend on the generic defaults
+CASE2_TOLERANCE = 0.03
+
+
+def case2_variable_step(system):
+    """The variable-step algorithm of the bench on case 2: :data:`CASE2_TOLERANCE`, min_step the step."""
+    return cosim.VariableStep(rtol=CASE2_TOLERANCE, atol=CASE2_TOLERANCE, min_step=system.step_size)
+
+
 def variable_step_economy(fmu_dir, fixed_steps=(10000, 20000, 40000, 80000)):
-    """Case 2 (10 s) with the variable-step defaults against fixed steps: the variable run's
+    """Case 2 (10 s) with the variable-step tolerances tuned on it (:data:`CASE2_TOLERANCE`) against fixed steps: the variable run's
     steps and its largest error against the closed form (w1, w2), the fixed runs' errors, and
     the fixed steps for the same error, interpolated in log-log between the two fixed runs that
     bracket it (the error is first order in h). Returns a dict; ``ratio`` is variable steps
@@ -167,7 +178,8 @@ def variable_step_economy(fmu_dir, fixed_steps=(10000, 20000, 40000, 80000)):
         # the defaults' min_step is the fixed step, which case 2 reaches over the tolerance
         # (said by a MinStepWarning); the bench reports the error itself, against the closed form
         warnings.simplefilter("ignore", cosim.MinStepWarning)
-        var = cosim.simulate(system, parameters=params, stop_time=t1, variable_step=True)
+        var = cosim.simulate(system, run=cosim.RunSettings(parameters=params, stop_time=t1),
+                             algorithm=case2_variable_step(system))
     e_var = error(var)
     fixed = []
     for n in fixed_steps:

@@ -42,8 +42,9 @@ def simulate_run(case, fmus, plant=None, controller=None, *, output_file=None, p
     plant = case.plant if plant is None else plant
     controller = case.controller if controller is None else controller
     exp = case.experiment
-    res = cosim.simulate(case_system(case, fmus), parameters=case.fmu_parameters(plant, controller),
-                         method=exp["method"], output_interval=exp.get("output_interval"),
+    run = cosim.RunSettings(parameters=case.fmu_parameters(plant, controller),
+                            output_interval=exp.get("output_interval"))
+    res = cosim.simulate(case_system(case, fmus), run=run, algorithm=cosim.FixedStep(method=exp["method"]),
                          output_file=output_file, progress=progress)
     require_complete(res, output_file)
     return res

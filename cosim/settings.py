@@ -1,0 +1,207 @@
+"""A run's settings as typed values, written once (issue 28 item 1), after libcosim's
+``fixed_step_algorithm_params`` / ``ecco_algorithm_params``:
+
+* :class:`RunSettings`: the experiment (start, stop, step), the start values, what is recorded
+  and how often, the input signals and the limits (finiteness check, memory budget);
+* the algorithm: :class:`FixedStep` (the coupling method and the fixed-point iteration of
+  algebraic loops) or :class:`VariableStep` (the same, plus step doubling's tolerances and step
+  bounds).
+
+Each is a frozen record whose defaults are written here and nowhere else, checked when made
+(:class:`SystemDescriptionError` naming the field, the messages of the keyword checks in
+:mod:`cosim.arguments`). :func:`cosim.simulate`, :class:`cosim.Simulation`, the run of a system
+without FMUs, both command lines and the application build them; ``simulate(**keywords)`` is
+a thin form of them: :func:`check_run` turns the keywords into the two records, once.
+"""
+from dataclasses import dataclass, field, fields
+
+from .arguments import (boolean, check_output_path, check_path, check_parameters, check_record, integer,
+                        real, refuse, show)
+from .schedule import METHODS
+
+MAX_MEMORY = 4 * 1024**3            # default budget (bytes) for the recorded rows and the time grid
+
+# Variable-step defaults (issue 19 item 9), the error held per unit step of the run, so that the
+# errors of all steps add up to about the tolerance; with these (no rtol, no atol given) min_step
+# defaults to the system's step, so that a default variable-step run never takes more steps than
+# the fixed-step default. WHERE THEY COME FROM: the CSTR paper's case 2 (10 s; 695 steps, error
+# 5.8e-4 against the closed form, where the fixed h = 1e-3 takes 10,000 steps for 1.16e-3). They
+# were not re-tuned for other systems because no generic measurement tells a better value:
+# the Reference FMUs (Dahlquist, VanDerPol, BouncingBall, FMI 2.0 and 3.0) run alone with
+# rtol = atol in {0.03, 1e-2, 3e-3, 1e-3, 1e-4} take the same steps (7, 11, 9, none rejected) and
+# give the same error at every tolerance (Dahlquist 0.0183 against exp(-t), the others within
+# 1.3e-15 of their reference CSVs): they integrate with a fixed internal step, so step doubling
+# sees no error to control (`python tests/variable_step_defaults.py`, docs/master.md). The CSTR
+# application passes its 0.03 explicitly (cstr_cosim.bench.CASE2_TOLERANCE), so that a change of
+# these defaults does not change its numbers.
+VARIABLE_RTOL = 0.03
+VARIABLE_ATOL = 0.03
+AT_MIN_STEP = ("warn", "stop")     # variable step pinned at min_step: say so once and go on, or stop
+
+
+@dataclass(frozen=True, slots=True)
+class RunSettings:
+    """What is run: ``start_time``, ``stop_time``, ``step_size`` (None: the system's default
+    experiment; the step is the first one in variable-step mode), ``parameters``
+    (``{"component.variable": value}`` start values after the system's own), ``output_interval``
+    (None: every step), ``record`` (extra variables, a tuple), ``input`` (fmpy's structured
+    array of input signals; not compared), ``check_finite`` (a non-finite exchanged value stops
+    the run) and ``max_memory`` (bytes the recorded rows may take)."""
+
+    start_time: float = None
+    stop_time: float = None
+    step_size: float = None
+    parameters: object = None
+    output_interval: float = None
+    record: tuple = ()
+    input: object = field(default=None, compare=False)
+    check_finite: bool = True
+    max_memory: int = MAX_MEMORY
+
+    def __post_init__(self):
+        # the experiment: numbers here, their ranges (finite, stop after start, step > 0) checked
+        # by cosim.system.check with the system's own defaults ("experiment: step size ...")
+        for name in ("start_time", "stop_time", "step_size"):
+            real(name, getattr(self, name), finite=False)
+        check_parameters(self.parameters)
+        real("output_interval", self.output_interval, positive=True)
+        check_record(self.record)
+        object.__setattr__(self, "record", tuple(self.record))
+        boolean("check_finite", self.check_finite)
+        integer("max_memory", self.max_memory, minimum=1)
+        # input: checked by cosim.inputs.InputTable (a numpy structured array)
+
+
+@dataclass(frozen=True, slots=True)
+class Coupling:
+    """What both algorithms share: ``method`` "gauss-seidel" (outputs propagated in dependency
+    order at every communication point) or "jacobi" (all outputs read before any input is set),
+    and the fixed-point iteration of algebraic loops (``loop_tolerance``, ``max_loop_iterations``)."""
+
+    method: str = "gauss-seidel"
+    loop_tolerance: float = 1e-12
+    max_loop_iterations: int = 100
+
+    def _check_method(self):
+        if not isinstance(self.method, str) or self.method not in METHODS:
+            refuse("method", self.method, "one of " + ", ".join(map(repr, METHODS)),
+                   f"{show(self.method)} is not a method")
+
+    def _check_loop(self):
+        real("loop_tolerance", self.loop_tolerance, positive=True, optional=False)
+        integer("max_loop_iterations", self.max_loop_iterations, minimum=1)
+
+
+@dataclass(frozen=True, slots=True)
+class FixedStep(Coupling):
+    """The fixed-step algorithm (libcosim's ``fixed_step_algorithm``): the run's step size,
+    :class:`Coupling`'s method and loop settings."""
+
+    variable_step = False
+
+    def __post_init__(self):
+        self._check_method()
+        self._check_loop()
+
+
+@dataclass(frozen=True, slots=True)
+class VariableStep(Coupling):
+    """The variable-step algorithm (step doubling with rollback through fmi2Get/SetFMUstate):
+    :class:`Coupling`'s method and loop settings, the tolerances ``rtol``, ``atol`` (None:
+    :data:`VARIABLE_RTOL`, :data:`VARIABLE_ATOL`), the step bounds ``min_step`` (None: the
+    system's step when neither tolerance is given, else 1e-9 of the run) and ``max_step``
+    (None: the run), and ``at_min_step`` ("warn" or "stop": a step pinned at min_step over the
+    tolerance)."""
+
+    rtol: float = None
+    atol: float = None
+    min_step: float = None
+    max_step: float = None
+    at_min_step: str = "warn"
+
+    variable_step = True
+
+    def __post_init__(self):
+        self._check_method()
+        for name in ("rtol", "atol", "min_step", "max_step"):
+            real(name, getattr(self, name), positive=True)
+        if not isinstance(self.at_min_step, str) or self.at_min_step not in AT_MIN_STEP:
+            refuse("at_min_step", self.at_min_step, "one of " + ", ".join(map(repr, AT_MIN_STEP)),
+                   f"{show(self.at_min_step)} is not a choice")
+        self._check_loop()
+
+    @property
+    def default_tolerances(self):
+        """Neither tolerance given (then min_step defaults to the system's step)."""
+        return self.rtol is None and self.atol is None
+
+    def tolerances(self):
+        """``(rtol, atol)`` with the defaults filled in."""
+        return (VARIABLE_RTOL if self.rtol is None else self.rtol,
+                VARIABLE_ATOL if self.atol is None else self.atol)
+
+
+RUN_FIELDS = tuple(f.name for f in fields(RunSettings))
+FIXED_FIELDS = tuple(f.name for f in fields(Coupling))
+VARIABLE_FIELDS = tuple(f.name for f in fields(VariableStep) if f.name not in FIXED_FIELDS)
+KEYWORDS = RUN_FIELDS + ("variable_step",) + FIXED_FIELDS + VARIABLE_FIELDS
+
+
+def settings(run=None, algorithm=None, **keywords):
+    """``(run, algorithm)`` from records, keywords, or both (a record's own fields as keywords
+    beside it are refused): the keyword form of :func:`cosim.simulate` and :class:`cosim.Simulation`.
+    ``variable_step=True`` (or a VariableStep) picks the variable-step algorithm; its keywords
+    given without it are checked and ignored, as before the records."""
+    unknown = [k for k in keywords if k not in KEYWORDS]
+    if unknown:
+        raise TypeError(f"unexpected keyword argument {unknown[0]!r}")
+    run = _record_of("run", RunSettings, run, {k: keywords[k] for k in RUN_FIELDS if k in keywords})
+    algorithm_keywords = {k: v for k, v in keywords.items() if k not in RUN_FIELDS}
+    if algorithm is not None:
+        if not isinstance(algorithm, Coupling):
+            refuse("algorithm", algorithm, "a cosim.FixedStep or cosim.VariableStep")
+        if algorithm_keywords:
+            raise _both("algorithm", algorithm_keywords)
+        return run, algorithm
+    variable = boolean("variable_step", algorithm_keywords.pop("variable_step", False))
+    if variable or any(k in algorithm_keywords for k in VARIABLE_FIELDS):
+        algorithm = VariableStep(**algorithm_keywords)
+        if not variable:
+            algorithm = FixedStep(algorithm.method, algorithm.loop_tolerance, algorithm.max_loop_iterations)
+        return run, algorithm
+    return run, FixedStep(**algorithm_keywords)
+
+
+def _record_of(name, cls, record, keywords):
+    if record is None:
+        return cls(**keywords)
+    if not isinstance(record, cls):
+        refuse(name, record, f"a cosim.{cls.__name__}")
+    if keywords:
+        raise _both(name, keywords)
+    return record
+
+
+def _both(name, keywords):
+    from .errors import SystemDescriptionError
+    return SystemDescriptionError(name, f"given with its own keywords ({', '.join(keywords)})",
+                                  f"either {name}= or the keywords")
+
+
+_NO = object()
+
+
+def check_run(*, output_file=_NO, progress=None, **keywords):
+    """The one check of :func:`cosim.simulate`'s and :class:`cosim.Simulation`'s settings:
+    ``(run, algorithm)`` (:func:`settings`), then the output file (writable, before any run) and
+    the progress callback; the system-dependent checks follow in :func:`cosim.system.check`."""
+    run, algorithm = settings(**keywords)
+    if output_file is not _NO and check_path("output_file", output_file, optional=True) is not None:
+        check_output_path(output_file)
+    if progress is not None and not callable(progress):
+        refuse("progress", progress, "a callable progress(t, stop_time), or None")
+    return run, algorithm
+
+
+__all__ = ["RunSettings", "FixedStep", "VariableStep", "check_run", "settings", "MAX_MEMORY",
+           "VARIABLE_RTOL", "VARIABLE_ATOL"]

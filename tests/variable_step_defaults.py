@@ -1,0 +1,68 @@
+"""The measurement behind cosim.settings.VARIABLE_RTOL / VARIABLE_ATOL (issue 28 item 1): the
+Reference FMUs (FMI 2.0 and 3.0: Dahlquist, VanDerPol, BouncingBall) run as co-simulation with
+the variable-step algorithm at candidate tolerances (rtol = atol = tol, min_step the FMU's step
+as the defaults take it), against the closed form (Dahlquist: x = exp(-t)) or the FMU's own
+reference CSV (the fixed-step result at its DefaultExperiment step, interpolated). Prints one
+line per FMU and tolerance: accepted steps, rejected steps, the largest error over the rows.
+
+    python tests/variable_step_defaults.py [FOLDER]   (default $CSTR_SHARED_DIR/fmus or /work/shared/fmus)
+"""
+import csv
+import math
+import os
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+import cosim
+
+TOLERANCES = (0.03, 1e-2, 3e-3, 1e-3, 1e-4)
+MODELS = {"Dahlquist": ("x",), "VanDerPol": ("x0", "x1"), "BouncingBall": ("h",)}
+
+
+def reference(folder, model):
+    """``(time, {name: values})`` of the model's reference CSV."""
+    with open(folder / f"{model}_out.csv", newline="") as f:
+        rows = list(csv.reader(f))
+    head, data = rows[0], np.array([[float(x) for x in r[:len(MODELS[model]) + 1 + (model == "BouncingBall")]]
+                                    for r in rows[1:]])
+    return data[:, 0], {n: data[:, head.index(n)] for n in MODELS[model]}
+
+
+def error(res, model, ref):
+    t = res["time"]
+    if model == "Dahlquist":
+        return float(np.max(np.abs(res["x"] - np.exp(-t))))
+    rt, cols = ref
+    return float(max(np.max(np.abs(res[n] - np.interp(t, rt, cols[n]))) for n in MODELS[model]))
+
+
+def measure(fmu, model, tol):
+    system = cosim.load_system(fmu)
+    h = system.single.step_size(system.start_time, system.single.stop_time(system.start_time))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", cosim.MinStepWarning)
+        res = cosim.simulate(system, algorithm=cosim.VariableStep(rtol=tol, atol=tol, min_step=h))
+    return res
+
+
+def main(argv):
+    root = Path(argv[0]) if argv else Path(os.environ.get("CSTR_SHARED_DIR", "/work/shared")) / "fmus"
+    for version in ("reference-fmi2", "reference-fmi3"):
+        folder = root / version
+        for model in MODELS:
+            ref = reference(folder, model)
+            fixed = cosim.simulate(folder / f"{model}.fmu")
+            print(f"{version} {model}: fixed step {len(fixed.values) - 1} steps, error "
+                  f"{error(fixed.values, model, ref):.3g}")
+            for tol in TOLERANCES:
+                res = measure(folder / f"{model}.fmu", model, tol)
+                print(f"  tol {tol:g}: {res.stats['steps']} steps, {res.stats['rejected']} rejected, "
+                      f"error {error(res.values, model, ref):.3g}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
