@@ -31,7 +31,7 @@ from .interrupts import DeferredInterrupt, check_interrupt
 from .recording import Recorder
 from .results import Result, empty_values
 from .schedule import grid_steps
-from .settings import VARIABLE_ATOL, VARIABLE_RTOL, VariableStep  # noqa: F401 (the defaults, here before)
+from .settings import VARIABLE_ATOL, VARIABLE_RTOL  # noqa: F401 (the defaults, here before)
 from .settings import settings as settings_of
 from .ssp import as_system
 from .system import check, convert_value, split_path
@@ -80,8 +80,9 @@ class Simulation:
     which :meth:`advance_to` takes): the records ``run=`` (:class:`cosim.RunSettings`) and
     ``algorithm=`` (:class:`cosim.FixedStep`, :class:`cosim.VariableStep`), or their fields as
     keywords; they are checked when made, the system-dependent checks here, before any FMU is
-    instantiated (:class:`SystemDescriptionError`). ``run``, ``algorithm`` hold them (the
-    algorithm as run: a VariableStep with its tolerances and bounds filled in). ``close()`` (or leaving the ``with``
+    instantiated (:class:`SystemDescriptionError`). ``run``, ``algorithm`` hold them as given;
+    in variable-step mode ``rtol``, ``atol``, ``min_step``, ``max_step`` are the values as run
+    (the defaults filled in). ``close()`` (or leaving the ``with``
     block, also on an error) terminates and frees every instance.
 
     A value for :meth:`set` and a time for :meth:`advance_to` are checked before any FMU sees
@@ -125,13 +126,10 @@ class Simulation:
         t0, t1 = resolved.start_time, resolved.stop_time
         h = resolved.step_size if resolved.step_size is not None else (t1 - t0) / 100.0
         every, interval = _output_every(run.output_interval, h, variable_step)
-        if variable_step:
-            rtol, atol = algorithm.tolerances()
-            lo, hi = _step_bounds(resolved, rtol, atol, algorithm.min_step, algorithm.max_step,
-                                  algorithm.default_tolerances)
-            # the algorithm as run: tolerances and bounds filled in
-            algorithm = VariableStep(algorithm.method, algorithm.loop_tolerance, algorithm.max_loop_iterations,
-                                     rtol, atol, lo, hi, algorithm.at_min_step)
+        if variable_step:      # the tolerances and step bounds as run (the defaults filled in)
+            self.rtol, self.atol = algorithm.tolerances()
+            self.min_step, self.max_step = _step_bounds(resolved, self.rtol, self.atol, algorithm.min_step,
+                                                        algorithm.max_step, algorithm.default_tolerances)
         else:
             width = len({(a.component, a.name) for a, _ in resolved.connections}) + \
                 sum(len(rv.columns) for rv in resolved.record)          # an FMI 3.0 array: its elements
@@ -154,9 +152,8 @@ class Simulation:
                "method": self.method, "output_interval": self.output_interval,
                "variable_step": self.variable_step}
         if self.variable_step:
-            a = self.algorithm
-            out.update(rtol=a.rtol, atol=a.atol, min_step=a.min_step, max_step=a.max_step,
-                       at_min_step=a.at_min_step)
+            out.update(rtol=self.rtol, atol=self.atol, min_step=self.min_step, max_step=self.max_step,
+                       at_min_step=self.algorithm.at_min_step)
         out["check_finite"] = self.check_finite
         return out
 
@@ -245,7 +242,7 @@ class Simulation:
         """initialize, 4 (variable step): the recorder, the first step, the row at t0."""
         t0, resolved = self.start_time, self.resolved
         self.recorder = Recorder(self.exchange, resolved.record, self.instances, resolved, 1024)
-        self._H = min(max(self.step_size, self.algorithm.min_step), self.algorithm.max_step)
+        self._H = min(max(self.step_size, self.min_step), self.max_step)
         self.exchange(t0)
         self._observe(t0)
         self.recorder.add_from_scratch(t0)
@@ -492,7 +489,7 @@ class Simulation:
         events of the input table (a time given twice, a change of a discrete input). At
         min_step any finite error is accepted; :data:`PINNED_STEPS` such steps in a row over
         the tolerance are said once or stop the run (:meth:`_count_pinned`)."""
-        lo, hi = self.algorithm.min_step, self.algorithm.max_step
+        lo, hi = self.min_step, self.max_step
         insts = list(self.instances.values())
         stats = self.stats
         t = self.time
@@ -534,7 +531,7 @@ class Simulation:
     def _double_step(self, insts, t, H, at_floor):
         """One step H and two steps H/2 from t: ``(accepted, err, worst, small, big)``; a
         rejected step is rolled back to t (the FMU states taken at t are freed either way)."""
-        a, exchange, stats = self.algorithm, self.exchange, self.stats
+        exchange, stats = self.exchange, self.stats
         small = big = None
         states = [inst.get_state(t) for inst in insts]
         try:
@@ -554,7 +551,7 @@ class Simulation:
                 stats["discarded"] = stats.get("discarded", 0) + 1
                 err, worst = math.inf, 0
             else:
-                err, worst = _step_error(small, big, a.atol, a.rtol, H / (self.stop_time - self.start_time))
+                err, worst = _step_error(small, big, self.atol, self.rtol, H / (self.stop_time - self.start_time))
             # at the smallest step (or a step stretched from it to land on a point) any
             # finite error is accepted
             accepted = err <= 1.0 or (at_floor and math.isfinite(err))
@@ -601,7 +598,7 @@ class Simulation:
         if count < PINNED_STEPS or (self._pin_said and not stop):
             return
         name = self._observed_names()[top[1]]
-        text = (f"variable step pinned at min_step = {self.algorithm.min_step!r}: {count} steps in a "
+        text = (f"variable step pinned at min_step = {self.min_step!r}: {count} steps in a "
                 f"row from t = {first!r} to {t!r} over the tolerance; the error of {name} dominates, "
                 f"{top[0]:.3g} times its tolerance (one step against two half steps differ by "
                 f"{top[2]:.3g}, allowed {top[2] / top[0]:.3g} for a step of {top[3]!r})")
