@@ -8,7 +8,6 @@ line per FMU and tolerance: accepted steps, rejected steps, the largest error ov
     python tests/variable_step_defaults.py [FOLDER]   (default $CSTR_SHARED_DIR/fmus or /work/shared/fmus)
 """
 import csv
-import math
 import os
 import sys
 import warnings
@@ -23,12 +22,12 @@ MODELS = {"Dahlquist": ("x",), "VanDerPol": ("x0", "x1"), "BouncingBall": ("h",)
 
 
 def reference(folder, model):
-    """``(time, {name: values})`` of the model's reference CSV."""
+    """``(time, {name: values})`` of the model's reference CSV (the columns of MODELS)."""
     with open(folder / f"{model}_out.csv", newline="") as f:
         rows = list(csv.reader(f))
-    head, data = rows[0], np.array([[float(x) for x in r[:len(MODELS[model]) + 1 + (model == "BouncingBall")]]
-                                    for r in rows[1:]])
-    return data[:, 0], {n: data[:, head.index(n)] for n in MODELS[model]}
+    head = rows[0]
+    column = {n: np.array([float(r[head.index(n)]) for r in rows[1:]]) for n in ("time",) + MODELS[model]}
+    return column.pop("time"), column
 
 
 def error(res, model, ref):
