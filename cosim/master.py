@@ -53,7 +53,7 @@ def simulate(system, *, run=None, algorithm=None, output_file=None, progress=Non
     rtol, atol, min_step, max_step : float
         Tolerances and step limits of the variable-step mode. Defaults: rtol = atol = 0.03
         (``cosim.settings.VARIABLE_RTOL``, ``VARIABLE_ATOL``; tuned on the CSTR paper's case 2,
-        see docs/master.md), the error held per unit step;
+        measured again on generic systems in docs/master.md), the error held per unit step;
         min_step the system's step size when neither tolerance is given (then a run never takes
         more steps than the fixed-step default), else 1e-9 of the run; max_step the run.
     at_min_step : {"warn", "stop"}

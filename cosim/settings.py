@@ -24,16 +24,24 @@ MAX_MEMORY = 4 * 1024**3            # default budget (bytes) for the recorded ro
 # Variable-step defaults (issue 19 item 9), the error held per unit step of the run, so that the
 # errors of all steps add up to about the tolerance; with these (no rtol, no atol given) min_step
 # defaults to the system's step, so that a default variable-step run never takes more steps than
-# the fixed-step default. WHERE THEY COME FROM: the CSTR paper's case 2 (10 s; 695 steps, error
-# 5.8e-4 against the closed form, where the fixed h = 1e-3 takes 10,000 steps for 1.16e-3). They
-# were not re-tuned for other systems because no generic measurement tells a better value:
-# the Reference FMUs (Dahlquist, VanDerPol, BouncingBall, FMI 2.0 and 3.0) run alone with
-# rtol = atol in {0.03, 1e-2, 3e-3, 1e-3, 1e-4} take the same steps (7, 11, 9, none rejected) and
-# give the same error at every tolerance (Dahlquist 0.0183 against exp(-t), the others within
-# 1.3e-15 of their reference CSVs): they integrate with a fixed internal step, so step doubling
-# sees no error to control (`python tests/variable_step_defaults.py`, docs/master.md). The CSTR
-# application passes its 0.03 explicitly (cstr_cosim.bench.CASE2_TOLERANCE), so that a change of
-# these defaults does not change its numbers.
+# the fixed-step default. WHERE THEY COME FROM: tuned on the CSTR paper's case 2 (10 s; 695 steps,
+# error 5.8e-4 against the closed form, where the fixed h = 1e-3 takes 10,000 steps for 1.16e-3).
+# Measured again on generic systems (`python tests/variable_step_defaults.py`, docs/master.md),
+# rtol = atol in {0.03, 1e-2, 3e-3, 1e-3, 1e-4}, and kept:
+# * Dahlquist x' = -x as a loop of two FMUs (the fixtures Integrator, Gain), 10 s, against exp(-t):
+#   with min_step free the error is about tol/10 and the steps about 2/tol (0.03: 72 steps,
+#   error 2.9e-3; 1e-2: 201, 1.0e-3; 1e-3: 1,936, 1.0e-4); with min_step the system's step, as
+#   the defaults take it, 0.03 is the tightest tolerance that is not pinned there at h = 0.01
+#   (72 steps, 2.9e-3, against the fixed step's 1,000 steps, 1.85e-3; 1e-2 and below pin 42 to
+#   551 steps at min_step for at most 3.2x less error) and at h = 0.1 every tolerance gives the
+#   same error (9.4e-3, the fixed step's 1.92e-2) with 20 to 77 steps pinned: a tighter default
+#   would warn more and gain nothing;
+# * the Reference FMUs (Dahlquist, VanDerPol, BouncingBall, FMI 2.0 and 3.0) run alone take the
+#   same steps (7, 11, 9, none rejected) with the same error at every tolerance (Dahlquist 0.0183
+#   against exp(-t), the others within 1.3e-15 of their CSVs): they integrate with a fixed
+#   internal step, so step doubling sees no error to control.
+# The CSTR application passes its 0.03 explicitly (cstr_cosim.bench.CASE2_TOLERANCE), so that a
+# change of these defaults does not change its numbers.
 VARIABLE_RTOL = 0.03
 VARIABLE_ATOL = 0.03
 AT_MIN_STEP = ("warn", "stop")     # variable step pinned at min_step: say so once and go on, or stop

@@ -2,20 +2,26 @@
 Reference FMUs (FMI 2.0 and 3.0: Dahlquist, VanDerPol, BouncingBall) run as co-simulation with
 the variable-step algorithm at candidate tolerances (rtol = atol = tol, min_step the FMU's step
 as the defaults take it), against the closed form (Dahlquist: x = exp(-t)) or the FMU's own
-reference CSV (the fixed-step result at its DefaultExperiment step, interpolated). Prints one
-line per FMU and tolerance: accepted steps, rejected steps, the largest error over the rows.
+reference CSV (the fixed-step result at its DefaultExperiment step, interpolated); and Dahlquist
+as a co-simulation of two FMUs, the test fixtures Integrator (x += h*u over a step) and Gain
+(u = -x), against x = exp(-t), at h = 0.1 and 0.01, with min_step the step (as the defaults take
+it) and free (1e-9 of the run). Prints one line per run: accepted steps, rejected steps, the
+largest error over the rows, the steps accepted at min_step over the tolerance (pinned).
 
     python tests/variable_step_defaults.py [FOLDER]   (default $CSTR_SHARED_DIR/fmus or /work/shared/fmus)
 """
 import csv
 import os
 import sys
+import tempfile
 import warnings
 from pathlib import Path
 
 import numpy as np
 
 import cosim
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 TOLERANCES = (0.03, 1e-2, 3e-3, 1e-3, 1e-4)
 MODELS = {"Dahlquist": ("x",), "VanDerPol": ("x0", "x1"), "BouncingBall": ("h",)}
@@ -47,6 +53,38 @@ def measure(fmu, model, tol):
     return res
 
 
+def loop_fmus(dest):
+    """The fixture FMUs Integrator and Gain, built into ``dest`` (as tests/conftest.py builds them)."""
+    from conftest import FIXTURES
+    from cstr_cosim.fmu_build.build import FmuSpec, build_spec
+    return {name: build_spec(FmuSpec(name, f"cosim_fixture_{name.lower()}_slave.py",
+                                     f"cosim_fixture_{name.lower()}_lib", source_dir=FIXTURES,
+                                     equations=f"<p>test fixture {name}</p>"), dest)
+            for name in ("Integrator", "Gain")}
+
+
+def coupled(fmus):
+    """Dahlquist x' = -x as a loop of two FMUs, against exp(-t)."""
+    from cosim import Component, Connection, System
+    for h in (0.1, 0.01):
+        system = System([Component("integrator", fmus["Integrator"], {"x0": 1.0}),
+                         Component("gain", fmus["Gain"], {"k": -1.0})],
+                        [Connection("integrator.x", "gain.u"), Connection("gain.y", "integrator.u")],
+                        stop_time=10.0, step_size=h)
+        fixed = cosim.simulate(system)
+        print(f"Integrator + Gain loop, h = {h}: fixed step {len(fixed.values) - 1} steps, error "
+              f"{np.max(np.abs(fixed['integrator.x'] - np.exp(-fixed['time']))):.3g}")
+        for tol in TOLERANCES:
+            for lo in (h, None):
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", cosim.MinStepWarning)
+                    res = cosim.simulate(system, algorithm=cosim.VariableStep(rtol=tol, atol=tol, min_step=lo))
+                err = np.max(np.abs(res["integrator.x"] - np.exp(-res["time"])))
+                print(f"  tol {tol:g}, min_step {res.settings['min_step']:.3g}: {res.stats['steps']} steps, "
+                      f"{res.stats['rejected']} rejected, error {err:.3g}, pinned "
+                      f"{res.stats.get('over_tolerance_at_min_step', 0)}")
+
+
 def main(argv):
     root = Path(argv[0]) if argv else Path(os.environ.get("CSTR_SHARED_DIR", "/work/shared")) / "fmus"
     for version in ("reference-fmi2", "reference-fmi3"):
@@ -60,6 +98,8 @@ def main(argv):
                 res = measure(folder / f"{model}.fmu", model, tol)
                 print(f"  tol {tol:g}: {res.stats['steps']} steps, {res.stats['rejected']} rejected, "
                       f"error {error(res.values, model, ref):.3g}")
+    with tempfile.TemporaryDirectory() as dest:
+        coupled(loop_fmus(Path(dest)))
     return 0
 
 
