@@ -75,7 +75,7 @@ class RunSettings:
         real("output_interval", self.output_interval, positive=True)
         check_record(self.record)
         object.__setattr__(self, "record", tuple(self.record))
-        boolean("check_finite", self.check_finite)
+        object.__setattr__(self, "check_finite", boolean("check_finite", self.check_finite))   # a numpy bool too
         integer("max_memory", self.max_memory, minimum=1)
         # input: checked by cosim.inputs.InputTable (a numpy structured array)
 
