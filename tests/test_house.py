@@ -166,10 +166,8 @@ def test_the_graph_sees_deferred_imports():
     assert circles({"a": [("b", [], 1)], "b": [], "c": [("c", [], 2)]}) == []
 
 
-MAX_LINES = 50           # a function's lines, from its ``def`` to its last line (docstring included)
+MAX_LINES = 50           # a function's lines of code, from its ``def`` to its last line, its docstring left out
 MAX_COMPLEXITY = 15      # McCabe, counted as ruff's C901 counts it (pyproject: max-complexity)
-# over MAX_LINES for now: being reworked with the run settings (cosim.settings), on their own branch
-LONG_FOR_NOW = {"cosim.master.simulate", "cosim.simulation.Simulation.initialize"}
 
 
 def functions(package):
@@ -214,19 +212,20 @@ def complexity(function):
 
 
 def length(function):
-    return function.end_lineno - function.lineno + 1
+    """Lines from the ``def`` to the end, but the docstring (``simulate``'s documents 20 keywords)."""
+    lines = function.end_lineno - function.lineno + 1
+    first = function.body[0]
+    if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant) and isinstance(first.value.value, str):
+        lines -= first.end_lineno - first.lineno + 1
+    return lines
 
 
 @pytest.mark.parametrize("package", sorted(PACKAGES))
 def test_functions_do_one_job(package):
-    """No function over MAX_LINES lines (but those of LONG_FOR_NOW) nor over MAX_COMPLEXITY."""
+    """No function over MAX_LINES lines of code nor over MAX_COMPLEXITY."""
     found = functions(package)
     long = {name: length(f) for name, f in found if length(f) > MAX_LINES}
-    assert not long.keys() - LONG_FOR_NOW, f"functions over {MAX_LINES} lines: " + ", ".join(
-        f"{n} ({k})" for n, k in sorted(long.items()) if n not in LONG_FOR_NOW)
-    mine = {n for n in LONG_FOR_NOW if n.startswith(package + ".")}
-    assert mine <= long.keys(), f"take them off LONG_FOR_NOW, no longer over {MAX_LINES} lines: " \
-        + ", ".join(sorted(mine - long.keys()))
+    assert not long, f"functions over {MAX_LINES} lines: " + ", ".join(f"{n} ({k})" for n, k in sorted(long.items()))
     tangled = {name: complexity(f) for name, f in found if complexity(f) > MAX_COMPLEXITY}
     assert not tangled, f"functions over complexity {MAX_COMPLEXITY}: " + ", ".join(
         f"{n} ({k})" for n, k in sorted(tangled.items()))
@@ -264,7 +263,8 @@ def f(x):
 def test_the_checker_counts_lines_and_complexity():
     """The checker itself, on code whose counts are known, and on the real tree."""
     f = ast.parse(CHECKER_SAMPLE).body[0]
-    assert (length(f), complexity(f)) == (25, 11)
+    assert (length(f), complexity(f)) == (24, 11)        # 25 lines, the one-line docstring left out
     names = dict(functions("cosim"))
     assert "cosim.exchange.Exchange._loop.loop" in names and "cosim.ssp.load_system" in names
-    assert length(names["cosim.master.simulate"]) > MAX_LINES
+    simulate = names["cosim.master.simulate"]            # 15 lines of code under 85 of docstring
+    assert simulate.end_lineno - simulate.lineno + 1 > 90 and length(simulate) < 20
