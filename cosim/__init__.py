@@ -12,19 +12,25 @@ from .errors import (AlgebraicLoopError, ArchiveError, CosimError, InvalidValueE
 
 # the rest is imported on first use (PEP 562): `import cosim` stays light, so that a command
 # line built on it starts (and handles Ctrl-C) before numpy and fmpy are loaded
-_LAZY = {"simulate": "master", "Simulation": "simulation", "SimulationState": "simulation", "time_grid": "schedule", "Result": "results", "write_csv": "results",
+_LAZY = {"simulate": "master", "Simulation": "simulation", "SimulationState": "simulation",
+         "time_grid": "schedule", "Result": "results", "write_csv": "results",
          "load_system": "ssp", "save_ssp": "ssp", "System": "system", "Component": "system",
          "Connection": "system", "Linear": "system", "Mapping": "system", "Unit": "system",
          "check": "system"}
 
-__all__ = ["simulate", "Simulation", "SimulationState", "time_grid", "Result", "write_csv", "load_system", "save_ssp", "System",
-           "Component", "Connection", "Linear", "Mapping", "Unit", "check", "CosimError",
-           "AlgebraicLoopError", "SystemDescriptionError", "Terminated", "ArchiveError", "InvalidValueError",
-           "ThreadError", "MinStepError", "MinStepWarning", "Status"]
+__all__ = [
+    "simulate", "Simulation", "SimulationState", "time_grid", "Result", "write_csv", "load_system",
+    "save_ssp", "System", "Component", "Connection", "Linear", "Mapping", "Unit", "check", "CosimError",
+    "AlgebraicLoopError", "SystemDescriptionError", "Terminated", "ArchiveError", "InvalidValueError",
+    "ThreadError", "MinStepError", "MinStepWarning", "Status"
+]
 
 
-_MODULES = ("arguments", "cli", "console", "errors", "exchange", "files", "fmi", "fmi2", "fmi3", "fmitypes", "inputs", "instances", "interrupts", "master", "recording",
-            "results", "schedule", "simulation", "single_fmu", "ssp", "system")
+_MODULES = (
+    "arguments", "cli", "console", "errors", "exchange", "files", "fmi", "fmi2", "fmi3", "fmitypes", "inputs",
+    "instances", "interrupts", "master", "recording", "results", "schedule", "simulation", "single_fmu",
+    "ssp", "system"
+)
 
 
 def __getattr__(name):

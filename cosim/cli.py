@@ -330,7 +330,7 @@ def cmd_info(args):
             for op in schedule.gauss_seidel_plan(resolved):
                 print(f"  {_schedule_text(op)}")
             loops = schedule.algebraic_loops(resolved)
-            print("algebraic loops: " + ("; ".join(" -> ".join(l) for l in loops) if loops else "none"))
+            print("algebraic loops: " + ("; ".join(" -> ".join(loop) for loop in loops) if loops else "none"))
         for w in collapsed(resolved.warnings):
             print(f"warning: {w}")
     finally:
@@ -378,8 +378,8 @@ CSV goes to that file; after a failure or Ctrl-C the rows so far go to NAME.inco
 progress, warnings (with --verbose; a repeated one once, with its count; a variable step
 pinned at --min-step always, when it happens) and errors on stderr. Progress: for runs
 longer than 2 s a bar on a terminal (time, steps/s, time left), else a line every 10 %
-(and every minute, with the pace, while a run crawls); none with --quiet. Output to a closed pipe (e.g. | head) is dropped; the command still
-completes.
+(and every minute, with the pace, while a run crawls); none with --quiet. Output to a closed
+pipe (e.g. | head) is dropped; the command still completes.
 
 exit status:
   0    done (also when an FMU ended the run itself: status "terminated")

@@ -443,7 +443,8 @@ def generate_fixed_loop(exchange, instances, check_finite=True):
         steps.append(f"            st = d{j}(s{j}, t, hk, 1{args})\n"
                      f"            if st > {FAILED}{asked}: i{j}.step_failed(st, t, hk)")
     src = "\n".join([
-        "def loop(t0, t1, k0, m, n, h, every, base, row_bytes, flag, tick, progress, record_extra, block, nonfinite, count, done):",
+        # the generated function's signature, one line as a traceback shows it (hence the noqa)
+        "def loop(t0, t1, k0, m, n, h, every, base, row_bytes, flag, tick, progress, record_extra, block, nonfinite, count, done):",  # noqa: E501
         "    r = count[0]",
         "    last = n - 1",
         "    width = row_bytes // 8",

@@ -805,7 +805,7 @@ def _check_interface(md, path, where):
                                  ("Scheduled Execution", "scheduledExecution")) if getattr(md, a, None)]
         raise SystemDescriptionError(where, f"{path.name} has no co-simulation interface (FMI {version}"
                                      f"{', ' + ' and '.join(others) + ' only' if others else ''})",
-                                     f"FMI 2.0 or 3.0 co-simulation FMUs")
+                                     "FMI 2.0 or 3.0 co-simulation FMUs")
     if fmitypes.is_fmi3(md):
         clocked = [v.name for v in md.modelVariables if v.type == "Clock" or getattr(v, "clocks", None)]
         if clocked:

@@ -224,7 +224,10 @@ def floor_step_cost(fmu_dir):
         w, u = (c_double * 2)(), (c_double * 1)()
         rg, rs, rd, rh = r.get_real, r.set_real, r.do_step, r.handle
         cg, cs, cd, ch = c.get_real, c.set_real, c.do_step, c.handle
-        rg(rh, r_out, 2, w); cs(ch, c_in, 2, w); cg(ch, c_out, 1, u); rs(rh, r_in, 1, u)
+        rg(rh, r_out, 2, w)
+        cs(ch, c_in, 2, w)
+        cg(ch, c_out, 1, u)
+        rs(rh, r_in, 1, u)
         for inst in insts.values():
             inst.fmu.exitInitializationMode()
         n, h = 10000, 1e-3
@@ -375,7 +378,8 @@ def sweep_rates(fmu_dir, workers, runs=48, repeats=3):
             rows = client.gather(client.map(run_task, batch, blobs=blobs, pure=False))
             rates.append(len(batch) / (time.perf_counter() - start))
             if not all(r["status"] == RowStatus.OK for r in rows):
-                raise RuntimeError("a benchmark run failed: " + next(r["error"] for r in rows if r["status"] != RowStatus.OK))
+                failed = next(r["error"] for r in rows if r["status"] != RowStatus.OK)
+                raise RuntimeError("a benchmark run failed: " + failed)
     return rates
 
 
@@ -502,7 +506,7 @@ def _bench_doc(m):
         "simulate_ssp_s": med(m["ssp_fmpy"]),
         "master_on_ssp_s": med(m["ssp_ours"]),
         "speedup_vs_simulate_ssp": med(m["ssp_fmpy"]) / med(m["ssp_ours"]),
-        "fmu_load_instantiate_s": {k: med(l[k] for l in m["loads"]) for k in m["loads"][0]},
+        "fmu_load_instantiate_s": {k: med(load[k] for load in m["loads"]) for k in m["loads"][0]},
         "sweep_runs_per_s_1_worker": rate1,
         "sweep_runs_per_s_2_workers": rate2,
         "sweep_efficiency_2_workers": rate2 / (2 * rate1),
@@ -573,13 +577,15 @@ def _step_rows(doc):
         ("master / floor", f"{doc['master_over_floor']:.3f}  (target <= {TARGETS['master_over_floor']})"),
         ("fmpy simulate_ssp, 10 s at 1 ms", f"{doc['simulate_ssp_s']:.3f} s"),
         ("cosim.simulate on the same .ssp", f"{doc['master_on_ssp_s']:.3f} s"),
-        ("speedup vs simulate_ssp", f"{doc['speedup_vs_simulate_ssp']:.2f}x  (target >= {TARGETS['speedup_vs_simulate_ssp']})"),
+        ("speedup vs simulate_ssp",
+         f"{doc['speedup_vs_simulate_ssp']:.2f}x  (target >= {TARGETS['speedup_vs_simulate_ssp']})"),
     ]
     if doc.get("c_host_over_in_process") is not None:
         rows += [
             ("Reactor step in a C host (env -i, no preload)", f"{doc['c_host_step_s'] * us:.2f} us"),
             ("the same loop in-process (ctypes)", f"{doc['in_process_step_s'] * us:.2f} us"),
-            ("C host / in-process", f"{doc['c_host_over_in_process']:.3f}  (target <= {TARGETS['c_host_over_in_process']})"),
+            ("C host / in-process",
+             f"{doc['c_host_over_in_process']:.3f}  (target <= {TARGETS['c_host_over_in_process']})"),
         ]
     else:
         rows += [("Reactor step in a C host", "not measured (no C compiler)")]
@@ -590,7 +596,8 @@ def _run_rows(doc):
     """Loading, the ring, a whole run, the variable step, memory."""
     rows = [(f"load + instantiate {k}", f"{v * 1e3:.1f} ms") for k, v in doc["fmu_load_instantiate_s"].items()]
     rows += [
-        ("ring of 8 feedthrough FMUs, sweeps per step", f"{doc['ring_8_sweeps_per_step']:.2f} (most {doc['ring_8_sweeps_max']}; "
+        ("ring of 8 feedthrough FMUs, sweeps per step",
+         f"{doc['ring_8_sweeps_per_step']:.2f} (most {doc['ring_8_sweeps_max']}; "
          f"target <= {TARGETS['ring_8_sweeps_per_step']})"),
         ("cstr-cosim run (all cases, new process)", f"{doc['run_all_s']:.2f} s"),
         (f"the same {doc['run_all_steps']} steps co-simulated alone", f"{doc['cosim_only_s']:.2f} s"),
@@ -620,12 +627,14 @@ def _scale_rows(doc):
         ("128 / 8 instances", f"{doc['instances_128_over_8']:.3f}  (target <= {TARGETS['instances_128_over_8']})"),
         ("the same on the FMI floor (the FMUs' own growth)", f"{doc['floor_128_over_8']:.3f}"),
         ("master / floor at 128 instances", f"{doc['instances_master_over_floor_128']:.3f}"),
-        ("setup, 8 / 128 instances", f"{doc['setup_8_instances_s'] * 1e3:.0f} / {doc['setup_128_instances_s'] * 1e3:.0f} ms"),
+        ("setup, 8 / 128 instances",
+         f"{doc['setup_8_instances_s'] * 1e3:.0f} / {doc['setup_128_instances_s'] * 1e3:.0f} ms"),
     ]
     rows += [
         ("sweep, 1 worker", f"{doc['sweep_runs_per_s_1_worker']:.2f} runs/s"),
         ("sweep, 2 workers", f"{doc['sweep_runs_per_s_2_workers']:.2f} runs/s"),
-        ("scaling efficiency, 2 workers", f"{doc['sweep_efficiency_2_workers']:.3f}  (target >= {TARGETS['sweep_efficiency_2_workers']})"),
+        ("scaling efficiency, 2 workers",
+         f"{doc['sweep_efficiency_2_workers']:.3f}  (target >= {TARGETS['sweep_efficiency_2_workers']})"),
         ("same runs, 2 plain processes, no Dask",
          f"{doc['two_processes_without_dask_runs_per_s']['efficiency']:.3f} efficiency (this machine's ceiling)"),
     ]

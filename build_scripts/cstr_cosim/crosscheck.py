@@ -365,6 +365,7 @@ def place_reference_fmu(model, fmu, oracle, inputs, folder, license_text):
     if de is not None and de.stopTime and float(de.stopTime) != times[-1]:
         stop_note = (f" (the DefaultExperiment says stopTime {de.stopTime}; the model ends the "
                      f"simulation itself and the oracle ends at {times[-1]!r})")
+    step_from = "the DefaultExperiment" if de is not None and de.stepSize else "the oracle's smallest time step"
     drop_note = "".join(f"\n  - dropped `{c}`: {why}" for c, why in dropped.items())
     _write(folder / "README.md", f"""# {model} (Reference FMUs {REFERENCE_FMUS_VERSION})
 
@@ -375,7 +376,7 @@ Reference FMUs' own fmusim over the default experiment.
 - `{model}_ref.csv`: the oracle in cross-check CSV form (quoted names, Boolean 0/1, the numbers
   as written), columns {', '.join(kept)}{drop_note}
 - `{model}_ref.opt`: StartTime and StopTime the oracle's first and last time{stop_note},
-  StepSize {step!r} ({'the DefaultExperiment' if de is not None and de.stepSize else "the oracle's smallest time step"}),
+  StepSize {step!r} ({step_from}),
   RelTol {rtol!r}
 """)
 

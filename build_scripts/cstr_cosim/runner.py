@@ -127,9 +127,9 @@ def run_cases(cases, artifacts, *, progress=None, log=print, fmi=2):
     are computed and the figures drawn in one helper process meanwhile (forked before any FMU
     is loaded here; it dies with this process), shared: the helper takes them from the last
     case backwards, this process does what the helper has not been handed when it needs it.
-    A failure stops the helper at once (nothing of the failed case is waited for) and leaves the sets of the cases finished so far in
-    place, their figures drawn here where the helper had not drawn them. Ctrl-C stops the
-    helper at once and keeps the rows of every case whose set is not complete as
+    A failure stops the helper at once (nothing of the failed case is waited for) and leaves the
+    sets of the cases finished so far in place, their figures drawn here where the helper had
+    not drawn them. Ctrl-C stops the helper at once and keeps the rows of every case whose set is not complete as
     ``.incomplete.csv``. ``progress(name)`` gives a case's progress callback; ``fmi`` the FMU
     set (2 or 3)."""
     from . import helper_pool

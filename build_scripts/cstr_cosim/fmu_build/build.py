@@ -89,7 +89,8 @@ class FmuSpec:
 
 
 FMUS = {
-    "Reactor": FmuSpec("Reactor", "cstr_reactor_slave.py", "cstr_reactor_lib", (), model="reactor_model.py", equations="""
+    "Reactor": FmuSpec("Reactor", "cstr_reactor_slave.py", "cstr_reactor_lib", (), model="reactor_model.py",
+                       equations="""
 <p>Isothermal CSTR (paper eq. 1), normalized and dimensionless:</p>
 <pre>w1' = a*w1 + u
 w2' = Da1*w1 - w2 - Da2*w2^2

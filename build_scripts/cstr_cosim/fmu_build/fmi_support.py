@@ -11,15 +11,16 @@ Real/Float64 variables.
 
 Both pythonfmu 0.7.0 and pythonfmu3 0.3.4 turn every Python exception into Fatal and cannot
 return Error. Where our guard library is in front of their binary (guard/fmi_guard.c and
-guard/fmi3_guard.c, linux only), no entry point lets an exception escape: each is wrapped (``COMMON_ENTRY_POINTS`` and the
-version's get/set ones) to log the error (category logStatusError) and return a harmless value, and the guard
-turns a call during which an error was logged into Error, and enforces the state machine,
-causality, variability and types. Where no guard is in front (Windows; a host loading
-pythonfmu's binary itself), :meth:`FmiModel.error` logs and then raises ``Refused`` and
-``fmi_unguarded.Rules`` checks what the guard would, so the host sees Fatal, never OK
-(fmi_unguarded.py). A step that fails stays Discard on both. FMU states carry the FMU's GUID
-(instantiation token) and a format version; they hold the whole state (nothing derived) and every
-value in them passes the checks of fmiXSet* and initialization before anything is set.
+guard/fmi3_guard.c, linux only), no entry point lets an exception escape: each is wrapped
+(``COMMON_ENTRY_POINTS`` and the version's get/set ones) to log the error (category
+logStatusError) and return a harmless value, and the guard turns a call during which an error
+was logged into Error, and enforces the state machine, causality, variability and types. Where
+no guard is in front (Windows; a host loading pythonfmu's binary itself), :meth:`FmiModel.error`
+logs and then raises ``Refused`` and ``fmi_unguarded.Rules`` checks what the guard would, so the
+host sees Fatal, never OK (fmi_unguarded.py). A step that fails stays Discard on both. FMU
+states carry the FMU's GUID (instantiation token) and a format version; they hold the whole
+state (nothing derived) and every value in them passes the checks of fmiXSet* and initialization
+before anything is set.
 """
 import functools
 import json

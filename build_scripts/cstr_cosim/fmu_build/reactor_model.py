@@ -27,8 +27,8 @@ class Reactor(FmiModel):
         self.parameter("w1_0", 0.1, "initial value of w1")
         self.parameter("w2_0", 0.1, "initial value of w2")
         self.parameter("rtol", 1e-10, "relative tolerance of the internal Dormand-Prince 5(4) "
-                       "integrator; a tighter tolerance from the host (fmi2SetupExperiment, fmi3EnterInitializationMode) wins, a looser one "
-                       "is ignored", min_=0.0)
+                       "integrator; a tighter tolerance from the host (fmi2SetupExperiment, "
+                       "fmi3EnterInitializationMode) wins, a looser one is ignored", min_=0.0)
         self.input("u", 0.0, "manipulated input (normalized feed), held over each step")
         self.w1 = self.w1_0
         self.w2 = self.w2_0
