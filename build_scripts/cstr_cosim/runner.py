@@ -12,8 +12,8 @@ import numpy as np
 from cosim.console import last_words
 from cosim.files import atomic_write_text
 
-from .case_run import (case_references, case_system, evaluate_claim, lookup, output_times,  # noqa: F401
-                       reference_dict, require_complete, run_metrics, run_trace, setpoints, simulate_run)
+from .case_run import case_references, evaluate_claim, reference_dict, run_metrics, run_trace, setpoints, simulate_run
+from .case_run import case_system, lookup, output_times, require_complete  # noqa: F401 (this module's interface too)
 from .fmu_sets import FMU_SETS, STAMP, case_fmus, check_case_fmus, ensure_built, fmi_version  # noqa: F401
 from .metrics import max_abs_errors, trace_metrics
 
