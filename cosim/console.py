@@ -16,6 +16,7 @@ import os
 import signal
 import sys
 import threading
+from typing import Any
 
 EARLY = None           # ((handler,), noted signals) of start's handler until defer_interrupts takes over
 
@@ -174,8 +175,8 @@ _said = {"interrupted": False}
 # SIGTERM and SIGHUP end a command as Ctrl-C does (the rows so far kept, temporary folders
 # removed), with the exit status 128 + the signal's number
 TERMINATING = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
-_received = []                 # the terminating signals the command received, first first
-_abort = {"line": None, "lock": threading.Lock(), "last_words": [], "always": [], "acted": False}
+_received: list[int] = []      # the terminating signals the command received, first first
+_abort: dict[str, Any] = {"line": None, "lock": threading.Lock(), "last_words": [], "always": [], "acted": False}
 
 
 def signal_name(signum):

@@ -85,7 +85,7 @@ def zip_bytes(entries, order, *, mode=lambda name: 0o644, compresslevel=None, cr
     return buf.getvalue()
 
 
-_TEMPORARY = set()                      # the temporary folders of this process, not yet removed
+_TEMPORARY: set[str] = set()                 # the temporary folders of this process, not yet removed
 _TEMPORARY_LOCK = threading.Lock()
 
 

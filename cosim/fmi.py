@@ -24,9 +24,9 @@ LOG_LINES = 200
 # a log callback that cannot carry a closure (FMI 2.0 through fmpy's native logger proxy, which
 # formats printf-style messages and keeps one global target) finds the instance's log by the
 # environment number the instance registered (:meth:`Instance.log_environment`)
-_LOGS = {}
+_LOGS: dict[int, object] = {}                # environment number -> the instance's log
 _NEXT_ID = [1]
-_LIBRARY_USERS = collections.Counter()       # loaded shared library path -> live instances
+_LIBRARY_USERS: collections.Counter[str] = collections.Counter()       # loaded shared library path -> live instances
 
 
 def log_line(category, message):
@@ -153,9 +153,10 @@ class Instance:
         reported as DISCARD.
     """
 
-    version = None
-    slave_class = None                  # fmpy's FMU2Slave or FMU3Slave
-    GET_REAL = SET_REAL = None          # the names of the raw Real functions, for errors
+    version: str | None = None
+    slave_class: type | None = None     # fmpy's FMU2Slave or FMU3Slave
+    GET_REAL: str | None = None         # the names of the raw Real functions, for errors
+    SET_REAL: str | None = None
 
     def __init__(self, resolved_component, *, logging_on=True, extractions=None):
         if self.slave_class is None:

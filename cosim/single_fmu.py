@@ -34,10 +34,10 @@ class DefaultExperiment:
     """An FMU's ``<DefaultExperiment>`` as declared: None where an attribute is absent (or
     the whole element is)."""
 
-    start_time: float = None
-    stop_time: float = None
-    step_size: float = None
-    tolerance: float = None
+    start_time: float | None = None
+    stop_time: float | None = None
+    step_size: float | None = None
+    tolerance: float | None = None
 
 
 @dataclass(frozen=True)
@@ -48,9 +48,9 @@ class Variable:
     type: str
     causality: str
     variability: str
-    start: str = None
-    unit: str = None
-    description: str = None
+    start: str | None = None
+    unit: str | None = None
+    description: str | None = None
 
 
 @dataclass(frozen=True)
@@ -66,7 +66,7 @@ class SingleFMU:
     fmi_version: str
     experiment: DefaultExperiment
     outputs: tuple = ()
-    fixed_internal_step_size: float = None
+    fixed_internal_step_size: float | None = None
     variables: tuple = ()                 # (Variable, ...) in the model description's order
 
     def start_time(self):

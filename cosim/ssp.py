@@ -70,7 +70,7 @@ OMS_TOLERANCE = "0.0001"                  # OMSimulator's own default relativeTo
 WRITE_NSMAP = {**NS, "cc": EXPERIMENT_NS, "osp": OSP_NS, "oms": OMS_NS}
 
 
-_XSD = {}
+_XSD: dict[Path, object] = {}
 
 
 def _validate(root, schema, where, version="1.0"):

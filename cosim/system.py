@@ -6,10 +6,14 @@ every problem as a :class:`SystemDescriptionError` naming the element, before an
 instantiated.
 """
 import math
+import os
 import warnings
 from collections import abc
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import TracebackType
+from typing import Any
 
 from . import files, fmitypes
 from .arguments import check_path, refuse, show
@@ -62,8 +66,8 @@ class Hop:
     at the connector it reaches (None: not declared), its transformation and its
     ``suppressUnitConversion``."""
 
-    unit: str = None
-    transformation: object = None
+    unit: str | None = None
+    transformation: "Linear | Mapping | None" = None
     suppress_unit_conversion: bool = False
 
 
@@ -76,14 +80,14 @@ class Component:
     (converted to the variable's unit when both are known)."""
 
     name: str
-    fmu: Path
-    parameters: dict = field(default_factory=dict)
-    connectors: dict = field(default_factory=dict)
-    parameter_units: dict = field(default_factory=dict)
-    bound: set = field(default_factory=set)   # names bound by an SSD: ignored (with a warning)
-                                              # when the FMU has no such variable, as SSP says
+    fmu: str | os.PathLike[str]
+    parameters: dict[str, Any] = field(default_factory=dict)
+    connectors: dict[str, tuple[str, str | None, str | None]] = field(default_factory=dict)
+    parameter_units: dict[str, str] = field(default_factory=dict)
+    bound: set[str] = field(default_factory=set)  # names bound by an SSD: ignored (with a warning)
+                                                  # when the FMU has no such variable, as SSP says
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         check_fields(self)
 
 
@@ -97,15 +101,16 @@ class Connection:
 
     start: str
     end: str
-    transformation: object = None
+    transformation: "Linear | Mapping | None" = None
     suppress_unit_conversion: bool = False
-    start_unit: str = None
-    hops: tuple = None
+    start_unit: str | None = None
+    hops: tuple[Hop, ...] | None = None
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         check_fields(self)
 
-    def path(self):
+    def path(self) -> tuple[Hop, ...]:
+        """The hops from ``start`` to ``end``: ``hops``, or the connection itself as one."""
         if self.hops is not None:
             return self.hops
         return (Hop(None, self.transformation, self.suppress_unit_conversion),)
@@ -115,42 +120,43 @@ class Connection:
 class System:
     """A co-simulation system: components, connections and a default experiment."""
 
-    components: list
-    connections: list = field(default_factory=list)
+    components: list[Component]
+    connections: list[Connection] = field(default_factory=list)
     name: str = "System"
     start_time: float = 0.0
-    stop_time: float = None
-    step_size: float = None
-    source: Path = None
-    units: dict = field(default_factory=dict)        # name -> Unit (an SSD's ssd:Units)
-    warnings: list = field(default_factory=list)     # what a reader passed over, and why
+    stop_time: float | None = None
+    step_size: float | None = None
+    source: Path | None = None
+    units: dict[str, "Unit"] = field(default_factory=dict)  # name -> Unit (an SSD's ssd:Units)
+    warnings: list[str] = field(default_factory=list)     # what a reader passed over, and why
     system_connectors: object = None   # cosim.no_fmu.SystemConnectors of an SSD without components
-    _cleanup: object = field(default=None, repr=False, compare=False)
-    tolerance: float = None                          # fmi2SetupExperiment's tolerance, if any
+    _cleanup: Callable[[], None] | None = field(default=None, repr=False, compare=False)
+    tolerance: float | None = None                        # fmi2SetupExperiment's tolerance, if any
     single: object = None     # a single FMU (cosim.single_fmu.SingleFMU): plain variable names,
                               # its default outputs recorded, fmpy's experiment defaults
-    archive_limits: object = None     # cosim.files.ArchiveLimits its FMUs are read within (None: the defaults)
+    archive_limits: "files.ArchiveLimits | None" = None   # what its FMUs are read within (None: the defaults)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         check_fields(self)
 
-    def component(self, name):
+    def component(self, name: str) -> Component:
         for c in self.components:
             if c.name == name:
                 return c
         raise SystemDescriptionError(f"component {name!r}", "is not in the system",
                                      "components: " + ", ".join(c.name for c in self.components))
 
-    def close(self):
+    def close(self) -> None:
         """Remove the temporary folder an ``.ssp`` archive was extracted into, if any."""
         if self._cleanup is not None:
             self._cleanup()
             self._cleanup = None
 
-    def __enter__(self):
+    def __enter__(self) -> "System":
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
         self.close()
 
 
@@ -211,7 +217,7 @@ class ResolvedSystem:
     step_size: float
     transforms: dict = field(default_factory=dict)   # (comp, input) -> ("linear", a, b) | ("map", {})
     warnings: list = field(default_factory=list)
-    tolerance: float = None
+    tolerance: float | None = None
     single: bool = False                  # a single FMU: its variables go by plain names
 
 

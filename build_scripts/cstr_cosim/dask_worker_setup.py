@@ -18,7 +18,7 @@ from distributed.node import ServerNode
 
 from .cluster import SILENCE_LOGS, no_http_server
 
-ServerNode.start_http_server = no_http_server
+ServerNode.start_http_server = no_http_server  # type: ignore[method-assign]  # a patch, on purpose
 logging.getLogger("distributed").setLevel(SILENCE_LOGS)
 
 

@@ -64,7 +64,7 @@ def prepare(study, fmu_dir):
     return out, files
 
 
-_CACHE = {}
+_CACHE: dict[object, Path] = {}
 
 
 def _cache_root():

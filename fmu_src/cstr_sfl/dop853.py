@@ -144,7 +144,7 @@ def integrate_dense(f, t0, y0, times, rtol, atol, h0, *, max_steps=MAX_STEPS, y_
         {K0}, = {K12},
         h = hh * factor
 """
-_CACHE = {}
+_CACHE: dict[int, tuple[object, str]] = {}     # states -> (integrate_dense, its source)
 
 
 def _generated(n):

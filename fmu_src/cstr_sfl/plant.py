@@ -53,7 +53,7 @@ _field_src = (f"def plant_field({', '.join(PARAMETERS)}):\n"
               f"    def f(t, {', '.join(STATES)}):\n"
               f"        return {EQUATIONS[0]}, {EQUATIONS[1]}\n"
               f"    return f\n")
-_ns = {}
+_ns: dict[str, object] = {}
 exec(compile_source(_field_src, "cstr_sfl.plant.EQUATIONS"), _ns)
 plant_field = _ns["plant_field"]
 plant_field.__doc__ = ("The plant's vector field for a held input u: "

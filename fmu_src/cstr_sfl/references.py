@@ -31,7 +31,7 @@ class Trajectory:
     w1: np.ndarray
     w2: np.ndarray
     u: np.ndarray
-    z: np.ndarray = field(default=None)
+    z: np.ndarray | None = field(default=None)
     info: dict = field(default_factory=dict)
 
 

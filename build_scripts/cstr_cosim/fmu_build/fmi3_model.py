@@ -18,7 +18,7 @@ from pythonfmu3.default_experiment import DefaultExperiment
 from pythonfmu3.enums import Fmi3Causality, Fmi3Initial, Fmi3Status, Fmi3Variability
 from pythonfmu3.variables import Boolean, Float64, Int32, Int64, String, UInt64
 
-from .fmi_support import FmiModel
+from .fmi_support import FmiModel, fmi_safe
 from .fmi_unguarded import STEP, entry_points
 
 # The guard (guard/fmi3_guard.c) sets (start time, stop time or NaN, tolerance or NaN) through
@@ -68,6 +68,7 @@ class Fmi3Model(FmiModel, Fmi3Slave):
     # -- fast scalar access (no per-call type checks) ------------------------------------
     get_float64 = FmiModel.real_getters
 
+    @fmi_safe
     def set_float64(self, vrs, values):
         if vrs and vrs[0] == EXPERIMENT_VR:
             start, stop, tolerance = (None if v != v else v for v in values)
@@ -75,17 +76,14 @@ class Fmi3Model(FmiModel, Fmi3Slave):
             return
         self.real_setters(vrs, values)
 
-    set_float64.__fmi_safe__ = True
-
     def setup_experiment(self, start_time, stop_time, tolerance):
         super().setup_experiment(start_time, stop_time, tolerance)
         self.time = start_time
 
+    @fmi_safe
     def do_step(self, current_time, step_size):
         """fmi3DoStep: :meth:`FmiModel.checked_step`, then the independent variable ``time``."""
         ok = self.checked_step(self._step, current_time, step_size)
         if ok:
             self.time = current_time + step_size
         return ok
-
-    do_step.__fmi_safe__ = True

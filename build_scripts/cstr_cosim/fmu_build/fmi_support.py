@@ -26,6 +26,7 @@ import functools
 import json
 import math
 import os
+from collections.abc import Callable
 from xml.etree.ElementTree import Element, SubElement
 
 from .fmi_unguarded import PHASE_KEY, Refused, Rules, guard_in_front, outside_range, tolerance_ok
@@ -49,6 +50,12 @@ def xml_double(x):
 
 STATE_FORMAT = 1
 _SAFE_DEFAULT = {"do_step": False}
+
+
+def fmi_safe(method):
+    """Mark an entry point as safe as it is: :class:`FmiModel` does not wrap it in :func:`_safe`."""
+    method.__fmi_safe__ = True
+    return method
 # the entry points both binaries call; the version's get_/set_ ones come from its base (GETS)
 COMMON_ENTRY_POINTS = ("setup_experiment", "enter_initialization_mode", "exit_initialization_mode",
                        "terminate", "reset", "do_step", "_get_fmu_state", "_set_fmu_state")
@@ -95,11 +102,11 @@ class FmiModel:
     author = "cstr-cosim"
     version = "0.2.0"
     license = "MIT"
-    description = None
-    experiment = None                     # the default experiment: start_time, stop_time, ...
-    output_dependencies = {}
-    initial_dependencies = {}
-    extra_state = {}
+    description: str | None = None
+    experiment: dict[str, float] | None = None   # the default experiment: start_time, stop_time, ...
+    output_dependencies: dict[str, tuple[str, ...]] = {}
+    initial_dependencies: dict[str, tuple[str, ...]] = {}
+    extra_state: dict[str, Callable[[str, object], object]] = {}
     _unguarded_guid = None                # set by an instance without the guard (see error())
     log_categories = {
         "logStatusWarning": "Log messages with Warning status.",
@@ -190,6 +197,7 @@ class FmiModel:
         """The value reference of a variable."""
         return next(v.value_reference for v in self.vars.values() if v.name == name)
 
+    @fmi_safe
     def real_getters(self, vrs):
         """The values of Real/Float64 variables by value reference, through their getters; safe
         inline (a try block costs nothing when nothing is raised), so not wrapped by _safe."""
@@ -202,6 +210,7 @@ class FmiModel:
             self.error(f"get: {type(exc).__name__}: {exc}")
             return [math.nan] * len(vrs)
 
+    @fmi_safe
     def real_setters(self, vrs, values):
         s = self._real_set
         try:
@@ -211,9 +220,6 @@ class FmiModel:
             raise
         except Exception as exc:
             self.error(f"set: {type(exc).__name__}: {exc}")
-
-    real_getters.__fmi_safe__ = True
-    real_setters.__fmi_safe__ = True
 
     # -- modelDescription.xml ------------------------------------------------------------
     def complete_xml(self, root, token, real_tag, typed_of):
@@ -265,12 +271,11 @@ class FmiModel:
         self._last_error = message
         self.log(f"{self.instance_name}: {message}", self.ERROR)
 
+    @fmi_safe
     def do_step(self, current_time, step_size):
         """fmiXDoStep: the subclass's ``_step(t, h)`` through :meth:`checked_step` (safe as it
         is, so not wrapped again: the per-step path has one Python frame less)."""
         return self.checked_step(self._step, current_time, step_size)
-
-    do_step.__fmi_safe__ = True
 
     def checked_step(self, step, current_time, step_size):
         """Run ``step(t, h)``; an :class:`InputError` or arithmetic failure is logged and
