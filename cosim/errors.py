@@ -1,5 +1,7 @@
 """Exception classes of the master, and the status an FMI call returns."""
+from collections.abc import Iterable
 from enum import IntEnum
+from typing import Any
 
 
 class Status(IntEnum):
@@ -22,7 +24,7 @@ class SystemDescriptionError(ValueError):
         The element at fault, e.g. ``"connection controller.u -> reactor.x"``.
     """
 
-    def __init__(self, element, problem, valid=""):
+    def __init__(self, element: str, problem: str, valid: str = "") -> None:
         self.element = element
         msg = f"{element}: {problem}"
         if valid:
@@ -49,7 +51,8 @@ class CosimError(RuntimeError):
         The rows computed before the failure (status ``"incomplete"``).
     """
 
-    def __init__(self, component, function, status, time, log=(), detail=""):
+    def __init__(self, component: str, function: str, status: "Status | int", time: float,
+                 log: Iterable[str] = (), detail: str = "") -> None:
         self.component = component
         self.function = function
         if isinstance(status, int) and not isinstance(status, Status):
@@ -60,7 +63,7 @@ class CosimError(RuntimeError):
         self.status = status
         self.time = time
         self.log = list(log)
-        self.result = None
+        self.result: Any = None            # a cosim.results.Result (not imported here: numpy)
         label = status.name.lower() if isinstance(status, Status) else ("pending" if status == 5 else status)
         msg = f"{component}: {function} failed with status {status} ({label}) at t = {time!r}"
         if detail:
@@ -80,8 +83,8 @@ class Terminated(Exception):
     set terminateSimulation); :func:`cosim.simulate` turns it into a result with status
     ``"terminated"``. ``step_size`` is the size of the step that ended it (from ``time``)."""
 
-    def __init__(self, component, time, last_successful_time, log=(), step_size=None,
-                 how="fmi2Discard with fmi2Terminated"):
+    def __init__(self, component: str, time: float, last_successful_time: float, log: Iterable[str] = (),
+                 step_size: float | None = None, how: str = "fmi2Discard with fmi2Terminated") -> None:
         self.component = component
         self.time = time
         self.last_successful_time = last_successful_time
@@ -112,7 +115,8 @@ class ArchiveError(SystemDescriptionError):
         That limit's value.
     """
 
-    def __init__(self, archive, entry, problem, valid="", limit=None, value=None):
+    def __init__(self, archive: str, entry: str | None, problem: str, valid: str = "", limit: str | None = None,
+                 value: int | None = None) -> None:
         self.archive, self.entry, self.limit, self.value = archive, entry, limit, value
         super().__init__(archive if entry is None else f"{archive}: entry {entry!r}", problem, valid)
         self.element = archive
@@ -130,7 +134,7 @@ class InvalidValueError(SystemDescriptionError):
         The value as it was given.
     """
 
-    def __init__(self, element, variable, value, problem, valid=""):
+    def __init__(self, element: str, variable: str, value: object, problem: str, valid: str = "") -> None:
         self.variable, self.value = variable, value
         super().__init__(element, problem, valid)
 
@@ -145,7 +149,7 @@ class ThreadError(SystemDescriptionError):
         The names of the thread that owns the simulation and of the one that called.
     """
 
-    def __init__(self, what, owner, caller):
+    def __init__(self, what: str, owner: str, caller: str) -> None:
         self.owner, self.caller = owner, caller
         super().__init__(what, f"called from thread {caller!r}, but the simulation belongs to thread "
                          f"{owner!r}, which initialized it",
@@ -164,9 +168,10 @@ class MinStepError(CosimError):
     row. ``component`` and ``variable`` name the value whose error dominates; ``time`` is the
     communication point reached; ``result`` holds the rows up to it."""
 
-    def __init__(self, component, variable, time, text):
+    def __init__(self, component: str, variable: str, time: float, text: str) -> None:
         RuntimeError.__init__(self, text)
         self.component, self.variable = component, variable
-        self.function, self.status, self.time = "variable step", Status.ERROR, time
-        self.log = []
+        self.function, self.time = "variable step", time
+        self.status: Status | int = Status.ERROR
+        self.log: list[str] = []
         self.result = None

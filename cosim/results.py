@@ -1,6 +1,9 @@
 """Results: a structured array (``time`` + ``component.variable`` columns) and the one CSV writer."""
+import os
 from dataclasses import dataclass, field
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -32,24 +35,26 @@ class Result:
     values: np.ndarray
     status: str = "complete"
     message: str = ""
-    stats: dict = field(default_factory=dict)
-    settings: dict = field(default_factory=dict)
+    stats: dict[str, Any] = field(default_factory=dict)
+    settings: dict[str, Any] = field(default_factory=dict)
 
     @property
-    def success(self):
+    def success(self) -> bool:
+        """True when the run completed (status ``"complete"``)."""
         return self.status == "complete"
 
     @property
-    def columns(self):
-        return list(self.values.dtype.names)
+    def columns(self) -> list[str]:
+        """The column names: ``time``, then the recorded variables."""
+        return list(self.values.dtype.names or ())
 
-    def __getitem__(self, name):
+    def __getitem__(self, name: str) -> np.ndarray:
         return self.values[name]
 
-    def __len__(self):
+    def __len__(self) -> int:
         return len(self.values)
 
-    def to_csv(self, path):
+    def to_csv(self, path: str | os.PathLike[str]) -> Path:
         """Write the values with :func:`write_csv`; returns the path written."""
         return write_csv(path, self.values)
 
@@ -57,7 +62,8 @@ class Result:
 from .fmitypes import DTYPES, column  # noqa: E402  (FMI 2.0 and 3.0 row types -> numpy dtypes)
 
 
-def structured(time, columns, data, types=None, strings=None):
+def structured(time: np.ndarray, columns: Sequence[str], data: np.ndarray, types: Iterable[str] | None = None,
+               strings: Mapping[str, Sequence[str]] | None = None) -> np.ndarray:
     """Build the structured array from a 1-D time vector and a 2-D data block: one column
     per name, of the dtype of its FMI type (float64, int32, bool, or object for String,
     whose values come from ``strings``)."""
@@ -75,7 +81,7 @@ def structured(time, columns, data, types=None, strings=None):
     return out
 
 
-def _literal(value):
+def _literal(value: object) -> str:
     """A CSV cell as fmpy's ``write_csv`` writes it (``str`` of the value; a float as its
     shortest round-trip repr); a string with a comma, quote or line break is quoted."""
     if isinstance(value, float):
@@ -95,7 +101,7 @@ CSV_CHUNK_ROWS = 2000               # rows formatted at a time: memory does not 
 CSV_NAME_FORBIDDEN = {",": "a comma", '"': "a double quote", "\n": "a line break", "\r": "a line break"}
 
 
-def check_csv_names(names):
+def check_csv_names(names: Iterable[str]) -> None:
     """Refuse, naming it, a column that fmpy.util.read_csv could not read back by its name."""
     for name in names:
         bad = sorted({word for ch, word in CSV_NAME_FORBIDDEN.items() if ch in name})
@@ -106,13 +112,13 @@ def check_csv_names(names):
                                          "and line breaks, or no output_file=")
 
 
-def csv_header(names):
+def csv_header(names: Iterable[str]) -> str:
     """The header line of a result CSV: every name quoted as RFC 4180 quotes (a double quote
     doubled)."""
     return ",".join('"' + n.replace('"', '""') + '"' for n in names) + "\n"
 
 
-def write_csv(path, values):
+def write_csv(path: str | os.PathLike[str], values: np.ndarray) -> Path:
     """Write a structured array as CSV the way ``fmpy.util.write_csv`` does: quoted column
     names, then ``str`` of each value (a float as the shortest string that round-trips a
     float64, so ``fmpy.util.read_csv`` reads Real columns back exactly; Booleans as
@@ -123,6 +129,7 @@ def write_csv(path, values):
     """
     path = Path(path)
     names = values.dtype.names
+    assert names is not None, "write_csv writes a structured array"
     check_csv_names(names)
     with replacing(path) as tmp, open(tmp, "w", newline="") as f:
         f.write(csv_header(names))
@@ -133,6 +140,6 @@ def write_csv(path, values):
     return path
 
 
-def empty_values():
+def empty_values() -> np.ndarray:
     """The values of a run that recorded no row: a structured array with no field and no row."""
     return structured(np.empty(0), [], np.empty((0, 0)))

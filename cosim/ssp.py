@@ -12,6 +12,7 @@ SSD without components is run by :mod:`cosim.no_fmu`. Written SSDs are SSP 1.0 u
 every connector and run in ``fmpy.ssp.simulation.simulate_ssp`` too.
 """
 import decimal
+import os
 import urllib.parse
 import warnings
 import weakref
@@ -646,8 +647,8 @@ def _step_annotation(ann, system, where):
                                          f"step size {step!r} is not a number") from None
 
 
-def load_system(path, *, max_extract_bytes=files.MAX_EXTRACT_BYTES, max_entry_bytes=files.MAX_ENTRY_BYTES,
-                max_entries=files.MAX_ENTRIES):
+def load_system(path: str | os.PathLike[str], *, max_extract_bytes: int = files.MAX_EXTRACT_BYTES,
+                max_entry_bytes: int = files.MAX_ENTRY_BYTES, max_entries: int = files.MAX_ENTRIES) -> System:
     """Read an ``.ssp`` archive or an ``.ssd`` file into one flat :class:`System`.
 
     Nested systems are flattened (components named ``sub.comp``, connections through system
@@ -866,7 +867,8 @@ def _ssd_experiment(root, system):
         etree.SubElement(alg, f"{{{OSP_NS}}}FixedStepAlgorithm", baseStepSize=repr(float(system.step_size)))
 
 
-def save_ssp(system, path, parameter_set=None, version="1.0"):
+def save_ssp(system: System, path: str | os.PathLike[str], parameter_set: str | None = None,
+             version: str = "1.0") -> Path:
     """Write ``system`` as a self-contained, reproducible ``.ssp`` archive (atomically);
     ``parameter_set``: the name of every component's parameter set, ``version``: SSP "1.0"
     (default) or "2.0" (see :func:`ssd_xml`)."""
