@@ -3,24 +3,35 @@
 the result's CSV files (``.incomplete.csv`` after a failure). What it shares with the other runs
 lives below it: the time grid in :mod:`cosim.schedule`, deferred Ctrl-C in :mod:`cosim.interrupts`.
 """
+import os
 import threading
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from . import console, no_fmu
 from .arguments import check_run
 from .errors import CosimError, SystemDescriptionError, Terminated
 from .recording import MAX_MEMORY
-from .results import check_csv_names, write_csv
+from .results import Result, check_csv_names, write_csv
 from .schedule import METHODS, grid_steps, time_grid  # noqa: F401 (part of this module's interface)
 from .simulation import Simulation
 from .ssp import as_system
+from .system import System
 
 
-def simulate(system, *, start_time=None, stop_time=None, step_size=None, parameters=None,
-             method="gauss-seidel", output_interval=None, record=(), output_file=None,
-             variable_step=False, rtol=None, atol=None, min_step=None, max_step=None,
-             loop_tolerance=1e-12, max_loop_iterations=100, progress=None, check_finite=True,
-             max_memory=MAX_MEMORY, input=None, at_min_step="warn"):
+def simulate(system: System | str | Path, *, start_time: float | None = None,
+             stop_time: float | None = None, step_size: float | None = None,
+             parameters: Mapping[str, Any] | None = None, method: str = "gauss-seidel",
+             output_interval: float | None = None, record: Iterable[str] = (),
+             output_file: str | os.PathLike[str] | None = None, variable_step: bool = False,
+             rtol: float | None = None, atol: float | None = None, min_step: float | None = None,
+             max_step: float | None = None, loop_tolerance: float = 1e-12, max_loop_iterations: int = 100,
+             progress: Callable[..., object] | None = None, check_finite: bool = True,
+             max_memory: int = MAX_MEMORY, input: np.ndarray | None = None,
+             at_min_step: str = "warn") -> Result:
     """Co-simulate a system of FMI 2.0 and FMI 3.0 co-simulation FMUs.
 
     Parameters

@@ -14,10 +14,17 @@ import ctypes
 import inspect
 import math
 import numbers
+import os
 import threading
 import time as _time
 import warnings
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Literal
+
+import numpy as np
 
 from . import schedule
 from .errors import (CosimError, InvalidValueError, MinStepError, MinStepWarning, Status, SystemDescriptionError,
@@ -33,7 +40,7 @@ from .recording import MAX_MEMORY, Recorder
 from .results import Result, empty_values
 from .schedule import grid_steps
 from .ssp import as_system
-from .system import check, convert_value, split_path
+from .system import System, check, convert_value, split_path
 
 _DOUBLE = ctypes.sizeof(ctypes.c_double)
 
@@ -93,11 +100,14 @@ class Simulation:
     ``close()`` is allowed from another thread once the initializing one has ended.
     """
 
-    def __init__(self, system, *, start_time=None, stop_time=None, step_size=None, parameters=None,
-                 method="gauss-seidel", output_interval=None, record=(), variable_step=False,
-                 rtol=None, atol=None, min_step=None, max_step=None, loop_tolerance=1e-12,
-                 max_loop_iterations=100, check_finite=True, max_memory=MAX_MEMORY, input=None,
-                 at_min_step="warn"):
+    def __init__(self, system: System | str | Path, *, start_time: float | None = None,
+                 stop_time: float | None = None, step_size: float | None = None,
+                 parameters: Mapping[str, Any] | None = None, method: str = "gauss-seidel",
+                 output_interval: float | None = None, record: Iterable[str] = (), variable_step: bool = False,
+                 rtol: float | None = None, atol: float | None = None, min_step: float | None = None,
+                 max_step: float | None = None, loop_tolerance: float = 1e-12, max_loop_iterations: int = 100,
+                 check_finite: bool = True, max_memory: int = MAX_MEMORY, input: np.ndarray | None = None,
+                 at_min_step: str = "warn") -> None:
         check_run(start_time=start_time, stop_time=stop_time, step_size=step_size,
                   parameters=parameters, method=method, output_interval=output_interval,
                   record=record, variable_step=variable_step, rtol=rtol, atol=atol,
@@ -106,8 +116,8 @@ class Simulation:
                   max_memory=max_memory, input=input, at_min_step=at_min_step)
         self.system, self._owned = as_system(system)
         self._state = "created"
-        self.instances = {}
-        self._stack = None
+        self.instances: dict[str, Any] = {}      # name -> cosim.fmi.Instance, from initialize()
+        self._stack: Any = None                  # a contextlib.ExitStack from initialize()
         try:
             self._configure(start_time, stop_time, step_size, parameters, method, output_interval,
                             record, variable_step, rtol, atol, min_step, max_step, check_finite,
@@ -117,17 +127,17 @@ class Simulation:
             raise
         self.loop_tolerance = loop_tolerance
         self.max_loop_iterations = max_loop_iterations
-        self.stats = {"steps": 0, "rejected": 0, "do_step_calls": 0}
+        self.stats: dict[str, Any] = {"steps": 0, "rejected": 0, "do_step_calls": 0}
         self.time = self.start_time
         self._k = 0                     # fixed-step mode: steps done
-        self._saved = []                # FMU states to free at close
+        self._saved: list[Any] = []     # FMU states to free at close
         self._dirty = False             # set() since the last exchange (Gauss-Seidel re-exchanges)
         self._pinned = None             # variable step: (steps in a row at min_step over the tolerance, worst)
         self._pin_said = False
-        self._wall = None
-        self.exchange = None
-        self.recorder = None
-        self._owner = None              # the thread that initialized it (see the class's text)
+        self._wall: float | None = None
+        self.exchange: Any = None       # a cosim.exchange.Exchange, from initialize()
+        self.recorder: Any = None       # a cosim.recording.Recorder, from initialize()
+        self._owner: threading.Thread | None = None   # the thread that initialized it (see the class's text)
 
     # -- settings ------------------------------------------------------------------------
     def _configure(self, start_time, stop_time, step_size, parameters, method, output_interval,
@@ -162,14 +172,15 @@ class Simulation:
         self._max_memory = max_memory
 
     # -- life cycle ----------------------------------------------------------------------
-    def __enter__(self):
+    def __enter__(self) -> "Simulation":
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> Literal[False]:
         self.close()
         return False
 
-    def initialize(self):
+    def initialize(self) -> None:
         """Instantiate every FMU, set the start values, initialize (the exchange at the start
         time in dependency order), and record the row at the start time."""
         self._check_thread("initialize")
@@ -239,7 +250,7 @@ class Simulation:
         self._state = "running"
         self.time = t0
 
-    def close(self):
+    def close(self) -> None:
         """Terminate and free every FMU instance (once; also after an error) and the system
         when it was loaded from a path here."""
         if self._state == "closed":
@@ -285,7 +296,7 @@ class Simulation:
             raise SystemDescriptionError(what, f"the simulation is {self._state}", hint)
 
     # -- stepping ------------------------------------------------------------------------
-    def step(self):
+    def step(self) -> float:
         """One communication step (fixed: ``h``, the last one ends at the stop time; variable:
         one accepted step of the error control). Returns the new time."""
         self._running("step")
@@ -295,7 +306,7 @@ class Simulation:
             return self._advance_variable(None, None, one=True)
         return self._advance_fixed(self._k + 1, None)
 
-    def advance_to(self, t, progress=None):
+    def advance_to(self, t: float, progress: Callable[..., object] | None = None) -> float:
         """Step up to time t: in fixed-step mode a point of the grid ``t0 + n*h`` (or the stop
         time), all steps in one run of the generated loop; in variable-step mode any time up
         to the stop time (the last step is shortened to land on it). ``progress(t, stop)`` is
@@ -604,14 +615,14 @@ class Simulation:
             raise SystemDescriptionError(what, f"{path!r} is not a variable of the system")
         return comp, name, rc.variables[name]
 
-    def get(self, path):
+    def get(self, path: str) -> Any:
         """The current value of ``"component.variable"`` (any variable, read from its FMU)."""
         self._running("get")
         self._flush()
         comp, _, var = self._variable(path, "get")
         return self.instances[comp].get_value(var, self.time)
 
-    def set(self, path, value):
+    def set(self, path: str, value: object) -> None:
         """Set an unconnected input or a tunable parameter; it holds from the current time on
         (with Gauss-Seidel the exchange at the current time is made again before the next
         step, so the value propagates through direct feedthrough at once). Connected inputs,
@@ -633,7 +644,7 @@ class Simulation:
         self._dirty = True
 
     # -- states --------------------------------------------------------------------------
-    def save_state(self):
+    def save_state(self) -> "SimulationState":
         """The state at the current communication point: every component's FMU state
         (fmi2GetFMUstate) and the master's. Refused by name when an FMU cannot."""
         self._running("save_state")
@@ -664,7 +675,7 @@ class Simulation:
         self._saved.append(state)
         return state
 
-    def restore_state(self, state):
+    def restore_state(self, state: "SimulationState") -> None:
         """Go back to a state of :meth:`save_state`: every FMU state (fmi2SetFMUstate), the
         time, the recorded rows of that point's timeline (later rows are dropped; a state saved
         later than one restored before gets its own rows back): the rows after a restore are
@@ -690,7 +701,7 @@ class Simulation:
             self._block[r * w + 1: r * w + 1 + self.exchange.width] = state.row
 
     # -- results -------------------------------------------------------------------------
-    def result(self, status=None, message=None):
+    def result(self, status: str | None = None, message: str | None = None) -> Result:
         """A :class:`cosim.Result` with the rows recorded so far."""
         self._check_thread("result")
         if self._state == "running":
@@ -698,7 +709,7 @@ class Simulation:
         values = self.recorder.values() if self.recorder is not None else empty_values()
         if self._saved or (self._state == "running" and self.time < self.stop_time):
             values = values.copy()          # later steps or a restore_state rewrite the rows
-        stats = dict(self.stats)
+        stats: dict[str, Any] = dict(self.stats)
         if self._wall is not None:
             stats["wall_time"] = _time.perf_counter() - self._wall
         add_loop_stats(stats, self.exchange)

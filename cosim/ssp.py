@@ -886,7 +886,7 @@ def save_ssp(system: System, path: str | os.PathLike[str], parameter_set: str | 
     return files.atomic_write_bytes(path, files.zip_bytes(entries, order))
 
 
-def as_system(system):
+def as_system(system: System | str | Path) -> tuple[System, bool]:
     """``(system, owned)``: a :class:`cosim.System` as it is, or the one loaded from the path of an
     ``.ssp``/``.ssd`` file (``owned``: the caller closes it)."""
     if isinstance(system, System):
