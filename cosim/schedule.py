@@ -174,7 +174,7 @@ def grid_steps(start_time, stop_time, step_size):
     return n
 
 
-def time_grid(start_time, stop_time, step_size):
+def time_grid(start_time: float, stop_time: float, step_size: float) -> list[float]:
     """The communication points ``t_n = t0 + n*h``; the last one is exactly the stop time.
 
     When ``(stop - t0)/h`` is an integer up to 1e-9 relative, every step has size h (the

@@ -14,7 +14,6 @@ import ctypes
 import inspect
 import math
 import numbers
-import os
 import threading
 import time as _time
 import warnings

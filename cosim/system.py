@@ -474,8 +474,9 @@ def _to_boolean(value):
         return value.lower() in ("true", "1"), None
     return None, "True or False"
 
-def check(system, *, parameters=None, start_time=None, stop_time=None, step_size=None,
-          record=(), need_step=True):
+def check(system: System, *, parameters: abc.Mapping[str, Any] | None = None, start_time: float | None = None,
+          stop_time: float | None = None, step_size: float | None = None, record: abc.Iterable[str] = (),
+          need_step: bool = True) -> "ResolvedSystem":
     """Resolve and validate a system; raises :class:`SystemDescriptionError` (naming the
     system description file too, when the system was read from one). See :func:`_check`."""
     try:
