@@ -339,7 +339,7 @@ def cmd_info(args):
             for op in schedule.gauss_seidel_plan(resolved):
                 print(f"  {_schedule_text(op)}")
             loops = schedule.algebraic_loops(resolved)
-            print("algebraic loops: " + ("; ".join(" -> ".join(l) for l in loops) if loops else "none"))
+            print("algebraic loops: " + ("; ".join(" -> ".join(loop) for loop in loops) if loops else "none"))
         for w in collapsed(resolved.warnings):
             print(f"warning: {w}")
     finally:
@@ -387,8 +387,8 @@ CSV goes to that file; after a failure or Ctrl-C the rows so far go to NAME.inco
 progress, warnings (with --verbose; a repeated one once, with its count; a variable step
 pinned at --min-step always, when it happens) and errors on stderr. Progress: for runs
 longer than 2 s a bar on a terminal (time, steps/s, time left), else a line every 10 %
-(and every minute, with the pace, while a run crawls); none with --quiet. Output to a closed pipe (e.g. | head) is dropped; the command still
-completes.
+(and every minute, with the pace, while a run crawls); none with --quiet. Output to a closed
+pipe (e.g. | head) is dropped; the command still completes.
 
 exit status:
   0    done (also when an FMU ended the run itself: status "terminated")
@@ -432,9 +432,22 @@ def build_parser():
     p.add_argument("--output-file", default=None, metavar="F.csv", help="write the results here (CSV)")
     p.add_argument("--output-interval", type=float, default=None, metavar="DT",
                    help="rows every DT (default: every step)")
+    _variable_step_options(p)
+    p.add_argument("--input-file", default=None, metavar="F.csv",
+                   help="input signals (fmpy's CSV: a header with time and comp.var names)")
+    p.set_defaults(func=cmd_simulate)
+    _add_check_commands(command)
+    return parser
+
+
+def _variable_step_options(p):
+    """The simulate command's options of the variable-step algorithm (cosim.settings.VariableStep)."""
+    from .settings import VARIABLE_ATOL, VARIABLE_RTOL
     p.add_argument("--variable-step", action="store_true", help="step-doubling error control")
-    p.add_argument("--rtol", type=float, default=None, help="variable step: relative tolerance (default 0.03, cosim.settings.VARIABLE_RTOL)")
-    p.add_argument("--atol", type=float, default=None, help="variable step: absolute tolerance (default 0.03, cosim.settings.VARIABLE_ATOL)")
+    p.add_argument("--rtol", type=float, default=None,
+                   help=f"variable step: relative tolerance (default {VARIABLE_RTOL}, cosim.settings.VARIABLE_RTOL)")
+    p.add_argument("--atol", type=float, default=None,
+                   help=f"variable step: absolute tolerance (default {VARIABLE_ATOL}, cosim.settings.VARIABLE_ATOL)")
     p.add_argument("--min-step", type=float, default=None,
                    help="variable step: smallest step (default: the step size without --rtol/--atol)")
     p.add_argument("--max-step", type=float, default=None, help="variable step: largest step")
@@ -442,11 +455,6 @@ def build_parser():
                    help="variable step: when the step is pinned at the smallest step with the error over "
                         "the tolerance (100 steps in a row), say so once and go on (warn, default) "
                         "or stop with exit status 1 (stop)")
-    p.add_argument("--input-file", default=None, metavar="F.csv",
-                   help="input signals (fmpy's CSV: a header with time and comp.var names)")
-    p.set_defaults(func=cmd_simulate)
-    _add_check_commands(command)
-    return parser
 
 
 def _common_options(Parser, version):

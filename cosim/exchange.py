@@ -429,7 +429,8 @@ def generate_fixed_loop(exchange, instances, check_finite=True):
     body = _exchange_lines(exchange, env, check_finite)
     steps = _step_lines(instances, env)
     src = "\n".join([
-        "def loop(t0, t1, k0, m, n, h, every, base, row_bytes, flag, tick, progress, record_extra, block, nonfinite, count, done):",
+        # the generated function's signature, one line as a traceback shows it (hence the noqa)
+        "def loop(t0, t1, k0, m, n, h, every, base, row_bytes, flag, tick, progress, record_extra, block, nonfinite, count, done):",  # noqa: E501
         "    r = count[0]",
         "    last = n - 1",
         "    width = row_bytes // 8",

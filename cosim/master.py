@@ -3,19 +3,27 @@
 the result's CSV files (``.incomplete.csv`` after a failure). What it shares with the other runs
 lives below it: the time grid in :mod:`cosim.schedule`, deferred Ctrl-C in :mod:`cosim.interrupts`.
 """
+import os
 import threading
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
+
 
 from . import console, no_fmu
 from .errors import CosimError, SystemDescriptionError, Terminated
-from .results import check_csv_names, write_csv
-from .settings import check_run
+from .results import Result, check_csv_names, write_csv
+from .settings import FixedStep, RunSettings, VariableStep, check_run
 from .schedule import METHODS, grid_steps, time_grid  # noqa: F401 (part of this module's interface)
 from .simulation import Simulation
 from .ssp import as_system
+from .system import System
 
 
-def simulate(system, *, run=None, algorithm=None, output_file=None, progress=None, **keywords):
+def simulate(system: System | str | Path, *, run: RunSettings | None = None,
+             algorithm: FixedStep | VariableStep | None = None,
+             output_file: str | os.PathLike[str] | None = None,
+             progress: Callable[..., object] | None = None, **keywords: Any) -> Result:
     """Co-simulate a system of FMI 2.0 and FMI 3.0 co-simulation FMUs.
 
     The settings are two records of :mod:`cosim.settings`, ``run=`` (:class:`cosim.RunSettings`)

@@ -13,7 +13,9 @@ Each is a frozen record whose defaults are written here and nowhere else, checke
 without FMUs, both command lines and the application build them; ``simulate(**keywords)`` is
 a thin form of them: :func:`check_run` turns the keywords into the two records, once.
 """
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
+from typing import Any
 
 from .arguments import (boolean, check_output_path, check_path, check_parameters, check_record, integer,
                         real, refuse, show)
@@ -56,11 +58,11 @@ class RunSettings:
     array of input signals; not compared), ``check_finite`` (a non-finite exchanged value stops
     the run) and ``max_memory`` (bytes the recorded rows may take)."""
 
-    start_time: float = None
-    stop_time: float = None
-    step_size: float = None
-    parameters: object = None
-    output_interval: float = None
+    start_time: float | None = None
+    stop_time: float | None = None
+    step_size: float | None = None
+    parameters: Mapping[str, Any] | None = None
+    output_interval: float | None = None
     record: tuple = ()
     input: object = field(default=None, compare=False)
     check_finite: bool = True
@@ -121,10 +123,10 @@ class VariableStep(Coupling):
     (None: the run), and ``at_min_step`` ("warn" or "stop": a step pinned at min_step over the
     tolerance)."""
 
-    rtol: float = None
-    atol: float = None
-    min_step: float = None
-    max_step: float = None
+    rtol: float | None = None
+    atol: float | None = None
+    min_step: float | None = None
+    max_step: float | None = None
     at_min_step: str = "warn"
 
     variable_step = True

@@ -17,7 +17,12 @@ import numbers
 import threading
 import time as _time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Literal
+
 
 from . import schedule
 from .errors import (CosimError, InvalidValueError, MinStepError, MinStepWarning, Status, SystemDescriptionError,
@@ -32,9 +37,10 @@ from .recording import Recorder
 from .results import Result, empty_values
 from .schedule import grid_steps
 from .settings import VARIABLE_ATOL, VARIABLE_RTOL  # noqa: F401 (the defaults, here before)
+from .settings import FixedStep, RunSettings, VariableStep
 from .settings import settings as settings_of
 from .ssp import as_system
-from .system import check, convert_value, split_path
+from .system import System, check, convert_value, split_path
 
 _DOUBLE = ctypes.sizeof(ctypes.c_double)
 
@@ -92,28 +98,29 @@ class Simulation:
     ``close()`` is allowed from another thread once the initializing one has ended.
     """
 
-    def __init__(self, system, *, run=None, algorithm=None, **keywords):
+    def __init__(self, system: System | str | Path, *, run: RunSettings | None = None,
+                 algorithm: FixedStep | VariableStep | None = None, **keywords: Any) -> None:
         run, algorithm = settings_of(run, algorithm, **keywords)
         self.system, self._owned = as_system(system)
         self._state = "created"
-        self.instances = {}
-        self._stack = None
+        self.instances: dict[str, Any] = {}      # name -> cosim.fmi.Instance, from initialize()
+        self._stack: Any = None                  # a contextlib.ExitStack from initialize()
         try:
             self._configure(run, algorithm)
         except BaseException:
             self._release_system()
             raise
-        self.stats = {"steps": 0, "rejected": 0, "do_step_calls": 0}
+        self.stats: dict[str, Any] = {"steps": 0, "rejected": 0, "do_step_calls": 0}
         self.time = self.start_time
         self._k = 0                     # fixed-step mode: steps done
-        self._saved = []                # FMU states to free at close
+        self._saved: list[Any] = []     # FMU states to free at close
         self._dirty = False             # set() since the last exchange (Gauss-Seidel re-exchanges)
         self._pinned = None             # variable step: (steps in a row at min_step over the tolerance, worst)
         self._pin_said = False
-        self._wall = None
-        self.exchange = None
-        self.recorder = None
-        self._owner = None              # the thread that initialized it (see the class's text)
+        self._wall: float | None = None
+        self.exchange: Any = None       # a cosim.exchange.Exchange, from initialize()
+        self.recorder: Any = None       # a cosim.recording.Recorder, from initialize()
+        self._owner: threading.Thread | None = None   # the thread that initialized it (see the class's text)
 
     # -- settings ------------------------------------------------------------------------
     def _configure(self, run, algorithm):
@@ -146,7 +153,7 @@ class Simulation:
         self._max_memory = run.max_memory
 
     @property
-    def settings(self):
+    def settings(self) -> dict[str, Any]:
         """The settings as run, as the result's ``settings`` dict (a new one each time)."""
         out = {"start_time": self.start_time, "stop_time": self.stop_time, "step_size": self.step_size,
                "method": self.method, "output_interval": self.output_interval,
@@ -158,14 +165,15 @@ class Simulation:
         return out
 
     # -- life cycle ----------------------------------------------------------------------
-    def __enter__(self):
+    def __enter__(self) -> "Simulation":
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> Literal[False]:
         self.close()
         return False
 
-    def initialize(self):
+    def initialize(self) -> None:
         """Instantiate every FMU, set the start values, initialize (the exchange at the start
         time in dependency order), and record the row at the start time."""
         self._check_thread("initialize")
@@ -260,7 +268,7 @@ class Simulation:
             self._nonfinite(0, t0)
         rows.add_row(t0, 0)
 
-    def close(self):
+    def close(self) -> None:
         """Terminate and free every FMU instance (once; also after an error) and the system
         when it was loaded from a path here."""
         if self._state == "closed":
@@ -306,7 +314,7 @@ class Simulation:
             raise SystemDescriptionError(what, f"the simulation is {self._state}", hint)
 
     # -- stepping ------------------------------------------------------------------------
-    def step(self):
+    def step(self) -> float:
         """One communication step (fixed: ``h``, the last one ends at the stop time; variable:
         one accepted step of the error control). Returns the new time."""
         self._running("step")
@@ -316,7 +324,7 @@ class Simulation:
             return self._advance_variable(None, None, one=True)
         return self._advance_fixed(self._k + 1, None)
 
-    def advance_to(self, t, progress=None):
+    def advance_to(self, t: float, progress: Callable[..., object] | None = None) -> float:
         """Step up to time t: in fixed-step mode a point of the grid ``t0 + n*h`` (or the stop
         time), all steps in one run of the generated loop; in variable-step mode any time up
         to the stop time (the last step is shortened to land on it). ``progress(t, stop)`` is
@@ -624,14 +632,14 @@ class Simulation:
             raise SystemDescriptionError(what, f"{path!r} is not a variable of the system")
         return comp, name, rc.variables[name]
 
-    def get(self, path):
+    def get(self, path: str) -> Any:
         """The current value of ``"component.variable"`` (any variable, read from its FMU)."""
         self._running("get")
         self._flush()
         comp, _, var = self._variable(path, "get")
         return self.instances[comp].get_value(var, self.time)
 
-    def set(self, path, value):
+    def set(self, path: str, value: object) -> None:
         """Set an unconnected input or a tunable parameter; it holds from the current time on
         (with Gauss-Seidel the exchange at the current time is made again before the next
         step, so the value propagates through direct feedthrough at once). Connected inputs,
@@ -653,7 +661,7 @@ class Simulation:
         self._dirty = True
 
     # -- states --------------------------------------------------------------------------
-    def save_state(self):
+    def save_state(self) -> "SimulationState":
         """The state at the current communication point: every component's FMU state
         (fmi2GetFMUstate) and the master's. Refused by name when an FMU cannot."""
         self._running("save_state")
@@ -684,7 +692,7 @@ class Simulation:
         self._saved.append(state)
         return state
 
-    def restore_state(self, state):
+    def restore_state(self, state: "SimulationState") -> None:
         """Go back to a state of :meth:`save_state`: every FMU state (fmi2SetFMUstate), the
         time, the recorded rows of that point's timeline (later rows are dropped; a state saved
         later than one restored before gets its own rows back): the rows after a restore are
@@ -710,7 +718,7 @@ class Simulation:
             self._block[r * w + 1: r * w + 1 + self.exchange.width] = state.row
 
     # -- results -------------------------------------------------------------------------
-    def result(self, status=None, message=None):
+    def result(self, status: str | None = None, message: str | None = None) -> Result:
         """A :class:`cosim.Result` with the rows recorded so far."""
         self._check_thread("result")
         if self._state == "running":
@@ -718,7 +726,7 @@ class Simulation:
         values = self.recorder.values() if self.recorder is not None else empty_values()
         if self._saved or (self._state == "running" and self.time < self.stop_time):
             values = values.copy()          # later steps or a restore_state rewrite the rows
-        stats = dict(self.stats)
+        stats: dict[str, Any] = dict(self.stats)
         if self._wall is not None:
             stats["wall_time"] = _time.perf_counter() - self._wall
         add_loop_stats(stats, self.exchange)

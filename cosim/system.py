@@ -6,10 +6,14 @@ every problem as a :class:`SystemDescriptionError` naming the element, before an
 instantiated.
 """
 import math
+import os
 import warnings
 from collections import abc
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import TracebackType
+from typing import Any
 
 from . import files, fmitypes
 from .arguments import check_path, refuse, show
@@ -79,8 +83,8 @@ class Hop:
     at the connector it reaches (None: not declared), its transformation and its
     ``suppressUnitConversion``."""
 
-    unit: str = None
-    transformation: object = None
+    unit: str | None = None
+    transformation: "Linear | Mapping | None" = None
     suppress_unit_conversion: bool = False
 
 
@@ -93,14 +97,14 @@ class Component:
     (converted to the variable's unit when both are known)."""
 
     name: str
-    fmu: Path
-    parameters: dict = field(default_factory=dict)
-    connectors: dict = field(default_factory=dict)
-    parameter_units: dict = field(default_factory=dict)
-    bound: set = field(default_factory=set)   # names bound by an SSD: ignored (with a warning)
-                                              # when the FMU has no such variable, as SSP says
+    fmu: str | os.PathLike[str]
+    parameters: dict[str, Any] = field(default_factory=dict)
+    connectors: dict[str, tuple[str, str | None, str | None]] = field(default_factory=dict)
+    parameter_units: dict[str, str] = field(default_factory=dict)
+    bound: set[str] = field(default_factory=set)  # names bound by an SSD: ignored (with a warning)
+                                                  # when the FMU has no such variable, as SSP says
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         check_fields(self)
 
 
@@ -114,15 +118,16 @@ class Connection:
 
     start: str
     end: str
-    transformation: object = None
+    transformation: "Linear | Mapping | None" = None
     suppress_unit_conversion: bool = False
-    start_unit: str = None
-    hops: tuple = None
+    start_unit: str | None = None
+    hops: tuple[Hop, ...] | None = None
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         check_fields(self)
 
-    def path(self):
+    def path(self) -> tuple[Hop, ...]:
+        """The hops from ``start`` to ``end``: ``hops``, or the connection itself as one."""
         if self.hops is not None:
             return self.hops
         return (Hop(None, self.transformation, self.suppress_unit_conversion),)
@@ -132,42 +137,43 @@ class Connection:
 class System:
     """A co-simulation system: components, connections and a default experiment."""
 
-    components: list
-    connections: list = field(default_factory=list)
+    components: list[Component]
+    connections: list[Connection] = field(default_factory=list)
     name: str = "System"
     start_time: float = 0.0
-    stop_time: float = None
-    step_size: float = None
-    source: Path = None
-    units: dict = field(default_factory=dict)        # name -> Unit (an SSD's ssd:Units)
-    warnings: list = field(default_factory=list)     # what a reader passed over, and why
+    stop_time: float | None = None
+    step_size: float | None = None
+    source: Path | None = None
+    units: dict[str, "Unit"] = field(default_factory=dict)  # name -> Unit (an SSD's ssd:Units)
+    warnings: list[str] = field(default_factory=list)     # what a reader passed over, and why
     system_connectors: object = None   # cosim.no_fmu.SystemConnectors of an SSD without components
-    _cleanup: object = field(default=None, repr=False, compare=False)
-    tolerance: float = None                          # fmi2SetupExperiment's tolerance, if any
+    _cleanup: Callable[[], None] | None = field(default=None, repr=False, compare=False)
+    tolerance: float | None = None                        # fmi2SetupExperiment's tolerance, if any
     single: object = None     # a single FMU (cosim.single_fmu.SingleFMU): plain variable names,
                               # its default outputs recorded, fmpy's experiment defaults
-    archive_limits: object = None     # cosim.files.ArchiveLimits its FMUs are read within (None: the defaults)
+    archive_limits: "files.ArchiveLimits | None" = None   # what its FMUs are read within (None: the defaults)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         check_fields(self)
 
-    def component(self, name):
+    def component(self, name: str) -> Component:
         for c in self.components:
             if c.name == name:
                 return c
         raise SystemDescriptionError(f"component {name!r}", "is not in the system",
                                      "components: " + ", ".join(c.name for c in self.components))
 
-    def close(self):
+    def close(self) -> None:
         """Remove the temporary folder an ``.ssp`` archive was extracted into, if any."""
         if self._cleanup is not None:
             self._cleanup()
             self._cleanup = None
 
-    def __enter__(self):
+    def __enter__(self) -> "System":
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
         self.close()
 
 
@@ -228,7 +234,7 @@ class ResolvedSystem:
     step_size: float
     transforms: dict = field(default_factory=dict)   # (comp, input) -> ResolvedLinear | ResolvedMapping
     warnings: list = field(default_factory=list)
-    tolerance: float = None
+    tolerance: float | None = None
     single: bool = False                  # a single FMU: its variables go by plain names
 
 
@@ -485,8 +491,9 @@ def _to_boolean(value):
         return value.lower() in ("true", "1"), None
     return None, "True or False"
 
-def check(system, *, parameters=None, start_time=None, stop_time=None, step_size=None,
-          record=(), need_step=True):
+def check(system: System, *, parameters: abc.Mapping[str, Any] | None = None, start_time: float | None = None,
+          stop_time: float | None = None, step_size: float | None = None, record: abc.Iterable[str] = (),
+          need_step: bool = True) -> "ResolvedSystem":
     """Resolve and validate a system; raises :class:`SystemDescriptionError` (naming the
     system description file too, when the system was read from one). See :func:`_check`."""
     try:
@@ -822,7 +829,7 @@ def _check_interface(md, path, where):
                                  ("Scheduled Execution", "scheduledExecution")) if getattr(md, a, None)]
         raise SystemDescriptionError(where, f"{path.name} has no co-simulation interface (FMI {version}"
                                      f"{', ' + ' and '.join(others) + ' only' if others else ''})",
-                                     f"FMI 2.0 or 3.0 co-simulation FMUs")
+                                     "FMI 2.0 or 3.0 co-simulation FMUs")
     if fmitypes.is_fmi3(md):
         clocked = [v.name for v in md.modelVariables if v.type == "Clock" or getattr(v, "clocks", None)]
         if clocked:

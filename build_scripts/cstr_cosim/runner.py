@@ -12,8 +12,8 @@ import numpy as np
 from cosim.console import last_words
 from cosim.files import atomic_write_text
 
-from .case_run import (case_references, case_system, evaluate_claim, lookup, output_times,  # noqa: F401
-                       reference_dict, require_complete, run_metrics, run_trace, setpoints, simulate_run)
+from .case_run import case_references, evaluate_claim, reference_dict, run_metrics, run_trace, setpoints, simulate_run
+from .case_run import case_system, lookup, output_times, require_complete  # noqa: F401 (this module's interface too)
 from .fmu_sets import FMU_SETS, STAMP, case_fmus, check_case_fmus, ensure_built, fmi_version  # noqa: F401
 from .metrics import max_abs_errors, trace_metrics
 
@@ -127,9 +127,9 @@ def run_cases(cases, artifacts, *, progress=None, log=print, fmi=2):
     are computed and the figures drawn in one helper process meanwhile (forked before any FMU
     is loaded here; it dies with this process), shared: the helper takes them from the last
     case backwards, this process does what the helper has not been handed when it needs it.
-    A failure stops the helper at once (nothing of the failed case is waited for) and leaves the sets of the cases finished so far in
-    place, their figures drawn here where the helper had not drawn them. Ctrl-C stops the
-    helper at once and keeps the rows of every case whose set is not complete as
+    A failure stops the helper at once (nothing of the failed case is waited for) and leaves the
+    sets of the cases finished so far in place, their figures drawn here where the helper had
+    not drawn them. Ctrl-C stops the helper at once and keeps the rows of every case whose set is not complete as
     ``.incomplete.csv``. ``progress(name)`` gives a case's progress callback; ``fmi`` the FMU
     set (2 or 3)."""
     from . import helper_pool

@@ -11,20 +11,22 @@ Real/Float64 variables.
 
 Both pythonfmu 0.7.0 and pythonfmu3 0.3.4 turn every Python exception into Fatal and cannot
 return Error. Where our guard library is in front of their binary (guard/fmi_guard.c and
-guard/fmi3_guard.c, linux only), no entry point lets an exception escape: each is wrapped (``COMMON_ENTRY_POINTS`` and the
-version's get/set ones) to log the error (category logStatusError) and return a harmless value, and the guard
-turns a call during which an error was logged into Error, and enforces the state machine,
-causality, variability and types. Where no guard is in front (Windows; a host loading
-pythonfmu's binary itself), :meth:`FmiModel.error` logs and then raises ``Refused`` and
-``fmi_unguarded.Rules`` checks what the guard would, so the host sees Fatal, never OK
-(fmi_unguarded.py). A step that fails stays Discard on both. FMU states carry the FMU's GUID
-(instantiation token) and a format version; they hold the whole state (nothing derived) and every
-value in them passes the checks of fmiXSet* and initialization before anything is set.
+guard/fmi3_guard.c, linux only), no entry point lets an exception escape: each is wrapped
+(``COMMON_ENTRY_POINTS`` and the version's get/set ones) to log the error (category
+logStatusError) and return a harmless value, and the guard turns a call during which an error
+was logged into Error, and enforces the state machine, causality, variability and types. Where
+no guard is in front (Windows; a host loading pythonfmu's binary itself), :meth:`FmiModel.error`
+logs and then raises ``Refused`` and ``fmi_unguarded.Rules`` checks what the guard would, so the
+host sees Fatal, never OK (fmi_unguarded.py). A step that fails stays Discard on both. FMU
+states carry the FMU's GUID (instantiation token) and a format version; they hold the whole
+state (nothing derived) and every value in them passes the checks of fmiXSet* and initialization
+before anything is set.
 """
 import functools
 import json
 import math
 import os
+from collections.abc import Callable
 from xml.etree.ElementTree import Element, SubElement
 
 from .fmi_unguarded import PHASE_KEY, Refused, Rules, guard_in_front, outside_range, tolerance_ok
@@ -48,6 +50,12 @@ def xml_double(x):
 
 STATE_FORMAT = 1
 _SAFE_DEFAULT = {"do_step": False}
+
+
+def fmi_safe(method):
+    """Mark an entry point as safe as it is: :class:`FmiModel` does not wrap it in :func:`_safe`."""
+    method.__fmi_safe__ = True
+    return method
 # the entry points both binaries call; the version's get_/set_ ones come from its base (GETS)
 COMMON_ENTRY_POINTS = ("setup_experiment", "enter_initialization_mode", "exit_initialization_mode",
                        "terminate", "reset", "do_step", "_get_fmu_state", "_set_fmu_state")
@@ -94,11 +102,11 @@ class FmiModel:
     author = "cstr-cosim"
     version = "0.2.0"
     license = "MIT"
-    description = None
-    experiment = None                     # the default experiment: start_time, stop_time, ...
-    output_dependencies = {}
-    initial_dependencies = {}
-    extra_state = {}
+    description: str | None = None
+    experiment: dict[str, float] | None = None   # the default experiment: start_time, stop_time, ...
+    output_dependencies: dict[str, tuple[str, ...]] = {}
+    initial_dependencies: dict[str, tuple[str, ...]] = {}
+    extra_state: dict[str, Callable[[str, object], object]] = {}
     _unguarded_guid = None                # set by an instance without the guard (see error())
     log_categories = {
         "logStatusWarning": "Log messages with Warning status.",
@@ -189,6 +197,7 @@ class FmiModel:
         """The value reference of a variable."""
         return next(v.value_reference for v in self.vars.values() if v.name == name)
 
+    @fmi_safe
     def real_getters(self, vrs):
         """The values of Real/Float64 variables by value reference, through their getters; safe
         inline (a try block costs nothing when nothing is raised), so not wrapped by _safe."""
@@ -201,6 +210,7 @@ class FmiModel:
             self.error(f"get: {type(exc).__name__}: {exc}")
             return [math.nan] * len(vrs)
 
+    @fmi_safe
     def real_setters(self, vrs, values):
         s = self._real_set
         try:
@@ -210,9 +220,6 @@ class FmiModel:
             raise
         except Exception as exc:
             self.error(f"set: {type(exc).__name__}: {exc}")
-
-    real_getters.__fmi_safe__ = True
-    real_setters.__fmi_safe__ = True
 
     # -- modelDescription.xml ------------------------------------------------------------
     def complete_xml(self, root, token, real_tag, typed_of):
@@ -264,12 +271,11 @@ class FmiModel:
         self._last_error = message
         self.log(f"{self.instance_name}: {message}", self.ERROR)
 
+    @fmi_safe
     def do_step(self, current_time, step_size):
         """fmiXDoStep: the subclass's ``_step(t, h)`` through :meth:`checked_step` (safe as it
         is, so not wrapped again: the per-step path has one Python frame less)."""
         return self.checked_step(self._step, current_time, step_size)
-
-    do_step.__fmi_safe__ = True
 
     def checked_step(self, step, current_time, step_size):
         """Run ``step(t, h)``; an :class:`InputError` or arithmetic failure is logged and
