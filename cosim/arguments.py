@@ -11,6 +11,7 @@ A wrong argument is a :class:`SystemDescriptionError` naming the argument, what 
 and what would be valid, on one line, raised before any FMU is instantiated (and before the
 first step: an output file that cannot be written is refused up front, not after the run).
 """
+
 import math
 import numbers
 import os
@@ -26,7 +27,7 @@ def show(value, limit=60):
     is not plain from the repr."""
     text = " ".join(repr(value).split())
     if len(text) > limit:
-        text = text[:limit - 3] + "..."
+        text = text[: limit - 3] + "..."
     if not isinstance(value, (str, bool, int, float, type(None))):
         text += f" (a {type(value).__name__})"
     return text
@@ -42,8 +43,11 @@ def refuse(name, value, valid, problem=None):
 
 def is_real(value):
     """A real number (int, float, numpy scalar), not a bool."""
-    return isinstance(value, numbers.Real) and not isinstance(value, bool) and \
-        not (hasattr(value, "dtype") and getattr(value, "dtype").kind == "b")
+    return (
+        isinstance(value, numbers.Real)
+        and not isinstance(value, bool)
+        and not (hasattr(value, "dtype") and getattr(value, "dtype").kind == "b")
+    )
 
 
 def real(name, value, *, positive=False, optional=True, finite=True):
@@ -71,8 +75,9 @@ def integer(name, value, *, minimum):
 
 
 def boolean(name, value):
-    if isinstance(value, bool) or (hasattr(value, "dtype") and getattr(value, "dtype").kind == "b"
-                                   and getattr(value, "shape", None) == ()):
+    if isinstance(value, bool) or (
+        hasattr(value, "dtype") and getattr(value, "dtype").kind == "b" and getattr(value, "shape", None) == ()
+    ):
         return bool(value)
     refuse(name, value, "True or False")
 
@@ -106,8 +111,7 @@ def check_output_path(path, what=None):
     try:
         fd, probe = tempfile.mkstemp(prefix=f".{p.name}.probe", dir=parent)
     except OSError as exc:
-        raise SystemDescriptionError(what, f"cannot write in the folder {parent}: "
-                                     f"{exc.strerror or exc}") from None
+        raise SystemDescriptionError(what, f"cannot write in the folder {parent}: {exc.strerror or exc}") from None
     os.close(fd)
     os.unlink(probe)
 

@@ -18,14 +18,28 @@ before the run), 130 interrupted (with --output-file the rows so far in
 
 The console (exit statuses, Ctrl-C, progress, one-line errors) is :mod:`cosim.console`.
 """
-from .console import (EXIT_FAILURE, EXIT_OK, EXIT_USAGE, PROGRESS_AFTER, Progress, add_global_options,
-                      command_main, last_words, os_error_line, package_version, parser_class, say,
-                      unexpected)
+
+from .console import (
+    EXIT_FAILURE,
+    EXIT_OK,
+    EXIT_USAGE,
+    PROGRESS_AFTER,
+    Progress,
+    add_global_options,
+    command_main,
+    last_words,
+    os_error_line,
+    package_version,
+    parser_class,
+    say,
+    unexpected,
+)
 
 NAME = "cosim"
 
 
 # --- python -m cosim ------------------------------------------------------------------------
+
 
 def _value(text):
     """A start value from the command line: a number, true/false, or the text itself."""
@@ -45,8 +59,11 @@ def _start_values(items):
     for item in items or ():
         name, sep, value = item.partition("=")
         if not sep or not name.strip():
-            raise SystemExit(_usage(f"--start-values {item}: expected NAME=VALUE (comp.var=VALUE "
-                                    "in a system, var=VALUE for one FMU)"))
+            raise SystemExit(
+                _usage(
+                    f"--start-values {item}: expected NAME=VALUE (comp.var=VALUE in a system, var=VALUE for one FMU)"
+                )
+            )
         out[name.strip()] = _value(value.strip())
     return out
 
@@ -57,12 +74,24 @@ def _usage(message):
 
 
 # The Python API's keywords, as the command line's options (messages of SystemDescriptionError)
-OPTION_OF = {"start_time": "--start-time", "stop_time": "--stop-time", "step_size": "--step-size",
-             "output_interval": "--output-interval", "variable_step": "--variable-step",
-             "rtol": "--rtol", "atol": "--atol", "min_step": "--min-step", "max_step": "--max-step",
-             "method=": "--method", "parameters=": "--start-values", "record=": "--record",
-             "max_entry_bytes": "--max-entry-bytes", "max_extract_bytes": "--max-extract-bytes",
-             "max_entries": "--max-entries", "output_file=": "--output-file"}
+OPTION_OF = {
+    "start_time": "--start-time",
+    "stop_time": "--stop-time",
+    "step_size": "--step-size",
+    "output_interval": "--output-interval",
+    "variable_step": "--variable-step",
+    "rtol": "--rtol",
+    "atol": "--atol",
+    "min_step": "--min-step",
+    "max_step": "--max-step",
+    "method=": "--method",
+    "parameters=": "--start-values",
+    "record=": "--record",
+    "max_entry_bytes": "--max-entry-bytes",
+    "max_extract_bytes": "--max-extract-bytes",
+    "max_entries": "--max-entries",
+    "output_file=": "--output-file",
+}
 # what a check says about a value it was given, and the option that gave it
 _GIVEN = (("start time", "start_time"), ("stop time", "stop_time"), ("step size", "step_size"))
 
@@ -73,12 +102,15 @@ def cli_words(message, args=None):
     is ``--start-values x``, ``recorded variable 'x'`` is ``--record x``; "step size 0.0" is
     "--step-size 0.0" when that option gave it. ``max_memory=`` has no option."""
     import re
+
     text = re.sub(r"\bparameter '([^']+)'", r"--start-values \1", message)
     text = re.sub(r"\brecorded variable '([^']+)'", r"--record \1", text)
     text = text.replace(", or max_memory=", "").replace("max_memory=", "max_memory (Python API)")
-    text = re.sub(r"(?<![-\w])(" + "|".join(k.rstrip("=") for k in OPTION_OF) + r")\b(=?)",
-                  lambda m: OPTION_OF.get(m.group(1) + m.group(2)) or OPTION_OF.get(m.group(1))
-                  or m.group(0), text)
+    text = re.sub(
+        r"(?<![-\w])(" + "|".join(k.rstrip("=") for k in OPTION_OF) + r")\b(=?)",
+        lambda m: OPTION_OF.get(m.group(1) + m.group(2)) or OPTION_OF.get(m.group(1)) or m.group(0),
+        text,
+    )
     for words, key in _GIVEN:
         if args is not None and getattr(args, key, None) is not None:
             text = re.sub(rf"\b{words} (?=[-+\d.]|inf|nan)", OPTION_OF[key] + " ", text)
@@ -95,15 +127,21 @@ def collapsed(lines):
 
 def _refuse(what, problem, valid=""):
     from .errors import SystemDescriptionError
+
     raise SystemDescriptionError(what, problem, valid)
 
 
 def _load(args):
     from pathlib import Path
     from .ssp import load_system
+
     _check_system_path(args.system)
-    return load_system(Path(args.system), max_entry_bytes=args.max_entry_bytes,
-                       max_extract_bytes=args.max_extract_bytes, max_entries=args.max_entries)
+    return load_system(
+        Path(args.system),
+        max_entry_bytes=args.max_entry_bytes,
+        max_extract_bytes=args.max_extract_bytes,
+        max_entries=args.max_entries,
+    )
 
 
 _SIZE_UNITS = {"": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
@@ -114,15 +152,18 @@ def _size(text):
     (KiB, MiB, GiB, TiB): ``256M``."""
     import argparse
     import re
+
     m = re.fullmatch(r"\s*(\d+)\s*([KMGT]?)(?:i?B)?\s*", text, re.IGNORECASE)
     if not m or int(m.group(1)) < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a size: an integer >= 1 with an optional "
-                                         "K, M, G or T (e.g. 512M)")
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a size: an integer >= 1 with an optional K, M, G or T (e.g. 512M)"
+        )
     return int(m.group(1)) * _SIZE_UNITS[m.group(2).upper()]
 
 
 def _positive_int(text):
     import argparse
+
     try:
         n = int(text)
     except ValueError:
@@ -136,21 +177,27 @@ def check_output_file(path, option="--output-file"):
     """Refuse, before any run, an output file that cannot be written (the rule of the Python
     API too: :func:`cosim.arguments.check_output_path`)."""
     from .arguments import check_output_path
+
     check_output_path(path, f"{option} {path}")
 
 
 def _progress(args):
     if args.quiet:
         return None
-    return Progress(NAME, "time", bar_after=0.0 if args.verbose else PROGRESS_AFTER,
-                    lines_after=0.0 if args.verbose else PROGRESS_AFTER)
+    return Progress(
+        NAME,
+        "time",
+        bar_after=0.0 if args.verbose else PROGRESS_AFTER,
+        lines_after=0.0 if args.verbose else PROGRESS_AFTER,
+    )
 
 
-_INTERRUPTED = {"text": None}       # what the interrupted line says beyond "interrupted"
+_INTERRUPTED = {"text": None}  # what the interrupted line says beyond "interrupted"
 
 
 def _incomplete_name(path):
     from .master import incomplete_path
+
     return incomplete_path(path)
 
 
@@ -163,11 +210,15 @@ def _kept(output_file):
 
 def _check_system_path(path):
     from pathlib import Path
+
     p = Path(path)
     if p.is_dir():
         extracted = (p / "modelDescription.xml").is_file()
-        _refuse(f"SYSTEM {path}", "is a folder, not a file" + (" (an extracted FMU)" if extracted else ""),
-                "an .ssp archive, an .ssd file or an .fmu")
+        _refuse(
+            f"SYSTEM {path}",
+            "is a folder, not a file" + (" (an extracted FMU)" if extracted else ""),
+            "an .ssp archive, an .ssd file or an .fmu",
+        )
     if not p.exists():
         _refuse(f"SYSTEM {path}", "does not exist", "an .ssp archive, an .ssd file or an .fmu")
     if p.suffix.lower() not in (".ssp", ".ssd", ".fmu"):
@@ -178,11 +229,13 @@ def _input_table(path):
     if path is None:
         return None
     from .inputs import read_input_file
+
     return read_input_file(path)
 
 
 def cmd_simulate(args):
     from .master import simulate
+
     _check_system_path(args.system)
     if args.output_file:
         check_output_file(args.output_file)
@@ -192,7 +245,7 @@ def cmd_simulate(args):
         with last_words(lambda: _kept(args.output_file)):
             res = _simulate(simulate, system, parameters, args)
     except KeyboardInterrupt as exc:
-        text = str(exc) or "interrupted"             # "interrupted at t = ..." from the loop
+        text = str(exc) or "interrupted"  # "interrupted at t = ..." from the loop
         partial = getattr(exc, "result", None)
         if args.output_file and partial is not None:
             rows = partial.values
@@ -210,19 +263,32 @@ def cmd_simulate(args):
 
 def _simulate(simulate, system, parameters, args):
     from .settings import RunSettings
-    run = RunSettings(start_time=args.start_time, stop_time=args.stop_time, step_size=args.step_size,
-                      parameters=parameters, output_interval=args.output_interval,
-                      record=args.record or (), input=_input_table(args.input_file))
-    return simulate(system, run=run, algorithm=_algorithm(args), output_file=args.output_file,
-                    progress=_progress(args))
+
+    run = RunSettings(
+        start_time=args.start_time,
+        stop_time=args.stop_time,
+        step_size=args.step_size,
+        parameters=parameters,
+        output_interval=args.output_interval,
+        record=args.record or (),
+        input=_input_table(args.input_file),
+    )
+    return simulate(system, run=run, algorithm=_algorithm(args), output_file=args.output_file, progress=_progress(args))
 
 
 def _algorithm(args):
     """The options' algorithm: a FixedStep, or with --variable-step a VariableStep (its options
     without --variable-step are checked and ignored, as simulate() does)."""
     from .settings import FixedStep, VariableStep
-    variable = VariableStep(method=args.method, rtol=args.rtol, atol=args.atol, min_step=args.min_step,
-                            max_step=args.max_step, at_min_step=args.at_min_step)
+
+    variable = VariableStep(
+        method=args.method,
+        rtol=args.rtol,
+        atol=args.atol,
+        min_step=args.min_step,
+        max_step=args.max_step,
+        at_min_step=args.at_min_step,
+    )
     return variable if args.variable_step else FixedStep(method=args.method)
 
 
@@ -240,35 +306,54 @@ def _table(rows, indent="  "):
 
 def _variable_rows(variables):
     rows = [("name", "type", "causality", "variability", "start", "unit", "description")]
-    rows += [(v.name, v.type, v.causality, v.variability, v.start if v.start is not None else "-",
-              v.unit or "-", v.description or "") for v in variables]
+    rows += [
+        (
+            v.name,
+            v.type,
+            v.causality,
+            v.variability,
+            v.start if v.start is not None else "-",
+            v.unit or "-",
+            v.description or "",
+        )
+        for v in variables
+    ]
     return _table(rows)
 
 
 def _fmu_kind(md):
-    kinds = [k for k, attr in (("co-simulation", "coSimulation"), ("model exchange", "modelExchange"),
-                               ("scheduled execution", "scheduledExecution"))
-             if getattr(md, attr, None) is not None]
+    kinds = [
+        k
+        for k, attr in (
+            ("co-simulation", "coSimulation"),
+            ("model exchange", "modelExchange"),
+            ("scheduled execution", "scheduledExecution"),
+        )
+        if getattr(md, attr, None) is not None
+    ]
     return ", ".join(kinds) or "no interface"
 
 
 def _info_single(system, resolved):
     from .single_fmu import SingleFMU
+
     single: SingleFMU = system.single
     rc = resolved.components[single.component]
     md = rc.model_description
     e = single.experiment
-    print(f"FMU {single.fmu.name} (FMI {md.fmiVersion} {_fmu_kind(md)}, "
-          f"{md.generationTool or 'unknown tool'})")
+    print(f"FMU {single.fmu.name} (FMI {md.fmiVersion} {_fmu_kind(md)}, {md.generationTool or 'unknown tool'})")
     if md.description:
         print(f"  {md.description}")
 
     def origin(declared, default):
         return "" if declared is not None else f" ({default})"
-    print(f"default experiment: start {_num(resolved.start_time)}{origin(e.start_time, 'not declared: 0')}, "
-          f"stop {_num(resolved.stop_time)}{origin(e.stop_time, 'not declared: start + 1')}, "
-          f"step {_num(resolved.step_size)} ({single.step_origin()}), "
-          f"tolerance {_num(e.tolerance) if e.tolerance is not None else 'not declared'}")
+
+    print(
+        f"default experiment: start {_num(resolved.start_time)}{origin(e.start_time, 'not declared: 0')}, "
+        f"stop {_num(resolved.stop_time)}{origin(e.stop_time, 'not declared: start + 1')}, "
+        f"step {_num(resolved.step_size)} ({single.step_origin()}), "
+        f"tolerance {_num(e.tolerance) if e.tolerance is not None else 'not declared'}"
+    )
     print("recorded by default: " + (", ".join(single.outputs) or "nothing"))
     print(f"variables ({len(single.variables)}):")
     for line in _variable_rows(single.variables):
@@ -284,6 +369,7 @@ def _parameter_lines(resolved):
             if v.causality != "parameter":
                 continue
             from .system import variable_unit
+
             if v.name in assigned:
                 value, origin = assigned[v.name], "system"
             else:
@@ -295,6 +381,7 @@ def _parameter_lines(resolved):
 
 def _transform_text(op):
     from .system import ResolvedLinear
+
     if isinstance(op, ResolvedLinear):
         return f"  [y = {_num(op.factor)}*x + {_num(op.offset)}]"
     return "  [mapping " + ", ".join(f"{_num(a)} -> {_num(b)}" for a, b in op.table.items()) + "]"
@@ -303,6 +390,7 @@ def _transform_text(op):
 def _schedule_text(op):
     """A step of the schedule in words: ``get a.x, a.y``, ``set b.u <- a.x``, ``loop ...``."""
     from . import schedule
+
     if isinstance(op, schedule.Get):
         return "get " + ", ".join(f"{op.component}.{o}" for o in op.outputs)
     if isinstance(op, schedule.Set):
@@ -315,6 +403,7 @@ def _schedule_text(op):
 def cmd_info(args):
     from . import schedule
     from .system import check
+
     system = _load(args)
     try:
         resolved = check(system, need_step=False)
@@ -322,8 +411,10 @@ def cmd_info(args):
             _info_single(system, resolved)
         else:
             print(f"system {system.name}" + (f" ({system.source})" if system.source else ""))
-            print(f"experiment: start {_num(resolved.start_time)}, stop {_num(resolved.stop_time)}, "
-                  f"step {_num(resolved.step_size)}")
+            print(
+                f"experiment: start {_num(resolved.start_time)}, stop {_num(resolved.stop_time)}, "
+                f"step {_num(resolved.step_size)}"
+            )
             print("components:")
             for name, rc in resolved.components.items():
                 md = rc.model_description
@@ -349,6 +440,7 @@ def cmd_info(args):
 
 def cmd_validate(args):
     from .system import check
+
     system = _load(args)
     try:
         resolved = check(system, need_step=False)
@@ -359,12 +451,13 @@ def cmd_validate(args):
     notes = f", {len(resolved.warnings)} warnings" if resolved.warnings else ""
     if system.single is not None:
         md = resolved.components[system.single.component].model_description
-        print(f"valid: {system.single.fmu.name} (FMI {md.fmiVersion} {_fmu_kind(md)}), "
-              f"{len(system.single.variables)} variables, from {_num(resolved.start_time)} to "
-              f"{_num(resolved.stop_time)} in steps of {_num(resolved.step_size)}{notes}")
+        print(
+            f"valid: {system.single.fmu.name} (FMI {md.fmiVersion} {_fmu_kind(md)}), "
+            f"{len(system.single.variables)} variables, from {_num(resolved.start_time)} to "
+            f"{_num(resolved.stop_time)} in steps of {_num(resolved.step_size)}{notes}"
+        )
     else:
-        print(f"valid: {len(resolved.components)} components, {len(resolved.connections)} connections"
-              + notes)
+        print(f"valid: {len(resolved.components)} components, {len(resolved.connections)} connections" + notes)
     return EXIT_OK
 
 
@@ -400,41 +493,78 @@ exit status:
 
 def build_parser():
     import argparse
+
     version = package_version("cosim")
     Parser = parser_class(NAME)
     common = _common_options(Parser, version)
-    parser = Parser(prog="python -m cosim", description=DESCRIPTION, epilog=EPILOG,
-                    formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = Parser(
+        prog="python -m cosim",
+        description=DESCRIPTION,
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     add_global_options(parser, sub=False, prog="python -m cosim", version=version)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     archives = _archive_options(Parser)
 
     def command(name, help, description):
         return sub.add_parser(name, help=help, description=description, parents=[common, archives])
-    p = command("simulate", "co-simulate a system and print its status (CSV with --output-file)",
-                "Co-simulate SYSTEM from its start to its stop time and print the final status "
-                "('complete', or 'terminated' when an FMU ended the run); with --output-file "
-                "write the connected outputs (a single FMU: its outputs) and --record as CSV.")
+
+    p = command(
+        "simulate",
+        "co-simulate a system and print its status (CSV with --output-file)",
+        "Co-simulate SYSTEM from its start to its stop time and print the final status "
+        "('complete', or 'terminated' when an FMU ended the run); with --output-file "
+        "write the connected outputs (a single FMU: its outputs) and --record as CSV.",
+    )
     p.add_argument("system", help=".ssp, .ssd or .fmu")
-    p.add_argument("--start-time", type=float, default=None, metavar="T0",
-                   help="default: the system's (one FMU: its DefaultExperiment, else 0)")
-    p.add_argument("--stop-time", type=float, default=None, metavar="T",
-                   help="default: the system's (one FMU: its DefaultExperiment, else start + 1)")
-    p.add_argument("--step-size", type=float, default=None, metavar="H",
-                   help="communication step (default: the system's; one FMU: its DefaultExperiment, "
-                        "else fmpy's choice)")
+    p.add_argument(
+        "--start-time",
+        type=float,
+        default=None,
+        metavar="T0",
+        help="default: the system's (one FMU: its DefaultExperiment, else 0)",
+    )
+    p.add_argument(
+        "--stop-time",
+        type=float,
+        default=None,
+        metavar="T",
+        help="default: the system's (one FMU: its DefaultExperiment, else start + 1)",
+    )
+    p.add_argument(
+        "--step-size",
+        type=float,
+        default=None,
+        metavar="H",
+        help="communication step (default: the system's; one FMU: its DefaultExperiment, else fmpy's choice)",
+    )
     from .schedule import METHODS
+
     p.add_argument("--method", default="gauss-seidel", choices=METHODS)
-    p.add_argument("--start-values", nargs="+", metavar="NAME=VALUE",
-                   help="start values: comp.var=VALUE in a system, var=VALUE for one FMU")
-    p.add_argument("--record", nargs="+", metavar="NAME",
-                   help="variables to record beside the connected outputs (one FMU: its outputs)")
+    p.add_argument(
+        "--start-values",
+        nargs="+",
+        metavar="NAME=VALUE",
+        help="start values: comp.var=VALUE in a system, var=VALUE for one FMU",
+    )
+    p.add_argument(
+        "--record",
+        nargs="+",
+        metavar="NAME",
+        help="variables to record beside the connected outputs (one FMU: its outputs)",
+    )
     p.add_argument("--output-file", default=None, metavar="F.csv", help="write the results here (CSV)")
-    p.add_argument("--output-interval", type=float, default=None, metavar="DT",
-                   help="rows every DT (default: every step)")
+    p.add_argument(
+        "--output-interval", type=float, default=None, metavar="DT", help="rows every DT (default: every step)"
+    )
     _variable_step_options(p)
-    p.add_argument("--input-file", default=None, metavar="F.csv",
-                   help="input signals (fmpy's CSV: a header with time and comp.var names)")
+    p.add_argument(
+        "--input-file",
+        default=None,
+        metavar="F.csv",
+        help="input signals (fmpy's CSV: a header with time and comp.var names)",
+    )
     p.set_defaults(func=cmd_simulate)
     _add_check_commands(command)
     return parser
@@ -443,18 +573,35 @@ def build_parser():
 def _variable_step_options(p):
     """The simulate command's options of the variable-step algorithm (cosim.settings.VariableStep)."""
     from .settings import VARIABLE_ATOL, VARIABLE_RTOL
+
     p.add_argument("--variable-step", action="store_true", help="step-doubling error control")
-    p.add_argument("--rtol", type=float, default=None,
-                   help=f"variable step: relative tolerance (default {VARIABLE_RTOL}, cosim.settings.VARIABLE_RTOL)")
-    p.add_argument("--atol", type=float, default=None,
-                   help=f"variable step: absolute tolerance (default {VARIABLE_ATOL}, cosim.settings.VARIABLE_ATOL)")
-    p.add_argument("--min-step", type=float, default=None,
-                   help="variable step: smallest step (default: the step size without --rtol/--atol)")
+    p.add_argument(
+        "--rtol",
+        type=float,
+        default=None,
+        help=f"variable step: relative tolerance (default {VARIABLE_RTOL}, cosim.settings.VARIABLE_RTOL)",
+    )
+    p.add_argument(
+        "--atol",
+        type=float,
+        default=None,
+        help=f"variable step: absolute tolerance (default {VARIABLE_ATOL}, cosim.settings.VARIABLE_ATOL)",
+    )
+    p.add_argument(
+        "--min-step",
+        type=float,
+        default=None,
+        help="variable step: smallest step (default: the step size without --rtol/--atol)",
+    )
     p.add_argument("--max-step", type=float, default=None, help="variable step: largest step")
-    p.add_argument("--at-min-step", choices=("warn", "stop"), default="warn",
-                   help="variable step: when the step is pinned at the smallest step with the error over "
-                        "the tolerance (100 steps in a row), say so once and go on (warn, default) "
-                        "or stop with exit status 1 (stop)")
+    p.add_argument(
+        "--at-min-step",
+        choices=("warn", "stop"),
+        default="warn",
+        help="variable step: when the step is pinned at the smallest step with the error over "
+        "the tolerance (100 steps in a row), say so once and go on (warn, default) "
+        "or stop with exit status 1 (stop)",
+    )
 
 
 def _common_options(Parser, version):
@@ -469,33 +616,56 @@ def _archive_options(Parser):
     """The parent parser of every command's archive limits (--max-entry-bytes,
     --max-extract-bytes, --max-entries)."""
     from .files import MAX_ENTRIES, MAX_ENTRY_BYTES, MAX_EXTRACT_BYTES
+
     archives = Parser(add_help=False)
     group = archives.add_argument_group(
-        "archives", "every .ssp and .fmu (an FMU inside an .ssp too) is read within these limits, "
+        "archives",
+        "every .ssp and .fmu (an FMU inside an .ssp too) is read within these limits, "
         "counted while inflating; an archive over one is refused (exit 2), naming it, the entry "
-        "and the option")
-    group.add_argument("--max-entry-bytes", type=_size, default=MAX_ENTRY_BYTES, metavar="SIZE",
-                       help="what one entry may inflate to (default 256M; K, M, G: KiB, MiB, GiB)")
-    group.add_argument("--max-extract-bytes", type=_size, default=MAX_EXTRACT_BYTES, metavar="SIZE",
-                       help="what the entries read from one archive may inflate to, in all (default 1G)")
-    group.add_argument("--max-entries", type=_positive_int, default=MAX_ENTRIES, metavar="N",
-                       help=f"entries one archive may hold (default {MAX_ENTRIES})")
+        "and the option",
+    )
+    group.add_argument(
+        "--max-entry-bytes",
+        type=_size,
+        default=MAX_ENTRY_BYTES,
+        metavar="SIZE",
+        help="what one entry may inflate to (default 256M; K, M, G: KiB, MiB, GiB)",
+    )
+    group.add_argument(
+        "--max-extract-bytes",
+        type=_size,
+        default=MAX_EXTRACT_BYTES,
+        metavar="SIZE",
+        help="what the entries read from one archive may inflate to, in all (default 1G)",
+    )
+    group.add_argument(
+        "--max-entries",
+        type=_positive_int,
+        default=MAX_ENTRIES,
+        metavar="N",
+        help=f"entries one archive may hold (default {MAX_ENTRIES})",
+    )
     return archives
 
 
 def _add_check_commands(command):
     """The commands that read a system without running it: info and validate (``command(name,
     help, description)`` adds one)."""
-    p = command("info", "components, parameters, connections, schedule, loops, warnings",
-                "Read and check SYSTEM and print its components, parameters, connections (with "
-                "their transformations), the Gauss-Seidel schedule, algebraic loops and warnings; "
-                "for one FMU its default experiment and variables (name, type, causality, "
-                "variability, start, unit, description).")
+    p = command(
+        "info",
+        "components, parameters, connections, schedule, loops, warnings",
+        "Read and check SYSTEM and print its components, parameters, connections (with "
+        "their transformations), the Gauss-Seidel schedule, algebraic loops and warnings; "
+        "for one FMU its default experiment and variables (name, type, causality, "
+        "variability, start, unit, description).",
+    )
     p.add_argument("system", help=".ssp, .ssd or .fmu")
     p.set_defaults(func=cmd_info)
-    p = command("validate", "read and check a system without running it",
-                "Read and check everything of SYSTEM, instantiate nothing; print the warnings "
-                "and a one-line verdict.")
+    p = command(
+        "validate",
+        "read and check a system without running it",
+        "Read and check everything of SYSTEM, instantiate nothing; print the warnings and a one-line verdict.",
+    )
     p.add_argument("system", help=".ssp, .ssd or .fmu")
     p.set_defaults(func=cmd_validate)
 
@@ -505,13 +675,15 @@ def _prepare(argv):
     args = parser.parse_args(argv)
     if args.quiet and args.verbose:
         parser.error("--quiet and --verbose exclude each other")
-    from . import master, schedule, single_fmu, ssp, system   # noqa: F401  (imported while Ctrl-C is deferred)
+    from . import master, schedule, single_fmu, ssp, system  # noqa: F401  (imported while Ctrl-C is deferred)
+
     return args
 
 
 def _run(args):
     import warnings
     from .errors import CosimError, SystemDescriptionError
+
     caught = []
     try:
         with warnings.catch_warnings(record=True) as caught:
@@ -532,7 +704,7 @@ def _run(args):
         out = getattr(args, "output_file", None)
         say(f"{NAME}: failed: {os_error_line(exc, [out] if out else [])}")
         return EXIT_FAILURE
-    except Exception as exc:                        # a bug: one line, the traceback with --verbose
+    except Exception as exc:  # a bug: one line, the traceback with --verbose
         return unexpected(NAME, exc, args.verbose)
     finally:
         # simulate: with --verbose the warnings, each once (info/validate list them on stdout)
@@ -552,12 +724,13 @@ def _now_or_later(caught, args):
                 say(f"{NAME}: warning: {message}")
             return
         caught.append(warnings.WarningMessage(message, category, filename, lineno, file, line))
+
     import warnings
+
     return show
 
 
 def main(argv=None):
     """The command line; returns the exit status (see :func:`command_main`)."""
     _INTERRUPTED["text"] = None
-    return command_main(argv, NAME, _prepare, _run,
-                        interrupted_text=lambda: _INTERRUPTED["text"] or "interrupted")
+    return command_main(argv, NAME, _prepare, _run, interrupted_text=lambda: _INTERRUPTED["text"] or "interrupted")

@@ -11,6 +11,7 @@ would have to import first), then calls :func:`start`; :func:`defer_interrupts` 
 it noted when the command's ``main()`` takes over. Importing this module changes no signal
 handler.
 """
+
 import contextlib
 import os
 import signal
@@ -18,7 +19,7 @@ import sys
 import threading
 from typing import Any
 
-EARLY = None           # ((handler,), noted signals) of start's handler until defer_interrupts takes over
+EARLY = None  # ((handler,), noted signals) of start's handler until defer_interrupts takes over
 
 
 def start(module, handler, pressed):
@@ -29,6 +30,7 @@ def start(module, handler, pressed):
     if handler is not None:
         EARLY = ((handler,), pressed)
     import importlib
+
     cli = importlib.import_module(module)
     sys.exit(cli.main())
 
@@ -40,6 +42,7 @@ def package_version(package):
     """The installed version of the distribution that installs the import name ``package``; in
     a source tree that is not installed, the version in the tree's pyproject.toml, marked so."""
     from importlib import metadata
+
     for distribution in metadata.packages_distributions().get(package, ()):
         try:
             return metadata.version(distribution)
@@ -49,6 +52,7 @@ def package_version(package):
         import importlib.util
         import tomllib
         from pathlib import Path
+
         spec = importlib.util.find_spec(package)
         for folder in Path(spec.origin).resolve().parents:
             if (folder / "pyproject.toml").is_file():
@@ -67,6 +71,7 @@ def parser_class(name):
     class OneLineErrors(argparse.ArgumentParser):
         def error(self, message):
             self.exit(EXIT_USAGE, f"{name}: error: {message} (see '{self.prog} --help')\n")
+
     return OneLineErrors
 
 
@@ -75,20 +80,30 @@ def add_global_options(parser, *, sub, prog, version):
     the defaults) and on every subcommand (``sub=True``: defaults suppressed, so a value given
     after the command overrides the top-level one only when it is given)."""
     import argparse
+
     off = argparse.SUPPRESS if sub else False
     group = parser.add_mutually_exclusive_group()
-    group.add_argument("-q", "--quiet", action="store_true", default=off,
-                       help="no progress and no chatter: only errors and the results")
-    group.add_argument("-v", "--verbose", action="store_true", default=off,
-                       help="more detail: progress from the start, warnings, full tracebacks "
-                            "of unexpected errors")
-    parser.add_argument("--version", action="version", version=f"{prog} {version}",
-                        help="print the version and exit")
+    group.add_argument(
+        "-q",
+        "--quiet",
+        action="store_true",
+        default=off,
+        help="no progress and no chatter: only errors and the results",
+    )
+    group.add_argument(
+        "-v",
+        "--verbose",
+        action="store_true",
+        default=off,
+        help="more detail: progress from the start, warnings, full tracebacks of unexpected errors",
+    )
+    parser.add_argument("--version", action="version", version=f"{prog} {version}", help="print the version and exit")
     return group
 
 
 class _BarLine:
     """The stream holding an unfinished progress bar (a line without its newline), if any."""
+
     stream = None
 
     @classmethod
@@ -136,7 +151,7 @@ class PipeSafe:
                 os.dup2(devnull, self._stream.fileno())
             finally:
                 os.close(devnull)
-        except (OSError, ValueError, AttributeError):   # not a file descriptor (e.g. captured)
+        except (OSError, ValueError, AttributeError):  # not a file descriptor (e.g. captured)
             pass
 
     def __getattr__(self, name):
@@ -175,7 +190,7 @@ _said = {"interrupted": False}
 # SIGTERM and SIGHUP end a command as Ctrl-C does (the rows so far kept, temporary folders
 # removed), with the exit status 128 + the signal's number
 TERMINATING = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
-_received: list[int] = []      # the terminating signals the command received, first first
+_received: list[int] = []  # the terminating signals the command received, first first
 _abort: dict[str, Any] = {"line": None, "lock": threading.Lock(), "last_words": [], "always": [], "acted": False}
 
 
@@ -257,14 +272,14 @@ def abort(line=None):
     """End the process now (a second signal): the last words, then :func:`always_at_abort`,
     the line, and ``os._exit`` with :func:`exit_status` - no interpreter shutdown, whose joins
     would wait for what is stuck (an FMU's call). Safe from any thread; the first caller wins."""
-    if not _abort["lock"].acquire(blocking=True):        # pragma: no cover
+    if not _abort["lock"].acquire(blocking=True):  # pragma: no cover
         return
     try:
         texts = []
         for fn in list(reversed(_abort["last_words"])) + list(_abort["always"]):
             try:
                 text = fn()
-            except BaseException:                            # noqa: B036 - exiting anyway
+            except BaseException:  # noqa: B036 - exiting anyway
                 text = None
             if text:
                 texts.append(text)
@@ -280,7 +295,7 @@ def abort(line=None):
             with contextlib.suppress(OSError):
                 os.write(2, ("; ".join(texts) + "\n").encode())
     finally:
-        os._exit(exit_status())                          # whatever went wrong above
+        os._exit(exit_status())  # whatever went wrong above
 
 
 _lost = {"again": False, "hook": None}
@@ -311,10 +326,11 @@ def _unraisable(unraisable):
     handled at once, inside this hook, and lost again); anything else goes to the previous hook."""
     if isinstance(unraisable.exc_value, KeyboardInterrupt) and _received and _abort["acted"]:
         import _thread
+
         _lost["again"] = True
         try:
             _thread.start_new_thread(_thread.interrupt_main, (_received[-1],))
-        except RuntimeError:                        # pragma: no cover - no new threads (shutdown)
+        except RuntimeError:  # pragma: no cover - no new threads (shutdown)
             pass
         return
     (_lost["hook"] or sys.__unraisablehook__)(unraisable)
@@ -332,6 +348,7 @@ def exit_silently_on_interrupt(line=None):
         if signum is not None and not _received:
             note_signal(signum)
         abort(line)
+
     for signum in TERMINATING:
         _set_handler(signum, now)
     return now
@@ -352,6 +369,7 @@ def defer_interrupts(line, command=False):
             exit_silently_on_interrupt(line)(signum)
         noted.append(signum)
         note_signal(signum)
+
     previous = {signum: _set_handler(signum, note) for signum in TERMINATING}
     if EARLY is not None and any(h in EARLY[0] for h in previous.values()):
         # started by `python -m` (start): take over its signals, and restore the interpreter's
@@ -372,9 +390,10 @@ def defer_interrupts(line, command=False):
         previous.clear()
         pressed = bool(noted)
         if pressed:
-            _abort["acted"] = True                  # (the caller raises KeyboardInterrupt)
+            _abort["acted"] = True  # (the caller raises KeyboardInterrupt)
         noted.clear()
         return pressed
+
     return resume
 
 
@@ -384,7 +403,7 @@ def hold_interrupts():
     meanwhile inherit the blocked mask and never see them; one sent meanwhile stays pending
     and is raised here at ``release()``."""
     block = getattr(signal, "pthread_sigmask", None)
-    if block is None:                               # pragma: no cover - POSIX here
+    if block is None:  # pragma: no cover - POSIX here
         return lambda: None
     block(signal.SIG_BLOCK, set(TERMINATING))
     done = []
@@ -393,14 +412,14 @@ def hold_interrupts():
         if not done:
             done.append(True)
             block(signal.SIG_UNBLOCK, set(TERMINATING))
+
     return release
 
 
 # --- a signal while an FMU's call runs (the main thread may be in C code for minutes) --------
 
-NOTICE_AFTER = 1.0     # seconds a signal may wait for an FMU's call before the command says so
-_deferring = {"depth": 0, "seen": 0, "timer": None, "name": None, "said": False,
-              "lock": threading.Lock()}
+NOTICE_AFTER = 1.0  # seconds a signal may wait for an FMU's call before the command says so
+_deferring = {"depth": 0, "seen": 0, "timer": None, "name": None, "said": False, "lock": threading.Lock()}
 
 
 @contextlib.contextmanager
@@ -430,15 +449,14 @@ def _notice():
         if d["said"] or not d["depth"] or not d["seen"]:
             return
         d["said"] = True
-    say(f"{d['name']}: waiting for an FMU's call to return (Ctrl-C again stops at once, "
-        "keeping the rows so far)")
+    say(f"{d['name']}: waiting for an FMU's call to return (Ctrl-C again stops at once, keeping the rows so far)")
 
 
 def _seen_while_deferring(signum):
     d = _deferring
     with d["lock"]:
         if not d["depth"]:
-            return                          # the main thread acts on it itself
+            return  # the main thread acts on it itself
         d["seen"] += 1
         note_signal(signum)
         if d["seen"] == 1:
@@ -458,7 +476,7 @@ def watch_signals(name):
         r, w = os.pipe()
         os.set_blocking(w, False)
         signal.set_wakeup_fd(w, warn_on_full_buffer=False)
-    except (ValueError, OSError):                   # not the main thread
+    except (ValueError, OSError):  # not the main thread
         return
 
     def watch():
@@ -470,6 +488,7 @@ def watch_signals(name):
             for signum in data:
                 if signum in TERMINATING:
                     _seen_while_deferring(signum)
+
     threading.Thread(target=watch, name="watch signals", daemon=True).start()
 
 
@@ -481,6 +500,7 @@ def os_error_line(exc, written=(), display=None):
     (e.g. without an application's staging folder)."""
     import re
     from pathlib import Path
+
     reason = exc.strerror or str(exc)
     name = exc.filename if exc.filename is not None else exc.filename2
     if name is None:
@@ -494,15 +514,15 @@ def os_error_line(exc, written=(), display=None):
     try:
         full = path.resolve()
         outs = [Path(w).resolve() for w in written]
-        inside = any(full.is_relative_to(w) or w.is_relative_to(full) for w in outs)   # or a parent
+        inside = any(full.is_relative_to(w) or w.is_relative_to(full) for w in outs)  # or a parent
     except (OSError, RuntimeError):
         inside = False
     return f"cannot write {path}: {reason}" if inside or m else f"{path}: {reason}"
 
 
-PROGRESS_AFTER = 2.0        # seconds: no progress lines (not on a terminal) for shorter runs
-REDRAW_AFTER = 0.5          # seconds: a terminal's bar is redrawn at least this often while called
-LINE_EVERY = 60.0           # seconds: not on a terminal, a run that crawls still gets a line this often
+PROGRESS_AFTER = 2.0  # seconds: no progress lines (not on a terminal) for shorter runs
+REDRAW_AFTER = 0.5  # seconds: a terminal's bar is redrawn at least this often while called
+LINE_EVERY = 60.0  # seconds: not on a terminal, a run that crawls still gets a line this often
 
 
 class Progress:
@@ -531,6 +551,7 @@ class Progress:
 
     def __call__(self, done, total, steps=None):
         import time
+
         now = time.monotonic()
         if self.start is None:
             self.start, self.first_steps, self.first_done = now, steps, done
@@ -556,8 +577,7 @@ class Progress:
         decile = pct // 10
         crawling = now - (self.start if self.last_line is None else self.last_line) >= LINE_EVERY
         if (decile > self.last_decile or crawling) and now - self.start >= self.lines_after:
-            what = (f"{done}/{total} runs" if self.unit == "runs"
-                    else f"t = {done:.6g}/{total:.6g}")
+            what = f"{done}/{total} runs" if self.unit == "runs" else f"t = {done:.6g}/{total:.6g}"
             pace = self._pace(pct, done, total, steps, now) if decile <= self.last_decile else ""
             stream.write(f"{self.label}: {what} ({pct} %){pace}\n")
             stream.flush()
@@ -599,9 +619,12 @@ def unexpected(name, exc, verbose):
     returns the exit status 1."""
     if verbose:
         import traceback
+
         traceback.print_exception(exc)
-    say(f"{name}: failed: unexpected {type(exc).__name__}: {exc}"
-        + ("" if verbose else " (--verbose shows the traceback)"))
+    say(
+        f"{name}: failed: unexpected {type(exc).__name__}: {exc}"
+        + ("" if verbose else " (--verbose shows the traceback)")
+    )
     return EXIT_FAILURE
 
 
@@ -631,7 +654,7 @@ def command_main(argv, name, prepare, run, interrupted_text=lambda: "interrupted
                         if resume():
                             raise KeyboardInterrupt
                     return run(args)
-                except SystemExit as exc:           # --help, --version, usage errors
+                except SystemExit as exc:  # --help, --version, usage errors
                     return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else EXIT_USAGE)
                 except KeyboardInterrupt:
                     return interrupted(f"{name}: {interrupted_text()}", command)

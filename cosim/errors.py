@@ -1,4 +1,5 @@
 """Exception classes of the master, and the status an FMI call returns."""
+
 from collections.abc import Iterable
 from enum import IntEnum
 from typing import Any
@@ -8,6 +9,7 @@ class Status(IntEnum):
     """What an FMI call returns: fmi2Status and fmi3Status have the same five values (FMI 2.0's
     fmi2Pending, 5, is not used by co-simulation without asynchronous steps). A status above
     WARNING is a failure."""
+
     OK = 0
     WARNING = 1
     DISCARD = 2
@@ -51,19 +53,26 @@ class CosimError(RuntimeError):
         The rows computed before the failure (status ``"incomplete"``).
     """
 
-    def __init__(self, component: str, function: str, status: "Status | int", time: float,
-                 log: Iterable[str] = (), detail: str = "") -> None:
+    def __init__(
+        self,
+        component: str,
+        function: str,
+        status: "Status | int",
+        time: float,
+        log: Iterable[str] = (),
+        detail: str = "",
+    ) -> None:
         self.component = component
         self.function = function
         if isinstance(status, int) and not isinstance(status, Status):
             try:
                 status = Status(status)
-            except ValueError:              # not an FMI status (e.g. fmi2Pending): kept as given
+            except ValueError:  # not an FMI status (e.g. fmi2Pending): kept as given
                 pass
         self.status = status
         self.time = time
         self.log = list(log)
-        self.result: Any = None            # a cosim.results.Result (not imported here: numpy)
+        self.result: Any = None  # a cosim.results.Result (not imported here: numpy)
         label = status.name.lower() if isinstance(status, Status) else ("pending" if status == 5 else status)
         msg = f"{component}: {function} failed with status {status} ({label}) at t = {time!r}"
         if detail:
@@ -83,15 +92,24 @@ class Terminated(Exception):
     set terminateSimulation); :func:`cosim.simulate` turns it into a result with status
     ``"terminated"``. ``step_size`` is the size of the step that ended it (from ``time``)."""
 
-    def __init__(self, component: str, time: float, last_successful_time: float, log: Iterable[str] = (),
-                 step_size: float | None = None, how: str = "fmi2Discard with fmi2Terminated") -> None:
+    def __init__(
+        self,
+        component: str,
+        time: float,
+        last_successful_time: float,
+        log: Iterable[str] = (),
+        step_size: float | None = None,
+        how: str = "fmi2Discard with fmi2Terminated",
+    ) -> None:
         self.component = component
         self.time = time
         self.last_successful_time = last_successful_time
         self.step_size = step_size
         self.log = list(log)
-        msg = (f"{component} terminated the simulation in the step from t = {time!r} "
-               f"({how}; last successful time {last_successful_time!r})")
+        msg = (
+            f"{component} terminated the simulation in the step from t = {time!r} "
+            f"({how}; last successful time {last_successful_time!r})"
+        )
         if self.log:
             msg += "; FMU log: " + " | ".join(self.log[-3:])
         super().__init__(msg)
@@ -115,8 +133,15 @@ class ArchiveError(SystemDescriptionError):
         That limit's value.
     """
 
-    def __init__(self, archive: str, entry: str | None, problem: str, valid: str = "", limit: str | None = None,
-                 value: int | None = None) -> None:
+    def __init__(
+        self,
+        archive: str,
+        entry: str | None,
+        problem: str,
+        valid: str = "",
+        limit: str | None = None,
+        value: int | None = None,
+    ) -> None:
         self.archive, self.entry, self.limit, self.value = archive, entry, limit, value
         super().__init__(archive if entry is None else f"{archive}: entry {entry!r}", problem, valid)
         self.element = archive
@@ -151,9 +176,11 @@ class ThreadError(SystemDescriptionError):
 
     def __init__(self, what: str, owner: str, caller: str) -> None:
         self.owner, self.caller = owner, caller
-        super().__init__(what, f"called from thread {caller!r}, but the simulation belongs to thread "
-                         f"{owner!r}, which initialized it",
-                         "one thread per Simulation: make and step a Simulation in each thread")
+        super().__init__(
+            what,
+            f"called from thread {caller!r}, but the simulation belongs to thread {owner!r}, which initialized it",
+            "one thread per Simulation: make and step a Simulation in each thread",
+        )
 
 
 class MinStepWarning(UserWarning):

@@ -10,6 +10,7 @@ type than Real is its own op; plain Real connections keep the zero-copy path. Th
 straight-line Python from the plan (like ``collections.namedtuple`` generates its class),
 so that it makes the FMI calls of the plan and little else.
 """
+
 import ctypes
 import math
 from dataclasses import dataclass
@@ -23,9 +24,9 @@ from .fmitypes import BIT_TYPES, is_finite_type
 from .system import ResolvedLinear
 
 DOUBLE = ctypes.sizeof(ctypes.c_double)
-FAILED = int(Status.WARNING)            # a status above it is a failure (a literal in the generated loop)
+FAILED = int(Status.WARNING)  # a status above it is a failure (a literal in the generated loop)
 INT_TYPES = ("Integer", "Enumeration", "Boolean")
-ZERO_COPY = ("Real", "Float64")         # row types read and written straight into the row
+ZERO_COPY = ("Real", "Float64")  # row types read and written straight into the row
 _BIT_CTYPES = {"Int64": ctypes.c_int64, "UInt64": ctypes.c_uint64}
 
 
@@ -33,14 +34,17 @@ _BIT_CTYPES = {"Int64": ctypes.c_int64, "UInt64": ctypes.c_uint64}
 # ``sets`` is the instance whose inputs an op sets (None for reads): the final exchange of a
 # simulation an FMU ended skips that FMU's inputs.
 
+
 class _Reader:
     """An op that sets no input (the final exchange runs it for every instance)."""
+
     __slots__ = ()
     sets = None
 
 
 class _Setter:
     """An op that sets inputs of its ``instance``."""
+
     __slots__ = ()
 
     @property
@@ -52,6 +56,7 @@ class _Setter:
 class RealCall:
     """Reals (FMI 3.0: Float64) read straight into the row at ``offset`` (bytes), or inputs set
     straight from a contiguous run of it (``setting``)."""
+
     fn: object
     handle: object
     vrs: object
@@ -69,8 +74,12 @@ class RealCall:
         inst, n = self.instance, self.n
         status = self.fn(self.handle, self.vrs, n, row + self.offset, *inst.value_args(n))
         if status > Status.WARNING:
-            inst.fail(inst.SET_REAL if self.setting else inst.GET_REAL, status, t,
-                      f"{'setting' if self.setting else 'reading'} {self.names}")
+            inst.fail(
+                inst.SET_REAL if self.setting else inst.GET_REAL,
+                status,
+                t,
+                f"{'setting' if self.setting else 'reading'} {self.names}",
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,6 +87,7 @@ class CopySet:
     """Real inputs whose sources are not contiguous in the row: copied into ``stage`` first
     (``sources``: ``(index in stage, byte offset in the row)``), then set by ``call`` (a
     :class:`RealCall` on the stage)."""
+
     stage: object
     sources: tuple
     call: RealCall
@@ -97,6 +107,7 @@ class CopySet:
 class TypedGet(_Reader):
     """Outputs of another type than Real read through the typed buffer ``buf`` into the row
     (as doubles, or as their own 8 bytes for Int64/UInt64: ``bits``)."""
+
     fn: object
     handle: object
     vrs: object
@@ -113,7 +124,7 @@ class TypedGet(_Reader):
         status = self.fn(self.handle, self.vrs, n, self.buf)
         if status > Status.WARNING:
             self.instance.fail(self.function, status, t, f"reading {self.names}")
-        if self.bits:                             # Int64/UInt64: their own 8 bytes, exact
+        if self.bits:  # Int64/UInt64: their own 8 bytes, exact
             ctypes.memmove(row + self.offset, self.buf, 8 * n)
             return
         view = (ctypes.c_double * n).from_address(row + self.offset)
@@ -127,6 +138,7 @@ class TypedSet(_Setter):
     """One input of another type than Real, or with a transformation (a
     :class:`~cosim.system.ResolvedLinear` or :class:`~cosim.system.ResolvedMapping`), set from
     the row slot at ``offset``."""
+
     fn: object
     handle: object
     vrs: object
@@ -140,7 +152,7 @@ class TypedSet(_Setter):
 
     def run(self, row, t):
         inst, typ, buf = self.instance, self.typ, self.buf
-        if typ in BIT_TYPES:                      # no transformation on these (system.check)
+        if typ in BIT_TYPES:  # no transformation on these (system.check)
             buf.value = _BIT_CTYPES[typ].from_address(row + self.offset).value
         else:
             x = ctypes.c_double.from_address(row + self.offset).value
@@ -151,9 +163,15 @@ class TypedSet(_Setter):
                 else:
                     table = transform.table
                     if x not in table:
-                        raise CosimError(inst.name, "exchange", Status.ERROR, t, list(inst.log),
-                                         f"connection {self.label}: value {_show(x, typ)} is not in its "
-                                         f"{typ} mapping (sources: {', '.join(_show(v, typ) for v in table)})")
+                        raise CosimError(
+                            inst.name,
+                            "exchange",
+                            Status.ERROR,
+                            t,
+                            list(inst.log),
+                            f"connection {self.label}: value {_show(x, typ)} is not in its "
+                            f"{typ} mapping (sources: {', '.join(_show(v, typ) for v in table)})",
+                        )
                     x = table[x]
             buf.value = x if typ in ("Real", "Float64", "Float32") else (bool(x) if typ == "Boolean" else int(x))
         status = self.fn(self.handle, self.vrs, 1, ctypes.byref(buf))
@@ -164,6 +182,7 @@ class TypedSet(_Setter):
 @dataclass(frozen=True, slots=True)
 class StringGet(_Reader):
     """String outputs, kept in ``strings`` by row slot (the row holds 0 there)."""
+
     instance: object
     variables: tuple
     slots: tuple
@@ -178,6 +197,7 @@ class StringGet(_Reader):
 @dataclass(frozen=True, slots=True)
 class StringSet(_Setter):
     """One String input, from ``strings`` at the source's row slot."""
+
     instance: object
     variable: object
     slot: int
@@ -191,6 +211,7 @@ class StringSet(_Setter):
 @dataclass(frozen=True, slots=True)
 class LoopSolve(_Reader):
     """An algebraic loop, solved by ``solve(row, t)`` (Gauss-Seidel sweeps)."""
+
     solve: object
 
     def run(self, row, t):
@@ -201,13 +222,14 @@ class LoopSolve(_Reader):
 class InputValues(_Reader):
     """The values of an input table set on their components by ``apply(row, t)`` (any
     instance: the final exchange is not made with one)."""
+
     apply: object
 
     def run(self, row, t):
         self.apply(row, t)
 
 
-FAST = (RealCall,)                 # the ops the generated loop calls inline
+FAST = (RealCall,)  # the ops the generated loop calls inline
 
 
 class Exchange:
@@ -228,11 +250,11 @@ class Exchange:
         self.resolved = resolved
         self.loop_tolerance = loop_tolerance
         self.max_loop_iterations = max_loop_iterations
-        self.slots = {}                 # (component, output) -> index in the row
+        self.slots = {}  # (component, output) -> index in the row
         self.columns = []
-        self.types = []                 # FMI type of each row slot
+        self.types = []  # FMI type of each row slot
         self.loop_stats = {"loop_solves": 0, "loop_sweeps": 0, "loop_sweeps_max": 0}
-        self.strings = {}               # slot -> str, for String outputs
+        self.strings = {}  # slot -> str, for String outputs
         self.ops = []
         for op in plan:
             if isinstance(op, schedule.Get):
@@ -242,7 +264,7 @@ class Exchange:
             elif isinstance(op, schedule.Loop):
                 self.ops.append(LoopSolve(self._loop(op)))
             else:
-                raise TypeError(f"unknown plan step {op!r}")             # by construction
+                raise TypeError(f"unknown plan step {op!r}")  # by construction
         self.width = len(self.slots)
         self.scratch = np.zeros(max(self.width, 1))
         self.scratch_addr = self.scratch.ctypes.data
@@ -282,8 +304,9 @@ class Exchange:
             return StringGet(inst, tuple(rc.variables[o] for o in outputs), tuple(idx), self.strings, names)
         fn, ctype, function = inst.typed_raw(typ, "get")
         buf = (ctype * len(outputs))()
-        return TypedGet(fn, inst.handle, vrs, len(outputs), buf, idx[0] * DOUBLE, inst, names,
-                        function, typ in BIT_TYPES)
+        return TypedGet(
+            fn, inst.handle, vrs, len(outputs), buf, idx[0] * DOUBLE, inst, names, function, typ in BIT_TYPES
+        )
 
     def _set(self, comp, inputs):
         """The ops setting ``inputs`` of ``comp``: plain Real inputs in one call (zero copy when
@@ -291,19 +314,23 @@ class Exchange:
         inst = self.instances[comp]
         rc = self.resolved.components[comp]
         transforms = self.resolved.transforms
-        plain = [(i, s) for i, s in inputs
-                 if rc.row_type(i) in ZERO_COPY and (comp, i) not in transforms]
+        plain = [(i, s) for i, s in inputs if rc.row_type(i) in ZERO_COPY and (comp, i) not in transforms]
         ops = []
         if plain:
             vrs = vr_array([rc.variables[i].valueReference for i, _ in plain])
             idx = [self.slots[src] for _, src in plain]
             names = ", ".join(i for i, _ in plain)
-            if idx == list(range(idx[0], idx[0] + len(idx))):      # zero copy: a contiguous run
+            if idx == list(range(idx[0], idx[0] + len(idx))):  # zero copy: a contiguous run
                 ops.append(RealCall(inst.set_real, inst.handle, vrs, len(plain), idx[0] * DOUBLE, inst, names, True))
             else:
                 stage = real_array([0.0] * len(plain))
-                ops.append(CopySet(stage, tuple((k, i * DOUBLE) for k, i in enumerate(idx)),
-                                   RealCall(inst.set_real, inst.handle, vrs, len(plain), 0, inst, names, True)))
+                ops.append(
+                    CopySet(
+                        stage,
+                        tuple((k, i * DOUBLE) for k, i in enumerate(idx)),
+                        RealCall(inst.set_real, inst.handle, vrs, len(plain), 0, inst, names, True),
+                    )
+                )
         for i, src in inputs:
             if (i, src) in plain:
                 continue
@@ -319,8 +346,20 @@ class Exchange:
                 fn, ctype, function = inst.set_real, ctypes.c_double, inst.SET_REAL
             else:
                 fn, ctype, function = inst.typed_raw(typ, "set")
-            ops.append(TypedSet(fn, inst.handle, vr_array([var.valueReference]), ctype(), slot * DOUBLE,
-                                op, inst, label, typ, function))
+            ops.append(
+                TypedSet(
+                    fn,
+                    inst.handle,
+                    vr_array([var.valueReference]),
+                    ctype(),
+                    slot * DOUBLE,
+                    op,
+                    inst,
+                    label,
+                    typ,
+                    function,
+                )
+            )
         return ops
 
     def _loop(self, op):
@@ -330,7 +369,7 @@ class Exchange:
         the previous communication point. Sweeps are counted in ``loop_stats``."""
         comps, gets, sweep = self._loop_ops(op)
         offsets = [self.slots[n] for n in op.nodes]
-        bits = [self.types[i] in BIT_TYPES for i in offsets]     # compared as integers, exactly
+        bits = [self.types[i] in BIT_TYPES for i in offsets]  # compared as integers, exactly
         names = [f"{c}.{o}" for c, o in op.nodes]
         tol, max_it = self.loop_tolerance, self.max_loop_iterations
         stats = self.loop_stats
@@ -339,10 +378,10 @@ class Exchange:
             view = (ctypes.c_double * (max(offsets) + 1)).from_address(row)
             ints = (ctypes.c_int64 * (max(offsets) + 1)).from_address(row)
 
-            def read():                               # Int64/UInt64 slots: their bits, as ints
+            def read():  # Int64/UInt64 slots: their bits, as ints
                 return [ints[i] if b else view[i] for i, b in zip(offsets, bits)]
 
-            for g in gets:                            # warm start
+            for g in gets:  # warm start
                 g.run(row, t)
             previous = read()
             current, change = previous, math.inf
@@ -350,12 +389,13 @@ class Exchange:
                 for o in sweep:
                     o.run(row, t)
                 current = read()
-                change = max((abs(c - p) / (1.0 + abs(c)) for c, p, b in zip(current, previous, bits)
-                              if not b), default=0.0)
+                change = max(
+                    (abs(c - p) / (1.0 + abs(c)) for c, p, b in zip(current, previous, bits) if not b), default=0.0
+                )
                 if not math.isfinite(change):
                     break
                 if any(b and c != p for c, p, b in zip(current, previous, bits)):
-                    change = math.inf                 # an integer has converged when unchanged
+                    change = math.inf  # an integer has converged when unchanged
                 if change <= tol:
                     stats["loop_solves"] += 1
                     stats["loop_sweeps"] += it
@@ -364,9 +404,15 @@ class Exchange:
                     return
                 previous = current
             raise AlgebraicLoopError(
-                "+".join(comps), "fixed-point iteration", Status.ERROR, t, [],
+                "+".join(comps),
+                "fixed-point iteration",
+                Status.ERROR,
+                t,
+                [],
                 f"algebraic loop {' -> '.join(names)} did not converge in {max_it} Gauss-Seidel sweeps "
-                f"(last relative change {change:.3g}, tolerance {tol:g}); values {current}")
+                f"(last relative change {change:.3g}, tolerance {tol:g}); values {current}",
+            )
+
         return loop
 
     def _loop_ops(self, op):
@@ -428,34 +474,36 @@ def generate_fixed_loop(exchange, instances, check_finite=True):
     env = {}
     body = _exchange_lines(exchange, env, check_finite)
     steps = _step_lines(instances, env)
-    src = "\n".join([
-        # the generated function's signature, one line as a traceback shows it (hence the noqa)
-        "def loop(t0, t1, k0, m, n, h, every, base, row_bytes, flag, tick, progress, record_extra, block, nonfinite, count, done):",  # noqa: E501
-        "    r = count[0]",
-        "    last = n - 1",
-        "    width = row_bytes // 8",
-        "    data = base + 8",
-        "    j = k0",
-        "    try:",
-        "        for k in range(k0, m):",
-        "            t = t0 + k * h",
-        "            hk = h if k < last else t1 - t",
-        *steps,
-        "            j = k + 1",
-        "            t = t0 + j * h if j < n else t1",
-        "            row = data + r * row_bytes",
-        *body,
-        "            if j % every == 0 or j == n:",
-        "                if record_extra is not None: record_extra(r, t)",
-        "                block[r * width] = t",
-        "                r += 1",
-        "                count[0] = r",
-        "            if flag[0]: raise KeyboardInterrupt('interrupted at t = %r' % t)",
-        "            if tick and j % tick == 0: progress(t, t1, j)",
-        "    finally:",
-        "        done[0] = j",
-        "    return r",
-    ])
+    src = "\n".join(
+        [
+            # the generated function's signature, one line as a traceback shows it (hence the noqa)
+            "def loop(t0, t1, k0, m, n, h, every, base, row_bytes, flag, tick, progress, record_extra, block, nonfinite, count, done):",  # noqa: E501
+            "    r = count[0]",
+            "    last = n - 1",
+            "    width = row_bytes // 8",
+            "    data = base + 8",
+            "    j = k0",
+            "    try:",
+            "        for k in range(k0, m):",
+            "            t = t0 + k * h",
+            "            hk = h if k < last else t1 - t",
+            *steps,
+            "            j = k + 1",
+            "            t = t0 + j * h if j < n else t1",
+            "            row = data + r * row_bytes",
+            *body,
+            "            if j % every == 0 or j == n:",
+            "                if record_extra is not None: record_extra(r, t)",
+            "                block[r * width] = t",
+            "                r += 1",
+            "                count[0] = r",
+            "            if flag[0]: raise KeyboardInterrupt('interrupted at t = %r' % t)",
+            "            if tick and j % tick == 0: progress(t, t1, j)",
+            "    finally:",
+            "        done[0] = j",
+            "    return r",
+        ]
+    )
     exec(_compile_source(src, "cosim fixed-step loop"), env)
     return env["loop"]
 
@@ -466,17 +514,20 @@ def _exchange_lines(exchange, env, check_finite):
     body = []
     for i, op in enumerate(exchange.ops):
         env[f"op{i}"] = op.run
-        if isinstance(op, FAST):                           # the call inline, op.run on failure
+        if isinstance(op, FAST):  # the call inline, op.run on failure
             env.update({f"f{i}": op.fn, f"c{i}": op.handle, f"v{i}": op.vrs})
-            tail = "".join(f", {a}" for a in op.instance.value_args(op.n))   # FMI 3.0: nValues
+            tail = "".join(f", {a}" for a in op.instance.value_args(op.n))  # FMI 3.0: nValues
             body.append(f"            if f{i}(c{i}, v{i}, {op.n}, row + {op.offset}{tail}) > {FAILED}: op{i}(row, t)")
         else:
             body.append(f"            op{i}(row, t)")
-    numeric = [j for j, typ in enumerate(exchange.types) if is_finite_type(typ)]   # integers: always finite
+    numeric = [j for j, typ in enumerate(exchange.types) if is_finite_type(typ)]  # integers: always finite
     if check_finite and numeric:
         terms = " + ".join(f"block[o + {j + 1}]" for j in numeric)
-        body += ["            o = r * width", f"            x = {terms}",
-                 "            if x - x != 0.0: nonfinite(r, t)"]
+        body += [
+            "            o = r * width",
+            f"            x = {terms}",
+            "            if x - x != 0.0: nonfinite(r, t)",
+        ]
     return body
 
 
@@ -491,8 +542,10 @@ def _step_lines(instances, env):
         if inst.terminate_flag is not None:
             env[f"x{j}"] = inst.terminate_flag
             asked = f" or x{j}.value"
-        steps.append(f"            st = d{j}(s{j}, t, hk, 1{args})\n"
-                     f"            if st > {FAILED}{asked}: i{j}.step_failed(st, t, hk)")
+        steps.append(
+            f"            st = d{j}(s{j}, t, hk, 1{args})\n"
+            f"            if st > {FAILED}{asked}: i{j}.step_failed(st, t, hk)"
+        )
     return steps
 
 
@@ -503,9 +556,15 @@ def nonfinite_error(exchange, values, t):
         if is_finite_type(exchange.types[j]) and not math.isfinite(x):
             comp, var = owners[j]
             inst = exchange.instances[comp]
-            return CosimError(comp, "exchange", Status.ERROR, t, list(inst.log),
-                              f"{comp}.{var} = {x!r} is not finite (checked on every exchange; "
-                              "simulate(check_finite=False) turns the check off)")
+            return CosimError(
+                comp,
+                "exchange",
+                Status.ERROR,
+                t,
+                list(inst.log),
+                f"{comp}.{var} = {x!r} is not finite (checked on every exchange; "
+                "simulate(check_finite=False) turns the check off)",
+            )
     return None
 
 
@@ -520,6 +579,7 @@ def _compile_source(src, what):
     tracebacks and pdb show the generated loop's lines (the same loop, the same name)."""
     import hashlib
     import linecache
+
     name = f"<{what} #{hashlib.sha256(src.encode()).hexdigest()[:12]}>"
     linecache.cache[name] = (len(src), None, src.splitlines(True), name)
     return compile(src, name, "exec")

@@ -11,6 +11,7 @@ removed by :func:`remove_temporary_folder`; whatever is left when the process en
 when a command is ended at once by a second signal (:func:`cosim.console.abort`) - is
 removed then.
 """
+
 import atexit
 import contextlib
 import io
@@ -27,7 +28,7 @@ from . import console
 from .arguments import integer
 from .errors import ArchiveError
 
-ZIP_DATE = (1980, 1, 1, 0, 0, 0)        # the earliest date a ZIP entry can hold
+ZIP_DATE = (1980, 1, 1, 0, 0, 0)  # the earliest date a ZIP entry can hold
 
 
 def temporary_path(path):
@@ -53,7 +54,7 @@ def replacing(path):
                 raise type(exc)(exc.errno, exc.strerror, str(path)) from None
             raise
     finally:
-        with contextlib.suppress(OSError):      # never masks the error that got here
+        with contextlib.suppress(OSError):  # never masks the error that got here
             if tmp.is_file() or tmp.is_symlink():
                 tmp.unlink()
 
@@ -85,7 +86,7 @@ def zip_bytes(entries, order, *, mode=lambda name: 0o644, compresslevel=None, cr
     return buf.getvalue()
 
 
-_TEMPORARY: set[str] = set()                 # the temporary folders of this process, not yet removed
+_TEMPORARY: set[str] = set()  # the temporary folders of this process, not yet removed
 _TEMPORARY_LOCK = threading.Lock()
 
 
@@ -118,11 +119,10 @@ console.always_at_abort(remove_temporary_folders)
 
 
 # -- archives (.fmu, .ssp) read within limits ------------------------------------------------
-MAX_ENTRY_BYTES = 256 * 2**20        # what one entry may inflate to
-MAX_EXTRACT_BYTES = 2**30            # what the entries read from one archive may inflate to, in all
-MAX_ENTRIES = 65535                  # the entries one archive may hold (a ZIP without ZIP64's)
-_LIMIT_WORDS = {"max_entry_bytes": " per entry", "max_extract_bytes": " per archive",
-                "max_entries": ""}
+MAX_ENTRY_BYTES = 256 * 2**20  # what one entry may inflate to
+MAX_EXTRACT_BYTES = 2**30  # what the entries read from one archive may inflate to, in all
+MAX_ENTRIES = 65535  # the entries one archive may hold (a ZIP without ZIP64's)
+_LIMIT_WORDS = {"max_entry_bytes": " per entry", "max_extract_bytes": " per archive", "max_entries": ""}
 _CHUNK = 1 << 16
 
 
@@ -132,6 +132,7 @@ class ArchiveLimits:
     ``max_entry_bytes`` per entry (256 MiB), ``max_extract_bytes`` for all the entries read from
     it (1 GiB), ``max_entries`` entries (65535). Sizes are the bytes actually inflated, counted
     while inflating; an entry whose header declares more is refused before it is read."""
+
     max_entry_bytes: int = MAX_ENTRY_BYTES
     max_extract_bytes: int = MAX_EXTRACT_BYTES
     max_entries: int = MAX_ENTRIES
@@ -185,8 +186,9 @@ class Archive:
         if limit is None:
             return ArchiveError(self.label, entry, problem)
         value = getattr(self.limits, limit)
-        return ArchiveError(self.label, entry, problem, f"{limit}= raises it if the archive is trusted",
-                            limit=limit, value=value)
+        return ArchiveError(
+            self.label, entry, problem, f"{limit}= raises it if the archive is trusted", limit=limit, value=value
+        )
 
     def _over(self, entry, what, limit):
         value = getattr(self.limits, limit)
@@ -212,8 +214,12 @@ class Archive:
         both = sorted(files & folders)
         if both:
             inside = next(i.filename for i in self.infos if entry_path(i.filename).startswith(both[0] + "/"))
-            raise ArchiveError(self.label, both[0], f"is both a file and a folder (of {inside!r})",
-                               "each name a file or a folder, not both")
+            raise ArchiveError(
+                self.label,
+                both[0],
+                f"is both a file and a folder (of {inside!r})",
+                "each name a file or a folder, not both",
+            )
 
     def declared(self, infos):
         """Refuse, before anything is read, entries whose headers declare more than the limits."""
@@ -223,8 +229,11 @@ class Archive:
                 raise self._over(info.filename, f"declares {size_text(info.file_size)}", "max_entry_bytes")
             total += info.file_size
             if total > self.limits.max_extract_bytes:
-                raise self._over(info.filename, f"declares {size_text(info.file_size)}, "
-                                 f"{size_text(total)} with the entries before it", "max_extract_bytes")
+                raise self._over(
+                    info.filename,
+                    f"declares {size_text(info.file_size)}, {size_text(total)} with the entries before it",
+                    "max_extract_bytes",
+                )
 
     def chunks(self, info):
         """The inflated bytes of an entry, in chunks, each counted before it is given."""
@@ -239,15 +248,20 @@ class Archive:
                     n += len(chunk)
                     self.used += len(chunk)
                     if n > self.limits.max_entry_bytes:
-                        raise self._over(info.filename, f"inflates to more than {size_text(n - len(chunk))}",
-                                         "max_entry_bytes")
+                        raise self._over(
+                            info.filename, f"inflates to more than {size_text(n - len(chunk))}", "max_entry_bytes"
+                        )
                     if self.used > self.limits.max_extract_bytes:
-                        raise self._over(info.filename, f"inflates the entries read to more than "
-                                         f"{size_text(self.used - len(chunk))}", "max_extract_bytes")
+                        raise self._over(
+                            info.filename,
+                            f"inflates the entries read to more than {size_text(self.used - len(chunk))}",
+                            "max_extract_bytes",
+                        )
                     yield chunk
         except (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, RuntimeError) as exc:
-            raise self.error(info.filename, f"cannot be inflated: it is damaged or its header "
-                             f"does not match it ({exc})") from None
+            raise self.error(
+                info.filename, f"cannot be inflated: it is damaged or its header does not match it ({exc})"
+            ) from None
 
     def read(self, info):
         """The bytes of an entry (a small file: an .ssd, .ssv, .ssm)."""
@@ -279,12 +293,15 @@ def fmu_entries(archive):
     """The entries of an FMU's archive that running it here needs: all but documentation/,
     sources/ and other platforms' binaries."""
     import fmpy
+
     keep_binaries = (f"binaries/{fmpy.platform}/", f"binaries/{fmpy.platform_tuple}/")  # FMI 2.0, 3.0
     out = []
     for info in archive.infos:
         name = entry_path(info.filename)
-        if not (name.startswith(("documentation/", "sources/")) or (
-                name.startswith("binaries/") and not name.startswith(keep_binaries))):
+        if not (
+            name.startswith(("documentation/", "sources/"))
+            or (name.startswith("binaries/") and not name.startswith(keep_binaries))
+        ):
             out.append(info)
     return out
 
@@ -294,8 +311,9 @@ def model_description(path, limits=None):
     as far as its headers tell (see :class:`Archive`: the entries :func:`fmu_entries` names,
     as declared; fmpy's reading of modelDescription.xml stops at the size its header declares)."""
     from fmpy import read_model_description
+
     if not zipfile.is_zipfile(path):
-        return read_model_description(str(path))        # fmpy's own words for what it is not
+        return read_model_description(str(path))  # fmpy's own words for what it is not
     with Archive(path, limits) as archive:
         archive.declared(fmu_entries(archive))
     return read_model_description(str(path))

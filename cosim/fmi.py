@@ -7,6 +7,7 @@ free, unload, remove), in :class:`Instance`. The FMI 2.0 and 3.0 instances are b
 The hot path uses the shared library's functions directly (own ctypes function objects
 with fixed argument types, preallocated arrays), the rest goes through fmpy.
 """
+
 import collections
 import ctypes
 import os
@@ -24,9 +25,9 @@ LOG_LINES = 200
 # a log callback that cannot carry a closure (FMI 2.0 through fmpy's native logger proxy, which
 # formats printf-style messages and keeps one global target) finds the instance's log by the
 # environment number the instance registered (:meth:`Instance.log_environment`)
-_LOGS: dict[int, object] = {}                # environment number -> the instance's log
+_LOGS: dict[int, object] = {}  # environment number -> the instance's log
 _NEXT_ID = [1]
-_LIBRARY_USERS: collections.Counter[str] = collections.Counter()       # loaded shared library path -> live instances
+_LIBRARY_USERS: collections.Counter[str] = collections.Counter()  # loaded shared library path -> live instances
 
 
 def log_line(category, message):
@@ -64,8 +65,9 @@ def extract_fmu(path, limits=None):
     except BaseException as exc:
         remove_temporary_folder(folder)
         if isinstance(exc, (OSError, RuntimeError)):
-            raise CosimError(Path(path).stem, "extract", Status.ERROR, None, [],
-                             f"cannot extract {Path(path).name}: {exc}") from None
+            raise CosimError(
+                Path(path).stem, "extract", Status.ERROR, None, [], f"cannot extract {Path(path).name}: {exc}"
+            ) from None
         raise
     return folder
 
@@ -77,8 +79,8 @@ class Extractions:
     for it are taken out again."""
 
     def __init__(self, limits=None):
-        self._dirs = {}                   # resolved path -> [folder, users]
-        self.limits = limits              # cosim.files.ArchiveLimits of every extraction
+        self._dirs = {}  # resolved path -> [folder, users]
+        self.limits = limits  # cosim.files.ArchiveLimits of every extraction
 
     def acquire(self, path):
         key = str(Path(path).resolve())
@@ -154,14 +156,16 @@ class Instance:
     """
 
     version: str | None = None
-    slave_class: type | None = None     # fmpy's FMU2Slave or FMU3Slave
-    GET_REAL: str | None = None         # the names of the raw Real functions, for errors
+    slave_class: type | None = None  # fmpy's FMU2Slave or FMU3Slave
+    GET_REAL: str | None = None  # the names of the raw Real functions, for errors
     SET_REAL: str | None = None
 
     def __init__(self, resolved_component, *, logging_on=True, extractions=None):
         if self.slave_class is None:
-            raise TypeError("cosim.fmi.Instance is the base of the FMI versions' instances: "
-                            "make one with cosim.instances.instantiate_fmu")
+            raise TypeError(
+                "cosim.fmi.Instance is the base of the FMI versions' instances: "
+                "make one with cosim.instances.instantiate_fmu"
+            )
         rc = resolved_component
         self.name = rc.name
         self.md = rc.model_description
@@ -177,14 +181,23 @@ class Instance:
         try:
             cwd = os.getcwd()
             try:
-                self.fmu = self.slave_class(guid=self.md.guid, unzipDirectory=self.unzip_dir,
-                                            modelIdentifier=self.md.coSimulation.modelIdentifier,
-                                            instanceName=rc.name)
-            except Exception as exc:     # fmpy raises plain exceptions when the library fails
-                os.chdir(cwd)            # fmpy leaves the working folder in the binary's folder then
-                raise CosimError(rc.name, "load", Status.ERROR, None, [],
-                                 f"cannot load the binary of {rc.fmu.name} for platform {fmpy.platform}: "
-                                 f"{str(exc).strip() or type(exc).__name__}") from None
+                self.fmu = self.slave_class(
+                    guid=self.md.guid,
+                    unzipDirectory=self.unzip_dir,
+                    modelIdentifier=self.md.coSimulation.modelIdentifier,
+                    instanceName=rc.name,
+                )
+            except Exception as exc:  # fmpy raises plain exceptions when the library fails
+                os.chdir(cwd)  # fmpy leaves the working folder in the binary's folder then
+                raise CosimError(
+                    rc.name,
+                    "load",
+                    Status.ERROR,
+                    None,
+                    [],
+                    f"cannot load the binary of {rc.fmu.name} for platform {fmpy.platform}: "
+                    f"{str(exc).strip() or type(exc).__name__}",
+                ) from None
             self._instantiate(logging_on)
         except BaseException:
             self.close()
@@ -250,7 +263,7 @@ class Instance:
                 if self.initialized:
                     try:
                         self.fmu.terminate()
-                    except Exception as exc:   # an instance in the error state cannot terminate
+                    except Exception as exc:  # an instance in the error state cannot terminate
                         errors.append(exc)
                 try:
                     self._free_instance()

@@ -21,6 +21,7 @@ The instance is created with eventModeUsed = False and earlyReturnAllowed = Fals
 an intermediate-update callback; :func:`cosim.system.check` refuses FMUs that would need any of
 those (clocks).
 """
+
 import ctypes
 from ctypes import c_bool, c_double, c_float, c_size_t, c_void_p
 
@@ -29,11 +30,20 @@ from fmpy.fmi3 import FMU3Slave
 from .errors import Status, Terminated
 from .fmi import Instance, in_python, log_line
 
-CTYPES = {"Float64": c_double, "Float32": c_float, "Int8": ctypes.c_int8, "UInt8": ctypes.c_uint8,
-          "Int16": ctypes.c_int16, "UInt16": ctypes.c_uint16, "Int32": ctypes.c_int32,
-          "UInt32": ctypes.c_uint32, "Int64": ctypes.c_int64, "UInt64": ctypes.c_uint64,
-          "Boolean": c_bool}
-VALUES = [c_void_p, c_void_p, c_size_t, c_void_p, c_size_t]    # fmi3Get/Set<Type>(c, vrs, n, values, nValues)
+CTYPES = {
+    "Float64": c_double,
+    "Float32": c_float,
+    "Int8": ctypes.c_int8,
+    "UInt8": ctypes.c_uint8,
+    "Int16": ctypes.c_int16,
+    "UInt16": ctypes.c_uint16,
+    "Int32": ctypes.c_int32,
+    "UInt32": ctypes.c_uint32,
+    "Int64": ctypes.c_int64,
+    "UInt64": ctypes.c_uint64,
+    "Boolean": c_bool,
+}
+VALUES = [c_void_p, c_void_p, c_size_t, c_void_p, c_size_t]  # fmi3Get/Set<Type>(c, vrs, n, values, nValues)
 
 
 class Instance3(Instance):
@@ -51,15 +61,18 @@ class Instance3(Instance):
         self.set_real = self.raw_function("fmi3SetFloat64", VALUES)
         # the four out-arguments are passed as addresses (c_void_p): about 1.3 us a call less
         # than ctypes pointer objects (measured)
-        step = self.raw_function("fmi3DoStep", [c_void_p, c_double, c_double, c_bool, c_void_p, c_void_p,
-                                                c_void_p, c_void_p], hold_gil=in_python(self.md))
+        step = self.raw_function(
+            "fmi3DoStep",
+            [c_void_p, c_double, c_double, c_bool, c_void_p, c_void_p, c_void_p, c_void_p],
+            hold_gil=in_python(self.md),
+        )
         self._event = c_bool(False)
         self._terminate = c_bool(False)
         self._early = c_bool(False)
         self._last = c_double(0.0)
         pe, pt, pr, pl = (ctypes.addressof(x) for x in (self._event, self._terminate, self._early, self._last))
         flag = self._terminate
-        self.raw_do_step = step                  # for the generated loop: step(handle, t, h, 1, *args)
+        self.raw_do_step = step  # for the generated loop: step(handle, t, h, 1, *args)
         self.raw_do_step_args = (pe, pt, pr, pl)
         self.terminate_flag = flag
 
@@ -78,8 +91,15 @@ class Instance3(Instance):
         def log_message(env, status, category, message):
             log.append(log_line(category, message))
 
-        self.call("fmi3InstantiateCoSimulation", None, self.fmu.instantiate, loggingOn=logging_on,
-                  eventModeUsed=False, earlyReturnAllowed=False, logMessage=log_message)
+        self.call(
+            "fmi3InstantiateCoSimulation",
+            None,
+            self.fmu.instantiate,
+            loggingOn=logging_on,
+            eventModeUsed=False,
+            earlyReturnAllowed=False,
+            logMessage=log_message,
+        )
 
     def value_args(self, n):
         """fmi3Get/SetFloat64 take nValues after the values (= n: arrays are not exchanged)."""
@@ -92,8 +112,14 @@ class Instance3(Instance):
 
     def enter_initialization_mode(self, t0):
         start, stop, tolerance = self._experiment
-        self.call("fmi3EnterInitializationMode", t0, self.fmu.enterInitializationMode,
-                  tolerance=tolerance, startTime=t0 if start is None else start, stopTime=stop)
+        self.call(
+            "fmi3EnterInitializationMode",
+            t0,
+            self.fmu.enterInitializationMode,
+            tolerance=tolerance,
+            startTime=t0 if start is None else start,
+            stopTime=stop,
+        )
         self.initialized = True
 
     def exit_initialization_mode(self, t0):
@@ -104,8 +130,14 @@ class Instance3(Instance):
         the lastSuccessfulTime fmi3DoStep returned; anything else a CosimError."""
         if self._terminate.value and status <= Status.DISCARD:
             self._terminate.value = False
-            raise Terminated(self.name, time, self._last.value, list(self.log), step_size=step,
-                             how="fmi3DoStep set terminateSimulation")
+            raise Terminated(
+                self.name,
+                time,
+                self._last.value,
+                list(self.log),
+                step_size=step,
+                how="fmi3DoStep set terminateSimulation",
+            )
         self.fail("fmi3DoStep", status, time, f"step size {step!r}")
 
     # -- typed access ----------------------------------------------------------------------
@@ -118,6 +150,7 @@ class Instance3(Instance):
 
             def fn(handle, vrs, n, values, _f=f):
                 return _f(handle, vrs, n, values, n)
+
             self._raw_fns[name] = fn
         return fn
 

@@ -10,6 +10,7 @@ every value round-trips exactly; String values live beside the row.
 The *row type* of a variable is its FMI type, except that an FMI 3.0 Enumeration is "Int64"
 (fmi3GetInt64/fmi3SetInt64 carry it). Result columns get ``DTYPES[row type]``.
 """
+
 import math
 import struct
 
@@ -18,23 +19,43 @@ import numpy as np
 FLOAT_TYPES = ("Real", "Float64", "Float32")
 BIT_TYPES = ("Int64", "UInt64")
 
-RANGES = {                          # integer types: (min, max)
-    "Integer": (-2**31, 2**31 - 1), "Enumeration": (-2**31, 2**31 - 1),     # FMI 2.0: 32-bit int
-    "Int8": (-2**7, 2**7 - 1), "UInt8": (0, 2**8 - 1),
-    "Int16": (-2**15, 2**15 - 1), "UInt16": (0, 2**16 - 1),
-    "Int32": (-2**31, 2**31 - 1), "UInt32": (0, 2**32 - 1),
-    "Int64": (-2**63, 2**63 - 1), "UInt64": (0, 2**64 - 1),
+RANGES = {  # integer types: (min, max)
+    "Integer": (-(2**31), 2**31 - 1),
+    "Enumeration": (-(2**31), 2**31 - 1),  # FMI 2.0: 32-bit int
+    "Int8": (-(2**7), 2**7 - 1),
+    "UInt8": (0, 2**8 - 1),
+    "Int16": (-(2**15), 2**15 - 1),
+    "UInt16": (0, 2**16 - 1),
+    "Int32": (-(2**31), 2**31 - 1),
+    "UInt32": (0, 2**32 - 1),
+    "Int64": (-(2**63), 2**63 - 1),
+    "UInt64": (0, 2**64 - 1),
 }
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 
-DTYPES = {"Real": np.float64, "Integer": np.int32, "Enumeration": np.int32, "Boolean": np.bool_,
-          "String": object, "Float64": np.float64, "Float32": np.float32,
-          "Int8": np.int8, "UInt8": np.uint8, "Int16": np.int16, "UInt16": np.uint16,
-          "Int32": np.int32, "UInt32": np.uint32, "Int64": np.int64, "UInt64": np.uint64}
+DTYPES = {
+    "Real": np.float64,
+    "Integer": np.int32,
+    "Enumeration": np.int32,
+    "Boolean": np.bool_,
+    "String": object,
+    "Float64": np.float64,
+    "Float32": np.float32,
+    "Int8": np.int8,
+    "UInt8": np.uint8,
+    "Int16": np.int16,
+    "UInt16": np.uint16,
+    "Int32": np.int32,
+    "UInt32": np.uint32,
+    "Int64": np.int64,
+    "UInt64": np.uint64,
+}
 
 # FMI 3.0 types the master refuses (by name): no value semantics it could apply
-UNSUPPORTED3 = {"Binary": "Binary variables (opaque byte strings) are not exchanged",
-                "Clock": "clocks need event mode / scheduled execution"}
+UNSUPPORTED3 = {
+    "Binary": "Binary variables (opaque byte strings) are not exchanged",
+    "Clock": "clocks need event mode / scheduled execution",
+}
 
 # types that connect across the two versions: the key both ends must share
 _CONNECT_KEY2 = {"Real": "Float64", "Integer": "Int32"}
@@ -62,8 +83,15 @@ def connect_key(md, var):
 
 
 # SSP connector types (SSP 1.0 names and SSP 2.0's) that an FMI 2.0 variable of each type takes
-SSP_FMI2_TYPES = {"Real": "Real", "Float64": "Real", "Integer": "Integer", "Int32": "Integer",
-                  "Boolean": "Boolean", "String": "String", "Enumeration": "Enumeration"}
+SSP_FMI2_TYPES = {
+    "Real": "Real",
+    "Float64": "Real",
+    "Integer": "Integer",
+    "Int32": "Integer",
+    "Boolean": "Boolean",
+    "String": "String",
+    "Enumeration": "Enumeration",
+}
 
 
 def declared_types(md, var):

@@ -20,6 +20,7 @@ Column names are resolved by the functions in :data:`RESOLVERS`, in order, each
 ``resolver(resolved_system, name) -> (component, variable) or None``; the first is
 ``component.variable``, then a single FMU's plain names.
 """
+
 import ctypes
 import math
 
@@ -63,11 +64,22 @@ def resolve_column(resolved, name):
     return None
 
 
-_CTYPES = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Enumeration": ctypes.c_int,
-           "Boolean": ctypes.c_int}
+_CTYPES = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Enumeration": ctypes.c_int, "Boolean": ctypes.c_int}
 # FMI 3.0: the numeric types and Boolean (an Enumeration is set as Int64)
-_TYPES3 = ("Float64", "Float32", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Int64",
-           "UInt64", "Boolean", "Enumeration")
+_TYPES3 = (
+    "Float64",
+    "Float32",
+    "Int8",
+    "UInt8",
+    "Int16",
+    "UInt16",
+    "Int32",
+    "UInt32",
+    "Int64",
+    "UInt64",
+    "Boolean",
+    "Enumeration",
+)
 
 
 def _settable(md, var):
@@ -82,10 +94,11 @@ def _field_names(signals):
     one input, and at least one row."""
     names = getattr(getattr(signals, "dtype", None), "names", None)
     if not isinstance(signals, np.ndarray) or not names or len(names) < 2 or signals.ndim != 1:
-        raise SystemDescriptionError("input", "is not a structured array with a time field "
-                                     "and one field per input",
-                                     "e.g. np.array([(0.0, 1.0)], dtype=[('time', float), "
-                                     "('comp.u', float)])")
+        raise SystemDescriptionError(
+            "input",
+            "is not a structured array with a time field and one field per input",
+            "e.g. np.array([(0.0, 1.0)], dtype=[('time', float), ('comp.u', float)])",
+        )
     if len(signals) == 0:
         raise SystemDescriptionError("input", "has no rows")
     return names
@@ -101,9 +114,11 @@ def _check_times(signals, tname):
         if not math.isfinite(x):
             raise SystemDescriptionError(f"input column {tname!r}", f"row {i}: time {x!r} is not finite")
         if i and x < t[i - 1]:
-            raise SystemDescriptionError(f"input column {tname!r}", f"row {i}: time {x!r} is before "
-                                         f"the time {t[i - 1]!r} of row {i - 1}",
-                                         "times must not decrease")
+            raise SystemDescriptionError(
+                f"input column {tname!r}",
+                f"row {i}: time {x!r} is before the time {t[i - 1]!r} of row {i - 1}",
+                "times must not decrease",
+            )
     return t
 
 
@@ -115,9 +130,11 @@ def _check_column(col, what, typ, path, var):
         if not math.isfinite(x):
             raise SystemDescriptionError(what, f"row {i}: {x!r} is not finite")
         if typ in RANGES and not (x == int(x) and RANGES[typ][0] <= x <= RANGES[typ][1]):
-            raise SystemDescriptionError(what, f"row {i}: {x!r} is not a value of {path} "
-                                         f"({var.type})", f"whole numbers from {RANGES[typ][0]} "
-                                         f"to {RANGES[typ][1]}")
+            raise SystemDescriptionError(
+                what,
+                f"row {i}: {x!r} is not a value of {path} ({var.type})",
+                f"whole numbers from {RANGES[typ][0]} to {RANGES[typ][1]}",
+            )
 
 
 def _events(t, groups, signals):
@@ -136,9 +153,10 @@ def _group(key, members, signals):
     label]``. As fmpy: the table in the setter's C type (float64, or int for Integer/Boolean;
     FMI 3.0 integers as Python ints of any width)."""
     comp, typ, continuous, fmi3 = key
-    table = np.asarray(np.stack([signals[n] for _, n in members]),
-                       dtype=np.float64 if typ in FLOAT_TYPES else
-                       (object if fmi3 else np.intc))
+    table = np.asarray(
+        np.stack([signals[n] for _, n in members]),
+        dtype=np.float64 if typ in FLOAT_TYPES else (object if fmi3 else np.intc),
+    )
     if fmi3 and typ not in FLOAT_TYPES:
         table = np.vectorize(int, otypes=[object])(table)
     vrs = (ctypes.c_uint * len(members))(*[v.valueReference for v, _ in members])
@@ -156,7 +174,7 @@ class InputTable:
         connected = {(b.component, b.name) for _, b in resolved.connections}
         self.t = t
         self.targets = {}
-        groups = {}                      # (component, type, continuous) -> [(var, column)]
+        groups = {}  # (component, type, continuous) -> [(var, column)]
         for name in names[1:]:
             comp, vname, var, md, typ = self._target(resolved, name, connected)
             _check_column(signals[name], f"input column {name!r}", typ, f"{comp}.{vname}", var)
@@ -174,26 +192,31 @@ class InputTable:
         found = resolve_column(resolved, name)
         what = f"input column {name!r}"
         if found is None:
-            raise SystemDescriptionError(what, "names no variable of the system",
-                                         "a single FMU's input by name, or an unconnected input of "
-                                         "a system as 'component.variable'")
+            raise SystemDescriptionError(
+                what,
+                "names no variable of the system",
+                "a single FMU's input by name, or an unconnected input of a system as 'component.variable'",
+            )
         comp, vname = found
         var = resolved.components[comp].variables[vname]
         if var.causality != "input" and var.variability != "tunable":
-            raise SystemDescriptionError(what, f"{comp}.{vname} is a {var.variability} "
-                                         f"{var.causality}, not an input",
-                                         "an unconnected input or a tunable parameter")
+            raise SystemDescriptionError(
+                what,
+                f"{comp}.{vname} is a {var.variability} {var.causality}, not an input",
+                "an unconnected input or a tunable parameter",
+            )
         if (comp, vname) in connected:
-            raise SystemDescriptionError(what, f"input {comp}.{vname} is connected (the exchange "
-                                         "sets it)", "only unconnected inputs")
+            raise SystemDescriptionError(
+                what, f"input {comp}.{vname} is connected (the exchange sets it)", "only unconnected inputs"
+            )
         if (comp, vname) in self.targets:
-            raise SystemDescriptionError(what, f"{comp}.{vname} has another column, "
-                                         f"{self.targets[(comp, vname)]!r}")
+            raise SystemDescriptionError(what, f"{comp}.{vname} has another column, {self.targets[(comp, vname)]!r}")
         md = resolved.components[comp].model_description
         typ = _settable(md, var)
         if typ is None:
-            raise SystemDescriptionError(what, f"{comp}.{vname} is a {var.type}, which input tables "
-                                         "do not set", "numeric and Boolean inputs")
+            raise SystemDescriptionError(
+                what, f"{comp}.{vname} is a {var.type}, which input tables do not set", "numeric and Boolean inputs"
+            )
         return comp, vname, var, md, typ
 
     def next_event(self, t):
@@ -214,10 +237,10 @@ class InputTable:
     def values_at(self, time, table, continuous, after_event=True):
         """The values of one group at ``time``, by fmpy's ``Input.interpolate``."""
         from fmpy.simulation import Input
+
         if self.t.size < 2:
             return table[:, 0]
-        return Input.interpolate(time=time, t=self.t, table=table, discrete=not continuous,
-                                 after_event=after_event)[0]
+        return Input.interpolate(time=time, t=self.t, table=table, discrete=not continuous, after_event=after_event)[0]
 
     def apply(self, row, t):
         """Set every input of the table at time t (an exchange op: ``op(row, t)``)."""
@@ -235,6 +258,7 @@ def read_input_file(path):
     column the time; read by ``fmpy.util.read_csv``). A file that cannot be read is a
     :class:`SystemDescriptionError` naming it (and the row and column of a bad cell)."""
     from fmpy.util import read_csv
+
     what = f"input file {str(path)!r}"
     try:
         with open(path, encoding="utf-8") as f:
@@ -242,8 +266,9 @@ def read_input_file(path):
     except OSError as exc:
         raise SystemDescriptionError(what, f"cannot be read: {exc.strerror or exc}") from None
     except UnicodeDecodeError as exc:
-        raise SystemDescriptionError(what, f"is not UTF-8 text (byte {exc.start}: {exc.reason})",
-                                     "a CSV file in UTF-8") from None
+        raise SystemDescriptionError(
+            what, f"is not UTF-8 text (byte {exc.start}: {exc.reason})", "a CSV file in UTF-8"
+        ) from None
     if len(lines) < 2:
         raise SystemDescriptionError(what, "has no rows", "a header line with the names, then one row per time")
     names = [n.strip().strip('"') for n in lines[0].split(",")]
@@ -255,8 +280,9 @@ def read_input_file(path):
             try:
                 float(cell)
             except ValueError:
-                raise SystemDescriptionError(f"input column {name!r}", f"row {i}: {cell.strip()!r} is "
-                                             f"not a number (in {path})") from None
+                raise SystemDescriptionError(
+                    f"input column {name!r}", f"row {i}: {cell.strip()!r} is not a number (in {path})"
+                ) from None
     try:
         return read_csv(path)
     except (ValueError, IndexError, TypeError) as exc:

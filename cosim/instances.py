@@ -1,6 +1,7 @@
 """Making an FMU instance of the right FMI version: :func:`instantiate_fmu` (as fmpy's
 ``instantiate_fmu``), the one place that chooses between :class:`cosim.fmi2.Instance2` and
 :class:`cosim.fmi3.Instance3`; the rest of the master only sees :class:`cosim.fmi.Instance`."""
+
 from .fmi2 import Instance2
 from .fmi3 import Instance3
 from .fmitypes import is_fmi3

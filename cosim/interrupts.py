@@ -1,6 +1,7 @@
 """Ctrl-C (and SIGTERM, SIGHUP) while FMUs run Python in this process: noted, and acted on at
 the next communication point (:class:`DeferredInterrupt`, :func:`check_interrupt`), by
 :class:`cosim.Simulation` and the runs without FMUs alike."""
+
 import signal
 import threading
 
@@ -48,7 +49,7 @@ class DeferredInterrupt:
         elif signum and exc_type is None:
             old = self._old.get(signum)
             if callable(old):
-                old(signum, None)                   # (e.g. raises KeyboardInterrupt)
+                old(signum, None)  # (e.g. raises KeyboardInterrupt)
         return False
 
 

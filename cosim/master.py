@@ -3,6 +3,7 @@
 the result's CSV files (``.incomplete.csv`` after a failure). What it shares with the other runs
 lives below it: the time grid in :mod:`cosim.schedule`, deferred Ctrl-C in :mod:`cosim.interrupts`.
 """
+
 import os
 import threading
 from collections.abc import Callable
@@ -20,10 +21,15 @@ from .ssp import as_system
 from .system import System
 
 
-def simulate(system: System | str | Path, *, run: RunSettings | None = None,
-             algorithm: FixedStep | VariableStep | None = None,
-             output_file: str | os.PathLike[str] | None = None,
-             progress: Callable[..., object] | None = None, **keywords: Any) -> Result:
+def simulate(
+    system: System | str | Path,
+    *,
+    run: RunSettings | None = None,
+    algorithm: FixedStep | VariableStep | None = None,
+    output_file: str | os.PathLike[str] | None = None,
+    progress: Callable[..., object] | None = None,
+    **keywords: Any,
+) -> Result:
     """Co-simulate a system of FMI 2.0 and FMI 3.0 co-simulation FMUs.
 
     The settings are two records of :mod:`cosim.settings`, ``run=`` (:class:`cosim.RunSettings`)
@@ -106,11 +112,10 @@ def simulate(system: System | str | Path, *, run: RunSettings | None = None,
     KeyboardInterrupt
         Ctrl-C, acted on at the next communication point; ``exc.result`` as for CosimError.
     """
-    run, algorithm = check_run(run=run, algorithm=algorithm, output_file=output_file, progress=progress,
-                               **keywords)
+    run, algorithm = check_run(run=run, algorithm=algorithm, output_file=output_file, progress=progress, **keywords)
     system, owned = as_system(system)
     try:
-        if not system.components and system.system_connectors is not None:   # an SSD without FMUs
+        if not system.components and system.system_connectors is not None:  # an SSD without FMUs
             if run.input is not None:
                 raise SystemDescriptionError("input", "an SSD without FMUs has no inputs to drive")
             return no_fmu.simulate(system, run, algorithm, output_file=output_file, progress=progress)
@@ -135,7 +140,7 @@ class _IncompleteRows:
 
     def __init__(self, sim, output_file):
         self.sim, self.output_file = sim, output_file
-        self._lock = threading.RLock()      # (a second signal may end the command inside write)
+        self._lock = threading.RLock()  # (a second signal may end the command inside write)
         self._done = False
 
     def write(self, values):
@@ -160,7 +165,7 @@ def _run(sim, output_file, progress):
         try:
             sim.initialize()
             if output_file is not None:
-                check_csv_names(sim.recorder.columns)     # before the first step
+                check_csv_names(sim.recorder.columns)  # before the first step
             sim.advance_to(sim.stop_time, progress)
         except Terminated as end:
             sim.stats["terminated_by"] = end.component
@@ -171,7 +176,7 @@ def _run(sim, output_file, progress):
             if output_file is not None:
                 write_csv(output_file, result.values)
             return result
-        except (CosimError, KeyboardInterrupt) as exc:    # Ctrl-C too: the rows so far are kept
+        except (CosimError, KeyboardInterrupt) as exc:  # Ctrl-C too: the rows so far are kept
             partial = sim.result(status="incomplete", message=str(exc))
             exc.result = partial
             rows.write(partial.values)

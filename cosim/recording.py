@@ -5,6 +5,7 @@ values and variables recorded beside the connected outputs are added per row by
 :meth:`Recorder.record_extra`. :meth:`Recorder.values` gives the structured array of
 :mod:`cosim.results`.
 """
+
 import ctypes
 
 import numpy as np
@@ -26,8 +27,8 @@ class Recorder:
         self.width = exchange.width
         self.columns = list(exchange.columns)
         self.types = list(exchange.types)
-        self.extra = []                   # (instance, variable, column) of scalars
-        self.arrays = []                  # (instance, variable, first column, elements) of FMI 3.0 arrays
+        self.extra = []  # (instance, variable, column) of scalars
+        self.arrays = []  # (instance, variable, first column, elements) of FMI 3.0 arrays
         for rv in extra:
             rc = resolved.components[rv.component]
             col = len(self.columns)
@@ -41,9 +42,9 @@ class Recorder:
         # String columns are kept as Python lists beside the numeric block
         self.string_slots = [j for j, typ in enumerate(exchange.types) if typ == "String"]
         self.strings = {j: [] for j, typ in enumerate(self.types) if typ == "String"}
-        self.count = [0]                  # rows recorded (a list: the generated loop updates it)
+        self.count = [0]  # rows recorded (a list: the generated loop updates it)
         self.block = None
-        self._marks = []                  # RowMarks whose rows are still those of the block
+        self._marks = []  # RowMarks whose rows are still those of the block
         self._allocate(max(capacity, 1))
 
     def _allocate(self, rows):
@@ -117,15 +118,15 @@ class Recorder:
         also after a restore of an earlier mark and other rows recorded since. The rows of
         every other mark that this (or the rows recorded next) would overwrite are copied
         out of the block first, so that each mark keeps its own timeline."""
-        keep = mark.rows is None                    # its rows are the block's first mark.n
+        keep = mark.rows is None  # its rows are the block's first mark.n
         for m in self._marks:
             if m is not mark and m.rows is None and (not keep or m.n > mark.n):
-                m.rows = self.block[:m.n].copy()
-                m.strings = {j: list(col[:m.n]) for j, col in self.strings.items()}
+                m.rows = self.block[: m.n].copy()
+                m.strings = {j: list(col[: m.n]) for j, col in self.strings.items()}
         if not keep:
             if mark.n:
-                self.row_address(mark.n - 1)        # room for them
-            self.block[:mark.n] = mark.rows
+                self.row_address(mark.n - 1)  # room for them
+            self.block[: mark.n] = mark.rows
             for j, col in mark.strings.items():
                 self.strings[j] = list(col)
             mark.rows = mark.strings = None

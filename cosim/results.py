@@ -1,4 +1,5 @@
 """Results: a structured array (``time`` + ``component.variable`` columns) and the one CSV writer."""
+
 import os
 from dataclasses import dataclass, field
 from collections.abc import Iterable, Mapping, Sequence
@@ -62,8 +63,13 @@ class Result:
 from .fmitypes import DTYPES, column  # noqa: E402  (FMI 2.0 and 3.0 row types -> numpy dtypes)
 
 
-def structured(time: np.ndarray, columns: Sequence[str], data: np.ndarray, types: Iterable[str] | None = None,
-               strings: Mapping[str, Sequence[str]] | None = None) -> np.ndarray:
+def structured(
+    time: np.ndarray,
+    columns: Sequence[str],
+    data: np.ndarray,
+    types: Iterable[str] | None = None,
+    strings: Mapping[str, Sequence[str]] | None = None,
+) -> np.ndarray:
     """Build the structured array from a 1-D time vector and a 2-D data block: one column
     per name, of the dtype of its FMI type (float64, int32, bool, or object for String,
     whose values come from ``strings``)."""
@@ -95,7 +101,7 @@ def _literal(value: object) -> str:
     return str(value)
 
 
-CSV_CHUNK_ROWS = 2000               # rows formatted at a time: memory does not grow with the run
+CSV_CHUNK_ROWS = 2000  # rows formatted at a time: memory does not grow with the run
 # what a column name may not hold: fmpy.util.read_csv splits the header at every comma and
 # strips quotes only at the ends of a name, so it cannot read such a name back
 CSV_NAME_FORBIDDEN = {",": "a comma", '"': "a double quote", "\n": "a line break", "\r": "a line break"}
@@ -106,10 +112,12 @@ def check_csv_names(names: Iterable[str]) -> None:
     for name in names:
         bad = sorted({word for ch, word in CSV_NAME_FORBIDDEN.items() if ch in name})
         if bad:
-            raise SystemDescriptionError(f"column {name!r}", f"holds {' and '.join(bad)}, which a result "
-                                         "CSV cannot name (fmpy.util.read_csv would misread the header)",
-                                         "component and variable names without commas, double quotes "
-                                         "and line breaks, or no output_file=")
+            raise SystemDescriptionError(
+                f"column {name!r}",
+                f"holds {' and '.join(bad)}, which a result "
+                "CSV cannot name (fmpy.util.read_csv would misread the header)",
+                "component and variable names without commas, double quotes and line breaks, or no output_file=",
+            )
 
 
 def csv_header(names: Iterable[str]) -> str:
@@ -134,7 +142,7 @@ def write_csv(path: str | os.PathLike[str], values: np.ndarray) -> Path:
     with replacing(path) as tmp, open(tmp, "w", newline="") as f:
         f.write(csv_header(names))
         for start in range(0, len(values), CSV_CHUNK_ROWS):
-            chunk = values[start:start + CSV_CHUNK_ROWS]
+            chunk = values[start : start + CSV_CHUNK_ROWS]
             cols = [chunk[n].tolist() for n in names]
             f.write("".join(",".join(map(_literal, row)) + "\n" for row in zip(*cols)))
     return path

@@ -8,27 +8,28 @@ connected component of more than one node (or a self-loop) is an algebraic loop,
 fixed-point iteration. Jacobi reads every output first and sets every input after, so a
 feedthrough path lags by one step, as in many masters.
 """
+
 import math
 from dataclasses import dataclass
 
-METHODS = ("gauss-seidel", "jacobi")      # the coupling schemes: sequential, parallel
+METHODS = ("gauss-seidel", "jacobi")  # the coupling schemes: sequential, parallel
 
 
 @dataclass
 class Get:
     component: str
-    outputs: list             # output names read by one fmi2GetReal
+    outputs: list  # output names read by one fmi2GetReal
 
 
 @dataclass
 class Set:
     component: str
-    inputs: list              # [(input name, (source component, source output))]
+    inputs: list  # [(input name, (source component, source output))]
 
 
 @dataclass
 class Loop:
-    nodes: list               # [(component, output)] of one strongly connected component
+    nodes: list  # [(component, output)] of one strongly connected component
 
 
 def dependency_graph(resolved):
@@ -115,14 +116,13 @@ def is_loop(scc, edges):
 def gauss_seidel_plan(resolved):
     """The ordered exchange operations for Gauss-Seidel."""
     nodes, edges = dependency_graph(resolved)
-    feeds = {}                                  # component -> [(input, (src comp, src out))]
+    feeds = {}  # component -> [(input, (src comp, src out))]
     for a, b in resolved.connections:
         feeds.setdefault(b.component, []).append((b.name, (a.component, a.name)))
     evaluated, done_inputs, ops = set(), set(), []
 
     def emit_sets(comp):
-        pending = [(i, src) for i, src in feeds.get(comp, ())
-                   if (comp, i) not in done_inputs and src in evaluated]
+        pending = [(i, src) for i, src in feeds.get(comp, ()) if (comp, i) not in done_inputs and src in evaluated]
         if pending:
             ops.append(Set(comp, pending))
             done_inputs.update((comp, i) for i, _ in pending)
@@ -159,8 +159,7 @@ def jacobi_plan(resolved):
 def algebraic_loops(resolved):
     """The algebraic loops of a system, as lists of ``component.output`` names."""
     nodes, edges = dependency_graph(resolved)
-    return [[f"{c}.{o}" for c, o in scc] for scc in strongly_connected(nodes, edges)
-            if is_loop(scc, edges)]
+    return [[f"{c}.{o}" for c, o in scc] for scc in strongly_connected(nodes, edges) if is_loop(scc, edges)]
 
 
 def grid_steps(start_time, stop_time, step_size):

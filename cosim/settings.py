@@ -13,15 +13,25 @@ Each is a frozen record whose defaults are written here and nowhere else, checke
 without FMUs, both command lines and the application build them; ``simulate(**keywords)`` is
 a thin form of them: :func:`check_run` turns the keywords into the two records, once.
 """
+
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any
 
-from .arguments import (boolean, check_output_path, check_path, check_parameters, check_record, integer,
-                        real, refuse, show)
+from .arguments import (
+    boolean,
+    check_output_path,
+    check_path,
+    check_parameters,
+    check_record,
+    integer,
+    real,
+    refuse,
+    show,
+)
 from .schedule import METHODS
 
-MAX_MEMORY = 4 * 1024**3            # default budget (bytes) for the recorded rows and the time grid
+MAX_MEMORY = 4 * 1024**3  # default budget (bytes) for the recorded rows and the time grid
 
 # Variable-step defaults (issue 19 item 9), the error held per unit step of the run, so that the
 # errors of all steps add up to about the tolerance; with these (no rtol, no atol given) min_step
@@ -46,7 +56,7 @@ MAX_MEMORY = 4 * 1024**3            # default budget (bytes) for the recorded ro
 # change of these defaults does not change its numbers.
 VARIABLE_RTOL = 0.03
 VARIABLE_ATOL = 0.03
-AT_MIN_STEP = ("warn", "stop")     # variable step pinned at min_step: say so once and go on, or stop
+AT_MIN_STEP = ("warn", "stop")  # variable step pinned at min_step: say so once and go on, or stop
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,7 +87,7 @@ class RunSettings:
         real("output_interval", self.output_interval, positive=True)
         check_record(self.record)
         object.__setattr__(self, "record", tuple(self.record))
-        object.__setattr__(self, "check_finite", boolean("check_finite", self.check_finite))   # a numpy bool too
+        object.__setattr__(self, "check_finite", boolean("check_finite", self.check_finite))  # a numpy bool too
         integer("max_memory", self.max_memory, minimum=1)
         # input: checked by cosim.inputs.InputTable (a numpy structured array)
 
@@ -94,8 +104,9 @@ class Coupling:
 
     def _check_method(self):
         if not isinstance(self.method, str) or self.method not in METHODS:
-            refuse("method", self.method, "one of " + ", ".join(map(repr, METHODS)),
-                   f"{show(self.method)} is not a method")
+            refuse(
+                "method", self.method, "one of " + ", ".join(map(repr, METHODS)), f"{show(self.method)} is not a method"
+            )
 
     def _check_loop(self):
         real("loop_tolerance", self.loop_tolerance, positive=True, optional=False)
@@ -136,8 +147,12 @@ class VariableStep(Coupling):
         for name in ("rtol", "atol", "min_step", "max_step"):
             real(name, getattr(self, name), positive=True)
         if not isinstance(self.at_min_step, str) or self.at_min_step not in AT_MIN_STEP:
-            refuse("at_min_step", self.at_min_step, "one of " + ", ".join(map(repr, AT_MIN_STEP)),
-                   f"{show(self.at_min_step)} is not a choice")
+            refuse(
+                "at_min_step",
+                self.at_min_step,
+                "one of " + ", ".join(map(repr, AT_MIN_STEP)),
+                f"{show(self.at_min_step)} is not a choice",
+            )
         self._check_loop()
 
     @property
@@ -147,8 +162,7 @@ class VariableStep(Coupling):
 
     def tolerances(self):
         """``(rtol, atol)`` with the defaults filled in."""
-        return (VARIABLE_RTOL if self.rtol is None else self.rtol,
-                VARIABLE_ATOL if self.atol is None else self.atol)
+        return (VARIABLE_RTOL if self.rtol is None else self.rtol, VARIABLE_ATOL if self.atol is None else self.atol)
 
 
 RUN_FIELDS = tuple(f.name for f in fields(RunSettings))
@@ -194,8 +208,10 @@ def _record_of(name, cls, record, keywords):
 
 def _both(name, keywords):
     from .errors import SystemDescriptionError
-    return SystemDescriptionError(name, f"given with its own keywords ({', '.join(keywords)})",
-                                  f"either {name}= or the keywords")
+
+    return SystemDescriptionError(
+        name, f"given with its own keywords ({', '.join(keywords)})", f"either {name}= or the keywords"
+    )
 
 
 _NO = object()
@@ -213,5 +229,13 @@ def check_run(*, output_file=_NO, progress=None, **keywords):
     return run, algorithm
 
 
-__all__ = ["RunSettings", "FixedStep", "VariableStep", "check_run", "settings", "MAX_MEMORY",
-           "VARIABLE_RTOL", "VARIABLE_ATOL"]
+__all__ = [
+    "RunSettings",
+    "FixedStep",
+    "VariableStep",
+    "check_run",
+    "settings",
+    "MAX_MEMORY",
+    "VARIABLE_RTOL",
+    "VARIABLE_ATOL",
+]

@@ -9,6 +9,7 @@ State at a communication point t (after ``initialize()`` and after every step): 
 at t, the exchange at t has been made (the inputs of the next step are set) and the row at t
 is recorded when t is an output point (every ``output_interval``, and the stop time).
 """
+
 import contextlib
 import ctypes
 import inspect
@@ -25,8 +26,16 @@ from typing import Any, Literal
 
 
 from . import schedule
-from .errors import (CosimError, InvalidValueError, MinStepError, MinStepWarning, Status, SystemDescriptionError,
-                     Terminated, ThreadError)
+from .errors import (
+    CosimError,
+    InvalidValueError,
+    MinStepError,
+    MinStepWarning,
+    Status,
+    SystemDescriptionError,
+    Terminated,
+    ThreadError,
+)
 from .exchange import Exchange, add_loop_stats, generate_fixed_loop, nonfinite_error
 from .fmi import Extractions
 from .fmitypes import BIT_TYPES
@@ -58,16 +67,17 @@ class SimulationState:
     fmi2GetFMUstate, freed when the simulation is closed) and the master's own state at that
     communication point. Pass it to :meth:`Simulation.restore_state` of the same simulation,
     as often as wanted."""
+
     time: float
-    step_index: int                # fixed-step mode: steps done (the point is t0 + k*h)
-    rows: object                   # the rows recorded up to and including this point (a RowMark)
-    fmu_states: tuple              # ((component, fmi2FMUstate), ...)
-    row: tuple                     # the exchange's row at this point
-    strings: tuple                 # String slots of the exchange
-    next_step: float               # variable-step mode: the step the controller proposes next
-    steps: int                     # accepted steps so far
-    kept: bool                     # whether the row at this point is recorded
-    owner: int                     # id() of the simulation it belongs to
+    step_index: int  # fixed-step mode: steps done (the point is t0 + k*h)
+    rows: object  # the rows recorded up to and including this point (a RowMark)
+    fmu_states: tuple  # ((component, fmi2FMUstate), ...)
+    row: tuple  # the exchange's row at this point
+    strings: tuple  # String slots of the exchange
+    next_step: float  # variable-step mode: the step the controller proposes next
+    steps: int  # accepted steps so far
+    kept: bool  # whether the row at this point is recorded
+    owner: int  # id() of the simulation it belongs to
 
 
 class Simulation:
@@ -98,13 +108,19 @@ class Simulation:
     ``close()`` is allowed from another thread once the initializing one has ended.
     """
 
-    def __init__(self, system: System | str | Path, *, run: RunSettings | None = None,
-                 algorithm: FixedStep | VariableStep | None = None, **keywords: Any) -> None:
+    def __init__(
+        self,
+        system: System | str | Path,
+        *,
+        run: RunSettings | None = None,
+        algorithm: FixedStep | VariableStep | None = None,
+        **keywords: Any,
+    ) -> None:
         run, algorithm = settings_of(run, algorithm, **keywords)
         self.system, self._owned = as_system(system)
         self._state = "created"
-        self.instances: dict[str, Any] = {}      # name -> cosim.fmi.Instance, from initialize()
-        self._stack: Any = None                  # a contextlib.ExitStack from initialize()
+        self.instances: dict[str, Any] = {}  # name -> cosim.fmi.Instance, from initialize()
+        self._stack: Any = None  # a contextlib.ExitStack from initialize()
         try:
             self._configure(run, algorithm)
         except BaseException:
@@ -112,34 +128,42 @@ class Simulation:
             raise
         self.stats: dict[str, Any] = {"steps": 0, "rejected": 0, "do_step_calls": 0}
         self.time = self.start_time
-        self._k = 0                     # fixed-step mode: steps done
-        self._saved: list[Any] = []     # FMU states to free at close
-        self._dirty = False             # set() since the last exchange (Gauss-Seidel re-exchanges)
-        self._pinned = None             # variable step: (steps in a row at min_step over the tolerance, worst)
+        self._k = 0  # fixed-step mode: steps done
+        self._saved: list[Any] = []  # FMU states to free at close
+        self._dirty = False  # set() since the last exchange (Gauss-Seidel re-exchanges)
+        self._pinned = None  # variable step: (steps in a row at min_step over the tolerance, worst)
         self._pin_said = False
         self._wall: float | None = None
-        self.exchange: Any = None       # a cosim.exchange.Exchange, from initialize()
-        self.recorder: Any = None       # a cosim.recording.Recorder, from initialize()
-        self._owner: threading.Thread | None = None   # the thread that initialized it (see the class's text)
+        self.exchange: Any = None  # a cosim.exchange.Exchange, from initialize()
+        self.recorder: Any = None  # a cosim.recording.Recorder, from initialize()
+        self._owner: threading.Thread | None = None  # the thread that initialized it (see the class's text)
 
     # -- settings ------------------------------------------------------------------------
     def _configure(self, run, algorithm):
         """The settings resolved against the system: the experiment (the system's default
         where the run gives none), the output points, the variable-step bounds, the budget."""
         variable_step = algorithm.variable_step
-        resolved = check(self.system, parameters=run.parameters, start_time=run.start_time,
-                         stop_time=run.stop_time, step_size=run.step_size, record=run.record,
-                         need_step=not variable_step)
+        resolved = check(
+            self.system,
+            parameters=run.parameters,
+            start_time=run.start_time,
+            stop_time=run.stop_time,
+            step_size=run.step_size,
+            record=run.record,
+            need_step=not variable_step,
+        )
         t0, t1 = resolved.start_time, resolved.stop_time
         h = resolved.step_size if resolved.step_size is not None else (t1 - t0) / 100.0
         every, interval = _output_every(run.output_interval, h, variable_step)
-        if variable_step:      # the tolerances and step bounds as run (the defaults filled in)
+        if variable_step:  # the tolerances and step bounds as run (the defaults filled in)
             self.rtol, self.atol = algorithm.tolerances()
-            self.min_step, self.max_step = _step_bounds(resolved, self.rtol, self.atol, algorithm.min_step,
-                                                        algorithm.max_step, algorithm.default_tolerances)
+            self.min_step, self.max_step = _step_bounds(
+                resolved, self.rtol, self.atol, algorithm.min_step, algorithm.max_step, algorithm.default_tolerances
+            )
         else:
-            width = len({(a.component, a.name) for a, _ in resolved.connections}) + \
-                sum(len(rv.columns) for rv in resolved.record)          # an FMI 3.0 array: its elements
+            width = len({(a.component, a.name) for a, _ in resolved.connections}) + sum(
+                len(rv.columns) for rv in resolved.record
+            )  # an FMI 3.0 array: its elements
             _check_budget(t0, t1, h, every, width, run.max_memory)
             interval = h * every
         self.input = InputTable(resolved, run.input) if run.input is not None else None
@@ -155,12 +179,22 @@ class Simulation:
     @property
     def settings(self) -> dict[str, Any]:
         """The settings as run, as the result's ``settings`` dict (a new one each time)."""
-        out = {"start_time": self.start_time, "stop_time": self.stop_time, "step_size": self.step_size,
-               "method": self.method, "output_interval": self.output_interval,
-               "variable_step": self.variable_step}
+        out = {
+            "start_time": self.start_time,
+            "stop_time": self.stop_time,
+            "step_size": self.step_size,
+            "method": self.method,
+            "output_interval": self.output_interval,
+            "variable_step": self.variable_step,
+        }
         if self.variable_step:
-            out.update(rtol=self.rtol, atol=self.atol, min_step=self.min_step, max_step=self.max_step,
-                       at_min_step=self.algorithm.at_min_step)
+            out.update(
+                rtol=self.rtol,
+                atol=self.atol,
+                min_step=self.min_step,
+                max_step=self.max_step,
+                at_min_step=self.algorithm.at_min_step,
+            )
         out["check_finite"] = self.check_finite
         return out
 
@@ -168,8 +202,9 @@ class Simulation:
     def __enter__(self) -> "Simulation":
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> Literal[False]:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> Literal[False]:
         self.close()
         return False
 
@@ -178,8 +213,9 @@ class Simulation:
         time in dependency order), and record the row at the start time."""
         self._check_thread("initialize")
         if self._state != "created":
-            raise SystemDescriptionError("initialize", f"the simulation is {self._state}, "
-                                         "initialize() comes once, first")
+            raise SystemDescriptionError(
+                "initialize", f"the simulation is {self._state}, initialize() comes once, first"
+            )
         self._owner = threading.current_thread()
         self._state = "initializing"
         self._wall = _time.perf_counter()
@@ -205,23 +241,26 @@ class Simulation:
         """initialize, 1: every FMU instantiated, closed (then its extraction) by the stack."""
         stack = self._stack
         extractions = Extractions(self.system.archive_limits)
-        stack.callback(extractions.close)          # runs after every instance is closed
+        stack.callback(extractions.close)  # runs after every instance is closed
         for name, rc in self.resolved.components.items():
             inst = instantiate_fmu(rc, extractions=extractions)
             self.instances[name] = inst
             stack.callback(inst.close)
-        stack.callback(self._free_saved)            # before the instances are closed
+        stack.callback(self._free_saved)  # before the instances are closed
 
     def _exchanges(self):
         """initialize, 2: the run's exchange (its method) and the initialization's exchange
         (Gauss-Seidel), both fed by the input table; returns the latter."""
         resolved = self.resolved
-        plan = (schedule.gauss_seidel_plan(resolved) if self.method == "gauss-seidel"
-                else schedule.jacobi_plan(resolved))
-        init_exchange = Exchange(schedule.gauss_seidel_plan(resolved), self.instances, resolved,
-                                 self.loop_tolerance, self.max_loop_iterations)
-        self.exchange = Exchange(plan, self.instances, resolved, self.loop_tolerance,
-                                 self.max_loop_iterations)
+        plan = schedule.gauss_seidel_plan(resolved) if self.method == "gauss-seidel" else schedule.jacobi_plan(resolved)
+        init_exchange = Exchange(
+            schedule.gauss_seidel_plan(resolved),
+            self.instances,
+            resolved,
+            self.loop_tolerance,
+            self.max_loop_iterations,
+        )
+        self.exchange = Exchange(plan, self.instances, resolved, self.loop_tolerance, self.max_loop_iterations)
         if self.input is not None:
             self.input.bind(self.instances)
             init_exchange.add_inputs(self.input.apply)
@@ -233,12 +272,12 @@ class Simulation:
         exchange at the start time in dependency order, initialization mode left."""
         t0, t1, resolved = self.start_time, self.stop_time, self.resolved
         for name, inst in self.instances.items():
-            inst.setup_experiment(t0, t1, resolved.tolerance)   # FMI 3.0: kept for the next call
+            inst.setup_experiment(t0, t1, resolved.tolerance)  # FMI 3.0: kept for the next call
             for var, value in resolved.components[name].start_values:
                 inst.set_value(var, value, t0)
         for inst in self.instances.values():
             inst.enter_initialization_mode(t0)
-        init_exchange(t0)                         # u(t0) from w(t0), in dependency order
+        init_exchange(t0)  # u(t0) from w(t0), in dependency order
         if self.check_finite:
             err = nonfinite_error(init_exchange, init_exchange.snapshot(), t0)
             if err is not None:
@@ -258,11 +297,11 @@ class Simulation:
     def _first_row_fixed(self):
         """initialize, 4 (fixed step): the recorded block, the generated loop, the row at t0."""
         t0, resolved = self.start_time, self.resolved
-        self.recorder = rows = Recorder(self.exchange, resolved.record, self.instances, resolved,
-                                        (self.n - 1) // self.every + 2)
+        self.recorder = rows = Recorder(
+            self.exchange, resolved.record, self.instances, resolved, (self.n - 1) // self.every + 2
+        )
         self._loop = generate_fixed_loop(self.exchange, self.instances, self.check_finite)
-        self._block = (ctypes.c_double * (rows.capacity * (rows.row_bytes // _DOUBLE))
-                       ).from_address(rows.base)
+        self._block = (ctypes.c_double * (rows.capacity * (rows.row_bytes // _DOUBLE))).from_address(rows.base)
         self.exchange(t0, rows.row_address(0))
         if self.check_finite:
             self._nonfinite(0, t0)
@@ -279,7 +318,7 @@ class Simulation:
             self.stats["wall_time"] = _time.perf_counter() - self._wall
         try:
             if self._stack is not None:
-                with DeferredInterrupt():        # fmi2Terminate/FreeInstance run FMU code too
+                with DeferredInterrupt():  # fmi2Terminate/FreeInstance run FMU code too
                     self._stack.close()
         finally:
             self._state = "closed"
@@ -309,8 +348,11 @@ class Simulation:
     def _running(self, what):
         self._check_thread(what)
         if self._state != "running":
-            hint = {"created": "call initialize() first", "closed": "it is closed",
-                    "failed": "a failure stopped it; result() holds the rows before it"}.get(self._state, "")
+            hint = {
+                "created": "call initialize() first",
+                "closed": "it is closed",
+                "failed": "a failure stopped it; result() holds the rows before it",
+            }.get(self._state, "")
             raise SystemDescriptionError(what, f"the simulation is {self._state}", hint)
 
     # -- stepping ------------------------------------------------------------------------
@@ -330,11 +372,18 @@ class Simulation:
         to the stop time (the last step is shortened to land on it). ``progress(t, stop)`` is
         called about every 1 % of the run (see :func:`cosim.simulate`). Returns the new time."""
         self._running("advance_to")
-        if isinstance(t, bool) or not isinstance(t, numbers.Real) or not (
-                math.isfinite(t) and self.time <= t <= self.stop_time):
-            raise InvalidValueError("advance_to", "t", t, f"t = {t!r} is not a time from the current "
-                                    f"{self.time!r} to the stop time {self.stop_time!r}",
-                                    "a finite number, not a bool")
+        if (
+            isinstance(t, bool)
+            or not isinstance(t, numbers.Real)
+            or not (math.isfinite(t) and self.time <= t <= self.stop_time)
+        ):
+            raise InvalidValueError(
+                "advance_to",
+                "t",
+                t,
+                f"t = {t!r} is not a time from the current {self.time!r} to the stop time {self.stop_time!r}",
+                "a finite number, not a bool",
+            )
         t = float(t)
         progress = _with_steps(progress)
         if self.variable_step:
@@ -348,8 +397,11 @@ class Simulation:
         m = round((t - t0) / h)
         if not (0 <= m < n) or abs(t0 + m * h - t) > 1e-9 * max(abs(t), h):
             lo = t0 + math.floor((t - t0) / h) * h
-            raise SystemDescriptionError("advance_to", f"{t!r} is not on the grid t0 + n*h "
-                                         f"(t0 = {t0!r}, h = {h!r})", f"e.g. {lo!r} or {lo + h!r}")
+            raise SystemDescriptionError(
+                "advance_to",
+                f"{t!r} is not on the grid t0 + n*h (t0 = {t0!r}, h = {h!r})",
+                f"e.g. {lo!r} or {lo + h!r}",
+            )
         return m
 
     def _advance_fixed(self, m, progress):
@@ -363,16 +415,31 @@ class Simulation:
         started = _time.perf_counter()
         try:
             with DeferredInterrupt() as interrupted:
-                self._loop(t0, t1, k0, m, n, h, self.every, rows.base, rows.row_bytes, interrupted,
-                           tick, progress, rows.record_extra if rows.needs_hook else None,
-                           self._block, self._nonfinite, rows.count, done)
+                self._loop(
+                    t0,
+                    t1,
+                    k0,
+                    m,
+                    n,
+                    h,
+                    self.every,
+                    rows.base,
+                    rows.row_bytes,
+                    interrupted,
+                    tick,
+                    progress,
+                    rows.record_extra if rows.needs_hook else None,
+                    self._block,
+                    self._nonfinite,
+                    rows.count,
+                    done,
+                )
         except BaseException as exc:
             self._k = done[0]
             self.time = t0 + self._k * h if self._k < n else t1
             self._count_fixed(k0, started)
             self._failed(exc)
-            if isinstance(exc, Terminated) and _last_row(exc, self.exchange, self.instances, rows,
-                                                         self.check_finite):
+            if isinstance(exc, Terminated) and _last_row(exc, self.exchange, self.instances, rows, self.check_finite):
                 self.time = exc.last_successful_time
             raise
         self._k = m
@@ -395,10 +462,10 @@ class Simulation:
 
     def _nonfinite(self, r, t):
         rows, width = self.recorder, self.recorder.row_bytes // _DOUBLE
-        values = self._block[r * width + 1: r * width + 1 + self.exchange.width]
+        values = self._block[r * width + 1 : r * width + 1 + self.exchange.width]
         err = nonfinite_error(self.exchange, values, t)
         if err is not None:
-            rows.truncate(r)                     # the row of the bad exchange is not kept
+            rows.truncate(r)  # the row of the bad exchange is not kept
             raise err
 
     def _row_now(self):
@@ -425,8 +492,7 @@ class Simulation:
             self._observe(t)
             if self._kept_now:
                 r = rows.count[0] - 1
-                ctypes.memmove(rows.row_address(r), self.exchange.scratch_addr,
-                               self.exchange.width * _DOUBLE)
+                ctypes.memmove(rows.row_address(r), self.exchange.scratch_addr, self.exchange.width * _DOUBLE)
                 rows.record_extra(r, t)
             return
         r, kept = self._row_now()
@@ -443,8 +509,9 @@ class Simulation:
             err = nonfinite_error(self.exchange, values, t)
             if err is not None:
                 raise err
-        return [v for v, typ in zip(values, self.exchange.types) if typ != "String" and typ not in BIT_TYPES] + \
-            [float(inst.get_value(var, t)) for inst, var in self._watched()]
+        return [v for v, typ in zip(values, self.exchange.types) if typ != "String" and typ not in BIT_TYPES] + [
+            float(inst.get_value(var, t)) for inst, var in self._watched()
+        ]
 
     def _watched(self):
         return [(inst, var) for inst, var, _ in self.recorder.extra if var.type != "String"]
@@ -463,8 +530,9 @@ class Simulation:
                     check_interrupt(interrupted, self.time)
                     self._variable_step(target)
                     steps = self.stats["steps"]
-                    if progress and (self.time - last_tick >= (t1 - self.start_time) / 100
-                                     or steps - last_steps >= PROGRESS_STEPS):
+                    if progress and (
+                        self.time - last_tick >= (t1 - self.start_time) / 100 or steps - last_steps >= PROGRESS_STEPS
+                    ):
                         progress(self.time, t1, steps)
                         last_tick, last_steps = self.time, steps
                     if one:
@@ -504,13 +572,12 @@ class Simulation:
         out, end = self._step_end(t, target)
         while True:
             H = min(self._H, end - t)
-            if end - (t + H) < 0.5 * lo:         # no sliver before the point: stretch to it
+            if end - (t + H) < 0.5 * lo:  # no sliver before the point: stretch to it
                 H = end - t
             landing = H == end - t
-            at_floor = H <= lo or self._H <= lo      # no smaller step to retry with
+            at_floor = H <= lo or self._H <= lo  # no smaller step to retry with
             accepted, err, worst, small, big = self._double_step(insts, t, H, at_floor)
-            factor = 2.0 if err == 0.0 else (0.25 if not math.isfinite(err)
-                                             else min(2.0, max(0.2, 0.9 / err)))
+            factor = 2.0 if err == 0.0 else (0.25 if not math.isfinite(err) else min(2.0, max(0.2, 0.9 / err)))
             proposal = min(max(H * factor, lo), hi)
             if accepted:
                 t_new = end if landing else t + H
@@ -518,8 +585,7 @@ class Simulation:
                 stats["steps"] += 1
                 # a step shortened to land on a point does not shrink the next one
                 self._H = max(proposal, self._H) if landing and err <= 1.0 else proposal
-                self._kept_now = (self.output_interval is None or t_new == out
-                                  or t_new == self.stop_time)
+                self._kept_now = self.output_interval is None or t_new == out or t_new == self.stop_time
                 if self._kept_now:
                     self.recorder.add_from_scratch(t_new)
                 self._count_pinned(at_floor and err > 1.0, err, worst, small, big, H, t_new)
@@ -533,7 +599,7 @@ class Simulation:
         end = min(target, out) if out is not None else target
         event = self.input.next_event(t) if self.input is not None else None
         if event is not None and event < end:
-            end = event                          # land on the input table's event
+            end = event  # land on the input table's event
         return out, end
 
     def _double_step(self, insts, t, H, at_floor):
@@ -583,7 +649,7 @@ class Simulation:
             if status > Status.WARNING:
                 if status == Status.DISCARD and not at_floor:
                     try:
-                        inst.step_failed(status, t, dt)      # Terminated propagates
+                        inst.step_failed(status, t, dt)  # Terminated propagates
                     except CosimError:
                         raise _Discarded() from None
                 inst.step_failed(status, t, dt)
@@ -606,23 +672,29 @@ class Simulation:
         if count < PINNED_STEPS or (self._pin_said and not stop):
             return
         name = self._observed_names()[top[1]]
-        text = (f"variable step pinned at min_step = {self.min_step!r}: {count} steps in a "
-                f"row from t = {first!r} to {t!r} over the tolerance; the error of {name} dominates, "
-                f"{top[0]:.3g} times its tolerance (one step against two half steps differ by "
-                f"{top[2]:.3g}, allowed {top[2] / top[0]:.3g} for a step of {top[3]!r})")
+        text = (
+            f"variable step pinned at min_step = {self.min_step!r}: {count} steps in a "
+            f"row from t = {first!r} to {t!r} over the tolerance; the error of {name} dominates, "
+            f"{top[0]:.3g} times its tolerance (one step against two half steps differ by "
+            f"{top[2]:.3g}, allowed {top[2] / top[0]:.3g} for a step of {top[3]!r})"
+        )
         if stop:
             comp, _, var = name.partition(".")
-            raise MinStepError(comp, var, t, text + "; stopped (at_min_step='stop'; or loosen rtol/atol, "
-                               "or lower min_step)")
+            raise MinStepError(
+                comp, var, t, text + "; stopped (at_min_step='stop'; or loosen rtol/atol, or lower min_step)"
+            )
         self._pin_said = True
-        warnings.warn(MinStepWarning(text + "; going on, accepting steps over the tolerance "
-                                     "(at_min_step='stop' stops instead)"), stacklevel=2)
+        warnings.warn(
+            MinStepWarning(text + "; going on, accepting steps over the tolerance (at_min_step='stop' stops instead)"),
+            stacklevel=2,
+        )
 
     def _observed_names(self):
         """The names of the values of :meth:`_observe`, in its order."""
         ex, rows = self.exchange, self.recorder
-        return [c for c, typ in zip(ex.columns, ex.types) if typ != "String" and typ not in BIT_TYPES] + \
-            [rows.columns[col] for inst, var, col in rows.extra if var.type != "String"]
+        return [c for c, typ in zip(ex.columns, ex.types) if typ != "String" and typ not in BIT_TYPES] + [
+            rows.columns[col] for inst, var, col in rows.extra if var.type != "String"
+        ]
 
     # -- access --------------------------------------------------------------------------
     def _variable(self, path, what):
@@ -653,10 +725,12 @@ class Simulation:
             if (comp, name) in connected:
                 raise SystemDescriptionError(f"set {path!r}", "is a connected input (the exchange sets it)")
         elif not (var.causality == "parameter" and var.variability == "tunable"):
-            raise SystemDescriptionError(f"set {path!r}", f"is a {var.variability} {var.causality}, "
-                                         "neither an input nor a tunable parameter")
-        value = convert_value(var, value, f"set {path!r}", self.resolved.components[comp].model_description,
-                              path)                  # before any FMU sees it
+            raise SystemDescriptionError(
+                f"set {path!r}", f"is a {var.variability} {var.causality}, neither an input nor a tunable parameter"
+            )
+        value = convert_value(
+            var, value, f"set {path!r}", self.resolved.components[comp].model_description, path
+        )  # before any FMU sees it
         self.instances[comp].set_value(var, value, self.time)
         self._dirty = True
 
@@ -667,8 +741,9 @@ class Simulation:
         self._running("save_state")
         for name, rc in self.resolved.components.items():
             if not rc.model_description.coSimulation.canGetAndSetFMUstate:
-                raise SystemDescriptionError(f"component {name!r}", "cannot get and set its FMU "
-                                             "state (canGetAndSetFMUstate is false)")
+                raise SystemDescriptionError(
+                    f"component {name!r}", "cannot get and set its FMU state (canGetAndSetFMUstate is false)"
+                )
         self._flush()
         rows = self.recorder
         if self.variable_step:
@@ -676,7 +751,7 @@ class Simulation:
         else:
             r, _ = self._row_now()
             w = rows.row_bytes // _DOUBLE
-            row = tuple(self._block[r * w + 1: r * w + 1 + self.exchange.width])
+            row = tuple(self._block[r * w + 1 : r * w + 1 + self.exchange.width])
         states = []
         try:
             for name, inst in self.instances.items():
@@ -686,9 +761,18 @@ class Simulation:
                 with contextlib.suppress(Exception):
                     self.instances[name].free_state(s, self.time)
             raise
-        state = SimulationState(self.time, self._k, rows.mark(), tuple(states), row,
-                                tuple(self.exchange.strings.items()), getattr(self, "_H", 0.0),
-                                self.stats["steps"], self._row_now()[1], id(self))
+        state = SimulationState(
+            self.time,
+            self._k,
+            rows.mark(),
+            tuple(states),
+            row,
+            tuple(self.exchange.strings.items()),
+            getattr(self, "_H", 0.0),
+            self.stats["steps"],
+            self._row_now()[1],
+            id(self),
+        )
         self._saved.append(state)
         return state
 
@@ -715,7 +799,7 @@ class Simulation:
         else:
             r, _ = self._row_now()
             w = rows.row_bytes // _DOUBLE
-            self._block[r * w + 1: r * w + 1 + self.exchange.width] = state.row
+            self._block[r * w + 1 : r * w + 1 + self.exchange.width] = state.row
 
     # -- results -------------------------------------------------------------------------
     def result(self, status: str | None = None, message: str | None = None) -> Result:
@@ -725,14 +809,17 @@ class Simulation:
             self._flush()
         values = self.recorder.values() if self.recorder is not None else empty_values()
         if self._saved or (self._state == "running" and self.time < self.stop_time):
-            values = values.copy()          # later steps or a restore_state rewrite the rows
+            values = values.copy()  # later steps or a restore_state rewrite the rows
         stats: dict[str, Any] = dict(self.stats)
         if self._wall is not None:
             stats["wall_time"] = _time.perf_counter() - self._wall
         add_loop_stats(stats, self.exchange)
         if status is None:
-            status = ("complete" if self.time >= self.stop_time and self._state == "running" else
-                      {"failed": "incomplete", "terminated": "terminated"}.get(self._state, "running"))
+            status = (
+                "complete"
+                if self.time >= self.stop_time and self._state == "running"
+                else {"failed": "incomplete", "terminated": "terminated"}.get(self._state, "running")
+            )
         if message is None:
             message = f"simulated {self.start_time!r} to {self.time!r} in {self.stats['steps']} steps"
         return Result(values, status, message, stats, self.settings)
@@ -750,9 +837,9 @@ def _last_row(end, exchange, instances, rows, check_finite):
         return False
     t_end = end.time + end.step_size
     if abs(end.last_successful_time - t_end) > 1e-9 * max(1.0, abs(t_end)):
-        return False                            # it stopped inside the step: no common time
+        return False  # it stopped inside the step: no common time
     names = list(instances)
-    for name in names[names.index(end.component) + 1:]:
+    for name in names[names.index(end.component) + 1 :]:
         inst = instances[name]
         if inst.do_step(inst.handle, end.time, end.step_size, 1) > Status.WARNING:
             return False
@@ -761,7 +848,7 @@ def _last_row(end, exchange, instances, rows, check_finite):
         if not exchange.final(end.last_successful_time, rows.row_address(r), instances[end.component]):
             return False
         if check_finite:
-            values = rows.block[r, 1:1 + exchange.width].tolist()
+            values = rows.block[r, 1 : 1 + exchange.width].tolist()
             if nonfinite_error(exchange, values, end.last_successful_time) is not None:
                 return False
         rows.add_row(end.last_successful_time, r)
@@ -794,7 +881,7 @@ def _with_steps(progress):
         return None
     try:
         takes = "steps" in inspect.signature(progress).parameters
-    except (TypeError, ValueError):             # a builtin without a signature
+    except (TypeError, ValueError):  # a builtin without a signature
         takes = False
     if takes:
         return lambda t, stop, steps: progress(t, stop, steps=steps)
@@ -806,15 +893,15 @@ def _output_every(output_interval, h, variable_step):
     a multiple of ``h``); ``interval`` the output interval asked for (None: every step)."""
     every, interval = 1, None
     if output_interval is not None:
-        if not (isinstance(output_interval, (int, float)) and math.isfinite(output_interval)
-                and output_interval > 0):
+        if not (isinstance(output_interval, (int, float)) and math.isfinite(output_interval) and output_interval > 0):
             raise SystemDescriptionError("output_interval", f"{output_interval!r} must be > 0")
         interval = float(output_interval)
         if not variable_step:
             every = round(output_interval / h)
             if every < 1 or abs(every * h - output_interval) > 1e-9 * output_interval:
-                raise SystemDescriptionError("output_interval", f"{output_interval!r} is not a "
-                                             f"multiple of the step size {h!r}")
+                raise SystemDescriptionError(
+                    "output_interval", f"{output_interval!r} is not a multiple of the step size {h!r}"
+                )
     return every, interval
 
 
@@ -827,8 +914,7 @@ def _step_bounds(resolved, rtol, atol, min_step, max_step, default_tolerances):
     if lo is None:
         # with the default tolerances, the fixed step when there is one (never more
         # steps than it); with tolerances asked for, 1e-9 of the run
-        lo = (resolved.step_size if default_tolerances and resolved.step_size is not None
-              else (t1 - t0) * 1e-9)
+        lo = resolved.step_size if default_tolerances and resolved.step_size is not None else (t1 - t0) * 1e-9
         if isinstance(hi, (int, float)) and 0 < hi < lo:
             lo = hi
     for name, v in (("rtol", rtol), ("atol", atol), ("min_step", lo), ("max_step", hi)):
@@ -838,8 +924,9 @@ def _step_bounds(resolved, rtol, atol, min_step, max_step, default_tolerances):
         raise SystemDescriptionError("min_step", f"{lo!r} is larger than max_step {hi!r}")
     for rc in resolved.components.values():
         if not rc.model_description.coSimulation.canGetAndSetFMUstate:
-            raise SystemDescriptionError(f"component {rc.name!r}", "cannot get and set its "
-                                         "FMU state, which variable-step mode needs")
+            raise SystemDescriptionError(
+                f"component {rc.name!r}", "cannot get and set its FMU state, which variable-step mode needs"
+            )
     return lo, hi
 
 
@@ -848,12 +935,15 @@ def _check_budget(t0, t1, h, every, width, max_memory):
     values) would be over ``max_memory``."""
     n = grid_steps(t0, t1, h)
     rows = n // every + 2 if math.isfinite(n) else math.inf
-    need = rows * (width + 1) * 8          # the recorded block; no per-step objects
+    need = rows * (width + 1) * 8  # the recorded block; no per-step objects
     if not need <= max_memory:
         raise SystemDescriptionError(
-            "experiment", f"{n} steps of {h!r} from {t0!r} to {t1!r}, {rows} recorded rows of "
+            "experiment",
+            f"{n} steps of {h!r} from {t0!r} to {t1!r}, {rows} recorded rows of "
             f"{width} values need about {need / 2**20:.0f} MiB, over the budget of "
-            f"{max_memory / 2**20:.0f} MiB", "a larger step_size or output_interval, or max_memory=")
+            f"{max_memory / 2**20:.0f} MiB",
+            "a larger step_size or output_interval, or max_memory=",
+        )
 
 
 __all__ = ["Simulation", "SimulationState"]

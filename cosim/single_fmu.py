@@ -16,6 +16,7 @@ things:
 Nothing here depends on the FMI version: an FMI 3.0 FMU goes the same way, as far as the
 rest of the master runs it (``check`` decides which versions it takes).
 """
+
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,8 +26,8 @@ from .errors import SystemDescriptionError
 from .files import model_description
 from .system import Component, System, variable_unit
 
-MAX_AUTO_STEPS = 1000          # fmpy doubles a fixedInternalStepSize until at most this many steps
-MAX_DEFAULT_VARIABLES = 5      # fmpy's fallback when an FMU has no outputs
+MAX_AUTO_STEPS = 1000  # fmpy doubles a fixedInternalStepSize until at most this many steps
+MAX_DEFAULT_VARIABLES = 5  # fmpy's fallback when an FMU has no outputs
 
 
 @dataclass(frozen=True)
@@ -67,7 +68,7 @@ class SingleFMU:
     experiment: DefaultExperiment
     outputs: tuple = ()
     fixed_internal_step_size: float | None = None
-    variables: tuple = ()                 # (Variable, ...) in the model description's order
+    variables: tuple = ()  # (Variable, ...) in the model description's order
 
     def start_time(self):
         """The DefaultExperiment's startTime, else 0 (fmpy)."""
@@ -96,8 +97,9 @@ class SingleFMU:
                 h *= 2
             return h
         from fmpy.util import auto_interval
+
         if not (math.isfinite(span) and span > 0):
-            return None                   # check() refuses the experiment itself
+            return None  # check() refuses the experiment itself
         return float(auto_interval(span))
 
     def step_origin(self):
@@ -115,8 +117,7 @@ def _float(value, what, label):
     try:
         x = float(value)
     except (TypeError, ValueError):
-        raise SystemDescriptionError(f"{label}: DefaultExperiment", f"{what} = {value!r} is not a "
-                                     "number") from None
+        raise SystemDescriptionError(f"{label}: DefaultExperiment", f"{what} = {value!r} is not a number") from None
     if math.isnan(x):
         raise SystemDescriptionError(f"{label}: DefaultExperiment", f"{what} = {value!r} is not a number")
     return x
@@ -127,8 +128,9 @@ def default_experiment(model_description, label="FMU"):
     e = model_description.defaultExperiment
     if e is None:
         return DefaultExperiment()
-    return DefaultExperiment(*(_float(getattr(e, a, None), a, label)
-                               for a in ("startTime", "stopTime", "stepSize", "tolerance")))
+    return DefaultExperiment(
+        *(_float(getattr(e, a, None), a, label) for a in ("startTime", "stopTime", "stepSize", "tolerance"))
+    )
 
 
 def default_outputs(model_description):
@@ -139,8 +141,7 @@ def default_outputs(model_description):
     is a causality.) ``time`` is left out, as fmpy's Recorder does; unlike fmpy (FMI 2.0) String
     outputs are recorded too; FMI 3.0 Binary and Clock variables, which the master does not
     exchange, are left out (:func:`load_fmu` lists them as warnings)."""
-    variables = [v for v in model_description.modelVariables
-                 if v.name != "time" and v.type not in UNSUPPORTED3]
+    variables = [v for v in model_description.modelVariables if v.name != "time" and v.type not in UNSUPPORTED3]
     outputs = [v.name for v in variables if v.causality == "output"]
     if outputs:
         return tuple(outputs)
@@ -162,9 +163,18 @@ def _text(value):
 
 
 def _variables(model_description):
-    return tuple(Variable(v.name, v.type, v.causality or "local", v.variability or "continuous",
-                          _text(v.start), _text(variable_unit(v)), _text(v.description))
-                 for v in model_description.modelVariables)
+    return tuple(
+        Variable(
+            v.name,
+            v.type,
+            v.causality or "local",
+            v.variability or "continuous",
+            _text(v.start),
+            _text(variable_unit(v)),
+            _text(v.description),
+        )
+        for v in model_description.modelVariables
+    )
 
 
 def _component_name(path):
@@ -181,8 +191,10 @@ def read_fmu(path, limits=None):
     path = Path(path)
     if path.is_dir():
         extracted = (path / "modelDescription.xml").is_file()
-        raise SystemDescriptionError(f"FMU {str(path)!r}", "is a folder, not an .fmu file"
-                                     + (" (an extracted FMU: give the .fmu archive)" if extracted else ""))
+        raise SystemDescriptionError(
+            f"FMU {str(path)!r}",
+            "is a folder, not an .fmu file" + (" (an extracted FMU: give the .fmu archive)" if extracted else ""),
+        )
     if not path.is_file():
         raise SystemDescriptionError(f"FMU {str(path)!r}", "does not exist")
     try:
@@ -212,11 +224,26 @@ def load_fmu(path, limits=None):
     cs = getattr(md, "coSimulation", None)
     fixed = _float(getattr(cs, "fixedInternalStepSize", None), "fixedInternalStepSize", label)
     name = _component_name(path)
-    single = SingleFMU(name, path, md.fmiVersion, experiment, default_outputs(md),
-                       fixed if fixed is not None and fixed > 0 else None, _variables(md))
-    system = System([Component(name, path)], name=name, start_time=single.start_time(),
-                    stop_time=experiment.stop_time, step_size=experiment.step_size,
-                    source=path, tolerance=experiment.tolerance, single=single, archive_limits=limits)
+    single = SingleFMU(
+        name,
+        path,
+        md.fmiVersion,
+        experiment,
+        default_outputs(md),
+        fixed if fixed is not None and fixed > 0 else None,
+        _variables(md),
+    )
+    system = System(
+        [Component(name, path)],
+        name=name,
+        start_time=single.start_time(),
+        stop_time=experiment.stop_time,
+        step_size=experiment.step_size,
+        source=path,
+        tolerance=experiment.tolerance,
+        single=single,
+        archive_limits=limits,
+    )
     for v in md.modelVariables:
         if v.causality == "output" and v.type in UNSUPPORTED3:
             system.warnings.append(f"{label}: output {v.name} is not recorded: {UNSUPPORTED3[v.type]}")

@@ -11,6 +11,7 @@ SSD without components is run by :mod:`cosim.no_fmu`. Written SSDs are SSP 1.0 u
 ``version="2.0"`` is asked for; they validate against the schema of their version, type
 every connector and run in ``fmpy.ssp.simulation.simulate_ssp`` too.
 """
+
 import decimal
 import os
 import urllib.parse
@@ -46,16 +47,22 @@ def _schema_dir(version="1.0"):
     if version == "2.0":
         return Path(__file__).parent / "schema" / "ssp-2.0"
     import fmpy.ssp
+
     return Path(fmpy.ssp.__file__).parent / "schema"
 
 
-SCHEMAS = {"ssd": {"1.0": "SystemStructureDescription.xsd", "1.1": "SystemStructureDescription11.xsd",
-                   "2.0": "SystemStructureDescription.xsd"},
-           "ssv": {"1.0": "SystemStructureParameterValues.xsd", "2.0": "SystemStructureParameterValues.xsd"},
-           "ssm": {"1.0": "SystemStructureParameterMapping.xsd", "2.0": "SystemStructureParameterMapping.xsd"}}
+SCHEMAS = {
+    "ssd": {
+        "1.0": "SystemStructureDescription.xsd",
+        "1.1": "SystemStructureDescription11.xsd",
+        "2.0": "SystemStructureDescription.xsd",
+    },
+    "ssv": {"1.0": "SystemStructureParameterValues.xsd", "2.0": "SystemStructureParameterValues.xsd"},
+    "ssm": {"1.0": "SystemStructureParameterMapping.xsd", "2.0": "SystemStructureParameterMapping.xsd"},
+}
 # SSP 2.0 types (ssc:GTypeChoice) and how they map onto FMI 2.0's; the type names travel as
 # written (Component.connectors, parameter values), for FMI 3.0 FMUs to match them later
-INT_RANGES = {name: r for name, r in RANGES.items() if name != "Enumeration"}    # (an enumeration is its own kind)
+INT_RANGES = {name: r for name, r in RANGES.items() if name != "Enumeration"}  # (an enumeration is its own kind)
 VALUE_TYPES = FLOAT_TYPES + tuple(INT_RANGES) + ("Boolean", "String", "Enumeration", "Binary")
 CONNECTOR_KINDS = ("input", "output", "parameter", "calculatedParameter", "constant", "local", "inout")
 # comments, processing instructions and entities never reach the reader; no network access
@@ -64,8 +71,8 @@ OSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
 OSP_ANNOTATION = "com.opensimulationplatform"
 OMS_NS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
 OMS_ANNOTATION = "org.openmodelica"
-OMS_SOLVER = "cosim_fixed_step"           # the name of the solver written SSPs give OMSimulator
-OMS_TOLERANCE = "0.0001"                  # OMSimulator's own default relativeTolerance
+OMS_SOLVER = "cosim_fixed_step"  # the name of the solver written SSPs give OMSimulator
+OMS_TOLERANCE = "0.0001"  # OMSimulator's own default relativeTolerance
 # every namespace a written SSD uses, declared once on its root element (libcosim's parser
 # reads an xmlns attribute on an inner element as a child and fails on it)
 WRITE_NSMAP = {**NS, "cc": EXPERIMENT_NS, "osp": OSP_NS, "oms": OMS_NS}
@@ -81,9 +88,8 @@ def _validate(root, schema, where, version="1.0"):
     xsd = _XSD[path]
     try:
         valid = xsd.validate(root)
-    except etree.XMLSchemaValidateError as exc:       # libxml2 on what the schema cannot see
-        raise SystemDescriptionError(where, f"cannot be validated against the SSP {version} "
-                                     f"schema ({exc})") from None
+    except etree.XMLSchemaValidateError as exc:  # libxml2 on what the schema cannot see
+        raise SystemDescriptionError(where, f"cannot be validated against the SSP {version} schema ({exc})") from None
     if not valid:
         errors = "; ".join(f"line {e.line}: {e.message}" for e in list(xsd.error_log)[:5])
         raise SystemDescriptionError(where, f"does not validate against the SSP {version} schema: {errors}")
@@ -97,7 +103,6 @@ def _local(el):
     return etree.QName(el).localname if isinstance(el.tag, str) else ""
 
 
-
 def _supported_source(el, what, media_type, suffix):
     """Refuse, naming ``what``, an element whose ``type`` is not ``media_type`` (the only kind
     read: ``suffix`` files) or whose ``sourceBase`` is not SSD."""
@@ -105,8 +110,11 @@ def _supported_source(el, what, media_type, suffix):
     if kind != media_type:
         raise SystemDescriptionError(what, f"type {kind!r} is not supported", f"{media_type} ({suffix})")
     if el.get("sourceBase", "SSD") != "SSD":
-        raise SystemDescriptionError(what, f"sourceBase={el.get('sourceBase')!r} (a source inside the component) "
-                                     "is not supported", "sourceBase 'SSD': a file of the .ssp or beside the .ssd")
+        raise SystemDescriptionError(
+            what,
+            f"sourceBase={el.get('sourceBase')!r} (a source inside the component) is not supported",
+            "sourceBase 'SSD': a file of the .ssp or beside the .ssd",
+        )
 
 
 def _parse_xml(data, label, kind):
@@ -115,15 +123,18 @@ def _parse_xml(data, label, kind):
         root = etree.fromstring(data, etree.XMLParser(**_PARSER))
     except etree.XMLSyntaxError as exc:
         raise SystemDescriptionError(label, f"is not well-formed XML: {exc}") from None
-    for ent in root.iter(etree.Entity):      # not resolved (no DTD entities are read)
-        raise SystemDescriptionError(label, f"line {ent.sourceline}: the entity reference {ent.text} "
-                                     "is not supported", "plain text, or a character reference "
-                                     "such as &#233;")
+    for ent in root.iter(etree.Entity):  # not resolved (no DTD entities are read)
+        raise SystemDescriptionError(
+            label,
+            f"line {ent.sourceline}: the entity reference {ent.text} is not supported",
+            "plain text, or a character reference such as &#233;",
+        )
     version = root.get("version", "1.0")
     schema = SCHEMAS[kind].get(version)
     if schema is None:
-        raise SystemDescriptionError(label, f"SSP version {version!r} is not supported",
-                                     "versions " + ", ".join(SCHEMAS[kind]))
+        raise SystemDescriptionError(
+            label, f"SSP version {version!r} is not supported", "versions " + ", ".join(SCHEMAS[kind])
+        )
     _validate(root, schema, label, version)
     return root
 
@@ -135,8 +146,10 @@ def _passed_over(root, label):
     for tag in ("MetaData", "Signature"):
         n = sum(1 for _ in root.iter(_q("ssc", tag)))
         if n:
-            out.append(f"{label}: {n} ssc:{tag} element(s) passed over (not read"
-                       + (", not verified)" if tag == "Signature" else ")"))
+            out.append(
+                f"{label}: {n} ssc:{tag} element(s) passed over (not read"
+                + (", not verified)" if tag == "Signature" else ")")
+            )
     return out
 
 
@@ -172,13 +185,13 @@ class _Files:
         """The normalized name of ``source`` (a relative URI) inside the archive."""
         parsed = urllib.parse.urlsplit(source or "")
         if parsed.scheme or parsed.netloc or not parsed.path:
-            raise SystemDescriptionError(where, f"source {source!r} is not a relative path",
-                                         "a file inside the .ssp archive")
+            raise SystemDescriptionError(
+                where, f"source {source!r} is not a relative path", "a file inside the .ssp archive"
+            )
         rel = urllib.parse.unquote(parsed.path).replace("\\", "/")
         parts = [p for p in rel.split("/") if p not in ("", ".")]
         if rel.startswith("/") or ".." in parts or not parts:
-            raise SystemDescriptionError(where, f"source {source!r} leaves the archive",
-                                         "a relative path inside it")
+            raise SystemDescriptionError(where, f"source {source!r} leaves the archive", "a relative path inside it")
         return "/".join(parts)
 
     def _on_disk(self, source, where):
@@ -190,12 +203,13 @@ class _Files:
             if parsed.netloc not in ("", "localhost"):
                 raise SystemDescriptionError(where, f"source {source!r} names the host {parsed.netloc!r}", valid)
         elif parsed.scheme or parsed.netloc:
-            raise SystemDescriptionError(where, f"source {source!r} is not a file (URI scheme "
-                                         f"{parsed.scheme or '//'!r})", valid)
+            raise SystemDescriptionError(
+                where, f"source {source!r} is not a file (URI scheme {parsed.scheme or '//'!r})", valid
+            )
         rel = urllib.parse.unquote(parsed.path).replace("\\", "/")
         if not rel:
             raise SystemDescriptionError(where, f"source {source!r} names no file", valid)
-        path = (self.base / rel).resolve()          # an absolute rel replaces the base
+        path = (self.base / rel).resolve()  # an absolute rel replaces the base
         if not path.is_file():
             raise SystemDescriptionError(where, f"file {source!r} does not exist ({str(path)!r})")
         return path
@@ -206,8 +220,9 @@ class _Files:
             raise SystemDescriptionError(where, f"{name!r} is not in {self.path.name}")
         mode = (info.external_attr >> 16) & 0o170000
         if mode == 0o120000:
-            raise SystemDescriptionError(where, f"{name!r} in {self.path.name} is a symbolic link",
-                                         "regular files only")
+            raise SystemDescriptionError(
+                where, f"{name!r} in {self.path.name} is a symbolic link", "regular files only"
+            )
         if info.is_dir():
             raise SystemDescriptionError(where, f"{name!r} in {self.path.name} is a folder")
         return info
@@ -255,8 +270,11 @@ def _value_of(typed, where):
     items = text.split() if text is not None and typ not in ("String", "Enumeration", "Binary") else None
     if typed.find("ssv:Value", NS) is not None or (items is not None and len(items) != 1):
         n = len(typed.findall("ssv:Value", NS)) or len(items or ())
-        raise SystemDescriptionError(where, f"an array value ({n} items of ssv:{typ}) is not supported",
-                                     "one value per parameter: arrays (SSP 2.0) cannot be applied")
+        raise SystemDescriptionError(
+            where,
+            f"an array value ({n} items of ssv:{typ}) is not supported",
+            "one value per parameter: arrays (SSP 2.0) cannot be applied",
+        )
     try:
         if typ in FLOAT_TYPES:
             return typ, float(items[0]), typed.get("unit")
@@ -271,13 +289,14 @@ def _value_of(typed, where):
                 raise ValueError(text)
             return typ, items[0] in ("true", "1"), None
         if typ == "Enumeration":
-            return typ, text, None              # an item name; check() maps it to its value
+            return typ, text, None  # an item name; check() maps it to its value
         if typ == "String":
             return typ, text if text is not None else "", None
     except (TypeError, ValueError, IndexError):
         raise SystemDescriptionError(where, f"value {text!r} is not a valid {typ}") from None
-    raise SystemDescriptionError(where, f"{typ} parameter values are not supported",
-                                 ", ".join(t for t in VALUE_TYPES if t != "Binary"))
+    raise SystemDescriptionError(
+        where, f"{typ} parameter values are not supported", ", ".join(t for t in VALUE_TYPES if t != "Binary")
+    )
 
 
 def _parameter_set(node, where):
@@ -290,8 +309,11 @@ def _parameter_set(node, where):
         if not typed:
             raise SystemDescriptionError(pwhere, "has no value element")
         if p.find("ssc:Dimension", NS) is not None:
-            raise SystemDescriptionError(pwhere, "an array parameter (ssc:Dimension) is not supported",
-                                         "scalar parameters: arrays (SSP 2.0) cannot be applied")
+            raise SystemDescriptionError(
+                pwhere,
+                "an array parameter (ssc:Dimension) is not supported",
+                "scalar parameters: arrays (SSP 2.0) cannot be applied",
+            )
         out.append((name, _value_of(typed[0], pwhere)))
     return out
 
@@ -302,8 +324,7 @@ def _transformation(parent, where):
         tag = _local(t)
         if tag == "LinearTransformation":
             return Linear(_float_attr(t, "factor", where, 1.0), _float_attr(t, "offset", where, 0.0))
-        if tag in ("BooleanMappingTransformation", "IntegerMappingTransformation",
-                   "EnumerationMappingTransformation"):
+        if tag in ("BooleanMappingTransformation", "IntegerMappingTransformation", "EnumerationMappingTransformation"):
             kind = tag[: -len("MappingTransformation")]
             entries = []
             for e in t.iterfind("ssc:MapEntry", NS):
@@ -328,17 +349,23 @@ def _connectors(element, where):
         kwhere = f"{where}, connector {name!r}"
         kind = k.get("kind")
         if kind not in CONNECTOR_KINDS:
-            raise SystemDescriptionError(kwhere, f"connector kind {kind!r} is not supported",
-                                         "kinds " + ", ".join(CONNECTOR_KINDS))
+            raise SystemDescriptionError(
+                kwhere, f"connector kind {kind!r} is not supported", "kinds " + ", ".join(CONNECTOR_KINDS)
+            )
         children = {_local(c): c for c in k}
         if "Clock" in children:
-            what = ("a clock connector (ssc:Clock)" if children["Clock"].tag == _q("ssc", "Clock") else
-                    f"a clocked connector (ssd:Clock {children['Clock'].get('name')!r})")
-            raise SystemDescriptionError(kwhere, f"{what} is not supported",
-                                         "connectors without clocks: this master has no clocks")
+            what = (
+                "a clock connector (ssc:Clock)"
+                if children["Clock"].tag == _q("ssc", "Clock")
+                else f"a clocked connector (ssd:Clock {children['Clock'].get('name')!r})"
+            )
+            raise SystemDescriptionError(
+                kwhere, f"{what} is not supported", "connectors without clocks: this master has no clocks"
+            )
         if "Dimension" in children:
-            raise SystemDescriptionError(kwhere, "an array connector (ssc:Dimension) is not supported",
-                                         "scalar connectors")
+            raise SystemDescriptionError(
+                kwhere, "an array connector (ssc:Dimension) is not supported", "scalar connectors"
+            )
         typed = [c for c in k if _local(c) in VALUE_TYPES]
         typ = _local(typed[0]) if typed else None
         unit = typed[0].get("unit") if typed and typ in FLOAT_TYPES else None
@@ -357,10 +384,10 @@ class _Reader:
         self.label = label
         self.components = []
         self.comp_by_name = {}
-        self.edges = {}            # node -> [(node, Hop)]
-        self.kinds = {}            # node -> connector kind; nodes of components are terminals
+        self.edges = {}  # node -> [(node, Hop)]
+        self.kinds = {}  # node -> connector kind; nodes of components are terminals
         self.comp_nodes = set()
-        self.system_values = []    # (node or flat path, (type, value, unit), where) bound on systems
+        self.system_values = []  # (node or flat path, (type, value, unit), where) bound on systems
         self.connector_values = {}  # system connector node -> ((type, value, unit), where)
         self.warnings = []
 
@@ -373,7 +400,7 @@ class _Reader:
         for k, decl in _connectors(el, self.where(path)).items():
             self.kinds[self._node(prefix, None, k)] = decl
         elements = el.find("ssd:Elements", NS)
-        for child in (elements if elements is not None else ()):
+        for child in elements if elements is not None else ():
             tag = _local(child)
             cname = child.get("name")
             cpath = f"{path}/{cname}"
@@ -382,25 +409,34 @@ class _Reader:
             elif tag == "System":
                 self.system(child, f"{prefix}{cname}.", path)
             elif tag == "SignalDictionaryReference":
-                raise SystemDescriptionError(self.where(cpath), "signal dictionaries are not supported",
-                                             "connect the components directly")
+                raise SystemDescriptionError(
+                    self.where(cpath), "signal dictionaries are not supported", "connect the components directly"
+                )
             elif tag:
-                raise SystemDescriptionError(self.where(cpath), f"element ssd:{tag} is not supported",
-                                             "ssd:Component (FMU) and ssd:System")
+                raise SystemDescriptionError(
+                    self.where(cpath), f"element ssd:{tag} is not supported", "ssd:Component (FMU) and ssd:System"
+                )
         for conn in el.iterfind("ssd:Connections/ssd:Connection", NS):
             a = self._node(prefix, conn.get("startElement"), conn.get("startConnector"))
             b = self._node(prefix, conn.get("endElement"), conn.get("endConnector"))
             cwhere = self.where(f"{path}/connection {a} -> {b}")
             for att in ("startIndices", "endIndices"):
                 if conn.get(att) is not None:
-                    raise SystemDescriptionError(cwhere, f"{att}={conn.get(att)!r} (a connection of array "
-                                                 "elements) is not supported", "connections of scalar connectors")
-            hop = Hop(self.kinds.get(b, (None, None, None))[2], _transformation(conn, cwhere),
-                      conn.get("suppressUnitConversion") in ("true", "1"))
+                    raise SystemDescriptionError(
+                        cwhere,
+                        f"{att}={conn.get(att)!r} (a connection of array elements) is not supported",
+                        "connections of scalar connectors",
+                    )
+            hop = Hop(
+                self.kinds.get(b, (None, None, None))[2],
+                _transformation(conn, cwhere),
+                conn.get("suppressUnitConversion") in ("true", "1"),
+            )
             for node in (a, b):
                 if node not in self.kinds:
-                    raise SystemDescriptionError(cwhere, f"{node} is not a declared connector",
-                                                 "declare it in the element's ssd:Connectors")
+                    raise SystemDescriptionError(
+                        cwhere, f"{node} is not a declared connector", "declare it in the element's ssd:Connectors"
+                    )
             self.edges.setdefault(a, []).append((b, hop))
             for ann in conn.iterfind("ssd:Annotations/ssc:Annotation", NS):
                 self.warnings.append(f"{cwhere}: annotation {ann.get('type')!r} ignored")
@@ -408,23 +444,31 @@ class _Reader:
             self.system_values.append((prefix, *value))
 
     def _node(self, prefix, element, connector):
-        return f"{prefix}{element}.{connector}" if element else f"{prefix[:-1] or '<root>'}.{connector}" \
-            if prefix else f"<root>.{connector}"
+        return (
+            f"{prefix}{element}.{connector}"
+            if element
+            else f"{prefix[:-1] or '<root>'}.{connector}"
+            if prefix
+            else f"<root>.{connector}"
+        )
 
     def component(self, el, prefix, path):
         where = self.where(path)
         typ = el.get("type", "application/x-fmu-sharedlibrary")
         if typ != "application/x-fmu-sharedlibrary":
-            raise SystemDescriptionError(where, f"component type {typ!r} is not supported",
-                                         "application/x-fmu-sharedlibrary (FMUs)")
+            raise SystemDescriptionError(
+                where, f"component type {typ!r} is not supported", "application/x-fmu-sharedlibrary (FMUs)"
+            )
         impl = el.get("implementation", "any")
         if impl not in ("any", "CoSimulation"):
             raise SystemDescriptionError(where, f"implementation {impl!r} is not supported", "CoSimulation")
         flat = prefix + el.get("name")
         if el.get("source") is None:
-            raise SystemDescriptionError(where, "has no source: a component without an implementation "
-                                         "(an SSP 2.0 architecture placeholder) cannot run",
-                                         "source naming its FMU")
+            raise SystemDescriptionError(
+                where,
+                "has no source: a component without an implementation (an SSP 2.0 architecture placeholder) cannot run",
+                "source naming its FMU",
+            )
         fmu = self.files.file(el.get("source"), where)
         comp = Component(flat, fmu)
         comp.connectors = _connectors(el, where)
@@ -439,8 +483,10 @@ class _Reader:
                 comp.parameter_units[name] = unit
         for ann in el.iterfind("ssd:Annotations/ssc:Annotation", NS):
             if not _names_a_solver(ann):
-                self.warnings.append(f"{where}: annotation {ann.get('type')!r} ignored (e.g. a step size "
-                                     "hint: every component runs at the master's step)")
+                self.warnings.append(
+                    f"{where}: annotation {ann.get('type')!r} ignored (e.g. a step size "
+                    "hint: every component runs at the master's step)"
+                )
         self.components.append(comp)
         self.comp_by_name[flat] = comp
 
@@ -456,10 +502,14 @@ class _Reader:
             source = b.get("source")
             if source is not None:
                 if source.startswith("#"):
-                    raise SystemDescriptionError(f"{where}, parameter binding", f"source {source!r} (a "
-                                                 "fragment reference) is not supported", "a .ssv file")
-                root = _parse_xml(self.files.read(source, f"{where}, parameter binding"),
-                                  f"{self.label}: {source}", "ssv")
+                    raise SystemDescriptionError(
+                        f"{where}, parameter binding",
+                        f"source {source!r} (a fragment reference) is not supported",
+                        "a .ssv file",
+                    )
+                root = _parse_xml(
+                    self.files.read(source, f"{where}, parameter binding"), f"{self.label}: {source}", "ssv"
+                )
                 self.warnings += _passed_over(root, f"{self.label}: {source}")
                 values += _parameter_set(root, f"{self.label}: {source}")
             for s in b.iterfind("ssd:ParameterValues/ssv:ParameterSet", NS):
@@ -467,7 +517,7 @@ class _Reader:
             mapping = self._mapping(b, where)
             for name, value in values:
                 name = prefix + name
-                if mapping is not None and name in mapping:     # unmapped names apply as they are
+                if mapping is not None and name in mapping:  # unmapped names apply as they are
                     target, t = mapping[name]
                     name, value = target, _apply_parameter_transformation(value, t, f"{where}, mapping of {name!r}")
                 out.append((name, value, f"{where}, parameter {name!r}"))
@@ -504,12 +554,12 @@ class _Reader:
                     conns.append(Connection(a, node, hops=hops, start_unit=self.kinds[a][2]))
                     continue
                 if node in seen:
-                    raise SystemDescriptionError(self.where(node), "connections through system "
-                                                 "connectors form a cycle")
+                    raise SystemDescriptionError(self.where(node), "connections through system connectors form a cycle")
                 onward = self.edges.get(node, [])
                 if not onward and self.kinds.get(node, (None,))[0] in ("output", "inout"):
-                    self.warnings.append(f"{self.where(node)}: system output fed by {a}, connected to "
-                                         "nothing further, not recorded")
+                    self.warnings.append(
+                        f"{self.where(node)}: system output fed by {a}, connected to nothing further, not recorded"
+                    )
                 for b, hop in onward:
                     stack.append((b, hops + (hop,), seen | {node}))
         conns.sort(key=lambda c: (c.start, c.end))
@@ -523,17 +573,18 @@ class _Reader:
             comp = max((c for c in self.comp_by_name if flat.startswith(c + ".")), key=len, default=None)
             node = f"{prefix[:-1] or '<root>'}.{name}" if prefix else f"<root>.{name}"
             if comp is not None:
-                self._set(comp, flat[len(comp) + 1:], value)
+                self._set(comp, flat[len(comp) + 1 :], value)
                 continue
-            if node in self.kinds:      # a connector of the system: its value (an SSD without FMUs)
+            if node in self.kinds:  # a connector of the system: its value (an SSD without FMUs)
                 self.connector_values[node] = (value, where)
             if node in self.edges:
                 for target, hops in self._reach(node):
                     comp, _, var = target.rpartition(".")
                     self._set(comp, var, _apply_hops(value, hops, where))
-            elif self.components or node not in self.kinds:   # SSP: a name that matches nothing is ignored
-                self.warnings.append(f"{where}: {flat!r} names no component and no connected "
-                                     "connector of the system; ignored")
+            elif self.components or node not in self.kinds:  # SSP: a name that matches nothing is ignored
+                self.warnings.append(
+                    f"{where}: {flat!r} names no component and no connected connector of the system; ignored"
+                )
 
     def _reach(self, node):
         out, stack = [], [(b, (hop,)) for b, hop in self.edges.get(node, [])]
@@ -562,13 +613,13 @@ def _apply_parameter_transformation(value, t, where):
         return value
     if isinstance(t, Linear):
         if vtyp not in FLOAT_TYPES:
-            raise SystemDescriptionError(where, f"a linear transformation of the {vtyp} value {v!r}",
-                                         "Real values")
+            raise SystemDescriptionError(where, f"a linear transformation of the {vtyp} value {v!r}", "Real values")
         return vtyp, t.factor * v + t.offset, unit
     table = dict(t.entries)
     if v not in table:
-        raise SystemDescriptionError(where, f"value {v!r} is not in the {t.kind} mapping",
-                                     "sources: " + ", ".join(map(str, table)))
+        raise SystemDescriptionError(
+            where, f"value {v!r} is not in the {t.kind} mapping", "sources: " + ", ".join(map(str, table))
+        )
     return vtyp, table[v], unit
 
 
@@ -584,8 +635,9 @@ def _units(root, label):
         b = u.find("ssc:BaseUnit", NS)
         where = f"{label}: unit {u.get('name')!r}"
         exps = tuple(int(b.get(k, 0)) for k in SI_BASE)
-        table[u.get("name")] = Unit(u.get("name"), exps, _float_attr(b, "factor", where, 1.0),
-                                    _float_attr(b, "offset", where, 0.0))
+        table[u.get("name")] = Unit(
+            u.get("name"), exps, _float_attr(b, "factor", where, 1.0), _float_attr(b, "offset", where, 0.0)
+        )
     return table
 
 
@@ -615,8 +667,7 @@ def _names_a_solver(ann):
     if ann.get("type") != OMS_ANNOTATION:
         return False
     infos = [el for el in ann.iter() if _local(el) not in ("Annotation", "Annotations")]
-    return bool(infos) and all(_local(el) == "SimulationInformation" and set(el.attrib) == {"name"}
-                               for el in infos)
+    return bool(infos) and all(_local(el) == "SimulationInformation" and set(el.attrib) == {"name"} for el in infos)
 
 
 def _step_annotation(ann, system, where):
@@ -631,24 +682,34 @@ def _step_annotation(ann, system, where):
             method = el.get("method") if tag == "SimulationInformation" else None
             if tag in ("FixedStepAlgorithm", "FixedStepMaster"):
                 step = el.get("baseStepSize") or el.get("stepSize")
-            elif method == "oms_ma":                      # OMSimulator 3's named fixed-step solver
+            elif method == "oms_ma":  # OMSimulator 3's named fixed-step solver
                 step = el.get("fixedStepSize", step)
-            elif tag in ("VariableStepMaster", "VariableStepSolver", "EccoAlgorithm") or \
-                    method in ("oms_mav", "oms_mav2"):
-                system.warnings.append(f"{where}: {method or tag} ignored: this master runs fixed steps unless "
-                                       "simulate(variable_step=True) is asked for")
+            elif tag in ("VariableStepMaster", "VariableStepSolver", "EccoAlgorithm") or method in (
+                "oms_mav",
+                "oms_mav2",
+            ):
+                system.warnings.append(
+                    f"{where}: {method or tag} ignored: this master runs fixed steps unless "
+                    "simulate(variable_step=True) is asked for"
+                )
     else:
         system.warnings.append(f"{where}: annotation {typ!r} ignored")
     if step is not None:
         try:
             system.step_size = float(step)
         except ValueError:
-            raise SystemDescriptionError(f"{where}, annotation {typ!r}",
-                                         f"step size {step!r} is not a number") from None
+            raise SystemDescriptionError(
+                f"{where}, annotation {typ!r}", f"step size {step!r} is not a number"
+            ) from None
 
 
-def load_system(path: str | os.PathLike[str], *, max_extract_bytes: int = files.MAX_EXTRACT_BYTES,
-                max_entry_bytes: int = files.MAX_ENTRY_BYTES, max_entries: int = files.MAX_ENTRIES) -> System:
+def load_system(
+    path: str | os.PathLike[str],
+    *,
+    max_extract_bytes: int = files.MAX_EXTRACT_BYTES,
+    max_entry_bytes: int = files.MAX_ENTRY_BYTES,
+    max_entries: int = files.MAX_ENTRIES,
+) -> System:
     """Read an ``.ssp`` archive or an ``.ssd`` file into one flat :class:`System`.
 
     Nested systems are flattened (components named ``sub.comp``, connections through system
@@ -672,7 +733,7 @@ def load_system(path: str | os.PathLike[str], *, max_extract_bytes: int = files.
     """
     path = Path(check_path("load_system path", path))
     limits = files.ArchiveLimits(max_entry_bytes, max_extract_bytes, max_entries)
-    if path.suffix.lower() == ".fmu":     # one FMU alone: cosim.single_fmu
+    if path.suffix.lower() == ".fmu":  # one FMU alone: cosim.single_fmu
         return load_fmu(path, limits)
     _check_description_file(path)
     source = _Files(path, limits)
@@ -695,8 +756,7 @@ def _check_description_file(path):
     if not path.is_file():
         raise SystemDescriptionError(f"system description {str(path)!r}", "does not exist")
     if path.suffix.lower() not in (".ssp", ".ssd"):
-        raise SystemDescriptionError(str(path), "is neither an .ssp archive nor an .ssd file "
-                                     "(nor an .fmu)")
+        raise SystemDescriptionError(str(path), "is neither an .ssp archive nor an .ssd file (nor an .fmu)")
 
 
 def _read_description(source, path, limits):
@@ -714,9 +774,10 @@ def _read_description(source, path, limits):
     reader.apply_system_values()
     system = System(reader.components, reader.flatten(), name=node.get("name"), archive_limits=limits)
     system.units = _units(root, label)
-    if not reader.components:       # run as the system's connector values (cosim.no_fmu)
-        system.system_connectors = SystemConnectors(reader.kinds, reader.edges, reader.connector_values,
-                                                    system.units, label)
+    if not reader.components:  # run as the system's connector values (cosim.no_fmu)
+        system.system_connectors = SystemConnectors(
+            reader.kinds, reader.edges, reader.connector_values, system.units, label
+        )
     system.warnings = reader.warnings
     _experiment(root, system, label)
     return system
@@ -730,9 +791,11 @@ def _ssp_type(md, var, component):
         return var.type
     typ = {"Float64": "Real", "Int32": "Integer", "Boolean": "Boolean", "String": "String"}.get(var.type)
     if typ is None:
-        raise SystemDescriptionError(f"connector {component}.{var.name}", f"the FMI 3.0 type {var.type} "
-                                     "has no SSP 1.0 connector type",
-                                     "FMI 3.0 Float64, Int32, Boolean or String variables in a saved SSP")
+        raise SystemDescriptionError(
+            f"connector {component}.{var.name}",
+            f"the FMI 3.0 type {var.type} has no SSP 1.0 connector type",
+            "FMI 3.0 Float64, Int32, Boolean or String variables in a saved SSP",
+        )
     return typ
 
 
@@ -764,11 +827,21 @@ def _oms_solver(node, step_size):
     """OMSimulator's fixed-step master on the root system, in both forms OMSimulator writes
     there: OMSimulator 3 (Python) reads the attributes of ``oms:SimulationInformation`` (a
     named solver, which the components name), OMSimulator 2 (C++) its ``oms:FixedStepMaster``."""
-    info = etree.SubElement(_oms_annotation(node), f"{{{OMS_NS}}}SimulationInformation",
-                            name=OMS_SOLVER, method="oms_ma", fixedStepSize=_decimal(step_size),
-                            relativeTolerance=OMS_TOLERANCE)
-    etree.SubElement(info, f"{{{OMS_NS}}}FixedStepMaster", description="oms-ma",
-                     stepSize=_decimal(step_size), relativeTolerance=OMS_TOLERANCE)
+    info = etree.SubElement(
+        _oms_annotation(node),
+        f"{{{OMS_NS}}}SimulationInformation",
+        name=OMS_SOLVER,
+        method="oms_ma",
+        fixedStepSize=_decimal(step_size),
+        relativeTolerance=OMS_TOLERANCE,
+    )
+    etree.SubElement(
+        info,
+        f"{{{OMS_NS}}}FixedStepMaster",
+        description="oms-ma",
+        stepSize=_decimal(step_size),
+        relativeTolerance=OMS_TOLERANCE,
+    )
 
 
 WRITE_VERSIONS = ("1.0", "2.0")
@@ -783,13 +856,16 @@ def ssd_xml(system, parameter_set=None, version="1.0"):
     (default: what every tool reads) or "2.0" (the same content, FMI 2.0's type names, valid
     SSP 2.0 as OMSimulator 3 writes it)."""
     if version not in WRITE_VERSIONS:
-        raise SystemDescriptionError("version", f"SSP version {version!r} cannot be written",
-                                     "versions " + ", ".join(WRITE_VERSIONS))
+        raise SystemDescriptionError(
+            "version", f"SSP version {version!r} cannot be written", "versions " + ", ".join(WRITE_VERSIONS)
+        )
     if system.system_connectors is not None:
-        raise SystemDescriptionError(f"system {system.name!r}", "has system connectors of an SSD without "
-                                     "components, which the writer does not write", "components (FMUs)")
-    root = etree.Element(_q("ssd", "SystemStructureDescription"), nsmap=WRITE_NSMAP, version=version,
-                         name=system.name)
+        raise SystemDescriptionError(
+            f"system {system.name!r}",
+            "has system connectors of an SSD without components, which the writer does not write",
+            "components (FMUs)",
+        )
+    root = etree.Element(_q("ssd", "SystemStructureDescription"), nsmap=WRITE_NSMAP, version=version, name=system.name)
     node = etree.SubElement(root, _q("ssd", "System"), name=system.name)
     elements = etree.SubElement(node, _q("ssd", "Elements"))
     ins = {}
@@ -806,8 +882,9 @@ def ssd_xml(system, parameter_set=None, version="1.0"):
         for conn in system.connections:
             a, _, o = conn.start.partition(".")
             b, _, i = conn.end.partition(".")
-            etree.SubElement(cons, _q("ssd", "Connection"), startElement=a, startConnector=o,
-                             endElement=b, endConnector=i)
+            etree.SubElement(
+                cons, _q("ssd", "Connection"), startElement=a, startConnector=o, endElement=b, endConnector=i
+            )
     if system.step_size is not None:
         _oms_solver(node, system.step_size)
     _ssd_experiment(root, system)
@@ -819,20 +896,27 @@ def _ssd_component(elements, system, c, ins, outs, parameter_set, version):
     """The ``ssd:Component`` of one component: its connectors (connected inputs and outputs,
     parameters), its parameter values, and the OMSimulator solver it names."""
     from fmpy import read_model_description
+
     md = read_model_description(str(c.fmu))
     variables = {v.name: v for v in md.modelVariables}
-    el = etree.SubElement(elements, _q("ssd", "Component"), name=c.name,
-                          type="application/x-fmu-sharedlibrary",
-                          source=f"resources/{Path(c.fmu).name}")
+    el = etree.SubElement(
+        elements,
+        _q("ssd", "Component"),
+        name=c.name,
+        type="application/x-fmu-sharedlibrary",
+        source=f"resources/{Path(c.fmu).name}",
+    )
     connectors = []
-    for kind, names in (("input", ins.get(c.name, [])), ("output", outs.get(c.name, [])),
-                        ("parameter", list(c.parameters))):
+    for kind, names in (
+        ("input", ins.get(c.name, [])),
+        ("output", outs.get(c.name, [])),
+        ("parameter", list(c.parameters)),
+    ):
         for n in dict.fromkeys(names):
             if n not in variables:
-                raise SystemDescriptionError(f"component {c.name!r}", f"{Path(c.fmu).name} has "
-                                             f"no variable {n!r}")
+                raise SystemDescriptionError(f"component {c.name!r}", f"{Path(c.fmu).name} has no variable {n!r}")
             if kind == "parameter" and variables[n].causality == "input":
-                continue          # an input start value: no parameter connector for it
+                continue  # an input start value: no parameter connector for it
             connectors.append((n, kind, _ssp_type(md, variables[n], c.name)))
     if connectors:
         cs = etree.SubElement(el, _q("ssd", "Connectors"))
@@ -841,7 +925,7 @@ def _ssd_component(elements, system, c, ins, outs, parameter_set, version):
             etree.SubElement(k, _q("ssc", typ if typ != "Enumeration" else "Integer"))
     if c.parameters:
         _ssd_parameters(el, c, md, variables, parameter_set, version)
-    if system.step_size is not None:      # OMSimulator 3 runs a component by the solver it names
+    if system.step_size is not None:  # OMSimulator 3 runs a component by the solver it names
         etree.SubElement(_oms_annotation(el), f"{{{OMS_NS}}}SimulationInformation", name=OMS_SOLVER)
 
 
@@ -851,8 +935,7 @@ def _ssd_parameters(el, c, md, variables, parameter_set, version):
     pbs = etree.SubElement(el, _q("ssd", "ParameterBindings"))
     pb = etree.SubElement(pbs, _q("ssd", "ParameterBinding"))
     pv = etree.SubElement(pb, _q("ssd", "ParameterValues"))
-    ps = etree.SubElement(pv, _q("ssv", "ParameterSet"), version=version,
-                          name=parameter_set or c.name)
+    ps = etree.SubElement(pv, _q("ssv", "ParameterSet"), version=version, name=parameter_set or c.name)
     params = etree.SubElement(ps, _q("ssv", "Parameters"))
     for n, value in c.parameters.items():
         p = etree.SubElement(params, _q("ssv", "Parameter"), name=n)
@@ -881,8 +964,9 @@ def _ssd_experiment(root, system):
         etree.SubElement(alg, f"{{{OSP_NS}}}FixedStepAlgorithm", baseStepSize=repr(float(system.step_size)))
 
 
-def save_ssp(system: System, path: str | os.PathLike[str], parameter_set: str | None = None,
-             version: str = "1.0") -> Path:
+def save_ssp(
+    system: System, path: str | os.PathLike[str], parameter_set: str | None = None, version: str = "1.0"
+) -> Path:
     """Write ``system`` as a self-contained, reproducible ``.ssp`` archive (atomically);
     ``parameter_set``: the name of every component's parameter set, ``version``: SSP "1.0"
     (default) or "2.0" (see :func:`ssd_xml`)."""
@@ -890,8 +974,9 @@ def save_ssp(system: System, path: str | os.PathLike[str], parameter_set: str | 
         raise SystemDescriptionError("save_ssp system", f"a {type(system).__name__} is not a cosim.System")
     path = Path(check_path("save_ssp path", path))
     if parameter_set is not None and not isinstance(parameter_set, str):
-        raise SystemDescriptionError("save_ssp parameter_set", f"a {type(parameter_set).__name__}",
-                                     "a name (str), or None")
+        raise SystemDescriptionError(
+            "save_ssp parameter_set", f"a {type(parameter_set).__name__}", "a name (str), or None"
+        )
     ssd = ssd_xml(system, parameter_set, version)
     entries = {"SystemStructure.ssd": ssd}
     for c in system.components:
@@ -907,5 +992,4 @@ def as_system(system: System | str | Path) -> tuple[System, bool]:
         return system, False
     if isinstance(system, (str, Path)) and str(system):
         return load_system(system), True
-    raise SystemDescriptionError("system", f"{system!r} is neither a cosim.System nor the path "
-                                 "of an .ssp/.ssd file")
+    raise SystemDescriptionError("system", f"{system!r} is neither a cosim.System nor the path of an .ssp/.ssd file")

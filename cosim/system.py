@@ -5,6 +5,7 @@ Names follow python-control's style: a variable of a component is ``"component.v
 every problem as a :class:`SystemDescriptionError` naming the element, before any FMU is
 instantiated.
 """
+
 import math
 import os
 import warnings
@@ -22,7 +23,7 @@ from .errors import InvalidValueError, SystemDescriptionError
 SETTABLE_CAUSALITIES = ("parameter", "input")
 
 
-INT32 = fmitypes.RANGES["Integer"]          # an FMI 2.0 Integer is a 32-bit int
+INT32 = fmitypes.RANGES["Integer"]  # an FMI 2.0 Integer is a 32-bit int
 # an SSD connector's type (SSP 1.0, or SSP 2.0's names) -> the FMI 2.0 type it declares
 
 
@@ -63,7 +64,7 @@ class ResolvedMapping:
     table: dict
 
 
-SI_BASE = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")     # the exponents of a Unit, in order
+SI_BASE = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")  # the exponents of a Unit, in order
 
 
 @dataclass(frozen=True)
@@ -102,7 +103,7 @@ class Component:
     connectors: dict[str, tuple[str, str | None, str | None]] = field(default_factory=dict)
     parameter_units: dict[str, str] = field(default_factory=dict)
     bound: set[str] = field(default_factory=set)  # names bound by an SSD: ignored (with a warning)
-                                                  # when the FMU has no such variable, as SSP says
+    # when the FMU has no such variable, as SSP says
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -145,13 +146,13 @@ class System:
     step_size: float | None = None
     source: Path | None = None
     units: dict[str, "Unit"] = field(default_factory=dict)  # name -> Unit (an SSD's ssd:Units)
-    warnings: list[str] = field(default_factory=list)     # what a reader passed over, and why
-    system_connectors: object = None   # cosim.no_fmu.SystemConnectors of an SSD without components
+    warnings: list[str] = field(default_factory=list)  # what a reader passed over, and why
+    system_connectors: object = None  # cosim.no_fmu.SystemConnectors of an SSD without components
     _cleanup: Callable[[], None] | None = field(default=None, repr=False, compare=False)
-    tolerance: float | None = None                        # fmi2SetupExperiment's tolerance, if any
-    single: object = None     # a single FMU (cosim.single_fmu.SingleFMU): plain variable names,
-                              # its default outputs recorded, fmpy's experiment defaults
-    archive_limits: "files.ArchiveLimits | None" = None   # what its FMUs are read within (None: the defaults)
+    tolerance: float | None = None  # fmi2SetupExperiment's tolerance, if any
+    single: object = None  # a single FMU (cosim.single_fmu.SingleFMU): plain variable names,
+    # its default outputs recorded, fmpy's experiment defaults
+    archive_limits: "files.ArchiveLimits | None" = None  # what its FMUs are read within (None: the defaults)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -160,8 +161,9 @@ class System:
         for c in self.components:
             if c.name == name:
                 return c
-        raise SystemDescriptionError(f"component {name!r}", "is not in the system",
-                                     "components: " + ", ".join(c.name for c in self.components))
+        raise SystemDescriptionError(
+            f"component {name!r}", "is not in the system", "components: " + ", ".join(c.name for c in self.components)
+        )
 
     def close(self) -> None:
         """Remove the temporary folder an ``.ssp`` archive was extracted into, if any."""
@@ -172,8 +174,9 @@ class System:
     def __enter__(self) -> "System":
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
 
@@ -185,8 +188,8 @@ class ResolvedVariable:
     type: str
     causality: str
     variability: str
-    shape: tuple = ()                     # an FMI 3.0 array (recorded only): its dimensions
-    plain: bool = False                   # a single FMU's variable: named without its component
+    shape: tuple = ()  # an FMI 3.0 array (recorded only): its dimensions
+    plain: bool = False  # a single FMU's variable: named without its component
 
     @property
     def path(self):
@@ -199,8 +202,11 @@ class ResolvedVariable:
         if not self.shape:
             return [self.path]
         import itertools
-        return [f"{self.path}[{','.join(str(i + 1) for i in idx)}]"
-                for idx in itertools.product(*(range(n) for n in self.shape))]
+
+        return [
+            f"{self.path}[{','.join(str(i + 1) for i in idx)}]"
+            for idx in itertools.product(*(range(n) for n in self.shape))
+        ]
 
 
 @dataclass
@@ -208,11 +214,11 @@ class ResolvedComponent:
     name: str
     fmu: Path
     model_description: object
-    variables: dict                       # name -> fmpy ModelVariable
-    inputs: list                          # names of inputs
-    outputs: dict                         # output name -> set of input names it depends on
-    start_values: list                    # [(ModelVariable, value)] in order of application
-    row_types: dict = field(default_factory=dict)   # name -> row type (cosim.fmitypes)
+    variables: dict  # name -> fmpy ModelVariable
+    inputs: list  # names of inputs
+    outputs: dict  # output name -> set of input names it depends on
+    start_values: list  # [(ModelVariable, value)] in order of application
+    row_types: dict = field(default_factory=dict)  # name -> row type (cosim.fmitypes)
 
     @property
     def fmi_version(self):
@@ -226,16 +232,16 @@ class ResolvedComponent:
 
 @dataclass
 class ResolvedSystem:
-    components: dict                      # name -> ResolvedComponent (system order)
-    connections: list                     # [(start ResolvedVariable, end ResolvedVariable)]
-    record: list                          # [ResolvedVariable] recorded beside connected outputs
+    components: dict  # name -> ResolvedComponent (system order)
+    connections: list  # [(start ResolvedVariable, end ResolvedVariable)]
+    record: list  # [ResolvedVariable] recorded beside connected outputs
     start_time: float
     stop_time: float
     step_size: float
-    transforms: dict = field(default_factory=dict)   # (comp, input) -> ResolvedLinear | ResolvedMapping
+    transforms: dict = field(default_factory=dict)  # (comp, input) -> ResolvedLinear | ResolvedMapping
     warnings: list = field(default_factory=list)
     tolerance: float | None = None
-    single: bool = False                  # a single FMU: its variables go by plain names
+    single: bool = False  # a single FMU: its variables go by plain names
 
 
 def split_path(path, what, components=None):
@@ -247,7 +253,7 @@ def split_path(path, what, components=None):
     if components:
         best = max((c for c in components if path.startswith(c + ".")), key=len, default=None)
         if best is not None:
-            return best, path[len(best) + 1:]
+            return best, path[len(best) + 1 :]
     comp, var = path.split(".", 1)
     return comp, var
 
@@ -263,9 +269,12 @@ def _unit_table(system, mds):
             if b is None:
                 table[u.name] = Unit(u.name)
             else:
-                table[u.name] = Unit(u.name, tuple(int(getattr(b, k) or 0) for k in SI_BASE),
-                                     float(b.factor if b.factor is not None else 1.0),
-                                     float(b.offset if b.offset is not None else 0.0))
+                table[u.name] = Unit(
+                    u.name,
+                    tuple(int(getattr(b, k) or 0) for k in SI_BASE),
+                    float(b.factor if b.factor is not None else 1.0),
+                    float(b.offset if b.offset is not None else 0.0),
+                )
     return table
 
 
@@ -284,14 +293,17 @@ def unit_conversion(src, dst, table, what):
         return 1.0, 0.0
     missing = [u for u in (src, dst) if u not in table]
     if missing:
-        raise SystemDescriptionError(what, f"cannot convert {src!r} to {dst!r}: unit {missing[0]!r} is "
-                                     "not defined", "define it in ssd:Units or the FMU's UnitDefinitions, "
-                                     "or set suppressUnitConversion")
+        raise SystemDescriptionError(
+            what,
+            f"cannot convert {src!r} to {dst!r}: unit {missing[0]!r} is not defined",
+            "define it in ssd:Units or the FMU's UnitDefinitions, or set suppressUnitConversion",
+        )
     a, b = table[src], table[dst]
     if a.exponents != b.exponents:
         dims = [" ".join(f"{n}^{e}" for n, e in zip(SI_BASE, u.exponents) if e) or "1" for u in (a, b)]
-        raise SystemDescriptionError(what, f"incompatible units {src!r} ({dims[0]}) and {dst!r} ({dims[1]})",
-                                     "units of the same base unit")
+        raise SystemDescriptionError(
+            what, f"incompatible units {src!r} ({dims[0]}) and {dst!r} ({dims[1]})", "units of the same base unit"
+        )
     # base = f_a*x + o_a = f_b*y + o_b  ->  y = (f_a/f_b) x + (o_a - o_b)/f_b
     return a.factor / b.factor, (a.offset - b.offset) / b.factor
 
@@ -312,8 +324,11 @@ def resolve_transform(conn, a_var, b_var, a_unit, b_unit, table, what, a_md=None
     if not ts:
         return None
     if len(ts) > 1:
-        raise SystemDescriptionError(what, "more than one mapping along a path through system connectors",
-                                     "at most one mapping per connected pair")
+        raise SystemDescriptionError(
+            what,
+            "more than one mapping along a path through system connectors",
+            "at most one mapping per connected pair",
+        )
     t = ts[0]
     kind = _mapping_kind(t, typ, what, a_md, b_md)
     if typ == "Enumeration":
@@ -331,7 +346,7 @@ def resolve_transform(conn, a_var, b_var, a_unit, b_unit, table, what, a_md=None
 def _linear_transform(hops, typ, a_unit, b_unit, table, what):
     """A float connection's op: the unit conversions and linear transformations along its hops
     composed into one :class:`ResolvedLinear`, or None for the identity."""
-    fa, fb = 1.0, 0.0                          # y = fa*x + fb
+    fa, fb = 1.0, 0.0  # y = fa*x + fb
     unit = a_unit
     for k, hop in enumerate(hops):
         last = k == len(hops) - 1
@@ -345,13 +360,14 @@ def _linear_transform(hops, typ, a_unit, b_unit, table, what):
         if t is None:
             continue
         if not isinstance(t, Linear):
-            raise SystemDescriptionError(what, f"a {type(t).__name__} ({getattr(t, 'kind', '')}) "
-                                         f"transformation on a {typ} connection",
-                                         f"ssc:LinearTransformation for {typ}")
+            raise SystemDescriptionError(
+                what,
+                f"a {type(t).__name__} ({getattr(t, 'kind', '')}) transformation on a {typ} connection",
+                f"ssc:LinearTransformation for {typ}",
+            )
         f, o = float(t.factor), float(t.offset)
         if not (math.isfinite(f) and math.isfinite(o)):
-            raise SystemDescriptionError(what, f"linear transformation factor {f!r}, offset {o!r}",
-                                         "finite numbers")
+            raise SystemDescriptionError(what, f"linear transformation factor {f!r}, offset {o!r}", "finite numbers")
         fa, fb = f * fa, f * fb + o
     return None if (fa, fb) == (1.0, 0.0) else ResolvedLinear(fa, fb)
 
@@ -361,14 +377,20 @@ def _mapping_kind(t, typ, what, a_md, b_md):
     another transformation, and mappings on FMI 3.0 Boolean/Enumeration connections."""
     if fmitypes.is_fmi3(a_md) or fmitypes.is_fmi3(b_md):
         if typ in fmitypes.BIT_TYPES or typ == "Enumeration":
-            raise SystemDescriptionError(what, f"a {type(t).__name__} transformation on an FMI 3.0 {typ} "
-                                         "connection is not supported", "a plain connection")
-        kind = "Integer" if typ in fmitypes.RANGES else typ      # Int8..UInt32: an integer mapping
+            raise SystemDescriptionError(
+                what,
+                f"a {type(t).__name__} transformation on an FMI 3.0 {typ} connection is not supported",
+                "a plain connection",
+            )
+        kind = "Integer" if typ in fmitypes.RANGES else typ  # Int8..UInt32: an integer mapping
     else:
         kind = typ
     if not isinstance(t, Mapping) or t.kind != kind:
-        raise SystemDescriptionError(what, f"a {type(t).__name__} {getattr(t, 'kind', '')} transformation "
-                                     f"on a {typ} connection", f"ssc:{kind}MappingTransformation")
+        raise SystemDescriptionError(
+            what,
+            f"a {type(t).__name__} {getattr(t, 'kind', '')} transformation on a {typ} connection",
+            f"ssc:{kind}MappingTransformation",
+        )
     return kind
 
 
@@ -379,8 +401,7 @@ def _enumeration_map(t, a_var, b_var, what):
     for s, d in t.entries:
         if s not in src_items or d not in dst_items:
             bad, items = (s, src_items) if s not in src_items else (d, dst_items)
-            raise SystemDescriptionError(what, f"enumeration mapping names item {bad!r}",
-                                         "items: " + ", ".join(items))
+            raise SystemDescriptionError(what, f"enumeration mapping names item {bad!r}", "items: " + ", ".join(items))
         table_[src_items[s]] = dst_items[d]
     return table_
 
@@ -390,10 +411,9 @@ def _dependencies(md):
     inputs = {v.name for v in md.modelVariables if v.causality == "input"}
     deps = {}
     for unknown in md.outputs:
-        d = unknown.dependencies            # None: attribute absent, depends on all inputs
-        deps[unknown.variable.name] = inputs if d is None else \
-            {v.name for v in d if v.causality == "input"}
-    for v in md.modelVariables:           # outputs missing from ModelStructure: assume all
+        d = unknown.dependencies  # None: attribute absent, depends on all inputs
+        deps[unknown.variable.name] = inputs if d is None else {v.name for v in d if v.causality == "input"}
+    for v in md.modelVariables:  # outputs missing from ModelStructure: assume all
         if v.causality == "output" and v.name not in deps:
             deps[v.name] = set(inputs)
     return deps
@@ -419,6 +439,7 @@ def convert_value(var, value, where, md=None, name=None):
 
     def refuse(problem, valid=""):
         return InvalidValueError(where, name, value, problem, valid)
+
     fmi3 = md is not None and fmitypes.is_fmi3(md)
     # each converter: (the value, None), or (None, what would be valid)
     if var.type in fmitypes.FLOAT_TYPES:
@@ -442,11 +463,15 @@ def _to_float(var, value, refuse):
     except (TypeError, ValueError, OverflowError):
         return None, "a number"
     if math.isnan(x):
-        raise refuse(f"value {value!r} of the {var.type} variable {var.name} is not a number",
-                     "a number, or +-inf where the FMU allows it")
+        raise refuse(
+            f"value {value!r} of the {var.type} variable {var.name} is not a number",
+            "a number, or +-inf where the FMU allows it",
+        )
     if var.type == "Float32" and not fmitypes.check_float32(x):
-        raise refuse(f"value {value!r} of the Float32 variable {var.name} does not fit 32 bits",
-                     f"|value| <= {fmitypes.FLOAT32_MAX!r}, or +-inf")
+        raise refuse(
+            f"value {value!r} of the Float32 variable {var.name} does not fit 32 bits",
+            f"|value| <= {fmitypes.FLOAT32_MAX!r}, or +-inf",
+        )
     return x, None
 
 
@@ -460,21 +485,25 @@ def _to_integer(var, value, refuse, fmi3):
     if v is not None:
         if not lo <= v <= hi:
             bits = "32 bits" if not fmi3 else ("Int64" if var.type == "Enumeration" else var.type)
-            raise refuse(f"value {value!r} of the {var.type} variable {var.name} does not fit {bits}",
-                         f"{lo} .. {hi}")
+            raise refuse(f"value {value!r} of the {var.type} variable {var.name} does not fit {bits}", f"{lo} .. {hi}")
         if var.type == "Enumeration" and items and v not in items.values():
-            raise refuse(f"value {value!r} is no item of the enumeration {var.name}",
-                         ", ".join(f"{k} = {x}" for k, x in items.items()))
+            raise refuse(
+                f"value {value!r} is no item of the enumeration {var.name}",
+                ", ".join(f"{k} = {x}" for k, x in items.items()),
+            )
         return v, None
-    return None, (", ".join(f"{k} = {x}" for k, x in items.items()) if var.type == "Enumeration" and items
-                  else f"an integer {lo} .. {hi}")
+    return None, (
+        ", ".join(f"{k} = {x}" for k, x in items.items())
+        if var.type == "Enumeration" and items
+        else f"an integer {lo} .. {hi}"
+    )
 
 
 def _whole_number(value):
     """``value`` as an int when it is a whole number (not a bool), else None."""
     try:
         if isinstance(value, int) and not isinstance(value, bool):
-            return value                    # exact, also beyond 2**53 (Int64, UInt64)
+            return value  # exact, also beyond 2**53 (Int64, UInt64)
         if isinstance(value, str) and value.strip().lstrip("+-").isdigit():
             return int(value)
         if not isinstance(value, bool) and float(value) == int(float(value)):
@@ -491,23 +520,37 @@ def _to_boolean(value):
         return value.lower() in ("true", "1"), None
     return None, "True or False"
 
-def check(system: System, *, parameters: abc.Mapping[str, Any] | None = None, start_time: float | None = None,
-          stop_time: float | None = None, step_size: float | None = None, record: abc.Iterable[str] = (),
-          need_step: bool = True) -> "ResolvedSystem":
+
+def check(
+    system: System,
+    *,
+    parameters: abc.Mapping[str, Any] | None = None,
+    start_time: float | None = None,
+    stop_time: float | None = None,
+    step_size: float | None = None,
+    record: abc.Iterable[str] = (),
+    need_step: bool = True,
+) -> "ResolvedSystem":
     """Resolve and validate a system; raises :class:`SystemDescriptionError` (naming the
     system description file too, when the system was read from one). See :func:`_check`."""
     try:
-        return _check(system, parameters=parameters, start_time=start_time, stop_time=stop_time,
-                      step_size=step_size, record=record, need_step=need_step)
+        return _check(
+            system,
+            parameters=parameters,
+            start_time=start_time,
+            stop_time=stop_time,
+            step_size=step_size,
+            record=record,
+            need_step=need_step,
+        )
     except SystemDescriptionError as exc:
         source = getattr(system, "source", None)
         if source is None or str(exc).startswith(Path(source).name + ":"):
             raise
-        raise SystemDescriptionError(f"{Path(source).name}: {exc.element}", str(exc)[len(exc.element) + 2:]) from None
+        raise SystemDescriptionError(f"{Path(source).name}: {exc.element}", str(exc)[len(exc.element) + 2 :]) from None
 
 
-def _check(system, *, parameters=None, start_time=None, stop_time=None, step_size=None,
-           record=(), need_step=True):
+def _check(system, *, parameters=None, start_time=None, stop_time=None, step_size=None, record=(), need_step=True):
     """Resolve and validate a system; raises :class:`SystemDescriptionError`.
 
     Parameters
@@ -524,7 +567,7 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
     connectors), parameter values, connections (with their transforms), recorded variables.
     """
     _check_shape(system)
-    single = system.single                # a single FMU (cosim.single_fmu): its own defaults
+    single = system.single  # a single FMU (cosim.single_fmu): its own defaults
     t0, t1 = _experiment_times(system, single, start_time, stop_time)
     h = _experiment_step(system, single, step_size, need_step, t0, t1)
     notes = list(system.warnings or [])
@@ -533,8 +576,9 @@ def _check(system, *, parameters=None, start_time=None, stop_time=None, step_siz
     _assign_parameters(system, parameters, resolver, notes)
     connections, transforms = _resolve_connections(system, resolver)
     extra = _recorded(record, single, connections, resolver)
-    return ResolvedSystem(comps, connections, extra, t0, t1, h, transforms, notes,
-                          tolerance=system.tolerance, single=single is not None)
+    return ResolvedSystem(
+        comps, connections, extra, t0, t1, h, transforms, notes, tolerance=system.tolerance, single=single is not None
+    )
 
 
 def _check_shape(system):
@@ -543,12 +587,21 @@ def _check_shape(system):
     if not isinstance(system, System):
         raise SystemDescriptionError("system", f"{type(system).__name__} is not a cosim.System")
     if not system.components:
-        raise SystemDescriptionError(f"system {system.name!r}", "has no components" + (
-            ": cosim.simulate runs it as the values of its connectors (cosim.no_fmu), there are no FMUs "
-            "to check" if system.system_connectors is not None else ""))
+        raise SystemDescriptionError(
+            f"system {system.name!r}",
+            "has no components"
+            + (
+                ": cosim.simulate runs it as the values of its connectors (cosim.no_fmu), there are no FMUs to check"
+                if system.system_connectors is not None
+                else ""
+            ),
+        )
     if system.single is not None and (len(system.components) != 1 or system.connections):
-        raise SystemDescriptionError(f"system {system.name!r}", "a single FMU (System.single) has "
-                                     "one component and no connections", "System.single = None")
+        raise SystemDescriptionError(
+            f"system {system.name!r}",
+            "a single FMU (System.single) has one component and no connections",
+            "System.single = None",
+        )
 
 
 def _experiment_times(system, single, start_time, stop_time):
@@ -559,12 +612,12 @@ def _experiment_times(system, single, start_time, stop_time):
     if t1 is None and single is not None:
         t1 = single.stop_time(t0)
     if t1 is None:
-        raise SystemDescriptionError("experiment", "no stop time: give stop_time= or a "
-                                     "DefaultExperiment stopTime in the system description")
+        raise SystemDescriptionError(
+            "experiment", "no stop time: give stop_time= or a DefaultExperiment stopTime in the system description"
+        )
     t1 = number("stop_time", t1, "experiment")
     if not math.isfinite(t0) or not math.isfinite(t1) or not t1 > t0:
-        raise SystemDescriptionError("experiment", f"stop time {t1!r} must be finite and after "
-                                     f"the start time {t0!r}")
+        raise SystemDescriptionError("experiment", f"stop time {t1!r} must be finite and after the start time {t0!r}")
     return t0, t1
 
 
@@ -597,10 +650,10 @@ def _resolve_components(system, notes):
 def _resolve_component(system, c, comps, used, notes):
     """One component: its name, its FMU (readable, runnable) and its declared connectors."""
     where = f"component {c.name!r}"
-    if not isinstance(c.name, str) or not c.name or c.name.startswith(".") or \
-            c.name.endswith(".") or ".." in c.name:
-        raise SystemDescriptionError(where, "a component name must be a non-empty string, "
-                                     "dots only between parts (sub.comp)")
+    if not isinstance(c.name, str) or not c.name or c.name.startswith(".") or c.name.endswith(".") or ".." in c.name:
+        raise SystemDescriptionError(
+            where, "a component name must be a non-empty string, dots only between parts (sub.comp)"
+        )
     if c.name in comps:
         raise SystemDescriptionError(where, "is defined twice")
     path = Path(c.fmu)
@@ -616,9 +669,15 @@ def _resolve_component(system, c, comps, used, notes):
     variables = {v.name: v for v in md.modelVariables}
     _check_connectors(c, path, md, variables, used, notes)
     return ResolvedComponent(
-        c.name, path, md, variables,
+        c.name,
+        path,
+        md,
+        variables,
         [v.name for v in md.modelVariables if v.causality == "input"],
-        _dependencies(md), [], {n: fmitypes.row_type(md, v) for n, v in variables.items()})
+        _dependencies(md),
+        [],
+        {n: fmitypes.row_type(md, v) for n, v in variables.items()},
+    )
 
 
 def _check_connectors(c, path, md, variables, used, notes):
@@ -637,10 +696,11 @@ def _check_connectors(c, path, md, variables, used, notes):
             continue
         if typ is not None and not fmitypes.declared_type_matches(typ, md, variables[cname]):
             fits = fmitypes.declared_types(md, variables[cname])
-            raise SystemDescriptionError(cwhere, f"type mismatch: declared {typ}, the FMU's "
-                                         f"variable is {variables[cname].type}",
-                                         f"FMI {'3.0' if fmitypes.is_fmi3(md) else '2.0'} {variables[cname].type}: ssc:"
-                                         + " or ssc:".join(fits))
+            raise SystemDescriptionError(
+                cwhere,
+                f"type mismatch: declared {typ}, the FMU's variable is {variables[cname].type}",
+                f"FMI {'3.0' if fmitypes.is_fmi3(md) else '2.0'} {variables[cname].type}: ssc:" + " or ssc:".join(fits),
+            )
 
 
 def _check_once_per_process(comps):
@@ -651,9 +711,11 @@ def _check_once_per_process(comps):
     for names in per_file.values():
         rc = comps[names[0]]
         if len(names) > 1 and rc.model_description.coSimulation.canBeInstantiatedOnlyOncePerProcess:
-            raise SystemDescriptionError(f"components {', '.join(map(repr, names))}",
-                                         f"{rc.fmu.name} can be instantiated only once per process",
-                                         "one instance of this FMU")
+            raise SystemDescriptionError(
+                f"components {', '.join(map(repr, names))}",
+                f"{rc.fmu.name} can be instantiated only once per process",
+                "one instance of this FMU",
+            )
 
 
 class _Resolver:
@@ -673,35 +735,47 @@ class _Resolver:
             return self.resolve_plain(path, what, arrays)
         comp, var = split_path(path, what, comps)
         if comp not in comps:
-            raise SystemDescriptionError(what, f"unknown component {comp!r}",
-                                         "components: " + ", ".join(comps))
+            raise SystemDescriptionError(what, f"unknown component {comp!r}", "components: " + ", ".join(comps))
         rc = comps[comp]
         if var not in rc.variables:
             names = sorted(rc.variables)
-            raise SystemDescriptionError(what, f"{comp} has no variable {var!r}",
-                                         "variables: " + ", ".join(names[:40]))
+            raise SystemDescriptionError(what, f"{comp} has no variable {var!r}", "variables: " + ", ".join(names[:40]))
         v = rc.variables[var]
         _check_usable(rc, v, what, arrays)
-        return ResolvedVariable(comp, var, v.valueReference, v.type, v.causality,
-                                v.variability or "continuous",
-                                _array_shape(rc, v, what) if arrays and getattr(v, "dimensions", None) else ())
+        return ResolvedVariable(
+            comp,
+            var,
+            v.valueReference,
+            v.type,
+            v.causality,
+            v.variability or "continuous",
+            _array_shape(rc, v, what) if arrays and getattr(v, "dimensions", None) else (),
+        )
 
     def resolve_plain(self, name, what, arrays=False):
         rc = self.comps[self.system.components[0].name]
         var = rc.variables.get(name) if isinstance(name, str) else None
         if var is None:
             prefix = rc.name + "."
-            if isinstance(name, str) and name.startswith(prefix) and name[len(prefix):] in rc.variables:
-                raise SystemDescriptionError(what, f"a single FMU's variables are named without "
-                                             f"the {prefix} prefix", repr(name[len(prefix):]))
+            if isinstance(name, str) and name.startswith(prefix) and name[len(prefix) :] in rc.variables:
+                raise SystemDescriptionError(
+                    what, f"a single FMU's variables are named without the {prefix} prefix", repr(name[len(prefix) :])
+                )
             names = sorted(rc.variables)
-            raise SystemDescriptionError(what, f"{rc.fmu.name} has no variable {name!r}",
-                                         "variables: " + ", ".join(names[:40]))
+            raise SystemDescriptionError(
+                what, f"{rc.fmu.name} has no variable {name!r}", "variables: " + ", ".join(names[:40])
+            )
         _check_usable(rc, var, what, arrays)
-        return ResolvedVariable(rc.name, var.name, var.valueReference, var.type, var.causality,
-                                var.variability or "continuous",
-                                _array_shape(rc, var, what) if arrays and getattr(var, "dimensions", None) else (),
-                                plain=True)
+        return ResolvedVariable(
+            rc.name,
+            var.name,
+            var.valueReference,
+            var.type,
+            var.causality,
+            var.variability or "continuous",
+            _array_shape(rc, var, what) if arrays and getattr(var, "dimensions", None) else (),
+            plain=True,
+        )
 
     def connector_unit(self, comp, name):
         decl = (self.by_name[comp].connectors or {}).get(name)
@@ -712,18 +786,28 @@ def _assign_parameters(system, parameters, resolver, notes):
     """Parameter values, the system's then the caller's, appended to the components' start
     values (converted to the variable's unit and type; a later value of one variable wins)."""
     single, comps = resolver.single, resolver.comps
-    values = [(k if single is not None else f"{c.name}.{k}", v,
-               f"parameter {c.name}.{k} of component {c.name!r}", k in c.bound, c.name)
-              for c in system.components for k, v in c.parameters.items()]
+    values = [
+        (
+            k if single is not None else f"{c.name}.{k}",
+            v,
+            f"parameter {c.name}.{k} of component {c.name!r}",
+            k in c.bound,
+            c.name,
+        )
+        for c in system.components
+        for k, v in c.parameters.items()
+    ]
     for k, v in (parameters or {}).items():
         values.append((k, v, f"parameter {k!r}", False, None))
     assigned = {}
     for path, value, what, soft, owner in values:
-        if soft and path[len(owner) + 1:] not in comps[owner].variables:
-            note = f"{what}: {comps[owner].fmu.name} has no variable {path[len(owner) + 1:]!r}; the SSD's " \
-                   "binding is ignored (SSP: names that match no variable are ignored)"
+        if soft and path[len(owner) + 1 :] not in comps[owner].variables:
+            note = (
+                f"{what}: {comps[owner].fmu.name} has no variable {path[len(owner) + 1 :]!r}; the SSD's "
+                "binding is ignored (SSP: names that match no variable are ignored)"
+            )
             notes.append(note)
-            warnings.warn(note, stacklevel=3)   # this, _check -> check, as before
+            warnings.warn(note, stacklevel=3)  # this, _check -> check, as before
             continue
         rv = resolver.resolve(path, what)
         assigned[(rv.component, rv.name)] = _parameter_value(rv, value, what, owner, resolver)
@@ -737,17 +821,23 @@ def _parameter_value(rv, value, what, owner, resolver):
     comps = resolver.comps
     var = comps[rv.component].variables[rv.name]
     if var.causality == "structuralParameter":
-        raise SystemDescriptionError(what, f"{rv.path} is a structural parameter, which FMI 3.0 sets in "
-                                     "configuration mode; the master does not use configuration mode",
-                                     "parameters, inputs, variables with initial exact or approx")
+        raise SystemDescriptionError(
+            what,
+            f"{rv.path} is a structural parameter, which FMI 3.0 sets in "
+            "configuration mode; the master does not use configuration mode",
+            "parameters, inputs, variables with initial exact or approx",
+        )
     if var.causality not in SETTABLE_CAUSALITIES and var.initial not in ("exact", "approx"):
-        raise SystemDescriptionError(what, f"{rv.path} (causality {var.causality}) cannot be set",
-                                     "settable: parameters, inputs, variables with initial "
-                                     "exact or approx")
+        raise SystemDescriptionError(
+            what,
+            f"{rv.path} (causality {var.causality}) cannot be set",
+            "settable: parameters, inputs, variables with initial exact or approx",
+        )
     unit = (resolver.by_name[rv.component].parameter_units or {}).get(rv.name) if owner == rv.component else None
     if unit and var.type in fmitypes.FLOAT_TYPES:
-        a, b = unit_conversion(unit, resolver.connector_unit(rv.component, rv.name) or variable_unit(var),
-                               resolver.units, what)
+        a, b = unit_conversion(
+            unit, resolver.connector_unit(rv.component, rv.name) or variable_unit(var), resolver.units, what
+        )
         value = a * float(value) + b
     return var, convert_value(var, value, what, comps[rv.component].model_description, rv.path)
 
@@ -765,16 +855,23 @@ def _resolve_connections(system, resolver):
         b = resolver.resolve(conn.end, what)
         a_var, b_var = _check_connection_ends(a, b, what, comps)
         a_md, b_md = comps[a.component].model_description, comps[b.component].model_description
-        op = resolve_transform(conn, a_var, b_var,
-                               conn.start_unit or resolver.connector_unit(a.component, a.name)
-                               or variable_unit(a_var),
-                               resolver.connector_unit(b.component, b.name) or variable_unit(b_var),
-                               resolver.units, what, a_md, b_md)
+        op = resolve_transform(
+            conn,
+            a_var,
+            b_var,
+            conn.start_unit or resolver.connector_unit(a.component, a.name) or variable_unit(a_var),
+            resolver.connector_unit(b.component, b.name) or variable_unit(b_var),
+            resolver.units,
+            what,
+            a_md,
+            b_md,
+        )
         if op is not None:
             transforms[(b.component, b.name)] = op
         if b.path in sources:
-            raise SystemDescriptionError(what, f"input {b.path} already has a source, "
-                                         f"{sources[b.path]}", "one source per input")
+            raise SystemDescriptionError(
+                what, f"input {b.path} already has a source, {sources[b.path]}", "one source per input"
+            )
         sources[b.path] = a.path
         connections.append((a, b))
     return connections, transforms
@@ -784,22 +881,27 @@ def _check_connection_ends(a, b, what, comps):
     """``(start ModelVariable, end ModelVariable)`` of a connection from the output ``a`` to the
     input ``b`` of one type (across FMI 2.0 and 3.0: the types that correspond)."""
     if a.causality != "output":
-        raise SystemDescriptionError(what, f"start {a.path} is an {a.causality}, not an output",
-                                     "a connection goes from an output to an input")
+        raise SystemDescriptionError(
+            what, f"start {a.path} is an {a.causality}, not an output", "a connection goes from an output to an input"
+        )
     if b.causality != "input":
-        raise SystemDescriptionError(what, f"end {b.path} is an {b.causality}, not an input",
-                                     "a connection goes from an output to an input")
+        raise SystemDescriptionError(
+            what, f"end {b.path} is an {b.causality}, not an input", "a connection goes from an output to an input"
+        )
     a_var = comps[a.component].variables[a.name]
     b_var = comps[b.component].variables[b.name]
     a_md, b_md = comps[a.component].model_description, comps[b.component].model_description
     if fmitypes.connect_key(a_md, a_var) != fmitypes.connect_key(b_md, b_var):
         same = fmitypes.is_fmi3(a_md) == fmitypes.is_fmi3(b_md)
         raise SystemDescriptionError(
-            what, f"type mismatch: {a.path} is {a.type if same else fmitypes.type_label(a_md, a_var)}, "
+            what,
+            f"type mismatch: {a.path} is {a.type if same else fmitypes.type_label(a_md, a_var)}, "
             f"{b.path} is {b.type if same else fmitypes.type_label(b_md, b_var)}",
-            "connect variables of one type" if same else
-            "connect variables of one type; across FMI 2.0 and 3.0: Real <-> Float64, "
-            "Integer <-> Int32, Boolean <-> Boolean, String <-> String")
+            "connect variables of one type"
+            if same
+            else "connect variables of one type; across FMI 2.0 and 3.0: Real <-> Float64, "
+            "Integer <-> Int32, Boolean <-> Boolean, String <-> String",
+        )
     return a_var, b_var
 
 
@@ -808,7 +910,7 @@ def _recorded(record, single, connections, resolver):
     (fmpy's), then the caller's, each once."""
     extra = []
     connected = {a.path for a, _ in connections}
-    if single is not None:                # fmpy's default outputs, then the caller's
+    if single is not None:  # fmpy's default outputs, then the caller's
         record = list(single.outputs) + list(record or ())
     for path in record or ():
         rv = resolver.resolve(path, f"recorded variable {path!r}", arrays=True)
@@ -822,21 +924,29 @@ def _check_interface(md, path, where):
     and FMI 3.0 FMUs that need clocks (event mode, scheduled execution)."""
     version = str(md.fmiVersion)
     if version not in ("2.0",) and not version.startswith("3."):
-        raise SystemDescriptionError(where, f"{path.name} is an FMI {version} FMU",
-                                     "FMI 2.0 or 3.0 co-simulation FMUs")
+        raise SystemDescriptionError(where, f"{path.name} is an FMI {version} FMU", "FMI 2.0 or 3.0 co-simulation FMUs")
     if md.coSimulation is None:
-        others = [k for k, a in (("Model Exchange", "modelExchange"),
-                                 ("Scheduled Execution", "scheduledExecution")) if getattr(md, a, None)]
-        raise SystemDescriptionError(where, f"{path.name} has no co-simulation interface (FMI {version}"
-                                     f"{', ' + ' and '.join(others) + ' only' if others else ''})",
-                                     "FMI 2.0 or 3.0 co-simulation FMUs")
+        others = [
+            k
+            for k, a in (("Model Exchange", "modelExchange"), ("Scheduled Execution", "scheduledExecution"))
+            if getattr(md, a, None)
+        ]
+        raise SystemDescriptionError(
+            where,
+            f"{path.name} has no co-simulation interface (FMI {version}"
+            f"{', ' + ' and '.join(others) + ' only' if others else ''})",
+            "FMI 2.0 or 3.0 co-simulation FMUs",
+        )
     if fmitypes.is_fmi3(md):
         clocked = [v.name for v in md.modelVariables if v.type == "Clock" or getattr(v, "clocks", None)]
         if clocked:
-            raise SystemDescriptionError(where, f"{path.name} has clocks ({', '.join(clocked[:5])}"
-                                         f"{' ...' if len(clocked) > 5 else ''}), which need event mode; "
-                                         "the master does not support clocks or event mode",
-                                         "FMI 3.0 co-simulation FMUs without clocks")
+            raise SystemDescriptionError(
+                where,
+                f"{path.name} has clocks ({', '.join(clocked[:5])}"
+                f"{' ...' if len(clocked) > 5 else ''}), which need event mode; "
+                "the master does not support clocks or event mode",
+                "FMI 3.0 co-simulation FMUs without clocks",
+            )
 
 
 def _array_shape(rc, var, what):
@@ -850,8 +960,11 @@ def _array_shape(rc, var, what):
         try:
             n = int(str(size).strip())
         except (TypeError, ValueError):
-            raise SystemDescriptionError(what, f"the size of the array {rc.name}.{var.name} is not known "
-                                         f"(Dimension {d.valueReference!r} has no start value)") from None
+            raise SystemDescriptionError(
+                what,
+                f"the size of the array {rc.name}.{var.name} is not known "
+                f"(Dimension {d.valueReference!r} has no start value)",
+            ) from None
         shape.append(n)
     return tuple(shape)
 
@@ -861,13 +974,19 @@ def _check_usable(rc, var, what, arrays=False):
     and Clock variables, and arrays (variables with Dimension elements) unless ``arrays``
     (recorded variables: one column per element)."""
     if var.type in fmitypes.UNSUPPORTED3:
-        raise SystemDescriptionError(what, f"{rc.name}.{var.name} is a {var.type} variable: "
-                                     f"{fmitypes.UNSUPPORTED3[var.type]}",
-                                     "Float32/64, Int8..UInt64, Boolean, String, Enumeration variables")
+        raise SystemDescriptionError(
+            what,
+            f"{rc.name}.{var.name} is a {var.type} variable: {fmitypes.UNSUPPORTED3[var.type]}",
+            "Float32/64, Int8..UInt64, Boolean, String, Enumeration variables",
+        )
     if getattr(var, "dimensions", None) and not arrays:
-        raise SystemDescriptionError(what, f"{rc.name}.{var.name} is an array ({len(var.dimensions)} "
-                                     "Dimension element(s)); the master connects and sets scalar "
-                                     "variables only (arrays can be recorded)", "scalar variables")
+        raise SystemDescriptionError(
+            what,
+            f"{rc.name}.{var.name} is an array ({len(var.dimensions)} "
+            "Dimension element(s)); the master connects and sets scalar "
+            "variables only (arrays can be recorded)",
+            "scalar variables",
+        )
 
 
 def _used_connectors(system):
@@ -891,8 +1010,11 @@ def check_fields(obj):
         for attr in ("parameters", "connectors", "parameter_units"):
             value = getattr(obj, attr)
             if not isinstance(value, abc.Mapping):
-                refuse(f"Component {obj.name!r} {attr}", value, "a mapping {name: value}"
-                       + (', e.g. {"k1": -2.0}' if attr == "parameters" else ""))
+                refuse(
+                    f"Component {obj.name!r} {attr}",
+                    value,
+                    "a mapping {name: value}" + (', e.g. {"k1": -2.0}' if attr == "parameters" else ""),
+                )
     elif isinstance(obj, Connection):
         for attr in ("start", "end"):
             value = getattr(obj, attr)
@@ -905,7 +1027,11 @@ def check_fields(obj):
                 refuse(f"{kind} {attr}", value, f"a list of cosim.{cls.__name__}")
             for item in value:
                 if not isinstance(item, cls):
-                    refuse(f"{kind} {attr}", item, f"a list of cosim.{cls.__name__}",
-                           f"the entry {show(item)} is not a cosim.{cls.__name__}")
+                    refuse(
+                        f"{kind} {attr}",
+                        item,
+                        f"a list of cosim.{cls.__name__}",
+                        f"the entry {show(item)} is not a cosim.{cls.__name__}",
+                    )
         if obj.archive_limits is not None and not isinstance(obj.archive_limits, files.ArchiveLimits):
             refuse(f"{kind} archive_limits", obj.archive_limits, "None or a cosim.files.ArchiveLimits")

@@ -1,6 +1,7 @@
 """``cstr-cosim bench``: our master against the FMI floor and fmpy's SSP runner, FMU load
 time, and sweep throughput on 1 and 2 Dask workers. Every figure is measured in the same
 run, medians of several repetitions; the targets are checked here, never in timed tests."""
+
 import json
 import statistics
 import time
@@ -19,15 +20,29 @@ from .fmu_sets import case_fmus, ensure_built
 from .row_status import RowStatus
 from .runner import versions
 
-TARGETS = {"master_over_floor": 1.15, "speedup_vs_simulate_ssp": 2.0, "sweep_efficiency_2_workers": 0.85,
-           "instances_128_over_8": 1.2, "run_all_over_cosim": 2.0, "memory_over_budget": 1.0,
-           "ring_8_sweeps_per_step": 5.0, "c_host_over_in_process": 1.3,
-           "variable_over_fixed_steps": 0.25}
+TARGETS = {
+    "master_over_floor": 1.15,
+    "speedup_vs_simulate_ssp": 2.0,
+    "sweep_efficiency_2_workers": 0.85,
+    "instances_128_over_8": 1.2,
+    "run_all_over_cosim": 2.0,
+    "memory_over_budget": 1.0,
+    "ring_8_sweeps_per_step": 5.0,
+    "c_host_over_in_process": 1.3,
+    "variable_over_fixed_steps": 0.25,
+}
 # the direction of each target: a measured value must be <= (max) or >= (min) it
-TARGET_KIND = {"master_over_floor": "max", "speedup_vs_simulate_ssp": "min", "sweep_efficiency_2_workers": "min",
-               "instances_128_over_8": "max", "run_all_over_cosim": "max", "memory_over_budget": "max",
-               "ring_8_sweeps_per_step": "max", "c_host_over_in_process": "max",
-               "variable_over_fixed_steps": "max"}
+TARGET_KIND = {
+    "master_over_floor": "max",
+    "speedup_vs_simulate_ssp": "min",
+    "sweep_efficiency_2_workers": "min",
+    "instances_128_over_8": "max",
+    "run_all_over_cosim": "max",
+    "memory_over_budget": "max",
+    "ring_8_sweeps_per_step": "max",
+    "c_host_over_in_process": "max",
+    "variable_over_fixed_steps": "max",
+}
 
 
 def ring_sweeps(fmu_dir, mix_fmu, steps=1000):
@@ -35,9 +50,15 @@ def ring_sweeps(fmu_dir, mix_fmu, steps=1000):
     is 0.5^8), driven through m0.u2 by the Reference FMU's smooth transition, which changes
     the ring's input at every step (h = 1 ms)."""
     from cosim.system import Component, Connection, System
+
     comps = [Component(f"m{i}", mix_fmu) for i in range(8)]
-    comps.append(Component("reference", Path(fmu_dir) / "Reference.fmu",
-                           {"kind": 2, "w2d_start": 0.0, "w2d_end": 1.0, "t_start": 0.0, "duration": steps * 1e-3}))
+    comps.append(
+        Component(
+            "reference",
+            Path(fmu_dir) / "Reference.fmu",
+            {"kind": 2, "w2d_start": 0.0, "w2d_end": 1.0, "t_start": 0.0, "duration": steps * 1e-3},
+        )
+    )
     conns = [Connection(f"m{i}.y", f"m{(i + 1) % 8}.u1") for i in range(8)]
     conns.append(Connection("reference.w2d", "m0.u2"))
     res = cosim.simulate(System(comps, conns, stop_time=steps * 1e-3, step_size=1e-3))
@@ -51,16 +72,25 @@ def run_all_over_cosim(artifacts):
     import subprocess
     import sys
     import tempfile
+
     with tempfile.TemporaryDirectory(prefix="cstr_bench_run_") as tmp:
         shutil.copytree(Path(artifacts) / "fmus", Path(tmp) / "fmus")
         shutil.copytree(Path(artifacts) / "ssp", Path(tmp) / "ssp")
         start = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", tmp, "run"], check=True,
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        subprocess.run(
+            [sys.executable, "-m", "cstr_cosim", "--artifacts", tmp, "run"],
+            check=True,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         run_all = time.perf_counter() - start
         start = time.perf_counter()
-        out = subprocess.run([sys.executable, "-m", "cstr_cosim.bench_cosim_only", str(Path(tmp) / "fmus")], check=True,
-                             capture_output=True, text=True).stdout
+        out = subprocess.run(
+            [sys.executable, "-m", "cstr_cosim.bench_cosim_only", str(Path(tmp) / "fmus")],
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout
         cosim_only = time.perf_counter() - start
     return run_all, cosim_only, int(out.split()[-1])
 
@@ -73,19 +103,27 @@ def memory_peaks(fmu_dir, steps=10**6):
     import tempfile
 
     def peak(n, out="-", every="-"):
-        got = subprocess.run([sys.executable, "-m", "cstr_cosim.bench_memory", str(fmu_dir), str(n), out, every],
-                             check=True, capture_output=True, text=True).stdout.split()
+        got = subprocess.run(
+            [sys.executable, "-m", "cstr_cosim.bench_memory", str(fmu_dir), str(n), out, every],
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout.split()
         return int(got[0]), int(got[1]), int(got[2])
 
     with tempfile.TemporaryDirectory(prefix="cstr_bench_mem_") as tmp:
         base = peak(1000)[2]
         out = {}
-        for label, args in (("memory", ()), ("output_file", (f"{tmp}/r.csv",)),
-                            ("output_interval", ("-", "0.1"))):
+        for label, args in (("memory", ()), ("output_file", (f"{tmp}/r.csv",)), ("output_interval", ("-", "0.1"))):
             rows, cols, rss = peak(steps, *args)
             budget = 1.5 * rows * cols * 8 + 5 * 2**20
-            out[label] = {"rows": rows, "columns": cols, "above_1000_steps_bytes": rss - base,
-                          "budget_bytes": budget, "ratio": (rss - base) / budget}
+            out[label] = {
+                "rows": rows,
+                "columns": cols,
+                "above_1000_steps_bytes": rss - base,
+                "budget_bytes": budget,
+                "ratio": (rss - base) / budget,
+            }
     return out
 
 
@@ -95,9 +133,13 @@ def instances_floor_cost(fmu_dir, n, steps=1000):
     of the growth with the number of instances is the FMUs' own."""
     from cosim.fmi import Extractions
     from cosim.system import Component, Connection, System
+
     comps = [Component(f"r{i}", Path(fmu_dir) / "Reactor.fmu") for i in range(n)]
-    resolved = check(System(comps, [Connection(f"r{i}.w1", f"r{i + 1}.u") for i in range(n - 1)],
-                            stop_time=steps * 1e-3, step_size=1e-3))
+    resolved = check(
+        System(
+            comps, [Connection(f"r{i}.w1", f"r{i + 1}.u") for i in range(n - 1)], stop_time=steps * 1e-3, step_size=1e-3
+        )
+    )
     extractions = Extractions()
     insts = [instantiate_fmu(resolved.components[f"r{i}"], extractions=extractions) for i in range(n)]
     try:
@@ -109,8 +151,7 @@ def instances_floor_cost(fmu_dir, n, steps=1000):
             inst.fmu.exitInitializationMode()
         v = resolved.components["r0"].variables
         w1, u, buf = (c_uint * 1)(v["w1"].valueReference), (c_uint * 1)(v["u"].valueReference), (c_double * 1)()
-        links = [(insts[i].get_real, insts[i].handle, insts[i + 1].set_real, insts[i + 1].handle)
-                 for i in range(n - 1)]
+        links = [(insts[i].get_real, insts[i].handle, insts[i + 1].set_real, insts[i + 1].handle) for i in range(n - 1)]
         steppers = [(inst.do_step, inst.handle) for inst in insts]
         start = time.perf_counter()
         for k in range(steps):
@@ -131,10 +172,10 @@ def instances_step_cost(fmu_dir, n, steps=1000):
     """Seconds per component and macro step for ``n`` instances of Reactor.fmu in a chain
     (reactor_i.w1 -> reactor_i+1.u), and the setup time (load + instantiate + initialize)."""
     from cosim.system import Component, Connection, System
+
     comps = [Component(f"r{i}", Path(fmu_dir) / "Reactor.fmu") for i in range(n)]
     conns = [Connection(f"r{i}.w1", f"r{i + 1}.u") for i in range(n - 1)]
-    res = cosim.simulate(System(comps, conns, stop_time=steps * 1e-3, step_size=1e-3),
-                         parameters={"r0.u": 0.5})
+    res = cosim.simulate(System(comps, conns, stop_time=steps * 1e-3, step_size=1e-3), parameters={"r0.u": 0.5})
     setup = res.stats["wall_time"] - res.stats["loop_time"]
     return res.stats["loop_time"] / res.stats["steps"] / n, setup
 
@@ -165,21 +206,28 @@ def variable_step_economy(fmu_dir, fixed_steps=(10000, 20000, 40000, 80000)):
     import math
     import numpy as np
     from cstr_sfl import references as R
+
     case, system, params = _case2(fmu_dir)
     exp = case.experiment
     t1 = exp["stop_time"]
 
     def error(res):
-        cf = R.closed_form(case.plant_parameters(), case.controller_parameters(), tuple(case.plant["w0"]),
-                           res["time"], case.reference_trajectory())
+        cf = R.closed_form(
+            case.plant_parameters(),
+            case.controller_parameters(),
+            tuple(case.plant["w0"]),
+            res["time"],
+            case.reference_trajectory(),
+        )
         return float(max(np.max(np.abs(res["reactor.w1"] - cf.w1)), np.max(np.abs(res["reactor.w2"] - cf.w2))))
 
     with warnings.catch_warnings():
         # the defaults' min_step is the fixed step, which case 2 reaches over the tolerance
         # (said by a MinStepWarning); the bench reports the error itself, against the closed form
         warnings.simplefilter("ignore", cosim.MinStepWarning)
-        var = cosim.simulate(system, run=cosim.RunSettings(parameters=params, stop_time=t1),
-                             algorithm=case2_variable_step(system))
+        var = cosim.simulate(
+            system, run=cosim.RunSettings(parameters=params, stop_time=t1), algorithm=case2_variable_step(system)
+        )
     e_var = error(var)
     fixed = []
     for n in fixed_steps:
@@ -193,16 +241,20 @@ def variable_step_economy(fmu_dir, fixed_steps=(10000, 20000, 40000, 80000)):
             slope = (math.log(e1) - math.log(e0)) / (math.log(n1) - math.log(n0))
             equal = n0 * math.exp((math.log(e_var) - math.log(e0)) / slope)
     if equal is None and fixed[0][1] <= e_var:
-        equal = fixed[0][0] * fixed[0][1] / e_var          # first order below the coarsest run
+        equal = fixed[0][0] * fixed[0][1] / e_var  # first order below the coarsest run
     if equal is None:
-        equal = fixed[-1][0] * fixed[-1][1] / e_var        # first order beyond the finest run
-    return {"variable_steps": var.stats["steps"], "variable_rejected": var.stats["rejected"],
-            "variable_error": e_var, "variable_settings": {k: var.settings[k] for k in
-                                                           ("rtol", "atol", "min_step", "max_step")},
-            "fixed": [{"steps": n, "error": e} for n, e in fixed], "fixed_steps_for_equal_error": equal,
-            "ratio": var.stats["steps"] / equal,
-            # each accepted step is one step H and two of H/2 (step doubling): per component
-            "do_step_calls_ratio": var.stats["do_step_calls"] / len(system.components) / equal}
+        equal = fixed[-1][0] * fixed[-1][1] / e_var  # first order beyond the finest run
+    return {
+        "variable_steps": var.stats["steps"],
+        "variable_rejected": var.stats["rejected"],
+        "variable_error": e_var,
+        "variable_settings": {k: var.settings[k] for k in ("rtol", "atol", "min_step", "max_step")},
+        "fixed": [{"steps": n, "error": e} for n, e in fixed],
+        "fixed_steps_for_equal_error": equal,
+        "ratio": var.stats["steps"] / equal,
+        # each accepted step is one step H and two of H/2 (step doubling): per component
+        "do_step_calls_ratio": var.stats["do_step_calls"] / len(system.components) / equal,
+    }
 
 
 def master_step_cost(fmu_dir):
@@ -269,6 +321,7 @@ def compile_step_host(dest):
     import shutil
     import subprocess
     from importlib import resources
+
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         return None
@@ -284,6 +337,7 @@ def compile_step_host(dest):
 def _reactor_unzipped(fmu_dir, where):
     import zipfile
     from fmpy import read_model_description
+
     fmu = Path(fmu_dir) / "Reactor.fmu"
     with zipfile.ZipFile(fmu) as z:
         z.extractall(where)
@@ -297,12 +351,28 @@ def c_host_step_cost(exe, fmu_dir, workdir):
     a C program run with an empty environment (``env -i``: no preload, no PYTHONHOME), and the
     last outputs."""
     import subprocess
+
     where = Path(workdir) / "Reactor"
     md, vr = _reactor_unzipped(fmu_dir, where)
     lib = where / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
-    out = subprocess.run([str(exe), str(lib), md.guid, (where / "resources").as_uri(), str(C_HOST_STEPS), "0.001",
-                          str(vr["u"]), "0.5", str(vr["w1"]), str(vr["w2"])], env={}, capture_output=True,
-                         text=True, timeout=600)
+    out = subprocess.run(
+        [
+            str(exe),
+            str(lib),
+            md.guid,
+            (where / "resources").as_uri(),
+            str(C_HOST_STEPS),
+            "0.001",
+            str(vr["u"]),
+            "0.5",
+            str(vr["w1"]),
+            str(vr["w2"]),
+        ],
+        env={},
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     if out.returncode != 0:
         raise RuntimeError(f"the C host failed (exit {out.returncode}): {out.stderr.strip()[-500:]}")
     cost, w1, w2 = out.stdout.split()
@@ -314,11 +384,13 @@ def in_process_step_cost(fmu_dir):
     import shutil
     import tempfile
     from fmpy.fmi2 import FMU2Slave
+
     where = tempfile.mkdtemp(prefix="cstr-bench-")
     try:
         md, vr = _reactor_unzipped(fmu_dir, where)
-        fmu = FMU2Slave(guid=md.guid, unzipDirectory=where, modelIdentifier=md.coSimulation.modelIdentifier,
-                        instanceName="bench")
+        fmu = FMU2Slave(
+            guid=md.guid, unzipDirectory=where, modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench"
+        )
         fmu.instantiate()
         try:
             fmu.setupExperiment(startTime=0.0)
@@ -327,7 +399,7 @@ def in_process_step_cost(fmu_dir):
             fmu.exitInitializationMode()
             u_ref, w_ref = (c_uint * 1)(vr["u"]), (c_uint * 2)(vr["w1"], vr["w2"])
             u, w = (c_double * 1)(0.5), (c_double * 2)()
-            lib = fmu.dll                           # the raw ctypes functions, no status wrapper
+            lib = fmu.dll  # the raw ctypes functions, no status wrapper
             sr, st, gr, c = lib.fmi2SetReal, lib.fmi2DoStep, lib.fmi2GetReal, fmu.component
             n, h = C_HOST_STEPS, 1e-3
             start = time.perf_counter()
@@ -346,6 +418,7 @@ def in_process_step_cost(fmu_dir):
 
 def simulate_ssp_time(ssp):
     from fmpy.ssp.simulation import simulate_ssp
+
     start = time.perf_counter()
     simulate_ssp(str(ssp), stop_time=10.0, step_size=1e-3)
     return time.perf_counter() - start
@@ -378,13 +451,15 @@ def sweep_rates(fmu_dir, workers, runs=48, repeats=3):
     from .studies import load_study
     from .study_executors import blob
     from .study_tasks import prepare, run_task
+
     tasks, files = prepare(load_study("mismatch"), fmu_dir)
     batch = tasks[:runs]
     rates = []
     with open_client(workers=workers) as client:
-        blobs = {d: client.submit(blob, Path(p).read_bytes(), key=f"cstr-fmu-{d}", pure=False)
-                 for d, p in files.items()}
-        client.gather(client.map(run_task, batch[:2 * workers], blobs=blobs, pure=False))   # warm every worker
+        blobs = {
+            d: client.submit(blob, Path(p).read_bytes(), key=f"cstr-fmu-{d}", pure=False) for d, p in files.items()
+        }
+        client.gather(client.map(run_task, batch[: 2 * workers], blobs=blobs, pure=False))  # warm every worker
         for _ in range(repeats):
             start = time.perf_counter()
             rows = client.gather(client.map(run_task, batch, blobs=blobs, pure=False))
@@ -401,6 +476,7 @@ def process_ceiling(fmu_dir, runs=24):
     scheduler's scaling efficiency on this workload here."""
     import subprocess
     import sys
+
     cmd = [sys.executable, "-m", "cstr_cosim.bench_ceiling", str(fmu_dir), str(runs)]
     alone = float(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout)
     procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True) for _ in range(2)]
@@ -438,8 +514,9 @@ def _master_and_floor(fmu_dir, repeats, log):
         whole.append(w)
         floor.append(f)
         if i == 0 and (final[0], final[1]) != (float(res["reactor.w1"][-1]), float(res["reactor.w2"][-1])):
-            raise RuntimeError(f"the floor loop and the master disagree: {final} vs "
-                               f"{(res['reactor.w1'][-1], res['reactor.w2'][-1])}")
+            raise RuntimeError(
+                f"the floor loop and the master disagree: {final} vs {(res['reactor.w1'][-1], res['reactor.w2'][-1])}"
+            )
         log(f"  repetition {i + 1}/{repeats}: master {m * 1e6:.2f} us/step, floor {f * 1e6:.2f} us/step")
     return {"master": master, "floor": floor, "whole": whole}
 
@@ -448,12 +525,13 @@ def _c_host_and_in_process(fmu_dir, repeats, log):
     """The Reactor's step cost in the C host and in this process, interleaved (none without a
     C compiler); their final states must agree."""
     import tempfile
+
     c_host, in_proc = [], []
     with tempfile.TemporaryDirectory(prefix="cstr-bench-c-") as tmp:
         exe = compile_step_host(tmp)
         if exe is None:
             log("  C host: no C compiler, not measured")
-        for i in range(max(3, repeats) if exe else 0):   # interleaved
+        for i in range(max(3, repeats) if exe else 0):  # interleaved
             ch, ch_final = c_host_step_cost(exe, fmu_dir, Path(tmp) / f"run{i}")
             ip, ip_final = in_process_step_cost(fmu_dir)
             if ch_final != ip_final:
@@ -468,7 +546,7 @@ def _ssp_and_loads(fmu_dir, ssp, repeats):
     """fmpy's SSP runner against ours on the closed-loop SSP (after a warm-up of both), and
     the FMUs' load times."""
     ssp_fmpy, ssp_ours = [], []
-    simulate_ssp_time(ssp)                     # warm-up of both (imports, first loads)
+    simulate_ssp_time(ssp)  # warm-up of both (imports, first loads)
     master_ssp_time(ssp)
     for _ in range(max(3, repeats)):
         ssp_fmpy.append(simulate_ssp_time(ssp))
@@ -479,7 +557,7 @@ def _ssp_and_loads(fmu_dir, ssp, repeats):
 def _instances(fmu_dir, repeats):
     """Chains of 8 and 128 Reactors, on the master and on the floor, interleaved."""
     out = {"inst8": [], "inst128": [], "floor8": [], "floor128": []}
-    for _ in range(max(3, repeats)):                 # interleaved: drift hits all alike
+    for _ in range(max(3, repeats)):  # interleaved: drift hits all alike
         out["inst8"].append(instances_step_cost(fmu_dir, 8))
         out["inst128"].append(instances_step_cost(fmu_dir, 128))
         out["floor8"].append(instances_floor_cost(fmu_dir, 8))
@@ -491,16 +569,21 @@ def _loops_and_sweeps(artifacts, fmu_dir, sweep_runs, repeats, log):
     """The ring's loop sweeps, the study's runs per second on 1 and 2 workers, two processes
     without Dask, the variable-step economy."""
     from .fmu_build.build import BENCH_FMUS, build_spec
+
     mix = build_spec(BENCH_FMUS["Mix"], Path(artifacts) / "bench" / "fmus")
     out = {"ring": ring_sweeps(fmu_dir, mix)}
     out["rates1"] = sweep_rates(fmu_dir, 1, sweep_runs, max(1, min(3, repeats)))
     out["rates2"] = sweep_rates(fmu_dir, 2, sweep_runs, max(1, min(3, repeats)))
     out["ceiling"] = process_ceiling(fmu_dir, max(4, sweep_runs // 2))
     economy = out["economy"] = variable_step_economy(fmu_dir)
-    log(f"  variable step: {economy['variable_steps']} steps, error {economy['variable_error']:.3g}; "
-        f"fixed steps for that error {economy['fixed_steps_for_equal_error']:.0f}")
-    log(f"  sweep: {statistics.median(out['rates1']):.2f} runs/s on 1 worker, "
-        f"{statistics.median(out['rates2']):.2f} runs/s on 2 workers")
+    log(
+        f"  variable step: {economy['variable_steps']} steps, error {economy['variable_error']:.3g}; "
+        f"fixed steps for that error {economy['fixed_steps_for_equal_error']:.0f}"
+    )
+    log(
+        f"  sweep: {statistics.median(out['rates1']):.2f} runs/s on 1 worker, "
+        f"{statistics.median(out['rates2']):.2f} runs/s on 2 workers"
+    )
     return out
 
 
@@ -537,39 +620,65 @@ def _bench_doc(m):
         "instances_master_over_floor_128": med(c for c, _ in inst128) / med(m["floor128"]),
         "setup_8_instances_s": med(s for _, s in inst8),
         "setup_128_instances_s": med(s for _, s in inst128),
-        "two_processes_without_dask_runs_per_s": {"one": alone, "two": pair,
-                                                  "efficiency": pair / (2 * alone)},
+        "two_processes_without_dask_runs_per_s": {"one": alone, "two": pair, "efficiency": pair / (2 * alone)},
         "variable_step": economy,
         "variable_over_fixed_steps": economy["ratio"],
         "c_host_step_s": med(c_host) if c_host else None,
         "in_process_step_s": med(in_proc) if in_proc else None,
         "c_host_over_in_process": med(c_host) / med(in_proc) if c_host else None,
-        "raw": {"c_host_step_s": c_host, "in_process_step_s": in_proc, "master_step_s": m["master"],
-                "floor_step_s": m["floor"], "master_simulate_s": m["whole"],
-                "simulate_ssp_s": m["ssp_fmpy"], "master_on_ssp_s": m["ssp_ours"], "fmu_load_s": m["loads"],
-                "sweep_runs_per_s_1_worker": m["rates1"], "sweep_runs_per_s_2_workers": m["rates2"]},
+        "raw": {
+            "c_host_step_s": c_host,
+            "in_process_step_s": in_proc,
+            "master_step_s": m["master"],
+            "floor_step_s": m["floor"],
+            "master_simulate_s": m["whole"],
+            "simulate_ssp_s": m["ssp_fmpy"],
+            "master_on_ssp_s": m["ssp_ours"],
+            "fmu_load_s": m["loads"],
+            "sweep_runs_per_s_1_worker": m["rates1"],
+            "sweep_runs_per_s_2_workers": m["rates2"],
+        },
     }
 
 
 def _bench_setup(repeats, sweep_runs, memory_steps):
-    return {"targets": TARGETS,
-            "setup": {"case": "case2", "stop_time": 10.0, "step_size": 1e-3, "method": "gauss-seidel",
-                      "repeats": repeats, "sweep_runs": sweep_runs, "memory_steps": memory_steps},
-            "versions": versions()}
+    return {
+        "targets": TARGETS,
+        "setup": {
+            "case": "case2",
+            "stop_time": 10.0,
+            "step_size": 1e-3,
+            "method": "gauss-seidel",
+            "repeats": repeats,
+            "sweep_runs": sweep_runs,
+            "memory_steps": memory_steps,
+        },
+        "versions": versions(),
+    }
 
 
 # the order of bench.json's "meets_targets"
-MEETS_ORDER = ("master_over_floor", "speedup_vs_simulate_ssp", "sweep_efficiency_2_workers",
-               "instances_128_over_8", "run_all_over_cosim", "memory_over_budget",
-               "ring_8_sweeps_per_step", "variable_over_fixed_steps", "c_host_over_in_process")
+MEETS_ORDER = (
+    "master_over_floor",
+    "speedup_vs_simulate_ssp",
+    "sweep_efficiency_2_workers",
+    "instances_128_over_8",
+    "run_all_over_cosim",
+    "memory_over_budget",
+    "ring_8_sweeps_per_step",
+    "variable_over_fixed_steps",
+    "c_host_over_in_process",
+)
 
 
 def _meets_targets(doc):
     """``{target: met}``: each figure <= (max) or >= (min) its target; not met when it was not
     measured (the C host without a C compiler)."""
+
     def met(name):
         value, target = doc[name], TARGETS[name]
         return value is not None and (value <= target if TARGET_KIND[name] == "max" else value >= target)
+
     return {name: met(name) for name in MEETS_ORDER}
 
 
@@ -589,15 +698,19 @@ def _step_rows(doc):
         ("master / floor", f"{doc['master_over_floor']:.3f}  (target <= {TARGETS['master_over_floor']})"),
         ("fmpy simulate_ssp, 10 s at 1 ms", f"{doc['simulate_ssp_s']:.3f} s"),
         ("cosim.simulate on the same .ssp", f"{doc['master_on_ssp_s']:.3f} s"),
-        ("speedup vs simulate_ssp",
-         f"{doc['speedup_vs_simulate_ssp']:.2f}x  (target >= {TARGETS['speedup_vs_simulate_ssp']})"),
+        (
+            "speedup vs simulate_ssp",
+            f"{doc['speedup_vs_simulate_ssp']:.2f}x  (target >= {TARGETS['speedup_vs_simulate_ssp']})",
+        ),
     ]
     if doc.get("c_host_over_in_process") is not None:
         rows += [
             ("Reactor step in a C host (env -i, no preload)", f"{doc['c_host_step_s'] * us:.2f} us"),
             ("the same loop in-process (ctypes)", f"{doc['in_process_step_s'] * us:.2f} us"),
-            ("C host / in-process",
-             f"{doc['c_host_over_in_process']:.3f}  (target <= {TARGETS['c_host_over_in_process']})"),
+            (
+                "C host / in-process",
+                f"{doc['c_host_over_in_process']:.3f}  (target <= {TARGETS['c_host_over_in_process']})",
+            ),
         ]
     else:
         rows += [("Reactor step in a C host", "not measured (no C compiler)")]
@@ -608,9 +721,11 @@ def _run_rows(doc):
     """Loading, the ring, a whole run, the variable step, memory."""
     rows = [(f"load + instantiate {k}", f"{v * 1e3:.1f} ms") for k, v in doc["fmu_load_instantiate_s"].items()]
     rows += [
-        ("ring of 8 feedthrough FMUs, sweeps per step",
-         f"{doc['ring_8_sweeps_per_step']:.2f} (most {doc['ring_8_sweeps_max']}; "
-         f"target <= {TARGETS['ring_8_sweeps_per_step']})"),
+        (
+            "ring of 8 feedthrough FMUs, sweeps per step",
+            f"{doc['ring_8_sweeps_per_step']:.2f} (most {doc['ring_8_sweeps_max']}; "
+            f"target <= {TARGETS['ring_8_sweeps_per_step']})",
+        ),
         ("cstr-cosim run (all cases, new process)", f"{doc['run_all_s']:.2f} s"),
         (f"the same {doc['run_all_steps']} steps co-simulated alone", f"{doc['cosim_only_s']:.2f} s"),
         ("run / co-simulation", f"{doc['run_all_over_cosim']:.2f}  (target <= {TARGETS['run_all_over_cosim']})"),
@@ -619,14 +734,23 @@ def _run_rows(doc):
         v = doc["variable_step"]
         rows += [
             ("variable step, defaults (case 2, 10 s)", f"{v['variable_steps']} steps, error {v['variable_error']:.3g}"),
-            ("fixed steps for the same error", f"{v['fixed_steps_for_equal_error']:.0f} "
-             f"(fmi2DoStep calls variable / fixed {v['do_step_calls_ratio']:.3f})"),
-            ("variable / fixed steps", f"{doc['variable_over_fixed_steps']:.3f}  (target <= "
-             f"{TARGETS['variable_over_fixed_steps']})"),
+            (
+                "fixed steps for the same error",
+                f"{v['fixed_steps_for_equal_error']:.0f} "
+                f"(fmi2DoStep calls variable / fixed {v['do_step_calls_ratio']:.3f})",
+            ),
+            (
+                "variable / fixed steps",
+                f"{doc['variable_over_fixed_steps']:.3f}  (target <= {TARGETS['variable_over_fixed_steps']})",
+            ),
         ]
-    rows += [(f"peak memory above 1000 steps, {m['rows'] - 1} steps, {k.replace('_', ' ')}",
-              f"{m['above_1000_steps_bytes'] / 2**20:.1f} MiB (budget {m['budget_bytes'] / 2**20:.1f} MiB)")
-             for k, m in doc["memory"].items()]
+    rows += [
+        (
+            f"peak memory above 1000 steps, {m['rows'] - 1} steps, {k.replace('_', ' ')}",
+            f"{m['above_1000_steps_bytes'] / 2**20:.1f} MiB (budget {m['budget_bytes'] / 2**20:.1f} MiB)",
+        )
+        for k, m in doc["memory"].items()
+    ]
     return rows
 
 
@@ -639,16 +763,22 @@ def _scale_rows(doc):
         ("128 / 8 instances", f"{doc['instances_128_over_8']:.3f}  (target <= {TARGETS['instances_128_over_8']})"),
         ("the same on the FMI floor (the FMUs' own growth)", f"{doc['floor_128_over_8']:.3f}"),
         ("master / floor at 128 instances", f"{doc['instances_master_over_floor_128']:.3f}"),
-        ("setup, 8 / 128 instances",
-         f"{doc['setup_8_instances_s'] * 1e3:.0f} / {doc['setup_128_instances_s'] * 1e3:.0f} ms"),
+        (
+            "setup, 8 / 128 instances",
+            f"{doc['setup_8_instances_s'] * 1e3:.0f} / {doc['setup_128_instances_s'] * 1e3:.0f} ms",
+        ),
     ]
     rows += [
         ("sweep, 1 worker", f"{doc['sweep_runs_per_s_1_worker']:.2f} runs/s"),
         ("sweep, 2 workers", f"{doc['sweep_runs_per_s_2_workers']:.2f} runs/s"),
-        ("scaling efficiency, 2 workers",
-         f"{doc['sweep_efficiency_2_workers']:.3f}  (target >= {TARGETS['sweep_efficiency_2_workers']})"),
-        ("same runs, 2 plain processes, no Dask",
-         f"{doc['two_processes_without_dask_runs_per_s']['efficiency']:.3f} efficiency (this machine's ceiling)"),
+        (
+            "scaling efficiency, 2 workers",
+            f"{doc['sweep_efficiency_2_workers']:.3f}  (target >= {TARGETS['sweep_efficiency_2_workers']})",
+        ),
+        (
+            "same runs, 2 plain processes, no Dask",
+            f"{doc['two_processes_without_dask_runs_per_s']['efficiency']:.3f} efficiency (this machine's ceiling)",
+        ),
     ]
     return rows
 

@@ -1,6 +1,7 @@
 """One run of a case: its closed loop co-simulated (complete or raised), its trace, metrics and
 claims, and its references (continuous and sampled-data, on the same output times) - what
 ``cstr-cosim run``, the studies and the benchmark share."""
+
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,7 @@ import cosim
 from cosim.errors import Status
 
 from .metrics import trace_metrics
+
 
 def require_complete(res, output_file=None):
     """A case run must reach its stop time: an FMU that ended the simulation itself (status
@@ -29,10 +31,18 @@ def case_system(case, fmus):
     """The closed loop of ``case`` on the FMU files ``fmus`` (``{role: path}``, see
     :func:`case_fmus`)."""
     from .fmu_build.closed_loop import wiring
-    roles = ["reactor", "controller"] + (["sensor"] if case.sensor else []) + \
-        (["reference"] if case.uses_reference_fmu else [])
-    return wiring({role: fmus[role] for role in roles}, f"CSTR_{case.name}",
-                  case.experiment["stop_time"], case.experiment["step_size"])
+
+    roles = (
+        ["reactor", "controller"]
+        + (["sensor"] if case.sensor else [])
+        + (["reference"] if case.uses_reference_fmu else [])
+    )
+    return wiring(
+        {role: fmus[role] for role in roles},
+        f"CSTR_{case.name}",
+        case.experiment["stop_time"],
+        case.experiment["step_size"],
+    )
 
 
 def simulate_run(case, fmus, plant=None, controller=None, *, output_file=None, progress=None):
@@ -42,18 +52,23 @@ def simulate_run(case, fmus, plant=None, controller=None, *, output_file=None, p
     plant = case.plant if plant is None else plant
     controller = case.controller if controller is None else controller
     exp = case.experiment
-    run = cosim.RunSettings(parameters=case.fmu_parameters(plant, controller),
-                            output_interval=exp.get("output_interval"))
-    res = cosim.simulate(case_system(case, fmus), run=run, algorithm=cosim.FixedStep(method=exp["method"]),
-                         output_file=output_file, progress=progress)
+    run = cosim.RunSettings(
+        parameters=case.fmu_parameters(plant, controller), output_interval=exp.get("output_interval")
+    )
+    res = cosim.simulate(
+        case_system(case, fmus),
+        run=run,
+        algorithm=cosim.FixedStep(method=exp["method"]),
+        output_file=output_file,
+        progress=progress,
+    )
     require_complete(res, output_file)
     return res
 
 
 def run_trace(res):
     """A run's result as ``{time, w1, w2, u}``."""
-    return {"time": res["time"], "w1": res["reactor.w1"], "w2": res["reactor.w2"],
-            "u": res["controller.u"]}
+    return {"time": res["time"], "w1": res["reactor.w1"], "w2": res["reactor.w2"], "u": res["controller.u"]}
 
 
 def reference_dict(tr):
@@ -68,14 +83,22 @@ def run_metrics(case, res, plant=None):
     ref = case.reference_trajectory()
     t = res["time"]
     w2d = np.array([ref(x)[0] for x in t])
-    return trace_metrics(t, res["reactor.w1"], res["reactor.w2"], res["controller.u"], w2d,
-                         start=case.step_time(), targets=case.targets(plant)), w2d
+    return trace_metrics(
+        t,
+        res["reactor.w1"],
+        res["reactor.w2"],
+        res["controller.u"],
+        w2d,
+        start=case.step_time(),
+        targets=case.targets(plant),
+    ), w2d
 
 
 def output_times(case):
     """The times the co-simulation of ``case`` records: ``k*h`` for every ``every``-th step
     (as the master computes them), then the stop time."""
     from cosim.schedule import grid_steps
+
     exp = case.experiment
     h, stop = exp["step_size"], exp["stop_time"]
     n = grid_steps(0.0, stop, h)
@@ -87,7 +110,8 @@ def case_references(case, run_name, law=None):
     """The continuous reference on the output times and the sampled-data reference of one run
     of ``case`` (``law`` overrides the run's, e.g. "paper"). Needs only the case: it can run in
     another process while the co-simulation runs here."""
-    from cstr_sfl import references as R            # scipy: only where references are computed
+    from cstr_sfl import references as R  # scipy: only where references are computed
+
     plant, controller = case.runs()[run_name]
     exp = case.experiment
     pp, cp = case.plant_parameters(plant), case.controller_parameters(controller, plant)
@@ -95,8 +119,11 @@ def case_references(case, run_name, law=None):
     law = law or controller["law"]
     times = output_times(case)
     cont = R.continuous(pp, cp, plant["w0"], times, ref, law=law)
-    samp = None if law == "paper" else \
-        R.sampled(pp, cp, plant["w0"], 0.0, exp["stop_time"], exp["step_size"], ref, law=law)
+    samp = (
+        None
+        if law == "paper"
+        else R.sampled(pp, cp, plant["w0"], 0.0, exp["stop_time"], exp["step_size"], ref, law=law)
+    )
     return times, cont, samp
 
 
@@ -104,6 +131,7 @@ def setpoints(case, times):
     """``{"w1d", "w2d"}``: the setpoint of w2 at ``times`` and the plant's steady state of w1
     that belongs to it (``w1 = (w2d + Da2*w2d**2)/Da1`` for the real plant)."""
     from cstr_sfl.plant import steady_state
+
     ref = case.reference_trajectory()
     pp = case.plant_parameters()
     w2d = np.array([ref(t)[0] for t in times])
@@ -121,9 +149,13 @@ def lookup(metrics, dotted):
 def evaluate_claim(claim, metrics):
     """A claim of the paper ``{text, metric, min, max}`` beside the measured value (a claim
     on a settling time that was never reached does not hold)."""
-    value = lookup(metrics, claim["metric"])          # None: a settling time never reached
+    value = lookup(metrics, claim["metric"])  # None: a settling time never reached
     value = None if value is None else float(value)
     lo, hi = claim.get("min", -np.inf), claim.get("max", np.inf)
-    return {"text": claim["text"], "metric": claim["metric"], "measured": value,
-            "expected": [None if lo == -np.inf else lo, None if hi == np.inf else hi],
-            "holds": value is not None and bool(lo <= value <= hi)}
+    return {
+        "text": claim["text"],
+        "metric": claim["metric"],
+        "measured": value,
+        "expected": [None if lo == -np.inf else lo, None if hi == np.inf else hi],
+        "holds": value is not None and bool(lo <= value <= hi),
+    }

@@ -20,6 +20,7 @@ Tables and keys::
 A section's defaults are written once, in :data:`FILLED` (put into a loaded case) and
 :data:`IMPLIED` (what a left-out key means).
 """
+
 import copy
 import math
 import re
@@ -34,14 +35,41 @@ from cstr_sfl import ControllerParameters, ModelForm, ParameterError, PlantParam
 
 
 SCHEMA = {
-    "": {"description": str, "label": str, "compare_paper_law": bool, "experiment": dict, "plant": dict,
-         "controller": dict, "reference": dict, "fmus": dict, "variants": dict, "claims": list, "sensor": dict},
+    "": {
+        "description": str,
+        "label": str,
+        "compare_paper_law": bool,
+        "experiment": dict,
+        "plant": dict,
+        "controller": dict,
+        "reference": dict,
+        "fmus": dict,
+        "variants": dict,
+        "claims": list,
+        "sensor": dict,
+    },
     "experiment": {"stop_time": float, "step_size": float, "method": str, "output_interval": float},
     "plant": {"Da1": float, "Da2": float, "model_form": str, "w0": list},
-    "controller": {"law": str, "k1": float, "k2": float, "k0": float, "u_min": float,
-                   "u_max": float, "Da1": float, "Da2": float, "model_form": str},
-    "reference": {"kind": str, "w2d": float, "w1d": float, "w2d_start": float, "w2d_end": float,
-                  "t_start": float, "duration": float},
+    "controller": {
+        "law": str,
+        "k1": float,
+        "k2": float,
+        "k0": float,
+        "u_min": float,
+        "u_max": float,
+        "Da1": float,
+        "Da2": float,
+        "model_form": str,
+    },
+    "reference": {
+        "kind": str,
+        "w2d": float,
+        "w1d": float,
+        "w2d_start": float,
+        "w2d_end": float,
+        "t_start": float,
+        "duration": float,
+    },
     "fmus": {"reactor": str, "controller": str, "reference": str, "sensor": str},
     "sensor": {"noise_std": float, "seed": int},
     "variant": {"controller": dict, "plant": dict, "label": str},
@@ -52,18 +80,24 @@ SECTIONS = ("experiment", "plant", "controller", "reference", "fmus", "sensor")
 # A section's defaults, written once. FILLED: put into the case when it is loaded (a loaded
 # case always holds them). IMPLIED: what a key left out means; the key stays out (a left-out
 # limit is no limit, a left-out reference or sensor key is the FMU's own start value, these).
-FILLED = {"experiment": {"method": "gauss-seidel"},
-          "plant": {"Da1": 1.0, "Da2": 1.0, "model_form": "paper", "w0": [0.1, 0.1]},
-          "controller": {"law": "exact"},
-          "reference": {"kind": "constant"}}
-IMPLIED = {"controller": {"k0": 0.0, "u_min": -math.inf, "u_max": math.inf},
-           "reference": {"w2d": 0.0, "w2d_start": 0.0, "w2d_end": 1.0, "t_start": 1.0, "duration": 2.0},
-           "sensor": {"noise_std": 0.0, "seed": 0}}
+FILLED = {
+    "experiment": {"method": "gauss-seidel"},
+    "plant": {"Da1": 1.0, "Da2": 1.0, "model_form": "paper", "w0": [0.1, 0.1]},
+    "controller": {"law": "exact"},
+    "reference": {"kind": "constant"},
+}
+IMPLIED = {
+    "controller": {"k0": 0.0, "u_min": -math.inf, "u_max": math.inf},
+    "reference": {"w2d": 0.0, "w2d_start": 0.0, "w2d_end": 1.0, "t_start": 1.0, "duration": 2.0},
+    "sensor": {"noise_std": 0.0, "seed": 0},
+}
 
 
 def default(section, key):
     """The value a left-out ``section.key`` stands for (:data:`FILLED` or :data:`IMPLIED`)."""
     return {**FILLED.get(section, {}), **IMPLIED.get(section, {})}[key]
+
+
 LAWS = {"exact": "Controller", "linear": "LinearController"}
 KINDS = {"constant": 0, "step": 1, "smooth": 2}
 
@@ -115,10 +149,10 @@ class Case:
     def controller_parameters(self, controller=None, plant=None):
         c = controller or self.controller
         p = plant or self.plant
-        model = PlantParameters(c.get("Da1", p["Da1"]), c.get("Da2", p["Da2"]),
-                                c.get("model_form", p["model_form"]))
-        return ControllerParameters(model, c["k1"], c["k2"], *(c.get(k, default("controller", k))
-                                                                for k in ("k0", "u_min", "u_max")))
+        model = PlantParameters(c.get("Da1", p["Da1"]), c.get("Da2", p["Da2"]), c.get("model_form", p["model_form"]))
+        return ControllerParameters(
+            model, c["k1"], c["k2"], *(c.get(k, default("controller", k)) for k in ("k0", "u_min", "u_max"))
+        )
 
     def reference_trajectory(self):
         r = {**FILLED["reference"], **IMPLIED["reference"], **self.reference}
@@ -127,8 +161,7 @@ class Case:
             return make_reference("constant", value=r["w2d"])
         if kind == "step":
             return make_reference("step", r0=r["w2d_start"], r1=r["w2d_end"], t_step=r["t_start"])
-        return make_reference("smooth", r0=r["w2d_start"], r1=r["w2d_end"], t0=r["t_start"],
-                              T=r["duration"])
+        return make_reference("smooth", r0=r["w2d_start"], r1=r["w2d_end"], t0=r["t_start"], T=r["duration"])
 
     def step_time(self):
         """When the setpoint starts its last change (where the metrics' window starts): the
@@ -157,13 +190,19 @@ class Case:
     def fmu_parameters(self, plant, controller):
         """``{"component.variable": value}`` for the closed-loop system."""
         model = self.controller_parameters(controller, plant).model
-        params = {"reactor.Da1": plant["Da1"], "reactor.Da2": plant["Da2"],
-                  "reactor.model_form": int(ModelForm.parse(plant["model_form"])),
-                  "reactor.w1_0": plant["w0"][0], "reactor.w2_0": plant["w0"][1],
-                  "controller.Da1": model.Da1, "controller.Da2": model.Da2,
-                  "controller.model_form": int(model.model_form),
-                  "controller.k1": controller["k1"], "controller.k2": controller["k2"],
-                  "controller.k0": controller.get("k0", default("controller", "k0"))}
+        params = {
+            "reactor.Da1": plant["Da1"],
+            "reactor.Da2": plant["Da2"],
+            "reactor.model_form": int(ModelForm.parse(plant["model_form"])),
+            "reactor.w1_0": plant["w0"][0],
+            "reactor.w2_0": plant["w0"][1],
+            "controller.Da1": model.Da1,
+            "controller.Da2": model.Da2,
+            "controller.model_form": int(model.model_form),
+            "controller.k1": controller["k1"],
+            "controller.k2": controller["k2"],
+            "controller.k0": controller.get("k0", default("controller", "k0")),
+        }
         if "u_min" in controller or "u_max" in controller:
             # a case's limit switches the Controller's limits on; the side it leaves out has none
             params["controller.limit_u"] = 1
@@ -189,8 +228,11 @@ class Case:
 def shipped(folder):
     """``{name: path}`` of the TOML files shipped in this package's ``folder`` (resources)."""
     base = resources.files(__package__) / folder
-    return {Path(f.name).stem: Path(str(f)) for f in sorted(base.iterdir(), key=lambda f: f.name)
-            if f.name.endswith(".toml")}
+    return {
+        Path(f.name).stem: Path(str(f))
+        for f in sorted(base.iterdir(), key=lambda f: f.name)
+        if f.name.endswith(".toml")
+    }
 
 
 def list_cases():
@@ -198,7 +240,7 @@ def list_cases():
     return shipped("case_files")
 
 
-INT32 = RANGES["Integer"]            # an FMI 2.0 Integer is 32 bits
+INT32 = RANGES["Integer"]  # an FMI 2.0 Integer is 32 bits
 
 
 def check_value(path, key, value, want):
@@ -214,8 +256,7 @@ def check_value(path, key, value, want):
         expected = {float: "number", int: "integer"}.get(want, want.__name__)
         raise CaseError(path, key, f"{value!r} is a {type(value).__name__}, expected a {expected}")
     if want is int and not INT32[0] <= value <= INT32[1]:
-        raise CaseError(path, key, f"{value!r} does not fit an FMI Integer",
-                        f"an integer {INT32[0]} .. {INT32[1]}")
+        raise CaseError(path, key, f"{value!r} does not fit an FMI Integer", f"an integer {INT32[0]} .. {INT32[1]}")
     return float(value) if want is float else value
 
 
@@ -231,18 +272,29 @@ def check_sensor(case):
     """The measurement noise of a case: a finite standard deviation >= 0, a seed in the
     range the Sensor FMU declares (:data:`cstr_sfl.noise.SEED_RANGE`, the same constant)."""
     from cstr_sfl.noise import SEED_RANGE
+
     std = case.sensor.get("noise_std", default("sensor", "noise_std"))
     if not (math.isfinite(std) and std >= 0):
         raise CaseError(case.path, "sensor.noise_std", f"{std!r}", "a finite number >= 0")
     seed = case.sensor.get("seed", default("sensor", "seed"))
     if not SEED_RANGE[0] <= seed <= SEED_RANGE[1]:
-        raise CaseError(case.path, "sensor.seed", f"{seed!r} is outside the Sensor FMU's range",
-                        f"an integer {SEED_RANGE[0]} .. {SEED_RANGE[1]}")
+        raise CaseError(
+            case.path,
+            "sensor.seed",
+            f"{seed!r} is outside the Sensor FMU's range",
+            f"an integer {SEED_RANGE[0]} .. {SEED_RANGE[1]}",
+        )
 
 
 # the reference trajectories' own parameter names -> the case file's keys
-REFERENCE_KEYS = {"value": "w2d", "r0": "w2d_start", "r1": "w2d_end", "t_step": "t_start",
-                  "t0": "t_start", "T": "duration"}
+REFERENCE_KEYS = {
+    "value": "w2d",
+    "r0": "w2d_start",
+    "r1": "w2d_end",
+    "t_step": "t_start",
+    "t0": "t_start",
+    "T": "duration",
+}
 VARIANT_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
 
 
@@ -257,18 +309,23 @@ def check_experiment(path, experiment):
     if every is not None:
         k = round(every / h)
         if k < 1 or abs(k * h - every) > 1e-9 * every:
-            raise CaseError(path, "experiment.output_interval",
-                            f"{every!r} is not a whole multiple of experiment.step_size = {h!r}",
-                            f"k * {h!r} for an integer k >= 1, e.g. {max(k, 1) * h!r}")
+            raise CaseError(
+                path,
+                "experiment.output_interval",
+                f"{every!r} is not a whole multiple of experiment.step_size = {h!r}",
+                f"k * {h!r} for an integer k >= 1, e.g. {max(k, 1) * h!r}",
+            )
 
 
 def check_claims(path, claims):
     """Each claim names a metric the case computes and a range with min <= max."""
     from .metrics import CASE_METRICS
+
     for i, claim in enumerate(claims):
         if claim["metric"] not in CASE_METRICS:
-            raise CaseError(path, f"claims[{i}].metric", f"{claim['metric']!r} is not a metric",
-                            ", ".join(CASE_METRICS))
+            raise CaseError(
+                path, f"claims[{i}].metric", f"{claim['metric']!r} is not a metric", ", ".join(CASE_METRICS)
+            )
         if claim.get("min", -math.inf) > claim.get("max", math.inf):
             raise CaseError(path, f"claims[{i}]", f"min {claim['min']!r} > max {claim['max']!r}")
 
@@ -277,10 +334,11 @@ def validate_case(case):
     """Every setting of ``case`` (and of its variants) checked through the model's own
     containers; raises :class:`CaseError` naming the case file and its key."""
     path = case.path
-    for where, value, valid in (("controller.law", case.controller.get("law"), LAWS),
-                                ("experiment.method", case.experiment.get("method"), METHODS),
-                                ("reference.kind", case.reference.get("kind", default("reference", "kind")),
-                                 KINDS)):
+    for where, value, valid in (
+        ("controller.law", case.controller.get("law"), LAWS),
+        ("experiment.method", case.experiment.get("method"), METHODS),
+        ("reference.kind", case.reference.get("kind", default("reference", "kind")), KINDS),
+    ):
         if value not in valid:
             raise CaseError(path, where, f"{value!r}", ", ".join(valid))
     check_experiment(path, case.experiment)
@@ -288,8 +346,12 @@ def validate_case(case):
     check_claims(path, case.claims)
     for name in case.variants:
         if name == "main" or not VARIANT_NAME.match(name):
-            raise CaseError(path, f"variants.{name}", "is not a usable variant name",
-                            "letters, digits, '_' and '-', not 'main' (it names a CSV file)")
+            raise CaseError(
+                path,
+                f"variants.{name}",
+                "is not a usable variant name",
+                "letters, digits, '_' and '-', not 'main' (it names a CSV file)",
+            )
     ctrl = None
     for run, (p, c) in case.runs().items():
         params = _check_run(case, "" if run == "main" else f"variants.{run}.", p, c)
@@ -299,8 +361,11 @@ def validate_case(case):
 
 
 def _finite_pair(w0):
-    return isinstance(w0, list) and len(w0) == 2 and all(
-        isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in w0)
+    return (
+        isinstance(w0, list)
+        and len(w0) == 2
+        and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in w0)
+    )
 
 
 def _check_run(case, where, p, c):
@@ -329,8 +394,9 @@ def _check_reference(case, ctrl):
         ref = case.reference_trajectory()
     except ParameterError as exc:
         key = REFERENCE_KEYS.get(exc.name, exc.name)
-        raise CaseError(path, f"reference.{key}", f"{exc.value!r}",
-                        exc.valid.replace(f"{exc.name} ", f"{key} ")) from None
+        raise CaseError(
+            path, f"reference.{key}", f"{exc.value!r}", exc.valid.replace(f"{exc.name} ", f"{key} ")
+        ) from None
     if "w1d" in reference:
         if case.uses_reference_fmu:
             raise CaseError(path, "reference.w1d", "is only meaningful for a constant reference")
@@ -350,8 +416,9 @@ def read_toml(name_or_path, shipped, what):
     try:
         return path, tomllib.loads(path.read_bytes().decode("utf-8"))
     except UnicodeDecodeError as exc:
-        raise CaseError(path, "file", f"is not UTF-8 text (byte {exc.start}: {exc.reason})",
-                        "a TOML file in UTF-8") from None
+        raise CaseError(
+            path, "file", f"is not UTF-8 text (byte {exc.start}: {exc.reason})", "a TOML file in UTF-8"
+        ) from None
     except OSError as exc:
         raise CaseError(path, "file", f"cannot be read: {exc.strerror or exc}") from None
     except tomllib.TOMLDecodeError as exc:
@@ -367,10 +434,21 @@ def load_case(name_or_path):
     _check_variant_tables(path, data.get("variants", {}))
     _check_claim_tables(path, data.get("claims", []))
     sections = _with_defaults(path, data)
-    case = Case(path.stem, path, data.get("description", ""), sections["experiment"], sections["plant"],
-                sections["controller"], sections["reference"], _fmu_files(path, data["fmus"]),
-                copy.deepcopy(data.get("variants", {})), data.get("compare_paper_law", False),
-                data.get("claims", []), data["sensor"], data.get("label", ""))
+    case = Case(
+        path.stem,
+        path,
+        data.get("description", ""),
+        sections["experiment"],
+        sections["plant"],
+        sections["controller"],
+        sections["reference"],
+        _fmu_files(path, data["fmus"]),
+        copy.deepcopy(data.get("variants", {})),
+        data.get("compare_paper_law", False),
+        data.get("claims", []),
+        data["sensor"],
+        data.get("label", ""),
+    )
     return validate_case(case)
 
 

@@ -4,10 +4,11 @@ the master. The options users read (version, quiet/verbose, progress, one-line e
 output that survives ``| head``) follow the same rules as ``python -m cosim`` and use its
 console (:mod:`cosim.console`); this module imports nothing heavy before :func:`main` runs, so
 that a Ctrl-C at any moment ends in one line and exit status 130."""
+
 import os
 import sys
 
-from cosim.console import EXIT_FAILURE, EXIT_USAGE, hold_interrupts      # (the standard library only)
+from cosim.console import EXIT_FAILURE, EXIT_USAGE, hold_interrupts  # (the standard library only)
 
 NAME = "cstr-cosim"
 
@@ -18,6 +19,7 @@ class UsageError(ValueError):
 
 def _non_negative_int(text):
     import argparse
+
     try:
         value = int(text)
     except ValueError:
@@ -29,6 +31,7 @@ def _non_negative_int(text):
 
 def _positive_seconds(text):
     import argparse
+
     try:
         value = float(text)
     except ValueError:
@@ -44,6 +47,7 @@ def _progress(args, label, unit="time"):
     if args.quiet:
         return None
     from cosim.console import PROGRESS_AFTER, Progress
+
     return Progress(label, unit, bar_after=0.0, lines_after=0.0 if args.verbose else PROGRESS_AFTER)
 
 
@@ -56,6 +60,7 @@ def _check_artifacts(path):
     """--artifacts must be a folder, or creatable, and writable: checked before any work."""
     import errno
     from pathlib import Path
+
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise UsageError(f"--artifacts {path}: is a file, not a folder")
@@ -71,21 +76,27 @@ def _check_artifacts(path):
 def cmd_build(args):
     from pathlib import Path
     from cstr_cosim.runner import FMU_SETS, ensure_built
+
     built = []
     log = built.append if args.quiet else print
     ensure_built(args.artifacts, force=True, log=log, fmi=None)
     if args.quiet:
-        paths = [Path(line.split(" ", 1)[1]) for line in built]         # "built PATH"
-        sets = [(v, sum(1 for p in paths if p.suffix == ".fmu" and p.parent.name == folder), folder)
-                for v, (folder, _, _) in FMU_SETS.items()]
-        print(f"built {' and '.join(f'{n} FMI {v}.0 FMUs in {Path(args.artifacts) / f}' for v, n, f in sets)}, "
-              f"and {sum(1 for p in paths if p.suffix == '.ssp')} closed-loop SSPs in {Path(args.artifacts) / 'ssp'}")
+        paths = [Path(line.split(" ", 1)[1]) for line in built]  # "built PATH"
+        sets = [
+            (v, sum(1 for p in paths if p.suffix == ".fmu" and p.parent.name == folder), folder)
+            for v, (folder, _, _) in FMU_SETS.items()
+        ]
+        print(
+            f"built {' and '.join(f'{n} FMI {v}.0 FMUs in {Path(args.artifacts) / f}' for v, n, f in sets)}, "
+            f"and {sum(1 for p in paths if p.suffix == '.ssp')} closed-loop SSPs in {Path(args.artifacts) / 'ssp'}"
+        )
     return 0
 
 
 def cmd_list(args):
     from cstr_cosim.cases import list_cases, load_case
     from cstr_cosim.studies import list_studies, load_study
+
     print("cases (cstr-cosim run CASE):")
     for name in list_cases():
         print(f"  {name:16} {load_case(name).description}")
@@ -97,27 +108,31 @@ def cmd_list(args):
 
 
 def _summary(docs):
-    head = f"{'case':14} {'law':7} {'settle w2':>9} {'overshoot w2 %':>14} {'final w2':>10} " \
-           f"{'final u':>10} {'peak |u|':>9} {'err cont w2':>11} {'err ZOH w2':>10}"
+    head = (
+        f"{'case':14} {'law':7} {'settle w2':>9} {'overshoot w2 %':>14} {'final w2':>10} "
+        f"{'final u':>10} {'peak |u|':>9} {'err cont w2':>11} {'err ZOH w2':>10}"
+    )
     print(head)
     print("-" * len(head))
     for d in docs:
         m = d["metrics"]
         settle = m["settling_time"]["w2"]
         settle = "not settled" if settle is None else f"{settle:.3f}"
-        print(f"{d['case']:14} {d['law']:7} {settle:>9} {m['overshoot']['w2']:14.3f} "
-              f"{m['final']['w2']:10.6f} {m['final']['u']:10.6f} {m['peak_abs_u']:9.4f} "
-              f"{m['max_abs_error_continuous']['w2']:11.2e} {m['max_abs_error_sampled']['w2']:10.2e}")
+        print(
+            f"{d['case']:14} {d['law']:7} {settle:>9} {m['overshoot']['w2']:14.3f} "
+            f"{m['final']['w2']:10.6f} {m['final']['u']:10.6f} {m['peak_abs_u']:9.4f} "
+            f"{m['max_abs_error_continuous']['w2']:11.2e} {m['max_abs_error_sampled']['w2']:10.2e}"
+        )
 
 
 def cmd_run(args):
     from cstr_cosim.cases import list_cases, load_case
     from cstr_cosim.report import write_report
     from cstr_cosim.runner import run_cases
+
     names = args.cases or list(list_cases())
-    cases = [load_case(n) for n in names]           # every case file is checked first
-    docs = run_cases(cases, args.artifacts, progress=lambda name: _progress(args, name), log=_log(args),
-                     fmi=args.fmi)
+    cases = [load_case(n) for n in names]  # every case file is checked first
+    docs = run_cases(cases, args.artifacts, progress=lambda name: _progress(args, name), log=_log(args), fmi=args.fmi)
     _summary(docs)
     print(f"wrote {write_report(args.artifacts)}")
     return 0
@@ -127,9 +142,10 @@ def cmd_sweep(args):
     from cstr_cosim.runner import ensure_built
     from cstr_cosim.studies import load_study
     import logging
+
     # failures come back as rows; --verbose: distributed's warnings too
     logging.getLogger("distributed").setLevel(logging.WARNING if args.verbose else logging.CRITICAL)
-    study = load_study(args.study)                  # every setting is checked before any run
+    study = load_study(args.study)  # every setting is checked before any run
     security = _sweep_security(args)
     fmu_dir, _ = ensure_built(args.artifacts, log=_log(args))
     fmu_dir = fmu_dir.resolve()
@@ -144,12 +160,15 @@ def _sweep_security(args):
     """The TLS settings for ``--scheduler`` (its address checked first); None without one,
     where the TLS options are a usage error."""
     from cstr_cosim.cluster import check_address, user_security
+
     if args.scheduler:
         check_address(args.scheduler)
         return user_security(args.tls_ca_file, args.tls_cert, args.tls_key)
     if any((args.tls_ca_file, args.tls_cert, args.tls_key)):
-        raise UsageError("--tls-ca-file/--tls-cert/--tls-key need --scheduler (the embedded "
-                         "cluster makes its own temporary credentials)")
+        raise UsageError(
+            "--tls-ca-file/--tls-cert/--tls-key need --scheduler (the embedded "
+            "cluster makes its own temporary credentials)"
+        )
     return None
 
 
@@ -159,14 +178,18 @@ def _sweep_serially(args, study):
     serial = args.workers == 0 and not args.scheduler
     if args.workers is None and not args.scheduler:
         from cstr_cosim.study_executors import cluster_pays_off
+
         pays, why = cluster_pays_off(study, os.cpu_count() or 1)
         if not pays:
             serial = True
             if not args.quiet:
-                print(f"sweep {study.name}: {len(study.runs)} runs serially here: {why} "
-                      f"(--workers N for the cluster anyway)")
-    where = args.scheduler or (f"{args.workers} local worker processes" if args.workers
-                               else "one local worker process per core")
+                print(
+                    f"sweep {study.name}: {len(study.runs)} runs serially here: {why} "
+                    f"(--workers N for the cluster anyway)"
+                )
+    where = args.scheduler or (
+        f"{args.workers} local worker processes" if args.workers else "one local worker process per core"
+    )
     if not args.quiet and not (serial and args.workers is None):
         print(f"sweep {study.name}: {len(study.runs)} runs on {'serial' if serial else where}")
     return serial
@@ -176,6 +199,7 @@ def _sweep_kept(args, study, out, key):
     """The rows of an earlier interrupted sweep to keep (none with ``--no-resume``); says
     what was done with its partial table."""
     from cstr_cosim.study_outputs import PARTIAL, resumable_rows
+
     kept, note = ([], None) if args.no_resume else resumable_rows(study, out, key)
     if args.no_resume and (out / PARTIAL).is_file():
         note = f"{out / PARTIAL} not resumed (--no-resume): replaced"
@@ -190,6 +214,7 @@ def _sweep_rows(args, study, fmu_dir, out, how):
     ``how``: (serially?, the TLS settings, the progress display)."""
     from cstr_cosim.study_executors import run_dask, run_serial
     from cstr_cosim.study_outputs import PartialTable, settings_key
+
     key = settings_key(study, fmu_dir)
     kept = _sweep_kept(args, study, out, key)
     done = frozenset(r["run"] for r in kept)
@@ -207,15 +232,27 @@ def _sweep_rows(args, study, fmu_dir, out, how):
                 # cluster); one pressed meanwhile is raised the moment the work is submitted
                 restore = hold_interrupts() if not args.scheduler else (lambda: None)
                 try:
-                    rows = run_dask(study, fmu_dir, workers=args.workers, scheduler=args.scheduler,
-                                    security=security, connect_timeout=args.connect_timeout,
-                                    progress=progress, on_row=partial, on_submitted=restore, skip=done)
+                    rows = run_dask(
+                        study,
+                        fmu_dir,
+                        workers=args.workers,
+                        scheduler=args.scheduler,
+                        security=security,
+                        connect_timeout=args.connect_timeout,
+                        progress=progress,
+                        on_row=partial,
+                        on_submitted=restore,
+                        skip=done,
+                    )
                 finally:
                     restore()
         except BaseException:
             if partial.rows:
-                print(f"{NAME}: {partial.rows} finished runs kept in {partial.path} (a rerun with the same "
-                      "settings resumes from them)", file=sys.stderr)
+                print(
+                    f"{NAME}: {partial.rows} finished runs kept in {partial.path} (a rerun with the same "
+                    "settings resumes from them)",
+                    file=sys.stderr,
+                )
             raise
     return sorted(kept + rows, key=lambda r: r["run"])
 
@@ -226,15 +263,21 @@ def _sweep_outputs(args, study, rows, out):
     from cstr_cosim.report import write_report
     from cstr_cosim.row_status import RowStatus
     from cstr_cosim.study_outputs import write_outputs
+
     doc = write_outputs(study, rows, out)
     failed = sum(r["status"] == RowStatus.FAILED for r in rows)
     infra = [r for r in rows if r["status"] == RowStatus.INFRA]
-    print(f"{doc['runs']} runs: {doc['runs'] - doc['failed']} ok, {failed} failed (the model's outcome), "
-          f"{len(infra)} lost to infrastructure; wrote {out}/results.csv")
+    print(
+        f"{doc['runs']} runs: {doc['runs'] - doc['failed']} ok, {failed} failed (the model's outcome), "
+        f"{len(infra)} lost to infrastructure; wrote {out}/results.csv"
+    )
     print(f"wrote {write_report(args.artifacts)}")
     if infra:
-        print(f"{NAME}: failed: {len(infra)} of {len(rows)} runs failed for infrastructure reasons "
-              f"(first: run {infra[0]['run']}: {infra[0]['error']})", file=sys.stderr)
+        print(
+            f"{NAME}: failed: {len(infra)} of {len(rows)} runs failed for infrastructure reasons "
+            f"(first: run {infra[0]['run']}: {infra[0]['error']})",
+            file=sys.stderr,
+        )
         return EXIT_FAILURE
     return 0
 
@@ -244,10 +287,19 @@ def cmd_all(args):
     shipped case (report.md last includes them all)."""
     import argparse
     from cstr_cosim.studies import list_studies
+
     status = 0
     for name in list_studies():
-        sweep = argparse.Namespace(**vars(args), study=name, scheduler=None, connect_timeout=5.0,
-                                   tls_ca_file=None, tls_cert=None, tls_key=None, no_resume=False)
+        sweep = argparse.Namespace(
+            **vars(args),
+            study=name,
+            scheduler=None,
+            connect_timeout=5.0,
+            tls_ca_file=None,
+            tls_cert=None,
+            tls_key=None,
+            no_resume=False,
+        )
         status = max(status, cmd_sweep(sweep))
     run = argparse.Namespace(**vars(args), cases=[], fmi=2)
     return max(status, cmd_run(run))
@@ -255,12 +307,14 @@ def cmd_all(args):
 
 def cmd_bench(args):
     from cstr_cosim.bench import missed, run_bench, table
+
     if args.repeats < 1 or args.sweep_runs < 1:
         raise UsageError("--repeats and --sweep-runs must be >= 1")
     if args.memory_steps < 1000:
         raise UsageError(f"--memory-steps {args.memory_steps}: must be >= 1000 (the baseline run's steps)")
-    doc = run_bench(args.artifacts, repeats=args.repeats, sweep_runs=args.sweep_runs,
-                    memory_steps=args.memory_steps, log=_log(args))
+    doc = run_bench(
+        args.artifacts, repeats=args.repeats, sweep_runs=args.sweep_runs, memory_steps=args.memory_steps, log=_log(args)
+    )
     print(table(doc))
     print(f"wrote {args.artifacts / 'bench' / 'bench.json'}")
     if args.check:
@@ -273,9 +327,9 @@ def cmd_bench(args):
 
 def cmd_crosscheck(args):
     from cstr_cosim.crosscheck import EXPORTER, FAILED, CrosscheckError, CrosscheckFailure, run
+
     try:
-        outcomes, (fmus, results, problems) = run(args.dir, args.artifacts, args.reference_fmus,
-                                                  log=_log(args))
+        outcomes, (fmus, results, problems) = run(args.dir, args.artifacts, args.reference_fmus, log=_log(args))
     except CrosscheckError as exc:
         raise UsageError(str(exc)) from None
     except CrosscheckFailure as exc:
@@ -283,16 +337,14 @@ def cmd_crosscheck(args):
         return EXIT_FAILURE
     for exporter, model, outcome, reason in outcomes:
         print(f"{exporter:15} {model:14} {outcome:9} {reason}")
-    print(f"fmpy validate_vendor_repo: {fmus} FMUs, {results} results, {len(problems)} problems; "
-          f"wrote {args.dir}")
+    print(f"fmpy validate_vendor_repo: {fmus} FMUs, {results} results, {len(problems)} problems; wrote {args.dir}")
     status = 0
     for problem in problems:
         print(f"{NAME}: failed: {problem}", file=sys.stderr)
         status = EXIT_FAILURE
     ours = [m for e, m, o, _ in outcomes if e == EXPORTER and o == FAILED]
     if ours:
-        print(f"{NAME}: failed: our own FMUs fail the round trip through cosim: {', '.join(ours)}",
-              file=sys.stderr)
+        print(f"{NAME}: failed: our own FMUs fail the round trip through cosim: {', '.join(ours)}", file=sys.stderr)
         status = EXIT_FAILURE
     return status
 
@@ -339,18 +391,25 @@ def build_parser():
     import argparse
     from pathlib import Path
     from cosim.console import add_global_options, package_version, parser_class
+
     version = package_version("cstr_cosim")
     Parser = parser_class(NAME)
 
     def global_options(parser, sub):
         add_global_options(parser, sub=sub, prog=NAME, version=version)
-        parser.add_argument("--artifacts", type=Path, metavar="DIR",
-                            default=argparse.SUPPRESS if sub else Path("artifacts"),
-                            help="output folder (default: ./artifacts)")
+        parser.add_argument(
+            "--artifacts",
+            type=Path,
+            metavar="DIR",
+            default=argparse.SUPPRESS if sub else Path("artifacts"),
+            help="output folder (default: ./artifacts)",
+        )
+
     common = Parser(add_help=False)
     global_options(common, True)
-    parser = Parser(prog=NAME, description=DESCRIPTION, epilog=EPILOG,
-                    formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = Parser(
+        prog=NAME, description=DESCRIPTION, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     global_options(parser, False)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -358,6 +417,7 @@ def build_parser():
         p = sub.add_parser(name, help=help, description=description, parents=[common])
         p.set_defaults(func=func, writes=writes)
         return p
+
     _run_commands(command)
     _sweep_commands(command)
     _tool_commands(command)
@@ -366,107 +426,188 @@ def build_parser():
 
 def _run_commands(command):
     """build, run, list (``command``: adds a subcommand, returns its parser)."""
-    command("build", cmd_build, "build every FMU (FMI 2.0 and 3.0) and the closed-loop SSPs (always)",
-            "Build the FMUs (Reactor, Controller, LinearController, Reference, Sensor) as FMI 2.0 "
-            "into ARTIFACTS/fmus/ and as FMI 3.0 into ARTIFACTS/fmus3/, and the closed-loop SSPs "
-            "ARTIFACTS/ssp/CSTRClosedLoop.ssp (SSP 1.0, FMI 2.0) and "
-            "ARTIFACTS/ssp/CSTRClosedLoopFMI3.ssp (SSP 2.0, FMI 3.0), even when they are up to "
-            "date (run, sweep and bench build only what is missing or stale).")
-    p = command("run", cmd_run, "run cases (all shipped ones when none is named): traces, "
-                "metrics, figures, report",
-                "Run each CASE (default: every shipped case): co-simulate it and its variants, "
-                "compare with the continuous-time and sampled-data references, write "
-                "ARTIFACTS/results/<case>.csv and .json and ARTIFACTS/figures/<case>_*.png, "
-                "then rewrite ARTIFACTS/report.md and print a summary table. Every case file "
-                "is checked before anything runs.")
-    p.add_argument("cases", nargs="*", metavar="CASE",
-                   help="a shipped case's name (see 'cstr-cosim list') or a case file (.toml)")
-    p.add_argument("--fmi", type=int, choices=(2, 3), default=2,
-                   help="the FMU set to co-simulate: 2 (FMI 2.0, ARTIFACTS/fmus/, default) or 3 "
-                        "(FMI 3.0, ARTIFACTS/fmus3/); the traces are the same")
-    command("list", cmd_list, "the shipped cases and studies, with their descriptions",
-            "List the shipped cases (for 'cstr-cosim run') and studies (for 'cstr-cosim "
-            "sweep', with their number of runs).", writes=False)
+    command(
+        "build",
+        cmd_build,
+        "build every FMU (FMI 2.0 and 3.0) and the closed-loop SSPs (always)",
+        "Build the FMUs (Reactor, Controller, LinearController, Reference, Sensor) as FMI 2.0 "
+        "into ARTIFACTS/fmus/ and as FMI 3.0 into ARTIFACTS/fmus3/, and the closed-loop SSPs "
+        "ARTIFACTS/ssp/CSTRClosedLoop.ssp (SSP 1.0, FMI 2.0) and "
+        "ARTIFACTS/ssp/CSTRClosedLoopFMI3.ssp (SSP 2.0, FMI 3.0), even when they are up to "
+        "date (run, sweep and bench build only what is missing or stale).",
+    )
+    p = command(
+        "run",
+        cmd_run,
+        "run cases (all shipped ones when none is named): traces, metrics, figures, report",
+        "Run each CASE (default: every shipped case): co-simulate it and its variants, "
+        "compare with the continuous-time and sampled-data references, write "
+        "ARTIFACTS/results/<case>.csv and .json and ARTIFACTS/figures/<case>_*.png, "
+        "then rewrite ARTIFACTS/report.md and print a summary table. Every case file "
+        "is checked before anything runs.",
+    )
+    p.add_argument(
+        "cases", nargs="*", metavar="CASE", help="a shipped case's name (see 'cstr-cosim list') or a case file (.toml)"
+    )
+    p.add_argument(
+        "--fmi",
+        type=int,
+        choices=(2, 3),
+        default=2,
+        help="the FMU set to co-simulate: 2 (FMI 2.0, ARTIFACTS/fmus/, default) or 3 "
+        "(FMI 3.0, ARTIFACTS/fmus3/); the traces are the same",
+    )
+    command(
+        "list",
+        cmd_list,
+        "the shipped cases and studies, with their descriptions",
+        "List the shipped cases (for 'cstr-cosim run') and studies (for 'cstr-cosim "
+        "sweep', with their number of runs).",
+        writes=False,
+    )
 
 
 def _sweep_commands(command):
     """sweep, all."""
-    p = command("sweep", cmd_sweep, "run a study's co-simulations on dask.distributed (or serially)",
-                "Run every co-simulation of STUDY on an embedded secure Dask cluster (default), "
-                "on an existing scheduler (--scheduler) or serially here (--workers 0); write "
-                "ARTIFACTS/studies/<study>/ and rewrite ARTIFACTS/report.md. A run whose model "
-                "fails is a row of the table; runs lost to the infrastructure make the exit "
-                "status 1.")
-    p.add_argument("study", metavar="STUDY",
-                   help="a shipped study's name (see 'cstr-cosim list') or a study file (.toml)")
-    p.add_argument("--workers", type=_non_negative_int, default=None,
-                   help="local worker processes (default: one per core; 0: run serially here)")
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="an existing Dask scheduler, e.g. tls://HOST:8786 (its workers need only "
-                        "the installed package: FMUs and cases travel with the work)")
-    p.add_argument("--connect-timeout", type=_positive_seconds, default=5.0, metavar="SECONDS",
-                   help="give up on an unreachable scheduler after this long (default 5)")
-    p.add_argument("--tls-ca-file", default=None, metavar="PEM",
-                   help="CA certificate of an existing TLS cluster (default: Dask's configuration)")
+    p = command(
+        "sweep",
+        cmd_sweep,
+        "run a study's co-simulations on dask.distributed (or serially)",
+        "Run every co-simulation of STUDY on an embedded secure Dask cluster (default), "
+        "on an existing scheduler (--scheduler) or serially here (--workers 0); write "
+        "ARTIFACTS/studies/<study>/ and rewrite ARTIFACTS/report.md. A run whose model "
+        "fails is a row of the table; runs lost to the infrastructure make the exit "
+        "status 1.",
+    )
+    p.add_argument(
+        "study", metavar="STUDY", help="a shipped study's name (see 'cstr-cosim list') or a study file (.toml)"
+    )
+    p.add_argument(
+        "--workers",
+        type=_non_negative_int,
+        default=None,
+        help="local worker processes (default: one per core; 0: run serially here)",
+    )
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="an existing Dask scheduler, e.g. tls://HOST:8786 (its workers need only "
+        "the installed package: FMUs and cases travel with the work)",
+    )
+    p.add_argument(
+        "--connect-timeout",
+        type=_positive_seconds,
+        default=5.0,
+        metavar="SECONDS",
+        help="give up on an unreachable scheduler after this long (default 5)",
+    )
+    p.add_argument(
+        "--tls-ca-file",
+        default=None,
+        metavar="PEM",
+        help="CA certificate of an existing TLS cluster (default: Dask's configuration)",
+    )
     p.add_argument("--tls-cert", default=None, metavar="PEM", help="client certificate for --scheduler")
-    p.add_argument("--tls-key", default=None, metavar="PEM",
-                   help="client key for --scheduler (when not inside --tls-cert)")
-    p.add_argument("--no-resume", action="store_true",
-                   help="run every run, ignoring the rows of an interrupted sweep of the same "
-                        "settings in ARTIFACTS/studies/<study>/results.partial.csv (by default a "
-                        "rerun keeps them and runs the rest; other settings: the file is replaced)")
-    p = command("all", cmd_all, "regenerate everything: every shipped study, then every case",
-                "Regenerate every generated artifact under ARTIFACTS: sweep each shipped study "
-                "(as 'cstr-cosim sweep STUDY'), then run every shipped case (as 'cstr-cosim "
-                "run'); report.md then holds them all. This is what the committed artifacts/ "
-                "come from.")
-    p.add_argument("--workers", type=_non_negative_int, default=None,
-                   help="local worker processes for the studies (default: one per core; 0: serially here)")
+    p.add_argument(
+        "--tls-key", default=None, metavar="PEM", help="client key for --scheduler (when not inside --tls-cert)"
+    )
+    p.add_argument(
+        "--no-resume",
+        action="store_true",
+        help="run every run, ignoring the rows of an interrupted sweep of the same "
+        "settings in ARTIFACTS/studies/<study>/results.partial.csv (by default a "
+        "rerun keeps them and runs the rest; other settings: the file is replaced)",
+    )
+    p = command(
+        "all",
+        cmd_all,
+        "regenerate everything: every shipped study, then every case",
+        "Regenerate every generated artifact under ARTIFACTS: sweep each shipped study "
+        "(as 'cstr-cosim sweep STUDY'), then run every shipped case (as 'cstr-cosim "
+        "run'); report.md then holds them all. This is what the committed artifacts/ "
+        "come from.",
+    )
+    p.add_argument(
+        "--workers",
+        type=_non_negative_int,
+        default=None,
+        help="local worker processes for the studies (default: one per core; 0: serially here)",
+    )
 
 
 def _tool_commands(command):
     """bench, crosscheck."""
     from pathlib import Path
-    p = command("bench", cmd_bench, "benchmark the master against the FMI floor and simulate_ssp",
-                "Measure the master's cost per step against the bare FMI calls (the floor) and "
-                "fmpy's simulate_ssp, FMU load time, a ring of feedthrough FMUs, 'cstr-cosim "
-                "run', memory and sweep throughput; print the table and write "
-                "ARTIFACTS/bench/bench.json.")
+
+    p = command(
+        "bench",
+        cmd_bench,
+        "benchmark the master against the FMI floor and simulate_ssp",
+        "Measure the master's cost per step against the bare FMI calls (the floor) and "
+        "fmpy's simulate_ssp, FMU load time, a ring of feedthrough FMUs, 'cstr-cosim "
+        "run', memory and sweep throughput; print the table and write "
+        "ARTIFACTS/bench/bench.json.",
+    )
     p.add_argument("--repeats", type=int, default=5, help="repetitions, >= 1 (medians are reported; default 5)")
     p.add_argument("--sweep-runs", type=int, default=48, help="co-simulations per sweep batch, >= 1 (default 48)")
-    p.add_argument("--memory-steps", type=int, default=10**6,
-                   help="steps of the memory measurement, >= 1000 (default 1000000)")
+    p.add_argument(
+        "--memory-steps", type=int, default=10**6, help="steps of the memory measurement, >= 1000 (default 1000000)"
+    )
     p.add_argument("--check", action="store_true", help="exit 1 when a target is missed, naming it")
-    p = command("crosscheck", cmd_crosscheck, "the FMI Cross-Check: export our FMUs, import the "
-                "Reference FMUs and ours with cosim",
-                "Write DIR in the fmi-cross-check layout: our Reactor, Controller and Reference "
-                "FMUs with _in.csv, _ref.csv, _ref.opt and README.md under "
-                "fmus/2.0/cs/linux64/cstr-cosim/<version>/; then import every model of those "
-                "exporters with the cosim master and write passed, failed or rejected (fmpy's "
-                "validate_result decides), <Model>_out.csv and README.md under "
-                "results/2.0/cs/linux64/cosim/<version>/<exporter>/<version>/<Model>/; finally "
-                "check the tree with fmpy's validate_vendor_repo. Exit status 1 when the "
-                "validator finds a problem or one of our own FMUs fails its round trip; a "
-                "failed or rejected import is a result, not an error.")
-    p.add_argument("dir", type=Path, metavar="DIR",
-                   help="a new or empty folder, or one an earlier crosscheck wrote")
-    p.add_argument("--reference-fmus", type=Path, default=None, metavar="SRC",
-                   help="a folder of Reference FMUs (<Model>.fmu with <Model>_out.csv, as they "
-                        "ship) to import too, placed as exporter Reference-FMUs")
+    p = command(
+        "crosscheck",
+        cmd_crosscheck,
+        "the FMI Cross-Check: export our FMUs, import the Reference FMUs and ours with cosim",
+        "Write DIR in the fmi-cross-check layout: our Reactor, Controller and Reference "
+        "FMUs with _in.csv, _ref.csv, _ref.opt and README.md under "
+        "fmus/2.0/cs/linux64/cstr-cosim/<version>/; then import every model of those "
+        "exporters with the cosim master and write passed, failed or rejected (fmpy's "
+        "validate_result decides), <Model>_out.csv and README.md under "
+        "results/2.0/cs/linux64/cosim/<version>/<exporter>/<version>/<Model>/; finally "
+        "check the tree with fmpy's validate_vendor_repo. Exit status 1 when the "
+        "validator finds a problem or one of our own FMUs fails its round trip; a "
+        "failed or rejected import is a result, not an error.",
+    )
+    p.add_argument("dir", type=Path, metavar="DIR", help="a new or empty folder, or one an earlier crosscheck wrote")
+    p.add_argument(
+        "--reference-fmus",
+        type=Path,
+        default=None,
+        metavar="SRC",
+        help="a folder of Reference FMUs (<Model>.fmu with <Model>_out.csv, as they "
+        "ship) to import too, placed as exporter Reference-FMUs",
+    )
 
 
-_INTERRUPTED = {"run": "interrupted; files of the cases already done are complete",
-                "sweep": "interrupted", "all": "interrupted; files of what is done are complete"}
+_INTERRUPTED = {
+    "run": "interrupted; files of the cases already done are complete",
+    "sweep": "interrupted",
+    "all": "interrupted; files of what is done are complete",
+}
 # what each command imports, imported while Ctrl-C is deferred (see cosim.console.defer_interrupts)
-_IMPORTS = {"build": ["cstr_cosim.runner", "cstr_cosim.fmu_build.build", "cstr_cosim.fmu_build.closed_loop"],
-            "run": ["cstr_cosim.runner", "cstr_cosim.report"],
-            "list": ["cstr_cosim.studies"],
-            "sweep": ["cstr_cosim.studies", "cstr_cosim.study_executors", "cstr_cosim.study_outputs",
-                      "cstr_cosim.report", "distributed"],
-            "all": ["cstr_cosim.runner", "cstr_cosim.report", "cstr_cosim.studies", "cstr_cosim.study_executors",
-                    "cstr_cosim.study_outputs", "distributed"],
-            "bench": ["cstr_cosim.bench"],
-            "crosscheck": ["cstr_cosim.crosscheck", "cstr_cosim.runner"]}
+_IMPORTS = {
+    "build": ["cstr_cosim.runner", "cstr_cosim.fmu_build.build", "cstr_cosim.fmu_build.closed_loop"],
+    "run": ["cstr_cosim.runner", "cstr_cosim.report"],
+    "list": ["cstr_cosim.studies"],
+    "sweep": [
+        "cstr_cosim.studies",
+        "cstr_cosim.study_executors",
+        "cstr_cosim.study_outputs",
+        "cstr_cosim.report",
+        "distributed",
+    ],
+    "all": [
+        "cstr_cosim.runner",
+        "cstr_cosim.report",
+        "cstr_cosim.studies",
+        "cstr_cosim.study_executors",
+        "cstr_cosim.study_outputs",
+        "distributed",
+    ],
+    "bench": ["cstr_cosim.bench"],
+    "crosscheck": ["cstr_cosim.crosscheck", "cstr_cosim.runner"],
+}
 _state = {"command": None}
 
 
@@ -475,12 +616,14 @@ def _without_staging(path):
     cstr_cosim.outputs) as the path it is moved to."""
     import re
     from pathlib import Path
+
     return Path(*[p for p in Path(path).parts if not re.fullmatch(r"\.[^/]+\.staging\.[^/]+", p)])
 
 
 def _prepare(argv):
     """Parse the arguments and import what the command needs (Ctrl-C is deferred meanwhile)."""
     import importlib
+
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.quiet and args.verbose:
@@ -499,15 +642,15 @@ def _run(args):
     from cstr_cosim.cluster import ClusterUnavailable, SchedulerAddressError
     from cstr_cosim.text_files import NotUtf8Error
     from cstr_sfl import ParameterError
+
     try:
         if args.writes:
             _check_artifacts(args.artifacts)
         return args.func(args)
-    except (CaseError, SystemDescriptionError, ParameterError, SchedulerAddressError, UsageError,
-            NotUtf8Error) as exc:
+    except (CaseError, SystemDescriptionError, ParameterError, SchedulerAddressError, UsageError, NotUtf8Error) as exc:
         say(f"{NAME}: error: {exc}")
         return EXIT_USAGE
-    except UnicodeDecodeError as exc:               # a reader that did not name its file
+    except UnicodeDecodeError as exc:  # a reader that did not name its file
         say(f"{NAME}: error: an input file: is not UTF-8 text ({exc.reason} at byte {exc.start})")
         return EXIT_USAGE
     except ClusterUnavailable as exc:
@@ -516,13 +659,14 @@ def _run(args):
     except CosimError as exc:
         say(f"{NAME}: failed: {exc if args.verbose else str(exc).splitlines()[0]}")
         return EXIT_FAILURE
-    except OSError as exc:                          # cannot write: permission, full disk, ...
+    except OSError as exc:  # cannot write: permission, full disk, ...
         if args.verbose:
             import traceback
+
             traceback.print_exc()
         say(f"{NAME}: failed: {os_error_line(exc, [args.artifacts], display=_without_staging)}")
         return EXIT_FAILURE
-    except Exception as exc:                        # a bug: one line, the traceback with --verbose
+    except Exception as exc:  # a bug: one line, the traceback with --verbose
         return unexpected(NAME, exc, args.verbose)
 
 
@@ -534,8 +678,8 @@ def main(argv=None):
     KeyboardInterrupt can leave a C extension half-initialised, whose errors would no longer
     look like Ctrl-C) and acted on right after; a second Ctrl-C then ends the process at once."""
     from cosim.console import command_main
-    return command_main(argv, NAME, _prepare, _run,
-                        lambda: _INTERRUPTED.get(_state["command"], "interrupted"))
+
+    return command_main(argv, NAME, _prepare, _run, lambda: _INTERRUPTED.get(_state["command"], "interrupted"))
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ An existing cluster (``scheduler="tls://host:port"``) is reached with the securi
 gives (``--tls-ca-file/--tls-cert/--tls-key``) or, without them, with Dask's own
 configuration (``distributed.comm.tls.*`` in the Dask config files or ``DASK_*`` variables).
 """
+
 import contextlib
 import logging
 import os
@@ -21,7 +22,7 @@ from pathlib import Path
 
 from cosim.files import remove_temporary_folder, temporary_folder
 
-DEFAULT_CONNECT_TIMEOUT = 5.0        # seconds; an unreachable scheduler is reported within it
+DEFAULT_CONNECT_TIMEOUT = 5.0  # seconds; an unreachable scheduler is reported within it
 PRELOAD = "cstr_cosim.dask_worker_setup"
 # what the embedded cluster's own processes may log: CRITICAL lines only (why: dask_worker_setup)
 SILENCE_LOGS = logging.CRITICAL
@@ -39,17 +40,19 @@ def check_address(address):
     """Refuse a malformed scheduler address before any connection attempt."""
     from distributed.comm.addressing import parse_address
     from distributed.comm.registry import backends
+
     try:
         scheme, loc = parse_address(str(address), strict=True)
     except (ValueError, TypeError) as exc:
-        raise SchedulerAddressError(f"--scheduler {address!r}: {exc} (valid: e.g. tls://HOST:PORT "
-                                    f"or tcp://HOST:PORT)") from None
+        raise SchedulerAddressError(
+            f"--scheduler {address!r}: {exc} (valid: e.g. tls://HOST:PORT or tcp://HOST:PORT)"
+        ) from None
     if scheme not in backends:
-        raise SchedulerAddressError(f"--scheduler {address!r}: unknown protocol {scheme!r} "
-                                    f"(valid: {', '.join(sorted(backends))})")
+        raise SchedulerAddressError(
+            f"--scheduler {address!r}: unknown protocol {scheme!r} (valid: {', '.join(sorted(backends))})"
+        )
     if not loc or loc.startswith(":") or loc.endswith(":"):
-        raise SchedulerAddressError(f"--scheduler {address!r}: no host and port "
-                                    f"(valid: {scheme}://HOST:PORT)")
+        raise SchedulerAddressError(f"--scheduler {address!r}: no host and port (valid: {scheme}://HOST:PORT)")
     return scheme
 
 
@@ -65,14 +68,20 @@ def user_security(tls_ca_file=None, tls_cert=None, tls_key=None):
         if value is not None and not Path(value).is_file():
             raise SchedulerAddressError(f"{option} {str(value)!r}: no such file")
     from distributed.security import Security
-    return Security(tls_ca_file=str(tls_ca_file), tls_client_cert=str(tls_cert),
-                    tls_client_key=None if tls_key is None else str(tls_key), require_encryption=True)
+
+    return Security(
+        tls_ca_file=str(tls_ca_file),
+        tls_client_cert=str(tls_cert),
+        tls_client_key=None if tls_key is None else str(tls_key),
+        require_encryption=True,
+    )
 
 
 @contextlib.contextmanager
 def scheduler_without_http():
     """While this is active, distributed servers built in this process open no HTTP port."""
     from distributed.node import ServerNode
+
     original = ServerNode.start_http_server
     ServerNode.start_http_server = no_http_server
     try:
@@ -93,26 +102,29 @@ def _listening_http(node):
 
 
 @contextlib.contextmanager
-def open_client(*, workers=None, scheduler=None, security=None,
-                connect_timeout=DEFAULT_CONNECT_TIMEOUT):
+def open_client(*, workers=None, scheduler=None, security=None, connect_timeout=DEFAULT_CONNECT_TIMEOUT):
     """A ``distributed.Client`` on the embedded secure cluster (``workers`` processes, default
     one per core) or on the existing cluster at ``scheduler``; closes what it opened."""
     from distributed import Client
+
     if scheduler:
         scheme = check_address(scheduler)
         if scheme == "tls":
             from distributed.security import Security
+
             sec = security if security is not None else Security()
             if sec.get_connection_args("client").get("ssl_context") is None:
                 raise SchedulerAddressError(
                     f"--scheduler {scheduler}: a TLS scheduler needs credentials (valid: "
                     "--tls-ca-file and --tls-cert [--tls-key], or distributed.comm.tls.ca-file and "
-                    "distributed.comm.tls.client.cert in the Dask configuration)")
+                    "distributed.comm.tls.client.cert in the Dask configuration)"
+                )
         try:
             client = Client(scheduler, security=security, timeout=connect_timeout)
         except (OSError, TimeoutError) as exc:
-            raise ClusterUnavailable(f"cannot reach the Dask scheduler {scheduler} within "
-                                     f"{connect_timeout:g} s: {exc}") from None
+            raise ClusterUnavailable(
+                f"cannot reach the Dask scheduler {scheduler} within {connect_timeout:g} s: {exc}"
+            ) from None
         try:
             yield client
         finally:
@@ -132,6 +144,7 @@ def embedded_cluster(workers=None):
     with temporary credentials, no dashboard, no HTTP port."""
     from distributed import LocalCluster
     from distributed.security import Security
+
     n = workers or os.cpu_count() or 1
     security = Security.temporary()
     # the workers' folders (and the FMU cache in them) in a private folder of this sweep,
@@ -144,16 +157,25 @@ def embedded_cluster(workers=None):
     log.setLevel(SILENCE_LOGS)
     # dask's own scratch space (dask-scratch-space) in that folder too, not left in TMPDIR
     import dask
+
     config = dask.config.set({"temporary-directory": scratch})
     try:
         try:
             with scheduler_without_http():
-                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                       host="127.0.0.1", protocol="tls://", security=security,
-                                       dashboard_address=None, worker_dashboard_address=None,
-                                       preload=[PRELOAD], silence_logs=SILENCE_LOGS,
-                                       local_directory=scratch)
-        except Exception as exc:   # no cluster: nothing ran yet
+                cluster = LocalCluster(
+                    n_workers=n,
+                    threads_per_worker=1,
+                    processes=True,
+                    host="127.0.0.1",
+                    protocol="tls://",
+                    security=security,
+                    dashboard_address=None,
+                    worker_dashboard_address=None,
+                    preload=[PRELOAD],
+                    silence_logs=SILENCE_LOGS,
+                    local_directory=scratch,
+                )
+        except Exception as exc:  # no cluster: nothing ran yet
             raise ClusterUnavailable(f"cannot start the local Dask cluster: {exc}") from None
         cluster.security = security
         try:

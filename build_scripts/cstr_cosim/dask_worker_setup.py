@@ -12,6 +12,7 @@ first and a worker's heartbeat logs a traceback). ``silence_logs`` of the cluste
 the handlers while the worker runs and restores them when it closes; the logger's own level
 set here holds until the process ends.
 """
+
 import logging
 
 from distributed.node import ServerNode
@@ -24,5 +25,5 @@ logging.getLogger("distributed").setLevel(SILENCE_LOGS)
 
 def dask_setup(worker):
     """Called by distributed once the worker exists: check that the patch held."""
-    if getattr(worker, "http_server", None) is not None:       # pragma: no cover - guard
+    if getattr(worker, "http_server", None) is not None:  # pragma: no cover - guard
         raise RuntimeError("cstr_cosim.dask_worker_setup: the worker opened an HTTP server")

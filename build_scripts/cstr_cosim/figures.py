@@ -4,6 +4,7 @@ Each figure has the co-simulation with the continuous-time reference (dashed) an
 setpoints on top, and under it an error panel: |co-simulation - continuous reference| of
 the first (main) run on a log scale. The title is wrapped to the figure width.
 """
+
 import textwrap
 from pathlib import Path
 
@@ -23,6 +24,7 @@ def save_png(fig, path):
     """Write ``fig`` as a PNG at ``path`` (atomically, without the matplotlib version in it) and
     close it; returns the path."""
     from cosim.files import replacing
+
     path = Path(path)
     try:
         with replacing(path) as tmp:
@@ -47,7 +49,7 @@ def wrap_title(fig, title, fontsize=10, margin=0.04, **kw):
     longer than the width is broken."""
     title = " ".join(str(title).split())
     limit = fig.get_figwidth() * fig.dpi * (1 - 2 * margin)
-    width = max(10, int(limit / (0.5 * fontsize * fig.dpi / 72)))   # a first guess in characters
+    width = max(10, int(limit / (0.5 * fontsize * fig.dpi / 72)))  # a first guess in characters
     while True:
         lines = textwrap.wrap(title, width=width, break_long_words=True) or [""]
         if width <= 10 or all(text_width(fig, line, fontsize, **kw) <= limit for line in lines):
@@ -112,21 +114,29 @@ def _error_panel(ax, run, label, reference, variables):
         _legend(ax)
     # y given: matplotlib then does not measure the axis under it to place the title (a third
     # of the time of drawing the figure); nothing of this panel is drawn above its top
-    ax.set_title(textwrap.fill(f"co-simulation ({label}) minus continuous-time reference", 95), fontsize=8.5,
-                 y=1.0, pad=4.0)
+    ax.set_title(
+        textwrap.fill(f"co-simulation ({label}) minus continuous-time reference", 95), fontsize=8.5, y=1.0, pad=4.0
+    )
 
 
 def _legend(ax, **kw):
     """The legend right of the axes (it never covers a curve), long entries wrapped."""
     handles, texts = ax.get_legend_handles_labels()
     texts = [textwrap.fill(t, 34, subsequent_indent="  ") for t in texts]
-    return ax.legend(handles, texts, fontsize=7.5, loc="upper left", bbox_to_anchor=(1.01, 1.0),
-                     borderaxespad=0.0, frameon=False, **kw)
+    return ax.legend(
+        handles,
+        texts,
+        fontsize=7.5,
+        loc="upper left",
+        bbox_to_anchor=(1.01, 1.0),
+        borderaxespad=0.0,
+        frameon=False,
+        **kw,
+    )
 
 
 def _figure(height, ratios):
-    fig, axes = plt.subplots(2, 1, figsize=(9.0, height), sharex=True, dpi=DPI,
-                             gridspec_kw={"height_ratios": ratios})
+    fig, axes = plt.subplots(2, 1, figsize=(9.0, height), sharex=True, dpi=DPI, gridspec_kw={"height_ratios": ratios})
     return fig, axes
 
 
@@ -163,13 +173,13 @@ def _place(fig, axes, title):
     gap = axes[1].title.get_window_extent(renderer).height + 2 * PAD_PX
     top, bottom = h - title - 2 * PAD_PX, BOTTOM_PX
     span = top - bottom
-    fig.subplots_adjust(left=left / w, right=1 - right / w, top=top / h, bottom=bottom / h,
-                        hspace=2 * gap / max(span - gap, 1.0))
+    fig.subplots_adjust(
+        left=left / w, right=1 - right / w, top=top / h, bottom=bottom / h, hspace=2 * gap / max(span - gap, 1.0)
+    )
 
 
 def _run_style(i):
-    return {"alpha": 1.0 if i == 0 else 0.7, "lw": 1.6 if i == 0 else 1.1,
-            "ls": "-" if i == 0 else (0, (5, 1.5))}
+    return {"alpha": 1.0 if i == 0 else 0.7, "lw": 1.6 if i == 0 else 1.1, "ls": "-" if i == 0 else (0, (5, 1.5))}
 
 
 def states_figure(path, title, runs, reference, extra=None):
@@ -180,16 +190,34 @@ def states_figure(path, title, runs, reference, extra=None):
     heading = set_title(fig, title)
     for i, (label, r) in enumerate(runs.items()):
         for var in ("w1", "w2"):
-            ax.plot(r["time"], r[var], color=COLORS[var], **_run_style(i),
-                    label=f"{var} ({label})" if len(runs) > 1 else var)
+            ax.plot(
+                r["time"],
+                r[var],
+                color=COLORS[var],
+                **_run_style(i),
+                label=f"{var} ({label})" if len(runs) > 1 else var,
+            )
     if reference is not None:
         for var in ("w1", "w2"):
-            ax.plot(reference["time"], reference[var], "--", color="k", lw=0.9,
-                    label="continuous-time reference" if var == "w1" else None)
+            ax.plot(
+                reference["time"],
+                reference[var],
+                "--",
+                color="k",
+                lw=0.9,
+                label="continuous-time reference" if var == "w1" else None,
+            )
         for j, var in enumerate(("w1d", "w2d")):
             if var in reference:
-                ax.plot(reference["time"], reference[var], color=COLORS[var[:2]], lw=0.7, ls="-.",
-                        alpha=0.9, label=f"setpoint {var}")
+                ax.plot(
+                    reference["time"],
+                    reference[var],
+                    color=COLORS[var[:2]],
+                    lw=0.7,
+                    ls="-.",
+                    alpha=0.9,
+                    label=f"setpoint {var}",
+                )
     for label, r in (extra or {}).items():
         for var in ("w1", "w2"):
             ax.plot(r["time"], r[var], ":", color=COLORS[var], lw=1.4, label=f"{var} ({label})")
@@ -207,11 +235,15 @@ def input_figure(path, title, runs, reference, extra=None):
     fig, (ax, err) = _figure(5.6, (2.0, 1.0))
     heading = set_title(fig, title)
     for i, (label, r) in enumerate(runs.items()):
-        ax.plot(r["time"], r["u"], color="tab:green" if i == 0 else VARIANT_COLORS[(i - 1) % 6],
-                **_run_style(i), label=f"u ({label})" if len(runs) > 1 else "u")
+        ax.plot(
+            r["time"],
+            r["u"],
+            color="tab:green" if i == 0 else VARIANT_COLORS[(i - 1) % 6],
+            **_run_style(i),
+            label=f"u ({label})" if len(runs) > 1 else "u",
+        )
     if reference is not None:
-        ax.plot(reference["time"], reference["u"], "--", color="k", lw=0.9,
-                label="continuous-time reference")
+        ax.plot(reference["time"], reference["u"], "--", color="k", lw=0.9, label="continuous-time reference")
     for label, r in (extra or {}).items():
         ax.plot(r["time"], r["u"], ":", color="tab:purple", lw=1.4, label=f"u ({label})")
     ax.set_ylabel("input u (dimensionless)")

@@ -1,5 +1,6 @@
 """The built FMU sets (one per FMI version, with their closed-loop SSP, rebuilt when missing
 or stale) and the FMUs a case uses, checked before it runs."""
+
 from pathlib import Path
 
 from cosim.files import atomic_write_text
@@ -22,16 +23,22 @@ def ensure_built(artifacts, force=False, log=print, fmi=2):
     the FMU folder and SSP of version ``fmi`` (of 2.0 for ``None``)."""
     from .fmu_build.build import FMUS, FMUS3, build_all, source_digest
     from .fmu_build.closed_loop import build_closed_loop_ssp
+
     out = {}
-    for version in ((2, 3) if fmi is None else (fmi,)):
+    for version in (2, 3) if fmi is None else (fmi,):
         folder, ssp_name, ssp_version = FMU_SETS[version]
         specs = FMUS3 if version == 3 else FMUS
         fmu_dir = Path(artifacts) / folder
         ssp = Path(artifacts) / "ssp" / ssp_name
         digest = source_digest(list(specs.values()))
         stamp = fmu_dir / STAMP
-        fresh = (not force and stamp.is_file() and read_text(stamp).strip() == digest and ssp.is_file()
-                 and all((fmu_dir / f"{n}.fmu").is_file() for n in specs))
+        fresh = (
+            not force
+            and stamp.is_file()
+            and read_text(stamp).strip() == digest
+            and ssp.is_file()
+            and all((fmu_dir / f"{n}.fmu").is_file() for n in specs)
+        )
         if not fresh:
             for name, path in build_all(fmu_dir, fmi=version).items():
                 log(f"built {path}")
@@ -46,10 +53,18 @@ def case_fmus(case, fmu_dir, law=None):
     unless the case's ``[fmus]`` table names others."""
     fmu_dir = Path(fmu_dir)
     law = law or case.controller["law"]
-    files = {"reactor": fmu_dir / "Reactor.fmu", "controller": fmu_dir / f"{LAWS[law]}.fmu",
-             "reference": fmu_dir / "Reference.fmu", "sensor": fmu_dir / "Sensor.fmu", **case.fmus}
-    roles = ["reactor", "controller"] + (["sensor"] if case.sensor else []) + \
-        (["reference"] if case.uses_reference_fmu else [])
+    files = {
+        "reactor": fmu_dir / "Reactor.fmu",
+        "controller": fmu_dir / f"{LAWS[law]}.fmu",
+        "reference": fmu_dir / "Reference.fmu",
+        "sensor": fmu_dir / "Sensor.fmu",
+        **case.fmus,
+    }
+    roles = (
+        ["reactor", "controller"]
+        + (["sensor"] if case.sensor else [])
+        + (["reference"] if case.uses_reference_fmu else [])
+    )
     return {role: files[role] for role in roles}
 
 
@@ -80,6 +95,7 @@ def check_case_fmus(case, fmu_dir):
     disagree; a CaseError naming the case key)."""
     from cosim.files import model_description
     from .cases import CaseError
+
     variables = {}
     for run, (plant, controller) in case.runs().items():
         files = case_fmus(case, fmu_dir, controller["law"])
@@ -91,26 +107,36 @@ def check_case_fmus(case, fmu_dir):
             if f in variables:
                 continue
             try:
-                md = model_description(f)       # within cosim's archive limits
-            except Exception as exc:            # fmpy raises plain exceptions for broken archives
-                raise CaseError(case.path, where(role), "is not a readable FMU: " +
-                                " ".join(str(exc).split())[:200]) from None
+                md = model_description(f)  # within cosim's archive limits
+            except Exception as exc:  # fmpy raises plain exceptions for broken archives
+                raise CaseError(
+                    case.path, where(role), "is not a readable FMU: " + " ".join(str(exc).split())[:200]
+                ) from None
             variables[f] = {v.name: v for v in md.modelVariables}
         for param, value in case.fmu_parameters(plant, controller).items():
             role, name = param.split(".", 1)
             var = variables[files[role]].get(name)
             if var is None:
-                raise CaseError(case.path, where(role), f"has no variable {name!r}",
-                                f"an FMU of the {role} (the built one: leave fmus.{role} out)")
+                raise CaseError(
+                    case.path,
+                    where(role),
+                    f"has no variable {name!r}",
+                    f"an FMU of the {role} (the built one: leave fmus.{role} out)",
+                )
             lo, hi = _bound(var.min), _bound(var.max)
             if (lo is not None and value < lo) or (hi is not None and value > hi):
                 lo_t = var.min if lo is not None else "-inf"
                 hi_t = var.max if hi is not None else "inf"
-                raise CaseError(case.path, _case_key(run, param), f"{value!r} is outside the range of "
-                                f"{param} in {Path(files[role]).name}", f"{lo_t} .. {hi_t}")
+                raise CaseError(
+                    case.path,
+                    _case_key(run, param),
+                    f"{value!r} is outside the range of {param} in {Path(files[role]).name}",
+                    f"{lo_t} .. {hi_t}",
+                )
 
 
 def fmi_version(fmu_dir):
     """The fmiVersion of the FMU set a case ran on (``cstr-cosim run --fmi``), as its Reactor says."""
     from fmpy import read_model_description
+
     return read_model_description(str(Path(fmu_dir) / "Reactor.fmu"), validate=False).fmiVersion

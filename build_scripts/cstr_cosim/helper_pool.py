@@ -1,6 +1,7 @@
 """The helper processes of ``cstr-cosim run`` (references and figures meanwhile): forked
 before any FMU is loaded, dying with their parent, and stopped, not waited for, when the
 command fails or is interrupted."""
+
 import concurrent.futures
 import ctypes
 import multiprocessing
@@ -12,7 +13,7 @@ import time
 
 from cosim.console import hold_interrupts
 
-PR_SET_PDEATHSIG = 1        # <linux/prctl.h>
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 
 def _die_with_parent(parent):
@@ -22,13 +23,15 @@ def _die_with_parent(parent):
     if sys.platform.startswith("linux"):
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-    else:                                           # pragma: no cover - Linux here
+    else:  # pragma: no cover - Linux here
+
         def watch():
             while os.getppid() == parent:
                 time.sleep(0.2)
             os._exit(1)
+
         threading.Thread(target=watch, daemon=True, name="watch parent").start()
-    if os.getppid() != parent:                      # the parent died before the line above
+    if os.getppid() != parent:  # the parent died before the line above
         os._exit(1)
 
 
@@ -39,15 +42,18 @@ def start(workers=1):
     The helpers inherit the held Ctrl-C and keep it held: their parent stops them."""
     method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
     pool = concurrent.futures.ProcessPoolExecutor(
-        max_workers=workers, mp_context=multiprocessing.get_context(method),
-        initializer=_die_with_parent, initargs=(os.getpid(),))
-    release = hold_interrupts()   # (cosim.console)
+        max_workers=workers,
+        mp_context=multiprocessing.get_context(method),
+        initializer=_die_with_parent,
+        initargs=(os.getpid(),),
+    )
+    release = hold_interrupts()  # (cosim.console)
     try:
         # forks the helpers now (a fork context starts them all inside submit); not waited
         # for: waiting here with Ctrl-C held let a Ctrl-C end the process by the signal after
         # it had said "interrupted" (exit -2 instead of 130, measured in 4 of 20 tries)
         pool.submit(int)
-        release()                 # a signal held meanwhile is raised here: the pool is stopped
+        release()  # a signal held meanwhile is raised here: the pool is stopped
     except BaseException:
         release()
         stop(pool)
@@ -59,7 +65,7 @@ def stop(pool, timeout=5.0):
     """Stop ``pool`` now: nothing pending starts, what runs is killed (a reference crawling
     along an escaping state would otherwise be waited for), the helpers are reaped."""
     processes = list((getattr(pool, "_processes", None) or {}).values())
-    results = getattr(pool, "_result_queue", None)      # (shutdown forgets it)
+    results = getattr(pool, "_result_queue", None)  # (shutdown forgets it)
     pool.shutdown(wait=False, cancel_futures=True)
     for p in processes:
         try:
@@ -139,6 +145,7 @@ class SharedWork:
         nothing was added after it); computed here only when the helper can take nothing more
         (closed, or its pool broken)."""
         import concurrent.futures.process
+
         with self._cond:
             while job.future is None and not self._closed:
                 self._cond.wait()
@@ -167,7 +174,7 @@ class SharedWork:
             self._cond.notify_all()
 
     def _feed(self):
-        done = None                              # a finished job whose on_done has not run
+        done = None  # a finished job whose on_done has not run
         while True:
             with self._cond:
                 while not self._pending and not self._closed:
@@ -176,12 +183,12 @@ class SharedWork:
                 if job is not None:
                     try:
                         job.future = self._pool.submit(job.fn, *job.args)
-                    except RuntimeError:         # the pool is shut down: the rest is done here
+                    except RuntimeError:  # the pool is shut down: the rest is done here
                         self._pending.append(job)
                         self._closed = True
                         job = None
-                    self._cond.notify_all()      # (wait: handed, or no helper any more)
-            if done is not None:                 # after the helper has its next job
+                    self._cond.notify_all()  # (wait: handed, or no helper any more)
+            if done is not None:  # after the helper has its next job
                 done.on_done(done)
                 done = None
             if job is None:
@@ -189,6 +196,6 @@ class SharedWork:
             concurrent.futures.wait([job.future])
             if job.on_done is not None and not job.future.cancelled() and job.future.exception() is None:
                 done = job
-                if not self._pending:            # nothing to hand first
+                if not self._pending:  # nothing to hand first
                     done.on_done(done)
                     done = None

@@ -5,6 +5,7 @@ The application's own columns have hand-written labels here; anything else gets 
 fallback built from the key itself (never an error). The raw key stays findable through
 :func:`ref` (``"settling time of w2 (`settling_time.w2`)"``).
 """
+
 import math
 import re
 from collections import defaultdict
@@ -17,11 +18,11 @@ DIMLESS = "dimensionless"
 
 @dataclass(frozen=True)
 class Quantity:
-    name: str                       # "settling time of w2"
-    unit: str = DIMLESS             # "" for categories and counts
-    symbol: str = ""                # what "= value" is written after, e.g. "h", "u_max"
-    values: dict = field(default_factory=dict)   # special value texts {value: text}
-    notes: tuple = ()               # ((predicate, text), ...): "(integral action)" etc.
+    name: str  # "settling time of w2"
+    unit: str = DIMLESS  # "" for categories and counts
+    symbol: str = ""  # what "= value" is written after, e.g. "h", "u_max"
+    values: dict = field(default_factory=dict)  # special value texts {value: text}
+    notes: tuple = ()  # ((predicate, text), ...): "(integral action)" etc.
 
 
 def _nonzero(v):
@@ -36,18 +37,23 @@ _VARS = {"w1": "w1", "w2": "w2", "u": "u"}
 
 QUANTITIES = {
     # parameters (dotted keys of the case tables)
-    "controller.u_max": Quantity("input limit u_max", symbol="u_max",
-                                 values={math.inf: "none (unlimited)"}),
-    "controller.u_min": Quantity("lower input limit u_min", symbol="u_min",
-                                 values={-math.inf: "none (unlimited)"}),
-    "controller.k0": Quantity("integral gain k0", symbol="k0",
-                              notes=((_nonzero, "integral action"), (_zero, "no integral action"))),
+    "controller.u_max": Quantity("input limit u_max", symbol="u_max", values={math.inf: "none (unlimited)"}),
+    "controller.u_min": Quantity("lower input limit u_min", symbol="u_min", values={-math.inf: "none (unlimited)"}),
+    "controller.k0": Quantity(
+        "integral gain k0", symbol="k0", notes=((_nonzero, "integral action"), (_zero, "no integral action"))
+    ),
     "controller.k1": Quantity("feedback gain k1", symbol="k1"),
     "controller.k2": Quantity("feedback gain k2", symbol="k2"),
-    "controller.law": Quantity("control law", unit="", symbol="law",
-                               values={"exact": "exact law (feedback linearization)",
-                                       "linear": "linear law (Jacobian, pole placement)",
-                                       "paper": "paper's printed law"}),
+    "controller.law": Quantity(
+        "control law",
+        unit="",
+        symbol="law",
+        values={
+            "exact": "exact law (feedback linearization)",
+            "linear": "linear law (Jacobian, pole placement)",
+            "paper": "paper's printed law",
+        },
+    ),
     "controller.Da1": Quantity("Da1 of the controller's model", symbol="Da1"),
     "controller.Da2": Quantity("Da2 of the controller's model", symbol="Da2"),
     "plant.Da1": Quantity("plant Damköhler number Da1", symbol="Da1"),
@@ -59,9 +65,12 @@ QUANTITIES = {
     "reference.w1d": Quantity("setpoint w1d", symbol="w1d"),
     "experiment.step_size": Quantity("communication step h", symbol="h"),
     "experiment.stop_time": Quantity("stop time", symbol="t_end"),
-    "experiment.method": Quantity("coupling scheme", unit="", symbol="scheme",
-                                  values={"gauss-seidel": "Gauss-Seidel (sequential)",
-                                          "jacobi": "Jacobi (parallel)"}),
+    "experiment.method": Quantity(
+        "coupling scheme",
+        unit="",
+        symbol="scheme",
+        values={"gauss-seidel": "Gauss-Seidel (sequential)", "jacobi": "Jacobi (parallel)"},
+    ),
     # metrics (columns of studies.METRIC_COLUMNS, CONT_COLUMNS)
     "iae": Quantity("IAE of w2 from the step, ∫|w2 - w2d| dt"),
     "ise": Quantity("ISE of w2 from the step, ∫(w2 - w2d)² dt"),
@@ -76,11 +85,15 @@ for _v in _VARS:
     QUANTITIES[f"offset.{_v}"] = Quantity(f"steady-state offset of {_v} from its setpoint at the end")
     QUANTITIES[f"overshoot.{_v}"] = Quantity(f"overshoot of {_v}", unit="% of the step")
     QUANTITIES[f"final.{_v}"] = Quantity(f"final {_v}")
-    QUANTITIES[f"max_abs_error_continuous.{_v}"] = Quantity(
-        f"max error of {_v} vs. the continuous-time loop")
+    QUANTITIES[f"max_abs_error_continuous.{_v}"] = Quantity(f"max error of {_v} vs. the continuous-time loop")
 
-_TABLES = {"controller": "controller", "plant": "plant", "sensor": "sensor",
-           "reference": "reference", "experiment": "experiment"}
+_TABLES = {
+    "controller": "controller",
+    "plant": "plant",
+    "sensor": "sensor",
+    "reference": "reference",
+    "experiment": "experiment",
+}
 
 
 def _words(s):
@@ -97,9 +110,9 @@ def quantity(key):
     if key in QUANTITIES:
         return QUANTITIES[key]
     head, dot, tail = key.partition(".")
-    if dot and head in _TABLES:                     # a parameter of a case table
+    if dot and head in _TABLES:  # a parameter of a case table
         return Quantity(f"{_TABLES[head]} {_words(tail)}", unit="", symbol=tail)
-    if dot:                                         # a metric of a variable: "metric.var"
+    if dot:  # a metric of a variable: "metric.var"
         return Quantity(f"{_words(head)} of {_words(tail)}", unit="", symbol=key)
     return Quantity(_words(key), unit="", symbol=key)
 
@@ -142,7 +155,7 @@ def value(key, v):
     special = None
     try:
         special = q.values.get(v)
-    except TypeError:                               # unhashable user value
+    except TypeError:  # unhashable user value
         pass
     if special is None and is_number(v) and math.isinf(float(v)):
         special = q.values.get(float(v))
@@ -161,7 +174,7 @@ def value(key, v):
             if pred(v):
                 text += f" ({note})"
                 break
-        except Exception:                           # a note never breaks a label
+        except Exception:  # a note never breaks a label
             pass
     return text
 

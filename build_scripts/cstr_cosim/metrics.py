@@ -4,15 +4,18 @@ t0 for a constant setpoint, the step's time, the start of a smooth transition), 
 setpoint it ends at (not against the trace's own final value, so that an offset cannot look
 like a fast settling), with the offset reported on its own. Sums in plain floats
 (``math.fsum``: correctly rounded, the same digits on every CPU)."""
+
 import math
 
 import numpy as np
 
-BAND = 0.02   # settling band: 2 % of the step's height
+BAND = 0.02  # settling band: 2 % of the step's height
 # every dotted key of a case's metrics (what a case file's [[claims]] may name)
-CASE_METRICS = tuple(f"{m}.{v}" for m in ("settling_time", "overshoot", "final", "offset",
-                                            "max_abs_error_continuous", "max_abs_error_sampled")
-                     for v in ("w1", "w2", "u")) + ("iae", "ise", "itae", "peak_abs_u")
+CASE_METRICS = tuple(
+    f"{m}.{v}"
+    for m in ("settling_time", "overshoot", "final", "offset", "max_abs_error_continuous", "max_abs_error_sampled")
+    for v in ("w1", "w2", "u")
+) + ("iae", "ise", "itae", "peak_abs_u")
 
 
 def settling_time(t, x, *, target=None, start=None, scale=None):
@@ -103,7 +106,7 @@ def trace_metrics(t, w1, w2, u, w2d, *, start=None, targets=None):
         target = targets.get(name, x[-1])
         window = x[k0:]
         scale = None
-        if name == "u":                     # u has no step of its own: its peak deviation
+        if name == "u":  # u has no step of its own: its peak deviation
             scale = max(abs(v - target) for v in window)
         out["settling_time"][name] = settling_time(t[k0:], window, target=target, start=start, scale=scale)
         out["overshoot"][name] = overshoot(window, target=target)
@@ -120,5 +123,4 @@ def trace_metrics(t, w1, w2, u, w2d, *, start=None, targets=None):
 
 def max_abs_errors(result, reference):
     """``{variable: max |result - reference|}`` for w1, w2 and u (same time grid)."""
-    return {k: float(np.max(np.abs(np.asarray(result[k]) - np.asarray(reference[k]))))
-            for k in ("w1", "w2", "u")}
+    return {k: float(np.max(np.abs(np.asarray(result[k]) - np.asarray(reference[k])))) for k in ("w1", "w2", "u")}

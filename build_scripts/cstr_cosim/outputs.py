@@ -3,6 +3,7 @@ staging folder and moved into ``artifacts/results`` and ``artifacts/figures`` to
 once all of them are complete. A failed run leaves the previous set untouched and the rows of
 the new set's runs in ``results/<file>.incomplete.csv``; a complete set removes the case's
 stale incomplete files."""
+
 import contextlib
 import errno
 import os
@@ -31,7 +32,7 @@ class CaseOutputs:
         self._todo = set(parts)
         self._lock = threading.Lock()
         self.committed = False
-        self.error = None                # a failure to move the set, from another thread
+        self.error = None  # a failure to move the set, from another thread
         _remove_abandoned(self.artifacts, name)
         self.stage = _make_stage(self.artifacts, name)
 
@@ -52,13 +53,17 @@ class CaseOutputs:
             if not self._todo and not self.committed and self.stage.is_dir():
                 try:
                     self._commit()
-                except BaseException as exc:    # noqa: B036 - kept for the other callers
+                except BaseException as exc:  # noqa: B036 - kept for the other callers
                     self.error = exc
                     raise
 
     def _staged(self):
-        return [(folder, p) for folder in FOLDERS if (self.stage / folder).is_dir()
-                for p in sorted((self.stage / folder).iterdir())]
+        return [
+            (folder, p)
+            for folder in FOLDERS
+            if (self.stage / folder).is_dir()
+            for p in sorted((self.stage / folder).iterdir())
+        ]
 
     def _commit(self):
         """Move the staged set into place; on any failure nothing of it is moved (what can fail
@@ -68,11 +73,17 @@ class CaseOutputs:
             results = self.artifacts / "results"
             names = {p.name for folder, p in staged if folder == "results"}
             # stale files of this case: incomplete rows and variants the case no longer has
-            stale = [p for p in _files(results) if p.name not in names and
-                     (p.name == f"{self.name}{INCOMPLETE}" or
-                      (p.name.startswith(f"{self.name}__") and p.name.endswith(".csv")))]
+            stale = [
+                p
+                for p in _files(results)
+                if p.name not in names
+                and (
+                    p.name == f"{self.name}{INCOMPLETE}"
+                    or (p.name.startswith(f"{self.name}__") and p.name.endswith(".csv"))
+                )
+            ]
             folders = [self.artifacts / f for f in sorted({folder for folder, _ in staged})]
-            for folder in folders:              # what can fail, before anything is made or moved
+            for folder in folders:  # what can fail, before anything is made or moved
                 _folder(folder, make=False)
             for folder in folders:
                 _folder(folder)
@@ -85,7 +96,7 @@ class CaseOutputs:
                 p.unlink(missing_ok=True)
             self.committed = True
         except BaseException:
-            self._keep_rows()                   # (those not moved yet)
+            self._keep_rows()  # (those not moved yet)
             raise
         finally:
             shutil.rmtree(self.stage, ignore_errors=True)
@@ -107,7 +118,7 @@ class CaseOutputs:
         for p in _files(self.stage / "results"):
             if p.suffix != ".csv":
                 continue
-            name = p.name if p.name.endswith(INCOMPLETE) else p.name[:-len(".csv")] + INCOMPLETE
+            name = p.name if p.name.endswith(INCOMPLETE) else p.name[: -len(".csv")] + INCOMPLETE
             with contextlib.suppress(OSError):
                 _folder(self.artifacts / "results")
                 _check_target(self.artifacts / "results" / name)
@@ -163,7 +174,7 @@ def _remove_abandoned(artifacts, name):
     for p in _files(artifacts):
         if not p.name.startswith(prefix):
             continue
-        pid = p.name[len(prefix):].split(".")[0]
+        pid = p.name[len(prefix) :].split(".")[0]
         if pid.isdigit() and not _alive(int(pid)):
             shutil.rmtree(p, ignore_errors=True)
 
@@ -173,6 +184,6 @@ def _alive(pid):
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except OSError:                     # another user's process: alive
+    except OSError:  # another user's process: alive
         return True
     return True

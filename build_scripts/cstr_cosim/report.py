@@ -1,5 +1,6 @@
 """``artifacts/report.md``: every case's metrics, figures and the paper's claims beside what we
 measured, then one section per study (when studies have been run)."""
+
 import json
 from pathlib import Path
 
@@ -18,7 +19,8 @@ ERRATA = (
     "`u = (-f_v + k1 v1 + k2 v2)/Da1`, "
     "`f_v = a[v1 + v2 + w2d + w2d' + Da2 (v1 + w2d)^2] - [1 + 2 Da2 (v1 + w2d)](v2 + w2d') - w2d''`. "
     "The paper's plant coefficient `a = 1 - Da1` is kept as the default; a mass balance gives "
-    "`a = -(1 + Da1)` (case `mass_balance`).")
+    "`a = -(1 + Da1)` (case `mass_balance`)."
+)
 
 
 def _f(x, digits=4):
@@ -30,46 +32,65 @@ def _f(x, digits=4):
 def case_section(doc):
     m = doc["metrics"]
     name = doc["case"]
-    lines = [f"### {name}", "", doc["description"], "",
-             f"![{name} states](figures/{name}_states.png)", "",
-             f"![{name} input](figures/{name}_input.png)", ""]
+    lines = [
+        f"### {name}",
+        "",
+        doc["description"],
+        "",
+        f"![{name} states](figures/{name}_states.png)",
+        "",
+        f"![{name} input](figures/{name}_input.png)",
+        "",
+    ]
     if doc.get("variants"):
-        lines += ["| run | settling w2 | overshoot w2 % | final w2 | final u | IAE |",
-                  "| --- | --- | --- | --- | --- | --- |",
-                  f"| {doc.get('label', name)} | {_f(m['settling_time']['w2'])} | {_f(m['overshoot']['w2'])} | "
-                  f"{_f(m['final']['w2'], 6)} | {_f(m['final']['u'], 6)} | {_f(m['iae'])} |"]
+        lines += [
+            "| run | settling w2 | overshoot w2 % | final w2 | final u | IAE |",
+            "| --- | --- | --- | --- | --- | --- |",
+            f"| {doc.get('label', name)} | {_f(m['settling_time']['w2'])} | {_f(m['overshoot']['w2'])} | "
+            f"{_f(m['final']['w2'], 6)} | {_f(m['final']['u'], 6)} | {_f(m['iae'])} |",
+        ]
         for vname, v in doc["variants"].items():
             vm = v["metrics"]
-            lines.append(f"| {v.get('label', vname)} | {_f(vm['settling_time']['w2'])} | {_f(vm['overshoot']['w2'])} | "
-                         f"{_f(vm['final']['w2'], 6)} | {_f(vm['final']['u'], 6)} | {_f(vm['iae'])} |")
+            lines.append(
+                f"| {v.get('label', vname)} | {_f(vm['settling_time']['w2'])} | {_f(vm['overshoot']['w2'])} | "
+                f"{_f(vm['final']['w2'], 6)} | {_f(vm['final']['u'], 6)} | {_f(vm['iae'])} |"
+            )
         lines.append("")
     if doc.get("paper_law_metrics"):
         pm = doc["paper_law_metrics"]
-        lines += [f"The paper's printed law on the same plant settles at w2 = {_f(pm['final']['w2'], 6)} "
-                  f"(setpoint {doc['parameters'].get('controller.w2d', '-')}); the exact law at "
-                  f"{_f(m['final']['w2'], 6)}.", ""]
+        lines += [
+            f"The paper's printed law on the same plant settles at w2 = {_f(pm['final']['w2'], 6)} "
+            f"(setpoint {doc['parameters'].get('controller.w2d', '-')}); the exact law at "
+            f"{_f(m['final']['w2'], 6)}.",
+            "",
+        ]
     if doc.get("claims"):
         lines += ["| the paper says | measured | holds? |", "| --- | --- | --- |"]
         for c in doc["claims"]:
             lo, hi = c["expected"]
             rng = f"{_f(lo)} .. {_f(hi)}"
-            lines.append(f"| {c['text']} | {c['metric']} = {_f(c['measured'], 5)} (claim: {rng}) | "
-                         f"{'yes' if c['holds'] else '**no**'} |")
+            lines.append(
+                f"| {c['text']} | {c['metric']} = {_f(c['measured'], 5)} (claim: {rng}) | "
+                f"{'yes' if c['holds'] else '**no**'} |"
+            )
         lines.append("")
     return lines
 
 
 def _is_shipped(doc):
     from .cases import list_cases
+
     source = doc.get("source")
     return source == "shipped" if source is not None else doc["case"] in list_cases()
 
 
 def _case_table(docs):
-    lines = ["| case | law | settling w1 | settling w2 | settling u | overshoot w1 % | overshoot w2 % "
-             "| IAE | ISE | ITAE | peak abs u | final w2 | offset w2 | final u | max err vs continuous (w2) "
-             "| max err vs sampled (w2) |",
-             "| --- " * 16 + "|"]
+    lines = [
+        "| case | law | settling w1 | settling w2 | settling u | overshoot w1 % | overshoot w2 % "
+        "| IAE | ISE | ITAE | peak abs u | final w2 | offset w2 | final u | max err vs continuous (w2) "
+        "| max err vs sampled (w2) |",
+        "| --- " * 16 + "|",
+    ]
     for d in docs:
         m = d["metrics"]
         lines.append(
@@ -77,7 +98,8 @@ def _case_table(docs):
             f"| {_f(m['settling_time']['u'])} | {_f(m['overshoot']['w1'])} | {_f(m['overshoot']['w2'])} "
             f"| {_f(m['iae'])} | {_f(m['ise'])} | {_f(m['itae'])} | {_f(m['peak_abs_u'])} "
             f"| {_f(m['final']['w2'], 6)} | {_f(m['offset']['w2'], 3)} | {_f(m['final']['u'], 4)} "
-            f"| {_f(m['max_abs_error_continuous']['w2'], 3)} | {_f(m['max_abs_error_sampled']['w2'], 3)} |")
+            f"| {_f(m['max_abs_error_continuous']['w2'], 3)} | {_f(m['max_abs_error_sampled']['w2'], 3)} |"
+        )
     return lines
 
 
@@ -100,27 +122,42 @@ def write_report(artifacts):
             docs.append(doc)
     shipped = [d for d in docs if _is_shipped(d)]
     other = [d for d in docs if not _is_shipped(d)]
-    lines = ["# CSTR exact feedback linearization: co-simulation report", "",
-             "Generated by `cstr-cosim run` (and `cstr-cosim sweep` for the studies). All traces "
-             f"are co-simulations of the FMUs in {_fmu_sets(docs)} with the `cosim` master "
-             "(Gauss-Seidel, no delay on the controller's feedthrough). The model is the paper's "
-             "dimensionless one: time t, the states w1, w2 and the input u have no units.", "",
-             ERRATA, "", "## Cases", ""]
+    lines = [
+        "# CSTR exact feedback linearization: co-simulation report",
+        "",
+        "Generated by `cstr-cosim run` (and `cstr-cosim sweep` for the studies). All traces "
+        f"are co-simulations of the FMUs in {_fmu_sets(docs)} with the `cosim` master "
+        "(Gauss-Seidel, no delay on the controller's feedthrough). The model is the paper's "
+        "dimensionless one: time t, the states w1, w2 and the input u have no units.",
+        "",
+        ERRATA,
+        "",
+        "## Cases",
+        "",
+    ]
     lines += _case_table(shipped) if shipped else ["No shipped case has been run (`cstr-cosim run`)."]
-    lines += ["", "Settling: counted from the setpoint's step (t = 0 for a constant setpoint, the "
-              "step's or the transition's start), until the variable stays within 2 % of the step's "
-              "height around its setpoint (w2d, the plant's steady w1 and u for it; for u 2 % of its "
-              "peak deviation); '-': not settled by the end. Overshoot: beyond the setpoint, in % of "
-              "the step. Offset: the last value minus the setpoint. IAE/ISE/ITAE of e2 = w2 - w2d "
-              "from the step on. The error against the continuous-time loop "
-              "is that of sampling at the communication step h (first order in h); against the "
-              "sampled-data (ZOH) reference it is the co-simulation's own error.", ""]
+    lines += [
+        "",
+        "Settling: counted from the setpoint's step (t = 0 for a constant setpoint, the "
+        "step's or the transition's start), until the variable stays within 2 % of the step's "
+        "height around its setpoint (w2d, the plant's steady w1 and u for it; for u 2 % of its "
+        "peak deviation); '-': not settled by the end. Overshoot: beyond the setpoint, in % of "
+        "the step. Offset: the last value minus the setpoint. IAE/ISE/ITAE of e2 = w2 - w2d "
+        "from the step on. The error against the continuous-time loop "
+        "is that of sampling at the communication step h (first order in h); against the "
+        "sampled-data (ZOH) reference it is the co-simulation's own error.",
+        "",
+    ]
     for d in shipped:
         lines += case_section(d)
     if other:
-        lines += ["## Other cases", "",
-                  "Case files run with `cstr-cosim run FILE`, not shipped with the package (remove "
-                  "`results/<case>.json` to drop one from this report):", ""]
+        lines += [
+            "## Other cases",
+            "",
+            "Case files run with `cstr-cosim run FILE`, not shipped with the package (remove "
+            "`results/<case>.json` to drop one from this report):",
+            "",
+        ]
         lines += [f"- `{d['case']}`: `{d.get('source', '?')}`" for d in other] + [""]
         lines += _case_table(other) + [""]
         for d in other:

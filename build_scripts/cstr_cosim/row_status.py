@@ -1,4 +1,5 @@
 """The status of a row of a study's table (a ``str``: the table's text is its value)."""
+
 from enum import StrEnum
 
 

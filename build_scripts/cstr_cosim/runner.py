@@ -2,6 +2,7 @@
 as one set, ``artifacts/results/<case>.csv|json`` and ``artifacts/figures/<case>_*.png``
 (:mod:`cstr_cosim.outputs`). The FMU sets are :mod:`cstr_cosim.fmu_sets`, one run
 :mod:`cstr_cosim.case_run`; their names are importable from here too."""
+
 import json
 import platform
 from importlib import metadata
@@ -17,7 +18,7 @@ from .case_run import case_system, lookup, output_times, require_complete  # noq
 from .fmu_sets import FMU_SETS, STAMP, case_fmus, check_case_fmus, ensure_built, fmi_version  # noqa: F401
 from .metrics import max_abs_errors, trace_metrics
 
-HELPERS = 1       # helper processes for references and figures (2 measured slower on 2 cores: 12 s against 10.6)
+HELPERS = 1  # helper processes for references and figures (2 measured slower on 2 cores: 12 s against 10.6)
 
 
 def versions():
@@ -30,17 +31,17 @@ def versions():
     return out
 
 
-def run_one(case, fmu_dir, plant, controller, output_file=None, progress=None, *, run_name=None,
-            references=None):
+def run_one(case, fmu_dir, plant, controller, output_file=None, progress=None, *, run_name=None, references=None):
     """One co-simulation of a case (or of one of its variants) with its references
     (``references``: a job of :func:`case_references` shared with the helper)."""
-    res = simulate_run(case, case_fmus(case, fmu_dir, controller["law"]), plant, controller,
-                       output_file=output_file, progress=progress)
+    res = simulate_run(
+        case, case_fmus(case, fmu_dir, controller["law"]), plant, controller, output_file=output_file, progress=progress
+    )
     exp = case.experiment
     if run_name is None:
         run_name = next(n for n, (p, c) in case.runs().items() if p == plant and c == controller)
     times, cont, samp = _take(references, case_references, case, run_name)
-    if not np.array_equal(times, res["time"]):       # never expected: the grids are the same
+    if not np.array_equal(times, res["time"]):  # never expected: the grids are the same
         times, cont, samp = case_references(case, run_name)
         if not np.array_equal(times, res["time"]):
             raise RuntimeError(f"{case.name}: the recorded times differ from the case's output times")
@@ -52,7 +53,8 @@ def run_one(case, fmu_dir, plant, controller, output_file=None, progress=None, *
     else:
         idx = np.searchsorted(samp.t, res["time"])
         metrics["max_abs_error_sampled"] = max_abs_errors(
-            trace, {"w1": samp.w1[idx], "w2": samp.w2[idx], "u": samp.u[idx]})
+            trace, {"w1": samp.w1[idx], "w2": samp.w2[idx], "u": samp.u[idx]}
+        )
     return res, trace, reference_dict(cont), metrics
 
 
@@ -74,8 +76,7 @@ def share_references(work, case):
     return out
 
 
-def run_case(case, artifacts, *, progress=None, log=print, references=None, work=None, background=None,
-             fmi=2):
+def run_case(case, artifacts, *, progress=None, log=print, references=None, work=None, background=None, fmi=2):
     """Run a case and its variants; write its CSVs, JSON and figures as one set (see
     :mod:`cstr_cosim.outputs`). Returns the JSON dict. ``references``: from
     :func:`share_references` (else computed here); with ``work`` the figures are a job shared
@@ -83,13 +84,14 @@ def run_case(case, artifacts, *, progress=None, log=print, references=None, work
     args)`` is appended to ``background``. ``fmi``: the FMU set (2: FMI 2.0, 3: FMI 3.0), the
     same traces."""
     from .outputs import CaseOutputs
+
     references = references or {}
     artifacts = Path(artifacts)
     fmu_dir, _ = ensure_built(artifacts, log=log, fmi=fmi)
     outputs = None
     try:
-        outputs = CaseOutputs(artifacts, case.name)     # (inside: a signal right after it goes too)
-        with last_words(outputs.fail):           # a command ended at once keeps the rows too
+        outputs = CaseOutputs(artifacts, case.name)  # (inside: a signal right after it goes too)
+        with last_words(outputs.fail):  # a command ended at once keeps the rows too
             doc, args = _run_case(case, fmu_dir, outputs, progress, references)
         outputs.done("data")
     except BaseException:
@@ -109,7 +111,7 @@ def _figures_done(outputs):
     that feeds the helper); a failure to move it is kept and raised by :func:`_finish_figures`."""
     try:
         outputs.done("figures")
-    except BaseException as exc:        # noqa: B036 - raised again in the calling thread
+    except BaseException as exc:  # noqa: B036 - raised again in the calling thread
         outputs.error = exc
 
 
@@ -133,19 +135,21 @@ def run_cases(cases, artifacts, *, progress=None, log=print, fmi=2):
     ``.incomplete.csv``. ``progress(name)`` gives a case's progress callback; ``fmi`` the FMU
     set (2 or 3)."""
     from . import helper_pool
+
     # the references' module imported once, before the fork (cheap: numpy is there already);
     # not matplotlib (0.7 s before anything could start): the helper draws the figures
     import cstr_sfl.references  # noqa: F401
-    pool = helper_pool.start(HELPERS)         # (stops its helper itself when interrupted)
+
+    pool = helper_pool.start(HELPERS)  # (stops its helper itself when interrupted)
     work, drawn, docs = None, [], []
     try:
         work = helper_pool.SharedWork(pool)
         return _run_all(cases, artifacts, work, pool, drawn, docs, progress, log, fmi)
-    except Exception:                     # a case failed: the finished ones are still written
+    except Exception:  # a case failed: the finished ones are still written
         _stop_helper(work, pool)
         _finish_figures(work, drawn, here=True)
         raise
-    except BaseException:                 # Ctrl-C, SIGTERM, SIGHUP: stop now, keep the rows
+    except BaseException:  # Ctrl-C, SIGTERM, SIGHUP: stop now, keep the rows
         _stop_helper(work, pool)
         _fail_all(drawn)
         raise
@@ -153,18 +157,28 @@ def run_cases(cases, artifacts, *, progress=None, log=print, fmi=2):
 
 def _fail_all(drawn):
     for _, outputs, _ in drawn:
-        outputs.fail()                    # (nothing when its set is already in place)
+        outputs.fail()  # (nothing when its set is already in place)
 
 
 def _run_all(cases, artifacts, work, pool, drawn, docs, progress, log, fmi):
-    with last_words(lambda: _fail_all(drawn)):     # ended at once: the rows kept, no staging left
+    with last_words(lambda: _fail_all(drawn)):  # ended at once: the rows kept, no staging left
         shared = [share_references(work, case) for case in cases]
         ensure_built(artifacts, log=log, fmi=fmi)
         for case, refs in zip(cases, shared):
             log(f"running {case.name}: {case.description}")
-            docs.append(run_case(case, artifacts, progress=progress(case.name) if progress else None,
-                                 references=refs, work=work, background=drawn, log=log, fmi=fmi))
-        _finish_figures(work, drawn)      # (a Ctrl-C while the helper draws the last: as above)
+            docs.append(
+                run_case(
+                    case,
+                    artifacts,
+                    progress=progress(case.name) if progress else None,
+                    references=refs,
+                    work=work,
+                    background=drawn,
+                    log=log,
+                    fmi=fmi,
+                )
+            )
+        _finish_figures(work, drawn)  # (a Ctrl-C while the helper draws the last: as above)
     work.close()
     pool.shutdown()
     return docs
@@ -172,6 +186,7 @@ def _run_all(cases, artifacts, work, pool, drawn, docs, progress, log, fmi):
 
 def _stop_helper(work, pool):
     from . import helper_pool
+
     if work is not None:
         work.close()
     helper_pool.stop(pool)
@@ -183,8 +198,12 @@ def _finish_figures(work, drawn, here=False):
     not finish is drawn here)."""
     for job, outputs, args in drawn:
         if here:
-            if not work.handed(job) or not job.future.done() or job.future.cancelled() \
-                    or job.future.exception() is not None:
+            if (
+                not work.handed(job)
+                or not job.future.done()
+                or job.future.cancelled()
+                or job.future.exception() is not None
+            ):
                 _draw_and_commit(outputs, args)
                 continue
         else:
@@ -197,7 +216,7 @@ def _finish_figures(work, drawn, here=False):
                 raise
         if outputs.error is not None:
             raise outputs.error
-        outputs.done("figures")         # (already in place unless its callback has not run yet)
+        outputs.done("figures")  # (already in place unless its callback has not run yet)
 
 
 def _run_case(case, fmu_dir, outputs, progress, references):
@@ -205,9 +224,16 @@ def _run_case(case, fmu_dir, outputs, progress, references):
     runs, traces, refs, all_metrics = {}, {}, {}, {}
     for name, (plant, controller) in case.runs().items():
         out = outputs.path("results", f"{case.name}.csv" if name == "main" else f"{case.name}__{name}.csv")
-        res, trace, ref, metrics = run_one(case, fmu_dir, plant, controller, out,
-                                           progress if name == "main" else None, run_name=name,
-                                           references=references.get(name))
+        res, trace, ref, metrics = run_one(
+            case,
+            fmu_dir,
+            plant,
+            controller,
+            out,
+            progress if name == "main" else None,
+            run_name=name,
+            references=references.get(name),
+        )
         runs[name], traces[name], refs[name], all_metrics[name] = res, trace, ref, metrics
     extra = {}
     paper = None
@@ -216,9 +242,15 @@ def _run_case(case, fmu_dir, outputs, progress, references):
         if not np.array_equal(times, runs["main"]["time"]):
             raise RuntimeError(f"{case.name}: the recorded times differ from the case's output times")
         extra["paper's printed law"] = reference_dict(tr)
-        paper = trace_metrics(tr.t, tr.w1, tr.w2, tr.u,
-                              np.array([case.reference_trajectory()(t)[0] for t in tr.t]),
-                              start=case.step_time(), targets=case.targets())
+        paper = trace_metrics(
+            tr.t,
+            tr.w1,
+            tr.w2,
+            tr.u,
+            np.array([case.reference_trajectory()(t)[0] for t in tr.t]),
+            start=case.step_time(),
+            targets=case.targets(),
+        )
     doc = {
         "case": case.name,
         "description": case.description,
@@ -230,8 +262,11 @@ def _run_case(case, fmu_dir, outputs, progress, references):
         "law": case.controller["law"],
         "label": case.run_label("main"),
         "metrics": all_metrics["main"],
-        "variants": {n: {"label": case.run_label(n), "parameters": case.fmu_parameters(*case.runs()[n]),
-                         "metrics": m} for n, m in all_metrics.items() if n != "main"},
+        "variants": {
+            n: {"label": case.run_label(n), "parameters": case.fmu_parameters(*case.runs()[n]), "metrics": m}
+            for n, m in all_metrics.items()
+            if n != "main"
+        },
         "paper_law_metrics": paper,
         "claims": [evaluate_claim(c, all_metrics["main"]) for c in case.claims],
         "stats": {k: v for k, v in runs["main"].stats.items() if k != "wall_time"},
@@ -239,10 +274,14 @@ def _run_case(case, fmu_dir, outputs, progress, references):
     }
     labels = {n: (case.run_label(n)) for n in traces}
     title = f"{case.name}: {case.description}"
-    args = (outputs.path("figures", "x").parent, case.name, title,
-            {labels[n]: _plain_trace(t) for n, t in traces.items()},
-            dict(_plain_trace(refs["main"]), **setpoints(case, refs["main"]["time"])),
-            {k: _plain_trace(v) for k, v in extra.items()})
+    args = (
+        outputs.path("figures", "x").parent,
+        case.name,
+        title,
+        {labels[n]: _plain_trace(t) for n, t in traces.items()},
+        dict(_plain_trace(refs["main"]), **setpoints(case, refs["main"]["time"])),
+        {k: _plain_trace(v) for k, v in extra.items()},
+    )
     atomic_write_text(outputs.path("results", f"{case.name}.json"), json.dumps(doc, indent=2, default=float) + "\n")
     return doc, args
 
@@ -253,6 +292,7 @@ def _plain_trace(trace):
 
 def draw_case_figures(fig_dir, name, title, runs, reference, extra):
     """The two figures of a case (states, input), each written atomically."""
-    from . import figures                            # matplotlib: only when figures are drawn
+    from . import figures  # matplotlib: only when figures are drawn
+
     figures.states_figure(Path(fig_dir) / f"{name}_states.png", title, runs, reference, extra)
     figures.input_figure(Path(fig_dir) / f"{name}_input.png", title, runs, reference, extra)

@@ -21,6 +21,7 @@ Tables are those of a case file: experiment, plant, controller, reference, senso
 setting (keys, values, figure specs, seed, sizes) and every run's case is validated when the
 study is loaded, before anything runs.
 """
+
 import copy
 import itertools
 import math
@@ -35,18 +36,30 @@ import numpy as np
 from .cases import CaseError, SCHEMA, check_value, load_case, read_toml, shipped, validate_case
 
 TABLES = ("experiment", "plant", "controller", "reference", "sensor")
-STUDY_KEYS = {"description", "base", "seed", "continuous_reference", "overrides", "axes", "linked",
-              "random", "figures"}
+STUDY_KEYS = {"description", "base", "seed", "continuous_reference", "overrides", "axes", "linked", "random", "figures"}
 FIGURE_KINDS = ("histogram", "lines", "loglog")
 FIGURE_KEYS = {"kind", "x", "y", "group", "title", "file", "fit_below"}
 FIGURE_REQUIRED = {"histogram": ("x", "file"), "lines": ("x", "y", "file"), "loglog": ("x", "y", "file")}
 FIGURE_FILE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*\.png$")
-MAX_RUNS = 100_000                     # a study larger than this is refused when it is loaded
-METRIC_COLUMNS = ["settling_time.w1", "settling_time.w2", "settling_time.u", "overshoot.w1",
-                  "overshoot.w2", "iae", "ise", "itae", "peak_abs_u", "final.w1", "final.w2",
-                  "final.u", "offset_w2", "growth", "stable"]
-CONT_COLUMNS = ["max_abs_error_continuous.w1", "max_abs_error_continuous.w2",
-                "max_abs_error_continuous.u"]
+MAX_RUNS = 100_000  # a study larger than this is refused when it is loaded
+METRIC_COLUMNS = [
+    "settling_time.w1",
+    "settling_time.w2",
+    "settling_time.u",
+    "overshoot.w1",
+    "overshoot.w2",
+    "iae",
+    "ise",
+    "itae",
+    "peak_abs_u",
+    "final.w1",
+    "final.w2",
+    "final.u",
+    "offset_w2",
+    "growth",
+    "stable",
+]
+CONT_COLUMNS = ["max_abs_error_continuous.w1", "max_abs_error_continuous.w2", "max_abs_error_continuous.u"]
 
 
 @dataclass
@@ -55,12 +68,12 @@ class Study:
     path: Path
     description: str
     base: Path
-    runs: list                         # [{dotted key: value}] in run order
-    parameters: list                   # the dotted keys that vary
+    runs: list  # [{dotted key: value}] in run order
+    parameters: list  # the dotted keys that vary
     figures: list
     continuous_reference: bool = False
     overrides: dict = field(default_factory=dict)
-    cases: list = field(default_factory=list)   # the validated case of every run, in run order
+    cases: list = field(default_factory=list)  # the validated case of every run, in run order
 
 
 def list_studies():
@@ -81,6 +94,7 @@ def linspace(a, b, n):
     decimal grid point (computed in decimals from the bounds as written): ``0.1 .. 0.3`` in 3
     is ``0.1, 0.2, 0.3``, never ``0.30000000000000004``; the values users read and filter on."""
     import decimal
+
     if n == 1:
         return [float(a)]
     with decimal.localcontext(decimal.Context(prec=40)):
@@ -105,13 +119,12 @@ def _values(path, key, spec, table="axes"):
             raise CaseError(path, f"{table}.{key}", "is an empty list")
         return spec
     if isinstance(spec, dict) and len(spec) == 1:
-        (kind, args), = spec.items()
+        ((kind, args),) = spec.items()
         if kind in ("linspace", "logspace") and isinstance(args, list) and len(args) == 3:
             a, b, n = args
             if not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= MAX_RUNS:
                 raise CaseError(path, f"{table}.{key}.{kind}", f"count {n!r}", f"an integer 1..{MAX_RUNS}")
-            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                       for v in (a, b)):
+            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in (a, b)):
                 raise CaseError(path, f"{table}.{key}.{kind}", f"bounds {[a, b]!r}", "two finite numbers")
             if kind == "linspace":
                 return linspace(a, b, n)
@@ -132,10 +145,17 @@ def load_study(name_or_path):
     _check_scalars(path, data)
     _check_size(path, n, axes, linked)
     samples = _samples(path, random_spec, n, seed)
-    study = Study(path.stem, path, data.get("description", ""), Path(base_path),
-                  _expand(samples, axes, linked), list(linked) + list(axes) + sorted(random_spec),
-                  data.get("figures", []), data.get("continuous_reference", False),
-                  data.get("overrides", {}))
+    study = Study(
+        path.stem,
+        path,
+        data.get("description", ""),
+        Path(base_path),
+        _expand(samples, axes, linked),
+        list(linked) + list(axes) + sorted(random_spec),
+        data.get("figures", []),
+        data.get("continuous_reference", False),
+        data.get("overrides", {}),
+    )
     _check_figures(study)
     _build_cases(study)
     return study
@@ -161,6 +181,7 @@ def _check_study_keys(path, data):
     if not isinstance(base, str):
         raise CaseError(path, "base", f"{base!r} is a {type(base).__name__}", "a str")
     from .cases import list_cases
+
     base_path = list_cases().get(base) or (path.parent / base)
     if not Path(base_path).is_file():
         raise CaseError(path, "base", f"{base!r} is neither a shipped case nor a file")
@@ -186,8 +207,12 @@ def _check_axes(path, data):
             raise CaseError(path, f"linked.{key}", "is also in [axes]", "each key in one of them")
         linked[key] = _values(path, key, spec, "linked")
     if len({len(v) for v in linked.values()}) > 1:
-        raise CaseError(path, "linked", "the lists have different lengths "
-                        f"({', '.join(f'{k}: {len(v)}' for k, v in linked.items())})", "lists of one length")
+        raise CaseError(
+            path,
+            "linked",
+            f"the lists have different lengths ({', '.join(f'{k}: {len(v)}' for k, v in linked.items())})",
+            "lists of one length",
+        )
     return axes, linked
 
 
@@ -206,8 +231,7 @@ def _check_random_settings(path, data):
 def _check_scalars(path, data):
     for key, want in (("description", str), ("base", str), ("continuous_reference", bool)):
         if key in data and not isinstance(data[key], want):
-            raise CaseError(path, key, f"{data[key]!r} is a {type(data[key]).__name__}",
-                            f"a {want.__name__}")
+            raise CaseError(path, key, f"{data[key]!r} is a {type(data[key]).__name__}", f"a {want.__name__}")
 
 
 def _check_size(path, n, axes, linked):
@@ -307,15 +331,13 @@ def _check_figure_columns(path, where, fig, kind, cols):
         names = fig[key] if (key == "y" and kind == "lines" and isinstance(fig[key], list)) else [fig[key]]
         for name in names:
             if not isinstance(name, str) or name not in cols:
-                raise CaseError(path, f"{where}.{key}", f"{name!r} is not a column of the table",
-                                ", ".join(cols))
+                raise CaseError(path, f"{where}.{key}", f"{name!r} is not a column of the table", ", ".join(cols))
 
 
 def _check_figure_values(path, where, fig):
     """The file a plain .png name, the title a string, ``fit_below`` a number > 0."""
     if not (isinstance(fig["file"], str) and FIGURE_FILE.match(fig["file"])):
-        raise CaseError(path, f"{where}.file", f"{fig['file']!r}",
-                        "a plain file name ending in .png, no folders")
+        raise CaseError(path, f"{where}.file", f"{fig['file']!r}", "a plain file name ending in .png, no folders")
     if "title" in fig and not isinstance(fig["title"], str):
         raise CaseError(path, f"{where}.title", f"{fig['title']!r}", "a string")
     fb = fig.get("fit_below", 1.0)
@@ -339,7 +361,7 @@ def make_case(base, overrides, run):
     for key, value in list(overrides.items()) + list(run.items()):
         table, name = key.split(".", 1)
         target = getattr(case, table)
-        if isinstance(value, tuple):                  # ("relative", factor) of the base value
+        if isinstance(value, tuple):  # ("relative", factor) of the base value
             base_value = target.get(name)
             if base_value is None:
                 raise CaseError(base_path, key, "has no base value to scale")

@@ -1,5 +1,6 @@
 """Where a study's tasks run: serially here, or on dask.distributed (the embedded secure
 cluster, or an existing one), and which of the two pays off for a study."""
+
 import uuid
 from pathlib import Path
 
@@ -19,9 +20,11 @@ def cluster_pays_off(study, cores):
     serial = steps * STEP_SECONDS
     workers = max(1, min(cores, len(study.cases)))
     parallel = CLUSTER_SECONDS + serial / workers
-    why = (f"about {serial:.2g} s of work ({len(study.cases)} runs, {steps} steps) against "
-           f"{parallel:.2g} s on {workers} worker process{'es' if workers > 1 else ''} with the "
-           f"cluster's start")
+    why = (
+        f"about {serial:.2g} s of work ({len(study.cases)} runs, {steps} steps) against "
+        f"{parallel:.2g} s on {workers} worker process{'es' if workers > 1 else ''} with the "
+        f"cluster's start"
+    )
     return parallel < serial, why
 
 
@@ -45,8 +48,19 @@ def blob(data):
     return data
 
 
-def run_dask(study, fmu_dir, *, workers=None, scheduler=None, security=None,
-             connect_timeout=None, progress=None, on_row=None, on_submitted=None, skip=frozenset()):
+def run_dask(
+    study,
+    fmu_dir,
+    *,
+    workers=None,
+    scheduler=None,
+    security=None,
+    connect_timeout=None,
+    progress=None,
+    on_row=None,
+    on_submitted=None,
+    skip=frozenset(),
+):
     """Run every task on dask.distributed: the embedded secure LocalCluster (``workers``
     processes) or the existing cluster at ``scheduler``. The FMU bytes are read here and sent
     once to every worker; ``on_submitted()`` is called once the work is submitted (nothing of
@@ -57,12 +71,12 @@ def run_dask(study, fmu_dir, *, workers=None, scheduler=None, security=None,
     import concurrent.futures
     from distributed import as_completed
     from .cluster import DEFAULT_CONNECT_TIMEOUT, open_client
+
     tasks, files = prepare(study, fmu_dir)
     tasks = [t for t in tasks if t.index not in skip]
     blobs = {digest: Path(path).read_bytes() for digest, path in files.items()}
     timeout = DEFAULT_CONNECT_TIMEOUT if connect_timeout is None else connect_timeout
-    with open_client(workers=workers, scheduler=scheduler, security=security,
-                     connect_timeout=timeout) as client:
+    with open_client(workers=workers, scheduler=scheduler, security=security, connect_timeout=timeout) as client:
         # each FMU's bytes as a task of its own (content-addressed key): a worker fetches the
         # result once; unlike scattered data it is recomputed if the worker holding it dies
         remote = {d: client.submit(blob, data, key=f"cstr-fmu-{d}", pure=False) for d, data in blobs.items()}

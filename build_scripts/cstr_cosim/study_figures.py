@@ -6,6 +6,7 @@ labels axes and legends readably (:mod:`.labels`; the raw column names stay in t
 text), chooses log / symlog axes from the data, and draws a histogram's groups in panels
 of their own so that a narrow group does not dwarf a wide one.
 """
+
 import math
 import statistics
 import textwrap
@@ -34,11 +35,20 @@ def _title(f, study, fig):
 
 def _legend(ax, handles=None, title=None):
     kw = {"handles": handles} if handles is not None else {}
-    return ax.legend(fontsize=7.5, title=title, title_fontsize=7.5, loc="upper left",
-                     bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, frameon=False, **kw)
+    return ax.legend(
+        fontsize=7.5,
+        title=title,
+        title_fontsize=7.5,
+        loc="upper left",
+        bbox_to_anchor=(1.01, 1.0),
+        borderaxespad=0.0,
+        frameon=False,
+        **kw,
+    )
 
 
 # --- axis scales -------------------------------------------------------------------------------
+
 
 def scale_for(values, spaced=False):
     """``("linear" | "log" | "symlog", linthresh)`` for finite ``values``: log when the
@@ -109,9 +119,8 @@ class XAxis:
                 f = float(v)
                 if math.isnan(f):
                     continue
-                self.pos[v] = beyond if f > 0 else (lo - (beyond - hi) if self.scale[0] != "log"
-                                                    else lo / 2)
-        if infs or (self.scale[0] != "linear" and len(self.pos) <= 10):    # tick every value
+                self.pos[v] = beyond if f > 0 else (lo - (beyond - hi) if self.scale[0] != "log" else lo / 2)
+        if infs or (self.scale[0] != "linear" and len(self.pos) <= 10):  # tick every value
             ticks = sorted(self.pos.items(), key=lambda kv: kv[1])
             self.ticks = ([p for _, p in ticks], [L.value(key, v) for v, _ in ticks])
 
@@ -121,8 +130,12 @@ class XAxis:
     def apply(self, ax, label=True):
         _apply_scale(ax, "x", self.scale)
         if self.ticks is not None:
-            ax.set_xticks(self.ticks[0], self.ticks[1], fontsize=8,
-                          rotation=20 if self.categorical and len(self.ticks[0]) > 3 else 0)
+            ax.set_xticks(
+                self.ticks[0],
+                self.ticks[1],
+                fontsize=8,
+                rotation=20 if self.categorical and len(self.ticks[0]) > 3 else 0,
+            )
             ax.xaxis.set_minor_locator(NullLocator())
         if label:
             ax.set_xlabel(L.axis_label(self.key))
@@ -133,7 +146,7 @@ def _mark_failed(ax, xs, color, label):
     if not len(xs):
         return None
     tr = blended_transform_factory(ax.transData, ax.transAxes)
-    line, = ax.plot(xs, [1.0] * len(xs), transform=tr, color=color, label=label, **_FAILED_STYLE)
+    (line,) = ax.plot(xs, [1.0] * len(xs), transform=tr, color=color, label=label, **_FAILED_STYLE)
     line.set_gid("failed-runs")
     return line
 
@@ -143,8 +156,9 @@ def _bottom_legend(f, ax, title=None):
     handles, texts = ax.get_legend_handles_labels()
     longest = max((len(t) for t in texts), default=0)
     ncol = 1 if longest > 45 else min(4 if longest <= 30 else 2, max(1, len(texts)))
-    return f.legend(handles, texts, loc="outside lower center", ncol=ncol, fontsize=8, title=title,
-                    title_fontsize=8, frameon=False)
+    return f.legend(
+        handles, texts, loc="outside lower center", ncol=ncol, fontsize=8, title=title, title_fontsize=8, frameon=False
+    )
 
 
 def _failed_label(group, glabel):
@@ -154,13 +168,15 @@ def _failed_label(group, glabel):
 def _failed_note(ax, n, label=FAILED_LABEL):
     """A failed-runs marker for a figure whose failed runs have no x to be drawn at: one "x"
     at the top right corner, with the count in the legend."""
-    line, = ax.plot([0.985], [1.0], transform=ax.transAxes, color="k",
-                    label=f"{label}: {n} (no value)", **_FAILED_STYLE)
+    (line,) = ax.plot(
+        [0.985], [1.0], transform=ax.transAxes, color="k", label=f"{label}: {n} (no value)", **_FAILED_STYLE
+    )
     line.set_gid("failed-runs")
     return line
 
 
 # --- histogram -------------------------------------------------------------------------------
+
 
 def _finite(vals):
     v = np.array([L.as_float(x) for x in vals], dtype=float)
@@ -171,8 +187,15 @@ def histogram(study, rows, fig, out_dir):
     """One panel per group, each with its own bins; panels share the x range only when the
     groups' ranges are alike (within a factor of 10 and overlapping)."""
     x, group = fig["x"], fig.get("group")
-    summary = {"kind": "histogram", "x": x, "group": group, "file": fig["file"], "groups": {},
-               "x_label": L.axis_label(x), "group_label": L.legend_title(group)}
+    summary = {
+        "kind": "histogram",
+        "x": x,
+        "group": group,
+        "file": fig["file"],
+        "groups": {},
+        "x_label": L.axis_label(x),
+        "group_label": L.legend_title(group),
+    }
     groups = L.grouped(rows, group)
     data = {}
     for g, rs in groups.items():
@@ -181,8 +204,7 @@ def histogram(study, rows, fig, out_dir):
     spans = [(v.min(), v.max()) for v, _, _ in data.values() if v.size]
     share = _alike(spans)
     n = max(1, len(groups))
-    f, axes = plt.subplots(n, 1, figsize=(9.0, 1.0 + 2.1 * n), squeeze=False, layout="constrained",
-                           sharex=share)
+    f, axes = plt.subplots(n, 1, figsize=(9.0, 1.0 + 2.1 * n), squeeze=False, layout="constrained", sharex=share)
     _title(f, study, fig)
     summary["shared_x"] = share
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -196,8 +218,11 @@ def histogram(study, rows, fig, out_dir):
 def _alike(spans):
     """Whether groups' ranges ``spans`` are alike (widths within a factor of 10, overlapping)."""
     widths = [hi - lo for lo, hi in spans]
-    return bool(spans) and (max(widths) <= 10 * min(widths) if min(widths) > 0 else max(widths) == 0) and \
-        max(lo for lo, _ in spans) <= min(hi for _, hi in spans)
+    return (
+        bool(spans)
+        and (max(widths) <= 10 * min(widths) if min(widths) > 0 else max(widths) == 0)
+        and max(lo for lo, _ in spans) <= min(hi for _, hi in spans)
+    )
 
 
 def _histogram_panel(ax, panel, v, nonfinite, failed, x, group):
@@ -232,8 +257,7 @@ def _histogram_panel(ax, panel, v, nonfinite, failed, x, group):
         ax.set_xlabel(L.axis_label(x), fontsize=9)
     g_sum = {"n": int(v.size), "label": glabel, "failed": failed, "non_finite": nonfinite}
     if v.size:
-        g_sum.update(mean=_mean(v), std=_std(v), min=float(v.min()),
-                     max=float(v.max()), max_abs=float(np.abs(v).max()))
+        g_sum.update(mean=_mean(v), std=_std(v), min=float(v.min()), max=float(v.max()), max_abs=float(np.abs(v).max()))
     else:
         g_sum.update(mean=math.nan, std=math.nan, min=math.nan, max=math.nan, max_abs=math.nan)
     return g_sum
@@ -241,18 +265,29 @@ def _histogram_panel(ax, panel, v, nonfinite, failed, x, group):
 
 # --- lines -----------------------------------------------------------------------------------
 
+
 def lines(study, rows, fig, out_dir):
     """Mean of each y over the runs at each x, one line per group; the x of failed runs
     marked "x" on the top edge of every panel."""
     x, ys, group = fig["x"], fig.get("y", []), fig.get("group")
     ys = [ys] if isinstance(ys, str) else list(ys)
-    f, axes = plt.subplots(len(ys), 1, figsize=(9.0, 1.2 + 2.3 * len(ys)), sharex=True,
-                           squeeze=False, layout="constrained")
+    f, axes = plt.subplots(
+        len(ys), 1, figsize=(9.0, 1.2 + 2.3 * len(ys)), sharex=True, squeeze=False, layout="constrained"
+    )
     _title(f, study, fig)
     xa = XAxis(x, [r.get(x) for r in rows])
-    summary = {"kind": "lines", "x": x, "y": ys, "group": group, "file": fig["file"], "groups": {},
-               "x_label": L.axis_label(x), "y_labels": [L.axis_label(y) for y in ys],
-               "group_label": L.legend_title(group), "x_scale": xa.scale[0]}
+    summary = {
+        "kind": "lines",
+        "x": x,
+        "y": ys,
+        "group": group,
+        "file": fig["file"],
+        "groups": {},
+        "x_label": L.axis_label(x),
+        "y_labels": [L.axis_label(y) for y in ys],
+        "group_label": L.legend_title(group),
+        "x_scale": xa.scale[0],
+    }
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     allv = defaultdict(list)
     any_failed = any_unset = False
@@ -266,8 +301,11 @@ def lines(study, rows, fig, out_dir):
         failed_x = sorted({r.get(x) for r in rs if r.get("status") != RowStatus.OK}, key=L.sort_key)
         fpos = [xa(v) for v in failed_x if np.isfinite(xa(v))]
         any_failed |= bool(failed_x)
-        gsum = {"label": glabel, "failed": len([r for r in rs if r.get("status") != RowStatus.OK]),
-                "failed_x": [L.fmt(v) for v in failed_x]}
+        gsum = {
+            "label": glabel,
+            "failed": len([r for r in rs if r.get("status") != RowStatus.OK]),
+            "failed_x": [L.fmt(v) for v in failed_x],
+        }
         for ax, y in zip(axes[:, 0], ys):
             gsum[y] = _lines_panel(ax, y, (xa, xs, by_x), (color, glabel, group), fpos, allv)
             any_unset |= "no_value_x" in gsum[y]
@@ -278,8 +316,14 @@ def lines(study, rows, fig, out_dir):
         ax.grid(True, alpha=0.3)
         xa.apply(ax, label=ax is axes[-1, 0])
     if any_failed or any_unset:
-        note = "; ".join(n for n, on in (("x on the top edge: failed runs at that x", any_failed),
-                                         ("^: runs without a value at that x", any_unset)) if on)
+        note = "; ".join(
+            n
+            for n, on in (
+                ("x on the top edge: failed runs at that x", any_failed),
+                ("^: runs without a value at that x", any_unset),
+            )
+            if on
+        )
         axes[0, 0].text(0.0, 1.02, note, fontsize=7, transform=axes[0, 0].transAxes, va="bottom")
     _bottom_legend(f, axes[0, 0], title=L.legend_title(group))
     save_png(f, Path(out_dir) / fig["file"])
@@ -304,21 +348,35 @@ def _lines_panel(ax, y, points, style, fpos, allv):
     if unset:
         tr = blended_transform_factory(ax.transData, ax.transAxes)
         what = "not settled by the end" if y.startswith("settling_time.") else f"no {y}"
-        ax.plot([xa(v) for v in unset], [1.0] * len(unset), transform=tr, color=color, ls="none",
-                marker="^", ms=6, clip_on=False, label=f"{what}, {glabel}" if group else what)
+        ax.plot(
+            [xa(v) for v in unset],
+            [1.0] * len(unset),
+            transform=tr,
+            color=color,
+            ls="none",
+            marker="^",
+            ms=6,
+            clip_on=False,
+            label=f"{what}, {glabel}" if group else what,
+        )
     fin = [m for m in means if np.isfinite(m)]
     if fin:
-        out = {"min": min(fin), "max": max(fin), "spread": max(fin) - min(fin),
-               "at_min_x": means[0], "at_max_x": means[-1]}
+        out = {
+            "min": min(fin),
+            "max": max(fin),
+            "spread": max(fin) - min(fin),
+            "at_min_x": means[0],
+            "at_max_x": means[-1],
+        }
     else:
-        out = {"min": math.nan, "max": math.nan, "spread": math.nan,
-               "at_min_x": math.nan, "at_max_x": math.nan}
+        out = {"min": math.nan, "max": math.nan, "spread": math.nan, "at_min_x": math.nan, "at_max_x": math.nan}
     if unset:
         out["no_value_x"] = [L.fmt(v) for v in unset]
     return out
 
 
 # --- loglog ----------------------------------------------------------------------------------
+
 
 def _stable(r):
     return r.get("status") == RowStatus.OK and bool(r.get("stable"))
@@ -350,9 +408,17 @@ def loglog(study, rows, fig, out_dir):
     fit_below = fig.get("fit_below", math.inf)
     f, ax = plt.subplots(figsize=(9.0, 5.2), layout="constrained")
     _title(f, study, fig)
-    summary = {"kind": "loglog", "x": x, "y": y, "group": group, "file": fig["file"], "groups": {},
-               "x_label": L.axis_label(x), "y_label": L.axis_label(y),
-               "group_label": L.legend_title(group)}
+    summary = {
+        "kind": "loglog",
+        "x": x,
+        "y": y,
+        "group": group,
+        "file": fig["file"],
+        "groups": {},
+        "x_label": L.axis_label(x),
+        "y_label": L.axis_label(y),
+        "group_label": L.legend_title(group),
+    }
     ax.set_xscale("log")
     ax.set_yscale("log")
     drawn = False
@@ -364,8 +430,7 @@ def loglog(study, rows, fig, out_dir):
     if fit_below is not None and math.isfinite(L.as_float(fit_below)):
         ax.axvline(L.as_float(fit_below), color="0.5", lw=0.8, ls=":", label=f"order fitted below {L.fmt(fit_below)}")
     if any(v["failed"] for v in summary["groups"].values()):
-        ax.text(0.0, 1.01, "x on the top edge: failed runs at that x", fontsize=7,
-                transform=ax.transAxes, va="bottom")
+        ax.text(0.0, 1.01, "x on the top edge: failed runs at that x", fontsize=7, transform=ax.transAxes, va="bottom")
     ax.set_xlabel(L.axis_label(x))
     ax.set_ylabel(L.axis_label(y))
     ax.grid(True, which="both", alpha=0.3)
@@ -381,17 +446,32 @@ def _loglog_group(ax, rs, keys, glabel, fit_below):
     x, y, group = keys
     drawn = False
     rs = sorted(rs, key=lambda r: L.sort_key(r.get(x)))
-    good = [r for r in rs if _stable(r) and L.as_float(r.get(x)) > 0 and L.as_float(r.get(y)) > 0
-            and np.isfinite(L.as_float(r.get(y)))]
-    unstable = [r for r in rs if r.get("status") == RowStatus.OK and not r.get("stable")
-                and L.as_float(r.get(x)) > 0 and 0 < L.as_float(r.get(y)) < math.inf]
+    good = [
+        r
+        for r in rs
+        if _stable(r) and L.as_float(r.get(x)) > 0 and L.as_float(r.get(y)) > 0 and np.isfinite(L.as_float(r.get(y)))
+    ]
+    unstable = [
+        r
+        for r in rs
+        if r.get("status") == RowStatus.OK
+        and not r.get("stable")
+        and L.as_float(r.get(x)) > 0
+        and 0 < L.as_float(r.get(y)) < math.inf
+    ]
     failed = [r for r in rs if r.get("status") != RowStatus.OK]
-    line, = ax.plot([L.as_float(r[x]) for r in good], [L.as_float(r[y]) for r in good], "o-", ms=4,
-                    label=glabel)
+    (line,) = ax.plot([L.as_float(r[x]) for r in good], [L.as_float(r[y]) for r in good], "o-", ms=4, label=glabel)
     drawn |= bool(good)
     if unstable:
-        ax.plot([L.as_float(r[x]) for r in unstable], [L.as_float(r[y]) for r in unstable], "s", mfc="none",
-                color=line.get_color(), ms=7, label=f"unstable runs, {glabel}")
+        ax.plot(
+            [L.as_float(r[x]) for r in unstable],
+            [L.as_float(r[y]) for r in unstable],
+            "s",
+            mfc="none",
+            color=line.get_color(),
+            ms=7,
+            label=f"unstable runs, {glabel}",
+        )
         drawn = True
     fx = [L.as_float(r.get(x)) for r in failed if L.as_float(r.get(x)) > 0 and np.isfinite(L.as_float(r.get(x)))]
     _mark_failed(ax, fx, line.get_color(), _failed_label(group, glabel))
@@ -400,18 +480,29 @@ def _loglog_group(ax, rs, keys, glabel, fit_below):
         if L.as_float(r[x]) <= fit_below:
             fit[L.as_float(r[x])].append(L.as_float(r[y]))
     order = None
-    if len(fit) >= 2:                     # a slope needs two distinct x
+    if len(fit) >= 2:  # a slope needs two distinct x
         xs = sorted(fit)
         order = _slope([math.log(v) for v in xs], [math.log(_mean(fit[v])) for v in xs])
     first_bad = next((r.get(x) for r in rs if not _stable(r)), None)
-    last_good = max((r[x] for r in rs if _stable(r) and L.is_number(r.get(x)) and
-                     (first_bad is None or L.as_float(r[x]) < L.as_float(first_bad))), default=None)
-    return {"order": order, "fit_below": fit_below,
-            "largest_stable": last_good, "first_unstable": first_bad,
-            "errors": {str(r[x]): r.get(y) for r in good},
-            "label": glabel, "failed": len(failed),
-            "unstable": len(unstable),
-            "failed_x": [L.fmt(r.get(x)) for r in failed]}, drawn
+    last_good = max(
+        (
+            r[x]
+            for r in rs
+            if _stable(r) and L.is_number(r.get(x)) and (first_bad is None or L.as_float(r[x]) < L.as_float(first_bad))
+        ),
+        default=None,
+    )
+    return {
+        "order": order,
+        "fit_below": fit_below,
+        "largest_stable": last_good,
+        "first_unstable": first_bad,
+        "errors": {str(r[x]): r.get(y) for r in good},
+        "label": glabel,
+        "failed": len(failed),
+        "unstable": len(unstable),
+        "failed_x": [L.fmt(r.get(x)) for r in failed],
+    }, drawn
 
 
 def draw(study, rows, fig, out_dir):

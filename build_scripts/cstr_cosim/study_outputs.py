@@ -1,6 +1,7 @@
 """What a study writes: its table (``results.csv``, and ``results.partial.csv`` with
 ``results.partial.key`` while it runs, or after it was stopped: a rerun of the same settings
 resumes from them), ``summary.json``, its figures and report section."""
+
 import csv
 import io
 import json
@@ -45,7 +46,7 @@ def table_csv(study, rows):
 
 
 PARTIAL = "results.partial.csv"
-PARTIAL_KEY = "results.partial.key"     # what the partial table's rows were computed from
+PARTIAL_KEY = "results.partial.key"  # what the partial table's rows were computed from
 
 
 def settings_key(study, fmu_dir):
@@ -53,6 +54,7 @@ def settings_key(study, fmu_dir):
     (every setting), its table's columns and the bytes of the FMUs the runs use."""
     import hashlib
     from .fmu_sets import case_fmus
+
     h = hashlib.sha256(repr((columns(study), study.runs, [repr(c) for c in study.cases])).encode())
     for path in sorted({str(Path(p).resolve()) for c in study.cases for p in case_fmus(c, fmu_dir).values()}):
         h.update(Path(path).read_bytes() if Path(path).is_file() else b"missing")
@@ -76,6 +78,7 @@ def resumable_rows(study, out_dir, key):
     :func:`settings_key`), to be kept instead of run again - runs lost to the infrastructure
     are run again; ``note``: one line saying what was done with the file (None: no file)."""
     from .studies import plain_value
+
     path = Path(out_dir) / PARTIAL
     if not path.is_file():
         return [], None
@@ -90,13 +93,13 @@ def resumable_rows(study, out_dir, key):
     rows = {}
     for cells in lines[1:]:
         if len(cells) != len(cols) or not cells[0].isdigit() or int(cells[0]) >= len(study.runs):
-            continue                                # (a line cut by the end of the process)
+            continue  # (a line cut by the end of the process)
         index = int(cells[0])
         row = {"run": index}
         for c, text in zip(cols[1:], cells[1:]):
             row[c] = _parsed(text) if c not in ("status", "error") else text
         case = study.cases[index]
-        for k, v in study.runs[index].items():      # the values as a run gives them
+        for k, v in study.runs[index].items():  # the values as a run gives them
             table, name = k.split(".", 1)
             row[k] = getattr(case, table).get(name, plain_value(v))
         if any(str(_cell(row[k])) != cells[cols.index(k)] for k in study.runs[index]):
@@ -104,8 +107,7 @@ def resumable_rows(study, out_dir, key):
         if row["status"] != RowStatus.INFRA:
             rows[index] = row
     kept = [rows[i] for i in sorted(rows)]
-    return kept, (f"resuming from {path}: {len(kept)} of {len(study.runs)} runs already done"
-                  if kept else None)
+    return kept, (f"resuming from {path}: {len(kept)} of {len(study.runs)} runs already done" if kept else None)
 
 
 class PartialTable:
@@ -161,6 +163,7 @@ def _strict(value):
 def write_outputs(study, rows, out_dir):
     """Table, figures, summary and the report section, each written atomically."""
     from . import report_text, study_figures
+
     out_dir = Path(out_dir)
     atomic_write_text(out_dir / "results.csv", table_csv(study, rows))
     (out_dir / PARTIAL).unlink(missing_ok=True)
@@ -169,9 +172,13 @@ def write_outputs(study, rows, out_dir):
     for fig in study.figures:
         summaries.append(study_figures.draw(study, rows, fig, out_dir))
     failed = [r for r in rows if r["status"] != RowStatus.OK]
-    doc = {"study": study.name, "description": study.description, "runs": len(rows),
-           "failed": len(failed), "figures": summaries}
-    atomic_write_text(out_dir / "summary.json", json.dumps(_strict(doc), indent=2, default=str,
-                                                           allow_nan=False) + "\n")
+    doc = {
+        "study": study.name,
+        "description": study.description,
+        "runs": len(rows),
+        "failed": len(failed),
+        "figures": summaries,
+    }
+    atomic_write_text(out_dir / "summary.json", json.dumps(_strict(doc), indent=2, default=str, allow_nan=False) + "\n")
     atomic_write_text(out_dir / "section.md", report_text.section(study, rows, summaries))
     return doc

@@ -1,6 +1,7 @@
 """The tasks of a study: one co-simulation each with its case, FMUs named by content and
 cached locally on a worker (:func:`fmu_path`), run by :func:`run_task` into a row of the table
 (a failed run is a row, never an exception)."""
+
 import hashlib
 import os
 from dataclasses import dataclass
@@ -24,13 +25,14 @@ from .studies import plain_value
 # content (SHA-256); the FMU bytes are one task each (keyed by the digest), fetched once per worker and
 # cached in the worker's own local directory. No task reads a path of the client.
 
-MODEL_FAILURES = (CosimError, ParameterError, CaseError)     # the run's own outcome
-STATUS_OK, STATUS_FAILED, STATUS_INFRA = RowStatus.OK, RowStatus.FAILED, RowStatus.INFRA   # their old names
+MODEL_FAILURES = (CosimError, ParameterError, CaseError)  # the run's own outcome
+STATUS_OK, STATUS_FAILED, STATUS_INFRA = RowStatus.OK, RowStatus.FAILED, RowStatus.INFRA  # their old names
 
 
 @dataclass(frozen=True)
 class FmuFile:
     """An FMU by content: its file name and the SHA-256 of its bytes."""
+
     name: str
     digest: str
 
@@ -38,10 +40,11 @@ class FmuFile:
 @dataclass
 class Task:
     """One co-simulation of a study, self-contained."""
+
     index: int
-    values: dict              # the run's values {dotted key: value}
-    case: object              # the Case with the study's overrides and the values applied
-    fmus: dict                # {role: FmuFile}
+    values: dict  # the run's values {dotted key: value}
+    case: object  # the Case with the study's overrides and the values applied
+    fmus: dict  # {role: FmuFile}
     continuous: bool = False
 
 
@@ -55,8 +58,12 @@ def prepare(study, fmu_dir):
             path = Path(path).resolve()
             if path not in digests:
                 if not path.is_file():
-                    raise CaseError(study.path, f"fmus.{role}", f"FMU file {str(path)!r} does not exist",
-                                    "build the FMUs with `cstr-cosim build` or name an existing file")
+                    raise CaseError(
+                        study.path,
+                        f"fmus.{role}",
+                        f"FMU file {str(path)!r} does not exist",
+                        "build the FMUs with `cstr-cosim build` or name an existing file",
+                    )
                 digests[path] = hashlib.sha256(path.read_bytes()).hexdigest()
                 files[digests[path]] = path
             refs[role] = FmuFile(path.name, digests[path])
@@ -71,10 +78,11 @@ def _cache_root():
     """The worker's own local directory (Dask), else a private folder of this process."""
     try:
         from distributed import get_worker
+
         return Path(get_worker().local_directory) / "cstr-cosim-fmus"
     except (ImportError, ValueError):
         if "private" not in _CACHE:
-            _CACHE["private"] = Path(cosim_files.temporary_folder("cstr_cosim_fmus_"))   # removed at exit
+            _CACHE["private"] = Path(cosim_files.temporary_folder("cstr_cosim_fmus_"))  # removed at exit
         return _CACHE["private"]
 
 
@@ -112,7 +120,7 @@ def run_task(task, blobs):
     the plant blew up) and "infrastructure" when something around it did."""
     row = {"run": task.index}
     case = task.case
-    for k, v in task.values.items():                      # the value actually used
+    for k, v in task.values.items():  # the value actually used
         table, name = k.split(".", 1)
         row[k] = getattr(case, table).get(name, plain_value(v))
     try:
@@ -128,13 +136,26 @@ def run_task(task, blobs):
         k = max(1, len(t) // 5)
         growth = float(e2[-k:].max() / max(e2[:k].max(), 1e-300))
         flat = {f"{a}.{b}": v for a in ("settling_time", "overshoot", "final") for b, v in m[a].items()}
-        flat.update(iae=m["iae"], ise=m["ise"], itae=m["itae"], peak_abs_u=m["peak_abs_u"],
-                    offset_w2=m["offset"]["w2"], growth=growth,
-                    stable=bool(np.all(np.isfinite(e2)) and growth < 1.0))
+        flat.update(
+            iae=m["iae"],
+            ise=m["ise"],
+            itae=m["itae"],
+            peak_abs_u=m["peak_abs_u"],
+            offset_w2=m["offset"]["w2"],
+            growth=growth,
+            stable=bool(np.all(np.isfinite(e2)) and growth < 1.0),
+        )
         if task.continuous:
             from cstr_sfl import references as R
-            cont = R.continuous(case.plant_parameters(), case.controller_parameters(),
-                                case.plant["w0"], t, ref, law=case.controller["law"])
+
+            cont = R.continuous(
+                case.plant_parameters(),
+                case.controller_parameters(),
+                case.plant["w0"],
+                t,
+                ref,
+                law=case.controller["law"],
+            )
             errors = max_abs_errors(run_trace(res), reference_dict(cont))
             flat.update({f"max_abs_error_continuous.{k}": v for k, v in errors.items()})
         row.update({key: (float(v) if isinstance(v, np.floating) else v) for key, v in flat.items()})

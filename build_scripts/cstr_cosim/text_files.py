@@ -1,6 +1,7 @@
 """Reading the application's text files (its artifacts, a sweep's partial table) with the
 file named when its bytes are not UTF-8: :func:`read_text` raises :class:`NotUtf8Error`, which
 carries the path, in place of a bare :class:`UnicodeDecodeError` that does not."""
+
 from pathlib import Path
 
 
@@ -19,7 +20,7 @@ def read_text(path, newline=None):
     if newline not in (None, ""):
         raise ValueError(f"newline={newline!r}: None or ''")
     try:
-        text = Path(path).read_bytes().decode("utf-8")       # whole: the offset is the file's
+        text = Path(path).read_bytes().decode("utf-8")  # whole: the offset is the file's
     except UnicodeDecodeError as exc:
         raise NotUtf8Error(path, exc) from None
     return text if newline == "" else text.replace("\r\n", "\n").replace("\r", "\n")

@@ -34,8 +34,7 @@ def saturate(u, u_min, u_max):
     return u
 
 
-def exact_control(w1, w2, r, r1, r2, z, Da1, Da2, a, k1, k2, k0=0.0,
-                  u_min=float("-inf"), u_max=float("inf")):
+def exact_control(w1, w2, r, r1, r2, z, Da1, Da2, a, k1, k2, k0=0.0, u_min=float("-inf"), u_max=float("inf")):
     """The exact law ``u = (-f_v + k1*v1 + k2*v2 + k0*z)/Da1``, saturated.
 
     Parameters are the measurements ``w1, w2``, the reference ``r, r1, r2``
@@ -56,8 +55,7 @@ def paper_control(w1, w2, w1d, r, r1, r2, Da1, Da2, k1, k2):
     Da1 = Da2 = 1 and w1d = 2*w2d (both paper cases).
     """
     v1, v2 = coordinates(w1, w2, r, r1, Da1, Da2)
-    fv = ((1.0 - Da1) / Da1 * (v1 + v2 + w1d + r1 + Da2 * (v1 + w1d) ** 2)
-          - (1.0 + 2.0 * v1 + w1d) * (v2 + r1) - r2)
+    fv = (1.0 - Da1) / Da1 * (v1 + v2 + w1d + r1 + Da2 * (v1 + w1d) ** 2) - (1.0 + 2.0 * v1 + w1d) * (v2 + r1) - r2
     return -fv + k1 * v1 + k2 * v2
 
 
@@ -75,7 +73,7 @@ def linear_gains(w2d, Da1, Da2, a, k1, k2, k0=0.0):
     (K1, K2, K3) : tuple of float
     """
     b = -1.0 - 2.0 * Da2 * w2d
-    c = k2 - b                      # closed-loop (1,1) entry a - K1
+    c = k2 - b  # closed-loop (1,1) entry a - K1
     return a - c, (-k1 - b * c) / Da1, -k0 / Da1
 
 

@@ -9,6 +9,7 @@ Ordinary Differential Equations I (2nd ed.), II.10; the coefficients are those o
 ``dop853_coefficients.py`` (BSD-3-Clause; the floats it computes, written out), and the step
 control and error norm are those of scipy's ``DOP853``.
 """
+
 import math
 
 from .bounds import MAX_STEPS, Y_MAX
@@ -16,7 +17,7 @@ from .generated import compile_source
 from .rk45 import IntegrationError
 
 SAFETY, MIN_FACTOR, MAX_FACTOR = 0.9, 0.2, 10.0
-N_STAGES = 12               # K[0..11]; K[12] = f(t + h, y_new); K[13..15] for the dense output
+N_STAGES = 12  # K[0..11]; K[12] = f(t + h, y_new); K[13..15] for the dense output
 
 # fmt: off
 C = (0.0, 0.05260015195876773, 0.0789002279381516, 0.1183503419072274, 0.2816496580927726, 0.3333333333333333, 0.25,
@@ -65,7 +66,6 @@ D = ((-8.428938276109013, 0.0, 0.0, 0.0, 0.0, 0.5667149535193777, -3.06894994594
       93.40532418362432, -37.45832313645163, 104.0996495089623, 29.8402934266605, -43.53345659001114,
       96.32455395918828, -39.17726167561544, -149.72683625798564))
 # fmt: on
-
 
 
 def _combo(coefs, i, upto):
@@ -144,15 +144,15 @@ def integrate_dense(f, t0, y0, times, rtol, atol, h0, *, max_steps=MAX_STEPS, y_
         {K0}, = {K12},
         h = hh * factor
 """
-_CACHE: dict[int, tuple[object, str]] = {}     # states -> (integrate_dense, its source)
+_CACHE: dict[int, tuple[object, str]] = {}  # states -> (integrate_dense, its source)
 
 
 def _generated(n):
     """:func:`integrate_dense` for ``n`` states, unrolled (one name per stage and component,
     the coefficients as literals); returns ``(function, source)``."""
     if n not in _CACHE:
-        names = lambda stem: ", ".join(f"{stem}{i}" for i in range(n))   # noqa: E731
-        k = lambda s: ", ".join(f"K{s}_{i}" for i in range(n))          # noqa: E731
+        names = lambda stem: ", ".join(f"{stem}{i}" for i in range(n))  # noqa: E731
+        k = lambda s: ", ".join(f"K{s}_{i}" for i in range(n))  # noqa: E731
         stages = []
         for s in range(1, N_STAGES):
             args = ", ".join(f"Y{i} + hh * ({_combo(A[s], i, s)})" for i in range(n))
@@ -170,18 +170,35 @@ def _generated(n):
                 F.append(f"            F{3 + r}_{i} = hh * ({_combo(row, i, len(row))})")
         dense = ", ".join(
             f"((((((F6_{i} * x + F5_{i}) * x1 + F4_{i}) * x + F3_{i}) * x1 + F2_{i}) * x + F1_{i}) * x1"
-            f" + F0_{i}) * x + Y{i}" for i in range(n))
-        scale = lambda i: f"(atol + rtol * max(abs(Y{i}), abs(N{i})))"   # noqa: E731
+            f" + F0_{i}) * x + Y{i}"
+            for i in range(n)
+        )
+        scale = lambda i: f"(atol + rtol * max(abs(Y{i}), abs(N{i})))"  # noqa: E731
         fields = dict(
-            Y=names("Y"), N=names("N"), n=n, K0=k(0), K12=k(12), stages="\n".join(stages),
-            extra="\n".join(extra), F="\n".join(F), dense=dense,
+            Y=names("Y"),
+            N=names("N"),
+            n=n,
+            K0=k(0),
+            K12=k(12),
+            stages="\n".join(stages),
+            extra="\n".join(extra),
+            F="\n".join(F),
+            dense=dense,
             yn=", ".join(f"Y{i} + hh * ({_combo(B, i, N_STAGES)})" for i in range(n)),
             n5=" + ".join(f"(({_combo(E5, i, N_STAGES + 1)}) / {scale(i)}) ** 2" for i in range(n)),
             n3=" + ".join(f"(({_combo(E3, i, N_STAGES + 1)}) / {scale(i)}) ** 2" for i in range(n)),
-            bounded=" and ".join(f"abs(N{i}) <= y_max" for i in range(n)))
+            bounded=" and ".join(f"abs(N{i}) <= y_max" for i in range(n)),
+        )
         src = _TEMPLATE.format(**fields)
-        ns = {"math": math, "IntegrationError": IntegrationError, "MAX_STEPS": MAX_STEPS, "Y_MAX": Y_MAX,
-              "SAFETY": SAFETY, "MIN_FACTOR": MIN_FACTOR, "MAX_FACTOR": MAX_FACTOR}
+        ns = {
+            "math": math,
+            "IntegrationError": IntegrationError,
+            "MAX_STEPS": MAX_STEPS,
+            "Y_MAX": Y_MAX,
+            "SAFETY": SAFETY,
+            "MIN_FACTOR": MIN_FACTOR,
+            "MAX_FACTOR": MAX_FACTOR,
+        }
         exec(compile_source(src, f"cstr_sfl.dop853 integrate_dense, {n} states"), ns)
         _CACHE[n] = ns["integrate_dense"], src
     return _CACHE[n]

@@ -1,5 +1,6 @@
 """Code generated at run time (the plant's equations, the integrators), compiled so that
 tracebacks, pdb and inspect show its lines."""
+
 import hashlib
 import linecache
 

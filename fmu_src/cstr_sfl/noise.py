@@ -1,10 +1,11 @@
 """Seeded Gaussian measurement noise (stdlib ``random``), reproducible and restartable."""
+
 import math
 import random
 
 from . import validate
 
-SEED_RANGE = (0, 2**31 - 1)         # the Sensor FMU's seed (an FMI Integer, >= 0), and the case files'
+SEED_RANGE = (0, 2**31 - 1)  # the Sensor FMU's seed (an FMI Integer, >= 0), and the case files'
 
 
 class MeasurementNoise:
@@ -36,9 +37,13 @@ class MeasurementNoise:
         valid = "a generator state [3, [625 integers], null or a finite number]"
         try:
             version, internal, gauss_next = state
-            ok = (version == 3 and type(version) is int and isinstance(internal, (list, tuple))
-                  and all(type(x) is int for x in internal)
-                  and (gauss_next is None or (type(gauss_next) is float and math.isfinite(gauss_next))))
+            ok = (
+                version == 3
+                and type(version) is int
+                and isinstance(internal, (list, tuple))
+                and all(type(x) is int for x in internal)
+                and (gauss_next is None or (type(gauss_next) is float and math.isfinite(gauss_next)))
+            )
         except (TypeError, ValueError):
             ok = False
         if not ok:

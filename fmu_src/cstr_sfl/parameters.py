@@ -2,6 +2,7 @@
 
 All variables of the model are normalized and dimensionless: their unit is "1".
 """
+
 import math
 from dataclasses import dataclass, field, fields
 
@@ -16,20 +17,21 @@ def _meta(unit, description):
 
 def describe(container):
     """``{name: (value, unit, description)}`` for a parameter container instance."""
-    return {f.name: (getattr(container, f.name), f.metadata.get("unit", ""),
-                     f.metadata.get("description", "")) for f in fields(container)}
+    return {
+        f.name: (getattr(container, f.name), f.metadata.get("unit", ""), f.metadata.get("description", ""))
+        for f in fields(container)
+    }
 
 
 @dataclass(frozen=True)
 class PlantParameters:
     """Parameters of the reactor model (paper, eq. 1)."""
 
-    Da1: float = field(default=1.0, metadata=_meta(
-        "1", "Damkoehler number of the first reaction, k1*V/F (> 0)"))
-    Da2: float = field(default=1.0, metadata=_meta(
-        "1", "Damkoehler number of the second reaction, k2*V*C_P0/F (>= 0)"))
-    model_form: ModelForm = field(default=ModelForm.PAPER, metadata=_meta(
-        "", "0 = paper form a = 1 - Da1, 1 = mass-balance form a = -(1 + Da1)"))
+    Da1: float = field(default=1.0, metadata=_meta("1", "Damkoehler number of the first reaction, k1*V/F (> 0)"))
+    Da2: float = field(default=1.0, metadata=_meta("1", "Damkoehler number of the second reaction, k2*V*C_P0/F (>= 0)"))
+    model_form: ModelForm = field(
+        default=ModelForm.PAPER, metadata=_meta("", "0 = paper form a = 1 - Da1, 1 = mass-balance form a = -(1 + Da1)")
+    )
 
     def __post_init__(self):
         object.__setattr__(self, "Da1", validate.positive("Da1", self.Da1))
@@ -59,8 +61,11 @@ class PlantParameters:
             w1d = validate.finite("w1d", w1d)
             if abs(w1d - w1_ss) > rtol * max(1.0, abs(w1_ss)):
                 raise SetpointError(
-                    "w1d", w1d, f"{w1_ss!r}, the steady state consistent with w2d = {w2d!r}",
-                    f"w1d = (w2d + Da2*w2d**2)/Da1 with Da1 = {self.Da1!r}, Da2 = {self.Da2!r}")
+                    "w1d",
+                    w1d,
+                    f"{w1_ss!r}, the steady state consistent with w2d = {w2d!r}",
+                    f"w1d = (w2d + Da2*w2d**2)/Da1 with Da1 = {self.Da1!r}, Da2 = {self.Da2!r}",
+                )
         return w1_ss, u_ss
 
 
@@ -73,17 +78,21 @@ class ControllerParameters:
     ``s^2 - k2*s - k1`` (or ``s^3 - k2*s^2 - k1*s - k0`` when ``k0 != 0``) must be Hurwitz.
     """
 
-    model: PlantParameters = field(default_factory=PlantParameters, metadata=_meta(
-        "", "the controller's internal plant model (may differ from the real plant)"))
+    model: PlantParameters = field(
+        default_factory=PlantParameters,
+        metadata=_meta("", "the controller's internal plant model (may differ from the real plant)"),
+    )
     k1: float = field(default=-2.0, metadata=_meta("1", "gain on v1 = e2 (< 0)"))
     k2: float = field(default=-3.0, metadata=_meta("1", "gain on v2 = e2' (< 0)"))
-    k0: float = field(default=0.0, metadata=_meta(
-        "1", "integral gain on z = integral of e2 (0 = no integral action, < 0 otherwise)"))
+    k0: float = field(
+        default=0.0, metadata=_meta("1", "integral gain on z = integral of e2 (0 = no integral action, < 0 otherwise)")
+    )
     u_min: float = field(default=-math.inf, metadata=_meta("1", "lower input limit"))
     u_max: float = field(default=math.inf, metadata=_meta("1", "upper input limit"))
 
     def __post_init__(self):
         from .stability import check_hurwitz
+
         if not isinstance(self.model, PlantParameters):
             raise ParameterError("model", self.model, "a PlantParameters instance")
         for name in ("k1", "k2", "k0"):

@@ -10,10 +10,12 @@ The right-hand side is written once, as the expressions in :data:`EQUATIONS`; th
 field, :func:`plant_rhs` and the Reactor FMU's integrator (with the field inlined into its
 stages, see :func:`cstr_sfl.rk45.compile_integrator`) are all compiled from them.
 """
+
 from enum import IntEnum
 
 from .errors import ParameterError
 from .generated import compile_source
+
 
 class ModelForm(IntEnum):
     """Which linear coefficient ``a`` the first state equation uses.
@@ -49,15 +51,18 @@ EQUATIONS = ("a * w1 + u", "Da1 * w1 - w2 - Da2 * w2 * w2")
 STATES = ("w1", "w2")
 PARAMETERS = ("u", "Da1", "Da2", "a")
 
-_field_src = (f"def plant_field({', '.join(PARAMETERS)}):\n"
-              f"    def f(t, {', '.join(STATES)}):\n"
-              f"        return {EQUATIONS[0]}, {EQUATIONS[1]}\n"
-              f"    return f\n")
+_field_src = (
+    f"def plant_field({', '.join(PARAMETERS)}):\n"
+    f"    def f(t, {', '.join(STATES)}):\n"
+    f"        return {EQUATIONS[0]}, {EQUATIONS[1]}\n"
+    f"    return f\n"
+)
 _ns: dict[str, object] = {}
 exec(compile_source(_field_src, "cstr_sfl.plant.EQUATIONS"), _ns)
 plant_field = _ns["plant_field"]
-plant_field.__doc__ = ("The plant's vector field for a held input u: "
-                       "``plant_field(u, Da1, Da2, a)(t, w1, w2) -> (w1', w2')``.")
+plant_field.__doc__ = (
+    "The plant's vector field for a held input u: ``plant_field(u, Da1, Da2, a)(t, w1, w2) -> (w1', w2')``."
+)
 
 
 def a_coefficient(Da1, model_form=ModelForm.PAPER):
@@ -93,5 +98,6 @@ def reactor_integrator():
     global _integrator
     if _integrator is None:
         from .rk45 import compile_integrator
+
         _integrator = compile_integrator(EQUATIONS, STATES, PARAMETERS)
     return _integrator

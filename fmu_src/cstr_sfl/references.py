@@ -10,6 +10,7 @@ arrays; scipy only in the ``*_solve_ivp`` checks; never bundled).
    integral state are updated from w(t_k) and u is held over [t_k, t_k + h]; the plant
    is integrated to 1e-12 inside each step.  A correct co-simulation reproduces it.
 """
+
 import math
 from dataclasses import dataclass, field
 
@@ -44,24 +45,26 @@ def control_function(controller, law="exact"):
     m = controller.model
     Da1, Da2, a = m.Da1, m.Da2, m.a
     k1, k2, k0, lo, hi = controller.k1, controller.k2, controller.k0, controller.u_min, controller.u_max
-    design = {}                 # w2d -> (w1d, u_ss[, gains]): the setpoint changes far less often
+    design = {}  # w2d -> (w1d, u_ss[, gains]): the setpoint changes far less often
 
     def at(w2d):
         if w2d not in design:
             if len(design) > 64:
                 design.clear()
-            design[w2d] = m.setpoint(w2d) + \
-                ((linear_gains(w2d, Da1, Da2, a, k1, k2, k0),) if law == "linear" else ())
+            design[w2d] = m.setpoint(w2d) + ((linear_gains(w2d, Da1, Da2, a, k1, k2, k0),) if law == "linear" else ())
         return design[w2d]
 
     if law == "exact":
+
         def u_of(w1, w2, z, ref):
             return exact_control(w1, w2, ref[0], ref[1], ref[2], z, Da1, Da2, a, k1, k2, k0, lo, hi)
     elif law == "linear":
+
         def u_of(w1, w2, z, ref):
             w1d, u_ss, K = at(ref[0])
             return linear_control(w1, w2, ref[0], z, K, w1d, u_ss, lo, hi)
     elif law == "paper":
+
         def u_of(w1, w2, z, ref):
             w1d = at(ref[0])[0]
             return paper_control(w1, w2, w1d, ref[0], ref[1], ref[2], Da1, Da2, k1, k2)
@@ -91,11 +94,18 @@ def closed_form(plant, controller, w0, t_eval, reference=None):
     then ``w2 = e + w2d``, ``w1 = (w2' + w2 + Da2*w2**2)/Da1`` and ``u = w1' - a*w1``.
     A step reference restarts e at the step (w stays continuous).
     """
-    if controller.model != plant or controller.k0 != 0.0 or np.isfinite(controller.u_min) \
-            or np.isfinite(controller.u_max):
-        raise ParameterError("controller", controller,
-                             "the nominal exact controller (model == plant, k0 = 0, no limits) "
-                             "for the closed form; use continuous() otherwise")
+    if (
+        controller.model != plant
+        or controller.k0 != 0.0
+        or np.isfinite(controller.u_min)
+        or np.isfinite(controller.u_max)
+    ):
+        raise ParameterError(
+            "controller",
+            controller,
+            "the nominal exact controller (model == plant, k0 = 0, no limits) "
+            "for the closed form; use continuous() otherwise",
+        )
     reference = reference or ConstantReference(0.0)
     t = _check_times(t_eval)
     Da1, Da2, a, k1, k2 = plant.Da1, plant.Da2, plant.a, controller.k1, controller.k2
@@ -121,12 +131,13 @@ def closed_form(plant, controller, w0, t_eval, reference=None):
             c2 = e0 - c1
             x1, x2 = c1 * np.exp(l1 * tau), c2 * np.exp(l2 * tau)
             e, de, dde = (x1 + x2).real, (l1 * x1 + l2 * x2).real, (l1 * l1 * x1 + l2 * l2 * x2).real
-        ref = np.array([reference(seg_start + s) for s in tau[:-1]] +
-                       [reference(np.nextafter(seg_end, -np.inf))]).reshape(-1, 3)
+        ref = np.array(
+            [reference(seg_start + s) for s in tau[:-1]] + [reference(np.nextafter(seg_end, -np.inf))]
+        ).reshape(-1, 3)
         W2 = e + ref[:, 0]
         dW2 = de + ref[:, 1]
         ddW2 = dde + ref[:, 2]
-        W1 = (dW2 + W2 + Da2 * W2 ** 2) / Da1
+        W1 = (dW2 + W2 + Da2 * W2**2) / Da1
         dW1 = (ddW2 + dW2 + 2.0 * Da2 * W2 * dW2) / Da1
         out[mask] = np.column_stack([W1, W2, dW1 - a * W1])[:-1]
         w1, w2 = W1[-1], W2[-1]
@@ -144,11 +155,11 @@ def _closed_loop(plant, u_of, reference, seg_end, last):
         ref = reference(time if last or time < inside else inside)
         d1, d2 = plant_rhs(s[0], s[1], u_of(s[0], s[1], s[2], ref), Da1, Da2, a)
         return d1, d2, s[1] - ref[0]
+
     return rhs
 
 
-def continuous(plant, controller, w0, t_eval, reference=None, *, law="exact",
-               rtol=1e-13, atol=1e-15, z0=0.0):
+def continuous(plant, controller, w0, t_eval, reference=None, *, law="exact", rtol=1e-13, atol=1e-15, z0=0.0):
     """Continuous-time closed loop (reference 2), in plain floats (the same digits on every
     CPU): DOP853 (:func:`cstr_sfl.dop853.integrate_dense`) on ``t_eval`` from its dense
     output, restarted at the reference's breakpoints (inside a piece the reference is taken
@@ -161,6 +172,7 @@ def continuous(plant, controller, w0, t_eval, reference=None, *, law="exact",
     """
     from .dop853 import integrate_dense
     from .rk45 import IntegrationError
+
     reference = reference or ConstantReference(0.0)
     t = _check_times(t_eval)
     u_of = control_function(controller, law)
@@ -176,19 +188,20 @@ def continuous(plant, controller, w0, t_eval, reference=None, *, law="exact",
             ys = integrate_dense(rhs, seg_start, y, targets + ([] if last else [seg_end]), rtol, atol)
         except IntegrationError as exc:
             raise EscapeError(f"the continuous reference ({law} law) ended: {exc}") from None
-        states += ys[:len(targets)]
+        states += ys[: len(targets)]
         y = ys[-1]
     states = np.array(states)
     u = np.array([u_of(s[0], s[1], s[2], reference(tt)) for tt, s in zip(times, states)])
-    return Trajectory(t, states[:, 0], states[:, 1], u, states[:, 2],
-                      {"reference": "continuous", "law": law, "rtol": rtol})
+    return Trajectory(
+        t, states[:, 0], states[:, 1], u, states[:, 2], {"reference": "continuous", "law": law, "rtol": rtol}
+    )
 
 
-def continuous_solve_ivp(plant, controller, w0, t_eval, reference=None, *, law="exact",
-                         rtol=1e-13, atol=1e-15, z0=0.0):
+def continuous_solve_ivp(plant, controller, w0, t_eval, reference=None, *, law="exact", rtol=1e-13, atol=1e-15, z0=0.0):
     """The same reference with scipy's ``solve_ivp`` (DOP853): to check :func:`continuous`
     against (its last digits depend on the CPU)."""
     from scipy.integrate import solve_ivp
+
     reference = reference or ConstantReference(0.0)
     t = _check_times(t_eval)
     u_of = control_function(controller, law)
@@ -206,12 +219,18 @@ def continuous_solve_ivp(plant, controller, w0, t_eval, reference=None, *, law="
         states[mask] = sol.y.T[: mask.sum()]
         y = sol.y.T[-1]
     u = np.array([u_of(s[0], s[1], s[2], reference(tt)) for tt, s in zip(t, states)])
-    return Trajectory(t, states[:, 0], states[:, 1], u, states[:, 2],
-                      {"reference": "continuous (solve_ivp)", "law": law, "rtol": rtol})
+    return Trajectory(
+        t,
+        states[:, 0],
+        states[:, 1],
+        u,
+        states[:, 2],
+        {"reference": "continuous (solve_ivp)", "law": law, "rtol": rtol},
+    )
 
 
-TAYLOR_ORDER = 8            # terms of the series over one substep
-TAYLOR_REACH = 0.02         # substep * (the series' rate): truncation ~ 0.02**9 of the state
+TAYLOR_ORDER = 8  # terms of the series over one substep
+TAYLOR_REACH = 0.02  # substep * (the series' rate): truncation ~ 0.02**9 of the state
 
 
 def _steps(t0, stop_time, step_size):
@@ -231,6 +250,7 @@ def taylor_step(w1, w2, u, Da1, Da2, a, H):
     substeps in one step: the FMU integrator's own bounds) raises
     :class:`~cstr_sfl.errors.EscapeError`."""
     from .bounds import MAX_STEPS, Y_MAX
+
     K = TAYLOR_ORDER
     done = 0.0
     for _ in range(MAX_STEPS):
@@ -251,7 +271,7 @@ def taylor_step(w1, w2, u, Da1, Da2, a, H):
         if last:
             hs = H - done
         x1 = x2 = 0.0
-        for k in range(K, -1, -1):      # Horner
+        for k in range(K, -1, -1):  # Horner
             x1 = x1 * hs + b[k]
             x2 = x2 * hs + c[k]
         w1, w2 = x1, x2
@@ -260,12 +280,13 @@ def taylor_step(w1, w2, u, Da1, Da2, a, H):
         if last:
             return w1, w2
         done += hs
-    raise EscapeError(f"the state escapes: one step from w = ({w1!r}, {w2!r}) with u = {u!r} "
-                      f"would take more than {MAX_STEPS} substeps")
+    raise EscapeError(
+        f"the state escapes: one step from w = ({w1!r}, {w2!r}) with u = {u!r} "
+        f"would take more than {MAX_STEPS} substeps"
+    )
 
 
-def sampled(plant, controller, w0, t0, stop_time, step_size, reference=None, *, law="exact",
-            z0=0.0):
+def sampled(plant, controller, w0, t0, stop_time, step_size, reference=None, *, law="exact", z0=0.0):
     """Zero-order-hold closed loop at communication step h (reference 3).
 
     At ``t_k = t0 + k*h``: ``u_k = law(w(t_k), z_k, w2d(t_k))``, held over
@@ -294,16 +315,24 @@ def sampled(plant, controller, w0, t0, stop_time, step_size, reference=None, *, 
         try:
             w1, w2 = taylor_step(w1, w2, u, Da1, Da2, a, t[k + 1] - t[k])
         except EscapeError as exc:
-            raise EscapeError(f"the sampled-data reference ({law} law) ended in the step from "
-                              f"t = {t[k]!r}: {exc}") from None
+            raise EscapeError(
+                f"the sampled-data reference ({law} law) ended in the step from t = {t[k]!r}: {exc}"
+            ) from None
     W1[n], W2[n], Z[n] = w1, w2, z
     U[n] = u_of(w1, w2, z, reference(t[n]))
-    return Trajectory(np.array(t), np.array(W1), np.array(W2), np.array(U), np.array(Z),
-                      {"reference": "sampled", "law": law, "step_size": step_size})
+    return Trajectory(
+        np.array(t),
+        np.array(W1),
+        np.array(W2),
+        np.array(U),
+        np.array(Z),
+        {"reference": "sampled", "law": law, "step_size": step_size},
+    )
 
 
-def sampled_solve_ivp(plant, controller, w0, t0, stop_time, step_size, reference=None, *,
-                      law="exact", rtol=1e-12, atol=1e-14, z0=0.0):
+def sampled_solve_ivp(
+    plant, controller, w0, t0, stop_time, step_size, reference=None, *, law="exact", rtol=1e-12, atol=1e-14, z0=0.0
+):
     """The same reference with solve_ivp (DOP853, rtol 1e-12) on every step: about 100 us a
     step, kept to check :func:`sampled` against."""
     reference = reference or ConstantReference(0.0)
@@ -320,13 +349,19 @@ def sampled_solve_ivp(plant, controller, w0, t0, stop_time, step_size, reference
         W[k] = (w1, w2, z)
         U[k] = u
         from scipy.integrate import solve_ivp
-        sol = solve_ivp(lambda _t, y: plant_rhs(y[0], y[1], u, Da1, Da2, a), (t[k], t[k + 1]),
-                        [w1, w2], method="DOP853", rtol=rtol, atol=atol)
+
+        sol = solve_ivp(
+            lambda _t, y: plant_rhs(y[0], y[1], u, Da1, Da2, a),
+            (t[k], t[k + 1]),
+            [w1, w2],
+            method="DOP853",
+            rtol=rtol,
+            atol=atol,
+        )
         if not sol.success:
             raise RuntimeError(f"solve_ivp failed on step {k}: {sol.message}")
         z = z + (t[k + 1] - t[k]) * (w2 - ref[0])
         w1, w2 = sol.y[0, -1], sol.y[1, -1]
     W[n] = (w1, w2, z)
     U[n] = u_of(w1, w2, z, reference(t[n]))
-    return Trajectory(t, W[:, 0], W[:, 1], U, W[:, 2],
-                      {"reference": "sampled", "law": law, "step_size": step_size})
+    return Trajectory(t, W[:, 0], W[:, 1], U, W[:, 2], {"reference": "sampled", "law": law, "step_size": step_size})

@@ -6,6 +6,7 @@ every co-simulation (this halves the cost of a Reactor step against calling a fi
 function). It integrates exactly over ``[t0, t1]`` for any step, never steps past ``t1``
 and lands on it.
 """
+
 import math
 import re
 
@@ -15,17 +16,33 @@ from .generated import compile_source
 # Dormand & Prince (1980) coefficients, 5th-order solution, FSAL.
 TABLEAU = {
     "A21": 1 / 5,
-    "A31": 3 / 40, "A32": 9 / 40,
-    "A41": 44 / 45, "A42": -56 / 15, "A43": 32 / 9,
-    "A51": 19372 / 6561, "A52": -25360 / 2187, "A53": 64448 / 6561, "A54": -212 / 729,
-    "A61": 9017 / 3168, "A62": -355 / 33, "A63": 46732 / 5247, "A64": 49 / 176, "A65": -5103 / 18656,
-    "B1": 35 / 384, "B3": 500 / 1113, "B4": 125 / 192, "B5": -2187 / 6784, "B6": 11 / 84,
+    "A31": 3 / 40,
+    "A32": 9 / 40,
+    "A41": 44 / 45,
+    "A42": -56 / 15,
+    "A43": 32 / 9,
+    "A51": 19372 / 6561,
+    "A52": -25360 / 2187,
+    "A53": 64448 / 6561,
+    "A54": -212 / 729,
+    "A61": 9017 / 3168,
+    "A62": -355 / 33,
+    "A63": 46732 / 5247,
+    "A64": 49 / 176,
+    "A65": -5103 / 18656,
+    "B1": 35 / 384,
+    "B3": 500 / 1113,
+    "B4": 125 / 192,
+    "B5": -2187 / 6784,
+    "B6": 11 / 84,
     # 5th- minus embedded 4th-order weights
-    "E1": 71 / 57600, "E3": -71 / 16695, "E4": 71 / 1920, "E5": -17253 / 339200,
-    "E6": 22 / 525, "E7": -1 / 40,
+    "E1": 71 / 57600,
+    "E3": -71 / 16695,
+    "E4": 71 / 1920,
+    "E5": -17253 / 339200,
+    "E6": 22 / 525,
+    "E7": -1 / 40,
 }
-
-
 
 
 class IntegrationError(ArithmeticError):
@@ -34,7 +51,7 @@ class IntegrationError(ArithmeticError):
 
 # "@F(_x, _y)" and "@G(_x, _y)" stand for the two right-hand sides evaluated at states (_x, _y);
 # the template's own names start with "_" so that no parameter name can shadow them.
-_TEMPLATE = '''
+_TEMPLATE = """
 def integrate(t0, _a, _b, t1, rtol, atol, h_try, PARAMS, max_steps=MAX_STEPS, y_max=Y_MAX):
     t = t0
     h = t1 - t0 if (h_try is None or not h_try > 0.0) else min(h_try, t1 - t0)
@@ -94,7 +111,7 @@ def integrate(t0, _a, _b, t1, rtol, atol, h_try, PARAMS, max_steps=MAX_STEPS, y_
             if h < 1e-14 * max(1.0, abs(t)):
                 raise IntegrationError(f"step size underflow (state blew up?) at t = {t!r}, "
                                        f"state {(_a, _b)!r}")
-'''
+"""
 
 
 def compile_integrator(expressions, states, parameters):

@@ -1,4 +1,5 @@
 """Hurwitz check of the linearized closed loop, in pure Python (no numpy)."""
+
 import cmath
 
 from .errors import GainError
@@ -14,8 +15,7 @@ def closed_loop_poles(k1, k2, k0=0.0):
         roots = [(k2 + disc) / 2.0, (k2 - disc) / 2.0]
     else:
         roots = _durand_kerner([1.0, -k2, -k1, -k0])
-    return sorted((complex(round(r.real, 12), round(r.imag, 12)) for r in roots),
-                  key=lambda r: (r.real, r.imag))
+    return sorted((complex(round(r.real, 12), round(r.imag, 12)) for r in roots), key=lambda r: (r.real, r.imag))
 
 
 def _durand_kerner(coeffs, iterations=500):
@@ -60,6 +60,5 @@ def check_hurwitz(k1, k2, k0=0.0):
         if k0 == 0.0:
             valid = "gains with s^2 - k2*s - k1 Hurwitz, i.e. k1 < 0 and k2 < 0"
         else:
-            valid = ("gains with s^3 - k2*s^2 - k1*s - k0 Hurwitz, i.e. k0, k1, k2 < 0 "
-                     "and k2*k1 > -k0")
+            valid = "gains with s^3 - k2*s^2 - k1*s - k0 Hurwitz, i.e. k0, k1, k2 < 0 and k2*k1 > -k0"
         raise GainError("(k1, k2, k0)", (k1, k2, k0), valid, f"closed-loop poles: {poles}")

@@ -1,4 +1,5 @@
 """Reference trajectories for w2: each gives ``(w2d, w2d', w2d'')`` at time t."""
+
 from dataclasses import dataclass
 
 from .errors import ParameterError
@@ -83,11 +84,13 @@ def make_reference(kind="constant", **params):
     try:
         cls = REFERENCE_KINDS[kind]
     except (KeyError, TypeError):
-        raise ParameterError("reference kind", kind,
-                             "one of " + ", ".join(repr(k) for k in REFERENCE_KINDS)) from None
+        raise ParameterError("reference kind", kind, "one of " + ", ".join(repr(k) for k in REFERENCE_KINDS)) from None
     try:
         return cls(**params)
     except TypeError as exc:
-        raise ParameterError(f"{kind} reference parameters", sorted(params),
-                             f"a subset of {[f for f in cls.__dataclass_fields__]}",
-                             str(exc)) from None
+        raise ParameterError(
+            f"{kind} reference parameters",
+            sorted(params),
+            f"a subset of {[f for f in cls.__dataclass_fields__]}",
+            str(exc),
+        ) from None

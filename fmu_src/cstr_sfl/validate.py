@@ -1,4 +1,5 @@
 """Scalar checks shared by the parameter containers and the FMU wrappers."""
+
 import math
 
 from .errors import ParameterError  # noqa: F401  (re-exported for noise.py)

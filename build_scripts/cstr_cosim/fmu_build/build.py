@@ -18,6 +18,7 @@ twice from the same sources gives byte-identical files.
 Usage: ``python -m cstr_cosim.fmu_build.build [--dest DIR] [--fmi 2|3] [NAME ...]`` (default
 ``./artifacts/fmus``, FMI 2.0) or ``cstr-cosim build`` (both versions).
 """
+
 import argparse
 import hashlib
 import html
@@ -34,9 +35,9 @@ from xml.etree import ElementTree as ET
 
 from cosim import files
 
-CORE_PACKAGE = "cstr_sfl"                 # the model and the law, bundled into every FMU
-CORE_EXCLUDE = {"references.py", "dop853.py"}    # the references' own: never bundled
-DEFAULT_DEST = Path("artifacts") / "fmus"   # relative to the working folder
+CORE_PACKAGE = "cstr_sfl"  # the model and the law, bundled into every FMU
+CORE_EXCLUDE = {"references.py", "dop853.py"}  # the references' own: never bundled
+DEFAULT_DEST = Path("artifacts") / "fmus"  # relative to the working folder
 DEFAULT_DEST3 = Path("artifacts") / "fmus3"
 GUID_PLACEHOLDER = "{00000000-0000-0000-0000-000000000000}"
 GUARD_RULES = "resources/fmi_guard.txt"
@@ -45,42 +46,58 @@ GUARD_RULES = "resources/fmi_guard.txt"
 @dataclass(frozen=True)
 class FmiVersion:
     """What differs between building an FMI 2.0 and an FMI 3.0 FMU."""
+
     number: int
-    builder: str         # the distribution (and import name) that builds it
-    base_module: str     # our base class module bundled into the FMU
+    builder: str  # the distribution (and import name) that builds it
+    base_module: str  # our base class module bundled into the FMU
     base_class: str
-    binaries: str        # the Linux binaries folder
+    binaries: str  # the Linux binaries folder
     # the FMI rules in front of pythonfmu's binary (guard/fmi_guard.c, guard/fmi3_guard.c, built
     # once with guard/build_guard.sh and shipped, so that building FMUs needs no compiler)
     guard: str
-    token: str           # the root attribute that carries the GUID
-    types: dict          # modelDescription type -> the guard's type letter
+    token: str  # the root attribute that carries the GUID
+    types: dict  # modelDescription type -> the guard's type letter
 
 
 FMI = {
-    2: FmiVersion(2, "pythonfmu", "fmi2_model.py", "Fmi2Model", "linux64", "guard/fmi_guard_linux64.so", "guid",
-                  {"Real": "R", "Integer": "I", "Boolean": "B", "String": "S", "Enumeration": "E"}),
-    3: FmiVersion(3, "pythonfmu3", "fmi3_model.py", "Fmi3Model", "x86_64-linux", "guard/fmi3_guard_linux64.so",
-                  "instantiationToken", {"Float64": "F", "Int32": "I", "Int64": "L", "UInt64": "U",
-                                         "Boolean": "B", "String": "S", "Enumeration": "E"}),
+    2: FmiVersion(
+        2,
+        "pythonfmu",
+        "fmi2_model.py",
+        "Fmi2Model",
+        "linux64",
+        "guard/fmi_guard_linux64.so",
+        "guid",
+        {"Real": "R", "Integer": "I", "Boolean": "B", "String": "S", "Enumeration": "E"},
+    ),
+    3: FmiVersion(
+        3,
+        "pythonfmu3",
+        "fmi3_model.py",
+        "Fmi3Model",
+        "x86_64-linux",
+        "guard/fmi3_guard_linux64.so",
+        "instantiationToken",
+        {"Float64": "F", "Int32": "I", "Int64": "L", "UInt64": "U", "Boolean": "B", "String": "S", "Enumeration": "E"},
+    ),
 }
 
 
 @dataclass(frozen=True)
 class FmuSpec:
-    name: str            # model identifier and file name
-    script: str          # slave script (module name unique across FMUs and versions)
-    lib: str             # bundled package name, unique across FMUs and versions
-    extra: tuple = ()    # further modules of build_scripts/ bundled into the lib
+    name: str  # model identifier and file name
+    script: str  # slave script (module name unique across FMUs and versions)
+    lib: str  # bundled package name, unique across FMUs and versions
+    extra: tuple = ()  # further modules of build_scripts/ bundled into the lib
     equations: str = ""  # HTML for documentation/index.html
     source_dir: object = None  # a folder holding the script (default: this package's resources)
-    model: str = ""      # the module of build_scripts/ with the model class ``name``: the script is then written here
-    fmi: int = 2         # 2 or 3
+    model: str = ""  # the module of build_scripts/ with the model class ``name``: the script is then written here
+    fmi: int = 2  # 2 or 3
 
     def for_fmi3(self):
         """The same FMU as FMI 3.0: its own script and library names."""
-        stem = self.script[:-len("_slave.py")]
-        return replace(self, script=f"{stem}_fmi3_slave.py", lib=self.lib[:-len("_lib")] + "_fmi3_lib", fmi=3)
+        stem = self.script[: -len("_slave.py")]
+        return replace(self, script=f"{stem}_fmi3_slave.py", lib=self.lib[: -len("_lib")] + "_fmi3_lib", fmi=3)
 
     def source(self, name):
         """The file ``name`` of this FMU's sources (a Path or importlib.resources Traversable)."""
@@ -89,8 +106,13 @@ class FmuSpec:
 
 
 FMUS = {
-    "Reactor": FmuSpec("Reactor", "cstr_reactor_slave.py", "cstr_reactor_lib", (), model="reactor_model.py",
-                       equations="""
+    "Reactor": FmuSpec(
+        "Reactor",
+        "cstr_reactor_slave.py",
+        "cstr_reactor_lib",
+        (),
+        model="reactor_model.py",
+        equations="""
 <p>Isothermal CSTR (paper eq. 1), normalized and dimensionless:</p>
 <pre>w1' = a*w1 + u
 w2' = Da1*w1 - w2 - Da2*w2^2
@@ -102,9 +124,14 @@ adaptive Dormand-Prince 5(4) method (rtol from setupExperiment, else the paramet
 feedthrough from u. Open loop with constant u: w1(t) = e^{a t} w1_0 + u (e^{a t} - 1)/a.</p>
 <p>A non-finite u or parameter, Da1 &lt;= 0, Da2 &lt; 0 or a state above 1e12 gives
 fmi2Discard with a logged message naming the variable and the value; the state stays as
-before the call.</p>"""),
-    "Controller": FmuSpec("Controller", "cstr_controller_slave.py", "cstr_controller_lib",
-                          model="controller_model.py", equations="""
+before the call.</p>""",
+    ),
+    "Controller": FmuSpec(
+        "Controller",
+        "cstr_controller_slave.py",
+        "cstr_controller_lib",
+        model="controller_model.py",
+        equations="""
 <p>Exact state-feedback linearization (errata of the paper fixed). With r = w2d:</p>
 <pre>v1  = e2 = w2 - r
 v2  = Da1*w1 - w2 - Da2*w2^2 - r'
@@ -113,28 +140,45 @@ u   = sat((-f_v + k1*v1 + k2*v2 + k0*z)/Da1, u_min, u_max)
 z(t+h) = z(t) + h*e2(t)</pre>
 <p>gives v1' = v2, v2' = k1 v1 + k2 v2 + k0 z exactly; s^2 - k2 s - k1 (or
 s^3 - k2 s^2 - k1 s - k0) must be Hurwitz. u is a direct feedthrough of the inputs,
-computed whenever it is read.</p>"""),
-    "LinearController": FmuSpec("LinearController", "cstr_linear_controller_slave.py",
-                                "cstr_linear_controller_lib", model="controller_model.py", equations="""
+computed whenever it is read.</p>""",
+    ),
+    "LinearController": FmuSpec(
+        "LinearController",
+        "cstr_linear_controller_slave.py",
+        "cstr_linear_controller_lib",
+        model="controller_model.py",
+        equations="""
 <p>Linear comparison design: Jacobian of the plant at (w1d, w2d, u_ss),
 A = [[a, 0], [Da1, b]], b = -1 - 2 Da2 w2d, B = [1, 0];</p>
 <pre>w1d = (w2d + Da2*w2d^2)/Da1,  u_ss = -a*w1d
 K1 = a + b - k2,  K2 = (-k1 - b*(k2 - b))/Da1,  K3 = -k0/Da1
 u  = sat(u_ss - K1*(w1 - w1d) - K2*(w2 - w2d) - K3*z, u_min, u_max)</pre>
 <p>places the poles of the linearization at the roots of s^2 - k2 s - k1
-(s^3 - k2 s^2 - k1 s - k0), those of the exact design.</p>"""),
-    "Reference": FmuSpec("Reference", "cstr_reference_slave.py", "cstr_reference_lib", model="reference_model.py",
-                         equations="""
+(s^3 - k2 s^2 - k1 s - k0), those of the exact design.</p>""",
+    ),
+    "Reference": FmuSpec(
+        "Reference",
+        "cstr_reference_slave.py",
+        "cstr_reference_lib",
+        model="reference_model.py",
+        equations="""
 <p>Reference trajectory for w2 with its first two derivatives:</p>
 <pre>kind 0: w2d = w2d_start
 kind 1: w2d = w2d_start for t &lt; t_start, w2d_end after (derivatives 0)
 kind 2: w2d = w2d_start + (w2d_end - w2d_start)*p(s), s = (t - t_start)/duration in [0, 1],
-        p(s) = 10 s^3 - 15 s^4 + 6 s^5 (C2)</pre>"""),
-    "Sensor": FmuSpec("Sensor", "cstr_sensor_slave.py", "cstr_sensor_lib", model="sensor_model.py", equations="""
+        p(s) = 10 s^3 - 15 s^4 + 6 s^5 (C2)</pre>""",
+    ),
+    "Sensor": FmuSpec(
+        "Sensor",
+        "cstr_sensor_slave.py",
+        "cstr_sensor_lib",
+        model="sensor_model.py",
+        equations="""
 <p>Measurement with additive Gaussian noise, one sample pair per communication step:</p>
 <pre>w1_meas = w1 + n1,  w2_meas = w2 + n2,  n1, n2 ~ N(0, noise_std^2)</pre>
 <p>The samples come from Python's <code>random.Random(seed)</code>; its state is part of the
-FMU state, so a rerun or a restored state gives the same samples.</p>"""),
+FMU state, so a rerun or a restored state gives the same samples.</p>""",
+    ),
 }
 # the FMI 3.0 set: every FMU of FMUS (Mix, below, is FMI 2.0 only: the bench's ring)
 FMUS3 = {name: spec.for_fmi3() for name, spec in FMUS.items()}
@@ -142,8 +186,11 @@ FMUS3 = {name: spec.for_fmi3() for name, spec in FMUS.items()}
 
 def core_sources():
     """``[(file name, bytes)]`` of the model package bundled into every FMU, sorted."""
-    files = [f for f in resources.files(CORE_PACKAGE).iterdir()
-             if f.name.endswith(".py") and f.name not in CORE_EXCLUDE and f.is_file()]
+    files = [
+        f
+        for f in resources.files(CORE_PACKAGE).iterdir()
+        if f.name.endswith(".py") and f.name not in CORE_EXCLUDE and f.is_file()
+    ]
     return [(f.name, f.read_bytes()) for f in sorted(files, key=lambda f: f.name)]
 
 
@@ -155,17 +202,23 @@ def slave_script(spec):
     version = FMI[spec.fmi]
     base_module = version.base_module[:-3]
     model = spec.model[:-3]
-    lines = [f'"""{spec.name}.fmu (FMI {spec.fmi}.0): the model {spec.lib}/{spec.model} on the base '
-             f'{spec.lib}/{version.base_module} (written by cstr_cosim.fmu_build.build)."""']
+    lines = [
+        f'"""{spec.name}.fmu (FMI {spec.fmi}.0): the model {spec.lib}/{spec.model} on the base '
+        f'{spec.lib}/{version.base_module} (written by cstr_cosim.fmu_build.build)."""'
+    ]
     bases = f"{spec.name}Model, {base_module}.{version.base_class}"
     if spec.fmi == 3:
         lines.append("from pythonfmu3 import Fmi3Slave")
         lines.append("")
         bases += ", Fmi3Slave"
-    lines += [f"from {spec.lib} import {base_module}",
-              f"from {spec.lib}.{model} import {spec.name} as {spec.name}Model", "", "",
-              f"class {spec.name}({bases}):",
-              f'    """{spec.name}.fmu, FMI {spec.fmi}.0 co-simulation."""']
+    lines += [
+        f"from {spec.lib} import {base_module}",
+        f"from {spec.lib}.{model} import {spec.name} as {spec.name}Model",
+        "",
+        "",
+        f"class {spec.name}({bases}):",
+        f'    """{spec.name}.fmu, FMI {spec.fmi}.0 co-simulation."""',
+    ]
     if spec.fmi == 2:
         # pythonfmu 0.7.0 finds the class by running this script again in this module's
         # namespace at every fmi2Instantiate and then releases one reference to that namespace
@@ -214,6 +267,7 @@ def built_with_libpython():
     """The shared libpython of the Python running the build ("" if it has none): the guard's
     second choice when a host has no libpython loaded (after $CSTR_FMU_LIBPYTHON)."""
     import sysconfig
+
     libdir, soname = sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("INSTSONAME")
     if not (sysconfig.get_config_var("Py_ENABLE_SHARED") and libdir and soname and ".so" in soname):
         return ""
@@ -228,6 +282,7 @@ def guard_rules(md_xml, fmi=2):
     and in step mode (0: settable; from :func:`fmi_unguarded.set_rule`, the rule the Python
     layer applies where no guard is in front), min, max and name."""
     from .fmi_unguarded import SET_RULES, default_initial, set_rule
+
     version = FMI[fmi]
     root = ET.fromstring(md_xml)
     lines = [f"guid {root.get(version.token)}"]
@@ -241,8 +296,10 @@ def guard_rules(md_xml, fmi=2):
         initial = sv.get("initial") or default_initial(causality, "start" in typed.attrib)
         before, step = (set_rule(causality, variability, initial, s) for s in (False, True))
         lo, hi = typed.get("min", "-"), typed.get("max", "-")
-        lines.append(f"v {sv.get('valueReference')} {version.types[tag]} {before} {step} {lo} {hi} "
-                     f"{''.join(ch if ch.isalnum() or ch in '._[]' else '_' for ch in sv.get('name'))}")
+        lines.append(
+            f"v {sv.get('valueReference')} {version.types[tag]} {before} {step} {lo} {hi} "
+            f"{''.join(ch if ch.isalnum() or ch in '._[]' else '_' for ch in sv.get('name'))}"
+        )
     return ("\n".join(lines) + "\n").encode()
 
 
@@ -250,9 +307,14 @@ def source_digest(specs=None):
     """SHA-256 over every source file of the FMUs (both versions by default) and the pythonfmu
     and pythonfmu3 versions: the same value from a source checkout and from an installed wheel
     (it hashes content, not paths)."""
-    h = hashlib.sha256(metadata.version("pythonfmu").encode() + b"\0" + metadata.version("pythonfmu3").encode()
-                       + b"\0" + built_with_libpython().encode())
-    for spec in (specs or list(FMUS.values()) + list(FMUS3.values())):
+    h = hashlib.sha256(
+        metadata.version("pythonfmu").encode()
+        + b"\0"
+        + metadata.version("pythonfmu3").encode()
+        + b"\0"
+        + built_with_libpython().encode()
+    )
+    for spec in specs or list(FMUS.values()) + list(FMUS3.values()):
         for name, data in spec_sources(spec) + [(FMI[spec.fmi].guard, guard_binary(spec.fmi))]:
             h.update(name.encode() + b"\0" + hashlib.sha256(data).digest())
     return h.hexdigest()
@@ -260,8 +322,14 @@ def source_digest(specs=None):
 
 # built only by `cstr-cosim bench` (its algebraic-loop ring), not by `cstr-cosim build`
 BENCH_FMUS = {
-    "Mix": FmuSpec("Mix", "cstr_mix_slave.py", "cstr_mix_lib", model="mix_model.py", equations="""
-<p>y = a*u1 + b*u2, a direct feedthrough of both inputs (benchmark of algebraic loops).</p>"""),
+    "Mix": FmuSpec(
+        "Mix",
+        "cstr_mix_slave.py",
+        "cstr_mix_lib",
+        model="mix_model.py",
+        equations="""
+<p>y = a*u1 + b*u2, a direct feedthrough of both inputs (benchmark of algebraic loops).</p>""",
+    ),
 }
 
 
@@ -279,9 +347,22 @@ def _variable_table(md_xml):
     root = ET.fromstring(md_xml)
     rows = []
     for sv, typed, tag in variable_nodes(root):
-        rows.append("<tr>" + "".join(f"<td>{html.escape(str(x))}</td>" for x in (
-            sv.get("name"), tag, sv.get("causality", "local"), sv.get("variability", "continuous"),
-            typed.get("start", ""), typed.get("unit", ""), sv.get("description", ""))) + "</tr>")
+        rows.append(
+            "<tr>"
+            + "".join(
+                f"<td>{html.escape(str(x))}</td>"
+                for x in (
+                    sv.get("name"),
+                    tag,
+                    sv.get("causality", "local"),
+                    sv.get("variability", "continuous"),
+                    typed.get("start", ""),
+                    typed.get("unit", ""),
+                    sv.get("description", ""),
+                )
+            )
+            + "</tr>"
+        )
     return root, "\n".join(rows)
 
 
@@ -327,9 +408,16 @@ def _rewrite(raw_fmu, spec, dest):
     entries["modelDescription.xml"] = md.replace(GUID_PLACEHOLDER.encode(), guid.encode())
     entries[GUARD_RULES] = entries[GUARD_RULES].replace(GUID_PLACEHOLDER.encode(), guid.encode())
     order = ["modelDescription.xml"] + sorted(n for n in entries if n != "modelDescription.xml")
-    files.atomic_write_bytes(dest, files.zip_bytes(
-        entries, order, compresslevel=9, create_system=3,
-        mode=lambda name: 0o755 if name.startswith("binaries/") else 0o644))
+    files.atomic_write_bytes(
+        dest,
+        files.zip_bytes(
+            entries,
+            order,
+            compresslevel=9,
+            create_system=3,
+            mode=lambda name: 0o755 if name.startswith("binaries/") else 0o644,
+        ),
+    )
     return guid
 
 
@@ -359,8 +447,11 @@ def build_spec(spec, dest_dir):
         for mod_name in [m for m in sys.modules if m in staged or m.split(".")[0] in staged]:
             del sys.modules[mod_name]
         # the capability flags as each builder spells them (FMUstate in FMI 2.0, FMUState in 3.0)
-        flags = dict(canGetAndSetFMUstate=True, canSerializeFMUstate=True) if spec.fmi == 2 else \
-            dict(canGetAndSetFMUState=True, canSerializeFMUState=True, canHandleVariableCommunicationStepSize=True)
+        flags = (
+            dict(canGetAndSetFMUstate=True, canSerializeFMUstate=True)
+            if spec.fmi == 2
+            else dict(canGetAndSetFMUState=True, canSerializeFMUState=True, canHandleVariableCommunicationStepSize=True)
+        )
         try:
             raw = FmuBuilder.build_FMU(script, dest=Path(tmp) / "out", project_files=[lib], **flags)
         finally:
@@ -400,8 +491,9 @@ def build_all(dest_dir=DEFAULT_DEST, names=None, fmi=2):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--dest", default=None, help=f"output folder (default {DEFAULT_DEST}, "
-                        f"{DEFAULT_DEST3} with --fmi 3)")
+    parser.add_argument(
+        "--dest", default=None, help=f"output folder (default {DEFAULT_DEST}, {DEFAULT_DEST3} with --fmi 3)"
+    )
     parser.add_argument("--fmi", type=int, choices=(2, 3), default=2, help="FMI version (default 2)")
     parser.add_argument("names", nargs="*", help=f"FMUs to build (default all: {', '.join(FMUS)})")
     args = parser.parse_args(argv)

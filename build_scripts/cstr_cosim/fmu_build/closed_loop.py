@@ -1,4 +1,5 @@
 """The closed-loop system of the project as data: reactor + controller (+ reference)."""
+
 from pathlib import Path
 
 from cosim.ssp import save_ssp
@@ -6,7 +7,7 @@ from cosim.system import Component, Connection, System
 
 from .build import DEFAULT_DEST
 
-DEFAULT_SSP = Path("artifacts") / "ssp" / "CSTRClosedLoop.ssp"   # relative to the working folder
+DEFAULT_SSP = Path("artifacts") / "ssp" / "CSTRClosedLoop.ssp"  # relative to the working folder
 
 
 def wiring(fmus, name, stop_time, step_size):
@@ -14,11 +15,14 @@ def wiring(fmus, name, stop_time, step_size):
     with the roles ``reactor`` and ``controller`` and, where the loop has them, ``sensor``
     (measurements between plant and controller) and ``reference`` (w2d and its derivatives
     for the controller)."""
-    comps = [Component(role, fmus[role]) for role in ("reactor", "controller", "sensor", "reference")
-             if role in fmus]
+    comps = [Component(role, fmus[role]) for role in ("reactor", "controller", "sensor", "reference") if role in fmus]
     if "sensor" in fmus:
-        conns = [Connection("reactor.w1", "sensor.w1"), Connection("reactor.w2", "sensor.w2"),
-                 Connection("sensor.w1_meas", "controller.w1"), Connection("sensor.w2_meas", "controller.w2")]
+        conns = [
+            Connection("reactor.w1", "sensor.w1"),
+            Connection("reactor.w2", "sensor.w2"),
+            Connection("sensor.w1_meas", "controller.w1"),
+            Connection("sensor.w2_meas", "controller.w2"),
+        ]
     else:
         conns = [Connection("reactor.w1", "controller.w1"), Connection("reactor.w2", "controller.w2")]
     conns.append(Connection("controller.u", "reactor.u"))
@@ -27,8 +31,15 @@ def wiring(fmus, name, stop_time, step_size):
     return System(comps, conns, name=name, start_time=0.0, stop_time=stop_time, step_size=step_size)
 
 
-def closed_loop_system(fmu_dir=DEFAULT_DEST, *, controller="Controller", reference=False,
-                       name="CSTRClosedLoop", stop_time=10.0, step_size=1e-3):
+def closed_loop_system(
+    fmu_dir=DEFAULT_DEST,
+    *,
+    controller="Controller",
+    reference=False,
+    name="CSTRClosedLoop",
+    stop_time=10.0,
+    step_size=1e-3,
+):
     """Reactor and controller (``Controller`` or ``LinearController``) in a loop, optionally
     fed by the Reference FMU; defaults are paper case 1."""
     fmu_dir = Path(fmu_dir)

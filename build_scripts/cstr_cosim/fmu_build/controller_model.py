@@ -5,6 +5,7 @@ design (LinearController), from fmu_src/cstr_sfl/control_law.py.
 ``u`` is a direct feedthrough computed from the current inputs whenever it is read, so
 it is right during initialization; the integral state z advances in do_step.
 """
+
 import math
 
 from cstr_sfl.control_law import coordinates, exact_control, linear_control, linear_gains
@@ -35,9 +36,12 @@ class _Config:
 
 class ControllerBase(FmiModel):
     output_dependencies = {"u": INPUTS, "e2": ("w2", "w2d"), "v2": ("w1", "w2", "w2d_der")}
-    initial_dependencies = {"u": INPUTS + PARAMETERS + ("z_0",), "e2": ("w2", "w2d"),
-                            "v2": ("w1", "w2", "w2d_der", "Da1", "Da2")}
-    extra_state = {"_initialized": flag}        # z, the integral state, is a variable
+    initial_dependencies = {
+        "u": INPUTS + PARAMETERS + ("z_0",),
+        "e2": ("w2", "w2d"),
+        "v2": ("w1", "w2", "w2d_der", "Da1", "Da2"),
+    }
+    extra_state = {"_initialized": flag}  # z, the integral state, is a variable
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -45,14 +49,25 @@ class ControllerBase(FmiModel):
         self._problem = ""
         self.parameter("Da1", 1.0, "controller's model: Damkoehler number Da1 (> 0)")
         self.parameter("Da2", 1.0, "controller's model: Damkoehler number Da2 (>= 0)")
-        self.parameter("model_form", 0, "controller's model: 0 = paper form a = 1 - Da1, "
-                       "1 = mass-balance form a = -(1 + Da1)", integer=True, min_=0, max_=1)
+        self.parameter(
+            "model_form",
+            0,
+            "controller's model: 0 = paper form a = 1 - Da1, 1 = mass-balance form a = -(1 + Da1)",
+            integer=True,
+            min_=0,
+            max_=1,
+        )
         self.parameter("k1", -2.0, "gain on v1 = e2 (closed loop s^2 - k2*s - k1 must be Hurwitz)")
         self.parameter("k2", -3.0, "gain on v2 = e2'")
-        self.parameter("k0", 0.0, "integral gain on z (0 = off; else s^3 - k2*s^2 - k1*s - k0 "
-                       "must be Hurwitz)")
-        self.parameter("limit_u", 0, "1 = clamp u to [u_min, u_max], 0 = no limit (default; then "
-                       "u_min and u_max must keep their defaults)", integer=True, min_=0, max_=1)
+        self.parameter("k0", 0.0, "integral gain on z (0 = off; else s^3 - k2*s^2 - k1*s - k0 must be Hurwitz)")
+        self.parameter(
+            "limit_u",
+            0,
+            "1 = clamp u to [u_min, u_max], 0 = no limit (default; then u_min and u_max must keep their defaults)",
+            integer=True,
+            min_=0,
+            max_=1,
+        )
         self.parameter("u_min", U_MIN, "lower limit of u, with limit_u = 1 (-inf: none)")
         self.parameter("u_max", U_MAX, "upper limit of u, with limit_u = 1 (inf: none)")
         self.parameter("z_0", 0.0, "initial value of the integral state z")
@@ -63,8 +78,9 @@ class ControllerBase(FmiModel):
         self.input("w2d_der2", 0.0, "second time derivative of the reference")
         self.output("u", "manipulated input, direct feedthrough of the current inputs", getter=self._u)
         self.output("e2", "tracking error e2 = w2 - w2d", getter=lambda: self.w2 - self.w2d)
-        self.output("v2", "linearizing coordinate v2 = Da1*w1 - w2 - Da2*w2^2 - w2d' "
-                    "(controller's model)", getter=self._v2)
+        self.output(
+            "v2", "linearizing coordinate v2 = Da1*w1 - w2 - Da2*w2^2 - w2d' (controller's model)", getter=self._v2
+        )
         self.local("z", 0.0, "integral of e2 (forward Euler over each communication step)")
         self._initialized = False
 
@@ -98,8 +114,10 @@ class ControllerBase(FmiModel):
         for name, default, none in (("u_min", U_MIN, -math.inf), ("u_max", U_MAX, math.inf)):
             value = limit(name, getattr(p, name))
             if value != default and value != none:
-                raise InputError(f"{name} = {value!r} is not applied: limit_u = 0 (no limit); set "
-                                 f"limit_u = 1 to clamp u to [u_min, u_max]")
+                raise InputError(
+                    f"{name} = {value!r} is not applied: limit_u = 0 (no limit); set "
+                    f"limit_u = 1 to clamp u to [u_min, u_max]"
+                )
         return -math.inf, math.inf
 
     # what the configuration and the checks of initialization read
@@ -144,7 +162,7 @@ class ControllerBase(FmiModel):
         return self.checked(view, self._initial_checks, self.CONFIG_FROM) if view._initialized else None
 
     def state_restored(self, config):
-        self._config = config                 # None: made (and checked) when first needed
+        self._config = config  # None: made (and checked) when first needed
         self._problem = ""
 
     def _step(self, t, h):
@@ -152,7 +170,7 @@ class ControllerBase(FmiModel):
             self.config()
         w2, w2d = self.w2, self.w2d
         total = self.w1 + w2 + w2d + self.w2d_der + self.w2d_der2
-        if total - total != 0.0:               # some input is NaN or infinite: name it
+        if total - total != 0.0:  # some input is NaN or infinite: name it
             for name in INPUTS:
                 require_finite(name, getattr(self, name))
         z = self.z + h * (w2 - w2d)
@@ -162,24 +180,41 @@ class ControllerBase(FmiModel):
 
 
 class Controller(ControllerBase):
-    description = ("Exact state-feedback linearization of the CSTR: "
-                   "u = (-f_v + k1*v1 + k2*v2 + k0*z)/Da1, z' = w2 - w2d (errata of the paper fixed)")
+    description = (
+        "Exact state-feedback linearization of the CSTR: "
+        "u = (-f_v + k1*v1 + k2*v2 + k0*z)/Da1, z' = w2 - w2d (errata of the paper fixed)"
+    )
     experiment = dict(start_time=0.0, stop_time=10.0, step_size=0.001, tolerance=1e-10)
 
     def compute_u(self, c):
-        return exact_control(self.w1, self.w2, self.w2d, self.w2d_der, self.w2d_der2, self.z,
-                             c.Da1, c.Da2, c.a, c.k1, c.k2, c.k0, c.u_min, c.u_max)
+        return exact_control(
+            self.w1,
+            self.w2,
+            self.w2d,
+            self.w2d_der,
+            self.w2d_der2,
+            self.z,
+            c.Da1,
+            c.Da2,
+            c.a,
+            c.k1,
+            c.k2,
+            c.k0,
+            c.u_min,
+            c.u_max,
+        )
 
 
 class LinearController(ControllerBase):
-    description = ("Linear state feedback u = u_ss - K1*(w1 - w1d) - K2*(w2 - w2d) - K3*z designed on "
-                   "the Jacobian linearization of the CSTR at w2d, poles of s^2 - k2*s - k1 "
-                   "(s^3 - k2*s^2 - k1*s - k0 with integral action)")
+    description = (
+        "Linear state feedback u = u_ss - K1*(w1 - w1d) - K2*(w2 - w2d) - K3*z designed on "
+        "the Jacobian linearization of the CSTR at w2d, poles of s^2 - k2*s - k1 "
+        "(s^3 - k2*s^2 - k1*s - k0 with integral action)"
+    )
     experiment = dict(start_time=0.0, stop_time=10.0, step_size=0.001, tolerance=1e-10)
 
     output_dependencies = dict(ControllerBase.output_dependencies, u=("w1", "w2", "w2d"))
-    initial_dependencies = dict(ControllerBase.initial_dependencies,
-                                u=("w1", "w2", "w2d") + PARAMETERS + ("z_0",))
+    initial_dependencies = dict(ControllerBase.initial_dependencies, u=("w1", "w2", "w2d") + PARAMETERS + ("z_0",))
 
     def compute_u(self, c):
         r = self.w2d

@@ -5,6 +5,7 @@ names FMI 2.0's entry points, and completes what pythonfmu 0.7.0 leaves out of
 modelDescription.xml (units, initial attributes, min/max, output dependencies, InitialUnknowns,
 the GUID placeholder the build replaces by a content-derived one, no build date).
 """
+
 import math
 from xml.etree.ElementTree import SubElement
 
@@ -27,7 +28,7 @@ class Fmi2Model(FmiModel, Fmi2Slave):
     GETS = {"get_real": math.nan, "get_integer": 0, "get_boolean": False, "get_string": ""}
     KINDS = {"Real": "Real", "Integer": "Integer", "Boolean": "Boolean", "String": "String"}
     TYPES = _TYPES
-    DISCARDED = FAILED                    # the state after a discarded step (fmi_unguarded.Rules)
+    DISCARDED = FAILED  # the state after a discarded step (fmi_unguarded.Rules)
     REAL_GET = "get_real"
     CALLS = entry_points("fmi2", {t: t.capitalize() for t in _TYPES}, "FMUstate")
     BINARIES = "linux64"
@@ -42,12 +43,20 @@ class Fmi2Model(FmiModel, Fmi2Slave):
         if outputs:
             node = SubElement(structure, "Outputs")
             for v in outputs:
-                SubElement(node, "Unknown", index=str(index[v.name]),
-                           dependencies=self.dependency_list(self.output_dependencies, v.name, index))
+                SubElement(
+                    node,
+                    "Unknown",
+                    index=str(index[v.name]),
+                    dependencies=self.dependency_list(self.output_dependencies, v.name, index),
+                )
             node = SubElement(structure, "InitialUnknowns")
             for v in outputs:
-                SubElement(node, "Unknown", index=str(index[v.name]),
-                           dependencies=self.dependency_list(self.initial_dependencies, v.name, index))
+                SubElement(
+                    node,
+                    "Unknown",
+                    index=str(index[v.name]),
+                    dependencies=self.dependency_list(self.initial_dependencies, v.name, index),
+                )
         return root
 
     # fast scalar access (no per-call type checks, no frame in between)

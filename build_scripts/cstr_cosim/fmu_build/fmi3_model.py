@@ -10,6 +10,7 @@ out of modelDescription.xml (units, min/max, exact start values, output dependen
 unknowns' dependencies, the instantiation-token placeholder the build replaces by a
 content-derived one, no build date).
 """
+
 import math
 from xml.etree.ElementTree import SubElement
 
@@ -25,8 +26,7 @@ from .fmi_unguarded import STEP, entry_points
 # fmi3SetFloat64 on this value reference before fmi3EnterInitializationMode: no variable has it
 # and the guard refuses it from a host (pythonfmu3 hands value references to Python as C ints).
 EXPERIMENT_VR = 2147483647
-_TYPES = {"float64": Float64, "int32": Int32, "int64": Int64, "uint64": UInt64, "boolean": Boolean,
-          "string": String}
+_TYPES = {"float64": Float64, "int32": Int32, "int64": Int64, "uint64": UInt64, "boolean": Boolean, "string": String}
 
 
 class Fmi3Model(FmiModel, Fmi3Slave):
@@ -34,12 +34,24 @@ class Fmi3Model(FmiModel, Fmi3Slave):
 
     REAL, INTEGER = Float64, Int32
     CAUSALITY, VARIABILITY, INITIAL, ERROR = Fmi3Causality, Fmi3Variability, Fmi3Initial, Fmi3Status.error
-    GETS = {"get_float64": math.nan, "get_int32": 0, "get_int64": 0, "get_uint64": 0, "get_boolean": False,
-            "get_string": ""}
-    KINDS = {"Float64": "Real", "Int32": "Integer", "Int64": "Integer", "UInt64": "Integer",
-             "Boolean": "Boolean", "String": "String"}
+    GETS = {
+        "get_float64": math.nan,
+        "get_int32": 0,
+        "get_int64": 0,
+        "get_uint64": 0,
+        "get_boolean": False,
+        "get_string": "",
+    }
+    KINDS = {
+        "Float64": "Real",
+        "Int32": "Integer",
+        "Int64": "Integer",
+        "UInt64": "Integer",
+        "Boolean": "Boolean",
+        "String": "String",
+    }
     TYPES = _TYPES
-    DISCARDED = STEP                    # the state after a discarded step (fmi_unguarded.Rules)
+    DISCARDED = STEP  # the state after a discarded step (fmi_unguarded.Rules)
     REAL_GET = "get_float64"
     CALLS = entry_points("fmi3", {t: cls.__name__ for t, cls in _TYPES.items()}, "FMUState")
     BINARIES = "x86_64-linux"
@@ -49,8 +61,14 @@ class Fmi3Model(FmiModel, Fmi3Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.time = 0.0
-        self._add(Float64("time", causality=Fmi3Causality.independent, variability=Fmi3Variability.continuous,
-                          description="simulation time"))
+        self._add(
+            Float64(
+                "time",
+                causality=Fmi3Causality.independent,
+                variability=Fmi3Variability.continuous,
+                description="simulation time",
+            )
+        )
 
     def to_xml(self, model_options=None):
         root = super().to_xml(model_options or {})
@@ -58,11 +76,19 @@ class Fmi3Model(FmiModel, Fmi3Slave):
         vrs = {node.get("name"): int(node.get("valueReference")) for node in nodes}
         outputs = [v for v in self.vars.values() if v.causality == Fmi3Causality.output]
         for v in outputs:
-            SubElement(structure, "Output", valueReference=str(vrs[v.name]),
-                       dependencies=self.dependency_list(self.output_dependencies, v.name, vrs))
+            SubElement(
+                structure,
+                "Output",
+                valueReference=str(vrs[v.name]),
+                dependencies=self.dependency_list(self.output_dependencies, v.name, vrs),
+            )
         for v in outputs:
-            SubElement(structure, "InitialUnknown", valueReference=str(vrs[v.name]),
-                       dependencies=self.dependency_list(self.initial_dependencies, v.name, vrs))
+            SubElement(
+                structure,
+                "InitialUnknown",
+                valueReference=str(vrs[v.name]),
+                dependencies=self.dependency_list(self.initial_dependencies, v.name, vrs),
+            )
         return root
 
     # -- fast scalar access (no per-call type checks) ------------------------------------

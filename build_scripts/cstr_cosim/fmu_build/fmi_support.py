@@ -22,6 +22,7 @@ states carry the FMU's GUID (instantiation token) and a format version; they hol
 state (nothing derived) and every value in them passes the checks of fmiXSet* and initialization
 before anything is set.
 """
+
 import functools
 import json
 import math
@@ -56,9 +57,19 @@ def fmi_safe(method):
     """Mark an entry point as safe as it is: :class:`FmiModel` does not wrap it in :func:`_safe`."""
     method.__fmi_safe__ = True
     return method
+
+
 # the entry points both binaries call; the version's get_/set_ ones come from its base (GETS)
-COMMON_ENTRY_POINTS = ("setup_experiment", "enter_initialization_mode", "exit_initialization_mode",
-                       "terminate", "reset", "do_step", "_get_fmu_state", "_set_fmu_state")
+COMMON_ENTRY_POINTS = (
+    "setup_experiment",
+    "enter_initialization_mode",
+    "exit_initialization_mode",
+    "terminate",
+    "reset",
+    "do_step",
+    "_get_fmu_state",
+    "_set_fmu_state",
+)
 
 
 def _safe(name, method, fill):
@@ -66,15 +77,16 @@ def _safe(name, method, fill):
     def wrapper(self, *args):
         try:
             return method(self, *args)
-        except Refused:                   # no guard in front: already logged, into the host
+        except Refused:  # no guard in front: already logged, into the host
             raise
-        except Exception as exc:          # log, and return a harmless value (or raise: no guard)
+        except Exception as exc:  # log, and return a harmless value (or raise: no guard)
             self.error(f"{name}: {type(exc).__name__}: {exc}")
             if name in fill and args:
                 return [fill[name]] * len(args[0])
             if name == "_get_fmu_state":
                 return {"__invalid__": str(exc)}
             return _SAFE_DEFAULT.get(name)
+
     wrapper.__fmi_safe__ = True
     return wrapper
 
@@ -103,11 +115,11 @@ class FmiModel:
     version = "0.2.0"
     license = "MIT"
     description: str | None = None
-    experiment: dict[str, float] | None = None   # the default experiment: start_time, stop_time, ...
+    experiment: dict[str, float] | None = None  # the default experiment: start_time, stop_time, ...
     output_dependencies: dict[str, tuple[str, ...]] = {}
     initial_dependencies: dict[str, tuple[str, ...]] = {}
     extra_state: dict[str, Callable[[str, object], object]] = {}
-    _unguarded_guid = None                # set by an instance without the guard (see error())
+    _unguarded_guid = None  # set by an instance without the guard (see error())
     log_categories = {
         "logStatusWarning": "Log messages with Warning status.",
         "logStatusDiscard": "Log messages with Discard status.",
@@ -119,10 +131,10 @@ class FmiModel:
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
         gets = getattr(cls, "GETS", None)
-        if gets is None:                  # a model class without its version base yet
+        if gets is None:  # a model class without its version base yet
             return
         for name in COMMON_ENTRY_POINTS + tuple(gets) + tuple(n.replace("get_", "set_", 1) for n in gets):
-            method = getattr(cls, name, None)    # own and inherited entry points alike
+            method = getattr(cls, name, None)  # own and inherited entry points alike
             if method is not None and not getattr(method, "__fmi_safe__", False):
                 setattr(cls, name, _safe(name, method, gets))
 
@@ -139,11 +151,11 @@ class FmiModel:
         self._real_set = {}
         self._meta = {}
         self._tolerance = None
-        self._checked = {}                # check -> (the values it was passed with, its result)
+        self._checked = {}  # check -> (the values it was passed with, its result)
         self._last_error = ""
         # pythonfmu's binary passes its logger; pythonfmu's builder (no host) passes none
         self._guarded = kwargs.get("logger") is None or guard_in_front(self.resources, self.BINARIES)
-        if not self._guarded:             # the guard's rules, checked here (fmi_unguarded.py)
+        if not self._guarded:  # the guard's rules, checked here (fmi_unguarded.py)
             type(self)._unguarded_guid = self._fmu_guid
             Rules(self).install()
 
@@ -157,8 +169,7 @@ class FmiModel:
                 self._real_set[var.value_reference] = var.setter
         return var
 
-    def parameter(self, name, start, description, *, integer=False, tunable=False,
-                  min_=None, max_=None):
+    def parameter(self, name, start, description, *, integer=False, tunable=False, min_=None, max_=None):
         """A parameter (causality parameter, initial exact) backed by ``self.<name>``."""
         setattr(self, name, start)
 
@@ -167,10 +178,18 @@ class FmiModel:
             self.parameters_changed(_name)
 
         cls = self.INTEGER if integer else self.REAL
-        return self._add(cls(name, causality=self.CAUSALITY.parameter,
-                             variability=self.VARIABILITY.tunable if tunable else self.VARIABILITY.fixed,
-                             initial=self.INITIAL.exact, description=description, setter=setter),
-                         min_, max_)
+        return self._add(
+            cls(
+                name,
+                causality=self.CAUSALITY.parameter,
+                variability=self.VARIABILITY.tunable if tunable else self.VARIABILITY.fixed,
+                initial=self.INITIAL.exact,
+                description=description,
+                setter=setter,
+            ),
+            min_,
+            max_,
+        )
 
     def parameters_changed(self, name):
         """Called after a parameter is set; subclasses drop cached configuration here."""
@@ -184,14 +203,22 @@ class FmiModel:
         """A continuous Real output, initial calculated; ``getter`` computes it when read."""
         if getter is None and not hasattr(self, name):
             setattr(self, name, 0.0)
-        return self._add(self.REAL(name, causality=self.CAUSALITY.output, initial=self.INITIAL.calculated,
-                                   description=description, getter=getter))
+        return self._add(
+            self.REAL(
+                name,
+                causality=self.CAUSALITY.output,
+                initial=self.INITIAL.calculated,
+                description=description,
+                getter=getter,
+            )
+        )
 
     def local(self, name, start, description):
         """A local continuous Real (part of the FMU state), initial exact."""
         setattr(self, name, start)
-        return self._add(self.REAL(name, causality=self.CAUSALITY.local, initial=self.INITIAL.exact,
-                                   description=description))
+        return self._add(
+            self.REAL(name, causality=self.CAUSALITY.local, initial=self.INITIAL.exact, description=description)
+        )
 
     def vr(self, name):
         """The value reference of a variable."""
@@ -287,7 +314,7 @@ class FmiModel:
             return True
         except Refused:
             raise
-        except Exception as exc:          # InputError, arithmetic, anything: a logged discard
+        except Exception as exc:  # InputError, arithmetic, anything: a logged discard
             self.log_error(f"doStep(t = {current_time!r}, h = {step_size!r}) discarded: {exc}")
             return False
 
@@ -383,7 +410,7 @@ class FmiModel:
             if name in ("__guid__", "__format__"):
                 continue
             kind = kinds.get(name)
-            if kind is None:                          # hidden state: its model's rule
+            if kind is None:  # hidden state: its model's rule
                 try:
                     self.extra_state[name](name, value)
                 except ValueError as exc:
@@ -402,10 +429,10 @@ class FmiModel:
         try:
             out = json.loads(state.decode("utf-8"))
             problem = "" if isinstance(out, dict) else "not a JSON object"
-        except Exception as exc:          # bytes the guard let through but that are no state
+        except Exception as exc:  # bytes the guard let through but that are no state
             out, problem = None, f"{type(exc).__name__}: {exc}"
         guid = cls._unguarded_guid
-        if guid is not None:              # no guard checked the bytes: refuse them here
+        if guid is not None:  # no guard checked the bytes: refuse them here
             if not problem and (out.get("__guid__") != guid or PHASE_KEY not in out):
                 problem = f"a state of the FMU with GUID {out.get('__guid__')!r}, this is {guid!r}"
             if problem:
@@ -436,10 +463,12 @@ def _is_real(x):
     return True
 
 
-_IS_KIND = {"Real": _is_real,
-            "Integer": lambda x: isinstance(x, int) and not isinstance(x, bool),
-            "Boolean": lambda x: isinstance(x, bool),
-            "String": lambda x: isinstance(x, str)}
+_IS_KIND = {
+    "Real": _is_real,
+    "Integer": lambda x: isinstance(x, int) and not isinstance(x, bool),
+    "Boolean": lambda x: isinstance(x, bool),
+    "String": lambda x: isinstance(x, str),
+}
 
 
 class StateView:
@@ -481,8 +510,9 @@ def nonnegative_number(name, value):
 
 def tolerance(name, value):
     if not tolerance_ok(value):
-        raise InputError(f"{name} = {value!r} must be undefined (null) or a number in (0, 1), as the "
-                         "experiment's tolerance")
+        raise InputError(
+            f"{name} = {value!r} must be undefined (null) or a number in (0, 1), as the experiment's tolerance"
+        )
 
 
 def require_finite(name, value):

@@ -9,6 +9,7 @@ Fatal, but never Error. There the Python layer checks the same rules itself and 
 :class:`Refused` for every refusal, so the host sees Fatal (the message logged as
 logStatusError first), never OK. The version's entry points come from :func:`entry_points`.
 """
+
 import math
 import os
 import sys
@@ -29,23 +30,28 @@ def guard_in_front(resources, binaries="linux64"):
     folder = os.path.realpath(os.path.join(resources, os.pardir, "binaries", binaries)) + os.sep
     try:
         with open("/proc/self/maps", encoding="utf-8", errors="replace") as f:
-            mapped = {p[5].rstrip("\n") for p in (line.split(None, 5) for line in f if folder in line)
-                      if len(p) == 6 and p[5].startswith(folder)}
+            mapped = {
+                p[5].rstrip("\n")
+                for p in (line.split(None, 5) for line in f if folder in line)
+                if len(p) == 6 and p[5].startswith(folder)
+            }
     except OSError:
         return False
     suffix = ".pythonfmu.so"
-    return any(p.endswith(suffix) and p[:-len(suffix)] + ".so" in mapped for p in mapped)
+    return any(p.endswith(suffix) and p[: -len(suffix)] + ".so" in mapped for p in mapped)
 
 
 # -- which variable may be set when: the one statement of the rule -------------------------
 # Used here (no guard in front) and by the build, which writes each variable's rule numbers
 # into resources/fmi_guard.txt with these texts for the C guard: the two can never disagree.
-SET_RULES = ("",                                        # 0: settable
-             "an output or calculated value: never set",
-             "a constant",
-             "a fixed parameter: settable only before the exit from initialization mode",
-             "not settable in step mode",
-             "not settable (no start value)")
+SET_RULES = (
+    "",  # 0: settable
+    "an output or calculated value: never set",
+    "a constant",
+    "a fixed parameter: settable only before the exit from initialization mode",
+    "not settable in step mode",
+    "not settable (no start value)",
+)
 
 
 def default_initial(causality, has_start):
@@ -71,7 +77,7 @@ def set_rule(causality, variability, initial, step_mode):
 
 
 def outside_range(name, value, bounds):
-    """"NAME = VALUE is outside [MIN, MAX]" when a number is outside the declared ``(min, max)``
+    """ "NAME = VALUE is outside [MIN, MAX]" when a number is outside the declared ``(min, max)``
     of a variable (None: unbounded), else "": the range rule of fmiXSet* (the guards apply the
     same bounds, written into fmi_guard.txt by the build) and of restored FMU states."""
     lo, hi = bounds
@@ -85,8 +91,9 @@ def outside_range(name, value, bounds):
 def tolerance_ok(tolerance):
     """The experiment's tolerance rule (fmi2SetupExperiment, fmi3EnterInitializationMode, as the
     guards check it): undefined (None) or a number in (0, 1)."""
-    return tolerance is None or (isinstance(tolerance, (int, float)) and not isinstance(tolerance, bool)
-                                 and 0.0 < tolerance < 1.0)
+    return tolerance is None or (
+        isinstance(tolerance, (int, float)) and not isinstance(tolerance, bool) and 0.0 < tolerance < 1.0
+    )
 
 
 INSTANTIATED, INIT, STEP = "instantiated", "initialization mode", "step mode (stepComplete)"
@@ -122,7 +129,7 @@ def entry_points(prefix, types, state_word):
 
 
 NEXT = {"enter_initialization_mode": INIT, "exit_initialization_mode": STEP, "terminate": TERMINATED}
-PHASE_KEY = "__phase__"   # the state an FMU state was taken in (restored with it, as the guard does)
+PHASE_KEY = "__phase__"  # the state an FMU state was taken in (restored with it, as the guard does)
 
 
 class Rules:
@@ -139,8 +146,8 @@ class Rules:
             setattr(m, name, self._wrap(name, getattr(m, name)))
 
     def refuse(self, message):
-        self.model.error(message)          # logs, and raises Refused (no guard)
-        raise Refused(message)             # (error() raises already; never return normally)
+        self.model.error(message)  # logs, and raises Refused (no guard)
+        raise Refused(message)  # (error() raises already; never return normally)
 
     def _wrap(self, name, method):
         fn, allowed = self.model.CALLS[name]
@@ -163,13 +170,19 @@ class Rules:
                 result[PHASE_KEY] = self.state
             self.state = NEXT.get(name, self.state)
             return result
+
         return wrapper
 
     def _check_experiment(self, fn, start, stop, tolerance):
-        if not (isinstance(start, float) and math.isfinite(start)) or (stop is not None and not stop >= start) \
-                or not tolerance_ok(tolerance):
-            self.refuse(f"{fn}: start {start!r}, stop {stop!r}, tolerance {tolerance!r}: need a finite start, "
-                        "stop >= start, 0 < tolerance < 1")
+        if (
+            not (isinstance(start, float) and math.isfinite(start))
+            or (stop is not None and not stop >= start)
+            or not tolerance_ok(tolerance)
+        ):
+            self.refuse(
+                f"{fn}: start {start!r}, stop {stop!r}, tolerance {tolerance!r}: need a finite start, "
+                "stop >= start, 0 < tolerance < 1"
+            )
 
     def _check_vars(self, fn, name, args):
         m = self.model
@@ -187,8 +200,11 @@ class Rules:
     def _check_set(self, fn, vr, var, value):
         causality = var.causality.name
         variability = var.variability.name if var.variability is not None else "continuous"
-        initial = var.initial.name if var.initial is not None else \
-            default_initial(causality, getattr(var, "start", None) is not None)
+        initial = (
+            var.initial.name
+            if var.initial is not None
+            else default_initial(causality, getattr(var, "start", None) is not None)
+        )
         rule = SET_RULES[set_rule(causality, variability, initial, self.state == STEP)]
         if rule:
             self.refuse(f"{fn}: value reference {vr} ({var.name}) is {rule} (state {self.state})")
@@ -200,13 +216,16 @@ class Rules:
         for vr, value in zip(vrs, values):
             if value != value:
                 last = self.model._last_error
-                self.refuse(f"{fn}: {self.model.vars[vr].name} is NaN"
-                            + (f"; the model's last error: {last}" if last else ""))
+                self.refuse(
+                    f"{fn}: {self.model.vars[vr].name} is NaN" + (f"; the model's last error: {last}" if last else "")
+                )
 
     def _set_state(self, fn, method, state):
         phase = state.get(PHASE_KEY) if isinstance(state, dict) else None
         if phase not in ANY:
-            self.refuse(f"{fn}: not an FMU state of this FMU taken without the guard "
-                        f"(state {phase!r}); the instance is unchanged")
+            self.refuse(
+                f"{fn}: not an FMU state of this FMU taken without the guard "
+                f"(state {phase!r}); the instance is unchanged"
+            )
         method({k: v for k, v in state.items() if k != PHASE_KEY})
         self.state = phase

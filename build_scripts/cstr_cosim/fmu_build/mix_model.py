@@ -1,5 +1,6 @@
 """Mix.fmu (benchmark only): y = a*u1 + b*u2, a direct feedthrough of both inputs. A ring of
 these is the algebraic-loop benchmark of `cstr-cosim bench`."""
+
 from .fmi_support import FmiModel
 
 

@@ -3,14 +3,17 @@
 The equations come from the bundled copy of ``fmu_src/cstr_sfl`` (plant.py); this class
 only declares variables and integrates over each communication step.
 """
+
 from cstr_sfl.parameters import PlantParameters
 from cstr_sfl.plant import reactor_integrator
 from .fmi_support import FmiModel, InputError, flag, nonnegative_number, require_finite, tolerance
 
 
 class Reactor(FmiModel):
-    description = ("Isothermal CSTR, w1' = a*w1 + u, w2' = Da1*w1 - w2 - Da2*w2^2, "
-                   "a = 1 - Da1 (paper form) or -(1 + Da1) (mass-balance form)")
+    description = (
+        "Isothermal CSTR, w1' = a*w1 + u, w2' = Da1*w1 - w2 - Da2*w2^2, "
+        "a = 1 - Da1 (paper form) or -(1 + Da1) (mass-balance form)"
+    )
     experiment = dict(start_time=0.0, stop_time=10.0, step_size=0.001, tolerance=1e-10)
     output_dependencies = {"w1": (), "w2": ()}
     initial_dependencies = {"w1": ("w1_0",), "w2": ("w2_0",)}
@@ -22,13 +25,24 @@ class Reactor(FmiModel):
         super().__init__(**kwargs)
         self.parameter("Da1", 1.0, "Damkoehler number of the first reaction, k1*V/F (> 0)")
         self.parameter("Da2", 1.0, "Damkoehler number of the second reaction, k2*V*C_P0/F (>= 0)")
-        self.parameter("model_form", 0, "0 = paper form a = 1 - Da1, 1 = mass-balance form "
-                       "a = -(1 + Da1)", integer=True, min_=0, max_=1)
+        self.parameter(
+            "model_form",
+            0,
+            "0 = paper form a = 1 - Da1, 1 = mass-balance form a = -(1 + Da1)",
+            integer=True,
+            min_=0,
+            max_=1,
+        )
         self.parameter("w1_0", 0.1, "initial value of w1")
         self.parameter("w2_0", 0.1, "initial value of w2")
-        self.parameter("rtol", 1e-10, "relative tolerance of the internal Dormand-Prince 5(4) "
-                       "integrator; a tighter tolerance from the host (fmi2SetupExperiment, "
-                       "fmi3EnterInitializationMode) wins, a looser one is ignored", min_=0.0)
+        self.parameter(
+            "rtol",
+            1e-10,
+            "relative tolerance of the internal Dormand-Prince 5(4) "
+            "integrator; a tighter tolerance from the host (fmi2SetupExperiment, "
+            "fmi3EnterInitializationMode) wins, a looser one is ignored",
+            min_=0.0,
+        )
         self.input("u", 0.0, "manipulated input (normalized feed), held over each step")
         self.w1 = self.w1_0
         self.w2 = self.w2_0
@@ -36,7 +50,7 @@ class Reactor(FmiModel):
         self.output("w2", "normalized concentration of species Q, C_Q/C_P0")
         self._h_next = 0.0
         self._initialized = False
-        self._integrate = reactor_integrator()   # DP45 with the plant's EQUATIONS inlined
+        self._integrate = reactor_integrator()  # DP45 with the plant's EQUATIONS inlined
         self._setup = None
         self._problem = ""
 
@@ -93,10 +107,11 @@ class Reactor(FmiModel):
             raise InputError(self._problem or "not initialized")
         Da1, Da2, a, rtol = self._setup
         u = self.u
-        if u - u != 0.0:                       # NaN or infinite
+        if u - u != 0.0:  # NaN or infinite
             require_finite("u", u)
-        y, h_next, _, _ = self._integrate(t, self.w1, self.w2, t + h, rtol, rtol * 1e-2,
-                                          self._h_next or h, u, Da1, Da2, a)
+        y, h_next, _, _ = self._integrate(
+            t, self.w1, self.w2, t + h, rtol, rtol * 1e-2, self._h_next or h, u, Da1, Da2, a
+        )
         # commit only after success: a failed step leaves the state as it was
         self.w1, self.w2 = y
         self._h_next = h_next

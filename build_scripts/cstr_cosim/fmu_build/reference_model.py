@@ -1,4 +1,5 @@
 """Reference.fmu: w2d(t), w2d'(t), w2d''(t) from fmu_src/cstr_sfl/trajectories.py."""
+
 from cstr_sfl.trajectories import make_reference
 from .fmi_support import FmiModel, InputError, finite_number
 
@@ -9,8 +10,14 @@ KIND_PARAMETERS = {
 }
 PARAMETERS = ("kind", "w2d_start", "w2d_end", "t_start", "duration")
 # the trajectory's argument names -> this FMU's parameter names
-FMU_NAMES = {"value": "w2d_start", "r0": "w2d_start", "r1": "w2d_end", "t_step": "t_start",
-             "t0": "t_start", "T": "duration"}
+FMU_NAMES = {
+    "value": "w2d_start",
+    "r0": "w2d_start",
+    "r1": "w2d_end",
+    "t_step": "t_start",
+    "t0": "t_start",
+    "T": "duration",
+}
 
 
 class Reference(FmiModel):
@@ -18,13 +25,19 @@ class Reference(FmiModel):
     experiment = dict(start_time=0.0, stop_time=10.0, step_size=0.001)
     output_dependencies = {"w2d": (), "w2d_der": (), "w2d_der2": ()}
     initial_dependencies = dict.fromkeys(output_dependencies, PARAMETERS)
-    extra_state = {"time": finite_number}     # the time the outputs are of (a variable in FMI 3.0)
+    extra_state = {"time": finite_number}  # the time the outputs are of (a variable in FMI 3.0)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.parameter("kind", 0, "0 = constant w2d_start, 1 = step from w2d_start to w2d_end at "
-                       "t_start, 2 = quintic transition over [t_start, t_start + duration]",
-                       integer=True, min_=0, max_=2)
+        self.parameter(
+            "kind",
+            0,
+            "0 = constant w2d_start, 1 = step from w2d_start to w2d_end at "
+            "t_start, 2 = quintic transition over [t_start, t_start + duration]",
+            integer=True,
+            min_=0,
+            max_=2,
+        )
         self.parameter("w2d_start", 0.0, "initial (or constant) value of w2d")
         self.parameter("w2d_end", 1.0, "final value of w2d (step and smooth)")
         self.parameter("t_start", 1.0, "time of the step / start of the transition")
@@ -53,7 +66,7 @@ class Reference(FmiModel):
             raise InputError(f"kind = {kind!r} must be 0 (constant), 1 (step) or 2 (smooth)")
         try:
             return make_reference(kind, **KIND_PARAMETERS[kind](p))
-        except ValueError as exc:             # name the FMU's parameter, not the law's
+        except ValueError as exc:  # name the FMU's parameter, not the law's
             name = getattr(exc, "name", None)
             if name in FMU_NAMES:
                 raise InputError(f"{FMU_NAMES[name]} = {exc.value!r}: must be {exc.valid}") from None

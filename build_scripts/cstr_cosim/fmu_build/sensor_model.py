@@ -1,5 +1,6 @@
 """Sensor.fmu: measurements w_meas = w + n with seeded Gaussian noise n, drawn once per
 communication step (fmu_src/cstr_sfl/noise.py); a direct feedthrough of w."""
+
 from cstr_sfl.noise import SEED_RANGE, MeasurementNoise
 from .fmi_support import FmiModel, InputError, require_finite
 
@@ -21,8 +22,14 @@ class Sensor(FmiModel):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.parameter("noise_std", 0.0, "standard deviation of the noise (>= 0)", min_=0.0)
-        self.parameter("seed", 0, f"seed of the noise generator ({SEED_RANGE[0]} .. {SEED_RANGE[1]})",
-                       integer=True, min_=SEED_RANGE[0], max_=SEED_RANGE[1])
+        self.parameter(
+            "seed",
+            0,
+            f"seed of the noise generator ({SEED_RANGE[0]} .. {SEED_RANGE[1]})",
+            integer=True,
+            min_=SEED_RANGE[0],
+            max_=SEED_RANGE[1],
+        )
         self.input("w1", 0.0, "true w1")
         self.input("w2", 0.0, "true w2")
         self.output("w1_meas", "measured w1", getter=lambda: self.w1 + self._n1)
