@@ -1,9 +1,15 @@
-"""Shared fixtures: the project's FMUs, built once per test session with pythonfmu."""
-import pytest
-
+"""Shared fixtures: the project's FMUs, built once per test session with pythonfmu; the fixture
+FMUs (tests/fixtures); the C hosts (tests/c_host, support/c_hosts.py). The tests are in folders by
+subject (master, ssp, fmus, guard, app, hosts, project), their helpers in the package
+``support`` (tests/ is on sys.path: pyproject's pytest ``pythonpath``)."""
+import shutil
 from pathlib import Path
 
+import pytest
+
 from cstr_cosim.fmu_build.build import FmuSpec, build_all, build_spec
+
+pytest_plugins = ["support.c_hosts"]     # the fixtures fmu_host, c_host3
 
 
 @pytest.fixture(scope="session")
@@ -35,6 +41,15 @@ def fixture_fmus(tmp_path_factory):
     return out
 
 
+@pytest.fixture
+def folder(fixture_fmus, tmp_path):
+    """A folder with the Integrator, Gain and Types fixture FMUs, for SSDs beside them
+    (support/ssd_text.py)."""
+    for name in ("Integrator", "Gain", "Types"):
+        shutil.copy(fixture_fmus[name], tmp_path / f"{name}.fmu")
+    return tmp_path
+
+
 C_STAIR = FIXTURES / "c_stair"
 
 
@@ -42,7 +57,6 @@ C_STAIR = FIXTURES / "c_stair"
 def stair_fmu(tmp_path_factory):
     """A plain-C FMU (no Python inside) that ends the simulation itself at t_end (fmi2Discard
     with fmi2Terminated), built with the system C compiler."""
-    import shutil
     import subprocess
     import zipfile
     cc = shutil.which("cc") or shutil.which("gcc")
