@@ -1,10 +1,10 @@
-"""Issue 14: the committed artifacts are what HEAD computes, and every table is numbers.
+"""The committed artifacts are what HEAD computes, and every table is numbers.
 
 The cheap ones are recomputed here from scratch (every shipped case, the ``step_size``
 study) and compared byte for byte with what is committed: the case traces, the study's
 table, summary and section, and report.md. Every CSV the project writes (the committed
 ones and the fresh ones) must parse: each column is numbers throughout, or one of the
-known text columns."""
+known text columns (issue 14)."""
 import csv
 import math
 import shutil

@@ -1,5 +1,5 @@
-"""Issue 7: the benchmark command runs and reports every figure (targets are checked in the
-benchmark itself, never here: timings on these machines are noisy)."""
+"""The benchmark command runs and reports every figure (targets are checked in the
+benchmark itself, never here: timings on these machines are noisy) (issue 7)."""
 import json
 import subprocess
 import sys

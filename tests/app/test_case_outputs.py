@@ -1,6 +1,6 @@
-"""Issue 14: a case's outputs are one set (CSVs, JSON, figures replaced together only when
+"""A case's outputs are one set (CSVs, JSON, figures replaced together only when
 all are complete); a later success removes the case's stale ``.incomplete.csv``; every case
-file is validated, with the file and the key named, before anything runs."""
+file is validated, with the file and the key named, before anything runs (issue 14)."""
 import json
 import subprocess
 import sys

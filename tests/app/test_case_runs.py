@@ -1,5 +1,5 @@
-"""Issue 5: the CLI reproduces the case studies, writes complete files atomically, and
-rejects bad case files with one-line errors and exit status 2."""
+"""The CLI reproduces the case studies, writes complete files atomically, and
+rejects bad case files with one-line errors and exit status 2 (issue 5)."""
 import json
 import os
 import subprocess
@@ -60,7 +60,7 @@ def test_paper_cases_are_within_a_bound_linear_in_h_of_the_closed_form(paper_run
     cf = R.closed_form(plant, ControllerParameters(plant, *gains), (0.1, 0.1), got["time"],
                        ConstantReference(w2d))
     h = 1e-3
-    # the ZOH error of the loop is c*h (first order, tests/test_master.py fits the order);
+    # the ZOH error of the loop is c*h (first order, tests/master/test_exact_answers.py fits the order);
     # c measured: 1.16 for w1 in case 2 (at h = 10 ms and 1 ms alike), 0.03 in case 1
     assert np.max(np.abs(got["reactor.w1"] - cf.w1)) <= 1.5 * h
     assert np.max(np.abs(got["reactor.w2"] - cf.w2)) <= 1.5 * h

@@ -1,6 +1,6 @@
-"""Issue 10: sweeps on real Dask clusters. Remote workers need nothing but the installed
+"""Sweeps on real Dask clusters. Remote workers need nothing but the installed
 package (FMU bytes and cases travel with the work), the embedded cluster is TLS-only with
-temporary credentials and serves no HTTP, and a sweep loses nothing when workers die."""
+temporary credentials and serves no HTTP, and a sweep loses nothing when workers die (issue 10)."""
 import json
 import os
 import shutil

@@ -1,6 +1,6 @@
-"""Issue 21, item 3: metrics that mean what they say - settling counted from the setpoint's
+"""Metrics that mean what they say - settling counted from the setpoint's
 step and against the setpoint (2 % of the step's height), the offset on its own, IAE/ISE/ITAE
-over the same window; study grids and settling times as the decimals users write."""
+over the same window; study grids and settling times as the decimals users write (issue 21, item 3)."""
 import math
 
 import pytest

@@ -1,5 +1,5 @@
-"""Issue 13: lean imports, memory bounded by what is recorded (figures of speed are in the
-bench, never here)."""
+"""Lean imports, memory bounded by what is recorded (figures of speed are in the
+bench, never here) (issue 13)."""
 import subprocess
 import sys
 

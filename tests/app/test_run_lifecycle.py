@@ -1,7 +1,7 @@
-"""Issue 20, items 1 and 2: ``cstr-cosim run`` never hangs on a case that blows up (its
+"""``cstr-cosim run`` never hangs on a case that blows up (its
 helper's reference computation is stopped, and bounded itself), and no helper process
 outlives the command, not even ``kill -9`` of it at any moment. The time limits here are
-the tests' own bounds against a hang (minutes), never a measurement."""
+the tests' own bounds against a hang (minutes), never a measurement (issue 20, items 1 and 2)."""
 import os
 import signal
 import subprocess

@@ -1,10 +1,10 @@
-"""Issue 27, item 5: SIGTERM and SIGHUP end both command lines as Ctrl-C does - the rows so far
+"""SIGTERM and SIGHUP end both command lines as Ctrl-C does - the rows so far
 kept (``.incomplete.csv``), no temporary folder left in TMPDIR nor staging folder in the
 artifacts, exit status 128 + the signal (130, 143, 129) - and a signal that waits for an FMU's
 call that takes minutes (blocked in C, where no Python signal handler runs) is said once; a
 second one ends the command at once with the rows so far written. Every signal is sent after
 a marker (a line of output, a file) says where the run is, never after a guessed sleep; the
-time limits are bounds against a hang, not measurements."""
+time limits are bounds against a hang, not measurements (issue 27, item 5)."""
 import os
 import shutil
 import signal

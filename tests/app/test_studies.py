@@ -1,4 +1,4 @@
-"""Issue 6: studies as data, run serially and on dask.distributed with identical tables."""
+"""Studies as data, run serially and on dask.distributed with identical tables (issue 6)."""
 import subprocess
 import sys
 from pathlib import Path

@@ -1,6 +1,6 @@
-"""Issue 14: the studies do what they say. Limits |u| <= u_max are symmetric; the mismatch
+"""The studies do what they say. Limits |u| <= u_max are symmetric; the mismatch
 comparison without integral action keeps the integral design's two complex poles; [linked]
-axes move together and are checked like every other study key."""
+axes move together and are checked like every other study key (issue 14)."""
 import math
 from pathlib import Path
 

@@ -1,7 +1,7 @@
-"""Issue 21, item 4: Ctrl-C stops a sweep at any moment - also while the embedded cluster
+"""Ctrl-C stops a sweep at any moment - also while the embedded cluster
 starts, where it used to be ignored (the sweep ran on and exited 0) - with exit 130, the
 finished rows kept, and no process of the sweep left. The moments are found from what the
-command prints, never from the clock."""
+command prints, never from the clock (issue 21, item 4)."""
 import os
 import signal
 import subprocess

@@ -1,9 +1,9 @@
-"""Issue 27, item 13: a sweep stopped before its end (Ctrl-C, SIGTERM, a failure) leaves its
+"""A sweep stopped before its end (Ctrl-C, SIGTERM, a failure) leaves its
 finished rows in ARTIFACTS/studies/<study>/results.partial.csv with results.partial.key (what
 settings they are of); a rerun of the same study with the same settings keeps those rows and
 runs only the rest, saying so in one line; other settings (or --no-resume): the file is not
 resumed but replaced, and said. The interrupt is sent after a progress line, and the test
-reads how many rows the file holds then: nothing depends on how far the sweep got."""
+reads how many rows the file holds then: nothing depends on how far the sweep got (issue 27, item 13)."""
 import csv
 import shutil
 import signal

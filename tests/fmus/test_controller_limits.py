@@ -1,6 +1,6 @@
-"""Issue 27 item 14: the Controller's "no limit" is limit_u = 0, not a bound of 309 digits.
+"""The Controller's "no limit" is limit_u = 0, not a bound of 309 digits.
 A case (or study) that sets u_min or u_max switches the limits on, the side it leaves out has
-none, and the traces stay what they were (the committed ones: tests/test_artifacts.py)."""
+none, and the traces stay what they were (the committed ones: tests/app/test_artifacts.py) (issue 27 item 14)."""
 import math
 
 import pytest

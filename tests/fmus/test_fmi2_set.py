@@ -1,4 +1,4 @@
-"""Issue 3: the FMUs are complete, standard, self-contained, reproducible and robust."""
+"""The FMUs are complete, standard, self-contained, reproducible and robust (issue 3)."""
 import ast
 import hashlib
 import math

@@ -1,9 +1,9 @@
-"""Issue 22: the FMI 3.0 set (pythonfmu3) from the same model classes as the FMI 2.0 set:
+"""The FMI 3.0 set (pythonfmu3) from the same model classes as the FMI 2.0 set:
 reproducible, valid for fmpy, the same metadata, and the same numbers bit for bit (the closed
 loop in our master, a case study through the CLI, every FMU alone in fmpy).
 
 Oracles: the FMI 2.0 FMUs built from the same sources (the traces must be identical, not close)
-and fmpy's FMI 3.0 validation."""
+and fmpy's FMI 3.0 validation (issue 22)."""
 import json
 import subprocess
 import sys

@@ -1,5 +1,5 @@
-"""Issue 27, items 1 and 2, on both FMU sets (FMI 2.0 and 3.0, through the guards' raw hosts of
-tests/guard_api.py):
+"""FMU states on both FMU sets (FMI 2.0 and 3.0, through the guards' raw hosts of
+tests/support/guard_api.py):
 
 1. an FMU state is the whole state: saved in A (non-default parameters, a host tolerance, some
    steps), set into B (a default instance after initialization, or one right after
@@ -7,7 +7,7 @@ tests/guard_api.py):
    A does, in memory (get/set) and serialized (serialize/deserialize), for every FMU;
 2. a crafted state (edited bytes, the CRC-32 recomputed) with a value refused on every other
    path is refused: fmiXError, the reason in the host's log, and the instance continues bit for
-   bit as an untouched twin."""
+   bit as an untouched twin (issue 27, items 1 and 2)."""
 import json
 import math
 import struct

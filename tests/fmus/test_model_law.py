@@ -1,4 +1,4 @@
-"""Issue 2: the plant, the exact law and the three references."""
+"""The plant, the exact law and the three references (issue 2)."""
 import math
 
 import numpy as np

@@ -1,8 +1,8 @@
-"""Issue 12: the FMUs keep the FMI 2.0 rules to the letter (the guard in front of pythonfmu's
+"""The FMUs keep the FMI 2.0 rules to the letter (the guard in front of pythonfmu's
 binary): every co-simulation function in every state, variability and causality, types,
 configuration errors, FMU states (fuzzed), no Python exception into the host, and a clean
 exit path. The FMU-state tests run on the FMI 3.0 set too (issue 22; its other strictness
-tests: tests/test_guard_fmi3.py)."""
+tests: tests/guard/test_guard_rules_fmi3.py) (issue 12)."""
 import json
 import math
 import os
@@ -218,7 +218,7 @@ def test_the_master_names_the_component_function_and_reason(fmus):
     assert "k1" in str(e) and "Hurwitz" in str(e)
 
 
-# -- FMU states (both versions: the FMI 3.0 set as the FMI 2.0 one, tests/guard_api.py) ---------
+# -- FMU states (both versions: the FMI 3.0 set as the FMI 2.0 one, tests/support/guard_api.py) ---------
 
 @pytest.fixture(scope="module", params=[2, 3], ids=["fmi2", "fmi3"])
 def versioned(request):
@@ -422,7 +422,7 @@ def raw_guid(unzip):
     return ET.parse(unzip / "modelDescription.xml").getroot().get("guid")
 
 
-# The exit path (valgrind) and hosts without libpython: tests/test_hosts.py.
+# The exit path (valgrind) and hosts without libpython: tests/hosts/test_c_host.py.
 
 
 def test_guard_binary_is_built_from_its_source(tmp_path):

@@ -1,12 +1,12 @@
-"""Issue 22: the project's FMI 3.0 FMUs (the guard, build_scripts/cstr_cosim/fmu_build/guard/fmi3_guard.c, in front
-of pythonfmu3) through the same strictness tests as the FMI 2.0 set (tests/test_guard.py):
+"""The project's FMI 3.0 FMUs (the guard, build_scripts/cstr_cosim/fmu_build/guard/fmi3_guard.c, in front
+of pythonfmu3) through the same strictness tests as the FMI 2.0 set (tests/guard/test_guard_rules.py):
 every co-simulation function in every state, variability, causality, types and ranges,
 configuration errors from fmi3ExitInitializationMode, no NaN with OK, the master's error, the
 host's tolerance, and a C host without libpython under env -i and valgrind; the FMU-state tests
-(foreign, made up, crafted, fuzzed) are tests/test_guard.py's, run on both sets.
+(foreign, made up, crafted, fuzzed) are tests/guard/test_guard_rules.py's, run on both sets.
 
 Oracles: the FMI 3.0.2 co-simulation state machine (4.2.1 with the common states of 2.3, the
-table in fmi3_guard.c), the FMI 2.0 set's answers to the same questions, valgrind."""
+table in fmi3_guard.c), the FMI 2.0 set's answers to the same questions, valgrind (issue 22)."""
 import math
 import shutil
 import subprocess
@@ -247,7 +247,7 @@ def test_the_master_names_the_component_function_and_reason(fmus3):
     assert "k1" in str(e) and "Hurwitz" in str(e)
 
 
-# -- FMU states (the rest: tests/test_guard.py, for both versions) ---------------------------
+# -- FMU states (the rest: tests/guard/test_guard_rules.py, for both versions) ---------------------------
 
 def test_the_fmi2_and_fmi3_states_of_a_model_are_not_interchangeable(raw, fmus):
     from fmi_helpers import open_slave

@@ -1,4 +1,4 @@
-"""Issue 27 (4): a host whose Python ends before it frees our instances. The guard never calls
+"""A host whose Python ends before it frees our instances. The guard never calls
 into a finalized or finalizing interpreter: every call of such an instance is answered by the
 guard (fmi*Terminate: Warning, fmi*FreeInstance frees the guard's side, any other call: Error),
 with the reason through the host's logger where that logger can still be called.
@@ -8,7 +8,7 @@ destructor at exit, after Py_Finalize: a script that ends without terminate()/de
 because initialize() raised, reached pythonfmu after the interpreter was gone: SIGSEGV, exit
 139, measured on both versions before this fix); our C hosts embedding Python and ending it
 first (the same SIGSEGV); fmpy instances freed in a __del__ while Python finalizes (the model's
-Python code then ran in the half torn-down interpreter and failed)."""
+Python code then ran in the half torn-down interpreter and failed) (issue 27 (4))."""
 import subprocess
 import sys
 from pathlib import Path

@@ -1,4 +1,4 @@
-"""Issue 28, item 3 (C): the two guards are one core (build_scripts/cstr_cosim/fmu_build/guard/guard_core.c) behind thin
+"""The two guards are one core (build_scripts/cstr_cosim/fmu_build/guard/guard_core.c) behind thin
 FMI 2.0 and FMI 3.0 entry points (fmi_guard.c, fmi3_guard.c), so what the core does is the same
 on both FMU sets. Where the two copies of it had drifted apart before, each now the core's:
 
@@ -10,7 +10,7 @@ on both FMU sets. Where the two copies of it had drifted apart before, each now 
 - the state machine state a serialized state carries is one numbering for both (FMI 3.0 wrote
   Terminated as 8, FMI 2.0 as 16), so 8 is stepFailed, a state FMI 3.0 has not: refused there.
 
-Measured with main's guards (369028c): every test here fails on one of the two versions."""
+Measured with main's guards (369028c): every test here fails on one of the two versions (issue 28, item 3 (C))."""
 import struct
 
 import pytest

@@ -1,4 +1,4 @@
-"""Issue 27 (10): no quiet refusal in a C host. Every NULL from fmi2Instantiate and
+"""No quiet refusal in a C host. Every NULL from fmi2Instantiate and
 fmi3InstantiateCoSimulation says why through the logger the host gave, on both FMI versions:
 
 - a libpython the FMUs cannot run on (tests/c_host/fake_libpython.c: the C API's names and
@@ -19,7 +19,7 @@ FMI 3.0 host never ended.
 
 The hosts are our C hosts (tests/c_host/fmu_host.c, fmu3_host.c) under `env -i`: their logger
 prints every message to stderr as "[name status category] message" (FMI 2.0) or
-"[status category] message" (FMI 3.0)."""
+"[status category] message" (FMI 3.0) (issue 27 (10))."""
 import os
 import re
 import shutil

@@ -1,4 +1,4 @@
-"""Issue 27 (3): two builds of one model (the same module names, different GUIDs or
+"""Two builds of one model (the same module names, different GUIDs or
 instantiation tokens) in one process each run their own code, on both FMI versions.
 
 The second build is the first's archive with one bundled source file patched and a new GUID
@@ -6,8 +6,7 @@ The second build is the first's archive with one bundled source file patched and
 patched source gives but for the GUID's value. Each process is a fresh fmpy host (a subprocess)
 holding both instances at once, as a master with two components does. Measured on the guard
 before this fix: both instances ran the first-instantiated build's code (w1 = 0.1, 0.1 and
-0.5, 0.5), on FMI 3.0 and on FMI 2.0 alike; a build loaded after the other was freed was right.
-"""
+0.5, 0.5), on FMI 3.0 and on FMI 2.0 alike; a build loaded after the other was freed was right (issue 27 (3))."""
 import json
 import subprocess
 import sys

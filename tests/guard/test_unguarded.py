@@ -1,11 +1,11 @@
-"""Issue 18, item 7: where no guard is in front of pythonfmu's binary (win64; a host that loads
+"""Where no guard is in front of pythonfmu's binary (win64; a host that loads
 <id>.pythonfmu.so itself), every refusal is fmi2Fatal with the message logged, never fmi2OK;
 the guarded linux64 FMU still gives fmi2Error. Tested on linux with pythonfmu's own binary:
 copies of the FMUs whose binaries/linux64/<id>.so is pythonfmu's binary, without the guard,
-opened through fmpy's FMU2Slave, each probe in a process of its own (tests/unguarded_probe.py).
+opened through fmpy's FMU2Slave, each probe in a process of its own (tests/support/unguarded_probe.py).
 Issue 22: the same for the FMI 3.0 set (pythonfmu3's binary as binaries/x86_64-linux/<id>.so;
 fmi3Fatal without the guard, fmi3Error with it), but for the experiment: pythonfmu3 drops the
-arguments of fmi3EnterInitializationMode, so without the guard nothing can check them."""
+arguments of fmi3EnterInitializationMode, so without the guard nothing can check them (issue 18, item 7)."""
 import json
 import subprocess
 import sys

@@ -4,7 +4,7 @@ Python host that must be left as it was. The linux64 library (the guard) loads a
 itself, gives it its home, keeps one Python thread state per host thread and finalizes
 pythonfmu's state before pythonfmu's own exit-time destructors.
 
-Other tools (libcosim, OMSimulator, ecos, FMU containers) are in tests/test_hosts_*.py.
+Other tools (libcosim, OMSimulator, ecos, FMU containers) are in tests/hosts/.
 """
 import os
 import re

@@ -1,6 +1,6 @@
-"""Issue 19 item 2 with OMSimulator 3 itself (its host venv, tests/host_venvs.py; skipped
+"""SSP 2.0 in OMSimulator 3 itself (its host venv, tests/support/host_venvs.py; skipped
 where it is absent): it runs our SSP 2.0 as our Gauss-Seidel master does, and what it writes
-today is still the committed fixtures/omsimulator3/*.ssd (but for its time stamp)."""
+today is still the committed fixtures/omsimulator3/*.ssd (but for its time stamp) (issue 19 item 2)."""
 import re
 import zipfile
 from pathlib import Path

@@ -1,8 +1,8 @@
-"""Issue 18 (1, 2): our SSP and FMUs in libcosim (libcosimpy) and OMSimulator (its Python API).
+"""Our SSP and FMUs in libcosim (libcosimpy) and OMSimulator (its Python API).
 
 Each host runs paper case 2 (build_scripts/cstr_cosim/case_files/case2.toml: k1 = -7, k2 = -8, w2d = 1, stop
 time 10) from an SSP written by ``save_ssp`` through ``cstr_cosim.fmu_build.closed_loop``, in a
-subprocess with that host's own venv python (tests/host_venvs.py; the scripts in tests/hosts/
+subprocess with that host's own venv python (tests/support/host_venvs.py; the scripts in tests/hosts/
 import nothing of ours). Its trace is compared with our master's run of the same SSP by the
 same exchange scheme: libcosim's fixed-step algorithm is Jacobi (every FMU steps from the
 values of the last communication point), OMSimulator's ``oms_ma`` master is Gauss-Seidel
@@ -11,8 +11,7 @@ libcosim vs our jacobi run 3.3e-14 at h = 0.001 (and ~0.04 vs our gauss-seidel r
 OMSimulator vs our gauss-seidel run 3.6e-15 at h = 0.001 and at h = 0.1. Both hosts give
 full doubles (libcosim's observer, OMSimulator's getValue); the differences come from the
 hosts' time arithmetic (libcosim counts nanoseconds, OMSimulator adds h up: 1e-12 drift by
-t = 10), so the bound is 1e-13. Neither host may log an error or a warning.
-"""
+t = 10), so the bound is 1e-13. Neither host may log an error or a warning (issue 18 (1, 2))."""
 import re
 import subprocess
 import zipfile

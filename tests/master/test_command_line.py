@@ -1,4 +1,4 @@
-"""Issue 11: the generic master's command line, ``python -m cosim``."""
+"""The generic master's command line, ``python -m cosim`` (issue 11)."""
 import os
 import re
 import signal

@@ -1,5 +1,5 @@
-"""Issue 4: the generic master on tiny fixture FMUs with exact discrete-time answers, and on
-the closed loop against the references of the model."""
+"""The generic master on tiny fixture FMUs with exact discrete-time answers, and on
+the closed loop against the references of the model (issue 4)."""
 import shutil
 import tempfile
 import zipfile

@@ -1,5 +1,5 @@
-"""Issue 21, item 5: files are written once, one way (cosim.files): whole or not at all, the
-temporary file beside the target never left behind and never named in an error."""
+"""Files are written once, one way (cosim.files): whole or not at all, the
+temporary file beside the target never left behind and never named in an error (issue 21, item 5)."""
 import errno
 import zipfile
 

@@ -1,5 +1,5 @@
-"""Issue 19 item 3: input signals (``simulate(input=table)``, ``--input-file``) with the semantics
-of fmpy's Input class, checked against fmpy.simulate_fmu on the same FMU."""
+"""Input signals (``simulate(input=table)``, ``--input-file``) with the semantics
+of fmpy's Input class, checked against fmpy.simulate_fmu on the same FMU (issue 19 item 3)."""
 import subprocess
 import sys
 from pathlib import Path

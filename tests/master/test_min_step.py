@@ -1,8 +1,8 @@
-"""Issue 27 item 11: a variable step that cannot meet its tolerance is not silent. The loop
+"""A variable step that cannot meet its tolerance is not silent. The loop
 here genuinely cannot: the Sensor draws new noise at every step, so one step of H and two
 steps of H/2 end at different measurements however small H gets, and the step sits at
 min_step. It says so once (at_min_step="warn", the default, and goes on) or stops
-(at_min_step="stop"); long runs show where they are (t, steps/s) on a terminal."""
+(at_min_step="stop"); long runs show where they are (t, steps/s) on a terminal (issue 27 item 11)."""
 import os
 import pty
 import re

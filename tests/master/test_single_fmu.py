@@ -1,5 +1,5 @@
-"""Issue 19 item 5: a single FMU as fmpy runs it (cosim.single_fmu): the DefaultExperiment,
-the outputs recorded, plain names; fmpy's simulate_fmu on the Reference FMUs is the oracle."""
+"""A single FMU as fmpy runs it (cosim.single_fmu): the DefaultExperiment,
+the outputs recorded, plain names; fmpy's simulate_fmu on the Reference FMUs is the oracle (issue 19 item 5)."""
 import re
 import subprocess
 import sys

@@ -1,6 +1,6 @@
-"""Issue 19 item 4: the stepping API (cosim.Simulation). A run stepped by hand equals
+"""The stepping API (cosim.Simulation). A run stepped by hand equals
 cosim.simulate bit for bit, a restored state continues bit for bit, get/set/states are refused
-by name where they cannot work, and closing frees everything, also on an error."""
+by name where they cannot work, and closing frees everything, also on an error (issue 19 item 4)."""
 import zipfile
 
 import numpy as np

@@ -1,6 +1,6 @@
-"""Issue 19 item 9: variable-step defaults that are never far more expensive than the fixed
+"""Variable-step defaults that are never far more expensive than the fixed
 default, output_interval in variable-step mode (steps land on the output points), and the
-command line's --rtol --atol --min-step --max-step."""
+command line's --rtol --atol --min-step --max-step (issue 19 item 9)."""
 import subprocess
 import sys
 from pathlib import Path

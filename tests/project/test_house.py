@@ -1,9 +1,9 @@
-"""Issue 28, item 2: no import circle in the master ``cosim`` nor in the application
+"""No import circle in the master ``cosim`` nor in the application
 ``cstr_cosim`` (the folder build_scripts/cstr_cosim), and no private name taken across modules.
 
 Every module is parsed with :mod:`ast` (nothing is imported); the graph holds the imports at
 module level and inside functions alike: an import deferred into a function to dodge a circle
-is still a circle. What two modules share lives in a module below both."""
+is still a circle. What two modules share lives in a module below both (issue 28, item 2)."""
 import ast
 from pathlib import Path
 

@@ -1,7 +1,7 @@
-"""Issue 27 items 6 and 8: every archive (.ssp, .fmu, an FMU inside an .ssp) is read within
+"""Every archive (.ssp, .fmu, an FMU inside an .ssp) is read within
 limits counted while inflating, refused by name with exit status 2 (the archive, the entry, the
 limit and the option that raises it), with bounded reading and no extracted folder left
-behind; a name that is both a file and a folder is refused the same way, never "unexpected"."""
+behind; a name that is both a file and a folder is refused the same way, never "unexpected" (issue 27 items 6 and 8)."""
 import io
 import struct
 import subprocess

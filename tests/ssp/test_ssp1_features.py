@@ -1,6 +1,6 @@
-"""Issue 11: SSP 1.0 features applied (or refused by name), on fixture FMUs, each against a
+"""SSP 1.0 features applied (or refused by name), on fixture FMUs, each against a
 value derived by hand; SSDs written the way Dymola, OpenModelica/OMSimulator and libcosim
-write them; archive safety."""
+write them; archive safety (issue 11)."""
 import os
 import re
 import tempfile
@@ -271,7 +271,7 @@ def test_unsupported_elements_are_refused_by_name(folder):
     ("../Missing.fmu", "file '../Missing.fmu' does not exist"),
 ])
 def test_ssd_sources_that_name_no_local_file_are_refused(folder, source, words):
-    """Issue 19 item 7: an .ssd on disk may name files above it (tests/test_ssp2.py); other
+    """Issue 19 item 7: an .ssd on disk may name files above it (tests/ssp/test_ssp2_files.py); other
     URI schemes, other hosts and missing files are one-line errors naming the source."""
     inner = folder / "inner"
     inner.mkdir()

@@ -1,7 +1,7 @@
-"""Issue 19 items 2, 7, 8: SSP 2.0 files read (what maps onto FMI 2.0 applied, the rest
+"""SSP 2.0 files read (what maps onto FMI 2.0 applied, the rest
 refused by name), an .ssd on disk naming FMUs above it, SSDs with no FMU run as their
 connector values. SSP 2.0 facts from the standard (modelica/ssp-standard, tag v2.0: its XSDs
-are bundled in cosim/schema/ssp-2.0)."""
+are bundled in cosim/schema/ssp-2.0) (issue 19 items 2, 7, 8)."""
 import shutil
 import zipfile
 from pathlib import Path

@@ -1,7 +1,7 @@
 """The other tools users drop our FMUs and SSP into, each installed in a venv of its own.
 
 `host_venv(name)` returns the venv folder of a host tool, creating it on first use (pip into
-a fresh venv). `.ci/run` calls `python tests/host_venvs.py` first, so that CI installs every
+a fresh venv). `.ci/run` calls `python tests/support/host_venvs.py` first, so that CI installs every
 host itself before the tests; locally the tests install what is missing on first use.
 
 Where: `$CSTR_HOSTS_DIR` if set, else `~/.cache/cstr-cosim/hosts`. A venv is reused only

@@ -1,4 +1,4 @@
-"""One probe of tests/test_unguarded.py, run in a process of its own: opens FMUs with fmpy's
+"""One probe of tests/guard/test_unguarded.py, run in a process of its own: opens FMUs with fmpy's
 FMU2Slave, or FMU3Slave for FMI 3.0 FMUs behind the FMI 2.0 names the probes use (:class:`As2`)
 (``--library`` loads that file instead of binaries/<platform>/<id>.so), runs the named probe and
 prints JSON ``{"status": ..., "log": [[status, category, message], ...]}``.
@@ -148,7 +148,7 @@ def probe_truncated_state(a, b):
 
 def crafted(data, edit):
     """The serialized state ``data`` with its JSON edited by ``edit(state)``, in the guard's
-    envelope when there is one (tests/state_envelope.py), the length and CRC-32 recomputed."""
+    envelope when there is one (tests/support/state_envelope.py), the length and CRC-32 recomputed."""
     guarded = data[:1] != b"{"
     state = json.loads(payload(data) if guarded else data)
     edit(state)

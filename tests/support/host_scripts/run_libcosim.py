@@ -2,7 +2,7 @@
 
     python run_libcosim.py SYSTEM.ssp STOP_TIME COMPONENT.VARIABLE ...
 
-Runs in the libcosim host venv (tests/host_venvs.py), not in ours: it imports nothing of this
+Runs in the libcosim host venv (tests/support/host_venvs.py), not in ours: it imports nothing of this
 project. The step is the one the SSP's ``com.opensimulationplatform`` annotation gives (no
 step passed to libcosim). One row per communication point after the first step (libcosim initializes
 inside its first step, so the values at the start time are not observable), values in repr.

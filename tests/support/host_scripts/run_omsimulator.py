@@ -2,7 +2,7 @@
 
     python run_omsimulator.py [--OPTION=VALUE ...] SYSTEM.ssp STOP_TIME OUT.csv COMPONENT.VARIABLE ...
 
-Runs in the OMSimulator host venv (tests/host_venvs.py), not in ours: it imports nothing of
+Runs in the OMSimulator host venv (tests/support/host_venvs.py), not in ours: it imports nothing of
 this project. Start time, solver and step are the ones OMSimulator reads from the SSP (its
 ``org.openmodelica`` annotations); nothing is overridden but the stop time and the result
 file: OMSimulator's own CSV of every variable goes to OUT's folder as ``<OUT stem>_res.csv``
