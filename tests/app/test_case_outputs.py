@@ -185,7 +185,8 @@ def test_a_sections_defaults_are_written_once_and_agree_with_the_fmus(tmp_path, 
     for section, key in sorted(fmu_side):
         assert float(starts[section][key]) == IMPLIED[section][key], (section, key)
     step = load_case(_with(path, tmp_path, '[reference]\nkind = "step"\n')).reference_trajectory()
-    assert (step.r0, step.r1, step.t_step) == tuple(IMPLIED["reference"][k] for k in ("w2d_start", "w2d_end", "t_start"))
+    assert (step.r0, step.r1, step.t_step) == tuple(IMPLIED["reference"][k]
+                                                    for k in ("w2d_start", "w2d_end", "t_start"))
 
 
 def _with(path, tmp_path, extra):

@@ -75,7 +75,7 @@ def test_validator_reports_a_broken_tree(tree, tmp_path):
     ref = ours(root, "Reactor") / "Reactor_ref.csv"
     ref.write_text(ref.read_text().replace('"w2"', '"w3"', 1))
     opt = ours(root, "Controller") / "Controller_ref.opt"
-    opt.write_text("".join(l for l in opt.read_text().splitlines(True) if not l.startswith("RelTol")))
+    opt.write_text("".join(line for line in opt.read_text().splitlines(True) if not line.startswith("RelTol")))
     stair = xc.result_dir(root, VERSION, "Reference-FMUs", xc.REFERENCE_FMUS_VERSION) / "Stair"
     out = stair / "Stair_out.csv"                  # drop its row at t = 9: it ends at 8.8
     out.write_text("".join(out.read_text().splitlines(True)[:-1]))
@@ -233,7 +233,7 @@ def _source(tmp_path, edit=None, inputs=False):
     shutil.copy(FIXTURES / "LICENSE.txt", src)
     lines = (FIXTURES / "Dahlquist_out.csv").read_text().splitlines()
     if edit is not None:
-        lines = [lines[0]] + [edit(*map(float, l.split(","))) for l in lines[1:]]
+        lines = [lines[0]] + [edit(*map(float, line.split(","))) for line in lines[1:]]
     (src / "Dahlquist_out.csv").write_text("\n".join(lines) + "\n")
     if inputs:
         (src / "Dahlquist_in.csv").write_text('"time","k"\n0,1\n10,1\n')

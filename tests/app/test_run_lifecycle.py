@@ -17,7 +17,7 @@ from cstr_sfl.errors import EscapeError
 from cstr_sfl.parameters import ControllerParameters, PlantParameters
 from cstr_sfl.dop853 import integrate_dense
 from cstr_sfl.rk45 import IntegrationError
-from support.processes import children
+from support.processes import children, wait_gone
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -35,31 +35,6 @@ k2 = -3.0
 [reference]
 w2d = 3.0
 """
-
-
-def processes_with(marker):
-    """Live (not zombie) processes whose command line contains ``marker``."""
-    found = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            cmd = (d / "cmdline").read_bytes()
-            state = (d / "stat").read_text().rsplit(")", 1)[1].split()[0]
-        except (OSError, IndexError):
-            continue
-        if marker.encode() in cmd and state not in ("Z", "X"):
-            found.append(int(d.name))
-    return found
-
-
-def wait_gone(marker, limit=60.0):
-    """The processes with ``marker`` still alive after ``limit`` seconds (none, normally
-    within a fraction of a second)."""
-    end = time.monotonic() + limit
-    while processes_with(marker) and time.monotonic() < end:
-        time.sleep(0.1)
-    return processes_with(marker)
 
 
 def cli(artifacts, *args, **kw):

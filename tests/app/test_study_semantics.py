@@ -70,8 +70,10 @@ def test_linked_keys_move_together_outermost(tmp_path):
 
 @pytest.mark.parametrize("edit,key,words", [
     (('"controller.u_min" = [-inf, -2.0]', '"controller.u_min" = [-inf]'), "linked", "different lengths"),
-    (('"sensor.noise_std" = [0.0, 0.01, 0.02]', '"controller.u_min" = [-1.0]'), "linked.controller.u_min", "also in [axes]"),
-    (('"controller.u_max" = [inf, 2.0]', '"controller.umax" = [inf, 2.0]'), "linked.controller.umax", "not a case parameter"),
+    (('"sensor.noise_std" = [0.0, 0.01, 0.02]', '"controller.u_min" = [-1.0]'), "linked.controller.u_min",
+     "also in [axes]"),
+    (('"controller.u_max" = [inf, 2.0]', '"controller.umax" = [inf, 2.0]'), "linked.controller.umax",
+     "not a case parameter"),
     (('"controller.u_min" = [-inf, -2.0]', '"controller.u_min" = [-inf, 3.0]'), "run 3", "u_min"),
     (('"controller.u_min" = [-inf, -2.0]', '"controller.u_min" = []'), "linked.controller.u_min", "empty"),
 ])

@@ -368,7 +368,8 @@ def test_a_partial_table_that_is_not_utf8_is_named(tmp_path):
     from cstr_cosim.text_files import NotUtf8Error, read_text
     bad = tmp_path / "results.partial.csv"
     bad.write_bytes(b"run,status\n" + b"0,ok\n" * 4000 + b"1,ok\xff\n")     # beyond a read's first chunk
-    with pytest.raises(NotUtf8Error, match=rf"^{re.escape(str(bad))}: is not UTF-8 text \(invalid start byte at byte 20015\)$"):
+    with pytest.raises(NotUtf8Error,
+                       match=rf"^{re.escape(str(bad))}: is not UTF-8 text \(invalid start byte at byte 20015\)$"):
         read_text(bad, newline="")
     bad.write_bytes(b'run,error\n0,"a\r\nb"\n')             # read as the csv module needs it: untranslated
     assert read_text(bad, newline="") == 'run,error\n0,"a\r\nb"\n'
@@ -423,7 +424,7 @@ def test_cosim_global_options_anywhere(built, tmp_path):
     assert a.returncode == b.returncode == 0 and a.stdout == b.stdout and a.stdout.startswith("complete")
     v = cosim("simulate", ssp, "--stop-time", "1", "--step-size", "0.01", "-v")
     assert v.returncode == 0, v.stderr
-    assert [l for l in v.stderr.splitlines() if l.startswith("cosim: t = ")] == \
+    assert [line for line in v.stderr.splitlines() if line.startswith("cosim: t = ")] == \
         [f"cosim: t = {k / 10:.6g}/1 ({10 * k} %)" for k in range(1, 11)], v.stderr
 
 

@@ -70,14 +70,21 @@ def _dependencies(root):
     variables = list(root.find("ModelVariables"))
     if fmi3:
         by_vr = {sv.get("valueReference"): sv.get("name") for sv in variables}
-        name = lambda ref: by_vr[ref]
+
+        def name(ref):
+            return by_vr[ref]
+
+        def key(u):
+            return u.get("valueReference")
         outputs = [(u.tag, u) for u in root.find("ModelStructure")]
-        key = lambda u: u.get("valueReference")
     else:
-        name = lambda ref: variables[int(ref) - 1].get("name")
+        def name(ref):
+            return variables[int(ref) - 1].get("name")
+
+        def key(u):
+            return u.get("index")
         outputs = [({"Outputs": "Output", "InitialUnknowns": "InitialUnknown"}[g.tag], u)
                    for g in root.find("ModelStructure") for u in g]
-        key = lambda u: u.get("index")
     return {(tag, name(key(u))): sorted(name(d) for d in u.get("dependencies").split())
             for tag, u in outputs}
 

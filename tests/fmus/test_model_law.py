@@ -212,7 +212,9 @@ def test_rk45_integrates_to_tolerance_and_lands_on_the_end():
     from cstr_sfl.rk45 import IntegrationError, compile_integrator
     # a' = -a + b, b' = -2 b: b = b0 e^-2t, a = (a0 + b0) e^-t - b0 e^-2t
     integrate = compile_integrator(("-a + k * b", "-2.0 * b"), ("a", "b"), ("k",))
-    exact = lambda t: (2.0 * math.exp(-t) - math.exp(-2 * t), math.exp(-2 * t))
+
+    def exact(t):
+        return 2.0 * math.exp(-t) - math.exp(-2 * t), math.exp(-2 * t)
     y, h = (1.0, 1.0), None
     for n in range(1000):                  # 1000 communication steps of 0.01
         y, h, _, _ = integrate(n * 0.01, y[0], y[1], (n + 1) * 0.01, 1e-10, 1e-12, h, 1.0)

@@ -341,7 +341,7 @@ def test_the_exit_check_can_fail(c_host):
     """pythonfmu3's bare binary in the same host (given a libpython) reads freed memory at exit:
     its static interpreter state, assigned again by its ELF destructor after its exit handler
     destroyed it."""
-    from test_hosts import libpython
+    from support.c_hosts import libpython
     exe, lib, token, resources = c_host
     bare = lib[:-len(".so")] + ".pythonfmu.so"
     proc = valgrind_host([exe, bare, token, resources], [f"LD_PRELOAD={libpython()}", "FMU3_HOST_ANY_OUT=1"])

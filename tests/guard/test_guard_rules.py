@@ -356,7 +356,8 @@ def c_hosts(tmp_path_factory):
     assert cc, "a C compiler is needed for the non-Python host tests"
     d = tmp_path_factory.mktemp("hosts")
     for src in ("fmu_host.c", "fmu_rules_host.c"):
-        subprocess.run([cc, "-O2", "-o", str(d / src[:-2]), str(ROOT / "tests" / "c_host" / src), "-ldl", "-lpthread"], check=True)
+        subprocess.run([cc, "-O2", "-o", str(d / src[:-2]), str(ROOT / "tests" / "c_host" / src), "-ldl", "-lpthread"],
+                       check=True)
     return d
 
 
@@ -428,7 +429,8 @@ def raw_guid(unzip):
 def test_guard_binary_is_built_from_its_source(tmp_path):
     cc = shutil.which("cc")
     recorded = (GUARD_DIR / "compiler.txt").read_text().strip()
-    if cc is None or subprocess.run([cc, "--version"], capture_output=True, text=True).stdout.splitlines()[0] != recorded:
+    version = cc and subprocess.run([cc, "--version"], capture_output=True, text=True).stdout.splitlines()[0]
+    if cc is None or version != recorded:
         pytest.skip("a different compiler than the one that built the shipped guard")
     out, out3 = tmp_path / "guard.so", tmp_path / "guard3.so"
     subprocess.run(["sh", str(GUARD_DIR / "build_guard.sh"), str(out), str(out3)], check=True)

@@ -212,7 +212,7 @@ def test_a_failed_step_is_a_discard_in_step_mode_and_the_state_stays(raw):
 def test_the_hosts_tolerance_reaches_the_reactor_as_in_fmi2(raw, fmus):
     """pythonfmu3 drops the arguments of fmi3EnterInitializationMode; the guard hands them to the
     model: a tighter tolerance than rtol wins (as with fmi2SetupExperiment), a looser one does not."""
-    from fmi_helpers import open_slave
+    from support.fmi_helpers import open_slave
     fmu = raw["Reactor"]
     got = {}
     for tol in (None, 1e-4, 1e-13):
@@ -250,7 +250,7 @@ def test_the_master_names_the_component_function_and_reason(fmus3):
 # -- FMU states (the rest: tests/guard/test_guard_rules.py, for both versions) ---------------------------
 
 def test_the_fmi2_and_fmi3_states_of_a_model_are_not_interchangeable(raw, fmus):
-    from fmi_helpers import open_slave
+    from support.fmi_helpers import open_slave
     r = drive(raw["Reactor"], "step mode", {})
     with open_slave(fmus["Reactor"]) as s:
         s.init()
@@ -280,13 +280,14 @@ def _run_c_host(host, unzip, token, vrs, steps=50, h=0.02, valgrind=False, env=N
 def test_a_c_host_without_libpython_gets_the_fmi2_numbers(raw, fmus3, fmus, c_host3, tmp_path):
     """env -i: no LD_PRELOAD, no PYTHONHOME; the guard loads a libpython itself. The rows are
     the FMI 2.0 Reactor's in fmpy, bit for bit (the C host prints 17 digits)."""
-    from fmi_helpers import open_slave
+    from support.fmi_helpers import open_slave
     fmu = raw["Reactor"]
     vrs = {k: v[0] for k, v in fmu.vars.items()}
     done = _run_c_host(c_host3, _unzip(fmus3["Reactor"], tmp_path / "R"), fmu.token, vrs)
     assert done.returncode == 0, done.stderr
     rows = np.array([[float(x) for x in line.split()] for line in done.stdout.splitlines()])
-    assert rows.shape == (50, 3) and np.array_equal(rows[:, 2], np.arange(50) * 0.02 + 0.02)   # lastSuccessfulTime = t + h
+    # lastSuccessfulTime = t + h
+    assert rows.shape == (50, 3) and np.array_equal(rows[:, 2], np.arange(50) * 0.02 + 0.02)
     with open_slave(fmus["Reactor"]) as s:
         s.init(u=0.6)
         want = []

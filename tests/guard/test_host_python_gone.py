@@ -134,7 +134,8 @@ out, finalizing = sys.stdout, sys.is_finalizing
 class Held:
     def __init__(self):
         self.f = (FMU3Slave if three else FMU2Slave)(guid=md.guid, unzipDirectory=extract(sys.argv[1]),
-                                                     modelIdentifier=md.coSimulation.modelIdentifier, instanceName="held")
+                                                     modelIdentifier=md.coSimulation.modelIdentifier,
+                                                     instanceName="held")
         self.f.instantiate()
         if not three:
             self.f.setupExperiment(startTime=0.0)
@@ -144,7 +145,8 @@ class Held:
     def __del__(self):
         out.write(f"finalizing {finalizing()}\\n")
         terminate = getattr(self.f, "fmi3Terminate" if three else "fmi2Terminate")
-        for name, call in (("doStep", lambda: self.f.doStep(0.0, 0.01)), ("terminate", lambda: terminate(self.f.component)),
+        for name, call in (("doStep", lambda: self.f.doStep(0.0, 0.01)),
+                           ("terminate", lambda: terminate(self.f.component)),
                            ("freeInstance", self.f.freeInstance)):
             try:
                 out.write(f"{name} {call()}\\n")

@@ -99,7 +99,8 @@ def test_a_module_imported_at_run_time_is_the_callers_build(built, tmp_path):
     build must get its own module at that import, whichever was instantiated last."""
     first = built["Controller"]
     second = patched_build(first, tmp_path / "Controller.fmu", "/cstr_sfl/stability.py",
-                           b'    """Raise :class:`GainError` naming the gains and the poles unless the loop is Hurwitz."""\n',
+                           b'    """Raise :class:`GainError` naming the gains and the poles'
+                           b' unless the loop is Hurwitz."""\n',
                            b'    """Refuses every gain (a patched build)."""\n'
                            b'    raise ValueError("the patched build refuses every gain")\n')
     for order in ([0, 1], [1, 0]):

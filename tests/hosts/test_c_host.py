@@ -11,25 +11,15 @@ import re
 import shutil
 import subprocess
 import sys
-import sysconfig
 import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from support.c_hosts import Unzipped, memory_errors as _memory_errors
+from support.c_hosts import Unzipped, libpython, memory_errors as _memory_errors
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def libpython():
-    """This Python's shared libpython, as the build records it."""
-    libdir, soname = sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("INSTSONAME")
-    path = Path(libdir or "") / (soname or "")
-    if not (sysconfig.get_config_var("Py_ENABLE_SHARED") and path.is_file()):
-        pytest.skip(f"this Python has no shared libpython ({path})")
-    return path
 
 
 @pytest.fixture

@@ -77,7 +77,8 @@ def test_load_system_and_save_ssp_check_their_arguments(fixture_fmus, tmp_path):
 
 
 @pytest.mark.parametrize("make,words", [
-    (lambda fx: Component("g", fx["Gain"], [("k", 2.0)]), "Component 'g' parameters: [('k', 2.0)] (a list) must be a mapping"),
+    (lambda fx: Component("g", fx["Gain"], [("k", 2.0)]),
+     "Component 'g' parameters: [('k', 2.0)] (a list) must be a mapping"),
     (lambda fx: Component("g", None), "Component 'g' fmu: None must be the path of a file"),
     (lambda fx: Connection("a.y", 3), 'Connection end: 3 must be a "component.variable" name'),
     (lambda fx: System(Component("g", fx["Gain"])), "System components:"),
@@ -334,7 +335,8 @@ WRONG_CASE_VALUES = {
     "experiment.step_size": st.one_of(WRONG_NUMBER, st.floats(max_value=0.0, allow_nan=False), st.just("@-inf")),
     "experiment.method": st.one_of(st.sampled_from(["gauss", "Jacobi", ""]), st.integers(), st.floats()),
     "plant.Da1": st.one_of(WRONG_NUMBER, st.floats(max_value=0.0, allow_nan=False)),
-    "plant.w0": st.one_of(WRONG_NUMBER.filter(lambda v: v != "@[1.0, 2.0]"), st.sampled_from(["@[1.0]", "@[nan, 0.0]"])),
+    "plant.w0": st.one_of(WRONG_NUMBER.filter(lambda v: v != "@[1.0, 2.0]"),
+                          st.sampled_from(["@[1.0]", "@[nan, 0.0]"])),
     "controller.law": st.one_of(st.sampled_from(["Exact", "pid", ""]), st.integers()),
     "controller.k1": st.one_of(WRONG_NUMBER, st.sampled_from(["@inf", "@-inf"])),
     "controller.u_max": st.one_of(st.text(alphabet="abc", min_size=1, max_size=3), st.just("@nan"), st.just("@[1.0]")),
@@ -360,7 +362,7 @@ def _no_traceback_one_line(proc, what):
 def test_random_wrong_case_values_and_options_on_the_command_line(tmp_path_factory, data):
     import subprocess
     import sys
-    from test_run_lifecycle import wait_gone
+    from support.processes import wait_gone
     tmp = tmp_path_factory.mktemp("cli_property")
     art = tmp / "art"
     if data.draw(st.booleans(), label="a case file (else a sweep option)"):

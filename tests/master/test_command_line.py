@@ -113,7 +113,8 @@ def test_cli_words_keeps_what_is_no_option():
 def test_a_folder_given_as_a_file_says_so(command, tmp_path):
     proc = cosim_cli(command, tmp_path)
     assert proc.returncode == 2
-    assert proc.stderr == f"cosim: error: SYSTEM {tmp_path}: is a folder, not a file (an .ssp archive, an .ssd file or an .fmu)\n"
+    assert proc.stderr == (f"cosim: error: SYSTEM {tmp_path}: is a folder, not a file "
+                           "(an .ssp archive, an .ssd file or an .fmu)\n")
     with zipfile.ZipFile(REF / "Dahlquist.fmu") as z:
         z.extractall(tmp_path / "Dahlquist")
     proc = cosim_cli(command, tmp_path / "Dahlquist")
@@ -153,13 +154,14 @@ def test_repeated_warnings_are_one_line_with_a_count(loop_ssp, tmp_path):
     for command in ("info", "validate"):
         proc = cosim_cli(command, ssp)
         assert proc.returncode == 0, proc.stderr
-        warned = [l for l in proc.stdout.splitlines() if l.startswith("warning:")]
-        assert len(warned) == 1 and warned[0].endswith("annotation 'com.example.tool' ignored (e.g. a step "
-                                                       "size hint: every component runs at the master's step) (65 times)"), warned
+        warned = [line for line in proc.stdout.splitlines() if line.startswith("warning:")]
+        assert len(warned) == 1 and warned[0].endswith(
+            "annotation 'com.example.tool' ignored (e.g. a step "
+            "size hint: every component runs at the master's step) (65 times)"), warned
     assert "valid: 2 components, 2 connections, 65 warnings" in proc.stdout
     proc = cosim_cli("simulate", ssp, "--verbose")
     assert proc.returncode == 0, proc.stderr
-    warned = [l for l in proc.stderr.splitlines() if "warning" in l]
+    warned = [line for line in proc.stderr.splitlines() if "warning" in line]
     assert len(warned) == 1 and warned[0].startswith("cosim: warning: ") and warned[0].endswith("(65 times)"), warned
 
 

@@ -136,7 +136,8 @@ def test_terminating_fmu_in_a_system_gets_a_common_last_row(stair_first):
 def test_every_fmi3_type_through_a_connection_with_extremes():
     """Start values at the ends of each type's range pass a -> b unchanged (Int64/UInt64
     exactly); result columns get the numpy dtype of their FMI 3.0 type."""
-    values = {"Float32_continuous": 1.5, "Float32_discrete": -float(np.finfo(np.float32).max), "Float64_continuous": 2.0**-1074,
+    values = {"Float32_continuous": 1.5, "Float32_discrete": -float(np.finfo(np.float32).max),
+              "Float64_continuous": 2.0**-1074,
               "Float64_discrete": -1.7976931348623157e308, "Int8": -128, "UInt8": 255,
               "Int16": -32768, "UInt16": 65535, "Int32": -2**31, "UInt32": 2**32 - 1,
               "Int64": -2**63, "UInt64": 2**64 - 1, "Boolean": True, "String": "grüß, \"dich\"",
@@ -267,14 +268,16 @@ def test_mixed_fmi2_and_fmi3_connections():
                                        ("b.UInt32_output", "a.Int32_input")])
 def test_other_cross_version_pairs_are_a_type_mismatch(start, end):
     system = System([Component("a", FEED2), Component("b", FEED3)], [Connection(start, end)])
-    with pytest.raises(SystemDescriptionError, match=r"type mismatch: .*FMI 2\.0.*FMI 3\.0|type mismatch: .*FMI 3\.0.*FMI 2\.0") as exc:
+    with pytest.raises(SystemDescriptionError,
+                       match=r"type mismatch: .*FMI 2\.0.*FMI 3\.0|type mismatch: .*FMI 3\.0.*FMI 2\.0") as exc:
         check(system, stop_time=1, step_size=0.1)
     assert start in str(exc.value) and end in str(exc.value) and "Real <-> Float64" in str(exc.value)
 
 
 def test_fmi3_types_mismatch_within_the_version():
     system = System([Component("a", FEED3), Component("b", FEED3)], [Connection("a.Int16_output", "b.Int32_input")])
-    with pytest.raises(SystemDescriptionError, match=r"type mismatch: a\.Int16_output is Int16, b\.Int32_input is Int32"):
+    with pytest.raises(SystemDescriptionError,
+                       match=r"type mismatch: a\.Int16_output is Int16, b\.Int32_input is Int32"):
         check(system, stop_time=1, step_size=0.1)
 
 

@@ -117,7 +117,8 @@ def test_what_the_fmu_leaves_out_is_what_fmpy_takes(tmp_path, edit, settings, to
 def test_fmpys_default_variables_without_outputs(tmp_path):
     """Without outputs fmpy records the continuous states; so does the master."""
     def no_outputs(text):
-        text = text.replace('description="the only state" causality="output"', 'description="the only state" causality="local"')
+        text = text.replace('description="the only state" causality="output"',
+                            'description="the only state" causality="local"')
         return re.sub(r"<Outputs>.*?</Outputs>", "", text, flags=re.S)
     from fmpy.simulation import _get_output_variables
     fmu = with_model_description(REF / "Dahlquist.fmu", tmp_path / "Dahlquist.fmu", no_outputs)

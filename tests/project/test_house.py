@@ -151,7 +151,8 @@ def test_no_module_asks_an_instance_for_its_version():
     (cosim.fmi.Instance); no module reads a version flag ``inst.fmi3`` (the exchange's step loop
     used to)."""
     found = [f"{name}:{node.lineno}" for package in PACKAGES for name, path in modules(package).items()
-             for node in ast.walk(ast.parse(path.read_text())) if isinstance(node, ast.Attribute) and node.attr == "fmi3"]
+             for node in ast.walk(ast.parse(path.read_text()))
+             if isinstance(node, ast.Attribute) and node.attr == "fmi3"]
     assert not found, "reads of .fmi3: " + ", ".join(found)
 
 

@@ -159,7 +159,8 @@ def test_every_command_shown_is_ours_with_options_it_has(page):
 def test_the_command_check_finds_what_is_not_there():
     assert check_command("cstr-cosim", ["run", "--fmi", "3", "case1"]) == ""
     assert check_command("cstr-cosim", ["--artifacts", "DIR", "run", "case1"]) == ""
-    assert check_command("python -m cosim", ["simulate", "X.fmu", "--rtol", "1e-6", "[--at-min-step", "warn|stop]"]) == ""
+    assert check_command("python -m cosim",
+                         ["simulate", "X.fmu", "--rtol", "1e-6", "[--at-min-step", "warn|stop]"]) == ""
     assert "no command 'runn'" in check_command("cstr-cosim", ["runn", "case1"])
     assert "no option --fmii" in check_command("cstr-cosim", ["run", "--fmii", "3"])
     assert "no option --workers" in check_command("python -m cosim", ["simulate", "--workers", "2"])

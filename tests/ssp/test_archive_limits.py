@@ -28,7 +28,8 @@ SSD = """<?xml version="1.0" encoding="UTF-8"?>
     <ssd:Component name="{name}" source="resources/{fmu}"/>
   </ssd:Elements></ssd:System>
   <ssd:DefaultExperiment startTime="0" stopTime="1"><ssd:Annotations>
-    <ssc:Annotation type="org.cstr-cosim.experiment"><cc:Experiment xmlns:cc="urn:cstr-cosim:experiment" stepSize="0.5"/></ssc:Annotation>
+    <ssc:Annotation type="org.cstr-cosim.experiment"><cc:Experiment xmlns:cc="urn:cstr-cosim:experiment"
+        stepSize="0.5"/></ssc:Annotation>
   </ssd:Annotations></ssd:DefaultExperiment>
 </ssd:SystemStructureDescription>
 """
@@ -163,7 +164,8 @@ def test_an_fmu_inside_an_ssp_is_read_within_the_limits_too(tmp_path, private_tm
 
 def test_an_fmu_over_the_limits_is_refused_by_name(tmp_path, private_tmp):
     big_md = _zip(tmp_path / "Md.fmu", _fmu_entries(
-        REF / "BouncingBall.fmu", md=lambda d: d.replace(b"<ModelVariables>", b"<!--" + b" " * BIG + b"--><ModelVariables>")))
+        REF / "BouncingBall.fmu",
+        md=lambda d: d.replace(b"<ModelVariables>", b"<!--" + b" " * BIG + b"--><ModelVariables>")))
     code, err = cosim_cli("validate", big_md, "--max-entry-bytes", "1M", cwd=tmp_path)
     _refused(code, err, "Md.fmu", "'modelDescription.xml'", "1 MiB", "--max-entry-bytes")
     raised, peak = _peak(lambda: cosim.load_system(big_md, max_entry_bytes=MB))

@@ -148,7 +148,8 @@ def test_every_fmi_type_with_mappings_through_an_ssd(folder):
       </ssv:Parameters></ssv:ParameterSet></ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>"""
     conns = (conn("a.i_out", "b.i_in", '<ssc:IntegerMappingTransformation><ssc:MapEntry source="5" target="40"/>'
                   '</ssc:IntegerMappingTransformation>')
-             + conn("a.b_out", "b.b_in", '<ssc:BooleanMappingTransformation><ssc:MapEntry source="false" target="false"/>'
+             + conn("a.b_out", "b.b_in", '<ssc:BooleanMappingTransformation>'
+                    '<ssc:MapEntry source="false" target="false"/>'
                     '<ssc:MapEntry source="true" target="true"/></ssc:BooleanMappingTransformation>')
              + conn("a.s_out", "b.s_in")
              + conn("a.e_out", "b.e_in", '<ssc:EnumerationMappingTransformation><ssc:MapEntry source="Off" '
@@ -162,7 +163,7 @@ def test_every_fmi_type_with_mappings_through_an_ssd(folder):
     assert (row["a.s_out"], row["b.s_out"]) == ("hi!", "hi!!")
     assert (row["a.e_out"], row["b.e_out"]) == (0, (1 + 1) % 3)
     assert res.values.dtype["a.i_out"] == np.int32 and res.values.dtype["a.b_out"] == np.bool_
-    assert res.values.dtype["a.s_out"] == object
+    assert res.values.dtype["a.s_out"] == np.dtype(object)
     csv = (folder / "out.csv")
     res.to_csv(csv)
     head, first = csv.read_text().splitlines()[:2]
@@ -188,7 +189,8 @@ def test_values_outside_a_type_are_refused_by_name(fixture_fmus, value, words):
 
 
 def test_comments_and_processing_instructions_anywhere(folder):
-    text = ssd(integrator(bind=X0).replace('<ssd:Connector name="u"', '<!-- a comment --><?pi x?><ssd:Connector name="u"')
+    text = ssd(integrator(bind=X0).replace('<ssd:Connector name="u"',
+                                           '<!-- a comment --><?pi x?><ssd:Connector name="u"')
                + gain(), conn("integrator.x", "gain.u"))
     text = text.replace("<ssd:Connectors>", "<ssd:Connectors><!-- first -->", 1)
     assert run(folder, text)["gain.y"][0] == 3.0
@@ -233,7 +235,8 @@ def test_written_ssp_carries_the_libcosim_step(fixture_fmus, tmp_path):
 
 def test_written_parameter_sets_are_named_per_component_or_all_alike(fixture_fmus, tmp_path):
     """ecos applies one parameter set by name (--parameterSet): parameter_set= names them all."""
-    system = System([Component("a", fixture_fmus["Gain"], {"k": 2.0}), Component("b", fixture_fmus["Gain"], {"k": 3.0})],
+    system = System([Component("a", fixture_fmus["Gain"], {"k": 2.0}),
+                     Component("b", fixture_fmus["Gain"], {"k": 3.0})],
                     stop_time=1.0, step_size=0.5)
     for kwargs, names in (({}, ["a", "b"]), ({"parameter_set": "case"}, ["case", "case"])):
         path = cosim.save_ssp(system, tmp_path / "p.ssp", **kwargs)
@@ -249,7 +252,8 @@ def test_bad_ssv_and_step_are_one_line_errors_naming_the_file(folder):
     with pytest.raises(SystemDescriptionError, match=r"s.ssd: bad.ssv: is not well-formed XML"):
         run(folder, ssd(integrator(bind=bind), ""))
     osp = '<ssd:DefaultExperiment><ssd:Annotations><ssc:Annotation type="com.opensimulationplatform"><osp:Algorithm>' \
-          '<osp:FixedStepAlgorithm baseStepSize="fast"/></osp:Algorithm></ssc:Annotation></ssd:Annotations></ssd:DefaultExperiment>'
+          '<osp:FixedStepAlgorithm baseStepSize="fast"/></osp:Algorithm></ssc:Annotation></ssd:Annotations>' \
+          '</ssd:DefaultExperiment>'
     with pytest.raises(SystemDescriptionError, match="step size 'fast' is not a number"):
         run(folder, ssd(integrator(bind=X0), "", experiment=osp), "t.ssd")
 
@@ -258,7 +262,8 @@ def test_unsupported_elements_are_refused_by_name(folder):
     text = ssd(integrator(bind=X0) + '<ssd:SignalDictionaryReference name="bus" dictionary="d"/>')
     with pytest.raises(SystemDescriptionError, match=r"sys/bus: signal dictionaries are not supported"):
         run(folder, text)
-    text = ssd(integrator(bind=X0).replace('source="Integrator.fmu"', 'source="Integrator.fmu" type="application/x-ssp-package"'))
+    text = ssd(integrator(bind=X0).replace('source="Integrator.fmu"',
+                                           'source="Integrator.fmu" type="application/x-ssp-package"'))
     with pytest.raises(SystemDescriptionError, match=r"sys/integrator: component type 'application/x-ssp-package'"):
         run(folder, text, "u.ssd")
 
@@ -308,7 +313,8 @@ def test_archive_extracts_only_what_it_uses_and_refuses_escapes(fixture_fmus, tm
                                            "resources/Integrator.fmu": fmu})
         with pytest.raises(SystemDescriptionError, match=words):
             cosim.load_system(bad)
-    link = _ssp(tmp_path / "link.ssp", {"SystemStructure.ssd": text}, links=[("resources/Integrator.fmu", "/etc/passwd")])
+    link = _ssp(tmp_path / "link.ssp", {"SystemStructure.ssd": text},
+                links=[("resources/Integrator.fmu", "/etc/passwd")])
     with pytest.raises(SystemDescriptionError, match="is a symbolic link"):
         cosim.load_system(link)
     with pytest.raises(SystemDescriptionError, match="max_extract_bytes= raises it"):
@@ -329,15 +335,18 @@ DYMOLA = """<?xml version="1.0" encoding="UTF-8"?>
       <ssd:Component name="integrator" type="application/x-fmu-sharedlibrary" source="resources/Integrator.fmu"
                      implementation="CoSimulation">
         <ssd:Connectors>
-          <ssd:Connector name="u" kind="input"><ssc:Real unit="m"/><ssd:ConnectorGeometry x="0" y="0.5"/></ssd:Connector>
-          <ssd:Connector name="x" kind="output"><ssc:Real unit="km"/><ssd:ConnectorGeometry x="1" y="0.5"/></ssd:Connector>
+          <ssd:Connector name="u" kind="input"><ssc:Real unit="m"/><ssd:ConnectorGeometry x="0"
+            y="0.5"/></ssd:Connector>
+          <ssd:Connector name="x" kind="output"><ssc:Real unit="km"/><ssd:ConnectorGeometry x="1"
+            y="0.5"/></ssd:Connector>
           <ssd:Connector name="der(x)" kind="output"><ssc:Real/></ssd:Connector>
           <ssd:Connector name="x0" kind="parameter"><ssc:Real/></ssd:Connector>
         </ssd:Connectors>
         <ssd:ElementGeometry x1="-10" y1="-10" x2="10" y2="10"/>
         <ssd:ParameterBindings><ssd:ParameterBinding source="resources/integrator.ssv"/></ssd:ParameterBindings>
       </ssd:Component>
-      <ssd:Component name="gain" type="application/x-fmu-sharedlibrary" source="resources/Gain.fmu" implementation="CoSimulation">
+      <ssd:Component name="gain" type="application/x-fmu-sharedlibrary" source="resources/Gain.fmu"
+          implementation="CoSimulation">
         <ssd:Connectors>
           <ssd:Connector name="u" kind="input"><ssc:Real unit="m"/></ssd:Connector>
           <ssd:Connector name="y" kind="output"><ssc:Real unit="m"/></ssd:Connector>
@@ -400,7 +409,8 @@ OMSIMULATOR = """<?xml version="1.0" encoding="UTF-8"?>
             <ssv:Parameter name="gain.k"><ssv:Real value="4"/></ssv:Parameter>
           </ssv:Parameters></ssv:ParameterSet></ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>
         <ssd:Elements>
-          <ssd:Component name="integrator" type="application/x-fmu-sharedlibrary" source="resources/0001_integrator.fmu">
+          <ssd:Component name="integrator" type="application/x-fmu-sharedlibrary"
+              source="resources/0001_integrator.fmu">
             <ssd:Connectors>
               <ssd:Connector name="u" kind="input"><ssc:Real/><ssd:ConnectorGeometry x="0" y="0.5"/></ssd:Connector>
               <ssd:Connector name="x" kind="output"><ssc:Real/><ssd:ConnectorGeometry x="1" y="0.5"/></ssd:Connector>
@@ -418,7 +428,8 @@ OMSIMULATOR = """<?xml version="1.0" encoding="UTF-8"?>
           <ssd:Connection startElement="gain" startConnector="y" endConnector="y"/>
         </ssd:Connections>
         <ssd:Annotations><ssc:Annotation type="org.openmodelica"><oms:Annotations>
-          <oms:SimulationInformation><oms:FixedStepMaster description="oms-ma" stepSize="0.25"/></oms:SimulationInformation>
+          <oms:SimulationInformation><oms:FixedStepMaster description="oms-ma"
+              stepSize="0.25"/></oms:SimulationInformation>
         </oms:Annotations></ssc:Annotation></ssd:Annotations>
       </ssd:System>
       <ssd:Component name="sink" type="application/x-fmu-sharedlibrary" source="resources/0002_gain.fmu">
@@ -439,7 +450,8 @@ OMSIMULATOR = """<?xml version="1.0" encoding="UTF-8"?>
   </ssd:System>
   <ssd:DefaultExperiment startTime="0" stopTime="1">
     <ssd:Annotations><ssc:Annotation type="org.openmodelica"><oms:Annotations>
-      <oms:SimulationInformation resultFile="model_res.mat" loggingInterval="0" bufferSize="10" signalFilter="resources/signalFilter.xml"/>
+      <oms:SimulationInformation resultFile="model_res.mat" loggingInterval="0" bufferSize="10"
+          signalFilter="resources/signalFilter.xml"/>
     </oms:Annotations></ssc:Annotation></ssd:Annotations>
   </ssd:DefaultExperiment>
 </ssd:SystemStructureDescription>
@@ -528,7 +540,8 @@ def test_an_fmu_whose_binary_cannot_load_is_a_cosim_error(fixture_fmus, tmp_path
     with zipfile.ZipFile(fixture_fmus["Gain"]) as src, zipfile.ZipFile(broken, "w") as dst:
         for info in src.infolist():
             data = src.read(info)
-            dst.writestr(info, b"not a shared library" if info.filename.startswith(f"binaries/{fmpy.platform}/") else data)
+            binary = info.filename.startswith(f"binaries/{fmpy.platform}/")
+            dst.writestr(info, b"not a shared library" if binary else data)
     with pytest.raises(cosim.CosimError) as info:
         cosim.simulate(System([Component("b", broken)], stop_time=0.1, step_size=0.1))
     e = info.value

@@ -44,7 +44,8 @@ def ssp1_system():
     """An SSP 1.0 system of the fixture FMUs using every FMI 2.0 type, a unit conversion, a
     linear transformation, mappings and parameter values of four types."""
     conns = (conn("integrator.x", "gain.u", '<ssc:LinearTransformation factor="2" offset="1"/>')
-             + conn("gain.y", "a.x_in").replace('endConnector="x_in"', 'endConnector="x_in" suppressUnitConversion="true"')
+             + conn("gain.y", "a.x_in").replace('endConnector="x_in"',
+                                                'endConnector="x_in" suppressUnitConversion="true"')
              + conn("a.i_out", "b.i_in", '<ssc:IntegerMappingTransformation><ssc:MapEntry source="5" target="40"/>'
                     '</ssc:IntegerMappingTransformation>')
              + conn("a.b_out", "b.b_in") + conn("a.s_out", "b.s_in")
@@ -76,7 +77,7 @@ RECORD = ["gain.y", "b.i_out", "b.b_out", "b.s_out", "b.e_out", "a.i_out"]
 def same(a, b):
     assert a.values.dtype == b.values.dtype
     for name in a.values.dtype.names:
-        if a.values.dtype[name] == object:
+        if a.values.dtype[name] == np.dtype(object):
             assert list(a[name]) == list(b[name]), name
         else:
             assert a[name].tobytes() == b[name].tobytes(), name
@@ -96,14 +97,17 @@ def test_ssp2_ssd_and_ssp_run_bit_for_bit_like_ssp1(folder, fixture_fmus, tmp_pa
     same(r1, r2)
     # by hand: x = 3 m (x0, u = 0) = 0.003 km, gain.u = 2*0.003 + 1, y = 0.5*u + 0.25;
     # a.i_out = 0 + 1 + 4 = 5 -> 40 -> b.i_out 41
-    assert r2["gain.y"][0] == pytest.approx(0.753, rel=1e-15) and r2["b.i_out"][0] == 41 and list(r2["b.s_out"][:1]) == ["hi!!"]
+    assert r2["gain.y"][0] == pytest.approx(0.753, rel=1e-15)
+    assert r2["b.i_out"][0] == 41 and list(r2["b.s_out"][:1]) == ["hi!!"]
     assert len(r2) == 11
     # the same in an .ssp archive, the values of integrator from an SSP 2.0 .ssv file
-    ssv = ('<?xml version="1.0"?><ssv:ParameterSet xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues" '
+    ssv = ('<?xml version="1.0"?><ssv:ParameterSet '
+           'xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues" '
            'version="2.0" name="v"><ssv:Parameters><ssv:Parameter name="x0"><ssv:Float64 value="3"/></ssv:Parameter>'
            '</ssv:Parameters></ssv:ParameterSet>')
     arch = two.replace(inline({"x0": 3.0}).replace("1.0", "2.0").replace("ssv:Real", "ssv:Float64"),
-                       '<ssd:ParameterBindings><ssd:ParameterBinding source="resources/x.ssv"/></ssd:ParameterBindings>')
+                       '<ssd:ParameterBindings><ssd:ParameterBinding source="resources/x.ssv"/>'
+                       '</ssd:ParameterBindings>')
     assert "resources/x.ssv" in arch
     for name in ("Integrator", "Gain", "Types"):
         arch = arch.replace(f'source="{name}.fmu"', f'source="resources/{name}.fmu"')
@@ -127,7 +131,8 @@ def test_ssp2_files_are_validated_against_the_ssp2_schema(folder):
     with pytest.raises(SystemDescriptionError, match=r"mixed.ssd: does not validate against the SSP 1.0 schema"):
         cosim.load_system(folder / "mixed.ssd")
     (folder / "v3.ssd").write_text(two.replace('version="2.0" name="sys"', 'version="3.0" name="sys"'))
-    with pytest.raises(SystemDescriptionError, match=r"v3.ssd: SSP version '3.0' is not supported \(versions 1.0, 1.1, 2.0\)"):
+    with pytest.raises(SystemDescriptionError,
+                       match=r"v3.ssd: SSP version '3.0' is not supported \(versions 1.0, 1.1, 2.0\)"):
         cosim.load_system(folder / "v3.ssd")
 
 
@@ -148,7 +153,8 @@ X0_V = '<ssv:Parameter name="x0"><ssv:Float64 value="3.0"/></ssv:Parameter>'
     (X_OUT, '<ssd:Connector name="x" kind="unspecified"><ssc:Float64/></ssd:Connector>',
      r"connector 'x': connector kind 'unspecified' is not supported"),
     (X0_V, '<ssv:Parameter name="x0"><ssv:Float64 value="3 4"/></ssv:Parameter>',
-     r"sys/integrator, inline ParameterSet, parameter 'x0': an array value \(2 items of ssv:Float64\) is not supported"),
+     r"sys/integrator, inline ParameterSet, parameter 'x0': "
+     r"an array value \(2 items of ssv:Float64\) is not supported"),
     (X0_V, '<ssv:Parameter name="x0"><ssv:Float64 value="3"/><ssc:Dimension size="1"/></ssv:Parameter>',
      r"parameter 'x0': an array parameter \(ssc:Dimension\) is not supported"),
     (X0_V, '<ssv:Parameter name="x0"><ssv:Int8 value="300"/></ssv:Parameter>',
@@ -214,14 +220,16 @@ def test_an_ssd_on_disk_may_name_fmus_above_it(folder):
     deep = folder / "ssd" / "demo"
     deep.mkdir(parents=True)
     (folder / "x0.ssv").write_text(
-        '<?xml version="1.0"?><ssv:ParameterSet xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues" '
+        '<?xml version="1.0"?><ssv:ParameterSet '
+        'xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues" '
         'version="1.0" name="v"><ssv:Parameters><ssv:Parameter name="x0"><ssv:Real value="3"/></ssv:Parameter>'
         '</ssv:Parameters></ssv:ParameterSet>')
     bind = '<ssd:ParameterBindings><ssd:ParameterBinding source="../../x0.ssv"/></ssd:ParameterBindings>'
     results = []
     for source in ("../../Integrator.fmu", str(folder / "Integrator.fmu"), (folder / "Integrator.fmu").as_uri(),
                    "..%2F..%2FIntegrator.fmu".replace("%2F", "/")):
-        text = ssd(integrator(source=source, bind=bind) + gain().replace('source="Gain.fmu"', 'source="../../Gain.fmu"'),
+        text = ssd(integrator(source=source, bind=bind)
+                   + gain().replace('source="Gain.fmu"', 'source="../../Gain.fmu"'),
                    conn("integrator.x", "gain.u"))
         (deep / "s.ssd").write_text(text)
         res = cosim.simulate(deep / "s.ssd", step_size=0.5, record=["gain.y"])
@@ -309,7 +317,8 @@ def test_an_ssd_without_fmus_carries_values_through_nested_systems(tmp_path):
     with pytest.raises(SystemDescriptionError, match=r"u.ssd: connector free: has no value: no parameter binding "
                                                      r"and no connection feeds it"):
         cosim.simulate(tmp_path / "u.ssd", step_size=1.0)
-    (tmp_path / "e.ssd").write_text(nofmu(top + '<ssd:Connector name="big" kind="parameter"><ssc:UInt64/></ssd:Connector>',
+    (tmp_path / "e.ssd").write_text(nofmu(top + '<ssd:Connector name="big" kind="parameter">'
+                                          '<ssc:UInt64/></ssd:Connector>',
                                           binds.replace("<ssv:Parameters>", '<ssv:Parameters><ssv:Parameter name="big">'
                                                         '<ssv:UInt64 value="18446744073709551615"/></ssv:Parameter>'),
                                           conns))
@@ -343,7 +352,8 @@ def test_save_ssp_writes_ssp_1_0_and_on_request_2_0(fixture_fmus, tmp_path):
     text = zipfile.ZipFile(two).read("SystemStructure.ssd")
     assert b'version="2.0" name="System"' in text and b'<ssv:ParameterSet version="2.0"' in text
     same(cosim.simulate(one, record=["gain.y"]), cosim.simulate(two, record=["gain.y"]))
-    with pytest.raises(SystemDescriptionError, match=r"version: SSP version '1.1' cannot be written \(versions 1.0, 2.0\)"):
+    with pytest.raises(SystemDescriptionError,
+                       match=r"version: SSP version '1.1' cannot be written \(versions 1.0, 2.0\)"):
         cosim.save_ssp(system, tmp_path / "x.ssp", version="1.1")
 
 
@@ -379,8 +389,10 @@ def test_an_ssp2_file_carries_fmi3_types_between_fmi3_and_fmi2_fmus(tmp_path):
         <ssv:Parameter name="Float32_continuous_input"><ssv:Float32 value="0.1"/></ssv:Parameter>
         <ssv:Parameter name="Float64_continuous_input"><ssv:Float64 value="0.1"/></ssv:Parameter>
       </ssv:Parameters></ssv:ParameterSet></ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>"""
-    elements = (f'<ssd:Component name="a" source="Feedthrough3.fmu"><ssd:Connectors>{conns3}</ssd:Connectors>{bind}</ssd:Component>'
-                f'<ssd:Component name="b" source="Feedthrough3.fmu"><ssd:Connectors>{conns3}</ssd:Connectors></ssd:Component>'
+    elements = (f'<ssd:Component name="a" source="Feedthrough3.fmu"><ssd:Connectors>{conns3}</ssd:Connectors>'
+                f'{bind}</ssd:Component>'
+                f'<ssd:Component name="b" source="Feedthrough3.fmu"><ssd:Connectors>{conns3}</ssd:Connectors>'
+                '</ssd:Component>'
                 '<ssd:Component name="c" source="Feedthrough2.fmu"><ssd:Connectors>'
                 '<ssd:Connector name="Float64_continuous_input" kind="input"><ssc:Float64/></ssd:Connector>'
                 '</ssd:Connectors></ssd:Component>')

@@ -1,10 +1,11 @@
 """The C hosts of tests/c_host, built once per test module (fixtures registered by
-tests/conftest.py: `fmu_host` FMI 2.0, `c_host3` FMI 3.0), an FMU unzipped for them (`Unzipped`),
-and valgrind's reports of memory errors (`memory_errors`)."""
+tests/conftest.py: `fmu_host` FMI 2.0, `c_host3` FMI 3.0), an FMU unzipped for them (`Unzipped`), this Python's
+shared libpython (`libpython`, or the test skips), and valgrind's reports of memory errors (`memory_errors`)."""
 import os
 import re
 import shutil
 import subprocess
+import sysconfig
 import zipfile
 from pathlib import Path
 
@@ -12,6 +13,15 @@ import pytest
 from fmpy import read_model_description
 
 C_HOST = Path(__file__).resolve().parents[1] / "c_host"
+
+
+def libpython():
+    """This Python's shared libpython, as the build records it."""
+    libdir, soname = sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("INSTSONAME")
+    path = Path(libdir or "") / (soname or "")
+    if not (sysconfig.get_config_var("Py_ENABLE_SHARED") and path.is_file()):
+        pytest.skip(f"this Python has no shared libpython ({path})")
+    return path
 
 
 @pytest.fixture(scope="module")
@@ -55,4 +65,5 @@ def memory_errors(stderr):
 
 # ld.so's word-wise strncmp over the strdup'ed RPATH of a library with $ORIGIN in it (numpy's,
 # loaded by fmpy): valgrind reports it with or without any FMU in the process.
-LD_SO_FALSE_POSITIVE = re.compile(r"at 0x[0-9A-F]+: strncmp \(strcmp-sse2\.S:\d+\)\n.*by 0x[0-9A-F]+: is_dst \(dl-load\.c")
+LD_SO_FALSE_POSITIVE = re.compile(r"at 0x[0-9A-F]+: strncmp \(strcmp-sse2\.S:\d+\)\n"
+                                  r".*by 0x[0-9A-F]+: is_dst \(dl-load\.c")

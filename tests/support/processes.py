@@ -1,4 +1,6 @@
-"""The processes a test watches: the children of a process (Linux /proc)."""
+"""The processes a test watches (Linux /proc): those with a marker in their command line, the
+children of a process, and waiting until the marked ones are gone."""
+import time
 from pathlib import Path
 
 
@@ -7,3 +9,28 @@ def children(pid):
         return [int(p) for p in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
     except OSError:
         return []
+
+
+def processes_with(marker):
+    """Live (not zombie) processes whose command line contains ``marker``."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes()
+            state = (d / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (OSError, IndexError):
+            continue
+        if marker.encode() in cmd and state not in ("Z", "X"):
+            found.append(int(d.name))
+    return found
+
+
+def wait_gone(marker, limit=60.0):
+    """The processes with ``marker`` still alive after ``limit`` seconds (none, normally
+    within a fraction of a second)."""
+    end = time.monotonic() + limit
+    while processes_with(marker) and time.monotonic() < end:
+        time.sleep(0.1)
+    return processes_with(marker)

@@ -41,7 +41,8 @@ def inline(params, mapping=""):
 </ssd:ParameterValues>{mapping}</ssd:ParameterBinding></ssd:ParameterBindings>"""
 
 
-def ssd(elements, connections="", name="sys", units="", experiment='<ssd:DefaultExperiment startTime="0" stopTime="1"/>',
+def ssd(elements, connections="", name="sys", units="",
+        experiment='<ssd:DefaultExperiment startTime="0" stopTime="1"/>',
         system_extra="", system_tail=""):
     return (HEAD.format(name=name) + f'<ssd:System name="{name}">{system_extra}<ssd:Elements>{elements}</ssd:Elements>'
             + (f"<ssd:Connections>{connections}</ssd:Connections>" if connections else "")
