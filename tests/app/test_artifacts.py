@@ -42,6 +42,7 @@ def rebuilt(tmp_path_factory):
     return artifacts
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["case1", "case2"])
 def test_committed_case_traces_are_what_head_computes(rebuilt, case):
     assert (rebuilt / "results" / f"{case}.csv").read_bytes() == \

@@ -10,6 +10,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 
 
+@pytest.mark.slow
 def test_bench_command_writes_every_figure(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(tmp_path), "bench",
                            "--repeats", "1", "--sweep-runs", "4", "--memory-steps", "20000"],
@@ -44,6 +45,7 @@ def test_missed_targets_are_named():
     assert [line.split(":")[0] for line in missed(bad)] == ["master_over_floor", "speedup_vs_simulate_ssp"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args,words", [(["--repeats", "0"], "--repeats"), (["--sweep-runs", "0"], "--sweep-runs"),
                                         (["--memory-steps", "10"], "--memory-steps")])
 def test_bench_options_out_of_range_are_one_line_errors(tmp_path, args, words):

@@ -39,6 +39,7 @@ def _set(artifacts, name):
     return {p.relative_to(artifacts).as_posix(): p.read_bytes() for p in files}
 
 
+@pytest.mark.slow
 def test_a_failed_rerun_leaves_the_previous_set_and_a_success_removes_incomplete(tmp_path):
     case = tmp_path / "two.toml"
     artifacts = tmp_path / "artifacts"
@@ -67,6 +68,7 @@ def test_a_failed_rerun_leaves_the_previous_set_and_a_success_removes_incomplete
     assert final["results/two__fast.csv"] != before["results/two__fast.csv"]  # new w0
 
 
+@pytest.mark.slow
 def test_a_variant_the_case_no_longer_has_is_removed_with_the_new_set(tmp_path):
     case = tmp_path / "two.toml"
     artifacts = tmp_path / "artifacts"
@@ -141,6 +143,7 @@ base = "{base}"
 """
 
 
+@pytest.mark.slow
 def test_all_regenerates_every_study_then_every_case(tmp_path, monkeypatch):
     from cstr_cosim import cases, cli, studies
     case = tmp_path / "tiny.toml"
@@ -166,6 +169,7 @@ def test_a_top_level_label_must_be_text(tmp_path):
     assert info.value.key == "label" and "expected a str" in str(info.value)
 
 
+@pytest.mark.slow
 def test_a_sections_defaults_are_written_once_and_agree_with_the_fmus(tmp_path, fmus):
     """Issue 28 item 4: a case's defaults are one table per section. A loaded case holds the
     filled ones; a left-out key of IMPLIED is not passed to the FMUs, so the FMU's own start

@@ -33,6 +33,7 @@ def paper_run(tmp_path_factory):
     return artifacts, proc
 
 
+@pytest.mark.slow
 def test_cli_build_makes_fmus_and_ssp(tmp_path):
     proc = cli("build", artifacts=tmp_path)
     assert proc.returncode == 0, proc.stderr
@@ -41,6 +42,7 @@ def test_cli_build_makes_fmus_and_ssp(tmp_path):
     assert (tmp_path / "ssp" / "CSTRClosedLoop.ssp").is_file()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["case1", "case2"])
 def test_paper_cases_match_golden_traces(paper_run, case):
     artifacts, _ = paper_run
@@ -109,6 +111,7 @@ def test_list_names_every_shipped_case(tmp_path):
 GOOD = list_cases()["case1"].read_text()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("edit,words", [
     (lambda s: "bogus = 1\n" + s, ["bogus", "unknown key", "description"]),
     (lambda s: s.replace("k1 = -2.0", "k1 = \"minus two\""), ["controller.k1", "expected a number"]),
@@ -147,6 +150,7 @@ u_max = 0.1
 """
 
 
+@pytest.mark.slow
 def test_failing_fmu_exits_nonzero_and_keeps_finished_cases(tmp_path):
     case = tmp_path / "blowup.toml"
     case.write_text(BLOWUP)
@@ -166,6 +170,7 @@ def test_failing_fmu_exits_nonzero_and_keeps_finished_cases(tmp_path):
     assert [p for p in artifacts.rglob("*") if ".tmp" in p.name] == []
 
 
+@pytest.mark.slow
 def test_ctrl_c_exits_nonzero_and_keeps_finished_cases(tmp_path):
     """Ctrl-C inside the last case: the process sends itself SIGINT right after it made the
     last case's staging folder (tests/fixtures/signal_at), wherever the helper is with the

@@ -49,6 +49,7 @@ def outcome_files(result):
     return sorted(p.name for p in result.iterdir() if p.name in ("passed", "failed", "rejected"))
 
 
+@pytest.mark.slow
 def test_command_exits_0_and_fmpy_validator_finds_no_problem(tree):
     from fmpy.cross_check.validate_vendor_repo import validate_repo
     root, proc = tree
@@ -240,6 +241,7 @@ def _source(tmp_path, edit=None, inputs=False):
     return src
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("edit, inputs, want, why", [
     (None, False, "passed", "fmpy.cross_check.validate_result finds no problem"),
     (lambda t, x: f"{t!r},{x + 0.5!r}", False, "failed",
@@ -327,6 +329,7 @@ def _bad(tmp_path, kind):
             "Dahlquist.fmu: entry 'resources/a': is both a file and a folder"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["file", "under-file", "foreign", "unwritable", "reference-file",
                                   "reference-empty", "reference-bad-oracle", "reference-inputs-not-utf8",
                                   "reference-clash"])

@@ -124,6 +124,7 @@ def remote_cluster(tmp_path):
                 p.kill()
 
 
+@pytest.mark.slow
 def test_remote_workers_read_no_client_file(artifacts, tmp_path, remote_cluster):
     address, security, homes = remote_cluster
     with open_client(scheduler=address, security=security, connect_timeout=10) as client:
@@ -151,6 +152,7 @@ def test_remote_workers_read_no_client_file(artifacts, tmp_path, remote_cluster)
     assert {p.name for p in cached} <= {"Reactor.fmu", "Controller.fmu"}
 
 
+@pytest.mark.slow
 def test_cli_sweep_on_a_remote_tls_cluster(artifacts, tmp_path, remote_cluster):
     address, _, _ = remote_cluster
     client_dir = _client_folder(tmp_path)
@@ -219,6 +221,7 @@ except Exception as exc:
 """
 
 
+@pytest.mark.slow
 def test_embedded_cluster_is_tls_only_and_serves_no_http():
     me = psutil.Process()
     before = _listening_ports(me)
@@ -253,6 +256,7 @@ base = "base.toml"
 """
 
 
+@pytest.mark.slow
 def test_a_worker_that_keeps_dying_is_a_failed_row_and_exit_1(artifacts, tmp_path):
     client_dir = _client_folder(tmp_path, CRASH_STUDY, CRASH_CASE)
     build_spec(FmuSpec("Crash", "cosim_fixture_crash_slave.py", "cosim_fixture_crash_lib",
@@ -292,6 +296,7 @@ def test_rows_are_kept_as_they_finish(artifacts, tmp_path):
     assert len(lines) == 3 and lines[0].startswith("run,") and not (out / "results.csv").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args,code,text", [
     (["--workers", "-1"], 2, "below 0"),
     (["--scheduler", "nonsense://x"], 2, "unknown protocol"),

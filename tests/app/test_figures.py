@@ -279,6 +279,7 @@ def test_labels_of_known_and_unknown_keys():
     assert L.name("plant.some_new_thing") == "plant some new thing"
 
 
+@pytest.mark.slow
 def test_unknown_columns_and_bad_values_do_not_crash(tmp_path):
     rows = [{"run": i, "plant.my_knob": k, "my_group": g, "status": st, "error": "x" if st != "ok" else "",
              "my_metric": v, "stable": st == "ok"}

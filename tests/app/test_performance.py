@@ -4,6 +4,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from fmpy.util import read_csv
 
 import cosim
@@ -48,6 +49,7 @@ def test_time_grid_is_t0_plus_k_h_without_a_list(fixture_fmus):
     assert list(res["time"]) == [0.1 * k for k in range(10)] + [1.0]
 
 
+@pytest.mark.slow
 def test_gauss_seidel_ring_converges_fast_and_right(fmus, tmp_path):
     """A ring of 8 feedthrough FMUs (y = 0.5*u1 + u2) driven by a smooth reference: Gauss-Seidel
     sweeps from a warm start need at most 5 per step, and y0 = r/(1 - 0.5^8) exactly."""

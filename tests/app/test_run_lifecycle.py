@@ -69,6 +69,7 @@ def test_both_references_end_an_escaping_state_with_a_clear_reason(law):
             R.continuous(plant, ctrl, (0.0, -1e3), np.linspace(0.0, 1.0, 101), law=law)
 
 
+@pytest.mark.slow
 def test_the_sampled_reference_of_the_issue_case_ends_where_the_co_simulation_does(tmp_path):
     from cstr_cosim.cases import load_case
     (tmp_path / "blow.toml").write_text(BLOWS_UP)
@@ -78,6 +79,7 @@ def test_the_sampled_reference_of_the_issue_case_ends_where_the_co_simulation_do
         R.sampled(pp, cp, case.plant["w0"], 0.0, 15.0, 0.005, case.reference_trajectory(), law="linear")
 
 
+@pytest.mark.slow
 # -- item 1: a case that blows up ends the command -----------------------------------------
 def test_run_exits_1_when_a_case_blows_up_and_leaves_no_process(built, tmp_path):
     (tmp_path / "blow.toml").write_text(BLOWS_UP)
@@ -111,6 +113,7 @@ except Exception as exc:
 """
 
 
+@pytest.mark.slow
 def test_a_failed_case_stops_its_reference_instead_of_waiting_for_it(built, tmp_path):
     """Whatever the reference does, the failed case does not wait for it (before the fix the
     command waited in pool.shutdown for the background reference of the failed case)."""
@@ -153,6 +156,7 @@ def _kill_at(built, moment):
     return helper
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("moment", ["helper started", "running case1", "running case2"])
 def test_kill_9_of_run_leaves_no_helper_process(built, moment):
     helper = _kill_at(built, moment)

@@ -99,6 +99,7 @@ def check_rows(path, t_max):
     return rows
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", SIGNALS, ids=lambda s: s.name)
 def test_cosim_simulate_on_a_signal_keeps_the_rows_and_removes_the_temporary_folders(fmus, tmp_path, sig):
     """The signal reaches the run while the Gate FMU waits inside its doStep at t = 0.5 (in
@@ -123,6 +124,7 @@ def test_cosim_simulate_on_a_signal_keeps_the_rows_and_removes_the_temporary_fol
     assert list(tmp.iterdir()) == []
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=lambda s: s.name)
 @pytest.mark.parametrize("fmu", ["block", "gate"])
 def test_a_signal_waiting_for_an_fmus_call_is_said_once_and_a_second_ends_at_once(fmus, tmp_path, sig, fmu):
@@ -171,6 +173,7 @@ def staging(artifacts):
     return [p.name for p in artifacts.rglob("*") if "staging" in p.name or ".tmp" in p.name]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", SIGNALS, ids=lambda s: s.name)
 def test_cstr_cosim_run_on_a_signal_keeps_the_rows_and_leaves_no_staging(built, tmp_path, sig):
     """The signal while case2 runs (its first progress line), case1's set in place from a run
@@ -219,6 +222,7 @@ def cstr_cosim_script():
     return script
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("at", POINTS)
 def test_cstr_cosim_run_interrupted_at_the_earliest_points_exits_130(built, tmp_path, at):
     """Ctrl-C at exact points of the ``cstr-cosim`` script (tests/fixtures/signal_at: the
@@ -270,6 +274,7 @@ def outputs_of(artifacts, name):
                   for p in (artifacts / d).iterdir() if p.name.startswith(name + ".") or p.name.startswith(name + "_"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["**", "x[1]", "a?b"])
 def test_a_case_file_named_like_a_pattern_runs_and_its_outputs_land(built, tmp_path, name):
     """Before the fix a case file ``**.toml`` ran whole, then failed with "Invalid pattern:
@@ -285,6 +290,7 @@ def test_a_case_file_named_like_a_pattern_runs_and_its_outputs_land(built, tmp_p
     assert staging(artifacts) == []
 
 
+@pytest.mark.slow
 def test_a_csv_that_cannot_be_written_is_one_line_and_the_case_before_stays_whole(built, tmp_path):
     """A folder where late's CSV goes: one line naming it, exit 1, no staging folder, late's
     rows kept as late.incomplete.csv; done (run before it in the same command) has its whole
@@ -306,6 +312,7 @@ def test_a_csv_that_cannot_be_written_is_one_line_and_the_case_before_stays_whol
     assert staging(artifacts) == []
 
 
+@pytest.mark.slow
 def test_a_file_where_results_goes_is_one_line_and_leaves_no_staging(built, tmp_path):
     """A file named results: one line naming it, exit 1, nothing made, no staging folder, the
     figures from before as they were. Before the fix the run said nothing, exited 0 and its

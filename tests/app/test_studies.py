@@ -70,6 +70,7 @@ def test_study_expands_deterministically(small_study):
     assert len(factors) == 2 and all(0.8 <= f <= 1.2 for f in factors)
 
 
+@pytest.mark.slow
 def test_failed_run_is_a_row_with_its_error(serial_rows):
     failed = [r for r in serial_rows if r["status"] == "failed"]
     ok = [r for r in serial_rows if r["status"] == "ok"]
@@ -92,12 +93,14 @@ def test_row_status_is_an_enum_whose_text_is_the_tables(small_study, serial_rows
     at = lines[0].split(",").index("status")
     assert sorted({line.split(",")[at] for line in lines[1:]}) == ["failed", "ok"]
 
+@pytest.mark.slow
 def test_local_cluster_of_two_workers_gives_the_serial_table(small_study, fmu_dir, serial_rows):
     rows = run_dask(small_study, fmu_dir, workers=2)
     assert table_csv(small_study, rows) == table_csv(small_study, serial_rows)
     assert table_csv(small_study, run_serial(small_study, fmu_dir)) == table_csv(small_study, serial_rows)
 
 
+@pytest.mark.slow
 def test_cli_sweep_on_an_existing_scheduler(small_study, serial_rows, tmp_path):
     from dask.distributed import LocalCluster
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",

@@ -18,6 +18,7 @@ def _poles(c):
                   key=lambda z: (z.real, z.imag))
 
 
+@pytest.mark.slow
 def test_saturation_study_limits_are_symmetric_and_hold_under_noise(fmus):
     study = load_study("saturation_noise")
     for run, case in zip(study.runs, study.cases):

@@ -43,6 +43,7 @@ def built(tmp_path_factory):
     return art
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("moment", ["sweep setpoint:", "setpoint: 4/40 runs"])
 def test_ctrl_c_stops_a_sweep_on_the_cluster_at_any_moment(built, moment, tmp_path):
     """(--no-resume: each moment from the start, whatever an earlier one left; TMPDIR of its
@@ -86,6 +87,7 @@ def test_ctrl_c_stops_a_sweep_on_the_cluster_at_any_moment(built, moment, tmp_pa
     assert list(tmp.iterdir()) == []                  # (dask's scratch space was left here)
 
 
+@pytest.mark.slow
 def test_small_studies_run_serially_saying_so_and_large_ones_on_the_cluster(built):
     from cstr_cosim.studies import load_study
     from cstr_cosim.study_executors import cluster_pays_off

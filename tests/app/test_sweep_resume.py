@@ -76,6 +76,7 @@ def interrupted_sweep(artifacts, study):
     return partial
 
 
+@pytest.mark.slow
 def test_a_rerun_resumes_an_interrupted_sweep_of_the_same_settings(built, tmp_path):
     artifacts = tmp_path / "artifacts"
     shutil.copytree(built, artifacts)
@@ -103,6 +104,7 @@ def test_a_rerun_resumes_an_interrupted_sweep_of_the_same_settings(built, tmp_pa
     assert rows_of(folder / "results.csv") == table
 
 
+@pytest.mark.slow
 def test_other_settings_do_not_resume_and_say_so(built, tmp_path):
     artifacts = tmp_path / "artifacts"
     shutil.copytree(built, artifacts)

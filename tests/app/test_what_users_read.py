@@ -91,6 +91,7 @@ def test_version_in_process_and_fallback(capsys, monkeypatch):
     assert re.fullmatch(r"\d+\.\d+\.\d+\S* \(source tree, not installed\)", console.package_version("cosim"))
 
 
+@pytest.mark.slow
 def test_help_is_complete():
     proc = cstr("--help")
     assert proc.returncode == 0, proc.stderr
@@ -115,6 +116,7 @@ def test_help_is_complete():
 
 # --- global options anywhere, --quiet, --verbose ----------------------------------------------
 
+@pytest.mark.slow
 def test_global_options_before_or_after_the_command(work):
     tmp, artifacts = work
     other = tmp / "other"
@@ -141,6 +143,7 @@ def test_quiet_and_verbose_exclude_each_other():
         assert line.startswith("cstr-cosim: error:") and "--quiet" in line and "--verbose" in line, line
 
 
+@pytest.mark.slow
 def test_run_output_default_quiet_verbose(work):
     tmp, artifacts = work
     plain = cstr("--artifacts", artifacts, "run", "tiny.toml", cwd=tmp)
@@ -155,6 +158,7 @@ def test_run_output_default_quiet_verbose(work):
     assert lines == [f"tiny: t = {k * 0.05:.6g}/0.5 ({k * 10} %)" for k in range(1, 11)], verbose.stderr
 
 
+@pytest.mark.slow
 def test_quiet_build_is_one_line(tmp_path):
     proc = cstr("build", "--artifacts", tmp_path / "a", "-q")
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
@@ -238,6 +242,7 @@ def test_progress_lines_wait_for_a_slow_run_and_the_bar_is_for_terminals(monkeyp
     assert tty.text.rstrip().endswith("] 100%  t = 10/10")
 
 
+@pytest.mark.slow
 def test_sweep_progress_lines_and_quiet(work):
     tmp, artifacts = work
     (tmp / "small.toml").write_text('description = "two runs"\nbase = "tiny.toml"\n[axes]\n"plant.Da1" = [1.0, 1.5]\n')
@@ -260,6 +265,7 @@ def _closed_stdout(argv, cwd=ROOT):
     return p.wait(timeout=300), err
 
 
+@pytest.mark.slow
 def test_broken_pipe_list_and_help_end_quietly():
     for argv in (["-m", "cstr_cosim", "list"], ["-m", "cstr_cosim", "--help"], ["-m", "cosim", "--help"]):
         rc, err = _closed_stdout([sys.executable, *argv])
@@ -269,6 +275,7 @@ def test_broken_pipe_list_and_help_end_quietly():
     assert proc.stdout.startswith("cases") and proc.stderr == "", proc.stderr
 
 
+@pytest.mark.slow
 def test_broken_pipe_run_still_completes(work):
     tmp, artifacts = work
     rc, err = _closed_stdout([sys.executable, "-m", "cstr_cosim", "--artifacts", str(artifacts), "run",
@@ -282,6 +289,7 @@ def test_broken_pipe_run_still_completes(work):
 
 # --- one-line errors ----------------------------------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize("where", ["before", "after"])
 def test_artifacts_naming_a_file_is_refused_before_any_work(tmp_path, where):
     afile = tmp_path / "afile"
@@ -311,6 +319,7 @@ def test_read_only_artifacts_folder(work):
     assert line.startswith(f"cstr-cosim: failed: cannot write {ro}") and "Permission denied" in line
 
 
+@pytest.mark.slow
 def test_a_file_that_cannot_be_written_is_one_line_exit_1(work):
     """As root too: report.md is a folder, so the report cannot replace it."""
     tmp, artifacts = work
@@ -322,6 +331,7 @@ def test_a_file_that_cannot_be_written_is_one_line_exit_1(work):
     assert (artifacts / "results" / "tiny.csv").is_file()          # the case itself is complete
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("named", [True, False])
 def test_full_disk_is_one_line_exit_1(work, monkeypatch, capsys, named):
     tmp, artifacts = work
@@ -390,6 +400,7 @@ def test_unexpected_error_is_one_line_and_verbose_shows_the_traceback(monkeypatc
     assert "Traceback" in err and err.strip().splitlines()[-1] == "cstr-cosim: failed: unexpected RuntimeError: a bug"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args,words", [
     (["bench", "--repeats", "0"], "--repeats"),
     (["bench", "--sweep-runs", "0"], "--sweep-runs"),
@@ -417,6 +428,7 @@ def test_cosim_write_failure_is_one_line(built, tmp_path):
     assert proc.stdout == ""
 
 
+@pytest.mark.slow
 def test_cosim_global_options_anywhere(built, tmp_path):
     ssp = built / "ssp" / "CSTRClosedLoop.ssp"
     a = cosim("-q", "simulate", ssp, "--stop-time", "0.1")
@@ -450,6 +462,7 @@ def _interpreter_window(err):
     return "Traceback" in err and "KeyboardInterrupt" in err and not any(f in err for f in OUR_CODE)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("module,args", [
     ("cstr_cosim", ["run", "tiny.toml"]),
     ("cstr_cosim", ["list"]),

@@ -24,6 +24,7 @@ w2d = 1.0
 """
 
 
+@pytest.mark.slow
 def test_a_case_limit_switches_the_limits_on_and_the_side_left_out_has_none(fmus, tmp_path):
     path = tmp_path / "one_sided.toml"
     path.write_text(ONE_SIDED)
@@ -54,6 +55,7 @@ def test_limit_u_outside_0_1_is_refused_by_name(fmus, name):
         assert any("limit_u = 2" in m and "[0, 1]" in m for _, _, m in s.log), s.log
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fmi", [2, 3])
 def test_a_bound_set_while_the_limits_are_off_is_refused_by_name_on_both_fmi_versions(fmus, fmus3, fmi):
     fmu_dir = (fmus if fmi == 2 else fmus3)["Reactor"].parent

@@ -28,6 +28,7 @@ def test_fmpy_validator_finds_no_problem(fmus, name):
     assert validate_fmu(str(fmus[name])) == []
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_fmu_manipulation_toolbox_checker_passes(fmus, name):
     proc = subprocess.run([sys.executable, "-m", "fmu_manipulation_toolbox", "-input", str(fmus[name]),
@@ -234,6 +235,7 @@ def test_reactor_open_loop_in_simulate_fmu_matches_solve_ivp(fmus):
     assert np.max(np.abs(res["w1"] - w1_exact)) < 1e-9
 
 
+@pytest.mark.slow
 def test_reactor_any_step_size_and_mass_balance_form(fmus):
     for h in (1e-4, 0.37, 2.5):
         res = simulate_fmu(str(fmus["Reactor"]), start_time=0.0, stop_time=5.0, step_size=h,
@@ -354,6 +356,7 @@ def test_reactor_integer_outside_its_range_is_refused_when_set(fmus):
         assert any("model_form = 7 is outside [0, 1]" in m for _, _, m in s.log)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("values,words", [
     ({"k1": 1.0}, ["k1", "Hurwitz", "poles"]),
     ({"k0": -100.0, "k1": -1.0, "k2": -1.0}, ["k0", "Hurwitz", "poles"]),

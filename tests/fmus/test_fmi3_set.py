@@ -101,6 +101,7 @@ def test_both_versions_declare_the_same_variables_and_dependencies(fmus, fmus3):
         assert d2 == d3, name
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("controller,extra", [("Controller", {}), ("LinearController", {}),
                                                ("Controller", {"sensor": True})])
 def test_the_closed_loop_of_fmi3_fmus_equals_the_fmi2_one_bit_for_bit(fmus, fmus3, controller, extra):
@@ -140,6 +141,7 @@ def test_each_fmu_alone_in_fmpy_is_the_same_in_both_versions(fmus, fmus3, name, 
         assert np.array_equal(runs[0][col], runs[1][col]), col
 
 
+@pytest.mark.slow
 def test_cli_run_fmi3_writes_the_same_trace(tmp_path):
     traces = []
     for fmi in ("2", "3"):

@@ -167,6 +167,7 @@ def crafted_cases():
             for name, cases in CRAFTED.items() for changes, words in cases]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, changes, words", crafted_cases())
 def test_a_crafted_state_is_refused_and_changes_nothing(opened, saved, name, changes, words):
     api, fmu = opened

@@ -245,6 +245,7 @@ def test_parameter_containers_carry_units_and_descriptions():
             assert unit in ("1", ""), name          # everything is normalized (or a choice/model)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case_name,law", [("case2", "exact"), ("tracking", "exact"), ("general", "exact"),
                                            ("mass_balance", "exact")])
 def test_fast_sampled_reference_equals_the_solve_ivp_one(case_name, law):

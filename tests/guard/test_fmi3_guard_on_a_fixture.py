@@ -328,6 +328,7 @@ def valgrind_host(argv, env=()):
                           + argv + ["3", "0.25", "3", "2.0", "4"], capture_output=True, text=True, timeout=600)
 
 
+@pytest.mark.slow
 @needs_valgrind
 @pytest.mark.parametrize("how", ["never finalizes", "finalizes and unloads"])
 def test_the_exit_path_is_clean_under_valgrind(c_host, how):
@@ -336,6 +337,7 @@ def test_the_exit_path_is_clean_under_valgrind(c_host, how):
     assert "Invalid" not in proc.stderr, proc.stderr[-3000:]
 
 
+@pytest.mark.slow
 @needs_valgrind
 def test_the_exit_check_can_fail(c_host):
     """pythonfmu3's bare binary in the same host (given a libpython) reads freed memory at exit:

@@ -253,6 +253,7 @@ def rules(request):
 
 # -- both versions ---------------------------------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(PROBES))
 def test_every_function_in_every_state(rules, name):
     v, raw = rules
@@ -529,6 +530,7 @@ def raw_guid(unzip):
 # The exit path (valgrind) and hosts without libpython: tests/hosts/test_c_host.py.
 
 
+@pytest.mark.slow
 def test_guard_binary_is_built_from_its_source(tmp_path):
     cc = shutil.which("cc")
     recorded = (GUARD_DIR / "compiler.txt").read_text().strip()
@@ -710,6 +712,7 @@ def test_a_c_host_without_libpython_gets_the_fmi2_numbers(raw3, fmus3, fmus, c_h
     assert np.array_equal(rows[:, :2], np.array(want))
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")
 def test_the_exit_path_is_clean_in_a_c_host_under_valgrind(raw3, fmus3, c_host3, tmp_path):
     from support.c_hosts import memory_errors as _memory_errors

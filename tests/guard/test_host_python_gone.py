@@ -103,6 +103,7 @@ def c_host_ending_python(version, built, host, tmp_path, valgrind):
                           text=True, timeout=900)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("valgrind", [False, True], ids=["plain", "valgrind"])
 def test_a_c_host_that_ends_python_before_terminate_and_free(built, version, fmu_host, c_host3, tmp_path,  # noqa: F811
                                                            valgrind):
@@ -160,6 +161,7 @@ print("initialized", flush=True)
 """
 
 
+@pytest.mark.slow
 def test_fmpy_instances_freed_while_python_finalizes_reach_no_model(built, version, tmp_path):
     """Without the fix the model's doStep ran in the half torn-down interpreter and failed there,
     and fmi*Terminate was forwarded."""

@@ -83,6 +83,7 @@ def built(request):
     return request.getfixturevalue("fmus3" if request.param == 3 else "fmus")
 
 
+@pytest.mark.slow
 def test_two_builds_of_the_reactor_each_run_their_own_code(built, tmp_path):
     """The second build's w1_0 defaults to 0.5 (the first's to 0.1): w1 after initialization
     shows which code each instance runs, whichever is instantiated first."""
@@ -93,6 +94,7 @@ def test_two_builds_of_the_reactor_each_run_their_own_code(built, tmp_path):
     assert host([0, 1], second, first) == {0: ["initialized", 0.5], 1: ["initialized", 0.1]}
 
 
+@pytest.mark.slow
 def test_a_module_imported_at_run_time_is_the_callers_build(built, tmp_path):
     """The Controller imports cstr_sfl.stability when it is initialized (a function-level import),
     after both builds are instantiated: the second build's stability refuses every gain. Each

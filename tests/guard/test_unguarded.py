@@ -94,6 +94,7 @@ def logged(out, status):
     return [m for s, c, m in out["log"] if s == status and (status != ERROR or c == "logStatusError")]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("probe", PROBES)
 def test_unguarded_refusal_is_fatal_with_the_message_logged(variants, probe):
     fmi = variants["fmi"]
@@ -112,6 +113,7 @@ def test_unguarded_refusal_is_fatal_with_the_message_logged(variants, probe):
     assert any(text in m.lower() for m in where), out["log"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("probe", PROBES)
 def test_guarded_refusal_is_still_fmi2error(variants, probe):
     out = run_probe(probe, variants["guarded"])
@@ -128,6 +130,7 @@ def test_pythonfmus_binary_loaded_directly_from_the_shipped_fmu_is_unguarded(var
     assert out["status"] == FATAL, out
 
 
+@pytest.mark.slow
 def test_unguarded_good_run_is_exactly_the_guarded_one(variants):
     guarded, unguarded = (run_probe("run", variants[v]) for v in ("guarded", "unguarded"))
     assert guarded["status"] == unguarded["status"] == 0, (guarded, unguarded)
@@ -136,6 +139,7 @@ def test_unguarded_good_run_is_exactly_the_guarded_one(variants):
     assert not logged(unguarded, FATAL)
 
 
+@pytest.mark.slow
 def test_a_state_restarts_a_fresh_instance_with_and_without_the_guard(variants):
     """Issue 27, item 1: a serialized state set right after instantiation continues exactly as
     the instance it was taken from, on both paths."""

@@ -48,6 +48,7 @@ def fmpy_rows(fmu_path, steps, h):
     return np.column_stack([res["w1"][1:], res["w2"][1:]])
 
 
+@pytest.mark.slow
 def test_a_c_host_needs_no_preparation(fmus, fmu_host, reactor):
     """env -i: no LD_PRELOAD, no PYTHONHOME, no PATH. The library finds the libpython the FMU
     was built with, and the rows equal fmpy's on the same FMU."""
@@ -138,6 +139,7 @@ def test_a_host_that_changes_threads_gets_the_same_rows(fmu_host, reactor):
 needs_valgrind = pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")
 
 
+@pytest.mark.slow
 @needs_valgrind
 def test_the_exit_path_is_clean_in_a_host_that_never_finalizes(fmu_host, reactor):
     """The host never calls finalizePythonInterpreter(): clean at exit. The check can fail:
@@ -165,6 +167,7 @@ print("modules", sorted(m for m in set(sys.modules) - before_modules
 """
 
 
+@pytest.mark.slow
 @needs_valgrind
 def test_fmpy_exits_clean_under_valgrind(fmus, tmp_path):
     """fmpy frees the instance and unloads the library, and never calls

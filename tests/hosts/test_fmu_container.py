@@ -77,6 +77,7 @@ def max_diff(res, ref):
     return max(np.abs(res[name] - ref[col]).max() for name, col in OUTPUTS.items())
 
 
+@pytest.mark.slow
 def test_sequential_container_gives_the_golden_case2_trace(containers):
     res, bad = run_container(containers["sequential"])
     assert not bad, bad

@@ -133,6 +133,7 @@ def ecos_simulate(ssp, work, stop_time):
     return done.returncode, done.stdout + done.stderr
 
 
+@pytest.mark.slow
 def test_ecos_runs_our_fmi3_fmus_from_ssp_1_0_only(fmus3, tmp_path):
     """What docs/hosts.md says of ecos and FMI 3.0: it runs our FMI 3.0 FMUs from an SSP 1.0 file
     (as our Jacobi master does, to the digits it writes) and refuses an SSP 2.0 file by its

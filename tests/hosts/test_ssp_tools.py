@@ -25,6 +25,7 @@ from cosim.ssp import EXPERIMENT_NS, NS, OMS_NS, OSP_NS, load_system
 from support.host_venvs import HostUnavailable, host_python
 from support.ssp_tools import AGREEMENT, HOSTS, NAMES, case2_ssp, complaints, compare, host_env, read_rows, run_host
 
+@pytest.mark.slow
 @pytest.mark.parametrize("step_size", [1e-3, 0.1])
 def test_libcosim_runs_our_ssp_as_our_jacobi_master_does(fmus, tmp_path, step_size):
     ssp = case2_ssp(fmus, tmp_path / "case2.ssp", step_size)
@@ -38,6 +39,7 @@ def test_libcosim_runs_our_ssp_as_our_jacobi_master_does(fmus, tmp_path, step_si
     assert max(gauss_seidel.values()) > 1e-4, gauss_seidel     # it is Jacobi, not Gauss-Seidel
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("step_size", [1e-3, 0.1])
 def test_omsimulator_runs_our_ssp_as_our_gauss_seidel_master_does(fmus, tmp_path, step_size):
     """At h = 0.1 the Reactor's accuracy shows: OMSimulator passes its tolerance 1e-4 to
@@ -119,6 +121,7 @@ def hosts_page_snippet(heading):
     return text[re.search(r"^(from|import) \w", text, re.M).start():].strip() + "\n"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("host,heading,method", [
     ("libcosim", "libcosim (libcosimpy)", "jacobi"),
     ("omsimulator", "OMSimulator (Python API, OMSimulator 3)", "gauss-seidel"),

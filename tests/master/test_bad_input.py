@@ -225,6 +225,7 @@ def _case(tmp_path, extra):
     return load_case(tmp_path / "c.toml")
 
 
+@pytest.mark.slow
 def test_the_sensor_seed_range_is_the_fmus_own(fmus, tmp_path):
     """The case file's check and the Sensor FMU take the seed's range from one constant; the
     check before the run reads it from the FMU's model description (any sensor FMU)."""
@@ -290,6 +291,7 @@ BAD = {
 }
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(data=st.data())
 def test_random_wrong_arguments_give_a_typed_one_line_error(fixture_fmus, tmp_path_factory, data):
@@ -357,6 +359,7 @@ def _no_traceback_one_line(proc, what):
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, (what, proc.stderr)
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None)
 @given(data=st.data())
 def test_random_wrong_case_values_and_options_on_the_command_line(tmp_path_factory, data):
@@ -413,6 +416,7 @@ def test_an_input_file_that_is_not_utf8_is_named(tmp_path):
     _one_line_2(code, err, "in.csv", "is not UTF-8 text")
 
 
+@pytest.mark.slow
 def test_system_files_that_are_not_utf8_are_named(folder, tmp_path):
     text = ssd(integrator(bind='<ssd:ParameterBindings><ssd:ParameterBinding source="p.ssv"/></ssd:ParameterBindings>'))
     (folder / "p.ssv").write_bytes(b'<?xml version="1.0" encoding="UTF-8"?>\n<ssv:ParameterSet '

@@ -47,6 +47,7 @@ def test_info_and_validate(loop_ssp):
     assert proc.returncode == 0 and "valid: 2 components, 2 connections" in proc.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args,code,words", [
     (["simulate", "/nonexistent.ssp"], 2, "does not exist"),
     (["simulate", "LOOP", "--start-values", "gain.nope=1"], 2, "no variable 'nope'"),
@@ -83,6 +84,7 @@ def open_ended_ssp(fixture_fmus, tmp_path_factory):
     return save_ssp(system, tmp_path_factory.mktemp("cli") / "open.ssp")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args,words", [
     (["LOOP", "--step-size", "0"], "--step-size 0.0 must be finite and > 0"),
     (["LOOP", "--stop-time", "-1"], "--stop-time -1.0 must be finite and after the start time 0.0"),
@@ -109,6 +111,7 @@ def test_cli_words_keeps_what_is_no_option():
     assert cli_words("experiment: step size 0.5 must be", None) == "experiment: step size 0.5 must be"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", ["simulate", "info", "validate"])
 def test_a_folder_given_as_a_file_says_so(command, tmp_path):
     proc = cosim_cli(command, tmp_path)
@@ -149,6 +152,7 @@ def annotated_ssp(src, dest, times):
     return dest
 
 
+@pytest.mark.slow
 def test_repeated_warnings_are_one_line_with_a_count(loop_ssp, tmp_path):
     ssp = annotated_ssp(loop_ssp, tmp_path / "noisy.ssp", 65)
     for command in ("info", "validate"):
@@ -165,6 +169,7 @@ def test_repeated_warnings_are_one_line_with_a_count(loop_ssp, tmp_path):
     assert len(warned) == 1 and warned[0].startswith("cosim: warning: ") and warned[0].endswith("(65 times)"), warned
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("where,words", [
     ("DIR", "is a folder"),
     ("DIR/missing/r.csv", "the folder DIR/missing does not exist"),
@@ -195,6 +200,7 @@ def gate_fmu(tmp_path_factory):
     return build_spec(spec, tmp_path_factory.mktemp("gate"))
 
 
+@pytest.mark.slow
 def test_ctrl_c_keeps_the_rows_in_incomplete_csv(gate_fmu, tmp_path):
     """SIGINT after the first progress line (10 %); the FMU waits at its gate (t = 0.5) until the
     signal was sent, so the run cannot end first:

@@ -57,6 +57,7 @@ def test_initialization_propagates_outputs(fixture_fmus, method):
     assert res["gain.y"][0] == K * 2.0 + 0.25      # u(t0) from x(t0), not the start value 0
 
 
+@pytest.mark.slow
 def test_time_grid_has_no_drift_over_a_million_steps(fixture_fmus):
     h, n = 1e-4, 1_000_000
     system = System([Component("integrator", fixture_fmus["Integrator"], {"x0": 0.0, "u": 1.0})],
@@ -114,6 +115,7 @@ def _case(fmus, name, h):
                                       "controller.w2d": w2d})
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("h", [1e-3, 1e-2])
 @pytest.mark.parametrize("name", PAPER)
 def test_closed_loop_matches_sampled_data_reference(fmus, name, h):
@@ -127,6 +129,7 @@ def test_closed_loop_matches_sampled_data_reference(fmus, name, h):
         assert np.max(np.abs(res[col] - want)) < 1e-9, col
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", PAPER)
 def test_closed_loop_converges_to_closed_form_at_first_order(fmus, name):
     (k1, k2), w2d = PAPER[name]
@@ -145,6 +148,7 @@ def test_closed_loop_converges_to_closed_form_at_first_order(fmus, name):
     assert all(e <= bound * h for e, h in zip(errs, hs)), (errs, bound)   # linear in h
 
 
+@pytest.mark.slow
 def test_variable_step_meets_tolerance_with_fewer_steps(fmus, capsys):
     system = closed_loop_system(fmus["Reactor"].parent)
     params = {"controller.k1": -7.0, "controller.k2": -8.0, "controller.w2d": 1.0}
@@ -319,6 +323,7 @@ def test_csv_round_trips_exactly_through_fmpy(fixture_fmus, tmp_path):
         np.testing.assert_array_equal(back[name], res[name])
 
 
+@pytest.mark.slow
 def test_closed_loop_ssp_validates_and_runs_here_and_in_fmpy(fmus, tmp_path):
     from fmpy.ssp.simulation import simulate_ssp
     from fmpy.ssp.ssd import read_ssd
@@ -407,6 +412,7 @@ def test_requested_variables_are_recorded(fmus):
     np.testing.assert_allclose(res["controller.e2"], res["reactor.w2"], rtol=1e-15)
 
 
+@pytest.mark.slow
 def test_variable_step_error_covers_recorded_outputs(fixture_fmus):
     """src.x = t drives dst (x' = src.x, held): only dst.x, which nothing connects, shows the
     co-simulation error. Recorded, it now controls the step."""
@@ -440,6 +446,7 @@ def test_instances_of_one_fmu_share_one_extraction(fixture_fmus, monkeypatch):
     assert [res[f"g{i}.y"][0] for i in range(8)] == [float(i) for i in range(8)]
 
 
+@pytest.mark.slow
 def test_a_thousand_runs_leave_no_trace(fixture_fmus, tmp_path, monkeypatch):
     import gc
     import os

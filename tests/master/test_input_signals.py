@@ -123,6 +123,7 @@ def test_cli_input_file_equals_the_python_call(tmp_path):
         np.testing.assert_array_equal(same[o], want["Feedthrough." + o])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("text, words", [
     ('"time","Feedthrough.nope"\n0,1\n', "'Feedthrough.nope'"),
     ('"time","Feedthrough.Float64_continuous_input"\n0,1\n1,x\n', "row 1"),

@@ -36,6 +36,7 @@ def noisy_loop(fmus, std):
     return system
 
 
+@pytest.mark.slow
 def test_a_step_pinned_at_min_step_is_said_once_with_the_variable_and_the_run_goes_on(fmus):
     with pytest.warns(cosim.MinStepWarning) as said:
         res = cosim.simulate(noisy_loop(fmus, 1e-3), **TIGHT)
@@ -68,6 +69,7 @@ def test_at_min_step_is_checked_by_name(fmus):
         cosim.simulate(noisy_loop(fmus, 1e-3), at_min_step="go", **TIGHT)
 
 
+@pytest.mark.slow
 def test_progress_comes_every_progress_steps_steps_with_the_steps(fmus, monkeypatch):
     monkeypatch.setattr(cosim.simulation, "PROGRESS_STEPS", 3)   # 1 % of this run is 5 steps
     calls = []
@@ -94,6 +96,7 @@ def noisy_ssp(fmus, tmp_path):
     return save_ssp(noisy_loop(fmus, 1e-3), tmp_path / "Noisy.ssp")
 
 
+@pytest.mark.slow
 def test_cli_says_the_pinned_step_once_without_verbose_and_stops_with_at_min_step_stop(noisy_ssp, tmp_path):
     proc = _cli("simulate", str(noisy_ssp), *_options(), "--output-file", "out.csv", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
@@ -132,6 +135,7 @@ def _on_a_terminal(args, cwd):
     return os.waitstatus_to_exitcode(status), out.decode()
 
 
+@pytest.mark.slow
 def test_on_a_terminal_the_bar_shows_t_and_steps_per_second_and_the_warning_once(noisy_ssp, tmp_path):
     code, out = _on_a_terminal(["-v", "simulate", str(noisy_ssp), *_options()], tmp_path)
     assert code == 0, out

@@ -190,6 +190,7 @@ def test_cli_simulate_a_single_fmu_writes_fmpys_columns(tmp_path):
     assert max_difference(ours, theirs) <= TOL
 
 
+@pytest.mark.slow
 def test_cli_info_lists_variables_and_the_experiment():
     proc = cosim_cli("info", REF / "BouncingBall.fmu")
     assert proc.returncode == 0, proc.stderr
@@ -205,6 +206,7 @@ def test_cli_info_lists_variables_and_the_experiment():
     assert re.search(r"step 0\.004 \(none declared: fmpy's auto_interval", proc.stdout), proc.stdout
 
 
+@pytest.mark.slow
 def test_cli_validate_a_single_fmu_and_a_broken_one(tmp_path):
     proc = cosim_cli("validate", REF / "Dahlquist.fmu")
     assert proc.returncode == 0 and proc.stdout.startswith("valid: Dahlquist.fmu"), proc.stdout + proc.stderr

@@ -31,6 +31,7 @@ def same(a, b):
         np.testing.assert_array_equal(a[name], b[name], err_msg=name)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kw", [{"step_size": 1e-3}, {"step_size": 1e-3, "output_interval": 0.01},
                                 {"step_size": 3e-3, "method": "jacobi", "record": ["reactor.u"]}])
 def test_stepping_by_hand_equals_simulate_bit_for_bit(fmus, kw):
@@ -114,6 +115,7 @@ def test_a_restored_state_continues_bit_for_bit_with_fixture_fmus(fixture_fmus):
         same(sim.result().values, want.values)
 
 
+@pytest.mark.slow
 def test_variable_step_by_hand_equals_simulate(fixture_fmus):
     kw = dict(variable_step=True, rtol=1e-3, atol=1e-6)
     want = cosim.simulate(loop_system(fixture_fmus), **kw)
@@ -242,6 +244,7 @@ def test_set_checks_integer_and_boolean_values_of_the_types_fixture(fixture_fmus
                     sim.set(f"types.{settable[typ]}", bad)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("t, words", [(True, "True"), (False, "False"), ("0.5", "'0.5'"),
                                       (float("nan"), "nan"), (float("inf"), "inf"),
                                       (0.1, "0.1 is not a time from the current 0.2"),
@@ -285,6 +288,7 @@ def test_restoring_an_earlier_then_a_later_state_keeps_each_timeline(fmus, kw):
     assert len(want) == (101 if "output_interval" not in kw else 51)
 
 
+@pytest.mark.slow
 def test_restoring_states_keeps_each_timeline_in_variable_step_mode(fixture_fmus):
     kw = dict(variable_step=True, rtol=1e-3, atol=1e-6)
     with cosim.Simulation(loop_system(fixture_fmus), **kw) as sim:

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 from fmpy.util import read_csv
 
 import cosim
@@ -72,6 +73,7 @@ def _cli(*args, cwd):
     return subprocess.run([sys.executable, "-m", "cosim", *args], capture_output=True, text=True, cwd=cwd)
 
 
+@pytest.mark.slow
 def test_cli_variable_step_options_pass_through(tmp_path):
     proc = _cli("simulate", str(DAHLQUIST), "--stop-time", "10", "--variable-step", "--rtol", "0.01", "--atol", "0.001",
                 "--min-step", "0.01", "--max-step", "0.5", "--output-interval", "0.5",

@@ -9,6 +9,7 @@ import sys
 import tomllib
 from pathlib import Path
 
+import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 NAMES = {"cosim": "cosim", "cstr_sfl": "fmu_src/cstr_sfl", "cstr_cosim": "build_scripts/cstr_cosim"}
@@ -41,6 +42,7 @@ def test_no_fence_and_no_second_name():
                     assert getattr(call, "id", None) != "ImportError", f"{path}:{node.lineno}"
 
 
+@pytest.mark.slow
 def test_every_module_imports_under_its_one_name_and_shares_its_classes():
     """Every module of the three packages, the FMUs' model scripts (reactor_model, ...) among
     them, imports under its one name (in a new process, from the repository root, as the tests

@@ -62,6 +62,7 @@ def built(tmp_path_factory):
     return folder
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("index", range(len(SNIPPETS)),
                          ids=[f"{p}-{i}" for i, (p, _) in enumerate(SNIPPETS)])
 def test_snippet_runs_as_printed(built, index):
@@ -71,6 +72,7 @@ def test_snippet_runs_as_printed(built, index):
     assert proc.returncode == 0, f"{page}, snippet {index}:\n{snippet}\n{proc.stderr}"
 
 
+@pytest.mark.slow
 def test_the_printed_comment_of_the_master_snippet_is_what_it_prints(built):
     snippet = next(s for _, s in SNIPPETS if "print(res.status, res.message)" in s)
     promised = re.search(r"print\(res.status, res.message\)\s+# (.*)", snippet).group(1).strip()

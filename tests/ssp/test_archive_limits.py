@@ -129,6 +129,7 @@ def test_an_ssd_bomb_is_refused_by_name_before_it_is_read(tmp_path, private_tmp)
     assert list(private_tmp.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_an_entry_whose_header_lies_about_its_size_is_refused_with_bounded_reading(tmp_path, private_tmp):
     liar = tmp_path / "liar.ssp"
     liar.write_bytes(_lying("SystemStructure.ssd", b"\0" * BIG, 1000))
@@ -143,6 +144,7 @@ def test_an_entry_whose_header_lies_about_its_size_is_refused_with_bounded_readi
     assert list(private_tmp.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_an_fmu_inside_an_ssp_is_read_within_the_limits_too(tmp_path, private_tmp):
     inner = _zip(tmp_path / "Big.fmu", _fmu_entries(REF / "Feedthrough.fmu", [("resources/big.bin", b"\0" * BIG)]))
     ssp = _zip(tmp_path / "nested.ssp", [("SystemStructure.ssd", SSD.format(name="f", fmu="Big.fmu")),
@@ -162,6 +164,7 @@ def test_an_fmu_inside_an_ssp_is_read_within_the_limits_too(tmp_path, private_tm
     assert list(private_tmp.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_an_fmu_over_the_limits_is_refused_by_name(tmp_path, private_tmp):
     big_md = _zip(tmp_path / "Md.fmu", _fmu_entries(
         REF / "BouncingBall.fmu",
@@ -186,6 +189,7 @@ def test_an_fmu_over_the_limits_is_refused_by_name(tmp_path, private_tmp):
     assert list(private_tmp.iterdir()) == []
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("value", ["0", "-1", "1X", "1.5M", ""])
 def test_a_bad_limit_option_is_a_usage_error(tmp_path, value):
     code, err = cosim_cli("validate", REF / "BouncingBall.fmu", "--max-entry-bytes", value, cwd=tmp_path)
