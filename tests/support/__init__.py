@@ -2,7 +2,8 @@
 pyproject's pytest ``pythonpath`` puts tests/ on sys.path.
 
 - fmi_helpers: a real FMU opened with fmpy's FMU2Slave, its log captured;
-- guard_harness, guard3_harness: raw ctypes hosts of the FMI 2.0 and FMI 3.0 guards; guard_api:
+- guard_harness, guard3_harness: raw ctypes hosts of the FMI 2.0 and FMI 3.0 guards (what they share:
+  raw_fmu); guard_api:
   one interface over both (and PROBES, the per-FMU probes of the rule tests);
 - state_envelope: the guards' header of a serialized FMU state, for crafted states;
 - c_hosts: the C hosts of tests/c_host as fixtures (fmu_host, c_host3; tests/conftest.py registers them);

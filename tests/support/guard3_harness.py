@@ -3,13 +3,10 @@
 nothing of fmpy's checking in between. The FMI 3.0 counterpart of guard_harness.py."""
 import ctypes
 import math
-import shutil
-import tempfile
-import zipfile
 from ctypes import (CFUNCTYPE, POINTER, byref, c_bool, c_char_p, c_double, c_int, c_int32, c_size_t,
                     c_uint, c_void_p)
-from pathlib import Path
-from xml.etree import ElementTree as ET
+
+from support.raw_fmu import RawFmu, RawInstance
 
 OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 LOGGER = CFUNCTYPE(None, c_void_p, c_int, c_char_p, c_char_p)
@@ -17,22 +14,17 @@ TYPES = ("Float32", "Float64", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UIn
          "Boolean", "String")
 
 
-class Fmu:
+class Fmu(RawFmu):
     """One extracted FMI 3.0 FMU with its library loaded, and helpers to make instances."""
+    prefix, platform, token_attribute = "guard3_test_", "x86_64-linux", "instantiationToken"
+
+    @staticmethod
+    def type_of(sv):
+        return sv.tag
 
     def __init__(self, path):
-        self.dir = Path(tempfile.mkdtemp(prefix="guard3_test_"))
-        with zipfile.ZipFile(path) as z:
-            z.extractall(self.dir)
-        root = ET.parse(self.dir / "modelDescription.xml").getroot()
-        self.token = self.guid = root.get("instantiationToken")
-        self.id = root.find("CoSimulation").get("modelIdentifier")
-        self.vars = {}
-        for sv in root.find("ModelVariables"):
-            self.vars[sv.get("name")] = (int(sv.get("valueReference")), sv.tag,
-                                         sv.get("causality", "local"), sv.get("variability"))
-        self.lib = ctypes.PyDLL(str(self.dir / "binaries" / "x86_64-linux" / f"{self.id}.so"))
-        self.log = []
+        super().__init__(path)
+        self.token = self.guid
         self._logger = LOGGER(lambda env, status, cat, msg: self.log.append(
             (status, (msg or b"").decode("utf-8", "replace"))))
         f = self.lib
@@ -109,17 +101,8 @@ class Fmu:
         assert c, self.log
         return Instance(self, c)
 
-    def close(self):
-        shutil.rmtree(self.dir, ignore_errors=True)
 
-
-class Instance:
-    def __init__(self, fmu, c):
-        self.fmu, self.c, self.f = fmu, c, fmu.lib
-
-    def vr(self, name):
-        return self.fmu.vars[name][0]
-
+class Instance(RawInstance):
     def _vrs(self, names):
         return (c_uint * len(names))(*[self.vr(n) if isinstance(n, str) else n for n in names])
 

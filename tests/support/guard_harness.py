@@ -1,13 +1,10 @@
 """A raw FMI 2.0 host over ctypes for the guard tests: every function with explicit
 arguments, the log captured, nothing of fmpy's checking in between."""
 import ctypes
-import shutil
-import tempfile
-import zipfile
 from ctypes import (CFUNCTYPE, POINTER, Structure, byref, c_char_p, c_double, c_int, c_size_t,
                     c_uint, c_void_p)
-from pathlib import Path
-from xml.etree import ElementTree as ET
+
+from support.raw_fmu import RawFmu, RawInstance
 
 LOGGER = CFUNCTYPE(None, c_void_p, c_char_p, c_int, c_char_p, c_char_p)
 ALLOC = CFUNCTYPE(c_void_p, c_size_t, c_size_t)
@@ -24,22 +21,12 @@ class Callbacks(Structure):
                 ("stepFinished", c_void_p), ("componentEnvironment", c_void_p)]
 
 
-class Fmu:
+class Fmu(RawFmu):
     """One extracted FMU with its library loaded, and helpers to make instances."""
+    prefix = "guard_test_"
 
     def __init__(self, path):
-        self.dir = Path(tempfile.mkdtemp(prefix="guard_test_"))
-        with zipfile.ZipFile(path) as z:
-            z.extractall(self.dir)
-        root = ET.parse(self.dir / "modelDescription.xml").getroot()
-        self.guid = root.get("guid")
-        self.id = root.find("CoSimulation").get("modelIdentifier")
-        self.vars = {}
-        for sv in root.find("ModelVariables"):
-            self.vars[sv.get("name")] = (int(sv.get("valueReference")), sv[0].tag,
-                                         sv.get("causality", "local"), sv.get("variability"))
-        self.lib = ctypes.PyDLL(str(self.dir / "binaries" / "linux64" / f"{self.id}.so"))
-        self.log = []
+        super().__init__(path)
         self._logger = LOGGER(lambda env, name, status, cat, msg: self.log.append(
             (status, (msg or b"").decode("utf-8", "replace"))))
         self.callbacks = Callbacks(self._logger, ALLOC(_libc.calloc), FREE(_libc.free), None, None)
@@ -76,17 +63,8 @@ class Fmu:
         assert c, self.log
         return Instance(self, c)
 
-    def close(self):
-        shutil.rmtree(self.dir, ignore_errors=True)
 
-
-class Instance:
-    def __init__(self, fmu, c):
-        self.fmu, self.c, self.f = fmu, c, fmu.lib
-
-    def vr(self, name):
-        return self.fmu.vars[name][0]
-
+class Instance(RawInstance):
     def get_real(self, *names):
         vrs = (c_uint * len(names))(*[self.vr(n) for n in names])
         out = (c_double * len(names))()
