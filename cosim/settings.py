@@ -38,7 +38,7 @@ MAX_MEMORY = 4 * 1024**3  # default budget (bytes) for the recorded rows and the
 # defaults to the system's step, so that a default variable-step run never takes more steps than
 # the fixed-step default. WHERE THEY COME FROM: tuned on the CSTR paper's case 2 (10 s; 695 steps,
 # error 5.8e-4 against the closed form, where the fixed h = 1e-3 takes 10,000 steps for 1.16e-3).
-# Measured again on generic systems (`python tests/variable_step_defaults.py`, docs/master.md),
+# Measured again on generic systems (`python tests/support/variable_step_defaults.py`, docs/master.md),
 # rtol = atol in {0.03, 1e-2, 3e-3, 1e-3, 1e-4}, and kept:
 # * Dahlquist x' = -x as a loop of two FMUs (the fixtures Integrator, Gain), 10 s, against exp(-t):
 #   with min_step free the error is about tol/10 and the steps about 2/tol (0.03: 72 steps,
