@@ -2,6 +2,7 @@
 FMUs (tests/fixtures); the C hosts (tests/c_host, support/c_hosts.py). The tests are in folders by
 subject (master, ssp, fmus, guard, app, hosts, project), their helpers in the package
 ``support`` (tests/ is on sys.path: pyproject's pytest ``pythonpath``)."""
+
 import shutil
 from pathlib import Path
 
@@ -9,7 +10,7 @@ import pytest
 
 from cstr_cosim.fmu_build.build import FmuSpec, build_all, build_spec
 
-pytest_plugins = ["support.c_hosts"]     # the fixtures fmu_host, c_host3
+pytest_plugins = ["support.c_hosts"]  # the fixtures fmu_host, c_host3
 
 
 @pytest.fixture(scope="session")
@@ -35,8 +36,13 @@ def fixture_fmus(tmp_path_factory):
     out = {}
     for name in ("Integrator", "Gain", "Faulty", "Types"):
         lower = name.lower()
-        spec = FmuSpec(name, f"cosim_fixture_{lower}_slave.py", f"cosim_fixture_{lower}_lib",
-                       source_dir=FIXTURES, equations=f"<p>test fixture {name}</p>")
+        spec = FmuSpec(
+            name,
+            f"cosim_fixture_{lower}_slave.py",
+            f"cosim_fixture_{lower}_lib",
+            source_dir=FIXTURES,
+            equations=f"<p>test fixture {name}</p>",
+        )
         out[name] = build_spec(spec, dest)
     return out
 
@@ -59,13 +65,15 @@ def stair_fmu(tmp_path_factory):
     with fmi2Terminated), built with the system C compiler."""
     import subprocess
     import zipfile
+
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         pytest.skip("no C compiler")
     root = tmp_path_factory.mktemp("stair")
     so = root / "Stair.so"
-    subprocess.run([cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-o", str(so),
-                    str(C_STAIR / "stair.c")], check=True)
+    subprocess.run(
+        [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-o", str(so), str(C_STAIR / "stair.c")], check=True
+    )
     fmu = root / "Stair.fmu"
     with zipfile.ZipFile(fmu, "w") as z:
         z.write(C_STAIR / "modelDescription.xml", "modelDescription.xml")

@@ -5,6 +5,7 @@ study) and compared byte for byte with what is committed: the case traces, the s
 table, summary and section, and report.md. Every CSV the project writes (the committed
 ones and the fresh ones) must parse: each column is numbers throughout, or one of the
 known text columns (issue 14)."""
+
 import csv
 import math
 import shutil
@@ -18,14 +19,26 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 COMMITTED = ROOT / "artifacts"
 CHEAP_STUDY = "step_size"
-TEXT_COLUMNS = {"status", "error", "experiment.method", "controller.law", "plant.model_form",
-                "controller.model_form", "reference.kind"}
+TEXT_COLUMNS = {
+    "status",
+    "error",
+    "experiment.method",
+    "controller.law",
+    "plant.model_form",
+    "controller.model_form",
+    "reference.kind",
+}
 BOOLEAN_COLUMNS = {"stable"}
 
 
 def cstr(*args, artifacts):
-    proc = subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(artifacts), *args],
-                          capture_output=True, text=True, timeout=1800, cwd=ROOT)
+    proc = subprocess.run(
+        [sys.executable, "-m", "cstr_cosim", "--artifacts", str(artifacts), *args],
+        capture_output=True,
+        text=True,
+        timeout=1800,
+        cwd=ROOT,
+    )
     assert proc.returncode == 0, proc.stderr
     return proc
 
@@ -45,8 +58,7 @@ def rebuilt(tmp_path_factory):
 @pytest.mark.slow
 @pytest.mark.parametrize("case", ["case1", "case2"])
 def test_committed_case_traces_are_what_head_computes(rebuilt, case):
-    assert (rebuilt / "results" / f"{case}.csv").read_bytes() == \
-        (COMMITTED / "reference" / f"{case}.csv").read_bytes()
+    assert (rebuilt / "results" / f"{case}.csv").read_bytes() == (COMMITTED / "reference" / f"{case}.csv").read_bytes()
 
 
 # Every number is computed in plain floats (the FMUs, both references, the metrics, the study
@@ -60,6 +72,7 @@ def pinned_versions_differ():
     """``[(package, pinned, installed)]`` for the packages the artifacts depend on whose
     installed version is not the one in .ci/constraints.txt."""
     from importlib import metadata
+
     pins = {}
     for line in CONSTRAINTS.read_text().splitlines():
         name, sep, version = line.split("#")[0].strip().partition("==")
@@ -80,8 +93,10 @@ def pinned_versions_differ():
 def pinned():
     differ = pinned_versions_differ()
     if differ:
-        pytest.skip("not the versions the artifacts were made with (install with -c .ci/constraints.txt): "
-                    + ", ".join(f"{n} {i} (pinned {p})" for n, p, i in differ))
+        pytest.skip(
+            "not the versions the artifacts were made with (install with -c .ci/constraints.txt): "
+            + ", ".join(f"{n} {i} (pinned {p})" for n, p, i in differ)
+        )
 
 
 def test_the_constraints_pin_every_package_the_artifacts_depend_on():
@@ -140,7 +155,7 @@ def check_table(path):
             continue
         for i, cell in enumerate(cells):
             if cell == "":
-                continue                         # a metric of a failed run
+                continue  # a metric of a failed run
             try:
                 float(cell)
             except ValueError:
@@ -174,16 +189,18 @@ README = (ROOT / "README.md").read_text()
 
 def _summary(study):
     import json
+
     return json.loads((COMMITTED / "studies" / study / "summary.json").read_text())["figures"][0]["groups"]
 
 
 def test_the_readme_numbers_are_the_measured_ones(rebuilt):
     import json
+
     case1 = json.loads((rebuilt / "results" / "case1.json").read_text())["metrics"]
     assert f"case 1's w2 settles at t = {case1['settling_time']['w2']:.4g}" in README
     assert f"w1 at {case1['settling_time']['w1']:.4g}" in README
     mismatch = _summary("mismatch")
-    by_k0 = {k: v["max_abs"] for k, v in mismatch.items()}            # groups by k0's value
+    by_k0 = {k: v["max_abs"] for k, v in mismatch.items()}  # groups by k0's value
     assert f"largest offset of w2 {by_k0['0']:.3g} without integral action" in README
     assert f"{by_k0['-11']:.3g} with it (k0 = -11" in README
     steps = _summary("step_size")
@@ -192,7 +209,7 @@ def test_the_readme_numbers_are_the_measured_ones(rebuilt):
     assert "Jacobi loses stability from h = 0.3125" in README and 0.3125 in firsts
     sat = _summary("saturation_noise")
     iae = {k: v["iae"] for k, v in sat.items()}
-    limited, free = iae["1"], iae["inf"]                             # groups by u_max
+    limited, free = iae["1"], iae["inf"]  # groups by u_max
     assert f"raise IAE by {round(100 * (limited['at_min_x'] / free['at_min_x'] - 1))} %" in README
     assert max(v["max"] / v["min"] - 1 for v in iae.values()) < 0.03 and "changes IAE by < 3 %" in README
     setpoint = _summary("setpoint")

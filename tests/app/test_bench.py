@@ -1,5 +1,6 @@
 """The benchmark command runs and reports every figure (targets are checked in the
 benchmark itself, never here: timings on these machines are noisy) (issue 7)."""
+
 import json
 import subprocess
 import sys
@@ -12,14 +13,35 @@ ROOT = Path(__file__).resolve().parents[2]
 
 @pytest.mark.slow
 def test_bench_command_writes_every_figure(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(tmp_path), "bench",
-                           "--repeats", "1", "--sweep-runs", "4", "--memory-steps", "20000"],
-                          capture_output=True, text=True,
-                          timeout=900, cwd=ROOT)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cstr_cosim",
+            "--artifacts",
+            str(tmp_path),
+            "bench",
+            "--repeats",
+            "1",
+            "--sweep-runs",
+            "4",
+            "--memory-steps",
+            "20000",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        cwd=ROOT,
+    )
     assert proc.returncode == 0, proc.stderr
     doc = json.loads((tmp_path / "bench" / "bench.json").read_text())
-    for key in ("master_over_floor", "speedup_vs_simulate_ssp", "sweep_efficiency_2_workers",
-                "instances_128_over_8", "run_all_over_cosim"):
+    for key in (
+        "master_over_floor",
+        "speedup_vs_simulate_ssp",
+        "sweep_efficiency_2_workers",
+        "instances_128_over_8",
+        "run_all_over_cosim",
+    ):
         assert isinstance(doc[key], float) and doc[key] > 0, key
     assert isinstance(doc["memory_over_budget"], float) and doc["memory_over_budget"] < 1.0
     assert set(doc["memory"]) == {"memory", "output_file", "output_interval"}
@@ -38,18 +60,32 @@ def test_bench_command_writes_every_figure(tmp_path):
 
 def test_missed_targets_are_named():
     from cstr_cosim.bench import TARGETS, missed
-    good = {k: (v * 0.5 if k != "speedup_vs_simulate_ssp" and k != "sweep_efficiency_2_workers" else v * 2)
-            for k, v in TARGETS.items()}
+
+    good = {
+        k: (v * 0.5 if k != "speedup_vs_simulate_ssp" and k != "sweep_efficiency_2_workers" else v * 2)
+        for k, v in TARGETS.items()
+    }
     assert missed(good) == []
     bad = dict(good, master_over_floor=2.0, speedup_vs_simulate_ssp=1.0)
     assert [line.split(":")[0] for line in missed(bad)] == ["master_over_floor", "speedup_vs_simulate_ssp"]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("args,words", [(["--repeats", "0"], "--repeats"), (["--sweep-runs", "0"], "--sweep-runs"),
-                                        (["--memory-steps", "10"], "--memory-steps")])
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["--repeats", "0"], "--repeats"),
+        (["--sweep-runs", "0"], "--sweep-runs"),
+        (["--memory-steps", "10"], "--memory-steps"),
+    ],
+)
 def test_bench_options_out_of_range_are_one_line_errors(tmp_path, args, words):
-    proc = subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(tmp_path), "bench", *args],
-                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+    proc = subprocess.run(
+        [sys.executable, "-m", "cstr_cosim", "--artifacts", str(tmp_path), "bench", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
     assert proc.returncode == 2 and words in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
-    assert not (tmp_path / "bench").exists()                   # refused before any work
+    assert not (tmp_path / "bench").exists()  # refused before any work

@@ -1,6 +1,7 @@
 """A case's outputs are one set (CSVs, JSON, figures replaced together only when
 all are complete); a later success removes the case's stale ``.incomplete.csv``; every case
 file is validated, with the file and the key named, before anything runs (issue 14)."""
+
 import json
 import subprocess
 import sys
@@ -30,8 +31,13 @@ FAILING_VARIANT = GOOD.replace("k1 = -6.0, k2 = -5.0", "u_min = -0.1, u_max = 0.
 
 
 def cli(*args, artifacts, cwd=ROOT):
-    return subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(artifacts), *args],
-                          capture_output=True, text=True, timeout=600, cwd=cwd)
+    return subprocess.run(
+        [sys.executable, "-m", "cstr_cosim", "--artifacts", str(artifacts), *args],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=cwd,
+    )
 
 
 def _set(artifacts, name):
@@ -46,25 +52,30 @@ def test_a_failed_rerun_leaves_the_previous_set_and_a_success_removes_incomplete
     case.write_text(GOOD.format(w2_0=0.1))
     assert cli("run", str(case), artifacts=artifacts).returncode == 0
     before = _set(artifacts, "two")
-    assert set(before) == {"results/two.csv", "results/two__fast.csv", "results/two.json",
-                           "figures/two_states.png", "figures/two_input.png"}
+    assert set(before) == {
+        "results/two.csv",
+        "results/two__fast.csv",
+        "results/two.json",
+        "figures/two_states.png",
+        "figures/two_input.png",
+    }
 
-    case.write_text(FAILING_VARIANT)                  # the main run is fine, the variant fails
+    case.write_text(FAILING_VARIANT)  # the main run is fine, the variant fails
     proc = cli("run", str(case), artifacts=artifacts)
     assert proc.returncode == 1 and "blew up" in proc.stderr, proc.stderr
     after = _set(artifacts, "two")
-    incomplete = after.pop("results/two__fast.incomplete.csv")   # the failing run's rows
+    incomplete = after.pop("results/two__fast.incomplete.csv")  # the failing run's rows
     assert incomplete.startswith(b'"time"') or incomplete.startswith(b"time")
     # the main run of the failed set finished: its rows are kept too, apart from the old set
     assert after.pop("results/two.incomplete.csv") == before["results/two.csv"]
-    assert after == before                            # the old set, byte for byte, nothing mixed in
+    assert after == before  # the old set, byte for byte, nothing mixed in
     assert [p.name for p in artifacts.iterdir() if "staging" in p.name] == []
 
     case.write_text(GOOD.format(w2_0=0.2))
     assert cli("run", str(case), artifacts=artifacts).returncode == 0
     final = _set(artifacts, "two")
-    assert set(final) == set(before)                  # the stale incomplete file is gone
-    assert final["results/two.csv"] == before["results/two.csv"]          # same main run
+    assert set(final) == set(before)  # the stale incomplete file is gone
+    assert final["results/two.csv"] == before["results/two.csv"]  # same main run
     assert final["results/two__fast.csv"] != before["results/two__fast.csv"]  # new w0
 
 
@@ -90,22 +101,25 @@ k2 = -3.0
 """
 
 
-@pytest.mark.parametrize("extra,key,words", [
-    ('[experiment]\noutput_interval = 0.015\n', "experiment.output_interval", "multiple of experiment.step_size"),
-    ('[experiment]\noutput_interval = 0.001\n', "experiment.output_interval", "multiple"),
-    ('[reference]\nkind = "smooth"\nduration = -1.0\n', "reference.duration", "-1.0"),
-    ('[reference]\nkind = "step"\nt_start = inf\n', "reference.t_start", "inf"),
-    ('[[claims]]\ntext = "x"\nmetric = "settling.w2"\n', "claims[0].metric", "settling_time.w2"),
-    ('[[claims]]\ntext = "x"\nmetric = "iae"\nmin = 2.0\nmax = 1.0\n', "claims[0]", "min"),
-    ('[variants."a b"]\ncontroller = { k0 = -1.0 }\n', "variants.a b", "variant name"),
-    ('[variants.v]\nplant = { w0 = [1.0] }\n', "variants.v.plant.w0", "two finite numbers"),
-    ('[variants.v]\nlabel = 3\n', "variants.v.label", "expected a str"),
-    ('[variants.main]\nlabel = "x"\n', "variants.main", "variant name"),
-])
+@pytest.mark.parametrize(
+    "extra,key,words",
+    [
+        ("[experiment]\noutput_interval = 0.015\n", "experiment.output_interval", "multiple of experiment.step_size"),
+        ("[experiment]\noutput_interval = 0.001\n", "experiment.output_interval", "multiple"),
+        ('[reference]\nkind = "smooth"\nduration = -1.0\n', "reference.duration", "-1.0"),
+        ('[reference]\nkind = "step"\nt_start = inf\n', "reference.t_start", "inf"),
+        ('[[claims]]\ntext = "x"\nmetric = "settling.w2"\n', "claims[0].metric", "settling_time.w2"),
+        ('[[claims]]\ntext = "x"\nmetric = "iae"\nmin = 2.0\nmax = 1.0\n', "claims[0]", "min"),
+        ('[variants."a b"]\ncontroller = { k0 = -1.0 }\n', "variants.a b", "variant name"),
+        ("[variants.v]\nplant = { w0 = [1.0] }\n", "variants.v.plant.w0", "two finite numbers"),
+        ("[variants.v]\nlabel = 3\n", "variants.v.label", "expected a str"),
+        ('[variants.main]\nlabel = "x"\n', "variants.main", "variant name"),
+    ],
+)
 def test_case_files_are_checked_completely_when_loaded(tmp_path, extra, key, words):
     path = tmp_path / "bad.toml"
     text = BASE + extra
-    if extra.startswith("[experiment]"):             # merge into the one experiment table
+    if extra.startswith("[experiment]"):  # merge into the one experiment table
         text = BASE.replace("step_size = 0.01\n", "step_size = 0.01\n" + extra.split("\n", 1)[1])
     path.write_text(text)
     with pytest.raises(CaseError) as info:
@@ -146,6 +160,7 @@ base = "{base}"
 @pytest.mark.slow
 def test_all_regenerates_every_study_then_every_case(tmp_path, monkeypatch):
     from cstr_cosim import cases, cli, studies
+
     case = tmp_path / "tiny.toml"
     case.write_text(BASE)
     study = tmp_path / "tinystudy.toml"
@@ -176,6 +191,7 @@ def test_a_sections_defaults_are_written_once_and_agree_with_the_fmus(tmp_path, 
     value must be what the references and the metrics (Case.reference_trajectory) assume."""
     from cosim.files import model_description
     from cstr_cosim.cases import FILLED, IMPLIED
+
     path = tmp_path / "bare.toml"
     path.write_text("[experiment]\nstop_time = 1.0\nstep_size = 0.01\n[controller]\nk1 = -2.0\nk2 = -3.0\n")
     case = load_case(path)
@@ -184,13 +200,17 @@ def test_a_sections_defaults_are_written_once_and_agree_with_the_fmus(tmp_path, 
     starts = {}
     for role, name in (("reference", "Reference"), ("sensor", "Sensor"), ("controller", "Controller")):
         starts[role] = {v.name: v.start for v in model_description(fmus[name]).modelVariables}
-    fmu_side = {("reference", k) for k in ("w2d_start", "w2d_end", "t_start", "duration")} | \
-        {("sensor", "noise_std"), ("sensor", "seed"), ("controller", "k0")}
+    fmu_side = {("reference", k) for k in ("w2d_start", "w2d_end", "t_start", "duration")} | {
+        ("sensor", "noise_std"),
+        ("sensor", "seed"),
+        ("controller", "k0"),
+    }
     for section, key in sorted(fmu_side):
         assert float(starts[section][key]) == IMPLIED[section][key], (section, key)
     step = load_case(_with(path, tmp_path, '[reference]\nkind = "step"\n')).reference_trajectory()
-    assert (step.r0, step.r1, step.t_step) == tuple(IMPLIED["reference"][k]
-                                                    for k in ("w2d_start", "w2d_end", "t_start"))
+    assert (step.r0, step.r1, step.t_step) == tuple(
+        IMPLIED["reference"][k] for k in ("w2d_start", "w2d_end", "t_start")
+    )
 
 
 def _with(path, tmp_path, extra):

@@ -1,5 +1,6 @@
 """The CLI reproduces the case studies, writes complete files atomically, and
 rejects bad case files with one-line errors and exit status 2 (issue 5)."""
+
 import json
 import os
 import subprocess
@@ -21,8 +22,13 @@ GOLDEN = ROOT / "artifacts" / "reference"
 
 
 def cli(*args, artifacts, timeout=600):
-    return subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(artifacts), *args],
-                          capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+    return subprocess.run(
+        [sys.executable, "-m", "cstr_cosim", "--artifacts", str(artifacts), *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=ROOT,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -59,8 +65,7 @@ def test_paper_cases_are_within_a_bound_linear_in_h_of_the_closed_form(paper_run
     artifacts, _ = paper_run
     got = read_csv(artifacts / "results" / f"{case}.csv")
     plant = PlantParameters(1.0, 1.0)
-    cf = R.closed_form(plant, ControllerParameters(plant, *gains), (0.1, 0.1), got["time"],
-                       ConstantReference(w2d))
+    cf = R.closed_form(plant, ControllerParameters(plant, *gains), (0.1, 0.1), got["time"], ConstantReference(w2d))
     h = 1e-3
     # the ZOH error of the loop is c*h (first order, tests/master/test_exact_answers.py fits the order);
     # c measured: 1.16 for w1 in case 2 (at h = 10 ms and 1 ms alike), 0.03 in case 1
@@ -72,8 +77,17 @@ def test_json_metrics_figures_and_report(paper_run):
     artifacts, proc = paper_run
     doc = json.loads((artifacts / "results" / "case2.json").read_text())
     m = doc["metrics"]
-    for key in ("settling_time", "overshoot", "iae", "ise", "itae", "peak_abs_u", "final",
-                "max_abs_error_continuous", "max_abs_error_sampled"):
+    for key in (
+        "settling_time",
+        "overshoot",
+        "iae",
+        "ise",
+        "itae",
+        "peak_abs_u",
+        "final",
+        "max_abs_error_continuous",
+        "max_abs_error_sampled",
+    ):
         assert key in m, key
     for key in ("settling_time", "overshoot", "final", "max_abs_error_continuous", "max_abs_error_sampled"):
         assert set(m[key]) >= {"w1", "w2"}, key
@@ -85,7 +99,7 @@ def test_json_metrics_figures_and_report(paper_run):
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     report = (artifacts / "report.md").read_text()
     assert "case1" in report and "approximately 6 seconds" in report and "Errata" in report
-    assert "case2" in proc.stdout and "settle w2" in proc.stdout          # summary table
+    assert "case2" in proc.stdout and "settle w2" in proc.stdout  # summary table
     leftovers = [p for p in artifacts.rglob("*") if ".tmp" in p.name]
     assert leftovers == []
 
@@ -97,7 +111,7 @@ def test_metric_definitions():
     assert overshoot(x) == 0.0
     y = 1.0 - np.exp(-t) * np.cos(3 * t)
     assert overshoot(y) == pytest.approx(100 * np.max(y - y[-1]) / (y[-1] - y[0]), rel=1e-12)
-    assert 35 < overshoot(y) < 39                      # e^(-pi/3)*100 = 35.1 % at the first peak
+    assert 35 < overshoot(y) < 39  # e^(-pi/3)*100 = 35.1 % at the first peak
 
 
 def test_list_names_every_shipped_case(tmp_path):
@@ -112,15 +126,18 @@ GOOD = list_cases()["case1"].read_text()
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("edit,words", [
-    (lambda s: "bogus = 1\n" + s, ["bogus", "unknown key", "description"]),
-    (lambda s: s.replace("k1 = -2.0", "k1 = \"minus two\""), ["controller.k1", "expected a number"]),
-    (lambda s: s.replace("Da1 = 1.0", "Da1 = 0.0", 1), ["plant.Da1", "0.0", "> 0"]),
-    (lambda s: s.replace("k1 = -2.0", "k1 = 2.0"), ["controller.(k1, k2, k0)", "Hurwitz"]),
-    (lambda s: s.replace("w1d = 0.0", "w1d = 0.5"), ["reference.w1d", "0.5", "consistent"]),
-    (lambda s: s + "\n[fmus]\nreactor = \"missing/Reactor.fmu\"\n", ["fmus.reactor", "does not exist"]),
-    (lambda s: s.replace('law = "exact"', 'law = "pid"'), ["controller.law", "'pid'", "exact"]),
-])
+@pytest.mark.parametrize(
+    "edit,words",
+    [
+        (lambda s: "bogus = 1\n" + s, ["bogus", "unknown key", "description"]),
+        (lambda s: s.replace("k1 = -2.0", 'k1 = "minus two"'), ["controller.k1", "expected a number"]),
+        (lambda s: s.replace("Da1 = 1.0", "Da1 = 0.0", 1), ["plant.Da1", "0.0", "> 0"]),
+        (lambda s: s.replace("k1 = -2.0", "k1 = 2.0"), ["controller.(k1, k2, k0)", "Hurwitz"]),
+        (lambda s: s.replace("w1d = 0.0", "w1d = 0.5"), ["reference.w1d", "0.5", "consistent"]),
+        (lambda s: s + '\n[fmus]\nreactor = "missing/Reactor.fmu"\n', ["fmus.reactor", "does not exist"]),
+        (lambda s: s.replace('law = "exact"', 'law = "pid"'), ["controller.law", "'pid'", "exact"]),
+    ],
+)
 def test_bad_case_file_gives_one_line_error_and_exit_2(tmp_path, edit, words):
     bad = tmp_path / "bad.toml"
     bad.write_text(edit(GOOD))
@@ -133,7 +150,7 @@ def test_bad_case_file_gives_one_line_error_and_exit_2(tmp_path, edit, words):
         assert w in lines[0], (w, lines[0])
     with pytest.raises(CaseError):
         load_case(bad)
-    assert not (tmp_path / "artifacts" / "results").exists()   # nothing run, nothing written
+    assert not (tmp_path / "artifacts" / "results").exists()  # nothing run, nothing written
 
 
 BLOWUP = """description = "plant escapes: w2 = -5 with |u| <= 0.1"
@@ -157,7 +174,7 @@ def test_failing_fmu_exits_nonzero_and_keeps_finished_cases(tmp_path):
     artifacts = tmp_path / "artifacts"
     proc = cli("run", "case1", str(case), artifacts=artifacts)
     assert proc.returncode == 1
-    errors = without_progress(proc.stderr)         # (progress lines come on a slow machine)
+    errors = without_progress(proc.stderr)  # (progress lines come on a slow machine)
     assert len(errors) == 1 and "blew up" in errors[0], proc.stderr
     assert "reactor" in proc.stderr and "fmi2DoStep" in proc.stderr
     done = read_csv(artifacts / "results" / "case1.csv")
@@ -177,20 +194,33 @@ def test_ctrl_c_exits_nonzero_and_keeps_finished_cases(tmp_path):
     figures of the cases before - never a signal after a watched folder appeared, which a
     loaded machine could miss (the run over) or reach late."""
     artifacts = tmp_path / "artifacts"
-    env = dict(os.environ, COSIM_TEST_SIGNAL_AT="mkdir:.mismatch.staging.",
-               PYTHONPATH=os.pathsep.join([str(ROOT / "tests" / "fixtures" / "signal_at")]
-                                          + [p for p in [os.environ.get("PYTHONPATH")] if p]))
-    proc = subprocess.Popen([sys.executable, "-m", "cstr_cosim", "--artifacts", str(artifacts), "run",
-                             "case1", "case2", "mismatch"], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)
+    env = dict(
+        os.environ,
+        COSIM_TEST_SIGNAL_AT="mkdir:.mismatch.staging.",
+        PYTHONPATH=os.pathsep.join(
+            [str(ROOT / "tests" / "fixtures" / "signal_at")] + [p for p in [os.environ.get("PYTHONPATH")] if p]
+        ),
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cstr_cosim", "--artifacts", str(artifacts), "run", "case1", "case2", "mismatch"],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     out, err = proc.communicate(timeout=600)
     assert proc.returncode == 130, err
     assert "interrupted" in err and len(without_progress(err)) == 1, err
     assert not (artifacts / "results" / "mismatch.json").exists()
     assert not list((artifacts / "figures").glob("mismatch_*")) if (artifacts / "figures").exists() else True
-    for case in ("case1", "case2"):                   # each finished case: its whole set or nothing
-        files = [artifacts / "results" / f"{case}.csv", artifacts / "results" / f"{case}.json",
-                 artifacts / "figures" / f"{case}_states.png", artifacts / "figures" / f"{case}_input.png"]
+    for case in ("case1", "case2"):  # each finished case: its whole set or nothing
+        files = [
+            artifacts / "results" / f"{case}.csv",
+            artifacts / "results" / f"{case}.json",
+            artifacts / "figures" / f"{case}_states.png",
+            artifacts / "figures" / f"{case}_input.png",
+        ]
         assert len({f.exists() for f in files}) == 1, case
         if files[0].exists():
             assert len(read_csv(files[0])) == 10001

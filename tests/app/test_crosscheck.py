@@ -2,6 +2,7 @@
 references are right (fmpy re-simulates them; exact answers for the Reactor and the
 Controller), the importer's passed/failed/rejected decisions are right, bad DIRs are one
 line and exit status 2."""
+
 import shutil
 import zipfile
 import subprocess
@@ -18,12 +19,17 @@ FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "reference-fmi2"
 pytestmark = pytest.mark.filterwarnings("ignore:Please import:DeprecationWarning")  # fmpy's scipy import
 VERSION = __import__("cosim.console", fromlist=["package_version"]).package_version("cstr_cosim")
 OURS = ("Reactor", "Controller", "Reference")
-EXPECTED = {("cstr-cosim", "Reactor"): "passed", ("cstr-cosim", "Controller"): "passed",   # their _in.csv applied
-            ("cstr-cosim", "Reference"): "passed",
-            ("Reference-FMUs", "BouncingBall"): "passed", ("Reference-FMUs", "Dahlquist"): "passed",
-            ("Reference-FMUs", "Feedthrough"): "passed", ("Reference-FMUs", "Resource"): "passed",
-            ("Reference-FMUs", "Stair"): "passed",    # its row at t = 9 (issue 19 item 6)
-            ("Reference-FMUs", "VanDerPol"): "passed"}
+EXPECTED = {
+    ("cstr-cosim", "Reactor"): "passed",
+    ("cstr-cosim", "Controller"): "passed",  # their _in.csv applied
+    ("cstr-cosim", "Reference"): "passed",
+    ("Reference-FMUs", "BouncingBall"): "passed",
+    ("Reference-FMUs", "Dahlquist"): "passed",
+    ("Reference-FMUs", "Feedthrough"): "passed",
+    ("Reference-FMUs", "Resource"): "passed",
+    ("Reference-FMUs", "Stair"): "passed",  # its row at t = 9 (issue 19 item 6)
+    ("Reference-FMUs", "VanDerPol"): "passed",
+}
 
 
 @pytest.fixture(scope="module")
@@ -35,9 +41,22 @@ def artifacts(tmp_path_factory):
 def tree(tmp_path_factory, artifacts):
     """The command run as a user runs it; ``(DIR, completed process)``."""
     root = tmp_path_factory.mktemp("xc") / "tree"
-    proc = subprocess.run([sys.executable, "-m", "cstr_cosim", "crosscheck", str(root),
-                           "--artifacts", str(artifacts), "--reference-fmus", str(FIXTURES), "-q"],
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cstr_cosim",
+            "crosscheck",
+            str(root),
+            "--artifacts",
+            str(artifacts),
+            "--reference-fmus",
+            str(FIXTURES),
+            "-q",
+        ],
+        capture_output=True,
+        text=True,
+    )
     return root, proc
 
 
@@ -52,6 +71,7 @@ def outcome_files(result):
 @pytest.mark.slow
 def test_command_exits_0_and_fmpy_validator_finds_no_problem(tree):
     from fmpy.cross_check.validate_vendor_repo import validate_repo
+
     root, proc = tree
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr == ""
@@ -71,6 +91,7 @@ def test_validator_reports_a_broken_tree(tree, tmp_path):
     FMU, an .opt without RelTol, a 'passed' result whose run misses the stop time (the passed
     results of the Reactor and the Controller are checked against those broken files too)."""
     from fmpy.cross_check.validate_vendor_repo import validate_repo
+
     root = tmp_path / "broken"
     shutil.copytree(tree[0], root)
     ref = ours(root, "Reactor") / "Reactor_ref.csv"
@@ -78,7 +99,7 @@ def test_validator_reports_a_broken_tree(tree, tmp_path):
     opt = ours(root, "Controller") / "Controller_ref.opt"
     opt.write_text("".join(line for line in opt.read_text().splitlines(True) if not line.startswith("RelTol")))
     stair = xc.result_dir(root, VERSION, "Reference-FMUs", xc.REFERENCE_FMUS_VERSION) / "Stair"
-    out = stair / "Stair_out.csv"                  # drop its row at t = 9: it ends at 8.8
+    out = stair / "Stair_out.csv"  # drop its row at t = 9: it ends at 8.8
     out.write_text("".join(out.read_text().splitlines(True)[:-1]))
     _, _, problems = validate_repo(str(root))
     text = "\n".join(problems)
@@ -92,6 +113,7 @@ def test_validator_reports_a_broken_tree(tree, tmp_path):
 def test_references_follow_the_rules(tree):
     from fmpy import read_model_description
     from fmpy.util import read_ref_opt_file
+
     root, _ = tree
     for name in OURS:
         folder = ours(root, name)
@@ -105,8 +127,9 @@ def test_references_follow_the_rules(tree):
         assert lines[0] == ",".join(f'"{n}"' for n in ["time"] + outputs)
         assert lines[1].startswith("0.0,") and lines[-1].startswith("10.0,") and len(lines) == 502
         if inputs:
-            assert (folder / f"{name}_in.csv").read_text().splitlines()[0] == \
-                ",".join(f'"{n}"' for n in ["time"] + inputs)
+            assert (folder / f"{name}_in.csv").read_text().splitlines()[0] == ",".join(
+                f'"{n}"' for n in ["time"] + inputs
+            )
         assert "\n#" not in (folder / f"{name}_ref.csv").read_text()
 
 
@@ -118,13 +141,18 @@ def _resimulate(folder, name):
     """The model run by fmpy.simulate_fmu, another importer, from the files alone."""
     from fmpy import simulate_fmu
     from fmpy.util import read_ref_opt_file
+
     opt = read_ref_opt_file(str(folder / f"{name}_ref.opt"))
     ref = _read(folder / f"{name}_ref.csv")
     inputs = folder / f"{name}_in.csv"
-    return simulate_fmu(str(folder / f"{name}.fmu"), start_time=opt["StartTime"],
-                        stop_time=opt["StopTime"], output_interval=opt["StepSize"],
-                        input=_read(inputs) if inputs.exists() else None,
-                        output=list(ref.dtype.names[1:])), ref
+    return simulate_fmu(
+        str(folder / f"{name}.fmu"),
+        start_time=opt["StartTime"],
+        stop_time=opt["StopTime"],
+        output_interval=opt["StepSize"],
+        input=_read(inputs) if inputs.exists() else None,
+        output=list(ref.dtype.names[1:]),
+    ), ref
 
 
 @pytest.mark.parametrize("name", OURS)
@@ -146,11 +174,11 @@ def _held_inputs(table, times):
     for n in table.dtype.names[1:]:
         col = []
         for s in times:
-            i = np.searchsorted(t, s, side="right") - 1       # last row with t <= s
+            i = np.searchsorted(t, s, side="right") - 1  # last row with t <= s
             if i >= len(t) - 1:
                 col.append(table[n][-1])
             elif np.isclose(t[i], s):
-                col.append(table[n][i])                       # after a step: its last row
+                col.append(table[n][i])  # after a step: its last row
             else:
                 col.append(table[n][i] + (table[n][i + 1] - table[n][i]) * (s - t[i]) / (t[i + 1] - t[i]))
         out[n] = np.array(col)
@@ -162,6 +190,7 @@ def test_reactor_reference_is_the_exact_solution(tree):
     u*h, and w2 the solution of w2' = w1 - w2 - w2^2 step by step (solve_ivp, rtol 1e-12).
     Measured: 0.0 in w1 and 2.9e-12 in w2; asserted 1e-13 and 1e-10."""
     from scipy.integrate import solve_ivp
+
     folder = ours(tree[0], "Reactor")
     ref = _read(folder / "Reactor_ref.csv")
     t = ref["time"]
@@ -169,8 +198,14 @@ def test_reactor_reference_is_the_exact_solution(tree):
     w1, w2 = [0.1], [0.1]
     for k in range(len(t) - 1):
         h = t[k + 1] - t[k]
-        sol = solve_ivp(lambda s, y: [u[k], y[0] - y[1] - y[1] ** 2], (t[k], t[k + 1]),
-                        [w1[-1], w2[-1]], method="DOP853", rtol=1e-12, atol=1e-14)
+        sol = solve_ivp(
+            lambda s, y: [u[k], y[0] - y[1] - y[1] ** 2],
+            (t[k], t[k + 1]),
+            [w1[-1], w2[-1]],
+            method="DOP853",
+            rtol=1e-12,
+            atol=1e-14,
+        )
         w1.append(w1[-1] + u[k] * h)
         w2.append(sol.y[1, -1])
     assert np.max(np.abs(ref["w1"] - np.array(w1))) <= 1e-13
@@ -186,20 +221,24 @@ def test_controller_reference_is_the_law_one_step_behind(tree):
     1e-12 (measured 4.4e-16; the same law on the inputs at t_n+1 is off by 0.75 after
     the steps of w2d_der and w2d_der2)."""
     from cstr_sfl.control_law import coordinates, exact_control
+
     folder = ours(tree[0], "Controller")
     ref = _read(folder / "Controller_ref.csv")
     t = ref["time"]
     at = np.concatenate(([t[0]], t[:-1]))
     x = _held_inputs(_read(folder / "Controller_in.csv"), at)
     Da1 = Da2 = 1.0
-    u = [exact_control(x["w1"][k], x["w2"][k], x["w2d"][k], x["w2d_der"][k], x["w2d_der2"][k], 0.0,
-                       Da1, Da2, 1.0 - Da1, -2.0, -3.0) for k in range(len(t))]
-    v2 = [coordinates(x["w1"][k], x["w2"][k], x["w2d"][k], x["w2d_der"][k], Da1, Da2)[1]
-          for k in range(len(t))]
+    u = [
+        exact_control(
+            x["w1"][k], x["w2"][k], x["w2d"][k], x["w2d_der"][k], x["w2d_der2"][k], 0.0, Da1, Da2, 1.0 - Da1, -2.0, -3.0
+        )
+        for k in range(len(t))
+    ]
+    v2 = [coordinates(x["w1"][k], x["w2"][k], x["w2d"][k], x["w2d_der"][k], Da1, Da2)[1] for k in range(len(t))]
     assert np.max(np.abs(ref["u"] - np.array(u))) <= 1e-12
     assert np.max(np.abs(ref["e2"] - (x["w2"] - x["w2d"]))) <= 1e-12
     assert np.max(np.abs(ref["v2"] - np.array(v2))) <= 1e-12
-    assert len(set(np.round(ref["u"], 6))) > 100                 # the law is exercised
+    assert len(set(np.round(ref["u"], 6))) > 100  # the law is exercised
 
 
 def test_import_decisions(tree):
@@ -217,10 +256,12 @@ def test_import_decisions(tree):
     reactor = xc.result_dir(root, VERSION, "cstr-cosim", VERSION) / "Reactor" / "README.md"
     assert "--input-file Reactor_in.csv" in reactor.read_text()
     stair = xc.result_dir(root, VERSION, "Reference-FMUs", xc.REFERENCE_FMUS_VERSION) / "Stair"
-    assert "rows up to t = 9.0 kept" in (stair / "README.md").read_text()     # it ends the run itself
+    assert "rows up to t = 9.0 kept" in (stair / "README.md").read_text()  # it ends the run itself
     passed = xc.result_dir(root, VERSION, "Reference-FMUs", xc.REFERENCE_FMUS_VERSION) / "Dahlquist"
-    out, ref = _read(passed / "Dahlquist_out.csv"), _read(
-        xc.fmu_dir(root, "Reference-FMUs", xc.REFERENCE_FMUS_VERSION) / "Dahlquist" / "Dahlquist_ref.csv")
+    out, ref = (
+        _read(passed / "Dahlquist_out.csv"),
+        _read(xc.fmu_dir(root, "Reference-FMUs", xc.REFERENCE_FMUS_VERSION) / "Dahlquist" / "Dahlquist_ref.csv"),
+    )
     assert np.array_equal(out["time"], ref["time"]) and np.max(np.abs(out["x"] - ref["x"])) == 0.0
     for line in ("Stair          passed", "Reactor        passed", "Dahlquist      passed"):
         assert line in proc.stdout
@@ -242,13 +283,21 @@ def _source(tmp_path, edit=None, inputs=False):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("edit, inputs, want, why", [
-    (None, False, "passed", "fmpy.cross_check.validate_result finds no problem"),
-    (lambda t, x: f"{t!r},{x + 0.5!r}", False, "failed",
-     'More than 10% of the samples outside epsilon band for variable "x"'),
-    (lambda t, x: f"{t!r},{x * 1.02!r}", False, "passed", "finds no problem"),   # inside the band
-    (None, True, "rejected", "Dahlquist.k is a fixed parameter, not an input"),
-], ids=["oracle", "offset-oracle", "2%-oracle", "with-inputs"])
+@pytest.mark.parametrize(
+    "edit, inputs, want, why",
+    [
+        (None, False, "passed", "fmpy.cross_check.validate_result finds no problem"),
+        (
+            lambda t, x: f"{t!r},{x + 0.5!r}",
+            False,
+            "failed",
+            'More than 10% of the samples outside epsilon band for variable "x"',
+        ),
+        (lambda t, x: f"{t!r},{x * 1.02!r}", False, "passed", "finds no problem"),  # inside the band
+        (None, True, "rejected", "Dahlquist.k is a fixed parameter, not an input"),
+    ],
+    ids=["oracle", "offset-oracle", "2%-oracle", "with-inputs"],
+)
 def test_importer_decides_against_the_oracle(tmp_path, artifacts, edit, inputs, want, why):
     """A wrong oracle fails, one within fmpy's epsilon band passes (the rule is fmpy's, not
     ours), a table that sets a fixed parameter is rejected by name; the validator agrees with
@@ -280,6 +329,7 @@ def test_a_failure_keeps_the_models_done(tmp_path, artifacts, monkeypatch):
         if name == "Reference":
             raise xc.CrosscheckFailure("Reference: the reference run did not complete")
         return real(name, *a)
+
     monkeypatch.setattr(xc, "export_model", failing)
     root = tmp_path / "tree"
     with pytest.raises(xc.CrosscheckFailure):
@@ -305,34 +355,60 @@ def _bad(tmp_path, kind):
         return ["/proc/cstr-crosscheck"], "crosscheck DIR /proc/cstr-crosscheck: cannot write there"
     if kind == "reference-file":
         (tmp_path / "f").write_text("x")
-        return [str(tmp_path / "new"), "--reference-fmus", str(tmp_path / "f")], \
-            f"--reference-fmus {tmp_path / 'f'}: is a file, not a folder"
+        return [
+            str(tmp_path / "new"),
+            "--reference-fmus",
+            str(tmp_path / "f"),
+        ], f"--reference-fmus {tmp_path / 'f'}: is a file, not a folder"
     if kind == "reference-empty":
         (tmp_path / "e").mkdir()
-        return [str(tmp_path / "new"), "--reference-fmus", str(tmp_path / "e")], \
-            "holds no <Model>.fmu with its <Model>_out.csv"
+        return [
+            str(tmp_path / "new"),
+            "--reference-fmus",
+            str(tmp_path / "e"),
+        ], "holds no <Model>.fmu with its <Model>_out.csv"
     if kind == "reference-bad-oracle":
         src = _source(tmp_path, lambda t, x: f"{t!r},high")
-        return [str(tmp_path / "new"), "--reference-fmus", str(src)], \
-            "Dahlquist_out.csv or Dahlquist.fmu is not usable (x = 'high' is not a number"
-    if kind == "reference-inputs-not-utf8":          # issue 27 item 8
+        return [
+            str(tmp_path / "new"),
+            "--reference-fmus",
+            str(src),
+        ], "Dahlquist_out.csv or Dahlquist.fmu is not usable (x = 'high' is not a number"
+    if kind == "reference-inputs-not-utf8":  # issue 27 item 8
         src = _source(tmp_path, inputs=True)
         (src / "Dahlquist_in.csv").write_bytes(b'"time","k\xff"\n0,1\n10,1\n')
-        return [str(tmp_path / "new"), "--reference-fmus", str(src)], \
-            "Dahlquist_in.csv is not usable ('utf-8' codec can't decode byte 0xff"
-    if kind == "reference-clash":                    # issue 27 item 8: a name both file and folder
+        return [
+            str(tmp_path / "new"),
+            "--reference-fmus",
+            str(src),
+        ], "Dahlquist_in.csv is not usable ('utf-8' codec can't decode byte 0xff"
+    if kind == "reference-clash":  # issue 27 item 8: a name both file and folder
         src = _source(tmp_path)
         with zipfile.ZipFile(src / "Dahlquist.fmu", "a") as z:
             z.writestr("resources/a", b"1")
             z.writestr("resources/a/b", b"2")
-        return [str(tmp_path / "new"), "--reference-fmus", str(src)], \
-            "Dahlquist.fmu: entry 'resources/a': is both a file and a folder"
+        return [
+            str(tmp_path / "new"),
+            "--reference-fmus",
+            str(src),
+        ], "Dahlquist.fmu: entry 'resources/a': is both a file and a folder"
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("kind", ["file", "under-file", "foreign", "unwritable", "reference-file",
-                                  "reference-empty", "reference-bad-oracle", "reference-inputs-not-utf8",
-                                  "reference-clash"])
+@pytest.mark.parametrize(
+    "kind",
+    [
+        "file",
+        "under-file",
+        "foreign",
+        "unwritable",
+        "reference-file",
+        "reference-empty",
+        "reference-bad-oracle",
+        "reference-inputs-not-utf8",
+        "reference-clash",
+    ],
+)
 def test_bad_dir_is_one_line_and_exit_2(tmp_path, artifacts, capsys, kind):
     argv, message = _bad(tmp_path, kind)
     status = main(["crosscheck", *argv, "--artifacts", str(artifacts), "-q"])
@@ -340,4 +416,4 @@ def test_bad_dir_is_one_line_and_exit_2(tmp_path, artifacts, capsys, kind):
     assert status == 2
     assert err.count("\n") == 1 and err.startswith("cstr-cosim: error: ") and message in err, err
     assert "valid:" in err
-    assert not (tmp_path / "new").exists()        # nothing written
+    assert not (tmp_path / "new").exists()  # nothing written

@@ -1,6 +1,7 @@
 """Sweeps on real Dask clusters. Remote workers need nothing but the installed
 package (FMU bytes and cases travel with the work), the embedded cluster is TLS-only with
 temporary credentials and serves no HTTP, and a sweep loses nothing when workers die (issue 10)."""
+
 import json
 import os
 import shutil
@@ -71,6 +72,7 @@ def _client_folder(root, study=STUDY, case=CASE):
 def _tls_files(folder):
     """One self-signed certificate and key for the scheduler, the workers and the client."""
     from distributed.security import Security
+
     sec = Security.temporary()
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "cert.pem").write_text(sec.tls_scheduler_cert)
@@ -95,22 +97,51 @@ def remote_cluster(tmp_path):
         env = dict(os.environ, TMPDIR=str(home / "tmp"))
         env.pop("PYTHONPATH", None)
         log = open(home / "log.txt", "w")
-        procs.append(subprocess.Popen([str(DASK), *args], cwd=home, env=env, stdout=log,
-                                      stderr=subprocess.STDOUT))
+        procs.append(subprocess.Popen([str(DASK), *args], cwd=home, env=env, stdout=log, stderr=subprocess.STDOUT))
         return home
 
     sched_file = tmp_path / "tls" / "scheduler.json"
-    start("scheduler", ["scheduler", "--host", "127.0.0.1", "--port", "0", "--protocol", "tls",
-                        "--no-dashboard", "--scheduler-file", str(sched_file), *_tls_args(cert, key)])
+    start(
+        "scheduler",
+        [
+            "scheduler",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            "0",
+            "--protocol",
+            "tls",
+            "--no-dashboard",
+            "--scheduler-file",
+            str(sched_file),
+            *_tls_args(cert, key),
+        ],
+    )
     deadline = time.monotonic() + 60
     while not sched_file.is_file() and time.monotonic() < deadline:
         time.sleep(0.2)
     assert sched_file.is_file(), (tmp_path / "scheduler" / "log.txt").read_text()
     address = json.loads(sched_file.read_text())["address"]
-    homes = [start(f"worker{i}", ["worker", address, "--host", "127.0.0.1", "--nworkers", "1",
-                                  "--nthreads", "1", "--no-dashboard", "--local-directory",
-                                  str(tmp_path / f"worker{i}" / "local"), *_tls_args(cert, key)])
-             for i in (1, 2)]
+    homes = [
+        start(
+            f"worker{i}",
+            [
+                "worker",
+                address,
+                "--host",
+                "127.0.0.1",
+                "--nworkers",
+                "1",
+                "--nthreads",
+                "1",
+                "--no-dashboard",
+                "--local-directory",
+                str(tmp_path / f"worker{i}" / "local"),
+                *_tls_args(cert, key),
+            ],
+        )
+        for i in (1, 2)
+    ]
     security = user_security(cert, cert, key)
     try:
         yield address, security, homes
@@ -137,11 +168,10 @@ def test_remote_workers_read_no_client_file(artifacts, tmp_path, remote_cluster)
     expected = table_csv(study, run_serial(study, fmu_dir))
     moved = tmp_path / "client-moved-away"
 
-    def hide_client_files():            # once the graph is submitted, the client's files go
+    def hide_client_files():  # once the graph is submitted, the client's files go
         client_dir.rename(moved)
 
-    rows = run_dask(study, fmu_dir, scheduler=address, security=security,
-                    on_submitted=hide_client_files)
+    rows = run_dask(study, fmu_dir, scheduler=address, security=security, on_submitted=hide_client_files)
     assert not client_dir.exists() and moved.is_dir()
     assert [r["status"] for r in rows] == ["ok"] * 4, [r["error"] for r in rows]
     assert table_csv(study, rows) == expected
@@ -159,25 +189,69 @@ def test_cli_sweep_on_a_remote_tls_cluster(artifacts, tmp_path, remote_cluster):
     tls = tmp_path / "tls"
     out = tmp_path / "out"
     shutil.copytree(artifacts, out)
-    proc = subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(out), "sweep",
-                           str(client_dir / "small.toml"), "--scheduler", address,
-                           *_tls_args(tls / "cert.pem", tls / "key.pem")],
-                          capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cstr_cosim",
+            "--artifacts",
+            str(out),
+            "sweep",
+            str(client_dir / "small.toml"),
+            "--scheduler",
+            address,
+            *_tls_args(tls / "cert.pem", tls / "key.pem"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr
     table = (out / "studies" / "small" / "results.csv").read_text().splitlines()
     assert len(table) == 5 and all(",ok," in line for line in table[1:])
     assert not (out / "studies" / "small" / PARTIAL).exists()
     # without credentials: refused in one line before any connection; with credentials of
     # another cluster: the scheduler refuses the connection, in one line
-    proc = subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(out), "sweep",
-                           str(client_dir / "small.toml"), "--scheduler", address],
-                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cstr_cosim",
+            "--artifacts",
+            str(out),
+            "sweep",
+            str(client_dir / "small.toml"),
+            "--scheduler",
+            address,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "credentials" in proc.stderr, proc.stderr
     other_cert, other_key = _tls_files(tmp_path / "other")
-    proc = subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(out), "sweep",
-                           str(client_dir / "small.toml"), "--scheduler", address,
-                           "--connect-timeout", "3", *_tls_args(other_cert, other_key)],
-                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cstr_cosim",
+            "--artifacts",
+            str(out),
+            "sweep",
+            str(client_dir / "small.toml"),
+            "--scheduler",
+            address,
+            "--connect-timeout",
+            "3",
+            *_tls_args(other_cert, other_key),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
     assert proc.returncode == 1
     assert proc.stderr.count("\n") == 1 and "cannot reach" in proc.stderr, proc.stderr
 
@@ -232,12 +306,13 @@ def test_embedded_cluster_is_tls_only_and_serves_no_http():
         comm = {address} | set(info["workers"]) | {w["nanny"] for w in info["workers"].values()}
         comm_ports = {int(a.rsplit(":", 1)[1]) for a in comm}
         opened = _listening_ports(me) - before
-        assert opened == comm_ports                         # the comm ports, nothing else
+        assert opened == comm_ports  # the comm ports, nothing else
         assert not any(_speaks_http(p) for p in opened)
         assert client.submit(sum, [1, 2]).result() == 3
         for mode in ("plain", "tcp", "own-certificate"):
-            proc = subprocess.run([sys.executable, "-c", _INTRUDER, address, mode],
-                                  capture_output=True, text=True, timeout=60)
+            proc = subprocess.run(
+                [sys.executable, "-c", _INTRUDER, address, mode], capture_output=True, text=True, timeout=60
+            )
             assert proc.returncode == 3, (mode, proc.stdout, proc.stderr)
         clients = client.run_on_scheduler(lambda dask_scheduler: list(dask_scheduler.clients))
         assert [c for c in clients if c != "fire-and-forget"] == [client.id]
@@ -259,14 +334,37 @@ base = "base.toml"
 @pytest.mark.slow
 def test_a_worker_that_keeps_dying_is_a_failed_row_and_exit_1(artifacts, tmp_path):
     client_dir = _client_folder(tmp_path, CRASH_STUDY, CRASH_CASE)
-    build_spec(FmuSpec("Crash", "cosim_fixture_crash_slave.py", "cosim_fixture_crash_lib",
-                       source_dir=FIXTURES, equations="<p>test fixture</p>"), client_dir)
+    build_spec(
+        FmuSpec(
+            "Crash",
+            "cosim_fixture_crash_slave.py",
+            "cosim_fixture_crash_lib",
+            source_dir=FIXTURES,
+            equations="<p>test fixture</p>",
+        ),
+        client_dir,
+    )
     out = tmp_path / "out"
     shutil.copytree(artifacts, out)
     env = dict(os.environ, DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES="1")
-    proc = subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(out), "sweep",
-                           str(client_dir / "small.toml"), "--workers", "2"],
-                          capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cstr_cosim",
+            "--artifacts",
+            str(out),
+            "sweep",
+            str(client_dir / "small.toml"),
+            "--workers",
+            "2",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+        env=env,
+    )
     assert proc.returncode == 1, proc.stdout + proc.stderr
     last = proc.stderr.strip().splitlines()[-1]
     assert "1 of 2 runs failed for infrastructure reasons" in last and "died" in last, proc.stderr
@@ -279,6 +377,7 @@ def test_a_worker_that_keeps_dying_is_a_failed_row_and_exit_1(artifacts, tmp_pat
 def test_rows_are_kept_as_they_finish(artifacts, tmp_path):
     """An interrupted sweep keeps its finished rows in the partial table."""
     from cstr_cosim.study_outputs import PartialTable
+
     client_dir = _client_folder(tmp_path)
     study = load_study(client_dir / "small.toml")
     out = tmp_path / "out"
@@ -297,37 +396,59 @@ def test_rows_are_kept_as_they_finish(artifacts, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("args,code,text", [
-    (["--workers", "-1"], 2, "below 0"),
-    (["--scheduler", "nonsense://x"], 2, "unknown protocol"),
-    (["--scheduler", "tls://127.0.0.1"], 2, "--scheduler"),
-    (["--scheduler", "tcp://127.0.0.1:1", "--connect-timeout", "3"], 1, "cannot reach"),
-    (["--tls-cert", "nope.pem"], 2, "--tls"),
-])
+@pytest.mark.parametrize(
+    "args,code,text",
+    [
+        (["--workers", "-1"], 2, "below 0"),
+        (["--scheduler", "nonsense://x"], 2, "unknown protocol"),
+        (["--scheduler", "tls://127.0.0.1"], 2, "--scheduler"),
+        (["--scheduler", "tcp://127.0.0.1:1", "--connect-timeout", "3"], 1, "cannot reach"),
+        (["--tls-cert", "nope.pem"], 2, "--tls"),
+    ],
+)
 def test_sweep_option_errors_are_one_line_and_fast(artifacts, tmp_path, args, code, text):
     client_dir = _client_folder(tmp_path)
-    proc = subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(artifacts), "sweep",
-                           str(client_dir / "small.toml"), *args],
-                          capture_output=True, text=True, timeout=120, cwd=tmp_path)   # a bound, not a measurement
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cstr_cosim",
+            "--artifacts",
+            str(artifacts),
+            "sweep",
+            str(client_dir / "small.toml"),
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )  # a bound, not a measurement
     assert proc.returncode == code, proc.stderr
     assert text in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 or proc.returncode == 2
 
 
-@pytest.mark.parametrize("edit,key", [
-    (lambda s: s.replace('x = "offset_w2"', 'x = "offset_w3"'), "figures[0].x"),
-    (lambda s: s.replace('file = "offset.png"', 'file = "../offset.png"'), "figures[0].file"),
-    (lambda s: s.replace('file = "offset.png"', 'file = "offset.png"\ncolour = "red"'), "figures[0].colour"),
-    (lambda s: 'seed = -3\n' + s, "seed"),
-    (lambda s: 'seed = "one"\n' + s, "seed"),
-    (lambda s: s.replace('[0.0, -1.0]', '["a", -1.0]'), "controller.k0"),
-    (lambda s: s.replace('"controller.k0" = [0.0, -1.0]', '"controller.k0" = {linspace = [0, -1, 1000000]}'),
-     "axes.controller.k0.linspace"),
-    (lambda s: s.replace('"controller.k0" = [0.0, -1.0]', '"sensor.seed" = [4294967297]'), "sensor.seed"),
-    (lambda s: s.replace('"controller.k0" = [0.0, -1.0]', '"sensor.noise_std" = [nan]'), "sensor.noise_std"),
-])
+@pytest.mark.parametrize(
+    "edit,key",
+    [
+        (lambda s: s.replace('x = "offset_w2"', 'x = "offset_w3"'), "figures[0].x"),
+        (lambda s: s.replace('file = "offset.png"', 'file = "../offset.png"'), "figures[0].file"),
+        (lambda s: s.replace('file = "offset.png"', 'file = "offset.png"\ncolour = "red"'), "figures[0].colour"),
+        (lambda s: "seed = -3\n" + s, "seed"),
+        (lambda s: 'seed = "one"\n' + s, "seed"),
+        (lambda s: s.replace("[0.0, -1.0]", '["a", -1.0]'), "controller.k0"),
+        (
+            lambda s: s.replace('"controller.k0" = [0.0, -1.0]', '"controller.k0" = {linspace = [0, -1, 1000000]}'),
+            "axes.controller.k0.linspace",
+        ),
+        (lambda s: s.replace('"controller.k0" = [0.0, -1.0]', '"sensor.seed" = [4294967297]'), "sensor.seed"),
+        (lambda s: s.replace('"controller.k0" = [0.0, -1.0]', '"sensor.noise_std" = [nan]'), "sensor.noise_std"),
+    ],
+)
 def test_every_study_setting_is_checked_before_any_run(tmp_path, edit, key):
     from cstr_cosim.cases import CaseError
+
     client_dir = _client_folder(tmp_path, edit(STUDY))
     with pytest.raises(CaseError) as info:
         load_study(client_dir / "small.toml")

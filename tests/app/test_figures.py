@@ -1,6 +1,7 @@
 """The case and study figures as a control engineer reads them: titles that fit, labelled
 axes with units, error panels on log scales, failed runs marked, readable histograms and
 report sections (small synthetic traces and rows; no co-simulation)."""
+
 import math
 import re
 import subprocess
@@ -12,9 +13,11 @@ import pytest
 
 from cstr_cosim import figures, labels as L, report_text as RT, study_figures as SF
 
-LONG_TITLE = ("mismatch: Beyond the paper: plant Da1, Da2 20 % above the controller's model; integral "
-              "action (k0 = -6, k = (-11, -6): poles -1, -2, -3) against none with the same two poles "
-              "(k = (-2, -3): poles -1, -2) and a long tail to pass 200 characters")
+LONG_TITLE = (
+    "mismatch: Beyond the paper: plant Da1, Da2 20 % above the controller's model; integral "
+    "action (k0 = -6, k = (-11, -6): poles -1, -2, -3) against none with the same two poles "
+    "(k = (-2, -3): poles -1, -2) and a long tail to pass 200 characters"
+)
 
 
 @pytest.fixture
@@ -36,10 +39,20 @@ def captured(monkeypatch):
 
 def _traces(n=201, t_end=10.0):
     t = np.linspace(0.0, t_end, n)
-    ref = {"time": t, "w1": 2 - 1.9 * np.exp(-t), "w2": 1 - 0.9 * np.exp(-t), "u": 6 * np.exp(-2 * t),
-           "w1d": np.full(n, 2.0), "w2d": np.full(n, 1.0)}
-    run = {"time": t, "w1": ref["w1"] + 1e-4 * np.sin(t), "w2": ref["w2"] + 1e-5 * t * np.exp(-t),
-           "u": ref["u"] * (1 + 1e-3 * np.exp(-t))}
+    ref = {
+        "time": t,
+        "w1": 2 - 1.9 * np.exp(-t),
+        "w2": 1 - 0.9 * np.exp(-t),
+        "u": 6 * np.exp(-2 * t),
+        "w1d": np.full(n, 2.0),
+        "w2d": np.full(n, 1.0),
+    }
+    run = {
+        "time": t,
+        "w1": ref["w1"] + 1e-4 * np.sin(t),
+        "w2": ref["w2"] + 1e-5 * t * np.exp(-t),
+        "u": ref["u"] * (1 + 1e-3 * np.exp(-t)),
+    }
     return run, ref
 
 
@@ -54,7 +67,7 @@ def test_long_title_is_wrapped_to_the_figure_width_without_truncation(captured, 
     title = fig._suptitle.get_text()
     lines = title.split("\n")
     assert len(lines) >= 2
-    assert " ".join(lines).split() == LONG_TITLE.split()              # every word, in order
+    assert " ".join(lines).split() == LONG_TITLE.split()  # every word, in order
     fig.canvas.draw()
     renderer = fig.canvas.get_renderer()
     width = fig.get_figwidth() * fig.dpi
@@ -67,19 +80,22 @@ def test_long_title_is_wrapped_to_the_figure_width_without_truncation(captured, 
 def test_case_figures_have_units_setpoints_and_log_error_panels(captured, tmp_path):
     run, ref = _traces()
     variant = dict(run, w2=run["w2"] * 0.9)
-    figures.states_figure(tmp_path / "s.png", "case", {"exact law": run, "no integral": variant}, ref,
-                          {"paper's printed law": run})
+    figures.states_figure(
+        tmp_path / "s.png", "case", {"exact law": run, "no integral": variant}, ref, {"paper's printed law": run}
+    )
     figures.input_figure(tmp_path / "u.png", "case", {"exact law": run}, ref)
     states, inp = captured
     top, err = states.axes[:2]
     assert "(dimensionless)" in top.get_ylabel() and "(dimensionless)" in err.get_ylabel()
     assert err.get_xlabel() == "time t (dimensionless)"
     assert err.get_yscale() == "log"
-    assert [line.get_label() for line in top.lines if "setpoint" in line.get_label()] == \
-        ["setpoint w1d", "setpoint w2d"]
+    assert [line.get_label() for line in top.lines if "setpoint" in line.get_label()] == [
+        "setpoint w1d",
+        "setpoint w2d",
+    ]
     assert {line.get_label() for line in err.lines} >= {"|w1 - w1 continuous|", "|w2 - w2 continuous|"}
     assert err.get_title() == "co-simulation (exact law) minus continuous-time reference"
-    assert any(line.get_linestyle() == "--" for line in top.lines)    # the dashed reference stays
+    assert any(line.get_linestyle() == "--" for line in top.lines)  # the dashed reference stays
     err_u = inp.axes[1]
     assert err_u.get_yscale() == "log" and len(err_u.lines) == 1
     # the error drawn is |run - reference| with the exact zero at t = 0 masked
@@ -89,7 +105,7 @@ def test_case_figures_have_units_setpoints_and_log_error_panels(captured, tmp_pa
 
 def test_error_panel_survives_zero_nan_and_inf(tmp_path, monkeypatch):
     run, ref = _traces(51)
-    same = dict(ref)                                       # error identically zero
+    same = dict(ref)  # error identically zero
     bad = dict(run)
     bad["w1"] = run["w1"].copy()
     bad["w1"][10:] = np.nan
@@ -98,9 +114,12 @@ def test_error_panel_survives_zero_nan_and_inf(tmp_path, monkeypatch):
     bad["u"] = np.full_like(run["u"], np.nan)
     saved = []
     save = figures.save_png
-    monkeypatch.setattr(figures, "save_png", lambda fig, path: saved.append(
-        (fig.axes[1].get_yscale(), fig.axes[1].get_ylim())) or save(fig, path))
-    figures.states_figure(tmp_path / "s0.png", "t", {"exact law": same}, ref)   # written for real
+    monkeypatch.setattr(
+        figures,
+        "save_png",
+        lambda fig, path: saved.append((fig.axes[1].get_yscale(), fig.axes[1].get_ylim())) or save(fig, path),
+    )
+    figures.states_figure(tmp_path / "s0.png", "t", {"exact law": same}, ref)  # written for real
     figures.states_figure(tmp_path / "s1.png", "t", {"exact law": bad}, ref)
     figures.input_figure(tmp_path / "u1.png", "t", {"exact law": bad}, ref)
     assert [scale for scale, _ in saved] == ["log"] * 3
@@ -115,22 +134,42 @@ def _setpoint_rows():
     rows, i = [], 0
     for law in ("exact", "linear"):
         for w2d in np.linspace(0.25, 5.0, 20):
-            r = {"run": i, "controller.law": law, "reference.w2d": float(w2d), "status": "ok", "error": "",
-                 "settling_time.w2": 4.6, "overshoot.w2": 0.0, "peak_abs_u": float(w2d) * 2, "stable": True}
+            r = {
+                "run": i,
+                "controller.law": law,
+                "reference.w2d": float(w2d),
+                "status": "ok",
+                "error": "",
+                "settling_time.w2": 4.6,
+                "overshoot.w2": 0.0,
+                "peak_abs_u": float(w2d) * 2,
+                "stable": True,
+            }
             if law == "linear" and w2d >= 2.5:
                 t = 13.0 - w2d
-                r = {"run": i, "controller.law": law, "reference.w2d": float(w2d), "status": "failed",
-                     "stable": False,
-                     "error": f"reactor: fmi2DoStep failed with status 2 (discard) at t = {t}: step size "
-                              f"0.005; FMU log: [logStatusError] reactor: doStep(t = {t}, h = 0.005) "
-                              f"discarded: state blew up at t = {t + 0.003}: (1e12, 1e6) (|w| > 1e+12)"}
+                r = {
+                    "run": i,
+                    "controller.law": law,
+                    "reference.w2d": float(w2d),
+                    "status": "failed",
+                    "stable": False,
+                    "error": f"reactor: fmi2DoStep failed with status 2 (discard) at t = {t}: step size "
+                    f"0.005; FMU log: [logStatusError] reactor: doStep(t = {t}, h = 0.005) "
+                    f"discarded: state blew up at t = {t + 0.003}: (1e12, 1e6) (|w| > 1e+12)",
+                }
             rows.append(r)
             i += 1
     return rows
 
 
-SETPOINT_FIG = {"kind": "lines", "x": "reference.w2d", "y": ["settling_time.w2", "overshoot.w2", "peak_abs_u"],
-                "group": "controller.law", "file": "setpoint.png", "title": "setpoint"}
+SETPOINT_FIG = {
+    "kind": "lines",
+    "x": "reference.w2d",
+    "y": ["settling_time.w2", "overshoot.w2", "peak_abs_u"],
+    "group": "controller.law",
+    "file": "setpoint.png",
+    "title": "setpoint",
+}
 
 
 def test_lines_mark_runs_that_never_settled(captured, tmp_path):
@@ -144,9 +183,10 @@ def test_lines_mark_runs_that_never_settled(captured, tmp_path):
     fig = captured[0]
     marks = [line for line in fig.axes[0].lines if line.get_marker() == "^"]
     assert len(marks) == 1 and marks[0].get_label().startswith("not settled by the end")
-    assert sorted(marks[0].get_xdata()) == [r["reference.w2d"] for r in rows
-                                            if r["controller.law"] == "exact" and r["reference.w2d"] > 4.0]
-    assert not [line for line in fig.axes[1].lines if line.get_marker() == "^"]     # overshoot has values
+    assert sorted(marks[0].get_xdata()) == [
+        r["reference.w2d"] for r in rows if r["controller.law"] == "exact" and r["reference.w2d"] > 4.0
+    ]
+    assert not [line for line in fig.axes[1].lines if line.get_marker() == "^"]  # overshoot has values
     assert s["groups"]["exact"]["settling_time.w2"]["no_value_x"] == ["4.25", "4.5", "4.75", "5"]
 
 
@@ -178,18 +218,41 @@ def test_axis_scale_is_chosen_from_the_data(captured, tmp_path):
     assert SF.scale_for([1.0, 2.0, 4.0], spaced=True)[0] == "linear"
     assert SF.scale_for([1e-3, 1e-2, 0.5])[0] == "log"
     assert SF.scale_for([0.0, 0.0, 5.0])[0] == "linear"
-    rows = [{"run": i, "controller.u_max": u, "sensor.noise_std": s, "status": "ok", "error": "",
-             "iae": 1.0 + s, "peak_abs_u": min(u, 6.0)}
-            for i, (u, s) in enumerate((u, s) for u in (math.inf, 4.0, 1.0) for s in (0.0, 0.001, 0.01, 0.05))]
-    SF.draw(_study(), rows, {"kind": "lines", "x": "sensor.noise_std", "y": ["iae", "peak_abs_u"],
-                             "group": "controller.u_max", "file": "n.png"}, tmp_path)
+    rows = [
+        {
+            "run": i,
+            "controller.u_max": u,
+            "sensor.noise_std": s,
+            "status": "ok",
+            "error": "",
+            "iae": 1.0 + s,
+            "peak_abs_u": min(u, 6.0),
+        }
+        for i, (u, s) in enumerate((u, s) for u in (math.inf, 4.0, 1.0) for s in (0.0, 0.001, 0.01, 0.05))
+    ]
+    SF.draw(
+        _study(),
+        rows,
+        {
+            "kind": "lines",
+            "x": "sensor.noise_std",
+            "y": ["iae", "peak_abs_u"],
+            "group": "controller.u_max",
+            "file": "n.png",
+        },
+        tmp_path,
+    )
     ax = captured[0].axes[-1]
     assert ax.get_xscale() == "symlog"
     assert [t.get_text() for t in ax.get_xticklabels()] == ["0", "0.001", "0.01", "0.05"]
     assert "u_max = none (unlimited)" in [t.get_text() for t in captured[0].legends[0].get_texts()]
     # infinity as an x value: drawn one step beyond the finite values, ticked by its label
-    SF.draw(_study(), rows, {"kind": "lines", "x": "controller.u_max", "y": "iae", "group": "sensor.noise_std",
-                             "file": "u.png"}, tmp_path)
+    SF.draw(
+        _study(),
+        rows,
+        {"kind": "lines", "x": "controller.u_max", "y": "iae", "group": "sensor.noise_std", "file": "u.png"},
+        tmp_path,
+    )
     ticks = [t.get_text() for t in captured[1].axes[0].get_xticklabels()]
     assert ticks[-1] == "none (unlimited)"
 
@@ -198,10 +261,24 @@ def _mismatch_rows(n=200):
     rng = np.random.default_rng(1)
     rows = []
     for i in range(n):
-        rows.append({"run": 2 * i, "controller.k0": 0.0, "status": "ok", "error": "",
-                     "offset_w2": float(rng.uniform(-0.13, 0.13))})
-        rows.append({"run": 2 * i + 1, "controller.k0": -6.0, "status": "ok", "error": "",
-                     "offset_w2": float(abs(rng.normal(0, 4e-12)))})
+        rows.append(
+            {
+                "run": 2 * i,
+                "controller.k0": 0.0,
+                "status": "ok",
+                "error": "",
+                "offset_w2": float(rng.uniform(-0.13, 0.13)),
+            }
+        )
+        rows.append(
+            {
+                "run": 2 * i + 1,
+                "controller.k0": -6.0,
+                "status": "ok",
+                "error": "",
+                "offset_w2": float(abs(rng.normal(0, 4e-12))),
+            }
+        )
     return rows
 
 
@@ -214,7 +291,7 @@ def test_histogram_of_groups_with_very_different_spread_has_a_panel_each(capture
     axes = captured[0].axes
     assert len(axes) == 2 and not s["shared_x"]
     widths = sorted(np.diff(ax.get_xlim())[0] for ax in axes)
-    assert widths[1] / widths[0] > 1e6                   # each panel has its own x range
+    assert widths[1] / widths[0] > 1e6  # each panel has its own x range
     labels = [ax.get_legend().get_texts()[0].get_text() for ax in axes]
     assert labels == ["k0 = -6 (integral action)", "k0 = 0 (no integral action)"]
     assert all("(dimensionless)" in ax.get_xlabel() for ax in axes)
@@ -229,9 +306,11 @@ def test_histogram_of_groups_with_very_different_spread_has_a_panel_each(capture
 
 def test_histogram_with_failed_runs_and_nonfinite_values(captured, tmp_path):
     rows = _mismatch_rows(20)
-    rows += [{"run": 100, "controller.k0": 0.0, "status": "failed", "error": "boom at t = 1.5"},
-             {"run": 101, "controller.k0": -6.0, "status": "ok", "error": "", "offset_w2": math.nan},
-             {"run": 102, "controller.k0": -6.0, "status": "ok", "error": "", "offset_w2": math.inf}]
+    rows += [
+        {"run": 100, "controller.k0": 0.0, "status": "failed", "error": "boom at t = 1.5"},
+        {"run": 101, "controller.k0": -6.0, "status": "ok", "error": "", "offset_w2": math.nan},
+        {"run": 102, "controller.k0": -6.0, "status": "ok", "error": "", "offset_w2": math.inf},
+    ]
     s = SF.draw(_study(), rows, MISMATCH_FIG, tmp_path)
     marks = [line for ax in captured[0].axes for line in ax.lines if line.get_gid() == "failed-runs"]
     assert len(marks) == 1 and "failed runs: 1" in marks[0].get_label()
@@ -240,8 +319,14 @@ def test_histogram_with_failed_runs_and_nonfinite_values(captured, tmp_path):
 
 def test_section_groups_failures_by_cause_with_the_full_message():
     rows = _setpoint_rows()
-    s = {"kind": "lines", "x": "reference.w2d", "y": ["peak_abs_u"], "group": "controller.law",
-         "file": "f.png", "groups": {}}
+    s = {
+        "kind": "lines",
+        "x": "reference.w2d",
+        "y": ["peak_abs_u"],
+        "group": "controller.law",
+        "file": "f.png",
+        "groups": {},
+    }
     text = RT.section(_study(), rows, [])
     first = next(r["error"] for r in rows if r["status"] != "ok")
     assert len(first) > 120
@@ -283,18 +368,41 @@ def test_labels_of_known_and_unknown_keys():
 
 @pytest.mark.slow
 def test_unknown_columns_and_bad_values_do_not_crash(tmp_path):
-    rows = [{"run": i, "plant.my_knob": k, "my_group": g, "status": st, "error": "x" if st != "ok" else "",
-             "my_metric": v, "stable": st == "ok"}
-            for i, (k, g, st, v) in enumerate([(0.0, "a", "ok", 0.0), (1.0, "a", "ok", math.nan),
-                                               (2.0, "a", "ok", math.inf), (3.0, "b", "failed", None),
-                                               (0.0, "b", "ok", -1.0), (1.0, "b", "infrastructure", None),
-                                               ("text", "b", "ok", 2.0)])]
+    rows = [
+        {
+            "run": i,
+            "plant.my_knob": k,
+            "my_group": g,
+            "status": st,
+            "error": "x" if st != "ok" else "",
+            "my_metric": v,
+            "stable": st == "ok",
+        }
+        for i, (k, g, st, v) in enumerate(
+            [
+                (0.0, "a", "ok", 0.0),
+                (1.0, "a", "ok", math.nan),
+                (2.0, "a", "ok", math.inf),
+                (3.0, "b", "failed", None),
+                (0.0, "b", "ok", -1.0),
+                (1.0, "b", "infrastructure", None),
+                ("text", "b", "ok", 2.0),
+            ]
+        )
+    ]
     study = _study()
-    figs = [{"kind": "lines", "x": "plant.my_knob", "y": ["my_metric", "missing_column"], "group": "my_group",
-             "file": "l.png"},
-            {"kind": "histogram", "x": "my_metric", "group": "my_group", "file": "h.png"},
-            {"kind": "histogram", "x": "missing_column", "file": "h2.png"},
-            {"kind": "loglog", "x": "plant.my_knob", "y": "my_metric", "group": "my_group", "file": "g.png"}]
+    figs = [
+        {
+            "kind": "lines",
+            "x": "plant.my_knob",
+            "y": ["my_metric", "missing_column"],
+            "group": "my_group",
+            "file": "l.png",
+        },
+        {"kind": "histogram", "x": "my_metric", "group": "my_group", "file": "h.png"},
+        {"kind": "histogram", "x": "missing_column", "file": "h2.png"},
+        {"kind": "loglog", "x": "plant.my_knob", "y": "my_metric", "group": "my_group", "file": "g.png"},
+    ]
     sums = [SF.draw(study, rows, f, tmp_path) for f in figs]
     text = RT.section(study, rows, sums)
     assert sums[0]["x_label"] == "plant my knob" and "my metric" in sums[0]["y_labels"][0]
@@ -305,14 +413,38 @@ def test_unknown_columns_and_bad_values_do_not_crash(tmp_path):
 def test_loglog_marks_failed_and_unstable_runs(captured, tmp_path):
     rows = []
     for i, h in enumerate((0.001, 0.01, 0.1, 0.2, 0.4, 0.5)):
-        r = {"run": i, "experiment.method": "jacobi", "experiment.step_size": h, "status": "ok", "error": "",
-             "max_abs_error_continuous.w2": 0.3 * h, "stable": h < 0.3}
+        r = {
+            "run": i,
+            "experiment.method": "jacobi",
+            "experiment.step_size": h,
+            "status": "ok",
+            "error": "",
+            "max_abs_error_continuous.w2": 0.3 * h,
+            "stable": h < 0.3,
+        }
         if h == 0.5:
-            r = {"run": i, "experiment.method": "jacobi", "experiment.step_size": h, "status": "failed",
-                 "error": "blew up at t = 5.5", "stable": False}
+            r = {
+                "run": i,
+                "experiment.method": "jacobi",
+                "experiment.step_size": h,
+                "status": "failed",
+                "error": "blew up at t = 5.5",
+                "stable": False,
+            }
         rows.append(r)
-    s = SF.draw(_study(), rows, {"kind": "loglog", "x": "experiment.step_size", "y": "max_abs_error_continuous.w2",
-                                 "group": "experiment.method", "fit_below": 0.05, "file": "l.png"}, tmp_path)
+    s = SF.draw(
+        _study(),
+        rows,
+        {
+            "kind": "loglog",
+            "x": "experiment.step_size",
+            "y": "max_abs_error_continuous.w2",
+            "group": "experiment.method",
+            "fit_below": 0.05,
+            "file": "l.png",
+        },
+        tmp_path,
+    )
     ax = captured[0].axes[0]
     marks = [line for line in ax.lines if line.get_gid() == "failed-runs"]
     assert len(marks) == 1 and list(marks[0].get_xdata()) == [0.5]
@@ -335,9 +467,11 @@ def test_output_is_deterministic(tmp_path):
 def test_the_report_prose_needs_no_figures():
     """Issue 28, item 4: study_figures only draws; the report's prose about a study
     (report_text) writes its section without matplotlib, and study_figures has none of it."""
-    code = ("import sys, cstr_cosim.report_text as RT; "
-            "assert 'matplotlib' not in sys.modules, sorted(m for m in sys.modules if 'matplotlib' in m)[:3]; "
-            "import cstr_cosim.study_figures as SF; "
-            "assert not [n for n in ('section', 'failure_key', 'failure_causes', 'ratio_sentence') if hasattr(SF, n)]")
+    code = (
+        "import sys, cstr_cosim.report_text as RT; "
+        "assert 'matplotlib' not in sys.modules, sorted(m for m in sys.modules if 'matplotlib' in m)[:3]; "
+        "import cstr_cosim.study_figures as SF; "
+        "assert not [n for n in ('section', 'failure_key', 'failure_causes', 'ratio_sentence') if hasattr(SF, n)]"
+    )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr

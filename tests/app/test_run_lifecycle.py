@@ -2,6 +2,7 @@
 helper's reference computation is stopped, and bounded itself), and no helper process
 outlives the command, not even ``kill -9`` of it at any moment. The time limits here are
 the tests' own bounds against a hang (minutes), never a measurement (issue 20, items 1 and 2)."""
+
 import os
 import signal
 import subprocess
@@ -72,6 +73,7 @@ def test_both_references_end_an_escaping_state_with_a_clear_reason(law):
 @pytest.mark.slow
 def test_the_sampled_reference_of_the_issue_case_ends_where_the_co_simulation_does(tmp_path):
     from cstr_cosim.cases import load_case
+
     (tmp_path / "blow.toml").write_text(BLOWS_UP)
     case = load_case(tmp_path / "blow.toml")
     pp, cp = case.plant_parameters(), case.controller_parameters()
@@ -84,8 +86,13 @@ def test_the_sampled_reference_of_the_issue_case_ends_where_the_co_simulation_do
 def test_run_exits_1_when_a_case_blows_up_and_leaves_no_process(built, tmp_path):
     (tmp_path / "blow.toml").write_text(BLOWS_UP)
     marker = str(built)
-    proc = subprocess.run(cli(built, "run", "case2", str(tmp_path / "blow.toml")), capture_output=True,
-                          text=True, timeout=300, cwd=tmp_path)       # hung for good before the fix
+    proc = subprocess.run(
+        cli(built, "run", "case2", str(tmp_path / "blow.toml")),
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )  # hung for good before the fix
     assert proc.returncode == 1, proc.stderr
     err = proc.stderr.strip().splitlines()
     assert len(err) == 1 and "state blew up" in err[0] and "Traceback" not in proc.stderr, proc.stderr
@@ -118,18 +125,30 @@ def test_a_failed_case_stops_its_reference_instead_of_waiting_for_it(built, tmp_
     """Whatever the reference does, the failed case does not wait for it (before the fix the
     command waited in pool.shutdown for the background reference of the failed case)."""
     (tmp_path / "blow.toml").write_text(BLOWS_UP)
-    proc = subprocess.run([sys.executable, "-c", STUCK_REFERENCE, str(tmp_path / "blow.toml"), str(built)],
-                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
-    assert proc.returncode == 1 and proc.stdout.startswith("CosimError") and "blew up" in proc.stdout, \
-        (proc.stdout, proc.stderr)
+    proc = subprocess.run(
+        [sys.executable, "-c", STUCK_REFERENCE, str(tmp_path / "blow.toml"), str(built)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 1 and proc.stdout.startswith("CosimError") and "blew up" in proc.stdout, (
+        proc.stdout,
+        proc.stderr,
+    )
     assert wait_gone(str(tmp_path / "blow.toml"), 30.0) == []
 
 
 # -- item 2: kill -9 at any moment ---------------------------------------------------------
 def _kill_at(built, moment):
     """Start ``run case1 case2``, ``kill -9`` it at ``moment``; returns the helper's pid."""
-    p = subprocess.Popen(cli(built, "-v", "run", "case1", "case2"), stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, text=True, cwd=built.parent)
+    p = subprocess.Popen(
+        cli(built, "-v", "run", "case1", "case2"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        cwd=built.parent,
+    )
     try:
         helper = None
         end = time.monotonic() + 120
@@ -161,7 +180,7 @@ def _kill_at(built, moment):
 def test_kill_9_of_run_leaves_no_helper_process(built, moment):
     helper = _kill_at(built, moment)
     left = wait_gone(str(built), 60.0)
-    for pid in left:                    # never left running after the test, whatever it says
+    for pid in left:  # never left running after the test, whatever it says
         os.kill(pid, signal.SIGKILL)
     assert left == [], f"{len(left)} process(es) outlived kill -9 at {moment!r} (the helper was {helper})"
 
@@ -175,13 +194,14 @@ def test_shared_work_is_done_here_unless_the_helper_was_handed_it():
     what it has not been handed, wait() leaves it to the helper, and when the helper is gone
     wait() computes here too."""
     from cstr_cosim import helper_pool
+
     pool = helper_pool.start(1)
     work = helper_pool.SharedWork(pool)
     try:
         jobs = [work.add(_where, n) for n in range(6)]
-        last = work.wait(jobs[-1])                       # handed first: the helper's
+        last = work.wait(jobs[-1])  # handed first: the helper's
         assert last == (5, last[1]) and last[1] != os.getpid()
-        first = work.take(jobs[0])                       # the helper takes from the end: still here
+        first = work.take(jobs[0])  # the helper takes from the end: still here
         assert first == (0, os.getpid())
         results = [work.take(j) for j in jobs[1:-1]]
         assert [r[0] for r in results] == [1, 2, 3, 4]
@@ -189,5 +209,5 @@ def test_shared_work_is_done_here_unless_the_helper_was_handed_it():
     finally:
         work.close()
         helper_pool.stop(pool)
-    gone = work.add(_where, "after")                     # closed: nothing is handed any more
+    gone = work.add(_where, "after")  # closed: nothing is handed any more
     assert work.wait(gone) == ("after", os.getpid())

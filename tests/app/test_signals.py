@@ -5,6 +5,7 @@ call that takes minutes (blocked in C, where no Python signal handler runs) is s
 second one ends the command at once with the rows so far written. Every signal is sent after
 a marker (a line of output, a file) says where the run is, never after a guessed sleep; the
 time limits are bounds against a hang, not measurements (issue 27, item 5)."""
+
 import os
 import shutil
 import signal
@@ -22,7 +23,7 @@ from support.cli_output import without_progress
 
 ROOT = Path(__file__).resolve().parents[2]
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
-HANG = 300.0                      # seconds: a bound against a hang, never reached when it works
+HANG = 300.0  # seconds: a bound against a hang, never reached when it works
 SIGNALS = [signal.SIGINT, signal.SIGTERM, signal.SIGHUP]
 STATUS = {signal.SIGINT: 130, signal.SIGTERM: 143, signal.SIGHUP: 129}
 NOTICE = "waiting for an FMU's call to return"
@@ -51,29 +52,57 @@ def fmus(tmp_path_factory):
     from cosim import Component, System
     from cosim.ssp import save_ssp
     from cstr_cosim.fmu_build.build import FmuSpec, build_spec
+
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         pytest.skip("no C compiler")
     root = tmp_path_factory.mktemp("signal_fmus")
-    gate = build_spec(FmuSpec("Gate", "cosim_fixture_gate_slave.py", "cosim_fixture_gate_lib",
-                              source_dir=FIXTURES, equations="<p>test fixture Gate</p>"), root)
+    gate = build_spec(
+        FmuSpec(
+            "Gate",
+            "cosim_fixture_gate_slave.py",
+            "cosim_fixture_gate_lib",
+            source_dir=FIXTURES,
+            equations="<p>test fixture Gate</p>",
+        ),
+        root,
+    )
     so = root / "Block.so"
-    subprocess.run([cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-o", str(so),
-                    str(FIXTURES / "c_block" / "block.c")], check=True)
+    subprocess.run(
+        [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-o", str(so), str(FIXTURES / "c_block" / "block.c")],
+        check=True,
+    )
     block = root / "Block.fmu"
     with zipfile.ZipFile(block, "w") as z:
         z.write(FIXTURES / "c_block" / "modelDescription.xml", "modelDescription.xml")
         z.write(so, "binaries/linux64/Block.so")
-    ssp = save_ssp(System([Component("g", gate), Component("b", block)], stop_time=1.0, step_size=0.001),
-                   root / "GateBlock.ssp")
+    ssp = save_ssp(
+        System([Component("g", gate), Component("b", block)], stop_time=1.0, step_size=0.001), root / "GateBlock.ssp"
+    )
     return {"gate": gate, "block": block, "ssp": ssp}
 
 
 def simulate(ssp, out, tmp, **env):
-    return subprocess.Popen([sys.executable, "-m", "cosim", "simulate", str(ssp), "--output-file", str(out),
-                             "--record", "g.y", "b.y", "--verbose"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=out.parent,
-                            env=dict(os.environ, TMPDIR=str(tmp), PYTHONUNBUFFERED="1", **env))
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "cosim",
+            "simulate",
+            str(ssp),
+            "--output-file",
+            str(out),
+            "--record",
+            "g.y",
+            "b.y",
+            "--verbose",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=out.parent,
+        env=dict(os.environ, TMPDIR=str(tmp), PYTHONUNBUFFERED="1", **env),
+    )
 
 
 def finish(proc):
@@ -119,8 +148,9 @@ def test_cosim_simulate_on_a_signal_keeps_the_rows_and_removes_the_temporary_fol
     rows = check_rows(tmp_path / "r.incomplete.csv", 0.501)
     t_last = float(rows["time"][-1])
     by = "" if sig == signal.SIGINT else f" by {sig.name}"
-    assert stderr.splitlines()[-1] == (f"cosim: interrupted{by} at t = {t_last!r}; the rows up to "
-                                       f"t = {t_last!r} in {tmp_path / 'r.incomplete.csv'}"), stderr
+    assert stderr.splitlines()[-1] == (
+        f"cosim: interrupted{by} at t = {t_last!r}; the rows up to t = {t_last!r} in {tmp_path / 'r.incomplete.csv'}"
+    ), stderr
     assert list(tmp.iterdir()) == []
 
 
@@ -147,25 +177,32 @@ def test_a_signal_waiting_for_an_fmus_call_is_said_once_and_a_second_ends_at_onc
         stdout, stderr = finish(proc)
     assert proc.returncode == STATUS[sig], (seen, stderr)
     lines = without_progress("\n".join(seen + stderr.splitlines()))
-    assert [line for line in lines if NOTICE in line] == [lines[0]], lines       # said once
+    assert [line for line in lines if NOTICE in line] == [lines[0]], lines  # said once
     by = "" if sig == signal.SIGINT else f" by {sig.name}"
-    assert lines[-1] == (f"cosim: interrupted{by}; stopped at once; the rows so far in "
-                         f"{tmp_path / 'r.incomplete.csv'}"), lines
+    assert lines[-1] == (
+        f"cosim: interrupted{by}; stopped at once; the rows so far in {tmp_path / 'r.incomplete.csv'}"
+    ), lines
     rows = check_rows(tmp_path / "r.incomplete.csv", 0.5)
-    assert float(rows["time"][-1]) == 0.5                  # every step before the blocked one
+    assert float(rows["time"][-1]) == 0.5  # every step before the blocked one
     assert not out.exists() and list(tmp.iterdir()) == []
-    gate.touch()                                           # (the process is gone: nothing waits)
+    gate.touch()  # (the process is gone: nothing waits)
 
 
 # --- cstr-cosim run --------------------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
     """Artifacts with the FMUs built and case1's set in place (a run before)."""
     art = tmp_path_factory.mktemp("signals_run") / "artifacts"
     for command in (["build"], ["run", "case1"]):
-        subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(art)] + command, check=True,
-                       capture_output=True, timeout=HANG, cwd=ROOT)
+        subprocess.run(
+            [sys.executable, "-m", "cstr_cosim", "--artifacts", str(art)] + command,
+            check=True,
+            capture_output=True,
+            timeout=HANG,
+            cwd=ROOT,
+        )
     return art
 
 
@@ -185,9 +222,14 @@ def test_cstr_cosim_run_on_a_signal_keeps_the_rows_and_leaves_no_staging(built, 
     shutil.copytree(built, artifacts)
     before = {p: p.read_bytes() for p in sorted((artifacts / "results").glob("case1*"))}
     tmp = fresh_tmp(tmp_path)
-    proc = subprocess.Popen([sys.executable, "-m", "cstr_cosim", "--artifacts", str(artifacts), "-v", "run",
-                             "case2"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            cwd=tmp_path, env=dict(os.environ, TMPDIR=str(tmp), PYTHONUNBUFFERED="1"))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cstr_cosim", "--artifacts", str(artifacts), "-v", "run", "case2"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        cwd=tmp_path,
+        env=dict(os.environ, TMPDIR=str(tmp), PYTHONUNBUFFERED="1"),
+    )
     seen = []
     try:
         read_line(proc.stdout, "case2: t = 1/10 (10 %)", seen)
@@ -200,7 +242,7 @@ def test_cstr_cosim_run_on_a_signal_keeps_the_rows_and_leaves_no_staging(built, 
     assert errors == [f"cstr-cosim: interrupted{by}; files of the cases already done are complete"], out
     results = artifacts / "results"
     assert len(read_csv(results / "case1.csv")) == 10001 and (results / "case1.json").is_file()
-    assert {p: p.read_bytes() for p in sorted(results.glob("case1*"))} == before     # intact
+    assert {p: p.read_bytes() for p in sorted(results.glob("case1*"))} == before  # intact
     assert not (results / "case2.csv").exists() and not (results / "case2.json").exists()
     rows = read_csv(results / "case2.incomplete.csv")
     assert 1001 <= len(rows) <= 10001 and rows["time"][0] == 0.0
@@ -209,10 +251,20 @@ def test_cstr_cosim_run_on_a_signal_keeps_the_rows_and_leaves_no_staging(built, 
 
 # --- a signal at the earliest moments of `cstr-cosim run`, at exact points ----------------------
 
-SIGNAL_AT = Path(__file__).resolve().parents[1] / "fixtures" / "signal_at"     # its sitecustomize.py
-POINTS = ["import:cosim", "import:cosim.console", "import:cstr_cosim.cli", "import:argparse",
-          "import:numpy", "import:cstr_cosim.runner", "import:cstr_cosim.helper_pool",
-          "import:multiprocessing.popen_fork", "import:cosim.master", "import:cosim.fmi", "exit"]
+SIGNAL_AT = Path(__file__).resolve().parents[1] / "fixtures" / "signal_at"  # its sitecustomize.py
+POINTS = [
+    "import:cosim",
+    "import:cosim.console",
+    "import:cstr_cosim.cli",
+    "import:argparse",
+    "import:numpy",
+    "import:cstr_cosim.runner",
+    "import:cstr_cosim.helper_pool",
+    "import:multiprocessing.popen_fork",
+    "import:cosim.master",
+    "import:cosim.fmi",
+    "exit",
+]
 
 
 def cstr_cosim_script():
@@ -235,10 +287,20 @@ def test_cstr_cosim_run_interrupted_at_the_earliest_points_exits_130(built, tmp_
     artifacts = tmp_path / "artifacts"
     shutil.copytree(built, artifacts)
     tmp = fresh_tmp(tmp_path)
-    env = dict(os.environ, TMPDIR=str(tmp), COSIM_TEST_SIGNAL_AT=at,
-               PYTHONPATH=os.pathsep.join([str(SIGNAL_AT)] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
-    proc = subprocess.run([str(cstr_cosim_script()), "--artifacts", str(artifacts), "run", "case1"],
-                          capture_output=True, text=True, cwd=tmp_path, env=env, timeout=HANG)
+    env = dict(
+        os.environ,
+        TMPDIR=str(tmp),
+        COSIM_TEST_SIGNAL_AT=at,
+        PYTHONPATH=os.pathsep.join([str(SIGNAL_AT)] + [p for p in [os.environ.get("PYTHONPATH")] if p]),
+    )
+    proc = subprocess.run(
+        [str(cstr_cosim_script()), "--artifacts", str(artifacts), "run", "case1"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env=env,
+        timeout=HANG,
+    )
     assert proc.returncode == 130, (proc.returncode, proc.stdout, proc.stderr)
     assert "Traceback" not in proc.stderr, proc.stderr
     errors = [line for line in without_progress(proc.stderr) if line.startswith("cstr-cosim:")]
@@ -263,15 +325,32 @@ def run_files(artifacts, tmp_path, *names):
     folder.mkdir(exist_ok=True)
     for name in names:
         (folder / f"{name}.toml").write_text(SHORT_CASE)
-    return subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(artifacts), "run",
-                           *[str(folder / f"{n}.toml") for n in names]],
-                          capture_output=True, text=True, cwd=tmp_path, timeout=HANG)
+    return subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cstr_cosim",
+            "--artifacts",
+            str(artifacts),
+            "run",
+            *[str(folder / f"{n}.toml") for n in names],
+        ],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=HANG,
+    )
 
 
 def outputs_of(artifacts, name):
     """The names of a case's files, compared as text (never a pattern)."""
-    return sorted(p.name for d in ("results", "figures") if (artifacts / d).is_dir()
-                  for p in (artifacts / d).iterdir() if p.name.startswith(name + ".") or p.name.startswith(name + "_"))
+    return sorted(
+        p.name
+        for d in ("results", "figures")
+        if (artifacts / d).is_dir()
+        for p in (artifacts / d).iterdir()
+        if p.name.startswith(name + ".") or p.name.startswith(name + "_")
+    )
 
 
 @pytest.mark.slow
@@ -284,8 +363,9 @@ def test_a_case_file_named_like_a_pattern_runs_and_its_outputs_land(built, tmp_p
     proc = run_files(artifacts, tmp_path, name)
     assert proc.returncode == 0, proc.stderr
     assert "pattern" not in proc.stderr.lower()
-    assert outputs_of(artifacts, name) == sorted([f"{name}.csv", f"{name}.json", f"{name}_input.png",
-                                                  f"{name}_states.png"])
+    assert outputs_of(artifacts, name) == sorted(
+        [f"{name}.csv", f"{name}.json", f"{name}_input.png", f"{name}_states.png"]
+    )
     assert len(read_csv(artifacts / "results" / f"{name}.csv")) == 51
     assert staging(artifacts) == []
 
@@ -302,10 +382,11 @@ def test_a_csv_that_cannot_be_written_is_one_line_and_the_case_before_stays_whol
     proc = run_files(artifacts, tmp_path, "done", "late")
     assert proc.returncode == 1, proc.stderr
     errors = [line for line in without_progress(proc.stderr) if line.startswith("cstr-cosim:")]
-    assert errors == [f"cstr-cosim: failed: cannot write {artifacts / 'results' / 'late.csv'}: "
-                      "is a folder, not a file"], proc.stderr
+    assert errors == [
+        f"cstr-cosim: failed: cannot write {artifacts / 'results' / 'late.csv'}: is a folder, not a file"
+    ], proc.stderr
     assert outputs_of(artifacts, "done") == ["done.csv", "done.json", "done_input.png", "done_states.png"]
-    assert outputs_of(artifacts, "late") == ["late.csv", "late.incomplete.csv"]     # its rows kept
+    assert outputs_of(artifacts, "late") == ["late.csv", "late.incomplete.csv"]  # its rows kept
     assert (artifacts / "results" / "late.csv").is_dir()
     assert len(read_csv(artifacts / "results" / "late.incomplete.csv")) == 51
     assert {p: p.read_bytes() for p in sorted((artifacts / "results").glob("case1*"))} == before
@@ -325,14 +406,13 @@ def test_a_file_where_results_goes_is_one_line_and_leaves_no_staging(built, tmp_
     proc = run_files(artifacts, tmp_path, "done")
     assert proc.returncode == 1, proc.stderr
     errors = [line for line in without_progress(proc.stderr) if line.startswith("cstr-cosim:")]
-    assert errors == [f"cstr-cosim: failed: cannot write {artifacts / 'results'}: is a file, not a folder"], \
-        proc.stderr
+    assert errors == [f"cstr-cosim: failed: cannot write {artifacts / 'results'}: is a file, not a folder"], proc.stderr
     assert {p: p.read_bytes() for p in sorted((artifacts / "figures").iterdir())} == before
     assert (artifacts / "results").read_text() == "not a folder"
     assert staging(artifacts) == []
 
 
-SWALLOWED = r'''
+SWALLOWED = r"""
 import gc, os, signal, sys, weakref
 from cosim import console
 console.defer_interrupts("x: interrupted", command=True)()     # installs the command's handler
@@ -363,7 +443,7 @@ try:
     print("not interrupted")
 except KeyboardInterrupt:
     print("interrupted")
-'''
+"""
 
 
 @pytest.mark.parametrize("where", ["__del__", "weakref callback"])
@@ -373,7 +453,12 @@ def test_a_signal_handled_inside_a_finalizer_is_not_lost(where, sig):
     ``__del__`` or a weakref callback (importlib's module locks have one: the CI run of
     2026-12-23 caught a Ctrl-C there) the interpreter only prints it ("Exception ignored in")
     and carries on. It is raised again right after, with nothing printed."""
-    v = subprocess.run([sys.executable, "-c", SWALLOWED.format(where=where, sig=sig)],
-                       capture_output=True, text=True, timeout=HANG, cwd=ROOT)
+    v = subprocess.run(
+        [sys.executable, "-c", SWALLOWED.format(where=where, sig=sig)],
+        capture_output=True,
+        text=True,
+        timeout=HANG,
+        cwd=ROOT,
+    )
     assert v.stdout.strip() == "interrupted", (v.stdout, v.stderr)
     assert v.stderr == "", v.stderr

@@ -1,4 +1,5 @@
 """Studies as data, run serially and on dask.distributed with identical tables (issue 6)."""
+
 import subprocess
 import sys
 from pathlib import Path
@@ -65,7 +66,7 @@ def serial_rows(small_study, fmu_dir):
 
 def test_study_expands_deterministically(small_study):
     assert len(small_study.runs) == 8
-    assert load_study(small_study.path).runs == small_study.runs      # same seed, same samples
+    assert load_study(small_study.path).runs == small_study.runs  # same seed, same samples
     factors = {r["plant.Da1"][1] for r in small_study.runs}
     assert len(factors) == 2 and all(0.8 <= f <= 1.2 for f in factors)
 
@@ -75,11 +76,10 @@ def test_failed_run_is_a_row_with_its_error(serial_rows):
     failed = [r for r in serial_rows if r["status"] == "failed"]
     ok = [r for r in serial_rows if r["status"] == "ok"]
     assert failed and ok
-    assert all(r["experiment.step_size"] == 0.5 for r in failed)      # Jacobi at h = 0.5 diverges
+    assert all(r["experiment.step_size"] == 0.5 for r in failed)  # Jacobi at h = 0.5 diverges
     assert all("reactor" in r["error"] and "fmi2DoStep" in r["error"] for r in failed)
     with_int = [r for r in ok if r["controller.k0"] == -6.0]
     assert all(abs(r["offset_w2"]) < 1e-3 for r in with_int)
-
 
 
 def test_row_status_is_an_enum_whose_text_is_the_tables(small_study, serial_rows):
@@ -87,11 +87,13 @@ def test_row_status_is_an_enum_whose_text_is_the_tables(small_study, serial_rows
     from it (``str``, as the report's failure list does) hold its plain value ("ok", "failed"),
     as before it was an enum (``str()`` of a ``(str, Enum)`` member is "RowStatus.OK")."""
     from cstr_cosim.row_status import RowStatus
+
     assert {type(r["status"]) for r in serial_rows} == {RowStatus}
     assert {str(r["status"]) for r in serial_rows} == {"failed", "ok"}
     lines = table_csv(small_study, serial_rows).splitlines()
     at = lines[0].split(",").index("status")
     assert sorted({line.split(",")[at] for line in lines[1:]}) == ["failed", "ok"]
+
 
 @pytest.mark.slow
 def test_local_cluster_of_two_workers_gives_the_serial_table(small_study, fmu_dir, serial_rows):
@@ -103,13 +105,29 @@ def test_local_cluster_of_two_workers_gives_the_serial_table(small_study, fmu_di
 @pytest.mark.slow
 def test_cli_sweep_on_an_existing_scheduler(small_study, serial_rows, tmp_path):
     from dask.distributed import LocalCluster
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      scheduler_port=0, dashboard_address=None) as cluster:
+
+    with LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", scheduler_port=0, dashboard_address=None
+    ) as cluster:
         address = cluster.scheduler_address
         assert address.startswith("tcp://127.0.0.1:")
-        proc = subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(tmp_path), "sweep",
-                               str(small_study.path), "--scheduler", address],
-                              capture_output=True, text=True, timeout=600, cwd=ROOT)
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "cstr_cosim",
+                "--artifacts",
+                str(tmp_path),
+                "sweep",
+                str(small_study.path),
+                "--scheduler",
+                address,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=600,
+            cwd=ROOT,
+        )
     assert proc.returncode == 0, proc.stderr
     assert address in proc.stdout
     out = tmp_path / "studies" / "small"
@@ -122,7 +140,7 @@ def test_cli_sweep_on_an_existing_scheduler(small_study, serial_rows, tmp_path):
 
 def test_outputs_and_conclusions(small_study, serial_rows, tmp_path):
     doc = write_outputs(small_study, serial_rows, tmp_path)
-    assert doc["runs"] == 8 and doc["failed"] == 4           # every run at h = 0.5
+    assert doc["runs"] == 8 and doc["failed"] == 4  # every run at h = 0.5
     section = (tmp_path / "section.md").read_text()
     assert "largest |offset_w2|" in section and "Failed runs" in section
     assert [p for p in tmp_path.iterdir() if ".tmp" in p.name] == []
@@ -131,17 +149,20 @@ def test_outputs_and_conclusions(small_study, serial_rows, tmp_path):
 def test_shipped_studies_load():
     studies = list_studies()
     assert set(studies) >= {"mismatch", "setpoint", "step_size", "saturation_noise"}
-    assert len(load_study("mismatch").runs) >= 400           # 200 plants, with and without k0
+    assert len(load_study("mismatch").runs) >= 400  # 200 plants, with and without k0
 
 
-@pytest.mark.parametrize("edit,key", [
-    (lambda s: "bogus = 1\n" + s, "bogus"),
-    (lambda s: s.replace('"controller.k0" = [0.0, -6.0]', '"controller.kk" = [0.0]'), "axes.controller.kk"),
-    (lambda s: s.replace('base = "case2"', 'base = "nope"'), "base"),
-    (lambda s: s.replace('base = "case2"', 'base = 1'), "base: 1 is a int"),   # not a TypeError
-    (lambda s: s.replace('"controller.k0" = [0.0, -6.0]', '"controller.k0" = [5.0]'), "run 0"),
-    (lambda s: s.replace('kind = "loglog"', 'kind = "pie"'), "figures[1].kind"),
-])
+@pytest.mark.parametrize(
+    "edit,key",
+    [
+        (lambda s: "bogus = 1\n" + s, "bogus"),
+        (lambda s: s.replace('"controller.k0" = [0.0, -6.0]', '"controller.kk" = [0.0]'), "axes.controller.kk"),
+        (lambda s: s.replace('base = "case2"', 'base = "nope"'), "base"),
+        (lambda s: s.replace('base = "case2"', "base = 1"), "base: 1 is a int"),  # not a TypeError
+        (lambda s: s.replace('"controller.k0" = [0.0, -6.0]', '"controller.k0" = [5.0]'), "run 0"),
+        (lambda s: s.replace('kind = "loglog"', 'kind = "pie"'), "figures[1].kind"),
+    ],
+)
 def test_bad_study_files(tmp_path, edit, key):
     p = tmp_path / "bad.toml"
     p.write_text(edit(SMALL))

@@ -1,6 +1,7 @@
 """The studies do what they say. Limits |u| <= u_max are symmetric; the mismatch
 comparison without integral action keeps the integral design's two complex poles; [linked]
 axes move together and are checked like every other study key (issue 14)."""
+
 import math
 from pathlib import Path
 
@@ -14,8 +15,10 @@ from cstr_sfl.stability import closed_loop_poles
 
 
 def _poles(c):
-    return sorted(np.round(np.asarray(closed_loop_poles(c["k1"], c["k2"], c.get("k0", 0.0)), dtype=complex), 9),
-                  key=lambda z: (z.real, z.imag))
+    return sorted(
+        np.round(np.asarray(closed_loop_poles(c["k1"], c["k2"], c.get("k0", 0.0)), dtype=complex), 9),
+        key=lambda z: (z.real, z.imag),
+    )
 
 
 @pytest.mark.slow
@@ -29,7 +32,7 @@ def test_saturation_study_limits_are_symmetric_and_hold_under_noise(fmus):
     for task in worst:
         row = run_task(task, files)
         assert row["status"] == "ok", row["error"]
-        assert row["peak_abs_u"] <= 1.0 + 1e-12       # |u| <= u_max, both ways
+        assert row["peak_abs_u"] <= 1.0 + 1e-12  # |u| <= u_max, both ways
 
 
 def test_mismatch_without_integral_keeps_the_two_poles_of_the_integral_design():
@@ -65,19 +68,34 @@ def test_linked_keys_move_together_outermost(tmp_path):
     study = load_study(path)
     assert study.parameters[:3] == ["controller.u_max", "controller.u_min", "sensor.noise_std"]
     pairs = [(r["controller.u_max"], r["controller.u_min"], r["sensor.noise_std"]) for r in study.runs]
-    assert pairs == [(math.inf, -math.inf, 0.0), (math.inf, -math.inf, 0.01), (math.inf, -math.inf, 0.02),
-                     (2.0, -2.0, 0.0), (2.0, -2.0, 0.01), (2.0, -2.0, 0.02)]
+    assert pairs == [
+        (math.inf, -math.inf, 0.0),
+        (math.inf, -math.inf, 0.01),
+        (math.inf, -math.inf, 0.02),
+        (2.0, -2.0, 0.0),
+        (2.0, -2.0, 0.01),
+        (2.0, -2.0, 0.02),
+    ]
 
 
-@pytest.mark.parametrize("edit,key,words", [
-    (('"controller.u_min" = [-inf, -2.0]', '"controller.u_min" = [-inf]'), "linked", "different lengths"),
-    (('"sensor.noise_std" = [0.0, 0.01, 0.02]', '"controller.u_min" = [-1.0]'), "linked.controller.u_min",
-     "also in [axes]"),
-    (('"controller.u_max" = [inf, 2.0]', '"controller.umax" = [inf, 2.0]'), "linked.controller.umax",
-     "not a case parameter"),
-    (('"controller.u_min" = [-inf, -2.0]', '"controller.u_min" = [-inf, 3.0]'), "run 3", "u_min"),
-    (('"controller.u_min" = [-inf, -2.0]', '"controller.u_min" = []'), "linked.controller.u_min", "empty"),
-])
+@pytest.mark.parametrize(
+    "edit,key,words",
+    [
+        (('"controller.u_min" = [-inf, -2.0]', '"controller.u_min" = [-inf]'), "linked", "different lengths"),
+        (
+            ('"sensor.noise_std" = [0.0, 0.01, 0.02]', '"controller.u_min" = [-1.0]'),
+            "linked.controller.u_min",
+            "also in [axes]",
+        ),
+        (
+            ('"controller.u_max" = [inf, 2.0]', '"controller.umax" = [inf, 2.0]'),
+            "linked.controller.umax",
+            "not a case parameter",
+        ),
+        (('"controller.u_min" = [-inf, -2.0]', '"controller.u_min" = [-inf, 3.0]'), "run 3", "u_min"),
+        (('"controller.u_min" = [-inf, -2.0]', '"controller.u_min" = []'), "linked.controller.u_min", "empty"),
+    ],
+)
 def test_bad_linked_axes_are_refused_by_name(tmp_path, edit, key, words):
     path = tmp_path / "s.toml"
     path.write_text(LINKED.replace(*edit))

@@ -4,6 +4,7 @@ settings they are of); a rerun of the same study with the same settings keeps th
 runs only the rest, saying so in one line; other settings (or --no-resume): the file is not
 resumed but replaced, and said. The interrupt is sent after a progress line, and the test
 reads how many rows the file holds then: nothing depends on how far the sweep got (issue 27, item 13)."""
+
 import csv
 import shutil
 import signal
@@ -55,8 +56,13 @@ def rows_of(path):
 def interrupted_sweep(artifacts, study):
     """Ctrl-C at the first progress line (a few runs done, most to come: each run takes about
     a second): the partial table and its key stay."""
-    proc = subprocess.Popen(cli(artifacts, "-v", "sweep", str(study), "--workers", "0"), cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        cli(artifacts, "-v", "sweep", str(study), "--workers", "0"),
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     seen = []
     try:
         for line in proc.stdout:
@@ -85,21 +91,28 @@ def test_a_rerun_resumes_an_interrupted_sweep_of_the_same_settings(built, tmp_pa
     partial = interrupted_sweep(artifacts, study)
     done = len(partial) - 1
     assert 1 <= done < 12, partial
-    proc = subprocess.run(cli(artifacts, "sweep", str(study), "--workers", "0"), cwd=ROOT,
-                          capture_output=True, text=True, timeout=HANG)
+    proc = subprocess.run(
+        cli(artifacts, "sweep", str(study), "--workers", "0"), cwd=ROOT, capture_output=True, text=True, timeout=HANG
+    )
     assert proc.returncode == 0, proc.stderr
     folder = artifacts / "studies" / "resume"
     said = [line for line in proc.stdout.splitlines() if "results.partial.csv" in line]
-    assert said == [f"sweep resume: resuming from {folder / 'results.partial.csv'}: {done} of 12 runs "
-                    "already done"], proc.stdout
+    assert said == [f"sweep resume: resuming from {folder / 'results.partial.csv'}: {done} of 12 runs already done"], (
+        proc.stdout
+    )
     table = rows_of(folder / "results.csv")
     assert [r[0] for r in table[1:]] == [str(i) for i in range(12)]
     kept = {r[0]: r for r in partial[1:]}
-    assert all(table[1 + int(i)] == r for i, r in kept.items())         # the kept rows, as they were
+    assert all(table[1 + int(i)] == r for i, r in kept.items())  # the kept rows, as they were
     assert not (folder / "results.partial.csv").exists() and not (folder / "results.partial.key").exists()
     # the same table as a sweep from scratch (--no-resume: every run again)
-    fresh = subprocess.run(cli(artifacts, "sweep", str(study), "--workers", "0", "--no-resume"), cwd=ROOT,
-                           capture_output=True, text=True, timeout=HANG)
+    fresh = subprocess.run(
+        cli(artifacts, "sweep", str(study), "--workers", "0", "--no-resume"),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=HANG,
+    )
     assert fresh.returncode == 0, fresh.stderr
     assert rows_of(folder / "results.csv") == table
 
@@ -111,12 +124,15 @@ def test_other_settings_do_not_resume_and_say_so(built, tmp_path):
     study = tmp_path / "resume.toml"
     study.write_text(STUDY.format(stop=8.0))
     interrupted_sweep(artifacts, study)
-    study.write_text(STUDY.format(stop=7.0))              # another stop time: other rows
-    proc = subprocess.run(cli(artifacts, "sweep", str(study), "--workers", "0"), cwd=ROOT,
-                          capture_output=True, text=True, timeout=HANG)
+    study.write_text(STUDY.format(stop=7.0))  # another stop time: other rows
+    proc = subprocess.run(
+        cli(artifacts, "sweep", str(study), "--workers", "0"), cwd=ROOT, capture_output=True, text=True, timeout=HANG
+    )
     assert proc.returncode == 0, proc.stderr
     folder = artifacts / "studies" / "resume"
     said = [line for line in proc.stdout.splitlines() if "results.partial.csv" in line]
-    assert said == [f"sweep resume: {folder / 'results.partial.csv'} is from other settings (the study, "
-                    "its cases or the FMUs changed): not resumed, replaced"], proc.stdout
+    assert said == [
+        f"sweep resume: {folder / 'results.partial.csv'} is from other settings (the study, "
+        "its cases or the FMUs changed): not resumed, replaced"
+    ], proc.stdout
     assert len(rows_of(folder / "results.csv")) == 13

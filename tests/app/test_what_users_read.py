@@ -3,6 +3,7 @@ global options before or after the command, progress lines when stderr is not a 
 output to a closed pipe, help texts, one-line errors with their exit status, and Ctrl-C at
 any moment (one line, exit 130). The commands are run for real (subprocesses, or main([...])
 in this process where a write failure is simulated)."""
+
 import errno
 import os
 import re
@@ -21,7 +22,7 @@ from cstr_cosim import cli as cstr_cli
 from cosim import console
 
 ROOT = Path(__file__).resolve().parents[2]
-ENV = dict(os.environ, PYTHONUNBUFFERED="1")       # every print is a write: pipes break mid-output
+ENV = dict(os.environ, PYTHONUNBUFFERED="1")  # every print is a write: pipes break mid-output
 
 TINY = """description = "tiny: case 1 for half a second"
 [experiment]
@@ -36,13 +37,26 @@ k2 = -3.0
 
 
 def cstr(*args, cwd=ROOT, timeout=300, **kw):
-    return subprocess.run([sys.executable, "-m", "cstr_cosim", *map(str, args)], capture_output=True,
-                          text=True, timeout=timeout, cwd=cwd, env=ENV, **kw)
+    return subprocess.run(
+        [sys.executable, "-m", "cstr_cosim", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=cwd,
+        env=ENV,
+        **kw,
+    )
 
 
 def cosim(*args, cwd=ROOT, timeout=300):
-    return subprocess.run([sys.executable, "-m", "cosim", *map(str, args)], capture_output=True,
-                          text=True, timeout=timeout, cwd=cwd, env=ENV)
+    return subprocess.run(
+        [sys.executable, "-m", "cosim", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=cwd,
+        env=ENV,
+    )
 
 
 def one_line(stderr):
@@ -71,11 +85,12 @@ def work(built, tmp_path):
 
 # --- --version, help ------------------------------------------------------------------------
 
+
 def test_version():
     want = metadata.version("cstr-cosim")
     proc = cstr("--version")
     assert proc.returncode == 0 and proc.stdout == f"cstr-cosim {want}\n", proc
-    proc = cstr("run", "--version")                 # global: also after the command
+    proc = cstr("run", "--version")  # global: also after the command
     assert proc.returncode == 0 and proc.stdout == f"cstr-cosim {want}\n", proc
     proc = cosim("--version")
     assert proc.returncode == 0 and proc.stdout == f"python -m cosim {want}\n", proc
@@ -87,6 +102,7 @@ def test_version_in_process_and_fallback(capsys, monkeypatch):
 
     def missing(name):
         raise metadata.PackageNotFoundError(name)
+
     monkeypatch.setattr(metadata, "version", missing)
     assert re.fullmatch(r"\d+\.\d+\.\d+\S* \(source tree, not installed\)", console.package_version("cosim"))
 
@@ -97,14 +113,36 @@ def test_help_is_complete():
     assert proc.returncode == 0, proc.stderr
     out = proc.stdout
     assert "list them (and, later" not in out
-    for words in ("build", "run", "list", "sweep", "bench", "--artifacts", "--quiet", "--verbose",
-                  "--version", "exit status", "130", "interrupted", "stdout", "stderr",
-                  "results/<case>.csv", "report.md", "bench/bench.json", "studies/<study>/"):
+    for words in (
+        "build",
+        "run",
+        "list",
+        "sweep",
+        "bench",
+        "--artifacts",
+        "--quiet",
+        "--verbose",
+        "--version",
+        "exit status",
+        "130",
+        "interrupted",
+        "stdout",
+        "stderr",
+        "results/<case>.csv",
+        "report.md",
+        "bench/bench.json",
+        "studies/<study>/",
+    ):
         assert words in out, words
     for code in ("0", "1", "2", "130"):
         assert re.search(rf"^  {code} ", out, re.M), code
-    for command, words in [("run", "summary table"), ("build", "closed-loop SSP"), ("list", "studies"),
-                           ("sweep", "--workers"), ("bench", "--repeats")]:
+    for command, words in [
+        ("run", "summary table"),
+        ("build", "closed-loop SSP"),
+        ("list", "studies"),
+        ("sweep", "--workers"),
+        ("bench", "--repeats"),
+    ]:
         proc = cstr(command, "--help")
         assert proc.returncode == 0 and words in proc.stdout and "--artifacts" in proc.stdout, command
     proc = cosim("--help")
@@ -115,6 +153,7 @@ def test_help_is_complete():
 
 
 # --- global options anywhere, --quiet, --verbose ----------------------------------------------
+
 
 @pytest.mark.slow
 def test_global_options_before_or_after_the_command(work):
@@ -148,10 +187,10 @@ def test_run_output_default_quiet_verbose(work):
     tmp, artifacts = work
     plain = cstr("--artifacts", artifacts, "run", "tiny.toml", cwd=tmp)
     assert plain.returncode == 0, plain.stderr
-    assert plain.stdout.startswith("running tiny: ") and plain.stderr == ""   # 0.5 s: no progress
+    assert plain.stdout.startswith("running tiny: ") and plain.stderr == ""  # 0.5 s: no progress
     quiet = cstr("--artifacts", artifacts, "run", "tiny.toml", "-q", cwd=tmp)
     assert quiet.returncode == 0 and quiet.stderr == ""
-    assert quiet.stdout == plain.stdout.split("\n", 1)[1]            # the same, less "running ..."
+    assert quiet.stdout == plain.stdout.split("\n", 1)[1]  # the same, less "running ..."
     verbose = cstr("--artifacts", artifacts, "run", "tiny.toml", "-v", cwd=tmp)
     assert verbose.returncode == 0 and verbose.stdout == plain.stdout
     lines = verbose.stderr.splitlines()
@@ -167,6 +206,7 @@ def test_quiet_build_is_one_line(tmp_path):
 
 
 # --- progress ---------------------------------------------------------------------------------
+
 
 class Stream:
     def __init__(self, tty):
@@ -209,15 +249,15 @@ def test_progress_lines_come_every_minute_for_a_run_that_crawls(monkeypatch):
     clock = [100.0]
     monkeypatch.setattr(time, "monotonic", lambda: clock[0])
     show = console.Progress("crawl")
-    for i in range(0, 600):                     # 1e-4 time units a second: 0.06 a minute of 10
+    for i in range(0, 600):  # 1e-4 time units a second: 0.06 a minute of 10
         show(i * 1e-4, 10.0, steps=1000 * i)
         clock[0] += 1.0
     lines = stream.text.splitlines()
-    assert len(lines) == 9, lines               # at 60, 120, ... 540 s after the first call
+    assert len(lines) == 9, lines  # at 60, 120, ... 540 s after the first call
     assert lines[0] == "crawl: t = 0.006/10 (0 %)  1,000 steps/s  ~28 h left", lines[0]
     stream.text = ""
     show = console.Progress("fast", "runs", lines_after=0.0)
-    for done in range(1, 11):                   # 10 % a second: only the decile lines
+    for done in range(1, 11):  # 10 % a second: only the decile lines
         show(done, 10)
         clock[0] += 1.0
     assert stream.text.splitlines() == [f"fast: {k}/10 runs ({10 * k} %)" for k in range(1, 11)]
@@ -228,7 +268,7 @@ def test_progress_lines_wait_for_a_slow_run_and_the_bar_is_for_terminals(monkeyp
     monkeypatch.setattr(sys, "stderr", stream)
     clock = [100.0]
     monkeypatch.setattr(time, "monotonic", lambda: clock[0])
-    show = console.Progress("slow", "runs")              # lines once 2 s have gone by
+    show = console.Progress("slow", "runs")  # lines once 2 s have gone by
     for done in range(1, 11):
         show(done, 10)
         clock[0] += 0.5
@@ -257,6 +297,7 @@ def test_sweep_progress_lines_and_quiet(work):
 
 # --- a closed pipe ------------------------------------------------------------------------------
 
+
 def _closed_stdout(argv, cwd=ROOT):
     """Run with stdout a pipe whose reading end is closed at once: every write fails (EPIPE)."""
     p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=cwd, env=ENV)
@@ -270,16 +311,24 @@ def test_broken_pipe_list_and_help_end_quietly():
     for argv in (["-m", "cstr_cosim", "list"], ["-m", "cstr_cosim", "--help"], ["-m", "cosim", "--help"]):
         rc, err = _closed_stdout([sys.executable, *argv])
         assert rc == 0 and err == "", (argv, rc, err)
-    proc = subprocess.run(f"'{sys.executable}' -m cstr_cosim list | head -1", shell=True, capture_output=True,
-                          text=True, cwd=ROOT, env=ENV, timeout=300)
+    proc = subprocess.run(
+        f"'{sys.executable}' -m cstr_cosim list | head -1",
+        shell=True,
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env=ENV,
+        timeout=300,
+    )
     assert proc.stdout.startswith("cases") and proc.stderr == "", proc.stderr
 
 
 @pytest.mark.slow
 def test_broken_pipe_run_still_completes(work):
     tmp, artifacts = work
-    rc, err = _closed_stdout([sys.executable, "-m", "cstr_cosim", "--artifacts", str(artifacts), "run",
-                              "tiny.toml"], cwd=tmp)
+    rc, err = _closed_stdout(
+        [sys.executable, "-m", "cstr_cosim", "--artifacts", str(artifacts), "run", "tiny.toml"], cwd=tmp
+    )
     assert rc == 0 and err == "", err
     assert (artifacts / "results" / "tiny.json").is_file() and (artifacts / "report.md").is_file()
     ssp = artifacts / "ssp" / "CSTRClosedLoop.ssp"
@@ -289,18 +338,19 @@ def test_broken_pipe_run_still_completes(work):
 
 # --- one-line errors ----------------------------------------------------------------------------
 
+
 @pytest.mark.slow
 @pytest.mark.parametrize("where", ["before", "after"])
 def test_artifacts_naming_a_file_is_refused_before_any_work(tmp_path, where):
     afile = tmp_path / "afile"
     afile.write_text("not a folder\n")
     args = ["--artifacts", afile, "run", "case1"] if where == "before" else ["run", "case1", "--artifacts", afile]
-    proc = cstr(*args, cwd=tmp_path, timeout=120)       # refused before any work: no build, no run
+    proc = cstr(*args, cwd=tmp_path, timeout=120)  # refused before any work: no build, no run
     assert proc.returncode == 2, proc.stderr
     line = one_line(proc.stderr)
     assert line.startswith("cstr-cosim: error: --artifacts ") and str(afile) in line and "file" in line
     assert proc.stdout == "" and afile.read_text() == "not a folder\n"
-    proc = cstr("build", "--artifacts", afile / "sub", cwd=tmp_path)          # a folder under a file
+    proc = cstr("build", "--artifacts", afile / "sub", cwd=tmp_path)  # a folder under a file
     assert proc.returncode == 2 and str(afile) in one_line(proc.stderr)
 
 
@@ -328,7 +378,7 @@ def test_a_file_that_cannot_be_written_is_one_line_exit_1(work):
     assert proc.returncode == 1, proc.stderr
     line = one_line(proc.stderr)
     assert line.startswith(f"cstr-cosim: failed: cannot write {artifacts / 'report.md'}: "), line
-    assert (artifacts / "results" / "tiny.csv").is_file()          # the case itself is complete
+    assert (artifacts / "results" / "tiny.csv").is_file()  # the case itself is complete
 
 
 @pytest.mark.slow
@@ -341,6 +391,7 @@ def test_full_disk_is_one_line_exit_1(work, monkeypatch, capsys, named):
         if named:
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
     monkeypatch.setattr(cosim.files, "atomic_write_bytes", full)
     rc = cstr_cli.main(["--artifacts", str(artifacts), "-q", "run", str(tmp / "tiny.toml")])
     out, err = capsys.readouterr()
@@ -363,6 +414,7 @@ def test_non_utf8_case_file(tmp_path, monkeypatch, capsys):
     # the traceback's locals); a reader that lets a bare UnicodeDecodeError through is one line too
     import cstr_cosim.cases
     from cstr_cosim.text_files import read_text
+
     monkeypatch.setattr(cstr_cosim.cases, "load_case", lambda name: read_text(name))
     assert cstr_cli.main(["--artifacts", str(tmp_path / "a"), "run", str(bad)]) == 2
     line = one_line(capsys.readouterr().err)
@@ -376,12 +428,14 @@ def test_non_utf8_case_file(tmp_path, monkeypatch, capsys):
 def test_a_partial_table_that_is_not_utf8_is_named(tmp_path):
     """A sweep's partial table is read by the application's own reader, which names it."""
     from cstr_cosim.text_files import NotUtf8Error, read_text
+
     bad = tmp_path / "results.partial.csv"
-    bad.write_bytes(b"run,status\n" + b"0,ok\n" * 4000 + b"1,ok\xff\n")     # beyond a read's first chunk
-    with pytest.raises(NotUtf8Error,
-                       match=rf"^{re.escape(str(bad))}: is not UTF-8 text \(invalid start byte at byte 20015\)$"):
+    bad.write_bytes(b"run,status\n" + b"0,ok\n" * 4000 + b"1,ok\xff\n")  # beyond a read's first chunk
+    with pytest.raises(
+        NotUtf8Error, match=rf"^{re.escape(str(bad))}: is not UTF-8 text \(invalid start byte at byte 20015\)$"
+    ):
         read_text(bad, newline="")
-    bad.write_bytes(b'run,error\n0,"a\r\nb"\n')             # read as the csv module needs it: untranslated
+    bad.write_bytes(b'run,error\n0,"a\r\nb"\n')  # read as the csv module needs it: untranslated
     assert read_text(bad, newline="") == 'run,error\n0,"a\r\nb"\n'
     assert read_text(bad) == 'run,error\n0,"a\nb"\n' == bad.read_text()
 
@@ -391,6 +445,7 @@ def test_unexpected_error_is_one_line_and_verbose_shows_the_traceback(monkeypatc
 
     def boom():
         raise RuntimeError("a bug")
+
     monkeypatch.setattr(cstr_cosim.cases, "list_cases", boom)
     assert cstr_cli.main(["list"]) == 1
     line = one_line(capsys.readouterr().err)
@@ -401,15 +456,18 @@ def test_unexpected_error_is_one_line_and_verbose_shows_the_traceback(monkeypatc
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("args,words", [
-    (["bench", "--repeats", "0"], "--repeats"),
-    (["bench", "--sweep-runs", "0"], "--sweep-runs"),
-    (["bench", "--memory-steps", "10"], "--memory-steps"),
-    (["sweep", "setpoint", "--workers", "-1"], "below 0"),
-    (["run", "nosuchcase"], "nosuchcase"),
-    (["run", "case1", "--fmi", "4"], "--fmi: invalid choice: 4 (choose from 2, 3)"),
-    (["frobnicate"], "invalid choice"),
-])
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["bench", "--repeats", "0"], "--repeats"),
+        (["bench", "--sweep-runs", "0"], "--sweep-runs"),
+        (["bench", "--memory-steps", "10"], "--memory-steps"),
+        (["sweep", "setpoint", "--workers", "-1"], "below 0"),
+        (["run", "nosuchcase"], "nosuchcase"),
+        (["run", "case1", "--fmi", "4"], "--fmi: invalid choice: 4 (choose from 2, 3)"),
+        (["frobnicate"], "invalid choice"),
+    ],
+)
 def test_usage_errors_are_one_line_exit_2(tmp_path, capsys, args, words):
     assert cstr_cli.main(["--artifacts", str(tmp_path / "a"), *args]) == 2
     line = one_line(capsys.readouterr().err)
@@ -422,7 +480,7 @@ def test_cosim_write_failure_is_one_line(built, tmp_path):
     (tmp_path / "afile").write_text("")
     out = tmp_path / "afile" / "r.csv"
     proc = cosim("simulate", ssp, "--stop-time", "0.1", "--output-file", out)
-    assert proc.returncode == 2, proc.stderr           # issue 19 item 10: refused before the run
+    assert proc.returncode == 2, proc.stderr  # issue 19 item 10: refused before the run
     line = one_line(proc.stderr)
     assert line == f"cosim: error: --output-file {out}: {tmp_path / 'afile'} is not a folder", line
     assert proc.stdout == ""
@@ -436,11 +494,13 @@ def test_cosim_global_options_anywhere(built, tmp_path):
     assert a.returncode == b.returncode == 0 and a.stdout == b.stdout and a.stdout.startswith("complete")
     v = cosim("simulate", ssp, "--stop-time", "1", "--step-size", "0.01", "-v")
     assert v.returncode == 0, v.stderr
-    assert [line for line in v.stderr.splitlines() if line.startswith("cosim: t = ")] == \
-        [f"cosim: t = {k / 10:.6g}/1 ({10 * k} %)" for k in range(1, 11)], v.stderr
+    assert [line for line in v.stderr.splitlines() if line.startswith("cosim: t = ")] == [
+        f"cosim: t = {k / 10:.6g}/1 ({10 * k} %)" for k in range(1, 11)
+    ], v.stderr
 
 
 # --- Ctrl-C at any moment ----------------------------------------------------------------------
+
 
 def _startup(module):
     """Seconds until the interpreter has imported ``module`` (the part before main runs, where
@@ -455,7 +515,7 @@ def _startup(module):
 
 # where the interpreter's own start-up ends and our code begins: a KeyboardInterrupt whose
 # traceback has no frame in these files came before any of our code ran
-OUR_CODE = ("/console.py", "/cli.py", "/runner.py", "/outputs.py")   # checkout or site-packages
+OUR_CODE = ("/console.py", "/cli.py", "/runner.py", "/outputs.py")  # checkout or site-packages
 
 
 def _interpreter_window(err):
@@ -463,11 +523,14 @@ def _interpreter_window(err):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("module,args", [
-    ("cstr_cosim", ["run", "tiny.toml"]),
-    ("cstr_cosim", ["list"]),
-    ("cosim", ["info", "SSP"]),
-])
+@pytest.mark.parametrize(
+    "module,args",
+    [
+        ("cstr_cosim", ["run", "tiny.toml"]),
+        ("cstr_cosim", ["list"]),
+        ("cosim", ["info", "SSP"]),
+    ],
+)
 def test_ctrl_c_early_is_one_line_exit_130(work, module, args):
     tmp, artifacts = work
     ssp = artifacts / "ssp" / "CSTRClosedLoop.ssp"
@@ -477,18 +540,20 @@ def test_ctrl_c_early_is_one_line_exit_130(work, module, args):
     base = _startup(f"{module}.cli")
     for delay in (0.0, 0.02, 0.05, 0.08, 0.11, 0.15, 0.25):
         for attempt in range(20):
-            p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp,
-                                 env=ENV)
+            p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp, env=ENV)
             time.sleep(base + delay)
             p.send_signal(signal.SIGINT)
             out, err = p.communicate(timeout=120)
             if not _interpreter_window(err):
                 break
-            base += 0.02          # a slow start (a loaded machine): Python was still starting up
+            base += 0.02  # a slow start (a loaded machine): Python was still starting up
         assert "Traceback" not in err, (delay, err)
         # -SIGINT: the signal came during the interpreter's last step, after Python had
         # restored the default action (the shell shows 130 too); nothing may be printed then
-        assert p.returncode in (130, 0) or (p.returncode == -signal.SIGINT and not err.strip()), \
-            (delay, p.returncode, err)
+        assert p.returncode in (130, 0) or (p.returncode == -signal.SIGINT and not err.strip()), (
+            delay,
+            p.returncode,
+            err,
+        )
         if p.returncode == 130:
             assert len(without_progress(err)) == 1 and "interrupted" in err, (delay, err)

@@ -1,4 +1,5 @@
 """The FMUs are complete, standard, self-contained, reproducible and robust (issue 3)."""
+
 import ast
 import hashlib
 import math
@@ -15,8 +16,7 @@ from fmpy.validation import validate_fmu
 from scipy.integrate import solve_ivp
 
 from cstr_cosim.fmu_build.build import FMUS, build_all
-from cstr_sfl import (PlantParameters, exact_control, linear_control,
-                      linear_gains, make_reference)
+from cstr_sfl import PlantParameters, exact_control, linear_control, linear_gains, make_reference
 from support.fmi_helpers import open_slave
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -31,8 +31,12 @@ def test_fmpy_validator_finds_no_problem(fmus, name):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_fmu_manipulation_toolbox_checker_passes(fmus, name):
-    proc = subprocess.run([sys.executable, "-m", "fmu_manipulation_toolbox", "-input", str(fmus[name]),
-                           "-check"], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "fmu_manipulation_toolbox", "-input", str(fmus[name]), "-check"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out
     assert "compliant with FMI-2.0" in out and "No semantic error" in out, out
@@ -66,8 +70,7 @@ def test_default_experiments_match_paper_case_1(fmus):
         assert (float(de.startTime), float(de.stopTime), float(de.stepSize)) == (0.0, 10.0, 0.001)
     md = read_model_description(str(fmus["Controller"]))
     start = {v.name: v.start for v in md.modelVariables}
-    assert (float(start["k1"]), float(start["k2"]), float(start["Da1"]), float(start["Da2"])) == \
-        (-2.0, -3.0, 1.0, 1.0)
+    assert (float(start["k1"]), float(start["k2"]), float(start["Da1"]), float(start["Da2"])) == (-2.0, -3.0, 1.0, 1.0)
     md = read_model_description(str(fmus["Reactor"]))
     start = {v.name: v.start for v in md.modelVariables}
     assert (float(start["w1_0"]), float(start["w2_0"])) == (0.1, 0.1)
@@ -88,8 +91,11 @@ def test_output_dependencies_are_true(fmus, name):
     if name == "Reactor":
         assert declared == {"w1": set(), "w2": set()}
     if name in ("Controller", "LinearController"):
-        assert declared["u"] == {"w1", "w2", "w2d", "w2d_der", "w2d_der2"} if name == "Controller" \
+        assert (
+            declared["u"] == {"w1", "w2", "w2d", "w2d_der", "w2d_der2"}
+            if name == "Controller"
             else declared["u"] <= {"w1", "w2", "w2d", "w2d_der", "w2d_der2"}
+        )
     inputs = [v.name for v in md.modelVariables if v.causality == "input"]
     outputs = list(declared)
     with open_slave(fmus[name]) as s:
@@ -116,20 +122,21 @@ def _run_steps(s, outputs, n, h, t0):
     return rows
 
 
-@pytest.mark.parametrize("name,setup,inputs,outputs", [
-    ("Reactor", {"Da1": 2.0, "Da2": 0.5}, {"u": 0.7}, ("w1", "w2")),
-    ("Controller", {"k0": -6.0, "k1": -11.0, "k2": -6.0}, {"w1": 0.3, "w2": 0.6, "w2d": 1.0},
-     ("u", "e2")),
-    ("LinearController", {"k0": -6.0, "k1": -11.0, "k2": -6.0}, {"w1": 0.3, "w2": 0.6, "w2d": 1.0},
-     ("u", "e2")),
-    ("Reference", {"kind": 2, "t_start": 0.1, "duration": 0.3}, {}, ("w2d", "w2d_der", "w2d_der2")),
-    ("Sensor", {"noise_std": 0.1, "seed": 3}, {"w1": 0.3, "w2": 0.6}, ("w1_meas", "w2_meas")),
-])
+@pytest.mark.parametrize(
+    "name,setup,inputs,outputs",
+    [
+        ("Reactor", {"Da1": 2.0, "Da2": 0.5}, {"u": 0.7}, ("w1", "w2")),
+        ("Controller", {"k0": -6.0, "k1": -11.0, "k2": -6.0}, {"w1": 0.3, "w2": 0.6, "w2d": 1.0}, ("u", "e2")),
+        ("LinearController", {"k0": -6.0, "k1": -11.0, "k2": -6.0}, {"w1": 0.3, "w2": 0.6, "w2d": 1.0}, ("u", "e2")),
+        ("Reference", {"kind": 2, "t_start": 0.1, "duration": 0.3}, {}, ("w2d", "w2d_der", "w2d_der2")),
+        ("Sensor", {"noise_std": 0.1, "seed": 3}, {"w1": 0.3, "w2": 0.6}, ("w1_meas", "w2_meas")),
+    ],
+)
 def test_fmu_state_get_set_and_serialize_are_bit_identical(fmus, name, setup, inputs, outputs):
     h = 0.01
     with open_slave(fmus[name]) as s:
         s.init(**setup, **inputs)
-        _run_steps(s, outputs, 5, h, 0.0)                 # the integral state is non-zero now
+        _run_steps(s, outputs, 5, h, 0.0)  # the integral state is non-zero now
         state = s.fmu.getFMUstate()
         blob = s.fmu.serializeFMUstate(state)
         first = _run_steps(s, outputs, 20, h, 5 * h)
@@ -143,7 +150,7 @@ def test_fmu_state_get_set_and_serialize_are_bit_identical(fmus, name, setup, in
         s.fmu.freeFMUstate(state)
         s.fmu.freeFMUstate(restored)
     if name in ("Controller", "LinearController"):
-        assert first[-1][0] != first[0][0]   # z moved u: the integral state was saved
+        assert first[-1][0] != first[0][0]  # z moved u: the integral state was saved
 
 
 def _top_level_imports(source):
@@ -162,21 +169,25 @@ def test_fmus_are_self_contained_with_unique_module_names(fmus):
     pythonfmu_copies = set()
     for name, path in fmus.items():
         with zipfile.ZipFile(path) as z:
-            files = {n[len("resources/"):]: z.read(n) for n in z.namelist()
-                     if n.startswith("resources/") and n.endswith(".py")}
+            files = {
+                n[len("resources/") :]: z.read(n)
+                for n in z.namelist()
+                if n.startswith("resources/") and n.endswith(".py")
+            }
         top = {f.split("/")[0].removesuffix(".py") for f in files}
         bundled = top | {"pythonfmu"}
         for f, src in files.items():
             foreign = _top_level_imports(src.decode()) - bundled - set(sys.stdlib_module_names)
             assert not foreign, (name, f, foreign)
             if "/cstr_sfl/" in f:
-                assert src == core[f.rsplit("/", 1)[1]], (name, f)   # the one fmu_src module
-        pythonfmu_copies.add(hashlib.sha256(b"".join(
-            files[f] for f in sorted(files) if f.startswith("pythonfmu/"))).hexdigest())
+                assert src == core[f.rsplit("/", 1)[1]], (name, f)  # the one fmu_src module
+        pythonfmu_copies.add(
+            hashlib.sha256(b"".join(files[f] for f in sorted(files) if f.startswith("pythonfmu/"))).hexdigest()
+        )
         for mod in top - {"pythonfmu"}:
             assert mod not in owned, f"{mod} bundled by both {owned[mod]} and {name}"
             owned[mod] = name
-    assert len(pythonfmu_copies) == 1    # the only shared name is pythonfmu, identical everywhere
+    assert len(pythonfmu_copies) == 1  # the only shared name is pythonfmu, identical everywhere
 
 
 def test_two_fmus_in_one_process_use_their_own_code(fmus):
@@ -193,8 +204,7 @@ def test_two_fmus_in_one_process_use_their_own_code(fmus):
             c.fmu.doStep(k * 0.01, 0.01)
         for lib, d in (("cstr_reactor_lib", r.dir), ("cstr_controller_lib", c.dir)):
             assert lib in sys.modules
-    assert "cstr_sfl" not in {m.split(".")[0] for m in sys.modules if m.startswith("cstr_") and
-                               "lib" in m}
+    assert "cstr_sfl" not in {m.split(".")[0] for m in sys.modules if m.startswith("cstr_") and "lib" in m}
 
 
 def test_instances_of_one_fmu_are_independent(fmus):
@@ -210,7 +220,7 @@ def test_instances_of_one_fmu_are_independent(fmus):
         for k in range(10):
             c.fmu.doStep(k * 0.1, 0.1)
         assert c.get("w1")[0] == wa
-    assert wa == pytest.approx(0.1 + 1.0)              # a = 0: w1 = w1_0 + u*t
+    assert wa == pytest.approx(0.1 + 1.0)  # a = 0: w1 = w1_0 + u*t
     assert wb == pytest.approx(math.exp(-1.0) * 0.1 - (math.exp(-1.0) - 1.0) * -1.0, rel=1e-9)
 
 
@@ -223,12 +233,25 @@ def test_build_is_reproducible(fmus, tmp_path):
 def test_reactor_open_loop_in_simulate_fmu_matches_solve_ivp(fmus):
     Da1, Da2, u = 2.0, 0.5, 0.5
     inp = np.array([(0.0, u), (10.0, u)], dtype=[("time", float), ("u", float)])
-    res = simulate_fmu(str(fmus["Reactor"]), start_time=0.0, stop_time=5.0, step_size=0.05,
-                       output_interval=0.05, input=inp,
-                       start_values={"Da1": Da1, "Da2": Da2, "w1_0": 0.1, "w2_0": 0.2})
+    res = simulate_fmu(
+        str(fmus["Reactor"]),
+        start_time=0.0,
+        stop_time=5.0,
+        step_size=0.05,
+        output_interval=0.05,
+        input=inp,
+        start_values={"Da1": Da1, "Da2": Da2, "w1_0": 0.1, "w2_0": 0.2},
+    )
     a = 1.0 - Da1
-    ref = solve_ivp(lambda t, y: [a * y[0] + u, Da1 * y[0] - y[1] - Da2 * y[1] ** 2], (0, 5.0),
-                    [0.1, 0.2], t_eval=res["time"], method="DOP853", rtol=1e-12, atol=1e-14)
+    ref = solve_ivp(
+        lambda t, y: [a * y[0] + u, Da1 * y[0] - y[1] - Da2 * y[1] ** 2],
+        (0, 5.0),
+        [0.1, 0.2],
+        t_eval=res["time"],
+        method="DOP853",
+        rtol=1e-12,
+        atol=1e-14,
+    )
     assert np.max(np.abs(res["w1"] - ref.y[0])) < 1e-8
     assert np.max(np.abs(res["w2"] - ref.y[1])) < 1e-8
     w1_exact = np.exp(a * res["time"]) * 0.1 + u * (np.exp(a * res["time"]) - 1.0) / a
@@ -238,22 +261,37 @@ def test_reactor_open_loop_in_simulate_fmu_matches_solve_ivp(fmus):
 @pytest.mark.slow
 def test_reactor_any_step_size_and_mass_balance_form(fmus):
     for h in (1e-4, 0.37, 2.5):
-        res = simulate_fmu(str(fmus["Reactor"]), start_time=0.0, stop_time=5.0, step_size=h,
-                           output_interval=h, start_values={"model_form": 1, "Da1": 0.5},
-                           input=np.array([(0.0, 1.0), (10.0, 1.0)], dtype=[("time", float), ("u", float)]))
+        res = simulate_fmu(
+            str(fmus["Reactor"]),
+            start_time=0.0,
+            stop_time=5.0,
+            step_size=h,
+            output_interval=h,
+            start_values={"model_form": 1, "Da1": 0.5},
+            input=np.array([(0.0, 1.0), (10.0, 1.0)], dtype=[("time", float), ("u", float)]),
+        )
         a = -(1.0 + 0.5)
         t = res["time"]
-        np.testing.assert_allclose(res["w1"], np.exp(a * t) * 0.1 + (np.exp(a * t) - 1.0) / a,
-                                   rtol=0, atol=1e-9)
+        np.testing.assert_allclose(res["w1"], np.exp(a * t) * 0.1 + (np.exp(a * t) - 1.0) / a, rtol=0, atol=1e-9)
 
 
 def test_controllers_and_reference_alone_in_simulate_fmu(fmus):
     t = np.linspace(0.0, 1.0, 11)
-    table = np.array([(tt, 0.2 + tt, 0.3 - tt, 0.9) for tt in t],
-                     dtype=[("time", float), ("w1", float), ("w2", float), ("w2d", float)])
+    table = np.array(
+        [(tt, 0.2 + tt, 0.3 - tt, 0.9) for tt in t],
+        dtype=[("time", float), ("w1", float), ("w2", float), ("w2d", float)],
+    )
     params = {"Da1": 1.5, "Da2": 0.4, "k1": -7.0, "k2": -8.0}
-    res = simulate_fmu(str(fmus["Controller"]), start_time=0.0, stop_time=1.0, step_size=0.1,
-                       output_interval=0.1, input=table, start_values=params, output=["u"])
+    res = simulate_fmu(
+        str(fmus["Controller"]),
+        start_time=0.0,
+        stop_time=1.0,
+        step_size=0.1,
+        output_interval=0.1,
+        input=table,
+        start_values=params,
+        output=["u"],
+    )
     a = 1.0 - 1.5
     want = [exact_control(0.2 + tt, 0.3 - tt, 0.9, 0, 0, 0, 1.5, 0.4, a, -7.0, -8.0) for tt in res["time"]]
     # simulate_fmu records outputs right after doStep, before it sets the inputs of the new
@@ -261,8 +299,16 @@ def test_controllers_and_reference_alone_in_simulate_fmu(fmus):
     lagged = want[:1] + want[:-1]
     np.testing.assert_allclose(res["u"], lagged, rtol=1e-12, atol=1e-12)
 
-    res = simulate_fmu(str(fmus["LinearController"]), start_time=0.0, stop_time=1.0, step_size=0.1,
-                       output_interval=0.1, input=table, start_values=params, output=["u"])
+    res = simulate_fmu(
+        str(fmus["LinearController"]),
+        start_time=0.0,
+        stop_time=1.0,
+        step_size=0.1,
+        output_interval=0.1,
+        input=table,
+        start_values=params,
+        output=["u"],
+    )
     plant = PlantParameters(1.5, 0.4)
     w1d, u_ss = plant.setpoint(0.9)
     K = linear_gains(0.9, 1.5, 0.4, a, -7.0, -8.0)
@@ -270,12 +316,16 @@ def test_controllers_and_reference_alone_in_simulate_fmu(fmus):
     np.testing.assert_allclose(res["u"], want[:1] + want[:-1], rtol=1e-12, atol=1e-12)
 
     ref = make_reference("smooth", r0=0.5, r1=2.0, t0=0.5, T=2.0)
-    res = simulate_fmu(str(fmus["Reference"]), start_time=0.0, stop_time=3.0, step_size=0.1,
-                       output_interval=0.1, start_values={"kind": 2, "w2d_start": 0.5, "w2d_end": 2.0,
-                                                          "t_start": 0.5, "duration": 2.0})
+    res = simulate_fmu(
+        str(fmus["Reference"]),
+        start_time=0.0,
+        stop_time=3.0,
+        step_size=0.1,
+        output_interval=0.1,
+        start_values={"kind": 2, "w2d_start": 0.5, "w2d_end": 2.0, "t_start": 0.5, "duration": 2.0},
+    )
     want = np.array([ref(tt) for tt in res["time"]])
-    np.testing.assert_allclose(np.column_stack([res["w2d"], res["w2d_der"], res["w2d_der2"]]), want,
-                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.column_stack([res["w2d"], res["w2d_der"], res["w2d_der2"]]), want, rtol=0, atol=1e-12)
 
 
 def _expect_discard(s, t, h, *words):
@@ -286,19 +336,22 @@ def _expect_discard(s, t, h, *words):
     n_log = len(s.log)
     with pytest.raises(FMICallException) as info:
         s.fmu.doStep(t, h)
-    assert info.value.status == 2                          # fmi2Discard, never fatal
+    assert info.value.status == 2  # fmi2Discard, never fatal
     text = " ".join(m for _, _, m in s.log[n_log:])
     for w in words:
         assert w in text, (w, text)
-    assert s.get(*s.state_names) == before                # state as before the failed call
+    assert s.get(*s.state_names) == before  # state as before the failed call
     return state
 
 
-@pytest.mark.parametrize("values,words", [
-    ({"u": math.nan}, ["u = nan"]),
-    ({"u": math.inf}, ["u = inf"]),
-    ({"u": 1e300}, ["blew up"]),
-])
+@pytest.mark.parametrize(
+    "values,words",
+    [
+        ({"u": math.nan}, ["u = nan"]),
+        ({"u": math.inf}, ["u = inf"]),
+        ({"u": 1e300}, ["blew up"]),
+    ],
+)
 def test_reactor_bad_input_is_discarded_and_state_kept(fmus, values, words):
     with open_slave(fmus["Reactor"]) as s:
         s.state_names = ("w1", "w2")
@@ -306,16 +359,16 @@ def test_reactor_bad_input_is_discarded_and_state_kept(fmus, values, words):
         s.fmu.doStep(0.0, 0.1)
         s.set(**values)
         state = _expect_discard(s, 0.1, 0.1, *words)
-        with pytest.raises(FMICallException):             # stepFailed: no inputs, no steps
+        with pytest.raises(FMICallException):  # stepFailed: no inputs, no steps
             s.set(u=0.0)
-        s.fmu.setFMUstate(state)                          # back to step mode
+        s.fmu.setFMUstate(state)  # back to step mode
         s.set(u=0.0)
-        s.fmu.doStep(0.1, 0.1)                            # the instance is usable again
+        s.fmu.doStep(0.1, 0.1)  # the instance is usable again
         s.fmu.freeFMUstate(state)
 
 
 def test_reactor_finite_time_blow_up_is_discarded(fmus):
-    with open_slave(fmus["Reactor"]) as s:       # w2' ~ -w2^2 from w2 = -5 escapes in ~0.2
+    with open_slave(fmus["Reactor"]) as s:  # w2' ~ -w2^2 from w2 = -5 escapes in ~0.2
         s.state_names = ("w1", "w2")
         s.init(w2_0=-5.0)
         state = _expect_discard(s, 0.0, 1.0, "blew up")
@@ -326,23 +379,26 @@ def test_reactor_finite_time_blow_up_is_discarded(fmus):
 def _expect_init_error(s, values, *words):
     with pytest.raises(FMICallException) as info:
         s.init(**values)
-    assert info.value.status == 3                          # fmi2Error, from fmi2ExitInitializationMode
+    assert info.value.status == 3  # fmi2Error, from fmi2ExitInitializationMode
     text = " ".join(m for _, _, m in s.log)
     for w in words:
         assert w in text, (w, text)
     n_log = len(s.log)
-    with pytest.raises(FMICallException) as info:          # the instance is in the error state
+    with pytest.raises(FMICallException) as info:  # the instance is in the error state
         s.fmu.doStep(0.0, 0.1)
     assert info.value.status == 3 and "fmi2DoStep is not allowed in state error" in s.log[n_log][2]
 
 
-@pytest.mark.parametrize("values,words", [
-    ({"Da1": 0.0}, ["Da1 = 0.0", "> 0"]),
-    ({"Da1": -1.0}, ["Da1 = -1.0", "> 0"]),
-    ({"Da2": -0.5}, ["Da2 = -0.5", ">= 0"]),
-    ({"Da1": math.nan}, ["Da1 = nan", "finite"]),
-    ({"w1_0": math.inf}, ["w1_0 = inf"]),
-])
+@pytest.mark.parametrize(
+    "values,words",
+    [
+        ({"Da1": 0.0}, ["Da1 = 0.0", "> 0"]),
+        ({"Da1": -1.0}, ["Da1 = -1.0", "> 0"]),
+        ({"Da2": -0.5}, ["Da2 = -0.5", ">= 0"]),
+        ({"Da1": math.nan}, ["Da1 = nan", "finite"]),
+        ({"w1_0": math.inf}, ["w1_0 = inf"]),
+    ],
+)
 def test_reactor_bad_parameter_is_an_error_at_initialization(fmus, values, words):
     with open_slave(fmus["Reactor"]) as s:
         _expect_init_error(s, values, *words)
@@ -357,24 +413,30 @@ def test_reactor_integer_outside_its_range_is_refused_when_set(fmus):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("values,words", [
-    ({"k1": 1.0}, ["k1", "Hurwitz", "poles"]),
-    ({"k0": -100.0, "k1": -1.0, "k2": -1.0}, ["k0", "Hurwitz", "poles"]),
-    ({"Da1": 0.0}, ["Da1 = 0.0"]),
-    ({"limit_u": 1, "u_min": 1.0, "u_max": 0.0}, ["u_min = 1.0", "u_max"]),
-    ({"u_min": -1.0}, ["u_min = -1.0", "not applied", "limit_u = 0", "limit_u = 1"]),   # issue 27 item 14
-    ({"u_max": 2.0}, ["u_max = 2.0", "not applied", "limit_u = 0"]),
-])
+@pytest.mark.parametrize(
+    "values,words",
+    [
+        ({"k1": 1.0}, ["k1", "Hurwitz", "poles"]),
+        ({"k0": -100.0, "k1": -1.0, "k2": -1.0}, ["k0", "Hurwitz", "poles"]),
+        ({"Da1": 0.0}, ["Da1 = 0.0"]),
+        ({"limit_u": 1, "u_min": 1.0, "u_max": 0.0}, ["u_min = 1.0", "u_max"]),
+        ({"u_min": -1.0}, ["u_min = -1.0", "not applied", "limit_u = 0", "limit_u = 1"]),  # issue 27 item 14
+        ({"u_max": 2.0}, ["u_max = 2.0", "not applied", "limit_u = 0"]),
+    ],
+)
 @pytest.mark.parametrize("name", ["Controller", "LinearController"])
 def test_controller_bad_configuration_is_an_error_at_initialization(fmus, name, values, words):
     with open_slave(fmus[name]) as s:
         _expect_init_error(s, dict(w2=0.5, **values), *words)
 
 
-@pytest.mark.parametrize("values,words", [
-    ({"w1": math.nan}, ["w1 = nan"]),
-    ({"w2d_der2": math.inf}, ["w2d_der2 = inf"]),
-])
+@pytest.mark.parametrize(
+    "values,words",
+    [
+        ({"w1": math.nan}, ["w1 = nan"]),
+        ({"w2d_der2": math.inf}, ["w2d_der2 = inf"]),
+    ],
+)
 @pytest.mark.parametrize("name", ["Controller", "LinearController"])
 def test_controller_bad_input_is_discarded(fmus, name, values, words):
     with open_slave(fmus[name]) as s:
@@ -413,8 +475,14 @@ def _reactor_trace(fmus, tolerance, h=0.1, steps=20, **values):
 
 
 def _exact_reactor_w2(t_end):
-    return solve_ivp(lambda t, y: [-y[0] + 1.0, 2.0 * y[0] - y[1] - 3.0 * y[1] ** 2], (0, t_end),
-                     [0.1, 0.1], method="DOP853", rtol=1e-13, atol=1e-15).y[1, -1]
+    return solve_ivp(
+        lambda t, y: [-y[0] + 1.0, 2.0 * y[0] - y[1] - 3.0 * y[1] ** 2],
+        (0, t_end),
+        [0.1, 0.1],
+        method="DOP853",
+        rtol=1e-13,
+        atol=1e-15,
+    ).y[1, -1]
 
 
 def test_reactor_host_tolerance_never_loosens_rtol(fmus):
@@ -439,7 +507,7 @@ def test_reactor_tighter_host_tolerance_is_applied(fmus):
 @pytest.mark.parametrize("tolerance", [0.0, -1e-6, math.nan])
 def test_reactor_bad_host_tolerance_is_an_error_at_initialization(fmus, tolerance):
     with open_slave(fmus["Reactor"]) as s:
-        with pytest.raises(FMICallException):      # the guard's check, else the Reactor's own
+        with pytest.raises(FMICallException):  # the guard's check, else the Reactor's own
             s.init(tolerance=tolerance)
         text = " ".join(m for _, _, m in s.log)
         assert "fmi2SetupExperiment" in text and "tolerance" in text, text
@@ -454,7 +522,7 @@ def test_controller_limits_are_off_by_default_with_short_finite_bounds(fmus):
         md = read_model_description(str(fmus[name]))
         start = {v.name: v.start for v in md.modelVariables}
         assert (start["limit_u"], float(start["u_min"]), float(start["u_max"])) == ("0", -1000.0, 1000.0)
-        values = dict(w1=0.1, w2=-40.0, w2d=1.0, k1=-1e6, k2=-1e6)      # u ~ 4e7
+        values = dict(w1=0.1, w2=-40.0, w2d=1.0, k1=-1e6, k2=-1e6)  # u ~ 4e7
         with open_slave(fmus[name]) as s:
             s.init(**values)
             u_default = s.get("u")[0]
@@ -462,7 +530,7 @@ def test_controller_limits_are_off_by_default_with_short_finite_bounds(fmus):
             s.init(limit_u=1, u_min=-math.inf, u_max=math.inf, **values)
             assert s.get("u") == [u_default]
         with open_slave(fmus[name]) as s:
-            s.init(limit_u=1, **values)                               # the default bounds
+            s.init(limit_u=1, **values)  # the default bounds
             assert s.get("u") == [math.copysign(1000.0, u_default)]
         assert abs(u_default) > 1e6 and math.isfinite(u_default)
 
@@ -479,6 +547,7 @@ def test_no_start_value_of_any_fmu_is_a_huge_number(fmus, fmus3, fmi):
 
 def test_sensor_noise_is_the_seeded_generator(fmus):
     from cstr_sfl.noise import MeasurementNoise
+
     gen = MeasurementNoise(0.05, 42)
     with open_slave(fmus["Sensor"]) as s:
         s.init(noise_std=0.05, seed=42, w1=1.0, w2=2.0)
@@ -497,8 +566,9 @@ def test_building_after_an_fmu_ran_in_this_process_uses_the_installed_pythonfmu(
     binaries)."""
     import cosim
     from cosim import Component, System
+
     cosim.simulate(System([Component("r", fmus["Reactor"])], stop_time=0.01, step_size=0.01))
     path = build_all(tmp_path, ["Reference"])["Reference"]
     names = zipfile.ZipFile(path).namelist()
     assert "binaries/linux64/Reference.so" in names and "binaries/linux64/Reference.pythonfmu.so" in names
-    assert path.read_bytes() == fmus["Reference"].read_bytes()          # and the same bytes
+    assert path.read_bytes() == fmus["Reference"].read_bytes()  # and the same bytes

@@ -8,6 +8,7 @@ tests/support/guard_api.py):
 2. a crafted state (edited bytes, the CRC-32 recomputed) with a value refused on every other
    path is refused: fmiXError, the reason in the host's log, and the instance continues bit for
    bit as an untouched twin (issue 27, items 1 and 2)."""
+
 import json
 import math
 import struct
@@ -18,22 +19,44 @@ from support.guard_api import VERSIONS
 from support.state_envelope import envelope, payload as payload_of
 
 H = 0.01
-BEFORE, AFTER = 5, 8            # steps of A before the state is taken, and after
+BEFORE, AFTER = 5, 8  # steps of A before the state is taken, and after
 
 # per FMU: non-default parameters (set before initialization), inputs, the outputs compared
 CASES = {
-    "Reactor": ({"Da1": 2.0, "Da2": 0.5, "model_form": 1, "w1_0": 0.3, "w2_0": 0.2, "rtol": 1e-8},
-                {"u": 0.7}, ("w1", "w2")),
-    "Controller": ({"Da1": 2.0, "Da2": 0.5, "model_form": 1, "k1": -4.0, "k2": -5.0, "k0": -1.0,
-                    "z_0": 0.3, "limit_u": 1, "u_min": -5.0, "u_max": 5.0},
-                   {"w1": 0.4, "w2": 0.3, "w2d": 1.0, "w2d_der": 0.1, "w2d_der2": -0.2}, ("u", "e2", "v2", "z")),
-    "LinearController": ({"Da1": 2.0, "Da2": 0.5, "k1": -4.0, "k2": -5.0, "k0": -1.0, "z_0": 0.3},
-                         {"w1": 0.4, "w2": 0.3, "w2d": 1.0}, ("u", "e2", "z")),
-    "Reference": ({"kind": 2, "w2d_start": 0.5, "w2d_end": 1.5, "t_start": 0.02, "duration": 0.05},
-                  {}, ("w2d", "w2d_der", "w2d_der2")),
+    "Reactor": (
+        {"Da1": 2.0, "Da2": 0.5, "model_form": 1, "w1_0": 0.3, "w2_0": 0.2, "rtol": 1e-8},
+        {"u": 0.7},
+        ("w1", "w2"),
+    ),
+    "Controller": (
+        {
+            "Da1": 2.0,
+            "Da2": 0.5,
+            "model_form": 1,
+            "k1": -4.0,
+            "k2": -5.0,
+            "k0": -1.0,
+            "z_0": 0.3,
+            "limit_u": 1,
+            "u_min": -5.0,
+            "u_max": 5.0,
+        },
+        {"w1": 0.4, "w2": 0.3, "w2d": 1.0, "w2d_der": 0.1, "w2d_der2": -0.2},
+        ("u", "e2", "v2", "z"),
+    ),
+    "LinearController": (
+        {"Da1": 2.0, "Da2": 0.5, "k1": -4.0, "k2": -5.0, "k0": -1.0, "z_0": 0.3},
+        {"w1": 0.4, "w2": 0.3, "w2d": 1.0},
+        ("u", "e2", "z"),
+    ),
+    "Reference": (
+        {"kind": 2, "w2d_start": 0.5, "w2d_end": 1.5, "t_start": 0.02, "duration": 0.05},
+        {},
+        ("w2d", "w2d_der", "w2d_der2"),
+    ),
     "Sensor": ({"noise_std": 0.1, "seed": 42}, {"w1": 0.4, "w2": 0.3}, ("w1_meas", "w2_meas")),
 }
-TOLERANCE = 1e-12               # the host's (tighter than the Reactor's rtol = 1e-8 above: it wins)
+TOLERANCE = 1e-12  # the host's (tighter than the Reactor's rtol = 1e-8 above: it wins)
 
 
 @pytest.fixture(scope="module", params=[2, 3], ids=["fmi2", "fmi3"])
@@ -126,6 +149,7 @@ def test_a_restored_state_continues_bit_for_bit(opened, saved, name, where, path
 def mix(tmp_path_factory):
     """The bench's Mix.fmu (FMI 2.0 only), opened in the raw FMI 2.0 host."""
     from cstr_cosim.fmu_build.build import BENCH_FMUS, build_spec
+
     fmu = VERSIONS[2].Fmu(build_spec(BENCH_FMUS["Mix"], tmp_path_factory.mktemp("mix")))
     yield fmu
     fmu.close()
@@ -141,30 +165,63 @@ def test_a_restored_mix_state_continues_bit_for_bit(mix, where, path):
 # -- crafted states ------------------------------------------------------------------------------
 # per FMU: (a value refused on every other path, the words the log says)
 CRAFTED = {
-    "Reactor": [({"Da1": -1.0}, "Da1"), ({"Da1": math.inf}, "Da1"), ({"Da1": math.nan}, "Da1"),
-                ({"model_form": 7}, "model_form = 7 is outside [0, 1]"), ({"rtol": 5.0}, "rtol = 5.0"),
-                ({"Da2": -0.5}, "Da2"), ({"w1_0": math.inf}, "w1_0"), ({"w1": math.nan}, "w1"),
-                ({"w2": math.inf}, "w2"), ({"_h_next": -1.0}, "_h_next"), ({"_tolerance": 2.0}, "_tolerance"),
-                ({"Da1": "2"}, "Da1 = '2' is a str"), ({"model_form": 0.5}, "model_form = 0.5 is a float"),
-                ({"model_form": True}, "model_form = True is a bool"), ({"_initialized": 1}, "_initialized"),
-                ({"Da1": 10 ** 400}, "Da1"), ({"_h_next": None}, "_h_next")],
-    "Controller": [({"k1": 1.0}, "Hurwitz"), ({"k0": -30.0}, "Hurwitz"), ({"k2": math.inf}, "k2"),
-                   ({"Da1": 0.0}, "Da1"), ({"u_min": math.nan}, "u_min"), ({"u_min": 6.0}, "u_min"),
-                   ({"z": math.inf}, "z = inf"), ({"z_0": math.nan}, "z_0"), ({"model_form": 2}, "model_form = 2"),
-                   ({"k1": [1]}, "k1 = [1] is a list"), ({"limit_u": 2}, "limit_u")],
+    "Reactor": [
+        ({"Da1": -1.0}, "Da1"),
+        ({"Da1": math.inf}, "Da1"),
+        ({"Da1": math.nan}, "Da1"),
+        ({"model_form": 7}, "model_form = 7 is outside [0, 1]"),
+        ({"rtol": 5.0}, "rtol = 5.0"),
+        ({"Da2": -0.5}, "Da2"),
+        ({"w1_0": math.inf}, "w1_0"),
+        ({"w1": math.nan}, "w1"),
+        ({"w2": math.inf}, "w2"),
+        ({"_h_next": -1.0}, "_h_next"),
+        ({"_tolerance": 2.0}, "_tolerance"),
+        ({"Da1": "2"}, "Da1 = '2' is a str"),
+        ({"model_form": 0.5}, "model_form = 0.5 is a float"),
+        ({"model_form": True}, "model_form = True is a bool"),
+        ({"_initialized": 1}, "_initialized"),
+        ({"Da1": 10**400}, "Da1"),
+        ({"_h_next": None}, "_h_next"),
+    ],
+    "Controller": [
+        ({"k1": 1.0}, "Hurwitz"),
+        ({"k0": -30.0}, "Hurwitz"),
+        ({"k2": math.inf}, "k2"),
+        ({"Da1": 0.0}, "Da1"),
+        ({"u_min": math.nan}, "u_min"),
+        ({"u_min": 6.0}, "u_min"),
+        ({"z": math.inf}, "z = inf"),
+        ({"z_0": math.nan}, "z_0"),
+        ({"model_form": 2}, "model_form = 2"),
+        ({"k1": [1]}, "k1 = [1] is a list"),
+        ({"limit_u": 2}, "limit_u"),
+    ],
     "LinearController": [({"k2": 0.5}, "Hurwitz"), ({"Da2": -1.0}, "Da2")],
-    "Reference": [({"kind": 3}, "kind = 3 is outside [0, 2]"), ({"duration": 0.0}, "duration"),
-                  ({"duration": -1.0}, "duration = -1.0 is outside"), ({"w2d_end": math.inf}, "w2d_end"),
-                  ({"time": math.nan}, "time")],
-    "Sensor": [({"noise_std": -1.0}, "noise_std"), ({"noise_std": math.inf}, "noise_std"),
-               ({"seed": -1}, "seed = -1 is outside"), ({"_rng_state": 5}, "_rng_state"),
-               ({"_rng_state": [3, [1] * 10, None]}, "rng_state"), ({"_rng_state": [3, [1] * 625, "x"]}, "rng_state")],
+    "Reference": [
+        ({"kind": 3}, "kind = 3 is outside [0, 2]"),
+        ({"duration": 0.0}, "duration"),
+        ({"duration": -1.0}, "duration = -1.0 is outside"),
+        ({"w2d_end": math.inf}, "w2d_end"),
+        ({"time": math.nan}, "time"),
+    ],
+    "Sensor": [
+        ({"noise_std": -1.0}, "noise_std"),
+        ({"noise_std": math.inf}, "noise_std"),
+        ({"seed": -1}, "seed = -1 is outside"),
+        ({"_rng_state": 5}, "_rng_state"),
+        ({"_rng_state": [3, [1] * 10, None]}, "rng_state"),
+        ({"_rng_state": [3, [1] * 625, "x"]}, "rng_state"),
+    ],
 }
 
 
 def crafted_cases():
-    return [pytest.param(name, changes, words, id=f"{name}-{json.dumps(changes)[:40]}")
-            for name, cases in CRAFTED.items() for changes, words in cases]
+    return [
+        pytest.param(name, changes, words, id=f"{name}-{json.dumps(changes)[:40]}")
+        for name, cases in CRAFTED.items()
+        for changes, words in cases
+    ]
 
 
 @pytest.mark.slow
@@ -182,7 +239,7 @@ def test_a_crafted_state_is_refused_and_changes_nothing(opened, saved, name, cha
     for i in (x, twin):
         assert api.set_state(i, state) == 0, f.log[-3:]
     status, bad = x.deserialize(crafted)
-    assert status == 0, f.log[-3:]                     # intact bytes: the model judges the values
+    assert status == 0, f.log[-3:]  # intact bytes: the model judges the values
     n = len(f.log)
     assert api.set_state(x, bad) == 3
     refusal = [m for s, m in f.log[n:] if s == 3]
@@ -204,13 +261,14 @@ def test_a_refused_state_leaves_a_fresh_instance_as_it_was(opened, saved):
     status, bad = x.deserialize(envelope(data, json.dumps(payload).encode()))
     assert status == 0
     assert api.set_state(x, bad) == 3
-    assert api.step(x, 0.0, H) == 3                   # not initialized: the guard says so
+    assert api.step(x, 0.0, H) == 3  # not initialized: the guard says so
     assert any("is not allowed in state instantiated" in m.lower() for _, m in f.log[-2:]), f.log[-3:]
     api.free_state(x, bad)
     x.free()
 
 
 # -- the state machine state goes with a serialized state as with one in memory -----------------
+
 
 def finish_initialization(api, fmu, i):
     """Initialization of an instance in Instantiated (the experiment's tolerance of FMI 2.0
@@ -260,7 +318,8 @@ def test_a_serialized_state_with_a_crafted_state_machine_state_is_refused(opened
     data = i.serialize(i.get_state()[1])
     n = len(f.log)
     status, _ = i.deserialize(envelope(data, payload_of(data), saved_state=saved))
-    assert status == 3 and f"state machine state {saved} is none in which a state can be taken" in f.log[n][1], \
-        f.log[n:]
+    assert status == 3 and f"state machine state {saved} is none in which a state can be taken" in f.log[n][1], f.log[
+        n:
+    ]
     assert api.step(i, 0.0, H) == 0
     i.free()

@@ -10,6 +10,7 @@ a Discard, the host's tolerance, a C host without libpython (also under valgrind
 Oracles: the FMI 2.0 state machine and the FMI 3.0.2 co-simulation state machine (4.2.1 with
 the common states of 2.3, the table in fmi3_guard.c), the FMI 2.0 set's answers to the same
 questions, valgrind (issues 12 and 22)."""
+
 import json
 import math
 import os
@@ -38,8 +39,13 @@ GUARD_DIR = ROOT / "build_scripts" / "cstr_cosim" / "fmu_build" / "guard"
 STATES2 = ("instantiated", "initialization mode", "step mode (stepComplete)", "terminated", "error")
 STATES3 = ("instantiated", "initialization mode", "step mode", "terminated", "error")
 # the FMI 3.0 guard's names of those states (its messages)
-NAMED3 = {"instantiated": "Instantiated", "initialization mode": "Initialization Mode", "step mode": "Step Mode",
-          "terminated": "Terminated", "error": "Terminated (after fmi3Error)"}
+NAMED3 = {
+    "instantiated": "Instantiated",
+    "initialization mode": "Initialization Mode",
+    "step mode": "Step Mode",
+    "terminated": "Terminated",
+    "error": "Terminated (after fmi3Error)",
+}
 
 
 @pytest.fixture(scope="module")
@@ -59,6 +65,7 @@ def raw3(fmus3):
 
 
 # -- FMI 2.0: driving an instance into a state, the functions probed -----------------------
+
 
 def drive2(fmu, state, bad):
     i = fmu.instance()
@@ -88,15 +95,27 @@ def probes2(out, inp):
         ("fmi2ExitInitializationMode", lambda i: i.f.fmi2ExitInitializationMode(i.c), {"initialization mode"}),
         ("fmi2DoStep", lambda i: i.f.fmi2DoStep(i.c, 0.0, 0.01, 1), {"step mode (stepComplete)"}),
         ("fmi2Terminate", lambda i: i.f.fmi2Terminate(i.c), {"step mode (stepComplete)"}),
-        ("fmi2GetReal", lambda i: i.get_real(out)[0], {"initialization mode", "step mode (stepComplete)",
-                                                      "terminated", "error"}),
-        ("fmi2SetReal", lambda i: i.set_real(**{inp: 0.25}), {"instantiated", "initialization mode",
-                                                               "step mode (stepComplete)"}),
+        (
+            "fmi2GetReal",
+            lambda i: i.get_real(out)[0],
+            {"initialization mode", "step mode (stepComplete)", "terminated", "error"},
+        ),
+        (
+            "fmi2SetReal",
+            lambda i: i.set_real(**{inp: 0.25}),
+            {"instantiated", "initialization mode", "step mode (stepComplete)"},
+        ),
         ("fmi2GetFMUstate", lambda i: i.get_state()[0], set(STATES2)),
-        ("fmi2GetRealStatus", lambda i: i.f.fmi2GetRealStatus(i.c, 2, byref(real)),
-         {"step mode (stepComplete)", "terminated"}),
-        ("fmi2GetBooleanStatus", lambda i: i.f.fmi2GetBooleanStatus(i.c, 3, byref(flag)),
-         {"step mode (stepComplete)", "terminated"}),
+        (
+            "fmi2GetRealStatus",
+            lambda i: i.f.fmi2GetRealStatus(i.c, 2, byref(real)),
+            {"step mode (stepComplete)", "terminated"},
+        ),
+        (
+            "fmi2GetBooleanStatus",
+            lambda i: i.f.fmi2GetBooleanStatus(i.c, 3, byref(flag)),
+            {"step mode (stepComplete)", "terminated"},
+        ),
         ("fmi2CancelStep", lambda i: i.f.fmi2CancelStep(i.c), set()),
         ("fmi2GetInteger", lambda i: i.f.fmi2GetInteger(i.c, None, 0, None), GETS2),
         ("fmi2GetBoolean", lambda i: i.f.fmi2GetBoolean(i.c, None, 0, None), GETS2),
@@ -108,8 +127,11 @@ def probes2(out, inp):
         ("fmi2GetIntegerStatus", lambda i: i.f.fmi2GetIntegerStatus(i.c, 0, byref(flag)), STATUS2),
         ("fmi2SetRealInputDerivatives", lambda i: i.f.fmi2SetRealInputDerivatives(i.c, None, 0, None, None), set()),
         ("fmi2GetRealOutputDerivatives", lambda i: i.f.fmi2GetRealOutputDerivatives(i.c, None, 0, None, None), set()),
-        ("fmi2GetDirectionalDerivative",
-         lambda i: i.f.fmi2GetDirectionalDerivative(i.c, None, 0, None, 0, None, None), set()),
+        (
+            "fmi2GetDirectionalDerivative",
+            lambda i: i.f.fmi2GetDirectionalDerivative(i.c, None, 0, None, 0, None, None),
+            set(),
+        ),
         ("fmi2SerializedFMUstateSize", _serialized_size2, set(STATES2)),
         ("fmi2Reset", lambda i: i.f.fmi2Reset(i.c), set(STATES2)),
     ]
@@ -125,11 +147,13 @@ def _serialized_size2(i):
     if status != 0:
         return status
     from ctypes import c_size_t
+
     n = c_size_t()
     return i.f.fmi2SerializedFMUstateSize(i.c, s, byref(n))
 
 
 # -- FMI 3.0: driving an instance into a state, the functions probed -----------------------
+
 
 def drive3(fmu, state, bad):
     i = fmu.instance()
@@ -194,13 +218,18 @@ def probes3(out, inp):
         ("fmi3SetUInt8", lambda i: i.f.fmi3SetUInt8(i.c, n0, 0, None, 0), set(), "supported"),
         ("fmi3GetBinary", lambda i: i.f.fmi3GetBinary(i.c, n0, 0, None, None, 0), set(), "supported"),
         ("fmi3GetClock", lambda i: i.f.fmi3GetClock(i.c, n0, 0, None), set(), "any"),
-        ("fmi3GetNumberOfVariableDependencies",
-         lambda i: i.f.fmi3GetNumberOfVariableDependencies(i.c, 0, byref(c_size_t())), set(), "any"),
+        (
+            "fmi3GetNumberOfVariableDependencies",
+            lambda i: i.f.fmi3GetNumberOfVariableDependencies(i.c, 0, byref(c_size_t())),
+            set(),
+            "any",
+        ),
         ("fmi3GetOutputDerivatives", lambda i: i.f.fmi3GetOutputDerivatives(i.c, n0, 0, None, None, 0), set(), "any"),
     ]
 
 
 # -- one version's answers to the common questions -----------------------------------------
+
 
 class Fmi2:
     number, fixture, raw = 2, "fmus", "raw2"
@@ -215,9 +244,11 @@ class Fmi2:
 
     @staticmethod
     def refused(fn, state, allowed, how, text):
-        return f"{fn} is not allowed in state {state}" in text or \
-            (fn == "fmi2CancelStep" and "fmi2CancelStep is not allowed" in text) or \
-            (not allowed and f"{fn} is not supported" in text)
+        return (
+            f"{fn} is not allowed in state {state}" in text
+            or (fn == "fmi2CancelStep" and "fmi2CancelStep is not allowed" in text)
+            or (not allowed and f"{fn} is not supported" in text)
+        )
 
     @staticmethod
     def still_in(i, fmu, state):
@@ -235,9 +266,13 @@ class Fmi3:
 
     @staticmethod
     def refused(fn, state, allowed, how, text):
-        return f"{fn} is not allowed in state {NAMED3[state]}" in text if how == "state" else \
-            f"{fn} is not supported" in text if how == "supported" else \
-            (fn in text and ("not supported" in text or "not allowed" in text))
+        return (
+            f"{fn} is not allowed in state {NAMED3[state]}" in text
+            if how == "state"
+            else f"{fn} is not supported" in text
+            if how == "supported"
+            else (fn in text and ("not supported" in text or "not allowed" in text))
+        )
 
     @staticmethod
     def still_in(i, fmu, state):
@@ -252,6 +287,7 @@ def rules(request):
 
 
 # -- both versions ---------------------------------------------------------------------------
+
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", list(PROBES))
@@ -271,11 +307,16 @@ def test_every_function_in_every_state(rules, name):
                 assert status == ERROR and "a fixed parameter" in text, (name, state, fn, text)
             elif state in allowed:
                 assert not refused, (name, state, fn, text)
-                assert status in (OK, DISCARD) or (state == "error" and status == ERROR), \
-                    (name, state, fn, status, text)
+                assert status in (OK, DISCARD) or (state == "error" and status == ERROR), (
+                    name,
+                    state,
+                    fn,
+                    status,
+                    text,
+                )
             else:
                 assert status == ERROR and refused, (name, state, fn, status, text)
-                assert v.still_in(i, fmu, state), (name, state, fn)     # nothing changed
+                assert v.still_in(i, fmu, state), (name, state, fn)  # nothing changed
             i.free()
 
 
@@ -304,7 +345,7 @@ def test_unstable_gains_name_k1_and_never_read_as_nan(rules):
     fmu = raw["Controller"]
     i = v.drive(fmu, "error", {"k1": 2.0})
     status, value = getattr(i, v.get_float)("u")
-    assert status == ERROR                            # never NaN with fmiXOK
+    assert status == ERROR  # never NaN with fmiXOK
     assert any("k1" in m and "Hurwitz" in m for _, m in fmu.log[-3:])
     i.free()
 
@@ -312,9 +353,16 @@ def test_unstable_gains_name_k1_and_never_read_as_nan(rules):
 def test_the_master_names_the_component_function_and_reason(rules, request):
     v, _ = rules
     fmus = request.getfixturevalue(v.fixture)
-    system = System([Component("reactor", fmus["Reactor"]), Component("controller", fmus["Controller"])],
-                    [Connection("reactor.w1", "controller.w1"), Connection("reactor.w2", "controller.w2"),
-                     Connection("controller.u", "reactor.u")], stop_time=1.0, step_size=0.1)
+    system = System(
+        [Component("reactor", fmus["Reactor"]), Component("controller", fmus["Controller"])],
+        [
+            Connection("reactor.w1", "controller.w1"),
+            Connection("reactor.w2", "controller.w2"),
+            Connection("controller.u", "reactor.u"),
+        ],
+        stop_time=1.0,
+        step_size=0.1,
+    )
     with pytest.raises(cosim.CosimError) as info:
         cosim.simulate(system, parameters={"controller.k1": 2.0})
     e = info.value
@@ -323,6 +371,7 @@ def test_the_master_names_the_component_function_and_reason(rules, request):
 
 
 # -- FMU states (both versions: tests/support/guard_api.py) ------------------------------------
+
 
 @pytest.fixture(scope="module", params=[2, 3], ids=["fmi2", "fmi3"])
 def versioned(request):
@@ -343,12 +392,15 @@ def test_foreign_made_up_and_crafted_states_are_refused(versioned):
     _, cstate = c.get_state()
     n = len(reactor.log)
     assert api.set_state(r, cstate) == 3 and "not a live FMU state of this FMU" in reactor.log[n][1]
-    assert api.set_state(r, c_void_p(0xdeadbeef)) == 3
+    assert api.set_state(r, c_void_p(0xDEADBEEF)) == 3
     assert api.reals(r, "w1", "w2") == before
     # serialized bytes of the other FMU, garbage, truncated
     cbytes = c.serialize(cstate)
-    for data, words in ((cbytes, "belongs to another FMU"), (b"garbage" * 20, "are not a serialized state"),
-                        (r.serialize(r.get_state()[1])[:-3], "truncated")):
+    for data, words in (
+        (cbytes, "belongs to another FMU"),
+        (b"garbage" * 20, "are not a serialized state"),
+        (r.serialize(r.get_state()[1])[:-3], "truncated"),
+    ):
         n = len(reactor.log)
         status, _ = r.deserialize(data)
         assert status == 3 and words in reactor.log[n][1], reactor.log[n:]
@@ -363,7 +415,7 @@ def test_foreign_made_up_and_crafted_states_are_refused(versioned):
     n = len(reactor.log)
     assert api.set_state(r, s) == 3 and "setFMUstate refused" in " ".join(m for _, m in reactor.log[n:])
     assert api.reals(r, "w1", "w2") == before
-    assert api.step(r, 0.0, 0.01) == 0                  # no Python exception was left set
+    assert api.step(r, 0.0, 0.01) == 0  # no Python exception was left set
     r.free()
     c.free()
 
@@ -384,7 +436,7 @@ def reactor_state(versioned):
 @given(cut=st.integers(0, 400), flips=st.lists(st.tuples(st.integers(0, 10**6), st.integers(1, 255)), max_size=4))
 def test_fuzzed_serialized_states_are_refused_or_exact(reactor_state, cut, flips):
     api, fmu, i, data = reactor_state
-    mutated = bytearray(data[:len(data) - cut] if cut < len(data) else b"")
+    mutated = bytearray(data[: len(data) - cut] if cut < len(data) else b"")
     for pos, x in flips:
         if mutated:
             mutated[pos % len(mutated)] ^= x
@@ -398,11 +450,21 @@ def test_fuzzed_serialized_states_are_refused_or_exact(reactor_state, cut, flips
 
 
 @settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(changes=st.dictionaries(st.sampled_from(["w1", "w2", "Da1", "time", "__guid__", "__format__", "_h_next",
-                                                "bogus", "_initialized"]),
-                               st.one_of(st.none(), st.booleans(), st.integers(-5, 5), st.floats(allow_nan=False),
-                                         st.text(max_size=5), st.lists(st.integers(), max_size=2)),
-                               min_size=1, max_size=3))
+@given(
+    changes=st.dictionaries(
+        st.sampled_from(["w1", "w2", "Da1", "time", "__guid__", "__format__", "_h_next", "bogus", "_initialized"]),
+        st.one_of(
+            st.none(),
+            st.booleans(),
+            st.integers(-5, 5),
+            st.floats(allow_nan=False),
+            st.text(max_size=5),
+            st.lists(st.integers(), max_size=2),
+        ),
+        min_size=1,
+        max_size=3,
+    )
+)
 def test_fuzzed_crafted_states_are_checked_completely(reactor_state, changes):
     api, fmu, i, data = reactor_state
     payload = json.loads(payload_of(data))
@@ -411,18 +473,20 @@ def test_fuzzed_crafted_states_are_checked_completely(reactor_state, changes):
     assert status == 0
     before = api.reals(i, "w1", "w2")
     status = api.set_state(i, s)
-    known = set(payload)                    # "time" is a variable of the FMI 3.0 Reactor only
+    known = set(payload)  # "time" is a variable of the FMI 3.0 Reactor only
     initialized = changes.get("_initialized", True)
     valid = not (set(changes) - known) and all(
-        (v == payload[k] and type(v) is type(payload[k])) if k in ("__guid__", "__format__")
+        (v == payload[k] and type(v) is type(payload[k]))
+        if k in ("__guid__", "__format__")
         else _same(payload[k], v) and _allowed(k, v, initialized)
-        for k, v in changes.items())
+        for k, v in changes.items()
+    )
     if not valid:
         assert status == 3 and api.reals(i, "w1", "w2") == before, (changes, fmu.log[-2:])
     else:
         assert status == 0, (changes, fmu.log[-2:])
     api.free_state(i, s)
-    _, original = i.deserialize(data)                  # put the original back
+    _, original = i.deserialize(data)  # put the original back
     assert api.set_state(i, original) == 0
     api.free_state(i, original)
 
@@ -454,14 +518,16 @@ def _same(old, new):
 
 # -- FMI 2.0 only: host safety --------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def c_hosts(tmp_path_factory):
     cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
     assert cc, "a C compiler is needed for the non-Python host tests"
     d = tmp_path_factory.mktemp("hosts")
     for src in ("fmu_host.c", "fmu_rules_host.c"):
-        subprocess.run([cc, "-O2", "-o", str(d / src[:-2]), str(ROOT / "tests" / "c_host" / src), "-ldl", "-lpthread"],
-                       check=True)
+        subprocess.run(
+            [cc, "-O2", "-o", str(d / src[:-2]), str(ROOT / "tests" / "c_host" / src), "-ldl", "-lpthread"], check=True
+        )
     return d
 
 
@@ -476,15 +542,35 @@ def test_rules_in_a_c_host(fmus, c_hosts, tmp_path):
     raw_fmu = Fmu(fmus["Reactor"])
     vr = {k: v[0] for k, v in raw_fmu.vars.items()}
     raw_fmu.close()
-    env = {}                                  # as env -i: the FMU finds its libpython itself
-    proc = subprocess.run([str(c_hosts / "fmu_rules_host"), str(unzip / "binaries" / "linux64" / "Reactor.so"),
-                           raw_guid(unzip), (unzip / "resources").as_uri(), str(vr["Da1"]), str(vr["w1"]),
-                           str(vr["u"])], env=env, capture_output=True, text=True, timeout=120)
+    env = {}  # as env -i: the FMU finds its libpython itself
+    proc = subprocess.run(
+        [
+            str(c_hosts / "fmu_rules_host"),
+            str(unzip / "binaries" / "linux64" / "Reactor.so"),
+            raw_guid(unzip),
+            (unzip / "resources").as_uri(),
+            str(vr["Da1"]),
+            str(vr["w1"]),
+            str(vr["u"]),
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     got = dict(line.split(" = ") for line in proc.stdout.splitlines())
-    assert got == {"doStep before init": "3", "getReal unknown vr": "3", "setReal Da1 after init": "3",
-                   "setReal output": "3", "setReal u": "0", "doStep": "0", "deserialize garbage": "3",
-                   "doStep after terminate": "3", "getReal after terminate": "0"}, proc.stdout
+    assert got == {
+        "doStep before init": "3",
+        "getReal unknown vr": "3",
+        "setReal Da1 after init": "3",
+        "setReal output": "3",
+        "setReal u": "0",
+        "doStep": "0",
+        "deserialize garbage": "3",
+        "doStep after terminate": "3",
+        "getReal after terminate": "0",
+    }, proc.stdout
 
 
 _INTERRUPTED_HOST = """
@@ -516,14 +602,16 @@ def test_a_ctrl_c_in_the_guards_cleanup_reaches_the_host(fmus):
     """The guard runs Python code when the last instance is freed; a Ctrl-C that lands in it
     was printed as a traceback and lost (cstr-cosim run then ended with exit 0, about 1 in 10
     Ctrl-Cs at that moment). It reaches the host's main thread as KeyboardInterrupt."""
-    proc = subprocess.run([sys.executable, "-c", _INTERRUPTED_HOST, str(fmus["Reactor"])],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-c", _INTERRUPTED_HOST, str(fmus["Reactor"])], capture_output=True, text=True, timeout=120
+    )
     assert (proc.returncode, proc.stdout.strip()) == (130, "interrupted False"), (proc.stdout, proc.stderr)
     assert "Traceback" not in proc.stderr, proc.stderr
 
 
 def raw_guid(unzip):
     import xml.etree.ElementTree as ET
+
     return ET.parse(unzip / "modelDescription.xml").getroot().get("guid")
 
 
@@ -545,13 +633,14 @@ def test_guard_binary_is_built_from_its_source(tmp_path):
 
 # -- FMI 2.0 only: variability and types, the rule table ---------------------------------
 
+
 def test_variability_causality_and_types_are_enforced_fmi2(raw2):
     fmu = raw2["Reactor"]
     i = drive2(fmu, "step mode (stepComplete)", {})
     before = i.get_real("Da1")[1]
     n = len(fmu.log)
     assert i.set_real(Da1=5.0) == 3 and "Da1) is a fixed parameter" in fmu.log[n][1]
-    assert i.get_real("Da1")[1] == before                                # unchanged
+    assert i.get_real("Da1")[1] == before  # unchanged
     n = len(fmu.log)
     assert i.set_real(w1=1.0) == 3 and "is an output" in fmu.log[n][1]
     vrs = (c_uint * 1)(999999)
@@ -562,7 +651,7 @@ def test_variability_causality_and_types_are_enforced_fmi2(raw2):
     vrs[0] = i.vr("w1")
     n = len(fmu.log)
     assert i.f.fmi2GetInteger(i.c, vrs, 1, ints) == 3 and "is of type Real" in fmu.log[n][1]
-    assert i.set_real(u=0.5) == 0                                        # an input: any time
+    assert i.set_real(u=0.5) == 0  # an input: any time
     i.free()
     i = drive2(fmu, "instantiated", {})
     n = len(fmu.log)
@@ -575,12 +664,13 @@ def test_a_rule_table_the_guard_cannot_read_refuses_the_set(fmus):
     beyond its table, or a malformed rule line never lets a set through - the set is refused
     as "not settable" - and what the table allows stays allowed."""
     import re
+
     fmu = Fmu(fmus["Reactor"])
     try:
         table = fmu.dir / "resources" / "fmi_guard.txt"
-        text = re.sub(r"(?m)^r 5 .*\n", "", table.read_text())             # no text for rule 5
-        text = re.sub(r"(?m)^v (\d+) R 0 (\d+) (.*) Da1$", r"v \1 R 9 \2 \3 Da1", text)      # beyond
-        text = re.sub(r"(?m)^v (\d+) R 0 (\d+) (.*) w1_0$", r"v \1 R 5 \2 \3 w1_0", text)   # no text
+        text = re.sub(r"(?m)^r 5 .*\n", "", table.read_text())  # no text for rule 5
+        text = re.sub(r"(?m)^v (\d+) R 0 (\d+) (.*) Da1$", r"v \1 R 9 \2 \3 Da1", text)  # beyond
+        text = re.sub(r"(?m)^v (\d+) R 0 (\d+) (.*) w1_0$", r"v \1 R 5 \2 \3 w1_0", text)  # no text
         assert re.search(r"(?m)^v \d+ R 9 .* Da1$", text) and re.search(r"(?m)^v \d+ R 5 .* w1_0$", text)
         table.write_text(text + "r 99 beyond the table\nr x malformed\n")
         i = fmu.instance()
@@ -596,34 +686,37 @@ def test_a_rule_table_the_guard_cannot_read_refuses_the_set(fmus):
 
 # -- FMI 3.0 only ----------------------------------------------------------------------------
 
+
 def test_variability_causality_and_types_are_enforced_fmi3(raw3):
     fmu = raw3["Reactor"]
     i = drive3(fmu, "step mode", {})
     before = i.get_float64("Da1")[1]
     n = len(fmu.log)
     assert i.set_float64(Da1=5.0) == ERROR and "Da1) is a fixed parameter" in fmu.log[n][1]
-    assert i.get_float64("Da1")[1] == before                             # unchanged
+    assert i.get_float64("Da1")[1] == before  # unchanged
     n = len(fmu.log)
     assert i.set_float64(w1=1.0) == ERROR and "is an output" in fmu.log[n][1]
     n = len(fmu.log)
-    assert i.set_float64(time=1.0) == ERROR and "(time)" in fmu.log[n][1]    # the independent variable
+    assert i.set_float64(time=1.0) == ERROR and "(time)" in fmu.log[n][1]  # the independent variable
     vrs = (c_uint * 1)(999999)
     vals = (c_double * 1)()
     n = len(fmu.log)
     assert i.f.fmi3GetFloat64(i.c, vrs, 1, vals, 1) == ERROR and "value reference 999999 is unknown" in fmu.log[n][1]
-    vrs[0] = 2147483647                     # the guard's own channel to the model: not a host's
+    vrs[0] = 2147483647  # the guard's own channel to the model: not a host's
     n = len(fmu.log)
-    assert i.f.fmi3SetFloat64(i.c, vrs, 1, (c_double * 1)(0.0), 1) == ERROR and \
-        "value reference 2147483647 is unknown" in fmu.log[n][1]
-    assert i.f.fmi3SetFloat64(i.c, vrs, 1, (c_double * 3)(0.0, 1.0, 1e-3), 3) == ERROR     # as the guard sends it
+    assert (
+        i.f.fmi3SetFloat64(i.c, vrs, 1, (c_double * 1)(0.0), 1) == ERROR
+        and "value reference 2147483647 is unknown" in fmu.log[n][1]
+    )
+    assert i.f.fmi3SetFloat64(i.c, vrs, 1, (c_double * 3)(0.0, 1.0, 1e-3), 3) == ERROR  # as the guard sends it
     ints = (c_int32 * 1)()
     vrs[0] = i.vr("w1")
     n = len(fmu.log)
     assert i.f.fmi3GetInt32(i.c, vrs, 1, ints, 1) == ERROR and "is of type Float64" in fmu.log[n][1]
     vrs2 = (c_uint * 2)(i.vr("w1"), i.vr("w2"))
     n = len(fmu.log)
-    assert i.f.fmi3GetFloat64(i.c, vrs2, 2, (c_double * 3)(), 3) == ERROR             # nValues != 2
-    assert i.set_float64(u=0.5) == OK                                        # an input: any time
+    assert i.f.fmi3GetFloat64(i.c, vrs2, 2, (c_double * 3)(), 3) == ERROR  # nValues != 2
+    assert i.set_float64(u=0.5) == OK  # an input: any time
     i.free()
     i = drive3(fmu, "instantiated", {})
     n = len(fmu.log)
@@ -649,6 +742,7 @@ def test_the_hosts_tolerance_reaches_the_reactor_as_in_fmi2(raw3, fmus):
     """pythonfmu3 drops the arguments of fmi3EnterInitializationMode; the guard hands them to the
     model: a tighter tolerance than rtol wins (as with fmi2SetupExperiment), a looser one does not."""
     from support.fmi_helpers import open_slave
+
     fmu = raw3["Reactor"]
     got = {}
     for tol in (None, 1e-4, 1e-13):
@@ -657,7 +751,7 @@ def test_the_hosts_tolerance_reaches_the_reactor_as_in_fmi2(raw3, fmus):
         assert i.set_float64(u=0.8) == OK and i.do_step(0.0, 0.5)[0] == OK
         got[tol] = i.get_float64("w1", "w2")[1]
         i.free()
-        with open_slave(fmus["Reactor"]) as s:            # the FMI 2.0 Reactor, the same experiment
+        with open_slave(fmus["Reactor"]) as s:  # the FMI 2.0 Reactor, the same experiment
             s.fmu.setupExperiment(tolerance=tol, startTime=0.0)
             s.fmu.enterInitializationMode()
             s.set(Da1=3.0, Da2=2.0)
@@ -674,6 +768,7 @@ def test_the_hosts_tolerance_reaches_the_reactor_as_in_fmi2(raw3, fmus):
 
 def test_the_fmi2_and_fmi3_states_of_a_model_are_not_interchangeable(raw3, fmus):
     from support.fmi_helpers import open_slave
+
     r = drive3(raw3["Reactor"], "step mode", {})
     with open_slave(fmus["Reactor"]) as s:
         s.init()
@@ -685,8 +780,18 @@ def test_the_fmi2_and_fmi3_states_of_a_model_are_not_interchangeable(raw3, fmus)
 
 
 def _run_c_host(host, unzip, token, vrs, steps=50, h=0.02, valgrind=False, env=None):
-    argv = [str(host), str(unzip / "binaries" / "x86_64-linux" / "Reactor.so"), token, str(unzip / "resources") + "/",
-            str(steps), str(h), str(vrs["u"]), "0.6", str(vrs["w1"]), str(vrs["w2"])]
+    argv = [
+        str(host),
+        str(unzip / "binaries" / "x86_64-linux" / "Reactor.so"),
+        token,
+        str(unzip / "resources") + "/",
+        str(steps),
+        str(h),
+        str(vrs["u"]),
+        "0.6",
+        str(vrs["w1"]),
+        str(vrs["w2"]),
+    ]
     if valgrind:
         argv = ["valgrind", "-q", "--error-exitcode=0"] + argv
     return subprocess.run(argv, env=env or {}, capture_output=True, text=True, timeout=600)
@@ -696,6 +801,7 @@ def test_a_c_host_without_libpython_gets_the_fmi2_numbers(raw3, fmus3, fmus, c_h
     """env -i: no LD_PRELOAD, no PYTHONHOME; the guard loads a libpython itself. The rows are
     the FMI 2.0 Reactor's in fmpy, bit for bit (the C host prints 17 digits)."""
     from support.fmi_helpers import open_slave
+
     fmu = raw3["Reactor"]
     vrs = {k: v[0] for k, v in fmu.vars.items()}
     done = _run_c_host(c_host3, _unzip(fmus3["Reactor"], tmp_path / "R"), fmu.token, vrs)
@@ -716,6 +822,7 @@ def test_a_c_host_without_libpython_gets_the_fmi2_numbers(raw3, fmus3, fmus, c_h
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")
 def test_the_exit_path_is_clean_in_a_c_host_under_valgrind(raw3, fmus3, c_host3, tmp_path):
     from support.c_hosts import memory_errors as _memory_errors
+
     fmu = raw3["Reactor"]
     vrs = {k: v[0] for k, v in fmu.vars.items()}
     unzip = _unzip(fmus3["Reactor"], tmp_path / "R")

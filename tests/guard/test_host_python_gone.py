@@ -9,6 +9,7 @@ because initialize() raised, reached pythonfmu after the interpreter was gone: S
 139, measured on both versions before this fix); our C hosts embedding Python and ending it
 first (the same SIGSEGV); fmpy instances freed in a __del__ while Python finalizes (the model's
 Python code then ran in the half torn-down interpreter and failed) (issue 27 (4))."""
+
 import subprocess
 import sys
 from pathlib import Path
@@ -58,8 +59,14 @@ def omsimulator(ssp, version, tmp_path):
         pytest.skip(f"omsimulator is not available here: {exc}")
     # the FMI 3.0 SSP needs the fixed-point loop solver (see test_hosts_ssp2.py)
     option = ["--algLoopSolver=fixedpoint"] if version == 3 else []
-    return subprocess.run([str(python), "-c", OMS_LEAVE, str(ssp), *option], cwd=tmp_path, env=host_env(),
-                          capture_output=True, text=True, timeout=600)
+    return subprocess.run(
+        [str(python), "-c", OMS_LEAVE, str(ssp), *option],
+        cwd=tmp_path,
+        env=host_env(),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
 
 
 def closed_loop_ssp(built, version, path, **reactor):
@@ -89,6 +96,7 @@ def test_omsimulator_exits_0_when_a_script_leaves_its_model_to_the_exit(built, v
 
 # -- a C host that embeds Python and ends it first ---------------------------------------------
 
+
 def c_host_ending_python(version, built, host, tmp_path, valgrind):
     fmu = Unzipped(built["Reactor"], tmp_path / "Reactor")
     if version == 3:
@@ -99,21 +107,28 @@ def c_host_ending_python(version, built, host, tmp_path, valgrind):
     if valgrind:
         argv = ["valgrind", "-q"] + argv
     env = {"FMU_HOST_EMBED_PYTHON": str(libpython()[0]), "PYTHONMALLOC": "malloc"}
-    return subprocess.run(["env", "-i", *(f"{k}={v}" for k, v in env.items()), *argv], capture_output=True,
-                          text=True, timeout=900)
+    return subprocess.run(
+        ["env", "-i", *(f"{k}={v}" for k, v in env.items()), *argv], capture_output=True, text=True, timeout=900
+    )
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("valgrind", [False, True], ids=["plain", "valgrind"])
-def test_a_c_host_that_ends_python_before_terminate_and_free(built, version, fmu_host, c_host3, tmp_path,  # noqa: F811
-                                                           valgrind):
+def test_a_c_host_that_ends_python_before_terminate_and_free(
+    built,
+    version,
+    fmu_host,
+    c_host3,
+    tmp_path,  # noqa: F811
+    valgrind,
+):
     if valgrind and subprocess.run(["which", "valgrind"], capture_output=True).returncode != 0:
         pytest.skip("valgrind is not installed")
     done = c_host_ending_python(version, built, c_host3 if version == 3 else fmu_host, tmp_path, valgrind)
     assert done.returncode == 0 and len(done.stdout.splitlines()) == 3, done.stderr[-3000:]
     assert "Py_FinalizeEx: 0" in done.stderr
-    assert f"fmi{version}Terminate: 1" in done.stderr, done.stderr[-3000:]      # fmi*Warning
-    if version == 2:                 # FMI 3.0: the host turned logging off, only errors reach it
+    assert f"fmi{version}Terminate: 1" in done.stderr, done.stderr[-3000:]  # fmi*Warning
+    if version == 2:  # FMI 3.0: the host turned logging off, only errors reach it
         assert f"fmi2Terminate: not forwarded to the model: {GONE}" in done.stderr, done.stderr[-3000:]
         assert f"fmi2FreeInstance: {GONE}" in done.stderr, done.stderr[-3000:]
     if valgrind:
@@ -165,13 +180,14 @@ print("initialized", flush=True)
 def test_fmpy_instances_freed_while_python_finalizes_reach_no_model(built, version, tmp_path):
     """Without the fix the model's doStep ran in the half torn-down interpreter and failed there,
     and fmi*Terminate was forwarded."""
-    done = subprocess.run([sys.executable, "-c", FMPY_LEAVE, str(built["Reactor"])], capture_output=True, text=True,
-                          timeout=300)
+    done = subprocess.run(
+        [sys.executable, "-c", FMPY_LEAVE, str(built["Reactor"])], capture_output=True, text=True, timeout=300
+    )
     assert done.returncode == 0, done.stderr[-3000:]
-    lines = [line for line in done.stdout.splitlines() if not line.startswith("[")]    # not fmpy's log
+    lines = [line for line in done.stdout.splitlines() if not line.startswith("[")]  # not fmpy's log
     assert lines[:2] == ["initialized", "finalizing True"], done.stdout
     assert lines[2] == f"doStep fmi{version}DoStep failed with status 3 (error).", done.stdout
-    assert lines[3] == "terminate 1", done.stdout             # fmi*Warning
+    assert lines[3] == "terminate 1", done.stdout  # fmi*Warning
     assert lines[4] == "freeInstance None", done.stdout
-    if version == 2:                 # fmpy's FMI 2.0 logger is a C function (it formats) and prints
+    if version == 2:  # fmpy's FMI 2.0 logger is a C function (it formats) and prints
         assert f"fmi2DoStep: not forwarded to the model: {GONE}" in done.stdout, done.stdout

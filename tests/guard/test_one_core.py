@@ -11,6 +11,7 @@ on both FMU sets. Where the two copies of it had drifted apart before, each now 
   Terminated as 8, FMI 2.0 as 16), so 8 is stepFailed, a state FMI 3.0 has not: refused there.
 
 Measured with main's guards (369028c): every test here fails on one of the two versions (issue 28, item 3 (C))."""
+
 import struct
 
 import pytest
@@ -19,7 +20,7 @@ from support.guard_api import VERSIONS
 from support.state_envelope import envelope, payload as payload_of
 
 H = 0.01
-TERMINATED, STEP, STEP_FAILED = 16, 4, 8     # the core's states (build_scripts/cstr_cosim/fmu_build/guard/guard_core.h)
+TERMINATED, STEP, STEP_FAILED = 16, 4, 8  # the core's states (build_scripts/cstr_cosim/fmu_build/guard/guard_core.h)
 
 
 @pytest.fixture(scope="module", params=[2, 3], ids=["fmi2", "fmi3"])
@@ -63,8 +64,9 @@ def test_a_null_size_pointer_is_said(opened):
     size = i.f.fmi2SerializedFMUstateSize if api.number == 2 else i.f.fmi3SerializedFMUStateSize
     n = len(fmu.log)
     assert size(i.c, state, None) == 3
-    assert len(fmu.log) > n and "SerializedFMUStateSize: NULL size pointer".lower() in fmu.log[n][1].lower(), \
-        fmu.log[n:]
+    assert len(fmu.log) > n and "SerializedFMUStateSize: NULL size pointer".lower() in fmu.log[n][1].lower(), fmu.log[
+        n:
+    ]
     i.free()
 
 
@@ -77,8 +79,8 @@ def test_a_serialized_state_carries_the_state_in_one_numbering_for_both_versions
     data = i.serialize(i.get_state()[1])
     assert struct.unpack("<i", data[84:88])[0] == TERMINATED
     status, _ = i.deserialize(envelope(data, payload_of(data), saved_state=STEP_FAILED))
-    if api.number == 2:                  # stepFailed: restored as step mode (a failed step is undone)
+    if api.number == 2:  # stepFailed: restored as step mode (a failed step is undone)
         assert status == 0, fmu.log[-3:]
-    else:                                # FMI 3.0 has no stepFailed
+    else:  # FMI 3.0 has no stepFailed
         assert status == 3 and "state machine state 8 is none in which" in fmu.log[-1][1], fmu.log[-3:]
     i.free()

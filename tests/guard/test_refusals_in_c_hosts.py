@@ -20,6 +20,7 @@ FMI 3.0 host never ended.
 The hosts are our C hosts (tests/c_host/fmu_host.c, fmu3_host.c) under `env -i`: their logger
 prints every message to stderr as "[name status category] message" (FMI 2.0) or
 "[status category] message" (FMI 3.0) (issue 27 (10))."""
+
 import os
 import re
 import shutil
@@ -32,7 +33,7 @@ from support.c_hosts import Unzipped
 
 ROOT = Path(__file__).resolve().parents[2]
 FAKE_SRC = ROOT / "tests" / "c_host" / "fake_libpython.c"
-SONAMES = [f"libpython3.{m}.so.1.0" for m in range(9, 14)]      # the ones the guard tries (3.9-3.13)
+SONAMES = [f"libpython3.{m}.so.1.0" for m in range(9, 14)]  # the ones the guard tries (3.9-3.13)
 WRONG = "CPython 3.7; the FMUs run on CPython 3.9-3.13"
 
 
@@ -57,7 +58,7 @@ def reactor(request, tmp_path):
     version = request.param
     built = request.getfixturevalue("fmus3" if version == 3 else "fmus")
     host = request.getfixturevalue("c_host3" if version == 3 else "fmu_host")
-    fmu = Unzipped(built["Reactor"], tmp_path / "unzipped dir" / "Reactor")     # a space: %20 in its URI
+    fmu = Unzipped(built["Reactor"], tmp_path / "unzipped dir" / "Reactor")  # a space: %20 in its URI
     if version == 3:
         lib, resources = fmu.dir / "binaries" / "x86_64-linux" / "Reactor.so", str(fmu.dir / "resources") + "/"
     else:
@@ -68,10 +69,20 @@ def reactor(request, tmp_path):
 def run(reactor, resources=None, timeout=300, **env):
     """The C host under `env -i` plus `env`, 3 steps: (returncode, stdout rows, stderr)."""
     version, fmu, host, lib, default = reactor
-    argv = [str(host), str(lib), fmu.guid, default if resources is None else resources, "3", "0.01",
-            str(fmu.vr["u"]), "0.5", str(fmu.vr["w1"])]
-    proc = subprocess.run(["env", "-i", *(f"{k}={v}" for k, v in env.items()), *argv], capture_output=True,
-                          text=True, timeout=timeout)
+    argv = [
+        str(host),
+        str(lib),
+        fmu.guid,
+        default if resources is None else resources,
+        "3",
+        "0.01",
+        str(fmu.vr["u"]),
+        "0.5",
+        str(fmu.vr["w1"]),
+    ]
+    proc = subprocess.run(
+        ["env", "-i", *(f"{k}={v}" for k, v in env.items()), *argv], capture_output=True, text=True, timeout=timeout
+    )
     return proc.returncode, proc.stdout.splitlines(), proc.stderr
 
 
@@ -85,7 +96,7 @@ def refused(version, rc, rows, err):
     assert rc == 4 and rows == [] and f"{instantiate(version)} failed" in err, err
     said = [line for line in err.splitlines() if f"] {instantiate(version)}: " in line]
     assert len(said) == 1, err
-    assert re.match(r"\[(host )?3 logStatusError\] ", said[0]), said[0]       # fmi*Error
+    assert re.match(r"\[(host )?3 logStatusError\] ", said[0]), said[0]  # fmi*Error
     return said[0].split("] ", 1)[1]
 
 
@@ -101,19 +112,24 @@ def no_libpython_but_fakes(fmu, sonames):
 
 # -- a libpython the FMUs cannot run on ------------------------------------------------------
 
+
 def test_a_cstr_fmu_libpython_of_another_cpython_is_refused_by_name_and_version(reactor, fake_libpython):
     """$CSTR_FMU_LIBPYTHON is the fake and so is every other libpython the guard finds: NULL, and
     the message names each library tried with its version and says what to set."""
     version, fmu = reactor[:2]
     so, sonames = fake_libpython
     message = refused(version, *run(reactor, CSTR_FMU_LIBPYTHON=so, **no_libpython_but_fakes(fmu, sonames)))
-    assert message.startswith(f"{instantiate(version)}: this process has no libpython and none could be loaded; "
-                              f"tried: {so} ({WRONG}); /nowhere/libpython3.99.so.1.0 ("), message
+    assert message.startswith(
+        f"{instantiate(version)}: this process has no libpython and none could be loaded; "
+        f"tried: {so} ({WRONG}); /nowhere/libpython3.99.so.1.0 ("
+    ), message
     for name in SONAMES:
         assert f"; {name} ({WRONG})" in message, message
-    assert message.endswith("Set CSTR_FMU_LIBPYTHON to the path of a shared libpython of CPython 3.9-3.13 "
-                            "(e.g. `python3 -c \"import sysconfig; print(sysconfig.get_config_var('LIBDIR'))\"`"
-                            "/libpython3.X.so.1.0)"), message
+    assert message.endswith(
+        "Set CSTR_FMU_LIBPYTHON to the path of a shared libpython of CPython 3.9-3.13 "
+        "(e.g. `python3 -c \"import sysconfig; print(sysconfig.get_config_var('LIBDIR'))\"`"
+        "/libpython3.X.so.1.0)"
+    ), message
 
 
 def test_a_cstr_fmu_libpython_of_another_cpython_is_said_when_another_is_taken(reactor, fake_libpython):
@@ -125,8 +141,11 @@ def test_a_cstr_fmu_libpython_of_another_cpython_is_said_when_another_is_taken(r
     rc, rows, err = run(reactor, CSTR_FMU_LIBPYTHON=so)
     assert rc == 0 and len(rows) == 3, err
     if version == 2:
-        assert re.search(rf"\[host 1 \w+\] fmi2Instantiate: \$CSTR_FMU_LIBPYTHON = {re.escape(str(so))} could not be "
-                         rf"loaded; took \S+ instead", err), err                           # fmi2Warning
+        assert re.search(
+            rf"\[host 1 \w+\] fmi2Instantiate: \$CSTR_FMU_LIBPYTHON = {re.escape(str(so))} could not be "
+            rf"loaded; took \S+ instead",
+            err,
+        ), err  # fmi2Warning
         assert f"(tried: {so} ({WRONG}))" in err, err
 
 
@@ -136,22 +155,28 @@ def test_a_process_running_another_cpython_is_refused_naming_its_libpython(react
     version = reactor[0]
     so = fake_libpython[0]
     message = refused(version, *run(reactor, LD_PRELOAD=so))
-    assert message == f"{instantiate(version)}: this process runs CPython 3.7 ({so}); the FMUs run on CPython " \
-                      f"3.9-3.13", message
+    assert (
+        message == f"{instantiate(version)}: this process runs CPython 3.7 ({so}); the FMUs run on CPython 3.9-3.13"
+    ), message
 
 
 # -- resources URIs ----------------------------------------------------------------------------
 
-@pytest.mark.parametrize("bad, said", [
-    ("%zz", 'a malformed escape at "%zz"'),
-    ("%0", 'a malformed escape at "%0"'),
-    ("%5", 'a malformed escape at "%5"'),
-    ("%00", "%00 (a NUL byte cannot be part of a path)"),
-], ids=["zz", "0", "5", "00"])
+
+@pytest.mark.parametrize(
+    "bad, said",
+    [
+        ("%zz", 'a malformed escape at "%zz"'),
+        ("%0", 'a malformed escape at "%0"'),
+        ("%5", 'a malformed escape at "%5"'),
+        ("%00", "%00 (a NUL byte cannot be part of a path)"),
+    ],
+    ids=["zz", "0", "5", "00"],
+)
 def test_a_resources_uri_with_a_malformed_escape_or_a_nul_is_refused(reactor, bad, said):
     """In FMI 2.0's fmuResourceLocation and in an FMI 3.0 resourcePath given as a file: URI."""
     version, fmu = reactor[:2]
-    uri = f"{fmu.resources}/{bad}"        # "%00": decoded, a NUL would cut the path back to the folder
+    uri = f"{fmu.resources}/{bad}"  # "%00": decoded, a NUL would cut the path back to the folder
     message = refused(version, *run(reactor, resources=uri))
     assert message.startswith(f"{instantiate(version)}: the resources URI {uri} has {said}"), message
 
@@ -190,9 +215,11 @@ def test_a_resources_folder_named_with_a_literal_percent_20_is_refused(reactor, 
     if version == 2:
         assert "odd%20%2520%20name" in resources
     message = refused(version, *run((version, fmu, host, lib, resources), timeout=120))
-    assert message == f'{instantiate(version)}: the resources folder {fmu.dir / "resources"} has "%20" in its ' \
-                      f"name, which pythonfmu reads as a space (it would not find the model there): unzip the FMU " \
-                      f"into a folder without it", message
+    assert (
+        message == f'{instantiate(version)}: the resources folder {fmu.dir / "resources"} has "%20" in its '
+        f"name, which pythonfmu reads as a space (it would not find the model there): unzip the FMU "
+        f"into a folder without it"
+    ), message
 
 
 def unfound(text):
@@ -217,8 +244,10 @@ def test_a_host_gets_its_null_and_exits_when_the_model_cannot_be_made(reactor, b
     interpreter thread needs at exit to end Python); FMI 2.0, a NULL with nothing logged."""
     version, fmu = reactor[:2]
     if broken is unfound and version == 2:
-        pytest.skip("pythonfmu (FMI 2.0) does not scan the file for its class: the FMI 2.0 slave class's "
-                    "line names no Fmi2Slave")
+        pytest.skip(
+            "pythonfmu (FMI 2.0) does not scan the file for its class: the FMI 2.0 slave class's "
+            "line names no Fmi2Slave"
+        )
     resources = fmu.dir / "resources"
     module = resources / ((resources / "slavemodule.txt").read_text().splitlines()[0] + ".py")
     module.write_text(broken(module.read_text()))

@@ -7,6 +7,7 @@ patched source gives but for the GUID's value. Each process is a fresh fmpy host
 holding both instances at once, as a master with two components does. Measured on the guard
 before this fix: both instances ran the first-instantiated build's code (w1 = 0.1, 0.1 and
 0.5, 0.5), on FMI 3.0 and on FMI 2.0 alike; a build loaded after the other was freed was right (issue 27 (3))."""
+
 import json
 import subprocess
 import sys
@@ -72,8 +73,12 @@ def patched_build(fmu, dest, suffix, old, new):
 
 
 def host(order, *fmus):
-    proc = subprocess.run([sys.executable, "-c", HOST, ",".join(map(str, order)), *map(str, fmus)],
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-c", HOST, ",".join(map(str, order)), *map(str, fmus)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return {int(k): v for k, v in json.loads(proc.stdout.splitlines()[-1]).items()}
 
@@ -88,8 +93,13 @@ def test_two_builds_of_the_reactor_each_run_their_own_code(built, tmp_path):
     """The second build's w1_0 defaults to 0.5 (the first's to 0.1): w1 after initialization
     shows which code each instance runs, whichever is instantiated first."""
     first = built["Reactor"]
-    second = patched_build(first, tmp_path / "Reactor.fmu", "/reactor_model.py",
-                           b'self.parameter("w1_0", 0.1,', b'self.parameter("w1_0", 0.5,')
+    second = patched_build(
+        first,
+        tmp_path / "Reactor.fmu",
+        "/reactor_model.py",
+        b'self.parameter("w1_0", 0.1,',
+        b'self.parameter("w1_0", 0.5,',
+    )
     assert host([0, 1], first, second) == {0: ["initialized", 0.1], 1: ["initialized", 0.5]}
     assert host([0, 1], second, first) == {0: ["initialized", 0.5], 1: ["initialized", 0.1]}
 
@@ -100,11 +110,14 @@ def test_a_module_imported_at_run_time_is_the_callers_build(built, tmp_path):
     after both builds are instantiated: the second build's stability refuses every gain. Each
     build must get its own module at that import, whichever was instantiated last."""
     first = built["Controller"]
-    second = patched_build(first, tmp_path / "Controller.fmu", "/cstr_sfl/stability.py",
-                           b'    """Raise :class:`GainError` naming the gains and the poles'
-                           b' unless the loop is Hurwitz."""\n',
-                           b'    """Refuses every gain (a patched build)."""\n'
-                           b'    raise ValueError("the patched build refuses every gain")\n')
+    second = patched_build(
+        first,
+        tmp_path / "Controller.fmu",
+        "/cstr_sfl/stability.py",
+        b'    """Raise :class:`GainError` naming the gains and the poles unless the loop is Hurwitz."""\n',
+        b'    """Refuses every gain (a patched build)."""\n'
+        b'    raise ValueError("the patched build refuses every gain")\n',
+    )
     for order in ([0, 1], [1, 0]):
         got = host(order, first, second)
         assert got[0][0] == "initialized", got

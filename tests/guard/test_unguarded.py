@@ -6,6 +6,7 @@ opened through fmpy's FMU2Slave, each probe in a process of its own (tests/suppo
 Issue 22: the same for the FMI 3.0 set (pythonfmu3's binary as binaries/x86_64-linux/<id>.so;
 fmi3Fatal without the guard, fmi3Error with it), but for the experiment: pythonfmu3 drops the
 arguments of fmi3EnterInitializationMode, so without the guard nothing can check them (issue 18, item 7)."""
+
 import json
 import subprocess
 import sys
@@ -20,8 +21,10 @@ ERROR, FATAL, DISCARD = 3, 4, 2
 # probe -> (the message logged, status with the guard)
 PROBES = {
     "bad_gain": ("must be gains with s^2 - k2*s - k1 Hurwitz", ERROR),
-    "fixed_parameter_in_step_mode": ("(Da1) is a fixed parameter: settable only before "
-                                     "the exit from initialization mode", ERROR),
+    "fixed_parameter_in_step_mode": (
+        "(Da1) is a fixed parameter: settable only before the exit from initialization mode",
+        ERROR,
+    ),
     "set_an_output": ("(w1) is an output or calculated value: never set", ERROR),
     "integer_out_of_range": ("seed = -1 is outside [0, 2147483647]", ERROR),
     "real_out_of_range": ("duration = -1", ERROR),
@@ -38,20 +41,23 @@ PROBES = {
 UNGUARDED_TEXT = {
     "another_fmus_state": "setFMUstate refused: it belongs to the FMU with GUID",
     "another_fmus_serialized_state": "fmi2DeSerializeFMUstate: the bytes are not a state of this FMU "
-                                     "(a state of the FMU with GUID",
+    "(a state of the FMU with GUID",
     "truncated_state": "fmi2DeSerializeFMUstate: the bytes are not a state of this FMU (JSONDecodeError",
 }
 
 
 BINARIES = {2: "linux64", 3: "x86_64-linux"}
 # the FMI 3.0 names of the functions PROBES and UNGUARDED_TEXT name
-FMI3_NAMES = {"fmi2DoStep": "fmi3DoStep", "fmi2GetReal": "fmi3GetFloat64",
-              "fmi2DeSerializeFMUstate": "fmi3DeserializeFMUState"}
-NOT_WITHOUT_GUARD = {3: {"bad_experiment"}}      # pythonfmu3 never hands the experiment to Python
+FMI3_NAMES = {
+    "fmi2DoStep": "fmi3DoStep",
+    "fmi2GetReal": "fmi3GetFloat64",
+    "fmi2DeSerializeFMUstate": "fmi3DeserializeFMUState",
+}
+NOT_WITHOUT_GUARD = {3: {"bad_experiment"}}  # pythonfmu3 never hands the experiment to Python
 
 
 def text_for(fmi, text):
-    for two, three in (FMI3_NAMES.items() if fmi == 3 else ()):
+    for two, three in FMI3_NAMES.items() if fmi == 3 else ():
         text = text.replace(two, three)
     return text.lower()
 
@@ -100,7 +106,7 @@ def test_unguarded_refusal_is_fatal_with_the_message_logged(variants, probe):
     fmi = variants["fmi"]
     out = run_probe(probe, variants["unguarded"])
     if probe in NOT_WITHOUT_GUARD.get(fmi, ()):
-        assert out["status"] == 0, out                      # not applied, and nothing can tell
+        assert out["status"] == 0, out  # not applied, and nothing can tell
         return
     text = text_for(fmi, UNGUARDED_TEXT.get(probe, PROBES[probe][0]))
     assert out["status"] == FATAL, out
@@ -135,7 +141,7 @@ def test_unguarded_good_run_is_exactly_the_guarded_one(variants):
     guarded, unguarded = (run_probe("run", variants[v]) for v in ("guarded", "unguarded"))
     assert guarded["status"] == unguarded["status"] == 0, (guarded, unguarded)
     assert unguarded["result"] == guarded["result"]
-    assert unguarded["result"]["discard"] == DISCARD       # a blow-up stays fmi2Discard
+    assert unguarded["result"]["discard"] == DISCARD  # a blow-up stays fmi2Discard
     assert not logged(unguarded, FATAL)
 
 

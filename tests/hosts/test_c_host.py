@@ -6,6 +6,7 @@ pythonfmu's state before pythonfmu's own exit-time destructors.
 
 Other tools (libcosim, OMSimulator, ecos, FMU containers) are in tests/hosts/.
 """
+
 import os
 import re
 import shutil
@@ -29,8 +30,18 @@ def reactor(fmus, tmp_path):
 
 def run_host(host, fmu, steps=100, h=0.01, env=None, lib=None, valgrind=False, timeout=300):
     """The C host under `env -i` plus `env`: (returncode, rows as an array, stderr)."""
-    argv = [str(host), str(lib or fmu.lib), fmu.guid, fmu.resources, str(steps), str(h), str(fmu.vr["u"]),
-            "0.5", str(fmu.vr["w1"]), str(fmu.vr["w2"])]
+    argv = [
+        str(host),
+        str(lib or fmu.lib),
+        fmu.guid,
+        fmu.resources,
+        str(steps),
+        str(h),
+        str(fmu.vr["u"]),
+        "0.5",
+        str(fmu.vr["w1"]),
+        str(fmu.vr["w2"]),
+    ]
     if valgrind:
         argv = ["valgrind", "-q", "--error-exitcode=0"] + argv
     cmd = ["env", "-i"] + [f"{k}={v}" for k, v in (env or {}).items()] + argv
@@ -42,9 +53,11 @@ def run_host(host, fmu, steps=100, h=0.01, env=None, lib=None, valgrind=False, t
 def fmpy_rows(fmu_path, steps, h):
     """The same experiment in fmpy (the input held at 0.5 from t = 0)."""
     from fmpy import simulate_fmu
+
     table = np.array([(0.0, 0.5)], dtype=[("time", float), ("u", float)])
-    res = simulate_fmu(str(fmu_path), stop_time=steps * h, step_size=h, output_interval=h, input=table,
-                       output=["w1", "w2"])
+    res = simulate_fmu(
+        str(fmu_path), stop_time=steps * h, step_size=h, output_interval=h, input=table, output=["w1", "w2"]
+    )
     return np.column_stack([res["w1"][1:], res["w2"][1:]])
 
 
@@ -98,13 +111,31 @@ def test_without_any_libpython_instantiate_fails_saying_what_was_tried(fmu_host,
         for d in ("/lib", "/usr/lib", "/lib/x86_64-linux-gnu", "/usr/lib/x86_64-linux-gnu", "/usr/local/lib"):
             if os.path.isfile(f"{d}/{name}"):
                 hide.append(f"mount --bind /dev/null {d}/{name}")
-    script = " && ".join(hide + ["exec \"$0\" \"$@\""])
-    argv = ["unshare", "-m", "sh", "-c", script, "env", "-i", str(fmu_host), str(reactor.lib), reactor.guid,
-            reactor.resources, "1", "0.01", "-1", "0", str(reactor.vr["w1"])]
+    script = " && ".join(hide + ['exec "$0" "$@"'])
+    argv = [
+        "unshare",
+        "-m",
+        "sh",
+        "-c",
+        script,
+        "env",
+        "-i",
+        str(fmu_host),
+        str(reactor.lib),
+        reactor.guid,
+        reactor.resources,
+        "1",
+        "0.01",
+        "-1",
+        "0",
+        str(reactor.vr["w1"]),
+    ]
     proc = subprocess.run(argv, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 4 and proc.stdout == "", proc.stderr
-    assert "fmi2Instantiate: this process has no libpython and none could be loaded; tried: " \
-           "$CSTR_FMU_LIBPYTHON (not set); /nowhere/libpython3.99.so.1.0 (" in proc.stderr, proc.stderr
+    assert (
+        "fmi2Instantiate: this process has no libpython and none could be loaded; tried: "
+        "$CSTR_FMU_LIBPYTHON (not set); /nowhere/libpython3.99.so.1.0 (" in proc.stderr
+    ), proc.stderr
     assert "libpython3.13.so.1.0" in proc.stderr and "libpython3.9.so.1.0" in proc.stderr
     assert "Set CSTR_FMU_LIBPYTHON to the path of a shared libpython" in proc.stderr
     assert "fmi2Instantiate failed" in proc.stderr
@@ -188,9 +219,13 @@ def test_fmpy_exits_clean_under_valgrind(fmus, tmp_path):
             dst.writestr(name, data)
     found = {}
     for key, fmu in (("ours", fmus["Reactor"]), ("bare", bare)):
-        proc = subprocess.run(["valgrind", "-q", sys.executable, str(script), str(fmu)],
-                              env=dict(os.environ, PYTHONMALLOC="malloc"), capture_output=True, text=True,
-                              timeout=900)
+        proc = subprocess.run(
+            ["valgrind", "-q", sys.executable, str(script), str(fmu)],
+            env=dict(os.environ, PYTHONMALLOC="malloc"),
+            capture_output=True,
+            text=True,
+            timeout=900,
+        )
         assert proc.returncode == 0 and f"{fmu} 51" in proc.stdout, proc.stderr[-3000:]
         found[key] = _memory_errors(proc.stderr)
     assert found["ours"] == [], found["ours"][:1]

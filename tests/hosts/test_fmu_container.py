@@ -7,6 +7,7 @@ Case 2's parameters are baked into the container's description (START rows). Bui
 exchanges after all steps: exactly our method="jacobi" run. The container's C library loads
 our FMUs' libraries into this Python process, so it needs no preload.
 """
+
 import re
 import shutil
 import subprocess
@@ -30,9 +31,14 @@ BANNER = re.compile(r"FMUContainer 'V[\d.]+'$|Solver configure\.+$|Container use
 
 def container_csv(parameters):
     """fmucontainer's CSV description: the loop, the outputs, case 2's values as START rows."""
-    rows = ["rule;from_fmu;from_port;to_fmu;to_port", "FMU;Reactor.fmu;;;", "FMU;Controller.fmu;;;",
-            "LINK;Reactor.fmu;w1;Controller.fmu;w1", "LINK;Reactor.fmu;w2;Controller.fmu;w2",
-            "LINK;Controller.fmu;u;Reactor.fmu;u"]
+    rows = [
+        "rule;from_fmu;from_port;to_fmu;to_port",
+        "FMU;Reactor.fmu;;;",
+        "FMU;Controller.fmu;;;",
+        "LINK;Reactor.fmu;w1;Controller.fmu;w1",
+        "LINK;Reactor.fmu;w2;Controller.fmu;w2",
+        "LINK;Controller.fmu;u;Reactor.fmu;u",
+    ]
     rows += [f"OUTPUT;{FMU_FILES[o.split('.')[0]]};{o.split('.')[1]};;{name}" for name, o in OUTPUTS.items()]
     rows += [f"START;{FMU_FILES[k.split('.')[0]]};{k.split('.')[1]};{v!r};" for k, v in parameters.items()]
     return "\n".join(rows) + "\n"
@@ -43,10 +49,18 @@ def build_container(fmus, folder, sequential):
     for f in FMU_FILES.values():
         shutil.copy(fmus[f[:-4]], folder / f)
     (folder / "loop.csv").write_text(container_csv(case2_parameters()))
-    cmd = [str(Path(sys.executable).with_name("fmucontainer")), "-container", "loop.csv:0.001",
-           "-fmu-directory", str(folder), "-no-auto-input", "-no-auto-output"]
-    done = subprocess.run(cmd + (["-sequential"] if sequential else []), cwd=folder,
-                          capture_output=True, text=True, timeout=300)
+    cmd = [
+        str(Path(sys.executable).with_name("fmucontainer")),
+        "-container",
+        "loop.csv:0.001",
+        "-fmu-directory",
+        str(folder),
+        "-no-auto-input",
+        "-no-auto-output",
+    ]
+    done = subprocess.run(
+        cmd + (["-sequential"] if sequential else []), cwd=folder, capture_output=True, text=True, timeout=300
+    )
     assert done.returncode == 0 and (folder / "loop.fmu").is_file(), done.stdout + done.stderr
     return folder / "loop.fmu"
 
@@ -58,17 +72,27 @@ def run_container(fmu):
     def logger(env, instance, status, category, message):
         messages.append((status, message.decode(errors="replace")))
 
-    res = simulate_fmu(str(fmu), stop_time=10.0, step_size=1e-3, output_interval=1e-3,
-                       output=list(OUTPUTS), logger=logger, debug_logging=True)
-    bad = [m for s, m in messages if s >= 1 and not BANNER.match(m)]   # fmi2Warning and worse
+    res = simulate_fmu(
+        str(fmu),
+        stop_time=10.0,
+        step_size=1e-3,
+        output_interval=1e-3,
+        output=list(OUTPUTS),
+        logger=logger,
+        debug_logging=True,
+    )
+    bad = [m for s, m in messages if s >= 1 and not BANNER.match(m)]  # fmi2Warning and worse
     return res, bad
 
 
 @pytest.fixture(scope="module")
 def containers(fmus, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("container")
-    return {"sequential": build_container(fmus, tmp / "sequential", True),
-            "parallel": build_container(fmus, tmp / "parallel", False), "tmp": tmp}
+    return {
+        "sequential": build_container(fmus, tmp / "sequential", True),
+        "parallel": build_container(fmus, tmp / "parallel", False),
+        "tmp": tmp,
+    }
 
 
 def max_diff(res, ref):
@@ -92,4 +116,4 @@ def test_parallel_container_is_our_jacobi_run(containers, fmus):
     ssp = case2_ssp(fmus["Reactor"].parent, containers["tmp"] / "case2.ssp")
     assert max_diff(res, our_trace(ssp, "jacobi").values) == 0.0
     golden = read_csv(ROOT / "artifacts" / "reference" / "case2.csv")
-    assert max_diff(res, golden) > 1e-3          # and not the Gauss-Seidel trace
+    assert max_diff(res, golden) > 1e-3  # and not the Gauss-Seidel trace

@@ -12,6 +12,7 @@ It logs the controller's u after setting w(t_n) (direct feedthrough) but hands t
 reactor only at the next exchange, so its `controller::u` at t_n is the u our Jacobi master
 exchanges at t_(n+1); its `reactor::u` (what the reactor gets) equals ours at every t_n.
 """
+
 import csv
 import re
 import stat
@@ -24,7 +25,7 @@ import cosim
 from support.host_cases import case2_ssp, host_env, our_trace
 from support.host_venvs import host_venv
 
-HALF_DIGIT = 0.5e-6 + 1e-12   # ecos writes values with 6 decimals (%f)
+HALF_DIGIT = 0.5e-6 + 1e-12  # ecos writes values with 6 decimals (%f)
 
 
 def ecos_program():
@@ -54,13 +55,35 @@ def ecos_run(fmus, tmp_path_factory):
     work = tmp_path_factory.mktemp("ecos")
     ssp = case2_ssp(fmus["Reactor"].parent, work / "case2.ssp")
     (work / "tmp").mkdir()
-    done = subprocess.run([str(ecos), "simulate", "--path", str(ssp), "--stopTime", "10",
-                           "--stepSize", "0.001", "--parameterSet", "case2", "--logLevel", "debug"],
-                          cwd=work, env=host_env(LD_LIBRARY_PATH=libdir, TMPDIR=work / "tmp"),
-                          capture_output=True, text=True, timeout=600)
+    done = subprocess.run(
+        [
+            str(ecos),
+            "simulate",
+            "--path",
+            str(ssp),
+            "--stopTime",
+            "10",
+            "--stepSize",
+            "0.001",
+            "--parameterSet",
+            "case2",
+            "--logLevel",
+            "debug",
+        ],
+        cwd=work,
+        env=host_env(LD_LIBRARY_PATH=libdir, TMPDIR=work / "tmp"),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     out = work / "case2.csv"
-    return {"rc": done.returncode, "log": done.stdout + done.stderr, "ssp": ssp,
-            "csv": read_ecos_csv(out) if out.is_file() else None, "path": out}
+    return {
+        "rc": done.returncode,
+        "log": done.stdout + done.stderr,
+        "ssp": ssp,
+        "csv": read_ecos_csv(out) if out.is_file() else None,
+        "path": out,
+    }
 
 
 def test_ecos_runs_clean(ecos_run):
@@ -69,8 +92,9 @@ def test_ecos_runs_clean(ecos_run):
     log = ecos_run["log"]
     assert ecos_run["rc"] == 0, log[-3000:]
     assert "Parameterset 'case2' applied to 2 instances" in log, log[-3000:]
-    bad = [ln for ln in log.splitlines()
-           if re.search(r"error|warn|fatal|discard|undefined symbol|cannot|fail", ln, re.I)]
+    bad = [
+        ln for ln in log.splitlines() if re.search(r"error|warn|fatal|discard|undefined symbol|cannot|fail", ln, re.I)
+    ]
     assert not bad, "\n".join(bad)
     assert ecos_run["csv"] is not None, log[-3000:]
 
@@ -98,7 +122,7 @@ def test_ecos_writes_no_309_digit_number_for_every_variable(ecos_run):
     assert any("u_max" in n for n in header) and any("limit_u" in n for n in header), header
     longest = max(len(x) for r in body for x in r)
     assert longest <= 20, longest
-    assert path.stat().st_size < 4_000_000, path.stat().st_size      # 8.9 MB before, 2.8 MB now
+    assert path.stat().st_size < 4_000_000, path.stat().st_size  # 8.9 MB before, 2.8 MB now
 
 
 def test_ecos_equals_our_jacobi_trace(ecos_run):
@@ -126,10 +150,25 @@ def ecos_simulate(ssp, work, stop_time):
     """ecos on `ssp` (case 2's parameter set) from `work`: its exit status and log."""
     ecos, libdir = ecos_program()
     (work / "tmp").mkdir(exist_ok=True)
-    done = subprocess.run([str(ecos), "simulate", "--path", str(ssp), "--stopTime", str(stop_time),
-                           "--stepSize", "0.001", "--parameterSet", "case2"],
-                          cwd=work, env=host_env(LD_LIBRARY_PATH=libdir, TMPDIR=work / "tmp"),
-                          capture_output=True, text=True, timeout=600)
+    done = subprocess.run(
+        [
+            str(ecos),
+            "simulate",
+            "--path",
+            str(ssp),
+            "--stopTime",
+            str(stop_time),
+            "--stepSize",
+            "0.001",
+            "--parameterSet",
+            "case2",
+        ],
+        cwd=work,
+        env=host_env(LD_LIBRARY_PATH=libdir, TMPDIR=work / "tmp"),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     return done.returncode, done.stdout + done.stderr
 
 
@@ -145,7 +184,7 @@ def test_ecos_runs_our_fmi3_fmus_from_ssp_1_0_only(fmus3, tmp_path):
     assert rc == 0, log[-3000:]
     e = read_ecos_csv(tmp_path / "1.0" / "case2.csv")
     ours = cosim.simulate(one, method="jacobi", stop_time=1.0, record=["reactor.w1", "reactor.w2"])
-    n = len(e["time"])                     # ecos adds up its time: it may end a row early
+    n = len(e["time"])  # ecos adds up its time: it may end a row early
     assert n >= 1000 and np.abs(e["time"] - ours["time"][:n]).max() <= 1e-9
     for name in ("reactor.w1", "reactor.w2"):
         assert np.abs(e[name] - ours[name][:n]).max() <= HALF_DIGIT, name

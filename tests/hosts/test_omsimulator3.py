@@ -1,6 +1,7 @@
 """SSP 2.0 in OMSimulator 3 itself (its host venv, tests/support/host_venvs.py; skipped
 where it is absent): it runs our SSP 2.0 as our Gauss-Seidel master does, and what it writes
 today is still the committed fixtures/omsimulator3/*.ssd (but for its time stamp) (issue 19 item 2)."""
+
 import re
 import zipfile
 from pathlib import Path
@@ -20,14 +21,15 @@ def test_omsimulator_runs_our_ssp_2_0_as_our_gauss_seidel_master_does(fmus, tmp_
     two = save_ssp(system, tmp_path / "case2_v2.ssp", version="2.0")
     system.close()
     assert b'version="2.0"' in zipfile.ZipFile(two).read("SystemStructure.ssd")
-    out, log = run_host("omsimulator", [HOSTS / "run_omsimulator.py", two, 10.0, tmp_path / "oms.csv", *NAMES],
-                        tmp_path)
+    out, log = run_host(
+        "omsimulator", [HOSTS / "run_omsimulator.py", two, 10.0, tmp_path / "oms.csv", *NAMES], tmp_path
+    )
     assert "fixed step: 0.1" in out and complaints(log) == []
     rows = read_rows((tmp_path / "oms.csv").read_text())
     gauss_seidel = compare(rows, two, "gauss-seidel")
-    assert max(gauss_seidel.values()) < AGREEMENT, gauss_seidel      # measured 3.6e-15 (controller.u)
+    assert max(gauss_seidel.values()) < AGREEMENT, gauss_seidel  # measured 3.6e-15 (controller.u)
     jacobi = compare(rows, two, "jacobi")
-    assert max(jacobi.values()) > 1e-4, jacobi                        # it is Gauss-Seidel, not Jacobi
+    assert max(jacobi.values()) > 1e-4, jacobi  # it is Gauss-Seidel, not Jacobi
 
 
 def test_omsimulator_runs_our_fmi3_fmus_from_an_ssp_2_0_as_our_master_does(fmus3, tmp_path):
@@ -43,8 +45,11 @@ def test_omsimulator_runs_our_fmi3_fmus_from_an_ssp_2_0_as_our_master_does(fmus3
     system = cosim.load_system(one)
     two = save_ssp(system, tmp_path / "case2_fmi3_v2.ssp", version="2.0")
     system.close()
-    out, log = run_host("omsimulator", [HOSTS / "run_omsimulator.py", "--algLoopSolver=fixedpoint", two, 10.0,
-                                        tmp_path / "oms.csv", *NAMES], tmp_path)
+    out, log = run_host(
+        "omsimulator",
+        [HOSTS / "run_omsimulator.py", "--algLoopSolver=fixedpoint", two, 10.0, tmp_path / "oms.csv", *NAMES],
+        tmp_path,
+    )
     assert "fixed step: 0.1" in out and "Loading FMI version 3" in log and complaints(log) == []
     rows = read_rows((tmp_path / "oms.csv").read_text())
     gauss_seidel = compare(rows, two, "gauss-seidel")

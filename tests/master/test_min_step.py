@@ -3,6 +3,7 @@ here genuinely cannot: the Sensor draws new noise at every step, so one step of 
 steps of H/2 end at different measurements however small H gets, and the step sits at
 min_step. It says so once (at_min_step="warn", the default, and goes on) or stops
 (at_min_step="stop"); long runs show where they are (t, steps/s) on a terminal (issue 27 item 11)."""
+
 import os
 import pty
 import re
@@ -23,13 +24,22 @@ from cstr_cosim.fmu_build.closed_loop import wiring
 from support.cli_output import without_progress
 
 TIGHT = dict(stop_time=0.05, variable_step=True, rtol=1e-3, atol=1e-3, min_step=1e-4)
-PINNED = r"variable step pinned at min_step = 0.0001: 100 steps in a row from t = \S+ to \S+ over the tolerance; " \
-         r"the error of (controller\.u|sensor\.w[12]_meas|reactor\.w[12]) dominates, \S+ times its tolerance"
+PINNED = (
+    r"variable step pinned at min_step = 0.0001: 100 steps in a row from t = \S+ to \S+ over the tolerance; "
+    r"the error of (controller\.u|sensor\.w[12]_meas|reactor\.w[12]) dominates, \S+ times its tolerance"
+)
 
 
 def noisy_loop(fmus, std):
-    system = wiring({role: fmus[name] for role, name in (("reactor", "Reactor"), ("controller", "Controller"),
-                                                          ("sensor", "Sensor"))}, "noisy", 1.0, 1e-3)
+    system = wiring(
+        {
+            role: fmus[name]
+            for role, name in (("reactor", "Reactor"), ("controller", "Controller"), ("sensor", "Sensor"))
+        },
+        "noisy",
+        1.0,
+        1e-3,
+    )
     for c in system.components:
         if c.name == "sensor":
             c.parameters["noise_std"] = std
@@ -48,7 +58,7 @@ def test_a_step_pinned_at_min_step_is_said_once_with_the_variable_and_the_run_go
     assert res.stats["steps"] == 500 and res.stats["over_tolerance_at_min_step"] >= 400
     assert res.settings["at_min_step"] == "warn"
     with warnings.catch_warnings():
-        warnings.simplefilter("error")                # the same loop without noise meets it
+        warnings.simplefilter("error")  # the same loop without noise meets it
         quiet = cosim.simulate(noisy_loop(fmus, 0.0), **TIGHT)
     assert quiet.stats["steps"] < 50 and "over_tolerance_at_min_step" not in quiet.stats
 
@@ -60,7 +70,7 @@ def test_at_min_step_stop_stops_with_a_min_step_error_and_the_rows_so_far(fmus):
     assert isinstance(exc, cosim.CosimError)
     assert re.match(PINNED, str(exc)) and "stopped" in str(exc), str(exc)
     assert f"{exc.component}.{exc.variable}" in str(exc).split("the error of ")[1]
-    assert abs(exc.time - 0.01) < 1e-12                 # 100 steps of 1e-4
+    assert abs(exc.time - 0.01) < 1e-12  # 100 steps of 1e-4
     assert len(exc.result.values) == 101 and exc.result.status == "incomplete"
 
 
@@ -71,14 +81,14 @@ def test_at_min_step_is_checked_by_name(fmus):
 
 @pytest.mark.slow
 def test_progress_comes_every_progress_steps_steps_with_the_steps(fmus, monkeypatch):
-    monkeypatch.setattr(cosim.simulation, "PROGRESS_STEPS", 3)   # 1 % of this run is 5 steps
+    monkeypatch.setattr(cosim.simulation, "PROGRESS_STEPS", 3)  # 1 % of this run is 5 steps
     calls = []
     with pytest.warns(cosim.MinStepWarning):
         cosim.simulate(noisy_loop(fmus, 1e-3), progress=lambda t, stop, steps: calls.append(steps), **TIGHT)
     gaps = [b - a for a, b in zip([0] + calls, calls)]
     assert calls[-1] == 500 and max(gaps) <= 3, gaps
     plain = []
-    with pytest.warns(cosim.MinStepWarning):       # a progress(t, stop) without steps still works
+    with pytest.warns(cosim.MinStepWarning):  # a progress(t, stop) without steps still works
         cosim.simulate(noisy_loop(fmus, 1e-3), progress=lambda t, stop: plain.append(t), **TIGHT)
     assert plain[-1] == 0.05
 
@@ -100,15 +110,16 @@ def noisy_ssp(fmus, tmp_path):
 def test_cli_says_the_pinned_step_once_without_verbose_and_stops_with_at_min_step_stop(noisy_ssp, tmp_path):
     proc = _cli("simulate", str(noisy_ssp), *_options(), "--output-file", "out.csv", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
-    lines = without_progress(proc.stderr)          # progress lines come only on a slow machine
+    lines = without_progress(proc.stderr)  # progress lines come only on a slow machine
     assert len(lines) == 1 and re.match("cosim: warning: " + PINNED, lines[0]), proc.stderr
     assert len(read_csv(tmp_path / "out.csv")) == 501
     proc = _cli("-q", "simulate", str(noisy_ssp), *_options(), cwd=tmp_path)
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
-    proc = _cli("simulate", str(noisy_ssp), *_options(), "--at-min-step", "stop", "--output-file", "stop.csv",
-                cwd=tmp_path)
+    proc = _cli(
+        "simulate", str(noisy_ssp), *_options(), "--at-min-step", "stop", "--output-file", "stop.csv", cwd=tmp_path
+    )
     assert proc.returncode == 1, proc.stderr
-    lines = without_progress(proc.stderr)          # progress lines come only on a slow machine
+    lines = without_progress(proc.stderr)  # progress lines come only on a slow machine
     assert len(lines) == 1 and re.match("cosim: failed: " + PINNED, lines[0]) and "stopped" in lines[0], proc.stderr
     assert len(read_csv(tmp_path / "stop.incomplete.csv")) == 101 and not (tmp_path / "stop.csv").exists()
     proc = _cli("simulate", str(noisy_ssp), *_options(), "--at-min-step", "never", cwd=tmp_path)
@@ -118,14 +129,14 @@ def test_cli_says_the_pinned_step_once_without_verbose_and_stops_with_at_min_ste
 def _on_a_terminal(args, cwd):
     """``python -m cosim ARGS`` on a pseudo-terminal: its exit status and all it wrote."""
     pid, fd = pty.fork()
-    if pid == 0:                                        # pragma: no cover - the child
+    if pid == 0:  # pragma: no cover - the child
         os.chdir(cwd)
         os.execv(sys.executable, [sys.executable, "-m", "cosim", *args])
     out = b""
     while True:
         try:
             chunk = os.read(fd, 65536)
-        except OSError:                                 # EIO: the child closed the terminal
+        except OSError:  # EIO: the child closed the terminal
             break
         if not chunk:
             break
@@ -140,8 +151,9 @@ def test_on_a_terminal_the_bar_shows_t_and_steps_per_second_and_the_warning_once
     code, out = _on_a_terminal(["-v", "simulate", str(noisy_ssp), *_options()], tmp_path)
     assert code == 0, out
     bars = [b.strip() for b in re.split(r"[\r\n]+", out) if "cosim [" in b]
-    assert bars and all(re.fullmatch(r"cosim \[#*\s*\] +\d+%  t = \S+/0\.05(  [\d,.]+ steps/s)?(  ~\S+ \S+ left)?", b)
-                        for b in bars), bars
+    assert bars and all(
+        re.fullmatch(r"cosim \[#*\s*\] +\d+%  t = \S+/0\.05(  [\d,.]+ steps/s)?(  ~\S+ \S+ left)?", b) for b in bars
+    ), bars
     assert re.fullmatch(r"cosim \[#{25}\] 100%  t = 0\.05/0\.05  [\d,.]+ steps/s", bars[-1]), bars[-1]
     assert out.count("cosim: warning: variable step pinned") == 1, out
     code, out = _on_a_terminal(["-q", "simulate", str(noisy_ssp), *_options()], tmp_path)
@@ -168,10 +180,10 @@ def test_the_bar_moves_while_the_percentage_stands_still(monkeypatch):
     clock = [50.0]
     monkeypatch.setattr(time, "monotonic", lambda: clock[0])
     show = console.Progress("crawl")
-    for i in range(21):                           # 1/8 s and 125 steps per call, t stuck below 1 %
+    for i in range(21):  # 1/8 s and 125 steps per call, t stuck below 1 %
         show(i * 1e-5, 10.0, steps=125 * i)
         clock[0] += 0.125
     draws = tty.text.split("\r")[1:]
-    assert len(draws) == 6, draws                 # the first call, then every 0.5 s
+    assert len(draws) == 6, draws  # the first call, then every 0.5 s
     # 2e-4 of 10 in 2.5 s: 1.25e5 s (35 h) to go at that pace
     assert draws[-1].strip() == "crawl [                         ]   0%  t = 0.0002/10  1,000 steps/s  ~35 h left"

@@ -1,5 +1,6 @@
 """A single FMU as fmpy runs it (cosim.single_fmu): the DefaultExperiment,
 the outputs recorded, plain names; fmpy's simulate_fmu on the Reference FMUs is the oracle (issue 19 item 5)."""
+
 import re
 import subprocess
 import sys
@@ -21,8 +22,9 @@ TOL = 1e-12
 
 
 def cosim_cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "cosim", *map(str, args)], capture_output=True,
-                          text=True, timeout=300, cwd=cwd)
+    return subprocess.run(
+        [sys.executable, "-m", "cosim", *map(str, args)], capture_output=True, text=True, timeout=300, cwd=cwd
+    )
 
 
 def max_difference(ours, theirs):
@@ -47,8 +49,14 @@ def with_model_description(src, dest, edit):
     return dest
 
 
-MODELS = ["BouncingBall", "Dahlquist", "Feedthrough", "Resource", "VanDerPol",
-          "Stair"]                  # its last row at t = 9 (issue 19 item 6)
+MODELS = [
+    "BouncingBall",
+    "Dahlquist",
+    "Feedthrough",
+    "Resource",
+    "VanDerPol",
+    "Stair",
+]  # its last row at t = 9 (issue 19 item 6)
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -90,18 +98,28 @@ def test_the_experiment_comes_from_the_fmu():
     assert system.single.experiment.tolerance is None and system.single.outputs == ("h", "v")
     res = cosim.simulate(system)
     assert (res.settings["start_time"], res.settings["stop_time"], res.settings["step_size"]) == (0.0, 3.0, 0.01)
-    res = cosim.simulate(REF / "Feedthrough.fmu")      # stopTime="2", no startTime, no stepSize
+    res = cosim.simulate(REF / "Feedthrough.fmu")  # stopTime="2", no startTime, no stepSize
     assert (res.settings["start_time"], res.settings["stop_time"], res.settings["step_size"]) == (0.0, 2.0, 0.004)
 
 
-@pytest.mark.parametrize("edit,settings,tolerance", [
-    (lambda t: t.replace('stopTime="10" stepSize="0.1"', ''), (0.0, 1.0, 0.002), None),
-    (lambda t: t.replace('startTime="0" stopTime="10" stepSize="0.1"', 'startTime="1" tolerance="1e-6"'),
-     (1.0, 2.0, 0.002), 1e-6),
-    (lambda t: t.replace('<DefaultExperiment startTime="0" stopTime="10" stepSize="0.1"/>', ''),
-     (0.0, 1.0, 0.002), None),
-    (lambda t: t.replace('stepSize="0.1"', ''), (0.0, 10.0, 0.02), None),
-], ids=["start-only", "start-tolerance", "no-experiment", "no-step"])
+@pytest.mark.parametrize(
+    "edit,settings,tolerance",
+    [
+        (lambda t: t.replace('stopTime="10" stepSize="0.1"', ""), (0.0, 1.0, 0.002), None),
+        (
+            lambda t: t.replace('startTime="0" stopTime="10" stepSize="0.1"', 'startTime="1" tolerance="1e-6"'),
+            (1.0, 2.0, 0.002),
+            1e-6,
+        ),
+        (
+            lambda t: t.replace('<DefaultExperiment startTime="0" stopTime="10" stepSize="0.1"/>', ""),
+            (0.0, 1.0, 0.002),
+            None,
+        ),
+        (lambda t: t.replace('stepSize="0.1"', ""), (0.0, 10.0, 0.02), None),
+    ],
+    ids=["start-only", "start-tolerance", "no-experiment", "no-step"],
+)
 def test_what_the_fmu_leaves_out_is_what_fmpy_takes(tmp_path, edit, settings, tolerance):
     """Dahlquist with parts of its DefaultExperiment removed: start 0, stop start + 1 and
     fmpy's auto_interval step, as fmpy's simulate_fmu does; its grid is fmpy's."""
@@ -111,16 +129,20 @@ def test_what_the_fmu_leaves_out_is_what_fmpy_takes(tmp_path, edit, settings, to
     assert got == pytest.approx(settings, rel=1e-15)
     theirs = simulate_fmu(str(fmu))
     assert max_difference(res, theirs) <= TOL
-    assert cosim.load_system(fmu).tolerance == tolerance       # given to fmi2SetupExperiment
+    assert cosim.load_system(fmu).tolerance == tolerance  # given to fmi2SetupExperiment
 
 
 def test_fmpys_default_variables_without_outputs(tmp_path):
     """Without outputs fmpy records the continuous states; so does the master."""
+
     def no_outputs(text):
-        text = text.replace('description="the only state" causality="output"',
-                            'description="the only state" causality="local"')
+        text = text.replace(
+            'description="the only state" causality="output"', 'description="the only state" causality="local"'
+        )
         return re.sub(r"<Outputs>.*?</Outputs>", "", text, flags=re.S)
+
     from fmpy.simulation import _get_output_variables
+
     fmu = with_model_description(REF / "Dahlquist.fmu", tmp_path / "Dahlquist.fmu", no_outputs)
     md = read_model_description(str(fmu))
     assert default_outputs(md) == tuple(v.name for v in _get_output_variables(md)) == ("x",)
@@ -136,17 +158,21 @@ def test_plain_names_for_parameters_and_record():
     fmu = REF / "BouncingBall.fmu"
     res = cosim.simulate(fmu, parameters={"h": 2, "e": 0.5}, record=["der(v)", "h"], stop_time=2)
     assert res.columns == ["time", "h", "v", "der(v)"]
-    theirs = simulate_fmu(str(fmu), start_values={"h": 2, "e": 0.5}, stop_time=2,
-                          output_interval=0.01, output=["h", "v", "der(v)"])
+    theirs = simulate_fmu(
+        str(fmu), start_values={"h": 2, "e": 0.5}, stop_time=2, output_interval=0.01, output=["h", "v", "der(v)"]
+    )
     assert res["h"][0] == 2.0 and max_difference(res, theirs) <= TOL
 
 
-@pytest.mark.parametrize("kwargs,words", [
-    ({"parameters": {"BouncingBall.h": 2}}, "named without the BouncingBall. prefix ('h')"),
-    ({"parameters": {"nope": 2}}, "BouncingBall.fmu has no variable 'nope' (variables: "),
-    ({"record": ["BouncingBall.v"]}, "recorded variable 'BouncingBall.v': a single FMU's variables"),
-    ({"parameters": {"der(h)": 1}}, "der(h) (causality local) cannot be set"),
-])
+@pytest.mark.parametrize(
+    "kwargs,words",
+    [
+        ({"parameters": {"BouncingBall.h": 2}}, "named without the BouncingBall. prefix ('h')"),
+        ({"parameters": {"nope": 2}}, "BouncingBall.fmu has no variable 'nope' (variables: "),
+        ({"record": ["BouncingBall.v"]}, "recorded variable 'BouncingBall.v': a single FMU's variables"),
+        ({"parameters": {"der(h)": 1}}, "der(h) (causality local) cannot be set"),
+    ],
+)
 def test_plain_names_are_refused_by_name(kwargs, words):
     with pytest.raises(SystemDescriptionError) as info:
         cosim.simulate(REF / "BouncingBall.fmu", **kwargs)
@@ -169,15 +195,18 @@ def test_a_single_fmu_has_no_connections():
 def test_bad_files_say_what_is_wrong(tmp_path):
     (tmp_path / "folder.fmu").mkdir()
     (tmp_path / "broken.fmu").write_text("not a zip archive")
-    for path, words in ((tmp_path / "folder.fmu", "is a folder, not an .fmu file"),
-                        (tmp_path / "missing.fmu", "does not exist"),
-                        (tmp_path / "broken.fmu", "broken.fmu: is not a readable FMU: File is not a zip file")):
+    for path, words in (
+        (tmp_path / "folder.fmu", "is a folder, not an .fmu file"),
+        (tmp_path / "missing.fmu", "does not exist"),
+        (tmp_path / "broken.fmu", "broken.fmu: is not a readable FMU: File is not a zip file"),
+    ):
         with pytest.raises(SystemDescriptionError) as info:
             cosim.load_system(path)
         assert words in str(info.value), str(info.value)
 
 
 # --- the command line ------------------------------------------------------------------------
+
 
 def test_cli_simulate_a_single_fmu_writes_fmpys_columns(tmp_path):
     out = tmp_path / "ball.csv"
@@ -215,12 +244,16 @@ def test_cli_validate_a_single_fmu_and_a_broken_one(tmp_path):
     proc = cosim_cli("validate", broken)
     assert proc.returncode == 2
     assert proc.stderr.strip() == "cosim: error: broken.fmu: is not a readable FMU: File is not a zip file"
-    invalid = with_model_description(REF / "Dahlquist.fmu", tmp_path / "invalid.fmu",
-                                     lambda t: t.replace('causality="parameter"', 'causality="banana"'))
-    proc = cosim_cli("validate", invalid)                 # fmpy's schema errors, in one line
+    invalid = with_model_description(
+        REF / "Dahlquist.fmu",
+        tmp_path / "invalid.fmu",
+        lambda t: t.replace('causality="parameter"', 'causality="banana"'),
+    )
+    proc = cosim_cli("validate", invalid)  # fmpy's schema errors, in one line
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
-    assert proc.stderr.startswith("cosim: error: invalid.fmu: is not a readable FMU: Failed to validate "
-                                  "modelDescription.xml: ERROR (line "), proc.stderr
+    assert proc.stderr.startswith(
+        "cosim: error: invalid.fmu: is not a readable FMU: Failed to validate modelDescription.xml: ERROR (line "
+    ), proc.stderr
     assert "The value 'banana' is not an element of the set" in proc.stderr
 
 
@@ -235,6 +268,7 @@ def test_the_default_experiments_tolerance_reaches_the_fmu(fmus):
     def in_a_system(rtol):
         with System([Component("r", fmu)], stop_time=2.0, step_size=1.0) as system:
             return cosim.simulate(system, parameters={"r.rtol": rtol, "r.u": 0.5}, record=["r.w2"])["r.w2"]
+
     assert np.array_equal(alone["w2"], in_a_system(1e-10))
     assert not np.array_equal(alone["w2"], in_a_system(1e-3))
 
@@ -242,8 +276,7 @@ def test_the_default_experiments_tolerance_reaches_the_fmu(fmus):
 REF3 = Path(__file__).resolve().parents[1] / "fixtures" / "reference-fmi3"
 
 
-@pytest.mark.parametrize("model", ["BouncingBall", "Dahlquist", "Feedthrough", "Stair", "StateSpace",
-                                   "VanDerPol"])
+@pytest.mark.parametrize("model", ["BouncingBall", "Dahlquist", "Feedthrough", "Stair", "StateSpace", "VanDerPol"])
 def test_an_fmi3_reference_fmu_alone_is_fmpys_run(model):
     """The same for the FMI 3.0 Reference FMUs: cosim.simulate("X.fmu") with no settings equals
     fmpy's simulate_fmu on the same grid (fmpy leaves String outputs out, we record them; and

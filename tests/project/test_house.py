@@ -5,14 +5,18 @@ build_scripts/cstr_cosim), no private name taken across modules, and functions t
 Every module is parsed with :mod:`ast` (nothing is imported); the graph holds the imports at
 module level and inside functions alike: an import deferred into a function to dodge a circle
 is still a circle. What two modules share lives in a module below both (issue 28, item 2)."""
+
 import ast
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-PACKAGES = {"cosim": ROOT / "cosim", "cstr_cosim": ROOT / "build_scripts" / "cstr_cosim",
-            "cstr_cosim.fmu_build": ROOT / "build_scripts" / "cstr_cosim" / "fmu_build"}
+PACKAGES = {
+    "cosim": ROOT / "cosim",
+    "cstr_cosim": ROOT / "build_scripts" / "cstr_cosim",
+    "cstr_cosim.fmu_build": ROOT / "build_scripts" / "cstr_cosim" / "fmu_build",
+}
 
 
 def modules(package):
@@ -32,7 +36,7 @@ def imports(name, path, known):
     on such a module (``fmi._name`` takes ``_name`` as ``from .fmi import _name`` would)."""
     package = name if path.stem == "__init__" else name.rpartition(".")[0]
     found = []
-    aliases = {}                                       # a local name bound to one of the modules
+    aliases = {}  # a local name bound to one of the modules
     tree = ast.parse(path.read_text(), str(path))
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
@@ -44,18 +48,18 @@ def imports(name, path, known):
         elif isinstance(node, ast.ImportFrom):
             if node.level:
                 base = package.split(".")
-                base = base[:len(base) - (node.level - 1)] if node.level > 1 else base
+                base = base[: len(base) - (node.level - 1)] if node.level > 1 else base
                 base = ".".join(base + ([node.module] if node.module else []))
             else:
                 base = node.module
             for alias in node.names:
                 sub = f"{base}.{alias.name}"
-                if sub in known:                       # from . import x: the module x
+                if sub in known:  # from . import x: the module x
                     found.append((sub, [], node.lineno))
                     aliases[alias.asname or alias.name] = sub
                 elif base in known:
                     found.append((base, [alias.name], node.lineno))
-    for node in ast.walk(tree):                        # x._name on such a module
+    for node in ast.walk(tree):  # x._name on such a module
         if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases:
             found.append((aliases[node.value.id], [node.attr], node.lineno))
     return found
@@ -136,14 +140,21 @@ def test_no_import_circle(package):
     found = circles(edges)
     assert not found, f"import circles in {package}:\n" + "\n".join(
         f"{len(group)} modules ({', '.join(group)}): " + "; ".join(" -> ".join(c) for c in shortest)
-        for group, shortest in found)
+        for group, shortest in found
+    )
 
 
 @pytest.mark.parametrize("package", sorted(PACKAGES))
 def test_no_private_name_imported_across_modules(package):
     _, edges = graph(package)
-    taken = [f"{source}:{line} takes {target}.{n}" for source, found in edges.items()
-             for target, names, line in found if target != source for n in names if private(n)]
+    taken = [
+        f"{source}:{line} takes {target}.{n}"
+        for source, found in edges.items()
+        for target, names, line in found
+        if target != source
+        for n in names
+        if private(n)
+    ]
     assert not taken, "private names imported across modules:\n" + "\n".join(taken)
 
 
@@ -151,9 +162,13 @@ def test_no_module_asks_an_instance_for_its_version():
     """Issue 28, item 3: the FMI version stays behind the instance's methods and attributes
     (cosim.fmi.Instance); no module reads a version flag ``inst.fmi3`` (the exchange's step loop
     used to)."""
-    found = [f"{name}:{node.lineno}" for package in PACKAGES for name, path in modules(package).items()
-             for node in ast.walk(ast.parse(path.read_text()))
-             if isinstance(node, ast.Attribute) and node.attr == "fmi3"]
+    found = [
+        f"{name}:{node.lineno}"
+        for package in PACKAGES
+        for name, path in modules(package).items()
+        for node in ast.walk(ast.parse(path.read_text()))
+        if isinstance(node, ast.Attribute) and node.attr == "fmi3"
+    ]
     assert not found, "reads of .fmi3: " + ", ".join(found)
 
 
@@ -162,13 +177,14 @@ def test_the_graph_sees_deferred_imports():
     known, edges = graph("cosim")
     assert "cosim.master" in known and "cosim.system" in known
     assert any(target == "cosim.errors" for target, _, _ in edges["cosim.system"])
-    assert circles({"a": [("b", [], 1)], "b": [("c", [], 2)], "c": [("a", [], 3)], "d": [("a", [], 4)]}) \
-        == [(["a", "b", "c"], [["a", "b", "c", "a"]])]
+    assert circles({"a": [("b", [], 1)], "b": [("c", [], 2)], "c": [("a", [], 3)], "d": [("a", [], 4)]}) == [
+        (["a", "b", "c"], [["a", "b", "c", "a"]])
+    ]
     assert circles({"a": [("b", [], 1)], "b": [], "c": [("c", [], 2)]}) == []
 
 
-MAX_LINES = 50           # a function's lines of code, from its ``def`` to its last line, its docstring left out
-MAX_COMPLEXITY = 15      # McCabe, counted as ruff's C901 counts it (pyproject: max-complexity)
+MAX_LINES = 50  # a function's lines of code, from its ``def`` to its last line, its docstring left out
+MAX_COMPLEXITY = 15  # McCabe, counted as ruff's C901 counts it (pyproject: max-complexity)
 
 
 def functions(package):
@@ -185,6 +201,7 @@ def functions(package):
                 visit(child, f"{prefix}.{child.name}")
             else:
                 visit(child, prefix)
+
     for name, path in modules(package).items():
         visit(ast.parse(path.read_text(), str(path)), name)
     return out
@@ -194,6 +211,7 @@ def complexity(function):
     """McCabe's cyclomatic complexity of a function as ruff (C901) counts it: 1, plus 1 per
     ``if``/``elif``, ``for``, ``while``, ``except``, ``match`` case, ``try``'s ``else`` and
     nested ``def`` (whose body counts in); ``and``/``or`` and comprehensions count nothing."""
+
     def count(stmts):
         n = 0
         for s in stmts:
@@ -209,6 +227,7 @@ def complexity(function):
             elif isinstance(s, (ast.FunctionDef, ast.AsyncFunctionDef)):
                 n += 1 + count(s.body)
         return n
+
     return 1 + count(function.body)
 
 
@@ -229,7 +248,8 @@ def test_functions_do_one_job(package):
     assert not long, f"functions over {MAX_LINES} lines: " + ", ".join(f"{n} ({k})" for n, k in sorted(long.items()))
     tangled = {name: complexity(f) for name, f in found if complexity(f) > MAX_COMPLEXITY}
     assert not tangled, f"functions over complexity {MAX_COMPLEXITY}: " + ", ".join(
-        f"{n} ({k})" for n, k in sorted(tangled.items()))
+        f"{n} ({k})" for n, k in sorted(tangled.items())
+    )
 
 
 CHECKER_SAMPLE = '''
@@ -264,8 +284,8 @@ def f(x):
 def test_the_checker_counts_lines_and_complexity():
     """The checker itself, on code whose counts are known, and on the real tree."""
     f = ast.parse(CHECKER_SAMPLE).body[0]
-    assert (length(f), complexity(f)) == (24, 11)        # 25 lines, the one-line docstring left out
+    assert (length(f), complexity(f)) == (24, 11)  # 25 lines, the one-line docstring left out
     names = dict(functions("cosim"))
     assert "cosim.exchange.Exchange._loop.loop" in names and "cosim.ssp.load_system" in names
-    simulate = names["cosim.master.simulate"]            # 15 lines of code under 85 of docstring
+    simulate = names["cosim.master.simulate"]  # 15 lines of code under 85 of docstring
     assert simulate.end_lineno - simulate.lineno + 1 > 90 and length(simulate) < 20

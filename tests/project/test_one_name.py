@@ -3,6 +3,7 @@ package is the folder of its name under one of the design's top-level folders (c
 fmu_src/cstr_sfl is cstr_sfl, build_scripts/cstr_cosim is cstr_cosim), as pyproject.toml maps
 them; no fence is needed, and every module, the FMUs' model scripts included, imports under its
 one name from the installed package."""
+
 import ast
 import subprocess
 import sys
@@ -55,17 +56,19 @@ def test_every_module_imports_under_its_one_name_and_shares_its_classes():
             if parts[-1] in ("__init__", "__main__"):
                 parts = parts[:-1]
             modules.append(".".join(parts))
-    code = ("import importlib, sys\n"
-            f"for m in {sorted(set(modules))!r}:\n"
-            "    importlib.import_module(m)\n"
-            "paths = {}\n"
-            "for name, mod in list(sys.modules.items()):\n"
-            "    f = getattr(mod, '__file__', None)\n"
-            f"    if f and f.startswith({str(ROOT)!r}): paths.setdefault(f, []).append(name)\n"
-            "twice = {f: n for f, n in paths.items() if len(n) > 1}\n"
-            "assert not twice, twice\n"
-            "assert not [m for m in sys.modules if m.split('.')[0] in ('build_scripts', 'fmu_src')]\n"
-            "print(len(" + repr(sorted(set(modules))) + "))")
+    code = (
+        "import importlib, sys\n"
+        f"for m in {sorted(set(modules))!r}:\n"
+        "    importlib.import_module(m)\n"
+        "paths = {}\n"
+        "for name, mod in list(sys.modules.items()):\n"
+        "    f = getattr(mod, '__file__', None)\n"
+        f"    if f and f.startswith({str(ROOT)!r}): paths.setdefault(f, []).append(name)\n"
+        "twice = {f: n for f, n in paths.items() if len(n) > 1}\n"
+        "assert not twice, twice\n"
+        "assert not [m for m in sys.modules if m.split('.')[0] in ('build_scripts', 'fmu_src')]\n"
+        "print(len(" + repr(sorted(set(modules))) + "))"
+    )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert proc.returncode == 0 and proc.stdout.strip() == str(len(set(modules))), proc.stderr[-3000:]
     assert "cstr_cosim.fmu_build.reactor_model" in modules
@@ -75,6 +78,7 @@ def test_a_bundled_model_script_imports_its_own_copy_of_the_model():
     """In an FMU, the model scripts import the copy of cstr_sfl bundled beside them (relative:
     two builds in one process never share a module); in the package, the installed one."""
     from cstr_cosim.fmu_build.build import FMUS, spec_sources
+
     sources = dict(spec_sources(FMUS["Reactor"]))
     script = sources[f"{FMUS['Reactor'].lib}/reactor_model.py"].decode()
     assert "from .cstr_sfl.parameters import PlantParameters" in script
@@ -88,13 +92,15 @@ def test_generated_code_shows_its_lines_in_tracebacks():
     import linecache
     import traceback
     from cstr_sfl.dop853 import integrate_dense
+
     calls = []
 
     def f(t, y):
         calls.append(t)
-        if len(calls) > 3:            # past the initial step (2 calls) and the first stage: the second
+        if len(calls) > 3:  # past the initial step (2 calls) and the first stage: the second
             raise ZeroDivisionError
         return (1.0,)
+
     try:
         integrate_dense(f, 0.0, (1.0,), [1.0], 1e-10, 1e-12)
     except ZeroDivisionError as exc:

@@ -4,6 +4,7 @@ only what is so: their Python snippets run as printed (from a folder holding wha
 `python -m cosim` command they show is a command of ours with options it has; every file of
 the repository they name exists; every `cosim.` / `cstr_cosim.` / `cstr_sfl.` name they give
 can be imported. (Issue 14 for the snippets; issue 28 item 7 for the rest and for docs/.)"""
+
 import argparse
 import importlib
 import re
@@ -14,8 +15,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-PAGES = ["README.md", "ARCHITECTURE.md", "CONTRIBUTING.md", "CHANGELOG.md"] + \
-    sorted(str(p.relative_to(ROOT)) for p in (ROOT / "docs").glob("*.md"))
+PAGES = ["README.md", "ARCHITECTURE.md", "CONTRIBUTING.md", "CHANGELOG.md"] + sorted(
+    str(p.relative_to(ROOT)) for p in (ROOT / "docs").glob("*.md")
+)
 TEXT = {page: (ROOT / page).read_text() for page in PAGES}
 
 
@@ -56,19 +58,21 @@ def test_the_manual_has_its_python_snippets():
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
     folder = tmp_path_factory.mktemp("readme")
-    proc = subprocess.run([sys.executable, "-m", "cstr_cosim", "--artifacts", str(folder / "artifacts"), "build"],
-                          capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, "-m", "cstr_cosim", "--artifacts", str(folder / "artifacts"), "build"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr
     return folder
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("index", range(len(SNIPPETS)),
-                         ids=[f"{p}-{i}" for i, (p, _) in enumerate(SNIPPETS)])
+@pytest.mark.parametrize("index", range(len(SNIPPETS)), ids=[f"{p}-{i}" for i, (p, _) in enumerate(SNIPPETS)])
 def test_snippet_runs_as_printed(built, index):
     page, snippet = SNIPPETS[index]
-    proc = subprocess.run([sys.executable, "-c", snippet], cwd=built, capture_output=True,
-                          text=True, timeout=600)
+    proc = subprocess.run([sys.executable, "-c", snippet], cwd=built, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, f"{page}, snippet {index}:\n{snippet}\n{proc.stderr}"
 
 
@@ -83,9 +87,11 @@ def test_the_printed_comment_of_the_master_snippet_is_what_it_prints(built):
 
 # --- commands and their options -------------------------------------------------------------
 
+
 def _parsers():
     from cosim.cli import build_parser as cosim_parser
     from cstr_cosim.cli import build_parser as cstr_parser
+
     out = {}
     for prog, parser in (("cstr-cosim", cstr_parser()), ("python -m cosim", cosim_parser())):
         sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
@@ -161,21 +167,33 @@ def test_every_command_shown_is_ours_with_options_it_has(page):
 def test_the_command_check_finds_what_is_not_there():
     assert check_command("cstr-cosim", ["run", "--fmi", "3", "case1"]) == ""
     assert check_command("cstr-cosim", ["--artifacts", "DIR", "run", "case1"]) == ""
-    assert check_command("python -m cosim",
-                         ["simulate", "X.fmu", "--rtol", "1e-6", "[--at-min-step", "warn|stop]"]) == ""
+    assert (
+        check_command("python -m cosim", ["simulate", "X.fmu", "--rtol", "1e-6", "[--at-min-step", "warn|stop]"]) == ""
+    )
     assert "no command 'runn'" in check_command("cstr-cosim", ["runn", "case1"])
     assert "no option --fmii" in check_command("cstr-cosim", ["run", "--fmii", "3"])
     assert "no option --workers" in check_command("python -m cosim", ["simulate", "--workers", "2"])
-    shown = commands("    python -m cosim simulate SYSTEM [--stop-time T]\n"
-                     "                        [--output-file F.csv] # a comment\n\ntext `cstr-cosim list`\n")
-    assert shown == [("python -m cosim", ["simulate", "SYSTEM", "[--stop-time", "T]", "[--output-file", "F.csv]"]),
-                     ("cstr-cosim", ["list"])]
+    shown = commands(
+        "    python -m cosim simulate SYSTEM [--stop-time T]\n"
+        "                        [--output-file F.csv] # a comment\n\ntext `cstr-cosim list`\n"
+    )
+    assert shown == [
+        ("python -m cosim", ["simulate", "SYSTEM", "[--stop-time", "T]", "[--output-file", "F.csv]"]),
+        ("cstr-cosim", ["list"]),
+    ]
 
 
 OURS = {opt for top, subs in PARSERS.values() for p in [top, *subs.values()] for opt in p._option_string_actions}
 # options of other tools that the manual names alone in a span, with the tool they belong to
-OTHERS = {"--algLoopSolver": "OMSimulator", "--noCsv": "ecos", "--parameterSet": "ecos", "-c": "pip", "-e": "pip",
-          "-no-auto-input": "fmucontainer", "-sequential": "fmucontainer"}
+OTHERS = {
+    "--algLoopSolver": "OMSimulator",
+    "--noCsv": "ecos",
+    "--parameterSet": "ecos",
+    "-c": "pip",
+    "-e": "pip",
+    "-no-auto-input": "fmucontainer",
+    "-sequential": "fmucontainer",
+}
 
 
 @pytest.mark.parametrize("page", PAGES)
@@ -188,11 +206,16 @@ def test_every_option_named_alone_is_an_option_of_ours(page):
 
 
 def test_the_fmu_build_module_has_the_options_shown():
-    shown = [s for page in PAGES for s in spans(TEXT[page]) + code_blocks(TEXT[page])
-             if "python -m cstr_cosim.fmu_build.build" in s]
+    shown = [
+        s
+        for page in PAGES
+        for s in spans(TEXT[page]) + code_blocks(TEXT[page])
+        if "python -m cstr_cosim.fmu_build.build" in s
+    ]
     assert shown
-    help_text = subprocess.run([sys.executable, "-m", "cstr_cosim.fmu_build.build", "--help"],
-                               capture_output=True, text=True, timeout=120).stdout
+    help_text = subprocess.run(
+        [sys.executable, "-m", "cstr_cosim.fmu_build.build", "--help"], capture_output=True, text=True, timeout=120
+    ).stdout
     for s in shown:
         for opt in re.findall(r"(?<![\w-])(--[a-z][\w-]*)", s.split("python -m cstr_cosim.fmu_build.build", 1)[1]):
             assert opt in help_text, f"python -m cstr_cosim.fmu_build.build has no option {opt}"
@@ -203,15 +226,18 @@ def test_the_fmu_build_module_has_the_options_shown():
 # generated (not in a checkout): what the commands write under artifacts/, beside the committed
 COMMITTED_ARTIFACTS = ("artifacts/reference", "artifacts/figures", "artifacts/studies", "artifacts/report.md")
 PATH = re.compile(r"(?<![\w./-])((?:\.ci|cosim|build_scripts|fmu_src|tests|docs|artifacts)/[\w.+/-]*)(?![<*{\[\w./+-])")
-TOP_FILES = re.compile(r"(?<![\w./-])((?:README|ARCHITECTURE|CONTRIBUTING|CHANGELOG)\.md|pyproject\.toml|mkdocs\.yml|"
-                       r"MANIFEST\.in|LICENSE)(?![\w.])")
+TOP_FILES = re.compile(
+    r"(?<![\w./-])((?:README|ARCHITECTURE|CONTRIBUTING|CHANGELOG)\.md|pyproject\.toml|mkdocs\.yml|"
+    r"MANIFEST\.in|LICENSE)(?![\w.])"
+)
 
 
 def named_files(text):
     """The repository paths ``text`` names (in code spans, code blocks and links), without the
     generated ones."""
-    where = " ".join(spans(text)) + " " + " ".join(code_blocks(text)) + " " + \
-        " ".join(re.findall(r"\]\(([^)#]+)", text))
+    where = (
+        " ".join(spans(text)) + " " + " ".join(code_blocks(text)) + " " + " ".join(re.findall(r"\]\(([^)#]+)", text))
+    )
     out = set()
     for m in PATH.finditer(where):
         path = m.group(1).rstrip(".")
@@ -229,8 +255,10 @@ def test_every_file_named_exists(page):
 
 
 def test_the_file_check_sees_a_file_that_is_not_there():
-    named = named_files("see `tests/test_nothing_here.py` and [x](docs/none.md), not `tests/hosts/run_<tool>.py`"
-                        " nor `artifacts/results/case1.csv`; `cosim/arguments.py`")
+    named = named_files(
+        "see `tests/test_nothing_here.py` and [x](docs/none.md), not `tests/hosts/run_<tool>.py`"
+        " nor `artifacts/results/case1.csv`; `cosim/arguments.py`"
+    )
     assert named == {"tests/test_nothing_here.py", "docs/none.md", "cosim/arguments.py"}
 
 
@@ -275,8 +303,10 @@ def test_every_python_name_given_exists(page):
 
 
 def test_the_name_check_sees_a_name_that_is_not_there():
-    assert python_names("`cosim.simulate(x)`, `org.cstr-cosim.experiment`, `cosim.nothing_here`") == \
-        {"cosim.simulate", "cosim.nothing_here"}
+    assert python_names("`cosim.simulate(x)`, `org.cstr-cosim.experiment`, `cosim.nothing_here`") == {
+        "cosim.simulate",
+        "cosim.nothing_here",
+    }
     resolve("cosim.errors.ArchiveError")
     with pytest.raises(AttributeError):
         resolve("cosim.nothing_here")

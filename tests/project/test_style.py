@@ -5,6 +5,7 @@
 output. They are the `lint` extra (``pip install -c .ci/constraints.txt -e '.[lint]'``): without
 it these two tests are skipped, saying so. The annotation test needs no tool: every parameter
 and the return of each public callable of ``cosim`` is annotated, and the annotations resolve."""
+
 import importlib.util
 import inspect
 import subprocess
@@ -24,8 +25,7 @@ LINTED = ("cosim", "build_scripts", "fmu_src")
 def _tool(module, args, **kwargs):
     if importlib.util.find_spec(module) is None:
         pytest.skip(f"{module} is not installed (the lint extra: pip install -c .ci/constraints.txt -e '.[lint]')")
-    return subprocess.run([sys.executable, "-m", module, *args], cwd=ROOT, capture_output=True, text=True,
-                          **kwargs)
+    return subprocess.run([sys.executable, "-m", module, *args], cwd=ROOT, capture_output=True, text=True, **kwargs)
 
 
 def test_ruff_check_passes_on_the_packages():
@@ -40,6 +40,7 @@ def test_mypy_passes(tmp_path):
 
 # --- the public API is annotated -------------------------------------------------------------
 
+
 def _own_callables(cls):
     """The class's public methods, properties' getters and dunder protocol methods defined in
     the class itself (its own ``__init__`` included; a dataclass's generated one too)."""
@@ -47,8 +48,9 @@ def _own_callables(cls):
     for name, value in vars(cls).items():
         if isinstance(value, property):
             out[name] = value.fget
-        elif inspect.isfunction(value) and (not name.startswith("_") or name in (
-                "__init__", "__enter__", "__exit__", "__getitem__", "__len__")):
+        elif inspect.isfunction(value) and (
+            not name.startswith("_") or name in ("__init__", "__enter__", "__exit__", "__getitem__", "__len__")
+        ):
             out[name] = value
     return out
 
@@ -87,17 +89,28 @@ def missing_annotations(fn):
 def test_the_walk_finds_the_public_api():
     """The listing below is not empty by accident: it holds each named piece."""
     names = public_callables()
-    for expected in ("cosim.simulate", "cosim.Simulation.__init__", "cosim.Simulation.advance_to",
-                     "cosim.System.__init__", "cosim.System.close", "cosim.Component.__init__",
-                     "cosim.Connection.path", "cosim.Result.to_csv", "cosim.Result.success",
-                     "cosim.load_system", "cosim.save_ssp", "cosim.errors.CosimError.__init__",
-                     "cosim.errors.SystemDescriptionError.__init__"):
+    for expected in (
+        "cosim.simulate",
+        "cosim.Simulation.__init__",
+        "cosim.Simulation.advance_to",
+        "cosim.System.__init__",
+        "cosim.System.close",
+        "cosim.Component.__init__",
+        "cosim.Connection.path",
+        "cosim.Result.to_csv",
+        "cosim.Result.success",
+        "cosim.load_system",
+        "cosim.save_ssp",
+        "cosim.errors.CosimError.__init__",
+        "cosim.errors.SystemDescriptionError.__init__",
+    ):
         assert expected in names
 
 
 def test_unannotated_is_found():
     def f(a, b: int):
         return a
+
     assert missing_annotations(f) == ["a", "return"]
 
 
@@ -112,7 +125,7 @@ def test_the_public_annotations_resolve():
     for name, fn in public_callables().items():
         try:
             typing.get_type_hints(fn)
-        except Exception as exc:                  # NameError, TypeError: the annotation does not resolve
+        except Exception as exc:  # NameError, TypeError: the annotation does not resolve
             bad[name] = f"{type(exc).__name__}: {exc}"
     for name in ("System", "Component", "Connection", "Result"):
         try:

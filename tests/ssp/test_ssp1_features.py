@@ -1,6 +1,7 @@
 """SSP 1.0 features applied (or refused by name), on fixture FMUs, each against a
 value derived by hand; SSDs written the way Dymola, OpenModelica/OMSimulator and libcosim
 write them; archive safety (issue 11)."""
+
 import os
 import re
 import tempfile
@@ -15,6 +16,7 @@ from cosim import Component, Connection, System, SystemDescriptionError
 from cosim.system import Mapping
 from support.ssd_text import _ssp, conn, gain, inline, integrator, ssd
 
+
 def run(folder, text, name="s.ssd", **kw):
     (folder / name).write_text(text)
     kw.setdefault("step_size", 0.5)
@@ -26,10 +28,12 @@ X0 = inline({"x0": 3.0})
 
 
 def test_linear_transformation_on_a_connection(folder):
-    text = ssd(integrator(bind=X0) + gain(),
-               conn("integrator.x", "gain.u", '<ssc:LinearTransformation factor="2" offset="1"/>'))
+    text = ssd(
+        integrator(bind=X0) + gain(),
+        conn("integrator.x", "gain.u", '<ssc:LinearTransformation factor="2" offset="1"/>'),
+    )
     res = run(folder, text)
-    assert res["gain.y"][0] == 2 * 3.0 + 1                          # y = k*u + c, k = 1, c = 0
+    assert res["gain.y"][0] == 2 * 3.0 + 1  # y = k*u + c, k = 1, c = 0
 
 
 UNITS = """<ssd:Units>
@@ -65,9 +69,10 @@ def test_incompatible_or_undefined_units_are_refused_by_name(folder):
 
 
 def test_fmu_units_are_converted_without_any_declaration(fixture_fmus):
-    f = fixture_fmus["Types"]                      # x_out is in km, x_in in m (the FMU's units)
-    system = System([Component("a", f), Component("b", f)], [Connection("a.x_out", "b.x_in")],
-                    stop_time=0.2, step_size=0.1)
+    f = fixture_fmus["Types"]  # x_out is in km, x_in in m (the FMU's units)
+    system = System(
+        [Component("a", f), Component("b", f)], [Connection("a.x_out", "b.x_in")], stop_time=0.2, step_size=0.1
+    )
     res = cosim.simulate(system, parameters={"a.x_in": 1.5}, record=["b.x_out"])
     assert res["b.x_out"][0] == 1500.0
 
@@ -76,9 +81,10 @@ def test_parameter_mapping_inline_with_a_transformation(folder):
     mapping = """<ssd:ParameterMapping><ssm:ParameterMapping version="1.0">
       <ssm:MappingEntry source="gain_factor" target="k"><ssc:LinearTransformation factor="3"/></ssm:MappingEntry>
     </ssm:ParameterMapping></ssd:ParameterMapping>"""
-    text = ssd(integrator(bind=X0) + gain(bind=inline({"gain_factor": 2.0, "c": 0.5}, mapping)),
-               conn("integrator.x", "gain.u"))
-    assert run(folder, text)["gain.y"][0] == 6.0 * 3.0 + 0.5       # k = 3*2, c unmapped: by name
+    text = ssd(
+        integrator(bind=X0) + gain(bind=inline({"gain_factor": 2.0, "c": 0.5}, mapping)), conn("integrator.x", "gain.u")
+    )
+    assert run(folder, text)["gain.y"][0] == 6.0 * 3.0 + 0.5  # k = 3*2, c unmapped: by name
 
 
 def test_parameter_mapping_from_an_ssm_file_with_a_prefix_on_the_system(folder):
@@ -117,12 +123,13 @@ def test_nested_system_is_flattened_with_hierarchical_names(folder):
     <ssd:Connection startElement="integrator" startConnector="x" endConnector="out"/>
   </ssd:Connections>
 </ssd:System>"""
-    text = ssd(sub + gain(u_unit="m"), conn("plant.out", "gain.u", '<ssc:LinearTransformation offset="1"/>'),
-               units=UNITS)
+    text = ssd(
+        sub + gain(u_unit="m"), conn("plant.out", "gain.u", '<ssc:LinearTransformation offset="1"/>'), units=UNITS
+    )
     res = run(folder, text)
     assert "plant.integrator.x" in res.columns
-    assert res["plant.integrator.x"][0] == 2.0                      # the sub-system's binding
-    assert res["gain.y"][0] == 2.0 * 1000 + 1                       # km -> m, then the offset
+    assert res["plant.integrator.x"][0] == 2.0  # the sub-system's binding
+    assert res["gain.y"][0] == 2.0 * 1000 + 1  # km -> m, then the offset
     # the root binds the sub-system's variable by its hierarchical name
     text2 = text.replace('<ssd:System name="sys">', '<ssd:System name="sys">' + inline({"plant.integrator.x0": 7.0}))
     assert run(folder, text2, "s2.ssd")["plant.integrator.x"][0] == 7.0
@@ -146,14 +153,28 @@ def test_every_fmi_type_with_mappings_through_an_ssd(folder):
         <ssv:Parameter name="b_in"><ssv:Boolean value="true"/></ssv:Parameter>
         <ssv:Parameter name="e_in"><ssv:Enumeration value="High"/></ssv:Parameter>
       </ssv:Parameters></ssv:ParameterSet></ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>"""
-    conns = (conn("a.i_out", "b.i_in", '<ssc:IntegerMappingTransformation><ssc:MapEntry source="5" target="40"/>'
-                  '</ssc:IntegerMappingTransformation>')
-             + conn("a.b_out", "b.b_in", '<ssc:BooleanMappingTransformation>'
-                    '<ssc:MapEntry source="false" target="false"/>'
-                    '<ssc:MapEntry source="true" target="true"/></ssc:BooleanMappingTransformation>')
-             + conn("a.s_out", "b.s_in")
-             + conn("a.e_out", "b.e_in", '<ssc:EnumerationMappingTransformation><ssc:MapEntry source="Off" '
-                    'target="Low"/></ssc:EnumerationMappingTransformation>'))
+    conns = (
+        conn(
+            "a.i_out",
+            "b.i_in",
+            '<ssc:IntegerMappingTransformation><ssc:MapEntry source="5" target="40"/>'
+            "</ssc:IntegerMappingTransformation>",
+        )
+        + conn(
+            "a.b_out",
+            "b.b_in",
+            "<ssc:BooleanMappingTransformation>"
+            '<ssc:MapEntry source="false" target="false"/>'
+            '<ssc:MapEntry source="true" target="true"/></ssc:BooleanMappingTransformation>',
+        )
+        + conn("a.s_out", "b.s_in")
+        + conn(
+            "a.e_out",
+            "b.e_in",
+            '<ssc:EnumerationMappingTransformation><ssc:MapEntry source="Off" '
+            'target="Low"/></ssc:EnumerationMappingTransformation>',
+        )
+    )
     text = ssd(types.format(n="a", b=bind) + types.format(n="b", b=""), conns)
     res = run(folder, text, record=["b.i_out", "b.b_out", "b.s_out", "b.e_out"])
     row = res.values[0]
@@ -164,7 +185,7 @@ def test_every_fmi_type_with_mappings_through_an_ssd(folder):
     assert (row["a.e_out"], row["b.e_out"]) == (0, (1 + 1) % 3)
     assert res.values.dtype["a.i_out"] == np.int32 and res.values.dtype["a.b_out"] == np.bool_
     assert res.values.dtype["a.s_out"] == np.dtype(object)
-    csv = (folder / "out.csv")
+    csv = folder / "out.csv"
     res.to_csv(csv)
     head, first = csv.read_text().splitlines()[:2]
     cells = dict(zip([h.strip('"') for h in head.split(",")], first.split(",")))
@@ -175,19 +196,34 @@ def test_resolved_transforms_are_typed_records_and_give_the_rows_by_hand(fixture
     """Issue 28, item 4: a resolved connection's op is a ResolvedLinear(factor, offset) or a
     ResolvedMapping(table), not a tuple read by position; the exchange applies them exactly."""
     from cosim.system import Linear, ResolvedLinear, ResolvedMapping, check
+
     f = fixture_fmus
-    system = System([Component("i", f["Integrator"], {"x0": 3.0}), Component("g", f["Gain"], {"k": 1.5, "c": 0.25}),
-                     Component("a", f["Types"], {"offset": 4}), Component("b", f["Types"])],
-                    [Connection("g.y", "i.u", Linear(0.1, -0.3)), Connection("i.x", "g.u", Linear(2.0, 1.0)),
-                     Connection("a.i_out", "b.i_in", Mapping("Integer", ((5, 40), (6, 7)))),
-                     Connection("a.b_out", "b.b_in", Mapping("Boolean", ((False, True), (True, False))))],
-                    stop_time=0.2, step_size=0.1)
+    system = System(
+        [
+            Component("i", f["Integrator"], {"x0": 3.0}),
+            Component("g", f["Gain"], {"k": 1.5, "c": 0.25}),
+            Component("a", f["Types"], {"offset": 4}),
+            Component("b", f["Types"]),
+        ],
+        [
+            Connection("g.y", "i.u", Linear(0.1, -0.3)),
+            Connection("i.x", "g.u", Linear(2.0, 1.0)),
+            Connection("a.i_out", "b.i_in", Mapping("Integer", ((5, 40), (6, 7)))),
+            Connection("a.b_out", "b.b_in", Mapping("Boolean", ((False, True), (True, False)))),
+        ],
+        stop_time=0.2,
+        step_size=0.1,
+    )
     ops = check(system).transforms
-    assert ops == {("i", "u"): ResolvedLinear(0.1, -0.3), ("g", "u"): ResolvedLinear(2.0, 1.0),
-                   ("b", "i_in"): ResolvedMapping({5: 40, 6: 7}), ("b", "b_in"): ResolvedMapping({0.0: 1.0, 1.0: 0.0})}
+    assert ops == {
+        ("i", "u"): ResolvedLinear(0.1, -0.3),
+        ("g", "u"): ResolvedLinear(2.0, 1.0),
+        ("b", "i_in"): ResolvedMapping({5: 40, 6: 7}),
+        ("b", "b_in"): ResolvedMapping({0.0: 1.0, 1.0: 0.0}),
+    }
     assert all(type(op) in (ResolvedLinear, ResolvedMapping) for op in ops.values())
     with pytest.raises(AttributeError):
-        ops[("i", "u")].factor = 2.0                                    # frozen
+        ops[("i", "u")].factor = 2.0  # frozen
     res = cosim.simulate(system, record=["g.u", "i.u", "b.i_in", "b.i_out", "b.b_in", "b.b_out"])
     row0, row1 = res.values[0], res.values[1]
     # g.u = 2*3 + 1 = 7; g.y = 1.5*7 + 0.25 = 10.75; i.u = 0.1*10.75 - 0.3; x1 = x0 + h*u
@@ -200,14 +236,20 @@ def test_resolved_transforms_are_typed_records_and_give_the_rows_by_hand(fixture
 
 def test_a_value_missing_from_a_mapping_is_a_cosim_error(fixture_fmus):
     f = fixture_fmus["Types"]
-    system = System([Component("a", f), Component("b", f)],
-                    [Connection("a.i_out", "b.i_in", Mapping("Integer", ((7, 1),)))], stop_time=0.2, step_size=0.1)
+    system = System(
+        [Component("a", f), Component("b", f)],
+        [Connection("a.i_out", "b.i_in", Mapping("Integer", ((7, 1),)))],
+        stop_time=0.2,
+        step_size=0.1,
+    )
     with pytest.raises(cosim.CosimError, match=r"a.i_out -> b.i_in: value 1 is not in its Integer mapping"):
         cosim.simulate(system)
 
 
-@pytest.mark.parametrize("value,words", [(2**31, "does not fit 32 bits"), ("Medium", "does not fit the Enumeration"),
-                                         (7, "no item of the enumeration")])
+@pytest.mark.parametrize(
+    "value,words",
+    [(2**31, "does not fit 32 bits"), ("Medium", "does not fit the Enumeration"), (7, "no item of the enumeration")],
+)
 def test_values_outside_a_type_are_refused_by_name(fixture_fmus, value, words):
     f = fixture_fmus["Types"]
     key = "a.offset" if value == 2**31 else "a.e_in"
@@ -216,9 +258,11 @@ def test_values_outside_a_type_are_refused_by_name(fixture_fmus, value, words):
 
 
 def test_comments_and_processing_instructions_anywhere(folder):
-    text = ssd(integrator(bind=X0).replace('<ssd:Connector name="u"',
-                                           '<!-- a comment --><?pi x?><ssd:Connector name="u"')
-               + gain(), conn("integrator.x", "gain.u"))
+    text = ssd(
+        integrator(bind=X0).replace('<ssd:Connector name="u"', '<!-- a comment --><?pi x?><ssd:Connector name="u"')
+        + gain(),
+        conn("integrator.x", "gain.u"),
+    )
     text = text.replace("<ssd:Connectors>", "<ssd:Connectors><!-- first -->", 1)
     assert run(folder, text)["gain.y"][0] == 3.0
 
@@ -262,9 +306,11 @@ def test_written_ssp_carries_the_libcosim_step(fixture_fmus, tmp_path):
 
 def test_written_parameter_sets_are_named_per_component_or_all_alike(fixture_fmus, tmp_path):
     """ecos applies one parameter set by name (--parameterSet): parameter_set= names them all."""
-    system = System([Component("a", fixture_fmus["Gain"], {"k": 2.0}),
-                     Component("b", fixture_fmus["Gain"], {"k": 3.0})],
-                    stop_time=1.0, step_size=0.5)
+    system = System(
+        [Component("a", fixture_fmus["Gain"], {"k": 2.0}), Component("b", fixture_fmus["Gain"], {"k": 3.0})],
+        stop_time=1.0,
+        step_size=0.5,
+    )
     for kwargs, names in (({}, ["a", "b"]), ({"parameter_set": "case"}, ["case", "case"])):
         path = cosim.save_ssp(system, tmp_path / "p.ssp", **kwargs)
         with zipfile.ZipFile(path) as z:
@@ -278,9 +324,11 @@ def test_bad_ssv_and_step_are_one_line_errors_naming_the_file(folder):
     bind = '<ssd:ParameterBindings><ssd:ParameterBinding source="bad.ssv"/></ssd:ParameterBindings>'
     with pytest.raises(SystemDescriptionError, match=r"s.ssd: bad.ssv: is not well-formed XML"):
         run(folder, ssd(integrator(bind=bind), ""))
-    osp = '<ssd:DefaultExperiment><ssd:Annotations><ssc:Annotation type="com.opensimulationplatform"><osp:Algorithm>' \
-          '<osp:FixedStepAlgorithm baseStepSize="fast"/></osp:Algorithm></ssc:Annotation></ssd:Annotations>' \
-          '</ssd:DefaultExperiment>'
+    osp = (
+        '<ssd:DefaultExperiment><ssd:Annotations><ssc:Annotation type="com.opensimulationplatform"><osp:Algorithm>'
+        '<osp:FixedStepAlgorithm baseStepSize="fast"/></osp:Algorithm></ssc:Annotation></ssd:Annotations>'
+        "</ssd:DefaultExperiment>"
+    )
     with pytest.raises(SystemDescriptionError, match="step size 'fast' is not a number"):
         run(folder, ssd(integrator(bind=X0), "", experiment=osp), "t.ssd")
 
@@ -289,19 +337,26 @@ def test_unsupported_elements_are_refused_by_name(folder):
     text = ssd(integrator(bind=X0) + '<ssd:SignalDictionaryReference name="bus" dictionary="d"/>')
     with pytest.raises(SystemDescriptionError, match=r"sys/bus: signal dictionaries are not supported"):
         run(folder, text)
-    text = ssd(integrator(bind=X0).replace('source="Integrator.fmu"',
-                                           'source="Integrator.fmu" type="application/x-ssp-package"'))
+    text = ssd(
+        integrator(bind=X0).replace(
+            'source="Integrator.fmu"', 'source="Integrator.fmu" type="application/x-ssp-package"'
+        )
+    )
     with pytest.raises(SystemDescriptionError, match=r"sys/integrator: component type 'application/x-ssp-package'"):
         run(folder, text, "u.ssd")
 
 
 # -- archives and sources -------------------------------------------------------------
 
-@pytest.mark.parametrize("source,words", [
-    ("http://example.com/x.fmu", "is not a file (URI scheme 'http')"),
-    ("file://elsewhere/x.fmu", "names the host 'elsewhere'"),
-    ("../Missing.fmu", "file '../Missing.fmu' does not exist"),
-])
+
+@pytest.mark.parametrize(
+    "source,words",
+    [
+        ("http://example.com/x.fmu", "is not a file (URI scheme 'http')"),
+        ("file://elsewhere/x.fmu", "names the host 'elsewhere'"),
+        ("../Missing.fmu", "file '../Missing.fmu' does not exist"),
+    ],
+)
 def test_ssd_sources_that_name_no_local_file_are_refused(folder, source, words):
     """Issue 19 item 7: an .ssd on disk may name files above it (tests/ssp/test_ssp2_files.py); other
     URI schemes, other hosts and missing files are one-line errors naming the source."""
@@ -319,7 +374,7 @@ def _temp_folders():
 
 
 def test_archive_extracts_only_what_it_uses_and_refuses_escapes(fixture_fmus, tmp_path, monkeypatch):
-    private = tmp_path / "tmp"                 # a private temp folder: no neighbour's files
+    private = tmp_path / "tmp"  # a private temp folder: no neighbour's files
     private.mkdir()
     monkeypatch.setattr(tempfile, "tempdir", str(private))
     fmu = fixture_fmus["Integrator"].read_bytes()
@@ -329,24 +384,27 @@ def test_archive_extracts_only_what_it_uses_and_refuses_escapes(fixture_fmus, tm
     with zipfile.ZipFile(big, "w", compression=zipfile.ZIP_DEFLATED) as z:
         z.writestr("SystemStructure.ssd", text)
         z.writestr("resources/Integrator.fmu", fmu)
-        z.writestr("resources/unused.bin", b"\0" * (64 * 1024 * 1024))   # 64 MB, compresses to ~64 KB
+        z.writestr("resources/unused.bin", b"\0" * (64 * 1024 * 1024))  # 64 MB, compresses to ~64 KB
     system = cosim.load_system(big)
     extracted = sum(f.stat().st_size for f in Path(system.components[0].fmu).parent.rglob("*") if f.is_file())
     assert extracted == len(fmu)
     assert cosim.simulate(system, step_size=0.5, record=["integrator.x"])["integrator.x"][0] == 3.0
     system.close()
     for source, words in (("../Integrator.fmu", "leaves the archive"), ("resources/missing.fmu", "is not in")):
-        bad = _ssp(tmp_path / "bad.ssp", {"SystemStructure.ssd": ssd(integrator(bind=X0, source=source)),
-                                           "resources/Integrator.fmu": fmu})
+        bad = _ssp(
+            tmp_path / "bad.ssp",
+            {"SystemStructure.ssd": ssd(integrator(bind=X0, source=source)), "resources/Integrator.fmu": fmu},
+        )
         with pytest.raises(SystemDescriptionError, match=words):
             cosim.load_system(bad)
-    link = _ssp(tmp_path / "link.ssp", {"SystemStructure.ssd": text},
-                links=[("resources/Integrator.fmu", "/etc/passwd")])
+    link = _ssp(
+        tmp_path / "link.ssp", {"SystemStructure.ssd": text}, links=[("resources/Integrator.fmu", "/etc/passwd")]
+    )
     with pytest.raises(SystemDescriptionError, match="is a symbolic link"):
         cosim.load_system(link)
     with pytest.raises(SystemDescriptionError, match="max_extract_bytes= raises it"):
         cosim.load_system(big, max_extract_bytes=1000)
-    assert _temp_folders() == before                      # nothing left behind
+    assert _temp_folders() == before  # nothing left behind
 
 
 # -- SSDs the way other tools write them -------------------------------------------------
@@ -403,17 +461,20 @@ SSV = """<?xml version="1.0" encoding="UTF-8"?>
 
 
 def _archive(path, fixture_fmus, ssd_text, extra=None):
-    entries = {"SystemStructure.ssd": ssd_text,
-               "resources/Integrator.fmu": fixture_fmus["Integrator"].read_bytes(),
-               "resources/Gain.fmu": fixture_fmus["Gain"].read_bytes(), **(extra or {})}
+    entries = {
+        "SystemStructure.ssd": ssd_text,
+        "resources/Integrator.fmu": fixture_fmus["Integrator"].read_bytes(),
+        "resources/Gain.fmu": fixture_fmus["Gain"].read_bytes(),
+        **(extra or {}),
+    }
     return _ssp(path, entries)
 
 
 def test_dymola_style_ssp(fixture_fmus, tmp_path):
     path = _archive(tmp_path / "dymola.ssp", fixture_fmus, DYMOLA, {"resources/integrator.ssv": SSV})
-    with pytest.warns(UserWarning, match=r"der\(x\)"):           # a connector naming no FMU variable
+    with pytest.warns(UserWarning, match=r"der\(x\)"):  # a connector naming no FMU variable
         res = cosim.simulate(path, step_size=0.5, record=["gain.y"])
-    assert res["gain.y"][0] == 2000.0                             # 2 km into an input in m
+    assert res["gain.y"][0] == 2000.0  # 2 km into an input in m
 
 
 OMSIMULATOR = """<?xml version="1.0" encoding="UTF-8"?>
@@ -486,15 +547,20 @@ OMSIMULATOR = """<?xml version="1.0" encoding="UTF-8"?>
 
 
 def test_omsimulator_style_ssp_with_a_nested_system(fixture_fmus, tmp_path):
-    path = _ssp(tmp_path / "oms.ssp", {"SystemStructure.ssd": OMSIMULATOR,
-                                      "resources/0001_integrator.fmu": fixture_fmus["Integrator"].read_bytes(),
-                                      "resources/0002_gain.fmu": fixture_fmus["Gain"].read_bytes()})
+    path = _ssp(
+        tmp_path / "oms.ssp",
+        {
+            "SystemStructure.ssd": OMSIMULATOR,
+            "resources/0001_integrator.fmu": fixture_fmus["Integrator"].read_bytes(),
+            "resources/0002_gain.fmu": fixture_fmus["Gain"].read_bytes(),
+        },
+    )
     system = cosim.load_system(path)
     assert system.step_size == 0.25
     assert [c.name for c in system.components] == ["wc.integrator", "wc.gain", "sink"]
     res = cosim.simulate(system, record=["sink.y"])
-    assert res["wc.gain.y"][0] == 4 * 1.5                              # the nested system's bindings
-    assert res["sink.y"][0] == 0.5 * 4 * 1.5                           # through the system connector
+    assert res["wc.gain.y"][0] == 4 * 1.5  # the nested system's bindings
+    assert res["sink.y"][0] == 0.5 * 4 * 1.5  # through the system connector
 
 
 LIBCOSIM = """<?xml version="1.0" encoding="utf-8" ?>
@@ -563,6 +629,7 @@ def test_parameter_values_with_units_are_converted(folder):
 
 def test_an_fmu_whose_binary_cannot_load_is_a_cosim_error(fixture_fmus, tmp_path):
     import fmpy
+
     broken = tmp_path / "Broken.fmu"
     with zipfile.ZipFile(fixture_fmus["Gain"]) as src, zipfile.ZipFile(broken, "w") as dst:
         for info in src.infolist():
@@ -573,4 +640,4 @@ def test_an_fmu_whose_binary_cannot_load_is_a_cosim_error(fixture_fmus, tmp_path
         cosim.simulate(System([Component("b", broken)], stop_time=0.1, step_size=0.1))
     e = info.value
     assert e.function == "load" and fmpy.platform in str(e) and "Broken.fmu" in str(e)
-    assert Path(os.getcwd()).is_dir()            # fmpy's chdir into the removed folder is undone
+    assert Path(os.getcwd()).is_dir()  # fmpy's chdir into the removed folder is undone

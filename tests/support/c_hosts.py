@@ -1,6 +1,7 @@
 """The C hosts of tests/c_host, built once per test module (fixtures registered by
 tests/conftest.py: `fmu_host` FMI 2.0, `c_host3` FMI 3.0), an FMU unzipped for them (`Unzipped`), this Python's
 shared libpython (`libpython`, or the test skips), and valgrind's reports of memory errors (`memory_errors`)."""
+
 import os
 import re
 import shutil
@@ -38,8 +39,7 @@ def c_host3(tmp_path_factory):
     cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
     assert cc, "a C compiler is needed for the non-Python host tests"
     out = tmp_path_factory.mktemp("host3") / "fmu3_host"
-    subprocess.run([cc, "-O2", "-o", str(out), str(C_HOST / "fmu3_host.c"), "-ldl", "-lpthread"],
-                   check=True)
+    subprocess.run([cc, "-O2", "-o", str(out), str(C_HOST / "fmu3_host.c"), "-ldl", "-lpthread"], check=True)
     return out
 
 
@@ -59,11 +59,16 @@ def memory_errors(stderr):
     """valgrind's reports of invalid reads, writes and frees (not CPython's own 'uninitialised
     value' noise, which appears without any FMU)."""
     blocks = re.split(r"\n==\d+== ?\n", stderr)
-    return [b for b in blocks if re.search(r"Invalid (read|write|free)|Mismatched free", b)
-            and not LD_SO_FALSE_POSITIVE.search(b)]
+    return [
+        b
+        for b in blocks
+        if re.search(r"Invalid (read|write|free)|Mismatched free", b) and not LD_SO_FALSE_POSITIVE.search(b)
+    ]
 
 
 # ld.so's word-wise strncmp over the strdup'ed RPATH of a library with $ORIGIN in it (numpy's,
 # loaded by fmpy): valgrind reports it with or without any FMU in the process.
-LD_SO_FALSE_POSITIVE = re.compile(r"at 0x[0-9A-F]+: strncmp \(strcmp-sse2\.S:\d+\)\n"
-                                  r".*by 0x[0-9A-F]+: is_dst \(dl-load\.c")
+LD_SO_FALSE_POSITIVE = re.compile(
+    r"at 0x[0-9A-F]+: strncmp \(strcmp-sse2\.S:\d+\)\n"
+    r".*by 0x[0-9A-F]+: is_dst \(dl-load\.c"
+)

@@ -1,10 +1,18 @@
 """Open a real FMU with fmpy's FMU2Slave, capturing its log messages."""
+
 import contextlib
 import shutil
 
 from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, \
-    fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, calloc, free
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    calloc,
+    free,
+)
 
 
 class Slave:
@@ -16,9 +24,12 @@ class Slave:
         self.log = []
         self._own_dir = unzip_dir is None
         self.dir = unzip_dir or extract(path)
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier,
-                             instanceName=instance_name)
+        self.fmu = FMU2Slave(
+            guid=self.md.guid,
+            unzipDirectory=self.dir,
+            modelIdentifier=self.md.coSimulation.modelIdentifier,
+            instanceName=instance_name,
+        )
 
         def logger(env, name, status, category, message):
             self.log.append((status, category.decode(), message.decode()))

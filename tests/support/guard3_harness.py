@@ -1,21 +1,34 @@
 """A raw FMI 3.0 co-simulation host over ctypes for the tests of the FMI 3.0 guard
 (build_scripts/cstr_cosim/fmu_build/guard/fmi3_guard.c): every function with explicit arguments, the log captured,
 nothing of fmpy's checking in between. The FMI 3.0 counterpart of guard_harness.py."""
+
 import ctypes
 import math
-from ctypes import (CFUNCTYPE, POINTER, byref, c_bool, c_char_p, c_double, c_int, c_int32, c_size_t,
-                    c_uint, c_void_p)
+from ctypes import CFUNCTYPE, POINTER, byref, c_bool, c_char_p, c_double, c_int, c_int32, c_size_t, c_uint, c_void_p
 
 from support.raw_fmu import RawFmu, RawInstance
 
 OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 LOGGER = CFUNCTYPE(None, c_void_p, c_int, c_char_p, c_char_p)
-TYPES = ("Float32", "Float64", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Int64", "UInt64",
-         "Boolean", "String")
+TYPES = (
+    "Float32",
+    "Float64",
+    "Int8",
+    "UInt8",
+    "Int16",
+    "UInt16",
+    "Int32",
+    "UInt32",
+    "Int64",
+    "UInt64",
+    "Boolean",
+    "String",
+)
 
 
 class Fmu(RawFmu):
     """One extracted FMI 3.0 FMU with its library loaded, and helpers to make instances."""
+
     prefix, platform, token_attribute = "guard3_test_", "x86_64-linux", "instantiationToken"
 
     @staticmethod
@@ -25,22 +38,53 @@ class Fmu(RawFmu):
     def __init__(self, path):
         super().__init__(path)
         self.token = self.guid
-        self._logger = LOGGER(lambda env, status, cat, msg: self.log.append(
-            (status, (msg or b"").decode("utf-8", "replace"))))
+        self._logger = LOGGER(
+            lambda env, status, cat, msg: self.log.append((status, (msg or b"").decode("utf-8", "replace")))
+        )
         f = self.lib
         f.fmi3GetVersion.restype = c_char_p
         f.fmi3GetVersion.argtypes = []
         f.fmi3InstantiateCoSimulation.restype = c_void_p
-        f.fmi3InstantiateCoSimulation.argtypes = [c_char_p, c_char_p, c_char_p, c_bool, c_bool, c_bool, c_bool,
-                                                  c_void_p, c_size_t, c_void_p, LOGGER, c_void_p]
+        f.fmi3InstantiateCoSimulation.argtypes = [
+            c_char_p,
+            c_char_p,
+            c_char_p,
+            c_bool,
+            c_bool,
+            c_bool,
+            c_bool,
+            c_void_p,
+            c_size_t,
+            c_void_p,
+            LOGGER,
+            c_void_p,
+        ]
         f.fmi3InstantiateModelExchange.restype = c_void_p
         f.fmi3InstantiateModelExchange.argtypes = [c_char_p, c_char_p, c_char_p, c_bool, c_bool, c_void_p, LOGGER]
         f.fmi3InstantiateScheduledExecution.restype = c_void_p
-        f.fmi3InstantiateScheduledExecution.argtypes = [c_char_p, c_char_p, c_char_p, c_bool, c_bool, c_void_p,
-                                                        LOGGER, c_void_p, c_void_p, c_void_p]
-        for name in ("fmi3ExitInitializationMode", "fmi3EnterEventMode", "fmi3Terminate", "fmi3Reset",
-                     "fmi3EnterConfigurationMode", "fmi3ExitConfigurationMode", "fmi3EnterStepMode",
-                     "fmi3EvaluateDiscreteStates", "fmi3EnterContinuousTimeMode"):
+        f.fmi3InstantiateScheduledExecution.argtypes = [
+            c_char_p,
+            c_char_p,
+            c_char_p,
+            c_bool,
+            c_bool,
+            c_void_p,
+            LOGGER,
+            c_void_p,
+            c_void_p,
+            c_void_p,
+        ]
+        for name in (
+            "fmi3ExitInitializationMode",
+            "fmi3EnterEventMode",
+            "fmi3Terminate",
+            "fmi3Reset",
+            "fmi3EnterConfigurationMode",
+            "fmi3ExitConfigurationMode",
+            "fmi3EnterStepMode",
+            "fmi3EvaluateDiscreteStates",
+            "fmi3EnterContinuousTimeMode",
+        ):
             getattr(f, name).argtypes = [c_void_p]
         f.fmi3FreeInstance.argtypes = [c_void_p]
         f.fmi3FreeInstance.restype = None
@@ -76,11 +120,25 @@ class Fmu(RawFmu):
         f.fmi3SetShiftDecimal.argtypes = [c_void_p, c_void_p, c_size_t, c_void_p]
         f.fmi3SetShiftFraction.argtypes = [c_void_p, c_void_p, c_size_t, c_void_p, c_void_p]
         f.fmi3CompletedIntegratorStep.argtypes = [c_void_p, c_bool, c_void_p, c_void_p]
-        for name in ("fmi3SetContinuousStates", "fmi3GetContinuousStateDerivatives", "fmi3GetEventIndicators",
-                     "fmi3GetContinuousStates", "fmi3GetNominalsOfContinuousStates"):
+        for name in (
+            "fmi3SetContinuousStates",
+            "fmi3GetContinuousStateDerivatives",
+            "fmi3GetEventIndicators",
+            "fmi3GetContinuousStates",
+            "fmi3GetNominalsOfContinuousStates",
+        ):
             getattr(f, name).argtypes = [c_void_p, c_void_p, c_size_t]
-        f.fmi3GetDirectionalDerivative.argtypes = [c_void_p, c_void_p, c_size_t, c_void_p, c_size_t, c_void_p,
-                                                   c_size_t, c_void_p, c_size_t]
+        f.fmi3GetDirectionalDerivative.argtypes = [
+            c_void_p,
+            c_void_p,
+            c_size_t,
+            c_void_p,
+            c_size_t,
+            c_void_p,
+            c_size_t,
+            c_void_p,
+            c_size_t,
+        ]
         f.fmi3GetAdjointDerivative.argtypes = f.fmi3GetDirectionalDerivative.argtypes
         f.fmi3GetOutputDerivatives.argtypes = [c_void_p, c_void_p, c_size_t, c_void_p, c_void_p, c_size_t]
 
@@ -88,13 +146,25 @@ class Fmu(RawFmu):
         """FMI 3.0's resourcePath: a native path with a trailing separator (not a URI)."""
         return str(self.dir / "resources") + "/"
 
-    def instantiate(self, name="i", token=None, event_mode=False, early_return=False, logging=True,
-                    resources=None):
+    def instantiate(self, name="i", token=None, event_mode=False, early_return=False, logging=True, resources=None):
         """The raw fmi3InstantiateCoSimulation: the instance pointer or None."""
-        return self.lib.fmi3InstantiateCoSimulation(
-            name.encode(), (self.token if token is None else token).encode(),
-            (self.resource_path() if resources is None else resources).encode(), False, logging, event_mode,
-            early_return, None, 0, None, self._logger, None) or None
+        return (
+            self.lib.fmi3InstantiateCoSimulation(
+                name.encode(),
+                (self.token if token is None else token).encode(),
+                (self.resource_path() if resources is None else resources).encode(),
+                False,
+                logging,
+                event_mode,
+                early_return,
+                None,
+                0,
+                None,
+                self._logger,
+                None,
+            )
+            or None
+        )
 
     def instance(self, name="i", **kwargs):
         c = self.instantiate(name, **kwargs)
@@ -132,9 +202,14 @@ class Instance(RawInstance):
         return max(statuses, default=OK)
 
     def enter_init(self, tolerance=None, start=0.0, stop=None):
-        return self.f.fmi3EnterInitializationMode(self.c, tolerance is not None,
-                                                  0.0 if tolerance is None else tolerance, start,
-                                                  stop is not None, 0.0 if stop is None else stop)
+        return self.f.fmi3EnterInitializationMode(
+            self.c,
+            tolerance is not None,
+            0.0 if tolerance is None else tolerance,
+            start,
+            stop is not None,
+            0.0 if stop is None else stop,
+        )
 
     def exit_init(self):
         return self.f.fmi3ExitInitializationMode(self.c)
@@ -144,8 +219,7 @@ class Instance(RawInstance):
         the out-arguments are primed with values the guard must overwrite."""
         event, terminate, early = c_bool(True), c_bool(True), c_bool(True)
         last = c_double(math.nan)
-        s = self.f.fmi3DoStep(self.c, t, h, no_set_prior, byref(event), byref(terminate), byref(early),
-                              byref(last))
+        s = self.f.fmi3DoStep(self.c, t, h, no_set_prior, byref(event), byref(terminate), byref(early), byref(last))
         return s, event.value, terminate.value, early.value, last.value
 
     def get_state(self):

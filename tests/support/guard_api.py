@@ -1,6 +1,7 @@
 """One interface over the raw hosts of the two guards (guard_harness: FMI 2.0, guard3_harness:
 FMI 3.0), for the tests that both FMU sets go through alike (the FMU-state tests of
 tests/guard/test_guard_rules.py)."""
+
 import math
 from ctypes import byref
 

@@ -1,8 +1,8 @@
 """A raw FMI 2.0 host over ctypes for the guard tests: every function with explicit
 arguments, the log captured, nothing of fmpy's checking in between."""
+
 import ctypes
-from ctypes import (CFUNCTYPE, POINTER, Structure, byref, c_char_p, c_double, c_int, c_size_t,
-                    c_uint, c_void_p)
+from ctypes import CFUNCTYPE, POINTER, Structure, byref, c_char_p, c_double, c_int, c_size_t, c_uint, c_void_p
 
 from support.raw_fmu import RawFmu, RawInstance
 
@@ -17,24 +17,36 @@ _libc.free.argtypes = [c_void_p]
 
 
 class Callbacks(Structure):
-    _fields_ = [("logger", LOGGER), ("allocateMemory", ALLOC), ("freeMemory", FREE),
-                ("stepFinished", c_void_p), ("componentEnvironment", c_void_p)]
+    _fields_ = [
+        ("logger", LOGGER),
+        ("allocateMemory", ALLOC),
+        ("freeMemory", FREE),
+        ("stepFinished", c_void_p),
+        ("componentEnvironment", c_void_p),
+    ]
 
 
 class Fmu(RawFmu):
     """One extracted FMU with its library loaded, and helpers to make instances."""
+
     prefix = "guard_test_"
 
     def __init__(self, path):
         super().__init__(path)
-        self._logger = LOGGER(lambda env, name, status, cat, msg: self.log.append(
-            (status, (msg or b"").decode("utf-8", "replace"))))
+        self._logger = LOGGER(
+            lambda env, name, status, cat, msg: self.log.append((status, (msg or b"").decode("utf-8", "replace")))
+        )
         self.callbacks = Callbacks(self._logger, ALLOC(_libc.calloc), FREE(_libc.free), None, None)
         f = self.lib
         f.fmi2Instantiate.restype = c_void_p
         f.fmi2Instantiate.argtypes = [c_char_p, c_int, c_char_p, c_char_p, POINTER(Callbacks), c_int, c_int]
-        for name in ("fmi2EnterInitializationMode", "fmi2ExitInitializationMode", "fmi2Terminate",
-                     "fmi2Reset", "fmi2CancelStep"):
+        for name in (
+            "fmi2EnterInitializationMode",
+            "fmi2ExitInitializationMode",
+            "fmi2Terminate",
+            "fmi2Reset",
+            "fmi2CancelStep",
+        ):
             getattr(f, name).argtypes = [c_void_p]
         f.fmi2FreeInstance.argtypes = [c_void_p]
         f.fmi2FreeInstance.restype = None
@@ -54,12 +66,18 @@ class Fmu(RawFmu):
             getattr(f, f"fmi2Get{t}Status").argtypes = [c_void_p, c_int, POINTER(ct)]
         f.fmi2SetRealInputDerivatives.argtypes = [c_void_p, c_void_p, c_size_t, c_void_p, c_void_p]
         f.fmi2GetRealOutputDerivatives.argtypes = [c_void_p, c_void_p, c_size_t, c_void_p, c_void_p]
-        f.fmi2GetDirectionalDerivative.argtypes = [c_void_p, c_void_p, c_size_t, c_void_p, c_size_t,
-                                                   c_void_p, c_void_p]
+        f.fmi2GetDirectionalDerivative.argtypes = [c_void_p, c_void_p, c_size_t, c_void_p, c_size_t, c_void_p, c_void_p]
 
     def instance(self, name="i"):
-        c = self.lib.fmi2Instantiate(name.encode(), 1, self.guid.encode(),
-                                     (self.dir / "resources").as_uri().encode(), byref(self.callbacks), 0, 1)
+        c = self.lib.fmi2Instantiate(
+            name.encode(),
+            1,
+            self.guid.encode(),
+            (self.dir / "resources").as_uri().encode(),
+            byref(self.callbacks),
+            0,
+            1,
+        )
         assert c, self.log
         return Instance(self, c)
 

@@ -8,6 +8,7 @@ nothing but what the host program itself needs, as under `env -i`; with
 `CSTR_TEST_PRELOAD=1` it adds the libpython preload that native hosts need until the FMUs'
 guard loads libpython itself.
 """
+
 import os
 import sys
 import sysconfig
@@ -35,8 +36,7 @@ def case2_ssp(fmu_dir, dest, version="1.0"):
     system = closed_loop_system(fmu_dir)
     params = case2_parameters()
     for comp in system.components:
-        comp.parameters = {k.split(".", 1)[1]: v for k, v in params.items()
-                           if k.startswith(comp.name + ".")}
+        comp.parameters = {k.split(".", 1)[1]: v for k, v in params.items() if k.startswith(comp.name + ".")}
     assert all(c.parameters for c in system.components)
     return save_ssp(system, dest, parameter_set=PARAMETER_SET, version=version)
 

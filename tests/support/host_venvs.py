@@ -12,6 +12,7 @@ shared folder (`../shared/wheels` beside the checkout, or `$CSTR_SHARED_DIR/whee
 that folder is absent (an unpacked sdist, a user's machine) `host_venv("omsimulator")` raises
 `HostUnavailable`, and the tests skip it by name.
 """
+
 import os
 import subprocess
 import sys
@@ -61,8 +62,7 @@ def host_venv(name):
     subprocess.run([sys.executable, "-m", "venv", "--clear", str(venv)], check=True)
     py = venv / "bin" / "python"
     subprocess.run([str(py), "-m", "pip", "install", "-q", "--upgrade", "pip"], check=True)
-    done = subprocess.run([str(py), "-m", "pip", "install", "-q", *requirements],
-                          capture_output=True, text=True)
+    done = subprocess.run([str(py), "-m", "pip", "install", "-q", *requirements], capture_output=True, text=True)
     if done.returncode != 0:
         raise RuntimeError(f"pip install {' '.join(requirements)} into {venv} failed:\n{done.stderr[-2000:]}")
     stamp.write_text(wanted)
@@ -74,7 +74,7 @@ def host_python(name):
 
 
 if __name__ == "__main__":
-    for host in (sys.argv[1:] or HOSTS):
+    for host in sys.argv[1:] or HOSTS:
         try:
             print(f"{host}: {host_venv(host)}")
         except HostUnavailable as exc:

@@ -1,5 +1,6 @@
 """The processes a test watches (Linux /proc): those with a marker in their command line, the
 children of a process, and waiting until the marked ones are gone."""
+
 import time
 from pathlib import Path
 

@@ -2,6 +2,7 @@
 an FMU unzipped into a folder of its own, its model description read (``vars``: name ->
 (value reference, type, causality, variability)), its library loaded with the GIL held (PyDLL),
 its log captured by the version's logger; an instance's value references by name."""
+
 import ctypes
 import shutil
 import tempfile
@@ -11,9 +12,9 @@ from xml.etree import ElementTree as ET
 
 
 class RawFmu:
-    prefix = "raw_fmu_"             # the version's: the temporary folder's prefix,
-    platform = "linux64"            # the binaries' folder,
-    token_attribute = "guid"        # the attribute the instance must be given
+    prefix = "raw_fmu_"  # the version's: the temporary folder's prefix,
+    platform = "linux64"  # the binaries' folder,
+    token_attribute = "guid"  # the attribute the instance must be given
 
     @staticmethod
     def type_of(sv):
@@ -29,8 +30,12 @@ class RawFmu:
         self.id = root.find("CoSimulation").get("modelIdentifier")
         self.vars = {}
         for sv in root.find("ModelVariables"):
-            self.vars[sv.get("name")] = (int(sv.get("valueReference")), self.type_of(sv),
-                                         sv.get("causality", "local"), sv.get("variability"))
+            self.vars[sv.get("name")] = (
+                int(sv.get("valueReference")),
+                self.type_of(sv),
+                sv.get("causality", "local"),
+                sv.get("variability"),
+            )
         self.lib = ctypes.PyDLL(str(self.dir / "binaries" / self.platform / f"{self.id}.so"))
         self.log = []
 

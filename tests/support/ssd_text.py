@@ -1,5 +1,6 @@
 """SSD text for the SSP tests, written the way the tools write it: components of the fixture FMUs
 (Integrator, Gain), inline parameter sets, connections, and a zipped .ssp of given entries."""
+
 import stat
 import zipfile
 
@@ -41,18 +42,33 @@ def inline(params, mapping=""):
 </ssd:ParameterValues>{mapping}</ssd:ParameterBinding></ssd:ParameterBindings>"""
 
 
-def ssd(elements, connections="", name="sys", units="",
-        experiment='<ssd:DefaultExperiment startTime="0" stopTime="1"/>',
-        system_extra="", system_tail=""):
-    return (HEAD.format(name=name) + f'<ssd:System name="{name}">{system_extra}<ssd:Elements>{elements}</ssd:Elements>'
-            + (f"<ssd:Connections>{connections}</ssd:Connections>" if connections else "")
-            + system_tail + "</ssd:System>" + units + experiment + TAIL)
+def ssd(
+    elements,
+    connections="",
+    name="sys",
+    units="",
+    experiment='<ssd:DefaultExperiment startTime="0" stopTime="1"/>',
+    system_extra="",
+    system_tail="",
+):
+    return (
+        HEAD.format(name=name)
+        + f'<ssd:System name="{name}">{system_extra}<ssd:Elements>{elements}</ssd:Elements>'
+        + (f"<ssd:Connections>{connections}</ssd:Connections>" if connections else "")
+        + system_tail
+        + "</ssd:System>"
+        + units
+        + experiment
+        + TAIL
+    )
 
 
 def conn(a, b, inner=""):
     (ea, ca), (eb, cb) = a.split("."), b.split(".")
-    return (f'<ssd:Connection startElement="{ea}" startConnector="{ca}" endElement="{eb}" '
-            f'endConnector="{cb}">{inner}</ssd:Connection>')
+    return (
+        f'<ssd:Connection startElement="{ea}" startConnector="{ca}" endElement="{eb}" '
+        f'endConnector="{cb}">{inner}</ssd:Connection>'
+    )
 
 
 def _ssp(path, entries, links=()):

@@ -2,6 +2,7 @@
 an 8-byte magic, the GUID zero-padded to 64 bytes, the length of the model's bytes (8), the
 CRC-32 (4) of all that follows it, the guard's state machine state when the state was taken
 (4), then the model's bytes (JSON). For the tests that craft states as anyone can."""
+
 import struct
 import zlib
 
@@ -20,5 +21,5 @@ def envelope(good, payload, saved_state=None):
     if saved_state is not None:
         header[84:88] = struct.pack("<i", saved_state)
     header[72:80] = struct.pack("<Q", len(payload))
-    header[80:84] = struct.pack("<I", zlib.crc32(bytes(header[84:88]) + payload) & 0xffffffff)
+    header[80:84] = struct.pack("<I", zlib.crc32(bytes(header[84:88]) + payload) & 0xFFFFFFFF)
     return bytes(header) + payload

@@ -6,6 +6,7 @@ prints JSON ``{"status": ..., "log": [[status, category, message], ...]}``.
 A process of its own because after fmi2Fatal pythonfmu 0.7.0's instance holds dangling Python
 pointers: no call, not even fmi2FreeInstance, may reach it again, so the process ends with
 os._exit once the answer is printed."""
+
 import argparse
 import json
 import os
@@ -13,8 +14,15 @@ import sys
 
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, free)
+from fmpy.fmi2 import (
+    FMU2Slave,
+    calloc,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    free,
+)
 from fmpy.fmi3 import FMU3Slave
 from state_envelope import envelope, payload  # run as a script, beside it
 
@@ -37,11 +45,17 @@ class As2:
 
     def __getattr__(self, name):
         fmu = self.fmu
-        return {"exitInitializationMode": fmu.exitInitializationMode, "setReal": fmu.setFloat64,
-                "getReal": fmu.getFloat64, "setInteger": fmu.setInt32,
-                "doStep": lambda t, h: fmu.doStep(t, h), "getFMUstate": fmu.getFMUState,
-                "setFMUstate": fmu.setFMUState, "serializeFMUstate": fmu.serializeFMUState,
-                "deSerializeFMUstate": fmu.deserializeFMUState}[name]
+        return {
+            "exitInitializationMode": fmu.exitInitializationMode,
+            "setReal": fmu.setFloat64,
+            "getReal": fmu.getFloat64,
+            "setInteger": fmu.setInt32,
+            "doStep": lambda t, h: fmu.doStep(t, h),
+            "getFMUstate": fmu.getFMUState,
+            "setFMUstate": fmu.setFMUState,
+            "serializeFMUstate": fmu.serializeFMUState,
+            "deSerializeFMUstate": fmu.deserializeFMUState,
+        }[name]
 
 
 def open_fmu(path, library=None, name="instance"):
@@ -63,8 +77,13 @@ def open_fmu(path, library=None, name="instance"):
         wrapped = As2(fmu)
         wrapped.vr = {v.name: v.valueReference for v in md.modelVariables}
         return wrapped
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
-                    instanceName=name, libraryPath=library and os.path.join(folder, library))
+    fmu = FMU2Slave(
+        guid=md.guid,
+        unzipDirectory=folder,
+        modelIdentifier=md.coSimulation.modelIdentifier,
+        instanceName=name,
+        libraryPath=library and os.path.join(folder, library),
+    )
 
     def logger(env, inst, status, category, message):
         LOG.append([status, (category or b"").decode(), (message or b"").decode()])
@@ -123,7 +142,7 @@ def probe_real_out_of_range(a, b):
 def probe_bad_experiment(a, b):
     fmu = a("Reactor")
     fmu.setupExperiment(tolerance=2.0, startTime=0.0)
-    fmu.enterInitializationMode()              # where FMI 3.0 passes the experiment
+    fmu.enterInitializationMode()  # where FMI 3.0 passes the experiment
 
 
 def probe_step_before_initialization(a, b):
@@ -143,7 +162,7 @@ def probe_another_fmus_serialized_state(a, b):
 def probe_truncated_state(a, b):
     reactor = init(a("Reactor"))
     data = serialized(reactor)
-    reactor.deSerializeFMUstate(data[:len(data) // 2])
+    reactor.deSerializeFMUstate(data[: len(data) // 2])
 
 
 def crafted(data, edit):
@@ -218,14 +237,14 @@ def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("probe")
     parser.add_argument("fmus", help="folder of the FMUs")
-    parser.add_argument("--library", help="the library inside the FMU to load, e.g. "
-                        "binaries/linux64/{id}.pythonfmu.so")
+    parser.add_argument("--library", help="the library inside the FMU to load, e.g. binaries/linux64/{id}.pythonfmu.so")
     args = parser.parse_args()
 
     def opener(instance):
         def open_named(name):
             lib = args.library.format(id=name) if args.library else None
             return open_fmu(os.path.join(args.fmus, f"{name}.fmu"), lib, instance)
+
         return open_named
 
     out = {"status": 0}
@@ -238,7 +257,7 @@ def main():
     out["log"] = LOG
     sys.stdout.write(json.dumps(out) + "\n")
     sys.stdout.flush()
-    os._exit(0)          # never touch an instance again after fmi2Fatal (see the docstring)
+    os._exit(0)  # never touch an instance again after fmi2Fatal (see the docstring)
 
 
 if __name__ == "__main__":

@@ -8,10 +8,11 @@ as a co-simulation of two FMUs, the test fixtures Integrator (x += h*u over a st
 it) and free (1e-9 of the run). Prints one line per run: accepted steps, rejected steps, the
 largest error over the rows, the steps accepted at min_step over the tolerance (pinned).
 
-    python tests/support/variable_step_defaults.py [FOLDER]   (default $CSTR_SHARED_DIR/fmus or ../shared/fmus beside the checkout)
+    python tests/support/variable_step_defaults.py [FOLDER]
+    (default: $CSTR_SHARED_DIR/fmus, or ../shared/fmus beside the checkout)
 """
+
 import csv
-import os
 import sys
 import tempfile
 import warnings
@@ -21,7 +22,7 @@ import numpy as np
 
 import cosim
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # tests/: conftest, support
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/: conftest, support
 
 TOLERANCES = (0.03, 1e-2, 3e-3, 1e-3, 1e-4)
 MODELS = {"Dahlquist": ("x",), "VanDerPol": ("x0", "x1"), "BouncingBall": ("h",)}
@@ -57,48 +58,70 @@ def loop_fmus(dest):
     """The fixture FMUs Integrator and Gain, built into ``dest`` (as tests/conftest.py builds them)."""
     from conftest import FIXTURES
     from cstr_cosim.fmu_build.build import FmuSpec, build_spec
-    return {name: build_spec(FmuSpec(name, f"cosim_fixture_{name.lower()}_slave.py",
-                                     f"cosim_fixture_{name.lower()}_lib", source_dir=FIXTURES,
-                                     equations=f"<p>test fixture {name}</p>"), dest)
-            for name in ("Integrator", "Gain")}
+
+    return {
+        name: build_spec(
+            FmuSpec(
+                name,
+                f"cosim_fixture_{name.lower()}_slave.py",
+                f"cosim_fixture_{name.lower()}_lib",
+                source_dir=FIXTURES,
+                equations=f"<p>test fixture {name}</p>",
+            ),
+            dest,
+        )
+        for name in ("Integrator", "Gain")
+    }
 
 
 def coupled(fmus):
     """Dahlquist x' = -x as a loop of two FMUs, against exp(-t)."""
     from cosim import Component, Connection, System
+
     for h in (0.1, 0.01):
-        system = System([Component("integrator", fmus["Integrator"], {"x0": 1.0}),
-                         Component("gain", fmus["Gain"], {"k": -1.0})],
-                        [Connection("integrator.x", "gain.u"), Connection("gain.y", "integrator.u")],
-                        stop_time=10.0, step_size=h)
+        system = System(
+            [Component("integrator", fmus["Integrator"], {"x0": 1.0}), Component("gain", fmus["Gain"], {"k": -1.0})],
+            [Connection("integrator.x", "gain.u"), Connection("gain.y", "integrator.u")],
+            stop_time=10.0,
+            step_size=h,
+        )
         fixed = cosim.simulate(system)
-        print(f"Integrator + Gain loop, h = {h}: fixed step {len(fixed.values) - 1} steps, error "
-              f"{np.max(np.abs(fixed['integrator.x'] - np.exp(-fixed['time']))):.3g}")
+        print(
+            f"Integrator + Gain loop, h = {h}: fixed step {len(fixed.values) - 1} steps, error "
+            f"{np.max(np.abs(fixed['integrator.x'] - np.exp(-fixed['time']))):.3g}"
+        )
         for tol in TOLERANCES:
             for lo in (h, None):
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", cosim.MinStepWarning)
                     res = cosim.simulate(system, algorithm=cosim.VariableStep(rtol=tol, atol=tol, min_step=lo))
                 err = np.max(np.abs(res["integrator.x"] - np.exp(-res["time"])))
-                print(f"  tol {tol:g}, min_step {res.settings['min_step']:.3g}: {res.stats['steps']} steps, "
-                      f"{res.stats['rejected']} rejected, error {err:.3g}, pinned "
-                      f"{res.stats.get('over_tolerance_at_min_step', 0)}")
+                print(
+                    f"  tol {tol:g}, min_step {res.settings['min_step']:.3g}: {res.stats['steps']} steps, "
+                    f"{res.stats['rejected']} rejected, error {err:.3g}, pinned "
+                    f"{res.stats.get('over_tolerance_at_min_step', 0)}"
+                )
 
 
 def main(argv):
     from support.host_venvs import shared_dir
+
     root = Path(argv[0]) if argv else shared_dir() / "fmus"
     for version in ("reference-fmi2", "reference-fmi3"):
         folder = root / version
         for model in MODELS:
             ref = reference(folder, model)
             fixed = cosim.simulate(folder / f"{model}.fmu")
-            print(f"{version} {model}: fixed step {len(fixed.values) - 1} steps, error "
-                  f"{error(fixed.values, model, ref):.3g}")
+            print(
+                f"{version} {model}: fixed step {len(fixed.values) - 1} steps, error "
+                f"{error(fixed.values, model, ref):.3g}"
+            )
             for tol in TOLERANCES:
                 res = measure(folder / f"{model}.fmu", model, tol)
-                print(f"  tol {tol:g}: {res.stats['steps']} steps, {res.stats['rejected']} rejected, "
-                      f"error {error(res.values, model, ref):.3g}")
+                print(
+                    f"  tol {tol:g}: {res.stats['steps']} steps, {res.stats['rejected']} rejected, "
+                    f"error {error(res.values, model, ref):.3g}"
+                )
     with tempfile.TemporaryDirectory() as dest:
         coupled(loop_fmus(Path(dest)))
     return 0

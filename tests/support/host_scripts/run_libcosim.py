@@ -8,6 +8,7 @@ step passed to libcosim). One row per communication point after the first step (
 inside its first step, so the values at the start time are not observable), values in repr.
 libcosim's own log (level WARNING and above) goes to stderr.
 """
+
 import sys
 
 from libcosimpy.CosimExecution import CosimExecution

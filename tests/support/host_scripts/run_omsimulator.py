@@ -12,6 +12,7 @@ OMSimulator's own log goes to stdout and stderr; the fixed step OMSimulator's AP
 the SSP is printed as ``fixed step: ...`` (from its recorded API calls). Leading ``--OPTION=VALUE``
 arguments are OMSimulator's own command-line options (``oms_setCommandLineOption``), set first.
 """
+
 import re
 import sys
 from pathlib import Path
