@@ -510,6 +510,13 @@ def build_parser():
     def command(name, help, description):
         return sub.add_parser(name, help=help, description=description, parents=[common, archives])
 
+    _add_simulate_command(command)
+    _add_check_commands(command)
+    return parser
+
+
+def _add_simulate_command(command):
+    """The simulate command (``command``: adds a subcommand, returns its parser)."""
     p = command(
         "simulate",
         "co-simulate a system and print its status (CSV with --output-file)",
@@ -542,6 +549,13 @@ def build_parser():
     from .schedule import METHODS
 
     p.add_argument("--method", default="gauss-seidel", choices=METHODS)
+    _simulate_io_options(p)
+    p.set_defaults(func=cmd_simulate)
+
+
+def _simulate_io_options(p):
+    """The simulate command's options after its experiment's: start values, what to record and
+    write, the variable step, the input signals."""
     p.add_argument(
         "--start-values",
         nargs="+",
@@ -565,9 +579,6 @@ def build_parser():
         metavar="F.csv",
         help="input signals (fmpy's CSV: a header with time and comp.var names)",
     )
-    p.set_defaults(func=cmd_simulate)
-    _add_check_commands(command)
-    return parser
 
 
 def _variable_step_options(p):

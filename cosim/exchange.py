@@ -315,52 +315,53 @@ class Exchange:
         rc = self.resolved.components[comp]
         transforms = self.resolved.transforms
         plain = [(i, s) for i, s in inputs if rc.row_type(i) in ZERO_COPY and (comp, i) not in transforms]
-        ops = []
-        if plain:
-            vrs = vr_array([rc.variables[i].valueReference for i, _ in plain])
-            idx = [self.slots[src] for _, src in plain]
-            names = ", ".join(i for i, _ in plain)
-            if idx == list(range(idx[0], idx[0] + len(idx))):  # zero copy: a contiguous run
-                ops.append(RealCall(inst.set_real, inst.handle, vrs, len(plain), idx[0] * DOUBLE, inst, names, True))
-            else:
-                stage = real_array([0.0] * len(plain))
-                ops.append(
-                    CopySet(
-                        stage,
-                        tuple((k, i * DOUBLE) for k, i in enumerate(idx)),
-                        RealCall(inst.set_real, inst.handle, vrs, len(plain), 0, inst, names, True),
-                    )
-                )
+        ops = [self._plain_set(inst, rc, plain)] if plain else []
         for i, src in inputs:
-            if (i, src) in plain:
-                continue
-            var = rc.variables[i]
-            op = transforms.get((comp, i))
-            label = f"{src[0]}.{src[1]} -> {comp}.{i}"
-            slot = self.slots[src]
-            typ = rc.row_type(i)
-            if typ == "String":
-                ops.append(StringSet(inst, var, slot, self.strings, label))
-                continue
-            if typ == "Real":
-                fn, ctype, function = inst.set_real, ctypes.c_double, inst.SET_REAL
-            else:
-                fn, ctype, function = inst.typed_raw(typ, "set")
-            ops.append(
-                TypedSet(
-                    fn,
-                    inst.handle,
-                    vr_array([var.valueReference]),
-                    ctype(),
-                    slot * DOUBLE,
-                    op,
-                    inst,
-                    label,
-                    typ,
-                    function,
-                )
-            )
+            if (i, src) not in plain:
+                ops.append(self._one_set(inst, rc, comp, i, src, transforms.get((comp, i))))
         return ops
+
+    def _plain_set(self, inst, rc, plain):
+        """The op setting the plain Real inputs ``plain`` (``(input, source)`` pairs) in one
+        call: straight from the row when their sources are contiguous in it, else through a
+        staging array."""
+        vrs = vr_array([rc.variables[i].valueReference for i, _ in plain])
+        idx = [self.slots[src] for _, src in plain]
+        names = ", ".join(i for i, _ in plain)
+        if idx == list(range(idx[0], idx[0] + len(idx))):  # zero copy: a contiguous run
+            return RealCall(inst.set_real, inst.handle, vrs, len(plain), idx[0] * DOUBLE, inst, names, True)
+        stage = real_array([0.0] * len(plain))
+        return CopySet(
+            stage,
+            tuple((k, i * DOUBLE) for k, i in enumerate(idx)),
+            RealCall(inst.set_real, inst.handle, vrs, len(plain), 0, inst, names, True),
+        )
+
+    def _one_set(self, inst, rc, comp, i, src, op):
+        """The op setting input ``i`` of ``comp`` from ``src`` alone (a String, a non-Real, or
+        through the connection's transformation ``op``)."""
+        var = rc.variables[i]
+        label = f"{src[0]}.{src[1]} -> {comp}.{i}"
+        slot = self.slots[src]
+        typ = rc.row_type(i)
+        if typ == "String":
+            return StringSet(inst, var, slot, self.strings, label)
+        if typ == "Real":
+            fn, ctype, function = inst.set_real, ctypes.c_double, inst.SET_REAL
+        else:
+            fn, ctype, function = inst.typed_raw(typ, "set")
+        return TypedSet(
+            fn,
+            inst.handle,
+            vr_array([var.valueReference]),
+            ctype(),
+            slot * DOUBLE,
+            op,
+            inst,
+            label,
+            typ,
+            function,
+        )
 
     def _loop(self, op):
         """A loop of direct feedthrough, solved by Gauss-Seidel fixed-point sweeps: each

@@ -219,43 +219,15 @@ def simulate(system, run, algorithm, *, output_file=None, progress=None):
     ``output_interval``), each holding the same connector values. The algorithm's settings
     (method, tolerances, loops) and the finiteness check concern FMUs: there is nothing here
     they apply to."""
-    where = f"system {system.name!r}"
-    if system.source is not None:
-        where = f"{Path(system.source).name}: {where}"
-    connectors = getattr(system, "system_connectors", None)
-    if connectors is None or not any(n.startswith(ROOT + ".") for n in connectors.kinds):
-        raise SystemDescriptionError(
-            where,
-            "has no components and no connectors of its own: nothing to simulate",
-            "components (FMUs), or system connectors with values",
-        )
-    if algorithm.variable_step:
-        raise SystemDescriptionError(
-            "variable_step",
-            "a system without components has nothing to step and no error to control",
-            "variable_step=False",
-        )
+    connectors = _check_simulable(system, algorithm)
     t0, t1, h = _experiment(system, run.start_time, run.stop_time, run.step_size)
     every = _output_every(run.output_interval, h)
     wall = _time.perf_counter()
-    rows = values(connectors, system.name, run.parameters)
+    rows = _recorded_values(connectors, system.name, run)
     names = [n for n, _, _ in rows]
-    for r in run.record:
-        if r not in names:
-            raise SystemDescriptionError(
-                f"recorded variable {r!r}", "is no connector of the top system", "connectors: " + ", ".join(names)
-            )
     n = grid_steps(t0, t1, h)
     _check_budget(n, every, len(names), h, t0, t1, run.max_memory)
-    grid = time_grid(t0, t1, h)
-    time = np.array([t for k, t in enumerate(grid) if k % every == 0 or k == n])
-    data = (
-        np.array([[v if t != "String" else 0.0 for _, t, v in rows]] * len(time), dtype=float)
-        if rows
-        else np.empty((len(time), 0))
-    )
-    strings = {name: [v] * len(time) for name, t, v in rows if t == "String"}
-    out = structured(time, names, data, [t for _, t, _ in rows], strings)
+    out = _constant_table(rows, names, time_grid(t0, t1, h), every, n)
     stats = {"steps": n, "rejected": 0, "do_step_calls": 0, "wall_time": _time.perf_counter() - wall}
     settings = {
         "start_time": t0,
@@ -277,6 +249,54 @@ def simulate(system, run, algorithm, *, output_file=None, progress=None):
     if output_file is not None:
         write_csv(output_file, result.values)
     return result
+
+
+def _check_simulable(system, algorithm):
+    """The system's connectors, when it has connectors of its own and ``algorithm`` is no
+    variable step; else the :class:`SystemDescriptionError` saying so."""
+    where = f"system {system.name!r}"
+    if system.source is not None:
+        where = f"{Path(system.source).name}: {where}"
+    connectors = getattr(system, "system_connectors", None)
+    if connectors is None or not any(n.startswith(ROOT + ".") for n in connectors.kinds):
+        raise SystemDescriptionError(
+            where,
+            "has no components and no connectors of its own: nothing to simulate",
+            "components (FMUs), or system connectors with values",
+        )
+    if algorithm.variable_step:
+        raise SystemDescriptionError(
+            "variable_step",
+            "a system without components has nothing to step and no error to control",
+            "variable_step=False",
+        )
+    return connectors
+
+
+def _recorded_values(connectors, system_name, run):
+    """The connectors' ``(name, type, value)`` rows (see :func:`values`), every name in
+    ``run.record`` among them."""
+    rows = values(connectors, system_name, run.parameters)
+    names = [n for n, _, _ in rows]
+    for r in run.record:
+        if r not in names:
+            raise SystemDescriptionError(
+                f"recorded variable {r!r}", "is no connector of the top system", "connectors: " + ", ".join(names)
+            )
+    return rows
+
+
+def _constant_table(rows, names, grid, every, n):
+    """The result's structured array: the rows' values at every ``every``-th point of ``grid``
+    (and its last, the ``n``-th)."""
+    time = np.array([t for k, t in enumerate(grid) if k % every == 0 or k == n])
+    data = (
+        np.array([[v if t != "String" else 0.0 for _, t, v in rows]] * len(time), dtype=float)
+        if rows
+        else np.empty((len(time), 0))
+    )
+    strings = {name: [v] * len(time) for name, t, v in rows if t == "String"}
+    return structured(time, names, data, [t for _, t, _ in rows], strings)
 
 
 def _experiment(system, start_time, stop_time, step_size):

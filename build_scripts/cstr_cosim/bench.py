@@ -203,24 +203,9 @@ def variable_step_economy(fmu_dir, fixed_steps=(10000, 20000, 40000, 80000)):
     form (w1, w2), the fixed runs' errors, and the fixed steps for the same error, interpolated
     in log-log between the two fixed runs that bracket it (the error is first order in h).
     Returns a dict; ``ratio`` is variable steps over the fixed steps for equal error."""
-    import math
-    import numpy as np
-    from cstr_sfl import references as R
-
     case, system, params = _case2(fmu_dir)
     exp = case.experiment
     t1 = exp["stop_time"]
-
-    def error(res):
-        cf = R.closed_form(
-            case.plant_parameters(),
-            case.controller_parameters(),
-            tuple(case.plant["w0"]),
-            res["time"],
-            case.reference_trajectory(),
-        )
-        return float(max(np.max(np.abs(res["reactor.w1"] - cf.w1)), np.max(np.abs(res["reactor.w2"] - cf.w2))))
-
     with warnings.catch_warnings():
         # the defaults' min_step is the fixed step, which case 2 reaches over the tolerance
         # (said by a MinStepWarning); the bench reports the error itself, against the closed form
@@ -228,22 +213,14 @@ def variable_step_economy(fmu_dir, fixed_steps=(10000, 20000, 40000, 80000)):
         var = cosim.simulate(
             system, run=cosim.RunSettings(parameters=params, stop_time=t1), algorithm=case2_variable_step(system)
         )
-    e_var = error(var)
+    e_var = _closed_form_error(case, var)
     fixed = []
     for n in fixed_steps:
         res = cosim.simulate(system, parameters=params, stop_time=t1, step_size=t1 / n)
-        fixed.append((n, error(res)))
+        fixed.append((n, _closed_form_error(case, res)))
         if fixed[-1][1] <= e_var:
             break
-    equal = None
-    for (n0, e0), (n1, e1) in zip(fixed, fixed[1:]):
-        if e1 <= e_var <= e0:
-            slope = (math.log(e1) - math.log(e0)) / (math.log(n1) - math.log(n0))
-            equal = n0 * math.exp((math.log(e_var) - math.log(e0)) / slope)
-    if equal is None and fixed[0][1] <= e_var:
-        equal = fixed[0][0] * fixed[0][1] / e_var  # first order below the coarsest run
-    if equal is None:
-        equal = fixed[-1][0] * fixed[-1][1] / e_var  # first order beyond the finest run
+    equal = _equal_error_steps(fixed, e_var)
     return {
         "variable_steps": var.stats["steps"],
         "variable_rejected": var.stats["rejected"],
@@ -255,6 +232,39 @@ def variable_step_economy(fmu_dir, fixed_steps=(10000, 20000, 40000, 80000)):
         # each accepted step is one step H and two of H/2 (step doubling): per component
         "do_step_calls_ratio": var.stats["do_step_calls"] / len(system.components) / equal,
     }
+
+
+def _closed_form_error(case, res):
+    """The largest error of the result ``res`` of ``case`` in w1 and w2 against the closed form."""
+    import numpy as np
+    from cstr_sfl import references as R
+
+    cf = R.closed_form(
+        case.plant_parameters(),
+        case.controller_parameters(),
+        tuple(case.plant["w0"]),
+        res["time"],
+        case.reference_trajectory(),
+    )
+    return float(max(np.max(np.abs(res["reactor.w1"] - cf.w1)), np.max(np.abs(res["reactor.w2"] - cf.w2))))
+
+
+def _equal_error_steps(fixed, e_var):
+    """The fixed steps whose error would be ``e_var``, from the fixed runs ``fixed`` (``(steps,
+    error)``, coarsest first): interpolated in log-log between the two that bracket it, else
+    first order from the nearest end."""
+    import math
+
+    equal = None
+    for (n0, e0), (n1, e1) in zip(fixed, fixed[1:]):
+        if e1 <= e_var <= e0:
+            slope = (math.log(e1) - math.log(e0)) / (math.log(n1) - math.log(n0))
+            equal = n0 * math.exp((math.log(e_var) - math.log(e0)) / slope)
+    if equal is None and fixed[0][1] <= e_var:
+        equal = fixed[0][0] * fixed[0][1] / e_var  # first order below the coarsest run
+    if equal is None:
+        equal = fixed[-1][0] * fixed[-1][1] / e_var  # first order beyond the finest run
+    return equal
 
 
 def master_step_cost(fmu_dir):
@@ -589,10 +599,14 @@ def _loops_and_sweeps(artifacts, fmu_dir, sweep_runs, repeats, log):
 
 def _bench_doc(m):
     """The figures of the measurements ``m``: medians and their ratios, then the raw values."""
+    return {**_master_figures(m), **_scaling_figures(m), "raw": _raw_figures(m)}
+
+
+def _master_figures(m):
+    """The master's cost: per step, against the floor and simulate_ssp, loading, sweeps, run."""
     med = statistics.median
     rate1, rate2 = med(m["rates1"]), med(m["rates2"])
-    (alone, pair), economy, run_all = m["ceiling"], m["economy"], m["run_all"]
-    inst8, inst128, c_host, in_proc = m["inst8"], m["inst128"], m["c_host"], m["in_proc"]
+    run_all = m["run_all"]
     return {
         "master_step_s": med(m["master"]),
         "floor_step_s": med(m["floor"]),
@@ -609,6 +623,15 @@ def _bench_doc(m):
         "cosim_only_s": med(c for _, c, _ in run_all),
         "run_all_over_cosim": med(r / c for r, c, _ in run_all),
         "run_all_steps": run_all[0][2],
+    }
+
+
+def _scaling_figures(m):
+    """Memory, the ring, many instances, two processes, the variable step, the C host."""
+    med = statistics.median
+    (alone, pair), economy = m["ceiling"], m["economy"]
+    inst8, inst128, c_host, in_proc = m["inst8"], m["inst128"], m["c_host"], m["in_proc"]
+    return {
         "memory": m["memory"],
         "memory_over_budget": max(v["ratio"] for v in m["memory"].values()),
         "ring_8_sweeps_per_step": m["ring"][0],
@@ -626,18 +649,23 @@ def _bench_doc(m):
         "c_host_step_s": med(c_host) if c_host else None,
         "in_process_step_s": med(in_proc) if in_proc else None,
         "c_host_over_in_process": med(c_host) / med(in_proc) if c_host else None,
-        "raw": {
-            "c_host_step_s": c_host,
-            "in_process_step_s": in_proc,
-            "master_step_s": m["master"],
-            "floor_step_s": m["floor"],
-            "master_simulate_s": m["whole"],
-            "simulate_ssp_s": m["ssp_fmpy"],
-            "master_on_ssp_s": m["ssp_ours"],
-            "fmu_load_s": m["loads"],
-            "sweep_runs_per_s_1_worker": m["rates1"],
-            "sweep_runs_per_s_2_workers": m["rates2"],
-        },
+    }
+
+
+def _raw_figures(m):
+    """The raw values behind the medians."""
+    c_host, in_proc = m["c_host"], m["in_proc"]
+    return {
+        "c_host_step_s": c_host,
+        "in_process_step_s": in_proc,
+        "master_step_s": m["master"],
+        "floor_step_s": m["floor"],
+        "master_simulate_s": m["whole"],
+        "simulate_ssp_s": m["ssp_fmpy"],
+        "master_on_ssp_s": m["ssp_ours"],
+        "fmu_load_s": m["loads"],
+        "sweep_runs_per_s_1_worker": m["rates1"],
+        "sweep_runs_per_s_2_workers": m["rates2"],
     }
 
 

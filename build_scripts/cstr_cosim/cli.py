@@ -469,6 +469,12 @@ def _run_commands(command):
 
 def _sweep_commands(command):
     """sweep, all."""
+    _sweep_command(command)
+    _all_command(command)
+
+
+def _sweep_command(command):
+    """sweep: the study, the workers, the cluster, resuming."""
     p = command(
         "sweep",
         cmd_sweep,
@@ -488,6 +494,18 @@ def _sweep_commands(command):
         default=None,
         help="local worker processes (default: one per core; 0: run serially here)",
     )
+    _cluster_options(p)
+    p.add_argument(
+        "--no-resume",
+        action="store_true",
+        help="run every run, ignoring the rows of an interrupted sweep of the same "
+        "settings in ARTIFACTS/studies/<study>/results.partial.csv (by default a "
+        "rerun keeps them and runs the rest; other settings: the file is replaced)",
+    )
+
+
+def _cluster_options(p):
+    """sweep's options of an existing Dask cluster: its address, the time to reach it, TLS."""
     p.add_argument(
         "--scheduler",
         default=None,
@@ -512,13 +530,10 @@ def _sweep_commands(command):
     p.add_argument(
         "--tls-key", default=None, metavar="PEM", help="client key for --scheduler (when not inside --tls-cert)"
     )
-    p.add_argument(
-        "--no-resume",
-        action="store_true",
-        help="run every run, ignoring the rows of an interrupted sweep of the same "
-        "settings in ARTIFACTS/studies/<study>/results.partial.csv (by default a "
-        "rerun keeps them and runs the rest; other settings: the file is replaced)",
-    )
+
+
+def _all_command(command):
+    """all: every shipped study, then every case."""
     p = command(
         "all",
         cmd_all,

@@ -221,6 +221,26 @@ def _finish_figures(work, drawn, here=False):
 
 def _run_case(case, fmu_dir, outputs, progress, references):
     check_case_fmus(case, fmu_dir)
+    runs, traces, refs, all_metrics = _run_variants(case, fmu_dir, outputs, progress, references)
+    extra, paper = _paper_law(case, runs, references)
+    doc = _case_doc(case, fmu_dir, runs, all_metrics, paper)
+    labels = {n: (case.run_label(n)) for n in traces}
+    title = f"{case.name}: {case.description}"
+    args = (
+        outputs.path("figures", "x").parent,
+        case.name,
+        title,
+        {labels[n]: _plain_trace(t) for n, t in traces.items()},
+        dict(_plain_trace(refs["main"]), **setpoints(case, refs["main"]["time"])),
+        {k: _plain_trace(v) for k, v in extra.items()},
+    )
+    atomic_write_text(outputs.path("results", f"{case.name}.json"), json.dumps(doc, indent=2, default=float) + "\n")
+    return doc, args
+
+
+def _run_variants(case, fmu_dir, outputs, progress, references):
+    """Co-simulate the case's runs (main and its variants), each written to its CSV: the
+    ``(runs, traces, refs, metrics)`` dicts by run name."""
     runs, traces, refs, all_metrics = {}, {}, {}, {}
     for name, (plant, controller) in case.runs().items():
         out = outputs.path("results", f"{case.name}.csv" if name == "main" else f"{case.name}__{name}.csv")
@@ -235,6 +255,12 @@ def _run_case(case, fmu_dir, outputs, progress, references):
             references=references.get(name),
         )
         runs[name], traces[name], refs[name], all_metrics[name] = res, trace, ref, metrics
+    return runs, traces, refs, all_metrics
+
+
+def _paper_law(case, runs, references):
+    """With ``compare_paper_law``: the paper's printed law's trace (as the figures' extra) and its
+    metrics; else ``({}, None)``."""
     extra = {}
     paper = None
     if case.compare_paper_law:
@@ -251,7 +277,12 @@ def _run_case(case, fmu_dir, outputs, progress, references):
             start=case.step_time(),
             targets=case.targets(),
         )
-    doc = {
+    return extra, paper
+
+
+def _case_doc(case, fmu_dir, runs, all_metrics, paper):
+    """The case's JSON document: its settings, the runs' metrics, the claims, the versions."""
+    return {
         "case": case.name,
         "description": case.description,
         "source": "shipped" if case.shipped else str(Path(case.path).resolve()),
@@ -272,18 +303,6 @@ def _run_case(case, fmu_dir, outputs, progress, references):
         "stats": {k: v for k, v in runs["main"].stats.items() if k != "wall_time"},
         "versions": versions(),
     }
-    labels = {n: (case.run_label(n)) for n in traces}
-    title = f"{case.name}: {case.description}"
-    args = (
-        outputs.path("figures", "x").parent,
-        case.name,
-        title,
-        {labels[n]: _plain_trace(t) for n, t in traces.items()},
-        dict(_plain_trace(refs["main"]), **setpoints(case, refs["main"]["time"])),
-        {k: _plain_trace(v) for k, v in extra.items()},
-    )
-    atomic_write_text(outputs.path("results", f"{case.name}.json"), json.dumps(doc, indent=2, default=float) + "\n")
-    return doc, args
 
 
 def _plain_trace(trace):

@@ -292,24 +292,42 @@ def lines(study, rows, fig, out_dir):
     allv = defaultdict(list)
     any_failed = any_unset = False
     for gi, (g, rs) in enumerate(L.grouped(rows, group).items()):
-        color = colors[gi % len(colors)]
-        glabel = L.group(group, g)
-        by_x = defaultdict(list)
-        for r in _ok(rs):
-            by_x[r.get(x)].append(r)
-        xs = sorted((v for v in by_x if np.isfinite(xa(v))), key=xa)
-        failed_x = sorted({r.get(x) for r in rs if r.get("status") != RowStatus.OK}, key=L.sort_key)
-        fpos = [xa(v) for v in failed_x if np.isfinite(xa(v))]
-        any_failed |= bool(failed_x)
-        gsum = {
-            "label": glabel,
-            "failed": len([r for r in rs if r.get("status") != RowStatus.OK]),
-            "failed_x": [L.fmt(v) for v in failed_x],
-        }
-        for ax, y in zip(axes[:, 0], ys):
-            gsum[y] = _lines_panel(ax, y, (xa, xs, by_x), (color, glabel, group), fpos, allv)
-            any_unset |= "no_value_x" in gsum[y]
+        gsum, failed, unset = _lines_group(axes, ys, rs, (xa, group, L.group(group, g)), colors[gi % len(colors)], allv)
+        any_failed |= failed
+        any_unset |= unset
         summary["groups"][L.fmt(g)] = gsum
+    _lines_axes(axes, ys, xa, allv, any_failed, any_unset)
+    _bottom_legend(f, axes[0, 0], title=L.legend_title(group))
+    save_png(f, Path(out_dir) / fig["file"])
+    return summary
+
+
+def _lines_group(axes, ys, rs, keys, color, allv):
+    """One group's runs ``rs`` in every panel (``keys``: the x axis, the group key, its label):
+    ``(its summary, whether a run failed, whether a run has no value of a y)``."""
+    xa, group, glabel = keys
+    x = xa.key
+    by_x = defaultdict(list)
+    for r in _ok(rs):
+        by_x[r.get(x)].append(r)
+    xs = sorted((v for v in by_x if np.isfinite(xa(v))), key=xa)
+    failed_x = sorted({r.get(x) for r in rs if r.get("status") != RowStatus.OK}, key=L.sort_key)
+    fpos = [xa(v) for v in failed_x if np.isfinite(xa(v))]
+    any_unset = False
+    gsum = {
+        "label": glabel,
+        "failed": len([r for r in rs if r.get("status") != RowStatus.OK]),
+        "failed_x": [L.fmt(v) for v in failed_x],
+    }
+    for ax, y in zip(axes[:, 0], ys):
+        gsum[y] = _lines_panel(ax, y, (xa, xs, by_x), (color, glabel, group), fpos, allv)
+        any_unset |= "no_value_x" in gsum[y]
+    return gsum, bool(failed_x), any_unset
+
+
+def _lines_axes(axes, ys, xa, allv, any_failed, any_unset):
+    """The panels' scales, labels and grids (``allv``: each y's drawn means), and the note on
+    the markers of failed runs and runs without a value."""
     for ax, y in zip(axes[:, 0], ys):
         _apply_scale(ax, "y", scale_for(allv[y]))
         ax.set_ylabel(textwrap.fill(L.axis_label(y), 34), fontsize=8.5)
@@ -325,9 +343,6 @@ def lines(study, rows, fig, out_dir):
             if on
         )
         axes[0, 0].text(0.0, 1.02, note, fontsize=7, transform=axes[0, 0].transAxes, va="bottom")
-    _bottom_legend(f, axes[0, 0], title=L.legend_title(group))
-    save_png(f, Path(out_dir) / fig["file"])
-    return summary
 
 
 def _lines_panel(ax, y, points, style, fpos, allv):
@@ -446,20 +461,7 @@ def _loglog_group(ax, rs, keys, glabel, fit_below):
     x, y, group = keys
     drawn = False
     rs = sorted(rs, key=lambda r: L.sort_key(r.get(x)))
-    good = [
-        r
-        for r in rs
-        if _stable(r) and L.as_float(r.get(x)) > 0 and L.as_float(r.get(y)) > 0 and np.isfinite(L.as_float(r.get(y)))
-    ]
-    unstable = [
-        r
-        for r in rs
-        if r.get("status") == RowStatus.OK
-        and not r.get("stable")
-        and L.as_float(r.get(x)) > 0
-        and 0 < L.as_float(r.get(y)) < math.inf
-    ]
-    failed = [r for r in rs if r.get("status") != RowStatus.OK]
+    good, unstable, failed = _loglog_sets(rs, x, y)
     (line,) = ax.plot([L.as_float(r[x]) for r in good], [L.as_float(r[y]) for r in good], "o-", ms=4, label=glabel)
     drawn |= bool(good)
     if unstable:
@@ -475,25 +477,9 @@ def _loglog_group(ax, rs, keys, glabel, fit_below):
         drawn = True
     fx = [L.as_float(r.get(x)) for r in failed if L.as_float(r.get(x)) > 0 and np.isfinite(L.as_float(r.get(x)))]
     _mark_failed(ax, fx, line.get_color(), _failed_label(group, glabel))
-    fit = defaultdict(list)
-    for r in good:
-        if L.as_float(r[x]) <= fit_below:
-            fit[L.as_float(r[x])].append(L.as_float(r[y]))
-    order = None
-    if len(fit) >= 2:  # a slope needs two distinct x
-        xs = sorted(fit)
-        order = _slope([math.log(v) for v in xs], [math.log(_mean(fit[v])) for v in xs])
-    first_bad = next((r.get(x) for r in rs if not _stable(r)), None)
-    last_good = max(
-        (
-            r[x]
-            for r in rs
-            if _stable(r) and L.is_number(r.get(x)) and (first_bad is None or L.as_float(r[x]) < L.as_float(first_bad))
-        ),
-        default=None,
-    )
+    first_bad, last_good = _stability_edge(rs, x)
     return {
-        "order": order,
+        "order": _fitted_order(good, x, y, fit_below),
         "fit_below": fit_below,
         "largest_stable": last_good,
         "first_unstable": first_bad,
@@ -503,6 +489,55 @@ def _loglog_group(ax, rs, keys, glabel, fit_below):
         "unstable": len(unstable),
         "failed_x": [L.fmt(r.get(x)) for r in failed],
     }, drawn
+
+
+def _loglog_sets(rs, x, y):
+    """``(stable, unstable, failed)`` runs of ``rs``: the stable and unstable ones with a
+    positive x and a positive finite y."""
+    good = [
+        r
+        for r in rs
+        if _stable(r) and L.as_float(r.get(x)) > 0 and L.as_float(r.get(y)) > 0 and np.isfinite(L.as_float(r.get(y)))
+    ]
+    unstable = [
+        r
+        for r in rs
+        if r.get("status") == RowStatus.OK
+        and not r.get("stable")
+        and L.as_float(r.get(x)) > 0
+        and 0 < L.as_float(r.get(y)) < math.inf
+    ]
+    failed = [r for r in rs if r.get("status") != RowStatus.OK]
+    return good, unstable, failed
+
+
+def _fitted_order(good, x, y, fit_below):
+    """The slope of log(mean y) over log x of the runs ``good`` with x up to ``fit_below``;
+    ``None`` with fewer than two distinct x."""
+    fit = defaultdict(list)
+    for r in good:
+        if L.as_float(r[x]) <= fit_below:
+            fit[L.as_float(r[x])].append(L.as_float(r[y]))
+    order = None
+    if len(fit) >= 2:  # a slope needs two distinct x
+        xs = sorted(fit)
+        order = _slope([math.log(v) for v in xs], [math.log(_mean(fit[v])) for v in xs])
+    return order
+
+
+def _stability_edge(rs, x):
+    """``(the x of the first run of rs that is not stable, the largest x of a stable run below
+    it)``, each ``None`` when there is none; ``rs`` sorted by x."""
+    first_bad = next((r.get(x) for r in rs if not _stable(r)), None)
+    last_good = max(
+        (
+            r[x]
+            for r in rs
+            if _stable(r) and L.is_number(r.get(x)) and (first_bad is None or L.as_float(r[x]) < L.as_float(first_bad))
+        ),
+        default=None,
+    )
+    return first_bad, last_good
 
 
 def draw(study, rows, fig, out_dir):

@@ -287,5 +287,5 @@ def test_the_checker_counts_lines_and_complexity():
     assert (length(f), complexity(f)) == (24, 11)  # 25 lines, the one-line docstring left out
     names = dict(functions("cosim"))
     assert "cosim.exchange.Exchange._loop.loop" in names and "cosim.ssp.load_system" in names
-    simulate = names["cosim.master.simulate"]  # 15 lines of code under 85 of docstring
-    assert simulate.end_lineno - simulate.lineno + 1 > 90 and length(simulate) < 20
+    simulate = names["cosim.master.simulate"]  # 22 lines of code (9 of them its signature) and 82 of docstring
+    assert simulate.end_lineno - simulate.lineno + 1 > 90 and length(simulate) < 30
