@@ -307,6 +307,8 @@ def _raise_interrupt(signum, frame):
     A KeyboardInterrupt the interpreter swallowed (see :func:`_unraisable`) is raised again."""
     if _lost["again"]:
         _lost["again"] = False
+        if _said["interrupted"]:  # the command has stopped meanwhile (another KeyboardInterrupt)
+            return
         raise KeyboardInterrupt
     if _abort["acted"]:
         abort()
@@ -327,13 +329,24 @@ def _unraisable(unraisable):
     if isinstance(unraisable.exc_value, KeyboardInterrupt) and _received and _abort["acted"]:
         import _thread
 
+        if _said["interrupted"]:  # the command has stopped already: nothing to deliver
+            return
         _lost["again"] = True
         try:
-            _thread.start_new_thread(_thread.interrupt_main, (_received[-1],))
+            _thread.start_new_thread(_redeliver, (_received[-1],))
         except RuntimeError:  # pragma: no cover - no new threads (shutdown)
             pass
         return
     (_lost["hook"] or sys.__unraisablehook__)(unraisable)
+
+
+def _redeliver(signum):
+    """(In a new thread) the lost KeyboardInterrupt's signal tripped again, unless the command
+    has stopped meanwhile."""
+    import _thread
+
+    if _lost["again"] and not _said["interrupted"]:
+        _thread.interrupt_main(signum)
 
 
 def exit_silently_on_interrupt(line=None):
