@@ -156,7 +156,8 @@ class Instance:
     """
 
     version: str | None = None
-    slave_class: type | None = None  # fmpy's FMU2Slave or FMU3Slave
+    slave_class: type | None = None  # fmpy's FMU2Slave or FMU3Slave (FMU2Model, FMU3Model: ME)
+    interface = "coSimulation"  # the model description's interface element ("modelExchange": ME)
     GET_REAL: str | None = None  # the names of the raw Real functions, for errors
     SET_REAL: str | None = None
 
@@ -184,7 +185,7 @@ class Instance:
                 self.fmu = self.slave_class(
                     guid=self.md.guid,
                     unzipDirectory=self.unzip_dir,
-                    modelIdentifier=self.md.coSimulation.modelIdentifier,
+                    modelIdentifier=getattr(self.md, self.interface).modelIdentifier,
                     instanceName=rc.name,
                 )
             except Exception as exc:  # fmpy raises plain exceptions when the library fails

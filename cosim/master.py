@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 
-from . import console, no_fmu
+from . import console, model_exchange, no_fmu
 from .errors import CosimError, SystemDescriptionError, Terminated
 from .results import Result, check_csv_names, write_csv
 from .settings import FixedStep, RunSettings, VariableStep, check_run
@@ -112,6 +112,13 @@ def simulate(
     KeyboardInterrupt
         Ctrl-C, acted on at the next communication point; ``exc.result`` as for CosimError.
     """
+    fmi_type = keywords.pop("fmi_type", None)
+    if _is_fmu(system) and model_exchange.wants_model_exchange(Path(system), fmi_type):
+        return _simulate_me(Path(system), run, algorithm, output_file, progress, keywords)
+    if fmi_type == "ModelExchange":
+        raise SystemDescriptionError("fmi_type", "Model Exchange components in a system", model_exchange.NOT_YET)
+    if fmi_type not in (None, "CoSimulation"):
+        model_exchange.wants_model_exchange(None, fmi_type)  # refuses it by name
     run, algorithm = check_run(run=run, algorithm=algorithm, output_file=output_file, progress=progress, **keywords)
     system, owned = as_system(system)
     try:
@@ -125,6 +132,22 @@ def simulate(
     finally:
         if owned:
             system.close()
+
+
+def _is_fmu(system):
+    return isinstance(system, (str, Path)) and str(system).lower().endswith(".fmu")
+
+
+def _simulate_me(path, run, algorithm, output_file, progress, keywords):
+    """A single FMU as Model Exchange (:mod:`cosim.model_exchange`): ``rtol``/``atol`` are the ME
+    solver's (defaults ``ME_RTOL`` 1e-8, ``ME_ATOL`` 1e-10)."""
+    tolerances = {k: keywords.pop(k) for k in ("rtol", "atol") if k in keywords}
+    defaults = {"rtol": model_exchange.ME_RTOL, "atol": model_exchange.ME_ATOL}
+    for k, v in tolerances.items():
+        if not (isinstance(v, (int, float)) and 0 < v < 1):
+            raise SystemDescriptionError(k, f"{v!r} is not a tolerance in (0, 1)")
+    run, algorithm = check_run(run=run, algorithm=algorithm, output_file=output_file, progress=progress, **keywords)
+    return model_exchange.simulate_me(path, run, algorithm, output_file=output_file, **{**defaults, **tolerances})
 
 
 def incomplete_path(output_file):
