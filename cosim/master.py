@@ -113,8 +113,9 @@ def simulate(
         Ctrl-C, acted on at the next communication point; ``exc.result`` as for CosimError.
     """
     fmi_type = keywords.pop("fmi_type", None)
-    if _is_fmu(system) and model_exchange.wants_model_exchange(Path(system), fmi_type):
-        return _simulate_me(Path(system), run, algorithm, output_file, progress, keywords)
+    if isinstance(system, (str, Path)) and _is_fmu(system):
+        if model_exchange.wants_model_exchange(Path(system), fmi_type):
+            return _simulate_me(Path(system), run, algorithm, output_file, progress, keywords)
     if fmi_type == "ModelExchange":
         raise SystemDescriptionError("fmi_type", "Model Exchange components in a system", model_exchange.NOT_YET)
     if fmi_type not in (None, "CoSimulation"):
