@@ -57,6 +57,11 @@ class _ModelExchange:
     def _array(self, name, pointer, n):
         self._checked(name, self._arrays[name](self.handle, pointer, n))
 
+    def raw_rhs(self):
+        """The raw ``(set_time, set_states, get_derivatives)`` of a right-hand side, each
+        ``fn(handle, ...) -> status``."""
+        return self._set_time, self._arrays[f"{self.PREFIX}SetContinuousStates"], self._arrays[self.DERIVATIVES]
+
     def set_time(self, t):
         self.time = t
         self._checked(f"{self.PREFIX}SetTime", self._set_time(self.handle, t))

@@ -95,6 +95,11 @@ def simulate(
     max_memory : int
         Bytes the recorded rows and the time grid may take; a larger run is refused before
         the first step, with the numbers (default 4 GiB).
+    fmi_type : {"CoSimulation", "ModelExchange"}, optional
+        For the path of a single ``.fmu``: run it as Model Exchange (:mod:`cosim.model_exchange`:
+        CVODE to the output grid, ``rtol``/``atol`` then the solver's, defaults 1e-8 and 1e-10
+        times the states' nominals). Default: co-simulation, or ME for an FMU that has only ME.
+        Not built yet, refused by name: ME with events, inputs, variable step, in a system.
 
     Returns
     -------
@@ -112,14 +117,9 @@ def simulate(
     KeyboardInterrupt
         Ctrl-C, acted on at the next communication point; ``exc.result`` as for CosimError.
     """
-    fmi_type = keywords.pop("fmi_type", None)
-    if isinstance(system, (str, Path)) and _is_fmu(system):
-        if model_exchange.wants_model_exchange(Path(system), fmi_type):
-            return _simulate_me(Path(system), run, algorithm, output_file, progress, keywords)
-    if fmi_type == "ModelExchange":
-        raise SystemDescriptionError("fmi_type", "Model Exchange components in a system", model_exchange.NOT_YET)
-    if fmi_type not in (None, "CoSimulation"):
-        model_exchange.wants_model_exchange(None, fmi_type)  # refuses it by name
+    me = _model_exchange(system, keywords.pop("fmi_type", None))
+    if me is not None:
+        return _simulate_me(me, run, algorithm, output_file, progress, keywords)
     run, algorithm = check_run(run=run, algorithm=algorithm, output_file=output_file, progress=progress, **keywords)
     system, owned = as_system(system)
     try:
@@ -135,11 +135,20 @@ def simulate(
             system.close()
 
 
-def _is_fmu(system):
-    return isinstance(system, (str, Path)) and str(system).lower().endswith(".fmu")
+def _model_exchange(system, fmi_type):
+    """``(path, model description)`` of the single ``.fmu`` to run as Model Exchange (asked for with ``fmi_type``, or
+    the FMU has only ME), else None; ME in a system and an unknown ``fmi_type`` are refused."""
+    if isinstance(system, (str, Path)) and str(system).lower().endswith(".fmu"):
+        md = model_exchange.wants_model_exchange(Path(system), fmi_type)
+        return None if md is None else (Path(system), md)
+    if fmi_type == "ModelExchange":
+        raise SystemDescriptionError("fmi_type", "Model Exchange components in a system", model_exchange.NOT_YET)
+    if fmi_type not in (None, "CoSimulation"):
+        model_exchange.wants_model_exchange(None, fmi_type)  # refuses it by name
+    return None
 
 
-def _simulate_me(path, run, algorithm, output_file, progress, keywords):
+def _simulate_me(me, run, algorithm, output_file, progress, keywords):
     """A single FMU as Model Exchange (:mod:`cosim.model_exchange`): ``rtol``/``atol`` are the ME
     solver's (defaults ``ME_RTOL`` 1e-8, ``ME_ATOL`` 1e-10)."""
     tolerances = {k: keywords.pop(k) for k in ("rtol", "atol") if k in keywords}
@@ -148,7 +157,8 @@ def _simulate_me(path, run, algorithm, output_file, progress, keywords):
         if not (isinstance(v, (int, float)) and 0 < v < 1):
             raise SystemDescriptionError(k, f"{v!r} is not a tolerance in (0, 1)")
     run, algorithm = check_run(run=run, algorithm=algorithm, output_file=output_file, progress=progress, **keywords)
-    return model_exchange.simulate_me(path, run, algorithm, output_file=output_file, **{**defaults, **tolerances})
+    path, md = me
+    return model_exchange.simulate_me(path, md, run, algorithm, output_file=output_file, **{**defaults, **tolerances})
 
 
 def incomplete_path(output_file):

@@ -18,7 +18,7 @@ more than one FMU.
 """
 
 import time as clock
-from ctypes import POINTER, c_double
+from ctypes import byref, c_double
 from types import SimpleNamespace
 
 import numpy as np
@@ -27,8 +27,7 @@ from .errors import CosimError, Status, SystemDescriptionError
 from .fmi import vr_array
 from .fmi_me import model_class
 from .results import Result, structured
-from .schedule import time_grid  # noqa: F401 (the co-simulation grid; ME takes a uniform one below)
-from .single_fmu import load_fmu, read_fmu
+from .single_fmu import SingleFMU, component_name, default_experiment, default_outputs, read_fmu
 
 ME_RTOL = 1e-8
 ME_ATOL = 1e-10
@@ -37,15 +36,16 @@ NOT_YET = "Model Exchange (issue 29: not built yet)"
 
 
 def wants_model_exchange(path, fmi_type):
-    """Whether the ``.fmu`` at ``path`` runs as ME: asked for, or the FMU has no co-simulation."""
+    """The model description of the ``.fmu`` at ``path`` when it runs as ME (asked for, or the
+    FMU has no co-simulation), else None."""
     if fmi_type is not None and fmi_type not in FMI_TYPES:
         raise SystemDescriptionError("fmi_type", f"{fmi_type!r} is not one of {', '.join(FMI_TYPES)}")
     md = read_fmu(path)
     if fmi_type == "ModelExchange":
         if md.modelExchange is None:
             raise SystemDescriptionError(path.name, "has no Model Exchange interface", "fmi_type='CoSimulation'")
-        return True
-    return fmi_type is None and md.coSimulation is None and md.modelExchange is not None
+        return md
+    return md if fmi_type is None and md.coSimulation is None and md.modelExchange is not None else None
 
 
 def _refuse(md, name, run, algorithm):
@@ -59,8 +59,7 @@ def _refuse(md, name, run, algorithm):
         raise SystemDescriptionError("variable_step", "the variable-step mode of a Model Exchange FMU", NOT_YET)
 
 
-def _grid(system, run):
-    single = system.single
+def _grid(single, run):
     t0 = single.start_time() if run.start_time is None else float(run.start_time)
     t1 = single.stop_time(t0) if run.stop_time is None else float(run.stop_time)
     h = run.output_interval or run.step_size or single.step_size(t0, t1)
@@ -93,10 +92,49 @@ def _start(inst, md, run, t0, t1):
     inst.enter_continuous_time_mode()
 
 
-def _solver(inst, nx, t0, t1, rtol, atol):
-    from fmpy.sundials import CVodeSolver, CVodeSVtolerances
+def _solver_class(inst, nx):
+    """fmpy's CVodeSolver with a right-hand side of raw calls and :meth:`advance`."""
+    from fmpy.sundials import CV_NORMAL, CVode, CVodeSolver
+    from fmpy.sundials.nvector_serial import NV_DATA_S
 
-    solver = CVodeSolver(
+    set_time, set_x, get_dx = inst.raw_rhs()
+    tret = c_double(0.0)
+    ptret = byref(tret)
+    handle = inst.handle
+
+    class Solver(CVodeSolver):
+        def advance(self, t_next):
+            """CVode to ``t_next`` (CV_NORMAL: interpolated there); the time and the states
+            set in the FMU."""
+            flag = CVode(self.cvode_mem, t_next, self.x, ptret, CV_NORMAL)
+            if flag < 0:
+                code, module, function, message = self.error_info or (flag, "CVODE", "CVode", "failed")
+                detail = f"CVode error (code {code}) in {module}, {function}: {message}"
+                inst.fail("CVode", Status.ERROR, t_next, detail)
+            t = tret.value
+            if set_time(handle, t) > 1 or set_x(handle, self.px, nx) > 1:
+                inst.set_time(t)  # raises, naming the call
+                inst.set_states(self.px, nx)
+            return t
+
+        def f(self, t, y, ydot, user_data):
+            if (
+                set_time(handle, t) > 1
+                or set_x(handle, NV_DATA_S(y), nx) > 1
+                or get_dx(handle, NV_DATA_S(ydot), nx) > 1
+            ):
+                return 1  # recoverable for CVODE: it retries with a smaller step
+            return 0
+
+    return Solver
+
+
+def _solver(inst, nx, t0, t1, rtol, atol):
+    """CVODE (BDF, dense Newton, no roots) on the FMU's ODE, ``atol`` times the nominals as
+    the absolute tolerance, the largest step the run / 50 (fmpy's)."""
+    from fmpy.sundials import CVodeSVtolerances
+
+    solver = _solver_class(inst, nx)(
         nx=nx,
         nz=0,
         get_x=inst.get_states,
@@ -136,23 +174,19 @@ def _reader(inst, record):
 
 
 def _integrate(inst, md, grid, record, rtol, atol):
+    """The rows on the grid; without continuous states only the time advances."""
     nx = md.numberOfContinuousStates
-    solver = _solver(inst, nx, grid[0], grid[-1], rtol, atol)
-    x = np.zeros(max(nx, 1))
-    px = x.ctypes.data_as(POINTER(c_double))
+    solver = _solver(inst, nx, grid[0], grid[-1], rtol, atol) if nx else None
     rows = np.empty((len(grid), len(record)))
     read = _reader(inst, record)
     rows[0] = read(grid[0])
-    t = grid[0]
     try:
         for i, t_next in enumerate(grid[1:], 1):
-            try:
-                _, _, t = solver.step(t, t_next)
-            except RuntimeError as exc:
-                inst.fail("CVode", 3, t, str(exc))
-            if nx:
-                inst.get_states(px, nx)
-            inst.set_time(t)
+            if solver is None:
+                inst.set_time(t_next)
+                t = t_next
+            else:
+                t = solver.advance(t_next)  # the states are set by the step, the time of the last evaluation may differ
             if md.modelExchange.needsCompletedIntegratorStep:
                 event, terminate = inst.completed_integrator_step()
                 if event or terminate:
@@ -163,16 +197,17 @@ def _integrate(inst, md, grid, record, rtol, atol):
     return rows
 
 
-def simulate_me(path, run, algorithm, *, rtol=ME_RTOL, atol=ME_ATOL, output_file=None):
-    """Run the ``.fmu`` at ``path`` alone as Model Exchange; the settings as :func:`cosim.simulate`'s."""
+def simulate_me(path, md, run, algorithm, *, rtol=ME_RTOL, atol=ME_ATOL, output_file=None):
+    """Run the ``.fmu`` at ``path`` (model description ``md``) alone as Model Exchange; the
+    settings as :func:`cosim.simulate`'s (the experiment, plain names, what is recorded:
+    :mod:`cosim.single_fmu`'s)."""
     started = clock.perf_counter()
-    system = load_fmu(path)
-    md = read_fmu(path)
-    name = system.single.component
+    name = component_name(path)
+    single = SingleFMU(name, path, md.fmiVersion, default_experiment(md, path.name), default_outputs(md))
     _refuse(md, path.name, run, algorithm)
-    grid = _grid(system, run)
+    grid = _grid(single, run)
     by_name = {v.name: v for v in md.modelVariables}
-    names = list(system.single.outputs) + [r for r in run.record if r not in system.single.outputs]
+    names = list(single.outputs) + [r for r in run.record if r not in single.outputs]
     missing = [n for n in names if n not in by_name]
     if missing:
         raise SystemDescriptionError(f"recorded variable {missing[0]!r}", "is not a variable of the FMU")

@@ -177,7 +177,7 @@ def _variables(model_description):
     )
 
 
-def _component_name(path):
+def component_name(path):
     name = path.stem
     if not name or name.startswith(".") or name.endswith(".") or ".." in name:
         return "fmu"
@@ -223,7 +223,7 @@ def load_fmu(path, limits=None):
     experiment = default_experiment(md, label)
     cs = getattr(md, "coSimulation", None)
     fixed = _float(getattr(cs, "fixedInternalStepSize", None), "fixedInternalStepSize", label)
-    name = _component_name(path)
+    name = component_name(path)
     single = SingleFMU(
         name,
         path,
