@@ -263,6 +263,9 @@ def cmd_simulate(args):
 
 def _simulate(simulate, system, parameters, args):
     from .settings import RunSettings
+    from pathlib import Path
+
+    from .model_exchange import wants_model_exchange
 
     run = RunSettings(
         start_time=args.start_time,
@@ -273,7 +276,29 @@ def _simulate(simulate, system, parameters, args):
         record=args.record or (),
         input=_input_table(args.input_file),
     )
+    if str(args.system).lower().endswith(".fmu") and wants_model_exchange(Path(args.system), args.fmi_type):
+        return _simulate_me(simulate, run, args)
+    if args.fmi_type == "ModelExchange":
+        from .errors import SystemDescriptionError
+        from .model_exchange import NOT_YET
+
+        raise SystemDescriptionError("--fmi-type", "Model Exchange components in a system", NOT_YET)
     return simulate(system, run=run, algorithm=_algorithm(args), output_file=args.output_file, progress=_progress(args))
+
+
+def _simulate_me(simulate, run, args):
+    """A single FMU as Model Exchange (asked for, or it has only ME): --rtol/--atol are the ME
+    solver's; --variable-step is refused by name."""
+    tolerances = {k: getattr(args, k) for k in ("rtol", "atol") if getattr(args, k) is not None}
+    return simulate(
+        args.system,
+        run=run,
+        algorithm=_algorithm(args) if args.variable_step else None,
+        output_file=args.output_file,
+        progress=_progress(args),
+        fmi_type="ModelExchange",
+        **tolerances,
+    )
 
 
 def _algorithm(args):
@@ -549,6 +574,13 @@ def _add_simulate_command(command):
     from .schedule import METHODS
 
     p.add_argument("--method", default="gauss-seidel", choices=METHODS)
+    p.add_argument(
+        "--fmi-type",
+        default=None,
+        choices=("CoSimulation", "ModelExchange"),
+        help="one FMU: run it as co-simulation or Model Exchange (default: co-simulation, or ME for an "
+        "ME-only FMU; ME: CVODE, --rtol/--atol its tolerances, default 1e-8 and 1e-10)",
+    )
     _simulate_io_options(p)
     p.set_defaults(func=cmd_simulate)
 

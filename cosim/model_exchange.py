@@ -221,7 +221,10 @@ def simulate_me(path, md, run, algorithm, *, rtol=ME_RTOL, atol=ME_ATOL, output_
         inst.close()
     values = structured(grid, names, rows, [v.type for v in record])
     settings = {"fmi_type": "ModelExchange", "solver": "CVODE (fmpy.sundials, BDF)", "rtol": rtol, "atol": atol}
-    result = Result(values, stats={"wall_time": clock.perf_counter() - started}, settings=settings)
+    message = (
+        f"simulated {grid[0]!r} to {grid[-1]!r} as Model Exchange: {len(grid)} rows, CVODE rtol {rtol!r}, atol {atol!r}"
+    )
+    result = Result(values, message=message, stats={"wall_time": clock.perf_counter() - started}, settings=settings)
     if output_file is not None:
         result.to_csv(output_file)
     return result

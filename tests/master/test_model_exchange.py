@@ -9,6 +9,8 @@ its defaults must beat by 10x (computed here, not remembered).
 
 import re
 import shutil
+import subprocess
+import sys
 import zipfile
 from pathlib import Path
 
@@ -139,3 +141,28 @@ def test_model_class_by_version():
     md2 = fmpy.read_model_description(str(FIXTURES / "reference-fmi2" / "Dahlquist.fmu"))
     md3 = fmpy.read_model_description(str(FIXTURES / "reference-fmi3" / "Dahlquist.fmu"))
     assert model_class(md2) is Model2 and model_class(md3) is Model3
+
+
+def cosim_cli(*args):
+    return subprocess.run([sys.executable, "-m", "cosim", *map(str, args)], capture_output=True, text=True, timeout=300)
+
+
+def test_command_line_fmi_type_model_exchange(tmp_path):
+    fmu = FIXTURES / "reference-fmi3" / "VanDerPol.fmu"
+    out = tmp_path / "vdp.csv"
+    proc = cosim_cli("simulate", fmu, "--fmi-type", "ModelExchange", "--output-file", out)
+    assert proc.returncode == 0, proc.stderr
+    assert "as Model Exchange: 2001 rows, CVODE rtol 1e-08, atol 1e-10" in proc.stdout
+    rows = np.genfromtxt(out, delimiter=",", names=True)
+    assert error("VanDerPol", rows) < 1e-5
+    loose = cosim_cli("simulate", fmu, "--fmi-type", "ModelExchange", "--rtol", "1e-4", "--atol", "1e-6")
+    assert loose.returncode == 0 and "CVODE rtol 0.0001, atol 1e-06" in loose.stdout
+
+
+def test_command_line_refuses_what_me_does_not_do_yet():
+    proc = cosim_cli("simulate", FIXTURES / "reference-fmi2" / "BouncingBall.fmu", "--fmi-type", "ModelExchange")
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "cosim: error: BouncingBall.fmu: has 1 event indicator(s): event indicators "
+        "(Model Exchange (issue 29: not built yet))"
+    ]
