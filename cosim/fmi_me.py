@@ -49,6 +49,8 @@ class _ModelExchange:
         self._mode = self.raw_function(f"{p}EnterContinuousTimeMode", [c_void_p])
         self._completed = self.raw_function(f"{p}CompletedIntegratorStep", [c_void_p, c_int, c_void_p, c_void_p])
         self.time = None
+        event, terminate = c_int(0), c_int(0)
+        self._step_flags = (event, terminate, byref(event), byref(terminate))
 
     def _checked(self, name, status):
         if status > Status.WARNING:
@@ -83,9 +85,10 @@ class _ModelExchange:
 
     def completed_integrator_step(self):
         """``(enter_event_mode, terminate_simulation)`` after an accepted integrator step."""
-        event, terminate = c_int(0), c_int(0)
-        status = self._completed(self.handle, 1, byref(event), byref(terminate))
-        self._checked(f"{self.PREFIX}CompletedIntegratorStep", status)
+        event, terminate, pe, pt = self._step_flags
+        status = self._completed(self.handle, 1, pe, pt)
+        if status > Status.WARNING:
+            self.fail(f"{self.PREFIX}CompletedIntegratorStep", status, self.time)
         return bool(event.value), bool(terminate.value)
 
 

@@ -161,13 +161,14 @@ def _reader(inst, record):
         n = len(record)
         vrs = vr_array([v.valueReference for v in record])
         buf = (c_double * n)()
-        get, args = inst.get_real, inst.value_args(n)
+        view = np.frombuffer(buf, dtype=np.float64)  # the row without a copy per element
+        get, args, handle = inst.get_real, inst.value_args(n), inst.handle
 
         def read(t):
-            status = get(inst.handle, vrs, n, buf, *args)
+            status = get(handle, vrs, n, buf, *args)
             if status > Status.WARNING:
                 inst.fail(inst.GET_REAL, status, t)
-            return buf
+            return view
 
         return read
     return lambda t: [inst.get_value(v, t) for v in record]
