@@ -27,6 +27,7 @@ from .errors import CosimError, Status, SystemDescriptionError
 from .fmi import vr_array
 from .fmi_me import model_class
 from .results import Result, structured
+from .settings import VariableStep
 from .single_fmu import SingleFMU, component_name, default_experiment, default_outputs, read_fmu
 
 ME_RTOL = 1e-8
@@ -55,7 +56,7 @@ def _refuse(md, name, run, algorithm):
         )
     if run.input is not None:
         raise SystemDescriptionError("input", "input signals to a Model Exchange FMU", NOT_YET)
-    if type(algorithm).__name__ == "VariableStep":
+    if isinstance(algorithm, VariableStep):
         raise SystemDescriptionError("variable_step", "the variable-step mode of a Model Exchange FMU", NOT_YET)
 
 
