@@ -43,8 +43,19 @@ def simulate(
     system : System or str or Path
         A :class:`cosim.System`, or the path of an ``.ssp`` archive or ``.ssd`` file.
     run, algorithm : RunSettings, FixedStep or VariableStep, optional
-        The settings as records (default: ``RunSettings()``, ``FixedStep()``); the keywords
-        below are their fields.
+        The settings as records (default: ``RunSettings()``, ``FixedStep()``); the Other
+        Parameters below are their fields, as keywords (the thin form).
+    output_file : str or Path, optional
+        Write the result as CSV there (atomically). After a failure the rows computed
+        before it go to ``<stem>.incomplete.csv`` instead.
+    progress : callable, optional
+        ``progress(t, stop_time)``, called about every 1 % of the run (variable-step mode:
+        also every ``cosim.simulation.PROGRESS_STEPS`` accepted steps, so that a run that
+        crawls still reports); a callable with a parameter ``steps`` (as
+        :class:`cosim.console.Progress`) gets ``steps=`` the steps done so far too.
+
+    Other Parameters
+    ----------------
     start_time, stop_time, step_size : float, optional
         Override the system's default experiment (step_size is the communication step,
         or the first step in variable-step mode).
@@ -59,9 +70,6 @@ def simulate(
         variable-step mode the steps land on the output points and the rows are those points.
     record : sequence of str
         Extra variables to record beside the connected outputs.
-    output_file : str or Path, optional
-        Write the result as CSV there (atomically). After a failure the rows computed
-        before it go to ``<stem>.incomplete.csv`` instead.
     variable_step : bool
         Step-doubling error control with rollback through fmi2Get/SetFMUstate.
     rtol, atol, min_step, max_step : float
@@ -82,13 +90,8 @@ def simulate(
         Input signals as fmpy's ``input=``: the first field is the time, the others name
         unconnected ``component.variable`` inputs (or tunable parameters); see
         :mod:`cosim.inputs` for the interpolation (fmpy's).
-    loop_tolerance, max_loop_iterations
+    loop_tolerance, max_loop_iterations : float, int
         Fixed-point iteration of algebraic loops.
-    progress : callable, optional
-        ``progress(t, stop_time)``, called about every 1 % of the run (variable-step mode:
-        also every ``cosim.simulation.PROGRESS_STEPS`` accepted steps, so that a run that
-        crawls still reports); a callable with a parameter ``steps`` (as
-        :class:`cosim.console.Progress`) gets ``steps=`` the steps done so far too.
     check_finite : bool
         A non-finite exchanged value (NaN, inf) stops the run with a CosimError naming the
         variable and the time (default). False turns the check off.
