@@ -583,7 +583,8 @@ fmu.instantiate(); fmu.setupExperiment(startTime=0.0)
 fmu.enterInitializationMode(); fmu.exitInitializationMode(); fmu.doStep(0.0, 0.01); fmu.terminate()
 armed = [True]
 def ctrl_c_in_the_cleanup(event, args):       # the guard's cleanup code is the one exec left
-    if event == "exec" and armed[0]:
+    # (inside it: the code that imports os, not the code around it that calls exec)
+    if event == "exec" and armed[0] and "os" in getattr(args[0], "co_names", ()):
         armed[0] = False
         raise KeyboardInterrupt
 sys.addaudithook(ctrl_c_in_the_cleanup)
@@ -598,13 +599,17 @@ print("not interrupted", armed[0])
 """
 
 
-def test_a_ctrl_c_in_the_guards_cleanup_reaches_the_host(fmus):
+@pytest.mark.parametrize("how", ["-c", "-m"])
+def test_a_ctrl_c_in_the_guards_cleanup_reaches_the_host(fmus, tmp_path, how):
     """The guard runs Python code when the last instance is freed; a Ctrl-C that lands in it
     was printed as a traceback and lost (cstr-cosim run then ended with exit 0, about 1 in 10
-    Ctrl-Cs at that moment). It reaches the host's main thread as KeyboardInterrupt."""
-    proc = subprocess.run(
-        [sys.executable, "-c", _INTERRUPTED_HOST, str(fmus["Reactor"])], capture_output=True, text=True, timeout=120
-    )
+    Ctrl-Cs at that moment). It reaches the host's main thread as KeyboardInterrupt, and the
+    host's own exit status stands: run as ``python -m`` (as ``python -m cstr_cosim``), the
+    host ended by SIGINT after exiting 130 while the guard ran its code with PyRun_String,
+    which leaves the KeyboardInterrupt in the interpreter's flag for Py_RunMain."""
+    (tmp_path / "interrupted_host.py").write_text(_INTERRUPTED_HOST)
+    argv = [sys.executable, "-c", _INTERRUPTED_HOST] if how == "-c" else [sys.executable, "-m", "interrupted_host"]
+    proc = subprocess.run([*argv, str(fmus["Reactor"])], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert (proc.returncode, proc.stdout.strip()) == (130, "interrupted False"), (proc.stdout, proc.stderr)
     assert "Traceback" not in proc.stderr, proc.stderr
 

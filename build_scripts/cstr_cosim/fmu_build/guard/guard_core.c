@@ -103,7 +103,14 @@ typedef struct {
     void (*SetPythonHome)(const wchar_t *);
     wchar_t *(*DecodeLocale)(const char *, size_t *);
     void *(*DictNew)(void);                  /* PyDict_New */
-    void *(*RunString)(const char *, int, void *, void *);   /* PyRun_String */
+    int (*DictSetItemString)(void *, const char *, void *);  /* PyDict_SetItemString */
+    void *(*GetBuiltins)(void);              /* PyEval_GetBuiltins (borrowed) */
+    /* Py_CompileString and PyEval_EvalCode, not PyRun_String: PyRun_String records a
+     * KeyboardInterrupt that leaves it in the interpreter's _Py_UnhandledKeyboardInterrupt, and
+     * Py_RunMain then ends the process by SIGINT after it has exited by its own status (a host
+     * that handled the Ctrl-C and exited 130 ended -2: measured, 4 in 300 Ctrl-Cs) */
+    void *(*CompileString)(const char *, const char *, int);  /* Py_CompileString */
+    void *(*EvalCode)(void *, void *, void *);   /* PyEval_EvalCode */
     void (*DecRef)(void *);                  /* Py_DecRef */
     int (*ExceptionMatches)(void *);         /* PyErr_ExceptionMatches */
     void **KeyboardInterrupt;                /* &PyExc_KeyboardInterrupt */
@@ -134,7 +141,9 @@ static int py_bind(void *scope) {
     PYSYM(Release, "PyGILState_Release"); PYSYM(SaveThread, "PyEval_SaveThread");
     PYSYM(RestoreThread, "PyEval_RestoreThread"); PYSYM(GetVersion, "Py_GetVersion");
     PYSYM(SetPythonHome, "Py_SetPythonHome"); PYSYM(DecodeLocale, "Py_DecodeLocale");
-    PYSYM(DictNew, "PyDict_New"); PYSYM(RunString, "PyRun_String"); PYSYM(DecRef, "Py_DecRef");
+    PYSYM(DictNew, "PyDict_New"); PYSYM(DecRef, "Py_DecRef");
+    PYSYM(DictSetItemString, "PyDict_SetItemString"); PYSYM(GetBuiltins, "PyEval_GetBuiltins");
+    PYSYM(CompileString, "Py_CompileString"); PYSYM(EvalCode, "PyEval_EvalCode");
     PYSYM(ExceptionMatches, "PyErr_ExceptionMatches"); PYSYM(KeyboardInterrupt, "PyExc_KeyboardInterrupt");
     PYSYM(ErrPrint, "PyErr_Print"); PYSYM(ErrClear, "PyErr_Clear"); PYSYM(SetInterrupt, "PyErr_SetInterrupt");
     PYSYM(ClearState, "PyThreadState_Clear"); PYSYM(DeleteCurrent, "PyThreadState_DeleteCurrent");
@@ -142,7 +151,7 @@ static int py_bind(void *scope) {
     PYSYM(GILCheck, "PyGILState_Check");
     PYSYM(GetModuleDict, "PyImport_GetModuleDict"); PYSYM(DictGetItemString, "PyDict_GetItemString");
     return PY.ThisThreadState && PY.Ensure && PY.Release && PY.SaveThread && PY.RestoreThread && PY.GetVersion
-        && PY.DictNew && PY.RunString && PY.DecRef && PY.ExceptionMatches && PY.KeyboardInterrupt
+        && PY.DictNew && PY.DictSetItemString && PY.GetBuiltins && PY.CompileString && PY.EvalCode && PY.DecRef && PY.ExceptionMatches && PY.KeyboardInterrupt
         && PY.ErrPrint && PY.ErrClear && PY.SetInterrupt;
 }
 
@@ -357,7 +366,11 @@ static void py_run_with(const char *body, const char *dir, const char *guid) {
     snprintf(code, sizeof code, "exec(%s, {'_h': '%s', '_g': '%s'})\n", body, hex, ghex);
     int gil = PY.Ensure();
     void *globals = PY.DictNew();
-    void *result = globals ? PY.RunString(code, 257 /* Py_file_input */, globals, globals) : NULL;
+    void *builtins = globals ? PY.GetBuiltins() : NULL;
+    void *compiled = builtins && PY.DictSetItemString(globals, "__builtins__", builtins) == 0
+        ? PY.CompileString(code, "<cstr fmu guard>", 257 /* Py_file_input */) : NULL;
+    void *result = compiled ? PY.EvalCode(compiled, globals, globals) : NULL;
+    if (compiled) PY.DecRef(compiled);
     if (result) {
         PY.DecRef(result);
     } else if (PY.ExceptionMatches(*PY.KeyboardInterrupt)) {
