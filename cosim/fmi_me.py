@@ -5,12 +5,14 @@ FMU2Model) and :class:`Model3` (FMU3Model). They keep the life cycle and the typ
 initialization, get/set values, close) and add what an integrator needs, as raw calls on
 pointers to doubles (a ctypes ``POINTER(c_double)`` or an address): :meth:`set_time`,
 :meth:`get_states`, :meth:`set_states`, :meth:`get_derivatives`, :meth:`get_nominals`,
-:meth:`enter_continuous_time_mode`, :meth:`update_discrete_states`,
-:meth:`completed_integrator_step`. A status above WARNING is a :class:`cosim.errors.CosimError`
+:meth:`get_event_indicators`, :meth:`enter_event_mode`, :meth:`enter_continuous_time_mode`,
+:meth:`update_discrete_states` (an :class:`EventUpdate`), :meth:`completed_integrator_step`.
+A status above WARNING is a :class:`cosim.errors.CosimError`
 naming the function. No fmi2DoStep / fmi3DoStep is bound: an ME-only library need not have it.
 """
 
 from ctypes import byref, c_bool, c_double, c_int, c_size_t, c_void_p
+from typing import NamedTuple
 
 from fmpy.fmi2 import FMU2Model, fmi2EventInfo
 from fmpy.fmi3 import FMU3Model
@@ -24,6 +26,16 @@ from .fmi3 import Instance3
 from .fmi import log_line
 
 ARRAY = [c_void_p, c_void_p, c_size_t]  # fmi2/3{Get,Set}ContinuousStates(c, x, nx) and alike
+
+
+class EventUpdate(NamedTuple):
+    """What one fmi2NewDiscreteStates / fmi3UpdateDiscreteStates said."""
+
+    again: bool  # newDiscreteStatesNeeded / discreteStatesNeedUpdate: iterate once more
+    terminate: bool  # terminateSimulation
+    values_changed: bool  # valuesOfContinuousStatesChanged: the integrator re-reads the states
+    nominals_changed: bool  # nominalsOfContinuousStatesChanged
+    next_time: float | None  # nextEventTime when defined
 
 
 class _ModelExchange:
@@ -44,9 +56,11 @@ class _ModelExchange:
                 f"{p}SetContinuousStates",
                 self.DERIVATIVES,
                 f"{p}GetNominalsOfContinuousStates",
+                f"{p}GetEventIndicators",
             )
         }
         self._mode = self.raw_function(f"{p}EnterContinuousTimeMode", [c_void_p])
+        self._event_mode = self.raw_function(f"{p}EnterEventMode", [c_void_p])
         self._completed = self.raw_function(f"{p}CompletedIntegratorStep", [c_void_p, c_int, c_void_p, c_void_p])
         self.time = None
         event, terminate = c_int(0), c_int(0)
@@ -60,9 +74,10 @@ class _ModelExchange:
         self._checked(name, self._arrays[name](self.handle, pointer, n))
 
     def raw_rhs(self):
-        """The raw ``(set_time, set_states, get_derivatives)`` of a right-hand side, each
-        ``fn(handle, ...) -> status``."""
-        return self._set_time, self._arrays[f"{self.PREFIX}SetContinuousStates"], self._arrays[self.DERIVATIVES]
+        """The raw ``(set_time, set_states, get_derivatives, get_event_indicators)`` of a
+        right-hand side and a root function, each ``fn(handle, ...) -> status``."""
+        a, p = self._arrays, self.PREFIX
+        return self._set_time, a[f"{p}SetContinuousStates"], a[self.DERIVATIVES], a[f"{p}GetEventIndicators"]
 
     def set_time(self, t):
         self.time = t
@@ -79,6 +94,12 @@ class _ModelExchange:
 
     def get_nominals(self, pointer, n):
         self._array(f"{self.PREFIX}GetNominalsOfContinuousStates", pointer, n)
+
+    def get_event_indicators(self, pointer, n):
+        self._array(f"{self.PREFIX}GetEventIndicators", pointer, n)
+
+    def enter_event_mode(self):
+        self._checked(f"{self.PREFIX}EnterEventMode", self._event_mode(self.handle))
 
     def enter_continuous_time_mode(self):
         self._checked(f"{self.PREFIX}EnterContinuousTimeMode", self._mode(self.handle))
@@ -98,6 +119,7 @@ class Model2(_ModelExchange, Instance2):
     slave_class = FMU2Model
     PREFIX = "fmi2"
     DERIVATIVES = "fmi2GetDerivatives"
+    UPDATE = "fmi2NewDiscreteStates"
 
     def __init__(self, resolved_component, *, logging_on=True, extractions=None):
         Instance.__init__(self, resolved_component, logging_on=logging_on, extractions=extractions)
@@ -108,12 +130,16 @@ class Model2(_ModelExchange, Instance2):
         self._new_states = self.raw_function("fmi2NewDiscreteStates", [c_void_p, c_void_p])
 
     def update_discrete_states(self):
-        """fmi2NewDiscreteStates once: ``(new_discrete_states_needed, terminate_simulation,
-        next_event_time or None)``."""
+        """fmi2NewDiscreteStates once: an :class:`EventUpdate`."""
         info = self._event_info
         self._checked("fmi2NewDiscreteStates", self._new_states(self.handle, byref(info)))
-        nxt = info.nextEventTime if info.nextEventTimeDefined else None
-        return bool(info.newDiscreteStatesNeeded), bool(info.terminateSimulation), nxt
+        return EventUpdate(
+            bool(info.newDiscreteStatesNeeded),
+            bool(info.terminateSimulation),
+            bool(info.valuesOfContinuousStatesChanged),
+            bool(info.nominalsOfContinuousStatesChanged),
+            info.nextEventTime if info.nextEventTimeDefined else None,
+        )
 
 
 class Model3(_ModelExchange, Instance3):
@@ -122,6 +148,7 @@ class Model3(_ModelExchange, Instance3):
     slave_class = FMU3Model
     PREFIX = "fmi3"
     DERIVATIVES = "fmi3GetContinuousStateDerivatives"
+    UPDATE = "fmi3UpdateDiscreteStates"
 
     def __init__(self, resolved_component, *, logging_on=True, extractions=None):
         self._experiment = (None, None, None)
@@ -144,12 +171,12 @@ class Model3(_ModelExchange, Instance3):
         )
 
     def update_discrete_states(self):
-        """fmi3UpdateDiscreteStates once: ``(discrete_states_need_update, terminate_simulation,
-        next_event_time or None)``."""
-        need, terminate, _nominals, _values, defined = self._flags
+        """fmi3UpdateDiscreteStates once: an :class:`EventUpdate`."""
+        need, terminate, nominals, values, defined = self._flags
         args = [byref(f) for f in self._flags] + [byref(self._next)]
         self._checked("fmi3UpdateDiscreteStates", self._update(self.handle, *args))
-        return bool(need.value), bool(terminate.value), (self._next.value if defined.value else None)
+        nxt = self._next.value if defined.value else None
+        return EventUpdate(bool(need.value), bool(terminate.value), bool(values.value), bool(nominals.value), nxt)
 
 
 def model_class(model_description):
@@ -159,4 +186,4 @@ def model_class(model_description):
     return Model3 if is_fmi3(model_description) else Model2
 
 
-__all__ = ["Model2", "Model3", "model_class"]
+__all__ = ["EventUpdate", "Model2", "Model3", "model_class"]

@@ -12,13 +12,20 @@ answers (fmpy's ME defaults: 6.0e-5 and 9.2e-4) at the cost of fmpy's whole run;
 is as good, BDF and Radau are 10 to 20 times slower for the same error, and CVODE has the root
 finding that event indicators will need.
 
-Not built yet, and refused by name (a :class:`cosim.errors.SystemDescriptionError`): event
-indicators, time events, input signals, the variable-step mode, ME components in a system of
-more than one FMU.
+Events as the standard has them: state events (the event indicators' roots, located by
+CVODE's root finding), time events (nextEventTime: the integrator stops there, never steps
+over it), step events (fmi2CompletedIntegratorStep / fmi3CompletedIntegratorStep asking for
+event mode); at each, event mode's discrete-state updates until none is asked for, the states
+read again and the integrator restarted, a row before and a row after (at the same time, as
+fmpy records them). terminateSimulation ends the run ("terminated", the rows so far); a failing
+call ends it "incomplete" with the rows so far.
+
+Not built yet, and refused by name (a :class:`cosim.errors.SystemDescriptionError`): input
+signals, the variable-step mode, ME components in a system of more than one FMU.
 """
 
 import time as clock
-from ctypes import byref, c_double
+from ctypes import byref, c_double, c_int, c_void_p
 from types import SimpleNamespace
 
 import numpy as np
@@ -49,11 +56,7 @@ def wants_model_exchange(path, fmi_type):
     return md if fmi_type is None and md.coSimulation is None and md.modelExchange is not None else None
 
 
-def _refuse(md, name, run, algorithm):
-    if md.numberOfEventIndicators:
-        raise SystemDescriptionError(
-            name, f"has {md.numberOfEventIndicators} event indicator(s): event indicators", NOT_YET
-        )
+def _refuse(run, algorithm):
     if run.input is not None:
         raise SystemDescriptionError("input", "input signals to a Model Exchange FMU", NOT_YET)
     if isinstance(algorithm, VariableStep):
@@ -72,8 +75,43 @@ def _grid(single, run):
     return grid
 
 
+class Terminated(Exception):
+    """The FMU asked to end the simulation (terminateSimulation) at ``time``, in ``where``."""
+
+    def __init__(self, time, where):
+        super().__init__(f"the FMU ended the simulation at t = {time!r} ({where}: terminateSimulation)")
+        self.time = time
+
+
+def _event_iteration(inst, t, where):
+    """Event mode's discrete-state updates until none is asked for (fmi2NewDiscreteStates /
+    fmi3UpdateDiscreteStates), then continuous-time mode. Returns the merged
+    :class:`cosim.fmi_me.EventUpdate` (states or nominals changed in any round, the last
+    nextEventTime), which must lie after ``t``."""
+    values = nominals = False
+    for _ in range(MAX_EVENT_ITERATIONS):
+        update = inst.update_discrete_states()
+        values, nominals = values or update.values_changed, nominals or update.nominals_changed
+        if update.terminate:
+            raise Terminated(t, where)
+        if not update.again:
+            break
+    else:
+        inst.fail(
+            inst.UPDATE,
+            Status.ERROR,
+            t,
+            f"{where}: still asks for new discrete states after {MAX_EVENT_ITERATIONS} rounds",
+        )
+    if update.next_time is not None and not update.next_time > t:
+        inst.fail(inst.UPDATE, Status.ERROR, t, f"{where}: nextEventTime {update.next_time!r} is not after t = {t!r}")
+    inst.enter_continuous_time_mode()
+    return update._replace(values_changed=values, nominals_changed=nominals)
+
+
 def _start(inst, md, run, t0, t1):
-    """Parameters, initialization, the initial event iteration, continuous-time mode."""
+    """Parameters, initialization, the initial event iteration, continuous-time mode; the
+    :class:`cosim.fmi_me.EventUpdate` of the initial event iteration."""
     by_name = {v.name: v for v in md.modelVariables}
     inst.setup_experiment(t0, t1)
     for name, value in (run.parameters or {}).items():
@@ -82,66 +120,102 @@ def _start(inst, md, run, t0, t1):
         inst.set_value(by_name[name], value, t0)
     inst.enter_initialization_mode(t0)
     inst.exit_initialization_mode(t0)
-    while True:
-        need, terminate, next_event = inst.update_discrete_states()
-        if terminate:
-            raise CosimError(inst.name, "initial event iteration", 0, t0, list(inst.log), "the FMU asked to terminate")
-        if next_event is not None:
-            raise SystemDescriptionError(inst.name, f"has a time event at t = {next_event!r}: time events", NOT_YET)
-        if not need:
-            break
-    inst.enter_continuous_time_mode()
+    return _event_iteration(inst, t0, "the initial event iteration")
 
 
-def _solver_class(inst, nx):
-    """fmpy's CVodeSolver with a right-hand side of raw calls and :meth:`advance`."""
-    from fmpy.sundials import CV_NORMAL, CVode, CVodeSolver
+MAX_EVENT_ITERATIONS = 1000  # rounds of discrete-state updates at one event before it is an error
+CV_ROOT_RETURN = 2  # CVode's flag: a root of the event indicators was found
+
+
+def _raw_callbacks(inst, nx, data):
+    """CVODE's right-hand side ``rhs(t, y, ydot)`` and root function ``roots(t, y, gout)`` of
+    raw calls (no Python object per call); ``data``: NV_DATA_S."""
+    set_time, set_x, get_dx, get_z = inst.raw_rhs()
+    handle, nz = inst.handle, inst.md.numberOfEventIndicators
+
+    def rhs(t, y, ydot):
+        if nx == 0:
+            data(ydot)[0] = 0.0  # (a dummy state: time events and indicators only)
+            return 0
+        if set_time(handle, t) > 1 or set_x(handle, data(y), nx) > 1 or get_dx(handle, data(ydot), nx) > 1:
+            return 1  # recoverable for CVODE: it retries with a smaller step
+        return 0
+
+    def roots(t, y, gout):
+        if set_time(handle, t) > 1 or (nx and set_x(handle, data(y), nx) > 1) or get_z(handle, gout, nz) > 1:
+            return -1  # (CVODE stops: an FMU that cannot give its indicators)
+        return 0
+
+    return rhs, roots
+
+
+def _solver_class(inst, nx, atol):
+    """fmpy's CVodeSolver with a right-hand side and a root function of raw calls, and
+    :meth:`advance`, :meth:`stop_at`, :meth:`restart`."""
+    from fmpy.sundials import CV_NORMAL, CVode, CVodeReInit, CVodeSolver
+    from fmpy.sundials.cvode import sundials_cvode
     from fmpy.sundials.nvector_serial import NV_DATA_S
 
-    set_time, set_x, get_dx = inst.raw_rhs()
+    set_stop = sundials_cvode.CVodeSetStopTime
+    set_stop.argtypes, set_stop.restype = [c_void_p, c_double], c_int
+    rhs, roots = _raw_callbacks(inst, nx, NV_DATA_S)
     tret = c_double(0.0)
     ptret = byref(tret)
-    handle = inst.handle
 
     class Solver(CVodeSolver):
         def advance(self, t_next):
-            """CVode to ``t_next`` (CV_NORMAL: interpolated there); the time and the states
-            set in the FMU."""
+            """CVode to ``t_next`` (CV_NORMAL: interpolated there) or to the first root of the
+            event indicators before it: ``(t, root found)``; the time and the states set in the FMU."""
             flag = CVode(self.cvode_mem, t_next, self.x, ptret, CV_NORMAL)
             if flag < 0:
                 code, module, function, message = self.error_info or (flag, "CVODE", "CVode", "failed")
                 detail = f"CVode error (code {code}) in {module}, {function}: {message}"
                 inst.fail("CVode", Status.ERROR, t_next, detail)
             t = tret.value
-            if set_time(handle, t) > 1 or set_x(handle, self.px, nx) > 1:
-                inst.set_time(t)  # raises, naming the call
+            inst.set_time(t)
+            if nx:
                 inst.set_states(self.px, nx)
-            return t
+            return t, flag == CV_ROOT_RETURN
+
+        def stop_at(self, t_event):
+            """No step beyond the time event ``t_event``."""
+            set_stop(self.cvode_mem, t_event)
+
+        def restart(self, t, update):
+            """After an event at ``t``: the states (and, when they changed, the nominals) read
+            again, the integrator restarted there."""
+            if nx:
+                inst.get_states(self.px, nx)
+                if update.nominals_changed:
+                    inst.get_nominals(self.pabstol, nx)
+                    self.npabstol *= atol
+            CVodeReInit(self.cvode_mem, t, self.x)
 
         def f(self, t, y, ydot, user_data):
-            if (
-                set_time(handle, t) > 1
-                or set_x(handle, NV_DATA_S(y), nx) > 1
-                or get_dx(handle, NV_DATA_S(ydot), nx) > 1
-            ):
-                return 1  # recoverable for CVODE: it retries with a smaller step
-            return 0
+            return rhs(t, y, ydot)
+
+        def g(self, t, y, gout, user_data):
+            return roots(t, y, gout)
 
     return Solver
 
 
-def _solver(inst, nx, t0, t1, rtol, atol):
-    """CVODE (BDF, dense Newton, no roots) on the FMU's ODE, ``atol`` times the nominals as
-    the absolute tolerance, the largest step the run / 50 (fmpy's)."""
+def _solver(inst, md, t0, t1, rtol, atol):
+    """CVODE (BDF, dense Newton, root finding on the event indicators) on the FMU's ODE,
+    ``atol`` times the nominals as the absolute tolerance, the largest step the run / 50
+    (fmpy's); None for an FMU without states and event indicators (only time advances)."""
     from fmpy.sundials import CVodeSVtolerances
 
-    solver = _solver_class(inst, nx)(
+    nx, nz = md.numberOfContinuousStates, md.numberOfEventIndicators
+    if not (nx or nz):
+        return None
+    solver = _solver_class(inst, nx, atol)(
         nx=nx,
-        nz=0,
+        nz=nz,
         get_x=inst.get_states,
         set_x=inst.set_states,
         get_dx=inst.get_derivatives,
-        get_z=None,
+        get_z=inst.get_event_indicators,
         get_nominals=inst.get_nominals,
         set_time=inst.set_time,
         input=None,
@@ -169,34 +243,71 @@ def _reader(inst, record):
             status = get(handle, vrs, n, buf, *args)
             if status > Status.WARNING:
                 inst.fail(inst.GET_REAL, status, t)
-            return view
+            return view.copy()
 
         return read
     return lambda t: [inst.get_value(v, t) for v in record]
 
 
-def _integrate(inst, md, grid, record, rtol, atol):
-    """The rows on the grid; without continuous states only the time advances."""
-    nx = md.numberOfContinuousStates
-    solver = _solver(inst, nx, grid[0], grid[-1], rtol, atol) if nx else None
-    rows = np.empty((len(grid), len(record)))
-    read = _reader(inst, record)
-    rows[0] = read(grid[0])
+class _Trace:
+    """The rows so far: one at each point of the grid, and one before and one after each event
+    (at the same time, as fmpy records them)."""
+
+    def __init__(self, read):
+        self.read, self.times, self.rows, self.events = read, [], [], 0
+
+    def add(self, t):
+        self.times.append(t)
+        self.rows.append(self.read(t))
+
+    def event(self, inst, solver, t, where):
+        """The event at ``t``: the row before it, the event iteration, the integrator
+        restarted, the row after it; the next time event (or None)."""
+        self.add(t)
+        self.events += 1
+        inst.enter_event_mode()
+        try:
+            update = _event_iteration(inst, t, where)
+        except Terminated:
+            self.add(t)  # (the values the last update left are readable)
+            raise
+        if solver is not None:
+            solver.restart(t, update)
+        self.add(t)
+        return update.next_time
+
+
+def _integrate(inst, md, grid, trace, next_time, tolerances):
+    """Along ``grid`` to its end, handling every event: state events (a root of the event
+    indicators, located by CVODE), time events (nextEventTime, never stepped over) and step
+    events (completedIntegratorStep). ``next_time``: the first time event (or None)."""
+    solver = _solver(inst, md, grid[0], grid[-1], *tolerances)
+    step_events = md.modelExchange.needsCompletedIntegratorStep
+    trace.add(grid[0])
+    i, t = 1, grid[0]
     try:
-        for i, t_next in enumerate(grid[1:], 1):
+        while i < len(grid):
+            target = grid[i] if next_time is None or next_time > grid[i] else next_time
             if solver is None:
-                inst.set_time(t_next)
-                t = t_next
+                inst.set_time(target)
+                t, root = target, False
             else:
-                t = solver.advance(t_next)  # the states are set by the step, the time of the last evaluation may differ
-            if md.modelExchange.needsCompletedIntegratorStep:
-                event, terminate = inst.completed_integrator_step()
-                if event or terminate:
-                    raise SystemDescriptionError(inst.name, f"asked for an event at t = {t!r}: step events", NOT_YET)
-            rows[i] = read(t)
+                if next_time is not None:
+                    solver.stop_at(next_time)
+                t, root = solver.advance(target)
+            step, terminate = inst.completed_integrator_step() if step_events else (False, False)
+            if terminate:
+                trace.add(t)
+                raise Terminated(t, "completedIntegratorStep")
+            timed = next_time is not None and t >= next_time
+            if root or timed or step:
+                where = "a state event" if root else "a time event" if timed else "a step event"
+                next_time = trace.event(inst, solver, t, f"{where} at t = {t!r}")
+            elif t >= grid[i]:
+                trace.add(t)
+            i += t >= grid[i]
     finally:
         del solver
-    return rows
 
 
 def simulate_me(path, md, run, algorithm, *, rtol=ME_RTOL, atol=ME_ATOL, output_file=None):
@@ -206,7 +317,7 @@ def simulate_me(path, md, run, algorithm, *, rtol=ME_RTOL, atol=ME_ATOL, output_
     started = clock.perf_counter()
     name = component_name(path)
     single = SingleFMU(name, path, md.fmiVersion, default_experiment(md, path.name), default_outputs(md))
-    _refuse(md, path.name, run, algorithm)
+    _refuse(run, algorithm)
     grid = _grid(single, run)
     by_name = {v.name: v for v in md.modelVariables}
     names = list(single.outputs) + [r for r in run.record if r not in single.outputs]
@@ -216,17 +327,29 @@ def simulate_me(path, md, run, algorithm, *, rtol=ME_RTOL, atol=ME_ATOL, output_
     record = [by_name[n] for n in names]
     rc = SimpleNamespace(name=name, model_description=md, fmu=path)
     inst = model_class(md)(rc)
+    trace = _Trace(_reader(inst, record))
+    status, why = "complete", None
     try:
-        _start(inst, md, run, grid[0], grid[-1])
-        rows = _integrate(inst, md, grid, record, rtol, atol)
+        first = _start(inst, md, run, grid[0], grid[-1])
+        _integrate(inst, md, grid, trace, first.next_time, (rtol, atol))
+    except Terminated as exc:
+        status, why = "terminated", str(exc)
+    except CosimError as exc:
+        if not trace.times:
+            raise
+        status, why = "incomplete", str(exc)  # the rows so far are kept
     finally:
         inst.close()
-    values = structured(grid, names, rows, [v.type for v in record])
+    times = np.asarray(trace.times, dtype=float)
+    rows = np.array(trace.rows, dtype=float).reshape(len(times), len(record))
+    values = structured(times, names, rows, [v.type for v in record])
     settings = {"fmi_type": "ModelExchange", "solver": "CVODE (fmpy.sundials, BDF)", "rtol": rtol, "atol": atol}
-    message = (
-        f"simulated {grid[0]!r} to {grid[-1]!r} as Model Exchange: {len(grid)} rows, CVODE rtol {rtol!r}, atol {atol!r}"
+    message = why or (
+        f"simulated {float(grid[0])!r} to {float(grid[-1])!r} as Model Exchange: {len(times)} rows, "
+        f"{trace.events} events, CVODE rtol {rtol!r}, atol {atol!r}"
     )
-    result = Result(values, message=message, stats={"wall_time": clock.perf_counter() - started}, settings=settings)
+    stats = {"wall_time": clock.perf_counter() - started, "events": trace.events}
+    result = Result(values, status, message, stats=stats, settings=settings)
     if output_file is not None:
         result.to_csv(output_file)
     return result

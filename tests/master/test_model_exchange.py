@@ -1,4 +1,4 @@
-"""Model Exchange FMUs, first part (issue 29 items 1 and 3): one FMU without events as ME.
+"""Model Exchange FMUs (issue 29 items 1 to 3): one FMU as ME, its state, time and step events.
 
 Oracles: the exact answers of the Reference FMUs (tests/fixtures/reference-fmi2, -fmi3):
 Dahlquist x = exp(-k t) (k = 1), VanDerPol solve_ivp Radau at rtol = atol = 1e-12 of the
@@ -112,17 +112,60 @@ def test_an_me_only_fmu_runs_as_me_without_asking(version, tmp_path):
         cosim.simulate(fmu, fmi_type="CoSimulation")
 
 
+def bounces(values):
+    """The times of the events (a row before and a row after at the same time) and the rows."""
+    t = np.asarray(values["time"])
+    at = np.flatnonzero(np.diff(t) == 0)
+    return t[at], at
+
+
+def bounce_times_exact(n, h0=1.0, g=9.81, e=0.7):
+    """BouncingBall's bounce times in closed form: the first at sqrt(2 h0 / g), the k-th after
+    it 2 e^k t1 later (the rebound speed e^k g t1, up and down)."""
+    t1 = np.sqrt(2.0 * h0 / g)
+    return t1 + np.concatenate([[0.0], np.cumsum(2.0 * t1 * e ** np.arange(1, n))])
+
+
 @pytest.mark.parametrize("version", VERSIONS)
-def test_event_indicators_are_refused_by_name(version):
-    with pytest.raises(SystemDescriptionError, match=r"BouncingBall.fmu: has 1 event indicator\(s\): event indicators"):
-        cosim.simulate(FIXTURES / version / "BouncingBall.fmu", fmi_type="ModelExchange")
+def test_state_events_bounce_times_exact_and_ten_times_closer_than_fmpy(version):
+    """Issue 29 items 2 and 3: BouncingBall's bounces are roots of its event indicator h,
+    located by CVODE; the row before a bounce and the row after it at the same time, the
+    speed reversed by the FMU's event update (v -> -e v) and read again by the integrator."""
+    fmu = FIXTURES / version / "BouncingBall.fmu"
+    ours = cosim.simulate(fmu, fmi_type="ModelExchange")
+    assert ours.status == "complete", ours.message
+    times, at = bounces(ours)
+    n = 8  # (the later bounces come closer than the output interval, and the ball comes to rest)
+    assert len(times) >= n and ours.stats["events"] == len(times)
+    ours_error = float(np.max(np.abs(times[:n] - bounce_times_exact(n))))
+    assert ours_error < 1e-7, ours_error
+    before, after = ours.values[at[:n]], ours.values[at[:n] + 1]
+    assert np.all(np.abs(before["h"]) < 1e-6) and np.all(before["v"] < 0)
+    assert np.allclose(after["v"], -0.7 * before["v"], rtol=1e-12, atol=0)
+    # the rows between the events: the output grid (step 0.01) and no row lost
+    grid = np.setdiff1d(ours["time"], times)
+    assert np.allclose(grid, np.round(grid / 0.01) * 0.01, rtol=0, atol=1e-12) and grid[-1] == 3.0
+    theirs_times, _ = bounces(fmpy.simulate_fmu(str(fmu), fmi_type="ModelExchange"))
+    theirs_error = float(np.max(np.abs(theirs_times[:n] - bounce_times_exact(n))))
+    assert ours_error * 10 <= theirs_error, (ours_error, theirs_error)
 
 
-def test_time_events_are_refused_by_name():
-    # Stair: a time event every second (FMI 2.0: no event indicators, nextEventTime defined)
-    fmu = FIXTURES / "reference-fmi2" / "Stair.fmu"
-    with pytest.raises(SystemDescriptionError, match="time events"):
-        cosim.simulate(fmu, fmi_type="ModelExchange")
+@pytest.mark.parametrize("version", VERSIONS)
+def test_time_events_and_terminate_simulation(version):
+    """Stair: a time event every second (nextEventTime; no states, no indicators): the counter
+    k before t = k and k + 1 after it, at exactly t = k; the FMU ends the run at t = 9
+    (terminateSimulation): "terminated", the rows up to there kept, the last as the Reference
+    FMU's own CSV has it."""
+    fmu = FIXTURES / version / "Stair.fmu"
+    r = cosim.simulate(fmu, fmi_type="ModelExchange")
+    assert r.status == "terminated" and "t = 9.0" in r.message and "terminateSimulation" in r.message, r.message
+    times, at = bounces(r)
+    assert list(times) == [float(k) for k in range(1, 10)]
+    assert list(r["counter"][at]) == list(range(1, 10)) and list(r["counter"][at + 1]) == list(range(2, 11))
+    grid = r.values[np.diff(r["time"], append=np.inf) > 0]  # one row per time (after its event)
+    assert np.all(grid["counter"] == np.floor(grid["time"] + 1e-9) + 1)
+    csv = np.genfromtxt(FIXTURES / version / "Stair_out.csv", delimiter=",", names=True)
+    assert (r["time"][-1], r["counter"][-1]) == (csv["time"][-1], csv["counter"][-1]) == (9.0, 10)
 
 
 def test_me_in_a_system_and_unknown_fmi_types_are_refused(tmp_path):
@@ -152,17 +195,19 @@ def test_command_line_fmi_type_model_exchange(tmp_path):
     out = tmp_path / "vdp.csv"
     proc = cosim_cli("simulate", fmu, "--fmi-type", "ModelExchange", "--output-file", out)
     assert proc.returncode == 0, proc.stderr
-    assert "as Model Exchange: 2001 rows, CVODE rtol 1e-08, atol 1e-10" in proc.stdout
+    assert "as Model Exchange: 2001 rows, 0 events, CVODE rtol 1e-08, atol 1e-10" in proc.stdout
     rows = np.genfromtxt(out, delimiter=",", names=True)
     assert error("VanDerPol", rows) < 1e-5
     loose = cosim_cli("simulate", fmu, "--fmi-type", "ModelExchange", "--rtol", "1e-4", "--atol", "1e-6")
     assert loose.returncode == 0 and "CVODE rtol 0.0001, atol 1e-06" in loose.stdout
 
 
-def test_command_line_refuses_what_me_does_not_do_yet():
-    proc = cosim_cli("simulate", FIXTURES / "reference-fmi2" / "BouncingBall.fmu", "--fmi-type", "ModelExchange")
-    assert proc.returncode == 2
-    assert proc.stderr.strip().splitlines() == [
-        "cosim: error: BouncingBall.fmu: has 1 event indicator(s): event indicators "
-        "(Model Exchange (issue 29: not built yet))"
-    ]
+def test_command_line_runs_an_fmu_with_events_as_me(tmp_path):
+    out = tmp_path / "bb.csv"
+    fmu = FIXTURES / "reference-fmi2" / "BouncingBall.fmu"
+    proc = cosim_cli("simulate", fmu, "--fmi-type", "ModelExchange", "--output-file", out)
+    assert proc.returncode == 0, proc.stderr
+    assert re.search(r"as Model Exchange: \d+ rows, 1\d events, CVODE", proc.stdout), proc.stdout
+    rows = np.genfromtxt(out, delimiter=",", names=True)
+    times, _ = bounces(rows)
+    assert np.max(np.abs(times[:8] - bounce_times_exact(8))) < 1e-7
