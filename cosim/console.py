@@ -32,7 +32,15 @@ def start(module, handler, pressed):
     import importlib
 
     cli = importlib.import_module(module)
-    sys.exit(cli.main())
+    status = cli.main()
+    # A KeyboardInterrupt that crossed an exec() of a string on its way to main() (the
+    # dataclasses, namedtuples and the FMU guard's code made that way) stays recorded in the
+    # interpreter as unhandled (_Py_UnhandledKeyboardInterrupt, set by PyRun_StringFlags),
+    # and Py_RunMain then ends a `python -m` process by SIGINT after it exited with the
+    # status: exit -2 after "interrupted" (measured, 1 in 100 Ctrl-Cs of cstr-cosim run). An
+    # exec() of a string that does not raise clears the record.
+    exec("pass")
+    sys.exit(status)
 
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_INTERRUPT = 0, 1, 2, 130

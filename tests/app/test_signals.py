@@ -462,3 +462,42 @@ def test_a_signal_handled_inside_a_finalizer_is_not_lost(where, sig):
     )
     assert v.stdout.strip() == "interrupted", (v.stdout, v.stderr)
     assert v.stderr == "", v.stderr
+
+
+# a command line on cosim.console whose Ctrl-C lands inside an exec() of a string (as in the
+# dataclasses and namedtuples made while a module is imported), run as `python -m`
+EXEC_CLI = """
+import signal
+from cosim.console import command_main
+
+def prepare(argv):
+    return argv
+
+def run(args):
+    exec("import signal\\nsignal.raise_signal(signal.SIGINT)\\nfor _ in range(10 ** 7): pass")
+    return 0
+
+def main(argv=None):
+    return command_main(argv, "execcli", prepare, run)
+"""
+EXEC_MAIN = """
+import _signal
+pressed = []
+handler = lambda signum, frame: pressed.append(signum)
+_signal.signal(_signal.SIGINT, handler)
+from cosim.console import start
+start("execcli", handler, pressed)
+"""
+
+
+def test_a_ctrl_c_that_crossed_an_exec_of_a_string_still_exits_130(tmp_path):
+    """An exec() of a string records a KeyboardInterrupt that leaves it as unhandled in the
+    interpreter, and Py_RunMain then killed the `python -m` process by SIGINT after the command
+    had said "interrupted" and exited 130 (the CI failure of 2026-12-24: exit -2)."""
+    (tmp_path / "execcli.py").write_text(EXEC_CLI)
+    (tmp_path / "execmain.py").write_text(EXEC_MAIN)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), str(ROOT)]))
+    v = subprocess.run(
+        [sys.executable, "-m", "execmain"], capture_output=True, text=True, timeout=HANG, cwd=tmp_path, env=env
+    )
+    assert (v.returncode, v.stderr.strip()) == (130, "execcli: interrupted"), (v.returncode, v.stderr)

@@ -582,12 +582,14 @@ fmu = FMU2Slave(guid=md.guid, unzipDirectory=fmpy.extract(sys.argv[1]),
 fmu.instantiate(); fmu.setupExperiment(startTime=0.0)
 fmu.enterInitializationMode(); fmu.exitInitializationMode(); fmu.doStep(0.0, 0.01); fmu.terminate()
 armed = [True]
-def ctrl_c_in_the_cleanup(event, args):       # the guard's cleanup code is the one exec left
-    # (inside it: the code that imports os, not the code around it that calls exec)
-    if event == "exec" and armed[0] and "os" in getattr(args[0], "co_names", ()):
+import os.path
+realpath = os.path.realpath
+def ctrl_c_in_the_cleanup(path, *args, **kwargs):  # the guard's cleanup code calls realpath
+    if armed[0]:
         armed[0] = False
         raise KeyboardInterrupt
-sys.addaudithook(ctrl_c_in_the_cleanup)
+    return realpath(path, *args, **kwargs)
+os.path.realpath = ctrl_c_in_the_cleanup
 try:
     fmu.freeInstance()
     for _ in range(10 ** 6):

@@ -363,7 +363,10 @@ static void py_run_with(const char *body, const char *dir, const char *guid) {
     for (size_t i = 0; i < m; i++) snprintf(ghex + 2 * i, 3, "%02x", (unsigned char)guid[i]);
     hex[2 * n] = 0;
     ghex[2 * m] = 0;
-    snprintf(code, sizeof code, "exec(%s, {'_h': '%s', '_g': '%s'})\n", body, hex, ghex);
+    /* exec of a code object, never of a string: exec("...") runs through PyRun_StringFlags,
+     * which leaves a KeyboardInterrupt that crosses it in _Py_UnhandledKeyboardInterrupt */
+    snprintf(code, sizeof code, "exec(compile(%s, '<cstr fmu guard>', 'exec'), {'_h': '%s', '_g': '%s'})\n", body,
+             hex, ghex);
     int gil = PY.Ensure();
     void *globals = PY.DictNew();
     void *builtins = globals ? PY.GetBuiltins() : NULL;
