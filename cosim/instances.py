@@ -16,7 +16,13 @@ def instantiate_fmu(resolved_component, *, logging_on=True, extractions=None):
     """A new instance of the resolved component (:func:`cosim.system.check`): extracted (once
     per FMU file with ``extractions``, a :class:`cosim.fmi.Extractions`), loaded and
     instantiated; ``close()`` it."""
-    cls = instance_class(resolved_component.model_description)
+    md = resolved_component.model_description
+    if getattr(resolved_component, "implementation", "CoSimulation") == "ModelExchange":
+        from .me_system import member_class
+
+        cls = member_class(md)
+    else:
+        cls = instance_class(md)
     return cls(resolved_component, logging_on=logging_on, extractions=extractions)
 
 

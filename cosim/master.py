@@ -102,7 +102,9 @@ def simulate(
         For the path of a single ``.fmu``: run it as Model Exchange (:mod:`cosim.model_exchange`:
         CVODE to the output grid, ``rtol``/``atol`` then the solver's, defaults 1e-8 and 1e-10
         times the states' nominals). Default: co-simulation, or ME for an FMU that has only ME.
-        Not built yet, refused by name: ME with events, inputs, variable step, in a system.
+        For a system: the implementation of every component that names none (its
+        ``implementation``; ME components are integrated together, :mod:`cosim.me_system`).
+        Not built yet, refused by name: ME with input signals or the variable step.
 
     Returns
     -------
@@ -120,17 +122,19 @@ def simulate(
     KeyboardInterrupt
         Ctrl-C, acted on at the next communication point; ``exc.result`` as for CosimError.
     """
-    me = _model_exchange(system, keywords.pop("fmi_type", None))
+    fmi_type = keywords.pop("fmi_type", None)
+    me = _model_exchange(system, fmi_type)
     if me is not None:
         return _simulate_me(me, run, algorithm, output_file, progress, keywords)
     run, algorithm = check_run(run=run, algorithm=algorithm, output_file=output_file, progress=progress, **keywords)
     system, owned = as_system(system)
     try:
+        runs_as = _with_fmi_type(system, fmi_type)
         if not system.components and system.system_connectors is not None:  # an SSD without FMUs
             if run.input is not None:
                 raise SystemDescriptionError("input", "an SSD without FMUs has no inputs to drive")
             return no_fmu.simulate(system, run, algorithm, output_file=output_file, progress=progress)
-        sim = Simulation(system, run=run, algorithm=algorithm)
+        sim = Simulation(runs_as, run=run, algorithm=algorithm)
         with sim:
             return _run(sim, output_file, progress)
     finally:
@@ -144,11 +148,22 @@ def _model_exchange(system, fmi_type):
     if isinstance(system, (str, Path)) and str(system).lower().endswith(".fmu"):
         md = model_exchange.wants_model_exchange(Path(system), fmi_type)
         return None if md is None else (Path(system), md)
-    if fmi_type == "ModelExchange":
-        raise SystemDescriptionError("fmi_type", "Model Exchange components in a system", model_exchange.NOT_YET)
-    if fmi_type not in (None, "CoSimulation"):
+    if fmi_type not in (None, "CoSimulation", "ModelExchange"):
         model_exchange.wants_model_exchange(None, fmi_type)  # refuses it by name
     return None
+
+
+def _with_fmi_type(system, fmi_type):
+    """``system`` with ``fmi_type`` as the implementation of every component that names none
+    (or "any"): a system's ``fmi_type`` runs all its components so."""
+    from dataclasses import replace
+
+    if fmi_type is None:
+        return system
+    components = [
+        replace(c, implementation=fmi_type) if c.implementation in (None, "any") else c for c in system.components
+    ]
+    return replace(system, components=components)
 
 
 def _simulate_me(me, run, algorithm, output_file, progress, keywords):

@@ -25,7 +25,7 @@ signals, the variable-step mode, ME components in a system of more than one FMU.
 """
 
 import time as clock
-from ctypes import byref, c_double, c_int, c_void_p
+from ctypes import c_double
 from types import SimpleNamespace
 
 import numpy as np
@@ -124,109 +124,46 @@ def _start(inst, md, run, t0, t1):
 
 
 MAX_EVENT_ITERATIONS = 1000  # rounds of discrete-state updates at one event before it is an error
-CV_ROOT_RETURN = 2  # CVode's flag: a root of the event indicators was found
 
 
-def _raw_callbacks(inst, nx, data):
-    """CVODE's right-hand side ``rhs(t, y, ydot)`` and root function ``roots(t, y, gout)`` of
-    raw calls (no Python object per call); ``data``: NV_DATA_S."""
-    set_time, set_x, get_dx, get_z = inst.raw_rhs()
-    handle, nz = inst.handle, inst.md.numberOfEventIndicators
+class _ODE:
+    """One FMU's ODE for :func:`cosim.cvode.make_solver`: raw calls in the right-hand side and
+    the root function (no Python object per call)."""
 
-    def rhs(t, y, ydot):
+    def __init__(self, inst, md):
+        self.inst, self.nx, self.nz = inst, md.numberOfContinuousStates, md.numberOfEventIndicators
+        self._raw = (inst.handle, *inst.raw_rhs())
+        self.get_x, self.get_nominals = inst.get_states, inst.get_nominals
+
+    def rhs(self, t, y, ydot):
+        handle, set_time, set_x, get_dx, _ = self._raw
+        nx = self.nx
         if nx == 0:
-            data(ydot)[0] = 0.0  # (a dummy state: time events and indicators only)
+            ydot[0] = 0.0  # (a dummy state: time events and indicators only)
             return 0
-        if set_time(handle, t) > 1 or set_x(handle, data(y), nx) > 1 or get_dx(handle, data(ydot), nx) > 1:
+        if set_time(handle, t) > 1 or set_x(handle, y, nx) > 1 or get_dx(handle, ydot, nx) > 1:
             return 1  # recoverable for CVODE: it retries with a smaller step
         return 0
 
-    def roots(t, y, gout):
-        if set_time(handle, t) > 1 or (nx and set_x(handle, data(y), nx) > 1) or get_z(handle, gout, nz) > 1:
+    def roots(self, t, y, gout):
+        handle, set_time, set_x, _, get_z = self._raw
+        nx = self.nx
+        if set_time(handle, t) > 1 or (nx and set_x(handle, y, nx) > 1) or get_z(handle, gout, self.nz) > 1:
             return -1  # (CVODE stops: an FMU that cannot give its indicators)
         return 0
 
-    return rhs, roots
-
-
-def _solver_class(inst, nx, atol):
-    """fmpy's CVodeSolver with a right-hand side and a root function of raw calls, and
-    :meth:`advance`, :meth:`stop_at`, :meth:`restart`."""
-    from fmpy.sundials import CV_NORMAL, CVode, CVodeReInit, CVodeSolver
-    from fmpy.sundials.cvode import sundials_cvode
-    from fmpy.sundials.nvector_serial import NV_DATA_S
-
-    set_stop = sundials_cvode.CVodeSetStopTime
-    set_stop.argtypes, set_stop.restype = [c_void_p, c_double], c_int
-    rhs, roots = _raw_callbacks(inst, nx, NV_DATA_S)
-    tret = c_double(0.0)
-    ptret = byref(tret)
-
-    class Solver(CVodeSolver):
-        def advance(self, t_next):
-            """CVode to ``t_next`` (CV_NORMAL: interpolated there) or to the first root of the
-            event indicators before it: ``(t, root found)``; the time and the states set in the FMU."""
-            flag = CVode(self.cvode_mem, t_next, self.x, ptret, CV_NORMAL)
-            if flag < 0:
-                code, module, function, message = self.error_info or (flag, "CVODE", "CVode", "failed")
-                detail = f"CVode error (code {code}) in {module}, {function}: {message}"
-                inst.fail("CVode", Status.ERROR, t_next, detail)
-            t = tret.value
-            inst.set_time(t)
-            if nx:
-                inst.set_states(self.px, nx)
-            return t, flag == CV_ROOT_RETURN
-
-        def stop_at(self, t_event):
-            """No step beyond the time event ``t_event``."""
-            set_stop(self.cvode_mem, t_event)
-
-        def restart(self, t, update):
-            """After an event at ``t``: the states (and, when they changed, the nominals) read
-            again, the integrator restarted there."""
-            if nx:
-                inst.get_states(self.px, nx)
-                if update.nominals_changed:
-                    inst.get_nominals(self.pabstol, nx)
-                    self.npabstol *= atol
-            CVodeReInit(self.cvode_mem, t, self.x)
-
-        def f(self, t, y, ydot, user_data):
-            return rhs(t, y, ydot)
-
-        def g(self, t, y, gout, user_data):
-            return roots(t, y, gout)
-
-    return Solver
+    def fail(self, t, detail):
+        self.inst.fail("CVode", Status.ERROR, t, detail)
 
 
 def _solver(inst, md, t0, t1, rtol, atol):
-    """CVODE (BDF, dense Newton, root finding on the event indicators) on the FMU's ODE,
-    ``atol`` times the nominals as the absolute tolerance, the largest step the run / 50
-    (fmpy's); None for an FMU without states and event indicators (only time advances)."""
-    from fmpy.sundials import CVodeSVtolerances
+    """CVODE on the FMU's ODE (:func:`cosim.cvode.make_solver`); None for an FMU without
+    states and event indicators (only time advances)."""
+    from .cvode import make_solver
 
-    nx, nz = md.numberOfContinuousStates, md.numberOfEventIndicators
-    if not (nx or nz):
+    if not (md.numberOfContinuousStates or md.numberOfEventIndicators):
         return None
-    solver = _solver_class(inst, nx, atol)(
-        nx=nx,
-        nz=nz,
-        get_x=inst.get_states,
-        set_x=inst.set_states,
-        get_dx=inst.get_derivatives,
-        get_z=inst.get_event_indicators,
-        get_nominals=inst.get_nominals,
-        set_time=inst.set_time,
-        input=None,
-        startTime=t0,
-        maxStep=(t1 - t0) / 50.0,
-        relativeTolerance=rtol,
-    )
-    if nx:
-        solver.npabstol *= atol / rtol  # fmpy's abstol is rtol * nominal; ours atol * nominal
-        CVodeSVtolerances(solver.cvode_mem, rtol, solver.abstol)
-    return solver
+    return make_solver(_ODE(inst, md), t0, t1, rtol, atol)
 
 
 def _reader(inst, record):
@@ -272,7 +209,7 @@ class _Trace:
             self.add(t)  # (the values the last update left are readable)
             raise
         if solver is not None:
-            solver.restart(t, update)
+            solver.restart(t, update.nominals_changed)
         self.add(t)
         return update.next_time
 
@@ -295,6 +232,9 @@ def _integrate(inst, md, grid, trace, next_time, tolerances):
                 if next_time is not None:
                     solver.stop_at(next_time)
                 t, root = solver.advance(target)
+                inst.set_time(t)
+                if md.numberOfContinuousStates:
+                    inst.set_states(solver.px, md.numberOfContinuousStates)
             step, terminate = inst.completed_integrator_step() if step_events else (False, False)
             if terminate:
                 trace.add(t)

@@ -41,6 +41,7 @@ from .fmi import Extractions
 from .fmitypes import BIT_TYPES
 from .inputs import InputTable
 from .instances import instantiate_fmu
+from .me_system import NOT_YET, start_groups
 from .interrupts import DeferredInterrupt, check_interrupt
 from .recording import Recorder
 from .results import Result, empty_values
@@ -152,6 +153,11 @@ class Simulation:
             record=run.record,
             need_step=not variable_step,
         )
+        me = [n for n, rc in resolved.components.items() if rc.implementation == "ModelExchange"]
+        if me and variable_step:
+            raise SystemDescriptionError(
+                f"component {me[0]!r}", "runs as Model Exchange: the variable-step mode with ME components", NOT_YET
+            )
         t0, t1 = resolved.start_time, resolved.stop_time
         h = resolved.step_size if resolved.step_size is not None else (t1 - t0) / 100.0
         every, interval = _output_every(run.output_interval, h, variable_step)
@@ -284,6 +290,10 @@ class Simulation:
                 raise err
         for inst in self.instances.values():
             inst.exit_initialization_mode(t0)
+        fed = {comp for comp, _ in self.input.targets} if self.input is not None else ()
+        self._me_group = start_groups(self.instances, resolved, fed, t0, self.stop_time, self.loop_tolerance)
+        if self._me_group is not None:
+            self._me_group.start(t0)
 
     def _first_row_variable(self):
         """initialize, 4 (variable step): the recorder, the first step, the row at t0."""
@@ -740,6 +750,10 @@ class Simulation:
         (fmi2GetFMUstate) and the master's. Refused by name when an FMU cannot."""
         self._running("save_state")
         for name, rc in self.resolved.components.items():
+            if rc.implementation == "ModelExchange":
+                raise SystemDescriptionError(
+                    f"component {name!r}", "runs as Model Exchange: saving the state of ME components", NOT_YET
+                )
             if not rc.model_description.coSimulation.canGetAndSetFMUstate:
                 raise SystemDescriptionError(
                     f"component {name!r}", "cannot get and set its FMU state (canGetAndSetFMUstate is false)"

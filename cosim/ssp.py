@@ -28,7 +28,7 @@ from .files import remove_temporary_folder, temporary_folder
 from .fmitypes import FLOAT_TYPES, RANGES
 from .no_fmu import SystemConnectors
 from .single_fmu import load_fmu
-from .system import SI_BASE, Component, Connection, Hop, Linear, Mapping, System, Unit
+from .system import IMPLEMENTATIONS, SI_BASE, Component, Connection, Hop, Linear, Mapping, System, Unit
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -460,8 +460,10 @@ class _Reader:
                 where, f"component type {typ!r} is not supported", "application/x-fmu-sharedlibrary (FMUs)"
             )
         impl = el.get("implementation", "any")
-        if impl not in ("any", "CoSimulation"):
-            raise SystemDescriptionError(where, f"implementation {impl!r} is not supported", "CoSimulation")
+        if impl not in IMPLEMENTATIONS:
+            raise SystemDescriptionError(
+                where, f"implementation {impl!r} is not supported", " or ".join(IMPLEMENTATIONS)
+            )
         flat = prefix + el.get("name")
         if el.get("source") is None:
             raise SystemDescriptionError(
@@ -470,7 +472,7 @@ class _Reader:
                 "source naming its FMU",
             )
         fmu = self.files.file(el.get("source"), where)
-        comp = Component(flat, fmu)
+        comp = Component(flat, fmu, implementation=impl)
         comp.connectors = _connectors(el, where)
         for k, decl in comp.connectors.items():
             node = f"{flat}.{k}"
@@ -906,6 +908,8 @@ def _ssd_component(elements, system, c, ins, outs, parameter_set, version):
         type="application/x-fmu-sharedlibrary",
         source=f"resources/{Path(c.fmu).name}",
     )
+    if c.implementation is not None and c.implementation != "any":
+        el.set("implementation", c.implementation)
     connectors = []
     for kind, names in (
         ("input", ins.get(c.name, [])),

@@ -104,6 +104,8 @@ class Component:
     parameter_units: dict[str, str] = field(default_factory=dict)
     bound: set[str] = field(default_factory=set)  # names bound by an SSD: ignored (with a warning)
     # when the FMU has no such variable, as SSP says
+    implementation: str | None = None  # SSP's: "CoSimulation", "ModelExchange", "any" (None:
+    # co-simulation when the FMU has it, else Model Exchange)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -219,6 +221,7 @@ class ResolvedComponent:
     outputs: dict  # output name -> set of input names it depends on
     start_values: list  # [(ModelVariable, value)] in order of application
     row_types: dict = field(default_factory=dict)  # name -> row type (cosim.fmitypes)
+    implementation: str = "CoSimulation"  # how it runs: "CoSimulation" or "ModelExchange"
 
     @property
     def fmi_version(self):
@@ -665,7 +668,7 @@ def _resolve_component(system, c, comps, used, notes):
         raise
     except Exception as exc:  # fmpy raises plain exceptions for broken archives
         raise SystemDescriptionError(where, f"{str(path)!r} is not a readable FMU: {exc}") from None
-    _check_interface(md, path, where)
+    implementation = _check_interface(md, path, where, c.implementation)
     variables = {v.name: v for v in md.modelVariables}
     _check_connectors(c, path, md, variables, used, notes)
     return ResolvedComponent(
@@ -677,6 +680,7 @@ def _resolve_component(system, c, comps, used, notes):
         _dependencies(md),
         [],
         {n: fmitypes.row_type(md, v) for n, v in variables.items()},
+        implementation,
     )
 
 
@@ -710,7 +714,10 @@ def _check_once_per_process(comps):
         per_file.setdefault(str(rc.fmu.resolve()), []).append(rc.name)
     for names in per_file.values():
         rc = comps[names[0]]
-        if len(names) > 1 and rc.model_description.coSimulation.canBeInstantiatedOnlyOncePerProcess:
+        interface = getattr(
+            rc.model_description, "modelExchange" if rc.implementation == "ModelExchange" else "coSimulation"
+        )
+        if len(names) > 1 and interface.canBeInstantiatedOnlyOncePerProcess:
             raise SystemDescriptionError(
                 f"components {', '.join(map(repr, names))}",
                 f"{rc.fmu.name} can be instantiated only once per process",
@@ -919,13 +926,25 @@ def _recorded(record, single, connections, resolver):
     return extra
 
 
-def _check_interface(md, path, where):
-    """Refuse what the master cannot run: anything but an FMI 2.0 or 3.0 co-simulation FMU,
-    and FMI 3.0 FMUs that need clocks (event mode, scheduled execution)."""
+IMPLEMENTATIONS = ("CoSimulation", "ModelExchange", "any")  # SSP's ssd:Component implementation
+
+
+def _check_interface(md, path, where, implementation=None):
+    """Refuse what the master cannot run: anything but an FMI 2.0 or 3.0 FMU with the interface
+    asked for (``implementation``: "CoSimulation", "ModelExchange", "any" or None - co-simulation
+    when the FMU has it, else Model Exchange), and FMI 3.0 FMUs that need clocks (event mode,
+    scheduled execution). Returns the interface it runs with."""
     version = str(md.fmiVersion)
     if version not in ("2.0",) and not version.startswith("3."):
-        raise SystemDescriptionError(where, f"{path.name} is an FMI {version} FMU", "FMI 2.0 or 3.0 co-simulation FMUs")
-    if md.coSimulation is None:
+        raise SystemDescriptionError(where, f"{path.name} is an FMI {version} FMU", "FMI 2.0 or 3.0 FMUs")
+    if implementation == "ModelExchange" and md.modelExchange is None:
+        raise SystemDescriptionError(
+            where, f"{path.name} has no Model Exchange interface", "implementation CoSimulation"
+        )
+    wants_me = implementation == "ModelExchange" or (
+        implementation in (None, "any") and md.coSimulation is None and md.modelExchange is not None
+    )
+    if md.coSimulation is None and not wants_me:
         others = [
             k
             for k, a in (("Model Exchange", "modelExchange"), ("Scheduled Execution", "scheduledExecution"))
@@ -935,7 +954,7 @@ def _check_interface(md, path, where):
             where,
             f"{path.name} has no co-simulation interface (FMI {version}"
             f"{', ' + ' and '.join(others) + ' only' if others else ''})",
-            "FMI 2.0 or 3.0 co-simulation FMUs",
+            "FMI 2.0 or 3.0 co-simulation or Model Exchange FMUs",
         )
     if fmitypes.is_fmi3(md):
         clocked = [v.name for v in md.modelVariables if v.type == "Clock" or getattr(v, "clocks", None)]
@@ -947,6 +966,7 @@ def _check_interface(md, path, where):
                 "the master does not support clocks or event mode",
                 "FMI 3.0 co-simulation FMUs without clocks",
             )
+    return "ModelExchange" if wants_me else "CoSimulation"
 
 
 def _array_shape(rc, var, what):
@@ -1007,6 +1027,10 @@ def check_fields(obj):
     kind = type(obj).__name__
     if isinstance(obj, Component):
         check_path(f"Component {obj.name!r} fmu", obj.fmu)
+        if obj.implementation is not None and obj.implementation not in IMPLEMENTATIONS:
+            refuse(
+                f"Component {obj.name!r} implementation", obj.implementation, " or ".join(map(repr, IMPLEMENTATIONS))
+            )
         for attr in ("parameters", "connectors", "parameter_units"):
             value = getattr(obj, attr)
             if not isinstance(value, abc.Mapping):

@@ -57,25 +57,37 @@ def folder(fixture_fmus, tmp_path):
 
 
 C_STAIR = FIXTURES / "c_stair"
+C_INTEGRATOR_ME = FIXTURES / "c_integrator_me"
 
 
-@pytest.fixture(scope="session")
-def stair_fmu(tmp_path_factory):
-    """A plain-C FMU (no Python inside) that ends the simulation itself at t_end (fmi2Discard
-    with fmi2Terminated), built with the system C compiler."""
+def build_c_fmu(source_dir, c_file, name, root):
+    """A plain-C FMU (``name``.fmu in ``root``) of ``source_dir``'s modelDescription.xml and
+    ``c_file``, built with the system C compiler (skips without one)."""
     import subprocess
     import zipfile
 
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         pytest.skip("no C compiler")
-    root = tmp_path_factory.mktemp("stair")
-    so = root / "Stair.so"
+    so = root / f"{name}.so"
     subprocess.run(
-        [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-o", str(so), str(C_STAIR / "stair.c")], check=True
+        [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-o", str(so), str(source_dir / c_file)], check=True
     )
-    fmu = root / "Stair.fmu"
+    fmu = root / f"{name}.fmu"
     with zipfile.ZipFile(fmu, "w") as z:
-        z.write(C_STAIR / "modelDescription.xml", "modelDescription.xml")
-        z.write(so, "binaries/linux64/Stair.so")
+        z.write(source_dir / "modelDescription.xml", "modelDescription.xml")
+        z.write(so, f"binaries/linux64/{name}.so")
     return fmu
+
+
+@pytest.fixture(scope="session")
+def integrator_me_fmu(tmp_path_factory):
+    """A plain-C FMI 2.0 FMU that offers only Model Exchange: x' = k u, y = x."""
+    return build_c_fmu(C_INTEGRATOR_ME, "integrator_me.c", "IntegratorME", tmp_path_factory.mktemp("integrator_me"))
+
+
+@pytest.fixture(scope="session")
+def stair_fmu(tmp_path_factory):
+    """A plain-C FMU (no Python inside) that ends the simulation itself at t_end (fmi2Discard
+    with fmi2Terminated), built with the system C compiler."""
+    return build_c_fmu(C_STAIR, "stair.c", "Stair", tmp_path_factory.mktemp("stair"))

@@ -168,11 +168,8 @@ def test_time_events_and_terminate_simulation(version):
     assert (r["time"][-1], r["counter"][-1]) == (csv["time"][-1], csv["counter"][-1]) == (9.0, 10)
 
 
-def test_me_in_a_system_and_unknown_fmi_types_are_refused(tmp_path):
+def test_unknown_fmi_types_and_me_variable_step_are_refused(tmp_path):
     fmu = FIXTURES / "reference-fmi2" / "Dahlquist.fmu"
-    system = cosim.System([cosim.Component("a", fmu)])
-    with pytest.raises(SystemDescriptionError, match="Model Exchange components in a system"):
-        cosim.simulate(system, fmi_type="ModelExchange")
     with pytest.raises(SystemDescriptionError, match="'Hybrid' is not one of CoSimulation, ModelExchange"):
         cosim.simulate(fmu, fmi_type="Hybrid")
     with pytest.raises(SystemDescriptionError, match="the variable-step mode of a Model Exchange FMU"):

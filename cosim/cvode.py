@@ -1,0 +1,77 @@
+"""SUNDIALS CVODE as fmpy bundles it (``fmpy.sundials``: BDF with a dense Newton solver, root
+finding) on an ODE given by an object with ``nx``, ``nz``, ``rhs(t, y, ydot)`` and
+``roots(t, y, gout)`` (pointers to doubles; 0 = done, > 0 recoverable, < 0 stop),
+``get_x(pointer, nx)``, ``get_nominals(pointer, nx)`` and ``fail(t, detail)`` (raises): one
+Model Exchange FMU (:mod:`cosim.model_exchange`) or the ME components of a system
+(:mod:`cosim.me_system`). The absolute tolerance is ``atol`` times each state's nominal, the
+largest internal step the run / 50 (fmpy's)."""
+
+from ctypes import byref, c_double, c_int, c_void_p
+
+CV_ROOT_RETURN = 2  # CVode's flag: a root of the event indicators was found
+
+
+def make_solver(ode, t0, t1, rtol, atol):
+    """The solver of ``ode`` from ``t0`` (its states read now), with :meth:`advance`,
+    :meth:`stop_at` and :meth:`restart`; ``px`` points at its states."""
+    from fmpy.sundials import CV_NORMAL, CVode, CVodeReInit, CVodeSolver, CVodeSVtolerances
+    from fmpy.sundials.cvode import sundials_cvode
+    from fmpy.sundials.nvector_serial import NV_DATA_S
+
+    set_stop = sundials_cvode.CVodeSetStopTime
+    set_stop.argtypes, set_stop.restype = [c_void_p, c_double], c_int
+    nx = ode.nx
+    tret = c_double(0.0)
+    ptret = byref(tret)
+
+    class Solver(CVodeSolver):
+        def advance(self, t_next):
+            """CVode to ``t_next`` (CV_NORMAL: interpolated there) or to the first root of the
+            event indicators before it: ``(t, root found)``; the states at ``px``."""
+            flag = CVode(self.cvode_mem, t_next, self.x, ptret, CV_NORMAL)
+            if flag < 0:
+                code, module, function, message = self.error_info or (flag, "CVODE", "CVode", "failed")
+                ode.fail(t_next, f"CVode error (code {code}) in {module}, {function}: {message}")
+            return tret.value, flag == CV_ROOT_RETURN
+
+        def stop_at(self, t_event):
+            """No step beyond the time event ``t_event``."""
+            set_stop(self.cvode_mem, t_event)
+
+        def restart(self, t, nominals_changed=False):
+            """After an event at ``t`` (or inputs changed there): the states (and, when they
+            changed, the nominals) read again, the integrator restarted there."""
+            if nx:
+                ode.get_x(self.px, nx)
+                if nominals_changed:
+                    ode.get_nominals(self.pabstol, nx)
+                    self.npabstol *= atol
+            CVodeReInit(self.cvode_mem, t, self.x)
+
+        def f(self, t, y, ydot, user_data):
+            return ode.rhs(t, NV_DATA_S(y), NV_DATA_S(ydot))
+
+        def g(self, t, y, gout, user_data):
+            return ode.roots(t, NV_DATA_S(y), gout)
+
+    solver = Solver(
+        nx=nx,
+        nz=ode.nz,
+        get_x=ode.get_x,
+        set_x=None,
+        get_dx=None,
+        get_z=None,
+        get_nominals=ode.get_nominals,
+        set_time=None,
+        input=None,
+        startTime=t0,
+        maxStep=(t1 - t0) / 50.0,
+        relativeTolerance=rtol,
+    )
+    if nx:
+        solver.npabstol *= atol / rtol  # fmpy's abstol is rtol * nominal; ours atol * nominal
+        CVodeSVtolerances(solver.cvode_mem, rtol, solver.abstol)
+    return solver
+
+
+__all__ = ["CV_ROOT_RETURN", "make_solver"]

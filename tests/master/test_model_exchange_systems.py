@@ -1,0 +1,117 @@
+"""Model Exchange components in a system (issue 29 item 1): integrated together as one ODE,
+their connections exchanged inside the right-hand side; co-simulation components and input
+tables exchange with them at the communication points.
+
+Oracles: closed forms. Two IntegratorME fixtures (plain C, ME only: x' = k u) in a ring are the
+harmonic oscillator x_a = cos t, x_b = sin t - exchanged only at communication points (as a
+co-simulation of the two would) the ring is off by about the step; integrated together it is
+within the solver's tolerance. The Reference VanDerPol as an ME component against Radau at 1e-12.
+"""
+
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import cosim
+from cosim import SystemDescriptionError
+
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
+
+
+def ring(fmu, **system):
+    a = cosim.Component("a", fmu, parameters={"k": -1.0, "x0": 1.0})
+    b = cosim.Component("b", fmu)
+    connections = [cosim.Connection("a.x", "b.u"), cosim.Connection("b.x", "a.u")]
+    return cosim.System([a, b], connections, stop_time=10.0, step_size=0.01, **system)
+
+
+def test_connected_me_fmus_are_one_ode(integrator_me_fmu):
+    r = cosim.simulate(ring(integrator_me_fmu))
+    assert r.status == "complete", r.message
+    t = r["time"]
+    assert len(t) == 1001 and t[-1] == 10.0
+    err = max(np.max(np.abs(r["a.x"] - np.cos(t))), np.max(np.abs(r["b.x"] - np.sin(t))))
+    assert err < 1e-6, err
+    # the same ring exchanged only at the communication points lags by a step: far worse
+    h = 0.01
+    x = np.array([1.0, 0.0])
+    for _ in range(1000):  # each integrated exactly over the step from the other's held value
+        x = np.array([x[0] - h * x[1], x[1] + h * x[0]])
+    assert abs(x[0] - np.cos(10.0)) > 1000 * err
+
+
+def test_an_input_table_drives_an_me_component(integrator_me_fmu):
+    """An input table sets the ME component's input at each communication point (held over
+    the step: the integrator restarted there): u = 2 t on the grid gives x = sum of the held
+    values times h, exactly as a sampled input."""
+    system = cosim.System([cosim.Component("a", integrator_me_fmu)], stop_time=1.0, step_size=0.1)
+    grid = np.linspace(0.0, 1.0, 11)
+    signals = np.zeros(11, dtype=[("time", float), ("a.u", float)])
+    signals["time"], signals["a.u"] = grid, 2.0 * grid
+    r = cosim.simulate(system, input=signals, record=["a.x"])
+    # held at the communication point (as every input the master sets): x(t_k) = sum_{j<k} u(t_j) h
+    held = np.concatenate([[0.0], np.cumsum(2.0 * grid[:-1] * 0.1)])
+    assert np.allclose(r["a.x"], held, rtol=0, atol=1e-9), r["a.x"]
+
+
+@pytest.mark.parametrize("version", ["reference-fmi2", "reference-fmi3"])
+def test_fmi_type_runs_a_systems_components_as_me_and_cs_reads_them(version):
+    """``fmi_type="ModelExchange"`` on a system: its components without an implementation run as
+    ME; a co-simulation component (implementation "CoSimulation") reads the ME component's
+    output at each communication point (Feedthrough passes it on)."""
+    from scipy.integrate import solve_ivp
+
+    vdp = cosim.Component("vdp", FIXTURES / version / "VanDerPol.fmu")
+    ft = cosim.Component("ft", FIXTURES / version / "Feedthrough.fmu", implementation="CoSimulation")
+    system = cosim.System(
+        [vdp, ft], [cosim.Connection("vdp.x0", "ft.Float64_continuous_input")], stop_time=5.0, step_size=0.01
+    )
+    r = cosim.simulate(system, fmi_type="ModelExchange", record=["ft.Float64_continuous_output", "vdp.x1"])
+    t = r["time"]
+    sol = solve_ivp(
+        lambda _, x: [x[1], (1 - x[0] ** 2) * x[1] - x[0]],
+        (0, 5),
+        [2.0, 0.0],
+        "Radau",
+        t_eval=t,
+        rtol=1e-12,
+        atol=1e-12,
+    )
+    assert np.max(np.abs(r["vdp.x0"] - sol.y[0])) < 1e-5
+    assert np.array_equal(r["ft.Float64_continuous_output"], r["vdp.x0"])
+
+
+def test_the_ssd_implementation_attribute_round_trips(integrator_me_fmu, tmp_path):
+    system = ring(integrator_me_fmu)
+    for c in system.components:
+        c.implementation = "ModelExchange"
+    ssp = cosim.save_ssp(system, tmp_path / "ring.ssp", version="2.0")
+    with zipfile.ZipFile(ssp) as z:
+        ssd = z.read("SystemStructure.ssd").decode()
+    assert ssd.count('implementation="ModelExchange"') == 2
+    loaded = cosim.load_system(ssp)
+    assert [c.implementation for c in loaded.components] == ["ModelExchange", "ModelExchange"]
+    assert cosim.simulate(loaded).values.tobytes() == cosim.simulate(system).values.tobytes()
+    loaded.close()
+
+
+def test_what_me_components_do_not_do_yet_is_refused_by_name(integrator_me_fmu, fixture_fmus):
+    with pytest.raises(SystemDescriptionError, match="the variable-step mode with ME components"):
+        cosim.simulate(ring(integrator_me_fmu), variable_step=True)
+    with cosim.Simulation(ring(integrator_me_fmu)) as sim:
+        sim.initialize()
+        with pytest.raises(SystemDescriptionError, match="saving the state of ME components"):
+            sim.save_state()
+    cs_only = cosim.System([cosim.Component("g", fixture_fmus["Gain"], implementation="ModelExchange")])
+    with pytest.raises(SystemDescriptionError, match="Gain.fmu has no Model Exchange interface"):
+        cosim.simulate(cs_only, stop_time=1.0, step_size=0.1)
+    with pytest.raises(SystemDescriptionError, match="implementation"):
+        cosim.Component("g", fixture_fmus["Gain"], implementation="Hybrid")
+    with pytest.raises(SystemDescriptionError, match="has no co-simulation interface"):
+        cosim.simulate(
+            cosim.System([cosim.Component("a", integrator_me_fmu, implementation="CoSimulation")]),
+            stop_time=1.0,
+            step_size=0.1,
+        )
