@@ -14,7 +14,31 @@ CV_ROOT_RETURN = 2  # CVode's flag: a root of the event indicators was found
 def make_solver(ode, t0, t1, rtol, atol):
     """The solver of ``ode`` from ``t0`` (its states read now), with :meth:`advance`,
     :meth:`stop_at` and :meth:`restart`; ``px`` points at its states."""
-    from fmpy.sundials import CV_NORMAL, CVode, CVodeReInit, CVodeSolver, CVodeSVtolerances
+    from fmpy.sundials import CVodeSVtolerances
+
+    solver = _solver_class(ode, atol)(
+        nx=ode.nx,
+        nz=ode.nz,
+        get_x=ode.get_x,
+        set_x=None,
+        get_dx=None,
+        get_z=None,
+        get_nominals=ode.get_nominals,
+        set_time=None,
+        input=None,
+        startTime=t0,
+        maxStep=(t1 - t0) / 50.0,
+        relativeTolerance=rtol,
+    )
+    if ode.nx:
+        solver.npabstol *= atol / rtol  # fmpy's abstol is rtol * nominal; ours atol * nominal
+        CVodeSVtolerances(solver.cvode_mem, rtol, solver.abstol)
+    return solver
+
+
+def _solver_class(ode, atol):
+    """fmpy's CVodeSolver calling ``ode``'s callbacks, with advance, stop_at and restart."""
+    from fmpy.sundials import CV_NORMAL, CVode, CVodeReInit, CVodeSolver
     from fmpy.sundials.cvode import sundials_cvode
     from fmpy.sundials.nvector_serial import NV_DATA_S
 
@@ -54,24 +78,7 @@ def make_solver(ode, t0, t1, rtol, atol):
         def g(self, t, y, gout, user_data):
             return ode.roots(t, NV_DATA_S(y), gout)
 
-    solver = Solver(
-        nx=nx,
-        nz=ode.nz,
-        get_x=ode.get_x,
-        set_x=None,
-        get_dx=None,
-        get_z=None,
-        get_nominals=ode.get_nominals,
-        set_time=None,
-        input=None,
-        startTime=t0,
-        maxStep=(t1 - t0) / 50.0,
-        relativeTolerance=rtol,
-    )
-    if nx:
-        solver.npabstol *= atol / rtol  # fmpy's abstol is rtol * nominal; ours atol * nominal
-        CVodeSVtolerances(solver.cvode_mem, rtol, solver.abstol)
-    return solver
+    return Solver
 
 
 __all__ = ["CV_ROOT_RETURN", "make_solver"]

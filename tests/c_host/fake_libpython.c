@@ -17,7 +17,10 @@ void PyEval_RestoreThread(void *t) { (void)t; }
 void Py_SetPythonHome(const wchar_t *h) { (void)h; }
 wchar_t *Py_DecodeLocale(const char *s, size_t *n) { (void)s; (void)n; return NULL; }
 void *PyDict_New(void) { return NULL; }
-void *PyRun_String(const char *s, int k, void *g, void *l) { (void)s; (void)k; (void)g; (void)l; return NULL; }
+int PyDict_SetItemString(void *d, const char *k, void *v) { (void)d; (void)k; (void)v; return -1; }
+void *PyEval_GetBuiltins(void) { return NULL; }
+void *Py_CompileString(const char *s, const char *f, int k) { (void)s; (void)f; (void)k; return NULL; }
+void *PyEval_EvalCode(void *c, void *g, void *l) { (void)c; (void)g; (void)l; return NULL; }
 void Py_DecRef(void *o) { (void)o; }
 int PyErr_ExceptionMatches(void *e) { (void)e; return 0; }
 void *PyExc_KeyboardInterrupt = NULL;

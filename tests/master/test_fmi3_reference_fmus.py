@@ -383,16 +383,20 @@ def test_model_exchange_only_and_fmi1_are_refused(tmp_path):
             end = xml.index("</CoSimulation>") + len("</CoSimulation>")
         return xml[:a] + xml[end:]
 
+    # an ME-only FMU runs as Model Exchange (issue 29); asked to run as co-simulation it is refused
     me = _rewrite(REF3 / "Dahlquist.fmu", tmp_path / "DahlquistME.fmu", drop_cs)
+    assert check(System([Component("m", me)]), stop_time=1, step_size=0.1).components["m"].implementation == (
+        "ModelExchange"
+    )
     with pytest.raises(
         SystemDescriptionError,
         match=r"component 'm': DahlquistME\.fmu has no co-simulation "
         r"interface \(FMI 3\.0, Model Exchange only\)",
     ):
-        check(System([Component("m", me)]), stop_time=1, step_size=0.1)
+        check(System([Component("m", me, implementation="CoSimulation")]), stop_time=1, step_size=0.1)
     me2 = _rewrite(REF2 / "Dahlquist.fmu", tmp_path / "Dahlquist2ME.fmu", drop_cs)
     with pytest.raises(SystemDescriptionError, match=r"no co-simulation interface \(FMI 2\.0, Model Exchange only"):
-        check(System([Component("m", me2)]), stop_time=1, step_size=0.1)
+        check(System([Component("m", me2, implementation="CoSimulation")]), stop_time=1, step_size=0.1)
     v1 = tmp_path / "v1.fmu"
     with zipfile.ZipFile(v1, "w") as z:
         z.writestr(
@@ -401,7 +405,7 @@ def test_model_exchange_only_and_fmi1_are_refused(tmp_path):
             'modelName="v1" modelIdentifier="v1" guid="{x}" numberOfContinuousStates="0" '
             'numberOfEventIndicators="0"><ModelVariables/></fmiModelDescription>',
         )
-    with pytest.raises(SystemDescriptionError, match=r"v1\.fmu is an FMI 1\.0 FMU \(FMI 2\.0 or 3\.0 co-simulation"):
+    with pytest.raises(SystemDescriptionError, match=r"v1\.fmu is an FMI 1\.0 FMU \(FMI 2\.0 or 3\.0 FMUs\)"):
         check(System([Component("m", v1)]), stop_time=1, step_size=0.1)
 
 
