@@ -278,12 +278,10 @@ def _simulate(simulate, system, parameters, args):
     )
     if str(args.system).lower().endswith(".fmu") and wants_model_exchange(Path(args.system), args.fmi_type):
         return _simulate_me(simulate, run, args)
-    if args.fmi_type == "ModelExchange":
-        from .errors import SystemDescriptionError
-        from .model_exchange import NOT_YET
-
-        raise SystemDescriptionError("--fmi-type", "Model Exchange components in a system", NOT_YET)
-    return simulate(system, run=run, algorithm=_algorithm(args), output_file=args.output_file, progress=_progress(args))
+    extra = {"fmi_type": args.fmi_type} if args.fmi_type is not None else {}
+    return simulate(
+        system, run=run, algorithm=_algorithm(args), output_file=args.output_file, progress=_progress(args), **extra
+    )
 
 
 def _simulate_me(simulate, run, args):
@@ -578,8 +576,9 @@ def _add_simulate_command(command):
         "--fmi-type",
         default=None,
         choices=("CoSimulation", "ModelExchange"),
-        help="one FMU: run it as co-simulation or Model Exchange (default: co-simulation, or ME for an "
-        "ME-only FMU; ME: CVODE, --rtol/--atol its tolerances, default 1e-8 and 1e-10)",
+        help="run the FMU (or every component of the system that names no implementation) as co-simulation "
+        "or Model Exchange (default: co-simulation, or ME for an ME-only FMU; ME: CVODE, for one FMU "
+        "--rtol/--atol its tolerances, default 1e-8 and 1e-10; ME components of a system are one ODE)",
     )
     _simulate_io_options(p)
     p.set_defaults(func=cmd_simulate)

@@ -127,6 +127,11 @@ def simulate(
     if me is not None:
         return _simulate_me(me, run, algorithm, output_file, progress, keywords)
     run, algorithm = check_run(run=run, algorithm=algorithm, output_file=output_file, progress=progress, **keywords)
+    return _simulate_system(system, run, algorithm, output_file, progress, fmi_type)
+
+
+def _simulate_system(system, run, algorithm, output_file, progress, fmi_type):
+    """A system (or one FMU as the one component of a system) with checked settings."""
     system, owned = as_system(system)
     try:
         runs_as = _with_fmi_type(system, fmi_type)
@@ -176,6 +181,12 @@ def _simulate_me(me, run, algorithm, output_file, progress, keywords):
             raise SystemDescriptionError(k, f"{v!r} is not a tolerance in (0, 1)")
     run, algorithm = check_run(run=run, algorithm=algorithm, output_file=output_file, progress=progress, **keywords)
     path, md = me
+    if run.input is not None:  # the FMU as the one ME component of a system, which takes input tables
+        if tolerances:
+            raise SystemDescriptionError(
+                next(iter(tolerances)), "of a Model Exchange FMU driven by an input table", model_exchange.NOT_YET
+            )
+        return _simulate_system(path, run, algorithm, output_file, progress, "ModelExchange")
     return model_exchange.simulate_me(path, md, run, algorithm, output_file=output_file, **{**defaults, **tolerances})
 
 

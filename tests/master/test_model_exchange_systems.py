@@ -115,3 +115,33 @@ def test_what_me_components_do_not_do_yet_is_refused_by_name(integrator_me_fmu, 
             stop_time=1.0,
             step_size=0.1,
         )
+
+
+def test_command_line_runs_a_systems_components_as_me(integrator_me_fmu, tmp_path):
+    import subprocess
+    import sys
+
+    ssp = cosim.save_ssp(ring(integrator_me_fmu), tmp_path / "ring.ssp")  # no implementation named
+    out = tmp_path / "ring.csv"
+    proc = subprocess.run(
+        [sys.executable, "-m", "cosim", "simulate", ssp, "--fmi-type", "ModelExchange", "--output-file", out],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    rows = np.genfromtxt(out, delimiter=",", names=True)
+    assert np.max(np.abs(rows["ax"] - np.cos(rows["time"]))) < 1e-6
+
+
+def test_one_me_fmu_driven_by_an_input_table(integrator_me_fmu):
+    """One FMU as ME with an input table: run as the one ME component of a system (plain names),
+    the input held over each step as in a system."""
+    grid = np.linspace(0.0, 1.0, 11)
+    signals = np.zeros(11, dtype=[("time", float), ("u", float)])
+    signals["time"], signals["u"] = grid, 2.0 * grid
+    r = cosim.simulate(integrator_me_fmu, input=signals, stop_time=1.0, step_size=0.1)
+    assert r.columns == ["time", "x"]
+    assert np.allclose(r["x"], np.concatenate([[0.0], np.cumsum(2.0 * grid[:-1] * 0.1)]), rtol=0, atol=1e-9)
+    with pytest.raises(SystemDescriptionError, match="rtol: of a Model Exchange FMU driven by an input table"):
+        cosim.simulate(integrator_me_fmu, input=signals, stop_time=1.0, step_size=0.1, rtol=1e-6)
