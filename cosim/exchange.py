@@ -543,10 +543,12 @@ def _step_lines(instances, env):
         if inst.terminate_flag is not None:
             env[f"x{j}"] = inst.terminate_flag
             asked = f" or x{j}.value"
-        steps.append(
-            f"            st = d{j}(s{j}, t, hk, 1{args})\n"
-            f"            if st > {FAILED}{asked}: i{j}.step_failed(st, t, hk)"
-        )
+        line = f"            st = d{j}(s{j}, t, hk, 1{args})\n"
+        line += f"            if st > {FAILED}{asked}: i{j}.step_failed(st, t, hk)"
+        if getattr(inst, "event_flag", None) is not None:  # FMI 3.0 event mode: eventHandlingNeeded
+            env[f"e{j}"] = inst.event_flag
+            line += f"\n            if e{j}.value: i{j}.handle_event(t + hk)"
+        steps.append(line)
     return steps
 
 

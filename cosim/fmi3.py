@@ -54,8 +54,10 @@ class Instance3(Instance):
     slave_class = FMU3Slave
     GET_REAL, SET_REAL = "fmi3GetFloat64", "fmi3SetFloat64"
 
-    def __init__(self, resolved_component, *, logging_on=True, extractions=None):
+    def __init__(self, resolved_component, *, logging_on=True, extractions=None, event_mode=True):
         self._experiment = (None, None, None)
+        cs = resolved_component.model_description.coSimulation
+        self.event_mode = event_mode and bool(getattr(cs, "hasEventMode", False))  # eventModeUsed
         super().__init__(resolved_component, logging_on=logging_on, extractions=extractions)
         self.get_real = self.raw_function("fmi3GetFloat64", VALUES)
         self.set_real = self.raw_function("fmi3SetFloat64", VALUES)
@@ -66,6 +68,8 @@ class Instance3(Instance):
             [c_void_p, c_double, c_double, c_bool, c_void_p, c_void_p, c_void_p, c_void_p],
             hold_gil=in_python(self.md),
         )
+        self.event_flag = None  # eventHandlingNeeded, when event mode is used (see handle_event)
+        self.events = 0
         self._event = c_bool(False)
         self._terminate = c_bool(False)
         self._early = c_bool(False)
@@ -76,11 +80,18 @@ class Instance3(Instance):
         self.raw_do_step_args = (pe, pt, pr, pl)
         self.terminate_flag = flag
 
+        event = self._event
+        if self.event_mode:
+            self.event_flag = event
+
         def do_step(handle, t, h, no_set_prior):
-            """fmi3DoStep with the FMI 2.0 signature; terminateSimulation -> DISCARD."""
+            """fmi3DoStep with the FMI 2.0 signature; terminateSimulation -> DISCARD; an event
+            the FMU asks for handled at the end of the step."""
             status = step(handle, t, h, no_set_prior, pe, pt, pr, pl)
             if flag.value and status < Status.DISCARD:
                 return Status.DISCARD
+            if event.value and status <= Status.WARNING:
+                self.handle_event(t + h)
             return status
 
         self.do_step = do_step
@@ -96,7 +107,7 @@ class Instance3(Instance):
             None,
             self.fmu.instantiate,
             loggingOn=logging_on,
-            eventModeUsed=False,
+            eventModeUsed=self.event_mode,
             earlyReturnAllowed=False,
             logMessage=log_message,
         )
@@ -123,7 +134,11 @@ class Instance3(Instance):
         self.initialized = True
 
     def exit_initialization_mode(self, t0):
+        """With event mode used the FMU is in Event Mode then: the initial event iteration and
+        Step Mode follow."""
         self.call("fmi3ExitInitializationMode", t0, self.fmu.exitInitializationMode)
+        if self.event_mode:
+            self._update_and_step_mode(t0)
 
     def step_failed(self, status, time, step):
         """terminateSimulation (with any status below error) raises :class:`Terminated` with
@@ -139,6 +154,35 @@ class Instance3(Instance):
                 how="fmi3DoStep set terminateSimulation",
             )
         self.fail("fmi3DoStep", status, time, f"step size {step!r}")
+
+    MAX_EVENT_ITERATIONS = 1000
+
+    def handle_event(self, t):
+        """After a step that set eventHandlingNeeded (event mode used: the FMU declares
+        hasEventMode): event mode, fmi3UpdateDiscreteStates until no update is needed, step
+        mode again (FMI 3.0.2 4.2.4); terminateSimulation raises :class:`Terminated`."""
+        self._event.value = False
+        self.events += 1
+        self.call("fmi3EnterEventMode", t, self.fmu.enterEventMode)
+        self._update_and_step_mode(t)
+
+    def _update_and_step_mode(self, t):
+        for _ in range(self.MAX_EVENT_ITERATIONS):
+            need, terminate, *_ = self.call("fmi3UpdateDiscreteStates", t, self.fmu.updateDiscreteStates)
+            if terminate:
+                raise Terminated(
+                    self.name, t, t, list(self.log), how="fmi3UpdateDiscreteStates set terminateSimulation"
+                )
+            if not need:
+                break
+        else:
+            self.fail(
+                "fmi3UpdateDiscreteStates",
+                Status.ERROR,
+                t,
+                f"still needs an update after {self.MAX_EVENT_ITERATIONS} rounds",
+            )
+        self.call("fmi3EnterStepMode", t, self.fmu.enterStepMode)
 
     # -- typed access ----------------------------------------------------------------------
     def raw(self, name):

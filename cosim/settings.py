@@ -66,7 +66,9 @@ class RunSettings:
     (``{"component.variable": value}`` start values after the system's own), ``output_interval``
     (None: every step), ``record`` (extra variables, a tuple), ``input`` (fmpy's structured
     array of input signals; not compared), ``check_finite`` (a non-finite exchanged value stops
-    the run) and ``max_memory`` (bytes the recorded rows may take)."""
+    the run), ``max_memory`` (bytes the recorded rows may take) and ``event_mode`` (an FMI 3.0
+    co-simulation FMU that declares hasEventMode is instantiated with eventModeUsed and its
+    events are handled by the master; False: the FMU handles them inside its steps)."""
 
     start_time: float | None = None
     stop_time: float | None = None
@@ -77,6 +79,7 @@ class RunSettings:
     input: object = field(default=None, compare=False)
     check_finite: bool = True
     max_memory: int = MAX_MEMORY
+    event_mode: bool = True
 
     def __post_init__(self):
         # the experiment: numbers here, their ranges (finite, stop after start, step > 0) checked
@@ -89,6 +92,7 @@ class RunSettings:
         object.__setattr__(self, "record", tuple(self.record))
         object.__setattr__(self, "check_finite", boolean("check_finite", self.check_finite))  # a numpy bool too
         integer("max_memory", self.max_memory, minimum=1)
+        object.__setattr__(self, "event_mode", boolean("event_mode", self.event_mode))
         # input: checked by cosim.inputs.InputTable (a numpy structured array)
 
 

@@ -249,7 +249,7 @@ class Simulation:
         extractions = Extractions(self.system.archive_limits)
         stack.callback(extractions.close)  # runs after every instance is closed
         for name, rc in self.resolved.components.items():
-            inst = instantiate_fmu(rc, extractions=extractions)
+            inst = instantiate_fmu(rc, extractions=extractions, event_mode=self.run.event_mode)
             self.instances[name] = inst
             stack.callback(inst.close)
         stack.callback(self._free_saved)  # before the instances are closed
@@ -828,6 +828,10 @@ class Simulation:
         if self._wall is not None:
             stats["wall_time"] = _time.perf_counter() - self._wall
         add_loop_stats(stats, self.exchange)
+        events = sum(getattr(inst, "events", 0) for inst in self.instances.values())
+        events += self._me_group.events if getattr(self, "_me_group", None) is not None else 0
+        if events:
+            stats["events"] = events  # handled by the master: FMI 3.0 event mode, ME components
         if status is None:
             status = (
                 "complete"
