@@ -963,7 +963,7 @@ def _check_interface(md, path, where, implementation=None):
                 where,
                 f"{path.name} has clocks ({', '.join(clocked[:5])}"
                 f"{' ...' if len(clocked) > 5 else ''}), which need event mode; "
-                "the master does not support clocks or event mode",
+                "the master does not support clocks",
                 "FMI 3.0 co-simulation FMUs without clocks",
             )
     return "ModelExchange" if wants_me else "CoSimulation"
