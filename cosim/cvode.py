@@ -30,6 +30,7 @@ def make_solver(ode, t0, t1, rtol, atol):
         maxStep=(t1 - t0) / 50.0,
         relativeTolerance=rtol,
     )
+    solver.t = t0
     if ode.nx:
         solver.npabstol *= atol / rtol  # fmpy's abstol is rtol * nominal; ours atol * nominal
         CVodeSVtolerances(solver.cvode_mem, rtol, solver.abstol)
@@ -49,13 +50,21 @@ def _solver_class(ode, atol):
     ptret = byref(tret)
 
     class Solver(CVodeSolver):
+        t = None  # the time of the states at px
+
         def advance(self, t_next):
             """CVode to ``t_next`` (CV_NORMAL: interpolated there) or to the first root of the
-            event indicators before it: ``(t, root found)``; the states at ``px``."""
+            event indicators before it: ``(t, root found)``; the states at ``px``. A ``t_next``
+            within rounding of the time reached (a time event a few ulps before a point of the
+            grid, t0 + n h) is reached without a step (CVODE refuses "tout too close to t0")."""
+            if self.t is not None and abs(t_next - self.t) <= 1e-12 * max(1.0, abs(t_next)):
+                self.t = t_next
+                return t_next, False
             flag = CVode(self.cvode_mem, t_next, self.x, ptret, CV_NORMAL)
             if flag < 0:
                 code, module, function, message = self.error_info or (flag, "CVODE", "CVode", "failed")
                 ode.fail(t_next, f"CVode error (code {code}) in {module}, {function}: {message}")
+            self.t = tret.value
             return tret.value, flag == CV_ROOT_RETURN
 
         def stop_at(self, t_event):
@@ -71,6 +80,7 @@ def _solver_class(ode, atol):
                     ode.get_nominals(self.pabstol, nx)
                     self.npabstol *= atol
             CVodeReInit(self.cvode_mem, t, self.x)
+            self.t = t
 
         def f(self, t, y, ydot, user_data):
             return ode.rhs(t, NV_DATA_S(y), NV_DATA_S(ydot))

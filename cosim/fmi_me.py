@@ -45,6 +45,8 @@ class _ModelExchange:
     PREFIX = ""
     DERIVATIVES = ""
     interface = "modelExchange"
+    event_mode = False  # (co-simulation's event mode: Instance3.exit_initialization_mode asks)
+    event_flag = None
 
     def _bind_me(self):
         p = self.PREFIX

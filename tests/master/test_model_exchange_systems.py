@@ -145,3 +145,29 @@ def test_one_me_fmu_driven_by_an_input_table(integrator_me_fmu):
     assert np.allclose(r["x"], np.concatenate([[0.0], np.cumsum(2.0 * grid[:-1] * 0.1)]), rtol=0, atol=1e-9)
     with pytest.raises(SystemDescriptionError, match="rtol: of a Model Exchange FMU driven by an input table"):
         cosim.simulate(integrator_me_fmu, input=signals, stop_time=1.0, step_size=0.1, rtol=1e-6)
+
+
+@pytest.mark.parametrize("version", ["reference-fmi2", "reference-fmi3"])
+def test_events_inside_a_systems_steps(version):
+    """State events of an ME component in a system (BouncingBall: its indicator's roots inside
+    the macro steps, handled there) give the rows of the single-FMU ME run at the grid points;
+    time events and terminateSimulation (Stair: a time event every second, the end at t = 9)
+    end the system's run "terminated" with the rows so far."""
+    bb = FIXTURES / version / "BouncingBall.fmu"
+    alone = cosim.simulate(bb, fmi_type="ModelExchange")
+    system = cosim.System([cosim.Component("bb", bb, implementation="ModelExchange")], stop_time=3.0, step_size=0.01)
+    r = cosim.simulate(system, record=["bb.h", "bb.v"])
+    assert r.status == "complete" and r.stats["events"] >= 8
+    last = alone.values[np.diff(alone["time"], append=np.inf) > 0]  # one row per time (after its event)
+    grid = last[np.isin(last["time"], r["time"])]
+    assert np.array_equal(r["time"], grid["time"])
+    assert np.max(np.abs(r["bb.h"] - grid["h"])) < 1e-7 and np.max(np.abs(r["bb.v"] - grid["v"])) < 1e-6
+    stair = cosim.System(
+        [cosim.Component("s", FIXTURES / version / "Stair.fmu", implementation="ModelExchange")],
+        stop_time=10.0,
+        step_size=0.2,
+    )
+    r = cosim.simulate(stair, record=["s.counter"])
+    assert r.status == "terminated" and "terminateSimulation" in r.message, r.message
+    assert r["time"][-1] <= 9.0 + 1e-9
+    assert np.all(r["s.counter"] == np.floor(r["time"] + 1e-9) + 1)
