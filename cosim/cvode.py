@@ -55,8 +55,8 @@ def _solver_class(ode, atol):
         def advance(self, t_next):
             """CVode to ``t_next`` (CV_NORMAL: interpolated there) or to the first root of the
             event indicators before it: ``(t, root found)``; the states at ``px``. A ``t_next``
-            within rounding of the time reached (a time event a few ulps before a point of the
-            grid, t0 + n h) is reached without a step (CVODE refuses "tout too close to t0")."""
+            within rounding of the time reached (a time event ulps before a grid point) is
+            reached without a step (CVODE refuses "tout too close to t0")."""
             if self.t is not None and abs(t_next - self.t) <= 1e-12 * max(1.0, abs(t_next)):
                 self.t = t_next
                 return t_next, False
