@@ -72,8 +72,7 @@ def _solver_class(ode, atol):
             set_stop(self.cvode_mem, t_event)
 
         def restart(self, t, nominals_changed=False):
-            """After an event at ``t`` (or inputs changed there): the states (and, when they
-            changed, the nominals) read again, the integrator restarted there."""
+            """Restarted at ``t`` (an event, new inputs): the states (nominals) read again."""
             if nx:
                 ode.get_x(self.px, nx)
                 if nominals_changed:
