@@ -547,7 +547,7 @@ def _step_lines(instances, env):
         line += f"            if st > {FAILED}{asked}: i{j}.step_failed(st, t, hk)"
         if getattr(inst, "event_flag", None) is not None:  # FMI 3.0 event mode: eventHandlingNeeded
             env[f"e{j}"] = inst.event_flag
-            line += f"\n            if e{j}.value: i{j}.handle_event(t + hk)"
+            line += f"\n            if e{j}.value: i{j}.handle_event(t, hk)"
         steps.append(line)
     return steps
 

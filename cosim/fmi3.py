@@ -91,7 +91,7 @@ class Instance3(Instance):
             if flag.value and status < Status.DISCARD:
                 return Status.DISCARD
             if event.value and status <= Status.WARNING:
-                self.handle_event(t + h)
+                self.handle_event(t, h)
             return status
 
         self.do_step = do_step
@@ -138,7 +138,7 @@ class Instance3(Instance):
         Step Mode follow."""
         self.call("fmi3ExitInitializationMode", t0, self.fmu.exitInitializationMode)
         if self.event_mode:
-            self._update_and_step_mode(t0)
+            self._update_and_step_mode(t0, 0.0)
 
     def step_failed(self, status, time, step):
         """terminateSimulation (with any status below error) raises :class:`Terminated` with
@@ -157,32 +157,29 @@ class Instance3(Instance):
 
     MAX_EVENT_ITERATIONS = 1000
 
-    def handle_event(self, t):
-        """After a step that set eventHandlingNeeded (event mode used: the FMU declares
-        hasEventMode): event mode, fmi3UpdateDiscreteStates until no update is needed, step
-        mode again (FMI 3.0.2 4.2.4); terminateSimulation raises :class:`Terminated`."""
+    def handle_event(self, t, h):
+        """After the step from ``t`` of size ``h`` that set eventHandlingNeeded (event mode
+        used: the FMU declares hasEventMode): event mode, fmi3UpdateDiscreteStates until no
+        update is needed, step mode again (FMI 3.0.2 4.2.4); terminateSimulation raises
+        :class:`Terminated` (the row at the step's end is kept, as for fmi3DoStep's)."""
         self._event.value = False
         self.events += 1
-        self.call("fmi3EnterEventMode", t, self.fmu.enterEventMode)
-        self._update_and_step_mode(t)
+        self.call("fmi3EnterEventMode", t + h, self.fmu.enterEventMode)
+        self._update_and_step_mode(t, h)
 
-    def _update_and_step_mode(self, t):
+    def _update_and_step_mode(self, t, h):
+        at = t + h
         for _ in range(self.MAX_EVENT_ITERATIONS):
-            need, terminate, *_ = self.call("fmi3UpdateDiscreteStates", t, self.fmu.updateDiscreteStates)
+            need, terminate, *_ = self.call("fmi3UpdateDiscreteStates", at, self.fmu.updateDiscreteStates)
             if terminate:
-                raise Terminated(
-                    self.name, t, t, list(self.log), how="fmi3UpdateDiscreteStates set terminateSimulation"
-                )
+                how = "fmi3UpdateDiscreteStates set terminateSimulation"
+                raise Terminated(self.name, t, at, list(self.log), step_size=h or None, how=how)
             if not need:
                 break
         else:
-            self.fail(
-                "fmi3UpdateDiscreteStates",
-                Status.ERROR,
-                t,
-                f"still needs an update after {self.MAX_EVENT_ITERATIONS} rounds",
-            )
-        self.call("fmi3EnterStepMode", t, self.fmu.enterStepMode)
+            rounds = self.MAX_EVENT_ITERATIONS
+            self.fail("fmi3UpdateDiscreteStates", Status.ERROR, at, f"still needs an update after {rounds} rounds")
+        self.call("fmi3EnterStepMode", at, self.fmu.enterStepMode)
 
     # -- typed access ----------------------------------------------------------------------
     def raw(self, name):

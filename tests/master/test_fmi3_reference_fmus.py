@@ -138,8 +138,18 @@ def test_stair_ends_with_the_row_at_its_last_successful_time(fmu):
     assert res["time"][-1] == 9.0 and res["s.counter"][-1] == 10
     assert res["time"][-2] == pytest.approx(8.8) and res["s.counter"][-2] == 9
     assert len(res) == 46
-    how = "fmi3DoStep set terminateSimulation" if fmu.parent == REF3 else "fmi2Discard with fmi2Terminated"
+    # FMI 3.0 Stair has event mode: its last time event ends the run in fmi3UpdateDiscreteStates;
+    # without event mode fmi3DoStep says it, with the same rows
+    how = (
+        "fmi3UpdateDiscreteStates set terminateSimulation" if fmu.parent == REF3 else "fmi2Discard with fmi2Terminated"
+    )
     assert how in res.message
+    if fmu.parent == REF3:
+        inside = cosim.simulate(
+            System([Component("s", fmu)]), stop_time=10.0, step_size=0.2, record=["s.counter"], event_mode=False
+        )
+        assert "fmi3DoStep set terminateSimulation" in inside.message
+        assert inside.values.tobytes() == res.values.tobytes()
 
 
 @pytest.mark.parametrize("stair_first", [True, False], ids=["stair-first", "stair-last"])
