@@ -275,6 +275,7 @@ def _simulate(simulate, system, parameters, args):
         output_interval=args.output_interval,
         record=args.record or (),
         input=_input_table(args.input_file),
+        event_mode=not args.no_event_mode,
     )
     if str(args.system).lower().endswith(".fmu") and wants_model_exchange(Path(args.system), args.fmi_type):
         return _simulate_me(simulate, run, args)
@@ -579,6 +580,12 @@ def _add_simulate_command(command):
         help="run the FMU (or every component of the system that names no implementation) as co-simulation "
         "or Model Exchange (default: co-simulation, or ME for an ME-only FMU; ME: CVODE, for one FMU "
         "--rtol/--atol its tolerances, default 1e-8 and 1e-10; ME components of a system are one ODE)",
+    )
+    p.add_argument(
+        "--no-event-mode",
+        action="store_true",
+        help="FMI 3.0 co-simulation FMUs that offer event mode handle their events inside their steps "
+        "(default: eventModeUsed, the master handles them)",
     )
     _simulate_io_options(p)
     p.set_defaults(func=cmd_simulate)

@@ -840,6 +840,8 @@ class Simulation:
             )
         if message is None:
             message = f"simulated {self.start_time!r} to {self.time!r} in {self.stats['steps']} steps"
+            if events:
+                message += f", {events} events handled by the master"
         return Result(values, status, message, stats, self.settings)
 
 

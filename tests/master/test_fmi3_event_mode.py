@@ -42,3 +42,22 @@ def test_event_mode_matches_the_reference_fmus_own_csv():
 def test_event_mode_is_a_boolean_setting():
     with pytest.raises(cosim.SystemDescriptionError, match="event_mode"):
         cosim.simulate(FMU, event_mode="yes")
+
+
+def test_command_line_no_event_mode(tmp_path):
+    import subprocess
+    import sys
+
+    outs = []
+    for extra in ([], ["--no-event-mode"]):
+        out = tmp_path / f"bb{len(extra)}.csv"
+        proc = subprocess.run(
+            [sys.executable, "-m", "cosim", "simulate", FMU, "--step-size", "0.003", "--output-file", out, *extra],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert proc.returncode == 0, proc.stderr
+        assert ("events handled by the master" in proc.stdout) == (not extra), proc.stdout
+        outs.append(out.read_bytes())
+    assert outs[0] == outs[1]
