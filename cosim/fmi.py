@@ -30,6 +30,9 @@ _NEXT_ID = [1]
 _LIBRARY_USERS: collections.Counter[str] = collections.Counter()  # loaded shared library path -> live instances
 
 
+MAX_EVENT_ITERATIONS = 1000  # rounds of discrete-state updates at one event before it is an error
+
+
 def log_line(category, message):
     """One line of an instance's log: ``[category] message`` (bytes decoded as UTF-8)."""
     text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)

@@ -28,7 +28,7 @@ from ctypes import c_bool, c_double, c_float, c_size_t, c_void_p
 from fmpy.fmi3 import FMU3Slave
 
 from .errors import Status, Terminated
-from .fmi import Instance, in_python, log_line
+from .fmi import MAX_EVENT_ITERATIONS, Instance, in_python, log_line
 
 CTYPES = {
     "Float64": c_double,
@@ -155,8 +155,6 @@ class Instance3(Instance):
             )
         self.fail("fmi3DoStep", status, time, f"step size {step!r}")
 
-    MAX_EVENT_ITERATIONS = 1000
-
     def handle_event(self, t, h):
         """After the step from ``t`` of size ``h`` that set eventHandlingNeeded (event mode
         used: the FMU declares hasEventMode): event mode, fmi3UpdateDiscreteStates until no
@@ -169,7 +167,7 @@ class Instance3(Instance):
 
     def _update_and_step_mode(self, t, h):
         at = t + h
-        for _ in range(self.MAX_EVENT_ITERATIONS):
+        for _ in range(MAX_EVENT_ITERATIONS):
             need, terminate, *_ = self.call("fmi3UpdateDiscreteStates", at, self.fmu.updateDiscreteStates)
             if terminate:
                 how = "fmi3UpdateDiscreteStates set terminateSimulation"
@@ -177,7 +175,7 @@ class Instance3(Instance):
             if not need:
                 break
         else:
-            rounds = self.MAX_EVENT_ITERATIONS
+            rounds = MAX_EVENT_ITERATIONS
             self.fail("fmi3UpdateDiscreteStates", Status.ERROR, at, f"still needs an update after {rounds} rounds")
         self.call("fmi3EnterStepMode", at, self.fmu.enterStepMode)
 

@@ -25,16 +25,15 @@ solved by the plan's fixed-point iteration at each evaluation.
 
 import ctypes
 from dataclasses import replace
+from typing import NamedTuple
 
 from . import schedule
 from .errors import CosimError, Status, Terminated
+from .cvode import ME_ATOL, ME_RTOL, NOT_YET
 from .exchange import Exchange
+from .fmi import MAX_EVENT_ITERATIONS
 from .fmi_me import Model2, Model3
 
-ME_RTOL = 1e-8  # (the single-FMU defaults, cosim.model_exchange)
-ME_ATOL = 1e-10
-MAX_EVENT_ITERATIONS = 1000
-NOT_YET = "Model Exchange (issue 29: not built yet)"
 DOUBLE = ctypes.sizeof(ctypes.c_double)
 
 
@@ -78,6 +77,21 @@ def member_class(model_description):
     return Member3 if is_fmi3(model_description) else Member2
 
 
+class _Part(NamedTuple):
+    """One member in the group's ODE: its raw calls and where its states and indicators lie."""
+
+    inst: object
+    handle: object
+    set_time: object
+    set_x: object
+    get_dx: object
+    get_z: object
+    x_offset: int
+    nx: int
+    z_offset: int
+    nz: int
+
+
 def _address(pointer):
     return ctypes.cast(pointer, ctypes.c_void_p).value or 0
 
@@ -95,7 +109,7 @@ class Group:
         self.parts, nx, nz = [], 0, 0
         for m in members:
             mx, mz = m.md.numberOfContinuousStates, m.md.numberOfEventIndicators
-            self.parts.append((m, m.handle, *m.raw_rhs(), nx, mx, nz, mz))
+            self.parts.append(_Part(m, m.handle, *m.raw_rhs(), nx, mx, nz, mz))
             nx, nz = nx + mx, nz + mz
         self.nx, self.nz = nx, nz
         self.step_events = [m for m in members if m.md.modelExchange.needsCompletedIntegratorStep]
@@ -105,51 +119,49 @@ class Group:
     # -- the ODE: CVODE's callbacks (an error is kept and raised after CVode returns) -----
     def _set_all(self, t, y):
         ya = _address(y)
-        for m, h, set_time, set_x, _dx, _z, xo, mx, _zo, _mz in self.parts:
-            if set_time(h, t) > Status.WARNING:
-                m.set_time(t)  # raises, naming the call
-            if mx and set_x(h, ya + xo * DOUBLE, mx) > Status.WARNING:
-                m.set_states(ya + xo * DOUBLE, mx)
+        for p in self.parts:
+            if p.set_time(p.handle, t) > Status.WARNING:
+                p.inst.set_time(t)  # raises, naming the call
+            if p.nx and p.set_x(p.handle, ya + p.x_offset * DOUBLE, p.nx) > Status.WARNING:
+                p.inst.set_states(ya + p.x_offset * DOUBLE, p.nx)
         self.inner(t)
 
-    def rhs(self, t, y, ydot):
+    def _evaluate(self, t, y, out, indicators):
+        """The time and the states ``y`` set everywhere, the exchange, then each member's
+        derivatives (or, ``indicators``, event indicators) into ``out``."""
         try:
-            if not self.nx:
-                ydot[0] = 0.0
-                return 0
             self._set_all(t, y)
-            da = _address(ydot)
-            for m, h, _t, _x, get_dx, _z, xo, mx, _zo, _mz in self.parts:
-                if mx and get_dx(h, da + xo * DOUBLE, mx) > Status.WARNING:
-                    m.get_derivatives(da + xo * DOUBLE, mx)
+            oa = _address(out)
+            for p in self.parts:
+                raw, offset, n = (p.get_z, p.z_offset, p.nz) if indicators else (p.get_dx, p.x_offset, p.nx)
+                if n and raw(p.handle, oa + offset * DOUBLE, n) > Status.WARNING:
+                    m = p.inst  # the typed call raises, naming the function
+                    (m.get_event_indicators if indicators else m.get_derivatives)(oa + offset * DOUBLE, n)
             return 0
         except CosimError as exc:
             self.error = exc
             return -1
 
-    def roots(self, t, y, gout):
-        try:
-            self._set_all(t, y)
-            ga = _address(gout)
-            for m, h, _t, _x, _dx, get_z, _xo, _mx, zo, mz in self.parts:
-                if mz and get_z(h, ga + zo * DOUBLE, mz) > Status.WARNING:
-                    m.get_event_indicators(ga + zo * DOUBLE, mz)
+    def rhs(self, t, y, ydot):
+        if not self.nx:
+            ydot[0] = 0.0  # (a dummy state: time events and indicators only)
             return 0
-        except CosimError as exc:
-            self.error = exc
-            return -1
+        return self._evaluate(t, y, ydot, False)
+
+    def roots(self, t, y, gout):
+        return self._evaluate(t, y, gout, True)
 
     def get_x(self, pointer, n):
         a = _address(pointer)
-        for m, *_, xo, mx, _zo, _mz in self.parts:
-            if mx:
-                m.get_states(a + xo * DOUBLE, mx)
+        for p in self.parts:
+            if p.nx:
+                p.inst.get_states(a + p.x_offset * DOUBLE, p.nx)
 
     def get_nominals(self, pointer, n):
         a = _address(pointer)
-        for m, *_, xo, mx, _zo, _mz in self.parts:
-            if mx:
-                m.get_nominals(a + xo * DOUBLE, mx)
+        for p in self.parts:
+            if p.nx:
+                p.inst.get_nominals(a + p.x_offset * DOUBLE, p.nx)
 
     def fail(self, t, detail):
         if self.error is not None:
@@ -246,4 +258,4 @@ def start_groups(instances, resolved, fed_names, t0, t1, loop_tolerance=1e-10):
     return group
 
 
-__all__ = ["Group", "Member2", "Member3", "member_class", "start_groups"]
+__all__ = ["NOT_YET", "Group", "Member2", "Member3", "member_class", "start_groups"]

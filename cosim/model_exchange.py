@@ -31,16 +31,14 @@ from types import SimpleNamespace
 import numpy as np
 
 from .errors import CosimError, Status, SystemDescriptionError
-from .fmi import vr_array
+from .cvode import ME_ATOL, ME_RTOL, NOT_YET
+from .fmi import MAX_EVENT_ITERATIONS, vr_array
 from .fmi_me import model_class
 from .results import Result, structured
 from .settings import VariableStep
 from .single_fmu import SingleFMU, component_name, default_experiment, default_outputs, read_fmu
 
-ME_RTOL = 1e-8
-ME_ATOL = 1e-10
 FMI_TYPES = ("CoSimulation", "ModelExchange")
-NOT_YET = "Model Exchange (issue 29: not built yet)"
 
 
 def wants_model_exchange(path, fmi_type):
@@ -121,9 +119,6 @@ def _start(inst, md, run, t0, t1):
     inst.enter_initialization_mode(t0)
     inst.exit_initialization_mode(t0)
     return _event_iteration(inst, t0, "the initial event iteration")
-
-
-MAX_EVENT_ITERATIONS = 1000  # rounds of discrete-state updates at one event before it is an error
 
 
 class _ODE:
