@@ -33,11 +33,24 @@ def make_solver(ode, t0, t1, rtol, atol):
         maxStep=(t1 - t0) / 50.0,
         relativeTolerance=rtol,
     )
+    _quiet(solver)
     solver.t = t0
     if ode.nx:
         solver.npabstol *= atol / rtol  # fmpy's abstol is rtol * nominal; ours atol * nominal
         CVodeSVtolerances(solver.cvode_mem, rtol, solver.abstol)
     return solver
+
+
+def _quiet(solver):
+    """Only fmpy's handler of CVODE's errors (it keeps the last one for the message the run
+    fails with), not SUNDIALS' default one too, which prints "[ERROR][rank 0]..." on stderr."""
+    from fmpy.sundials.libraries import sundials_core
+    from fmpy.sundials.sundials_context import SUNContext_PushErrHandler
+
+    clear = sundials_core.SUNContext_ClearErrHandlers
+    clear.argtypes, clear.restype = [c_void_p], c_int
+    clear(solver.sunctx)
+    SUNContext_PushErrHandler(solver.sunctx, solver.ehfun_, None)
 
 
 def _solver_class(ode, atol):

@@ -123,6 +123,7 @@ class Group:
             if p.set_time(p.handle, t) > Status.WARNING:
                 p.inst.set_time(t)  # raises, naming the call
             if p.nx and p.set_x(p.handle, ya + p.x_offset * DOUBLE, p.nx) > Status.WARNING:
+                p.inst.time = t
                 p.inst.set_states(ya + p.x_offset * DOUBLE, p.nx)
         self.inner(t)
 
@@ -135,7 +136,8 @@ class Group:
             for p in self.parts:
                 raw, offset, n = (p.get_z, p.z_offset, p.nz) if indicators else (p.get_dx, p.x_offset, p.nx)
                 if n and raw(p.handle, oa + offset * DOUBLE, n) > Status.WARNING:
-                    m = p.inst  # the typed call raises, naming the function
+                    m = p.inst  # the typed call raises, naming the function and the time
+                    m.time = t
                     (m.get_event_indicators if indicators else m.get_derivatives)(oa + offset * DOUBLE, n)
             return 0
         except CosimError as exc:

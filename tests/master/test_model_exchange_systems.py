@@ -171,3 +171,22 @@ def test_events_inside_a_systems_steps(version):
     assert r.status == "terminated" and "terminateSimulation" in r.message, r.message
     assert r["time"][-1] <= 9.0 + 1e-9
     assert np.all(r["s.counter"] == np.floor(r["time"] + 1e-9) + 1)
+
+
+def test_a_failing_me_component_names_itself_and_keeps_the_rows(integrator_me_fmu, tmp_path, capfd):
+    """fmi2GetDerivatives fails inside CVODE's right-hand side after t = 0.5: the error is the
+    FMU's (component, function, time), not CVODE's, the rows so far are kept (``exc.result``,
+    the output file's ``.incomplete.csv``), and nothing else is printed."""
+    system = ring(integrator_me_fmu)
+    system.components[1].parameters["fail_after"] = 0.5
+    out = tmp_path / "ring.csv"
+    with pytest.raises(cosim.CosimError) as info:
+        cosim.simulate(system, output_file=out)
+    exc = info.value
+    assert exc.component == "b" and exc.function == "fmi2GetDerivatives", str(exc)
+    assert 0.5 < exc.time < 0.5 + 10.0 / 50, exc.time  # (an internal step: at most the run / 50)
+    rows = exc.result  # up to the step in which CVODE first evaluated past 0.5 (it steps past its output point)
+    assert rows.status == "incomplete" and len(rows) in (50, 51) and rows["time"][-1] >= 0.49 - 1e-12
+    assert np.max(np.abs(rows["a.x"] - np.cos(rows["time"]))) < 1e-6
+    assert out.with_name("ring.incomplete.csv").is_file()
+    assert "[ERROR]" not in capfd.readouterr().err  # SUNDIALS' own printing handler is off: one error, ours
