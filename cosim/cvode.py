@@ -6,7 +6,7 @@ Model Exchange FMU (:mod:`cosim.model_exchange`) or the ME components of a syste
 (:mod:`cosim.me_system`). The absolute tolerance is ``atol`` times each state's nominal, the
 largest internal step the run / 50 (fmpy's)."""
 
-from ctypes import byref, c_double, c_int, c_void_p
+from ctypes import byref, c_double, c_int, c_void_p, cast
 
 CV_ROOT_RETURN = 2  # CVode's flag: a root of the event indicators was found
 ME_RTOL = 1e-8  # the Model Exchange defaults (docs/master.md: why)
@@ -53,6 +53,21 @@ def _quiet(solver):
     SUNContext_PushErrHandler(solver.sunctx, solver.ehfun_, None)
 
 
+def _data_addresses(nv_data):
+    """``data(v)``: the address of an N_Vector's doubles, kept per vector (CVODE calls back with
+    a few vectors, and ``nv_data`` costs two ctypes casts a call)."""
+    addresses = {}
+
+    def data(v):
+        content = v.contents.content
+        a = addresses.get(content)
+        if a is None:
+            a = addresses[content] = cast(nv_data(v), c_void_p).value
+        return a
+
+    return data
+
+
 def _solver_class(ode, atol):
     """fmpy's CVodeSolver calling ``ode``'s callbacks, with advance, stop_at and restart."""
     from fmpy.sundials import CV_NORMAL, CVode, CVodeReInit, CVodeSolver
@@ -62,6 +77,8 @@ def _solver_class(ode, atol):
     set_stop = sundials_cvode.CVodeSetStopTime
     set_stop.argtypes, set_stop.restype = [c_void_p, c_double], c_int
     nx = ode.nx
+    data = _data_addresses(NV_DATA_S)
+
     tret = c_double(0.0)
     ptret = byref(tret)
 
@@ -69,10 +86,8 @@ def _solver_class(ode, atol):
         t = None  # the time of the states at px
 
         def advance(self, t_next):
-            """CVode to ``t_next`` (CV_NORMAL: interpolated there) or to the first root of the
-            event indicators before it: ``(t, root found)``; the states at ``px``. A ``t_next``
-            within rounding of the time reached (a time event ulps before a grid point) is
-            reached without a step (CVODE refuses "tout too close to t0")."""
+            """CVode to ``t_next`` or the first root before it: ``(t, root found)``, the states
+            at ``px``; ``t_next`` within rounding of the time reached needs no step."""
             if self.t is not None and abs(t_next - self.t) <= 1e-12 * max(1.0, abs(t_next)):
                 self.t = t_next
                 return t_next, False
@@ -98,10 +113,10 @@ def _solver_class(ode, atol):
             self.t = t
 
         def f(self, t, y, ydot, user_data):
-            return ode.rhs(t, NV_DATA_S(y), NV_DATA_S(ydot))
+            return ode.rhs(t, data(y), data(ydot))
 
         def g(self, t, y, gout, user_data):
-            return ode.roots(t, NV_DATA_S(y), gout)
+            return ode.roots(t, data(y), gout)
 
     return Solver
 

@@ -146,7 +146,7 @@ class Group:
 
     def rhs(self, t, y, ydot):
         if not self.nx:
-            ydot[0] = 0.0  # (a dummy state: time events and indicators only)
+            ctypes.c_double.from_address(_address(ydot)).value = 0.0  # (a dummy state: time events and indicators only)
             return 0
         return self._evaluate(t, y, ydot, False)
 

@@ -134,7 +134,7 @@ class _ODE:
         handle, set_time, set_x, get_dx, _ = self._raw
         nx = self.nx
         if nx == 0:
-            ydot[0] = 0.0  # (a dummy state: time events and indicators only)
+            c_double.from_address(ydot).value = 0.0  # (a dummy state: time events and indicators only)
             return 0
         if set_time(handle, t) > 1 or set_x(handle, y, nx) > 1 or get_dx(handle, ydot, nx) > 1:
             return 1  # recoverable for CVODE: it retries with a smaller step
@@ -146,6 +146,17 @@ class _ODE:
         if set_time(handle, t) > 1 or (nx and set_x(handle, y, nx) > 1) or get_z(handle, gout, self.nz) > 1:
             return -1  # (CVODE stops: an FMU that cannot give its indicators)
         return 0
+
+    def put(self, t, x):
+        """The time and the states ``x`` (the integrator's) set in the FMU (raw calls; a failing
+        one again through the typed call, which raises naming it)."""
+        handle, set_time, set_x, _, _ = self._raw
+        inst, nx = self.inst, self.nx
+        inst.time = t
+        if set_time(handle, t) > 1:
+            inst.set_time(t)
+        if nx and set_x(handle, x, nx) > 1:
+            inst.set_states(x, nx)
 
     def fail(self, t, detail):
         self.inst.fail("CVode", Status.ERROR, t, detail)
@@ -214,6 +225,7 @@ def _integrate(inst, md, grid, trace, next_time, tolerances):
     indicators, located by CVODE), time events (nextEventTime, never stepped over) and step
     events (completedIntegratorStep). ``next_time``: the first time event (or None)."""
     solver = _solver(inst, md, grid[0], grid[-1], *tolerances)
+    ode = _ODE(inst, md)
     step_events = md.modelExchange.needsCompletedIntegratorStep
     trace.add(grid[0])
     i, t = 1, grid[0]
@@ -227,9 +239,7 @@ def _integrate(inst, md, grid, trace, next_time, tolerances):
                 if next_time is not None:
                     solver.stop_at(next_time)
                 t, root = solver.advance(target)
-                inst.set_time(t)
-                if md.numberOfContinuousStates:
-                    inst.set_states(solver.px, md.numberOfContinuousStates)
+                ode.put(t, solver.px)
             step, terminate = inst.completed_integrator_step() if step_events else (False, False)
             if terminate:
                 trace.add(t)

@@ -30,6 +30,7 @@ TARGETS = {
     "ring_8_sweeps_per_step": 5.0,
     "c_host_over_in_process": 1.3,
     "variable_over_fixed_steps": 0.25,
+    "me_over_fmpy": 1.0,
 }
 # the direction of each target: a measured value must be <= (max) or >= (min) it
 TARGET_KIND = {
@@ -42,6 +43,7 @@ TARGET_KIND = {
     "ring_8_sweeps_per_step": "max",
     "c_host_over_in_process": "max",
     "variable_over_fixed_steps": "max",
+    "me_over_fmpy": "max",
 }
 
 
@@ -505,6 +507,7 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=pr
     m.update(_instances(fmu_dir, repeats))
     m["run_all"] = [run_all_over_cosim(artifacts) for _ in range(max(1, min(3, repeats)))]
     m["memory"] = memory_peaks(fmu_dir, memory_steps)
+    m["me"] = _model_exchange(repeats, log)
     m.update(_loops_and_sweeps(artifacts, fmu_dir, sweep_runs, repeats, log))
     doc = _bench_doc(m)
     doc.update(_bench_setup(repeats, sweep_runs, memory_steps))
@@ -550,6 +553,22 @@ def _c_host_and_in_process(fmu_dir, repeats, log):
             in_proc.append(ip)
             log(f"  repetition {i + 1}: C host {ch * 1e6:.2f} us/step, in-process {ip * 1e6:.2f} us/step")
     return {"c_host": c_host, "in_proc": in_proc}
+
+
+def _model_exchange(repeats, log):
+    """The master's Model Exchange run against fmpy's (:mod:`cstr_cosim.bench_me`); None
+    without a C compiler."""
+    import tempfile
+
+    from .bench_me import me_against_fmpy
+
+    with tempfile.TemporaryDirectory(prefix="cstr-bench-me-") as tmp:
+        me = me_against_fmpy(tmp, repeats)
+    if me is None:
+        log("  Model Exchange: no C compiler, not measured")
+    else:
+        log(f"  Model Exchange: ours {me['ours_s'] * 1e3:.1f} ms, fmpy {me['fmpy_s'] * 1e3:.1f} ms")
+    return me
 
 
 def _ssp_and_loads(fmu_dir, ssp, repeats):
@@ -649,6 +668,8 @@ def _scaling_figures(m):
         "c_host_step_s": med(c_host) if c_host else None,
         "in_process_step_s": med(in_proc) if in_proc else None,
         "c_host_over_in_process": med(c_host) / med(in_proc) if c_host else None,
+        "model_exchange": None if m["me"] is None else {k: v for k, v in m["me"].items() if k not in ("ours", "fmpy")},
+        "me_over_fmpy": None if m["me"] is None else m["me"]["ratio"],
     }
 
 
@@ -666,6 +687,7 @@ def _raw_figures(m):
         "fmu_load_s": m["loads"],
         "sweep_runs_per_s_1_worker": m["rates1"],
         "sweep_runs_per_s_2_workers": m["rates2"],
+        "model_exchange_s": None if m["me"] is None else {"ours": m["me"]["ours"], "fmpy": m["me"]["fmpy"]},
     }
 
 
@@ -696,6 +718,7 @@ MEETS_ORDER = (
     "ring_8_sweeps_per_step",
     "variable_over_fixed_steps",
     "c_host_over_in_process",
+    "me_over_fmpy",
 )
 
 
@@ -742,7 +765,22 @@ def _step_rows(doc):
         ]
     else:
         rows += [("Reactor step in a C host", "not measured (no C compiler)")]
-    return rows
+    return rows + _me_rows(doc)
+
+
+def _me_rows(doc):
+    """The Model Exchange run against fmpy's."""
+    me = doc.get("model_exchange")
+    if me is None:
+        return [("Model Exchange against fmpy", "not measured (no C compiler)")]
+    return [
+        (
+            f"Model Exchange, van der Pol 20 s, {me['rows']} rows",
+            f"{me['ours_s'] * 1e3:.1f} ms (error {me['ours_error']:.2g}); "
+            f"fmpy.simulate_fmu {me['fmpy_s'] * 1e3:.1f} ms (error {me['fmpy_error']:.2g})",
+        ),
+        ("Model Exchange / fmpy", f"{doc['me_over_fmpy']:.3f}  (target <= {TARGETS['me_over_fmpy']})"),
+    ]
 
 
 def _run_rows(doc):

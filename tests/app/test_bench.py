@@ -56,6 +56,11 @@ def test_bench_command_writes_every_figure(tmp_path):
     assert v["variable_steps"] > 0 and v["fixed_steps_for_equal_error"] > 0
     assert doc["variable_over_fixed_steps"] == v["variable_steps"] / v["fixed_steps_for_equal_error"]
     assert "variable / fixed steps" in proc.stdout
+    # Model Exchange against fmpy.simulate_fmu on the same FMU and grid (issue 29 item 3)
+    me = doc["model_exchange"]
+    assert me["rows"] == 1001 and me["ours_s"] > 0 and me["fmpy_s"] > 0
+    assert doc["me_over_fmpy"] == me["ours_s"] / me["fmpy_s"] and "Model Exchange / fmpy" in proc.stdout
+    assert me["ours_error"] * 10 <= me["fmpy_error"]  # (accuracy is no timing: checked here)
 
 
 def test_missed_targets_are_named():
