@@ -113,7 +113,7 @@ class Group:
             nx, nz = nx + mx, nz + mz
         self.nx, self.nz = nx, nz
         self.step_events = [m for m in members if m.md.modelExchange.needsCompletedIntegratorStep]
-        self.solver, self.next_time, self.error, self.time = None, None, None, t0
+        self.solver, self.next_time, self.error = None, None, None
         self.events = 0
 
     # -- the ODE: CVODE's callbacks (an error is kept and raised after CVode returns) -----
@@ -177,13 +177,12 @@ class Group:
         between rounds), continuous-time mode, the integrator."""
         from .cvode import make_solver
 
-        self.next_time = self._iterate(t0, "the initial event iteration")
+        self.next_time, _ = self._iterate(t0, "the initial event iteration")
         self.solver = make_solver(self, t0, self.t1, self.rtol, self.atol)
-        self.time = t0
 
     def _iterate(self, t, where):
-        """Event mode's updates of every member until none asks for more; continuous-time mode;
-        the earliest next time event (or None)."""
+        """Event mode's updates of every member until none asks for more; continuous-time mode.
+        ``(the earliest next time event or None, whether any nominals changed)``."""
         self.inner(t)
         for _ in range(MAX_EVENT_ITERATIONS):
             updates = [m.update_discrete_states() for m in self.members]
@@ -203,16 +202,15 @@ class Group:
             )
         for m in self.members:
             m.enter_continuous_time_mode()
-        self._changed = any(u.values_changed for u in updates), any(u.nominals_changed for u in updates)
         times = [u.next_time for u in updates if u.next_time is not None]
-        return min(times) if times else None
+        return (min(times) if times else None), any(u.nominals_changed for u in updates)
 
     def _event(self, t, where):
         self.events += 1
         for m in self.members:
             m.enter_event_mode()
-        self.next_time = self._iterate(t, f"{where} at t = {t!r}")
-        self.solver.restart(t, self._changed[1])
+        self.next_time, nominals_changed = self._iterate(t, f"{where} at t = {t!r}")
+        self.solver.restart(t, nominals_changed)  # (the states are read again in any case)
 
     def step(self, t, h):
         """From ``t`` (the group's time) to ``t + h``, every event on the way handled."""
@@ -229,10 +227,10 @@ class Group:
                 solver.stop_at(te)
             t, root = solver.advance(target)
             self._set_all(t, solver.px)
-            step = terminate = False
+            step = False
             for m in self.step_events:
                 e, x = m.completed_integrator_step()
-                step, terminate = step or e, terminate or x
+                step = step or e
                 if x:
                     raise Terminated(m.name, t, t, how="terminateSimulation in completedIntegratorStep")
             timed = te is not None and t >= te
@@ -240,19 +238,19 @@ class Group:
                 self._event(t, "a state event" if root else "a time event" if timed else "a step event")
             if target == end and t >= target:
                 t = end
-        self.time = end
 
 
-def start_groups(instances, resolved, fed_names, t0, t1, loop_tolerance=1e-10):
+def start_groups(instances, resolved, fed_names, t0, t1, loops=(1e-10, 100)):
     """The :class:`Group` of the ME components of ``resolved`` (None without any), its members
-    told; ``fed_names``: the components whose inputs the input table sets."""
+    told; ``fed_names``: the components whose inputs the input table sets; ``loops``: the
+    run's (loop_tolerance, max_loop_iterations) for algebraic loops among them."""
     names = [n for n, rc in resolved.components.items() if rc.implementation == "ModelExchange"]
     if not names:
         return None
     me = set(names)
     inside = [(a, b) for a, b in resolved.connections if a.component in me and b.component in me]
     sub = replace(resolved, connections=inside)
-    inner = Exchange(schedule.gauss_seidel_plan(sub), instances, sub, loop_tolerance, 100)
+    inner = Exchange(schedule.gauss_seidel_plan(sub), instances, sub, *loops)
     fed = any(b.component in me and a.component not in me for a, b in resolved.connections) or bool(me & set(fed_names))
     group = Group([instances[n] for n in names], inner, fed, t0, t1)
     for n in names:

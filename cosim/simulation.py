@@ -291,7 +291,8 @@ class Simulation:
         for inst in self.instances.values():
             inst.exit_initialization_mode(t0)
         fed = {comp for comp, _ in self.input.targets} if self.input is not None else ()
-        self._me_group = start_groups(self.instances, resolved, fed, t0, self.stop_time, self.loop_tolerance)
+        loops = (self.loop_tolerance, self.max_loop_iterations)
+        self._me_group = start_groups(self.instances, resolved, fed, t0, self.stop_time, loops)
         if self._me_group is not None:
             self._me_group.start(t0)
 
