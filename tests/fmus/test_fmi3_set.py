@@ -103,13 +103,28 @@ def _dependencies(root):
     return {(tag, name(key(u))): sorted(name(d) for d in u.get("dependencies").split()) for tag, u in outputs}
 
 
+def _without_model_exchange(deps3, states):
+    """The FMI 3.0 dependencies without what Model Exchange adds: the derivatives' entries and
+    the continuous states among an output's knowns (FMI 2.0 has no states: co-simulation only)."""
+    return {
+        key: [d for d in ds if d not in states]
+        for key, ds in deps3.items()
+        if not key[1].startswith("der(")
+    }
+
+
 def test_both_versions_declare_the_same_variables_and_dependencies(fmus, fmus3):
     for name in NAMES:
         md2, md3 = _md(fmus[name]), _md(fmus3[name])
         v2, v3 = _variables(md2), _variables(md3)
         assert v3.pop("time")[1] == "independent"  # FMI 3.0 asks for one
+        by_vr = {sv.get("valueReference"): sv.get("name") for sv in md3.find("ModelVariables")}
+        states = {by_vr[sv.get("derivative")] for sv in md3.find("ModelVariables") if sv.get("derivative")}
+        for state in states:  # FMI 3.0 Model Exchange: der(x) of each continuous state
+            assert v3.pop(f"der({state})")[:4] == ("Float64", "local", "continuous", "calculated"), name
+        assert (md3.find("ModelExchange") is not None) == bool(states), name
         assert v2 == v3, name
-        assert _dependencies(md2) == _dependencies(md3), name
+        assert _dependencies(md2) == _without_model_exchange(_dependencies(md3), states), name
         assert md2.get("description") == md3.get("description")
         d2, d3 = md2.find("DefaultExperiment").attrib, md3.find("DefaultExperiment").attrib
         assert d2 == d3, name

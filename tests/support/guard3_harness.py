@@ -171,6 +171,26 @@ class Fmu(RawFmu):
         assert c, self.log
         return Instance(self, c)
 
+    def instantiate_me(self, name="i", token=None, logging=True):
+        """The raw fmi3InstantiateModelExchange: the instance pointer or None."""
+        return (
+            self.lib.fmi3InstantiateModelExchange(
+                name.encode(),
+                (self.token if token is None else token).encode(),
+                self.resource_path().encode(),
+                False,
+                logging,
+                None,
+                self._logger,
+            )
+            or None
+        )
+
+    def instance_me(self, name="i", **kwargs):
+        c = self.instantiate_me(name, **kwargs)
+        assert c, self.log
+        return Instance(self, c)
+
 
 class Instance(RawInstance):
     def _vrs(self, names):
@@ -221,6 +241,46 @@ class Instance(RawInstance):
         last = c_double(math.nan)
         s = self.f.fmi3DoStep(self.c, t, h, no_set_prior, byref(event), byref(terminate), byref(early), byref(last))
         return s, event.value, terminate.value, early.value, last.value
+
+    def _me_array(self, fn, n, values=None):
+        buf = (c_double * max(n, 1))(*(values or []))
+        return getattr(self.f, fn)(self.c, buf, n), list(buf)[:n]
+
+    def states(self, n):
+        """fmi3GetContinuousStates: (status, values)."""
+        return self._me_array("fmi3GetContinuousStates", n)
+
+    def derivatives(self, n):
+        """fmi3GetContinuousStateDerivatives: (status, values)."""
+        return self._me_array("fmi3GetContinuousStateDerivatives", n)
+
+    def nominals(self, n):
+        return self._me_array("fmi3GetNominalsOfContinuousStates", n)
+
+    def set_states(self, values, n=None):
+        return self._me_array("fmi3SetContinuousStates", len(values) if n is None else n, values)[0]
+
+    def set_time(self, t):
+        return self.f.fmi3SetTime(self.c, t)
+
+    def event_mode(self):
+        return self.f.fmi3EnterEventMode(self.c)
+
+    def continuous_time_mode(self):
+        return self.f.fmi3EnterContinuousTimeMode(self.c)
+
+    def completed_step(self):
+        """(status, enterEventMode, terminateSimulation), primed with values the guard must overwrite."""
+        enter, terminate = c_bool(True), c_bool(True)
+        s = self.f.fmi3CompletedIntegratorStep(self.c, True, byref(enter), byref(terminate))
+        return s, enter.value, terminate.value
+
+    def update_discrete_states(self):
+        """(status, the six out-arguments), primed with values the guard must overwrite."""
+        flags = [c_bool(True) for _ in range(5)]
+        t = c_double(math.nan)
+        s = self.f.fmi3UpdateDiscreteStates(self.c, *(byref(x) for x in flags), byref(t))
+        return s, [x.value for x in flags] + [t.value]
 
     def get_state(self):
         s = c_void_p()

@@ -280,7 +280,8 @@ def guard_rules(md_xml, fmi=2):
     the rules on setting a variable (``r N TEXT``, :data:`fmi_unguarded.SET_RULES`) and per
     variable its value reference, type, the numbers of the rules that refuse setting it before
     and in step mode (0: settable; from :func:`fmi_unguarded.set_rule`, the rule the Python
-    layer applies where no guard is in front), min, max and name."""
+    layer applies where no guard is in front), min, max and name; for an FMU with Model
+    Exchange (``me N M``) its numbers of continuous states and event indicators."""
     from .fmi_unguarded import SET_RULES, default_initial, set_rule
 
     version = FMI[fmi]
@@ -289,6 +290,10 @@ def guard_rules(md_xml, fmi=2):
     lib = built_with_libpython()
     if lib:
         lines.append(f"libpython {lib}")
+    if root.find("ModelExchange") is not None:  # FMI 3.0 Model Exchange: the counts the guard checks
+        structure = root.find("ModelStructure")
+        counts = (len(structure.findall(tag)) for tag in ("ContinuousStateDerivative", "EventIndicator"))
+        lines.append("me {} {}".format(*counts))
     lines += [f"r {n} {text}" for n, text in enumerate(SET_RULES) if n]
     for sv, typed, tag in variable_nodes(root):
         causality = sv.get("causality", "local")

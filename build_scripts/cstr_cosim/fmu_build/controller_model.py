@@ -35,11 +35,18 @@ class _Config:
 
 
 class ControllerBase(FmiModel):
-    output_dependencies = {"u": INPUTS, "e2": ("w2", "w2d"), "v2": ("w1", "w2", "w2d_der")}
+    output_dependencies = {
+        "u": INPUTS,
+        "e2": ("w2", "w2d"),
+        "v2": ("w1", "w2", "w2d_der"),
+        "der(z)": ("w2", "w2d"),
+    }
+    state_dependencies = {"u": ("z",)}  # FMI 3.0, where z is a continuous state (Model Exchange)
     initial_dependencies = {
         "u": INPUTS + PARAMETERS + ("z_0",),
         "e2": ("w2", "w2d"),
         "v2": ("w1", "w2", "w2d_der", "Da1", "Da2"),
+        "der(z)": ("w2", "w2d"),
     }
     extra_state = {"_initialized": flag}  # z, the integral state, is a variable
 
@@ -81,7 +88,8 @@ class ControllerBase(FmiModel):
         self.output(
             "v2", "linearizing coordinate v2 = Da1*w1 - w2 - Da2*w2^2 - w2d' (controller's model)", getter=self._v2
         )
-        self.local("z", 0.0, "integral of e2 (forward Euler over each communication step)")
+        self.local("z", 0.0, "integral of e2 (co-simulation: forward Euler over each communication step)")
+        self.derivative("z", "dz/dt = w2 - w2d (Model Exchange)")
         self._initialized = False
 
     def parameters_changed(self, name):
@@ -164,6 +172,13 @@ class ControllerBase(FmiModel):
     def state_restored(self, config):
         self._config = config  # None: made (and checked) when first needed
         self._problem = ""
+
+    def derivatives(self):
+        """(z',) = (w2 - w2d,) at the current inputs (Model Exchange)."""
+        w2, w2d = self.w2, self.w2d
+        for name in ("w2", "w2d"):
+            require_finite(name, getattr(self, name))
+        return (w2 - w2d,)
 
     def _step(self, t, h):
         if self._config is None:

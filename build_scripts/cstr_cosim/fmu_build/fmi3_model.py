@@ -12,7 +12,7 @@ content-derived one, no build date).
 """
 
 import math
-from xml.etree.ElementTree import SubElement
+from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu3 import Fmi3Slave
 from pythonfmu3.default_experiment import DefaultExperiment
@@ -20,7 +20,7 @@ from pythonfmu3.enums import Fmi3Causality, Fmi3Initial, Fmi3Status, Fmi3Variabi
 from pythonfmu3.variables import Boolean, Float64, Int32, Int64, String, UInt64
 
 from .fmi_support import FmiModel, fmi_safe
-from .fmi_unguarded import STEP, entry_points
+from .fmi_unguarded import STEP, Refused, entry_points
 
 # The guard (guard/fmi3_guard.c) sets (start time, stop time or NaN, tolerance or NaN) through
 # fmi3SetFloat64 on this value reference before fmi3EnterInitializationMode: no variable has it
@@ -29,8 +29,33 @@ EXPERIMENT_VR = 2147483647
 _TYPES = {"float64": Float64, "int32": Int32, "int64": Int64, "uint64": UInt64, "boolean": Boolean, "string": String}
 
 
+class _NoDiscreteStates:
+    """What update_discrete_states answers (read by attribute name by pythonfmu3's binary): these
+    models have no discrete states, no events and never end the simulation themselves."""
+
+    discreteStatesNeedUpdate = terminateSimulation = False
+    nominalContinuousStatesChanged = valuesOfContinuousStatesChanged = nextEventTimeDefined = False
+    nextEventTime = 0.0
+
+
+# the attributes of <ModelExchange> beside those it shares with <CoSimulation> (modelIdentifier,
+# needsExecutionTool, the FMU-state abilities ...), for a model with continuous states and none
+# of the optional features (pythonfmu3 0.3.4 writes needsCompletedIntegratorStep from a stale
+# loop variable, so the element is written here)
+ME_ATTRIBUTES = dict(needsCompletedIntegratorStep="false", providesEvaluateDiscreteStates="false")
+SHARED_ATTRIBUTES = (
+    "modelIdentifier",
+    "needsExecutionTool",
+    "canBeInstantiatedOnlyOncePerProcess",
+    "canGetAndSetFMUState",
+    "canSerializeFMUState",
+)
+
+
 class Fmi3Model(FmiModel, Fmi3Slave):
-    """FmiModel on pythonfmu3 0.3.4 (FMI 3.0 co-simulation, no event mode)."""
+    """FmiModel on pythonfmu3 0.3.4: FMI 3.0 co-simulation (no event mode) and, for a model
+    with continuous states (:meth:`FmiModel.derivative`), Model Exchange (no event indicators,
+    no discrete states), whose state machine is the guard's (guard/fmi3_guard.c)."""
 
     REAL, INTEGER = Float64, Int32
     CAUSALITY, VARIABILITY, INITIAL, ERROR = Fmi3Causality, Fmi3Variability, Fmi3Initial, Fmi3Status.error
@@ -70,24 +95,57 @@ class Fmi3Model(FmiModel, Fmi3Slave):
             )
         )
 
+    def declare_derivative(self, state, index, description):
+        self._add(
+            Float64(
+                f"der({state})",
+                causality=Fmi3Causality.local,
+                variability=Fmi3Variability.continuous,
+                initial=Fmi3Initial.calculated,
+                derivative=self.vr(state),
+                description=description,
+                getter=lambda: self._derivative(index),
+            )
+        )
+
+    def _derivative(self, index):
+        return self.derivatives()[index]
+
+    def _output_dependencies(self, name):
+        """What output ``name`` depends on: inputs, and the continuous states (FMI 3.0 knowns)."""
+        return {name: self.output_dependencies.get(name, ()) + self.state_dependencies.get(name, ())}
+
     def to_xml(self, model_options=None):
         root = super().to_xml(model_options or {})
+        if self._states:
+            cs = root.find("CoSimulation")
+            me = Element("ModelExchange", {k: cs.get(k) for k in SHARED_ATTRIBUTES if k in cs.attrib})
+            me.attrib.update(ME_ATTRIBUTES)
+            root.insert(list(root).index(cs), me)
         nodes, structure = self.complete_xml(root, "instantiationToken", "Float64", lambda node: node)
         vrs = {node.get("name"): int(node.get("valueReference")) for node in nodes}
-        outputs = [v for v in self.vars.values() if v.causality == Fmi3Causality.output]
-        for v in outputs:
+        outputs = [v.name for v in self.vars.values() if v.causality == Fmi3Causality.output]
+        derivatives = [f"der({name})" for name in self._states]
+        for name in outputs:
             SubElement(
                 structure,
                 "Output",
-                valueReference=str(vrs[v.name]),
-                dependencies=self.dependency_list(self.output_dependencies, v.name, vrs),
+                valueReference=str(vrs[name]),
+                dependencies=self.dependency_list(self._output_dependencies(name), name, vrs),
             )
-        for v in outputs:
+        for name in derivatives:
+            SubElement(
+                structure,
+                "ContinuousStateDerivative",
+                valueReference=str(vrs[name]),
+                dependencies=self.dependency_list(self.output_dependencies, name, vrs),
+            )
+        for name in outputs + derivatives:
             SubElement(
                 structure,
                 "InitialUnknown",
-                valueReference=str(vrs[v.name]),
-                dependencies=self.dependency_list(self.initial_dependencies, v.name, vrs),
+                valueReference=str(vrs[name]),
+                dependencies=self.dependency_list(self.initial_dependencies, name, vrs),
             )
         return root
 
@@ -113,3 +171,60 @@ class Fmi3Model(FmiModel, Fmi3Slave):
         if ok:
             self.time = current_time + step_size
         return ok
+
+    # -- Model Exchange (the guard checks the state machine, the counts and the values) --------
+    # pythonfmu3's binary reads as many list items as it was asked for without checking: every
+    # entry point returns a list of the right length, NaN where it failed (logged: an error)
+    def _me_values(self, fn, compute):
+        n = len(self._states)
+        try:
+            if not self._guarded:
+                self.error(f"{fn}: Model Exchange needs the guard in front (binaries/x86_64-linux)")
+            return [float(x) for x in compute()]
+        except Refused:
+            raise
+        except Exception as exc:
+            self.error(f"{fn}: {exc}")
+            return [math.nan] * n
+
+    @fmi_safe
+    def get_continuous_state_derivatives(self):
+        return self._me_values("fmi3GetContinuousStateDerivatives", self.derivatives)
+
+    @fmi_safe
+    def get_continuous_states(self):
+        return self._me_values("fmi3GetContinuousStates", lambda: [getattr(self, n) for n in self._states])
+
+    @fmi_safe
+    def get_nominals_of_continuous_states(self, size):
+        return self._me_values("fmi3GetNominalsOfContinuousStates", lambda: [1.0] * len(self._states))
+
+    @fmi_safe
+    def set_continuous_states(self, values):
+        def put():
+            for name, value in zip(self._states, values, strict=True):
+                setattr(self, name, float(value))
+            return ()
+
+        self._me_values("fmi3SetContinuousStates", put)
+
+    @fmi_safe
+    def set_time(self, time):
+        self._me_values("fmi3SetTime", lambda: setattr(self, "time", float(time)) or ())
+
+    @fmi_safe
+    def get_number_of_continuous_states(self):
+        return len(self._states)
+
+    @fmi_safe
+    def get_number_of_event_indicators(self):
+        return 0
+
+    @fmi_safe
+    def get_event_indicators(self):
+        return []
+
+    @fmi_safe
+    def update_discrete_states(self):
+        self._me_values("fmi3UpdateDiscreteStates", lambda: ())
+        return _NoDiscreteStates()

@@ -118,6 +118,7 @@ class FmiModel:
     experiment: dict[str, float] | None = None  # the default experiment: start_time, stop_time, ...
     output_dependencies: dict[str, tuple[str, ...]] = {}
     initial_dependencies: dict[str, tuple[str, ...]] = {}
+    state_dependencies: dict[str, tuple[str, ...]] = {}  # output -> continuous states (FMI 3.0)
     extra_state: dict[str, Callable[[str, object], object]] = {}
     _unguarded_guid = None  # set by an instance without the guard (see error())
     log_categories = {
@@ -153,6 +154,7 @@ class FmiModel:
         self._tolerance = None
         self._checked = {}  # check -> (the values it was passed with, its result)
         self._last_error = ""
+        self._states = []  # the continuous states, in order (derivative())
         # pythonfmu's binary passes its logger; pythonfmu's builder (no host) passes none
         self._guarded = kwargs.get("logger") is None or guard_in_front(self.resources, self.BINARIES)
         if not self._guarded:  # the guard's rules, checked here (fmi_unguarded.py)
@@ -219,6 +221,22 @@ class FmiModel:
         return self._add(
             self.REAL(name, causality=self.CAUSALITY.local, initial=self.INITIAL.exact, description=description)
         )
+
+    def derivative(self, state, description):
+        """Declare the variable ``state`` a continuous state, its time derivative the item of
+        :meth:`derivatives` at its place: the FMI 3.0 FMU then offers Model Exchange beside
+        co-simulation, with a variable ``der(state)``; on FMI 2.0 (pythonfmu 0.7.0 is
+        co-simulation only) nothing more is declared."""
+        self._states.append(state)
+        self.declare_derivative(state, len(self._states) - 1, description)
+
+    def declare_derivative(self, state, index, description):
+        """The version's variable for the derivative of ``state`` (none here)."""
+
+    def derivatives(self):
+        """The time derivatives of the continuous states (:meth:`derivative`), in order, from the
+        current inputs, parameters and states; ValueError names what is refused."""
+        raise NotImplementedError
 
     def vr(self, name):
         """The value reference of a variable."""

@@ -5,7 +5,7 @@ only declares variables and integrates over each communication step.
 """
 
 from cstr_sfl.parameters import PlantParameters
-from cstr_sfl.plant import reactor_integrator
+from cstr_sfl.plant import plant_rhs, reactor_integrator
 from .fmi_support import FmiModel, InputError, flag, nonnegative_number, require_finite, tolerance
 
 
@@ -15,8 +15,14 @@ class Reactor(FmiModel):
         "a = 1 - Da1 (paper form) or -(1 + Da1) (mass-balance form)"
     )
     experiment = dict(start_time=0.0, stop_time=10.0, step_size=0.001, tolerance=1e-10)
-    output_dependencies = {"w1": (), "w2": ()}
-    initial_dependencies = {"w1": ("w1_0",), "w2": ("w2_0",)}
+    output_dependencies = {"w1": (), "w2": (), "der(w1)": ("u", "w1"), "der(w2)": ("w1", "w2")}
+    state_dependencies = {"w1": ("w1",), "w2": ("w2",)}  # FMI 3.0: the outputs are the states
+    initial_dependencies = {
+        "w1": ("w1_0",),
+        "w2": ("w2_0",),
+        "der(w1)": ("u", "w1_0", "Da1", "model_form"),
+        "der(w2)": ("w1_0", "w2_0", "Da1", "Da2"),
+    }
     # the integrator's next trial step (0: none yet), initialization done, the experiment's
     # tolerance (the setup of the integration is derived from these and the variables)
     extra_state = {"_h_next": nonnegative_number, "_initialized": flag, "_tolerance": tolerance}
@@ -48,6 +54,8 @@ class Reactor(FmiModel):
         self.w2 = self.w2_0
         self.output("w1", "normalized concentration of species P, C_P/C_P0")
         self.output("w2", "normalized concentration of species Q, C_Q/C_P0")
+        self.derivative("w1", "dw1/dt = a*w1 + u (Model Exchange)")
+        self.derivative("w2", "dw2/dt = Da1*w1 - w2 - Da2*w2^2 (Model Exchange)")
         self._h_next = 0.0
         self._initialized = False
         self._integrate = reactor_integrator()  # DP45 with the plant's EQUATIONS inlined
@@ -101,6 +109,15 @@ class Reactor(FmiModel):
     def state_restored(self, setup):
         self._setup = setup
         self._problem = ""
+
+    def derivatives(self):
+        """(w1', w2') at the current states and input (Model Exchange); the setup as
+        exit_initialization_mode makes it (in Initialization Mode: of the parameters now)."""
+        Da1, Da2, a, _ = self._setup or self.checked(self, self._configure, self.SETUP_FROM)
+        u = self.u
+        if u - u != 0.0:  # NaN or infinite
+            require_finite("u", u)
+        return plant_rhs(self.w1, self.w2, u, Da1, Da2, a)
 
     def _step(self, t, h):
         if self._setup is None:

@@ -98,9 +98,13 @@ _Static_assert((int)fmi3OK == OK && (int)fmi3Warning == Warning && (int)fmi3Disc
 #define EXPERIMENT_VR 2147483647u
 
 /* -- the states (guard_core.h; see above: no stepFailed) in which each function is allowed ----- */
-#define M_ALL (S_INSTANTIATED | S_INIT | S_STEP | S_TERMINATED | S_ERROR)   /* FMU State Settable */
-#define M_GET (S_INSTANTIATED | S_INIT | S_STEP | S_TERMINATED | S_ERROR)
-#define M_SET (S_INSTANTIATED | S_INIT | S_STEP)
+#define M_CS (S_INSTANTIATED | S_INIT | S_STEP | S_TERMINATED | S_ERROR)    /* a co-simulation instance's */
+#define M_ME (S_INSTANTIATED | S_INIT | S_EVENT | S_CONT | S_TERMINATED | S_ERROR)   /* a Model Exchange one's */
+#define M_ALL (M_CS | M_ME)                     /* FMU State Settable: every state but fatal */
+#define M_GET M_ALL
+#define M_SET (S_INSTANTIATED | S_INIT | S_STEP | S_EVENT | S_CONT)
+#define M_SET_DISCRETE (M_SET & ~S_CONT)        /* no Int/Boolean/String set in Continuous-Time Mode (3.2.1) */
+#define M_ME_GET (S_INIT | S_EVENT | S_CONT | S_TERMINATED | S_ERROR)   /* states, derivatives, nominals */
 
 /* -- the inner library (pythonfmu3) ------------------------------------------------------- */
 static struct {
@@ -130,6 +134,12 @@ static struct {
     fmi3SerializeFMUStateTYPE *SerializeFMUState;
     fmi3DeserializeFMUStateTYPE *DeserializeFMUState;
     fmi3DoStepTYPE *DoStep;
+    fmi3InstantiateModelExchangeTYPE *InstantiateModelExchange;
+    fmi3SetTimeTYPE *SetTime;
+    fmi3SetContinuousStatesTYPE *SetContinuousStates;
+    fmi3GetContinuousStatesTYPE *GetContinuousStates;
+    fmi3GetContinuousStateDerivativesTYPE *GetContinuousStateDerivatives;
+    fmi3GetNominalsOfContinuousStatesTYPE *GetNominalsOfContinuousStates;
 } F;
 
 #define SYM(field) {"fmi3" #field, (void **)&F.field}
@@ -139,7 +149,9 @@ static const Sym SYMS[] = {
     SYM(GetFloat64), SYM(GetInt32), SYM(GetInt64), SYM(GetUInt64), SYM(GetBoolean), SYM(GetString),
     SYM(SetFloat64), SYM(SetInt32), SYM(SetInt64), SYM(SetUInt64), SYM(SetBoolean), SYM(SetString),
     SYM(GetFMUState), SYM(SetFMUState), SYM(FreeFMUState), SYM(SerializedFMUStateSize),
-    SYM(SerializeFMUState), SYM(DeserializeFMUState), SYM(DoStep),
+    SYM(SerializeFMUState), SYM(DeserializeFMUState), SYM(DoStep), SYM(InstantiateModelExchange), SYM(SetTime),
+    SYM(SetContinuousStates), SYM(GetContinuousStates), SYM(GetContinuousStateDerivatives),
+    SYM(GetNominalsOfContinuousStates),
 };
 #undef SYM
 
@@ -161,6 +173,7 @@ typedef struct {
     Guard core;                         /* first: the core's Guard * is this */
     fmi3InstanceEnvironment env;        /* the host's */
     fmi3LogMessageCallback host_log;    /* the host's, may be NULL */
+    int me;                             /* a Model Exchange instance (else co-simulation) */
     int log_all;                        /* every category on (loggingOn, fmi3SetDebugLogging(.., 0, ..)) */
     char **cats;                        /* else only these (fmi3SetDebugLogging with categories) */
     size_t ncats;
@@ -224,7 +237,7 @@ static const Version FMI3 = {
     .prefix = "fmi3", .inner_name = "pythonfmu3", .token_word = "instantiationToken", .uri = 0,
     .ser_magic = "CSTRFMU3", .settable = M_ALL, .enum_as = 'L',   /* Enumerations go through Int64 */
     .state_names = {"Instantiated", "Initialization Mode", "Step Mode", NULL, "Terminated",
-                    "Terminated (after fmi3Error)", "fatal"},
+                    "Terminated (after fmi3Error)", "fatal", "Event Mode", "Continuous-Time Mode"},
     .type_name = type_name, .say = say, .free_own = clear_categories,
     .syms = SYMS, .nsyms = sizeof SYMS / sizeof *SYMS,
     .free_instance = free_instance, .get_state = get_state, .set_state = set_state, .free_state = free_state,
@@ -267,14 +280,6 @@ static void say_before(fmi3InstanceEnvironment env, fmi3LogMessageCallback log, 
     if (logger_usable((const void *)log)) log(env, fmi3Error, "logStatusError", msg);
 }
 
-EXPORT fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String instantiationToken,
-                                                 fmi3String resourcePath, fmi3Boolean visible, fmi3Boolean loggingOn,
-                                                 fmi3InstanceEnvironment instanceEnvironment,
-                                                 fmi3LogMessageCallback logMessage) {
-    say_before(instanceEnvironment, logMessage, "fmi3InstantiateModelExchange: this FMU is for co-simulation only "
-        "(no <ModelExchange> in its modelDescription.xml); use fmi3InstantiateCoSimulation");
-    return NULL;
-}
 
 EXPORT fmi3Instance fmi3InstantiateScheduledExecution(fmi3String instanceName, fmi3String instantiationToken,
                                                       fmi3String resourcePath, fmi3Boolean visible,
@@ -293,8 +298,49 @@ typedef struct { fmi3String name, token; fmi3Boolean visible, loggingOn; } Call;
 
 static void *instantiate_inner(Guard *g, const char *uri, void *ctx) {
     const Call *a = ctx;
+    if (G3(g)->me) return F.InstantiateModelExchange(a->name, a->token, uri, a->visible, a->loggingOn, g, guard_logger);
     return F.InstantiateCoSimulation(a->name, a->token, uri, a->visible, a->loggingOn, fmi3False, fmi3False, NULL, 0,
                                      g, guard_logger, NULL);
+}
+
+/* a new instance of the interface (me), the host's callbacks kept; NULL (said) if out of memory */
+static Guard *new_instance(const char *fn, fmi3String instanceName, int me, fmi3Boolean loggingOn,
+                           fmi3InstanceEnvironment instanceEnvironment, fmi3LogMessageCallback logMessage) {
+    Guard *g = guard_new(sizeof(Guard3), &FMI3, instanceName);
+    if (!g) {
+        char msg[160];
+        snprintf(msg, sizeof msg, "%s: out of memory", fn);
+        say_before(instanceEnvironment, logMessage, msg);
+        return NULL;
+    }
+    Guard3 *x = G3(g);
+    x->env = instanceEnvironment;
+    x->host_log = logMessage;
+    x->log_all = loggingOn ? 1 : 0;
+    x->me = me;
+    g->modes = me ? M_ME : M_CS;
+    return g;
+}
+
+/* "must be a non empty string (... at least one character that is not a white space)", 2.3.1;
+ * pythonfmu3 would make a std::string of a NULL */
+static int name_ok(Guard *g, const char *fn, fmi3String instanceName) {
+    size_t blank = instanceName ? strspn(instanceName, " \t\r\n\v\f") : 0;
+    if (instanceName && instanceName[blank]) return 1;
+    glog(g, Error, "%s: the instanceName must be a non-empty string", fn);
+    return 0;
+}
+
+EXPORT fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String instantiationToken,
+                                                 fmi3String resourcePath, fmi3Boolean visible, fmi3Boolean loggingOn,
+                                                 fmi3InstanceEnvironment instanceEnvironment,
+                                                 fmi3LogMessageCallback logMessage) {
+    Guard *g = new_instance(__func__, instanceName, 1, loggingOn, instanceEnvironment, logMessage);
+    if (!g) return NULL;
+    if (!name_ok(g, __func__, instanceName)) { guard_discard(g); return NULL; }
+    Call call = {instanceName, instantiationToken, visible, loggingOn};
+    /* the core refuses an FMU without <ModelExchange> (its rules table has no "me" line) */
+    return guard_instantiate(g, __func__, resourcePath, instantiationToken, 1, instantiate_inner, &call);
 }
 
 EXPORT fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String instantiationToken,
@@ -305,19 +351,9 @@ EXPORT fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3Str
                                                 fmi3InstanceEnvironment instanceEnvironment,
                                                 fmi3LogMessageCallback logMessage,
                                                 fmi3IntermediateUpdateCallback intermediateUpdate) {
-    Guard *g = guard_new(sizeof(Guard3), &FMI3, instanceName);
-    if (!g) { say_before(instanceEnvironment, logMessage, "fmi3InstantiateCoSimulation: out of memory"); return NULL; }
-    Guard3 *x = G3(g);
-    x->env = instanceEnvironment;
-    x->host_log = logMessage;
-    x->log_all = loggingOn ? 1 : 0;
-    /* "must be a non empty string (... at least one character that is not a white space)",
-     * 2.3.1; pythonfmu3 would make a std::string of a NULL */
-    size_t blank = instanceName ? strspn(instanceName, " \t\r\n\v\f") : 0;
-    if (!instanceName || !instanceName[blank]) {
-        glog(g, Error, "fmi3InstantiateCoSimulation: the instanceName must be a non-empty string");
-        goto fail;
-    }
+    Guard *g = new_instance(__func__, instanceName, 0, loggingOn, instanceEnvironment, logMessage);
+    if (!g) return NULL;
+    if (!name_ok(g, __func__, instanceName)) goto fail;
     if (eventModeUsed) {
         glog(g, Error, "fmi3InstantiateCoSimulation: eventModeUsed = true, but this FMU has no Event Mode "
              "(hasEventMode = false)");
@@ -402,12 +438,13 @@ EXPORT fmi3Status fmi3EnterInitializationMode(fmi3Instance c, fmi3Boolean tolera
 EXPORT fmi3Status fmi3ExitInitializationMode(fmi3Instance c) {
     GUARD(c, fmi3Status);
     if (!allowed(g, S_INIT, "fmi3ExitInitializationMode")) return fmi3Error;
-    return moved(g, F.ExitInitializationMode(g->inner), S_STEP);
+    /* co-simulation: Step Mode (eventModeUsed = false); Model Exchange: Event Mode (3.2.1) */
+    return moved(g, F.ExitInitializationMode(g->inner), G3(g)->me ? S_EVENT : S_STEP);
 }
 
 EXPORT fmi3Status fmi3Terminate(fmi3Instance c) {
     GUARD(c, fmi3Status);
-    if (!allowed(g, S_STEP, "fmi3Terminate")) return fmi3Error;
+    if (!allowed(g, S_STEP | S_EVENT | S_CONT, "fmi3Terminate")) return fmi3Error;
     return moved(g, F.Terminate(g->inner), S_TERMINATED);
 }
 
@@ -420,7 +457,10 @@ EXPORT fmi3Status fmi3Reset(fmi3Instance c) {
 /* -- the modes these FMUs never enter ---------------------------------------------------------- */
 EXPORT fmi3Status fmi3EnterEventMode(fmi3Instance c) {
     GUARD(c, fmi3Status);
-    return never_allowed(g, "fmi3EnterEventMode", "eventModeUsed = false: this FMU has no Event Mode");
+    if (!G3(g)->me) return never_allowed(g, "fmi3EnterEventMode", "eventModeUsed = false: this FMU has no Event Mode");
+    if (!allowed(g, S_CONT, "fmi3EnterEventMode")) return fmi3Error;
+    g->state = S_EVENT;                 /* pythonfmu3's only flips a state of its own */
+    return fmi3OK;
 }
 EXPORT fmi3Status fmi3EnterStepMode(fmi3Instance c) {
     GUARD(c, fmi3Status);
@@ -445,7 +485,20 @@ EXPORT fmi3Status fmi3UpdateDiscreteStates(fmi3Instance c, fmi3Boolean *discrete
                                            fmi3Boolean *valuesOfContinuousStatesChanged,
                                            fmi3Boolean *nextEventTimeDefined, fmi3Float64 *nextEventTime) {
     GUARD(c, fmi3Status);
-    return never_allowed(g, "fmi3UpdateDiscreteStates", "only in Event Mode, which this FMU never enters");
+    if (!G3(g)->me)
+        return never_allowed(g, "fmi3UpdateDiscreteStates", "only in Event Mode, which this FMU never enters");
+    if (!allowed(g, S_EVENT, "fmi3UpdateDiscreteStates")) return fmi3Error;
+    if (!discreteStatesNeedUpdate || !terminateSimulation || !nominalsOfContinuousStatesChanged
+        || !valuesOfContinuousStatesChanged || !nextEventTimeDefined || !nextEventTime) {
+        glog(g, Error, "fmi3UpdateDiscreteStates: NULL out-argument (all six must point to variables)");
+        return fmi3Error;
+    }
+    /* these models have no discrete states, no events and never end the simulation: nothing to
+     * update, answered here (pythonfmu3's reads attribute names its own mixin does not have) */
+    *discreteStatesNeedUpdate = *terminateSimulation = *nominalsOfContinuousStatesChanged = fmi3False;
+    *valuesOfContinuousStatesChanged = *nextEventTimeDefined = fmi3False;
+    *nextEventTime = 0.0;
+    return fmi3OK;
 }
 
 /* -- getting and setting variable values ------------------------------------------------------- */
@@ -480,27 +533,27 @@ GETTER(UInt64, fmi3UInt64, 'U')
 GETTER(Boolean, fmi3Boolean, 'B')
 GETTER(String, fmi3String, 'S')
 
-/* RANGE: the kind of value check_range compares (0: none) */
-#define SETTER(NAME, T, CODE, RANGE) \
+/* RANGE: the kind of value check_range compares (0: none); MASK: the states it is allowed in */
+#define SETTER(NAME, T, CODE, RANGE, MASK) \
 EXPORT fmi3Status fmi3Set##NAME(fmi3Instance c, const fmi3ValueReference vr[], size_t n, const T values[], \
                                 size_t nValues) { \
     GUARD(c, fmi3Status); \
-    if (!allowed(g, M_SET, "fmi3Set" #NAME) || !check_values(g, "fmi3Set" #NAME, vr, n, nValues, CODE, 1)) \
+    if (!allowed(g, MASK, "fmi3Set" #NAME) || !check_values(g, "fmi3Set" #NAME, vr, n, nValues, CODE, 1)) \
         return fmi3Error; \
     if (n && !values) { glog(g, Error, "fmi3Set" #NAME ": NULL values"); return fmi3Error; } \
     if (RANGE && !check_range(g, "fmi3Set" #NAME, vr, n, values, RANGE)) return fmi3Error; \
     return settle(g, F.Set##NAME(g->inner, vr, n, values, nValues)); \
 }
-SETTER(Float64, fmi3Float64, 'F', 'd')
-SETTER(Int32, fmi3Int32, 'I', 'i')
-SETTER(Int64, fmi3Int64, 'L', 'l')
-SETTER(UInt64, fmi3UInt64, 'U', 'u')
-SETTER(Boolean, fmi3Boolean, 'B', 0)
+SETTER(Float64, fmi3Float64, 'F', 'd', M_SET)
+SETTER(Int32, fmi3Int32, 'I', 'i', M_SET_DISCRETE)
+SETTER(Int64, fmi3Int64, 'L', 'l', M_SET_DISCRETE)
+SETTER(UInt64, fmi3UInt64, 'U', 'u', M_SET_DISCRETE)
+SETTER(Boolean, fmi3Boolean, 'B', 0, M_SET_DISCRETE)
 
 EXPORT fmi3Status fmi3SetString(fmi3Instance c, const fmi3ValueReference vr[], size_t n, const fmi3String values[],
                                 size_t nValues) {
     GUARD(c, fmi3Status);
-    if (!allowed(g, M_SET, "fmi3SetString") || !check_values(g, "fmi3SetString", vr, n, nValues, 'S', 1))
+    if (!allowed(g, M_SET_DISCRETE, "fmi3SetString") || !check_values(g, "fmi3SetString", vr, n, nValues, 'S', 1))
         return fmi3Error;
     for (size_t i = 0; i < n; i++)
         if (!values || !values[i]) {
@@ -629,51 +682,110 @@ EXPORT fmi3Status fmi3GetOutputDerivatives(fmi3Instance c, const fmi3ValueRefere
     return unsupported(g, "fmi3GetOutputDerivatives", "maxOutputDerivativeOrder = 0");
 }
 
-/* -- Model Exchange functions ("can only be called in Model Exchange") ------------------------- */
-#define ME_ONLY "Model Exchange only; this is a co-simulation instance"
+/* -- Model Exchange (3.2: only in a Model Exchange instance) ------------------------------------ */
+/* a Model Exchange instance (else said: co-simulation has no such function) */
+static int me_instance(Guard *g, const char *fn) {
+    if (G3(g)->me) return 1;
+    unsupported(g, fn, "Model Exchange only; this is a co-simulation instance");
+    return 0;
+}
+
+/* an array of the FMU's continuous states (or event indicators): n as it has, a pointer if n > 0 */
+static int me_array(Guard *g, const char *fn, const void *p, size_t n, size_t want, const char *what) {
+    if (n != want) {
+        glog(g, Error, "%s: %s = %zu, but this FMU has %zu", fn, what, n, want);
+        return 0;
+    }
+    if (n && !p) { glog(g, Error, "%s: NULL array", fn); return 0; }
+    return 1;
+}
+
+/* a get of n values from the model: never NaN with fmi3OK */
+static fmi3Status me_got(Guard *g, const char *fn, fmi3Status s, const fmi3Float64 v[], size_t n) {
+    s = got(g, s);
+    if (s <= fmi3Warning)
+        for (size_t i = 0; i < n; i++)
+            if (isnan(v[i])) {
+                glog(g, Error, "%s: item %zu is NaN%s%s", fn, i, g->reason[0] ? "; the model's last error: " : "",
+                     g->reason);
+                return fmi3Error;
+            }
+    return s;
+}
+
 EXPORT fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance c) {
     GUARD(c, fmi3Status);
-    return unsupported(g, "fmi3EnterContinuousTimeMode", ME_ONLY);
+    if (!me_instance(g, __func__) || !allowed(g, S_EVENT, __func__)) return fmi3Error;
+    g->state = S_CONT;                  /* pythonfmu3's does nothing */
+    return fmi3OK;
 }
 EXPORT fmi3Status fmi3CompletedIntegratorStep(fmi3Instance c, fmi3Boolean noSetFMUStatePriorToCurrentPoint,
                                               fmi3Boolean *enterEventMode, fmi3Boolean *terminateSimulation) {
     GUARD(c, fmi3Status);
-    return unsupported(g, "fmi3CompletedIntegratorStep", ME_ONLY);
+    if (!me_instance(g, __func__) || !allowed(g, S_CONT, __func__)) return fmi3Error;
+    if (!enterEventMode || !terminateSimulation) {
+        glog(g, Error, "%s: NULL out-argument (enterEventMode and terminateSimulation must point to variables)",
+             __func__);
+        return fmi3Error;
+    }
+    *enterEventMode = fmi3False;        /* no step events, never the end (needsCompletedIntegratorStep = false) */
+    *terminateSimulation = fmi3False;
+    return fmi3OK;
 }
 EXPORT fmi3Status fmi3SetTime(fmi3Instance c, fmi3Float64 time) {
     GUARD(c, fmi3Status);
-    return unsupported(g, "fmi3SetTime", ME_ONLY);
+    if (!me_instance(g, __func__) || !allowed(g, S_EVENT | S_CONT, __func__)) return fmi3Error;
+    if (!isfinite(time)) { glog(g, Error, "%s: time %g: need a finite time", __func__, time); return fmi3Error; }
+    return settle(g, F.SetTime(g->inner, time));
 }
 EXPORT fmi3Status fmi3SetContinuousStates(fmi3Instance c, const fmi3Float64 continuousStates[],
                                           size_t nContinuousStates) {
     GUARD(c, fmi3Status);
-    return unsupported(g, "fmi3SetContinuousStates", ME_ONLY);
+    if (!me_instance(g, __func__) || !allowed(g, S_CONT, __func__)
+        || !me_array(g, __func__, continuousStates, nContinuousStates, g->t.n_states, "nContinuousStates"))
+        return fmi3Error;
+    for (size_t i = 0; i < nContinuousStates; i++)
+        if (!isfinite(continuousStates[i])) {
+            glog(g, Error, "%s: state %zu is %g: need finite states", __func__, i, continuousStates[i]);
+            return fmi3Error;
+        }
+    return settle(g, F.SetContinuousStates(g->inner, continuousStates, nContinuousStates));
 }
-EXPORT fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance c, fmi3Float64 derivatives[],
-                                                    size_t nContinuousStates) {
-    GUARD(c, fmi3Status);
-    return unsupported(g, "fmi3GetContinuousStateDerivatives", ME_ONLY);
+
+/* the gets of the continuous states' values, derivatives and nominals */
+#define ME_GETTER(NAME, INNER) \
+EXPORT fmi3Status fmi3Get##NAME(fmi3Instance c, fmi3Float64 values[], size_t nContinuousStates) { \
+    GUARD(c, fmi3Status); \
+    if (!me_instance(g, __func__) || !allowed(g, M_ME_GET, __func__) \
+        || !me_array(g, __func__, values, nContinuousStates, g->t.n_states, "nContinuousStates")) \
+        return fmi3Error; \
+    return me_got(g, __func__, INNER, values, nContinuousStates); \
 }
+ME_GETTER(ContinuousStates, F.GetContinuousStates(g->inner, values, nContinuousStates))
+ME_GETTER(ContinuousStateDerivatives, F.GetContinuousStateDerivatives(g->inner, values, nContinuousStates))
+ME_GETTER(NominalsOfContinuousStates, F.GetNominalsOfContinuousStates(g->inner, values, nContinuousStates))
+
 EXPORT fmi3Status fmi3GetEventIndicators(fmi3Instance c, fmi3Float64 eventIndicators[], size_t nEventIndicators) {
     GUARD(c, fmi3Status);
-    return unsupported(g, "fmi3GetEventIndicators", ME_ONLY);
+    if (!me_instance(g, __func__) || !allowed(g, M_ME_GET, __func__)
+        || !me_array(g, __func__, eventIndicators, nEventIndicators, g->t.n_indicators, "nEventIndicators"))
+        return fmi3Error;
+    return fmi3OK;                      /* none (no <EventIndicator>): nothing to ask the model */
 }
-EXPORT fmi3Status fmi3GetContinuousStates(fmi3Instance c, fmi3Float64 continuousStates[], size_t nContinuousStates) {
-    GUARD(c, fmi3Status);
-    return unsupported(g, "fmi3GetContinuousStates", ME_ONLY);
-}
-EXPORT fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance c, fmi3Float64 nominals[],
-                                                    size_t nContinuousStates) {
-    GUARD(c, fmi3Status);
-    return unsupported(g, "fmi3GetNominalsOfContinuousStates", ME_ONLY);
-}
+/* the counts, from the rules table (the build writes what modelDescription.xml declares) */
 EXPORT fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance c, size_t *nEventIndicators) {
     GUARD(c, fmi3Status);
-    return unsupported(g, "fmi3GetNumberOfEventIndicators", ME_ONLY);
+    if (!me_instance(g, __func__) || !allowed(g, M_ME, __func__)) return fmi3Error;
+    if (!nEventIndicators) { glog(g, Error, "%s: NULL nEventIndicators", __func__); return fmi3Error; }
+    *nEventIndicators = g->t.n_indicators;
+    return fmi3OK;
 }
 EXPORT fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance c, size_t *nContinuousStates) {
     GUARD(c, fmi3Status);
-    return unsupported(g, "fmi3GetNumberOfContinuousStates", ME_ONLY);
+    if (!me_instance(g, __func__) || !allowed(g, M_ME, __func__)) return fmi3Error;
+    if (!nContinuousStates) { glog(g, Error, "%s: NULL nContinuousStates", __func__); return fmi3Error; }
+    *nContinuousStates = g->t.n_states;
+    return fmi3OK;
 }
 
 /* -- FMU states: the core's ------------------------------------------------------------------ */
@@ -708,6 +820,7 @@ EXPORT fmi3Status fmi3DoStep(fmi3Instance c, fmi3Float64 currentCommunicationPoi
                              fmi3Boolean *terminateSimulation, fmi3Boolean *earlyReturn,
                              fmi3Float64 *lastSuccessfulTime) {
     GUARD(c, fmi3Status);
+    if (G3(g)->me) return unsupported(g, "fmi3DoStep", "co-simulation only; this is a Model Exchange instance");
     if (!allowed(g, S_STEP, "fmi3DoStep")) return fmi3Error;
     if (!eventHandlingNeeded || !terminateSimulation || !earlyReturn || !lastSuccessfulTime) {
         glog(g, Error, "fmi3DoStep: NULL out-argument (eventHandlingNeeded, terminateSimulation, earlyReturn and "

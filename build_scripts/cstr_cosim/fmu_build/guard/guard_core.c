@@ -593,6 +593,8 @@ static int read_rules(RuleTable *t, const char *resources, int uri, char *why, s
         } else if (strncmp(line, "libpython ", 10) == 0) {
             snprintf(t->libpython, sizeof t->libpython, "%s", line + 10);
             t->libpython[strcspn(t->libpython, "\r\n")] = 0;
+        } else if (strncmp(line, "me ", 3) == 0) {
+            t->me = sscanf(line + 3, "%zu %zu", &t->n_states, &t->n_indicators) == 2;
         } else if (line[0] == 'r' && line[1] == ' ') {
             unsigned n = 0;
             int at = 0;
@@ -642,7 +644,7 @@ int check_vars(Guard *g, const char *fn, const unsigned vr[], size_t n, char typ
         }
         if (!setting) continue;
         /* the rule is the build's (fmi_unguarded.set_rule), one number per variable and mode */
-        unsigned r = g->state == S_STEP ? v->rule_step : v->rule_before;
+        unsigned r = g->state & S_RUNNING ? v->rule_step : v->rule_before;
         if (r) {
             const char *rule = r < sizeof t->rules / sizeof *t->rules && t->rules[r][0] ? t->rules[r]
                                                                                        : "not settable";
@@ -720,6 +722,12 @@ static GState *checked_state(Guard *g, const char *fn, void *state) {
     }
     if (strcmp(w->guid, g->t.guid) != 0) {
         glog(g, Error, "%s: the state belongs to another FMU (GUID %s, this FMU %s)", fn, w->guid, g->t.guid);
+        return NULL;
+    }
+    if (!(w->saved_state & g->modes)) {
+        glog(g, Error, "%s: the state was taken in %s, which this instance's interface does not have (a "
+             "co-simulation state into a Model Exchange instance, or the other way round)", fn,
+             state_name(g, w->saved_state));
         return NULL;
     }
     return w;
@@ -998,6 +1006,7 @@ Guard *guard_new(size_t size, const Version *v, const char *name) {
     if (!g) return NULL;
     g->live = GUARD_MAGIC;
     g->v = v;
+    g->modes = v->settable;
     snprintf(g->name, sizeof g->name, "%s", name ? name : "instance");
     return g;
 }
@@ -1020,6 +1029,10 @@ Guard *guard_instantiate(Guard *g, const char *fn, const char *resources, const 
     if (!token || strcmp(token, g->t.guid) != 0) {
         glog(g, Error, "%s: %s %s does not match this FMU's %s", fn, v->token_word, token ? token : "(null)",
              g->t.guid);
+        goto fail;
+    }
+    if ((g->modes & S_CONT) && !g->t.me) {      /* a Model Exchange instance (the version's modes) */
+        glog(g, Error, "%s: this FMU is for co-simulation only (no <ModelExchange> in its modelDescription.xml)", fn);
         goto fail;
     }
     char err[2048], warn[2048];
@@ -1066,7 +1079,7 @@ void guard_free(Guard *g, const char *fn) {
 /* -- FMU states --------------------------------------------------------------------------------- */
 Status guard_get_state(Guard *g, const char *fn, void **state) {
     const Version *v = g->v;
-    if (!allowed(g, v->settable, fn)) return Error;
+    if (!allowed(g, g->modes, fn)) return Error;
     if (!state) { glog(g, Error, "%s: NULL state pointer", fn); return Error; }
     GState *existing = find_state(*state);
     void *inner = NULL;
@@ -1086,7 +1099,7 @@ Status guard_get_state(Guard *g, const char *fn, void **state) {
 }
 
 Status guard_set_state(Guard *g, const char *fn, void *state) {
-    if (!allowed(g, g->v->settable, fn)) return Error;
+    if (!allowed(g, g->modes, fn)) return Error;
     GState *w = checked_state(g, fn, state);
     if (!w) return Error;
     int before = g->state;
@@ -1099,7 +1112,7 @@ Status guard_set_state(Guard *g, const char *fn, void *state) {
 }
 
 Status guard_free_state(Guard *g, const char *fn, void **state) {
-    if (!allowed(g, g->v->settable, fn)) return Error;
+    if (!allowed(g, g->modes, fn)) return Error;
     if (!state) { glog(g, Error, "%s: NULL state pointer", fn); return Error; }
     if (!*state) return OK;
     GState *w = checked_state(g, fn, *state);
@@ -1112,7 +1125,7 @@ Status guard_free_state(Guard *g, const char *fn, void **state) {
 }
 
 Status guard_state_size(Guard *g, const char *fn, void *state, size_t *size) {
-    if (!allowed(g, g->v->settable, fn)) return Error;
+    if (!allowed(g, g->modes, fn)) return Error;
     GState *w = checked_state(g, fn, state);
     if (!w) return Error;
     if (!size) { glog(g, Error, "%s: NULL size pointer", fn); return Error; }
@@ -1123,7 +1136,7 @@ Status guard_state_size(Guard *g, const char *fn, void *state, size_t *size) {
 }
 
 Status guard_serialize(Guard *g, const char *fn, void *state, unsigned char *bytes, size_t size) {
-    if (!allowed(g, g->v->settable, fn)) return Error;
+    if (!allowed(g, g->modes, fn)) return Error;
     GState *w = checked_state(g, fn, state);
     if (!w) return Error;
     size_t n = 0;
@@ -1138,7 +1151,7 @@ Status guard_serialize(Guard *g, const char *fn, void *state, unsigned char *byt
 }
 
 Status guard_deserialize(Guard *g, const char *fn, const unsigned char *bytes, size_t size, void **state) {
-    if (!allowed(g, g->v->settable, fn)) return Error;
+    if (!allowed(g, g->modes, fn)) return Error;
     if (!state || (!bytes && size)) { glog(g, Error, "%s: NULL pointer", fn); return Error; }
     size_t len;
     int saved;

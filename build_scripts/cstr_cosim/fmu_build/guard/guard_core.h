@@ -34,11 +34,14 @@
 /* the status codes: FMI 2.0's and FMI 3.0's have these numbers (a version casts) */
 typedef enum { OK = 0, Warning = 1, Discard = 2, Error = 3, Fatal = 4 } Status;
 
-/* the state machine states, one bit each (a set of them is a mask); FMI 3.0 has no stepFailed */
+/* the state machine states, one bit each (a set of them is a mask); FMI 3.0 has no stepFailed,
+ * FMI 3.0 Model Exchange has Event Mode and Continuous-Time Mode where co-simulation has Step Mode */
 enum {
-    S_INSTANTIATED = 1, S_INIT = 2, S_STEP = 4, S_FAILED = 8, S_TERMINATED = 16, S_ERROR = 32, S_FATAL = 64
+    S_INSTANTIATED = 1, S_INIT = 2, S_STEP = 4, S_FAILED = 8, S_TERMINATED = 16, S_ERROR = 32, S_FATAL = 64,
+    S_EVENT = 128, S_CONT = 256
 };
-#define N_STATES 7
+#define N_STATES 9
+#define S_RUNNING (S_STEP | S_FAILED | S_EVENT | S_CONT)   /* after initialization, before termination */
 
 /* -- the variables (resources/fmi_guard.txt) ---------------------------------------------- */
 typedef struct {
@@ -58,6 +61,8 @@ typedef struct {
     Var *vars;
     size_t nvars;
     char rules[8][128];                 /* the rules' texts (r N TEXT), written by the build */
+    int me;                             /* the FMU offers Model Exchange (me N_STATES N_INDICATORS) */
+    size_t n_states, n_indicators;      /* its continuous states and event indicators */
 } RuleTable;
 
 const Var *find_var(const RuleTable *t, unsigned vr);
@@ -73,7 +78,8 @@ typedef struct {
     const char *token_word;             /* what the instantiation's token is called: "GUID" */
     int uri;                            /* the resources location is a URI (FMI 2.0), else a path */
     char ser_magic[9];                  /* the first 8 bytes of a serialized state */
-    int settable;                       /* the states in which FMU states may be taken and set */
+    int settable;                       /* the states in which FMU states may be taken and set (the
+                                         * instance's modes narrow it to those of its interface) */
     char enum_as;                       /* the type letter of the functions Enumerations go through */
     const char *state_names[N_STATES];  /* by bit: S_INSTANTIATED first */
     const char *(*type_name)(char type);
@@ -97,6 +103,7 @@ struct Guard {
     const Version *v;
     void *inner;                        /* the inner library's instance */
     int state;
+    int modes;                          /* the states its interface has (guard_new: v->settable) */
     int worst;                          /* worst status logged by the model during this call */
     char name[256];
     char reason[512];                   /* why the instance is in error or fatal */
@@ -104,7 +111,9 @@ struct Guard {
     RuleTable t;                        /* GUID, resources folder, variables, rules */
 };
 
-/* A new instance of `size` bytes (a version's struct) with the name; NULL if out of memory. */
+/* A new instance of `size` bytes (a version's struct) with the name, its modes the version's
+ * settable states (a version narrows them to its interface's before guard_instantiate; with
+ * S_CONT in them the FMU must offer Model Exchange); NULL if out of memory. */
 Guard *guard_new(size_t size, const Version *v, const char *name);
 /* The rules table of the resources, the token checked, the runtime and the inner library ready,
  * then make(g, uri, ctx) makes the inner instance (state_first: the inner library makes its
