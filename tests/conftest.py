@@ -10,7 +10,7 @@ import pytest
 
 from cstr_cosim.fmu_build.build import FmuSpec, build_all, build_spec
 
-pytest_plugins = ["support.c_hosts"]  # the fixtures fmu_host, c_host3
+pytest_plugins = ["support.c_hosts"]  # the fixtures fmu_host, c_host3, c_host3_me
 
 
 @pytest.fixture(scope="session")

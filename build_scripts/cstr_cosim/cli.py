@@ -362,9 +362,9 @@ The global options --artifacts, --quiet, --verbose may come before or after the 
 (cstr-cosim run case1 --artifacts DIR = cstr-cosim --artifacts DIR run case1).
 
 outputs, under --artifacts (default ./artifacts), each file written atomically:
-  build   fmus/*.fmu (FMI 2.0), fmus3/*.fmu (FMI 3.0), ssp/CSTRClosedLoop.ssp (SSP 1.0) and
-          ssp/CSTRClosedLoopFMI3.ssp (SSP 2.0) (run, sweep and bench build what they use when
-          missing or stale)
+  build   fmus/*.fmu (FMI 2.0), fmus3/*.fmu (FMI 3.0), ssp/CSTRClosedLoop.ssp (SSP 1.0),
+          ssp/CSTRClosedLoopFMI3.ssp (SSP 2.0) and ssp/CSTRClosedLoopME.ssp (SSP 2.0, Model
+          Exchange) (run, sweep and bench build what they use when missing or stale)
   run     results/<case>.csv and .json, figures/<case>_states.png and _input.png,
           report.md; on stdout a summary table
   sweep   studies/<study>/ (results.csv, summary.json, section.md, figures), report.md
@@ -433,7 +433,8 @@ def _run_commands(command):
         "Build the FMUs (Reactor, Controller, LinearController, Reference, Sensor) as FMI 2.0 "
         "into ARTIFACTS/fmus/ and as FMI 3.0 into ARTIFACTS/fmus3/, and the closed-loop SSPs "
         "ARTIFACTS/ssp/CSTRClosedLoop.ssp (SSP 1.0, FMI 2.0) and "
-        "ARTIFACTS/ssp/CSTRClosedLoopFMI3.ssp (SSP 2.0, FMI 3.0), even when they are up to "
+        "ARTIFACTS/ssp/CSTRClosedLoopFMI3.ssp (SSP 2.0, FMI 3.0) and ARTIFACTS/ssp/CSTRClosedLoopME.ssp "
+        "(SSP 2.0, FMI 3.0, reactor and controller as Model Exchange), even when they are up to "
         "date (run, sweep and bench build only what is missing or stale).",
     )
     p = command(

@@ -14,6 +14,9 @@ STAMP = ".build-stamp"
 # FMI version -> (FMU folder, closed-loop SSP) under the artifacts folder; the SSP of the FMI 3.0
 # set is an SSP 2.0 file (SSP 2.0 carries FMI 3.0 FMUs), the FMI 2.0 one SSP 1.0
 FMU_SETS = {2: ("fmus", "CSTRClosedLoop.ssp", "1.0"), 3: ("fmus3", "CSTRClosedLoopFMI3.ssp", "2.0")}
+# the continuous-time closed loop the paper analyses: the FMI 3.0 Reactor and Controller as
+# Model Exchange components of one SSP 2.0 file (built with the FMI 3.0 set)
+ME_SSP = "CSTRClosedLoopME.ssp"
 
 
 def ensure_built(artifacts, force=False, log=print, fmi=2):
@@ -22,7 +25,7 @@ def ensure_built(artifacts, force=False, log=print, fmi=2):
     :func:`cstr_cosim.fmu_build.build.source_digest` of its specs, a hash of content); returns
     the FMU folder and SSP of version ``fmi`` (of 2.0 for ``None``)."""
     from .fmu_build.build import FMUS, FMUS3, build_all, source_digest
-    from .fmu_build.closed_loop import build_closed_loop_ssp
+    from .fmu_build.closed_loop import build_closed_loop_me_ssp, build_closed_loop_ssp
 
     out = {}
     for version in (2, 3) if fmi is None else (fmi,):
@@ -37,12 +40,16 @@ def ensure_built(artifacts, force=False, log=print, fmi=2):
             and stamp.is_file()
             and read_text(stamp).strip() == digest
             and ssp.is_file()
+            and (version == 2 or ssp.with_name(ME_SSP).is_file())
             and all((fmu_dir / f"{n}.fmu").is_file() for n in specs)
         )
         if not fresh:
             for name, path in build_all(fmu_dir, fmi=version).items():
                 log(f"built {path}")
             log(f"built {build_closed_loop_ssp(fmu_dir, ssp, version=ssp_version)}")
+            if version == 3:
+                me_ssp = ssp.with_name(ME_SSP)
+                log(f"built {build_closed_loop_me_ssp(fmu_dir, me_ssp)}")
             atomic_write_text(stamp, digest + "\n")
         out[version] = (fmu_dir, ssp)
     return out[fmi or 2]

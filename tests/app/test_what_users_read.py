@@ -202,7 +202,7 @@ def test_quiet_build_is_one_line(tmp_path):
     proc = cstr("build", "--artifacts", tmp_path / "a", "-q")
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
     assert len(proc.stdout.splitlines()) == 1 and proc.stdout.startswith("built 5 FMI 2.0 FMUs in "), proc.stdout
-    assert "5 FMI 3.0 FMUs in " in proc.stdout and "2 closed-loop SSPs in " in proc.stdout, proc.stdout
+    assert "5 FMI 3.0 FMUs in " in proc.stdout and "3 closed-loop SSPs in " in proc.stdout, proc.stdout
 
 
 # --- progress ---------------------------------------------------------------------------------

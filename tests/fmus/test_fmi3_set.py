@@ -106,11 +106,7 @@ def _dependencies(root):
 def _without_model_exchange(deps3, states):
     """The FMI 3.0 dependencies without what Model Exchange adds: the derivatives' entries and
     the continuous states among an output's knowns (FMI 2.0 has no states: co-simulation only)."""
-    return {
-        key: [d for d in ds if d not in states]
-        for key, ds in deps3.items()
-        if not key[1].startswith("der(")
-    }
+    return {key: [d for d in ds if d not in states] for key, ds in deps3.items() if not key[1].startswith("der(")}
 
 
 def test_both_versions_declare_the_same_variables_and_dependencies(fmus, fmus3):

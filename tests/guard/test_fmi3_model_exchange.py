@@ -2,13 +2,17 @@
 guard (fmi3_guard.c) with ME's state machine and the same strictness as co-simulation: every
 function in every state, the counts and values of the continuous states, the derivatives the
 models' own equations give, FMU states that do not cross interfaces, the FMUs without
-continuous states refused as Model Exchange.
+continuous states refused as Model Exchange; a C host without Python (env -i) and its exit path
+under valgrind.
 
 Oracles: the FMI 3.0.2 Model Exchange state machine (3.2: Instantiated, Initialization Mode,
 Event Mode, Continuous-Time Mode, Terminated; the table in fmi3_guard.c, as the Reference FMUs'
 fmi3Functions.c masks it), cstr_sfl's plant_rhs (the same plain-float equations)."""
 
 import math
+import shutil
+import subprocess
+import zipfile
 from ctypes import byref, c_size_t
 
 import pytest
@@ -225,3 +229,57 @@ def test_fmu_states_do_not_cross_interfaces_and_restore_the_mode(raw):
     assert fresh.set_states([0.5, 0.5]) == OK  # in Continuous-Time Mode, as it was taken
     for i in (cs, me, fresh):
         i.free()
+
+
+# -- a C host (no Python in it) ---------------------------------------------------------------
+
+
+def _unzip(fmu, where):
+    with zipfile.ZipFile(fmu) as z:
+        z.extractall(where)
+    return where
+
+
+def _run_me_host(host, unzip, token, u_vr, steps=40, h=0.05, valgrind=False, env=None):
+    argv = [
+        str(host),
+        str(unzip / "binaries" / "x86_64-linux" / "Reactor.so"),
+        token,
+        str(unzip / "resources") + "/",
+        str(steps),
+        str(h),
+        str(u_vr),
+        "0.6",
+    ]
+    if valgrind:
+        argv = ["valgrind", "-q", "--error-exitcode=0"] + argv
+    return subprocess.run(argv, env=env or {}, capture_output=True, text=True, timeout=600)
+
+
+def test_a_c_host_without_libpython_integrates_the_reactors_equations(raw, fmus3, c_host3_me, tmp_path):
+    """env -i: the guard loads a libpython itself. The host's forward Euler over the FMU's
+    derivatives is the same Euler over plant_rhs, bit for bit (the host prints 17 digits)."""
+    fmu = raw["Reactor"]
+    done = _run_me_host(c_host3_me, _unzip(fmus3["Reactor"], tmp_path / "R"), fmu.token, fmu.vars["u"][0])
+    assert done.returncode == 0, done.stderr
+    rows = [[float(x) for x in line.split()] for line in done.stdout.splitlines()]
+    a = PlantParameters(1.0, 1.0, 0).a
+    w, want = (0.1, 0.1), []
+    for _ in range(40):
+        d = plant_rhs(w[0], w[1], 0.6, 1.0, 1.0, a)
+        w = (w[0] + 0.05 * d[0], w[1] + 0.05 * d[1])
+        want.append(list(w))
+    assert rows == want
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")
+def test_the_model_exchange_exit_path_is_clean_under_valgrind(raw, fmus3, c_host3_me, tmp_path):
+    from support.c_hosts import memory_errors
+
+    fmu = raw["Reactor"]
+    unzip = _unzip(fmus3["Reactor"], tmp_path / "R")
+    for env in ({"PYTHONMALLOC": "malloc"}, {"PYTHONMALLOC": "malloc", "FMU3_HOST_FINALIZE": "1"}):
+        done = _run_me_host(c_host3_me, unzip, fmu.token, fmu.vars["u"][0], steps=3, valgrind=True, env=env)
+        assert done.returncode == 0 and len(done.stdout.splitlines()) == 3, done.stderr[-2000:]
+        assert memory_errors(done.stderr) == [], (env, memory_errors(done.stderr)[:2])

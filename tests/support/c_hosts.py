@@ -1,6 +1,7 @@
 """The C hosts of tests/c_host, built once per test module (fixtures registered by
-tests/conftest.py: `fmu_host` FMI 2.0, `c_host3` FMI 3.0), an FMU unzipped for them (`Unzipped`), this Python's
-shared libpython (`libpython`, or the test skips), and valgrind's reports of memory errors (`memory_errors`)."""
+tests/conftest.py: `fmu_host` FMI 2.0, `c_host3` FMI 3.0, `c_host3_me` FMI 3.0 Model Exchange),
+an FMU unzipped for them (`Unzipped`), this Python's shared libpython (`libpython`, or the test
+skips), and valgrind's reports of memory errors (`memory_errors`)."""
 
 import os
 import re
@@ -40,6 +41,16 @@ def c_host3(tmp_path_factory):
     assert cc, "a C compiler is needed for the non-Python host tests"
     out = tmp_path_factory.mktemp("host3") / "fmu3_host"
     subprocess.run([cc, "-O2", "-o", str(out), str(C_HOST / "fmu3_host.c"), "-ldl", "-lpthread"], check=True)
+    return out
+
+
+@pytest.fixture(scope="module")
+def c_host3_me(tmp_path_factory):
+    """The FMI 3.0 Model Exchange host (forward Euler over the FMU's derivatives)."""
+    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    assert cc, "a C compiler is needed for the non-Python host tests"
+    out = tmp_path_factory.mktemp("host3me") / "fmu3_me_host"
+    subprocess.run([cc, "-O2", "-o", str(out), str(C_HOST / "fmu3_me_host.c"), "-ldl", "-lpthread"], check=True)
     return out
 
 

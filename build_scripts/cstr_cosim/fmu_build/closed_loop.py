@@ -10,12 +10,17 @@ from .build import DEFAULT_DEST
 DEFAULT_SSP = Path("artifacts") / "ssp" / "CSTRClosedLoop.ssp"  # relative to the working folder
 
 
-def wiring(fmus, name, stop_time, step_size):
+def wiring(fmus, name, stop_time, step_size, implementation=None):
     """The closed loop as data - the one place it is wired: ``fmus`` is ``{role: FMU file}``
     with the roles ``reactor`` and ``controller`` and, where the loop has them, ``sensor``
     (measurements between plant and controller) and ``reference`` (w2d and its derivatives
-    for the controller)."""
-    comps = [Component(role, fmus[role]) for role in ("reactor", "controller", "sensor", "reference") if role in fmus]
+    for the controller); ``implementation`` (SSP's: "ModelExchange" ...) that of the reactor
+    and the controller (None: co-simulation, the FMUs' default)."""
+    comps = [
+        Component(role, fmus[role], implementation=implementation if role in ("reactor", "controller") else None)
+        for role in ("reactor", "controller", "sensor", "reference")
+        if role in fmus
+    ]
     if "sensor" in fmus:
         conns = [
             Connection("reactor.w1", "sensor.w1"),
@@ -39,17 +44,26 @@ def closed_loop_system(
     name="CSTRClosedLoop",
     stop_time=10.0,
     step_size=1e-3,
+    implementation=None,
 ):
     """Reactor and controller (``Controller`` or ``LinearController``) in a loop, optionally
-    fed by the Reference FMU; defaults are paper case 1."""
+    fed by the Reference FMU; defaults are paper case 1. ``implementation="ModelExchange"``:
+    reactor and controller as one ODE on the master's solver (FMI 3.0 FMUs), ``step_size``
+    then the output interval."""
     fmu_dir = Path(fmu_dir)
     fmus = {"reactor": fmu_dir / "Reactor.fmu", "controller": fmu_dir / f"{controller}.fmu"}
     if reference:
         fmus["reference"] = fmu_dir / "Reference.fmu"
-    return wiring(fmus, name, stop_time, step_size)
+    return wiring(fmus, name, stop_time, step_size, implementation)
 
 
 def build_closed_loop_ssp(fmu_dir=DEFAULT_DEST, dest=DEFAULT_SSP, version="1.0", **kwargs):
-    """Write the closed loop as a self-contained ``.ssp`` (SSP ``version``, "1.0" or "2.0");
-    returns its path."""
+    """Write the closed loop as a self-contained ``.ssp`` (SSP ``version``, "1.0" or "2.0"; the
+    keywords those of :func:`closed_loop_system`, ``implementation`` among them); returns its path."""
     return save_ssp(closed_loop_system(fmu_dir, **kwargs), dest, version=version)
+
+
+def build_closed_loop_me_ssp(fmu_dir, dest):
+    """The continuous-time closed loop the paper analyses: the FMI 3.0 Reactor and Controller of
+    ``fmu_dir`` as Model Exchange components of an SSP 2.0 file (defaults: paper case 1)."""
+    return build_closed_loop_ssp(fmu_dir, dest, version="2.0", name="CSTRClosedLoopME", implementation="ModelExchange")
