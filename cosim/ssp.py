@@ -72,6 +72,7 @@ OSP_ANNOTATION = "com.opensimulationplatform"
 OMS_NS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
 OMS_ANNOTATION = "org.openmodelica"
 OMS_SOLVER = "cosim_fixed_step"  # the name of the solver written SSPs give OMSimulator
+OMS_ME_SOLVER = "cosim_me"  # the one of their Model Exchange components (CVODE at our tolerance)
 OMS_TOLERANCE = "0.0001"  # OMSimulator's own default relativeTolerance
 # every namespace a written SSD uses, declared once on its root element (libcosim's parser
 # reads an xmlns attribute on an inner element as a child and fails on it)
@@ -825,12 +826,25 @@ def _oms_annotation(parent):
     return etree.SubElement(ann, f"{{{OMS_NS}}}Annotations")
 
 
-def _oms_solver(node, step_size):
+def _oms_solver(node, step_size, model_exchange=False):
     """OMSimulator's fixed-step master on the root system, in both forms OMSimulator writes
     there: OMSimulator 3 (Python) reads the attributes of ``oms:SimulationInformation`` (a
-    named solver, which the components name), OMSimulator 2 (C++) its ``oms:FixedStepMaster``."""
+    named solver, which the components name), OMSimulator 2 (C++) its ``oms:FixedStepMaster``;
+    with ``model_exchange``, OMSimulator 3's CVODE for the Model Exchange components too (their
+    own strongly coupled system there), at the relative tolerance of ours."""
+    from .cvode import ME_RTOL
+
+    annotations = _oms_annotation(node)
+    if model_exchange:
+        etree.SubElement(
+            annotations,
+            f"{{{OMS_NS}}}SimulationInformation",
+            name=OMS_ME_SOLVER,
+            method="cvode",
+            relativeTolerance=_decimal(ME_RTOL),
+        )
     info = etree.SubElement(
-        _oms_annotation(node),
+        annotations,
         f"{{{OMS_NS}}}SimulationInformation",
         name=OMS_SOLVER,
         method="oms_ma",
@@ -888,7 +902,7 @@ def ssd_xml(system, parameter_set=None, version="1.0"):
                 cons, _q("ssd", "Connection"), startElement=a, startConnector=o, endElement=b, endConnector=i
             )
     if system.step_size is not None:
-        _oms_solver(node, system.step_size)
+        _oms_solver(node, system.step_size, any(c.implementation == "ModelExchange" for c in system.components))
     _ssd_experiment(root, system)
     _validate(root, SCHEMAS["ssd"][version], f"SSD of system {system.name!r}", version)
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
@@ -930,7 +944,8 @@ def _ssd_component(elements, system, c, ins, outs, parameter_set, version):
     if c.parameters:
         _ssd_parameters(el, c, md, variables, parameter_set, version)
     if system.step_size is not None:  # OMSimulator 3 runs a component by the solver it names
-        etree.SubElement(_oms_annotation(el), f"{{{OMS_NS}}}SimulationInformation", name=OMS_SOLVER)
+        solver = OMS_ME_SOLVER if c.implementation == "ModelExchange" else OMS_SOLVER
+        etree.SubElement(_oms_annotation(el), f"{{{OMS_NS}}}SimulationInformation", name=solver)
 
 
 def _ssd_parameters(el, c, md, variables, parameter_set, version):

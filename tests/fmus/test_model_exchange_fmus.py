@@ -41,6 +41,12 @@ def test_the_me_ssp_declares_both_components_model_exchange_in_ssp2(me_ssp):
         ssd = z.read("SystemStructure.ssd").decode()
     assert 'version="2.0"' in ssd and 'name="CSTRClosedLoopME"' in ssd
     assert ssd.count('implementation="ModelExchange"') == 2
+    # OMSimulator 3 runs a component on the solver it names: CVODE at our tolerance for these
+    assert '<oms:SimulationInformation name="cosim_me" method="cvode" relativeTolerance="0.00000001"/>' in ssd
+    assert ssd.count('<oms:SimulationInformation name="cosim_me"/>') == 2
+    system = cosim.load_system(me_ssp)
+    assert [c.implementation for c in system.components] == ["ModelExchange"] * 2 and system.warnings == []
+    system.close()
 
 
 def test_paper_case2_in_continuous_time_is_the_closed_form(me_ssp, fmus3):

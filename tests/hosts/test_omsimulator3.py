@@ -65,3 +65,32 @@ def test_omsimulator_still_writes_the_committed_fixtures(tmp_path):
     for name in ("fmus", "nofmu"):
         fresh = zipfile.ZipFile(tmp_path / f"{name}.ssp").read("SystemStructure.ssd").decode()
         assert _without_stamp(fresh) == _without_stamp((OMS3 / f"{name}.ssd").read_text()), name
+
+
+def test_omsimulator_runs_our_model_exchange_ssp_on_its_cvode(fmus3, tmp_path):
+    """Issue 29 item 4: artifacts/ssp/CSTRClosedLoopME.ssp (paper case 1) in OMSimulator 3: the
+    ME components name the CVODE solver the SSP declares (``cosim_me``, our relative tolerance),
+    so OMSimulator makes them one strongly coupled system on its CVODE (its false algebraic loop
+    of FMI 3.0 FMUs needs the fixed-point loop solver, as above). Measured: OMSimulator 1.1e-6
+    from the closed form (its CVODE's own step and absolute tolerance), our master 2.3e-9."""
+    from cstr_cosim.fmu_build.closed_loop import build_closed_loop_me_ssp
+    from cstr_sfl.parameters import ControllerParameters, PlantParameters
+    from cstr_sfl.references import closed_form
+    from cstr_sfl.trajectories import make_reference
+
+    ssp = build_closed_loop_me_ssp(fmus3["Reactor"].parent, tmp_path / "CSTRClosedLoopME.ssp")
+    out, log = run_host(
+        "omsimulator",
+        [HOSTS / "run_omsimulator.py", "--algLoopSolver=fixedpoint", ssp, 10.0, tmp_path / "oms.csv", *NAMES],
+        tmp_path,
+    )
+    assert "Final Statistics for 'model.root'" in out + log and complaints(log) == []  # CVODE's statistics
+    rows = read_rows((tmp_path / "oms.csv").read_text())
+    ours = cosim.simulate(ssp)
+    plant = PlantParameters(1.0, 1.0, 0)
+    t = ours.values["time"]
+    exact = closed_form(plant, ControllerParameters(plant, -2.0, -3.0), (0.1, 0.1), t, make_reference(0, value=0.0))
+    assert len(rows["time"]) == len(t)
+    for name in ("w1", "w2"):
+        assert max(abs(a - b) for a, b in zip(rows[f"reactor.{name}"], getattr(exact, name))) < 1e-5
+        assert max(abs(a - b) for a, b in zip(ours.values[f"reactor.{name}"], getattr(exact, name))) < 1e-7
