@@ -922,8 +922,11 @@ def _ssd_component(elements, system, c, ins, outs, parameter_set, version):
         type="application/x-fmu-sharedlibrary",
         source=f"resources/{Path(c.fmu).name}",
     )
-    if c.implementation is not None and c.implementation != "any":
-        el.set("implementation", c.implementation)
+    implementation = c.implementation
+    if implementation is None and md.coSimulation is not None and md.modelExchange is not None:
+        implementation = "CoSimulation"  # what this master runs it as: another tool would choose
+    if implementation is not None and implementation != "any":
+        el.set("implementation", implementation)
     connectors = []
     for kind, names in (
         ("input", ins.get(c.name, [])),

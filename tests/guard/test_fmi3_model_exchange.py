@@ -283,3 +283,17 @@ def test_the_model_exchange_exit_path_is_clean_under_valgrind(raw, fmus3, c_host
         done = _run_me_host(c_host3_me, unzip, fmu.token, fmu.vars["u"][0], steps=3, valgrind=True, env=env)
         assert done.returncode == 0 and len(done.stdout.splitlines()) == 3, done.stderr[-2000:]
         assert memory_errors(done.stderr) == [], (env, memory_errors(done.stderr)[:2])
+
+
+def test_the_reactors_own_tolerance_is_refused_in_model_exchange(raw):
+    """rtol is the internal integrator's (co-simulation): not applied in Model Exchange, refused."""
+    fmu = raw["Reactor"]
+    i = fmu.instance_me()
+    assert i.set_float64(rtol=1e-6) == OK and i.enter_init() == OK
+    n = len(fmu.log)
+    assert i.exit_init() == ERROR
+    assert "rtol = 1e-06 is not applied in Model Exchange" in " | ".join(m for _, m in fmu.log[n:])
+    i.free()
+    cs = fmu.instance("cs")  # the same value in co-simulation: applied
+    assert cs.set_float64(rtol=1e-6) == OK and cs.enter_init() == OK and cs.exit_init() == OK
+    cs.free()

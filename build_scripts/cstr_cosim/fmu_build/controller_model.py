@@ -41,7 +41,6 @@ class ControllerBase(FmiModel):
         "v2": ("w1", "w2", "w2d_der"),
         "der(z)": ("w2", "w2d"),
     }
-    state_dependencies = {"u": ("z",)}  # FMI 3.0, where z is a continuous state (Model Exchange)
     initial_dependencies = {
         "u": INPUTS + PARAMETERS + ("z_0",),
         "e2": ("w2", "w2d"),

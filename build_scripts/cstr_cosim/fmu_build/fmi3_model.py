@@ -22,8 +22,9 @@ from pythonfmu3.variables import Boolean, Float64, Int32, Int64, String, UInt64
 from .fmi_support import FmiModel, fmi_safe
 from .fmi_unguarded import STEP, Refused, entry_points
 
-# The guard (guard/fmi3_guard.c) sets (start time, stop time or NaN, tolerance or NaN) through
-# fmi3SetFloat64 on this value reference before fmi3EnterInitializationMode: no variable has it
+# The guard (guard/fmi3_guard.c) sets (start time, stop time or NaN, tolerance or NaN, 1 for a
+# Model Exchange instance else 0) through fmi3SetFloat64 on this value reference before
+# fmi3EnterInitializationMode: no variable has it
 # and the guard refuses it from a host (pythonfmu3 hands value references to Python as C ints).
 EXPERIMENT_VR = 2147483647
 _TYPES = {"float64": Float64, "int32": Int32, "int64": Int64, "uint64": UInt64, "boolean": Boolean, "string": String}
@@ -111,10 +112,6 @@ class Fmi3Model(FmiModel, Fmi3Slave):
     def _derivative(self, index):
         return self.derivatives()[index]
 
-    def _output_dependencies(self, name):
-        """What output ``name`` depends on: inputs, and the continuous states (FMI 3.0 knowns)."""
-        return {name: self.output_dependencies.get(name, ()) + self.state_dependencies.get(name, ())}
-
     def to_xml(self, model_options=None):
         root = super().to_xml(model_options or {})
         if self._states:
@@ -124,6 +121,10 @@ class Fmi3Model(FmiModel, Fmi3Slave):
             root.insert(list(root).index(cs), me)
         nodes, structure = self.complete_xml(root, "instantiationToken", "Float64", lambda node: node)
         vrs = {node.get("name"): int(node.get("valueReference")) for node in nodes}
+        # an output's dependencies: its inputs only, as in the FMI 2.0 set - FMI 3.0 counts the
+        # continuous states among the knowns too, but OMSimulator 3 reads FMI 3.0 dependencies as
+        # FMI 2.0 indices, and the states listed (w1 of w1, z of u) made a false feedthrough from
+        # u there (its co-simulation trace moved by 6e-5); the derivatives list their states
         outputs = [v.name for v in self.vars.values() if v.causality == Fmi3Causality.output]
         derivatives = [f"der({name})" for name in self._states]
         for name in outputs:
@@ -131,7 +132,7 @@ class Fmi3Model(FmiModel, Fmi3Slave):
                 structure,
                 "Output",
                 valueReference=str(vrs[name]),
-                dependencies=self.dependency_list(self._output_dependencies(name), name, vrs),
+                dependencies=self.dependency_list(self.output_dependencies, name, vrs),
             )
         for name in derivatives:
             SubElement(
@@ -155,7 +156,8 @@ class Fmi3Model(FmiModel, Fmi3Slave):
     @fmi_safe
     def set_float64(self, vrs, values):
         if vrs and vrs[0] == EXPERIMENT_VR:
-            start, stop, tolerance = (None if v != v else v for v in values)
+            start, stop, tolerance = (None if v != v else v for v in values[:3])
+            self.model_exchange = values[3:] == [1.0]  # the instance's interface
             self.setup_experiment(start, stop, tolerance)
             return
         self.real_setters(vrs, values)

@@ -118,7 +118,6 @@ class FmiModel:
     experiment: dict[str, float] | None = None  # the default experiment: start_time, stop_time, ...
     output_dependencies: dict[str, tuple[str, ...]] = {}
     initial_dependencies: dict[str, tuple[str, ...]] = {}
-    state_dependencies: dict[str, tuple[str, ...]] = {}  # output -> continuous states (FMI 3.0)
     extra_state: dict[str, Callable[[str, object], object]] = {}
     _unguarded_guid = None  # set by an instance without the guard (see error())
     log_categories = {
@@ -155,6 +154,7 @@ class FmiModel:
         self._checked = {}  # check -> (the values it was passed with, its result)
         self._last_error = ""
         self._states = []  # the continuous states, in order (derivative())
+        self.model_exchange = False  # a Model Exchange instance (FMI 3.0: the guard says so)
         # pythonfmu's binary passes its logger; pythonfmu's builder (no host) passes none
         self._guarded = kwargs.get("logger") is None or guard_in_front(self.resources, self.BINARIES)
         if not self._guarded:  # the guard's rules, checked here (fmi_unguarded.py)

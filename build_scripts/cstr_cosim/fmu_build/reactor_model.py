@@ -9,6 +9,9 @@ from cstr_sfl.plant import plant_rhs, reactor_integrator
 from .fmi_support import FmiModel, InputError, flag, nonnegative_number, require_finite, tolerance
 
 
+RTOL = 1e-10  # the default of the internal integrator's relative tolerance (co-simulation)
+
+
 class Reactor(FmiModel):
     description = (
         "Isothermal CSTR, w1' = a*w1 + u, w2' = Da1*w1 - w2 - Da2*w2^2, "
@@ -16,7 +19,6 @@ class Reactor(FmiModel):
     )
     experiment = dict(start_time=0.0, stop_time=10.0, step_size=0.001, tolerance=1e-10)
     output_dependencies = {"w1": (), "w2": (), "der(w1)": ("u", "w1"), "der(w2)": ("w1", "w2")}
-    state_dependencies = {"w1": ("w1",), "w2": ("w2",)}  # FMI 3.0: the outputs are the states
     initial_dependencies = {
         "w1": ("w1_0",),
         "w2": ("w2_0",),
@@ -43,10 +45,11 @@ class Reactor(FmiModel):
         self.parameter("w2_0", 0.1, "initial value of w2")
         self.parameter(
             "rtol",
-            1e-10,
+            RTOL,
             "relative tolerance of the internal Dormand-Prince 5(4) "
-            "integrator; a tighter tolerance from the host (fmi2SetupExperiment, "
-            "fmi3EnterInitializationMode) wins, a looser one is ignored",
+            "integrator (co-simulation); a tighter tolerance from the host (fmi2SetupExperiment, "
+            "fmi3EnterInitializationMode) wins, a looser one is ignored; in Model Exchange the host's "
+            "solver integrates and rtol must keep its default",
             min_=0.0,
         )
         self.input("u", 0.0, "manipulated input (normalized feed), held over each step")
@@ -94,6 +97,11 @@ class Reactor(FmiModel):
         self.w1, self.w2 = self.w1_0, self.w2_0
         self._initialized = True
         try:
+            if self.model_exchange and self.rtol != RTOL:
+                raise InputError(
+                    f"rtol = {self.rtol!r} is not applied in Model Exchange (the host's solver integrates): "
+                    f"leave it at {RTOL!r}, or run the FMU as co-simulation"
+                )
             self._setup = self.checked(self, self._configure, self.SETUP_FROM)
             self._problem = ""
         except ValueError as exc:

@@ -90,8 +90,9 @@ _Static_assert((int)fmi3OK == OK && (int)fmi3Warning == Warning && (int)fmi3Disc
 /* The experiment channel: the one value reference a guard sends that no host may. pythonfmu3
  * never hands the arguments of fmi3EnterInitializationMode to the model (and never calls its
  * setup_experiment), so before forwarding that call the guard calls the inner
- *     fmi3SetFloat64(inner, {EXPERIMENT_VR}, 1, {startTime, stopTime or NaN, tolerance or NaN}, 3)
- * and the models' set_float64 recognises it. INT32_MAX: pythonfmu3 passes value references to
+ *     fmi3SetFloat64(inner, {EXPERIMENT_VR}, 1, {startTime, stopTime or NaN, tolerance or NaN, interface}, 4)
+ * (interface: 1 for a Model Exchange instance, 0 for co-simulation) and the models' set_float64
+ * recognises it. INT32_MAX: pythonfmu3 passes value references to
  * Python as a C int (Py_BuildValue("i")), so a larger one would arrive negative; the build never
  * numbers a variable so high, so the rules table never lists it and a host using it is refused
  * as an unknown value reference by the normal checks. */
@@ -427,8 +428,9 @@ EXPORT fmi3Status fmi3EnterInitializationMode(fmi3Instance c, fmi3Boolean tolera
         return fmi3Error;
     }
     const fmi3ValueReference vr[1] = {EXPERIMENT_VR};
-    const fmi3Float64 experiment[3] = {startTime, stopTimeDefined ? stopTime : NAN, toleranceDefined ? tolerance : NAN};
-    fmi3Status s = settle(g, F.SetFloat64(g->inner, vr, 1, experiment, 3));
+    const fmi3Float64 experiment[4] = {startTime, stopTimeDefined ? stopTime : NAN, toleranceDefined ? tolerance : NAN,
+                                       G3(g)->me ? 1.0 : 0.0};
+    fmi3Status s = settle(g, F.SetFloat64(g->inner, vr, 1, experiment, 4));
     if (s > fmi3Warning) return s;
     fmi3Status s2 = moved(g, F.EnterInitializationMode(g->inner, toleranceDefined, tolerance, startTime,
                                                         stopTimeDefined, stopTime), S_INIT);
