@@ -9,6 +9,7 @@ import numpy as np
 import cosim
 from cosim.errors import Status
 
+from .cases import MODEL_EXCHANGE
 from .metrics import trace_metrics
 
 
@@ -42,6 +43,7 @@ def case_system(case, fmus):
         f"CSTR_{case.name}",
         case.experiment["stop_time"],
         case.experiment["step_size"],
+        "ModelExchange" if case.experiment["method"] == MODEL_EXCHANGE else None,
     )
 
 
@@ -58,7 +60,7 @@ def simulate_run(case, fmus, plant=None, controller=None, *, output_file=None, p
     res = cosim.simulate(
         case_system(case, fmus),
         run=run,
-        algorithm=cosim.FixedStep(method=exp["method"]),
+        algorithm=cosim.FixedStep(method="gauss-seidel" if exp["method"] == MODEL_EXCHANGE else exp["method"]),
         output_file=output_file,
         progress=progress,
     )

@@ -5,7 +5,9 @@ Tables and keys::
     description = "..."                   # one line for `cstr-cosim list`
     label = "..."                         # the main run in figure legends (default: "exact law")
     compare_paper_law = false             # also integrate the paper's printed law
-    [experiment] stop_time, step_size, method ("gauss-seidel" | "jacobi"), output_interval
+    [experiment] stop_time, step_size, method ("gauss-seidel" | "jacobi" | "model-exchange":
+                 reactor and controller as FMI 3.0 Model Exchange FMUs, one ODE on the
+                 master's solver, step_size the output interval), output_interval
     [plant]      Da1, Da2, model_form ("paper" | "mass_balance"), w0 = [w1, w2]
     [controller] law ("exact" | "linear"), k1, k2, k0, u_min, u_max (either one switches the
                  Controller FMU's limits on, limit_u = 1; a side left out has no limit),
@@ -31,7 +33,13 @@ from pathlib import Path
 
 from cosim.fmitypes import RANGES
 from cosim.schedule import METHODS
+
 from cstr_sfl import ControllerParameters, ModelForm, ParameterError, PlantParameters, make_reference
+
+# a case's experiment.method: the master's coupling schemes, or the loop in continuous time
+# (reactor and controller as Model Exchange components of the FMI 3.0 set)
+MODEL_EXCHANGE = "model-exchange"
+CASE_METHODS = METHODS + (MODEL_EXCHANGE,)
 
 
 SCHEMA = {
@@ -336,7 +344,7 @@ def validate_case(case):
     path = case.path
     for where, value, valid in (
         ("controller.law", case.controller.get("law"), LAWS),
-        ("experiment.method", case.experiment.get("method"), METHODS),
+        ("experiment.method", case.experiment.get("method"), CASE_METHODS),
         ("reference.kind", case.reference.get("kind", default("reference", "kind")), KINDS),
     ):
         if value not in valid:

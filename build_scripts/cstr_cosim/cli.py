@@ -139,7 +139,7 @@ def cmd_run(args):
 
 
 def cmd_sweep(args):
-    from cstr_cosim.runner import ensure_built
+    from cstr_cosim.runner import ensure_built_for
     from cstr_cosim.studies import load_study
     import logging
 
@@ -147,7 +147,7 @@ def cmd_sweep(args):
     logging.getLogger("distributed").setLevel(logging.WARNING if args.verbose else logging.CRITICAL)
     study = load_study(args.study)  # every setting is checked before any run
     security = _sweep_security(args)
-    fmu_dir, _ = ensure_built(args.artifacts, log=_log(args))
+    fmu_dir, _ = ensure_built_for(args.artifacts, study.cases, log=_log(args))
     fmu_dir = fmu_dir.resolve()
     progress = _progress(args, study.name, "runs")
     serial = _sweep_serially(args, study)

@@ -5,7 +5,7 @@ from pathlib import Path
 
 from cosim.files import atomic_write_text
 
-from .cases import LAWS
+from .cases import LAWS, MODEL_EXCHANGE
 from .text_files import read_text
 
 STAMP = ".build-stamp"
@@ -55,10 +55,32 @@ def ensure_built(artifacts, force=False, log=print, fmi=2):
     return out[fmi or 2]
 
 
+def runs_as_model_exchange(case):
+    return case.experiment.get("method") == MODEL_EXCHANGE
+
+
+def case_fmu_dir(case, fmu_dir):
+    """The FMU set a run of ``case`` uses: ``fmu_dir``, but for a case run as Model Exchange the
+    FMI 3.0 set of the same artifacts folder when ``fmu_dir`` is its FMI 2.0 set (pythonfmu 0.7.0's
+    FMI 2.0 FMUs are co-simulation only)."""
+    fmu_dir = Path(fmu_dir)
+    if runs_as_model_exchange(case) and fmu_dir.name == FMU_SETS[2][0]:
+        return fmu_dir.parent / FMU_SETS[3][0]
+    return fmu_dir
+
+
+def ensure_built_for(artifacts, cases, log=print, fmi=2):
+    """:func:`ensure_built` of the set ``fmi``, and of the FMI 3.0 set too when one of ``cases``
+    runs as Model Exchange; returns what ensure_built returns for ``fmi``."""
+    if fmi != 3 and any(runs_as_model_exchange(c) for c in cases):
+        ensure_built(artifacts, log=log, fmi=3)
+    return ensure_built(artifacts, log=log, fmi=fmi)
+
+
 def case_fmus(case, fmu_dir, law=None):
     """``{role: path}`` of the FMUs one run of ``case`` uses: the built ones in ``fmu_dir``
-    unless the case's ``[fmus]`` table names others."""
-    fmu_dir = Path(fmu_dir)
+    (:func:`case_fmu_dir`) unless the case's ``[fmus]`` table names others."""
+    fmu_dir = case_fmu_dir(case, fmu_dir)
     law = law or case.controller["law"]
     files = {
         "reactor": fmu_dir / "Reactor.fmu",

@@ -69,7 +69,11 @@ QUANTITIES = {
         "coupling scheme",
         unit="",
         symbol="scheme",
-        values={"gauss-seidel": "Gauss-Seidel (sequential)", "jacobi": "Jacobi (parallel)"},
+        values={
+            "gauss-seidel": "Gauss-Seidel (sequential)",
+            "jacobi": "Jacobi (parallel)",
+            "model-exchange": "Model Exchange (one ODE, h: output interval)",
+        },
     ),
     # metrics (columns of studies.METRIC_COLUMNS, CONT_COLUMNS)
     "iae": Quantity("IAE of w2 from the step, ∫|w2 - w2d| dt"),

@@ -15,7 +15,16 @@ from cosim.files import atomic_write_text
 
 from .case_run import case_references, evaluate_claim, reference_dict, run_metrics, run_trace, setpoints, simulate_run
 from .case_run import case_system, lookup, output_times, require_complete  # noqa: F401 (this module's interface too)
-from .fmu_sets import FMU_SETS, STAMP, case_fmus, check_case_fmus, ensure_built, fmi_version  # noqa: F401
+from .fmu_sets import (  # noqa: F401
+    FMU_SETS,
+    STAMP,
+    case_fmu_dir,
+    case_fmus,
+    check_case_fmus,
+    ensure_built,
+    ensure_built_for,
+    fmi_version,
+)
 from .metrics import max_abs_errors, trace_metrics
 
 HELPERS = 1  # helper processes for references and figures (2 measured slower on 2 cores: 12 s against 10.6)
@@ -87,7 +96,7 @@ def run_case(case, artifacts, *, progress=None, log=print, references=None, work
 
     references = references or {}
     artifacts = Path(artifacts)
-    fmu_dir, _ = ensure_built(artifacts, log=log, fmi=fmi)
+    fmu_dir, _ = ensure_built_for(artifacts, [case], log=log, fmi=fmi)
     outputs = None
     try:
         outputs = CaseOutputs(artifacts, case.name)  # (inside: a signal right after it goes too)
@@ -163,7 +172,7 @@ def _fail_all(drawn):
 def _run_all(cases, artifacts, work, pool, drawn, docs, progress, log, fmi):
     with last_words(lambda: _fail_all(drawn)):  # ended at once: the rows kept, no staging left
         shared = [share_references(work, case) for case in cases]
-        ensure_built(artifacts, log=log, fmi=fmi)
+        ensure_built_for(artifacts, cases, log=log, fmi=fmi)
         for case, refs in zip(cases, shared):
             log(f"running {case.name}: {case.description}")
             docs.append(
@@ -288,7 +297,7 @@ def _case_doc(case, fmu_dir, runs, all_metrics, paper):
         "source": "shipped" if case.shipped else str(Path(case.path).resolve()),
         "status": "complete",
         "experiment": runs["main"].settings,
-        "fmi_version": fmi_version(fmu_dir),
+        "fmi_version": fmi_version(case_fmu_dir(case, fmu_dir)),
         "parameters": case.fmu_parameters(case.plant, case.controller),
         "law": case.controller["law"],
         "label": case.run_label("main"),

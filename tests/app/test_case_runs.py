@@ -40,6 +40,26 @@ def paper_run(tmp_path_factory):
 
 
 @pytest.mark.slow
+def test_a_case_run_as_model_exchange_is_the_continuous_time_loop(tmp_path):
+    """experiment.method = "model-exchange": reactor and controller of the FMI 3.0 set as one ODE
+    (issue 29 item 4); case 2 then within 1e-7 of the closed form at every output time, where
+    the co-simulation at the same h is about 1.2 h away."""
+    case = tmp_path / "case2_me.toml"
+    text = (ROOT / "build_scripts" / "cstr_cosim" / "case_files" / "case2.toml").read_text()
+    case.write_text(text.replace("step_size = 0.001", 'step_size = 0.01\nmethod = "model-exchange"'))
+    proc = cli("run", str(case), artifacts=tmp_path / "a")
+    assert proc.returncode == 0, proc.stderr
+    got = read_csv(tmp_path / "a" / "results" / "case2_me.csv")
+    doc = json.loads((tmp_path / "a" / "results" / "case2_me.json").read_text())
+    assert doc["fmi_version"] == "3.0" and len(got) == 1001
+    plant = PlantParameters(1.0, 1.0)
+    cf = R.closed_form(plant, ControllerParameters(plant, -7.0, -8.0), (0.1, 0.1), got["time"], ConstantReference(1.0))
+    for name in ("w1", "w2"):
+        assert np.max(np.abs(got[f"reactor.{name}"] - getattr(cf, name))) < 1e-7
+    assert doc["metrics"]["max_abs_error_continuous"]["w2"] < 1e-7
+
+
+@pytest.mark.slow
 def test_cli_build_makes_fmus_and_ssp(tmp_path):
     proc = cli("build", artifacts=tmp_path)
     assert proc.returncode == 0, proc.stderr
