@@ -276,6 +276,7 @@ def _simulate(simulate, system, parameters, args):
         record=args.record or (),
         input=_input_table(args.input_file),
         event_mode=not args.no_event_mode,
+        early_return=not args.no_early_return,
     )
     if str(args.system).lower().endswith(".fmu") and wants_model_exchange(Path(args.system), args.fmi_type):
         return _simulate_me(simulate, run, args)
@@ -586,6 +587,12 @@ def _add_simulate_command(command):
         action="store_true",
         help="FMI 3.0 co-simulation FMUs that offer event mode handle their events inside their steps "
         "(default: eventModeUsed, the master handles them)",
+    )
+    p.add_argument(
+        "--no-early-return",
+        action="store_true",
+        help="FMI 3.0 co-simulation FMUs that can return early never do (default: earlyReturnAllowed in "
+        "fixed-step runs; the master brings every component to the time one returned at)",
     )
     _simulate_io_options(p)
     p.set_defaults(func=cmd_simulate)

@@ -457,7 +457,7 @@ class Exchange:
         return self.scratch[: self.width].tolist()
 
 
-def generate_fixed_loop(exchange, instances, check_finite=True):
+def generate_fixed_loop(exchange, instances, check_finite=True, early=None):
     """Straight-line Python for the fixed-step loop of this exchange and these instances.
 
     The function ``loop(t0, t1, k0, m, n, h, every, base, row_bytes, flag, tick, progress,
@@ -470,11 +470,16 @@ def generate_fixed_loop(exchange, instances, check_finite=True):
     ctypes double array over all rows. ``done[0]`` is the number of steps whose fmi2DoStep
     returned (set when the loop ends, also on an exception). With ``check_finite`` every step
     sums the exchanged values of its row (a few ctypes reads) and calls ``nonfinite(r, t)``
-    when the sum is not finite. Returns the number of rows kept.
+    when the sum is not finite. Returns the number of rows kept. With ``early`` (a
+    :class:`cosim.early_return.EarlyReturnStep`) the doSteps are its ``step(t, hk)``.
     """
     env = {}
     body = _exchange_lines(exchange, env, check_finite)
-    steps = _step_lines(instances, env)
+    if early is not None:
+        env["early_step"] = early.step
+        steps = ["            early_step(t, hk)"]
+    else:
+        steps = _step_lines(instances, env)
     src = "\n".join(
         [
             # the generated function's signature, one line as a traceback shows it (hence the noqa)

@@ -17,9 +17,10 @@ What differs from FMI 2.0, and how it is kept behind the same methods:
 * the log callback gets the formatted message (no printf arguments) and no component
   environment we could choose: each instance gets its own callback that appends to its log.
 
-The instance is created with eventModeUsed = False and earlyReturnAllowed = False and without
-an intermediate-update callback; :func:`cosim.system.check` refuses FMUs that would need any of
-those (clocks).
+The instance is created with eventModeUsed when the FMU declares hasEventMode (``event_mode``),
+with earlyReturnAllowed when it declares canReturnEarlyAfterIntermediateUpdate and the run takes
+early returns (``early_return``: the fixed-step loop, :mod:`cosim.early_return`), and without an
+intermediate-update callback; :func:`cosim.system.check` refuses FMUs that need clocks.
 """
 
 import ctypes
@@ -54,10 +55,12 @@ class Instance3(Instance):
     slave_class = FMU3Slave
     GET_REAL, SET_REAL = "fmi3GetFloat64", "fmi3SetFloat64"
 
-    def __init__(self, resolved_component, *, logging_on=True, extractions=None, event_mode=True):
+    def __init__(self, resolved_component, *, logging_on=True, extractions=None, event_mode=True, early_return=False):
         self._experiment = (None, None, None)
         cs = resolved_component.model_description.coSimulation
         self.event_mode = event_mode and bool(getattr(cs, "hasEventMode", False))  # eventModeUsed
+        # earlyReturnAllowed
+        self.early_return = early_return and bool(getattr(cs, "canReturnEarlyAfterIntermediateUpdate", False))
         super().__init__(resolved_component, logging_on=logging_on, extractions=extractions)
         self.get_real = self.raw_function("fmi3GetFloat64", VALUES)
         self.set_real = self.raw_function("fmi3SetFloat64", VALUES)
@@ -79,17 +82,22 @@ class Instance3(Instance):
         self.raw_do_step = step  # for the generated loop: step(handle, t, h, 1, *args)
         self.raw_do_step_args = (pe, pt, pr, pl)
         self.terminate_flag = flag
+        self.early_flag = self._early if self.early_return else None  # earlyReturn (cosim.early_return)
+        self.last_time = self._last  # lastSuccessfulTime
 
-        event = self._event
+        event, early = self._event, self._early
         if self.event_mode:
             self.event_flag = event
 
         def do_step(handle, t, h, no_set_prior):
             """fmi3DoStep with the FMI 2.0 signature; terminateSimulation -> DISCARD; an event
-            the FMU asks for handled at the end of the step."""
+            the FMU asks for handled at the end of the step (never an early return: only the
+            fixed-step loop takes them, cosim.early_return)."""
             status = step(handle, t, h, no_set_prior, pe, pt, pr, pl)
             if flag.value and status < Status.DISCARD:
                 return Status.DISCARD
+            if early.value and status <= Status.WARNING:
+                self.fail("fmi3DoStep", Status.ERROR, t, f"returned early at {self._last.value!r} (not taken here)")
             if event.value and status <= Status.WARNING:
                 self.handle_event(t, h)
             return status
@@ -108,7 +116,7 @@ class Instance3(Instance):
             self.fmu.instantiate,
             loggingOn=logging_on,
             eventModeUsed=self.event_mode,
-            earlyReturnAllowed=False,
+            earlyReturnAllowed=self.early_return,
             logMessage=log_message,
         )
 

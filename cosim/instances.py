@@ -12,18 +12,19 @@ def instance_class(model_description):
     return Instance3 if is_fmi3(model_description) else Instance2
 
 
-def instantiate_fmu(resolved_component, *, logging_on=True, extractions=None, event_mode=True):
+def instantiate_fmu(resolved_component, *, logging_on=True, extractions=None, event_mode=True, early_return=False):
     """A new instance of the resolved component (:func:`cosim.system.check`): extracted (once
     per FMU file with ``extractions``, a :class:`cosim.fmi.Extractions`), loaded and
     instantiated (as Model Exchange when the component runs so); ``event_mode``: an FMI 3.0
-    co-simulation FMU with hasEventMode gets eventModeUsed; ``close()`` it."""
+    co-simulation FMU with hasEventMode gets eventModeUsed, with ``early_return`` one with
+    canReturnEarlyAfterIntermediateUpdate earlyReturnAllowed; ``close()`` it."""
     md = resolved_component.model_description
     if getattr(resolved_component, "implementation", "CoSimulation") == "ModelExchange":
         from .me_system import member_class
 
         return member_class(md)(resolved_component, logging_on=logging_on, extractions=extractions)
     cls = instance_class(md)
-    extra = {"event_mode": event_mode} if cls is Instance3 else {}
+    extra = {"event_mode": event_mode, "early_return": early_return} if cls is Instance3 else {}
     return cls(resolved_component, logging_on=logging_on, extractions=extractions, **extra)
 
 

@@ -66,9 +66,12 @@ class RunSettings:
     (``{"component.variable": value}`` start values after the system's own), ``output_interval``
     (None: every step), ``record`` (extra variables, a tuple), ``input`` (fmpy's structured
     array of input signals; not compared), ``check_finite`` (a non-finite exchanged value stops
-    the run), ``max_memory`` (bytes the recorded rows may take) and ``event_mode`` (an FMI 3.0
+    the run), ``max_memory`` (bytes the recorded rows may take), ``event_mode`` (an FMI 3.0
     co-simulation FMU that declares hasEventMode is instantiated with eventModeUsed and its
-    events are handled by the master; False: the FMU handles them inside its steps)."""
+    events are handled by the master; False: the FMU handles them inside its steps) and
+    ``early_return`` (one that declares canReturnEarlyAfterIntermediateUpdate is instantiated
+    with earlyReturnAllowed in fixed-step runs: when it returns early, every component is
+    brought to that time, the outputs exchanged there, and the step goes on; False: never)."""
 
     start_time: float | None = None
     stop_time: float | None = None
@@ -80,6 +83,7 @@ class RunSettings:
     check_finite: bool = True
     max_memory: int = MAX_MEMORY
     event_mode: bool = True
+    early_return: bool = True
 
     def __post_init__(self):
         # the experiment: numbers here, their ranges (finite, stop after start, step > 0) checked
@@ -93,6 +97,7 @@ class RunSettings:
         object.__setattr__(self, "check_finite", boolean("check_finite", self.check_finite))  # a numpy bool too
         integer("max_memory", self.max_memory, minimum=1)
         object.__setattr__(self, "event_mode", boolean("event_mode", self.event_mode))
+        object.__setattr__(self, "early_return", boolean("early_return", self.early_return))
         # input: checked by cosim.inputs.InputTable (a numpy structured array)
 
 

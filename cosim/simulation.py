@@ -36,6 +36,7 @@ from .errors import (
     Terminated,
     ThreadError,
 )
+from .early_return import EarlyReturnStep
 from .exchange import Exchange, add_loop_stats, generate_fixed_loop, nonfinite_error
 from .fmi import Extractions
 from .fmitypes import BIT_TYPES
@@ -248,8 +249,11 @@ class Simulation:
         stack = self._stack
         extractions = Extractions(self.system.archive_limits)
         stack.callback(extractions.close)  # runs after every instance is closed
+        early = _early_returners(self.resolved, self.run.early_return and not self.variable_step)
         for name, rc in self.resolved.components.items():
-            inst = instantiate_fmu(rc, extractions=extractions, event_mode=self.run.event_mode)
+            inst = instantiate_fmu(
+                rc, extractions=extractions, event_mode=self.run.event_mode, early_return=name in early
+            )
             self.instances[name] = inst
             stack.callback(inst.close)
         stack.callback(self._free_saved)  # before the instances are closed
@@ -311,7 +315,9 @@ class Simulation:
         self.recorder = rows = Recorder(
             self.exchange, resolved.record, self.instances, resolved, (self.n - 1) // self.every + 2
         )
-        self._loop = generate_fixed_loop(self.exchange, self.instances, self.check_finite)
+        early = [i for i in self.instances.values() if getattr(i, "early_flag", None) is not None]
+        self._early = EarlyReturnStep(self.instances, self.exchange) if early else None
+        self._loop = generate_fixed_loop(self.exchange, self.instances, self.check_finite, self._early)
         self._block = (ctypes.c_double * (rows.capacity * (rows.row_bytes // _DOUBLE))).from_address(rows.base)
         self.exchange(t0, rows.row_address(0))
         if self.check_finite:
@@ -833,6 +839,9 @@ class Simulation:
         events += self._me_group.events if getattr(self, "_me_group", None) is not None else 0
         if events:
             stats["events"] = events  # handled by the master: FMI 3.0 event mode, ME components
+        early = self._early.count if getattr(self, "_early", None) is not None else 0
+        if early:
+            stats["early_returns"] = early
         if status is None:
             status = (
                 "complete"
@@ -843,7 +852,29 @@ class Simulation:
             message = f"simulated {self.start_time!r} to {self.time!r} in {self.stats['steps']} steps"
             if events:
                 message += f", {events} events handled by the master"
+            if early:
+                message += f", {early} early returns"
         return Result(values, status, message, stats, self.settings)
+
+
+def _early_returners(resolved, wanted):
+    """The FMI 3.0 co-simulation components instantiated with earlyReturnAllowed: those that
+    declare canReturnEarlyAfterIntermediateUpdate, in fixed-step runs that take early returns
+    (``wanted``); more than one only when all of them can get and set FMU states (the others
+    are rolled back to the step's start when one returns earlier), else the first of them."""
+    if not wanted:
+        return []
+    names = []
+    for name, rc in resolved.components.items():
+        cs = rc.model_description.coSimulation
+        if (
+            rc.implementation != "ModelExchange"
+            and cs is not None
+            and getattr(cs, "canReturnEarlyAfterIntermediateUpdate", False)
+        ):
+            names.append(name)
+    states = all(resolved.components[n].model_description.coSimulation.canGetAndSetFMUstate for n in names)
+    return names if len(names) <= 1 or states else names[:1]
 
 
 def _last_row(end, exchange, instances, rows, check_finite):
@@ -860,7 +891,8 @@ def _last_row(end, exchange, instances, rows, check_finite):
     if abs(end.last_successful_time - t_end) > 1e-9 * max(1.0, abs(t_end)):
         return False  # it stopped inside the step: no common time
     names = list(instances)
-    for name in names[names.index(end.component) + 1 :]:
+    later = [] if getattr(end, "all_stepped", False) else names[names.index(end.component) + 1 :]
+    for name in later:  # (after an early return's synchronization every one has: cosim.early_return)
         inst = instances[name]
         if inst.do_step(inst.handle, end.time, end.step_size, 1) > Status.WARNING:
             return False

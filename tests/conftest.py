@@ -58,11 +58,13 @@ def folder(fixture_fmus, tmp_path):
 
 C_STAIR = FIXTURES / "c_stair"
 C_INTEGRATOR_ME = FIXTURES / "c_integrator_me"
+C_EARLY_STEP = FIXTURES / "c_early_step"
 
 
-def build_c_fmu(source_dir, c_file, name, root):
+def build_c_fmu(source_dir, c_file, name, root, platform="linux64"):
     """A plain-C FMU (``name``.fmu in ``root``) of ``source_dir``'s modelDescription.xml and
-    ``c_file``, built with the system C compiler (skips without one)."""
+    ``c_file``, built with the system C compiler (skips without one); ``platform``: the binaries
+    folder (FMI 3.0: x86_64-linux)."""
     import subprocess
     import zipfile
 
@@ -76,7 +78,7 @@ def build_c_fmu(source_dir, c_file, name, root):
     fmu = root / f"{name}.fmu"
     with zipfile.ZipFile(fmu, "w") as z:
         z.write(source_dir / "modelDescription.xml", "modelDescription.xml")
-        z.write(so, f"binaries/linux64/{name}.so")
+        z.write(so, f"binaries/{platform}/{name}.so")
     return fmu
 
 
@@ -84,6 +86,13 @@ def build_c_fmu(source_dir, c_file, name, root):
 def integrator_me_fmu(tmp_path_factory):
     """A plain-C FMI 2.0 FMU that offers only Model Exchange: x' = k u, y = x."""
     return build_c_fmu(C_INTEGRATOR_ME, "integrator_me.c", "IntegratorME", tmp_path_factory.mktemp("integrator_me"))
+
+
+@pytest.fixture(scope="session")
+def early_step_fmu(tmp_path_factory):
+    """A plain-C FMI 3.0 co-simulation FMU that returns early at t_event when allowed (y: 0, then 1)."""
+    root = tmp_path_factory.mktemp("early_step")
+    return build_c_fmu(C_EARLY_STEP, "early_step.c", "EarlyStep", root, platform="x86_64-linux")
 
 
 @pytest.fixture(scope="session")
