@@ -582,6 +582,13 @@ def _add_simulate_command(command):
         "or Model Exchange (default: co-simulation, or ME for an ME-only FMU; ME: CVODE, for one FMU "
         "--rtol/--atol its tolerances, default 1e-8 and 1e-10; ME components of a system are one ODE)",
     )
+    _fmi3_event_options(p)
+    _simulate_io_options(p)
+    p.set_defaults(func=cmd_simulate)
+
+
+def _fmi3_event_options(p):
+    """What FMI 3.0 co-simulation FMUs may do at events: event mode, early return."""
     p.add_argument(
         "--no-event-mode",
         action="store_true",
@@ -594,8 +601,6 @@ def _add_simulate_command(command):
         help="FMI 3.0 co-simulation FMUs that can return early never do (default: earlyReturnAllowed in "
         "fixed-step runs; the master brings every component to the time one returned at)",
     )
-    _simulate_io_options(p)
-    p.set_defaults(func=cmd_simulate)
 
 
 def _simulate_io_options(p):
