@@ -288,8 +288,10 @@ def _simulate(simulate, system, parameters, args):
 
 def _simulate_me(simulate, run, args):
     """A single FMU as Model Exchange (asked for, or it has only ME): --rtol/--atol are the ME
-    solver's; --variable-step is refused by name."""
+    solver's, with --variable-step the step control's (as for co-simulation)."""
     tolerances = {k: getattr(args, k) for k in ("rtol", "atol") if getattr(args, k) is not None}
+    if args.variable_step:
+        tolerances = {}  # (in the algorithm)
     return simulate(
         args.system,
         run=run,

@@ -173,15 +173,18 @@ def _with_fmi_type(system, fmi_type):
 
 def _simulate_me(me, run, algorithm, output_file, progress, keywords):
     """A single FMU as Model Exchange (:mod:`cosim.model_exchange`): ``rtol``/``atol`` are the ME
-    solver's (defaults ``ME_RTOL`` 1e-8, ``ME_ATOL`` 1e-10)."""
-    tolerances = {k: keywords.pop(k) for k in ("rtol", "atol") if k in keywords}
+    solver's (defaults ``ME_RTOL`` 1e-8, ``ME_ATOL`` 1e-10). With an input table or in the
+    variable-step mode (there ``rtol``/``atol`` are the step control's) it runs as the one ME
+    component of a system."""
+    variable = bool(keywords.get("variable_step")) or bool(getattr(algorithm, "variable_step", False))
+    tolerances = {} if variable else {k: keywords.pop(k) for k in ("rtol", "atol") if k in keywords}
     defaults = {"rtol": model_exchange.ME_RTOL, "atol": model_exchange.ME_ATOL}
     for k, v in tolerances.items():
         if not (isinstance(v, (int, float)) and 0 < v < 1):
             raise SystemDescriptionError(k, f"{v!r} is not a tolerance in (0, 1)")
     run, algorithm = check_run(run=run, algorithm=algorithm, output_file=output_file, progress=progress, **keywords)
     path, md = me
-    if run.input is not None:  # the FMU as the one ME component of a system, which takes input tables
+    if run.input is not None or algorithm.variable_step:  # the one ME component of a system
         if tolerances:
             raise SystemDescriptionError(
                 next(iter(tolerances)), "of a Model Exchange FMU driven by an input table", model_exchange.NOT_YET

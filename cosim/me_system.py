@@ -18,9 +18,11 @@ member's indicators, time events (the earliest nextEventTime), step events; ever
 event mode together, their discrete-state updates iterated (with the exchange between them)
 until none asks for more. Rows are recorded at the communication points.
 
-Not built (refused by name): the variable-step mode and saving or restoring the state of a
-system with ME components; algebraic loops through ME components' direct feedthrough are
-solved by the plan's fixed-point iteration at each evaluation.
+FMU states: the members' own (fmi2GetFMUstate, fmi3GetFMUState) and the group's next time event
+(:meth:`Group.snapshot`); after the members' states are set (a restored simulation state, a
+rejected variable step) :meth:`Group.restored` makes the next step restart CVODE from them.
+Algebraic loops through ME components' direct feedthrough are solved by the plan's fixed-point
+iteration at each evaluation.
 """
 
 import ctypes
@@ -115,6 +117,7 @@ class Group:
         self.step_events = [m for m in members if m.md.modelExchange.needsCompletedIntegratorStep]
         self.solver, self.next_time, self.error = None, None, None
         self.events = 0
+        self._moved = False  # the members' states were set from outside: restart the solver
 
     # -- the ODE: CVODE's callbacks (an error is kept and raised after CVode returns) -----
     def _set_all(self, t, y):
@@ -212,12 +215,25 @@ class Group:
         self.next_time, nominals_changed = self._iterate(t, f"{where} at t = {t!r}")
         self.solver.restart(t, nominals_changed)  # (the states are read again in any case)
 
+    def snapshot(self):
+        """What the members' FMU states do not hold: the next time event. The next step restarts
+        CVODE here, as a step after :meth:`restored` does: a run through a saved point and one
+        restored to it take the same steps from there."""
+        self._moved = True
+        return self.next_time
+
+    def restored(self, snapshot):
+        """The members' FMU states were set: the next step starts from them (CVODE restarted)."""
+        self.next_time = snapshot
+        self._moved = True
+
     def step(self, t, h):
         """From ``t`` (the group's time) to ``t + h``, every event on the way handled."""
         if self.solver is None:
             self.start(t)
-        elif self.fed:
-            self.solver.restart(t, False)  # the inputs from outside changed at t
+        elif self.fed or self._moved:
+            self.solver.restart(t, self._moved)  # the inputs from outside changed at t, or the states
+            self._moved = False
         end = t + h
         solver = self.solver
         while t < end:

@@ -42,7 +42,7 @@ from .fmi import Extractions
 from .fmitypes import BIT_TYPES
 from .inputs import InputTable
 from .instances import instantiate_fmu
-from .me_system import NOT_YET, start_groups
+from .me_system import start_groups
 from .interrupts import DeferredInterrupt, check_interrupt
 from .recording import Recorder
 from .results import Result, empty_values
@@ -80,6 +80,7 @@ class SimulationState:
     steps: int  # accepted steps so far
     kept: bool  # whether the row at this point is recorded
     owner: int  # id() of the simulation it belongs to
+    me_group: object = None  # the Model Exchange group's snapshot (its next time event)
 
 
 class Simulation:
@@ -154,11 +155,6 @@ class Simulation:
             record=run.record,
             need_step=not variable_step,
         )
-        me = [n for n, rc in resolved.components.items() if rc.implementation == "ModelExchange"]
-        if me and variable_step:
-            raise SystemDescriptionError(
-                f"component {me[0]!r}", "runs as Model Exchange: the variable-step mode with ME components", NOT_YET
-            )
         t0, t1 = resolved.start_time, resolved.stop_time
         h = resolved.step_size if resolved.step_size is not None else (t1 - t0) / 100.0
         every, interval = _output_every(run.output_interval, h, variable_step)
@@ -625,13 +621,13 @@ class Simulation:
         exchange, stats = self.exchange, self.stats
         small = big = None
         states = [inst.get_state(t) for inst in insts]
+        group = self._me_group.snapshot() if self._me_group is not None else None
         try:
             try:
                 self._advance(insts, t, H, at_floor)
                 exchange(t + H)
                 big = self._observe(t + H)
-                for inst, st in zip(insts, states):
-                    inst.set_state(st, t)
+                self._set_states(insts, states, group, t)
                 exchange(t)
                 self._advance(insts, t, H / 2, at_floor)
                 exchange(t + H / 2)
@@ -648,14 +644,20 @@ class Simulation:
             accepted = err <= 1.0 or (at_floor and math.isfinite(err))
             if not accepted:
                 stats["rejected"] += 1
-                for inst, st in zip(insts, states):
-                    inst.set_state(st, t)
+                self._set_states(insts, states, group, t)
                 exchange(t)
         finally:
             for inst, st in zip(insts, states):
                 with contextlib.suppress(Exception):
                     inst.free_state(st, t)
         return accepted, err, worst, small, big
+
+    def _set_states(self, insts, states, group, t):
+        """Every instance back to its FMU state taken at ``t`` (and the ME group's snapshot)."""
+        for inst, st in zip(insts, states):
+            inst.set_state(st, t)
+        if self._me_group is not None:
+            self._me_group.restored(group)
 
     def _advance(self, insts, t, dt, at_floor):
         """fmi2DoStep on every FMU; a discarded step (not at the floor) is :class:`_Discarded`."""
@@ -757,13 +759,9 @@ class Simulation:
         (fmi2GetFMUstate) and the master's. Refused by name when an FMU cannot."""
         self._running("save_state")
         for name, rc in self.resolved.components.items():
-            if rc.implementation == "ModelExchange":
+            if not _interface(rc).canGetAndSetFMUstate:
                 raise SystemDescriptionError(
-                    f"component {name!r}", "runs as Model Exchange: saving the state of ME components", NOT_YET
-                )
-            if not rc.model_description.coSimulation.canGetAndSetFMUstate:
-                raise SystemDescriptionError(
-                    f"component {name!r}", "cannot get and set its FMU state (canGetAndSetFMUstate is false)"
+                    f"component {name!r}", f"cannot get and set its FMU state (canGetAndSetFMUstate is false{_as(rc)})"
                 )
         self._flush()
         rows = self.recorder
@@ -793,6 +791,7 @@ class Simulation:
             self.stats["steps"],
             self._row_now()[1],
             id(self),
+            self._me_group.snapshot() if self._me_group is not None else None,
         )
         self._saved.append(state)
         return state
@@ -807,6 +806,8 @@ class Simulation:
         self._running("restore_state")
         for name, s in state.fmu_states:
             self.instances[name].set_state(s, state.time)
+        if self._me_group is not None:
+            self._me_group.restored(state.me_group)
         rows = self.recorder
         rows.restore(state.rows)
         self.time, self._k, self._H = state.time, state.step_index, state.next_step
@@ -976,11 +977,21 @@ def _step_bounds(resolved, rtol, atol, min_step, max_step, default_tolerances):
     if lo > hi:
         raise SystemDescriptionError("min_step", f"{lo!r} is larger than max_step {hi!r}")
     for rc in resolved.components.values():
-        if not rc.model_description.coSimulation.canGetAndSetFMUstate:
+        if not _interface(rc).canGetAndSetFMUstate:
             raise SystemDescriptionError(
-                f"component {rc.name!r}", "cannot get and set its FMU state, which variable-step mode needs"
+                f"component {rc.name!r}", f"cannot get and set its FMU state{_as(rc)}, which variable-step mode needs"
             )
     return lo, hi
+
+
+def _interface(rc):
+    """The modelDescription element of the interface a resolved component runs with."""
+    md = rc.model_description
+    return md.modelExchange if rc.implementation == "ModelExchange" else md.coSimulation
+
+
+def _as(rc):
+    return " as Model Exchange" if rc.implementation == "ModelExchange" else ""
 
 
 def _check_budget(t0, t1, h, every, width, max_memory):

@@ -168,12 +168,14 @@ def test_time_events_and_terminate_simulation(version):
     assert (r["time"][-1], r["counter"][-1]) == (csv["time"][-1], csv["counter"][-1]) == (9.0, 10)
 
 
-def test_unknown_fmi_types_and_me_variable_step_are_refused(tmp_path):
+def test_unknown_fmi_types_are_refused_and_me_runs_in_the_variable_step_mode(tmp_path):
     fmu = FIXTURES / "reference-fmi2" / "Dahlquist.fmu"
     with pytest.raises(SystemDescriptionError, match="'Hybrid' is not one of CoSimulation, ModelExchange"):
         cosim.simulate(fmu, fmi_type="Hybrid")
-    with pytest.raises(SystemDescriptionError, match="the variable-step mode of a Model Exchange FMU"):
-        cosim.simulate(fmu, fmi_type="ModelExchange", variable_step=True)
+    # as the one ME component of a system: rtol/atol are the step control's there
+    r = cosim.simulate(fmu, fmi_type="ModelExchange", variable_step=True, rtol=1e-4, atol=1e-4)
+    assert r.status == "complete" and r["time"][-1] == 10.0
+    assert np.max(np.abs(r["x"] - np.exp(-r["time"]))) < 1e-6
     shutil.rmtree(tmp_path, ignore_errors=True)
 
 

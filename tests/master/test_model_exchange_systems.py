@@ -97,12 +97,63 @@ def test_the_ssd_implementation_attribute_round_trips(integrator_me_fmu, tmp_pat
     loaded.close()
 
 
-def test_what_me_components_do_not_do_yet_is_refused_by_name(integrator_me_fmu, fixture_fmus):
-    with pytest.raises(SystemDescriptionError, match="the variable-step mode with ME components"):
+VDP = {v: FIXTURES / f"reference-fmi{v}" / "VanDerPol.fmu" for v in (2, 3)}
+
+
+def vdp_system(version):
+    """The Reference VanDerPol as an ME component, read by a co-simulation Feedthrough."""
+    comps = [
+        cosim.Component("v", VDP[version], implementation="ModelExchange"),
+        cosim.Component("f", FIXTURES / "reference-fmi2" / "Feedthrough.fmu"),
+    ]
+    return cosim.System(comps, [cosim.Connection("v.x0", "f.Float64_continuous_input")], stop_time=6.0, step_size=0.1)
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_saved_state_of_me_components_restores_the_same_run(version):
+    """The members' FMU states and the group's next event; CVODE restarts at the saved point in
+    both timelines, so the rows after a restore are those of the run through that point."""
+    with cosim.Simulation(vdp_system(version)) as sim:
+        sim.initialize()
+        sim.advance_to(2.0)
+        saved = sim.save_state()
+        sim.advance_to(6.0)
+        first = sim.result().values.copy()
+        sim.restore_state(saved)
+        sim.advance_to(6.0)
+        again = sim.result().values
+    assert first.tobytes() == again.tobytes()
+    plain = cosim.simulate(vdp_system(version))  # no saved point: within the solver's tolerance
+    assert np.max(np.abs(plain["v.x0"] - first["v.x0"])) < 1e-6
+
+
+def test_me_components_in_the_variable_step_mode(tmp_path):
+    """Step doubling over the ME group (its FMU states, CVODE restarted after each rollback): the
+    rows at the accepted steps are the ODE's, within the ME solver's tolerance of Radau at 1e-12."""
+    from scipy.integrate import solve_ivp
+
+    res = cosim.simulate(vdp_system(2), variable_step=True, rtol=1e-3, atol=1e-3)
+    assert res.status == "complete", res.message
+    t = res["time"]
+    assert len(t) > 5 and t[-1] == 6.0
+    ref = solve_ivp(
+        lambda _, y: [y[1], (1 - y[0] ** 2) * y[1] - y[0]],
+        (0.0, 6.0),
+        [2.0, 0.0],
+        method="Radau",
+        rtol=1e-12,
+        atol=1e-12,
+        t_eval=t,
+    )
+    assert np.max(np.abs(res["v.x0"] - ref.y[0])) < 1e-5
+
+
+def test_what_me_components_cannot_do_is_refused_by_name(integrator_me_fmu, fixture_fmus):
+    with pytest.raises(SystemDescriptionError, match="cannot get and set its FMU state as Model Exchange"):
         cosim.simulate(ring(integrator_me_fmu), variable_step=True)
     with cosim.Simulation(ring(integrator_me_fmu)) as sim:
         sim.initialize()
-        with pytest.raises(SystemDescriptionError, match="saving the state of ME components"):
+        with pytest.raises(SystemDescriptionError, match=r"canGetAndSetFMUstate is false as Model Exchange"):
             sim.save_state()
     cs_only = cosim.System([cosim.Component("g", fixture_fmus["Gain"], implementation="ModelExchange")])
     with pytest.raises(SystemDescriptionError, match="Gain.fmu has no Model Exchange interface"):
