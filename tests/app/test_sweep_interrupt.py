@@ -127,4 +127,5 @@ def test_small_studies_run_serially_saying_so_and_large_ones_on_the_cluster(buil
     )
     assert proc.returncode == 0, proc.stderr
     first = proc.stdout.splitlines()[0]
-    assert first.startswith("sweep step_size: 28 runs serially here: about ") and "--workers N" in first, first
+    runs = len(load_study("step_size").runs)
+    assert first.startswith(f"sweep step_size: {runs} runs serially here: about ") and "--workers N" in first, first
