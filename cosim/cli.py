@@ -305,9 +305,20 @@ def _simulate_me(simulate, run, args):
 
 def _algorithm(args):
     """The options' algorithm: a FixedStep, or with --variable-step a VariableStep (its options
-    without --variable-step are checked and ignored, as simulate() does)."""
+    without --variable-step would not be applied: refused by name, as simulate() does)."""
     from .settings import FixedStep, VariableStep
 
+    if not args.variable_step:
+        given = [o for o in ("rtol", "atol", "min_step", "max_step") if getattr(args, o) is not None]
+        if given or args.at_min_step != "warn":
+            from .errors import SystemDescriptionError
+
+            name = "--" + (given[0] if given else "at_min_step").replace("_", "-")
+            raise SystemDescriptionError(
+                name,
+                "is a setting of the variable-step mode: without --variable-step it would not be applied",
+                "--variable-step, or leave it out",
+            )
     variable = VariableStep(
         method=args.method,
         rtol=args.rtol,

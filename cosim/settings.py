@@ -184,7 +184,8 @@ def settings(run=None, algorithm=None, **keywords):
     """``(run, algorithm)`` from records, keywords, or both (a record's own fields as keywords
     beside it are refused): the keyword form of :func:`cosim.simulate` and :class:`cosim.Simulation`.
     ``variable_step=True`` (or a VariableStep) picks the variable-step algorithm; its keywords
-    given without it are checked and ignored, as before the records."""
+    (rtol, atol, min_step, max_step, at_min_step) given without it would not be applied, so they
+    are refused by name."""
     unknown = [k for k in keywords if k not in KEYWORDS]
     if unknown:
         raise TypeError(f"unexpected keyword argument {unknown[0]!r}")
@@ -197,11 +198,19 @@ def settings(run=None, algorithm=None, **keywords):
             raise _both("algorithm", algorithm_keywords)
         return run, algorithm
     variable = boolean("variable_step", algorithm_keywords.pop("variable_step", False))
-    if variable or any(k in algorithm_keywords for k in VARIABLE_FIELDS):
-        algorithm = VariableStep(**algorithm_keywords)
-        if not variable:
-            algorithm = FixedStep(algorithm.method, algorithm.loop_tolerance, algorithm.max_loop_iterations)
-        return run, algorithm
+    if variable:
+        return run, VariableStep(**algorithm_keywords)
+    unused = [k for k in VARIABLE_FIELDS if k in algorithm_keywords]
+    if unused:
+        from .errors import SystemDescriptionError
+
+        VariableStep(**algorithm_keywords)  # a bad value is named as such first
+
+        raise SystemDescriptionError(
+            unused[0],
+            "is a setting of the variable-step mode: without variable_step=True it would not be applied",
+            "variable_step=True, or leave it out",
+        )
     return run, FixedStep(**algorithm_keywords)
 
 

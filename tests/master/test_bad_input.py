@@ -588,3 +588,26 @@ def test_an_ssp_component_a_csv_cannot_name_is_exit_2_on_the_command_line(tmp_pa
     )
     _one_line_2(code, err, "column 'a,b.Float64_continuous_output'", "a comma", "--output-file")
     assert not (tmp_path / "r.csv").exists()
+
+
+@pytest.mark.parametrize("name,value", [("rtol", 1e-6), ("atol", 1e-6), ("min_step", 1e-3), ("max_step", 0.1)])
+def test_variable_step_settings_without_the_variable_step_mode_are_refused(fixture_fmus, name, value):
+    """They would not be applied in a fixed-step run (they used to be checked and ignored)."""
+    with pytest.raises(SystemDescriptionError, match=f"^{name}: is a setting of the variable-step mode"):
+        cosim.simulate(tiny(fixture_fmus), **{name: value})
+    res = cosim.simulate(tiny(fixture_fmus), variable_step=True, **{name: value})  # applied there
+    assert res.status == "complete"
+
+
+def test_the_command_line_refuses_variable_step_options_without_it(fixture_fmus, tmp_path):
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-m", "cosim", "simulate", str(fixture_fmus["Integrator"]), "--rtol", "1e-6"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
+    assert "--rtol: is a setting of the variable-step mode" in done.stderr and "--variable-step" in done.stderr
