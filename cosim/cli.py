@@ -277,6 +277,8 @@ def _simulate(simulate, system, parameters, args):
         input=_input_table(args.input_file),
         event_mode=not args.no_event_mode,
         early_return=not args.no_early_return,
+        me_rtol=args.me_rtol,
+        me_atol=args.me_atol,
     )
     if str(args.system).lower().endswith(".fmu") and wants_model_exchange(Path(args.system), args.fmi_type):
         return _simulate_me(simulate, run, args)
@@ -601,7 +603,22 @@ def _add_simulate_command(command):
 
 
 def _fmi3_event_options(p):
-    """What FMI 3.0 co-simulation FMUs may do at events: event mode, early return."""
+    """What FMI 3.0 co-simulation FMUs may do at events: event mode, early return; and the
+    tolerances of the Model Exchange components' solver."""
+    p.add_argument(
+        "--me-rtol",
+        type=float,
+        default=None,
+        metavar="RTOL",
+        help="Model Exchange components' solver (CVODE): relative tolerance (default 1e-8; one ME FMU: --rtol)",
+    )
+    p.add_argument(
+        "--me-atol",
+        type=float,
+        default=None,
+        metavar="ATOL",
+        help="... and absolute tolerance, times each state's nominal (default 1e-10; one ME FMU: --atol)",
+    )
     p.add_argument(
         "--no-event-mode",
         action="store_true",

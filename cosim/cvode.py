@@ -11,7 +11,6 @@ from ctypes import byref, c_double, c_int, c_void_p, cast
 CV_ROOT_RETURN = 2  # CVode's flag: a root of the event indicators was found
 ME_RTOL = 1e-8  # the Model Exchange defaults (docs/master.md: why)
 ME_ATOL = 1e-10  # times each state's nominal
-NOT_YET = "Model Exchange (issue 29: not built yet)"  # what refusals of ME features add
 
 
 def make_solver(ode, t0, t1, rtol, atol):
@@ -121,4 +120,4 @@ def _solver_class(ode, atol):
     return Solver
 
 
-__all__ = ["CV_ROOT_RETURN", "ME_ATOL", "ME_RTOL", "NOT_YET", "make_solver"]
+__all__ = ["CV_ROOT_RETURN", "ME_ATOL", "ME_RTOL", "make_solver"]

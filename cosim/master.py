@@ -7,6 +7,7 @@ lives below it: the time grid in :mod:`cosim.schedule`, deferred Ctrl-C in :mod:
 import os
 import threading
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -161,8 +162,6 @@ def _model_exchange(system, fmi_type):
 def _with_fmi_type(system, fmi_type):
     """``system`` with ``fmi_type`` as the implementation of every component that names none
     (or "any"): a system's ``fmi_type`` runs all its components so."""
-    from dataclasses import replace
-
     if fmi_type is None:
         return system
     components = [
@@ -184,13 +183,14 @@ def _simulate_me(me, run, algorithm, output_file, progress, keywords):
             raise SystemDescriptionError(k, f"{v!r} is not a tolerance in (0, 1)")
     run, algorithm = check_run(run=run, algorithm=algorithm, output_file=output_file, progress=progress, **keywords)
     path, md = me
+    for k, v in tolerances.items():  # rtol= of one ME FMU is its solver's: me_rtol= in a system
+        if getattr(run, f"me_{k}") is not None:
+            raise SystemDescriptionError(k, f"given with me_{k}, its other name", f"one of {k}= and me_{k}=")
+        run = replace(run, **{f"me_{k}": v})
     if run.input is not None or algorithm.variable_step:  # the one ME component of a system
-        if tolerances:
-            raise SystemDescriptionError(
-                next(iter(tolerances)), "of a Model Exchange FMU driven by an input table", model_exchange.NOT_YET
-            )
         return _simulate_system(path, run, algorithm, output_file, progress, "ModelExchange")
-    return model_exchange.simulate_me(path, md, run, algorithm, output_file=output_file, **{**defaults, **tolerances})
+    solver = {k: defaults[k] if getattr(run, f"me_{k}") is None else getattr(run, f"me_{k}") for k in defaults}
+    return model_exchange.simulate_me(path, md, run, algorithm, output_file=output_file, **solver)
 
 
 def incomplete_path(output_file):

@@ -31,7 +31,7 @@ from typing import NamedTuple
 
 from . import schedule
 from .errors import CosimError, Status, Terminated
-from .cvode import ME_ATOL, ME_RTOL, NOT_YET
+from .cvode import ME_ATOL, ME_RTOL
 from .exchange import Exchange
 from .fmi import MAX_EVENT_ITERATIONS
 from .fmi_me import Model2, Model3
@@ -256,10 +256,11 @@ class Group:
                 t = end
 
 
-def start_groups(instances, resolved, fed_names, t0, t1, loops=(1e-10, 100)):
+def start_groups(instances, resolved, fed_names, t0, t1, loops=(1e-10, 100), tolerances=(ME_RTOL, ME_ATOL)):
     """The :class:`Group` of the ME components of ``resolved`` (None without any), its members
     told; ``fed_names``: the components whose inputs the input table sets; ``loops``: the
-    run's (loop_tolerance, max_loop_iterations) for algebraic loops among them."""
+    run's (loop_tolerance, max_loop_iterations) for algebraic loops among them; ``tolerances``:
+    its solver's (rtol, atol)."""
     names = [n for n, rc in resolved.components.items() if rc.implementation == "ModelExchange"]
     if not names:
         return None
@@ -268,10 +269,10 @@ def start_groups(instances, resolved, fed_names, t0, t1, loops=(1e-10, 100)):
     sub = replace(resolved, connections=inside)
     inner = Exchange(schedule.gauss_seidel_plan(sub), instances, sub, *loops)
     fed = any(b.component in me and a.component not in me for a, b in resolved.connections) or bool(me & set(fed_names))
-    group = Group([instances[n] for n in names], inner, fed, t0, t1)
+    group = Group([instances[n] for n in names], inner, fed, t0, t1, *tolerances)
     for n in names:
         instances[n].group = group
     return group
 
 
-__all__ = ["NOT_YET", "Group", "Member2", "Member3", "member_class", "start_groups"]
+__all__ = ["Group", "Member2", "Member3", "member_class", "start_groups"]

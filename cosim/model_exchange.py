@@ -31,7 +31,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from .errors import CosimError, Status, SystemDescriptionError
-from .cvode import ME_ATOL, ME_RTOL, NOT_YET
+from .cvode import ME_ATOL, ME_RTOL
 from .fmi import MAX_EVENT_ITERATIONS, vr_array
 from .fmi_me import model_class
 from .results import Result, structured
@@ -54,11 +54,15 @@ def wants_model_exchange(path, fmi_type):
     return md if fmi_type is None and md.coSimulation is None and md.modelExchange is not None else None
 
 
+ROUTED = "cosim.simulate runs it as the one Model Exchange component of a system"
+
+
 def _refuse(run, algorithm):
+    """What this one-FMU loop does not do (cosim.simulate routes such runs to a system)."""
     if run.input is not None:
-        raise SystemDescriptionError("input", "input signals to a Model Exchange FMU", NOT_YET)
+        raise SystemDescriptionError("input", "input signals to this one-FMU Model Exchange loop", ROUTED)
     if isinstance(algorithm, VariableStep):
-        raise SystemDescriptionError("variable_step", "the variable-step mode of a Model Exchange FMU", NOT_YET)
+        raise SystemDescriptionError("variable_step", "the variable-step mode of this one-FMU loop", ROUTED)
 
 
 def _grid(single, run):

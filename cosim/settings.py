@@ -71,7 +71,10 @@ class RunSettings:
     events are handled by the master; False: the FMU handles them inside its steps) and
     ``early_return`` (one that declares canReturnEarlyAfterIntermediateUpdate is instantiated
     with earlyReturnAllowed in fixed-step runs: when it returns early, every component is
-    brought to that time, the outputs exchanged there, and the step goes on; False: never)."""
+    brought to that time, the outputs exchanged there, and the step goes on; False: never),
+    ``me_rtol``, ``me_atol`` (the Model Exchange solver's tolerances, CVODE; None: 1e-8 and
+    1e-10 times each state's nominal, :data:`cosim.cvode.ME_RTOL`, ``ME_ATOL``; refused for a
+    system without Model Exchange components, where they would not be applied)."""
 
     start_time: float | None = None
     stop_time: float | None = None
@@ -84,6 +87,8 @@ class RunSettings:
     max_memory: int = MAX_MEMORY
     event_mode: bool = True
     early_return: bool = True
+    me_rtol: float | None = None
+    me_atol: float | None = None
 
     def __post_init__(self):
         # the experiment: numbers here, their ranges (finite, stop after start, step > 0) checked
@@ -98,6 +103,11 @@ class RunSettings:
         integer("max_memory", self.max_memory, minimum=1)
         object.__setattr__(self, "event_mode", boolean("event_mode", self.event_mode))
         object.__setattr__(self, "early_return", boolean("early_return", self.early_return))
+        for name in ("me_rtol", "me_atol"):
+            value = getattr(self, name)
+            real(name, value, positive=True)
+            if value is not None and not value < 1.0:
+                refuse(name, value, "a tolerance in (0, 1)")
         # input: checked by cosim.inputs.InputTable (a numpy structured array)
 
 

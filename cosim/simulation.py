@@ -42,6 +42,7 @@ from .fmi import Extractions
 from .fmitypes import BIT_TYPES
 from .inputs import InputTable
 from .instances import instantiate_fmu
+from .cvode import ME_ATOL, ME_RTOL
 from .me_system import start_groups
 from .interrupts import DeferredInterrupt, check_interrupt
 from .recording import Recorder
@@ -169,6 +170,7 @@ class Simulation:
             )  # an FMI 3.0 array: its elements
             _check_budget(t0, t1, h, every, width, run.max_memory)
             interval = h * every
+        _check_me_tolerances(run, resolved)
         self.input = InputTable(resolved, run.input) if run.input is not None else None
         self.run, self.algorithm = run, algorithm
         self.resolved, self.every, self.output_interval = resolved, every, interval
@@ -292,7 +294,8 @@ class Simulation:
             inst.exit_initialization_mode(t0)
         fed = {comp for comp, _ in self.input.targets} if self.input is not None else ()
         loops = (self.loop_tolerance, self.max_loop_iterations)
-        self._me_group = start_groups(self.instances, resolved, fed, t0, self.stop_time, loops)
+        tolerances = (_or(self.run.me_rtol, ME_RTOL), _or(self.run.me_atol, ME_ATOL))
+        self._me_group = start_groups(self.instances, resolved, fed, t0, self.stop_time, loops, tolerances)
         if self._me_group is not None:
             self._me_group.start(t0)
 
@@ -982,6 +985,21 @@ def _step_bounds(resolved, rtol, atol, min_step, max_step, default_tolerances):
                 f"component {rc.name!r}", f"cannot get and set its FMU state{_as(rc)}, which variable-step mode needs"
             )
     return lo, hi
+
+
+def _check_me_tolerances(run, resolved):
+    """The Model Exchange solver's tolerances only where there is an ME component to apply them."""
+    if any(rc.implementation == "ModelExchange" for rc in resolved.components.values()):
+        return
+    for name in ("me_rtol", "me_atol"):
+        if getattr(run, name) is not None:
+            raise SystemDescriptionError(
+                name, "is the Model Exchange solver's: this system has no Model Exchange component to apply it to"
+            )
+
+
+def _or(value, default):
+    return default if value is None else value
 
 
 def _interface(rc):

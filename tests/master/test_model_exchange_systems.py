@@ -194,8 +194,27 @@ def test_one_me_fmu_driven_by_an_input_table(integrator_me_fmu):
     r = cosim.simulate(integrator_me_fmu, input=signals, stop_time=1.0, step_size=0.1)
     assert r.columns == ["time", "x"]
     assert np.allclose(r["x"], np.concatenate([[0.0], np.cumsum(2.0 * grid[:-1] * 0.1)]), rtol=0, atol=1e-9)
-    with pytest.raises(SystemDescriptionError, match="rtol: of a Model Exchange FMU driven by an input table"):
-        cosim.simulate(integrator_me_fmu, input=signals, stop_time=1.0, step_size=0.1, rtol=1e-6)
+    again = cosim.simulate(integrator_me_fmu, input=signals, stop_time=1.0, step_size=0.1, rtol=1e-6)  # its solver's
+    assert np.allclose(again["x"], r["x"], rtol=0, atol=1e-6)
+
+
+def test_the_me_solvers_tolerances_of_a_system_are_applied(integrator_me_fmu, fixture_fmus):
+    """me_rtol/me_atol (--me-rtol/--me-atol): the ring's error follows them; a system without
+    ME components refuses them by name (they would not be applied)."""
+    t_err = {}
+    for rtol in (None, 1e-4):
+        system = ring(integrator_me_fmu)
+        for c in system.components:
+            c.implementation = "ModelExchange"
+        r = cosim.simulate(system, me_rtol=rtol, me_atol=None if rtol is None else 1e-6)
+        t_err[rtol] = float(np.max(np.abs(r["a.x"] - np.cos(r["time"]))))
+    assert t_err[None] < 1e-6 < t_err[1e-4], t_err
+    with pytest.raises(SystemDescriptionError, match="^me_rtol: is the Model Exchange solver's: this system has no"):
+        cosim.simulate(
+            cosim.System([cosim.Component("g", fixture_fmus["Gain"])], stop_time=1.0, step_size=0.1), me_rtol=1e-6
+        )
+    with pytest.raises(SystemDescriptionError, match="me_rtol"):
+        cosim.simulate(integrator_me_fmu, rtol=1e-6, me_rtol=1e-6, stop_time=1.0, step_size=0.1)
 
 
 @pytest.mark.parametrize("version", ["reference-fmi2", "reference-fmi3"])
