@@ -279,6 +279,8 @@ def _simulate(simulate, system, parameters, args):
         early_return=not args.no_early_return,
         me_rtol=args.me_rtol,
         me_atol=args.me_atol,
+        isolation=args.isolation,
+        call_timeout=args.call_timeout,
     )
     if str(args.system).lower().endswith(".fmu") and wants_model_exchange(Path(args.system), args.fmi_type):
         return _simulate_me(simulate, run, args)
@@ -598,8 +600,27 @@ def _add_simulate_command(command):
         "--rtol/--atol its tolerances, default 1e-8 and 1e-10; ME components of a system are one ODE)",
     )
     _fmi3_event_options(p)
+    _isolation_options(p)
     _simulate_io_options(p)
     p.set_defaults(func=cmd_simulate)
+
+
+def _isolation_options(p):
+    """Where the FMUs run: in this process, or each in a worker process of its own."""
+    p.add_argument(
+        "--isolation",
+        choices=("process",),
+        default=None,
+        help="every FMU in a process of its own: a crash, abort, exit or hang of one is its error, "
+        "the rows so far are kept (default: in this process)",
+    )
+    p.add_argument(
+        "--call-timeout",
+        type=float,
+        default=600.0,
+        metavar="SECONDS",
+        help="with --isolation: the longest an FMU call may take before its process is killed (default 600)",
+    )
 
 
 def _fmi3_event_options(p):

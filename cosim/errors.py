@@ -64,6 +64,7 @@ class CosimError(RuntimeError):
     ) -> None:
         self.component = component
         self.function = function
+        self.detail = detail
         if isinstance(status, int) and not isinstance(status, Status):
             try:
                 status = Status(status)
@@ -80,6 +81,9 @@ class CosimError(RuntimeError):
         if self.log:
             msg += "; FMU log: " + " | ".join(self.log[-5:])
         super().__init__(msg)
+
+    def __reduce__(self) -> tuple:  # pickled (from an isolated FMU's process) with its fields
+        return type(self), (self.component, self.function, self.status, self.time, self.log, self.detail)
 
 
 class AlgebraicLoopError(CosimError):
@@ -105,6 +109,7 @@ class Terminated(Exception):
         self.time = time
         self.last_successful_time = last_successful_time
         self.step_size = step_size
+        self.how = how
         self.log = list(log)
         msg = (
             f"{component} terminated the simulation in the step from t = {time!r} "
@@ -113,6 +118,16 @@ class Terminated(Exception):
         if self.log:
             msg += "; FMU log: " + " | ".join(self.log[-3:])
         super().__init__(msg)
+
+    def __reduce__(self) -> tuple:
+        return type(self), (
+            self.component,
+            self.time,
+            self.last_successful_time,
+            self.log,
+            self.step_size,
+            self.how,
+        )
 
 
 class ArchiveError(SystemDescriptionError):

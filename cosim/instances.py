@@ -12,13 +12,28 @@ def instance_class(model_description):
     return Instance3 if is_fmi3(model_description) else Instance2
 
 
-def instantiate_fmu(resolved_component, *, logging_on=True, extractions=None, event_mode=True, early_return=False):
+def instantiate_fmu(
+    resolved_component,
+    *,
+    logging_on=True,
+    extractions=None,
+    event_mode=True,
+    early_return=False,
+    isolation=None,
+    call_timeout=600.0,
+):
     """A new instance of the resolved component (:func:`cosim.system.check`): extracted (once
     per FMU file with ``extractions``, a :class:`cosim.fmi.Extractions`), loaded and
     instantiated (as Model Exchange when the component runs so); ``event_mode``: an FMI 3.0
     co-simulation FMU with hasEventMode gets eventModeUsed, with ``early_return`` one with
-    canReturnEarlyAfterIntermediateUpdate earlyReturnAllowed; ``close()`` it."""
+    canReturnEarlyAfterIntermediateUpdate earlyReturnAllowed; with ``isolation="process"`` (or
+    the component's own) in a worker process of its own (:mod:`cosim.isolation`, each call at
+    most ``call_timeout`` seconds); ``close()`` it."""
     md = resolved_component.model_description
+    if (isolation or getattr(resolved_component, "isolation", None)) == "process":
+        from .isolation import RemoteInstance
+
+        return RemoteInstance(resolved_component, logging_on=logging_on, event_mode=event_mode, timeout=call_timeout)
     if getattr(resolved_component, "implementation", "CoSimulation") == "ModelExchange":
         from .me_system import member_class
 

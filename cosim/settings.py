@@ -74,7 +74,10 @@ class RunSettings:
     brought to that time, the outputs exchanged there, and the step goes on; False: never),
     ``me_rtol``, ``me_atol`` (the Model Exchange solver's tolerances, CVODE; None: 1e-8 and
     1e-10 times each state's nominal, :data:`cosim.cvode.ME_RTOL`, ``ME_ATOL``; refused for a
-    system without Model Exchange components, where they would not be applied)."""
+    system without Model Exchange components, where they would not be applied), ``isolation``
+    ("process": every component's FMU in a process of its own, as ``Component(isolation=...)``
+    does for one; :mod:`cosim.isolation`) and ``call_timeout`` (seconds an isolated FMU's call
+    may take before its process is killed, default 600)."""
 
     start_time: float | None = None
     stop_time: float | None = None
@@ -89,6 +92,8 @@ class RunSettings:
     early_return: bool = True
     me_rtol: float | None = None
     me_atol: float | None = None
+    isolation: str | None = None
+    call_timeout: float = 600.0
 
     def __post_init__(self):
         # the experiment: numbers here, their ranges (finite, stop after start, step > 0) checked
@@ -103,6 +108,9 @@ class RunSettings:
         integer("max_memory", self.max_memory, minimum=1)
         object.__setattr__(self, "event_mode", boolean("event_mode", self.event_mode))
         object.__setattr__(self, "early_return", boolean("early_return", self.early_return))
+        if self.isolation is not None and self.isolation != "process":
+            refuse("isolation", self.isolation, "'process' (every component in a process of its own) or None")
+        real("call_timeout", self.call_timeout, positive=True, optional=False)
         for name in ("me_rtol", "me_atol"):
             value = getattr(self, name)
             real(name, value, positive=True)

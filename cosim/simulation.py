@@ -171,6 +171,7 @@ class Simulation:
             _check_budget(t0, t1, h, every, width, run.max_memory)
             interval = h * every
         _check_me_tolerances(run, resolved)
+        _check_isolation(run, resolved)
         self.input = InputTable(resolved, run.input) if run.input is not None else None
         self.run, self.algorithm = run, algorithm
         self.resolved, self.every, self.output_interval = resolved, every, interval
@@ -247,10 +248,16 @@ class Simulation:
         stack = self._stack
         extractions = Extractions(self.system.archive_limits)
         stack.callback(extractions.close)  # runs after every instance is closed
-        early = _early_returners(self.resolved, self.run.early_return and not self.variable_step)
+        run = self.run
+        early = _early_returners(self.resolved, run, run.early_return and not self.variable_step)
         for name, rc in self.resolved.components.items():
             inst = instantiate_fmu(
-                rc, extractions=extractions, event_mode=self.run.event_mode, early_return=name in early
+                rc,
+                extractions=extractions,
+                event_mode=run.event_mode,
+                early_return=name in early,
+                isolation=run.isolation,
+                call_timeout=run.call_timeout,
             )
             self.instances[name] = inst
             stack.callback(inst.close)
@@ -861,11 +868,12 @@ class Simulation:
         return Result(values, status, message, stats, self.settings)
 
 
-def _early_returners(resolved, wanted):
+def _early_returners(resolved, run, wanted):
     """The FMI 3.0 co-simulation components instantiated with earlyReturnAllowed: those that
-    declare canReturnEarlyAfterIntermediateUpdate, in fixed-step runs that take early returns
-    (``wanted``); more than one only when all of them can get and set FMU states (the others
-    are rolled back to the step's start when one returns earlier), else the first of them."""
+    declare canReturnEarlyAfterIntermediateUpdate and run in this process (an isolated FMU
+    never returns early), in fixed-step runs that take early returns (``wanted``); more than
+    one only when all of them can get and set FMU states (the others are rolled back to the
+    step's start when one returns earlier), else the first of them."""
     if not wanted:
         return []
     names = []
@@ -873,6 +881,7 @@ def _early_returners(resolved, wanted):
         cs = rc.model_description.coSimulation
         if (
             rc.implementation != "ModelExchange"
+            and not _isolated(run, rc)
             and cs is not None
             and getattr(cs, "canReturnEarlyAfterIntermediateUpdate", False)
         ):
@@ -985,6 +994,22 @@ def _step_bounds(resolved, rtol, atol, min_step, max_step, default_tolerances):
                 f"component {rc.name!r}", f"cannot get and set its FMU state{_as(rc)}, which variable-step mode needs"
             )
     return lo, hi
+
+
+def _isolated(run, rc):
+    return (run.isolation or rc.isolation) == "process"
+
+
+def _check_isolation(run, resolved):
+    """Isolation is for co-simulation components (Model Exchange ones are one ODE in this process)."""
+    for name, rc in resolved.components.items():
+        if _isolated(run, rc) and rc.implementation == "ModelExchange":
+            raise SystemDescriptionError(
+                f"component {name!r}",
+                "runs as Model Exchange: isolation='process' is for co-simulation components (the Model "
+                "Exchange components are integrated as one ODE in the master's process)",
+                "isolation=None for it, or implementation='CoSimulation'",
+            )
 
 
 def _check_me_tolerances(run, resolved):

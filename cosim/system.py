@@ -106,6 +106,7 @@ class Component:
     # when the FMU has no such variable, as SSP says
     implementation: str | None = None  # SSP's: "CoSimulation", "ModelExchange", "any" (None:
     # co-simulation when the FMU has it, else Model Exchange)
+    isolation: str | None = None  # "process": the FMU in a process of its own (cosim.isolation)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -222,6 +223,7 @@ class ResolvedComponent:
     start_values: list  # [(ModelVariable, value)] in order of application
     row_types: dict = field(default_factory=dict)  # name -> row type (cosim.fmitypes)
     implementation: str = "CoSimulation"  # how it runs: "CoSimulation" or "ModelExchange"
+    isolation: str | None = None  # where: None (in the master's process) or "process"
 
     @property
     def fmi_version(self):
@@ -681,6 +683,7 @@ def _resolve_component(system, c, comps, used, notes):
         [],
         {n: fmitypes.row_type(md, v) for n, v in variables.items()},
         implementation,
+        c.isolation,
     )
 
 
@@ -1031,6 +1034,8 @@ def check_fields(obj):
             refuse(
                 f"Component {obj.name!r} implementation", obj.implementation, " or ".join(map(repr, IMPLEMENTATIONS))
             )
+        if obj.isolation is not None and obj.isolation != "process":
+            refuse(f"Component {obj.name!r} isolation", obj.isolation, "'process' or None")
         for attr in ("parameters", "connectors", "parameter_units"):
             value = getattr(obj, attr)
             if not isinstance(value, abc.Mapping):

@@ -59,6 +59,7 @@ def folder(fixture_fmus, tmp_path):
 C_STAIR = FIXTURES / "c_stair"
 C_INTEGRATOR_ME = FIXTURES / "c_integrator_me"
 C_EARLY_STEP = FIXTURES / "c_early_step"
+C_CRASH = FIXTURES / "c_crash"
 
 
 def build_c_fmu(source_dir, c_file, name, root, platform="linux64"):
@@ -86,6 +87,13 @@ def build_c_fmu(source_dir, c_file, name, root, platform="linux64"):
 def integrator_me_fmu(tmp_path_factory):
     """A plain-C FMI 2.0 FMU that offers only Model Exchange: x' = k u, y = x."""
     return build_c_fmu(C_INTEGRATOR_ME, "integrator_me.c", "IntegratorME", tmp_path_factory.mktemp("integrator_me"))
+
+
+@pytest.fixture(scope="session")
+def crash_fmu(tmp_path_factory):
+    """A plain-C FMI 2.0 FMU that ends its process as its instance name says (WHERE_HOW: where
+    instantiate, step or free; how segfault, abort, exit or hang); otherwise the Stair fixture."""
+    return build_c_fmu(C_CRASH, "crash.c", "Crash", tmp_path_factory.mktemp("crash"))
 
 
 @pytest.fixture(scope="session")
