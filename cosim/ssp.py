@@ -38,6 +38,8 @@ NS = {
 }
 EXPERIMENT_ANNOTATION = "org.cstr-cosim.experiment"
 EXPERIMENT_NS = "urn:cstr-cosim:experiment"
+# a component's isolation (cosim.isolation): <cc:Isolation kind="process"/> in this annotation
+ISOLATION_ANNOTATION = "org.cstr-cosim.isolation"
 
 
 def _schema_dir(version="1.0"):
@@ -485,7 +487,9 @@ class _Reader:
             if unit:
                 comp.parameter_units[name] = unit
         for ann in el.iterfind("ssd:Annotations/ssc:Annotation", NS):
-            if not _names_a_solver(ann):
+            if ann.get("type") == ISOLATION_ANNOTATION:
+                comp.isolation = _isolation(ann, where)
+            elif not _names_a_solver(ann):
                 self.warnings.append(
                     f"{where}: annotation {ann.get('type')!r} ignored (e.g. a step size "
                     "hint: every component runs at the master's step)"
@@ -661,6 +665,19 @@ def _experiment(root, system, label):
     for el, where in places:
         for ann in el.iterfind("ssd:Annotations/ssc:Annotation", NS):
             _step_annotation(ann, system, where)
+
+
+def _isolation(ann, where):
+    """The isolation a component's org.cstr-cosim.isolation annotation asks for ("process")."""
+    node = ann.find(f"{{{EXPERIMENT_NS}}}Isolation")
+    kind = node.get("kind") if node is not None else None
+    if kind != "process":
+        raise SystemDescriptionError(
+            where,
+            f"annotation {ISOLATION_ANNOTATION}: isolation {kind!r} is not supported",
+            '<cc:Isolation kind="process"/>',
+        )
+    return kind
 
 
 def _names_a_solver(ann):
@@ -949,6 +966,11 @@ def _ssd_component(elements, system, c, ins, outs, parameter_set, version):
     if system.step_size is not None:  # OMSimulator 3 runs a component by the solver it names
         solver = OMS_ME_SOLVER if c.implementation == "ModelExchange" else OMS_SOLVER
         etree.SubElement(_oms_annotation(el), f"{{{OMS_NS}}}SimulationInformation", name=solver)
+    if c.isolation is not None:  # this master's own annotation (other tools pass over it)
+        anns = el.find(_q("ssd", "Annotations"))
+        anns = etree.SubElement(el, _q("ssd", "Annotations")) if anns is None else anns
+        ann = etree.SubElement(anns, _q("ssc", "Annotation"), type=ISOLATION_ANNOTATION)
+        etree.SubElement(ann, f"{{{EXPERIMENT_NS}}}Isolation", kind=c.isolation)
 
 
 def _ssd_parameters(el, c, md, variables, parameter_set, version):

@@ -169,3 +169,25 @@ def test_no_worker_outlives_a_master_killed_with_sigkill(crash_fmu, tmp_path):
     while any(alive(w) for w in mine) and time.monotonic() < end:
         time.sleep(0.05)
     assert [w for w in mine if alive(w)] == []
+
+
+def test_the_ssd_annotation_round_trips_and_is_applied(crash_fmu, tmp_path):
+    comps = [Component("step_exit", crash_fmu, isolation="process")]
+    ssp = cosim.save_ssp(System(comps, [], stop_time=1.0, step_size=0.1), tmp_path / "iso.ssp", version="2.0")
+    import zipfile
+
+    ssd = zipfile.ZipFile(ssp).read("SystemStructure.ssd").decode()
+    assert 'type="org.cstr-cosim.isolation"' in ssd and '<cc:Isolation kind="process"/>' in ssd
+    loaded = cosim.load_system(ssp)
+    assert loaded.components[0].isolation == "process" and loaded.warnings == []
+    with pytest.raises(cosim.CosimError, match="exit status 3"):  # applied: the crash is contained
+        cosim.simulate(loaded)
+    loaded.close()
+    bad = ssd.replace('kind="process"', 'kind="container"')
+    (tmp_path / "SystemStructure.ssd").write_text(bad)
+    import shutil
+
+    shutil.copy(crash_fmu, tmp_path / "Crash.fmu")
+    (tmp_path / "SystemStructure.ssd").write_text(bad.replace("resources/Crash.fmu", "Crash.fmu"))
+    with pytest.raises(cosim.SystemDescriptionError, match="isolation 'container' is not supported"):
+        cosim.load_system(tmp_path / "SystemStructure.ssd")
