@@ -86,6 +86,11 @@ class CosimError(RuntimeError):
         return type(self), (self.component, self.function, self.status, self.time, self.log, self.detail)
 
 
+class ProcessEnded(CosimError):
+    """An isolated FMU's process died in a call (a signal, an exit) or was killed because it did
+    not answer (:mod:`cosim.isolation`): the FMU's own failure, contained."""
+
+
 class AlgebraicLoopError(CosimError):
     """A loop of direct feedthrough whose fixed-point iteration did not converge."""
 

@@ -24,7 +24,7 @@ import subprocess
 import sys
 from multiprocessing.connection import Connection
 
-from .errors import CosimError, Status
+from .errors import CosimError, ProcessEnded, Status, Terminated
 from .fmi2 import Instance2
 from .fmi3 import Instance3
 from .fmitypes import is_fmi3
@@ -100,7 +100,7 @@ class RemoteInstance:
         """``method(*args)`` in the worker; its result, or its exception raised here; a dead or
         silent worker is the CosimError of ``function`` at ``time``."""
         if self._dead is not None:
-            raise CosimError(self.name, function, Status.FATAL, time, list(self.log), self._dead)
+            raise ProcessEnded(self.name, function, Status.FATAL, time, list(self.log), self._dead)
         try:
             self._conn.send((method, args))
             if not self._conn.poll(self.timeout):
@@ -111,7 +111,7 @@ class RemoteInstance:
             self._gone(f"its process died ({_died(self._proc)}; isolation='process': the master goes on)")
         self.log.extend(lines)
         if not ok:
-            raise value
+            raise _with_log(value, self.log)
         return value
 
     def _gone(self, why):
@@ -123,7 +123,7 @@ class RemoteInstance:
         try:
             return self._call(function, time, method, *args)
         except _Gone as gone:
-            raise CosimError(self.name, function, Status.FATAL, time, list(self.log), str(gone)) from None
+            raise ProcessEnded(self.name, function, Status.FATAL, time, list(self.log), str(gone)) from None
 
     # -- what the step loop and the exchange call -----------------------------------------
     def raw_do_step(self, handle, t, h, flag, *args):
@@ -200,6 +200,17 @@ class RemoteInstance:
             self._proc.kill()
             self._proc.wait()
         return errors
+
+
+def _with_log(exc, log):
+    """A CosimError or Terminated from the worker made again with the master's log of the
+    instance (the worker's holds only the lines since its last answer)."""
+    if not isinstance(exc, (CosimError, Terminated)):
+        return exc
+    cls, args = exc.__reduce__()
+    args = list(args)
+    args[4 if isinstance(exc, CosimError) else 3] = list(log)
+    return cls(*args)
 
 
 class _Gone(Exception):

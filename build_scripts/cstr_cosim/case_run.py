@@ -47,15 +47,18 @@ def case_system(case, fmus):
     )
 
 
-def simulate_run(case, fmus, plant=None, controller=None, *, output_file=None, progress=None):
+def simulate_run(case, fmus, plant=None, controller=None, *, output_file=None, progress=None, isolation=None):
     """The co-simulation of one run of ``case`` (``plant``/``controller``: one of its variants;
     default the case's own) on ``fmus`` (role -> path) with the case's experiment, complete or
-    raised: what ``cstr-cosim run``, the studies and the benchmark co-simulate."""
+    raised: what ``cstr-cosim run``, the studies and the benchmark co-simulate; ``isolation``:
+    "process" runs each FMU in a process of its own (a crash fails the run, not its caller)."""
     plant = case.plant if plant is None else plant
     controller = case.controller if controller is None else controller
     exp = case.experiment
     run = cosim.RunSettings(
-        parameters=case.fmu_parameters(plant, controller), output_interval=exp.get("output_interval")
+        parameters=case.fmu_parameters(plant, controller),
+        output_interval=exp.get("output_interval"),
+        isolation=isolation,
     )
     res = cosim.simulate(
         case_system(case, fmus),

@@ -146,6 +146,7 @@ def cmd_sweep(args):
     # failures come back as rows; --verbose: distributed's warnings too
     logging.getLogger("distributed").setLevel(logging.WARNING if args.verbose else logging.CRITICAL)
     study = load_study(args.study)  # every setting is checked before any run
+    study.isolation = "process" if args.isolate else None
     security = _sweep_security(args)
     fmu_dir, _ = ensure_built_for(args.artifacts, study.cases, log=_log(args))
     fmu_dir = fmu_dir.resolve()
@@ -494,6 +495,12 @@ def _sweep_command(command):
         type=_non_negative_int,
         default=None,
         help="local worker processes (default: one per core; 0: run serially here)",
+    )
+    p.add_argument(
+        "--isolate",
+        action="store_true",
+        help="every run's FMUs each in a process of its own: an FMU that crashes fails its run "
+        "(a row with the error), not the worker (default: in the worker's process)",
     )
     _cluster_options(p)
     p.add_argument(

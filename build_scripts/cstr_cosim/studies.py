@@ -74,6 +74,7 @@ class Study:
     continuous_reference: bool = False
     overrides: dict = field(default_factory=dict)
     cases: list = field(default_factory=list)  # the validated case of every run, in run order
+    isolation: str | None = None  # "process": every run's FMUs isolated (cstr-cosim sweep --isolate)
 
 
 def list_studies():

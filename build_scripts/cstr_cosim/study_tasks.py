@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.errors import CosimError, Status
+from cosim.errors import CosimError, ProcessEnded, Status
 from cosim import files as cosim_files
 from cstr_sfl import ParameterError
 
@@ -46,6 +46,7 @@ class Task:
     case: object  # the Case with the study's overrides and the values applied
     fmus: dict  # {role: FmuFile}
     continuous: bool = False
+    isolation: str | None = None  # "process": the run's FMUs each in a process of its own
 
 
 def prepare(study, fmu_dir):
@@ -67,7 +68,7 @@ def prepare(study, fmu_dir):
                 digests[path] = hashlib.sha256(path.read_bytes()).hexdigest()
                 files[digests[path]] = path
             refs[role] = FmuFile(path.name, digests[path])
-        out.append(Task(i, dict(run), case, refs, study.continuous_reference))
+        out.append(Task(i, dict(run), case, refs, study.continuous_reference, study.isolation))
     return out, files
 
 
@@ -128,7 +129,7 @@ def run_task(task, blobs):
     except Exception as exc:
         return _failed(row, RowStatus.INFRA, f"FMU not available on this worker: {_reason(exc)}")
     try:
-        res = simulate_run(case, fmus)
+        res = simulate_run(case, fmus, isolation=task.isolation)
         m, w2d = run_metrics(case, res)
         t = res["time"]
         ref = case.reference_trajectory()
@@ -161,8 +162,7 @@ def run_task(task, blobs):
         row.update({key: (float(v) if isinstance(v, np.floating) else v) for key, v in flat.items()})
         row["status"], row["error"] = RowStatus.OK, ""
     except MODEL_FAILURES as exc:
-        infra = isinstance(exc, CosimError) and (exc.function in INFRA_FUNCTIONS or exc.status == Status.FATAL)
-        _failed(row, RowStatus.INFRA if infra else RowStatus.FAILED, _reason(exc))
+        _failed(row, failure_status(exc), _reason(exc))
     except Exception as exc:  # anything else is not the model's doing
         _failed(row, RowStatus.INFRA, f"{type(exc).__name__}: {_reason(exc)}")
     return row
@@ -170,6 +170,18 @@ def run_task(task, blobs):
 
 # an FMU that cannot be loaded or instantiated, or that crashed (fmi2Fatal), is infrastructure
 INFRA_FUNCTIONS = ("load", "fmi2Instantiate", "extract")
+
+
+def failure_status(exc):
+    """The row status of a run that raised ``exc`` (one of MODEL_FAILURES): an isolated FMU whose
+    process died or hung failed its run (the worker lives on: ``cstr-cosim sweep --isolate``);
+    other fatal errors and failures to load or instantiate are the infrastructure's."""
+    infra = (
+        isinstance(exc, CosimError)
+        and not isinstance(exc, ProcessEnded)
+        and (exc.function in INFRA_FUNCTIONS or exc.status == Status.FATAL)
+    )
+    return RowStatus.INFRA if infra else RowStatus.FAILED
 
 
 def lost_row(task, exc):

@@ -169,3 +169,25 @@ def test_bad_study_files(tmp_path, edit, key):
     with pytest.raises(CaseError) as info:
         load_study(p)
     assert key in str(info.value) and str(p) in str(info.value)
+
+
+def test_an_isolated_fmu_that_crashed_fails_its_row_not_the_infrastructure():
+    from cosim.errors import CosimError, ProcessEnded, Status
+    from cstr_cosim.row_status import RowStatus
+    from cstr_cosim.study_tasks import failure_status
+
+    died = ProcessEnded("reactor", "fmi2DoStep", Status.FATAL, 0.5, [], "its process died (signal SIGSEGV)")
+    assert failure_status(died) == RowStatus.FAILED
+    assert failure_status(CosimError("reactor", "fmi2DoStep", Status.FATAL, 0.5)) == RowStatus.INFRA
+    assert failure_status(CosimError("reactor", "fmi2DoStep", Status.DISCARD, 0.5)) == RowStatus.FAILED
+
+
+@pytest.mark.slow
+def test_isolated_rows_are_the_rows(small_study, fmu_dir, serial_rows):
+    """cstr-cosim sweep --isolate: every run's FMUs each in a process of their own, the same table."""
+    import copy
+
+    study = copy.copy(small_study)
+    study.isolation = "process"
+    rows = run_serial(study, fmu_dir)
+    assert rows == serial_rows
