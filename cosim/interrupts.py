@@ -7,6 +7,14 @@ import threading
 
 from . import console
 
+_ACTIVE: list = []  # the flags of the DeferredInterrupt blocks in force (innermost last)
+
+
+def pending():
+    """A signal noted by the innermost :class:`DeferredInterrupt` and not yet acted on: a call
+    that can be cut short (an isolated FMU's, :mod:`cosim.isolation`) stops waiting then."""
+    return bool(_ACTIVE and _ACTIVE[-1][0])
+
 
 class DeferredInterrupt:
     """While FMUs run Python in this process, Ctrl-C must not land inside their code (pythonfmu
@@ -31,6 +39,7 @@ class DeferredInterrupt:
                     self._old[signum] = signal.signal(signum, self._handler)
             self._deferring = console.deferring()
             self._deferring.__enter__()
+        _ACTIVE.append(self.flag)
         return self.flag
 
     def _handler(self, signum, frame):
@@ -39,6 +48,8 @@ class DeferredInterrupt:
         self.flag[0] = signum
 
     def __exit__(self, exc_type, exc, tb):
+        if _ACTIVE and _ACTIVE[-1] is self.flag:
+            _ACTIVE.pop()
         for signum, old in self._old.items():
             signal.signal(signum, old)
         if self._deferring is not None:

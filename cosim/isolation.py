@@ -23,6 +23,7 @@ import socket
 import subprocess
 import sys
 from multiprocessing.connection import Connection
+from time import monotonic as _clock
 
 from .errors import CosimError, ProcessEnded, Status, Terminated
 from .fmi2 import Instance2
@@ -32,6 +33,7 @@ from .fmitypes import is_fmi3
 WORKER_MARK = "COSIM_ISOLATED_WORKER"  # set in a worker's environment
 ISOLATIONS = ("process",)  # Component(isolation=...), RunSettings(isolation=...)
 CALL_TIMEOUT = 600.0  # seconds a call of an isolated FMU may take (RunSettings.call_timeout)
+POLL = 0.1  # seconds between looks at a noted interrupt while a call waits
 _CTYPES = {name: getattr(ctypes, name) for name in ("c_double", "c_float", "c_int8", "c_uint8", "c_int16")}
 _CTYPES.update({n: getattr(ctypes, n) for n in ("c_uint16", "c_int32", "c_uint32", "c_int64", "c_uint64", "c_bool")})
 _CTYPES["c_int"] = ctypes.c_int
@@ -70,6 +72,7 @@ class RemoteInstance:
         self.terminate_flag = self.event_flag = self.early_flag = None
         self.timeout = timeout
         self._dead = None
+        self._busy = False
         self._proc, self._conn = self._start()
         try:
             instantiate = "fmi3InstantiateCoSimulation" if cls.version == "3.0" else "fmi2Instantiate"
@@ -102,17 +105,34 @@ class RemoteInstance:
         if self._dead is not None:
             raise ProcessEnded(self.name, function, Status.FATAL, time, list(self.log), self._dead)
         try:
+            self._busy = True  # (until the answer is read: a call cut short leaves one on the way)
             self._conn.send((method, args))
-            if not self._conn.poll(self.timeout):
-                self._proc.kill()
-                self._gone(f"no answer within {self.timeout!r} s (isolation='process'): its process was killed")
+            self._wait(function)
             ok, value, lines = self._conn.recv()
+            self._busy = False
         except (EOFError, OSError):
             self._gone(f"its process died ({_died(self._proc)}; isolation='process': the master goes on)")
         self.log.extend(lines)
         if not ok:
             raise _with_log(value, self.log)
         return value
+
+    def _wait(self, function):
+        """Until the worker answers: at most the timeout (then it is killed), and no longer than
+        a noted Ctrl-C or SIGTERM (then it is killed and the interrupt raised: an isolated call
+        can be cut short, unlike one in this process)."""
+        from .interrupts import pending
+
+        end = _clock() + self.timeout
+        while not self._conn.poll(min(POLL, max(0.0, end - _clock()))):
+            if pending():
+                self._proc.kill()
+                self._dead = f"its process was killed at an interrupt during {function}"
+                self.fatal = True
+                raise KeyboardInterrupt(f"interrupted during {function} of {self.name} (its process killed)")
+            if _clock() >= end:
+                self._proc.kill()
+                self._gone(f"no answer within {self.timeout!r} s (isolation='process'): its process was killed")
 
     def _gone(self, why):
         self._dead = why
@@ -185,6 +205,9 @@ class RemoteInstance:
         """Close the instance in the worker and end it (the worker's errors returned); a dead
         worker is only waited for."""
         errors = []
+        if self._busy and self._dead is None:  # a call was cut short (an exception in it): end the worker
+            self._proc.kill()
+            self._dead = "its process was killed: a call to it was cut short"
         if self._dead is None:
             try:
                 errors = self._call("close", None, "close")

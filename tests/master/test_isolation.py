@@ -191,3 +191,53 @@ def test_the_ssd_annotation_round_trips_and_is_applied(crash_fmu, tmp_path):
     (tmp_path / "SystemStructure.ssd").write_text(bad.replace("resources/Crash.fmu", "Crash.fmu"))
     with pytest.raises(cosim.SystemDescriptionError, match="isolation 'container' is not supported"):
         cosim.load_system(tmp_path / "SystemStructure.ssd")
+
+
+@pytest.mark.parametrize("signum", ["SIGINT", "SIGTERM"])
+def test_a_signal_during_a_hanging_isolated_call_ends_the_run_at_once(crash_fmu, tmp_path, signum):
+    """The command line: Ctrl-C (or SIGTERM) while an isolated FMU hangs in a step kills its
+    worker and ends the command with the rows so far (exit 130 / 143), not after the timeout."""
+    import signal
+    import subprocess
+    import sys
+
+    ssp = cosim.save_ssp(
+        System([Component("step_hang", crash_fmu, isolation="process")], [], stop_time=1.0, step_size=0.1),
+        tmp_path / "hang.ssp",
+    )
+    out = tmp_path / "rows.csv"
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "cosim",
+            "simulate",
+            str(ssp),
+            "--output-file",
+            str(out),
+            "--record",
+            "step_hang.counter",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        end = time.monotonic() + 60
+        while not workers(p.pid) and time.monotonic() < end:
+            time.sleep(0.05)
+        mine = workers(p.pid)
+        assert mine, "the worker did not start"
+        time.sleep(1.0)  # (in its hanging step by now: the steps before t = 0.5 take microseconds)
+        started = time.monotonic()
+        p.send_signal(getattr(signal, signum))
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert time.monotonic() - started < 30  # a bound against the 600 s timeout, not a measurement
+    assert p.returncode == {"SIGINT": 130, "SIGTERM": 143}[signum], err
+    assert "interrupted" in err or "terminated" in err, err
+    rows = (tmp_path / "rows.incomplete.csv").read_text().splitlines()
+    assert len(rows) >= 2  # the header and the rows before the hang
+    assert [w for w in mine if alive(w)] == []
