@@ -277,6 +277,18 @@ def master_step_cost(fmu_dir):
     return res.stats["loop_time"] / res.stats["steps"], res.stats["wall_time"], res
 
 
+def isolated_step_cost(fmu_dir):
+    """Seconds per macro step of case 2 (as :func:`master_step_cost`) with both FMUs isolated
+    (``isolation="process"``: a round trip per FMI call), and the rows equal to the in-process
+    run's (else the figure is refused)."""
+    _, system, params = _case2(fmu_dir)
+    res = cosim.simulate(system, parameters=params, isolation="process")
+    plain = cosim.simulate(system, parameters=params)
+    if res.values.tobytes() != plain.values.tobytes():
+        raise RuntimeError("the isolated run's rows differ from the in-process run's")
+    return res.stats["loop_time"] / res.stats["steps"]
+
+
 def floor_step_cost(fmu_dir):
     """The FMI floor: the same FMUs initialized alike, then a hand-written loop making only the
     calls a step cannot avoid (one fmi2GetReal and one fmi2SetReal per FMU, one fmi2DoStep per
@@ -508,6 +520,7 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=pr
     m["run_all"] = [run_all_over_cosim(artifacts) for _ in range(max(1, min(3, repeats)))]
     m["memory"] = memory_peaks(fmu_dir, memory_steps)
     m["me"] = _model_exchange(repeats, log)
+    m["isolated"] = [isolated_step_cost(fmu_dir) for _ in range(max(1, min(3, repeats)))]
     m.update(_loops_and_sweeps(artifacts, fmu_dir, sweep_runs, repeats, log))
     doc = _bench_doc(m)
     doc.update(_bench_setup(repeats, sweep_runs, memory_steps))
@@ -670,6 +683,8 @@ def _scaling_figures(m):
         "c_host_over_in_process": med(c_host) / med(in_proc) if c_host else None,
         "model_exchange": None if m["me"] is None else {k: v for k, v in m["me"].items() if k not in ("ours", "fmpy")},
         "me_over_fmpy": None if m["me"] is None else m["me"]["ratio"],
+        "isolated_step_s": med(m["isolated"]),
+        "isolated_over_in_process": med(m["isolated"]) / med(m["master"]),
     }
 
 
@@ -765,6 +780,12 @@ def _step_rows(doc):
         ]
     else:
         rows += [("Reactor step in a C host", "not measured (no C compiler)")]
+    rows += [
+        (
+            "isolated (a process per FMU), per macro step",
+            f"{doc['isolated_step_s'] * us:.1f} us = {doc['isolated_over_in_process']:.0f} x the master's (no target)",
+        )
+    ]
     return rows + _me_rows(doc)
 
 

@@ -61,6 +61,9 @@ def test_bench_command_writes_every_figure(tmp_path):
     assert me["rows"] == 1001 and me["ours_s"] > 0 and me["fmpy_s"] > 0
     assert doc["me_over_fmpy"] == me["ours_s"] / me["fmpy_s"] and "Model Exchange / fmpy" in proc.stdout
     assert me["ours_error"] * 10 <= me["fmpy_error"]  # (accuracy is no timing: checked here)
+    # isolation's cost (issue 30): the rows equal the in-process run's (the bench checks it)
+    assert doc["isolated_step_s"] > 0 and doc["isolated_over_in_process"] > 0
+    assert "isolated (a process per FMU)" in proc.stdout
 
 
 def test_missed_targets_are_named():
