@@ -300,6 +300,7 @@ def cmd_all(args):
             tls_cert=None,
             tls_key=None,
             no_resume=False,
+            isolate=False,
         )
         status = max(status, cmd_sweep(sweep))
     run = argparse.Namespace(**vars(args), cases=[], fmi=2)
