@@ -241,3 +241,20 @@ def test_a_signal_during_a_hanging_isolated_call_ends_the_run_at_once(crash_fmu,
     rows = (tmp_path / "rows.incomplete.csv").read_text().splitlines()
     assert len(rows) >= 2  # the header and the rows before the hang
     assert [w for w in mine if alive(w)] == []
+
+
+def test_input_tables_reach_isolated_fmus():
+    """An input table sets an isolated FMU's inputs through the stand-in as an in-process one's."""
+    import numpy as np
+
+    fmu = REF2 / "Feedthrough.fmu"
+    grid = np.linspace(0.0, 1.0, 11)
+    signals = np.zeros(11, dtype=[("time", float), ("f.Float64_continuous_input", float)])
+    signals["time"], signals["f.Float64_continuous_input"] = grid, 3.0 * grid
+    runs = []
+    for isolation in (None, "process"):
+        system = System([Component("f", fmu, isolation=isolation)], [], stop_time=1.0, step_size=0.1)
+        runs.append(cosim.simulate(system, input=signals, record=["f.Float64_continuous_output"]))
+    assert runs[0].status == runs[1].status == "complete"
+    assert runs[0].values.tobytes() == runs[1].values.tobytes()
+    assert runs[1]["f.Float64_continuous_output"][-1] == 3.0
