@@ -607,9 +607,11 @@ def _add_simulate_command(command):
 
 def _isolation_options(p):
     """Where the FMUs run: in this process, or each in a worker process of its own."""
+    from .settings import CALL_TIMEOUT, ISOLATIONS
+
     p.add_argument(
         "--isolation",
-        choices=("process",),
+        choices=ISOLATIONS,
         default=None,
         help="every FMU in a process of its own: a crash, abort, exit or hang of one is its error, "
         "the rows so far are kept (default: in this process)",
@@ -617,9 +619,9 @@ def _isolation_options(p):
     p.add_argument(
         "--call-timeout",
         type=float,
-        default=600.0,
+        default=CALL_TIMEOUT,
         metavar="SECONDS",
-        help="with --isolation: the longest an FMU call may take before its process is killed (default 600)",
+        help="with --isolation: the longest an FMU call may take before its process is killed (default %(default)s s)",
     )
 
 

@@ -5,6 +5,7 @@
 from .fmi2 import Instance2
 from .fmi3 import Instance3
 from .fmitypes import is_fmi3
+from .settings import CALL_TIMEOUT
 
 
 def instance_class(model_description):
@@ -20,7 +21,7 @@ def instantiate_fmu(
     event_mode=True,
     early_return=False,
     isolation=None,
-    call_timeout=600.0,
+    call_timeout=CALL_TIMEOUT,
 ):
     """A new instance of the resolved component (:func:`cosim.system.check`): extracted (once
     per FMU file with ``extractions``, a :class:`cosim.fmi.Extractions`), loaded and

@@ -29,10 +29,9 @@ from .errors import CosimError, ProcessEnded, Status, Terminated
 from .fmi2 import Instance2
 from .fmi3 import Instance3
 from .fmitypes import is_fmi3
+from .settings import CALL_TIMEOUT
 
 WORKER_MARK = "COSIM_ISOLATED_WORKER"  # set in a worker's environment
-ISOLATIONS = ("process",)  # Component(isolation=...), RunSettings(isolation=...)
-CALL_TIMEOUT = 600.0  # seconds a call of an isolated FMU may take (RunSettings.call_timeout)
 POLL = 0.1  # seconds between looks at a noted interrupt while a call waits
 _CTYPES = {name: getattr(ctypes, name) for name in ("c_double", "c_float", "c_int8", "c_uint8", "c_int16")}
 _CTYPES.update({n: getattr(ctypes, n) for n in ("c_uint16", "c_int32", "c_uint32", "c_int64", "c_uint64", "c_bool")})

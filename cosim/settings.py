@@ -31,6 +31,9 @@ from .arguments import (
 )
 from .schedule import METHODS
 
+ISOLATIONS = ("process",)  # where a component's FMU may run besides this process (cosim.isolation)
+CALL_TIMEOUT = 600.0  # seconds an isolated FMU's call may take (RunSettings.call_timeout)
+
 MAX_MEMORY = 4 * 1024**3  # default budget (bytes) for the recorded rows and the time grid
 
 # Variable-step defaults (issue 19 item 9), the error held per unit step of the run, so that the
@@ -93,7 +96,7 @@ class RunSettings:
     me_rtol: float | None = None
     me_atol: float | None = None
     isolation: str | None = None
-    call_timeout: float = 600.0
+    call_timeout: float = CALL_TIMEOUT
 
     def __post_init__(self):
         # the experiment: numbers here, their ranges (finite, stop after start, step > 0) checked
@@ -108,7 +111,7 @@ class RunSettings:
         integer("max_memory", self.max_memory, minimum=1)
         object.__setattr__(self, "event_mode", boolean("event_mode", self.event_mode))
         object.__setattr__(self, "early_return", boolean("early_return", self.early_return))
-        if self.isolation is not None and self.isolation != "process":
+        if self.isolation is not None and self.isolation not in ISOLATIONS:
             refuse("isolation", self.isolation, "'process' (every component in a process of its own) or None")
         real("call_timeout", self.call_timeout, positive=True, optional=False)
         for name in ("me_rtol", "me_atol"):

@@ -19,6 +19,7 @@ from typing import Any
 from . import files, fmitypes
 from .arguments import check_path, refuse, show
 from .errors import InvalidValueError, SystemDescriptionError
+from .settings import ISOLATIONS
 
 SETTABLE_CAUSALITIES = ("parameter", "input")
 
@@ -1034,7 +1035,7 @@ def check_fields(obj):
             refuse(
                 f"Component {obj.name!r} implementation", obj.implementation, " or ".join(map(repr, IMPLEMENTATIONS))
             )
-        if obj.isolation is not None and obj.isolation != "process":
+        if obj.isolation is not None and obj.isolation not in ISOLATIONS:
             refuse(f"Component {obj.name!r} isolation", obj.isolation, "'process' or None")
         for attr in ("parameters", "connectors", "parameter_units"):
             value = getattr(obj, attr)
