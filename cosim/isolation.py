@@ -26,6 +26,7 @@ from multiprocessing.connection import Connection
 from time import monotonic as _clock
 
 from .errors import CosimError, ProcessEnded, Status, Terminated
+from .fmi import LOG_LINES
 from .fmi2 import Instance2
 from .fmi3 import Instance3
 from .fmitypes import is_fmi3
@@ -64,7 +65,7 @@ class RemoteInstance:
         self.name, self.md, self.version = rc.name, rc.model_description, cls.version
         self.GET_REAL, self.SET_REAL = cls.GET_REAL, cls.SET_REAL
         self._prefix = "fmi3" if cls.version == "3.0" else "fmi2"
-        self.log = collections.deque(maxlen=200)
+        self.log = collections.deque(maxlen=LOG_LINES)
         self.fatal = self.initialized = False
         self.handle = 0
         self.raw_do_step_args = ()
