@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from support.cli_output import without_progress
-from support.processes import children
+from support.processes import alive, children
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -26,14 +26,6 @@ def descendants(pid):
                 out.add(c)
                 todo.append(c)
     return out
-
-
-def alive(pid):
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (OSError, IndexError):
-        return False
-    return state not in ("Z", "X")
 
 
 @pytest.fixture(scope="module")

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 import cosim
+from support.processes import alive, children, processes_with
 from cosim import Component, Connection, System
 
 REF2 = Path(__file__).resolve().parents[1] / "fixtures" / "reference-fmi2"
@@ -22,26 +23,9 @@ REF3 = Path(__file__).resolve().parents[1] / "fixtures" / "reference-fmi3"
 
 def workers(parent=None):
     """The isolated FMUs' worker processes alive now whose parent is ``parent`` (default: this
-    process; another run on the machine has its own), not zombies."""
-    parent = os.getpid() if parent is None else parent
-    out = []
-    for pid in os.listdir("/proc"):
-        if pid.isdigit():
-            try:
-                cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-                stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-            except (OSError, IndexError):
-                continue
-            if b"cosim.isolation_worker" in cmd and int(stat[1]) == parent and stat[0] not in ("Z", "X"):
-                out.append(int(pid))
-    return out
-
-
-def alive(pid):
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
-    except (OSError, IndexError):
-        return False
+    process; another run on the machine has its own)."""
+    mine = set(children(os.getpid() if parent is None else parent))
+    return [pid for pid in processes_with("cosim.isolation_worker") if pid in mine]
 
 
 @pytest.mark.parametrize("version", [2, 3])

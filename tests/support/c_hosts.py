@@ -26,32 +26,29 @@ def libpython():
     return path
 
 
-@pytest.fixture(scope="module")
-def fmu_host(tmp_path_factory):
+def _compiled(tmp_path_factory, source, name):
+    """``tests/c_host/<source>`` compiled into a new folder as ``name``."""
     cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
     assert cc, "a C compiler is needed for the non-Python host tests"
-    exe = tmp_path_factory.mktemp("c_host") / "fmu_host"
-    subprocess.run([cc, "-O2", "-o", str(exe), str(C_HOST / "fmu_host.c"), "-ldl", "-lpthread"], check=True)
-    return exe
+    out = tmp_path_factory.mktemp(name) / name
+    subprocess.run([cc, "-O2", "-o", str(out), str(C_HOST / source), "-ldl", "-lpthread"], check=True)
+    return out
+
+
+@pytest.fixture(scope="module")
+def fmu_host(tmp_path_factory):
+    return _compiled(tmp_path_factory, "fmu_host.c", "fmu_host")
 
 
 @pytest.fixture(scope="module")
 def c_host3(tmp_path_factory):
-    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
-    assert cc, "a C compiler is needed for the non-Python host tests"
-    out = tmp_path_factory.mktemp("host3") / "fmu3_host"
-    subprocess.run([cc, "-O2", "-o", str(out), str(C_HOST / "fmu3_host.c"), "-ldl", "-lpthread"], check=True)
-    return out
+    return _compiled(tmp_path_factory, "fmu3_host.c", "fmu3_host")
 
 
 @pytest.fixture(scope="module")
 def c_host3_me(tmp_path_factory):
     """The FMI 3.0 Model Exchange host (forward Euler over the FMU's derivatives)."""
-    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
-    assert cc, "a C compiler is needed for the non-Python host tests"
-    out = tmp_path_factory.mktemp("host3me") / "fmu3_me_host"
-    subprocess.run([cc, "-O2", "-o", str(out), str(C_HOST / "fmu3_me_host.c"), "-ldl", "-lpthread"], check=True)
-    return out
+    return _compiled(tmp_path_factory, "fmu3_me_host.c", "fmu3_me_host")
 
 
 class Unzipped:

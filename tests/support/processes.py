@@ -1,5 +1,5 @@
 """The processes a test watches (Linux /proc): those with a marker in their command line, the
-children of a process, and waiting until the marked ones are gone."""
+children of a process, whether one is alive, and waiting until the marked ones are gone."""
 
 import time
 from pathlib import Path
@@ -10,6 +10,14 @@ def children(pid):
         return [int(p) for p in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
     except OSError:
         return []
+
+
+def alive(pid):
+    """Whether process ``pid`` exists and is no zombie."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+    except (OSError, IndexError):
+        return False
 
 
 def processes_with(marker):
