@@ -17,14 +17,9 @@ not for speed.
 
 import collections
 import ctypes
-import os
-import signal
-import socket
-import subprocess
-import sys
-from multiprocessing.connection import Connection
 from time import monotonic as _clock
 
+from . import worker_process
 from .errors import CosimError, ProcessEnded, Status, Terminated
 from .fmi import LOG_LINES
 from .fmi2 import Instance2
@@ -37,23 +32,6 @@ POLL = 0.1  # seconds between looks at a noted interrupt while a call waits
 _CTYPES = {name: getattr(ctypes, name) for name in ("c_double", "c_float", "c_int8", "c_uint8", "c_int16")}
 _CTYPES.update({n: getattr(ctypes, n) for n in ("c_uint16", "c_int32", "c_uint32", "c_int64", "c_uint64", "c_bool")})
 _CTYPES["c_int"] = ctypes.c_int
-
-
-def _died(proc):
-    """How the worker ended: "signal SIGSEGV", "exit status 3", or "no exit status"."""
-    try:
-        code = proc.wait(5)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        code = proc.wait()
-    if code is None:
-        return "no exit status"
-    if code < 0:
-        try:
-            return f"signal {signal.Signals(-code).name}"
-        except ValueError:
-            return f"signal {-code}"
-    return f"exit status {code}"
 
 
 class RemoteInstance:
@@ -83,20 +61,7 @@ class RemoteInstance:
 
     @staticmethod
     def _start():
-        if os.environ.get(WORKER_MARK):
-            raise RuntimeError("an isolated FMU's worker does not start workers")  # (no fork bomb, ever)
-        mine, theirs = socket.socketpair()
-        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p))
-        env[WORKER_MARK] = "1"
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "cosim.isolation_worker", str(theirs.fileno()), str(os.getpid())],
-            pass_fds=[theirs.fileno()],
-            env=env,
-            stdin=subprocess.DEVNULL,
-        )
-        theirs.close()
-        return proc, Connection(mine.detach())
+        return worker_process.start("cosim.isolation_worker", WORKER_MARK)
 
     # -- the round trip -------------------------------------------------------------------
     def _call(self, function, time, method, *args):
@@ -111,7 +76,8 @@ class RemoteInstance:
             ok, value, lines = self._conn.recv()
             self._busy = False
         except (EOFError, OSError):
-            self._gone(f"its process died ({_died(self._proc)}; isolation='process': the master goes on)")
+            how = worker_process.ended(self._proc)
+            self._gone(f"its process died ({how}; isolation='process': the master goes on)")
         self.log.extend(lines)
         if not ok:
             raise _with_log(value, self.log)
@@ -213,15 +179,7 @@ class RemoteInstance:
                 errors = self._call("close", None, "close")
             except (CosimError, _Gone) as exc:
                 errors = [exc]
-        try:
-            self._conn.close()
-        except OSError:
-            pass
-        try:
-            self._proc.wait(10)
-        except subprocess.TimeoutExpired:
-            self._proc.kill()
-            self._proc.wait()
+        worker_process.reap(self._proc, self._conn)
         return errors
 
 

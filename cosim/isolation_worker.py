@@ -1,14 +1,10 @@
 """The worker process of an isolated component (:mod:`cosim.isolation`): ``python -m
 cosim.isolation_worker FD MASTER_PID`` makes the real instance in this process and answers the
-master's calls on the socket ``FD`` until "close" or the socket's end; it dies with the master
-(PR_SET_PDEATHSIG) and ignores Ctrl-C (the master's)."""
+master's calls on the socket ``FD`` until "close" or the socket's end
+(:func:`cosim.worker_process.serve`: it dies with the master and ignores Ctrl-C, the master's)."""
 
 import ctypes
-import os
-import pickle
-import signal
 import sys
-from multiprocessing.connection import Connection
 
 from .isolation import FORWARDED
 
@@ -97,40 +93,7 @@ class _Worker:
         return lines
 
 
-def _die_with_the_master(master):
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):  # not Linux: the socket's end still ends the worker
-        pass
-    if os.getppid() != master:  # the master died before that: nothing to serve
-        os._exit(0)
-
-
-def serve(fd, master):
-    """The worker's loop: calls from the master (process ``master``) on the socket ``fd`` until
-    "close" or its end."""
-    _die_with_the_master(master)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the master's to handle
-    conn = Connection(fd)
-    worker = _Worker()
-    while True:
-        try:
-            method, args = conn.recv()
-        except (EOFError, OSError):
-            break
-        try:
-            value, ok = getattr(worker, method)(*args), True
-        except BaseException as exc:  # noqa: BLE001 - every failure goes back to the master
-            value, ok = exc, False
-            try:
-                pickle.dumps(exc)
-            except Exception:
-                value = RuntimeError(f"{type(exc).__name__}: {exc}")
-        conn.send((ok, value, worker.new_lines()))
-        if method == "close":
-            break
-
-
 if __name__ == "__main__":
-    serve(int(sys.argv[1]), int(sys.argv[2]))
+    from .worker_process import serve
+
+    serve(int(sys.argv[1]), int(sys.argv[2]), _Worker())
