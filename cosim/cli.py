@@ -281,6 +281,7 @@ def _simulate(simulate, system, parameters, args):
         me_atol=args.me_atol,
         isolation=args.isolation,
         call_timeout=args.call_timeout,
+        workers=args.workers,
     )
     if str(args.system).lower().endswith(".fmu") and wants_model_exchange(Path(args.system), args.fmi_type):
         return _simulate_me(simulate, run, args)
@@ -606,7 +607,8 @@ def _add_simulate_command(command):
 
 
 def _isolation_options(p):
-    """Where the FMUs run: in this process, or each in a worker process of its own."""
+    """Where the FMUs run: in this process, each in a worker process of its own (isolation), or
+    the connected groups in worker processes stepping at the same time (workers)."""
     from .settings import CALL_TIMEOUT, ISOLATIONS
 
     p.add_argument(
@@ -622,6 +624,14 @@ def _isolation_options(p):
         default=CALL_TIMEOUT,
         metavar="SECONDS",
         help="with --isolation: the longest an FMU call may take before its process is killed (default %(default)s s)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        metavar="N",
+        help="processes that step the system's connected groups at the same time, this one included: "
+        "the same rows, sooner for long runs of several groups (default %(default)s)",
     )
 
 

@@ -80,7 +80,9 @@ class RunSettings:
     system without Model Exchange components, where they would not be applied), ``isolation``
     ("process": every component's FMU in a process of its own, as ``Component(isolation=...)``
     does for one; :mod:`cosim.isolation`) and ``call_timeout`` (seconds an isolated FMU's call
-    may take before its process is killed, default 600)."""
+    may take before its process is killed, default 600) and ``workers`` (processes that step the
+    system's connected groups at the same time, this one included; 1: all in this process;
+    :mod:`cosim.parallel`)."""
 
     start_time: float | None = None
     stop_time: float | None = None
@@ -97,6 +99,7 @@ class RunSettings:
     me_atol: float | None = None
     isolation: str | None = None
     call_timeout: float = CALL_TIMEOUT
+    workers: int = 1
 
     def __post_init__(self):
         # the experiment: numbers here, their ranges (finite, stop after start, step > 0) checked
@@ -114,6 +117,7 @@ class RunSettings:
         if self.isolation is not None and self.isolation not in ISOLATIONS:
             refuse("isolation", self.isolation, "'process' (every component in a process of its own) or None")
         real("call_timeout", self.call_timeout, positive=True, optional=False)
+        integer("workers", self.workers, minimum=1)
         for name in ("me_rtol", "me_atol"):
             value = getattr(self, name)
             real(name, value, positive=True)

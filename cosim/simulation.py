@@ -44,6 +44,8 @@ from .inputs import InputTable
 from .instances import instantiate_fmu
 from .cvode import ME_ATOL, ME_RTOL
 from .me_system import start_groups
+from .parallel import Partitioned
+from .partitions import partition
 from .interrupts import DeferredInterrupt, check_interrupt
 from .recording import Recorder
 from .results import Result, empty_values
@@ -127,6 +129,7 @@ class Simulation:
         self._stack: Any = None  # a contextlib.ExitStack from initialize()
         try:
             self._configure(run, algorithm)
+            self._parallel = self._partitioned(run)
         except BaseException:
             self._release_system()
             raise
@@ -182,6 +185,23 @@ class Simulation:
         self.n = None if variable_step else grid_steps(t0, t1, h)
         self._max_memory = run.max_memory
 
+    def _partitioned(self, run):
+        """``workers`` > 1: the :class:`cosim.parallel.Partitioned` of the system's partitions, or
+        None when it has one (why, in ``_workers_note``)."""
+        self._workers_note = ""
+        if run.workers == 1:
+            return None
+        if self.variable_step:
+            raise SystemDescriptionError(
+                "workers",
+                f"{run.workers}: the variable-step mode controls one step for every component, in one process",
+                "workers=1",
+            )
+        early = bool(_early_returners(self.resolved, run, run.early_return))
+        split = partition(self.resolved, run.workers, early)
+        self._workers_note = split.reason
+        return Partitioned(self, split, Simulation) if len(split.parts) > 1 else None
+
     @property
     def settings(self) -> dict[str, Any]:
         """The settings as run, as the result's ``settings`` dict (a new one each time)."""
@@ -228,20 +248,28 @@ class Simulation:
         t0 = self.start_time
         self._stack = contextlib.ExitStack()
         try:
-            with DeferredInterrupt() as interrupted:
-                self._instantiate()
-                init_exchange = self._exchanges()
-                self._enter_initialization(init_exchange)
-                if self.variable_step:
-                    self._first_row_variable()
-                else:
-                    self._first_row_fixed()
-                check_interrupt(interrupted, t0)
+            if self._parallel is not None:
+                self._parallel.initialize()
+                self.recorder = self._parallel
+            else:
+                self._initialize_here(t0)
         except BaseException:
             self._state = "failed"
             raise
         self._state = "running"
         self.time = t0
+
+    def _initialize_here(self, t0):
+        """initialize, in this process: the steps 1 to 4 below."""
+        with DeferredInterrupt() as interrupted:
+            self._instantiate()
+            init_exchange = self._exchanges()
+            self._enter_initialization(init_exchange)
+            if self.variable_step:
+                self._first_row_variable()
+            else:
+                self._first_row_fixed()
+            check_interrupt(interrupted, t0)
 
     def _instantiate(self):
         """initialize, 1: every FMU instantiated, closed (then its extraction) by the stack."""
@@ -340,6 +368,8 @@ class Simulation:
         if self.stats is not None and self._wall is not None and "wall_time" not in self.stats:
             self.stats["wall_time"] = _time.perf_counter() - self._wall
         try:
+            if self._parallel is not None:
+                self._parallel.close()
             if self._stack is not None:
                 with DeferredInterrupt():  # fmi2Terminate/FreeInstance run FMU code too
                     self._stack.close()
@@ -385,6 +415,8 @@ class Simulation:
         self._running("step")
         if self.time >= self.stop_time:
             raise SystemDescriptionError("step", f"the simulation is at its stop time {self.stop_time!r}")
+        if self._parallel is not None:
+            return self._together("step")
         if self.variable_step:
             return self._advance_variable(None, None, one=True)
         return self._advance_fixed(self._k + 1, None)
@@ -408,6 +440,9 @@ class Simulation:
                 "a finite number, not a bool",
             )
         t = float(t)
+        if self._parallel is not None:
+            self._grid_index(t)  # (checked here: the partitions' is the same grid)
+            return self._together("advance_to", t, progress=progress)
         progress = _with_steps(progress)
         if self.variable_step:
             return self._advance_variable(float(t), progress)
@@ -470,6 +505,20 @@ class Simulation:
         self._count_fixed(k0, started)
         if progress and m == n:
             progress(t1, t1, m)
+        return self.time
+
+    def _together(self, method, *args, progress=None):
+        """A step or an advance of every partition at once (``workers`` > 1)."""
+        started = _time.perf_counter()
+        try:
+            self.time = self._parallel.together(method, self.time, *args, progress=progress)
+        except BaseException as exc:
+            self.time = self._parallel.time
+            self._failed(exc)
+            raise
+        finally:
+            self.stats["loop_time"] = self.stats.get("loop_time", 0.0) + _time.perf_counter() - started
+            self.stats["steps"] = self._parallel.local.stats["steps"]
         return self.time
 
     def _failed(self, exc):
@@ -736,6 +785,8 @@ class Simulation:
     def get(self, path: str) -> Any:
         """The current value of ``"component.variable"`` (any variable, read from its FMU)."""
         self._running("get")
+        if self._parallel is not None:
+            return self._parallel.call(self._variable(path, "get")[0], "get", path)
         self._flush()
         comp, _, var = self._variable(path, "get")
         return self.instances[comp].get_value(var, self.time)
@@ -747,6 +798,8 @@ class Simulation:
         inputs driven by the input table and other variables are refused by name."""
         self._running("set")
         comp, name, var = self._variable(path, f"set {path!r}")
+        if self._parallel is not None:
+            return self._parallel.call(comp, "set", path, value)
         connected = {(b.component, b.name) for _, b in self.resolved.connections}
         if self.input is not None and (comp, name) in self.input.targets:
             raise SystemDescriptionError(f"set {path!r}", "is driven by the input table")
@@ -768,6 +821,8 @@ class Simulation:
         """The state at the current communication point: every component's FMU state
         (fmi2GetFMUstate) and the master's. Refused by name when an FMU cannot."""
         self._running("save_state")
+        if self._parallel is not None:
+            return self._parallel.save_state()
         for name, rc in self.resolved.components.items():
             if not _interface(rc).canGetAndSetFMUstate:
                 raise SystemDescriptionError(
@@ -811,6 +866,11 @@ class Simulation:
         time, the recorded rows of that point's timeline (later rows are dropped; a state saved
         later than one restored before gets its own rows back): the rows after a restore are
         those of an uninterrupted run through that state."""
+        if self._parallel is not None:
+            self._running("restore_state")
+            self._parallel.restore_state(state)
+            self.time = self._parallel.time
+            return
         if not isinstance(state, SimulationState) or state.owner != id(self):
             raise SystemDescriptionError("restore_state", "takes a state saved by this simulation")
         self._running("restore_state")
@@ -837,6 +897,8 @@ class Simulation:
     def result(self, status: str | None = None, message: str | None = None) -> Result:
         """A :class:`cosim.Result` with the rows recorded so far."""
         self._check_thread("result")
+        if self._parallel is not None:
+            return self._partitioned_result(status, message)
         if self._state == "running":
             self._flush()
         values = self.recorder.values() if self.recorder is not None else empty_values()
@@ -853,19 +915,40 @@ class Simulation:
         early = self._early.count if getattr(self, "_early", None) is not None else 0
         if early:
             stats["early_returns"] = early
-        if status is None:
-            status = (
-                "complete"
-                if self.time >= self.stop_time and self._state == "running"
-                else {"failed": "incomplete", "terminated": "terminated"}.get(self._state, "running")
-            )
         if message is None:
             message = f"simulated {self.start_time!r} to {self.time!r} in {self.stats['steps']} steps"
             if events:
                 message += f", {events} events handled by the master"
             if early:
                 message += f", {early} early returns"
-        return Result(values, status, message, stats, self.settings)
+            if self._workers_note:
+                message += f" ({self._workers_note})"
+        return Result(values, self._status(status), message, stats, self.settings)
+
+    def _status(self, status):
+        if status is not None:
+            return status
+        if self.time >= self.stop_time and self._state == "running":
+            return "complete"
+        return {"failed": "incomplete", "terminated": "terminated"}.get(self._state, "running")
+
+    def _partitioned_result(self, status, message):
+        """:meth:`result` of a run on several workers: the partitions' rows side by side."""
+        parallel = self._parallel
+        if self._state not in ("closed", "created"):
+            parallel.fetch()
+        stats = parallel.stats()
+        stats.update((k, v) for k, v in self.stats.items() if k not in ("do_step_calls",))
+        if self._wall is not None:
+            stats["wall_time"] = _time.perf_counter() - self._wall
+        if message is None:
+            message = f"simulated {self.start_time!r} to {self.time!r} in {stats['steps']} steps"
+            message += f" on {stats['workers']} workers"
+            if stats.get("events"):
+                message += f", {stats['events']} events handled by the master"
+            if self._workers_note:
+                message += f" ({self._workers_note})"
+        return Result(parallel.values(), self._status(status), message, stats, self.settings)
 
 
 def _early_returners(resolved, run, wanted):

@@ -1,0 +1,276 @@
+"""A run on several cores (``workers=N``, issue 30 item 1): the partitions of
+:mod:`cosim.partitions` stepped at the same time, the first in this process, each other one by a
+:class:`cosim.Simulation` of its own in a worker process (:mod:`cosim.partition_worker`).
+
+Nothing flows between partitions within a run (they are whole connected groups), so a call goes
+to a worker once per ``initialize``, ``advance_to`` or ``step`` - not once per communication
+step - and the workers' rows come back once, when the result is made: the hand-over costs about
+a millisecond per call and nothing per step. The rows are those of the serial run bit for bit
+(the columns in its order). What it costs: a worker's start (a Python process that imports
+this master and instantiates its FMUs: a few tenths of a second, while this process
+instantiates its own); it pays when the run's stepping takes longer than that.
+
+A failure in one partition is the run's failure (the earliest in time; Ctrl-C before any): the
+rows kept are those every partition has. A worker that dies (an FMU that crashes it) is a
+:class:`cosim.ProcessEnded` naming its components; its rows since the last call are lost with
+it - an FMU that may crash belongs in ``isolation="process"``.
+"""
+
+import os
+import signal
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import worker_process
+from .errors import CosimError, ProcessEnded, Status, SystemDescriptionError, Terminated
+from .interrupts import DeferredInterrupt
+from .partitions import serial_columns, sub_run, sub_system
+
+PARTITION_MARK = "COSIM_PARTITION_WORKER"  # set in a partition worker's environment
+POLL = 0.05  # seconds between looks at a noted interrupt while the workers step
+GRACE = 10.0  # seconds a worker has to stop after the master forwarded an interrupt to it
+
+
+@dataclass(frozen=True)
+class PartitionedState:
+    """What :meth:`cosim.Simulation.save_state` returns for a run on several workers: the state of
+    the partition in this process and the keys of the workers' (kept there)."""
+
+    time: float
+    local: object
+    keys: tuple
+    owner: int
+
+
+class _Remote:
+    """A partition in a worker process: the calls of :class:`cosim.Simulation` it answers."""
+
+    def __init__(self, names):
+        self.names = names
+        self.label = f"partition ({', '.join(names)})"
+        self.proc, self.conn = worker_process.start("cosim.partition_worker", PARTITION_MARK)
+        self.dead = None
+        self.values = None  # the rows of its last result
+        self.stats = {}
+
+    def send(self, method, *args):
+        if self.dead is not None:
+            raise self._ended(method, None)
+        self.conn.send((method, args))
+
+    def answer(self, method, time, interrupted=None):
+        """The answer to the last call sent: its value, or its exception raised here. Waiting,
+        a noted interrupt is forwarded (SIGINT) once; a worker that does not stop within
+        :data:`GRACE` seconds after it is killed."""
+        forwarded = None
+        try:
+            while not self.conn.poll(POLL):
+                if interrupted is not None and interrupted[0] and forwarded is None:
+                    forwarded = self.interrupt()
+                if forwarded is not None and _now() - forwarded > GRACE:
+                    self.proc.kill()
+            ok, value, _ = self.conn.recv()
+        except (EOFError, OSError):
+            self.dead = worker_process.ended(self.proc)
+            raise self._ended(method, time) from None
+        if not ok:
+            raise value
+        return value
+
+    def interrupt(self):
+        if self.dead is None:
+            try:
+                os.kill(self.proc.pid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+        return _now()
+
+    def _ended(self, method, time):
+        return ProcessEnded(
+            self.label, method, Status.FATAL, time, [], f"its process died ({self.dead}); its rows are lost with it"
+        )
+
+    def close(self):
+        if self.dead is None:
+            try:
+                self.send("close")
+                self.answer("close", None)
+            except (CosimError, OSError):
+                pass
+        worker_process.reap(self.proc, self.conn)
+
+
+def _now():
+    from time import monotonic
+
+    return monotonic()
+
+
+class Partitioned:
+    """The partitions of one :class:`cosim.Simulation` (``sim``), driven together; ``make`` makes
+    the simulation of the partition in this process (:class:`cosim.Simulation`)."""
+
+    def __init__(self, sim, partitioning, make):
+        self.sim, self.partitioning, self.make = sim, partitioning, make
+        parts = partitioning.parts
+        self.owner = {n: i for i, names in enumerate(parts) for n in names}
+        self.columns = serial_columns(sim.resolved, sim.method)
+        self.local = None
+        self.remotes = []
+        self.first = None  # the exception of a failed call, raised again by later ones
+
+    def _settings(self, names):
+        sim = self.sim
+        return sub_system(sim.system, names), sub_run(sim.run, sim, sim.resolved, names), sim.algorithm
+
+    # -- the calls ----------------------------------------------------------------------
+    def initialize(self):
+        parts = self.partitioning.parts
+        try:
+            for names in parts[1:]:  # started first: they boot while this process instantiates
+                remote = _Remote(names)
+                self.remotes.append(remote)
+                remote.send("open", *self._settings(names))
+            for remote in self.remotes:
+                remote.answer("open", None)
+            self.local = self.make(
+                *self._settings(parts[0])[:1], run=self._settings(parts[0])[1], algorithm=self.sim.algorithm
+            )
+        except BaseException:
+            self.close()
+            raise
+        self.together("initialize", self.sim.start_time)
+
+    def together(self, method, time, *args, progress=None):
+        """``method(*args)`` on every partition at once (this one's with ``progress``); the
+        workers' answers; the first failure (see the module's docstring) raised."""
+        if self.first is not None:
+            raise self.first
+        for remote in self.remotes:
+            remote.send(method, *args)
+        failures = []
+        with DeferredInterrupt() as interrupted:
+            try:
+                value = getattr(self.local, method)(*args, **({"progress": progress} if progress else {}))
+            except BaseException as exc:
+                failures.append(exc)
+                value = None
+                if isinstance(exc, KeyboardInterrupt):
+                    for remote in self.remotes:
+                        remote.interrupt()
+            for remote in self.remotes:
+                try:
+                    remote.answer(method, time, interrupted)
+                except BaseException as exc:  # noqa: BLE001 - the first of them is raised
+                    failures.append(exc)
+        if failures:
+            self.first = _first(failures)
+            raise self.first
+        return value
+
+    def call(self, component, method, *args):
+        """``method(*args)`` on the partition of ``component`` only."""
+        i = self.owner[component]
+        if i == 0:
+            return getattr(self.local, method)(*args)
+        remote = self.remotes[i - 1]
+        remote.send(method, *args)
+        return remote.answer(method, self.sim.time)
+
+    def save_state(self):
+        for remote in self.remotes:
+            remote.send("save_state")
+        local = self.local.save_state()
+        keys = tuple(remote.answer("save_state", self.sim.time) for remote in self.remotes)
+        return PartitionedState(self.local.time, local, keys, id(self.sim))
+
+    def restore_state(self, state):
+        if not isinstance(state, PartitionedState) or state.owner != id(self.sim):
+            raise SystemDescriptionError("restore_state", "takes a state saved by this simulation")
+        for remote, key in zip(self.remotes, state.keys):
+            remote.send("restore_state", key)
+        self.local.restore_state(state.local)
+        for remote in self.remotes:
+            remote.answer("restore_state", state.time)
+
+    @property
+    def time(self):
+        return self.local.time if self.local is not None else self.sim.start_time
+
+    # -- the rows -----------------------------------------------------------------------
+    def fetch(self):
+        """The workers' rows and counts as they are now (a dead one's: those fetched before)."""
+        for remote in self.remotes:
+            if remote.dead is None:
+                try:
+                    remote.send("result")
+                    remote.values, remote.stats = remote.answer("result", self.sim.time)
+                except CosimError:
+                    pass
+
+    def values(self):
+        """The rows every partition has, the columns in the serial run's order."""
+        local = self.local.recorder.values() if self.local is not None and self.local.recorder is not None else None
+        parts = [local] + [r.values for r in self.remotes]
+        if any(p is None for p in parts):
+            parts = [p for p in parts if p is not None][:1]
+            n = 0
+        else:
+            n = _common_rows(parts)
+        by_name = {}
+        for p in parts:
+            for name in p.dtype.names[1:]:
+                by_name[name] = p
+        names = [c for c in self.columns if c in by_name]
+        out = np.empty(n, dtype=[("time", np.float64)] + [(c, by_name[c].dtype[c]) for c in names])
+        out["time"] = parts[0]["time"][:n] if parts else []
+        for c in names:
+            out[c] = by_name[c][c][:n]
+        return out
+
+    def stats(self):
+        """The partitions' counts added up (steps: the grid's, once)."""
+        stats = dict(self.local.result().stats) if self.local is not None and self.local.recorder is not None else {}
+        for remote in self.remotes:
+            for key, value in remote.stats.items():
+                if key in ("do_step_calls", "events", "early_returns", "loop_solves", "loop_sweeps", "rejected"):
+                    stats[key] = stats.get(key, 0) + value
+                elif key == "loop_sweeps_max":
+                    stats[key] = max(stats.get(key, 0), value)
+        stats["workers"] = len(self.partitioning.parts)
+        stats["partitions"] = [list(p) for p in self.partitioning.parts]
+        return stats
+
+    def close(self):
+        try:
+            if self.local is not None:
+                self.local.close()
+        finally:
+            for remote in self.remotes:
+                remote.close()
+
+
+def _common_rows(parts):
+    """How many rows every partition has on the same times (a run ended by an FMU can leave one
+    partition a last row at its end that the others do not have)."""
+    n = min(len(p) for p in parts)
+    time = parts[0]["time"]
+    while n and any(p["time"][n - 1] != time[n - 1] for p in parts[1:]):
+        n -= 1
+    return n
+
+
+def _first(failures):
+    """The failure to raise: Ctrl-C before any, else the earliest in time (the partitions' order
+    on a tie), a worker's death after the FMUs' own."""
+    for exc in failures:
+        if isinstance(exc, KeyboardInterrupt):
+            return exc
+
+    def when(exc):
+        t = getattr(exc, "time", None)
+        return (isinstance(exc, ProcessEnded), t if isinstance(t, float) else float("inf"))
+
+    timed = [e for e in failures if isinstance(e, (CosimError, Terminated))]
+    return min(timed, key=when) if timed else failures[0]

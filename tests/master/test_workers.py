@@ -1,0 +1,233 @@
+"""Runs on several workers (issue 30 item 1): ``workers=N`` steps a system's connected groups at
+the same time, the first partition in this process, the others in worker processes.
+
+Oracle: the serial run (``workers=1``) of the same system, bit for bit - rows, column names and
+order, dtypes - for either method, an algebraic loop, recorded variables, output intervals,
+input tables, start values, saved states, termination and failures. What cannot be split is
+said (fewer workers used, and why) or refused by name (the variable-step mode)."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import cosim
+from cosim import Component, Connection, System
+from support.processes import alive, children, processes_with
+
+REF2 = Path(__file__).resolve().parents[1] / "fixtures" / "reference-fmi2"
+REF3 = Path(__file__).resolve().parents[1] / "fixtures" / "reference-fmi3"
+
+
+def partition_workers(parent=None):
+    mine = set(children(os.getpid() if parent is None else parent))
+    return [pid for pid in processes_with("cosim.partition_worker") if pid in mine]
+
+
+def groups(n, ref=REF2, stop_time=2.0, step_size=0.01):
+    """n loops of a VanDerPol feeding a Feedthrough (n connected groups)."""
+    comps, conns = [], []
+    for i in range(n):
+        comps += [Component(f"v{i}", ref / "VanDerPol.fmu"), Component(f"f{i}", ref / "Feedthrough.fmu")]
+        conns.append(Connection(f"v{i}.x0", f"f{i}.Float64_continuous_input"))
+    return System(comps, conns, stop_time=stop_time, step_size=step_size)
+
+
+def same(a, b):
+    assert a.values.dtype == b.values.dtype
+    assert a.values.tobytes() == b.values.tobytes()
+
+
+@pytest.mark.parametrize("method", ["gauss-seidel", "jacobi"])
+@pytest.mark.parametrize("ref", [REF2, REF3], ids=["fmi2", "fmi3"])
+def test_the_rows_are_the_serial_runs_for_any_number_of_workers(method, ref):
+    system = groups(4, ref)
+    # (the Reference FMUs 3.0 may return early: then every component runs in one process)
+    kw = dict(method=method, record=["v1.x1", "v3.mu"], output_interval=0.05, early_return=False)
+    serial = cosim.simulate(system, **kw)
+    for n in (2, 3, 4, 8):
+        res = cosim.simulate(system, workers=n, **kw)
+        same(res, serial)
+        assert res.status == "complete" and res.stats["workers"] == min(n, 4)
+        assert sorted(c for p in res.stats["partitions"] for c in p) == sorted(c.name for c in system.components)
+        assert res.stats["do_step_calls"] == serial.stats["do_step_calls"]
+    assert "8 workers asked, 4 used: the system has 4 connected groups" in res.message
+    assert partition_workers() == []
+
+
+def test_an_algebraic_loop_and_start_values_in_partitions(fixture_fmus):
+    gain = fixture_fmus["Gain"]
+    comps, conns, params = [], [], {}
+    for i in range(3):  # a loop of two gains per group: y_a = 0.5 y_b + c, y_b = 0.25 y_a
+        comps += [Component(f"a{i}", gain), Component(f"b{i}", gain)]
+        conns += [Connection(f"a{i}.y", f"b{i}.u"), Connection(f"b{i}.y", f"a{i}.u")]
+        params.update({f"a{i}.k": 0.5, f"a{i}.c": 1.0 + i, f"b{i}.k": 0.25})
+    system = System(comps, conns, stop_time=1.0, step_size=0.1)
+    serial = cosim.simulate(system, parameters=params)
+    res = cosim.simulate(system, parameters=params, workers=2)
+    same(res, serial)
+    assert res["a2.y"][-1] == pytest.approx(3.0 / (1 - 0.125), rel=1e-10)  # the fixed point
+    assert res.stats["loop_solves"] == serial.stats["loop_solves"] > 0
+
+
+def test_input_tables_reach_every_partition():
+    system = groups(2)
+    t = np.linspace(0.0, 2.0, 11)
+    signals = np.zeros(len(t), dtype=[("time", float), ("f0.Int32_input", np.int32), ("f1.Int32_input", np.int32)])
+    signals["time"], signals["f0.Int32_input"], signals["f1.Int32_input"] = t, np.arange(11), -np.arange(11)
+    record = ["f0.Int32_output", "f1.Int32_output"]
+    serial = cosim.simulate(system, input=signals, record=record)
+    res = cosim.simulate(system, input=signals, record=record, workers=2)
+    same(res, serial)
+    assert res["f1.Int32_output"][-1] == -10
+
+
+def test_the_stepping_api_with_workers_set_get_and_saved_states():
+    system = groups(2, REF3)
+
+    def run(workers):
+        with cosim.Simulation(system, workers=workers, early_return=False) as sim:
+            sim.initialize()
+            sim.advance_to(0.5)
+            sim.step()
+            sim.set("f1.Float64_tunable_parameter", 3.0)
+            assert sim.get("f1.Float64_tunable_parameter") == 3.0
+            saved = sim.save_state()
+            sim.advance_to(1.5)
+            first = sim.result().values.copy()
+            sim.restore_state(saved)
+            assert sim.time == pytest.approx(0.51)
+            sim.advance_to(1.5)
+            again = sim.result()
+            assert again.values.tobytes() == first.tobytes()
+            return again
+
+    same(run(2), run(1))
+
+
+def test_a_termination_in_one_partition_ends_the_run_as_serially(stair_fmu):
+    comps = [Component("stair", stair_fmu, {"t_end": 0.5}), Component("v", REF2 / "VanDerPol.fmu")]
+    system = System(comps, [], stop_time=2.0, step_size=0.1)
+    serial = cosim.simulate(system, record=["stair.counter", "v.x0"])
+    res = cosim.simulate(system, record=["stair.counter", "v.x0"], workers=2)
+    assert res.status == serial.status == "terminated"
+    same(res, serial)
+    assert res["time"][-1] == pytest.approx(0.5)
+
+
+def test_a_failure_in_a_worker_is_the_runs_failure_with_the_serial_rows(stair_fmu):
+    comps = [Component("v", REF2 / "VanDerPol.fmu"), Component("stair", stair_fmu, {"discard_after": 0.3})]
+    system = System(comps, [], stop_time=1.0, step_size=0.1)
+    errors = []
+    for workers in (1, 2):
+        with pytest.raises(cosim.CosimError) as exc:
+            cosim.simulate(system, record=["stair.y"], workers=workers)
+        errors.append(exc.value)
+    serial, parallel = errors
+    assert (parallel.component, parallel.function, parallel.time) == (serial.component, serial.function, serial.time)
+    assert str(parallel) == str(serial)
+    same(parallel.result, serial.result)
+    assert parallel.result.status == "incomplete"
+    assert partition_workers() == []
+
+
+def test_a_worker_that_dies_is_named_and_the_master_goes_on(crash_fmu):
+    comps = [Component("v", REF2 / "VanDerPol.fmu"), Component("step_segfault", crash_fmu)]
+    system = System(comps, [], stop_time=1.0, step_size=0.1)
+    with pytest.raises(cosim.ProcessEnded) as exc:
+        cosim.simulate(system, workers=2)
+    e = exc.value
+    assert e.component == "partition (step_segfault)" and "signal SIGSEGV" in str(e)
+    assert e.result.status == "incomplete"
+    assert partition_workers() == []
+    assert cosim.simulate(groups(1)).status == "complete"  # this process lives on
+
+
+def test_what_cannot_be_split_is_said_or_refused(early_step_fmu):
+    one = cosim.simulate(groups(1), workers=2)
+    assert one.status == "complete" and "2 workers asked, 1 used: the system has 1 connected group " in one.message
+    with pytest.raises(cosim.SystemDescriptionError, match="workers: 2: the variable-step mode controls one step"):
+        cosim.simulate(groups(2), workers=2, variable_step=True)
+    early = System(
+        [Component("e", early_step_fmu), Component("v", REF3 / "VanDerPol.fmu")], [], stop_time=1.0, step_size=0.1
+    )
+    res = cosim.simulate(early, workers=2)
+    assert "an FMU that may return early brings every component to its time" in res.message
+    assert "on 2 workers" in cosim.simulate(early, workers=2, early_return=False).message
+    for bad in (0, 1.5, "2", True):
+        with pytest.raises(cosim.SystemDescriptionError, match="workers"):
+            cosim.simulate(groups(2), workers=bad)
+
+
+def test_the_command_line_runs_on_workers(tmp_path):
+    ssd = tmp_path / "groups.ssp"
+    cosim.save_ssp(groups(3), ssd)
+    outs = []
+    for n in (1, 2):
+        out = tmp_path / f"w{n}.csv"
+        done = subprocess.run(
+            [sys.executable, "-m", "cosim", "simulate", str(ssd), "--workers", str(n), "--output-file", str(out)],
+            capture_output=True,
+            text=True,
+        )
+        assert done.returncode == 0, done.stderr
+        outs.append(out.read_bytes())
+    assert outs[0] == outs[1]
+    bad = subprocess.run([sys.executable, "-m", "cosim", "simulate", str(ssd), "--workers", "0"], capture_output=True)
+    assert bad.returncode == 2 and b"workers" in bad.stderr and b"Traceback" not in bad.stderr
+
+
+SLOW_RUN = """
+import cosim, sys
+sys.path.insert(0, {tests!r})
+from master.test_workers import groups
+cosim.simulate(groups(2, stop_time=1e6, step_size=0.01), workers=2)
+"""
+
+
+def test_no_worker_outlives_a_killed_master():
+    code = SLOW_RUN.format(tests=str(Path(__file__).resolve().parents[1]))
+    proc = subprocess.Popen([sys.executable, "-c", code])
+    try:
+        deadline = time.monotonic() + 60
+        while not partition_workers(proc.pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        found = partition_workers(proc.pid)
+        assert found, "the run started no worker"
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+        deadline = time.monotonic() + 10
+        while any(alive(p) for p in found) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not any(alive(p) for p in found)
+    finally:
+        proc.kill()
+
+
+@pytest.mark.parametrize("signum,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_ctrl_c_and_sigterm_stop_every_partition_with_the_rows_so_far(tmp_path, signum, code):
+    ssd = tmp_path / "long.ssp"
+    cosim.save_ssp(groups(2, stop_time=1e5, step_size=0.001), ssd)
+    out = tmp_path / "out.csv"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cosim", "simulate", str(ssd), "--workers", "2", "--output-file", str(out)],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 60
+    while not partition_workers(proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    found = partition_workers(proc.pid)
+    time.sleep(1.0)
+    proc.send_signal(signum)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == code, err
+    rows = (tmp_path / "out.incomplete.csv").read_text().splitlines()
+    assert len(rows) > 10 and rows[0].startswith('"time"')
+    assert not any(alive(p) for p in found)
