@@ -49,7 +49,9 @@ class _Remote:
     def __init__(self, names):
         self.names = names
         self.label = f"partition ({', '.join(names)})"
-        self.proc, self.conn = worker_process.start("cosim.partition_worker", PARTITION_MARK)
+        from .partition_worker import serve
+
+        self.proc, self.conn = worker_process.start("cosim.partition_worker", PARTITION_MARK, forked=serve)
         self.dead = None
         self.values = None  # the rows of its last result
         self.stats = {}
@@ -96,7 +98,7 @@ class _Remote:
             try:
                 self.send("close")
                 self.answer("close", None)
-            except (CosimError, OSError):
+            except Exception:  # noqa: BLE001 - closing: the run's own error is raised already
                 pass
         worker_process.reap(self.proc, self.conn)
 
@@ -128,26 +130,27 @@ class Partitioned:
     def initialize(self):
         parts = self.partitioning.parts
         try:
-            for names in parts[1:]:  # started first: they boot while this process instantiates
+            for names in parts[1:]:  # started first: they boot and initialize while this process does
                 remote = _Remote(names)
                 self.remotes.append(remote)
                 remote.send("open", *self._settings(names))
+                remote.send("initialize")
+            system, run, algorithm = self._settings(parts[0])
+            self.local = self.make(system, run=run, algorithm=algorithm)
             for remote in self.remotes:
                 remote.answer("open", None)
-            self.local = self.make(
-                *self._settings(parts[0])[:1], run=self._settings(parts[0])[1], algorithm=self.sim.algorithm
-            )
         except BaseException:
             self.close()
             raise
-        self.together("initialize", self.sim.start_time)
+        self.together("initialize", self.sim.start_time, sent=True)
 
-    def together(self, method, time, *args, progress=None):
-        """``method(*args)`` on every partition at once (this one's with ``progress``); the
-        workers' answers; the first failure (see the module's docstring) raised."""
+    def together(self, method, time, *args, progress=None, sent=False):
+        """``method(*args)`` on every partition at once (this one's with ``progress``; ``sent``:
+        the workers have it already); the workers' answers; the first failure (see the module's
+        docstring) raised."""
         if self.first is not None:
             raise self.first
-        for remote in self.remotes:
+        for remote in self.remotes if not sent else ():
             remote.send(method, *args)
         failures = []
         with DeferredInterrupt() as interrupted:

@@ -56,7 +56,12 @@ class _Partition:
         return []
 
 
-if __name__ == "__main__":
-    from .worker_process import serve
+def serve(fd, master):
+    """The worker's loop (spawned by ``python -m`` or forked: :func:`cosim.worker_process.start`)."""
+    from .worker_process import serve as loop
 
-    serve(int(sys.argv[1]), int(sys.argv[2]), _Partition())
+    loop(fd, master, _Partition())
+
+
+if __name__ == "__main__":
+    serve(int(sys.argv[1]), int(sys.argv[2]))

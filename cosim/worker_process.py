@@ -12,12 +12,17 @@ import sys
 from multiprocessing.connection import Connection
 
 
-def start(module, mark):
+def start(module, mark, forked=None):
     """``(process, connection)`` of a new ``python -m module`` worker; ``mark`` is set in its
-    environment (a worker of one kind never starts one of the same kind: no fork bomb, ever)."""
+    environment (a worker of one kind never starts one of the same kind: no fork bomb, ever).
+    With ``forked`` (the worker's ``serve(fd, master)``) and a process of one thread on Linux,
+    the worker is a fork of this process instead (it starts in milliseconds, with this master
+    imported: :func:`fork`)."""
     if os.environ.get(mark):
         raise RuntimeError(f"a worker ({mark}) does not start workers of its own kind")
     mine, theirs = socket.socketpair()
+    if forked is not None and can_fork():
+        return fork(forked, mark, mine, theirs), Connection(mine.detach())
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # where this cosim is imported from
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p))
     env[mark] = "1"
@@ -29,6 +34,76 @@ def start(module, mark):
     )
     theirs.close()
     return proc, Connection(mine.detach())
+
+
+WORKER_NAME = b"cosim-worker"  # a forked worker's name (/proc/PID/comm; a spawned one's is python's)
+
+
+def _name(name):
+    try:
+        ctypes.CDLL(None).prctl(15, ctypes.c_char_p(name), 0, 0, 0)  # PR_SET_NAME
+    except (OSError, AttributeError):
+        pass
+
+
+def can_fork():
+    """Forking is safe here: Linux, and no other Python thread (whose locks a fork would copy held)."""
+    import threading
+
+    return sys.platform.startswith("linux") and hasattr(os, "fork") and threading.active_count() == 1
+
+
+def fork(serve, mark, mine, theirs):
+    """A forked worker running ``serve(fd, master)``; it never returns into this process's code
+    (``os._exit``: no atexit, no flushed buffers of the master's)."""
+    master = os.getpid()
+    pid = os.fork()
+    if pid == 0:
+        code = 0
+        try:
+            mine.close()
+            os.environ[mark] = "1"
+            signal.signal(signal.SIGHUP, signal.SIG_IGN)  # (the master's handlers are not the worker's)
+            _name(WORKER_NAME)
+            serve(theirs.detach(), master)
+        except BaseException:  # noqa: BLE001 - the worker ends; the master sees its end
+            code = 70
+        finally:
+            os._exit(code)
+    theirs.close()
+    return Forked(pid)
+
+
+class Forked:
+    """A forked worker, as much of :class:`subprocess.Popen` as the master uses."""
+
+    def __init__(self, pid):
+        self.pid = pid
+        self.returncode = None
+
+    def poll(self):
+        if self.returncode is None:
+            pid, status = os.waitpid(self.pid, os.WNOHANG)
+            if pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self, timeout=None):
+        import time
+
+        end = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if end is not None and time.monotonic() > end:
+                raise subprocess.TimeoutExpired(f"worker {self.pid}", timeout)
+            time.sleep(0.005)
+        return self.returncode
+
+    def kill(self):
+        if self.returncode is None:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
 
 
 def ended(proc):

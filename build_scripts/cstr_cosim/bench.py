@@ -31,6 +31,7 @@ TARGETS = {
     "c_host_over_in_process": 1.3,
     "variable_over_fixed_steps": 0.25,
     "me_over_fmpy": 1.0,
+    "workers_2_speedup": 1.6,
 }
 # the direction of each target: a measured value must be <= (max) or >= (min) it
 TARGET_KIND = {
@@ -44,6 +45,7 @@ TARGET_KIND = {
     "c_host_over_in_process": "max",
     "variable_over_fixed_steps": "max",
     "me_over_fmpy": "max",
+    "workers_2_speedup": "min",
 }
 
 
@@ -289,6 +291,16 @@ def isolated_step_cost(fmu_dir):
     return res.stats["loop_time"] / res.stats["steps"]
 
 
+def workers_cost(fmu_dir, repeats, log):
+    """Four case-2 loops on 1 and 2 workers (:mod:`cstr_cosim.bench_workers`)."""
+    from .bench_workers import workers_figures
+
+    _, system, params = _case2(fmu_dir)
+    w = workers_figures(system, params, repeats)
+    log(f"  workers: stepping {w['speedup']:.2f}x on 2, the whole run {w['whole_speedup']:.2f}x")
+    return w
+
+
 def floor_step_cost(fmu_dir):
     """The FMI floor: the same FMUs initialized alike, then a hand-written loop making only the
     calls a step cannot avoid (one fmi2GetReal and one fmi2SetReal per FMU, one fmi2DoStep per
@@ -521,6 +533,7 @@ def run_bench(artifacts, *, repeats=5, sweep_runs=48, memory_steps=10**6, log=pr
     m["memory"] = memory_peaks(fmu_dir, memory_steps)
     m["me"] = _model_exchange(repeats, log)
     m["isolated"] = [isolated_step_cost(fmu_dir) for _ in range(max(1, min(3, repeats)))]
+    m["workers"] = workers_cost(fmu_dir, max(1, min(3, repeats)), log)
     m.update(_loops_and_sweeps(artifacts, fmu_dir, sweep_runs, repeats, log))
     doc = _bench_doc(m)
     doc.update(_bench_setup(repeats, sweep_runs, memory_steps))
@@ -685,6 +698,8 @@ def _scaling_figures(m):
         "me_over_fmpy": None if m["me"] is None else m["me"]["ratio"],
         "isolated_step_s": med(m["isolated"]),
         "isolated_over_in_process": med(m["isolated"]) / med(m["master"]),
+        "workers": m["workers"],
+        "workers_2_speedup": m["workers"]["speedup"],
     }
 
 
@@ -734,6 +749,7 @@ MEETS_ORDER = (
     "variable_over_fixed_steps",
     "c_host_over_in_process",
     "me_over_fmpy",
+    "workers_2_speedup",
 )
 
 
@@ -786,7 +802,26 @@ def _step_rows(doc):
             f"{doc['isolated_step_s'] * us:.1f} us = {doc['isolated_over_in_process']:.0f} x the master's (no target)",
         )
     ]
-    return rows + _me_rows(doc)
+    return rows + _workers_rows(doc) + _me_rows(doc)
+
+
+def _workers_rows(doc):
+    """Four CSTR loops on 1 and 2 workers."""
+    w = doc["workers"]
+    pays = "never" if w["pays_from_steps"] is None else f"from {w['pays_from_steps']:.0f} macro steps"
+    return [
+        (
+            f"4 CSTR loops ({w['fmus']} FMUs, {w['steps']} steps), stepping on 2 workers / 1",
+            f"{w['speedup']:.2f}x  (target >= {TARGETS['workers_2_speedup']}); "
+            f"{w['step_1_s'] * 1e6:.1f} us per macro step on 1",
+        ),
+        (
+            "  the whole run on 2 workers / 1",
+            f"{w['whole_speedup']:.2f}x ({w['whole_1_s']:.3f} s / {w['whole_2_s']:.3f} s; a worker's start "
+            f"{w['start_s']:.3f} s: 2 workers pay {pays} of this system)",
+        ),
+        ("  hand-over per FMU step", f"{w['hand_over_per_fmu_step_s'] * 1e6:.2f} us (no target)"),
+    ]
 
 
 def _me_rows(doc):

@@ -64,15 +64,16 @@ def test_bench_command_writes_every_figure(tmp_path):
     # isolation's cost (issue 30): the rows equal the in-process run's (the bench checks it)
     assert doc["isolated_step_s"] > 0 and doc["isolated_over_in_process"] > 0
     assert "isolated (a process per FMU)" in proc.stdout
+    # workers (issue 30 item 2): the rows on 2 workers equal 1's (the bench checks it)
+    w = doc["workers"]
+    assert w["fmus"] == 8 and w["steps"] == 4000 and doc["workers_2_speedup"] == w["speedup"] > 0
+    assert "stepping on 2 workers / 1" in proc.stdout and "hand-over per FMU step" in proc.stdout
 
 
 def test_missed_targets_are_named():
-    from cstr_cosim.bench import TARGETS, missed
+    from cstr_cosim.bench import TARGET_KIND, TARGETS, missed
 
-    good = {
-        k: (v * 0.5 if k != "speedup_vs_simulate_ssp" and k != "sweep_efficiency_2_workers" else v * 2)
-        for k, v in TARGETS.items()
-    }
+    good = {k: (v * 0.5 if TARGET_KIND[k] == "max" else v * 2) for k, v in TARGETS.items()}
     assert missed(good) == []
     bad = dict(good, master_over_floor=2.0, speedup_vs_simulate_ssp=1.0)
     assert [line.split(":")[0] for line in missed(bad)] == ["master_over_floor", "speedup_vs_simulate_ssp"]

@@ -18,15 +18,17 @@ import pytest
 
 import cosim
 from cosim import Component, Connection, System
-from support.processes import alive, children, processes_with
+from support.processes import alive, children, named, processes_with
 
 REF2 = Path(__file__).resolve().parents[1] / "fixtures" / "reference-fmi2"
 REF3 = Path(__file__).resolve().parents[1] / "fixtures" / "reference-fmi3"
 
 
 def partition_workers(parent=None):
+    """The partition workers alive now whose parent is ``parent`` (default: this process): forked
+    (named cosim-worker) or spawned (``python -m cosim.partition_worker``)."""
     mine = set(children(os.getpid() if parent is None else parent))
-    return [pid for pid in processes_with("cosim.partition_worker") if pid in mine]
+    return [pid for pid in named("cosim-worker") + processes_with("cosim.partition_worker") if pid in mine]
 
 
 def groups(n, ref=REF2, stop_time=2.0, step_size=0.01):

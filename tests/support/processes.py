@@ -36,6 +36,18 @@ def processes_with(marker):
     return found
 
 
+def named(name):
+    """Live processes whose name (/proc/PID/comm) is ``name`` (a forked worker's: cosim-worker)."""
+    found = []
+    for d in Path("/proc").iterdir():
+        try:
+            if d.name.isdigit() and (d / "comm").read_text().strip() == name and alive(int(d.name)):
+                found.append(int(d.name))
+        except OSError:
+            continue
+    return found
+
+
 def wait_gone(marker, limit=60.0):
     """The processes with ``marker`` still alive after ``limit`` seconds (none, normally
     within a fraction of a second)."""
