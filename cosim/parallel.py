@@ -16,6 +16,7 @@ rows kept are those every partition has. A worker that dies (an FMU that crashes
 it - an FMU that may crash belongs in ``isolation="process"``.
 """
 
+import functools
 import os
 import signal
 from dataclasses import dataclass
@@ -46,12 +47,10 @@ class PartitionedState:
 class _Remote:
     """A partition in a worker process: the calls of :class:`cosim.Simulation` it answers."""
 
-    def __init__(self, names):
+    def __init__(self, names, forked):
         self.names = names
         self.label = f"partition ({', '.join(names)})"
-        from .partition_worker import serve
-
-        self.proc, self.conn = worker_process.start("cosim.partition_worker", PARTITION_MARK, forked=serve)
+        self.proc, self.conn = worker_process.start("cosim.partition_worker", PARTITION_MARK, forked=forked)
         self.dead = None
         self.values = None  # the rows of its last result
         self.stats = {}
@@ -131,7 +130,7 @@ class Partitioned:
         parts = self.partitioning.parts
         try:
             for names in parts[1:]:  # started first: they boot and initialize while this process does
-                remote = _Remote(names)
+                remote = _Remote(names, functools.partial(serve, make=self.make))
                 self.remotes.append(remote)
                 remote.send("open", *self._settings(names))
                 remote.send("initialize")
@@ -277,3 +276,57 @@ def _first(failures):
 
     timed = [e for e in failures if isinstance(e, (CosimError, Terminated))]
     return min(timed, key=when) if timed else failures[0]
+
+
+class _Partition:
+    """The partition's simulation and the calls the master sends (each a method of this class)."""
+
+    def __init__(self, make):
+        self.make = make
+        self.sim = None
+        self.states = {}
+
+    def open(self, system, run, algorithm):
+        self.sim = self.make(system, run=run, algorithm=algorithm)
+        return None
+
+    def initialize(self):
+        self.sim.initialize()
+        return self.sim.time
+
+    def advance_to(self, t):
+        return self.sim.advance_to(t)
+
+    def step(self):
+        return self.sim.step()
+
+    def get(self, path):
+        return self.sim.get(path)
+
+    def set(self, path, value):
+        self.sim.set(path, value)
+
+    def save_state(self):
+        key = len(self.states) + 1
+        self.states[key] = self.sim.save_state()
+        return key
+
+    def restore_state(self, key):
+        self.sim.restore_state(self.states[key])
+
+    def result(self):
+        res = self.sim.result()
+        return res.values, dict(res.stats)
+
+    def close(self):
+        if self.sim is not None:
+            self.sim.close()
+
+    def new_lines(self):
+        return []
+
+
+def serve(fd, master, make):
+    """A partition worker's loop (spawned: ``python -m cosim.partition_worker``; or forked):
+    the calls of :class:`_Partition` on a simulation made by ``make`` (:class:`cosim.Simulation`)."""
+    worker_process.serve(fd, master, _Partition(make))

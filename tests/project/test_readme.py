@@ -172,7 +172,7 @@ def test_the_command_check_finds_what_is_not_there():
     )
     assert "no command 'runn'" in check_command("cstr-cosim", ["runn", "case1"])
     assert "no option --fmii" in check_command("cstr-cosim", ["run", "--fmii", "3"])
-    assert "no option --workers" in check_command("python -m cosim", ["simulate", "--workers", "2"])
+    assert "no option --worker" in check_command("python -m cosim", ["simulate", "--worker", "2"])
     shown = commands(
         "    python -m cosim simulate SYSTEM [--stop-time T]\n"
         "                        [--output-file F.csv] # a comment\n\ntext `cstr-cosim list`\n"
