@@ -42,6 +42,8 @@ class PartitionedState:
     local: object
     keys: tuple
     owner: int
+    next_step: float = 0.0  # the variable-step mode: the step the master's control proposes next
+    steps: int = 0  # accepted steps so far
 
 
 class _Remote:
@@ -54,16 +56,30 @@ class _Remote:
         self.dead = None
         self.values = None  # the rows of its last result
         self.stats = {}
+        self.unanswered = 0  # calls sent whose answers are not read yet (posted ones: see answer)
 
     def send(self, method, *args):
         if self.dead is not None:
             raise self._ended(method, None)
         self.conn.send((method, args))
+        self.unanswered += 1
 
     def answer(self, method, time, interrupted=None):
-        """The answer to the last call sent: its value, or its exception raised here. Waiting,
-        a noted interrupt is forwarded (SIGINT) once; a worker that does not stop within
-        :data:`GRACE` seconds after it is killed."""
+        """The answer to the last call sent: its value, or its exception raised here (the first
+        failure of the calls posted before it, whose answers are read first). Waiting, a noted
+        interrupt is forwarded (SIGINT) once; a worker that does not stop within :data:`GRACE`
+        seconds after it is killed."""
+        failure, value = None, None
+        while self.unanswered:
+            self.unanswered -= 1
+            ok, value = self._receive(method, time, interrupted)
+            if not ok and failure is None:
+                failure = value
+        if failure is not None:
+            raise failure
+        return value
+
+    def _receive(self, method, time, interrupted):
         forwarded = None
         try:
             while not self.conn.poll(POLL):
@@ -74,10 +90,9 @@ class _Remote:
             ok, value, _ = self.conn.recv()
         except (EOFError, OSError):
             self.dead = worker_process.ended(self.proc)
+            self.unanswered = 0
             raise self._ended(method, time) from None
-        if not ok:
-            raise value
-        return value
+        return ok, value
 
     def interrupt(self):
         if self.dead is None:
@@ -117,6 +132,7 @@ class Partitioned:
         parts = partitioning.parts
         self.owner = {n: i for i, names in enumerate(parts) for n in names}
         self.columns = serial_columns(sim.resolved, sim.method)
+        self.here = _Partition(make)  # the partition in this process (``local``: its simulation)
         self.local = None
         self.remotes = []
         self.first = None  # the exception of a failed call, raised again by later ones
@@ -134,8 +150,8 @@ class Partitioned:
                 self.remotes.append(remote)
                 remote.send("open", *self._settings(names))
                 remote.send("initialize")
-            system, run, algorithm = self._settings(parts[0])
-            self.local = self.make(system, run=run, algorithm=algorithm)
+            self.here.open(*self._settings(parts[0]))
+            self.local = self.here.sim
             for remote in self.remotes:
                 remote.answer("open", None)
         except BaseException:
@@ -145,31 +161,43 @@ class Partitioned:
 
     def together(self, method, time, *args, progress=None, sent=False):
         """``method(*args)`` on every partition at once (this one's with ``progress``; ``sent``:
-        the workers have it already); the workers' answers; the first failure (see the module's
-        docstring) raised."""
+        the workers have it already): the values of all, this one's first; the first failure
+        (see the module's docstring) raised."""
         if self.first is not None:
             raise self.first
         for remote in self.remotes if not sent else ():
             remote.send(method, *args)
-        failures = []
+        failures, values = [], [None]
         with DeferredInterrupt() as interrupted:
             try:
-                value = getattr(self.local, method)(*args, **({"progress": progress} if progress else {}))
+                values[0] = getattr(self.here, method)(*args, **({"progress": progress} if progress else {}))
             except BaseException as exc:
                 failures.append(exc)
-                value = None
                 if isinstance(exc, KeyboardInterrupt):
                     for remote in self.remotes:
                         remote.interrupt()
             for remote in self.remotes:
                 try:
-                    remote.answer(method, time, interrupted)
+                    values.append(remote.answer(method, time, interrupted))
                 except BaseException as exc:  # noqa: BLE001 - the first of them is raised
                     failures.append(exc)
         if failures:
             self.first = _first(failures)
             raise self.first
-        return value
+        return values
+
+    def post(self, method, *args):
+        """``method(*args)`` on every partition, the workers' answers read with the next call's
+        (a step's bookkeeping costs no round trip)."""
+        if self.first is not None:
+            raise self.first
+        for remote in self.remotes:
+            remote.send(method, *args)
+        try:
+            getattr(self.here, method)(*args)
+        except BaseException as exc:
+            self.first = exc
+            raise
 
     def call(self, component, method, *args):
         """``method(*args)`` on the partition of ``component`` only."""
@@ -180,12 +208,12 @@ class Partitioned:
         remote.send(method, *args)
         return remote.answer(method, self.sim.time)
 
-    def save_state(self):
+    def save_state(self, next_step, steps):
         for remote in self.remotes:
             remote.send("save_state")
         local = self.local.save_state()
         keys = tuple(remote.answer("save_state", self.sim.time) for remote in self.remotes)
-        return PartitionedState(self.local.time, local, keys, id(self.sim))
+        return PartitionedState(self.local.time, local, keys, id(self.sim), next_step, steps)
 
     def restore_state(self, state):
         if not isinstance(state, PartitionedState) or state.owner != id(self.sim):
@@ -236,7 +264,7 @@ class Partitioned:
         stats = dict(self.local.result().stats) if self.local is not None and self.local.recorder is not None else {}
         for remote in self.remotes:
             for key, value in remote.stats.items():
-                if key in ("do_step_calls", "events", "early_returns", "loop_solves", "loop_sweeps", "rejected"):
+                if key in ("do_step_calls", "events", "early_returns", "loop_solves", "loop_sweeps"):
                     stats[key] = stats.get(key, 0) + value
                 elif key == "loop_sweeps_max":
                     stats[key] = max(stats.get(key, 0), value)
@@ -285,6 +313,7 @@ class _Partition:
         self.make = make
         self.sim = None
         self.states = {}
+        self.pending = None  # the trial of the variable-step mode, until it is settled
 
     def open(self, system, run, algorithm):
         self.sim = self.make(system, run=run, algorithm=algorithm)
@@ -294,8 +323,8 @@ class _Partition:
         self.sim.initialize()
         return self.sim.time
 
-    def advance_to(self, t):
-        return self.sim.advance_to(t)
+    def advance_to(self, t, progress=None):
+        return self.sim.advance_to(t, progress)
 
     def step(self):
         return self.sim.step()
@@ -317,6 +346,31 @@ class _Partition:
     def result(self):
         res = self.sim.result()
         return res.values, dict(res.stats)
+
+    # the variable-step mode: the master takes the error over every partition's values
+    def trial(self, t, H, at_floor):
+        """Step doubling's trial (:meth:`cosim.Simulation._trial`): the names of the observed
+        values, the values after two steps H/2 (None: an FMU discarded) and after one step H."""
+        sim = self.sim
+        sim._flush()
+        insts = list(sim.instances.values())
+        states, group, small, big = sim._trial(insts, t, H, at_floor)
+        self.pending = (insts, states, group, t)
+        return sim._observed_names(), small, big
+
+    def settle(self, accepted, t_new, kept):
+        """The trial settled as the master judged it: rolled back, or accepted at ``t_new`` (its
+        row recorded when ``kept``)."""
+        sim = self.sim
+        insts, states, group, t = self.pending
+        self.pending = None
+        sim._settle(insts, states, group, t, accepted)
+        if accepted:
+            sim.time = t_new
+            sim.stats["steps"] += 1
+            sim._kept_now = kept
+            if kept:
+                sim.recorder.add_from_scratch(t_new)
 
     def close(self):
         if self.sim is not None:

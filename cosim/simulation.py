@@ -191,13 +191,7 @@ class Simulation:
         self._workers_note = ""
         if run.workers == 1:
             return None
-        if self.variable_step:
-            raise SystemDescriptionError(
-                "workers",
-                f"{run.workers}: the variable-step mode controls one step for every component, in one process",
-                "workers=1",
-            )
-        early = bool(_early_returners(self.resolved, run, run.early_return))
+        early = bool(_early_returners(self.resolved, run, run.early_return and not self.variable_step))
         split = partition(self.resolved, run.workers, early)
         self._workers_note = split.reason
         return Partitioned(self, split, Simulation) if len(split.parts) > 1 else None
@@ -251,6 +245,7 @@ class Simulation:
             if self._parallel is not None:
                 self._parallel.initialize()
                 self.recorder = self._parallel
+                self._H = min(max(self.step_size, self.min_step), self.max_step) if self.variable_step else 0.0
             else:
                 self._initialize_here(t0)
         except BaseException:
@@ -415,7 +410,7 @@ class Simulation:
         self._running("step")
         if self.time >= self.stop_time:
             raise SystemDescriptionError("step", f"the simulation is at its stop time {self.stop_time!r}")
-        if self._parallel is not None:
+        if self._parallel is not None and not self.variable_step:
             return self._together("step")
         if self.variable_step:
             return self._advance_variable(None, None, one=True)
@@ -440,7 +435,7 @@ class Simulation:
                 "a finite number, not a bool",
             )
         t = float(t)
-        if self._parallel is not None:
+        if self._parallel is not None and not self.variable_step:
             self._grid_index(t)  # (checked here: the partitions' is the same grid)
             return self._together("advance_to", t, progress=progress)
         progress = _with_steps(progress)
@@ -511,7 +506,7 @@ class Simulation:
         """A step or an advance of every partition at once (``workers`` > 1)."""
         started = _time.perf_counter()
         try:
-            self.time = self._parallel.together(method, self.time, *args, progress=progress)
+            self.time = self._parallel.together(method, self.time, *args, progress=progress)[0]
         except BaseException as exc:
             self.time = self._parallel.time
             self._failed(exc)
@@ -658,7 +653,9 @@ class Simulation:
                 # a step shortened to land on a point does not shrink the next one
                 self._H = max(proposal, self._H) if landing and err <= 1.0 else proposal
                 self._kept_now = self.output_interval is None or t_new == out or t_new == self.stop_time
-                if self._kept_now:
+                if self._parallel is not None:
+                    self._parallel.post("settle", True, t_new, self._kept_now)
+                elif self._kept_now:
                     self.recorder.add_from_scratch(t_new)
                 self._count_pinned(at_floor and err > 1.0, err, worst, small, big, H, t_new)
                 return
@@ -676,40 +673,88 @@ class Simulation:
 
     def _double_step(self, insts, t, H, at_floor):
         """One step H and two steps H/2 from t: ``(accepted, err, worst, small, big)``; a
-        rejected step is rolled back to t (the FMU states taken at t are freed either way)."""
-        exchange, stats = self.exchange, self.stats
+        rejected step is rolled back to t (the FMU states taken at t are freed either way).
+        On several workers the partitions make the trial and the error is taken here over all
+        of their values (:meth:`_double_step_together`)."""
+        if self._parallel is not None:
+            return self._double_step_together(t, H, at_floor)
+        states, group, small, big = self._trial(insts, t, H, at_floor)
+        accepted, err, worst = self._judge(small, big, H, at_floor)
+        self._settle(insts, states, group, t, accepted)
+        return accepted, err, worst, small, big
+
+    def _double_step_together(self, t, H, at_floor):
+        """:meth:`_double_step` on several workers: every partition's trial, the error over all of
+        their values in the serial run's order (so the same error, the same worst value), the
+        trial settled in every partition (posted: its answer comes with the next call's)."""
+        trials = self._parallel.together("trial", t, t, H, at_floor)
+        small, big, discarded = {}, {}, False
+        for names, s, b in trials:
+            discarded = discarded or s is None
+            if s is not None:
+                small.update(zip(names, s))
+                big.update(zip(names, b))
+        self._observed = [c for c in self._parallel.columns if c in small]
+        small_l = None if discarded else [small[c] for c in self._observed]
+        big_l = [big[c] for c in self._observed] if not discarded else None
+        accepted, err, worst = self._judge(small_l, big_l, H, at_floor)
+        if not accepted:
+            self._parallel.post("settle", False, t, False)
+        return accepted, err, worst, small_l, big_l
+
+    def _trial(self, insts, t, H, at_floor):
+        """Step doubling's trial from t: ``(states, group, small, big)``, the FMU states (and the
+        ME group's snapshot) taken at t, the values after two steps H/2 and after one step H
+        (``small`` None when an FMU discarded a step); the states are freed on a failure."""
+        exchange = self.exchange
         small = big = None
         states = [inst.get_state(t) for inst in insts]
         group = self._me_group.snapshot() if self._me_group is not None else None
         try:
-            try:
-                self._advance(insts, t, H, at_floor)
-                exchange(t + H)
-                big = self._observe(t + H)
-                self._set_states(insts, states, group, t)
-                exchange(t)
-                self._advance(insts, t, H / 2, at_floor)
-                exchange(t + H / 2)
-                self._advance(insts, t + H / 2, H / 2, at_floor)
-                exchange(t + H)
-                small = self._observe(t + H)
-            except _Discarded:
-                stats["discarded"] = stats.get("discarded", 0) + 1
-                err, worst = math.inf, 0
-            else:
-                err, worst = _step_error(small, big, self.atol, self.rtol, H / (self.stop_time - self.start_time))
-            # at the smallest step (or a step stretched from it to land on a point) any
-            # finite error is accepted
-            accepted = err <= 1.0 or (at_floor and math.isfinite(err))
+            self._advance(insts, t, H, at_floor)
+            exchange(t + H)
+            big = self._observe(t + H)
+            self._set_states(insts, states, group, t)
+            exchange(t)
+            self._advance(insts, t, H / 2, at_floor)
+            exchange(t + H / 2)
+            self._advance(insts, t + H / 2, H / 2, at_floor)
+            exchange(t + H)
+            small = self._observe(t + H)
+        except _Discarded:
+            small = None
+        except BaseException:
+            self._free_states(insts, states, t)
+            raise
+        return states, group, small, big
+
+    def _judge(self, small, big, H, at_floor):
+        """``(accepted, err, worst)`` of a trial; at the smallest step (or a step stretched from it
+        to land on a point) any finite error is accepted."""
+        if small is None:
+            self.stats["discarded"] = self.stats.get("discarded", 0) + 1
+            err, worst = math.inf, 0
+        else:
+            err, worst = _step_error(small, big, self.atol, self.rtol, H / (self.stop_time - self.start_time))
+        accepted = err <= 1.0 or (at_floor and math.isfinite(err))
+        if not accepted:
+            self.stats["rejected"] += 1
+        return accepted, err, worst
+
+    def _settle(self, insts, states, group, t, accepted):
+        """After a trial: a rejected step rolled back to t; the states taken at t freed."""
+        try:
             if not accepted:
-                stats["rejected"] += 1
                 self._set_states(insts, states, group, t)
-                exchange(t)
+                self.exchange(t)
         finally:
-            for inst, st in zip(insts, states):
-                with contextlib.suppress(Exception):
-                    inst.free_state(st, t)
-        return accepted, err, worst, small, big
+            self._free_states(insts, states, t)
+
+    @staticmethod
+    def _free_states(insts, states, t):
+        for inst, st in zip(insts, states):
+            with contextlib.suppress(Exception):
+                inst.free_state(st, t)
 
     def _set_states(self, insts, states, group, t):
         """Every instance back to its FMU state taken at ``t`` (and the ME group's snapshot)."""
@@ -769,6 +814,8 @@ class Simulation:
 
     def _observed_names(self):
         """The names of the values of :meth:`_observe`, in its order."""
+        if self._parallel is not None:
+            return self._observed  # (of the last trial on the workers)
         ex, rows = self.exchange, self.recorder
         return [c for c, typ in zip(ex.columns, ex.types) if typ != "String" and typ not in BIT_TYPES] + [
             rows.columns[col] for inst, var, col in rows.extra if var.type != "String"
@@ -822,7 +869,7 @@ class Simulation:
         (fmi2GetFMUstate) and the master's. Refused by name when an FMU cannot."""
         self._running("save_state")
         if self._parallel is not None:
-            return self._parallel.save_state()
+            return self._parallel.save_state(getattr(self, "_H", 0.0), self.stats["steps"])
         for name, rc in self.resolved.components.items():
             if not _interface(rc).canGetAndSetFMUstate:
                 raise SystemDescriptionError(
@@ -869,7 +916,7 @@ class Simulation:
         if self._parallel is not None:
             self._running("restore_state")
             self._parallel.restore_state(state)
-            self.time = self._parallel.time
+            self.time, self._H, self.stats["steps"] = self._parallel.time, state.next_step, state.steps
             return
         if not isinstance(state, SimulationState) or state.owner != id(self):
             raise SystemDescriptionError("restore_state", "takes a state saved by this simulation")

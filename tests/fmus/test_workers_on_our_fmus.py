@@ -33,3 +33,13 @@ def test_two_cstr_loops_on_two_workers_are_the_serial_run(fmus, fmus3, version, 
     assert res.stats["workers"] == 2 and res.status == "complete"
     assert res.values.dtype == serial.values.dtype and res.values.tobytes() == serial.values.tobytes()
     assert res["reactor1.w2"][-1] == pytest.approx(1.1, abs=0.05)  # the loop nears its set point
+
+
+def test_the_variable_step_mode_on_two_workers_rejects_and_accepts_as_serially(fmus):
+    system, params = loops(fmus, 2)
+    kw = dict(parameters=params, variable_step=True, rtol=1e-3, atol=1e-3, stop_time=2.0)
+    serial = cosim.simulate(system, **kw)
+    res = cosim.simulate(system, workers=2, **kw)
+    assert serial.stats["rejected"] > 0  # (the error control at work: the same rejections)
+    assert (res.stats["steps"], res.stats["rejected"]) == (serial.stats["steps"], serial.stats["rejected"])
+    assert res.values.tobytes() == serial.values.tobytes()

@@ -112,6 +112,30 @@ def test_the_stepping_api_with_workers_set_get_and_saved_states():
     same(run(2), run(1))
 
 
+@pytest.mark.parametrize("method", ["gauss-seidel", "jacobi"])
+def test_the_variable_step_mode_on_workers_takes_the_serial_steps(method):
+    system = groups(3, stop_time=10.0)
+    kw = dict(variable_step=True, rtol=1e-4, atol=1e-6, output_interval=0.5, method=method, record=["v2.x1"])
+    serial = cosim.simulate(system, **kw)
+    res = cosim.simulate(system, workers=2, **kw)
+    same(res, serial)
+    assert res.stats["steps"] == serial.stats["steps"] and res.stats["workers"] == 2
+
+    def stepped(workers):
+        with cosim.Simulation(system, workers=workers, variable_step=True, rtol=1e-4, atol=1e-6) as sim:
+            sim.initialize()
+            sim.advance_to(3.0)
+            saved = sim.save_state()
+            sim.advance_to(6.0)
+            sim.restore_state(saved)
+            assert sim.time == 3.0
+            sim.step()
+            sim.advance_to(10.0)
+            return sim.result()
+
+    same(stepped(2), stepped(1))
+
+
 def test_a_termination_in_one_partition_ends_the_run_as_serially(stair_fmu):
     comps = [Component("stair", stair_fmu, {"t_end": 0.5}), Component("v", REF2 / "VanDerPol.fmu")]
     system = System(comps, [], stop_time=2.0, step_size=0.1)
@@ -153,8 +177,6 @@ def test_a_worker_that_dies_is_named_and_the_master_goes_on(crash_fmu):
 def test_what_cannot_be_split_is_said_or_refused(early_step_fmu):
     one = cosim.simulate(groups(1), workers=2)
     assert one.status == "complete" and "2 workers asked, 1 used: the system has 1 connected group " in one.message
-    with pytest.raises(cosim.SystemDescriptionError, match="workers: 2: the variable-step mode controls one step"):
-        cosim.simulate(groups(2), workers=2, variable_step=True)
     early = System(
         [Component("e", early_step_fmu), Component("v", REF3 / "VanDerPol.fmu")], [], stop_time=1.0, step_size=0.1
     )
