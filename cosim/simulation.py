@@ -197,6 +197,12 @@ class Simulation:
         return Partitioned(self, split, Simulation) if len(split.parts) > 1 else None
 
     @property
+    def workers(self) -> int:
+        """The processes this run steps on: ``workers`` as asked, or fewer when the system has
+        fewer connected groups (why: the result's message)."""
+        return len(self._parallel.partitioning.parts) if self._parallel is not None else 1
+
+    @property
     def settings(self) -> dict[str, Any]:
         """The settings as run, as the result's ``settings`` dict (a new one each time)."""
         out = {

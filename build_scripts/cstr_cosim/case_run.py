@@ -2,6 +2,7 @@
 claims, and its references (continuous and sampled-data, on the same output times) - what
 ``cstr-cosim run``, the studies and the benchmark share."""
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,16 @@ from cosim.errors import Status
 
 from .cases import MODEL_EXCHANGE
 from .metrics import trace_metrics
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Where a run's FMUs run (``cosim.RunSettings``' isolation and workers): ``isolation``
+    "process" runs each FMU in a process of its own (a crash fails the run, not its caller);
+    ``workers`` processes step the run's connected groups at the same time."""
+
+    isolation: str | None = None
+    workers: int = 1
 
 
 def require_complete(res, output_file=None):
@@ -47,18 +58,19 @@ def case_system(case, fmus):
     )
 
 
-def simulate_run(case, fmus, plant=None, controller=None, *, output_file=None, progress=None, isolation=None):
+def simulate_run(case, fmus, plant=None, controller=None, *, output_file=None, progress=None, placement=Placement()):
     """The co-simulation of one run of ``case`` (``plant``/``controller``: one of its variants;
     default the case's own) on ``fmus`` (role -> path) with the case's experiment, complete or
-    raised: what ``cstr-cosim run``, the studies and the benchmark co-simulate; ``isolation``:
-    "process" runs each FMU in a process of its own (a crash fails the run, not its caller)."""
+    raised: what ``cstr-cosim run``, the studies and the benchmark co-simulate; ``placement``:
+    where its FMUs run (:class:`Placement`)."""
     plant = case.plant if plant is None else plant
     controller = case.controller if controller is None else controller
     exp = case.experiment
     run = cosim.RunSettings(
         parameters=case.fmu_parameters(plant, controller),
         output_interval=exp.get("output_interval"),
-        isolation=isolation,
+        isolation=placement.isolation,
+        workers=placement.workers,
     )
     res = cosim.simulate(
         case_system(case, fmus),

@@ -29,6 +29,18 @@ def _non_negative_int(text):
     return value
 
 
+def _positive_int(text):
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is below 1 (valid: N >= 1 processes)")
+    return value
+
+
 def _positive_seconds(text):
     import argparse
 
@@ -146,10 +158,10 @@ def cmd_sweep(args):
     # failures come back as rows; --verbose: distributed's warnings too
     logging.getLogger("distributed").setLevel(logging.WARNING if args.verbose else logging.CRITICAL)
     study = load_study(args.study)  # every setting is checked before any run
-    study.isolation = "process" if args.isolate else None
     security = _sweep_security(args)
     fmu_dir, _ = ensure_built_for(args.artifacts, study.cases, log=_log(args))
     fmu_dir = fmu_dir.resolve()
+    _sweep_placement(args, study, fmu_dir)
     progress = _progress(args, study.name, "runs")
     serial = _sweep_serially(args, study)
     out = args.artifacts / "studies" / study.name
@@ -171,6 +183,36 @@ def _sweep_security(args):
             "cluster makes its own temporary credentials)"
         )
     return None
+
+
+def _sweep_placement(args, study, fmu_dir):
+    """Where every run's FMUs run (``--isolate``, ``--run-workers``); with run workers, the Dask
+    workers beside them: their product within the cores unless ``--workers`` asks for more
+    (issue 30 item 5), the choice said once."""
+    from cstr_cosim.case_run import Placement
+
+    study.placement = Placement("process" if args.isolate else None, args.run_workers)
+    if args.run_workers == 1:
+        return
+    from cstr_cosim.study_executors import dask_workers, run_workers_used
+
+    used = run_workers_used(study, fmu_dir, args.run_workers)
+    cores = os.cpu_count() or 1
+    if args.scheduler:
+        where = f"each run on {_count(used, 'process')} of a worker of {args.scheduler}"
+    else:
+        args.workers, over = dask_workers(cores, used, args.workers)
+        dask = _count(args.workers, "Dask worker") if args.workers else "no Dask worker (serially here)"
+        over = ", over the cores as asked" if over else ""
+        where = f"{dask} x {_count(used, 'run worker')} on {cores} cores{over}"
+    if used < args.run_workers:
+        where += f" (--run-workers {args.run_workers}: a run of this study is {_count(used, 'connected group')})"
+    if not args.quiet:
+        print(f"sweep {study.name}: {where}")
+
+
+def _count(n, thing):
+    return f"{n} {thing}{'' if n == 1 else ('es' if thing.endswith('s') else 's')}"
 
 
 def _sweep_serially(args, study):
@@ -301,6 +343,7 @@ def cmd_all(args):
             tls_key=None,
             no_resume=False,
             isolate=False,
+            run_workers=1,
         )
         status = max(status, cmd_sweep(sweep))
     run = argparse.Namespace(**vars(args), cases=[], fmi=2)
@@ -502,6 +545,14 @@ def _sweep_command(command):
         action="store_true",
         help="every run's FMUs each in a process of its own: an FMU that crashes fails its run "
         "(a row with the error), not the worker (default: in the worker's process)",
+    )
+    p.add_argument(
+        "--run-workers",
+        type=_positive_int,
+        default=1,
+        metavar="N",
+        help="processes that step each run's connected groups at the same time (cosim's workers=N; "
+        "default 1); the Dask workers are then as many as fit the cores beside them, unless --workers says",
     )
     _cluster_options(p)
     p.add_argument(

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 
+from .case_run import Placement
 from .cases import CaseError, SCHEMA, check_value, load_case, read_toml, shipped, validate_case
 
 TABLES = ("experiment", "plant", "controller", "reference", "sensor")
@@ -74,7 +75,7 @@ class Study:
     continuous_reference: bool = False
     overrides: dict = field(default_factory=dict)
     cases: list = field(default_factory=list)  # the validated case of every run, in run order
-    isolation: str | None = None  # "process": every run's FMUs isolated (cstr-cosim sweep --isolate)
+    placement: Placement = Placement()  # where every run's FMUs run (sweep --isolate, --run-workers)
 
 
 def list_studies():

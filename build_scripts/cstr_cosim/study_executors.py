@@ -28,6 +28,34 @@ def cluster_pays_off(study, cores):
     return parallel < serial, why
 
 
+def dask_workers(cores, used, asked):
+    """``(workers, over)``: the Dask workers beside runs that each step on ``used`` processes -
+    as many as fit the ``cores`` (at least one), or ``asked`` when given - and whether the
+    processes then outnumber the cores."""
+    workers = max(1, cores // used) if asked is None else asked
+    return workers, max(1, workers) * used > cores
+
+
+def run_workers_used(study, fmu_dir, asked):
+    """The processes a run of ``study`` steps on with ``workers=asked``: the most of any of its
+    runs' systems (a closed CSTR loop is one connected group: 1)."""
+    import cosim
+
+    from .case_run import case_system
+    from .fmu_sets import case_fmus
+
+    used, seen = 1, set()
+    for case in study.cases:
+        fmus = case_fmus(case, fmu_dir)
+        key = (tuple(sorted(fmus.items())), case.experiment["method"])
+        if key in seen:
+            continue
+        seen.add(key)
+        with cosim.Simulation(case_system(case, fmus), workers=asked) as sim:
+            used = max(used, sim.workers)
+    return used
+
+
 def run_serial(study, fmu_dir, progress=None, on_row=None, skip=frozenset()):
     """Every run in this process (but those whose index is in ``skip``), in order;
     ``on_row(row)`` is called as each finishes."""

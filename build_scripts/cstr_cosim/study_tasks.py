@@ -13,7 +13,7 @@ from cosim.errors import CosimError, ProcessEnded, Status
 from cosim import files as cosim_files
 from cstr_sfl import ParameterError
 
-from .case_run import reference_dict, run_metrics, run_trace, simulate_run
+from .case_run import Placement, reference_dict, run_metrics, run_trace, simulate_run
 from .cases import CaseError
 from .fmu_sets import case_fmus
 from .metrics import max_abs_errors
@@ -46,7 +46,7 @@ class Task:
     case: object  # the Case with the study's overrides and the values applied
     fmus: dict  # {role: FmuFile}
     continuous: bool = False
-    isolation: str | None = None  # "process": the run's FMUs each in a process of its own
+    placement: Placement = Placement()  # where the run's FMUs run (isolated, on workers)
 
 
 def prepare(study, fmu_dir):
@@ -68,7 +68,7 @@ def prepare(study, fmu_dir):
                 digests[path] = hashlib.sha256(path.read_bytes()).hexdigest()
                 files[digests[path]] = path
             refs[role] = FmuFile(path.name, digests[path])
-        out.append(Task(i, dict(run), case, refs, study.continuous_reference, study.isolation))
+        out.append(Task(i, dict(run), case, refs, study.continuous_reference, study.placement))
     return out, files
 
 
@@ -129,7 +129,7 @@ def run_task(task, blobs):
     except Exception as exc:
         return _failed(row, RowStatus.INFRA, f"FMU not available on this worker: {_reason(exc)}")
     try:
-        res = simulate_run(case, fmus, isolation=task.isolation)
+        res = simulate_run(case, fmus, placement=task.placement)
         m, w2d = run_metrics(case, res)
         t = res["time"]
         ref = case.reference_trajectory()

@@ -1,5 +1,6 @@
 """Studies as data, run serially and on dask.distributed with identical tables (issue 6)."""
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -187,7 +188,55 @@ def test_isolated_rows_are_the_rows(small_study, fmu_dir, serial_rows):
     """cstr-cosim sweep --isolate: every run's FMUs each in a process of their own, the same table."""
     import copy
 
+    from cstr_cosim.case_run import Placement
+
     study = copy.copy(small_study)
-    study.isolation = "process"
+    study.placement = Placement(isolation="process")
     rows = run_serial(study, fmu_dir)
     assert rows == serial_rows
+
+
+def test_a_sweeps_dask_workers_leave_room_for_the_run_workers():
+    """Issue 30 item 5: Dask workers x run workers within the cores unless --workers asks."""
+    from cstr_cosim.study_executors import dask_workers
+
+    assert dask_workers(2, 2, None) == (1, False)
+    assert dask_workers(8, 3, None) == (2, False)
+    assert dask_workers(2, 1, None) == (2, False)
+    assert dask_workers(2, 2, 2) == (2, True)  # asked: so many, said to be over the cores
+    assert dask_workers(4, 2, 0) == (0, False)  # serially here: one run at a time
+
+
+@pytest.mark.slow
+def test_run_workers_of_a_sweep_are_applied_and_the_choice_said_once(small_study, fmu_dir, serial_rows, tmp_path):
+    import copy
+
+    from cstr_cosim.case_run import Placement
+    from cstr_cosim.study_executors import run_workers_used
+
+    assert run_workers_used(small_study, fmu_dir, 2) == 1  # a closed CSTR loop is one connected group
+    study = copy.copy(small_study)
+    study.placement = Placement(workers=2)
+    assert run_serial(study, fmu_dir) == serial_rows
+    proc = subprocess.run(
+        [sys.executable, "-m", "cstr_cosim", "--artifacts", str(tmp_path), "sweep", str(small_study.path)]
+        + ["--workers", "0", "--run-workers", "2"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stderr
+    said = [line for line in proc.stdout.splitlines() if "run worker" in line]
+    assert said == [
+        "sweep small: no Dask worker (serially here) x 1 run worker on "
+        f"{os.cpu_count()} cores (--run-workers 2: a run of this study is 1 connected group)"
+    ]
+    bad = subprocess.run(
+        [sys.executable, "-m", "cstr_cosim", "sweep", str(small_study.path), "--run-workers", "0"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
+    assert bad.returncode == 2 and "--run-workers" in bad.stderr and "Traceback" not in bad.stderr
