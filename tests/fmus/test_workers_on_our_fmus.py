@@ -28,8 +28,8 @@ def loops(fmus, n):
 @pytest.mark.parametrize("method", ["gauss-seidel", "jacobi"])
 def test_two_cstr_loops_on_two_workers_are_the_serial_run(fmus, fmus3, version, method):
     system, params = loops(fmus if version == 2 else fmus3, 2)
-    serial = cosim.simulate(system, parameters=params, method=method, early_return=False)
-    res = cosim.simulate(system, parameters=params, method=method, early_return=False, workers=2)
+    serial = cosim.simulate(system, parameters=params, method=method)
+    res = cosim.simulate(system, parameters=params, method=method, workers=2)
     assert res.stats["workers"] == 2 and res.status == "complete"
     assert res.values.dtype == serial.values.dtype and res.values.tobytes() == serial.values.tobytes()
     assert res["reactor1.w2"][-1] == pytest.approx(1.1, abs=0.05)  # the loop nears its set point

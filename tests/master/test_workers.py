@@ -255,3 +255,32 @@ def test_ctrl_c_and_sigterm_stop_every_partition_with_the_rows_so_far(tmp_path, 
     rows = (tmp_path / "out.incomplete.csv").read_text().splitlines()
     assert len(rows) > 10 and rows[0].startswith('"time"')
     assert not any(alive(p) for p in found)
+
+
+def test_model_exchange_components_run_together_in_one_partition():
+    comps = [
+        Component("m1", REF2 / "VanDerPol.fmu", implementation="ModelExchange"),
+        Component("m2", REF2 / "Dahlquist.fmu", implementation="ModelExchange"),  # (no connection: tied)
+        Component("v", REF2 / "VanDerPol.fmu"),
+        Component("f", REF2 / "Feedthrough.fmu"),
+    ]
+    system = System(comps, [Connection("v.x0", "f.Float64_continuous_input")], stop_time=2.0, step_size=0.01)
+    serial = cosim.simulate(system, record=["m1.x0", "m2.x"])
+    res = cosim.simulate(system, record=["m1.x0", "m2.x"], workers=3)
+    same(res, serial)
+    assert sorted(map(sorted, res.stats["partitions"])) == [["f", "v"], ["m1", "m2"]]
+    assert "3 workers asked, 2 used" in res.message
+
+
+def test_isolated_components_on_workers(crash_fmu):
+    comps = [
+        Component("v", REF2 / "VanDerPol.fmu", isolation="process"),
+        Component("step_segfault", crash_fmu, isolation="process"),
+    ]
+    system = System(comps, [], stop_time=1.0, step_size=0.1)
+    with pytest.raises(cosim.ProcessEnded) as exc:
+        cosim.simulate(system, workers=2)
+    e = exc.value  # the isolated FMU's own error, from inside a partition worker
+    assert (e.component, e.function, e.time) == ("step_segfault", "fmi2DoStep", 0.5)
+    assert e.result.status == "incomplete" and e.result["time"][-1] == pytest.approx(0.5)
+    assert partition_workers() == []
