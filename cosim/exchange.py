@@ -256,6 +256,8 @@ class Exchange:
         self.loop_stats = {"loop_solves": 0, "loop_sweeps": 0, "loop_sweeps_max": 0}
         self.strings = {}  # slot -> str, for String outputs
         self.ops = []
+        self.loop_nodes = {}  # id(LoopSolve op) -> its plan's nodes (whose slots it writes)
+        self.split = None  # a cosim.lockstep.Split: this process makes its own components' ops only
         for op in plan:
             if isinstance(op, schedule.Get):
                 self.ops.extend(self._get(op.component, op.outputs))
@@ -263,6 +265,7 @@ class Exchange:
                 self.ops.extend(self._set(op.component, op.inputs))
             elif isinstance(op, schedule.Loop):
                 self.ops.append(LoopSolve(self._loop(op)))
+                self.loop_nodes[id(self.ops[-1])] = list(op.nodes)
             else:
                 raise TypeError(f"unknown plan step {op!r}")  # by construction
         self.width = len(self.slots)
@@ -435,8 +438,48 @@ class Exchange:
     def __call__(self, t, row=None):
         """Run the exchange at time t on ``row`` (an address; default the scratch row)."""
         row = self.scratch_addr if row is None else row
+        if self.split is not None:
+            return self._split_call(t, row)
         for op in self.ops:
             op.run(row, t)
+
+    # -- one group over several processes (cosim.lockstep) --------------------------------
+    def attach(self, split):
+        """Make this process's ops only, the others' values from the board (``split``)."""
+        self.split = split
+        self.split_plan = [self._split_kind(i, op) for i, op in enumerate(self.ops)]
+
+    def _split_kind(self, i, op):
+        """``(kind, owner process, slot ranges)`` of op ``i``: "run" (this process's, or every
+        process's: the input table), "publish" (this process's, writing slots), "fetch" (another's,
+        writing slots), "skip" (another's, writing none)."""
+        split = self.split
+        if isinstance(op, InputValues):
+            return "run", split.me, ()
+        if isinstance(op, LoopSolve):
+            nodes = self.loop_nodes[id(op)]
+            comp, ranges = nodes[0][0], tuple((self.slots[n], 1) for n in nodes)
+        else:
+            inst = op.call.instance if isinstance(op, CopySet) else op.instance
+            comp = inst.name
+            ranges = () if op.sets is not None else ((op.offset // DOUBLE, op.n),)
+        owner = split.owner[comp]
+        if owner == split.me:
+            return ("publish" if ranges else "run"), owner, ranges
+        return ("fetch" if ranges else "skip"), owner, ranges
+
+    def _split_call(self, t, row, skip=None):
+        split = self.split
+        split.begin()
+        for i, (op, (kind, owner, ranges)) in enumerate(zip(self.ops, self.split_plan)):
+            if kind == "run":
+                if skip is None or op.sets is not skip:
+                    op.run(row, t)
+            elif kind == "publish":
+                op.run(row, t)
+                split.publish(i, row, ranges)
+            elif kind == "fetch":
+                split.fetch(i, row, owner, ranges)
 
     def add_inputs(self, apply):
         """The input table's ``apply(row, t)`` first in every exchange."""
@@ -448,6 +491,11 @@ class Exchange:
         has an algebraic loop or an input table (they set inputs of every instance)."""
         if any(isinstance(op, (LoopSolve, InputValues)) for op in self.ops):
             return False
+        if self.split is not None:  # every process makes this exchange with this one, as its last
+            self.split.board.last.value = self.split.epoch + 1
+            self._split_call(t, row, skip)
+            self.split.made_last = True  # (the others stop after it on their own: no abort)
+            return True
         for op in self.ops:
             if op.sets is not skip:
                 op.run(row, t)
@@ -474,7 +522,12 @@ def generate_fixed_loop(exchange, instances, check_finite=True, early=None):
     :class:`cosim.early_return.EarlyReturnStep`) the doSteps are its ``step(t, hk)``.
     """
     env = {}
-    body = _exchange_lines(exchange, env, check_finite)
+    lines = _exchange_lines if exchange.split is None else _split_lines
+    body = lines(exchange, env, check_finite)
+    last, stop = "", []  # a split run: another process's FMU may end the run at this exchange
+    if exchange.split is not None:
+        env.update(sp_last=exchange.split.last_now, sp_stop=exchange.split.stop_after_last)
+        last, stop = " or sp_last()", ["            sp_stop()"]
     if early is not None:
         env["early_step"] = early.step
         steps = ["            early_step(t, hk)"]
@@ -498,11 +551,12 @@ def generate_fixed_loop(exchange, instances, check_finite=True, early=None):
             "            t = t0 + j * h if j < n else t1",
             "            row = data + r * row_bytes",
             *body,
-            "            if j % every == 0 or j == n:",
+            f"            if j % every == 0 or j == n{last}:",
             "                if record_extra is not None: record_extra(r, t)",
             "                block[r * width] = t",
             "                r += 1",
             "                count[0] = r",
+            *stop,
             "            if flag[0]: raise KeyboardInterrupt('interrupted at t = %r' % t)",
             "            if tick and j % tick == 0: progress(t, t1, j)",
             "    finally:",
@@ -534,6 +588,26 @@ def _exchange_lines(exchange, env, check_finite):
             f"            x = {terms}",
             "            if x - x != 0.0: nonfinite(r, t)",
         ]
+    return body
+
+
+def _split_lines(exchange, env, check_finite):
+    """:func:`_exchange_lines` for an exchange split over processes (:meth:`Exchange.attach`):
+    this process's ops inline, each followed by its publication; the others' fetched."""
+    split = exchange.split
+    env.update(sp_begin=split.begin, sp_pub=split.publish, sp_fetch=split.fetch)
+    body = ["            sp_begin()"]
+    own = _exchange_lines(exchange, env, False)  # one line per op, in order
+    for i, (kind, owner, ranges) in enumerate(exchange.split_plan):
+        env[f"r{i}"] = ranges
+        if kind in ("run", "publish"):
+            body.append(own[i])
+        if kind == "publish":
+            body.append(f"            sp_pub({i}, row, r{i})")
+        elif kind == "fetch":
+            body.append(f"            sp_fetch({i}, row, {owner}, r{i})")
+    if check_finite:
+        body += _exchange_lines(exchange, {}, True)[len(exchange.ops) :]
     return body
 
 

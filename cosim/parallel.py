@@ -16,21 +16,26 @@ rows kept are those every partition has. A worker that dies (an FMU that crashes
 it - an FMU that may crash belongs in ``isolation="process"``.
 """
 
+import contextlib
 import functools
 import os
 import signal
-from dataclasses import dataclass
+import threading
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from . import worker_process
 from .errors import CosimError, ProcessEnded, Status, SystemDescriptionError, Terminated
 from .interrupts import DeferredInterrupt
+from .lockstep import Board, PeerStopped, Split
 from .partitions import serial_columns, sub_run, sub_system
+from .system import split_path
 
 PARTITION_MARK = "COSIM_PARTITION_WORKER"  # set in a partition worker's environment
 POLL = 0.05  # seconds between looks at a noted interrupt while the workers step
 GRACE = 10.0  # seconds a worker has to stop after the master forwarded an interrupt to it
+WATCH = 0.02  # seconds between looks at the workers' processes during a split run's call
 
 
 @dataclass(frozen=True)
@@ -49,34 +54,39 @@ class PartitionedState:
 class _Remote:
     """A partition in a worker process: the calls of :class:`cosim.Simulation` it answers."""
 
-    def __init__(self, names, forked):
+    def __init__(self, names, forked, keep=()):
         self.names = names
         self.label = f"partition ({', '.join(names)})"
-        self.proc, self.conn = worker_process.start("cosim.partition_worker", PARTITION_MARK, forked=forked)
+        self.proc, self.conn = worker_process.start("cosim.partition_worker", PARTITION_MARK, forked=forked, keep=keep)
         self.dead = None
         self.values = None  # the rows of its last result
         self.stats = {}
-        self.unanswered = 0  # calls sent whose answers are not read yet (posted ones: see answer)
+        self.posted = 0  # posted calls whose answers are not read yet (see answer)
 
-    def send(self, method, *args):
+    def send(self, method, *args, post=False):
+        """The call sent; with ``post`` its answer is read (and dropped, unless it is a failure)
+        before the next awaited one."""
         if self.dead is not None:
             raise self._ended(method, None)
         self.conn.send((method, args))
-        self.unanswered += 1
+        self.posted += post
 
     def answer(self, method, time, interrupted=None):
         """The answer to the last call sent: its value, or its exception raised here (the first
         failure of the calls posted before it, whose answers are read first). Waiting, a noted
         interrupt is forwarded (SIGINT) once; a worker that does not stop within :data:`GRACE`
         seconds after it is killed."""
-        failure, value = None, None
-        while self.unanswered:
-            self.unanswered -= 1
+        failure = None
+        while self.posted:
+            self.posted -= 1
             ok, value = self._receive(method, time, interrupted)
             if not ok and failure is None:
                 failure = value
+        ok, value = self._receive(method, time, interrupted)
         if failure is not None:
             raise failure
+        if not ok:
+            raise value
         return value
 
     def _receive(self, method, time, interrupted):
@@ -90,7 +100,7 @@ class _Remote:
             ok, value, _ = self.conn.recv()
         except (EOFError, OSError):
             self.dead = worker_process.ended(self.proc)
-            self.unanswered = 0
+            self.posted = 0
             raise self._ended(method, time) from None
         return ok, value
 
@@ -136,21 +146,32 @@ class Partitioned:
         self.local = None
         self.remotes = []
         self.first = None  # the exception of a failed call, raised again by later ones
+        self.board = None  # a split run's shared memory (cosim.lockstep.Board)
 
-    def _settings(self, names):
-        sim = self.sim
-        return sub_system(sim.system, names), sub_run(sim.run, sim, sim.resolved, names), sim.algorithm
+    def _settings(self, i):
+        """What partition ``i`` opens: its system, run and algorithm, and in a split run the
+        board's (processes, width, this one, owners, descriptor)."""
+        sim, names = self.sim, self.partitioning.parts[i]
+        if not self.partitioning.split:
+            return sub_system(sim.system, names), sub_run(sim.run, sim, sim.resolved, names), sim.algorithm, None
+        board = self.board
+        run = replace(sim.run, workers=1, start_time=sim.start_time, stop_time=sim.stop_time, step_size=sim.step_size)
+        return sim.system, run, sim.algorithm, (board.processes, board.width, i, self.owner, board.fd)
 
     # -- the calls ----------------------------------------------------------------------
     def initialize(self):
         parts = self.partitioning.parts
         try:
-            for names in parts[1:]:  # started first: they boot and initialize while this process does
-                remote = _Remote(names, functools.partial(serve, make=self.make))
+            if self.partitioning.split:
+                width = len({(a.component, a.name) for a, _ in self.sim.resolved.connections})
+                self.board = Board(len(parts), width)
+            keep = (self.board.fd,) if self.board is not None else ()
+            for i, names in enumerate(parts[1:], 1):  # started first: they boot and initialize while this process does
+                remote = _Remote(names, functools.partial(serve, make=self.make), keep)
                 self.remotes.append(remote)
-                remote.send("open", *self._settings(names))
+                remote.send("open", *self._settings(i))
                 remote.send("initialize")
-            self.here.open(*self._settings(parts[0]))
+            self.here.open(*self._settings(0))
             self.local = self.here.sim
             for remote in self.remotes:
                 remote.answer("open", None)
@@ -168,10 +189,11 @@ class Partitioned:
         for remote in self.remotes if not sent else ():
             remote.send(method, *args)
         failures, values = [], [None]
-        with DeferredInterrupt() as interrupted:
+        with DeferredInterrupt() as interrupted, self._watched():
             try:
                 values[0] = getattr(self.here, method)(*args, **({"progress": progress} if progress else {}))
             except BaseException as exc:
+                self.here.failed(exc)
                 failures.append(exc)
                 if isinstance(exc, KeyboardInterrupt):
                     for remote in self.remotes:
@@ -186,22 +208,49 @@ class Partitioned:
             raise self.first
         return values
 
+    @contextlib.contextmanager
+    def _watched(self):
+        """In a split run: a thread that raises the board's abort flag when a worker dies (this
+        process may be waiting for its values; a dead process cannot raise the flag itself)."""
+        if self.board is None or not self.remotes:
+            yield
+            return
+        done = threading.Event()
+
+        def watch():
+            while not done.wait(WATCH):
+                if any(r.proc.poll() is not None for r in self.remotes):
+                    self.board.abort()
+                    return
+
+        watcher = threading.Thread(target=watch, name="cosim-partition-watch", daemon=True)
+        watcher.start()
+        try:
+            yield
+        finally:
+            done.set()
+            watcher.join()
+
     def post(self, method, *args):
         """``method(*args)`` on every partition, the workers' answers read with the next call's
         (a step's bookkeeping costs no round trip)."""
         if self.first is not None:
             raise self.first
         for remote in self.remotes:
-            remote.send(method, *args)
+            remote.send(method, *args, post=True)
         try:
             getattr(self.here, method)(*args)
         except BaseException as exc:
+            self.here.failed(exc)
             self.first = exc
             raise
 
     def call(self, component, method, *args):
-        """``method(*args)`` on the partition of ``component`` only."""
+        """``method(*args)`` on the partition of ``component`` (a split run: on every partition,
+        as every one runs the whole control: the owner's value)."""
         i = self.owner[component]
+        if self.partitioning.split:
+            return self.together(method, self.sim.time, *args)[i]
         if i == 0:
             return getattr(self.local, method)(*args)
         remote = self.remotes[i - 1]
@@ -231,6 +280,8 @@ class Partitioned:
     # -- the rows -----------------------------------------------------------------------
     def fetch(self):
         """The workers' rows and counts as they are now (a dead one's: those fetched before)."""
+        if self.partitioning.split and self.first is None:
+            self.together("flush", self.sim.time)  # (a set value's exchange: made by every process)
         for remote in self.remotes:
             if remote.dead is None:
                 try:
@@ -248,10 +299,11 @@ class Partitioned:
             n = 0
         else:
             n = _common_rows(parts)
-        by_name = {}
-        for p in parts:
+        by_name, comps = {}, list(self.sim.resolved.components)
+        for i, p in enumerate(parts):  # a column from the partition of its component (split: all have it)
             for name in p.dtype.names[1:]:
-                by_name[name] = p
+                if name not in by_name or self.owner.get(split_path(name, "column", comps)[0]) == i:
+                    by_name[name] = p
         names = [c for c in self.columns if c in by_name]
         out = np.empty(n, dtype=[("time", np.float64)] + [(c, by_name[c].dtype[c]) for c in names])
         out["time"] = parts[0]["time"][:n] if parts else []
@@ -262,9 +314,11 @@ class Partitioned:
     def stats(self):
         """The partitions' counts added up (steps: the grid's, once)."""
         stats = dict(self.local.result().stats) if self.local is not None and self.local.recorder is not None else {}
+        summed = ("events", "early_returns", "loop_solves", "loop_sweeps")
+        summed += () if self.partitioning.split else ("do_step_calls",)  # (split: this one counts all)
         for remote in self.remotes:
             for key, value in remote.stats.items():
-                if key in ("do_step_calls", "events", "early_returns", "loop_solves", "loop_sweeps"):
+                if key in summed:
                     stats[key] = stats.get(key, 0) + value
                 elif key == "loop_sweeps_max":
                     stats[key] = max(stats.get(key, 0), value)
@@ -279,6 +333,9 @@ class Partitioned:
         finally:
             for remote in self.remotes:
                 remote.close()
+            for board in (self.board, self.here.board):
+                if board is not None:
+                    board.close()
 
 
 def _common_rows(parts):
@@ -297,6 +354,7 @@ def _first(failures):
     for exc in failures:
         if isinstance(exc, KeyboardInterrupt):
             return exc
+    failures = [e for e in failures if not isinstance(e, PeerStopped)] or failures
 
     def when(exc):
         t = getattr(exc, "time", None)
@@ -314,10 +372,29 @@ class _Partition:
         self.sim = None
         self.states = {}
         self.pending = None  # the trial of the variable-step mode, until it is settled
+        self.board = None  # a split run's shared memory, mapped here
 
-    def open(self, system, run, algorithm):
+    def open(self, system, run, algorithm, split=None):
         self.sim = self.make(system, run=run, algorithm=algorithm)
+        if split is not None:
+            processes, width, me, owner, fd = split
+            self.board = Board(processes, width, fd=fd)
+            self.sim.use_split(Split(self.board, me, owner))
         return None
+
+    def failed(self, exc):
+        """A call failed here: a split run's other processes stop waiting for this one (unless
+        an FMU here ended the run and this process made the last exchange: the others record it
+        and stop on their own)."""
+        split = getattr(self.sim, "_split", None)
+        if self.board is None or isinstance(exc, PeerStopped):  # (another's stop: nothing to tell)
+            return
+        if not (isinstance(exc, Terminated) and split is not None and split.made_last):
+            self.board.abort()
+
+    def flush(self):
+        if self.sim is not None and self.sim._state == "running":
+            self.sim._flush()
 
     def initialize(self):
         self.sim.initialize()

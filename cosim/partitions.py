@@ -31,6 +31,7 @@ class Partitioning:
     parts: tuple
     asked: int
     reason: str = ""
+    split: bool = False  # a connected group over several processes (cosim.lockstep)
 
 
 def connected_groups(resolved, early_return=False):
@@ -64,9 +65,14 @@ def connected_groups(resolved, early_return=False):
     return list(groups.values())
 
 
-def partition(resolved, workers, early_return=False):
-    """The :class:`Partitioning` of a system for ``workers`` (see the module's docstring)."""
+def partition(resolved, workers, early_return=False, unsplittable=""):
+    """The :class:`Partitioning` of a system for ``workers`` (see the module's docstring): whole
+    connected groups when there are as many as workers (nothing crosses between processes within
+    a run), else - unless ``unsplittable`` says why not - the components in about equal
+    contiguous parts, each algebraic loop in one (``split``: a lockstep run, cosim.lockstep)."""
     groups = connected_groups(resolved, early_return)
+    if len(groups) < workers and not unsplittable:
+        return _split(resolved, workers)
     k = min(workers, len(groups))
     bins = [[] for _ in range(k)]
     for g in sorted(groups, key=len, reverse=True):  # (sorted is stable: ties in the system's order)
@@ -79,11 +85,60 @@ def partition(resolved, workers, early_return=False):
         if early_return and len(resolved.components) > 1:
             why = "an FMU that may return early brings every component to its time: they run in one process"
         else:
-            why = (
-                f"the system has {len(groups)} connected group{'s' * (len(groups) != 1)} and a worker runs whole groups"
-            )
+            plural = "s" * (len(groups) != 1)
+            why = f"the system has {len(groups)} connected group{plural} and {unsplittable}"
         reason = f"{workers} workers asked, {k} used: {why}"
     return Partitioning(parts, workers, reason)
+
+
+def _split(resolved, workers):
+    """The components in ``workers`` contiguous parts of about equal size (fewer when there are
+    fewer), the components of each algebraic loop kept together."""
+    names = list(resolved.components)
+    tied = {n: i for i, n in enumerate(names)}
+    for loop in schedule.algebraic_loops(resolved):
+        members = sorted({split_path(node, "loop", names)[0] for node in loop}, key=names.index)
+        for n in members:
+            tied[n] = tied[members[0]]
+    units = []
+    for n in names:  # each unit where its first component is
+        for u in units:
+            if tied[u[0]] == tied[n]:
+                u.append(n)
+                break
+        else:
+            units.append([n])
+    k = min(workers, len(units))
+    parts, left = [], list(units)
+    for i in range(k):
+        share = sum(map(len, left)) / (k - i)
+        part = [left.pop(0)]
+        while left and len(left) > k - i - 1 and sum(map(len, part)) + len(left[0]) / 2 <= share:
+            part.append(left.pop(0))
+        parts.append(tuple(c for u in part for c in u))
+    plural = "s" * (k != 1)
+    reason = (
+        ""
+        if k == workers
+        else (
+            f"{workers} workers asked, {k} used: the system splits into {k} part{plural} "
+            "(an algebraic loop's components stay together)"
+        )
+    )
+    return Partitioning(tuple(parts), workers, reason, split=True)
+
+
+def unsplittable(resolved, variable_step, early_return):
+    """Why a connected group of this run cannot be split over processes ("" when it can)."""
+    if variable_step:
+        return "a group is split over workers only in fixed-step runs"
+    if early_return:
+        return "a group is not split over workers when an FMU may return early"
+    if any(rc.implementation == "ModelExchange" for rc in resolved.components.values()):
+        return "a group is not split over workers with Model Exchange components (one ODE, one process)"
+    if any(resolved.components[a.component].row_type(a.name) == "String" for a, _ in resolved.connections):
+        return "a group is not split over workers with String connections"
+    return ""
 
 
 def sub_system(system, names):

@@ -39,13 +39,14 @@ from .errors import (
 from .early_return import EarlyReturnStep
 from .exchange import Exchange, add_loop_stats, generate_fixed_loop, nonfinite_error
 from .fmi import Extractions
-from .fmitypes import BIT_TYPES
+from .fmitypes import BIT_TYPES, is_fmi3
+from .lockstep import Proxy
 from .inputs import InputTable
 from .instances import instantiate_fmu
 from .cvode import ME_ATOL, ME_RTOL
 from .me_system import start_groups
 from .parallel import Partitioned
-from .partitions import partition
+from .partitions import partition, unsplittable
 from .interrupts import DeferredInterrupt, check_interrupt
 from .recording import Recorder
 from .results import Result, empty_values
@@ -144,6 +145,7 @@ class Simulation:
         self.exchange: Any = None  # a cosim.exchange.Exchange, from initialize()
         self.recorder: Any = None  # a cosim.recording.Recorder, from initialize()
         self._owner: threading.Thread | None = None  # the thread that initialized it (see the class's text)
+        self._split: Any = None  # a cosim.lockstep.Split: this process's part of one group (use_split)
 
     # -- settings ------------------------------------------------------------------------
     def _configure(self, run, algorithm):
@@ -192,7 +194,7 @@ class Simulation:
         if run.workers == 1:
             return None
         early = bool(_early_returners(self.resolved, run, run.early_return and not self.variable_step))
-        split = partition(self.resolved, run.workers, early)
+        split = partition(self.resolved, run.workers, early, unsplittable(self.resolved, self.variable_step, early))
         self._workers_note = split.reason
         return Partitioned(self, split, Simulation) if len(split.parts) > 1 else None
 
@@ -272,14 +274,24 @@ class Simulation:
                 self._first_row_fixed()
             check_interrupt(interrupted, t0)
 
+    def use_split(self, split):
+        """Before :meth:`initialize`: make the FMI calls of the components ``split`` gives this
+        process only, the others' values from the board (:mod:`cosim.lockstep`; a partition of
+        a run on several workers)."""
+        self._split = split
+
     def _instantiate(self):
-        """initialize, 1: every FMU instantiated, closed (then its extraction) by the stack."""
+        """initialize, 1: every FMU instantiated, closed (then its extraction) by the stack (in a
+        split run, the other processes' components as proxies)."""
         stack = self._stack
         extractions = Extractions(self.system.archive_limits)
         stack.callback(extractions.close)  # runs after every instance is closed
         run = self.run
         early = _early_returners(self.resolved, run, run.early_return and not self.variable_step)
         for name, rc in self.resolved.components.items():
+            if self._split is not None and not self._split.mine(name):
+                self.instances[name] = Proxy(rc, "3.0" if is_fmi3(rc.model_description) else "2.0")
+                continue
             inst = instantiate_fmu(
                 rc,
                 extractions=extractions,
@@ -309,6 +321,9 @@ class Simulation:
             self.input.bind(self.instances)
             init_exchange.add_inputs(self.input.apply)
             self.exchange.add_inputs(self.input.apply)
+        if self._split is not None:
+            init_exchange.attach(self._split)
+            self.exchange.attach(self._split)
         return init_exchange
 
     def _enter_initialization(self, init_exchange):
@@ -352,7 +367,8 @@ class Simulation:
         )
         early = [i for i in self.instances.values() if getattr(i, "early_flag", None) is not None]
         self._early = EarlyReturnStep(self.instances, self.exchange) if early else None
-        self._loop = generate_fixed_loop(self.exchange, self.instances, self.check_finite, self._early)
+        own = {n: i for n, i in self.instances.items() if not isinstance(i, Proxy)}  # (the others step elsewhere)
+        self._loop = generate_fixed_loop(self.exchange, own, self.check_finite, self._early)
         self._block = (ctypes.c_double * (rows.capacity * (rows.row_bytes // _DOUBLE))).from_address(rows.base)
         self.exchange(t0, rows.row_address(0))
         if self.check_finite:

@@ -12,12 +12,12 @@ import sys
 from multiprocessing.connection import Connection
 
 
-def start(module, mark, forked=None):
+def start(module, mark, forked=None, keep=()):
     """``(process, connection)`` of a new ``python -m module`` worker; ``mark`` is set in its
     environment (a worker of one kind never starts one of the same kind: no fork bomb, ever).
     With ``forked`` (the worker's ``serve(fd, master)``) and a process of one thread on Linux,
     the worker is a fork of this process instead (it starts in milliseconds, with this master
-    imported: :func:`fork`)."""
+    imported: :func:`fork`); ``keep``: descriptors a spawned worker gets under the same numbers."""
     if os.environ.get(mark):
         raise RuntimeError(f"a worker ({mark}) does not start workers of its own kind")
     mine, theirs = socket.socketpair()
@@ -28,7 +28,7 @@ def start(module, mark, forked=None):
     env[mark] = "1"
     proc = subprocess.Popen(
         [sys.executable, "-m", module, str(theirs.fileno()), str(os.getpid())],
-        pass_fds=[theirs.fileno()],
+        pass_fds=[theirs.fileno(), *keep],
         env=env,
         stdin=subprocess.DEVNULL,
     )
@@ -166,6 +166,9 @@ def serve(fd, master, worker, last="close"):
             value, ok = getattr(worker, method)(*args), True
         except BaseException as exc:  # noqa: BLE001 - every failure goes back to the master
             value, ok = exc, False
+            failed = getattr(worker, "failed", None)
+            if failed is not None:
+                failed(exc)
             try:
                 pickle.dumps(exc)
             except Exception:

@@ -43,3 +43,14 @@ def test_the_variable_step_mode_on_two_workers_rejects_and_accepts_as_serially(f
     assert serial.stats["rejected"] > 0  # (the error control at work: the same rejections)
     assert (res.stats["steps"], res.stats["rejected"]) == (serial.stats["steps"], serial.stats["rejected"])
     assert res.values.tobytes() == serial.values.tobytes()
+
+
+@pytest.mark.parametrize("version", [2, 3])
+@pytest.mark.parametrize("method", ["gauss-seidel", "jacobi"])
+def test_one_cstr_loop_split_over_two_workers_is_the_serial_run(fmus, fmus3, version, method):
+    """The reactor in one process, the controller in another: the exchange through shared memory."""
+    system, params = loops(fmus if version == 2 else fmus3, 1)
+    serial = cosim.simulate(system, parameters=params, method=method)
+    res = cosim.simulate(system, parameters=params, method=method, workers=2)
+    assert res.stats["partitions"] == [["reactor0"], ["controller0"]]
+    assert res.values.tobytes() == serial.values.tobytes()

@@ -52,13 +52,33 @@ def test_the_rows_are_the_serial_runs_for_any_number_of_workers(method, ref):
     # (the Reference FMUs 3.0 may return early: then every component runs in one process)
     kw = dict(method=method, record=["v1.x1", "v3.mu"], output_interval=0.05, early_return=False)
     serial = cosim.simulate(system, **kw)
-    for n in (2, 3, 4, 8):
+    for n in (2, 3, 4):  # whole connected groups in each process
         res = cosim.simulate(system, workers=n, **kw)
         same(res, serial)
-        assert res.status == "complete" and res.stats["workers"] == min(n, 4)
+        assert res.status == "complete" and res.stats["workers"] == n
         assert sorted(c for p in res.stats["partitions"] for c in p) == sorted(c.name for c in system.components)
+        assert all(len(p) % 2 == 0 for p in res.stats["partitions"])  # (a loop is v_i and f_i)
         assert res.stats["do_step_calls"] == serial.stats["do_step_calls"]
-    assert "8 workers asked, 4 used: the system has 4 connected groups" in res.message
+    res = cosim.simulate(system, workers=8, **kw)  # more workers than groups: the groups split
+    same(res, serial)
+    assert res.stats["partitions"] == [[c.name] for c in system.components]
+    assert res.stats["do_step_calls"] == serial.stats["do_step_calls"]
+    assert partition_workers() == []
+
+
+@pytest.mark.parametrize("method", ["gauss-seidel", "jacobi"])
+@pytest.mark.parametrize("ref", [REF2, REF3], ids=["fmi2", "fmi3"])
+def test_one_connected_group_split_over_workers_gives_the_serial_rows(method, ref):
+    """A VanDerPol feeding a Feedthrough, and one more: each component in a process of its own,
+    the exchanged values through shared memory (cosim.lockstep)."""
+    system = groups(2, ref)
+    system.connections.append(Connection("f0.Float64_continuous_output", "f1.Float64_discrete_input"))  # one group
+    kw = dict(method=method, record=["v1.x1", "f1.Float64_discrete_output"], output_interval=0.05, early_return=False)
+    serial = cosim.simulate(system, **kw)
+    for n in (2, 3, 4):
+        res = cosim.simulate(system, workers=n, **kw)
+        same(res, serial)
+        assert res.stats["workers"] == n and res.message.endswith(f"on {n} workers")
     assert partition_workers() == []
 
 
@@ -75,21 +95,34 @@ def test_an_algebraic_loop_and_start_values_in_partitions(fixture_fmus):
     same(res, serial)
     assert res["a2.y"][-1] == pytest.approx(3.0 / (1 - 0.125), rel=1e-10)  # the fixed point
     assert res.stats["loop_solves"] == serial.stats["loop_solves"] > 0
+    # split (more workers than groups): a loop's components stay in one process, its values
+    # reach the others through the board; a gain after it in another process
+    comps.append(Component("g", gain))
+    conns.append(Connection("a0.y", "g.u"))
+    system = System(comps, conns, stop_time=1.0, step_size=0.1)
+    for method in ("gauss-seidel", "jacobi"):
+        serial = cosim.simulate(system, parameters=params, method=method)
+        res = cosim.simulate(system, parameters=params, method=method, workers=6)
+        same(res, serial)
+        assert res.stats["workers"] == 4 and "6 workers asked, 4 used: the system splits into 4 parts" in res.message
+        assert res.stats.get("loop_solves") == serial.stats.get("loop_solves")  # (Jacobi: none)
 
 
-def test_input_tables_reach_every_partition():
+@pytest.mark.parametrize("n", [2, 4])
+def test_input_tables_reach_every_partition(n):
     system = groups(2)
     t = np.linspace(0.0, 2.0, 11)
     signals = np.zeros(len(t), dtype=[("time", float), ("f0.Int32_input", np.int32), ("f1.Int32_input", np.int32)])
     signals["time"], signals["f0.Int32_input"], signals["f1.Int32_input"] = t, np.arange(11), -np.arange(11)
     record = ["f0.Int32_output", "f1.Int32_output"]
     serial = cosim.simulate(system, input=signals, record=record)
-    res = cosim.simulate(system, input=signals, record=record, workers=2)
+    res = cosim.simulate(system, input=signals, record=record, workers=n)
     same(res, serial)
     assert res["f1.Int32_output"][-1] == -10
 
 
-def test_the_stepping_api_with_workers_set_get_and_saved_states():
+@pytest.mark.parametrize("n", [2, 4])
+def test_the_stepping_api_with_workers_set_get_and_saved_states(n):
     system = groups(2, REF3)
 
     def run(workers):
@@ -109,7 +142,7 @@ def test_the_stepping_api_with_workers_set_get_and_saved_states():
             assert again.values.tobytes() == first.tobytes()
             return again
 
-    same(run(2), run(1))
+    same(run(n), run(1))
 
 
 @pytest.mark.parametrize("method", ["gauss-seidel", "jacobi"])
@@ -175,8 +208,11 @@ def test_a_worker_that_dies_is_named_and_the_master_goes_on(crash_fmu):
 
 
 def test_what_cannot_be_split_is_said_or_refused(early_step_fmu):
-    one = cosim.simulate(groups(1), workers=2)
-    assert one.status == "complete" and "2 workers asked, 1 used: the system has 1 connected group " in one.message
+    one = cosim.simulate(groups(1), workers=2, variable_step=True)
+    assert one.status == "complete" and (
+        "2 workers asked, 1 used: the system has 1 connected group and a group is split over workers only "
+        "in fixed-step runs" in one.message
+    )
     early = System(
         [Component("e", early_step_fmu), Component("v", REF3 / "VanDerPol.fmu")], [], stop_time=1.0, step_size=0.1
     )
@@ -235,9 +271,10 @@ def test_no_worker_outlives_a_killed_master():
 
 
 @pytest.mark.parametrize("signum,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_ctrl_c_and_sigterm_stop_every_partition_with_the_rows_so_far(tmp_path, signum, code):
+@pytest.mark.parametrize("loops", [2, 1], ids=["groups", "split"])
+def test_ctrl_c_and_sigterm_stop_every_partition_with_the_rows_so_far(tmp_path, signum, code, loops):
     ssd = tmp_path / "long.ssp"
-    cosim.save_ssp(groups(2, stop_time=1e5, step_size=0.001), ssd)
+    cosim.save_ssp(groups(loops, stop_time=1e5, step_size=0.001), ssd)
     out = tmp_path / "out.csv"
     proc = subprocess.Popen(
         [sys.executable, "-m", "cosim", "simulate", str(ssd), "--workers", "2", "--output-file", str(out)],
@@ -283,4 +320,50 @@ def test_isolated_components_on_workers(crash_fmu):
     e = exc.value  # the isolated FMU's own error, from inside a partition worker
     assert (e.component, e.function, e.time) == ("step_segfault", "fmi2DoStep", 0.5)
     assert e.result.status == "incomplete" and e.result["time"][-1] == pytest.approx(0.5)
+    assert partition_workers() == []
+
+
+def one_group_with(extra, ref=REF2):
+    """v -> f, and ``extra`` (a component) feeding f's Int32 input: one connected group."""
+    comps = [Component("v", ref / "VanDerPol.fmu"), Component("f", ref / "Feedthrough.fmu"), extra]
+    conns = [Connection("v.x0", "f.Float64_continuous_input"), Connection(f"{extra.name}.counter", "f.Int32_input")]
+    return System(comps, conns, stop_time=1.0, step_size=0.1)
+
+
+def test_a_failure_in_a_split_group_is_the_serial_runs_failure(stair_fmu):
+    system = one_group_with(Component("stair", stair_fmu, {"discard_after": 0.3}))
+    errors = []
+    for workers in (1, 3):
+        with pytest.raises(cosim.CosimError) as exc:
+            cosim.simulate(system, record=["stair.y"], workers=workers)
+        errors.append(exc.value)
+    serial, split = errors
+    assert type(split) is type(serial) and str(split) == str(serial)
+    assert (split.component, split.function, split.time) == ("stair", "fmi2DoStep", pytest.approx(0.3))
+    same(split.result, serial.result)
+    assert partition_workers() == []
+
+
+@pytest.mark.parametrize("ref", [REF2, REF3], ids=["fmi2", "fmi3"])
+@pytest.mark.parametrize("every", [None, 1.0])
+def test_a_termination_in_a_split_group_gives_the_serial_rows_and_last_row(ref, every):
+    """The Reference Stair ends the run at the end of its step (t = 9): the serial run records
+    the row at that time; split over processes, its process makes that exchange as the last,
+    and every process records it (repeated: the processes' order of arrival varies)."""
+    system = one_group_with(Component("stair", ref / "Stair.fmu"))
+    system.stop_time, system.step_size = 12.0, 0.5
+    kw = dict(record=["f.Int32_output"], output_interval=every, early_return=False)
+    serial = cosim.simulate(system, **kw)
+    assert serial.status == "terminated" and serial["time"][-1] == 9.0
+    for _ in range(10):
+        split = cosim.simulate(system, workers=3, **kw)
+        assert split.status == "terminated" and split.message == serial.message
+        same(split, serial)
+
+
+def test_a_crash_in_a_split_group_is_named_and_nothing_is_left(crash_fmu):
+    system = one_group_with(Component("step_segfault", crash_fmu))
+    with pytest.raises(cosim.ProcessEnded) as exc:
+        cosim.simulate(system, workers=3)
+    assert exc.value.component == "partition (step_segfault)" and "SIGSEGV" in str(exc.value)
     assert partition_workers() == []
