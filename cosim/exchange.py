@@ -447,7 +447,8 @@ class Exchange:
     def attach(self, split):
         """Make this process's ops only, the others' values from the board (``split``)."""
         self.split = split
-        self.split_plan = [self._split_kind(i, op) for i, op in enumerate(self.ops)]
+        kinds = [self._split_kind(i, op) for i, op in enumerate(self.ops)]
+        self.split_actions = _reads_first(self.ops, kinds) or _coalesced(kinds)
 
     def _split_kind(self, i, op):
         """``(kind, owner process, slot ranges)`` of op ``i``: "run" (this process's, or every
@@ -469,17 +470,17 @@ class Exchange:
         return ("fetch" if ranges else "skip"), owner, ranges
 
     def _split_call(self, t, row, skip=None):
-        split = self.split
+        split, ops = self.split, self.ops
         split.begin()
-        for i, (op, (kind, owner, ranges)) in enumerate(zip(self.ops, self.split_plan)):
-            if kind == "run":
+        for action in self.split_actions:
+            if action[0] == "op":
+                op = ops[action[1]]
                 if skip is None or op.sets is not skip:
                     op.run(row, t)
-            elif kind == "publish":
-                op.run(row, t)
-                split.publish(i, row, ranges)
-            elif kind == "fetch":
-                split.fetch(i, row, owner, ranges)
+            elif action[0] == "publish":
+                split.publish(action[1], row, action[2])
+            else:
+                split.fetch(action[1], row, action[2], action[3])
 
     def add_inputs(self, apply):
         """The input table's ``apply(row, t)`` first in every exchange."""
@@ -591,21 +592,81 @@ def _exchange_lines(exchange, env, check_finite):
     return body
 
 
+def _reads_first(ops, kinds):
+    """The actions of a split exchange whose reads all come before its sets (Jacobi's): the input
+    table, this process's reads and one publication of them, one fetch per other process, this
+    process's sets - no process waits for another's reads to make its own. None for another
+    exchange (Gauss-Seidel's order is kept: :func:`_coalesced`)."""
+    lead = 1 if ops and isinstance(ops[0], InputValues) else 0
+    sets = [i for i, op in enumerate(ops) if i >= lead and op.sets is not None]
+    if any(ops[i].sets is None for i in range(sets[0] if sets else len(ops), len(ops))):
+        return None
+    reads = range(lead, sets[0] if sets else len(ops))
+    actions = [("op", i) for i in range(lead)]
+    own = [i for i in reads if kinds[i][0] == "publish"]
+    actions += [("op", i) for i in own]
+    if own:
+        actions.append(("publish", own[-1], tuple(r for i in own for r in kinds[i][2])))
+    owners = sorted({kinds[i][1] for i in reads if kinds[i][0] == "fetch"})
+    for q in owners:
+        theirs = [i for i in reads if kinds[i][0] == "fetch" and kinds[i][1] == q]
+        actions.append(("fetch", theirs[-1], q, tuple(r for i in theirs for r in kinds[i][2])))
+    actions += [("op", i) for i in sets if kinds[i][0] == "run"]
+    return actions
+
+
+def _coalesced(kinds):
+    """The actions of a split exchange from its ops' kinds (:meth:`Exchange._split_kind`): ``("op",
+    i)``, ``("publish", i, ranges)``, ``("fetch", i, owner, ranges)``. Consecutive publications are
+    one (made before any wait, and at the end: the last op's index is their mark), consecutive
+    fetches from one process are one (made before any op of this process's that may read them)."""
+    actions, pub, fetch = [], [], []
+    last = {"pub": -1, "fetch": -1, "owner": None}
+
+    def flush_pub():
+        if pub:
+            actions.append(("publish", last["pub"], tuple(pub)))
+            pub.clear()
+
+    def flush_fetch():
+        if fetch:
+            actions.append(("fetch", last["fetch"], last["owner"], tuple(fetch)))
+            fetch.clear()
+
+    for i, (kind, owner, ranges) in enumerate(kinds):
+        if kind in ("run", "publish"):
+            flush_fetch()
+            actions.append(("op", i))
+            if kind == "publish":
+                pub.extend(ranges)
+                last["pub"] = i
+        elif kind == "fetch":
+            flush_pub()
+            if fetch and owner != last["owner"]:
+                flush_fetch()
+            fetch.extend(ranges)
+            last["fetch"], last["owner"] = i, owner
+    flush_fetch()
+    flush_pub()
+    return actions
+
+
 def _split_lines(exchange, env, check_finite):
     """:func:`_exchange_lines` for an exchange split over processes (:meth:`Exchange.attach`):
-    this process's ops inline, each followed by its publication; the others' fetched."""
+    this process's ops inline, the publications and fetches of :func:`_coalesced` between them."""
     split = exchange.split
     env.update(sp_begin=split.begin, sp_pub=split.publish, sp_fetch=split.fetch)
     body = ["            sp_begin()"]
     own = _exchange_lines(exchange, env, False)  # one line per op, in order
-    for i, (kind, owner, ranges) in enumerate(exchange.split_plan):
-        env[f"r{i}"] = ranges
-        if kind in ("run", "publish"):
-            body.append(own[i])
-        if kind == "publish":
-            body.append(f"            sp_pub({i}, row, r{i})")
-        elif kind == "fetch":
-            body.append(f"            sp_fetch({i}, row, {owner}, r{i})")
+    for n, action in enumerate(exchange.split_actions):
+        if action[0] == "op":
+            body.append(own[action[1]])
+        elif action[0] == "publish":
+            env[f"a{n}"] = action[2]
+            body.append(f"            sp_pub({action[1]}, row, a{n})")
+        else:
+            env[f"a{n}"] = action[3]
+            body.append(f"            sp_fetch({action[1]}, row, {action[2]}, a{n})")
     if check_finite:
         body += _exchange_lines(exchange, {}, True)[len(exchange.ops) :]
     return body

@@ -821,6 +821,12 @@ def _workers_rows(doc):
             f"{w['start_s']:.3f} s: 2 workers pay {pays} of this system)",
         ),
         ("  hand-over per FMU step", f"{w['hand_over_per_fmu_step_s'] * 1e6:.2f} us (no target)"),
+        (
+            "4 CSTR loops chained into one group, split over 2 workers / 1",
+            f"{w['split']['speedup']:.2f}x ({w['split']['step_1_s'] * 1e6:.1f} / {w['split']['step_2_s'] * 1e6:.1f} us "
+            f"per macro step; hand-over {w['split']['hand_over_per_step_s'] * 1e6:.1f} us per macro step: splitting "
+            f"pays from {w['split']['pays_from_step_s'] * 1e6:.0f} us per macro step; no target)",
+        ),
     ]
 
 
