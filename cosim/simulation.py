@@ -40,7 +40,7 @@ from .early_return import EarlyReturnStep
 from .exchange import Exchange, add_loop_stats, generate_fixed_loop, nonfinite_error
 from .fmi import Extractions
 from .fmitypes import BIT_TYPES, is_fmi3
-from .lockstep import Proxy
+from .lockstep import Proxy, Split
 from .inputs import InputTable
 from .instances import instantiate_fmu
 from .cvode import ME_ATOL, ME_RTOL
@@ -274,7 +274,7 @@ class Simulation:
                 self._first_row_fixed()
             check_interrupt(interrupted, t0)
 
-    def use_split(self, split):
+    def use_split(self, split: Split) -> None:
         """Before :meth:`initialize`: make the FMI calls of the components ``split`` gives this
         process only, the others' values from the board (:mod:`cosim.lockstep`; a partition of
         a run on several workers)."""

@@ -68,6 +68,8 @@ def test_bench_command_writes_every_figure(tmp_path):
     w = doc["workers"]
     assert w["fmus"] == 8 and w["steps"] == 4000 and doc["workers_2_speedup"] == w["speedup"] > 0
     assert "stepping on 2 workers / 1" in proc.stdout and "hand-over per FMU step" in proc.stdout
+    assert w["split"]["speedup"] > 0 and w["split"]["hand_over_per_step_s"] > 0
+    assert "chained into one group, split over 2 workers" in proc.stdout
 
 
 def test_missed_targets_are_named():
