@@ -367,3 +367,32 @@ def test_a_crash_in_a_split_group_is_named_and_nothing_is_left(crash_fmu):
         cosim.simulate(system, workers=3)
     assert exc.value.component == "partition (step_segfault)" and "SIGSEGV" in str(exc.value)
     assert partition_workers() == []
+
+
+def test_workers_are_spawned_from_a_process_with_threads_and_give_the_same_rows():
+    """With another thread running, forking is not safe: the workers are started as
+    ``python -m cosim.partition_worker`` (the board's descriptor passed to them)."""
+    import threading
+
+    one, two = groups(1), groups(2)
+    serial = [cosim.simulate(one), cosim.simulate(two)]
+    out, seen = {}, []
+
+    def run():
+        out["split"] = cosim.simulate(one, workers=2)
+        out["groups"] = cosim.simulate(two, workers=2)
+
+    def look():
+        while "groups" not in out:
+            seen.extend(processes_with("cosim.partition_worker"))
+            time.sleep(0.01)
+
+    runner, looker = threading.Thread(target=run), threading.Thread(target=look)
+    looker.start()
+    runner.start()
+    runner.join()
+    looker.join()
+    same(out["split"], serial[0])
+    same(out["groups"], serial[1])
+    assert out["split"].stats["workers"] == out["groups"].stats["workers"] == 2
+    assert seen, "no spawned worker was seen"
