@@ -206,7 +206,7 @@ def _sweep_placement(args, study, fmu_dir):
         over = ", over the cores as asked" if over else ""
         where = f"{dask} x {_count(used, 'run worker')} on {cores} cores{over}"
     if used < args.run_workers:
-        where += f" (--run-workers {args.run_workers}: a run of this study is {_count(used, 'connected group')})"
+        where += f" (--run-workers {args.run_workers}: a run of this study steps on at most {_count(used, 'process')})"
     if not args.quiet:
         print(f"sweep {study.name}: {where}")
 
@@ -551,7 +551,7 @@ def _sweep_command(command):
         type=_positive_int,
         default=1,
         metavar="N",
-        help="processes that step each run's connected groups at the same time (cosim's workers=N; "
+        help="processes that step each run's components at the same time (cosim's workers=N; "
         "default 1); the Dask workers are then as many as fit the cores beside them, unless --workers says",
     )
     _cluster_options(p)

@@ -38,7 +38,7 @@ def dask_workers(cores, used, asked):
 
 def run_workers_used(study, fmu_dir, asked):
     """The processes a run of ``study`` steps on with ``workers=asked``: the most of any of its
-    runs' systems (a closed CSTR loop is one connected group: 1)."""
+    runs' systems (a closed CSTR loop splits into its components; as Model Exchange it is one ODE: 1)."""
     import cosim
 
     from .case_run import case_system

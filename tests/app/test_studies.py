@@ -214,13 +214,14 @@ def test_run_workers_of_a_sweep_are_applied_and_the_choice_said_once(small_study
     from cstr_cosim.case_run import Placement
     from cstr_cosim.study_executors import run_workers_used
 
-    assert run_workers_used(small_study, fmu_dir, 2) == 1  # a closed CSTR loop is one connected group
+    assert run_workers_used(small_study, fmu_dir, 2) == 2  # the reactor and the controller, each in a process
+    assert run_workers_used(small_study, fmu_dir, 8) == 2
     study = copy.copy(small_study)
     study.placement = Placement(workers=2)
     assert run_serial(study, fmu_dir) == serial_rows
     proc = subprocess.run(
         [sys.executable, "-m", "cstr_cosim", "--artifacts", str(tmp_path), "sweep", str(small_study.path)]
-        + ["--workers", "0", "--run-workers", "2"],
+        + ["--workers", "0", "--run-workers", "8"],
         capture_output=True,
         text=True,
         timeout=600,
@@ -229,8 +230,9 @@ def test_run_workers_of_a_sweep_are_applied_and_the_choice_said_once(small_study
     assert proc.returncode == 0, proc.stderr
     said = [line for line in proc.stdout.splitlines() if "run worker" in line]
     assert said == [
-        "sweep small: no Dask worker (serially here) x 1 run worker on "
-        f"{os.cpu_count()} cores (--run-workers 2: a run of this study is 1 connected group)"
+        f"sweep small: no Dask worker (serially here) x 2 run workers on {os.cpu_count()} cores"
+        + (", over the cores as asked" if os.cpu_count() < 2 else "")
+        + " (--run-workers 8: a run of this study steps on at most 2 processes)"
     ]
     bad = subprocess.run(
         [sys.executable, "-m", "cstr_cosim", "sweep", str(small_study.path), "--run-workers", "0"],
