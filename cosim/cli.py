@@ -282,6 +282,7 @@ def _simulate(simulate, system, parameters, args):
         isolation=args.isolation,
         call_timeout=args.call_timeout,
         workers=args.workers,
+        worker_kind=args.worker_kind,
     )
     if str(args.system).lower().endswith(".fmu") and wants_model_exchange(Path(args.system), args.fmi_type):
         return _simulate_me(simulate, run, args)
@@ -609,7 +610,7 @@ def _add_simulate_command(command):
 def _isolation_options(p):
     """Where the FMUs run: in this process, each in a worker process of its own (isolation), or
     the connected groups in worker processes stepping at the same time (workers)."""
-    from .settings import CALL_TIMEOUT, ISOLATIONS
+    from .settings import CALL_TIMEOUT, ISOLATIONS, WORKER_KINDS
 
     p.add_argument(
         "--isolation",
@@ -632,6 +633,13 @@ def _isolation_options(p):
         metavar="N",
         help="processes that step the system's connected groups at the same time, this one included: "
         "the same rows, sooner for long runs of several groups (default %(default)s)",
+    )
+    p.add_argument(
+        "--worker-kind",
+        choices=WORKER_KINDS,
+        default="process",
+        help="with --workers: the other partitions in worker processes (default) or in threads of this one "
+        "(native FMUs only gain from threads)",
     )
 
 

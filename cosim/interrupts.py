@@ -16,6 +16,18 @@ def pending():
     return bool(_ACTIVE and _ACTIVE[-1][0])
 
 
+_THREADS: dict = {}  # id() of a flag in _ACTIVE -> the ident of the thread whose block it is
+
+
+def interrupt_thread(ident):
+    """The DeferredInterrupt blocks in force in thread ``ident`` noted as interrupted (SIGINT):
+    its loop stops at its next communication point (a run's partition in a thread:
+    cosim.parallel); no signal handler is called."""
+    for flag in list(_ACTIVE):
+        if _THREADS.get(id(flag)) == ident and not flag[0]:
+            flag[0] = signal.SIGINT
+
+
 class DeferredInterrupt:
     """While FMUs run Python in this process, Ctrl-C must not land inside their code (pythonfmu
     would turn it into fmi2Fatal): SIGINT only sets a flag, and the loop raises
@@ -40,6 +52,7 @@ class DeferredInterrupt:
             self._deferring = console.deferring()
             self._deferring.__enter__()
         _ACTIVE.append(self.flag)
+        _THREADS[id(self.flag)] = threading.get_ident()
         return self.flag
 
     def _handler(self, signum, frame):
@@ -48,8 +61,11 @@ class DeferredInterrupt:
         self.flag[0] = signum
 
     def __exit__(self, exc_type, exc, tb):
-        if _ACTIVE and _ACTIVE[-1] is self.flag:
-            _ACTIVE.pop()
+        for i in range(len(_ACTIVE) - 1, -1, -1):  # (blocks of several threads interleave)
+            if _ACTIVE[i] is self.flag:
+                del _ACTIVE[i]
+                break
+        _THREADS.pop(id(self.flag), None)
         for signum, old in self._old.items():
             signal.signal(signum, old)
         if self._deferring is not None:

@@ -81,8 +81,9 @@ class Split:
     """Process ``me``'s side of the board for the exchanges of one run (every exchange of the
     run shares its epoch count)."""
 
-    def __init__(self, board, me, owner):
+    def __init__(self, board, me, owner, spins=None):
         self.board, self.me = board, me
+        self.spins = SPINS if spins is None else spins  # (threads of one process: 1, to yield the GIL)
         self.owner = owner  # component name -> process
         self.epoch = 0
         self.made_last = False  # this process made the run's last exchange (Exchange.final)
@@ -133,7 +134,7 @@ class Split:
             if aborted.value:
                 raise PeerStopped("another process of the run stopped")
             spins += 1
-            if spins >= SPINS:
+            if spins >= self.spins:
                 spins = 0
                 time.sleep(0)
 

@@ -19,6 +19,7 @@ it - an FMU that may crash belongs in ``isolation="process"``.
 import contextlib
 import functools
 import os
+import queue
 import signal
 import threading
 from dataclasses import dataclass, replace
@@ -27,7 +28,7 @@ import numpy as np
 
 from . import worker_process
 from .errors import CosimError, ProcessEnded, Status, SystemDescriptionError, Terminated
-from .interrupts import DeferredInterrupt
+from .interrupts import DeferredInterrupt, interrupt_thread
 from .lockstep import Board, PeerStopped, Split
 from .partitions import serial_columns, sub_run, sub_system
 from .system import split_path
@@ -51,31 +52,21 @@ class PartitionedState:
     steps: int = 0  # accepted steps so far
 
 
-class _Remote:
-    """A partition in a worker process: the calls of :class:`cosim.Simulation` it answers."""
+class _Partner:
+    """A partition elsewhere (a worker process, or a thread of this one): calls sent, answers read."""
 
-    def __init__(self, names, forked, keep=()):
+    def __init__(self, names):
         self.names = names
         self.label = f"partition ({', '.join(names)})"
-        self.proc, self.conn = worker_process.start("cosim.partition_worker", PARTITION_MARK, forked=forked, keep=keep)
         self.dead = None
         self.values = None  # the rows of its last result
         self.stats = {}
         self.posted = 0  # posted calls whose answers are not read yet (see answer)
 
-    def send(self, method, *args, post=False):
-        """The call sent; with ``post`` its answer is read (and dropped, unless it is a failure)
-        before the next awaited one."""
-        if self.dead is not None:
-            raise self._ended(method, None)
-        self.conn.send((method, args))
-        self.posted += post
-
     def answer(self, method, time, interrupted=None):
         """The answer to the last call sent: its value, or its exception raised here (the first
         failure of the calls posted before it, whose answers are read first). Waiting, a noted
-        interrupt is forwarded (SIGINT) once; a worker that does not stop within :data:`GRACE`
-        seconds after it is killed."""
+        interrupt is passed on once (:meth:`interrupt`)."""
         failure = None
         while self.posted:
             self.posted -= 1
@@ -88,6 +79,79 @@ class _Remote:
         if not ok:
             raise value
         return value
+
+
+class _Thread(_Partner):
+    """A partition in a thread of this process (``worker_kind="thread"``: native FMUs, whose
+    ctypes calls release the GIL, step at the same time; a pythonfmu FMU holds it). A noted
+    interrupt reaches it through :func:`cosim.interrupts.interrupt_thread`."""
+
+    def __init__(self, names, make):
+        super().__init__(names)
+        self.calls, self.answers = queue.Queue(), queue.Queue()
+        self.part = _Partition(make, spins=1)
+        self.proc = self  # (what the watcher polls: a thread does not die on its own)
+        self.thread = threading.Thread(target=self._serve, name=f"cosim {self.label}", daemon=True)
+        self.thread.start()
+
+    def poll(self):
+        return None
+
+    def _serve(self):
+        while True:
+            method, args = self.calls.get()
+            try:
+                value, ok = getattr(self.part, method)(*args), True
+            except BaseException as exc:  # noqa: BLE001 - every failure goes back to the master
+                self.part.failed(exc)
+                value, ok = exc, False
+            self.answers.put((ok, value))
+            if method == "close":
+                return
+
+    def send(self, method, *args, post=False):
+        self.calls.put((method, args))
+        self.posted += post
+
+    def _receive(self, method, time, interrupted):
+        told = False
+        while True:
+            try:
+                return self.answers.get(timeout=POLL)
+            except queue.Empty:
+                if interrupted is not None and interrupted[0] and not told:
+                    told = self.interrupt() or True
+
+    def interrupt(self):
+        interrupt_thread(self.thread.ident)
+
+    def close(self):
+        if not self.thread.is_alive():  # (closed before)
+            return
+        try:
+            self.send("close")
+            self.answer("close", None)
+        except Exception:  # noqa: BLE001 - closing: the run's own error is raised already
+            pass
+        self.thread.join(GRACE)
+
+
+class _Remote(_Partner):
+    """A partition in a worker process: the calls of :class:`cosim.Simulation` it answers; a
+    noted interrupt is forwarded (SIGINT) once, and a worker that does not stop within
+    :data:`GRACE` seconds after it is killed."""
+
+    def __init__(self, names, forked, keep=()):
+        super().__init__(names)
+        self.proc, self.conn = worker_process.start("cosim.partition_worker", PARTITION_MARK, forked=forked, keep=keep)
+
+    def send(self, method, *args, post=False):
+        """The call sent; with ``post`` its answer is read (and dropped, unless it is a failure)
+        before the next awaited one."""
+        if self.dead is not None:
+            raise self._ended(method, None)
+        self.conn.send((method, args))
+        self.posted += post
 
     def _receive(self, method, time, interrupted):
         forwarded = None
@@ -147,6 +211,7 @@ class Partitioned:
         self.remotes = []
         self.first = None  # the exception of a failed call, raised again by later ones
         self.board = None  # a split run's shared memory (cosim.lockstep.Board)
+        self.closed = False
 
     def _settings(self, i):
         """What partition ``i`` opens: its system, run and algorithm, and in a split run the
@@ -155,7 +220,14 @@ class Partitioned:
         if not self.partitioning.split:
             return sub_system(sim.system, names), sub_run(sim.run, sim, sim.resolved, names), sim.algorithm, None
         board = self.board
-        run = replace(sim.run, workers=1, start_time=sim.start_time, stop_time=sim.stop_time, step_size=sim.step_size)
+        run = replace(
+            sim.run,
+            workers=1,
+            worker_kind="process",
+            start_time=sim.start_time,
+            stop_time=sim.stop_time,
+            step_size=sim.step_size,
+        )
         return sim.system, run, sim.algorithm, (board.processes, board.width, i, self.owner, board.fd)
 
     # -- the calls ----------------------------------------------------------------------
@@ -167,7 +239,10 @@ class Partitioned:
                 self.board = Board(len(parts), width)
             keep = (self.board.fd,) if self.board is not None else ()
             for i, names in enumerate(parts[1:], 1):  # started first: they boot and initialize while this process does
-                remote = _Remote(names, functools.partial(serve, make=self.make), keep)
+                if self.sim.run.worker_kind == "thread":
+                    remote = _Thread(names, self.make)
+                else:
+                    remote = _Remote(names, functools.partial(serve, make=self.make), keep)
                 self.remotes.append(remote)
                 remote.send("open", *self._settings(i))
                 remote.send("initialize")
@@ -327,6 +402,9 @@ class Partitioned:
         return stats
 
     def close(self):
+        if self.closed:
+            return
+        self.closed = True
         try:
             if self.local is not None:
                 self.local.close()
@@ -367,8 +445,9 @@ def _first(failures):
 class _Partition:
     """The partition's simulation and the calls the master sends (each a method of this class)."""
 
-    def __init__(self, make):
+    def __init__(self, make, spins=None):
         self.make = make
+        self.spins = spins  # a split run's reads of the board between yields (None: the default)
         self.sim = None
         self.states = {}
         self.pending = None  # the trial of the variable-step mode, until it is settled
@@ -379,7 +458,7 @@ class _Partition:
         if split is not None:
             processes, width, me, owner, fd = split
             self.board = Board(processes, width, fd=fd)
-            self.sim.use_split(Split(self.board, me, owner))
+            self.sim.use_split(Split(self.board, me, owner, self.spins))
         return None
 
     def failed(self, exc):

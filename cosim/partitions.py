@@ -178,6 +178,7 @@ def sub_run(run, sim, resolved, names):
         record=tuple(r for r in run.record if mine(r)),
         input=signals,
         workers=1,
+        worker_kind="process",
     )
 
 

@@ -31,6 +31,7 @@ from .arguments import (
 )
 from .schedule import METHODS
 
+WORKER_KINDS = ("process", "thread")  # where a run's other partitions run (RunSettings.worker_kind)
 ISOLATIONS = ("process",)  # where a component's FMU may run besides this process (cosim.isolation)
 CALL_TIMEOUT = 600.0  # seconds an isolated FMU's call may take (RunSettings.call_timeout)
 
@@ -82,7 +83,9 @@ class RunSettings:
     does for one; :mod:`cosim.isolation`) and ``call_timeout`` (seconds an isolated FMU's call
     may take before its process is killed, default 600) and ``workers`` (processes that step the
     system's connected groups at the same time, this one included; 1: all in this process;
-    :mod:`cosim.parallel`)."""
+    :mod:`cosim.parallel`) and ``worker_kind`` (where the other processes' partitions run:
+    "process", each in a worker process; "thread", each in a thread of this process - for native
+    FMUs, whose calls release the GIL; a pythonfmu FMU holds it)."""
 
     start_time: float | None = None
     stop_time: float | None = None
@@ -100,6 +103,7 @@ class RunSettings:
     isolation: str | None = None
     call_timeout: float = CALL_TIMEOUT
     workers: int = 1
+    worker_kind: str = "process"
 
     def __post_init__(self):
         # the experiment: numbers here, their ranges (finite, stop after start, step > 0) checked
@@ -118,6 +122,15 @@ class RunSettings:
             refuse("isolation", self.isolation, "'process' (every component in a process of its own) or None")
         real("call_timeout", self.call_timeout, positive=True, optional=False)
         integer("workers", self.workers, minimum=1)
+        if not isinstance(self.worker_kind, str) or self.worker_kind not in WORKER_KINDS:
+            refuse("worker_kind", self.worker_kind, "'process' or 'thread'")
+        if self.worker_kind == "thread" and self.workers == 1:
+            refuse(
+                "worker_kind",
+                self.worker_kind,
+                "workers > 1 with it, or leave it out",
+                "'thread' with workers=1 would not be applied",
+            )
         for name in ("me_rtol", "me_atol"):
             value = getattr(self, name)
             real(name, value, positive=True)

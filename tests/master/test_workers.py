@@ -396,3 +396,35 @@ def test_workers_are_spawned_from_a_process_with_threads_and_give_the_same_rows(
     same(out["groups"], serial[1])
     assert out["split"].stats["workers"] == out["groups"].stats["workers"] == 2
     assert seen, "no spawned worker was seen"
+
+
+@pytest.mark.parametrize("loops,n", [(4, 2), (1, 2)], ids=["groups", "split"])
+def test_partitions_in_threads_give_the_serial_rows(loops, n):
+    """worker_kind="thread": the other partitions in threads of this process (native FMUs'
+    ctypes calls release the GIL)."""
+    system = groups(loops)
+    serial = cosim.simulate(system, record=["v0.x1"])
+    res = cosim.simulate(system, record=["v0.x1"], workers=n, worker_kind="thread")
+    same(res, serial)
+    assert res.stats["workers"] == n and partition_workers() == []
+    with pytest.raises(cosim.SystemDescriptionError, match="worker_kind: 'thread' with workers=1 would not be applied"):
+        cosim.simulate(system, worker_kind="thread")
+    with pytest.raises(cosim.SystemDescriptionError, match="worker_kind"):
+        cosim.simulate(system, workers=2, worker_kind="fiber")
+
+
+def test_ctrl_c_stops_partitions_in_threads(tmp_path):
+    ssd = tmp_path / "long.ssp"
+    cosim.save_ssp(groups(2, stop_time=1e5, step_size=0.001), ssd)
+    out = tmp_path / "out.csv"
+    cmd = [sys.executable, "-m", "cosim", "simulate", str(ssd), "--workers", "2", "--worker-kind", "thread"]
+    proc = subprocess.Popen(cmd + ["--output-file", str(out)], stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while len(list(Path(f"/proc/{proc.pid}/task").glob("*"))) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)  # (until its partition's thread runs)
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err
+    rows = (tmp_path / "out.incomplete.csv").read_text().splitlines()
+    assert rows[0] == '"time","v0.x0","v1.x0"' and len(rows) > 10
