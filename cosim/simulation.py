@@ -52,7 +52,7 @@ from .recording import Recorder
 from .results import Result, empty_values
 from .schedule import grid_steps
 from .settings import VARIABLE_ATOL, VARIABLE_RTOL  # noqa: F401 (the defaults, here before)
-from .settings import FixedStep, RunSettings, VariableStep
+from .settings import CALL_TIMEOUT, FixedStep, RunSettings, VariableStep
 from .settings import settings as settings_of
 from .ssp import as_system
 from .system import System, check, convert_value, split_path
@@ -1162,6 +1162,12 @@ def _check_isolation(run, resolved):
                 "Exchange components are integrated as one ODE in the master's process)",
                 "isolation=None for it, or implementation='CoSimulation'",
             )
+    if run.call_timeout != CALL_TIMEOUT and not any(_isolated(run, rc) for rc in resolved.components.values()):
+        raise SystemDescriptionError(
+            "call_timeout",
+            f"{run.call_timeout!r}: no component runs isolated, so it would not be applied",
+            "isolation='process' with it, or leave it out",
+        )
 
 
 def _check_me_tolerances(run, resolved):

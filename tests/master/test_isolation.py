@@ -242,3 +242,10 @@ def test_input_tables_reach_isolated_fmus():
     assert runs[0].status == runs[1].status == "complete"
     assert runs[0].values.tobytes() == runs[1].values.tobytes()
     assert runs[1]["f.Float64_continuous_output"][-1] == 3.0
+
+
+def test_a_call_timeout_without_isolation_is_refused_by_name():
+    system = System([Component("v", REF2 / "VanDerPol.fmu")], [], stop_time=1.0, step_size=0.1)
+    with pytest.raises(cosim.SystemDescriptionError, match="call_timeout: 5.0: no component runs isolated"):
+        cosim.simulate(system, call_timeout=5.0)
+    assert cosim.simulate(system, call_timeout=5.0, isolation="process").status == "complete"
