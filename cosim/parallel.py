@@ -1,14 +1,16 @@
 """A run on several cores (``workers=N``, issue 30 item 1): the partitions of
 :mod:`cosim.partitions` stepped at the same time, the first in this process, each other one by a
-:class:`cosim.Simulation` of its own in a worker process (:mod:`cosim.partition_worker`).
+:class:`cosim.Simulation` of its own in a worker process (:mod:`cosim.partition_worker`; forked
+where this process has one thread, else spawned) or, with ``worker_kind="thread"``, in a thread.
 
-Nothing flows between partitions within a run (they are whole connected groups), so a call goes
-to a worker once per ``initialize``, ``advance_to`` or ``step`` - not once per communication
-step - and the workers' rows come back once, when the result is made: the hand-over costs about
-a millisecond per call and nothing per step. The rows are those of the serial run bit for bit
-(the columns in its order). What it costs: a worker's start (a Python process that imports
-this master and instantiates its FMUs: a few tenths of a second, while this process
-instantiates its own); it pays when the run's stepping takes longer than that.
+Whole connected groups: nothing flows between partitions within a run, so a call goes to a
+worker once per ``initialize``, ``advance_to`` or ``step`` - not once per communication step -
+and its rows come back once, when the result is made. One group split over processes: every
+partition runs the whole control and the exchanged values cross through shared memory
+(:mod:`cosim.lockstep`). Either way the rows are those of the serial run bit for bit (the columns
+in its order). The variable-step mode (whole groups) makes each step's trial in every partition
+and takes the error here (``trial``/``settle``). A forked worker starts in milliseconds; a spawned
+one imports this master first (a few tenths of a second).
 
 A failure in one partition is the run's failure (the earliest in time; Ctrl-C before any): the
 rows kept are those every partition has. A worker that dies (an FMU that crashes it) is a
