@@ -17,28 +17,25 @@ class UsageError(ValueError):
     """A command-line option that cannot work."""
 
 
-def _non_negative_int(text):
-    import argparse
+def _int_at_least(minimum, valid):
+    """An argparse type: an integer >= ``minimum`` (``valid`` says what is)."""
 
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value} is below 0 (valid: 0 for serial, N >= 1 workers)")
-    return value
+    def parse(text):
+        import argparse
+
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{value} is below {minimum} (valid: {valid})")
+        return value
+
+    return parse
 
 
-def _positive_int(text):
-    import argparse
-
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} is below 1 (valid: N >= 1 processes)")
-    return value
+_non_negative_int = _int_at_least(0, "0 for serial, N >= 1 workers")
+_positive_int = _int_at_least(1, "N >= 1 processes")
 
 
 def _positive_seconds(text):

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 import cosim
-from support.processes import alive, children, processes_with
+from support.processes import alive, children, processes_with, wait_for
 from cosim import Component, Connection, System
 
 REF2 = Path(__file__).resolve().parents[1] / "fixtures" / "reference-fmi2"
@@ -138,10 +138,7 @@ def test_no_worker_outlives_a_master_killed_with_sigkill(crash_fmu, tmp_path):
     p = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
     try:
         assert p.stdout.readline().strip() == "started"
-        end = time.monotonic() + 60
-        while not workers(p.pid) and time.monotonic() < end:
-            time.sleep(0.05)
-        mine = workers(p.pid)
+        mine = wait_for(lambda: workers(p.pid))
         assert mine, "the worker did not start"
         p.send_signal(signal.SIGKILL)
         p.wait(30)
@@ -207,10 +204,7 @@ def test_a_signal_during_a_hanging_isolated_call_ends_the_run_at_once(crash_fmu,
         text=True,
     )
     try:
-        end = time.monotonic() + 60
-        while not workers(p.pid) and time.monotonic() < end:
-            time.sleep(0.05)
-        mine = workers(p.pid)
+        mine = wait_for(lambda: workers(p.pid))
         assert mine, "the worker did not start"
         time.sleep(1.0)  # (in its hanging step by now: the steps before t = 0.5 take microseconds)
         started = time.monotonic()

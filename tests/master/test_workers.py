@@ -18,7 +18,7 @@ import pytest
 
 import cosim
 from cosim import Component, Connection, System
-from support.processes import alive, children, named, processes_with
+from support.processes import alive, children, named, processes_with, wait_for
 
 REF2 = Path(__file__).resolve().parents[1] / "fixtures" / "reference-fmi2"
 REF3 = Path(__file__).resolve().parents[1] / "fixtures" / "reference-fmi3"
@@ -254,10 +254,7 @@ def test_no_worker_outlives_a_killed_master():
     code = SLOW_RUN.format(tests=str(Path(__file__).resolve().parents[1]))
     proc = subprocess.Popen([sys.executable, "-c", code])
     try:
-        deadline = time.monotonic() + 60
-        while not partition_workers(proc.pid) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        found = partition_workers(proc.pid)
+        found = wait_for(lambda: partition_workers(proc.pid))
         assert found, "the run started no worker"
         time.sleep(0.5)
         proc.send_signal(signal.SIGKILL)
@@ -281,10 +278,7 @@ def test_ctrl_c_and_sigterm_stop_every_partition_with_the_rows_so_far(tmp_path, 
         stderr=subprocess.PIPE,
         text=True,
     )
-    deadline = time.monotonic() + 60
-    while not partition_workers(proc.pid) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    found = partition_workers(proc.pid)
+    found = wait_for(lambda: partition_workers(proc.pid))
     time.sleep(1.0)
     proc.send_signal(signum)
     _, err = proc.communicate(timeout=30)
@@ -419,10 +413,7 @@ def test_ctrl_c_stops_partitions_in_threads(tmp_path):
     out = tmp_path / "out.csv"
     cmd = [sys.executable, "-m", "cosim", "simulate", str(ssd), "--workers", "2", "--worker-kind", "thread"]
     proc = subprocess.Popen(cmd + ["--output-file", str(out)], stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while len(list(Path(f"/proc/{proc.pid}/task").glob("*"))) < 2 and time.monotonic() < deadline:
-        time.sleep(0.05)  # (until its partition's thread runs)
-    time.sleep(2.0)
+    time.sleep(4.0)  # (started and stepping: its initialization takes well under a second)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, err

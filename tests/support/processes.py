@@ -48,6 +48,16 @@ def named(name):
     return found
 
 
+def wait_for(found, limit=60.0):
+    """``found()`` as soon as it is truthy, polled for at most ``limit`` seconds (then its last value)."""
+    end = time.monotonic() + limit
+    value = found()
+    while not value and time.monotonic() < end:
+        time.sleep(0.05)
+        value = found()
+    return value
+
+
 def wait_gone(marker, limit=60.0):
     """The processes with ``marker`` still alive after ``limit`` seconds (none, normally
     within a fraction of a second)."""
