@@ -13,6 +13,7 @@ and, when an FMU may return early, every component (an early return brings every
 its time). A run gets fewer partitions than asked when it has fewer groups; why is said in
 :attr:`Partitioning.reason` (and the result's message)."""
 
+import os
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -130,6 +131,8 @@ def _split(resolved, workers):
 
 def unsplittable(resolved, variable_step, early_return):
     """Why a connected group of this run cannot be split over processes ("" when it can)."""
+    if not hasattr(os, "memfd_create"):
+        return "a group is split over workers only on Linux (its shared memory is a memfd)"
     if variable_step:
         return "a group is split over workers only in fixed-step runs"
     if early_return:
