@@ -581,15 +581,16 @@ def _exchange_lines(exchange, env, check_finite):
             body.append(f"            if f{i}(c{i}, v{i}, {op.n}, row + {op.offset}{tail}) > {FAILED}: op{i}(row, t)")
         else:
             body.append(f"            op{i}(row, t)")
+    return body + (_finite_lines(exchange) if check_finite else [])
+
+
+def _finite_lines(exchange):
+    """The fixed-step loop's lines summing the row's numeric values (a sum not finite: ``nonfinite``)."""
     numeric = [j for j, typ in enumerate(exchange.types) if is_finite_type(typ)]  # integers: always finite
-    if check_finite and numeric:
-        terms = " + ".join(f"block[o + {j + 1}]" for j in numeric)
-        body += [
-            "            o = r * width",
-            f"            x = {terms}",
-            "            if x - x != 0.0: nonfinite(r, t)",
-        ]
-    return body
+    if not numeric:
+        return []
+    terms = " + ".join(f"block[o + {j + 1}]" for j in numeric)
+    return ["            o = r * width", f"            x = {terms}", "            if x - x != 0.0: nonfinite(r, t)"]
 
 
 def _reads_first(ops, kinds):
@@ -667,9 +668,7 @@ def _split_lines(exchange, env, check_finite):
         else:
             env[f"a{n}"] = action[3]
             body.append(f"            sp_fetch({action[1]}, row, {action[2]}, a{n})")
-    if check_finite:
-        body += _exchange_lines(exchange, {}, True)[len(exchange.ops) :]
-    return body
+    return body + (_finite_lines(exchange) if check_finite else [])
 
 
 def _step_lines(instances, env):

@@ -157,15 +157,8 @@ class Proxy:
 
     def __init__(self, rc, version):
         self.name, self.md, self.version = rc.name, rc.model_description, version
-        fmi = "fmi3" if version == "3.0" else "fmi2"
-        self.GET_REAL, self.SET_REAL = (
-            (f"{fmi}GetFloat64", f"{fmi}SetFloat64")
-            if fmi == "fmi3"
-            else (
-                "fmi2GetReal",
-                "fmi2SetReal",
-            )
-        )
+        fmi3 = version == "3.0"
+        self.GET_REAL, self.SET_REAL = ("fmi3GetFloat64", "fmi3SetFloat64") if fmi3 else ("fmi2GetReal", "fmi2SetReal")
         self.log = []
         self.get_real = self.set_real = self.raw_do_step = self.do_step = _ok
 

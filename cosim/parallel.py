@@ -25,6 +25,7 @@ import queue
 import signal
 import threading
 from dataclasses import dataclass, replace
+from time import monotonic as _now
 
 import numpy as np
 
@@ -191,12 +192,6 @@ class _Remote(_Partner):
             except Exception:  # noqa: BLE001 - closing: the run's own error is raised already
                 pass
         worker_process.reap(self.proc, self.conn)
-
-
-def _now():
-    from time import monotonic
-
-    return monotonic()
 
 
 class Partitioned:
